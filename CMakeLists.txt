@@ -1,0 +1,87 @@
+cmake_minimum_required(VERSION 3.18)
+project(surfelcore VERSION 0.1.0 LANGUAGES CXX)
+
+# Release unless the caller asked for something else (never override an explicit choice).
+if(NOT CMAKE_BUILD_TYPE AND NOT CMAKE_CONFIGURATION_TYPES)
+  set(CMAKE_BUILD_TYPE Release CACHE STRING "Build type" FORCE)
+  set_property(CACHE CMAKE_BUILD_TYPE PROPERTY STRINGS Debug Release RelWithDebInfo MinSizeRel)
+endif()
+
+option(SURFELCORE_MARCH_NATIVE "Compile for the build machine's CPU (never for wheels)" OFF)
+option(SURFELCORE_WERROR "Treat warnings as errors (CI)" OFF)
+option(SURFELCORE_BUILD_PYTHON "Build the Python extension modules" ON)
+option(SURFELCORE_BUILD_PCL_MODULE "Build surfelcore._pcl (PCL readers and reference implementations)" ON)
+
+set(CMAKE_CXX_STANDARD 17)
+set(CMAKE_CXX_STANDARD_REQUIRED ON)
+set(CMAKE_CXX_EXTENSIONS OFF)
+set(CMAKE_POSITION_INDEPENDENT_CODE ON)
+
+# --- dependencies: Debian packages, with their names in the error message ---------------------
+find_package(Eigen3 3.3 CONFIG QUIET)
+if(NOT Eigen3_FOUND)
+  message(FATAL_ERROR "Eigen3 not found: apt-get install libeigen3-dev")
+endif()
+find_package(OpenMP QUIET)
+if(NOT OpenMP_CXX_FOUND)
+  message(FATAL_ERROR "OpenMP not found: apt-get install build-essential (g++ with libgomp)")
+endif()
+find_package(flann CONFIG QUIET)
+if(NOT flann_FOUND)
+  message(FATAL_ERROR "FLANN not found: apt-get install libflann-dev liblz4-dev")
+endif()
+
+# --- the C++ core: no Python headers ----------------------------------------------------------
+add_library(surfelcore_core STATIC
+  cpp/surfelcore/voxel_grid.cpp
+  cpp/surfelcore/normals.cpp
+  cpp/surfelcore/radius.cpp
+  cpp/surfelcore/sampling.cpp
+  cpp/surfelcore/pipeline.cpp
+)
+target_include_directories(surfelcore_core PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/cpp)
+target_link_libraries(surfelcore_core PUBLIC Eigen3::Eigen OpenMP::OpenMP_CXX PRIVATE flann::flann_cpp)
+target_compile_options(surfelcore_core PRIVATE -Wall -Wextra -Wpedantic)
+if(SURFELCORE_WERROR)
+  target_compile_options(surfelcore_core PRIVATE -Werror)
+endif()
+if(SURFELCORE_MARCH_NATIVE)
+  target_compile_options(surfelcore_core PRIVATE -march=native)
+endif()
+
+if(NOT SURFELCORE_BUILD_PYTHON)
+  return()
+endif()
+
+# --- Python modules -----------------------------------------------------------------------------
+find_package(Python 3.10 REQUIRED COMPONENTS Interpreter Development.Module)
+find_package(pybind11 CONFIG REQUIRED)
+
+pybind11_add_module(_core MODULE
+  bindings/module.cpp
+  bindings/preprocess.cpp
+)
+target_link_libraries(_core PRIVATE surfelcore_core)
+target_compile_definitions(_core PRIVATE
+  SURFELCORE_VERSION="${PROJECT_VERSION}"
+  SURFELCORE_BUILD_TYPE="${CMAKE_BUILD_TYPE}"
+  SURFELCORE_COMPILER="${CMAKE_CXX_COMPILER_ID} ${CMAKE_CXX_COMPILER_VERSION}")
+install(TARGETS _core LIBRARY DESTINATION surfelcore)
+
+# PCL's I/O drags VTK, Boost and OpenNI into the process, so it lives in its own module that
+# Python loads on first use; `import surfelcore` never touches it.
+if(SURFELCORE_BUILD_PCL_MODULE)
+  # Debian's VTK config (pulled in by PCL's io component) references MPI::MPI_C without finding it.
+  enable_language(C)
+  find_package(MPI QUIET COMPONENTS C)
+  find_package(PCL 1.10 QUIET COMPONENTS common io features kdtree search filters)
+  if(NOT PCL_FOUND)
+    message(FATAL_ERROR "PCL not found: apt-get install libpcl-dev "
+                        "(or configure with -DSURFELCORE_BUILD_PCL_MODULE=OFF)")
+  endif()
+  pybind11_add_module(_pcl MODULE bindings/pcl_module.cpp)
+  target_include_directories(_pcl SYSTEM PRIVATE ${PCL_INCLUDE_DIRS})
+  target_compile_definitions(_pcl PRIVATE ${PCL_DEFINITIONS})
+  target_link_libraries(_pcl PRIVATE ${PCL_LIBRARIES} OpenMP::OpenMP_CXX)
+  install(TARGETS _pcl LIBRARY DESTINATION surfelcore)
+endif()

@@ -1,0 +1,30 @@
+// SPDX-License-Identifier: MIT
+// Copyright (c) 2026 surfelcore developers
+// surfelcore._core: the private extension module. Each domain lives in its own translation unit
+// and exports a define_<domain>(module) function; this file only assembles them.
+#include <omp.h>
+#include <pybind11/pybind11.h>
+
+namespace py = pybind11;
+
+namespace surfelcore::bindings {
+void define_preprocess(py::module_& m);
+}  // namespace surfelcore::bindings
+
+PYBIND11_MODULE(_core, m) {
+  m.doc() = "surfelcore compiled core (private: use the surfelcore package)";
+  m.def("build_info", [] {
+    py::dict info;
+    info["version"] = SURFELCORE_VERSION;
+    info["build_type"] = SURFELCORE_BUILD_TYPE;
+    info["compiler"] = SURFELCORE_COMPILER;
+#ifdef _OPENMP
+    info["openmp"] = _OPENMP;
+#else
+    info["openmp"] = 0;
+#endif
+    info["max_threads"] = omp_get_max_threads();
+    return info;
+  });
+  surfelcore::bindings::define_preprocess(m);
+}

@@ -1,0 +1,93 @@
+// SPDX-License-Identifier: MIT
+// Copyright (c) 2026 surfelcore developers
+#include "surfelcore/radius.hpp"
+
+#include <Eigen/Geometry>
+
+#include <algorithm>
+#include <cmath>
+#include <stdexcept>
+
+namespace surfelcore {
+
+namespace {
+constexpr double kHalfPi = 1.5707963267948966;
+
+void validate(const RadiusParams& params) {
+  if (params.cameras.empty()) throw std::invalid_argument("cameras: at least one camera is needed");
+  for (const auto& cam : params.cameras) {
+    if (!cam.axis.allFinite() || std::abs(cam.axis.norm() - 1.0) > 1e-6) {
+      throw std::invalid_argument("cameras: every axis must be a finite unit vector");
+    }
+    if (!(cam.half_fov > 0.0 && cam.half_fov < kHalfPi)) {
+      throw std::invalid_argument("cameras: field of view must lie in (0, 180) degrees");
+    }
+  }
+  if (!(params.min_range > 0.0 && params.min_range < params.max_range &&
+        std::isfinite(params.max_range))) {
+    throw std::invalid_argument("min_range/max_range: need 0 < min_range < max_range < inf");
+  }
+}
+}  // namespace
+
+double radius_normaliser(const RadiusParams& params) {
+  validate(params);
+  double theta_max = 0.0;
+  for (const auto& cam : params.cameras) theta_max = std::max(theta_max, cam.half_fov);
+  return (1.0 + std::exp(-std::tan(theta_max))) * std::exp(1.0 / params.max_range);
+}
+
+std::vector<float> perspective_radii(const std::vector<double>& rays, const std::vector<float>& gamma,
+                                     const RadiusParams& params, int num_threads) {
+  const double c_norm = radius_normaliser(params);
+  const std::size_t m = rays.size() / 3;
+  if (!gamma.empty() && gamma.size() != m) throw std::invalid_argument("gamma: wrong length");
+  const double rho_lo = 1.0 / params.max_range;
+  const double rho_hi = 1.0 / params.min_range;
+  std::vector<float> eps(m);
+  const int nt = resolve_num_threads(num_threads);
+#pragma omp parallel for num_threads(nt) schedule(static)
+  for (std::ptrdiff_t si = 0; si < static_cast<std::ptrdiff_t>(m); ++si) {
+    const auto i = static_cast<std::size_t>(si);
+    const Eigen::Vector3d r(rays[3 * i], rays[3 * i + 1], rays[3 * i + 2]);
+    const double len = r.norm();
+    const Camera* best = nullptr;
+    double best_cos = -2.0;
+    if (len > 0.0) {
+      for (const auto& cam : params.cameras) {
+        const double c = r.dot(cam.axis) / len;
+        if (c > best_cos) {
+          best_cos = c;
+          best = &cam;
+        }
+      }
+    }
+    double value = 1.0;  // unseen by every camera: no confidence
+    if (best != nullptr) {
+      const double depth = r.dot(best->axis);
+      const double theta = std::atan2(r.cross(best->axis).norm(), depth);
+      if (depth > 0.0 && theta <= best->half_fov) {
+        const double rho_hat = std::clamp(1.0 / depth, rho_lo, rho_hi);
+        const double g = gamma.empty() ? 1.0 : static_cast<double>(gamma[i]);
+        value = g * c_norm * std::exp(-rho_hat) / (1.0 + std::exp(-std::tan(theta)));
+      }
+    }
+    eps[i] = static_cast<float>(std::clamp(value, 0.0, 1.0));
+  }
+  return eps;
+}
+
+std::vector<float> density_radii(const std::vector<float>& mean_spacing, double voxel_size,
+                                 double scale) {
+  if (!(scale > 0.0) || !std::isfinite(scale)) {
+    throw std::invalid_argument("density_scale must be a positive finite number");
+  }
+  const double denom = scale * voxel_size;
+  std::vector<float> eps(mean_spacing.size());
+  for (std::size_t i = 0; i < eps.size(); ++i) {
+    eps[i] = static_cast<float>(std::clamp(static_cast<double>(mean_spacing[i]) / denom, 0.0, 1.0));
+  }
+  return eps;
+}
+
+}  // namespace surfelcore

@@ -1,0 +1,39 @@
+// SPDX-License-Identifier: MIT
+// Copyright (c) 2026 surfelcore developers
+#pragma once
+
+#include "surfelcore/types.hpp"
+
+namespace surfelcore {
+
+/// One surfel candidate per occupied voxel.
+struct VoxelCloud {
+  /// Voxel centroids relative to `origin`, (m, 3) row-major float32. Working relative to an
+  /// origin near the data keeps float32 precise for coordinates far from zero (e.g. 1e7 m).
+  Points3f local;
+  /// Centroids in input coordinates, (m, 3) row-major, float64 (exact mean of the members).
+  std::vector<double> centroids;
+  /// Mean intensity of the members (empty when no intensity was given).
+  std::vector<float> intensity;
+  /// Number of input points in each voxel.
+  std::vector<std::uint32_t> counts;
+  /// Origin subtracted from `local`.
+  Eigen::Vector3d origin = Eigen::Vector3d::Zero();
+  /// Input rows skipped: non-finite coordinates or intensity, and (0, 0, 0) placeholders.
+  std::size_t num_skipped = 0;
+
+  std::size_t size() const { return counts.size(); }
+};
+
+/// @brief Voxel-grid downsampling on the absolute grid floor(p / voxel_size).
+///
+/// Rows with a NaN/Inf coordinate or intensity, and exact (0, 0, 0) no-return placeholders, are
+/// skipped. Voxels come out sorted by voxel key and each centroid is summed in input order, so
+/// the result is identical for any thread count.
+/// @throws std::invalid_argument if voxel_size is not positive and finite, if no valid point is
+///         left, or if the grid would need more than 2^21 voxels along an axis.
+template <typename T>
+VoxelCloud voxel_downsample(const PointsView<T>& points, const ValuesView<T>& intensity,
+                            double voxel_size, int num_threads);
+
+}  // namespace surfelcore

@@ -1,0 +1,86 @@
+"""Virtual perspective cameras that define theta and the depth of the surfel radius."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from ._validation import _as_numeric_array, integer, positive_float
+
+
+@dataclass(frozen=True)
+class Camera:
+    """A virtual perspective camera at the sensor origin.
+
+    Parameters
+    ----------
+    axis : (3,) array_like
+        Principal axis in the sensor frame; normalised on construction.
+    fov_deg : float
+        Full opening angle of the cone it sees, in degrees, in (0, 180). A ray at angle
+        theta <= fov_deg / 2 from the axis is seen; others are not (their radius is 1).
+    """
+
+    axis: tuple[float, float, float]
+    fov_deg: float
+
+    def __post_init__(self) -> None:
+        axis = _as_numeric_array(self.axis, "axis").astype(np.float64)
+        if axis.shape != (3,) or not np.all(np.isfinite(axis)) or np.linalg.norm(axis) == 0:
+            raise ValueError(f"axis must be a finite non-zero 3-vector, got {self.axis!r}")
+        fov = positive_float(self.fov_deg, "fov_deg")
+        if fov >= 180.0:
+            raise ValueError(f"fov_deg must be below 180 degrees, got {fov}")
+        axis = axis / np.linalg.norm(axis)
+        object.__setattr__(self, "axis", tuple(float(a) for a in axis))
+        object.__setattr__(self, "fov_deg", fov)
+
+    @property
+    def half_fov(self) -> float:
+        """Half opening angle in radians."""
+        return math.radians(self.fov_deg) / 2.0
+
+
+def ring_cameras(n: int = 4, fov_deg: float = 120.0) -> list[Camera]:
+    """``n`` horizontal cameras at azimuths 0, 360/n, ... degrees about the sensor's z axis.
+
+    The default (4 cameras, 120-degree cones) covers every LiDAR ray within +-45 degrees of the
+    horizon: the ring the surfel radius uses for a 360-degree scanner.
+    """
+    n = integer(n, "n", 1)
+    return [
+        Camera((math.cos(2 * math.pi * i / n), math.sin(2 * math.pi * i / n), 0.0), fov_deg)
+        for i in range(n)
+    ]
+
+
+def front_camera(fov_deg: float = 90.0) -> list[Camera]:
+    """The paper's single forward-looking camera (axis +x, the vehicle's heading in KITTI)."""
+    return [Camera((1.0, 0.0, 0.0), fov_deg)]
+
+
+def pinhole_camera(K: object, width: int, height: int) -> list[Camera]:
+    """The real camera of a depth image: axis +z, opening angle reaching the image corners."""
+    K = _as_numeric_array(K, "K").astype(np.float64)
+    if K.shape != (3, 3) or K[0, 0] <= 0 or K[1, 1] <= 0:
+        raise ValueError("K must be a 3x3 pinhole matrix with positive focal lengths")
+    width, height = integer(width, "width", 1), integer(height, "height", 1)
+    fx, fy, cx, cy = K[0, 0], K[1, 1], K[0, 2], K[1, 2]
+    corners = [(u, v) for u in (-0.5, width - 0.5) for v in (-0.5, height - 0.5)]
+    half = max(math.atan(math.hypot((u - cx) / fx, (v - cy) / fy)) for u, v in corners)
+    return [Camera((0.0, 0.0, 1.0), min(math.degrees(2 * half) * 1.0001, 179.9))]
+
+
+def camera_arrays(cameras: Sequence[Camera]) -> tuple[np.ndarray, np.ndarray]:
+    """(C, 3) axes and (C,) half angles, as the core takes them."""
+    if isinstance(cameras, Camera):
+        cameras = [cameras]
+    cameras = list(cameras)
+    if not cameras or not all(isinstance(c, Camera) for c in cameras):
+        raise TypeError("cameras must be a non-empty sequence of surfelcore.Camera")
+    axes = np.array([c.axis for c in cameras], dtype=np.float64)
+    half = np.array([c.half_fov for c in cameras], dtype=np.float64)
+    return axes, half

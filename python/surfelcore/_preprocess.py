@@ -1,0 +1,251 @@
+"""Surfel extraction: the public front door over the compiled core."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+
+from . import _core
+from ._cameras import Camera, camera_arrays, pinhole_camera, ring_cameras
+from ._surfels import Surfels
+from ._validation import (
+    _as_numeric_array,
+    integer,
+    num_threads as _num_threads,
+    points_and_intensity,
+    positive_float,
+    vector3,
+)
+from .config import DEPTH_DEFAULTS, SURFEL_DEFAULTS
+
+_D = SURFEL_DEFAULTS
+
+
+def intensity_scale_for(intensity: np.ndarray | None) -> float:
+    """The documented gamma rule: gamma = clip(intensity / scale, 0, 1) with
+
+    scale = 1 when every finite intensity is <= 1 (KITTI reflectance), 255 when they are <= 255
+    (8-bit Velodyne reflectivity, e.g. HDL-32 0-128), else the largest finite intensity.
+    """
+    if intensity is None:
+        return 1.0
+    finite = intensity[np.isfinite(intensity)]
+    top = float(finite.max()) if finite.size else 1.0
+    if top <= 1.0:
+        return 1.0
+    if top <= 255.0:
+        return 255.0
+    return top
+
+
+def make_surfels(
+    points: np.ndarray,
+    intensity: np.ndarray | None = None,
+    *,
+    voxel_size: float = _D.voxel_size,
+    k: int = _D.k,
+    num_surfels: int | None = None,
+    sensor_origin: Sequence[float] = (0.0, 0.0, 0.0),
+    cameras: Sequence[Camera] | None = None,
+    min_range: float = _D.min_range,
+    max_range: float = _D.max_range,
+    radius_mode: str = _D.radius_mode,
+    density_scale: float = _D.density_scale,
+    intensity_scale: float | None = None,
+    seed: int = _D.seed,
+    num_threads: int | None = None,
+) -> Surfels:
+    """Turn a point cloud into surfels: voxel downsampling, PCA normals, uncertainty radius.
+
+    Parameters
+    ----------
+    points : (N, 3) or (N, 4) array_like, float32 or float64
+        x, y, z in metres (any strides); a fourth column is the intensity. Rows with NaN/Inf and
+        exact (0, 0, 0) no-return placeholders are ignored.
+    intensity : (N,) array_like, optional
+        Per-point intensity; overrides a fourth column. ``None`` and no fourth column: gamma = 1.
+    voxel_size : float
+        Voxel edge in metres; one surfel per occupied voxel (its centroid, mean intensity).
+    k : int
+        Neighbours (the surfel included) for the normal; 3 <= k <= number of valid points.
+        When fewer surfels than k exist, all of them are used.
+    num_surfels : int, optional
+        Keep this many surfels by farthest-point sampling (deterministic for ``seed``); the
+        result is in sampling order, so any prefix is also a farthest-point sample. When fewer
+        surfels exist, all are kept and ``len(result)`` says how many.
+    sensor_origin : (3,) float
+        Sensor position in the points' frame; normals face it and rays start at it.
+    cameras : sequence of Camera, optional
+        Virtual cameras for theta and depth. Default: ``ring_cameras(4, 120)``, horizontal axes
+        at azimuths 0, 90, 180, 270 degrees. Each surfel uses the camera closest to its ray.
+    min_range, max_range : float
+        Inverse depth clamp: rho_hat = clip(1 / depth, 1 / max_range, 1 / min_range).
+    radius_mode : {"perspective", "density"}
+        "perspective": ``eps = gamma * C * exp(-rho_hat) / (1 + exp(-tan(theta)))`` with
+        ``C = (1 + exp(-tan(theta_max))) * exp(1 / max_range)`` so that the largest attainable
+        radius is 1 (theta_max: the widest camera's half opening); rays no camera sees get 1.
+        "density": ``eps = min(1, mean neighbour spacing / (density_scale * voxel_size))``.
+    density_scale : float
+        See ``radius_mode="density"``.
+    intensity_scale : float, optional
+        gamma = clip(intensity / intensity_scale, 0, 1). Default: :func:`intensity_scale_for`.
+    seed : int
+        Start point of the farthest-point sampling.
+    num_threads : int, optional
+        OpenMP threads (default: every available core). Results never depend on it.
+
+    Returns
+    -------
+    Surfels
+        float32 arrays; ``timings`` holds seconds per stage.
+
+    Raises
+    ------
+    TypeError, ValueError
+        Naming the offending argument (empty input, wrong shape, bad parameter, no valid point).
+
+    Examples
+    --------
+    >>> import numpy as np, surfelcore
+    >>> rng = np.random.default_rng(0)
+    >>> xy = rng.uniform(-5, 5, size=(5000, 2))
+    >>> plane = np.column_stack([xy + [10.0, 0.0], np.full(5000, -1.7)])
+    >>> s = surfelcore.make_surfels(plane, voxel_size=0.3)
+    >>> bool(np.all(s.normals[s.valid, 2] > 0.99))
+    True
+    """
+    xyz, column = points_and_intensity(points, intensity)
+    voxel_size = positive_float(voxel_size, "voxel_size")
+    k = integer(k, "k", 3)
+    if k > len(xyz):
+        raise ValueError(f"k ({k}) is larger than the number of points ({len(xyz)})")
+    n_keep = 0 if num_surfels is None else integer(num_surfels, "num_surfels", 1)
+    origin = vector3(sensor_origin, "sensor_origin")
+    min_range = positive_float(min_range, "min_range")
+    max_range = positive_float(max_range, "max_range")
+    if min_range >= max_range:
+        raise ValueError(f"min_range ({min_range}) must be below max_range ({max_range})")
+    if radius_mode not in ("perspective", "density"):
+        raise ValueError(f"radius_mode must be 'perspective' or 'density', got {radius_mode!r}")
+    density_scale = positive_float(density_scale, "density_scale")
+    scale = (
+        intensity_scale_for(column)
+        if intensity_scale is None
+        else positive_float(intensity_scale, "intensity_scale")
+    )
+    seed = integer(seed, "seed", 0)
+    axes, half_fov = camera_arrays(ring_cameras(_D.ring_cameras, _D.ring_fov_deg)
+                                   if cameras is None else cameras)
+    try:
+        out = _core.make_surfels(
+            xyz, column, voxel_size, k, n_keep, seed, origin, axes, half_fov, min_range,
+            max_range, radius_mode, density_scale, scale, _num_threads(num_threads),
+        )
+    except ValueError as exc:  # the core names the parameter; keep the message
+        raise ValueError(str(exc)) from None
+    return Surfels(
+        out["positions"], out["normals"], out["radii"], out["intensity"], out["valid"],
+        out["timings"], out["num_input"], out["num_skipped"],
+    )
+
+
+def make_surfels_from_depth(
+    depth: np.ndarray,
+    K: np.ndarray,
+    intensity: np.ndarray | None = None,
+    *,
+    depth_scale: float = 1.0,
+    voxel_size: float = DEPTH_DEFAULTS.voxel_size,
+    k: int = DEPTH_DEFAULTS.k,
+    min_range: float = DEPTH_DEFAULTS.min_range,
+    max_range: float = DEPTH_DEFAULTS.max_range,
+    **kwargs: object,
+) -> Surfels:
+    """Surfels from a depth image with pinhole intrinsics, in the camera frame (z forward).
+
+    Parameters
+    ----------
+    depth : (H, W) array_like
+        Depth along the optical axis; ``depth * depth_scale`` is in metres (e.g. 0.001 for
+        millimetre PNGs). Zero, negative and non-finite pixels are ignored.
+    K : (3, 3) array_like
+        Pinhole intrinsics [[fx, 0, cx], [0, fy, cy], [0, 0, 1]] in pixels.
+    intensity : (H, W) array_like, optional
+        Per-pixel intensity (e.g. a grey image).
+    **kwargs
+        Any other :func:`make_surfels` keyword. ``cameras`` defaults to the real camera
+        (:func:`pinhole_camera`), so theta is measured from its optical axis.
+    """
+    d = _as_numeric_array(depth, "depth")
+    if d.ndim != 2:
+        raise ValueError(f"depth must be a 2-D (H, W) image, got shape {d.shape}")
+    h, w = d.shape
+    cams = kwargs.pop("cameras", None) or pinhole_camera(K, w, h)
+    Kf = np.asarray(K, dtype=np.float64)
+    z = d.astype(np.float64) * positive_float(depth_scale, "depth_scale")
+    v, u = np.mgrid[0:h, 0:w]
+    keep = np.isfinite(z) & (z > 0)
+    if not keep.any():
+        raise ValueError("depth has no valid (finite, positive) pixel")
+    zk = z[keep]
+    pts = np.column_stack([
+        (u[keep] - Kf[0, 2]) * zk / Kf[0, 0], (v[keep] - Kf[1, 2]) * zk / Kf[1, 1], zk
+    ])
+    col = None
+    if intensity is not None:
+        img = _as_numeric_array(intensity, "intensity")
+        if img.shape != d.shape:
+            raise ValueError(f"intensity must have the depth image's shape {d.shape}, got {img.shape}")
+        col = img[keep].astype(np.float64)
+    return make_surfels(pts, col, voxel_size=voxel_size, k=k, min_range=min_range,
+                        max_range=max_range, cameras=cams, **kwargs)  # type: ignore[arg-type]
+
+
+def voxel_downsample(
+    points: np.ndarray, intensity: np.ndarray | None = None, *, voxel_size: float = _D.voxel_size,
+    num_threads: int | None = None,
+) -> tuple[np.ndarray, np.ndarray | None, np.ndarray]:
+    """The first pipeline stage alone: voxel centroids on the grid floor(p / voxel_size).
+
+    Returns
+    -------
+    centroids : (M, 3) float32
+    intensity : (M,) float32 or None
+        Mean intensity per voxel.
+    counts : (M,) uint32
+        Points per voxel. Voxels are sorted by (z, y, x) cell index.
+    """
+    xyz, column = points_and_intensity(points, intensity)
+    centroids, inten, counts, _ = _core.voxel_downsample(
+        xyz, column, positive_float(voxel_size, "voxel_size"), _num_threads(num_threads)
+    )
+    return centroids, inten, counts
+
+
+def knn_search(
+    points: np.ndarray, k: int, queries: np.ndarray | None = None, *, num_threads: int | None = None
+) -> tuple[np.ndarray, np.ndarray]:
+    """Exact k nearest neighbours (FLANN kd-tree), nearest first.
+
+    Returns (Q, k) int64 indices into ``points`` and (Q, k) float32 squared distances; with
+    ``queries=None`` the points query themselves (each point is its own first neighbour).
+    """
+    pts = np.ascontiguousarray(points_and_intensity(points, None)[0], dtype=np.float32)
+    qs = pts if queries is None else np.ascontiguousarray(
+        points_and_intensity(queries, None, "queries")[0], dtype=np.float32)
+    k = integer(k, "k", 1)
+    if k > len(pts):
+        raise ValueError(f"k ({k}) is larger than the number of points ({len(pts)})")
+    return _core.knn_search(pts, qs, k, _num_threads(num_threads))
+
+
+def farthest_point_sampling(
+    points: np.ndarray, num_samples: int, *, seed: int = _D.seed, num_threads: int | None = None
+) -> np.ndarray:
+    """Indices (int64) of a farthest-point sample, in sampling order (see ``make_surfels``)."""
+    pts = np.ascontiguousarray(points_and_intensity(points, None)[0], dtype=np.float32)
+    return _core.farthest_point_sampling(
+        pts, integer(num_samples, "num_samples", 1), integer(seed, "seed", 0),
+        _num_threads(num_threads),
+    )

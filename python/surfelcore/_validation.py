@@ -1,0 +1,107 @@
+"""Input normalisation at the boundary: one place that turns user input into what _core takes.
+
+Every check raises ``TypeError`` (wrong kind of value) or ``ValueError`` (right kind, bad value)
+naming the argument, so the C++ core only ever sees well-formed arrays.
+"""
+
+from __future__ import annotations
+
+import numbers
+import os
+
+import numpy as np
+
+_FLOATS = (np.float32, np.float64)
+
+
+def _as_numeric_array(value: object, name: str) -> np.ndarray:
+    try:
+        arr = np.asarray(value)
+    except Exception as exc:  # ragged lists and the like
+        raise TypeError(f"{name} must be an array of numbers") from exc
+    if arr.dtype.kind not in "fiu":  # bool, complex, object, str, datetime...
+        raise TypeError(f"{name} must be a float32 or float64 array, got dtype {arr.dtype}")
+    if arr.dtype.kind in "iu":
+        arr = arr.astype(np.float64)
+    elif arr.dtype.type not in _FLOATS:
+        arr = arr.astype(np.float32)  # float16 / longdouble
+    if not arr.dtype.isnative:
+        arr = arr.astype(arr.dtype.newbyteorder("="))
+    return arr
+
+
+def _whole_element_strides(arr: np.ndarray) -> np.ndarray:
+    """The core reads strided views; strides that are not whole elements need a copy."""
+    if any(s % arr.itemsize for s in arr.strides):
+        return np.ascontiguousarray(arr)
+    return arr
+
+
+def points_and_intensity(
+    points: object, intensity: object | None, name: str = "points"
+) -> tuple[np.ndarray, np.ndarray | None]:
+    """Split (N, 3)/(N, 4) points into an (N, 3) view and an intensity column.
+
+    An explicit ``intensity`` wins over a fourth column. Neither is copied when it is already
+    float32/float64 with whole-element strides (a column slice of a bigger array is fine).
+    """
+    arr = _as_numeric_array(points, name)
+    if arr.ndim != 2:
+        raise ValueError(f"{name} must be a 2-D array of shape (N, 3) or (N, 4), got ndim={arr.ndim}")
+    if arr.shape[1] not in (3, 4):
+        raise ValueError(f"{name} must have 3 or 4 columns (x, y, z[, intensity]), got {arr.shape[1]}")
+    if arr.shape[0] == 0:
+        raise ValueError(f"{name} is empty")
+    arr = _whole_element_strides(arr)
+    column = arr[:, 3] if arr.shape[1] == 4 else None
+    if intensity is not None:
+        column = _as_numeric_array(intensity, "intensity")
+        if column.ndim != 1 or column.shape[0] != arr.shape[0]:
+            raise ValueError(
+                f"intensity must have shape ({arr.shape[0]},), one value per point, "
+                f"got {column.shape}"
+            )
+    if column is not None:
+        column = _whole_element_strides(column.astype(arr.dtype, copy=False))
+    return arr[:, :3], column
+
+
+def positive_float(value: object, name: str) -> float:
+    if isinstance(value, bool) or not isinstance(value, numbers.Real):
+        raise TypeError(f"{name} must be a number, got {type(value).__name__}")
+    out = float(value)
+    if not np.isfinite(out) or out <= 0.0:
+        raise ValueError(f"{name} must be positive and finite, got {value}")
+    return out
+
+
+def integer(value: object, name: str, minimum: int) -> int:
+    if isinstance(value, bool) or not isinstance(value, numbers.Integral):
+        raise TypeError(f"{name} must be an integer, got {type(value).__name__}")
+    out = int(value)
+    if out < minimum:
+        raise ValueError(f"{name} must be at least {minimum}, got {out}")
+    return out
+
+
+def available_cores() -> int:
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # not Linux
+        return os.cpu_count() or 1
+
+
+def num_threads(value: object) -> int:
+    """``None`` means every core this process may run on."""
+    if value is None:
+        return available_cores()
+    return integer(value, "num_threads", 1)
+
+
+def vector3(value: object, name: str) -> tuple[float, float, float]:
+    arr = _as_numeric_array(value, name)
+    if arr.shape != (3,):
+        raise ValueError(f"{name} must be 3 numbers (x, y, z), got shape {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        raise ValueError(f"{name} must be finite")
+    return (float(arr[0]), float(arr[1]), float(arr[2]))
