@@ -41,7 +41,13 @@ __all__ = [
 ]
 
 # Names that need torch (or other heavy imports): resolved on first access.
-_LAZY = {}
+_LAZY = {
+    "register": ("._register", "register"),
+    "RegistrationResult": ("._register", "RegistrationResult"),
+    "load_model": ("._model_io", "load_model"),
+    "refine_pose": ("._refine", "refine_pose"),
+    "RefineResult": ("._refine", "RefineResult"),
+}
 
 
 def build_info() -> dict[str, Any]:

@@ -1,0 +1,63 @@
+# Two commands for users (README): `make demo` and `make test`. Both install everything they
+# need (Debian packages, .venv, the CPU build of torch, the package) and are idempotent.
+PY ?= python3.11
+VENV := .venv
+BIN := $(VENV)/bin
+STAMPS := .stamps
+APT_PACKAGES := build-essential cmake pkg-config libeigen3-dev libflann-dev liblz4-dev libpcl-dev
+# Rebuild the package whenever a tracked source changes.
+SOURCES := $(shell git ls-files cpp bindings python CMakeLists.txt pyproject.toml 2>/dev/null)
+SUDO := $(shell [ "$$(id -u)" = 0 ] || echo sudo)
+
+.PHONY: setup demo test install-check lint format clean
+
+setup: $(STAMPS)/installed
+
+$(STAMPS)/apt:
+	@missing=""; for p in $(APT_PACKAGES); do dpkg -s $$p >/dev/null 2>&1 || missing="$$missing $$p"; done; \
+	if [ -n "$$missing" ]; then \
+	  echo "apt-get install$$missing"; \
+	  $(SUDO) apt-get update -qq && DEBIAN_FRONTEND=noninteractive $(SUDO) apt-get install -y -qq $$missing; \
+	fi
+	@mkdir -p $(STAMPS) && touch $@
+
+$(STAMPS)/venv: $(STAMPS)/apt
+	test -x $(BIN)/python || $(PY) -m venv $(VENV)
+	# The CPU build on disk, first: anything that asks for plain `torch` later is then satisfied.
+	$(BIN)/pip install -q torch==2.13.0
+	$(BIN)/pip install -q "scikit-build-core>=0.10,<2" "pybind11>=2.12,<4" build
+	@touch $@
+
+$(STAMPS)/installed: $(STAMPS)/venv $(SOURCES)
+	$(BIN)/pip install -q --no-build-isolation ".[test,bench,dev]"
+	@touch $@
+
+demo: setup
+	$(BIN)/surfelcore demo
+
+test: setup
+	$(BIN)/python -m pytest -q
+	$(MAKE) install-check
+
+# What users get from PyPI: sdist -> wheel built from the sdist -> fresh venv -> import _core.
+install-check: setup
+	rm -rf build/install-check && mkdir -p build/install-check
+	$(BIN)/python -m build --sdist --no-isolation --outdir build/install-check . > build/install-check/sdist.log
+	$(BIN)/pip wheel -q --no-build-isolation --no-deps -w build/install-check build/install-check/surfelcore-*.tar.gz
+	$(PY) -m venv build/install-check/venv
+	build/install-check/venv/bin/pip install -q numpy
+	build/install-check/venv/bin/pip install -q --no-deps build/install-check/surfelcore-*.whl
+	cd build/install-check && venv/bin/python -c "import surfelcore._core as c, surfelcore; print('wheel ok:', surfelcore.__file__, c.build_info())"
+	build/install-check/venv/bin/surfelcore --version
+
+lint:
+	$(BIN)/ruff check python tests benchmarks
+	$(BIN)/ruff format --check python tests benchmarks
+
+format:
+	$(BIN)/ruff format python tests benchmarks
+	$(BIN)/ruff check --fix python tests benchmarks
+	command -v clang-format >/dev/null && clang-format -i cpp/surfelcore/*.[ch]pp bindings/*.[ch]pp || true
+
+clean:
+	rm -rf build dist $(STAMPS) out

@@ -1,0 +1,49 @@
+"""Shared fixtures: the real scans in ../shared/data (skipped with a reason when absent)."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+SHARED_DATA = Path(os.environ.get("SURFELCORE_SHARED_DATA", REPO.parent / "shared" / "data"))
+
+
+def shared_file(*parts: str) -> Path:
+    path = SHARED_DATA.joinpath(*parts)
+    if not path.is_file():
+        pytest.skip(f"real scan {path} is not available (../shared/data is missing)")
+    return path
+
+
+def load_bin(path: Path) -> np.ndarray:
+    return np.fromfile(path, dtype=np.float32).reshape(-1, 4)
+
+
+@pytest.fixture(scope="session")
+def kitti_scan() -> np.ndarray:
+    """KITTI HDL-64E scan 000000 (123,389 points), (N, 4) float32."""
+    return load_bin(shared_file("kitti", "000000.bin"))
+
+
+@pytest.fixture(scope="session")
+def hdl32_scan() -> np.ndarray:
+    """HDL-32E scan (64,685 points), (N, 4) float32 with 0-128 intensity."""
+    return load_bin(shared_file("hdl32", "source.bin"))
+
+
+def noisy_plane(n: int = 20000, seed: int = 0, noise: float = 0.005) -> tuple[np.ndarray, np.ndarray]:
+    """Points on a tilted plane in front of the sensor, and the plane's unit normal."""
+    rng = np.random.default_rng(seed)
+    normal = np.array([0.3, -0.2, 1.0])
+    normal /= np.linalg.norm(normal)
+    u = np.cross(normal, [1.0, 0.0, 0.0])
+    u /= np.linalg.norm(u)
+    v = np.cross(normal, u)
+    ab = rng.uniform(-8.0, 8.0, size=(n, 2))
+    centre = np.array([12.0, 3.0, -2.0])
+    pts = centre + ab[:, :1] * u + ab[:, 1:] * v + rng.normal(0, noise, (n, 1)) * normal
+    return pts, normal

@@ -1,0 +1,93 @@
+"""The Python surface: zero-copy arrays, the Surfels container, lazy heavy imports, docs."""
+
+from __future__ import annotations
+
+import doctest
+import json
+import subprocess
+import sys
+
+import numpy as np
+
+import surfelcore
+import surfelcore._preprocess
+
+
+def test_outputs_are_handed_over_without_copies():
+    pts = np.random.default_rng(15).uniform(-5, 5, size=(5000, 3))
+    s = surfelcore.make_surfels(pts, voxel_size=0.5, k=4)
+    for arr in (s.positions, s.normals, s.radii, s.valid):
+        # Owned by the C++ vector that produced it (a capsule), not a NumPy copy.
+        assert not arr.flags.owndata and arr.base is not None
+        assert arr.flags.c_contiguous
+
+
+def test_to_torch_shares_memory():
+    s = surfelcore.make_surfels(np.random.default_rng(16).normal(5, 2, (4000, 3)), k=4)
+    t = s.to_torch()
+    assert t["positions"].shape == (len(s), 3)
+    assert t["positions"].data_ptr() == s.positions.ctypes.data
+    assert np.shares_memory(t["normals"].numpy(), s.normals)
+
+
+def test_fourth_column_is_intensity_and_explicit_intensity_wins():
+    rng = np.random.default_rng(17)
+    pts = np.column_stack([rng.uniform(-9, 9, (3000, 3)), rng.uniform(0, 1, 3000)])
+    a = surfelcore.make_surfels(pts, voxel_size=0.6, k=4)
+    b = surfelcore.make_surfels(pts[:, :3], pts[:, 3], voxel_size=0.6, k=4)
+    np.testing.assert_array_equal(a.radii, b.radii)
+    np.testing.assert_array_equal(a.intensity, b.intensity)
+    c = surfelcore.make_surfels(pts, np.zeros(3000), voxel_size=0.6, k=4)
+    assert np.all(c.intensity == 0)
+    # gamma = 0 gives radius 0 wherever a camera sees the surfel (1 elsewhere: no information)
+    assert np.all((c.radii == 0) | (c.radii == 1)) and (c.radii == 0).mean() > 0.5
+
+
+def test_surfels_transform_and_select():
+    s = surfelcore.make_surfels(np.random.default_rng(18).normal(8, 2, (4000, 3)), k=4)
+    c, sn = np.cos(0.4), np.sin(0.4)
+    T = np.array([[c, -sn, 0, 1.0], [sn, c, 0, -2.0], [0, 0, 1, 0.5], [0, 0, 0, 1]])
+    moved = s.transform(T)
+    np.testing.assert_allclose(moved.positions, s.positions @ T[:3, :3].T + T[:3, 3], atol=1e-5)
+    np.testing.assert_allclose(np.linalg.norm(moved.normals, axis=1), 1, atol=1e-5)
+    np.testing.assert_array_equal(moved.radii, s.radii)
+    sub = s.select(s.valid)
+    assert len(sub) == s.valid.sum() and repr(sub).startswith("Surfels(M=")
+
+
+def test_import_is_light():
+    code = (
+        "import sys, time; t = time.perf_counter(); import surfelcore; "
+        "dt = time.perf_counter() - t; import numpy as np; "
+        "surfelcore.make_surfels(np.random.default_rng(0).normal(size=(500, 3)), k=4); "
+        "print(dt, 'torch' in sys.modules, 'surfelcore._pcl' in sys.modules, "
+        "'matplotlib' in sys.modules)"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    dt, torch_loaded, pcl_loaded, mpl_loaded = out.stdout.split()
+    assert (torch_loaded, pcl_loaded, mpl_loaded) == ("False", "False", "False")
+    assert float(dt) < 1.0
+
+
+def test_docstring_examples_run():
+    result = doctest.testmod(surfelcore._preprocess, verbose=False)
+    assert result.attempted > 0 and result.failed == 0
+
+
+def test_cli_version_and_config():
+    out = subprocess.run([sys.executable, "-m", "surfelcore", "--version"], capture_output=True,
+                         text=True, check=True).stdout
+    assert "surfelcore 0.1.0" in out and "OpenMP: on" in out and "build: Release" in out
+    cfg = subprocess.run([sys.executable, "-m", "surfelcore", "config"], capture_output=True,
+                         text=True, check=True).stdout
+    assert json.loads(cfg)["make_surfels"]["voxel_size"] == 0.3
+    info = surfelcore.build_info()
+    assert info["openmp"] > 0 and info["max_threads"] >= 1
+
+
+def test_demo_writes_a_figure(tmp_path):
+    png = tmp_path / "demo.png"
+    out = subprocess.run([sys.executable, "-m", "surfelcore", "demo", "--output", str(png)],
+                         capture_output=True, text=True, check=True).stdout
+    assert "surfels" in out and "radius" in out and "timing" in out
+    assert png.stat().st_size > 10_000

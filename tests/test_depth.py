@@ -1,0 +1,58 @@
+"""Depth images: unprojection with pinhole intrinsics and theta from the real camera axis."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import surfelcore
+
+K = np.array([[525.0, 0, 319.5], [0, 525.0, 239.5], [0, 0, 1]])
+
+
+def tilted_wall_depth(h=480, w=640):
+    v, u = np.mgrid[0:h, 0:w]
+    x, y = (u - K[0, 2]) / K[0, 0], (v - K[1, 2]) / K[1, 1]
+    # plane n . p = d with n = (0.2, 0, -1)/|.|: z = d / (n . (x, y, 1))
+    n = np.array([0.2, 0.0, -1.0]) / np.linalg.norm([0.2, 0.0, -1.0])
+    z = -2.5 / (n[0] * x + n[1] * y + n[2])
+    return z, n
+
+
+def test_plane_depth_image_gives_plane_normals_facing_the_camera():
+    depth, n = tilted_wall_depth()
+    s = surfelcore.make_surfels_from_depth(depth, K)
+    assert len(s) > 500 and s.valid.mean() > 0.98
+    assert np.all(s.positions[:, 2] > 0)
+    err = np.degrees(np.arccos(np.clip(s.normals[s.valid] @ n, -1, 1)))
+    assert np.percentile(err, 95) < 1.0  # n faces the camera (negative z component)
+
+
+def test_theta_comes_from_the_optical_axis():
+    depth = np.full((120, 160), 3.0)  # fronto-parallel wall at 3 m
+    Ks = np.array([[100.0, 0, 79.5], [0, 100.0, 59.5], [0, 0, 1]])
+    s = surfelcore.make_surfels_from_depth(depth, Ks, voxel_size=0.05)
+    off_axis = np.linalg.norm(s.positions[:, :2], axis=1)
+    # Same depth everywhere: the radius grows only with the angle to the axis.
+    order = np.argsort(off_axis)
+    assert s.radii[order[:20]].mean() < s.radii[order[-20:]].mean()
+    cam = surfelcore.pinhole_camera(Ks, 160, 120)[0]
+    assert cam.axis == (0.0, 0.0, 1.0) and 90 < cam.fov_deg < 120
+    assert s.radii.max() < 1.0  # every pixel lies inside the real camera's cone
+
+
+def test_depth_scale_invalid_pixels_and_bad_input():
+    depth, _ = tilted_wall_depth(120, 160)
+    mm = (depth * 1000).astype(np.uint16).astype(np.float64)
+    mm[::5] = 0
+    mm[1::5] = np.nan
+    s = surfelcore.make_surfels_from_depth(mm, K, depth_scale=0.001)
+    assert np.all(np.isfinite(s.positions)) and np.all(s.positions[:, 2] > 2.0)
+    with pytest.raises(ValueError, match="depth must be a 2-D"):
+        surfelcore.make_surfels_from_depth(np.ones(10), K)
+    with pytest.raises(ValueError, match="no valid"):
+        surfelcore.make_surfels_from_depth(np.zeros((10, 10)), K)
+    with pytest.raises(ValueError, match="K must be"):
+        surfelcore.make_surfels_from_depth(depth, np.eye(2))
+    with pytest.raises(ValueError, match="intensity must have the depth image's shape"):
+        surfelcore.make_surfels_from_depth(depth, K, intensity=np.ones((3, 3)))
