@@ -35,7 +35,9 @@ def hdl32_scan() -> np.ndarray:
     return load_bin(shared_file("hdl32", "source.bin"))
 
 
-def noisy_plane(n: int = 20000, seed: int = 0, noise: float = 0.005) -> tuple[np.ndarray, np.ndarray]:
+def noisy_plane(
+    n: int = 20000, seed: int = 0, noise: float = 0.005
+) -> tuple[np.ndarray, np.ndarray]:
     """Points on a tilted plane in front of the sensor, and the plane's unit normal."""
     rng = np.random.default_rng(seed)
     normal = np.array([0.3, -0.2, 1.0])

@@ -75,11 +75,16 @@ def test_docstring_examples_run():
 
 
 def test_cli_version_and_config():
-    out = subprocess.run([sys.executable, "-m", "surfelcore", "--version"], capture_output=True,
-                         text=True, check=True).stdout
+    out = subprocess.run(
+        [sys.executable, "-m", "surfelcore", "--version"],
+        capture_output=True,
+        text=True,
+        check=True,
+    ).stdout
     assert "surfelcore 0.1.0" in out and "OpenMP: on" in out and "build: Release" in out
-    cfg = subprocess.run([sys.executable, "-m", "surfelcore", "config"], capture_output=True,
-                         text=True, check=True).stdout
+    cfg = subprocess.run(
+        [sys.executable, "-m", "surfelcore", "config"], capture_output=True, text=True, check=True
+    ).stdout
     assert json.loads(cfg)["make_surfels"]["voxel_size"] == 0.3
     info = surfelcore.build_info()
     assert info["openmp"] > 0 and info["max_threads"] >= 1
@@ -87,7 +92,11 @@ def test_cli_version_and_config():
 
 def test_demo_writes_a_figure(tmp_path):
     png = tmp_path / "demo.png"
-    out = subprocess.run([sys.executable, "-m", "surfelcore", "demo", "--output", str(png)],
-                         capture_output=True, text=True, check=True).stdout
+    out = subprocess.run(
+        [sys.executable, "-m", "surfelcore", "demo", "--output", str(png)],
+        capture_output=True,
+        text=True,
+        check=True,
+    ).stdout
     assert "surfels" in out and "radius" in out and "timing" in out
     assert png.stat().st_size > 10_000

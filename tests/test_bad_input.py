@@ -1,4 +1,4 @@
-"""Every rejected input path: a clear TypeError/ValueError naming the argument, or a correct result."""
+"""Every rejected input: a TypeError/ValueError naming the argument, or a correct result."""
 
 from __future__ import annotations
 
@@ -29,8 +29,13 @@ def test_wrong_width(width):
 
 
 @pytest.mark.parametrize(
-    "value", [np.array([["a", "b", "c"]] * 10), np.ones((10, 3), dtype=complex),
-              np.ones((10, 3), dtype=bool), [[1, 2], [3]]],
+    "value",
+    [
+        np.array([["a", "b", "c"]] * 10),
+        np.ones((10, 3), dtype=complex),
+        np.ones((10, 3), dtype=bool),
+        [[1, 2], [3]],
+    ],
     ids=["str", "complex", "bool", "ragged"],
 )
 def test_non_numeric_dtype(value):
@@ -151,7 +156,10 @@ def test_coordinates_of_1e7_metres_keep_their_geometry():
     s = surfelcore.make_surfels(plane + offset, voxel_size=0.5, sensor_origin=offset + [0, 0, 20])
     n = np.array([-0.3, 0.0, 1.0]) / np.sqrt(1.09)
     assert s.valid.mean() > 0.98
-    assert np.percentile(np.degrees(np.arccos(np.clip(np.abs(s.normals[s.valid] @ n), 0, 1))), 95) < 1.0
+    assert (
+        np.percentile(np.degrees(np.arccos(np.clip(np.abs(s.normals[s.valid] @ n), 0, 1))), 95)
+        < 1.0
+    )
     assert np.all(np.isfinite(s.radii)) and np.all((s.radii >= 0) & (s.radii <= 1))
 
 

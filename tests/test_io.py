@@ -78,8 +78,9 @@ def test_missing_and_unsupported_files(tmp_path):
 
 
 def test_malformed_pcd_and_ply_raise_instead_of_crashing(tmp_path):
-    (tmp_path / "a.pcd").write_text("VERSION .7\nFIELDS x y z\nSIZE 4 4 4\nTYPE F F F\n"
-                                    "WIDTH 0\nPOINTS 0\nDATA ascii\n")
+    (tmp_path / "a.pcd").write_text(
+        "VERSION .7\nFIELDS x y z\nSIZE 4 4 4\nTYPE F F F\nWIDTH 0\nPOINTS 0\nDATA ascii\n"
+    )
     with pytest.raises(ValueError, match="no points"):
         surfelcore.read_points(tmp_path / "a.pcd")
     (tmp_path / "b.ply").write_text("ply\nformat ascii 1.0\nelement face 3\nend_header\n")

@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from conftest import noisy_plane
 
 import surfelcore
+from conftest import noisy_plane
 
 
 def angle_deg(a: np.ndarray, b: np.ndarray) -> np.ndarray:

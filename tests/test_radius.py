@@ -33,7 +33,9 @@ def scan(n=40000, seed=8):
     az = rng.uniform(-np.pi, np.pi, n)
     el = rng.uniform(np.radians(-25), np.radians(3), n)
     r = rng.uniform(0.5, 150, n)
-    pts = np.column_stack([r * np.cos(el) * np.cos(az), r * np.cos(el) * np.sin(az), r * np.sin(el)])
+    pts = np.column_stack(
+        [r * np.cos(el) * np.cos(az), r * np.cos(el) * np.sin(az), r * np.sin(el)]
+    )
     return pts, rng.uniform(0, 1, n)
 
 

@@ -16,7 +16,9 @@ def test_kitti_scan_surfels(kitti_scan):
         assert arr.dtype == np.float32 and arr.flags.c_contiguous and np.all(np.isfinite(arr))
     to_sensor = -s.positions
     assert np.all(np.sum(s.normals * to_sensor, axis=1) >= -1e-6)
-    ground = s.valid & (s.positions[:, 2] < -1.4) & (np.linalg.norm(s.positions[:, :2], axis=1) < 20)
+    ground = (
+        s.valid & (s.positions[:, 2] < -1.4) & (np.linalg.norm(s.positions[:, :2], axis=1) < 20)
+    )
     assert np.median(np.abs(s.normals[ground, 2])) > 0.99  # the road is level
 
 
@@ -26,7 +28,9 @@ def test_kitti_mean_radius_grows_with_range(kitti_scan):
     s = surfelcore.make_surfels(kitti_scan[:, :3])
     rng = np.linalg.norm(s.positions, axis=1)
     edges = [0, 5, 10, 20, 40, 80]
-    means = [s.radii[(rng >= a) & (rng < b)].mean() for a, b in zip(edges[:-1], edges[1:])]
+    means = [
+        s.radii[(rng >= a) & (rng < b)].mean() for a, b in zip(edges[:-1], edges[1:], strict=True)
+    ]
     assert np.all(np.diff(means) > 0), means
 
 

@@ -11,7 +11,9 @@ import numpy as np
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("demo", help="build surfels for a scan and write a figure")
-    p.add_argument("--input", type=Path, help="a .bin/.npy/.pcd/.ply scan (default: built-in scene)")
+    p.add_argument(
+        "--input", type=Path, help="a .bin/.npy/.pcd/.ply scan (default: built-in scene)"
+    )
     p.add_argument("--output", type=Path, default=Path("out/demo_surfels.png"), help="PNG to write")
     p.add_argument("--voxel-size", type=float, default=None, help="voxel edge in metres")
     p.add_argument("--num-threads", type=int, default=None, help="OpenMP threads (default: all)")
@@ -44,15 +46,20 @@ def run(args: argparse.Namespace) -> int:
     rng = np.linalg.norm(s.positions, axis=1)
     print(f"input     {label}: {len(pts):,} points ({s.num_skipped:,} skipped)")
     print(f"surfels   {len(s):,} at voxel {voxel} m, {s.valid.mean():.1%} valid")
-    print("timing    " + ", ".join(f"{k} {v * 1e3:.1f} ms" for k, v in s.timings.items())
-          + f", total {total * 1e3:.1f} ms")
+    print(
+        "timing    "
+        + ", ".join(f"{k} {v * 1e3:.1f} ms" for k, v in s.timings.items())
+        + f", total {total * 1e3:.1f} ms"
+    )
     q = np.percentile(s.radii, [0, 25, 50, 75, 100])
     print("radius    min/q1/median/q3/max " + " / ".join(f"{v:.3f}" for v in q))
     for lo, hi in ((0, 10), (10, 20), (20, 40), (40, 80), (80, 1e9)):
         sel = (rng >= lo) & (rng < hi)
         if sel.any():
-            print(f"          range {lo:>3}-{hi if hi < 1e9 else 'inf':>3} m: mean radius "
-                  f"{s.radii[sel].mean():.3f} over {sel.sum():,} surfels")
+            print(
+                f"          range {lo:>3}-{hi if hi < 1e9 else 'inf':>3} m: mean radius "
+                f"{s.radii[sel].mean():.3f} over {sel.sum():,} surfels"
+            )
     _figure(s, args.output)
     print(f"figure    {args.output}")
     return 0
@@ -73,7 +80,7 @@ def _figure(s, path: Path) -> None:  # noqa: ANN001 (Surfels)
         ("radius (grey: 0 black, 1 white)", dict(c=s.radii, cmap="gray", vmin=0, vmax=1)),
     ]
     fig, axes = plt.subplots(1, 3, figsize=(18, 6.5), constrained_layout=True)
-    for ax, (title, kw) in zip(axes, panels):
+    for ax, (title, kw) in zip(axes, panels, strict=True):
         ax.scatter(xy[:, 0], xy[:, 1], s=0.4, linewidths=0, **kw)
         ax.set_title(title)
         ax.set_aspect("equal")

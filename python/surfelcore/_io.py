@@ -27,7 +27,9 @@ def read_points(path: str | os.PathLike[str]) -> tuple[np.ndarray, np.ndarray | 
     if suffix == ".bin":
         raw = np.fromfile(p, dtype="<f4")
         if raw.size % 4:
-            raise ValueError(f"path: {p} is not a KITTI .bin file (size is not a multiple of 16 bytes)")
+            raise ValueError(
+                f"path: {p} is not a KITTI .bin file (size is not a multiple of 16 bytes)"
+            )
         raw = raw.reshape(-1, 4)
         return np.ascontiguousarray(raw[:, :3]), np.ascontiguousarray(raw[:, 3])
     if suffix == ".npy":

@@ -12,11 +12,11 @@ from ._surfels import Surfels
 from ._validation import (
     _as_numeric_array,
     integer,
-    num_threads as _num_threads,
     points_and_intensity,
     positive_float,
     vector3,
 )
+from ._validation import num_threads as _num_threads
 from .config import DEPTH_DEFAULTS, SURFEL_DEFAULTS
 
 _D = SURFEL_DEFAULTS
@@ -135,18 +135,38 @@ def make_surfels(
         else positive_float(intensity_scale, "intensity_scale")
     )
     seed = integer(seed, "seed", 0)
-    axes, half_fov = camera_arrays(ring_cameras(_D.ring_cameras, _D.ring_fov_deg)
-                                   if cameras is None else cameras)
+    axes, half_fov = camera_arrays(
+        ring_cameras(_D.ring_cameras, _D.ring_fov_deg) if cameras is None else cameras
+    )
     try:
         out = _core.make_surfels(
-            xyz, column, voxel_size, k, n_keep, seed, origin, axes, half_fov, min_range,
-            max_range, radius_mode, density_scale, scale, _num_threads(num_threads),
+            xyz,
+            column,
+            voxel_size,
+            k,
+            n_keep,
+            seed,
+            origin,
+            axes,
+            half_fov,
+            min_range,
+            max_range,
+            radius_mode,
+            density_scale,
+            scale,
+            _num_threads(num_threads),
         )
     except ValueError as exc:  # the core names the parameter; keep the message
         raise ValueError(str(exc)) from None
     return Surfels(
-        out["positions"], out["normals"], out["radii"], out["intensity"], out["valid"],
-        out["timings"], out["num_input"], out["num_skipped"],
+        out["positions"],
+        out["normals"],
+        out["radii"],
+        out["intensity"],
+        out["valid"],
+        out["timings"],
+        out["num_input"],
+        out["num_skipped"],
     )
 
 
@@ -189,21 +209,34 @@ def make_surfels_from_depth(
     if not keep.any():
         raise ValueError("depth has no valid (finite, positive) pixel")
     zk = z[keep]
-    pts = np.column_stack([
-        (u[keep] - Kf[0, 2]) * zk / Kf[0, 0], (v[keep] - Kf[1, 2]) * zk / Kf[1, 1], zk
-    ])
+    pts = np.column_stack(
+        [(u[keep] - Kf[0, 2]) * zk / Kf[0, 0], (v[keep] - Kf[1, 2]) * zk / Kf[1, 1], zk]
+    )
     col = None
     if intensity is not None:
         img = _as_numeric_array(intensity, "intensity")
         if img.shape != d.shape:
-            raise ValueError(f"intensity must have the depth image's shape {d.shape}, got {img.shape}")
+            raise ValueError(
+                f"intensity must have the depth image's shape {d.shape}, got {img.shape}"
+            )
         col = img[keep].astype(np.float64)
-    return make_surfels(pts, col, voxel_size=voxel_size, k=k, min_range=min_range,
-                        max_range=max_range, cameras=cams, **kwargs)  # type: ignore[arg-type]
+    return make_surfels(
+        pts,
+        col,
+        voxel_size=voxel_size,
+        k=k,
+        min_range=min_range,
+        max_range=max_range,
+        cameras=cams,
+        **kwargs,
+    )  # type: ignore[arg-type]
 
 
 def voxel_downsample(
-    points: np.ndarray, intensity: np.ndarray | None = None, *, voxel_size: float = _D.voxel_size,
+    points: np.ndarray,
+    intensity: np.ndarray | None = None,
+    *,
+    voxel_size: float = _D.voxel_size,
     num_threads: int | None = None,
 ) -> tuple[np.ndarray, np.ndarray | None, np.ndarray]:
     """The first pipeline stage alone: voxel centroids on the grid floor(p / voxel_size).
@@ -232,8 +265,13 @@ def knn_search(
     ``queries=None`` the points query themselves (each point is its own first neighbour).
     """
     pts = np.ascontiguousarray(points_and_intensity(points, None)[0], dtype=np.float32)
-    qs = pts if queries is None else np.ascontiguousarray(
-        points_and_intensity(queries, None, "queries")[0], dtype=np.float32)
+    qs = (
+        pts
+        if queries is None
+        else np.ascontiguousarray(
+            points_and_intensity(queries, None, "queries")[0], dtype=np.float32
+        )
+    )
     k = integer(k, "k", 1)
     if k > len(pts):
         raise ValueError(f"k ({k}) is larger than the number of points ({len(pts)})")
@@ -246,6 +284,8 @@ def farthest_point_sampling(
     """Indices (int64) of a farthest-point sample, in sampling order (see ``make_surfels``)."""
     pts = np.ascontiguousarray(points_and_intensity(points, None)[0], dtype=np.float32)
     return _core.farthest_point_sampling(
-        pts, integer(num_samples, "num_samples", 1), integer(seed, "seed", 0),
+        pts,
+        integer(num_samples, "num_samples", 1),
+        integer(seed, "seed", 0),
         _num_threads(num_threads),
     )

@@ -68,8 +68,11 @@ class Surfels:
                 raise ValueError(f"{name} has {len(arr)} rows, positions has {m}")
         if not (np.all(np.isfinite(self.positions)) and np.all(np.isfinite(self.normals))):
             raise ValueError("positions and normals must be finite")
-        if m and (np.nanmin(self.radii) < 0.0 or np.nanmax(self.radii) > 1.0 or
-                  not np.all(np.isfinite(self.radii))):
+        if m and (
+            np.nanmin(self.radii) < 0.0
+            or np.nanmax(self.radii) > 1.0
+            or not np.all(np.isfinite(self.radii))
+        ):
             raise ValueError("radii must lie in [0, 1]")
 
     def __len__(self) -> int:
@@ -86,9 +89,14 @@ class Surfels:
     def select(self, index: np.ndarray) -> Surfels:
         """A new Surfels with the rows picked by an index or boolean mask."""
         return Surfels(
-            self.positions[index], self.normals[index], self.radii[index],
-            None if self.intensity is None else self.intensity[index], self.valid[index],
-            dict(self.timings), self.num_input, self.num_skipped,
+            self.positions[index],
+            self.normals[index],
+            self.radii[index],
+            None if self.intensity is None else self.intensity[index],
+            self.valid[index],
+            dict(self.timings),
+            self.num_input,
+            self.num_skipped,
         )
 
     def transform(self, T: np.ndarray) -> Surfels:
@@ -98,8 +106,13 @@ class Surfels:
             raise ValueError(f"T must be a 4x4 matrix, got shape {T.shape}")
         R, t = T[:3, :3], T[:3, 3]
         return Surfels(
-            self.positions.astype(np.float64) @ R.T + t, self.normals.astype(np.float64) @ R.T,
-            self.radii, self.intensity, self.valid, dict(self.timings), self.num_input,
+            self.positions.astype(np.float64) @ R.T + t,
+            self.normals.astype(np.float64) @ R.T,
+            self.radii,
+            self.intensity,
+            self.valid,
+            dict(self.timings),
+            self.num_input,
             self.num_skipped,
         )
 

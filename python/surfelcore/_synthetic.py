@@ -19,7 +19,9 @@ def _ray_box(o: np.ndarray, d: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np
     return np.where((tmax >= tmin) & (tmin > 0), tmin, np.inf)
 
 
-def _ray_cylinder(o: np.ndarray, d: np.ndarray, cx: float, cy: float, r: float, h: float) -> np.ndarray:
+def _ray_cylinder(
+    o: np.ndarray, d: np.ndarray, cx: float, cy: float, r: float, h: float
+) -> np.ndarray:
     ox, oy = o[0] - cx, o[1] - cy
     a = d[:, 0] ** 2 + d[:, 1] ** 2
     b = 2 * (ox * d[:, 0] + oy * d[:, 1])
@@ -40,9 +42,9 @@ def synthetic_scan(seed: int = 0, azimuth_steps: int = 1024) -> np.ndarray:
     elev = np.deg2rad(np.linspace(2.0, -24.8, 64))
     azim = np.linspace(-np.pi, np.pi, azimuth_steps, endpoint=False)
     el, az = np.meshgrid(elev, azim, indexing="ij")
-    d = np.column_stack([
-        (np.cos(el) * np.cos(az)).ravel(), (np.cos(el) * np.sin(az)).ravel(), np.sin(el).ravel()
-    ])
+    d = np.column_stack(
+        [(np.cos(el) * np.cos(az)).ravel(), (np.cos(el) * np.sin(az)).ravel(), np.sin(el).ravel()]
+    )
     o = np.zeros(3)
     hits = [np.where(d[:, 2] < 0, -1.73 / np.minimum(d[:, 2], -1e-9), np.inf)]  # ground
     albedo = [0.25]
@@ -53,7 +55,9 @@ def synthetic_scan(seed: int = 0, azimuth_steps: int = 1024) -> np.ndarray:
         hits.append(np.where((t > 0) & (z < 12.3), t, np.inf))
         albedo.append(0.6)
     for x, y in ((6.0, -6.5), (-8.0, -6.5), (14.0, 7.5), (-3.0, 7.5)):  # parked cars
-        hits.append(_ray_box(o, d, np.array([x - 2.2, y - 0.9, -1.73]), np.array([x + 2.2, y + 0.9, -0.3])))
+        hits.append(
+            _ray_box(o, d, np.array([x - 2.2, y - 0.9, -1.73]), np.array([x + 2.2, y + 0.9, -0.3]))
+        )
         albedo.append(0.9)
     for x in (-20.0, -10.0, 0.0, 10.0, 20.0):  # poles
         hits.append(_ray_cylinder(o, d, x, -7.8, 0.15, 4.0))

@@ -47,9 +47,13 @@ def points_and_intensity(
     """
     arr = _as_numeric_array(points, name)
     if arr.ndim != 2:
-        raise ValueError(f"{name} must be a 2-D array of shape (N, 3) or (N, 4), got ndim={arr.ndim}")
+        raise ValueError(
+            f"{name} must be a 2-D array of shape (N, 3) or (N, 4), got ndim={arr.ndim}"
+        )
     if arr.shape[1] not in (3, 4):
-        raise ValueError(f"{name} must have 3 or 4 columns (x, y, z[, intensity]), got {arr.shape[1]}")
+        raise ValueError(
+            f"{name} must have 3 or 4 columns (x, y, z[, intensity]), got {arr.shape[1]}"
+        )
     if arr.shape[0] == 0:
         raise ValueError(f"{name} is empty")
     arr = _whole_element_strides(arr)

@@ -49,4 +49,7 @@ DEPTH_DEFAULTS = DepthConfig()
 
 def as_dict() -> dict[str, dict[str, object]]:
     """All defaults as nested plain dicts (what ``surfelcore config`` prints)."""
-    return {"make_surfels": asdict(SURFEL_DEFAULTS), "make_surfels_from_depth": asdict(DEPTH_DEFAULTS)}
+    return {
+        "make_surfels": asdict(SURFEL_DEFAULTS),
+        "make_surfels_from_depth": asdict(DEPTH_DEFAULTS),
+    }
