@@ -38,6 +38,7 @@ add_library(surfelcore_core STATIC
   cpp/surfelcore/radius.cpp
   cpp/surfelcore/sampling.cpp
   cpp/surfelcore/pipeline.cpp
+  cpp/surfelcore/registration.cpp
 )
 target_include_directories(surfelcore_core PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/cpp)
 target_link_libraries(surfelcore_core PUBLIC Eigen3::Eigen OpenMP::OpenMP_CXX PRIVATE flann::flann_cpp)
@@ -60,6 +61,7 @@ find_package(pybind11 CONFIG REQUIRED)
 pybind11_add_module(_core MODULE
   bindings/module.cpp
   bindings/preprocess.cpp
+  bindings/registration.cpp
 )
 target_link_libraries(_core PRIVATE surfelcore_core)
 target_compile_definitions(_core PRIVATE

@@ -9,6 +9,7 @@ namespace py = pybind11;
 
 namespace surfelcore::bindings {
 void define_preprocess(py::module_& m);
+void define_registration(py::module_& m);
 }  // namespace surfelcore::bindings
 
 PYBIND11_MODULE(_core, m) {
@@ -27,4 +28,5 @@ PYBIND11_MODULE(_core, m) {
     return info;
   });
   surfelcore::bindings::define_preprocess(m);
+  surfelcore::bindings::define_registration(m);
 }

@@ -1,0 +1,304 @@
+// SPDX-License-Identifier: MIT
+// Copyright (c) 2026 surfelcore developers
+#include "surfelcore/registration.hpp"
+
+#include <omp.h>
+
+#include <Eigen/Cholesky>
+#include <Eigen/Geometry>
+#include <Eigen/SVD>
+#include <algorithm>
+#include <cmath>
+#include <stdexcept>
+#include <string>
+#include <vector>
+
+#include "surfelcore/normals.hpp"
+
+namespace surfelcore {
+
+namespace {
+
+using Matrix6d = Eigen::Matrix<double, 6, 6>;
+using Vector6d = Eigen::Matrix<double, 6, 1>;
+
+/// Source surfels per reduction block. Fixed, so sums never depend on the thread count.
+constexpr std::ptrdiff_t kBlock = 512;
+/// Normals may deviate this much from unit length (float32 round-off, user-made surfels).
+constexpr double kUnitTolerance = 1e-3;
+/// The initial rotation block may deviate this much from orthonormal before we refuse it.
+constexpr double kRigidTolerance = 1e-3;
+
+/// Per-block partial sums of one correspondence pass.
+struct BlockSum {
+  Matrix6d H = Matrix6d::Zero();
+  Vector6d b = Vector6d::Zero();
+  std::size_t pairs = 0;    ///< weighted pairs in the normal equations
+  std::size_t inliers = 0;  ///< nearest target within inlier_distance
+  double inlier_sq = 0.0;   ///< sum of squared point-to-plane residuals of the inliers
+
+  void add(const BlockSum& o) {
+    H += o.H;
+    b += o.b;
+    pairs += o.pairs;
+    inliers += o.inliers;
+    inlier_sq += o.inlier_sq;
+  }
+};
+
+Eigen::Vector3d row3(const float* data, std::size_t i) {
+  const float* r = data + 3 * i;
+  return {static_cast<double>(r[0]), static_cast<double>(r[1]), static_cast<double>(r[2])};
+}
+
+void validate_surfels(const SurfelsView& s, const std::string& name) {
+  if (s.size == 0) throw std::invalid_argument(name + " has no surfels");
+  if (s.positions == nullptr || s.normals == nullptr || s.weights == nullptr) {
+    throw std::invalid_argument(name + ": positions, normals and weights are required");
+  }
+  for (std::size_t i = 0; i < s.size; ++i) {
+    const Eigen::Vector3d p = row3(s.positions, i);
+    const Eigen::Vector3d n = row3(s.normals, i);
+    if (!p.allFinite()) throw std::invalid_argument(name + " positions must be finite");
+    if (!n.allFinite() || std::abs(n.norm() - 1.0) > kUnitTolerance) {
+      throw std::invalid_argument(name + " normals must be finite unit vectors");
+    }
+    const double w = s.weights[i];
+    if (!std::isfinite(w) || w < 0.0) {
+      throw std::invalid_argument(name + " weights must be finite and non-negative");
+    }
+  }
+}
+
+void require(bool ok, const std::string& message) {
+  if (!ok) throw std::invalid_argument(message);
+}
+
+bool positive_finite(double v) { return std::isfinite(v) && v > 0.0; }
+
+void validate(const RefineParams& p) {
+  require(positive_finite(p.max_correspondence_distance),
+          "max_correspondence_distance must be positive and finite");
+  require(positive_finite(p.inlier_distance), "inlier_distance must be positive and finite");
+  if (p.kernel != RobustKernel::None) {
+    require(positive_finite(p.kernel_scale), "kernel_scale must be positive and finite");
+    require(std::isfinite(p.kernel_scale_initial) && p.kernel_scale_initial >= p.kernel_scale,
+            "kernel_scale_initial must be finite and at least kernel_scale");
+    require(std::isfinite(p.kernel_anneal) && p.kernel_anneal > 0.0 && p.kernel_anneal <= 1.0,
+            "kernel_anneal must lie in (0, 1]");
+  }
+  require(p.min_normal_cosine >= 0.0 && p.min_normal_cosine <= 1.0,
+          "min_normal_cosine must lie in [0, 1]");
+  if (p.residual == ResidualType::PlaneToPlane) {
+    require(p.plane_epsilon > 0.0 && p.plane_epsilon <= 1.0, "plane_epsilon must lie in (0, 1]");
+  }
+  require(p.max_iterations >= 0, "max_iterations must be non-negative");
+  require(std::isfinite(p.rotation_epsilon) && p.rotation_epsilon >= 0.0,
+          "rotation_epsilon must be finite and non-negative");
+  require(std::isfinite(p.translation_epsilon) && p.translation_epsilon >= 0.0,
+          "translation_epsilon must be finite and non-negative");
+  require(p.min_correspondences >= 6, "min_correspondences must be at least 6 (six unknowns)");
+}
+
+/// The initial pose with its rotation block projected onto SO(3) (nearest rotation, SVD).
+Eigen::Matrix4d rigid_from(const Eigen::Matrix4d& T) {
+  require(T.allFinite(), "initial must be finite");
+  require((T.row(3) - Eigen::RowVector4d(0, 0, 0, 1)).cwiseAbs().maxCoeff() < 1e-9,
+          "initial must have last row (0, 0, 0, 1)");
+  const Eigen::Matrix3d R = T.topLeftCorner<3, 3>();
+  const double ortho = (R.transpose() * R - Eigen::Matrix3d::Identity()).cwiseAbs().maxCoeff();
+  require(ortho < kRigidTolerance && R.determinant() > 0.0,
+          "initial must be a rigid transform (its 3x3 block a rotation)");
+  Eigen::JacobiSVD<Eigen::Matrix3d> svd(R, Eigen::ComputeFullU | Eigen::ComputeFullV);
+  Eigen::Matrix4d out = T;
+  out.topLeftCorner<3, 3>() = svd.matrixU() * svd.matrixV().transpose();
+  out.row(3) << 0, 0, 0, 1;
+  return out;
+}
+
+double kernel_weight(RobustKernel kernel, double r, double scale) {
+  switch (kernel) {
+    case RobustKernel::Huber: {
+      const double a = std::abs(r);
+      return a <= scale ? 1.0 : scale / a;
+    }
+    case RobustKernel::GemanMcClure: {
+      const double s2 = scale * scale;
+      const double q = s2 / (s2 + r * r);
+      return q * q;
+    }
+    case RobustKernel::None:
+      break;
+  }
+  return 1.0;
+}
+
+Eigen::Matrix3d skew(const Eigen::Vector3d& v) {
+  Eigen::Matrix3d m;
+  m << 0.0, -v.z(), v.y(), v.z(), 0.0, -v.x(), -v.y(), v.x(), 0.0;
+  return m;
+}
+
+/// Pairs every source surfel with its nearest target surfel under T and accumulates, per block,
+/// the weighted normal equations (at kernel scale `scale`) and the inlier statistics.
+void correspondence_pass(const SurfelsView& source, const SurfelsView& target,
+                         const KnnIndex& index, const Eigen::Matrix4d& T, const RefineParams& p,
+                         double scale, int nt, std::vector<BlockSum>& blocks) {
+  const Eigen::Matrix3d R = T.topLeftCorner<3, 3>();
+  const Eigen::Vector3d t = T.topRightCorner<3, 1>();
+  const double max_d2 = p.max_correspondence_distance * p.max_correspondence_distance;
+  const double inlier_d2 = p.inlier_distance * p.inlier_distance;
+  const auto n = static_cast<std::ptrdiff_t>(source.size);
+  const auto num_blocks = static_cast<std::ptrdiff_t>(blocks.size());
+#pragma omp parallel num_threads(nt)
+  {
+    std::vector<float> queries(static_cast<std::size_t>(3 * kBlock));
+    std::vector<Eigen::Vector3d> moved(static_cast<std::size_t>(kBlock));
+    std::vector<std::int64_t> nn(static_cast<std::size_t>(kBlock));
+    std::vector<float> nn_d2(static_cast<std::size_t>(kBlock));
+#pragma omp for schedule(dynamic, 2)
+    for (std::ptrdiff_t blk = 0; blk < num_blocks; ++blk) {
+      const std::ptrdiff_t begin = blk * kBlock;
+      const auto count = static_cast<std::size_t>(std::min(kBlock, n - begin));
+      for (std::size_t j = 0; j < count; ++j) {
+        moved[j] = R * row3(source.positions, static_cast<std::size_t>(begin) + j) + t;
+        for (std::size_t a = 0; a < 3; ++a) {
+          queries[3 * j + a] = static_cast<float>(moved[j][static_cast<Eigen::Index>(a)]);
+        }
+      }
+      index.search(queries.data(), count, 1, nn.data(), nn_d2.data(), 1);
+
+      BlockSum s;
+      for (std::size_t j = 0; j < count; ++j) {
+        const auto i = static_cast<std::size_t>(begin) + j;
+        const auto k = static_cast<std::size_t>(nn[j]);
+        const Eigen::Vector3d& pm = moved[j];
+        const Eigen::Vector3d q = row3(target.positions, k);
+        const Eigen::Vector3d nq = row3(target.normals, k);
+        const Eigen::Vector3d d = pm - q;
+        const double d2 = d.squaredNorm();  // in double: the float32 search distance is coarser
+        if (d2 <= inlier_d2) {
+          const double r = nq.dot(d);
+          ++s.inliers;
+          s.inlier_sq += r * r;
+        }
+        if (d2 > max_d2) continue;
+        const double w_pair =
+            static_cast<double>(source.weights[i]) * static_cast<double>(target.weights[k]);
+        if (!(w_pair > 0.0)) continue;
+        Eigen::Vector3d np = R * row3(source.normals, i);
+        const double cosine = np.dot(nq);
+        if (std::abs(cosine) < p.min_normal_cosine) continue;
+        if (cosine < 0.0) np = -np;  // orient as the target: both face their sensor
+
+        if (p.residual == ResidualType::PlaneToPlane) {
+          // Surfel covariances: eps along the normal, 1 across; scaled so that for parallel
+          // normals r^2 ~ (n . d)^2 in square metres and the kernel scale keeps its meaning.
+          const double e = p.plane_epsilon;
+          const Eigen::Matrix3d I = Eigen::Matrix3d::Identity();
+          const Eigen::Matrix3d C = (2.0 * I - nq * nq.transpose() - np * np.transpose()) +
+                                    e * (nq * nq.transpose() + np * np.transpose());
+          const Eigen::Matrix3d M = (2.0 * e) * C.inverse();
+          const double r2 = d.dot(M * d);
+          const double w = w_pair * kernel_weight(p.kernel, std::sqrt(r2), scale);
+          if (!(w > 0.0)) continue;
+          Eigen::Matrix<double, 3, 6> J;
+          J.leftCols<3>() = -skew(pm);
+          J.rightCols<3>() = I;
+          const Eigen::Matrix<double, 6, 3> JtM = J.transpose() * M;
+          s.H.noalias() += w * JtM * J;
+          s.b.noalias() += w * JtM * d;
+        } else {
+          Vector6d J;
+          double r;
+          if (p.residual == ResidualType::Symmetric) {
+            const Eigen::Vector3d ns = np + nq;
+            const double len = ns.norm();  // >= sqrt(2): the normals agree in sign
+            r = ns.dot(d) / len;
+            J.head<3>() = (pm.cross(ns) + np.cross(d)) / len;
+            J.tail<3>() = ns / len;
+          } else {
+            r = nq.dot(d);
+            J.head<3>() = pm.cross(nq);
+            J.tail<3>() = nq;
+          }
+          const double w = w_pair * kernel_weight(p.kernel, r, scale);
+          if (!(w > 0.0)) continue;
+          s.H.noalias() += w * J * J.transpose();
+          s.b.noalias() += (w * r) * J;
+        }
+        ++s.pairs;
+      }
+      blocks[static_cast<std::size_t>(blk)] = s;
+    }
+  }
+}
+
+BlockSum ordered_sum(const std::vector<BlockSum>& blocks) {
+  BlockSum total;
+  for (const BlockSum& b : blocks) total.add(b);
+  return total;
+}
+
+/// [exp(dtheta) | dt]: the left update for the step xi = (dtheta, dt).
+Eigen::Matrix4d se3_update(const Vector6d& xi) {
+  Eigen::Matrix4d U = Eigen::Matrix4d::Identity();
+  const Eigen::Vector3d w = xi.head<3>();
+  const double angle = w.norm();
+  if (angle > 0.0) U.topLeftCorner<3, 3>() = Eigen::AngleAxisd(angle, w / angle).toRotationMatrix();
+  U.topRightCorner<3, 1>() = xi.tail<3>();
+  return U;
+}
+
+}  // namespace
+
+RefineOutput refine(const SurfelsView& source, const SurfelsView& target,
+                    const Eigen::Matrix4d& initial, const RefineParams& params) {
+  validate(params);
+  validate_surfels(source, "source");
+  validate_surfels(target, "target");
+  Eigen::Matrix4d T = rigid_from(initial);
+  const int nt = resolve_num_threads(params.num_threads);
+
+  const KnnIndex index(target.positions, target.size);
+  const auto n = static_cast<std::ptrdiff_t>(source.size);
+  std::vector<BlockSum> blocks(static_cast<std::size_t>((n + kBlock - 1) / kBlock));
+  const bool robust = params.kernel != RobustKernel::None;
+  const double final_scale = robust ? params.kernel_scale : 0.0;
+
+  RefineOutput out;
+  double scale = robust ? params.kernel_scale_initial : 0.0;
+  for (int it = 0; it < params.max_iterations; ++it) {
+    correspondence_pass(source, target, index, T, params, scale, nt, blocks);
+    const BlockSum sum = ordered_sum(blocks);
+    if (sum.pairs < params.min_correspondences) break;  // degenerate: keep the last good pose
+    const Eigen::LDLT<Matrix6d> ldlt(sum.H);
+    if (ldlt.info() != Eigen::Success) break;
+    const Vector6d xi = ldlt.solve(-sum.b);
+    if (!xi.allFinite()) break;
+    const Eigen::Matrix4d next = se3_update(xi) * T;
+    if (!next.allFinite()) break;
+    T = next;
+    T.row(3) << 0, 0, 0, 1;
+    ++out.iterations;
+    const bool at_final_scale = !robust || scale <= final_scale;
+    if (at_final_scale && xi.head<3>().norm() < params.rotation_epsilon &&
+        xi.tail<3>().norm() < params.translation_epsilon) {
+      out.converged = true;
+      break;
+    }
+    if (robust) scale = std::max(final_scale, scale * params.kernel_anneal);
+  }
+
+  // Statistics at the returned pose.
+  correspondence_pass(source, target, index, T, params, final_scale, nt, blocks);
+  const BlockSum sum = ordered_sum(blocks);
+  out.transformation = T;
+  out.num_correspondences = sum.pairs;
+  out.num_inliers = sum.inliers;
+  out.fitness = static_cast<double>(sum.inliers) / static_cast<double>(source.size);
+  out.rmse = sum.inliers > 0 ? std::sqrt(sum.inlier_sq / static_cast<double>(sum.inliers)) : 0.0;
+  return out;
+}
+
+}  // namespace surfelcore

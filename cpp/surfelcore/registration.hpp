@@ -1,0 +1,81 @@
+// SPDX-License-Identifier: MIT
+// Copyright (c) 2026 surfelcore developers
+#pragma once
+
+#include <Eigen/Core>
+#include <cstddef>
+
+#include "surfelcore/types.hpp"
+
+namespace surfelcore {
+
+/// Read-only view of m surfels: row-major (m, 3) float32 positions and unit normals, and one
+/// non-negative float32 weight per surfel (the confidence 1 - eps, 0 for invalid surfels).
+struct SurfelsView {
+  const float* positions = nullptr;
+  const float* normals = nullptr;
+  const float* weights = nullptr;
+  std::size_t size = 0;
+};
+
+/// How a correspondence (source surfel p, normal n_p; target surfel q, normal n_q) is scored.
+enum class ResidualType {
+  PointToPlane,  ///< r = n_q . (T p - q)
+  Symmetric,     ///< r = n . (T p - q), n = normalised (R n_p + n_q) (Rusinkiewicz 2019)
+  PlaneToPlane,  ///< GICP: d^T (C_q + R C_p R^T)^-1 d with surfel covariances from the normals
+};
+
+enum class RobustKernel { None, Huber, GemanMcClure };
+
+/// Every knob of refine(). The values come from Python (python/surfelcore/_refine.py holds the
+/// defaults); the C++ side validates them and has no defaults of its own that matter.
+struct RefineParams {
+  ResidualType residual = ResidualType::PointToPlane;
+  RobustKernel kernel = RobustKernel::GemanMcClure;
+  double max_correspondence_distance = 0.0;  ///< nearest target farther than this: no pair (m)
+  double kernel_scale = 0.0;                 ///< final robust-kernel scale (m)
+  double kernel_scale_initial = 0.0;         ///< annealing starts here (m), >= kernel_scale
+  double kernel_anneal = 1.0;                ///< scale_i = max(final, initial * anneal^i), (0, 1]
+  double min_normal_cosine = 0.0;            ///< pairs with |n_p' . n_q| below this are dropped
+  double plane_epsilon = 0.0;                ///< PlaneToPlane: normal/tangent variance ratio
+  double inlier_distance = 0.0;              ///< fitness and rmse use pairs within this (m)
+  int max_iterations = 0;
+  double rotation_epsilon = 0.0;     ///< converged when the update rotates less (radians) ...
+  double translation_epsilon = 0.0;  ///< ... and translates less (m), at the final kernel scale
+  std::size_t min_correspondences = 0;
+  int num_threads = 0;
+};
+
+struct RefineOutput {
+  /// The refined pose, p_target = T p_source.
+  Eigen::Matrix4d transformation = Eigen::Matrix4d::Identity();
+  int iterations = 0;      ///< Gauss-Newton updates applied
+  bool converged = false;  ///< the last update fell below both epsilons at the final kernel scale
+  /// Share of source surfels whose nearest target surfel lies within inlier_distance.
+  double fitness = 0.0;
+  double rmse = 0.0;  ///< point-to-plane (target normal) rmse over those inliers (m)
+  std::size_t num_inliers = 0;
+  std::size_t num_correspondences = 0;  ///< weighted pairs at the returned pose
+};
+
+/// @brief Surfel-aware fine alignment: robust, weighted Gauss-Newton ICP on SE(3).
+///
+/// Each iteration transforms the source by the current pose, pairs every source surfel with its
+/// nearest target surfel (exact kd-tree, built once) within max_correspondence_distance and with
+/// compatible normals, weighs the pair by w_p * w_q * kernel(r) (IRLS, kernel scale annealed
+/// from kernel_scale_initial down to kernel_scale) and solves the 6x6 normal equations with
+/// LDLT for a left update T <- [exp(dtheta) | dt] T. Sums run over fixed blocks of 512 source
+/// surfels added in block order in double precision, so the result does not depend on
+/// num_threads.
+///
+/// Never returns NaN: when fewer than min_correspondences weighted pairs remain, or the normal
+/// equations give a non-finite step, it stops, keeps the last good pose and reports
+/// converged = false. fitness and rmse are evaluated at the returned pose.
+/// @param[in] source, target  surfels; the target must outlive the call (it is indexed in place)
+/// @param[in] initial  initial pose; its rotation block is projected onto SO(3)
+/// @throws std::invalid_argument naming the offending input or parameter (empty or non-finite
+///         surfels, negative weights, a non-rigid initial pose, an out-of-range parameter).
+RefineOutput refine(const SurfelsView& source, const SurfelsView& target,
+                    const Eigen::Matrix4d& initial, const RefineParams& params);
+
+}  // namespace surfelcore

@@ -1,0 +1,292 @@
+"""Fine alignment of two surfel sets: robust, confidence-weighted ICP on SE(3) in the C++ core."""
+
+from __future__ import annotations
+
+import math
+import numbers
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from . import _core
+from ._preprocess import make_surfels
+from ._surfels import Surfels
+from ._validation import _as_numeric_array, integer, positive_float
+from ._validation import num_threads as _num_threads
+
+_RESIDUALS = ("point_to_plane", "symmetric", "plane_to_plane")
+_KERNELS = ("none", "huber", "geman_mcclure")
+
+
+@dataclass(frozen=True)
+class RefineConfig:
+    """Defaults of :func:`refine_pose` (LiDAR scale, metres, surfels of 0.3 m voxels).
+
+    To be moved beside the other stage defaults in ``surfelcore.config``.
+    """
+
+    max_correspondence_distance: float = 1.0
+    """Source surfels whose nearest target surfel is farther than this have no pair (m)."""
+    max_iterations: int = 30
+    """Gauss-Newton updates at most."""
+    residual: str = "plane_to_plane"
+    """"point_to_plane", "symmetric" or "plane_to_plane" (GICP with surfel covariances)."""
+    kernel: str = "huber"
+    """Robust kernel on the residual: "geman_mcclure", "huber" or "none"."""
+    kernel_scale: float = 0.1
+    """Final robust-kernel scale (m)."""
+    kernel_anneal: float = 0.5
+    """The scale starts at max_correspondence_distance and shrinks by this factor per update."""
+    max_normal_angle_deg: float = 60.0
+    """Pairs whose normals differ by more than this (either orientation) are dropped (degrees)."""
+    plane_epsilon: float = 1e-3
+    """plane_to_plane: surfel variance along the normal relative to across it."""
+    inlier_distance: float = 0.3
+    """fitness and rmse count source surfels with a target surfel within this (m)."""
+    rotation_epsilon_deg: float = 0.01
+    """Converged when an update rotates less than this (degrees) ..."""
+    translation_epsilon: float = 1e-4
+    """... and translates less than this (m)."""
+    min_correspondences: int = 30
+    """Fewer weighted pairs than this: stop with converged=False (the pose is kept)."""
+
+
+REFINE_DEFAULTS = RefineConfig()
+_D = REFINE_DEFAULTS
+
+
+@dataclass(frozen=True)
+class RefineResult:
+    """Outcome of :func:`refine_pose`.
+
+    Attributes
+    ----------
+    transformation : (4, 4) float64
+        Refined pose, ``p_target = T @ p_source``.
+    fitness : float
+        Share of source surfels whose nearest target surfel lies within ``inlier_distance`` at
+        the refined pose, in [0, 1].
+    rmse : float
+        Root mean square point-to-plane distance (target normal) over those inliers (m); 0 when
+        there are none.
+    iterations : int
+        Gauss-Newton updates applied.
+    converged : bool
+        The last update fell below both epsilons at the final kernel scale. False when the
+        iteration budget ran out or too few correspondences were left (then the last good pose
+        is returned; it is never NaN).
+    num_inliers : int
+        Source surfels counted by ``fitness``.
+    """
+
+    transformation: np.ndarray = field(repr=False)
+    fitness: float
+    rmse: float
+    iterations: int
+    converged: bool
+    num_inliers: int = 0
+
+
+def _as_surfels(value: object, name: str, num_threads: int) -> Surfels:
+    if isinstance(value, Surfels):
+        return value
+    if isinstance(value, (np.ndarray, list, tuple)):
+        try:
+            return make_surfels(value, num_threads=num_threads)  # type: ignore[arg-type]
+        except (TypeError, ValueError) as exc:
+            raise type(exc)(f"{name}: {exc}") from None
+    raise TypeError(
+        f"{name} must be surfelcore.Surfels or an (N, 3)/(N, 4) array, got {type(value).__name__}"
+    )
+
+
+def _pose(value: object, name: str) -> np.ndarray:
+    if value is None:
+        return np.eye(4)
+    T = _as_numeric_array(value, name).astype(np.float64)
+    if T.shape != (4, 4):
+        raise ValueError(f"{name} must be a 4x4 matrix, got shape {T.shape}")
+    if not np.all(np.isfinite(T)):
+        raise ValueError(f"{name} must be finite")
+    if not np.allclose(T[3], [0.0, 0.0, 0.0, 1.0], rtol=0.0, atol=1e-9):
+        raise ValueError(f"{name} must have last row (0, 0, 0, 1), got {T[3]}")
+    R = T[:3, :3]
+    if np.abs(R.T @ R - np.eye(3)).max() > 1e-3 or np.linalg.det(R) <= 0.0:
+        raise ValueError(f"{name} must be a rigid transform: its 3x3 block is not a rotation")
+    return np.ascontiguousarray(T)
+
+
+def _choice(value: object, name: str, options: tuple[str, ...]) -> str:
+    if not isinstance(value, str):
+        raise TypeError(f"{name} must be a string, got {type(value).__name__}")
+    if value not in options:
+        raise ValueError(f"{name} must be one of {options}, got {value!r}")
+    return value
+
+
+def _angle_deg(value: object, name: str, upper: float) -> float:
+    if isinstance(value, bool) or not isinstance(value, numbers.Real):
+        raise TypeError(f"{name} must be a number, got {type(value).__name__}")
+    out = float(value)
+    if not (0.0 <= out <= upper):
+        raise ValueError(f"{name} must lie in [0, {upper}], got {value}")
+    return out
+
+
+def _weights(s: Surfels, weighted: bool) -> np.ndarray:
+    w = s.weights if weighted else np.ones(len(s), dtype=np.float32)
+    return np.ascontiguousarray(np.where(s.valid, w, 0.0), dtype=np.float32)
+
+
+def refine_pose(
+    source: Surfels | np.ndarray,
+    target: Surfels | np.ndarray,
+    initial: np.ndarray | None = None,
+    *,
+    max_correspondence_distance: float = _D.max_correspondence_distance,
+    max_iterations: int = _D.max_iterations,
+    residual: str = _D.residual,
+    kernel: str = _D.kernel,
+    kernel_scale: float = _D.kernel_scale,
+    kernel_anneal: float = _D.kernel_anneal,
+    max_normal_angle_deg: float = _D.max_normal_angle_deg,
+    plane_epsilon: float = _D.plane_epsilon,
+    inlier_distance: float = _D.inlier_distance,
+    rotation_epsilon_deg: float = _D.rotation_epsilon_deg,
+    translation_epsilon: float = _D.translation_epsilon,
+    min_correspondences: int = _D.min_correspondences,
+    weighted: bool = True,
+    num_threads: int | None = None,
+) -> RefineResult:
+    """Refine a coarse pose by robust, confidence-weighted surfel ICP (Gauss-Newton on SE(3)).
+
+    Every iteration moves the source by the current pose, pairs each source surfel with its
+    nearest target surfel (exact kd-tree over the target, built once) if it lies within
+    ``max_correspondence_distance`` and the normals agree within ``max_normal_angle_deg``,
+    weighs the pair by ``w_source * w_target * kernel(r)`` with ``w = 1 - radii`` (0 for
+    invalid surfels), and solves the 6x6 normal equations for a left update of the pose. The
+    kernel scale anneals geometrically from ``max_correspondence_distance`` to
+    ``kernel_scale``, so far-off starts are pulled in by many pairs and the end is robust.
+
+    Parameters
+    ----------
+    source, target : Surfels or (N, 3)/(N, 4) array_like
+        Surfel sets; raw points go through :func:`surfelcore.make_surfels` with its defaults.
+    initial : (4, 4) array_like, optional
+        Initial pose ``p_target = T @ p_source`` (default identity). Its rotation block is
+        projected onto SO(3); it must be a rotation to within 1e-3.
+    max_correspondence_distance : float
+        Pairs farther apart than this (m) are not used.
+    max_iterations : int
+        Gauss-Newton updates at most (0: evaluate ``initial`` only).
+    residual : {"point_to_plane", "symmetric", "plane_to_plane"}
+        "point_to_plane": distance to the target surfel's plane. "symmetric": distance along
+        the mean of both normals (Rusinkiewicz 2019). "plane_to_plane": GICP Mahalanobis
+        distance with surfel covariances ``plane_epsilon`` along the normal, 1 across.
+    kernel : {"geman_mcclure", "huber", "none"}
+        Robust kernel, applied as an IRLS weight.
+    kernel_scale : float
+        Final kernel scale (m); must not exceed ``max_correspondence_distance``.
+    kernel_anneal : float
+        Factor in (0, 1] by which the kernel scale shrinks after every update.
+    max_normal_angle_deg : float
+        In [0, 90]; 90 keeps every pair. Orientation is ignored (normals face their sensor).
+    plane_epsilon : float
+        See ``residual="plane_to_plane"``; in (0, 1].
+    inlier_distance : float
+        Radius (m) for ``fitness`` and ``rmse`` at the refined pose.
+    rotation_epsilon_deg, translation_epsilon : float
+        Convergence: an update smaller than both (degrees, metres) once the kernel is annealed.
+    min_correspondences : int
+        At least 6. Fewer weighted pairs stop the iteration with ``converged=False``.
+    weighted : bool
+        Use the confidences ``1 - radii``; False weighs every valid surfel 1.
+    num_threads : int, optional
+        OpenMP threads (default: every available core). Results never depend on it.
+
+    Returns
+    -------
+    RefineResult
+
+    Raises
+    ------
+    TypeError, ValueError
+        Naming the offending argument.
+
+    Examples
+    --------
+    >>> import numpy as np, surfelcore
+    >>> from surfelcore._synthetic import synthetic_scan
+    >>> s = surfelcore.make_surfels(synthetic_scan(seed=0))
+    >>> T = np.eye(4); T[:3, 3] = [0.3, -0.2, 0.05]
+    >>> r = surfelcore.refine_pose(s, s.transform(T))
+    >>> bool(np.abs(r.transformation - T).max() < 1e-3 and r.converged)
+    True
+    """
+    nt = _num_threads(num_threads)
+    src = _as_surfels(source, "source", nt)
+    tgt = _as_surfels(target, "target", nt)
+    if len(src) == 0 or len(tgt) == 0:
+        raise ValueError("source and target must each contain at least one surfel")
+    T0 = _pose(initial, "initial")
+    max_d = positive_float(max_correspondence_distance, "max_correspondence_distance")
+    iters = integer(max_iterations, "max_iterations", 0)
+    residual = _choice(residual, "residual", _RESIDUALS)
+    kernel = _choice(kernel, "kernel", _KERNELS)
+    scale = positive_float(kernel_scale, "kernel_scale")
+    if scale > max_d:
+        raise ValueError(
+            f"kernel_scale ({scale}) must not exceed max_correspondence_distance ({max_d})"
+        )
+    anneal = positive_float(kernel_anneal, "kernel_anneal")
+    if anneal > 1.0:
+        raise ValueError(f"kernel_anneal must lie in (0, 1], got {kernel_anneal}")
+    min_cos = math.cos(math.radians(_angle_deg(max_normal_angle_deg, "max_normal_angle_deg", 90.0)))
+    eps = positive_float(plane_epsilon, "plane_epsilon")
+    if eps > 1.0:
+        raise ValueError(f"plane_epsilon must lie in (0, 1], got {plane_epsilon}")
+    inlier = positive_float(inlier_distance, "inlier_distance")
+    rot_eps = math.radians(_angle_deg(rotation_epsilon_deg, "rotation_epsilon_deg", 180.0))
+    trans_eps = translation_epsilon
+    if isinstance(trans_eps, bool) or not isinstance(trans_eps, numbers.Real):
+        raise TypeError(f"translation_epsilon must be a number, got {type(trans_eps).__name__}")
+    if not (math.isfinite(trans_eps) and trans_eps >= 0.0):
+        raise ValueError(f"translation_epsilon must be finite and >= 0, got {trans_eps}")
+    min_corr = integer(min_correspondences, "min_correspondences", 6)
+    if not isinstance(weighted, bool):
+        raise TypeError(f"weighted must be a bool, got {type(weighted).__name__}")
+
+    try:
+        out = _core.refine_pose(
+            src.positions,
+            src.normals,
+            _weights(src, weighted),
+            tgt.positions,
+            tgt.normals,
+            _weights(tgt, weighted),
+            T0,
+            residual,
+            kernel,
+            max_d,
+            scale,
+            max_d,
+            anneal,
+            max(0.0, min(1.0, min_cos)),
+            eps,
+            inlier,
+            iters,
+            rot_eps,
+            float(trans_eps),
+            min_corr,
+            nt,
+        )
+    except ValueError as exc:  # the core names the input; keep the message
+        raise ValueError(str(exc)) from None
+    return RefineResult(
+        transformation=np.asarray(out["transformation"], dtype=np.float64),
+        fitness=float(out["fitness"]),
+        rmse=float(out["rmse"]),
+        iterations=int(out["iterations"]),
+        converged=bool(out["converged"]),
+        num_inliers=int(out["num_inliers"]),
+    )

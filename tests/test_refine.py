@@ -1,0 +1,351 @@
+"""refine_pose: convergence on real and simulated pairs, determinism, degenerate and bad inputs.
+
+The real pairs' reference poses are estimates themselves (see ../shared/data/README.md): the
+HDL-32 reference sits ~0.3 deg from the GICP optimum of both small_gicp and this refinement,
+so the 0.5 deg / 5 cm bound there is about the reference, not about the optimiser.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+
+import numpy as np
+import pytest
+
+import surfelcore
+from conftest import load_bin, shared_file
+from surfelcore import RefineResult, refine_pose
+from surfelcore._synthetic import synthetic_scan
+
+
+def rotation_about(axis: np.ndarray, deg: float) -> np.ndarray:
+    axis = np.asarray(axis, dtype=np.float64)
+    axis = axis / np.linalg.norm(axis)
+    K = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
+    a = np.radians(deg)
+    return np.eye(3) + np.sin(a) * K + (1 - np.cos(a)) * K @ K
+
+
+def perturbed(T: np.ndarray, deg: float, metres: float, seed: int) -> np.ndarray:
+    """T with an extra rotation of ``deg`` about a random axis and a shift of ``metres``."""
+    rng = np.random.default_rng(seed)
+    P = np.eye(4)
+    P[:3, :3] = rotation_about(rng.normal(size=3), deg)
+    shift = rng.normal(size=3)
+    P[:3, 3] = metres * shift / np.linalg.norm(shift)
+    return P @ T
+
+
+def pose_error(T: np.ndarray, reference: np.ndarray) -> tuple[float, float]:
+    """Rotation error (degrees) and translation error (m) of T against the reference."""
+    E = np.linalg.inv(reference) @ T
+    cos = np.clip((np.trace(E[:3, :3]) - 1.0) / 2.0, -1.0, 1.0)
+    return float(np.degrees(np.arccos(cos))), float(np.linalg.norm(E[:3, 3]))
+
+
+def real_pair(folder: str, source: str, target: str, pose: str):
+    src = load_bin(shared_file(folder, source))
+    tgt = load_bin(shared_file(folder, target))
+    T = np.loadtxt(shared_file(folder, pose))
+    return surfelcore.make_surfels(src), surfelcore.make_surfels(tgt), T
+
+
+@pytest.fixture(scope="module")
+def hdl32_pair():
+    return real_pair("hdl32", "source.bin", "target.bin", "T_target_source.txt")
+
+
+@pytest.fixture(scope="module")
+def kitti_pair():
+    return real_pair("kitti", "000049.bin", "000000.bin", "T_000000_000049.txt")
+
+
+@pytest.fixture(scope="module")
+def sim_pair():
+    """A simulated street pair with an exact pose (surfelcore.sim), ~11 m apart."""
+    sim = pytest.importorskip("surfelcore.sim", reason="surfelcore.sim needs trimesh + embreex")
+    src, tgt, T = sim.make_pair(seed=0)
+    return surfelcore.make_surfels(src), surfelcore.make_surfels(tgt), T
+
+
+@pytest.fixture(scope="module")
+def synthetic_pair():
+    """Two noisy copies of the embedded street scan, the target rigidly moved (exact pose)."""
+    T = np.eye(4)
+    T[:3, :3] = rotation_about([0.1, -0.2, 1.0], 20.0)
+    T[:3, 3] = [3.0, -1.0, 0.2]
+    tgt = synthetic_scan(seed=1)
+    tgt[:, :3] = (tgt[:, :3].astype(np.float64) @ T[:3, :3].T + T[:3, 3]).astype(np.float32)
+    source = surfelcore.make_surfels(synthetic_scan(seed=0))
+    target = surfelcore.make_surfels(tgt, sensor_origin=T[:3, 3])
+    return source, target, T
+
+
+# --- convergence from a pose 5 deg / 1 m off ------------------------------------------------
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_hdl32_converges_from_5deg_1m(hdl32_pair, seed):
+    source, target, T = hdl32_pair
+    result = refine_pose(source, target, perturbed(T, 5.0, 1.0, seed))
+    re, te = pose_error(result.transformation, T)
+    assert result.converged
+    assert re < 0.5 and te < 0.05, (re, te)
+    assert result.fitness > 0.7 and 0.0 < result.rmse < 0.1
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_kitti_converges_from_5deg_1m(kitti_pair, seed):
+    source, target, T = kitti_pair
+    result = refine_pose(source, target, perturbed(T, 5.0, 1.0, seed))
+    re, te = pose_error(result.transformation, T)
+    assert result.converged
+    assert re < 0.5 and te < 0.05, (re, te)
+    assert result.fitness > 0.4  # the pair overlaps about half
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_simulated_pair_converges_to_the_exact_pose(sim_pair, seed):
+    source, target, T = sim_pair
+    result = refine_pose(source, target, perturbed(T, 5.0, 1.0, seed))
+    re, te = pose_error(result.transformation, T)
+    assert result.converged
+    # The exact pose is known here, so hold it to much less than the 0.5 deg / 5 cm goal.
+    assert re < 0.05 and te < 0.01, (re, te)
+
+
+def test_synthetic_scan_pair_converges_to_the_exact_pose(synthetic_pair):
+    source, target, T = synthetic_pair
+    result = refine_pose(source, target, perturbed(T, 5.0, 1.0, 3))
+    re, te = pose_error(result.transformation, T)
+    assert result.converged
+    assert re < 0.05 and te < 0.01, (re, te)
+
+
+@pytest.mark.parametrize("residual", ["point_to_plane", "symmetric", "plane_to_plane"])
+@pytest.mark.parametrize("kernel", ["huber", "geman_mcclure", "none"])
+def test_every_residual_and_kernel_converges_from_a_small_offset(synthetic_pair, residual, kernel):
+    source, target, T = synthetic_pair
+    result = refine_pose(
+        source, target, perturbed(T, 2.0, 0.3, 0), residual=residual, kernel=kernel
+    )
+    re, te = pose_error(result.transformation, T)
+    assert re < 0.05 and te < 0.01, (residual, kernel, re, te)
+
+
+# --- determinism and invariants -----------------------------------------------------------
+
+
+def test_one_and_two_threads_give_identical_results(kitti_pair):
+    source, target, T = kitti_pair
+    start = perturbed(T, 3.0, 0.5, 7)
+    a = refine_pose(source, target, start, num_threads=1)
+    b = refine_pose(source, target, start, num_threads=2)
+    c = refine_pose(source, target, start, num_threads=3)  # more threads than cores
+    for other in (b, c):
+        np.testing.assert_array_equal(a.transformation, other.transformation)
+        assert (a.fitness, a.rmse, a.iterations, a.converged, a.num_inliers) == (
+            other.fitness,
+            other.rmse,
+            other.iterations,
+            other.converged,
+            other.num_inliers,
+        )
+
+
+def test_identity_on_identical_clouds_stays_identity(hdl32_pair):
+    source, _, _ = hdl32_pair
+    result = refine_pose(source, source)
+    assert result.converged
+    np.testing.assert_allclose(result.transformation, np.eye(4), atol=1e-9)
+    assert result.fitness == 1.0 and result.rmse == 0.0
+    assert result.num_inliers == len(source)
+
+
+def test_result_type_and_dtypes(hdl32_pair):
+    source, target, T = hdl32_pair
+    result = refine_pose(source, target, T)
+    assert isinstance(result, RefineResult)
+    assert result.transformation.shape == (4, 4) and result.transformation.dtype == np.float64
+    np.testing.assert_array_equal(result.transformation[3], [0, 0, 0, 1])
+    R = result.transformation[:3, :3]
+    np.testing.assert_allclose(R.T @ R, np.eye(3), atol=1e-12)
+    assert isinstance(result.iterations, int) and isinstance(result.converged, bool)
+    assert 0.0 <= result.fitness <= 1.0
+    with pytest.raises(AttributeError):
+        result.fitness = 0.0  # frozen
+
+
+def test_zero_iterations_only_evaluates_the_initial_pose(hdl32_pair):
+    source, target, T = hdl32_pair
+    result = refine_pose(source, target, T, max_iterations=0)
+    np.testing.assert_allclose(result.transformation, T, atol=1e-5)  # projected onto SO(3)
+    assert result.iterations == 0 and not result.converged
+    assert result.fitness > 0.7
+
+
+def test_raw_point_arrays_are_turned_into_surfels(synthetic_pair):
+    _, _, T = synthetic_pair
+    scan = synthetic_scan(seed=0)
+    moved = scan.copy()
+    moved[:, :3] = (scan[:, :3].astype(np.float64) @ T[:3, :3].T + T[:3, 3]).astype(np.float32)
+    result = refine_pose(scan, moved.astype(np.float64), perturbed(T, 2.0, 0.3, 1))
+    re, te = pose_error(result.transformation, T)
+    assert result.converged and re < 0.05 and te < 0.01, (re, te)
+
+
+def test_confidence_weights_matter_and_zero_weights_are_degenerate(synthetic_pair):
+    source, target, T = synthetic_pair
+    start = perturbed(T, 2.0, 0.3, 2)
+    weighted = refine_pose(source, target, start)
+    unweighted = refine_pose(source, target, start, weighted=False)
+    assert not np.array_equal(weighted.transformation, unweighted.transformation)
+    blind = surfelcore.Surfels(source.positions, source.normals, np.ones(len(source), np.float32))
+    result = refine_pose(blind, target, start)  # radii 1: confidence 0 everywhere
+    assert not result.converged and result.iterations == 0
+    np.testing.assert_allclose(result.transformation, start, atol=1e-9)
+
+
+# --- degenerate cases: converged=False, never NaN -------------------------------------------
+
+
+def test_no_overlap_gives_converged_false_and_the_initial_pose(hdl32_pair):
+    source, target, _ = hdl32_pair
+    far = np.eye(4)
+    far[:3, 3] = [500.0, 0.0, 0.0]
+    result = refine_pose(source, target, far)
+    assert not result.converged and result.iterations == 0
+    np.testing.assert_array_equal(result.transformation, far)
+    assert result.fitness == 0.0 and result.rmse == 0.0 and result.num_inliers == 0
+
+
+def test_a_single_plane_stays_finite():
+    # Three of six degrees of freedom are unobservable on a plane: LDLT must not give NaN.
+    # Built by hand (a 0.3 m grid of upward surfels) so that only the refinement is tested.
+    g = np.arange(-10.0, 10.0, 0.3)
+    x, y = np.meshgrid(g + 12.0, g)
+    positions = np.column_stack([x.ravel(), y.ravel(), np.full(x.size, -1.7)])
+    normals = np.tile([0.0, 0.0, 1.0], (len(positions), 1))
+    s = surfelcore.Surfels(positions, normals, np.full(len(positions), 0.2))
+    start = np.eye(4)
+    start[:3, :3] = rotation_about([0.0, 0.0, 1.0], 3.0)  # in-plane: unobservable
+    start[:3, 3] = [0.4, -0.3, 0.2]
+    result = refine_pose(s, s, start)
+    assert np.all(np.isfinite(result.transformation))
+    assert abs(result.transformation[2, 3]) < 1e-3  # the observable offset is removed
+    R = result.transformation[:3, :3]
+    np.testing.assert_allclose(R.T @ R, np.eye(3), atol=1e-9)
+
+
+def test_too_few_surfels_give_converged_false():
+    s = surfelcore.Surfels(
+        np.array([[1.0, 0, 0], [0, 1.0, 0], [0, 0, 1.0]]),
+        np.tile([0, 0, 1.0], (3, 1)),
+        np.zeros(3),
+    )
+    result = refine_pose(s, s)
+    assert not result.converged and np.all(np.isfinite(result.transformation))
+
+
+def test_a_python_thread_keeps_running_while_refine_pose_works(kitti_pair):
+    source, target, T = kitti_pair
+    ticks: list[float] = []
+    done = threading.Event()
+
+    def ticker() -> None:
+        while not done.is_set():
+            ticks.append(time.perf_counter())
+            time.sleep(0.001)
+
+    thread = threading.Thread(target=ticker)
+    thread.start()
+    try:
+        start = time.perf_counter()
+        refine_pose(source, target, perturbed(T, 5.0, 1.0, 0), num_threads=1)
+        end = time.perf_counter()
+    finally:
+        done.set()
+        thread.join()
+    inside = [x for x in ticks if start < x < end]
+    assert end - start > 0.02
+    assert len(inside) >= 5, (len(inside), end - start)
+
+
+# --- bad inputs ----------------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def small():
+    return surfelcore.make_surfels(synthetic_scan(seed=0, azimuth_steps=256))
+
+
+@pytest.mark.parametrize(
+    "initial, match",
+    [
+        (np.eye(3), "initial must be a 4x4"),
+        (np.full((4, 4), np.nan), "initial must be finite"),
+        (np.diag([2.0, 1.0, 1.0, 1.0]), "rigid"),
+        (np.diag([-1.0, 1.0, 1.0, 1.0]), "rigid"),
+        (np.array([[1, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0], [1, 0, 0, 1.0]]), "last row"),
+    ],
+)
+def test_bad_initial_pose_raises(small, initial, match):
+    with pytest.raises(ValueError, match=match):
+        refine_pose(small, small, initial)
+
+
+def test_bad_initial_dtype_raises(small):
+    with pytest.raises(TypeError, match="initial"):
+        refine_pose(small, small, np.eye(4, dtype=bool))
+
+
+@pytest.mark.parametrize(
+    "kwargs, error, match",
+    [
+        (dict(max_correspondence_distance=0.0), ValueError, "max_correspondence_distance"),
+        (dict(max_correspondence_distance=float("inf")), ValueError, "max_correspondence"),
+        (dict(max_correspondence_distance="1"), TypeError, "max_correspondence_distance"),
+        (dict(max_iterations=-1), ValueError, "max_iterations"),
+        (dict(max_iterations=2.5), TypeError, "max_iterations"),
+        (dict(residual="point_to_point"), ValueError, "residual"),
+        (dict(residual=3), TypeError, "residual"),
+        (dict(kernel="cauchy"), ValueError, "kernel"),
+        (dict(kernel_scale=-0.1), ValueError, "kernel_scale"),
+        (dict(kernel_scale=2.0), ValueError, "kernel_scale"),
+        (dict(kernel_anneal=1.5), ValueError, "kernel_anneal"),
+        (dict(max_normal_angle_deg=120.0), ValueError, "max_normal_angle_deg"),
+        (dict(plane_epsilon=0.0), ValueError, "plane_epsilon"),
+        (dict(plane_epsilon=2.0), ValueError, "plane_epsilon"),
+        (dict(inlier_distance=0.0), ValueError, "inlier_distance"),
+        (dict(rotation_epsilon_deg=-1.0), ValueError, "rotation_epsilon_deg"),
+        (dict(translation_epsilon=float("nan")), ValueError, "translation_epsilon"),
+        (dict(translation_epsilon=None), TypeError, "translation_epsilon"),
+        (dict(min_correspondences=3), ValueError, "min_correspondences"),
+        (dict(weighted=1), TypeError, "weighted"),
+        (dict(num_threads=0), ValueError, "num_threads"),
+    ],
+)
+def test_bad_parameters_raise_naming_the_argument(small, kwargs, error, match):
+    with pytest.raises(error, match=match):
+        refine_pose(small, small, **kwargs)
+
+
+def test_bad_source_and_target_raise_naming_the_argument(small):
+    with pytest.raises(TypeError, match="source"):
+        refine_pose("scan.bin", small)
+    with pytest.raises(TypeError, match="target"):
+        refine_pose(small, {"positions": small.positions})
+    with pytest.raises(ValueError, match="source"):
+        refine_pose(np.zeros((10, 2)), small)
+    with pytest.raises(ValueError, match="target"):
+        refine_pose(small, np.zeros((0, 3)))
+    empty = small.select(np.zeros(len(small), dtype=bool))
+    with pytest.raises(ValueError, match="at least one surfel"):
+        refine_pose(small, empty)
+
+
+def test_non_unit_normals_are_rejected_by_the_core(small):
+    bad = surfelcore.Surfels(small.positions, small.normals * 2.0, small.radii)
+    with pytest.raises(ValueError, match="source normals"):
+        refine_pose(bad, small)
