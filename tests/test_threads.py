@@ -58,3 +58,26 @@ def test_a_python_thread_keeps_running_while_make_surfels_works():
     # Holding the GIL for the whole call would allow at most a tick or two inside it.
     assert end - start > 0.05
     assert len(inside) >= 10, (len(inside), end - start)
+
+
+def test_repeated_calls_on_a_simulated_scan_are_stable():
+    # Regression: a neighbour-search change crashed on sparse simulated scans in about half of
+    # the processes. Each run is a fresh process; torch (with its own libgomp) is loaded first.
+    code = (
+        "import torch\n"
+        "import numpy as np, surfelcore\n"
+        "from surfelcore.sim import HDL64E, make_pair\n"
+        "scan, _, _ = make_pair(seed=1000000, sensor=HDL64E.replace(azimuth_step_deg=1.5))\n"
+        "ref = surfelcore.make_surfels(scan, num_threads=1)\n"
+        "for threads in (2, 1, 3, 2, 2, 1, 2, 2):\n"
+        "    torch.set_num_threads(1 + threads % 2)\n"
+        "    s = surfelcore.make_surfels(scan, num_threads=threads)\n"
+        "    assert np.array_equal(s.normals, ref.normals)\n"
+        "print('ok')\n"
+    )
+    import subprocess
+    import sys
+
+    for _ in range(4):
+        out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+        assert out.returncode == 0 and out.stdout.strip() == "ok", out.stderr[-2000:]

@@ -15,6 +15,7 @@ COMMAND_MODULES = [
     "surfelcore._demo",
     "surfelcore._config_cli",
     "surfelcore._bench_cli",
+    "surfelcore.eval._cli",
 ]
 
 

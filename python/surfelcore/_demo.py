@@ -12,7 +12,7 @@ import numpy as np
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("demo", help="build surfels for a scan and write a figure")
     p.add_argument(
-        "--input", type=Path, help="a .bin/.npy/.pcd/.ply scan (default: built-in scene)"
+        "--input", type=Path, help="a .bin/.npy/.pcd/.ply scan (default: a simulated HDL-64E scan)"
     )
     p.add_argument("--output", type=Path, default=Path("out/demo_surfels.png"), help="PNG to write")
     p.add_argument("--voxel-size", type=float, default=None, help="voxel edge in metres")
@@ -26,10 +26,10 @@ def _load(path: Path | None) -> tuple[np.ndarray, np.ndarray | None, str]:
     if path is not None:
         pts, inten = read_points(path)
         return pts, inten, str(path)
-    from ._synthetic import synthetic_scan
+    from .sim import make_pair
 
-    scan = synthetic_scan(seed=0)
-    return scan[:, :3], scan[:, 3], "built-in synthetic street scan (seed 0)"
+    scan, _, _ = make_pair(seed=0)
+    return scan[:, :3], scan[:, 3], "simulated HDL-64E street scan (surfelcore.sim, seed 0)"
 
 
 def run(args: argparse.Namespace) -> int:

@@ -1,0 +1,137 @@
+"""A torch Dataset of fixed-size surfel pairs with ground truth, safe in DataLoader workers.
+
+Workers and OpenMP. ``DataLoader(num_workers > 0)`` forks its workers by default on Linux.
+We measured (2 cores, torch 2.13 CPU, GCC libgomp) that a forked worker whose ``make_surfels``
+runs an OpenMP region with more than one thread *deadlocks* when the parent process had
+already run any OpenMP region (our core's, or torch's own intra-op pool, which shares the
+same libgomp). With one OpenMP thread per worker the same setup works, and is also the fastest
+(2 workers x 2 threads on 2 cores oversubscribe: ~4x slower with spawn/forkserver, which do not
+hang). Embree (simulated pairs) was fine in forked workers. So this Dataset runs the core with
+``num_threads=1`` inside DataLoader workers unless told otherwise; in the main process it uses
+every core.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+import torch
+
+from .._validation import integer, positive_float
+from ..config import DEPTH_DEFAULTS, SURFEL_DEFAULTS
+from ._pair import Pair
+
+VOXEL_SIZE = {"outdoor": SURFEL_DEFAULTS.voxel_size, "indoor": DEPTH_DEFAULTS.voxel_size}
+"""Default surfel voxel (metres) per pair scale profile."""
+
+
+def _worker_threads(num_threads: int | None) -> int | None:
+    if num_threads is not None:
+        return num_threads
+    return 1 if torch.utils.data.get_worker_info() is not None else None
+
+
+class SurfelPairDataset(torch.utils.data.Dataset):
+    """Fixed-size surfel pairs (``num_surfels`` each side) and their ground-truth pose.
+
+    Parameters
+    ----------
+    pairs : sequence of Pair
+        Any pair source (:class:`SimKittiPairs`, :class:`KittiPairs`, :class:`PerturbedPairs`,
+        a list of pairs). Pairs are loaded inside ``__getitem__`` (in the worker).
+    num_surfels : int
+        Surfels per cloud, chosen by farthest-point sampling. Clouds with fewer surfels are
+        padded by repeating rows cyclically; ``*_mask`` marks the real ones.
+    voxel_size : float, optional
+        Surfel voxel (metres); default :data:`VOXEL_SIZE` of the pair's scale.
+    num_threads : int, optional
+        OpenMP threads of the core. Default: 1 in a DataLoader worker (see the module notes),
+        all cores otherwise.
+    seed : int
+        Farthest-point sampling start (results are independent of worker count and order).
+    **surfel_kwargs
+        Further :func:`surfelcore.make_surfels` keywords (``k``, ``radius_mode``, ...). For a
+        perturbed pair (``meta["perturbation"] = P``) the source's ``sensor_origin`` and
+        camera axes are moved by ``P`` too, so its surfels are those of the unperturbed scan,
+        moved.
+
+    Returns (per item)
+    ------------------
+    dict of tensors
+        ``source_positions``, ``source_normals`` (n, 3) float32; ``source_radii`` (n,) float32
+        in [0, 1]; ``source_valid`` (n,) bool (plane defined); ``source_mask`` (n,) bool (not
+        padding); the same for ``target_*``; ``T`` (4, 4) float64 with ``p_target = T @
+        p_source``; ``index`` () int64. ``n = num_surfels``; each cloud in its own frame.
+    """
+
+    def __init__(
+        self,
+        pairs: Sequence[Pair],
+        num_surfels: int = 1024,
+        *,
+        voxel_size: float | None = None,
+        num_threads: int | None = None,
+        seed: int = 0,
+        **surfel_kwargs: Any,
+    ) -> None:
+        if not hasattr(pairs, "__getitem__") or not hasattr(pairs, "__len__"):
+            raise TypeError("pairs must be a sequence of Pair (supporting len() and indexing)")
+        self.pairs = pairs
+        self.num_surfels = integer(num_surfels, "num_surfels", 1)
+        self.voxel_size = None if voxel_size is None else positive_float(voxel_size, "voxel_size")
+        self.num_threads = None if num_threads is None else integer(num_threads, "num_threads", 1)
+        self.seed = integer(seed, "seed", 0)
+        self.surfel_kwargs = surfel_kwargs
+
+    def __len__(self) -> int:
+        return len(self.pairs)
+
+    def _surfels(
+        self, points: np.ndarray, voxel: float, P: np.ndarray | None
+    ) -> dict[str, torch.Tensor]:
+        from .._cameras import Camera, ring_cameras
+        from .._preprocess import make_surfels
+
+        kwargs = dict(self.surfel_kwargs)
+        if P is not None:  # a perturbed source: its sensor and cameras moved with it
+            kwargs["sensor_origin"] = P[:3, 3]
+            cams = kwargs.get("cameras") or ring_cameras(
+                SURFEL_DEFAULTS.ring_cameras, SURFEL_DEFAULTS.ring_fov_deg
+            )
+            kwargs["cameras"] = [
+                Camera(tuple(P[:3, :3] @ np.asarray(c.axis)), c.fov_deg) for c in cams
+            ]
+        s = make_surfels(
+            points,
+            voxel_size=voxel,
+            num_surfels=self.num_surfels,
+            seed=self.seed,
+            num_threads=_worker_threads(self.num_threads),
+            **kwargs,
+        )
+        m = len(s)
+        idx = np.arange(self.num_surfels) % m
+        mask = np.arange(self.num_surfels) < m
+        return {
+            "positions": torch.from_numpy(np.ascontiguousarray(s.positions[idx])),
+            "normals": torch.from_numpy(np.ascontiguousarray(s.normals[idx])),
+            "radii": torch.from_numpy(np.ascontiguousarray(s.radii[idx])),
+            "valid": torch.from_numpy(np.ascontiguousarray(s.valid[idx])),
+            "mask": torch.from_numpy(mask),
+        }
+
+    def __getitem__(self, index: int) -> dict[str, torch.Tensor]:
+        if not -len(self) <= index < len(self):
+            raise IndexError(f"index {index} out of range for {len(self)} pairs")
+        pair = self.pairs[index]
+        voxel = self.voxel_size or VOXEL_SIZE[pair.scale]
+        out: dict[str, torch.Tensor] = {}
+        P = pair.meta.get("perturbation")
+        for side, pts, pose in (("source", pair.source, P), ("target", pair.target, None)):
+            for key, value in self._surfels(pts, voxel, pose).items():
+                out[f"{side}_{key}"] = value
+        out["T"] = torch.from_numpy(np.ascontiguousarray(pair.T, dtype=np.float64))
+        out["index"] = torch.tensor(index % len(self), dtype=torch.int64)
+        return out

@@ -1,0 +1,307 @@
+"""KITTI odometry pairs under the FCGF / PointDSC registration protocol.
+
+Layout (the official ``data_odometry_velodyne`` + ``data_odometry_poses`` + calib archives)::
+
+    root/sequences/NN/velodyne/XXXXXX.bin   (N, 4) float32 x, y, z, reflectance
+    root/sequences/NN/calib.txt             a "Tr:" line: 12 numbers, velodyne -> cam0
+    root/poses/NN.txt                       one line per frame: 12 numbers, cam0 pose in world
+
+Pose convention. ``poses/NN.txt`` gives ``P_i = T_world_cam0(i)``, so with ``Tr = T_cam0_velo``
+the velodyne pose is ``V_i = P_i @ Tr``. A pair (i, j), i < j, has source = frame i, target =
+frame j and ``T = inv(V_j) @ V_i`` (``p_j = T @ p_i``).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+from collections.abc import Sequence
+from pathlib import Path
+from typing import overload
+
+import numpy as np
+
+from ._pair import Pair
+from ._paths import default_cache_dir
+
+KITTI_SPLITS: dict[str, tuple[str, ...]] = {
+    "train": ("00", "01", "02", "03", "04", "05"),
+    "val": ("06", "07"),
+    "test": ("08", "09", "10"),
+}
+"""Sequences per split in FCGF (Choy et al., 2019) and PointDSC (Bai et al., 2021)."""
+
+ICP_REFINE_VOXEL = 0.05
+"""Voxel (m) of the clouds in the ICP refinement, as FCGF's 5 cm quantisation."""
+ICP_REFINE_DISTANCE = 0.2
+"""Max correspondence distance (m) of the refinement ICP (FCGF)."""
+ICP_REFINE_ITERATIONS = 200
+"""Iterations of the refinement ICP (FCGF)."""
+
+
+def read_kitti_poses(path: str | os.PathLike[str]) -> np.ndarray:
+    """Read ``poses/NN.txt``: (K, 4, 4) float64, one camera pose ``T_world_cam0`` per frame."""
+    raw = np.loadtxt(os.fspath(path), dtype=np.float64, ndmin=2)
+    if raw.shape[1] != 12:
+        raise ValueError(f"path: {path} must have 12 numbers per line, got {raw.shape[1]}")
+    poses = np.tile(np.eye(4), (len(raw), 1, 1))
+    poses[:, :3, :] = raw.reshape(-1, 3, 4)
+    return poses
+
+
+def read_kitti_calib(path: str | os.PathLike[str]) -> np.ndarray:
+    """Read ``Tr`` (velodyne -> cam0, (4, 4) float64) from a KITTI odometry ``calib.txt``."""
+    for line in Path(path).read_text().splitlines():
+        key, _, values = line.partition(":")
+        if key.strip() in ("Tr", "Tr_velo_to_cam", "Tr_velo_cam"):
+            nums = np.array(values.split(), dtype=np.float64)
+            if nums.size != 12:
+                raise ValueError(f"path: {path}: the Tr line must hold 12 numbers, got {nums.size}")
+            T = np.eye(4)
+            T[:3, :] = nums.reshape(3, 4)
+            return T
+    raise ValueError(f"path: {path} has no 'Tr:' line")
+
+
+def fcgf_pairs(
+    positions: np.ndarray,
+    frames: Sequence[int] | None = None,
+    min_distance: float = 10.0,
+    window: int = 100,
+) -> list[tuple[int, int]]:
+    """Non-overlapping frame pairs at least ``min_distance`` apart, FCGF's greedy rule.
+
+    Starting at the first frame ``i``, the target is the first later frame ``j`` (within
+    ``window`` frames) whose sensor is at least ``min_distance`` metres away; the next source is
+    ``j + 1``. (FCGF's reference code takes ``j - 1``, which is just under 10 m; we keep the
+    stated ">= 10 m" rule.)
+
+    Parameters
+    ----------
+    positions : (K, 3) float
+        Sensor positions of every frame (metres).
+    frames : sequence of int, optional
+        The frame indices that exist (default: all ``K``).
+    min_distance : float
+    window : int
+
+    Returns
+    -------
+    list of (i, j)
+        Frame indices, ``i < j``.
+    """
+    pos = np.asarray(positions, dtype=np.float64)
+    if pos.ndim != 2 or pos.shape[1] != 3:
+        raise ValueError(f"positions must have shape (K, 3), got {pos.shape}")
+    have = np.zeros(len(pos), dtype=bool)
+    have[np.asarray(list(range(len(pos))) if frames is None else frames, dtype=np.int64)] = True
+    pairs: list[tuple[int, int]] = []
+    i = int(np.argmax(have)) if have.any() else len(pos)
+    while i < len(pos):
+        if have[i]:
+            hi = min(len(pos), i + window + 1)
+            d = np.linalg.norm(pos[i + 1 : hi] - pos[i], axis=1)
+            cand = np.nonzero((d >= min_distance) & have[i + 1 : hi])[0]
+            if len(cand):
+                j = i + 1 + int(cand[0])
+                pairs.append((i, j))
+                i = j + 1
+                continue
+        i += 1
+    return pairs
+
+
+def _read_bin(path: Path) -> np.ndarray:
+    raw = np.fromfile(path, dtype="<f4")
+    if raw.size % 4:
+        raise ValueError(f"path: {path} is not a KITTI .bin file")
+    return raw.reshape(-1, 4)
+
+
+def refine_pose_icp(
+    source: np.ndarray,
+    target: np.ndarray,
+    T_init: np.ndarray,
+    *,
+    voxel_size: float = ICP_REFINE_VOXEL,
+    max_distance: float = ICP_REFINE_DISTANCE,
+    iterations: int = ICP_REFINE_ITERATIONS,
+) -> np.ndarray:
+    """Refine a pose with Open3D point-to-point ICP, as FCGF refines KITTI's GPS/INS poses.
+
+    Parameters
+    ----------
+    source, target : (N, 3+) float
+        Points (metres); only xyz is used.
+    T_init : (4, 4) float
+        Initial ``p_target = T @ p_source``.
+    voxel_size, max_distance, iterations
+        Downsampling voxel, max correspondence distance (metres), ICP iterations.
+
+    Returns
+    -------
+    (4, 4) float64
+    """
+    import open3d as o3d
+
+    def cloud(p: np.ndarray) -> o3d.geometry.PointCloud:
+        pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.asarray(p[:, :3], np.float64)))
+        return pc.voxel_down_sample(voxel_size)
+
+    reg = o3d.pipelines.registration.registration_icp(
+        cloud(source),
+        cloud(target),
+        max_distance,
+        np.asarray(T_init, dtype=np.float64),
+        o3d.pipelines.registration.TransformationEstimationPointToPoint(),
+        o3d.pipelines.registration.ICPConvergenceCriteria(max_iteration=iterations),
+    )
+    return np.asarray(reg.transformation, dtype=np.float64).copy()
+
+
+class KittiPairs(Sequence[Pair]):
+    """KITTI odometry registration pairs (FCGF / PointDSC protocol), loaded lazily.
+
+    Parameters
+    ----------
+    root : path
+        The KITTI odometry folder holding ``sequences/`` and ``poses/``.
+    split : {"train", "val", "test"}, optional
+        Sequences 00-05, 06-07 or 08-10 (:data:`KITTI_SPLITS`); ignored if ``sequences`` given.
+    sequences : sequence of str, optional
+        Explicit sequence names (e.g. ``["08"]``).
+    min_distance : float
+        Pairs at least this far apart (metres), see :func:`fcgf_pairs`.
+    refine : {"icp", "none"}
+        "icp": the ground-truth pose is refined by :func:`refine_pose_icp` on first access and
+        cached as ``<cache_dir>/kitti_icp/<key>/<seq>_<i>_<j>.npy``, where ``key`` hashes the
+        resolved root, the sequence's poses and calib files and the ICP parameters (so edited
+        data or parameters never reuse a stale cache). Writes are atomic, so DataLoader
+        workers may share the cache. "none": the raw GPS/INS relative pose.
+    cache_dir : path, optional
+        Default :func:`surfelcore.data.default_cache_dir`.
+
+    Raises
+    ------
+    FileNotFoundError
+        When none of the requested sequences has both scans and poses.
+    """
+
+    def __init__(
+        self,
+        root: str | os.PathLike[str],
+        split: str | None = "test",
+        *,
+        sequences: Sequence[str] | None = None,
+        min_distance: float = 10.0,
+        refine: str = "icp",
+        cache_dir: str | os.PathLike[str] | None = None,
+    ) -> None:
+        self.root = Path(root).expanduser().resolve()
+        if sequences is None:
+            if split not in KITTI_SPLITS:
+                raise ValueError(f"split must be one of {sorted(KITTI_SPLITS)}, got {split!r}")
+            sequences = KITTI_SPLITS[split]
+        if refine not in ("icp", "none"):
+            raise ValueError(f"refine must be 'icp' or 'none', got {refine!r}")
+        if not min_distance > 0:
+            raise ValueError(f"min_distance must be positive, got {min_distance}")
+        self.split = split
+        self.refine = refine
+        self.min_distance = float(min_distance)
+        self.cache_dir = Path(cache_dir) if cache_dir is not None else default_cache_dir()
+        self.sequences: list[str] = []
+        self.missing: list[str] = []
+        self._poses: dict[str, np.ndarray] = {}
+        self._keys: dict[str, str] = {}
+        self.pairs: list[tuple[str, int, int]] = []
+        for seq in sequences:
+            seq = str(seq).zfill(2)
+            vel = self.root / "sequences" / seq / "velodyne"
+            pose_file = self.root / "poses" / f"{seq}.txt"
+            calib_file = self.root / "sequences" / seq / "calib.txt"
+            if not (vel.is_dir() and pose_file.is_file() and calib_file.is_file()):
+                self.missing.append(seq)
+                continue
+            Tr = read_kitti_calib(calib_file)
+            V = read_kitti_poses(pose_file) @ Tr
+            frames = sorted(int(p.stem) for p in vel.glob("*.bin") if p.stem.isdigit())
+            frames = [f for f in frames if f < len(V)]
+            self.sequences.append(seq)
+            self._poses[seq] = V
+            digest = hashlib.sha1()
+            digest.update(str(self.root).encode())
+            digest.update(pose_file.read_bytes())
+            digest.update(calib_file.read_bytes())
+            digest.update(
+                f"{ICP_REFINE_VOXEL}/{ICP_REFINE_DISTANCE}/{ICP_REFINE_ITERATIONS}".encode()
+            )
+            self._keys[seq] = digest.hexdigest()[:16]
+            for i, j in fcgf_pairs(V[:, :3, 3], frames, self.min_distance):
+                self.pairs.append((seq, i, j))
+        if not self.sequences:
+            raise FileNotFoundError(
+                f"root: no KITTI sequence of {list(sequences)} under {self.root} has "
+                "sequences/NN/velodyne/, sequences/NN/calib.txt and poses/NN.txt"
+            )
+
+    def __len__(self) -> int:
+        return len(self.pairs)
+
+    @overload
+    def __getitem__(self, index: int) -> Pair: ...
+    @overload
+    def __getitem__(self, index: slice) -> list[Pair]: ...
+
+    def __getitem__(self, index: int | slice) -> Pair | list[Pair]:
+        if isinstance(index, slice):
+            return [self[i] for i in range(*index.indices(len(self)))]
+        seq, i, j = self.pairs[index]
+        source = self._scan(seq, i)
+        target = self._scan(seq, j)
+        return Pair(
+            f"kitti-{seq}-{i:06d}-{j:06d}",
+            source,
+            target,
+            self.pose(index, source=source, target=target),
+            meta={
+                "dataset": "kitti",
+                "sequence": seq,
+                "frames": (i, j),
+                "pose": "gps/ins + icp" if self.refine == "icp" else "gps/ins",
+            },
+        )
+
+    def _scan(self, seq: str, frame: int) -> np.ndarray:
+        return _read_bin(self.root / "sequences" / seq / "velodyne" / f"{frame:06d}.bin")
+
+    def gt_pose(self, index: int) -> np.ndarray:
+        """The raw relative pose ``inv(V_j) @ V_i`` of pair ``index`` (no refinement)."""
+        seq, i, j = self.pairs[index]
+        V = self._poses[seq]
+        return np.linalg.inv(V[j]) @ V[i]
+
+    def cache_path(self, index: int) -> Path:
+        """Where the refined pose of pair ``index`` is cached."""
+        seq, i, j = self.pairs[index]
+        return self.cache_dir / "kitti_icp" / self._keys[seq] / f"{seq}_{i:06d}_{j:06d}.npy"
+
+    def pose(
+        self, index: int, *, source: np.ndarray | None = None, target: np.ndarray | None = None
+    ) -> np.ndarray:
+        """The reference pose of pair ``index``: ICP-refined (cached) or raw, per ``refine``."""
+        T = self.gt_pose(index)
+        if self.refine == "none":
+            return T
+        path = self.cache_path(index)
+        if path.is_file():
+            return np.load(path)
+        seq, i, j = self.pairs[index]
+        src = self._scan(seq, i) if source is None else source
+        tgt = self._scan(seq, j) if target is None else target
+        refined = refine_pose_icp(src, tgt, T)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_name(f".{path.stem}.{os.getpid()}.tmp.npy")
+        np.save(tmp, refined)
+        os.replace(tmp, path)
+        return refined

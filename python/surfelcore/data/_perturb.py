@@ -1,0 +1,141 @@
+"""Perturbation pairs: a known extra rotation and translation applied to the source scan."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import overload
+
+import numpy as np
+
+from ._pair import Pair, transform_points
+
+PERTURBATION_LEVELS: tuple[tuple[float, float], ...] = (
+    (5.0, 0.10),
+    (25.0, 0.50),
+    (50.0, 1.00),
+    (75.0, 1.50),
+    (100.0, 2.00),
+    (125.0, 2.50),
+    (150.0, 3.00),
+    (180.0, 3.60),
+)
+"""(rotation in degrees, translation in metres) per level: the paper's five levels, then
+continued at 2 cm per degree up to a half turn."""
+
+
+def axis_angle_matrix(axis: np.ndarray, angle_deg: float) -> np.ndarray:
+    """(3, 3) rotation by ``angle_deg`` degrees about the unit vector ``axis`` (Rodrigues)."""
+    a = np.asarray(axis, dtype=np.float64)
+    n = np.linalg.norm(a)
+    if a.shape != (3,) or not n > 0:
+        raise ValueError(f"axis must be a non-zero 3-vector, got {axis!r}")
+    a = a / n
+    th = np.deg2rad(angle_deg)
+    K = np.array([[0, -a[2], a[1]], [a[2], 0, -a[0]], [-a[1], a[0], 0]])
+    return np.eye(3) + np.sin(th) * K + (1 - np.cos(th)) * (K @ K)
+
+
+def random_perturbation(
+    angle_deg: float, translation_m: float, rng: np.random.Generator
+) -> np.ndarray:
+    """A (4, 4) pose rotating exactly ``angle_deg`` about a uniformly random axis and moving
+    exactly ``translation_m`` metres in a uniformly random direction."""
+    if not (np.isfinite(angle_deg) and 0 <= angle_deg <= 180):
+        raise ValueError(f"angle_deg must lie in [0, 180], got {angle_deg}")
+    if not (np.isfinite(translation_m) and translation_m >= 0):
+        raise ValueError(f"translation_m must be non-negative, got {translation_m}")
+    axis = rng.standard_normal(3)
+    direction = rng.standard_normal(3)
+    P = np.eye(4)
+    P[:3, :3] = axis_angle_matrix(axis, angle_deg)
+    P[:3, 3] = translation_m * direction / np.linalg.norm(direction)
+    return P
+
+
+def perturb_pair(pair: Pair, P: np.ndarray, **meta: object) -> Pair:
+    """Move the source by ``P`` (about its own sensor origin): ``source' = P @ source`` and
+    ``T' = T @ inv(P)``, so ``T' @ source' == T @ source``."""
+    P = np.asarray(P, dtype=np.float64)
+    Pinv = np.eye(4)
+    Pinv[:3, :3] = P[:3, :3].T
+    Pinv[:3, 3] = -P[:3, :3].T @ P[:3, 3]
+    return Pair(
+        pair.name,
+        transform_points(P, pair.source),
+        pair.target,
+        pair.T @ Pinv,
+        pair.scale,
+        {**pair.meta, **meta, "perturbation": P},
+    )
+
+
+class PerturbedPairs(Sequence[Pair]):
+    """Every base pair at every perturbation level (base-major order), seeded.
+
+    Item ``b * len(levels) + k`` is base pair ``b`` perturbed at level ``k`` with a random axis
+    and direction drawn from ``(seed, b, k)``; ``meta`` records ``level``, ``rotation_deg``,
+    ``translation_m`` and the base ``T``.
+
+    Parameters
+    ----------
+    base : sequence of Pair
+        E.g. a :class:`SimKittiPairs`, :class:`KittiPairs` or a list of shared pairs.
+    levels : sequence of (degrees, metres)
+        Default :data:`PERTURBATION_LEVELS`.
+    seed : int
+    """
+
+    def __init__(
+        self,
+        base: Sequence[Pair],
+        levels: Sequence[tuple[float, float]] = PERTURBATION_LEVELS,
+        seed: int = 0,
+    ) -> None:
+        self.base = base
+        self.levels = tuple((float(a), float(t)) for a, t in levels)
+        if not self.levels:
+            raise ValueError("levels must not be empty")
+        for a, t in self.levels:
+            if not (0 <= a <= 180 and t >= 0):
+                raise ValueError(
+                    f"levels: ({a}, {t}) must be an angle in [0, 180] and a distance >= 0"
+                )
+        self.seed = int(seed)
+        self._cached: tuple[int, Pair] | None = None
+
+    def __len__(self) -> int:
+        return len(self.base) * len(self.levels)
+
+    def perturbation(self, index: int) -> np.ndarray:
+        """The (4, 4) extra pose applied to the source of item ``index``."""
+        b, k = divmod(index, len(self.levels))
+        rng = np.random.default_rng(np.random.SeedSequence([self.seed, b, k, 0x9E27]))
+        return random_perturbation(*self.levels[k], rng)
+
+    @overload
+    def __getitem__(self, index: int) -> Pair: ...
+    @overload
+    def __getitem__(self, index: slice) -> list[Pair]: ...
+
+    def __getitem__(self, index: int | slice) -> Pair | list[Pair]:
+        if isinstance(index, slice):
+            return [self[i] for i in range(*index.indices(len(self)))]
+        if index < 0:
+            index += len(self)
+        if not 0 <= index < len(self):
+            raise IndexError(f"index {index} out of range for {len(self)} pairs")
+        b, k = divmod(index, len(self.levels))
+        if self._cached is None or self._cached[0] != b:
+            self._cached = (b, self.base[b])
+        pair = self._cached[1]
+        angle, dist = self.levels[k]
+        out = perturb_pair(
+            pair,
+            self.perturbation(index),
+            level=k,
+            rotation_deg=angle,
+            translation_m=dist,
+            base_T=pair.T,
+        )
+        out.name = f"{pair.name}@{angle:g}deg-{dist:g}m"
+        return out

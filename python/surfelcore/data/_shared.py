@@ -1,0 +1,110 @@
+"""The real scan pairs in ``../shared/data`` (see its README), loaded by name."""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from ._pair import Pair
+from ._paths import shared_data_dir
+
+
+@dataclass(frozen=True)
+class SharedPairSpec:
+    """Files and provenance of one shared pair (paths relative to the shared data folder)."""
+
+    source: str
+    target: str
+    pose: str
+    scale: str
+    note: str
+
+
+SHARED_PAIRS: dict[str, SharedPairSpec] = {
+    "kitti": SharedPairSpec(
+        "kitti/000049.bin",
+        "kitti/000000.bin",
+        "kitti/T_000000_000049.txt",
+        "outdoor",
+        "KITTI HDL-64E scans 16.2 m / 5.2 deg apart; reference = ICP-refined estimate",
+    ),
+    "hdl32": SharedPairSpec(
+        "hdl32/source.bin",
+        "hdl32/target.bin",
+        "hdl32/T_target_source.txt",
+        "outdoor",
+        "outdoor HDL-32E scans 0.5 m apart; reference = small_gicp GICP result",
+    ),
+    "3dmatch": SharedPairSpec(
+        "3dmatch/redkitchen_010.bin",
+        "3dmatch/redkitchen_000.bin",
+        "3dmatch/T_000_010.txt",
+        "indoor",
+        "3DMatch redkitchen fragments 010 -> 000; reference = benchmark gt.log",
+    ),
+}
+"""Name -> files. ``T`` maps the source into the target frame, as every ``T_*.txt`` there."""
+
+
+def _orthonormalised(T: np.ndarray) -> np.ndarray:
+    """Project the rotation block onto SO(3) (SVD): 3DMatch's gt.log rotations are off by ~1e-4."""
+    if T.shape != (4, 4):
+        raise ValueError(f"pose file must hold a 4x4 matrix, got shape {T.shape}")
+    U, _, Vt = np.linalg.svd(T[:3, :3])
+    out = T.copy()
+    out[:3, :3] = U @ np.diag([1.0, 1.0, np.linalg.det(U @ Vt)]) @ Vt
+    out[3] = (0.0, 0.0, 0.0, 1.0)
+    return out
+
+
+def load_shared_pair(name: str, root: str | os.PathLike[str] | None = None) -> Pair:
+    """Load a shared real pair: ``"kitti"``, ``"hdl32"`` or ``"3dmatch"``.
+
+    Parameters
+    ----------
+    name : str
+    root : path, optional
+        Default :func:`surfelcore.data.shared_data_dir` (``$SURFELCORE_SHARED_DATA`` or the
+        repository's ``../shared/data``).
+
+    Returns
+    -------
+    Pair
+        With ``meta["pose"] = "reference estimate"``: these poses are estimates, not ground truth.
+        The rotation is projected onto SO(3) (3DMatch's file is orthonormal to only ~1e-4).
+
+    Raises
+    ------
+    ValueError
+        Unknown name.
+    FileNotFoundError
+        The files are not there (the folder is not redistributed with the package).
+    """
+    if name not in SHARED_PAIRS:
+        raise ValueError(f"name must be one of {sorted(SHARED_PAIRS)}, got {name!r}")
+    spec = SHARED_PAIRS[name]
+    base = Path(root) if root is not None else shared_data_dir()
+    files = [base / spec.source, base / spec.target, base / spec.pose]
+    for f in files:
+        if not f.is_file():
+            raise FileNotFoundError(f"shared pair {name!r}: missing {f}")
+    src, tgt = (np.fromfile(f, dtype="<f4").reshape(-1, 4) for f in files[:2])
+    T = _orthonormalised(np.loadtxt(files[2], comments="#", dtype=np.float64))
+    return Pair(
+        f"shared-{name}",
+        src,
+        tgt,
+        T,
+        spec.scale,
+        {"dataset": "shared", "pose": "reference estimate", "note": spec.note},
+    )
+
+
+def shared_pairs(
+    names: list[str] | None = None, root: str | os.PathLike[str] | None = None
+) -> list[Pair]:
+    """Every shared pair (or the named ones); FileNotFoundError if any is missing."""
+    return [load_shared_pair(n, root) for n in (names or list(SHARED_PAIRS))]

@@ -1,0 +1,117 @@
+"""Simulated KITTI-like splits: disjoint scene seeds, scans ~1 m apart, pairs >= 10 m."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import overload
+
+import numpy as np
+
+from ._kitti import fcgf_pairs
+from ._pair import Pair
+
+SIM_SPLIT_SEEDS: dict[str, int] = {"train": 1_000_000, "val": 2_000_000, "test": 3_000_000}
+"""First scene seed of each split; split ``s`` uses scenes ``SIM_SPLIT_SEEDS[s] + k``.
+
+The blocks are a million seeds apart (disjoint for any practical ``num_scenes``) and above the
+small seeds people pass to :func:`surfelcore.sim.make_pair`.
+"""
+
+SIM_SPLIT_SCENES: dict[str, int] = {"train": 200, "val": 20, "test": 40}
+"""Default number of scenes per split."""
+
+
+def _split_seed(split: str) -> int:
+    if split not in SIM_SPLIT_SEEDS:
+        raise ValueError(f"split must be one of {sorted(SIM_SPLIT_SEEDS)}, got {split!r}")
+    return SIM_SPLIT_SEEDS[split]
+
+
+class SimKittiPairs(Sequence[Pair]):
+    """Registration pairs from simulated drives, with the KITTI protocol of FCGF / PointDSC.
+
+    Each scene's vehicle records a scan every 0.8-1.2 m (a ~10 m/s drive at 10 Hz; the spacing is
+    drawn per scene); pairs are chosen from those frames by :func:`fcgf_pairs` (>= 10 m apart,
+    non-overlapping). Scans are simulated on access, deterministically, and the pose is exact.
+
+    Parameters
+    ----------
+    split : {"train", "val", "test"}
+        Disjoint scene seeds (:data:`SIM_SPLIT_SEEDS`).
+    num_scenes : int, optional
+        Scenes to use (default :data:`SIM_SPLIT_SCENES`).
+    pairs_per_scene : int, optional
+        Keep this many pairs per scene, spread evenly along the drive (default: all).
+    sensor : str or Sensor
+        ``"hdl64"`` (default), ``"hdl32"`` or a :class:`surfelcore.sim.Sensor`.
+    min_distance : float
+        Metres between the two sensors of a pair.
+    """
+
+    def __init__(
+        self,
+        split: str = "test",
+        *,
+        num_scenes: int | None = None,
+        pairs_per_scene: int | None = None,
+        sensor: object = "hdl64",
+        min_distance: float = 10.0,
+    ) -> None:
+        from ..sim import get_sensor, make_trajectory
+
+        base = _split_seed(split)
+        n = SIM_SPLIT_SCENES[split] if num_scenes is None else int(num_scenes)
+        if n < 1:
+            raise ValueError(f"num_scenes must be at least 1, got {num_scenes}")
+        if pairs_per_scene is not None and int(pairs_per_scene) < 1:
+            raise ValueError(f"pairs_per_scene must be at least 1, got {pairs_per_scene}")
+        self.split = split
+        self.sensor = get_sensor(sensor)  # type: ignore[arg-type]
+        self.min_distance = float(min_distance)
+        self.pairs: list[tuple[int, int, int, float, float]] = []
+        """(scene seed, frame i, frame j, arc length i, arc length j) per pair."""
+        for k in range(n):
+            seed = base + k
+            traj = make_trajectory(seed)
+            rng = np.random.default_rng(np.random.SeedSequence([seed, 0xF4A3E]))
+            s = traj.frames(float(rng.uniform(0.8, 1.2)))
+            pos = np.stack([traj.pose(float(v), self.sensor.mount_height)[:3, 3] for v in s])
+            found = fcgf_pairs(pos, None, self.min_distance)
+            if pairs_per_scene is not None and len(found) > pairs_per_scene:
+                pick = np.linspace(0, len(found) - 1, int(pairs_per_scene)).round().astype(int)
+                found = [found[p] for p in pick]
+            self.pairs.extend((seed, i, j, float(s[i]), float(s[j])) for i, j in found)
+
+    def __len__(self) -> int:
+        return len(self.pairs)
+
+    @overload
+    def __getitem__(self, index: int) -> Pair: ...
+    @overload
+    def __getitem__(self, index: slice) -> list[Pair]: ...
+
+    def __getitem__(self, index: int | slice) -> Pair | list[Pair]:
+        if isinstance(index, slice):
+            return [self[i] for i in range(*index.indices(len(self)))]
+        from ..sim import cached_scene, relative_pose, simulate_scan
+
+        seed, i, j, si, sj = self.pairs[index]
+        scene = cached_scene(seed)
+        h = self.sensor.mount_height
+        Pi, Pj = scene.trajectory.pose(si, h), scene.trajectory.pose(sj, h)
+        source = simulate_scan(scene, Pi, self.sensor, seed=seed * 10_000 + i)
+        target = simulate_scan(scene, Pj, self.sensor, seed=seed * 10_000 + j)
+        return Pair(
+            f"sim-{self.split}-{seed}-{i:04d}-{j:04d}",
+            source,
+            target,
+            relative_pose(Pi, Pj),
+            meta={
+                "dataset": "sim",
+                "split": self.split,
+                "scene_seed": seed,
+                "frames": (i, j),
+                "sensor": self.sensor.name,
+                "pose": "exact",
+            },
+        )

@@ -1,0 +1,92 @@
+"""Top-view figure of a pair before and after registration."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+
+SOURCE_COLOUR = "#ff7f0e"
+"""Source points (orange)."""
+TARGET_COLOUR = "#1f77b4"
+"""Target points (blue)."""
+
+
+def _subsample(points: np.ndarray, limit: int, seed: int) -> np.ndarray:
+    if len(points) <= limit:
+        return points
+    idx = np.random.default_rng(seed).choice(len(points), limit, replace=False)
+    return points[np.sort(idx)]
+
+
+def plot_registration(
+    source: np.ndarray,
+    target: np.ndarray,
+    T_est: np.ndarray,
+    path: str | os.PathLike[str],
+    *,
+    T_gt: np.ndarray | None = None,
+    title: str = "",
+    method: str = "estimate",
+    max_points: int = 40_000,
+    extent: float | None = 60.0,
+    seed: int = 0,
+) -> Path:
+    """Write a PNG: the target (blue) and the source (orange) seen from above, in the target frame.
+
+    Panels: "before" (source as given, identity), "after" (source moved by ``T_est``), and
+    "reference" (by ``T_gt``) when given.
+
+    Parameters
+    ----------
+    source, target : (N, 3+) float
+        Points in their own frames (metres).
+    T_est : (4, 4) float
+        Estimated ``p_target = T @ p_source``.
+    path : path
+        PNG to write (folders are created).
+    T_gt : (4, 4) float, optional
+    title, method : str
+        Figure title; the method's name for the "after" panel.
+    max_points : int
+        Random subsample per cloud (seeded) to keep the file small.
+    extent : float or None
+        Half-width of the view around the target origin (metres); None: fit everything.
+
+    Returns
+    -------
+    Path
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    src = _subsample(np.asarray(source)[:, :3].astype(np.float64), max_points, seed)
+    tgt = _subsample(np.asarray(target)[:, :3].astype(np.float64), max_points, seed + 1)
+    panels = [("before (identity)", np.eye(4)), (f"after: {method}", np.asarray(T_est, np.float64))]
+    if T_gt is not None:
+        panels.append(("reference pose", np.asarray(T_gt, np.float64)))
+    fig, axes = plt.subplots(
+        1, len(panels), figsize=(6.5 * len(panels), 6.5), constrained_layout=True
+    )
+    for ax, (label, T) in zip(np.atleast_1d(axes), panels, strict=True):
+        moved = src @ T[:3, :3].T + T[:3, 3]
+        ax.scatter(tgt[:, 0], tgt[:, 1], s=0.3, c=TARGET_COLOUR, linewidths=0, label="target")
+        ax.scatter(moved[:, 0], moved[:, 1], s=0.3, c=SOURCE_COLOUR, linewidths=0, label="source")
+        ax.set_title(label)
+        ax.set_aspect("equal")
+        ax.set_xlabel("x (m)")
+        ax.set_ylabel("y (m)")
+        if extent is not None:
+            ax.set_xlim(-extent, extent)
+            ax.set_ylim(-extent, extent)
+        ax.legend(loc="upper right", markerscale=15)
+    if title:
+        fig.suptitle(title)
+    out = Path(path)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=100)
+    plt.close(fig)
+    return out

@@ -1,0 +1,345 @@
+"""Run registration methods on pairs, score them and tabulate the results (Table-1 style)."""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import os
+import platform
+import time
+from collections.abc import Callable, Iterable, Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ._methods import RegistrationMethod, make_method, method_params, pose_of
+from ._metrics import (
+    INDOOR_THRESHOLDS,
+    OUTDOOR_THRESHOLDS,
+    Thresholds,
+    fpfh_correspondences,
+    inlier_f1,
+    is_success,
+    registration_errors,
+    summarize,
+)
+
+F1_VOXEL = {"outdoor": 0.3, "indoor": 0.05}
+"""Voxel (m) of the FPFH correspondences that F1 is measured on, per scale profile."""
+THRESHOLDS = {"outdoor": OUTDOOR_THRESHOLDS, "indoor": INDOOR_THRESHOLDS}
+
+MethodSpec = str | RegistrationMethod | Callable[..., RegistrationMethod]
+
+
+@dataclass
+class EvalResult:
+    """Per-pair records of every method, and the methods that could not run.
+
+    Attributes
+    ----------
+    records : list of dict
+        One per (pair, method): ``pair``, ``group``, ``method``, ``scale``, ``re_deg``,
+        ``te_m``, ``success``, ``success_2m``, ``precision``, ``recall``, ``f1``, ``time_s``,
+        ``error`` (message or None), ``T_est`` and ``T_gt`` (nested lists).
+    methods : list of str
+        Method names in table order.
+    unavailable : dict
+        Method name -> reason, for methods that could not run at all (their records are
+        dropped from the summaries).
+    """
+
+    records: list[dict[str, Any]] = field(default_factory=list)
+    methods: list[str] = field(default_factory=list)
+    unavailable: dict[str, str] = field(default_factory=dict)
+    params: dict[str, dict[str, Any]] = field(default_factory=dict)
+    """Method name -> its documented parameters (for the JSON record)."""
+
+    def groups(self) -> list[str]:
+        """Group labels in first-seen order."""
+        seen: dict[str, None] = {}
+        for r in self.records:
+            seen.setdefault(r["group"], None)
+        return list(seen)
+
+    def summary(self) -> dict[str, dict[str, dict[str, float]]]:
+        """``{group: {method: summarize(records)}}`` for every available method."""
+        out: dict[str, dict[str, dict[str, float]]] = {}
+        for g in self.groups():
+            out[g] = {
+                m: summarize(r for r in self.records if r["group"] == g and r["method"] == m)
+                for m in self.methods
+                if m not in self.unavailable
+            }
+        return out
+
+
+def _describe(exc: BaseException) -> str:
+    return f"{type(exc).__name__}: {exc}".strip()
+
+
+def evaluate(
+    pairs: Iterable[Any],
+    methods: Sequence[MethodSpec] | Mapping[str, MethodSpec],
+    *,
+    num_threads: int | None = None,
+    compute_f1: bool = True,
+    warmup: bool = True,
+    progress: bool = True,
+    group: Callable[[Any], str] | None = None,
+) -> EvalResult:
+    """Run every method on every pair and score it against the pair's reference pose.
+
+    Parameters
+    ----------
+    pairs : iterable of Pair
+        Loaded lazily, one at a time (each pair is shared by all methods).
+    methods : sequence of names, or mapping name -> registry name or callable
+        Names come from the registry (:data:`surfelcore.eval.METHODS`, built once per pair
+        scale profile); a class is instantiated without arguments; any other callable
+        ``(source_points, target_points) -> 4x4`` is used as is (register factories with
+        :func:`surfelcore.eval.register_method`).
+    num_threads : int, optional
+        Passed to method factories that take it (default: all cores).
+    compute_f1 : bool
+        Score the inlier F1 on FPFH putative matches (:func:`fpfh_correspondences`, computed
+        once per pair, needs Open3D).
+    warmup : bool
+        Call each method once, untimed, on the first pair it meets (imports, JIT, caches), so
+        that latency measures steady state.
+    progress : bool
+        Show a tqdm progress bar on stderr.
+    group : callable, optional
+        ``group(pair) -> label`` for grouped tables (e.g. perturbation level); default one
+        group, ``"all"``.
+
+    Returns
+    -------
+    EvalResult
+        A method is *unavailable* when its factory raises, or when it raised on every pair;
+        its reason is kept and the table shows it instead of numbers.
+    """
+    from tqdm.auto import tqdm
+
+    if isinstance(methods, Mapping):
+        specs = dict(methods)
+    else:
+        specs = {
+            m if isinstance(m, str) else getattr(m, "name", f"method{i}"): m
+            for i, m in enumerate(methods)
+        }
+    if not specs:
+        raise ValueError("methods must name at least one method")
+    result = EvalResult(methods=list(specs))
+    instances: dict[tuple[str, str], RegistrationMethod | BaseException] = {}
+    warmed: set[tuple[str, str]] = set()
+    params: dict[str, dict[str, Any]] = {}
+    total = len(pairs) if hasattr(pairs, "__len__") else None  # type: ignore[arg-type]
+    bar = tqdm(total=total, disable=not progress, desc="pairs", unit="pair", dynamic_ncols=True)
+    try:
+        for pair in pairs:
+            profile = pair.scale
+            th: Thresholds = THRESHOLDS[profile]
+            label = group(pair) if group is not None else "all"
+            corr = None
+            if compute_f1:
+                try:
+                    corr = fpfh_correspondences(pair.source, pair.target, F1_VOXEL[profile])
+                except ImportError:
+                    corr = None
+            for name, spec in specs.items():
+                key = (name, profile)
+                if key not in instances:
+                    instances[key] = _instantiate(spec, profile, num_threads)
+                method = instances[key]
+                record: dict[str, Any] = {
+                    "pair": pair.name,
+                    "group": label,
+                    "method": name,
+                    "scale": profile,
+                    "re_deg": None,
+                    "te_m": None,
+                    "success": False,
+                    "success_2m": False,
+                    "precision": None,
+                    "recall": None,
+                    "f1": None,
+                    "time_s": None,
+                    "error": None,
+                    "T_est": None,
+                    "T_gt": pair.T.tolist(),
+                }
+                if isinstance(method, BaseException):
+                    record["error"] = _describe(method)
+                    result.records.append(record)
+                    continue
+                params.setdefault(name, method_params(method))
+                try:
+                    if warmup and key not in warmed:
+                        warmed.add(key)
+                        method(pair.source, pair.target)
+                    t0 = time.perf_counter()
+                    T = pose_of(method(pair.source, pair.target))
+                    record["time_s"] = time.perf_counter() - t0
+                    if not np.all(np.isfinite(T)):
+                        raise ValueError("the method returned a non-finite pose")
+                except Exception as exc:  # a failing method is a failed pair, not a crash
+                    record["error"] = _describe(exc)
+                    result.records.append(record)
+                    continue
+                re, te = registration_errors(T, pair.T)
+                record.update(
+                    re_deg=re,
+                    te_m=te,
+                    T_est=T.tolist(),
+                    success=is_success(re, te, th.rotation_deg, th.translation_m),
+                    success_2m=is_success(re, te, th.rotation_deg, th.loose_translation_m),
+                )
+                if corr is not None and len(corr[0]):
+                    p, r, f = inlier_f1(corr[0], corr[1], T, pair.T, th.inlier_m)
+                    record.update(precision=p, recall=r, f1=f)
+                result.records.append(record)
+            bar.update(1)
+    finally:
+        bar.close()
+    for name in result.methods:
+        recs = [r for r in result.records if r["method"] == name]
+        if recs and all(r["error"] for r in recs):
+            result.unavailable[name] = recs[0]["error"]
+    result.params = params
+    return result
+
+
+def _instantiate(
+    spec: MethodSpec, profile: str, num_threads: int | None
+) -> RegistrationMethod | BaseException:
+    try:
+        if isinstance(spec, str):
+            return make_method(spec, profile, num_threads)
+        if isinstance(spec, type):
+            return spec()
+        return spec  # a plain callable
+    except Exception as exc:  # reported as "unavailable"
+        return exc
+
+
+def _fmt(value: float, scale: float = 1.0, digits: int = 2) -> str:
+    return "-" if value is None or not math.isfinite(value) else f"{value * scale:.{digits}f}"
+
+
+def format_table(result: EvalResult, title: str = "") -> str:
+    """The paper-style table: RR, RR@2m, RE, TE (success-only means), medians, F1, time.
+
+    RE/TE are means over successful pairs (as FCGF/PointDSC report them); the medians are over
+    every pair that returned a pose; RR counts errors as failures.
+    """
+    head = (
+        f"{'method':<14}{'RR(%)':>7}{'RR2m(%)':>9}{'RE(deg)':>9}{'TE(cm)':>8}"
+        f"{'REmed':>8}{'TEmed(cm)':>11}{'F1(%)':>7}{'time(ms)':>10}{'err':>5}"
+    )
+    lines = [title] if title else []
+    summary = result.summary()
+    for g in result.groups():
+        if len(summary) > 1 or g != "all":
+            n = sum(
+                1 for r in result.records if r["group"] == g and r["method"] == result.methods[0]
+            )
+            lines.append(f"[{g}]  ({n} pairs)")
+        lines.append(head)
+        lines.append("-" * len(head))
+        for m in result.methods:
+            if m in result.unavailable:
+                lines.append(f"{m:<14}unavailable: {result.unavailable[m]}")
+                continue
+            s = summary[g][m]
+            lines.append(
+                f"{m:<14}{_fmt(s['rr'], 100, 1):>7}{_fmt(s['rr_2m'], 100, 1):>9}"
+                f"{_fmt(s['re_mean']):>9}{_fmt(s['te_mean'], 100, 1):>8}"
+                f"{_fmt(s['re_median']):>8}{_fmt(s['te_median'], 100, 1):>11}"
+                f"{_fmt(s['f1_mean'], 100, 1):>7}{_fmt(s['time_mean'], 1000, 0):>10}"
+                f"{s['errors']:>5}"
+            )
+        lines.append("")
+    return "\n".join(lines).rstrip() + "\n"
+
+
+def format_rr_matrix(result: EvalResult) -> str:
+    """RR (%) per method (rows) and group (columns), e.g. per perturbation level."""
+    groups = result.groups()
+    summary = result.summary()
+    width = max(10, *(len(g) + 2 for g in groups))
+    lines = [f"{'RR(%)':<14}" + "".join(f"{g:>{width}}" for g in groups)]
+    for m in result.methods:
+        if m in result.unavailable:
+            lines.append(f"{m:<14}unavailable")
+            continue
+        lines.append(
+            f"{m:<14}" + "".join(f"{_fmt(summary[g][m]['rr'], 100, 1):>{width}}" for g in groups)
+        )
+    return "\n".join(lines) + "\n"
+
+
+CSV_FIELDS = (
+    "pair",
+    "group",
+    "method",
+    "scale",
+    "re_deg",
+    "te_m",
+    "success",
+    "success_2m",
+    "precision",
+    "recall",
+    "f1",
+    "time_s",
+    "error",
+)
+
+
+def write_csv(result: EvalResult, path: str | os.PathLike[str]) -> Path:
+    """One row per (pair, method) with the fields of :data:`CSV_FIELDS`."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with path.open("w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=CSV_FIELDS, extrasaction="ignore")
+        w.writeheader()
+        for r in result.records:
+            w.writerow(r)
+    return path
+
+
+def _clean(value: Any) -> Any:
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    if isinstance(value, dict):
+        return {k: _clean(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_clean(v) for v in value]
+    if isinstance(value, np.generic):
+        return _clean(value.item())
+    return value
+
+
+def write_json(
+    result: EvalResult, path: str | os.PathLike[str], config: Mapping[str, Any] | None = None
+) -> Path:
+    """Config, machine, method parameters, unavailable methods, summaries and every record."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    doc = {
+        "config": dict(config or {}),
+        "machine": {
+            "platform": platform.platform(),
+            "python": platform.python_version(),
+            "cpus": os.cpu_count(),
+        },
+        "methods": result.methods,
+        "method_params": result.params,
+        "unavailable": result.unavailable,
+        "summary": result.summary(),
+        "records": result.records,
+    }
+    path.write_text(json.dumps(_clean(doc), indent=1))
+    return path

@@ -1,0 +1,400 @@
+"""Registration methods as plain callables ``(source_points, target_points) -> (4, 4)``.
+
+Baselines run through their own libraries (``pip install surfelcore[bench]``): Open3D for ICP
+and FPFH + RANSAC, small_gicp for GICP. Each has one parameter set per scale profile:
+"outdoor" (KITTI-like LiDAR, metres) and "indoor" (3DMatch RGB-D fragments). The network plugs
+in through the same registry (:func:`register_method`).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import asdict, dataclass
+from typing import Any, Protocol
+
+import numpy as np
+
+from .._validation import available_cores, integer
+
+
+class RegistrationMethod(Protocol):
+    """``method(source_points, target_points) -> T`` with ``p_target = T @ p_source``.
+
+    Points are (N, 3+) float arrays in metres (extra columns ignored); T is (4, 4) float64.
+    """
+
+    def __call__(self, source_points: np.ndarray, target_points: np.ndarray) -> np.ndarray: ...
+
+
+MethodFactory = Callable[..., RegistrationMethod]
+"""``factory(profile="outdoor", num_threads=None) -> RegistrationMethod``; may raise (e.g.
+ImportError) when the method cannot run here."""
+
+
+def _xyz(points: np.ndarray, name: str) -> np.ndarray:
+    arr = np.asarray(points)
+    if arr.ndim != 2 or arr.shape[1] < 3 or len(arr) == 0:
+        raise ValueError(f"{name} must be a non-empty (N, 3+) array, got shape {arr.shape}")
+    return np.ascontiguousarray(arr[:, :3], dtype=np.float64)
+
+
+def _threads(num_threads: int | None) -> int:
+    return available_cores() if num_threads is None else integer(num_threads, "num_threads", 1)
+
+
+def _o3d_cloud(points: np.ndarray, voxel: float, normal_radius: float, max_nn: int = 30) -> Any:
+    """Voxel-downsampled Open3D cloud with normals oriented towards the sensor at the origin.
+
+    Open3D leaves the normal sign to its eigen solver, which depends on the frame: FPFH (signed
+    angles) then stops matching across large rotations. We measured it on the shared KITTI
+    pair perturbed by 75-180 degrees: FPFH + RANSAC failed with Open3D's default signs and
+    succeeded with sensor-facing normals. Scans come in their sensor frames, so the origin is
+    the sensor (within the perturbation's translation for a perturbed source).
+    """
+    import open3d as o3d
+
+    pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points))
+    pc = pc.voxel_down_sample(voxel)
+    pc.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=normal_radius, max_nn=max_nn))
+    pc.orient_normals_towards_camera_location(np.zeros(3))
+    return pc
+
+
+@dataclass(frozen=True)
+class IcpParams:
+    """Open3D point-to-plane ICP from the identity.
+
+    Both clouds are voxel-downsampled to ``voxel_size``; target normals come from a hybrid
+    search (``normal_radius``, 30 neighbours). Correspondences farther than ``max_distance``
+    are rejected; at most ``max_iterations`` Gauss-Newton steps. Metres throughout.
+
+    Outdoor ``max_distance`` was chosen on 12 pairs of the simulated *val* split (6 scenes)
+    among 1, 2, 3 and 5 m (2 m: half of them converge from the identity, 10 m apart).
+    """
+
+    voxel_size: float = 0.3
+    normal_radius: float = 1.0
+    max_distance: float = 2.0
+    max_iterations: int = 100
+
+
+ICP_PARAMS = {
+    "outdoor": IcpParams(),
+    "indoor": IcpParams(voxel_size=0.05, normal_radius=0.15, max_distance=0.2, max_iterations=100),
+}
+
+
+class Open3DIcp:
+    """Open3D point-to-plane ICP from the identity (see :class:`IcpParams`)."""
+
+    name = "icp"
+
+    def __init__(
+        self, params: IcpParams = ICP_PARAMS["outdoor"], init: np.ndarray | None = None
+    ) -> None:
+        import open3d  # noqa: F401  (fail at construction if missing)
+
+        self.params = params
+        self.init = np.eye(4) if init is None else np.asarray(init, dtype=np.float64)
+
+    def __call__(self, source_points: np.ndarray, target_points: np.ndarray) -> np.ndarray:
+        import open3d as o3d
+
+        p = self.params
+        src = _o3d_cloud(_xyz(source_points, "source_points"), p.voxel_size, p.normal_radius)
+        tgt = _o3d_cloud(_xyz(target_points, "target_points"), p.voxel_size, p.normal_radius)
+        reg = o3d.pipelines.registration.registration_icp(
+            src,
+            tgt,
+            p.max_distance,
+            self.init,
+            o3d.pipelines.registration.TransformationEstimationPointToPlane(),
+            o3d.pipelines.registration.ICPConvergenceCriteria(max_iteration=p.max_iterations),
+        )
+        return np.asarray(reg.transformation, dtype=np.float64).copy()
+
+
+@dataclass(frozen=True)
+class FpfhRansacParams:
+    """Open3D FPFH + RANSAC global registration, then point-to-plane ICP refinement.
+
+    Voxel-downsample to ``voxel_size``; normals within ``normal_radius`` (30 neighbours),
+    oriented towards the sensor at the origin (see :func:`_o3d_cloud`); FPFH
+    within ``feature_radius`` (100 neighbours); mutual-filtered feature matches; RANSAC on 3
+    correspondences with the edge-length (0.9) and distance (``ransac_distance``) checkers,
+    ``ransac_iterations`` iterations at confidence ``ransac_confidence``; then ICP within
+    ``icp_distance`` (skipped when 0). Open3D's RNG is seeded with ``seed`` per call; its
+    RANSAC runs in parallel, so results may still vary slightly between runs.
+    """
+
+    voxel_size: float = 0.3
+    normal_radius: float = 1.0
+    feature_radius: float = 1.5
+    ransac_distance: float = 0.6
+    ransac_iterations: int = 100_000
+    ransac_confidence: float = 0.999
+    icp_distance: float = 0.6
+    icp_iterations: int = 50
+    seed: int = 0
+
+
+FPFH_RANSAC_PARAMS = {
+    "outdoor": FpfhRansacParams(),
+    "indoor": FpfhRansacParams(
+        voxel_size=0.05,
+        normal_radius=0.1,
+        feature_radius=0.25,
+        ransac_distance=0.1,
+        icp_distance=0.1,
+    ),
+}
+
+
+class Open3DFpfhRansac:
+    """Open3D FPFH + RANSAC (+ point-to-plane ICP), see :class:`FpfhRansacParams`."""
+
+    name = "fpfh_ransac"
+
+    def __init__(self, params: FpfhRansacParams = FPFH_RANSAC_PARAMS["outdoor"]) -> None:
+        import open3d  # noqa: F401
+
+        self.params = params
+
+    def __call__(self, source_points: np.ndarray, target_points: np.ndarray) -> np.ndarray:
+        import open3d as o3d
+
+        reg = o3d.pipelines.registration
+        p = self.params
+        o3d.utility.random.seed(p.seed)
+        src = _o3d_cloud(_xyz(source_points, "source_points"), p.voxel_size, p.normal_radius)
+        tgt = _o3d_cloud(_xyz(target_points, "target_points"), p.voxel_size, p.normal_radius)
+        search = o3d.geometry.KDTreeSearchParamHybrid(radius=p.feature_radius, max_nn=100)
+        fs = reg.compute_fpfh_feature(src, search)
+        ft = reg.compute_fpfh_feature(tgt, search)
+        result = reg.registration_ransac_based_on_feature_matching(
+            src,
+            tgt,
+            fs,
+            ft,
+            True,
+            p.ransac_distance,
+            reg.TransformationEstimationPointToPoint(False),
+            3,
+            [
+                reg.CorrespondenceCheckerBasedOnEdgeLength(0.9),
+                reg.CorrespondenceCheckerBasedOnDistance(p.ransac_distance),
+            ],
+            reg.RANSACConvergenceCriteria(p.ransac_iterations, p.ransac_confidence),
+        )
+        T = np.asarray(result.transformation, dtype=np.float64)
+        if p.icp_distance > 0:
+            T = np.asarray(
+                reg.registration_icp(
+                    src,
+                    tgt,
+                    p.icp_distance,
+                    T,
+                    reg.TransformationEstimationPointToPlane(),
+                    reg.ICPConvergenceCriteria(max_iteration=p.icp_iterations),
+                ).transformation,
+                dtype=np.float64,
+            )
+        return T.copy()
+
+
+@dataclass(frozen=True)
+class GicpParams:
+    """small_gicp GICP from the identity (``small_gicp.align``).
+
+    Voxel-grid downsampling to ``downsampling_resolution``, covariances from ``num_neighbors``
+    neighbours, correspondences within ``max_distance``, at most ``max_iterations``
+    iterations. ``num_threads`` is always passed explicitly (small_gicp defaults to 1).
+
+    Outdoor values were chosen on 12 pairs of the simulated *val* split (6 scenes): small_gicp's
+    odometry defaults (0.25 m, 1 m, 20 iterations) never converge from the identity on pairs
+    10 m apart, 0.5 m / 3 m / 200 iterations did on a third of them.
+    """
+
+    downsampling_resolution: float = 0.5
+    max_distance: float = 3.0
+    num_neighbors: int = 20
+    max_iterations: int = 200
+
+
+GICP_PARAMS = {
+    "outdoor": GicpParams(),
+    "indoor": GicpParams(downsampling_resolution=0.05, max_distance=0.2, max_iterations=100),
+}
+
+
+class SmallGicp:
+    """small_gicp GICP from the identity (see :class:`GicpParams`)."""
+
+    name = "gicp"
+
+    def __init__(
+        self, params: GicpParams = GICP_PARAMS["outdoor"], num_threads: int | None = None
+    ) -> None:
+        import small_gicp  # noqa: F401
+
+        self.params = params
+        self.num_threads = _threads(num_threads)
+
+    def __call__(self, source_points: np.ndarray, target_points: np.ndarray) -> np.ndarray:
+        import small_gicp
+
+        p = self.params
+        tgt, tgt_tree = small_gicp.preprocess_points(
+            _xyz(target_points, "target_points"),
+            p.downsampling_resolution,
+            num_neighbors=p.num_neighbors,
+            num_threads=self.num_threads,
+        )
+        src, _ = small_gicp.preprocess_points(
+            _xyz(source_points, "source_points"),
+            p.downsampling_resolution,
+            num_neighbors=p.num_neighbors,
+            num_threads=self.num_threads,
+        )
+        result = small_gicp.align(
+            tgt,
+            src,
+            tgt_tree,
+            np.eye(4),
+            registration_type="GICP",
+            max_correspondence_distance=p.max_distance,
+            num_threads=self.num_threads,
+            max_iterations=p.max_iterations,
+        )
+        return np.asarray(result.T_target_source, dtype=np.float64).copy()
+
+
+CHECKPOINT_ENV = "SURFELCORE_CHECKPOINT"
+"""Checkpoint the "surfelcore" method loads (default: the bundled weights, if any)."""
+
+
+class SurfelcoreNetwork:
+    """The surfelcore registration network: ``surfelcore.register(source, target)``.
+
+    Imported lazily. The model is loaded once, at construction, with
+    ``surfelcore.load_model($SURFELCORE_CHECKPOINT or bundled weights)``; construction raises
+    when no weights exist, and the harness then reports the row as unavailable with that reason.
+    Outdoor pairs go in as raw points (``register`` builds surfels with its defaults); indoor
+    pairs first become surfels with the depth defaults (3 cm voxels).
+    """
+
+    name = "surfelcore"
+
+    def __init__(
+        self,
+        profile: str = "outdoor",
+        num_threads: int | None = None,
+        checkpoint: str | None = None,
+    ) -> None:
+        import os
+
+        import surfelcore
+
+        self._register = surfelcore.register
+        path = checkpoint or os.environ.get(CHECKPOINT_ENV) or None
+        self.model = surfelcore.load_model(path)
+        self.profile = profile
+        self.num_threads = _threads(num_threads)
+
+    def __call__(self, source_points: np.ndarray, target_points: np.ndarray) -> np.ndarray:
+        src: Any = source_points
+        tgt: Any = target_points
+        if self.profile == "indoor":
+            from .._preprocess import make_surfels
+            from ..config import DEPTH_DEFAULTS as D
+
+            src, tgt = (
+                make_surfels(
+                    p,
+                    voxel_size=D.voxel_size,
+                    min_range=D.min_range,
+                    max_range=D.max_range,
+                    num_threads=self.num_threads,
+                )
+                for p in (source_points, target_points)
+            )
+        result = self._register(src, tgt, model=self.model, num_threads=self.num_threads)
+        return pose_of(result)
+
+
+def pose_of(result: object) -> np.ndarray:
+    """The (4, 4) float64 pose of a method's return value.
+
+    Accepts an array-like (NumPy, torch, nested lists) or a result object with a
+    ``transformation``, ``T_target_source`` or ``T`` attribute (first found).
+    """
+    if not isinstance(result, np.ndarray | list | tuple) and not hasattr(result, "detach"):
+        # a result object (NumPy arrays and tensors have a ``.T`` too: the transpose)
+        for attr in ("transformation", "T_target_source", "T"):
+            if hasattr(result, attr):
+                result = getattr(result, attr)
+                break
+    if hasattr(result, "detach"):
+        result = result.detach().cpu().numpy()  # type: ignore[union-attr]
+    T = np.asarray(result, dtype=np.float64)
+    if T.shape != (4, 4):
+        raise ValueError(f"a registration method must return a 4x4 pose, got shape {T.shape}")
+    return T
+
+
+def _icp(profile: str = "outdoor", num_threads: int | None = None) -> RegistrationMethod:
+    return Open3DIcp(ICP_PARAMS[profile])
+
+
+def _fpfh_ransac(profile: str = "outdoor", num_threads: int | None = None) -> RegistrationMethod:
+    return Open3DFpfhRansac(FPFH_RANSAC_PARAMS[profile])
+
+
+def _gicp(profile: str = "outdoor", num_threads: int | None = None) -> RegistrationMethod:
+    return SmallGicp(GICP_PARAMS[profile], num_threads)
+
+
+def _surfelcore(profile: str = "outdoor", num_threads: int | None = None) -> RegistrationMethod:
+    return SurfelcoreNetwork(profile, num_threads)
+
+
+METHODS: dict[str, MethodFactory] = {
+    "icp": _icp,
+    "fpfh_ransac": _fpfh_ransac,
+    "gicp": _gicp,
+    "surfelcore": _surfelcore,
+}
+"""Name -> factory. Extend with :func:`register_method`."""
+
+PROFILES = ("outdoor", "indoor")
+
+
+def register_method(name: str, factory: MethodFactory, *, overwrite: bool = False) -> None:
+    """Add a method: ``factory(profile="outdoor", num_threads=None) -> callable``."""
+    if not isinstance(name, str) or not name.isidentifier():
+        raise ValueError(f"name must be an identifier-like string, got {name!r}")
+    if not callable(factory):
+        raise TypeError(f"factory must be callable, got {type(factory).__name__}")
+    if name in METHODS and not overwrite:
+        raise ValueError(f"name: method {name!r} exists (pass overwrite=True to replace it)")
+    METHODS[name] = factory
+
+
+def make_method(
+    name: str, profile: str = "outdoor", num_threads: int | None = None
+) -> RegistrationMethod:
+    """Build a registered method for a scale profile; raises whatever its factory raises."""
+    if name not in METHODS:
+        raise ValueError(f"name must be one of {sorted(METHODS)}, got {name!r}")
+    if profile not in PROFILES:
+        raise ValueError(f"profile must be one of {PROFILES}, got {profile!r}")
+    return METHODS[name](profile=profile, num_threads=num_threads)
+
+
+def method_params(method: object) -> dict[str, Any]:
+    """The documented parameters of a method instance (for the JSON record), if any."""
+    params = getattr(method, "params", None)
+    out = asdict(params) if params is not None and hasattr(params, "__dataclass_fields__") else {}
+    if hasattr(method, "num_threads"):
+        out["num_threads"] = method.num_threads
+    return out

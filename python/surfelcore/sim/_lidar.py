@@ -1,0 +1,152 @@
+"""The virtual LiDAR: cast a sensor's beam pattern into a scene and model its returns."""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+
+import numpy as np
+
+from ._scene import MATERIALS, Material, Scene
+from ._sensors import Sensor, get_sensor
+
+_MATERIAL_DROPOUT = np.array([MATERIALS[m].dropout for m in sorted(Material)], dtype=np.float64)
+
+
+@dataclass(eq=False)
+class ScanResult:
+    """One simulated revolution and what produced each return.
+
+    Attributes
+    ----------
+    points : (N, 4) float32
+        x, y, z (metres, sensor frame: x forward, y left, z up) and intensity in [0, 1]; the
+        KITTI ``.bin`` layout.
+    ring : (N,) int16
+        Beam index of each return (0: the highest beam).
+    face : (N,) int64
+        Scene face that produced each return.
+    range_true : (N,) float64
+        Noiseless range of each return (metres).
+    pose : (4, 4) float64
+        ``T_world_sensor``: ``p_world = pose @ p_sensor``.
+    num_rays : int
+        Rays fired (returns plus misses plus dropouts).
+    """
+
+    points: np.ndarray
+    ring: np.ndarray
+    face: np.ndarray
+    range_true: np.ndarray
+    pose: np.ndarray
+    num_rays: int
+
+
+def _check_pose(pose: np.ndarray) -> np.ndarray:
+    T = np.asarray(pose, dtype=np.float64)
+    if T.shape != (4, 4) or not np.all(np.isfinite(T)):
+        raise ValueError(f"pose must be a finite 4x4 matrix, got shape {T.shape}")
+    R = T[:3, :3]
+    if not np.allclose(R.T @ R, np.eye(3), atol=1e-6) or np.linalg.det(R) < 0:
+        raise ValueError("pose must be rigid (orthonormal rotation with det +1)")
+    return T
+
+
+def cast_scan(
+    scene: Scene,
+    pose: np.ndarray,
+    sensor: str | Sensor = "hdl64",
+    *,
+    seed: int = 0,
+    noise: bool = True,
+) -> ScanResult:
+    """Simulate one revolution of ``sensor`` at ``pose`` in ``scene``.
+
+    Model, per ray (all random draws from ``seed``):
+
+    - first hit by Embree; hits outside [min_range, max_range] are misses;
+    - intensity ``I0 = gain * albedo * |cos(incidence)| / (1 + (r / falloff_range)^2)``, with the
+      material albedo (lane markings painted on the road); returns with ``I0 < min_return``
+      are too weak and dropped (this removes grazing and dark, far returns);
+    - dropout with probability ``1 - (1 - sensor.dropout) * (1 - material dropout)``
+      (foliage, fences and car windows lose more returns);
+    - range noise ``N(0, range_noise_std)`` along the ray; intensity noise
+      ``N(0, intensity_noise_std)``; intensity clipped to [0, 1].
+
+    Parameters
+    ----------
+    scene : Scene
+    pose : (4, 4) array_like
+        ``T_world_sensor`` (metres).
+    sensor : str or Sensor
+        ``"hdl64"``, ``"hdl32"`` or a :class:`Sensor`.
+    seed : int
+        Seed of the scan's randomness (azimuth phase, noise, dropout).
+    noise : bool
+        False: no range/intensity noise and no random dropout (weak returns are still dropped),
+        so every point lies exactly on the scene surface.
+
+    Returns
+    -------
+    ScanResult
+    """
+    if not isinstance(scene, Scene):
+        raise TypeError(f"scene must be a Scene, got {type(scene).__name__}")
+    T = _check_pose(pose)
+    sensor = get_sensor(sensor)
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+        raise ValueError(f"seed must be a non-negative integer, got {seed!r}")
+    rng = np.random.default_rng(np.random.SeedSequence([int(seed), 0x11DA5]))
+    phase = float(rng.uniform(0.0, sensor.azimuth_step_deg))
+    d_sensor = sensor.ray_directions(phase)
+    n_rays = len(d_sensor)
+    u_drop = rng.random(n_rays)
+    e_range = rng.standard_normal(n_rays)
+    e_int = rng.standard_normal(n_rays)
+    R, t = T[:3, :3], T[:3, 3]
+    d_world = d_sensor @ R.T
+    dist, face = scene.cast(t, d_world)
+    hit = (face >= 0) & (dist >= sensor.min_range) & (dist <= sensor.max_range)
+    idx = np.nonzero(hit)[0]
+    f, r = face[idx], dist[idx]
+    p_world = t + d_world[idx] * r[:, None]
+    cos = np.abs(np.einsum("ij,ij->i", scene.face_normals[f], d_world[idx]))
+    albedo = scene.surface_albedo(p_world, f)
+    i0 = sensor.intensity_gain * albedo * cos / (1.0 + (r / sensor.falloff_range) ** 2)
+    keep = i0 >= sensor.min_return
+    if noise:
+        p_keep = (1.0 - sensor.dropout) * (1.0 - _MATERIAL_DROPOUT[scene.face_material[f]])
+        keep &= u_drop[idx] < p_keep
+    idx, f, r, i0 = idx[keep], f[keep], r[keep], i0[keep]
+    if noise:
+        r_meas = r + sensor.range_noise_std * e_range[idx]
+        inten = np.clip(i0 + sensor.intensity_noise_std * e_int[idx], 0.0, 1.0)
+    else:
+        r_meas, inten = r, np.clip(i0, 0.0, 1.0)
+    xyz = d_sensor[idx] * r_meas[:, None]
+    points = np.column_stack([xyz, inten]).astype(np.float32)
+    ring = (idx // sensor.num_azimuths).astype(np.int16)
+    return ScanResult(points, ring, f, r, T, n_rays)
+
+
+def simulate_scan(
+    scene: Scene,
+    pose: np.ndarray,
+    sensor: str | Sensor = "hdl64",
+    *,
+    seed: int = 0,
+    noise: bool = True,
+) -> np.ndarray:
+    """One simulated scan as an (N, 4) float32 array (x, y, z, intensity) in the sensor frame.
+
+    See :func:`cast_scan` for the sensor model and parameters.
+    """
+    return cast_scan(scene, pose, sensor, seed=seed, noise=noise).points
+
+
+def write_bin(path: str | os.PathLike[str], scan: np.ndarray) -> None:
+    """Write an (N, 4) scan as a KITTI ``.bin`` file (little-endian float32 rows)."""
+    arr = np.asarray(scan)
+    if arr.ndim != 2 or arr.shape[1] != 4:
+        raise ValueError(f"scan must have shape (N, 4), got {arr.shape}")
+    np.ascontiguousarray(arr, dtype="<f4").tofile(os.fspath(path))

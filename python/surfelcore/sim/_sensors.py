@@ -1,0 +1,164 @@
+"""Spinning multi-beam LiDAR models: beam elevations, azimuth step, range limits and noise."""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class Sensor:
+    """A spinning LiDAR: one laser per elevation, fired at every azimuth step of a revolution.
+
+    Use :func:`dataclasses.replace` (or :meth:`replace`) to derive variants, e.g. a coarser
+    azimuth step for fast tests.
+
+    Attributes
+    ----------
+    name : str
+        Short identifier (``"hdl64"``, ``"hdl32"``).
+    elevations_deg : tuple of float
+        Beam elevation angles in degrees, positive up, one per laser (the ring count).
+    azimuth_step_deg : float
+        Horizontal angle between two firings of a laser (degrees); ``round(360 / step)`` rays
+        per ring and revolution.
+    max_range, min_range : float
+        Returns beyond ``max_range`` or closer than ``min_range`` (metres) are dropped.
+    mount_height : float
+        Height of the optical centre above the road under the vehicle (metres).
+    range_noise_std : float
+        Standard deviation of the Gaussian range noise along each ray (metres).
+    dropout : float
+        Probability that a return is lost at random, on top of the material and weak-return
+        dropouts of :func:`surfelcore.sim.simulate_scan`.
+    falloff_range : float
+        Range ``r0`` of the intensity falloff ``1 / (1 + (r / r0)^2)`` (metres).
+    intensity_gain : float
+        Receiver gain: intensity = ``clip(gain * albedo * |cos(incidence)| * falloff, 0, 1)``.
+    min_return : float
+        Returns whose noiseless intensity is below this are too weak to detect and are dropped.
+    intensity_noise_std : float
+        Standard deviation of the additive intensity noise (before clipping to [0, 1]).
+    """
+
+    name: str
+    elevations_deg: tuple[float, ...]
+    azimuth_step_deg: float
+    max_range: float
+    min_range: float = 0.9
+    mount_height: float = 1.73
+    range_noise_std: float = 0.02
+    dropout: float = 0.02
+    falloff_range: float = 60.0
+    intensity_gain: float = 2.0
+    min_return: float = 0.004
+    intensity_noise_std: float = 0.01
+
+    def __post_init__(self) -> None:
+        el = tuple(float(e) for e in self.elevations_deg)
+        if not el or not all(np.isfinite(el)) or any(abs(e) >= 90.0 for e in el):
+            raise ValueError("elevations_deg must be finite angles strictly inside (-90, 90)")
+        object.__setattr__(self, "elevations_deg", el)
+        for field in (
+            "azimuth_step_deg",
+            "max_range",
+            "min_range",
+            "falloff_range",
+            "intensity_gain",
+        ):
+            value = getattr(self, field)
+            if not np.isfinite(value) or value <= 0:
+                raise ValueError(f"{field} must be positive and finite, got {value}")
+        if self.azimuth_step_deg > 90.0:
+            raise ValueError(f"azimuth_step_deg must be at most 90, got {self.azimuth_step_deg}")
+        if self.min_range >= self.max_range:
+            raise ValueError(f"min_range ({self.min_range}) must be below max_range")
+        for field in ("range_noise_std", "intensity_noise_std", "mount_height", "min_return"):
+            value = getattr(self, field)
+            if not np.isfinite(value) or value < 0:
+                raise ValueError(f"{field} must be non-negative and finite, got {value}")
+        if not 0.0 <= self.dropout < 1.0:
+            raise ValueError(f"dropout must lie in [0, 1), got {self.dropout}")
+
+    @property
+    def num_beams(self) -> int:
+        """Number of lasers (rings)."""
+        return len(self.elevations_deg)
+
+    @property
+    def num_azimuths(self) -> int:
+        """Firings per laser and revolution."""
+        return max(1, int(round(360.0 / self.azimuth_step_deg)))
+
+    @property
+    def num_rays(self) -> int:
+        """Rays per revolution, ``num_beams * num_azimuths``."""
+        return self.num_beams * self.num_azimuths
+
+    def replace(self, **changes: object) -> Sensor:
+        """A copy with some fields changed (``dataclasses.replace``)."""
+        return dataclasses.replace(self, **changes)  # type: ignore[arg-type]
+
+    def ray_directions(self, azimuth_offset_deg: float = 0.0) -> np.ndarray:
+        """Unit ray directions in the sensor frame (x forward, y left, z up).
+
+        Parameters
+        ----------
+        azimuth_offset_deg : float
+            Phase of the first firing (degrees); scans start at an arbitrary angle.
+
+        Returns
+        -------
+        (num_beams * num_azimuths, 3) float64
+            Ring-major: the rays of beam ``b`` are rows ``b * num_azimuths ... + num_azimuths``.
+        """
+        el = np.deg2rad(np.asarray(self.elevations_deg))
+        n = self.num_azimuths
+        az = np.deg2rad(azimuth_offset_deg + np.arange(n) * (360.0 / n))
+        ce, se = np.cos(el)[:, None], np.sin(el)[:, None]
+        return np.stack(
+            [ce * np.cos(az)[None, :], ce * np.sin(az)[None, :], np.broadcast_to(se, (len(el), n))],
+            axis=-1,
+        ).reshape(-1, 3)
+
+
+def _hdl64_elevations() -> tuple[float, ...]:
+    # The HDL-64E has two blocks of 32 lasers: the upper block spaced ~1/3 deg from +2 deg, the
+    # lower block spaced ~1/2 deg; here both are stretched to the +2 .. -24.8 deg field of view.
+    upper = np.linspace(2.0, -8.33, 32)
+    lower = np.linspace(-8.87, -24.8, 32)
+    return tuple(float(round(e, 4)) for e in np.concatenate([upper, lower]))
+
+
+HDL64E = Sensor(
+    name="hdl64",
+    elevations_deg=_hdl64_elevations(),
+    azimuth_step_deg=0.08,
+    max_range=120.0,
+)
+"""Velodyne HDL-64E: 64 beams from +2 to -24.8 deg, 0.08 deg azimuth step, 120 m, 1.73 m mount."""
+
+HDL32E = Sensor(
+    name="hdl32",
+    elevations_deg=tuple(float(round(e, 4)) for e in np.linspace(10.67, -30.67, 32)),
+    azimuth_step_deg=0.16,
+    max_range=100.0,
+)
+"""Velodyne HDL-32E: 32 beams 1.33 deg apart from +10.67 to -30.67 deg, 0.16 deg step, 100 m."""
+
+SENSORS: dict[str, Sensor] = {"hdl64": HDL64E, "hdl32": HDL32E}
+
+
+def get_sensor(sensor: str | Sensor) -> Sensor:
+    """Resolve ``"hdl64"``, ``"hdl64e"``, ``"hdl32"``, ``"hdl32e"`` (any case); a Sensor passes."""
+    if isinstance(sensor, Sensor):
+        return sensor
+    if not isinstance(sensor, str):
+        raise TypeError(f"sensor must be a name or a Sensor, got {type(sensor).__name__}")
+    key = sensor.lower().replace("-", "").replace("_", "")
+    key = key[:-1] if key.endswith("e") else key
+    if key not in SENSORS:
+        raise ValueError(f"sensor must be one of {sorted(SENSORS)}, got {sensor!r}")
+    return SENSORS[key]

@@ -1,0 +1,190 @@
+"""KITTI odometry loader on a tiny KITTI-layout folder written here from simulated scans."""
+
+from __future__ import annotations
+
+import shutil
+
+import numpy as np
+import pytest
+
+from surfelcore.data import (
+    KITTI_SPLITS,
+    KittiPairs,
+    fcgf_pairs,
+    read_kitti_calib,
+    read_kitti_poses,
+)
+from surfelcore.eval import registration_errors
+from surfelcore.sim import HDL64E, cached_scene, relative_pose, simulate_scan
+
+SENSOR = HDL64E.replace(azimuth_step_deg=0.4)
+SEED = 21
+SPACING = 2.0  # metres between frames
+FRAMES = 14
+
+# A KITTI-like velodyne -> cam0 extrinsic: velodyne (x fwd, y left, z up) to camera
+# (x right, y down, z fwd), plus the usual small lever arm.
+TR = np.array(
+    [
+        [0.0, -1.0, 0.0, -0.004],
+        [0.0, 0.0, -1.0, -0.076],
+        [1.0, 0.0, 0.0, -0.27],
+        [0.0, 0.0, 0.0, 1.0],
+    ]
+)
+_rz = np.radians(0.6)
+TR[:3, :3] = TR[:3, :3] @ np.array(
+    [[np.cos(_rz), -np.sin(_rz), 0], [np.sin(_rz), np.cos(_rz), 0], [0, 0, 1]]
+)
+
+
+def _write_kitti(root, seq: str = "08") -> np.ndarray:
+    """Write sequences/<seq>/{velodyne/*.bin, calib.txt} and poses/<seq>.txt by the KITTI
+    conventions; return the velodyne poses V_i in the simulator's world."""
+    scene = cached_scene(SEED)
+    V = np.stack(
+        [scene.trajectory.pose(5.0 + SPACING * i, SENSOR.mount_height) for i in range(FRAMES)]
+    )
+    vel = root / "sequences" / seq / "velodyne"
+    vel.mkdir(parents=True)
+    for i, Vi in enumerate(V):
+        scan = simulate_scan(scene, Vi, SENSOR, seed=100 + i)
+        scan.astype("<f4").tofile(vel / f"{i:06d}.bin")
+    # KITTI's world is the cam0 frame of frame 0: P_i = inv(W) V_i inv(Tr), W = V_0 inv(Tr)
+    Tr_inv = np.linalg.inv(TR)
+    W_inv = np.linalg.inv(V[0] @ Tr_inv)
+    P = np.stack([W_inv @ Vi @ Tr_inv for Vi in V])
+    (root / "poses").mkdir()
+    np.savetxt(root / "poses" / f"{seq}.txt", P[:, :3, :].reshape(len(P), 12), fmt="%.12e")
+    lines = [f"P{k}: " + " ".join(["7.0e+02"] + ["0.0"] * 11) for k in range(4)]
+    lines.append("Tr: " + " ".join(f"{v:.12e}" for v in TR[:3, :].ravel()))
+    (root / "sequences" / seq / "calib.txt").write_text("\n".join(lines) + "\n")
+    return V
+
+
+@pytest.fixture(scope="module")
+def kitti(tmp_path_factory):
+    root = tmp_path_factory.mktemp("kitti")
+    return root, _write_kitti(root)
+
+
+def test_readers(kitti):
+    root, V = kitti
+    Tr = read_kitti_calib(root / "sequences" / "08" / "calib.txt")
+    assert np.allclose(Tr, TR, atol=1e-12)
+    P = read_kitti_poses(root / "poses" / "08.txt")
+    assert P.shape == (FRAMES, 4, 4) and np.allclose(P[0], np.eye(4), atol=1e-12)
+
+
+def test_pairs_follow_the_protocol_and_pose_convention(kitti):
+    root, V = kitti
+    ds = KittiPairs(root, "test", refine="none")
+    assert ds.sequences == ["08"] and ds.missing == ["09", "10"]
+    assert len(ds) >= 2
+    used: set[int] = set()
+    for k, (seq, i, j) in enumerate(ds.pairs):
+        assert seq == "08" and i < j
+        assert np.linalg.norm(V[j, :3, 3] - V[i, :3, 3]) >= 10.0
+        # the previous frame is still closer than 10 m: j is the first frame far enough
+        assert np.linalg.norm(V[j - 1, :3, 3] - V[i, :3, 3]) < 10.0
+        assert not ({i, j} & used)  # pairs do not share frames
+        used |= {i, j}
+        # source = frame i, target = frame j, p_j = T p_i with T = inv(V_j) V_i, independent of
+        # Tr and of KITTI's world frame
+        pair = ds[k]
+        assert np.allclose(pair.T, relative_pose(V[i], V[j]), atol=1e-9)
+        assert pair.name == f"kitti-08-{i:06d}-{j:06d}"
+        assert np.array_equal(
+            pair.source,
+            np.fromfile(root / "sequences/08/velodyne" / f"{i:06d}.bin", "<f4").reshape(-1, 4),
+        )
+
+
+def test_icp_refinement_is_cached(kitti, tmp_path):
+    pytest.importorskip("open3d", reason="ICP refinement needs the [bench] extra (open3d)")
+    root, V = kitti
+    cache = tmp_path / "cache"
+    ds = KittiPairs(root, "test", refine="icp", cache_dir=cache)
+    seq, i, j = ds.pairs[0]
+    pair = ds[0]
+    exact = relative_pose(V[i], V[j])
+    re, te = registration_errors(pair.T, exact)
+    assert re < 0.05 and te < 0.02  # ICP on noisy scans stays at the exact pose
+    path = ds.cache_path(0)
+    assert path.is_file() and path.is_relative_to(cache)
+    assert np.array_equal(np.load(path), pair.T)
+    # a new loader reads the cache (proved by planting a recognisable pose there)
+    planted = exact.copy()
+    planted[:3, 3] += 0.123
+    np.save(path, planted)
+    again = KittiPairs(root, "test", refine="icp", cache_dir=cache)
+    assert again.cache_path(0) == path
+    assert np.array_equal(again[0].T, planted)
+    # the key depends on the data: edited poses never reuse a stale cache
+    copy = tmp_path / "copy"
+    shutil.copytree(root, copy)
+    before = KittiPairs(copy, "test", refine="icp", cache_dir=cache).cache_path(0)
+    poses = copy / "poses" / "08.txt"
+    poses.write_text(poses.read_text() + "")
+    lines = poses.read_text().splitlines()
+    lines[-1] = lines[-1].replace("e", "E", 1)  # same numbers, different bytes
+    poses.write_text("\n".join(lines) + "\n")
+    after = KittiPairs(copy, "test", refine="icp", cache_dir=cache).cache_path(0)
+    assert before != after and before.name == after.name
+
+
+def test_missing_and_bad_input(kitti, tmp_path):
+    root, _ = kitti
+    with pytest.raises(FileNotFoundError, match="root"):
+        KittiPairs(root, "train")
+    with pytest.raises(ValueError, match="split"):
+        KittiPairs(root, "dev")
+    with pytest.raises(ValueError, match="refine"):
+        KittiPairs(root, "test", refine="gicp")
+    assert KittiPairs(root, None, sequences=["8"], refine="none").sequences == ["08"]
+    bad = tmp_path / "calib.txt"
+    bad.write_text("P0: 1 2 3\n")
+    with pytest.raises(ValueError, match="Tr"):
+        read_kitti_calib(bad)
+    assert KITTI_SPLITS["test"] == ("08", "09", "10") and len(KITTI_SPLITS["train"]) == 6
+
+
+def test_fcgf_pairs_rule():
+    pos = np.column_stack([np.arange(40.0), np.zeros(40), np.zeros(40)])  # 1 m apart
+    assert fcgf_pairs(pos) == [(0, 10), (11, 21), (22, 32)]
+    # a missing frame is skipped as a target and as a source
+    frames = [f for f in range(40) if f not in (10, 11)]
+    assert fcgf_pairs(pos, frames)[:2] == [(0, 12), (13, 23)]
+    assert fcgf_pairs(pos, min_distance=50.0) == []
+    with pytest.raises(ValueError, match="positions"):
+        fcgf_pairs(np.zeros((5, 2)))
+
+
+def test_eval_cli_on_kitti_test(kitti, tmp_path, monkeypatch, capsys):
+    pytest.importorskip("open3d", reason="ICP refinement needs the [bench] extra (open3d)")
+    pytest.importorskip("small_gicp", reason="the gicp baseline needs the [bench] extra")
+    from surfelcore._cli import main
+
+    root, V = kitti
+    monkeypatch.setenv("SURFELCORE_CACHE_DIR", str(tmp_path / "cache"))
+    rc = main(
+        [
+            "eval",
+            "--pairs",
+            "kitti-test",
+            "--kitti-root",
+            str(root),
+            "--num-pairs",
+            "1",
+            "--methods",
+            "gicp",
+            "--no-f1",
+            "--no-progress",
+            "--output-dir",
+            str(tmp_path),
+        ]
+    )
+    assert rc == 0
+    assert "KITTI test (08-10): 1 of" in capsys.readouterr().out
+    assert list((tmp_path / "cache" / "kitti_icp").glob("*/08_*.npy"))  # refined and cached
+    assert (tmp_path / "eval_kitti-test.csv").is_file()

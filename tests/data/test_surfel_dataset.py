@@ -1,0 +1,84 @@
+"""The torch Dataset of fixed-size surfel pairs, in the main process and in DataLoader workers."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+import surfelcore
+from surfelcore.data import PerturbedPairs, SimKittiPairs, SurfelPairDataset
+from surfelcore.sim import HDL64E
+
+COARSE = HDL64E.replace(azimuth_step_deg=0.5)
+
+
+@pytest.fixture(scope="module")
+def pairs():
+    return SimKittiPairs("val", num_scenes=2, pairs_per_scene=2, sensor=COARSE)
+
+
+def test_items_have_fixed_size_and_ground_truth(pairs):
+    ds = SurfelPairDataset(pairs, num_surfels=512)
+    assert len(ds) == len(pairs) == 4
+    item = ds[0]
+    for side in ("source", "target"):
+        assert item[f"{side}_positions"].shape == (512, 3)
+        assert item[f"{side}_positions"].dtype == torch.float32
+        assert item[f"{side}_normals"].shape == (512, 3)
+        assert item[f"{side}_radii"].shape == (512,)
+        assert item[f"{side}_valid"].dtype == torch.bool
+        assert bool(item[f"{side}_mask"].all())  # a street scan has far more than 512 surfels
+        r = item[f"{side}_radii"]
+        assert float(r.min()) >= 0 and float(r.max()) <= 1
+    assert item["T"].dtype == torch.float64
+    assert np.allclose(item["T"].numpy(), pairs[0].T)
+    # the surfels are those of make_surfels on the pair's scans
+    ref = surfelcore.make_surfels(pairs[0].source, num_surfels=512)
+    assert np.array_equal(item["source_positions"].numpy(), ref.positions)
+
+
+def test_padding_when_a_cloud_is_small(pairs):
+    ds = SurfelPairDataset(pairs, num_surfels=100_000)
+    item = ds[1]
+    m = int(item["source_mask"].sum())
+    assert 1000 < m < 100_000
+    pos = item["source_positions"]
+    assert torch.equal(pos[m : 2 * m], pos[:m])  # cyclic repetition
+    with pytest.raises(IndexError):
+        ds[len(ds)]
+    with pytest.raises(TypeError, match="pairs"):
+        SurfelPairDataset(object())  # type: ignore[arg-type]
+    with pytest.raises(ValueError, match="num_surfels"):
+        SurfelPairDataset(pairs, num_surfels=0)
+
+
+def test_perturbed_source_moves_sensor_and_cameras(pairs):
+    base = [pairs[0]]
+    pp = PerturbedPairs(base, levels=[(90.0, 2.0)], seed=1)
+    a = SurfelPairDataset(base, num_surfels=256)[0]
+    b = SurfelPairDataset(pp, num_surfels=256)[0]
+    P = pp[0].meta["perturbation"]
+    # normals of the moved scan still face the (moved) sensor
+    to_sensor = P[:3, 3] - b["source_positions"].numpy()
+    assert np.mean(np.sum(to_sensor * b["source_normals"].numpy(), axis=1) >= 0) > 0.99
+    # radii follow the scan, not the frame: the same distribution as unperturbed
+    assert abs(float(a["source_radii"].mean()) - float(b["source_radii"].mean())) < 0.02
+
+
+def test_dataloader_workers_fork_after_openmp_and_torch(pairs):
+    """Two forked workers after the parent ran the core's OpenMP, Embree and torch's pool:
+    a multithreaded OpenMP region in a forked worker would deadlock (we measured it), the
+    Dataset's one thread per worker does not; batches equal the single-process ones."""
+    surfelcore.make_surfels(pairs[0].source, num_threads=2)  # OpenMP in the parent
+    torch.ones(512, 512) @ torch.ones(512, 512)  # torch's intra-op pool in the parent
+    ds = SurfelPairDataset(pairs, num_surfels=256)
+    serial = list(torch.utils.data.DataLoader(ds, batch_size=2, num_workers=0))
+    loader = torch.utils.data.DataLoader(ds, batch_size=2, num_workers=2, timeout=120)
+    assert loader.multiprocessing_context is None  # the platform default (fork on Linux)
+    parallel = list(loader)
+    assert len(parallel) == len(serial) == 2
+    for x, y in zip(serial, parallel, strict=True):
+        assert x.keys() == y.keys()
+        for k in x:
+            assert torch.equal(x[k], y[k]), k

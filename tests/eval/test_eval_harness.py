@@ -1,0 +1,254 @@
+"""Baselines recover a small known motion; the harness, tables, files, figure and CLI."""
+
+from __future__ import annotations
+
+import csv
+import json
+
+import numpy as np
+import pytest
+
+from surfelcore._cli import main
+from surfelcore.data import Pair, shared_data_dir
+from surfelcore.eval import (
+    METHODS,
+    evaluate,
+    format_rr_matrix,
+    format_table,
+    make_method,
+    plot_registration,
+    pose_of,
+    register_method,
+    registration_errors,
+    write_csv,
+    write_json,
+)
+from surfelcore.sim import HDL64E, make_pair
+
+pytest.importorskip("open3d", reason="the baselines need the [bench] extra (open3d)")
+pytest.importorskip("small_gicp", reason="the baselines need the [bench] extra (small_gicp)")
+
+SENSOR = HDL64E.replace(azimuth_step_deg=0.3)
+
+
+@pytest.fixture(scope="module")
+def small_motion():
+    """Two scans of one static street 1-3 m apart (a small, exactly known motion)."""
+    s, t, T = make_pair(seed=8, sensor=SENSOR, min_distance=1.0)
+    assert 1.0 <= np.linalg.norm(T[:3, 3]) < 3.5
+    return Pair("small", s, t, T)
+
+
+@pytest.mark.parametrize("name", ["icp", "fpfh_ransac", "gicp"])
+def test_every_baseline_recovers_a_small_known_motion(small_motion, name):
+    method = make_method(name, "outdoor", num_threads=2)
+    T = pose_of(method(small_motion.source, small_motion.target))
+    assert T.shape == (4, 4) and T.dtype == np.float64
+    re, te = registration_errors(T, small_motion.T)
+    assert re < 0.5 and te < 0.1, (re, te)
+    # and not by accident: identity is metres off
+    assert registration_errors(np.eye(4), small_motion.T)[1] > 1.0
+
+
+def test_fpfh_ransac_survives_a_large_rotation(small_motion):
+    """A global method: a 150 degree / 3 m perturbation of the source does not stop it."""
+    from surfelcore.data import PerturbedPairs
+
+    p = PerturbedPairs([small_motion], levels=[(150.0, 3.0)], seed=2)[0]
+    T = make_method("fpfh_ransac")(p.source, p.target)
+    re, te = registration_errors(T, p.T)
+    assert re < 1.0 and te < 0.2, (re, te)
+
+
+def test_registry_and_unavailable_methods(small_motion, tmp_path):
+    assert {"icp", "fpfh_ransac", "gicp", "surfelcore"} <= set(METHODS)
+    with pytest.raises(ValueError, match="name"):
+        make_method("ndt")
+    with pytest.raises(ValueError, match="profile"):
+        make_method("icp", "underwater")
+
+    def broken_factory(profile="outdoor", num_threads=None):
+        raise ImportError("no module named 'fancy_reg'")
+
+    register_method("test_broken", broken_factory, overwrite=True)
+    with pytest.raises(ValueError, match="exists"):
+        register_method("test_broken", broken_factory)
+    exact = small_motion.T
+
+    def oracle(source_points, target_points):
+        return exact
+
+    def sometimes(source_points, target_points):
+        raise RuntimeError("diverged")
+
+    pairs = [small_motion]
+    res = evaluate(
+        pairs,
+        {
+            "oracle": oracle,
+            "test_broken": "test_broken",
+            "fails": sometimes,
+            "surfelcore": "surfelcore",
+        },
+        progress=False,
+        compute_f1=True,
+    )
+    assert res.unavailable["test_broken"].startswith("ImportError")
+    assert res.unavailable["fails"] == "RuntimeError: diverged"
+    # the network row is either a real result or unavailable with its reason, never a crash
+    assert "surfelcore" in res.unavailable or res.summary()["all"]["surfelcore"]["pairs"] == 1
+    s = res.summary()["all"]["oracle"]
+    assert s["rr"] == 1.0 and s["re_median"] == 0.0 and s["f1_mean"] == 1.0
+    table = format_table(res, "demo")
+    assert "oracle" in table and "unavailable: ImportError" in table
+    assert "100.0" in table
+    rec = next(r for r in res.records if r["method"] == "oracle")
+    assert rec["time_s"] >= 0 and rec["success"] and rec["success_2m"]
+    # files
+    c = write_csv(res, tmp_path / "r.csv")
+    rows = list(csv.DictReader(c.open()))
+    assert len(rows) == 4 and {r["method"] for r in rows} == {
+        "oracle",
+        "test_broken",
+        "fails",
+        "surfelcore",
+    }
+    j = json.loads(write_json(res, tmp_path / "r.json", {"pairs": "toy"}).read_text())
+    assert j["summary"]["all"]["oracle"]["rr"] == 1.0 and j["config"] == {"pairs": "toy"}
+    assert "test_broken" in j["unavailable"]
+    del METHODS["test_broken"]
+
+
+def test_grouped_table_and_rr_matrix(small_motion):
+    from surfelcore.data import PerturbedPairs
+
+    pp = PerturbedPairs([small_motion], levels=[(5.0, 0.1), (90.0, 2.0)], seed=0)
+
+    def truth_of_base(source_points, target_points):  # ignores the perturbation: fails at 90
+        return small_motion.T
+
+    res = evaluate(
+        pp,
+        {"base": truth_of_base},
+        progress=False,
+        compute_f1=False,
+        group=lambda p: f"{p.meta['rotation_deg']:g}deg",
+    )
+    assert res.groups() == ["5deg", "90deg"]
+    summ = res.summary()
+    assert summ["5deg"]["base"]["rr"] == 0.0 and summ["90deg"]["base"]["rr"] == 0.0
+    assert summ["5deg"]["base"]["re_median"] == pytest.approx(5.0, abs=1e-6)
+    assert "[90deg]" in format_table(res) and "RR(%)" in format_rr_matrix(res)
+
+
+def test_figure_is_a_png(small_motion, tmp_path):
+    path = plot_registration(
+        small_motion.source,
+        small_motion.target,
+        small_motion.T,
+        tmp_path / "fig" / "pair.png",
+        T_gt=small_motion.T,
+        method="exact",
+    )
+    assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and path.stat().st_size > 10_000
+
+
+def test_cli_sim_test(tmp_path, capsys):
+    rc = main(
+        [
+            "eval",
+            "--pairs",
+            "sim-test",
+            "--num-pairs",
+            "1",
+            "--methods",
+            "icp,surfelcore",
+            "--azimuth-step",
+            "1.0",
+            "--output-dir",
+            str(tmp_path),
+            "--figure",
+            "icp",
+            "--no-progress",
+        ]
+    )
+    assert rc == 0
+    out = capsys.readouterr().out
+    assert "RR(%)" in out and "icp" in out and "surfelcore" in out
+    for suffix in (".csv", ".json", "_icp.png"):
+        assert (tmp_path / f"eval_sim-test{suffix}").is_file()
+    doc = json.loads((tmp_path / "eval_sim-test.json").read_text())
+    assert doc["config"]["sensor"]["azimuth_step_deg"] == 1.0 and len(doc["records"]) == 2
+
+
+def test_cli_perturb(tmp_path, capsys):
+    rc = main(
+        [
+            "eval",
+            "--pairs",
+            "perturb",
+            "--num-pairs",
+            "1",
+            "--methods",
+            "icp",
+            "--levels",
+            "5:0.1,180:3.6",
+            "--azimuth-step",
+            "1.0",
+            "--output-dir",
+            str(tmp_path),
+            "--no-f1",
+            "--no-progress",
+        ]
+    )
+    assert rc == 0
+    out = capsys.readouterr().out
+    assert "[5deg/10cm]" in out and "[180deg/360cm]" in out
+    rows = list(csv.DictReader((tmp_path / "eval_perturb.csv").open()))
+    assert len(rows) == 2
+    with pytest.raises(SystemExit):
+        main(["eval", "--pairs", "perturb", "--levels", "5deg", "--methods", "icp"])
+
+
+def test_pose_of_accepts_arrays_tensors_and_result_objects():
+    import torch
+
+    T = np.arange(16.0).reshape(4, 4)
+    assert np.array_equal(pose_of(T), T)  # not its transpose (arrays have a .T)
+    assert np.array_equal(pose_of(T.tolist()), T)
+    assert np.array_equal(pose_of(torch.from_numpy(T)), T)
+
+    class Result:
+        transformation = T
+
+    assert np.array_equal(pose_of(Result()), T)
+    with pytest.raises(ValueError, match="4x4"):
+        pose_of(np.eye(3))
+
+
+@pytest.mark.skipif(
+    not (shared_data_dir() / "hdl32" / "source.bin").is_file(),
+    reason=f"shared real scans not found in {shared_data_dir()}",
+)
+def test_cli_shared_hdl32(tmp_path, capsys):
+    rc = main(
+        [
+            "eval",
+            "--pairs",
+            "shared",
+            "--shared",
+            "hdl32",
+            "--methods",
+            "gicp",
+            "--output-dir",
+            str(tmp_path),
+            "--no-f1",
+            "--no-progress",
+        ]
+    )
+    assert rc == 0
+    doc = json.loads((tmp_path / "eval_shared.json").read_text())
+    rec = doc["records"][0]
+    assert rec["pair"] == "shared-hdl32" and rec["success"]  # the easy pair (0.5 m apart)
+    with pytest.raises(SystemExit):
+        main(["eval", "--pairs", "shared", "--methods", "nope"])

@@ -1,0 +1,140 @@
+"""Metrics on hand-made cases: known RE/TE, inlier F1 of perfect and wrong poses, summaries."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from surfelcore.data import axis_angle_matrix
+from surfelcore.eval import (
+    fpfh_correspondences,
+    inlier_f1,
+    is_success,
+    registration_errors,
+    rotation_error_deg,
+    summarize,
+    translation_error_m,
+)
+from surfelcore.sim import HDL64E, make_pair
+
+
+def _pose(axis, angle_deg, t) -> np.ndarray:
+    T = np.eye(4)
+    T[:3, :3] = axis_angle_matrix(np.asarray(axis, float), angle_deg)
+    T[:3, 3] = t
+    return T
+
+
+@pytest.mark.parametrize("angle", [1e-4, 0.5, 5.0, 10.0, 90.0, 179.0, 180.0])
+def test_rotation_error_is_the_relative_angle(angle):
+    rng = np.random.default_rng(int(angle * 1000))
+    R_gt = axis_angle_matrix(rng.standard_normal(3), 37.0)
+    R_est = R_gt @ axis_angle_matrix(rng.standard_normal(3), angle)
+    assert rotation_error_deg(R_est, R_gt) == pytest.approx(angle, abs=1e-7)
+    assert rotation_error_deg(R_gt, R_est) == pytest.approx(angle, abs=1e-7)
+    assert rotation_error_deg(R_gt, R_gt) == 0.0
+
+
+def test_registration_errors_known_case():
+    T_gt = _pose([0, 0, 1], 5.2, [16.2, -0.04, 0.26])
+    T_est = T_gt.copy()
+    T_est[:3, :3] = axis_angle_matrix(np.array([1.0, 2.0, 3.0]), 3.0) @ T_gt[:3, :3]
+    T_est[:3, 3] += [0.3, 0.4, 0.0]  # 50 cm
+    re, te = registration_errors(T_est, T_gt)
+    assert re == pytest.approx(3.0, abs=1e-9) and te == pytest.approx(0.5, abs=1e-12)
+    assert is_success(re, te, 5.0, 0.6) and not is_success(re, te, 5.0, 0.4)
+    assert not is_success(float("nan"), 0.0, 5.0, 0.6)
+    assert translation_error_m([0, 0, 0], [3, 4, 0]) == 5.0
+    with pytest.raises(ValueError, match="T_est"):
+        registration_errors(np.eye(3), T_gt)
+    with pytest.raises(ValueError, match="T_gt"):
+        registration_errors(T_est, np.full((4, 4), np.nan))
+
+
+def test_inlier_f1_hand_made():
+    """10 correspondences at 10 m intervals; the estimate is the reference moved 0.4 m in x.
+
+    Offsets of q from p along x, and whether they are inliers (< 0.6 m) under the reference
+    (identity) and under the estimate (p + 0.4 x):
+    0..2: +0.2 -> both; 3..5: -0.3 -> reference only; 6: +0.9 -> estimate only;
+    7..9: 5 m in y -> neither. So precision 3/4, recall 3/6.
+    """
+    P = np.zeros((10, 3))
+    P[:, 0] = np.arange(10) * 10.0
+    Q = P.copy()
+    Q[0:3, 0] += 0.2
+    Q[3:6, 0] -= 0.3
+    Q[6, 0] += 0.9
+    Q[7:, 1] += 5.0
+    T_est = np.eye(4)
+    T_est[0, 3] = 0.4
+    p, r, f = inlier_f1(P, Q, T_est, np.eye(4), 0.6)
+    assert p == pytest.approx(3 / 4) and r == pytest.approx(3 / 6)
+    assert f == pytest.approx(2 * 0.75 * 0.5 / 1.25)
+    # the perfect pose scores 1; a pose that keeps no reference inlier scores 0
+    assert inlier_f1(P, Q, np.eye(4), np.eye(4), 0.6) == (1.0, 1.0, 1.0)
+    far = np.eye(4)
+    far[2, 3] = 3.0
+    assert inlier_f1(P, Q, far, np.eye(4), 0.6) == (0.0, 0.0, 0.0)
+    # no reference inlier at all: F1 is undefined
+    assert all(math.isnan(v) for v in inlier_f1(P, Q + 10.0, T_est, np.eye(4), 0.6))
+    with pytest.raises(ValueError, match="source_points"):
+        inlier_f1(P[:3], Q, T_est, np.eye(4))
+
+
+def test_f1_of_fpfh_matches_on_a_simulated_pair():
+    pytest.importorskip("open3d", reason="FPFH matches need the [bench] extra (open3d)")
+    s, t, T = make_pair(seed=4, sensor=HDL64E.replace(azimuth_step_deg=0.3))
+    ps, pt = fpfh_correspondences(s, t, 0.3)
+    assert len(ps) > 200 and ps.shape == pt.shape
+    assert inlier_f1(ps, pt, T, T) == (1.0, 1.0, 1.0)
+    wrong = T @ _pose([0, 0, 1], 30.0, [2.0, 0.0, 0.0])
+    _, _, f_wrong = inlier_f1(ps, pt, wrong, T)
+    assert f_wrong < 0.1
+    near = T.copy()
+    near[:3, 3] += [0.1, 0.0, 0.0]
+    _, _, f_near = inlier_f1(ps, pt, near, T)
+    assert 0.7 < f_near <= 1.0
+
+
+def test_summarize_hand_made_records():
+    recs = [
+        {"re_deg": 1.0, "te_m": 0.2, "success": True, "success_2m": True, "f1": 0.8, "time_s": 0.1},
+        {"re_deg": 3.0, "te_m": 0.4, "success": True, "success_2m": True, "f1": 0.6, "time_s": 0.3},
+        {
+            "re_deg": 2.0,
+            "te_m": 1.5,
+            "success": False,
+            "success_2m": True,
+            "f1": float("nan"),
+            "time_s": 0.2,
+        },
+        {
+            "re_deg": 90.0,
+            "te_m": 9.0,
+            "success": False,
+            "success_2m": False,
+            "f1": 0.0,
+            "time_s": 0.4,
+        },
+        {
+            "re_deg": None,
+            "te_m": None,
+            "success": False,
+            "success_2m": False,
+            "f1": None,
+            "time_s": None,
+            "error": "RuntimeError: boom",
+        },
+    ]
+    s = summarize(recs)
+    assert s["pairs"] == 5 and s["errors"] == 1
+    assert s["rr"] == pytest.approx(2 / 5) and s["rr_2m"] == pytest.approx(3 / 5)
+    assert s["re_mean"] == pytest.approx(2.0) and s["te_mean"] == pytest.approx(0.3)
+    assert s["re_median"] == pytest.approx(2.5) and s["te_median"] == pytest.approx(0.95)
+    assert s["f1_mean"] == pytest.approx((0.8 + 0.6 + 0.0) / 3)
+    assert s["time_mean"] == pytest.approx(0.25) and s["time_median"] == pytest.approx(0.25)
+    empty = summarize([])
+    assert empty["pairs"] == 0 and math.isnan(empty["rr"])

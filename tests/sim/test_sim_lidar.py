@@ -1,0 +1,236 @@
+"""The virtual LiDAR: determinism, beam geometry, pose consistency, sensor model, validation."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from surfelcore import read_points
+from surfelcore.sim import (
+    HDL32E,
+    HDL64E,
+    MATERIALS,
+    Material,
+    Sensor,
+    cached_scene,
+    cast_scan,
+    get_sensor,
+    make_pair,
+    make_scene,
+    make_trajectory,
+    relative_pose,
+    simulate_scan,
+    write_bin,
+)
+
+COARSE64 = HDL64E.replace(azimuth_step_deg=0.5)  # same 64 rings, 720 instead of 4500 azimuths
+
+
+@pytest.fixture(scope="module")
+def scene():
+    return make_scene(11)
+
+
+def _elevations_deg(points: np.ndarray) -> np.ndarray:
+    p = points[:, :3].astype(np.float64)
+    return np.degrees(np.arctan2(p[:, 2], np.hypot(p[:, 0], p[:, 1])))
+
+
+def _runs(occupied: np.ndarray) -> int:
+    """Number of runs of consecutive True bins."""
+    return int(np.sum(occupied[1:] & ~occupied[:-1]) + occupied[0])
+
+
+def test_make_pair_same_seed_same_arrays():
+    a = make_pair(seed=5, sensor=COARSE64)
+    cached_scene.cache_clear()  # rebuild the scene from scratch as well
+    b = make_pair(seed=5, sensor=COARSE64)
+    for x, y in zip(a, b, strict=True):
+        assert x.dtype == y.dtype and x.shape == y.shape
+        assert np.array_equal(x, y)
+    c = make_pair(seed=6, sensor=COARSE64)
+    assert a[0].shape != c[0].shape or not np.array_equal(a[0], c[0])
+    assert not np.allclose(a[2], c[2])
+
+
+def test_make_pair_same_in_a_fresh_process():
+    code = (
+        "import hashlib, numpy as np; from surfelcore.sim import HDL64E, make_pair;"
+        "s, t, T = make_pair(seed=5, sensor=HDL64E.replace(azimuth_step_deg=0.5));"
+        "print(hashlib.sha1(s.tobytes() + t.tobytes() + T.tobytes()).hexdigest())"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    s, t, T = make_pair(seed=5, sensor=COARSE64)
+    import hashlib
+
+    assert out.stdout.strip() == hashlib.sha1(s.tobytes() + t.tobytes() + T.tobytes()).hexdigest()
+
+
+def test_make_pair_layout_and_distance():
+    s, t, T = make_pair(seed=2, sensor=COARSE64, min_distance=10.0)
+    assert s.ndim == 2 and s.shape[1] == 4 and s.dtype == np.float32
+    assert t.shape[1] == 4 and t.dtype == np.float32
+    assert T.dtype == np.float64 and T.shape == (4, 4)
+    assert np.allclose(T[:3, :3].T @ T[:3, :3], np.eye(3), atol=1e-12)
+    assert np.array_equal(T[3], [0, 0, 0, 1])
+    assert 10.0 <= np.linalg.norm(T[:3, 3]) <= 12.5
+    assert np.all((s[:, 3] >= 0) & (s[:, 3] <= 1))
+    _, _, T0 = make_pair(seed=2, sensor=COARSE64, min_distance=0.0)
+    assert np.linalg.norm(T0[:3, 3]) <= 2.5
+
+
+def test_full_hdl64_scan_matches_the_datasheet(scene):
+    pose = scene.trajectory.pose(40.0, HDL64E.mount_height)
+    r = cast_scan(scene, pose, "hdl64", seed=3)
+    assert HDL64E.num_azimuths == 4500 and r.num_rays == 64 * 4500
+    rng = np.linalg.norm(r.points[:, :3], axis=1)
+    assert rng.max() <= HDL64E.max_range + 0.2 and rng.min() >= HDL64E.min_range - 0.2
+    # a street canyon returns most rays: ~270k points at the 0.08 deg step
+    assert 150_000 < len(r.points) < r.num_rays
+    el = _elevations_deg(r.points)
+    assert el.max() < 2.0 + 0.01 and el.min() > -24.8 - 0.01
+
+
+@pytest.mark.parametrize(
+    "sensor, rings", [(COARSE64, 64), (HDL32E.replace(azimuth_step_deg=0.5), 32)]
+)
+def test_elevation_histogram_shows_one_peak_per_beam(scene, sensor, rings):
+    pose = scene.trajectory.pose(60.0, sensor.mount_height)
+    r = cast_scan(scene, pose, sensor, seed=1)
+    el = _elevations_deg(r.points)
+    hist, _ = np.histogram(el, bins=np.arange(-32.0, 12.0, 0.05))
+    assert _runs(hist > 0) == rings
+    # every point sits on its beam's elevation (range noise is along the ray)
+    beams = np.asarray(sensor.elevations_deg)
+    assert np.abs(el - beams[r.ring]).max() < 0.01
+    assert len(np.unique(r.ring)) == rings
+
+
+def test_static_scene_aligns_exactly_under_the_pose(scene):
+    """Source points moved by T into the target frame lie where the target sensor sees
+    surfaces: never in free space in front of a surface, often exactly on the first hit."""
+    traj = scene.trajectory
+    h = COARSE64.mount_height
+    P0, P1 = traj.pose(30.0, h), traj.pose(41.0, h)
+    src = cast_scan(scene, P0, COARSE64, seed=0, noise=False)
+    T = relative_pose(P0, P1)
+    assert np.linalg.norm(T[:3, 3]) > 10.0
+
+    def recast(T_used: np.ndarray) -> tuple[float, float]:
+        q = src.points[:, :3].astype(np.float64) @ T_used[:3, :3].T + T_used[:3, 3]
+        dist = np.linalg.norm(q, axis=1)
+        keep = (dist > 2.0) & (dist < 80.0)
+        q, dist = q[keep], dist[keep]
+        d_world = (q / dist[:, None]) @ P1[:3, :3].T
+        hit, _ = scene.cast(P1[:3, 3], d_world)
+        beyond = np.mean(hit > dist + 0.01)  # ray passed the point: it floats in free space
+        exact = np.mean(np.abs(hit - dist) < 0.002)
+        return float(beyond), float(exact)
+
+    beyond, exact = recast(T)
+    print(f"under T: {beyond:.4f} beyond, {exact:.3f} exact")
+    assert beyond < 0.002
+    assert exact > 0.4
+    wrong = T.copy()
+    wrong[:3, 3] += [0.05, 0.0, 0.05]  # 7 cm off
+    beyond_w, exact_w = recast(wrong)
+    assert beyond_w > 0.1 and exact_w < exact / 4
+
+
+def test_noiseless_points_lie_on_their_faces(scene):
+    pose = scene.trajectory.pose(20.0, COARSE64.mount_height)
+    r = cast_scan(scene, pose, COARSE64, seed=0, noise=False)
+    world = r.points[:, :3].astype(np.float64) @ pose[:3, :3].T + pose[:3, 3]
+    v0 = scene.mesh.triangles[r.face, 0]
+    n = scene.mesh.face_normals[r.face]
+    plane = np.abs(np.einsum("ij,ij->i", world - v0, n))
+    assert np.percentile(plane, 99.9) < 1e-4  # float32 storage of ~100 m coordinates
+    assert np.allclose(np.linalg.norm(r.points[:, :3], axis=1), r.range_true, atol=1e-4)
+
+
+def test_intensity_model(scene):
+    s = COARSE64
+    pose = scene.trajectory.pose(50.0, s.mount_height)
+    r = cast_scan(scene, pose, s, seed=0, noise=False)
+    world = r.points[:, :3].astype(np.float64) @ pose[:3, :3].T + pose[:3, 3]
+    d = (world - pose[:3, 3]) / r.range_true[:, None]
+    cos = np.abs(np.einsum("ij,ij->i", scene.mesh.face_normals[r.face], d))
+    expected = s.intensity_gain * scene.surface_albedo(world, r.face) * cos
+    expected /= 1.0 + (r.range_true / s.falloff_range) ** 2
+    assert np.allclose(r.points[:, 3], np.clip(expected, 0, 1), atol=1e-6)
+    assert r.points[:, 3].min() >= s.min_return - 1e-6
+    noisy = cast_scan(scene, pose, s, seed=0)
+    lost = 1 - len(noisy.points) / len(r.points)
+    foliage = MATERIALS[Material.CROWN].dropout
+    assert s.dropout * 0.7 < lost < foliage  # random + material dropout
+    assert np.all((noisy.points[:, 3] >= 0) & (noisy.points[:, 3] <= 1))
+
+
+def test_scene_and_trajectory_are_deterministic():
+    a, b = make_scene(4), make_scene(4)
+    assert np.array_equal(a.mesh.vertices, b.mesh.vertices)
+    assert np.array_equal(a.mesh.faces, b.mesh.faces)
+    assert np.array_equal(a.face_albedo, b.face_albedo)
+    assert a.counts == b.counts and a.counts["buildings"] > 10 and a.counts["cars"] > 5
+    t = make_trajectory(4)
+    assert np.array_equal(t.xy, a.trajectory.xy)
+    assert make_scene(5).mesh.vertices.shape != a.mesh.vertices.shape or not np.array_equal(
+        make_scene(5).mesh.vertices, a.mesh.vertices
+    )
+
+
+def test_trajectory_poses_are_rigid_and_follow_the_path(scene):
+    traj = scene.trajectory
+    assert traj.length > 50.0
+    for s in np.linspace(0.0, traj.length, 7):
+        T = traj.pose(float(s), 1.73)
+        R = T[:3, :3]
+        assert np.allclose(R.T @ R, np.eye(3), atol=1e-12) and np.isclose(np.linalg.det(R), 1.0)
+        ground = scene.layout.ground_height(T[0, 3], T[1, 3])
+        assert abs(T[2, 3] - ground - 1.73) < 1e-9
+        ahead = traj.position_xy(min(s + 0.5, traj.length)) - traj.position_xy(max(s - 0.5, 0))
+        ahead /= np.linalg.norm(ahead)
+        assert ahead @ R[:2, 0] / np.linalg.norm(R[:2, 0]) > 0.99  # x axis along the drive
+        assert R[2, 2] > np.cos(np.radians(5))  # gentle slopes only
+        assert scene.layout.is_road(T[0, 3], T[1, 3])
+
+
+def test_write_bin_round_trip(tmp_path, scene):
+    scan = simulate_scan(scene, scene.trajectory.pose(10.0), COARSE64, seed=2)
+    path = tmp_path / "000000.bin"
+    write_bin(path, scan)
+    assert path.stat().st_size == scan.size * 4
+    pts, inten = read_points(path)
+    assert np.array_equal(pts, scan[:, :3]) and np.array_equal(inten, scan[:, 3])
+    assert np.array_equal(np.fromfile(path, np.float32).reshape(-1, 4), scan)
+
+
+def test_rejects_bad_input(scene):
+    with pytest.raises(ValueError, match="sensor"):
+        get_sensor("vlp16")
+    with pytest.raises(TypeError, match="sensor"):
+        get_sensor(64)
+    assert get_sensor("HDL-64E") is HDL64E and get_sensor("hdl32e") is HDL32E
+    with pytest.raises(ValueError, match="azimuth_step_deg"):
+        HDL64E.replace(azimuth_step_deg=0.0)
+    with pytest.raises(ValueError, match="elevations_deg"):
+        Sensor("x", (95.0,), 1.0, 10.0)
+    with pytest.raises(ValueError, match="dropout"):
+        HDL64E.replace(dropout=1.0)
+    with pytest.raises(ValueError, match="min_distance"):
+        make_pair(seed=0, sensor=COARSE64, min_distance=-1.0)
+    with pytest.raises(ValueError, match="seed"):
+        make_pair(seed=-1)
+    with pytest.raises(TypeError, match="seed"):
+        make_scene(1.5)  # type: ignore[arg-type]
+    with pytest.raises(ValueError, match="pose"):
+        cast_scan(scene, np.eye(3), COARSE64)
+    with pytest.raises(ValueError, match="pose"):
+        cast_scan(scene, np.diag([1.0, 1.0, -1.0, 1.0]), COARSE64)
+    with pytest.raises(TypeError, match="scene"):
+        cast_scan("street", np.eye(4))  # type: ignore[arg-type]
+    with pytest.raises(ValueError, match="scan"):
+        write_bin("/dev/null", np.zeros((3, 3)))
