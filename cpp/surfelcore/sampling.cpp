@@ -4,6 +4,7 @@
 
 #include <omp.h>
 
+#include <algorithm>
 #include <limits>
 #include <numeric>
 
@@ -31,7 +32,12 @@ std::vector<std::int64_t> farthest_point_sampling(const Points3f& points, std::s
   if (num_samples == 0) return picked;
   picked[0] = static_cast<std::int64_t>(splitmix64(seed) % m);
 
-  const int nt = resolve_num_threads(num_threads);
+  // Every sample ends in a barrier: below ~64k points per thread the synchronisation costs more
+  // than the distance updates it splits (and on an oversubscribed machine it costs 100x more).
+  // The thread count never changes the result, so cap it by the work.
+  constexpr std::size_t kPointsPerThread = 65536;
+  const int nt = std::max(1, std::min(resolve_num_threads(num_threads),
+                                      static_cast<int>(m / kPointsPerThread)));
   std::vector<float> min_d2(m, std::numeric_limits<float>::infinity());
   std::vector<float> best_d(static_cast<std::size_t>(nt));
   std::vector<std::int64_t> best_i(static_cast<std::size_t>(nt), -1);

@@ -45,6 +45,7 @@ _LAZY = {
     "register": ("._register", "register"),
     "RegistrationResult": ("._register", "RegistrationResult"),
     "load_model": ("._model_io", "load_model"),
+    "save_model": ("._model_io", "save_model"),
     "refine_pose": ("._refine", "refine_pose"),
     "RefineResult": ("._refine", "RefineResult"),
 }

@@ -14,6 +14,7 @@ import sys
 COMMAND_MODULES = [
     "surfelcore._demo",
     "surfelcore._config_cli",
+    "surfelcore.train._cli",
     "surfelcore._bench_cli",
     "surfelcore.eval._cli",
 ]

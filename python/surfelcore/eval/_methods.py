@@ -280,7 +280,8 @@ class SurfelcoreNetwork:
     ``surfelcore.load_model($SURFELCORE_CHECKPOINT or bundled weights)``; construction raises
     when no weights exist, and the harness then reports the row as unavailable with that reason.
     Outdoor pairs go in as raw points (``register`` builds surfels with its defaults); indoor
-    pairs first become surfels with the depth defaults (3 cm voxels).
+    pairs first become surfels with the depth defaults (3 cm voxels). ``refine=False`` gives the
+    network's own pose (the "surfelcore_net" method).
     """
 
     name = "surfelcore"
@@ -290,6 +291,7 @@ class SurfelcoreNetwork:
         profile: str = "outdoor",
         num_threads: int | None = None,
         checkpoint: str | None = None,
+        refine: bool = True,
     ) -> None:
         import os
 
@@ -299,6 +301,7 @@ class SurfelcoreNetwork:
         path = checkpoint or os.environ.get(CHECKPOINT_ENV) or None
         self.model = surfelcore.load_model(path)
         self.profile = profile
+        self.refine = refine
         self.num_threads = _threads(num_threads)
 
     def __call__(self, source_points: np.ndarray, target_points: np.ndarray) -> np.ndarray:
@@ -318,7 +321,9 @@ class SurfelcoreNetwork:
                 )
                 for p in (source_points, target_points)
             )
-        result = self._register(src, tgt, model=self.model, num_threads=self.num_threads)
+        result = self._register(
+            src, tgt, model=self.model, refine=self.refine, num_threads=self.num_threads
+        )
         return pose_of(result)
 
 
@@ -358,11 +363,16 @@ def _surfelcore(profile: str = "outdoor", num_threads: int | None = None) -> Reg
     return SurfelcoreNetwork(profile, num_threads)
 
 
+def _surfelcore_net(profile: str = "outdoor", num_threads: int | None = None) -> RegistrationMethod:
+    return SurfelcoreNetwork(profile, num_threads, refine=False)
+
+
 METHODS: dict[str, MethodFactory] = {
     "icp": _icp,
     "fpfh_ransac": _fpfh_ransac,
     "gicp": _gicp,
     "surfelcore": _surfelcore,
+    "surfelcore_net": _surfelcore_net,
 }
 """Name -> factory. Extend with :func:`register_method`."""
 

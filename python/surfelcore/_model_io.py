@@ -1,0 +1,220 @@
+"""Saving and loading SurfelRegNet checkpoints, and the bundled weights.
+
+A checkpoint is two files with the same stem: ``NAME.pt`` (``torch.save`` of plain types and
+tensors, read back with ``weights_only=True``) and ``NAME.json`` beside it (format, surfelcore
+version, architecture config and its digest, SHA-256 of the ``.pt``, free-form metadata). The
+bundled weights would live in ``surfelcore/weights/surfelregnet-<version>.pt``; none ship yet.
+Torch is imported only when a function here runs.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+from importlib import resources
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from .nn import SurfelRegNet
+
+__all__ = [
+    "CHECKPOINT_FORMAT",
+    "WEIGHTS_VERSION",
+    "bundled_weights_name",
+    "load_model",
+    "save_model",
+]
+
+CHECKPOINT_FORMAT = "surfelcore.SurfelRegNet"
+FORMAT_VERSION = 1
+WEIGHTS_VERSION = "v1"
+"""Version of the bundled weights (and of the frozen architecture they need)."""
+
+
+def bundled_weights_name() -> str:
+    """File name of the bundled weights inside ``surfelcore/weights/``."""
+    return f"surfelregnet-{WEIGHTS_VERSION}.pt"
+
+
+def _sidecar(path: Path) -> Path:
+    return path.with_suffix(".json")
+
+
+def _sha256(path: Path) -> str:
+    digest = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            digest.update(chunk)
+    return digest.hexdigest()
+
+
+def _as_path(value: object, name: str) -> Path:
+    if not isinstance(value, (str, os.PathLike)):
+        raise TypeError(f"{name} must be a str or os.PathLike, got {type(value).__name__}")
+    return Path(value)
+
+
+def save_model(
+    model: SurfelRegNet, path: str | os.PathLike[str], metadata: dict[str, Any] | None = None
+) -> Path:
+    """Write ``model`` to ``path`` (``.pt``) and its config/metadata to the ``.json`` beside it.
+
+    Parameters
+    ----------
+    model : surfelcore.nn.SurfelRegNet
+    path : str or os.PathLike
+        Target file; the suffix is forced to ``.pt``. Parent folders are created.
+    metadata : dict, optional
+        JSON-serialisable training information (data set, steps, metrics...).
+
+    Returns
+    -------
+    pathlib.Path
+        The ``.pt`` file written.
+
+    Raises
+    ------
+    TypeError
+        When ``model`` is not a SurfelRegNet or ``metadata`` is not JSON-serialisable.
+    """
+    import torch
+
+    from . import __version__
+    from .nn import SurfelRegNet
+
+    if not isinstance(model, SurfelRegNet):
+        raise TypeError(f"model must be a surfelcore.nn.SurfelRegNet, got {type(model).__name__}")
+    metadata = {} if metadata is None else metadata
+    if not isinstance(metadata, dict):
+        raise TypeError(f"metadata must be a dict, got {type(metadata).__name__}")
+    try:
+        metadata = json.loads(json.dumps(metadata))
+    except (TypeError, ValueError) as exc:
+        raise TypeError(f"metadata must be JSON-serialisable: {exc}") from None
+    path = _as_path(path, "path").with_suffix(".pt")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    config = model.config.to_dict()
+    state = {k: v.detach().cpu().clone() for k, v in model.state_dict().items()}
+    torch.save(
+        {
+            "format": CHECKPOINT_FORMAT,
+            "format_version": FORMAT_VERSION,
+            "config": config,
+            "config_digest": model.config.digest(),
+            "state_dict": state,
+            "metadata": metadata,
+        },
+        path,
+    )
+    info = {
+        "format": CHECKPOINT_FORMAT,
+        "format_version": FORMAT_VERSION,
+        "surfelcore_version": __version__,
+        "weights_file": path.name,
+        "weights_sha256": _sha256(path),
+        "config_digest": model.config.digest(),
+        "num_parameters": sum(p.numel() for p in model.parameters()),
+        "config": config,
+        "metadata": metadata,
+    }
+    _sidecar(path).write_text(json.dumps(info, indent=2, sort_keys=True) + "\n")
+    return path
+
+
+def _read_checkpoint(path: Path) -> dict[str, Any]:
+    import torch
+
+    try:
+        ckpt = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as exc:  # zip/pickle/unsupported-type errors all mean "not our file"
+        raise ValueError(f"{path} is not a readable surfelcore checkpoint: {exc}") from None
+    if not isinstance(ckpt, dict) or ckpt.get("format") != CHECKPOINT_FORMAT:
+        raise ValueError(f"{path} is not a surfelcore checkpoint (no format {CHECKPOINT_FORMAT!r})")
+    if ckpt.get("format_version") != FORMAT_VERSION:
+        raise ValueError(
+            f"{path} has checkpoint format version {ckpt.get('format_version')!r}; this "
+            f"surfelcore reads version {FORMAT_VERSION}"
+        )
+    for key in ("config", "state_dict"):
+        if not isinstance(ckpt.get(key), dict):
+            raise ValueError(f"{path} is missing its {key!r}")
+    return ckpt
+
+
+def _check_sidecar(path: Path, ckpt: dict[str, Any]) -> None:
+    side = _sidecar(path)
+    if not side.is_file():
+        return
+    try:
+        info = json.loads(side.read_text())
+    except (OSError, ValueError) as exc:
+        raise ValueError(f"{side} (config beside {path.name}) is not valid JSON: {exc}") from None
+    if not isinstance(info, dict):
+        raise ValueError(f"{side} must hold a JSON object")
+    if "weights_sha256" in info and info["weights_sha256"] != _sha256(path):
+        raise ValueError(f"{path} does not match the SHA-256 recorded in {side} (corrupt file?)")
+    if "config" in info and info["config"] != ckpt["config"]:
+        raise ValueError(f"{side} describes a different architecture than {path}")
+
+
+def _load_file(path: Path, map_location: str) -> SurfelRegNet:
+    from .nn import ModelConfig, SurfelRegNet
+
+    if not path.exists():
+        raise FileNotFoundError(f"no checkpoint at {path}")
+    if not path.is_file():
+        raise ValueError(f"{path} is not a file")
+    ckpt = _read_checkpoint(path)
+    _check_sidecar(path, ckpt)
+    try:
+        config = ModelConfig.from_dict(ckpt["config"])
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"{path} has an invalid config: {exc}") from None
+    model = SurfelRegNet(config)
+    try:
+        model.load_state_dict(ckpt["state_dict"], strict=True)
+    except RuntimeError as exc:
+        raise ValueError(f"{path}: weights do not fit the stored config: {exc}") from None
+    return model.to(map_location).eval()
+
+
+def load_model(
+    path: str | os.PathLike[str] | None = None, *, map_location: str = "cpu"
+) -> SurfelRegNet:
+    """A :class:`surfelcore.nn.SurfelRegNet` with trained weights, in eval mode.
+
+    Parameters
+    ----------
+    path : str or os.PathLike, optional
+        A checkpoint written by :func:`save_model`. Default: the weights bundled with the
+        package (``surfelcore/weights/surfelregnet-v1.pt``, read via ``importlib.resources``).
+    map_location : str
+        Device for the model.
+
+    Returns
+    -------
+    SurfelRegNet
+
+    Raises
+    ------
+    FileNotFoundError
+        ``path`` does not exist, or (``path=None``) no trained weights ship with this version.
+    ValueError
+        The file is corrupt, not a surfelcore checkpoint, or disagrees with its ``.json``.
+    """
+    if path is not None:
+        return _load_file(_as_path(path, "path"), map_location)
+    from . import __version__
+
+    name = bundled_weights_name()
+    resource = resources.files("surfelcore").joinpath("weights", name)
+    if not resource.is_file():
+        raise FileNotFoundError(
+            f"surfelcore {__version__} ships no trained registration weights yet (looked for "
+            f"surfelcore/weights/{name}). Load your own checkpoint with load_model(path), or "
+            "build an untrained network with surfelcore.nn.SurfelRegNet() for API tests."
+        )
+    with resources.as_file(resource) as file:
+        return _load_file(Path(file), map_location)

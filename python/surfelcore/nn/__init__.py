@@ -1,0 +1,92 @@
+"""The SE(3)-equivariant surfel registration network (imports torch).
+
+The icosahedral group, E2PN layers, encoder, cross-attention, pose heads, loss and the full
+:class:`SurfelRegNet`. Shapes are in the docstrings; device and dtype follow the inputs.
+"""
+
+from .._model_io import load_model, save_model
+from ._attention import AttentionOutput, CrossAttention, cross_attention
+from ._config import LayerConfig, ModelConfig
+from ._decoder import FlattenHead, GroupCorrelationHead, HeadOutput, PairFrame, rotation_scores
+from ._encoder import E2PNEncoder
+from ._geometry import (
+    bound_rotation_vector,
+    pose_matrix,
+    quaternion_to_matrix,
+    rotation_angle,
+    so3_exp,
+)
+from ._group import GroupTables, IcosahedralGroup, group_tables, nearest_group_element
+from ._layers import (
+    E2PNBlock,
+    KernelConv,
+    aggregate,
+    ball_neighbours,
+    direction_kernel_weights,
+    equivariant_instance_norm,
+    farthest_point_order,
+    gather_points,
+    kernel_orbits,
+    position_kernel_weights,
+)
+from ._loss import (
+    LossOutput,
+    RegistrationLoss,
+    huber_point_loss,
+    nearest_neighbours,
+    rotation_labels,
+)
+from ._model import (
+    Prediction,
+    RegistrationOutput,
+    SurfelBatch,
+    SurfelRegNet,
+    network_input,
+    pair_frame,
+)
+
+__all__ = [
+    "AttentionOutput",
+    "CrossAttention",
+    "E2PNBlock",
+    "E2PNEncoder",
+    "FlattenHead",
+    "GroupCorrelationHead",
+    "GroupTables",
+    "HeadOutput",
+    "IcosahedralGroup",
+    "KernelConv",
+    "LayerConfig",
+    "LossOutput",
+    "ModelConfig",
+    "PairFrame",
+    "Prediction",
+    "RegistrationLoss",
+    "RegistrationOutput",
+    "SurfelBatch",
+    "SurfelRegNet",
+    "aggregate",
+    "ball_neighbours",
+    "bound_rotation_vector",
+    "cross_attention",
+    "direction_kernel_weights",
+    "equivariant_instance_norm",
+    "farthest_point_order",
+    "gather_points",
+    "group_tables",
+    "huber_point_loss",
+    "kernel_orbits",
+    "load_model",
+    "nearest_group_element",
+    "nearest_neighbours",
+    "network_input",
+    "pair_frame",
+    "pose_matrix",
+    "position_kernel_weights",
+    "quaternion_to_matrix",
+    "rotation_angle",
+    "rotation_labels",
+    "rotation_scores",
+    "save_model",
+    "so3_exp",
+]

@@ -1,0 +1,164 @@
+"""The architecture configuration: the one source of the network's defaults.
+
+A :class:`ModelConfig` is frozen, JSON round-trippable and saved beside every checkpoint, so a set
+of weights always rebuilds the architecture it was trained with.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from dataclasses import asdict, dataclass, field, fields
+from typing import Any
+
+__all__ = ["LayerConfig", "ModelConfig"]
+
+
+@dataclass(frozen=True)
+class LayerConfig:
+    """One E2PN block.
+
+    Attributes
+    ----------
+    channels : int
+        Output channels, split evenly between the position and the normal kernel branch
+        (all to the position branch when the normal branch is off).
+    stride : int
+        Points kept: the first ``N // stride`` of the farthest-point order.
+    radius : float
+        Ball radius as a fraction of the common scale ``s`` of the pair.
+    neighbours : int
+        At most this many nearest points inside the ball.
+    """
+
+    channels: int
+    stride: int
+    radius: float
+    neighbours: int
+
+    def __post_init__(self) -> None:
+        for name in ("channels", "stride", "neighbours"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                raise ValueError(f"LayerConfig.{name} must be a positive integer, got {value!r}")
+        if not self.radius > 0:
+            raise ValueError(f"LayerConfig.radius must be positive, got {self.radius!r}")
+
+
+def _small_layers() -> tuple[LayerConfig, ...]:
+    # e2pn.md section 5: 1024 -> 512 -> 256 -> 256 -> 128 points, 0.57 M parameters.
+    return (
+        LayerConfig(32, 2, 0.20, 32),
+        LayerConfig(64, 2, 0.30, 32),
+        LayerConfig(64, 1, 0.40, 24),
+        LayerConfig(128, 2, 0.55, 32),
+    )
+
+
+@dataclass(frozen=True)
+class ModelConfig:
+    """Architecture of :class:`surfelcore.nn.SurfelRegNet` (defaults: the small configuration).
+
+    Attributes
+    ----------
+    num_points : int
+        Surfels per cloud fed to the encoder (farthest-point order).
+    layers : tuple of LayerConfig
+        The E2PN blocks.
+    descriptor_channels : int
+        Channels of each of the 12 per-anchor descriptors after pooling.
+    kernel_ratio : float
+        Position kernel points sit at ``kernel_ratio * radius`` along the 12 vertices (plus one at
+        the centre).
+    sigma_ratio : float
+        Position correlation width ``sigma = sigma_ratio * radius**2``.
+    normal_sigma : float
+        Normal correlation width (squared chord between unit vectors).
+    normal_branch : bool
+        Add the normal-kernel branch to every block.
+    oriented_normals : bool
+        False: a normal and its negative are treated alike (sensor-facing orientation flips
+        between scans on thin structures).
+    pool_xyz : bool
+        Give the pooling layer the stabiliser-invariant coordinate ``v_a . x`` per anchor.
+    attention_channels : int
+        Width of the query/key/value maps.
+    head : {"group", "flatten"}
+        "group": the equivariant group-correlation head (default); "flatten": the paper's
+        flatten-over-anchors MLP, not equivariant, kept for comparison.
+    head_hidden : int
+        Hidden width of the per-anchor residual MLP of the group head.
+    flatten_hidden : tuple of int
+        Hidden widths of the flatten head's MLP.
+    max_residual_angle : float
+        Bound on the residual rotation (radians); the covering radius of I is 44 degrees.
+    scale_quantile : float
+        Common scale ``s``: the larger of the two clouds' quantile of the distance to the
+        confidence-weighted centroid.
+    leaky_slope : float
+        Negative slope of the leaky ReLUs.
+    conv_mode : {"dense", "orbit"}
+        Implementation of the anchor convolution (same result; "dense" is faster on CPU here).
+    """
+
+    num_points: int = 1024
+    layers: tuple[LayerConfig, ...] = field(default_factory=_small_layers)
+    descriptor_channels: int = 128
+    kernel_ratio: float = 0.7
+    sigma_ratio: float = 0.5
+    normal_sigma: float = 0.7
+    normal_branch: bool = True
+    oriented_normals: bool = False
+    pool_xyz: bool = True
+    attention_channels: int = 128
+    head: str = "group"
+    head_hidden: int = 64
+    flatten_hidden: tuple[int, ...] = (96, 64)
+    max_residual_angle: float = 0.8
+    scale_quantile: float = 0.9
+    leaky_slope: float = 0.2
+    conv_mode: str = "dense"
+
+    def __post_init__(self) -> None:
+        layers = tuple(
+            layer if isinstance(layer, LayerConfig) else LayerConfig(**layer)
+            for layer in self.layers
+        )
+        object.__setattr__(self, "layers", layers)
+        object.__setattr__(self, "flatten_hidden", tuple(int(h) for h in self.flatten_hidden))
+        if not layers:
+            raise ValueError("ModelConfig.layers must hold at least one LayerConfig")
+        if self.normal_branch and any(layer.channels % 2 for layer in layers):
+            raise ValueError("with normal_branch, every LayerConfig.channels must be even")
+        if self.head not in ("group", "flatten"):
+            raise ValueError(f"ModelConfig.head must be 'group' or 'flatten', got {self.head!r}")
+        if self.conv_mode not in ("dense", "orbit"):
+            raise ValueError(
+                f"ModelConfig.conv_mode must be 'dense' or 'orbit', got {self.conv_mode!r}"
+            )
+        if self.num_points < 1:
+            raise ValueError(f"ModelConfig.num_points must be positive, got {self.num_points}")
+        if not 0.0 < self.scale_quantile <= 1.0:
+            raise ValueError(
+                f"ModelConfig.scale_quantile must be in (0, 1], got {self.scale_quantile}"
+            )
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain JSON types only (tuples become lists)."""
+        return json.loads(json.dumps(asdict(self)))
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> ModelConfig:
+        """Inverse of :meth:`to_dict`; unknown keys raise ``ValueError``."""
+        if not isinstance(data, dict):
+            raise TypeError(f"config must be a dict, got {type(data).__name__}")
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(data) - known)
+        if unknown:
+            raise ValueError(f"unknown ModelConfig keys: {unknown}")
+        return cls(**data)
+
+    def digest(self) -> str:
+        """SHA-256 of the canonical JSON: identifies the architecture a checkpoint needs."""
+        text = json.dumps(self.to_dict(), sort_keys=True, separators=(",", ":"))
+        return hashlib.sha256(text.encode()).hexdigest()

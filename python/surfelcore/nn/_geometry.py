@@ -1,0 +1,111 @@
+"""Rotation helpers with safe gradients: exponential map, bounded rotation vectors, quaternions."""
+
+from __future__ import annotations
+
+import torch
+from torch import Tensor
+
+__all__ = [
+    "bound_rotation_vector",
+    "pose_matrix",
+    "quaternion_to_matrix",
+    "rotation_angle",
+    "so3_exp",
+]
+
+
+def _hat(omega: Tensor) -> Tensor:
+    x, y, z = omega.unbind(-1)
+    zero = torch.zeros_like(x)
+    return torch.stack([zero, -z, y, z, zero, -x, -y, x, zero], dim=-1).view(*omega.shape, 3)
+
+
+def so3_exp(omega: Tensor) -> Tensor:
+    """Rotation matrices ``exp([omega]_x)`` (Rodrigues), finite gradients at ``omega = 0``.
+
+    Parameters
+    ----------
+    omega : (..., 3) Tensor
+        Rotation vectors (axis times angle in radians).
+
+    Returns
+    -------
+    (..., 3, 3) Tensor
+    """
+    theta2 = omega.square().sum(-1, keepdim=True).unsqueeze(-1)  # (..., 1, 1)
+    small = theta2 < 1e-8
+    # Evaluate the closed forms only where theta is not tiny; the Taylor series covers the rest
+    # (torch.where alone would still propagate NaN gradients from the unused branch).
+    safe2 = torch.where(small, torch.ones_like(theta2), theta2)
+    theta = safe2.sqrt()
+    a = torch.where(small, 1.0 - theta2 / 6.0, torch.sin(theta) / theta)
+    b = torch.where(small, 0.5 - theta2 / 24.0, (1.0 - torch.cos(theta)) / safe2)
+    k = _hat(omega)
+    eye = torch.eye(3, dtype=omega.dtype, device=omega.device)
+    return eye + a * k + b * (k @ k)
+
+
+def bound_rotation_vector(omega: Tensor, max_angle: float) -> Tensor:
+    """Smoothly squash rotation vectors to a norm below ``max_angle`` (tanh on the norm).
+
+    Parameters
+    ----------
+    omega : (..., 3) Tensor
+    max_angle : float
+        Radians.
+
+    Returns
+    -------
+    (..., 3) Tensor
+        Same direction, norm ``max_angle * tanh(|omega| / max_angle)``.
+    """
+    norm = (omega.square().sum(-1, keepdim=True) + 1e-12).sqrt()
+    return omega * (max_angle * torch.tanh(norm / max_angle) / norm)
+
+
+def quaternion_to_matrix(quaternion: Tensor) -> Tensor:
+    """Rotation matrices of (not necessarily unit) quaternions ``(w, x, y, z)``.
+
+    Parameters
+    ----------
+    quaternion : (..., 4) Tensor
+
+    Returns
+    -------
+    (..., 3, 3) Tensor
+    """
+    q = quaternion / (quaternion.square().sum(-1, keepdim=True) + 1e-12).sqrt()
+    w, x, y, z = q.unbind(-1)
+    return torch.stack(
+        [
+            1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),
+            2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),
+            2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y),
+        ],
+        dim=-1,
+    ).view(*q.shape[:-1], 3, 3)  # fmt: skip
+
+
+def rotation_angle(rotation: Tensor) -> Tensor:
+    """Angle (radians) of rotation matrices, via atan2 (stable near 0 and pi).
+
+    Parameters
+    ----------
+    rotation : (..., 3, 3) Tensor
+
+    Returns
+    -------
+    (...) Tensor
+    """
+    cos = (rotation.diagonal(dim1=-2, dim2=-1).sum(-1) - 1.0) / 2.0
+    skew = rotation - rotation.transpose(-1, -2)
+    sin = 0.5 * torch.stack([skew[..., 2, 1], skew[..., 0, 2], skew[..., 1, 0]], -1).norm(dim=-1)
+    return torch.atan2(sin, cos)
+
+
+def pose_matrix(rotation: Tensor, translation: Tensor) -> Tensor:
+    """Homogeneous ``(..., 4, 4)`` poses from ``(..., 3, 3)`` rotations and ``(..., 3)`` shifts."""
+    top = torch.cat([rotation, translation.unsqueeze(-1)], dim=-1)
+    bottom = torch.zeros(*top.shape[:-2], 1, 4, dtype=top.dtype, device=top.device)
+    bottom[..., 0, 3] = 1.0
+    return torch.cat([top, bottom], dim=-2)

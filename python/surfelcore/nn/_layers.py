@@ -1,0 +1,455 @@
+"""E2PN building blocks: ball neighbourhoods, kernel correlation and the S2 anchor convolution.
+
+Feature layout throughout is ``(B, N, C, A)``: batch, points, channels, the 12 anchors. A rotation
+``g`` of the input permutes the anchor axis, ``F'[..., perm[g, a]] = F[..., a]``, and leaves the
+point axis alone (farthest-point order and neighbourhoods depend on distances only).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch import Tensor, nn
+
+from ._group import group_tables
+
+__all__ = [
+    "E2PNBlock",
+    "KernelConv",
+    "aggregate",
+    "ball_neighbours",
+    "direction_kernel_weights",
+    "equivariant_instance_norm",
+    "farthest_point_order",
+    "gather_points",
+    "kernel_orbits",
+    "position_kernel_weights",
+]
+
+NUM_ANCHORS = 12
+
+
+def kernel_orbits(kernel_perm: np.ndarray) -> tuple[np.ndarray, int]:
+    """Orbit (weight index) of every (output anchor, kernel point, input anchor) triple.
+
+    The weight of the reference output anchor, ``W0(k, a)``, is tied to be invariant under the
+    stabiliser ``H`` acting on ``(k, a)`` together; output anchor ``r`` reads
+    ``W_r(k, a) = W0(s_r^-1 k, s_r^-1 a)``, which makes the layer exactly equivariant.
+
+    Parameters
+    ----------
+    kernel_perm : (60, K) int64 array
+        How each group element permutes the K kernel points (a centre point maps to itself).
+
+    Returns
+    -------
+    table : (12, K, 12) int64 array
+        ``table[r, k, a]``: the free weight used by output anchor r for kernel point k and input
+        anchor a.
+    num_orbits : int
+        36 for the 13 position kernel points, 32 for the 12 direction kernels.
+    """
+    t = group_tables()
+    num_k = kernel_perm.shape[1]
+    ref = -np.ones((num_k, NUM_ANCHORS), dtype=np.int64)
+    count = 0
+    for k in range(num_k):
+        for a in range(NUM_ANCHORS):
+            if ref[k, a] < 0:
+                for h in t.stabiliser:
+                    ref[kernel_perm[h, k], t.perm[h, a]] = count
+                count += 1
+    table = np.empty((NUM_ANCHORS, num_k, NUM_ANCHORS), dtype=np.int64)
+    for r in range(NUM_ANCHORS):
+        s_inv = t.inv[t.sections[r]]
+        table[r] = ref[kernel_perm[s_inv][:, None], t.perm[s_inv][None, :]]
+    return table, count
+
+
+def position_kernel_perm() -> np.ndarray:
+    """(60, 13) action on the position kernel points: 12 vertices, then the fixed centre."""
+    perm = group_tables().perm
+    return np.concatenate([perm, np.full((60, 1), NUM_ANCHORS, dtype=np.int64)], axis=1)
+
+
+def gather_points(values: Tensor, index: Tensor) -> Tensor:
+    """Rows of ``values`` picked per batch: (B, N, *rest) and (B, M, k) -> (B, M, k, *rest).
+
+    A flat index on the point axis only, so the backward pass is one ``index_add`` into ``values``
+    and never builds an expanded zero tensor.
+    """
+    b, n = values.shape[:2]
+    offset = n * torch.arange(b, device=index.device).view(b, *([1] * (index.dim() - 1)))
+    out = values.reshape(b * n, -1).index_select(0, (index + offset).reshape(-1))
+    return out.view(*index.shape, *values.shape[2:])
+
+
+@torch.no_grad()
+def farthest_point_order(positions: Tensor, num_samples: int | None = None) -> Tensor:
+    """Farthest-point order starting at point 0, so every prefix is a farthest-point sample.
+
+    For input that is already in farthest-point order from its first point (the output of
+    ``make_surfels(num_surfels=...)``), the order is the identity up to distance ties. Ties go
+    to the smaller index, as in the C++ sampler.
+
+    Parameters
+    ----------
+    positions : (B, N, 3) or (N, 3) Tensor
+    num_samples : int, optional
+        Length of the order (default N).
+
+    Returns
+    -------
+    (B, num_samples) or (num_samples,) int64 Tensor
+    """
+    squeeze = positions.dim() == 2
+    pts = positions.unsqueeze(0) if squeeze else positions
+    if pts.dim() != 3 or pts.shape[-1] != 3:
+        raise ValueError(
+            f"positions must have shape (B, N, 3) or (N, 3), got {tuple(positions.shape)}"
+        )
+    b, n, _ = pts.shape
+    m = n if num_samples is None else int(num_samples)
+    if not 1 <= m <= n:
+        raise ValueError(f"num_samples must be in [1, {n}], got {num_samples}")
+    order = torch.zeros(b, m, dtype=torch.long, device=pts.device)
+    rows = torch.arange(b, device=pts.device)
+    min_d2 = torch.full((b, n), math.inf, dtype=pts.dtype, device=pts.device)
+    last = torch.zeros(b, dtype=torch.long, device=pts.device)
+    for s in range(1, m):
+        d2 = (pts - pts[rows, last].unsqueeze(1)).square().sum(-1)
+        torch.minimum(min_d2, d2, out=min_d2)
+        last = min_d2.argmax(dim=1)
+        order[:, s] = last
+    return order[0] if squeeze else order
+
+
+@torch.no_grad()
+def ball_neighbours(
+    centres: Tensor, points: Tensor, radius: float, k: int
+) -> tuple[Tensor, Tensor]:
+    """The (at most) k nearest points within ``radius`` of each centre.
+
+    Distances are computed in float64 whatever the input dtype, so a rotated copy of the cloud
+    finds the same neighbour sets (float32 rounding would flip near-ties at the k-th place).
+
+    Parameters
+    ----------
+    centres : (B, M, 3) Tensor
+    points : (B, N, 3) Tensor
+    radius : float
+    k : int
+        Neighbours kept; clipped to N.
+
+    Returns
+    -------
+    index : (B, M, k') int64 Tensor
+        Indices into ``points``, k' = min(k, N); slots outside the ball hold far points.
+    inside : (B, M, k') bool Tensor
+        True for neighbours within the radius.
+    """
+    k = min(k, points.shape[1])
+    d2 = torch.cdist(centres.double(), points.double()).square_()
+    dist, index = torch.topk(d2, k, dim=-1, largest=False, sorted=False)
+    return index, dist <= radius * radius
+
+
+def position_kernel_weights(relative: Tensor, kernel_points: Tensor, sigma: float) -> Tensor:
+    """Correlation ``max(0, 1 - |d_j - kappa_k|^2 / sigma)`` of neighbours with kernel points.
+
+    Parameters
+    ----------
+    relative : (B, M, k, 3) Tensor
+        Neighbour positions relative to their centre.
+    kernel_points : (K, 3) Tensor
+    sigma : float
+
+    Returns
+    -------
+    (B, M, K, k) Tensor
+    """
+    # |d - kappa|^2 = |d|^2 - 2 d.kappa + |kappa|^2, without a (B, M, K, k, 3) intermediate.
+    d2 = relative.square().sum(-1).unsqueeze(-2)  # (B, M, 1, k)
+    cross = torch.einsum("bmjc,kc->bmkj", relative, kernel_points)
+    k2 = kernel_points.square().sum(-1).view(-1, 1)
+    return torch.clamp(1.0 - (d2 - 2.0 * cross + k2) / sigma, min=0.0)
+
+
+def direction_kernel_weights(
+    normals: Tensor, directions: Tensor, sigma: float, oriented: bool = False
+) -> Tensor:
+    """Correlation ``max(0, 1 - |n_j - v_k|^2 / sigma)`` of neighbour normals with directions.
+
+    Unoriented normals take the better of +n and -n; that stays equivariant because the
+    icosahedron is centrally symmetric.
+
+    Parameters
+    ----------
+    normals : (B, M, k, 3) Tensor
+        Unit normals of the neighbours.
+    directions : (K, 3) Tensor
+        Unit kernel directions (the 12 vertices).
+    sigma : float
+    oriented : bool
+
+    Returns
+    -------
+    (B, M, K, k) Tensor
+    """
+    # For unit vectors |n - v|^2 = 2 - 2 n.v, and the better of +-n is 2 - 2 |n.v|.
+    dots = torch.einsum("bmjc,kc->bmkj", normals, directions)
+    if not oriented:
+        dots = dots.abs()
+    return torch.clamp(1.0 - (2.0 - 2.0 * dots) / sigma, min=0.0)
+
+
+def aggregate(weights: Tensor, features: Tensor) -> Tensor:
+    """Sum neighbour features onto kernel points: ``G[c, a, k] = sum_j w_kj F[j, c, a]``.
+
+    No division by the neighbour count: the instance norm absorbs density, and an empty ball
+    (zero weights) gives zeros rather than NaN.
+
+    Parameters
+    ----------
+    weights : (B, M, K, k) Tensor
+    features : (B, M, k, C, A) Tensor
+
+    Returns
+    -------
+    (B, M, C, A, K) Tensor
+    """
+    b, m, nk, k = weights.shape
+    c, a = features.shape[-2:]
+    out = torch.bmm(
+        features.reshape(b * m, k, c * a).transpose(1, 2),
+        weights.reshape(b * m, nk, k).transpose(1, 2),
+    )
+    return out.view(b, m, c, a, nk)
+
+
+def equivariant_instance_norm(x: Tensor, eps: float = 1e-5) -> Tensor:
+    """Instance norm of ``(B, N, C, A)`` features, statistics over points and anchors.
+
+    Pooling the statistics over the anchor axis keeps it equivariant; a constant channel maps
+    to 0 (not NaN).
+    """
+    var, mean = torch.var_mean(x, dim=(1, 3), correction=0, keepdim=True)
+    return (x - mean) * torch.rsqrt(var + eps)
+
+
+class KernelConv(nn.Module):
+    """One kernel branch of the S2 anchor convolution, weights tied to stabiliser orbits.
+
+    ``out[p, d, r] = sum_{c, a, k} W[c, table[r, k, a], d] * G[p, c, a, k]`` (no bias: a norm
+    follows).
+
+    Parameters
+    ----------
+    in_channels, out_channels : int
+    kernel_perm : (60, K) int64 array
+        Action of the group on the kernel points.
+    mode : {"dense", "orbit"}
+        "dense" expands the weight to ``(C * 12 * K, 12 * D)`` (one contiguous index_select)
+        and does a single matrix product; "orbit" sums G into its orbit bins with a fixed 0/1
+        matrix and multiplies by the unexpanded ``(O * C, D)`` weight. The results agree; dense
+        measured faster on a 2-core CPU for every layer of the default model.
+    """
+
+    expand_index: Tensor
+    orbit_sum: Tensor
+
+    def __init__(
+        self, in_channels: int, out_channels: int, kernel_perm: np.ndarray, mode: str = "dense"
+    ) -> None:
+        super().__init__()
+        if mode not in ("dense", "orbit"):
+            raise ValueError(f"mode must be 'dense' or 'orbit', got {mode!r}")
+        table, num_orbits = kernel_orbits(kernel_perm)
+        self.in_channels = in_channels
+        self.out_channels = out_channels
+        self.num_kernel = kernel_perm.shape[1]
+        self.num_orbits = num_orbits
+        self.mode = mode
+        self._cache: tuple[tuple, Tensor] | None = None
+        self.weight = nn.Parameter(torch.empty(in_channels, num_orbits, out_channels))
+        # Fan-in of one output: every (channel, anchor, kernel point) triple.
+        nn.init.normal_(
+            self.weight, std=1.0 / math.sqrt(in_channels * NUM_ANCHORS * self.num_kernel)
+        )
+        # Orbit of (a, k, r) in that order, so the gathered weight is already (c, a, k) x (r, d).
+        expand = torch.from_numpy(np.ascontiguousarray(table.transpose(2, 1, 0)).reshape(-1))
+        self.register_buffer("expand_index", expand, persistent=False)
+        # Row (a, k), column (r, o): 1 where table[r, k, a] == o.
+        r, k, a = np.indices(table.shape).reshape(3, -1)
+        summing = torch.zeros(NUM_ANCHORS * self.num_kernel, NUM_ANCHORS * num_orbits)
+        summing[
+            torch.from_numpy(a * self.num_kernel + k),
+            torch.from_numpy(r * num_orbits + table.reshape(-1)),
+        ] = 1.0
+        self.register_buffer("orbit_sum", summing, persistent=False)
+
+    def expanded_weight(self) -> Tensor:
+        """The dense weight ``(C * 12 * K, 12 * D)``: rows (c, a, k), columns (r, d).
+
+        Without autograd the expansion is cached until the weight changes (in-place updates
+        bump its version), since it is a third of the inference time otherwise.
+        """
+        w = self.weight
+        tracked = torch.is_grad_enabled() and w.requires_grad
+        key = (w.data_ptr(), w._version, w.dtype, w.device)
+        if not tracked and self._cache is not None and self._cache[0] == key:
+            return self._cache[1]
+        c, d = self.in_channels, self.out_channels
+        out = w.index_select(1, self.expand_index)  # (C, A * K * R, D)
+        out = out.view(c * NUM_ANCHORS * self.num_kernel, NUM_ANCHORS * d)
+        self._cache = None if tracked else (key, out)
+        return out
+
+    def forward(self, grouped: Tensor) -> Tensor:
+        """Apply the convolution.
+
+        Parameters
+        ----------
+        grouped : (B, M, C, 12, K) Tensor
+            Neighbour features summed onto the kernel points (:func:`aggregate`).
+
+        Returns
+        -------
+        (B, M, D, 12) Tensor
+        """
+        b, m, c, na, nk = grouped.shape
+        d = self.out_channels
+        if self.mode == "dense":
+            out = grouped.reshape(b * m, c * na * nk) @ self.expanded_weight()
+        else:
+            binned = grouped.reshape(b * m * c, na * nk) @ self.orbit_sum.to(grouped.dtype)
+            binned = binned.view(b * m, c, na, self.num_orbits).permute(0, 2, 3, 1)
+            w = self.weight.permute(1, 0, 2).reshape(self.num_orbits * c, d)
+            out = binned.reshape(b * m * na, self.num_orbits * c) @ w
+        return out.view(b * m, na, d).transpose(1, 2).reshape(b, m, d, na)
+
+    def extra_repr(self) -> str:
+        return (
+            f"{self.in_channels}, {self.out_channels}, kernel_points={self.num_kernel}, "
+            f"orbits={self.num_orbits}, mode={self.mode!r}"
+        )
+
+
+class E2PNBlock(nn.Module):
+    """Strided E2PN block: position and normal kernel branches, norm, leaky ReLU, 1x1 skip.
+
+    Every neighbour's kernel weight is multiplied by its confidence ``1 - eps`` and by the ball
+    mask, in both branches.
+
+    Parameters
+    ----------
+    in_channels, out_channels : int
+    radius : float
+        Ball radius in normalised units (position kernel at ``kernel_ratio * radius``).
+    neighbours : int
+    stride : int
+    normal_branch : bool
+        Split the output channels evenly between the position and the normal branch.
+    kernel_ratio, sigma_ratio, normal_sigma : float
+    oriented_normals : bool
+    leaky_slope : float
+    mode : {"dense", "orbit"}
+    """
+
+    kernel_points: Tensor
+    directions: Tensor
+
+    def __init__(
+        self,
+        in_channels: int,
+        out_channels: int,
+        *,
+        radius: float,
+        neighbours: int,
+        stride: int,
+        normal_branch: bool = True,
+        kernel_ratio: float = 0.7,
+        sigma_ratio: float = 0.5,
+        normal_sigma: float = 0.7,
+        oriented_normals: bool = False,
+        leaky_slope: float = 0.2,
+        mode: str = "dense",
+    ) -> None:
+        super().__init__()
+        self.radius = float(radius)
+        self.neighbours = int(neighbours)
+        self.stride = int(stride)
+        self.sigma = sigma_ratio * self.radius**2
+        self.normal_sigma = float(normal_sigma)
+        self.oriented_normals = bool(oriented_normals)
+        self.leaky_slope = float(leaky_slope)
+        t = group_tables()
+        dtype = torch.get_default_dtype()
+        kernel = np.concatenate([kernel_ratio * self.radius * t.vertices, np.zeros((1, 3))])
+        self.register_buffer("kernel_points", torch.tensor(kernel, dtype=dtype), persistent=False)
+        self.register_buffer("directions", torch.tensor(t.vertices, dtype=dtype), persistent=False)
+        pos_channels = out_channels // 2 if normal_branch else out_channels
+        self.position_conv = KernelConv(in_channels, pos_channels, position_kernel_perm(), mode)
+        self.normal_conv = (
+            KernelConv(in_channels, out_channels - pos_channels, t.perm, mode)
+            if normal_branch
+            else None
+        )
+        self.skip = nn.Parameter(torch.empty(in_channels, out_channels))
+        nn.init.normal_(self.skip, std=1.0 / math.sqrt(in_channels))
+
+    def forward(
+        self,
+        features: Tensor,
+        positions: Tensor,
+        normals: Tensor,
+        weights: Tensor,
+        neighbourhood: tuple[Tensor, Tensor] | None = None,
+    ) -> Tensor:
+        """Convolve and subsample to the first ``N // stride`` points.
+
+        Parameters
+        ----------
+        features : (B, N, C, 12) Tensor
+        positions : (B, N, 3) Tensor
+            Normalised positions (the radius is in these units), farthest-point order.
+        normals : (B, N, 3) Tensor
+        weights : (B, N) Tensor
+            Confidence in [0, 1].
+        neighbourhood : (index, inside), optional
+            Precomputed :func:`ball_neighbours` of the first ``N // stride`` points.
+
+        Returns
+        -------
+        (B, N // stride, D, 12) Tensor
+        """
+        m = max(1, positions.shape[1] // self.stride)
+        centres = positions[:, :m]
+        if neighbourhood is None:
+            neighbourhood = ball_neighbours(centres, positions, self.radius, self.neighbours)
+        index, inside = neighbourhood
+        mask = (inside.to(weights.dtype) * gather_points(weights, index)).unsqueeze(2)  # (B,M,1,k)
+        nb_features = gather_points(features, index)  # (B, M, k, C, A)
+        relative = gather_points(positions, index) - centres.unsqueeze(2)
+        w_pos = position_kernel_weights(relative, self.kernel_points, self.sigma) * mask
+        out = self.position_conv(aggregate(w_pos, nb_features))
+        if self.normal_conv is not None:
+            w_nrm = (
+                direction_kernel_weights(
+                    gather_points(normals, index),
+                    self.directions,
+                    self.normal_sigma,
+                    self.oriented_normals,
+                )
+                * mask
+            )
+            out = torch.cat([out, self.normal_conv(aggregate(w_nrm, nb_features))], dim=2)
+        out = F.leaky_relu(equivariant_instance_norm(out), self.leaky_slope)
+        skip = torch.einsum("bmca,cd->bmda", features[:, :m], self.skip)
+        return out + F.leaky_relu(equivariant_instance_norm(skip), self.leaky_slope)
+
+    def extra_repr(self) -> str:
+        return f"radius={self.radius}, neighbours={self.neighbours}, stride={self.stride}"

@@ -1,0 +1,373 @@
+"""SurfelRegNet: shared E2PN encoder, cross-attention and a pose head, for one surfel pair."""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import NamedTuple
+
+import numpy as np
+import torch
+from torch import Tensor, nn
+
+from .._surfels import Surfels
+from ._attention import CrossAttention
+from ._config import ModelConfig
+from ._decoder import FlattenHead, GroupCorrelationHead, PairFrame
+from ._encoder import E2PNEncoder
+from ._geometry import pose_matrix
+from ._group import IcosahedralGroup
+from ._layers import farthest_point_order
+
+__all__ = [
+    "Prediction",
+    "RegistrationOutput",
+    "SurfelBatch",
+    "SurfelRegNet",
+    "network_input",
+    "pair_frame",
+]
+
+
+def network_input(surfels: Surfels, num_points: int, *, ordered: bool = False) -> Surfels:
+    """The surfels the network sees: ``num_points`` of them in farthest-point order.
+
+    More surfels than ``num_points``: the C++ farthest-point sampler picks them (what
+    ``make_surfels(num_surfels=num_points)`` does). Fewer or equal: all of them, reordered by
+    :func:`farthest_point_order` from the first one (about 20 ms for 1024), which keeps an order
+    that already is a farthest-point order; ``ordered=True`` skips that for input known to be in
+    farthest-point order (``make_surfels(num_surfels=...)``, ``farthest_point_sampling``).
+    """
+    if not isinstance(surfels, Surfels):
+        raise TypeError(f"surfels must be a surfelcore.Surfels, got {type(surfels).__name__}")
+    if len(surfels) == 0:
+        raise ValueError("surfels is empty")
+    if isinstance(num_points, bool) or not isinstance(num_points, int) or num_points < 1:
+        raise ValueError(f"num_points must be a positive integer, got {num_points!r}")
+    if len(surfels) > num_points:
+        from .._preprocess import farthest_point_sampling
+        from ..config import SURFEL_DEFAULTS
+
+        # One thread: the sampler synchronises its team once per sample, which costs far more
+        # than the work for ~1e4 surfels (seconds instead of milliseconds on a busy machine).
+        index = farthest_point_sampling(
+            surfels.positions, num_points, seed=SURFEL_DEFAULTS.seed, num_threads=1
+        )
+        return surfels.select(index)
+    if ordered:
+        return surfels
+    order = farthest_point_order(torch.from_numpy(surfels.positions)).numpy()
+    return surfels.select(order)
+
+
+class SurfelBatch(NamedTuple):
+    """A batch of surfel clouds as tensors (the network's input).
+
+    Attributes
+    ----------
+    positions : (B, N, 3) Tensor
+        Metres, in farthest-point order (the encoder subsamples by taking prefixes).
+    normals : (B, N, 3) Tensor
+        Unit normals.
+    weights : (B, N) Tensor
+        Confidence ``1 - eps`` in [0, 1].
+    """
+
+    positions: Tensor
+    normals: Tensor
+    weights: Tensor
+
+    @classmethod
+    def from_surfels(
+        cls,
+        surfels: Surfels | Sequence[Surfels],
+        *,
+        num_points: int = ModelConfig.num_points,
+        ordered: bool = False,
+        dtype: torch.dtype = torch.float32,
+        device: torch.device | str | None = None,
+    ) -> SurfelBatch:
+        """Stack one or more :class:`~surfelcore.Surfels` (see :func:`network_input`).
+
+        The weights are the confidences ``1 - radii``, and 0 for invalid surfels.
+
+        Raises
+        ------
+        ValueError
+            When the clouds end up with different counts (fewer surfels than ``num_points``).
+        """
+        items = [surfels] if isinstance(surfels, Surfels) else list(surfels)
+        if not items:
+            raise ValueError("surfels is an empty sequence")
+        picked = [network_input(s, num_points, ordered=ordered) for s in items]
+        if len({len(s) for s in picked}) != 1:
+            raise ValueError(
+                f"surfels have different counts {[len(s) for s in picked]} after sampling to "
+                f"{num_points}; batch clouds of equal size"
+            )
+
+        def stack(arrays: list[np.ndarray]) -> Tensor:
+            return torch.as_tensor(np.stack(arrays), dtype=dtype, device=device)
+
+        # Invalid surfels (no plane fitted) carry a fallback normal: give them no weight.
+        weights = [np.where(s.valid, s.weights, 0.0) for s in picked]
+        return cls(
+            stack([s.positions for s in picked]), stack([s.normals for s in picked]), stack(weights)
+        )
+
+    def check(self, name: str) -> None:
+        """Raise ``ValueError``/``TypeError`` naming ``name`` unless the shapes are consistent."""
+        for part in ("positions", "normals", "weights"):
+            if not isinstance(getattr(self, part), Tensor):
+                raise TypeError(f"{name}.{part} must be a torch.Tensor")
+        pos, nrm, w = self
+        if pos.dim() != 3 or pos.shape[-1] != 3 or pos.shape[1] == 0:
+            raise ValueError(f"{name}.positions must have shape (B, N, 3), got {tuple(pos.shape)}")
+        if nrm.shape != pos.shape:
+            raise ValueError(
+                f"{name}.normals must have shape {tuple(pos.shape)}, got {tuple(nrm.shape)}"
+            )
+        if w.shape != pos.shape[:2]:
+            raise ValueError(
+                f"{name}.weights must have shape {tuple(pos.shape[:2])}, got {tuple(w.shape)}"
+            )
+        if not (pos.is_floating_point() and nrm.dtype == pos.dtype and w.dtype == pos.dtype):
+            raise TypeError(f"{name} tensors must share one floating dtype")
+
+
+class RegistrationOutput(NamedTuple):
+    """Network output for a batch of pairs, hypotheses best first.
+
+    Attributes
+    ----------
+    rotation : (B, K, 3, 3) Tensor
+    translation : (B, K, 3) Tensor
+        Metres; ``p_target = R p_source + t``.
+    rotation_index : (B, K) int64 Tensor
+        Group rotation each hypothesis starts from.
+    rotation_scores : (B, 60) Tensor
+        Logits of the 60 icosahedral rotations.
+    attention : (B, 12, 12) Tensor
+        The source x target anchor attention map.
+    """
+
+    rotation: Tensor
+    translation: Tensor
+    rotation_index: Tensor
+    rotation_scores: Tensor
+    attention: Tensor
+
+    @property
+    def transformation(self) -> Tensor:
+        """(B, K, 4, 4) homogeneous poses."""
+        return pose_matrix(self.rotation, self.translation)
+
+
+@dataclass
+class Prediction:
+    """One pair's prediction as NumPy (see :meth:`SurfelRegNet.predict`).
+
+    Attributes
+    ----------
+    transformation : (4, 4) float64
+        Best hypothesis, ``p_target = T @ p_source``, metres.
+    hypotheses : (K, 4, 4) float64
+        All hypotheses, best first (K = 1 for the flatten head).
+    hypothesis_index : (K,) int64
+        Group rotation each hypothesis starts from.
+    rotation_scores : (60,) float64
+    timings : dict
+        Seconds for "encoder", "attention", "decoder".
+    """
+
+    transformation: np.ndarray
+    hypotheses: np.ndarray
+    hypothesis_index: np.ndarray
+    rotation_scores: np.ndarray
+    timings: dict[str, float] = field(default_factory=dict)
+
+
+def pair_frame(source: SurfelBatch, target: SurfelBatch, quantile: float = 0.9) -> PairFrame:
+    """Confidence-weighted centroids and the common, rotation-invariant scale of each pair.
+
+    ``s = max(q_src, q_tgt)`` where q is the ``quantile`` of the distance to the centroid. All-zero
+    confidence falls back to the plain mean; a degenerate cloud gets ``s = 1e-6``.
+    """
+
+    def centroid(batch: SurfelBatch) -> Tensor:
+        w = batch.weights.clamp_min(0.0) + 1e-6
+        return (w.unsqueeze(-1) * batch.positions).sum(1) / w.sum(1, keepdim=True)
+
+    c_src, c_tgt = centroid(source), centroid(target)
+    q_src = torch.quantile((source.positions - c_src[:, None]).norm(dim=-1), quantile, dim=1)
+    q_tgt = torch.quantile((target.positions - c_tgt[:, None]).norm(dim=-1), quantile, dim=1)
+    return PairFrame(c_src, c_tgt, torch.maximum(q_src, q_tgt).clamp_min(1e-6))
+
+
+class SurfelRegNet(nn.Module):
+    """SE(3)-equivariant surfel registration network (random weights until loaded).
+
+    ``surfelcore.nn.SurfelRegNet()`` builds the default (small) architecture of e2pn.md
+    section 5: an E2PN encoder shared by source and target (1024 surfels -> 12 x 128 anchor
+    descriptors), a 12 x 12 cross-attention and the group-correlation head.
+
+    Parameters
+    ----------
+    config : ModelConfig, optional
+        Architecture; defaults to ``ModelConfig()``. Stored as ``self.config`` and saved with
+        the weights.
+
+    Examples
+    --------
+    >>> import torch
+    >>> from surfelcore.nn import SurfelBatch, SurfelRegNet, ModelConfig, LayerConfig
+    >>> _ = torch.manual_seed(0)
+    >>> cfg = ModelConfig(num_points=64, layers=(LayerConfig(8, 2, 0.4, 16),),
+    ...                   descriptor_channels=16, attention_channels=16, head_hidden=8)
+    >>> net = SurfelRegNet(cfg).eval()
+    >>> x = torch.randn(1, 64, 3)
+    >>> n = torch.nn.functional.normalize(torch.randn(1, 64, 3), dim=-1)
+    >>> batch = SurfelBatch(x, n, torch.ones(1, 64))
+    >>> out = net(batch, batch, top_k=3)
+    >>> tuple(out.transformation.shape), tuple(out.rotation_scores.shape)
+    ((1, 3, 4, 4), (1, 60))
+    """
+
+    def __init__(self, config: ModelConfig | None = None) -> None:
+        super().__init__()
+        if config is not None and not isinstance(config, ModelConfig):
+            raise TypeError(f"config must be a ModelConfig, got {type(config).__name__}")
+        self.config = config or ModelConfig()
+        c = self.config
+        self.group = IcosahedralGroup()
+        self.encoder = E2PNEncoder(c)
+        self.attention = CrossAttention(c.descriptor_channels, c.attention_channels)
+        if c.head == "group":
+            if c.attention_channels != c.descriptor_channels:
+                raise ValueError("the group head needs attention_channels == descriptor_channels")
+            self.head: nn.Module = GroupCorrelationHead(
+                c.descriptor_channels, c.head_hidden, c.max_residual_angle, c.leaky_slope
+            )
+        else:
+            if c.attention_channels != c.descriptor_channels:
+                raise ValueError("the flatten head needs attention_channels == descriptor_channels")
+            self.head = FlattenHead(c.descriptor_channels, c.flatten_hidden, c.leaky_slope)
+
+    def frame(self, source: SurfelBatch, target: SurfelBatch) -> PairFrame:
+        """:func:`pair_frame` with the configured quantile."""
+        return pair_frame(source, target, self.config.scale_quantile)
+
+    def encode(
+        self, source: SurfelBatch, target: SurfelBatch, frame: PairFrame
+    ) -> tuple[Tensor, Tensor]:
+        """Anchor descriptors of both clouds, each ``(B, 12, C)``.
+
+        Both clouds are centred on their own centroid, divided by the common scale, and run
+        through the shared encoder as one batch when their sizes match.
+        """
+        xs = (source.positions - frame.source_centroid[:, None]) / frame.scale[:, None, None]
+        xt = (target.positions - frame.target_centroid[:, None]) / frame.scale[:, None, None]
+        if xs.shape == xt.shape:
+            both = self.encoder(
+                torch.cat([xs, xt]),
+                torch.cat([source.normals, target.normals]),
+                torch.cat([source.weights, target.weights]),
+            )
+            return both[: len(xs)], both[len(xs) :]
+        return (
+            self.encoder(xs, source.normals, source.weights),
+            self.encoder(xt, target.normals, target.weights),
+        )
+
+    def forward(
+        self,
+        source: SurfelBatch,
+        target: SurfelBatch,
+        *,
+        top_k: int = 1,
+        rotation_index: Tensor | None = None,
+    ) -> RegistrationOutput:
+        """Pose hypotheses for a batch of pairs.
+
+        Parameters
+        ----------
+        source, target : SurfelBatch
+            Same batch size B; point counts may differ.
+        top_k : int
+            Hypotheses from the best-scoring group rotations (group head).
+        rotation_index : (B,) or (B, K) int64 Tensor, optional
+            Decode these group rotations instead (e.g. ground-truth labels while training).
+
+        Returns
+        -------
+        RegistrationOutput
+        """
+        source, target = SurfelBatch(*source), SurfelBatch(*target)
+        source.check("source")
+        target.check("target")
+        if source.positions.shape[0] != target.positions.shape[0]:
+            raise ValueError("source and target must have the same batch size")
+        frame = self.frame(source, target)
+        f_src, f_tgt = self.encode(source, target, frame)
+        attention = self.attention(f_src, f_tgt)
+        head = self.head(attention, f_src, f_tgt, frame, top_k, rotation_index)
+        return RegistrationOutput(*head, attention.scores)
+
+    @torch.inference_mode()
+    def predict(
+        self, source: Surfels | SurfelBatch, target: Surfels | SurfelBatch, *, top_k: int = 3
+    ) -> Prediction:
+        """Pose of one pair as float64 NumPy, with per-stage timings.
+
+        Parameters
+        ----------
+        source, target : Surfels or SurfelBatch (B = 1)
+            Surfels are sampled to ``config.num_points`` (:func:`network_input`).
+        top_k : int
+            Number of rotation hypotheses (clipped to 60; 1 for the flatten head).
+
+        Returns
+        -------
+        Prediction
+        """
+        param = next(self.parameters())
+        batches = []
+        for name, value in (("source", source), ("target", target)):
+            if isinstance(value, Surfels):
+                value = SurfelBatch.from_surfels(
+                    value, num_points=self.config.num_points, dtype=param.dtype, device=param.device
+                )
+            elif isinstance(value, tuple) and len(value) == 3:
+                value = SurfelBatch(*value)
+                value.check(name)
+                if value.positions.shape[0] != 1:
+                    raise ValueError(f"{name} must hold one cloud (B = 1) for predict")
+            else:
+                raise TypeError(
+                    f"{name} must be Surfels or a SurfelBatch, got {type(value).__name__}"
+                )
+            batches.append(value)
+        src, tgt = batches
+        top_k = max(1, min(int(top_k), 60))
+        timings: dict[str, float] = {}
+        t0 = time.perf_counter()
+        frame = self.frame(src, tgt)
+        f_src, f_tgt = self.encode(src, tgt, frame)
+        t1 = time.perf_counter()
+        attention = self.attention(f_src, f_tgt)
+        t2 = time.perf_counter()
+        head = self.head(attention, f_src, f_tgt, frame, top_k, None)
+        t3 = time.perf_counter()
+        timings.update(encoder=t1 - t0, attention=t2 - t1, decoder=t3 - t2)
+        poses = pose_matrix(head.rotation, head.translation)[0].double().cpu().numpy()
+        return Prediction(
+            transformation=poses[0].copy(),
+            hypotheses=poses,
+            hypothesis_index=head.rotation_index[0].cpu().numpy(),
+            rotation_scores=head.rotation_scores[0].double().cpu().numpy(),
+            timings=timings,
+        )
+
+    def extra_repr(self) -> str:
+        return f"head={self.config.head!r}, num_points={self.config.num_points}"

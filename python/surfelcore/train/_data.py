@@ -1,0 +1,142 @@
+"""Training pairs: scans simulated (or read from KITTI) once, surfels cached, augmented per step."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+
+from .._surfels import Surfels
+from ._config import TrainConfig
+
+__all__ = ["TrainingPairs", "random_rotation"]
+
+PAIRS_PER_SCENE = 4
+
+
+def random_rotation(rng: np.random.Generator, max_angle_deg: float) -> np.ndarray:
+    """A rotation about a uniformly random axis by an angle uniform in [0, max_angle_deg]."""
+    axis = rng.normal(size=3)
+    axis /= np.linalg.norm(axis)
+    angle = math.radians(rng.uniform(0.0, max_angle_deg))
+    K = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
+    return np.eye(3) + math.sin(angle) * K + (1 - math.cos(angle)) * (K @ K)
+
+
+def _pose(R: np.ndarray, t: np.ndarray) -> np.ndarray:
+    T = np.eye(4)
+    T[:3, :3], T[:3, 3] = R, t
+    return T
+
+
+def _pair_source(config: TrainConfig, split: str):  # noqa: ANN202 (a Sequence[Pair])
+    from ..data import KittiPairs, SimKittiPairs
+    from ..sim import get_sensor
+
+    sensor = get_sensor(config.sensor)
+    if config.azimuth_step_deg is not None:
+        sensor = sensor.replace(azimuth_step_deg=config.azimuth_step_deg)
+    wanted = config.train_pairs if split == "train" else config.val_pairs
+    if config.kitti_root is not None and split == "train":
+        return KittiPairs(config.kitti_root, split="train")
+    scenes = max(1, math.ceil(wanted / PAIRS_PER_SCENE))
+    return SimKittiPairs(split, num_scenes=scenes, pairs_per_scene=PAIRS_PER_SCENE, sensor=sensor)
+
+
+class TrainingPairs:
+    """Surfel pairs of one split, built on first use and cached as ``.npz`` under ``cache_dir``.
+
+    Parameters
+    ----------
+    config : TrainConfig
+    split : {"train", "val"}
+    cache_dir : path
+        Where the per-pair surfels are kept (a run folder's ``cache/``); reused across resumes.
+    """
+
+    def __init__(self, config: TrainConfig, split: str, cache_dir: str | Path) -> None:
+        self.config = config
+        self.split = split
+        self.cache_dir = Path(cache_dir) / split
+        self._pairs = _pair_source(config, split)
+        wanted = config.train_pairs if split == "train" else config.val_pairs
+        self._count = min(wanted, len(self._pairs))
+        if self._count == 0:
+            raise ValueError(f"no {split} pairs available")
+
+    def __len__(self) -> int:
+        return self._count
+
+    def _cache_file(self, index: int) -> Path:
+        c = self.config
+        tag = f"{c.sensor}-{c.azimuth_step_deg}-{c.voxel_size}-{c.kitti_root is not None}"
+        return self.cache_dir / f"{tag}-{index:05d}.npz"
+
+    def surfels(self, index: int) -> tuple[Surfels, Surfels, np.ndarray]:
+        """Full-resolution surfels of pair ``index`` and its pose (computed once, then cached)."""
+        from .. import make_surfels
+
+        path = self._cache_file(index)
+        if path.is_file():
+            z = np.load(path)
+            src = Surfels(z["src_positions"], z["src_normals"], z["src_radii"])
+            tgt = Surfels(z["tgt_positions"], z["tgt_normals"], z["tgt_radii"])
+            return src, tgt, z["T"]
+        pair = self._pairs[index]
+        src = make_surfels(pair.source, voxel_size=self.config.voxel_size)
+        tgt = make_surfels(pair.target, voxel_size=self.config.voxel_size)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_suffix(".tmp.npz")
+        np.savez(
+            tmp,
+            src_positions=src.positions,
+            src_normals=src.normals,
+            src_radii=src.radii,
+            tgt_positions=tgt.positions,
+            tgt_normals=tgt.normals,
+            tgt_radii=tgt.radii,
+            T=pair.T,
+        )
+        tmp.replace(path)  # atomic: a killed run never leaves half a cache file
+        return src, tgt, pair.T
+
+    def augmented(
+        self, index: int, rng: np.random.Generator, num_points: int, augment: bool = True
+    ) -> tuple[Surfels, Surfels, np.ndarray]:
+        """Pair ``index`` with the configured augmentation, sampled to ``num_points`` each.
+
+        The returned pose is updated so that ``p_target = T @ p_source`` still holds exactly.
+        """
+        from .. import farthest_point_sampling
+
+        c = self.config
+        src, tgt, T = self.surfels(index)
+        if augment:
+            src, tgt = self._degrade(src, rng), self._degrade(tgt, rng)
+        shift = rng.uniform(-1, 1, 3) * c.max_translation
+        A = _pose(random_rotation(rng, c.max_rotation_deg), shift)
+        B = _pose(random_rotation(rng, 180.0), np.zeros(3)) if c.rotate_target else np.eye(4)
+        src, tgt = src.transform(A), tgt.transform(B)
+        T = B @ T @ np.linalg.inv(A)
+        seed = int(rng.integers(2**31))
+        picked = []
+        for s in (src, tgt):
+            idx = farthest_point_sampling(s.positions, num_points, seed=seed, num_threads=1)
+            picked.append(s.select(idx))
+        return picked[0], picked[1], T
+
+    def _degrade(self, s: Surfels, rng: np.random.Generator) -> Surfels:
+        c = self.config
+        keep = rng.random(len(s)) >= c.dropout
+        if rng.random() < c.crop_prob:  # cut a 90-degree azimuth sector (occlusion, partial view)
+            az = np.arctan2(s.positions[:, 1], s.positions[:, 0])
+            start = rng.uniform(-np.pi, np.pi)
+            keep &= np.mod(az - start, 2 * np.pi) > np.pi / 2
+        s = s.select(keep)
+        if c.range_noise > 0:
+            dist = np.linalg.norm(s.positions, axis=1, keepdims=True)
+            rays = s.positions / np.maximum(dist, 1e-6)
+            noise = rng.normal(0.0, c.range_noise, (len(s), 1)).astype(np.float32)
+            s = Surfels(s.positions + rays * noise, s.normals, s.radii, None, s.valid)
+        return s

@@ -1,0 +1,267 @@
+"""The training loop: seeded, resumable, optionally data-parallel (torchrun + gloo)."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import platform
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+import torch.distributed as dist
+
+from ._config import TrainConfig
+from ._data import TrainingPairs
+
+__all__ = ["TrainResult", "train", "validate"]
+
+
+@dataclass(frozen=True)
+class TrainResult:
+    """What a run produced."""
+
+    out_dir: Path
+    steps: int
+    seconds: float
+    final_loss: float
+    val_metrics: dict[str, float]
+    weights: Path | None
+    parameters_digest: str
+    """SHA-256 of this process's final weights (equal on every rank of a data-parallel run)."""
+
+
+def parameters_digest(model: torch.nn.Module) -> str:
+    import hashlib
+
+    h = hashlib.sha256()
+    for name, value in sorted(model.state_dict().items()):
+        h.update(name.encode())
+        h.update(value.detach().cpu().contiguous().numpy().tobytes())
+    return h.hexdigest()
+
+
+def _world() -> tuple[int, int]:
+    """(rank, world size); torchrun sets WORLD_SIZE, a plain call is a world of one."""
+    if int(os.environ.get("WORLD_SIZE", "1")) > 1:
+        if not dist.is_initialized():
+            dist.init_process_group("gloo")
+        return dist.get_rank(), dist.get_world_size()
+    return 0, 1
+
+
+def _lr_factor(step: int, config: TrainConfig) -> float:
+    if step < config.warmup_steps:
+        return (step + 1) / config.warmup_steps
+    progress = (step - config.warmup_steps) / max(1, config.steps - config.warmup_steps)
+    return 0.05 + 0.95 * 0.5 * (1.0 + math.cos(math.pi * min(1.0, progress)))
+
+
+def _batch(
+    pairs: TrainingPairs,
+    indices: list[int],
+    rng: np.random.Generator,
+    num_points: int,
+    augment: bool = True,
+):  # noqa: ANN202
+    from ..nn import SurfelBatch
+
+    items = [pairs.augmented(i, rng, num_points, augment) for i in indices]
+    src = SurfelBatch.from_surfels([s for s, _, _ in items], num_points=num_points)
+    tgt = SurfelBatch.from_surfels([t for _, t, _ in items], num_points=num_points)
+    T = torch.as_tensor(np.stack([T for _, _, T in items]), dtype=torch.float32)
+    return src, tgt, T
+
+
+def _rotation_error_deg(R_est: np.ndarray, R_gt: np.ndarray) -> float:
+    cos = (np.trace(R_est.T @ R_gt) - 1.0) / 2.0
+    return float(np.degrees(np.arccos(np.clip(cos, -1.0, 1.0))))
+
+
+def validate(model, pairs: TrainingPairs, config: TrainConfig) -> dict[str, float]:  # noqa: ANN001
+    """Network-only RE/TE/RR on the validation pairs, each under a fixed random rotation."""
+    model.eval()
+    re, te = [], []
+    num_points = model.config.num_points
+    for i in range(len(pairs)):
+        rng = np.random.default_rng([config.seed, 0x5A1, i])  # the same draws every validation
+        src, tgt, T = pairs.augmented(i, rng, num_points, augment=False)
+        pred = model.predict(src, tgt, top_k=1)
+        re.append(_rotation_error_deg(pred.transformation[:3, :3], T[:3, :3]))
+        te.append(float(np.linalg.norm(pred.transformation[:3, 3] - T[:3, 3])))
+    model.train()
+    re_a, te_a = np.array(re), np.array(te)
+    return {
+        "val_re_median_deg": float(np.median(re_a)),
+        "val_te_median_cm": float(np.median(te_a) * 100),
+        "val_rr": float(np.mean((re_a < 5.0) & (te_a < 0.6))),
+        "val_rot_within_30deg": float(np.mean(re_a < 30.0)),
+    }
+
+
+def _save_checkpoint(path: Path, model, optimizer, step: int, config: TrainConfig) -> None:  # noqa: ANN001
+    tmp = path.with_suffix(".tmp")
+    torch.save(
+        {
+            "model": model.state_dict(),
+            "optimizer": optimizer.state_dict(),
+            "step": step,
+            "config": json.dumps(config.to_dict()),
+        },
+        tmp,
+    )
+    tmp.replace(path)
+
+
+def train(config: TrainConfig, *, resume: bool = True, progress: bool = True) -> TrainResult:
+    """Train :class:`surfelcore.nn.SurfelRegNet` as ``config`` says; resume from ``out_dir``.
+
+    Each step draws ``batch_size`` pairs per process from a generator seeded by
+    (seed, rank, step), so a resumed run sees exactly the pairs the uninterrupted run would have.
+    Under ``torchrun`` the model is wrapped in DistributedDataParallel (gloo, CPU); rank 0 writes
+    checkpoints, metrics and the model card.
+    """
+    from tqdm import tqdm
+
+    from .._model_io import save_model
+    from ..nn import ModelConfig, RegistrationLoss, SurfelRegNet
+
+    rank, world = _world()
+    torch.set_num_threads(config.threads)
+    out = Path(config.out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    torch.manual_seed(config.seed)  # identical initial weights on every rank
+    model = SurfelRegNet(ModelConfig.from_dict(config.model) if config.model else None)
+    optimizer = torch.optim.Adam(model.parameters(), lr=config.lr, weight_decay=config.weight_decay)
+    loss_fn = RegistrationLoss(delta=config.huber_delta, rotation_weight=config.rotation_weight)
+    ckpt_path = out / "checkpoint.pt"
+    start = 0
+    if resume and ckpt_path.is_file():
+        ckpt = torch.load(ckpt_path, map_location="cpu", weights_only=True)
+        if json.loads(ckpt["config"]).get("model") != config.to_dict()["model"]:
+            raise ValueError(f"{ckpt_path} holds another model config; use a new out_dir")
+        model.load_state_dict(ckpt["model"])
+        optimizer.load_state_dict(ckpt["optimizer"])
+        start = int(ckpt["step"])
+    net = torch.nn.parallel.DistributedDataParallel(model) if world > 1 else model
+    cache = Path(config.cache_dir) if config.cache_dir else out / "cache"
+    train_pairs = TrainingPairs(config, "train", cache)
+    val_pairs = TrainingPairs(config, "val", cache) if rank == 0 else None
+    num_points = model.config.num_points
+    metrics_file = out / "metrics.jsonl"
+    t0 = time.perf_counter()
+    last_loss = float("nan")
+    val: dict[str, float] = {}
+    bar = tqdm(
+        range(start, config.steps),
+        initial=start,
+        total=config.steps,
+        disable=not progress or rank != 0,
+        desc="train",
+    )
+    model.train()
+    for step in bar:
+        rng = np.random.default_rng([config.seed, rank, step])
+        indices = [int(i) for i in rng.integers(len(train_pairs), size=config.batch_size)]
+        src, tgt, T = _batch(train_pairs, indices, rng, num_points)
+        for group in optimizer.param_groups:
+            group["lr"] = config.lr * _lr_factor(step, config)
+        output = net(src, tgt, rotation_index=None)
+        loss = loss_fn(output, src, tgt, T)
+        optimizer.zero_grad(set_to_none=True)
+        loss.total.backward()
+        torch.nn.utils.clip_grad_norm_(model.parameters(), config.grad_clip)
+        optimizer.step()
+        last_loss = float(loss.total.detach())
+        done = step + 1
+        if rank == 0:
+            point, ce = float(loss.point.detach()), float(loss.rotation.detach())
+            bar.set_postfix(loss=f"{last_loss:.3f}", point=f"{point:.3f}", ce=f"{ce:.2f}")
+            record: dict[str, Any] = {}
+            if done % config.log_every == 0 or done == config.steps:
+                record = {
+                    "step": done,
+                    "loss": last_loss,
+                    "point": point,
+                    "ce": ce,
+                    "lr": optimizer.param_groups[0]["lr"],
+                    "seconds": time.perf_counter() - t0,
+                }
+            if done % config.val_every == 0 or done == config.steps:
+                val = validate(model, val_pairs, config)
+                record.update({"step": done, **val})
+                bar.write(f"step {done}: " + ", ".join(f"{k} {v:.3g}" for k, v in val.items()))
+            if record:
+                with metrics_file.open("a") as f:
+                    f.write(json.dumps(record) + "\n")
+            if done % config.checkpoint_every == 0 or done == config.steps:
+                _save_checkpoint(ckpt_path, model, optimizer, done, config)
+    seconds = time.perf_counter() - t0
+    weights = None
+    if rank == 0:
+        card = model_card(config, model, start, seconds, val, world)
+        weights = save_model(model, out / "surfelregnet.pt", metadata=card)
+        (out / "model_card.json").write_text(json.dumps(card, indent=2))
+        (out / "model_card.md").write_text(_card_markdown(card))
+    if world > 1:
+        dist.barrier()
+    return TrainResult(
+        out, config.steps, seconds, last_loss, val, weights, parameters_digest(model)
+    )
+
+
+def model_card(
+    config: TrainConfig,
+    model,
+    start: int,
+    seconds: float,  # noqa: ANN001
+    val: dict[str, float],
+    world: int,
+) -> dict[str, Any]:
+    """Training facts stored beside the weights."""
+    return {
+        "model": "surfelcore.nn.SurfelRegNet",
+        "parameters": sum(p.numel() for p in model.parameters()),
+        "model_config_digest": model.config.digest(),
+        "train_config_digest": config.digest(),
+        "train_config": config.to_dict(),
+        "data": (
+            f"KITTI train split at {config.kitti_root}"
+            if config.kitti_root
+            else f"{config.train_pairs} simulated {config.sensor} pairs (surfelcore.data."
+            f"SimKittiPairs 'train' seeds), augmented: source rotation <= "
+            f"{config.max_rotation_deg} deg, translation <= {config.max_translation} m, "
+            f"target rotation {'uniform' if config.rotate_target else 'none'}, dropout "
+            f"{config.dropout}, range noise {config.range_noise} m, crop {config.crop_prob}"
+        ),
+        "steps": config.steps,
+        "resumed_from_step": start,
+        "processes": world,
+        "seconds_this_session": round(seconds, 1),
+        "machine": f"{platform.node()} {platform.machine()}, {os.cpu_count()} cores, "
+        f"torch {torch.__version__}, {config.threads} threads per process",
+        "validation": val,
+    }
+
+
+def _card_markdown(card: dict[str, Any]) -> str:
+    lines = ["# SurfelRegNet model card", ""]
+    for key in (
+        "model",
+        "parameters",
+        "data",
+        "steps",
+        "processes",
+        "machine",
+        "seconds_this_session",
+        "model_config_digest",
+        "train_config_digest",
+    ):
+        lines.append(f"- **{key}**: {card[key]}")
+    lines += ["", "## Validation (network only, no refinement)", ""]
+    lines += [f"- {k}: {v:.4g}" for k, v in card["validation"].items()]
+    return "\n".join(lines) + "\n"

@@ -1,0 +1,190 @@
+"""E2PN layers: orbit tables, dense vs orbit form, exact equivariance of every block."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+import surfelcore
+from surfelcore.nn import (
+    E2PNBlock,
+    KernelConv,
+    ModelConfig,
+    aggregate,
+    ball_neighbours,
+    direction_kernel_weights,
+    equivariant_instance_norm,
+    farthest_point_order,
+    group_tables,
+    kernel_orbits,
+)
+from surfelcore.nn._layers import position_kernel_perm
+
+from .nn_helpers import fps_numpy, rotate_batch, surface_cloud, tie_free_cloud
+
+T = group_tables()
+PERMS = {"position": position_kernel_perm(), "normal": T.perm}
+PERM, INV = torch.tensor(T.perm), torch.tensor(T.inv)
+
+
+@pytest.mark.parametrize(("branch", "expected"), [("position", 36), ("normal", 32)])
+def test_orbit_counts_and_stabiliser_invariance(branch, expected):
+    kperm = PERMS[branch]
+    table, count = kernel_orbits(kperm)
+    assert count == expected
+    assert sorted(np.unique(table[0])) == list(range(expected))
+    for h in T.stabiliser:  # W0(h k, h a) = W0(k, a)
+        np.testing.assert_array_equal(table[0][kperm[h][:, None], T.perm[h][None, :]], table[0])
+
+
+@pytest.mark.parametrize("branch", ["position", "normal"])
+def test_weights_do_not_depend_on_the_section_chosen_in_a_coset(branch):
+    kperm = PERMS[branch]
+    table, _ = kernel_orbits(kperm)
+    for r in range(12):
+        for h in T.stabiliser:  # any s = s_r h maps the reference vertex to r
+            s_inv = T.inv[T.mult[T.sections[r], h]]
+            other = table[0][kperm[s_inv][:, None], T.perm[s_inv][None, :]]
+            np.testing.assert_array_equal(other, table[r])
+
+
+@pytest.mark.parametrize("branch", ["position", "normal"])
+def test_dense_and_orbit_forms_agree(branch, tol):
+    dense = KernelConv(5, 7, PERMS[branch], "dense")
+    orbit = KernelConv(5, 7, PERMS[branch], "orbit")
+    orbit.load_state_dict(dense.state_dict())
+    g = torch.randn(2, 9, 5, 12, PERMS[branch].shape[1])
+    a, b = dense(g), orbit(g)
+    assert a.shape == (2, 9, 7, 12)
+    assert (a - b).abs().max() <= 10 * tol * a.abs().max()
+
+
+@pytest.mark.parametrize("branch", ["position", "normal"])
+def test_kernel_conv_is_exactly_equivariant(branch, tol):
+    kperm = PERMS[branch]
+    conv = KernelConv(3, 4, kperm)
+    g = torch.randn(1, 6, 3, 12, kperm.shape[1])
+    out = conv(g)
+    for e in range(60):
+        ie = T.inv[e]
+        # Rotating the input by e: G'(a, k) = G(e^-1 a, e^-1 k).
+        rotated = g[..., PERM[ie], :][..., torch.tensor(kperm[ie])]
+        expected = out[..., PERM[ie]]
+        assert (conv(rotated) - expected).abs().max() <= tol * out.abs().max()
+
+
+def block_inputs(n: int, channels: int, dtype: torch.dtype):
+    cfg = ModelConfig()
+    pos, nrm, w = tie_free_cloud(n, cfg)
+    feats = torch.randn(1, n, channels, 12)
+    return pos, nrm, torch.tensor(w, dtype=dtype), feats
+
+
+@pytest.mark.parametrize("layer", range(4))
+def test_every_default_block_is_exactly_equivariant_for_all_60_rotations(layer, dtype, tol):
+    # The default geometry (radius, neighbours, stride) of each layer; narrow channels keep the
+    # 60-rotation batch cheap (equivariance does not depend on the width).
+    spec = ModelConfig().layers[layer]
+    c_in, c_out = (1, 8) if layer == 0 else (4, 8)
+    block = E2PNBlock(
+        c_in, c_out, radius=spec.radius, neighbours=spec.neighbours, stride=spec.stride
+    ).eval()
+    n = 256
+    pos, nrm, w, feats = block_inputs(n, c_in, dtype)
+    p, q = rotate_batch(T.rotations, pos, nrm, dtype)  # (60, n, 3)
+    # Rotated features: F'[..., perm[g, a]] = F[..., a], i.e. F' = F[..., perm[g^-1]].
+    f = feats[0][..., PERM[INV]].permute(2, 0, 1, 3)  # (60, n, C, 12)
+    with torch.no_grad():
+        ref = block(feats, p[:1], q[:1], w[None])  # p[0] is the identity
+        out = block(f, p, q, w.expand(60, n))
+    assert out.shape == (60, n // spec.stride, c_out, 12)
+    expected = ref[0][..., PERM[INV]].permute(2, 0, 1, 3)
+    err = (out - expected).abs().max() / ref.abs().max()
+    assert err <= tol, f"equivariance error {err:.2e}"
+    # Translation: only relative coordinates enter a block.
+    shift = torch.tensor([0.3, -0.2, 0.1], dtype=dtype)
+    with torch.no_grad():
+        moved = block(feats, p[:1] + shift, q[:1], w[None])
+    assert (moved - ref).abs().max() <= 10 * tol * ref.abs().max()
+
+
+def test_block_normal_branch_sees_normals(dtype):
+    block = E2PNBlock(1, 8, radius=0.4, neighbours=16, stride=2)
+    pos, nrm, w, feats = block_inputs(128, 1, dtype)
+    p, q = torch.tensor(pos, dtype=dtype)[None], torch.tensor(nrm, dtype=dtype)[None]
+    with torch.no_grad():
+        a = block(feats, p, q, w[None])
+        b = block(feats, p, torch.roll(q, 1, dims=1), w[None])
+        c = block(feats, p, -q, w[None])  # unoriented: a flipped normal is the same
+    assert (a[..., 4:, :] - b[..., 4:, :]).abs().max() > 1e-3
+    torch.testing.assert_close(a, c)
+
+
+def test_gradcheck_small_layer(dtype):
+    if dtype != torch.float64:
+        pytest.skip("gradcheck needs float64")
+    conv = KernelConv(2, 3, PERMS["position"])
+    w = torch.rand(1, 3, 13, 5)
+    f = torch.randn(1, 3, 5, 2, 12, requires_grad=True)
+    assert torch.autograd.gradcheck(lambda x: conv(aggregate(w, x)), (f,))
+    assert torch.autograd.gradcheck(
+        lambda x: equivariant_instance_norm(x), (f[0].detach().requires_grad_(),)
+    )
+
+
+def test_ball_neighbours_match_brute_force(dtype):
+    rng = np.random.default_rng(3)
+    pts = torch.tensor(rng.uniform(-1, 1, (1, 200, 3)), dtype=dtype)
+    index, inside = ball_neighbours(pts[:, :50], pts, 0.35, 16)
+    d = torch.cdist(pts[:, :50].double(), pts.double())[0]
+    for m in range(50):
+        got = set(index[0, m][inside[0, m]].tolist())
+        within = torch.nonzero(d[m] <= 0.35).flatten()
+        if len(within) <= 16:
+            assert got == set(within.tolist())
+        else:
+            assert got == set(torch.topk(d[m], 16, largest=False).indices.tolist())
+        assert m in got  # a centre is its own neighbour
+
+
+def test_direction_weights_unoriented():
+    n = torch.nn.functional.normalize(torch.randn(1, 4, 6, 3), dim=-1)
+    v = torch.tensor(T.vertices, dtype=n.dtype)
+    a = direction_kernel_weights(n, v, 0.7)
+    torch.testing.assert_close(a, direction_kernel_weights(-n, v, 0.7))
+    assert a.shape == (1, 4, 12, 6) and a.min() >= 0
+    oriented = direction_kernel_weights(n, v, 0.7, oriented=True)
+    assert (oriented - direction_kernel_weights(-n, v, 0.7, oriented=True)).abs().max() > 0.1
+
+
+def test_instance_norm_of_constant_is_zero_not_nan():
+    out = equivariant_instance_norm(torch.ones(2, 5, 3, 12))
+    assert torch.all(out == 0)
+
+
+def test_farthest_point_order_matches_reference(dtype):
+    pos, _ = surface_cloud(300, np.random.default_rng(1))
+    order = farthest_point_order(torch.tensor(pos, dtype=dtype))
+    assert sorted(order.tolist()) == list(range(300))
+    if dtype == torch.float64:
+        np.testing.assert_array_equal(order.numpy(), fps_numpy(pos))
+    # A farthest-point order is its own fixed point, and prefixes are consistent.
+    again = farthest_point_order(torch.tensor(pos, dtype=dtype)[order])
+    np.testing.assert_array_equal(again.numpy(), np.arange(300))
+    np.testing.assert_array_equal(
+        farthest_point_order(torch.tensor(pos, dtype=dtype), 40), order[:40]
+    )
+    with pytest.raises(ValueError, match="num_samples"):
+        farthest_point_order(torch.zeros(5, 3), 6)
+    with pytest.raises(ValueError, match="positions"):
+        farthest_point_order(torch.zeros(5, 2))
+
+
+def test_make_surfels_output_is_already_in_fps_order():
+    from surfelcore._synthetic import synthetic_scan
+
+    s = surfelcore.make_surfels(synthetic_scan(seed=0, azimuth_steps=256), num_surfels=512)
+    order = farthest_point_order(torch.from_numpy(s.positions))
+    # The C++ sampler and this one agree up to float32 distance ties.
+    assert (order.numpy() == np.arange(len(s))).mean() > 0.98

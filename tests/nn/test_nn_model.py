@@ -1,0 +1,185 @@
+"""SurfelRegNet: configuration, parameter budget, predict API, and overfitting one pair."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+import torch
+
+import surfelcore
+from surfelcore.nn import (
+    LayerConfig,
+    ModelConfig,
+    RegistrationLoss,
+    SurfelBatch,
+    SurfelRegNet,
+    network_input,
+    rotation_labels,
+)
+
+from .nn_helpers import random_rotations, tie_free_cloud
+
+
+def tiny_config(**kw) -> ModelConfig:
+    layers = (LayerConfig(8, 2, 0.25, 16), LayerConfig(16, 2, 0.4, 16), LayerConfig(32, 2, 0.6, 16))
+    return ModelConfig(
+        num_points=64,
+        layers=layers,
+        descriptor_channels=32,
+        attention_channels=32,
+        head_hidden=16,
+        flatten_hidden=(16,),
+        **kw,
+    )
+
+
+def test_config_is_frozen_and_round_trips():
+    cfg = ModelConfig()
+    assert cfg.num_points == 1024 and [layer.channels for layer in cfg.layers] == [32, 64, 64, 128]
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        cfg.num_points = 5  # type: ignore[misc]
+    again = ModelConfig.from_dict(cfg.to_dict())
+    assert again == cfg and again.digest() == cfg.digest()
+    assert ModelConfig(head="flatten").digest() != cfg.digest()
+    with pytest.raises(ValueError, match="unknown ModelConfig keys"):
+        ModelConfig.from_dict({**cfg.to_dict(), "bogus": 1})
+    with pytest.raises(ValueError, match="head"):
+        ModelConfig(head="mlp")
+    with pytest.raises(ValueError, match="channels"):
+        LayerConfig(0, 1, 0.2, 8)
+    with pytest.raises(TypeError, match="config"):
+        SurfelRegNet({"head": "group"})  # type: ignore[arg-type]
+
+
+def test_parameter_budget():
+    counts = {}
+    for head in ("group", "flatten"):
+        net = SurfelRegNet(ModelConfig(head=head))
+        counts[head] = sum(p.numel() for p in net.parameters())
+    assert counts["group"] <= 980_000 and counts["flatten"] <= 980_000, counts
+    assert counts["group"] > 500_000  # the small configuration, not a toy
+
+
+def test_forward_shapes_and_input_checks(dtype):
+    net = SurfelRegNet(tiny_config()).eval()
+    pos, nrm, w = tie_free_cloud(64, net.config)
+    batch = SurfelBatch(*(torch.tensor(a, dtype=dtype)[None] for a in (pos, nrm, w)))
+    out = net(batch, batch, top_k=4)
+    assert out.rotation.shape == (1, 4, 3, 3) and out.translation.shape == (1, 4, 3)
+    assert out.rotation_scores.shape == (1, 60) and out.attention.shape == (1, 12, 12)
+    assert out.transformation.shape == (1, 4, 4, 4) and out.rotation.dtype == dtype
+    assert torch.all(out.rotation_scores[0, out.rotation_index[0]].diff() <= 0)  # best first
+    with pytest.raises(ValueError, match="source.positions"):
+        net(SurfelBatch(batch.positions[0], batch.normals, batch.weights), batch)
+    with pytest.raises(ValueError, match="target.weights"):
+        net(batch, SurfelBatch(batch.positions, batch.normals, batch.weights[:, :5]))
+    with pytest.raises(ValueError, match="batch size"):
+        net(batch, SurfelBatch(*(torch.cat([x, x]) for x in batch)))
+
+
+def test_flatten_head_model_runs(dtype):
+    net = SurfelRegNet(tiny_config(head="flatten")).eval()
+    pos, nrm, w = tie_free_cloud(64, net.config)
+    batch = SurfelBatch(*(torch.tensor(a, dtype=dtype)[None] for a in (pos, nrm, w)))
+    out = net(batch, batch, top_k=3)
+    assert out.rotation.shape == (1, 1, 3, 3)
+    torch.testing.assert_close(out.rotation[0, 0], torch.eye(3))  # untrained: identity
+
+
+def test_predict_on_surfels_gives_float64_rigid_poses():
+    from surfelcore._synthetic import synthetic_scan
+
+    s = surfelcore.make_surfels(synthetic_scan(seed=0, azimuth_steps=256))
+    net = SurfelRegNet(tiny_config())
+    pred = net.predict(s, s.transform(np.diag([1.0, 1.0, 1.0, 1.0])), top_k=5)
+    assert pred.transformation.shape == (4, 4) and pred.transformation.dtype == np.float64
+    assert pred.hypotheses.shape == (5, 4, 4) and pred.rotation_scores.shape == (60,)
+    for H in pred.hypotheses:
+        np.testing.assert_allclose(H[:3, :3] @ H[:3, :3].T, np.eye(3), atol=1e-5)
+        assert np.linalg.det(H[:3, :3]) > 0 and np.array_equal(H[3], [0, 0, 0, 1])
+    assert set(pred.timings) == {"encoder", "attention", "decoder"}
+    # The network input is the C++ farthest-point sample (make_surfels' num_surfels).
+    chosen = network_input(s, 64)
+    np.testing.assert_array_equal(
+        chosen.positions,
+        surfelcore.make_surfels(
+            synthetic_scan(seed=0, azimuth_steps=256), num_surfels=64
+        ).positions,
+    )
+    with pytest.raises(TypeError, match="source"):
+        net.predict(np.zeros((10, 3)), s)  # type: ignore[arg-type]
+    # Fewer surfels than num_points: reordered into a farthest-point order unless told it is one.
+    few = s.select(np.arange(50))
+    reordered = network_input(few, 64)
+    assert sorted(map(tuple, reordered.positions)) == sorted(map(tuple, few.positions))
+    assert network_input(few, 64, ordered=True) is few
+    batch = SurfelBatch.from_surfels([reordered, reordered], num_points=64)
+    assert batch.positions.shape == (2, 50, 3)
+    with pytest.raises(ValueError, match="different counts"):
+        SurfelBatch.from_surfels([reordered, s], num_points=64)
+
+
+@pytest.mark.slow
+def test_overfit_one_pair(dtype):
+    if dtype != torch.float32:
+        pytest.skip("training runs in float32")
+    # Tiny tensors: one thread avoids intra-op synchronisation, which dominates on a busy CPU
+    # (this test takes a few seconds on an idle 2-core machine).
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        _overfit()
+    finally:
+        torch.set_num_threads(threads)
+
+
+def _overfit() -> None:
+    net = SurfelRegNet(tiny_config())
+    pos, nrm, w = tie_free_cloud(64, net.config)
+    pos = 5.0 * pos  # metres: a 10 m object, so the Huber loss sees both regimes
+    R = random_rotations(1, np.random.default_rng(3))[0]  # not a group element
+    t = np.array([1.0, 2.0, -0.5])
+    T_gt = np.eye(4)
+    T_gt[:3, :3], T_gt[:3, 3] = R, t
+
+    def as_batch(*arrays: np.ndarray) -> SurfelBatch:
+        return SurfelBatch(*(torch.tensor(a, dtype=torch.float32)[None] for a in arrays))
+
+    src = as_batch(pos, nrm, w)
+    tgt = as_batch(pos @ R.T + t, nrm @ R.T, w)
+    truth = torch.tensor(T_gt, dtype=torch.float32)[None]
+    criterion = RegistrationLoss()
+    optimiser = torch.optim.Adam(net.parameters(), lr=3e-3)
+    losses = []
+    for _ in range(150):
+        loss = criterion(net(src, tgt), src, tgt, truth)
+        optimiser.zero_grad()
+        loss.total.backward()
+        optimiser.step()
+        losses.append(float(loss.total.detach()))
+    assert losses[-1] < 0.1 * losses[0], (losses[0], losses[-1])
+    with torch.no_grad():
+        out = net(src, tgt)
+    label = rotation_labels(truth[:, :3, :3], criterion.group.rotations)
+    assert int(out.rotation_index[0, 0]) == int(label)
+    err = np.degrees(
+        np.arccos(np.clip((np.trace(out.rotation[0, 0].double().numpy().T @ R) - 1) / 2, -1, 1))
+    )
+    assert err < 5.0, f"rotation error {err:.2f} deg after overfitting"
+
+
+def test_batch_weights_are_confidences_and_zero_for_invalid_surfels(dtype):
+    rng = np.random.default_rng(0)
+    valid = rng.uniform(size=40) > 0.3
+    s = surfelcore.Surfels(
+        rng.normal(size=(40, 3)),
+        np.tile([0.0, 0.0, 1.0], (40, 1)),
+        rng.uniform(size=40),
+        valid=valid,
+    )
+    batch = SurfelBatch.from_surfels(s, num_points=40, ordered=True, dtype=dtype)
+    expected = np.where(valid, 1.0 - s.radii, 0.0)
+    np.testing.assert_allclose(batch.weights[0].numpy(), expected, rtol=1e-6)
+    assert batch.positions.dtype == dtype

@@ -1,0 +1,107 @@
+"""save_model / load_model: round trip, bundled weights, and clear errors for bad files."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+import torch
+
+import surfelcore
+from surfelcore._model_io import bundled_weights_name, load_model, save_model
+from surfelcore.nn import LayerConfig, ModelConfig, SurfelBatch, SurfelRegNet
+
+
+def small_net() -> SurfelRegNet:
+    cfg = ModelConfig(
+        num_points=32,
+        layers=(LayerConfig(8, 2, 0.4, 8),),
+        descriptor_channels=16,
+        attention_channels=16,
+        head_hidden=8,
+    )
+    net = SurfelRegNet(cfg)
+    with torch.no_grad():
+        net.head.out.weight.normal_()  # something a fresh model would not reproduce
+    return net
+
+
+def test_save_load_round_trip(tmp_path, dtype):
+    net = small_net()
+    path = save_model(net, tmp_path / "ckpt" / "mine.pth", {"steps": 10, "data": "toy"})
+    assert path.suffix == ".pt" and path.is_file()
+    info = json.loads(path.with_suffix(".json").read_text())
+    assert info["config"] == net.config.to_dict() and info["metadata"] == {
+        "steps": 10,
+        "data": "toy",
+    }
+    assert info["config_digest"] == net.config.digest() and len(info["weights_sha256"]) == 64
+    loaded = load_model(path)
+    assert loaded.config == net.config and not loaded.training
+    x = torch.randn(1, 32, 3, dtype=torch.float32)
+    n = torch.nn.functional.normalize(torch.randn(1, 32, 3, dtype=torch.float32), dim=-1)
+    batch = SurfelBatch(x, n, torch.ones(1, 32, dtype=torch.float32))
+    net, loaded = net.float().eval(), loaded.float()
+    with torch.no_grad():
+        a, b = net(batch, batch, top_k=2), loaded(batch, batch, top_k=2)
+    torch.testing.assert_close(a.transformation, b.transformation, rtol=0, atol=0)
+    # The public lazy export is the same function.
+    assert surfelcore.load_model is load_model
+
+
+def test_bundled_weights_are_absent_and_say_so():
+    with pytest.raises(FileNotFoundError, match="ships no trained registration weights"):
+        load_model()
+    assert bundled_weights_name() == "surfelregnet-v1.pt"
+
+
+def test_missing_and_corrupt_files(tmp_path):
+    with pytest.raises(FileNotFoundError, match="nothere.pt"):
+        load_model(tmp_path / "nothere.pt")
+    with pytest.raises(ValueError, match="is not a file"):
+        load_model(tmp_path)
+    junk = tmp_path / "junk.pt"
+    junk.write_bytes(b"\x00not a checkpoint" * 10)
+    with pytest.raises(ValueError, match="junk.pt"):
+        load_model(junk)
+    other = tmp_path / "other.pt"
+    torch.save({"weights": torch.zeros(3)}, other)
+    with pytest.raises(ValueError, match="not a surfelcore checkpoint"):
+        load_model(other)
+    with pytest.raises(TypeError, match="path"):
+        load_model(3)  # type: ignore[arg-type]
+
+
+def test_tampered_checkpoint_is_rejected(tmp_path):
+    net = small_net()
+    path = save_model(net, tmp_path / "a.pt")
+    raw = bytearray(path.read_bytes())
+    raw[len(raw) // 2] ^= 0xFF
+    path.write_bytes(bytes(raw))
+    with pytest.raises(ValueError, match="a.pt"):
+        load_model(path)
+    # Weights that do not fit the stored config.
+    path = save_model(net, tmp_path / "b.pt")
+    ckpt = torch.load(path, weights_only=True)
+    ckpt["state_dict"].pop(next(iter(ckpt["state_dict"])))
+    torch.save(ckpt, path)
+    path.with_suffix(".json").unlink()
+    with pytest.raises(ValueError, match="do not fit"):
+        load_model(path)
+
+
+def test_save_rejects_bad_arguments(tmp_path):
+    with pytest.raises(TypeError, match="model"):
+        save_model(torch.nn.Linear(2, 2), tmp_path / "x.pt")  # type: ignore[arg-type]
+    with pytest.raises(TypeError, match="metadata"):
+        save_model(small_net(), tmp_path / "x.pt", {"bad": object()})
+
+
+def test_bundled_weights_are_looked_up_as_package_resources(monkeypatch):
+    """With a file present under surfelcore/weights/ it is read (here the README, so it fails
+    as a checkpoint); no weights are ever put there by the tests."""
+    import surfelcore._model_io as io
+
+    monkeypatch.setattr(io, "bundled_weights_name", lambda: "README.md")
+    with pytest.raises(ValueError, match="README.md"):
+        load_model()

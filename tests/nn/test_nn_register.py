@@ -1,0 +1,127 @@
+"""surfelcore.register: API, errors, network-only and refined paths on real scans."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import torch
+
+import surfelcore
+from surfelcore.nn import LayerConfig, ModelConfig, SurfelRegNet, network_input
+
+STAGES = {"surfels", "encoder", "attention", "decoder", "refinement", "total"}
+
+
+def assert_rigid(T: np.ndarray) -> None:
+    assert T.shape == (4, 4) and T.dtype == np.float64 and np.all(np.isfinite(T))
+    np.testing.assert_allclose(T[:3, :3] @ T[:3, :3].T, np.eye(3), atol=1e-5)
+    assert np.linalg.det(T[:3, :3]) > 0
+    np.testing.assert_array_equal(T[3], [0.0, 0.0, 0.0, 1.0])
+
+
+def small_net() -> SurfelRegNet:
+    layers = (LayerConfig(8, 2, 0.2, 16), LayerConfig(16, 2, 0.35, 16), LayerConfig(32, 2, 0.5, 16))
+    cfg = ModelConfig(
+        num_points=256, layers=layers, descriptor_channels=32, attention_channels=32, head_hidden=16
+    )
+    return SurfelRegNet(cfg)
+
+
+@pytest.fixture(scope="module")
+def hdl32_surfels(hdl32_pair):
+    src, tgt, T = hdl32_pair
+    return surfelcore.make_surfels(src), surfelcore.make_surfels(tgt), T
+
+
+def test_import_surfelcore_does_not_import_torch():
+    code = (
+        "import sys, surfelcore; surfelcore.RegistrationResult; "
+        "assert 'torch' not in sys.modules, 'torch was imported'"
+    )
+    subprocess.run([sys.executable, "-c", code], check=True)
+
+
+def test_without_weights_register_refuses_clearly(hdl32_pair):
+    src, tgt, _ = hdl32_pair
+    with pytest.raises(RuntimeError, match="no trained weights ship") as info:
+        surfelcore.register(src, tgt)
+    assert "model=" in str(info.value)
+
+
+def test_network_pose_on_real_arrays_with_the_default_model(hdl32_pair, dtype):
+    if dtype != torch.float32:
+        pytest.skip("the default model runs in float32")
+    src, tgt, _ = hdl32_pair
+    net = SurfelRegNet()
+    result = surfelcore.register(src, tgt, model=net, refine=False, num_threads=2)
+    assert_rigid(result.transformation)
+    np.testing.assert_array_equal(result.transformation, result.network_transformation)
+    assert result.rotation_scores.shape == (60,) and np.all(np.isfinite(result.rotation_scores))
+    assert result.hypotheses.shape == (3, 4, 4) and result.fitness is None
+    assert set(result.timings) == STAGES
+    assert all(v >= 0 for v in result.timings.values()) and result.timings["refinement"] < 1e-3
+    # register's network input is what make_surfels(num_surfels=1024) keeps, and the pose is
+    # the model's own prediction on it.
+    s = surfelcore.make_surfels(src, num_surfels=1024)
+    np.testing.assert_array_equal(
+        network_input(surfelcore.make_surfels(src), 1024).positions, s.positions
+    )
+    pred = net.predict(s, surfelcore.make_surfels(tgt, num_surfels=1024), top_k=3)
+    np.testing.assert_allclose(pred.hypotheses, result.hypotheses, atol=1e-6)
+
+
+def test_refined_registration_keeps_the_best_fitness(hdl32_surfels):
+    from surfelcore._refine import refine_pose
+
+    src, tgt, _ = hdl32_surfels
+    net = small_net()
+    result = surfelcore.register(src, tgt, model=net, top_k=3)
+    assert_rigid(result.transformation)
+    assert set(result.timings) == STAGES and result.timings["refinement"] > 0
+    assert 0.0 <= result.fitness <= 1.0 and result.rmse >= 0.0
+    fits = [refine_pose(src, tgt, H).fitness for H in result.hypotheses]
+    assert result.fitness == pytest.approx(max(fits))
+    assert result.hypothesis == int(np.argmax(fits))
+
+
+def test_refinement_recovers_the_pose_from_a_good_hypothesis(hdl32_surfels):
+    """End to end with a network whose best hypothesis is the identity rotation.
+
+    The HDL-32 pair overlaps at the identity; with the attention map forced to the identity
+    permutation the group head proposes R = I and the refinement must reach the reference.
+    """
+    src, tgt, T_ref = hdl32_surfels
+    net = small_net()
+    with torch.no_grad():  # q = k = identity-like maps: S[a, b] = <f_a, f_b>, peaks on a == b
+        for lin in (net.attention.query, net.attention.key):
+            lin.weight.copy_(torch.eye(lin.weight.shape[0]))
+            lin.bias.zero_()
+    result = surfelcore.register(src, tgt, model=net, top_k=1)
+    R = result.transformation[:3, :3].T @ T_ref[:3, :3]
+    angle = np.degrees(np.arccos(np.clip((np.trace(R) - 1) / 2, -1, 1)))
+    shift = np.linalg.norm(result.transformation[:3, 3] - T_ref[:3, 3])
+    assert angle < 0.5 and shift < 0.05, (angle, shift, result.hypotheses[0])
+
+
+def test_register_accepts_surfels_and_validates_arguments(hdl32_surfels):
+    src, tgt, _ = hdl32_surfels
+    net = small_net()
+    threads = torch.get_num_threads()
+    out = surfelcore.register(src, tgt.positions, model=net, refine=False, top_k=2, num_threads=1)
+    assert out.hypotheses.shape == (2, 4, 4)
+    assert torch.get_num_threads() == threads  # restored
+    with pytest.raises(TypeError, match="source"):
+        surfelcore.register("scan.bin", tgt, model=net)  # type: ignore[arg-type]
+    with pytest.raises(ValueError, match="target"):
+        surfelcore.register(src, np.zeros((5, 2)), model=net)
+    with pytest.raises(TypeError, match="model"):
+        surfelcore.register(src, tgt, model=torch.nn.Linear(2, 2))  # type: ignore[arg-type]
+    with pytest.raises(ValueError, match="top_k"):
+        surfelcore.register(src, tgt, model=net, top_k=0)
+    with pytest.raises(TypeError, match="refine"):
+        surfelcore.register(src, tgt, model=net, refine="yes")  # type: ignore[arg-type]
+    with pytest.raises(ValueError, match="num_threads"):
+        surfelcore.register(src, tgt, model=net, num_threads=0)

@@ -1,0 +1,153 @@
+"""Training: resumable and seeded, data-parallel on CPU, config files, export + load."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import textwrap
+
+import numpy as np
+import pytest
+
+torch = pytest.importorskip("torch")
+
+from surfelcore.train import TrainConfig, load_config, random_rotation, train  # noqa: E402
+
+TINY = dict(
+    train_pairs=2,
+    val_pairs=1,
+    azimuth_step_deg=1.5,
+    val_every=2,
+    checkpoint_every=2,
+    log_every=1,
+    model={"num_points": 128},
+    warmup_steps=2,
+    threads=1,
+)
+
+
+@pytest.fixture(scope="module")
+def cache(tmp_path_factory):
+    return str(tmp_path_factory.mktemp("train-cache"))
+
+
+def weights_of(path):
+    state = torch.load(path, map_location="cpu", weights_only=True)["model"]
+    return {k: v.clone() for k, v in state.items()}
+
+
+def test_resumed_run_equals_uninterrupted_run(tmp_path, cache):
+    straight = load_config(None, out_dir=str(tmp_path / "a"), steps=4, cache_dir=cache, **TINY)
+    result = train(straight, progress=False)
+    assert np.isfinite(result.final_loss) and result.weights.is_file()
+    records = [json.loads(x) for x in (tmp_path / "a" / "metrics.jsonl").read_text().splitlines()]
+    assert [r["step"] for r in records if "loss" in r] == [1, 2, 3, 4]
+    assert "val_re_median_deg" in records[-1]
+
+    half = straight.with_overrides(out_dir=str(tmp_path / "b"), steps=2)
+    train(half, progress=False)
+    resumed = train(half.with_overrides(steps=4), progress=False)
+    assert resumed.steps == 4
+    a = weights_of(tmp_path / "a" / "checkpoint.pt")
+    b = weights_of(tmp_path / "b" / "checkpoint.pt")
+    for k in a:
+        torch.testing.assert_close(a[k], b[k], rtol=1e-5, atol=1e-6, msg=k)
+    card = json.loads((tmp_path / "b" / "model_card.json").read_text())
+    assert card["resumed_from_step"] == 2 and card["train_config_digest"] == straight.digest()
+
+
+def test_export_loads_with_load_model(tmp_path, cache):
+    from surfelcore import load_model
+
+    cfg = tmp_path / "run.toml"
+    cfg.write_text(
+        f'steps = 1\nval_pairs = 1\nazimuth_step_deg = 1.5\ncache_dir = "{cache}"\n'
+        "[model]\nnum_points = 128\n"
+    )
+    out, export = tmp_path / "run", tmp_path / "weights"
+    args = [
+        sys.executable,
+        "-m",
+        "surfelcore",
+        "train",
+        "--config",
+        str(cfg),
+        "--out-dir",
+        str(out),
+        "--train-pairs",
+        "2",
+        "--export",
+        str(export),
+    ]
+    env = dict(os.environ, PYTHONWARNINGS="ignore")
+    subprocess.run(args, check=True, capture_output=True, text=True, env=env)
+    files = sorted(p.name for p in export.iterdir())
+    assert "MODEL_CARD.md" in files and "surfelregnet-v1.pt" in files
+    model = load_model(export / "surfelregnet-v1.pt")
+    assert model.config.num_points == 128
+
+
+def test_two_process_data_parallel_keeps_ranks_in_sync(tmp_path, cache):
+    script = tmp_path / "ddp.py"
+    script.write_text(
+        textwrap.dedent(f"""
+        import os, torch, torch.distributed as dist
+        from surfelcore.train import load_config, train
+        cfg = load_config(None, out_dir={str(tmp_path / "ddp")!r}, steps=2, cache_dir={cache!r},
+                          **{TINY!r})
+        result = train(cfg, progress=False)
+        path = {str(tmp_path)!r} + f"/rank{{dist.get_rank()}}.txt"
+        open(path, "w").write(result.parameters_digest)
+        dist.barrier()
+    """)
+    )
+    env = dict(os.environ, OMP_NUM_THREADS="1")
+    subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "torch.distributed.run",
+            "--nproc_per_node=2",
+            "--standalone",
+            str(script),
+        ],
+        check=True,
+        capture_output=True,
+        env=env,
+        timeout=300,
+    )
+    card = json.loads((tmp_path / "ddp" / "model_card.json").read_text())
+    assert card["processes"] == 2
+    digests = [(tmp_path / f"rank{r}.txt").read_text() for r in (0, 1)]
+    assert digests[0] == digests[1]  # gradients were averaged: the ranks never drifted apart
+    # ... and the ranks trained on different pairs than a single process would have
+    single = train(
+        load_config(None, out_dir=str(tmp_path / "one"), steps=2, cache_dir=cache, **TINY),
+        progress=False,
+    )
+    assert single.parameters_digest != digests[0]
+
+
+def test_config_validation_and_files(tmp_path):
+    with pytest.raises(ValueError, match="steps"):
+        TrainConfig(steps=0)
+    with pytest.raises(ValueError, match="unknown TrainConfig keys"):
+        load_config(None, stepz=3)
+    with pytest.raises(FileNotFoundError, match="config"):
+        load_config(tmp_path / "missing.toml")
+    (tmp_path / "c.json").write_text(json.dumps({"steps": 7, "lr": 0.01}))
+    c = load_config(tmp_path / "c.json", lr=None, seed=3)
+    assert (c.steps, c.lr, c.seed) == (7, 0.01, 3)
+    assert c.digest() == c.with_overrides(out_dir="elsewhere").digest() != TrainConfig().digest()
+
+
+def test_random_rotation_is_proper_and_bounded():
+    rng = np.random.default_rng(0)
+    for limit in (5.0, 90.0, 180.0):
+        R = random_rotation(rng, limit)
+        np.testing.assert_allclose(R @ R.T, np.eye(3), atol=1e-12)
+        assert np.linalg.det(R) == pytest.approx(1.0)
+        angle = np.degrees(np.arccos(np.clip((np.trace(R) - 1) / 2, -1, 1)))
+        assert angle <= limit + 1e-9
