@@ -100,3 +100,17 @@ def test_demo_writes_a_figure(tmp_path):
     ).stdout
     assert "surfels" in out and "radius" in out and "timing" in out
     assert png.stat().st_size > 10_000
+
+
+def test_cli_parser_builds_without_the_heavy_optional_imports():
+    # `surfelcore --version` must work in a venv with only numpy (the wheel install check).
+    code = (
+        "import sys\n"
+        "for m in ('torch', 'open3d', 'small_gicp', 'matplotlib', 'scipy', 'trimesh'):\n"
+        "    sys.modules[m] = None  # any import of them now raises ImportError\n"
+        "from surfelcore._cli import build_parser\n"
+        "build_parser()\n"
+        "print('ok')\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert out.stdout.strip() == "ok", out.stderr[-2000:]

@@ -212,9 +212,10 @@ def load_model(
     resource = resources.files("surfelcore").joinpath("weights", name)
     if not resource.is_file():
         raise FileNotFoundError(
-            f"surfelcore {__version__} ships no trained registration weights yet (looked for "
-            f"surfelcore/weights/{name}). Load your own checkpoint with load_model(path), or "
-            "build an untrained network with surfelcore.nn.SurfelRegNet() for API tests."
+            f"surfelcore {__version__} has no bundled registration weights (looked for "
+            f"surfelcore/weights/{name}; a broken install?). Load a checkpoint with "
+            "load_model(path), or build an untrained network with surfelcore.nn.SurfelRegNet() "
+            "for API tests."
         )
     with resources.as_file(resource) as file:
         return _load_file(Path(file), map_location)

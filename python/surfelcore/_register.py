@@ -63,8 +63,8 @@ def _resolve_model(model: object) -> SurfelRegNet:
             return load_model()
         except FileNotFoundError as exc:
             raise RuntimeError(
-                "surfelcore.register needs a trained network, and no trained weights ship with "
-                "surfelcore yet. Pass model=surfelcore.load_model('checkpoint.pt') with your own "
+                "surfelcore.register needs a trained network, and no trained weights were found "
+                "in the package. Pass model=surfelcore.load_model('checkpoint.pt') with your own "
                 "weights (or model=surfelcore.nn.SurfelRegNet() for an untrained network, which "
                 f"only exercises the API). Details: {exc}"
             ) from exc

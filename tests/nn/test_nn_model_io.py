@@ -49,8 +49,11 @@ def test_save_load_round_trip(tmp_path, dtype):
     assert surfelcore.load_model is load_model
 
 
-def test_bundled_weights_are_absent_and_say_so():
-    with pytest.raises(FileNotFoundError, match="ships no trained registration weights"):
+def test_missing_bundled_weights_say_so(monkeypatch):
+    import surfelcore._model_io as io
+
+    monkeypatch.setattr(io, "bundled_weights_name", lambda: "surfelregnet-v0-missing.pt")
+    with pytest.raises(FileNotFoundError, match="has no bundled registration weights"):
         load_model()
     assert bundled_weights_name() == "surfelregnet-v1.pt"
 

@@ -44,9 +44,12 @@ def test_import_surfelcore_does_not_import_torch():
     subprocess.run([sys.executable, "-c", code], check=True)
 
 
-def test_without_weights_register_refuses_clearly(hdl32_pair):
+def test_without_weights_register_refuses_clearly(hdl32_pair, monkeypatch):
+    import surfelcore._model_io as io
+
+    monkeypatch.setattr(io, "bundled_weights_name", lambda: "surfelregnet-v0-missing.pt")
     src, tgt, _ = hdl32_pair
-    with pytest.raises(RuntimeError, match="no trained weights ship") as info:
+    with pytest.raises(RuntimeError, match="no trained weights were found") as info:
         surfelcore.register(src, tgt)
     assert "model=" in str(info.value)
 

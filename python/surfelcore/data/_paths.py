@@ -12,15 +12,23 @@ CACHE_DIR_ENV = "SURFELCORE_CACHE_DIR"
 def shared_data_dir() -> Path:
     """The folder of real scans shared next to the repository (``../shared/data`` of the repo).
 
-    ``$SURFELCORE_SHARED_DATA`` overrides it. The default is resolved from this file's location
-    in the source tree (``<repo>/python/surfelcore/data/_paths.py`` -> ``<repo>/../shared/data``),
-    so it is only meaningful for a source checkout; the folder may not exist.
+    ``$SURFELCORE_SHARED_DATA`` overrides it. Otherwise the first existing of: the folder next to
+    the source tree this file lives in (``<repo>/python/surfelcore/data/_paths.py`` ->
+    ``<repo>/../shared/data``, an editable install) and ``../shared/data`` from the working
+    directory (an installed package run from the repository root, as CI does). The folder may
+    not exist.
     """
     env = os.environ.get(SHARED_DATA_ENV)
     if env:
         return Path(env).expanduser()
-    repo = Path(__file__).resolve().parents[3]
-    return (repo / ".." / "shared" / "data").resolve()
+    candidates = [
+        Path(__file__).resolve().parents[3] / ".." / "shared" / "data",
+        Path.cwd() / ".." / "shared" / "data",
+    ]
+    for candidate in candidates:
+        if candidate.is_dir():
+            return candidate.resolve()
+    return candidates[0].resolve()
 
 
 def default_cache_dir() -> Path:

@@ -4,9 +4,22 @@ Single process: ``surfelcore train --config run.toml``. Data-parallel on CPU:
 ``torchrun --nproc_per_node=K -m surfelcore.train --config run.toml`` (gloo backend).
 """
 
+from typing import Any
+
 from ._config import TrainConfig, load_config
 from ._data import TrainingPairs, random_rotation
-from ._loop import TrainResult, model_card, train, validate
+
+# The loop needs torch; importing this package (e.g. for the CLI parser) must not.
+_LOOP = ("TrainResult", "model_card", "train", "validate")
+
+
+def __getattr__(name: str) -> Any:
+    if name in _LOOP:
+        from . import _loop
+
+        return getattr(_loop, name)
+    raise AttributeError(f"module 'surfelcore.train' has no attribute {name!r}")
+
 
 __all__ = [
     "TrainConfig",
