@@ -104,8 +104,9 @@ def register(
     The network sees ``model.config.num_points`` (1024) surfels per cloud in farthest-point
     order, the same ones ``make_surfels(..., num_surfels=1024)`` keeps. With ``refine=True``
     each of the ``top_k`` best rotation hypotheses is refined with
-    :func:`surfelcore.refine_pose` on all surfels, and the result with the highest fitness is
-    kept.
+    :func:`surfelcore.refine_pose` on all surfels, from the network's translation and from the
+    translation that best overlaps the scans under that rotation (an FFT occupancy
+    correlation), and the result with the highest fitness is kept.
 
     Parameters
     ----------
@@ -178,13 +179,19 @@ def register(
     )
     t0 = time.perf_counter()
     if refine:
+        from ._coarse import correlation_translation
         from ._refine import refine_pose
 
         best = None
-        for i, initial in enumerate(pred.hypotheses):
-            refined = refine_pose(src, tgt, initial, num_threads=num_threads)
-            if best is None or refined.fitness > best[1].fitness:  # ties keep the better score
-                best = (i, refined)
+        for i, hypothesis in enumerate(pred.hypotheses):
+            # Two starts per rotation hypothesis: the network's translation, and the one that
+            # best overlaps the scans under that rotation (see _coarse.py).
+            searched = hypothesis.copy()
+            searched[:3, 3] = correlation_translation(src, tgt, hypothesis[:3, :3])
+            for initial in (hypothesis, searched):
+                refined = refine_pose(src, tgt, initial, num_threads=num_threads)
+                if best is None or refined.fitness > best[1].fitness:  # ties keep the earlier
+                    best = (i, refined)
         assert best is not None  # at least one hypothesis
         result.hypothesis = best[0]
         result.transformation = np.asarray(best[1].transformation, dtype=np.float64)

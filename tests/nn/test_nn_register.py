@@ -85,7 +85,13 @@ def test_refined_registration_keeps_the_best_fitness(hdl32_surfels):
     assert_rigid(result.transformation)
     assert set(result.timings) == STAGES and result.timings["refinement"] > 0
     assert 0.0 <= result.fitness <= 1.0 and result.rmse >= 0.0
-    fits = [refine_pose(src, tgt, H).fitness for H in result.hypotheses]
+    from surfelcore._coarse import correlation_translation
+
+    fits = []  # per hypothesis: from the network's translation, then from the searched one
+    for H in result.hypotheses:
+        searched = H.copy()
+        searched[:3, 3] = correlation_translation(src, tgt, H[:3, :3])
+        fits.append(max(refine_pose(src, tgt, H).fitness, refine_pose(src, tgt, searched).fitness))
     assert result.fitness == pytest.approx(max(fits))
     assert result.hypothesis == int(np.argmax(fits))
 
@@ -128,3 +134,15 @@ def test_register_accepts_surfels_and_validates_arguments(hdl32_surfels):
         surfelcore.register(src, tgt, model=net, refine="yes")  # type: ignore[arg-type]
     with pytest.raises(ValueError, match="num_threads"):
         surfelcore.register(src, tgt, model=net, num_threads=0)
+
+
+def test_correlation_translation_finds_a_large_shift(hdl32_surfels):
+    """The coarse search recovers a 12 m shift (which no refinement basin covers) to a cell."""
+    from surfelcore._coarse import correlation_translation
+
+    src, tgt, T_ref = hdl32_surfels
+    shifted = tgt.transform(
+        np.array([[1, 0, 0, 12.0], [0, 1, 0, -5.0], [0, 0, 1, 0], [0, 0, 0, 1]])
+    )
+    t = correlation_translation(src, shifted, T_ref[:3, :3])
+    np.testing.assert_allclose(t, T_ref[:3, 3] + [12.0, -5.0, 0.0], atol=1.5)
