@@ -49,6 +49,8 @@ install-check: setup
 	build/install-check/venv/bin/pip install -q --no-deps build/install-check/surfelcore-*.whl
 	cd build/install-check && venv/bin/python -c "import surfelcore._core as c, surfelcore; print('wheel ok:', surfelcore.__file__, c.build_info())"
 	build/install-check/venv/bin/surfelcore --version
+	build/install-check/venv/bin/python -m zipfile -l build/install-check/surfelcore-*.whl | grep -q "weights/surfelregnet-v1.pt"
+	@echo "wheel ships the bundled weights"
 
 lint:
 	$(BIN)/ruff check python tests benchmarks

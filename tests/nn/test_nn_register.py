@@ -146,3 +146,24 @@ def test_correlation_translation_finds_a_large_shift(hdl32_surfels):
     )
     t = correlation_translation(src, shifted, T_ref[:3, :3])
     np.testing.assert_allclose(t, T_ref[:3, 3] + [12.0, -5.0, 0.0], atol=1.5)
+
+
+@pytest.mark.parametrize(
+    ("name", "max_re_deg", "max_te_cm"), [("kitti", 0.25, 7.0), ("hdl32", 0.5, 5.0)]
+)
+def test_bundled_model_registers_the_real_pairs(name, max_re_deg, max_te_cm, dtype):
+    """The shipped weights + refinement meet the issue's accuracy targets on the real pairs
+    (against reference poses that are themselves estimates)."""
+    if dtype != torch.float32:
+        pytest.skip("the bundled model runs in float32")
+    from surfelcore.data import load_shared_pair
+
+    try:
+        pair = load_shared_pair(name)
+    except FileNotFoundError as exc:
+        pytest.skip(f"../shared/data is missing: {exc}")
+    result = surfelcore.register(pair.source, pair.target, num_threads=2)
+    R = result.transformation[:3, :3].T @ pair.T[:3, :3]
+    re = np.degrees(np.arccos(np.clip((np.trace(R) - 1) / 2, -1, 1)))
+    te = 100 * np.linalg.norm(result.transformation[:3, 3] - pair.T[:3, 3])
+    assert re < max_re_deg and te < max_te_cm, (re, te)
