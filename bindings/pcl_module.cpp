@@ -10,6 +10,7 @@
 #include <pcl/filters/voxel_grid.h>
 #include <pcl/io/pcd_io.h>
 #include <pcl/io/ply_io.h>
+#include <pcl/pcl_config.h>
 #include <pcl/point_types.h>
 #include <pcl/search/kdtree.h>
 #include <pybind11/numpy.h>
@@ -160,6 +161,56 @@ PYBIND11_MODULE(_pcl, m) {
           p(i, 2) = (*down)[static_cast<std::size_t>(i)].z;
         }
         return py::make_tuple(pts, normals_to_numpy(normals), t_voxel, t_normals);
+      },
+      py::arg("points"), py::arg("voxel_size"), py::arg("k"), py::arg("num_threads"));
+
+  m.attr("pcl_version") = PCL_VERSION_PRETTY;
+
+  // Benchmark anchor with per-stage timings, as a C++ benchmark executable would measure it: the
+  // NumPy -> pcl::PointCloud copy happens before the clock starts (PCL users already hold a PCL
+  // cloud), and the outputs stay in C++. The kd-tree is built explicitly so that its cost shows
+  // as a stage; NormalEstimationOMP then reuses it (Feature::initCompute only rebuilds a tree
+  // whose input cloud differs). sorted=false is what Feature would create itself: normals do not
+  // need distance-ordered neighbours, so this is PCL's fastest configuration.
+  m.def(
+      "bench_voxel_normals",
+      [](const py::array_t<float, py::array::c_style>& points, float voxel_size, int k,
+         int num_threads) {
+        if (k < 1) throw std::invalid_argument("k must be at least 1");
+        if (num_threads < 1) throw std::invalid_argument("num_threads must be at least 1");
+        auto cloud = to_pcl(points);
+        auto down = pcl::make_shared<pcl::PointCloud<pcl::PointXYZ>>();
+        pcl::PointCloud<pcl::Normal> normals;
+        double t_voxel = 0.0, t_tree = 0.0, t_normals = 0.0;
+        {
+          py::gil_scoped_release release;
+          const double t0 = omp_get_wtime();
+          pcl::VoxelGrid<pcl::PointXYZ> vg;
+          vg.setInputCloud(cloud);
+          vg.setLeafSize(voxel_size, voxel_size, voxel_size);
+          vg.filter(*down);
+          const double t1 = omp_get_wtime();
+          auto tree = pcl::make_shared<pcl::search::KdTree<pcl::PointXYZ>>(false);
+          tree->setInputCloud(down);
+          const double t2 = omp_get_wtime();
+          pcl::NormalEstimationOMP<pcl::PointXYZ, pcl::Normal> ne(
+              static_cast<unsigned int>(num_threads));
+          ne.setInputCloud(down);
+          ne.setSearchMethod(tree);
+          ne.setKSearch(k);
+          ne.setViewPoint(0.0f, 0.0f, 0.0f);
+          ne.compute(normals);
+          const double t3 = omp_get_wtime();
+          t_voxel = t1 - t0;
+          t_tree = t2 - t1;
+          t_normals = t3 - t2;
+        }
+        py::dict out;
+        out["voxel"] = t_voxel;
+        out["tree"] = t_tree;
+        out["normals"] = t_normals;
+        out["num_surfels"] = down->size();
+        return out;
       },
       py::arg("points"), py::arg("voxel_size"), py::arg("k"), py::arg("num_threads"));
 }

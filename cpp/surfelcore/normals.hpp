@@ -6,7 +6,9 @@
 
 namespace surfelcore {
 
-/// Exact k-nearest-neighbour index over an (m, 3) float32 cloud (FLANN single kd-tree).
+/// Exact k-nearest-neighbour index over an (m, 3) float32 cloud for arbitrary queries (FLANN
+/// single kd-tree). estimate_normals does not use it: its queries are the points themselves,
+/// which a leaf-by-leaf search exploits (normals.cpp).
 class KnnIndex {
  public:
   /// The cloud is referenced, not copied: it must outlive the index.
@@ -44,6 +46,12 @@ struct NormalsResult {
 /// lambda_mid <= 1e-6 * lambda_max. Invalid surfels get the fallback normal "unit vector toward the
 /// sensor" ((0, 0, 1) at the sensor itself) and valid = 0; no output is ever NaN.
 /// k is clamped to the number of points.
+///
+/// The neighbours are exact: the k smallest float32 squared distances, ties broken by point
+/// index (the order of a stable brute-force sort), found on Morton-ordered octree leaves of at
+/// most 32 points and fused with the PCA (see normals.cpp). The result is bitwise the same for
+/// every thread count. seconds_index is the Morton sort and leaf tree, seconds_knn_pca the rest.
+/// @throws std::invalid_argument if k < 1, points is empty or holds a non-finite coordinate.
 NormalsResult estimate_normals(const Points3f& points, int k, const Eigen::Vector3d& sensor,
                                int num_threads);
 

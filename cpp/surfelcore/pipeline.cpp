@@ -57,15 +57,22 @@ SurfelCloud make_surfels(const PointsView<T>& points, const ValuesView<T>& inten
 
   t = omp_get_wtime();
   const std::size_t m = voxels.size();
+  const auto sm = static_cast<std::ptrdiff_t>(m);
   std::vector<float> radii;
   if (params.radius_mode == RadiusMode::Perspective) {
     std::vector<double> rays(3 * m);
-    for (std::size_t i = 0; i < 3 * m; ++i) rays[i] = voxels.centroids[i] - params.sensor_origin[static_cast<Eigen::Index>(i % 3)];
-    std::vector<float> gamma;
-    if (!voxels.intensity.empty()) {
-      gamma.resize(m);
-      for (std::size_t i = 0; i < m; ++i) {
-        gamma[i] = static_cast<float>(std::clamp(voxels.intensity[i] / params.intensity_scale, 0.0, 1.0));
+    std::vector<float> gamma(voxels.intensity.empty() ? 0 : m);
+    // Serial: a few microseconds of work; a parallel region would cost more (and, on a busy
+    // machine, a whole time slice whenever the other thread is descheduled).
+    for (std::ptrdiff_t si = 0; si < sm; ++si) {
+      const auto i = static_cast<std::size_t>(si);
+      for (std::size_t a = 0; a < 3; ++a) {
+        rays[3 * i + a] =
+            voxels.centroids[3 * i + a] - params.sensor_origin[static_cast<Eigen::Index>(a)];
+      }
+      if (!gamma.empty()) {
+        gamma[i] =
+            static_cast<float>(std::clamp(voxels.intensity[i] / params.intensity_scale, 0.0, 1.0));
       }
     }
     radii = perspective_radii(rays, gamma, params.radius, nt);
@@ -75,29 +82,38 @@ SurfelCloud make_surfels(const PointsView<T>& points, const ValuesView<T>& inten
   out.timings.radius = omp_get_wtime() - t;
 
   t = omp_get_wtime();
-  std::vector<std::int64_t> keep;
   if (params.num_surfels > 0 && params.num_surfels < m) {
-    keep = farthest_point_sampling(voxels.local, params.num_surfels, params.seed, nt);
-  } else {
-    keep.resize(m);
-    for (std::size_t i = 0; i < m; ++i) keep[i] = static_cast<std::int64_t>(i);
-  }
-  const std::size_t n_out = keep.size();
-  out.positions.resize(3 * n_out);
-  out.normals.resize(3 * n_out);
-  out.radii.resize(n_out);
-  out.valid.resize(n_out);
-  if (!voxels.intensity.empty()) out.intensity.resize(n_out);
-  for (std::size_t o = 0; o < n_out; ++o) {
-    const auto i = static_cast<std::size_t>(keep[o]);
-    for (std::size_t a = 0; a < 3; ++a) {
-      out.positions[3 * o + a] = static_cast<float>(voxels.centroids[3 * i + a]);
-      out.normals[3 * o + a] = normals.normals[3 * i + a];
+    const std::vector<std::int64_t> keep =
+        farthest_point_sampling(voxels.local, params.num_surfels, params.seed, nt);
+    const std::size_t n_out = keep.size();
+    out.positions.resize(3 * n_out);
+    out.normals.resize(3 * n_out);
+    out.radii.resize(n_out);
+    out.valid.resize(n_out);
+    if (!voxels.intensity.empty()) out.intensity.resize(n_out);
+    for (std::size_t o = 0; o < n_out; ++o) {  // serial: copying is cheaper than a barrier
+      const auto i = static_cast<std::size_t>(keep[o]);
+      for (std::size_t a = 0; a < 3; ++a) {
+        out.positions[3 * o + a] = static_cast<float>(voxels.centroids[3 * i + a]);
+        out.normals[3 * o + a] = normals.normals[3 * i + a];
+      }
+      out.radii[o] = radii[i];
+      out.valid[o] = normals.valid[i];
+      if (!voxels.intensity.empty()) out.intensity[o] = voxels.intensity[i];
     }
-    out.radii[o] = radii[i];
-    out.valid[o] = normals.valid[i];
-    if (!voxels.intensity.empty()) out.intensity[o] = voxels.intensity[i];
+  } else {
+    // Every surfel, in voxel order: the per-surfel arrays move over as they are.
+    out.positions.resize(3 * m);
+    std::transform(voxels.centroids.begin(), voxels.centroids.end(), out.positions.begin(),
+                   [](double c) { return static_cast<float>(c); });
+    out.normals = std::move(normals.normals);
+    out.radii = std::move(radii);
+    out.valid = std::move(normals.valid);
+    out.intensity = std::move(voxels.intensity);
   }
+  // Free what is left of the intermediates while the clock runs: large frees cost page work.
+  voxels = VoxelCloud{};
+  normals = NormalsResult{};
   out.timings.sampling = omp_get_wtime() - t;
   return out;
 }

@@ -28,8 +28,10 @@ struct VoxelCloud {
 /// @brief Voxel-grid downsampling on the absolute grid floor(p / voxel_size).
 ///
 /// Rows with a NaN/Inf coordinate or intensity, and exact (0, 0, 0) no-return placeholders, are
-/// skipped. Voxels come out sorted by voxel key and each centroid is summed in input order, so
-/// the result is identical for any thread count.
+/// skipped. Voxels come out sorted by voxel key ((z, y, x) cell index). Each centroid is the
+/// mean of its members, summed in double in a fixed order: input order within blocks of 8192
+/// rows (one small hash table per block), block sums in block order; so the result is identical
+/// for any thread count. One pass over the input, then a radix sort of the blocks' voxels.
 /// @throws std::invalid_argument if voxel_size is not positive and finite, if no valid point is
 ///         left, or if the grid would need more than 2^21 voxels along an axis.
 template <typename T>

@@ -294,10 +294,25 @@ def _status_kb(key: str) -> int:
     return 0
 
 
+def _malloc_trim() -> None:
+    """Give freed heap pages back to the OS, so that a call's peak shows as resident growth."""
+    try:
+        import ctypes
+
+        ctypes.CDLL("libc.so.6").malloc_trim(0)
+    except (OSError, AttributeError):
+        pass
+
+
 def _peak_memory_mb(fn: Callable[[], object]) -> float | None:
-    """Resident memory the call adds at its peak (VmHWM after a reset, minus VmRSS before)."""
+    """Resident memory the call adds at its peak (VmHWM after a reset, minus VmRSS before).
+
+    Approximate: freed heap is trimmed first, but allocators that keep their own pools (TBB's
+    in Open3D) can reuse memory without it showing.
+    """
     if not _peak_rss_supported():
         return None
+    _malloc_trim()
     with open("/proc/self/clear_refs", "w") as f:
         f.write("5")  # resets VmHWM to the current VmRSS
     before = _status_kb("VmRSS")
