@@ -289,3 +289,18 @@ def farthest_point_sampling(
         integer(seed, "seed", 0),
         _num_threads(num_threads),
     )
+
+
+def as_surfels(value: object, name: str, num_threads: int | None = None) -> Surfels:
+    """``value`` itself when it is :class:`Surfels`; raw (N, 3)/(N, 4) points go through
+    :func:`make_surfels` with its defaults. Errors name the argument ``name``."""
+    if isinstance(value, Surfels):
+        return value
+    if isinstance(value, (np.ndarray, list, tuple)):
+        try:
+            return make_surfels(value, num_threads=num_threads)  # type: ignore[arg-type]
+        except (TypeError, ValueError) as exc:
+            raise type(exc)(f"{name}: {exc}") from None
+    raise TypeError(
+        f"{name} must be surfelcore.Surfels or an (N, 3)/(N, 4) array, got {type(value).__name__}"
+    )

@@ -9,7 +9,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import _core
-from ._preprocess import make_surfels
+from ._preprocess import as_surfels
 from ._surfels import Surfels
 from ._validation import _as_numeric_array, integer, positive_float
 from ._validation import num_threads as _num_threads
@@ -85,19 +85,6 @@ class RefineResult:
     iterations: int
     converged: bool
     num_inliers: int = 0
-
-
-def _as_surfels(value: object, name: str, num_threads: int) -> Surfels:
-    if isinstance(value, Surfels):
-        return value
-    if isinstance(value, (np.ndarray, list, tuple)):
-        try:
-            return make_surfels(value, num_threads=num_threads)  # type: ignore[arg-type]
-        except (TypeError, ValueError) as exc:
-            raise type(exc)(f"{name}: {exc}") from None
-    raise TypeError(
-        f"{name} must be surfelcore.Surfels or an (N, 3)/(N, 4) array, got {type(value).__name__}"
-    )
 
 
 def _pose(value: object, name: str) -> np.ndarray:
@@ -224,8 +211,8 @@ def refine_pose(
     True
     """
     nt = _num_threads(num_threads)
-    src = _as_surfels(source, "source", nt)
-    tgt = _as_surfels(target, "target", nt)
+    src = as_surfels(source, "source", nt)
+    tgt = as_surfels(target, "target", nt)
     if len(src) == 0 or len(tgt) == 0:
         raise ValueError("source and target must each contain at least one surfel")
     T0 = _pose(initial, "initial")

@@ -8,6 +8,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from ._preprocess import as_surfels
 from ._surfels import Surfels
 from ._validation import integer
 
@@ -71,23 +72,6 @@ def _resolve_model(model: object) -> SurfelRegNet:
     if not isinstance(model, SurfelRegNet):
         raise TypeError(f"model must be a surfelcore.nn.SurfelRegNet, got {type(model).__name__}")
     return model
-
-
-def _as_surfels(value: object, name: str, num_threads: int | None) -> Surfels:
-    if isinstance(value, Surfels):
-        if len(value) == 0:
-            raise ValueError(f"{name} holds no surfels")
-        return value
-    if isinstance(value, (np.ndarray, list, tuple)):
-        from ._preprocess import make_surfels
-
-        try:
-            return make_surfels(value, num_threads=num_threads)  # type: ignore[arg-type]
-        except (TypeError, ValueError) as exc:
-            raise type(exc)(f"{name}: {exc}") from None
-    raise TypeError(
-        f"{name} must be surfelcore.Surfels or an (N, 3)/(N, 4) array, got {type(value).__name__}"
-    )
 
 
 def register(
@@ -155,8 +139,8 @@ def register(
         from .nn import SurfelBatch
 
         t0 = time.perf_counter()
-        src = _as_surfels(source, "source", num_threads)
-        tgt = _as_surfels(target, "target", num_threads)
+        src = as_surfels(source, "source", num_threads)
+        tgt = as_surfels(target, "target", num_threads)
         param = next(net.parameters())
         net_src, net_tgt = (
             SurfelBatch.from_surfels(

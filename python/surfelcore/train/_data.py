@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 
 from .._surfels import Surfels
+from ..data import axis_angle_matrix
 from ._config import TrainConfig
 
 __all__ = ["TrainingPairs", "random_rotation"]
@@ -18,10 +19,7 @@ PAIRS_PER_SCENE = 4
 def random_rotation(rng: np.random.Generator, max_angle_deg: float) -> np.ndarray:
     """A rotation about a uniformly random axis by an angle uniform in [0, max_angle_deg]."""
     axis = rng.normal(size=3)
-    axis /= np.linalg.norm(axis)
-    angle = math.radians(rng.uniform(0.0, max_angle_deg))
-    K = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
-    return np.eye(3) + math.sin(angle) * K + (1 - math.cos(angle)) * (K @ K)
+    return axis_angle_matrix(axis, rng.uniform(0.0, max_angle_deg))
 
 
 def _pose(R: np.ndarray, t: np.ndarray) -> np.ndarray:

@@ -15,6 +15,7 @@ import numpy as np
 import torch
 import torch.distributed as dist
 
+from ..eval import rotation_error_deg
 from ._config import TrainConfig
 from ._data import TrainingPairs
 
@@ -77,11 +78,6 @@ def _batch(
     return src, tgt, T
 
 
-def _rotation_error_deg(R_est: np.ndarray, R_gt: np.ndarray) -> float:
-    cos = (np.trace(R_est.T @ R_gt) - 1.0) / 2.0
-    return float(np.degrees(np.arccos(np.clip(cos, -1.0, 1.0))))
-
-
 def validate(model, pairs: TrainingPairs, config: TrainConfig) -> dict[str, float]:  # noqa: ANN001
     """Network-only RE/TE/RR on the validation pairs, each under a fixed random rotation."""
     model.eval()
@@ -91,7 +87,7 @@ def validate(model, pairs: TrainingPairs, config: TrainConfig) -> dict[str, floa
         rng = np.random.default_rng([config.seed, 0x5A1, i])  # the same draws every validation
         src, tgt, T = pairs.augmented(i, rng, num_points, augment=False)
         pred = model.predict(src, tgt, top_k=1)
-        re.append(_rotation_error_deg(pred.transformation[:3, :3], T[:3, :3]))
+        re.append(rotation_error_deg(pred.transformation[:3, :3], T[:3, :3]))
         te.append(float(np.linalg.norm(pred.transformation[:3, 3] - T[:3, 3])))
     model.train()
     re_a, te_a = np.array(re), np.array(te)
