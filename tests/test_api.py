@@ -22,6 +22,28 @@ def test_outputs_are_handed_over_without_copies():
         assert arr.flags.c_contiguous
 
 
+def test_core_outputs_satisfy_the_checks_they_skip():
+    # make_surfels wraps the core's arrays without re-validating them: they must pass anyway.
+    rng = np.random.default_rng(18)
+    pts = np.column_stack([rng.uniform(-9, 9, (6000, 3)), rng.uniform(0, 300, 6000)])
+    s = surfelcore.make_surfels(pts, voxel_size=0.5, k=6)
+    checked = surfelcore.Surfels(
+        s.positions, s.normals, s.radii, s.intensity, s.valid, s.timings, s.num_input
+    )
+    for name in ("positions", "normals", "radii", "intensity", "valid"):
+        arr = getattr(s, name)
+        assert arr.dtype == getattr(checked, name).dtype and arr.flags.c_contiguous
+        assert np.shares_memory(arr, getattr(checked, name))  # nothing needed converting
+    picked = s.select(s.valid)
+    assert picked.positions.flags.c_contiguous and len(picked) == int(s.valid.sum())
+    try:
+        s.select(np.ones(3, dtype=bool))
+    except IndexError as exc:
+        assert "boolean index" in str(exc)
+    else:
+        raise AssertionError("a mask of the wrong length was accepted")
+
+
 def test_to_torch_shares_memory():
     s = surfelcore.make_surfels(np.random.default_rng(16).normal(5, 2, (4000, 3)), k=4)
     t = s.to_torch()

@@ -76,6 +76,9 @@ def test_intensity_rule_and_explicit_scale():
     assert surfelcore.intensity_scale_for(np.array([0.1, 0.99])) == 1.0
     assert surfelcore.intensity_scale_for(np.array([0.0, 128.0])) == 255.0
     assert surfelcore.intensity_scale_for(np.array([10.0, 4000.0, np.nan])) == 4000.0
+    assert surfelcore.intensity_scale_for(np.array([0.5, np.inf, -np.inf])) == 1.0
+    assert surfelcore.intensity_scale_for(np.array([np.nan, np.nan])) == 1.0
+    assert surfelcore.intensity_scale_for(np.zeros(0)) == 1.0
     pts, inten = scan(5000)
     a = surfelcore.make_surfels(pts, inten * 255, voxel_size=0.5, k=4)
     b = surfelcore.make_surfels(pts, inten, voxel_size=0.5, k=4)

@@ -101,8 +101,9 @@ namespace {
 // the same operation order for every candidate; bounds carry a relative slack of 2^-10 and box
 // tests one of 2^-16, so rounding can never drop a point that belongs in the answer.
 
-constexpr int kLeafMax = 32;   // one bit per point in a 32-bit mask
-constexpr int kPad = 32;       // SIMD reads may run this far past the last point
+constexpr int kLeafMax = 64;   // points per octree leaf at most
+constexpr int kChunk = 64;     // points scanned per mask (one bit each)
+constexpr int kPad = kChunk;   // SIMD reads may run this far past the last point
 constexpr float kFar = 1e18f;  // padding coordinate: squared distances stay finite (< 3.4e38)
 constexpr float kSlack = 1.0f + 1.0f / 1024.0f;
 constexpr float kReachGuess = 1.5f;  // gathered lists reach this much beyond the guessed k-th
@@ -374,9 +375,9 @@ struct Scratch {
 /// Squared distances from q to n points (SoA; reads up to a multiple of 4, which must be in
 /// bounds) into d[], and a mask with bit j set when point j is within thr. The one place where
 /// candidate distances are computed, so a point's key is the same whichever way it is met.
-inline std::uint32_t sq_dists(const float* xs, const float* ys, const float* zs, int n,
+inline std::uint64_t sq_dists(const float* xs, const float* ys, const float* zs, int n,
                               const float* q, float* d, float thr = 0.0f) {
-  std::uint32_t mask = 0;
+  std::uint64_t mask = 0;
 #if defined(__SSE2__)
   const __m128 qx = _mm_set1_ps(q[0]), qy = _mm_set1_ps(q[1]), qz = _mm_set1_ps(q[2]);
   const __m128 th = _mm_set1_ps(thr);
@@ -387,25 +388,16 @@ inline std::uint32_t sq_dists(const float* xs, const float* ys, const float* zs,
     const __m128 dd =
         _mm_add_ps(_mm_add_ps(_mm_mul_ps(dx, dx), _mm_mul_ps(dy, dy)), _mm_mul_ps(dz, dz));
     _mm_storeu_ps(d + j, dd);
-    mask |= static_cast<std::uint32_t>(_mm_movemask_ps(_mm_cmple_ps(dd, th))) << j;
+    mask |= static_cast<std::uint64_t>(_mm_movemask_ps(_mm_cmple_ps(dd, th))) << j;
   }
 #else
   for (int j = 0; j < n; ++j) {
     const float dx = xs[j] - q[0], dy = ys[j] - q[1], dz = zs[j] - q[2];
     d[j] = dx * dx + dy * dy + dz * dz;  // the SSE2 path's operation order
-    mask |= static_cast<std::uint32_t>(d[j] <= thr) << j;
+    mask |= static_cast<std::uint64_t>(d[j] <= thr) << j;
   }
 #endif
-  return n == 32 ? mask : mask & ((std::uint32_t{1} << n) - 1);
-}
-
-/// Squared distances from q to the points of leaf l into d[], and the mask of those within thr.
-inline std::uint32_t leaf_scan(const LeafTree& t, std::size_t l, const float* q, float thr,
-                               float* d) {
-  const std::size_t begin = t.leaf_begin[l];
-  const auto count = static_cast<int>(t.leaf_begin[l + 1] - begin);
-  // May read past the leaf: the padding keeps it in bounds.
-  return sq_dists(t.x.data() + begin, t.y.data() + begin, t.z.data() + begin, count, q, d, thr);
+  return n == 64 ? mask : mask & ((std::uint64_t{1} << n) - 1);
 }
 
 inline void sort_keys(std::uint64_t* keys, std::size_t n) {
@@ -439,31 +431,38 @@ class Query {
   bool may_hold(float box_d2) const { return box_d2 <= thr_ * kPruneSlack; }
 
   void scan(std::size_t l) {
-    alignas(16) float d[kLeafMax + 4];
-    std::uint32_t mask = leaf_scan(t_, l, q_, thr_, d);
-    const std::uint32_t* ids = t_.ids.data() + t_.leaf_begin[l];
-    std::uint64_t* top = s_.top.data();
-    while (mask != 0) {
-      const int j = __builtin_ctz(mask);
-      mask &= mask - 1;
-      const std::uint64_t key = rank_key(d[j], ids[j]);
-      if (s_.count < kk_) {  // filling: append, sort once full
-        top[s_.count++] = key;
-        if (s_.count == kk_) {
-          sort_keys(top, kk_);
-          thr_ = std::min(thr_, rank_dist(top[kk_ - 1]));
+    // In chunks of 64 points, one bit each in a mask (reads may run past the leaf's end: the
+    // padding keeps them in bounds).
+    const std::size_t begin = t_.leaf_begin[l], end = t_.leaf_begin[l + 1];
+    for (std::size_t chunk = begin; chunk < end; chunk += kChunk) {
+      alignas(16) float d[kChunk + 4];
+      const auto n = static_cast<int>(std::min<std::size_t>(kChunk, end - chunk));
+      std::uint64_t mask =
+          sq_dists(t_.x.data() + chunk, t_.y.data() + chunk, t_.z.data() + chunk, n, q_, d, thr_);
+      const std::uint32_t* ids = t_.ids.data() + chunk;
+      std::uint64_t* top = s_.top.data();
+      while (mask != 0) {
+        const int j = __builtin_ctzll(mask);
+        mask &= mask - 1;
+        const std::uint64_t key = rank_key(d[j], ids[j]);
+        if (s_.count < kk_) {  // filling: append, sort once full
+          top[s_.count++] = key;
+          if (s_.count == kk_) {
+            sort_keys(top, kk_);
+            thr_ = std::min(thr_, rank_dist(top[kk_ - 1]));
+          }
+        } else if (key < top[kk_ - 1]) {  // else the threshold shrank, or a tie, larger index
+          // Branch-free insertion, the last key dropping out: new[i] = max(old[i-1],
+          // min(old[i], key)). New keys often land near the front, where a shifting loop
+          // would run long and its exit mispredict.
+          for (std::size_t i = kk_ - 1; i > 0; --i) {
+            const std::uint64_t before = top[i - 1], here = top[i];
+            const std::uint64_t low = here < key ? here : key;
+            top[i] = before > low ? before : low;
+          }
+          top[0] = top[0] < key ? top[0] : key;
+          thr_ = rank_dist(top[kk_ - 1]);
         }
-      } else if (key < top[kk_ - 1]) {  // else the threshold shrank, or a tie, larger index
-        // Branch-free insertion, the last key dropping out: new[i] = max(old[i-1], min(old[i],
-        // key)). New keys often land near the front, where a shifting loop would run long and
-        // its exit mispredict.
-        for (std::size_t i = kk_ - 1; i > 0; --i) {
-          const std::uint64_t before = top[i - 1], here = top[i];
-          const std::uint64_t low = here < key ? here : key;
-          top[i] = before > low ? before : low;
-        }
-        top[0] = top[0] < key ? top[0] : key;
-        thr_ = rank_dist(top[kk_ - 1]);
       }
     }
   }
@@ -788,7 +787,7 @@ NormalsResult estimate_normals(const Points3f& points, int k, const Eigen::Vecto
         }
         // The leaf's gathered list is a guess of how far its queries look (k-th distances vary
         // slowly along the curve); a query whose k-th distance turns out farther than the list
-        // reaches is redone over the whole tree, so the guess only costs time, never exactness.
+        // reaches is redone with a wider list, so the guess only costs time, never exactness.
         if (s.reach2 < 0.0f) {
           const float guess = follows ? prev_kth : window_bound(tree, j, begin, end, kk, s.window);
           const float reach = guess * kReachGuess;

@@ -49,7 +49,7 @@ struct NormalsResult {
 ///
 /// The neighbours are exact: the k smallest float32 squared distances, ties broken by point
 /// index (the order of a stable brute-force sort), found on Morton-ordered octree leaves of at
-/// most 32 points and fused with the PCA (see normals.cpp). The result is bitwise the same for
+/// most 64 points and fused with the PCA (see normals.cpp). The result is bitwise the same for
 /// every thread count. seconds_index is the Morton sort and leaf tree, seconds_knn_pca the rest.
 /// @throws std::invalid_argument if k < 1, points is empty or holds a non-finite coordinate.
 NormalsResult estimate_normals(const Points3f& points, int k, const Eigen::Vector3d& sensor,

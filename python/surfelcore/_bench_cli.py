@@ -2,16 +2,18 @@
 
 Every tool does the same work on the same input: voxel downsampling, k-NN (k = 16) and PCA
 normals (surfelcore adds its radius). The anchors are timed in the same process and run,
-interleaved call by call (the order rotates every round), pinned to the same thread count:
+interleaved tool by tool (the order rotates every round), pinned to the same thread count:
 small_gicp through ``num_threads``, Open3D through ``open3d.utility.set_max_threads`` (TBB),
-PCL through ``NormalEstimationOMP(num_threads)`` (its VoxelGrid is serial). A short gap between
-calls lets each library's idle OpenMP threads stop spinning before the next library starts
-(libgomp spins a few milliseconds after a parallel region; two runtimes are loaded: ours and the
-copy bundled in the small_gicp wheel).
+PCL through ``NormalEstimationOMP(num_threads)`` (its VoxelGrid is serial).
 
-"hot" is the median of ``--repeats`` calls after ``--warmup`` calls; "cold" is the median over
-``--cold-repeats`` calls that each follow ``--idle`` seconds of sleep (the first call after idle
-often starts both threads on one CPU). Ratios are anchor time / surfelcore time.
+"hot" is the median over ``--repeats`` rounds (after ``--warmup`` untimed calls per tool) of the
+second of two back-to-back calls: the first absorbs what the previous tool left behind (libgomp
+and TBB threads spin for milliseconds after a parallel region; two OpenMP runtimes are loaded,
+ours and the copy in the small_gicp wheel) and wakes the tool's own idle threads. "cold" is the
+median over ``--cold-repeats`` calls that each follow ``--idle`` seconds of sleep (the first
+call after idle often starts both threads on one CPU). Ratios are anchor time / surfelcore
+time. Other processes' CPU use during the run is measured (/proc/stat minus our own) and
+printed, because it makes every number noisier.
 
 Inputs are converted to each anchor's native form before the clock starts (float64 for
 small_gicp, an ``open3d.geometry.PointCloud``, a ``pcl::PointCloud``), which favours the anchors;
@@ -43,6 +45,12 @@ LABELS = {
     "small_gicp_stages": "small_gicp voxel+kdtree+normals",
     "open3d": "Open3D voxel_down_sample+estimate_normals",
     "pcl": "PCL VoxelGrid+NormalEstimationOMP",
+}
+SHORT = {
+    "surfelcore": "surfelcore",
+    "small_gicp_stages": "small_gicp\n(stages)",
+    "open3d": "Open3D",
+    "pcl": "PCL",
 }
 DEFAULT_SIZES = [10_000, 30_000, 100_000, 300_000, 1_000_000]
 
@@ -81,12 +89,6 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--warmup", type=int, default=3, help="untimed calls per tool first")
     p.add_argument("--cold-repeats", type=int, default=7, help="cold calls per tool")
     p.add_argument("--idle", type=float, default=0.2, help="sleep before a cold call (s)")
-    p.add_argument(
-        "--gap",
-        type=float,
-        default=0.01,
-        help="sleep between hot calls (s), lets idle OpenMP threads stop spinning",
-    )
     p.add_argument(
         "--scans",
         nargs="+",
@@ -337,14 +339,17 @@ def measure_config(
     for _ in range(args.warmup):
         for t in tools:
             t.call(inputs[t.name], voxel, k, nt)
-            time.sleep(args.gap)
     walls: dict[str, list[float]] = {t.name: [] for t in tools}
     stages: dict[str, dict[str, list[float]]] = {t.name: {} for t in tools}
     counts: dict[str, int] = {}
     for r in range(args.repeats):
         for j in range(len(tools)):
             t = tools[(j + r) % len(tools)]  # rotate the order: nobody always goes first
-            time.sleep(args.gap)
+            # Hot: the second of two back-to-back calls. The first absorbs what the previous
+            # tool left behind (its OpenMP/TBB threads spin for a few ms after a parallel
+            # region) and wakes this tool's own idle threads; sleeping instead would let the
+            # CPUs idle down and time a half-cold call.
+            t.call(inputs[t.name], voxel, k, nt)
             wall, st, m = t.call(inputs[t.name], voxel, k, nt)
             walls[t.name].append(wall)
             for key, v in st.items():
@@ -369,7 +374,7 @@ def measure_config(
             res[t.name]["cold"] = _quantiles(cold_walls[t.name])
     if memory:
         for t in tools:
-            time.sleep(args.gap)
+            t.call(inputs[t.name], voxel, k, nt)
             res[t.name]["peak_mb"] = _peak_memory_mb(
                 lambda t=t: t.call(inputs[t.name], voxel, k, nt)
             )
@@ -459,6 +464,29 @@ def _machine() -> dict[str, Any]:
     }
 
 
+def _cpu_counters() -> tuple[float, float, float] | None:
+    """(busy CPU seconds of the whole machine, this process's CPU seconds, wall time)."""
+    try:
+        with open("/proc/stat") as f:
+            fields = [float(x) for x in f.readline().split()[1:]]
+    except (OSError, ValueError):
+        return None
+    tick = os.sysconf("SC_CLK_TCK")
+    busy = (sum(fields) - fields[3] - (fields[4] if len(fields) > 4 else 0.0)) / tick
+    own = sum(os.times()[:4])
+    return busy, own, time.monotonic()
+
+
+def _other_cpu_share(start, end) -> float | None:
+    """Fraction of the machine's CPU capacity that other processes used between two samples."""
+    if start is None or end is None:
+        return None
+    cpus = os.cpu_count() or 1
+    wall = end[2] - start[2]
+    other = (end[0] - start[0]) - (end[1] - start[1])
+    return max(0.0, other / (wall * cpus)) if wall > 0 else None
+
+
 def _versions(missing: dict[str, str]) -> dict[str, Any]:
     import importlib.metadata as md
 
@@ -523,15 +551,16 @@ def _print_stages(res: dict[str, dict[str, Any]]) -> None:
             )
         print(f"    {LABELS.get(name, name)}: {parts}{extra}")
     ours, core = res.get("surfelcore"), res.get("surfelcore_core")
-    if ours and core:
-        total = ours["hot"]["median"]
-        cxx = sum(v for key, v in core["stages"].items() if key != "binding")
-        wrapper = total - core["hot"]["median"]
-        binding = core["hot"]["median"] - cxx
+    if ours and "python_binding" in ours["stages"]:
+        # Paired, per call: wall time of make_surfels minus the C++ stage timers of that call.
+        total, over = ours["hot"]["median"], ours["stages"]["python_binding"]
+        split = ""
+        if core and "binding" in core["stages"]:
+            binding = core["stages"]["binding"]
+            split = f" (binding {_ms(binding)} ms, Python wrapper ~{_ms(over - binding)} ms)"
         print(
-            f"    surfelcore overhead: C++ stages {_ms(cxx)} ms, binding {_ms(binding)} ms, "
-            f"Python wrapper {_ms(wrapper)} ms -> Python share {100 * (total - cxx) / total:.1f}%"
-            f" of {_ms(total)} ms"
+            f"    surfelcore Python overhead: {_ms(over)} ms{split} = {100 * over / total:.1f}% "
+            f"of {_ms(total)} ms"
         )
 
 
@@ -587,7 +616,7 @@ def _plot(report: dict[str, Any], path: Path) -> None:
             bx.bar(range(len(names)), vals, bottom=bottom, label=key)
             bottom += vals
         bx.set_xticks(range(len(names)))
-        bx.set_xticklabels([LABELS.get(n, n).replace(" ", "\n", 1) for n in names], fontsize=7)
+        bx.set_xticklabels([SHORT.get(n, n) for n in names], fontsize=8)
         bx.set_ylabel("ms (hot median per stage)")
         bx.set_title(f"stages: {main['title']}")
         bx.legend(fontsize=7)
@@ -624,7 +653,7 @@ def run(args: argparse.Namespace) -> int:
             "warmup": args.warmup,
             "cold_repeats": args.cold_repeats,
             "idle_s": args.idle,
-            "gap_s": args.gap,
+            "hot": "second of two back-to-back calls per tool and round",
             "interleaved": True,
             "ratio": "anchor time / surfelcore time",
         },
@@ -644,15 +673,16 @@ def run(args: argparse.Namespace) -> int:
     for name, why in missing.items():
         print(f"  anchor {name} unavailable: {why}")
     print(
-        f"method: hot = median of {args.repeats} after {args.warmup} warm-up calls, "
-        f"interleaved, {1e3 * args.gap:.0f} ms gap; cold = median of {args.cold_repeats} "
+        f"method: hot = median of {args.repeats} (second of two back-to-back calls, after "
+        f"{args.warmup} warm-up calls), interleaved; cold = median of {args.cold_repeats} "
         f"calls each after {args.idle:.2f} s idle; ratio 'x ours' = tool / surfelcore"
     )
     if m["loadavg_start"][0] > 0.5 * (m["affinity"] or 1):
         print(
-            "  WARNING: the machine is busy (load average above half the CPUs): timings are "
-            "noisy, rerun when it is idle"
+            f"  WARNING: load average {m['loadavg_start'][0]:.2f} before starting: other "
+            "processes are running, timings will be noisy"
         )
+    cpu_start = _cpu_counters()
 
     scans = _load_scans(args)
     if not scans:
@@ -770,6 +800,8 @@ def run(args: argparse.Namespace) -> int:
         }
 
     report["machine"]["loadavg_end"] = list(os.getloadavg())
+    other = _other_cpu_share(cpu_start, _cpu_counters())
+    report["machine"]["other_processes_cpu_share"] = other
     args.out.mkdir(parents=True, exist_ok=True)
     json_path = args.out / "bench_preprocess.json"
     json_path.write_text(json.dumps(report, indent=1))
@@ -778,11 +810,9 @@ def run(args: argparse.Namespace) -> int:
         png = args.out / "bench_preprocess.png"
         _plot(report, png)
         print(f"wrote {png}")
-    if report["machine"]["loadavg_end"][0] > 0.5 * (m["affinity"] or 1):
-        print(
-            "WARNING: the machine was busy during the run (load average "
-            f"{report['machine']['loadavg_end'][0]:.2f}): rerun when it is idle"
-        )
+    if other is not None:
+        busy = " (WARNING: busy machine, rerun when it is idle)" if other > 0.05 else ""
+        print(f"other processes used {100 * other:.1f}% of the machine's CPU during the run{busy}")
     return 0
 
 

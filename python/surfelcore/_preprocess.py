@@ -22,6 +22,17 @@ from .config import DEPTH_DEFAULTS, SURFEL_DEFAULTS
 _D = SURFEL_DEFAULTS
 
 
+def _default_camera_arrays() -> tuple[np.ndarray, np.ndarray]:
+    # Built once: the default ring is the same on every call (read-only, shared).
+    axes, half_fov = camera_arrays(ring_cameras(_D.ring_cameras, _D.ring_fov_deg))
+    axes.setflags(write=False)
+    half_fov.setflags(write=False)
+    return axes, half_fov
+
+
+_DEFAULT_CAMERA_ARRAYS = _default_camera_arrays()
+
+
 def intensity_scale_for(intensity: np.ndarray | None) -> float:
     """The documented gamma rule: gamma = clip(intensity / scale, 0, 1) with
 
@@ -30,8 +41,10 @@ def intensity_scale_for(intensity: np.ndarray | None) -> float:
     """
     if intensity is None:
         return 1.0
-    finite = intensity[np.isfinite(intensity)]
-    top = float(finite.max()) if finite.size else 1.0
+    top = float(np.max(intensity)) if intensity.size else 1.0
+    if not np.isfinite(top):  # a NaN or Inf somewhere: the slower masked maximum
+        finite = intensity[np.isfinite(intensity)]
+        top = float(finite.max()) if finite.size else 1.0
     if top <= 1.0:
         return 1.0
     if top <= 255.0:
@@ -135,9 +148,7 @@ def make_surfels(
         else positive_float(intensity_scale, "intensity_scale")
     )
     seed = integer(seed, "seed", 0)
-    axes, half_fov = camera_arrays(
-        ring_cameras(_D.ring_cameras, _D.ring_fov_deg) if cameras is None else cameras
-    )
+    axes, half_fov = _DEFAULT_CAMERA_ARRAYS if cameras is None else camera_arrays(cameras)
     try:
         out = _core.make_surfels(
             xyz,
@@ -158,7 +169,7 @@ def make_surfels(
         )
     except ValueError as exc:  # the core names the parameter; keep the message
         raise ValueError(str(exc)) from None
-    return Surfels(
+    return Surfels._trusted(
         out["positions"],
         out["normals"],
         out["radii"],

@@ -78,6 +78,33 @@ class Surfels:
     def __len__(self) -> int:
         return len(self.positions)
 
+    @classmethod
+    def _trusted(
+        cls,
+        positions: np.ndarray,
+        normals: np.ndarray,
+        radii: np.ndarray,
+        intensity: np.ndarray | None,
+        valid: np.ndarray,
+        timings: dict[str, float],
+        num_input: int,
+        num_skipped: int,
+    ) -> Surfels:
+        """Wrap arrays that already satisfy every invariant (the core's outputs, rows of a
+        valid Surfels) without re-checking them: the checks cost ~1% of a make_surfels call."""
+        out = cls.__new__(cls)
+        out.__dict__.update(
+            positions=positions,
+            normals=normals,
+            radii=radii,
+            intensity=intensity,
+            valid=valid,
+            timings=timings,
+            num_input=num_input,
+            num_skipped=num_skipped,
+        )
+        return out
+
     def __repr__(self) -> str:
         return f"Surfels(M={len(self)}, valid={int(self.valid.sum())})"
 
@@ -88,12 +115,15 @@ class Surfels:
 
     def select(self, index: np.ndarray) -> Surfels:
         """A new Surfels with the rows picked by an index or boolean mask."""
-        return Surfels(
-            self.positions[index],
-            self.normals[index],
-            self.radii[index],
-            None if self.intensity is None else self.intensity[index],
-            self.valid[index],
+        index = np.asarray(index)
+        if index.dtype == bool and index.shape != (len(self),):
+            raise IndexError(f"boolean index has shape {index.shape}, expected ({len(self)},)")
+        return Surfels._trusted(
+            np.ascontiguousarray(self.positions[index]),
+            np.ascontiguousarray(self.normals[index]),
+            np.ascontiguousarray(self.radii[index]),
+            None if self.intensity is None else np.ascontiguousarray(self.intensity[index]),
+            np.ascontiguousarray(self.valid[index]),
             dict(self.timings),
             self.num_input,
             self.num_skipped,

@@ -58,6 +58,27 @@ def test_resumed_run_equals_uninterrupted_run(tmp_path, cache):
     assert card["resumed_from_step"] == 2 and card["train_config_digest"] == straight.digest()
 
 
+def test_fine_tuning_starts_from_the_given_weights(tmp_path, cache):
+    first = load_config(None, out_dir=str(tmp_path / "first"), steps=2, cache_dir=cache, **TINY)
+    start = train(first, progress=False).weights
+    # A near-zero learning rate: after one step the weights are still the initial ones.
+    tuned = first.with_overrides(
+        out_dir=str(tmp_path / "tuned"), steps=1, lr=1e-12, init_weights=str(start)
+    )
+    train(tuned, progress=False)
+    from surfelcore import load_model
+
+    a = load_model(start).state_dict()
+    b = weights_of(tmp_path / "tuned" / "checkpoint.pt")
+    for k in a:
+        torch.testing.assert_close(a[k], b[k], rtol=1e-6, atol=1e-7, msg=k)
+    card = json.loads((tmp_path / "tuned" / "model_card.json").read_text())
+    assert card["initialised_from"] == str(start)
+    other = tuned.with_overrides(out_dir=str(tmp_path / "other"), model={"num_points": 64})
+    with pytest.raises(ValueError, match="another architecture"):
+        train(other, progress=False)
+
+
 def test_export_loads_with_load_model(tmp_path, cache):
     from surfelcore import load_model
 

@@ -60,6 +60,10 @@ class TrainConfig:
         torch intra-op threads per process.
     model : dict
         ``surfelcore.nn.ModelConfig`` fields that differ from its defaults.
+    init_weights : str or None
+        Fine-tune: start from these weights (a file written by ``surfelcore.save_model``, or
+        "bundled" for the package's own) instead of a random initialisation. Their
+        architecture must equal ``model``'s. Ignored when the run resumes from a checkpoint.
     """
 
     out_dir: str = "runs/train"
@@ -90,6 +94,7 @@ class TrainConfig:
     log_every: int = 10
     threads: int = 2
     model: dict[str, Any] = field(default_factory=dict)
+    init_weights: str | None = None
 
     def __post_init__(self) -> None:
         for name in (

@@ -113,6 +113,17 @@ def _save_checkpoint(path: Path, model, optimizer, step: int, config: TrainConfi
     tmp.replace(path)
 
 
+def _initial_weights(name: str, model):  # noqa: ANN001, ANN202 (SurfelRegNet in, out)
+    from .._model_io import load_model
+
+    start = load_model(None if name == "bundled" else name)
+    if start.config.digest() != model.config.digest():
+        raise ValueError(
+            f"init_weights {name!r} were trained for another architecture than TrainConfig.model"
+        )
+    return start
+
+
 def train(config: TrainConfig, *, resume: bool = True, progress: bool = True) -> TrainResult:
     """Train :class:`surfelcore.nn.SurfelRegNet` as ``config`` says; resume from ``out_dir``.
 
@@ -143,6 +154,8 @@ def train(config: TrainConfig, *, resume: bool = True, progress: bool = True) ->
         model.load_state_dict(ckpt["model"])
         optimizer.load_state_dict(ckpt["optimizer"])
         start = int(ckpt["step"])
+    elif config.init_weights is not None:
+        model.load_state_dict(_initial_weights(config.init_weights, model).state_dict())
     net = torch.nn.parallel.DistributedDataParallel(model) if world > 1 else model
     cache = Path(config.cache_dir) if config.cache_dir else out / "cache"
     train_pairs = TrainingPairs(config, "train", cache)
@@ -236,6 +249,7 @@ def model_card(
         ),
         "steps": config.steps,
         "resumed_from_step": start,
+        "initialised_from": config.init_weights,
         "processes": world,
         "seconds_this_session": round(seconds, 1),
         "machine": f"{platform.node()} {platform.machine()}, {os.cpu_count()} cores, "
@@ -251,6 +265,7 @@ def _card_markdown(card: dict[str, Any]) -> str:
         "parameters",
         "data",
         "steps",
+        "initialised_from",
         "processes",
         "machine",
         "seconds_this_session",
