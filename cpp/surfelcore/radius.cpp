@@ -45,31 +45,35 @@ std::vector<float> perspective_radii(const std::vector<double>& rays, const std:
   const double rho_lo = 1.0 / params.max_range;
   const double rho_hi = 1.0 / params.min_range;
   std::vector<float> eps(m);
+  // tan(theta) = |r x a| / (r . a) for a ray in front of the camera, so the cone test and the
+  // formula need no atan2/tan per surfel (a third of this stage's time): theta <= half_fov is
+  // tan(theta) <= tan(half_fov), both angles lying in [0, pi/2).
+  std::vector<double> tan_half(params.cameras.size());
+  for (std::size_t c = 0; c < tan_half.size(); ++c) {
+    tan_half[c] = std::tan(params.cameras[c].half_fov);
+  }
   const int nt = resolve_num_threads(num_threads);
 #pragma omp parallel for num_threads(nt) schedule(static)
   for (std::ptrdiff_t si = 0; si < static_cast<std::ptrdiff_t>(m); ++si) {
     const auto i = static_cast<std::size_t>(si);
     const Eigen::Vector3d r(rays[3 * i], rays[3 * i + 1], rays[3 * i + 2]);
-    const double len = r.norm();
-    const Camera* best = nullptr;
-    double best_cos = -2.0;
-    if (len > 0.0) {
-      for (const auto& cam : params.cameras) {
-        const double c = r.dot(cam.axis) / len;
-        if (c > best_cos) {
-          best_cos = c;
-          best = &cam;
-        }
+    // The camera closest to the ray: the largest r . axis (|r| is common to all of them).
+    std::size_t best = 0;
+    double depth = r.dot(params.cameras[0].axis);
+    for (std::size_t c = 1; c < params.cameras.size(); ++c) {
+      const double d = r.dot(params.cameras[c].axis);
+      if (d > depth) {
+        depth = d;
+        best = c;
       }
     }
-    double value = 1.0;  // unseen by every camera: no confidence
-    if (best != nullptr) {
-      const double depth = r.dot(best->axis);
-      const double theta = std::atan2(r.cross(best->axis).norm(), depth);
-      if (depth > 0.0 && theta <= best->half_fov) {
+    double value = 1.0;  // unseen by every camera (or a zero ray): no confidence
+    if (depth > 0.0) {
+      const double tan_theta = r.cross(params.cameras[best].axis).norm() / depth;
+      if (tan_theta <= tan_half[best]) {
         const double rho_hat = std::clamp(1.0 / depth, rho_lo, rho_hi);
         const double g = gamma.empty() ? 1.0 : static_cast<double>(gamma[i]);
-        value = g * c_norm * std::exp(-rho_hat) / (1.0 + std::exp(-std::tan(theta)));
+        value = g * c_norm * std::exp(-rho_hat) / (1.0 + std::exp(-tan_theta));
       }
     }
     eps[i] = static_cast<float>(std::clamp(value, 0.0, 1.0));
