@@ -79,6 +79,24 @@ def test_intensity_rule_and_explicit_scale():
     assert surfelcore.intensity_scale_for(np.array([0.5, np.inf, -np.inf])) == 1.0
     assert surfelcore.intensity_scale_for(np.array([np.nan, np.nan])) == 1.0
     assert surfelcore.intensity_scale_for(np.zeros(0)) == 1.0
+
+
+@pytest.mark.parametrize("top", [0.9, 128.0, 4000.0])
+def test_core_applies_the_same_gamma_rule(top):
+    # make_surfels finds the maximum in the core; an explicit intensity_scale_for must agree,
+    # rows the core skips (a (0, 0, 0) placeholder, a NaN coordinate) included.
+    rng = np.random.default_rng(int(top))
+    pts = np.column_stack([rng.uniform(-20, 20, (4000, 3)), rng.uniform(0, top / 2, 4000)])
+    pts[0] = (0.0, 0.0, 0.0, top)  # skipped row holding the largest intensity
+    pts[1, 0], pts[1, 3] = np.nan, top / 3
+    pts[2, 3] = np.inf  # skipped: infinite intensity, and not counted by the rule
+    scale = surfelcore.intensity_scale_for(pts[:, 3])
+    auto = surfelcore.make_surfels(pts, voxel_size=0.8, k=6)
+    given = surfelcore.make_surfels(pts, voxel_size=0.8, k=6, intensity_scale=scale)
+    np.testing.assert_array_equal(auto.radii, given.radii)
+    assert auto.num_skipped == 3
+    halved = surfelcore.make_surfels(pts, voxel_size=0.8, k=6, intensity_scale=scale / 2)
+    assert not np.array_equal(auto.radii, halved.radii)
     pts, inten = scan(5000)
     a = surfelcore.make_surfels(pts, inten * 255, voxel_size=0.5, k=4)
     b = surfelcore.make_surfels(pts, inten, voxel_size=0.5, k=4)

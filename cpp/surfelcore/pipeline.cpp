@@ -20,8 +20,8 @@ namespace {
 void validate(const SurfelParams& p) {
   if (p.k < 3) throw std::invalid_argument("k must be at least 3, got " + std::to_string(p.k));
   if (!p.sensor_origin.allFinite()) throw std::invalid_argument("sensor_origin must be finite");
-  if (!(p.intensity_scale > 0.0) || !std::isfinite(p.intensity_scale)) {
-    throw std::invalid_argument("intensity_scale must be a positive finite number");
+  if (!(p.intensity_scale >= 0.0) || !std::isfinite(p.intensity_scale)) {
+    throw std::invalid_argument("intensity_scale must be a positive finite number (0: auto)");
   }
 }
 
@@ -60,6 +60,8 @@ SurfelCloud make_surfels(const PointsView<T>& points, const ValuesView<T>& inten
   const auto sm = static_cast<std::ptrdiff_t>(m);
   std::vector<float> radii;
   if (params.radius_mode == RadiusMode::Perspective) {
+    const double scale = params.intensity_scale > 0.0 ? params.intensity_scale
+                                                      : intensity_scale_for(voxels.max_intensity);
     std::vector<double> rays(3 * m);
     std::vector<float> gamma(voxels.intensity.empty() ? 0 : m);
     // Serial: a few microseconds of work; a parallel region would cost more (and, on a busy
@@ -72,7 +74,7 @@ SurfelCloud make_surfels(const PointsView<T>& points, const ValuesView<T>& inten
       }
       if (!gamma.empty()) {
         gamma[i] =
-            static_cast<float>(std::clamp(voxels.intensity[i] / params.intensity_scale, 0.0, 1.0));
+            static_cast<float>(std::clamp(voxels.intensity[i] / scale, 0.0, 1.0));
       }
     }
     radii = perspective_radii(rays, gamma, params.radius, nt);

@@ -20,7 +20,9 @@ struct SurfelParams {
   RadiusParams radius;
   RadiusMode radius_mode = RadiusMode::Perspective;
   double density_scale = 0.0;
-  double intensity_scale = 1.0;  ///< gamma = clamp(intensity / intensity_scale, 0, 1)
+  /// gamma = clamp(intensity / intensity_scale, 0, 1); 0: by intensity_scale_for (radius.hpp)
+  /// from the input's largest finite intensity.
+  double intensity_scale = 0.0;
   int num_threads = 0;
 };
 

@@ -81,6 +81,12 @@ std::vector<float> perspective_radii(const std::vector<double>& rays, const std:
   return eps;
 }
 
+double intensity_scale_for(double max_intensity) {
+  if (!(max_intensity > 1.0)) return 1.0;  // also none (-inf) and NaN
+  if (max_intensity <= 255.0) return 255.0;
+  return max_intensity;
+}
+
 std::vector<float> density_radii(const std::vector<float>& mean_spacing, double voxel_size,
                                  double scale) {
   if (!(scale > 0.0) || !std::isfinite(scale)) {

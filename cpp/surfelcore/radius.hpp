@@ -34,6 +34,11 @@ double radius_normaliser(const RadiusParams& params);
 std::vector<float> perspective_radii(const std::vector<double>& rays, const std::vector<float>& gamma,
                                      const RadiusParams& params, int num_threads);
 
+/// The gamma rule, gamma = clamp(intensity / scale, 0, 1), given the largest finite intensity
+/// (-inf or NaN: none): scale 1 when it is <= 1 (KITTI reflectance), 255 when <= 255 (8-bit
+/// Velodyne reflectivity), else the largest intensity itself.
+double intensity_scale_for(double max_intensity);
+
 /// Density radius (the paper's LiDAR alternative): eps = min(1, spacing / (scale * voxel_size)).
 std::vector<float> density_radii(const std::vector<float>& mean_spacing, double voxel_size,
                                  double scale);

@@ -56,6 +56,7 @@ struct BlockVoxels {
   std::vector<double> sums;         ///< x, y, z, intensity per voxel
   std::vector<std::uint32_t> counts;
   std::size_t num_valid = 0;
+  double max_intensity = -std::numeric_limits<double>::infinity();
   std::int64_t lo[3] = {std::numeric_limits<std::int64_t>::max(),
                         std::numeric_limits<std::int64_t>::max(),
                         std::numeric_limits<std::int64_t>::max()};
@@ -115,6 +116,10 @@ VoxelCloud voxel_downsample(const PointsView<T>& points, const ValuesView<T>& in
       std::int64_t cell[3];
       Eigen::Vector3d p;
       for (std::size_t i = b * kBlockRows, e = std::min(n, (b + 1) * kBlockRows); i < e; ++i) {
+        if (has_intensity) {
+          const double g = intensity(i);
+          if (std::isfinite(g) && g > bv.max_intensity) bv.max_intensity = g;
+        }
         if (!cell_of(points, intensity, i, inv, cell, p)) continue;
         ++bv.num_valid;
         std::size_t slot = hash_cell(cell) & (kTableSlots - 1);
@@ -160,9 +165,11 @@ VoxelCloud voxel_downsample(const PointsView<T>& points, const ValuesView<T>& in
     hi[a] = std::numeric_limits<std::int64_t>::min();
   }
   std::size_t num_valid = 0;
+  double max_intensity = -std::numeric_limits<double>::infinity();
   std::vector<std::size_t> offset(num_blocks + 1, 0);
   for (std::size_t b = 0; b < num_blocks; ++b) {
     num_valid += blocks[b].num_valid;
+    max_intensity = std::max(max_intensity, blocks[b].max_intensity);
     offset[b + 1] = offset[b] + blocks[b].size();
     for (int a = 0; a < 3; ++a) {
       lo[a] = std::min(lo[a], blocks[b].lo[a]);
@@ -252,6 +259,7 @@ VoxelCloud voxel_downsample(const PointsView<T>& points, const ValuesView<T>& in
 
   VoxelCloud out;
   out.num_skipped = n - num_valid;
+  out.max_intensity = max_intensity;
   out.centroids.resize(3 * m);
   out.local.resize(3 * m);
   out.counts.resize(m);

@@ -2,6 +2,8 @@
 // Copyright (c) 2026 surfelcore developers
 #pragma once
 
+#include <limits>
+
 #include "surfelcore/types.hpp"
 
 namespace surfelcore {
@@ -21,6 +23,9 @@ struct VoxelCloud {
   Eigen::Vector3d origin = Eigen::Vector3d::Zero();
   /// Input rows skipped: non-finite coordinates or intensity, and (0, 0, 0) placeholders.
   std::size_t num_skipped = 0;
+  /// Largest finite intensity of any input row, skipped rows included (-inf when none): the
+  /// input of the gamma rule, found in the same pass so that it costs no extra read.
+  double max_intensity = -std::numeric_limits<double>::infinity();
 
   std::size_t size() const { return counts.size(); }
 };

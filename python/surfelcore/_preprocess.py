@@ -37,7 +37,9 @@ def intensity_scale_for(intensity: np.ndarray | None) -> float:
     """The documented gamma rule: gamma = clip(intensity / scale, 0, 1) with
 
     scale = 1 when every finite intensity is <= 1 (KITTI reflectance), 255 when they are <= 255
-    (8-bit Velodyne reflectivity, e.g. HDL-32 0-128), else the largest finite intensity.
+    (8-bit Velodyne reflectivity, e.g. HDL-32 0-128), else the largest finite intensity. Every
+    finite value counts, also those of rows make_surfels skips; make_surfels applies this rule
+    in the core (``intensity_scale_for`` in ``cpp/surfelcore/radius.cpp``).
     """
     if intensity is None:
         return 1.0
@@ -142,11 +144,9 @@ def make_surfels(
     if radius_mode not in ("perspective", "density"):
         raise ValueError(f"radius_mode must be 'perspective' or 'density', got {radius_mode!r}")
     density_scale = positive_float(density_scale, "density_scale")
-    scale = (
-        intensity_scale_for(column)
-        if intensity_scale is None
-        else positive_float(intensity_scale, "intensity_scale")
-    )
+    # None: the core applies intensity_scale_for's rule to the maximum it finds while it reads
+    # the input anyway (a separate NumPy pass over a strided column costs ~1% of the call).
+    scale = 0.0 if intensity_scale is None else positive_float(intensity_scale, "intensity_scale")
     seed = integer(seed, "seed", 0)
     axes, half_fov = _DEFAULT_CAMERA_ARRAYS if cameras is None else camera_arrays(cameras)
     try:
