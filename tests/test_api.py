@@ -112,16 +112,18 @@ def test_cli_version_and_config():
     assert info["openmp"] > 0 and info["max_threads"] >= 1
 
 
-def test_demo_writes_a_figure(tmp_path):
-    png = tmp_path / "demo.png"
+def test_demo_writes_figures_and_registers_a_pair(tmp_path):
+    png, reg = tmp_path / "demo.png", tmp_path / "registration.png"
+    args = ["demo", "--output", str(png), "--registration-output", str(reg)]
     out = subprocess.run(
-        [sys.executable, "-m", "surfelcore", "demo", "--output", str(png)],
-        capture_output=True,
-        text=True,
-        check=True,
+        [sys.executable, "-m", "surfelcore", *args], capture_output=True, text=True, check=True
     ).stdout
     assert "surfels" in out and "radius" in out and "timing" in out
     assert png.stat().st_size > 10_000
+    line = next(x for x in out.splitlines() if x.strip().startswith("RE "))
+    re_deg, te_cm = float(line.split()[1]), float(line.split()[4])
+    assert re_deg < 1.0 and te_cm < 10.0, line  # the bundled weights register the demo pair
+    assert "encoder" in out and "refinement" in out and reg.stat().st_size > 10_000
 
 
 def test_cli_parser_builds_without_the_heavy_optional_imports():

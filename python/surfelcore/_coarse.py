@@ -13,7 +13,7 @@ import numpy as np
 
 from ._surfels import Surfels
 
-__all__ = ["correlation_translation"]
+__all__ = ["correlation_translations"]
 
 
 def _occupancy(
@@ -26,41 +26,42 @@ def _occupancy(
     return grid
 
 
-def correlation_translation(
+def correlation_translations(
     source: Surfels,
     target: Surfels,
-    rotation: np.ndarray,
+    rotations: np.ndarray,
     *,
     cell: float = 1.0,
     extent: float = 48.0,
     height: float = 8.0,
 ) -> np.ndarray:
-    """Translation t maximising the overlap of ``rotation @ source + t`` with ``target``.
+    """Per rotation R, the translation t best overlapping ``R @ source + t`` with ``target``.
 
     Parameters
     ----------
     source, target : Surfels
         Only positions within ``extent`` (horizontally) and ``height`` (vertically) metres of
         each cloud's own sensor origin count.
-    rotation : (3, 3) array_like
-        Rotation applied to the source first.
+    rotations : (K, 3, 3) array_like
+        Rotations applied to the source first; the target's spectrum is computed once for all.
     cell : float
         Grid cell (m): the answer is good to about one cell, which the refinement removes.
 
     Returns
     -------
-    (3,) float64
-        The translation (metres).
+    (K, 3) float64
+        The translations (metres).
     """
-    R = np.asarray(rotation, dtype=np.float64)
-    src = source.positions.astype(np.float64) @ R.T
-    tgt = target.positions.astype(np.float64)
+    Rs = np.asarray(rotations, dtype=np.float64).reshape(-1, 3, 3)
     half = np.array([extent, extent, height])
     n = np.ceil(2 * half / cell).astype(int)
     shape = tuple(int(2 * v) for v in n)  # twice the box: shifts do not wrap around
-    gs = _occupancy(src, -half, cell, shape)
-    gt = _occupancy(tgt, -half, cell, shape)
-    corr = np.fft.irfftn(np.fft.rfftn(gt) * np.conj(np.fft.rfftn(gs)), s=shape)
-    peak = np.array(np.unravel_index(int(np.argmax(corr)), shape))
-    shift = np.where(peak > np.asarray(shape) // 2, peak - np.asarray(shape), peak)
-    return shift * cell
+    spectrum = np.fft.rfftn(_occupancy(target.positions.astype(np.float64), -half, cell, shape))
+    src = source.positions.astype(np.float64)
+    out = np.zeros((len(Rs), 3))
+    for i, R in enumerate(Rs):
+        gs = _occupancy(src @ R.T, -half, cell, shape)
+        corr = np.fft.irfftn(spectrum * np.conj(np.fft.rfftn(gs)), s=shape)
+        peak = np.array(np.unravel_index(int(np.argmax(corr)), shape))
+        out[i] = np.where(peak > np.asarray(shape) // 2, peak - np.asarray(shape), peak) * cell
+    return out

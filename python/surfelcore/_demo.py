@@ -1,4 +1,6 @@
-"""``surfelcore demo``: surfels for one scan, with stage timings, radius statistics and a figure."""
+"""``surfelcore demo``: surfels for one scan (stage timings, radius statistics, a figure), then a
+registration of a simulated pair with the bundled network (RE/TE, per-stage timings, a
+before/after figure)."""
 
 from __future__ import annotations
 
@@ -15,6 +17,21 @@ def register(sub: argparse._SubParsersAction) -> None:
         "--input", type=Path, help="a .bin/.npy/.pcd/.ply scan (default: a simulated HDL-64E scan)"
     )
     p.add_argument("--output", type=Path, default=Path("out/demo_surfels.png"), help="PNG to write")
+    p.add_argument(
+        "--registration-output",
+        type=Path,
+        default=Path("out/demo_registration.png"),
+        help="before/after PNG of the registration demo",
+    )
+    p.add_argument(
+        "--no-register", action="store_true", help="skip the registration of a simulated pair"
+    )
+    p.add_argument(
+        "--rotation-deg",
+        type=float,
+        default=30.0,
+        help="extra rotation of the source about a tilted axis in the registration demo",
+    )
     p.add_argument("--voxel-size", type=float, default=None, help="voxel edge in metres")
     p.add_argument("--num-threads", type=int, default=None, help="OpenMP threads (default: all)")
     p.set_defaults(func=run)
@@ -62,7 +79,63 @@ def run(args: argparse.Namespace) -> int:
             )
     _figure(s, args.output)
     print(f"figure    {args.output}")
+    if not args.no_register:
+        _register_demo(args)
     return 0
+
+
+def _register_demo(args: argparse.Namespace) -> None:
+    """Register a simulated pair (a scene no training split uses) with the bundled weights."""
+    from . import load_model, make_surfels, register
+    from .data import axis_angle_matrix
+    from .eval import plot_registration, rotation_error_deg, translation_error_m
+    from .sim import make_pair
+
+    source, target, T_sim = make_pair(seed=0)
+    # The scans as simulated are 10-12 m apart; turn the source further about a tilted axis,
+    # which no LiDAR odometry prior would give, so that the network has something to find.
+    A = np.eye(4)
+    A[:3, :3] = axis_angle_matrix(np.array([0.3, -0.2, 1.0]), args.rotation_deg)
+    moved = source.copy()
+    moved[:, :3] = (source[:, :3].astype(np.float64) @ A[:3, :3].T).astype(np.float32)
+    T_gt = T_sim @ np.linalg.inv(A)  # p_target = T_gt @ p_moved
+
+    model = load_model()
+    register(make_surfels(moved), make_surfels(target), model=model)  # warm-up (torch, caches)
+    t0 = time.perf_counter()
+    src = make_surfels(moved, num_threads=args.num_threads)
+    tgt = make_surfels(target, num_threads=args.num_threads)
+    t_surfels = time.perf_counter() - t0
+    result = register(src, tgt, model=model, num_threads=args.num_threads)
+    total = time.perf_counter() - t0
+    re = rotation_error_deg(result.transformation[:3, :3], T_gt[:3, :3])
+    te = translation_error_m(result.transformation[:3, 3], T_gt[:3, 3])
+    net_re = rotation_error_deg(result.network_transformation[:3, :3], T_gt[:3, :3])
+    print(
+        f"register  simulated HDL-64E pair (scene seed 0, not in any training split), "
+        f"{np.linalg.norm(T_sim[:3, 3]):.1f} m apart, source turned {args.rotation_deg:g} deg more"
+    )
+    print(
+        f"          RE {re:.3f} deg, TE {te * 100:.2f} cm (network alone: RE {net_re:.1f} deg), "
+        f"fitness {result.fitness:.3f}, hypothesis {result.hypothesis}"
+    )
+    stages = {"make_surfels x2": t_surfels, **result.timings}
+    stages.pop("total", None)
+    print(
+        "timing    "
+        + ", ".join(f"{k} {v * 1e3:.0f} ms" for k, v in stages.items())
+        + f", total {total * 1e3:.0f} ms"
+    )
+    plot_registration(
+        moved,
+        target,
+        result.transformation,
+        args.registration_output,
+        T_gt=T_gt,
+        title=f"surfelcore.register: RE {re:.2f} deg, TE {te * 100:.1f} cm",
+        method="surfelcore",
+    )
+    print(f"figure    {args.registration_output}")
 
 
 def _figure(s, path: Path) -> None:  # noqa: ANN001 (Surfels)

@@ -13,45 +13,10 @@ from ._preprocess import as_surfels
 from ._surfels import Surfels
 from ._validation import _as_numeric_array, integer, positive_float
 from ._validation import num_threads as _num_threads
+from .config import REFINE_DEFAULTS
 
 _RESIDUALS = ("point_to_plane", "symmetric", "plane_to_plane")
 _KERNELS = ("none", "huber", "geman_mcclure")
-
-
-@dataclass(frozen=True)
-class RefineConfig:
-    """Defaults of :func:`refine_pose` (LiDAR scale, metres, surfels of 0.3 m voxels).
-
-    To be moved beside the other stage defaults in ``surfelcore.config``.
-    """
-
-    max_correspondence_distance: float = 1.0
-    """Source surfels whose nearest target surfel is farther than this have no pair (m)."""
-    max_iterations: int = 30
-    """Gauss-Newton updates at most."""
-    residual: str = "plane_to_plane"
-    """"point_to_plane", "symmetric" or "plane_to_plane" (GICP with surfel covariances)."""
-    kernel: str = "huber"
-    """Robust kernel on the residual: "geman_mcclure", "huber" or "none"."""
-    kernel_scale: float = 0.1
-    """Final robust-kernel scale (m)."""
-    kernel_anneal: float = 0.5
-    """The scale starts at max_correspondence_distance and shrinks by this factor per update."""
-    max_normal_angle_deg: float = 60.0
-    """Pairs whose normals differ by more than this (either orientation) are dropped (degrees)."""
-    plane_epsilon: float = 1e-3
-    """plane_to_plane: surfel variance along the normal relative to across it."""
-    inlier_distance: float = 0.3
-    """fitness and rmse count source surfels with a target surfel within this (m)."""
-    rotation_epsilon_deg: float = 0.01
-    """Converged when an update rotates less than this (degrees) ..."""
-    translation_epsilon: float = 1e-4
-    """... and translates less than this (m)."""
-    min_correspondences: int = 30
-    """Fewer weighted pairs than this: stop with converged=False (the pose is kept)."""
-
-
-REFINE_DEFAULTS = RefineConfig()
 _D = REFINE_DEFAULTS
 
 

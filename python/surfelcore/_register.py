@@ -11,8 +11,11 @@ import numpy as np
 from ._preprocess import as_surfels
 from ._surfels import Surfels
 from ._validation import integer
+from .config import REFINE_DEFAULTS
+from .config import REGISTER_DEFAULTS as _D
 
 if TYPE_CHECKING:
+    from ._refine import RefineResult
     from .nn import SurfelRegNet
 
 __all__ = ["RegistrationResult", "register"]
@@ -54,6 +57,53 @@ class RegistrationResult:
     timings: dict[str, float] = field(default_factory=dict)
 
 
+def _refine_hypotheses(
+    src: Surfels,
+    tgt: Surfels,
+    hypotheses: np.ndarray,
+    coarse_surfels: int,
+    num_threads: int | None,
+) -> tuple[int, RefineResult]:
+    """(index of the kept hypothesis, its refinement): see :func:`register`."""
+    from ._coarse import correlation_translations
+    from ._refine import refine_pose
+
+    # Two starts per rotation hypothesis: the network's translation, and the one that best
+    # overlaps the scans under that rotation (see _coarse.py).
+    searched = hypotheses.copy()
+    searched[:, :3, 3] = correlation_translations(src, tgt, hypotheses[:, :3, :3])
+    # Every start is refined on an even stride of the source (the surfels are in voxel-key
+    # order, so a stride covers the whole scan); the fitness on the same subset ranks them, and
+    # only the winner is refined on every surfel. Bad starts run to max_iterations, so this
+    # takes most of register's time off (1.9 -> 0.3 s on a KITTI-sized pair).
+    stride = max(1, len(src) // coarse_surfels) if coarse_surfels > 0 else 1
+    iterations = _D.coarse_iterations if stride > 1 else REFINE_DEFAULTS.max_iterations
+    coarse = src.select(np.arange(0, len(src), stride)) if stride > 1 else src
+    best: tuple[int, RefineResult] | None = None
+    for i in range(len(hypotheses)):
+        for initial in (hypotheses[i], searched[i]):
+            refined = refine_pose(
+                coarse, tgt, initial, max_iterations=iterations, num_threads=num_threads
+            )
+            if best is None or refined.fitness > best[1].fitness:  # ties keep the earlier
+                best = (i, refined)
+    assert best is not None  # at least one hypothesis
+    # Polish: a start whose rotation was off can converge to the right rotation but a shifted
+    # translation (streets repeat along the road). Under the refined rotation the occupancy
+    # correlation finds the translation again; both candidates are refined on every surfel.
+    pose = best[1].transformation
+    shifted = pose.copy()
+    shifted[:3, 3] = correlation_translations(src, tgt, pose[None, :3, :3])[0]
+    final = None
+    for initial in (pose, shifted) if stride > 1 else (shifted,):
+        refined = refine_pose(src, tgt, initial, num_threads=num_threads)
+        if final is None or refined.fitness > final.fitness:
+            final = refined
+    if stride == 1 and best[1].fitness >= final.fitness:
+        final = best[1]
+    return best[0], final
+
+
 def _resolve_model(model: object) -> SurfelRegNet:
     from .nn import SurfelRegNet
 
@@ -80,7 +130,8 @@ def register(
     *,
     model: SurfelRegNet | None = None,
     refine: bool = True,
-    top_k: int = 3,
+    top_k: int = _D.top_k,
+    coarse_surfels: int = _D.coarse_surfels,
     num_threads: int | None = None,
 ) -> RegistrationResult:
     """Register ``source`` onto ``target``: network pose hypotheses, then ICP refinement.
@@ -88,9 +139,11 @@ def register(
     The network sees ``model.config.num_points`` (1024) surfels per cloud in farthest-point
     order, the same ones ``make_surfels(..., num_surfels=1024)`` keeps. With ``refine=True``
     each of the ``top_k`` best rotation hypotheses is refined with
-    :func:`surfelcore.refine_pose` on all surfels, from the network's translation and from the
-    translation that best overlaps the scans under that rotation (an FFT occupancy
-    correlation), and the result with the highest fitness is kept.
+    :func:`surfelcore.refine_pose`, from the network's translation and from the translation
+    that best overlaps the scans under that rotation (an FFT occupancy correlation), on about
+    ``coarse_surfels`` source surfels; the start with the highest fitness is then refined on all
+    surfels, both as it is and with its translation searched again under its refined rotation,
+    and the better of the two is returned.
 
     Parameters
     ----------
@@ -98,12 +151,14 @@ def register(
         Raw points (metres, optional intensity column) go through :func:`make_surfels` with
         its defaults.
     model : surfelcore.nn.SurfelRegNet, optional
-        Default: :func:`surfelcore.load_model` (the bundled weights; none ship yet, so this
-        raises ``RuntimeError`` until they do).
+        Default: :func:`surfelcore.load_model` (the bundled weights).
     refine : bool
         False returns the network's own best pose.
     top_k : int
         Rotation hypotheses to refine (1 for the flatten head).
+    coarse_surfels : int
+        Source surfels (an even stride) each start is refined with before the best one is
+        refined on all; 0 refines every start on all surfels.
     num_threads : int, optional
         Threads for surfel extraction, the network (torch, restored afterwards) and the
         refinement. Default: every core for the C++ stages, torch's current setting.
@@ -115,7 +170,7 @@ def register(
     Raises
     ------
     RuntimeError
-        ``model=None`` and no trained weights are available.
+        ``model=None`` and the bundled weights are missing (a broken install).
     TypeError, ValueError
         Naming the offending argument.
     """
@@ -125,6 +180,7 @@ def register(
     if not isinstance(refine, bool):
         raise TypeError(f"refine must be a bool, got {type(refine).__name__}")
     top_k = integer(top_k, "top_k", 1)
+    coarse_surfels = integer(coarse_surfels, "coarse_surfels", 0)
     if top_k > 60:
         raise ValueError(f"top_k must be at most 60 (the rotation hypotheses), got {top_k}")
     if num_threads is not None:
@@ -163,24 +219,11 @@ def register(
     )
     t0 = time.perf_counter()
     if refine:
-        from ._coarse import correlation_translation
-        from ._refine import refine_pose
-
-        best = None
-        for i, hypothesis in enumerate(pred.hypotheses):
-            # Two starts per rotation hypothesis: the network's translation, and the one that
-            # best overlaps the scans under that rotation (see _coarse.py).
-            searched = hypothesis.copy()
-            searched[:3, 3] = correlation_translation(src, tgt, hypothesis[:3, :3])
-            for initial in (hypothesis, searched):
-                refined = refine_pose(src, tgt, initial, num_threads=num_threads)
-                if best is None or refined.fitness > best[1].fitness:  # ties keep the earlier
-                    best = (i, refined)
-        assert best is not None  # at least one hypothesis
-        result.hypothesis = best[0]
-        result.transformation = np.asarray(best[1].transformation, dtype=np.float64)
-        result.fitness = float(best[1].fitness)
-        result.rmse = float(best[1].rmse)
+        kept = _refine_hypotheses(src, tgt, pred.hypotheses, coarse_surfels, num_threads)
+        result.hypothesis, refined = kept
+        result.transformation = np.asarray(refined.transformation, dtype=np.float64)
+        result.fitness = float(refined.fitness)
+        result.rmse = float(refined.rmse)
     timings["refinement"] = time.perf_counter() - t0
     timings["total"] = time.perf_counter() - t_start
     return result

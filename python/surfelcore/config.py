@@ -43,8 +43,54 @@ class DepthConfig:
     max_range: float = 10.0
 
 
+@dataclass(frozen=True)
+class RefineConfig:
+    """Defaults of :func:`surfelcore.refine_pose` (LiDAR scale, metres, 0.3 m surfels)."""
+
+    max_correspondence_distance: float = 1.0
+    """Source surfels whose nearest target surfel is farther than this have no pair (m)."""
+    max_iterations: int = 30
+    """Gauss-Newton updates at most."""
+    residual: str = "plane_to_plane"
+    """"point_to_plane", "symmetric" or "plane_to_plane" (GICP with surfel covariances)."""
+    kernel: str = "huber"
+    """Robust kernel on the residual: "geman_mcclure", "huber" or "none"."""
+    kernel_scale: float = 0.1
+    """Final robust-kernel scale (m)."""
+    kernel_anneal: float = 0.5
+    """The scale starts at max_correspondence_distance and shrinks by this factor per update."""
+    max_normal_angle_deg: float = 60.0
+    """Pairs whose normals differ by more than this (either orientation) are dropped (degrees)."""
+    plane_epsilon: float = 1e-3
+    """plane_to_plane: surfel variance along the normal relative to across it."""
+    inlier_distance: float = 0.3
+    """fitness and rmse count source surfels with a target surfel within this (m)."""
+    rotation_epsilon_deg: float = 0.01
+    """Converged when an update rotates less than this (degrees) ..."""
+    translation_epsilon: float = 1e-4
+    """... and translates less than this (m)."""
+    min_correspondences: int = 30
+    """Fewer weighted pairs than this: stop with converged=False (the pose is kept)."""
+
+
+@dataclass(frozen=True)
+class RegisterConfig:
+    """Defaults of :func:`surfelcore.register`."""
+
+    top_k: int = 3
+    """Rotation hypotheses of the network to refine."""
+    coarse_surfels: int = 2000
+    """Every start is first refined with about this many source surfels (an even stride through
+    them) and at most ``coarse_iterations`` updates; only the best start is then refined with
+    all of them (``refine_pose``'s defaults). 0: every start with all surfels."""
+    coarse_iterations: int = 15
+    """Gauss-Newton updates per start in that first pass (good starts converge in 5-8)."""
+
+
 SURFEL_DEFAULTS = SurfelConfig()
 DEPTH_DEFAULTS = DepthConfig()
+REFINE_DEFAULTS = RefineConfig()
+REGISTER_DEFAULTS = RegisterConfig()
 
 
 def as_dict() -> dict[str, dict[str, object]]:
@@ -52,4 +98,6 @@ def as_dict() -> dict[str, dict[str, object]]:
     return {
         "make_surfels": asdict(SURFEL_DEFAULTS),
         "make_surfels_from_depth": asdict(DEPTH_DEFAULTS),
+        "refine_pose": asdict(REFINE_DEFAULTS),
+        "register": asdict(REGISTER_DEFAULTS),
     }

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 import torch
 
 from surfelcore.nn import (
@@ -102,3 +103,18 @@ def test_registration_loss_combines_both_terms(dtype):
     loss = RegistrationLoss(rotation_weight=2.0)(wrong, batch_s, batch_t, T_gt)
     torch.testing.assert_close(loss.rotation, torch.tensor(float(np.log(60.0))))
     torch.testing.assert_close(loss.total, loss.point + 2.0 * loss.rotation)
+
+
+def test_l1_and_l2_point_losses_are_the_plain_penalties():
+    src, tgt, T_gt, _ = toy_pair(torch.float64)
+    R = T_gt[:, :3, :3]
+    t = T_gt[:, :3, 3] + torch.tensor(
+        [[0.3, 0.0, -2.0]], dtype=torch.float64
+    )  # offset (0.3, 0, -2)
+    args = (R, t, src, tgt, T_gt)
+    assert float(huber_point_loss(*args, kind="l1")) == pytest.approx(2.3)
+    assert float(huber_point_loss(*args, kind="l2")) == pytest.approx(0.09 + 4.0)
+    huber = 0.5 * 0.09 + 0.6 * (2.0 - 0.3)  # quadratic below delta 0.6, linear above
+    assert float(huber_point_loss(*args, kind="huber")) == pytest.approx(huber)
+    with pytest.raises(ValueError, match="point_loss"):
+        RegistrationLoss(point_loss="l3")

@@ -79,6 +79,21 @@ def test_forward_shapes_and_input_checks(dtype):
         net(batch, SurfelBatch(*(torch.cat([x, x]) for x in batch)))
 
 
+def test_without_confidence_weighting_only_validity_counts(dtype):
+    torch.manual_seed(0)
+    net = SurfelRegNet(tiny_config(confidence_weighting=False)).eval()
+    pos, nrm, w = tie_free_cloud(64, net.config)
+    w = np.linspace(0.0, 1.0, len(w))  # one invalid surfel (weight 0), the rest in (0, 1]
+    graded = SurfelBatch(*(torch.tensor(a, dtype=dtype)[None] for a in (pos, nrm, w)))
+    binary = graded._replace(weights=(graded.weights > 0).to(dtype))
+    a, b = net(graded, graded), net(binary, binary)
+    torch.testing.assert_close(a.rotation_scores, b.rotation_scores)
+    weighted = SurfelRegNet(tiny_config())
+    weighted.load_state_dict(net.state_dict())  # same parameters, confidence weighting on
+    c = weighted.eval()(graded, graded)
+    assert not torch.allclose(a.rotation_scores, c.rotation_scores)
+
+
 def test_flatten_head_model_runs(dtype):
     net = SurfelRegNet(tiny_config(head="flatten")).eval()
     pos, nrm, w = tie_free_cloud(64, net.config)

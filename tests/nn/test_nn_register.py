@@ -76,24 +76,49 @@ def test_network_pose_on_real_arrays_with_the_default_model(hdl32_pair, dtype):
     np.testing.assert_allclose(pred.hypotheses, result.hypotheses, atol=1e-6)
 
 
+def _starts(src, tgt, hypotheses):
+    from surfelcore._coarse import correlation_translations
+
+    searched = hypotheses.copy()
+    searched[:, :3, 3] = correlation_translations(src, tgt, hypotheses[:, :3, :3])
+    return [(i, start) for i in range(len(hypotheses)) for start in (hypotheses[i], searched[i])]
+
+
 def test_refined_registration_keeps_the_best_fitness(hdl32_surfels):
     from surfelcore._refine import refine_pose
+    from surfelcore.config import REGISTER_DEFAULTS
 
     src, tgt, _ = hdl32_surfels
     net = small_net()
-    result = surfelcore.register(src, tgt, model=net, top_k=3)
-    assert_rigid(result.transformation)
-    assert set(result.timings) == STAGES and result.timings["refinement"] > 0
-    assert 0.0 <= result.fitness <= 1.0 and result.rmse >= 0.0
-    from surfelcore._coarse import correlation_translation
+    # Every start refined on all surfels: the best fitness wins.
+    full = surfelcore.register(src, tgt, model=net, top_k=3, coarse_surfels=0)
+    assert_rigid(full.transformation)
+    assert set(full.timings) == STAGES and full.timings["refinement"] > 0
+    assert 0.0 <= full.fitness <= 1.0 and full.rmse >= 0.0
+    fits = [
+        (refine_pose(src, tgt, start).fitness, i) for i, start in _starts(src, tgt, full.hypotheses)
+    ]
+    assert full.fitness >= max(fits)[0] - 1e-12  # the polish may only improve on it
+    assert full.hypothesis == max(fits, key=lambda f: (f[0], -fits.index(f)))[1]
 
-    fits = []  # per hypothesis: from the network's translation, then from the searched one
-    for H in result.hypotheses:
-        searched = H.copy()
-        searched[:3, 3] = correlation_translation(src, tgt, H[:3, :3])
-        fits.append(max(refine_pose(src, tgt, H).fitness, refine_pose(src, tgt, searched).fitness))
-    assert result.fitness == pytest.approx(max(fits))
-    assert result.hypothesis == int(np.argmax(fits))
+    # Default: starts ranked on an even stride of the source, the winner refined on all.
+    result = surfelcore.register(src, tgt, model=net, top_k=3)
+    stride = max(1, len(src) // REGISTER_DEFAULTS.coarse_surfels)
+    coarse = src.select(np.arange(0, len(src), stride))
+    ranked = []
+    for i, start in _starts(src, tgt, result.hypotheses):
+        r = refine_pose(coarse, tgt, start, max_iterations=REGISTER_DEFAULTS.coarse_iterations)
+        ranked.append((r.fitness, i, r.transformation))
+    best = ranked[max(range(len(ranked)), key=lambda j: (ranked[j][0], -j))]  # ties: earlier
+    assert result.hypothesis == best[1]
+    from surfelcore._coarse import correlation_translations
+
+    shifted = best[2].copy()
+    shifted[:3, 3] = correlation_translations(src, tgt, best[2][None, :3, :3])[0]
+    polished = [refine_pose(src, tgt, start) for start in (best[2], shifted)]
+    final = polished[1] if polished[1].fitness > polished[0].fitness else polished[0]
+    np.testing.assert_allclose(result.transformation, final.transformation, atol=1e-9)
+    assert result.fitness == pytest.approx(final.fitness)
 
 
 def test_refinement_recovers_the_pose_from_a_good_hypothesis(hdl32_surfels):
@@ -138,13 +163,13 @@ def test_register_accepts_surfels_and_validates_arguments(hdl32_surfels):
 
 def test_correlation_translation_finds_a_large_shift(hdl32_surfels):
     """The coarse search recovers a 12 m shift (which no refinement basin covers) to a cell."""
-    from surfelcore._coarse import correlation_translation
+    from surfelcore._coarse import correlation_translations
 
     src, tgt, T_ref = hdl32_surfels
     shifted = tgt.transform(
         np.array([[1, 0, 0, 12.0], [0, 1, 0, -5.0], [0, 0, 1, 0], [0, 0, 0, 1]])
     )
-    t = correlation_translation(src, shifted, T_ref[:3, :3])
+    t = correlation_translations(src, shifted, T_ref[None, :3, :3])[0]
     np.testing.assert_allclose(t, T_ref[:3, 3] + [12.0, -5.0, 0.0], atol=1.5)
 
 

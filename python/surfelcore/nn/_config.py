@@ -76,6 +76,9 @@ class ModelConfig:
         Normal correlation width (squared chord between unit vectors).
     normal_branch : bool
         Add the normal-kernel branch to every block.
+    confidence_weighting : bool
+        Weight every surfel by its confidence ``1 - eps`` (False: by validity only, 1 or 0;
+        the ablation "without the confidence weighting").
     oriented_normals : bool
         False: a normal and its negative are treated alike (sensor-facing orientation flips
         between scans on thin structures).
@@ -108,6 +111,7 @@ class ModelConfig:
     sigma_ratio: float = 0.5
     normal_sigma: float = 0.7
     normal_branch: bool = True
+    confidence_weighting: bool = True
     oriented_normals: bool = False
     pool_xyz: bool = True
     attention_channels: int = 128

@@ -77,6 +77,7 @@ def huber_point_loss(
     transformation: Tensor,
     weights: Tensor | None = None,
     delta: float = 0.6,
+    kind: str = "huber",
 ) -> Tensor:
     """Huber distance between predicted source points and their ground-truth correspondences.
 
@@ -96,6 +97,8 @@ def huber_point_loss(
         Per-point confidence; all-zero weights give a zero loss, not NaN.
     delta : float
         Huber threshold (metres).
+    kind : {"huber", "l1", "l2"}
+        The per-coordinate penalty (L1/L2: the ablation of the paper's Table 2).
 
     Returns
     -------
@@ -106,7 +109,12 @@ def huber_point_loss(
     index = nearest_neighbours(gt_points, target)
     matched = torch.gather(target, 1, index.unsqueeze(-1).expand(-1, -1, 3))
     predicted = source @ rotation.transpose(1, 2) + translation.unsqueeze(1)
-    per_point = F.huber_loss(predicted, matched, reduction="none", delta=delta).sum(-1)
+    if kind == "huber":
+        per_point = F.huber_loss(predicted, matched, reduction="none", delta=delta).sum(-1)
+    elif kind == "l1":
+        per_point = (predicted - matched).abs().sum(-1)
+    else:  # "l2": squared error, the ablation's L2
+        per_point = (predicted - matched).square().sum(-1)
     if weights is None:
         return per_point.mean(dim=1)
     return (weights * per_point).sum(1) / weights.sum(1).clamp_min(1e-6)
@@ -125,14 +133,23 @@ class RegistrationLoss(nn.Module):
     rotation_weight : float
     confidence_weighted : bool
         Weight source points by their confidence.
+    point_loss : {"huber", "l1", "l2"}
+        Penalty of the point loss.
     """
 
     def __init__(
-        self, delta: float = 0.6, rotation_weight: float = 1.0, confidence_weighted: bool = True
+        self,
+        delta: float = 0.6,
+        rotation_weight: float = 1.0,
+        confidence_weighted: bool = True,
+        point_loss: str = "huber",
     ) -> None:
         super().__init__()
         if not delta > 0:
             raise ValueError(f"delta must be positive, got {delta}")
+        if point_loss not in ("huber", "l1", "l2"):
+            raise ValueError(f"point_loss must be 'huber', 'l1' or 'l2', got {point_loss!r}")
+        self.point_loss = point_loss
         self.delta = float(delta)
         self.rotation_weight = float(rotation_weight)
         self.confidence_weighted = bool(confidence_weighted)
@@ -169,6 +186,7 @@ class RegistrationLoss(nn.Module):
             transformation,
             weights,
             self.delta,
+            self.point_loss,
         ).mean()
         gt_rotation = transformation[:, :3, :3].to(output.rotation.dtype)
         ce = F.cross_entropy(

@@ -280,6 +280,12 @@ class SurfelRegNet(nn.Module):
             self.encoder(xt, target.normals, target.weights),
         )
 
+    def _weighted(self, batch: SurfelBatch) -> SurfelBatch:
+        """The batch with the weights the configuration asks for."""
+        if self.config.confidence_weighting:
+            return batch
+        return batch._replace(weights=(batch.weights > 0).to(batch.weights.dtype))
+
     def forward(
         self,
         source: SurfelBatch,
@@ -306,6 +312,7 @@ class SurfelRegNet(nn.Module):
         source, target = SurfelBatch(*source), SurfelBatch(*target)
         source.check("source")
         target.check("target")
+        source, target = self._weighted(source), self._weighted(target)
         if source.positions.shape[0] != target.positions.shape[0]:
             raise ValueError("source and target must have the same batch size")
         frame = self.frame(source, target)
@@ -348,7 +355,7 @@ class SurfelRegNet(nn.Module):
                     f"{name} must be Surfels or a SurfelBatch, got {type(value).__name__}"
                 )
             batches.append(value)
-        src, tgt = batches
+        src, tgt = (self._weighted(b) for b in batches)
         top_k = max(1, min(int(top_k), 60))
         timings: dict[str, float] = {}
         t0 = time.perf_counter()

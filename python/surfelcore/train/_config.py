@@ -35,6 +35,8 @@ class TrainConfig:
         Weight of the cross-entropy on the 60 rotation scores.
     huber_delta : float
         Huber threshold of the point loss (the paper's 0.6 m).
+    point_loss : {"huber", "l1", "l2"}
+        Penalty of the point loss (L1/L2: ablations).
     seed : int
         Seeds everything: pair order, augmentation, initial weights.
     sensor : str
@@ -76,6 +78,7 @@ class TrainConfig:
     grad_clip: float = 5.0
     rotation_weight: float = 1.0
     huber_delta: float = 0.6
+    point_loss: str = "huber"
     seed: int = 0
     sensor: str = "hdl64"
     azimuth_step_deg: float | None = None
@@ -116,6 +119,8 @@ class TrainConfig:
         for name in ("dropout", "crop_prob"):
             if not 0.0 <= getattr(self, name) < 1.0:
                 raise ValueError(f"TrainConfig.{name} must lie in [0, 1)")
+        if self.point_loss not in ("huber", "l1", "l2"):
+            raise ValueError(f"TrainConfig.point_loss must be huber, l1 or l2: {self.point_loss!r}")
         if not 0.0 <= self.max_rotation_deg <= 180.0:
             raise ValueError("TrainConfig.max_rotation_deg must lie in [0, 180]")
 

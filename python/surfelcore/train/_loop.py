@@ -144,7 +144,11 @@ def train(config: TrainConfig, *, resume: bool = True, progress: bool = True) ->
     torch.manual_seed(config.seed)  # identical initial weights on every rank
     model = SurfelRegNet(ModelConfig.from_dict(config.model) if config.model else None)
     optimizer = torch.optim.Adam(model.parameters(), lr=config.lr, weight_decay=config.weight_decay)
-    loss_fn = RegistrationLoss(delta=config.huber_delta, rotation_weight=config.rotation_weight)
+    loss_fn = RegistrationLoss(
+        delta=config.huber_delta,
+        rotation_weight=config.rotation_weight,
+        point_loss=config.point_loss,
+    )
     ckpt_path = out / "checkpoint.pt"
     start = 0
     if resume and ckpt_path.is_file():
