@@ -26,6 +26,47 @@ def _occupancy(
     return grid
 
 
+def _correlation_peaks(
+    source: Surfels,
+    target: Surfels,
+    rotations: np.ndarray,
+    cell: float,
+    extent: float,
+    height: float,
+    chunk: int = 16,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Per rotation R: the shift t (metres) at the peak of the cross-correlation of the occupancy
+    grids of ``R @ source`` and ``target``, and the peak's overlap as a share of the source's
+    occupied cells. One target spectrum, rotations in batches through torch's FFT (float32,
+    threaded)."""
+    import torch
+
+    Rs = np.asarray(rotations, dtype=np.float64).reshape(-1, 3, 3)
+    half = np.array([extent, extent, height])
+    n = np.ceil(2 * half / cell).astype(int)
+    shape = tuple(int(2 * v) for v in n)  # twice the box: shifts do not wrap around
+    dims = (1, 2, 3)
+    target_grid = _occupancy(target.positions.astype(np.float64), -half, cell, shape)
+    spectrum = torch.fft.rfftn(torch.from_numpy(target_grid))
+    src = source.positions.astype(np.float64)
+    shifts, scores = np.zeros((len(Rs), 3)), np.zeros(len(Rs))
+    for start in range(0, len(Rs), chunk):
+        grids = np.stack(
+            [_occupancy(src @ R.T, -half, cell, shape) for R in Rs[start : start + chunk]]
+        )
+        g = torch.from_numpy(grids)
+        corr = torch.fft.irfftn(
+            spectrum * torch.conj(torch.fft.rfftn(g, dim=dims)), s=shape, dim=dims
+        )
+        value, flat = corr.flatten(1).max(1)
+        peak = np.stack(np.unravel_index(flat.numpy(), shape), axis=1)
+        size = np.asarray(shape)
+        shifts[start : start + len(grids)] = np.where(peak > size // 2, peak - size, peak) * cell
+        occupied = g.flatten(1).sum(1).clamp_min(1.0)
+        scores[start : start + len(grids)] = (value / occupied).numpy()
+    return shifts, scores
+
+
 def correlation_translations(
     source: Surfels,
     target: Surfels,
@@ -52,16 +93,36 @@ def correlation_translations(
     (K, 3) float64
         The translations (metres).
     """
-    Rs = np.asarray(rotations, dtype=np.float64).reshape(-1, 3, 3)
-    half = np.array([extent, extent, height])
-    n = np.ceil(2 * half / cell).astype(int)
-    shape = tuple(int(2 * v) for v in n)  # twice the box: shifts do not wrap around
-    spectrum = np.fft.rfftn(_occupancy(target.positions.astype(np.float64), -half, cell, shape))
-    src = source.positions.astype(np.float64)
-    out = np.zeros((len(Rs), 3))
-    for i, R in enumerate(Rs):
-        gs = _occupancy(src @ R.T, -half, cell, shape)
-        corr = np.fft.irfftn(spectrum * np.conj(np.fft.rfftn(gs)), s=shape)
-        peak = np.array(np.unravel_index(int(np.argmax(corr)), shape))
-        out[i] = np.where(peak > np.asarray(shape) // 2, peak - np.asarray(shape), peak) * cell
-    return out
+    return _correlation_peaks(source, target, rotations, cell, extent, height)[0]
+
+
+def local_rotations(radius_deg: float, step_deg: float) -> np.ndarray:
+    """Rotations exp([w]) for rotation vectors w on a cubic grid of ``step_deg`` inside the ball
+    of ``radius_deg`` (the identity first): the neighbourhood a rotation hypothesis is searched
+    in. 30 / 15 degrees gives 33 rotations, each within ~13 degrees of any rotation of the ball."""
+    from .data import axis_angle_matrix
+
+    r = np.arange(-radius_deg, radius_deg + 1e-9, step_deg)
+    w = np.stack(np.meshgrid(r, r, r, indexing="ij"), -1).reshape(-1, 3)
+    w = w[np.linalg.norm(w, axis=1) <= radius_deg + 1e-9]
+    w = w[np.argsort(np.linalg.norm(w, axis=1), kind="stable")]
+    out = [np.eye(3)]
+    for v in w[1:]:
+        angle = float(np.linalg.norm(v))
+        out.append(axis_angle_matrix(v / angle, angle))
+    return np.array(out)
+
+
+def overlap_scores(
+    source: Surfels,
+    target: Surfels,
+    rotations: np.ndarray,
+    *,
+    cell: float = 2.0,
+    extent: float = 48.0,
+    height: float = 8.0,
+) -> np.ndarray:
+    """Per rotation R, the best overlap of ``R @ source + t`` with ``target`` over every t, as a
+    share of the source's occupied cells: a cheap score to rank rotations by (the correlation of
+    :func:`correlation_translations` on coarser cells)."""
+    return _correlation_peaks(source, target, rotations, cell, extent, height, chunk=32)[1]

@@ -65,43 +65,58 @@ def _refine_hypotheses(
     num_threads: int | None,
 ) -> tuple[int, RefineResult]:
     """(index of the kept hypothesis, its refinement): see :func:`register`."""
-    from ._coarse import correlation_translations
+    from ._coarse import correlation_translations, local_rotations, overlap_scores
     from ._refine import refine_pose
 
-    # Two starts per rotation hypothesis: the network's translation, and the one that best
-    # overlaps the scans under that rotation (see _coarse.py).
-    searched = hypotheses.copy()
-    searched[:, :3, 3] = correlation_translations(src, tgt, hypotheses[:, :3, :3])
     # Every start is refined on an even stride of the source (the surfels are in voxel-key
     # order, so a stride covers the whole scan); the fitness on the same subset ranks them, and
     # only the winner is refined on every surfel. Bad starts run to max_iterations, so this
-    # takes most of register's time off (1.9 -> 0.3 s on a KITTI-sized pair).
+    # takes most of the refinement's time off.
     stride = max(1, len(src) // coarse_surfels) if coarse_surfels > 0 else 1
     iterations = _D.coarse_iterations if stride > 1 else REFINE_DEFAULTS.max_iterations
     coarse = src.select(np.arange(0, len(src), stride)) if stride > 1 else src
+    # Rotation search: rotations near the best hypotheses, ranked by how well the scans can
+    # overlap under them (batched FFT occupancy correlation); the best few become extra starts.
+    searched_hypotheses = min(_D.search_hypotheses, len(hypotheses))
+    extra = np.zeros((0, 4, 4))
+    parents: list[int] = []
+    if searched_hypotheses > 0 and _D.search_starts > 0:
+        local = local_rotations(_D.search_radius_deg, _D.search_step_deg)
+        candidates = np.concatenate([h[:3, :3] @ local for h in hypotheses[:searched_hypotheses]])
+        order = np.argsort(-overlap_scores(coarse, tgt, candidates), kind="stable")
+        picked = order[: _D.search_starts]
+        extra = np.tile(np.eye(4), (len(picked), 1, 1))
+        extra[:, :3, :3] = candidates[picked]
+        parents = [int(j) // len(local) for j in picked]
+    # Two starts per rotation hypothesis: the network's translation, and the one that best
+    # overlaps the scans under that rotation (see _coarse.py); the searched rotations get the
+    # latter. One correlation pass (one target spectrum) for all of them.
+    rotations = np.concatenate([hypotheses[:, :3, :3], extra[:, :3, :3]])
+    shifts = correlation_translations(src, tgt, rotations)
+    searched = hypotheses.copy()
+    searched[:, :3, 3] = shifts[: len(hypotheses)]
+    extra[:, :3, 3] = shifts[len(hypotheses) :]
+    starts = [(i, start) for i in range(len(hypotheses)) for start in (hypotheses[i], searched[i])]
+    starts += list(zip(parents, extra, strict=True))
     best: tuple[int, RefineResult] | None = None
-    for i in range(len(hypotheses)):
-        for initial in (hypotheses[i], searched[i]):
-            refined = refine_pose(
-                coarse, tgt, initial, max_iterations=iterations, num_threads=num_threads
-            )
-            if best is None or refined.fitness > best[1].fitness:  # ties keep the earlier
-                best = (i, refined)
+    for i, initial in starts:
+        refined = refine_pose(
+            coarse, tgt, initial, max_iterations=iterations, num_threads=num_threads
+        )
+        if best is None or refined.fitness > best[1].fitness:  # ties keep the earlier
+            best = (i, refined)
     assert best is not None  # at least one hypothesis
     # Polish: a start whose rotation was off can converge to the right rotation but a shifted
     # translation (streets repeat along the road). Under the refined rotation the occupancy
-    # correlation finds the translation again; both candidates are refined on every surfel.
+    # correlation finds the translation again; the better of the two goes on to all surfels.
     pose = best[1].transformation
     shifted = pose.copy()
     shifted[:3, 3] = correlation_translations(src, tgt, pose[None, :3, :3])[0]
-    final = None
-    for initial in (pose, shifted) if stride > 1 else (shifted,):
-        refined = refine_pose(src, tgt, initial, num_threads=num_threads)
-        if final is None or refined.fitness > final.fitness:
-            final = refined
-    if stride == 1 and best[1].fitness >= final.fitness:
-        final = best[1]
-    return best[0], final
+    polished = refine_pose(coarse, tgt, shifted, max_iterations=iterations, num_threads=num_threads)
+    kept = polished if polished.fitness > best[1].fitness else best[1]
+    if stride > 1:
+        kept = refine_pose(src, tgt, kept.transformation, num_threads=num_threads)
+    return best[0], kept
 
 
 def _resolve_model(model: object) -> SurfelRegNet:
@@ -142,8 +157,8 @@ def register(
     :func:`surfelcore.refine_pose`, from the network's translation and from the translation
     that best overlaps the scans under that rotation (an FFT occupancy correlation), on about
     ``coarse_surfels`` source surfels; the start with the highest fitness is then refined on all
-    surfels, both as it is and with its translation searched again under its refined rotation,
-    and the better of the two is returned.
+    surfels, after its translation has been searched again under its refined rotation (kept when
+    that fits better).
 
     Parameters
     ----------

@@ -85,6 +85,15 @@ class RegisterConfig:
     all of them (``refine_pose``'s defaults). 0: every start with all surfels."""
     coarse_iterations: int = 15
     """Gauss-Newton updates per start in that first pass (good starts converge in 5-8)."""
+    search_hypotheses: int = 2
+    """Rotation search around this many best hypotheses (0: none): the network's best rotation
+    is often 10-40 degrees off, outside the refinement's basin."""
+    search_radius_deg: float = 30.0
+    """Rotations within this angle of each searched hypothesis are ranked ..."""
+    search_step_deg: float = 15.0
+    """... on a grid of this step (33 rotations per hypothesis) by occupancy overlap, and ..."""
+    search_starts: int = 4
+    """... this many of the best become extra starts (with their correlation translation)."""
 
 
 SURFEL_DEFAULTS = SurfelConfig()

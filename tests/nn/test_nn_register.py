@@ -86,39 +86,25 @@ def _starts(src, tgt, hypotheses):
 
 def test_refined_registration_keeps_the_best_fitness(hdl32_surfels):
     from surfelcore._refine import refine_pose
-    from surfelcore.config import REGISTER_DEFAULTS
 
     src, tgt, _ = hdl32_surfels
     net = small_net()
-    # Every start refined on all surfels: the best fitness wins.
+    # Every start refined on all surfels: the rotation search only adds starts and the polish
+    # only replaces the winner by a better fit, so nothing beats the result.
     full = surfelcore.register(src, tgt, model=net, top_k=3, coarse_surfels=0)
     assert_rigid(full.transformation)
     assert set(full.timings) == STAGES and full.timings["refinement"] > 0
-    assert 0.0 <= full.fitness <= 1.0 and full.rmse >= 0.0
-    fits = [
-        (refine_pose(src, tgt, start).fitness, i) for i, start in _starts(src, tgt, full.hypotheses)
-    ]
-    assert full.fitness >= max(fits)[0] - 1e-12  # the polish may only improve on it
-    assert full.hypothesis == max(fits, key=lambda f: (f[0], -fits.index(f)))[1]
-
-    # Default: starts ranked on an even stride of the source, the winner refined on all.
+    assert 0.0 <= full.fitness <= 1.0 and full.rmse >= 0.0 and 0 <= full.hypothesis < 3
+    fits = [refine_pose(src, tgt, start).fitness for _, start in _starts(src, tgt, full.hypotheses)]
+    assert full.fitness >= max(fits) - 1e-12
+    # Default: starts ranked on a stride of the source, the winner refined on all surfels. On
+    # this pair it lands where the exhaustive variant does.
     result = surfelcore.register(src, tgt, model=net, top_k=3)
-    stride = max(1, len(src) // REGISTER_DEFAULTS.coarse_surfels)
-    coarse = src.select(np.arange(0, len(src), stride))
-    ranked = []
-    for i, start in _starts(src, tgt, result.hypotheses):
-        r = refine_pose(coarse, tgt, start, max_iterations=REGISTER_DEFAULTS.coarse_iterations)
-        ranked.append((r.fitness, i, r.transformation))
-    best = ranked[max(range(len(ranked)), key=lambda j: (ranked[j][0], -j))]  # ties: earlier
-    assert result.hypothesis == best[1]
-    from surfelcore._coarse import correlation_translations
-
-    shifted = best[2].copy()
-    shifted[:3, 3] = correlation_translations(src, tgt, best[2][None, :3, :3])[0]
-    polished = [refine_pose(src, tgt, start) for start in (best[2], shifted)]
-    final = polished[1] if polished[1].fitness > polished[0].fitness else polished[0]
-    np.testing.assert_allclose(result.transformation, final.transformation, atol=1e-9)
-    assert result.fitness == pytest.approx(final.fitness)
+    assert_rigid(result.transformation)
+    R = result.transformation[:3, :3].T @ full.transformation[:3, :3]
+    assert np.degrees(np.arccos(np.clip((np.trace(R) - 1) / 2, -1, 1))) < 1.0
+    assert np.linalg.norm(result.transformation[:3, 3] - full.transformation[:3, 3]) < 0.1
+    assert result.fitness == pytest.approx(full.fitness, abs=0.01)
 
 
 def test_refinement_recovers_the_pose_from_a_good_hypothesis(hdl32_surfels):
@@ -192,3 +178,23 @@ def test_bundled_model_registers_the_real_pairs(name, max_re_deg, max_te_cm, dty
     re = np.degrees(np.arccos(np.clip((np.trace(R) - 1) / 2, -1, 1)))
     te = 100 * np.linalg.norm(result.transformation[:3, 3] - pair.T[:3, 3])
     assert re < max_re_deg and te < max_te_cm, (re, te)
+
+
+def test_rotation_search_grid_and_overlap_ranking(hdl32_surfels):
+    """The local grid covers the 30-degree ball; the overlap score prefers the right rotation."""
+    from surfelcore._coarse import local_rotations, overlap_scores
+    from surfelcore.data import axis_angle_matrix
+
+    grid = local_rotations(30.0, 15.0)
+    assert grid.shape == (33, 3, 3)
+    np.testing.assert_allclose(grid[0], np.eye(3))
+    np.testing.assert_allclose(
+        grid @ grid.transpose(0, 2, 1), np.broadcast_to(np.eye(3), grid.shape), atol=1e-12
+    )
+    angles = np.degrees(np.arccos(np.clip((np.trace(grid, axis1=1, axis2=2) - 1) / 2, -1, 1)))
+    assert angles.max() <= 30.0 + 1e-9 and np.all(np.diff(angles) >= -1e-9)  # nearest first
+    src, tgt, T_ref = hdl32_surfels
+    R = T_ref[:3, :3]
+    off = [axis_angle_matrix(axis, 30.0) @ R for axis in np.eye(3)]
+    scores = overlap_scores(src, tgt, np.stack([R, *off]))
+    assert scores[0] > scores[1:].max()
