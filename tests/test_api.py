@@ -107,7 +107,12 @@ def test_cli_version_and_config():
     cfg = subprocess.run(
         [sys.executable, "-m", "surfelcore", "config"], capture_output=True, text=True, check=True
     ).stdout
-    assert json.loads(cfg)["make_surfels"]["voxel_size"] == 0.3
+    defaults = json.loads(cfg)
+    assert defaults["make_surfels"]["voxel_size"] == 0.3
+    from surfelcore.config import REFINE_DEFAULTS, REGISTER_DEFAULTS
+
+    assert defaults["refine_pose"]["max_iterations"] == REFINE_DEFAULTS.max_iterations
+    assert defaults["register"]["search_starts"] == REGISTER_DEFAULTS.search_starts
     info = surfelcore.build_info()
     assert info["openmp"] > 0 and info["max_threads"] >= 1
 
