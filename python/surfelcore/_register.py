@@ -11,7 +11,6 @@ import numpy as np
 from ._preprocess import as_surfels
 from ._surfels import Surfels
 from ._validation import integer
-from .config import REFINE_DEFAULTS
 from .config import REGISTER_DEFAULTS as _D
 
 if TYPE_CHECKING:
@@ -73,7 +72,12 @@ def _refine_hypotheses(
     # only the winner is refined on every surfel. Bad starts run to max_iterations, so this
     # takes most of the refinement's time off.
     stride = max(1, len(src) // coarse_surfels) if coarse_surfels > 0 else 1
-    iterations = _D.coarse_iterations if stride > 1 else REFINE_DEFAULTS.max_iterations
+    coarse_args = {"num_threads": num_threads}
+    if stride > 1:
+        coarse_args.update(
+            max_iterations=_D.coarse_iterations,
+            max_correspondence_distance=_D.coarse_max_correspondence_distance,
+        )
     coarse = src.select(np.arange(0, len(src), stride)) if stride > 1 else src
     # Rotation search: rotations near the best hypotheses, ranked by how well the scans can
     # overlap under them (batched FFT occupancy correlation); the best few become extra starts.
@@ -100,9 +104,7 @@ def _refine_hypotheses(
     starts += list(zip(parents, extra, strict=True))
     best: tuple[int, RefineResult] | None = None
     for i, initial in starts:
-        refined = refine_pose(
-            coarse, tgt, initial, max_iterations=iterations, num_threads=num_threads
-        )
+        refined = refine_pose(coarse, tgt, initial, **coarse_args)
         if best is None or refined.fitness > best[1].fitness:  # ties keep the earlier
             best = (i, refined)
     assert best is not None  # at least one hypothesis
@@ -112,7 +114,7 @@ def _refine_hypotheses(
     pose = best[1].transformation
     shifted = pose.copy()
     shifted[:3, 3] = correlation_translations(src, tgt, pose[None, :3, :3])[0]
-    polished = refine_pose(coarse, tgt, shifted, max_iterations=iterations, num_threads=num_threads)
+    polished = refine_pose(coarse, tgt, shifted, **coarse_args)
     kept = polished if polished.fitness > best[1].fitness else best[1]
     if stride > 1:
         kept = refine_pose(src, tgt, kept.transformation, num_threads=num_threads)

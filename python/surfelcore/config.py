@@ -85,6 +85,11 @@ class RegisterConfig:
     all of them (``refine_pose``'s defaults). 0: every start with all surfels."""
     coarse_iterations: int = 15
     """Gauss-Newton updates per start in that first pass (good starts converge in 5-8)."""
+    coarse_max_correspondence_distance: float = 3.0
+    """Pair gate of that first pass (m); its robust kernel anneals from here to
+    ``refine_pose``'s final scale. Wider than refine_pose's 1 m so that starts 10-15 degrees off
+    (metres off at 20 m range) still find their pairs: on the 16 perturbed real pairs of
+    Table 3, 3 m gave 13 successes against 10 for 1 m (seed 0) and 11 against 11 (seed 1)."""
     search_hypotheses: int = 2
     """Rotation search around this many best hypotheses (0: none): the network's best rotation
     is often 10-40 degrees off, outside the refinement's basin."""
