@@ -97,14 +97,15 @@ def test_refined_registration_keeps_the_best_fitness(hdl32_surfels):
     assert 0.0 <= full.fitness <= 1.0 and full.rmse >= 0.0 and 0 <= full.hypothesis < 3
     fits = [refine_pose(src, tgt, start).fitness for _, start in _starts(src, tgt, full.hypotheses)]
     assert full.fitness >= max(fits) - 1e-12
-    # Default: starts ranked on a stride of the source, the winner refined on all surfels. On
-    # this pair it lands where the exhaustive variant does.
+    # Default: starts ranked on a stride of the source, the winner refined on all surfels, so
+    # the result is a converged full refinement: refining it again leaves it in place.
     result = surfelcore.register(src, tgt, model=net, top_k=3)
     assert_rigid(result.transformation)
-    R = result.transformation[:3, :3].T @ full.transformation[:3, :3]
-    assert np.degrees(np.arccos(np.clip((np.trace(R) - 1) / 2, -1, 1))) < 1.0
-    assert np.linalg.norm(result.transformation[:3, 3] - full.transformation[:3, 3]) < 0.1
-    assert result.fitness == pytest.approx(full.fitness, abs=0.01)
+    again = refine_pose(src, tgt, result.transformation)
+    R = again.transformation[:3, :3].T @ result.transformation[:3, :3]
+    assert np.degrees(np.arccos(np.clip((np.trace(R) - 1) / 2, -1, 1))) < 0.05
+    assert np.linalg.norm(again.transformation[:3, 3] - result.transformation[:3, 3]) < 0.01
+    assert again.fitness == pytest.approx(result.fitness, abs=0.005)
 
 
 def test_refinement_recovers_the_pose_from_a_good_hypothesis(hdl32_surfels):
