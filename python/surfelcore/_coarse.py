@@ -13,7 +13,7 @@ import numpy as np
 
 from ._surfels import Surfels
 
-__all__ = ["correlation_translations"]
+__all__ = ["correlation_peaks", "correlation_translations", "local_rotations"]
 
 
 def _occupancy(
@@ -26,14 +26,15 @@ def _occupancy(
     return grid
 
 
-def _correlation_peaks(
+def correlation_peaks(
     source: Surfels,
     target: Surfels,
     rotations: np.ndarray,
-    cell: float,
-    extent: float,
-    height: float,
-    chunk: int = 16,
+    *,
+    cell: float = 1.0,
+    extent: float = 48.0,
+    height: float = 8.0,
+    chunk: int = 32,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Per rotation R: the shift t (metres) at the peak of the cross-correlation of the occupancy
     grids of ``R @ source`` and ``target``, and the peak's overlap as a share of the source's
@@ -93,7 +94,7 @@ def correlation_translations(
     (K, 3) float64
         The translations (metres).
     """
-    return _correlation_peaks(source, target, rotations, cell, extent, height)[0]
+    return correlation_peaks(source, target, rotations, cell=cell, extent=extent, height=height)[0]
 
 
 def local_rotations(radius_deg: float, step_deg: float) -> np.ndarray:
@@ -111,18 +112,3 @@ def local_rotations(radius_deg: float, step_deg: float) -> np.ndarray:
         angle = float(np.linalg.norm(v))
         out.append(axis_angle_matrix(v / angle, angle))
     return np.array(out)
-
-
-def overlap_scores(
-    source: Surfels,
-    target: Surfels,
-    rotations: np.ndarray,
-    *,
-    cell: float = 2.0,
-    extent: float = 48.0,
-    height: float = 8.0,
-) -> np.ndarray:
-    """Per rotation R, the best overlap of ``R @ source + t`` with ``target`` over every t, as a
-    share of the source's occupied cells: a cheap score to rank rotations by (the correlation of
-    :func:`correlation_translations` on coarser cells)."""
-    return _correlation_peaks(source, target, rotations, cell, extent, height, chunk=32)[1]

@@ -64,61 +64,60 @@ def _refine_hypotheses(
     num_threads: int | None,
 ) -> tuple[int, RefineResult]:
     """(index of the kept hypothesis, its refinement): see :func:`register`."""
-    from ._coarse import correlation_translations, local_rotations, overlap_scores
+    from ._coarse import correlation_peaks, local_rotations
     from ._refine import refine_pose
 
-    # Every start is refined on an even stride of the source (the surfels are in voxel-key
-    # order, so a stride covers the whole scan); the fitness on the same subset ranks them, and
-    # only the winner is refined on every surfel. Bad starts run to max_iterations, so this
-    # takes most of the refinement's time off.
+    # First pass: every start refined on an even stride of the source (the surfels are in
+    # voxel-key order, so a stride covers the whole scan), few updates and a wide pair gate;
+    # the fitness on that subset ranks the starts. Only the winner is refined on every surfel
+    # with refine_pose's defaults. Bad starts run to their last update, so the stride takes most
+    # of the refinement's time off.
     stride = max(1, len(src) // coarse_surfels) if coarse_surfels > 0 else 1
-    coarse_args = {"num_threads": num_threads}
-    if stride > 1:
-        coarse_args.update(
-            max_iterations=_D.coarse_iterations,
-            max_correspondence_distance=_D.coarse_max_correspondence_distance,
-        )
     coarse = src.select(np.arange(0, len(src), stride)) if stride > 1 else src
-    # Rotation search: rotations near the best hypotheses, ranked by how well the scans can
-    # overlap under them (batched FFT occupancy correlation); the best few become extra starts.
-    searched_hypotheses = min(_D.search_hypotheses, len(hypotheses))
-    extra = np.zeros((0, 4, 4))
-    parents: list[int] = []
-    if searched_hypotheses > 0 and _D.search_starts > 0:
-        local = local_rotations(_D.search_radius_deg, _D.search_step_deg)
-        candidates = np.concatenate([h[:3, :3] @ local for h in hypotheses[:searched_hypotheses]])
-        order = np.argsort(-overlap_scores(coarse, tgt, candidates), kind="stable")
-        picked = order[: _D.search_starts]
-        extra = np.tile(np.eye(4), (len(picked), 1, 1))
-        extra[:, :3, :3] = candidates[picked]
-        parents = [int(j) // len(local) for j in picked]
-    # Two starts per rotation hypothesis: the network's translation, and the one that best
-    # overlaps the scans under that rotation (see _coarse.py); the searched rotations get the
-    # latter. One correlation pass (one target spectrum) for all of them.
-    rotations = np.concatenate([hypotheses[:, :3, :3], extra[:, :3, :3]])
-    shifts = correlation_translations(src, tgt, rotations)
-    searched = hypotheses.copy()
-    searched[:, :3, 3] = shifts[: len(hypotheses)]
-    extra[:, :3, 3] = shifts[len(hypotheses) :]
-    starts = [(i, start) for i in range(len(hypotheses)) for start in (hypotheses[i], searched[i])]
-    starts += list(zip(parents, extra, strict=True))
+    first_pass = {
+        "max_correspondence_distance": _D.coarse_max_correspondence_distance,
+        "num_threads": num_threads,
+    }
+    if stride > 1:
+        first_pass["max_iterations"] = _D.coarse_iterations
+
+    # Rotation search: rotations near the best hypotheses, to be ranked by how well the scans
+    # can overlap under them.
+    searched = min(_D.search_hypotheses, len(hypotheses)) if _D.search_starts > 0 else 0
+    local = local_rotations(_D.search_radius_deg, _D.search_step_deg)
+    candidates = [h[:3, :3] @ local for h in hypotheses[:searched]]
+    rotations = np.concatenate([hypotheses[:, :3, :3], *candidates])
+    # One batched occupancy correlation for the hypotheses and the candidates: each rotation's
+    # best translation and overlap (see _coarse.py).
+    shifts, overlaps = correlation_peaks(coarse, tgt, rotations, cell=_D.correlation_cell)
+    k = len(hypotheses)
+    with_shift = hypotheses.copy()
+    with_shift[:, :3, 3] = shifts[:k]
+    # Two starts per hypothesis (the network's translation, the correlation's), then the best
+    # candidates of the search with theirs.
+    starts = [(i, start) for i in range(k) for start in (hypotheses[i], with_shift[i])]
+    for j in k + np.argsort(-overlaps[k:], kind="stable")[: _D.search_starts]:
+        start = np.eye(4)
+        start[:3, :3], start[:3, 3] = rotations[j], shifts[j]
+        starts.append(((int(j) - k) // len(local), start))
+
     best: tuple[int, RefineResult] | None = None
     for i, initial in starts:
-        refined = refine_pose(coarse, tgt, initial, **coarse_args)
+        refined = refine_pose(coarse, tgt, initial, **first_pass)
         if best is None or refined.fitness > best[1].fitness:  # ties keep the earlier
             best = (i, refined)
     assert best is not None  # at least one hypothesis
     # Polish: a start whose rotation was off can converge to the right rotation but a shifted
-    # translation (streets repeat along the road). Under the refined rotation the occupancy
-    # correlation finds the translation again; the better of the two goes on to all surfels.
+    # translation (streets repeat along the road). Under the refined rotation the correlation
+    # finds the translation again; the better of the two goes on to all surfels.
     pose = best[1].transformation
     shifted = pose.copy()
-    shifted[:3, 3] = correlation_translations(src, tgt, pose[None, :3, :3])[0]
-    polished = refine_pose(coarse, tgt, shifted, **coarse_args)
+    shifted[:3, 3] = correlation_peaks(coarse, tgt, pose[None, :3, :3], cell=_D.correlation_cell)[
+        0
+    ][0]
+    polished = refine_pose(coarse, tgt, shifted, **first_pass)
     kept = polished if polished.fitness > best[1].fitness else best[1]
-    if stride > 1:
-        kept = refine_pose(src, tgt, kept.transformation, num_threads=num_threads)
-    return best[0], kept
+    return best[0], refine_pose(src, tgt, kept.transformation, num_threads=num_threads)
 
 
 def _resolve_model(model: object) -> SurfelRegNet:

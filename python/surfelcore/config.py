@@ -86,10 +86,11 @@ class RegisterConfig:
     coarse_iterations: int = 15
     """Gauss-Newton updates per start in that first pass (good starts converge in 5-8)."""
     coarse_max_correspondence_distance: float = 3.0
-    """Pair gate of that first pass (m); its robust kernel anneals from here to
-    ``refine_pose``'s final scale. Wider than refine_pose's 1 m so that starts 10-15 degrees off
-    (metres off at 20 m range) still find their pairs: on the 16 perturbed real pairs of
-    Table 3, 3 m gave 13 successes against 10 for 1 m (seed 0) and 11 against 11 (seed 1)."""
+    """Pair gate of the first pass (m), also when every start uses all surfels; its robust
+    kernel anneals from here to ``refine_pose``'s final scale. Wider than refine_pose's 1 m so
+    that starts 10-15 degrees off (metres off at 20 m range) still find their pairs: on the 16
+    perturbed real pairs of Table 3, 3 m gave 13 successes against 10 for 1 m (seed 0) and 11
+    against 11 (seed 1)."""
     search_hypotheses: int = 2
     """Rotation search around this many best hypotheses (0: none): the network's best rotation
     is often 10-40 degrees off, outside the refinement's basin."""
@@ -99,6 +100,9 @@ class RegisterConfig:
     """... on a grid of this step (33 rotations per hypothesis) by occupancy overlap, and ..."""
     search_starts: int = 4
     """... this many of the best become extra starts (with their correlation translation)."""
+    correlation_cell: float = 2.0
+    """Cell (m) of the occupancy correlation that gives the starts their translation and ranks
+    the searched rotations; the first pass's wide pair gate absorbs its error."""
 
 
 SURFEL_DEFAULTS = SurfelConfig()

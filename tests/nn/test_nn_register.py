@@ -76,36 +76,23 @@ def test_network_pose_on_real_arrays_with_the_default_model(hdl32_pair, dtype):
     np.testing.assert_allclose(pred.hypotheses, result.hypotheses, atol=1e-6)
 
 
-def _starts(src, tgt, hypotheses):
-    from surfelcore._coarse import correlation_translations
-
-    searched = hypotheses.copy()
-    searched[:, :3, 3] = correlation_translations(src, tgt, hypotheses[:, :3, :3])
-    return [(i, start) for i in range(len(hypotheses)) for start in (hypotheses[i], searched[i])]
-
-
-def test_refined_registration_keeps_the_best_fitness(hdl32_surfels):
+def test_registration_returns_a_converged_full_refinement(hdl32_surfels):
     from surfelcore._refine import refine_pose
 
     src, tgt, _ = hdl32_surfels
     net = small_net()
-    # Every start refined on all surfels: the rotation search only adds starts and the polish
-    # only replaces the winner by a better fit, so nothing beats the result.
-    full = surfelcore.register(src, tgt, model=net, top_k=3, coarse_surfels=0)
-    assert_rigid(full.transformation)
-    assert set(full.timings) == STAGES and full.timings["refinement"] > 0
-    assert 0.0 <= full.fitness <= 1.0 and full.rmse >= 0.0 and 0 <= full.hypothesis < 3
-    fits = [refine_pose(src, tgt, start).fitness for _, start in _starts(src, tgt, full.hypotheses)]
-    assert full.fitness >= max(fits) - 1e-12
-    # Default: starts ranked on a stride of the source, the winner refined on all surfels, so
-    # the result is a converged full refinement: refining it again leaves it in place.
-    result = surfelcore.register(src, tgt, model=net, top_k=3)
-    assert_rigid(result.transformation)
-    again = refine_pose(src, tgt, result.transformation)
-    R = again.transformation[:3, :3].T @ result.transformation[:3, :3]
-    assert np.degrees(np.arccos(np.clip((np.trace(R) - 1) / 2, -1, 1))) < 0.05
-    assert np.linalg.norm(again.transformation[:3, 3] - result.transformation[:3, 3]) < 0.01
-    assert again.fitness == pytest.approx(result.fitness, abs=0.005)
+    # Both modes (starts on a stride of the source, or on all of it) end with a refinement on
+    # every surfel: refining the result again leaves it in place.
+    for coarse_surfels in (0, 2000):
+        result = surfelcore.register(src, tgt, model=net, top_k=3, coarse_surfels=coarse_surfels)
+        assert_rigid(result.transformation)
+        assert set(result.timings) == STAGES and result.timings["refinement"] > 0
+        assert 0.0 <= result.fitness <= 1.0 and result.rmse >= 0.0 and 0 <= result.hypothesis < 3
+        again = refine_pose(src, tgt, result.transformation)
+        R = again.transformation[:3, :3].T @ result.transformation[:3, :3]
+        assert np.degrees(np.arccos(np.clip((np.trace(R) - 1) / 2, -1, 1))) < 0.05
+        assert np.linalg.norm(again.transformation[:3, 3] - result.transformation[:3, 3]) < 0.01
+        assert again.fitness == pytest.approx(result.fitness, abs=0.005)
 
 
 def test_refinement_recovers_the_pose_from_a_good_hypothesis(hdl32_surfels):
@@ -183,7 +170,7 @@ def test_bundled_model_registers_the_real_pairs(name, max_re_deg, max_te_cm, dty
 
 def test_rotation_search_grid_and_overlap_ranking(hdl32_surfels):
     """The local grid covers the 30-degree ball; the overlap score prefers the right rotation."""
-    from surfelcore._coarse import local_rotations, overlap_scores
+    from surfelcore._coarse import correlation_peaks, local_rotations
     from surfelcore.data import axis_angle_matrix
 
     grid = local_rotations(30.0, 15.0)
@@ -197,5 +184,6 @@ def test_rotation_search_grid_and_overlap_ranking(hdl32_surfels):
     src, tgt, T_ref = hdl32_surfels
     R = T_ref[:3, :3]
     off = [axis_angle_matrix(axis, 30.0) @ R for axis in np.eye(3)]
-    scores = overlap_scores(src, tgt, np.stack([R, *off]))
+    shifts, scores = correlation_peaks(src, tgt, np.stack([R, *off]), cell=2.0)
+    np.testing.assert_allclose(shifts[0], T_ref[:3, 3], atol=2.0)  # within a cell or so
     assert scores[0] > scores[1:].max()
