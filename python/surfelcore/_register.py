@@ -56,6 +56,32 @@ class RegistrationResult:
     timings: dict[str, float] = field(default_factory=dict)
 
 
+def _starts(coarse: Surfels, tgt: Surfels, hypotheses: np.ndarray) -> list[tuple[int, np.ndarray]]:
+    """(hypothesis index, initial pose) of every start of the first refinement pass.
+
+    Two per hypothesis: the network's translation, and the one that best overlaps the scans
+    under its rotation. Then a rotation search: rotations near the best hypotheses, ranked by
+    how well the scans can overlap under them, the best few with their own translation. One
+    batched occupancy correlation serves all of them (see _coarse.py).
+    """
+    from ._coarse import correlation_peaks, local_rotations
+
+    searched = min(_D.search_hypotheses, len(hypotheses)) if _D.search_starts > 0 else 0
+    local = local_rotations(_D.search_radius_deg, _D.search_step_deg)
+    candidates = [h[:3, :3] @ local for h in hypotheses[:searched]]
+    rotations = np.concatenate([hypotheses[:, :3, :3], *candidates])
+    shifts, overlaps = correlation_peaks(coarse, tgt, rotations, cell=_D.correlation_cell)
+    k = len(hypotheses)
+    with_shift = hypotheses.copy()
+    with_shift[:, :3, 3] = shifts[:k]
+    starts = [(i, start) for i in range(k) for start in (hypotheses[i], with_shift[i])]
+    for j in k + np.argsort(-overlaps[k:], kind="stable")[: _D.search_starts]:
+        start = np.eye(4)
+        start[:3, :3], start[:3, 3] = rotations[j], shifts[j]
+        starts.append(((int(j) - k) // len(local), start))
+    return starts
+
+
 def _refine_hypotheses(
     src: Surfels,
     tgt: Surfels,
@@ -64,7 +90,7 @@ def _refine_hypotheses(
     num_threads: int | None,
 ) -> tuple[int, RefineResult]:
     """(index of the kept hypothesis, its refinement): see :func:`register`."""
-    from ._coarse import correlation_peaks, local_rotations
+    from ._coarse import correlation_translations
     from ._refine import refine_pose
 
     # First pass: every start refined on an even stride of the source (the surfels are in
@@ -80,29 +106,8 @@ def _refine_hypotheses(
     }
     if stride > 1:
         first_pass["max_iterations"] = _D.coarse_iterations
-
-    # Rotation search: rotations near the best hypotheses, to be ranked by how well the scans
-    # can overlap under them.
-    searched = min(_D.search_hypotheses, len(hypotheses)) if _D.search_starts > 0 else 0
-    local = local_rotations(_D.search_radius_deg, _D.search_step_deg)
-    candidates = [h[:3, :3] @ local for h in hypotheses[:searched]]
-    rotations = np.concatenate([hypotheses[:, :3, :3], *candidates])
-    # One batched occupancy correlation for the hypotheses and the candidates: each rotation's
-    # best translation and overlap (see _coarse.py).
-    shifts, overlaps = correlation_peaks(coarse, tgt, rotations, cell=_D.correlation_cell)
-    k = len(hypotheses)
-    with_shift = hypotheses.copy()
-    with_shift[:, :3, 3] = shifts[:k]
-    # Two starts per hypothesis (the network's translation, the correlation's), then the best
-    # candidates of the search with theirs.
-    starts = [(i, start) for i in range(k) for start in (hypotheses[i], with_shift[i])]
-    for j in k + np.argsort(-overlaps[k:], kind="stable")[: _D.search_starts]:
-        start = np.eye(4)
-        start[:3, :3], start[:3, 3] = rotations[j], shifts[j]
-        starts.append(((int(j) - k) // len(local), start))
-
     best: tuple[int, RefineResult] | None = None
-    for i, initial in starts:
+    for i, initial in _starts(coarse, tgt, hypotheses):
         refined = refine_pose(coarse, tgt, initial, **first_pass)
         if best is None or refined.fitness > best[1].fitness:  # ties keep the earlier
             best = (i, refined)
@@ -112,9 +117,9 @@ def _refine_hypotheses(
     # finds the translation again; the better of the two goes on to all surfels.
     pose = best[1].transformation
     shifted = pose.copy()
-    shifted[:3, 3] = correlation_peaks(coarse, tgt, pose[None, :3, :3], cell=_D.correlation_cell)[
-        0
-    ][0]
+    shifted[:3, 3] = correlation_translations(
+        coarse, tgt, pose[None, :3, :3], cell=_D.correlation_cell
+    )[0]
     polished = refine_pose(coarse, tgt, shifted, **first_pass)
     kept = polished if polished.fitness > best[1].fitness else best[1]
     return best[0], refine_pose(src, tgt, kept.transformation, num_threads=num_threads)
@@ -156,10 +161,11 @@ def register(
     order, the same ones ``make_surfels(..., num_surfels=1024)`` keeps. With ``refine=True``
     each of the ``top_k`` best rotation hypotheses is refined with
     :func:`surfelcore.refine_pose`, from the network's translation and from the translation
-    that best overlaps the scans under that rotation (an FFT occupancy correlation), on about
-    ``coarse_surfels`` source surfels; the start with the highest fitness is then refined on all
-    surfels, after its translation has been searched again under its refined rotation (kept when
-    that fits better).
+    that best overlaps the scans under that rotation (an FFT occupancy correlation), and so are
+    the best-overlapping rotations of a local search around the two best hypotheses
+    (``surfelcore.config.RegisterConfig``); this first pass uses about ``coarse_surfels`` source
+    surfels. The start with the highest fitness is then refined on all surfels, after its
+    translation has been searched again under its refined rotation (kept when that fits better).
 
     Parameters
     ----------
