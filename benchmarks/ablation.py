@@ -9,7 +9,8 @@ hypothesis: median and the share within 30 degrees, which is what ``register`` n
 
     .venv/bin/python benchmarks/ablation.py --steps 300 --num-points 256 --out out/ablation
 
-Writes ``out/ablation/ablation.json`` and prints a Markdown table.
+Writes ``out/ablation/ablation.json`` and prints a Markdown table. The first run simulates and
+caches the 1,200 + 32 pairs of ``configs/train-v2.toml`` under ``--cache`` (~5 min here).
 """
 
 from __future__ import annotations
