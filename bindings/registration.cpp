@@ -9,6 +9,7 @@
 #include <pybind11/pybind11.h>
 
 #include <string>
+#include <vector>
 
 namespace surfelcore::bindings {
 
@@ -55,13 +56,23 @@ void define_registration(py::module_& m) {
       [](const FloatArray& src_positions, const FloatArray& src_normals,
          const FloatArray& src_weights, const FloatArray& tgt_positions,
          const FloatArray& tgt_normals, const FloatArray& tgt_weights,
-         const Eigen::Matrix4d& initial, const std::string& residual, const std::string& kernel,
-         double max_correspondence_distance, double kernel_scale, double kernel_scale_initial,
-         double kernel_anneal, double min_normal_cosine, double plane_epsilon,
-         double inlier_distance, int max_iterations, double rotation_epsilon,
-         double translation_epsilon, std::size_t min_correspondences, int num_threads) {
+         const py::array_t<double, py::array::c_style | py::array::forcecast>& initials,
+         const std::string& residual, const std::string& kernel, double max_correspondence_distance,
+         double kernel_scale, double kernel_scale_initial, double kernel_anneal,
+         double min_normal_cosine, double plane_epsilon, double inlier_distance, int max_iterations,
+         double rotation_epsilon, double translation_epsilon, std::size_t min_correspondences,
+         int num_threads) {
         const SurfelsView source = surfels_view(src_positions, src_normals, src_weights, "source");
         const SurfelsView target = surfels_view(tgt_positions, tgt_normals, tgt_weights, "target");
+        if (initials.ndim() != 3 || initials.shape(1) != 4 || initials.shape(2) != 4) {
+          throw std::invalid_argument("initial must be a (4, 4) pose or a (K, 4, 4) stack");
+        }
+        std::vector<Eigen::Matrix4d> starts(static_cast<std::size_t>(initials.shape(0)));
+        for (std::size_t k = 0; k < starts.size(); ++k) {
+          // Row-major (K, 4, 4) input, one pose per start.
+          starts[k] = Eigen::Map<const Eigen::Matrix<double, 4, 4, Eigen::RowMajor>>(
+              initials.data() + 16 * k);
+        }
         RefineParams p;
         p.residual = residual_from(residual);
         p.kernel = kernel_from(kernel);
@@ -77,23 +88,27 @@ void define_registration(py::module_& m) {
         p.translation_epsilon = translation_epsilon;
         p.min_correspondences = min_correspondences;
         p.num_threads = num_threads;
-        RefineOutput r;
+        std::vector<RefineOutput> results;
         {
           py::gil_scoped_release release;
-          r = refine(source, target, initial, p);
+          results = refine(source, target, starts, p);
         }
-        py::dict d;
-        d["transformation"] = r.transformation;
-        d["iterations"] = r.iterations;
-        d["converged"] = r.converged;
-        d["fitness"] = r.fitness;
-        d["rmse"] = r.rmse;
-        d["num_inliers"] = r.num_inliers;
-        d["num_correspondences"] = r.num_correspondences;
-        return d;
+        py::list out;
+        for (const RefineOutput& r : results) {
+          py::dict d;
+          d["transformation"] = r.transformation;
+          d["iterations"] = r.iterations;
+          d["converged"] = r.converged;
+          d["fitness"] = r.fitness;
+          d["rmse"] = r.rmse;
+          d["num_inliers"] = r.num_inliers;
+          d["num_correspondences"] = r.num_correspondences;
+          out.append(d);
+        }
+        return out;
       },
       py::arg("src_positions"), py::arg("src_normals"), py::arg("src_weights"),
-      py::arg("tgt_positions"), py::arg("tgt_normals"), py::arg("tgt_weights"), py::arg("initial"),
+      py::arg("tgt_positions"), py::arg("tgt_normals"), py::arg("tgt_weights"), py::arg("initials"),
       py::arg("residual"), py::arg("kernel"), py::arg("max_correspondence_distance"),
       py::arg("kernel_scale"), py::arg("kernel_scale_initial"), py::arg("kernel_anneal"),
       py::arg("min_normal_cosine"), py::arg("plane_epsilon"), py::arg("inlier_distance"),

@@ -177,6 +177,25 @@ def test_result_type_and_dtypes(hdl32_pair):
         result.fitness = 0.0  # frozen
 
 
+def test_a_stack_of_starts_equals_separate_calls(hdl32_pair):
+    source, target, T = hdl32_pair
+    offset = np.eye(4)
+    offset[:3, 3] = [0.4, -0.3, 0.1]
+    starts = np.stack([T, offset @ T, np.eye(4)])
+    results = refine_pose(source, target, starts, max_iterations=12)
+    assert isinstance(results, list) and len(results) == 3
+    for start, stacked in zip(starts, results, strict=True):
+        alone = refine_pose(source, target, start, max_iterations=12)
+        np.testing.assert_array_equal(stacked.transformation, alone.transformation)
+        assert (stacked.fitness, stacked.iterations) == (alone.fitness, alone.iterations)
+    bad = starts.copy()
+    bad[1, 0, 0] = 2.0
+    with pytest.raises(ValueError, match=r"initial\[1\] must be a rigid"):
+        refine_pose(source, target, bad)
+    with pytest.raises(ValueError, match="non-empty"):
+        refine_pose(source, target, np.zeros((0, 4, 4)))
+
+
 def test_zero_iterations_only_evaluates_the_initial_pose(hdl32_pair):
     source, target, T = hdl32_pair
     result = refine_pose(source, target, T, max_iterations=0)

@@ -252,15 +252,13 @@ Eigen::Matrix4d se3_update(const Vector6d& xi) {
 
 }  // namespace
 
-RefineOutput refine(const SurfelsView& source, const SurfelsView& target,
-                    const Eigen::Matrix4d& initial, const RefineParams& params) {
-  validate(params);
-  validate_surfels(source, "source");
-  validate_surfels(target, "target");
-  Eigen::Matrix4d T = rigid_from(initial);
-  const int nt = resolve_num_threads(params.num_threads);
+namespace {
 
-  const KnnIndex index(target.positions, target.size);
+/// One refinement from `initial` (parameters and surfels already validated).
+RefineOutput refine_from(const SurfelsView& source, const SurfelsView& target,
+                         const KnnIndex& index, const Eigen::Matrix4d& initial,
+                         const RefineParams& params, int nt) {
+  Eigen::Matrix4d T = rigid_from(initial);
   const auto n = static_cast<std::ptrdiff_t>(source.size);
   std::vector<BlockSum> blocks(static_cast<std::size_t>((n + kBlock - 1) / kBlock));
   const bool robust = params.kernel != RobustKernel::None;
@@ -299,6 +297,30 @@ RefineOutput refine(const SurfelsView& source, const SurfelsView& target,
   out.fitness = static_cast<double>(sum.inliers) / static_cast<double>(source.size);
   out.rmse = sum.inliers > 0 ? std::sqrt(sum.inlier_sq / static_cast<double>(sum.inliers)) : 0.0;
   return out;
+}
+
+}  // namespace
+
+std::vector<RefineOutput> refine(const SurfelsView& source, const SurfelsView& target,
+                                 const std::vector<Eigen::Matrix4d>& initials,
+                                 const RefineParams& params) {
+  validate(params);
+  validate_surfels(source, "source");
+  validate_surfels(target, "target");
+  for (const auto& initial : initials) rigid_from(initial);  // every start checked before work
+  const int nt = resolve_num_threads(params.num_threads);
+  const KnnIndex index(target.positions, target.size);  // once for every start
+  std::vector<RefineOutput> out;
+  out.reserve(initials.size());
+  for (const auto& initial : initials) {
+    out.push_back(refine_from(source, target, index, initial, params, nt));
+  }
+  return out;
+}
+
+RefineOutput refine(const SurfelsView& source, const SurfelsView& target,
+                    const Eigen::Matrix4d& initial, const RefineParams& params) {
+  return refine(source, target, std::vector<Eigen::Matrix4d>{initial}, params).front();
 }
 
 }  // namespace surfelcore

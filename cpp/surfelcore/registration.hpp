@@ -4,6 +4,7 @@
 
 #include <Eigen/Core>
 #include <cstddef>
+#include <vector>
 
 #include "surfelcore/types.hpp"
 
@@ -77,5 +78,12 @@ struct RefineOutput {
 ///         surfels, negative weights, a non-rigid initial pose, an out-of-range parameter).
 RefineOutput refine(const SurfelsView& source, const SurfelsView& target,
                     const Eigen::Matrix4d& initial, const RefineParams& params);
+
+/// refine() from several initial poses against one target: its kd-tree is built once (a
+/// registration tries many starts). Results in the order of `initials`, each the same as a
+/// separate call would give. Every pose is checked before any work.
+std::vector<RefineOutput> refine(const SurfelsView& source, const SurfelsView& target,
+                                 const std::vector<Eigen::Matrix4d>& initials,
+                                 const RefineParams& params);
 
 }  // namespace surfelcore

@@ -109,7 +109,7 @@ def refine_pose(
     min_correspondences: int = _D.min_correspondences,
     weighted: bool = True,
     num_threads: int | None = None,
-) -> RefineResult:
+) -> RefineResult | list[RefineResult]:
     """Refine a coarse pose by robust, confidence-weighted surfel ICP (Gauss-Newton on SE(3)).
 
     Every iteration moves the source by the current pose, pairs each source surfel with its
@@ -124,9 +124,10 @@ def refine_pose(
     ----------
     source, target : Surfels or (N, 3)/(N, 4) array_like
         Surfel sets; raw points go through :func:`surfelcore.make_surfels` with its defaults.
-    initial : (4, 4) array_like, optional
+    initial : (4, 4) or (K, 4, 4) array_like, optional
         Initial pose ``p_target = T @ p_source`` (default identity). Its rotation block is
-        projected onto SO(3); it must be a rotation to within 1e-3.
+        projected onto SO(3); it must be a rotation to within 1e-3. A stack of K poses refines
+        from each of them against one kd-tree of the target (built once) and returns a list.
     max_correspondence_distance : float
         Pairs farther apart than this (m) are not used.
     max_iterations : int
@@ -158,7 +159,7 @@ def refine_pose(
 
     Returns
     -------
-    RefineResult
+    RefineResult, or a list of K for a stack of initial poses
 
     Raises
     ------
@@ -180,7 +181,14 @@ def refine_pose(
     tgt = as_surfels(target, "target", nt)
     if len(src) == 0 or len(tgt) == 0:
         raise ValueError("source and target must each contain at least one surfel")
-    T0 = _pose(initial, "initial")
+    stacked = initial is not None and np.ndim(initial) == 3
+    if stacked:
+        starts = _as_numeric_array(initial, "initial").astype(np.float64)
+        if starts.shape[1:] != (4, 4) or len(starts) == 0:
+            raise ValueError(f"initial must be (4, 4) or a non-empty (K, 4, 4), got {starts.shape}")
+        T0 = np.stack([_pose(T, f"initial[{k}]") for k, T in enumerate(starts)])
+    else:
+        T0 = _pose(initial, "initial")[None]
     max_d = positive_float(max_correspondence_distance, "max_correspondence_distance")
     iters = integer(max_iterations, "max_iterations", 0)
     residual = _choice(residual, "residual", _RESIDUALS)
@@ -234,11 +242,15 @@ def refine_pose(
         )
     except ValueError as exc:  # the core names the input; keep the message
         raise ValueError(str(exc)) from None
-    return RefineResult(
-        transformation=np.asarray(out["transformation"], dtype=np.float64),
-        fitness=float(out["fitness"]),
-        rmse=float(out["rmse"]),
-        iterations=int(out["iterations"]),
-        converged=bool(out["converged"]),
-        num_inliers=int(out["num_inliers"]),
-    )
+    results = [
+        RefineResult(
+            transformation=np.asarray(r["transformation"], dtype=np.float64),
+            fitness=float(r["fitness"]),
+            rmse=float(r["rmse"]),
+            iterations=int(r["iterations"]),
+            converged=bool(r["converged"]),
+            num_inliers=int(r["num_inliers"]),
+        )
+        for r in out
+    ]
+    return results if stacked else results[0]

@@ -106,12 +106,11 @@ def _refine_hypotheses(
     }
     if stride > 1:
         first_pass["max_iterations"] = _D.coarse_iterations
-    best: tuple[int, RefineResult] | None = None
-    for i, initial in _starts(coarse, tgt, hypotheses):
-        refined = refine_pose(coarse, tgt, initial, **first_pass)
-        if best is None or refined.fitness > best[1].fitness:  # ties keep the earlier
-            best = (i, refined)
-    assert best is not None  # at least one hypothesis
+    starts = _starts(coarse, tgt, hypotheses)
+    # One call for every start: the target's kd-tree is built once.
+    results = refine_pose(coarse, tgt, np.stack([pose for _, pose in starts]), **first_pass)
+    winner = max(range(len(results)), key=lambda j: (results[j].fitness, -j))  # ties: earlier
+    best = (starts[winner][0], results[winner])
     # Polish: a start whose rotation was off can converge to the right rotation but a shifted
     # translation (streets repeat along the road). Under the refined rotation the correlation
     # finds the translation again; the better of the two goes on to all surfels.
