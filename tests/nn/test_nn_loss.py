@@ -118,3 +118,26 @@ def test_l1_and_l2_point_losses_are_the_plain_penalties():
     assert float(huber_point_loss(*args, kind="huber")) == pytest.approx(huber)
     with pytest.raises(ValueError, match="point_loss"):
         RegistrationLoss(point_loss="l3")
+
+
+def test_residual_term_is_the_chordal_rotation_error():
+    src, tgt, T_gt, _ = toy_pair(torch.float64)
+    R_gt = T_gt[:, :3, :3]
+    turn = torch.tensor(T.rotations[5], dtype=torch.float64)  # a non-identity group rotation
+    out = RegistrationOutput(
+        (turn @ R_gt)[:, None],
+        T_gt[:, None, :3, 3],
+        torch.tensor([[0]]),
+        torch.zeros(1, 60, dtype=torch.float64),
+        torch.zeros(1, 12, 12),
+    )
+    batch_s = SurfelBatch(src, torch.zeros_like(src), torch.ones(1, src.shape[1]))
+    batch_t = SurfelBatch(tgt, torch.zeros_like(tgt), torch.ones(1, tgt.shape[1]))
+    loss = RegistrationLoss(residual_weight=3.0)(out, batch_s, batch_t, T_gt)
+    expected = float(torch.linalg.norm(turn - torch.eye(3, dtype=torch.float64)))  # ||(G - I) R||
+    assert float(loss.residual) == pytest.approx(expected) and expected > 0.5
+    torch.testing.assert_close(loss.total, loss.point + loss.rotation + 3.0 * loss.residual)
+    exact = RegistrationLoss()(out._replace(rotation=R_gt[:, None]), batch_s, batch_t, T_gt)
+    assert float(exact.residual) < 1e-12
+    with pytest.raises(ValueError, match="residual_weight"):
+        RegistrationLoss(residual_weight=-1.0)

@@ -26,16 +26,19 @@ class LossOutput(NamedTuple):
     Attributes
     ----------
     total : () Tensor
-        ``point + rotation_weight * rotation``.
+        ``point + rotation_weight * rotation + residual_weight * residual``.
     point : () Tensor
         Confidence-weighted Huber loss (metres).
     rotation : () Tensor
         Cross-entropy of the 60 rotation scores against the nearest group element.
+    residual : () Tensor
+        Chordal distance ``||R - R_gt||_F`` of the first hypothesis' rotation (0 to 2*sqrt(2)).
     """
 
     total: Tensor
     point: Tensor
     rotation: Tensor
+    residual: Tensor
 
 
 @torch.no_grad()
@@ -135,6 +138,11 @@ class RegistrationLoss(nn.Module):
         Weight source points by their confidence.
     point_loss : {"huber", "l1", "l2"}
         Penalty of the point loss.
+    residual_weight : float
+        Weight of a direct rotation term, the chordal distance of the first hypothesis' rotation
+        to the ground truth. The point loss alone is dominated by the translation error (metres
+        while the translation is still poor), which leaves the residual rotation within the
+        group cell almost untrained; 0 keeps the paper's loss.
     """
 
     def __init__(
@@ -143,8 +151,12 @@ class RegistrationLoss(nn.Module):
         rotation_weight: float = 1.0,
         confidence_weighted: bool = True,
         point_loss: str = "huber",
+        residual_weight: float = 0.0,
     ) -> None:
         super().__init__()
+        if not residual_weight >= 0:
+            raise ValueError(f"residual_weight must be >= 0, got {residual_weight}")
+        self.residual_weight = float(residual_weight)
         if not delta > 0:
             raise ValueError(f"delta must be positive, got {delta}")
         if point_loss not in ("huber", "l1", "l2"):
@@ -192,4 +204,6 @@ class RegistrationLoss(nn.Module):
         ce = F.cross_entropy(
             output.rotation_scores, rotation_labels(gt_rotation, self.group.rotations)
         )
-        return LossOutput(point + self.rotation_weight * ce, point, ce)
+        residual = (output.rotation[:, 0] - gt_rotation).flatten(1).norm(dim=1).mean()
+        total = point + self.rotation_weight * ce + self.residual_weight * residual
+        return LossOutput(total, point, ce, residual)

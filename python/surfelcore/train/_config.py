@@ -37,6 +37,9 @@ class TrainConfig:
         Huber threshold of the point loss (the paper's 0.6 m).
     point_loss : {"huber", "l1", "l2"}
         Penalty of the point loss (L1/L2: ablations).
+    residual_weight : float
+        Weight of the direct rotation term of ``surfelcore.nn.RegistrationLoss`` (0: the
+        paper's loss, as v1 was trained).
     seed : int
         Seeds everything: pair order, augmentation, initial weights.
     sensor : str
@@ -79,6 +82,7 @@ class TrainConfig:
     rotation_weight: float = 1.0
     huber_delta: float = 0.6
     point_loss: str = "huber"
+    residual_weight: float = 0.0
     seed: int = 0
     sensor: str = "hdl64"
     azimuth_step_deg: float | None = None

@@ -148,6 +148,7 @@ def train(config: TrainConfig, *, resume: bool = True, progress: bool = True) ->
         delta=config.huber_delta,
         rotation_weight=config.rotation_weight,
         point_loss=config.point_loss,
+        residual_weight=config.residual_weight,
     )
     ckpt_path = out / "checkpoint.pt"
     start = 0
@@ -193,6 +194,7 @@ def train(config: TrainConfig, *, resume: bool = True, progress: bool = True) ->
         done = step + 1
         if rank == 0:
             point, ce = float(loss.point.detach()), float(loss.rotation.detach())
+            residual = float(loss.residual.detach())
             bar.set_postfix(loss=f"{last_loss:.3f}", point=f"{point:.3f}", ce=f"{ce:.2f}")
             record: dict[str, Any] = {}
             if done % config.log_every == 0 or done == config.steps:
@@ -201,6 +203,7 @@ def train(config: TrainConfig, *, resume: bool = True, progress: bool = True) ->
                     "loss": last_loss,
                     "point": point,
                     "ce": ce,
+                    "residual": residual,
                     "lr": optimizer.param_groups[0]["lr"],
                     "seconds": time.perf_counter() - t0,
                 }
