@@ -30,6 +30,12 @@ def kitti_scan() -> np.ndarray:
 
 
 @pytest.fixture(scope="session")
+def kitti_scan_000049() -> np.ndarray:
+    """KITTI HDL-64E scan 000049 (120,258 points), (N, 4) float32."""
+    return load_bin(shared_file("kitti", "000049.bin"))
+
+
+@pytest.fixture(scope="session")
 def hdl32_scan() -> np.ndarray:
     """HDL-32E scan (64,685 points), (N, 4) float32 with 0-128 intensity."""
     return load_bin(shared_file("hdl32", "source.bin"))

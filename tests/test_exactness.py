@@ -16,18 +16,7 @@ import numpy as np
 import pytest
 
 import surfelcore
-from conftest import load_bin, shared_file
 from surfelcore._bench_cli import sized_scan
-
-
-@pytest.fixture(scope="module")
-def kitti() -> np.ndarray:
-    return load_bin(shared_file("kitti", "000000.bin"))
-
-
-@pytest.fixture(scope="module")
-def kitti_other() -> np.ndarray:
-    return load_bin(shared_file("kitti", "000049.bin"))
 
 
 def reference_voxels(pts, inten, v):
@@ -55,16 +44,16 @@ VOXEL_CASES = ["kitti 0.3", "kitti 0.1", "shuffled", "offset 1e7", "dense voxels
 
 
 @pytest.mark.parametrize("case", VOXEL_CASES)
-def test_voxel_grid_matches_numpy_reference(case, kitti):
+def test_voxel_grid_matches_numpy_reference(case, kitti_scan):
     rng = np.random.default_rng(0)
     pts, inten, v = {
-        "kitti 0.3": lambda: (kitti[:, :3], kitti[:, 3], 0.3),
-        "kitti 0.1": lambda: (kitti[:, :3], kitti[:, 3], 0.1),
-        "shuffled": lambda: (kitti[rng.permutation(len(kitti))][:, :3], None, 0.3),
-        "offset 1e7": lambda: (kitti[:, :3].astype(np.float64) + 1e7, None, 0.3),
+        "kitti 0.3": lambda: (kitti_scan[:, :3], kitti_scan[:, 3], 0.3),
+        "kitti 0.1": lambda: (kitti_scan[:, :3], kitti_scan[:, 3], 0.1),
+        "shuffled": lambda: (kitti_scan[rng.permutation(len(kitti_scan))][:, :3], None, 0.3),
+        "offset 1e7": lambda: (kitti_scan[:, :3].astype(np.float64) + 1e7, None, 0.3),
         "dense voxels": lambda: (rng.normal(0, 0.5, (200_000, 3)), None, 0.25),
         "bad rows": lambda: (
-            np.vstack([kitti[:1000, :3], [[np.nan, 0, 0], [0, 0, 0], [np.inf, 1, 1]]]),
+            np.vstack([kitti_scan[:1000, :3], [[np.nan, 0, 0], [0, 0, 0], [np.inf, 1, 1]]]),
             None,
             0.3,
         ),
@@ -104,7 +93,7 @@ def reference_normals(local, k, sensor_local):
     return normals, valid, spacing
 
 
-def _normal_case(case, kitti):
+def _normal_case(case, kitti_scan):
     rng = np.random.default_rng(0)
     if case == "grid with exact ties":
         g = np.stack(np.meshgrid(np.arange(40), np.arange(40), indexing="ij"), -1).reshape(-1, 2)
@@ -119,15 +108,15 @@ def _normal_case(case, kitti):
     if case == "collinear":
         return np.column_stack([np.arange(50) + 0.5, np.full(50, 0.5), np.full(50, 0.5)]), 1.0, 16
     k = int(case.rsplit("=", 1)[1])
-    return kitti[::7, :3], 0.5, k
+    return kitti_scan[::7, :3], 0.5, k
 
 
 NORMAL_CASES = ["grid with exact ties", "lattice cloud", "5 points, k=5", "collinear"]
 
 
 @pytest.mark.parametrize("case", NORMAL_CASES + ["kitti/7, k=40", "kitti/7, k=3"])
-def test_knn_and_pca_match_brute_force_with_index_tie_break(case, kitti):
-    pts, v, k = _normal_case(case, kitti)
+def test_knn_and_pca_match_brute_force_with_index_tie_break(case, kitti_scan):
+    pts, v, k = _normal_case(case, kitti_scan)
     # The density radius is the mean neighbour spacing / (scale * voxel): it exposes the spacing.
     s = surfelcore.make_surfels(
         pts, voxel_size=v, k=k, num_threads=2, radius_mode="density", density_scale=1e6
@@ -145,8 +134,10 @@ def test_knn_and_pca_match_brute_force_with_index_tie_break(case, kitti):
 
 
 @pytest.mark.parametrize(("n", "voxel"), [(10_000, 0.3), (300_000, 0.1), (1_000_000, 0.3)])
-def test_make_surfels_bitwise_identical_for_one_to_four_threads(n, voxel, kitti, kitti_other):
-    pts = sized_scan([kitti, kitti_other], n)
+def test_make_surfels_bitwise_identical_for_one_to_four_threads(
+    n, voxel, kitti_scan, kitti_scan_000049
+):
+    pts = sized_scan([kitti_scan, kitti_scan_000049], n)
     ref = surfelcore.make_surfels(pts, voxel_size=voxel, num_threads=1)
     for threads in (2, 3, 4):
         out = surfelcore.make_surfels(pts, voxel_size=voxel, num_threads=threads)
