@@ -26,8 +26,8 @@ namespace py = pybind11;
 namespace {
 
 py::tuple cloud2_to_numpy(const pcl::PCLPointCloud2& blob) {
-  const bool has_intensity =
-      std::any_of(blob.fields.begin(), blob.fields.end(), [](const auto& f) { return f.name == "intensity"; });
+  const bool has_intensity = std::any_of(blob.fields.begin(), blob.fields.end(),
+                                         [](const auto& f) { return f.name == "intensity"; });
   pcl::PointCloud<pcl::PointXYZI> cloud;
   if (has_intensity) {
     pcl::fromPCLPointCloud2(blob, cloud);
@@ -57,7 +57,8 @@ py::tuple cloud2_to_numpy(const pcl::PCLPointCloud2& blob) {
 }
 
 pcl::PointCloud<pcl::PointXYZ>::Ptr to_pcl(const py::array_t<float, py::array::c_style>& a) {
-  if (a.ndim() != 2 || a.shape(1) != 3) throw std::invalid_argument("points must have shape (N, 3)");
+  if (a.ndim() != 2 || a.shape(1) != 3)
+    throw std::invalid_argument("points must have shape (N, 3)");
   auto cloud = pcl::make_shared<pcl::PointCloud<pcl::PointXYZ>>();
   cloud->resize(static_cast<std::size_t>(a.shape(0)));
   auto r = a.unchecked<2>();
@@ -80,6 +81,15 @@ py::array_t<float> normals_to_numpy(const pcl::PointCloud<pcl::Normal>& normals)
   return out;
 }
 
+/// PCL's VoxelGrid with a cubic leaf: the downsampling step of both benchmark anchors.
+void voxel_filter(const pcl::PointCloud<pcl::PointXYZ>::Ptr& cloud, float voxel_size,
+                  pcl::PointCloud<pcl::PointXYZ>& down) {
+  pcl::VoxelGrid<pcl::PointXYZ> vg;
+  vg.setInputCloud(cloud);
+  vg.setLeafSize(voxel_size, voxel_size, voxel_size);
+  vg.filter(down);
+}
+
 }  // namespace
 
 PYBIND11_MODULE(_pcl, m) {
@@ -89,7 +99,8 @@ PYBIND11_MODULE(_pcl, m) {
       "read_pcd",
       [](const std::string& path) {
         pcl::PCLPointCloud2 blob;
-        if (pcl::io::loadPCDFile(path, blob) != 0) throw std::invalid_argument("path: cannot read PCD file " + path);
+        if (pcl::io::loadPCDFile(path, blob) != 0)
+          throw std::invalid_argument("path: cannot read PCD file " + path);
         return cloud2_to_numpy(blob);
       },
       py::arg("path"));
@@ -97,7 +108,8 @@ PYBIND11_MODULE(_pcl, m) {
       "read_ply",
       [](const std::string& path) {
         pcl::PCLPointCloud2 blob;
-        if (pcl::io::loadPLYFile(path, blob) != 0) throw std::invalid_argument("path: cannot read PLY file " + path);
+        if (pcl::io::loadPLYFile(path, blob) != 0)
+          throw std::invalid_argument("path: cannot read PLY file " + path);
         return cloud2_to_numpy(blob);
       },
       py::arg("path"));
@@ -105,14 +117,16 @@ PYBIND11_MODULE(_pcl, m) {
       "write_pcd",
       [](const std::string& path, const py::array_t<float, py::array::c_style>& points) {
         auto cloud = to_pcl(points);
-        if (pcl::io::savePCDFileBinary(path, *cloud) != 0) throw std::invalid_argument("path: cannot write " + path);
+        if (pcl::io::savePCDFileBinary(path, *cloud) != 0)
+          throw std::invalid_argument("path: cannot write " + path);
       },
       py::arg("path"), py::arg("points"));
 
   // Reference normals: pcl::NormalEstimation (serial) with a k-NN search, viewpoint-oriented.
   m.def(
       "estimate_normals",
-      [](const py::array_t<float, py::array::c_style>& points, int k, const std::array<float, 3>& viewpoint) {
+      [](const py::array_t<float, py::array::c_style>& points, int k,
+         const std::array<float, 3>& viewpoint) {
         auto cloud = to_pcl(points);
         pcl::PointCloud<pcl::Normal> normals;
         {
@@ -131,7 +145,8 @@ PYBIND11_MODULE(_pcl, m) {
   // Benchmark anchor: VoxelGrid + NormalEstimationOMP, the way PCL users build this pipeline.
   m.def(
       "voxel_normals",
-      [](const py::array_t<float, py::array::c_style>& points, float voxel_size, int k, int num_threads) {
+      [](const py::array_t<float, py::array::c_style>& points, float voxel_size, int k,
+         int num_threads) {
         auto cloud = to_pcl(points);
         auto down = pcl::make_shared<pcl::PointCloud<pcl::PointXYZ>>();
         pcl::PointCloud<pcl::Normal> normals;
@@ -139,12 +154,10 @@ PYBIND11_MODULE(_pcl, m) {
         {
           py::gil_scoped_release release;
           const double t0 = omp_get_wtime();
-          pcl::VoxelGrid<pcl::PointXYZ> vg;
-          vg.setInputCloud(cloud);
-          vg.setLeafSize(voxel_size, voxel_size, voxel_size);
-          vg.filter(*down);
+          voxel_filter(cloud, voxel_size, *down);
           const double t1 = omp_get_wtime();
-          pcl::NormalEstimationOMP<pcl::PointXYZ, pcl::Normal> ne(static_cast<unsigned int>(num_threads));
+          pcl::NormalEstimationOMP<pcl::PointXYZ, pcl::Normal> ne(
+              static_cast<unsigned int>(num_threads));
           ne.setInputCloud(down);
           ne.setSearchMethod(pcl::make_shared<pcl::search::KdTree<pcl::PointXYZ>>());
           ne.setKSearch(k);
@@ -185,10 +198,7 @@ PYBIND11_MODULE(_pcl, m) {
         {
           py::gil_scoped_release release;
           const double t0 = omp_get_wtime();
-          pcl::VoxelGrid<pcl::PointXYZ> vg;
-          vg.setInputCloud(cloud);
-          vg.setLeafSize(voxel_size, voxel_size, voxel_size);
-          vg.filter(*down);
+          voxel_filter(cloud, voxel_size, *down);
           const double t1 = omp_get_wtime();
           auto tree = pcl::make_shared<pcl::search::KdTree<pcl::PointXYZ>>(false);
           tree->setInputCloud(down);

@@ -644,6 +644,17 @@ void symmetric_eigen3(const double* c, double* ev, double* e0) {
   for (int a = 0; a < 3; ++a) e0[a] = x[a] * inv;
 }
 
+/// Adds one neighbour (rank key) to the PCA sums: offsets from (ox, oy, oz), their products,
+/// and the distance (x, y, z, xx, xy, xz, yy, yz, zz, spacing), in double.
+inline void add_neighbour(const LeafTree& t, std::uint64_t key, double ox, double oy, double oz,
+                          double* sum) {
+  const std::uint32_t p = t.pos[rank_index(key)];
+  const double dx = t.x[p] - ox, dy = t.y[p] - oy, dz = t.z[p] - oz;
+  const double add[10] = {dx,      dy,      dz,      dx * dx, dx * dy,
+                          dx * dz, dy * dy, dy * dz, dz * dz, std::sqrt(double{rank_dist(key)})};
+  for (int k = 0; k < 10; ++k) sum[k] += add[k];
+}
+
 /// PCA normal of the neighbourhood nb (rank keys; see estimate_normals for the rules) of the
 /// point at curve position j; writes the outputs of that point.
 void pca_normal(const LeafTree& t, const std::uint64_t* nb, std::size_t kk, std::size_t j,
@@ -682,22 +693,12 @@ void pca_normal(const LeafTree& t, const std::uint64_t* nb, std::size_t kk, std:
     sum[k] = lane[0] + lane[1];
   }
   if (n < kk) {  // odd kk: the last neighbour
-    const std::uint32_t p = t.pos[rank_index(nb[n])];
-    const double dx = t.x[p] - ox, dy = t.y[p] - oy, dz = t.z[p] - oz;
-    const double add[10] = {
-        dx,      dy,      dz,      dx * dx, dx * dy,
-        dx * dz, dy * dy, dy * dz, dz * dz, std::sqrt(double{rank_dist(nb[n])})};
-    for (int k = 0; k < 10; ++k) sum[k] += add[k];
+    add_neighbour(t, nb[n], ox, oy, oz, sum);
   }
 #else
   for (double& v : sum) v = 0.0;
   for (std::size_t n = 0; n < kk; ++n) {
-    const std::uint32_t p = t.pos[rank_index(nb[n])];
-    const double dx = t.x[p] - ox, dy = t.y[p] - oy, dz = t.z[p] - oz;
-    const double add[10] = {
-        dx,      dy,      dz,      dx * dx, dx * dy,
-        dx * dz, dy * dy, dy * dz, dz * dz, std::sqrt(double{rank_dist(nb[n])})};
-    for (int k = 0; k < 10; ++k) sum[k] += add[k];
+    add_neighbour(t, nb[n], ox, oy, oz, sum);
   }
 #endif
   const std::size_t i = t.ids[j];

@@ -13,7 +13,7 @@ import numpy as np
 
 from ._surfels import Surfels
 
-__all__ = ["correlation_peaks", "correlation_translations", "local_rotations"]
+__all__ = ["correlation_peaks", "local_rotations"]
 
 
 def _occupancy(
@@ -36,10 +36,31 @@ def correlation_peaks(
     height: float = 8.0,
     chunk: int = 32,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Per rotation R: the shift t (metres) at the peak of the cross-correlation of the occupancy
-    grids of ``R @ source`` and ``target``, and the peak's overlap as a share of the source's
-    occupied cells. One target spectrum, rotations in batches through torch's FFT (float32,
-    threaded)."""
+    """Per rotation R, the translation t best overlapping ``R @ source + t`` with ``target``
+    (the peak of the cross-correlation of their occupancy grids), and that overlap as a share of
+    the source's occupied cells: both what a start's translation and a rotation's rank need. One
+    target spectrum for all rotations, which go through torch's FFT in batches (float32,
+    threaded).
+
+    Parameters
+    ----------
+    source, target : Surfels
+        Only positions within ``extent`` (horizontally) and ``height`` (vertically) metres of
+        each cloud's own sensor origin count.
+    rotations : (K, 3, 3) array_like
+        Rotations applied to the source first.
+    cell : float
+        Grid cell (m): the answer is good to about one cell, which the refinement removes.
+    chunk : int
+        Rotations per FFT batch.
+
+    Returns
+    -------
+    shifts : (K, 3) float64
+        The translations (metres).
+    overlaps : (K,) float64
+        The overlap at each peak, in [0, 1].
+    """
     import torch
 
     Rs = np.asarray(rotations, dtype=np.float64).reshape(-1, 3, 3)
@@ -66,35 +87,6 @@ def correlation_peaks(
         occupied = g.flatten(1).sum(1).clamp_min(1.0)
         scores[start : start + len(grids)] = (value / occupied).numpy()
     return shifts, scores
-
-
-def correlation_translations(
-    source: Surfels,
-    target: Surfels,
-    rotations: np.ndarray,
-    *,
-    cell: float = 1.0,
-    extent: float = 48.0,
-    height: float = 8.0,
-) -> np.ndarray:
-    """Per rotation R, the translation t best overlapping ``R @ source + t`` with ``target``.
-
-    Parameters
-    ----------
-    source, target : Surfels
-        Only positions within ``extent`` (horizontally) and ``height`` (vertically) metres of
-        each cloud's own sensor origin count.
-    rotations : (K, 3, 3) array_like
-        Rotations applied to the source first; the target's spectrum is computed once for all.
-    cell : float
-        Grid cell (m): the answer is good to about one cell, which the refinement removes.
-
-    Returns
-    -------
-    (K, 3) float64
-        The translations (metres).
-    """
-    return correlation_peaks(source, target, rotations, cell=cell, extent=extent, height=height)[0]
 
 
 def local_rotations(radius_deg: float, step_deg: float) -> np.ndarray:

@@ -90,7 +90,7 @@ def _refine_hypotheses(
     num_threads: int | None,
 ) -> tuple[int, RefineResult]:
     """(index of the kept hypothesis, its refinement): see :func:`register`."""
-    from ._coarse import correlation_translations
+    from ._coarse import correlation_peaks
     from ._refine import refine_pose
 
     # First pass: every start refined on an even stride of the source (the surfels are in
@@ -116,9 +116,8 @@ def _refine_hypotheses(
     # finds the translation again; the better of the two goes on to all surfels.
     pose = best[1].transformation
     shifted = pose.copy()
-    shifted[:3, 3] = correlation_translations(
-        coarse, tgt, pose[None, :3, :3], cell=_D.correlation_cell
-    )[0]
+    shifts, _ = correlation_peaks(coarse, tgt, pose[None, :3, :3], cell=_D.correlation_cell)
+    shifted[:3, 3] = shifts[0]
     polished = refine_pose(coarse, tgt, shifted, **first_pass)
     kept = polished if polished.fitness > best[1].fitness else best[1]
     return best[0], refine_pose(src, tgt, kept.transformation, num_threads=num_threads)

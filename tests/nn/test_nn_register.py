@@ -137,13 +137,13 @@ def test_register_accepts_surfels_and_validates_arguments(hdl32_surfels):
 
 def test_correlation_translation_finds_a_large_shift(hdl32_surfels):
     """The coarse search recovers a 12 m shift (which no refinement basin covers) to a cell."""
-    from surfelcore._coarse import correlation_translations
+    from surfelcore._coarse import correlation_peaks
 
     src, tgt, T_ref = hdl32_surfels
     shifted = tgt.transform(
         np.array([[1, 0, 0, 12.0], [0, 1, 0, -5.0], [0, 0, 1, 0], [0, 0, 0, 1]])
     )
-    t = correlation_translations(src, shifted, T_ref[None, :3, :3])[0]
+    t = correlation_peaks(src, shifted, T_ref[None, :3, :3])[0][0]
     np.testing.assert_allclose(t, T_ref[:3, 3] + [12.0, -5.0, 0.0], atol=1.5)
 
 
