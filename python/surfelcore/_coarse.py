@@ -13,17 +13,36 @@ import numpy as np
 
 from ._surfels import Surfels
 
-__all__ = ["correlation_peaks", "local_rotations"]
+__all__ = ["correlation_peaks", "dominant_normal", "local_rotations", "normal_agreement"]
 
 
-def _occupancy(
-    points: np.ndarray, lo: np.ndarray, cell: float, shape: tuple[int, ...]
-) -> np.ndarray:
+def _occupancy(points: np.ndarray, lo: np.ndarray, cell: float, shape: np.ndarray) -> np.ndarray:
+    """Binary grid of the points in the box [lo, lo + shape * cell), as float32."""
     idx = np.floor((points - lo) / cell).astype(np.int64)
-    ok = np.all((idx >= 0) & (idx < np.asarray(shape) // 2), axis=1)  # lower half: zero padding
-    grid = np.zeros(shape, dtype=np.float32)
+    ok = np.all((idx >= 0) & (idx < shape), axis=1)
+    grid = np.zeros(tuple(shape), dtype=np.float32)
     grid[tuple(idx[ok].T)] = 1.0
     return grid
+
+
+def _fft_size(n: int) -> int:
+    """The smallest 2^a 3^b 5^c >= n (sizes pocketfft transforms fastest)."""
+    while True:
+        m = n
+        for p in (2, 3, 5):
+            while m % p == 0:
+                m //= p
+        if m == 1:
+            return n
+        n += 1
+
+
+def dominant_normal(surfels: Surfels) -> np.ndarray:
+    """Unit axis most normals lie along (the top eigenvector of their weighted scatter): the
+    ground's normal in a LiDAR scan, the floor's indoors. Its sign is arbitrary."""
+    n = surfels.normals.astype(np.float64)
+    w = np.where(surfels.valid, surfels.weights, 0.0)
+    return np.linalg.eigh((n * w[:, None]).T @ n)[1][:, -1]
 
 
 def correlation_peaks(
@@ -34,6 +53,9 @@ def correlation_peaks(
     cell: float = 1.0,
     extent: float = 48.0,
     height: float = 8.0,
+    max_shift: float = 32.0,
+    max_vertical_shift: float = 8.0,
+    plane_angle_deg: float | None = 30.0,
     chunk: int = 32,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Per rotation R, the translation t best overlapping ``R @ source + t`` with ``target``
@@ -51,6 +73,16 @@ def correlation_peaks(
         Rotations applied to the source first.
     cell : float
         Grid cell (m): the answer is good to about one cell, which the refinement removes.
+    max_shift, max_vertical_shift : float
+        Translations searched (m, per horizontal axis and vertically). The grids are padded by
+        just this much, so a smaller window is cheaper: the default 32 m takes the 96 m box to
+        64 cells of 2 m instead of the 96 a full-range search needs.
+    plane_angle_deg : float or None
+        Surfels whose normal (rotated, in the source) lies within this angle of the target's
+        :func:`dominant_normal` are left out of both grids. In a LiDAR scan those are the ground:
+        two scans' ground disks, each centred on its sensor, overlap best at zero shift whatever
+        the true translation, and with the rotation a few degrees off they outweigh the walls,
+        poles and cars that pin the shift. None keeps every surfel.
     chunk : int
         Rotations per FFT batch.
 
@@ -65,27 +97,47 @@ def correlation_peaks(
 
     Rs = np.asarray(rotations, dtype=np.float64).reshape(-1, 3, 3)
     half = np.array([extent, extent, height])
-    n = np.ceil(2 * half / cell).astype(int)
-    shape = tuple(int(2 * v) for v in n)  # twice the box: shifts do not wrap around
+    window = np.array([max_shift, max_shift, max_vertical_shift])
+    box = np.ceil(2 * half / cell).astype(int)
+    reach = np.ceil(window / cell).astype(int)
+    # Circular correlation equals the linear one for every shift |s| <= reach when the grid
+    # holds the box plus reach: a shifted cell either stays inside the grid or wraps onto the
+    # zero padding. Shifts beyond the window are masked out (they may alias).
+    shape = tuple(_fft_size(int(b + r)) for b, r in zip(box, reach, strict=True))
     dims = (1, 2, 3)
-    target_grid = _occupancy(target.positions.astype(np.float64), -half, cell, shape)
-    spectrum = torch.fft.rfftn(torch.from_numpy(target_grid))
-    src = source.positions.astype(np.float64)
+    src, tgt = source.positions.astype(np.float64), target.positions.astype(np.float64)
+    src_normals = source.normals.astype(np.float64)
+    if plane_angle_deg is not None:
+        axis = dominant_normal(target)
+        cos_max = float(np.cos(np.radians(plane_angle_deg)))
+        tgt = tgt[np.abs(target.normals.astype(np.float64) @ axis) < cos_max]
+
+    def source_grid(R: np.ndarray) -> np.ndarray:
+        # (R n) . axis = n . (R^T axis): the plane test without rotating every normal.
+        kept = src if plane_angle_deg is None else src[np.abs(src_normals @ (R.T @ axis)) < cos_max]
+        return _occupancy(kept @ R.T, -half, cell, box)
+
+    spectrum = torch.fft.rfftn(torch.from_numpy(_occupancy(tgt, -half, cell, box)), s=shape)
+    offsets = [np.where(np.arange(n) > n // 2, np.arange(n) - n, np.arange(n)) for n in shape]
+    outside = ~torch.from_numpy(
+        np.logical_and.reduce(
+            np.meshgrid(
+                *[np.abs(o) <= r for o, r in zip(offsets, reach, strict=True)], indexing="ij"
+            )
+        )
+    )
     shifts, scores = np.zeros((len(Rs), 3)), np.zeros(len(Rs))
     for start in range(0, len(Rs), chunk):
-        grids = np.stack(
-            [_occupancy(src @ R.T, -half, cell, shape) for R in Rs[start : start + chunk]]
-        )
-        g = torch.from_numpy(grids)
+        g = torch.from_numpy(np.stack([source_grid(R) for R in Rs[start : start + chunk]]))
         corr = torch.fft.irfftn(
-            spectrum * torch.conj(torch.fft.rfftn(g, dim=dims)), s=shape, dim=dims
+            spectrum * torch.conj(torch.fft.rfftn(g, s=shape, dim=dims)), s=shape, dim=dims
         )
+        corr.masked_fill_(outside, -1.0)
         value, flat = corr.flatten(1).max(1)
-        peak = np.stack(np.unravel_index(flat.numpy(), shape), axis=1)
-        size = np.asarray(shape)
-        shifts[start : start + len(grids)] = np.where(peak > size // 2, peak - size, peak) * cell
-        occupied = g.flatten(1).sum(1).clamp_min(1.0)
-        scores[start : start + len(grids)] = (value / occupied).numpy()
+        peak = np.unravel_index(flat.numpy(), shape)
+        done = slice(start, start + len(g))
+        shifts[done] = np.stack([o[i] for o, i in zip(offsets, peak, strict=True)], axis=1) * cell
+        scores[done] = (value.clamp_min(0.0) / g.flatten(1).sum(1).clamp_min(1.0)).numpy()
     return shifts, scores
 
 
@@ -104,3 +156,47 @@ def local_rotations(radius_deg: float, step_deg: float) -> np.ndarray:
         angle = float(np.linalg.norm(v))
         out.append(axis_angle_matrix(v / angle, angle))
     return np.array(out)
+
+
+# Normal-distribution agreement (an extended Gaussian image on an equal-area sphere grid).
+_NZ, _NPHI = 16, 32
+
+
+def _sphere_bins(normals: np.ndarray) -> np.ndarray:
+    iz = np.clip(((normals[..., 2] + 1.0) * (0.5 * _NZ)).astype(np.int64), 0, _NZ - 1)
+    phi = np.arctan2(normals[..., 1], normals[..., 0])
+    ip = np.clip(((phi + np.pi) * (_NPHI / (2 * np.pi))).astype(np.int64), 0, _NPHI - 1)
+    return iz * _NPHI + ip
+
+
+def _bin_centres() -> np.ndarray:
+    z = -1.0 + (np.arange(_NZ) + 0.5) * (2.0 / _NZ)
+    phi = -np.pi + (np.arange(_NPHI) + 0.5) * (2 * np.pi / _NPHI)
+    Z, P = np.meshgrid(z, phi, indexing="ij")
+    S = np.sqrt(1.0 - Z**2)
+    return np.stack([S * np.cos(P), S * np.sin(P), Z], -1).reshape(-1, 3)
+
+
+def _normal_histogram(surfels: Surfels) -> np.ndarray:
+    w = np.where(surfels.valid, surfels.weights, 0.0).astype(np.float64)
+    h = np.bincount(
+        _sphere_bins(surfels.normals.astype(np.float64)), weights=w, minlength=_NZ * _NPHI
+    )
+    return h / max(h.sum(), 1e-12)
+
+
+def normal_agreement(
+    source: Surfels, target: Surfels, rotations: np.ndarray, *, kappa: float = 20.0
+) -> np.ndarray:
+    """Per rotation R, how well the normals of ``R @ source`` match the target's: the source's
+    normal histogram against a von Mises-Fisher smoothing (concentration ``kappa``) of the
+    target's. Translation plays no part, so thousands of rotations cost milliseconds.
+    """
+    centres = _bin_centres()
+    h_tgt = _normal_histogram(target)
+    density = np.exp(kappa * (centres @ centres.T - 1.0)) @ h_tgt
+    h_src = _normal_histogram(source)
+    used = np.flatnonzero(h_src)
+    Rs = np.asarray(rotations, dtype=np.float64).reshape(-1, 3, 3)
+    turned = centres[used] @ Rs.transpose(0, 2, 1)  # (K, M, 3): R applied to every bin
+    return density[_sphere_bins(turned)] @ h_src[used]

@@ -43,7 +43,9 @@ class RegistrationResult:
     rmse : float or None
         Inlier point-to-plane RMSE of the kept refinement, metres.
     timings : dict
-        Seconds per stage: "surfels", "encoder", "attention", "decoder", "refinement", "total".
+        Seconds per stage: "surfels" (extraction and the network's input sampling), "encoder",
+        "attention", "decoder", "refinement" and "total"; with refinement also its steps
+        "starts" (occupancy correlations), "first_pass", "polish" and "final_refinement".
     """
 
     transformation: np.ndarray
@@ -56,29 +58,65 @@ class RegistrationResult:
     timings: dict[str, float] = field(default_factory=dict)
 
 
-def _starts(coarse: Surfels, tgt: Surfels, hypotheses: np.ndarray) -> list[tuple[int, np.ndarray]]:
+def _correlation() -> dict[str, float | None]:
+    """The correlation's settings from REGISTER_DEFAULTS."""
+    return {
+        "cell": _D.correlation_cell,
+        "extent": _D.correlation_extent,
+        "max_shift": _D.correlation_max_shift,
+        "plane_angle_deg": _D.correlation_plane_angle_deg,
+    }
+
+
+def _distinct(rotations: np.ndarray, order: np.ndarray, count: int, min_deg: float) -> list[int]:
+    """Greedy non-maximum suppression: the first ``count`` of ``order`` at least ``min_deg``
+    apart from every one kept before."""
+    kept: list[int] = []
+    cos_min = np.cos(np.radians(min_deg))
+    for j in order:
+        if kept:
+            # cos of the angle between R_j and R_k: (trace(R_j^T R_k) - 1) / 2
+            traces = np.einsum("ij,kij->k", rotations[j], rotations[kept])
+            if np.any((traces - 1) / 2 > cos_min):
+                continue
+        kept.append(int(j))
+        if len(kept) == count:
+            break
+    return kept
+
+
+def _starts(
+    coarse: Surfels, tgt: Surfels, hypotheses: np.ndarray, top_k: int
+) -> list[tuple[int, np.ndarray]]:
     """(hypothesis index, initial pose) of every start of the first refinement pass.
 
-    Two per hypothesis: the network's translation, and the one that best overlaps the scans
-    under its rotation. Then a rotation search: rotations near the best hypotheses, ranked by
-    how well the scans can overlap under them, the best few with their own translation. One
-    batched occupancy correlation serves all of them (see _coarse.py).
+    Two per each of the ``top_k`` best hypotheses: the network's translation, and the one that
+    best overlaps the scans under its rotation. Then a rotation search: rotations near the best
+    ``search_hypotheses``, ranked by how well the scans' normals agree under them, the best
+    distinct ones then by how well the scans can overlap, the best few with their own
+    translation. One batched occupancy correlation serves all of them (see _coarse.py).
     """
-    from ._coarse import correlation_peaks, local_rotations
+    from ._coarse import correlation_peaks, local_rotations, normal_agreement
 
     searched = min(_D.search_hypotheses, len(hypotheses)) if _D.search_starts > 0 else 0
     local = local_rotations(_D.search_radius_deg, _D.search_step_deg)
-    candidates = [h[:3, :3] @ local for h in hypotheses[:searched]]
-    rotations = np.concatenate([hypotheses[:, :3, :3], *candidates])
-    shifts, overlaps = correlation_peaks(coarse, tgt, rotations, cell=_D.correlation_cell)
-    k = len(hypotheses)
-    with_shift = hypotheses.copy()
+    candidates = np.concatenate([h[:3, :3] @ local for h in hypotheses[:searched]])
+    if _D.search_prefilter and len(candidates) > _D.search_prefilter:
+        agreement = normal_agreement(coarse, tgt, candidates)
+        order = np.argsort(-agreement, kind="stable")
+        picked = _distinct(candidates, order, _D.search_prefilter, _D.search_step_deg * 0.5)
+    else:
+        picked = list(range(len(candidates)))
+    rotations = np.concatenate([hypotheses[:top_k, :3, :3], candidates[picked]])
+    shifts, overlaps = correlation_peaks(coarse, tgt, rotations, **_correlation())
+    k = top_k
+    with_shift = hypotheses[:k].copy()
     with_shift[:, :3, 3] = shifts[:k]
     starts = [(i, start) for i in range(k) for start in (hypotheses[i], with_shift[i])]
     for j in k + np.argsort(-overlaps[k:], kind="stable")[: _D.search_starts]:
         start = np.eye(4)
         start[:3, :3], start[:3, 3] = rotations[j], shifts[j]
-        starts.append(((int(j) - k) // len(local), start))
+        starts.append((picked[int(j) - k] // len(local), start))
     return starts
 
 
@@ -86,10 +124,13 @@ def _refine_hypotheses(
     src: Surfels,
     tgt: Surfels,
     hypotheses: np.ndarray,
+    top_k: int,
     coarse_surfels: int,
     num_threads: int | None,
+    timings: dict[str, float],
 ) -> tuple[int, RefineResult]:
-    """(index of the kept hypothesis, its refinement): see :func:`register`."""
+    """(index of the kept hypothesis, its refinement): see :func:`register`. Adds the seconds
+    of its steps to ``timings``."""
     from ._coarse import correlation_peaks
     from ._refine import refine_pose
 
@@ -106,21 +147,28 @@ def _refine_hypotheses(
     }
     if stride > 1:
         first_pass["max_iterations"] = _D.coarse_iterations
-    starts = _starts(coarse, tgt, hypotheses)
+    t0 = time.perf_counter()
+    starts = _starts(coarse, tgt, hypotheses, top_k)
+    t1 = time.perf_counter()
     # One call for every start: the target's kd-tree is built once.
     results = refine_pose(coarse, tgt, np.stack([pose for _, pose in starts]), **first_pass)
     winner = max(range(len(results)), key=lambda j: (results[j].fitness, -j))  # ties: earlier
     best = (starts[winner][0], results[winner])
+    t2 = time.perf_counter()
     # Polish: a start whose rotation was off can converge to the right rotation but a shifted
     # translation (streets repeat along the road). Under the refined rotation the correlation
     # finds the translation again; the better of the two goes on to all surfels.
     pose = best[1].transformation
     shifted = pose.copy()
-    shifts, _ = correlation_peaks(coarse, tgt, pose[None, :3, :3], cell=_D.correlation_cell)
+    shifts, _ = correlation_peaks(coarse, tgt, pose[None, :3, :3], **_correlation())
     shifted[:3, 3] = shifts[0]
     polished = refine_pose(coarse, tgt, shifted, **first_pass)
     kept = polished if polished.fitness > best[1].fitness else best[1]
-    return best[0], refine_pose(src, tgt, kept.transformation, num_threads=num_threads)
+    t3 = time.perf_counter()
+    final = refine_pose(src, tgt, kept.transformation, num_threads=num_threads)
+    timings.update(starts=t1 - t0, first_pass=t2 - t1, polish=t3 - t2)
+    timings["final_refinement"] = time.perf_counter() - t3
+    return best[0], final
 
 
 def _resolve_model(model: object) -> SurfelRegNet:
@@ -225,7 +273,8 @@ def register(
             for s in (src, tgt)
         )
         timings["surfels"] = time.perf_counter() - t0
-        pred = net.predict(net_src, net_tgt, top_k=top_k)
+        searched = _D.search_hypotheses if refine and _D.search_starts > 0 else 0
+        pred = net.predict(net_src, net_tgt, top_k=max(top_k, searched))
     finally:
         torch.set_num_threads(previous_threads)
     timings.update(pred.timings)
@@ -239,7 +288,9 @@ def register(
     )
     t0 = time.perf_counter()
     if refine:
-        kept = _refine_hypotheses(src, tgt, pred.hypotheses, coarse_surfels, num_threads)
+        kept = _refine_hypotheses(
+            src, tgt, pred.hypotheses, top_k, coarse_surfels, num_threads, timings
+        )
         result.hypothesis, refined = kept
         result.transformation = np.asarray(refined.transformation, dtype=np.float64)
         result.fitness = float(refined.fitness)

@@ -98,11 +98,21 @@ class RegisterConfig:
     """Rotations within this angle of each searched hypothesis are ranked ..."""
     search_step_deg: float = 15.0
     """... on a grid of this step (33 rotations per hypothesis) by occupancy overlap, and ..."""
+    search_prefilter: int = 0
+    """... (when more than this many: first by normal agreement, then this many distinct ones) ...
+    """
     search_starts: int = 4
     """... this many of the best become extra starts (with their correlation translation)."""
     correlation_cell: float = 2.0
     """Cell (m) of the occupancy correlation that gives the starts their translation and ranks
     the searched rotations; the first pass's wide pair gate absorbs its error."""
+    correlation_extent: float = 48.0
+    """Surfels within this horizontal distance (m) of each scan's origin enter the correlation."""
+    correlation_max_shift: float = 32.0
+    """Horizontal translations (m, per axis) the correlation searches."""
+    correlation_plane_angle_deg: float | None = 30.0
+    """Surfels within this angle of the target's dominant normal (the ground) are left out of
+    the correlation; None keeps them (see ``_coarse.correlation_peaks``)."""
 
 
 SURFEL_DEFAULTS = SurfelConfig()

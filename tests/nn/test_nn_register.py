@@ -13,6 +13,7 @@ import surfelcore
 from surfelcore.nn import LayerConfig, ModelConfig, SurfelRegNet, network_input
 
 STAGES = {"surfels", "encoder", "attention", "decoder", "refinement", "total"}
+REFINEMENT_STEPS = {"starts", "first_pass", "polish", "final_refinement"}
 
 
 def assert_rigid(T: np.ndarray) -> None:
@@ -86,7 +87,9 @@ def test_registration_returns_a_converged_full_refinement(hdl32_surfels):
     for coarse_surfels in (0, 2000):
         result = surfelcore.register(src, tgt, model=net, top_k=3, coarse_surfels=coarse_surfels)
         assert_rigid(result.transformation)
-        assert set(result.timings) == STAGES and result.timings["refinement"] > 0
+        assert set(result.timings) == STAGES | REFINEMENT_STEPS
+        steps = sum(result.timings[k] for k in REFINEMENT_STEPS)
+        assert 0 < steps <= result.timings["refinement"]
         assert 0.0 <= result.fitness <= 1.0 and result.rmse >= 0.0 and 0 <= result.hypothesis < 3
         again = refine_pose(src, tgt, result.transformation)
         R = again.transformation[:3, :3].T @ result.transformation[:3, :3]
@@ -187,3 +190,79 @@ def test_rotation_search_grid_and_overlap_ranking(hdl32_surfels):
     shifts, scores = correlation_peaks(src, tgt, np.stack([R, *off]), cell=2.0)
     np.testing.assert_allclose(shifts[0], T_ref[:3, 3], atol=2.0)  # within a cell or so
     assert scores[0] > scores[1:].max()
+
+
+def test_correlation_peak_equals_brute_force_inside_the_shift_window():
+    """The padded FFT grid gives the linear correlation for every shift in the window (no
+    wrap-around), and shifts outside it are never returned."""
+    from surfelcore import Surfels
+    from surfelcore._coarse import _occupancy, correlation_peaks
+
+    rng = np.random.default_rng(3)
+
+    def surfels(points):
+        n = len(points)
+        normals = np.tile([0.0, 0.0, 1.0], (n, 1))
+        return Surfels(points, normals, np.zeros(n), np.zeros(n), np.ones(n, bool))
+
+    src_points = rng.uniform([-8, -8, -4], [8, 8, 4], (300, 3))
+    true_shift = np.array([3.0, -4.0, 1.0])
+    tgt_points = np.concatenate([src_points + true_shift, rng.uniform(-8, 8, (100, 3)) * 0.5])
+    kw = dict(cell=1.0, extent=8.0, height=4.0, max_shift=5.0, max_vertical_shift=3.0)
+    kw["plane_angle_deg"] = None  # every surfel (this test checks the FFT, not the filter)
+    shifts, overlaps = correlation_peaks(
+        surfels(src_points), surfels(tgt_points), np.eye(3)[None], **kw
+    )
+    lo, box = np.array([-8.0, -8.0, -4.0]), np.array([16, 16, 8])
+    s_grid = _occupancy(src_points, lo, 1.0, box)
+    t_grid = _occupancy(tgt_points, lo, 1.0, box)
+    best, best_shift = -1.0, None
+    for d in np.ndindex(11, 11, 7):
+        d = np.array(d) - [5, 5, 3]
+        moved = np.zeros_like(t_grid)
+        dst = tuple(slice(max(0, k), min(n, n + k)) for k, n in zip(d, box, strict=True))
+        src_sl = tuple(slice(max(0, -k), min(n, n - k)) for k, n in zip(d, box, strict=True))
+        moved[dst] = s_grid[src_sl]
+        value = float((moved * t_grid).sum())
+        if value > best:
+            best, best_shift = value, d
+    assert overlaps[0] == pytest.approx(best / s_grid.sum())
+    np.testing.assert_array_equal(shifts[0], best_shift)
+    np.testing.assert_array_equal(shifts[0], true_shift)
+    # A true shift beyond the window is not found; the answer stays inside it.
+    far = surfels(src_points + [7.0, 0.0, 0.0])
+    shifts, _ = correlation_peaks(surfels(src_points), far, np.eye(3)[None], **kw)
+    assert np.all(np.abs(shifts[0]) <= [5, 5, 3])
+
+
+def test_correlation_ignores_the_ground_disks():
+    """Two sensor-centred ground disks overlap best at zero shift; without them the walls give
+    the true 12 m shift."""
+    from surfelcore import Surfels
+    from surfelcore._coarse import correlation_peaks, dominant_normal
+
+    rng = np.random.default_rng(5)
+    r, phi = 40 * np.sqrt(rng.uniform(size=20000)), rng.uniform(0, 2 * np.pi, 20000)
+    ground = np.stack([r * np.cos(phi), r * np.sin(phi), np.full_like(r, -1.7)], 1)
+    walls = np.concatenate(
+        [rng.uniform([-20, y, -1.7], [25, y + 0.2, 4], (1500, 3)) for y in (-9.0, 11.0)]
+        + [rng.uniform([x, -9, -1.7], [x + 0.2, 11, 4], (400, 3)) for x in (-14.0, 3.0, 17.0)]
+    )
+    wall_normals = np.where(
+        np.abs(walls[:, 1:2] + 9) < 0.5,
+        [[0, 1, 0]],
+        np.where(np.abs(walls[:, 1:2] - 11) < 0.5, [[0, 1, 0]], [[1, 0, 0]]),
+    )
+
+    def scan(shift):
+        points = np.concatenate([ground, walls - shift])
+        normals = np.concatenate([np.tile([0.0, 0.0, 1.0], (len(ground), 1)), wall_normals])
+        n = len(points)
+        return Surfels(points, normals, np.zeros(n), np.zeros(n), np.ones(n, bool))
+
+    src, tgt = scan(np.zeros(3)), scan(np.array([12.0, 0.0, 0.0]))  # p_tgt = p_src - 12 x
+    np.testing.assert_allclose(np.abs(dominant_normal(tgt)), [0, 0, 1], atol=1e-9)
+    with_ground, _ = correlation_peaks(src, tgt, np.eye(3)[None], cell=2.0, plane_angle_deg=None)
+    without, _ = correlation_peaks(src, tgt, np.eye(3)[None], cell=2.0)
+    assert np.linalg.norm(with_ground[0]) < 2.0  # the disks win
+    np.testing.assert_allclose(without[0], [-12.0, 0.0, 0.0], atol=2.0)
