@@ -177,25 +177,40 @@ def _bin_centres() -> np.ndarray:
     return np.stack([S * np.cos(P), S * np.sin(P), Z], -1).reshape(-1, 3)
 
 
-def _normal_histogram(surfels: Surfels) -> np.ndarray:
+def _normal_histogram(surfels: Surfels, power: float) -> np.ndarray:
     w = np.where(surfels.valid, surfels.weights, 0.0).astype(np.float64)
     h = np.bincount(
         _sphere_bins(surfels.normals.astype(np.float64)), weights=w, minlength=_NZ * _NPHI
     )
+    h = h**power
     return h / max(h.sum(), 1e-12)
 
 
 def normal_agreement(
-    source: Surfels, target: Surfels, rotations: np.ndarray, *, kappa: float = 20.0
+    source: Surfels,
+    target: Surfels,
+    rotations: np.ndarray,
+    *,
+    kappa: float = 20.0,
+    power: float = 0.25,
 ) -> np.ndarray:
-    """Per rotation R, how well the normals of ``R @ source`` match the target's: the source's
-    normal histogram against a von Mises-Fisher smoothing (concentration ``kappa``) of the
-    target's. Translation plays no part, so thousands of rotations cost milliseconds.
+    """Per rotation R, how well the normals of ``R @ source`` agree with the target's.
+
+    Both clouds' normals are binned on an equal-area sphere grid (512 cells of ~9 degrees),
+    weighted by confidence; the source's histogram is scored against a von Mises-Fisher
+    smoothing (concentration ``kappa``, ~13 degrees) of the target's. Translation plays no part,
+    so a thousand rotations cost a few milliseconds. Cell masses are raised to ``power``
+    first: the ground holds most of a LiDAR scan's normals and pins only two of the three
+    angles, and at full weight a degree of tilt outweighs the walls that fix the heading.
+
+    Returns
+    -------
+    (K,) float64
+        Higher is better; comparable across rotations of one pair only.
     """
     centres = _bin_centres()
-    h_tgt = _normal_histogram(target)
-    density = np.exp(kappa * (centres @ centres.T - 1.0)) @ h_tgt
-    h_src = _normal_histogram(source)
+    density = np.exp(kappa * (centres @ centres.T - 1.0)) @ _normal_histogram(target, power)
+    h_src = _normal_histogram(source, power)
     used = np.flatnonzero(h_src)
     Rs = np.asarray(rotations, dtype=np.float64).reshape(-1, 3, 3)
     turned = centres[used] @ Rs.transpose(0, 2, 1)  # (K, M, 3): R applied to every bin

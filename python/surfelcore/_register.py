@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import os
 import time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
@@ -266,12 +268,19 @@ def register(
         src = as_surfels(source, "source", num_threads)
         tgt = as_surfels(target, "target", num_threads)
         param = next(net.parameters())
-        net_src, net_tgt = (
-            SurfelBatch.from_surfels(
+
+        def network_input(s: Surfels) -> SurfelBatch:
+            return SurfelBatch.from_surfels(
                 s, num_points=net.config.num_points, dtype=param.dtype, device=param.device
             )
-            for s in (src, tgt)
-        )
+
+        # The farthest-point sampler runs on one thread (see nn.network_input) and releases the
+        # GIL: with two cores, sample both clouds at once.
+        if (num_threads or os.cpu_count() or 1) > 1:
+            with ThreadPoolExecutor(max_workers=2) as pool:
+                net_src, net_tgt = pool.map(network_input, (src, tgt))
+        else:
+            net_src, net_tgt = network_input(src), network_input(tgt)
         timings["surfels"] = time.perf_counter() - t0
         searched = _D.search_hypotheses if refine and _D.search_starts > 0 else 0
         pred = net.predict(net_src, net_tgt, top_k=max(top_k, searched))

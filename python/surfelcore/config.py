@@ -91,22 +91,27 @@ class RegisterConfig:
     that starts 10-15 degrees off (metres off at 20 m range) still find their pairs: on the 16
     perturbed real pairs of Table 3, 3 m gave 13 successes against 10 for 1 m (seed 0) and 11
     against 11 (seed 1)."""
-    search_hypotheses: int = 2
-    """Rotation search around this many best hypotheses (0: none): the network's best rotation
-    is often 10-40 degrees off, outside the refinement's basin."""
-    search_radius_deg: float = 30.0
-    """Rotations within this angle of each searched hypothesis are ranked ..."""
+    search_hypotheses: int = 10
+    """Rotation search around this many best hypotheses (0: none). The network ranks the 60
+    group rotations well but not perfectly (the one nearest the truth is among its best 10 on
+    the perturbed real pairs, not always first), and its residual inside the group cell is
+    small: its best rotation is often 20-35 degrees off, outside the refinement's basin."""
+    search_radius_deg: float = 37.5
+    """Rotations within this angle of each searched hypothesis (about the icosahedral group's
+    covering radius, so the ball holds the truth when the hypothesis is its nearest group
+    element) ..."""
     search_step_deg: float = 15.0
-    """... on a grid of this step (33 rotations per hypothesis) by occupancy overlap, and ..."""
-    search_prefilter: int = 0
-    """... (when more than this many: first by normal agreement, then this many distinct ones) ...
-    """
-    search_starts: int = 4
-    """... this many of the best become extra starts (with their correlation translation)."""
+    """... on a grid of this step (81 rotations per hypothesis) ..."""
+    search_prefilter: int = 48
+    """... are ranked by how well the scans' normals agree under them (translation-free and
+    cheap: ``_coarse.normal_agreement``); this many of the best, at least half a step apart,
+    are then ranked by occupancy overlap (0: every candidate by overlap) ..."""
+    search_starts: int = 6
+    """... and this many of those become extra starts (with their correlation translation)."""
     correlation_cell: float = 2.0
     """Cell (m) of the occupancy correlation that gives the starts their translation and ranks
     the searched rotations; the first pass's wide pair gate absorbs its error."""
-    correlation_extent: float = 48.0
+    correlation_extent: float = 32.0
     """Surfels within this horizontal distance (m) of each scan's origin enter the correlation."""
     correlation_max_shift: float = 32.0
     """Horizontal translations (m, per axis) the correlation searches."""
