@@ -111,7 +111,7 @@ class RegisterConfig:
     correlation_cell: float = 2.0
     """Cell (m) of the occupancy correlation that gives the starts their translation and ranks
     the searched rotations; the first pass's wide pair gate absorbs its error."""
-    correlation_extent: float = 32.0
+    correlation_extent: float = 48.0
     """Surfels within this horizontal distance (m) of each scan's origin enter the correlation."""
     correlation_max_shift: float = 32.0
     """Horizontal translations (m, per axis) the correlation searches."""
