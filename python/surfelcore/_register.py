@@ -122,6 +122,11 @@ def _starts(
     return starts
 
 
+def _best(results: list[RefineResult], count: int) -> list[int]:
+    """Indices of the ``count`` fittest results, best first (ties: the earlier start)."""
+    return sorted(range(len(results)), key=lambda j: (-results[j].fitness, j))[:count]
+
+
 def _refine_hypotheses(
     src: Surfels,
     tgt: Surfels,
@@ -152,10 +157,20 @@ def _refine_hypotheses(
     t0 = time.perf_counter()
     starts = _starts(coarse, tgt, hypotheses, top_k)
     t1 = time.perf_counter()
-    # One call for every start: the target's kd-tree is built once.
-    results = refine_pose(coarse, tgt, np.stack([pose for _, pose in starts]), **first_pass)
-    winner = max(range(len(results)), key=lambda j: (results[j].fitness, -j))  # ties: earlier
-    best = (starts[winner][0], results[winner])
+    # One call for every start: the target's kd-tree is built once. Screening: after a few
+    # updates only the best few starts go on, which saves most of the updates of starts that
+    # were never going to win.
+    poses = np.stack([pose for _, pose in starts])
+    origin = list(range(len(starts)))
+    screen = _D.coarse_screen_iterations
+    if stride > 1 and 0 < screen < _D.coarse_iterations and len(starts) > _D.coarse_keep:
+        screened = refine_pose(coarse, tgt, poses, **{**first_pass, "max_iterations": screen})
+        origin = _best(screened, _D.coarse_keep)
+        poses = np.stack([screened[j].transformation for j in origin])
+        first_pass["max_iterations"] = _D.coarse_iterations - screen
+    results = refine_pose(coarse, tgt, poses, **first_pass)
+    winner = _best(results, 1)[0]
+    best = (starts[origin[winner]][0], results[winner])
     t2 = time.perf_counter()
     # Polish: a start whose rotation was off can converge to the right rotation but a shifted
     # translation (streets repeat along the road). Under the refined rotation the correlation

@@ -85,6 +85,9 @@ class RegisterConfig:
     all of them (``refine_pose``'s defaults). 0: every start with all surfels."""
     coarse_iterations: int = 15
     """Gauss-Newton updates per start in that first pass (good starts converge in 5-8)."""
+    coarse_screen_iterations: int = 5
+    """After this many of them only the ``coarse_keep`` fittest starts go on (0: all go on)."""
+    coarse_keep: int = 4
     coarse_max_correspondence_distance: float = 3.0
     """Pair gate of the first pass (m), also when every start uses all surfels; its robust
     kernel anneals from here to ``refine_pose``'s final scale. Wider than refine_pose's 1 m so

@@ -90,7 +90,7 @@ def test_registration_returns_a_converged_full_refinement(hdl32_surfels):
         assert set(result.timings) == STAGES | REFINEMENT_STEPS
         steps = sum(result.timings[k] for k in REFINEMENT_STEPS)
         assert 0 < steps <= result.timings["refinement"]
-        assert 0.0 <= result.fitness <= 1.0 and result.rmse >= 0.0 and 0 <= result.hypothesis < 3
+        assert 0.0 <= result.fitness <= 1.0 and result.rmse >= 0.0 and 0 <= result.hypothesis < len(result.hypotheses)
         again = refine_pose(src, tgt, result.transformation)
         R = again.transformation[:3, :3].T @ result.transformation[:3, :3]
         assert np.degrees(np.arccos(np.clip((np.trace(R) - 1) / 2, -1, 1))) < 0.05
