@@ -9,6 +9,8 @@ starts (the network's translation and this one) and keeps the better-fitting res
 
 from __future__ import annotations
 
+import os
+
 import numpy as np
 
 from ._surfels import Surfels
@@ -56,13 +58,13 @@ def correlation_peaks(
     max_shift: float = 32.0,
     max_vertical_shift: float = 8.0,
     plane_angle_deg: float | None = 30.0,
-    chunk: int = 32,
+    chunk: int = 16,
+    num_threads: int | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Per rotation R, the translation t best overlapping ``R @ source + t`` with ``target``
     (the peak of the cross-correlation of their occupancy grids), and that overlap as a share of
     the source's occupied cells: both what a start's translation and a rotation's rank need. One
-    target spectrum for all rotations, which go through torch's FFT in batches (float32,
-    threaded).
+    target spectrum for all rotations, which go through SciPy's FFT in batches (float32).
 
     Parameters
     ----------
@@ -85,6 +87,8 @@ def correlation_peaks(
         poles and cars that pin the shift. None keeps every surfel.
     chunk : int
         Rotations per FFT batch.
+    num_threads : int, optional
+        FFT workers (default: every core); the result does not depend on it.
 
     Returns
     -------
@@ -93,7 +97,7 @@ def correlation_peaks(
     overlaps : (K,) float64
         The overlap at each peak, in [0, 1].
     """
-    import torch
+    from scipy import fft
 
     Rs = np.asarray(rotations, dtype=np.float64).reshape(-1, 3, 3)
     half = np.array([extent, extent, height])
@@ -105,6 +109,7 @@ def correlation_peaks(
     # zero padding. Shifts beyond the window are masked out (they may alias).
     shape = tuple(_fft_size(int(b + r)) for b, r in zip(box, reach, strict=True))
     dims = (1, 2, 3)
+    workers = num_threads or os.cpu_count() or 1
     src, tgt = source.positions.astype(np.float64), target.positions.astype(np.float64)
     src_normals = source.normals.astype(np.float64)
     if plane_angle_deg is not None:
@@ -117,27 +122,23 @@ def correlation_peaks(
         kept = src if plane_angle_deg is None else src[np.abs(src_normals @ (R.T @ axis)) < cos_max]
         return _occupancy(kept @ R.T, -half, cell, box)
 
-    spectrum = torch.fft.rfftn(torch.from_numpy(_occupancy(tgt, -half, cell, box)), s=shape)
+    spectrum = fft.rfftn(_occupancy(tgt, -half, cell, box), s=shape, workers=workers)
     offsets = [np.where(np.arange(n) > n // 2, np.arange(n) - n, np.arange(n)) for n in shape]
-    outside = ~torch.from_numpy(
-        np.logical_and.reduce(
-            np.meshgrid(
-                *[np.abs(o) <= r for o, r in zip(offsets, reach, strict=True)], indexing="ij"
-            )
-        )
+    inside = np.logical_and.reduce(
+        np.meshgrid(*[np.abs(o) <= r for o, r in zip(offsets, reach, strict=True)], indexing="ij")
     )
     shifts, scores = np.zeros((len(Rs), 3)), np.zeros(len(Rs))
     for start in range(0, len(Rs), chunk):
-        g = torch.from_numpy(np.stack([source_grid(R) for R in Rs[start : start + chunk]]))
-        corr = torch.fft.irfftn(
-            spectrum * torch.conj(torch.fft.rfftn(g, s=shape, dim=dims)), s=shape, dim=dims
-        )
-        corr.masked_fill_(outside, -1.0)
-        value, flat = corr.flatten(1).max(1)
-        peak = np.unravel_index(flat.numpy(), shape)
+        g = np.stack([source_grid(R) for R in Rs[start : start + chunk]])
+        spectra = fft.rfftn(g, s=shape, axes=dims, workers=workers)
+        corr = fft.irfftn(spectrum * np.conj(spectra), s=shape, axes=dims, workers=workers)
+        corr = np.where(inside, corr, -1.0).reshape(len(g), -1)
+        flat = corr.argmax(1)
+        value = corr[np.arange(len(g)), flat]
+        peak = np.unravel_index(flat, shape)
         done = slice(start, start + len(g))
         shifts[done] = np.stack([o[i] for o, i in zip(offsets, peak, strict=True)], axis=1) * cell
-        scores[done] = (value.clamp_min(0.0) / g.flatten(1).sum(1).clamp_min(1.0)).numpy()
+        scores[done] = np.maximum(value, 0.0) / np.maximum(g.reshape(len(g), -1).sum(1), 1.0)
     return shifts, scores
 
 

@@ -60,9 +60,10 @@ class RegistrationResult:
     timings: dict[str, float] = field(default_factory=dict)
 
 
-def _correlation() -> dict[str, float | None]:
+def _correlation(num_threads: int | None) -> dict[str, float | int | None]:
     """The correlation's settings from REGISTER_DEFAULTS."""
     return {
+        "num_threads": num_threads,
         "cell": _D.correlation_cell,
         "extent": _D.correlation_extent,
         "max_shift": _D.correlation_max_shift,
@@ -88,7 +89,7 @@ def _distinct(rotations: np.ndarray, order: np.ndarray, count: int, min_deg: flo
 
 
 def _starts(
-    coarse: Surfels, tgt: Surfels, hypotheses: np.ndarray, top_k: int
+    coarse: Surfels, tgt: Surfels, hypotheses: np.ndarray, top_k: int, num_threads: int | None
 ) -> list[tuple[int, np.ndarray]]:
     """(hypothesis index, initial pose) of every start of the first refinement pass.
 
@@ -110,7 +111,7 @@ def _starts(
     else:
         picked = list(range(len(candidates)))
     rotations = np.concatenate([hypotheses[:top_k, :3, :3], candidates[picked]])
-    shifts, overlaps = correlation_peaks(coarse, tgt, rotations, **_correlation())
+    shifts, overlaps = correlation_peaks(coarse, tgt, rotations, **_correlation(num_threads))
     k = top_k
     with_shift = hypotheses[:k].copy()
     with_shift[:, :3, 3] = shifts[:k]
@@ -155,7 +156,7 @@ def _refine_hypotheses(
     if stride > 1:
         first_pass["max_iterations"] = _D.coarse_iterations
     t0 = time.perf_counter()
-    starts = _starts(coarse, tgt, hypotheses, top_k)
+    starts = _starts(coarse, tgt, hypotheses, top_k, num_threads)
     t1 = time.perf_counter()
     # One call for every start: the target's kd-tree is built once. Screening: after a few
     # updates only the best few starts go on, which saves most of the updates of starts that
@@ -177,7 +178,7 @@ def _refine_hypotheses(
     # finds the translation again; the better of the two goes on to all surfels.
     pose = best[1].transformation
     shifted = pose.copy()
-    shifts, _ = correlation_peaks(coarse, tgt, pose[None, :3, :3], **_correlation())
+    shifts, _ = correlation_peaks(coarse, tgt, pose[None, :3, :3], **_correlation(num_threads))
     shifted[:3, 3] = shifts[0]
     polished = refine_pose(coarse, tgt, shifted, **first_pass)
     kept = polished if polished.fitness > best[1].fitness else best[1]
