@@ -103,7 +103,7 @@ def _starts(
 
     searched = min(_D.search_hypotheses, len(hypotheses)) if _D.search_starts > 0 else 0
     local = local_rotations(_D.search_radius_deg, _D.search_step_deg)
-    candidates = np.concatenate([h[:3, :3] @ local for h in hypotheses[:searched]])
+    candidates = (hypotheses[:searched, None, :3, :3] @ local).reshape(-1, 3, 3)
     if _D.search_prefilter and len(candidates) > _D.search_prefilter:
         agreement = normal_agreement(coarse, tgt, candidates)
         order = np.argsort(-agreement, kind="stable")

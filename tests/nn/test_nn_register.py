@@ -90,7 +90,11 @@ def test_registration_returns_a_converged_full_refinement(hdl32_surfels):
         assert set(result.timings) == STAGES | REFINEMENT_STEPS
         steps = sum(result.timings[k] for k in REFINEMENT_STEPS)
         assert 0 < steps <= result.timings["refinement"]
-        assert 0.0 <= result.fitness <= 1.0 and result.rmse >= 0.0 and 0 <= result.hypothesis < len(result.hypotheses)
+        assert (
+            0.0 <= result.fitness <= 1.0
+            and result.rmse >= 0.0
+            and 0 <= result.hypothesis < len(result.hypotheses)
+        )
         again = refine_pose(src, tgt, result.transformation)
         R = again.transformation[:3, :3].T @ result.transformation[:3, :3]
         assert np.degrees(np.arccos(np.clip((np.trace(R) - 1) / 2, -1, 1))) < 0.05
@@ -266,3 +270,92 @@ def test_correlation_ignores_the_ground_disks():
     without, _ = correlation_peaks(src, tgt, np.eye(3)[None], cell=2.0)
     assert np.linalg.norm(with_ground[0]) < 2.0  # the disks win
     np.testing.assert_allclose(without[0], [-12.0, 0.0, 0.0], atol=2.0)
+
+
+def test_normal_agreement_prefers_the_true_rotation_and_ignores_translation(hdl32_surfels):
+    """Translation-free: moving the source changes nothing; rotating it away from the reference
+    lowers the score; rotating both clouds together leaves the ranking (equivariance)."""
+    from surfelcore._coarse import normal_agreement
+    from surfelcore.data import axis_angle_matrix
+
+    src, tgt, T_ref = hdl32_surfels
+    R = T_ref[:3, :3]
+    off = np.stack([R] + [axis_angle_matrix(a, 20.0) @ R for a in np.eye(3)])
+    scores = normal_agreement(src, tgt, off)
+    assert scores.shape == (4,) and np.all(np.isfinite(scores))
+    assert scores[0] > scores[1:].max()
+    moved = src.transform(np.array([[1, 0, 0, 7.0], [0, 1, 0, -3.0], [0, 0, 1, 1.0], [0, 0, 0, 1]]))
+    np.testing.assert_allclose(normal_agreement(moved, tgt, off), scores, rtol=1e-12)
+    # Turn the target by Q: the true rotation becomes Q R and should still win.
+    Q = np.eye(4)
+    Q[:3, :3] = axis_angle_matrix(np.array([1.0, 2.0, 3.0]), 70.0)
+    turned = normal_agreement(src, tgt.transform(Q), Q[:3, :3] @ off)
+    assert turned[0] > turned[1:].max()
+
+
+def test_distinct_keeps_the_best_rotations_apart():
+    from surfelcore._coarse import local_rotations
+    from surfelcore._register import _distinct
+
+    grid = local_rotations(30.0, 5.0)  # ~900 rotations 5 degrees apart
+    order = np.arange(len(grid))  # nearest to the identity first
+    kept = _distinct(grid, order, 10, 12.0)
+    assert len(kept) == 10 and kept[0] == 0
+    for i, a in enumerate(kept):
+        for b in kept[:i]:
+            cos = (np.trace(grid[a].T @ grid[b]) - 1) / 2
+            assert np.degrees(np.arccos(np.clip(cos, -1, 1))) >= 12.0 - 1e-9
+    assert _distinct(grid, order, 10, 0.0) == list(range(10))
+
+
+@pytest.mark.parametrize("screen", [0, 5])
+def test_first_pass_screening_keeps_the_good_start(hdl32_surfels, monkeypatch, screen):
+    """Ten hypotheses, only the eighth near the truth (the HDL-32 pair overlaps at the identity),
+    no rotation search: with or without screening (after 5 updates the best 4 of the 20 starts
+    go on) the pose reaches the reference (from the eighth, or from a start that was turned far
+    off and still converged to it)."""
+    import dataclasses
+
+    from surfelcore import _register, config
+    from surfelcore.data import axis_angle_matrix
+
+    monkeypatch.setattr(
+        _register,
+        "_D",
+        dataclasses.replace(
+            config.REGISTER_DEFAULTS, coarse_screen_iterations=screen, search_starts=0
+        ),
+    )
+    src, tgt, T_ref = hdl32_surfels
+    rng = np.random.default_rng(0)
+    hypotheses = np.tile(np.eye(4), (10, 1, 1))
+    for i in range(10):
+        if i != 7:
+            hypotheses[i, :3, :3] = axis_angle_matrix(rng.standard_normal(3), 90.0)
+    timings: dict[str, float] = {}
+    kept, refined = _register._refine_hypotheses(src, tgt, hypotheses, 10, 2000, None, timings)
+    assert 0 <= kept < 10
+    R = refined.transformation[:3, :3].T @ T_ref[:3, :3]
+    assert np.degrees(np.arccos(np.clip((np.trace(R) - 1) / 2, -1, 1))) < 1.0
+    assert np.linalg.norm(refined.transformation[:3, 3] - T_ref[:3, 3]) < 0.1
+
+
+@pytest.mark.parametrize(("level", "seed"), [(4, 0), (7, 1)])
+def test_bundled_model_registers_perturbed_kitti(level, seed, dtype):
+    """Table 3 on a real scan: the KITTI pair with an extra 100-degree / 2 m (level 4, seed 0)
+    and 180-degree / 3.6 m (level 7, seed 1) perturbation, both failures before the rotation
+    search covered the ten best group cells."""
+    if dtype != torch.float32:
+        pytest.skip("the bundled model runs in float32")
+    from surfelcore.data import PERTURBATION_LEVELS, PerturbedPairs, shared_pairs
+
+    try:
+        base = shared_pairs(["kitti"])
+    except FileNotFoundError as exc:
+        pytest.skip(f"../shared/data is missing: {exc}")
+    pair = PerturbedPairs(base, PERTURBATION_LEVELS, seed=seed)[level]
+    result = surfelcore.register(pair.source, pair.target, num_threads=2)
+    R = result.transformation[:3, :3].T @ pair.T[:3, :3]
+    re = np.degrees(np.arccos(np.clip((np.trace(R) - 1) / 2, -1, 1)))
+    te = np.linalg.norm(result.transformation[:3, 3] - pair.T[:3, 3])
+    assert re < 1.0 and te < 0.1, (re, te)
