@@ -1,8 +1,8 @@
 """Ablation in the spirit of the paper's Table 2: every variant trained with the same budget.
 
 Variants (each a change of the default): no confidence weighting, points instead of surfels (no
-normal branch), L1 and L2 instead of the Huber point loss, the flatten-MLP head instead of the
-group-correlation head. ("Without attention" is not an option of SurfelRegNet yet.) Each is
+normal branch), without attention (the plain descriptor correlation), L1 and L2 instead of the
+Huber point loss, the flatten-MLP head instead of the group-correlation head. Each is
 trained from scratch on the same cached simulated pairs with the same seed, steps and points,
 and scored by the network alone on the validation split (rotation error of its best
 hypothesis: median and the share within 30 degrees, which is what ``register`` needs).
@@ -24,6 +24,7 @@ VARIANTS: dict[str, tuple[dict, dict]] = {  # name: (ModelConfig overrides, Trai
     "full (default)": ({}, {}),
     "no confidence weighting": ({"confidence_weighting": False}, {}),
     "points (no normal branch)": ({"normal_branch": False}, {}),
+    "no attention": ({"attention": False}, {}),
     "L1 point loss": ({}, {"point_loss": "l1"}),
     "L2 point loss": ({}, {"point_loss": "l2"}),
     "flatten-MLP head": ({"head": "flatten"}, {}),

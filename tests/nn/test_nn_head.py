@@ -8,6 +8,7 @@ import torch
 
 from surfelcore.nn import (
     CrossAttention,
+    DescriptorCorrelation,
     FlattenHead,
     GroupCorrelationHead,
     LayerConfig,
@@ -93,6 +94,23 @@ def test_attention_permutes_with_the_anchors(tol):
     rt = att(src, tgt[:, moved])
     torch.testing.assert_close(rt.scores, out.scores[:, :, moved], atol=tol, rtol=tol)
     torch.testing.assert_close(rt.attended, out.attended, atol=tol, rtol=tol)  # invariant
+
+
+def test_descriptor_correlation_is_the_parameter_free_map(tol):
+    """Without attention: S = F_src F_tgt^T / sqrt(C), no parameters, no attended context."""
+    corr = DescriptorCorrelation()
+    src, tgt = torch.randn(2, 12, 16), torch.randn(2, 12, 16)
+    out = corr(src, tgt)
+    torch.testing.assert_close(out.scores, src @ tgt.transpose(1, 2) / 4.0, atol=tol, rtol=tol)
+    assert torch.count_nonzero(out.attended) == 0 and out.attended.shape == src.shape
+    assert not list(corr.parameters())
+    with_attention = SurfelRegNet(small_config())
+    without = SurfelRegNet(small_config(attention=False))
+    n_params = lambda m: sum(p.numel() for p in m.parameters())  # noqa: E731
+    assert n_params(with_attention) - n_params(without) == n_params(with_attention.attention)
+    with pytest.raises(ValueError, match="attention"):
+        ModelConfig(attention=False, head="flatten")
+    assert ModelConfig(attention=False).digest() != ModelConfig().digest()
 
 
 def randomised(module: torch.nn.Module) -> torch.nn.Module:
@@ -227,8 +245,9 @@ def to_batch(pos, nrm, w, dtype) -> SurfelBatch:
     )
 
 
-def test_whole_model_pose_follows_group_rotations_of_either_cloud(dtype, tol):
-    net = with_active_residual(SurfelRegNet(small_config())).eval()
+@pytest.mark.parametrize("attention", [True, False], ids=["attention", "no-attention"])
+def test_whole_model_pose_follows_group_rotations_of_either_cloud(dtype, tol, attention):
+    net = with_active_residual(SurfelRegNet(small_config(attention=attention))).eval()
     (ps, ns, ws), (pt, nt, wt) = pair_batch(dtype)
     R = T.rotations  # float64 transforms, cast after
     src = to_batch(ps, ns, ws, dtype)

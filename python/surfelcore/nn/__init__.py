@@ -5,7 +5,7 @@ The icosahedral group, E2PN layers, encoder, cross-attention, pose heads, loss a
 """
 
 from .._model_io import load_model, save_model
-from ._attention import AttentionOutput, CrossAttention, cross_attention
+from ._attention import AttentionOutput, CrossAttention, DescriptorCorrelation, cross_attention
 from ._config import LayerConfig, ModelConfig
 from ._decoder import FlattenHead, GroupCorrelationHead, HeadOutput, PairFrame, rotation_scores
 from ._encoder import E2PNEncoder
@@ -69,6 +69,7 @@ __all__ = [
     "ball_neighbours",
     "bound_rotation_vector",
     "cross_attention",
+    "DescriptorCorrelation",
     "direction_kernel_weights",
     "equivariant_instance_norm",
     "farthest_point_order",

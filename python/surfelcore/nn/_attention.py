@@ -8,7 +8,7 @@ from typing import NamedTuple
 import torch
 from torch import Tensor, nn
 
-__all__ = ["AttentionOutput", "CrossAttention", "cross_attention"]
+__all__ = ["AttentionOutput", "CrossAttention", "DescriptorCorrelation", "cross_attention"]
 
 
 class AttentionOutput(NamedTuple):
@@ -73,3 +73,17 @@ class CrossAttention(nn.Module):
         AttentionOutput
         """
         return cross_attention(self.query(source), self.key(target), self.value(target))
+
+
+class DescriptorCorrelation(nn.Module):
+    """No attention (the ablation of the paper's Table 2): the plain anchor correlation.
+
+    ``S[a, b] = <f_src[a], f_tgt[b]> / sqrt(C)`` with no learnt maps, which the group head still
+    needs to score the 60 rotations, and no attended context (zeros: the head's per-anchor MLP
+    then sees only the aligned descriptor pair). Equivariant like :class:`CrossAttention`.
+    """
+
+    def forward(self, source: Tensor, target: Tensor) -> AttentionOutput:
+        """Parameters and returns as :meth:`CrossAttention.forward`."""
+        scores = source @ target.transpose(1, 2) / math.sqrt(source.shape[-1])
+        return AttentionOutput(scores, torch.zeros_like(source))

@@ -55,6 +55,10 @@ def _small_layers() -> tuple[LayerConfig, ...]:
     )
 
 
+_ADDED_LATER: dict[str, Any] = {"confidence_weighting": True, "attention": True}
+"""ModelConfig fields newer than the v1 weights, with the default that reproduces v1."""
+
+
 @dataclass(frozen=True)
 class ModelConfig:
     """Architecture of :class:`surfelcore.nn.SurfelRegNet` (defaults: the small configuration).
@@ -84,6 +88,10 @@ class ModelConfig:
         between scans on thin structures).
     pool_xyz : bool
         Give the pooling layer the stabiliser-invariant coordinate ``v_a . x`` per anchor.
+    attention : bool
+        Cross-attention between the two clouds' anchors (False: the plain descriptor
+        correlation, :class:`~surfelcore.nn.DescriptorCorrelation`; the ablation "without
+        attention", group head only).
     attention_channels : int
         Width of the query/key/value maps.
     head : {"group", "flatten"}
@@ -114,6 +122,7 @@ class ModelConfig:
     confidence_weighting: bool = True
     oriented_normals: bool = False
     pool_xyz: bool = True
+    attention: bool = True
     attention_channels: int = 128
     head: str = "group"
     head_hidden: int = 64
@@ -136,6 +145,11 @@ class ModelConfig:
             raise ValueError("with normal_branch, every LayerConfig.channels must be even")
         if self.head not in ("group", "flatten"):
             raise ValueError(f"ModelConfig.head must be 'group' or 'flatten', got {self.head!r}")
+        if not self.attention and self.head != "group":
+            raise ValueError(
+                "ModelConfig.attention=False needs head='group' (the flatten head sees the "
+                "target only through the attention)"
+            )
         if self.conv_mode not in ("dense", "orbit"):
             raise ValueError(
                 f"ModelConfig.conv_mode must be 'dense' or 'orbit', got {self.conv_mode!r}"
@@ -163,6 +177,13 @@ class ModelConfig:
         return cls(**data)
 
     def digest(self) -> str:
-        """SHA-256 of the canonical JSON: identifies the architecture a checkpoint needs."""
-        text = json.dumps(self.to_dict(), sort_keys=True, separators=(",", ":"))
+        """SHA-256 of the canonical JSON: identifies the architecture a checkpoint needs.
+
+        Fields added after weights were shipped count only when they differ from their default,
+        so the bundled weights keep the digest their model card records."""
+        data = self.to_dict()
+        for name, default in _ADDED_LATER.items():
+            if data[name] == default:
+                del data[name]
+        text = json.dumps(data, sort_keys=True, separators=(",", ":"))
         return hashlib.sha256(text.encode()).hexdigest()

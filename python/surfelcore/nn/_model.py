@@ -12,7 +12,7 @@ import torch
 from torch import Tensor, nn
 
 from .._surfels import Surfels
-from ._attention import CrossAttention
+from ._attention import CrossAttention, DescriptorCorrelation
 from ._config import ModelConfig
 from ._decoder import FlattenHead, GroupCorrelationHead, PairFrame
 from ._encoder import E2PNEncoder
@@ -242,7 +242,11 @@ class SurfelRegNet(nn.Module):
         c = self.config
         self.group = IcosahedralGroup()
         self.encoder = E2PNEncoder(c)
-        self.attention = CrossAttention(c.descriptor_channels, c.attention_channels)
+        self.attention: nn.Module = (
+            CrossAttention(c.descriptor_channels, c.attention_channels)
+            if c.attention
+            else DescriptorCorrelation()
+        )
         if c.head == "group":
             if c.attention_channels != c.descriptor_channels:
                 raise ValueError("the group head needs attention_channels == descriptor_channels")
