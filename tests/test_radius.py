@@ -112,6 +112,12 @@ def test_no_intensity_means_gamma_one_and_weights_are_one_minus_radii():
     ref = numpy_radius(s.positions, None, surfelcore.ring_cameras(), 1.0, 120.0, 1.0)
     np.testing.assert_allclose(s.radii, ref, atol=1e-5)
     np.testing.assert_allclose(s.weights, 1 - s.radii)
+    valid = s.valid.copy()
+    valid[::7] = False  # as if no plane had been fitted there
+    marked = surfelcore.Surfels(s.positions, s.normals, s.radii, None, valid)
+    w = marked.valid_weights
+    assert w.dtype == np.float32 and np.all(w[~valid] == 0)
+    np.testing.assert_array_equal(w[valid], marked.weights[valid])
 
 
 def test_density_mode_follows_point_spacing():

@@ -43,7 +43,7 @@ def dominant_normal(surfels: Surfels) -> np.ndarray:
     """Unit axis most normals lie along (the top eigenvector of their weighted scatter): the
     ground's normal in a LiDAR scan, the floor's indoors. Its sign is arbitrary."""
     n = surfels.normals.astype(np.float64)
-    w = np.where(surfels.valid, surfels.weights, 0.0)
+    w = surfels.valid_weights.astype(np.float64)
     return np.linalg.eigh((n * w[:, None]).T @ n)[1][:, -1]
 
 
@@ -179,7 +179,7 @@ def _bin_centres() -> np.ndarray:
 
 
 def _normal_histogram(surfels: Surfels, power: float) -> np.ndarray:
-    w = np.where(surfels.valid, surfels.weights, 0.0).astype(np.float64)
+    w = surfels.valid_weights.astype(np.float64)
     h = np.bincount(
         _sphere_bins(surfels.normals.astype(np.float64)), weights=w, minlength=_NZ * _NPHI
     )

@@ -113,6 +113,12 @@ class Surfels:
         """Confidence ``1 - radii`` in [0, 1], (M,) float32."""
         return 1.0 - self.radii
 
+    @property
+    def valid_weights(self) -> np.ndarray:
+        """:attr:`weights`, and 0 for invalid surfels (no plane fitted: their normal is a
+        fallback and must not count), (M,) float32."""
+        return np.where(self.valid, self.weights, np.float32(0.0))
+
     def select(self, index: np.ndarray) -> Surfels:
         """A new Surfels with the rows picked by an index or boolean mask."""
         index = np.asarray(index)

@@ -111,7 +111,7 @@ class SurfelBatch(NamedTuple):
             return torch.as_tensor(np.stack(arrays), dtype=dtype, device=device)
 
         # Invalid surfels (no plane fitted) carry a fallback normal: give them no weight.
-        weights = [np.where(s.valid, s.weights, 0.0) for s in picked]
+        weights = [s.valid_weights for s in picked]
         return cls(
             stack([s.positions for s in picked]), stack([s.normals for s in picked]), stack(weights)
         )
