@@ -79,21 +79,24 @@ class RegisterConfig:
 
     top_k: int = 3
     """Rotation hypotheses of the network to refine."""
-    coarse_surfels: int = 2000
+    coarse_surfels: int = 1000
     """Every start is first refined with about this many source surfels (an even stride through
     them) and at most ``coarse_iterations`` updates; only the best start is then refined with
-    all of them (``refine_pose``'s defaults). 0: every start with all surfels."""
+    all of them (``refine_pose``'s defaults). 0: every start with all surfels. 1,000 and 2,000
+    gave the same outcomes on the perturbed real pairs (ten seeds); 1,000 halves the pass."""
     coarse_iterations: int = 15
     """Gauss-Newton updates per start in that first pass (good starts converge in 5-8)."""
     coarse_screen_iterations: int = 5
     """After this many of them only the ``coarse_keep`` fittest starts go on (0: all go on)."""
     coarse_keep: int = 4
+    """Starts that go on after screening. On the perturbed real pairs (KITTI and HDL-32, ten
+    seeds) screening changed no outcome and took a third off the first pass."""
     coarse_max_correspondence_distance: float = 3.0
     """Pair gate of the first pass (m), also when every start uses all surfels; its robust
     kernel anneals from here to ``refine_pose``'s final scale. Wider than refine_pose's 1 m so
     that starts 10-15 degrees off (metres off at 20 m range) still find their pairs: on the 16
     perturbed real pairs of Table 3, 3 m gave 13 successes against 10 for 1 m (seed 0) and 11
-    against 11 (seed 1)."""
+    against 11 (seed 1), measured with session 2's narrower rotation search."""
     search_hypotheses: int = 10
     """Rotation search around this many best hypotheses (0: none). The network ranks the 60
     group rotations well but not perfectly (the one nearest the truth is among its best 10 on
