@@ -79,11 +79,11 @@ class RegisterConfig:
 
     top_k: int = 3
     """Rotation hypotheses of the network to refine."""
-    coarse_surfels: int = 1000
+    coarse_surfels: int = 2000
     """Every start is first refined with about this many source surfels (an even stride through
     them) and at most ``coarse_iterations`` updates; only the best start is then refined with
-    all of them (``refine_pose``'s defaults). 0: every start with all surfels. 1,000 and 2,000
-    gave the same outcomes on the perturbed real pairs (ten seeds); 1,000 halves the pass."""
+    all of them (``refine_pose``'s defaults). 0: every start with all surfels. 1,000 halves the
+    pass but lost one of the 96 perturbed real pairs of six seeds that 2,000 registers."""
     coarse_iterations: int = 15
     """Gauss-Newton updates per start in that first pass (good starts converge in 5-8)."""
     coarse_screen_iterations: int = 5
