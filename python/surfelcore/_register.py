@@ -221,15 +221,21 @@ def register(
 ) -> RegistrationResult:
     """Register ``source`` onto ``target``: network pose hypotheses, then ICP refinement.
 
-    The network sees ``model.config.num_points`` (1024) surfels per cloud in farthest-point
-    order, the same ones ``make_surfels(..., num_surfels=1024)`` keeps. With ``refine=True``
-    each of the ``top_k`` best rotation hypotheses is refined with
-    :func:`surfelcore.refine_pose`, from the network's translation and from the translation
-    that best overlaps the scans under that rotation (an FFT occupancy correlation), and so are
-    the best-overlapping rotations of a local search around the two best hypotheses
-    (``surfelcore.config.RegisterConfig``); this first pass uses about ``coarse_surfels`` source
-    surfels. The start with the highest fitness is then refined on all surfels, after its
-    translation has been searched again under its refined rotation (kept when that fits better).
+    The network sees ``model.config.num_points`` surfels per cloud (512 for the bundled
+    weights) in farthest-point order, the same ones ``make_surfels(..., num_surfels=...)``
+    keeps. With ``refine=True`` its output becomes starts for :func:`surfelcore.refine_pose`
+    (settings in ``surfelcore.config.RegisterConfig``):
+
+    * each of the ``top_k`` best rotation hypotheses, with the network's translation and with
+      the translation that best overlaps the scans under that rotation (an FFT correlation of
+      occupancy grids without the ground);
+    * a rotation search: rotations on a grid around the ``search_hypotheses`` best hypotheses
+      (covering their group cells), ranked first by how well the scans' normals agree under
+      them, then by overlap; the best few, each with its own correlation translation.
+
+    All starts are refined on about ``coarse_surfels`` source surfels (a few updates, then only
+    the fittest go on); the fittest is refined on all surfels, after its translation has been
+    searched again under its refined rotation (kept when that fits better).
 
     Parameters
     ----------
