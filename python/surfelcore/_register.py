@@ -110,9 +110,9 @@ def _starts(
         picked = _distinct(candidates, order, _D.search_prefilter, _D.search_step_deg * 0.5)
     else:
         picked = list(range(len(candidates)))
-    rotations = np.concatenate([hypotheses[:top_k, :3, :3], candidates[picked]])
+    k = min(top_k, len(hypotheses))  # the flatten head gives one
+    rotations = np.concatenate([hypotheses[:k, :3, :3], candidates[picked]])
     shifts, overlaps = correlation_peaks(coarse, tgt, rotations, **_correlation(num_threads))
-    k = top_k
     with_shift = hypotheses[:k].copy()
     with_shift[:, :3, 3] = shifts[:k]
     starts = [(i, start) for i in range(k) for start in (hypotheses[i], with_shift[i])]

@@ -121,6 +121,28 @@ def test_refinement_recovers_the_pose_from_a_good_hypothesis(hdl32_surfels):
     assert angle < 0.5 and shift < 0.05, (angle, shift, result.hypotheses[0])
 
 
+def test_register_with_the_flatten_head(hdl32_surfels):
+    """One hypothesis (the untrained flatten head says identity, where the HDL-32 pair already
+    overlaps) with the default top_k of 3: the search and refinement still reach the reference."""
+    src, tgt, T_ref = hdl32_surfels
+    layers = (LayerConfig(8, 2, 0.2, 16), LayerConfig(16, 2, 0.35, 16))
+    net = SurfelRegNet(
+        ModelConfig(
+            num_points=128,
+            layers=layers,
+            descriptor_channels=16,
+            attention_channels=16,
+            head="flatten",
+            flatten_hidden=(16,),
+        )
+    )
+    result = surfelcore.register(src, tgt, model=net)
+    assert result.hypotheses.shape == (1, 4, 4) and result.hypothesis == 0
+    R = result.transformation[:3, :3].T @ T_ref[:3, :3]
+    assert np.degrees(np.arccos(np.clip((np.trace(R) - 1) / 2, -1, 1))) < 1.0
+    assert np.linalg.norm(result.transformation[:3, 3] - T_ref[:3, 3]) < 0.1
+
+
 def test_register_accepts_surfels_and_validates_arguments(hdl32_surfels):
     src, tgt, _ = hdl32_surfels
     net = small_net()
