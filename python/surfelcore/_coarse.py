@@ -1,10 +1,14 @@
-"""Coarse translation search: given a rotation, where does the source sit in the target?
+"""Coarse pose search for ``register``: scores for candidate rotations, and their translation.
 
-The network's rotation hypotheses are reliable long before its translation is (an equivariant
-encoder is translation invariant by construction, so translation must be regressed). For a fixed
-rotation, the translation that best overlaps two scans is the peak of the cross-correlation of
-their occupancy grids, computed for every shift at once with FFTs. ``register`` refines both
-starts (the network's translation and this one) and keeps the better-fitting result.
+The network ranks the 60 group cells well but says little about the rotation inside a cell, and
+its translation is metres off (an equivariant encoder is translation invariant by construction,
+so translation must be regressed). Two cheap, network-free measures fill the gap:
+
+- :func:`normal_agreement`: how well the scans' normal distributions agree under a rotation;
+  translation-free, so hundreds of candidate rotations cost milliseconds;
+- :func:`correlation_peaks`: for a fixed rotation, the translation that best overlaps the two
+  scans, the peak of the cross-correlation of their occupancy grids (every shift at once, by
+  FFT), and how large that overlap is.
 """
 
 from __future__ import annotations

@@ -47,7 +47,8 @@ class RegistrationResult:
     timings : dict
         Seconds per stage: "surfels" (extraction and the network's input sampling), "encoder",
         "attention", "decoder", "refinement" and "total"; with refinement also its steps
-        "starts" (occupancy correlations), "first_pass", "polish" and "final_refinement".
+        "starts" (rotation search and correlations), "first_pass", "polish" and
+        "final_refinement".
     """
 
     transformation: np.ndarray
