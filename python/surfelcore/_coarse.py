@@ -13,6 +13,7 @@ so translation must be regressed). Two cheap, network-free measures fill the gap
 
 from __future__ import annotations
 
+import functools
 import os
 
 import numpy as np
@@ -174,12 +175,24 @@ def _sphere_bins(normals: np.ndarray) -> np.ndarray:
     return iz * _NPHI + ip
 
 
+@functools.cache
 def _bin_centres() -> np.ndarray:
     z = -1.0 + (np.arange(_NZ) + 0.5) * (2.0 / _NZ)
     phi = -np.pi + (np.arange(_NPHI) + 0.5) * (2 * np.pi / _NPHI)
     Z, P = np.meshgrid(z, phi, indexing="ij")
     S = np.sqrt(1.0 - Z**2)
-    return np.stack([S * np.cos(P), S * np.sin(P), Z], -1).reshape(-1, 3)
+    centres = np.stack([S * np.cos(P), S * np.sin(P), Z], -1).reshape(-1, 3)
+    centres.flags.writeable = False  # cached: shared by every call
+    return centres
+
+
+@functools.cache
+def _smoothing(kappa: float) -> np.ndarray:
+    """(512, 512) von Mises-Fisher weights between the cell centres (~7 ms to build: cached)."""
+    centres = _bin_centres()
+    kernel = np.exp(kappa * (centres @ centres.T - 1.0))
+    kernel.flags.writeable = False
+    return kernel
 
 
 def _normal_histogram(surfels: Surfels, power: float) -> np.ndarray:
@@ -214,7 +227,7 @@ def normal_agreement(
         Higher is better; comparable across rotations of one pair only.
     """
     centres = _bin_centres()
-    density = np.exp(kappa * (centres @ centres.T - 1.0)) @ _normal_histogram(target, power)
+    density = _smoothing(float(kappa)) @ _normal_histogram(target, power)
     h_src = _normal_histogram(source, power)
     used = np.flatnonzero(h_src)
     Rs = np.asarray(rotations, dtype=np.float64).reshape(-1, 3, 3)
