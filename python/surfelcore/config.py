@@ -89,8 +89,8 @@ class RegisterConfig:
     coarse_screen_iterations: int = 5
     """After this many of them only the ``coarse_keep`` fittest starts go on (0: all go on)."""
     coarse_keep: int = 4
-    """Starts that go on after screening. On the perturbed real pairs (KITTI and HDL-32, ten
-    seeds) screening changed no outcome and took a third off the first pass."""
+    """Starts that go on after screening. On the perturbed real pairs (KITTI and HDL-32, six
+    seeds: 96/96 with and without it) screening took a third off the first pass."""
     coarse_max_correspondence_distance: float = 3.0
     """Pair gate of the first pass (m), also when every start uses all surfels; its robust
     kernel anneals from here to ``refine_pose``'s final scale. Wider than refine_pose's 1 m so
