@@ -72,6 +72,11 @@ def _correlation(num_threads: int | None) -> dict[str, float | int | None]:
     }
 
 
+def _searched_hypotheses() -> int:
+    """How many of the network's best hypotheses the rotation search looks around (0: off)."""
+    return _D.search_hypotheses if _D.search_starts > 0 else 0
+
+
 def _distinct(rotations: np.ndarray, order: np.ndarray, count: int, min_deg: float) -> list[int]:
     """Greedy non-maximum suppression: the first ``count`` of ``order`` at least ``min_deg``
     apart from every one kept before."""
@@ -102,7 +107,7 @@ def _starts(
     """
     from ._coarse import correlation_peaks, local_rotations, normal_agreement
 
-    searched = min(_D.search_hypotheses, len(hypotheses)) if _D.search_starts > 0 else 0
+    searched = min(_searched_hypotheses(), len(hypotheses))
     local = local_rotations(_D.search_radius_deg, _D.search_step_deg)
     candidates = (hypotheses[:searched, None, :3, :3] @ local).reshape(-1, 3, 3)
     if _D.search_prefilter and len(candidates) > _D.search_prefilter:
@@ -150,7 +155,7 @@ def _refine_hypotheses(
     # of the refinement's time off.
     stride = max(1, len(src) // coarse_surfels) if coarse_surfels > 0 else 1
     coarse = src.select(np.arange(0, len(src), stride)) if stride > 1 else src
-    first_pass = {
+    first_pass: dict[str, object] = {
         "max_correspondence_distance": _D.coarse_max_correspondence_distance,
         "num_threads": num_threads,
     }
@@ -161,16 +166,18 @@ def _refine_hypotheses(
     t1 = time.perf_counter()
     # One call for every start: the target's kd-tree is built once. Screening: after a few
     # updates only the best few starts go on, which saves most of the updates of starts that
-    # were never going to win.
+    # were never going to win. The rest of the pass (and the polish below) then has the updates
+    # the screening left over.
     poses = np.stack([pose for _, pose in starts])
     origin = list(range(len(starts)))
+    rest = first_pass
     screen = _D.coarse_screen_iterations
     if stride > 1 and 0 < screen < _D.coarse_iterations and len(starts) > _D.coarse_keep:
         screened = refine_pose(coarse, tgt, poses, **{**first_pass, "max_iterations": screen})
         origin = _best(screened, _D.coarse_keep)
         poses = np.stack([screened[j].transformation for j in origin])
-        first_pass["max_iterations"] = _D.coarse_iterations - screen
-    results = refine_pose(coarse, tgt, poses, **first_pass)
+        rest = {**first_pass, "max_iterations": _D.coarse_iterations - screen}
+    results = refine_pose(coarse, tgt, poses, **rest)
     winner = _best(results, 1)[0]
     best = (starts[origin[winner]][0], results[winner])
     t2 = time.perf_counter()
@@ -181,7 +188,7 @@ def _refine_hypotheses(
     shifted = pose.copy()
     shifts, _ = correlation_peaks(coarse, tgt, pose[None, :3, :3], **_correlation(num_threads))
     shifted[:3, 3] = shifts[0]
-    polished = refine_pose(coarse, tgt, shifted, **first_pass)
+    polished = refine_pose(coarse, tgt, shifted, **rest)
     kept = polished if polished.fitness > best[1].fitness else best[1]
     t3 = time.perf_counter()
     final = refine_pose(src, tgt, kept.transformation, num_threads=num_threads)
@@ -305,7 +312,7 @@ def register(
         else:
             net_src, net_tgt = network_input(src), network_input(tgt)
         timings["surfels"] = time.perf_counter() - t0
-        searched = _D.search_hypotheses if refine and _D.search_starts > 0 else 0
+        searched = _searched_hypotheses() if refine else 0
         pred = net.predict(net_src, net_tgt, top_k=max(top_k, searched))
     finally:
         torch.set_num_threads(previous_threads)
