@@ -1,5 +1,18 @@
 cmake_minimum_required(VERSION 3.18)
-project(surfelcore VERSION 0.1.0 LANGUAGES CXX)
+
+# One source for the version: pyproject.toml (scikit-build-core passes it; a plain CMake build
+# reads the file).
+if(DEFINED SKBUILD_PROJECT_VERSION)
+  set(SURFELCORE_VERSION "${SKBUILD_PROJECT_VERSION}")
+else()
+  file(READ "${CMAKE_CURRENT_SOURCE_DIR}/pyproject.toml" _pyproject)
+  string(REGEX MATCH "\nversion = \"([0-9]+\\.[0-9]+\\.[0-9]+)\"" _match "${_pyproject}")
+  if(NOT CMAKE_MATCH_1)
+    message(FATAL_ERROR "no version = \"X.Y.Z\" line in pyproject.toml")
+  endif()
+  set(SURFELCORE_VERSION "${CMAKE_MATCH_1}")
+endif()
+project(surfelcore VERSION ${SURFELCORE_VERSION} LANGUAGES CXX)
 
 # Release unless the caller asked for something else (never override an explicit choice).
 if(NOT CMAKE_BUILD_TYPE AND NOT CMAKE_CONFIGURATION_TYPES)

@@ -9,7 +9,7 @@ APT_PACKAGES := build-essential cmake pkg-config libeigen3-dev libflann-dev libl
 SOURCES := $(shell git ls-files cpp bindings python CMakeLists.txt pyproject.toml 2>/dev/null)
 SUDO := $(shell [ "$$(id -u)" = 0 ] || echo sudo)
 
-.PHONY: setup demo test install-check lint format clean
+.PHONY: setup demo test install-check stubs lint format clean
 
 setup: $(STAMPS)/installed
 
@@ -29,7 +29,7 @@ $(STAMPS)/venv: $(STAMPS)/apt
 	@touch $@
 
 $(STAMPS)/installed: $(STAMPS)/venv $(SOURCES)
-	$(BIN)/pip install -q --no-build-isolation ".[test,bench,dev]"
+	$(BIN)/pip install -q --no-build-isolation ".[all,test,bench,dev]"
 	@touch $@
 
 demo: setup
@@ -39,7 +39,13 @@ test: setup
 	$(BIN)/python -m pytest -q
 	$(MAKE) install-check
 
-# What users get from PyPI: sdist -> wheel built from the sdist -> fresh venv -> import _core.
+# The type stubs of the compiled modules, regenerated from the built binding (tests compare them).
+stubs: setup
+	$(BIN)/python -m pybind11_stubgen surfelcore._core surfelcore._pcl -o build/stubs
+	cp build/stubs/surfelcore/_core.pyi build/stubs/surfelcore/_pcl.pyi python/surfelcore/
+
+# What users get from PyPI: sdist -> wheel built from the sdist -> fresh venv without extras
+# (NumPy only) -> make_surfels runs, and a feature that needs an extra names it in one line.
 install-check: setup
 	rm -rf build/install-check && mkdir -p build/install-check
 	$(BIN)/python -m build --sdist --no-isolation --outdir build/install-check . > build/install-check/sdist.log
@@ -49,6 +55,10 @@ install-check: setup
 	build/install-check/venv/bin/pip install -q --no-deps build/install-check/surfelcore-*.whl
 	cd build/install-check && venv/bin/python -c "import surfelcore._core as c, surfelcore; print('wheel ok:', surfelcore.__file__, c.build_info())"
 	build/install-check/venv/bin/surfelcore --version
+	cd build/install-check && venv/bin/python -c "import numpy as np, surfelcore; \
+	  s = surfelcore.make_surfels(np.random.default_rng(0).uniform(-20, 20, (5000, 3))); \
+	  print('make_surfels without extras:', len(s), 'surfels')"
+	cd build/install-check && venv/bin/python -c "import surfelcore.nn" 2>&1 | tail -1 | grep "pip install 'surfelcore\[nn\]'"
 	build/install-check/venv/bin/python -m zipfile -l build/install-check/surfelcore-*.whl | grep -q "weights/surfelregnet-v1.pt"
 	@echo "wheel ships the bundled weights"
 

@@ -13,6 +13,22 @@ import surfelcore
 import surfelcore._preprocess
 
 
+
+def _pyproject_version() -> str:
+    """The version's one source (what CMake compiles into the core)."""
+    import tomllib
+    from pathlib import Path
+
+    with open(Path(__file__).parents[1] / "pyproject.toml", "rb") as f:
+        return tomllib.load(f)["project"]["version"]
+
+
+def test_version_has_one_source():
+    import surfelcore
+
+    assert surfelcore.__version__ == _pyproject_version() == surfelcore.build_info()["version"]
+
+
 def test_outputs_are_handed_over_without_copies():
     pts = np.random.default_rng(15).uniform(-5, 5, size=(5000, 3))
     s = surfelcore.make_surfels(pts, voxel_size=0.5, k=4)
@@ -103,7 +119,7 @@ def test_cli_version_and_config():
         text=True,
         check=True,
     ).stdout
-    assert "surfelcore 0.1.0" in out and "OpenMP: on" in out and "build: Release" in out
+    assert f"surfelcore {_pyproject_version()}" in out and "OpenMP: on" in out and "build: Release" in out
     cfg = subprocess.run(
         [sys.executable, "-m", "surfelcore", "config"], capture_output=True, text=True, check=True
     ).stdout

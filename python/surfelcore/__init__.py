@@ -21,7 +21,8 @@ from ._preprocess import (
 )
 from ._surfels import Surfels
 
-__version__ = "0.1.0"
+# One source: pyproject.toml, compiled into the core by CMake.
+__version__: str = _build_info()["version"]
 
 __all__ = [
     "Camera",
@@ -59,6 +60,10 @@ def build_info() -> dict[str, Any]:
 def __getattr__(name: str) -> Any:
     if name in _LAZY:
         import importlib
+
+        from ._extras import require
+
+        require("torch", "scipy", feature=f"surfelcore.{name}")
 
         module, attr = _LAZY[name]
         value = getattr(importlib.import_module(module, __name__), attr)

@@ -67,6 +67,9 @@ __all__ = [
 
 def __getattr__(name: str) -> Any:
     if name == "SurfelPairDataset":  # needs torch
+        from .._extras import require
+
+        require("torch", feature="surfelcore.data.SurfelPairDataset")
         from ._dataset import SurfelPairDataset
 
         globals()[name] = SurfelPairDataset

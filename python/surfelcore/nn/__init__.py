@@ -4,6 +4,10 @@ The icosahedral group, E2PN layers, encoder, cross-attention, pose heads, loss a
 :class:`SurfelRegNet`. Shapes are in the docstrings; device and dtype follow the inputs.
 """
 
+from .._extras import require
+
+require("torch", feature="surfelcore.nn")
+
 from .._model_io import load_model, save_model
 from ._attention import AttentionOutput, CrossAttention, DescriptorCorrelation, cross_attention
 from ._config import LayerConfig, ModelConfig

@@ -6,6 +6,10 @@
 
 from __future__ import annotations
 
+from .._extras import require
+
+require("trimesh", "embreex", feature="surfelcore.sim")
+
 from ._lidar import ScanResult, cast_scan, simulate_scan, write_bin
 from ._pairs import cached_scene, make_pair, relative_pose
 from ._scene import (

@@ -15,6 +15,9 @@ _LOOP = ("TrainResult", "model_card", "train", "validate")
 
 def __getattr__(name: str) -> Any:
     if name in _LOOP:
+        from .._extras import require
+
+        require("torch", "trimesh", "embreex", "tqdm", feature="surfelcore.train")
         from . import _loop
 
         return getattr(_loop, name)
