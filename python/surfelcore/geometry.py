@@ -1,0 +1,117 @@
+"""SO(3) / SE(3) helpers in NumPy (float64): the one home of the package's rotation maths.
+
+Conventions: a pose is a (4, 4) float64 matrix ``T`` with ``p_target = T @ p_source``; angles
+are degrees at the API and radians nowhere outside this module.
+
+>>> import numpy as np
+>>> R = axis_angle_matrix([0, 0, 1], 90.0)
+>>> round(rotation_angle_deg(R), 6)
+90.0
+>>> T = pose_matrix(R, [1.0, 2.0, 3.0])
+>>> transform_points(T, np.array([[1.0, 0.0, 0.0]])).round(6).tolist()
+[[1.0, 3.0, 3.0]]
+>>> bool(np.allclose(invert_pose(T) @ T, np.eye(4)))
+True
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = [
+    "axis_angle_matrix",
+    "check_pose",
+    "invert_pose",
+    "pose_matrix",
+    "random_rotation",
+    "rotation_angle_deg",
+    "rotation_error_deg",
+    "transform_points",
+]
+
+
+def rotation_angle_deg(R: object) -> float | np.ndarray:
+    """Angle of a rotation (or of each of a (..., 3, 3) stack) in degrees, in [0, 180].
+
+    ``atan2(|vee(R - R^T)| / 2, (trace(R) - 1) / 2)``: accurate near 0 and 180 degrees, where
+    ``arccos`` of the trace loses precision (1e-8 rad of noise in the trace is 0.01 degrees
+    at a small angle).
+    """
+    A = np.asarray(R, dtype=np.float64)
+    if A.shape[-2:] != (3, 3):
+        raise ValueError(f"R must be (..., 3, 3), got shape {A.shape}")
+    vee = np.stack(
+        [A[..., 2, 1] - A[..., 1, 2], A[..., 0, 2] - A[..., 2, 0], A[..., 1, 0] - A[..., 0, 1]],
+        axis=-1,
+    )
+    s = 0.5 * np.linalg.norm(vee, axis=-1)
+    c = 0.5 * (np.trace(A, axis1=-2, axis2=-1) - 1.0)
+    angle = np.degrees(np.arctan2(s, c))
+    return float(angle) if angle.ndim == 0 else angle
+
+
+def rotation_error_deg(R_est: object, R_gt: object) -> float | np.ndarray:
+    """Angle of ``R_est^T R_gt`` in degrees (the KITTI protocol's RE); broadcasts over stacks."""
+    Re = np.asarray(R_est, dtype=np.float64)
+    Rg = np.asarray(R_gt, dtype=np.float64)
+    if Re.shape[-2:] != (3, 3) or Rg.shape[-2:] != (3, 3):
+        raise ValueError(f"R_est and R_gt must be 3x3, got {Re.shape} and {Rg.shape}")
+    return rotation_angle_deg(np.swapaxes(Re, -1, -2) @ Rg)
+
+
+def axis_angle_matrix(axis: object, angle_deg: float) -> np.ndarray:
+    """(3, 3) rotation by ``angle_deg`` degrees about ``axis`` (normalised; Rodrigues)."""
+    a = np.asarray(axis, dtype=np.float64)
+    n = np.linalg.norm(a) if a.shape == (3,) else 0.0
+    if not n > 0 or not np.isfinite(n):
+        raise ValueError(f"axis must be a finite non-zero 3-vector, got {axis!r}")
+    a = a / n
+    th = np.deg2rad(angle_deg)
+    K = np.array([[0, -a[2], a[1]], [a[2], 0, -a[0]], [-a[1], a[0], 0]])
+    return np.eye(3) + np.sin(th) * K + (1 - np.cos(th)) * (K @ K)
+
+
+def random_rotation(rng: np.random.Generator, max_angle_deg: float = 180.0) -> np.ndarray:
+    """A rotation about a uniformly random axis by an angle uniform in [0, max_angle_deg]."""
+    return axis_angle_matrix(rng.normal(size=3), rng.uniform(0.0, max_angle_deg))
+
+
+def pose_matrix(R: object, t: object) -> np.ndarray:
+    """The (4, 4) float64 pose of a rotation and a translation."""
+    T = np.eye(4)
+    T[:3, :3] = np.asarray(R, dtype=np.float64)
+    T[:3, 3] = np.asarray(t, dtype=np.float64)
+    return T
+
+
+def invert_pose(T: object) -> np.ndarray:
+    """Inverse of a rigid pose: ``(R^T, -R^T t)`` (exact, unlike a general matrix inverse)."""
+    T = np.asarray(T, dtype=np.float64)
+    R, t = T[:3, :3], T[:3, 3]
+    return pose_matrix(R.T, -R.T @ t)
+
+
+def check_pose(T: object, name: str = "T", atol: float = 1e-5) -> np.ndarray:
+    """A finite rigid (4, 4) float64 pose, or ``ValueError`` naming ``name``."""
+    arr = np.asarray(T, dtype=np.float64)
+    if arr.shape != (4, 4) or not np.all(np.isfinite(arr)):
+        raise ValueError(f"{name} must be a finite 4x4 matrix, got shape {arr.shape}")
+    R = arr[:3, :3]
+    if not np.allclose(R.T @ R, np.eye(3), atol=atol) or np.linalg.det(R) <= 0:
+        raise ValueError(f"{name} must be rigid (orthonormal rotation, det +1)")
+    if not np.allclose(arr[3], [0, 0, 0, 1]):
+        raise ValueError(f"{name} must have the bottom row (0, 0, 0, 1)")
+    return arr
+
+
+def transform_points(T: object, points: np.ndarray) -> np.ndarray:
+    """Apply a 4x4 pose to the xyz columns of (N, 3+) points; extra columns are kept.
+
+    Computed in float64; returned in the input's dtype.
+    """
+    T = np.asarray(T, dtype=np.float64)
+    p = np.asarray(points)
+    xyz = p[:, :3].astype(np.float64) @ T[:3, :3].T + T[:3, 3]
+    out = p.copy()
+    out[:, :3] = xyz
+    return out

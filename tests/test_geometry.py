@@ -1,0 +1,71 @@
+"""surfelcore.geometry: the rotation maths every module uses, against independent references."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from surfelcore import geometry as g
+
+
+def _rodrigues_reference(axis, angle_deg):
+    """Quaternion route, independent of the Rodrigues formula in geometry."""
+    a = np.asarray(axis, float) / np.linalg.norm(axis)
+    h = np.deg2rad(angle_deg) / 2
+    w, (x, y, z) = np.cos(h), np.sin(h) * a
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+        ]
+    )
+
+
+@pytest.mark.parametrize("angle", [0.0, 1e-6, 0.01, 5.0, 90.0, 179.99, 180.0])
+def test_axis_angle_and_angle_round_trip(angle):
+    axis = [0.3, -0.5, 0.8]
+    R = g.axis_angle_matrix(axis, angle)
+    np.testing.assert_allclose(R, _rodrigues_reference(axis, angle), atol=1e-14)
+    np.testing.assert_allclose(R.T @ R, np.eye(3), atol=1e-14)
+    # accurate at both ends, where arccos of the trace is not
+    assert abs(g.rotation_angle_deg(R) - angle) < 1e-9
+
+
+def test_stacks_and_error():
+    rng = np.random.default_rng(0)
+    Rs = np.stack([g.random_rotation(rng, 180.0) for _ in range(8)])
+    angles = g.rotation_angle_deg(Rs)
+    assert angles.shape == (8,) and np.all((angles >= 0) & (angles <= 180))
+    np.testing.assert_allclose(g.rotation_error_deg(Rs, Rs), 0.0, atol=1e-6)
+    R = g.axis_angle_matrix([1, 2, 3], 40.0)
+    assert abs(g.rotation_error_deg(np.eye(3), R) - 40.0) < 1e-9
+
+
+def test_pose_inverse_and_transform():
+    T = g.pose_matrix(g.axis_angle_matrix([0, 1, 0], 30.0), [1.0, -2.0, 0.5])
+    np.testing.assert_allclose(g.invert_pose(T) @ T, np.eye(4), atol=1e-15)
+    p = np.random.default_rng(1).normal(size=(10, 4)).astype(np.float32)
+    q = g.transform_points(T, p)
+    assert q.dtype == np.float32 and np.array_equal(q[:, 3], p[:, 3])
+    np.testing.assert_allclose(q[:, :3], p[:, :3] @ T[:3, :3].T + T[:3, 3], atol=1e-6)
+
+
+@pytest.mark.parametrize(
+    "bad, message",
+    [
+        (np.eye(3), "4x4"),
+        (np.diag([2.0, 1, 1, 1]), "rigid"),
+        (np.diag([-1.0, 1, 1, 1]), "rigid"),
+        (np.r_[np.eye(4)[:3], [[0, 0, 1, 1]]], "bottom row"),
+        (np.full((4, 4), np.nan), "finite"),
+    ],
+)
+def test_check_pose_refuses(bad, message):
+    with pytest.raises(ValueError, match=message):
+        g.check_pose(bad, "T")
+
+
+def test_axis_must_be_non_zero():
+    with pytest.raises(ValueError, match="axis"):
+        g.axis_angle_matrix([0, 0, 0], 10.0)
