@@ -1,4 +1,4 @@
-"""Fixtures of the network tests: every test runs in float32 and float64 (e3nn style), seeded."""
+"""Fixtures of the network tests: dtype-sensitive tests run in float32 and float64 (e3nn style), seeded."""
 
 from __future__ import annotations
 
@@ -18,9 +18,12 @@ SHARED_DATA = Path(os.environ.get("SURFELCORE_SHARED_DATA", REPO.parent / "share
 TOLERANCE = {torch.float32: 1e-5, torch.float64: 1e-10}
 
 
-@pytest.fixture(autouse=True, params=[torch.float32, torch.float64], ids=["float32", "float64"])
+@pytest.fixture(params=[torch.float32, torch.float64], ids=["float32", "float64"])
 def dtype(request: pytest.FixtureRequest):
-    """Run the test with this torch default dtype (modules and tensors built inside follow)."""
+    """Run the test with this torch default dtype (modules and tensors built inside follow).
+
+    Not autouse: only tests whose result depends on the dtype (they ask for ``dtype`` or
+    ``tol``) run twice; the rest run once, in float32."""
     previous = torch.get_default_dtype()
     torch.set_default_dtype(request.param)
     yield request.param
