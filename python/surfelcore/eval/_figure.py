@@ -30,7 +30,7 @@ def plot_registration(
     title: str = "",
     method: str = "estimate",
     max_points: int = 40_000,
-    extent: float | None = 60.0,
+    extent: float | None = None,
     seed: int = 0,
 ) -> Path:
     """Write a PNG: the target (blue) and the source (orange) seen from above, in the target frame.
@@ -52,7 +52,9 @@ def plot_registration(
     max_points : int
         Random subsample per cloud (seeded) to keep the file small.
     extent : float or None
-        Half-width of the view around the target origin (metres); None: fit everything.
+        Half-width of the view around the target origin (metres); None: fit the target's
+        points (their 99th-percentile distance along x or y, plus 5 %), so no panel is mostly
+        empty margin.
 
     Returns
     -------
@@ -68,9 +70,9 @@ def plot_registration(
     panels = [("before (identity)", np.eye(4)), (f"after: {method}", np.asarray(T_est, np.float64))]
     if T_gt is not None:
         panels.append(("reference pose", np.asarray(T_gt, np.float64)))
-    fig, axes = plt.subplots(
-        1, len(panels), figsize=(6.5 * len(panels), 6.5), constrained_layout=True
-    )
+    if extent is None:
+        extent = 1.05 * float(np.percentile(np.abs(tgt[:, :2]).max(axis=1), 99))
+    fig, axes = plt.subplots(1, len(panels), figsize=(5.5 * len(panels), 6.0), layout="constrained")
     for ax, (label, T) in zip(np.atleast_1d(axes), panels, strict=True):
         moved = src @ T[:3, :3].T + T[:3, 3]
         ax.scatter(tgt[:, 0], tgt[:, 1], s=0.3, c=TARGET_COLOUR, linewidths=0, label="target")
@@ -84,9 +86,10 @@ def plot_registration(
             ax.set_ylim(-extent, extent)
         ax.legend(loc="upper right", markerscale=15)
     if title:
-        fig.suptitle(title)
+        # a suptitle under constrained layout gets its own row; bbox "tight" keeps the labels
+        fig.suptitle(title, fontsize="x-large")
     out = Path(path)
     out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=100)
+    fig.savefig(out, dpi=100, bbox_inches="tight", pad_inches=0.1)
     plt.close(fig)
     return out
