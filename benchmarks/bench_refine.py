@@ -33,6 +33,7 @@ os.environ.setdefault("OMP_NUM_THREADS", _threads_arg or str(THREADS_DEFAULT))
 import numpy as np  # noqa: E402
 
 import surfelcore  # noqa: E402
+from surfelcore.geometry import rotation_angle_deg  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 SHARED = Path(os.environ.get("SURFELCORE_SHARED_DATA", REPO.parent / "shared" / "data"))
@@ -62,8 +63,7 @@ def perturbed(T: np.ndarray, deg: float, metres: float, seed: int) -> np.ndarray
 
 def pose_error(T: np.ndarray, reference: np.ndarray) -> tuple[float, float]:
     E = np.linalg.inv(reference) @ T
-    cos = np.clip((np.trace(E[:3, :3]) - 1.0) / 2.0, -1.0, 1.0)
-    return float(np.degrees(np.arccos(cos))), float(np.linalg.norm(E[:3, 3]))
+    return rotation_angle_deg(E[:3, :3]), float(np.linalg.norm(E[:3, 3]))
 
 
 def load_pair(name: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

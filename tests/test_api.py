@@ -13,7 +13,6 @@ import surfelcore
 import surfelcore._preprocess
 
 
-
 def _pyproject_version() -> str:
     """The version's one source (what CMake compiles into the core)."""
     import tomllib
@@ -119,7 +118,11 @@ def test_cli_version_and_config():
         text=True,
         check=True,
     ).stdout
-    assert f"surfelcore {_pyproject_version()}" in out and "OpenMP: on" in out and "build: Release" in out
+    assert (
+        f"surfelcore {_pyproject_version()}" in out
+        and "OpenMP: on" in out
+        and "build: Release" in out
+    )
     cfg = subprocess.run(
         [sys.executable, "-m", "surfelcore", "config"], capture_output=True, text=True, check=True
     ).stdout

@@ -17,6 +17,7 @@ import surfelcore
 from conftest import load_bin, shared_file
 from surfelcore import RefineResult, refine_pose
 from surfelcore._synthetic import synthetic_scan
+from surfelcore.geometry import rotation_angle_deg
 
 
 def rotation_about(axis: np.ndarray, deg: float) -> np.ndarray:
@@ -40,8 +41,7 @@ def perturbed(T: np.ndarray, deg: float, metres: float, seed: int) -> np.ndarray
 def pose_error(T: np.ndarray, reference: np.ndarray) -> tuple[float, float]:
     """Rotation error (degrees) and translation error (m) of T against the reference."""
     E = np.linalg.inv(reference) @ T
-    cos = np.clip((np.trace(E[:3, :3]) - 1.0) / 2.0, -1.0, 1.0)
-    return float(np.degrees(np.arccos(cos))), float(np.linalg.norm(E[:3, 3]))
+    return rotation_angle_deg(E[:3, :3]), float(np.linalg.norm(E[:3, 3]))
 
 
 def real_pair(folder: str, source: str, target: str, pose: str):

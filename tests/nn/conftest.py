@@ -1,4 +1,4 @@
-"""Fixtures of the network tests: dtype-sensitive tests run in float32 and float64 (e3nn style), seeded."""
+"""Fixtures of the network tests: dtype-sensitive tests run in float32 and float64 (e3nn style)."""
 
 from __future__ import annotations
 

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 import torch
 
+from surfelcore.geometry import rotation_angle_deg
 from surfelcore.nn import IcosahedralGroup, group_tables, nearest_group_element
 
 
@@ -40,9 +41,7 @@ def test_closure_identity_and_inverses(t):
 
 
 def test_angle_census(t):
-    angles = np.degrees(
-        np.arccos(np.clip((np.trace(t.rotations, axis1=1, axis2=2) - 1) / 2, -1, 1))
-    )
+    angles = rotation_angle_deg(t.rotations)
     values, counts = np.unique(np.round(angles, 3), return_counts=True)
     assert dict(zip(values.tolist(), counts.tolist(), strict=True)) == {
         0.0: 1,
@@ -84,7 +83,7 @@ def test_stabiliser_and_sections(t):
     for j, h in enumerate(H):
         R = t.rotations[h]
         np.testing.assert_allclose(R @ t.vertices[0], t.vertices[0], atol=1e-12)  # axis v_ref
-        angle = np.degrees(np.arccos(np.clip((np.trace(R) - 1) / 2, -1, 1)))
+        angle = rotation_angle_deg(R)
         assert angle == pytest.approx(min(72 * j, 360 - 72 * j), abs=1e-9)
     assert t.sections[0] == 0
     for i, s in enumerate(t.sections):

@@ -9,6 +9,7 @@ import pytest
 import torch
 
 import surfelcore
+from surfelcore.geometry import rotation_error_deg
 from surfelcore.nn import (
     LayerConfig,
     ModelConfig,
@@ -179,9 +180,7 @@ def _overfit() -> None:
         out = net(src, tgt)
     label = rotation_labels(truth[:, :3, :3], criterion.group.rotations)
     assert int(out.rotation_index[0, 0]) == int(label)
-    err = np.degrees(
-        np.arccos(np.clip((np.trace(out.rotation[0, 0].double().numpy().T @ R) - 1) / 2, -1, 1))
-    )
+    err = rotation_error_deg(out.rotation[0, 0].double().numpy(), R)
     assert err < 5.0, f"rotation error {err:.2f} deg after overfitting"
 
 

@@ -13,6 +13,7 @@ import pytest
 
 torch = pytest.importorskip("torch")
 
+from surfelcore.geometry import rotation_angle_deg  # noqa: E402
 from surfelcore.train import TrainConfig, load_config, random_rotation, train  # noqa: E402
 
 TINY = dict(
@@ -170,5 +171,5 @@ def test_random_rotation_is_proper_and_bounded():
         R = random_rotation(rng, limit)
         np.testing.assert_allclose(R @ R.T, np.eye(3), atol=1e-12)
         assert np.linalg.det(R) == pytest.approx(1.0)
-        angle = np.degrees(np.arccos(np.clip((np.trace(R) - 1) / 2, -1, 1)))
+        angle = rotation_angle_deg(R)
         assert angle <= limit + 1e-9

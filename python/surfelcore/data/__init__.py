@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from typing import Any
 
+from ..geometry import transform_points
 from ._kitti import (
     ICP_REFINE_DISTANCE,
     ICP_REFINE_ITERATIONS,
@@ -20,7 +21,7 @@ from ._kitti import (
     read_kitti_poses,
     refine_pose_icp,
 )
-from ._pair import SCALES, Pair, transform_points
+from ._pair import SCALES, Pair
 from ._paths import CACHE_DIR_ENV, SHARED_DATA_ENV, default_cache_dir, shared_data_dir
 from ._perturb import (
     PERTURBATION_LEVELS,

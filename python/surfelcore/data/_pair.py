@@ -7,20 +7,9 @@ from typing import Any
 
 import numpy as np
 
+from ..geometry import check_pose
+
 SCALES = ("outdoor", "indoor")
-
-
-def check_pose(T: object, name: str = "T") -> np.ndarray:
-    """A finite rigid (4, 4) float64 pose, or ValueError naming ``name``."""
-    arr = np.asarray(T, dtype=np.float64)
-    if arr.shape != (4, 4) or not np.all(np.isfinite(arr)):
-        raise ValueError(f"{name} must be a finite 4x4 matrix, got shape {arr.shape}")
-    R = arr[:3, :3]
-    if not np.allclose(R.T @ R, np.eye(3), atol=1e-5) or np.linalg.det(R) <= 0:
-        raise ValueError(f"{name} must be rigid (orthonormal rotation, det +1)")
-    if not np.allclose(arr[3], [0, 0, 0, 1]):
-        raise ValueError(f"{name} must have the bottom row (0, 0, 0, 1)")
-    return arr
 
 
 def as_scan(points: object, name: str) -> np.ndarray:
@@ -73,15 +62,3 @@ class Pair:
             f"Pair({self.name!r}, source={len(self.source)}, target={len(self.target)}, "
             f"|t|={dist:.2f} m, scale={self.scale!r})"
         )
-
-
-def transform_points(T: np.ndarray, points: np.ndarray) -> np.ndarray:
-    """Apply a 4x4 pose to the xyz columns of (N, 3+) points; extra columns are kept.
-
-    Computed in float64; returned in the input's dtype.
-    """
-    p = np.asarray(points)
-    xyz = p[:, :3].astype(np.float64) @ T[:3, :3].T + T[:3, 3]
-    out = p.copy()
-    out[:, :3] = xyz
-    return out

@@ -7,7 +7,8 @@ from typing import overload
 
 import numpy as np
 
-from ._pair import Pair, transform_points
+from ..geometry import axis_angle_matrix, invert_pose, transform_points
+from ._pair import Pair
 
 PERTURBATION_LEVELS: tuple[tuple[float, float], ...] = (
     (5.0, 0.10),
@@ -21,18 +22,6 @@ PERTURBATION_LEVELS: tuple[tuple[float, float], ...] = (
 )
 """(rotation in degrees, translation in metres) per level: the paper's five levels, then
 continued at 2 cm per degree up to a half turn."""
-
-
-def axis_angle_matrix(axis: np.ndarray, angle_deg: float) -> np.ndarray:
-    """(3, 3) rotation by ``angle_deg`` degrees about the unit vector ``axis`` (Rodrigues)."""
-    a = np.asarray(axis, dtype=np.float64)
-    n = np.linalg.norm(a)
-    if a.shape != (3,) or not n > 0:
-        raise ValueError(f"axis must be a non-zero 3-vector, got {axis!r}")
-    a = a / n
-    th = np.deg2rad(angle_deg)
-    K = np.array([[0, -a[2], a[1]], [a[2], 0, -a[0]], [-a[1], a[0], 0]])
-    return np.eye(3) + np.sin(th) * K + (1 - np.cos(th)) * (K @ K)
 
 
 def random_perturbation(
@@ -56,14 +45,11 @@ def perturb_pair(pair: Pair, P: np.ndarray, **meta: object) -> Pair:
     """Move the source by ``P`` (about its own sensor origin): ``source' = P @ source`` and
     ``T' = T @ inv(P)``, so ``T' @ source' == T @ source``."""
     P = np.asarray(P, dtype=np.float64)
-    Pinv = np.eye(4)
-    Pinv[:3, :3] = P[:3, :3].T
-    Pinv[:3, 3] = -P[:3, :3].T @ P[:3, 3]
     return Pair(
         pair.name,
         transform_points(P, pair.source),
         pair.target,
-        pair.T @ Pinv,
+        pair.T @ invert_pose(P),
         pair.scale,
         {**pair.meta, **meta, "perturbation": P},
     )

@@ -7,6 +7,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .. import geometry
+
 RR_ROTATION_DEG = 5.0
 """Success: RE below this (degrees)."""
 RR_TRANSLATION_M = 0.6
@@ -43,19 +45,12 @@ def _pose(T: object, name: str) -> np.ndarray:
 
 
 def rotation_error_deg(R_est: np.ndarray, R_gt: np.ndarray) -> float:
-    """Angle of ``R_est^T R_gt`` in degrees, in [0, 180].
-
-    Computed as ``atan2(|vee(A - A^T)| / 2, (trace(A) - 1) / 2)``, accurate at small and large
-    angles (``arccos`` of the trace loses precision near 0 and 180 degrees).
-    """
+    """Angle of ``R_est^T R_gt`` in degrees, in [0, 180] (see :mod:`surfelcore.geometry`)."""
     Re = np.asarray(R_est, dtype=np.float64)
     Rg = np.asarray(R_gt, dtype=np.float64)
     if Re.shape != (3, 3) or Rg.shape != (3, 3):
         raise ValueError(f"R_est and R_gt must be 3x3, got {Re.shape} and {Rg.shape}")
-    A = Re.T @ Rg
-    s = 0.5 * np.linalg.norm([A[2, 1] - A[1, 2], A[0, 2] - A[2, 0], A[1, 0] - A[0, 1]])
-    c = 0.5 * (np.trace(A) - 1.0)
-    return float(np.degrees(np.arctan2(s, c)))
+    return float(geometry.rotation_error_deg(Re, Rg))
 
 
 def translation_error_m(t_est: np.ndarray, t_gt: np.ndarray) -> float:

@@ -8,18 +8,12 @@ from pathlib import Path
 import numpy as np
 
 from .._surfels import Surfels
-from ..data import axis_angle_matrix
+from ..geometry import random_rotation
 from ._config import TrainConfig
 
 __all__ = ["TrainingPairs", "random_rotation"]
 
 PAIRS_PER_SCENE = 4
-
-
-def random_rotation(rng: np.random.Generator, max_angle_deg: float) -> np.ndarray:
-    """A rotation about a uniformly random axis by an angle uniform in [0, max_angle_deg]."""
-    axis = rng.normal(size=3)
-    return axis_angle_matrix(axis, rng.uniform(0.0, max_angle_deg))
 
 
 def _pose(R: np.ndarray, t: np.ndarray) -> np.ndarray:
