@@ -45,6 +45,32 @@ SHARED_PAIRS: dict[str, SharedPairSpec] = {
         "indoor",
         "3DMatch redkitchen fragments 010 -> 000; reference = benchmark gt.log",
     ),
+    # The real/ pairs are test pairs only (their README): other sensors than KITTI's, never
+    # used to choose a setting.
+    "ouster_tilted": SharedPairSpec(
+        "real/ouster_tilted/source.bin",
+        "real/ouster_tilted/target.bin",
+        "real/ouster_tilted/T_target_source.txt",
+        "outdoor",
+        "tilted OS0-class LiDAR (90 deg vertical FoV), 0.73 m / 42.7 deg apart; reference = ICP"
+        " optimum from LiDAR-inertial odometry",
+    ),
+    "kitti07_sparse": SharedPairSpec(
+        "real/kitti07_sparse/source.bin",
+        "real/kitti07_sparse/target.bin",
+        "real/kitti07_sparse/T_target_source.txt",
+        "outdoor",
+        "KITTI 07 HDL-64E scans downsampled to 17k / 25k points, 8.9 m / 7.1 deg apart;"
+        " reference = ICP optimum from a pose-graph prior",
+    ),
+    "eth_rotating_laser": SharedPairSpec(
+        "real/eth_rotating_laser/source.bin",
+        "real/eth_rotating_laser/target.bin",
+        "real/eth_rotating_laser/T_target_source.txt",
+        "outdoor",
+        "ETH rotating 2D laser scanner, 0.26 m / 14.8 deg apart; reference = ICP optimum from"
+        " the shipped pose",
+    ),
 }
 """Name -> files. ``T`` maps the source into the target frame, as every ``T_*.txt`` there."""
 
@@ -61,7 +87,10 @@ def _orthonormalised(T: np.ndarray) -> np.ndarray:
 
 
 def load_shared_pair(name: str, root: str | os.PathLike[str] | None = None) -> Pair:
-    """Load a shared real pair: ``"kitti"``, ``"hdl32"`` or ``"3dmatch"``.
+    """Load a shared real pair by name (a key of :data:`SHARED_PAIRS`).
+
+    ``"kitti"``, ``"hdl32"``, ``"3dmatch"``, and the ``real/`` test pairs ``"ouster_tilted"``,
+    ``"kitti07_sparse"``, ``"eth_rotating_laser"`` (``"real/ouster_tilted"`` etc. work too).
 
     Parameters
     ----------
@@ -83,6 +112,8 @@ def load_shared_pair(name: str, root: str | os.PathLike[str] | None = None) -> P
     FileNotFoundError
         The files are not there (the folder is not redistributed with the package).
     """
+    if isinstance(name, str) and name.startswith("real/"):
+        name = name[len("real/") :]  # the folder name, as ../shared/data/README.md spells it
     if name not in SHARED_PAIRS:
         raise ValueError(f"name must be one of {sorted(SHARED_PAIRS)}, got {name!r}")
     spec = SHARED_PAIRS[name]

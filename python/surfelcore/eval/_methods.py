@@ -1,9 +1,10 @@
 """Registration methods as plain callables ``(source_points, target_points) -> (4, 4)``.
 
 Baselines run through their own libraries (``pip install surfelcore[bench]``): Open3D for ICP
-and FPFH + RANSAC, small_gicp for GICP. Each has one parameter set per scale profile:
-"outdoor" (KITTI-like LiDAR, metres) and "indoor" (3DMatch RGB-D fragments). The network plugs
-in through the same registry (:func:`register_method`).
+and FPFH + RANSAC, small_gicp for GICP, KISS-Matcher alone and followed by small_gicp GICP.
+Each has one parameter set per scale profile: "outdoor" (KITTI-like LiDAR, metres) and
+"indoor" (3DMatch RGB-D fragments). The network plugs in through the same registry
+(:func:`register_method`).
 """
 
 from __future__ import annotations
@@ -269,6 +270,166 @@ class SmallGicp:
         return np.asarray(result.T_target_source, dtype=np.float64).copy()
 
 
+KISS_MATCHER_PIP = "pip install kiss-matcher"
+"""How to get KISS-Matcher (also in the ``bench`` extra)."""
+
+
+def _import_kiss_matcher() -> Any:
+    """``kiss_matcher``, or ImportError naming the pip command (the harness shows it)."""
+    try:
+        import kiss_matcher
+    except ImportError as exc:
+        raise ImportError(
+            f"KISS-Matcher is not installed ({exc}); install it with `{KISS_MATCHER_PIP}`"
+            " (or `pip install surfelcore[bench]`)"
+        ) from exc
+    return kiss_matcher
+
+
+@dataclass(frozen=True)
+class KissMatcherParams:
+    """KISS-Matcher (Lim et al., ICRA 2025) global registration, called as its authors do.
+
+    ``voxel_size`` is the one setting the authors' examples pass
+    (``KISSMatcherConfig(resolution)``); every other field is the library's default:
+    SO(3) GNC (``use_quatro=False``: the perturbations here are not yaw-only, and the authors
+    advise it whenever pitch/roll are not negligible), normal and FPFH radii 3x and 5x the voxel,
+    at most 5,000 correspondences, noise bounds from the voxel. Outdoor 0.3 m is the authors'
+    resolution for KITTI HDL-64E scan pairs (their ``run_kiss_matcher`` example B-1; VLP-16
+    pairs get 0.2 m, maps 2 m). Indoor 0.05 m is the voxel of the other indoor baselines here
+    (the authors give no RGB-D setting). Non-finite points are dropped first, as their Python
+    example does. KISS-Matcher runs on its own TBB thread pool (``num_threads`` is not exposed
+    by its bindings), and its parallel matching makes repeated calls differ slightly.
+    The pose is returned even when the library flags it invalid (no translation inliers): that
+    is what a user of the library gets; RR then counts it.
+    """
+
+    voxel_size: float = 0.3
+    use_quatro: bool = False
+
+
+KISS_MATCHER_PARAMS = {
+    "outdoor": KissMatcherParams(),
+    "indoor": KissMatcherParams(voxel_size=0.05),
+}
+
+
+class KissMatcher:
+    """KISS-Matcher alone (``pip install kiss-matcher``), see :class:`KissMatcherParams`."""
+
+    name = "kiss_matcher"
+
+    def __init__(self, params: KissMatcherParams = KISS_MATCHER_PARAMS["outdoor"]) -> None:
+        self._km = _import_kiss_matcher()  # fail at construction: the row is "unavailable"
+        self.params = params
+        self.last_valid: bool | None = None
+        """The library's ``valid`` flag of the last call."""
+
+    def __call__(self, source_points: np.ndarray, target_points: np.ndarray) -> np.ndarray:
+        src = _finite_f32(source_points, "source_points")
+        tgt = _finite_f32(target_points, "target_points")
+        km = self._km
+        cfg = km.KISSMatcherConfig(self.params.voxel_size, use_quatro=self.params.use_quatro)
+        # a fresh matcher per call: it keeps the last clouds' state between calls
+        solution = km.KISSMatcher(cfg).estimate(src, tgt)
+        self.last_valid = bool(solution.valid)
+        T = np.eye(4)
+        T[:3, :3] = np.asarray(solution.rotation, dtype=np.float64)
+        T[:3, 3] = np.asarray(solution.translation, dtype=np.float64).reshape(3)
+        return T
+
+
+KISS_MIN_POINTS = 10
+"""Fewest finite points a cloud must keep for KISS-Matcher (FPFH needs neighbourhoods)."""
+
+
+def _finite_f32(points: np.ndarray, name: str) -> np.ndarray:
+    """(N, 3) contiguous float32 of the finite rows; ValueError naming ``name`` if too few."""
+    xyz = _xyz(points, name)
+    xyz = xyz[np.isfinite(xyz).all(axis=1)]
+    # FPFH and the correspondence graph need a neighbourhood; fewer points is no scan
+    if len(xyz) < KISS_MIN_POINTS:
+        raise ValueError(
+            f"{name} must hold at least {KISS_MIN_POINTS} finite points for KISS-Matcher,"
+            f" got {len(xyz)}"
+        )
+    return np.ascontiguousarray(xyz, dtype=np.float32)
+
+
+@dataclass(frozen=True)
+class KissMatcherGicpParams:
+    """KISS-Matcher (:class:`KissMatcherParams`), then small_gicp GICP from its pose.
+
+    The GICP stage uses small_gicp's own ``align`` defaults (``downsampling_resolution``
+    0.25 m, ``max_distance`` 1 m, 20 neighbours, ``max_iterations`` 20 — its authors' setting
+    for a good initial guess, which KISS-Matcher gives); ``num_threads`` is passed explicitly.
+    Indoor: 0.05 m / 0.2 m, as the indoor GICP baseline.
+    """
+
+    kiss: KissMatcherParams = KissMatcherParams()
+    downsampling_resolution: float = 0.25
+    max_distance: float = 1.0
+    num_neighbors: int = 20
+    max_iterations: int = 20
+
+
+KISS_MATCHER_GICP_PARAMS = {
+    "outdoor": KissMatcherGicpParams(),
+    "indoor": KissMatcherGicpParams(
+        kiss=KISS_MATCHER_PARAMS["indoor"],
+        downsampling_resolution=0.05,
+        max_distance=0.2,
+        max_iterations=100,
+    ),
+}
+
+
+class KissMatcherGicp:
+    """KISS-Matcher followed by small_gicp GICP (see :class:`KissMatcherGicpParams`)."""
+
+    name = "kiss_matcher_gicp"
+
+    def __init__(
+        self,
+        params: KissMatcherGicpParams = KISS_MATCHER_GICP_PARAMS["outdoor"],
+        num_threads: int | None = None,
+    ) -> None:
+        import small_gicp  # noqa: F401
+
+        self.params = params
+        self.num_threads = _threads(num_threads)
+        self.kiss = KissMatcher(params.kiss)
+
+    def __call__(self, source_points: np.ndarray, target_points: np.ndarray) -> np.ndarray:
+        import small_gicp
+
+        p = self.params
+        init = self.kiss(source_points, target_points)
+        tgt, tgt_tree = small_gicp.preprocess_points(
+            _xyz(target_points, "target_points"),
+            p.downsampling_resolution,
+            num_neighbors=p.num_neighbors,
+            num_threads=self.num_threads,
+        )
+        src, _ = small_gicp.preprocess_points(
+            _xyz(source_points, "source_points"),
+            p.downsampling_resolution,
+            num_neighbors=p.num_neighbors,
+            num_threads=self.num_threads,
+        )
+        result = small_gicp.align(
+            tgt,
+            src,
+            tgt_tree,
+            init,
+            registration_type="GICP",
+            max_correspondence_distance=p.max_distance,
+            num_threads=self.num_threads,
+            max_iterations=p.max_iterations,
+        )
+        return np.asarray(result.T_target_source, dtype=np.float64).copy()
+
+
 CHECKPOINT_ENV = "SURFELCORE_CHECKPOINT"
 """Checkpoint the "surfelcore" method loads (default: the bundled weights, if any)."""
 
@@ -359,6 +520,16 @@ def _gicp(profile: str = "outdoor", num_threads: int | None = None) -> Registrat
     return SmallGicp(GICP_PARAMS[profile], num_threads)
 
 
+def _kiss_matcher(profile: str = "outdoor", num_threads: int | None = None) -> RegistrationMethod:
+    return KissMatcher(KISS_MATCHER_PARAMS[profile])
+
+
+def _kiss_matcher_gicp(
+    profile: str = "outdoor", num_threads: int | None = None
+) -> RegistrationMethod:
+    return KissMatcherGicp(KISS_MATCHER_GICP_PARAMS[profile], num_threads)
+
+
 def _surfelcore(profile: str = "outdoor", num_threads: int | None = None) -> RegistrationMethod:
     return SurfelcoreNetwork(profile, num_threads)
 
@@ -371,6 +542,8 @@ METHODS: dict[str, MethodFactory] = {
     "icp": _icp,
     "fpfh_ransac": _fpfh_ransac,
     "gicp": _gicp,
+    "kiss_matcher": _kiss_matcher,
+    "kiss_matcher_gicp": _kiss_matcher_gicp,
     "surfelcore": _surfelcore,
     "surfelcore_net": _surfelcore_net,
 }
