@@ -229,14 +229,20 @@ def _fmt(value: float, scale: float = 1.0, digits: int = 2) -> str:
     return "-" if value is None or not math.isfinite(value) else f"{value * scale:.{digits}f}"
 
 
+def _name_width(result: EvalResult) -> int:
+    """Width of the method column: names such as ``kiss_matcher_gicp`` must not shift the row."""
+    return max(14, *(len(m) + 2 for m in result.methods))
+
+
 def format_table(result: EvalResult, title: str = "") -> str:
     """The paper-style table: RR, RR@2m, RE, TE (success-only means), medians, F1, time.
 
     RE/TE are means over successful pairs (as FCGF/PointDSC report them); the medians are over
     every pair that returned a pose; RR counts errors as failures.
     """
+    w = _name_width(result)
     head = (
-        f"{'method':<14}{'RR(%)':>7}{'RR2m(%)':>9}{'RE(deg)':>9}{'TE(cm)':>8}"
+        f"{'method':<{w}}{'RR(%)':>7}{'RR2m(%)':>9}{'RE(deg)':>9}{'TE(cm)':>8}"
         f"{'REmed':>8}{'TEmed(cm)':>11}{'F1(%)':>7}{'time(ms)':>10}{'err':>5}"
     )
     lines = [title] if title else []
@@ -251,11 +257,11 @@ def format_table(result: EvalResult, title: str = "") -> str:
         lines.append("-" * len(head))
         for m in result.methods:
             if m in result.unavailable:
-                lines.append(f"{m:<14}unavailable: {result.unavailable[m]}")
+                lines.append(f"{m:<{w}}unavailable: {result.unavailable[m]}")
                 continue
             s = summary[g][m]
             lines.append(
-                f"{m:<14}{_fmt(s['rr'], 100, 1):>7}{_fmt(s['rr_2m'], 100, 1):>9}"
+                f"{m:<{w}}{_fmt(s['rr'], 100, 1):>7}{_fmt(s['rr_2m'], 100, 1):>9}"
                 f"{_fmt(s['re_mean']):>9}{_fmt(s['te_mean'], 100, 1):>8}"
                 f"{_fmt(s['re_median']):>8}{_fmt(s['te_median'], 100, 1):>11}"
                 f"{_fmt(s['f1_mean'], 100, 1):>7}{_fmt(s['time_mean'], 1000, 0):>10}"
@@ -270,13 +276,14 @@ def format_rr_matrix(result: EvalResult) -> str:
     groups = result.groups()
     summary = result.summary()
     width = max(10, *(len(g) + 2 for g in groups))
-    lines = [f"{'RR(%)':<14}" + "".join(f"{g:>{width}}" for g in groups)]
+    w = _name_width(result)
+    lines = [f"{'RR(%)':<{w}}" + "".join(f"{g:>{width}}" for g in groups)]
     for m in result.methods:
         if m in result.unavailable:
-            lines.append(f"{m:<14}unavailable")
+            lines.append(f"{m:<{w}}unavailable")
             continue
         lines.append(
-            f"{m:<14}" + "".join(f"{_fmt(summary[g][m]['rr'], 100, 1):>{width}}" for g in groups)
+            f"{m:<{w}}" + "".join(f"{_fmt(summary[g][m]['rr'], 100, 1):>{width}}" for g in groups)
         )
     return "\n".join(lines) + "\n"
 

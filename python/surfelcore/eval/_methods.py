@@ -328,6 +328,8 @@ class KissMatcher:
     def __call__(self, source_points: np.ndarray, target_points: np.ndarray) -> np.ndarray:
         src = _finite_f32(source_points, "source_points")
         tgt = _finite_f32(target_points, "target_points")
+        _check_describable(src, self.params.voxel_size, "source_points")
+        _check_describable(tgt, self.params.voxel_size, "target_points")
         km = self._km
         cfg = km.KISSMatcherConfig(self.params.voxel_size, use_quatro=self.params.use_quatro)
         # a fresh matcher per call: it keeps the last clouds' state between calls
@@ -339,21 +341,49 @@ class KissMatcher:
         return T
 
 
-KISS_MIN_POINTS = 10
-"""Fewest finite points a cloud must keep for KISS-Matcher (FPFH needs neighbourhoods)."""
+KISS_MIN_FEATURES = 3
+"""Fewest describable points (see :func:`_check_describable`) a cloud must have."""
+
+_KISS_PROBE = 2048
+"""Voxels probed by :func:`_check_describable` (all of them in smaller clouds)."""
 
 
 def _finite_f32(points: np.ndarray, name: str) -> np.ndarray:
-    """(N, 3) contiguous float32 of the finite rows; ValueError naming ``name`` if too few."""
+    """(N, 3) contiguous float32 of the finite rows of ``points``."""
     xyz = _xyz(points, name)
-    xyz = xyz[np.isfinite(xyz).all(axis=1)]
-    # FPFH and the correspondence graph need a neighbourhood; fewer points is no scan
-    if len(xyz) < KISS_MIN_POINTS:
+    return np.ascontiguousarray(xyz[np.isfinite(xyz).all(axis=1)], dtype=np.float32)
+
+
+def _check_describable(xyz: np.ndarray, voxel: float, name: str) -> None:
+    """ValueError naming ``name`` unless KISS-Matcher can compute features on ``xyz``.
+
+    KISS-Matcher 1.0.2 segfaults (kills the interpreter) when a cloud leaves it no FPFH
+    feature: all points in one voxel, a line of points farther apart than its normal radius, a
+    cloud too sparse for any neighbourhood. Its features exist only at voxels with at least 3
+    voxel neighbours within the normal radius (3 voxels); we require :data:`KISS_MIN_FEATURES`
+    such voxels among up to :data:`_KISS_PROBE` evenly spread ones (a real scan has thousands).
+    """
+    from scipy.spatial import cKDTree
+
+    if len(xyz) == 0:
+        raise ValueError(f"{name} holds no finite point")
+    keys = np.floor(xyz / voxel).astype(np.int64)
+    keys -= keys.min(axis=0)
+    span = keys.max(axis=0) + 1
+    # one integer per voxel (mixed radix; exact while the grid fits in int64, else a few
+    # voxels merge, which only makes the check stricter)
+    flat = (keys[:, 0] * span[1] + keys[:, 1]) * span[2] + keys[:, 2]
+    _, first = np.unique(flat, return_index=True)
+    voxels = xyz[first].astype(np.float64)
+    probe = voxels[np.linspace(0, len(voxels) - 1, min(len(voxels), _KISS_PROBE)).astype(int)]
+    counts = cKDTree(voxels).query_ball_point(probe, 3.0 * voxel, return_length=True)
+    found = int(np.count_nonzero(np.asarray(counts) >= 3))
+    if found < KISS_MIN_FEATURES:
         raise ValueError(
-            f"{name} must hold at least {KISS_MIN_POINTS} finite points for KISS-Matcher,"
-            f" got {len(xyz)}"
+            f"{name}: KISS-Matcher finds no features on this cloud ({len(voxels)} voxels of"
+            f" {voxel:g} m, {found} with 3 neighbours within {3.0 * voxel:g} m; it needs"
+            f" {KISS_MIN_FEATURES}): too sparse or degenerate"
         )
-    return np.ascontiguousarray(xyz, dtype=np.float32)
 
 
 @dataclass(frozen=True)
