@@ -18,6 +18,9 @@
 #include <pybind11/stl.h>
 
 #include <algorithm>
+#include <cstdint>
+#include <cstring>
+#include <iterator>
 #include <stdexcept>
 #include <string>
 
@@ -25,35 +28,166 @@ namespace py = pybind11;
 
 namespace {
 
-py::tuple cloud2_to_numpy(const pcl::PCLPointCloud2& blob) {
-  const bool has_intensity = std::any_of(blob.fields.begin(), blob.fields.end(),
-                                         [](const auto& f) { return f.name == "intensity"; });
-  pcl::PointCloud<pcl::PointXYZI> cloud;
-  if (has_intensity) {
-    pcl::fromPCLPointCloud2(blob, cloud);
-  } else {
-    pcl::PointCloud<pcl::PointXYZ> xyz;
-    pcl::fromPCLPointCloud2(blob, xyz);
-    cloud.resize(xyz.size());
-    for (std::size_t i = 0; i < xyz.size(); ++i) {
-      cloud[i].x = xyz[i].x;
-      cloud[i].y = xyz[i].y;
-      cloud[i].z = xyz[i].z;
-      cloud[i].intensity = 0.0f;
+/// "path: cannot read PCD file <path>: <why>", the message every reader error carries.
+std::string read_error(const std::string& kind, const std::string& path, const std::string& why) {
+  return "path: cannot read " + kind + " file " + path + ": " + why;
+}
+
+const char* type_name(std::uint8_t datatype) {
+  switch (datatype) {
+    case pcl::PCLPointField::BOOL: return "bool";
+    case pcl::PCLPointField::INT8: return "int8";
+    case pcl::PCLPointField::UINT8: return "uint8";
+    case pcl::PCLPointField::INT16: return "int16";
+    case pcl::PCLPointField::UINT16: return "uint16";
+    case pcl::PCLPointField::INT32: return "int32";
+    case pcl::PCLPointField::UINT32: return "uint32";
+    case pcl::PCLPointField::INT64: return "int64";
+    case pcl::PCLPointField::UINT64: return "uint64";
+    case pcl::PCLPointField::FLOAT32: return "float32";
+    case pcl::PCLPointField::FLOAT64: return "float64";
+    default: return "unknown";
+  }
+}
+
+std::size_t type_size(std::uint8_t datatype) {
+  switch (datatype) {
+    case pcl::PCLPointField::BOOL:
+    case pcl::PCLPointField::INT8:
+    case pcl::PCLPointField::UINT8: return 1;
+    case pcl::PCLPointField::INT16:
+    case pcl::PCLPointField::UINT16: return 2;
+    case pcl::PCLPointField::INT32:
+    case pcl::PCLPointField::UINT32:
+    case pcl::PCLPointField::FLOAT32: return 4;
+    case pcl::PCLPointField::INT64:
+    case pcl::PCLPointField::UINT64:
+    case pcl::PCLPointField::FLOAT64: return 8;
+    default: return 0;
+  }
+}
+
+template <typename T>
+double load_as_double(const std::uint8_t* src) {
+  T v;
+  std::memcpy(&v, src, sizeof(T));
+  return static_cast<double>(v);
+}
+
+double load_value(const std::uint8_t* src, std::uint8_t datatype) {
+  switch (datatype) {
+    case pcl::PCLPointField::INT8: return load_as_double<std::int8_t>(src);
+    case pcl::PCLPointField::UINT8: return load_as_double<std::uint8_t>(src);
+    case pcl::PCLPointField::INT16: return load_as_double<std::int16_t>(src);
+    case pcl::PCLPointField::UINT16: return load_as_double<std::uint16_t>(src);
+    case pcl::PCLPointField::INT32: return load_as_double<std::int32_t>(src);
+    case pcl::PCLPointField::UINT32: return load_as_double<std::uint32_t>(src);
+    case pcl::PCLPointField::INT64: return load_as_double<std::int64_t>(src);
+    case pcl::PCLPointField::UINT64: return load_as_double<std::uint64_t>(src);
+    case pcl::PCLPointField::FLOAT32: return load_as_double<float>(src);
+    default: return load_as_double<double>(src);  // FLOAT64, the only type left after checks
+  }
+}
+
+/// One field of the blob that read_points uses, checked against the blob's layout. x, y, z must
+/// be float32/float64: integer coordinates would need a scale the file does not state.
+/// intensity may be any numeric type: its value is read as is. Anything else is refused rather
+/// than read as zeros (what pcl::fromPCLPointCloud2 does with a type it does not expect).
+const pcl::PCLPointField* find_field(const pcl::PCLPointCloud2& blob, const std::string& name,
+                                     bool required, const std::string& kind,
+                                     const std::string& path) {
+  const pcl::PCLPointField* found = nullptr;
+  for (const auto& f : blob.fields) {
+    if (f.name != name) continue;
+    if (found) throw std::invalid_argument(read_error(kind, path, "field " + name + " appears twice"));
+    found = &f;
+  }
+  if (!found) {
+    if (required) throw std::invalid_argument(read_error(kind, path, "no field " + name));
+    return nullptr;
+  }
+  const bool is_float = found->datatype == pcl::PCLPointField::FLOAT32 ||
+                        found->datatype == pcl::PCLPointField::FLOAT64;
+  const bool numeric = type_size(found->datatype) != 0 && found->datatype != pcl::PCLPointField::BOOL;
+  if (name == "intensity" ? !numeric : !is_float)
+    throw std::invalid_argument(read_error(
+        kind, path,
+        "field " + name + " has type " + type_name(found->datatype) +
+            (name == "intensity" ? " (need a number)" : " (need float32 or float64)")));
+  if (found->count != 1)
+    throw std::invalid_argument(read_error(
+        kind, path, "field " + name + " has " + std::to_string(found->count) + " values per point (need 1)"));
+  if (static_cast<std::size_t>(found->offset) + type_size(found->datatype) > blob.point_step)
+    throw std::invalid_argument(read_error(kind, path, "field " + name + " lies outside the point"));
+  return found;
+}
+
+/// Points as float64 when any of x, y, z is stored as float64 (as read_points returns a float64
+/// .npy: no precision is dropped), else float32; intensity likewise from its own field.
+py::tuple cloud2_to_numpy(const pcl::PCLPointCloud2& blob, const std::string& kind,
+                          const std::string& path) {
+  const pcl::PCLPointField* xyz[3] = {find_field(blob, "x", true, kind, path),
+                                      find_field(blob, "y", true, kind, path),
+                                      find_field(blob, "z", true, kind, path)};
+  const pcl::PCLPointField* inten = find_field(blob, "intensity", false, kind, path);
+  const std::size_t n = static_cast<std::size_t>(blob.width) * blob.height;
+  const std::size_t step = blob.point_step;
+  if (n == 0) throw std::invalid_argument(read_error(kind, path, "no points"));
+  // Rows are contiguous in every blob PCL's readers build (row_step = width * point_step);
+  // anything else is refused rather than read out of bounds.
+  if (blob.row_step != static_cast<std::size_t>(blob.width) * step || blob.data.size() < n * step)
+    throw std::invalid_argument(read_error(kind, path, "the data is shorter than the header says"));
+  const bool f64 = std::any_of(std::begin(xyz), std::end(xyz), [](const pcl::PCLPointField* f) {
+    return f->datatype == pcl::PCLPointField::FLOAT64;
+  });
+  const auto np = static_cast<py::ssize_t>(n);
+  py::array pts = f64 ? py::array(py::array_t<double>({np, py::ssize_t{3}}))
+                      : py::array(py::array_t<float>({np, py::ssize_t{3}}));
+  const std::uint8_t* base = blob.data.data();
+  for (int c = 0; c < 3; ++c) {
+    const std::uint8_t* src = base + xyz[c]->offset;
+    const std::uint8_t dt = xyz[c]->datatype;
+    if (f64) {
+      auto* dst = static_cast<double*>(pts.mutable_data()) + c;
+      for (std::size_t i = 0; i < n; ++i) dst[3 * i] = load_value(src + i * step, dt);
+    } else {
+      auto* dst = static_cast<float*>(pts.mutable_data()) + c;
+      for (std::size_t i = 0; i < n; ++i) std::memcpy(dst + 3 * i, src + i * step, sizeof(float));
     }
   }
-  const auto n = static_cast<py::ssize_t>(cloud.size());
-  py::array_t<float> pts({n, py::ssize_t{3}});
-  py::array_t<float> inten(n);
-  auto p = pts.mutable_unchecked<2>();
-  auto v = inten.mutable_unchecked<1>();
-  for (py::ssize_t i = 0; i < n; ++i) {
-    p(i, 0) = cloud[static_cast<std::size_t>(i)].x;
-    p(i, 1) = cloud[static_cast<std::size_t>(i)].y;
-    p(i, 2) = cloud[static_cast<std::size_t>(i)].z;
-    v(i) = cloud[static_cast<std::size_t>(i)].intensity;
+  if (!inten) return py::make_tuple(pts, py::none());
+  const std::uint8_t* src = base + inten->offset;
+  if (inten->datatype == pcl::PCLPointField::FLOAT64) {
+    py::array_t<double> out(np);
+    double* dst = out.mutable_data();
+    for (std::size_t i = 0; i < n; ++i) dst[i] = load_value(src + i * step, inten->datatype);
+    return py::make_tuple(pts, out);
   }
-  return py::make_tuple(pts, has_intensity ? py::object(inten) : py::none());
+  py::array_t<float> out(np);
+  float* dst = out.mutable_data();
+  for (std::size_t i = 0; i < n; ++i)
+    dst[i] = static_cast<float>(load_value(src + i * step, inten->datatype));
+  return py::make_tuple(pts, out);
+}
+
+/// Runs a PCL reader, turning every way it can fail into a Python exception naming the file: a
+/// std::exception escaping a pybind11 function would otherwise lose the file name, and one PCL
+/// throws from a noexcept path would terminate the interpreter.
+template <typename Load>
+py::tuple read_with_pcl(const std::string& kind, const std::string& path, Load load) {
+  pcl::PCLPointCloud2 blob;
+  int rc = -1;
+  try {
+    rc = load(blob);
+  } catch (const std::bad_alloc&) {
+    PyErr_SetString(PyExc_MemoryError,
+                    read_error(kind, path, "out of memory while PCL read it").c_str());
+    throw py::error_already_set();
+  } catch (const std::exception& e) {
+    throw std::invalid_argument(read_error(kind, path, std::string("PCL failed: ") + e.what()));
+  }
+  if (rc != 0) throw std::invalid_argument(read_error(kind, path, "PCL could not parse it"));
+  return cloud2_to_numpy(blob, kind, path);
 }
 
 pcl::PointCloud<pcl::PointXYZ>::Ptr to_pcl(const py::array_t<float, py::array::c_style>& a) {
@@ -98,19 +232,17 @@ PYBIND11_MODULE(_pcl, m) {
   m.def(
       "read_pcd",
       [](const std::string& path) {
-        pcl::PCLPointCloud2 blob;
-        if (pcl::io::loadPCDFile(path, blob) != 0)
-          throw std::invalid_argument("path: cannot read PCD file " + path);
-        return cloud2_to_numpy(blob);
+        return read_with_pcl("PCD", path, [&](pcl::PCLPointCloud2& blob) {
+          return pcl::io::loadPCDFile(path, blob);
+        });
       },
       py::arg("path"));
   m.def(
       "read_ply",
       [](const std::string& path) {
-        pcl::PCLPointCloud2 blob;
-        if (pcl::io::loadPLYFile(path, blob) != 0)
-          throw std::invalid_argument("path: cannot read PLY file " + path);
-        return cloud2_to_numpy(blob);
+        return read_with_pcl("PLY", path, [&](pcl::PCLPointCloud2& blob) {
+          return pcl::io::loadPLYFile(path, blob);
+        });
       },
       py::arg("path"));
   m.def(
