@@ -1,28 +1,110 @@
-"""Point cloud readers: KITTI .bin, .npy, and .pcd/.ply through PCL (loaded on first use)."""
+"""Point cloud readers: KITTI .bin, .npy, and .pcd/.ply.
+
+PCD and PLY headers are parsed and checked here before PCL sees the file: PCL's readers crash the
+process on some malformed headers (an unknown first keyword segfaults PCL 1.13, a PLY vertex count
+of 2**32 trips an assertion) and allocate whatever a header declares. ASCII bodies are parsed here
+too, since PCL reads a value it cannot parse as 0 or NaN without a word; binary bodies are read by
+PCL (surfelcore._pcl, loaded on first use), which converts each field by its stored type.
+"""
 
 from __future__ import annotations
 
 import os
+import struct
+import tokenize
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+
+# A real header is a few hundred bytes; long comment blocks make it longer, but not megabytes.
+# The bound keeps a header-less binary file from being scanned to its end.
+_MAX_HEADER_BYTES = 1 << 20
+# PCL stores counts as 32-bit integers (a PLY vertex count >= 2**32 aborts PCL 1.13).
+_MAX_COUNT = 2**31 - 1
+# LZF writes at most 264 bytes for a 3-byte back-reference, so no valid binary_compressed body
+# expands more than 88 times.
+_LZF_MAX_RATIO = 88
+
+_PCD_KEYWORDS = (
+    "VERSION",
+    "FIELDS",
+    "SIZE",
+    "TYPE",
+    "COUNT",
+    "WIDTH",
+    "HEIGHT",
+    "VIEWPOINT",
+    "POINTS",
+    "DATA",
+)
+# (TYPE, SIZE) -> dtype, the combinations PCL 1.13 knows (pcl::getFieldType).
+_PCD_TYPES = {
+    ("F", 4): "<f4",
+    ("F", 8): "<f8",
+    ("U", 1): "<u1",
+    ("U", 2): "<u2",
+    ("U", 4): "<u4",
+    ("U", 8): "<u8",
+    ("I", 1): "<i1",
+    ("I", 2): "<i2",
+    ("I", 4): "<i4",
+    ("I", 8): "<i8",
+    ("B", 1): "?",
+}
+_PLY_TYPES = {
+    "char": "i1",
+    "int8": "i1",
+    "uchar": "u1",
+    "uint8": "u1",
+    "short": "i2",
+    "int16": "i2",
+    "ushort": "u2",
+    "uint16": "u2",
+    "int": "i4",
+    "int32": "i4",
+    "uint": "u4",
+    "uint32": "u4",
+    "float": "f4",
+    "float32": "f4",
+    "double": "f8",
+    "float64": "f8",
+}
+_PLY_FORMATS = ("ascii", "binary_little_endian", "binary_big_endian")
 
 
 def read_points(path: str | os.PathLike[str]) -> tuple[np.ndarray, np.ndarray | None]:
     """Read a point cloud file.
 
     Supported: KITTI ``.bin`` (little-endian float32 x, y, z, intensity), ``.npy`` ((N, 3) or
-    (N, 4)), ``.pcd`` and ``.ply`` (PCL's readers; an ``intensity`` field is used when present).
+    (N, 4), any real or integer dtype), ``.pcd`` and ``.ply`` (an ``intensity`` field is used
+    when present). In PCD/PLY files x, y and z must be float32 or float64 scalars; intensity may
+    be any numeric scalar type.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        The file; its suffix selects the reader.
 
     Returns
     -------
     points : (N, 3) float32 or float64
-    intensity : (N,) or None
+        float64 when the file stores float64 coordinates (a ``.npy`` of float64, integers or
+        long doubles; a PCD/PLY whose x, y or z is double), else float32.
+    intensity : (N,) float32 or float64, or None
         None when the file has no intensity.
+
+    Raises
+    ------
+    TypeError
+        ``path`` is not a str or os.PathLike.
+    FileNotFoundError, IsADirectoryError
+        ``path`` does not exist, or is a directory.
+    ValueError
+        The file is malformed, or holds what cannot be read as points (the message names the
+        file and, where one is at fault, the field).
     """
-    p = Path(path)
-    if not p.is_file():
-        raise FileNotFoundError(f"path: no such file: {p}")
+    p = _regular_file(path)
     suffix = p.suffix.lower()
     if suffix == ".bin":
         raw = np.fromfile(p, dtype="<f4")
@@ -33,57 +115,434 @@ def read_points(path: str | os.PathLike[str]) -> tuple[np.ndarray, np.ndarray | 
         raw = raw.reshape(-1, 4)
         return np.ascontiguousarray(raw[:, :3]), np.ascontiguousarray(raw[:, 3])
     if suffix == ".npy":
-        arr = np.load(p, allow_pickle=False)
-        if arr.ndim != 2 or arr.shape[1] not in (3, 4):
-            raise ValueError(f"path: {p} must hold an (N, 3) or (N, 4) array, got {arr.shape}")
-        return (arr[:, :3], arr[:, 3]) if arr.shape[1] == 4 else (arr, None)
-    if suffix in (".pcd", ".ply"):
-        # PCL's readers crash the process on some malformed files (a text file named .pcd
-        # segfaults PCL 1.13), so the header is checked here before PCL sees the file.
-        (_check_pcd_header if suffix == ".pcd" else _check_ply_header)(p)
+        return _read_npy(p)
+    if suffix == ".pcd":
+        pcd = _pcd_header(p)
+        if pcd.data == "ascii":
+            return _read_ascii(p, "PCD", pcd.offset, 0, pcd.points, pcd.fields, pcd.points)
         from . import _pcl  # pulls in PCL, VTK and Boost: only when such a file is read
 
-        reader = _pcl.read_pcd if suffix == ".pcd" else _pcl.read_ply
-        return reader(str(p))
+        return _pcl.read_pcd(str(p))
+    if suffix == ".ply":
+        ply = _ply_header(p)
+        if ply.fmt == "ascii":
+            return _read_ascii(p, "PLY", ply.offset, ply.skip, ply.count, ply.fields, ply.total)
+        from . import _pcl
+
+        return _pcl.read_ply(str(p))
     raise ValueError(f"path: unsupported file type {suffix!r} (use .bin, .npy, .pcd or .ply)")
 
 
-def _header_lines(path: Path, end_marker: str, kind: str) -> list[list[str]]:
-    lines: list[list[str]] = []
+def _regular_file(path: object) -> Path:
+    if not isinstance(path, (str, os.PathLike)):
+        raise TypeError(f"path must be a str or os.PathLike, got {type(path).__name__}")
+    p = Path(path)
+    if p.is_dir():
+        raise IsADirectoryError(f"path: {p} is a directory, not a point cloud file")
+    if not p.exists():
+        raise FileNotFoundError(f"path: no such file: {p}")
+    if not p.is_file():
+        # A FIFO or a device would block or never end.
+        raise ValueError(f"path: {p} is not a regular file")
+    return p
+
+
+def _read_npy(p: Path) -> tuple[np.ndarray, np.ndarray | None]:
+    def fail(why: str) -> ValueError:
+        return ValueError(f"path: cannot read .npy file {p}: {why}")
+
+    with open(p, "rb") as f:
+        magic = f.read(6)
+    if magic[:4] == b"PK\x03\x04":
+        raise fail("it is a .npz archive, not a .npy array (use numpy.load to pick an array)")
+    if magic != b"\x93NUMPY":
+        raise fail("not a .npy file (no NPY magic string)")
+    try:
+        # mmap_mode checks the declared shape against the file size before anything is
+        # allocated, and refuses object arrays (allow_pickle=False refuses them as well).
+        arr = np.load(p, mmap_mode="r", allow_pickle=False)
+    except (ValueError, OSError, EOFError, SyntaxError, tokenize.TokenError) as e:
+        # numpy's header parser raises any of these for a garbled header.
+        if "Python objects" in str(e) or "pickled" in str(e):
+            raise fail("it holds Python objects (a pickle), which are never loaded") from e
+        raise fail(f"malformed header or data ({e})") from e
+    if not isinstance(arr, np.ndarray):  # pragma: no cover - the magic check catches .npz
+        raise fail("not a single array")
+    dtype = arr.dtype
+    if dtype.kind == "f" and dtype.itemsize in (4, 8):
+        out_dtype = np.dtype(np.float32 if dtype.itemsize == 4 else np.float64)
+    elif dtype.kind == "f" and dtype.itemsize == 2:
+        out_dtype = np.dtype(np.float32)
+    elif dtype.kind in "iuf":  # integers and long doubles: float64, not a lossy float32
+        out_dtype = np.dtype(np.float64)
+    else:
+        raise fail(f"dtype {dtype} is not a real number type")
+    if arr.ndim != 2 or arr.shape[1] not in (3, 4):
+        raise ValueError(f"path: {p} must hold an (N, 3) or (N, 4) array, got {arr.shape}")
+    # A copy in native byte order: the memory map (and its open file) is released with `arr`.
+    data = np.array(arr, dtype=out_dtype, order="C")
+    del arr
+    if data.shape[1] == 4:
+        return np.ascontiguousarray(data[:, :3]), np.ascontiguousarray(data[:, 3])
+    return data, None
+
+
+def _header_lines(
+    path: Path, end_keyword: str, kind: str, comment: str | None
+) -> tuple[list[tuple[int, list[str]]], int]:
+    """Header lines up to and including the one starting with ``end_keyword``.
+
+    Returns (line number, words) for each non-blank, non-comment line, and the byte offset just
+    past the end line (where the data starts).
+    """
+    lines: list[tuple[int, list[str]]] = []
+    offset = 0
     with open(path, "rb") as f:
-        for _ in range(64):
-            raw = f.readline(4096)
+        lineno = 0
+        while offset < _MAX_HEADER_BYTES:
+            raw = f.readline(_MAX_HEADER_BYTES - offset)
             if not raw:
                 break
+            lineno += 1
+            offset += len(raw)
             words = raw.decode("ascii", errors="replace").split()
-            if words and not words[0].startswith("#"):
-                lines.append(words)
-                if words[0].lower() == end_marker:
-                    return lines
-    raise ValueError(f"path: cannot read {kind} file {path}: no {end_marker.upper()} line")
+            if not words or (comment is not None and words[0].startswith(comment)):
+                continue
+            lines.append((lineno, words))
+            if words[0] == end_keyword:
+                return lines, offset
+    raise ValueError(f"path: cannot read {kind} file {path}: no {end_keyword} line")
 
 
-def _check_pcd_header(path: Path) -> None:
-    fields = {w[0].upper(): w[1:] for w in _header_lines(path, "data", "PCD")}
-    needed = ("FIELDS", "SIZE", "TYPE", "WIDTH", "POINTS", "DATA")
-    missing = [k for k in needed if not fields.get(k)]
+def _nonnegative_int(words: list[str], what: str, fail) -> int:
+    if len(words) != 1 or not (words[0].isascii() and words[0].isdigit()):
+        raise fail(f"{what} must be one non-negative integer, got {' '.join(words)!r}")
+    value = int(words[0])
+    if value > _MAX_COUNT:
+        raise fail(f"{what} {value} is larger than PCL can hold ({_MAX_COUNT})")
+    return value
+
+
+@dataclass
+class _Field:
+    name: str
+    dtype: np.dtype
+    count: int
+
+
+def _check_point_fields(fields: list[_Field], kind: str, path: Path) -> None:
+    """The fields read_points uses: x, y, z float scalars; intensity a numeric scalar."""
+    word = "field" if kind == "PCD" else "property"
+    for name in ("x", "y", "z", "intensity"):
+        found = [f for f in fields if f.name == name]
+        if not found:
+            if name != "intensity":
+                plural = "fields" if kind == "PCD" else "properties"
+                raise ValueError(f"path: cannot read {kind} file {path}: no x, y, z {plural}")
+            continue
+        if len(found) > 1:
+            raise ValueError(f"path: cannot read {kind} file {path}: {word} {name} appears twice")
+        f = found[0]
+        if f.count != 1:
+            raise ValueError(
+                f"path: cannot read {kind} file {path}: {word} {name} has {f.count} values "
+                "per point (need 1)"
+            )
+        ok = f.dtype.kind in "iuf" if name == "intensity" else f.dtype.kind == "f"
+        if not ok:
+            need = "a number" if name == "intensity" else "float32 or float64"
+            raise ValueError(
+                f"path: cannot read {kind} file {path}: {word} {name} has type "
+                f"{f.dtype.name} (need {need})"
+            )
+
+
+@dataclass
+class _PcdHeader:
+    fields: list[_Field]
+    points: int
+    data: str
+    offset: int
+
+
+def _pcd_header(path: Path) -> _PcdHeader:
+    def fail(why: str) -> ValueError:
+        return ValueError(f"path: cannot read PCD file {path}: {why}")
+
+    lines, offset = _header_lines(path, "DATA", "PCD", comment="#")
+    values: dict[str, list[str]] = {}
+    last = -1
+    for lineno, words in lines:
+        key = words[0]
+        # PCL matches keywords by prefix and segfaults on some it does not know: only the
+        # exact keywords of the PCD format pass, in the format's order.
+        if key not in _PCD_KEYWORDS:
+            raise fail(f"unknown header keyword {key!r} on line {lineno}")
+        if key in values:
+            raise fail(f"{key} appears twice in the header (line {lineno})")
+        if _PCD_KEYWORDS.index(key) < last:
+            raise fail(
+                f"{key} on line {lineno} is out of order (the order is {' '.join(_PCD_KEYWORDS)})"
+            )
+        last = _PCD_KEYWORDS.index(key)
+        values[key] = words[1:]
+    missing = [k for k in ("FIELDS", "SIZE", "TYPE", "WIDTH", "POINTS") if not values.get(k)]
     if missing:
-        raise ValueError(f"path: cannot read PCD file {path}: header lacks {', '.join(missing)}")
-    if not {"x", "y", "z"} <= set(fields["FIELDS"]):
-        raise ValueError(f"path: cannot read PCD file {path}: no x, y, z fields")
-    if not fields["POINTS"][0].isdigit() or int(fields["POINTS"][0]) <= 0:
-        raise ValueError(f"path: cannot read PCD file {path}: no points")
-    if len(fields["SIZE"]) != len(fields["FIELDS"]) or len(fields["TYPE"]) != len(fields["FIELDS"]):
-        raise ValueError(f"path: cannot read PCD file {path}: FIELDS/SIZE/TYPE disagree")
+        raise fail(f"header lacks {', '.join(missing)}")
+    names = values["FIELDS"]
+    n = len(names)
+    counts_words = values.get("COUNT", ["1"] * n)
+    for key, words in (("SIZE", values["SIZE"]), ("TYPE", values["TYPE"]), ("COUNT", counts_words)):
+        if len(words) != n:
+            raise fail(f"FIELDS/{key} disagree ({n} fields, {len(words)} {key} values)")
+    fields = []
+    for name, size, typ, count in zip(
+        names, values["SIZE"], values["TYPE"], counts_words, strict=True
+    ):
+        if not (size.isascii() and size.isdigit()):
+            raise fail(f"field {name} has SIZE {size!r}")
+        dtype = _PCD_TYPES.get((typ.upper(), int(size)))
+        if dtype is None:
+            raise fail(f"field {name} has TYPE {typ} with SIZE {size}, which is no PCD type")
+        if not (count.isascii() and count.isdigit()) or not 0 < int(count) <= 1 << 20:
+            raise fail(f"field {name} has COUNT {count!r}")
+        fields.append(_Field(name, np.dtype(dtype), int(count)))
+    _check_point_fields(fields, "PCD", path)
+    width = _nonnegative_int(values["WIDTH"], "WIDTH", fail)
+    height = _nonnegative_int(values.get("HEIGHT", ["1"]), "HEIGHT", fail)
+    points = _nonnegative_int(values["POINTS"], "POINTS", fail)
+    if points == 0:
+        raise fail("no points")
+    if width * height != points:
+        raise fail(f"WIDTH {width} x HEIGHT {height} is not POINTS {points}")
+    if "VIEWPOINT" in values:
+        try:
+            vp = [float(w) for w in values["VIEWPOINT"]]
+        except ValueError:
+            vp = []
+        if len(vp) != 7 or not np.all(np.isfinite(vp)):
+            raise fail("VIEWPOINT must be 7 numbers (tx ty tz qw qx qy qz)")
+    data = values["DATA"]
+    if len(data) != 1 or data[0] not in ("ascii", "binary", "binary_compressed"):
+        raise fail(f"DATA must be ascii, binary or binary_compressed, got {' '.join(data)!r}")
+    header = _PcdHeader(fields, points, data[0], offset)
+    _check_pcd_size(path, header, fail)
+    return header
 
 
-def _check_ply_header(path: Path) -> None:
-    lines = _header_lines(path, "end_header", "PLY")
-    if lines[0] != ["ply"] or len(lines) < 2 or lines[1][0] != "format":
-        raise ValueError(f"path: cannot read PLY file {path}: not a PLY header")
-    vertex = [w for w in lines if w[:2] == ["element", "vertex"]]
-    if not vertex or len(vertex[0]) < 3 or not vertex[0][2].isdigit() or int(vertex[0][2]) <= 0:
-        raise ValueError(f"path: cannot read PLY file {path}: no vertices")
-    props = {w[-1] for w in lines if w[0] == "property"}
-    if not {"x", "y", "z"} <= props:
-        raise ValueError(f"path: cannot read PLY file {path}: no x, y, z properties")
+def _check_pcd_size(path: Path, h: _PcdHeader, fail) -> None:
+    """Refuse a declared size the file cannot hold, before PCL allocates it."""
+    available = path.stat().st_size - h.offset
+    step = sum(f.dtype.itemsize * f.count for f in h.fields)
+    declared = f"the header declares {h.points} points"
+    if h.data == "binary":
+        if h.points * step > available:
+            raise fail(
+                f"{declared} of {step} bytes ({h.points * step} bytes) but "
+                f"{available} bytes follow the header"
+            )
+    elif h.data == "binary_compressed":
+        # The body starts with two little-endian uint32: the compressed and uncompressed sizes.
+        if available < 8:
+            raise fail("the binary_compressed data lacks its two size words")
+        with open(path, "rb") as f:
+            f.seek(h.offset)
+            compressed, uncompressed = struct.unpack("<II", f.read(8))
+        if compressed == 0 or compressed > available - 8:
+            raise fail(
+                f"the compressed size {compressed} does not fit the {available - 8} bytes "
+                "that follow the header"
+            )
+        if uncompressed != h.points * step:
+            raise fail(
+                f"the uncompressed size {uncompressed} is not {declared} x {step} bytes "
+                f"({h.points * step})"
+            )
+        if uncompressed > compressed * _LZF_MAX_RATIO:
+            raise fail(
+                f"{compressed} compressed bytes cannot expand to {uncompressed} bytes "
+                f"(LZF expands at most {_LZF_MAX_RATIO} times)"
+            )
+    else:  # ascii: each value takes a character and a separator at least
+        values = sum(f.count for f in h.fields)
+        if h.points * 2 * values - 1 > available:
+            raise fail(f"{declared} but only {available} bytes of ASCII data follow the header")
+
+
+@dataclass
+class _PlyHeader:
+    fmt: str
+    fields: list[_Field]  # the vertex element's scalar properties (list properties: count 0)
+    skip: int  # items of the elements before the vertex element
+    count: int  # vertices
+    total: int | None  # items of all elements when the vertex element is last, else None
+    offset: int
+
+
+def _ply_header(path: Path) -> _PlyHeader:
+    def fail(why: str) -> ValueError:
+        return ValueError(f"path: cannot read PLY file {path}: {why}")
+
+    lines, offset = _header_lines(path, "end_header", "PLY", comment=None)
+    if lines[0] != (1, ["ply"]) or len(lines) < 2 or lines[1][1][0] != "format":
+        raise fail("not a PLY header")
+    fmt_words = lines[1][1]
+    if len(fmt_words) != 3 or fmt_words[1] not in _PLY_FORMATS or fmt_words[2] != "1.0":
+        raise fail(f"unknown format line {' '.join(fmt_words)!r}")
+    fmt = fmt_words[1]
+    # Each element: [name, count, [(name, dtype, list count dtype or None)]].
+    elements: list[tuple[str, int, list[tuple[str, np.dtype, np.dtype | None]]]] = []
+    for lineno, words in lines[2:-1]:
+        key = words[0]
+        if key in ("comment", "obj_info"):
+            continue
+        if key == "element":
+            if len(words) != 3:
+                raise fail(f"line {lineno}: element needs a name and a count")
+            if any(e[0] == words[1] for e in elements):
+                raise fail(f"element {words[1]} appears twice")
+            elements.append(
+                (words[1], _nonnegative_int(words[2:], f"element {words[1]}", fail), [])
+            )
+        elif key == "property":
+            if not elements:
+                raise fail(f"line {lineno}: property before any element")
+            if len(words) == 3 and words[1] in _PLY_TYPES:
+                elements[-1][2].append((words[2], np.dtype(_PLY_TYPES[words[1]]), None))
+            elif (
+                len(words) == 5
+                and words[1] == "list"
+                and words[2] in _PLY_TYPES
+                and words[3] in _PLY_TYPES
+                and np.dtype(_PLY_TYPES[words[2]]).kind in "iu"
+            ):
+                elements[-1][2].append(
+                    (words[4], np.dtype(_PLY_TYPES[words[3]]), np.dtype(_PLY_TYPES[words[2]]))
+                )
+            else:
+                raise fail(f"line {lineno}: malformed property {' '.join(words[1:])!r}")
+        else:
+            raise fail(f"unknown header keyword {key!r} on line {lineno}")
+    index = [i for i, e in enumerate(elements) if e[0] == "vertex"]
+    if not index or elements[index[0]][1] == 0:
+        raise fail("no vertices")
+    vi = index[0]
+    vertex_props = elements[vi][2]
+    fields = [_Field(name, dt, 1 if lt is None else 0) for name, dt, lt in vertex_props]
+    _check_point_fields(fields, "PLY", path)
+
+    # Refuse counts the file cannot hold, before PCL allocates them: each item takes at least
+    # its scalars and list lengths (binary), or a character and a separator per value (ASCII).
+    available = path.stat().st_size - offset
+    least = 0
+    for _, count, props in elements:
+        if fmt == "ascii":
+            per_item = 2 * len(props)
+        else:
+            per_item = sum((dt if lt is None else lt).itemsize for _, dt, lt in props)
+        least += count * per_item
+    if fmt == "ascii":
+        least -= 1
+    if least > available:
+        raise fail(
+            f"the header declares {', '.join(f'{c} {n}' for n, c, _ in elements)} items, which "
+            f"need at least {least} bytes, but {available} bytes follow the header"
+        )
+    if fmt == "ascii" and any(lt is not None for _, _, lt in vertex_props):
+        raise fail("ASCII vertices with list properties are not supported")
+    skip = sum(c for _, c, _ in elements[:vi])
+    total = skip + elements[vi][1] if vi == len(elements) - 1 else None
+    return _PlyHeader(fmt, fields, skip, elements[vi][1], total, offset)
+
+
+def _read_ascii(
+    path: Path,
+    kind: str,
+    offset: int,
+    skip: int,
+    count: int,
+    fields: list[_Field],
+    total: int | None,
+) -> tuple[np.ndarray, np.ndarray | None]:
+    """Parse ASCII rows ``skip:skip + count`` (one item per non-blank line) of the data.
+
+    PCL reads a token it cannot parse as 0 (PCD) or NaN (PLY) and fills short lines with zeros,
+    silently; here every value must parse and every line must have one value per column.
+    """
+
+    def fail(why: str) -> ValueError:
+        return ValueError(f"path: cannot read {kind} file {path}: {why}")
+
+    with open(path, "rb") as f:
+        f.seek(offset)
+        body = f.read()
+    try:
+        text = body.decode("ascii")
+    except UnicodeDecodeError as e:
+        raise fail(f"the ASCII data holds a non-ASCII byte at offset {offset + e.start}") from e
+    lines = [line for line in text.splitlines() if line.strip()]
+    if len(lines) < skip + count or (total is not None and len(lines) > total):
+        expected = skip + count if total is not None else f"at least {skip + count}"
+        raise fail(f"the data has {len(lines)} lines, the header declares {expected}")
+    rows = lines[skip : skip + count]
+    # Column of each field's first value; COUNT > 1 fields take several columns.
+    columns: dict[str, tuple[int, _Field]] = {}
+    col = 0
+    for fld in fields:
+        columns.setdefault(fld.name, (col, fld))
+        col += fld.count
+    try:
+        table = np.loadtxt(rows, dtype=np.float64, comments=None, ndmin=2)
+    except ValueError:
+        table = None
+    if table is None or table.shape != (count, col):
+        raise fail(_ascii_fault(rows, skip, col, columns))
+
+    def column(name: str) -> np.ndarray:
+        c, fld = columns[name]
+        values = table[:, c]
+        if fld.dtype.kind in "iu":
+            info = np.iinfo(fld.dtype)
+            bad = (values != np.round(values)) | (values < info.min) | (values > info.max)
+            if bad.any():
+                i = int(np.argmax(bad))
+                raise fail(
+                    f"field {name} on data line {skip + i + 1}: {float(values[i])!r} is not "
+                    f"a {fld.dtype.name}"
+                )
+        elif fld.dtype.itemsize == 4:
+            with np.errstate(over="ignore"):
+                narrowed = values.astype(np.float32)
+            bad = np.isfinite(values) & ~np.isfinite(narrowed)
+            if bad.any():
+                i = int(np.argmax(bad))
+                raise fail(
+                    f"field {name} on data line {skip + i + 1}: {float(values[i])!r} overflows float32"
+                )
+            return narrowed
+        return values if fld.dtype.kind == "f" else values.astype(np.float32)
+
+    xyz = [column(n) for n in ("x", "y", "z")]
+    dtype = np.float64 if any(c.dtype == np.float64 for c in xyz) else np.float32
+    points = np.column_stack(xyz).astype(dtype, copy=False)
+    if "intensity" not in columns:
+        return np.ascontiguousarray(points), None
+    return np.ascontiguousarray(points), np.ascontiguousarray(column("intensity"))
+
+
+def _ascii_fault(
+    rows: list[str], skip: int, width: int, columns: dict[str, tuple[int, _Field]]
+) -> str:
+    """Why np.loadtxt refused ``rows``: the first line with a wrong column count or a bad token."""
+    names = {c: name for name, (c, _) in columns.items()}
+    for i, row in enumerate(rows):
+        tokens = row.split()
+        if len(tokens) != width:
+            return f"data line {skip + i + 1} has {len(tokens)} values, the header declares {width}"
+        for c, tok in enumerate(tokens):
+            try:
+                float(tok)
+            except ValueError:
+                where = f"field {names[c]}" if c in names else f"column {c + 1}"
+                return f"{where} on data line {skip + i + 1}: {tok!r} is not a number"
+    return "the ASCII data does not parse as numbers"
