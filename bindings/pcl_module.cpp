@@ -4,7 +4,6 @@
 // anchors). Kept out of _core because pcl_io pulls VTK, Boost and OpenNI into the process.
 #include <omp.h>
 #include <pcl/PCLPointCloud2.h>
-#include <pcl/conversions.h>
 #include <pcl/features/normal_3d.h>
 #include <pcl/features/normal_3d_omp.h>
 #include <pcl/filters/voxel_grid.h>
@@ -99,7 +98,8 @@ const pcl::PCLPointField* find_field(const pcl::PCLPointCloud2& blob, const std:
   const pcl::PCLPointField* found = nullptr;
   for (const auto& f : blob.fields) {
     if (f.name != name) continue;
-    if (found) throw std::invalid_argument(read_error(kind, path, "field " + name + " appears twice"));
+    if (found)
+      throw std::invalid_argument(read_error(kind, path, "field " + name + " appears twice"));
     found = &f;
   }
   if (!found) {
@@ -108,17 +108,21 @@ const pcl::PCLPointField* find_field(const pcl::PCLPointCloud2& blob, const std:
   }
   const bool is_float = found->datatype == pcl::PCLPointField::FLOAT32 ||
                         found->datatype == pcl::PCLPointField::FLOAT64;
-  const bool numeric = type_size(found->datatype) != 0 && found->datatype != pcl::PCLPointField::BOOL;
+  const bool numeric =
+      type_size(found->datatype) != 0 && found->datatype != pcl::PCLPointField::BOOL;
   if (name == "intensity" ? !numeric : !is_float)
     throw std::invalid_argument(read_error(
         kind, path,
         "field " + name + " has type " + type_name(found->datatype) +
             (name == "intensity" ? " (need a number)" : " (need float32 or float64)")));
   if (found->count != 1)
-    throw std::invalid_argument(read_error(
-        kind, path, "field " + name + " has " + std::to_string(found->count) + " values per point (need 1)"));
+    throw std::invalid_argument(read_error(kind, path,
+                                           "field " + name + " has " +
+                                               std::to_string(found->count) +
+                                               " values per point (need 1)"));
   if (static_cast<std::size_t>(found->offset) + type_size(found->datatype) > blob.point_step)
-    throw std::invalid_argument(read_error(kind, path, "field " + name + " lies outside the point"));
+    throw std::invalid_argument(
+        read_error(kind, path, "field " + name + " lies outside the point"));
   return found;
 }
 

@@ -12,6 +12,7 @@ from __future__ import annotations
 import os
 import struct
 import tokenize
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -214,7 +215,7 @@ def _header_lines(
     raise ValueError(f"path: cannot read {kind} file {path}: no {end_keyword} line")
 
 
-def _nonnegative_int(words: list[str], what: str, fail) -> int:
+def _nonnegative_int(words: list[str], what: str, fail: Callable[[str], ValueError]) -> int:
     if len(words) != 1 or not (words[0].isascii() and words[0].isdigit()):
         raise fail(f"{what} must be one non-negative integer, got {' '.join(words)!r}")
     value = int(words[0])
@@ -330,7 +331,7 @@ def _pcd_header(path: Path) -> _PcdHeader:
     return header
 
 
-def _check_pcd_size(path: Path, h: _PcdHeader, fail) -> None:
+def _check_pcd_size(path: Path, h: _PcdHeader, fail: Callable[[str], ValueError]) -> None:
     """Refuse a declared size the file cannot hold, before PCL allocates it."""
     available = path.stat().st_size - h.offset
     step = sum(f.dtype.itemsize * f.count for f in h.fields)
@@ -517,7 +518,8 @@ def _read_ascii(
             if bad.any():
                 i = int(np.argmax(bad))
                 raise fail(
-                    f"field {name} on data line {skip + i + 1}: {float(values[i])!r} overflows float32"
+                    f"field {name} on data line {skip + i + 1}: {float(values[i])!r} "
+                    "overflows float32"
                 )
             return narrowed
         return values if fld.dtype.kind == "f" else values.astype(np.float32)
