@@ -516,3 +516,49 @@ def test_fifo_is_refused_instead_of_blocking(tmp_path):
     os.mkfifo(tmp_path / "scan.bin")
     with pytest.raises(ValueError, match="is not a regular file"):
         surfelcore.read_points(tmp_path / "scan.bin")
+
+
+def test_byte_flipped_headers_never_crash(tmp_path):
+    """Random byte changes in valid binary PCD, binary_compressed PCD and PLY files: each one
+    reads or raises ValueError naming the file, and the interpreter survives them all."""
+    rng = np.random.default_rng(13)
+    pts = np.arange(40, dtype="<f4").reshape(10, 4)
+    soa = b"".join(np.ascontiguousarray(c).tobytes() for c in pts.T)
+    packed = lzf_literals(soa)
+    fields = ("x y z intensity", "4 4 4 4", "F F F F")
+    bases = {
+        ".pcd": pcd_header(*fields, points=10, data="binary").encode() + pts.tobytes(),
+        ".ply": ply_header(
+            ["float x", "float y", "float z"], n=10, fmt="binary_little_endian"
+        ).encode()
+        + pts[:, :3].tobytes(),
+        "c.pcd": pcd_header(*fields, points=10, data="binary_compressed").encode()
+        + struct.pack("<II", len(packed), len(soa))
+        + packed,
+    }
+    alphabet = b"0123456789 \n-FUIxyz"
+    paths = []
+    for k in range(60):
+        suffix = list(bases)[k % 3]
+        data = bytearray(bases[suffix])
+        header_end = data.index(b"DATA") + 20 if b"DATA" in data else data.index(b"end_header")
+        for _ in range(int(rng.integers(1, 4))):
+            i = int(rng.integers(0, header_end))
+            data[i] = alphabet[int(rng.integers(0, len(alphabet)))]
+        path = tmp_path / f"{k}{suffix}"
+        path.write_bytes(bytes(data))
+        paths.append(str(path))
+    code = f"""
+import sys, surfelcore
+for p in {paths!r}:
+    try:
+        surfelcore.read_points(p)
+    except ValueError as e:
+        assert p in str(e), (p, str(e))
+print("SURVIVED")
+"""
+    proc = run_isolated(code)
+    assert proc.returncode == 0 and "SURVIVED" in proc.stdout, (
+        proc.returncode,
+        proc.stderr[-2000:],
+    )
