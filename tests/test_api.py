@@ -137,7 +137,7 @@ def test_cli_parser_builds_without_the_heavy_optional_imports():
         "import sys\n"
         "for m in ('torch', 'open3d', 'small_gicp', 'matplotlib', 'scipy', 'trimesh'):\n"
         "    sys.modules[m] = None  # any import of them now raises ImportError\n"
-        "from surfelcore._cli import build_parser\n"
+        "from surfelcore.cli import build_parser\n"
         "build_parser()\n"
         "print('ok')\n"
     )

@@ -12,11 +12,27 @@
 
 from __future__ import annotations
 
+import importlib.util
+import sys
+from pathlib import Path
+
 import numpy as np
 import pytest
 
 import surfelcore
-from surfelcore._bench_cli import sized_scan
+
+
+def _load_harness():
+    # The benchmark harness is not part of the package: load it from the checkout by path.
+    path = Path(__file__).resolve().parents[1] / "benchmarks" / "bench_preprocess.py"
+    spec = importlib.util.spec_from_file_location("bench_preprocess", path)
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module
+    spec.loader.exec_module(module)
+    return module
+
+
+sized_scan = _load_harness().sized_scan
 
 
 def reference_voxels(pts, inten, v):

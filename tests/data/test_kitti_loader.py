@@ -163,7 +163,7 @@ def test_fcgf_pairs_rule():
 def test_eval_cli_on_kitti_test(kitti, tmp_path, monkeypatch, capsys):
     pytest.importorskip("open3d", reason="ICP refinement needs the [bench] extra (open3d)")
     pytest.importorskip("small_gicp", reason="the gicp baseline needs the [bench] extra")
-    from surfelcore._cli import main
+    from surfelcore.cli import main
 
     root, V = kitti
     monkeypatch.setenv("SURFELCORE_CACHE_DIR", str(tmp_path / "cache"))

@@ -8,7 +8,7 @@ import json
 import numpy as np
 import pytest
 
-from surfelcore._cli import main
+from surfelcore.cli import main
 from surfelcore.data import Pair, shared_data_dir
 from surfelcore.eval import (
     METHODS,
@@ -206,8 +206,10 @@ def test_cli_perturb(tmp_path, capsys):
     assert "[5deg/10cm]" in out and "[180deg/360cm]" in out
     rows = list(csv.DictReader((tmp_path / "eval_perturb.csv").open()))
     assert len(rows) == 2
-    with pytest.raises(SystemExit):
+    with pytest.raises(SystemExit) as exit_info:  # argparse's own error
         main(["eval", "--pairs", "perturb", "--levels", "5deg", "--methods", "icp"])
+    assert exit_info.value.code == 2
+    assert "--levels: must look like 5:0.1" in capsys.readouterr().err
 
 
 def test_pose_of_accepts_arrays_tensors_and_result_objects():
@@ -250,5 +252,5 @@ def test_cli_shared_hdl32(tmp_path, capsys):
     doc = json.loads((tmp_path / "eval_shared.json").read_text())
     rec = doc["records"][0]
     assert rec["pair"] == "shared-hdl32" and rec["success"]  # the easy pair (0.5 m apart)
-    with pytest.raises(SystemExit):
-        main(["eval", "--pairs", "shared", "--methods", "nope"])
+    assert main(["eval", "--pairs", "shared", "--methods", "nope"]) == 2
+    assert "unknown method(s) ['nope']" in capsys.readouterr().err

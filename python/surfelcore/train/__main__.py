@@ -1,8 +1,7 @@
-import argparse
+"""``python -m surfelcore.train`` (what torchrun starts): the same as ``surfelcore train``."""
+
 import sys
 
-from ._cli import add_arguments, run
+from ..cli import main
 
-parser = argparse.ArgumentParser(prog="python -m surfelcore.train")
-add_arguments(parser)
-sys.exit(run(parser.parse_args()))
+sys.exit(main(["train", *sys.argv[1:]]))

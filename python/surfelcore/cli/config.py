@@ -12,7 +12,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from .config import as_dict
+    from surfelcore.config import as_dict
 
     print(json.dumps(as_dict(), indent=2))
     return 0

@@ -10,6 +10,11 @@ from pathlib import Path
 
 import numpy as np
 
+from ._args import CliError, finite_float, positive_float, threads_int
+
+# Formats every matplotlib backend writes without extra packages.
+FIGURE_SUFFIXES = (".png", ".pdf", ".svg", ".jpg", ".jpeg")
+
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("demo", help="build surfels for a scan and write a figure")
@@ -28,37 +33,73 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument(
         "--rotation-deg",
-        type=float,
+        type=finite_float,
         default=30.0,
         help="extra rotation of the source about a tilted axis in the registration demo",
     )
-    p.add_argument("--voxel-size", type=float, default=None, help="voxel edge in metres")
-    p.add_argument("--num-threads", type=int, default=None, help="OpenMP threads (default: all)")
+    p.add_argument(
+        "--voxel-size",
+        type=positive_float,
+        default=None,
+        help="voxel edge in metres (default: surfelcore.config.SURFEL_DEFAULTS.voxel_size)",
+    )
+    p.add_argument(
+        "--num-threads", type=threads_int, default=None, help="OpenMP threads (default: all)"
+    )
     p.set_defaults(func=run)
 
 
+def _check_paths(args: argparse.Namespace) -> None:
+    """Refuse bad paths before minutes of work, naming the option."""
+    if args.input is not None:
+        if args.input.is_dir():
+            raise CliError(f"--input {args.input} is a folder, not a scan file")
+        if not args.input.exists():
+            raise CliError(f"--input {args.input}: no such file")
+    figures = [("--output", args.output)]
+    if not args.no_register:
+        figures.append(("--registration-output", args.registration_output))
+    for option, path in figures:
+        if path.is_dir():
+            raise CliError(
+                f"{option} {path} is a folder; give a file name such as {path / 'x.png'}"
+            )
+        if path.suffix.lower() not in FIGURE_SUFFIXES:
+            raise CliError(
+                f"{option} {path}: the figure format comes from the suffix, one of "
+                + ", ".join(FIGURE_SUFFIXES)
+            )
+
+
 def _load(path: Path | None) -> tuple[np.ndarray, np.ndarray | None, str]:
-    from . import read_points
+    from surfelcore import read_points
 
     if path is not None:
         pts, inten = read_points(path)
         return pts, inten, str(path)
-    from .sim import make_pair
+    from surfelcore.sim import make_pair
 
     scan, _, _ = make_pair(seed=0)
     return scan[:, :3], scan[:, 3], "simulated HDL-64E street scan (surfelcore.sim, seed 0)"
 
 
 def run(args: argparse.Namespace) -> int:
-    from . import make_surfels
-    from .config import SURFEL_DEFAULTS
+    from surfelcore import make_surfels
+    from surfelcore.config import SURFEL_DEFAULTS
 
+    _check_paths(args)
     pts, inten, label = _load(args.input)
-    voxel = args.voxel_size or SURFEL_DEFAULTS.voxel_size
+    # `is None`, not `or`: an explicit 0 is refused by the option's type, never replaced.
+    voxel = SURFEL_DEFAULTS.voxel_size if args.voxel_size is None else args.voxel_size
     make_surfels(pts, inten, voxel_size=voxel, num_threads=args.num_threads)  # warm-up
     t0 = time.perf_counter()
     s = make_surfels(pts, inten, voxel_size=voxel, num_threads=args.num_threads)
     total = time.perf_counter() - t0
+    if len(s) == 0:
+        raise CliError(
+            f"{label}: no surfels at voxel {voxel} m ({len(pts):,} points, {s.num_skipped:,} "
+            "skipped as non-finite, (0, 0, 0) or out of range)"
+        )
 
     rng = np.linalg.norm(s.positions, axis=1)
     print(f"input     {label}: {len(pts):,} points ({s.num_skipped:,} skipped)")
@@ -86,10 +127,10 @@ def run(args: argparse.Namespace) -> int:
 
 def _register_demo(args: argparse.Namespace) -> None:
     """Register a simulated pair (a scene no training split uses) with the bundled weights."""
-    from . import load_model, make_surfels, register
-    from .data import axis_angle_matrix
-    from .eval import plot_registration, rotation_error_deg, translation_error_m
-    from .sim import make_pair
+    from surfelcore import load_model, make_surfels, register
+    from surfelcore.data import axis_angle_matrix
+    from surfelcore.eval import plot_registration, rotation_error_deg, translation_error_m
+    from surfelcore.sim import make_pair
 
     source, target, T_sim = make_pair(seed=0)
     # The scans as simulated are 10-12 m apart; turn the source further about a tilted axis,

@@ -1,0 +1,172 @@
+"""Argument checks shared by the subcommands: argparse types and TOML/JSON settings files.
+
+Every check exists twice in effect: as an argparse ``type=`` (a string from the command line,
+an error names the option) and as :meth:`Check.value` (a value from a settings file, an error
+names the key and the file). Both refuse the same values.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+from collections.abc import Callable, Mapping
+from pathlib import Path
+from typing import Any
+
+try:
+    import tomllib
+except ModuleNotFoundError:  # Python 3.10
+    import tomli as tomllib  # type: ignore[no-redef]
+
+# More OpenMP threads than this is a typo, not a machine: libgomp fails to create them and
+# exits the process (reliability issue, item 3).
+MAX_THREADS = 1024
+
+
+class CliError(ValueError):
+    """A user error the command reports in one line (exit code 2)."""
+
+
+class Check:
+    """A typed, range-checked option value.
+
+    Parameters
+    ----------
+    kind : {int, float, str, bool, list}
+        What the value must be (``float`` accepts integers; ``list`` a list of strings or a
+        comma-separated string).
+    test : callable, optional
+        ``test(value) -> bool``; False is an error saying ``must``.
+    must : str
+        What a valid value is, for the message ("be at least 1").
+    """
+
+    def __init__(
+        self, kind: type, test: Callable[[Any], bool] | None = None, must: str = ""
+    ) -> None:
+        self.kind, self.test, self.must = kind, test, must
+        self.__name__ = kind.__name__  # argparse names the type in its messages
+
+    def _checked(self, value: Any) -> Any:
+        if self.test is not None and not self.test(value):
+            raise ValueError(f"must {self.must}, got {value!r}")
+        return value
+
+    def __call__(self, text: str) -> Any:
+        """argparse ``type=``: parse the command-line string."""
+        try:
+            if self.kind is int:
+                value: Any = int(text)
+            elif self.kind is float:
+                value = float(text)
+            elif self.kind is list:
+                value = split_list(text)
+            else:
+                value = text
+        except ValueError as exc:
+            what = {int: "an integer", float: "a number"}.get(self.kind)
+            raise argparse.ArgumentTypeError(
+                f"not {what}: {text!r}" if what else str(exc)
+            ) from None
+        try:
+            return self._checked(value)
+        except ValueError as exc:
+            raise argparse.ArgumentTypeError(str(exc)) from None
+
+    def value(self, value: Any, where: str) -> Any:
+        """A value from a settings file; ``where`` names it ("key 'x' of FILE")."""
+        kind = self.kind
+        if kind is list and isinstance(value, str):
+            value = split_list(value)
+        ok = {
+            int: isinstance(value, int) and not isinstance(value, bool),
+            float: isinstance(value, int | float) and not isinstance(value, bool),
+            bool: isinstance(value, bool),
+            str: isinstance(value, str),
+            list: isinstance(value, list) and all(isinstance(v, str) for v in value),
+        }[kind]
+        if not ok:
+            names = {int: "an integer", float: "a number", bool: "true or false"}
+            names.update({str: "a string", list: "a list of strings"})
+            raise TypeError(f"{where} must be {names[kind]}, got {value!r}")
+        if kind is float:
+            value = float(value)
+        try:
+            return self._checked(value)
+        except ValueError as exc:
+            raise ValueError(f"{where} {exc}") from None
+
+
+def split_list(text: str) -> list[str]:
+    """``"a, b,c"`` -> ``["a", "b", "c"]``; an empty item is an error."""
+    items = [item.strip() for item in text.split(",")]
+    if not items or any(not item for item in items):
+        raise ValueError(f"must be a comma-separated list without empty items, got {text!r}")
+    return items
+
+
+def _finite(x: float) -> bool:
+    return math.isfinite(x)
+
+
+positive_int = Check(int, lambda x: x >= 1, "be at least 1")
+non_negative_int = Check(int, lambda x: x >= 0, "be at least 0")
+seed_int = Check(int, lambda x: 0 <= x < 2**63, "lie in [0, 2**63)")
+threads_int = Check(int, lambda x: 1 <= x <= MAX_THREADS, f"lie in [1, {MAX_THREADS}]")
+positive_float = Check(float, lambda x: _finite(x) and x > 0, "be a positive finite number")
+non_negative_float = Check(float, lambda x: _finite(x) and x >= 0, "be a finite number >= 0")
+finite_float = Check(float, _finite, "be a finite number")
+text = Check(str, lambda s: bool(s.strip()), "not be empty")
+path = Check(str, lambda s: bool(s.strip()), "not be empty (a path)")
+flag = Check(bool)
+names = Check(list)
+
+
+def read_table(file: str | Path) -> dict[str, Any]:
+    """The top-level table of a ``.toml`` (or ``.json``) settings file.
+
+    Raises
+    ------
+    FileNotFoundError, IsADirectoryError
+        The file does not exist, or is a folder.
+    ValueError
+        Not valid TOML/JSON, or not a table; the message names the file.
+    """
+    p = Path(file)
+    if p.is_dir():
+        raise IsADirectoryError(21, "a folder, not a settings file", str(p))
+    if not p.is_file():
+        raise FileNotFoundError(2, "no such settings file", str(p))
+    raw = p.read_bytes()
+    try:
+        if p.suffix.lower() == ".json":
+            data = json.loads(raw.decode("utf-8"))
+        else:
+            data = tomllib.loads(raw.decode("utf-8"))
+    except UnicodeDecodeError as exc:
+        raise ValueError(f"{p}: not a text file ({exc})") from None
+    except ValueError as exc:  # TOMLDecodeError, JSONDecodeError
+        kind = "JSON" if p.suffix.lower() == ".json" else "TOML"
+        raise ValueError(f"{p}: not valid {kind}: {exc}") from None
+    if not isinstance(data, dict):
+        raise ValueError(f"{p}: must hold a table of settings, got {type(data).__name__}")
+    return data
+
+
+def check_settings(
+    data: Mapping[str, Any], checks: Mapping[str, Check | None], source: str
+) -> dict[str, Any]:
+    """Keys (``-`` read as ``_``) and values of a settings table, checked.
+
+    ``checks`` maps each known key to its :class:`Check` (None: taken as is, checked later by
+    the library). An unknown key is an error that names it and lists the known ones.
+    """
+    out: dict[str, Any] = {}
+    for key, value in data.items():
+        name = str(key).replace("-", "_")
+        if name not in checks:
+            raise ValueError(f"{source}: unknown key {key!r}; known keys: {', '.join(checks)}")
+        check = checks[name]
+        out[name] = value if check is None else check.value(value, f"{source}: key {key!r}")
+    return out

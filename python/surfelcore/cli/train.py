@@ -1,0 +1,128 @@
+"""``surfelcore train`` (and ``python -m surfelcore.train`` for torchrun)."""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+import types
+import typing
+from pathlib import Path
+from typing import Any
+
+from ._args import (
+    Check,
+    CliError,
+    check_settings,
+    path,
+    positive_int,
+    read_table,
+    seed_int,
+)
+
+_log = logging.getLogger(__name__)
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--config", type=Path, help="TOML or JSON file of TrainConfig fields")
+    p.add_argument(
+        "--out-dir", dest="out_dir", type=path, help="run folder (checkpoints, metrics, card)"
+    )
+    p.add_argument("--steps", type=positive_int)
+    p.add_argument("--seed", type=seed_int)
+    p.add_argument("--train-pairs", dest="train_pairs", type=positive_int)
+    p.add_argument("--kitti-root", dest="kitti_root", help="also train on real KITTI pairs")
+    p.add_argument("--no-resume", action="store_true", help="ignore an existing checkpoint")
+    p.add_argument("--export", type=Path, help="copy the final weights + card to this folder")
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("train", help="train the registration network (resumable)")
+    add_arguments(p)
+    p.set_defaults(func=run)
+
+
+def _field_checks() -> dict[str, Check | None]:
+    """A type check per TrainConfig field, from its annotation (ranges: TrainConfig's own)."""
+    from dataclasses import fields
+
+    from surfelcore.train import TrainConfig
+
+    hints = typing.get_type_hints(TrainConfig)
+    checks: dict[str, Check | None] = {}
+    for f in fields(TrainConfig):
+        hint = hints[f.name]
+        optional = False
+        if isinstance(hint, types.UnionType) or typing.get_origin(hint) is typing.Union:
+            args = [a for a in typing.get_args(hint) if a is not type(None)]
+            optional = len(args) < len(typing.get_args(hint))
+            hint = args[0] if len(args) == 1 else None
+        base = typing.get_origin(hint) or hint
+        if base in (int, float, str, bool):
+            check = Check(base)
+            checks[f.name] = _Optional(check) if optional else check
+        else:
+            checks[f.name] = None  # e.g. model: a table, checked by ModelConfig
+    return checks
+
+
+class _Optional(Check):
+    """A Check that also lets None through (JSON null for an optional field)."""
+
+    def __init__(self, inner: Check) -> None:
+        super().__init__(inner.kind, inner.test, inner.must)
+
+    def value(self, value: Any, where: str) -> Any:
+        return None if value is None else super().value(value, where)
+
+
+def _export_name() -> str:
+    """File name of the bundled weights (what ``load_model()`` looks for)."""
+    from importlib import resources
+
+    found = sorted(
+        entry.name
+        for entry in resources.files("surfelcore").joinpath("weights").iterdir()
+        if entry.name.endswith(".pt")
+    )
+    if not found:
+        raise CliError("--export: this install ships no bundled weights to name the file after")
+    return found[0]
+
+
+def run(args: argparse.Namespace) -> int:
+    import shutil
+
+    from surfelcore.train import load_config, train
+
+    data: dict[str, Any] = {}
+    if args.config is not None:
+        data = check_settings(read_table(args.config), _field_checks(), str(args.config))
+    if args.kitti_root is not None and not Path(args.kitti_root).is_dir():
+        raise CliError(f"--kitti-root {args.kitti_root}: no such folder")
+    if args.export is not None and args.export.exists() and not args.export.is_dir():
+        raise CliError(f"--export {args.export} is a file; give a folder")
+    overrides = {
+        k: getattr(args, k) for k in ("out_dir", "steps", "seed", "train_pairs", "kitti_root")
+    }
+    data.update({k: v for k, v in overrides.items() if v is not None})
+    try:
+        config = load_config(None, **data)
+    except (ValueError, TypeError) as exc:
+        where = f" (from {args.config} and the options)" if args.config else ""
+        raise CliError(f"{exc}{where}") from exc
+    _log.info("training into %s (config digest %s)", config.out_dir, config.digest()[:12])
+    progress = sys.stderr.isatty() and _log.isEnabledFor(logging.INFO)
+    result = train(config, resume=not args.no_resume, progress=progress)
+    print(
+        f"trained {result.steps} steps in {result.seconds:.0f} s, final loss "
+        f"{result.final_loss:.4f}, validation {result.val_metrics}"
+    )
+    if args.export and result.weights is not None:
+        args.export.mkdir(parents=True, exist_ok=True)
+        target = args.export / _export_name()
+        shutil.copy(result.weights, target)
+        shutil.copy(result.weights.with_suffix(".json"), target.with_suffix(".json"))
+        shutil.copy(result.out_dir / "model_card.md", args.export / "MODEL_CARD.md")
+        print(f"exported {target}")
+    return 0
