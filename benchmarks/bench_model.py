@@ -31,7 +31,7 @@ import surfelcore
 from surfelcore.nn import ModelConfig, RegistrationLoss, SurfelBatch, SurfelRegNet, network_input
 
 REPO = Path(__file__).resolve().parents[1]
-SHARED = Path(os.environ.get("SURFELCORE_SHARED_DATA", REPO.parent / "shared" / "data"))
+SHARED = surfelcore.data.shared_data_dir()  # $SURFELCORE_DATA or ../shared/data
 
 
 def peak_rss_mb() -> float:

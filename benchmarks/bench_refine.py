@@ -35,7 +35,7 @@ import numpy as np  # noqa: E402
 import surfelcore  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
-SHARED = Path(os.environ.get("SURFELCORE_SHARED_DATA", REPO.parent / "shared" / "data"))
+SHARED = surfelcore.data.shared_data_dir()  # $SURFELCORE_DATA or ../shared/data
 PAIRS = {
     "hdl32": ("hdl32", "source.bin", "target.bin", "T_target_source.txt"),
     "kitti": ("kitti", "000049.bin", "000000.bin", "T_000000_000049.txt"),

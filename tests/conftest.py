@@ -9,7 +9,11 @@ import numpy as np
 import pytest
 
 REPO = Path(__file__).resolve().parents[1]
-SHARED_DATA = Path(os.environ.get("SURFELCORE_SHARED_DATA", REPO.parent / "shared" / "data"))
+SHARED_DATA = Path(
+    os.environ.get("SURFELCORE_DATA")
+    or os.environ.get("SURFELCORE_SHARED_DATA")  # the deprecated name
+    or REPO.parent / "shared" / "data"
+)
 
 
 def shared_file(*parts: str) -> Path:

@@ -119,7 +119,7 @@ _HAVE_SHARED = all((shared_data_dir() / s.source).is_file() for s in SHARED_PAIR
 needs_shared = pytest.mark.skipif(
     not _HAVE_SHARED,
     reason=f"shared real scans not found in {shared_data_dir()} "
-    "(set SURFELCORE_SHARED_DATA to the folder of ../shared/data)",
+    "(set SURFELCORE_DATA to the folder of ../shared/data)",
 )
 
 

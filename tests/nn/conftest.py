@@ -12,7 +12,11 @@ import torch
 torch.set_num_threads(min(2, torch.get_num_threads()))
 
 REPO = Path(__file__).resolve().parents[2]
-SHARED_DATA = Path(os.environ.get("SURFELCORE_SHARED_DATA", REPO.parent / "shared" / "data"))
+SHARED_DATA = Path(
+    os.environ.get("SURFELCORE_DATA")
+    or os.environ.get("SURFELCORE_SHARED_DATA")  # the deprecated name
+    or REPO.parent / "shared" / "data"
+)
 
 # Exact-equivariance tolerance (relative to the largest output) per dtype.
 TOLERANCE = {torch.float32: 1e-5, torch.float64: 1e-10}

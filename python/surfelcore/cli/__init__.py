@@ -14,7 +14,7 @@ import importlib
 import logging
 import os
 import sys
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 from ._args import CliError
 
@@ -93,20 +93,22 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-class _Handler(logging.StreamHandler):
-    """The CLI's own handler on the ``surfelcore`` logger (replaced on every ``main`` call)."""
-
-
-def _setup_logging(args: argparse.Namespace) -> None:
+def _setup_logging(args: argparse.Namespace) -> Callable[[], None]:
+    """A handler on the ``surfelcore`` logger for this call; returns what undoes it."""
     level = logging.DEBUG if args.verbose else logging.WARNING if args.quiet else logging.INFO
     logger = logging.getLogger("surfelcore")
-    for handler in [h for h in logger.handlers if isinstance(h, _Handler)]:
-        logger.removeHandler(handler)
     # sys.stderr as of this call: a test's capture (or a redirect) sees the messages.
-    handler = _Handler(sys.stderr)
+    handler = logging.StreamHandler(sys.stderr)
     handler.setFormatter(logging.Formatter("%(levelname)s %(name)s: %(message)s"))
+    old_level = logger.level
     logger.addHandler(handler)
     logger.setLevel(level)
+
+    def undo() -> None:  # main() may run many times in one process (tests, notebooks)
+        logger.removeHandler(handler)
+        logger.setLevel(old_level)
+
+    return undo
 
 
 def _split_pass_through(argv: list[str]) -> tuple[list[str], list[str]]:
@@ -155,7 +157,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         parser.print_help()
         return 2
     debug = args.debug or os.environ.get(DEBUG_ENV, "") not in ("", "0")
-    _setup_logging(args)
+    undo_logging = _setup_logging(args)
     prefix = f"surfelcore {args.command}"
     try:
         return int(args.func(args) or 0)
@@ -171,6 +173,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             raise
         print(f"{prefix}: error: {_one_line(exc)}", file=sys.stderr)
         return 2
+    finally:
+        undo_logging()
 
 
 if __name__ == "__main__":

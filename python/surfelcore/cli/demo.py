@@ -10,10 +10,16 @@ from pathlib import Path
 
 import numpy as np
 
-from ._args import CliError, finite_float, positive_float, threads_int
+from ._args import Check, CliError, finite_float, threads_int
 
 # Formats every matplotlib backend writes without extra packages.
 FIGURE_SUFFIXES = (".png", ".pdf", ".svg", ".jpg", ".jpeg")
+
+# Below a millimetre the voxel keys of a LiDAR scan's coordinates overflow and every point is
+# dropped ("no valid point" would then blame the scan): say what is wrong instead.
+voxel_size = Check(
+    float, lambda x: 1e-3 <= x <= 1e3, "lie in [0.001, 1000] m (a positive finite voxel edge)"
+)
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -39,7 +45,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument(
         "--voxel-size",
-        type=positive_float,
+        type=voxel_size,
         default=None,
         help="voxel edge in metres (default: surfelcore.config.SURFEL_DEFAULTS.voxel_size)",
     )
@@ -76,6 +82,8 @@ def _load(path: Path | None) -> tuple[np.ndarray, np.ndarray | None, str]:
 
     if path is not None:
         pts, inten = read_points(path)
+        if len(pts) == 0:
+            raise CliError(f"--input {path}: the file holds no points")
         return pts, inten, str(path)
     from surfelcore.sim import make_pair
 

@@ -236,7 +236,10 @@ def run(args: argparse.Namespace) -> int:
 
     s = resolve_settings(args)
     _check(s)
-    sensor = get_sensor(s["sensor"])
+    try:
+        sensor = get_sensor(s["sensor"])
+    except ValueError as exc:
+        raise CliError(f"--sensor: {exc}") from None
     if s["azimuth_step"] is not None:
         sensor = sensor.replace(azimuth_step_deg=s["azimuth_step"])
     ps = pair_set(

@@ -42,15 +42,13 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run)
 
 
-def _field_checks() -> dict[str, Check | None]:
-    """A type check per TrainConfig field, from its annotation (ranges: TrainConfig's own)."""
+def _field_checks(cls: type) -> dict[str, Check | None]:
+    """A type check per dataclass field, from its annotation (ranges: the class's own)."""
     from dataclasses import fields
 
-    from surfelcore.train import TrainConfig
-
-    hints = typing.get_type_hints(TrainConfig)
+    hints = typing.get_type_hints(cls)
     checks: dict[str, Check | None] = {}
-    for f in fields(TrainConfig):
+    for f in fields(cls):
         hint = hints[f.name]
         optional = False
         if isinstance(hint, types.UnionType) or typing.get_origin(hint) is typing.Union:
@@ -62,8 +60,23 @@ def _field_checks() -> dict[str, Check | None]:
             check = Check(base)
             checks[f.name] = _Optional(check) if optional else check
         else:
-            checks[f.name] = None  # e.g. model: a table, checked by ModelConfig
+            checks[f.name] = None  # tables and tuples: checked by the class itself
     return checks
+
+
+def _read_config(file: Path) -> dict[str, Any]:
+    """The TrainConfig fields of a settings file, keys and types checked, naming the file."""
+    from surfelcore.train import TrainConfig
+
+    data = check_settings(read_table(file), _field_checks(TrainConfig), str(file))
+    model = data.get("model")
+    if model is not None:
+        if not isinstance(model, dict):
+            raise TypeError(f"{file}: key 'model' must be a table of ModelConfig fields")
+        from surfelcore.nn import ModelConfig  # torch: only when the file sets the model
+
+        check_settings(model, _field_checks(ModelConfig), f"{file}: table 'model'")
+    return data
 
 
 class _Optional(Check):
@@ -97,7 +110,7 @@ def run(args: argparse.Namespace) -> int:
 
     data: dict[str, Any] = {}
     if args.config is not None:
-        data = check_settings(read_table(args.config), _field_checks(), str(args.config))
+        data = _read_config(args.config)
     if args.kitti_root is not None and not Path(args.kitti_root).is_dir():
         raise CliError(f"--kitti-root {args.kitti_root}: no such folder")
     if args.export is not None and args.export.exists() and not args.export.is_dir():

@@ -1,0 +1,185 @@
+"""User errors end in one line, ``surfelcore CMD: error: ...``, exit code 2, no traceback.
+
+Runtime errors (a missing file, a broken settings file) come back from ``main()`` as 2;
+argparse's own errors (a bad option value) raise ``SystemExit(2)``. Every case is run through
+the real command (the real readers, parsers and library checks), in process, with capsys.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from surfelcore.cli import main
+
+REPO = Path(__file__).resolve().parents[2]
+
+
+def _env(**extra: str) -> dict[str, str]:
+    env = dict(os.environ)
+    env["PYTHONPATH"] = os.pathsep.join([str(REPO / "python"), env.get("PYTHONPATH", "")])
+    env.update(extra)
+    return env
+
+
+def _one_error_line(capsys: pytest.CaptureFixture[str], command: str) -> str:
+    err = capsys.readouterr().err
+    lines = [line for line in err.splitlines() if not line.startswith("INFO ")]
+    assert len(lines) == 1, err
+    assert lines[0].startswith(f"surfelcore {command}: error: "), err
+    assert "Traceback" not in err
+    return lines[0]
+
+
+@pytest.fixture()
+def files(tmp_path: Path) -> Path:
+    (tmp_path / "broken.toml").write_text("lr = \n")
+    (tmp_path / "fast.toml").write_text('lr = "fast"\n')
+    (tmp_path / "unknown.toml").write_text("bogus = 1\n")
+    (tmp_path / "steps0.toml").write_text("steps = 0\n")
+    (tmp_path / "model.toml").write_text('[model]\nattention_channels = "wide"\n')
+    (tmp_path / "list.json").write_text("[1, 2]")
+    (tmp_path / "bad.json").write_text("{bad")
+    (tmp_path / "binary.toml").write_bytes(b"\xff\xfe\x00garbage")
+    (tmp_path / "folder").mkdir()
+    (tmp_path / "empty.bin").write_bytes(b"")
+    (tmp_path / "junk.bin").write_bytes(b"hello")
+    (tmp_path / "scan.txt").write_text("1 2 3\n")
+    (tmp_path / "a_file").write_text("x")
+    return tmp_path
+
+
+# (argv with {d} for the folder of `files`, command, a part of the message that names the cause)
+RUNTIME_ERRORS = [
+    (["train", "--config", "{d}/broken.toml"], "train", "broken.toml: not valid TOML"),
+    (["train", "--config", "{d}/fast.toml"], "train", "key 'lr' must be a number, got 'fast'"),
+    (["train", "--config", "{d}/unknown.toml"], "train", "unknown key 'bogus'"),
+    (["train", "--config", "{d}/steps0.toml"], "train", "TrainConfig.steps must be a positive"),
+    (
+        ["train", "--config", "{d}/model.toml"],
+        "train",
+        "table 'model': key 'attention_channels' must be an integer",
+    ),
+    (["train", "--config", "{d}/list.json"], "train", "list.json: must hold a table"),
+    (["train", "--config", "{d}/bad.json"], "train", "bad.json: not valid JSON"),
+    (["train", "--config", "{d}/binary.toml"], "train", "binary.toml: not a text file"),
+    (["train", "--config", "{d}/missing.toml"], "train", "no such settings file"),
+    (["train", "--config", "{d}/folder"], "train", "a folder, not a settings file"),
+    (["train", "--kitti-root", "{d}/nowhere"], "train", "--kitti-root"),
+    (["train", "--export", "{d}/a_file"], "train", "--export"),
+    (["demo", "--input", "{d}/missing.bin"], "demo", "missing.bin: no such file"),
+    (["demo", "--input", "{d}/folder"], "demo", "is a folder, not a scan file"),
+    (["demo", "--input", "{d}/empty.bin"], "demo", "empty.bin: the file holds no points"),
+    (["demo", "--input", "{d}/junk.bin"], "demo", "junk.bin is not a KITTI .bin file"),
+    (["demo", "--input", "{d}/scan.txt"], "demo", "unsupported file type '.txt'"),
+    (["demo", "--output", "{d}/folder"], "demo", "--output"),
+    (["demo", "--output", "{d}/figure.foo"], "demo", "the figure format comes from the suffix"),
+    (["eval", "--pairs", "sim-test", "--methods", "nosuchmethod"], "eval", "nosuchmethod"),
+    (["eval", "--methods", "icp"], "eval", "--pairs is required"),
+    (["eval", "--pairs", "kitti-test", "--methods", "icp"], "eval", "needs --kitti-root"),
+    (["eval", "--pairs", "kitti-test", "--kitti-root", "{d}/nowhere"], "eval", "no such folder"),
+    (["eval", "--pairs", "shared", "--shared", "nope"], "eval", "unknown pair(s) ['nope']"),
+    (["eval", "--pairs", "perturb", "--perturb-base", "nope"], "eval", "--perturb-base"),
+    (["eval", "--pairs", "sim-test", "--sensor", "nope"], "eval", "--sensor"),
+    (["eval", "--pairs", "sim-test", "--output-dir", "{d}/a_file"], "eval", "--output-dir"),
+    (["eval", "--pairs", "sim-test", "--figure", "nope"], "eval", "--figure: unknown method"),
+    (["eval", "--config", "{d}/unknown.toml"], "eval", "unknown key 'bogus'"),
+    (["eval", "--config", "{d}/broken.toml"], "eval", "not valid TOML"),
+]
+
+
+@pytest.mark.parametrize(("argv", "command", "cause"), RUNTIME_ERRORS, ids=lambda x: str(x))
+def test_user_error_is_one_line_and_exit_2(files, capsys, argv, command, cause):
+    argv = [a.replace("{d}", str(files)) for a in argv]
+    assert main(argv) == 2
+    assert cause in _one_error_line(capsys, command)
+
+
+# Refused by the option's type before any work (argparse: usage, then one error line).
+BAD_VALUES = [
+    (["demo", "--voxel-size", "0"], "--voxel-size"),  # was silently 0.3 (`or default`)
+    (["demo", "--voxel-size", "-1"], "--voxel-size"),
+    (["demo", "--voxel-size", "nan"], "--voxel-size"),
+    (["demo", "--voxel-size", "1e-300"], "--voxel-size"),  # said "no valid point"
+    (["demo", "--num-threads", "-3"], "--num-threads"),
+    (["demo", "--num-threads", "0"], "--num-threads"),
+    (["demo", "--num-threads", "1000000"], "--num-threads"),  # libgomp would exit(1)
+    (["demo", "--rotation-deg", "inf"], "--rotation-deg"),
+    (["eval", "--pairs", "sim-test", "--num-threads", "-3"], "--num-threads"),
+    (["eval", "--pairs", "nope"], "--pairs"),
+    (["eval", "--pairs", "sim-test", "--num-pairs", "0"], "--num-pairs"),
+    (["eval", "--pairs", "sim-test", "--azimuth-step", "0"], "--azimuth-step"),
+    (["eval", "--pairs", "sim-test", "--methods", ","], "--methods"),
+    (["eval", "--pairs", "perturb", "--levels", "5deg"], "--levels"),
+    (["eval", "--pairs", "perturb", "--levels", "5:0.1,nan:1"], "--levels"),
+    (["eval", "--pairs", "perturb", "--seed", "-1"], "--seed"),
+    (["train", "--steps", "0"], "--steps"),
+    (["train", "--seed", "-1"], "--seed"),
+    (["train", "--train-pairs", "many"], "--train-pairs"),
+]
+
+
+@pytest.mark.parametrize(("argv", "option"), BAD_VALUES, ids=lambda x: str(x))
+def test_bad_option_value_exits_2_naming_the_option(capsys, argv, option):
+    with pytest.raises(SystemExit) as exit_info:
+        main(argv)
+    assert exit_info.value.code == 2
+    last = capsys.readouterr().err.strip().splitlines()[-1]
+    assert last.startswith(f"surfelcore {argv[0]}: error: argument {option}"), last
+
+
+@pytest.mark.parametrize("module", [["surfelcore", "train"], ["surfelcore.train"]], ids=str)
+def test_console_script_and_train_module_print_one_line(files, module):
+    # The real entry points, in a fresh interpreter: exit status 2 and no traceback.
+    out = subprocess.run(
+        [sys.executable, "-m", *module, "--config", str(files / "broken.toml")],
+        capture_output=True,
+        text=True,
+        env=_env(),
+        timeout=60,
+    )
+    assert out.returncode == 2, out.stderr
+    assert out.stderr.strip().splitlines() == [
+        f"surfelcore train: error: {files / 'broken.toml'}: not valid TOML: "
+        "Invalid value (at line 1, column 6)"
+    ]
+
+
+@pytest.mark.parametrize("how", ["--debug", "SURFELCORE_DEBUG"])
+def test_debug_shows_the_traceback(files, how):
+    flag = ["--debug"] if how == "--debug" else []
+    env = _env(SURFELCORE_DEBUG="1") if how == "SURFELCORE_DEBUG" else _env()
+    out = subprocess.run(
+        [sys.executable, "-m", "surfelcore", *flag, "demo", "--input", str(files / "junk.bin")],
+        capture_output=True,
+        text=True,
+        env=env,
+        timeout=60,
+    )
+    assert out.returncode == 1 and "Traceback" in out.stderr and "ValueError" in out.stderr
+
+
+def test_ctrl_c_exits_130_without_a_traceback(tmp_path):
+    # -u: the first line arrives as soon as it is printed; the registration demo after it (torch
+    # import, model load, two make_surfels) runs for seconds, so the signal lands in the command.
+    proc = subprocess.Popen(
+        [sys.executable, "-u", "-m", "surfelcore", "demo", "--output", str(tmp_path / "d.png")],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=_env(),
+        cwd=tmp_path,
+    )
+    try:
+        assert proc.stdout.readline().startswith("input")
+        proc.send_signal(signal.SIGINT)
+        _, err = proc.communicate(timeout=60)
+    finally:
+        proc.kill()
+    assert proc.returncode == 130, err
+    assert err.strip().splitlines()[-1] == "surfelcore demo: interrupted" and "Traceback" not in err
