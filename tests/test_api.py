@@ -135,7 +135,7 @@ def test_cli_parser_builds_without_the_heavy_optional_imports():
     # `surfelcore --version` must work in a venv with only numpy (the wheel install check).
     code = (
         "import sys\n"
-        "for m in ('torch', 'open3d', 'small_gicp', 'matplotlib', 'scipy', 'trimesh'):\n"
+        "for m in ('torch', 'open3d', 'small_gicp', 'matplotlib', 'scipy', 'trimesh', 'tomllib'):\n"
         "    sys.modules[m] = None  # any import of them now raises ImportError\n"
         "from surfelcore.cli import build_parser\n"
         "build_parser()\n"

@@ -183,3 +183,20 @@ def test_ctrl_c_exits_130_without_a_traceback(tmp_path):
         proc.kill()
     assert proc.returncode == 130, err
     assert err.strip().splitlines()[-1] == "surfelcore demo: interrupted" and "Traceback" not in err
+
+
+def test_a_missing_optional_dependency_is_one_line_naming_it(tmp_path):
+    code = (
+        "import sys\n"
+        "sys.modules['matplotlib'] = None  # as if not installed: its import raises\n"
+        "from surfelcore.cli import main\n"
+        f"sys.exit(main(['demo', '--no-register', '--output', {str(tmp_path / 'd.png')!r}]))\n"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, env=_env(), timeout=60
+    )
+    assert out.returncode == 2, out.stderr
+    assert out.stderr.strip() == (
+        "surfelcore demo: error: matplotlib is not installed; install matplotlib: "
+        "pip install matplotlib"
+    )

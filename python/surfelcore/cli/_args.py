@@ -14,11 +14,6 @@ from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
 
-try:
-    import tomllib
-except ModuleNotFoundError:  # Python 3.10
-    import tomli as tomllib  # type: ignore[no-redef]
-
 # More OpenMP threads than this is a typo, not a machine: libgomp fails to create them and
 # exits the process (reliability issue, item 3).
 MAX_THREADS = 1024
@@ -139,6 +134,11 @@ def read_table(file: str | Path) -> dict[str, Any]:
     if not p.is_file():
         raise FileNotFoundError(2, "no such settings file", str(p))
     raw = p.read_bytes()
+    # Imported here: `surfelcore --version` must not need tomli on Python 3.10.
+    try:
+        import tomllib
+    except ModuleNotFoundError:  # Python 3.10
+        import tomli as tomllib  # type: ignore[no-redef]
     try:
         if p.suffix.lower() == ".json":
             data = json.loads(raw.decode("utf-8"))
