@@ -197,6 +197,5 @@ def test_a_missing_optional_dependency_is_one_line_naming_it(tmp_path):
     )
     assert out.returncode == 2, out.stderr
     assert out.stderr.strip() == (
-        "surfelcore demo: error: matplotlib is not installed; install matplotlib: "
-        "pip install matplotlib"
+        "surfelcore demo: error: matplotlib is not installed; pip install 'surfelcore[eval]'"
     )

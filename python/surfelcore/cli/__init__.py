@@ -34,15 +34,18 @@ PASS_THROUGH = {"bench"}
 
 DEBUG_ENV = "SURFELCORE_DEBUG"
 
-# Optional dependencies -> the extra that brings them, for the one-line "missing" error.
+# Optional dependencies -> the extra that brings them (pyproject.toml), for the one-line error
+# when an import fails deep inside a command.
 _EXTRAS = {
-    "torch": "torch (the registration network): pip install torch",
-    "matplotlib": "matplotlib: pip install matplotlib",
-    "open3d": "the [bench] extra: pip install 'surfelcore[bench]'",
-    "small_gicp": "the [bench] extra: pip install 'surfelcore[bench]'",
-    "scipy": "scipy: pip install scipy",
-    "trimesh": "trimesh (the simulator): pip install trimesh",
-    "tqdm": "tqdm: pip install tqdm",
+    "torch": "nn",
+    "scipy": "nn",
+    "tqdm": "nn",
+    "trimesh": "sim",
+    "embreex": "sim",
+    "matplotlib": "eval",
+    "open3d": "bench",
+    "small_gicp": "bench",
+    "kiss_matcher": "bench",
 }
 
 _log = logging.getLogger(__name__)
@@ -125,8 +128,8 @@ def _one_line(exc: BaseException) -> str:
     """The error as one line: what went wrong and, for OS errors, the file."""
     if isinstance(exc, ModuleNotFoundError) and exc.name:
         top = exc.name.split(".")[0]
-        hint = _EXTRAS.get(top)
-        return f"{top} is not installed" + (f"; install {hint}" if hint else "")
+        extra = _EXTRAS.get(top)
+        return f"{top} is not installed" + (f"; pip install 'surfelcore[{extra}]'" if extra else "")
     if isinstance(exc, OSError) and exc.strerror and exc.filename is not None:
         text = f"{exc.strerror}: {exc.filename}"
     else:

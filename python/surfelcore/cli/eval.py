@@ -202,12 +202,13 @@ def _check(s: dict[str, Any]) -> None:
         raise CliError(f"--methods: unknown method(s) {unknown}; known: {sorted(METHODS)}")
     if s["figure"] is not None and s["figure"] not in METHODS:
         raise CliError(f"--figure: unknown method {s['figure']!r}; known: {sorted(METHODS)}")
-    bad = [n for n in s["shared"] or [] if n not in SHARED_PAIRS]
+    # "real/NAME" is how the files are laid out; the loader takes both spellings.
+    bad = [n for n in s["shared"] or [] if n.removeprefix("real/") not in SHARED_PAIRS]
     if bad:
         raise CliError(f"--shared: unknown pair(s) {bad}; known: {sorted(SHARED_PAIRS)}")
     base = s["perturb_base"]
     bases = ["sim-test", "shared", *(f"shared-{n}" for n in SHARED_PAIRS)]
-    if base not in bases:
+    if base not in bases and base.replace("shared-real/", "shared-") not in bases:
         raise CliError(f"--perturb-base must be one of {', '.join(bases)}, got {base!r}")
     if s["pairs"] == "kitti-test" and s["kitti_root"] is None:
         raise CliError("--pairs kitti-test needs --kitti-root (the KITTI odometry folder)")
