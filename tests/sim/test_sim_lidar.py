@@ -26,7 +26,7 @@ from surfelcore.sim import (
     write_bin,
 )
 
-COARSE64 = HDL64E.replace(azimuth_step_deg=0.5)  # same 64 rings, 720 instead of 4500 azimuths
+COARSE64 = HDL64E.replace(azimuth_step_deg=0.5)  # same 64 rings, 720 instead of 2083 azimuths
 
 
 @pytest.fixture(scope="module")
@@ -85,11 +85,13 @@ def test_make_pair_layout_and_distance():
 def test_full_hdl64_scan_matches_the_datasheet(scene):
     pose = scene.trajectory.pose(40.0, HDL64E.mount_height)
     r = cast_scan(scene, pose, "hdl64", seed=3)
-    assert HDL64E.num_azimuths == 4500 and r.num_rays == 64 * 4500
+    # KITTI's density: 0.1728 deg, 2083 firings per laser and revolution
+    assert HDL64E.azimuth_step_deg == 0.1728
+    assert HDL64E.num_azimuths == 2083 and r.num_rays == 64 * 2083
     rng = np.linalg.norm(r.points[:, :3], axis=1)
     assert rng.max() <= HDL64E.max_range + 0.2 and rng.min() >= HDL64E.min_range - 0.2
-    # a street canyon returns most rays: ~270k points at the 0.08 deg step
-    assert 150_000 < len(r.points) < r.num_rays
+    # a street canyon returns most rays: ~127k points, as KITTI's ~120-130k
+    assert 115_000 < len(r.points) < 135_000
     el = _elevations_deg(r.points)
     assert el.max() < 2.0 + 0.01 and el.min() > -24.8 - 0.01
 
@@ -210,7 +212,7 @@ def test_write_bin_round_trip(tmp_path, scene):
 
 def test_rejects_bad_input(scene):
     with pytest.raises(ValueError, match="sensor"):
-        get_sensor("vlp16")
+        get_sensor("vlp32")
     with pytest.raises(TypeError, match="sensor"):
         get_sensor(64)
     assert get_sensor("HDL-64E") is HDL64E and get_sensor("hdl32e") is HDL32E

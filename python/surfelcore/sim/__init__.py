@@ -18,7 +18,18 @@ from ._scene import (
     make_scene,
     make_trajectory,
 )
-from ._sensors import HDL32E, HDL64E, SENSORS, Sensor, get_sensor
+from ._sensors import (
+    HDL32E,
+    HDL64E,
+    OS0_128,
+    OS1_64,
+    OS1_64_2048,
+    SENSOR_NAMES,
+    SENSORS,
+    VLP16,
+    Sensor,
+    get_sensor,
+)
 from ._trajectory import Trajectory
 
 __all__ = [
@@ -27,13 +38,18 @@ __all__ = [
     "LANE_MARKING_ALBEDO",
     "MATERIALS",
     "SENSORS",
+    "SENSOR_NAMES",
     "Material",
     "MaterialSpec",
+    "OS0_128",
+    "OS1_64",
+    "OS1_64_2048",
     "ScanResult",
     "Scene",
     "Sensor",
     "StreetLayout",
     "Trajectory",
+    "VLP16",
     "cached_scene",
     "cast_scan",
     "get_sensor",

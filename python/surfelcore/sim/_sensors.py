@@ -18,7 +18,7 @@ class Sensor:
     Attributes
     ----------
     name : str
-        Short identifier (``"hdl64"``, ``"hdl32"``).
+        Short identifier (``"hdl64"``, ``"os1_64"``, ...; see :data:`SENSOR_NAMES`).
     elevations_deg : tuple of float
         Beam elevation angles in degrees, positive up, one per laser (the ring count).
     azimuth_step_deg : float
@@ -135,10 +135,11 @@ def _hdl64_elevations() -> tuple[float, ...]:
 HDL64E = Sensor(
     name="hdl64",
     elevations_deg=_hdl64_elevations(),
-    azimuth_step_deg=0.08,
+    azimuth_step_deg=0.1728,
     max_range=120.0,
 )
-"""Velodyne HDL-64E: 64 beams from +2 to -24.8 deg, 0.08 deg azimuth step, 120 m, 1.73 m mount."""
+"""Velodyne HDL-64E as in KITTI: 64 beams from +2 to -24.8 deg, 0.1728 deg azimuth step (2083
+firings per laser, the 10 Hz spin), 120 m, 1.73 m mount; ~120-130k points in a street."""
 
 HDL32E = Sensor(
     name="hdl32",
@@ -148,17 +149,75 @@ HDL32E = Sensor(
 )
 """Velodyne HDL-32E: 32 beams 1.33 deg apart from +10.67 to -30.67 deg, 0.16 deg step, 100 m."""
 
-SENSORS: dict[str, Sensor] = {"hdl64": HDL64E, "hdl32": HDL32E}
+# The noise figures below follow the datasheets' range accuracy (quoted as +-2 cm for the
+# HDL-64E, +-3 cm for the VLP-16, +-3 to 5 cm for the Ouster OS1 / OS0 at typical ranges, taken
+# here as one standard deviation) and the sensors' weaker returns: the VLP-16 and the Ouster
+# units fire fewer photons per shot than the HDL-64E, so dark or grazing surfaces drop out
+# earlier (a higher ``min_return``) and the Ouster's short-range OS0 falls off faster.
+VLP16 = Sensor(
+    name="vlp16",
+    elevations_deg=tuple(float(e) for e in np.arange(15.0, -15.5, -2.0)),
+    azimuth_step_deg=0.2,
+    max_range=100.0,
+    min_range=0.5,
+    range_noise_std=0.03,
+    dropout=0.03,
+    falloff_range=45.0,
+    min_return=0.008,
+)
+"""Velodyne VLP-16 (Puck): 16 beams 2 deg apart from +15 to -15 deg, 0.2 deg step (10 Hz), 100 m."""
+
+OS1_64 = Sensor(
+    name="os1_64",
+    elevations_deg=tuple(float(round(e, 4)) for e in np.linspace(22.5, -22.5, 64)),
+    azimuth_step_deg=360.0 / 1024,
+    max_range=120.0,
+    min_range=0.5,
+    range_noise_std=0.03,
+    dropout=0.04,
+    falloff_range=50.0,
+    min_return=0.01,
+    intensity_noise_std=0.02,
+)
+"""Ouster OS1-64: 64 uniform beams over +-22.5 deg (0.714 deg apart), 1024 columns, 120 m."""
+
+OS1_64_2048 = OS1_64.replace(name="os1_64_2048", azimuth_step_deg=360.0 / 2048)
+"""Ouster OS1-64 in its 2048-column mode (2048 x 10 Hz)."""
+
+OS0_128 = Sensor(
+    name="os0_128",
+    elevations_deg=tuple(float(round(e, 4)) for e in np.linspace(45.0, -45.0, 128)),
+    azimuth_step_deg=360.0 / 1024,
+    max_range=50.0,
+    min_range=0.3,
+    range_noise_std=0.03,
+    dropout=0.05,
+    falloff_range=25.0,
+    min_return=0.012,
+    intensity_noise_std=0.02,
+)
+"""Ouster OS0-128: 128 uniform beams over +-45 deg (0.709 deg apart), 1024 columns, 50 m."""
+
+SENSORS: dict[str, Sensor] = {
+    s.name: s for s in (HDL64E, HDL32E, VLP16, OS1_64, OS1_64_2048, OS0_128)
+}
+"""Every named sensor; ``get_sensor(name)`` and ``make_pair(sensor=name)`` take these names."""
+
+SENSOR_NAMES: tuple[str, ...] = tuple(SENSORS)
+"""The public sensor names: hdl64, hdl32, vlp16, os1_64, os1_64_2048, os0_128."""
+
+_ALIASES = {name.replace("_", ""): name for name in SENSORS}
+_ALIASES.update({"hdl64e": "hdl64", "hdl32e": "hdl32", "os164": "os1_64", "os0128": "os0_128"})
 
 
 def get_sensor(sensor: str | Sensor) -> Sensor:
-    """Resolve ``"hdl64"``, ``"hdl64e"``, ``"hdl32"``, ``"hdl32e"`` (any case); a Sensor passes."""
+    """Resolve a sensor name (any case, ``-`` / ``_`` ignored: ``"HDL-64E"``, ``"os0_128"``,
+    ``"OS1-64"``, ``"vlp16"``); a :class:`Sensor` passes through. Names: :data:`SENSOR_NAMES`."""
     if isinstance(sensor, Sensor):
         return sensor
     if not isinstance(sensor, str):
         raise TypeError(f"sensor must be a name or a Sensor, got {type(sensor).__name__}")
-    key = sensor.lower().replace("-", "").replace("_", "")
-    key = key[:-1] if key.endswith("e") else key
-    if key not in SENSORS:
-        raise ValueError(f"sensor must be one of {sorted(SENSORS)}, got {sensor!r}")
-    return SENSORS[key]
+    key = sensor.lower().replace("-", "").replace("_", "").replace(" ", "")
+    if key not in _ALIASES:
+        raise ValueError(f"sensor must be one of {list(SENSOR_NAMES)}, got {sensor!r}")
+    return SENSORS[_ALIASES[key]]
