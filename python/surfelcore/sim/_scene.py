@@ -32,6 +32,12 @@ class Material(IntEnum):
     CROWN = 7
     WALL = 8
     FENCE = 9
+    GRASS = 10
+    PAVING = 11
+    FLOOR = 12
+    CEILING = 13
+    BUSH = 14
+    FURNITURE = 15
 
 
 @dataclass(frozen=True)
@@ -53,6 +59,12 @@ MATERIALS: dict[Material, MaterialSpec] = {
     Material.CROWN: MaterialSpec((0.30, 0.50), 0.35),  # foliage lets many beams through
     Material.WALL: MaterialSpec((0.30, 0.60), 0.0),
     Material.FENCE: MaterialSpec((0.40, 0.70), 0.45),  # see-through mesh / slats
+    Material.GRASS: MaterialSpec((0.15, 0.35), 0.05),  # blades scatter some returns away
+    Material.PAVING: MaterialSpec((0.20, 0.45), 0.0),
+    Material.FLOOR: MaterialSpec((0.20, 0.60), 0.0),
+    Material.CEILING: MaterialSpec((0.50, 0.85), 0.0),
+    Material.BUSH: MaterialSpec((0.25, 0.45), 0.30),  # dense foliage, less than a crown
+    Material.FURNITURE: MaterialSpec((0.10, 0.80), 0.02),
 }
 
 LANE_MARKING_ALBEDO = 0.75
@@ -97,6 +109,31 @@ class StreetLayout:
         return road & (np.abs(x) <= self.length / 2) & (np.abs(y) <= self.half_width)
 
 
+@dataclass(frozen=True)
+class GroundLayout:
+    """The ground of a non-street scene: a plane with undulations, inside a rectangle.
+
+    ``extent`` is (xmin, xmax, ymin, ymax) in metres; ``kerb_height`` is 0 (no sidewalks), so
+    objects placed with the street helpers stand on the ground itself.
+    """
+
+    kind: str
+    extent: tuple[float, float, float, float]
+    grade: tuple[float, float] = (0.0, 0.0)
+    waves: tuple[tuple[float, float, float, float], ...] = ()
+    """Undulations: amplitude (m), wave vector kx, ky (rad/m), phase (rad)."""
+    kerb_height: float = 0.0
+
+    def ground_height(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+        """Ground height z(x, y) in metres."""
+        x = np.asarray(x, dtype=np.float64)
+        y = np.asarray(y, dtype=np.float64)
+        z = self.grade[0] * x + self.grade[1] * y
+        for a, kx, ky, ph in self.waves:
+            z = z + a * np.sin(kx * x + ky * y + ph)
+        return z
+
+
 @dataclass(eq=False)
 class Scene:
     """A static street scene: one triangle mesh, per-face material and albedo, and a drive.
@@ -105,7 +142,8 @@ class Scene:
     ----------
     seed : int
         The seed it was built from (``make_scene(seed)`` rebuilds it exactly).
-    layout : StreetLayout
+    layout : StreetLayout or GroundLayout
+        Where the ground is (streets: roads, sidewalks and lane markings).
     mesh : trimesh.Trimesh
         World-frame triangles (metres, z up), ``process=False`` so face order is stable.
     face_material : (F,) uint8
@@ -116,15 +154,19 @@ class Scene:
         The vehicle's drive, clear of every object.
     counts : dict
         Number of objects per kind.
+    kind : str
+        Scene type (``"street"``, ``"campus"``, ``"park"``, ``"corridor"``, ``"hall"``).
     """
 
     seed: int
-    layout: StreetLayout
+    layout: StreetLayout | GroundLayout
     mesh: trimesh.Trimesh
     face_material: np.ndarray
     face_albedo: np.ndarray
     trajectory: Trajectory
     counts: dict[str, int] = field(default_factory=dict)
+    kind: str = "street"
+    """Scene type: one of :data:`surfelcore.sim.SCENE_TYPES`."""
 
     @cached_property
     def _intersector(self) -> trimesh.ray.ray_pyembree.RayMeshIntersector:
@@ -197,7 +239,7 @@ class Scene:
         """
         albedo = self.face_albedo[face].astype(np.float64)
         road = self.face_material[face] == Material.ROAD
-        if road.any():
+        if road.any() and isinstance(self.layout, StreetLayout):
             x, y = points[road, 0], points[road, 1]
             lay = self.layout
             # dashed centre line of the main street, away from the crossings
@@ -853,35 +895,63 @@ def _layout_and_trajectory(
     return lay, both_sides, Trajectory(path, lay.ground_height, sway, phase)
 
 
-def make_trajectory(seed: int = 0) -> Trajectory:
-    """The drive through scene ``seed``, without building its mesh (cheap).
+SCENE_TYPES: tuple[str, ...] = ("street", "campus", "park", "corridor", "hall")
+"""Scene types of :func:`make_scene`: procedural streets (the default), campuses (open squares,
+buildings of varied size and orientation, lawns, trees, lamp posts, benches), parks (uneven
+ground, many trees and bushes, rocks, benches), corridors (walls with doorways into furnished
+rooms, pillars, cabinets, ceiling lights) and halls (pillar grids, roof beams, shelves, tables,
+crates)."""
 
-    Identical to ``make_scene(seed).trajectory``.
+INDOOR_SCENES: tuple[str, ...] = ("corridor", "hall")
+
+
+def _check_kind(kind: object) -> str:
+    if not isinstance(kind, str) or kind not in SCENE_TYPES:
+        raise ValueError(f"scene must be one of {list(SCENE_TYPES)}, got {kind!r}")
+    return kind
+
+
+def make_trajectory(seed: int = 0, kind: str = "street") -> Trajectory:
+    """The drive (or walk) through scene ``(seed, kind)``, without building its mesh (cheap).
+
+    Identical to ``make_scene(seed, kind).trajectory``.
     """
-    streams = _streams(_check_seed(seed))
+    seed = _check_seed(seed)
+    if _check_kind(kind) != "street":
+        from ._places import place_trajectory
+
+        return place_trajectory(kind, seed)
+    streams = _streams(seed)
     return _layout_and_trajectory(streams[0], streams[1])[2]
 
 
-def make_scene(seed: int = 0) -> Scene:
-    """Build the procedural street scene of ``seed`` (deterministic: same seed, same mesh).
+def make_scene(seed: int = 0, kind: str = "street") -> Scene:
+    """Build the procedural scene of ``seed`` (deterministic: same seed and kind, same mesh).
 
     Parameters
     ----------
     seed : int
         Non-negative scene seed.
+    kind : str
+        Scene type, one of :data:`SCENE_TYPES` (default ``"street"``).
 
     Returns
     -------
     Scene
-        A main street 240-320 m long with one to three crossings; tens of thousands of
-        triangles.
+        Streets: a main street 240-320 m long with one to three crossings; campuses and parks:
+        a 150-250 m loop walk; corridors: 40-90 m; halls: 30-70 x 20-45 m with a loop inside.
+        Tens of thousands of triangles.
 
     Raises
     ------
     TypeError, ValueError
-        If ``seed`` is not a non-negative integer.
+        If ``seed`` is not a non-negative integer or ``kind`` is not a scene type.
     """
     seed = _check_seed(seed)
+    if _check_kind(kind) != "street":
+        from ._places import make_place
+
+        return make_place(kind, seed)
     r_layout, r_path, r_ground, r_build, r_cars, r_furn, r_ends = _streams(seed)
     lay, both_sides, trajectory = _layout_and_trajectory(r_layout, r_path)
     b = _MeshBuilder()

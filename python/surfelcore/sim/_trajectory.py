@@ -60,6 +60,10 @@ class Trajectory:
             [np.interp(s, self.s, self.xy[:, 0]), np.interp(s, self.s, self.xy[:, 1])], -1
         )
 
+    def heading(self, s: float) -> float:
+        """Yaw of the path's tangent at arc length ``s`` (radians, unwrapped)."""
+        return float(np.interp(float(np.clip(s, 0.0, self.length)), self.s, self._heading))
+
     def pose(self, s: float, height: float = 1.73) -> np.ndarray:
         """Sensor pose ``T_world_sensor`` (4, 4) float64 at arc length ``s`` (metres).
 
