@@ -29,9 +29,15 @@ class ScanResult:
     range_true : (N,) float64
         Noiseless range of each return (metres).
     pose : (4, 4) float64
-        ``T_world_sensor``: ``p_world = pose @ p_sensor``.
+        ``T_world_sensor`` at the first firing: ``p_world = pose @ p_sensor`` (every point,
+        when the sensor stands still).
     num_rays : int
         Rays fired (returns plus misses plus dropouts).
+    pose_end : (4, 4) float64
+        ``T_world_sensor`` at the last firing (equal to ``pose`` for a static scan).
+    sweep : (N,) float64
+        Firing time of each return as a fraction of the revolution in [0, 1): a point is
+        expressed in the sensor frame ``interpolate_pose(pose, pose_end, sweep)``.
     """
 
     points: np.ndarray
@@ -40,15 +46,75 @@ class ScanResult:
     range_true: np.ndarray
     pose: np.ndarray
     num_rays: int
+    pose_end: np.ndarray | None = None
+    sweep: np.ndarray | None = None
+
+    def __post_init__(self) -> None:
+        if self.pose_end is None:
+            self.pose_end = self.pose
+
+    @property
+    def reference_pose(self) -> np.ndarray:
+        """The pose at mid-sweep, ``interpolate_pose(pose, pose_end, 0.5)``: the one that best
+        describes a distorted scan as a whole (the pairs' ground truth uses it)."""
+        return interpolate_pose(self.pose, self.pose_end, 0.5)
 
 
-def _check_pose(pose: np.ndarray) -> np.ndarray:
+def _log_so3(R: np.ndarray) -> np.ndarray:
+    """Rotation vector of ``R`` (angle below pi)."""
+    c = np.clip((np.trace(R) - 1.0) / 2.0, -1.0, 1.0)
+    angle = float(np.arccos(c))
+    w = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
+    if angle < 1e-12:
+        return w / 2.0
+    return w * (angle / (2.0 * np.sin(angle)))
+
+
+def _exp_so3(w: np.ndarray) -> np.ndarray:
+    """Rotations of rotation vectors ``w`` (..., 3) -> (..., 3, 3) (Rodrigues)."""
+    w = np.asarray(w, dtype=np.float64)
+    angle = np.linalg.norm(w, axis=-1, keepdims=True)
+    k = np.divide(w, angle, out=np.zeros_like(w), where=angle > 0)
+    K = np.zeros(w.shape[:-1] + (3, 3))
+    K[..., 0, 1], K[..., 0, 2], K[..., 1, 2] = -k[..., 2], k[..., 1], -k[..., 0]
+    K[..., 1, 0], K[..., 2, 0], K[..., 2, 1] = k[..., 2], -k[..., 1], k[..., 0]
+    a = angle[..., None]
+    return np.eye(3) + np.sin(a) * K + (1.0 - np.cos(a)) * (K @ K)
+
+
+def interpolate_pose(
+    pose_start: np.ndarray, pose_end: np.ndarray, u: float | np.ndarray
+) -> np.ndarray:
+    """Poses between two rigid poses: rotation along the geodesic, translation linear.
+
+    Parameters
+    ----------
+    pose_start, pose_end : (4, 4) array_like
+    u : float or (K,) array
+        Fractions in [0, 1] (0: ``pose_start``, 1: ``pose_end``).
+
+    Returns
+    -------
+    (4, 4) or (K, 4, 4) float64
+    """
+    A = np.asarray(pose_start, dtype=np.float64)
+    B = np.asarray(pose_end, dtype=np.float64)
+    uu = np.atleast_1d(np.asarray(u, dtype=np.float64))
+    w = _log_so3(A[:3, :3].T @ B[:3, :3])
+    out = np.zeros((len(uu), 4, 4))
+    out[:, :3, :3] = A[:3, :3] @ _exp_so3(uu[:, None] * w)
+    out[:, :3, 3] = A[:3, 3] + uu[:, None] * (B[:3, 3] - A[:3, 3])
+    out[:, 3, 3] = 1.0
+    return out[0] if np.ndim(u) == 0 else out
+
+
+def _check_pose(pose: np.ndarray, name: str = "pose") -> np.ndarray:
     T = np.asarray(pose, dtype=np.float64)
     if T.shape != (4, 4) or not np.all(np.isfinite(T)):
-        raise ValueError(f"pose must be a finite 4x4 matrix, got shape {T.shape}")
+        raise ValueError(f"{name} must be a finite 4x4 matrix, got shape {T.shape}")
     R = T[:3, :3]
     if not np.allclose(R.T @ R, np.eye(3), atol=1e-6) or np.linalg.det(R) < 0:
-        raise ValueError("pose must be rigid (orthonormal rotation with det +1)")
+        raise ValueError(f"{name} must be rigid (orthonormal rotation with det +1)")
     return T
 
 
@@ -59,6 +125,7 @@ def cast_scan(
     *,
     seed: int = 0,
     noise: bool = True,
+    pose_end: np.ndarray | None = None,
 ) -> ScanResult:
     """Simulate one revolution of ``sensor`` at ``pose`` in ``scene``.
 
@@ -71,7 +138,11 @@ def cast_scan(
     - dropout with probability ``1 - (1 - sensor.dropout) * (1 - material dropout)``
       (foliage, fences and car windows lose more returns);
     - range noise ``N(0, range_noise_std)`` along the ray; intensity noise
-      ``N(0, intensity_noise_std)``; intensity clipped to [0, 1].
+      ``N(0, intensity_noise_std)``; intensity clipped to [0, 1];
+    - motion distortion (``pose_end`` given): the sensor moves from ``pose`` to ``pose_end``
+      during the revolution; the column fired at fraction ``u`` of the sweep is cast from
+      ``interpolate_pose(pose, pose_end, u)`` and its points are expressed in that frame, as
+      a real driver outputs them (no de-skewing).
 
     Parameters
     ----------
@@ -79,12 +150,16 @@ def cast_scan(
     pose : (4, 4) array_like
         ``T_world_sensor`` (metres).
     sensor : str or Sensor
-        ``"hdl64"``, ``"hdl32"`` or a :class:`Sensor`.
+        A name of :data:`SENSOR_NAMES` (``"hdl64"``, ``"vlp16"``, ``"os0_128"``, ...) or a
+        :class:`Sensor`.
     seed : int
         Seed of the scan's randomness (azimuth phase, noise, dropout).
     noise : bool
         False: no range/intensity noise and no random dropout (weak returns are still dropped),
         so every point lies exactly on the scene surface.
+    pose_end : (4, 4) array_like, optional
+        ``T_world_sensor`` at the last firing of the revolution (motion distortion); None: the
+        sensor stands still at ``pose``.
 
     Returns
     -------
@@ -103,13 +178,25 @@ def cast_scan(
     u_drop = rng.random(n_rays)
     e_range = rng.standard_normal(n_rays)
     e_int = rng.standard_normal(n_rays)
-    R, t = T[:3, :3], T[:3, 3]
-    d_world = d_sensor @ R.T
-    dist, face = scene.cast(t, d_world)
+    column = np.arange(n_rays) % sensor.num_azimuths
+    u = column / sensor.num_azimuths
+    if pose_end is None:
+        T_end = T
+        R, t = T[:3, :3], T[:3, 3]
+        d_world = d_sensor @ R.T
+        origin = np.broadcast_to(t, d_world.shape)
+    else:
+        T_end = _check_pose(pose_end, "pose_end")
+        # one pose per column (firing time), shared by the column's lasers
+        P = interpolate_pose(T, T_end, np.arange(sensor.num_azimuths) / sensor.num_azimuths)
+        Rc, tc = P[column, :3, :3], P[column, :3, 3]
+        d_world = np.einsum("rij,rj->ri", Rc, d_sensor)
+        origin = tc
+    dist, face = scene.cast(origin, d_world)
     hit = (face >= 0) & (dist >= sensor.min_range) & (dist <= sensor.max_range)
     idx = np.nonzero(hit)[0]
     f, r = face[idx], dist[idx]
-    p_world = t + d_world[idx] * r[:, None]
+    p_world = origin[idx] + d_world[idx] * r[:, None]
     cos = np.abs(np.einsum("ij,ij->i", scene.face_normals[f], d_world[idx]))
     albedo = scene.surface_albedo(p_world, f)
     i0 = sensor.intensity_gain * albedo * cos / (1.0 + (r / sensor.falloff_range) ** 2)
@@ -126,7 +213,7 @@ def cast_scan(
     xyz = d_sensor[idx] * r_meas[:, None]
     points = np.column_stack([xyz, inten]).astype(np.float32)
     ring = (idx // sensor.num_azimuths).astype(np.int16)
-    return ScanResult(points, ring, f, r, T, n_rays)
+    return ScanResult(points, ring, f, r, T, n_rays, T_end, u[idx])
 
 
 def simulate_scan(
@@ -136,12 +223,13 @@ def simulate_scan(
     *,
     seed: int = 0,
     noise: bool = True,
+    pose_end: np.ndarray | None = None,
 ) -> np.ndarray:
     """One simulated scan as an (N, 4) float32 array (x, y, z, intensity) in the sensor frame.
 
     See :func:`cast_scan` for the sensor model and parameters.
     """
-    return cast_scan(scene, pose, sensor, seed=seed, noise=noise).points
+    return cast_scan(scene, pose, sensor, seed=seed, noise=noise, pose_end=pose_end).points
 
 
 def write_bin(path: str | os.PathLike[str], scan: np.ndarray) -> None:
