@@ -150,3 +150,26 @@ def test_shared_pair_errors(tmp_path):
         load_shared_pair("nuscenes")
     with pytest.raises(FileNotFoundError, match="kitti"):
         load_shared_pair("kitti", root=tmp_path)
+
+
+def test_sim_mixed_pairs_are_disjoint_per_split_and_reproducible():
+    from surfelcore.data import SimMixedPairs
+    from surfelcore.sim import draw_pair_options
+
+    val = SimMixedPairs("val", 3)
+    assert len(val) == 3 and len(val[0:2]) == 2
+    p = val[1]
+    seed = SIM_SPLIT_SEEDS["val"] + 1
+    assert p.meta["dataset"] == "sim-mixed" and p.meta["scene_seed"] == seed
+    assert p.meta["options"] == draw_pair_options(seed, attempt=p.meta["redraws"])
+    assert p.meta["overlap"] >= 0.4 and p.name.startswith(f"sim-mixed-val-{seed}-")
+    again = SimMixedPairs("val", 3)[1]
+    assert np.array_equal(p.source, again.source) and np.array_equal(p.T, again.T)
+    train = SimMixedPairs("train", 3)
+    assert train.base != val.base and abs(train.base - val.base) >= 1_000_000
+    with pytest.raises(IndexError):
+        val[3]
+    with pytest.raises(ValueError, match="num_pairs"):
+        SimMixedPairs("val", 0)
+    with pytest.raises(ValueError, match="split"):
+        SimMixedPairs("dev", 2)

@@ -30,7 +30,7 @@ from ._perturb import (
     random_perturbation,
 )
 from ._shared import SHARED_PAIRS, SharedPairSpec, load_shared_pair, shared_pairs
-from ._sim import SIM_SPLIT_SCENES, SIM_SPLIT_SEEDS, SimKittiPairs
+from ._sim import SIM_SPLIT_SCENES, SIM_SPLIT_SEEDS, SimKittiPairs, SimMixedPairs
 
 __all__ = [
     "CACHE_DIR_ENV",
@@ -49,6 +49,7 @@ __all__ = [
     "PerturbedPairs",
     "SharedPairSpec",
     "SimKittiPairs",
+    "SimMixedPairs",
     "SurfelPairDataset",
     "axis_angle_matrix",
     "default_cache_dir",

@@ -1,4 +1,5 @@
-"""Simulated KITTI-like splits: disjoint scene seeds, scans ~1 m apart, pairs >= 10 m."""
+"""Simulated splits: KITTI-like drives (scans ~1 m apart, pairs >= 10 m) and mixed pairs
+(sensors, mounts, scene types, pair kinds drawn per pair), from disjoint scene seeds."""
 
 from __future__ import annotations
 
@@ -43,7 +44,8 @@ class SimKittiPairs(Sequence[Pair]):
     pairs_per_scene : int, optional
         Keep this many pairs per scene, spread evenly along the drive (default: all).
     sensor : str or Sensor
-        ``"hdl64"`` (default), ``"hdl32"`` or a :class:`surfelcore.sim.Sensor`.
+        ``"hdl64"`` (default), a name of :data:`surfelcore.sim.SENSOR_NAMES` or a
+        :class:`surfelcore.sim.Sensor`.
     min_distance : float
         Metres between the two sensors of a pair.
     """
@@ -113,5 +115,74 @@ class SimKittiPairs(Sequence[Pair]):
                 "frames": (i, j),
                 "sensor": self.sensor.name,
                 "pose": "exact",
+            },
+        )
+
+
+class SimMixedPairs(Sequence[Pair]):
+    """Mixed simulated pairs: sensor, mount, scene type and pair kind drawn per pair.
+
+    Pair ``k`` of split ``s`` is :func:`surfelcore.sim.make_mixed_pair` of seed
+    ``SIM_SPLIT_SEEDS[s] + k`` (its scene is scene ``seed`` of the drawn type), so the splits
+    never share a scene and every pair is reproducible on its own. Pairs are simulated on
+    access (~1-3 s each at full sensor resolution); the pose is exact (between mid-sweep poses
+    when the pair is motion-distorted).
+
+    Parameters
+    ----------
+    split : {"train", "val", "test"}
+    num_pairs : int
+    distribution : surfelcore.sim.MixedDistribution, optional
+        Default :data:`surfelcore.sim.MIXED_DISTRIBUTION`.
+    """
+
+    def __init__(self, split: str = "val", num_pairs: int = 32, *, distribution: object = None):
+        from ..sim import MIXED_DISTRIBUTION, MixedDistribution
+
+        self.base = _split_seed(split)
+        if isinstance(num_pairs, bool) or not isinstance(num_pairs, (int, np.integer)):
+            raise TypeError(f"num_pairs must be an integer, got {type(num_pairs).__name__}")
+        if num_pairs < 1:
+            raise ValueError(f"num_pairs must be at least 1, got {num_pairs}")
+        if distribution is None:
+            distribution = MIXED_DISTRIBUTION
+        if not isinstance(distribution, MixedDistribution):
+            raise TypeError(
+                f"distribution must be a MixedDistribution, got {type(distribution).__name__}"
+            )
+        self.split = split
+        self.num_pairs = int(num_pairs)
+        self.distribution = distribution
+
+    def __len__(self) -> int:
+        return self.num_pairs
+
+    @overload
+    def __getitem__(self, index: int) -> Pair: ...
+    @overload
+    def __getitem__(self, index: slice) -> list[Pair]: ...
+
+    def __getitem__(self, index: int | slice) -> Pair | list[Pair]:
+        if isinstance(index, slice):
+            return [self[i] for i in range(*index.indices(len(self)))]
+        from ..sim import make_mixed_pair
+
+        if not -self.num_pairs <= index < self.num_pairs:
+            raise IndexError(f"index {index} out of range for {self.num_pairs} pairs")
+        seed = self.base + int(index) % self.num_pairs
+        p = make_mixed_pair(seed, self.distribution)
+        o = p.meta["options"]
+        return Pair(
+            f"sim-mixed-{self.split}-{seed}-{o['scene']}-{o['sensor']}-{o['mount']}-{o['kind']}",
+            p.source,
+            p.target,
+            p.T,
+            meta={
+                "dataset": "sim-mixed",
+                "split": self.split,
+                "scene_seed": seed,
+                "pose": "exact",
+                "overlap": p.overlap,
+                **{k: v for k, v in p.meta.items() if k != "seed"},
             },
         )
