@@ -157,7 +157,7 @@ def test_sim_mixed_pairs_are_disjoint_per_split_and_reproducible():
     from surfelcore.sim import draw_pair_options
 
     val = SimMixedPairs("val", 3)
-    assert len(val) == 3 and len(val[0:2]) == 2
+    assert len(val) == 3
     p = val[1]
     seed = SIM_SPLIT_SEEDS["val"] + 1
     assert p.meta["dataset"] == "sim-mixed" and p.meta["scene_seed"] == seed

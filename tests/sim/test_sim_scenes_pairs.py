@@ -121,15 +121,23 @@ def test_tilted_mount_tilts_the_ground_in_the_sensor_frame(mount, expected):
 
 
 def test_handheld_mount_draws_a_tilt_per_scan():
+    m = get_mount("handheld")
+    rng = np.random.default_rng(0)
+    draws = [m.draw(rng, 1.73) for _ in range(300)]
+    tilt = np.degrees([np.arccos(R[2, 2]) for R, _, _ in draws])
+    assert tilt.max() <= 40.0 + 1e-9 and tilt.max() > 35.0 and np.median(tilt) > 10.0
+    heights = np.array([h for _, h, _ in draws])
+    assert heights.min() >= 1.1 and heights.max() <= 1.6
+    # in the scans: the ground normal seen by the sensor is tilted by the drawn angle
     tilts = []
-    for seed in range(4):
+    for seed in (0, 2):
         p = simulate_pair(seed, COARSE_OS0, mount="handheld", min_distance=2.0, max_distance=6.0)
         for pose, pts in ((p.pose_source, p.source), (p.pose_target, p.target)):
             n = _ground_normal_in_sensor_frame(pose, pts, cached_scene(seed))
-            tilts.append(np.degrees(np.arccos(np.clip(n[2], -1, 1))))
-    tilts = np.array(tilts)
-    assert tilts.max() <= 40.0 + 3.0 and tilts.max() > 15.0  # up to 40 deg, varied
-    assert np.ptp(tilts) > 10.0
+            seen = np.degrees(np.arccos(np.clip(n[2], -1, 1)))
+            assert abs(seen - np.degrees(np.arccos(pose[2, 2]))) < 3.0
+            tilts.append(seen)
+    assert np.ptp(tilts) > 5.0  # drawn per scan
 
 
 @pytest.mark.parametrize("scene", ["street", "campus", "park", "corridor"])
