@@ -462,7 +462,7 @@ def _build_corridor(
             lo, hi = sorted((yi, yi + sign * t))
             _slab(b, cursor, cursor + seg, lo, hi, -0.1, H + 0.1, Material.WALL, wall)
             mid = cursor + seg / 2  # partition between two rooms
-            lo2, hi2 = sorted((yi, yo))
+            lo2, hi2 = sorted((yi + sign * t, yo))  # behind the wall: no coplanar faces
             _slab(b, mid - t / 2, mid + t / 2, lo2, hi2, -0.1, H + 0.1, Material.WALL, wall)
             if r_build.uniform() < 0.5:  # a pillar standing out of the wall
                 pd = float(r_build.uniform(0.25, 0.4))
