@@ -329,3 +329,20 @@ def test_bad_options_name_the_argument():
         MixedDistribution(scenes={"moon": 1.0})
     with pytest.raises(ValueError, match="too long|no scan pair"):
         simulate_pair(0, COARSE64, scene="hall", min_distance=80.0)
+
+
+def test_carried_sensors_lose_the_sector_behind_them():
+    scene = cached_scene(0)
+    pose = scene.trajectory.pose(30.0, 1.4)
+    free = cast_scan(scene, pose, COARSE_OS0, seed=0)
+    blocked = cast_scan(scene, pose, COARSE_OS0, seed=0, blocked_sector_deg=(180.0, 90.0))
+    az = np.degrees(np.arctan2(blocked.points[:, 1], blocked.points[:, 0]))
+    assert np.all(np.abs(az) < 135.0 + 1.0)  # nothing within +-45 deg of -x
+    az_free = np.degrees(np.arctan2(free.points[:, 1], free.points[:, 0]))
+    assert np.sum(np.abs(az_free) >= 136.0) > 1000
+    kept = np.abs(az_free) < 134.0
+    assert np.array_equal(free.points[kept], blocked.points[np.abs(az) < 134.0])
+    assert get_mount("handheld").blocked_sector_deg == (180.0, 90.0)
+    assert get_mount("vehicle").blocked_sector_deg is None
+    with pytest.raises(ValueError, match="blocked_sector_deg"):
+        cast_scan(scene, pose, COARSE_OS0, blocked_sector_deg=(0.0, 400.0))

@@ -126,6 +126,7 @@ def cast_scan(
     seed: int = 0,
     noise: bool = True,
     pose_end: np.ndarray | None = None,
+    blocked_sector_deg: tuple[float, float] | None = None,
 ) -> ScanResult:
     """Simulate one revolution of ``sensor`` at ``pose`` in ``scene``.
 
@@ -160,6 +161,10 @@ def cast_scan(
     pose_end : (4, 4) array_like, optional
         ``T_world_sensor`` at the last firing of the revolution (motion distortion); None: the
         sensor stands still at ``pose``.
+    blocked_sector_deg : (float, float), optional
+        ``(centre, width)`` of an azimuth sector (degrees, sensor frame, 0 = +x, 90 = +y)
+        whose rays return nothing: the operator's body behind a hand-held or backpack
+        scanner, closer than the minimum range.
 
     Returns
     -------
@@ -194,6 +199,14 @@ def cast_scan(
         origin = tc
     dist, face = scene.cast(origin, d_world)
     hit = (face >= 0) & (dist >= sensor.min_range) & (dist <= sensor.max_range)
+    if blocked_sector_deg is not None:
+        centre, width = (float(v) for v in blocked_sector_deg)
+        if not (np.isfinite(centre) and np.isfinite(width) and 0.0 <= width <= 360.0):
+            raise ValueError(
+                f"blocked_sector_deg must be (centre, width in [0, 360]), got {blocked_sector_deg}"
+            )
+        az = np.degrees(np.arctan2(d_sensor[:, 1], d_sensor[:, 0]))
+        hit &= np.abs((az - centre + 180.0) % 360.0 - 180.0) > width / 2
     idx = np.nonzero(hit)[0]
     f, r = face[idx], dist[idx]
     p_world = origin[idx] + d_world[idx] * r[:, None]
@@ -224,12 +237,21 @@ def simulate_scan(
     seed: int = 0,
     noise: bool = True,
     pose_end: np.ndarray | None = None,
+    blocked_sector_deg: tuple[float, float] | None = None,
 ) -> np.ndarray:
     """One simulated scan as an (N, 4) float32 array (x, y, z, intensity) in the sensor frame.
 
     See :func:`cast_scan` for the sensor model and parameters.
     """
-    return cast_scan(scene, pose, sensor, seed=seed, noise=noise, pose_end=pose_end).points
+    return cast_scan(
+        scene,
+        pose,
+        sensor,
+        seed=seed,
+        noise=noise,
+        pose_end=pose_end,
+        blocked_sector_deg=blocked_sector_deg,
+    ).points
 
 
 def write_bin(path: str | os.PathLike[str], scan: np.ndarray) -> None:

@@ -67,6 +67,9 @@ class Mount:
     max_rate_deg_s : float
         Hand-held: largest angular rate (deg/s) of the sensor during a sweep; with motion
         distortion the sensor turns by up to ``max_rate_deg_s / rate_hz`` over one revolution.
+    occluded_deg : float
+        Width of the azimuth sector behind the sensor (centred on -x) blocked by the person
+        carrying it (degrees; 0: none). Those rays return nothing.
     """
 
     name: str
@@ -78,13 +81,14 @@ class Mount:
     max_tilt_deg: float = 0.0
     yaw_jitter_deg: float = 0.0
     max_rate_deg_s: float = 0.0
+    occluded_deg: float = 0.0
 
     def __post_init__(self) -> None:
         for f in ("roll_deg", "pitch_deg", "yaw_deg"):
             v = getattr(self, f)
             if not np.isfinite(v) or abs(v) > 180.0:
                 raise ValueError(f"{f} must be a finite angle in [-180, 180], got {v}")
-        for f in ("max_tilt_deg", "yaw_jitter_deg", "max_rate_deg_s"):
+        for f in ("max_tilt_deg", "yaw_jitter_deg", "max_rate_deg_s", "occluded_deg"):
             v = getattr(self, f)
             if not np.isfinite(v) or v < 0 or v > 180.0:
                 raise ValueError(f"{f} must lie in [0, 180], got {v}")
@@ -95,6 +99,11 @@ class Mount:
             if not (np.isfinite(lo) and np.isfinite(hi) and 0 < lo <= hi):
                 raise ValueError(f"height_range must be 0 < lo <= hi, got {self.height_range}")
             object.__setattr__(self, "height_range", (lo, hi))
+
+    @property
+    def blocked_sector_deg(self) -> tuple[float, float] | None:
+        """``(180, occluded_deg)`` for :func:`cast_scan`, None when nothing is occluded."""
+        return (180.0, float(self.occluded_deg)) if self.occluded_deg else None
 
     @property
     def is_random(self) -> bool:
@@ -146,19 +155,21 @@ MOUNTS: dict[str, Mount] = {
         Mount("tilted_30", pitch_deg=30.0),
         Mount("tilted_45", pitch_deg=45.0),
         Mount("rolled_20", roll_deg=20.0),
-        Mount("backpack", pitch_deg=20.0, height=2.0),
+        Mount("backpack", pitch_deg=20.0, height=2.0, occluded_deg=60.0),
         Mount(
             "handheld",
             height_range=(1.1, 1.6),
             max_tilt_deg=40.0,
             yaw_jitter_deg=30.0,
             max_rate_deg_s=40.0,
+            occluded_deg=90.0,
         ),
     )
 }
 """Named mounts: ``vehicle`` (upright, the default), ``tilted_15/30/45`` (pitched down on a
-fixed bracket), ``rolled_20``, ``backpack`` (pitched 20 deg, 2 m), ``handheld`` (1.1-1.6 m, a
-random tilt up to 40 deg and yaw up to +-30 deg per scan, turning up to 40 deg/s)."""
+fixed bracket), ``rolled_20``, ``backpack`` (pitched 20 deg, 2 m, the wearer's head hides 60 deg
+behind), ``handheld`` (1.1-1.6 m, a random tilt up to 40 deg and yaw up to +-30 deg per scan,
+turning up to 40 deg/s, the operator hides 90 deg behind)."""
 
 MOUNT_NAMES: tuple[str, ...] = tuple(MOUNTS)
 

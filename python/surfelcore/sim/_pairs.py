@@ -318,8 +318,13 @@ def simulate_pair(
             sc, s1, mount, sensor, r_tgt, speed, rate_hz, yaw, float(lateral or 0.0)
         )
         scan_seed = (2 * seed, 2 * seed + 1) if attempt == 0 else (2 * seed, 2 * seed + 1, attempt)
-        src = cast_scan(sc, P0, sensor, seed=_mix(scan_seed, 0), pose_end=P0e)
-        tgt = cast_scan(sc, P1, sensor, seed=_mix(scan_seed, 1), pose_end=P1e)
+        blocked = mount.blocked_sector_deg
+        src = cast_scan(
+            sc, P0, sensor, seed=_mix(scan_seed, 0), pose_end=P0e, blocked_sector_deg=blocked
+        )
+        tgt = cast_scan(
+            sc, P1, sensor, seed=_mix(scan_seed, 1), pose_end=P1e, blocked_sector_deg=blocked
+        )
         ref0 = P0 if P0e is None else interpolate_pose(P0, P0e, 0.5)
         ref1 = P1 if P1e is None else interpolate_pose(P1, P1e, 0.5)
         T = relative_pose(ref0, ref1)
