@@ -19,6 +19,7 @@ import os
 import numpy as np
 
 from ._surfels import Surfels
+from .config import REGISTER_DEFAULTS, RegisterConfig
 
 __all__ = ["correlation_peaks", "dominant_normal", "local_rotations", "normal_agreement"]
 
@@ -56,14 +57,8 @@ def correlation_peaks(
     source: Surfels,
     target: Surfels,
     rotations: np.ndarray,
+    config: RegisterConfig | None = None,
     *,
-    cell: float = 1.0,
-    extent: float = 48.0,
-    height: float = 8.0,
-    max_shift: float = 32.0,
-    max_vertical_shift: float = 8.0,
-    plane_angle_deg: float | None = 30.0,
-    chunk: int = 16,
     num_threads: int | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Per rotation R, the translation t best overlapping ``R @ source + t`` with ``target``
@@ -78,20 +73,24 @@ def correlation_peaks(
         each cloud's own sensor origin count.
     rotations : (K, 3, 3) array_like
         Rotations applied to the source first.
-    cell : float
-        Grid cell (m): the answer is good to about one cell, which the refinement removes.
-    max_shift, max_vertical_shift : float
-        Translations searched (m, per horizontal axis and vertically). The grids are padded by
-        just this much, so a smaller window is cheaper: the default 32 m takes the 96 m box to
-        64 cells of 2 m instead of the 96 a full-range search needs.
-    plane_angle_deg : float or None
-        Surfels whose normal (rotated, in the source) lies within this angle of the target's
-        :func:`dominant_normal` are left out of both grids. In a LiDAR scan those are the ground:
-        two scans' ground disks, each centred on its sensor, overlap best at zero shift whatever
-        the true translation, and with the rotation a few degrees off they outweigh the walls,
-        poles and cars that pin the shift. None keeps every surfel.
-    chunk : int
-        Rotations per FFT batch.
+    config : RegisterConfig, optional
+        The ``correlation_*`` fields (default ``REGISTER_DEFAULTS``):
+
+        * ``correlation_cell``: grid cell (m); the answer is good to about one cell, which the
+          refinement removes;
+        * ``correlation_extent``, ``correlation_height``: the box (m, horizontally and
+          vertically around each cloud's own origin) whose surfels count;
+        * ``correlation_max_shift``, ``correlation_max_vertical_shift``: translations searched
+          (m, per horizontal axis and vertically). The grids are padded by just this much, so a
+          smaller window is cheaper: the default 32 m takes the 96 m box to 64 cells of 2 m
+          instead of the 96 a full-range search needs;
+        * ``correlation_plane_angle_deg``: surfels whose normal (rotated, in the source) lies
+          within this angle of the target's :func:`dominant_normal` are left out of both grids.
+          In a LiDAR scan those are the ground: two scans' ground disks, each centred on its
+          sensor, overlap best at zero shift whatever the true translation, and with the
+          rotation a few degrees off they outweigh the walls, poles and cars that pin the
+          shift. None keeps every surfel;
+        * ``correlation_chunk``: rotations per FFT batch.
     num_threads : int, optional
         FFT workers (default: every core); the result does not depend on it.
 
@@ -104,6 +103,10 @@ def correlation_peaks(
     """
     from scipy import fft
 
+    cfg = REGISTER_DEFAULTS if config is None else config
+    cell, extent, height = cfg.correlation_cell, cfg.correlation_extent, cfg.correlation_height
+    max_shift, max_vertical_shift = cfg.correlation_max_shift, cfg.correlation_max_vertical_shift
+    plane_angle_deg, chunk = cfg.correlation_plane_angle_deg, cfg.correlation_chunk
     Rs = np.asarray(rotations, dtype=np.float64).reshape(-1, 3, 3)
     half = np.array([extent, extent, height])
     window = np.array([max_shift, max_shift, max_vertical_shift])
@@ -164,21 +167,21 @@ def local_rotations(radius_deg: float, step_deg: float) -> np.ndarray:
     return np.array(out)
 
 
-# Normal-distribution agreement (an extended Gaussian image on an equal-area sphere grid).
-_NZ, _NPHI = 16, 32
+# Normal-distribution agreement (an extended Gaussian image on an equal-area sphere grid of
+# nz bands in z times nphi in azimuth).
 
 
-def _sphere_bins(normals: np.ndarray) -> np.ndarray:
-    iz = np.clip(((normals[..., 2] + 1.0) * (0.5 * _NZ)).astype(np.int64), 0, _NZ - 1)
+def _sphere_bins(normals: np.ndarray, nz: int, nphi: int) -> np.ndarray:
+    iz = np.clip(((normals[..., 2] + 1.0) * (0.5 * nz)).astype(np.int64), 0, nz - 1)
     phi = np.arctan2(normals[..., 1], normals[..., 0])
-    ip = np.clip(((phi + np.pi) * (_NPHI / (2 * np.pi))).astype(np.int64), 0, _NPHI - 1)
-    return iz * _NPHI + ip
+    ip = np.clip(((phi + np.pi) * (nphi / (2 * np.pi))).astype(np.int64), 0, nphi - 1)
+    return iz * nphi + ip
 
 
 @functools.cache
-def _bin_centres() -> np.ndarray:
-    z = -1.0 + (np.arange(_NZ) + 0.5) * (2.0 / _NZ)
-    phi = -np.pi + (np.arange(_NPHI) + 0.5) * (2 * np.pi / _NPHI)
+def _bin_centres(nz: int, nphi: int) -> np.ndarray:
+    z = -1.0 + (np.arange(nz) + 0.5) * (2.0 / nz)
+    phi = -np.pi + (np.arange(nphi) + 0.5) * (2 * np.pi / nphi)
     Z, P = np.meshgrid(z, phi, indexing="ij")
     S = np.sqrt(1.0 - Z**2)
     centres = np.stack([S * np.cos(P), S * np.sin(P), Z], -1).reshape(-1, 3)
@@ -187,18 +190,19 @@ def _bin_centres() -> np.ndarray:
 
 
 @functools.cache
-def _smoothing(kappa: float) -> np.ndarray:
-    """(512, 512) von Mises-Fisher weights between the cell centres (~7 ms to build: cached)."""
-    centres = _bin_centres()
+def _smoothing(kappa: float, nz: int, nphi: int) -> np.ndarray:
+    """(cells, cells) von Mises-Fisher weights between the cell centres (~7 ms to build for 512
+    cells: cached)."""
+    centres = _bin_centres(nz, nphi)
     kernel = np.exp(kappa * (centres @ centres.T - 1.0))
     kernel.flags.writeable = False
     return kernel
 
 
-def _normal_histogram(surfels: Surfels, power: float) -> np.ndarray:
+def _normal_histogram(surfels: Surfels, power: float, nz: int, nphi: int) -> np.ndarray:
     w = surfels.valid_weights.astype(np.float64)
     h = np.bincount(
-        _sphere_bins(surfels.normals.astype(np.float64)), weights=w, minlength=_NZ * _NPHI
+        _sphere_bins(surfels.normals.astype(np.float64), nz, nphi), weights=w, minlength=nz * nphi
     )
     h = h**power
     return h / max(h.sum(), 1e-12)
@@ -208,28 +212,33 @@ def normal_agreement(
     source: Surfels,
     target: Surfels,
     rotations: np.ndarray,
-    *,
-    kappa: float = 20.0,
-    power: float = 0.25,
+    config: RegisterConfig | None = None,
 ) -> np.ndarray:
     """Per rotation R, how well the normals of ``R @ source`` agree with the target's.
 
-    Both clouds' normals are binned on an equal-area sphere grid (512 cells of ~9 degrees),
-    weighted by confidence; the source's histogram is scored against a von Mises-Fisher
-    smoothing (concentration ``kappa``, ~13 degrees) of the target's. Translation plays no part,
-    so a thousand rotations cost a few milliseconds. Cell masses are raised to ``power``
-    first: the ground holds most of a LiDAR scan's normals and pins only two of the three
-    angles, and at full weight a degree of tilt outweighs the walls that fix the heading.
+    Both clouds' normals are binned on an equal-area sphere grid (``agreement_z_bins`` x
+    ``agreement_azimuth_bins`` of ``config``, default 512 cells of ~9 degrees), weighted by
+    confidence; the source's histogram is scored against a von Mises-Fisher smoothing
+    (concentration ``agreement_kappa``, ~13 degrees) of the target's. Translation plays no part,
+    so a thousand rotations cost a few milliseconds. Cell masses are raised to
+    ``agreement_power`` first: the ground holds most of a LiDAR scan's normals and pins only two
+    of the three angles, and at full weight a degree of tilt outweighs the walls that fix the
+    heading.
 
     Returns
     -------
     (K,) float64
         Higher is better; comparable across rotations of one pair only.
     """
-    centres = _bin_centres()
-    density = _smoothing(float(kappa)) @ _normal_histogram(target, power)
-    h_src = _normal_histogram(source, power)
+    cfg = REGISTER_DEFAULTS if config is None else config
+    nz, nphi = int(cfg.agreement_z_bins), int(cfg.agreement_azimuth_bins)
+    power = cfg.agreement_power
+    centres = _bin_centres(nz, nphi)
+    density = _smoothing(float(cfg.agreement_kappa), nz, nphi) @ _normal_histogram(
+        target, power, nz, nphi
+    )
+    h_src = _normal_histogram(source, power, nz, nphi)
     used = np.flatnonzero(h_src)
     Rs = np.asarray(rotations, dtype=np.float64).reshape(-1, 3, 3)
     turned = centres[used] @ Rs.transpose(0, 2, 1)  # (K, M, 3): R applied to every bin
-    return density[_sphere_bins(turned)] @ h_src[used]
+    return density[_sphere_bins(turned, nz, nphi)] @ h_src[used]

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import time
 from concurrent.futures import ThreadPoolExecutor
@@ -13,7 +14,7 @@ import numpy as np
 from ._preprocess import as_surfels
 from ._surfels import Surfels
 from ._validation import integer
-from .config import REGISTER_DEFAULTS as _D
+from .config import REGISTER_DEFAULTS, RegisterConfig
 
 if TYPE_CHECKING:
     from ._refine import RefineResult
@@ -61,20 +62,9 @@ class RegistrationResult:
     timings: dict[str, float] = field(default_factory=dict)
 
 
-def _correlation(num_threads: int | None) -> dict[str, float | int | None]:
-    """The correlation's settings from REGISTER_DEFAULTS."""
-    return {
-        "num_threads": num_threads,
-        "cell": _D.correlation_cell,
-        "extent": _D.correlation_extent,
-        "max_shift": _D.correlation_max_shift,
-        "plane_angle_deg": _D.correlation_plane_angle_deg,
-    }
-
-
-def _searched_hypotheses() -> int:
+def _searched_hypotheses(config: RegisterConfig) -> int:
     """How many of the network's best hypotheses the rotation search looks around (0: off)."""
-    return _D.search_hypotheses if _D.search_starts > 0 else 0
+    return config.search_hypotheses if config.search_starts > 0 else 0
 
 
 def _distinct(rotations: np.ndarray, order: np.ndarray, count: int, min_deg: float) -> list[int]:
@@ -95,34 +85,39 @@ def _distinct(rotations: np.ndarray, order: np.ndarray, count: int, min_deg: flo
 
 
 def _starts(
-    coarse: Surfels, tgt: Surfels, hypotheses: np.ndarray, top_k: int, num_threads: int | None
+    coarse: Surfels,
+    tgt: Surfels,
+    hypotheses: np.ndarray,
+    config: RegisterConfig,
+    num_threads: int | None,
 ) -> list[tuple[int, np.ndarray]]:
     """(hypothesis index, initial pose) of every start of the first refinement pass.
 
-    Two per each of the ``top_k`` best hypotheses: the network's translation, and the one that
-    best overlaps the scans under its rotation. Then a rotation search: rotations near the best
-    ``search_hypotheses``, ranked by how well the scans' normals agree under them, the best
+    Two per each of the ``config.top_k`` best hypotheses: the network's translation, and the one
+    that best overlaps the scans under its rotation. Then a rotation search: rotations near the
+    best ``search_hypotheses``, ranked by how well the scans' normals agree under them, the best
     distinct ones then by how well the scans can overlap, the best few with their own
     translation. One batched occupancy correlation serves all of them (see _coarse.py).
     """
     from ._coarse import correlation_peaks, local_rotations, normal_agreement
 
-    searched = min(_searched_hypotheses(), len(hypotheses))
-    local = local_rotations(_D.search_radius_deg, _D.search_step_deg)
+    searched = min(_searched_hypotheses(config), len(hypotheses))
+    local = local_rotations(config.search_radius_deg, config.search_step_deg)
     candidates = (hypotheses[:searched, None, :3, :3] @ local).reshape(-1, 3, 3)
-    if _D.search_prefilter and len(candidates) > _D.search_prefilter:
-        agreement = normal_agreement(coarse, tgt, candidates)
+    prefilter = config.search_prefilter
+    if prefilter and len(candidates) > prefilter:
+        agreement = normal_agreement(coarse, tgt, candidates, config)
         order = np.argsort(-agreement, kind="stable")
-        picked = _distinct(candidates, order, _D.search_prefilter, _D.search_step_deg * 0.5)
+        picked = _distinct(candidates, order, prefilter, config.search_min_separation_deg)
     else:
         picked = list(range(len(candidates)))
-    k = min(top_k, len(hypotheses))  # the flatten head gives one
+    k = min(config.top_k, len(hypotheses))  # the flatten head gives one
     rotations = np.concatenate([hypotheses[:k, :3, :3], candidates[picked]])
-    shifts, overlaps = correlation_peaks(coarse, tgt, rotations, **_correlation(num_threads))
+    shifts, overlaps = correlation_peaks(coarse, tgt, rotations, config, num_threads=num_threads)
     with_shift = hypotheses[:k].copy()
     with_shift[:, :3, 3] = shifts[:k]
     starts = [(i, start) for i in range(k) for start in (hypotheses[i], with_shift[i])]
-    for j in k + np.argsort(-overlaps[k:], kind="stable")[: _D.search_starts]:
+    for j in k + np.argsort(-overlaps[k:], kind="stable")[: config.search_starts]:
         start = np.eye(4)
         start[:3, :3], start[:3, 3] = rotations[j], shifts[j]
         starts.append((picked[int(j) - k] // len(local), start))
@@ -138,13 +133,12 @@ def _refine_hypotheses(
     src: Surfels,
     tgt: Surfels,
     hypotheses: np.ndarray,
-    top_k: int,
-    coarse_surfels: int,
+    config: RegisterConfig,
     num_threads: int | None,
     timings: dict[str, float],
 ) -> tuple[int, RefineResult]:
-    """(index of the kept hypothesis, its refinement): see :func:`register`. Adds the seconds
-    of its steps to ``timings``."""
+    """(index of the kept hypothesis, its refinement): see :func:`register`, with every
+    setting from ``config``. Adds the seconds of its steps to ``timings``."""
     from ._coarse import correlation_peaks
     from ._refine import refine_pose
 
@@ -153,16 +147,17 @@ def _refine_hypotheses(
     # the fitness on that subset ranks the starts. Only the winner is refined on every surfel
     # with refine_pose's defaults. Bad starts run to their last update, so the stride takes most
     # of the refinement's time off.
+    coarse_surfels = config.coarse_surfels
     stride = max(1, len(src) // coarse_surfels) if coarse_surfels > 0 else 1
     coarse = src.select(np.arange(0, len(src), stride)) if stride > 1 else src
     first_pass: dict[str, object] = {
-        "max_correspondence_distance": _D.coarse_max_correspondence_distance,
+        "max_correspondence_distance": config.coarse_max_correspondence_distance,
         "num_threads": num_threads,
     }
     if stride > 1:
-        first_pass["max_iterations"] = _D.coarse_iterations
+        first_pass["max_iterations"] = config.coarse_iterations
     t0 = time.perf_counter()
-    starts = _starts(coarse, tgt, hypotheses, top_k, num_threads)
+    starts = _starts(coarse, tgt, hypotheses, config, num_threads)
     t1 = time.perf_counter()
     # One call for every start: the target's kd-tree is built once. Screening: after a few
     # updates only the best few starts go on, which saves most of the updates of starts that
@@ -171,12 +166,12 @@ def _refine_hypotheses(
     poses = np.stack([pose for _, pose in starts])
     origin = list(range(len(starts)))
     rest = first_pass
-    screen = _D.coarse_screen_iterations
-    if stride > 1 and 0 < screen < _D.coarse_iterations and len(starts) > _D.coarse_keep:
+    screen, keep = config.coarse_screen_iterations, config.coarse_keep
+    if stride > 1 and 0 < screen < config.coarse_iterations and len(starts) > keep:
         screened = refine_pose(coarse, tgt, poses, **{**first_pass, "max_iterations": screen})
-        origin = _best(screened, _D.coarse_keep)
+        origin = _best(screened, keep)
         poses = np.stack([screened[j].transformation for j in origin])
-        rest = {**first_pass, "max_iterations": _D.coarse_iterations - screen}
+        rest = {**first_pass, "max_iterations": config.coarse_iterations - screen}
     results = refine_pose(coarse, tgt, poses, **rest)
     winner = _best(results, 1)[0]
     best = (starts[origin[winner]][0], results[winner])
@@ -186,7 +181,7 @@ def _refine_hypotheses(
     # finds the translation again; the better of the two goes on to all surfels.
     pose = best[1].transformation
     shifted = pose.copy()
-    shifts, _ = correlation_peaks(coarse, tgt, pose[None, :3, :3], **_correlation(num_threads))
+    shifts, _ = correlation_peaks(coarse, tgt, pose[None, :3, :3], config, num_threads=num_threads)
     shifted[:3, 3] = shifts[0]
     polished = refine_pose(coarse, tgt, shifted, **rest)
     kept = polished if polished.fitness > best[1].fitness else best[1]
@@ -223,8 +218,9 @@ def register(
     *,
     model: SurfelRegNet | None = None,
     refine: bool = True,
-    top_k: int = _D.top_k,
-    coarse_surfels: int = _D.coarse_surfels,
+    config: RegisterConfig | None = None,
+    top_k: int | None = None,
+    coarse_surfels: int | None = None,
     num_threads: int | None = None,
 ) -> RegistrationResult:
     """Register ``source`` onto ``target``: network pose hypotheses, then ICP refinement.
@@ -254,11 +250,15 @@ def register(
         Default: :func:`surfelcore.load_model` (the bundled weights).
     refine : bool
         False returns the network's own best pose.
-    top_k : int
-        Rotation hypotheses to refine (1 for the flatten head).
-    coarse_surfels : int
+    config : RegisterConfig, optional
+        Every setting of the search and the refinement passes (default
+        ``surfelcore.config.REGISTER_DEFAULTS``).
+    top_k : int, optional
+        Rotation hypotheses to refine (1 for the flatten head); overrides ``config.top_k``.
+    coarse_surfels : int, optional
         Source surfels (an even stride) each start is refined with before the best one is
-        refined on all; 0 refines every start on all surfels.
+        refined on all; 0 refines every start on all surfels. Overrides
+        ``config.coarse_surfels``.
     num_threads : int, optional
         Threads for surfel extraction, the network (torch, restored afterwards) and the
         refinement. Default: every core for the C++ stages, torch's current setting.
@@ -279,8 +279,18 @@ def register(
     t_start = time.perf_counter()
     if not isinstance(refine, bool):
         raise TypeError(f"refine must be a bool, got {type(refine).__name__}")
-    top_k = integer(top_k, "top_k", 1)
-    coarse_surfels = integer(coarse_surfels, "coarse_surfels", 0)
+    if config is None:
+        config = REGISTER_DEFAULTS
+    elif not isinstance(config, RegisterConfig):
+        raise TypeError(
+            f"config must be a surfelcore.config.RegisterConfig, got {type(config).__name__}"
+        )
+    top_k = integer(config.top_k if top_k is None else top_k, "top_k", 1)
+    coarse_surfels = integer(
+        config.coarse_surfels if coarse_surfels is None else coarse_surfels, "coarse_surfels", 0
+    )
+    if (top_k, coarse_surfels) != (config.top_k, config.coarse_surfels):
+        config = dataclasses.replace(config, top_k=top_k, coarse_surfels=coarse_surfels)
     if top_k > 60:
         raise ValueError(f"top_k must be at most 60 (the rotation hypotheses), got {top_k}")
     if num_threads is not None:
@@ -312,7 +322,7 @@ def register(
         else:
             net_src, net_tgt = network_input(src), network_input(tgt)
         timings["surfels"] = time.perf_counter() - t0
-        searched = _searched_hypotheses() if refine else 0
+        searched = _searched_hypotheses(config) if refine else 0
         pred = net.predict(net_src, net_tgt, top_k=max(top_k, searched))
     finally:
         torch.set_num_threads(previous_threads)
@@ -327,9 +337,7 @@ def register(
     )
     t0 = time.perf_counter()
     if refine:
-        kept = _refine_hypotheses(
-            src, tgt, pred.hypotheses, top_k, coarse_surfels, num_threads, timings
-        )
+        kept = _refine_hypotheses(src, tgt, pred.hypotheses, config, num_threads, timings)
         result.hypothesis, refined = kept
         result.transformation = np.asarray(refined.transformation, dtype=np.float64)
         result.fitness = float(refined.fitness)

@@ -124,6 +124,27 @@ class RegisterConfig:
     correlation_plane_angle_deg: float | None = 30.0
     """Surfels within this angle of the target's dominant normal (the ground) are left out of
     the correlation; None keeps them (see ``_coarse.correlation_peaks``)."""
+    correlation_height: float = 8.0
+    """Surfels within this vertical distance (m) of each scan's origin enter the correlation."""
+    correlation_max_vertical_shift: float = 8.0
+    """Vertical translations (m, up and down) the correlation searches."""
+    correlation_chunk: int = 16
+    """Rotations per FFT batch of the correlation (memory against call overhead; the result does
+    not depend on it)."""
+    search_min_separation_deg: float = 7.5
+    """Rotations the normal-agreement prefilter keeps are at least this far apart (degrees; half
+    of ``search_step_deg``), so that the overlap ranking sees distinct candidates."""
+    agreement_z_bins: int = 16
+    """Normal agreement: the equal-area sphere grid has this many bands in z ..."""
+    agreement_azimuth_bins: int = 32
+    """... times this many in azimuth (16 x 32 = 512 cells of ~9 degrees)."""
+    agreement_kappa: float = 20.0
+    """Concentration of the von Mises-Fisher smoothing of the target's normal histogram
+    (20: ~13 degrees)."""
+    agreement_power: float = 0.25
+    """Cell masses of the normal histograms are raised to this power: the ground holds most of a
+    LiDAR scan's normals and pins only two of the three angles; at full weight a degree of tilt
+    outweighs the walls that fix the heading."""
 
 
 SURFEL_DEFAULTS = SurfelConfig()

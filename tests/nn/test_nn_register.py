@@ -172,7 +172,7 @@ def test_correlation_translation_finds_a_large_shift(hdl32_surfels):
     shifted = tgt.transform(
         np.array([[1, 0, 0, 12.0], [0, 1, 0, -5.0], [0, 0, 1, 0], [0, 0, 0, 1]])
     )
-    t = correlation_peaks(src, shifted, T_ref[None, :3, :3])[0][0]
+    t = correlation_peaks(src, shifted, T_ref[None, :3, :3])[0][0]  # REGISTER_DEFAULTS: 2 m cells
     np.testing.assert_allclose(t, T_ref[:3, 3] + [12.0, -5.0, 0.0], atol=1.5)
 
 
@@ -213,7 +213,7 @@ def test_rotation_search_grid_and_overlap_ranking(hdl32_surfels):
     src, tgt, T_ref = hdl32_surfels
     R = T_ref[:3, :3]
     off = [axis_angle_matrix(axis, 30.0) @ R for axis in np.eye(3)]
-    shifts, scores = correlation_peaks(src, tgt, np.stack([R, *off]), cell=2.0)
+    shifts, scores = correlation_peaks(src, tgt, np.stack([R, *off]))
     np.testing.assert_allclose(shifts[0], T_ref[:3, 3], atol=2.0)  # within a cell or so
     assert scores[0] > scores[1:].max()
 
@@ -221,8 +221,11 @@ def test_rotation_search_grid_and_overlap_ranking(hdl32_surfels):
 def test_correlation_peak_equals_brute_force_inside_the_shift_window():
     """The padded FFT grid gives the linear correlation for every shift in the window (no
     wrap-around), and shifts outside it are never returned."""
+    import dataclasses
+
     from surfelcore import Surfels
     from surfelcore._coarse import _occupancy, correlation_peaks
+    from surfelcore.config import REGISTER_DEFAULTS
 
     rng = np.random.default_rng(3)
 
@@ -234,10 +237,17 @@ def test_correlation_peak_equals_brute_force_inside_the_shift_window():
     src_points = rng.uniform([-8, -8, -4], [8, 8, 4], (300, 3))
     true_shift = np.array([3.0, -4.0, 1.0])
     tgt_points = np.concatenate([src_points + true_shift, rng.uniform(-8, 8, (100, 3)) * 0.5])
-    kw = dict(cell=1.0, extent=8.0, height=4.0, max_shift=5.0, max_vertical_shift=3.0)
-    kw["plane_angle_deg"] = None  # every surfel (this test checks the FFT, not the filter)
+    cfg = dataclasses.replace(
+        REGISTER_DEFAULTS,
+        correlation_cell=1.0,
+        correlation_extent=8.0,
+        correlation_height=4.0,
+        correlation_max_shift=5.0,
+        correlation_max_vertical_shift=3.0,
+        correlation_plane_angle_deg=None,  # every surfel (this test checks the FFT, not the filter)
+    )
     shifts, overlaps = correlation_peaks(
-        surfels(src_points), surfels(tgt_points), np.eye(3)[None], **kw
+        surfels(src_points), surfels(tgt_points), np.eye(3)[None], cfg
     )
     lo, box = np.array([-8.0, -8.0, -4.0]), np.array([16, 16, 8])
     s_grid = _occupancy(src_points, lo, 1.0, box)
@@ -257,15 +267,18 @@ def test_correlation_peak_equals_brute_force_inside_the_shift_window():
     np.testing.assert_array_equal(shifts[0], true_shift)
     # A true shift beyond the window is not found; the answer stays inside it.
     far = surfels(src_points + [7.0, 0.0, 0.0])
-    shifts, _ = correlation_peaks(surfels(src_points), far, np.eye(3)[None], **kw)
+    shifts, _ = correlation_peaks(surfels(src_points), far, np.eye(3)[None], cfg)
     assert np.all(np.abs(shifts[0]) <= [5, 5, 3])
 
 
 def test_correlation_ignores_the_ground_disks():
     """Two sensor-centred ground disks overlap best at zero shift; without them the walls give
     the true 12 m shift."""
+    import dataclasses
+
     from surfelcore import Surfels
     from surfelcore._coarse import correlation_peaks, dominant_normal
+    from surfelcore.config import REGISTER_DEFAULTS
 
     rng = np.random.default_rng(5)
     r, phi = 40 * np.sqrt(rng.uniform(size=20000)), rng.uniform(0, 2 * np.pi, 20000)
@@ -288,8 +301,9 @@ def test_correlation_ignores_the_ground_disks():
 
     src, tgt = scan(np.zeros(3)), scan(np.array([12.0, 0.0, 0.0]))  # p_tgt = p_src - 12 x
     np.testing.assert_allclose(np.abs(dominant_normal(tgt)), [0, 0, 1], atol=1e-9)
-    with_ground, _ = correlation_peaks(src, tgt, np.eye(3)[None], cell=2.0, plane_angle_deg=None)
-    without, _ = correlation_peaks(src, tgt, np.eye(3)[None], cell=2.0)
+    keep_ground = dataclasses.replace(REGISTER_DEFAULTS, correlation_plane_angle_deg=None)
+    with_ground, _ = correlation_peaks(src, tgt, np.eye(3)[None], keep_ground)
+    without, _ = correlation_peaks(src, tgt, np.eye(3)[None])
     assert np.linalg.norm(with_ground[0]) < 2.0  # the disks win
     np.testing.assert_allclose(without[0], [-12.0, 0.0, 0.0], atol=2.0)
 
@@ -331,7 +345,7 @@ def test_distinct_keeps_the_best_rotations_apart():
 
 
 @pytest.mark.parametrize("screen", [0, 5])
-def test_first_pass_screening_keeps_the_good_start(hdl32_surfels, monkeypatch, screen):
+def test_first_pass_screening_keeps_the_good_start(hdl32_surfels, screen):
     """Ten hypotheses, only the eighth near the truth (the HDL-32 pair overlaps at the identity),
     no rotation search: with or without screening (after 5 updates the best 4 of the 20 starts
     go on) the pose reaches the reference (from the eighth, or from a start that was turned far
@@ -341,12 +355,12 @@ def test_first_pass_screening_keeps_the_good_start(hdl32_surfels, monkeypatch, s
     from surfelcore import _register, config
     from surfelcore.data import axis_angle_matrix
 
-    monkeypatch.setattr(
-        _register,
-        "_D",
-        dataclasses.replace(
-            config.REGISTER_DEFAULTS, coarse_screen_iterations=screen, search_starts=0
-        ),
+    cfg = dataclasses.replace(
+        config.REGISTER_DEFAULTS,
+        top_k=10,
+        coarse_surfels=2000,
+        coarse_screen_iterations=screen,
+        search_starts=0,
     )
     src, tgt, T_ref = hdl32_surfels
     rng = np.random.default_rng(0)
@@ -355,7 +369,7 @@ def test_first_pass_screening_keeps_the_good_start(hdl32_surfels, monkeypatch, s
         if i != 7:
             hypotheses[i, :3, :3] = axis_angle_matrix(rng.standard_normal(3), 90.0)
     timings: dict[str, float] = {}
-    kept, refined = _register._refine_hypotheses(src, tgt, hypotheses, 10, 2000, None, timings)
+    kept, refined = _register._refine_hypotheses(src, tgt, hypotheses, cfg, None, timings)
     assert 0 <= kept < 10
     R = refined.transformation[:3, :3].T @ T_ref[:3, :3]
     assert np.degrees(np.arccos(np.clip((np.trace(R) - 1) / 2, -1, 1))) < 1.0
