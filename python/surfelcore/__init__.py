@@ -8,6 +8,7 @@ from __future__ import annotations
 
 from typing import Any
 
+from . import _fork  # noqa: F401  (registers the fork hook: one thread in forked children)
 from ._cameras import Camera, front_camera, pinhole_camera, ring_cameras
 from ._core import build_info as _build_info
 from ._io import read_points

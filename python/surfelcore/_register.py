@@ -11,6 +11,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from ._fork import in_forked_child
 from ._preprocess import as_surfels
 from ._surfels import Surfels
 from ._validation import integer
@@ -261,7 +262,9 @@ def register(
         ``config.coarse_surfels``.
     num_threads : int, optional
         Threads for surfel extraction, the network (torch, restored afterwards) and the
-        refinement. Default: every core for the C++ stages, torch's current setting.
+        refinement. Default: every core for the C++ stages, torch's current setting. In a
+        process forked after surfelcore was imported (``multiprocessing``'s default on Linux)
+        always 1, since OpenMP cannot start threads there; results do not depend on it.
 
     Returns
     -------
@@ -295,6 +298,11 @@ def register(
         raise ValueError(f"top_k must be at most 60 (the rotation hypotheses), got {top_k}")
     if num_threads is not None:
         num_threads = integer(num_threads, "num_threads", 1)
+    if in_forked_child():
+        # OpenMP (ours and torch's, one libgomp) cannot start threads after fork (see _fork):
+        # one thread everywhere, set before load_model builds the network with torch.
+        num_threads = 1
+        torch.set_num_threads(1)
     net = _resolve_model(model)
     timings: dict[str, float] = {}
 

@@ -11,6 +11,8 @@ import os
 
 import numpy as np
 
+from ._fork import thread_limit
+
 _FLOATS = (np.float32, np.float64)
 
 
@@ -96,10 +98,10 @@ def available_cores() -> int:
 
 
 def num_threads(value: object) -> int:
-    """``None`` means every core this process may run on."""
+    """``None`` means every core this process may run on; one in a forked child (see _fork)."""
     if value is None:
-        return available_cores()
-    return integer(value, "num_threads", 1)
+        return thread_limit(available_cores())
+    return thread_limit(integer(value, "num_threads", 1))
 
 
 def vector3(value: object, name: str) -> tuple[float, float, float]:
