@@ -11,7 +11,7 @@ import textwrap
 import numpy as np
 import pytest
 
-from conftest import REPO, shared_file
+from conftest import REPO, load_bin, shared_file
 
 
 def run_python(code: str, timeout: float) -> subprocess.CompletedProcess[str]:
@@ -83,3 +83,32 @@ def test_pool_over_register_after_the_parent_used_two_threads():
     """)
     done = run_python(code, timeout=120)
     assert done.returncode == 0 and done.stdout.strip() == "ok", done.stderr[-2000:]
+
+
+# --- register's pose does not depend on num_threads -----------------------------------------
+
+
+@pytest.mark.slow
+def test_register_is_bitwise_equal_for_one_and_two_threads():
+    """The network used to run on num_threads torch threads, whose matrix products round
+    differently (the pose moved by 4e-15); now the pose is bitwise the same, whatever torch's
+    own setting, which register restores."""
+    import torch
+
+    import surfelcore
+
+    src = load_bin(shared_file("hdl32", "source.bin"))
+    tgt = load_bin(shared_file("hdl32", "target.bin"))
+    previous = torch.get_num_threads()
+    try:
+        torch.set_num_threads(2)
+        one = surfelcore.register(src, tgt, num_threads=1)
+        assert torch.get_num_threads() == 2
+        two = surfelcore.register(src, tgt, num_threads=2)
+        torch.set_num_threads(1)
+        default = surfelcore.register(src, tgt)
+    finally:
+        torch.set_num_threads(previous)
+    np.testing.assert_array_equal(one.transformation, two.transformation)
+    np.testing.assert_array_equal(one.transformation, default.transformation)
+    np.testing.assert_array_equal(one.hypotheses, two.hypotheses)

@@ -261,8 +261,9 @@ def register(
         refined on all; 0 refines every start on all surfels. Overrides
         ``config.coarse_surfels``.
     num_threads : int, optional
-        Threads for surfel extraction, the network (torch, restored afterwards) and the
-        refinement. Default: every core for the C++ stages, torch's current setting. In a
+        Threads for surfel extraction, the correlation and the refinement (default: every
+        core). The network always runs on one torch thread (torch's setting is restored
+        afterwards), so that the pose is bitwise the same for every ``num_threads``. In a
         process forked after surfelcore was imported (``multiprocessing``'s default on Linux)
         always 1, since OpenMP cannot start threads there; results do not depend on it.
 
@@ -306,9 +307,12 @@ def register(
     net = _resolve_model(model)
     timings: dict[str, float] = {}
 
+    # The network runs on one torch thread whatever num_threads says: torch's CPU matrix
+    # products split their sums by thread count, which moves the hypotheses by ~1e-6 and the
+    # refined pose by ~1e-15, and the result must not depend on num_threads (bitwise). The
+    # encoder is a small share of register's time; the C++ stages keep num_threads.
     previous_threads = torch.get_num_threads()
-    if num_threads is not None:
-        torch.set_num_threads(num_threads)
+    torch.set_num_threads(1)
     try:
         from .nn import SurfelBatch
 
