@@ -112,3 +112,61 @@ def test_register_is_bitwise_equal_for_one_and_two_threads():
     np.testing.assert_array_equal(one.transformation, two.transformation)
     np.testing.assert_array_equal(one.transformation, default.transformation)
     np.testing.assert_array_equal(one.hypotheses, two.hypotheses)
+
+
+# --- 10: far from the origin ----------------------------------------------------------------
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("shift", [(1e4, 1e4, 0.0), (1e5, -1e5, 20.0)])
+def test_register_far_from_the_origin_succeeds_as_near_it(shift):
+    """Georeferenced clouds (both scans moved together, float64) used to give RE 16 deg / TE
+    3.8 km with fitness 0; now the pose, returned in the caller's frame, is as good as for the
+    unshifted pair."""
+    import surfelcore
+
+    src = load_bin(shared_file("hdl32", "source.bin")).astype(np.float64)
+    tgt = load_bin(shared_file("hdl32", "target.bin")).astype(np.float64)
+    path = shared_file("hdl32", "T_target_source.txt")
+    T_ref = np.loadtxt(path, comments="#")
+    S = np.eye(4)
+    S[:3, 3] = shift
+    src[:, :3] += shift
+    tgt[:, :3] += shift
+    result = surfelcore.register(src, tgt, num_threads=1)
+    # The pose in the caller's frame, taken back to the scans' own frame for the error (a
+    # rotation error times 14 km is no measure of the registration).
+    T = np.linalg.inv(S) @ result.transformation @ S
+    assert rotation_error_deg(T, T_ref) < 0.5
+    assert np.linalg.norm(T[:3, 3] - T_ref[:3, 3]) < 0.05
+    assert result.fitness > 0.5
+    for H in (result.network_transformation, *result.hypotheses):  # caller's frame too
+        np.testing.assert_allclose(H[:3, :3] @ H[:3, :3].T, np.eye(3), atol=1e-5)
+        assert np.linalg.norm(H[:3, 3] - (shift - H[:3, :3] @ shift)) < 50.0
+
+
+def test_local_frame_round_trip_and_threshold():
+    """Near the origin register keeps the caller's frame (poses unchanged); far from it the
+    local pose maps back exactly: T_caller @ p == origin + T_local @ (p - origin)."""
+    from surfelcore._register import _local_origin, _to_caller, _to_local
+    from surfelcore.config import REGISTER_DEFAULTS
+    from surfelcore.data import axis_angle_matrix
+
+    rng = np.random.default_rng(0)
+    near = rng.uniform(-50, 50, (1000, 4))
+    assert _local_origin(near, near, REGISTER_DEFAULTS) is None
+    far = near.copy()
+    far[:, :3] += [3e5, 5e6, 40.0]
+    far[:10, :3] = 0.0  # no-return placeholders: not part of the centroid, still skipped
+    origin = _local_origin(near, far, REGISTER_DEFAULTS)
+    np.testing.assert_allclose(origin, far[10:, :3].mean(0))
+    local = _to_local(far, origin)
+    assert np.all(local[:10, :3] == 0.0) and np.abs(local[10:, :3]).max() < 100
+    np.testing.assert_array_equal(local[:, 3], far[:, 3])
+    T_local = np.eye(4)
+    T_local[:3, :3] = axis_angle_matrix(np.array([0.2, 0.1, 1.0]), 40.0)
+    T_local[:3, 3] = [1.0, -2.0, 0.5]
+    p = far[10:20, :3]
+    expected = origin + (p - origin) @ T_local[:3, :3].T + T_local[:3, 3]
+    T = _to_caller(T_local, origin)
+    np.testing.assert_allclose(p @ T[:3, :3].T + T[:3, 3], expected, rtol=0, atol=1e-6)

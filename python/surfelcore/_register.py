@@ -193,6 +193,57 @@ def _refine_hypotheses(
     return best[0], final
 
 
+def _centroid(value: object) -> np.ndarray | None:
+    """float64 centroid of the finite rows of raw points or surfel positions that are not the
+    (0, 0, 0) no-return placeholder; None when there is none or the input is not an array of
+    points (make_surfels names the problem then)."""
+    if isinstance(value, Surfels):
+        xyz = value.positions.astype(np.float64)
+    else:
+        try:
+            arr = np.asarray(value)
+        except Exception:  # noqa: BLE001 - ragged input: as_surfels raises the named error
+            return None
+        if arr.ndim != 2 or arr.shape[1] not in (3, 4) or arr.dtype.kind not in "fiu":
+            return None
+        xyz = arr[:, :3].astype(np.float64)
+    xyz = xyz[np.all(np.isfinite(xyz), axis=1) & np.any(xyz != 0.0, axis=1)]
+    return xyz.mean(axis=0) if len(xyz) else None
+
+
+def _local_origin(source: object, target: object, config: RegisterConfig) -> np.ndarray | None:
+    """The origin of register's local frame (the target's centroid), or None to work in the
+    caller's frame: see ``RegisterConfig.local_frame_distance``."""
+    centres = [_centroid(source), _centroid(target)]
+    if centres[1] is None or not any(
+        c is not None and np.linalg.norm(c) > config.local_frame_distance for c in centres
+    ):
+        return None
+    return centres[1]
+
+
+def _to_local(value: object, origin: np.ndarray) -> object:
+    """``value`` (raw points or Surfels) moved by ``-origin``, in float64 for raw points; the
+    (0, 0, 0) placeholders stay where they are, so that make_surfels still skips them."""
+    if isinstance(value, Surfels):
+        T = np.eye(4)
+        T[:3, 3] = -origin
+        return value.transform(T)
+    arr = np.array(value, dtype=np.float64)  # a copy: the caller's array is not touched
+    placeholder = np.all(arr[:, :3] == 0.0, axis=1)
+    arr[:, :3] -= origin
+    arr[placeholder, :3] = 0.0
+    return arr
+
+
+def _to_caller(T: np.ndarray, origin: np.ndarray) -> np.ndarray:
+    """A pose between the local frames (p - origin) as a pose in the caller's frame:
+    t = t_local + origin - R origin."""
+    out = np.array(T, dtype=np.float64)
+    out[..., :3, 3] += origin - out[..., :3, :3] @ origin
+    return out
+
+
 def _resolve_model(model: object) -> SurfelRegNet:
     from .nn import SurfelRegNet
 
@@ -242,11 +293,15 @@ def register(
     the fittest go on); the fittest is refined on all surfels, after its translation has been
     searched again under its refined rotation (kept when that fits better).
 
+    Clouds far from their frame's origin (georeferenced: see
+    ``RegisterConfig.local_frame_distance``) are registered in a local frame centred on the
+    target; every returned pose is in the caller's frame all the same.
+
     Parameters
     ----------
     source, target : Surfels or (N, 3)/(N, 4) array_like
         Raw points (metres, optional intensity column) go through :func:`make_surfels` with
-        its defaults.
+        its defaults (pass float64 for coordinates of thousands of metres).
     model : surfelcore.nn.SurfelRegNet, optional
         Default: :func:`surfelcore.load_model` (the bundled weights).
     refine : bool
@@ -306,6 +361,11 @@ def register(
         torch.set_num_threads(1)
     net = _resolve_model(model)
     timings: dict[str, float] = {}
+    # Far from the origin: shift both clouds before make_surfels, whose float32 surfels would
+    # lose centimetres there, and whose sensor (like the correlation's box) sits at the origin.
+    origin = _local_origin(source, target, config)
+    if origin is not None:
+        source, target = _to_local(source, origin), _to_local(target, origin)
 
     # The network runs on one torch thread whatever num_threads says: torch's CPU matrix
     # products split their sums by thread count, which moves the hypotheses by ~1e-6 and the
@@ -355,5 +415,9 @@ def register(
         result.fitness = float(refined.fitness)
         result.rmse = float(refined.rmse)
     timings["refinement"] = time.perf_counter() - t0
+    if origin is not None:
+        result.transformation = _to_caller(result.transformation, origin)
+        result.network_transformation = _to_caller(result.network_transformation, origin)
+        result.hypotheses = _to_caller(result.hypotheses, origin)
     timings["total"] = time.perf_counter() - t_start
     return result
