@@ -148,17 +148,17 @@ def test_register_far_from_the_origin_succeeds_as_near_it(shift):
 def test_local_frame_round_trip_and_threshold():
     """Near the origin register keeps the caller's frame (poses unchanged); far from it the
     local pose maps back exactly: T_caller @ p == origin + T_local @ (p - origin)."""
-    from surfelcore._register import _local_origin, _to_caller, _to_local
+    from surfelcore._register import _local_origin, _to_caller, _to_local, _valid_xyz
     from surfelcore.config import REGISTER_DEFAULTS
     from surfelcore.data import axis_angle_matrix
 
     rng = np.random.default_rng(0)
     near = rng.uniform(-50, 50, (1000, 4))
-    assert _local_origin(near, near, REGISTER_DEFAULTS) is None
+    assert _local_origin(_valid_xyz(near), _valid_xyz(near), REGISTER_DEFAULTS) is None
     far = near.copy()
     far[:, :3] += [3e5, 5e6, 40.0]
     far[:10, :3] = 0.0  # no-return placeholders: not part of the centroid, still skipped
-    origin = _local_origin(near, far, REGISTER_DEFAULTS)
+    origin = _local_origin(_valid_xyz(near), _valid_xyz(far), REGISTER_DEFAULTS)
     np.testing.assert_allclose(origin, far[10:, :3].mean(0))
     local = _to_local(far, origin)
     assert np.all(local[:10, :3] == 0.0) and np.abs(local[10:, :3]).max() < 100
@@ -170,3 +170,103 @@ def test_local_frame_round_trip_and_threshold():
     expected = origin + (p - origin) @ T_local[:3, :3].T + T_local[:3, 3]
     T = _to_caller(T_local, origin)
     np.testing.assert_allclose(p @ T[:3, :3].T + T[:3, 3], expected, rtol=0, atol=1e-6)
+
+
+# --- 16: register's message for a tiny scan --------------------------------------------------
+
+
+def test_register_on_ten_points_names_the_scan_and_the_counts():
+    """It said "k (16) is larger than the number of points (10)" although the caller passed no
+    k; now it says which scan is too small, by how much, and what the minimum is."""
+    import surfelcore
+
+    rng = np.random.default_rng(0)
+    big = rng.uniform(-10, 10, (5000, 3))
+    tiny = rng.uniform(-10, 10, (10, 3))
+    with pytest.raises(ValueError, match=r"^source has 10 valid points, too few to register"):
+        surfelcore.register(tiny, big)
+    with pytest.raises(ValueError, match=r"^target has 10 valid points, too few to register"):
+        surfelcore.register(big, tiny)
+    with_nans = np.concatenate([tiny, np.full((50, 3), np.nan), np.zeros((50, 3))])
+    with pytest.raises(ValueError, match=r"target has 10 valid points"):
+        surfelcore.register(big, with_nans)
+    # 300 points in one corner: enough points, too few surfels for the refinement.
+    clump = rng.uniform(0, 0.5, (300, 3)) + [5.0, 0.0, 0.0]
+    with pytest.raises(ValueError, match=r"^source has \d+ surfels, too few to register"):
+        surfelcore.register(clump, big)
+    few = surfelcore.make_surfels(big).select(np.arange(12))
+    with pytest.raises(ValueError, match=r"^target has 12 surfels, too few to register"):
+        surfelcore.register(big, few)
+
+
+# --- 12b: Surfels refuses what is not a surfel ----------------------------------------------
+
+
+def _surfel_arrays(m: int = 50) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    rng = np.random.default_rng(1)
+    normals = rng.standard_normal((m, 3))
+    normals /= np.linalg.norm(normals, axis=1, keepdims=True)
+    return rng.uniform(-5, 5, (m, 3)), normals, rng.uniform(0, 1, m)
+
+
+@pytest.mark.parametrize("length", [0.0, 2.0, 0.99])
+def test_surfels_refuse_zero_and_non_unit_normals(length):
+    from surfelcore import Surfels
+
+    p, n, r = _surfel_arrays()
+    n[7] *= length
+    with pytest.raises(ValueError, match=r"normals must be unit vectors.*row 7"):
+        Surfels(p, n, r)
+
+
+def test_surfels_rescale_nearly_unit_normals_and_keep_unit_ones_bitwise():
+    from surfelcore import Surfels
+
+    p, n, r = _surfel_arrays()
+    exact = Surfels(p, n, r)
+    np.testing.assert_array_equal(exact.normals, n.astype(np.float32))
+    n[3] *= 1.0005  # a sloppy float32 normalisation: accepted, made unit
+    s = Surfels(p, n, r)
+    assert abs(np.linalg.norm(s.normals[3].astype(np.float64)) - 1.0) < 1e-6
+    np.testing.assert_array_equal(np.delete(s.normals, 3, 0), np.delete(exact.normals, 3, 0))
+
+
+@pytest.mark.parametrize("field", ["positions", "normals", "radii", "intensity"])
+def test_surfels_refuse_non_finite_values_naming_the_array(field):
+    from surfelcore import Surfels
+
+    p, n, r = _surfel_arrays()
+    arrays = {"positions": p, "normals": n, "radii": r, "intensity": np.ones(len(p))}
+    arrays[field][4] = np.inf if field == "intensity" else np.nan
+    with pytest.raises(ValueError, match=rf"^{field} must be finite \(1 of 50 rows"):
+        Surfels(**arrays)
+
+
+@pytest.mark.parametrize(
+    "bad",
+    [
+        np.diag([2.0, 2.0, 2.0, 1.0]),  # scale: normals of length 2
+        np.diag([1.0, 1.0, -1.0, 1.0]),  # reflection: det -1
+        np.array([[1, 0.1, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1.0]]),  # shear
+        np.array([[1, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0], [0.5, 0, 0, 1.0]]),  # projective
+        np.full((4, 4), np.nan),
+    ],
+)
+def test_transform_refuses_a_non_rigid_matrix(bad):
+    from surfelcore import Surfels
+
+    s = Surfels(*_surfel_arrays())
+    with pytest.raises(ValueError, match=r"^T must be"):
+        s.transform(bad)
+
+
+def test_transform_accepts_a_rigid_pose_to_rounding():
+    from surfelcore import Surfels
+    from surfelcore.data import axis_angle_matrix
+
+    s = Surfels(*_surfel_arrays())
+    T = np.eye(4)
+    T[:3, :3] = axis_angle_matrix(np.array([1.0, 2.0, 3.0]), 70.0).astype(np.float32)
+    T[:3, 3] = [1.0, 2.0, 3.0]
+    moved = s.transform(T)
+    np.testing.assert_allclose(np.linalg.norm(moved.normals, axis=1), 1.0, atol=1e-6)

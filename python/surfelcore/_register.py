@@ -193,10 +193,10 @@ def _refine_hypotheses(
     return best[0], final
 
 
-def _centroid(value: object) -> np.ndarray | None:
-    """float64 centroid of the finite rows of raw points or surfel positions that are not the
-    (0, 0, 0) no-return placeholder; None when there is none or the input is not an array of
-    points (make_surfels names the problem then)."""
+def _valid_xyz(value: object) -> np.ndarray | None:
+    """float64 (x, y, z) of the finite rows of raw points or surfel positions that are not the
+    (0, 0, 0) no-return placeholder (what make_surfels would use); None when the input is not an
+    array of points (make_surfels names the problem then)."""
     if isinstance(value, Surfels):
         xyz = value.positions.astype(np.float64)
     else:
@@ -207,14 +207,38 @@ def _centroid(value: object) -> np.ndarray | None:
         if arr.ndim != 2 or arr.shape[1] not in (3, 4) or arr.dtype.kind not in "fiu":
             return None
         xyz = arr[:, :3].astype(np.float64)
-    xyz = xyz[np.all(np.isfinite(xyz), axis=1) & np.any(xyz != 0.0, axis=1)]
-    return xyz.mean(axis=0) if len(xyz) else None
+    return xyz[np.all(np.isfinite(xyz), axis=1) & np.any(xyz != 0.0, axis=1)]
 
 
-def _local_origin(source: object, target: object, config: RegisterConfig) -> np.ndarray | None:
+def _centroid(xyz: np.ndarray | None) -> np.ndarray | None:
+    return xyz.mean(axis=0) if xyz is not None and len(xyz) else None
+
+
+def _check_enough(name: str, xyz: np.ndarray | None, value: object) -> None:
+    """Refuse a scan too small to register, naming it and its count (not make_surfels' "k (16)
+    is larger ..." about a k the caller never passed)."""
+    from .config import REFINE_DEFAULTS, SURFEL_DEFAULTS
+
+    need = REFINE_DEFAULTS.min_correspondences
+    if isinstance(value, Surfels):
+        if len(value) < need:
+            raise ValueError(
+                f"{name} has {len(value)} surfels, too few to register: the refinement needs at "
+                f"least {need} (refine_pose's min_correspondences)"
+            )
+    elif xyz is not None and len(xyz) < SURFEL_DEFAULTS.k:
+        raise ValueError(
+            f"{name} has {len(xyz)} valid points, too few to register: surfel extraction needs "
+            f"at least {SURFEL_DEFAULTS.k} (make_surfels' k) and the refinement {need} surfels"
+        )
+
+
+def _local_origin(
+    source_xyz: np.ndarray | None, target_xyz: np.ndarray | None, config: RegisterConfig
+) -> np.ndarray | None:
     """The origin of register's local frame (the target's centroid), or None to work in the
     caller's frame: see ``RegisterConfig.local_frame_distance``."""
-    centres = [_centroid(source), _centroid(target)]
+    centres = [_centroid(source_xyz), _centroid(target_xyz)]
     if centres[1] is None or not any(
         c is not None and np.linalg.norm(c) > config.local_frame_distance for c in centres
     ):
@@ -363,7 +387,11 @@ def register(
     timings: dict[str, float] = {}
     # Far from the origin: shift both clouds before make_surfels, whose float32 surfels would
     # lose centimetres there, and whose sensor (like the correlation's box) sits at the origin.
-    origin = _local_origin(source, target, config)
+    xyz = {"source": _valid_xyz(source), "target": _valid_xyz(target)}
+    for name, value in (("source", source), ("target", target)):
+        if not isinstance(value, Surfels):  # surfels: checked below, with the refinement
+            _check_enough(name, xyz[name], value)
+    origin = _local_origin(xyz["source"], xyz["target"], config)
     if origin is not None:
         source, target = _to_local(source, origin), _to_local(target, origin)
 
@@ -379,6 +407,9 @@ def register(
         t0 = time.perf_counter()
         src = as_surfels(source, "source", num_threads)
         tgt = as_surfels(target, "target", num_threads)
+        if refine:
+            for name, s in (("source", src), ("target", tgt)):
+                _check_enough(name, None, s)  # e.g. 200 points in two voxels
         param = next(net.parameters())
 
         def network_input(s: Surfels) -> SurfelBatch:
