@@ -365,6 +365,9 @@ def test_bad_source_and_target_raise_naming_the_argument(small):
 
 
 def test_non_unit_normals_are_rejected_by_the_core(small):
-    bad = surfelcore.Surfels(small.positions, small.normals * 2.0, small.radii)
+    with pytest.raises(ValueError, match="normals must be unit"):  # the constructor refuses
+        surfelcore.Surfels(small.positions, small.normals * 2.0, small.radii)
+    bad = surfelcore.Surfels(small.positions, small.normals, small.radii)
+    bad.normals = small.normals * 2.0  # past the constructor: the core's own guard
     with pytest.raises(ValueError, match="source normals"):
         refine_pose(bad, small)

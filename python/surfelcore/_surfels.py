@@ -20,6 +20,56 @@ def _float32_rows(value: object, name: str, width: int | None) -> np.ndarray:
     return arr
 
 
+# Normals whose length is within this of 1 are accepted (and rescaled to unit length when
+# they are more than _UNIT_EXACT off): a float64 -> float32 round trip or a user's own
+# normalisation in float32 stays far inside it; a zero or a length-2 normal does not.
+_UNIT_TOLERANCE = 1e-3
+_UNIT_EXACT = 1e-6
+# A pose is rigid when R^T R = I, det R = +1 and the last row is (0, 0, 0, 1) to this.
+_RIGID_TOLERANCE = 1e-6
+
+
+def _unit_normals(normals: np.ndarray) -> np.ndarray:
+    """``normals`` (finite, (M, 3) float32) checked to be unit vectors, nearly-unit rows
+    rescaled; ValueError naming normals otherwise."""
+    length = np.linalg.norm(normals.astype(np.float64), axis=1)
+    off = np.abs(length - 1.0)
+    bad = np.flatnonzero(off > _UNIT_TOLERANCE)
+    if len(bad):
+        raise ValueError(
+            f"normals must be unit vectors: {len(bad)} of {len(normals)} rows are not (row "
+            f"{bad[0]} has length {length[bad[0]]:.6g}; zero normals are refused, others must be "
+            f"within {_UNIT_TOLERANCE:g} of length 1)"
+        )
+    rescale = off > _UNIT_EXACT
+    if np.any(rescale):
+        normals = normals.copy()
+        normals[rescale] = (normals[rescale] / length[rescale, None]).astype(np.float32)
+    return normals
+
+
+def check_rigid(T: object, name: str = "T") -> np.ndarray:
+    """``T`` as a (4, 4) float64 rigid pose, or ValueError naming ``name``."""
+    T = np.asarray(T, dtype=np.float64)
+    if T.shape != (4, 4):
+        raise ValueError(f"{name} must be a 4x4 matrix, got shape {T.shape}")
+    if not np.all(np.isfinite(T)):
+        raise ValueError(f"{name} must be finite")
+    R = T[:3, :3]
+    orthonormal = np.abs(R.T @ R - np.eye(3)).max()
+    if (
+        orthonormal > _RIGID_TOLERANCE
+        or abs(np.linalg.det(R) - 1.0) > _RIGID_TOLERANCE
+        or np.abs(T[3] - [0.0, 0.0, 0.0, 1.0]).max() > _RIGID_TOLERANCE
+    ):
+        raise ValueError(
+            f"{name} must be a rigid pose (R^T R = I, det R = +1, last row 0 0 0 1, within "
+            f"{_RIGID_TOLERANCE:g}); got |R^T R - I| = {orthonormal:.3g}, "
+            f"det R = {np.linalg.det(R):.6g}, last row {T[3].tolist()}"
+        )
+    return T
+
+
 @dataclass(eq=False)
 class Surfels:
     """A set of M surfels. All arrays are C-contiguous and share the first dimension.
@@ -29,7 +79,8 @@ class Surfels:
     positions : (M, 3) float32
         Surfel centres (voxel centroids), metres, in the input frame.
     normals : (M, 3) float32
-        Unit normals, oriented toward the sensor.
+        Unit normals, oriented toward the sensor. The constructor refuses zero or non-unit
+        normals and rescales those within 1e-3 of unit length.
     radii : (M,) float32
         Uncertainty radius ``eps`` in [0, 1] (0: certain, 1: no information).
     intensity : (M,) float32 or None
@@ -66,14 +117,14 @@ class Surfels:
             arr = getattr(self, name)
             if arr is not None and len(arr) != m:
                 raise ValueError(f"{name} has {len(arr)} rows, positions has {m}")
-        if not (np.all(np.isfinite(self.positions)) and np.all(np.isfinite(self.normals))):
-            raise ValueError("positions and normals must be finite")
-        if m and (
-            np.nanmin(self.radii) < 0.0
-            or np.nanmax(self.radii) > 1.0
-            or not np.all(np.isfinite(self.radii))
-        ):
+        for name in ("positions", "normals", "radii", "intensity"):
+            arr = getattr(self, name)
+            if arr is not None and not np.all(np.isfinite(arr)):
+                rows = int(np.count_nonzero(~np.isfinite(arr).reshape(m, -1).all(axis=1)))
+                raise ValueError(f"{name} must be finite ({rows} of {m} rows are not)")
+        if m and (self.radii.min() < 0.0 or self.radii.max() > 1.0):
             raise ValueError("radii must lie in [0, 1]")
+        self.normals = _unit_normals(self.normals)
 
     def __len__(self) -> int:
         return len(self.positions)
@@ -136,10 +187,15 @@ class Surfels:
         )
 
     def transform(self, T: np.ndarray) -> Surfels:
-        """Apply a rigid 4x4 pose: positions -> R p + t, normals -> R n; radii are kept."""
-        T = np.asarray(T, dtype=np.float64)
-        if T.shape != (4, 4):
-            raise ValueError(f"T must be a 4x4 matrix, got shape {T.shape}")
+        """Apply a rigid 4x4 pose: positions -> R p + t, normals -> R n; radii are kept.
+
+        Raises
+        ------
+        ValueError
+            ``T`` is not a finite rigid pose (R^T R = I, det R = +1, last row 0 0 0 1, within
+            1e-6): a scale or shear would make the normals non-unit.
+        """
+        T = check_rigid(T, "T")
         R, t = T[:3, :3], T[:3, 3]
         return Surfels(
             self.positions.astype(np.float64) @ R.T + t,
