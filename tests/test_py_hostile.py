@@ -270,3 +270,133 @@ def test_transform_accepts_a_rigid_pose_to_rounding():
     T[:3, 3] = [1.0, 2.0, 3.0]
     moved = s.transform(T)
     np.testing.assert_allclose(np.linalg.norm(moved.normals, axis=1), 1.0, atol=1e-6)
+
+
+# --- 13: hostile checkpoints -----------------------------------------------------------------
+
+
+def _tiny_checkpoint(tmp_path, name: str = "tiny.pt"):
+    import torch
+
+    from surfelcore import save_model
+    from surfelcore.nn import LayerConfig, ModelConfig, SurfelRegNet
+
+    cfg = ModelConfig(
+        num_points=32,
+        layers=(LayerConfig(8, 2, 0.4, 8),),
+        descriptor_channels=16,
+        attention_channels=16,
+        head_hidden=8,
+    )
+    torch.manual_seed(0)
+    return save_model(SurfelRegNet(cfg), tmp_path / name)
+
+
+def _rewrite_config(path, **changes) -> None:
+    """Edit the stored config of a checkpoint and re-sign its .json (a hostile author can)."""
+    import hashlib
+    import json
+
+    import torch
+
+    ckpt = torch.load(path, weights_only=True)
+    ckpt["config"].update(changes)
+    torch.save(ckpt, path)
+    side = path.with_suffix(".json")
+    info = json.loads(side.read_text())
+    info["config"] = ckpt["config"]
+    info["weights_sha256"] = hashlib.sha256(path.read_bytes()).hexdigest()
+    side.write_text(json.dumps(info))
+
+
+def test_hostile_model_config_is_refused_without_allocating(tmp_path):
+    """attention_channels=60000 made load_model allocate 14 GB; now the config's bounds refuse
+    it by name, and a config within bounds that the weights do not fit is refused before the
+    network is built (checked under a 2 GB address-space cap in a subprocess)."""
+    huge = _tiny_checkpoint(tmp_path, "huge.pt")
+    _rewrite_config(huge, attention_channels=60000)
+    wide = _tiny_checkpoint(tmp_path, "wide.pt")
+    _rewrite_config(
+        wide,
+        attention_channels=1024,
+        descriptor_channels=1024,
+        layers=[{"channels": 1024, "stride": 1, "radius": 0.4, "neighbours": 512}] * 16,
+    )
+    code = textwrap.dedent(f"""
+        import resource
+        import torch  # before the cap: importing torch alone maps more than 2 GB
+        import surfelcore
+        import psutil
+        vm = psutil.Process().memory_info().vms
+        resource.setrlimit(resource.RLIMIT_AS, (vm + (2 << 30), resource.RLIM_INFINITY))
+        for path, words in (({str(huge)!r}, "attention_channels"), ({str(wide)!r}, "do not fit")):
+            try:
+                surfelcore.load_model(path)
+            except ValueError as exc:
+                assert words in str(exc) and path in str(exc), exc
+            else:
+                raise SystemExit("loaded " + path)
+        print("ok")
+    """)
+    done = run_python(code, timeout=120)
+    assert done.returncode == 0 and done.stdout.strip() == "ok", done.stderr[-2000:]
+
+
+@pytest.mark.parametrize(
+    ("field", "value"),
+    [
+        ("attention_channels", 60000),
+        ("num_points", 10**9),
+        ("head_hidden", 0),
+        ("flatten_hidden", [96, 10**7]),
+        ("kernel_ratio", float("nan")),
+        ("max_residual_angle", 100.0),
+        ("leaky_slope", -1.0),
+        ("pool_xyz", "yes"),
+        ("layers", []),
+    ],
+)
+def test_model_config_bounds_name_the_field(field, value):
+    from surfelcore.nn import ModelConfig
+
+    with pytest.raises(ValueError, match=rf"ModelConfig\.{field}"):
+        ModelConfig(**{field: value})
+
+
+@pytest.mark.parametrize(("field", "value"), [("channels", 10**6), ("neighbours", 10**5)])
+def test_layer_config_bounds_name_the_field(field, value):
+    from surfelcore.nn import LayerConfig
+
+    args = {"channels": 8, "stride": 2, "radius": 0.4, "neighbours": 8, field: value}
+    with pytest.raises(ValueError, match=rf"LayerConfig\.{field}"):
+        LayerConfig(**args)
+
+
+@pytest.mark.parametrize("location", ["bogus", "cuda:99", "meta", 3])
+def test_unknown_map_location_names_the_argument(tmp_path, location):
+    import torch
+
+    import surfelcore
+
+    path = _tiny_checkpoint(tmp_path)
+    if location == "cuda:99" and torch.cuda.device_count() > 99:
+        pytest.skip("a machine with 100 GPUs")
+    error = TypeError if isinstance(location, int) else ValueError
+    with pytest.raises(error, match="map_location"):
+        surfelcore.load_model(path, map_location=location)
+    assert surfelcore.load_model(path, map_location=torch.device("cpu")).config.num_points == 32
+
+
+def test_checkpoint_without_its_json_needs_the_callers_opt_in(tmp_path):
+    import surfelcore
+
+    path = _tiny_checkpoint(tmp_path)
+    reference = surfelcore.load_model(path)
+    path.with_suffix(".json").unlink()
+    with pytest.raises(ValueError, match=r"tiny\.json.*verify=False"):
+        surfelcore.load_model(path)
+    loaded = surfelcore.load_model(path, verify=False)
+    for a, b in zip(reference.state_dict().values(), loaded.state_dict().values(), strict=True):
+        assert a.equal(b)
+    with pytest.raises(TypeError, match="verify"):
+        surfelcore.load_model(path, verify="no")

@@ -3,8 +3,14 @@
 A checkpoint is two files with the same stem: ``NAME.pt`` (``torch.save`` of plain types and
 tensors, read back with ``weights_only=True``) and ``NAME.json`` beside it (format, surfelcore
 version, architecture config and its digest, SHA-256 of the ``.pt``, free-form metadata). The
-bundled weights would live in ``surfelcore/weights/surfelregnet-<version>.pt``; none ship yet.
+bundled weights live in ``surfelcore/weights/surfelregnet-<version>.pt`` (with their ``.json``).
 Torch is imported only when a function here runs.
+
+A checkpoint is untrusted input: it is read with ``weights_only=True`` (no code runs), its
+``.json`` must be there and match it (SHA-256, architecture) unless the caller opts out with
+``verify=False``, its config must lie in ModelConfig's bounds, and the network is first built
+on torch's "meta" device (no memory) to check that the stored weights fit it, so that a
+config alone never makes ``load_model`` allocate more than the file holds.
 """
 
 from __future__ import annotations
@@ -143,9 +149,15 @@ def _read_checkpoint(path: Path) -> dict[str, Any]:
     return ckpt
 
 
-def _check_sidecar(path: Path, ckpt: dict[str, Any]) -> None:
+def _check_sidecar(path: Path, ckpt: dict[str, Any], verify: bool) -> None:
     side = _sidecar(path)
     if not side.is_file():
+        if verify:
+            raise ValueError(
+                f"{path} has no {side.name} beside it, so its integrity (SHA-256) and "
+                "architecture cannot be verified; save checkpoints with surfelcore.save_model, "
+                "or pass load_model(path, verify=False) to load this one unverified"
+            )
         return
     try:
         info = json.loads(side.read_text())
@@ -153,35 +165,93 @@ def _check_sidecar(path: Path, ckpt: dict[str, Any]) -> None:
         raise ValueError(f"{side} (config beside {path.name}) is not valid JSON: {exc}") from None
     if not isinstance(info, dict):
         raise ValueError(f"{side} must hold a JSON object")
+    if verify:
+        missing = [key for key in ("weights_sha256", "config") if key not in info]
+        if missing:
+            raise ValueError(
+                f"{side} lacks {missing}, so {path.name} cannot be verified; pass "
+                "load_model(path, verify=False) to load it unverified"
+            )
     if "weights_sha256" in info and info["weights_sha256"] != _sha256(path):
         raise ValueError(f"{path} does not match the SHA-256 recorded in {side} (corrupt file?)")
     if "config" in info and info["config"] != ckpt["config"]:
         raise ValueError(f"{side} describes a different architecture than {path}")
 
 
-def _load_file(path: Path, map_location: str) -> SurfelRegNet:
+def _device(map_location: object) -> Any:
+    """``map_location`` as a torch.device that exists here, or ValueError/TypeError naming it."""
+    import torch
+
+    if isinstance(map_location, bool) or not isinstance(map_location, (str, torch.device)):
+        raise TypeError(
+            f"map_location must be a device string or torch.device, got "
+            f"{type(map_location).__name__}"
+        )
+    try:
+        device = torch.device(map_location)
+        torch.empty(0, device=device)  # "cuda" without a GPU, "cuda:7" with one...
+    except (RuntimeError, AssertionError, ValueError) as exc:
+        raise ValueError(
+            f"map_location {map_location!r} is not a device torch can use here: {exc}"
+        ) from None
+    if device.type == "meta":
+        raise ValueError("map_location 'meta' holds no weights; use 'cpu' or a GPU")
+    return device
+
+
+def _check_fits(path: Path, config: Any, state: dict[str, Any]) -> None:
+    """Build the network on the meta device (no memory) and compare its tensors' names and
+    shapes with the stored ones, before the real build allocates anything."""
+    import torch
+
+    from .nn import SurfelRegNet
+
+    with torch.device("meta"):
+        skeleton = SurfelRegNet(config)
+    expected = {k: tuple(v.shape) for k, v in skeleton.state_dict().items()}
+    stored = {k: tuple(v.shape) for k, v in state.items() if isinstance(v, torch.Tensor)}
+    if len(stored) != len(state) or stored != expected:
+        missing = sorted(set(expected) - set(stored))[:3]
+        extra = sorted(set(stored) - set(expected))[:3]
+        shapes = [k for k in expected if k in stored and stored[k] != expected[k]][:3]
+        raise ValueError(
+            f"{path}: weights do not fit the stored config (missing {missing}, unexpected "
+            f"{extra}, other shapes {shapes})"
+        )
+
+
+def _load_file(path: Path, map_location: object, verify: bool) -> SurfelRegNet:
     from .nn import ModelConfig, SurfelRegNet
 
+    device = _device(map_location)
     if not path.exists():
         raise FileNotFoundError(f"no checkpoint at {path}")
     if not path.is_file():
         raise ValueError(f"{path} is not a file")
     ckpt = _read_checkpoint(path)
-    _check_sidecar(path, ckpt)
+    _check_sidecar(path, ckpt, verify)
     try:
         config = ModelConfig.from_dict(ckpt["config"])
     except (TypeError, ValueError) as exc:
         raise ValueError(f"{path} has an invalid config: {exc}") from None
-    model = SurfelRegNet(config)
+    try:
+        _check_fits(path, config, ckpt["state_dict"])
+        model = SurfelRegNet(config)
+    except (TypeError, ValueError) as exc:  # combinations the network itself refuses
+        message = str(exc)
+        raise ValueError(message if str(path) in message else f"{path}: {message}") from None
     try:
         model.load_state_dict(ckpt["state_dict"], strict=True)
     except RuntimeError as exc:
         raise ValueError(f"{path}: weights do not fit the stored config: {exc}") from None
-    return model.to(map_location).eval()
+    return model.to(device).eval()
 
 
 def load_model(
-    path: str | os.PathLike[str] | None = None, *, map_location: str = "cpu"
+    path: str | os.PathLike[str] | None = None,
+    *,
+    map_location: str | Any = "cpu",
+    verify: bool = True,
 ) -> SurfelRegNet:
     """A :class:`surfelcore.nn.SurfelRegNet` with trained weights, in eval mode.
 
@@ -190,8 +260,14 @@ def load_model(
     path : str or os.PathLike, optional
         A checkpoint written by :func:`save_model`. Default: the weights bundled with the
         package (``surfelcore/weights/surfelregnet-v1.pt``, read via ``importlib.resources``).
-    map_location : str
-        Device for the model.
+    map_location : str or torch.device
+        Device for the model ("cpu", "cuda", "cuda:1"...); one torch cannot use here is a
+        ValueError naming it.
+    verify : bool
+        Refuse a checkpoint without its ``.json`` (or one that records no SHA-256 or config),
+        whose integrity cannot be checked. ``verify=False`` loads such a ``.pt`` all the same
+        (it is still read with ``weights_only=True``: no code in it runs); a ``.json`` that is
+        there is always checked.
 
     Returns
     -------
@@ -202,10 +278,13 @@ def load_model(
     FileNotFoundError
         ``path`` does not exist, or (``path=None``) no trained weights ship with this version.
     ValueError
-        The file is corrupt, not a surfelcore checkpoint, or disagrees with its ``.json``.
+        The file is corrupt, not a surfelcore checkpoint, disagrees with its ``.json``, has no
+        ``.json`` (with ``verify=True``), or its config is out of ModelConfig's bounds.
     """
+    if not isinstance(verify, bool):
+        raise TypeError(f"verify must be a bool, got {type(verify).__name__}")
     if path is not None:
-        return _load_file(_as_path(path, "path"), map_location)
+        return _load_file(_as_path(path, "path"), map_location, verify)
     from . import __version__
 
     name = bundled_weights_name()
@@ -218,4 +297,4 @@ def load_model(
             "for API tests."
         )
     with resources.as_file(resource) as file:
-        return _load_file(Path(file), map_location)
+        return _load_file(Path(file), map_location, verify)

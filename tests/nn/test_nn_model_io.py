@@ -89,8 +89,10 @@ def test_tampered_checkpoint_is_rejected(tmp_path):
     ckpt["state_dict"].pop(next(iter(ckpt["state_dict"])))
     torch.save(ckpt, path)
     path.with_suffix(".json").unlink()
-    with pytest.raises(ValueError, match="do not fit"):
+    with pytest.raises(ValueError, match="verify=False"):  # no .json: unverifiable
         load_model(path)
+    with pytest.raises(ValueError, match="do not fit"):
+        load_model(path, verify=False)
 
 
 def test_save_rejects_bad_arguments(tmp_path):

@@ -8,10 +8,49 @@ from __future__ import annotations
 
 import hashlib
 import json
+import numbers
 from dataclasses import asdict, dataclass, field, fields
 from typing import Any
 
 __all__ = ["LayerConfig", "ModelConfig"]
+
+# Sane ranges of every field (inclusive): a config comes from a checkpoint's file, and an
+# absurd one (attention_channels=60000) made building the network allocate 14 GB before the
+# weights were compared. Each is far beyond any architecture this package trains (the small
+# configuration's largest width is 128).
+_INT_RANGES: dict[str, tuple[int, int]] = {
+    "channels": (1, 1024),
+    "stride": (1, 64),
+    "neighbours": (1, 512),
+    "num_points": (1, 65536),
+    "descriptor_channels": (1, 1024),
+    "attention_channels": (1, 1024),
+    "head_hidden": (1, 1024),
+    "flatten_hidden": (1, 4096),
+}
+_FLOAT_RANGES: dict[str, tuple[float, float]] = {  # (low, high]: low excluded
+    "radius": (0.0, 100.0),
+    "kernel_ratio": (0.0, 10.0),
+    "sigma_ratio": (0.0, 10.0),
+    "normal_sigma": (0.0, 4.0),
+    "max_residual_angle": (0.0, 3.141592653589793),
+    "scale_quantile": (0.0, 1.0),
+}
+_MAX_LAYERS = 16
+_MAX_FLATTEN_LAYERS = 8
+
+
+def _check_int(owner: str, name: str, value: object, bounds: tuple[int, int]) -> None:
+    lo, hi = bounds
+    if isinstance(value, bool) or not isinstance(value, numbers.Integral) or not lo <= value <= hi:
+        raise ValueError(f"{owner}.{name} must be an integer in [{lo}, {hi}], got {value!r}")
+
+
+def _check_float(owner: str, name: str, value: object, bounds: tuple[float, float]) -> None:
+    lo, hi = bounds
+    ok = isinstance(value, numbers.Real) and not isinstance(value, bool) and lo < value <= hi
+    if not ok:  # NaN fails the comparison too
+        raise ValueError(f"{owner}.{name} must be a number in ({lo:g}, {hi:g}], got {value!r}")
 
 
 @dataclass(frozen=True)
@@ -38,11 +77,8 @@ class LayerConfig:
 
     def __post_init__(self) -> None:
         for name in ("channels", "stride", "neighbours"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-                raise ValueError(f"LayerConfig.{name} must be a positive integer, got {value!r}")
-        if not self.radius > 0:
-            raise ValueError(f"LayerConfig.radius must be positive, got {self.radius!r}")
+            _check_int("LayerConfig", name, getattr(self, name), _INT_RANGES[name])
+        _check_float("LayerConfig", "radius", self.radius, _FLOAT_RANGES["radius"])
 
 
 def _small_layers() -> tuple[LayerConfig, ...]:
@@ -133,14 +169,48 @@ class ModelConfig:
     conv_mode: str = "dense"
 
     def __post_init__(self) -> None:
-        layers = tuple(
-            layer if isinstance(layer, LayerConfig) else LayerConfig(**layer)
-            for layer in self.layers
-        )
+        if not isinstance(self.layers, (list, tuple)) or not 1 <= len(self.layers) <= _MAX_LAYERS:
+            raise ValueError(
+                f"ModelConfig.layers must hold 1 to {_MAX_LAYERS} LayerConfigs, got "
+                f"{self.layers!r:.80}"
+            )
+        for layer in self.layers:
+            if not isinstance(layer, (LayerConfig, dict)):
+                raise ValueError(f"ModelConfig.layers entries must be LayerConfigs, got {layer!r}")
+        try:
+            layers = tuple(
+                layer if isinstance(layer, LayerConfig) else LayerConfig(**layer)
+                for layer in self.layers
+            )
+        except TypeError as exc:  # unknown or missing LayerConfig keys
+            raise ValueError(f"ModelConfig.layers: {exc}") from None
         object.__setattr__(self, "layers", layers)
-        object.__setattr__(self, "flatten_hidden", tuple(int(h) for h in self.flatten_hidden))
-        if not layers:
-            raise ValueError("ModelConfig.layers must hold at least one LayerConfig")
+        hidden = self.flatten_hidden
+        if not isinstance(hidden, (list, tuple)) or len(hidden) > _MAX_FLATTEN_LAYERS:
+            raise ValueError(
+                f"ModelConfig.flatten_hidden must be at most {_MAX_FLATTEN_LAYERS} widths, got "
+                f"{hidden!r:.80}"
+            )
+        for h in hidden:
+            _check_int("ModelConfig", "flatten_hidden", h, _INT_RANGES["flatten_hidden"])
+        object.__setattr__(self, "flatten_hidden", tuple(int(h) for h in hidden))
+        for name in ("num_points", "descriptor_channels", "attention_channels", "head_hidden"):
+            _check_int("ModelConfig", name, getattr(self, name), _INT_RANGES[name])
+        for name in ("kernel_ratio", "sigma_ratio", "normal_sigma", "max_residual_angle"):
+            _check_float("ModelConfig", name, getattr(self, name), _FLOAT_RANGES[name])
+        _check_float("ModelConfig", "scale_quantile", self.scale_quantile, (0.0, 1.0))
+        slope = self.leaky_slope
+        if isinstance(slope, bool) or not isinstance(slope, numbers.Real) or not 0 <= slope < 1:
+            raise ValueError(f"ModelConfig.leaky_slope must be in [0, 1), got {slope!r}")
+        for name in (
+            "normal_branch",
+            "confidence_weighting",
+            "oriented_normals",
+            "pool_xyz",
+            "attention",
+        ):
+            if not isinstance(getattr(self, name), bool):
+                raise ValueError(f"ModelConfig.{name} must be a bool, got {getattr(self, name)!r}")
         if self.normal_branch and any(layer.channels % 2 for layer in layers):
             raise ValueError("with normal_branch, every LayerConfig.channels must be even")
         if self.head not in ("group", "flatten"):
@@ -153,12 +223,6 @@ class ModelConfig:
         if self.conv_mode not in ("dense", "orbit"):
             raise ValueError(
                 f"ModelConfig.conv_mode must be 'dense' or 'orbit', got {self.conv_mode!r}"
-            )
-        if self.num_points < 1:
-            raise ValueError(f"ModelConfig.num_points must be positive, got {self.num_points}")
-        if not 0.0 < self.scale_quantile <= 1.0:
-            raise ValueError(
-                f"ModelConfig.scale_quantile must be in (0, 1], got {self.scale_quantile}"
             )
 
     def to_dict(self) -> dict[str, Any]:
