@@ -400,3 +400,44 @@ def test_checkpoint_without_its_json_needs_the_callers_opt_in(tmp_path):
         assert a.equal(b)
     with pytest.raises(TypeError, match="verify"):
         surfelcore.load_model(path, verify="no")
+
+
+# --- 17: K of make_surfels_from_depth --------------------------------------------------------
+
+_K = np.array([[500.0, 0.0, 32.0], [0.0, 500.0, 24.0], [0.0, 0.0, 1.0]])
+
+
+def _bad_K(case: str) -> object:
+    K = _K.copy()
+    if case == "nan_fx":
+        K[0, 0] = np.nan
+    elif case == "inf_cx":
+        K[0, 2] = np.inf
+    elif case == "zero_fy":
+        K[1, 1] = 0.0
+    elif case == "skew":
+        K[0, 1] = 3.0
+    elif case == "last_row":
+        K[2] = [0.0, 0.0, 2.0]
+    elif case == "shape":
+        return np.eye(2)
+    elif case == "text":
+        return "K"
+    return K
+
+
+@pytest.mark.parametrize("with_cameras", [False, True])
+@pytest.mark.parametrize(
+    "case", ["nan_fx", "inf_cx", "zero_fy", "skew", "last_row", "shape", "text"]
+)
+def test_depth_intrinsics_are_checked_first_naming_K(case, with_cameras):
+    """K with NaN said "fov_deg must be positive"; with cameras= a 2x2 K was an IndexError."""
+    import surfelcore
+
+    depth = np.full((48, 64), 2.0)
+    kwargs = {"cameras": surfelcore.front_camera()} if with_cameras else {}
+    error = TypeError if case == "text" else ValueError
+    with pytest.raises(error, match=r"^K must"):
+        surfelcore.make_surfels_from_depth(depth, _bad_K(case), **kwargs)
+    s = surfelcore.make_surfels_from_depth(depth, _K, **kwargs)  # a good K still works
+    assert len(s) > 0

@@ -62,11 +62,30 @@ def front_camera(fov_deg: float = 90.0) -> list[Camera]:
     return [Camera((1.0, 0.0, 0.0), fov_deg)]
 
 
+def check_intrinsics(K: object) -> np.ndarray:
+    """``K`` as a (3, 3) float64 pinhole matrix [[fx, 0, cx], [0, fy, cy], [0, 0, 1]], or a
+    TypeError/ValueError naming K (a NaN focal length used to surface as "fov_deg must be
+    positive", a wrong shape as an IndexError)."""
+    K = _as_numeric_array(K, "K").astype(np.float64)
+    if K.shape != (3, 3):
+        raise ValueError(f"K must be a 3x3 pinhole matrix, got shape {K.shape}")
+    if not np.all(np.isfinite(K)):
+        raise ValueError("K must be finite (it holds NaN or Inf)")
+    fx, fy = K[0, 0], K[1, 1]
+    if not (fx > 0 and fy > 0):
+        raise ValueError(f"K must have positive focal lengths, got fx={fx:g}, fy={fy:g}")
+    # The back-projection uses fx, fy, cx, cy only: a skew or a last row other than (0, 0, 1)
+    # would be ignored silently, so it is refused.
+    if abs(K[0, 1]) > 1e-9 * fx or K[1, 0] != 0 or np.abs(K[2] - [0.0, 0.0, 1.0]).max() > 1e-9:
+        raise ValueError(
+            f"K must be [[fx, 0, cx], [0, fy, cy], [0, 0, 1]] (no skew), got {K.tolist()}"
+        )
+    return K
+
+
 def pinhole_camera(K: object, width: int, height: int) -> list[Camera]:
     """The real camera of a depth image: axis +z, opening angle reaching the image corners."""
-    K = _as_numeric_array(K, "K").astype(np.float64)
-    if K.shape != (3, 3) or K[0, 0] <= 0 or K[1, 1] <= 0:
-        raise ValueError("K must be a 3x3 pinhole matrix with positive focal lengths")
+    K = check_intrinsics(K)
     width, height = integer(width, "width", 1), integer(height, "height", 1)
     fx, fy, cx, cy = K[0, 0], K[1, 1], K[0, 2], K[1, 2]
     corners = [(u, v) for u in (-0.5, width - 0.5) for v in (-0.5, height - 0.5)]

@@ -7,7 +7,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from . import _core
-from ._cameras import Camera, camera_arrays, pinhole_camera, ring_cameras
+from ._cameras import Camera, camera_arrays, check_intrinsics, pinhole_camera, ring_cameras
 from ._surfels import Surfels
 from ._validation import (
     _as_numeric_array,
@@ -212,8 +212,8 @@ def make_surfels_from_depth(
     if d.ndim != 2:
         raise ValueError(f"depth must be a 2-D (H, W) image, got shape {d.shape}")
     h, w = d.shape
-    cams = kwargs.pop("cameras", None) or pinhole_camera(K, w, h)
-    Kf = np.asarray(K, dtype=np.float64)
+    Kf = check_intrinsics(K)  # first, and also when cameras= is passed: the points need K
+    cams = kwargs.pop("cameras", None) or pinhole_camera(Kf, w, h)
     z = d.astype(np.float64) * positive_float(depth_scale, "depth_scale")
     v, u = np.mgrid[0:h, 0:w]
     keep = np.isfinite(z) & (z > 0)
