@@ -309,6 +309,7 @@ def _rewrite_config(path, **changes) -> None:
     side.write_text(json.dumps(info))
 
 
+@pytest.mark.slow  # a fresh interpreter importing torch: ~4 s
 def test_hostile_model_config_is_refused_without_allocating(tmp_path):
     """attention_channels=60000 made load_model allocate 14 GB; now the config's bounds refuse
     it by name, and a config within bounds that the weights do not fit is refused before the
@@ -441,3 +442,44 @@ def test_depth_intrinsics_are_checked_first_naming_K(case, with_cameras):
         surfelcore.make_surfels_from_depth(depth, _bad_K(case), **kwargs)
     s = surfelcore.make_surfels_from_depth(depth, _K, **kwargs)  # a good K still works
     assert len(s) > 0
+
+
+# --- register's config is checked input ------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    ("change", "words"),
+    [
+        ({"search_step_deg": 0.0}, "search_step_deg must be positive"),
+        ({"correlation_cell": 0.001}, "correlation grid would have"),
+        ({"search_step_deg": 1.0}, "rotations per hypothesis"),
+        ({"agreement_kappa": float("nan")}, "agreement_kappa must be positive"),
+        ({"top_k": 61}, "at most 60"),
+        ({"correlation_plane_angle_deg": 90.0}, "correlation_plane_angle_deg must be below 90"),
+    ],
+)
+def test_register_config_refuses_values_that_would_fail_or_explode(change, words):
+    import dataclasses
+
+    from surfelcore.config import REGISTER_DEFAULTS
+
+    with pytest.raises(ValueError, match=words):
+        dataclasses.replace(REGISTER_DEFAULTS, **change)
+
+
+def test_register_takes_its_settings_from_the_config_object(hdl32_scan):
+    """One config path: the config passed is the one used (here a single start, no search, no
+    refinement of extra starts), and a wrong type is named."""
+    import dataclasses
+
+    import surfelcore
+    from surfelcore.config import REGISTER_DEFAULTS
+
+    with pytest.raises(TypeError, match="config must be a surfelcore.config.RegisterConfig"):
+        surfelcore.register(hdl32_scan, hdl32_scan, config={"top_k": 1})  # type: ignore[arg-type]
+    tgt = load_bin(shared_file("hdl32", "target.bin"))
+    cfg = dataclasses.replace(REGISTER_DEFAULTS, top_k=1, search_starts=0)
+    a = surfelcore.register(hdl32_scan, tgt, config=cfg, num_threads=1)
+    b = surfelcore.register(hdl32_scan, tgt, top_k=1, config=cfg, num_threads=1)
+    np.testing.assert_array_equal(a.transformation, b.transformation)
+    assert a.hypothesis == 0 and a.fitness > 0.5

@@ -6,7 +6,9 @@ explicit values and has no defaults of its own. ``surfelcore config`` prints the
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+import math
+import numbers
+from dataclasses import asdict, dataclass, fields
 
 
 @dataclass(frozen=True)
@@ -151,6 +153,74 @@ class RegisterConfig:
     """Cell masses of the normal histograms are raised to this power: the ground holds most of a
     LiDAR scan's normals and pins only two of the three angles; at full weight a degree of tilt
     outweighs the walls that fix the heading."""
+
+    def __post_init__(self) -> None:
+        # A config is user input: refuse what would fail deep inside (a zero step, a NaN) or
+        # allocate without bound (a 1 mm correlation cell, a 1-degree search grid).
+        for f in fields(self):
+            value = getattr(self, f.name)
+            if f.name == "correlation_plane_angle_deg" and value is None:
+                continue
+            if f.type in ("int", int):
+                lo = 1 if f.name in _POSITIVE_INTS else 0
+                if isinstance(value, bool) or not isinstance(value, numbers.Integral):
+                    raise TypeError(
+                        f"RegisterConfig.{f.name} must be an integer, got {type(value).__name__}"
+                    )
+                if not lo <= value <= 1_000_000:
+                    raise ValueError(
+                        f"RegisterConfig.{f.name} must be in [{lo}, 1000000], got {value}"
+                    )
+            else:
+                if isinstance(value, bool) or not isinstance(value, numbers.Real):
+                    raise TypeError(
+                        f"RegisterConfig.{f.name} must be a number, got {type(value).__name__}"
+                    )
+                if not (math.isfinite(value) and value > 0):
+                    raise ValueError(
+                        f"RegisterConfig.{f.name} must be positive and finite, got {value}"
+                    )
+        if self.top_k > 60 or self.search_hypotheses > 60:
+            raise ValueError("RegisterConfig.top_k and search_hypotheses are at most 60")
+        if self.coarse_keep < 1:
+            raise ValueError("RegisterConfig.coarse_keep must be at least 1, got 0")
+        angle = self.correlation_plane_angle_deg
+        if angle is not None and angle >= 90:
+            raise ValueError(
+                f"RegisterConfig.correlation_plane_angle_deg must be below 90, got {angle}"
+            )
+        cells = math.prod(
+            math.ceil((2 * half + window) / self.correlation_cell)
+            for half, window in (
+                (self.correlation_extent, self.correlation_max_shift),
+                (self.correlation_extent, self.correlation_max_shift),
+                (self.correlation_height, self.correlation_max_vertical_shift),
+            )
+        )
+        if cells > _MAX_CORRELATION_CELLS:
+            raise ValueError(
+                f"RegisterConfig: the correlation grid would have {cells} cells (at most "
+                f"{_MAX_CORRELATION_CELLS}); raise correlation_cell or lower the extents"
+            )
+        per_ball = (2 * math.floor(self.search_radius_deg / self.search_step_deg) + 1) ** 3
+        if per_ball > _MAX_SEARCH_GRID:
+            raise ValueError(
+                f"RegisterConfig: search_radius_deg / search_step_deg gives a grid of {per_ball} "
+                f"rotations per hypothesis (at most {_MAX_SEARCH_GRID})"
+            )
+        if self.agreement_z_bins * self.agreement_azimuth_bins > 1 << 16:
+            raise ValueError("RegisterConfig: agreement_z_bins * agreement_azimuth_bins > 65536")
+
+
+_POSITIVE_INTS = {
+    "top_k",
+    "coarse_iterations",
+    "correlation_chunk",
+    "agreement_z_bins",
+    "agreement_azimuth_bins",
+}
+_MAX_CORRELATION_CELLS = 1 << 22  # 4 M cells: 16 MB per float32 grid (x chunk of them)
+_MAX_SEARCH_GRID = 9261  # 21^3: a step of a tenth of the radius
 
 
 SURFEL_DEFAULTS = SurfelConfig()
