@@ -18,6 +18,7 @@ import os
 
 import numpy as np
 
+from ._fork import thread_limit
 from ._surfels import Surfels
 from .config import REGISTER_DEFAULTS, RegisterConfig
 
@@ -117,7 +118,7 @@ def correlation_peaks(
     # zero padding. Shifts beyond the window are masked out (they may alias).
     shape = tuple(_fft_size(int(b + r)) for b, r in zip(box, reach, strict=True))
     dims = (1, 2, 3)
-    workers = num_threads or os.cpu_count() or 1
+    workers = thread_limit(num_threads or os.cpu_count() or 1)  # 1 in a forked child
     src, tgt = source.positions.astype(np.float64), target.positions.astype(np.float64)
     src_normals = source.normals.astype(np.float64)
     if plane_angle_deg is not None:
