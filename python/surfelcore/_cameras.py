@@ -9,6 +9,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ._validation import _as_numeric_array, integer, positive_float
+from .config import SURFEL_DEFAULTS
 
 
 @dataclass(frozen=True)
@@ -44,11 +45,14 @@ class Camera:
         return math.radians(self.fov_deg) / 2.0
 
 
-def ring_cameras(n: int = 4, fov_deg: float = 120.0) -> list[Camera]:
+def ring_cameras(
+    n: int = SURFEL_DEFAULTS.ring_cameras, fov_deg: float = SURFEL_DEFAULTS.ring_fov_deg
+) -> list[Camera]:
     """``n`` horizontal cameras at azimuths 0, 360/n, ... degrees about the sensor's z axis.
 
-    The default (4 cameras, 120-degree cones) covers every LiDAR ray within +-45 degrees of the
-    horizon: the ring the surfel radius uses for a 360-degree scanner.
+    The default (``SurfelConfig.ring_cameras`` = 4 cameras, ``ring_fov_deg`` = 120-degree
+    cones) covers every LiDAR ray within +-45 degrees of the horizon: the ring the surfel radius
+    uses for a 360-degree scanner.
     """
     n = integer(n, "n", 1)
     return [
