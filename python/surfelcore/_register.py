@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import time
 from concurrent.futures import ThreadPoolExecutor
@@ -10,10 +11,11 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from ._fork import in_forked_child
 from ._preprocess import as_surfels
 from ._surfels import Surfels
 from ._validation import integer
-from .config import REGISTER_DEFAULTS as _D
+from .config import REGISTER_DEFAULTS, RegisterConfig
 
 if TYPE_CHECKING:
     from ._refine import RefineResult
@@ -61,20 +63,9 @@ class RegistrationResult:
     timings: dict[str, float] = field(default_factory=dict)
 
 
-def _correlation(num_threads: int | None) -> dict[str, float | int | None]:
-    """The correlation's settings from REGISTER_DEFAULTS."""
-    return {
-        "num_threads": num_threads,
-        "cell": _D.correlation_cell,
-        "extent": _D.correlation_extent,
-        "max_shift": _D.correlation_max_shift,
-        "plane_angle_deg": _D.correlation_plane_angle_deg,
-    }
-
-
-def _searched_hypotheses() -> int:
+def _searched_hypotheses(config: RegisterConfig) -> int:
     """How many of the network's best hypotheses the rotation search looks around (0: off)."""
-    return _D.search_hypotheses if _D.search_starts > 0 else 0
+    return config.search_hypotheses if config.search_starts > 0 else 0
 
 
 def _distinct(rotations: np.ndarray, order: np.ndarray, count: int, min_deg: float) -> list[int]:
@@ -95,34 +86,39 @@ def _distinct(rotations: np.ndarray, order: np.ndarray, count: int, min_deg: flo
 
 
 def _starts(
-    coarse: Surfels, tgt: Surfels, hypotheses: np.ndarray, top_k: int, num_threads: int | None
+    coarse: Surfels,
+    tgt: Surfels,
+    hypotheses: np.ndarray,
+    config: RegisterConfig,
+    num_threads: int | None,
 ) -> list[tuple[int, np.ndarray]]:
     """(hypothesis index, initial pose) of every start of the first refinement pass.
 
-    Two per each of the ``top_k`` best hypotheses: the network's translation, and the one that
-    best overlaps the scans under its rotation. Then a rotation search: rotations near the best
-    ``search_hypotheses``, ranked by how well the scans' normals agree under them, the best
+    Two per each of the ``config.top_k`` best hypotheses: the network's translation, and the one
+    that best overlaps the scans under its rotation. Then a rotation search: rotations near the
+    best ``search_hypotheses``, ranked by how well the scans' normals agree under them, the best
     distinct ones then by how well the scans can overlap, the best few with their own
     translation. One batched occupancy correlation serves all of them (see _coarse.py).
     """
     from ._coarse import correlation_peaks, local_rotations, normal_agreement
 
-    searched = min(_searched_hypotheses(), len(hypotheses))
-    local = local_rotations(_D.search_radius_deg, _D.search_step_deg)
+    searched = min(_searched_hypotheses(config), len(hypotheses))
+    local = local_rotations(config.search_radius_deg, config.search_step_deg)
     candidates = (hypotheses[:searched, None, :3, :3] @ local).reshape(-1, 3, 3)
-    if _D.search_prefilter and len(candidates) > _D.search_prefilter:
-        agreement = normal_agreement(coarse, tgt, candidates)
+    prefilter = config.search_prefilter
+    if prefilter and len(candidates) > prefilter:
+        agreement = normal_agreement(coarse, tgt, candidates, config)
         order = np.argsort(-agreement, kind="stable")
-        picked = _distinct(candidates, order, _D.search_prefilter, _D.search_step_deg * 0.5)
+        picked = _distinct(candidates, order, prefilter, config.search_min_separation_deg)
     else:
         picked = list(range(len(candidates)))
-    k = min(top_k, len(hypotheses))  # the flatten head gives one
+    k = min(config.top_k, len(hypotheses))  # the flatten head gives one
     rotations = np.concatenate([hypotheses[:k, :3, :3], candidates[picked]])
-    shifts, overlaps = correlation_peaks(coarse, tgt, rotations, **_correlation(num_threads))
+    shifts, overlaps = correlation_peaks(coarse, tgt, rotations, config, num_threads=num_threads)
     with_shift = hypotheses[:k].copy()
     with_shift[:, :3, 3] = shifts[:k]
     starts = [(i, start) for i in range(k) for start in (hypotheses[i], with_shift[i])]
-    for j in k + np.argsort(-overlaps[k:], kind="stable")[: _D.search_starts]:
+    for j in k + np.argsort(-overlaps[k:], kind="stable")[: config.search_starts]:
         start = np.eye(4)
         start[:3, :3], start[:3, 3] = rotations[j], shifts[j]
         starts.append((picked[int(j) - k] // len(local), start))
@@ -138,13 +134,12 @@ def _refine_hypotheses(
     src: Surfels,
     tgt: Surfels,
     hypotheses: np.ndarray,
-    top_k: int,
-    coarse_surfels: int,
+    config: RegisterConfig,
     num_threads: int | None,
     timings: dict[str, float],
 ) -> tuple[int, RefineResult]:
-    """(index of the kept hypothesis, its refinement): see :func:`register`. Adds the seconds
-    of its steps to ``timings``."""
+    """(index of the kept hypothesis, its refinement): see :func:`register`, with every
+    setting from ``config``. Adds the seconds of its steps to ``timings``."""
     from ._coarse import correlation_peaks
     from ._refine import refine_pose
 
@@ -153,16 +148,17 @@ def _refine_hypotheses(
     # the fitness on that subset ranks the starts. Only the winner is refined on every surfel
     # with refine_pose's defaults. Bad starts run to their last update, so the stride takes most
     # of the refinement's time off.
+    coarse_surfels = config.coarse_surfels
     stride = max(1, len(src) // coarse_surfels) if coarse_surfels > 0 else 1
     coarse = src.select(np.arange(0, len(src), stride)) if stride > 1 else src
     first_pass: dict[str, object] = {
-        "max_correspondence_distance": _D.coarse_max_correspondence_distance,
+        "max_correspondence_distance": config.coarse_max_correspondence_distance,
         "num_threads": num_threads,
     }
     if stride > 1:
-        first_pass["max_iterations"] = _D.coarse_iterations
+        first_pass["max_iterations"] = config.coarse_iterations
     t0 = time.perf_counter()
-    starts = _starts(coarse, tgt, hypotheses, top_k, num_threads)
+    starts = _starts(coarse, tgt, hypotheses, config, num_threads)
     t1 = time.perf_counter()
     # One call for every start: the target's kd-tree is built once. Screening: after a few
     # updates only the best few starts go on, which saves most of the updates of starts that
@@ -171,12 +167,12 @@ def _refine_hypotheses(
     poses = np.stack([pose for _, pose in starts])
     origin = list(range(len(starts)))
     rest = first_pass
-    screen = _D.coarse_screen_iterations
-    if stride > 1 and 0 < screen < _D.coarse_iterations and len(starts) > _D.coarse_keep:
+    screen, keep = config.coarse_screen_iterations, config.coarse_keep
+    if stride > 1 and 0 < screen < config.coarse_iterations and len(starts) > keep:
         screened = refine_pose(coarse, tgt, poses, **{**first_pass, "max_iterations": screen})
-        origin = _best(screened, _D.coarse_keep)
+        origin = _best(screened, keep)
         poses = np.stack([screened[j].transformation for j in origin])
-        rest = {**first_pass, "max_iterations": _D.coarse_iterations - screen}
+        rest = {**first_pass, "max_iterations": config.coarse_iterations - screen}
     results = refine_pose(coarse, tgt, poses, **rest)
     winner = _best(results, 1)[0]
     best = (starts[origin[winner]][0], results[winner])
@@ -186,7 +182,7 @@ def _refine_hypotheses(
     # finds the translation again; the better of the two goes on to all surfels.
     pose = best[1].transformation
     shifted = pose.copy()
-    shifts, _ = correlation_peaks(coarse, tgt, pose[None, :3, :3], **_correlation(num_threads))
+    shifts, _ = correlation_peaks(coarse, tgt, pose[None, :3, :3], config, num_threads=num_threads)
     shifted[:3, 3] = shifts[0]
     polished = refine_pose(coarse, tgt, shifted, **rest)
     kept = polished if polished.fitness > best[1].fitness else best[1]
@@ -195,6 +191,81 @@ def _refine_hypotheses(
     timings.update(starts=t1 - t0, first_pass=t2 - t1, polish=t3 - t2)
     timings["final_refinement"] = time.perf_counter() - t3
     return best[0], final
+
+
+def _valid_xyz(value: object) -> np.ndarray | None:
+    """float64 (x, y, z) of the finite rows of raw points or surfel positions that are not the
+    (0, 0, 0) no-return placeholder (what make_surfels would use); None when the input is not an
+    array of points (make_surfels names the problem then)."""
+    if isinstance(value, Surfels):
+        xyz = value.positions.astype(np.float64)
+    else:
+        try:
+            arr = np.asarray(value)
+        except Exception:  # noqa: BLE001 - ragged input: as_surfels raises the named error
+            return None
+        if arr.ndim != 2 or arr.shape[1] not in (3, 4) or arr.dtype.kind not in "fiu":
+            return None
+        xyz = arr[:, :3].astype(np.float64)
+    return xyz[np.all(np.isfinite(xyz), axis=1) & np.any(xyz != 0.0, axis=1)]
+
+
+def _centroid(xyz: np.ndarray | None) -> np.ndarray | None:
+    return xyz.mean(axis=0) if xyz is not None and len(xyz) else None
+
+
+def _check_enough(name: str, xyz: np.ndarray | None, value: object) -> None:
+    """Refuse a scan too small to register, naming it and its count (not make_surfels' "k (16)
+    is larger ..." about a k the caller never passed)."""
+    from .config import REFINE_DEFAULTS, SURFEL_DEFAULTS
+
+    need = REFINE_DEFAULTS.min_correspondences
+    if isinstance(value, Surfels):
+        if len(value) < need:
+            raise ValueError(
+                f"{name} has {len(value)} surfels, too few to register: the refinement needs at "
+                f"least {need} (refine_pose's min_correspondences)"
+            )
+    elif xyz is not None and len(xyz) < SURFEL_DEFAULTS.k:
+        raise ValueError(
+            f"{name} has {len(xyz)} valid points, too few to register: surfel extraction needs "
+            f"at least {SURFEL_DEFAULTS.k} (make_surfels' k) and the refinement {need} surfels"
+        )
+
+
+def _local_origin(
+    source_xyz: np.ndarray | None, target_xyz: np.ndarray | None, config: RegisterConfig
+) -> np.ndarray | None:
+    """The origin of register's local frame (the target's centroid), or None to work in the
+    caller's frame: see ``RegisterConfig.local_frame_distance``."""
+    centres = [_centroid(source_xyz), _centroid(target_xyz)]
+    if centres[1] is None or not any(
+        c is not None and np.linalg.norm(c) > config.local_frame_distance for c in centres
+    ):
+        return None
+    return centres[1]
+
+
+def _to_local(value: object, origin: np.ndarray) -> object:
+    """``value`` (raw points or Surfels) moved by ``-origin``, in float64 for raw points; the
+    (0, 0, 0) placeholders stay where they are, so that make_surfels still skips them."""
+    if isinstance(value, Surfels):
+        T = np.eye(4)
+        T[:3, 3] = -origin
+        return value.transform(T)
+    arr = np.array(value, dtype=np.float64)  # a copy: the caller's array is not touched
+    placeholder = np.all(arr[:, :3] == 0.0, axis=1)
+    arr[:, :3] -= origin
+    arr[placeholder, :3] = 0.0
+    return arr
+
+
+def _to_caller(T: np.ndarray, origin: np.ndarray) -> np.ndarray:
+    """A pose between the local frames (p - origin) as a pose in the caller's frame:
+    t = t_local + origin - R origin."""
+    out = np.array(T, dtype=np.float64)
+    out[..., :3, 3] += origin - out[..., :3, :3] @ origin
+    return out
 
 
 def _resolve_model(model: object) -> SurfelRegNet:
@@ -223,8 +294,9 @@ def register(
     *,
     model: SurfelRegNet | None = None,
     refine: bool = True,
-    top_k: int = _D.top_k,
-    coarse_surfels: int = _D.coarse_surfels,
+    config: RegisterConfig | None = None,
+    top_k: int | None = None,
+    coarse_surfels: int | None = None,
     num_threads: int | None = None,
 ) -> RegistrationResult:
     """Register ``source`` onto ``target``: network pose hypotheses, then ICP refinement.
@@ -245,23 +317,34 @@ def register(
     the fittest go on); the fittest is refined on all surfels, after its translation has been
     searched again under its refined rotation (kept when that fits better).
 
+    Clouds far from their frame's origin (georeferenced: see
+    ``RegisterConfig.local_frame_distance``) are registered in a local frame centred on the
+    target; every returned pose is in the caller's frame all the same.
+
     Parameters
     ----------
     source, target : Surfels or (N, 3)/(N, 4) array_like
         Raw points (metres, optional intensity column) go through :func:`make_surfels` with
-        its defaults.
+        its defaults (pass float64 for coordinates of thousands of metres).
     model : surfelcore.nn.SurfelRegNet, optional
         Default: :func:`surfelcore.load_model` (the bundled weights).
     refine : bool
         False returns the network's own best pose.
-    top_k : int
-        Rotation hypotheses to refine (1 for the flatten head).
-    coarse_surfels : int
+    config : RegisterConfig, optional
+        Every setting of the search and the refinement passes (default
+        ``surfelcore.config.REGISTER_DEFAULTS``).
+    top_k : int, optional
+        Rotation hypotheses to refine (1 for the flatten head); overrides ``config.top_k``.
+    coarse_surfels : int, optional
         Source surfels (an even stride) each start is refined with before the best one is
-        refined on all; 0 refines every start on all surfels.
+        refined on all; 0 refines every start on all surfels. Overrides
+        ``config.coarse_surfels``.
     num_threads : int, optional
-        Threads for surfel extraction, the network (torch, restored afterwards) and the
-        refinement. Default: every core for the C++ stages, torch's current setting.
+        Threads for surfel extraction, the correlation and the refinement (default: every
+        core). The network always runs on one torch thread (torch's setting is restored
+        afterwards), so that the pose is bitwise the same for every ``num_threads``. In a
+        process forked after surfelcore was imported (``multiprocessing``'s default on Linux)
+        always 1, since OpenMP cannot start threads there; results do not depend on it.
 
     Returns
     -------
@@ -279,24 +362,54 @@ def register(
     t_start = time.perf_counter()
     if not isinstance(refine, bool):
         raise TypeError(f"refine must be a bool, got {type(refine).__name__}")
-    top_k = integer(top_k, "top_k", 1)
-    coarse_surfels = integer(coarse_surfels, "coarse_surfels", 0)
+    if config is None:
+        config = REGISTER_DEFAULTS
+    elif not isinstance(config, RegisterConfig):
+        raise TypeError(
+            f"config must be a surfelcore.config.RegisterConfig, got {type(config).__name__}"
+        )
+    top_k = integer(config.top_k if top_k is None else top_k, "top_k", 1)
+    coarse_surfels = integer(
+        config.coarse_surfels if coarse_surfels is None else coarse_surfels, "coarse_surfels", 0
+    )
+    if (top_k, coarse_surfels) != (config.top_k, config.coarse_surfels):
+        config = dataclasses.replace(config, top_k=top_k, coarse_surfels=coarse_surfels)
     if top_k > 60:
         raise ValueError(f"top_k must be at most 60 (the rotation hypotheses), got {top_k}")
     if num_threads is not None:
         num_threads = integer(num_threads, "num_threads", 1)
+    if in_forked_child():
+        # OpenMP (ours and torch's, one libgomp) cannot start threads after fork (see _fork):
+        # one thread everywhere, set before load_model builds the network with torch.
+        num_threads = 1
+        torch.set_num_threads(1)
     net = _resolve_model(model)
     timings: dict[str, float] = {}
+    # Far from the origin: shift both clouds before make_surfels, whose float32 surfels would
+    # lose centimetres there, and whose sensor (like the correlation's box) sits at the origin.
+    xyz = {"source": _valid_xyz(source), "target": _valid_xyz(target)}
+    for name, value in (("source", source), ("target", target)):
+        if not isinstance(value, Surfels):  # surfels: checked below, with the refinement
+            _check_enough(name, xyz[name], value)
+    origin = _local_origin(xyz["source"], xyz["target"], config)
+    if origin is not None:
+        source, target = _to_local(source, origin), _to_local(target, origin)
 
+    # The network runs on one torch thread whatever num_threads says: torch's CPU matrix
+    # products split their sums by thread count, which moves the hypotheses by ~1e-6 and the
+    # refined pose by ~1e-15, and the result must not depend on num_threads (bitwise). The
+    # encoder is a small share of register's time; the C++ stages keep num_threads.
     previous_threads = torch.get_num_threads()
-    if num_threads is not None:
-        torch.set_num_threads(num_threads)
+    torch.set_num_threads(1)
     try:
         from .nn import SurfelBatch
 
         t0 = time.perf_counter()
         src = as_surfels(source, "source", num_threads)
         tgt = as_surfels(target, "target", num_threads)
+        if refine:
+            for name, s in (("source", src), ("target", tgt)):
+                _check_enough(name, None, s)  # e.g. 200 points in two voxels
         param = next(net.parameters())
 
         def network_input(s: Surfels) -> SurfelBatch:
@@ -312,7 +425,7 @@ def register(
         else:
             net_src, net_tgt = network_input(src), network_input(tgt)
         timings["surfels"] = time.perf_counter() - t0
-        searched = _searched_hypotheses() if refine else 0
+        searched = _searched_hypotheses(config) if refine else 0
         pred = net.predict(net_src, net_tgt, top_k=max(top_k, searched))
     finally:
         torch.set_num_threads(previous_threads)
@@ -327,13 +440,15 @@ def register(
     )
     t0 = time.perf_counter()
     if refine:
-        kept = _refine_hypotheses(
-            src, tgt, pred.hypotheses, top_k, coarse_surfels, num_threads, timings
-        )
+        kept = _refine_hypotheses(src, tgt, pred.hypotheses, config, num_threads, timings)
         result.hypothesis, refined = kept
         result.transformation = np.asarray(refined.transformation, dtype=np.float64)
         result.fitness = float(refined.fitness)
         result.rmse = float(refined.rmse)
     timings["refinement"] = time.perf_counter() - t0
+    if origin is not None:
+        result.transformation = _to_caller(result.transformation, origin)
+        result.network_transformation = _to_caller(result.network_transformation, origin)
+        result.hypotheses = _to_caller(result.hypotheses, origin)
     timings["total"] = time.perf_counter() - t_start
     return result

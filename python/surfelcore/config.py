@@ -6,7 +6,9 @@ explicit values and has no defaults of its own. ``surfelcore config`` prints the
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+import math
+import numbers
+from dataclasses import asdict, dataclass, fields
 
 
 @dataclass(frozen=True)
@@ -124,6 +126,101 @@ class RegisterConfig:
     correlation_plane_angle_deg: float | None = 30.0
     """Surfels within this angle of the target's dominant normal (the ground) are left out of
     the correlation; None keeps them (see ``_coarse.correlation_peaks``)."""
+    correlation_height: float = 8.0
+    """Surfels within this vertical distance (m) of each scan's origin enter the correlation."""
+    correlation_max_vertical_shift: float = 8.0
+    """Vertical translations (m, up and down) the correlation searches."""
+    correlation_chunk: int = 16
+    """Rotations per FFT batch of the correlation (memory against call overhead; the result does
+    not depend on it)."""
+    search_min_separation_deg: float = 7.5
+    """Rotations the normal-agreement prefilter keeps are at least this far apart (degrees; half
+    of ``search_step_deg``), so that the overlap ranking sees distinct candidates."""
+    agreement_z_bins: int = 16
+    """Normal agreement: the equal-area sphere grid has this many bands in z ..."""
+    agreement_azimuth_bins: int = 32
+    """... times this many in azimuth (16 x 32 = 512 cells of ~9 degrees)."""
+    agreement_kappa: float = 20.0
+    """Concentration of the von Mises-Fisher smoothing of the target's normal histogram
+    (20: ~13 degrees)."""
+    local_frame_distance: float = 1000.0
+    """When either scan's centroid lies farther than this (m) from the origin of the caller's
+    frame (georeferenced clouds, UTM), the origin cannot be the sensor, and float32 surfels
+    there lose centimetres: register then works in a local frame centred on the target's
+    centroid (both scans shifted by it, in float64, before surfel extraction) and returns the
+    pose in the caller's frame. Nearer, the frame is used as given (the sensor at its origin)."""
+    agreement_power: float = 0.25
+    """Cell masses of the normal histograms are raised to this power: the ground holds most of a
+    LiDAR scan's normals and pins only two of the three angles; at full weight a degree of tilt
+    outweighs the walls that fix the heading."""
+
+    def __post_init__(self) -> None:
+        # A config is user input: refuse what would fail deep inside (a zero step, a NaN) or
+        # allocate without bound (a 1 mm correlation cell, a 1-degree search grid).
+        for f in fields(self):
+            value = getattr(self, f.name)
+            if f.name == "correlation_plane_angle_deg" and value is None:
+                continue
+            if f.type in ("int", int):
+                lo = 1 if f.name in _POSITIVE_INTS else 0
+                if isinstance(value, bool) or not isinstance(value, numbers.Integral):
+                    raise TypeError(
+                        f"RegisterConfig.{f.name} must be an integer, got {type(value).__name__}"
+                    )
+                if not lo <= value <= 1_000_000:
+                    raise ValueError(
+                        f"RegisterConfig.{f.name} must be in [{lo}, 1000000], got {value}"
+                    )
+            else:
+                if isinstance(value, bool) or not isinstance(value, numbers.Real):
+                    raise TypeError(
+                        f"RegisterConfig.{f.name} must be a number, got {type(value).__name__}"
+                    )
+                if not (math.isfinite(value) and value > 0):
+                    raise ValueError(
+                        f"RegisterConfig.{f.name} must be positive and finite, got {value}"
+                    )
+        if self.top_k > 60 or self.search_hypotheses > 60:
+            raise ValueError("RegisterConfig.top_k and search_hypotheses are at most 60")
+        if self.coarse_keep < 1:
+            raise ValueError("RegisterConfig.coarse_keep must be at least 1, got 0")
+        angle = self.correlation_plane_angle_deg
+        if angle is not None and angle >= 90:
+            raise ValueError(
+                f"RegisterConfig.correlation_plane_angle_deg must be below 90, got {angle}"
+            )
+        cells = math.prod(
+            math.ceil((2 * half + window) / self.correlation_cell)
+            for half, window in (
+                (self.correlation_extent, self.correlation_max_shift),
+                (self.correlation_extent, self.correlation_max_shift),
+                (self.correlation_height, self.correlation_max_vertical_shift),
+            )
+        )
+        if cells > _MAX_CORRELATION_CELLS:
+            raise ValueError(
+                f"RegisterConfig: the correlation grid would have {cells} cells (at most "
+                f"{_MAX_CORRELATION_CELLS}); raise correlation_cell or lower the extents"
+            )
+        per_ball = (2 * math.floor(self.search_radius_deg / self.search_step_deg) + 1) ** 3
+        if per_ball > _MAX_SEARCH_GRID:
+            raise ValueError(
+                f"RegisterConfig: search_radius_deg / search_step_deg gives a grid of {per_ball} "
+                f"rotations per hypothesis (at most {_MAX_SEARCH_GRID})"
+            )
+        if self.agreement_z_bins * self.agreement_azimuth_bins > 1 << 16:
+            raise ValueError("RegisterConfig: agreement_z_bins * agreement_azimuth_bins > 65536")
+
+
+_POSITIVE_INTS = {
+    "top_k",
+    "coarse_iterations",
+    "correlation_chunk",
+    "agreement_z_bins",
+    "agreement_azimuth_bins",
+}
+_MAX_CORRELATION_CELLS = 1 << 22  # 4 M cells: 16 MB per float32 grid (x chunk of them)
+_MAX_SEARCH_GRID = 9261  # 21^3: a step of a tenth of the radius
 
 
 SURFEL_DEFAULTS = SurfelConfig()

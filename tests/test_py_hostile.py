@@ -1,0 +1,485 @@
+"""Hostile use of the Python layer (issue 13): fork, far-away coordinates, bad surfels, bad
+models, misleading messages. Cases that used to hang or kill the interpreter run in a
+subprocess with a timeout."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+import textwrap
+
+import numpy as np
+import pytest
+
+from conftest import REPO, load_bin, shared_file
+
+
+def run_python(code: str, timeout: float) -> subprocess.CompletedProcess[str]:
+    """Run ``code`` in a fresh interpreter with this checkout's package first on the path."""
+    env_path = str(REPO / "python")
+    return subprocess.run(
+        [sys.executable, "-c", f"import sys; sys.path.insert(0, {env_path!r})\n" + code],
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+    )
+
+
+def rotation_error_deg(T: np.ndarray, T_ref: np.ndarray) -> float:
+    R = T[:3, :3].T @ T_ref[:3, :3]
+    return float(np.degrees(np.arccos(np.clip((np.trace(R) - 1) / 2, -1, 1))))
+
+
+# --- 4: fork after OpenMP -------------------------------------------------------------------
+
+
+def test_pool_over_make_surfels_after_the_parent_used_two_threads(hdl32_scan):
+    """A fork Pool used to hang in the first parallel region (libgomp's pool does not survive
+    fork); now each child runs on one thread and gives the parent's result."""
+    path = shared_file("hdl32", "source.bin")
+    code = textwrap.dedent(f"""
+        import multiprocessing as mp
+        import numpy as np
+        import surfelcore
+        pts = np.fromfile({str(path)!r}, np.float32).reshape(-1, 4)[::3]
+        ref = surfelcore.make_surfels(pts, num_threads=2).positions
+
+        def work(nt):
+            return surfelcore.make_surfels(pts, num_threads=nt).positions
+
+        if __name__ == "__main__":
+            with mp.get_context("fork").Pool(2) as pool:
+                out = pool.map(work, [None, 2, 1])
+            assert all(np.array_equal(o, ref) for o in out)
+            print("ok")
+    """)
+    done = run_python(code, timeout=60)
+    assert done.returncode == 0 and done.stdout.strip() == "ok", done.stderr[-2000:]
+
+
+@pytest.mark.slow
+def test_pool_over_register_after_the_parent_used_two_threads():
+    """register in a forked child used to hang even with num_threads=1 (inside a torch op while
+    load_model built the network); now it returns the parent's pose."""
+    src = shared_file("hdl32", "source.bin")
+    tgt = shared_file("hdl32", "target.bin")
+    code = textwrap.dedent(f"""
+        import multiprocessing as mp
+        import numpy as np
+        import surfelcore
+        src = np.fromfile({str(src)!r}, np.float32).reshape(-1, 4)[::4]
+        tgt = np.fromfile({str(tgt)!r}, np.float32).reshape(-1, 4)[::4]
+        surfelcore.make_surfels(src, num_threads=2)
+        ref = surfelcore.register(src, tgt, num_threads=2).transformation
+
+        def work(nt):
+            return surfelcore.register(src, tgt, num_threads=nt).transformation
+
+        if __name__ == "__main__":
+            with mp.get_context("fork").Pool(2) as pool:
+                out = pool.map(work, [None, 1])
+            assert all(np.array_equal(o, ref) for o in out), [np.abs(o - ref).max() for o in out]
+            print("ok")
+    """)
+    done = run_python(code, timeout=120)
+    assert done.returncode == 0 and done.stdout.strip() == "ok", done.stderr[-2000:]
+
+
+# --- register's pose does not depend on num_threads -----------------------------------------
+
+
+@pytest.mark.slow
+def test_register_is_bitwise_equal_for_one_and_two_threads():
+    """The network used to run on num_threads torch threads, whose matrix products round
+    differently (the pose moved by 4e-15); now the pose is bitwise the same, whatever torch's
+    own setting, which register restores."""
+    import torch
+
+    import surfelcore
+
+    src = load_bin(shared_file("hdl32", "source.bin"))
+    tgt = load_bin(shared_file("hdl32", "target.bin"))
+    previous = torch.get_num_threads()
+    try:
+        torch.set_num_threads(2)
+        one = surfelcore.register(src, tgt, num_threads=1)
+        assert torch.get_num_threads() == 2
+        two = surfelcore.register(src, tgt, num_threads=2)
+        torch.set_num_threads(1)
+        default = surfelcore.register(src, tgt)
+    finally:
+        torch.set_num_threads(previous)
+    np.testing.assert_array_equal(one.transformation, two.transformation)
+    np.testing.assert_array_equal(one.transformation, default.transformation)
+    np.testing.assert_array_equal(one.hypotheses, two.hypotheses)
+
+
+# --- 10: far from the origin ----------------------------------------------------------------
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("shift", [(1e4, 1e4, 0.0), (1e5, -1e5, 20.0)])
+def test_register_far_from_the_origin_succeeds_as_near_it(shift):
+    """Georeferenced clouds (both scans moved together, float64) used to give RE 16 deg / TE
+    3.8 km with fitness 0; now the pose, returned in the caller's frame, is as good as for the
+    unshifted pair."""
+    import surfelcore
+
+    src = load_bin(shared_file("hdl32", "source.bin")).astype(np.float64)
+    tgt = load_bin(shared_file("hdl32", "target.bin")).astype(np.float64)
+    path = shared_file("hdl32", "T_target_source.txt")
+    T_ref = np.loadtxt(path, comments="#")
+    S = np.eye(4)
+    S[:3, 3] = shift
+    src[:, :3] += shift
+    tgt[:, :3] += shift
+    result = surfelcore.register(src, tgt, num_threads=1)
+    # The pose in the caller's frame, taken back to the scans' own frame for the error (a
+    # rotation error times 14 km is no measure of the registration).
+    T = np.linalg.inv(S) @ result.transformation @ S
+    assert rotation_error_deg(T, T_ref) < 0.5
+    assert np.linalg.norm(T[:3, 3] - T_ref[:3, 3]) < 0.05
+    assert result.fitness > 0.5
+    for H in (result.network_transformation, *result.hypotheses):  # caller's frame too
+        np.testing.assert_allclose(H[:3, :3] @ H[:3, :3].T, np.eye(3), atol=1e-5)
+        assert np.linalg.norm(H[:3, 3] - (shift - H[:3, :3] @ shift)) < 50.0
+
+
+def test_local_frame_round_trip_and_threshold():
+    """Near the origin register keeps the caller's frame (poses unchanged); far from it the
+    local pose maps back exactly: T_caller @ p == origin + T_local @ (p - origin)."""
+    from surfelcore._register import _local_origin, _to_caller, _to_local, _valid_xyz
+    from surfelcore.config import REGISTER_DEFAULTS
+    from surfelcore.data import axis_angle_matrix
+
+    rng = np.random.default_rng(0)
+    near = rng.uniform(-50, 50, (1000, 4))
+    assert _local_origin(_valid_xyz(near), _valid_xyz(near), REGISTER_DEFAULTS) is None
+    far = near.copy()
+    far[:, :3] += [3e5, 5e6, 40.0]
+    far[:10, :3] = 0.0  # no-return placeholders: not part of the centroid, still skipped
+    origin = _local_origin(_valid_xyz(near), _valid_xyz(far), REGISTER_DEFAULTS)
+    np.testing.assert_allclose(origin, far[10:, :3].mean(0))
+    local = _to_local(far, origin)
+    assert np.all(local[:10, :3] == 0.0) and np.abs(local[10:, :3]).max() < 100
+    np.testing.assert_array_equal(local[:, 3], far[:, 3])
+    T_local = np.eye(4)
+    T_local[:3, :3] = axis_angle_matrix(np.array([0.2, 0.1, 1.0]), 40.0)
+    T_local[:3, 3] = [1.0, -2.0, 0.5]
+    p = far[10:20, :3]
+    expected = origin + (p - origin) @ T_local[:3, :3].T + T_local[:3, 3]
+    T = _to_caller(T_local, origin)
+    np.testing.assert_allclose(p @ T[:3, :3].T + T[:3, 3], expected, rtol=0, atol=1e-6)
+
+
+# --- 16: register's message for a tiny scan --------------------------------------------------
+
+
+def test_register_on_ten_points_names_the_scan_and_the_counts():
+    """It said "k (16) is larger than the number of points (10)" although the caller passed no
+    k; now it says which scan is too small, by how much, and what the minimum is."""
+    import surfelcore
+
+    rng = np.random.default_rng(0)
+    big = rng.uniform(-10, 10, (5000, 3))
+    tiny = rng.uniform(-10, 10, (10, 3))
+    with pytest.raises(ValueError, match=r"^source has 10 valid points, too few to register"):
+        surfelcore.register(tiny, big)
+    with pytest.raises(ValueError, match=r"^target has 10 valid points, too few to register"):
+        surfelcore.register(big, tiny)
+    with_nans = np.concatenate([tiny, np.full((50, 3), np.nan), np.zeros((50, 3))])
+    with pytest.raises(ValueError, match=r"target has 10 valid points"):
+        surfelcore.register(big, with_nans)
+    # 300 points in one corner: enough points, too few surfels for the refinement.
+    clump = rng.uniform(0, 0.5, (300, 3)) + [5.0, 0.0, 0.0]
+    with pytest.raises(ValueError, match=r"^source has \d+ surfels, too few to register"):
+        surfelcore.register(clump, big)
+    few = surfelcore.make_surfels(big).select(np.arange(12))
+    with pytest.raises(ValueError, match=r"^target has 12 surfels, too few to register"):
+        surfelcore.register(big, few)
+
+
+# --- 12b: Surfels refuses what is not a surfel ----------------------------------------------
+
+
+def _surfel_arrays(m: int = 50) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    rng = np.random.default_rng(1)
+    normals = rng.standard_normal((m, 3))
+    normals /= np.linalg.norm(normals, axis=1, keepdims=True)
+    return rng.uniform(-5, 5, (m, 3)), normals, rng.uniform(0, 1, m)
+
+
+@pytest.mark.parametrize("length", [0.0, 2.0, 0.99])
+def test_surfels_refuse_zero_and_non_unit_normals(length):
+    from surfelcore import Surfels
+
+    p, n, r = _surfel_arrays()
+    n[7] *= length
+    with pytest.raises(ValueError, match=r"normals must be unit vectors.*row 7"):
+        Surfels(p, n, r)
+
+
+def test_surfels_rescale_nearly_unit_normals_and_keep_unit_ones_bitwise():
+    from surfelcore import Surfels
+
+    p, n, r = _surfel_arrays()
+    exact = Surfels(p, n, r)
+    np.testing.assert_array_equal(exact.normals, n.astype(np.float32))
+    n[3] *= 1.0005  # a sloppy float32 normalisation: accepted, made unit
+    s = Surfels(p, n, r)
+    assert abs(np.linalg.norm(s.normals[3].astype(np.float64)) - 1.0) < 1e-6
+    np.testing.assert_array_equal(np.delete(s.normals, 3, 0), np.delete(exact.normals, 3, 0))
+
+
+@pytest.mark.parametrize("field", ["positions", "normals", "radii", "intensity"])
+def test_surfels_refuse_non_finite_values_naming_the_array(field):
+    from surfelcore import Surfels
+
+    p, n, r = _surfel_arrays()
+    arrays = {"positions": p, "normals": n, "radii": r, "intensity": np.ones(len(p))}
+    arrays[field][4] = np.inf if field == "intensity" else np.nan
+    with pytest.raises(ValueError, match=rf"^{field} must be finite \(1 of 50 rows"):
+        Surfels(**arrays)
+
+
+@pytest.mark.parametrize(
+    "bad",
+    [
+        np.diag([2.0, 2.0, 2.0, 1.0]),  # scale: normals of length 2
+        np.diag([1.0, 1.0, -1.0, 1.0]),  # reflection: det -1
+        np.array([[1, 0.1, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1.0]]),  # shear
+        np.array([[1, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0], [0.5, 0, 0, 1.0]]),  # projective
+        np.full((4, 4), np.nan),
+    ],
+)
+def test_transform_refuses_a_non_rigid_matrix(bad):
+    from surfelcore import Surfels
+
+    s = Surfels(*_surfel_arrays())
+    with pytest.raises(ValueError, match=r"^T must be"):
+        s.transform(bad)
+
+
+def test_transform_accepts_a_rigid_pose_to_rounding():
+    from surfelcore import Surfels
+    from surfelcore.data import axis_angle_matrix
+
+    s = Surfels(*_surfel_arrays())
+    T = np.eye(4)
+    T[:3, :3] = axis_angle_matrix(np.array([1.0, 2.0, 3.0]), 70.0).astype(np.float32)
+    T[:3, 3] = [1.0, 2.0, 3.0]
+    moved = s.transform(T)
+    np.testing.assert_allclose(np.linalg.norm(moved.normals, axis=1), 1.0, atol=1e-6)
+
+
+# --- 13: hostile checkpoints -----------------------------------------------------------------
+
+
+def _tiny_checkpoint(tmp_path, name: str = "tiny.pt"):
+    import torch
+
+    from surfelcore import save_model
+    from surfelcore.nn import LayerConfig, ModelConfig, SurfelRegNet
+
+    cfg = ModelConfig(
+        num_points=32,
+        layers=(LayerConfig(8, 2, 0.4, 8),),
+        descriptor_channels=16,
+        attention_channels=16,
+        head_hidden=8,
+    )
+    torch.manual_seed(0)
+    return save_model(SurfelRegNet(cfg), tmp_path / name)
+
+
+def _rewrite_config(path, **changes) -> None:
+    """Edit the stored config of a checkpoint and re-sign its .json (a hostile author can)."""
+    import hashlib
+    import json
+
+    import torch
+
+    ckpt = torch.load(path, weights_only=True)
+    ckpt["config"].update(changes)
+    torch.save(ckpt, path)
+    side = path.with_suffix(".json")
+    info = json.loads(side.read_text())
+    info["config"] = ckpt["config"]
+    info["weights_sha256"] = hashlib.sha256(path.read_bytes()).hexdigest()
+    side.write_text(json.dumps(info))
+
+
+@pytest.mark.slow  # a fresh interpreter importing torch: ~4 s
+def test_hostile_model_config_is_refused_without_allocating(tmp_path):
+    """attention_channels=60000 made load_model allocate 14 GB; now the config's bounds refuse
+    it by name, and a config within bounds that the weights do not fit is refused before the
+    network is built (checked under a 2 GB address-space cap in a subprocess)."""
+    huge = _tiny_checkpoint(tmp_path, "huge.pt")
+    _rewrite_config(huge, attention_channels=60000)
+    wide = _tiny_checkpoint(tmp_path, "wide.pt")
+    _rewrite_config(
+        wide,
+        attention_channels=1024,
+        descriptor_channels=1024,
+        layers=[{"channels": 1024, "stride": 1, "radius": 0.4, "neighbours": 512}] * 16,
+    )
+    code = textwrap.dedent(f"""
+        import resource
+        import torch  # before the cap: importing torch alone maps more than 2 GB
+        import surfelcore
+        import psutil
+        vm = psutil.Process().memory_info().vms
+        resource.setrlimit(resource.RLIMIT_AS, (vm + (2 << 30), resource.RLIM_INFINITY))
+        for path, words in (({str(huge)!r}, "attention_channels"), ({str(wide)!r}, "do not fit")):
+            try:
+                surfelcore.load_model(path)
+            except ValueError as exc:
+                assert words in str(exc) and path in str(exc), exc
+            else:
+                raise SystemExit("loaded " + path)
+        print("ok")
+    """)
+    done = run_python(code, timeout=120)
+    assert done.returncode == 0 and done.stdout.strip() == "ok", done.stderr[-2000:]
+
+
+@pytest.mark.parametrize(
+    ("field", "value"),
+    [
+        ("attention_channels", 60000),
+        ("num_points", 10**9),
+        ("head_hidden", 0),
+        ("flatten_hidden", [96, 10**7]),
+        ("kernel_ratio", float("nan")),
+        ("max_residual_angle", 100.0),
+        ("leaky_slope", -1.0),
+        ("pool_xyz", "yes"),
+        ("layers", []),
+    ],
+)
+def test_model_config_bounds_name_the_field(field, value):
+    from surfelcore.nn import ModelConfig
+
+    with pytest.raises(ValueError, match=rf"ModelConfig\.{field}"):
+        ModelConfig(**{field: value})
+
+
+@pytest.mark.parametrize(("field", "value"), [("channels", 10**6), ("neighbours", 10**5)])
+def test_layer_config_bounds_name_the_field(field, value):
+    from surfelcore.nn import LayerConfig
+
+    args = {"channels": 8, "stride": 2, "radius": 0.4, "neighbours": 8, field: value}
+    with pytest.raises(ValueError, match=rf"LayerConfig\.{field}"):
+        LayerConfig(**args)
+
+
+@pytest.mark.parametrize("location", ["bogus", "cuda:99", "meta", 3])
+def test_unknown_map_location_names_the_argument(tmp_path, location):
+    import torch
+
+    import surfelcore
+
+    path = _tiny_checkpoint(tmp_path)
+    if location == "cuda:99" and torch.cuda.device_count() > 99:
+        pytest.skip("a machine with 100 GPUs")
+    error = TypeError if isinstance(location, int) else ValueError
+    with pytest.raises(error, match="map_location"):
+        surfelcore.load_model(path, map_location=location)
+    assert surfelcore.load_model(path, map_location=torch.device("cpu")).config.num_points == 32
+
+
+def test_checkpoint_without_its_json_needs_the_callers_opt_in(tmp_path):
+    import surfelcore
+
+    path = _tiny_checkpoint(tmp_path)
+    reference = surfelcore.load_model(path)
+    path.with_suffix(".json").unlink()
+    with pytest.raises(ValueError, match=r"tiny\.json.*verify=False"):
+        surfelcore.load_model(path)
+    loaded = surfelcore.load_model(path, verify=False)
+    for a, b in zip(reference.state_dict().values(), loaded.state_dict().values(), strict=True):
+        assert a.equal(b)
+    with pytest.raises(TypeError, match="verify"):
+        surfelcore.load_model(path, verify="no")
+
+
+# --- 17: K of make_surfels_from_depth --------------------------------------------------------
+
+_K = np.array([[500.0, 0.0, 32.0], [0.0, 500.0, 24.0], [0.0, 0.0, 1.0]])
+
+
+def _bad_K(case: str) -> object:
+    K = _K.copy()
+    if case == "nan_fx":
+        K[0, 0] = np.nan
+    elif case == "inf_cx":
+        K[0, 2] = np.inf
+    elif case == "zero_fy":
+        K[1, 1] = 0.0
+    elif case == "skew":
+        K[0, 1] = 3.0
+    elif case == "last_row":
+        K[2] = [0.0, 0.0, 2.0]
+    elif case == "shape":
+        return np.eye(2)
+    elif case == "text":
+        return "K"
+    return K
+
+
+@pytest.mark.parametrize("with_cameras", [False, True])
+@pytest.mark.parametrize(
+    "case", ["nan_fx", "inf_cx", "zero_fy", "skew", "last_row", "shape", "text"]
+)
+def test_depth_intrinsics_are_checked_first_naming_K(case, with_cameras):
+    """K with NaN said "fov_deg must be positive"; with cameras= a 2x2 K was an IndexError."""
+    import surfelcore
+
+    depth = np.full((48, 64), 2.0)
+    kwargs = {"cameras": surfelcore.front_camera()} if with_cameras else {}
+    error = TypeError if case == "text" else ValueError
+    with pytest.raises(error, match=r"^K must"):
+        surfelcore.make_surfels_from_depth(depth, _bad_K(case), **kwargs)
+    s = surfelcore.make_surfels_from_depth(depth, _K, **kwargs)  # a good K still works
+    assert len(s) > 0
+
+
+# --- register's config is checked input ------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    ("change", "words"),
+    [
+        ({"search_step_deg": 0.0}, "search_step_deg must be positive"),
+        ({"correlation_cell": 0.001}, "correlation grid would have"),
+        ({"search_step_deg": 1.0}, "rotations per hypothesis"),
+        ({"agreement_kappa": float("nan")}, "agreement_kappa must be positive"),
+        ({"top_k": 61}, "at most 60"),
+        ({"correlation_plane_angle_deg": 90.0}, "correlation_plane_angle_deg must be below 90"),
+    ],
+)
+def test_register_config_refuses_values_that_would_fail_or_explode(change, words):
+    import dataclasses
+
+    from surfelcore.config import REGISTER_DEFAULTS
+
+    with pytest.raises(ValueError, match=words):
+        dataclasses.replace(REGISTER_DEFAULTS, **change)
+
+
+def test_register_takes_its_settings_from_the_config_object(hdl32_scan):
+    """One config path: the config passed is the one used (here a single start, no search, no
+    refinement of extra starts), and a wrong type is named."""
+    import dataclasses
+
+    import surfelcore
+    from surfelcore.config import REGISTER_DEFAULTS
+
+    with pytest.raises(TypeError, match="config must be a surfelcore.config.RegisterConfig"):
+        surfelcore.register(hdl32_scan, hdl32_scan, config={"top_k": 1})  # type: ignore[arg-type]
+    tgt = load_bin(shared_file("hdl32", "target.bin"))
+    cfg = dataclasses.replace(REGISTER_DEFAULTS, top_k=1, search_starts=0)
+    a = surfelcore.register(hdl32_scan, tgt, config=cfg, num_threads=1)
+    b = surfelcore.register(hdl32_scan, tgt, top_k=1, config=cfg, num_threads=1)
+    np.testing.assert_array_equal(a.transformation, b.transformation)
+    assert a.hypothesis == 0 and a.fitness > 0.5
