@@ -8,6 +8,9 @@
 #include <pybind11/numpy.h>
 #include <pybind11/pybind11.h>
 
+#include <algorithm>
+#include <iterator>
+#include <limits>
 #include <string>
 #include <vector>
 
@@ -41,6 +44,18 @@ ResidualType residual_from(const std::string& s) {
   throw std::invalid_argument("residual must be 'point_to_plane', 'symmetric' or 'plane_to_plane'");
 }
 
+std::string residual_name(ResidualType r) {
+  switch (r) {
+    case ResidualType::PointToPlane:
+      return "point_to_plane";
+    case ResidualType::Symmetric:
+      return "symmetric";
+    case ResidualType::PlaneToPlane:
+      break;
+  }
+  return "plane_to_plane";
+}
+
 RobustKernel kernel_from(const std::string& s) {
   if (s == "none") return RobustKernel::None;
   if (s == "huber") return RobustKernel::Huber;
@@ -48,20 +63,134 @@ RobustKernel kernel_from(const std::string& s) {
   throw std::invalid_argument("kernel must be 'none', 'huber' or 'geman_mcclure'");
 }
 
+std::string kernel_name(RobustKernel k) {
+  switch (k) {
+    case RobustKernel::None:
+      return "none";
+    case RobustKernel::Huber:
+      return "huber";
+    case RobustKernel::GemanMcClure:
+      break;
+  }
+  return "geman_mcclure";
+}
+
+/// A Python int in [lo, hi] for an integer field, else TypeError/ValueError naming the field
+/// (pybind11's own caster would answer 2**31 or -1 with its "incompatible arguments" dump).
+long long checked_int(const py::handle& value, const char* name, long long lo, long long hi) {
+  if (PyBool_Check(value.ptr()) || !PyLong_Check(value.ptr())) {
+    throw py::type_error(std::string(name) + " must be an integer, got " +
+                         std::string(py::str(py::type::handle_of(value).attr("__name__"))));
+  }
+  int overflow = 0;
+  const long long v = PyLong_AsLongLongAndOverflow(value.ptr(), &overflow);
+  if (overflow != 0 || v < lo || v > hi) {
+    throw py::value_error(std::string(name) + " must lie in [" + std::to_string(lo) + ", " +
+                          std::to_string(hi) + "], got " + std::string(py::str(value)));
+  }
+  return v;
+}
+
+constexpr long long kIntMax = std::numeric_limits<int>::max();
+
+/// The fields in declaration order: the repr, and the keyword constructor's names.
+const char* const kFields[] = {"residual",
+                               "kernel",
+                               "max_correspondence_distance",
+                               "kernel_scale",
+                               "kernel_scale_initial",
+                               "kernel_anneal",
+                               "max_normal_angle_deg",
+                               "plane_epsilon",
+                               "inlier_distance",
+                               "max_iterations",
+                               "rotation_epsilon_deg",
+                               "translation_epsilon",
+                               "min_correspondences",
+                               "num_threads"};
+
+py::list results_to_list(const std::vector<RefineOutput>& results) {
+  py::list out;
+  for (const RefineOutput& r : results) {
+    py::dict d;
+    d["transformation"] = r.transformation;
+    d["iterations"] = r.iterations;
+    d["converged"] = r.converged;
+    d["fitness"] = r.fitness;
+    d["rmse"] = r.rmse;
+    d["num_inliers"] = r.num_inliers;
+    d["num_correspondences"] = r.num_correspondences;
+    out.append(d);
+  }
+  return out;
+}
+
 }  // namespace
 
 void define_registration(py::module_& m) {
+  py::class_<RefineParams>(m, "RefineParams",
+                           "Every knob of the C++ refinement. The defaults are "
+                           "surfelcore.config.RefineConfig's; fields of the same name mean the "
+                           "same in the same units. Keywords set fields by name.")
+      .def(py::init([](const py::kwargs& kwargs) {
+             RefineParams p;
+             py::object self = py::cast(&p, py::return_value_policy::reference);
+             for (const auto& item : kwargs) {
+               const std::string key = py::str(item.first);
+               if (std::find(std::begin(kFields), std::end(kFields), key) == std::end(kFields)) {
+                 throw py::type_error("RefineParams has no field " + key);
+               }
+               py::setattr(self, item.first, item.second);
+             }
+             return p;
+           }))
+      .def_property(
+          "residual", [](const RefineParams& p) { return residual_name(p.residual); },
+          [](RefineParams& p, const std::string& s) { p.residual = residual_from(s); })
+      .def_property(
+          "kernel", [](const RefineParams& p) { return kernel_name(p.kernel); },
+          [](RefineParams& p, const std::string& s) { p.kernel = kernel_from(s); })
+      .def_readwrite("max_correspondence_distance", &RefineParams::max_correspondence_distance)
+      .def_readwrite("kernel_scale", &RefineParams::kernel_scale)
+      .def_readwrite("kernel_scale_initial", &RefineParams::kernel_scale_initial)
+      .def_readwrite("kernel_anneal", &RefineParams::kernel_anneal)
+      .def_readwrite("max_normal_angle_deg", &RefineParams::max_normal_angle_deg)
+      .def_readwrite("plane_epsilon", &RefineParams::plane_epsilon)
+      .def_readwrite("inlier_distance", &RefineParams::inlier_distance)
+      .def_property(
+          "max_iterations", [](const RefineParams& p) { return p.max_iterations; },
+          [](RefineParams& p, const py::object& v) {
+            p.max_iterations = static_cast<int>(checked_int(v, "max_iterations", 0, kIntMax));
+          })
+      .def_readwrite("rotation_epsilon_deg", &RefineParams::rotation_epsilon_deg)
+      .def_readwrite("translation_epsilon", &RefineParams::translation_epsilon)
+      .def_property(
+          "min_correspondences", [](const RefineParams& p) { return p.min_correspondences; },
+          [](RefineParams& p, const py::object& v) {
+            p.min_correspondences =
+                static_cast<std::size_t>(checked_int(v, "min_correspondences", 6, kIntMax));
+          })
+      .def_property(
+          "num_threads", [](const RefineParams& p) { return p.num_threads; },
+          [](RefineParams& p, const py::object& v) {
+            p.num_threads = static_cast<int>(checked_int(v, "num_threads", 0, kIntMax));
+          })
+      .def("__repr__", [](const py::object& self) {
+        std::string s = "RefineParams(";
+        for (std::size_t i = 0; i < std::size(kFields); ++i) {
+          if (i > 0) s += ", ";
+          s += std::string(kFields[i]) + "=" + std::string(py::repr(self.attr(kFields[i])));
+        }
+        return s + ")";
+      });
+
   m.def(
       "refine_pose",
       [](const FloatArray& src_positions, const FloatArray& src_normals,
          const FloatArray& src_weights, const FloatArray& tgt_positions,
          const FloatArray& tgt_normals, const FloatArray& tgt_weights,
          const py::array_t<double, py::array::c_style | py::array::forcecast>& initials,
-         const std::string& residual, const std::string& kernel, double max_correspondence_distance,
-         double kernel_scale, double kernel_scale_initial, double kernel_anneal,
-         double min_normal_cosine, double plane_epsilon, double inlier_distance, int max_iterations,
-         double rotation_epsilon, double translation_epsilon, std::size_t min_correspondences,
-         int num_threads) {
+         const RefineParams& params) {
         const SurfelsView source = surfels_view(src_positions, src_normals, src_weights, "source");
         const SurfelsView target = surfels_view(tgt_positions, tgt_normals, tgt_weights, "target");
         if (initials.ndim() != 3 || initials.shape(1) != 4 || initials.shape(2) != 4) {
@@ -73,47 +202,17 @@ void define_registration(py::module_& m) {
           starts[k] = Eigen::Map<const Eigen::Matrix<double, 4, 4, Eigen::RowMajor>>(
               initials.data() + 16 * k);
         }
-        RefineParams p;
-        p.residual = residual_from(residual);
-        p.kernel = kernel_from(kernel);
-        p.max_correspondence_distance = max_correspondence_distance;
-        p.kernel_scale = kernel_scale;
-        p.kernel_scale_initial = kernel_scale_initial;
-        p.kernel_anneal = kernel_anneal;
-        p.min_normal_cosine = min_normal_cosine;
-        p.plane_epsilon = plane_epsilon;
-        p.inlier_distance = inlier_distance;
-        p.max_iterations = max_iterations;
-        p.rotation_epsilon = rotation_epsilon;
-        p.translation_epsilon = translation_epsilon;
-        p.min_correspondences = min_correspondences;
-        p.num_threads = num_threads;
+        const RefineParams p = params;  // a copy: another thread may set fields without the GIL
         std::vector<RefineOutput> results;
         {
           py::gil_scoped_release release;
           results = refine(source, target, starts, p);
         }
-        py::list out;
-        for (const RefineOutput& r : results) {
-          py::dict d;
-          d["transformation"] = r.transformation;
-          d["iterations"] = r.iterations;
-          d["converged"] = r.converged;
-          d["fitness"] = r.fitness;
-          d["rmse"] = r.rmse;
-          d["num_inliers"] = r.num_inliers;
-          d["num_correspondences"] = r.num_correspondences;
-          out.append(d);
-        }
-        return out;
+        return results_to_list(results);
       },
       py::arg("src_positions"), py::arg("src_normals"), py::arg("src_weights"),
       py::arg("tgt_positions"), py::arg("tgt_normals"), py::arg("tgt_weights"), py::arg("initials"),
-      py::arg("residual"), py::arg("kernel"), py::arg("max_correspondence_distance"),
-      py::arg("kernel_scale"), py::arg("kernel_scale_initial"), py::arg("kernel_anneal"),
-      py::arg("min_normal_cosine"), py::arg("plane_epsilon"), py::arg("inlier_distance"),
-      py::arg("max_iterations"), py::arg("rotation_epsilon"), py::arg("translation_epsilon"),
-      py::arg("min_correspondences"), py::arg("num_threads"));
+      py::arg("params"));
 }
 
 }  // namespace surfelcore::bindings

@@ -9,11 +9,11 @@
 #include <Eigen/SVD>
 #include <algorithm>
 #include <cmath>
+#include <exception>
+#include <limits>
 #include <stdexcept>
 #include <string>
 #include <vector>
-
-#include "surfelcore/normals.hpp"
 
 namespace surfelcore {
 
@@ -28,6 +28,145 @@ constexpr std::ptrdiff_t kBlock = 512;
 constexpr double kUnitTolerance = 1e-3;
 /// The initial rotation block may deviate this much from orthonormal before we refuse it.
 constexpr double kRigidTolerance = 1e-3;
+/// Degrees to radians exactly as Python's math.radians computes it (x * (pi / 180)), so that the
+/// angles of RefineConfig give the same bits here as they did converted in Python.
+constexpr double kDegToRad = 3.14159265358979323846 / 180.0;
+/// Target points per kd-tree leaf.
+constexpr std::size_t kLeafSize = 8;
+
+/// @brief Exact 1-NN over an (m, 3) float32 cloud: the correspondence search of refine().
+///
+/// Built once per refine() call (serially: it may throw std::bad_alloc, outside any parallel
+/// region) and then queried one point at a time from inside the single parallel loop over source
+/// blocks: a query allocates nothing and cannot throw, so no nested parallel region and no
+/// per-block buffers are needed. The answer is the point with the smallest float32 squared
+/// distance (accumulated x, y, z in float, as FLANN's L2_Simple does), ties to the smallest
+/// index; it therefore does not depend on the tree's shape. The pruning bound is the squared
+/// distance to the child's slab along each split axis, computed from the same float differences,
+/// so by monotonic rounding it never exceeds the float distance of a point it prunes (exact).
+class NearestTree {
+ public:
+  static constexpr std::size_t kNone = std::numeric_limits<std::size_t>::max();
+
+  NearestTree(const float* points, std::size_t size) : entries_(size) {
+    for (std::size_t i = 0; i < size; ++i) {
+      entries_[i] = {{points[3 * i], points[3 * i + 1], points[3 * i + 2]}, i};
+    }
+    nodes_.reserve(2 * (size / kLeafSize + 1));
+    build(0, size);
+  }
+
+  /// Index of the nearest point to q; kNone only for a query with a NaN coordinate.
+  std::size_t nearest(const float* q) const noexcept {
+    float off[3] = {0.0f, 0.0f, 0.0f};
+    float best_d2 = std::numeric_limits<float>::infinity();
+    std::size_t best = kNone;
+    search(0, q, off, best_d2, best);
+    return best;
+  }
+
+ private:
+  /// A point and its index, stored in leaf order (a leaf is a contiguous run).
+  struct Entry {
+    float p[3];
+    std::size_t id;
+  };
+  struct Node {
+    std::size_t child[2] = {0, 0};   ///< 0 (the root, never a child): a leaf
+    std::size_t begin = 0, end = 0;  ///< leaf: its run of entries_
+    int axis = 0;
+    float left_max = 0.0f;   ///< largest coordinate along axis in child[0]
+    float right_min = 0.0f;  ///< smallest coordinate along axis in child[1]
+  };
+
+  /// Median split along the widest axis; leaves of at most kLeafSize points.
+  std::size_t build(std::size_t begin, std::size_t end) {
+    const std::size_t id = nodes_.size();
+    nodes_.emplace_back();
+    nodes_[id].begin = begin;
+    nodes_[id].end = end;
+    if (end - begin <= kLeafSize) return id;
+    float lo[3], hi[3];
+    for (int a = 0; a < 3; ++a) lo[a] = hi[a] = entries_[begin].p[a];
+    for (std::size_t i = begin + 1; i < end; ++i) {
+      for (int a = 0; a < 3; ++a) {
+        lo[a] = std::min(lo[a], entries_[i].p[a]);
+        hi[a] = std::max(hi[a], entries_[i].p[a]);
+      }
+    }
+    int axis = 0;
+    for (int a = 1; a < 3; ++a) {
+      if (hi[a] - lo[a] > hi[axis] - lo[axis]) axis = a;
+    }
+    if (!(hi[axis] > lo[axis])) return id;  // every point the same: one leaf
+    const std::size_t mid = begin + (end - begin) / 2;
+    const auto at = [&](std::size_t i) { return entries_.begin() + static_cast<std::ptrdiff_t>(i); };
+    std::nth_element(at(begin), at(mid), at(end), [axis](const Entry& x, const Entry& y) {
+      return x.p[axis] < y.p[axis] || (x.p[axis] == y.p[axis] && x.id < y.id);
+    });
+    float left_max = entries_[begin].p[axis];
+    for (std::size_t i = begin + 1; i < mid; ++i) left_max = std::max(left_max, entries_[i].p[axis]);
+    // Before the recursion, which reorders each half: nothing after mid is smaller.
+    const float right_min = entries_[mid].p[axis];
+    const std::size_t left = build(begin, mid);
+    const std::size_t right = build(mid, end);
+    Node& node = nodes_[id];  // after the recursion: emplace_back may have moved the nodes
+    node.child[0] = left;
+    node.child[1] = right;
+    node.axis = axis;
+    node.left_max = left_max;
+    node.right_min = right_min;
+    return id;
+  }
+
+  void search(std::size_t index, const float* q, float* off, float& best_d2,
+              std::size_t& best) const noexcept {
+    const Node& node = nodes_[index];
+    if (node.child[0] == 0) {
+      for (std::size_t i = node.begin; i < node.end; ++i) {
+        const Entry& e = entries_[i];
+        float d2 = 0.0f;  // accumulated x, y, z in float, as FLANN's L2_Simple
+        for (int a = 0; a < 3; ++a) {
+          const float diff = q[a] - e.p[a];
+          d2 += diff * diff;
+        }
+        if (d2 < best_d2 || (d2 == best_d2 && e.id < best)) {
+          best_d2 = d2;
+          best = e.id;
+        }
+      }
+      return;
+    }
+    const int a = node.axis;
+    const float gap_left = q[a] - node.left_max;    // > 0: q lies beyond the left child
+    const float gap_right = node.right_min - q[a];  // > 0: q lies before the right child
+    const bool left_first = gap_left <= gap_right;
+    // The nearer child first, unconditionally (visiting more is always exact); then the other
+    // unless its bound exceeds the best so far (<=: an equal distance may win by index).
+    search(node.child[left_first ? 0 : 1], q, off, best_d2, best);
+    const float old = off[a];
+    off[a] = std::max(old, left_first ? gap_right : gap_left);
+    const float bound = off[0] * off[0] + off[1] * off[1] + off[2] * off[2];
+    if (bound <= best_d2) search(node.child[left_first ? 1 : 0], q, off, best_d2, best);
+    off[a] = old;
+  }
+
+  std::vector<Entry> entries_;  ///< the points in leaf order
+  std::vector<Node> nodes_;     ///< nodes_[0] is the root
+};
+
+/// What refine() derives from the parameters once.
+struct Derived {
+  double min_normal_cosine = 0.0;  ///< cos(max_normal_angle_deg), clamped to [0, 1]
+  double rotation_epsilon = 0.0;   ///< radians
+};
+
+Derived derive(const RefineParams& p) {
+  Derived d;
+  d.min_normal_cosine = std::max(0.0, std::min(1.0, std::cos(p.max_normal_angle_deg * kDegToRad)));
+  d.rotation_epsilon = p.rotation_epsilon_deg * kDegToRad;
+  return d;
+}
 
 /// Per-block partial sums of one correspondence pass.
 struct BlockSum {
@@ -87,14 +226,14 @@ void validate(const RefineParams& p) {
     require(std::isfinite(p.kernel_anneal) && p.kernel_anneal > 0.0 && p.kernel_anneal <= 1.0,
             "kernel_anneal must lie in (0, 1]");
   }
-  require(p.min_normal_cosine >= 0.0 && p.min_normal_cosine <= 1.0,
-          "min_normal_cosine must lie in [0, 1]");
+  require(p.max_normal_angle_deg >= 0.0 && p.max_normal_angle_deg <= 90.0,
+          "max_normal_angle_deg must lie in [0, 90]");
   if (p.residual == ResidualType::PlaneToPlane) {
     require(p.plane_epsilon > 0.0 && p.plane_epsilon <= 1.0, "plane_epsilon must lie in (0, 1]");
   }
   require(p.max_iterations >= 0, "max_iterations must be non-negative");
-  require(std::isfinite(p.rotation_epsilon) && p.rotation_epsilon >= 0.0,
-          "rotation_epsilon must be finite and non-negative");
+  require(p.rotation_epsilon_deg >= 0.0 && p.rotation_epsilon_deg <= 180.0,
+          "rotation_epsilon_deg must lie in [0, 180]");
   require(std::isfinite(p.translation_epsilon) && p.translation_epsilon >= 0.0,
           "translation_epsilon must be finite and non-negative");
   require(p.min_correspondences >= 6, "min_correspondences must be at least 6 (six unknowns)");
@@ -139,99 +278,107 @@ Eigen::Matrix3d skew(const Eigen::Vector3d& v) {
   return m;
 }
 
-/// Pairs every source surfel with its nearest target surfel under T and accumulates, per block,
-/// the weighted normal equations (at kernel scale `scale`) and the inlier statistics.
-void correspondence_pass(const SurfelsView& source, const SurfelsView& target,
-                         const KnnIndex& index, const Eigen::Matrix4d& T, const RefineParams& p,
-                         double scale, int nt, std::vector<BlockSum>& blocks) {
-  const Eigen::Matrix3d R = T.topLeftCorner<3, 3>();
-  const Eigen::Vector3d t = T.topRightCorner<3, 1>();
+/// The sums of one block of source surfels [begin, begin + count) under T: serial, in source
+/// order, allocation-free (called inside the parallel loop; it cannot throw).
+BlockSum block_sum(const SurfelsView& source, const SurfelsView& target, const NearestTree& tree,
+                   const Eigen::Matrix3d& R, const Eigen::Vector3d& t, const RefineParams& p,
+                   const Derived& derived, double scale, std::size_t begin,
+                   std::size_t count) noexcept {
   const double max_d2 = p.max_correspondence_distance * p.max_correspondence_distance;
   const double inlier_d2 = p.inlier_distance * p.inlier_distance;
+  BlockSum s;
+  for (std::size_t i = begin; i < begin + count; ++i) {
+    const Eigen::Vector3d pm = R * row3(source.positions, i) + t;
+    const float query[3] = {static_cast<float>(pm.x()), static_cast<float>(pm.y()),
+                            static_cast<float>(pm.z())};
+    const std::size_t k = tree.nearest(query);
+    if (k == NearestTree::kNone) continue;  // a NaN query: no pair (finite inputs never give one)
+    const Eigen::Vector3d q = row3(target.positions, k);
+    const Eigen::Vector3d nq = row3(target.normals, k);
+    const Eigen::Vector3d d = pm - q;
+    const double d2 = d.squaredNorm();  // in double: the float32 search distance is coarser
+    if (d2 <= inlier_d2) {
+      const double r = nq.dot(d);
+      ++s.inliers;
+      s.inlier_sq += r * r;
+    }
+    if (d2 > max_d2) continue;
+    const double w_pair =
+        static_cast<double>(source.weights[i]) * static_cast<double>(target.weights[k]);
+    if (!(w_pair > 0.0)) continue;
+    Eigen::Vector3d np = R * row3(source.normals, i);
+    const double cosine = np.dot(nq);
+    if (std::abs(cosine) < derived.min_normal_cosine) continue;
+    if (cosine < 0.0) np = -np;  // orient as the target: both face their sensor
+
+    if (p.residual == ResidualType::PlaneToPlane) {
+      // Surfel covariances: eps along the normal, 1 across; scaled so that for parallel
+      // normals r^2 ~ (n . d)^2 in square metres and the kernel scale keeps its meaning.
+      const double e = p.plane_epsilon;
+      const Eigen::Matrix3d I = Eigen::Matrix3d::Identity();
+      const Eigen::Matrix3d C = (2.0 * I - nq * nq.transpose() - np * np.transpose()) +
+                                e * (nq * nq.transpose() + np * np.transpose());
+      const Eigen::Matrix3d M = (2.0 * e) * C.inverse();
+      const double r2 = d.dot(M * d);
+      const double w = w_pair * kernel_weight(p.kernel, std::sqrt(r2), scale);
+      if (!(w > 0.0)) continue;
+      Eigen::Matrix<double, 3, 6> J;
+      J.leftCols<3>() = -skew(pm);
+      J.rightCols<3>() = I;
+      const Eigen::Matrix<double, 6, 3> JtM = J.transpose() * M;
+      s.H.noalias() += w * JtM * J;
+      s.b.noalias() += w * JtM * d;
+    } else {
+      Vector6d J;
+      double r;
+      if (p.residual == ResidualType::Symmetric) {
+        const Eigen::Vector3d ns = np + nq;
+        const double len = ns.norm();  // >= sqrt(2): the normals agree in sign
+        r = ns.dot(d) / len;
+        J.head<3>() = (pm.cross(ns) + np.cross(d)) / len;
+        J.tail<3>() = ns / len;
+      } else {
+        r = nq.dot(d);
+        J.head<3>() = pm.cross(nq);
+        J.tail<3>() = nq;
+      }
+      const double w = w_pair * kernel_weight(p.kernel, r, scale);
+      if (!(w > 0.0)) continue;
+      s.H.noalias() += w * J * J.transpose();
+      s.b.noalias() += (w * r) * J;
+    }
+    ++s.pairs;
+  }
+  return s;
+}
+
+/// Pairs every source surfel with its nearest target surfel under T and accumulates, per block
+/// of kBlock source surfels, the weighted normal equations (at kernel scale `scale`) and the
+/// inlier statistics. One parallel loop; `blocks` is allocated by the caller, outside it.
+void correspondence_pass(const SurfelsView& source, const SurfelsView& target,
+                         const NearestTree& tree, const Eigen::Matrix4d& T, const RefineParams& p,
+                         const Derived& derived, double scale, int nt,
+                         std::vector<BlockSum>& blocks) {
+  const Eigen::Matrix3d R = T.topLeftCorner<3, 3>();
+  const Eigen::Vector3d t = T.topRightCorner<3, 1>();
   const auto n = static_cast<std::ptrdiff_t>(source.size);
   const auto num_blocks = static_cast<std::ptrdiff_t>(blocks.size());
-#pragma omp parallel num_threads(nt)
-  {
-    std::vector<float> queries(static_cast<std::size_t>(3 * kBlock));
-    std::vector<Eigen::Vector3d> moved(static_cast<std::size_t>(kBlock));
-    std::vector<std::int64_t> nn(static_cast<std::size_t>(kBlock));
-    std::vector<float> nn_d2(static_cast<std::size_t>(kBlock));
-#pragma omp for schedule(dynamic, 2)
-    for (std::ptrdiff_t blk = 0; blk < num_blocks; ++blk) {
+  // block_sum cannot throw; the capture keeps that true for any future change (an exception
+  // leaving an OpenMP region calls std::terminate and would kill the interpreter).
+  std::exception_ptr error;
+#pragma omp parallel for num_threads(nt) schedule(dynamic, 2)
+  for (std::ptrdiff_t blk = 0; blk < num_blocks; ++blk) {
+    try {
       const std::ptrdiff_t begin = blk * kBlock;
       const auto count = static_cast<std::size_t>(std::min(kBlock, n - begin));
-      for (std::size_t j = 0; j < count; ++j) {
-        moved[j] = R * row3(source.positions, static_cast<std::size_t>(begin) + j) + t;
-        for (std::size_t a = 0; a < 3; ++a) {
-          queries[3 * j + a] = static_cast<float>(moved[j][static_cast<Eigen::Index>(a)]);
-        }
-      }
-      index.search(queries.data(), count, 1, nn.data(), nn_d2.data(), 1);
-
-      BlockSum s;
-      for (std::size_t j = 0; j < count; ++j) {
-        const auto i = static_cast<std::size_t>(begin) + j;
-        const auto k = static_cast<std::size_t>(nn[j]);
-        const Eigen::Vector3d& pm = moved[j];
-        const Eigen::Vector3d q = row3(target.positions, k);
-        const Eigen::Vector3d nq = row3(target.normals, k);
-        const Eigen::Vector3d d = pm - q;
-        const double d2 = d.squaredNorm();  // in double: the float32 search distance is coarser
-        if (d2 <= inlier_d2) {
-          const double r = nq.dot(d);
-          ++s.inliers;
-          s.inlier_sq += r * r;
-        }
-        if (d2 > max_d2) continue;
-        const double w_pair =
-            static_cast<double>(source.weights[i]) * static_cast<double>(target.weights[k]);
-        if (!(w_pair > 0.0)) continue;
-        Eigen::Vector3d np = R * row3(source.normals, i);
-        const double cosine = np.dot(nq);
-        if (std::abs(cosine) < p.min_normal_cosine) continue;
-        if (cosine < 0.0) np = -np;  // orient as the target: both face their sensor
-
-        if (p.residual == ResidualType::PlaneToPlane) {
-          // Surfel covariances: eps along the normal, 1 across; scaled so that for parallel
-          // normals r^2 ~ (n . d)^2 in square metres and the kernel scale keeps its meaning.
-          const double e = p.plane_epsilon;
-          const Eigen::Matrix3d I = Eigen::Matrix3d::Identity();
-          const Eigen::Matrix3d C = (2.0 * I - nq * nq.transpose() - np * np.transpose()) +
-                                    e * (nq * nq.transpose() + np * np.transpose());
-          const Eigen::Matrix3d M = (2.0 * e) * C.inverse();
-          const double r2 = d.dot(M * d);
-          const double w = w_pair * kernel_weight(p.kernel, std::sqrt(r2), scale);
-          if (!(w > 0.0)) continue;
-          Eigen::Matrix<double, 3, 6> J;
-          J.leftCols<3>() = -skew(pm);
-          J.rightCols<3>() = I;
-          const Eigen::Matrix<double, 6, 3> JtM = J.transpose() * M;
-          s.H.noalias() += w * JtM * J;
-          s.b.noalias() += w * JtM * d;
-        } else {
-          Vector6d J;
-          double r;
-          if (p.residual == ResidualType::Symmetric) {
-            const Eigen::Vector3d ns = np + nq;
-            const double len = ns.norm();  // >= sqrt(2): the normals agree in sign
-            r = ns.dot(d) / len;
-            J.head<3>() = (pm.cross(ns) + np.cross(d)) / len;
-            J.tail<3>() = ns / len;
-          } else {
-            r = nq.dot(d);
-            J.head<3>() = pm.cross(nq);
-            J.tail<3>() = nq;
-          }
-          const double w = w_pair * kernel_weight(p.kernel, r, scale);
-          if (!(w > 0.0)) continue;
-          s.H.noalias() += w * J * J.transpose();
-          s.b.noalias() += (w * r) * J;
-        }
-        ++s.pairs;
-      }
-      blocks[static_cast<std::size_t>(blk)] = s;
+      blocks[static_cast<std::size_t>(blk)] = block_sum(source, target, tree, R, t, p, derived,
+                                                        scale, static_cast<std::size_t>(begin), count);
+    } catch (...) {
+#pragma omp critical(surfelcore_refine_error)
+      if (!error) error = std::current_exception();
     }
   }
+  if (error) std::rethrow_exception(error);
 }
 
 BlockSum ordered_sum(const std::vector<BlockSum>& blocks) {
@@ -256,18 +403,17 @@ namespace {
 
 /// One refinement from `initial` (parameters and surfels already validated).
 RefineOutput refine_from(const SurfelsView& source, const SurfelsView& target,
-                         const KnnIndex& index, const Eigen::Matrix4d& initial,
-                         const RefineParams& params, int nt) {
+                         const NearestTree& tree, const Eigen::Matrix4d& initial,
+                         const RefineParams& params, const Derived& derived, int nt,
+                         std::vector<BlockSum>& blocks) {
   Eigen::Matrix4d T = rigid_from(initial);
-  const auto n = static_cast<std::ptrdiff_t>(source.size);
-  std::vector<BlockSum> blocks(static_cast<std::size_t>((n + kBlock - 1) / kBlock));
   const bool robust = params.kernel != RobustKernel::None;
   const double final_scale = robust ? params.kernel_scale : 0.0;
 
   RefineOutput out;
   double scale = robust ? params.kernel_scale_initial : 0.0;
   for (int it = 0; it < params.max_iterations; ++it) {
-    correspondence_pass(source, target, index, T, params, scale, nt, blocks);
+    correspondence_pass(source, target, tree, T, params, derived, scale, nt, blocks);
     const BlockSum sum = ordered_sum(blocks);
     if (sum.pairs < params.min_correspondences) break;  // degenerate: keep the last good pose
     const Eigen::LDLT<Matrix6d> ldlt(sum.H);
@@ -280,7 +426,7 @@ RefineOutput refine_from(const SurfelsView& source, const SurfelsView& target,
     T.row(3) << 0, 0, 0, 1;
     ++out.iterations;
     const bool at_final_scale = !robust || scale <= final_scale;
-    if (at_final_scale && xi.head<3>().norm() < params.rotation_epsilon &&
+    if (at_final_scale && xi.head<3>().norm() < derived.rotation_epsilon &&
         xi.tail<3>().norm() < params.translation_epsilon) {
       out.converged = true;
       break;
@@ -289,7 +435,7 @@ RefineOutput refine_from(const SurfelsView& source, const SurfelsView& target,
   }
 
   // Statistics at the returned pose.
-  correspondence_pass(source, target, index, T, params, final_scale, nt, blocks);
+  correspondence_pass(source, target, tree, T, params, derived, final_scale, nt, blocks);
   const BlockSum sum = ordered_sum(blocks);
   out.transformation = T;
   out.num_correspondences = sum.pairs;
@@ -309,11 +455,15 @@ std::vector<RefineOutput> refine(const SurfelsView& source, const SurfelsView& t
   validate_surfels(target, "target");
   for (const auto& initial : initials) rigid_from(initial);  // every start checked before work
   const int nt = resolve_num_threads(params.num_threads);
-  const KnnIndex index(target.positions, target.size);  // once for every start
+  const Derived derived = derive(params);
+  // Everything the parallel passes need is allocated here, once for every start.
+  const NearestTree tree(target.positions, target.size);
+  const auto n = static_cast<std::ptrdiff_t>(source.size);
+  std::vector<BlockSum> blocks(static_cast<std::size_t>((n + kBlock - 1) / kBlock));
   std::vector<RefineOutput> out;
   out.reserve(initials.size());
   for (const auto& initial : initials) {
-    out.push_back(refine_from(source, target, index, initial, params, nt));
+    out.push_back(refine_from(source, target, tree, initial, params, derived, nt, blocks));
   }
   return out;
 }

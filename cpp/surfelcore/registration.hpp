@@ -28,23 +28,26 @@ enum class ResidualType {
 
 enum class RobustKernel { None, Huber, GemanMcClure };
 
-/// Every knob of refine(). The values come from Python (python/surfelcore/_refine.py holds the
-/// defaults); the C++ side validates them and has no defaults of its own that matter.
+/// Every knob of refine(). The defaults are python/surfelcore/config.py's RefineConfig, the
+/// single source (tests/test_refine.py compares them); fields with the same name mean the same,
+/// in the same units. refine() validates every value.
 struct RefineParams {
-  ResidualType residual = ResidualType::PointToPlane;
-  RobustKernel kernel = RobustKernel::GemanMcClure;
-  double max_correspondence_distance = 0.0;  ///< nearest target farther than this: no pair (m)
-  double kernel_scale = 0.0;                 ///< final robust-kernel scale (m)
-  double kernel_scale_initial = 0.0;         ///< annealing starts here (m), >= kernel_scale
-  double kernel_anneal = 1.0;                ///< scale_i = max(final, initial * anneal^i), (0, 1]
-  double min_normal_cosine = 0.0;            ///< pairs with |n_p' . n_q| below this are dropped
-  double plane_epsilon = 0.0;                ///< PlaneToPlane: normal/tangent variance ratio
-  double inlier_distance = 0.0;              ///< fitness and rmse use pairs within this (m)
-  int max_iterations = 0;
-  double rotation_epsilon = 0.0;     ///< converged when the update rotates less (radians) ...
-  double translation_epsilon = 0.0;  ///< ... and translates less (m), at the final kernel scale
-  std::size_t min_correspondences = 0;
-  int num_threads = 0;
+  ResidualType residual = ResidualType::PlaneToPlane;
+  RobustKernel kernel = RobustKernel::Huber;
+  double max_correspondence_distance = 1.0;  ///< nearest target farther than this: no pair (m)
+  double kernel_scale = 0.1;                 ///< final robust-kernel scale (m)
+  /// Annealing starts here (m), >= kernel_scale. refine_pose sets it to
+  /// max_correspondence_distance, so the default is that default.
+  double kernel_scale_initial = 1.0;
+  double kernel_anneal = 0.5;          ///< scale_i = max(final, initial * anneal^i), (0, 1]
+  double max_normal_angle_deg = 60.0;  ///< pairs whose normals differ more (either sign): dropped
+  double plane_epsilon = 1e-3;         ///< PlaneToPlane: normal/tangent variance ratio, (0, 1]
+  double inlier_distance = 0.3;        ///< fitness and rmse use pairs within this (m)
+  int max_iterations = 30;             ///< Gauss-Newton updates at most (0: evaluate only)
+  double rotation_epsilon_deg = 0.01;  ///< converged when the update rotates less (degrees) ...
+  double translation_epsilon = 1e-4;   ///< ... and translates less (m), at the final kernel scale
+  std::size_t min_correspondences = 30;  ///< fewer weighted pairs: stop, converged = false
+  int num_threads = 0;                   ///< 0: every core (resolve_num_threads)
 };
 
 struct RefineOutput {
@@ -62,12 +65,13 @@ struct RefineOutput {
 /// @brief Surfel-aware fine alignment: robust, weighted Gauss-Newton ICP on SE(3).
 ///
 /// Each iteration transforms the source by the current pose, pairs every source surfel with its
-/// nearest target surfel (exact kd-tree, built once) within max_correspondence_distance and with
+/// nearest target surfel (exact: smallest float32 squared distance, ties to the smallest target
+/// index; a kd-tree built once per call) within max_correspondence_distance and with
 /// compatible normals, weighs the pair by w_p * w_q * kernel(r) (IRLS, kernel scale annealed
 /// from kernel_scale_initial down to kernel_scale) and solves the 6x6 normal equations with
-/// LDLT for a left update T <- [exp(dtheta) | dt] T. Sums run over fixed blocks of 512 source
-/// surfels added in block order in double precision, so the result does not depend on
-/// num_threads.
+/// LDLT for a left update T <- [exp(dtheta) | dt] T. One parallel loop runs over fixed blocks of
+/// 512 source surfels, each searched and summed serially in double precision; the block sums are
+/// added in block order, so the result is bitwise the same for every num_threads.
 ///
 /// Never returns NaN: when fewer than min_correspondences weighted pairs remain, or the normal
 /// equations give a non-finite step, it stops, keeps the last good pose and reports
@@ -75,7 +79,9 @@ struct RefineOutput {
 /// @param[in] source, target  surfels; the target must outlive the call (it is indexed in place)
 /// @param[in] initial  initial pose; its rotation block is projected onto SO(3)
 /// @throws std::invalid_argument naming the offending input or parameter (empty or non-finite
-///         surfels, negative weights, a non-rigid initial pose, an out-of-range parameter).
+///         surfels, negative weights, a non-rigid initial pose, an out-of-range parameter);
+///         std::bad_alloc from building the kd-tree (before the parallel work: no exception
+///         is thrown inside an OpenMP region).
 RefineOutput refine(const SurfelsView& source, const SurfelsView& target,
                     const Eigen::Matrix4d& initial, const RefineParams& params);
 

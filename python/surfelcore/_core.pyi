@@ -36,6 +36,24 @@ def make_surfels(
     intensity_scale: float,
     num_threads: int,
 ) -> dict[str, Any]: ...
+
+class RefineParams:
+    residual: str
+    kernel: str
+    max_correspondence_distance: float
+    kernel_scale: float
+    kernel_scale_initial: float
+    kernel_anneal: float
+    max_normal_angle_deg: float
+    plane_epsilon: float
+    inlier_distance: float
+    max_iterations: int
+    rotation_epsilon_deg: float
+    translation_epsilon: float
+    min_correspondences: int
+    num_threads: int
+    def __init__(self, **kwargs: Any) -> None: ...
+
 def refine_pose(
     src_positions: npt.NDArray[np.float32],
     src_normals: npt.NDArray[np.float32],
@@ -43,19 +61,6 @@ def refine_pose(
     tgt_positions: npt.NDArray[np.float32],
     tgt_normals: npt.NDArray[np.float32],
     tgt_weights: npt.NDArray[np.float32],
-    initial: npt.NDArray[np.float64],
-    residual: str,
-    kernel: str,
-    max_correspondence_distance: float,
-    kernel_scale: float,
-    kernel_scale_initial: float,
-    kernel_anneal: float,
-    min_normal_cosine: float,
-    plane_epsilon: float,
-    inlier_distance: float,
-    max_iterations: int,
-    rotation_epsilon: float,
-    translation_epsilon: float,
-    min_correspondences: int,
-    num_threads: int,
-) -> dict[str, Any]: ...
+    initials: npt.NDArray[np.float64],
+    params: RefineParams,
+) -> list[dict[str, Any]]: ...

@@ -85,6 +85,16 @@ def _angle_deg(value: object, name: str, upper: float) -> float:
     return out
 
 
+_C_INT_MAX = 2**31 - 1  # the C++ fields are int (or size_t bounded alike)
+
+
+def _c_int(value: int, name: str) -> int:
+    """An already checked integer that must also fit the C++ int field it goes to."""
+    if value > _C_INT_MAX:
+        raise ValueError(f"{name} must be at most {_C_INT_MAX}, got {value}")
+    return value
+
+
 def _weights(s: Surfels, weighted: bool) -> np.ndarray:
     w = s.weights if weighted else np.ones(len(s), dtype=np.float32)
     return np.ascontiguousarray(np.where(s.valid, w, 0.0), dtype=np.float32)
@@ -131,7 +141,7 @@ def refine_pose(
     max_correspondence_distance : float
         Pairs farther apart than this (m) are not used.
     max_iterations : int
-        Gauss-Newton updates at most (0: evaluate ``initial`` only).
+        Gauss-Newton updates at most (0: evaluate ``initial`` only), below 2**31.
     residual : {"point_to_plane", "symmetric", "plane_to_plane"}
         "point_to_plane": distance to the target surfel's plane. "symmetric": distance along
         the mean of both normals (Rusinkiewicz 2019). "plane_to_plane": GICP Mahalanobis
@@ -151,7 +161,7 @@ def refine_pose(
     rotation_epsilon_deg, translation_epsilon : float
         Convergence: an update smaller than both (degrees, metres) once the kernel is annealed.
     min_correspondences : int
-        At least 6. Fewer weighted pairs stop the iteration with ``converged=False``.
+        At least 6, below 2**31. Fewer weighted pairs stop the iteration with ``converged=False``.
     weighted : bool
         Use the confidences ``1 - radii``; False weighs every valid surfel 1.
     num_threads : int, optional
@@ -176,7 +186,7 @@ def refine_pose(
     >>> bool(np.abs(r.transformation - T).max() < 1e-3 and r.converged)
     True
     """
-    nt = _num_threads(num_threads)
+    nt = _c_int(_num_threads(num_threads), "num_threads")
     src = as_surfels(source, "source", nt)
     tgt = as_surfels(target, "target", nt)
     if len(src) == 0 or len(tgt) == 0:
@@ -190,7 +200,7 @@ def refine_pose(
     else:
         T0 = _pose(initial, "initial")[None]
     max_d = positive_float(max_correspondence_distance, "max_correspondence_distance")
-    iters = integer(max_iterations, "max_iterations", 0)
+    iters = _c_int(integer(max_iterations, "max_iterations", 0), "max_iterations")
     residual = _choice(residual, "residual", _RESIDUALS)
     kernel = _choice(kernel, "kernel", _KERNELS)
     scale = positive_float(kernel_scale, "kernel_scale")
@@ -201,21 +211,39 @@ def refine_pose(
     anneal = positive_float(kernel_anneal, "kernel_anneal")
     if anneal > 1.0:
         raise ValueError(f"kernel_anneal must lie in (0, 1], got {kernel_anneal}")
-    min_cos = math.cos(math.radians(_angle_deg(max_normal_angle_deg, "max_normal_angle_deg", 90.0)))
+    normal_angle = _angle_deg(max_normal_angle_deg, "max_normal_angle_deg", 90.0)
     eps = positive_float(plane_epsilon, "plane_epsilon")
     if eps > 1.0:
         raise ValueError(f"plane_epsilon must lie in (0, 1], got {plane_epsilon}")
     inlier = positive_float(inlier_distance, "inlier_distance")
-    rot_eps = math.radians(_angle_deg(rotation_epsilon_deg, "rotation_epsilon_deg", 180.0))
+    rot_eps_deg = _angle_deg(rotation_epsilon_deg, "rotation_epsilon_deg", 180.0)
     trans_eps = translation_epsilon
     if isinstance(trans_eps, bool) or not isinstance(trans_eps, numbers.Real):
         raise TypeError(f"translation_epsilon must be a number, got {type(trans_eps).__name__}")
     if not (math.isfinite(trans_eps) and trans_eps >= 0.0):
         raise ValueError(f"translation_epsilon must be finite and >= 0, got {trans_eps}")
-    min_corr = integer(min_correspondences, "min_correspondences", 6)
+    min_corr = _c_int(integer(min_correspondences, "min_correspondences", 6), "min_correspondences")
     if not isinstance(weighted, bool):
         raise TypeError(f"weighted must be a bool, got {type(weighted).__name__}")
 
+    # The kernel anneals from the pair gate down to kernel_scale (see the docstring); the angles
+    # go to C++ in degrees, which converts them as math.radians/math.cos would.
+    params = _core.RefineParams(
+        residual=residual,
+        kernel=kernel,
+        max_correspondence_distance=max_d,
+        kernel_scale=scale,
+        kernel_scale_initial=max_d,
+        kernel_anneal=anneal,
+        max_normal_angle_deg=normal_angle,
+        plane_epsilon=eps,
+        inlier_distance=inlier,
+        max_iterations=iters,
+        rotation_epsilon_deg=rot_eps_deg,
+        translation_epsilon=float(trans_eps),
+        min_correspondences=min_corr,
+        num_threads=nt,
+    )
     try:
         out = _core.refine_pose(
             src.positions,
@@ -225,20 +253,7 @@ def refine_pose(
             tgt.normals,
             _weights(tgt, weighted),
             T0,
-            residual,
-            kernel,
-            max_d,
-            scale,
-            max_d,
-            anneal,
-            max(0.0, min(1.0, min_cos)),
-            eps,
-            inlier,
-            iters,
-            rot_eps,
-            float(trans_eps),
-            min_corr,
-            nt,
+            params,
         )
     except ValueError as exc:  # the core names the input; keep the message
         raise ValueError(str(exc)) from None
