@@ -368,3 +368,130 @@ def test_non_unit_normals_are_rejected_by_the_core(small):
     bad = surfelcore.Surfels(small.positions, small.normals * 2.0, small.radii)
     with pytest.raises(ValueError, match="source normals"):
         refine_pose(bad, small)
+
+
+# --- thread invariance, the bound parameters, the exact 1-NN (rel-reg) ---------------------
+
+
+def _same_result(a: RefineResult, b: RefineResult) -> None:
+    np.testing.assert_array_equal(a.transformation, b.transformation)
+    assert (a.fitness, a.rmse, a.iterations, a.converged, a.num_inliers) == (
+        b.fitness,
+        b.rmse,
+        b.iterations,
+        b.converged,
+        b.num_inliers,
+    )
+
+
+def test_hdl32_one_two_three_threads_are_bitwise_equal(hdl32_pair):
+    source, target, T = hdl32_pair
+    starts = np.stack([perturbed(T, 4.0, 0.8, 11), np.eye(4)])
+    runs = [refine_pose(source, target, starts, num_threads=nt) for nt in (1, 2, 3)]
+    assert runs[0][0].converged  # a real refinement, not a trivial early stop
+    for other in runs[1:]:
+        for a, b in zip(runs[0], other, strict=True):
+            _same_result(a, b)
+
+
+def _core_params():
+    from surfelcore import _core
+
+    return _core.RefineParams
+
+
+def test_refine_params_defaults_are_refine_config():
+    from dataclasses import fields
+
+    from surfelcore.config import RefineConfig
+
+    params = _core_params()()
+    config = RefineConfig()
+    for f in fields(RefineConfig):  # every config field has a C++ field of the same meaning
+        assert getattr(params, f.name) == getattr(config, f.name), f.name
+    # The annealing starts at the pair gate (refine_pose passes it), so its default is the gate's.
+    assert params.kernel_scale_initial == config.max_correspondence_distance
+    assert params.num_threads == 0  # every core
+
+
+def test_refine_params_repr_and_keywords():
+    RefineParams = _core_params()
+    p = RefineParams(residual="symmetric", kernel="none", max_iterations=7, num_threads=2)
+    assert (p.residual, p.kernel, p.max_iterations, p.num_threads) == ("symmetric", "none", 7, 2)
+    text = repr(p)
+    assert text.startswith("RefineParams(residual='symmetric', kernel='none',")
+    for name in ("max_correspondence_distance", "max_normal_angle_deg", "min_correspondences"):
+        assert f"{name}=" in text
+    assert "max_iterations=7" in text
+
+
+@pytest.mark.parametrize(
+    "kwargs, error, match",
+    [
+        (dict(max_iterations=2**31), ValueError, "max_iterations"),
+        (dict(min_correspondences=2**64), ValueError, "min_correspondences"),
+        (dict(num_threads=-1), ValueError, "num_threads"),
+        (dict(max_iterations=1.0), TypeError, "max_iterations"),
+        (dict(min_correspondences=True), TypeError, "min_correspondences"),
+        (dict(residual="point_to_point"), ValueError, "residual"),
+        (dict(kernel="cauchy"), ValueError, "kernel"),
+        (dict(max_iteration=3), TypeError, "max_iteration"),
+    ],
+)
+def test_refine_params_refuse_bad_fields_naming_them(kwargs, error, match):
+    with pytest.raises(error, match=match):
+        _core_params()(**kwargs)
+
+
+def test_refine_pose_defaults_equal_the_core_defaults(hdl32_pair):
+    """refine_pose's Python defaults and a default RefineParams give the same bits."""
+    from surfelcore import _core
+    from surfelcore._refine import _weights
+
+    source, target, T = hdl32_pair
+    start = perturbed(T, 3.0, 0.5, 5)
+    py = refine_pose(source, target, start)
+    (core,) = _core.refine_pose(
+        source.positions,
+        source.normals,
+        _weights(source, True),
+        target.positions,
+        target.normals,
+        _weights(target, True),
+        start[None],
+        _core_params()(),
+    )
+    np.testing.assert_array_equal(py.transformation, core["transformation"])
+    assert (py.iterations, py.num_inliers) == (core["iterations"], core["num_inliers"])
+
+
+@pytest.mark.parametrize("name", ["max_iterations", "min_correspondences", "num_threads"])
+@pytest.mark.parametrize("value", [2**31, 2**64, -1])
+def test_out_of_range_integers_raise_naming_the_argument(small, name, value):
+    # 2**31 and 2**64 used to reach pybind11 and give its "incompatible function arguments" dump.
+    with pytest.raises(ValueError, match=name):
+        refine_pose(small, small, **{name: value})
+
+
+def test_equidistant_targets_pair_with_the_smallest_index(hdl32_pair):
+    """Exact 1-NN, ties to the smallest target index: a duplicate of every target surfel
+    appended as invalid (weight 0) changes nothing; prepended, it takes every pair."""
+    source, target, T = hdl32_pair
+    start = perturbed(T, 2.0, 0.3, 2)
+    dead = surfelcore.Surfels(
+        target.positions, target.normals, target.radii, valid=np.zeros(len(target), dtype=bool)
+    )
+
+    def joined(a, b):
+        return surfelcore.Surfels(
+            np.concatenate([a.positions, b.positions]),
+            np.concatenate([a.normals, b.normals]),
+            np.concatenate([a.radii, b.radii]),
+            valid=np.concatenate([a.valid, b.valid]),
+        )
+
+    _same_result(
+        refine_pose(source, target, start), refine_pose(source, joined(target, dead), start)
+    )
+    shadowed = refine_pose(source, joined(dead, target), start)
+    assert not shadowed.converged and shadowed.iterations == 0
