@@ -11,6 +11,7 @@ option(SURFELCORE_MARCH_NATIVE "Compile for the build machine's CPU (never for w
 option(SURFELCORE_WERROR "Treat warnings as errors (CI)" OFF)
 option(SURFELCORE_BUILD_PYTHON "Build the Python extension modules" ON)
 option(SURFELCORE_BUILD_PCL_MODULE "Build surfelcore._pcl (PCL readers and reference implementations)" ON)
+option(SURFELCORE_BUILD_TESTS "Build the C++ tests (GoogleTest) and register them with ctest" OFF)
 
 set(CMAKE_CXX_STANDARD 17)
 set(CMAKE_CXX_STANDARD_REQUIRED ON)
@@ -48,6 +49,27 @@ if(SURFELCORE_WERROR)
 endif()
 if(SURFELCORE_MARCH_NATIVE)
   target_compile_options(surfelcore_core PRIVATE -march=native)
+endif()
+
+# --- C++ tests (`make cpp-test`); off by default so that wheels do not need GoogleTest --------
+if(SURFELCORE_BUILD_TESTS)
+  find_package(GTest CONFIG QUIET)
+  if(NOT GTest_FOUND)
+    message(FATAL_ERROR "GoogleTest not found: apt-get install libgtest-dev")
+  endif()
+  enable_testing()
+  include(GoogleTest)
+  add_executable(surfelcore_tests
+    tests/cpp/test_voxel_grid.cpp
+    tests/cpp/test_normals.cpp
+    tests/cpp/test_registration.cpp
+  )
+  target_link_libraries(surfelcore_tests PRIVATE surfelcore_core GTest::gtest_main)
+  target_compile_options(surfelcore_tests PRIVATE -Wall -Wextra)
+  # The real scans the tests read when present ($SURFELCORE_SHARED_DATA overrides it).
+  target_compile_definitions(surfelcore_tests PRIVATE
+    SURFELCORE_TEST_DATA_DIR="${CMAKE_CURRENT_SOURCE_DIR}/../shared/data")
+  gtest_discover_tests(surfelcore_tests DISCOVERY_TIMEOUT 60 PROPERTIES TIMEOUT 120)
 endif()
 
 if(NOT SURFELCORE_BUILD_PYTHON)

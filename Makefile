@@ -4,21 +4,25 @@ PY ?= python3.11
 VENV := .venv
 BIN := $(VENV)/bin
 STAMPS := .stamps
-APT_PACKAGES := build-essential cmake pkg-config libeigen3-dev libflann-dev liblz4-dev libpcl-dev
+APT_PACKAGES := build-essential cmake pkg-config libeigen3-dev libflann-dev liblz4-dev libpcl-dev \
+	libgtest-dev
 # Rebuild the package whenever a tracked source changes.
 SOURCES := $(shell git ls-files cpp bindings python CMakeLists.txt pyproject.toml 2>/dev/null)
 SUDO := $(shell [ "$$(id -u)" = 0 ] || echo sudo)
 
-.PHONY: setup demo test install-check lint format clean
+.PHONY: setup demo test cpp-test install-check lint format clean
 
 setup: $(STAMPS)/installed
 
-$(STAMPS)/apt:
-	@missing=""; for p in $(APT_PACKAGES); do dpkg -s $$p >/dev/null 2>&1 || missing="$$missing $$p"; done; \
+# Installs whatever of APT_PACKAGES is missing (a no-op when all are there).
+APT_ENSURE = missing=""; for p in $(APT_PACKAGES); do dpkg -s $$p >/dev/null 2>&1 || missing="$$missing $$p"; done; \
 	if [ -n "$$missing" ]; then \
 	  echo "apt-get install$$missing"; \
 	  $(SUDO) apt-get update -qq && DEBIAN_FRONTEND=noninteractive $(SUDO) apt-get install -y -qq $$missing; \
 	fi
+
+$(STAMPS)/apt:
+	@$(APT_ENSURE)
 	@mkdir -p $(STAMPS) && touch $@
 
 $(STAMPS)/venv: $(STAMPS)/apt
@@ -35,9 +39,19 @@ $(STAMPS)/installed: $(STAMPS)/venv $(SOURCES)
 demo: setup
 	$(BIN)/surfelcore demo
 
-test: setup
+test: setup cpp-test
 	$(BIN)/python -m pytest -q
 	$(MAKE) install-check
+
+# The C++ core's GoogleTest suite (no Python): serial vs OpenMP results, the refinement. The apt
+# check runs again so that a machine set up before libgtest-dev joined APT_PACKAGES gets it.
+cpp-test: $(STAMPS)/apt
+	@$(APT_ENSURE)
+	mkdir -p build
+	cmake -S . -B build/cpp-test -DCMAKE_BUILD_TYPE=Release -DSURFELCORE_BUILD_TESTS=ON \
+	  -DSURFELCORE_BUILD_PYTHON=OFF > build/cpp-test.configure.log || { cat build/cpp-test.configure.log; exit 1; }
+	cmake --build build/cpp-test -j2
+	ctest --test-dir build/cpp-test --output-on-failure
 
 # What users get from PyPI: sdist -> wheel built from the sdist -> fresh venv -> import _core.
 install-check: setup
