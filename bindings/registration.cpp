@@ -133,17 +133,17 @@ void define_registration(py::module_& m) {
                            "surfelcore.config.RefineConfig's; fields of the same name mean the "
                            "same in the same units. Keywords set fields by name.")
       .def(py::init([](const py::kwargs& kwargs) {
-             RefineParams p;
-             py::object self = py::cast(&p, py::return_value_policy::reference);
-             for (const auto& item : kwargs) {
-               const std::string key = py::str(item.first);
-               if (std::find(std::begin(kFields), std::end(kFields), key) == std::end(kFields)) {
-                 throw py::type_error("RefineParams has no field " + key);
-               }
-               py::setattr(self, item.first, item.second);
-             }
-             return p;
-           }))
+        RefineParams p;
+        py::object self = py::cast(&p, py::return_value_policy::reference);
+        for (const auto& item : kwargs) {
+          const std::string key = py::str(item.first);
+          if (std::find(std::begin(kFields), std::end(kFields), key) == std::end(kFields)) {
+            throw py::type_error("RefineParams has no field " + key);
+          }
+          py::setattr(self, item.first, item.second);
+        }
+        return p;
+      }))
       .def_property(
           "residual", [](const RefineParams& p) { return residual_name(p.residual); },
           [](RefineParams& p, const std::string& s) { p.residual = residual_from(s); })

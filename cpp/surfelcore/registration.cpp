@@ -100,12 +100,15 @@ class NearestTree {
     }
     if (!(hi[axis] > lo[axis])) return id;  // every point the same: one leaf
     const std::size_t mid = begin + (end - begin) / 2;
-    const auto at = [&](std::size_t i) { return entries_.begin() + static_cast<std::ptrdiff_t>(i); };
+    const auto at = [&](std::size_t i) {
+      return entries_.begin() + static_cast<std::ptrdiff_t>(i);
+    };
     std::nth_element(at(begin), at(mid), at(end), [axis](const Entry& x, const Entry& y) {
       return x.p[axis] < y.p[axis] || (x.p[axis] == y.p[axis] && x.id < y.id);
     });
     float left_max = entries_[begin].p[axis];
-    for (std::size_t i = begin + 1; i < mid; ++i) left_max = std::max(left_max, entries_[i].p[axis]);
+    for (std::size_t i = begin + 1; i < mid; ++i)
+      left_max = std::max(left_max, entries_[i].p[axis]);
     // Before the recursion, which reorders each half: nothing after mid is smaller.
     const float right_min = entries_[mid].p[axis];
     const std::size_t left = build(begin, mid);
@@ -371,8 +374,8 @@ void correspondence_pass(const SurfelsView& source, const SurfelsView& target,
     try {
       const std::ptrdiff_t begin = blk * kBlock;
       const auto count = static_cast<std::size_t>(std::min(kBlock, n - begin));
-      blocks[static_cast<std::size_t>(blk)] = block_sum(source, target, tree, R, t, p, derived,
-                                                        scale, static_cast<std::size_t>(begin), count);
+      blocks[static_cast<std::size_t>(blk)] = block_sum(
+          source, target, tree, R, t, p, derived, scale, static_cast<std::size_t>(begin), count);
     } catch (...) {
 #pragma omp critical(surfelcore_refine_error)
       if (!error) error = std::current_exception();

@@ -39,13 +39,13 @@ struct RefineParams {
   /// Annealing starts here (m), >= kernel_scale. refine_pose sets it to
   /// max_correspondence_distance, so the default is that default.
   double kernel_scale_initial = 1.0;
-  double kernel_anneal = 0.5;          ///< scale_i = max(final, initial * anneal^i), (0, 1]
-  double max_normal_angle_deg = 60.0;  ///< pairs whose normals differ more (either sign): dropped
-  double plane_epsilon = 1e-3;         ///< PlaneToPlane: normal/tangent variance ratio, (0, 1]
-  double inlier_distance = 0.3;        ///< fitness and rmse use pairs within this (m)
-  int max_iterations = 30;             ///< Gauss-Newton updates at most (0: evaluate only)
-  double rotation_epsilon_deg = 0.01;  ///< converged when the update rotates less (degrees) ...
-  double translation_epsilon = 1e-4;   ///< ... and translates less (m), at the final kernel scale
+  double kernel_anneal = 0.5;            ///< scale_i = max(final, initial * anneal^i), (0, 1]
+  double max_normal_angle_deg = 60.0;    ///< pairs whose normals differ more (either sign): dropped
+  double plane_epsilon = 1e-3;           ///< PlaneToPlane: normal/tangent variance ratio, (0, 1]
+  double inlier_distance = 0.3;          ///< fitness and rmse use pairs within this (m)
+  int max_iterations = 30;               ///< Gauss-Newton updates at most (0: evaluate only)
+  double rotation_epsilon_deg = 0.01;    ///< converged when the update rotates less (degrees) ...
+  double translation_epsilon = 1e-4;     ///< ... and translates less (m), at the final kernel scale
   std::size_t min_correspondences = 30;  ///< fewer weighted pairs: stop, converged = false
   int num_threads = 0;                   ///< 0: every core (resolve_num_threads)
 };

@@ -1,8 +1,6 @@
 // SPDX-License-Identifier: MIT
 // Copyright (c) 2026 surfelcore developers
 // KNN and PCA normals: exact against brute force, and bitwise the same for every thread count.
-#include "surfelcore/normals.hpp"
-
 #include <gtest/gtest.h>
 
 #include <Eigen/Geometry>
@@ -11,6 +9,7 @@
 #include <numeric>
 #include <vector>
 
+#include "surfelcore/normals.hpp"
 #include "surfelcore/voxel_grid.hpp"
 #include "test_support.hpp"
 

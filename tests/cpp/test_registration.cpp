@@ -2,8 +2,6 @@
 // Copyright (c) 2026 surfelcore developers
 // The fine alignment: bitwise the same for every thread count, a known small transform
 // recovered on a synthetic scene, parameters validated.
-#include "surfelcore/registration.hpp"
-
 #include <gtest/gtest.h>
 
 #include <Eigen/Geometry>
@@ -11,6 +9,7 @@
 #include <stdexcept>
 #include <vector>
 
+#include "surfelcore/registration.hpp"
 #include "test_support.hpp"
 
 namespace surfelcore {
@@ -64,13 +63,13 @@ Scene room(double step, double shift) {
   Scene s;
   const Eigen::Vector3d x = Eigen::Vector3d::UnitX(), y = Eigen::Vector3d::UnitY(),
                         z = Eigen::Vector3d::UnitZ();
-  s.add_plane({-12, -8, 0}, x, y, 24, 16, step, shift);   // floor
-  s.add_plane({-12, -8, 0}, y, z, 16, 3, step, shift);    // wall x = -12
-  s.add_plane({12, -8, 0}, z, y, 3, 10, step, shift);     // wall x = 12, shorter
-  s.add_plane({-12, -8, 0}, z, x, 3, 24, step, shift);    // wall y = -8
-  s.add_plane({-6, 8, 0}, x, z, 14, 4, step, shift);      // wall y = 8, offset
+  s.add_plane({-12, -8, 0}, x, y, 24, 16, step, shift);  // floor
+  s.add_plane({-12, -8, 0}, y, z, 16, 3, step, shift);   // wall x = -12
+  s.add_plane({12, -8, 0}, z, y, 3, 10, step, shift);    // wall x = 12, shorter
+  s.add_plane({-12, -8, 0}, z, x, 3, 24, step, shift);   // wall y = -8
+  s.add_plane({-6, 8, 0}, x, z, 14, 4, step, shift);     // wall y = 8, offset
   s.add_plane({2, -3, 0}, Eigen::Vector3d(1, 0, 0.4).normalized(), y, 5, 3, step, shift);  // ramp
-  s.add_plane({-4, 2, 0}, z, x, 2, 2, step, shift);       // box faces
+  s.add_plane({-4, 2, 0}, z, x, 2, 2, step, shift);  // box faces
   s.add_plane({-4, 2, 0}, y, z, 2, 2, step, shift);
   s.add_plane({-4, 2, 2}, x, y, 2, 2, step, shift);
   return s;
@@ -112,17 +111,16 @@ TEST(Refine, RecoversAKnownSmallTransform) {
     ResidualType residual;
     double max_deg, max_m;
   };
-  for (const Case c : {Case{ResidualType::PointToPlane, 1e-3, 1e-3},
-                       Case{ResidualType::Symmetric, 1e-3, 1e-3},
-                       Case{ResidualType::PlaneToPlane, 0.02, 2e-3}}) {
+  for (const Case c :
+       {Case{ResidualType::PointToPlane, 1e-3, 1e-3}, Case{ResidualType::Symmetric, 1e-3, 1e-3},
+        Case{ResidualType::PlaneToPlane, 0.02, 2e-3}}) {
     SCOPED_TRACE(static_cast<int>(c.residual));
     RefineParams p;
     p.residual = c.residual;
     const RefineOutput r = refine(source.view(), target.view(), Eigen::Matrix4d::Identity(), p);
     EXPECT_TRUE(r.converged);
     EXPECT_LT(rotation_error_deg(r.transformation, T), c.max_deg);
-    EXPECT_LT((r.transformation.topRightCorner<3, 1>() - T.topRightCorner<3, 1>()).norm(),
-              c.max_m);
+    EXPECT_LT((r.transformation.topRightCorner<3, 1>() - T.topRightCorner<3, 1>()).norm(), c.max_m);
     EXPECT_GT(r.fitness, 0.95);
   }
 }

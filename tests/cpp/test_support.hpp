@@ -34,7 +34,8 @@ inline std::vector<float> read_scan(const std::string& relative) {
   const auto bytes = static_cast<std::size_t>(in.tellg());
   std::vector<float> v(bytes / sizeof(float));
   in.seekg(0);
-  in.read(reinterpret_cast<char*>(v.data()), static_cast<std::streamsize>(v.size() * sizeof(float)));
+  in.read(reinterpret_cast<char*>(v.data()),
+          static_cast<std::streamsize>(v.size() * sizeof(float)));
   v.resize(v.size() / 4 * 4);
   return v;
 }
@@ -43,7 +44,8 @@ inline std::vector<float> read_scan(const std::string& relative) {
 /// unlike std::uniform_real_distribution).
 class Lcg {
  public:
-  explicit Lcg(std::uint64_t seed) : state_(seed * 6364136223846793005ULL + 1442695040888963407ULL) {}
+  explicit Lcg(std::uint64_t seed)
+      : state_(seed * 6364136223846793005ULL + 1442695040888963407ULL) {}
   double uniform(double lo, double hi) {
     state_ = state_ * 6364136223846793005ULL + 1442695040888963407ULL;
     return lo + (hi - lo) * static_cast<double>(state_ >> 11) * (1.0 / 9007199254740992.0);

@@ -2,13 +2,12 @@
 // Copyright (c) 2026 surfelcore developers
 // Voxel downsampling: results bitwise the same for every thread count (as small_gicp tests its
 // preprocessing), on a real scan and on a synthetic cloud that spans many hash blocks.
-#include "surfelcore/voxel_grid.hpp"
-
 #include <gtest/gtest.h>
 
 #include <stdexcept>
 #include <vector>
 
+#include "surfelcore/voxel_grid.hpp"
 #include "test_support.hpp"
 
 namespace surfelcore {
