@@ -33,6 +33,7 @@ endif()
 
 # --- the C++ core: no Python headers ----------------------------------------------------------
 add_library(surfelcore_core STATIC
+  cpp/surfelcore/threads.cpp
   cpp/surfelcore/voxel_grid.cpp
   cpp/surfelcore/normals.cpp
   cpp/surfelcore/radius.cpp

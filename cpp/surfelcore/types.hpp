@@ -41,7 +41,18 @@ struct ValuesView {
 /// Row-major (n, 3) float32 block, the layout every stage after downsampling works on.
 using Points3f = std::vector<float>;
 
-/// 0 (or negative) means "all cores"; anything else is used as given.
+/// Fixed part of the thread cap (see max_threads): any value up to it works on every machine.
+constexpr int kMaxThreads = 256;
+
+/// The largest num_threads accepted: max(kMaxThreads, omp_get_num_procs()). Results never depend
+/// on the thread count and threads beyond the cores only cost, while a huge team kills the
+/// process inside libgomp (segfault, or exit(1) when thread creation fails under a memory cap).
+/// The fixed floor keeps a script that works on one machine working on a smaller one.
+int max_threads();
+
+/// 0 (or negative) means "all cores" (OMP_NUM_THREADS, capped by max_threads()); 1..max_threads()
+/// are used as given. Defined in threads.cpp.
+/// @throws std::invalid_argument naming num_threads when it exceeds max_threads().
 int resolve_num_threads(int num_threads);
 
 }  // namespace surfelcore

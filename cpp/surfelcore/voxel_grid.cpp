@@ -14,10 +14,6 @@
 
 namespace surfelcore {
 
-int resolve_num_threads(int num_threads) {
-  return num_threads > 0 ? num_threads : omp_get_max_threads();
-}
-
 namespace {
 
 constexpr int kKeyBits = 21;
