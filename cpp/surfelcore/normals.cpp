@@ -17,6 +17,7 @@
 #include <stdexcept>
 #include <utility>
 
+#include "surfelcore/parallel.hpp"
 #include "surfelcore/radix_sort.hpp"
 
 namespace surfelcore {
@@ -37,12 +38,12 @@ struct KnnIndex::Impl {
   }
 };
 
-KnnIndex::KnnIndex(const float* points, std::size_t size) : impl_(nullptr), size_(size) {
+KnnIndex::KnnIndex(const float* points, std::size_t size) : size_(size) {
   if (size == 0) throw std::invalid_argument("points: cannot build a neighbour index on 0 points");
-  impl_ = new Impl(points, size);
+  impl_ = std::make_unique<Impl>(points, size);
 }
 
-KnnIndex::~KnnIndex() { delete impl_; }
+KnnIndex::~KnnIndex() = default;
 
 void KnnIndex::search(const float* queries, std::size_t num_queries, int k, std::int64_t* indices,
                       float* sq_dists, int num_threads) const {
@@ -55,24 +56,32 @@ void KnnIndex::search(const float* queries, std::size_t num_queries, int k, std:
   constexpr std::ptrdiff_t kBlock = 256;
   const auto nq = static_cast<std::ptrdiff_t>(num_queries);
   const std::ptrdiff_t num_blocks = (nq + kBlock - 1) / kBlock;
+  detail::ParallelErrors errors;  // allocations and FLANN may throw: never out of the region
 #pragma omp parallel num_threads(nt)
   {
-    std::vector<std::size_t> idx(static_cast<std::size_t>(kBlock * k));
-    std::vector<float> dst(static_cast<std::size_t>(kBlock * k));
+    std::vector<std::size_t> idx;
+    std::vector<float> dst;
+    errors.run([&] {
+      idx.resize(static_cast<std::size_t>(kBlock * k));
+      dst.resize(static_cast<std::size_t>(kBlock * k));
+    });
 #pragma omp for schedule(dynamic, 4)
     for (std::ptrdiff_t b = 0; b < num_blocks; ++b) {
-      const std::ptrdiff_t begin = b * kBlock;
-      const auto count = static_cast<std::size_t>(std::min(kBlock, nq - begin));
-      flann::Matrix<float> q(const_cast<float*>(queries + 3 * begin), count, 3);
-      flann::Matrix<std::size_t> mi(idx.data(), count, static_cast<std::size_t>(k));
-      flann::Matrix<float> md(dst.data(), count, static_cast<std::size_t>(k));
-      impl_->index.knnSearch(q, mi, md, static_cast<std::size_t>(k), params);
-      for (std::size_t j = 0; j < count * static_cast<std::size_t>(k); ++j) {
-        indices[begin * k + static_cast<std::ptrdiff_t>(j)] = static_cast<std::int64_t>(idx[j]);
-        sq_dists[begin * k + static_cast<std::ptrdiff_t>(j)] = dst[j];
-      }
+      errors.run([&] {
+        const std::ptrdiff_t begin = b * kBlock;
+        const auto count = static_cast<std::size_t>(std::min(kBlock, nq - begin));
+        flann::Matrix<float> q(const_cast<float*>(queries + 3 * begin), count, 3);
+        flann::Matrix<std::size_t> mi(idx.data(), count, static_cast<std::size_t>(k));
+        flann::Matrix<float> md(dst.data(), count, static_cast<std::size_t>(k));
+        impl_->index.knnSearch(q, mi, md, static_cast<std::size_t>(k), params);
+        for (std::size_t j = 0; j < count * static_cast<std::size_t>(k); ++j) {
+          indices[begin * k + static_cast<std::ptrdiff_t>(j)] = static_cast<std::int64_t>(idx[j]);
+          sq_dists[begin * k + static_cast<std::ptrdiff_t>(j)] = dst[j];
+        }
+      });
     }
   }
+  errors.rethrow();
 }
 
 namespace {
@@ -755,70 +764,77 @@ NormalsResult estimate_normals(const Points3f& points, int k, const Eigen::Vecto
   std::size_t levels = 1;  // of the implicit tree: bounds the traversal stacks
   for (std::size_t n = tree.first_leaf; n > 1; n >>= 1) ++levels;
   const auto num_leaves = static_cast<std::ptrdiff_t>(tree.num_leaves);
+  detail::ParallelErrors errors;  // the scratch vectors grow inside: never throw out of the region
 #pragma omp parallel num_threads(nt)
   {
     Scratch s;
-    s.top.resize(kk);
-    s.stack.resize(levels + 2);
-    std::vector<std::uint32_t> prev_nb(kk);  // neighbours (original ids) of the last query
+    std::vector<std::uint32_t> prev_nb;  // neighbours (original ids) of the last query
+    errors.run([&] {
+      s.top.resize(kk);
+      s.stack.resize(levels + 2);
+      prev_nb.resize(kk);
+    });
     float prev_kth = 0.0f;
     bool has_prev = false;  // whether this thread has done a query yet
     std::size_t prev = 0;   // the curve position of its last one
 #pragma omp for schedule(dynamic, 16)
     for (std::ptrdiff_t sl = 0; sl < num_leaves; ++sl) {
-      const auto l = static_cast<std::size_t>(sl);
-      const std::size_t begin = tree.leaf_begin[l], end = tree.leaf_begin[l + 1];
-      s.reach2 = -1.0f;
-      const Box& leaf_box = tree.leaf_box(l);
-      for (std::size_t j = begin; j < end; ++j) {
-        alignas(16) const float q[4] = {tree.x[j], tree.y[j], tree.z[j], 0.0f};
-        // A valid upper bound on q's squared k-th distance makes the first leaves' scans
-        // cheaper: the farthest neighbour of the previous query on the curve, when this thread
-        // has just done it.
-        const bool follows = has_prev && prev + 1 == j;
-        float tau = std::numeric_limits<float>::max();
-        if (follows) {
-          float bound2 = 0.0f;
-          for (std::size_t n = 0; n < kk; ++n) {
-            const std::size_t p = tree.pos[prev_nb[n]];
-            const float dx = tree.x[p] - q[0], dy = tree.y[p] - q[1], dz = tree.z[p] - q[2];
-            bound2 = std::max(bound2, dx * dx + dy * dy + dz * dz);
+      errors.run([&] {
+        const auto l = static_cast<std::size_t>(sl);
+        const std::size_t begin = tree.leaf_begin[l], end = tree.leaf_begin[l + 1];
+        s.reach2 = -1.0f;
+        const Box& leaf_box = tree.leaf_box(l);
+        for (std::size_t j = begin; j < end; ++j) {
+          alignas(16) const float q[4] = {tree.x[j], tree.y[j], tree.z[j], 0.0f};
+          // A valid upper bound on q's squared k-th distance makes the first leaves' scans
+          // cheaper: the farthest neighbour of the previous query on the curve, when this thread
+          // has just done it.
+          const bool follows = has_prev && prev + 1 == j;
+          float tau = std::numeric_limits<float>::max();
+          if (follows) {
+            float bound2 = 0.0f;
+            for (std::size_t n = 0; n < kk; ++n) {
+              const std::size_t p = tree.pos[prev_nb[n]];
+              const float dx = tree.x[p] - q[0], dy = tree.y[p] - q[1], dz = tree.z[p] - q[2];
+              bound2 = std::max(bound2, dx * dx + dy * dy + dz * dz);
+            }
+            tau = bound2 * (kSlack * kSlack * kSlack);
           }
-          tau = bound2 * (kSlack * kSlack * kSlack);
-        }
-        // The leaf's gathered list is a guess of how far its queries look (k-th distances vary
-        // slowly along the curve); a query whose k-th distance turns out farther than the list
-        // reaches is redone with a wider list, so the guess only costs time, never exactness.
-        if (s.reach2 < 0.0f) {
-          const float guess = follows ? prev_kth : window_bound(tree, j, begin, end, kk, s.window);
-          const float reach = guess * kReachGuess;
-          gather_leaves(tree, leaf_box, reach * reach, s);
-        }
-        Query query(tree, q, tau, kk, s);
-        query.scan_gathered(l);
-        // Exact only when the list reaches past the k-th distance found; otherwise widen the
-        // list to that distance (a valid bound now) and search again, which settles it. Fewer
-        // than kk found means the list fell short of tau: widen it to tau (or to everything
-        // when there is no bound, or the list already covered tau, which cannot happen).
-        while (!query.full() || query.threshold() * kSlack > s.reach2) {
-          float bound2 = query.full() ? query.threshold() * kSlack : tau;
-          if (!query.full() && tau * kSlack <= s.reach2) bound2 = std::numeric_limits<float>::max();
-          const float reach2 = bound2 < std::numeric_limits<float>::max()
-                                   ? bound2 * (kReachGuess * kReachGuess)
-                                   : std::numeric_limits<float>::infinity();
-          gather_leaves(tree, leaf_box, reach2, s);
-          query.restart(bound2);
+          // The leaf's gathered list is a guess of how far its queries look (k-th distances vary
+          // slowly along the curve); a query whose k-th distance turns out farther than the list
+          // reaches is redone with a wider list, so the guess only costs time, never exactness.
+          if (s.reach2 < 0.0f) {
+            const float guess = follows ? prev_kth : window_bound(tree, j, begin, end, kk, s.window);
+            const float reach = guess * kReachGuess;
+            gather_leaves(tree, leaf_box, reach * reach, s);
+          }
+          Query query(tree, q, tau, kk, s);
           query.scan_gathered(l);
+          // Exact only when the list reaches past the k-th distance found; otherwise widen the
+          // list to that distance (a valid bound now) and search again, which settles it. Fewer
+          // than kk found means the list fell short of tau: widen it to tau (or to everything
+          // when there is no bound, or the list already covered tau, which cannot happen).
+          while (!query.full() || query.threshold() * kSlack > s.reach2) {
+            float bound2 = query.full() ? query.threshold() * kSlack : tau;
+            if (!query.full() && tau * kSlack <= s.reach2) bound2 = std::numeric_limits<float>::max();
+            const float reach2 = bound2 < std::numeric_limits<float>::max()
+                                     ? bound2 * (kReachGuess * kReachGuess)
+                                     : std::numeric_limits<float>::infinity();
+            gather_leaves(tree, leaf_box, reach2, s);
+            query.restart(bound2);
+            query.scan_gathered(l);
+          }
+          query.finish();
+          for (std::size_t n = 0; n < kk; ++n) prev_nb[n] = rank_index(s.top[n]);
+          prev_kth = std::sqrt(rank_dist(s.top[kk - 1]));
+          prev = j;
+          has_prev = true;
+          pca_normal(tree, s.top.data(), kk, j, sensor, out);
         }
-        query.finish();
-        for (std::size_t n = 0; n < kk; ++n) prev_nb[n] = rank_index(s.top[n]);
-        prev_kth = std::sqrt(rank_dist(s.top[kk - 1]));
-        prev = j;
-        has_prev = true;
-        pca_normal(tree, s.top.data(), kk, j, sensor, out);
-      }
+      });
     }
   }
+  errors.rethrow();
   tree_holder.reset();
   out.seconds_index = t1 - t0;
   out.seconds_knn_pca = omp_get_wtime() - t1;

@@ -2,6 +2,8 @@
 // Copyright (c) 2026 surfelcore developers
 #pragma once
 
+#include <memory>
+
 #include "surfelcore/types.hpp"
 
 namespace surfelcore {
@@ -13,7 +15,7 @@ class KnnIndex {
  public:
   /// The cloud is referenced, not copied: it must outlive the index.
   KnnIndex(const float* points, std::size_t size);
-  ~KnnIndex();
+  ~KnnIndex();  // defined where Impl is complete
   KnnIndex(const KnnIndex&) = delete;
   KnnIndex& operator=(const KnnIndex&) = delete;
 
@@ -26,7 +28,7 @@ class KnnIndex {
 
  private:
   struct Impl;
-  Impl* impl_;
+  std::unique_ptr<Impl> impl_;
   std::size_t size_;
 };
 
