@@ -578,7 +578,12 @@ void symmetric_eigen3(const double* c, double* ev, double* e0) {
   const double det = xx * (yy * zz - yz * yz) - xy * (xy * zz - yz * xz) + xz * (xy * yz - yy * xz);
   double l0 = 0.0;
   if (det > 0.0 && c1 > 0.0) {
-    const double cap = tr / 3.0;  // lambda0 never exceeds the mean eigenvalue
+    // lambda0 never exceeds the mean eigenvalue, nor c1 / lambda2 <= 3 c1 / tr (c1 >= l0 l2,
+    // l2 >= tr / 3). The second bound matters for a (near-)collinear neighbourhood: there det and
+    // c1 are both rounding noise, and Newton's first step det / c1 lands anywhere up to tr / 3,
+    // which made such neighbourhoods look planar (lambda_mid = max(l1, l0) passed the test). For
+    // any other neighbourhood the iterates rise to lambda0 from below and never reach the cap.
+    const double cap = std::min(tr / 3.0, 3.0 * c1 / tr);
     for (int it = 0; it < 64; ++it) {
       const double f = ((l0 - tr) * l0 + c1) * l0 - det;
       const double df = (3.0 * l0 - 2.0 * tr) * l0 + c1;

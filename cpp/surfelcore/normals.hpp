@@ -46,7 +46,9 @@ struct NormalsResult {
 /// flipped to face `sensor` (given in the same frame as `points`). A neighbourhood is invalid when
 /// it has fewer than 3 points or is (numerically) collinear or a single repeated point:
 /// lambda_mid <= 1e-6 * lambda_max. Invalid surfels get the fallback normal "unit vector toward the
-/// sensor" ((0, 0, 1) at the sensor itself) and valid = 0; no output is ever NaN.
+/// sensor" ((0, 0, 1) at the sensor itself) and valid = 0; no output is ever NaN. Points exactly
+/// on a line are invalid whatever their position: the eigen solver bounds lambda0 by c1 / lambda2,
+/// so the rounding noise of a rank-one covariance cannot pass for a plane.
 /// k is clamped to the number of points.
 ///
 /// The neighbours are exact: the k smallest float32 squared distances, ties broken by point
