@@ -6,10 +6,12 @@
 
 #include <algorithm>
 #include <cmath>
+#include <cstdio>
 #include <limits>
 #include <stdexcept>
 #include <string>
 
+#include "surfelcore/parallel.hpp"
 #include "surfelcore/radix_sort.hpp"
 
 namespace surfelcore {
@@ -18,26 +20,64 @@ namespace {
 
 constexpr int kKeyBits = 21;
 constexpr std::int64_t kMaxCells = std::int64_t{1} << kKeyBits;
+constexpr double kMaxCellIndex = 4e18;  // |p / voxel_size| below this fits int64 with margin
+// Beyond this magnitude float64 spaces coordinates 0.125 m or more apart: no voxel grid a point
+// cloud uses makes sense there, so an overflowing cell blames the coordinates, not voxel_size.
+constexpr double kMaxSaneCoordinate = 1e15;
 
-/// Row i as p and its integer cell floor(p / voxel_size), or false when the row is skipped:
-/// a NaN/Inf coordinate or intensity, an exact (0, 0, 0) placeholder, or a cell beyond int64.
+/// What cell_of made of a row.
+enum class Row : std::uint8_t {
+  kValid,
+  kNonFinite,     ///< NaN/Inf coordinate: skipped
+  kPlaceholder,   ///< exact (0, 0, 0) no-return: skipped
+  kBadIntensity,  ///< finite coordinates, NaN/Inf intensity: skipped
+  kOverflow,      ///< floor(p / voxel_size) beyond int64: an error (see voxel_downsample)
+};
+
+/// Row i as p and its integer cell floor(p / voxel_size), or why the row has no cell.
 template <typename T>
-inline bool cell_of(const PointsView<T>& points, const ValuesView<T>& intensity, std::size_t i,
-                    double inv, std::int64_t* cell, Eigen::Vector3d& p) {
+inline Row cell_of(const PointsView<T>& points, const ValuesView<T>& intensity, std::size_t i,
+                   double inv, std::int64_t* cell, Eigen::Vector3d& p) {
   p = points(i);
-  if (!p.allFinite()) return false;
-  if (p.x() == 0.0 && p.y() == 0.0 && p.z() == 0.0) return false;  // no-return placeholder
-  if (intensity.present() && !std::isfinite(intensity(i))) return false;
+  if (!p.allFinite()) return Row::kNonFinite;
+  if (p.x() == 0.0 && p.y() == 0.0 && p.z() == 0.0) return Row::kPlaceholder;
+  if (intensity.present() && !std::isfinite(intensity(i))) return Row::kBadIntensity;
   for (int a = 0; a < 3; ++a) {
     const double x = p[a] * inv;
-    if (!(std::abs(x) < 4e18)) return false;  // would overflow int64: treat as an invalid row
+    if (!(std::abs(x) < kMaxCellIndex)) return Row::kOverflow;
     // floor(x) by truncation: std::floor is a library call without SSE4.1, and this runs twice
     // per input row. Exact for every |x| < 2^63 (beyond 2^53, x is already an integer).
     auto c = static_cast<std::int64_t>(x);
     c -= static_cast<double>(c) > x ? 1 : 0;
     cell[a] = c;
   }
-  return true;
+  return Row::kValid;
+}
+
+/// %g: std::to_string prints 1e30 with 31 digits and 1e-300 as 0.000000.
+std::string format_g(double x) {
+  char buf[32];
+  std::snprintf(buf, sizeof buf, "%g", x);
+  return buf;
+}
+
+/// The message for rows whose cell overflows int64: either the coordinates are absurdly large
+/// or voxel_size is absurdly small for them. Only runs on the error path (a second read).
+template <typename T>
+std::string overflow_message(const PointsView<T>& points, double voxel_size) {
+  double largest = 0.0;
+  for (std::size_t i = 0; i < points.size; ++i) {
+    const Eigen::Vector3d p = points(i);
+    if (p.allFinite()) largest = std::max(largest, p.cwiseAbs().maxCoeff());
+  }
+  const std::string sizes =
+      " (|p| / voxel_size must stay below 4e18; largest |coordinate| " + format_g(largest) +
+      " m, voxel_size " + format_g(voxel_size) + " m)";
+  if (largest >= kMaxSaneCoordinate) {
+    return "points: coordinates are too large for a voxel grid" + sizes +
+           ": subtract an origin near the data, or drop those rows";
+  }
+  return "voxel_size is too small for the coordinates of points" + sizes;
 }
 
 /// Rows per block of pass 1. Fixed, so that the summation order (input order within a block,
@@ -52,6 +92,8 @@ struct BlockVoxels {
   std::vector<double> sums;         ///< x, y, z, intensity per voxel
   std::vector<std::uint32_t> counts;
   std::size_t num_valid = 0;
+  std::size_t num_bad_intensity = 0;  ///< finite rows skipped for their intensity alone
+  std::size_t num_overflow = 0;       ///< rows whose cell would overflow int64
   double max_intensity = -std::numeric_limits<double>::infinity();
   std::int64_t lo[3] = {std::numeric_limits<std::int64_t>::max(),
                         std::numeric_limits<std::int64_t>::max(),
@@ -95,64 +137,79 @@ VoxelCloud voxel_downsample(const PointsView<T>& points, const ValuesView<T>& in
   std::vector<BlockVoxels> blocks(num_blocks);
   const int team = static_cast<int>(
       std::min<std::size_t>(static_cast<std::size_t>(nt), std::max<std::size_t>(num_blocks, 1)));
+  detail::ParallelErrors errors;  // allocations below may throw: never out of the region
 #pragma omp parallel num_threads(team)
   {
     // Per-thread scratch sized for the worst case (every row its own voxel), reused per block;
     // each block keeps an exact-size copy.
-    std::vector<std::uint32_t> table(kTableSlots);
-    std::vector<std::int64_t> cells(3 * kBlockRows);
-    std::vector<double> sums(4 * kBlockRows);
-    std::vector<std::uint32_t> counts(kBlockRows);
+    std::vector<std::uint32_t> table;
+    std::vector<std::int64_t> cells;
+    std::vector<double> sums;
+    std::vector<std::uint32_t> counts;
+    errors.run([&] {
+      table.resize(kTableSlots);
+      cells.resize(3 * kBlockRows);
+      sums.resize(4 * kBlockRows);
+      counts.resize(kBlockRows);
+    });
 #pragma omp for schedule(dynamic, 1)
     for (std::ptrdiff_t sb = 0; sb < static_cast<std::ptrdiff_t>(num_blocks); ++sb) {
-      const auto b = static_cast<std::size_t>(sb);
-      BlockVoxels& bv = blocks[b];
-      std::fill(table.begin(), table.end(), kEmptySlot);
-      std::uint32_t nv = 0;
-      std::int64_t cell[3];
-      Eigen::Vector3d p;
-      for (std::size_t i = b * kBlockRows, e = std::min(n, (b + 1) * kBlockRows); i < e; ++i) {
-        if (has_intensity) {
-          const double g = intensity(i);
-          if (std::isfinite(g) && g > bv.max_intensity) bv.max_intensity = g;
-        }
-        if (!cell_of(points, intensity, i, inv, cell, p)) continue;
-        ++bv.num_valid;
-        std::size_t slot = hash_cell(cell) & (kTableSlots - 1);
-        std::uint32_t v;
-        for (;;) {
-          v = table[slot];
-          if (v == kEmptySlot) {
-            v = nv++;
-            table[slot] = v;
-            std::int64_t* c = cells.data() + 3 * std::size_t{v};
-            double* sum = sums.data() + 4 * std::size_t{v};
-            for (int a = 0; a < 3; ++a) {
-              c[a] = cell[a];
-              sum[a] = 0.0;
-              bv.lo[a] = std::min(bv.lo[a], cell[a]);
-              bv.hi[a] = std::max(bv.hi[a], cell[a]);
-            }
-            sum[3] = 0.0;
-            counts[v] = 0;
-            break;
+      errors.run([&] {
+        const auto b = static_cast<std::size_t>(sb);
+        BlockVoxels& bv = blocks[b];
+        std::fill(table.begin(), table.end(), kEmptySlot);
+        std::uint32_t nv = 0;
+        std::int64_t cell[3];
+        Eigen::Vector3d p;
+        for (std::size_t i = b * kBlockRows, e = std::min(n, (b + 1) * kBlockRows); i < e; ++i) {
+          if (has_intensity) {
+            const double g = intensity(i);
+            if (std::isfinite(g) && g > bv.max_intensity) bv.max_intensity = g;
           }
-          const std::int64_t* c = cells.data() + 3 * std::size_t{v};
-          if (c[0] == cell[0] && c[1] == cell[1] && c[2] == cell[2]) break;
-          slot = (slot + 1) & (kTableSlots - 1);
+          const Row row = cell_of(points, intensity, i, inv, cell, p);
+          if (row != Row::kValid) {
+            bv.num_bad_intensity += row == Row::kBadIntensity ? 1 : 0;
+            bv.num_overflow += row == Row::kOverflow ? 1 : 0;
+            continue;
+          }
+          ++bv.num_valid;
+          std::size_t slot = hash_cell(cell) & (kTableSlots - 1);
+          std::uint32_t v;
+          for (;;) {
+            v = table[slot];
+            if (v == kEmptySlot) {
+              v = nv++;
+              table[slot] = v;
+              std::int64_t* c = cells.data() + 3 * std::size_t{v};
+              double* sum = sums.data() + 4 * std::size_t{v};
+              for (int a = 0; a < 3; ++a) {
+                c[a] = cell[a];
+                sum[a] = 0.0;
+                bv.lo[a] = std::min(bv.lo[a], cell[a]);
+                bv.hi[a] = std::max(bv.hi[a], cell[a]);
+              }
+              sum[3] = 0.0;
+              counts[v] = 0;
+              break;
+            }
+            const std::int64_t* c = cells.data() + 3 * std::size_t{v};
+            if (c[0] == cell[0] && c[1] == cell[1] && c[2] == cell[2]) break;
+            slot = (slot + 1) & (kTableSlots - 1);
+          }
+          double* sum = sums.data() + 4 * std::size_t{v};
+          sum[0] += p.x();
+          sum[1] += p.y();
+          sum[2] += p.z();
+          if (has_intensity) sum[3] += intensity(i);
+          ++counts[v];
         }
-        double* sum = sums.data() + 4 * std::size_t{v};
-        sum[0] += p.x();
-        sum[1] += p.y();
-        sum[2] += p.z();
-        if (has_intensity) sum[3] += intensity(i);
-        ++counts[v];
-      }
-      bv.cells.assign(cells.begin(), cells.begin() + 3 * std::ptrdiff_t{nv});
-      bv.sums.assign(sums.begin(), sums.begin() + 4 * std::ptrdiff_t{nv});
-      bv.counts.assign(counts.begin(), counts.begin() + std::ptrdiff_t{nv});
+        bv.cells.assign(cells.begin(), cells.begin() + 3 * std::ptrdiff_t{nv});
+        bv.sums.assign(sums.begin(), sums.begin() + 4 * std::ptrdiff_t{nv});
+        bv.counts.assign(counts.begin(), counts.begin() + std::ptrdiff_t{nv});
+      });
     }
   }
+  errors.rethrow();
 
   // The grid's bounding box, the offsets of each block's voxels in the concatenated list.
   std::int64_t lo[3], hi[3];
@@ -160,11 +217,13 @@ VoxelCloud voxel_downsample(const PointsView<T>& points, const ValuesView<T>& in
     lo[a] = std::numeric_limits<std::int64_t>::max();
     hi[a] = std::numeric_limits<std::int64_t>::min();
   }
-  std::size_t num_valid = 0;
+  std::size_t num_valid = 0, num_bad_intensity = 0, num_overflow = 0;
   double max_intensity = -std::numeric_limits<double>::infinity();
   std::vector<std::size_t> offset(num_blocks + 1, 0);
   for (std::size_t b = 0; b < num_blocks; ++b) {
     num_valid += blocks[b].num_valid;
+    num_bad_intensity += blocks[b].num_bad_intensity;
+    num_overflow += blocks[b].num_overflow;
     max_intensity = std::max(max_intensity, blocks[b].max_intensity);
     offset[b + 1] = offset[b] + blocks[b].size();
     for (int a = 0; a < 3; ++a) {
@@ -172,7 +231,15 @@ VoxelCloud voxel_downsample(const PointsView<T>& points, const ValuesView<T>& in
       hi[a] = std::max(hi[a], blocks[b].hi[a]);
     }
   }
+  // A row too far out for the grid is an error, not a skipped row: a slightly nearer one fails
+  // the extent check below, and dropping it silently would hide broken input.
+  if (num_overflow > 0) throw std::invalid_argument(overflow_message(points, voxel_size));
   if (num_valid == 0) {
+    if (num_bad_intensity > 0) {
+      throw std::invalid_argument(
+          "intensity: no valid point: every row with finite coordinates has a NaN/Inf intensity "
+          "(such rows are skipped)");
+    }
     throw std::invalid_argument("points: no valid point (all rows are NaN/Inf or (0, 0, 0))");
   }
   int axis_bits[3];
@@ -268,7 +335,8 @@ VoxelCloud voxel_downsample(const PointsView<T>& points, const ValuesView<T>& in
   // Centroids: the block sums of a voxel added in block order (so the whole sum runs in input
   // order within each block, blocks in order: fixed, whatever the thread count), in double.
   // Dynamic chunks: a thread the OS deschedules then delays the loop by a chunk, not a half.
-#pragma omp parallel for num_threads(nt) schedule(dynamic, 2048)
+  bool intensity_overflow = false;
+#pragma omp parallel for num_threads(nt) schedule(dynamic, 2048) reduction(|| : intensity_overflow)
   for (std::ptrdiff_t sv = 0; sv < static_cast<std::ptrdiff_t>(m); ++sv) {
     const auto v = static_cast<std::size_t>(sv);
     double sum[4] = {0.0, 0.0, 0.0, 0.0};
@@ -288,7 +356,17 @@ VoxelCloud voxel_downsample(const PointsView<T>& points, const ValuesView<T>& in
       out.local[3 * v + a] = static_cast<float>(mean - out.origin[static_cast<Eigen::Index>(a)]);
     }
     out.counts[v] = static_cast<std::uint32_t>(count);
-    if (has_intensity) out.intensity[v] = static_cast<float>(sum[3] / c);
+    if (has_intensity) {
+      const auto mean = static_cast<float>(sum[3] / c);
+      out.intensity[v] = mean;
+      intensity_overflow = intensity_overflow || !std::isfinite(mean);
+    }
+  }
+  if (intensity_overflow) {
+    // Finite input whose voxel mean is beyond float32 (|x| > 3.4e38) would come out as Inf.
+    throw std::invalid_argument(
+        "intensity: values beyond the float32 range (|intensity| > 3.4e38) give infinite voxel "
+        "means; rescale intensity");
   }
   return out;
 }

@@ -37,8 +37,11 @@ struct VoxelCloud {
 /// mean of its members, summed in double in a fixed order: input order within blocks of 8192
 /// rows (one small hash table per block), block sums in block order; so the result is identical
 /// for any thread count. One pass over the input, then a radix sort of the blocks' voxels.
-/// @throws std::invalid_argument if voxel_size is not positive and finite, if no valid point is
-///         left, or if the grid would need more than 2^21 voxels along an axis.
+/// @throws std::invalid_argument if voxel_size is not positive and finite; if a finite row's cell
+///         floor(p / voxel_size) would overflow int64 (the message blames the coordinates when
+///         they exceed 1e15 m, else voxel_size); if no valid point is left (the message names
+///         intensity when it alone emptied the cloud); if the grid would need more than 2^21
+///         voxels along an axis; or if a voxel's mean intensity overflows float32.
 template <typename T>
 VoxelCloud voxel_downsample(const PointsView<T>& points, const ValuesView<T>& intensity,
                             double voxel_size, int num_threads);
