@@ -24,6 +24,7 @@ constexpr double kMaxCellIndex = 4e18;  // |p / voxel_size| below this fits int6
 // Beyond this magnitude float64 spaces coordinates 0.125 m or more apart: no voxel grid a point
 // cloud uses makes sense there, so an overflowing cell blames the coordinates, not voxel_size.
 constexpr double kMaxSaneCoordinate = 1e15;
+constexpr double kFloatMax = std::numeric_limits<float>::max();
 
 /// What cell_of made of a row.
 enum class Row : std::uint8_t {
@@ -94,6 +95,7 @@ struct BlockVoxels {
   std::size_t num_valid = 0;
   std::size_t num_bad_intensity = 0;  ///< finite rows skipped for their intensity alone
   std::size_t num_overflow = 0;       ///< rows whose cell would overflow int64
+  bool intensity_overflow = false;    ///< a finite intensity beyond float32's range
   double max_intensity = -std::numeric_limits<double>::infinity();
   std::int64_t lo[3] = {std::numeric_limits<std::int64_t>::max(),
                         std::numeric_limits<std::int64_t>::max(),
@@ -164,7 +166,11 @@ VoxelCloud voxel_downsample(const PointsView<T>& points, const ValuesView<T>& in
         for (std::size_t i = b * kBlockRows, e = std::min(n, (b + 1) * kBlockRows); i < e; ++i) {
           if (has_intensity) {
             const double g = intensity(i);
-            if (std::isfinite(g) && g > bv.max_intensity) bv.max_intensity = g;
+            if (std::isfinite(g)) {
+              if (g > bv.max_intensity) bv.max_intensity = g;
+              // Would come out of the float32 outputs as +-Inf (1e300 did).
+              if (std::abs(g) > kFloatMax) bv.intensity_overflow = true;
+            }
           }
           const Row row = cell_of(points, intensity, i, inv, cell, p);
           if (row != Row::kValid) {
@@ -218,12 +224,14 @@ VoxelCloud voxel_downsample(const PointsView<T>& points, const ValuesView<T>& in
     hi[a] = std::numeric_limits<std::int64_t>::min();
   }
   std::size_t num_valid = 0, num_bad_intensity = 0, num_overflow = 0;
+  bool intensity_overflow = false;
   double max_intensity = -std::numeric_limits<double>::infinity();
   std::vector<std::size_t> offset(num_blocks + 1, 0);
   for (std::size_t b = 0; b < num_blocks; ++b) {
     num_valid += blocks[b].num_valid;
     num_bad_intensity += blocks[b].num_bad_intensity;
     num_overflow += blocks[b].num_overflow;
+    intensity_overflow = intensity_overflow || blocks[b].intensity_overflow;
     max_intensity = std::max(max_intensity, blocks[b].max_intensity);
     offset[b + 1] = offset[b] + blocks[b].size();
     for (int a = 0; a < 3; ++a) {
@@ -234,6 +242,11 @@ VoxelCloud voxel_downsample(const PointsView<T>& points, const ValuesView<T>& in
   // A row too far out for the grid is an error, not a skipped row: a slightly nearer one fails
   // the extent check below, and dropping it silently would hide broken input.
   if (num_overflow > 0) throw std::invalid_argument(overflow_message(points, voxel_size));
+  if (intensity_overflow) {
+    throw std::invalid_argument(
+        "intensity: values beyond the float32 range (|intensity| > 3.4e38) would come out as "
+        "Inf; rescale intensity");
+  }
   if (num_valid == 0) {
     if (num_bad_intensity > 0) {
       throw std::invalid_argument(
@@ -335,8 +348,7 @@ VoxelCloud voxel_downsample(const PointsView<T>& points, const ValuesView<T>& in
   // Centroids: the block sums of a voxel added in block order (so the whole sum runs in input
   // order within each block, blocks in order: fixed, whatever the thread count), in double.
   // Dynamic chunks: a thread the OS deschedules then delays the loop by a chunk, not a half.
-  bool intensity_overflow = false;
-#pragma omp parallel for num_threads(nt) schedule(dynamic, 2048) reduction(|| : intensity_overflow)
+#pragma omp parallel for num_threads(nt) schedule(dynamic, 2048)
   for (std::ptrdiff_t sv = 0; sv < static_cast<std::ptrdiff_t>(m); ++sv) {
     const auto v = static_cast<std::size_t>(sv);
     double sum[4] = {0.0, 0.0, 0.0, 0.0};
@@ -356,17 +368,8 @@ VoxelCloud voxel_downsample(const PointsView<T>& points, const ValuesView<T>& in
       out.local[3 * v + a] = static_cast<float>(mean - out.origin[static_cast<Eigen::Index>(a)]);
     }
     out.counts[v] = static_cast<std::uint32_t>(count);
-    if (has_intensity) {
-      const auto mean = static_cast<float>(sum[3] / c);
-      out.intensity[v] = mean;
-      intensity_overflow = intensity_overflow || !std::isfinite(mean);
-    }
-  }
-  if (intensity_overflow) {
-    // Finite input whose voxel mean is beyond float32 (|x| > 3.4e38) would come out as Inf.
-    throw std::invalid_argument(
-        "intensity: values beyond the float32 range (|intensity| > 3.4e38) give infinite voxel "
-        "means; rescale intensity");
+    // |mean| <= the largest |intensity| <= FLT_MAX (checked in pass 1): finite as float32.
+    if (has_intensity) out.intensity[v] = static_cast<float>(sum[3] / c);
   }
   return out;
 }

@@ -41,7 +41,7 @@ struct VoxelCloud {
 ///         floor(p / voxel_size) would overflow int64 (the message blames the coordinates when
 ///         they exceed 1e15 m, else voxel_size); if no valid point is left (the message names
 ///         intensity when it alone emptied the cloud); if the grid would need more than 2^21
-///         voxels along an axis; or if a voxel's mean intensity overflows float32.
+///         voxels along an axis; or if a finite intensity exceeds float32's range (any row).
 template <typename T>
 VoxelCloud voxel_downsample(const PointsView<T>& points, const ValuesView<T>& intensity,
                             double voxel_size, int num_threads);
