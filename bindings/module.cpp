@@ -5,6 +5,8 @@
 #include <omp.h>
 #include <pybind11/pybind11.h>
 
+#include "surfelcore/types.hpp"
+
 namespace py = pybind11;
 
 namespace surfelcore::bindings {
@@ -27,6 +29,9 @@ PYBIND11_MODULE(_core, m) {
     info["max_threads"] = omp_get_max_threads();
     return info;
   });
+  // The Python validator refuses what resolve_num_threads would: one rule, one source.
+  m.def("max_threads", &surfelcore::max_threads,
+        "The largest num_threads accepted: max(256, omp_get_num_procs()).");
   surfelcore::bindings::define_preprocess(m);
   surfelcore::bindings::define_registration(m);
 }

@@ -18,17 +18,44 @@ namespace surfelcore::bindings {
 
 namespace {
 
-/// Calls f(PointsView<T>, ValuesView<T>) with T = float or double, per the points' dtype.
+/// Whether dt is a native-endian IEEE float of `size` bytes. By kind and size, not identity: an
+/// array that went through pickle (or astype('=f4')) has an equal dtype that is another object.
+bool is_native_float(const py::dtype& dt, py::ssize_t size) {
+#if defined(__BYTE_ORDER__) && __BYTE_ORDER__ == __ORDER_BIG_ENDIAN__
+  constexpr char kSwapped = '<';
+#else
+  constexpr char kSwapped = '>';
+#endif
+  return dt.kind() == 'f' && dt.itemsize() == size && dt.byteorder() != kSwapped;
+}
+
+std::string dtype_name(const py::dtype& dt) { return py::str(dt).cast<std::string>(); }
+
+/// Calls f(PointsView<T>, ValuesView<T>) with T = float or double, per the points' dtype. The
+/// Python layer (_validation.points_and_intensity) hands over native float32/float64 only; this
+/// is the second guard, since a view of byte-swapped data would read garbage.
 template <typename F>
 auto with_points(const py::array& points, const py::object& intensity, F&& f) {
   const auto n = static_cast<std::size_t>(points.ndim() == 2 ? points.shape(0) : 0);
-  if (points.dtype().is(py::dtype::of<float>())) {
+  const bool is_f32 = is_native_float(points.dtype(), 4);
+  if (!is_f32 && !is_native_float(points.dtype(), 8)) {
+    throw py::type_error("points must be native-endian float32 or float64, got dtype " +
+                         dtype_name(points.dtype()));
+  }
+  if (!intensity.is_none()) {
+    if (!py::isinstance<py::array>(intensity)) {
+      throw py::type_error("intensity must be a NumPy array or None");
+    }
+    const auto dt = py::reinterpret_borrow<py::array>(intensity).dtype();
+    if (!is_native_float(dt, points.dtype().itemsize())) {
+      throw py::type_error("intensity must have the points' dtype (" +
+                           dtype_name(points.dtype()) + "), got dtype " + dtype_name(dt));
+    }
+  }
+  if (is_f32) {
     return f(points_view<float>(points, "points"), values_view<float>(intensity, n, "intensity"));
   }
-  if (points.dtype().is(py::dtype::of<double>())) {
-    return f(points_view<double>(points, "points"), values_view<double>(intensity, n, "intensity"));
-  }
-  throw py::type_error("points must be float32 or float64");
+  return f(points_view<double>(points, "points"), values_view<double>(intensity, n, "intensity"));
 }
 
 Points3f contiguous_points(const py::array_t<float, py::array::c_style>& a, const char* name) {

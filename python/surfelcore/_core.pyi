@@ -5,6 +5,7 @@ import numpy as np
 import numpy.typing as npt
 
 def build_info() -> dict[str, Any]: ...
+def max_threads() -> int: ...
 def voxel_downsample(
     points: npt.NDArray[np.floating],
     intensity: npt.NDArray[np.floating] | None,
