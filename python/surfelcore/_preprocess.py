@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Sequence
 
 import numpy as np
@@ -17,6 +18,7 @@ from ._validation import (
     vector3,
 )
 from ._validation import num_threads as _num_threads
+from ._validation import seed as _seed
 from .config import DEPTH_DEFAULTS, SURFEL_DEFAULTS
 
 _D = SURFEL_DEFAULTS
@@ -31,6 +33,32 @@ def _default_camera_arrays() -> tuple[np.ndarray, np.ndarray]:
 
 
 _DEFAULT_CAMERA_ARRAYS = _default_camera_arrays()
+
+#: |coordinate| in metres from which float32 output positions are 7.8 mm or more apart (float32
+#: spacing is 2**-7 m from 65,536 m, 1 m from 8.4e6 m): beyond it the outputs warn.
+FAR_COORDINATE = 1e5
+
+
+def _warn_if_far(positions: np.ndarray, caller: str) -> None:
+    """Warn when float32 ``positions`` are too far from the origin to keep centimetres.
+
+    The core works in a local frame (the voxel grid's centre), so normals and radii keep full
+    precision; only the returned float32 positions lose it. A warning, not an error: the
+    geometry is still right to the stated resolution, and refusing would break callers whose
+    clouds sit at a few hundred km on purpose.
+    """
+    if positions.size == 0:
+        return
+    top = max(float(positions.max()), -float(positions.min()))
+    if top >= FAR_COORDINATE:
+        spacing = float(np.spacing(np.float32(top)))
+        warnings.warn(
+            f"{caller}: coordinates reach {top:.3g} m, where float32 positions are "
+            f"{spacing:.3g} m apart; subtract an origin near the data first "
+            "(e.g. points[:, :3] - points[:, :3].mean(axis=0)) to keep millimetres",
+            UserWarning,
+            stacklevel=3,
+        )
 
 
 def intensity_scale_for(intensity: np.ndarray | None) -> float:
@@ -80,6 +108,8 @@ def make_surfels(
         exact (0, 0, 0) no-return placeholders are ignored.
     intensity : (N,) array_like, optional
         Per-point intensity; overrides a fourth column. ``None`` and no fourth column: gamma = 1.
+        Rows with NaN/Inf intensity are ignored; finite values beyond float32's range
+        (|intensity| > 3.4e38) are refused.
     voxel_size : float
         Voxel edge in metres; one surfel per occupied voxel (its centroid, mean intensity).
     k : int
@@ -113,12 +143,20 @@ def make_surfels(
     Returns
     -------
     Surfels
-        float32 arrays; ``timings`` holds seconds per stage.
+        float32 arrays; ``timings`` holds seconds per stage. Positions are in the input frame,
+        so they carry float32's rounding: up to 4 mm per coordinate at 1e5 m and 0.5 m at
+        1e7 m. Normals and radii are computed in a local frame and keep full precision. For
+        georeferenced (UTM) clouds subtract an origin near the data first; beyond 1e5 m a
+        ``UserWarning`` says so.
 
     Raises
     ------
     TypeError, ValueError
-        Naming the offending argument (empty input, wrong shape, bad parameter, no valid point).
+        Naming the offending argument and the real cause: empty input, wrong shape or dtype,
+        bad parameter (``num_threads`` above max(256, cores), integers beyond what the core
+        takes), no valid point (all rows NaN/Inf/(0, 0, 0), or intensity all NaN), coordinates
+        too large or ``voxel_size`` too small for the voxel grid (|p| / voxel_size < 4e18, at
+        most 2^21 voxels per axis), intensity beyond float32.
 
     Examples
     --------
@@ -135,7 +173,8 @@ def make_surfels(
     k = integer(k, "k", 3)
     if k > len(xyz):
         raise ValueError(f"k ({k}) is larger than the number of points ({len(xyz)})")
-    n_keep = 0 if num_surfels is None else integer(num_surfels, "num_surfels", 1)
+    # The core takes 64 bits; any count >= the number of surfels means "all of them".
+    n_keep = 0 if num_surfels is None else integer(num_surfels, "num_surfels", 1, 2**63 - 1)
     origin = vector3(sensor_origin, "sensor_origin")
     min_range = positive_float(min_range, "min_range")
     max_range = positive_float(max_range, "max_range")
@@ -147,7 +186,7 @@ def make_surfels(
     # None: the core applies intensity_scale_for's rule to the maximum it finds while it reads
     # the input anyway (a separate NumPy pass over a strided column costs ~1% of the call).
     scale = 0.0 if intensity_scale is None else positive_float(intensity_scale, "intensity_scale")
-    seed = integer(seed, "seed", 0)
+    seed = _seed(seed)
     axes, half_fov = _DEFAULT_CAMERA_ARRAYS if cameras is None else camera_arrays(cameras)
     try:
         out = _core.make_surfels(
@@ -169,6 +208,7 @@ def make_surfels(
         )
     except ValueError as exc:  # the core names the parameter; keep the message
         raise ValueError(str(exc)) from None
+    _warn_if_far(out["positions"], "make_surfels")
     return Surfels._trusted(
         out["positions"],
         out["normals"],
@@ -255,6 +295,7 @@ def voxel_downsample(
     Returns
     -------
     centroids : (M, 3) float32
+        In the input frame: float32 resolution (see ``make_surfels``; warns beyond 1e5 m).
     intensity : (M,) float32 or None
         Mean intensity per voxel.
     counts : (M,) uint32
@@ -264,6 +305,7 @@ def voxel_downsample(
     centroids, inten, counts, _ = _core.voxel_downsample(
         xyz, column, positive_float(voxel_size, "voxel_size"), _num_threads(num_threads)
     )
+    _warn_if_far(centroids, "voxel_downsample")
     return centroids, inten, counts
 
 
@@ -296,8 +338,8 @@ def farthest_point_sampling(
     pts = np.ascontiguousarray(points_and_intensity(points, None)[0], dtype=np.float32)
     return _core.farthest_point_sampling(
         pts,
-        integer(num_samples, "num_samples", 1),
-        integer(seed, "seed", 0),
+        integer(num_samples, "num_samples", 1, 2**63 - 1),
+        _seed(seed),
         _num_threads(num_threads),
     )
 

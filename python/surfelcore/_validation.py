@@ -13,6 +13,12 @@ import numpy as np
 
 _FLOATS = (np.float32, np.float64)
 
+#: Largest value of an ``int`` parameter of the C++ core (a C ``int``); above it pybind11 would
+#: refuse the call with its "incompatible function arguments" dump instead of naming the argument.
+INT_MAX = 2**31 - 1
+#: Largest seed (the core's seeds are unsigned 64-bit).
+SEED_MAX = 2**64 - 1
+
 
 def _as_numeric_array(value: object, name: str) -> np.ndarray:
     try:
@@ -23,8 +29,13 @@ def _as_numeric_array(value: object, name: str) -> np.ndarray:
         raise TypeError(f"{name} must be a float32 or float64 array, got dtype {arr.dtype}")
     if arr.dtype.kind in "iu":
         arr = arr.astype(np.float64)
-    elif arr.dtype.type not in _FLOATS:
-        arr = arr.astype(np.float32)  # float16 / longdouble
+    elif arr.dtype.itemsize > 8:  # longdouble: float64 keeps what float32 would lose
+        arr = arr.astype(np.float64)
+    elif arr.dtype.itemsize < 4:  # float16
+        arr = arr.astype(np.float32)
+    # The core reads native float32/float64 only: byte-swapped arrays (big-endian files,
+    # astype('>f4')) are swapped here, once. Pickled arrays are native already; the core compares
+    # dtypes by kind and size, so their distinct-but-equal dtype objects pass as they are.
     if not arr.dtype.isnative:
         arr = arr.astype(arr.dtype.newbyteorder("="))
     return arr
@@ -79,13 +90,25 @@ def positive_float(value: object, name: str) -> float:
     return out
 
 
-def integer(value: object, name: str, minimum: int) -> int:
+def integer(value: object, name: str, minimum: int, maximum: int = INT_MAX) -> int:
+    """An integer in [minimum, maximum] (NumPy integers too; bool is refused).
+
+    The default maximum is the C++ core's ``int``, so every integer this validates reaches the
+    core intact; pass a larger ``maximum`` only where the core takes 64 bits (seeds, counts).
+    """
     if isinstance(value, bool) or not isinstance(value, numbers.Integral):
         raise TypeError(f"{name} must be an integer, got {type(value).__name__}")
     out = int(value)
     if out < minimum:
         raise ValueError(f"{name} must be at least {minimum}, got {out}")
+    if out > maximum:
+        raise ValueError(f"{name} must be at most {maximum}, got {out}")
     return out
+
+
+def seed(value: object, name: str = "seed") -> int:
+    """A seed for the core: an integer in [0, 2**64 - 1]."""
+    return integer(value, name, 0, SEED_MAX)
 
 
 def available_cores() -> int:
@@ -95,11 +118,24 @@ def available_cores() -> int:
         return os.cpu_count() or 1
 
 
+def max_threads() -> int:
+    """The largest ``num_threads`` accepted: max(256, cores), the C++ core's own rule.
+
+    Results never depend on the thread count and threads beyond the cores only cost time, while
+    a huge team kills the process inside libgomp (10**6 threads segfaulted; 1,000 under a 6 GB
+    address-space cap exited). The fixed 256 keeps a script that runs on one machine running on
+    a smaller one; bigger machines may use all their cores.
+    """
+    from . import _core  # lazy: importing the validators must not load the extension
+
+    return int(_core.max_threads())
+
+
 def num_threads(value: object) -> int:
-    """``None`` means every core this process may run on."""
+    """``None`` means every core this process may run on; else 1 <= value <= max_threads()."""
     if value is None:
-        return available_cores()
-    return integer(value, "num_threads", 1)
+        return min(available_cores(), max_threads())
+    return integer(value, "num_threads", 1, max_threads())
 
 
 def vector3(value: object, name: str) -> tuple[float, float, float]:
