@@ -114,6 +114,7 @@ constexpr int kLeafMax = 64;   // points per octree leaf at most
 constexpr int kChunk = 64;     // points scanned per mask (one bit each)
 constexpr int kPad = kChunk;   // SIMD reads may run this far past the last point
 constexpr float kFar = 1e18f;  // padding coordinate: squared distances stay finite (< 3.4e38)
+constexpr float kMaxCoordinate = 1e17f;  // real points: padding stays the farthest thing
 constexpr float kSlack = 1.0f + 1.0f / 1024.0f;
 constexpr float kReachGuess = 1.5f;  // gathered lists reach this much beyond the guessed k-th
 
@@ -263,6 +264,16 @@ LeafTree build_leaf_tree(const float* points, std::size_t m, int nt) {
     }
   }
   if (!finite) throw std::invalid_argument("points: every coordinate must be finite");
+  // Squared float32 distances must stay finite and the kFar padding farther than any point:
+  // beyond this an infinite k-th distance made the widening loop of the search spin forever.
+  for (int a = 0; a < 3; ++a) {
+    if (!(std::max(std::abs(lo[a]), std::abs(hi[a])) <= kMaxCoordinate)) {
+      throw std::invalid_argument(
+          "points: coordinates beyond 1e17 m from the voxel grid's centre (a cloud that wide, or "
+          "voxel_size above 2e17 m) are not supported by the neighbour search (float32 squared "
+          "distances would overflow)");
+    }
+  }
   // Morton code on a cubic grid over the bounding box, the point index in the low bits so that
   // one 64-bit word carries both through the sort. A surface of m points needs about
   // log2(m) / 2 bits per axis to give each point its own cell; two more keep the curve local,

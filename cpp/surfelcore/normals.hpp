@@ -55,7 +55,8 @@ struct NormalsResult {
 /// index (the order of a stable brute-force sort), found on Morton-ordered octree leaves of at
 /// most 64 points and fused with the PCA (see normals.cpp). The result is bitwise the same for
 /// every thread count. seconds_index is the Morton sort and leaf tree, seconds_knn_pca the rest.
-/// @throws std::invalid_argument if k < 1, points is empty or holds a non-finite coordinate.
+/// @throws std::invalid_argument if k < 1, points is empty or holds a non-finite coordinate or
+///         one beyond 1e17 m (float32 squared distances would overflow).
 NormalsResult estimate_normals(const Points3f& points, int k, const Eigen::Vector3d& sensor,
                                int num_threads);
 
