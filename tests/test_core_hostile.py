@@ -313,6 +313,34 @@ def test_intensity_beyond_float32_is_refused(value):
         surfelcore.voxel_downsample(CLOUD, inten)
 
 
+def test_float64_intensity_beyond_float32_with_float32_points_is_refused():
+    # The intensity is cast to the points' dtype: 1e300 became Inf and its row was dropped.
+    inten = INTENSITY.copy()
+    inten[3] = 1e300
+    with pytest.raises(ValueError, match="intensity: values beyond the float32 range"):
+        surfelcore.make_surfels(CLOUD.astype(np.float32), inten)
+    inten[3] = np.inf  # an Inf that was there already is a skipped row, as documented
+    s = surfelcore.make_surfels(CLOUD.astype(np.float32), inten)
+    assert s.num_skipped == 1
+
+
+def test_astronomical_extents_are_refused_not_a_hang():
+    # A cloud spanning ~1e37 m on a 1e36 m grid passed the voxel grid, then the neighbour
+    # search's float32 squared distances overflowed and its widening loop never ended.
+    run_isolated(
+        """
+        import numpy as np, surfelcore
+        p = np.random.default_rng(0).normal(size=(2000, 3)) * 1e37
+        try:
+            surfelcore.make_surfels(p, voxel_size=1e36, k=3)
+        except ValueError as exc:
+            assert "beyond 1e17 m" in str(exc), exc
+            print("OK")
+        """,
+        timeout=30,
+    )
+
+
 def test_large_intensity_within_float32_is_kept():
     inten = np.full(len(CLOUD), 1e38)
     s = surfelcore.make_surfels(CLOUD, inten, voxel_size=0.3)

@@ -50,6 +50,13 @@ def _warn_if_far(positions: np.ndarray, caller: str) -> None:
     if positions.size == 0:
         return
     top = max(float(positions.max()), -float(positions.min()))
+    # Defence only: float64 input beyond float32's range fails earlier today (the voxel grid's
+    # int64 cells, the neighbour search's 1e17 m limit), but Inf must never be returned.
+    if not np.isfinite(top):
+        raise ValueError(
+            "points: coordinates beyond the float32 range (|p| > 3.4e38) cannot be returned; "
+            "subtract an origin near the data first"
+        )
     if top >= FAR_COORDINATE:
         spacing = float(np.spacing(np.float32(top)))
         warnings.warn(

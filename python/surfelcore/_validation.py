@@ -77,7 +77,18 @@ def points_and_intensity(
                 f"got {column.shape}"
             )
     if column is not None:
-        column = _whole_element_strides(column.astype(arr.dtype, copy=False))
+        with np.errstate(over="ignore"):  # checked just below, with a better message
+            converted = column.astype(arr.dtype, copy=False)
+        if converted.dtype.itemsize < column.dtype.itemsize and np.count_nonzero(
+            np.isinf(converted)
+        ) != np.count_nonzero(np.isinf(column)):
+            # float64 intensity with float32 points: a finite 1e300 would become Inf here, and
+            # the core would then skip its row as if it had no return.
+            raise ValueError(
+                "intensity: values beyond the float32 range (|intensity| > 3.4e38) would come "
+                "out as Inf (the points are float32); rescale intensity"
+            )
+        column = _whole_element_strides(converted)
     return arr[:, :3], column
 
 
