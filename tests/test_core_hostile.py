@@ -151,6 +151,21 @@ def test_other_entry_points_name_out_of_range_integers(call, message):
         call()
 
 
+@pytest.mark.parametrize(
+    ("param", "value", "message"),
+    [
+        ("max_iterations", 2**31, "max_iterations must be at most"),
+        ("min_correspondences", 2**64, "min_correspondences must be at most"),
+        ("num_threads", 10**6, "num_threads must be at most"),
+    ],
+)
+def test_refine_pose_integers_are_bounded_by_the_shared_validator(param, value, message):
+    # refine_pose (another module) validates with _validation.integer / num_threads.
+    s = surfelcore.make_surfels(CLOUD, voxel_size=0.5)
+    with pytest.raises(ValueError, match=message):
+        surfelcore.refine_pose(s, s, np.eye(4), **{param: value})
+
+
 # --- item 5: no exception leaves an OpenMP region ---------------------------------------------
 
 
