@@ -15,6 +15,12 @@ from ._fork import thread_limit
 
 _FLOATS = (np.float32, np.float64)
 
+#: Largest value of an ``int`` parameter of the C++ core (a C ``int``); above it pybind11 would
+#: refuse the call with its "incompatible function arguments" dump instead of naming the argument.
+INT_MAX = 2**31 - 1
+#: Largest seed (the core's seeds are unsigned 64-bit).
+SEED_MAX = 2**64 - 1
+
 
 def _as_numeric_array(value: object, name: str) -> np.ndarray:
     try:
@@ -25,8 +31,13 @@ def _as_numeric_array(value: object, name: str) -> np.ndarray:
         raise TypeError(f"{name} must be a float32 or float64 array, got dtype {arr.dtype}")
     if arr.dtype.kind in "iu":
         arr = arr.astype(np.float64)
-    elif arr.dtype.type not in _FLOATS:
-        arr = arr.astype(np.float32)  # float16 / longdouble
+    elif arr.dtype.itemsize > 8:  # longdouble: float64 keeps what float32 would lose
+        arr = arr.astype(np.float64)
+    elif arr.dtype.itemsize < 4:  # float16
+        arr = arr.astype(np.float32)
+    # The core reads native float32/float64 only: byte-swapped arrays (big-endian files,
+    # astype('>f4')) are swapped here, once. Pickled arrays are native already; the core compares
+    # dtypes by kind and size, so their distinct-but-equal dtype objects pass as they are.
     if not arr.dtype.isnative:
         arr = arr.astype(arr.dtype.newbyteorder("="))
     return arr
@@ -68,7 +79,18 @@ def points_and_intensity(
                 f"got {column.shape}"
             )
     if column is not None:
-        column = _whole_element_strides(column.astype(arr.dtype, copy=False))
+        with np.errstate(over="ignore"):  # checked just below, with a better message
+            converted = column.astype(arr.dtype, copy=False)
+        if converted.dtype.itemsize < column.dtype.itemsize and np.count_nonzero(
+            np.isinf(converted)
+        ) != np.count_nonzero(np.isinf(column)):
+            # float64 intensity with float32 points: a finite 1e300 would become Inf here, and
+            # the core would then skip its row as if it had no return.
+            raise ValueError(
+                "intensity: values beyond the float32 range (|intensity| > 3.4e38) would come "
+                "out as Inf (the points are float32); rescale intensity"
+            )
+        column = _whole_element_strides(converted)
     return arr[:, :3], column
 
 
@@ -81,13 +103,25 @@ def positive_float(value: object, name: str) -> float:
     return out
 
 
-def integer(value: object, name: str, minimum: int) -> int:
+def integer(value: object, name: str, minimum: int, maximum: int = INT_MAX) -> int:
+    """An integer in [minimum, maximum] (NumPy integers too; bool is refused).
+
+    The default maximum is the C++ core's ``int``, so every integer this validates reaches the
+    core intact; pass a larger ``maximum`` only where the core takes 64 bits (seeds, counts).
+    """
     if isinstance(value, bool) or not isinstance(value, numbers.Integral):
         raise TypeError(f"{name} must be an integer, got {type(value).__name__}")
     out = int(value)
     if out < minimum:
         raise ValueError(f"{name} must be at least {minimum}, got {out}")
+    if out > maximum:
+        raise ValueError(f"{name} must be at most {maximum}, got {out}")
     return out
+
+
+def seed(value: object, name: str = "seed") -> int:
+    """A seed for the core: an integer in [0, 2**64 - 1]."""
+    return integer(value, name, 0, SEED_MAX)
 
 
 def available_cores() -> int:
@@ -97,11 +131,27 @@ def available_cores() -> int:
         return os.cpu_count() or 1
 
 
+def max_threads() -> int:
+    """The largest ``num_threads`` accepted: max(256, cores), the C++ core's own rule.
+
+    Results never depend on the thread count and threads beyond the cores only cost time, while
+    a huge team kills the process inside libgomp (10**6 threads segfaulted; 1,000 under a 6 GB
+    address-space cap exited). The fixed 256 keeps a script that runs on one machine running on
+    a smaller one; bigger machines may use all their cores.
+    """
+    from . import _core  # lazy: importing the validators must not load the extension
+
+    return int(_core.max_threads())
+
+
 def num_threads(value: object) -> int:
-    """``None`` means every core this process may run on; one in a forked child (see _fork)."""
+    """``None`` means every core this process may run on; else 1 <= value <= max_threads().
+
+    In a forked child the result is 1 whatever was asked (see _fork: libgomp's pool does not
+    survive a fork, and results never depend on the thread count)."""
     if value is None:
-        return thread_limit(available_cores())
-    return thread_limit(integer(value, "num_threads", 1))
+        return thread_limit(min(available_cores(), max_threads()))
+    return thread_limit(integer(value, "num_threads", 1, max_threads()))
 
 
 def vector3(value: object, name: str) -> tuple[float, float, float]:
