@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import importlib.util
 import os
 from pathlib import Path
 
@@ -9,6 +10,9 @@ import numpy as np
 import pytest
 
 REPO = Path(__file__).resolve().parents[1]
+# Where the surfelcore under test lives (site-packages, or a source tree on PYTHONPATH): child
+# processes of the tests get it first on their path, so they test the same build.
+PACKAGE_PARENT = str(Path(importlib.util.find_spec("surfelcore").origin).resolve().parents[1])
 SHARED_DATA = Path(
     os.environ.get("SURFELCORE_DATA")
     or os.environ.get("SURFELCORE_SHARED_DATA")  # the deprecated name

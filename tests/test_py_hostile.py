@@ -11,12 +11,12 @@ import textwrap
 import numpy as np
 import pytest
 
-from conftest import REPO, load_bin, shared_file
+from conftest import PACKAGE_PARENT, load_bin, shared_file
 
 
 def run_python(code: str, timeout: float) -> subprocess.CompletedProcess[str]:
-    """Run ``code`` in a fresh interpreter with this checkout's package first on the path."""
-    env_path = str(REPO / "python")
+    """Run ``code`` in a fresh interpreter with the package under test first on the path."""
+    env_path = PACKAGE_PARENT
     return subprocess.run(
         [sys.executable, "-c", f"import sys; sys.path.insert(0, {env_path!r})\n" + code],
         capture_output=True,

@@ -1,67 +1,107 @@
-# Type stubs of the private compiled module (use the surfelcore package instead).
-from typing import Any
-
-import numpy as np
-import numpy.typing as npt
-
-def build_info() -> dict[str, Any]: ...
-def max_threads() -> int: ...
-def voxel_downsample(
-    points: npt.NDArray[np.floating],
-    intensity: npt.NDArray[np.floating] | None,
-    voxel_size: float,
-    num_threads: int,
-) -> tuple[
-    npt.NDArray[np.float32], npt.NDArray[np.float32] | None, npt.NDArray[np.uint32], int
-]: ...
-def knn_search(
-    points: npt.NDArray[np.float32], queries: npt.NDArray[np.float32], k: int, num_threads: int
-) -> tuple[npt.NDArray[np.int64], npt.NDArray[np.float32]]: ...
-def farthest_point_sampling(
-    points: npt.NDArray[np.float32], num_samples: int, seed: int, num_threads: int
-) -> npt.NDArray[np.int64]: ...
-def make_surfels(
-    points: npt.NDArray[np.floating],
-    intensity: npt.NDArray[np.floating] | None,
-    voxel_size: float,
-    k: int,
-    num_surfels: int,
-    seed: int,
-    sensor_origin: tuple[float, float, float],
-    camera_axes: npt.NDArray[np.float64],
-    camera_half_fov: npt.NDArray[np.float64],
-    min_range: float,
-    max_range: float,
-    radius_mode: str,
-    density_scale: float,
-    intensity_scale: float,
-    num_threads: int,
-) -> dict[str, Any]: ...
-
+"""
+surfelcore compiled core (private: use the surfelcore package)
+"""
+from __future__ import annotations
+import collections.abc
+import numpy
+import numpy.typing
+import typing
+__all__: list[str] = ['RefineParams', 'build_info', 'farthest_point_sampling', 'knn_search', 'make_surfels', 'max_threads', 'refine_pose', 'voxel_downsample']
 class RefineParams:
-    residual: str
+    """
+    Every knob of the C++ refinement. The defaults are surfelcore.config.RefineConfig's; fields of the same name mean the same in the same units. Keywords set fields by name.
+    """
     kernel: str
-    max_correspondence_distance: float
-    kernel_scale: float
-    kernel_scale_initial: float
-    kernel_anneal: float
-    max_normal_angle_deg: float
-    plane_epsilon: float
-    inlier_distance: float
-    max_iterations: int
-    rotation_epsilon_deg: float
-    translation_epsilon: float
-    min_correspondences: int
-    num_threads: int
-    def __init__(self, **kwargs: Any) -> None: ...
-
-def refine_pose(
-    src_positions: npt.NDArray[np.float32],
-    src_normals: npt.NDArray[np.float32],
-    src_weights: npt.NDArray[np.float32],
-    tgt_positions: npt.NDArray[np.float32],
-    tgt_normals: npt.NDArray[np.float32],
-    tgt_weights: npt.NDArray[np.float32],
-    initials: npt.NDArray[np.float64],
-    params: RefineParams,
-) -> list[dict[str, Any]]: ...
+    residual: str
+    def __init__(self, **kwargs) -> None:
+        ...
+    def __repr__(self) -> str:
+        ...
+    @property
+    def inlier_distance(self) -> float:
+        ...
+    @inlier_distance.setter
+    def inlier_distance(self, arg0: typing.SupportsFloat | typing.SupportsIndex) -> None:
+        ...
+    @property
+    def kernel_anneal(self) -> float:
+        ...
+    @kernel_anneal.setter
+    def kernel_anneal(self, arg0: typing.SupportsFloat | typing.SupportsIndex) -> None:
+        ...
+    @property
+    def kernel_scale(self) -> float:
+        ...
+    @kernel_scale.setter
+    def kernel_scale(self, arg0: typing.SupportsFloat | typing.SupportsIndex) -> None:
+        ...
+    @property
+    def kernel_scale_initial(self) -> float:
+        ...
+    @kernel_scale_initial.setter
+    def kernel_scale_initial(self, arg0: typing.SupportsFloat | typing.SupportsIndex) -> None:
+        ...
+    @property
+    def max_correspondence_distance(self) -> float:
+        ...
+    @max_correspondence_distance.setter
+    def max_correspondence_distance(self, arg0: typing.SupportsFloat | typing.SupportsIndex) -> None:
+        ...
+    @property
+    def max_iterations(self) -> int:
+        ...
+    @max_iterations.setter
+    def max_iterations(self, arg1: typing.Any) -> None:
+        ...
+    @property
+    def max_normal_angle_deg(self) -> float:
+        ...
+    @max_normal_angle_deg.setter
+    def max_normal_angle_deg(self, arg0: typing.SupportsFloat | typing.SupportsIndex) -> None:
+        ...
+    @property
+    def min_correspondences(self) -> int:
+        ...
+    @min_correspondences.setter
+    def min_correspondences(self, arg1: typing.Any) -> None:
+        ...
+    @property
+    def num_threads(self) -> int:
+        ...
+    @num_threads.setter
+    def num_threads(self, arg1: typing.Any) -> None:
+        ...
+    @property
+    def plane_epsilon(self) -> float:
+        ...
+    @plane_epsilon.setter
+    def plane_epsilon(self, arg0: typing.SupportsFloat | typing.SupportsIndex) -> None:
+        ...
+    @property
+    def rotation_epsilon_deg(self) -> float:
+        ...
+    @rotation_epsilon_deg.setter
+    def rotation_epsilon_deg(self, arg0: typing.SupportsFloat | typing.SupportsIndex) -> None:
+        ...
+    @property
+    def translation_epsilon(self) -> float:
+        ...
+    @translation_epsilon.setter
+    def translation_epsilon(self, arg0: typing.SupportsFloat | typing.SupportsIndex) -> None:
+        ...
+def build_info() -> dict:
+    ...
+def farthest_point_sampling(points: typing.Annotated[numpy.typing.ArrayLike, numpy.float32], num_samples: typing.SupportsInt | typing.SupportsIndex, seed: typing.SupportsInt | typing.SupportsIndex, num_threads: typing.SupportsInt | typing.SupportsIndex) -> numpy.typing.NDArray[numpy.int64]:
+    ...
+def knn_search(points: typing.Annotated[numpy.typing.ArrayLike, numpy.float32], queries: typing.Annotated[numpy.typing.ArrayLike, numpy.float32], k: typing.SupportsInt | typing.SupportsIndex, num_threads: typing.SupportsInt | typing.SupportsIndex) -> tuple[numpy.typing.NDArray[numpy.int64], numpy.typing.NDArray[numpy.float32]]:
+    ...
+def make_surfels(points: numpy.ndarray, intensity: typing.Any, voxel_size: typing.SupportsFloat | typing.SupportsIndex, k: typing.SupportsInt | typing.SupportsIndex, num_surfels: typing.SupportsInt | typing.SupportsIndex, seed: typing.SupportsInt | typing.SupportsIndex, sensor_origin: typing.Annotated[collections.abc.Sequence[typing.SupportsFloat | typing.SupportsIndex], "FixedSize(3)"], camera_axes: typing.Annotated[numpy.typing.ArrayLike, numpy.float64], camera_half_fov: typing.Annotated[numpy.typing.ArrayLike, numpy.float64], min_range: typing.SupportsFloat | typing.SupportsIndex, max_range: typing.SupportsFloat | typing.SupportsIndex, radius_mode: str, density_scale: typing.SupportsFloat | typing.SupportsIndex, intensity_scale: typing.SupportsFloat | typing.SupportsIndex, num_threads: typing.SupportsInt | typing.SupportsIndex) -> dict:
+    ...
+def max_threads() -> int:
+    """
+    The largest num_threads accepted: max(256, omp_get_num_procs()).
+    """
+def refine_pose(src_positions: typing.Annotated[numpy.typing.ArrayLike, numpy.float32], src_normals: typing.Annotated[numpy.typing.ArrayLike, numpy.float32], src_weights: typing.Annotated[numpy.typing.ArrayLike, numpy.float32], tgt_positions: typing.Annotated[numpy.typing.ArrayLike, numpy.float32], tgt_normals: typing.Annotated[numpy.typing.ArrayLike, numpy.float32], tgt_weights: typing.Annotated[numpy.typing.ArrayLike, numpy.float32], initials: typing.Annotated[numpy.typing.ArrayLike, numpy.float64], params: RefineParams) -> list:
+    ...
+def voxel_downsample(points: numpy.ndarray, intensity: typing.Any, voxel_size: typing.SupportsFloat | typing.SupportsIndex, num_threads: typing.SupportsInt | typing.SupportsIndex) -> tuple[numpy.typing.NDArray[numpy.float32], typing.Any, numpy.typing.NDArray[numpy.uint32], int]:
+    ...

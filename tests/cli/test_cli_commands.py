@@ -13,8 +13,12 @@ from pathlib import Path
 
 import pytest
 
+import surfelcore
 from surfelcore.cli import main
 from surfelcore.data import shared_data_dir
+
+# the package under test (site-packages or a source tree): child processes get it first
+PACKAGE_PARENT = str(Path(surfelcore.__file__).resolve().parents[1])
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -132,7 +136,7 @@ def test_bench_without_a_checkout_says_where_the_benchmark_lives(tmp_path, capsy
 
 
 def test_harness_runs_as_a_script():
-    env = dict(os.environ, PYTHONPATH=str(REPO / "python"))
+    env = dict(os.environ, PYTHONPATH=PACKAGE_PARENT)
     out = subprocess.run(
         [sys.executable, str(REPO / "benchmarks" / "bench_preprocess.py"), "--help"],
         capture_output=True,

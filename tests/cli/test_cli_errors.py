@@ -15,14 +15,18 @@ from pathlib import Path
 
 import pytest
 
+import surfelcore  # noqa: E402
 from surfelcore.cli import main
+
+# the package under test (site-packages or a source tree): child processes get it first
+PACKAGE_PARENT = str(Path(surfelcore.__file__).resolve().parents[1])
 
 REPO = Path(__file__).resolve().parents[2]
 
 
 def _env(**extra: str) -> dict[str, str]:
     env = dict(os.environ)
-    env["PYTHONPATH"] = os.pathsep.join([str(REPO / "python"), env.get("PYTHONPATH", "")])
+    env["PYTHONPATH"] = os.pathsep.join([PACKAGE_PARENT, env.get("PYTHONPATH", "")])
     env.update(extra)
     return env
 

@@ -39,6 +39,11 @@ except ImportError:
 needs_kiss = pytest.mark.skipif(
     not _HAVE_KISS, reason="KISS-Matcher is not installed (pip install kiss-matcher)"
 )
+
+import surfelcore  # noqa: E402
+
+# the package under test (site-packages or a source tree): child processes get it first
+PACKAGE_PARENT = str(Path(surfelcore.__file__).resolve().parents[1])
 REAL = ("ouster_tilted", "kitti07_sparse", "eth_rotating_laser")
 
 
@@ -107,7 +112,7 @@ def test_degenerate_clouds_raise_value_error_not_a_crash(cloud, match):
             print("ValueError:", exc)
         """
     )
-    env_path = str(Path(__file__).resolve().parents[2] / "python")
+    env_path = PACKAGE_PARENT
     out = subprocess.run(
         [sys.executable, "-c", code],
         capture_output=True,
