@@ -13,11 +13,10 @@ from ._preprocess import as_surfels
 from ._surfels import Surfels
 from ._validation import _as_numeric_array, integer, positive_float
 from ._validation import num_threads as _num_threads
-from .config import REFINE_DEFAULTS
+from .config import REFINE_DEFAULTS, RefineConfig
 
 _RESIDUALS = ("point_to_plane", "symmetric", "plane_to_plane")
 _KERNELS = ("none", "huber", "geman_mcclure")
-_D = REFINE_DEFAULTS
 
 
 @dataclass(frozen=True)
@@ -100,23 +99,29 @@ def _weights(s: Surfels, weighted: bool) -> np.ndarray:
     return np.ascontiguousarray(np.where(s.valid, w, 0.0), dtype=np.float32)
 
 
+def _given(value: object, default: object) -> object:
+    """An explicit keyword wins over the config's field (None: not given)."""
+    return default if value is None else value
+
+
 def refine_pose(
     source: Surfels | np.ndarray,
     target: Surfels | np.ndarray,
     initial: np.ndarray | None = None,
     *,
-    max_correspondence_distance: float = _D.max_correspondence_distance,
-    max_iterations: int = _D.max_iterations,
-    residual: str = _D.residual,
-    kernel: str = _D.kernel,
-    kernel_scale: float = _D.kernel_scale,
-    kernel_anneal: float = _D.kernel_anneal,
-    max_normal_angle_deg: float = _D.max_normal_angle_deg,
-    plane_epsilon: float = _D.plane_epsilon,
-    inlier_distance: float = _D.inlier_distance,
-    rotation_epsilon_deg: float = _D.rotation_epsilon_deg,
-    translation_epsilon: float = _D.translation_epsilon,
-    min_correspondences: int = _D.min_correspondences,
+    config: RefineConfig | None = None,
+    max_correspondence_distance: float | None = None,
+    max_iterations: int | None = None,
+    residual: str | None = None,
+    kernel: str | None = None,
+    kernel_scale: float | None = None,
+    kernel_anneal: float | None = None,
+    max_normal_angle_deg: float | None = None,
+    plane_epsilon: float | None = None,
+    inlier_distance: float | None = None,
+    rotation_epsilon_deg: float | None = None,
+    translation_epsilon: float | None = None,
+    min_correspondences: int | None = None,
     weighted: bool = True,
     num_threads: int | None = None,
 ) -> RefineResult | list[RefineResult]:
@@ -138,6 +143,9 @@ def refine_pose(
         Initial pose ``p_target = T @ p_source`` (default identity). Its rotation block is
         projected onto SO(3); it must be a rotation to within 1e-3. A stack of K poses refines
         from each of them against one kd-tree of the target (built once) and returns a list.
+    config : RefineConfig, optional
+        Every setting below (default :data:`surfelcore.config.REFINE_DEFAULTS`). A keyword
+        given explicitly overrides the config's field of the same name.
     max_correspondence_distance : float
         Pairs farther apart than this (m) are not used.
     max_iterations : int
@@ -186,6 +194,24 @@ def refine_pose(
     >>> bool(np.abs(r.transformation - T).max() < 1e-3 and r.converged)
     True
     """
+    if config is None:
+        config = REFINE_DEFAULTS
+    elif not isinstance(config, RefineConfig):
+        raise TypeError(f"config must be a RefineConfig, got {type(config).__name__}")
+    c = config
+    max_correspondence_distance = _given(max_correspondence_distance, c.max_correspondence_distance)
+    max_iterations = _given(max_iterations, c.max_iterations)
+    residual = _given(residual, c.residual)
+    kernel = _given(kernel, c.kernel)
+    kernel_scale = _given(kernel_scale, c.kernel_scale)
+    kernel_anneal = _given(kernel_anneal, c.kernel_anneal)
+    max_normal_angle_deg = _given(max_normal_angle_deg, c.max_normal_angle_deg)
+    plane_epsilon = _given(plane_epsilon, c.plane_epsilon)
+    inlier_distance = _given(inlier_distance, c.inlier_distance)
+    rotation_epsilon_deg = _given(rotation_epsilon_deg, c.rotation_epsilon_deg)
+    translation_epsilon = _given(translation_epsilon, c.translation_epsilon)
+    min_correspondences = _given(min_correspondences, c.min_correspondences)
+
     nt = _c_int(_num_threads(num_threads), "num_threads")
     src = as_surfels(source, "source", nt)
     tgt = as_surfels(target, "target", nt)

@@ -15,6 +15,7 @@ from ._fork import in_forked_child
 from ._preprocess import as_surfels
 from ._surfels import Surfels
 from ._validation import integer
+from ._validation import num_threads as _validated_threads
 from .config import REGISTER_DEFAULTS, RegisterConfig
 
 if TYPE_CHECKING:
@@ -376,8 +377,8 @@ def register(
         config = dataclasses.replace(config, top_k=top_k, coarse_surfels=coarse_surfels)
     if top_k > 60:
         raise ValueError(f"top_k must be at most 60 (the rotation hypotheses), got {top_k}")
-    if num_threads is not None:
-        num_threads = integer(num_threads, "num_threads", 1)
+    if num_threads is not None:  # the package's one rule (range, forked child); None: all cores
+        num_threads = _validated_threads(num_threads)
     if in_forked_child():
         # OpenMP (ours and torch's, one libgomp) cannot start threads after fork (see _fork):
         # one thread everywhere, set before load_model builds the network with torch.

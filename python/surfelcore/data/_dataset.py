@@ -20,6 +20,8 @@ import numpy as np
 import torch
 
 from .._validation import integer, positive_float
+from .._validation import num_threads as _validated_threads
+from .._validation import seed as _validated_seed
 from ..config import DEPTH_DEFAULTS, SURFEL_DEFAULTS
 from ._pair import Pair
 
@@ -81,8 +83,8 @@ class SurfelPairDataset(torch.utils.data.Dataset):
         self.pairs = pairs
         self.num_surfels = integer(num_surfels, "num_surfels", 1)
         self.voxel_size = None if voxel_size is None else positive_float(voxel_size, "voxel_size")
-        self.num_threads = None if num_threads is None else integer(num_threads, "num_threads", 1)
-        self.seed = integer(seed, "seed", 0)
+        self.num_threads = None if num_threads is None else _validated_threads(num_threads)
+        self.seed = _validated_seed(seed)
         self.surfel_kwargs = surfel_kwargs
 
     def __len__(self) -> int:

@@ -15,7 +15,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from .._validation import available_cores, integer
+from .._validation import num_threads as _validated_threads
 
 
 class RegistrationMethod(Protocol):
@@ -40,7 +40,7 @@ def _xyz(points: np.ndarray, name: str) -> np.ndarray:
 
 
 def _threads(num_threads: int | None) -> int:
-    return available_cores() if num_threads is None else integer(num_threads, "num_threads", 1)
+    return _validated_threads(num_threads)
 
 
 def _o3d_cloud(points: np.ndarray, voxel: float, normal_radius: float, max_nn: int = 30) -> Any:
