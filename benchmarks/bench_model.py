@@ -57,7 +57,7 @@ def load_pair() -> tuple[str, np.ndarray, np.ndarray]:
     if (folder / "source.bin").is_file() and (folder / "target.bin").is_file():
         read = lambda name: np.fromfile(folder / name, np.float32).reshape(-1, 4)  # noqa: E731
         return "hdl32 (../shared/data)", read("source.bin"), read("target.bin")
-    from surfelcore._synthetic import synthetic_scan
+    from surfelcore.data._synthetic import synthetic_scan
 
     scan = synthetic_scan(seed=0)
     moved = scan.copy()
@@ -152,7 +152,7 @@ def main(argv: list[str] | None = None) -> int:
     train_step()
     train_mb = peak_rss_mb() - rss0
 
-    from surfelcore._refine import refine_pose
+    from surfelcore.registration._refine import refine_pose
 
     hypotheses = nets["group"].predict(src, tgt, top_k=3).hypotheses
     stages: dict[str, Callable[[], object]] = {

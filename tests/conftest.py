@@ -44,6 +44,14 @@ def kitti_scan_000049() -> np.ndarray:
 
 
 @pytest.fixture(scope="session")
+def hdl32_pair() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """HDL-32E source and target scans ((N, 4) float32) and the reference T_target_source."""
+    src = load_bin(shared_file("hdl32", "source.bin"))
+    tgt = load_bin(shared_file("hdl32", "target.bin"))
+    return src, tgt, np.loadtxt(shared_file("hdl32", "T_target_source.txt"))
+
+
+@pytest.fixture(scope="session")
 def hdl32_scan() -> np.ndarray:
     """HDL-32E scan (64,685 points), (N, 4) float32 with 0-128 intensity."""
     return load_bin(shared_file("hdl32", "source.bin"))

@@ -10,7 +10,7 @@ import sys
 import numpy as np
 
 import surfelcore
-import surfelcore._preprocess
+import surfelcore.surfels._make
 
 
 def _pyproject_version() -> str:
@@ -107,7 +107,7 @@ def test_import_is_light():
 
 
 def test_docstring_examples_run():
-    result = doctest.testmod(surfelcore._preprocess, verbose=False)
+    result = doctest.testmod(surfelcore.surfels._make, verbose=False)
     assert result.attempted > 0 and result.failed == 0
 
 

@@ -148,9 +148,9 @@ def test_register_far_from_the_origin_succeeds_as_near_it(shift):
 def test_local_frame_round_trip_and_threshold():
     """Near the origin register keeps the caller's frame (poses unchanged); far from it the
     local pose maps back exactly: T_caller @ p == origin + T_local @ (p - origin)."""
-    from surfelcore._register import _local_origin, _to_caller, _to_local, _valid_xyz
     from surfelcore.config import REGISTER_DEFAULTS
     from surfelcore.data import axis_angle_matrix
+    from surfelcore.registration._register import _local_origin, _to_caller, _to_local, _valid_xyz
 
     rng = np.random.default_rng(0)
     near = rng.uniform(-50, 50, (1000, 4))

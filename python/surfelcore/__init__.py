@@ -9,18 +9,21 @@ from __future__ import annotations
 from typing import Any
 
 from . import _fork  # noqa: F401  (registers the fork hook: one thread in forked children)
-from ._cameras import Camera, front_camera, pinhole_camera, ring_cameras
 from ._core import build_info as _build_info
-from ._io import read_points
-from ._preprocess import (
+from .io import read_points
+from .surfels import (
+    Camera,
+    Surfels,
     farthest_point_sampling,
+    front_camera,
     intensity_scale_for,
     knn_search,
     make_surfels,
     make_surfels_from_depth,
+    pinhole_camera,
+    ring_cameras,
     voxel_downsample,
 )
-from ._surfels import Surfels
 
 # One source: pyproject.toml, compiled into the core by CMake.
 __version__: str = _build_info()["version"]
@@ -42,15 +45,16 @@ __all__ = [
     "voxel_downsample",
 ]
 
-# Names that need torch (or other heavy imports): resolved on first access.
+# Resolved on first access: the registration (its module graph) and the checkpoints (torch).
 _LAZY = {
-    "register": ("._register", "register"),
-    "RegistrationResult": ("._register", "RegistrationResult"),
-    "load_model": ("._model_io", "load_model"),
-    "save_model": ("._model_io", "save_model"),
-    "refine_pose": ("._refine", "refine_pose"),
-    "RefineResult": ("._refine", "RefineResult"),
+    "register": (".registration", "register", ("torch", "scipy")),
+    "RegistrationResult": (".registration", "RegistrationResult", ()),
+    "refine_pose": (".registration", "refine_pose", ()),
+    "RefineResult": (".registration", "RefineResult", ()),
+    "load_model": (".nn", "load_model", ("torch",)),
+    "save_model": (".nn", "save_model", ("torch",)),
 }
+_SUBPACKAGES = ("cli", "data", "eval", "geometry", "nn", "registration", "sim", "surfels", "train")
 
 
 def build_info() -> dict[str, Any]:
@@ -59,19 +63,17 @@ def build_info() -> dict[str, Any]:
 
 
 def __getattr__(name: str) -> Any:
-    if name in _LAZY:
-        import importlib
+    import importlib
 
+    if name in _LAZY:
         from ._extras import require
 
-        require("torch", "scipy", feature=f"surfelcore.{name}")
-
-        module, attr = _LAZY[name]
+        module, attr, needs = _LAZY[name]
+        if needs:
+            require(*needs, feature=f"surfelcore.{name}")
         value = getattr(importlib.import_module(module, __name__), attr)
         globals()[name] = value
         return value
-    if name in ("nn", "sim", "data", "eval"):
-        import importlib
-
+    if name in _SUBPACKAGES:
         return importlib.import_module(f".{name}", __name__)
     raise AttributeError(f"module 'surfelcore' has no attribute {name!r}")

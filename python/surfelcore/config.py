@@ -112,7 +112,7 @@ class RegisterConfig:
     """... on a grid of this step (81 rotations per hypothesis) ..."""
     search_prefilter: int = 48
     """... are ranked by how well the scans' normals agree under them (translation-free and
-    cheap: ``_coarse.normal_agreement``); this many of the best, at least half a step apart,
+    cheap: ``registration.normal_agreement``); this many of the best, at least half a step apart,
     are then ranked by occupancy overlap (0: every candidate by overlap) ..."""
     search_starts: int = 6
     """... and this many of those become extra starts (with their correlation translation)."""
@@ -125,7 +125,7 @@ class RegisterConfig:
     """Horizontal translations (m, per axis) the correlation searches."""
     correlation_plane_angle_deg: float | None = 30.0
     """Surfels within this angle of the target's dominant normal (the ground) are left out of
-    the correlation; None keeps them (see ``_coarse.correlation_peaks``)."""
+    the correlation; None keeps them (see ``registration.correlation_peaks``)."""
     correlation_height: float = 8.0
     """Surfels within this vertical distance (m) of each scan's origin enter the correlation."""
     correlation_max_vertical_shift: float = 8.0

@@ -182,7 +182,7 @@ def test_farthest_point_order_matches_reference(dtype):
 
 
 def test_make_surfels_output_is_already_in_fps_order():
-    from surfelcore._synthetic import synthetic_scan
+    from surfelcore.data._synthetic import synthetic_scan
 
     s = surfelcore.make_surfels(synthetic_scan(seed=0, azimuth_steps=256), num_surfels=512)
     order = farthest_point_order(torch.from_numpy(s.positions))

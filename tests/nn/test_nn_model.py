@@ -105,7 +105,7 @@ def test_flatten_head_model_runs(dtype):
 
 
 def test_predict_on_surfels_gives_float64_rigid_poses():
-    from surfelcore._synthetic import synthetic_scan
+    from surfelcore.data._synthetic import synthetic_scan
 
     s = surfelcore.make_surfels(synthetic_scan(seed=0, azimuth_steps=256))
     net = SurfelRegNet(tiny_config())

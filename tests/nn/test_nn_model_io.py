@@ -8,8 +8,8 @@ import pytest
 import torch
 
 import surfelcore
-from surfelcore._model_io import bundled_weights_name, load_model, save_model
 from surfelcore.nn import LayerConfig, ModelConfig, SurfelBatch, SurfelRegNet
+from surfelcore.nn._checkpoint import bundled_weights_name, load_model, save_model
 
 
 def small_net() -> SurfelRegNet:
@@ -50,7 +50,7 @@ def test_save_load_round_trip(tmp_path, dtype):
 
 
 def test_missing_bundled_weights_say_so(monkeypatch):
-    import surfelcore._model_io as io
+    import surfelcore.nn._checkpoint as io
 
     monkeypatch.setattr(io, "bundled_weights_name", lambda: "surfelregnet-v0-missing.pt")
     with pytest.raises(FileNotFoundError, match="has no bundled registration weights"):
@@ -103,9 +103,9 @@ def test_save_rejects_bad_arguments(tmp_path):
 
 
 def test_bundled_weights_are_looked_up_as_package_resources(monkeypatch):
-    """With a file present under surfelcore/weights/ it is read (here the README, so it fails
+    """With a file present under surfelcore/nn/weights/ it is read (here the README, so it fails
     as a checkpoint); no weights are ever put there by the tests."""
-    import surfelcore._model_io as io
+    import surfelcore.nn._checkpoint as io
 
     monkeypatch.setattr(io, "bundled_weights_name", lambda: "README.md")
     with pytest.raises(ValueError, match="README.md"):
@@ -117,7 +117,7 @@ def test_bundled_model_config_keeps_the_digest_its_card_records():
     model card recorded it at training time."""
     from importlib.resources import files
 
-    weights = files("surfelcore") / "weights"
+    weights = files("surfelcore.nn") / "weights"
     info = json.loads((weights / bundled_weights_name().replace(".pt", ".json")).read_text())
     card = json.loads((weights / "model_card.json").read_text())
     config = load_model().config

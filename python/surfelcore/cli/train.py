@@ -95,7 +95,7 @@ def _export_name() -> str:
 
     found = sorted(
         entry.name
-        for entry in resources.files("surfelcore").joinpath("weights").iterdir()
+        for entry in resources.files("surfelcore.nn").joinpath("weights").iterdir()
         if entry.name.endswith(".pt")
     )
     if not found:

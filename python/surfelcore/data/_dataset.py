@@ -19,10 +19,10 @@ from typing import Any
 import numpy as np
 import torch
 
-from .._validation import integer, positive_float
-from .._validation import num_threads as _validated_threads
-from .._validation import seed as _validated_seed
 from ..config import DEPTH_DEFAULTS, SURFEL_DEFAULTS
+from ..surfels._validation import integer, positive_float
+from ..surfels._validation import num_threads as _validated_threads
+from ..surfels._validation import seed as _validated_seed
 from ._pair import Pair
 
 VOXEL_SIZE = {"outdoor": SURFEL_DEFAULTS.voxel_size, "indoor": DEPTH_DEFAULTS.voxel_size}
@@ -93,8 +93,8 @@ class SurfelPairDataset(torch.utils.data.Dataset):
     def _surfels(
         self, points: np.ndarray, voxel: float, P: np.ndarray | None
     ) -> dict[str, torch.Tensor]:
-        from .._cameras import Camera, ring_cameras
-        from .._preprocess import make_surfels
+        from ..surfels._cameras import Camera, ring_cameras
+        from ..surfels._make import make_surfels
 
         kwargs = dict(self.surfel_kwargs)
         if P is not None:  # a perturbed source: its sensor and cameras moved with it

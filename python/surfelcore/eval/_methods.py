@@ -15,7 +15,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from .._validation import num_threads as _validated_threads
+from ..surfels._validation import num_threads as _validated_threads
 
 
 class RegistrationMethod(Protocol):
@@ -501,8 +501,8 @@ class SurfelcoreNetwork:
         src: Any = source_points
         tgt: Any = target_points
         if self.profile == "indoor":
-            from .._preprocess import make_surfels
             from ..config import DEPTH_DEFAULTS as D
+            from ..surfels._make import make_surfels
 
             src, tgt = (
                 make_surfels(

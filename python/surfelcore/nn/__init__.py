@@ -8,8 +8,8 @@ from .._extras import require
 
 require("torch", feature="surfelcore.nn")
 
-from .._model_io import load_model, save_model
 from ._attention import AttentionOutput, CrossAttention, DescriptorCorrelation, cross_attention
+from ._checkpoint import load_model, save_model
 from ._config import LayerConfig, ModelConfig
 from ._decoder import FlattenHead, GroupCorrelationHead, HeadOutput, PairFrame, rotation_scores
 from ._encoder import E2PNEncoder

@@ -11,7 +11,7 @@ import numpy as np
 import torch
 from torch import Tensor, nn
 
-from .._surfels import Surfels
+from ..surfels._surfels import Surfels
 from ._attention import CrossAttention, DescriptorCorrelation
 from ._config import ModelConfig
 from ._decoder import FlattenHead, GroupCorrelationHead, PairFrame
@@ -46,8 +46,8 @@ def network_input(surfels: Surfels, num_points: int, *, ordered: bool = False) -
     if isinstance(num_points, bool) or not isinstance(num_points, int) or num_points < 1:
         raise ValueError(f"num_points must be a positive integer, got {num_points!r}")
     if len(surfels) > num_points:
-        from .._preprocess import farthest_point_sampling
         from ..config import SURFEL_DEFAULTS
+        from ..surfels._make import farthest_point_sampling
 
         # One thread: the sampler synchronises its team once per sample, which costs far more
         # than the work for ~1e4 surfels (seconds instead of milliseconds on a busy machine).

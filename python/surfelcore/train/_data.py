@@ -7,8 +7,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .._surfels import Surfels
 from ..geometry import random_rotation
+from ..surfels._surfels import Surfels
 from ._config import TrainConfig
 
 __all__ = ["TrainingPairs", "random_rotation"]

@@ -114,7 +114,7 @@ def _save_checkpoint(path: Path, model, optimizer, step: int, config: TrainConfi
 
 
 def _initial_weights(name: str, model):  # noqa: ANN001, ANN202 (SurfelRegNet in, out)
-    from .._model_io import load_model
+    from ..nn._checkpoint import load_model
 
     start = load_model(None if name == "bundled" else name)
     if start.config.digest() != model.config.digest():
@@ -134,8 +134,8 @@ def train(config: TrainConfig, *, resume: bool = True, progress: bool = True) ->
     """
     from tqdm import tqdm
 
-    from .._model_io import save_model
     from ..nn import ModelConfig, RegistrationLoss, SurfelRegNet
+    from ..nn._checkpoint import save_model
 
     rank, world = _world()
     torch.set_num_threads(config.threads)

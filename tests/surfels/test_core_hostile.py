@@ -17,7 +17,7 @@ import pytest
 
 import surfelcore
 from surfelcore import _core
-from surfelcore._validation import _as_numeric_array, max_threads
+from surfelcore.surfels._validation import _as_numeric_array, max_threads
 
 RNG = np.random.default_rng(13)
 CLOUD = np.column_stack([RNG.uniform(-5, 5, size=(3000, 2)), RNG.normal(0, 0.02, 3000)]) + [

@@ -24,7 +24,7 @@ import surfelcore
 
 def _load_harness():
     # The benchmark harness is not part of the package: load it from the checkout by path.
-    path = Path(__file__).resolve().parents[1] / "benchmarks" / "bench_preprocess.py"
+    path = Path(__file__).resolve().parents[2] / "benchmarks" / "bench_preprocess.py"
     spec = importlib.util.spec_from_file_location("bench_preprocess", path)
     module = importlib.util.module_from_spec(spec)
     sys.modules[spec.name] = module

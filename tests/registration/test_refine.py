@@ -16,7 +16,7 @@ import pytest
 import surfelcore
 from conftest import load_bin, shared_file
 from surfelcore import RefineResult, refine_pose
-from surfelcore._synthetic import synthetic_scan
+from surfelcore.data._synthetic import synthetic_scan
 from surfelcore.geometry import rotation_angle_deg
 
 
@@ -339,7 +339,7 @@ def test_bad_initial_dtype_raises(small):
         (dict(inlier_distance=0.0), ValueError, "inlier_distance"),
         (dict(rotation_epsilon_deg=-1.0), ValueError, "rotation_epsilon_deg"),
         (dict(translation_epsilon=float("nan")), ValueError, "translation_epsilon"),
-        (dict(translation_epsilon=None), TypeError, "translation_epsilon"),
+        (dict(translation_epsilon="small"), TypeError, "translation_epsilon"),
         (dict(min_correspondences=3), ValueError, "min_correspondences"),
         (dict(weighted=1), TypeError, "weighted"),
         (dict(num_threads=0), ValueError, "num_threads"),
@@ -449,7 +449,7 @@ def test_refine_params_refuse_bad_fields_naming_them(kwargs, error, match):
 def test_refine_pose_defaults_equal_the_core_defaults(hdl32_pair):
     """refine_pose's Python defaults and a default RefineParams give the same bits."""
     from surfelcore import _core
-    from surfelcore._refine import _weights
+    from surfelcore.registration._refine import _weights
 
     source, target, T = hdl32_pair
     start = perturbed(T, 3.0, 0.5, 5)

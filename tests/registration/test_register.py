@@ -46,7 +46,7 @@ def test_import_surfelcore_does_not_import_torch():
 
 
 def test_without_weights_register_refuses_clearly(hdl32_pair, monkeypatch):
-    import surfelcore._model_io as io
+    import surfelcore.nn._checkpoint as io
 
     monkeypatch.setattr(io, "bundled_weights_name", lambda: "surfelregnet-v0-missing.pt")
     src, tgt, _ = hdl32_pair
@@ -55,9 +55,7 @@ def test_without_weights_register_refuses_clearly(hdl32_pair, monkeypatch):
     assert "model=" in str(info.value)
 
 
-def test_network_pose_on_real_arrays_with_the_default_model(hdl32_pair, dtype):
-    if dtype != torch.float32:
-        pytest.skip("the default model runs in float32")
+def test_network_pose_on_real_arrays_with_the_default_model(hdl32_pair):
     src, tgt, _ = hdl32_pair
     net = SurfelRegNet()
     result = surfelcore.register(src, tgt, model=net, refine=False, num_threads=2)
@@ -78,7 +76,7 @@ def test_network_pose_on_real_arrays_with_the_default_model(hdl32_pair, dtype):
 
 
 def test_registration_returns_a_converged_full_refinement(hdl32_surfels):
-    from surfelcore._refine import refine_pose
+    from surfelcore.registration._refine import refine_pose
 
     src, tgt, _ = hdl32_surfels
     net = small_net()
@@ -166,7 +164,7 @@ def test_register_accepts_surfels_and_validates_arguments(hdl32_surfels):
 
 def test_correlation_translation_finds_a_large_shift(hdl32_surfels):
     """The coarse search recovers a 12 m shift (which no refinement basin covers) to a cell."""
-    from surfelcore._coarse import correlation_peaks
+    from surfelcore.registration._search import correlation_peaks
 
     src, tgt, T_ref = hdl32_surfels
     shifted = tgt.transform(
@@ -179,11 +177,9 @@ def test_correlation_translation_finds_a_large_shift(hdl32_surfels):
 @pytest.mark.parametrize(
     ("name", "max_re_deg", "max_te_cm"), [("kitti", 0.25, 7.0), ("hdl32", 0.5, 5.0)]
 )
-def test_bundled_model_registers_the_real_pairs(name, max_re_deg, max_te_cm, dtype):
+def test_bundled_model_registers_the_real_pairs(name, max_re_deg, max_te_cm):
     """The shipped weights + refinement meet the issue's accuracy targets on the real pairs
     (against reference poses that are themselves estimates)."""
-    if dtype != torch.float32:
-        pytest.skip("the bundled model runs in float32")
     from surfelcore.data import load_shared_pair
 
     try:
@@ -199,8 +195,8 @@ def test_bundled_model_registers_the_real_pairs(name, max_re_deg, max_te_cm, dty
 
 def test_rotation_search_grid_and_overlap_ranking(hdl32_surfels):
     """The local grid covers the 30-degree ball; the overlap score prefers the right rotation."""
-    from surfelcore._coarse import correlation_peaks, local_rotations
     from surfelcore.data import axis_angle_matrix
+    from surfelcore.registration._search import correlation_peaks, local_rotations
 
     grid = local_rotations(30.0, 15.0)
     assert grid.shape == (33, 3, 3)
@@ -224,8 +220,8 @@ def test_correlation_peak_equals_brute_force_inside_the_shift_window():
     import dataclasses
 
     from surfelcore import Surfels
-    from surfelcore._coarse import _occupancy, correlation_peaks
     from surfelcore.config import REGISTER_DEFAULTS
+    from surfelcore.registration._search import _occupancy, correlation_peaks
 
     rng = np.random.default_rng(3)
 
@@ -277,8 +273,8 @@ def test_correlation_ignores_the_ground_disks():
     import dataclasses
 
     from surfelcore import Surfels
-    from surfelcore._coarse import correlation_peaks, dominant_normal
     from surfelcore.config import REGISTER_DEFAULTS
+    from surfelcore.registration._search import correlation_peaks, dominant_normal
 
     rng = np.random.default_rng(5)
     r, phi = 40 * np.sqrt(rng.uniform(size=20000)), rng.uniform(0, 2 * np.pi, 20000)
@@ -311,8 +307,8 @@ def test_correlation_ignores_the_ground_disks():
 def test_normal_agreement_prefers_the_true_rotation_and_ignores_translation(hdl32_surfels):
     """Translation-free: moving the source changes nothing; rotating it away from the reference
     lowers the score; rotating both clouds together leaves the ranking (equivariance)."""
-    from surfelcore._coarse import normal_agreement
     from surfelcore.data import axis_angle_matrix
+    from surfelcore.registration._search import normal_agreement
 
     src, tgt, T_ref = hdl32_surfels
     R = T_ref[:3, :3]
@@ -330,8 +326,8 @@ def test_normal_agreement_prefers_the_true_rotation_and_ignores_translation(hdl3
 
 
 def test_distinct_keeps_the_best_rotations_apart():
-    from surfelcore._coarse import local_rotations
-    from surfelcore._register import _distinct
+    from surfelcore.registration._register import _distinct
+    from surfelcore.registration._search import local_rotations
 
     grid = local_rotations(30.0, 5.0)  # ~900 rotations 5 degrees apart
     order = np.arange(len(grid))  # nearest to the identity first
@@ -352,7 +348,8 @@ def test_first_pass_screening_keeps_the_good_start(hdl32_surfels, screen):
     off and still converged to it)."""
     import dataclasses
 
-    from surfelcore import _register, config
+    from surfelcore import config
+    from surfelcore.registration import _register
     from surfelcore.data import axis_angle_matrix
 
     cfg = dataclasses.replace(
@@ -377,12 +374,10 @@ def test_first_pass_screening_keeps_the_good_start(hdl32_surfels, screen):
 
 
 @pytest.mark.parametrize(("level", "seed"), [(4, 0), (7, 1)])
-def test_bundled_model_registers_perturbed_kitti(level, seed, dtype):
+def test_bundled_model_registers_perturbed_kitti(level, seed):
     """Table 3 on a real scan: the KITTI pair with an extra 100-degree / 2 m (level 4, seed 0)
     and 180-degree / 3.6 m (level 7, seed 1) perturbation, both failures before the rotation
     search covered the ten best group cells."""
-    if dtype != torch.float32:
-        pytest.skip("the bundled model runs in float32")
     from surfelcore.data import PERTURBATION_LEVELS, PerturbedPairs, shared_pairs
 
     try:

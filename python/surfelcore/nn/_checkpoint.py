@@ -3,7 +3,7 @@
 A checkpoint is two files with the same stem: ``NAME.pt`` (``torch.save`` of plain types and
 tensors, read back with ``weights_only=True``) and ``NAME.json`` beside it (format, surfelcore
 version, architecture config and its digest, SHA-256 of the ``.pt``, free-form metadata). The
-bundled weights live in ``surfelcore/weights/surfelregnet-<version>.pt`` (with their ``.json``).
+bundled weights live in ``surfelcore/nn/weights/surfelregnet-<version>.pt`` (with their ``.json``).
 Torch is imported only when a function here runs.
 
 A checkpoint is untrusted input: it is read with ``weights_only=True`` (no code runs), its
@@ -23,7 +23,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
-    from .nn import SurfelRegNet
+    from ._model import SurfelRegNet
 
 __all__ = [
     "CHECKPOINT_FORMAT",
@@ -40,7 +40,7 @@ WEIGHTS_VERSION = "v1"
 
 
 def bundled_weights_name() -> str:
-    """File name of the bundled weights inside ``surfelcore/weights/``."""
+    """File name of the bundled weights inside ``surfelcore/nn/weights/``."""
     return f"surfelregnet-{WEIGHTS_VERSION}.pt"
 
 
@@ -87,8 +87,8 @@ def save_model(
     """
     import torch
 
-    from . import __version__
-    from .nn import SurfelRegNet
+    from .. import __version__
+    from ._model import SurfelRegNet
 
     if not isinstance(model, SurfelRegNet):
         raise TypeError(f"model must be a surfelcore.nn.SurfelRegNet, got {type(model).__name__}")
@@ -204,7 +204,7 @@ def _check_fits(path: Path, config: Any, state: dict[str, Any]) -> None:
     shapes with the stored ones, before the real build allocates anything."""
     import torch
 
-    from .nn import SurfelRegNet
+    from ._model import SurfelRegNet
 
     with torch.device("meta"):
         skeleton = SurfelRegNet(config)
@@ -221,7 +221,8 @@ def _check_fits(path: Path, config: Any, state: dict[str, Any]) -> None:
 
 
 def _load_file(path: Path, map_location: object, verify: bool) -> SurfelRegNet:
-    from .nn import ModelConfig, SurfelRegNet
+    from ._config import ModelConfig
+    from ._model import SurfelRegNet
 
     device = _device(map_location)
     if not path.exists():
@@ -259,7 +260,7 @@ def load_model(
     ----------
     path : str or os.PathLike, optional
         A checkpoint written by :func:`save_model`. Default: the weights bundled with the
-        package (``surfelcore/weights/surfelregnet-v1.pt``, read via ``importlib.resources``).
+        package (``surfelcore/nn/weights/surfelregnet-v1.pt``, read via ``importlib.resources``).
     map_location : str or torch.device
         Device for the model ("cpu", "cuda", "cuda:1"...); one torch cannot use here is a
         ValueError naming it.
@@ -285,14 +286,14 @@ def load_model(
         raise TypeError(f"verify must be a bool, got {type(verify).__name__}")
     if path is not None:
         return _load_file(_as_path(path, "path"), map_location, verify)
-    from . import __version__
+    from .. import __version__
 
     name = bundled_weights_name()
-    resource = resources.files("surfelcore").joinpath("weights", name)
+    resource = resources.files("surfelcore.nn").joinpath("weights", name)
     if not resource.is_file():
         raise FileNotFoundError(
             f"surfelcore {__version__} has no bundled registration weights (looked for "
-            f"surfelcore/weights/{name}; a broken install?). Load a checkpoint with "
+            f"surfelcore/nn/weights/{name}; a broken install?). Load a checkpoint with "
             "load_model(path), or build an untrained network with surfelcore.nn.SurfelRegNet() "
             "for API tests."
         )

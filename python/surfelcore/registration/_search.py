@@ -18,9 +18,10 @@ import os
 
 import numpy as np
 
-from ._fork import thread_limit
-from ._surfels import Surfels
-from .config import REGISTER_DEFAULTS, RegisterConfig
+from .._fork import thread_limit
+from ..config import REGISTER_DEFAULTS, RegisterConfig
+from ..geometry import axis_angle_matrix
+from ..surfels._surfels import Surfels
 
 __all__ = ["correlation_peaks", "dominant_normal", "local_rotations", "normal_agreement"]
 
@@ -155,8 +156,6 @@ def local_rotations(radius_deg: float, step_deg: float) -> np.ndarray:
     """Rotations exp([w]) for rotation vectors w on a cubic grid of ``step_deg`` inside the ball
     of ``radius_deg`` (the identity first): the neighbourhood a rotation hypothesis is searched
     in. 30 / 15 degrees gives 33 rotations, each within ~13 degrees of any rotation of the ball."""
-    from .data import axis_angle_matrix
-
     r = np.arange(-radius_deg, radius_deg + 1e-9, step_deg)
     w = np.stack(np.meshgrid(r, r, r, indexing="ij"), -1).reshape(-1, 3)
     w = w[np.linalg.norm(w, axis=1) <= radius_deg + 1e-9]

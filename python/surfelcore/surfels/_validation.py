@@ -11,7 +11,7 @@ import os
 
 import numpy as np
 
-from ._fork import thread_limit
+from .._fork import thread_limit
 
 _FLOATS = (np.float32, np.float64)
 
@@ -139,7 +139,7 @@ def max_threads() -> int:
     address-space cap exited). The fixed 256 keeps a script that runs on one machine running on
     a smaller one; bigger machines may use all their cores.
     """
-    from . import _core  # lazy: importing the validators must not load the extension
+    from .. import _core  # lazy: importing the validators must not load the extension
 
     return int(_core.max_threads())
 

@@ -7,7 +7,8 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from . import _core
+from .. import _core
+from ..config import DEPTH_DEFAULTS, SURFEL_DEFAULTS
 from ._cameras import Camera, camera_arrays, check_intrinsics, pinhole_camera, ring_cameras
 from ._surfels import Surfels
 from ._validation import (
@@ -19,7 +20,6 @@ from ._validation import (
 )
 from ._validation import num_threads as _num_threads
 from ._validation import seed as _seed
-from .config import DEPTH_DEFAULTS, SURFEL_DEFAULTS
 
 _D = SURFEL_DEFAULTS
 

@@ -8,12 +8,12 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from . import _core
-from ._preprocess import as_surfels
-from ._surfels import Surfels
-from ._validation import _as_numeric_array, integer, positive_float
-from ._validation import num_threads as _num_threads
-from .config import REFINE_DEFAULTS, RefineConfig
+from .. import _core
+from ..config import REFINE_DEFAULTS, RefineConfig
+from ..surfels._make import as_surfels
+from ..surfels._surfels import Surfels
+from ..surfels._validation import _as_numeric_array, integer, positive_float
+from ..surfels._validation import num_threads as _num_threads
 
 _RESIDUALS = ("point_to_plane", "symmetric", "plane_to_plane")
 _KERNELS = ("none", "huber", "geman_mcclure")
@@ -187,7 +187,7 @@ def refine_pose(
     Examples
     --------
     >>> import numpy as np, surfelcore
-    >>> from surfelcore._synthetic import synthetic_scan
+    >>> from surfelcore.data._synthetic import synthetic_scan
     >>> s = surfelcore.make_surfels(synthetic_scan(seed=0))
     >>> T = np.eye(4); T[:3, 3] = [0.3, -0.2, 0.05]
     >>> r = surfelcore.refine_pose(s, s.transform(T))

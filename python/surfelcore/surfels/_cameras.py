@@ -8,8 +8,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..config import SURFEL_DEFAULTS
 from ._validation import _as_numeric_array, integer, positive_float
-from .config import SURFEL_DEFAULTS
 
 
 @dataclass(frozen=True)

@@ -11,16 +11,17 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from ._fork import in_forked_child
-from ._preprocess import as_surfels
-from ._surfels import Surfels
-from ._validation import integer
-from ._validation import num_threads as _validated_threads
-from .config import REGISTER_DEFAULTS, RegisterConfig
+from .._extras import require
+from .._fork import in_forked_child
+from ..config import REGISTER_DEFAULTS, RegisterConfig
+from ..surfels._make import as_surfels
+from ..surfels._surfels import Surfels
+from ..surfels._validation import integer
+from ..surfels._validation import num_threads as _validated_threads
 
 if TYPE_CHECKING:
+    from ..nn import SurfelRegNet
     from ._refine import RefineResult
-    from .nn import SurfelRegNet
 
 __all__ = ["RegistrationResult", "register"]
 
@@ -99,9 +100,9 @@ def _starts(
     that best overlaps the scans under its rotation. Then a rotation search: rotations near the
     best ``search_hypotheses``, ranked by how well the scans' normals agree under them, the best
     distinct ones then by how well the scans can overlap, the best few with their own
-    translation. One batched occupancy correlation serves all of them (see _coarse.py).
+    translation. One batched occupancy correlation serves all of them (see registration/_search.py).
     """
-    from ._coarse import correlation_peaks, local_rotations, normal_agreement
+    from ._search import correlation_peaks, local_rotations, normal_agreement
 
     searched = min(_searched_hypotheses(config), len(hypotheses))
     local = local_rotations(config.search_radius_deg, config.search_step_deg)
@@ -141,8 +142,8 @@ def _refine_hypotheses(
 ) -> tuple[int, RefineResult]:
     """(index of the kept hypothesis, its refinement): see :func:`register`, with every
     setting from ``config``. Adds the seconds of its steps to ``timings``."""
-    from ._coarse import correlation_peaks
     from ._refine import refine_pose
+    from ._search import correlation_peaks
 
     # First pass: every start refined on an even stride of the source (the surfels are in
     # voxel-key order, so a stride covers the whole scan), few updates and a wide pair gate;
@@ -218,7 +219,7 @@ def _centroid(xyz: np.ndarray | None) -> np.ndarray | None:
 def _check_enough(name: str, xyz: np.ndarray | None, value: object) -> None:
     """Refuse a scan too small to register, naming it and its count (not make_surfels' "k (16)
     is larger ..." about a k the caller never passed)."""
-    from .config import REFINE_DEFAULTS, SURFEL_DEFAULTS
+    from ..config import REFINE_DEFAULTS, SURFEL_DEFAULTS
 
     need = REFINE_DEFAULTS.min_correspondences
     if isinstance(value, Surfels):
@@ -270,10 +271,10 @@ def _to_caller(T: np.ndarray, origin: np.ndarray) -> np.ndarray:
 
 
 def _resolve_model(model: object) -> SurfelRegNet:
-    from .nn import SurfelRegNet
+    from ..nn import SurfelRegNet
 
     if model is None:
-        from ._model_io import load_model
+        from ..nn._checkpoint import load_model
 
         try:
             return load_model()
@@ -358,6 +359,7 @@ def register(
     TypeError, ValueError
         Naming the offending argument.
     """
+    require("torch", "scipy", feature="surfelcore.register")
     import torch
 
     t_start = time.perf_counter()
@@ -403,7 +405,7 @@ def register(
     previous_threads = torch.get_num_threads()
     torch.set_num_threads(1)
     try:
-        from .nn import SurfelBatch
+        from ..nn import SurfelBatch
 
         t0 = time.perf_counter()
         src = as_surfels(source, "source", num_threads)

@@ -1,0 +1,34 @@
+"""Surfels: the container, their extraction from scans and depth images, the virtual cameras of
+the radius model, and the core's stages (voxel grid, k-NN, farthest-point sampling).
+
+NumPy only: everything here runs in the C++ core (``surfelcore._core``).
+"""
+
+from __future__ import annotations
+
+from ._cameras import Camera, front_camera, pinhole_camera, ring_cameras
+from ._make import (
+    as_surfels,
+    farthest_point_sampling,
+    intensity_scale_for,
+    knn_search,
+    make_surfels,
+    make_surfels_from_depth,
+    voxel_downsample,
+)
+from ._surfels import Surfels
+
+__all__ = [
+    "Camera",
+    "Surfels",
+    "as_surfels",
+    "farthest_point_sampling",
+    "front_camera",
+    "intensity_scale_for",
+    "knn_search",
+    "make_surfels",
+    "make_surfels_from_depth",
+    "pinhole_camera",
+    "ring_cameras",
+    "voxel_downsample",
+]
