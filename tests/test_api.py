@@ -8,6 +8,7 @@ import subprocess
 import sys
 
 import numpy as np
+import pytest
 
 import surfelcore
 import surfelcore.surfels._make
@@ -136,6 +137,7 @@ def test_cli_version_and_config():
     assert info["openmp"] > 0 and info["max_threads"] >= 1
 
 
+@pytest.mark.slow
 def test_demo_writes_figures_and_registers_a_pair(tmp_path):
     png, reg = tmp_path / "demo.png", tmp_path / "registration.png"
     args = ["demo", "--output", str(png), "--registration-output", str(reg)]

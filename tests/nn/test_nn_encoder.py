@@ -47,6 +47,7 @@ def test_encoder_equivariance_at_the_default_size(dtype, tol):
     assert err <= tol, f"relative equivariance error {err:.2e}"
 
 
+@pytest.mark.slow
 def test_encoder_is_approximately_equivariant_for_arbitrary_rotations(dtype):
     """Off-group rotations: error vs the nearest element's permutation, against a baseline.
 

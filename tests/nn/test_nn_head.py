@@ -245,6 +245,7 @@ def to_batch(pos, nrm, w, dtype) -> SurfelBatch:
     )
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("attention", [True, False], ids=["attention", "no-attention"])
 def test_whole_model_pose_follows_group_rotations_of_either_cloud(dtype, tol, attention):
     net = with_active_residual(SurfelRegNet(small_config(attention=attention))).eval()

@@ -349,8 +349,8 @@ def test_first_pass_screening_keeps_the_good_start(hdl32_surfels, screen):
     import dataclasses
 
     from surfelcore import config
-    from surfelcore.registration import _register
     from surfelcore.data import axis_angle_matrix
+    from surfelcore.registration import _register
 
     cfg = dataclasses.replace(
         config.REGISTER_DEFAULTS,

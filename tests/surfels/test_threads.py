@@ -16,6 +16,7 @@ def big_cloud(n=300_000, seed=12):
     return rng.uniform(-40, 40, size=(n, 3)).astype(np.float32), rng.uniform(0, 1, n)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("radius_mode", ["perspective", "density"])
 def test_one_and_two_threads_give_identical_arrays(radius_mode):
     pts, inten = big_cloud(150_000)
@@ -60,6 +61,7 @@ def test_a_python_thread_keeps_running_while_make_surfels_works():
     assert len(inside) >= 10, (len(inside), end - start)
 
 
+@pytest.mark.slow
 def test_repeated_calls_on_a_simulated_scan_are_stable():
     # Regression: a neighbour-search change crashed on sparse simulated scans in about half of
     # the processes. Each run is a fresh process; torch (with its own libgomp) is loaded first.

@@ -111,6 +111,7 @@ def test_export_loads_with_load_model(tmp_path, cache):
     assert model.config.num_points == 128
 
 
+@pytest.mark.slow
 def test_two_process_data_parallel_keeps_ranks_in_sync(tmp_path, cache):
     script = tmp_path / "ddp.py"
     script.write_text(
