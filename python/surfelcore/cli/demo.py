@@ -196,19 +196,31 @@ def _figure(s, path: Path) -> None:  # noqa: ANN001 (Surfels)
     path.parent.mkdir(parents=True, exist_ok=True)
     xy = s.positions[:, :2]
     inten = s.intensity if s.intensity is not None else np.ones(len(s))
+    # The view is the 99th-percentile extent of the surfels (a few far returns would otherwise
+    # leave most of each panel empty), square, with a 5 % margin.
+    half = 1.05 * float(np.percentile(np.abs(xy).max(axis=1), 99))
     panels = [
-        ("intensity", dict(c=inten, cmap="viridis")),
-        ("normals as RGB", dict(c=np.clip(0.5 * (s.normals + 1.0), 0, 1))),
-        ("radius (grey: 0 black, 1 white)", dict(c=s.radii, cmap="gray", vmin=0, vmax=1)),
+        ("intensity", dict(c=inten, cmap="viridis"), "black"),
+        ("normals as RGB", dict(c=np.clip(0.5 * (s.normals + 1.0), 0, 1)), "black"),
+        # a grey scale needs a background outside it: pale yellow is neither black nor white
+        (
+            "radius eps (black 0: certain, white 1)",
+            dict(c=s.radii, cmap="gray", vmin=0, vmax=1),
+            "#f3e7b3",
+        ),
     ]
-    fig, axes = plt.subplots(1, 3, figsize=(18, 6.5), constrained_layout=True)
-    for ax, (title, kw) in zip(axes, panels, strict=True):
-        ax.scatter(xy[:, 0], xy[:, 1], s=0.4, linewidths=0, **kw)
+    fig, axes = plt.subplots(1, 3, figsize=(16, 5.8), layout="constrained")
+    for ax, (title, kw, background) in zip(axes, panels, strict=True):
+        points = ax.scatter(xy[:, 0], xy[:, 1], s=0.6, linewidths=0, **kw)
         ax.set_title(title)
         ax.set_aspect("equal")
+        ax.set_xlim(-half, half)
+        ax.set_ylim(-half, half)
         ax.set_xlabel("x (m)")
         ax.set_ylabel("y (m)")
-        ax.set_facecolor("#404040" if "radius" not in title else "#6080a0")
-    fig.suptitle(f"surfelcore: {len(s):,} surfels (top view)")
-    fig.savefig(path, dpi=110)
+        ax.set_facecolor(background)
+        if "cmap" in kw:
+            fig.colorbar(points, ax=ax, shrink=0.8, pad=0.01)
+    fig.suptitle(f"surfelcore: {len(s):,} surfels (top view)", fontsize="x-large")
+    fig.savefig(path, dpi=110, bbox_inches="tight", pad_inches=0.1)
     plt.close(fig)
