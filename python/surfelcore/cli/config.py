@@ -1,4 +1,8 @@
-"""``surfelcore config``: print the defaults (surfelcore/config.py is their only home)."""
+"""``surfelcore config``: print every default as JSON.
+
+The library's defaults live in surfelcore/config.py; the training run's in TrainConfig, and the
+network's architecture in ModelConfig (printed when torch is installed).
+"""
 
 from __future__ import annotations
 
@@ -12,7 +16,16 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from surfelcore.config import as_dict
+    import importlib.util
 
-    print(json.dumps(as_dict(), indent=2))
+    from surfelcore.config import as_dict
+    from surfelcore.train import TrainConfig
+
+    defaults = as_dict()
+    defaults["train"] = TrainConfig().to_dict()
+    if importlib.util.find_spec("torch") is not None:
+        from surfelcore.nn import ModelConfig
+
+        defaults["model"] = ModelConfig().to_dict()
+    print(json.dumps(defaults, indent=2))
     return 0
