@@ -11,6 +11,18 @@ require("torch", feature="surfelcore.nn")
 from .._model_io import load_model, save_model
 from ._attention import AttentionOutput, CrossAttention, DescriptorCorrelation, cross_attention
 from ._config import LayerConfig, ModelConfig
+from ._correspondence import (
+    CorrespondenceHead,
+    CorrespondenceLoss,
+    CorrespondenceLossOutput,
+    CorrespondenceOutput,
+    LevelFeatures,
+    correspondence_labels,
+    interpolate_features,
+    point_spacing,
+    soft_rotation_targets,
+    weighted_procrustes,
+)
 from ._decoder import FlattenHead, GroupCorrelationHead, HeadOutput, PairFrame, rotation_scores
 from ._encoder import E2PNEncoder
 from ._geometry import (
@@ -51,6 +63,16 @@ from ._model import (
 
 __all__ = [
     "AttentionOutput",
+    "CorrespondenceHead",
+    "CorrespondenceLoss",
+    "CorrespondenceLossOutput",
+    "CorrespondenceOutput",
+    "LevelFeatures",
+    "correspondence_labels",
+    "interpolate_features",
+    "point_spacing",
+    "soft_rotation_targets",
+    "weighted_procrustes",
     "CrossAttention",
     "E2PNBlock",
     "E2PNEncoder",

@@ -55,7 +55,17 @@ def _small_layers() -> tuple[LayerConfig, ...]:
     )
 
 
-_ADDED_LATER: dict[str, Any] = {"confidence_weighting": True, "attention": True}
+_ADDED_LATER: dict[str, Any] = {
+    "confidence_weighting": True,
+    "attention": True,
+    "corr_level": 0,
+    "corr_channels": 64,
+    "corr_descriptor": 64,
+    "corr_top_k": 256,
+    "corr_inlier_ratio": 1.0,
+    "corr_refine_iterations": 3,
+    "corr_residual": True,
+}
 """ModelConfig fields newer than the v1 weights, with the default that reproduces v1."""
 
 
@@ -94,9 +104,11 @@ class ModelConfig:
         attention", group head only).
     attention_channels : int
         Width of the query/key/value maps.
-    head : {"group", "flatten"}
+    head : {"group", "flatten", "correspondence"}
         "group": the equivariant group-correlation head (default); "flatten": the paper's
-        flatten-over-anchors MLP, not equivariant, kept for comparison.
+        flatten-over-anchors MLP, not equivariant, kept for comparison; "correspondence":
+        local equivariant features, matches, rotation votes and weighted Procrustes
+        (:class:`~surfelcore.nn.CorrespondenceHead`; ``attention`` is then unused).
     head_hidden : int
         Hidden width of the per-anchor residual MLP of the group head.
     flatten_hidden : tuple of int
@@ -110,6 +122,21 @@ class ModelConfig:
         Negative slope of the leaky ReLUs.
     conv_mode : {"dense", "orbit"}
         Implementation of the anchor convolution (same result; "dense" is faster on CPU here).
+    corr_level : int
+        Correspondence head: the block whose points are matched (0: the first block's,
+        ``num_points // stride``); deeper blocks are interpolated back to them.
+    corr_channels : int
+        Width of the fused per-anchor features of the correspondence head.
+    corr_descriptor : int
+        Width of its rotation-invariant descriptor.
+    corr_top_k : int
+        Correspondences kept (mutual dual-softmax maxima first).
+    corr_inlier_ratio : float
+        Inlier threshold ``tau`` in units of the source level's median point spacing.
+    corr_refine_iterations : int
+        Rounds of reweighted weighted Procrustes after verification.
+    corr_residual : bool
+        Learn the in-cell residual rotation of each correspondence.
     """
 
     num_points: int = 1024
@@ -131,6 +158,13 @@ class ModelConfig:
     scale_quantile: float = 0.9
     leaky_slope: float = 0.2
     conv_mode: str = "dense"
+    corr_level: int = 0
+    corr_channels: int = 64
+    corr_descriptor: int = 64
+    corr_top_k: int = 256
+    corr_inlier_ratio: float = 1.0
+    corr_refine_iterations: int = 3
+    corr_residual: bool = True
 
     def __post_init__(self) -> None:
         layers = tuple(
@@ -143,9 +177,14 @@ class ModelConfig:
             raise ValueError("ModelConfig.layers must hold at least one LayerConfig")
         if self.normal_branch and any(layer.channels % 2 for layer in layers):
             raise ValueError("with normal_branch, every LayerConfig.channels must be even")
-        if self.head not in ("group", "flatten"):
-            raise ValueError(f"ModelConfig.head must be 'group' or 'flatten', got {self.head!r}")
-        if not self.attention and self.head != "group":
+        if self.head not in ("group", "flatten", "correspondence"):
+            raise ValueError(
+                "ModelConfig.head must be 'group', 'flatten' or 'correspondence', "
+                f"got {self.head!r}"
+            )
+        if self.head == "correspondence":
+            self._check_correspondence()
+        if not self.attention and self.head == "flatten":
             raise ValueError(
                 "ModelConfig.attention=False needs head='group' (the flatten head sees the "
                 "target only through the attention)"
@@ -159,6 +198,21 @@ class ModelConfig:
         if not 0.0 < self.scale_quantile <= 1.0:
             raise ValueError(
                 f"ModelConfig.scale_quantile must be in (0, 1], got {self.scale_quantile}"
+            )
+
+    def _check_correspondence(self) -> None:
+        if not 0 <= self.corr_level < len(self.layers):
+            raise ValueError(
+                f"ModelConfig.corr_level must be in [0, {len(self.layers) - 1}], "
+                f"got {self.corr_level!r}"
+            )
+        for name in ("corr_channels", "corr_descriptor", "corr_top_k", "corr_refine_iterations"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                raise ValueError(f"ModelConfig.{name} must be a positive integer, got {value!r}")
+        if not self.corr_inlier_ratio > 0:
+            raise ValueError(
+                f"ModelConfig.corr_inlier_ratio must be positive, got {self.corr_inlier_ratio!r}"
             )
 
     def to_dict(self) -> dict[str, Any]:

@@ -81,6 +81,35 @@ class E2PNEncoder(nn.Module):
             positions, normals, weights = positions[:, :m], normals[:, :m], weights[:, :m]
         return self.pool_descriptors(features, positions)
 
+    def levels(
+        self, positions: Tensor, normals: Tensor, weights: Tensor
+    ) -> list[tuple[Tensor, Tensor, Tensor, Tensor]]:
+        """Per-surfel quotient features after every block (the correspondence head's input).
+
+        The same blocks as :meth:`forward` (which stays the global path, untouched), without the
+        pooling. Each level's points are a prefix of the input's farthest-point order.
+
+        Parameters
+        ----------
+        positions, normals, weights
+            As :meth:`forward`.
+
+        Returns
+        -------
+        list of (positions (B, M, 3), normals (B, M, 3), weights (B, M), features (B, M, C, 12))
+            One entry per block, coarser down the list; features permute their anchor axis
+            with a group rotation of the input, ``F'[..., perm[g, a]] = F[..., a]``.
+        """
+        b, n, _ = positions.shape
+        features = positions.new_ones(b, n, 1, 12)
+        out = []
+        for block in self.blocks:
+            features = block(features, positions, normals, weights)
+            m = features.shape[1]
+            positions, normals, weights = positions[:, :m], normals[:, :m], weights[:, :m]
+            out.append((positions, normals, weights, features))
+        return out
+
     def pool_descriptors(self, features: Tensor, positions: Tensor) -> Tensor:
         """Per-anchor 1x1 convolution, ReLU and max over points.
 

@@ -14,10 +14,11 @@ from torch import Tensor, nn
 from .._surfels import Surfels
 from ._attention import CrossAttention, DescriptorCorrelation
 from ._config import ModelConfig
+from ._correspondence import CorrespondenceHead, CorrespondenceOutput, LevelFeatures
 from ._decoder import FlattenHead, GroupCorrelationHead, PairFrame
 from ._encoder import E2PNEncoder
 from ._geometry import pose_matrix
-from ._group import IcosahedralGroup
+from ._group import IcosahedralGroup, nearest_group_element
 from ._layers import farthest_point_order
 
 __all__ = [
@@ -242,6 +243,22 @@ class SurfelRegNet(nn.Module):
         c = self.config
         self.group = IcosahedralGroup()
         self.encoder = E2PNEncoder(c)
+        if c.head == "correspondence":
+            # Local matching replaces the global path: no anchor attention, no pooled head.
+            channels = tuple(layer.channels for layer in c.layers[c.corr_level :])
+            self.head = CorrespondenceHead(
+                channels,
+                channels=c.corr_channels,
+                descriptor=c.corr_descriptor,
+                top_k=c.corr_top_k,
+                hidden=c.head_hidden,
+                max_angle=c.max_residual_angle,
+                inlier_ratio=c.corr_inlier_ratio,
+                refine_iterations=c.corr_refine_iterations,
+                residual=c.corr_residual,
+                leaky_slope=c.leaky_slope,
+            )
+            return
         self.attention: nn.Module = (
             CrossAttention(c.descriptor_channels, c.attention_channels)
             if c.attention
@@ -284,6 +301,90 @@ class SurfelRegNet(nn.Module):
             self.encoder(xt, target.normals, target.weights),
         )
 
+    def level_features(
+        self, source: SurfelBatch, target: SurfelBatch, frame: PairFrame
+    ) -> tuple[LevelFeatures, LevelFeatures]:
+        """Per-surfel equivariant features of both clouds at ``config.corr_level``.
+
+        Both clouds are normalised as in :meth:`encode` (the shared frame and scale) and run
+        through :meth:`E2PNEncoder.levels`; positions come back in metres.
+        """
+        level = self.config.corr_level
+        xs = (source.positions - frame.source_centroid[:, None]) / frame.scale[:, None, None]
+        xt = (target.positions - frame.target_centroid[:, None]) / frame.scale[:, None, None]
+        if xs.shape == xt.shape:  # one encoder pass for both clouds
+            b = len(xs)
+            both = self.encoder.levels(
+                torch.cat([xs, xt]),
+                torch.cat([source.normals, target.normals]),
+                torch.cat([source.weights, target.weights]),
+            )[level:]
+            per_cloud = [
+                [tuple(part[:b] for part in lv) for lv in both],
+                [tuple(part[b:] for part in lv) for lv in both],
+            ]
+        else:
+            per_cloud = [
+                self.encoder.levels(x, batch.normals, batch.weights)[level:]
+                for x, batch in ((xs, source), (xt, target))
+            ]
+        out = []
+        for batch, levels in zip((source, target), per_cloud, strict=True):
+            m = levels[0][0].shape[1]
+            out.append(
+                self.head.level_features(
+                    levels, batch.positions[:, :m], batch.normals[:, :m], batch.weights[:, :m]
+                )
+            )
+        return out[0], out[1]
+
+    def correspond(
+        self, source: SurfelBatch, target: SurfelBatch, timings: dict | None = None
+    ) -> CorrespondenceOutput:
+        """The correspondence head's full output (``head="correspondence"`` only).
+
+        Parameters
+        ----------
+        source, target : SurfelBatch
+        timings : dict, optional
+            Receives seconds per stage: "encoder" (levels and fusion), "matching",
+            "rotation", "hypotheses", "refinement".
+
+        Returns
+        -------
+        CorrespondenceOutput
+        """
+        if self.config.head != "correspondence":
+            raise ValueError(
+                f"correspond needs ModelConfig(head='correspondence'), not {self.config.head!r}"
+            )
+        source, target = SurfelBatch(*source), SurfelBatch(*target)
+        source.check("source")
+        target.check("target")
+        source, target = self._weighted(source), self._weighted(target)
+        if source.positions.shape[0] != target.positions.shape[0]:
+            raise ValueError("source and target must have the same batch size")
+        t0 = time.perf_counter()
+        f_src, f_tgt = self.level_features(source, target, self.frame(source, target))
+        if timings is not None:
+            timings["encoder"] = timings.get("encoder", 0.0) + time.perf_counter() - t0
+        return self.head(f_src, f_tgt, timings)
+
+    def _correspondence_output(self, out: CorrespondenceOutput, top_k: int) -> RegistrationOutput:
+        """The head's pose first, then the best-verified other hypotheses, as RegistrationOutput."""
+        k = max(1, min(int(top_k), out.hypothesis_score.shape[1] + 1))
+        rest = out.hypothesis_score.topk(k - 1, dim=1).indices if k > 1 else None
+        rows = torch.arange(len(rest) if rest is not None else 0)[:, None]
+        rotation, translation = out.rotation.unsqueeze(1), out.translation.unsqueeze(1)
+        if rest is not None:
+            rotation = torch.cat([rotation, out.hypothesis_rotation[rows, rest]], dim=1)
+            translation = torch.cat([translation, out.hypothesis_translation[rows, rest]], dim=1)
+        index = nearest_group_element(rotation, self.group.rotations)
+        # Log votes as the 60 scores: the cells the correspondences agree on.
+        scores = out.votes.clamp_min(1e-12).log()
+        attention = out.votes.new_zeros(len(out.votes), 12, 12)
+        return RegistrationOutput(rotation, translation, index, scores, attention)
+
     def _weighted(self, batch: SurfelBatch) -> SurfelBatch:
         """The batch with the weights the configuration asks for."""
         if self.config.confidence_weighting:
@@ -313,6 +414,9 @@ class SurfelRegNet(nn.Module):
         -------
         RegistrationOutput
         """
+        if self.config.head == "correspondence":
+            # rotation_index (forced group cells) has no meaning for local matching.
+            return self._correspondence_output(self.correspond(source, target), top_k)
         source, target = SurfelBatch(*source), SurfelBatch(*target)
         source.check("source")
         target.check("target")
@@ -359,9 +463,20 @@ class SurfelRegNet(nn.Module):
                     f"{name} must be Surfels or a SurfelBatch, got {type(value).__name__}"
                 )
             batches.append(value)
-        src, tgt = (self._weighted(b) for b in batches)
         top_k = max(1, min(int(top_k), 60))
         timings: dict[str, float] = {}
+        if self.config.head == "correspondence":
+            out = self.correspond(batches[0], batches[1], timings)
+            reg = self._correspondence_output(out, top_k)
+            poses = reg.transformation[0].double().cpu().numpy()
+            return Prediction(
+                transformation=poses[0].copy(),
+                hypotheses=poses,
+                hypothesis_index=reg.rotation_index[0].cpu().numpy(),
+                rotation_scores=reg.rotation_scores[0].double().cpu().numpy(),
+                timings=timings,
+            )
+        src, tgt = (self._weighted(b) for b in batches)
         t0 = time.perf_counter()
         frame = self.frame(src, tgt)
         f_src, f_tgt = self.encode(src, tgt, frame)

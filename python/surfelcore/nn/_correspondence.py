@@ -1,0 +1,687 @@
+"""The correspondence head: local equivariant features -> matches -> rotation votes -> Procrustes.
+
+Pipeline (``docs: equivariant-correspondences.md`` section 6), for one level of the encoder:
+
+1. **Per-surfel quotient features** ``F (M, 12, C)``: the level's block output fused with the
+   deeper blocks' outputs, interpolated back to the level's points (distance weights are
+   rotation invariant, so the fusion keeps the anchor permutation), then a per-anchor MLP.
+2. **Invariant descriptor** ``d``: mean and max over the 12 anchors, a small MLP, L2 norm.
+3. **Matching**: dual-softmax of the descriptor similarity, mutual maxima first, top K,
+   weights ``P_ij * w_i * w_j``.
+4. **Rotation per correspondence**: ``score[g] = sum_a <F_src[i, a], F_tgt[j, perm[g, a]]>``
+   (cosine over the flattened 12 x C features), softmax over the 60 cells, plus a per-anchor
+   residual ``omega = sum_a alpha_a v_{perm[g*, a]}`` (bounded), ``R_ij = exp(omega) G_{g*}``.
+5. **Votes and hypotheses**: confidence-weighted votes over the 60 cells; one hypothesis per
+   correspondence (``R_ij``, ``t = q_j - R_ij p_i``) and one weighted Kabsch per occupied cell;
+   every hypothesis is scored on every correspondence (position within ``tau`` and normals
+   within 30 degrees), then the winner is refined by reweighted, differentiable weighted
+   Procrustes (``tau`` shrinking from ``2 tau`` to ``tau``).
+
+Everything is exactly equivariant for the 60 group rotations of either cloud: rotating the
+source by ``G_h`` gives ``(R G_h^T, t)``, rotating the target gives ``(G_h R, G_h t)``.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from typing import NamedTuple
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor, nn
+
+from ._decoder import rotation_scores
+from ._geometry import bound_rotation_vector, so3_exp
+from ._group import IcosahedralGroup
+from ._layers import gather_points
+
+__all__ = [
+    "CorrespondenceHead",
+    "CorrespondenceLoss",
+    "CorrespondenceLossOutput",
+    "CorrespondenceOutput",
+    "LevelFeatures",
+    "correspondence_labels",
+    "interpolate_features",
+    "point_spacing",
+    "soft_rotation_targets",
+    "weighted_procrustes",
+]
+
+_NORMAL_COS = math.cos(math.radians(30.0))
+"""Surfel check: a correspondence agrees with a pose when its normals are within 30 degrees."""
+
+
+class LevelFeatures(NamedTuple):
+    """One cloud's per-surfel equivariant features at the matching level.
+
+    Attributes
+    ----------
+    positions : (B, M, 3) Tensor
+        Metres (the first M surfels of the input's farthest-point order).
+    normals : (B, M, 3) Tensor
+    weights : (B, M) Tensor
+        Confidence.
+    features : (B, M, 12, C) Tensor
+        Quotient features, anchors before channels (rotation by ``g`` permutes the anchor axis).
+    descriptors : (B, M, D) Tensor
+        Rotation-invariant, unit-norm descriptors.
+    """
+
+    positions: Tensor
+    normals: Tensor
+    weights: Tensor
+    features: Tensor
+    descriptors: Tensor
+
+
+class CorrespondenceOutput(NamedTuple):
+    """Everything the correspondence head computed for a batch of pairs.
+
+    Attributes
+    ----------
+    rotation : (B, 3, 3) Tensor
+        The network's pose (refined weighted Procrustes), ``p_target = R p_source + t``.
+    translation : (B, 3) Tensor
+        Metres.
+    hypothesis_rotation : (B, H, 3, 3) Tensor
+        All hypotheses (K one-point, then 60 per-cell), unrefined.
+    hypothesis_translation : (B, H, 3) Tensor
+    hypothesis_score : (B, H) Tensor
+        Verification score (``-inf`` for cells with fewer than 3 correspondences).
+    best : (B,) int64 Tensor
+        The hypothesis that was refined.
+    votes : (B, 60) Tensor
+        ``sum_k w_k p_k(g)``: how strongly the correspondences vote for each cell.
+    source_index, target_index : (B, K) int64 Tensor
+        The K correspondences, as indices into the level's points.
+    match_weight : (B, K) Tensor
+        ``P_ij * w_i * w_j`` (differentiable).
+    rotation_logits : (B, K, 60) Tensor
+        Per-correspondence cell logits.
+    correspondence_rotation : (B, K, 3, 3) Tensor
+        ``exp(omega) G_{g*}`` per correspondence.
+    match_logits : (B, M, N) Tensor
+        Scaled descriptor similarity (input of the dual-softmax).
+    inlier_threshold : (B,) Tensor
+        ``tau`` in metres.
+    source, target : LevelFeatures
+    """
+
+    rotation: Tensor
+    translation: Tensor
+    hypothesis_rotation: Tensor
+    hypothesis_translation: Tensor
+    hypothesis_score: Tensor
+    best: Tensor
+    votes: Tensor
+    source_index: Tensor
+    target_index: Tensor
+    match_weight: Tensor
+    rotation_logits: Tensor
+    correspondence_rotation: Tensor
+    match_logits: Tensor
+    inlier_threshold: Tensor
+    source: LevelFeatures
+    target: LevelFeatures
+
+
+def weighted_procrustes(
+    source: Tensor, target: Tensor, weights: Tensor, eps: float = 1e-9
+) -> tuple[Tensor, Tensor]:
+    """Weighted Kabsch: ``argmin_{R, t} sum_k w_k |R p_k + t - q_k|^2`` (differentiable).
+
+    The SVD runs in float64 (its gradient is ill-conditioned near repeated singular values);
+    all-zero weights fall back to uniform ones rather than NaN.
+
+    Parameters
+    ----------
+    source, target : (..., K, 3) Tensor
+        Corresponding points ``p_k``, ``q_k``.
+    weights : (..., K) Tensor
+        Non-negative.
+
+    Returns
+    -------
+    rotation : (..., 3, 3) Tensor
+    translation : (..., 3) Tensor
+    """
+    dtype = source.dtype
+    p, q, w = source.double(), target.double(), weights.double().clamp_min(0.0)
+    total = w.sum(-1, keepdim=True)
+    w = torch.where(total > eps, w, torch.ones_like(w)) + eps
+    w = w / w.sum(-1, keepdim=True)
+    p_mean = (w.unsqueeze(-1) * p).sum(-2)
+    q_mean = (w.unsqueeze(-1) * q).sum(-2)
+    cov = ((p - p_mean.unsqueeze(-2)) * w.unsqueeze(-1)).transpose(-1, -2) @ (
+        q - q_mean.unsqueeze(-2)
+    )  # sum_k w_k p_k q_k^T = U S V^T
+    # A tiny isotropic term keeps the singular values apart for degenerate (collinear) input.
+    cov = cov + 1e-12 * torch.eye(3, dtype=cov.dtype, device=cov.device)
+    u, _, vh = torch.linalg.svd(cov)
+    v = vh.transpose(-1, -2)
+    d = torch.linalg.det(v @ u.transpose(-1, -2))
+    fix = torch.ones(*d.shape, 3, dtype=d.dtype, device=d.device)
+    fix = torch.cat([fix[..., :2], d.sign().unsqueeze(-1)], dim=-1)
+    rotation = (v * fix.unsqueeze(-2)) @ u.transpose(-1, -2)
+    translation = q_mean - (rotation @ p_mean.unsqueeze(-1)).squeeze(-1)
+    return rotation.to(dtype), translation.to(dtype)
+
+
+@torch.no_grad()
+def point_spacing(positions: Tensor, weights: Tensor | None = None) -> Tensor:
+    """Median nearest-neighbour distance of each cloud (rotation and translation invariant).
+
+    The matching level is a farthest-point sample, so two scans' samples of one surface are
+    about this far apart: it sets the inlier threshold and the training positives (a voxel-size
+    rule would not follow the subsampling).
+
+    Parameters
+    ----------
+    positions : (B, M, 3) Tensor
+    weights : (B, M) Tensor, optional
+        Surfels with zero weight are left out (when any are left).
+
+    Returns
+    -------
+    (B,) Tensor
+    """
+    d = torch.cdist(positions.double(), positions.double())
+    d.diagonal(dim1=-2, dim2=-1).fill_(math.inf)
+    nn_dist = d.min(dim=-1).values  # (B, M)
+    out = []
+    for b in range(len(positions)):
+        keep = torch.isfinite(nn_dist[b])
+        if weights is not None and (weights[b] > 0).sum() >= 2:
+            keep &= weights[b] > 0
+        vals = nn_dist[b][keep]
+        out.append(vals.median() if len(vals) else nn_dist.new_tensor(1.0))
+    return torch.stack(out).clamp_min(1e-6).to(positions.dtype)
+
+
+@torch.no_grad()
+def _interpolation(fine: Tensor, coarse: Tensor, k: int) -> tuple[Tensor, Tensor]:
+    """Indices of the k nearest coarse points and normalised inverse-distance weights."""
+    k = min(k, coarse.shape[1])
+    d = torch.cdist(fine.double(), coarse.double())
+    dist, index = torch.topk(d, k, dim=-1, largest=False, sorted=True)
+    w = 1.0 / (dist + 1e-8)
+    return index, (w / w.sum(-1, keepdim=True)).to(fine.dtype)
+
+
+def interpolate_features(fine: Tensor, coarse: Tensor, features: Tensor, k: int = 3) -> Tensor:
+    """Carry coarse features to finer points by inverse-distance weights of the k nearest.
+
+    Only distances enter, so a rotation of the cloud leaves the weights alone and the anchor
+    permutation of the features carries over.
+
+    Parameters
+    ----------
+    fine : (B, M, 3) Tensor
+    coarse : (B, L, 3) Tensor
+    features : (B, L, ...) Tensor
+    k : int
+
+    Returns
+    -------
+    (B, M, ...) Tensor
+    """
+    index, w = _interpolation(fine, coarse, k)
+    picked = gather_points(features, index)  # (B, M, k, ...)
+    return (w.view(*w.shape, *([1] * (picked.dim() - 3))) * picked).sum(2)
+
+
+def soft_rotation_targets(rotation: Tensor, group_rotations: Tensor, sigma: float) -> Tensor:
+    """Soft cell labels ``q_g ~ exp(-theta(G_g, R)^2 / sigma^2)`` (the nearest cell can be 44
+    degrees away and two cells can nearly tie, so a one-hot label is too sharp).
+
+    Parameters
+    ----------
+    rotation : (..., 3, 3) Tensor
+    group_rotations : (60, 3, 3) Tensor
+    sigma : float
+        Radians.
+
+    Returns
+    -------
+    (..., 60) Tensor, rows summing to 1
+    """
+    tr = torch.einsum("gij,...ij->...g", group_rotations.to(rotation.dtype), rotation)
+    theta = torch.arccos(((tr - 1.0) / 2.0).clamp(-1.0, 1.0))
+    return torch.softmax(-(theta / sigma).square(), dim=-1)
+
+
+@torch.no_grad()
+def correspondence_labels(
+    source: Tensor,
+    target: Tensor,
+    transformation: Tensor,
+    positive_radius: Tensor,
+    negative_radius: Tensor,
+) -> tuple[Tensor, Tensor, Tensor]:
+    """Ground-truth matches between two levels' points under the true pose.
+
+    Parameters
+    ----------
+    source : (B, M, 3) Tensor
+    target : (B, N, 3) Tensor
+    transformation : (B, 4, 4) Tensor
+        ``p_target = T p_source``.
+    positive_radius, negative_radius : (B,) Tensor
+        Metres: a positive is the mutual nearest target within ``positive_radius``; other
+        targets within ``negative_radius`` are neither positive nor negative (neighbours on a
+        smooth surface must not be punished).
+
+    Returns
+    -------
+    match : (B, M) int64 Tensor
+        Target index of each source point's nearest neighbour under T.
+    positive : (B, M) bool Tensor
+    ignore : (B, M, N) bool Tensor
+        Near misses to leave out of the descriptor loss' denominators.
+    """
+    T = transformation.to(source.dtype)
+    moved = source @ T[:, :3, :3].transpose(1, 2) + T[:, None, :3, 3]
+    d = torch.cdist(moved.double(), target.double())
+    dist, match = d.min(dim=-1)
+    back = d.argmin(dim=1)  # (B, N): nearest source of every target
+    mutual = torch.gather(back, 1, match) == torch.arange(source.shape[1], device=source.device)
+    positive = mutual & (dist < positive_radius.double()[:, None])
+    ignore = d < negative_radius.double()[:, None, None]
+    ignore.scatter_(2, match.unsqueeze(-1), False)
+    return match, positive, ignore
+
+
+class CorrespondenceHead(nn.Module):
+    """Equivariant matching, per-correspondence rotations, voting and weighted Procrustes.
+
+    Parameters
+    ----------
+    level_channels : sequence of int
+        Channels of the encoder's blocks, from the matching level down to the deepest.
+    channels : int
+        Width C of the fused per-anchor features.
+    descriptor : int
+        Width D of the invariant descriptor.
+    top_k : int
+        Correspondences kept.
+    hidden : int
+        Hidden width of the per-anchor residual MLP.
+    max_angle : float
+        Bound on the residual rotation (radians).
+    inlier_ratio : float
+        ``tau = inlier_ratio * spacing`` (metres) of the source level.
+    refine_iterations : int
+        Rounds of reweighted Procrustes.
+    residual : bool
+        Learn the in-cell residual (False: ``R_ij = G_{g*}``).
+    leaky_slope : float
+    """
+
+    def __init__(
+        self,
+        level_channels: tuple[int, ...],
+        channels: int = 64,
+        descriptor: int = 64,
+        top_k: int = 256,
+        hidden: int = 64,
+        max_angle: float = 0.8,
+        inlier_ratio: float = 1.0,
+        refine_iterations: int = 3,
+        residual: bool = True,
+        leaky_slope: float = 0.2,
+    ) -> None:
+        super().__init__()
+        self.group = IcosahedralGroup()
+        self.top_k = int(top_k)
+        self.max_angle = float(max_angle)
+        self.inlier_ratio = float(inlier_ratio)
+        self.refine_iterations = int(refine_iterations)
+        self.leaky_slope = float(leaky_slope)
+        # Per-anchor (1x1) maps: shared by the 12 anchors, so they commute with the permutation.
+        self.fuse = nn.Linear(sum(level_channels), channels)
+        self.fuse2 = nn.Linear(channels, channels)
+        self.rotation_map = nn.Linear(channels, channels, bias=False)
+        self.describe = nn.Linear(2 * channels, descriptor)
+        self.describe2 = nn.Linear(descriptor, descriptor)
+        # Learnt inverse temperatures of the two softmaxes (log scale, positive by construction).
+        self.match_log_scale = nn.Parameter(torch.tensor(math.log(10.0)))
+        self.rotation_log_scale = nn.Parameter(torch.tensor(math.log(10.0)))
+        self.residual = None
+        if residual:
+            out = nn.Linear(hidden, 1)
+            nn.init.zeros_(out.weight)  # start exactly at the cell rotation
+            nn.init.zeros_(out.bias)
+            self.residual = nn.Sequential(
+                nn.Linear(2 * channels, hidden), nn.LeakyReLU(leaky_slope), out
+            )
+
+    # -- features --------------------------------------------------------------------------
+
+    def level_features(
+        self,
+        levels: list[tuple[Tensor, Tensor, Tensor, Tensor]],
+        metres: Tensor,
+        normals: Tensor,
+        weights: Tensor,
+    ) -> LevelFeatures:
+        """Fuse the encoder's levels at the first one's points.
+
+        Parameters
+        ----------
+        levels : list of (positions, normals, weights, features (B, M_l, C_l, 12))
+            :meth:`E2PNEncoder.levels` from the matching level on (normalised positions).
+        metres, normals, weights : (B, M, 3), (B, M, 3), (B, M) Tensor
+            The matching level's points in metres, their normals and confidences.
+        """
+        fine = levels[0][0]
+        parts = [levels[0][3]]
+        for pos, _, _, feat in levels[1:]:
+            parts.append(interpolate_features(fine, pos, feat))
+        x = torch.cat(parts, dim=2).transpose(2, 3)  # (B, M, 12, sum C)
+        x = F.leaky_relu(self.fuse(x), self.leaky_slope)
+        x = F.leaky_relu(self.fuse2(x), self.leaky_slope)  # (B, M, 12, C)
+        pooled = torch.cat([x.mean(2), x.amax(2)], dim=-1)  # invariant to the anchor order
+        d = self.describe2(F.leaky_relu(self.describe(pooled), self.leaky_slope))
+        return LevelFeatures(metres, normals, weights, x, F.normalize(d, dim=-1))
+
+    # -- rotation per correspondence -------------------------------------------------------
+
+    def pair_logits(self, source: Tensor, target: Tensor) -> Tensor:
+        """Cell logits of feature pairs: ``scale * cos(F_src, P_g F_tgt)`` over the 60 g.
+
+        ``score[g] = sum_a <F_src[a], F_tgt[perm[g, a]]>``: for ``F_tgt = F_src`` rotated by
+        ``G_h`` it peaks at ``g = h``.
+
+        Parameters
+        ----------
+        source, target : (..., 12, C) Tensor
+
+        Returns
+        -------
+        (..., 60) Tensor
+        """
+        fs = self.rotation_map(source)
+        ft = self.rotation_map(target)
+        fs = fs / (fs.flatten(-2).norm(dim=-1)[..., None, None] + 1e-9)
+        ft = ft / (ft.flatten(-2).norm(dim=-1)[..., None, None] + 1e-9)
+        gram = fs @ ft.transpose(-1, -2)  # (..., 12, 12)
+        lead = gram.shape[:-2]
+        scores = rotation_scores(gram.reshape(-1, 12, 12), self.group.perm).view(*lead, 60)
+        return scores * self.rotation_log_scale.exp()
+
+    def pair_rotation(self, source: Tensor, target: Tensor, cell: Tensor) -> Tensor:
+        """``exp(omega) G_cell`` with ``omega = sum_a alpha_a v_{perm[cell, a]}`` (bounded).
+
+        Parameters
+        ----------
+        source, target : (..., 12, C) Tensor
+        cell : (...) int64 Tensor
+
+        Returns
+        -------
+        (..., 3, 3) Tensor
+        """
+        group = self.group.rotations.to(source.dtype)[cell]
+        if self.residual is None:
+            return group
+        perm = self.group.perm[cell]  # (..., 12): target anchor of each source anchor
+        aligned = torch.gather(target, -2, perm.unsqueeze(-1).expand_as(target))
+        alpha = self.residual(torch.cat([source, aligned], dim=-1))  # (..., 12, 1)
+        directions = self.group.vertices.to(source.dtype)[perm]  # (..., 12, 3)
+        omega = bound_rotation_vector((alpha * directions).sum(-2), self.max_angle)
+        return so3_exp(omega) @ group
+
+    # -- the pipeline ----------------------------------------------------------------------
+
+    def forward(
+        self, source: LevelFeatures, target: LevelFeatures, timings: dict | None = None
+    ) -> CorrespondenceOutput:
+        """Match, vote, verify and solve the pose.
+
+        Parameters
+        ----------
+        source, target : LevelFeatures
+        timings : dict, optional
+            Receives seconds for "matching", "rotation", "hypotheses", "refinement".
+
+        Returns
+        -------
+        CorrespondenceOutput
+        """
+        clock = [time.perf_counter()]
+
+        def tick(name: str) -> None:
+            clock.append(time.perf_counter())
+            if timings is not None:
+                timings[name] = timings.get(name, 0.0) + clock[-1] - clock[-2]
+
+        b, m = source.descriptors.shape[:2]
+        rows = torch.arange(b, device=source.positions.device)[:, None]
+        # 3. matching: dual-softmax, mutual maxima first, top K.
+        logits = source.descriptors @ target.descriptors.transpose(1, 2)
+        logits = logits * self.match_log_scale.exp()
+        prob = torch.softmax(logits, dim=2) * torch.softmax(logits, dim=1)  # (B, M, N)
+        with torch.no_grad():
+            best_p, best_j = prob.max(dim=2)
+            back = prob.argmax(dim=1)  # (B, N)
+            mutual = torch.gather(back, 1, best_j) == torch.arange(m, device=best_j.device)
+            key = best_p + mutual.to(best_p.dtype) * 2.0  # mutual ones outrank the rest
+            k = min(self.top_k, m)
+            src_idx = key.topk(k, dim=1).indices  # (B, K)
+            tgt_idx = torch.gather(best_j, 1, src_idx)
+        weight = (
+            prob[rows, src_idx, tgt_idx]
+            * source.weights[rows, src_idx].clamp_min(0)
+            * target.weights[rows, tgt_idx].clamp_min(0)
+        )
+        tick("matching")
+
+        # 4. rotation per correspondence.
+        fs = source.features[rows, src_idx]  # (B, K, 12, C)
+        ft = target.features[rows, tgt_idx]
+        rot_logits = self.pair_logits(fs, ft)  # (B, K, 60)
+        cell = rot_logits.argmax(dim=-1)  # (B, K)
+        corr_rot = self.pair_rotation(fs, ft, cell)  # (B, K, 3, 3)
+        votes = (weight.unsqueeze(-1) * torch.softmax(rot_logits, dim=-1)).sum(1)  # (B, 60)
+        tick("rotation")
+
+        # 5. hypotheses: one per correspondence, one weighted Kabsch per occupied cell.
+        p = source.positions[rows, src_idx]  # (B, K, 3) metres
+        q = target.positions[rows, tgt_idx]
+        n_p = source.normals[rows, src_idx]
+        n_q = target.normals[rows, tgt_idx]
+        one_t = q - (corr_rot @ p.unsqueeze(-1)).squeeze(-1)
+        members = F.one_hot(cell, 60).transpose(1, 2).to(weight.dtype)  # (B, 60, K)
+        cell_w = members * weight.detach().unsqueeze(1)
+        cell_r, cell_t = weighted_procrustes(
+            p.unsqueeze(1).expand(b, 60, k, 3), q.unsqueeze(1).expand(b, 60, k, 3), cell_w
+        )
+        hyp_r = torch.cat([corr_rot, cell_r], dim=1)  # (B, H, 3, 3)
+        hyp_t = torch.cat([one_t, cell_t], dim=1)
+        tau = self.inlier_ratio * point_spacing(source.positions, source.weights)  # (B,)
+        with torch.no_grad():
+            score = self._support(hyp_r, hyp_t, p, q, n_p, n_q, weight, tau)  # (B, H)
+            score[:, k:] = torch.where(members.sum(-1) >= 3, score[:, k:], -math.inf)
+            best = score.argmax(dim=1)
+        tick("hypotheses")
+
+        # Refine: reweighted weighted Procrustes on the inliers, tau from 2 tau down to tau.
+        rot, trans = hyp_r[rows[:, 0], best], hyp_t[rows[:, 0], best]
+        for it in range(self.refine_iterations):
+            frac = it / max(1, self.refine_iterations - 1)
+            t_it = tau * (2.0 - frac)
+            with torch.no_grad():
+                inl = self._inlier_weight(rot, trans, p, q, n_p, n_q, t_it)  # (B, K)
+            rot, trans = weighted_procrustes(p, q, weight * inl)
+        tick("refinement")
+        return CorrespondenceOutput(
+            rot,
+            trans,
+            hyp_r,
+            hyp_t,
+            score,
+            best,
+            votes,
+            src_idx,
+            tgt_idx,
+            weight,
+            rot_logits,
+            corr_rot,
+            logits,
+            tau,
+            source,
+            target,
+        )
+
+    @staticmethod
+    def _inlier_weight(
+        rot: Tensor, trans: Tensor, p: Tensor, q: Tensor, n_p: Tensor, n_q: Tensor, tau: Tensor
+    ) -> Tensor:
+        """``(1 - r^2 / tau^2)_+`` times the normal check, for poses (..., 3, 3) vs (B, K)."""
+        moved = (rot.unsqueeze(-3) @ p.unsqueeze(-1)).squeeze(-1) + trans.unsqueeze(-2)
+        r2 = (moved - q).square().sum(-1)
+        shape = (-1,) + (1,) * (r2.dim() - 1)
+        soft = (1.0 - r2 / tau.view(shape).square()).clamp_min(0.0)
+        n_moved = (rot.unsqueeze(-3) @ n_p.unsqueeze(-1)).squeeze(-1)
+        agree = ((n_moved * n_q).sum(-1).abs() >= _NORMAL_COS).to(soft.dtype)  # unoriented
+        return soft * agree
+
+    def _support(
+        self,
+        hyp_r: Tensor,
+        hyp_t: Tensor,
+        p: Tensor,
+        q: Tensor,
+        n_p: Tensor,
+        n_q: Tensor,
+        weight: Tensor,
+        tau: Tensor,
+    ) -> Tensor:
+        """Verification of every hypothesis on every correspondence: (B, H)."""
+        b, h = hyp_r.shape[:2]
+        moved = torch.einsum("bhij,bkj->bhki", hyp_r, p) + hyp_t.unsqueeze(2)
+        r2 = (moved - q.unsqueeze(1)).square().sum(-1)  # (B, H, K)
+        soft = (1.0 - r2 / tau.view(b, 1, 1).square()).clamp_min(0.0)
+        n_moved = torch.einsum("bhij,bkj->bhki", hyp_r, n_p)
+        agree = (n_moved * n_q.unsqueeze(1)).sum(-1).abs() >= _NORMAL_COS
+        return (soft * agree.to(soft.dtype) * weight.unsqueeze(1)).sum(-1)
+
+
+class CorrespondenceLossOutput(NamedTuple):
+    """Scalar loss terms of :class:`CorrespondenceLoss` (and how many positives there were).
+
+    Attributes
+    ----------
+    total, descriptor, rotation, residual, pose : () Tensor
+    positives : int
+    """
+
+    total: Tensor
+    descriptor: Tensor
+    rotation: Tensor
+    residual: Tensor
+    pose: Tensor
+    positives: int
+
+
+class CorrespondenceLoss(nn.Module):
+    """Descriptor dual-softmax NLL + rotation soft cross-entropy + chordal residual + pose Huber.
+
+    Positives: mutual nearest level points under the true pose within
+    ``positive_ratio * spacing``; targets within ``negative_ratio * spacing`` of a positive's
+    true location are left out of its denominators.
+
+    Parameters
+    ----------
+    descriptor_weight, rotation_weight, residual_weight, pose_weight : float
+    positive_ratio, negative_ratio : float
+        In units of the target level's point spacing.
+    rotation_sigma : float
+        Width (radians) of the soft cell labels.
+    delta : float
+        Huber threshold of the pose loss (the paper's 0.6 m).
+    """
+
+    def __init__(
+        self,
+        descriptor_weight: float = 1.0,
+        rotation_weight: float = 1.0,
+        residual_weight: float = 1.0,
+        pose_weight: float = 1.0,
+        positive_ratio: float = 0.5,
+        negative_ratio: float = 1.5,
+        rotation_sigma: float = 0.35,
+        delta: float = 0.6,
+    ) -> None:
+        super().__init__()
+        self.weights = (descriptor_weight, rotation_weight, residual_weight, pose_weight)
+        self.positive_ratio = float(positive_ratio)
+        self.negative_ratio = float(negative_ratio)
+        self.rotation_sigma = float(rotation_sigma)
+        self.delta = float(delta)
+        self.group = IcosahedralGroup()
+
+    def forward(
+        self, head: CorrespondenceHead, output: CorrespondenceOutput, transformation: Tensor
+    ) -> CorrespondenceLossOutput:
+        """Mean loss over the batch.
+
+        Parameters
+        ----------
+        head : CorrespondenceHead
+            The head that produced ``output`` (its rotation maps score the true matches).
+        output : CorrespondenceOutput
+        transformation : (B, 4, 4) Tensor
+            Ground truth ``p_target = T p_source``.
+        """
+        src, tgt = output.source, output.target
+        dtype = src.positions.dtype
+        T = transformation.to(dtype)
+        spacing = point_spacing(tgt.positions, tgt.weights)
+        match, positive, ignore = correspondence_labels(
+            src.positions,
+            tgt.positions,
+            T,
+            self.positive_ratio * spacing,
+            self.negative_ratio * spacing,
+        )
+        zero = src.positions.new_zeros(())
+        bi, si = positive.nonzero(as_tuple=True)
+        ti = match[bi, si]
+        count = len(bi)
+        if count:
+            # Dual-softmax NLL: log of the row and the column softmax at the true match.
+            logits = output.match_logits
+            masked = logits.masked_fill(ignore, -math.inf)
+            row = torch.log_softmax(masked, dim=2)[bi, si, ti]
+            col = torch.log_softmax(masked, dim=1)[bi, si, ti]
+            descriptor = -(row + col).mean()
+            fs, ft = src.features[bi, si], tgt.features[bi, ti]
+            rot_logits = head.pair_logits(fs, ft)
+            targets = soft_rotation_targets(
+                T[bi, :3, :3], self.group.rotations, self.rotation_sigma
+            )
+            rotation = -(targets * torch.log_softmax(rot_logits, dim=-1)).sum(-1).mean()
+            # Residual at the predicted cell, where that cell is close enough to be corrected.
+            cell = rot_logits.argmax(-1)
+            g = self.group.rotations.to(dtype)[cell]
+            near = (g * T[bi, :3, :3]).sum((-1, -2)) > 1.0 + 2.0 * math.cos(1.0)  # < 57 deg
+            if near.any():
+                r = head.pair_rotation(fs[near], ft[near], cell[near])
+                residual = (r - T[bi[near], :3, :3]).flatten(1).norm(dim=1).mean()
+            else:
+                residual = zero
+        else:
+            descriptor = rotation = residual = zero
+        # Pose: Huber of the network's pose on the source level points vs their true place.
+        p = src.positions
+        truth = p @ T[:, :3, :3].transpose(1, 2) + T[:, None, :3, 3]
+        pred = p @ output.rotation.transpose(1, 2) + output.translation.unsqueeze(1)
+        per_point = F.huber_loss(pred, truth, reduction="none", delta=self.delta).sum(-1)
+        w = src.weights.clamp_min(0)
+        pose = ((w * per_point).sum(1) / w.sum(1).clamp_min(1e-6)).mean()
+        wd, wr, wres, wp = self.weights
+        total = wd * descriptor + wr * rotation + wres * residual + wp * pose
+        return CorrespondenceLossOutput(total, descriptor, rotation, residual, pose, count)
