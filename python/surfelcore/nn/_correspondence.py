@@ -15,7 +15,8 @@ Pipeline (``docs: equivariant-correspondences.md`` section 6), for one level of 
    correspondence (``R_ij``, ``t = q_j - R_ij p_i``) and one weighted Kabsch per occupied cell;
    every hypothesis is scored on every correspondence (position within ``tau`` and normals
    within 30 degrees), then the winner is refined by reweighted, differentiable weighted
-   Procrustes (``tau`` shrinking from ``2 tau`` to ``tau``).
+   Procrustes (``tau`` shrinking from ``2 tau`` to ``tau / 2``: the true matches of two
+   independent farthest-point samples lie within about half the spacing).
 
 Everything is exactly equivariant for the 60 group rotations of either cloud: rotating the
 source by ``G_h`` gives ``(R G_h^T, t)``, rotating the target gives ``(G_h R, G_h t)``.
@@ -187,9 +188,14 @@ def point_spacing(positions: Tensor, weights: Tensor | None = None) -> Tensor:
     -------
     (B,) Tensor
     """
-    d = torch.cdist(positions.double(), positions.double())
+    x = positions.double()
+    d = torch.cdist(x, x)
     d.diagonal(dim1=-2, dim2=-1).fill_(math.inf)
-    nn_dist = d.min(dim=-1).values  # (B, M)
+    nearest = d.argmin(dim=-1)  # (B, M)
+    # Recomputed from differences: cdist's |x|^2 + |y|^2 - 2 x.y form loses ~1e-8 relative,
+    # which would make the threshold (and so the pose) differ between rotated copies.
+    nn_dist = (gather_points(x, nearest.unsqueeze(-1)).squeeze(2) - x).norm(dim=-1)
+    nn_dist = torch.where(torch.isfinite(d.min(dim=-1).values), nn_dist, math.inf)
     out = []
     for b in range(len(positions)):
         keep = torch.isfinite(nn_dist[b])
@@ -205,8 +211,11 @@ def _interpolation(fine: Tensor, coarse: Tensor, k: int) -> tuple[Tensor, Tensor
     """Indices of the k nearest coarse points and normalised inverse-distance weights."""
     k = min(k, coarse.shape[1])
     d = torch.cdist(fine.double(), coarse.double())
-    dist, index = torch.topk(d, k, dim=-1, largest=False, sorted=True)
-    w = 1.0 / (dist + 1e-8)
+    index = torch.topk(d, k, dim=-1, largest=False, sorted=True).indices
+    # Exact squared distances from differences (cdist's rounding is ~1e-8 at a coincident
+    # point, which would break exact equivariance), and a floor well above rounding.
+    d2 = (gather_points(coarse.double(), index) - fine.double().unsqueeze(2)).square().sum(-1)
+    w = 1.0 / (d2 + 1e-4)
     return index, (w / w.sum(-1, keepdim=True)).to(fine.dtype)
 
 
@@ -350,9 +359,10 @@ class CorrespondenceHead(nn.Module):
         self.rotation_log_scale = nn.Parameter(torch.tensor(math.log(10.0)))
         self.residual = None
         if residual:
-            out = nn.Linear(hidden, 1)
+            # No bias: a constant alpha_a gives omega = alpha sum_a v_a = 0 (the vertices sum
+            # to zero), so it could never learn anything.
+            out = nn.Linear(hidden, 1, bias=False)
             nn.init.zeros_(out.weight)  # start exactly at the cell rotation
-            nn.init.zeros_(out.bias)
             self.residual = nn.Sequential(
                 nn.Linear(2 * channels, hidden), nn.LeakyReLU(leaky_slope), out
             )
@@ -507,11 +517,13 @@ class CorrespondenceHead(nn.Module):
             best = score.argmax(dim=1)
         tick("hypotheses")
 
-        # Refine: reweighted weighted Procrustes on the inliers, tau from 2 tau down to tau.
+        # Refine: reweighted weighted Procrustes on the inliers, tau from 2 tau down to tau / 2
+        # (RoReg and GeoTransformer shrink to tau; at tau the near-miss neighbours a dense
+        # sample matches to still bias the fit by about a degree, measured on a rigid copy).
         rot, trans = hyp_r[rows[:, 0], best], hyp_t[rows[:, 0], best]
         for it in range(self.refine_iterations):
             frac = it / max(1, self.refine_iterations - 1)
-            t_it = tau * (2.0 - frac)
+            t_it = tau * (2.0 - 1.5 * frac)
             with torch.no_grad():
                 inl = self._inlier_weight(rot, trans, p, q, n_p, n_q, t_it)  # (B, K)
             rot, trans = weighted_procrustes(p, q, weight * inl)

@@ -1,0 +1,415 @@
+"""Correspondence head: exact I-equivariance (float64), SO(3) tolerance, Procrustes, training.
+
+Conventions checked here: ``perm[g, a] = b`` with ``G_g v_a = v_b``; a cloud rotated by ``G_h``
+has features ``F'[perm[h, a]] = F[a]``; ``score[g] = sum_a <F_src[a], F_tgt[perm[g, a]]>``
+peaks at ``g = h`` for ``target = G_h source``; poses map source to target.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+import surfelcore
+from surfelcore.nn import (
+    CorrespondenceLoss,
+    LayerConfig,
+    ModelConfig,
+    SurfelBatch,
+    SurfelRegNet,
+    correspondence_labels,
+    group_tables,
+    interpolate_features,
+    soft_rotation_targets,
+    weighted_procrustes,
+)
+
+from .nn_helpers import random_rotations, rotate_batch, tie_free_cloud
+
+T = group_tables()
+PERM, MULT, INV = torch.tensor(T.perm), torch.tensor(T.mult), torch.tensor(T.inv)
+G64 = torch.tensor(T.rotations)
+SCALE = 20.0  # metres per normalised unit: the clouds look like a small scene
+
+
+def corr_config(**kw) -> ModelConfig:
+    layers = (LayerConfig(8, 2, 0.25, 16), LayerConfig(16, 2, 0.4, 16), LayerConfig(32, 2, 0.6, 16))
+    defaults = dict(
+        num_points=128,
+        layers=layers,
+        descriptor_channels=32,
+        attention_channels=32,
+        head_hidden=16,
+        head="correspondence",
+        corr_channels=16,
+        corr_descriptor=16,
+        corr_top_k=32,
+    )
+    return ModelConfig(**{**defaults, **kw})
+
+
+@pytest.fixture(autouse=True)
+def one_thread():
+    """One intra-op thread: these small tensors gain nothing from two, and on a busy 2-core
+    machine two threads made a training step 10-50x slower (spinning OpenMP workers)."""
+    previous = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(previous)
+
+
+@pytest.fixture
+def f64():
+    previous = torch.get_default_dtype()
+    torch.set_default_dtype(torch.float64)
+    yield torch.float64
+    torch.set_default_dtype(previous)
+
+
+def _net(cfg: ModelConfig | None = None) -> SurfelRegNet:
+    torch.manual_seed(0)
+    net = SurfelRegNet(cfg or corr_config()).eval()
+    # Random (not zero-initialised) residual weights, so the residual path is exercised too.
+    with torch.no_grad():
+        for p in net.head.residual.parameters():
+            p.normal_(0.0, 0.3)
+    return net
+
+
+def _cloud(cfg: ModelConfig, seed: int = 0):
+    pos, nrm, w = tie_free_cloud(cfg.num_points, cfg, seed=seed)
+    return pos * SCALE, nrm, w
+
+
+def _batch(pos, nrm, w, count: int = 1) -> SurfelBatch:
+    """A SurfelBatch in the default dtype; unbatched arrays are repeated ``count`` times."""
+    dt = torch.get_default_dtype()
+    p, n, c = (torch.as_tensor(np.asarray(a), dtype=dt) for a in (pos, nrm, w))
+    if p.dim() == 2:
+        p, n = p.expand(count, -1, -1), n.expand(count, -1, -1)
+    if c.dim() == 1:
+        c = c.expand(len(p), -1)
+    return SurfelBatch(p.contiguous(), n.contiguous(), c.contiguous())
+
+
+def _target_pose() -> tuple[np.ndarray, np.ndarray]:
+    R = random_rotations(1, np.random.default_rng(11))[0]
+    return R, np.array([3.0, -2.0, 0.5])
+
+
+# -- the global path is untouched --------------------------------------------------------------
+
+
+def test_encoder_levels_reproduce_the_global_path_bitwise():
+    net = surfelcore.load_model()
+    pos, nrm, w = tie_free_cloud(net.config.num_points, net.config)
+    x, n, c = (torch.tensor(a, dtype=torch.float32)[None] for a in (pos, nrm, w))
+    with torch.no_grad():
+        reference = net.encoder(x, n, c)
+        levels = net.encoder.levels(x, n, c)
+        pooled = net.encoder.pool_descriptors(levels[-1][3], levels[-1][0])
+    assert torch.equal(reference, pooled)
+    assert [lv[3].shape[1] for lv in levels] == [256, 128, 128, 64]
+
+
+def test_bundled_v1_weights_give_their_recorded_outputs():
+    """Numbers recorded from the unchanged code (before the correspondence head existed)."""
+    net = surfelcore.load_model()
+    assert net.config.digest() == (
+        "e5b2dfa3de399cd89b066483541287c86eb43aa11ee3cb0e09624754b8ff2629"
+    )  # new ModelConfig fields do not change the digest of the shipped architecture
+    pos, nrm, w = tie_free_cloud(512, net.config, seed=0)
+    R = random_rotations(1, np.random.default_rng(3))[0]
+    f32 = torch.float32
+    src = SurfelBatch(*(torch.tensor(a, dtype=f32)[None] for a in (pos * 20, nrm, w)))
+    tgt = SurfelBatch(
+        torch.tensor(pos @ R.T * 20 + [1.0, 2.0, 0.5], dtype=f32)[None],
+        torch.tensor(nrm @ R.T, dtype=f32)[None],
+        torch.tensor(w, dtype=f32)[None],
+    )
+    with torch.no_grad():
+        out = net(src, tgt, top_k=3)
+    assert out.rotation_index.tolist() == [[5, 16, 44]]
+    expected_r0 = [0.80883169, 0.50165331, 0.30681470, -0.49627969, 0.30245894, 0.81377208,
+                   0.31543264, -0.81047058, 0.49359870]  # fmt: skip
+    np.testing.assert_allclose(out.rotation[0, 0].flatten().numpy(), expected_r0, atol=2e-5)
+    np.testing.assert_allclose(
+        out.translation[0].numpy(),
+        [[0.84893757, 2.48046637, 0.63746905], [1.67700195, 2.99223852, 0.92903745],
+         [0.97900170, 3.42362690, 0.42702419]],
+        atol=1e-4,
+    )  # fmt: skip
+
+
+# -- configuration ------------------------------------------------------------------------------
+
+
+def test_correspondence_config_and_parameter_budget():
+    cfg = ModelConfig(head="correspondence")
+    assert cfg.digest() != ModelConfig().digest()
+    assert ModelConfig.from_dict(cfg.to_dict()) == cfg
+    net = SurfelRegNet(cfg)
+    count = sum(p.numel() for p in net.parameters())
+    assert 400_000 < count <= 980_000, count
+    assert not hasattr(net, "attention")  # no global path in this model
+    for bad, match in (
+        ({"corr_level": 4}, "corr_level"),
+        ({"corr_top_k": 0}, "corr_top_k"),
+        ({"corr_inlier_ratio": 0.0}, "corr_inlier_ratio"),
+        ({"corr_channels": True}, "corr_channels"),
+    ):
+        with pytest.raises(ValueError, match=match):
+            ModelConfig(head="correspondence", **bad)
+    with pytest.raises(ValueError, match="head='correspondence'"):
+        SurfelRegNet(ModelConfig(num_points=64)).correspond(*[_batch(*_cloud(corr_config()))] * 2)
+
+
+# -- exact equivariance for the 60 group rotations (float64) -----------------------------------
+
+
+def _rotated_level_features(net: SurfelRegNet):
+    cfg = net.config
+    pos, nrm, w = _cloud(cfg)
+    p, q = rotate_batch(T.rotations, pos, nrm, torch.float64)
+    batch = _batch(p.numpy(), q.numpy(), w)
+    with torch.no_grad():
+        feats, _ = net.level_features(batch, batch, net.frame(batch, batch))
+    return feats
+
+
+def test_descriptors_invariant_and_features_permute_for_all_60(f64):
+    net = _net()
+    feats = _rotated_level_features(net)
+    desc, f = feats.descriptors, feats.features  # (60, M, D), (60, M, 12, C)
+    assert desc.shape == (60, 64, 16) and f.shape == (60, 64, 12, 16)
+    err = (desc - desc[:1]).abs().max()
+    assert err <= 1e-10, f"descriptor invariance error {err:.2e}"
+    # F_g[:, b] = F_0[:, perm[g^-1, b]]
+    expected = f[0][:, PERM[INV]].movedim(1, 0)
+    err = (f - expected).abs().max() / f.abs().max()
+    assert err <= 1e-10, f"feature equivariance error {err:.2e}"
+    assert desc.std(dim=1).min() > 1e-3  # surfels get distinct descriptors
+
+
+def test_rotation_scores_peak_at_h_for_target_rotated_by_h(f64):
+    net = _net()
+    f = _rotated_level_features(net).features  # cloud rotated by every h
+    with torch.no_grad():
+        logits = net.head.pair_logits(f[:1].expand_as(f), f)  # (60 h, M, 60 g)
+    h = torch.arange(60)[:, None].expand(60, f.shape[1])
+    assert torch.equal(logits.argmax(-1), h)
+    # Source rotated by h moves the scores to g h^-1; target rotated by h to h g.
+    with torch.no_grad():
+        base = net.head.pair_logits(f[0], f[0])  # (M, 60)
+        src_rot = net.head.pair_logits(f, f[:1].expand_as(f))  # source rotated by h
+    for hh in (1, 7, 23, 42, 59):
+        np.testing.assert_allclose(src_rot[hh], base[:, MULT[:, hh]], rtol=0, atol=1e-10)
+        np.testing.assert_allclose(logits[hh], base[:, MULT[INV[hh]]], rtol=0, atol=1e-10)
+
+
+def _pair_for_pose_tests(net: SurfelRegNet):
+    """Source cloud and a different, partially overlapping target (a real matching problem)."""
+    cfg = net.config
+    pos, nrm, w = _cloud(cfg, seed=0)
+    R, t = _target_pose()
+    # The target: the same surface rigidly moved, with its second half replaced by another
+    # cloud (so about half the matches are wrong and verification has work to do).
+    other, other_n, _ = _cloud(cfg, seed=3)
+    tp = np.concatenate([pos[: len(pos) // 2], other[len(pos) // 2 :]]) @ R.T + t
+    tn = np.concatenate([nrm[: len(pos) // 2], other_n[len(pos) // 2 :]]) @ R.T
+    return (pos, nrm, w), (tp, tn, w), (R, t)
+
+
+def test_votes_hypotheses_and_pose_equivariant_under_source_rotation(f64):
+    net = _net()
+    (pos, nrm, w), (tp, tn, tw), _ = _pair_for_pose_tests(net)
+    p, q = rotate_batch(T.rotations, pos, nrm, torch.float64)
+    src = _batch(p.numpy(), q.numpy(), w)
+    tgt = _batch(tp, tn, tw, count=60)
+    with torch.no_grad():
+        out = net.correspond(src, tgt)
+    assert torch.equal(out.source_index, out.source_index[:1].expand_as(out.source_index))
+    assert torch.equal(out.target_index, out.target_index[:1].expand_as(out.target_index))
+    # votes'[g] = votes[g h]
+    np.testing.assert_allclose(out.votes, out.votes[0][MULT.T], rtol=0, atol=1e-10)
+    # Verification: one-point scores unchanged, per-cell scores relabelled like the votes.
+    k = out.source_index.shape[1]
+    score = out.hypothesis_score
+    np.testing.assert_allclose(score[:, :k], score[:1, :k].expand(60, k), rtol=0, atol=1e-10)
+    np.testing.assert_allclose(score[:, k:], score[0, k:][MULT.T], rtol=0, atol=1e-10)
+    # Pose: (R G_h^T, t) for source rotated by G_h.
+    expected_r = out.rotation[0] @ G64.transpose(1, 2)
+    np.testing.assert_allclose(out.rotation, expected_r, rtol=0, atol=1e-10)
+    np.testing.assert_allclose(out.translation, out.translation[:1].expand(60, 3), atol=1e-9)
+    # One-point hypotheses too.
+    one = out.hypothesis_rotation[:, :k]
+    np.testing.assert_allclose(one, one[0] @ G64.transpose(1, 2)[:, None], rtol=0, atol=1e-10)
+
+
+def test_votes_and_pose_equivariant_under_target_rotation(f64):
+    net = _net()
+    (pos, nrm, w), (tp, tn, tw), _ = _pair_for_pose_tests(net)
+    p, q = rotate_batch(T.rotations, tp, tn, torch.float64)
+    src = _batch(pos, nrm, w, count=60)
+    tgt = _batch(p.numpy(), q.numpy(), tw)
+    with torch.no_grad():
+        out = net.correspond(src, tgt)
+    # votes'[g] = votes[h^-1 g]
+    np.testing.assert_allclose(out.votes, out.votes[0][MULT[INV]], rtol=0, atol=1e-10)
+    np.testing.assert_allclose(out.rotation, G64 @ out.rotation[0], rtol=0, atol=1e-10)
+    expected_t = (G64 @ out.translation[0].view(3, 1)).squeeze(-1)
+    np.testing.assert_allclose(out.translation, expected_t, rtol=0, atol=1e-9)
+
+
+def test_pose_is_recovered_for_arbitrary_rotations_of_a_rigid_copy():
+    """Off the group only approximate equivariance remains; a rigid copy must still register
+    (untrained weights: the descriptors' invariant part already matches identical surfels)."""
+    net = _net(corr_config(num_points=256, corr_top_k=64))
+    pos, nrm, w = _cloud(net.config, seed=1)
+    rots = random_rotations(4, np.random.default_rng(2))
+    for R in rots:
+        t = np.array([5.0, -1.0, 2.0])
+        src = _batch(pos, nrm, w)
+        tgt = _batch(pos @ R.T + t, nrm @ R.T, w)
+        with torch.no_grad():
+            out = net.correspond(src, tgt)
+        r_err = np.degrees(
+            np.arccos(np.clip((np.trace(out.rotation[0].double().numpy().T @ R) - 1) / 2, -1, 1))
+        )
+        t_err = np.linalg.norm(out.translation[0].double().numpy() - t)
+        assert r_err < 0.2 and t_err < 0.05, (r_err, t_err)
+
+
+# -- pieces -------------------------------------------------------------------------------------
+
+
+def test_weighted_procrustes_recovers_a_known_pose(f64):
+    rng = np.random.default_rng(0)
+    p = torch.tensor(rng.normal(size=(2, 60, 3)) * 5)
+    R = torch.tensor(random_rotations(2, rng))
+    t = torch.tensor(rng.normal(size=(2, 3)))
+    q = p @ R.transpose(1, 2) + t[:, None]
+    q[:, 50:] += torch.tensor(rng.normal(size=(2, 10, 3)) * 10)  # outliers ...
+    w = torch.ones(2, 60)
+    w[:, 50:] = 0.0  # ... with no weight
+    r_hat, t_hat = weighted_procrustes(p, q, w)
+    np.testing.assert_allclose(r_hat, R, atol=1e-10)
+    np.testing.assert_allclose(t_hat, t, atol=1e-10)
+    assert torch.allclose(torch.linalg.det(r_hat), torch.ones(2))
+    # A mirrored configuration still gives a proper rotation; zero weights give no NaN.
+    r_m, _ = weighted_procrustes(p, q * torch.tensor([1.0, 1.0, -1.0]), w)
+    assert torch.allclose(torch.linalg.det(r_m), torch.ones(2))
+    r0, t0 = weighted_procrustes(p, q, torch.zeros(2, 60))
+    assert torch.isfinite(r0).all() and torch.isfinite(t0).all()
+    # Gradients reach the weights.
+    wg = w.clone().requires_grad_()
+    r_g, t_g = weighted_procrustes(p, q + 0.01 * torch.randn_like(q), wg)
+    (r_g.sum() + t_g.sum()).backward()
+    assert torch.isfinite(wg.grad).all() and wg.grad.abs().sum() > 0
+
+
+def test_interpolation_soft_targets_and_labels(f64):
+    rng = np.random.default_rng(1)
+    coarse = torch.tensor(rng.normal(size=(1, 10, 3)))
+    feats = torch.tensor(rng.normal(size=(1, 10, 4, 12)))
+    # A fine point that is a coarse point gets its feature, up to the 1e-4 distance floor
+    # (its neighbours are about 1 away here).
+    out = interpolate_features(coarse[:, :3], coarse, feats)
+    np.testing.assert_allclose(out, feats[:, :3], atol=1e-2)
+    mid = interpolate_features(coarse[:, :2].mean(1, keepdim=True), coarse[:, :2], feats[:, :2])
+    np.testing.assert_allclose(mid[0, 0], feats[0, :2].mean(0), atol=1e-10)  # equidistant
+    targets = soft_rotation_targets(G64, G64, sigma=0.35)
+    assert torch.equal(targets.argmax(-1), torch.arange(60))
+    np.testing.assert_allclose(targets.sum(-1), torch.ones(60), atol=1e-12)
+    # Labels: positives are mutual nearest neighbours under the true pose, within the radius.
+    src = torch.tensor([[[0.0, 0, 0], [1, 0, 0], [5, 0, 0]]])
+    tgt = torch.tensor([[[0.1, 1, 0], [1.05, 1, 0], [9, 9, 9]]])
+    pose = torch.eye(4)[None].clone()
+    pose[0, 1, 3] = 1.0
+    match, positive, ignore = correspondence_labels(
+        src, tgt, pose, torch.tensor([0.2]), torch.tensor([1.5])
+    )
+    assert match.tolist() == [[0, 1, 1]] and positive.tolist() == [[True, True, False]]
+    assert ignore[0, 0].tolist() == [False, True, False]  # the neighbour is not a negative
+
+
+def test_gradients_flow_through_every_stage():
+    net = _net().train()
+    (pos, nrm, w), (tp, tn, tw), (R, t) = _pair_for_pose_tests(net)
+    src, tgt = _batch(pos, nrm, w), _batch(tp, tn, tw)
+    pose = torch.eye(4)[None].clone()
+    pose[0, :3, :3], pose[0, :3, 3] = torch.tensor(R), torch.tensor(t)
+    out = net.correspond(src, tgt)
+    loss = CorrespondenceLoss()(net.head, out, pose)
+    assert loss.positives > 0
+    for term in (loss.descriptor, loss.rotation, loss.residual, loss.pose):
+        assert torch.isfinite(term) and term > 0
+    loss.total.backward()
+    unused = {"encoder.pool.weight", "encoder.pool.bias"}  # the global pooling is not used
+    for name, p in net.named_parameters():
+        if name in unused:
+            continue
+        assert p.grad is not None and torch.isfinite(p.grad).all(), name
+        assert p.grad.abs().sum() > 0, name
+    # The pose loss alone reaches the descriptors (through the match weights).
+    net.zero_grad()
+    out = net.correspond(src, tgt)
+    CorrespondenceLoss(0.0, 0.0, 0.0, 1.0)(net.head, out, pose).total.backward()
+    assert net.head.describe.weight.grad.abs().sum() > 0
+
+
+@pytest.fixture(scope="module")
+def sim_pair():
+    from surfelcore.sim import HDL64E, make_pair
+
+    src, tgt, pose = make_pair(seed=3, sensor=HDL64E.replace(azimuth_step_deg=1.0))
+    return (
+        surfelcore.make_surfels(src, voxel_size=0.5),
+        surfelcore.make_surfels(tgt, voxel_size=0.5),
+        pose,
+    )
+
+
+def test_training_on_a_simulated_pair_reduces_the_loss(sim_pair):
+    torch.manual_seed(0)
+    cfg = corr_config()
+    net = SurfelRegNet(cfg).train()
+    src_s, tgt_s, pose = sim_pair
+    src = SurfelBatch.from_surfels(src_s, num_points=cfg.num_points)
+    tgt = SurfelBatch.from_surfels(tgt_s, num_points=cfg.num_points)
+    T_gt = torch.tensor(pose, dtype=torch.float32)[None]
+    loss_fn = CorrespondenceLoss()
+    opt = torch.optim.Adam(net.parameters(), lr=3e-3)
+    losses = []
+    for _ in range(20):
+        loss = loss_fn(net.head, net.correspond(src, tgt), T_gt)
+        opt.zero_grad()
+        loss.total.backward()
+        opt.step()
+        losses.append(float(loss.total.detach()))
+    assert np.isfinite(losses).all()
+    assert np.mean(losses[-3:]) < 0.8 * np.mean(losses[:3]), losses
+
+
+def test_forward_and_predict_use_the_correspondence_pose(sim_pair):
+    cfg = corr_config()
+    net = _net(cfg)
+    src_s, tgt_s, _ = sim_pair
+    pred = net.predict(src_s, tgt_s, top_k=5)
+    assert pred.hypotheses.shape == (5, 4, 4) and pred.transformation.shape == (4, 4)
+    assert np.allclose(pred.hypotheses[0], pred.transformation)
+    assert np.allclose(
+        pred.transformation[:3, :3] @ pred.transformation[:3, :3].T, np.eye(3), atol=1e-5
+    )
+    assert set(pred.timings) == {"encoder", "matching", "rotation", "hypotheses", "refinement"}
+    assert pred.rotation_scores.shape == (60,) and np.isfinite(pred.rotation_scores).all()
+    src = SurfelBatch.from_surfels(src_s, num_points=cfg.num_points)
+    tgt = SurfelBatch.from_surfels(tgt_s, num_points=cfg.num_points)
+    with torch.no_grad():
+        out = net(src, tgt, top_k=3)
+        full = net.correspond(src, tgt)
+    assert out.rotation.shape == (1, 3, 3, 3)
+    assert torch.allclose(out.rotation[:, 0], full.rotation)
+    with pytest.raises(ValueError, match="target.weights"):
+        net.correspond(src, SurfelBatch(tgt.positions, tgt.normals, tgt.weights[:, :5]))
