@@ -413,3 +413,31 @@ def test_forward_and_predict_use_the_correspondence_pose(sim_pair):
     assert torch.allclose(out.rotation[:, 0], full.rotation)
     with pytest.raises(ValueError, match="target.weights"):
         net.correspond(src, SurfelBatch(tgt.positions, tgt.normals, tgt.weights[:, :5]))
+
+
+@pytest.mark.slow
+def test_train_correspondence_runs_saves_and_reloads(tmp_path):
+    from surfelcore.train import TrainConfig
+    from surfelcore.train._corr import train_correspondence
+
+    cfg = corr_config()
+    model = {k: v for k, v in cfg.to_dict().items() if v != ModelConfig().to_dict()[k]}
+    config = TrainConfig(
+        out_dir=str(tmp_path / "run"),
+        steps=4,
+        train_pairs=1,
+        val_pairs=1,
+        azimuth_step_deg=1.0,
+        voxel_size=0.5,
+        log_every=2,
+        val_every=100,
+        threads=1,
+        model=model,
+    )
+    result = train_correspondence(config, progress=False)
+    assert result.steps == 4 and np.isfinite(result.final_loss)
+    assert set(result.val_metrics) >= {"val_re_median_deg", "val_te_median_cm", "val_rr"}
+    net = surfelcore.load_model(result.weights)
+    assert net.config == cfg and net.config.head == "correspondence"
+    lines = (tmp_path / "run" / "metrics.jsonl").read_text().splitlines()
+    assert len(lines) == 3  # two training records and the final validation
