@@ -402,7 +402,7 @@ def test_forward_and_predict_use_the_correspondence_pose(sim_pair):
     assert np.allclose(
         pred.transformation[:3, :3] @ pred.transformation[:3, :3].T, np.eye(3), atol=1e-5
     )
-    assert set(pred.timings) == {"encoder", "matching", "rotation", "hypotheses", "refinement"}
+    assert set(pred.timings) == {"encoder", "matching", "rotation", "hypotheses", "procrustes"}
     assert pred.rotation_scores.shape == (60,) and np.isfinite(pred.rotation_scores).all()
     src = SurfelBatch.from_surfels(src_s, num_points=cfg.num_points)
     tgt = SurfelBatch.from_surfels(tgt_s, num_points=cfg.num_points)

@@ -454,7 +454,7 @@ class CorrespondenceHead(nn.Module):
         ----------
         source, target : LevelFeatures
         timings : dict, optional
-            Receives seconds for "matching", "rotation", "hypotheses", "refinement".
+            Receives seconds for "matching", "rotation", "hypotheses", "procrustes".
 
         Returns
         -------
@@ -527,7 +527,7 @@ class CorrespondenceHead(nn.Module):
             with torch.no_grad():
                 inl = self._inlier_weight(rot, trans, p, q, n_p, n_q, t_it)  # (B, K)
             rot, trans = weighted_procrustes(p, q, weight * inl)
-        tick("refinement")
+        tick("procrustes")
         return CorrespondenceOutput(
             rot,
             trans,

@@ -348,7 +348,7 @@ class SurfelRegNet(nn.Module):
         source, target : SurfelBatch
         timings : dict, optional
             Receives seconds per stage: "encoder" (levels and fusion), "matching",
-            "rotation", "hypotheses", "refinement".
+            "rotation", "hypotheses", "procrustes".
 
         Returns
         -------
