@@ -441,3 +441,39 @@ def test_train_correspondence_runs_saves_and_reloads(tmp_path):
     assert net.config == cfg and net.config.head == "correspondence"
     lines = (tmp_path / "run" / "metrics.jsonl").read_text().splitlines()
     assert len(lines) == 3  # two training records and the final validation
+
+
+def test_correspondence_head_is_thread_independent_on_a_real_pair(hdl32_pair):
+    """A real scan pair: ``register`` runs the correspondence head end to end, and the head
+    (fusion, matching, votes, hypotheses, Procrustes) is bitwise the same for 1 and 2 threads.
+
+    The E2PN blocks themselves are not (their dense matrix products split the reduction by
+    thread count, ~1e-5 in float32, measured), so the whole pose is compared with a tolerance."""
+    net = _net(corr_config(num_points=256, corr_top_k=64))
+    src, tgt, _ = hdl32_pair
+    poses = [
+        surfelcore.register(
+            src[:, :3], tgt[:, :3], model=net, refine=False, num_threads=n
+        ).network_transformation
+        for n in (1, 2)
+    ]
+    np.testing.assert_allclose(poses[0], poses[1], atol=1e-3)
+    R = poses[0][:3, :3]
+    np.testing.assert_allclose(R @ R.T, np.eye(3), atol=1e-5)
+    a = SurfelBatch.from_surfels(surfelcore.make_surfels(src[:, :3]), num_points=256)
+    b = SurfelBatch.from_surfels(surfelcore.make_surfels(tgt[:, :3]), num_points=256)
+    with torch.no_grad():
+        levels = [net.encoder.levels(x.positions / 30.0, x.normals, x.weights) for x in (a, b)]
+    outs = []
+    for n in (1, 2):
+        torch.set_num_threads(n)
+        with torch.no_grad():
+            fs, ft = (
+                net.head.level_features(lv, x.positions[:, :128], x.normals[:, :128],
+                                        x.weights[:, :128])
+                for lv, x in zip(levels, (a, b), strict=True)
+            )  # fmt: skip
+            outs.append(net.head(fs, ft))
+    for name in ("match_weight", "rotation_logits", "votes", "hypothesis_score", "rotation"):
+        assert torch.equal(getattr(outs[0], name), getattr(outs[1], name)), name
+    assert torch.equal(outs[0].translation, outs[1].translation)

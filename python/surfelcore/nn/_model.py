@@ -212,6 +212,9 @@ class SurfelRegNet(nn.Module):
     ``surfelcore.nn.SurfelRegNet()`` builds the default (small) architecture of e2pn.md
     section 5: an E2PN encoder shared by source and target (1024 surfels -> 12 x 128 anchor
     descriptors), a 12 x 12 cross-attention and the group-correlation head.
+    ``ModelConfig(head="correspondence")`` replaces the global path by local matching
+    (:class:`~surfelcore.nn.CorrespondenceHead`, see :meth:`correspond`): per-surfel
+    equivariant features, matches, rotation votes and a weighted Procrustes pose.
 
     Parameters
     ----------
