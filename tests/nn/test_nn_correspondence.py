@@ -21,6 +21,7 @@ from surfelcore.nn import (
     correspondence_labels,
     group_tables,
     interpolate_features,
+    point_to_plane_step,
     soft_rotation_targets,
     weighted_procrustes,
 )
@@ -221,8 +222,9 @@ def _pair_for_pose_tests(net: SurfelRegNet):
     return (pos, nrm, w), (tp, tn, w), (R, t)
 
 
-def test_votes_hypotheses_and_pose_equivariant_under_source_rotation(f64):
-    net = _net()
+@pytest.mark.parametrize("plane", [0, 2], ids=["procrustes", "point-to-plane"])
+def test_votes_hypotheses_and_pose_equivariant_under_source_rotation(f64, plane):
+    net = _net(corr_config(corr_plane_iterations=plane))
     (pos, nrm, w), (tp, tn, tw), _ = _pair_for_pose_tests(net)
     p, q = rotate_batch(T.rotations, pos, nrm, torch.float64)
     src = _batch(p.numpy(), q.numpy(), w)
@@ -247,8 +249,9 @@ def test_votes_hypotheses_and_pose_equivariant_under_source_rotation(f64):
     np.testing.assert_allclose(one, one[0] @ G64.transpose(1, 2)[:, None], rtol=0, atol=1e-10)
 
 
-def test_votes_and_pose_equivariant_under_target_rotation(f64):
-    net = _net()
+@pytest.mark.parametrize("plane", [0, 2], ids=["procrustes", "point-to-plane"])
+def test_votes_and_pose_equivariant_under_target_rotation(f64, plane):
+    net = _net(corr_config(corr_plane_iterations=plane))
     (pos, nrm, w), (tp, tn, tw), _ = _pair_for_pose_tests(net)
     p, q = rotate_batch(T.rotations, tp, tn, torch.float64)
     src = _batch(pos, nrm, w, count=60)
@@ -307,6 +310,38 @@ def test_weighted_procrustes_recovers_a_known_pose(f64):
     r_g, t_g = weighted_procrustes(p, q + 0.01 * torch.randn_like(q), wg)
     (r_g.sum() + t_g.sum()).backward()
     assert torch.isfinite(wg.grad).all() and wg.grad.abs().sum() > 0
+
+
+def test_point_to_plane_step_removes_the_in_plane_sampling_offset(f64):
+    """Matches on three planes, each target point slid along its plane: point-to-point
+    Procrustes is biased by the slide, a few point-to-plane steps are not."""
+    rng = np.random.default_rng(4)
+    pts, nrm = [], []
+    for axis in range(3):
+        p = rng.uniform(-5, 5, size=(40, 3))
+        p[:, axis] = rng.normal(0, 0.01, 40) + 3.0 * (axis - 1)
+        n = np.zeros((40, 3))
+        n[:, axis] = 1.0
+        pts.append(p)
+        nrm.append(n)
+    p, n = np.concatenate(pts), np.concatenate(nrm)
+    slide = rng.uniform(0, 1.0, size=p.shape) * (1 - n)  # in-plane, all one way (biased)
+    R = random_rotations(1, rng)[0]
+    t = np.array([1.0, -2.0, 0.3])
+    q = (p + slide) @ R.T + t
+    src, tgt = torch.tensor(p)[None], torch.tensor(q)[None]
+    normals = torch.tensor(n @ R.T)[None]
+    w = torch.ones(1, len(p))
+    r0, t0 = weighted_procrustes(src, tgt, w)
+    assert np.linalg.norm(t0[0].numpy() - t) > 0.2  # the bias
+    r1, t1 = r0, t0
+    for _ in range(4):
+        r1, t1 = point_to_plane_step(r1, t1, src, tgt, normals, w)
+    np.testing.assert_allclose(r1[0], R, atol=1e-6)
+    np.testing.assert_allclose(t1[0], t, atol=1e-5)
+    # Degenerate geometry (one plane) stays finite.
+    r2, t2 = point_to_plane_step(r0, t0, src[:, :40], tgt[:, :40], normals[:, :40], w[:, :40])
+    assert torch.isfinite(r2).all() and torch.isfinite(t2).all()
 
 
 def test_interpolation_soft_targets_and_labels(f64):

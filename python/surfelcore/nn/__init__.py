@@ -20,6 +20,7 @@ from ._correspondence import (
     correspondence_labels,
     interpolate_features,
     point_spacing,
+    point_to_plane_step,
     soft_rotation_targets,
     weighted_procrustes,
 )
@@ -71,6 +72,7 @@ __all__ = [
     "correspondence_labels",
     "interpolate_features",
     "point_spacing",
+    "point_to_plane_step",
     "soft_rotation_targets",
     "weighted_procrustes",
     "CrossAttention",

@@ -65,6 +65,7 @@ _ADDED_LATER: dict[str, Any] = {
     "corr_inlier_ratio": 1.0,
     "corr_refine_iterations": 3,
     "corr_residual": True,
+    "corr_plane_iterations": 0,
 }
 """ModelConfig fields newer than the v1 weights, with the default that reproduces v1."""
 
@@ -137,6 +138,8 @@ class ModelConfig:
         Rounds of reweighted weighted Procrustes after verification.
     corr_residual : bool
         Learn the in-cell residual rotation of each correspondence.
+    corr_plane_iterations : int
+        Point-to-plane Gauss-Newton rounds after the Procrustes rounds (no parameters).
     """
 
     num_points: int = 1024
@@ -165,6 +168,7 @@ class ModelConfig:
     corr_inlier_ratio: float = 1.0
     corr_refine_iterations: int = 3
     corr_residual: bool = True
+    corr_plane_iterations: int = 0
 
     def __post_init__(self) -> None:
         layers = tuple(
@@ -210,6 +214,11 @@ class ModelConfig:
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
                 raise ValueError(f"ModelConfig.{name} must be a positive integer, got {value!r}")
+        p = self.corr_plane_iterations
+        if isinstance(p, bool) or not isinstance(p, int) or p < 0:
+            raise ValueError(
+                f"ModelConfig.corr_plane_iterations must be an integer >= 0, got {p!r}"
+            )
         if not self.corr_inlier_ratio > 0:
             raise ValueError(
                 f"ModelConfig.corr_inlier_ratio must be positive, got {self.corr_inlier_ratio!r}"

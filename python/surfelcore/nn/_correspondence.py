@@ -46,6 +46,7 @@ __all__ = [
     "correspondence_labels",
     "interpolate_features",
     "point_spacing",
+    "point_to_plane_step",
     "soft_rotation_targets",
     "weighted_procrustes",
 ]
@@ -168,6 +169,54 @@ def weighted_procrustes(
     rotation = (v * fix.unsqueeze(-2)) @ u.transpose(-1, -2)
     translation = q_mean - (rotation @ p_mean.unsqueeze(-1)).squeeze(-1)
     return rotation.to(dtype), translation.to(dtype)
+
+
+def point_to_plane_step(
+    rotation: Tensor,
+    translation: Tensor,
+    source: Tensor,
+    target: Tensor,
+    normals: Tensor,
+    weights: Tensor,
+    damping: float = 1e-6,
+) -> tuple[Tensor, Tensor]:
+    """One damped Gauss-Newton step of ``sum_k w_k (n_k . (R p_k + t - q_k))^2`` (differentiable).
+
+    The update ``x -> exp(omega) (x - c) + c + v`` is taken about the weighted centroid ``c`` of
+    the targets, so it is equivariant to rotations of either cloud and well conditioned.
+
+    Parameters
+    ----------
+    rotation : (B, 3, 3) Tensor
+    translation : (B, 3) Tensor
+    source, target, normals : (B, K, 3) Tensor
+        ``p_k``, ``q_k`` and the (unit, either sign) target normals.
+    weights : (B, K) Tensor
+    damping : float
+        Relative Levenberg term (degenerate geometry, e.g. a corridor, stays finite).
+
+    Returns
+    -------
+    rotation, translation
+    """
+    dtype = source.dtype
+    R, t = rotation.double(), translation.double()
+    p, q, n, w = source.double(), target.double(), normals.double(), weights.double()
+    w = w.clamp_min(0.0)
+    c = (w.unsqueeze(-1) * q).sum(1) / w.sum(1, keepdim=True).clamp_min(1e-12)
+    x = (R.unsqueeze(1) @ p.unsqueeze(-1)).squeeze(-1) + t.unsqueeze(1) - c.unsqueeze(1)
+    r = (n * (x + c.unsqueeze(1) - q)).sum(-1)  # (B, K)
+    jac = torch.cat([torch.cross(x, n, dim=-1), n], dim=-1)  # (B, K, 6)
+    hess = (jac * w.unsqueeze(-1)).transpose(1, 2) @ jac
+    grad = (jac * (w * r).unsqueeze(-1)).sum(1)
+    scale = hess.diagonal(dim1=-2, dim2=-1).mean(-1).clamp_min(1e-12)
+    eye = torch.eye(6, dtype=hess.dtype, device=hess.device)
+    xi = -torch.linalg.solve(hess + (damping * scale)[:, None, None] * eye, grad)
+    step = so3_exp(xi[:, :3])
+    new_r = step @ R
+    moved_c = (step @ (t - c).unsqueeze(-1)).squeeze(-1)
+    new_t = moved_c + c + xi[:, 3:]
+    return new_r.to(dtype), new_t.to(dtype)
 
 
 @torch.no_grad()
@@ -323,6 +372,10 @@ class CorrespondenceHead(nn.Module):
         ``tau = inlier_ratio * spacing`` (metres) of the source level.
     refine_iterations : int
         Rounds of reweighted Procrustes.
+    plane_iterations : int
+        Then rounds of point-to-plane Gauss-Newton on the same correspondences (target
+        normals): two scans' farthest-point samples of a surface are offset along it by up to
+        half the spacing, which biases point-to-point Procrustes but not the plane distance.
     residual : bool
         Learn the in-cell residual (False: ``R_ij = G_{g*}``).
     leaky_slope : float
@@ -339,6 +392,7 @@ class CorrespondenceHead(nn.Module):
         inlier_ratio: float = 1.0,
         refine_iterations: int = 3,
         residual: bool = True,
+        plane_iterations: int = 0,
         leaky_slope: float = 0.2,
     ) -> None:
         super().__init__()
@@ -347,6 +401,7 @@ class CorrespondenceHead(nn.Module):
         self.max_angle = float(max_angle)
         self.inlier_ratio = float(inlier_ratio)
         self.refine_iterations = int(refine_iterations)
+        self.plane_iterations = int(plane_iterations)
         self.leaky_slope = float(leaky_slope)
         # Per-anchor (1x1) maps: shared by the 12 anchors, so they commute with the permutation.
         self.fuse = nn.Linear(sum(level_channels), channels)
@@ -527,6 +582,10 @@ class CorrespondenceHead(nn.Module):
             with torch.no_grad():
                 inl = self._inlier_weight(rot, trans, p, q, n_p, n_q, t_it)  # (B, K)
             rot, trans = weighted_procrustes(p, q, weight * inl)
+        for _ in range(self.plane_iterations):
+            with torch.no_grad():
+                inl = self._inlier_weight(rot, trans, p, q, n_p, n_q, 0.5 * tau)
+            rot, trans = point_to_plane_step(rot, trans, p, q, n_q, weight * inl)
         tick("procrustes")
         return CorrespondenceOutput(
             rot,

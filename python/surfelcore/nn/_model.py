@@ -258,6 +258,7 @@ class SurfelRegNet(nn.Module):
                 max_angle=c.max_residual_angle,
                 inlier_ratio=c.corr_inlier_ratio,
                 refine_iterations=c.corr_refine_iterations,
+                plane_iterations=c.corr_plane_iterations,
                 residual=c.corr_residual,
                 leaky_slope=c.leaky_slope,
             )
