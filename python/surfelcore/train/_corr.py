@@ -131,7 +131,18 @@ def train_correspondence(
         "parameters": sum(p.numel() for p in model.parameters()),
         "model_config_digest": model.config.digest(),
         "train_config": config.to_dict(),
-        "loss_weights": loss_weights or {},
+        # What the loss really used (TrainConfig's rotation/residual weights belong to the
+        # global head's RegistrationLoss and are not read here).
+        "loss": {
+            "descriptor_weight": loss_fn.weights[0],
+            "rotation_weight": loss_fn.weights[1],
+            "residual_weight": loss_fn.weights[2],
+            "pose_weight": loss_fn.weights[3],
+            "positive_ratio": loss_fn.positive_ratio,
+            "negative_ratio": loss_fn.negative_ratio,
+            "rotation_sigma": loss_fn.rotation_sigma,
+            "delta": loss_fn.delta,
+        },
         "steps": done,
         "skipped_steps": skipped,
         "seconds": round(seconds, 1),
