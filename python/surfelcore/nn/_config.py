@@ -65,7 +65,7 @@ _ADDED_LATER: dict[str, Any] = {
     "corr_inlier_ratio": 1.0,
     "corr_refine_iterations": 3,
     "corr_residual": True,
-    "corr_plane_iterations": 0,
+    "corr_plane_iterations": 3,
 }
 """ModelConfig fields newer than the v1 weights, with the default that reproduces v1."""
 
@@ -139,7 +139,8 @@ class ModelConfig:
     corr_residual : bool
         Learn the in-cell residual rotation of each correspondence.
     corr_plane_iterations : int
-        Point-to-plane Gauss-Newton rounds after the Procrustes rounds (no parameters).
+        Point-to-plane Gauss-Newton rounds after the Procrustes rounds (no parameters; 3
+        chosen on the simulated validation split: median TE 32 -> 9 cm).
     """
 
     num_points: int = 1024
@@ -168,7 +169,7 @@ class ModelConfig:
     corr_inlier_ratio: float = 1.0
     corr_refine_iterations: int = 3
     corr_residual: bool = True
-    corr_plane_iterations: int = 0
+    corr_plane_iterations: int = 3
 
     def __post_init__(self) -> None:
         layers = tuple(

@@ -109,6 +109,10 @@ class CorrespondenceOutput(NamedTuple):
     inlier_threshold : (B,) Tensor
         ``tau`` in metres.
     source, target : LevelFeatures
+    procrustes_rotation, procrustes_translation : (B, 3, 3), (B, 3) Tensor
+        The pose after the Procrustes rounds, before the point-to-plane rounds (the pose
+        loss trains this one: a Gauss-Newton step on early, wrong matches is not a useful
+        gradient path).
     """
 
     rotation: Tensor
@@ -127,6 +131,8 @@ class CorrespondenceOutput(NamedTuple):
     inlier_threshold: Tensor
     source: LevelFeatures
     target: LevelFeatures
+    procrustes_rotation: Tensor
+    procrustes_translation: Tensor
 
 
 def weighted_procrustes(
@@ -179,6 +185,8 @@ def point_to_plane_step(
     normals: Tensor,
     weights: Tensor,
     damping: float = 1e-6,
+    max_angle: float = 0.1,
+    max_shift: Tensor | float | None = None,
 ) -> tuple[Tensor, Tensor]:
     """One damped Gauss-Newton step of ``sum_k w_k (n_k . (R p_k + t - q_k))^2`` (differentiable).
 
@@ -194,6 +202,11 @@ def point_to_plane_step(
     weights : (B, K) Tensor
     damping : float
         Relative Levenberg term (degenerate geometry, e.g. a corridor, stays finite).
+    max_angle : float
+        The rotation step is scaled down to at most this (radians): on wrong correspondences
+        an undamped step could fling the pose anywhere.
+    max_shift : (B,) Tensor or float, optional
+        Likewise for the translation step (metres).
 
     Returns
     -------
@@ -212,6 +225,13 @@ def point_to_plane_step(
     scale = hess.diagonal(dim1=-2, dim2=-1).mean(-1).clamp_min(1e-12)
     eye = torch.eye(6, dtype=hess.dtype, device=hess.device)
     xi = -torch.linalg.solve(hess + (damping * scale)[:, None, None] * eye, grad)
+    # Norm bounds (rotation invariant, so the step stays equivariant).
+    omega, shift = xi[:, :3], xi[:, 3:]
+    omega = omega * (max_angle / omega.norm(dim=-1, keepdim=True).clamp_min(max_angle))
+    if max_shift is not None:
+        limit = torch.as_tensor(max_shift, dtype=shift.dtype, device=shift.device).reshape(-1, 1)
+        shift = shift * (limit / torch.maximum(shift.norm(dim=-1, keepdim=True), limit))
+    xi = torch.cat([omega, shift], dim=-1)
     step = so3_exp(xi[:, :3])
     new_r = step @ R
     moved_c = (step @ (t - c).unsqueeze(-1)).squeeze(-1)
@@ -582,10 +602,13 @@ class CorrespondenceHead(nn.Module):
             with torch.no_grad():
                 inl = self._inlier_weight(rot, trans, p, q, n_p, n_q, t_it)  # (B, K)
             rot, trans = weighted_procrustes(p, q, weight * inl)
+        procrustes = (rot, trans)
         for _ in range(self.plane_iterations):
             with torch.no_grad():
                 inl = self._inlier_weight(rot, trans, p, q, n_p, n_q, 0.5 * tau)
-            rot, trans = point_to_plane_step(rot, trans, p, q, n_q, weight * inl)
+            rot, trans = point_to_plane_step(
+                rot, trans, p, q, n_q, weight * inl, max_shift=0.5 * tau
+            )
         tick("procrustes")
         return CorrespondenceOutput(
             rot,
@@ -604,6 +627,7 @@ class CorrespondenceHead(nn.Module):
             tau,
             source,
             target,
+            *procrustes,
         )
 
     @staticmethod
@@ -746,10 +770,11 @@ class CorrespondenceLoss(nn.Module):
                 residual = zero
         else:
             descriptor = rotation = residual = zero
-        # Pose: Huber of the network's pose on the source level points vs their true place.
+        # Pose: Huber of the Procrustes pose on the source level points vs their true place.
         p = src.positions
         truth = p @ T[:, :3, :3].transpose(1, 2) + T[:, None, :3, 3]
-        pred = p @ output.rotation.transpose(1, 2) + output.translation.unsqueeze(1)
+        rot, trans = output.procrustes_rotation, output.procrustes_translation
+        pred = p @ rot.transpose(1, 2) + trans.unsqueeze(1)
         per_point = F.huber_loss(pred, truth, reduction="none", delta=self.delta).sum(-1)
         w = src.weights.clamp_min(0)
         pose = ((w * per_point).sum(1) / w.sum(1).clamp_min(1e-6)).mean()
