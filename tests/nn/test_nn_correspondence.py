@@ -222,9 +222,11 @@ def _pair_for_pose_tests(net: SurfelRegNet):
     return (pos, nrm, w), (tp, tn, w), (R, t)
 
 
-@pytest.mark.parametrize("plane", [0, 2], ids=["procrustes", "point-to-plane"])
-def test_votes_hypotheses_and_pose_equivariant_under_source_rotation(f64, plane):
-    net = _net(corr_config(corr_plane_iterations=plane))
+@pytest.mark.parametrize(
+    ("plane", "seeds"), [(0, 0), (2, 3)], ids=["procrustes", "seeded+point-to-plane"]
+)
+def test_votes_hypotheses_and_pose_equivariant_under_source_rotation(f64, plane, seeds):
+    net = _net(corr_config(corr_plane_iterations=plane, corr_seed_rounds=seeds))
     (pos, nrm, w), (tp, tn, tw), _ = _pair_for_pose_tests(net)
     p, q = rotate_batch(T.rotations, pos, nrm, torch.float64)
     src = _batch(p.numpy(), q.numpy(), w)
@@ -246,12 +248,17 @@ def test_votes_hypotheses_and_pose_equivariant_under_source_rotation(f64, plane)
     np.testing.assert_allclose(out.translation, out.translation[:1].expand(60, 3), atol=1e-9)
     # One-point hypotheses too.
     one = out.hypothesis_rotation[:, :k]
-    np.testing.assert_allclose(one, one[0] @ G64.transpose(1, 2)[:, None], rtol=0, atol=1e-10)
+    # Seeded hypotheses are Kabsch fits on as few as 3 matches: ill-conditioned ones amplify
+    # float64 rounding to ~1e-10 (not an equivariance error: the pose above is exact).
+    tol = 1e-10 if seeds == 0 else 1e-7
+    np.testing.assert_allclose(one, one[0] @ G64.transpose(1, 2)[:, None], rtol=0, atol=tol)
 
 
-@pytest.mark.parametrize("plane", [0, 2], ids=["procrustes", "point-to-plane"])
-def test_votes_and_pose_equivariant_under_target_rotation(f64, plane):
-    net = _net(corr_config(corr_plane_iterations=plane))
+@pytest.mark.parametrize(
+    ("plane", "seeds"), [(0, 0), (2, 3)], ids=["procrustes", "seeded+point-to-plane"]
+)
+def test_votes_and_pose_equivariant_under_target_rotation(f64, plane, seeds):
+    net = _net(corr_config(corr_plane_iterations=plane, corr_seed_rounds=seeds))
     (pos, nrm, w), (tp, tn, tw), _ = _pair_for_pose_tests(net)
     p, q = rotate_batch(T.rotations, tp, tn, torch.float64)
     src = _batch(pos, nrm, w, count=60)

@@ -66,6 +66,7 @@ _ADDED_LATER: dict[str, Any] = {
     "corr_refine_iterations": 3,
     "corr_residual": True,
     "corr_plane_iterations": 3,
+    "corr_seed_rounds": 0,
 }
 """ModelConfig fields newer than the v1 weights, with the default that reproduces v1."""
 
@@ -141,6 +142,8 @@ class ModelConfig:
     corr_plane_iterations : int
         Point-to-plane Gauss-Newton rounds after the Procrustes rounds (no parameters; 3
         chosen on the simulated validation split: median TE 32 -> 9 cm).
+    corr_seed_rounds : int
+        Reweighted Procrustes rounds on every hypothesis before verification (no parameters).
     """
 
     num_points: int = 1024
@@ -170,6 +173,7 @@ class ModelConfig:
     corr_refine_iterations: int = 3
     corr_residual: bool = True
     corr_plane_iterations: int = 3
+    corr_seed_rounds: int = 0
 
     def __post_init__(self) -> None:
         layers = tuple(
@@ -215,11 +219,10 @@ class ModelConfig:
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
                 raise ValueError(f"ModelConfig.{name} must be a positive integer, got {value!r}")
-        p = self.corr_plane_iterations
-        if isinstance(p, bool) or not isinstance(p, int) or p < 0:
-            raise ValueError(
-                f"ModelConfig.corr_plane_iterations must be an integer >= 0, got {p!r}"
-            )
+        for name in ("corr_plane_iterations", "corr_seed_rounds"):
+            p = getattr(self, name)
+            if isinstance(p, bool) or not isinstance(p, int) or p < 0:
+                raise ValueError(f"ModelConfig.{name} must be an integer >= 0, got {p!r}")
         if not self.corr_inlier_ratio > 0:
             raise ValueError(
                 f"ModelConfig.corr_inlier_ratio must be positive, got {self.corr_inlier_ratio!r}"

@@ -392,6 +392,9 @@ class CorrespondenceHead(nn.Module):
         ``tau = inlier_ratio * spacing`` (metres) of the source level.
     refine_iterations : int
         Rounds of reweighted Procrustes.
+    seed_rounds : int
+        Reweighted Procrustes rounds applied to every hypothesis before verification
+        (0: verify the raw one-point and per-cell hypotheses).
     plane_iterations : int
         Then rounds of point-to-plane Gauss-Newton on the same correspondences (target
         normals): two scans' farthest-point samples of a surface are offset along it by up to
@@ -413,6 +416,7 @@ class CorrespondenceHead(nn.Module):
         refine_iterations: int = 3,
         residual: bool = True,
         plane_iterations: int = 0,
+        seed_rounds: int = 0,
         leaky_slope: float = 0.2,
     ) -> None:
         super().__init__()
@@ -422,6 +426,7 @@ class CorrespondenceHead(nn.Module):
         self.inlier_ratio = float(inlier_ratio)
         self.refine_iterations = int(refine_iterations)
         self.plane_iterations = int(plane_iterations)
+        self.seed_rounds = int(seed_rounds)
         self.leaky_slope = float(leaky_slope)
         # Per-anchor (1x1) maps: shared by the 12 anchors, so they commute with the permutation.
         self.fuse = nn.Linear(sum(level_channels), channels)
@@ -587,6 +592,20 @@ class CorrespondenceHead(nn.Module):
         hyp_t = torch.cat([one_t, cell_t], dim=1)
         tau = self.inlier_ratio * point_spacing(source.positions, source.weights)  # (B,)
         with torch.no_grad():
+            # Local-to-global seeds: every hypothesis gets reweighted Procrustes rounds on the
+            # matches it explains (window 2^r tau shrinking to tau), so a seed whose feature
+            # rotation is off by a few degrees (arbitrary, off-group rotations) still lands.
+            for r in reversed(range(self.seed_rounds)):
+                agree = self._agreement(hyp_r, hyp_t, p, q, n_p, n_q, tau * 2.0**r)
+                seeded = weighted_procrustes(
+                    p.unsqueeze(1).expand(b, len(agree[0]), k, 3),
+                    q.unsqueeze(1).expand(b, len(agree[0]), k, 3),
+                    agree * weight.detach().unsqueeze(1),
+                )
+                # A hypothesis that explains fewer than 3 matches keeps its own pose.
+                enough = ((agree > 0).sum(-1) >= 3)[..., None]
+                hyp_r = torch.where(enough[..., None], seeded[0], hyp_r)
+                hyp_t = torch.where(enough, seeded[1], hyp_t)
             score = self._support(hyp_r, hyp_t, p, q, n_p, n_q, weight, tau)  # (B, H)
             score[:, k:] = torch.where(members.sum(-1) >= 3, score[:, k:], -math.inf)
             best = score.argmax(dim=1)
@@ -655,13 +674,20 @@ class CorrespondenceHead(nn.Module):
         tau: Tensor,
     ) -> Tensor:
         """Verification of every hypothesis on every correspondence: (B, H)."""
-        b, h = hyp_r.shape[:2]
+        return (self._agreement(hyp_r, hyp_t, p, q, n_p, n_q, tau) * weight.unsqueeze(1)).sum(-1)
+
+    @staticmethod
+    def _agreement(
+        hyp_r: Tensor, hyp_t: Tensor, p: Tensor, q: Tensor, n_p: Tensor, n_q: Tensor, tau: Tensor
+    ) -> Tensor:
+        """``(1 - r^2 / tau^2)_+`` times the normal check, every hypothesis: (B, H, K)."""
+        b = hyp_r.shape[0]
         moved = torch.einsum("bhij,bkj->bhki", hyp_r, p) + hyp_t.unsqueeze(2)
         r2 = (moved - q.unsqueeze(1)).square().sum(-1)  # (B, H, K)
         soft = (1.0 - r2 / tau.view(b, 1, 1).square()).clamp_min(0.0)
         n_moved = torch.einsum("bhij,bkj->bhki", hyp_r, n_p)
         agree = (n_moved * n_q.unsqueeze(1)).sum(-1).abs() >= _NORMAL_COS
-        return (soft * agree.to(soft.dtype) * weight.unsqueeze(1)).sum(-1)
+        return soft * agree.to(soft.dtype)
 
 
 class CorrespondenceLossOutput(NamedTuple):

@@ -259,6 +259,7 @@ class SurfelRegNet(nn.Module):
                 inlier_ratio=c.corr_inlier_ratio,
                 refine_iterations=c.corr_refine_iterations,
                 plane_iterations=c.corr_plane_iterations,
+                seed_rounds=c.corr_seed_rounds,
                 residual=c.corr_residual,
                 leaky_slope=c.leaky_slope,
             )
