@@ -11,6 +11,19 @@ require("torch", feature="surfelcore.nn")
 from ._attention import AttentionOutput, CrossAttention, DescriptorCorrelation, cross_attention
 from ._checkpoint import load_model, save_model
 from ._config import LayerConfig, ModelConfig
+from ._correspondence import (
+    CorrespondenceHead,
+    CorrespondenceLoss,
+    CorrespondenceLossOutput,
+    CorrespondenceOutput,
+    LevelFeatures,
+    correspondence_labels,
+    interpolate_features,
+    point_spacing,
+    point_to_plane_step,
+    soft_rotation_targets,
+    weighted_procrustes,
+)
 from ._decoder import FlattenHead, GroupCorrelationHead, HeadOutput, PairFrame, rotation_scores
 from ._encoder import E2PNEncoder
 from ._geometry import (
@@ -51,6 +64,17 @@ from ._model import (
 
 __all__ = [
     "AttentionOutput",
+    "CorrespondenceHead",
+    "CorrespondenceLoss",
+    "CorrespondenceLossOutput",
+    "CorrespondenceOutput",
+    "LevelFeatures",
+    "correspondence_labels",
+    "interpolate_features",
+    "point_spacing",
+    "point_to_plane_step",
+    "soft_rotation_targets",
+    "weighted_procrustes",
     "CrossAttention",
     "E2PNBlock",
     "E2PNEncoder",
