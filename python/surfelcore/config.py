@@ -98,7 +98,8 @@ class RegisterConfig:
     kernel anneals from here to ``refine_pose``'s final scale. Wider than refine_pose's 1 m so
     that starts 10-15 degrees off (metres off at 20 m range) still find their pairs: on the 16
     perturbed real pairs of Table 3, 3 m gave 13 successes against 10 for 1 m (seed 0) and 11
-    against 11 (seed 1), measured at commit 5aeb472 (2026-12-12) with its narrower rotation search."""
+    against 11 (seed 1), measured at commit 5aeb472 (2026-12-12) with its narrower rotation
+    search."""
     search_hypotheses: int = 10
     """Rotation search around this many best hypotheses (0: none). The network ranks the 60
     group rotations well but not perfectly (the one nearest the truth is among its best 10 on

@@ -59,8 +59,7 @@ def train_correspondence(
     -------
     TrainResult
     """
-    from .._model_io import save_model
-    from ..nn import CorrespondenceLoss, SurfelRegNet
+    from ..nn import CorrespondenceLoss, SurfelRegNet, save_model
 
     torch.set_num_threads(config.threads)
     out = Path(config.out_dir)
