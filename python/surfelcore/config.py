@@ -75,10 +75,25 @@ class RefineConfig:
     """Fewer weighted pairs than this: stop with converged=False (the pose is kept)."""
 
 
+SEARCH_MODES = ("auto", "never", "fallback", "always")
+"""Values of :attr:`RegisterConfig.search`."""
+
+
 @dataclass(frozen=True)
 class RegisterConfig:
     """Defaults of :func:`surfelcore.register`."""
 
+    search: str = "auto"
+    """How the network's pose becomes the result. "never": refine the network's own pose
+    (``refine_pose`` after a first pass with the wide pair gate) and nothing else. "fallback":
+    the same, and only when the refined fitness is below ``fallback_fitness`` the rotation search
+    around the network's hypotheses runs too (the fitter of the two is kept; the result says
+    whether it ran). "always": the search runs every time (0.1.0's pipeline). "auto": "fallback"
+    for a network that outputs its own pose (the correspondence head), "always" for the global
+    heads, whose pose is the nearest group element and metres off."""
+    fallback_fitness: float = 0.46
+    """Refined fitness (share of source surfels with a target surfel within 0.3 m) below which
+    "fallback" runs the search (see ``search``)."""
     top_k: int = 3
     """Rotation hypotheses of the network to refine."""
     coarse_surfels: int = 2000
@@ -161,6 +176,12 @@ class RegisterConfig:
         for f in fields(self):
             value = getattr(self, f.name)
             if f.name == "correlation_plane_angle_deg" and value is None:
+                continue
+            if f.name == "search":
+                if value not in SEARCH_MODES:
+                    raise ValueError(
+                        f"RegisterConfig.search must be one of {SEARCH_MODES}, got {value!r}"
+                    )
                 continue
             if f.type in ("int", int):
                 lo = 1 if f.name in _POSITIVE_INTS else 0

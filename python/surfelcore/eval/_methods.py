@@ -474,7 +474,9 @@ class SurfelcoreNetwork:
     when no weights exist, and the harness then reports the row as unavailable with that reason.
     Outdoor pairs go in as raw points (``register`` builds surfels with its defaults); indoor
     pairs first become surfels with the depth defaults (3 cm voxels). ``refine=False`` gives the
-    network's own pose (the "surfelcore_net" method).
+    network's own pose (the "surfelcore_net" method). The ablation rows: ``untrained=True``
+    builds an untrained network of the same architecture (seeded), ``config`` changes
+    ``register``'s settings (e.g. the search mode, or a search around all 60 cells).
     """
 
     name = "surfelcore"
@@ -485,16 +487,24 @@ class SurfelcoreNetwork:
         num_threads: int | None = None,
         checkpoint: str | None = None,
         refine: bool = True,
+        untrained: bool = False,
+        config: object = None,
     ) -> None:
         import os
+
+        import torch
 
         import surfelcore
 
         self._register = surfelcore.register
         path = checkpoint or os.environ.get(CHECKPOINT_ENV) or None
         self.model = surfelcore.load_model(path)
+        if untrained:
+            torch.manual_seed(0)
+            self.model = surfelcore.nn.SurfelRegNet(self.model.config).eval()
         self.profile = profile
         self.refine = refine
+        self.config = config
         self.num_threads = _threads(num_threads)
 
     def __call__(self, source_points: np.ndarray, target_points: np.ndarray) -> np.ndarray:
@@ -515,7 +525,12 @@ class SurfelcoreNetwork:
                 for p in (source_points, target_points)
             )
         result = self._register(
-            src, tgt, model=self.model, refine=self.refine, num_threads=self.num_threads
+            src,
+            tgt,
+            model=self.model,
+            refine=self.refine,
+            config=self.config,
+            num_threads=self.num_threads,
         )
         return pose_of(result)
 
@@ -570,6 +585,69 @@ def _surfelcore_net(profile: str = "outdoor", num_threads: int | None = None) ->
     return SurfelcoreNetwork(profile, num_threads, refine=False)
 
 
+def _register_config(**changes: object) -> object:
+    import dataclasses
+
+    from ..config import REGISTER_DEFAULTS
+
+    return dataclasses.replace(REGISTER_DEFAULTS, **changes)
+
+
+def _surfelcore_nosearch(profile: str = "outdoor", num_threads: int | None = None):  # noqa: ANN202
+    """The network's own pose and the refinement, never the rotation search."""
+    return SurfelcoreNetwork(profile, num_threads, config=_register_config(search="never"))
+
+
+def _surfelcore_search(profile: str = "outdoor", num_threads: int | None = None):  # noqa: ANN202
+    """The rotation search around the network's best cells on every pair (0.1.0's pipeline)."""
+    return SurfelcoreNetwork(profile, num_threads, config=_register_config(search="always"))
+
+
+def _surfelcore_untrained(profile: str = "outdoor", num_threads: int | None = None):  # noqa: ANN202
+    """An untrained network of the bundled architecture in the default pipeline."""
+    return SurfelcoreNetwork(profile, num_threads, untrained=True)
+
+
+def _surfelcore_untrained_net(profile: str = "outdoor", num_threads: int | None = None):  # noqa: ANN202
+    return SurfelcoreNetwork(profile, num_threads, refine=False, untrained=True)
+
+
+def _all_cells_model(config: object) -> object:
+    """A stand-in for the network that knows nothing: its hypotheses are the 60 group rotations
+    in a seeded random order, with zero translation (the "no network" ablation)."""
+    import torch
+
+    from ..nn import SurfelRegNet
+    from ..nn._model import Prediction
+
+    class AllCells(SurfelRegNet):
+        def predict(self, source, target, *, top_k=1):  # noqa: ANN001, ANN202
+            rotations = self.group.rotations.double().cpu().numpy()
+            order = np.random.default_rng(0).permutation(len(rotations))
+            poses = np.repeat(np.eye(4)[None], len(rotations), axis=0)
+            poses[:, :3, :3] = rotations[order]
+            return Prediction(
+                transformation=poses[0].copy(),
+                hypotheses=poses,
+                hypothesis_index=order.astype(np.int64),
+                rotation_scores=np.zeros(len(rotations)),
+                timings={},
+            )
+
+    torch.manual_seed(0)
+    return AllCells(config).eval()
+
+
+def _surfelcore_nonet(profile: str = "outdoor", num_threads: int | None = None):  # noqa: ANN202
+    """No network: the rotation search around all 60 group cells (in a random order), then
+    the same refinement. The network's architecture only decides the input sampling."""
+    method = SurfelcoreNetwork(
+        profile, num_threads, config=_register_config(search="always", search_hypotheses=60)
+    )
+    method.model = _all_cells_model(method.model.config)
+    return method
+
+
 METHODS: dict[str, MethodFactory] = {
     "icp": _icp,
     "fpfh_ransac": _fpfh_ransac,
@@ -578,6 +656,11 @@ METHODS: dict[str, MethodFactory] = {
     "kiss_matcher_gicp": _kiss_matcher_gicp,
     "surfelcore": _surfelcore,
     "surfelcore_net": _surfelcore_net,
+    "surfelcore_nosearch": _surfelcore_nosearch,
+    "surfelcore_search": _surfelcore_search,
+    "surfelcore_untrained": _surfelcore_untrained,
+    "surfelcore_untrained_net": _surfelcore_untrained_net,
+    "surfelcore_nonet": _surfelcore_nonet,
 }
 """Name -> factory. Extend with :func:`register_method`."""
 

@@ -48,6 +48,8 @@ class RegistrationResult:
         Inlier share of the kept refinement (None with ``refine=False``).
     rmse : float or None
         Inlier point-to-plane RMSE of the kept refinement, metres.
+    searched : bool or None
+        Whether the rotation search ran (``RegisterConfig.search``); None without refinement.
     timings : dict
         Seconds per stage: "surfels" (extraction and the network's input sampling), "encoder",
         "attention", "decoder", "refinement" and "total"; with refinement also its steps
@@ -62,6 +64,7 @@ class RegistrationResult:
     hypothesis: int = 0
     fitness: float | None = None
     rmse: float | None = None
+    searched: bool | None = None
     timings: dict[str, float] = field(default_factory=dict)
 
 
@@ -193,6 +196,41 @@ def _refine_hypotheses(
     timings.update(starts=t1 - t0, first_pass=t2 - t1, polish=t3 - t2)
     timings["final_refinement"] = time.perf_counter() - t3
     return best[0], final
+
+
+def _refine_network_pose(
+    src: Surfels,
+    tgt: Surfels,
+    pose: np.ndarray,
+    config: RegisterConfig,
+    num_threads: int | None,
+    timings: dict[str, float],
+) -> RefineResult:
+    """The network's own pose refined: a first pass on the same stride of the source and with
+    the same wide pair gate as the search's starts get, then ``refine_pose`` on every surfel."""
+    from ._refine import refine_pose
+
+    t0 = time.perf_counter()
+    stride = max(1, len(src) // config.coarse_surfels) if config.coarse_surfels > 0 else 1
+    coarse = src.select(np.arange(0, len(src), stride)) if stride > 1 else src
+    first = refine_pose(
+        coarse,
+        tgt,
+        pose,
+        max_correspondence_distance=config.coarse_max_correspondence_distance,
+        max_iterations=config.coarse_iterations,
+        num_threads=num_threads,
+    )
+    final = refine_pose(src, tgt, first.transformation, num_threads=num_threads)
+    timings["network_refinement"] = time.perf_counter() - t0
+    return final
+
+
+def _search_mode(config: RegisterConfig, net: SurfelRegNet) -> str:
+    """``config.search`` with "auto" resolved for this network (see RegisterConfig.search)."""
+    if config.search != "auto":
+        return config.search
+    return "fallback" if net.config.head == "correspondence" else "always"
 
 
 def _valid_xyz(value: object) -> np.ndarray | None:
@@ -428,7 +466,8 @@ def register(
         else:
             net_src, net_tgt = network_input(src), network_input(tgt)
         timings["surfels"] = time.perf_counter() - t0
-        searched = _searched_hypotheses(config) if refine else 0
+        mode = _search_mode(config, net)
+        searched = _searched_hypotheses(config) if refine and mode != "never" else 0
         pred = net.predict(net_src, net_tgt, top_k=max(top_k, searched))
     finally:
         torch.set_num_threads(previous_threads)
@@ -443,7 +482,19 @@ def register(
     )
     t0 = time.perf_counter()
     if refine:
-        kept = _refine_hypotheses(src, tgt, pred.hypotheses, config, num_threads, timings)
+        if mode == "always":
+            kept = _refine_hypotheses(src, tgt, pred.hypotheses, config, num_threads, timings)
+            result.searched = True
+        else:
+            direct = _refine_network_pose(
+                src, tgt, pred.transformation, config, num_threads, timings
+            )
+            kept, result.searched = (0, direct), False
+            if mode == "fallback" and direct.fitness < config.fallback_fitness:
+                found = _refine_hypotheses(src, tgt, pred.hypotheses, config, num_threads, timings)
+                result.searched = True
+                if found[1].fitness > direct.fitness:
+                    kept = found
         result.hypothesis, refined = kept
         result.transformation = np.asarray(refined.transformation, dtype=np.float64)
         result.fitness = float(refined.fitness)
