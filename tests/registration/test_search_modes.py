@@ -1,0 +1,103 @@
+"""RegisterConfig.search: the network's own pose refined, the rotation search as a fallback."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+torch = pytest.importorskip("torch")
+
+import surfelcore  # noqa: E402
+from surfelcore.config import RegisterConfig  # noqa: E402
+from surfelcore.eval import make_method  # noqa: E402
+from surfelcore.geometry import rotation_error_deg  # noqa: E402
+from surfelcore.nn import LayerConfig, ModelConfig, SurfelRegNet  # noqa: E402
+
+
+def correspondence_net() -> SurfelRegNet:
+    """A small untrained correspondence-head network (its pose comes from its verification)."""
+    torch.manual_seed(0)
+    layers = (LayerConfig(8, 2, 0.25, 16), LayerConfig(16, 2, 0.4, 16), LayerConfig(32, 2, 0.6, 16))
+    cfg = ModelConfig(
+        num_points=128,
+        layers=layers,
+        descriptor_channels=32,
+        attention_channels=32,
+        head_hidden=16,
+        head="correspondence",
+        corr_channels=16,
+        corr_descriptor=16,
+        corr_top_k=32,
+    )
+    return SurfelRegNet(cfg).eval()
+
+
+@pytest.fixture(scope="module")
+def hdl32_surfels(hdl32_pair):
+    src, tgt, T = hdl32_pair
+    return surfelcore.make_surfels(src), surfelcore.make_surfels(tgt), T
+
+
+def test_never_refines_the_network_pose_and_skips_the_search(hdl32_surfels):
+    src, tgt, T = hdl32_surfels
+    net = correspondence_net()
+    r = surfelcore.register(src, tgt, model=net, config=RegisterConfig(search="never"))
+    assert r.searched is False
+    assert "network_refinement" in r.timings and "starts" not in r.timings
+    # the refined pose is refine_pose's from the network's pose: nothing else was tried
+    direct = surfelcore.refine_pose(
+        src.select(np.arange(0, len(src), max(1, len(src) // 2000))),
+        tgt,
+        r.network_transformation,
+        max_correspondence_distance=3.0,
+        max_iterations=15,
+    )
+    expected = surfelcore.refine_pose(src, tgt, direct.transformation)
+    np.testing.assert_array_equal(r.transformation, expected.transformation)
+
+
+def test_fallback_runs_the_search_only_below_the_threshold(hdl32_surfels):
+    src, tgt, T = hdl32_surfels
+    net = correspondence_net()
+    low = surfelcore.register(
+        src, tgt, model=net, config=RegisterConfig(search="fallback", fallback_fitness=0.01)
+    )
+    high = surfelcore.register(
+        src, tgt, model=net, config=RegisterConfig(search="fallback", fallback_fitness=1.0)
+    )
+    assert low.searched is False and "starts" not in low.timings
+    assert high.searched is True and "starts" in high.timings
+    # the search can only keep a fitter result
+    assert high.fitness >= low.fitness
+    # the HDL-32 pair (0.5 m apart) is registered either way
+    for r in (low, high):
+        assert rotation_error_deg(r.transformation[:3, :3], T[:3, :3]) < 1.0
+
+
+def test_auto_searches_always_for_the_global_head(hdl32_surfels):
+    src, tgt, _ = hdl32_surfels
+    torch.manual_seed(0)
+    layers = (LayerConfig(8, 2, 0.2, 16), LayerConfig(16, 2, 0.35, 16), LayerConfig(32, 2, 0.5, 16))
+    cfg = ModelConfig(
+        num_points=256, layers=layers, descriptor_channels=32, attention_channels=32, head_hidden=16
+    )
+    r = surfelcore.register(src, tgt, model=SurfelRegNet(cfg).eval())
+    assert r.searched is True and "starts" in r.timings
+    r = surfelcore.register(src, tgt, model=correspondence_net(), refine=False)
+    assert r.searched is None and r.fitness is None
+
+
+@pytest.mark.parametrize("bad", ["sometimes", "", None])
+def test_search_mode_is_checked(bad):
+    with pytest.raises(ValueError, match="search"):
+        RegisterConfig(search=bad)
+
+
+def test_no_network_ablation_offers_every_group_cell_once():
+    method = make_method("surfelcore_nonet")
+    pred = method.model.predict(None, None)
+    assert pred.hypotheses.shape == (60, 4, 4)
+    assert sorted(pred.hypothesis_index.tolist()) == list(range(60))
+    np.testing.assert_array_equal(pred.hypotheses[:, :3, 3], 0.0)
+    angles = rotation_error_deg(pred.hypotheses[:, None, :3, :3], pred.hypotheses[None, :, :3, :3])
+    assert np.all(angles[~np.eye(60, dtype=bool)] > 30.0)  # 60 distinct cells
