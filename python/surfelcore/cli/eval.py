@@ -208,8 +208,13 @@ def _check(s: dict[str, Any]) -> None:
         raise CliError(f"--shared: unknown pair(s) {bad}; known: {sorted(SHARED_PAIRS)}")
     base = s["perturb_base"]
     bases = ["sim-test", "shared", *(f"shared-{n}" for n in SHARED_PAIRS)]
-    if base not in bases and base.replace("shared-real/", "shared-") not in bases:
-        raise CliError(f"--perturb-base must be one of {', '.join(bases)}, got {base!r}")
+    names = base.removeprefix("shared-").split(",") if base.startswith("shared-") else []
+    unknown = [n for n in names if n.removeprefix("real/") not in SHARED_PAIRS]
+    if (base not in bases and not names) or unknown:
+        raise CliError(
+            f"--perturb-base must be one of {', '.join(bases)} (or shared-NAME,NAME,...), "
+            f"got {base!r}"
+        )
     if s["pairs"] == "kitti-test" and s["kitti_root"] is None:
         raise CliError("--pairs kitti-test needs --kitti-root (the KITTI odometry folder)")
     if s["kitti_root"] is not None and not Path(s["kitti_root"]).is_dir():

@@ -86,7 +86,7 @@ def pair_set(
         KITTI odometry root, required for kitti-test.
     shared_names : sequence of str
         Which shared pairs (default all).
-    perturb_base : {"sim-test", "shared", "shared-kitti", "shared-hdl32"}
+    perturb_base : {"sim-test", "shared", "shared-NAME[,NAME...]"}
         Base pairs of the perturbation study.
     levels : sequence of (deg, m)
         Perturbation levels (default :data:`surfelcore.data.PERTURBATION_LEVELS`).
@@ -125,7 +125,9 @@ def pair_set(
                 4 if num_pairs is None else num_pairs, sensor=sensor
             )
         elif perturb_base.startswith("shared"):
-            which = perturb_base.split("-", 1)[1:] or list(SHARED_PAIRS)
+            # "shared" (every pair) or "shared-NAME[,NAME...]"
+            names = perturb_base.split("-", 1)[1:]
+            which = names[0].split(",") if names else list(SHARED_PAIRS)
             base = shared_pairs(which)
         else:
             raise ValueError(
