@@ -36,12 +36,18 @@ __all__ = [
 CHECKPOINT_FORMAT = "surfelcore.SurfelRegNet"
 FORMAT_VERSION = 1
 WEIGHTS_VERSION = "v1"
-"""Version of the bundled weights (and of the frozen architecture they need)."""
+"""Version of the bundled weights that :func:`load_model` loads by default."""
+BUNDLED_VERSIONS = ("v1",)
+"""Every version of weights that ships in the package (``load_model(version=...)``)."""
 
 
-def bundled_weights_name() -> str:
-    """File name of the bundled weights inside ``surfelcore/nn/weights/``."""
-    return f"surfelregnet-{WEIGHTS_VERSION}.pt"
+def bundled_weights_name(version: str | None = None) -> str:
+    """File name of bundled weights inside ``surfelcore/nn/weights/`` (default version:
+    :data:`WEIGHTS_VERSION`)."""
+    version = WEIGHTS_VERSION if version is None else version
+    if version not in BUNDLED_VERSIONS:
+        raise ValueError(f"version must be one of {BUNDLED_VERSIONS}, got {version!r}")
+    return f"surfelregnet-{version}.pt"
 
 
 def _sidecar(path: Path) -> Path:
@@ -253,6 +259,7 @@ def load_model(
     *,
     map_location: str | Any = "cpu",
     verify: bool = True,
+    version: str | None = None,
 ) -> SurfelRegNet:
     """A :class:`surfelcore.nn.SurfelRegNet` with trained weights, in eval mode.
 
@@ -260,7 +267,8 @@ def load_model(
     ----------
     path : str or os.PathLike, optional
         A checkpoint written by :func:`save_model`. Default: the weights bundled with the
-        package (``surfelcore/nn/weights/surfelregnet-v1.pt``, read via ``importlib.resources``).
+        package (``surfelcore/nn/weights/surfelregnet-<version>.pt``, read via
+        ``importlib.resources``).
     map_location : str or torch.device
         Device for the model ("cpu", "cuda", "cuda:1"...); one torch cannot use here is a
         ValueError naming it.
@@ -269,6 +277,9 @@ def load_model(
         whose integrity cannot be checked. ``verify=False`` loads such a ``.pt`` all the same
         (it is still read with ``weights_only=True``: no code in it runs); a ``.json`` that is
         there is always checked.
+    version : str, optional
+        Which bundled weights (one of :data:`BUNDLED_VERSIONS`; default
+        :data:`WEIGHTS_VERSION`) when ``path`` is None.
 
     Returns
     -------
@@ -285,10 +296,12 @@ def load_model(
     if not isinstance(verify, bool):
         raise TypeError(f"verify must be a bool, got {type(verify).__name__}")
     if path is not None:
+        if version is not None:
+            raise ValueError("pass path or version, not both")
         return _load_file(_as_path(path, "path"), map_location, verify)
     from .. import __version__
 
-    name = bundled_weights_name()
+    name = bundled_weights_name(version)
     resource = resources.files("surfelcore.nn").joinpath("weights", name)
     if not resource.is_file():
         raise FileNotFoundError(
