@@ -52,10 +52,10 @@ def test_save_load_round_trip(tmp_path, dtype):
 def test_missing_bundled_weights_say_so(monkeypatch):
     import surfelcore.nn._checkpoint as io
 
-    monkeypatch.setattr(io, "bundled_weights_name", lambda: "surfelregnet-v0-missing.pt")
+    monkeypatch.setattr(io, "bundled_weights_name", lambda version=None: "surfelregnet-v0-missing.pt")
     with pytest.raises(FileNotFoundError, match="has no bundled registration weights"):
         load_model()
-    assert bundled_weights_name() == "surfelregnet-v1.pt"
+    assert bundled_weights_name() == f"surfelregnet-{io.WEIGHTS_VERSION}.pt"
 
 
 def test_missing_and_corrupt_files(tmp_path):
