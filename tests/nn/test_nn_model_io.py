@@ -52,7 +52,9 @@ def test_save_load_round_trip(tmp_path, dtype):
 def test_missing_bundled_weights_say_so(monkeypatch):
     import surfelcore.nn._checkpoint as io
 
-    monkeypatch.setattr(io, "bundled_weights_name", lambda version=None: "surfelregnet-v0-missing.pt")
+    monkeypatch.setattr(
+        io, "bundled_weights_name", lambda version=None: "surfelregnet-v0-missing.pt"
+    )
     with pytest.raises(FileNotFoundError, match="has no bundled registration weights"):
         load_model()
     assert bundled_weights_name() == f"surfelregnet-{io.WEIGHTS_VERSION}.pt"
@@ -107,7 +109,7 @@ def test_bundled_weights_are_looked_up_as_package_resources(monkeypatch):
     as a checkpoint); no weights are ever put there by the tests."""
     import surfelcore.nn._checkpoint as io
 
-    monkeypatch.setattr(io, "bundled_weights_name", lambda: "README.md")
+    monkeypatch.setattr(io, "bundled_weights_name", lambda version=None: "README.md")
     with pytest.raises(ValueError, match="README.md"):
         load_model()
 

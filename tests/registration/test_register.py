@@ -48,7 +48,9 @@ def test_import_surfelcore_does_not_import_torch():
 def test_without_weights_register_refuses_clearly(hdl32_pair, monkeypatch):
     import surfelcore.nn._checkpoint as io
 
-    monkeypatch.setattr(io, "bundled_weights_name", lambda: "surfelregnet-v0-missing.pt")
+    monkeypatch.setattr(
+        io, "bundled_weights_name", lambda version=None: "surfelregnet-v0-missing.pt"
+    )
     src, tgt, _ = hdl32_pair
     with pytest.raises(RuntimeError, match="no trained weights were found") as info:
         surfelcore.register(src, tgt)
