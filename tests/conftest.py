@@ -71,3 +71,22 @@ def noisy_plane(
     centre = np.array([12.0, 3.0, -2.0])
     pts = centre + ab[:, :1] * u + ab[:, 1:] * v + rng.normal(0, noise, (n, 1)) * normal
     return pts, normal
+
+
+def small_correspondence_config(**changes: object):  # noqa: ANN201 (a ModelConfig: needs torch)
+    """A small correspondence-head architecture that trains and runs in seconds."""
+    from surfelcore.nn import LayerConfig, ModelConfig
+
+    layers = (LayerConfig(8, 2, 0.25, 16), LayerConfig(16, 2, 0.4, 16), LayerConfig(32, 2, 0.6, 16))
+    defaults = dict(
+        num_points=128,
+        layers=layers,
+        descriptor_channels=32,
+        attention_channels=32,
+        head_hidden=16,
+        head="correspondence",
+        corr_channels=16,
+        corr_descriptor=16,
+        corr_top_k=32,
+    )
+    return ModelConfig(**{**defaults, **changes})

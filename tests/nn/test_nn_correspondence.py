@@ -12,9 +12,9 @@ import pytest
 import torch
 
 import surfelcore
+from conftest import small_correspondence_config
 from surfelcore.nn import (
     CorrespondenceLoss,
-    LayerConfig,
     ModelConfig,
     SurfelBatch,
     SurfelRegNet,
@@ -35,19 +35,7 @@ SCALE = 20.0  # metres per normalised unit: the clouds look like a small scene
 
 
 def corr_config(**kw) -> ModelConfig:
-    layers = (LayerConfig(8, 2, 0.25, 16), LayerConfig(16, 2, 0.4, 16), LayerConfig(32, 2, 0.6, 16))
-    defaults = dict(
-        num_points=128,
-        layers=layers,
-        descriptor_channels=32,
-        attention_channels=32,
-        head_hidden=16,
-        head="correspondence",
-        corr_channels=16,
-        corr_descriptor=16,
-        corr_top_k=32,
-    )
-    return ModelConfig(**{**defaults, **kw})
+    return small_correspondence_config(**kw)
 
 
 @pytest.fixture(autouse=True)

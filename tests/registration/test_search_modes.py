@@ -8,6 +8,7 @@ import pytest
 torch = pytest.importorskip("torch")
 
 import surfelcore  # noqa: E402
+from conftest import small_correspondence_config  # noqa: E402
 from surfelcore.config import RegisterConfig  # noqa: E402
 from surfelcore.eval import make_method  # noqa: E402
 from surfelcore.geometry import rotation_error_deg  # noqa: E402
@@ -17,18 +18,7 @@ from surfelcore.nn import LayerConfig, ModelConfig, SurfelRegNet  # noqa: E402
 def correspondence_net() -> SurfelRegNet:
     """A small untrained correspondence-head network (its pose comes from its verification)."""
     torch.manual_seed(0)
-    layers = (LayerConfig(8, 2, 0.25, 16), LayerConfig(16, 2, 0.4, 16), LayerConfig(32, 2, 0.6, 16))
-    cfg = ModelConfig(
-        num_points=128,
-        layers=layers,
-        descriptor_channels=32,
-        attention_channels=32,
-        head_hidden=16,
-        head="correspondence",
-        corr_channels=16,
-        corr_descriptor=16,
-        corr_top_k=32,
-    )
+    cfg = small_correspondence_config()
     return SurfelRegNet(cfg).eval()
 
 

@@ -242,32 +242,43 @@ class SmallGicp:
         self.num_threads = _threads(num_threads)
 
     def __call__(self, source_points: np.ndarray, target_points: np.ndarray) -> np.ndarray:
-        import small_gicp
+        return _small_gicp(source_points, target_points, np.eye(4), self.params, self.num_threads)
 
-        p = self.params
-        tgt, tgt_tree = small_gicp.preprocess_points(
-            _xyz(target_points, "target_points"),
-            p.downsampling_resolution,
-            num_neighbors=p.num_neighbors,
-            num_threads=self.num_threads,
-        )
-        src, _ = small_gicp.preprocess_points(
-            _xyz(source_points, "source_points"),
-            p.downsampling_resolution,
-            num_neighbors=p.num_neighbors,
-            num_threads=self.num_threads,
-        )
-        result = small_gicp.align(
-            tgt,
-            src,
-            tgt_tree,
-            np.eye(4),
-            registration_type="GICP",
-            max_correspondence_distance=p.max_distance,
-            num_threads=self.num_threads,
-            max_iterations=p.max_iterations,
-        )
-        return np.asarray(result.T_target_source, dtype=np.float64).copy()
+
+def _small_gicp(
+    source_points: np.ndarray,
+    target_points: np.ndarray,
+    initial: np.ndarray,
+    p: GicpParams,
+    num_threads: int,
+) -> np.ndarray:
+    """small_gicp's own preprocessing (voxel grid, covariances) and GICP from ``initial``; ``p``
+    is any parameter set with GicpParams' fields."""
+    import small_gicp
+
+    tgt, tgt_tree = small_gicp.preprocess_points(
+        _xyz(target_points, "target_points"),
+        p.downsampling_resolution,
+        num_neighbors=p.num_neighbors,
+        num_threads=num_threads,
+    )
+    src, _ = small_gicp.preprocess_points(
+        _xyz(source_points, "source_points"),
+        p.downsampling_resolution,
+        num_neighbors=p.num_neighbors,
+        num_threads=num_threads,
+    )
+    result = small_gicp.align(
+        tgt,
+        src,
+        tgt_tree,
+        initial,
+        registration_type="GICP",
+        max_correspondence_distance=p.max_distance,
+        num_threads=num_threads,
+        max_iterations=p.max_iterations,
+    )
+    return np.asarray(result.T_target_source, dtype=np.float64).copy()
 
 
 KISS_MATCHER_PIP = "pip install kiss-matcher"
@@ -433,33 +444,8 @@ class KissMatcherGicp:
         self.kiss = KissMatcher(params.kiss)
 
     def __call__(self, source_points: np.ndarray, target_points: np.ndarray) -> np.ndarray:
-        import small_gicp
-
-        p = self.params
         init = self.kiss(source_points, target_points)
-        tgt, tgt_tree = small_gicp.preprocess_points(
-            _xyz(target_points, "target_points"),
-            p.downsampling_resolution,
-            num_neighbors=p.num_neighbors,
-            num_threads=self.num_threads,
-        )
-        src, _ = small_gicp.preprocess_points(
-            _xyz(source_points, "source_points"),
-            p.downsampling_resolution,
-            num_neighbors=p.num_neighbors,
-            num_threads=self.num_threads,
-        )
-        result = small_gicp.align(
-            tgt,
-            src,
-            tgt_tree,
-            init,
-            registration_type="GICP",
-            max_correspondence_distance=p.max_distance,
-            num_threads=self.num_threads,
-            max_iterations=p.max_iterations,
-        )
-        return np.asarray(result.T_target_source, dtype=np.float64).copy()
+        return _small_gicp(source_points, target_points, init, self.params, self.num_threads)
 
 
 CHECKPOINT_ENV = "SURFELCORE_CHECKPOINT"
