@@ -475,6 +475,7 @@ class SurfelcoreNetwork:
         refine: bool = True,
         untrained: bool = False,
         config: object = None,
+        version: str | None = None,
     ) -> None:
         import os
 
@@ -484,7 +485,9 @@ class SurfelcoreNetwork:
 
         self._register = surfelcore.register
         path = checkpoint or os.environ.get(CHECKPOINT_ENV) or None
-        self.model = surfelcore.load_model(path)
+        self.model = (
+            surfelcore.load_model(version=version) if version else surfelcore.load_model(path)
+        )
         if untrained:
             torch.manual_seed(0)
             self.model = surfelcore.nn.SurfelRegNet(self.model.config).eval()
@@ -624,6 +627,15 @@ def _all_cells_model(config: object) -> object:
     return AllCells(config).eval()
 
 
+def _surfelcore_v1(profile: str = "outdoor", num_threads: int | None = None):  # noqa: ANN202
+    """0.1.0's bundled v1 weights: the paper's global group-correlation head, with the search."""
+    return SurfelcoreNetwork(profile, num_threads, version="v1")
+
+
+def _surfelcore_v1_net(profile: str = "outdoor", num_threads: int | None = None):  # noqa: ANN202
+    return SurfelcoreNetwork(profile, num_threads, refine=False, version="v1")
+
+
 def _surfelcore_nonet(profile: str = "outdoor", num_threads: int | None = None):  # noqa: ANN202
     """No network: the rotation search around all 60 group cells (in a random order), then
     the same refinement. The network's architecture only decides the input sampling."""
@@ -647,6 +659,8 @@ METHODS: dict[str, MethodFactory] = {
     "surfelcore_untrained": _surfelcore_untrained,
     "surfelcore_untrained_net": _surfelcore_untrained_net,
     "surfelcore_nonet": _surfelcore_nonet,
+    "surfelcore_v1": _surfelcore_v1,
+    "surfelcore_v1_net": _surfelcore_v1_net,
 }
 """Name -> factory. Extend with :func:`register_method`."""
 
