@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 
 from conftest import PACKAGE_PARENT, load_bin, shared_file
+from surfelcore import geometry
 
 
 def run_python(code: str, timeout: float) -> subprocess.CompletedProcess[str]:
@@ -26,8 +27,7 @@ def run_python(code: str, timeout: float) -> subprocess.CompletedProcess[str]:
 
 
 def rotation_error_deg(T: np.ndarray, T_ref: np.ndarray) -> float:
-    R = T[:3, :3].T @ T_ref[:3, :3]
-    return float(np.degrees(np.arccos(np.clip((np.trace(R) - 1) / 2, -1, 1))))
+    return float(geometry.rotation_error_deg(T[:3, :3], T_ref[:3, :3]))
 
 
 # --- 4: fork after OpenMP -------------------------------------------------------------------

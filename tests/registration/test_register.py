@@ -10,6 +10,7 @@ import pytest
 import torch
 
 import surfelcore
+from surfelcore.geometry import rotation_angle_deg, rotation_error_deg
 from surfelcore.nn import LayerConfig, ModelConfig, SurfelRegNet, network_input
 
 STAGES = {"surfels", "encoder", "attention", "decoder", "refinement", "total"}
@@ -97,7 +98,7 @@ def test_registration_returns_a_converged_full_refinement(hdl32_surfels):
         )
         again = refine_pose(src, tgt, result.transformation)
         R = again.transformation[:3, :3].T @ result.transformation[:3, :3]
-        assert np.degrees(np.arccos(np.clip((np.trace(R) - 1) / 2, -1, 1))) < 0.05
+        assert rotation_angle_deg(R) < 0.05
         assert np.linalg.norm(again.transformation[:3, 3] - result.transformation[:3, 3]) < 0.01
         assert again.fitness == pytest.approx(result.fitness, abs=0.005)
 
@@ -116,7 +117,7 @@ def test_refinement_recovers_the_pose_from_a_good_hypothesis(hdl32_surfels):
             lin.bias.zero_()
     result = surfelcore.register(src, tgt, model=net, top_k=1)
     R = result.transformation[:3, :3].T @ T_ref[:3, :3]
-    angle = np.degrees(np.arccos(np.clip((np.trace(R) - 1) / 2, -1, 1)))
+    angle = rotation_angle_deg(R)
     shift = np.linalg.norm(result.transformation[:3, 3] - T_ref[:3, 3])
     assert angle < 0.5 and shift < 0.05, (angle, shift, result.hypotheses[0])
 
@@ -139,7 +140,7 @@ def test_register_with_the_flatten_head(hdl32_surfels):
     result = surfelcore.register(src, tgt, model=net)
     assert result.hypotheses.shape == (1, 4, 4) and result.hypothesis == 0
     R = result.transformation[:3, :3].T @ T_ref[:3, :3]
-    assert np.degrees(np.arccos(np.clip((np.trace(R) - 1) / 2, -1, 1))) < 1.0
+    assert rotation_angle_deg(R) < 1.0
     assert np.linalg.norm(result.transformation[:3, 3] - T_ref[:3, 3]) < 0.1
 
 
@@ -177,11 +178,19 @@ def test_correlation_translation_finds_a_large_shift(hdl32_surfels):
 
 
 @pytest.mark.parametrize(
-    ("name", "max_re_deg", "max_te_cm"), [("kitti", 0.25, 7.0), ("hdl32", 0.5, 5.0)]
+    ("name", "max_re_deg", "max_te_cm"),
+    [
+        ("kitti", 0.25, 7.0),
+        ("hdl32", 0.5, 5.0),
+        ("ouster_tilted", 0.5, 5.0),
+        ("kitti07_sparse", 0.5, 5.0),
+        ("eth_rotating_laser", 0.5, 10.0),
+    ],
 )
 def test_bundled_model_registers_the_real_pairs(name, max_re_deg, max_te_cm):
-    """The shipped weights + refinement meet the issue's accuracy targets on the real pairs
-    (against reference poses that are themselves estimates)."""
+    """The shipped weights + refinement register a real pair of every LiDAR folder of
+    ../shared/data (against reference poses that are themselves estimates; 3DMatch, an indoor
+    RGB-D fragment pair, is not a LiDAR scan and not a target)."""
     from surfelcore.data import load_shared_pair
 
     try:
@@ -189,8 +198,7 @@ def test_bundled_model_registers_the_real_pairs(name, max_re_deg, max_te_cm):
     except FileNotFoundError as exc:
         pytest.skip(f"../shared/data is missing: {exc}")
     result = surfelcore.register(pair.source, pair.target, num_threads=2)
-    R = result.transformation[:3, :3].T @ pair.T[:3, :3]
-    re = np.degrees(np.arccos(np.clip((np.trace(R) - 1) / 2, -1, 1)))
+    re = rotation_error_deg(result.transformation[:3, :3], pair.T[:3, :3])
     te = 100 * np.linalg.norm(result.transformation[:3, 3] - pair.T[:3, 3])
     assert re < max_re_deg and te < max_te_cm, (re, te)
 
@@ -206,7 +214,7 @@ def test_rotation_search_grid_and_overlap_ranking(hdl32_surfels):
     np.testing.assert_allclose(
         grid @ grid.transpose(0, 2, 1), np.broadcast_to(np.eye(3), grid.shape), atol=1e-12
     )
-    angles = np.degrees(np.arccos(np.clip((np.trace(grid, axis1=1, axis2=2) - 1) / 2, -1, 1)))
+    angles = rotation_angle_deg(grid, axis1=1, axis2=2)
     assert angles.max() <= 30.0 + 1e-9 and np.all(np.diff(angles) >= -1e-9)  # nearest first
     src, tgt, T_ref = hdl32_surfels
     R = T_ref[:3, :3]
@@ -371,7 +379,7 @@ def test_first_pass_screening_keeps_the_good_start(hdl32_surfels, screen):
     kept, refined = _register._refine_hypotheses(src, tgt, hypotheses, cfg, None, timings)
     assert 0 <= kept < 10
     R = refined.transformation[:3, :3].T @ T_ref[:3, :3]
-    assert np.degrees(np.arccos(np.clip((np.trace(R) - 1) / 2, -1, 1))) < 1.0
+    assert rotation_angle_deg(R) < 1.0
     assert np.linalg.norm(refined.transformation[:3, 3] - T_ref[:3, 3]) < 0.1
 
 
@@ -389,6 +397,6 @@ def test_bundled_model_registers_perturbed_kitti(level, seed):
     pair = PerturbedPairs(base, PERTURBATION_LEVELS, seed=seed)[level]
     result = surfelcore.register(pair.source, pair.target, num_threads=2)
     R = result.transformation[:3, :3].T @ pair.T[:3, :3]
-    re = np.degrees(np.arccos(np.clip((np.trace(R) - 1) / 2, -1, 1)))
+    re = rotation_angle_deg(R)
     te = np.linalg.norm(result.transformation[:3, 3] - pair.T[:3, 3])
     assert re < 1.0 and te < 0.1, (re, te)
