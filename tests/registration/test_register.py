@@ -214,7 +214,7 @@ def test_rotation_search_grid_and_overlap_ranking(hdl32_surfels):
     np.testing.assert_allclose(
         grid @ grid.transpose(0, 2, 1), np.broadcast_to(np.eye(3), grid.shape), atol=1e-12
     )
-    angles = rotation_angle_deg(grid, axis1=1, axis2=2)
+    angles = rotation_angle_deg(grid)
     assert angles.max() <= 30.0 + 1e-9 and np.all(np.diff(angles) >= -1e-9)  # nearest first
     src, tgt, T_ref = hdl32_surfels
     R = T_ref[:3, :3]
