@@ -66,8 +66,10 @@ def main() -> None:
         if score > best[0] + 1e-12:
             best = (score, float(t))
     n = len(pairs)
-    print(f"{n} val pairs; trained: {int(ok[:n].sum())}/{n} registered by its refined pose, "
-          f"untrained: {int(ok[n:].sum())}/{n}")
+    print(
+        f"{n} val pairs; trained: {int(ok[:n].sum())}/{n} registered by its refined pose, "
+        f"untrained: {int(ok[n:].sum())}/{n}"
+    )
     print(f"fitness of successes: min {fit[ok].min():.3f}, median {np.median(fit[ok]):.3f}")
     if (~ok).any():
         print(f"fitness of failures:  max {fit[~ok].max():.3f}, median {np.median(fit[~ok]):.3f}")

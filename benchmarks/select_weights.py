@@ -1,0 +1,91 @@
+"""Compare sets of weights on the simulated validation split (how the bundled weights are chosen).
+
+Every pair gets a seeded uniformly random rotation and a 2 m translation of the source (the
+same for every set of weights). For each set: the network alone (``refine=False``) and the whole
+``register`` with its defaults: RR (RE < 5 deg, TE < 60 cm), median RE / TE, median time.
+
+    python benchmarks/select_weights.py --weights v1 --weights PATH [--mixed 32] [--kitti 16]
+
+``v1``/``v2`` name bundled weights; anything else is a checkpoint path. Only simulated *val*
+pairs are used (``SimMixedPairs("val")``: every sensor, mount and scene type of the simulator;
+``SimKittiPairs("val")``: HDL-64E streets at KITTI's density) - never ../shared/data.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+
+import surfelcore
+from surfelcore.data import SimKittiPairs, SimMixedPairs, perturb_pair
+from surfelcore.eval import is_success, registration_errors
+from surfelcore.geometry import pose_matrix, random_rotation
+
+
+def perturbed(pairs, seed: int):  # noqa: ANN001, ANN201
+    rng = np.random.default_rng(seed)
+    out = []
+    for pair in pairs:
+        direction = rng.normal(size=3)
+        P = pose_matrix(random_rotation(rng, 180.0), 2.0 * direction / np.linalg.norm(direction))
+        out.append(perturb_pair(pair, P))
+    return out
+
+
+def score(model, pairs, refine: bool) -> dict[str, float]:  # noqa: ANN001
+    ok, re, te, dt = [], [], [], []
+    for p in pairs:
+        t0 = time.perf_counter()
+        r = surfelcore.register(p.source, p.target, model=model, refine=refine, num_threads=2)
+        dt.append(time.perf_counter() - t0)
+        e_r, e_t = registration_errors(r.transformation, p.T)
+        ok.append(is_success(e_r, e_t, 5.0, 0.6))
+        re.append(e_r)
+        te.append(e_t)
+    return {
+        "rr": 100.0 * float(np.mean(ok)),
+        "re_med": float(np.median(re)),
+        "te_med_cm": 100.0 * float(np.median(te)),
+        "ms_med": 1000.0 * float(np.median(dt)),
+    }
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--weights", action="append", required=True)
+    parser.add_argument("--mixed", type=int, default=32, help="mixed val pairs")
+    parser.add_argument("--kitti", type=int, default=16, help="KITTI-like val pairs")
+    parser.add_argument("--seed", type=int, default=0)
+    args = parser.parse_args()
+
+    sets = {
+        "sim-mixed val": perturbed(SimMixedPairs("val", args.mixed), args.seed),
+        "sim-kitti val": perturbed(
+            list(SimKittiPairs("val", num_scenes=max(1, args.kitti // 4), pairs_per_scene=4))[
+                : args.kitti
+            ],
+            args.seed,
+        ),
+    }
+    print(
+        "| weights | pairs | network alone RR % | RE med ° | TE med cm | register RR % "
+        "| RE med ° | TE med cm | ms med |"
+    )
+    print("|---|---|---:|---:|---:|---:|---:|---:|---:|")
+    for w in args.weights:
+        model = surfelcore.load_model(version=w) if w in ("v1", "v2") else surfelcore.load_model(w)
+        for name, pairs in sets.items():
+            net = score(model, pairs, refine=False)
+            reg = score(model, pairs, refine=True)
+            print(
+                f"| {w} | {name} ({len(pairs)}) | {net['rr']:.0f} | {net['re_med']:.2f} | "
+                f"{net['te_med_cm']:.1f} | {reg['rr']:.0f} | {reg['re_med']:.2f} | "
+                f"{reg['te_med_cm']:.1f} | {reg['ms_med']:.0f} |",
+                flush=True,
+            )
+
+
+if __name__ == "__main__":
+    main()
