@@ -174,3 +174,92 @@ def test_random_rotation_is_proper_and_bounded():
         assert np.linalg.det(R) == pytest.approx(1.0)
         angle = rotation_angle_deg(R)
         assert angle <= limit + 1e-9
+
+
+MIXED = dict(pairs="sim-mixed", train_pairs=2, val_pairs=1, threads=1)
+
+
+@pytest.fixture(scope="module")
+def mixed_cache(tmp_path_factory):
+    return tmp_path_factory.mktemp("mixed-cache")
+
+
+def test_sim_mixed_config_builds_its_pairs_with_an_indoor_voxel(mixed_cache):
+    from surfelcore import make_surfels
+    from surfelcore.data import SimMixedPairs
+    from surfelcore.train._data import TrainingPairs
+
+    config = TrainConfig(**MIXED)
+    pairs = TrainingPairs(config, "train", mixed_cache)
+    assert len(pairs) == 2
+    assert isinstance(pairs._pairs, SimMixedPairs) and pairs._pairs.split == "train"
+    indoor = []
+    for i in range(2):
+        src, tgt, T = pairs.surfels(i)
+        assert len(src) > 500 and len(tgt) > 500
+        assert np.all(np.isfinite(src.positions)) and np.all(np.isfinite(tgt.positions))
+        np.testing.assert_allclose(T[:3, :3] @ T[:3, :3].T, np.eye(3), atol=1e-9)
+        assert pairs._cache_file(i).is_file()
+        pair = pairs._pairs[i]
+        indoor.append(bool(pair.meta["indoor"]))
+        # The cached surfels were made at the derived voxel: 0.1 m indoors, 0.3 m outdoors.
+        voxel = 0.1 if pair.meta["indoor"] else 0.3
+        assert pairs.voxel_size(pair.meta) == pytest.approx(voxel)
+        assert len(src) == len(make_surfels(pair.source, voxel_size=voxel))
+    assert indoor == [True, False]  # train seeds 1_000_000 (a hall), 1_000_001 (a street)
+    # Read back from the cache: the same surfels.
+    again = TrainingPairs(config, "train", mixed_cache).surfels(1)
+    np.testing.assert_array_equal(again[0].positions, pairs.surfels(1)[0].positions)
+
+
+def test_cache_names_depend_on_the_pair_source_and_its_settings(tmp_path):
+    from surfelcore.train._data import TrainingPairs
+
+    def name(**kw):
+        return (
+            TrainingPairs(TrainConfig(train_pairs=1, val_pairs=1, **kw), "val", tmp_path)
+            ._cache_file(0)
+            .name
+        )
+
+    kitti = name()
+    mixed = name(pairs="sim-mixed")
+    names = {
+        kitti,
+        mixed,
+        name(pairs="sim-mixed", voxel_size=0.25),
+        name(pairs="sim-mixed", indoor_voxel_ratio=0.5),
+        name(sensor="hdl32"),
+        name(azimuth_step_deg=0.4),
+    }
+    assert len(names) == 6
+    assert mixed.startswith("sim-mixed-")
+    assert kitti == "hdl64-None-0.3-False-00000.npz"  # older sim-kitti caches stay valid
+    with pytest.raises(ValueError, match="TrainConfig.pairs"):
+        TrainConfig(pairs="sim-random")
+    with pytest.raises(ValueError, match="indoor_voxel_ratio"):
+        TrainConfig(indoor_voxel_ratio=0.0)
+
+
+def test_correspondence_fine_tuning_starts_from_init_weights(tmp_path, mixed_cache):
+    from surfelcore.nn import SurfelRegNet, save_model
+    from surfelcore.train._corr import correspondence_model_config, train_correspondence
+
+    base = dict(MIXED, cache_dir=str(mixed_cache), model={"num_points": 128}, log_every=1)
+    config = TrainConfig(out_dir=str(tmp_path / "a"), steps=1, lr=1e-9, **base)
+    torch.manual_seed(123)  # not the run's seed: other weights than its own initialisation
+    start = SurfelRegNet(correspondence_model_config(config))
+    init = save_model(start, tmp_path / "init.pt")
+    tuned = train_correspondence(config.with_overrides(init_weights=str(init)), progress=False)
+    fresh = train_correspondence(config.with_overrides(out_dir=str(tmp_path / "b")), progress=False)
+    want = {k: v.detach() for k, v in start.state_dict().items()}
+
+    def exported(path):
+        return torch.load(path, map_location="cpu", weights_only=True)["state_dict"]
+
+    got, other = exported(tuned.weights), exported(fresh.weights)
+    # One step of lr 1e-9 (Adam moves each weight by <= lr): the fine-tuned run kept the init.
+    assert all(torch.allclose(got[k], want[k], atol=1e-6) for k in want)
+    assert not all(torch.allclose(other[k], want[k], atol=1e-3) for k in want)
+    card = json.loads((tmp_path / "a" / "model_card.json").read_text())
+    assert card["initialised_from"] == str(init) and card["train_config"]["pairs"] == "sim-mixed"

@@ -9,7 +9,10 @@ from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
 
-__all__ = ["TrainConfig", "load_config"]
+__all__ = ["PAIR_SOURCES", "TrainConfig", "load_config"]
+
+PAIR_SOURCES: tuple[str, ...] = ("sim-kitti", "sim-mixed")
+"""Values of :attr:`TrainConfig.pairs`."""
 
 
 @dataclass(frozen=True)
@@ -41,8 +44,13 @@ class TrainConfig:
         paper's loss, as v1 was trained).
     seed : int
         Seeds everything: pair order, augmentation, initial weights.
+    pairs : {"sim-kitti", "sim-mixed"}
+        Pair source of the train and val splits: "sim-kitti" (default) simulated KITTI-like
+        drives of ``sensor`` (:class:`surfelcore.data.SimKittiPairs`); "sim-mixed" pairs whose
+        sensor, mount, scene and pair kind are drawn per pair
+        (:class:`surfelcore.data.SimMixedPairs`; ``sensor``/``azimuth_step_deg`` unused).
     sensor : str
-        Simulated sensor ("hdl64" or "hdl32").
+        Simulated sensor of "sim-kitti" pairs ("hdl64" or "hdl32").
     azimuth_step_deg : float or None
         Override of the simulated azimuth resolution (None: the sensor's own).
     train_pairs, val_pairs : int
@@ -50,7 +58,11 @@ class TrainConfig:
     kitti_root : str or None
         Also train on real KITTI pairs (FCGF/PointDSC train split) from this folder.
     voxel_size : float
-        Surfel voxel size for the training scans.
+        Surfel voxel size for the training scans (outdoor scenes).
+    indoor_voxel_ratio : float
+        Indoor pairs (``pair.meta["indoor"]``: corridors, halls of "sim-mixed") use a voxel of
+        ``voxel_size * indoor_voxel_ratio`` (default 1/3: 0.1 m for 0.3 m): rooms a few metres
+        wide would keep too few surfels at the outdoor voxel.
     max_rotation_deg, max_translation : float
         Extra random rotation (random axis, uniform angle) and translation of the source.
     rotate_target : bool
@@ -83,12 +95,14 @@ class TrainConfig:
     point_loss: str = "huber"
     residual_weight: float = 0.0
     seed: int = 0
+    pairs: str = "sim-kitti"
     sensor: str = "hdl64"
     azimuth_step_deg: float | None = None
     train_pairs: int = 200
     val_pairs: int = 16
     kitti_root: str | None = None
     voxel_size: float = 0.3
+    indoor_voxel_ratio: float = 1.0 / 3.0
     max_rotation_deg: float = 180.0
     max_translation: float = 2.0
     rotate_target: bool = True
@@ -116,6 +130,10 @@ class TrainConfig:
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
                 raise ValueError(f"TrainConfig.{name} must be a positive integer, got {value!r}")
+        if self.pairs not in PAIR_SOURCES:
+            raise ValueError(f"TrainConfig.pairs must be one of {PAIR_SOURCES}: {self.pairs!r}")
+        if not 0.0 < self.indoor_voxel_ratio <= 1.0:
+            raise ValueError("TrainConfig.indoor_voxel_ratio must lie in (0, 1]")
         for name in ("lr", "huber_delta", "voxel_size", "grad_clip"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"TrainConfig.{name} must be positive")

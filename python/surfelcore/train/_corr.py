@@ -21,7 +21,14 @@ import torch
 
 from ._config import TrainConfig, load_config
 from ._data import TrainingPairs
-from ._loop import TrainResult, _batch, _lr_factor, parameters_digest, validate
+from ._loop import (
+    TrainResult,
+    _batch,
+    _initial_weights,
+    _lr_factor,
+    parameters_digest,
+    validate,
+)
 
 __all__ = ["correspondence_model_config", "train_correspondence"]
 
@@ -66,6 +73,8 @@ def train_correspondence(
     out.mkdir(parents=True, exist_ok=True)
     torch.manual_seed(config.seed)
     model = SurfelRegNet(correspondence_model_config(config))
+    if config.init_weights is not None:  # fine-tune (same architecture, checked)
+        model.load_state_dict(_initial_weights(config.init_weights, model).state_dict())
     optimizer = torch.optim.Adam(model.parameters(), lr=config.lr, weight_decay=config.weight_decay)
     loss_fn = CorrespondenceLoss(**{"delta": config.huber_delta, **(loss_weights or {})})
     cache = Path(config.cache_dir) if config.cache_dir else out / "cache"
@@ -130,6 +139,7 @@ def train_correspondence(
         "parameters": sum(p.numel() for p in model.parameters()),
         "model_config_digest": model.config.digest(),
         "train_config": config.to_dict(),
+        "initialised_from": config.init_weights,
         # What the loss really used (TrainConfig's rotation/residual weights belong to the
         # global head's RegistrationLoss and are not read here).
         "loss": {

@@ -23,9 +23,11 @@ def _pose(R: np.ndarray, t: np.ndarray) -> np.ndarray:
 
 
 def _pair_source(config: TrainConfig, split: str):  # noqa: ANN202 (a Sequence[Pair])
-    from ..data import KittiPairs, SimKittiPairs
+    from ..data import KittiPairs, SimKittiPairs, SimMixedPairs
     from ..sim import get_sensor
 
+    if config.pairs == "sim-mixed" and not (config.kitti_root is not None and split == "train"):
+        return SimMixedPairs(split, config.train_pairs if split == "train" else config.val_pairs)
     sensor = get_sensor(config.sensor)
     if config.azimuth_step_deg is not None:
         sensor = sensor.replace(azimuth_step_deg=config.azimuth_step_deg)
@@ -60,10 +62,28 @@ class TrainingPairs:
     def __len__(self) -> int:
         return self._count
 
-    def _cache_file(self, index: int) -> Path:
+    def cache_tag(self) -> str:
+        """What the cached surfels depend on: pair source and its settings, voxel sizes.
+
+        Pair ``index`` of two sources (or of one source with other settings) is another scan
+        pair, so the tag is part of every cache file name and caches never collide.
+        """
         c = self.config
-        tag = f"{c.sensor}-{c.azimuth_step_deg}-{c.voxel_size}-{c.kitti_root is not None}"
-        return self.cache_dir / f"{tag}-{index:05d}.npz"
+        if c.kitti_root is not None and self.split == "train":
+            return f"kitti-{c.voxel_size}"
+        if c.pairs == "sim-mixed":
+            # Only the default MixedDistribution is reachable from TrainConfig.
+            return f"sim-mixed-{c.voxel_size}-indoor{self.voxel_size({'indoor': True}):.4g}"
+        # "sim-kitti": the name older caches used (kept, so they stay valid).
+        return f"{c.sensor}-{c.azimuth_step_deg}-{c.voxel_size}-{c.kitti_root is not None}"
+
+    def voxel_size(self, meta: dict) -> float:
+        """Surfel voxel of a pair: ``voxel_size`` outdoors, times ``indoor_voxel_ratio`` indoors."""
+        c = self.config
+        return c.voxel_size * c.indoor_voxel_ratio if meta.get("indoor") else c.voxel_size
+
+    def _cache_file(self, index: int) -> Path:
+        return self.cache_dir / f"{self.cache_tag()}-{index:05d}.npz"
 
     def surfels(self, index: int) -> tuple[Surfels, Surfels, np.ndarray]:
         """Full-resolution surfels of pair ``index`` and its pose (computed once, then cached)."""
@@ -76,8 +96,9 @@ class TrainingPairs:
             tgt = Surfels(z["tgt_positions"], z["tgt_normals"], z["tgt_radii"])
             return src, tgt, z["T"]
         pair = self._pairs[index]
-        src = make_surfels(pair.source, voxel_size=self.config.voxel_size)
-        tgt = make_surfels(pair.target, voxel_size=self.config.voxel_size)
+        voxel = self.voxel_size(pair.meta)
+        src = make_surfels(pair.source, voxel_size=voxel)
+        tgt = make_surfels(pair.target, voxel_size=voxel)
         path.parent.mkdir(parents=True, exist_ok=True)
         tmp = path.with_suffix(".tmp.npz")
         np.savez(
