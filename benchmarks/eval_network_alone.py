@@ -162,6 +162,16 @@ def main() -> int:
                 flush=True,
             )
     for w, by_set in results.items():
+        mixed = by_set.get("sim-mixed val")
+        if mixed is not None:  # where the errors are: RR per drawn option
+            print(f"\n{w}: sim-mixed val RR by option")
+            for key in ("indoor", "sensor", "scene", "mount", "kind"):
+                groups: dict[str, list[bool]] = {}
+                for t in mixed["trials"]:
+                    ok = t["re"] < RR_RE_DEG and t["te"] < RR_TE_M
+                    groups.setdefault(str(t["label"][key]), []).append(ok)
+                cells = ", ".join(f"{k} {sum(v)}/{len(v)}" for k, v in sorted(groups.items()))
+                print(f"  {key}: {cells}")
         real = by_set.get("real (report only)")
         if real is None:
             continue
