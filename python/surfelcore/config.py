@@ -91,7 +91,7 @@ class RegisterConfig:
     whether it ran). "always": the search runs every time (0.1.0's pipeline). "auto": "fallback"
     for a network that outputs its own pose (the correspondence head), "always" for the global
     heads, whose pose is the nearest group element and metres off."""
-    fallback_fitness: float = 0.46
+    fallback_fitness: float = 0.53
     """Refined fitness (share of source surfels with a target surfel within 0.3 m) below which
     "fallback" runs the search (see ``search``)."""
     top_k: int = 3

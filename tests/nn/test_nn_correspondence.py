@@ -91,7 +91,7 @@ def _target_pose() -> tuple[np.ndarray, np.ndarray]:
 
 
 def test_encoder_levels_reproduce_the_global_path_bitwise():
-    net = surfelcore.load_model()
+    net = surfelcore.load_model(version="v1")
     pos, nrm, w = tie_free_cloud(net.config.num_points, net.config)
     x, n, c = (torch.tensor(a, dtype=torch.float32)[None] for a in (pos, nrm, w))
     with torch.no_grad():
@@ -104,7 +104,7 @@ def test_encoder_levels_reproduce_the_global_path_bitwise():
 
 def test_bundled_v1_weights_give_their_recorded_outputs():
     """Numbers recorded from the unchanged code (before the correspondence head existed)."""
-    net = surfelcore.load_model()
+    net = surfelcore.load_model(version="v1")
     assert net.config.digest() == (
         "e5b2dfa3de399cd89b066483541287c86eb43aa11ee3cb0e09624754b8ff2629"
     )  # new ModelConfig fields do not change the digest of the shipped architecture

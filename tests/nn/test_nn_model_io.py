@@ -114,14 +114,16 @@ def test_bundled_weights_are_looked_up_as_package_resources(monkeypatch):
         load_model()
 
 
-def test_bundled_model_config_keeps_the_digest_its_card_records():
-    """Fields added to ModelConfig after v1 shipped (at their defaults) leave its digest as the
-    model card recorded it at training time."""
+@pytest.mark.parametrize("version", ["v1", "v2"])
+def test_bundled_model_config_keeps_the_digest_its_card_records(version):
+    """Fields added to ModelConfig after a version shipped (at their defaults) leave its digest
+    as the model card recorded it at training time."""
     from importlib.resources import files
 
     weights = files("surfelcore.nn") / "weights"
-    info = json.loads((weights / bundled_weights_name().replace(".pt", ".json")).read_text())
-    card = json.loads((weights / "model_card.json").read_text())
-    config = load_model().config
+    name = bundled_weights_name(version).replace(".pt", ".json")
+    info = json.loads((weights / name).read_text())
+    card = json.loads((weights / f"model_card-{version}.json").read_text())
+    config = load_model(version=version).config
     assert config.digest() == info["config_digest"] == card["model_config_digest"]
     assert ModelConfig.from_dict(info["config"]) == config

@@ -90,17 +90,11 @@ class _Optional(Check):
 
 
 def _export_name() -> str:
-    """File name of the bundled weights (what ``load_model()`` looks for)."""
-    from importlib import resources
+    """File name of the exported weights: that of the bundled weights of the architecture
+    ``surfelcore train`` trains (the global head, v1), so the folder can stand in for them."""
+    from surfelcore.nn._checkpoint import bundled_weights_name
 
-    found = sorted(
-        entry.name
-        for entry in resources.files("surfelcore.nn").joinpath("weights").iterdir()
-        if entry.name.endswith(".pt")
-    )
-    if not found:
-        raise CliError("--export: this install ships no bundled weights to name the file after")
-    return found[0]
+    return bundled_weights_name("v1")
 
 
 def run(args: argparse.Namespace) -> int:

@@ -258,7 +258,7 @@ def model_card(
         "resumed_from_step": start,
         "initialised_from": config.init_weights,
         "processes": world,
-        "seconds_this_session": round(seconds, 1),
+        "seconds_since_start_or_resume": round(seconds, 1),
         "machine": f"{platform.node()} {platform.machine()}, {os.cpu_count()} cores, "
         f"torch {torch.__version__}, {config.threads} threads per process",
         "validation": val,
@@ -275,7 +275,7 @@ def _card_markdown(card: dict[str, Any]) -> str:
         "initialised_from",
         "processes",
         "machine",
-        "seconds_this_session",
+        "seconds_since_start_or_resume",
         "model_config_digest",
         "train_config_digest",
     ):
