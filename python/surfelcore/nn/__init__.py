@@ -8,7 +8,6 @@ from .._extras import require
 
 require("torch", feature="surfelcore.nn")
 
-from . import _correspondence
 from ._attention import AttentionOutput, CrossAttention, DescriptorCorrelation, cross_attention
 from ._checkpoint import load_model, save_model
 from ._config import LayerConfig, ModelConfig
@@ -64,8 +63,18 @@ from ._model import (
 )
 
 __all__ = [
-    *_correspondence.__all__,
     "AttentionOutput",
+    "CorrespondenceHead",
+    "CorrespondenceLoss",
+    "CorrespondenceLossOutput",
+    "CorrespondenceOutput",
+    "LevelFeatures",
+    "correspondence_labels",
+    "interpolate_features",
+    "point_spacing",
+    "point_to_plane_step",
+    "soft_rotation_targets",
+    "weighted_procrustes",
     "CrossAttention",
     "E2PNBlock",
     "E2PNEncoder",
