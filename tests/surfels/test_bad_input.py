@@ -148,12 +148,16 @@ def test_zero_placeholders_are_ignored():
     assert a.num_skipped == 5000
 
 
-def test_coordinates_of_1e7_metres_keep_their_geometry():
+def test_coordinates_of_1e7_metres_keep_their_normals():
     rng = np.random.default_rng(11)
     offset = np.array([1e7, -1e7, 1e7])
     ab = rng.uniform(-10, 10, size=(20000, 2))
     plane = np.column_stack([ab, 0.3 * ab[:, 0] + rng.normal(0, 0.002, len(ab))])
-    s = surfelcore.make_surfels(plane + offset, voxel_size=0.5, sensor_origin=offset + [0, 0, 20])
+    # float32 positions are 1 m apart there: the call says so (docs/guide.md), normals stay exact
+    with pytest.warns(UserWarning, match="coordinates reach 1e\\+07 m"):
+        s = surfelcore.make_surfels(
+            plane + offset, voxel_size=0.5, sensor_origin=offset + [0, 0, 20]
+        )
     n = np.array([-0.3, 0.0, 1.0]) / np.sqrt(1.09)
     assert s.valid.mean() > 0.98
     assert (

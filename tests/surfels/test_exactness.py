@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import importlib.util
 import sys
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -75,7 +76,13 @@ def test_voxel_grid_matches_numpy_reference(case, kitti_scan):
         ),
     }[case]()
     mean, cnt, mean_i = reference_voxels(pts, inten, v)
-    outs = [surfelcore.voxel_downsample(pts, inten, voxel_size=v, num_threads=t) for t in (1, 2, 3)]
+    with warnings.catch_warnings():
+        # the 1e7 m case warns about float32 positions (tested in test_bad_input); its
+        # centroids are compared with the NumPy reference at the documented resolution below
+        warnings.simplefilter("ignore", UserWarning)
+        outs = [
+            surfelcore.voxel_downsample(pts, inten, voxel_size=v, num_threads=t) for t in (1, 2, 3)
+        ]
     cen, out_i, counts = outs[0]
     for other in outs[1:]:
         np.testing.assert_array_equal(other[0], cen)
