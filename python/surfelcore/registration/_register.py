@@ -135,6 +135,14 @@ def _best(results: list[RefineResult], count: int) -> list[int]:
     return sorted(range(len(results)), key=lambda j: (-results[j].fitness, j))[:count]
 
 
+def _coarse_subset(src: Surfels, config: RegisterConfig) -> tuple[Surfels, int]:
+    """(the first pass's source surfels, their stride): an even stride to about
+    ``config.coarse_surfels`` of them (all with ``coarse_surfels=0``)."""
+    coarse_surfels = config.coarse_surfels
+    stride = max(1, len(src) // coarse_surfels) if coarse_surfels > 0 else 1
+    return (src.select(np.arange(0, len(src), stride)) if stride > 1 else src), stride
+
+
 def _refine_hypotheses(
     src: Surfels,
     tgt: Surfels,
@@ -153,9 +161,7 @@ def _refine_hypotheses(
     # the fitness on that subset ranks the starts. Only the winner is refined on every surfel
     # with refine_pose's defaults. Bad starts run to their last update, so the stride takes most
     # of the refinement's time off.
-    coarse_surfels = config.coarse_surfels
-    stride = max(1, len(src) // coarse_surfels) if coarse_surfels > 0 else 1
-    coarse = src.select(np.arange(0, len(src), stride)) if stride > 1 else src
+    coarse, stride = _coarse_subset(src, config)
     first_pass: dict[str, object] = {
         "max_correspondence_distance": config.coarse_max_correspondence_distance,
         "num_threads": num_threads,
@@ -211,8 +217,7 @@ def _refine_network_pose(
     from ._refine import refine_pose
 
     t0 = time.perf_counter()
-    stride = max(1, len(src) // config.coarse_surfels) if config.coarse_surfels > 0 else 1
-    coarse = src.select(np.arange(0, len(src), stride)) if stride > 1 else src
+    coarse, _ = _coarse_subset(src, config)
     first = refine_pose(
         coarse,
         tgt,
