@@ -33,7 +33,7 @@ os.environ.setdefault("OMP_NUM_THREADS", _threads_arg or str(THREADS_DEFAULT))
 import numpy as np  # noqa: E402
 
 import surfelcore  # noqa: E402
-from surfelcore.geometry import rotation_angle_deg  # noqa: E402
+from surfelcore.geometry import axis_angle_matrix, rotation_angle_deg  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 SHARED = surfelcore.data.shared_data_dir()  # $SURFELCORE_DATA or ../shared/data
@@ -45,17 +45,10 @@ MAX_CORRESPONDENCE = 1.0  # metres, every method
 MAX_ITERATIONS = 30
 
 
-def rotation_about(axis: np.ndarray, deg: float) -> np.ndarray:
-    axis = axis / np.linalg.norm(axis)
-    K = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
-    a = np.radians(deg)
-    return np.eye(3) + np.sin(a) * K + (1 - np.cos(a)) * K @ K
-
-
 def perturbed(T: np.ndarray, deg: float, metres: float, seed: int) -> np.ndarray:
     rng = np.random.default_rng(seed)
     P = np.eye(4)
-    P[:3, :3] = rotation_about(rng.normal(size=3), deg)
+    P[:3, :3] = axis_angle_matrix(rng.normal(size=3), deg)
     shift = rng.normal(size=3)
     P[:3, 3] = metres * shift / np.linalg.norm(shift)
     return P @ T

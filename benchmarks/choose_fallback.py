@@ -21,19 +21,17 @@ import json
 import numpy as np
 
 import surfelcore
+
+# the same seeded perturbations as the weights' selection (this script's folder is on sys.path)
+from select_weights import perturbed
 from surfelcore.config import RegisterConfig
-from surfelcore.data import SimKittiPairs, SimMixedPairs, perturb_pair
+from surfelcore.data import SimKittiPairs, SimMixedPairs
 from surfelcore.eval import is_success, registration_errors
-from surfelcore.geometry import pose_matrix, random_rotation
 
 
 def refined_fitness(model, pairs, seed: int) -> list[tuple[float, bool]]:  # noqa: ANN001
-    rng = np.random.default_rng(seed)
     out = []
-    for pair in pairs:
-        direction = rng.normal(size=3)
-        P = pose_matrix(random_rotation(rng, 180.0), 2.0 * direction / np.linalg.norm(direction))
-        p = perturb_pair(pair, P)
+    for p in perturbed(pairs, seed):
         r = surfelcore.register(
             p.source, p.target, model=model, config=RegisterConfig(search="never"), num_threads=2
         )

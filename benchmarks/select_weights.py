@@ -25,6 +25,7 @@ from surfelcore.geometry import pose_matrix, random_rotation
 
 
 def perturbed(pairs, seed: int):  # noqa: ANN001, ANN201
+    """Each pair with its source rotated uniformly on SO(3) and moved 2 m (seeded)."""
     rng = np.random.default_rng(seed)
     out = []
     for pair in pairs:

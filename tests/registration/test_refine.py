@@ -17,22 +17,14 @@ import surfelcore
 from conftest import load_bin, shared_file
 from surfelcore import RefineResult, refine_pose
 from surfelcore.data._synthetic import synthetic_scan
-from surfelcore.geometry import rotation_angle_deg
-
-
-def rotation_about(axis: np.ndarray, deg: float) -> np.ndarray:
-    axis = np.asarray(axis, dtype=np.float64)
-    axis = axis / np.linalg.norm(axis)
-    K = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
-    a = np.radians(deg)
-    return np.eye(3) + np.sin(a) * K + (1 - np.cos(a)) * K @ K
+from surfelcore.geometry import axis_angle_matrix, rotation_angle_deg
 
 
 def perturbed(T: np.ndarray, deg: float, metres: float, seed: int) -> np.ndarray:
     """T with an extra rotation of ``deg`` about a random axis and a shift of ``metres``."""
     rng = np.random.default_rng(seed)
     P = np.eye(4)
-    P[:3, :3] = rotation_about(rng.normal(size=3), deg)
+    P[:3, :3] = axis_angle_matrix(rng.normal(size=3), deg)
     shift = rng.normal(size=3)
     P[:3, 3] = metres * shift / np.linalg.norm(shift)
     return P @ T
@@ -73,7 +65,7 @@ def sim_pair():
 def synthetic_pair():
     """Two noisy copies of the embedded street scan, the target rigidly moved (exact pose)."""
     T = np.eye(4)
-    T[:3, :3] = rotation_about([0.1, -0.2, 1.0], 20.0)
+    T[:3, :3] = axis_angle_matrix([0.1, -0.2, 1.0], 20.0)
     T[:3, 3] = [3.0, -1.0, 0.2]
     tgt = synthetic_scan(seed=1)
     tgt[:, :3] = (tgt[:, :3].astype(np.float64) @ T[:3, :3].T + T[:3, 3]).astype(np.float32)
@@ -248,7 +240,7 @@ def test_a_single_plane_stays_finite():
     normals = np.tile([0.0, 0.0, 1.0], (len(positions), 1))
     s = surfelcore.Surfels(positions, normals, np.full(len(positions), 0.2))
     start = np.eye(4)
-    start[:3, :3] = rotation_about([0.0, 0.0, 1.0], 3.0)  # in-plane: unobservable
+    start[:3, :3] = axis_angle_matrix([0.0, 0.0, 1.0], 3.0)  # in-plane: unobservable
     start[:3, 3] = [0.4, -0.3, 0.2]
     result = refine_pose(s, s, start)
     assert np.all(np.isfinite(result.transformation))
