@@ -51,6 +51,15 @@ def hdl32_pair() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return src, tgt, np.loadtxt(shared_file("hdl32", "T_target_source.txt"))
 
 
+@pytest.fixture(scope="module")
+def hdl32_surfels(hdl32_pair):
+    """Surfels (make_surfels defaults) of the HDL-32E pair, and its reference pose."""
+    import surfelcore
+
+    src, tgt, T = hdl32_pair
+    return surfelcore.make_surfels(src), surfelcore.make_surfels(tgt), T
+
+
 @pytest.fixture(scope="session")
 def hdl32_scan() -> np.ndarray:
     """HDL-32E scan (64,685 points), (N, 4) float32 with 0-128 intensity."""

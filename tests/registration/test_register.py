@@ -32,12 +32,6 @@ def small_net() -> SurfelRegNet:
     return SurfelRegNet(cfg)
 
 
-@pytest.fixture(scope="module")
-def hdl32_surfels(hdl32_pair):
-    src, tgt, T = hdl32_pair
-    return surfelcore.make_surfels(src), surfelcore.make_surfels(tgt), T
-
-
 def test_import_surfelcore_does_not_import_torch():
     code = (
         "import sys, surfelcore; surfelcore.RegistrationResult; "

@@ -22,12 +22,6 @@ def correspondence_net() -> SurfelRegNet:
     return SurfelRegNet(cfg).eval()
 
 
-@pytest.fixture(scope="module")
-def hdl32_surfels(hdl32_pair):
-    src, tgt, T = hdl32_pair
-    return surfelcore.make_surfels(src), surfelcore.make_surfels(tgt), T
-
-
 def test_never_refines_the_network_pose_and_skips_the_search(hdl32_surfels):
     src, tgt, T = hdl32_surfels
     net = correspondence_net()
