@@ -507,3 +507,29 @@ def test_correspondence_head_is_thread_independent_on_a_real_pair(hdl32_pair):
     for name in ("match_weight", "rotation_logits", "votes", "hypothesis_score", "rotation"):
         assert torch.equal(getattr(outs[0], name), getattr(outs[1], name)), name
     assert torch.equal(outs[0].translation, outs[1].translation)
+
+
+def test_two_encoder_workers_give_bitwise_the_same_prediction(hdl32_pair):
+    """``predict(workers=2)`` encodes the clouds on two Python threads (what ``register`` does
+    with two cores): every hypothesis, score and vote equals the one-after-the-other run, and
+    the workers keep the caller's torch thread count and grad mode."""
+    net = _net(corr_config(num_points=256, corr_top_k=64))
+    src, tgt, _ = hdl32_pair
+    a = SurfelBatch.from_surfels(surfelcore.make_surfels(src[:, :3]), num_points=256)
+    b = SurfelBatch.from_surfels(surfelcore.make_surfels(tgt[:, :3]), num_points=256)
+    previous = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        one, two = (net.predict(a, b, top_k=8, workers=w) for w in (1, 2))
+        frame = net.frame(a, b)
+        with torch.enable_grad():
+            fs, _ = net.level_features(a, b, frame, workers=2)
+        assert fs.descriptors.requires_grad
+        with torch.no_grad():
+            fs, _ = net.level_features(a, b, frame, workers=2)
+        assert not fs.descriptors.requires_grad
+        assert torch.get_num_threads() == 1
+    finally:
+        torch.set_num_threads(previous)
+    assert np.array_equal(one.hypotheses, two.hypotheses)
+    assert np.array_equal(one.rotation_scores, two.rotation_scores)

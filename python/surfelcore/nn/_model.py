@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Sequence
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import NamedTuple
 
@@ -307,44 +308,57 @@ class SurfelRegNet(nn.Module):
         )
 
     def level_features(
-        self, source: SurfelBatch, target: SurfelBatch, frame: PairFrame
+        self, source: SurfelBatch, target: SurfelBatch, frame: PairFrame, workers: int = 1
     ) -> tuple[LevelFeatures, LevelFeatures]:
         """Per-surfel equivariant features of both clouds at ``config.corr_level``.
 
         Both clouds are normalised as in :meth:`encode` (the shared frame and scale) and run
-        through :meth:`E2PNEncoder.levels`; positions come back in metres.
+        through :meth:`E2PNEncoder.levels`; positions come back in metres. Each cloud is its
+        own encoder pass (one batch of two takes as long as two of one: the time is in matrix
+        products), so ``workers=2`` runs the two passes on two Python threads, each with the
+        caller's torch thread count: the same operations on the same shapes, so the features
+        are bitwise those of ``workers=1``.
         """
         level = self.config.corr_level
-        xs = (source.positions - frame.source_centroid[:, None]) / frame.scale[:, None, None]
-        xt = (target.positions - frame.target_centroid[:, None]) / frame.scale[:, None, None]
-        if xs.shape == xt.shape:  # one encoder pass for both clouds
-            b = len(xs)
-            both = self.encoder.levels(
-                torch.cat([xs, xt]),
-                torch.cat([source.normals, target.normals]),
-                torch.cat([source.weights, target.weights]),
-            )[level:]
-            per_cloud = [
-                [tuple(part[:b] for part in lv) for lv in both],
-                [tuple(part[b:] for part in lv) for lv in both],
-            ]
-        else:
-            per_cloud = [
-                self.encoder.levels(x, batch.normals, batch.weights)[level:]
-                for x, batch in ((xs, source), (xt, target))
-            ]
-        out = []
-        for batch, levels in zip((source, target), per_cloud, strict=True):
+        clouds = (
+            (
+                (source.positions - frame.source_centroid[:, None]) / frame.scale[:, None, None],
+                source,
+            ),
+            (
+                (target.positions - frame.target_centroid[:, None]) / frame.scale[:, None, None],
+                target,
+            ),
+        )
+
+        def features(x: Tensor, batch: SurfelBatch) -> LevelFeatures:
+            levels = self.encoder.levels(x, batch.normals, batch.weights)[level:]
             m = levels[0][0].shape[1]
-            out.append(
-                self.head.level_features(
-                    levels, batch.positions[:, :m], batch.normals[:, :m], batch.weights[:, :m]
-                )
+            return self.head.level_features(
+                levels, batch.positions[:, :m], batch.normals[:, :m], batch.weights[:, :m]
             )
-        return out[0], out[1]
+
+        if workers <= 1:
+            src, tgt = (features(*cloud) for cloud in clouds)
+            return src, tgt
+        # Torch's thread count and grad mode are per thread: hand the caller's to the workers.
+        threads, grad = torch.get_num_threads(), torch.is_grad_enabled()
+
+        def in_worker(cloud: tuple[Tensor, SurfelBatch]) -> LevelFeatures:
+            torch.set_num_threads(threads)
+            with torch.set_grad_enabled(grad):
+                return features(*cloud)
+
+        with ThreadPoolExecutor(max_workers=2) as pool:
+            src, tgt = pool.map(in_worker, clouds)
+        return src, tgt
 
     def correspond(
-        self, source: SurfelBatch, target: SurfelBatch, timings: dict | None = None
+        self,
+        source: SurfelBatch,
+        target: SurfelBatch,
+        timings: dict | None = None,
+        workers: int = 1,
     ) -> CorrespondenceOutput:
         """The correspondence head's full output (``head="correspondence"`` only).
 
@@ -354,6 +368,8 @@ class SurfelRegNet(nn.Module):
         timings : dict, optional
             Receives seconds per stage: "encoder" (levels and fusion), "matching",
             "rotation", "hypotheses", "procrustes".
+        workers : int
+            Python threads for the two clouds' encoder passes (see :meth:`level_features`).
 
         Returns
         -------
@@ -370,7 +386,7 @@ class SurfelRegNet(nn.Module):
         if source.positions.shape[0] != target.positions.shape[0]:
             raise ValueError("source and target must have the same batch size")
         t0 = time.perf_counter()
-        f_src, f_tgt = self.level_features(source, target, self.frame(source, target))
+        f_src, f_tgt = self.level_features(source, target, self.frame(source, target), workers)
         if timings is not None:
             timings["encoder"] = timings.get("encoder", 0.0) + time.perf_counter() - t0
         return self.head(f_src, f_tgt, timings)
@@ -436,7 +452,12 @@ class SurfelRegNet(nn.Module):
 
     @torch.inference_mode()
     def predict(
-        self, source: Surfels | SurfelBatch, target: Surfels | SurfelBatch, *, top_k: int = 3
+        self,
+        source: Surfels | SurfelBatch,
+        target: Surfels | SurfelBatch,
+        *,
+        top_k: int = 3,
+        workers: int = 1,
     ) -> Prediction:
         """Pose of one pair as float64 NumPy, with per-stage timings.
 
@@ -446,6 +467,9 @@ class SurfelRegNet(nn.Module):
             Surfels are sampled to ``config.num_points`` (:func:`network_input`).
         top_k : int
             Number of rotation hypotheses (clipped to 60; 1 for the flatten head).
+        workers : int
+            1 or 2: encode the two clouds one after the other or on two Python threads
+            (correspondence head; the result is bitwise the same).
 
         Returns
         -------
@@ -471,7 +495,7 @@ class SurfelRegNet(nn.Module):
         top_k = max(1, min(int(top_k), 60))
         timings: dict[str, float] = {}
         if self.config.head == "correspondence":
-            out = self.correspond(batches[0], batches[1], timings)
+            out = self.correspond(batches[0], batches[1], timings, workers)
             reg = self._correspondence_output(out, top_k)
             poses = reg.transformation[0].double().cpu().numpy()
             return Prediction(

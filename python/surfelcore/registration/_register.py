@@ -444,7 +444,9 @@ def register(
     # The network runs on one torch thread whatever num_threads says: torch's CPU matrix
     # products split their sums by thread count, which moves the hypotheses by ~1e-6 and the
     # refined pose by ~1e-15, and the result must not depend on num_threads (bitwise). The
-    # encoder is a small share of register's time; the C++ stages keep num_threads.
+    # second core still works: each cloud's encoder pass gets its own Python thread (same
+    # operations on the same shapes, so bitwise the same as one after the other); the C++
+    # stages keep num_threads.
     previous_threads = torch.get_num_threads()
     torch.set_num_threads(1)
     try:
@@ -463,9 +465,10 @@ def register(
                 s, num_points=net.config.num_points, dtype=param.dtype, device=param.device
             )
 
-        # The farthest-point sampler runs on one thread (see nn.network_input) and releases the
-        # GIL: with two cores, sample both clouds at once.
-        if (num_threads or os.cpu_count() or 1) > 1:
+        # The farthest-point sampler and the encoder run on one thread each (see
+        # nn.network_input and above) and release the GIL: with two cores, one cloud per core.
+        workers = 2 if (num_threads or os.cpu_count() or 1) > 1 else 1
+        if workers > 1:
             with ThreadPoolExecutor(max_workers=2) as pool:
                 net_src, net_tgt = pool.map(network_input, (src, tgt))
         else:
@@ -473,7 +476,7 @@ def register(
         timings["surfels"] = time.perf_counter() - t0
         mode = _search_mode(config, net)
         searched = _searched_hypotheses(config) if refine and mode != "never" else 0
-        pred = net.predict(net_src, net_tgt, top_k=max(top_k, searched))
+        pred = net.predict(net_src, net_tgt, top_k=max(top_k, searched), workers=workers)
     finally:
         torch.set_num_threads(previous_threads)
     timings.update(pred.timings)
