@@ -386,10 +386,11 @@ def register(
         ``config.coarse_surfels``.
     num_threads : int, optional
         Threads for surfel extraction, the correlation and the refinement (default: every
-        core). The network always runs on one torch thread (torch's setting is restored
-        afterwards), so that the pose is bitwise the same for every ``num_threads``. In a
-        process forked after surfelcore was imported (``multiprocessing``'s default on Linux)
-        always 1, since OpenMP cannot start threads there; results do not depend on it.
+        core). The network always runs on one torch thread per cloud (with two or more
+        threads the two clouds are encoded at once on two Python threads; torch's setting is
+        restored afterwards), so that the pose is bitwise the same for every ``num_threads``.
+        In a process forked after surfelcore was imported (``multiprocessing``'s default on
+        Linux) always 1, since OpenMP cannot start threads there; results do not depend on it.
 
     Returns
     -------
