@@ -120,6 +120,12 @@ class RegisterConfig:
     group rotations well but not perfectly (the one nearest the truth is among its best 10 on
     the perturbed real pairs, not always first), and its residual inside the group cell is
     small: its best rotation is often 20-35 degrees off, outside the refinement's basin."""
+    search_hypothesis_separation_deg: float = 37.5
+    """The searched hypotheses are the network's best ones at least this far apart (degrees;
+    greedy, best score first): a correspondence head's best-verified hypotheses are mostly
+    near-copies of its pose, and a ball of ``search_radius_deg`` around each already covers
+    its neighbours. The global heads' hypotheses are group rotations, 72 degrees apart or more,
+    so it leaves them as they are."""
     search_radius_deg: float = 37.5
     """Rotations within this angle of each searched hypothesis (about the icosahedral group's
     covering radius, so the ball holds the truth when the hypothesis is its nearest group

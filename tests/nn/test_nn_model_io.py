@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 
 import pytest
@@ -127,3 +128,13 @@ def test_bundled_model_config_keeps_the_digest_its_card_records(version):
     config = load_model(version=version).config
     assert config.digest() == info["config_digest"] == card["model_config_digest"]
     assert ModelConfig.from_dict(info["config"]) == config
+    # Inference settings changed after training are recorded with the digest they replaced,
+    # and they are all that changed: the weights were trained with the recorded values.
+    changed = card.get("inference_settings")
+    if changed is not None:
+        assert changed == info["metadata"]["inference_settings"]
+        trained = dataclasses.replace(
+            config, **{k: old for k, (old, new) in changed["fields"].items()}
+        )
+        assert all(getattr(config, k) == new for k, (_, new) in changed["fields"].items())
+        assert trained.digest() == changed["trained_config_digest"]

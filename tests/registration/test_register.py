@@ -377,6 +377,35 @@ def test_first_pass_screening_keeps_the_good_start(hdl32_surfels, screen):
     assert np.linalg.norm(refined.transformation[:3, 3] - T_ref[:3, 3]) < 0.1
 
 
+def test_the_search_looks_around_distinct_hypotheses(hdl32_surfels):
+    """Eleven near-copies of a wrong rotation (a correspondence head's best-verified
+    hypotheses mostly repeat its pose) and, last, one near the truth; one direct start and two
+    searched hypotheses. The search picks its hypotheses at least
+    ``search_hypothesis_separation_deg`` apart, so the second one it looks around is the last
+    row, and its ball holds the truth: the kept start comes from hypothesis 11."""
+    import dataclasses
+
+    from surfelcore import config
+    from surfelcore.data import axis_angle_matrix
+    from surfelcore.registration import _register
+
+    cfg = dataclasses.replace(config.REGISTER_DEFAULTS, top_k=1, search_hypotheses=2)
+    src, tgt, T_ref = hdl32_surfels
+    rng = np.random.default_rng(1)
+    wrong = axis_angle_matrix(np.array([0.3, -0.2, 1.0]), 120.0)
+    hypotheses = np.tile(np.eye(4), (12, 1, 1))
+    for i in range(11):
+        hypotheses[i, :3, :3] = axis_angle_matrix(rng.standard_normal(3), 2.0) @ wrong
+    hypotheses[11, :3, :3] = axis_angle_matrix(rng.standard_normal(3), 20.0)
+    assert _register._distinct(hypotheses[:, :3, :3], np.arange(12), 2, 37.5) == [0, 11]
+    assert _register._distinct(hypotheses[:, :3, :3], np.arange(12), 0, 37.5) == []
+    kept, refined = _register._refine_hypotheses(src, tgt, hypotheses, cfg, None, {})
+    assert kept == 11
+    R = refined.transformation[:3, :3].T @ T_ref[:3, :3]
+    assert rotation_angle_deg(R) < 1.0
+    assert np.linalg.norm(refined.transformation[:3, 3] - T_ref[:3, 3]) < 0.1
+
+
 @pytest.mark.parametrize(("level", "seed"), [(4, 0), (7, 1)])
 def test_bundled_model_registers_perturbed_kitti(level, seed):
     """Table 3 on a real scan: the KITTI pair with an extra 100-degree / 2 m (level 4, seed 0)

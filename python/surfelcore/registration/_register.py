@@ -77,6 +77,8 @@ def _distinct(rotations: np.ndarray, order: np.ndarray, count: int, min_deg: flo
     """Greedy non-maximum suppression: the first ``count`` of ``order`` at least ``min_deg``
     apart from every one kept before."""
     kept: list[int] = []
+    if count <= 0:
+        return kept
     cos_min = np.cos(np.radians(min_deg))
     for j in order:
         if kept:
@@ -101,15 +103,21 @@ def _starts(
 
     Two per each of the ``config.top_k`` best hypotheses: the network's translation, and the one
     that best overlaps the scans under its rotation. Then a rotation search: rotations near the
-    best ``search_hypotheses``, ranked by how well the scans' normals agree under them, the best
+    best ``search_hypotheses`` distinct ones (``search_hypothesis_separation_deg`` apart),
+    ranked by how well the scans' normals agree under them, the best
     distinct ones then by how well the scans can overlap, the best few with their own
     translation. One batched occupancy correlation serves all of them (see registration/_search.py).
     """
     from ._search import correlation_peaks, local_rotations, normal_agreement
 
-    searched = min(_searched_hypotheses(config), len(hypotheses))
+    searched = _distinct(
+        hypotheses[:, :3, :3],
+        np.arange(len(hypotheses)),
+        _searched_hypotheses(config),
+        config.search_hypothesis_separation_deg,
+    )
     local = local_rotations(config.search_radius_deg, config.search_step_deg)
-    candidates = (hypotheses[:searched, None, :3, :3] @ local).reshape(-1, 3, 3)
+    candidates = (hypotheses[searched, None, :3, :3] @ local).reshape(-1, 3, 3)
     prefilter = config.search_prefilter
     if prefilter and len(candidates) > prefilter:
         agreement = normal_agreement(coarse, tgt, candidates, config)
@@ -126,7 +134,7 @@ def _starts(
     for j in k + np.argsort(-overlaps[k:], kind="stable")[: config.search_starts]:
         start = np.eye(4)
         start[:3, :3], start[:3, 3] = rotations[j], shifts[j]
-        starts.append((picked[int(j) - k] // len(local), start))
+        starts.append((searched[picked[int(j) - k] // len(local)], start))
     return starts
 
 
@@ -476,8 +484,9 @@ def register(
             net_src, net_tgt = network_input(src), network_input(tgt)
         timings["surfels"] = time.perf_counter() - t0
         mode = _search_mode(config, net)
-        searched = _searched_hypotheses(config) if refine and mode != "never" else 0
-        pred = net.predict(net_src, net_tgt, top_k=max(top_k, searched), workers=workers)
+        # The search picks its distinct hypotheses from all the network has (up to 60).
+        searching = refine and mode != "never" and _searched_hypotheses(config) > 0
+        pred = net.predict(net_src, net_tgt, top_k=60 if searching else top_k, workers=workers)
     finally:
         torch.set_num_threads(previous_threads)
     timings.update(pred.timings)
