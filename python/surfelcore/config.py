@@ -93,7 +93,10 @@ class RegisterConfig:
     heads, whose pose is the nearest group element and metres off."""
     fallback_fitness: float = 0.53
     """Refined fitness (share of source surfels with a target surfel within 0.3 m) below which
-    "fallback" runs the search (see ``search``)."""
+    "fallback" runs the search (see ``search``). Chosen at 0.2.0 on simulated val pairs by
+    ``benchmarks/choose_fallback.py``; rerun at 0.3.0 it puts the balanced-accuracy optimum at
+    0.34, which leaves 3 of the trained network's 9 val failures unsearched where 0.53 leaves 2:
+    kept, since a missed failure costs a registration and a needless search ~0.2 s."""
     top_k: int = 3
     """Rotation hypotheses of the network to refine."""
     coarse_surfels: int = 2000

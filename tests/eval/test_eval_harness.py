@@ -254,3 +254,21 @@ def test_cli_shared_hdl32(tmp_path, capsys):
     assert rec["pair"] == "shared-hdl32" and rec["success"]  # the easy pair (0.5 m apart)
     assert main(["eval", "--pairs", "shared", "--methods", "nope"]) == 2
     assert "unknown method(s) ['nope']" in capsys.readouterr().err
+
+
+@pytest.mark.skipif(
+    not (shared_data_dir() / "hdl32" / "source.bin").is_file(),
+    reason=f"shared real scans not found in {shared_data_dir()}",
+)
+@pytest.mark.parametrize(
+    "name", ["surfelcore_nosearch", "surfelcore_untrained", "surfelcore_nonet", "surfelcore_v1"]
+)
+def test_ablation_methods_register_the_hdl32_pair(name):
+    """Every ablation row of Table 3 runs through register (the no-network stand-in included,
+    whose predict must accept what register passes) and registers the easy real pair."""
+    from surfelcore.data import load_shared_pair
+    from surfelcore.eval import is_success, registration_errors
+
+    pair = load_shared_pair("hdl32")
+    T = make_method(name, "outdoor", num_threads=2)(pair.source, pair.target)
+    assert is_success(*registration_errors(T, pair.T), 5.0, 0.6)

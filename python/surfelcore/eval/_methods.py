@@ -610,7 +610,7 @@ def _all_cells_model(config: object) -> object:
     from ..nn._model import Prediction
 
     class AllCells(SurfelRegNet):
-        def predict(self, source, target, *, top_k=1):  # noqa: ANN001, ANN202
+        def predict(self, source, target, *, top_k=1, workers=1):  # noqa: ANN001, ANN202
             rotations = self.group.rotations.double().cpu().numpy()
             order = np.random.default_rng(0).permutation(len(rotations))
             poses = np.repeat(np.eye(4)[None], len(rotations), axis=0)
