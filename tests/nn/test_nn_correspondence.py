@@ -533,3 +533,6 @@ def test_two_encoder_workers_give_bitwise_the_same_prediction(hdl32_pair):
         torch.set_num_threads(previous)
     assert np.array_equal(one.hypotheses, two.hypotheses)
     assert np.array_equal(one.rotation_scores, two.rotation_scores)
+    for bad in (0, 1.5, True, "2"):
+        with pytest.raises(ValueError, match="workers"):
+            net.predict(a, b, workers=bad)

@@ -319,6 +319,8 @@ class SurfelRegNet(nn.Module):
         caller's torch thread count: the same operations on the same shapes, so the features
         are bitwise those of ``workers=1``.
         """
+        if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
+            raise ValueError(f"workers must be a positive integer (1 or 2), got {workers!r}")
         level = self.config.corr_level
         clouds = (
             (
