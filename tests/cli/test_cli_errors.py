@@ -171,6 +171,8 @@ def test_debug_shows_the_traceback(files, how):
 def test_ctrl_c_exits_130_without_a_traceback(tmp_path):
     # -u: the first line arrives as soon as it is printed; the registration demo after it (torch
     # import, model load, two make_surfels) runs for seconds, so the signal lands in the command.
+    # SIGINT back to its default in the child: a suite started in the background (`make test &`)
+    # inherits SIG_IGN, and Python then installs no KeyboardInterrupt handler at all.
     proc = subprocess.Popen(
         [sys.executable, "-u", "-m", "surfelcore", "demo", "--output", str(tmp_path / "d.png")],
         stdout=subprocess.PIPE,
@@ -178,6 +180,7 @@ def test_ctrl_c_exits_130_without_a_traceback(tmp_path):
         text=True,
         env=_env(),
         cwd=tmp_path,
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
     )
     try:
         assert proc.stdout.readline().startswith("input")
