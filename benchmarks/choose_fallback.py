@@ -5,7 +5,11 @@ the refined fitness is below a threshold. The threshold separates refinements th
 from those that did not; both kinds are needed to place it, so the network's own poses (mostly
 right) and an untrained network's (mostly wrong) are refined on the same validation pairs, each
 with a seeded uniformly random rotation and a 2 m translation of the source. The printed
-threshold maximises balanced accuracy (ties: the lowest, which searches least often).
+threshold maximises balanced accuracy (ties: the lowest, which searches least often). A table
+then gives, for the trained network alone, the failures each threshold leaves unsearched and the
+pairs it searches: balanced accuracy weighs both errors alike, but a missed failure costs a
+registration and a needless search ~0.2 s, so ``RegisterConfig.fallback_fitness`` is set from
+that table (0.3.0: 0.53, which leaves 2 of 9 val failures unsearched; the optimum 0.34 leaves 3).
 
     python benchmarks/choose_fallback.py --weights PATH [--pairs 24] [--kitti-pairs 8]
 
@@ -72,6 +76,15 @@ def main() -> None:
     if (~ok).any():
         print(f"fitness of failures:  max {fit[~ok].max():.3f}, median {np.median(fit[~ok]):.3f}")
     print(f"fallback_fitness = {best[1]:.2f} (balanced accuracy {best[0]:.3f})")
+    # What a threshold costs on the trained network alone: its failures left unsearched (each a
+    # lost registration) against the pairs it searches (each ~0.2 s), for the choice by hand.
+    trained_fit, trained_ok = fit[:n], ok[:n]
+    print("| threshold | trained failures left unsearched | trained pairs searched |")
+    print("|---:|---:|---:|")
+    for t in (0.3, 0.34, 0.4, 0.45, 0.5, 0.53, 0.55, 0.6, 0.65):
+        missed = int(((trained_fit >= t) & ~trained_ok).sum())
+        failures, searched = int((~trained_ok).sum()), int((trained_fit < t).sum())
+        print(f"| {t:.2f} | {missed}/{failures} | {searched}/{n} |")
     with open(args.out, "w") as f:
         json.dump({"fitness": fit.tolist(), "success": ok.tolist(), "threshold": best[1]}, f)
 
