@@ -363,7 +363,8 @@ def register(
       the translation that best overlaps the scans under that rotation (an FFT correlation of
       occupancy grids without the ground);
     * a rotation search: rotations on a grid around the ``search_hypotheses`` best hypotheses
-      (covering their group cells), ranked first by how well the scans' normals agree under
+      at least ``search_hypothesis_separation_deg`` apart (covering their group cells), ranked
+      first by how well the scans' normals agree under
       them, then by overlap; the best few, each with its own correlation translation.
 
     All starts are refined on about ``coarse_surfels`` source surfels (a few updates, then only
