@@ -104,9 +104,9 @@ def _starts(
     Two per each of the ``config.top_k`` best hypotheses: the network's translation, and the one
     that best overlaps the scans under its rotation. Then a rotation search: rotations near the
     best ``search_hypotheses`` distinct ones (``search_hypothesis_separation_deg`` apart),
-    ranked by how well the scans' normals agree under them, the best
-    distinct ones then by how well the scans can overlap, the best few with their own
-    translation. One batched occupancy correlation serves all of them (see registration/_search.py).
+    ranked by how well the scans' normals agree under them, the best distinct ones then by how
+    well the scans can overlap, the best few with their own translation. One batched occupancy
+    correlation serves all of them (see registration/_search.py).
     """
     from ._search import correlation_peaks, local_rotations, normal_agreement
 
@@ -364,8 +364,8 @@ def register(
       occupancy grids without the ground);
     * a rotation search: rotations on a grid around the ``search_hypotheses`` best hypotheses
       at least ``search_hypothesis_separation_deg`` apart (covering their group cells), ranked
-      first by how well the scans' normals agree under
-      them, then by overlap; the best few, each with its own correlation translation.
+      first by how well the scans' normals agree under them, then by overlap; the best few,
+      each with its own correlation translation.
 
     All starts are refined on about ``coarse_surfels`` source surfels (a few updates, then only
     the fittest go on); the fittest is refined on all surfels, after its translation has been
