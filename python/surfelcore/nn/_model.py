@@ -207,6 +207,15 @@ def pair_frame(source: SurfelBatch, target: SurfelBatch, quantile: float = 0.9) 
     return PairFrame(c_src, c_tgt, torch.maximum(q_src, q_tgt).clamp_min(1e-6))
 
 
+def _normalised(
+    source: SurfelBatch, target: SurfelBatch, frame: PairFrame
+) -> tuple[Tensor, Tensor]:
+    """Both clouds' positions centred on their own centroid and divided by the common scale."""
+    xs = (source.positions - frame.source_centroid[:, None]) / frame.scale[:, None, None]
+    xt = (target.positions - frame.target_centroid[:, None]) / frame.scale[:, None, None]
+    return xs, xt
+
+
 class SurfelRegNet(nn.Module):
     """SE(3)-equivariant surfel registration network (random weights until loaded).
 
@@ -293,8 +302,7 @@ class SurfelRegNet(nn.Module):
         Both clouds are centred on their own centroid, divided by the common scale, and run
         through the shared encoder as one batch when their sizes match.
         """
-        xs = (source.positions - frame.source_centroid[:, None]) / frame.scale[:, None, None]
-        xt = (target.positions - frame.target_centroid[:, None]) / frame.scale[:, None, None]
+        xs, xt = _normalised(source, target, frame)
         if xs.shape == xt.shape:
             both = self.encoder(
                 torch.cat([xs, xt]),
@@ -322,16 +330,7 @@ class SurfelRegNet(nn.Module):
         if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
             raise ValueError(f"workers must be a positive integer (1 or 2), got {workers!r}")
         level = self.config.corr_level
-        clouds = (
-            (
-                (source.positions - frame.source_centroid[:, None]) / frame.scale[:, None, None],
-                source,
-            ),
-            (
-                (target.positions - frame.target_centroid[:, None]) / frame.scale[:, None, None],
-                target,
-            ),
-        )
+        clouds = tuple(zip(_normalised(source, target, frame), (source, target), strict=True))
 
         def features(x: Tensor, batch: SurfelBatch) -> LevelFeatures:
             levels = self.encoder.levels(x, batch.normals, batch.weights)[level:]
@@ -381,12 +380,7 @@ class SurfelRegNet(nn.Module):
             raise ValueError(
                 f"correspond needs ModelConfig(head='correspondence'), not {self.config.head!r}"
             )
-        source, target = SurfelBatch(*source), SurfelBatch(*target)
-        source.check("source")
-        target.check("target")
-        source, target = self._weighted(source), self._weighted(target)
-        if source.positions.shape[0] != target.positions.shape[0]:
-            raise ValueError("source and target must have the same batch size")
+        source, target = self._checked_pair(source, target)
         t0 = time.perf_counter()
         f_src, f_tgt = self.level_features(source, target, self.frame(source, target), workers)
         if timings is not None:
@@ -407,6 +401,18 @@ class SurfelRegNet(nn.Module):
         scores = out.votes.clamp_min(1e-12).log()
         attention = out.votes.new_zeros(len(out.votes), 12, 12)
         return RegistrationOutput(rotation, translation, index, scores, attention)
+
+    def _checked_pair(
+        self, source: SurfelBatch, target: SurfelBatch
+    ) -> tuple[SurfelBatch, SurfelBatch]:
+        """Both batches checked (named), of one batch size, with the configured weights."""
+        source, target = SurfelBatch(*source), SurfelBatch(*target)
+        source.check("source")
+        target.check("target")
+        source, target = self._weighted(source), self._weighted(target)
+        if source.positions.shape[0] != target.positions.shape[0]:
+            raise ValueError("source and target must have the same batch size")
+        return source, target
 
     def _weighted(self, batch: SurfelBatch) -> SurfelBatch:
         """The batch with the weights the configuration asks for."""
@@ -440,12 +446,7 @@ class SurfelRegNet(nn.Module):
         if self.config.head == "correspondence":
             # rotation_index (forced group cells) has no meaning for local matching.
             return self._correspondence_output(self.correspond(source, target), top_k)
-        source, target = SurfelBatch(*source), SurfelBatch(*target)
-        source.check("source")
-        target.check("target")
-        source, target = self._weighted(source), self._weighted(target)
-        if source.positions.shape[0] != target.positions.shape[0]:
-            raise ValueError("source and target must have the same batch size")
+        source, target = self._checked_pair(source, target)
         frame = self.frame(source, target)
         f_src, f_tgt = self.encode(source, target, frame)
         attention = self.attention(f_src, f_tgt)
