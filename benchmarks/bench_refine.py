@@ -33,7 +33,8 @@ os.environ.setdefault("OMP_NUM_THREADS", _threads_arg or str(THREADS_DEFAULT))
 import numpy as np  # noqa: E402
 
 import surfelcore  # noqa: E402
-from surfelcore.geometry import axis_angle_matrix, rotation_angle_deg  # noqa: E402
+from surfelcore.data import random_perturbation  # noqa: E402
+from surfelcore.eval import registration_errors  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 SHARED = surfelcore.data.shared_data_dir()  # $SURFELCORE_DATA or ../shared/data
@@ -46,17 +47,8 @@ MAX_ITERATIONS = 30
 
 
 def perturbed(T: np.ndarray, deg: float, metres: float, seed: int) -> np.ndarray:
-    rng = np.random.default_rng(seed)
-    P = np.eye(4)
-    P[:3, :3] = axis_angle_matrix(rng.normal(size=3), deg)
-    shift = rng.normal(size=3)
-    P[:3, 3] = metres * shift / np.linalg.norm(shift)
-    return P @ T
-
-
-def pose_error(T: np.ndarray, reference: np.ndarray) -> tuple[float, float]:
-    E = np.linalg.inv(reference) @ T
-    return rotation_angle_deg(E[:3, :3]), float(np.linalg.norm(E[:3, 3]))
+    """T with an extra seeded rotation of ``deg`` and shift of ``metres`` (the data's one)."""
+    return random_perturbation(deg, metres, np.random.default_rng(seed)) @ T
 
 
 def load_pair(name: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -215,7 +207,7 @@ def run(args: argparse.Namespace) -> dict:
                         per_call[name].append(dt)
                         per_call_cpu[name].append(cpu)
                         if rep == 0:  # every method is deterministic: one result per start
-                            results[name].append((*pose_error(T, T_ref), its))
+                            results[name].append((*registration_errors(T, T_ref), its))
                 for name in METHODS:
                     times[name].append(min(per_call[name]))
                     cpu_times[name].append(min(per_call_cpu[name]))

@@ -16,24 +16,15 @@ import pytest
 import surfelcore
 from conftest import load_bin, shared_file
 from surfelcore import RefineResult, refine_pose
+from surfelcore.data import random_perturbation
 from surfelcore.data._synthetic import synthetic_scan
-from surfelcore.geometry import axis_angle_matrix, rotation_angle_deg
+from surfelcore.eval import registration_errors
+from surfelcore.geometry import axis_angle_matrix
 
 
 def perturbed(T: np.ndarray, deg: float, metres: float, seed: int) -> np.ndarray:
     """T with an extra rotation of ``deg`` about a random axis and a shift of ``metres``."""
-    rng = np.random.default_rng(seed)
-    P = np.eye(4)
-    P[:3, :3] = axis_angle_matrix(rng.normal(size=3), deg)
-    shift = rng.normal(size=3)
-    P[:3, 3] = metres * shift / np.linalg.norm(shift)
-    return P @ T
-
-
-def pose_error(T: np.ndarray, reference: np.ndarray) -> tuple[float, float]:
-    """Rotation error (degrees) and translation error (m) of T against the reference."""
-    E = np.linalg.inv(reference) @ T
-    return rotation_angle_deg(E[:3, :3]), float(np.linalg.norm(E[:3, 3]))
+    return random_perturbation(deg, metres, np.random.default_rng(seed)) @ T
 
 
 def real_pair(folder: str, source: str, target: str, pose: str):
@@ -81,7 +72,7 @@ def synthetic_pair():
 def test_hdl32_converges_from_5deg_1m(hdl32_pair, seed):
     source, target, T = hdl32_pair
     result = refine_pose(source, target, perturbed(T, 5.0, 1.0, seed))
-    re, te = pose_error(result.transformation, T)
+    re, te = registration_errors(result.transformation, T)
     assert result.converged
     assert re < 0.5 and te < 0.05, (re, te)
     assert result.fitness > 0.7 and 0.0 < result.rmse < 0.1
@@ -91,7 +82,7 @@ def test_hdl32_converges_from_5deg_1m(hdl32_pair, seed):
 def test_kitti_converges_from_5deg_1m(kitti_pair, seed):
     source, target, T = kitti_pair
     result = refine_pose(source, target, perturbed(T, 5.0, 1.0, seed))
-    re, te = pose_error(result.transformation, T)
+    re, te = registration_errors(result.transformation, T)
     assert result.converged
     assert re < 0.5 and te < 0.05, (re, te)
     assert result.fitness > 0.4  # the pair overlaps about half
@@ -101,7 +92,7 @@ def test_kitti_converges_from_5deg_1m(kitti_pair, seed):
 def test_simulated_pair_converges_to_the_exact_pose(sim_pair, seed):
     source, target, T = sim_pair
     result = refine_pose(source, target, perturbed(T, 5.0, 1.0, seed))
-    re, te = pose_error(result.transformation, T)
+    re, te = registration_errors(result.transformation, T)
     assert result.converged
     # The exact pose is known here, so hold it to much less than the 0.5 deg / 5 cm goal.
     assert re < 0.05 and te < 0.01, (re, te)
@@ -110,7 +101,7 @@ def test_simulated_pair_converges_to_the_exact_pose(sim_pair, seed):
 def test_synthetic_scan_pair_converges_to_the_exact_pose(synthetic_pair):
     source, target, T = synthetic_pair
     result = refine_pose(source, target, perturbed(T, 5.0, 1.0, 3))
-    re, te = pose_error(result.transformation, T)
+    re, te = registration_errors(result.transformation, T)
     assert result.converged
     assert re < 0.05 and te < 0.01, (re, te)
 
@@ -122,7 +113,7 @@ def test_every_residual_and_kernel_converges_from_a_small_offset(synthetic_pair,
     result = refine_pose(
         source, target, perturbed(T, 2.0, 0.3, 0), residual=residual, kernel=kernel
     )
-    re, te = pose_error(result.transformation, T)
+    re, te = registration_errors(result.transformation, T)
     assert re < 0.05 and te < 0.01, (residual, kernel, re, te)
 
 
@@ -202,7 +193,7 @@ def test_raw_point_arrays_are_turned_into_surfels(synthetic_pair):
     moved = scan.copy()
     moved[:, :3] = (scan[:, :3].astype(np.float64) @ T[:3, :3].T + T[:3, 3]).astype(np.float32)
     result = refine_pose(scan, moved.astype(np.float64), perturbed(T, 2.0, 0.3, 1))
-    re, te = pose_error(result.transformation, T)
+    re, te = registration_errors(result.transformation, T)
     assert result.converged and re < 0.05 and te < 0.01, (re, te)
 
 
