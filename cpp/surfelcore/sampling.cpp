@@ -2,9 +2,8 @@
 // Copyright (c) 2026 surfelcore developers
 #include "surfelcore/sampling.hpp"
 
-#include <omp.h>
-
 #include <algorithm>
+#include <array>
 #include <limits>
 #include <numeric>
 
@@ -17,10 +16,86 @@ std::uint64_t splitmix64(std::uint64_t x) {
   x = (x ^ (x >> 27)) * 0x94D049BB133111EBull;
   return x ^ (x >> 31);
 }
+
+/// Squared distance exactly as every sample's update computes it (one expression, so the
+/// compiler contracts it the same way wherever it is inlined).
+inline float squared_distance(const float* p, const float* q) {
+  const float dx = p[0] - q[0], dy = p[1] - q[1], dz = p[2] - q[2];
+  return dx * dx + dy * dy + dz * dz;
+}
+
+/// A leaf of points, contiguous in the bucket order, with its bounding box and the largest
+/// distance-to-the-sample of its points (ties: the smallest original index).
+struct Bucket {
+  std::array<float, 3> lo, hi;
+  std::size_t begin, end;
+  float max_d2;
+  std::int64_t arg;
+};
+
+/// Lower bound of the float distance from `c` to any point of the box: float subtraction,
+/// squaring and addition of non-negative terms are monotone, so it never exceeds
+/// squared_distance(p, c) for a point p inside.
+inline float box_distance(const Bucket& b, const float* c) {
+  float d2 = 0.0f;
+  for (int a = 0; a < 3; ++a) {
+    const float below = b.lo[a] - c[a], above = c[a] - b.hi[a];
+    const float d = below > 0.0f ? below : (above > 0.0f ? above : 0.0f);
+    d2 += d * d;
+  }
+  return d2;
+}
+
+/// Median splits along the widest axis down to `leaf` points: balanced buckets with tight boxes
+/// whatever the density (LiDAR scans are dense near the sensor, sparse far away).
+std::vector<Bucket> build_buckets(const float* pts, std::vector<std::int64_t>& order,
+                                  std::size_t leaf) {
+  std::vector<Bucket> buckets;
+  std::vector<std::pair<std::size_t, std::size_t>> todo{{0, order.size()}};
+  while (!todo.empty()) {
+    const auto [begin, end] = todo.back();
+    todo.pop_back();
+    Bucket b{};
+    b.lo.fill(std::numeric_limits<float>::infinity());
+    b.hi.fill(-std::numeric_limits<float>::infinity());
+    for (std::size_t i = begin; i < end; ++i) {
+      const float* p = pts + 3 * order[i];
+      for (int a = 0; a < 3; ++a) {
+        b.lo[a] = std::min(b.lo[a], p[a]);
+        b.hi[a] = std::max(b.hi[a], p[a]);
+      }
+    }
+    if (end - begin <= leaf) {
+      b.begin = begin;
+      b.end = end;
+      b.max_d2 = std::numeric_limits<float>::infinity();
+      b.arg = *std::min_element(order.begin() + static_cast<std::ptrdiff_t>(begin),
+                                order.begin() + static_cast<std::ptrdiff_t>(end));
+      buckets.push_back(b);
+      continue;
+    }
+    int axis = 0;
+    for (int a = 1; a < 3; ++a) {
+      if (b.hi[a] - b.lo[a] > b.hi[axis] - b.lo[axis]) axis = a;
+    }
+    const std::size_t mid = begin + (end - begin) / 2;
+    std::nth_element(order.begin() + static_cast<std::ptrdiff_t>(begin),
+                     order.begin() + static_cast<std::ptrdiff_t>(mid),
+                     order.begin() + static_cast<std::ptrdiff_t>(end),
+                     [&](std::int64_t i, std::int64_t j) {
+                       const float pi = pts[3 * i + axis], pj = pts[3 * j + axis];
+                       return pi < pj || (pi == pj && i < j);  // a total order: deterministic
+                     });
+    todo.emplace_back(mid, end);
+    todo.emplace_back(begin, mid);
+  }
+  return buckets;
+}
 }  // namespace
 
 std::vector<std::int64_t> farthest_point_sampling(const Points3f& points, std::size_t num_samples,
                                                   std::uint64_t seed, int num_threads) {
+  resolve_num_threads(num_threads);  // validated like every stage; the sampler is sequential
   const std::size_t m = points.size() / 3;
   std::vector<std::int64_t> picked;
   if (num_samples >= m) {
@@ -32,52 +107,46 @@ std::vector<std::int64_t> farthest_point_sampling(const Points3f& points, std::s
   if (num_samples == 0) return picked;
   picked[0] = static_cast<std::int64_t>(splitmix64(seed) % m);
 
-  // Every sample ends in a barrier: below ~64k points per thread the synchronisation costs more
-  // than the distance updates it splits (and on an oversubscribed machine it costs 100x more).
-  // The thread count never changes the result, so cap it by the work.
-  constexpr std::size_t kPointsPerThread = 65536;
-  const int nt = std::max(1, std::min(resolve_num_threads(num_threads),
-                                      static_cast<int>(m / kPointsPerThread)));
+  // Exact farthest-point sampling that skips what cannot change: after a sample at c, a point's
+  // distance to the sample set drops only if it is nearer to c than that distance, so a bucket
+  // whose box lies farther from c than its largest distance is left alone. Late samples touch a
+  // few buckets instead of all m points. Same picks as the brute-force scan, ties included.
+  std::vector<std::int64_t> order(m);
+  std::iota(order.begin(), order.end(), std::int64_t{0});
+  const std::size_t leaf = std::max<std::size_t>(32, m / 2048);
+  std::vector<Bucket> buckets = build_buckets(points.data(), order, leaf);
+  std::vector<float> xyz(3 * m);  // the points in bucket order, for contiguous scans
+  for (std::size_t i = 0; i < m; ++i) {
+    std::copy_n(points.data() + 3 * order[i], 3, xyz.data() + 3 * i);
+  }
   std::vector<float> min_d2(m, std::numeric_limits<float>::infinity());
-  std::vector<float> best_d(static_cast<std::size_t>(nt));
-  std::vector<std::int64_t> best_i(static_cast<std::size_t>(nt), -1);
-  const auto nm = static_cast<std::ptrdiff_t>(m);
-#pragma omp parallel num_threads(nt)
-  {
-    const auto tid = static_cast<std::size_t>(omp_get_thread_num());
-    for (std::size_t s = 1; s < num_samples; ++s) {
-      const float* last = points.data() + 3 * picked[s - 1];
-      float bd = -1.0f;
-      std::int64_t bi = -1;
-      // Static schedule: thread t owns a contiguous range, ranges ordered by t.
-#pragma omp for schedule(static)
-      for (std::ptrdiff_t j = 0; j < nm; ++j) {
-        const float* p = points.data() + 3 * j;
-        const float dx = p[0] - last[0], dy = p[1] - last[1], dz = p[2] - last[2];
-        const float d2 = dx * dx + dy * dy + dz * dz;
-        float& md = min_d2[static_cast<std::size_t>(j)];
-        if (d2 < md) md = d2;
-        if (md > bd) {
-          bd = md;
-          bi = j;
-        }
-      }
-      best_d[tid] = bd;
-      best_i[tid] = bi;
-#pragma omp barrier
-#pragma omp single
-      {
-        float d = -1.0f;
-        std::int64_t i = 0;
-        for (std::size_t t = 0; t < best_d.size(); ++t) {
-          if (best_i[t] >= 0 && best_d[t] > d) {  // strict: earlier (smaller-index) thread wins ties
-            d = best_d[t];
-            i = best_i[t];
+  for (std::size_t s = 1; s < num_samples; ++s) {
+    const float* last = points.data() + 3 * picked[s - 1];
+    float best_d = -1.0f;
+    std::int64_t best_i = -1;
+    for (Bucket& b : buckets) {
+      // No point of the box can get closer than its current largest distance: nothing changes.
+      if (box_distance(b, last) < b.max_d2) {
+        float bd = -1.0f;
+        std::int64_t bi = -1;
+        for (std::size_t i = b.begin; i < b.end; ++i) {
+          const float d2 = squared_distance(xyz.data() + 3 * i, last);
+          float& md = min_d2[i];
+          if (d2 < md) md = d2;
+          if (md > bd || (md == bd && order[i] < bi)) {
+            bd = md;
+            bi = order[i];
           }
         }
-        picked[s] = i;
+        b.max_d2 = bd;
+        b.arg = bi;
+      }
+      if (b.max_d2 > best_d || (b.max_d2 == best_d && b.arg < best_i)) {
+        best_d = b.max_d2;
+        best_i = b.arg;
       }
     }
+    picked[s] = best_i;
   }
   return picked;
 }

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 import surfelcore
 
@@ -25,6 +26,29 @@ def test_fps_matches_reference_and_is_seeded():
     assert surfelcore.farthest_point_sampling(pts, 200, seed=4)[0] != a[0]
     np.testing.assert_array_equal(a[:50], surfelcore.farthest_point_sampling(pts, 50, seed=3))
     assert len(np.unique(a)) == 200
+
+
+@pytest.mark.parametrize("cloud", ["grid", "duplicates", "clusters", "line"])
+def test_fps_skipping_buckets_matches_the_full_scan(cloud):
+    # The sampler skips buckets whose box cannot get closer: on ties (a grid), duplicates, very
+    # uneven density and a degenerate (flat) box it must still pick what a full scan picks.
+    rng = np.random.default_rng(21)
+    if cloud == "grid":
+        pts = np.stack(np.meshgrid(*[np.arange(12)] * 3), -1).reshape(-1, 3)
+    elif cloud == "duplicates":
+        pts = np.repeat(rng.normal(size=(150, 3)), 5, axis=0)
+    elif cloud == "clusters":
+        centres = rng.uniform(-50, 50, size=(6, 3))
+        scales = [0.05, 0.2, 1.0, 3.0, 8.0, 0.01]
+        pts = np.concatenate(
+            [c + s * rng.normal(size=(700, 3)) for c, s in zip(centres, scales, strict=True)]
+        )
+    else:
+        pts = np.zeros((2500, 3))
+        pts[:, 0] = np.round(rng.uniform(0, 30, 2500), 1)
+    pts = np.ascontiguousarray(pts, dtype=np.float32)
+    a = surfelcore.farthest_point_sampling(pts, 600, seed=5)
+    np.testing.assert_array_equal(a, numpy_fps(pts, 600, int(a[0])))
 
 
 def test_num_surfels_keeps_a_deterministic_fps_subset(kitti_scan):

@@ -51,8 +51,7 @@ def network_input(surfels: Surfels, num_points: int, *, ordered: bool = False) -
         from ..config import SURFEL_DEFAULTS
         from ..surfels._make import farthest_point_sampling
 
-        # One thread: the sampler synchronises its team once per sample, which costs far more
-        # than the work for ~1e4 surfels (seconds instead of milliseconds on a busy machine).
+        # The sampler is sequential (one thread whatever num_threads says).
         index = farthest_point_sampling(
             surfels.positions, num_points, seed=SURFEL_DEFAULTS.seed, num_threads=1
         )
