@@ -2,9 +2,10 @@
 
 From raw points to the refined pose: both scans' surfels, the network (bundled weights) and the
 refinement, median over ``--runs`` calls after ``--warmup`` calls, pairs interleaved, with the
-median of every stage. The issue's target is 0.5 s on 2 CPU cores. Run from the repository root:
+median of every stage. ``--precision float32 auto`` times the network's two precisions
+(``RegisterConfig.network_precision``) in the same loop. Run from the repository root:
 
-    .venv/bin/python benchmarks/bench_register.py --runs 9
+    .venv/bin/python benchmarks/bench_register.py --runs 9 [--precision float32 auto]
 """
 
 from __future__ import annotations
@@ -16,8 +17,10 @@ import time
 import numpy as np
 
 import surfelcore
+from surfelcore.config import NETWORK_PRECISIONS, RegisterConfig
 from surfelcore.data import load_shared_pair
 from surfelcore.eval import rotation_error_deg
+from surfelcore.nn import native_bfloat16
 
 
 def main() -> int:
@@ -26,19 +29,36 @@ def main() -> int:
     parser.add_argument("--runs", type=int, default=9)
     parser.add_argument("--warmup", type=int, default=2)
     parser.add_argument("--threads", type=int, default=None, help="default: every core")
+    parser.add_argument(
+        "--precision",
+        nargs="+",
+        default=["auto"],
+        choices=NETWORK_PRECISIONS,
+        help="RegisterConfig.network_precision values, each timed in the same loop",
+    )
     args = parser.parse_args()
     model = surfelcore.load_model()
-    pairs = {name: load_shared_pair(name) for name in args.pairs}
+    print(f"surfelcore.nn.native_bfloat16(): {native_bfloat16()}")
+    loaded = {name: load_shared_pair(name) for name in args.pairs}
+    configs = {p: RegisterConfig(network_precision=p) for p in args.precision}
+    # Every (pair, precision) is a row, all interleaved in one loop (this machine is noisy).
+    pairs = {
+        f"{name} [{p}]" if len(configs) > 1 else name: (pair, configs[p])
+        for name, pair in loaded.items()
+        for p in configs
+    }
     walls: dict[str, list[float]] = {name: [] for name in pairs}
     stages: dict[str, dict[str, list[float]]] = {name: {} for name in pairs}
     errors: dict[str, tuple[float, float]] = {}
     for r in range(args.warmup + args.runs):
-        for name, pair in pairs.items():
+        for name, (pair, config) in pairs.items():
             t0 = time.perf_counter()
             src = surfelcore.make_surfels(pair.source, num_threads=args.threads)
             tgt = surfelcore.make_surfels(pair.target, num_threads=args.threads)
             t1 = time.perf_counter()
-            result = surfelcore.register(src, tgt, model=model, num_threads=args.threads)
+            result = surfelcore.register(
+                src, tgt, model=model, config=config, num_threads=args.threads
+            )
             wall = time.perf_counter() - t0
             if r < args.warmup:
                 continue

@@ -76,6 +76,7 @@ class RefineConfig:
 
 
 SEARCH_MODES = ("auto", "never", "fallback", "always")
+NETWORK_PRECISIONS = ("auto", "float32", "bfloat16")
 """Values of :attr:`RegisterConfig.search`."""
 
 
@@ -97,6 +98,13 @@ class RegisterConfig:
     ``benchmarks/choose_fallback.py``; rerun at 0.3.0 it puts the balanced-accuracy optimum at
     0.34, which leaves 3 of the trained network's 9 val failures unsearched where 0.53 leaves 2:
     kept, since a missed failure costs a registration and a needless search ~0.2 s."""
+    network_precision: str = "auto"
+    """Dtype of the network's anchor-convolution products ("float32", "bfloat16", or "auto":
+    bfloat16 where the CPU multiplies it on AMX tiles, ``surfelcore.nn.native_bfloat16()``,
+    float32 elsewhere, where bfloat16 products are slower). On this project's 2-core AMX VM
+    bfloat16 took the encoder of a pair from ~150 to ~100 ms; on the 112 simulated val pairs
+    it registered 91 where float32 registered 92 (one pair flipped, 0.3.0 weights). The pose
+    still does not depend on ``num_threads``; it does depend on which of the two ran."""
     top_k: int = 3
     """Rotation hypotheses of the network to refine."""
     coarse_surfels: int = 2000
@@ -190,6 +198,13 @@ class RegisterConfig:
                 if value not in SEARCH_MODES:
                     raise ValueError(
                         f"RegisterConfig.search must be one of {SEARCH_MODES}, got {value!r}"
+                    )
+                continue
+            if f.name == "network_precision":
+                if value not in NETWORK_PRECISIONS:
+                    raise ValueError(
+                        "RegisterConfig.network_precision must be one of "
+                        f"{NETWORK_PRECISIONS}, got {value!r}"
                     )
                 continue
             if f.type in ("int", int):

@@ -261,7 +261,14 @@ def test_cli_shared_hdl32(tmp_path, capsys):
     reason=f"shared real scans not found in {shared_data_dir()}",
 )
 @pytest.mark.parametrize(
-    "name", ["surfelcore_nosearch", "surfelcore_untrained", "surfelcore_nonet", "surfelcore_v1"]
+    "name",
+    [
+        "surfelcore_nosearch",
+        "surfelcore_f32",
+        "surfelcore_untrained",
+        "surfelcore_nonet",
+        "surfelcore_v1",
+    ],
 )
 def test_ablation_methods_register_the_hdl32_pair(name):
     """Every ablation row of Table 3 runs through register (the no-network stand-in included,

@@ -587,6 +587,17 @@ def _surfelcore_nosearch(profile: str = "outdoor", num_threads: int | None = Non
     return SurfelcoreNetwork(profile, num_threads, config=_register_config(search="never"))
 
 
+def _surfelcore_f32(profile: str = "outdoor", num_threads: int | None = None):  # noqa: ANN202
+    """The default pipeline with the network's products in float32 whatever the CPU."""
+    config = _register_config(network_precision="float32")
+    return SurfelcoreNetwork(profile, num_threads, config=config)
+
+
+def _surfelcore_f32_net(profile: str = "outdoor", num_threads: int | None = None):  # noqa: ANN202
+    config = _register_config(network_precision="float32")
+    return SurfelcoreNetwork(profile, num_threads, refine=False, config=config)
+
+
 def _surfelcore_search(profile: str = "outdoor", num_threads: int | None = None):  # noqa: ANN202
     """The rotation search around the network's best cells on every pair (0.1.0's pipeline)."""
     return SurfelcoreNetwork(profile, num_threads, config=_register_config(search="always"))
@@ -610,7 +621,7 @@ def _all_cells_model(config: object) -> object:
     from ..nn._model import Prediction
 
     class AllCells(SurfelRegNet):
-        def predict(self, source, target, *, top_k=1, workers=1):  # noqa: ANN001, ANN202
+        def predict(self, source, target, *, top_k=1, workers=1, precision="float32"):  # noqa: ANN001, ANN202
             rotations = self.group.rotations.double().cpu().numpy()
             order = np.random.default_rng(0).permutation(len(rotations))
             poses = np.repeat(np.eye(4)[None], len(rotations), axis=0)
@@ -655,6 +666,8 @@ METHODS: dict[str, MethodFactory] = {
     "surfelcore": _surfelcore,
     "surfelcore_net": _surfelcore_net,
     "surfelcore_nosearch": _surfelcore_nosearch,
+    "surfelcore_f32": _surfelcore_f32,
+    "surfelcore_f32_net": _surfelcore_f32_net,
     "surfelcore_search": _surfelcore_search,
     "surfelcore_untrained": _surfelcore_untrained,
     "surfelcore_untrained_net": _surfelcore_untrained_net,

@@ -61,6 +61,7 @@ from ._model import (
     network_input,
     pair_frame,
 )
+from ._precision import PRECISIONS, matmul_dtype, native_bfloat16
 
 __all__ = [
     "AttentionOutput",
@@ -87,6 +88,7 @@ __all__ = [
     "LayerConfig",
     "LossOutput",
     "ModelConfig",
+    "PRECISIONS",
     "PairFrame",
     "Prediction",
     "RegistrationLoss",
@@ -106,6 +108,8 @@ __all__ = [
     "huber_point_loss",
     "kernel_orbits",
     "load_model",
+    "matmul_dtype",
+    "native_bfloat16",
     "nearest_group_element",
     "nearest_neighbours",
     "network_input",

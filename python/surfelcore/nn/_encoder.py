@@ -56,7 +56,13 @@ class E2PNEncoder(nn.Module):
         self.pool = nn.Linear(channels + int(config.pool_xyz), config.descriptor_channels)
         self.out_channels = config.descriptor_channels
 
-    def forward(self, positions: Tensor, normals: Tensor, weights: Tensor) -> Tensor:
+    def forward(
+        self,
+        positions: Tensor,
+        normals: Tensor,
+        weights: Tensor,
+        matmul_dtype: torch.dtype | None = None,
+    ) -> Tensor:
         """Encode a batch of normalised clouds.
 
         Parameters
@@ -67,6 +73,9 @@ class E2PNEncoder(nn.Module):
             Unit normals.
         weights : (B, N) Tensor
             Confidence ``1 - eps`` in [0, 1]; weights every neighbour.
+        matmul_dtype : torch.dtype, optional
+            Dtype of the anchor convolutions' products at inference (see
+            :meth:`KernelConv.forward`; default: the input's).
 
         Returns
         -------
@@ -76,13 +85,17 @@ class E2PNEncoder(nn.Module):
         b, n, _ = positions.shape
         features = positions.new_ones(b, n, 1, 12)  # E2PN's constant occupancy feature
         for block in self.blocks:
-            features = block(features, positions, normals, weights)
+            features = block(features, positions, normals, weights, matmul_dtype=matmul_dtype)
             m = features.shape[1]
             positions, normals, weights = positions[:, :m], normals[:, :m], weights[:, :m]
         return self.pool_descriptors(features, positions)
 
     def levels(
-        self, positions: Tensor, normals: Tensor, weights: Tensor
+        self,
+        positions: Tensor,
+        normals: Tensor,
+        weights: Tensor,
+        matmul_dtype: torch.dtype | None = None,
     ) -> list[tuple[Tensor, Tensor, Tensor, Tensor]]:
         """Per-surfel quotient features after every block (the correspondence head's input).
 
@@ -91,7 +104,7 @@ class E2PNEncoder(nn.Module):
 
         Parameters
         ----------
-        positions, normals, weights
+        positions, normals, weights, matmul_dtype
             As :meth:`forward`.
 
         Returns
@@ -104,7 +117,7 @@ class E2PNEncoder(nn.Module):
         features = positions.new_ones(b, n, 1, 12)
         out = []
         for block in self.blocks:
-            features = block(features, positions, normals, weights)
+            features = block(features, positions, normals, weights, matmul_dtype=matmul_dtype)
             m = features.shape[1]
             positions, normals, weights = positions[:, :m], normals[:, :m], weights[:, :m]
             out.append((positions, normals, weights, features))

@@ -274,6 +274,7 @@ class KernelConv(nn.Module):
         self.num_orbits = num_orbits
         self.mode = mode
         self._cache: tuple[tuple, Tensor] | None = None
+        self._low_cache: tuple[tuple, Tensor] | None = None
         self.weight = nn.Parameter(torch.empty(in_channels, num_orbits, out_channels))
         # Fan-in of one output: every (channel, anchor, kernel point) triple.
         nn.init.normal_(
@@ -308,13 +309,25 @@ class KernelConv(nn.Module):
         self._cache = None if tracked else (key, out)
         return out
 
-    def forward(self, grouped: Tensor) -> Tensor:
+    def low_precision_weight(self, dtype: torch.dtype) -> Tensor:
+        """:meth:`expanded_weight` cast to ``dtype``, cached like it (inference only)."""
+        w = self.weight
+        key = (w.data_ptr(), w._version, w.dtype, w.device, dtype)
+        if self._low_cache is None or self._low_cache[0] != key:
+            self._low_cache = (key, self.expanded_weight().detach().to(dtype))
+        return self._low_cache[1]
+
+    def forward(self, grouped: Tensor, matmul_dtype: torch.dtype | None = None) -> Tensor:
         """Apply the convolution.
 
         Parameters
         ----------
         grouped : (B, M, C, 12, K) Tensor
             Neighbour features summed onto the kernel points (:func:`aggregate`).
+        matmul_dtype : torch.dtype, optional
+            Dense mode, float32 input and no autograd: multiply in this dtype (bfloat16, see
+            ``nn._precision``) and return float32. Ignored otherwise: training and the
+            float64 equivariance checks keep their own precision.
 
         Returns
         -------
@@ -322,7 +335,16 @@ class KernelConv(nn.Module):
         """
         b, m, c, na, nk = grouped.shape
         d = self.out_channels
-        if self.mode == "dense":
+        tracked = torch.is_grad_enabled() and (self.weight.requires_grad or grouped.requires_grad)
+        if (
+            self.mode == "dense"
+            and matmul_dtype is not None
+            and grouped.dtype == torch.float32
+            and not tracked
+        ):
+            flat = grouped.reshape(b * m, c * na * nk).to(matmul_dtype)
+            out = (flat @ self.low_precision_weight(matmul_dtype)).float()
+        elif self.mode == "dense":
             out = grouped.reshape(b * m, c * na * nk) @ self.expanded_weight()
         else:
             binned = grouped.reshape(b * m * c, na * nk) @ self.orbit_sum.to(grouped.dtype)
@@ -408,6 +430,7 @@ class E2PNBlock(nn.Module):
         normals: Tensor,
         weights: Tensor,
         neighbourhood: tuple[Tensor, Tensor] | None = None,
+        matmul_dtype: torch.dtype | None = None,
     ) -> Tensor:
         """Convolve and subsample to the first ``N // stride`` points.
 
@@ -421,6 +444,8 @@ class E2PNBlock(nn.Module):
             Confidence in [0, 1].
         neighbourhood : (index, inside), optional
             Precomputed :func:`ball_neighbours` of the first ``N // stride`` points.
+        matmul_dtype : torch.dtype, optional
+            Dtype of both branches' convolution products (see :meth:`KernelConv.forward`).
 
         Returns
         -------
@@ -435,7 +460,7 @@ class E2PNBlock(nn.Module):
         nb_features = gather_points(features, index)  # (B, M, k, C, A)
         relative = gather_points(positions, index) - centres.unsqueeze(2)
         w_pos = position_kernel_weights(relative, self.kernel_points, self.sigma) * mask
-        out = self.position_conv(aggregate(w_pos, nb_features))
+        out = self.position_conv(aggregate(w_pos, nb_features), matmul_dtype)
         if self.normal_conv is not None:
             w_nrm = (
                 direction_kernel_weights(
@@ -446,7 +471,8 @@ class E2PNBlock(nn.Module):
                 )
                 * mask
             )
-            out = torch.cat([out, self.normal_conv(aggregate(w_nrm, nb_features))], dim=2)
+            normal = self.normal_conv(aggregate(w_nrm, nb_features), matmul_dtype)
+            out = torch.cat([out, normal], dim=2)
         out = F.leaky_relu(equivariant_instance_norm(out), self.leaky_slope)
         skip = torch.einsum("bmca,cd->bmda", features[:, :m], self.skip)
         return out + F.leaky_relu(equivariant_instance_norm(skip), self.leaky_slope)

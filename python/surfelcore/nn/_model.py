@@ -21,6 +21,7 @@ from ._encoder import E2PNEncoder
 from ._geometry import pose_matrix
 from ._group import IcosahedralGroup, nearest_group_element
 from ._layers import farthest_point_order
+from ._precision import matmul_dtype
 
 __all__ = [
     "Prediction",
@@ -294,28 +295,40 @@ class SurfelRegNet(nn.Module):
         return pair_frame(source, target, self.config.scale_quantile)
 
     def encode(
-        self, source: SurfelBatch, target: SurfelBatch, frame: PairFrame
+        self,
+        source: SurfelBatch,
+        target: SurfelBatch,
+        frame: PairFrame,
+        precision: str = "float32",
     ) -> tuple[Tensor, Tensor]:
         """Anchor descriptors of both clouds, each ``(B, 12, C)``.
 
         Both clouds are centred on their own centroid, divided by the common scale, and run
-        through the shared encoder as one batch when their sizes match.
+        through the shared encoder as one batch when their sizes match. ``precision``: see
+        :meth:`level_features`.
         """
+        dtype = matmul_dtype(precision)
         xs, xt = _normalised(source, target, frame)
         if xs.shape == xt.shape:
             both = self.encoder(
                 torch.cat([xs, xt]),
                 torch.cat([source.normals, target.normals]),
                 torch.cat([source.weights, target.weights]),
+                dtype,
             )
             return both[: len(xs)], both[len(xs) :]
         return (
-            self.encoder(xs, source.normals, source.weights),
-            self.encoder(xt, target.normals, target.weights),
+            self.encoder(xs, source.normals, source.weights, dtype),
+            self.encoder(xt, target.normals, target.weights, dtype),
         )
 
     def level_features(
-        self, source: SurfelBatch, target: SurfelBatch, frame: PairFrame, workers: int = 1
+        self,
+        source: SurfelBatch,
+        target: SurfelBatch,
+        frame: PairFrame,
+        workers: int = 1,
+        precision: str = "float32",
     ) -> tuple[LevelFeatures, LevelFeatures]:
         """Per-surfel equivariant features of both clouds at ``config.corr_level``.
 
@@ -325,14 +338,21 @@ class SurfelRegNet(nn.Module):
         products), so ``workers=2`` runs the two passes on two Python threads, each with the
         caller's torch thread count: the same operations on the same shapes, so the features
         are bitwise those of ``workers=1``.
+
+        ``precision`` ("float32", "bfloat16" or "auto": bfloat16 where the CPU multiplies it on
+        AMX tiles, :func:`native_bfloat16`) is the dtype of the anchor convolutions' products
+        at inference for float32 input; everything else stays float32. bfloat16 keeps 8 bits
+        of mantissa: the features move by ~1e-2 relative and the pose by a few hundredths of
+        a degree, in exchange for ~40 % of the encoder's time on such a CPU.
         """
         if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
             raise ValueError(f"workers must be a positive integer (1 or 2), got {workers!r}")
+        dtype = matmul_dtype(precision)
         level = self.config.corr_level
         clouds = tuple(zip(_normalised(source, target, frame), (source, target), strict=True))
 
         def features(x: Tensor, batch: SurfelBatch) -> LevelFeatures:
-            levels = self.encoder.levels(x, batch.normals, batch.weights)[level:]
+            levels = self.encoder.levels(x, batch.normals, batch.weights, dtype)[level:]
             m = levels[0][0].shape[1]
             return self.head.level_features(
                 levels, batch.positions[:, :m], batch.normals[:, :m], batch.weights[:, :m]
@@ -359,6 +379,7 @@ class SurfelRegNet(nn.Module):
         target: SurfelBatch,
         timings: dict | None = None,
         workers: int = 1,
+        precision: str = "float32",
     ) -> CorrespondenceOutput:
         """The correspondence head's full output (``head="correspondence"`` only).
 
@@ -370,6 +391,8 @@ class SurfelRegNet(nn.Module):
             "rotation", "hypotheses", "procrustes".
         workers : int
             Python threads for the two clouds' encoder passes (see :meth:`level_features`).
+        precision : {"float32", "bfloat16", "auto"}
+            Of the encoder's convolution products (see :meth:`level_features`).
 
         Returns
         -------
@@ -381,7 +404,8 @@ class SurfelRegNet(nn.Module):
             )
         source, target = self._checked_pair(source, target)
         t0 = time.perf_counter()
-        f_src, f_tgt = self.level_features(source, target, self.frame(source, target), workers)
+        frame = self.frame(source, target)
+        f_src, f_tgt = self.level_features(source, target, frame, workers, precision)
         if timings is not None:
             timings["encoder"] = timings.get("encoder", 0.0) + time.perf_counter() - t0
         return self.head(f_src, f_tgt, timings)
@@ -460,6 +484,7 @@ class SurfelRegNet(nn.Module):
         *,
         top_k: int = 3,
         workers: int = 1,
+        precision: str = "float32",
     ) -> Prediction:
         """Pose of one pair as float64 NumPy, with per-stage timings.
 
@@ -472,11 +497,14 @@ class SurfelRegNet(nn.Module):
         workers : int
             1 or 2: encode the two clouds one after the other or on two Python threads
             (correspondence head; the result is bitwise the same).
+        precision : {"float32", "bfloat16", "auto"}
+            Of the encoder's convolution products (see :meth:`level_features`).
 
         Returns
         -------
         Prediction
         """
+        matmul_dtype(precision)  # a bad value fails before any work
         param = next(self.parameters())
         batches = []
         for name, value in (("source", source), ("target", target)):
@@ -497,7 +525,7 @@ class SurfelRegNet(nn.Module):
         top_k = max(1, min(int(top_k), 60))
         timings: dict[str, float] = {}
         if self.config.head == "correspondence":
-            out = self.correspond(batches[0], batches[1], timings, workers)
+            out = self.correspond(batches[0], batches[1], timings, workers, precision)
             reg = self._correspondence_output(out, top_k)
             poses = reg.transformation[0].double().cpu().numpy()
             return Prediction(
@@ -510,7 +538,7 @@ class SurfelRegNet(nn.Module):
         src, tgt = (self._weighted(b) for b in batches)
         t0 = time.perf_counter()
         frame = self.frame(src, tgt)
-        f_src, f_tgt = self.encode(src, tgt, frame)
+        f_src, f_tgt = self.encode(src, tgt, frame, precision)
         t1 = time.perf_counter()
         attention = self.attention(f_src, f_tgt)
         t2 = time.perf_counter()

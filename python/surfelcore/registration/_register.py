@@ -487,7 +487,13 @@ def register(
         mode = _search_mode(config, net)
         # The search picks its distinct hypotheses from all the network has (up to 60).
         searching = refine and mode != "never" and _searched_hypotheses(config) > 0
-        pred = net.predict(net_src, net_tgt, top_k=60 if searching else top_k, workers=workers)
+        pred = net.predict(
+            net_src,
+            net_tgt,
+            top_k=60 if searching else top_k,
+            workers=workers,
+            precision=config.network_precision,
+        )
     finally:
         torch.set_num_threads(previous_threads)
     timings.update(pred.timings)
