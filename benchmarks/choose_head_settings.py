@@ -25,9 +25,8 @@ import torch
 
 import surfelcore
 
-# the same seeded perturbations as the weights' selection (this script's folder is on sys.path)
-from select_weights import perturbed
-from surfelcore.data import SimKittiPairs, SimMixedPairs
+# the same seeded val pairs as the weights' selection (this script's folder is on sys.path)
+from select_weights import validation_sets
 from surfelcore.eval import is_success, registration_errors
 from surfelcore.nn import SurfelBatch
 
@@ -75,15 +74,7 @@ def main() -> None:
     args = parser.parse_args()
     torch.set_num_threads(1)
     net = surfelcore.load_model(args.weights)
-    kitti = SimKittiPairs("val", num_scenes=max(1, args.kitti // 4), pairs_per_scene=4)
-    extra_end = args.mixed + args.mixed_extra
-    sets = {
-        f"sim-mixed val (seed 0, {args.mixed})": perturbed(SimMixedPairs("val", args.mixed), 0),
-        f"sim-kitti val (seed 0, {args.kitti})": perturbed(list(kitti)[: args.kitti], 0),
-        f"sim-mixed val {args.mixed}-{extra_end - 1} (seed 1)": perturbed(
-            SimMixedPairs("val", extra_end)[args.mixed : extra_end], 1
-        ),
-    }
+    sets = validation_sets(args.mixed, args.kitti, args.mixed_extra)
     caches = {name: cached_features(net, pairs) for name, pairs in sets.items()}
     bundled = {k: getattr(net.head, k) for k in GRID}
     print("| " + " | ".join(GRID) + " | " + " | ".join(sets) + " | all |")

@@ -35,6 +35,24 @@ def perturbed(pairs, seed: int):  # noqa: ANN001, ANN201
     return out
 
 
+def validation_sets(mixed: int = 32, kitti: int = 16, mixed_extra: int = 64) -> dict[str, list]:
+    """The simulated val pairs every selection script scores (never ../shared/data).
+
+    ``mixed`` mixed-sensor pairs and ``kitti`` KITTI-like pairs of the val split (seed 0: the
+    weights' selection), and ``mixed_extra`` further mixed val pairs (pairs ``mixed``,
+    ``mixed + 1``, ... of the split, seed 1), each source perturbed by :func:`perturbed`.
+    """
+    kitti_pairs = SimKittiPairs("val", num_scenes=max(1, kitti // 4), pairs_per_scene=4)
+    end = mixed + mixed_extra
+    return {
+        f"sim-mixed val (seed 0, {mixed})": perturbed(SimMixedPairs("val", mixed), 0),
+        f"sim-kitti val (seed 0, {kitti})": perturbed(list(kitti_pairs)[:kitti], 0),
+        f"sim-mixed val {mixed}-{end - 1} (seed 1)": perturbed(
+            SimMixedPairs("val", end)[mixed:end], 1
+        ),
+    }
+
+
 def score(model, pairs, refine: bool) -> dict[str, float]:  # noqa: ANN001
     ok, re, te, dt = [], [], [], []
     for p in pairs:

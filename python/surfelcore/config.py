@@ -103,7 +103,7 @@ class RegisterConfig:
     bfloat16 where the CPU multiplies it on AMX tiles, ``surfelcore.nn.native_bfloat16()``,
     float32 elsewhere, where bfloat16 products are slower). On this project's 2-core AMX VM
     bfloat16 took the encoder of a pair from ~150 to ~100 ms; on the 112 simulated val pairs
-    it registered 91 where float32 registered 92 (one pair flipped, 0.3.0 weights). The pose
+    it registered 91 where float32 registered 92 (one pair flipped; v2 weights). The pose
     still does not depend on ``num_threads``; it does depend on which of the two ran."""
     top_k: int = 3
     """Rotation hypotheses of the network to refine."""

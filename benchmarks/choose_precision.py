@@ -1,0 +1,92 @@
+"""Choose the network's default precision on the simulated validation split.
+
+``RegisterConfig.network_precision`` changes no weight: "float32" or "bfloat16" products in the
+encoder's anchor convolutions (``surfelcore.nn.native_bfloat16()`` says whether this CPU runs
+them on AMX tiles, where they are faster). Every val pair of the weights' selection
+(``select_weights.validation_sets``: uniform SO(3) source rotations, 2 m) is registered once
+per precision, interleaved, and the script prints per set and precision: ``register`` RR and
+the network's own RR (the same calls' ``network_transformation``), the median call and encoder
+times, and the pairs on which the precisions disagree (McNemar's exact two-sided p on them).
+
+    python benchmarks/choose_precision.py [--mixed 32] [--kitti 16] [--mixed-extra 64]
+
+The rule: "auto" takes bfloat16 where it is native when ``register``
+registers as many val pairs in bfloat16 as in float32, or fewer by a difference McNemar's test
+does not tell from chance (p >= 0.05); otherwise float32. Only simulated *val* pairs are used,
+never ../shared/data.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import time
+
+import numpy as np
+
+import surfelcore
+from select_weights import validation_sets
+from surfelcore.config import RegisterConfig
+from surfelcore.eval import is_success, registration_errors
+from surfelcore.nn import native_bfloat16
+
+PRECISIONS = ("float32", "bfloat16")
+
+
+def mcnemar_p(only_a: int, only_b: int) -> float:
+    """Exact two-sided McNemar p-value for the discordant counts."""
+    n = only_a + only_b
+    if n == 0:
+        return 1.0
+    tail = sum(math.comb(n, i) for i in range(min(only_a, only_b) + 1)) / 2.0**n
+    return min(1.0, 2.0 * tail)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--mixed", type=int, default=32)
+    parser.add_argument("--kitti", type=int, default=16)
+    parser.add_argument("--mixed-extra", type=int, default=64)
+    args = parser.parse_args()
+    print(f"native bfloat16 (AMX) on this CPU: {native_bfloat16()}")
+    net = surfelcore.load_model()
+    configs = {p: RegisterConfig(network_precision=p) for p in PRECISIONS}
+    rows: dict[tuple[str, str], list[tuple[bool, bool, float, float]]] = {}
+    for name, pairs in validation_sets(args.mixed, args.kitti, args.mixed_extra).items():
+        for pair in pairs:
+            for precision, config in configs.items():
+                t0 = time.perf_counter()
+                r = surfelcore.register(pair.source, pair.target, model=net, config=config)
+                seconds = time.perf_counter() - t0
+                alone = is_success(*registration_errors(r.network_transformation, pair.T), 5, 0.6)
+                ok = is_success(*registration_errors(r.transformation, pair.T), 5, 0.6)
+                rows.setdefault((name, precision), []).append(
+                    (ok, alone, seconds, r.timings["encoder"])
+                )
+    names = list(dict.fromkeys(name for name, _ in rows))
+    print("| set | precision | register RR | network alone RR | call ms (median) | encoder ms |")
+    print("|---|---|---:|---:|---:|---:|")
+    for name in names:
+        for precision in PRECISIONS:
+            r = np.array(rows[(name, precision)])
+            print(
+                f"| {name} | {precision} | {int(r[:, 0].sum())}/{len(r)} | "
+                f"{int(r[:, 1].sum())}/{len(r)} | {1e3 * np.median(r[:, 2]):.0f} | "
+                f"{1e3 * np.median(r[:, 3]):.0f} |"
+            )
+    both = {p: np.concatenate([np.array(rows[(n, p)]) for n in names]) for p in PRECISIONS}
+    for column, label in ((0, "register"), (1, "network alone")):
+        a, b = (both[p][:, column].astype(bool) for p in PRECISIONS)
+        only_a, only_b = int((a & ~b).sum()), int((b & ~a).sum())
+        print(
+            f"{label}: float32 {a.sum()}, bfloat16 {b.sum()} of {len(a)}; only float32 "
+            f"{only_a}, only bfloat16 {only_b}, McNemar p = {mcnemar_p(only_a, only_b):.2f}"
+        )
+    a, b = (both[p][:, 0].astype(bool) for p in PRECISIONS)
+    only_a, only_b = int((a & ~b).sum()), int((b & ~a).sum())
+    keep = b.sum() >= a.sum() or mcnemar_p(only_a, only_b) >= 0.05
+    print(f"rule: 'auto' -> {'bfloat16 where native' if keep else 'float32'}")
+
+
+if __name__ == "__main__":
+    main()
