@@ -263,3 +263,29 @@ def test_correspondence_fine_tuning_starts_from_init_weights(tmp_path, mixed_cac
     assert not all(torch.allclose(other[k], want[k], atol=1e-3) for k in want)
     card = json.loads((tmp_path / "a" / "model_card.json").read_text())
     assert card["initialised_from"] == str(init) and card["train_config"]["pairs"] == "sim-mixed"
+
+
+def test_surfelcore_train_runs_the_correspondence_loop_for_that_head(tmp_path, mixed_cache):
+    """``surfelcore train`` with ``[model] head = "correspondence"`` trains with the
+    correspondence losses (it once ran the global loop on it, with the wrong objective), and
+    ``train()`` itself refuses that head."""
+    from surfelcore import load_model
+
+    with pytest.raises(ValueError, match="train_correspondence"):
+        train(TrainConfig(**MIXED, model={"num_points": 128, "head": "correspondence"}))
+    cfg = tmp_path / "corr.toml"
+    cfg.write_text(
+        f'pairs = "sim-mixed"\ntrain_pairs = 2\nval_pairs = 1\nsteps = 1\nlog_every = 1\n'
+        f'threads = 1\ncache_dir = "{mixed_cache}"\n[model]\nnum_points = 128\n'
+        'head = "correspondence"\n'
+    )
+    out, export = tmp_path / "run", tmp_path / "weights"
+    args = [sys.executable, "-m", "surfelcore", "train", "--config", str(cfg)]
+    args += ["--out-dir", str(out), "--export", str(export)]
+    env = dict(os.environ, PYTHONWARNINGS="ignore")
+    subprocess.run(args, check=True, capture_output=True, text=True, env=env)
+    logged = json.loads((out / "metrics.jsonl").read_text().splitlines()[0])
+    assert {"descriptor", "rotation", "pose"} <= set(logged)
+    model = load_model(export / "surfelregnet-v2.pt")
+    assert model.config.head == "correspondence" and model.config.num_points == 128
+    assert (export / "model_card.json").is_file()

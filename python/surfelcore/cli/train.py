@@ -89,12 +89,12 @@ class _Optional(Check):
         return None if value is None else super().value(value, where)
 
 
-def _export_name() -> str:
-    """File name of the exported weights: that of the bundled weights of the architecture
-    ``surfelcore train`` trains (the global head, v1), so the folder can stand in for them."""
+def _export_name(correspondence: bool) -> str:
+    """File name of the exported weights: that of the bundled weights of the same head (v2 for
+    the correspondence head, v1 for the global ones), so the folder can stand in for them."""
     from surfelcore.nn._checkpoint import bundled_weights_name
 
-    return bundled_weights_name("v1")
+    return bundled_weights_name("v2" if correspondence else "v1")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -120,16 +120,27 @@ def run(args: argparse.Namespace) -> int:
         raise CliError(f"{exc}{where}") from exc
     _log.info("training into %s (config digest %s)", config.out_dir, config.digest()[:12])
     progress = sys.stderr.isatty() and _log.isEnabledFor(logging.INFO)
-    result = train(config, resume=not args.no_resume, progress=progress)
+    correspondence = (config.model or {}).get("head") == "correspondence"
+    if correspondence:
+        # Its own loop and losses (descriptors, rotations, pose through Procrustes); it starts
+        # afresh (or from init_weights) rather than resuming.
+        from surfelcore.train._corr import train_correspondence
+
+        result = train_correspondence(config, progress=progress)
+    else:
+        result = train(config, resume=not args.no_resume, progress=progress)
     print(
         f"trained {result.steps} steps in {result.seconds:.0f} s, final loss "
         f"{result.final_loss:.4f}, validation {result.val_metrics}"
     )
     if args.export and result.weights is not None:
         args.export.mkdir(parents=True, exist_ok=True)
-        target = args.export / _export_name()
+        target = args.export / _export_name(correspondence)
         shutil.copy(result.weights, target)
         shutil.copy(result.weights.with_suffix(".json"), target.with_suffix(".json"))
-        shutil.copy(result.out_dir / "model_card.md", args.export / "MODEL_CARD.md")
+        if correspondence:
+            shutil.copy(result.out_dir / "model_card.json", args.export / "model_card.json")
+        else:
+            shutil.copy(result.out_dir / "model_card.md", args.export / "MODEL_CARD.md")
         print(f"exported {target}")
     return 0

@@ -137,6 +137,14 @@ def train(config: TrainConfig, *, resume: bool = True, progress: bool = True) ->
     from ..nn import ModelConfig, RegistrationLoss, SurfelRegNet
     from ..nn._checkpoint import save_model
 
+    if (config.model or {}).get("head") == "correspondence":
+        # This loop's loss is the global heads' (rotation cell + pose of one hypothesis): it
+        # would run, and train the correspondence head with the wrong objective.
+        raise ValueError(
+            "TrainConfig.model.head='correspondence' trains with "
+            "surfelcore.train._corr.train_correspondence (what `surfelcore train` runs for it); "
+            "train() trains the global heads"
+        )
     rank, world = _world()
     torch.set_num_threads(config.threads)
     out = Path(config.out_dir)
