@@ -4,8 +4,10 @@
 
 #include <algorithm>
 #include <array>
+#include <cmath>
 #include <limits>
 #include <numeric>
+#include <stdexcept>
 
 namespace surfelcore {
 
@@ -96,6 +98,10 @@ std::vector<Bucket> build_buckets(const float* pts, std::vector<std::int64_t>& o
 std::vector<std::int64_t> farthest_point_sampling(const Points3f& points, std::size_t num_samples,
                                                   std::uint64_t seed, int num_threads) {
   resolve_num_threads(num_threads);  // validated like every stage; the sampler is sequential
+  // The bucket bounds and the median splits need an order on every coordinate (NaN has none).
+  if (!std::all_of(points.begin(), points.end(), [](float v) { return std::isfinite(v); })) {
+    throw std::invalid_argument("farthest_point_sampling: points must be finite");
+  }
   const std::size_t m = points.size() / 3;
   std::vector<std::int64_t> picked;
   if (num_samples >= m) {

@@ -73,3 +73,16 @@ def test_fewer_surfels_than_requested_keeps_all():
     s = surfelcore.make_surfels(pts, voxel_size=0.5, k=4, num_surfels=10_000)
     assert len(s) == len(full) < 10_000
     np.testing.assert_array_equal(s.positions, full.positions)
+
+
+def test_the_core_sampler_refuses_non_finite_points():
+    # The public function checks its input; the core's own check keeps its median splits and
+    # bucket bounds well defined for any caller (NaN has no order).
+    from surfelcore import _core
+
+    pts = np.random.default_rng(22).normal(size=(500, 3)).astype(np.float32)
+    pts[17, 1] = np.nan
+    with pytest.raises(ValueError, match="finite"):
+        _core.farthest_point_sampling(pts, 10, 0, 1)
+    with pytest.raises(ValueError, match="finite"):
+        surfelcore.farthest_point_sampling(pts, 10)
