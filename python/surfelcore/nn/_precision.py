@@ -23,8 +23,9 @@ __all__ = ["PRECISIONS", "matmul_dtype", "native_bfloat16"]
 def native_bfloat16() -> bool:
     """Whether bfloat16 matrix products run on AMX tiles here (what "auto" picks bfloat16 on).
 
-    True when the CPU reports ``amx_bf16`` (Linux ``/proc/cpuinfo``), torch has oneDNN, and
-    oneDNN's instruction set is not capped (``ONEDNN_MAX_CPU_ISA``/``DNNL_MAX_CPU_ISA``).
+    True when the CPU reports ``amx_bf16`` (Linux ``/proc/cpuinfo``), the kernel lets the
+    process use the tiles, torch has oneDNN, and oneDNN's instruction set is not capped
+    (``ONEDNN_MAX_CPU_ISA``/``DNNL_MAX_CPU_ISA``).
     """
     if not torch.backends.mkldnn.is_available():
         return False
@@ -32,12 +33,15 @@ def native_bfloat16() -> bool:
         return False
     try:
         with open("/proc/cpuinfo", encoding="ascii", errors="replace") as f:
-            for line in f:
-                if line.startswith("flags"):
-                    return "amx_bf16" in line.split()
+            flags = next((line.split() for line in f if line.startswith("flags")), [])
     except OSError:
-        pass
-    return False
+        return False
+    if "amx_bf16" not in flags:
+        return False
+    # The kernel must also grant the process AMX's tile state (Linux >= 5.16 asks for it);
+    # torch's own request says whether it did (a private hook: trust the flag without it).
+    init_amx = getattr(getattr(torch._C, "_cpu", None), "_init_amx", None)
+    return bool(init_amx()) if callable(init_amx) else True
 
 
 def matmul_dtype(precision: str) -> torch.dtype | None:
