@@ -76,8 +76,9 @@ class RefineConfig:
 
 
 SEARCH_MODES = ("auto", "never", "fallback", "always")
-NETWORK_PRECISIONS = ("auto", "float32", "bfloat16")
 """Values of :attr:`RegisterConfig.search`."""
+NETWORK_PRECISIONS = ("auto", "float32", "bfloat16")
+"""Values of :attr:`RegisterConfig.network_precision`."""
 
 
 @dataclass(frozen=True)
