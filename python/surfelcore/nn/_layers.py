@@ -273,8 +273,8 @@ class KernelConv(nn.Module):
         self.num_kernel = kernel_perm.shape[1]
         self.num_orbits = num_orbits
         self.mode = mode
-        self._cache: tuple[tuple, Tensor] | None = None
-        self._low_cache: tuple[tuple, Tensor] | None = None
+        # Expanded weight per dtype (None: the weight's own), with the weight's identity.
+        self._cache: dict[torch.dtype | None, tuple[tuple, Tensor]] = {}
         self.weight = nn.Parameter(torch.empty(in_channels, num_orbits, out_channels))
         # Fan-in of one output: every (channel, anchor, kernel point) triple.
         nn.init.normal_(
@@ -292,30 +292,30 @@ class KernelConv(nn.Module):
         ] = 1.0
         self.register_buffer("orbit_sum", summing, persistent=False)
 
-    def expanded_weight(self) -> Tensor:
+    def expanded_weight(self, dtype: torch.dtype | None = None) -> Tensor:
         """The dense weight ``(C * 12 * K, 12 * D)``: rows (c, a, k), columns (r, d).
 
         Without autograd the expansion is cached until the weight changes (in-place updates
-        bump its version), since it is a third of the inference time otherwise.
+        bump its version), since it is a third of the inference time otherwise. ``dtype``: the
+        expansion cast to it (detached; bfloat16 inference), cached beside the weight's own.
         """
         w = self.weight
         tracked = torch.is_grad_enabled() and w.requires_grad
         key = (w.data_ptr(), w._version, w.dtype, w.device)
-        if not tracked and self._cache is not None and self._cache[0] == key:
-            return self._cache[1]
-        c, d = self.in_channels, self.out_channels
-        out = w.index_select(1, self.expand_index)  # (C, A * K * R, D)
-        out = out.view(c * NUM_ANCHORS * self.num_kernel, NUM_ANCHORS * d)
-        self._cache = None if tracked else (key, out)
+        cached = self._cache.get(dtype)
+        if not tracked and cached is not None and cached[0] == key:
+            return cached[1]
+        if dtype is None:
+            c, d = self.in_channels, self.out_channels
+            out = w.index_select(1, self.expand_index)  # (C, A * K * R, D)
+            out = out.view(c * NUM_ANCHORS * self.num_kernel, NUM_ANCHORS * d)
+        else:
+            out = self.expanded_weight().detach().to(dtype)
+        if tracked:
+            self._cache.clear()
+        else:
+            self._cache[dtype] = (key, out)
         return out
-
-    def low_precision_weight(self, dtype: torch.dtype) -> Tensor:
-        """:meth:`expanded_weight` cast to ``dtype``, cached like it (inference only)."""
-        w = self.weight
-        key = (w.data_ptr(), w._version, w.dtype, w.device, dtype)
-        if self._low_cache is None or self._low_cache[0] != key:
-            self._low_cache = (key, self.expanded_weight().detach().to(dtype))
-        return self._low_cache[1]
 
     def forward(self, grouped: Tensor, matmul_dtype: torch.dtype | None = None) -> Tensor:
         """Apply the convolution.
@@ -335,17 +335,15 @@ class KernelConv(nn.Module):
         """
         b, m, c, na, nk = grouped.shape
         d = self.out_channels
-        tracked = torch.is_grad_enabled() and (self.weight.requires_grad or grouped.requires_grad)
-        if (
-            self.mode == "dense"
-            and matmul_dtype is not None
-            and grouped.dtype == torch.float32
-            and not tracked
-        ):
-            flat = grouped.reshape(b * m, c * na * nk).to(matmul_dtype)
-            out = (flat @ self.low_precision_weight(matmul_dtype)).float()
-        elif self.mode == "dense":
-            out = grouped.reshape(b * m, c * na * nk) @ self.expanded_weight()
+        if self.mode == "dense":
+            flat = grouped.reshape(b * m, c * na * nk)
+            tracked = torch.is_grad_enabled() and (
+                self.weight.requires_grad or grouped.requires_grad
+            )
+            if matmul_dtype is not None and grouped.dtype == torch.float32 and not tracked:
+                out = (flat.to(matmul_dtype) @ self.expanded_weight(matmul_dtype)).float()
+            else:
+                out = flat @ self.expanded_weight()
         else:
             binned = grouped.reshape(b * m * c, na * nk) @ self.orbit_sum.to(grouped.dtype)
             binned = binned.view(b * m, c, na, self.num_orbits).permute(0, 2, 3, 1)
