@@ -120,7 +120,7 @@ def run(args: argparse.Namespace) -> int:
         raise CliError(f"{exc}{where}") from exc
     _log.info("training into %s (config digest %s)", config.out_dir, config.digest()[:12])
     progress = sys.stderr.isatty() and _log.isEnabledFor(logging.INFO)
-    correspondence = (config.model or {}).get("head") == "correspondence"
+    correspondence = config.correspondence_head
     if correspondence:
         # Its own loop and losses (descriptors, rotations, pose through Procrustes); it starts
         # afresh (or from init_weights) rather than resuming.

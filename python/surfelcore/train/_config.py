@@ -145,6 +145,12 @@ class TrainConfig:
         if not 0.0 <= self.max_rotation_deg <= 180.0:
             raise ValueError("TrainConfig.max_rotation_deg must lie in [0, 180]")
 
+    @property
+    def correspondence_head(self) -> bool:
+        """Whether ``model`` asks for the correspondence head, which trains with its own loop
+        (``train._corr.train_correspondence``) rather than :func:`train`'s."""
+        return (self.model or {}).get("head") == "correspondence"
+
     def to_dict(self) -> dict[str, Any]:
         return json.loads(json.dumps(asdict(self)))
 

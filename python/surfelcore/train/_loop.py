@@ -137,7 +137,7 @@ def train(config: TrainConfig, *, resume: bool = True, progress: bool = True) ->
     from ..nn import ModelConfig, RegistrationLoss, SurfelRegNet
     from ..nn._checkpoint import save_model
 
-    if (config.model or {}).get("head") == "correspondence":
+    if config.correspondence_head:
         # This loop's loss is the global heads' (rotation cell + pose of one hypothesis): it
         # would run, and train the correspondence head with the wrong objective.
         raise ValueError(
