@@ -75,16 +75,17 @@ def main() -> None:
                 f"{1e3 * np.median(r[:, 3]):.0f} |"
             )
     both = {p: np.concatenate([np.array(rows[(n, p)]) for n in names]) for p in PRECISIONS}
+    keep = True
     for column, label in ((0, "register"), (1, "network alone")):
         a, b = (both[p][:, column].astype(bool) for p in PRECISIONS)
         only_a, only_b = int((a & ~b).sum()), int((b & ~a).sum())
+        p_value = mcnemar_p(only_a, only_b)
         print(
             f"{label}: float32 {a.sum()}, bfloat16 {b.sum()} of {len(a)}; only float32 "
-            f"{only_a}, only bfloat16 {only_b}, McNemar p = {mcnemar_p(only_a, only_b):.2f}"
+            f"{only_a}, only bfloat16 {only_b}, McNemar p = {p_value:.2f}"
         )
-    a, b = (both[p][:, 0].astype(bool) for p in PRECISIONS)
-    only_a, only_b = int((a & ~b).sum()), int((b & ~a).sum())
-    keep = b.sum() >= a.sum() or mcnemar_p(only_a, only_b) >= 0.05
+        if label == "register":  # the rule is on register's RR
+            keep = b.sum() >= a.sum() or p_value >= 0.05
     print(f"rule: 'auto' -> {'bfloat16 where native' if keep else 'float32'}")
 
 

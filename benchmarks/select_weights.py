@@ -35,18 +35,24 @@ def perturbed(pairs, seed: int):  # noqa: ANN001, ANN201
     return out
 
 
+def selection_pairs(mixed: int, kitti: int, seed: int) -> tuple[list, list]:
+    """The weights' selection pairs: the first ``mixed`` mixed-sensor and ``kitti`` KITTI-like
+    pairs of the val split, each source perturbed by :func:`perturbed` with ``seed``."""
+    kitti_pairs = SimKittiPairs("val", num_scenes=max(1, kitti // 4), pairs_per_scene=4)
+    return perturbed(SimMixedPairs("val", mixed), seed), perturbed(list(kitti_pairs)[:kitti], seed)
+
+
 def validation_sets(mixed: int = 32, kitti: int = 16, mixed_extra: int = 64) -> dict[str, list]:
     """The simulated val pairs every selection script scores (never ../shared/data).
 
-    ``mixed`` mixed-sensor pairs and ``kitti`` KITTI-like pairs of the val split (seed 0: the
-    weights' selection), and ``mixed_extra`` further mixed val pairs (pairs ``mixed``,
-    ``mixed + 1``, ... of the split, seed 1), each source perturbed by :func:`perturbed`.
+    The :func:`selection_pairs` of seed 0, and ``mixed_extra`` further mixed val pairs (pairs
+    ``mixed``, ``mixed + 1``, ... of the split, seed 1).
     """
-    kitti_pairs = SimKittiPairs("val", num_scenes=max(1, kitti // 4), pairs_per_scene=4)
+    mixed_pairs, kitti_pairs = selection_pairs(mixed, kitti, 0)
     end = mixed + mixed_extra
     return {
-        f"sim-mixed val (seed 0, {mixed})": perturbed(SimMixedPairs("val", mixed), 0),
-        f"sim-kitti val (seed 0, {kitti})": perturbed(list(kitti_pairs)[:kitti], 0),
+        f"sim-mixed val (seed 0, {mixed})": mixed_pairs,
+        f"sim-kitti val (seed 0, {kitti})": kitti_pairs,
         f"sim-mixed val {mixed}-{end - 1} (seed 1)": perturbed(
             SimMixedPairs("val", end)[mixed:end], 1
         ),
@@ -79,15 +85,8 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args()
 
-    sets = {
-        "sim-mixed val": perturbed(SimMixedPairs("val", args.mixed), args.seed),
-        "sim-kitti val": perturbed(
-            list(SimKittiPairs("val", num_scenes=max(1, args.kitti // 4), pairs_per_scene=4))[
-                : args.kitti
-            ],
-            args.seed,
-        ),
-    }
+    mixed_pairs, kitti_pairs = selection_pairs(args.mixed, args.kitti, args.seed)
+    sets = {"sim-mixed val": mixed_pairs, "sim-kitti val": kitti_pairs}
     print(
         "| weights | pairs | network alone RR % | RE med ° | TE med cm | register RR % "
         "| RE med ° | TE med cm | ms med |"
