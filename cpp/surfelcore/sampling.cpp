@@ -70,9 +70,9 @@ std::vector<Bucket> build_buckets(const float* pts, std::vector<std::int64_t>& o
     if (end - begin <= leaf) {
       b.begin = begin;
       b.end = end;
+      // Infinite: the first sample rescans every bucket, which sets max_d2 and arg.
       b.max_d2 = std::numeric_limits<float>::infinity();
-      b.arg = *std::min_element(order.begin() + static_cast<std::ptrdiff_t>(begin),
-                                order.begin() + static_cast<std::ptrdiff_t>(end));
+      b.arg = -1;
       buckets.push_back(b);
       continue;
     }
