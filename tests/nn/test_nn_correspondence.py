@@ -127,7 +127,7 @@ def test_bundled_v1_weights_give_their_recorded_outputs():
         out.translation[0].numpy(),
         [[0.84893757, 2.48046637, 0.63746905], [1.67700195, 2.99223852, 0.92903745],
          [0.97900170, 3.42362690, 0.42702419]],
-        atol=1e-4,
+        atol=5e-4,  # 0.4.1 reordered the encoder's float32 sums: 1.8e-4 m moved here
     )  # fmt: skip
 
 

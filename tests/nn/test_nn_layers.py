@@ -54,7 +54,7 @@ def test_dense_and_orbit_forms_agree(branch, tol):
     dense = KernelConv(5, 7, PERMS[branch], "dense")
     orbit = KernelConv(5, 7, PERMS[branch], "orbit")
     orbit.load_state_dict(dense.state_dict())
-    g = torch.randn(2, 9, 5, 12, PERMS[branch].shape[1])
+    g = torch.randn(2, 9, PERMS[branch].shape[1], 5, 12)
     a, b = dense(g), orbit(g)
     assert a.shape == (2, 9, 7, 12)
     assert (a - b).abs().max() <= 10 * tol * a.abs().max()
@@ -64,12 +64,12 @@ def test_dense_and_orbit_forms_agree(branch, tol):
 def test_kernel_conv_is_exactly_equivariant(branch, tol):
     kperm = PERMS[branch]
     conv = KernelConv(3, 4, kperm)
-    g = torch.randn(1, 6, 3, 12, kperm.shape[1])
+    g = torch.randn(1, 6, kperm.shape[1], 3, 12)
     out = conv(g)
     for e in range(60):
         ie = T.inv[e]
-        # Rotating the input by e: G'(a, k) = G(e^-1 a, e^-1 k).
-        rotated = g[..., PERM[ie], :][..., torch.tensor(kperm[ie])]
+        # Rotating the input by e: G'(k, a) = G(e^-1 k, e^-1 a).
+        rotated = g[..., PERM[ie]][:, :, torch.tensor(kperm[ie])]
         expected = out[..., PERM[ie]]
         assert (conv(rotated) - expected).abs().max() <= tol * out.abs().max()
 
@@ -119,6 +119,19 @@ def test_block_normal_branch_sees_normals(dtype):
         c = block(feats, p, -q, w[None])  # unoriented: a flipped normal is the same
     assert (a[..., 4:, :] - b[..., 4:, :]).abs().max() > 1e-3
     torch.testing.assert_close(a, c)
+
+
+def test_aggregate_and_norm_match_their_definitions(dtype):
+    torch.manual_seed(1)
+    w = torch.rand(2, 5, 13, 7, dtype=dtype)
+    f = torch.randn(2, 5, 7, 3, 12, dtype=dtype)
+    expected = torch.einsum("bmkj,bmjca->bmkca", w, f)
+    torch.testing.assert_close(aggregate(w, f), expected)
+    x = 3.0 + 2.0 * torch.randn(2, 50, 4, 12, dtype=dtype)
+    var, mean = torch.var_mean(x, dim=(1, 3), correction=0, keepdim=True)
+    torch.testing.assert_close(equivariant_instance_norm(x), (x - mean) / torch.sqrt(var + 1e-5))
+    constant = torch.full((1, 9, 2, 12), 4.0, dtype=dtype)
+    assert equivariant_instance_norm(constant).abs().max() == 0
 
 
 def test_gradcheck_small_layer(dtype):

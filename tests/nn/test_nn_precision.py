@@ -60,7 +60,7 @@ def test_an_onednn_isa_cap_turns_auto_to_float32(monkeypatch):
 def test_bfloat16_products_are_close_and_only_at_float32_inference():
     torch.manual_seed(0)
     conv = KernelConv(8, 6, position_kernel_perm())
-    grouped = torch.randn(2, 40, 8, 12, 13)
+    grouped = torch.randn(2, 40, 13, 8, 12)
     with torch.no_grad():
         exact = conv(grouped)
         low = conv(grouped, torch.bfloat16)

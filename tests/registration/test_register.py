@@ -52,6 +52,23 @@ def test_without_weights_register_refuses_clearly(hdl32_pair, monkeypatch):
     assert "model=" in str(info.value)
 
 
+def test_the_bundled_model_is_loaded_once_per_process(hdl32_pair):
+    from surfelcore.registration._register import _bundled_model
+
+    src, tgt, _ = hdl32_pair
+    first = surfelcore.register(src, tgt, refine=False, num_threads=2)
+    before = _bundled_model.cache_info()
+    again = surfelcore.register(src, tgt, refine=False, num_threads=2)
+    after = _bundled_model.cache_info()
+    assert (after.hits, after.misses) == (before.hits + 1, before.misses)
+    np.testing.assert_array_equal(first.transformation, again.transformation)
+    # The kept copy gives what a freshly loaded network gives, and load_model stays fresh.
+    fresh = surfelcore.load_model()
+    assert fresh is not surfelcore.load_model()
+    alone = surfelcore.register(src, tgt, model=fresh, refine=False, num_threads=2)
+    np.testing.assert_array_equal(first.transformation, alone.transformation)
+
+
 def test_network_pose_on_real_arrays_with_the_default_model(hdl32_pair):
     src, tgt, _ = hdl32_pair
     net = SurfelRegNet()

@@ -207,10 +207,11 @@ def direction_kernel_weights(
 
 
 def aggregate(weights: Tensor, features: Tensor) -> Tensor:
-    """Sum neighbour features onto kernel points: ``G[c, a, k] = sum_j w_kj F[j, c, a]``.
+    """Sum neighbour features onto kernel points: ``G[k, c, a] = sum_j w_kj F[j, c, a]``.
 
     No division by the neighbour count: the instance norm absorbs density, and an empty ball
-    (zero weights) gives zeros rather than NaN.
+    (zero weights) gives zeros rather than NaN. Kernel points lead, so the product is a plain
+    ``W @ F`` on contiguous operands (a third faster than producing ``(C, A, K)`` order).
 
     Parameters
     ----------
@@ -219,15 +220,12 @@ def aggregate(weights: Tensor, features: Tensor) -> Tensor:
 
     Returns
     -------
-    (B, M, C, A, K) Tensor
+    (B, M, K, C, A) Tensor
     """
     b, m, nk, k = weights.shape
     c, a = features.shape[-2:]
-    out = torch.bmm(
-        features.reshape(b * m, k, c * a).transpose(1, 2),
-        weights.reshape(b * m, nk, k).transpose(1, 2),
-    )
-    return out.view(b, m, c, a, nk)
+    out = torch.bmm(weights.reshape(b * m, nk, k), features.reshape(b * m, k, c * a))
+    return out.view(b, m, nk, c, a)
 
 
 def equivariant_instance_norm(x: Tensor, eps: float = 1e-5) -> Tensor:
@@ -236,14 +234,17 @@ def equivariant_instance_norm(x: Tensor, eps: float = 1e-5) -> Tensor:
     Pooling the statistics over the anchor axis keeps it equivariant; a constant channel maps
     to 0 (not NaN).
     """
-    var, mean = torch.var_mean(x, dim=(1, 3), correction=0, keepdim=True)
-    return (x - mean) * torch.rsqrt(var + eps)
+    # Two passes (mean, then the mean square of the centred values, which are needed anyway):
+    # three times faster on a CPU than var_mean's single pass over these strided axes.
+    centred = x - x.mean(dim=(1, 3), keepdim=True)
+    var = centred.square().mean(dim=(1, 3), keepdim=True)
+    return centred * torch.rsqrt(var + eps)
 
 
 class KernelConv(nn.Module):
     """One kernel branch of the S2 anchor convolution, weights tied to stabiliser orbits.
 
-    ``out[p, d, r] = sum_{c, a, k} W[c, table[r, k, a], d] * G[p, c, a, k]`` (no bias: a norm
+    ``out[p, d, r] = sum_{k, c, a} W[c, table[r, k, a], d] * G[p, k, c, a]`` (no bias: a norm
     follows).
 
     Parameters
@@ -252,8 +253,9 @@ class KernelConv(nn.Module):
     kernel_perm : (60, K) int64 array
         Action of the group on the kernel points.
     mode : {"dense", "orbit"}
-        "dense" expands the weight to ``(C * 12 * K, 12 * D)`` (one contiguous index_select)
-        and does a single matrix product; "orbit" sums G into its orbit bins with a fixed 0/1
+        "dense" expands the weight to ``(K * C * 12, D * 12)`` (rows in :func:`aggregate`'s
+        order, columns in the output's, so neither side needs a copy) and does a single matrix
+        product; "orbit" sums G into its orbit bins with a fixed 0/1
         matrix and multiplies by the unexpanded ``(O * C, D)`` weight. The results agree; dense
         measured faster on a 2-core CPU for every layer of the default model.
     """
@@ -280,7 +282,8 @@ class KernelConv(nn.Module):
         nn.init.normal_(
             self.weight, std=1.0 / math.sqrt(in_channels * NUM_ANCHORS * self.num_kernel)
         )
-        # Orbit of (a, k, r) in that order, so the gathered weight is already (c, a, k) x (r, d).
+        # Orbit of (a, k, r) in that order: the gathered weight is (c, a, k) x (r, d), permuted
+        # once (then cached) to (k, c, a) x (d, r).
         expand = torch.from_numpy(np.ascontiguousarray(table.transpose(2, 1, 0)).reshape(-1))
         self.register_buffer("expand_index", expand, persistent=False)
         # Row (a, k), column (r, o): 1 where table[r, k, a] == o.
@@ -293,7 +296,7 @@ class KernelConv(nn.Module):
         self.register_buffer("orbit_sum", summing, persistent=False)
 
     def expanded_weight(self, dtype: torch.dtype | None = None) -> Tensor:
-        """The dense weight ``(C * 12 * K, 12 * D)``: rows (c, a, k), columns (r, d).
+        """The dense weight ``(K * C * 12, D * 12)``: rows (k, c, a), columns (d, r).
 
         Without autograd the expansion is cached until the weight changes (in-place updates
         bump its version), since it is a third of the inference time otherwise. ``dtype``: the
@@ -308,7 +311,8 @@ class KernelConv(nn.Module):
         if dtype is None:
             c, d = self.in_channels, self.out_channels
             out = w.index_select(1, self.expand_index)  # (C, A * K * R, D)
-            out = out.view(c * NUM_ANCHORS * self.num_kernel, NUM_ANCHORS * d)
+            out = out.view(c, NUM_ANCHORS, self.num_kernel, NUM_ANCHORS, d).permute(2, 0, 1, 4, 3)
+            out = out.reshape(self.num_kernel * c * NUM_ANCHORS, d * NUM_ANCHORS)
         else:
             out = self.expanded_weight().detach().to(dtype)
         if tracked:
@@ -322,7 +326,7 @@ class KernelConv(nn.Module):
 
         Parameters
         ----------
-        grouped : (B, M, C, 12, K) Tensor
+        grouped : (B, M, K, C, 12) Tensor
             Neighbour features summed onto the kernel points (:func:`aggregate`).
         matmul_dtype : torch.dtype, optional
             Dense mode, float32 input and no autograd: multiply in this dtype (bfloat16, see
@@ -333,10 +337,10 @@ class KernelConv(nn.Module):
         -------
         (B, M, D, 12) Tensor
         """
-        b, m, c, na, nk = grouped.shape
+        b, m, nk, c, na = grouped.shape
         d = self.out_channels
         if self.mode == "dense":
-            flat = grouped.reshape(b * m, c * na * nk)
+            flat = grouped.reshape(b * m, nk * c * na)
             tracked = torch.is_grad_enabled() and (
                 self.weight.requires_grad or grouped.requires_grad
             )
@@ -344,11 +348,12 @@ class KernelConv(nn.Module):
                 out = (flat.to(matmul_dtype) @ self.expanded_weight(matmul_dtype)).float()
             else:
                 out = flat @ self.expanded_weight()
-        else:
-            binned = grouped.reshape(b * m * c, na * nk) @ self.orbit_sum.to(grouped.dtype)
-            binned = binned.view(b * m, c, na, self.num_orbits).permute(0, 2, 3, 1)
-            w = self.weight.permute(1, 0, 2).reshape(self.num_orbits * c, d)
-            out = binned.reshape(b * m * na, self.num_orbits * c) @ w
+            return out.view(b, m, d, na)
+        by_channel = grouped.permute(0, 1, 3, 4, 2).reshape(b * m * c, na * nk)
+        binned = by_channel @ self.orbit_sum.to(grouped.dtype)
+        binned = binned.view(b * m, c, na, self.num_orbits).permute(0, 2, 3, 1)
+        w = self.weight.permute(1, 0, 2).reshape(self.num_orbits * c, d)
+        out = binned.reshape(b * m * na, self.num_orbits * c) @ w
         return out.view(b * m, na, d).transpose(1, 2).reshape(b, m, d, na)
 
     def extra_repr(self) -> str:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import functools
 import os
 import time
 from concurrent.futures import ThreadPoolExecutor
@@ -325,10 +326,10 @@ def _resolve_model(model: object) -> SurfelRegNet:
     from ..nn import SurfelRegNet
 
     if model is None:
-        from ..nn._checkpoint import load_model
+        from ..nn._checkpoint import bundled_weights_name
 
         try:
-            return load_model()
+            return _bundled_model(bundled_weights_name())
         except FileNotFoundError as exc:
             raise RuntimeError(
                 "surfelcore.register needs a trained network, and no trained weights were found "
@@ -339,6 +340,20 @@ def _resolve_model(model: object) -> SurfelRegNet:
     if not isinstance(model, SurfelRegNet):
         raise TypeError(f"model must be a surfelcore.nn.SurfelRegNet, got {type(model).__name__}")
     return model
+
+
+@functools.lru_cache(maxsize=2)
+def _bundled_model(name: str) -> SurfelRegNet:
+    """The bundled weights ``name``, loaded (and their digest checked) once per process.
+
+    Loading them on every call cost ~22 ms, and a fresh network rebuilds the convolutions'
+    expanded weights (cached per instance) on its first pass: ~40 ms more per call. This copy
+    never leaves the module, so nobody can change it; ``surfelcore.load_model()`` still returns
+    a new network every time. Keyed by the file name, which is what ``load_model()`` reads.
+    """
+    from ..nn._checkpoint import load_model
+
+    return load_model()
 
 
 def register(
@@ -354,7 +369,7 @@ def register(
 ) -> RegistrationResult:
     """Register ``source`` onto ``target``: network pose hypotheses, then ICP refinement.
 
-    The network sees ``model.config.num_points`` surfels per cloud (512 for the bundled
+    The network sees ``model.config.num_points`` surfels per cloud (1,024 for the bundled
     weights) in farthest-point order, the same ones ``make_surfels(..., num_surfels=...)``
     keeps. With ``refine=True`` its output becomes starts for :func:`surfelcore.refine_pose`
     (settings in ``surfelcore.config.RegisterConfig``):
@@ -381,7 +396,8 @@ def register(
         Raw points (metres, optional intensity column) go through :func:`make_surfels` with
         its defaults (pass float64 for coordinates of thousands of metres).
     model : surfelcore.nn.SurfelRegNet, optional
-        Default: :func:`surfelcore.load_model` (the bundled weights).
+        Default: the bundled weights (:func:`surfelcore.load_model`), loaded on the first call
+        and kept for the process's later calls.
     refine : bool
         False returns the network's own best pose.
     config : RegisterConfig, optional
