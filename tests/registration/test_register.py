@@ -69,6 +69,20 @@ def test_the_bundled_model_is_loaded_once_per_process(hdl32_pair):
     np.testing.assert_array_equal(first.transformation, alone.transformation)
 
 
+def test_concurrent_calls_share_the_bundled_model_safely(hdl32_pair):
+    """Threads that call register at once use the one kept network: each gets what a call
+    alone gets (its weight caches are filled by whichever thread comes first)."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    src, tgt, _ = hdl32_pair
+    alone = surfelcore.register(src, tgt, num_threads=1)
+    with ThreadPoolExecutor(max_workers=3) as pool:
+        results = list(pool.map(lambda _: surfelcore.register(src, tgt, num_threads=1), range(3)))
+    for r in results:
+        np.testing.assert_array_equal(r.transformation, alone.transformation)
+        np.testing.assert_array_equal(r.network_transformation, alone.network_transformation)
+
+
 def test_network_pose_on_real_arrays_with_the_default_model(hdl32_pair):
     src, tgt, _ = hdl32_pair
     net = SurfelRegNet()
