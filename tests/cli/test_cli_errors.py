@@ -122,6 +122,8 @@ BAD_VALUES = [
     (["eval", "--pairs", "perturb", "--levels", "5deg"], "--levels"),
     (["eval", "--pairs", "perturb", "--levels", "5:0.1,nan:1"], "--levels"),
     (["eval", "--pairs", "perturb", "--seed", "-1"], "--seed"),
+    (["eval", "--pairs", "sim-test", "--settle", "-0.1"], "--settle"),
+    (["eval", "--pairs", "sim-test", "--settle", "nan"], "--settle"),
     (["train", "--steps", "0"], "--steps"),
     (["train", "--seed", "-1"], "--seed"),
     (["train", "--train-pairs", "many"], "--train-pairs"),

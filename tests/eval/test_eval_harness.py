@@ -119,6 +119,30 @@ def test_registry_and_unavailable_methods(small_motion, tmp_path):
     del METHODS["test_broken"]
 
 
+def test_every_timed_call_starts_after_the_settle_time(small_motion):
+    """The harness idles ``settle_s`` before each timed call, and the idle is not timed."""
+    import time
+
+    calls = []
+
+    def oracle(source_points, target_points):
+        calls.append(time.perf_counter())
+        return small_motion.T
+
+    pairs = [small_motion, small_motion]
+    res = evaluate(pairs, {"a": oracle, "b": oracle}, progress=False, compute_f1=False,
+                   warmup=False, settle_s=0.2)  # fmt: skip
+    gaps = np.diff(calls)
+    assert len(calls) == 4 and np.all(gaps >= 0.2), gaps
+    assert all(r["time_s"] < 0.1 for r in res.records)  # the oracle itself takes microseconds
+    calls.clear()
+    evaluate(pairs, {"a": oracle}, progress=False, compute_f1=False, warmup=False, settle_s=0)
+    assert len(calls) == 2
+    for bad in (-0.1, float("nan"), True, "1", 11.0):
+        with pytest.raises(ValueError, match="settle_s"):
+            evaluate(pairs, {"a": oracle}, progress=False, compute_f1=False, settle_s=bad)
+
+
 def test_grouped_table_and_rr_matrix(small_motion):
     from surfelcore.data import PerturbedPairs
 

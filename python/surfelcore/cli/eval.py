@@ -35,6 +35,7 @@ PAIR_SETS = ("sim-test", "kitti-test", "shared", "perturb")
 # Below 0.01 deg a simulated scan has millions of rays per ring: a typo, not a setting.
 azimuth_step = Check(float, lambda x: math.isfinite(x) and 0.01 <= x <= 90.0, "lie in [0.01, 90]")
 pair_set_name = Check(str, lambda s: s in PAIR_SETS, f"be one of {', '.join(PAIR_SETS)}")
+settle_seconds = Check(float, lambda x: math.isfinite(x) and 0.0 <= x <= 10.0, "lie in [0, 10]")
 
 
 class _Levels(Check):
@@ -101,6 +102,7 @@ SETTINGS: dict[str, tuple[Check, Any]] = {
     "no_f1": (flag, False),
     "no_warmup": (flag, False),
     "no_progress": (flag, False),
+    "settle": (settle_seconds, 0.25),
 }
 
 
@@ -166,6 +168,13 @@ def register(sub: argparse._SubParsersAction) -> None:
         type=text,
         metavar="METHOD",
         help="write a before/after PNG of the first pair for this method",
+    )
+    p.add_argument(
+        "--settle",
+        type=settle_seconds,
+        metavar="S",
+        help="idle seconds before every timed call, so that thread pools left spinning by the "
+        "pair's preparation or the previous method do not take its cores (default 0.25; 0 off)",
     )
     flags = {
         "--no-f1": "skip the FPFH inlier F1",
@@ -269,6 +278,7 @@ def run(args: argparse.Namespace) -> int:
         warmup=not s["no_warmup"],
         progress=progress,
         group=ps.group,
+        settle_s=s["settle"],
     )
     print(format_table(result, f"surfelcore eval --pairs {s['pairs']}: {ps.description}"))
     if set(result.unavailable) >= set(s["methods"]):

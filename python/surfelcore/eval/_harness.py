@@ -89,6 +89,7 @@ def evaluate(
     warmup: bool = True,
     progress: bool = True,
     group: Callable[[Any], str] | None = None,
+    settle_s: float = 0.25,
 ) -> EvalResult:
     """Run every method on every pair and score it against the pair's reference pose.
 
@@ -114,6 +115,14 @@ def evaluate(
     group : callable, optional
         ``group(pair) -> label`` for grouped tables (e.g. perturbation level); default one
         group, ``"all"``.
+    settle_s : float
+        Idle seconds before every timed call, so that the thread pools the work before it left
+        spinning do not take cores from the call being timed: OpenBLAS's workers busy-wait for
+        ~0.1 s after a NumPy matrix product (such as the one that perturbs a pair), OpenMP and
+        TBB pools for a while too. Measured on the 2-core VM: one product over a 64k-point cloud
+        right before ``surfelcore.register`` made the call 58 ms slower (117 -> 175 ms), 0.1 s
+        later 8 ms, 0.2 s later nothing. 0 turns it off (the first method after each pair
+        then pays for that pair's preparation).
 
     Returns
     -------
@@ -123,6 +132,12 @@ def evaluate(
     """
     from tqdm.auto import tqdm
 
+    if (
+        isinstance(settle_s, bool)
+        or not isinstance(settle_s, int | float)
+        or not (math.isfinite(settle_s) and 0.0 <= settle_s <= 10.0)
+    ):
+        raise ValueError(f"settle_s must be a number of seconds in [0, 10], got {settle_s!r}")
     if isinstance(methods, Mapping):
         specs = dict(methods)
     else:
@@ -180,6 +195,8 @@ def evaluate(
                     if warmup and key not in warmed:
                         warmed.add(key)
                         method(pair.source, pair.target)
+                    if settle_s > 0:
+                        time.sleep(settle_s)
                     t0 = time.perf_counter()
                     T = pose_of(method(pair.source, pair.target))
                     record["time_s"] = time.perf_counter() - t0
