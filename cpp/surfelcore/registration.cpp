@@ -15,6 +15,8 @@
 #include <string>
 #include <vector>
 
+#include "surfelcore/nearest_tree.hpp"
+
 namespace surfelcore {
 
 namespace {
@@ -31,133 +33,6 @@ constexpr double kRigidTolerance = 1e-3;
 /// Degrees to radians exactly as Python's math.radians computes it (x * (pi / 180)), so that the
 /// angles of RefineConfig give the same bits here as they did converted in Python.
 constexpr double kDegToRad = 3.14159265358979323846 / 180.0;
-/// Target points per kd-tree leaf.
-constexpr std::size_t kLeafSize = 8;
-
-/// @brief Exact 1-NN over an (m, 3) float32 cloud: the correspondence search of refine().
-///
-/// Built once per refine() call (serially: it may throw std::bad_alloc, outside any parallel
-/// region) and then queried one point at a time from inside the single parallel loop over source
-/// blocks: a query allocates nothing and cannot throw, so no nested parallel region and no
-/// per-block buffers are needed. The answer is the point with the smallest float32 squared
-/// distance (accumulated x, y, z in float, as FLANN's L2_Simple does), ties to the smallest
-/// index; it therefore does not depend on the tree's shape. The pruning bound is the squared
-/// distance to the child's slab along each split axis, computed from the same float differences,
-/// so by monotonic rounding it never exceeds the float distance of a point it prunes (exact).
-class NearestTree {
- public:
-  static constexpr std::size_t kNone = std::numeric_limits<std::size_t>::max();
-
-  NearestTree(const float* points, std::size_t size) : entries_(size) {
-    for (std::size_t i = 0; i < size; ++i) {
-      entries_[i] = {{points[3 * i], points[3 * i + 1], points[3 * i + 2]}, i};
-    }
-    nodes_.reserve(2 * (size / kLeafSize + 1));
-    build(0, size);
-  }
-
-  /// Index of the nearest point to q; kNone only for a query with a NaN coordinate.
-  std::size_t nearest(const float* q) const noexcept {
-    float off[3] = {0.0f, 0.0f, 0.0f};
-    float best_d2 = std::numeric_limits<float>::infinity();
-    std::size_t best = kNone;
-    search(0, q, off, best_d2, best);
-    return best;
-  }
-
- private:
-  /// A point and its index, stored in leaf order (a leaf is a contiguous run).
-  struct Entry {
-    float p[3];
-    std::size_t id;
-  };
-  struct Node {
-    std::size_t child[2] = {0, 0};   ///< 0 (the root, never a child): a leaf
-    std::size_t begin = 0, end = 0;  ///< leaf: its run of entries_
-    int axis = 0;
-    float left_max = 0.0f;   ///< largest coordinate along axis in child[0]
-    float right_min = 0.0f;  ///< smallest coordinate along axis in child[1]
-  };
-
-  /// Median split along the widest axis; leaves of at most kLeafSize points.
-  std::size_t build(std::size_t begin, std::size_t end) {
-    const std::size_t id = nodes_.size();
-    nodes_.emplace_back();
-    nodes_[id].begin = begin;
-    nodes_[id].end = end;
-    if (end - begin <= kLeafSize) return id;
-    float lo[3], hi[3];
-    for (int a = 0; a < 3; ++a) lo[a] = hi[a] = entries_[begin].p[a];
-    for (std::size_t i = begin + 1; i < end; ++i) {
-      for (int a = 0; a < 3; ++a) {
-        lo[a] = std::min(lo[a], entries_[i].p[a]);
-        hi[a] = std::max(hi[a], entries_[i].p[a]);
-      }
-    }
-    int axis = 0;
-    for (int a = 1; a < 3; ++a) {
-      if (hi[a] - lo[a] > hi[axis] - lo[axis]) axis = a;
-    }
-    if (!(hi[axis] > lo[axis])) return id;  // every point the same: one leaf
-    const std::size_t mid = begin + (end - begin) / 2;
-    const auto at = [&](std::size_t i) {
-      return entries_.begin() + static_cast<std::ptrdiff_t>(i);
-    };
-    std::nth_element(at(begin), at(mid), at(end), [axis](const Entry& x, const Entry& y) {
-      return x.p[axis] < y.p[axis] || (x.p[axis] == y.p[axis] && x.id < y.id);
-    });
-    float left_max = entries_[begin].p[axis];
-    for (std::size_t i = begin + 1; i < mid; ++i)
-      left_max = std::max(left_max, entries_[i].p[axis]);
-    // Before the recursion, which reorders each half: nothing after mid is smaller.
-    const float right_min = entries_[mid].p[axis];
-    const std::size_t left = build(begin, mid);
-    const std::size_t right = build(mid, end);
-    Node& node = nodes_[id];  // after the recursion: emplace_back may have moved the nodes
-    node.child[0] = left;
-    node.child[1] = right;
-    node.axis = axis;
-    node.left_max = left_max;
-    node.right_min = right_min;
-    return id;
-  }
-
-  void search(std::size_t index, const float* q, float* off, float& best_d2,
-              std::size_t& best) const noexcept {
-    const Node& node = nodes_[index];
-    if (node.child[0] == 0) {
-      for (std::size_t i = node.begin; i < node.end; ++i) {
-        const Entry& e = entries_[i];
-        float d2 = 0.0f;  // accumulated x, y, z in float, as FLANN's L2_Simple
-        for (int a = 0; a < 3; ++a) {
-          const float diff = q[a] - e.p[a];
-          d2 += diff * diff;
-        }
-        if (d2 < best_d2 || (d2 == best_d2 && e.id < best)) {
-          best_d2 = d2;
-          best = e.id;
-        }
-      }
-      return;
-    }
-    const int a = node.axis;
-    const float gap_left = q[a] - node.left_max;    // > 0: q lies beyond the left child
-    const float gap_right = node.right_min - q[a];  // > 0: q lies before the right child
-    const bool left_first = gap_left <= gap_right;
-    // The nearer child first, unconditionally (visiting more is always exact); then the other
-    // unless its bound exceeds the best so far (<=: an equal distance may win by index).
-    search(node.child[left_first ? 0 : 1], q, off, best_d2, best);
-    const float old = off[a];
-    off[a] = std::max(old, left_first ? gap_right : gap_left);
-    const float bound = off[0] * off[0] + off[1] * off[1] + off[2] * off[2];
-    if (bound <= best_d2) search(node.child[left_first ? 1 : 0], q, off, best_d2, best);
-    off[a] = old;
-  }
-
-  std::vector<Entry> entries_;  ///< the points in leaf order
-  std::vector<Node> nodes_;     ///< nodes_[0] is the root
-};
-
 /// What refine() derives from the parameters once.
 struct Derived {
   double min_normal_cosine = 0.0;  ///< cos(max_normal_angle_deg), clamped to [0, 1]
@@ -283,10 +158,11 @@ Eigen::Matrix3d skew(const Eigen::Vector3d& v) {
 
 /// The sums of one block of source surfels [begin, begin + count) under T: serial, in source
 /// order, allocation-free (called inside the parallel loop; it cannot throw).
-BlockSum block_sum(const SurfelsView& source, const SurfelsView& target, const NearestTree& tree,
-                   const Eigen::Matrix3d& R, const Eigen::Vector3d& t, const RefineParams& p,
-                   const Derived& derived, double scale, std::size_t begin,
-                   std::size_t count) noexcept {
+BlockSum block_sum(const SurfelsView& source, const SurfelsView& target,
+                   const detail::NearestTree& tree, const Eigen::Matrix3d& R,
+                   const Eigen::Vector3d& t, const RefineParams& p, const Derived& derived,
+                   double scale, std::size_t begin, std::size_t count,
+                   std::size_t* hints) noexcept {
   const double max_d2 = p.max_correspondence_distance * p.max_correspondence_distance;
   const double inlier_d2 = p.inlier_distance * p.inlier_distance;
   BlockSum s;
@@ -294,8 +170,10 @@ BlockSum block_sum(const SurfelsView& source, const SurfelsView& target, const N
     const Eigen::Vector3d pm = R * row3(source.positions, i) + t;
     const float query[3] = {static_cast<float>(pm.x()), static_cast<float>(pm.y()),
                             static_cast<float>(pm.z())};
-    const std::size_t k = tree.nearest(query);
-    if (k == NearestTree::kNone) continue;  // a NaN query: no pair (finite inputs never give one)
+    const std::size_t k = tree.nearest(query, hints[i]);
+    hints[i] = k;  // this block's own surfels only: no other thread writes them
+    if (k == detail::NearestTree::kNone)
+      continue;  // a NaN query: no pair (finite inputs never give one)
     const Eigen::Vector3d q = row3(target.positions, k);
     const Eigen::Vector3d nq = row3(target.normals, k);
     const Eigen::Vector3d d = pm - q;
@@ -357,11 +235,12 @@ BlockSum block_sum(const SurfelsView& source, const SurfelsView& target, const N
 
 /// Pairs every source surfel with its nearest target surfel under T and accumulates, per block
 /// of kBlock source surfels, the weighted normal equations (at kernel scale `scale`) and the
-/// inlier statistics. One parallel loop; `blocks` is allocated by the caller, outside it.
+/// inlier statistics. One parallel loop; `blocks` and `hints` (each source surfel's neighbour in
+/// the previous pass, which starts its search; kNone at first) are allocated by the caller.
 void correspondence_pass(const SurfelsView& source, const SurfelsView& target,
-                         const NearestTree& tree, const Eigen::Matrix4d& T, const RefineParams& p,
-                         const Derived& derived, double scale, int nt,
-                         std::vector<BlockSum>& blocks) {
+                         const detail::NearestTree& tree, const Eigen::Matrix4d& T,
+                         const RefineParams& p, const Derived& derived, double scale, int nt,
+                         std::vector<BlockSum>& blocks, std::vector<std::size_t>& hints) {
   const Eigen::Matrix3d R = T.topLeftCorner<3, 3>();
   const Eigen::Vector3d t = T.topRightCorner<3, 1>();
   const auto n = static_cast<std::ptrdiff_t>(source.size);
@@ -374,8 +253,9 @@ void correspondence_pass(const SurfelsView& source, const SurfelsView& target,
     try {
       const std::ptrdiff_t begin = blk * kBlock;
       const auto count = static_cast<std::size_t>(std::min(kBlock, n - begin));
-      blocks[static_cast<std::size_t>(blk)] = block_sum(
-          source, target, tree, R, t, p, derived, scale, static_cast<std::size_t>(begin), count);
+      blocks[static_cast<std::size_t>(blk)] =
+          block_sum(source, target, tree, R, t, p, derived, scale, static_cast<std::size_t>(begin),
+                    count, hints.data());
     } catch (...) {
 #pragma omp critical(surfelcore_refine_error)
       if (!error) error = std::current_exception();
@@ -406,17 +286,19 @@ namespace {
 
 /// One refinement from `initial` (parameters and surfels already validated).
 RefineOutput refine_from(const SurfelsView& source, const SurfelsView& target,
-                         const NearestTree& tree, const Eigen::Matrix4d& initial,
+                         const detail::NearestTree& tree, const Eigen::Matrix4d& initial,
                          const RefineParams& params, const Derived& derived, int nt,
-                         std::vector<BlockSum>& blocks) {
+                         std::vector<BlockSum>& blocks, std::vector<std::size_t>& hints) {
   Eigen::Matrix4d T = rigid_from(initial);
+  std::fill(hints.begin(), hints.end(),
+            detail::NearestTree::kNone);  // nothing carries over from a start
   const bool robust = params.kernel != RobustKernel::None;
   const double final_scale = robust ? params.kernel_scale : 0.0;
 
   RefineOutput out;
   double scale = robust ? params.kernel_scale_initial : 0.0;
   for (int it = 0; it < params.max_iterations; ++it) {
-    correspondence_pass(source, target, tree, T, params, derived, scale, nt, blocks);
+    correspondence_pass(source, target, tree, T, params, derived, scale, nt, blocks, hints);
     const BlockSum sum = ordered_sum(blocks);
     if (sum.pairs < params.min_correspondences) break;  // degenerate: keep the last good pose
     const Eigen::LDLT<Matrix6d> ldlt(sum.H);
@@ -438,7 +320,7 @@ RefineOutput refine_from(const SurfelsView& source, const SurfelsView& target,
   }
 
   // Statistics at the returned pose.
-  correspondence_pass(source, target, tree, T, params, derived, final_scale, nt, blocks);
+  correspondence_pass(source, target, tree, T, params, derived, final_scale, nt, blocks, hints);
   const BlockSum sum = ordered_sum(blocks);
   out.transformation = T;
   out.num_correspondences = sum.pairs;
@@ -460,13 +342,14 @@ std::vector<RefineOutput> refine(const SurfelsView& source, const SurfelsView& t
   const int nt = resolve_num_threads(params.num_threads);
   const Derived derived = derive(params);
   // Everything the parallel passes need is allocated here, once for every start.
-  const NearestTree tree(target.positions, target.size);
+  const detail::NearestTree tree(target.positions, target.size);
   const auto n = static_cast<std::ptrdiff_t>(source.size);
   std::vector<BlockSum> blocks(static_cast<std::size_t>((n + kBlock - 1) / kBlock));
+  std::vector<std::size_t> hints(source.size);
   std::vector<RefineOutput> out;
   out.reserve(initials.size());
   for (const auto& initial : initials) {
-    out.push_back(refine_from(source, target, tree, initial, params, derived, nt, blocks));
+    out.push_back(refine_from(source, target, tree, initial, params, derived, nt, blocks, hints));
   }
   return out;
 }

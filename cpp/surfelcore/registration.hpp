@@ -66,7 +66,9 @@ struct RefineOutput {
 ///
 /// Each iteration transforms the source by the current pose, pairs every source surfel with its
 /// nearest target surfel (exact: smallest float32 squared distance, ties to the smallest target
-/// index; a kd-tree built once per call) within max_correspondence_distance and with
+/// index; a kd-tree built once per call, each surfel's search started from its neighbour of the
+/// previous iteration, which prunes more and finds the same pair) within
+/// max_correspondence_distance and with
 /// compatible normals, weighs the pair by w_p * w_q * kernel(r) (IRLS, kernel scale annealed
 /// from kernel_scale_initial down to kernel_scale) and solves the 6x6 normal equations with
 /// LDLT for a left update T <- [exp(dtheta) | dt] T. One parallel loop runs over fixed blocks of

@@ -6,9 +6,12 @@
 
 #include <Eigen/Geometry>
 #include <cmath>
+#include <limits>
+#include <random>
 #include <stdexcept>
 #include <vector>
 
+#include "surfelcore/nearest_tree.hpp"
 #include "surfelcore/registration.hpp"
 #include "test_support.hpp"
 
@@ -97,6 +100,58 @@ void expect_same(const RefineOutput& a, const RefineOutput& b) {
   EXPECT_EQ(a.rmse, b.rmse);
   EXPECT_EQ(a.num_inliers, b.num_inliers);
   EXPECT_EQ(a.num_correspondences, b.num_correspondences);
+}
+
+/// The smallest (float distance, index) over every point: what the tree must return.
+std::size_t brute_nearest(const std::vector<float>& pts, const float* q) {
+  std::size_t best = detail::NearestTree::kNone;
+  float best_d2 = std::numeric_limits<float>::infinity();
+  for (std::size_t i = 0; i < pts.size() / 3; ++i) {
+    const float d2 = detail::distance2(q, pts.data() + 3 * i);
+    if (d2 < best_d2 || (d2 == best_d2 && i < best)) {
+      best_d2 = d2;
+      best = i;
+    }
+  }
+  return best;
+}
+
+TEST(NearestTree, IsExactAndAHintNeverChangesTheAnswer) {
+  // A grid (many equidistant neighbours), the same grid again (duplicates: ties by index) and
+  // random points; queries on grid points, between them and at random.
+  std::vector<float> pts;
+  for (int copy = 0; copy < 2; ++copy)
+    for (int x = 0; x < 12; ++x)
+      for (int y = 0; y < 12; ++y)
+        for (int z = 0; z < 3; ++z) pts.insert(pts.end(), {0.5f * x, 0.5f * y, 0.5f * z});
+  std::mt19937 rng(7);
+  std::uniform_real_distribution<float> u(-1.0f, 7.0f);
+  for (int i = 0; i < 500; ++i) pts.insert(pts.end(), {u(rng), u(rng), 0.3f * u(rng)});
+  const detail::NearestTree tree(pts.data(), pts.size() / 3);
+  const std::size_t m = pts.size() / 3;
+  std::uniform_int_distribution<std::size_t> any(0, m - 1);
+  for (int i = 0; i < 2000; ++i) {
+    float q[3];
+    if (i % 3 == 0) {
+      const std::size_t j = any(rng);
+      for (int a = 0; a < 3; ++a) q[a] = pts[3 * j + a];
+    } else if (i % 3 == 1) {
+      q[0] = 0.25f * static_cast<float>(i % 25);
+      q[1] = 0.25f * static_cast<float>(i % 23);
+      q[2] = 0.25f * static_cast<float>(i % 5);
+    } else {
+      q[0] = u(rng), q[1] = u(rng), q[2] = 0.3f * u(rng);
+    }
+    const std::size_t expected = brute_nearest(pts, q);
+    ASSERT_EQ(tree.nearest(q), expected) << "query " << i;
+    for (const std::size_t hint :
+         {any(rng), expected, std::size_t{0}, m - 1, m, detail::NearestTree::kNone}) {
+      ASSERT_EQ(tree.nearest(q, hint), expected) << "query " << i << " hint " << hint;
+    }
+  }
+  const float nan_query[3] = {std::nanf(""), 0.0f, 0.0f};
+  EXPECT_EQ(tree.nearest(nan_query), detail::NearestTree::kNone);
+  EXPECT_EQ(tree.nearest(nan_query, 3), detail::NearestTree::kNone);
 }
 
 TEST(Refine, RecoversAKnownSmallTransform) {
