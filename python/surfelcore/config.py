@@ -79,6 +79,8 @@ SEARCH_MODES = ("auto", "never", "fallback", "always")
 """Values of :attr:`RegisterConfig.search`."""
 NETWORK_PRECISIONS = ("auto", "float32", "bfloat16")
 """Values of :attr:`RegisterConfig.network_precision`."""
+_CHOICES = {"search": SEARCH_MODES, "network_precision": NETWORK_PRECISIONS}
+"""RegisterConfig's string fields and the values each may take."""
 
 
 @dataclass(frozen=True)
@@ -195,17 +197,11 @@ class RegisterConfig:
             value = getattr(self, f.name)
             if f.name == "correlation_plane_angle_deg" and value is None:
                 continue
-            if f.name == "search":
-                if value not in SEARCH_MODES:
+            choices = _CHOICES.get(f.name)
+            if choices is not None:
+                if value not in choices:
                     raise ValueError(
-                        f"RegisterConfig.search must be one of {SEARCH_MODES}, got {value!r}"
-                    )
-                continue
-            if f.name == "network_precision":
-                if value not in NETWORK_PRECISIONS:
-                    raise ValueError(
-                        "RegisterConfig.network_precision must be one of "
-                        f"{NETWORK_PRECISIONS}, got {value!r}"
+                        f"RegisterConfig.{f.name} must be one of {choices}, got {value!r}"
                     )
                 continue
             if f.type in ("int", int):
