@@ -52,6 +52,7 @@ add_library(surfelcore_core STATIC
   cpp/surfelcore/normals.cpp
   cpp/surfelcore/radius.cpp
   cpp/surfelcore/sampling.cpp
+  cpp/surfelcore/nearest_k.cpp
   cpp/surfelcore/pipeline.cpp
   cpp/surfelcore/registration.cpp
 )
@@ -77,6 +78,7 @@ if(SURFELCORE_BUILD_TESTS)
     tests/cpp/test_voxel_grid.cpp
     tests/cpp/test_normals.cpp
     tests/cpp/test_registration.cpp
+    tests/cpp/test_nearest_k.cpp
   )
   target_link_libraries(surfelcore_tests PRIVATE surfelcore_core GTest::gtest_main)
   target_compile_options(surfelcore_tests PRIVATE -Wall -Wextra)
@@ -98,6 +100,7 @@ pybind11_add_module(_core MODULE
   bindings/module.cpp
   bindings/preprocess.cpp
   bindings/registration.cpp
+  bindings/network.cpp
 )
 target_link_libraries(_core PRIVATE surfelcore_core)
 target_compile_definitions(_core PRIVATE

@@ -12,6 +12,7 @@ namespace py = pybind11;
 namespace surfelcore::bindings {
 void define_preprocess(py::module_& m);
 void define_registration(py::module_& m);
+void define_network(py::module_& m);
 }  // namespace surfelcore::bindings
 
 PYBIND11_MODULE(_core, m) {
@@ -34,4 +35,5 @@ PYBIND11_MODULE(_core, m) {
         "The largest num_threads accepted: max(256, omp_get_num_procs()).");
   surfelcore::bindings::define_preprocess(m);
   surfelcore::bindings::define_registration(m);
+  surfelcore::bindings::define_network(m);
 }

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 import torch
@@ -19,7 +21,11 @@ from surfelcore.nn import (
     group_tables,
     kernel_orbits,
 )
-from surfelcore.nn._layers import position_kernel_perm
+from surfelcore.nn._layers import (
+    _k_nearest_torch,
+    k_nearest,
+    position_kernel_perm,
+)
 
 from .nn_helpers import fps_numpy, rotate_batch, surface_cloud, tie_free_cloud
 
@@ -159,6 +165,23 @@ def test_ball_neighbours_match_brute_force(dtype):
         else:
             assert got == set(torch.topk(d[m], 16, largest=False).indices.tolist())
         assert m in got  # a centre is its own neighbour
+
+
+def test_nearest_neighbours_core_matches_torch_with_ties():
+    """The compiled search (CPU) and the torch one (other devices) give the same answer: the k
+    smallest (distance, index) within the ball, on a grid full of equal distances."""
+    grid = torch.stack(torch.meshgrid(*[torch.arange(5.0)] * 3, indexing="ij"), -1).view(1, -1, 3)
+    pts = torch.cat([grid, grid[:, ::7]], dim=1).double()  # duplicates too
+    queries = torch.cat([pts[:, :40], pts[:, :40] + 0.25], dim=1)
+    for k, radius in ((1, math.inf), (6, 1.0), (27, 1.5), (pts.shape[1], math.inf)):
+        index, d2 = k_nearest(queries, pts, k, radius)
+        want_index, want_d2 = _k_nearest_torch(queries, pts, k, radius)
+        assert torch.equal(index, want_index) and torch.equal(d2, want_d2), (k, radius)
+    # float32 input is searched in float64 all the same
+    index32, _ = k_nearest(queries.float(), pts.float(), 6, 1.0)
+    assert torch.equal(index32, k_nearest(queries, pts, 6, 1.0)[0])
+    with pytest.raises(ValueError, match="k must be in"):
+        k_nearest(queries, pts, pts.shape[1] + 1)
 
 
 def test_direction_weights_unoriented():

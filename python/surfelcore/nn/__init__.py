@@ -43,6 +43,7 @@ from ._layers import (
     equivariant_instance_norm,
     farthest_point_order,
     gather_points,
+    k_nearest,
     kernel_orbits,
     position_kernel_weights,
 )
@@ -106,6 +107,7 @@ __all__ = [
     "gather_points",
     "group_tables",
     "huber_point_loss",
+    "k_nearest",
     "kernel_orbits",
     "load_model",
     "matmul_dtype",

@@ -35,7 +35,7 @@ from torch import Tensor, nn
 from ._decoder import rotation_scores
 from ._geometry import bound_rotation_vector, so3_exp
 from ._group import IcosahedralGroup
-from ._layers import gather_points
+from ._layers import gather_points, k_nearest
 
 __all__ = [
     "CorrespondenceHead",
@@ -278,12 +278,10 @@ def point_spacing(positions: Tensor, weights: Tensor | None = None) -> Tensor:
 @torch.no_grad()
 def _interpolation(fine: Tensor, coarse: Tensor, k: int) -> tuple[Tensor, Tensor]:
     """Indices of the k nearest coarse points and normalised inverse-distance weights."""
-    k = min(k, coarse.shape[1])
-    d = torch.cdist(fine.double(), coarse.double())
-    index = torch.topk(d, k, dim=-1, largest=False, sorted=True).indices
     # Exact squared distances from differences (cdist's rounding is ~1e-8 at a coincident
     # point, which would break exact equivariance), and a floor well above rounding.
-    d2 = (gather_points(coarse.double(), index) - fine.double().unsqueeze(2)).square().sum(-1)
+    index, d2 = k_nearest(fine, coarse, min(k, coarse.shape[1]))
+    index, d2 = index.to(fine.device), d2.to(fine.device)
     w = 1.0 / (d2 + 1e-4)
     return index, (w / w.sum(-1, keepdim=True)).to(fine.dtype)
 

@@ -25,6 +25,7 @@ __all__ = [
     "equivariant_instance_norm",
     "farthest_point_order",
     "gather_points",
+    "k_nearest",
     "kernel_orbits",
     "position_kernel_weights",
 ]
@@ -128,13 +129,65 @@ def farthest_point_order(positions: Tensor, num_samples: int | None = None) -> T
 
 
 @torch.no_grad()
+def k_nearest(
+    queries: Tensor, points: Tensor, k: int, radius: float = math.inf
+) -> tuple[Tensor, Tensor]:
+    """The k nearest ``points`` of every query (within ``radius``), float64 and exact.
+
+    Ordered by (squared distance, index), so a rotated copy of a cloud finds the same
+    neighbours in the same order (float32 rounding would flip near-ties at the k-th place).
+    CPU tensors go to the compiled core (a brute-force pass per query, the GIL released:
+    ``cdist`` + ``topk`` took ~5 ms for the encoder's first level); others take ``cdist`` and
+    ``topk`` on the device. Slots beyond the points in the ball hold index 0 and distance inf.
+
+    Parameters
+    ----------
+    queries : (B, M, 3) Tensor
+    points : (B, N, 3) Tensor
+    k : int
+        At most N.
+    radius : float
+        Points farther than this never count (inf: every point does).
+
+    Returns
+    -------
+    index : (B, M, k) int64 Tensor
+    distance2 : (B, M, k) float64 Tensor
+        Squared distances summed from coordinate differences.
+    """
+    if points.device.type == "cpu":
+        from .. import _core
+
+        index, d2 = _core.nearest_k(
+            points.detach().double().contiguous().numpy(),
+            queries.detach().double().contiguous().numpy(),
+            k,
+            radius,
+            1,  # the network's one thread per cloud (see surfelcore.register)
+        )
+        return torch.from_numpy(index), torch.from_numpy(d2)
+    return _k_nearest_torch(queries, points, k, radius)
+
+
+def _k_nearest_torch(
+    queries: Tensor, points: Tensor, k: int, radius: float
+) -> tuple[Tensor, Tensor]:
+    """:func:`k_nearest` in torch ops, for tensors on other devices (same answer)."""
+    d2 = (queries.double().unsqueeze(2) - points.double().unsqueeze(1)).square().sum(-1)
+    d2 = d2.masked_fill(~(d2 <= radius * radius), math.inf)  # outside the ball, and NaN
+    # The smallest (distance, index): a stable sort keeps equal distances in index order.
+    d2, index = torch.sort(d2, dim=-1, stable=True)
+    index, d2 = index[..., :k].contiguous(), d2[..., :k].contiguous()
+    return torch.where(torch.isfinite(d2), index, 0), d2
+
+
+@torch.no_grad()
 def ball_neighbours(
     centres: Tensor, points: Tensor, radius: float, k: int
 ) -> tuple[Tensor, Tensor]:
     """The (at most) k nearest points within ``radius`` of each centre.
 
-    Distances are computed in float64 whatever the input dtype, so a rotated copy of the cloud
-    finds the same neighbour sets (float32 rounding would flip near-ties at the k-th place).
+    See :func:`k_nearest` (float64, exact, the same sets for a rotated copy).
 
     Parameters
     ----------
@@ -147,14 +200,13 @@ def ball_neighbours(
     Returns
     -------
     index : (B, M, k') int64 Tensor
-        Indices into ``points``, k' = min(k, N); slots outside the ball hold far points.
+        Indices into ``points``, k' = min(k, N), nearest first; slots beyond the points in
+        the ball hold index 0.
     inside : (B, M, k') bool Tensor
         True for neighbours within the radius.
     """
-    k = min(k, points.shape[1])
-    d2 = torch.cdist(centres.double(), points.double()).square_()
-    dist, index = torch.topk(d2, k, dim=-1, largest=False, sorted=False)
-    return index, dist <= radius * radius
+    index, d2 = k_nearest(centres, points, min(k, points.shape[1]), radius)
+    return index.to(centres.device), torch.isfinite(d2).to(centres.device)
 
 
 def position_kernel_weights(relative: Tensor, kernel_points: Tensor, sigma: float) -> Tensor:
