@@ -83,6 +83,22 @@ def test_concurrent_calls_share_the_bundled_model_safely(hdl32_pair):
         np.testing.assert_array_equal(r.network_transformation, alone.network_transformation)
 
 
+def test_register_from_raw_points_is_the_same_for_every_thread_count(hdl32_pair):
+    """With two or more threads the two clouds' surfels are extracted side by side (half the
+    threads each) and each cloud is encoded on its own thread: the poses stay bitwise those of
+    one thread, and a bad cloud is still named (the source first when both are bad)."""
+    src, tgt, _ = hdl32_pair
+    runs = [surfelcore.register(src, tgt, num_threads=n) for n in (1, 2, 3)]
+    for r in runs[1:]:
+        np.testing.assert_array_equal(r.transformation, runs[0].transformation)
+        np.testing.assert_array_equal(r.network_transformation, runs[0].network_transformation)
+    ragged = tgt[:, :3].tolist() + [[1.0]]  # fails inside make_surfels, on its thread
+    with pytest.raises(TypeError, match="^target"):
+        surfelcore.register(src, ragged, num_threads=2)
+    with pytest.raises(TypeError, match="^source"):
+        surfelcore.register(ragged, ragged, num_threads=2)
+
+
 def test_network_pose_on_real_arrays_with_the_default_model(hdl32_pair):
     src, tgt, _ = hdl32_pair
     net = SurfelRegNet()

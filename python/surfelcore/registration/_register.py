@@ -411,7 +411,8 @@ def register(
         ``config.coarse_surfels``.
     num_threads : int, optional
         Threads for surfel extraction, the correlation and the refinement (default: every
-        core). The network always runs on one torch thread per cloud (with two or more
+        core; with two or more the two clouds' surfels are extracted at once, half the threads
+        each). The network always runs on one torch thread per cloud (with two or more
         threads the two clouds are encoded at once on two Python threads; torch's setting is
         restored afterwards), so that the pose is bitwise the same for every ``num_threads``.
         In a process forked after surfelcore was imported (``multiprocessing``'s default on
@@ -479,26 +480,32 @@ def register(
         from ..nn import SurfelBatch
 
         t0 = time.perf_counter()
-        src = as_surfels(source, "source", num_threads)
-        tgt = as_surfels(target, "target", num_threads)
-        if refine:
-            for name, s in (("source", src), ("target", tgt)):
-                _check_enough(name, None, s)  # e.g. 200 points in two voxels
         param = next(net.parameters())
+        # Each cloud on its own Python thread (the core releases the GIL): its surfels with half
+        # the threads, then the farthest-point sample the network sees (one thread, see
+        # nn.network_input). Two clouds side by side keep both cores busier than one cloud on
+        # two threads after the other (the extraction has serial steps); surfels do not depend
+        # on their thread count, so neither does anything downstream.
+        total_threads = num_threads or os.cpu_count() or 1
+        workers = 2 if total_threads > 1 else 1
+        cloud_threads = max(1, total_threads // workers)
 
-        def network_input(s: Surfels) -> SurfelBatch:
-            return SurfelBatch.from_surfels(
+        def prepare(name: str, value: object) -> tuple[Surfels, SurfelBatch]:
+            s = as_surfels(value, name, cloud_threads)
+            if refine:
+                _check_enough(name, None, s)  # e.g. 200 points in two voxels
+            batch = SurfelBatch.from_surfels(
                 s, num_points=net.config.num_points, dtype=param.dtype, device=param.device
             )
+            return s, batch
 
-        # The farthest-point sampler and the encoder run on one thread each (see
-        # nn.network_input and above) and release the GIL: with two cores, one cloud per core.
-        workers = 2 if (num_threads or os.cpu_count() or 1) > 1 else 1
+        clouds = (("source", source), ("target", target))
         if workers > 1:
             with ThreadPoolExecutor(max_workers=2) as pool:
-                net_src, net_tgt = pool.map(network_input, (src, tgt))
+                # map yields in order: the source's error is raised first, as one after the other
+                (src, net_src), (tgt, net_tgt) = pool.map(lambda c: prepare(*c), clouds)
         else:
-            net_src, net_tgt = network_input(src), network_input(tgt)
+            (src, net_src), (tgt, net_tgt) = (prepare(*c) for c in clouds)
         timings["surfels"] = time.perf_counter() - t0
         mode = _search_mode(config, net)
         # The search picks its distinct hypotheses from all the network has (up to 60).
