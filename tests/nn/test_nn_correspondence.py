@@ -21,6 +21,7 @@ from surfelcore.nn import (
     correspondence_labels,
     group_tables,
     interpolate_features,
+    point_spacing,
     point_to_plane_step,
     soft_rotation_targets,
     weighted_procrustes,
@@ -536,3 +537,23 @@ def test_two_encoder_workers_give_bitwise_the_same_prediction(hdl32_pair):
     for bad in (0, 1.5, True, "2"):
         with pytest.raises(ValueError, match="workers"):
             net.predict(a, b, workers=bad)
+
+
+def test_point_spacing_is_the_median_nearest_other_point():
+    """Brute force: the median distance to the nearest other point (a duplicate's is 0), over
+    the points with weight > 0 (all when fewer than two have it); 1 for a lone point."""
+    rng = np.random.default_rng(4)
+    pts = rng.uniform(0, 10, (2, 80, 3))
+    pts[0, 5] = pts[0, 9]  # a duplicate
+    weights = (rng.random((2, 80)) > 0.3).astype(float)
+    weights[1] = 0.0  # fewer than two weighted: every point counts
+    x = torch.tensor(pts)
+    got = point_spacing(x, torch.tensor(weights))
+    d = np.linalg.norm(pts[:, :, None] - pts[:, None], axis=-1)
+    d[:, np.arange(80), np.arange(80)] = np.inf
+    nearest = d.min(-1)
+    # torch's median of an even count is the lower middle value
+    want = [np.sort(v)[(len(v) - 1) // 2] for v in (nearest[0][weights[0] > 0], nearest[1])]
+    np.testing.assert_allclose(got.numpy(), want, rtol=1e-12)
+    assert nearest[0][5] == 0.0
+    assert point_spacing(x[:, :1]).tolist() == [1.0, 1.0]

@@ -16,6 +16,7 @@ from conftest import small_correspondence_config
 from surfelcore.config import RegisterConfig
 from surfelcore.nn import (
     PRECISIONS,
+    E2PNBlock,
     KernelConv,
     SurfelBatch,
     SurfelRegNet,
@@ -82,6 +83,30 @@ def test_bfloat16_products_are_close_and_only_at_float32_inference():
         conv.weight.mul_(2.0)
         doubled = conv(grouped, torch.bfloat16)
     assert (doubled - 2.0 * low).norm() / low.norm() < 1e-2
+
+
+def test_a_block_aggregates_in_bfloat16_only_at_inference():
+    """At bfloat16 inference a block gathers and aggregates its neighbours in bfloat16 (the
+    convolution then takes that input as it is); under autograd it stays float32, bit for bit."""
+    torch.manual_seed(1)
+    block = E2PNBlock(4, 8, radius=0.5, neighbours=12, stride=2)
+    pts = torch.rand(1, 60, 3)
+    normals = torch.nn.functional.normalize(torch.randn(1, 60, 3), dim=-1)
+    weights, feats = torch.rand(1, 60), torch.randn(1, 60, 4, 12)
+    with torch.no_grad():
+        exact = block(feats, pts, normals, weights)
+        low = block(feats, pts, normals, weights, matmul_dtype=torch.bfloat16)
+        grouped = torch.randn(1, 5, 13, 4, 12)
+        conv = block.position_conv
+        assert conv(grouped.bfloat16(), torch.bfloat16).equal(
+            conv(grouped.bfloat16().float(), torch.bfloat16)
+        )
+    assert low.dtype == torch.float32 and not low.equal(exact)
+    assert (low - exact).norm() / exact.norm() < 3e-2
+    tracked = block(feats, pts, normals, weights, matmul_dtype=torch.bfloat16)
+    assert tracked.equal(exact)
+    tracked.square().sum().backward()
+    assert block.position_conv.weight.grad is not None
 
 
 def test_predict_in_bfloat16_stays_near_float32(hdl32_pair):

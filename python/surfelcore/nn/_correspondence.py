@@ -257,14 +257,13 @@ def point_spacing(positions: Tensor, weights: Tensor | None = None) -> Tensor:
     -------
     (B,) Tensor
     """
-    x = positions.double()
-    d = torch.cdist(x, x)
-    d.diagonal(dim1=-2, dim2=-1).fill_(math.inf)
-    nearest = d.argmin(dim=-1)  # (B, M)
-    # Recomputed from differences: cdist's |x|^2 + |y|^2 - 2 x.y form loses ~1e-8 relative,
-    # which would make the threshold (and so the pose) differ between rotated copies.
-    nn_dist = (gather_points(x, nearest.unsqueeze(-1)).squeeze(2) - x).norm(dim=-1)
-    nn_dist = torch.where(torch.isfinite(d.min(dim=-1).values), nn_dist, math.inf)
+    # Each point's two nearest, itself first (or, for a duplicate, its twin: the same 0), with
+    # distances from coordinate differences: cdist's |x|^2 + |y|^2 - 2 x.y form loses ~1e-8
+    # relative, which would make the threshold (and so the pose) differ between rotated copies.
+    if positions.shape[1] < 2:
+        return positions.new_ones(len(positions))
+    _, d2 = k_nearest(positions, positions, 2)
+    nn_dist = d2[..., 1].to(positions.device).sqrt()  # inf without a finite neighbour
     out = []
     for b in range(len(positions)):
         keep = torch.isfinite(nn_dist[b])

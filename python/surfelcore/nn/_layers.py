@@ -381,9 +381,9 @@ class KernelConv(nn.Module):
         grouped : (B, M, K, C, 12) Tensor
             Neighbour features summed onto the kernel points (:func:`aggregate`).
         matmul_dtype : torch.dtype, optional
-            Dense mode, float32 input and no autograd: multiply in this dtype (bfloat16, see
-            ``nn._precision``) and return float32. Ignored otherwise: training and the
-            float64 equivariance checks keep their own precision.
+            Dense mode, float32 (or already ``matmul_dtype``) input and no autograd: multiply
+            in this dtype (bfloat16, see ``nn._precision``) and return float32. Ignored
+            otherwise: training and the float64 equivariance checks keep their own precision.
 
         Returns
         -------
@@ -396,7 +396,8 @@ class KernelConv(nn.Module):
             tracked = torch.is_grad_enabled() and (
                 self.weight.requires_grad or grouped.requires_grad
             )
-            if matmul_dtype is not None and grouped.dtype == torch.float32 and not tracked:
+            low = grouped.dtype in (torch.float32, matmul_dtype)  # bfloat16 aggregation
+            if matmul_dtype is not None and low and not tracked:
                 out = (flat.to(matmul_dtype) @ self.expanded_weight(matmul_dtype)).float()
             else:
                 out = flat @ self.expanded_weight()
@@ -512,10 +513,20 @@ class E2PNBlock(nn.Module):
             neighbourhood = ball_neighbours(centres, positions, self.radius, self.neighbours)
         index, inside = neighbourhood
         mask = (inside.to(weights.dtype) * gather_points(weights, index)).unsqueeze(2)  # (B,M,1,k)
-        nb_features = gather_points(features, index)  # (B, M, k, C, A)
+        # Inference in bfloat16 (see KernelConv.forward): the neighbour features and kernel
+        # weights go to bfloat16 before the aggregation rather than its sums after it, so the
+        # gather moves half the bytes and the aggregation's output is the convolution's input
+        # (its products accumulate in float32 either way).
+        low = (
+            matmul_dtype is not None
+            and features.dtype == torch.float32
+            and not torch.is_grad_enabled()
+        )
+        agg_dtype = matmul_dtype if low else features.dtype
+        nb_features = gather_points(features.to(agg_dtype), index)  # (B, M, k, C, A)
         relative = gather_points(positions, index) - centres.unsqueeze(2)
         w_pos = position_kernel_weights(relative, self.kernel_points, self.sigma) * mask
-        out = self.position_conv(aggregate(w_pos, nb_features), matmul_dtype)
+        out = self.position_conv(aggregate(w_pos.to(agg_dtype), nb_features), matmul_dtype)
         if self.normal_conv is not None:
             w_nrm = (
                 direction_kernel_weights(
@@ -526,7 +537,7 @@ class E2PNBlock(nn.Module):
                 )
                 * mask
             )
-            normal = self.normal_conv(aggregate(w_nrm, nb_features), matmul_dtype)
+            normal = self.normal_conv(aggregate(w_nrm.to(agg_dtype), nb_features), matmul_dtype)
             out = torch.cat([out, normal], dim=2)
         out = F.leaky_relu(equivariant_instance_norm(out), self.leaky_slope)
         skip = torch.einsum("bmca,cd->bmda", features[:, :m], self.skip)
