@@ -6,7 +6,8 @@ them on AMX tiles, where they are faster). Every val pair of the weights' select
 (``select_weights.validation_sets``: uniform SO(3) source rotations, 2 m) is registered once
 per precision, interleaved, and the script prints per set and precision: ``register`` RR and
 the network's own RR (the same calls' ``network_transformation``), the median call and encoder
-times, and the pairs on which the precisions disagree (McNemar's exact two-sided p on them).
+times (each call after a 0.25 s idle), and the pairs on which the precisions disagree
+(McNemar's exact two-sided p on them).
 
     python benchmarks/choose_precision.py [--mixed 32] [--kitti 16] [--mixed-extra 64]
 
@@ -31,6 +32,8 @@ from surfelcore.eval import is_success, registration_errors
 from surfelcore.nn import native_bfloat16
 
 PRECISIONS = ("float32", "bfloat16")
+SETTLE_S = 0.25
+"""Seconds idled before every timed call (see the loop)."""
 
 
 def mcnemar_p(only_a: int, only_b: int) -> float:
@@ -55,6 +58,10 @@ def main() -> None:
     for name, pairs in validation_sets(args.mixed, args.kitti, args.mixed_extra).items():
         for pair in pairs:
             for precision, config in configs.items():
+                # Idle first, as `surfelcore eval --settle` does: the NumPy work that builds a
+                # pair leaves OpenBLAS's worker busy-waiting ~0.1 s, which would take a core
+                # from the first precision timed after it (float32).
+                time.sleep(SETTLE_S)
                 t0 = time.perf_counter()
                 r = surfelcore.register(pair.source, pair.target, model=net, config=config)
                 seconds = time.perf_counter() - t0

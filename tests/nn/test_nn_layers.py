@@ -180,8 +180,9 @@ def test_nearest_neighbours_core_matches_torch_with_ties():
     # float32 input is searched in float64 all the same
     index32, _ = k_nearest(queries.float(), pts.float(), 6, 1.0)
     assert torch.equal(index32, k_nearest(queries, pts, 6, 1.0)[0])
-    with pytest.raises(ValueError, match="k must be in"):
-        k_nearest(queries, pts, pts.shape[1] + 1)
+    for bad in (0, pts.shape[1] + 1):
+        with pytest.raises(ValueError, match="k must be in"):
+            k_nearest(queries, pts, bad)
 
 
 def test_direction_weights_unoriented():

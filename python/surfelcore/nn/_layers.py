@@ -137,8 +137,9 @@ def k_nearest(
     Ordered by (squared distance, index), so a rotated copy of a cloud finds the same
     neighbours in the same order (float32 rounding would flip near-ties at the k-th place).
     CPU tensors go to the compiled core (a brute-force pass per query, the GIL released:
-    ``cdist`` + ``topk`` took ~5 ms for the encoder's first level); others take ``cdist`` and
-    ``topk`` on the device. Slots beyond the points in the ball hold index 0 and distance inf.
+    ``cdist`` + ``topk`` took ~5 ms for the encoder's first level); tensors on other devices
+    take the same distances and a stable sort there. Slots beyond the points in the ball hold
+    index 0 and distance inf.
 
     Parameters
     ----------
@@ -155,6 +156,8 @@ def k_nearest(
     distance2 : (B, M, k) float64 Tensor
         Squared distances summed from coordinate differences.
     """
+    if not 1 <= k <= points.shape[1]:
+        raise ValueError(f"k must be in [1, {points.shape[1]}] (the points), got {k}")
     if points.device.type == "cpu":
         from .. import _core
 
