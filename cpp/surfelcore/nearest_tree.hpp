@@ -11,8 +11,9 @@
 
 namespace surfelcore::detail {
 
-/// Target points per kd-tree leaf.
-inline constexpr std::size_t kLeafSize = 8;
+/// Target points per kd-tree leaf. The answer does not depend on it (see NearestTree); 16 took
+/// refine_pose on 13-22k surfels ~7 % faster than 8 (4: slower, 24 and 32: as 16).
+inline constexpr std::size_t kLeafSize = 16;
 
 /// Squared float32 distance accumulated x, y, z in float, as FLANN's L2_Simple does. The one
 /// formula of NearestTree: a hint's distance must be the very number a leaf scan would compute.
