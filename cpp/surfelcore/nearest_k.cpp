@@ -14,7 +14,7 @@ namespace surfelcore {
 
 namespace {
 
-/// One query: the distances to every point in a buffer (a loop the compiler vectorises), then
+/// One query: the distances to every point in a buffer (one tight loop, no branches), then
 /// one pass that keeps the k best in an ascending list. A point enters only when within the ball
 /// and strictly nearer than the current k-th, and shifts past entries strictly farther than
 /// itself, so equal distances stay in index order. With a ball radius few points qualify, and
