@@ -167,7 +167,7 @@ def test_ball_neighbours_match_brute_force(dtype):
         assert m in got  # a centre is its own neighbour
 
 
-def test_nearest_neighbours_core_matches_torch_with_ties():
+def test_k_nearest_core_matches_torch_with_ties():
     """The compiled search (CPU) and the torch one (other devices) give the same answer: the k
     smallest (distance, index) within the ball, on a grid full of equal distances."""
     grid = torch.stack(torch.meshgrid(*[torch.arange(5.0)] * 3, indexing="ij"), -1).view(1, -1, 3)
