@@ -119,7 +119,10 @@ std::vector<std::int64_t> farthest_point_sampling(const Points3f& points, std::s
   // few buckets instead of all m points. Same picks as the brute-force scan, ties included.
   std::vector<std::int64_t> order(m);
   std::iota(order.begin(), order.end(), std::int64_t{0});
-  const std::size_t leaf = std::max<std::size_t>(32, m / 2048);
+  // Every sample walks the list of buckets, so many small ones cost more than the few extra points
+  // a large one scans: 512 took 1,024 samples of 13-29k surfels 5.6-10.2 -> 3.0-5.1 ms against
+  // 32 (and 16,384 of 120k raw points 274 -> 58 ms); the picks do not depend on it.
+  const std::size_t leaf = std::max<std::size_t>(512, m / 2048);
   std::vector<Bucket> buckets = build_buckets(points.data(), order, leaf);
   std::vector<float> xyz(3 * m);  // the points in bucket order, for contiguous scans
   for (std::size_t i = 0; i < m; ++i) {

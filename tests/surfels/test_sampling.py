@@ -28,10 +28,11 @@ def test_fps_matches_reference_and_is_seeded():
     assert len(np.unique(a)) == 200
 
 
-@pytest.mark.parametrize("cloud", ["grid", "duplicates", "clusters", "line"])
+@pytest.mark.parametrize("cloud", ["grid", "duplicates", "clusters", "line", "scan"])
 def test_fps_skipping_buckets_matches_the_full_scan(cloud):
     # The sampler skips buckets whose box cannot get closer: on ties (a grid), duplicates, very
-    # uneven density and a degenerate (flat) box it must still pick what a full scan picks.
+    # uneven density, a degenerate (flat) box and a scan-sized cloud of many buckets (512 points
+    # each) it must still pick what a full scan picks.
     rng = np.random.default_rng(21)
     if cloud == "grid":
         pts = np.stack(np.meshgrid(*[np.arange(12)] * 3), -1).reshape(-1, 3)
@@ -43,9 +44,13 @@ def test_fps_skipping_buckets_matches_the_full_scan(cloud):
         pts = np.concatenate(
             [c + s * rng.normal(size=(700, 3)) for c, s in zip(centres, scales, strict=True)]
         )
-    else:
+    elif cloud == "line":
         pts = np.zeros((2500, 3))
         pts[:, 0] = np.round(rng.uniform(0, 30, 2500), 1)
+    else:  # a LiDAR-like density: dense near the origin, sparse far away, a ground plane
+        r = 80.0 * rng.random(30_000) ** 2
+        phi = rng.uniform(0, 2 * np.pi, 30_000)
+        pts = np.stack([r * np.cos(phi), r * np.sin(phi), rng.normal(0, 0.05, 30_000)], -1)
     pts = np.ascontiguousarray(pts, dtype=np.float32)
     a = surfelcore.farthest_point_sampling(pts, 600, seed=5)
     np.testing.assert_array_equal(a, numpy_fps(pts, 600, int(a[0])))
