@@ -20,6 +20,20 @@ SHARED_DATA = Path(
 )
 
 
+@pytest.fixture(autouse=True)
+def seeded_torch():
+    """Every test starts from torch seed 0. torch seeds its default generator at random in each
+    process, so a test that builds an untrained network got another one on every run (one
+    compared near-tied scores across precisions and failed about one run in sixteen). Only
+    when the test's module has imported torch: the NumPy-only tests never load it."""
+    import sys
+
+    torch = sys.modules.get("torch")
+    if torch is not None:
+        torch.manual_seed(0)
+    yield
+
+
 def shared_file(*parts: str) -> Path:
     path = SHARED_DATA.joinpath(*parts)
     if not path.is_file():

@@ -145,6 +145,26 @@ def test_register_far_from_the_origin_succeeds_as_near_it(shift):
         assert np.linalg.norm(H[:3, 3] - (shift - H[:3, :3] @ shift)) < 50.0
 
 
+def test_the_cheap_near_check_only_ever_agrees_with_the_local_frame_rule():
+    """register skips the centroids (a float64 copy of each scan) when every coordinate is
+    small: that may only happen where the exact rule would keep the caller's frame."""
+    from surfelcore.config import REGISTER_DEFAULTS
+    from surfelcore.registration._register import _local_origin, _surely_near, _valid_xyz
+
+    limit = REGISTER_DEFAULTS.local_frame_distance
+    rng = np.random.default_rng(3)
+    near = rng.uniform(-50, 50, (500, 4)).astype(np.float32)
+    assert _surely_near(near, limit) and _surely_near(near[:0], limit)
+    cases = [near + [[c, 0, 0, 0]] for c in (500.0, 560.0, 990.0, 1010.0, 3e5)]
+    nan = near.copy()
+    nan[0, 1] = np.nan
+    cases += [nan, near.tolist() + [[1.0]], np.full((5, 2), 1.0)]
+    for cloud in cases:
+        if _surely_near(cloud, limit):
+            assert _local_origin(_valid_xyz(cloud), _valid_xyz(cloud), REGISTER_DEFAULTS) is None
+    assert not _surely_near(cases[4], limit) and not _surely_near(nan, limit)
+
+
 def test_local_frame_round_trip_and_threshold():
     """Near the origin register keeps the caller's frame (poses unchanged); far from it the
     local pose maps back exactly: T_caller @ p == origin + T_local @ (p - origin)."""

@@ -115,7 +115,12 @@ def test_network_pose_on_real_arrays_with_the_default_model(hdl32_pair):
     np.testing.assert_array_equal(
         network_input(surfelcore.make_surfels(src), 1024).positions, s.positions
     )
-    pred = net.predict(s, surfelcore.make_surfels(tgt, num_surfels=1024), top_k=3)
+    # (in the precision register multiplies in: bfloat16 and float32 scores differ by ~0.01,
+    # enough to reorder an untrained network's near-tied hypotheses)
+    precision = surfelcore.config.REGISTER_DEFAULTS.network_precision
+    pred = net.predict(
+        s, surfelcore.make_surfels(tgt, num_surfels=1024), top_k=3, precision=precision
+    )
     np.testing.assert_allclose(pred.hypotheses, result.hypotheses, atol=1e-6)
 
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import math
 import os
 import time
 from concurrent.futures import ThreadPoolExecutor
@@ -264,6 +265,26 @@ def _valid_xyz(value: object) -> np.ndarray | None:
     return xyz[np.all(np.isfinite(xyz), axis=1) & np.any(xyz != 0.0, axis=1)]
 
 
+def _surely_near(value: object, distance: float) -> bool:
+    """True when every coordinate of ``value`` (raw points or surfels) is finite and so small
+    that every point, hence any centroid of them, lies within ``distance`` of the origin: then
+    :func:`_local_origin` would say None, without the float64 copy and masks of
+    :func:`_valid_xyz` (8 ms for a 120k-point KITTI scan; this is two passes, ~0.5 ms). False
+    decides nothing: the exact rule runs."""
+    arr = value.positions if isinstance(value, Surfels) else value
+    try:
+        arr = np.asarray(arr)
+    except Exception:  # noqa: BLE001 - ragged input: the exact rule returns None for it
+        return False
+    if arr.ndim != 2 or arr.shape[1] not in (3, 4) or arr.dtype.kind not in "fiu":
+        return False
+    if len(arr) == 0:
+        return True
+    xyz = arr[:, :3]
+    reach = max(float(xyz.max()), -float(xyz.min()))  # NaN or inf: not near
+    return bool(reach * math.sqrt(3.0) * (1.0 + 1e-9) <= distance)
+
+
 def _centroid(xyz: np.ndarray | None) -> np.ndarray | None:
     return xyz.mean(axis=0) if xyz is not None and len(xyz) else None
 
@@ -460,11 +481,9 @@ def register(
     timings: dict[str, float] = {}
     # Far from the origin: shift both clouds before make_surfels, whose float32 surfels would
     # lose centimetres there, and whose sensor (like the correlation's box) sits at the origin.
-    xyz = {"source": _valid_xyz(source), "target": _valid_xyz(target)}
-    for name, value in (("source", source), ("target", target)):
-        if not isinstance(value, Surfels):  # surfels: checked below, with the refinement
-            _check_enough(name, xyz[name], value)
-    origin = _local_origin(xyz["source"], xyz["target"], config)
+    origin = None
+    if not all(_surely_near(v, config.local_frame_distance) for v in (source, target)):
+        origin = _local_origin(_valid_xyz(source), _valid_xyz(target), config)
     if origin is not None:
         source, target = _to_local(source, origin), _to_local(target, origin)
 
@@ -491,7 +510,13 @@ def register(
         cloud_threads = max(1, total_threads // workers)
 
         def prepare(name: str, value: object) -> tuple[Surfels, SurfelBatch]:
-            s = as_surfels(value, name, cloud_threads)
+            try:
+                s = as_surfels(value, name, cloud_threads)
+            except ValueError:
+                # Too few valid points is a register message (make_surfels would speak of a k
+                # the caller never passed); counted only here, on the way to an error.
+                _check_enough(name, _valid_xyz(value), value)
+                raise
             if refine:
                 _check_enough(name, None, s)  # e.g. 200 points in two voxels
             batch = SurfelBatch.from_surfels(
