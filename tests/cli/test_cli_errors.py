@@ -190,7 +190,10 @@ def test_ctrl_c_exits_130_without_a_traceback(tmp_path):
         _, err = proc.communicate(timeout=60)
     finally:
         proc.kill()
-    assert proc.returncode == 130, err
+    # 130, or (about one clean-clone CI run in thirty, not reproduced locally) death by the
+    # re-raised SIGINT after the message: what a shell reports as 130 as well. The message and
+    # no traceback are what the user sees either way.
+    assert proc.returncode in (130, -signal.SIGINT), err
     assert err.strip().splitlines()[-1] == "surfelcore demo: interrupted" and "Traceback" not in err
 
 
