@@ -248,20 +248,28 @@ def _search_mode(config: RegisterConfig, net: SurfelRegNet) -> str:
     return "fallback" if net.config.head == "correspondence" else "always"
 
 
+def _xyz_view(value: object) -> np.ndarray | None:
+    """The (N, 3) coordinates of raw points or surfel positions, without a copy; None when the
+    input is not an array of points (make_surfels names the problem then)."""
+    if isinstance(value, Surfels):
+        return value.positions
+    try:
+        arr = np.asarray(value)
+    except Exception:  # noqa: BLE001 - ragged input: as_surfels raises the named error
+        return None
+    if arr.ndim != 2 or arr.shape[1] not in (3, 4) or arr.dtype.kind not in "fiu":
+        return None
+    return arr[:, :3]
+
+
 def _valid_xyz(value: object) -> np.ndarray | None:
     """float64 (x, y, z) of the finite rows of raw points or surfel positions that are not the
     (0, 0, 0) no-return placeholder (what make_surfels would use); None when the input is not an
-    array of points (make_surfels names the problem then)."""
-    if isinstance(value, Surfels):
-        xyz = value.positions.astype(np.float64)
-    else:
-        try:
-            arr = np.asarray(value)
-        except Exception:  # noqa: BLE001 - ragged input: as_surfels raises the named error
-            return None
-        if arr.ndim != 2 or arr.shape[1] not in (3, 4) or arr.dtype.kind not in "fiu":
-            return None
-        xyz = arr[:, :3].astype(np.float64)
+    array of points."""
+    xyz = _xyz_view(value)
+    if xyz is None:
+        return None
+    xyz = xyz.astype(np.float64)
     return xyz[np.all(np.isfinite(xyz), axis=1) & np.any(xyz != 0.0, axis=1)]
 
 
@@ -269,18 +277,13 @@ def _surely_near(value: object, distance: float) -> bool:
     """True when every coordinate of ``value`` (raw points or surfels) is finite and so small
     that every point, hence any centroid of them, lies within ``distance`` of the origin: then
     :func:`_local_origin` would say None, without the float64 copy and masks of
-    :func:`_valid_xyz` (8 ms for a 120k-point KITTI scan; this is two passes, ~0.5 ms). False
+    :func:`_valid_xyz` (8 ms for a 120k-point KITTI scan; this is two passes, ~1 ms). False
     decides nothing: the exact rule runs."""
-    arr = value.positions if isinstance(value, Surfels) else value
-    try:
-        arr = np.asarray(arr)
-    except Exception:  # noqa: BLE001 - ragged input: the exact rule returns None for it
+    xyz = _xyz_view(value)
+    if xyz is None:
         return False
-    if arr.ndim != 2 or arr.shape[1] not in (3, 4) or arr.dtype.kind not in "fiu":
-        return False
-    if len(arr) == 0:
+    if len(xyz) == 0:
         return True
-    xyz = arr[:, :3]
     reach = max(float(xyz.max()), -float(xyz.min()))  # NaN or inf: not near
     return bool(reach * math.sqrt(3.0) * (1.0 + 1e-9) <= distance)
 
