@@ -64,6 +64,11 @@ def _net(cfg: ModelConfig | None = None) -> SurfelRegNet:
     with torch.no_grad():
         for p in net.head.residual.parameters():
             p.normal_(0.0, 0.3)
+        # Likewise the context: its output map and distance biases start at zero.
+        if net.head.context is not None:
+            for p in net.head.context.parameters():
+                if p.dim() and not p.abs().sum():
+                    p.normal_(0.0, 0.3)
     return net
 
 
@@ -143,11 +148,20 @@ def test_correspondence_config_and_parameter_budget():
     count = sum(p.numel() for p in net.parameters())
     assert 400_000 < count <= 980_000, count
     assert not hasattr(net, "attention")  # no global path in this model
+    assert net.head.context is None  # v2's architecture: no context unless asked for
+    # The context's fields keep v2's digest at their defaults (the bundled card records it).
+    assert ModelConfig(head="correspondence", corr_context_layers=0).digest() == cfg.digest()
+    with_context = SurfelRegNet(ModelConfig(head="correspondence", corr_context_layers=2))
+    count = sum(p.numel() for p in with_context.parameters())
+    assert count <= 980_000, count
     for bad, match in (
         ({"corr_level": 4}, "corr_level"),
         ({"corr_top_k": 0}, "corr_top_k"),
         ({"corr_inlier_ratio": 0.0}, "corr_inlier_ratio"),
         ({"corr_channels": True}, "corr_channels"),
+        ({"corr_context_layers": -1}, "corr_context_layers"),
+        ({"corr_context_heads": 0}, "corr_context_heads"),
+        ({"corr_context_heads": 5}, "must divide corr_descriptor"),
     ):
         with pytest.raises(ValueError, match=match):
             ModelConfig(head="correspondence", **bad)
@@ -182,6 +196,55 @@ def test_descriptors_invariant_and_features_permute_for_all_60(f64):
     assert desc.std(dim=1).min() > 1e-3  # surfels get distinct descriptors
 
 
+def test_context_descriptors_invariant_for_all_60_rotations_of_either_cloud(f64):
+    net = _net(corr_config(corr_context_layers=2))
+    (pos, nrm, w), (tp, tn, tw), _ = _pair_for_pose_tests(net)
+    p, q = rotate_batch(T.rotations, pos, nrm, torch.float64)
+    src, tgt = _batch(p.numpy(), q.numpy(), w), _batch(tp, tn, tw, count=60)
+    with torch.no_grad():
+        fs, ft = net.level_features(src, tgt, net.frame(src, tgt))
+        cs, ct = net.head.with_context(fs, ft)
+    for plain, context in ((fs, cs), (ft, ct)):
+        d = context.descriptors
+        err = (d - d[:1]).abs().max()
+        assert err <= 1e-10, f"context descriptor invariance error {err:.2e}"
+        np.testing.assert_allclose(d.norm(dim=-1), 1.0, atol=1e-12)
+        # Trained (here: random) context weights do change the descriptors.
+        assert (d - plain.descriptors).abs().max() > 1e-2
+    # Rotating the target instead: the source's descriptors stay those of the unrotated pair.
+    with torch.no_grad():
+        fs2, ft2 = net.level_features(tgt, src, net.frame(tgt, src))
+        cs2, _ = net.head.with_context(fs2, ft2)
+    err = (cs2.descriptors - cs2.descriptors[:1]).abs().max()
+    assert err <= 1e-10, f"context descriptor invariance error {err:.2e}"
+
+
+def test_an_untrained_context_passes_the_descriptors_through():
+    torch.manual_seed(0)
+    net = SurfelRegNet(corr_config(corr_context_layers=1)).eval()
+    (pos, nrm, w), (tp, tn, tw), _ = _pair_for_pose_tests(net)
+    src, tgt = _batch(pos, nrm, w), _batch(tp, tn, tw)
+    with torch.no_grad():
+        fs, ft = net.level_features(src, tgt, net.frame(src, tgt))
+        cs, ct = net.head.with_context(fs, ft)
+    torch.testing.assert_close(cs.descriptors, fs.descriptors, rtol=0, atol=1e-6)
+    torch.testing.assert_close(ct.descriptors, ft.descriptors, rtol=0, atol=1e-6)
+
+
+def test_geometric_embedding_classes(f64):
+    from surfelcore.nn import geometric_embedding
+
+    # Spacing 2 m: distances 0, 0.75, 2, 8 and 1000 spacings from the first point.
+    pos = torch.tensor([[0, 0, 0], [1.5, 0, 0], [0, 4.0, 0], [0, 0, 16.0], [2000.0, 0, 0]])
+    nrm = torch.tensor([[0, 0, 1.0], [0, 0, -1.0], [1.0, 0, 0], [0, 0.6, 0.8], [0, 0, 1.0]])
+    classes = geometric_embedding(pos[None], nrm[None], torch.tensor([2.0]), 16, 4)[0, 0]
+    # Buckets: < 0.5 spacing -> 0; then half octaves from 0.5: 0.75 -> 2, 2 -> 5, 8 -> 9;
+    # the last bucket takes everything beyond. Angle bins of |cos| in quarters.
+    assert classes.tolist() == [0 * 4 + 3, 2 * 4 + 3, 5 * 4 + 0, 9 * 4 + 3, 15 * 4 + 3]
+    cos_bin = geometric_embedding(pos[None], nrm[None], torch.tensor([2.0]), 16, 4)[0, 3, 0] % 4
+    assert int(cos_bin) == 3  # |cos| = 0.8 -> bin 3
+
+
 def test_rotation_scores_peak_at_h_for_target_rotated_by_h(f64):
     net = _net()
     f = _rotated_level_features(net).features  # cloud rotated by every h
@@ -212,10 +275,16 @@ def _pair_for_pose_tests(net: SurfelRegNet):
 
 
 @pytest.mark.parametrize(
-    ("plane", "seeds"), [(0, 0), (2, 3)], ids=["procrustes", "seeded+point-to-plane"]
+    ("plane", "seeds", "context"),
+    [(0, 0, 0), (2, 3, 0), (2, 0, 2)],
+    ids=["procrustes", "seeded+point-to-plane", "context"],
 )
-def test_votes_hypotheses_and_pose_equivariant_under_source_rotation(f64, plane, seeds):
-    net = _net(corr_config(corr_plane_iterations=plane, corr_seed_rounds=seeds))
+def test_votes_hypotheses_and_pose_equivariant_under_source_rotation(f64, plane, seeds, context):
+    net = _net(
+        corr_config(
+            corr_plane_iterations=plane, corr_seed_rounds=seeds, corr_context_layers=context
+        )
+    )
     (pos, nrm, w), (tp, tn, tw), _ = _pair_for_pose_tests(net)
     p, q = rotate_batch(T.rotations, pos, nrm, torch.float64)
     src = _batch(p.numpy(), q.numpy(), w)
@@ -244,10 +313,16 @@ def test_votes_hypotheses_and_pose_equivariant_under_source_rotation(f64, plane,
 
 
 @pytest.mark.parametrize(
-    ("plane", "seeds"), [(0, 0), (2, 3)], ids=["procrustes", "seeded+point-to-plane"]
+    ("plane", "seeds", "context"),
+    [(0, 0, 0), (2, 3, 0), (2, 0, 2)],
+    ids=["procrustes", "seeded+point-to-plane", "context"],
 )
-def test_votes_and_pose_equivariant_under_target_rotation(f64, plane, seeds):
-    net = _net(corr_config(corr_plane_iterations=plane, corr_seed_rounds=seeds))
+def test_votes_and_pose_equivariant_under_target_rotation(f64, plane, seeds, context):
+    net = _net(
+        corr_config(
+            corr_plane_iterations=plane, corr_seed_rounds=seeds, corr_context_layers=context
+        )
+    )
     (pos, nrm, w), (tp, tn, tw), _ = _pair_for_pose_tests(net)
     p, q = rotate_batch(T.rotations, tp, tn, torch.float64)
     src = _batch(pos, nrm, w, count=60)

@@ -289,3 +289,34 @@ def test_surfelcore_train_runs_the_correspondence_loop_for_that_head(tmp_path, m
     model = load_model(export / "surfelregnet-v2.pt")
     assert model.config.head == "correspondence" and model.config.num_points == 128
     assert (export / "model_card.json").is_file()
+
+
+def test_context_trains_on_frozen_features_and_keeps_the_rest_bitwise(tmp_path, mixed_cache):
+    from surfelcore import load_model
+    from surfelcore.nn import ModelConfig, SurfelRegNet, save_model
+    from surfelcore.train._context import train_context
+
+    torch.manual_seed(5)
+    start = SurfelRegNet(ModelConfig(num_points=128, head="correspondence"))
+    init = save_model(start, tmp_path / "init.pt")
+    context = {"corr_context_layers": 1, "corr_context_keys": 16}
+    base = dict(MIXED, cache_dir=str(mixed_cache), log_every=1, batch_size=2, warmup_steps=1)
+    config = TrainConfig(
+        out_dir=str(tmp_path / "ctx"), steps=3, init_weights=str(init), model=context, **base
+    )
+    card = train_context(config, augmentations=1, progress=False)
+    assert card["samples"] == 2 and card["steps"] == 3
+    assert np.isfinite(card["final_loss_mean_last_log"])
+    tuned = load_model(tmp_path / "ctx" / "surfelregnet-context.pt")
+    assert tuned.config.corr_context_layers == 1 and tuned.config.corr_context_keys == 16
+    before, after = start.state_dict(), tuned.state_dict()
+    for name, value in after.items():
+        if name.startswith(("head.context.", "head.describe", "head.match_log_scale")):
+            continue
+        assert torch.equal(value, before[name]), name  # the encoder and the rest: frozen
+    assert tuned.head.context.out.weight.abs().sum() > 0  # the context moved off zero
+    assert not torch.equal(after["head.describe.weight"], before["head.describe.weight"])
+    # The features were cached and are read back, not recomputed.
+    assert list((mixed_cache).glob("context-*-aug0.pt"))
+    with pytest.raises(ValueError, match="corr_context_layers"):
+        train_context(config.with_overrides(model={}), augmentations=1, progress=False)

@@ -11,6 +11,7 @@ require("torch", feature="surfelcore.nn")
 from ._attention import AttentionOutput, CrossAttention, DescriptorCorrelation, cross_attention
 from ._checkpoint import load_model, save_model
 from ._config import LayerConfig, ModelConfig
+from ._context import GeometricContext, geometric_embedding
 from ._correspondence import (
     CorrespondenceHead,
     CorrespondenceLoss,
@@ -81,6 +82,7 @@ __all__ = [
     "E2PNBlock",
     "E2PNEncoder",
     "FlattenHead",
+    "GeometricContext",
     "GroupCorrelationHead",
     "GroupTables",
     "HeadOutput",
@@ -105,6 +107,7 @@ __all__ = [
     "equivariant_instance_norm",
     "farthest_point_order",
     "gather_points",
+    "geometric_embedding",
     "group_tables",
     "huber_point_loss",
     "k_nearest",

@@ -103,6 +103,9 @@ _ADDED_LATER: dict[str, Any] = {
     "corr_residual": True,
     "corr_plane_iterations": 3,
     "corr_seed_rounds": 0,
+    "corr_context_layers": 0,
+    "corr_context_heads": 4,
+    "corr_context_keys": 0,
 }
 """ModelConfig fields newer than the v1 weights, with the default that reproduces v1."""
 
@@ -180,6 +183,14 @@ class ModelConfig:
         chosen on the simulated validation split: median TE 32 -> 9 cm).
     corr_seed_rounds : int
         Reweighted Procrustes rounds on every hypothesis before verification (no parameters).
+    corr_context_layers : int
+        Blocks of invariant self- and cross-attention over the two clouds' descriptors before
+        matching (:class:`~surfelcore.nn.GeometricContext`; 0: none, as in v2).
+    corr_context_heads : int
+        Attention heads of those blocks (a divisor of ``corr_descriptor``).
+    corr_context_keys : int
+        Each surfel attends to this many of each cloud's first (farthest-point) surfels
+        (0: to all of them).
     """
 
     num_points: int = 1024
@@ -210,6 +221,9 @@ class ModelConfig:
     corr_residual: bool = True
     corr_plane_iterations: int = 3
     corr_seed_rounds: int = 0
+    corr_context_layers: int = 0
+    corr_context_heads: int = 4
+    corr_context_keys: int = 0
 
     def __post_init__(self) -> None:
         if not isinstance(self.layers, (list, tuple)) or not 1 <= len(self.layers) <= _MAX_LAYERS:
@@ -283,10 +297,25 @@ class ModelConfig:
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
                 raise ValueError(f"ModelConfig.{name} must be a positive integer, got {value!r}")
-        for name in ("corr_plane_iterations", "corr_seed_rounds"):
+        for name in (
+            "corr_plane_iterations",
+            "corr_seed_rounds",
+            "corr_context_layers",
+            "corr_context_keys",
+        ):
             p = getattr(self, name)
             if isinstance(p, bool) or not isinstance(p, int) or p < 0:
                 raise ValueError(f"ModelConfig.{name} must be an integer >= 0, got {p!r}")
+        heads = self.corr_context_heads
+        if isinstance(heads, bool) or not isinstance(heads, int) or heads < 1:
+            raise ValueError(
+                f"ModelConfig.corr_context_heads must be a positive integer, got {heads!r}"
+            )
+        if self.corr_descriptor % heads:
+            raise ValueError(
+                f"ModelConfig.corr_context_heads ({heads}) must divide corr_descriptor "
+                f"({self.corr_descriptor})"
+            )
         if not self.corr_inlier_ratio > 0:
             raise ValueError(
                 f"ModelConfig.corr_inlier_ratio must be positive, got {self.corr_inlier_ratio!r}"

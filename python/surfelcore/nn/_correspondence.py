@@ -32,6 +32,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
+from ._context import GeometricContext
 from ._decoder import rotation_scores
 from ._geometry import bound_rotation_vector, so3_exp
 from ._group import IcosahedralGroup
@@ -399,6 +400,12 @@ class CorrespondenceHead(nn.Module):
     residual : bool
         Learn the in-cell residual (False: ``R_ij = G_{g*}``).
     leaky_slope : float
+    context_layers : int
+        Blocks of :class:`~surfelcore.nn.GeometricContext` between the two clouds'
+        descriptors before matching (0: none, the v2 architecture).
+    context_heads : int
+    context_keys : int
+        Keys per cloud of the context's attention (0: every surfel).
     """
 
     def __init__(
@@ -415,6 +422,9 @@ class CorrespondenceHead(nn.Module):
         plane_iterations: int = 0,
         seed_rounds: int = 0,
         leaky_slope: float = 0.2,
+        context_layers: int = 0,
+        context_heads: int = 4,
+        context_keys: int = 0,
     ) -> None:
         super().__init__()
         self.group = IcosahedralGroup()
@@ -434,6 +444,11 @@ class CorrespondenceHead(nn.Module):
         # Learnt inverse temperatures of the two softmaxes (log scale, positive by construction).
         self.match_log_scale = nn.Parameter(torch.tensor(math.log(10.0)))
         self.rotation_log_scale = nn.Parameter(torch.tensor(math.log(10.0)))
+        self.context = (
+            GeometricContext(descriptor, context_layers, context_heads, keys=context_keys or None)
+            if context_layers
+            else None
+        )
         self.residual = None
         if residual:
             # No bias: a constant alpha_a gives omega = alpha sum_a v_a = 0 (the vertices sum
@@ -472,6 +487,22 @@ class CorrespondenceHead(nn.Module):
         pooled = torch.cat([x.mean(2), x.amax(2)], dim=-1)  # invariant to the anchor order
         d = self.describe2(F.leaky_relu(self.describe(pooled), self.leaky_slope))
         return LevelFeatures(metres, normals, weights, x, F.normalize(d, dim=-1))
+
+    def with_context(
+        self, source: LevelFeatures, target: LevelFeatures, source_spacing: Tensor | None = None
+    ) -> tuple[LevelFeatures, LevelFeatures]:
+        """Both clouds' features with their descriptors passed through the context."""
+        if self.context is None:
+            return source, target
+        if source_spacing is None:
+            source_spacing = point_spacing(source.positions, source.weights)
+        ds, dt = self.context(
+            (source.positions, source.normals, source.weights, source.descriptors),
+            (target.positions, target.normals, target.weights, target.descriptors),
+            source_spacing,
+            point_spacing(target.positions, target.weights),
+        )
+        return source._replace(descriptors=ds), target._replace(descriptors=dt)
 
     # -- rotation per correspondence -------------------------------------------------------
 
@@ -531,7 +562,8 @@ class CorrespondenceHead(nn.Module):
         ----------
         source, target : LevelFeatures
         timings : dict, optional
-            Receives seconds for "matching", "rotation", "hypotheses", "procrustes".
+            Receives seconds for "context" (with a context), "matching", "rotation",
+            "hypotheses", "procrustes".
 
         Returns
         -------
@@ -544,6 +576,10 @@ class CorrespondenceHead(nn.Module):
             if timings is not None:
                 timings[name] = timings.get(name, 0.0) + clock[-1] - clock[-2]
 
+        spacing = point_spacing(source.positions, source.weights)  # (B,)
+        if self.context is not None:
+            source, target = self.with_context(source, target, spacing)
+            tick("context")
         b, m = source.descriptors.shape[:2]
         rows = torch.arange(b, device=source.positions.device)[:, None]
         # 3. matching: dual-softmax, mutual maxima first, top K.
@@ -587,7 +623,7 @@ class CorrespondenceHead(nn.Module):
         )
         hyp_r = torch.cat([corr_rot, cell_r], dim=1)  # (B, H, 3, 3)
         hyp_t = torch.cat([one_t, cell_t], dim=1)
-        tau = self.inlier_ratio * point_spacing(source.positions, source.weights)  # (B,)
+        tau = self.inlier_ratio * spacing
         with torch.no_grad():
             # Local-to-global seeds: every hypothesis gets reweighted Procrustes rounds on the
             # matches it explains (window 2^r tau shrinking to tau), so a seed whose feature

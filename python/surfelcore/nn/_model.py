@@ -272,6 +272,9 @@ class SurfelRegNet(nn.Module):
                 seed_rounds=c.corr_seed_rounds,
                 residual=c.corr_residual,
                 leaky_slope=c.leaky_slope,
+                context_layers=c.corr_context_layers,
+                context_heads=c.corr_context_heads,
+                context_keys=c.corr_context_keys,
             )
             return
         self.attention: nn.Module = (

@@ -1,0 +1,225 @@
+"""Geometric context for the surfel descriptors: invariant self- and cross-attention.
+
+Each matching-level surfel's descriptor only sees its encoder neighbourhood, so repeated
+structure (poles, façades, a corridor's walls) gives many equally good matches. Following
+GeoTransformer (``docs: equivariant-correspondences.md``), the descriptors of both clouds attend
+to each other before matching:
+
+- **self-attention** within a cloud, its logits biased by an embedding of each pair's distance
+  (in units of the cloud's point spacing) and of the angle between their normals: where the
+  others are, not only what they look like;
+- **cross-attention** from each cloud to the other one (no geometry: the clouds' frames are
+  unrelated).
+
+Every input is rotation invariant (descriptors pooled over the group, distances, unoriented
+normal angles), so the output is too, and the head stays exactly equivariant. The last map
+starts at zero, so an untrained context returns the descriptors unchanged.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor, nn
+
+__all__ = ["GeometricContext", "geometric_embedding"]
+
+
+def geometric_embedding(
+    positions: Tensor,
+    normals: Tensor,
+    spacing: Tensor,
+    buckets: int = 16,
+    angle_bins: int = 4,
+    keys: int | None = None,
+) -> Tensor:
+    """Invariant pair classes of one cloud: distance bucket x normal-angle bin.
+
+    Distances are bucketed by half octaves from half a point spacing (bucket 0: nearer than
+    that, including the surfel itself; the last bucket: everything beyond), the angle between
+    the two normals (unoriented, ``|n_i . n_j|``) in ``angle_bins`` equal bins. A learnt table
+    per layer turns each class into a bias per attention head: a gather instead of a kernel
+    expansion (a 16-kernel RBF embedding of 512 x 512 pairs took ~100 ms per cloud).
+
+    Parameters
+    ----------
+    positions, normals : (B, M, 3) Tensor
+    spacing : (B,) Tensor
+        Metres per unit (the cloud's point spacing): the classes are scale free.
+    buckets, angle_bins : int
+    keys : int, optional
+        Classes against the first ``keys`` surfels only (default: all M).
+
+    Returns
+    -------
+    (B, M, K) int64 Tensor
+        ``bucket * angle_bins + bin``, in ``[0, buckets * angle_bins)``.
+    """
+    # Distances from coordinate differences (not cdist's expanded form), so rotated copies
+    # of a cloud get the same classes up to the rounding of the coordinates themselves.
+    k = positions.shape[1] if keys is None else min(int(keys), positions.shape[1])
+    r2 = sum(
+        (x.unsqueeze(2) - x[:, None, :k]).square() for x in positions.unbind(-1)
+    )  # per coordinate: three contiguous (M, K) passes
+    r = r2.sqrt() / spacing.view(-1, 1, 1)
+    bucket = (2.0 * torch.log2(r.clamp_min(1e-12) / 0.5)).floor().clamp(-1, buckets - 2) + 1
+    cos = (normals @ normals[:, :k].transpose(1, 2)).abs()
+    angle = (cos * angle_bins).floor().clamp(0, angle_bins - 1)
+    return (bucket * angle_bins + angle).long()
+
+
+class _Attention(nn.Module):
+    """Multi-head attention with an optional additive bias per head."""
+
+    def __init__(self, channels: int, heads: int) -> None:
+        super().__init__()
+        self.heads = heads
+        self.qkv = nn.Linear(channels, 3 * channels)
+        self.out = nn.Linear(channels, channels)
+
+    def forward(self, x: Tensor, y: Tensor, bias: Tensor | None, key_mask: Tensor) -> Tensor:
+        b, m, c = x.shape
+        h = self.heads
+        q = F.linear(x, self.qkv.weight[:c], self.qkv.bias[:c])
+        kv = F.linear(y, self.qkv.weight[c:], self.qkv.bias[c:])
+        k, v = kv.split(c, dim=-1)
+
+        def split(t: Tensor) -> Tensor:
+            return t.view(b, -1, h, c // h).transpose(1, 2)  # (B, h, M, c/h)
+
+        logits = split(q) @ split(k).transpose(-1, -2) * (1.0 / math.sqrt(c // h))
+        if bias is not None:
+            logits = logits + bias
+        if not bool(key_mask.all()):
+            logits = logits.masked_fill(~key_mask[:, None, None, :], -math.inf)
+        att = torch.softmax(logits, dim=-1) @ split(v)
+        return self.out(att.transpose(1, 2).reshape(b, m, c))
+
+
+class _ContextLayer(nn.Module):
+    def __init__(self, channels: int, heads: int, geometry: int, hidden: int) -> None:
+        super().__init__()
+        self.bias = nn.Parameter(torch.zeros(geometry, heads))
+        self.self_norm = nn.LayerNorm(channels)
+        self.self_attention = _Attention(channels, heads)
+        self.cross_norm = nn.LayerNorm(channels)
+        self.cross_attention = _Attention(channels, heads)
+        self.ffn_norm = nn.LayerNorm(channels)
+        self.ffn = nn.Sequential(
+            nn.Linear(channels, hidden), nn.GELU(), nn.Linear(hidden, channels)
+        )
+
+    def forward(
+        self,
+        x: Tensor,
+        y: Tensor,
+        geo_x: Tensor,
+        geo_y: Tensor,
+        mask_x: Tensor,
+        mask_y: Tensor,
+    ) -> tuple[Tensor, Tensor]:
+        kx, ky = mask_x.shape[1], mask_y.shape[1]  # keys: each cloud's first surfels
+        bias_x = self.bias[geo_x].permute(0, 3, 1, 2)  # (B, heads, M, K)
+        bias_y = self.bias[geo_y].permute(0, 3, 1, 2)
+        hx, hy = self.self_norm(x), self.self_norm(y)
+        x = x + self.self_attention(hx, hx[:, :kx], bias_x, mask_x)
+        y = y + self.self_attention(hy, hy[:, :ky], bias_y, mask_y)
+        hx, hy = self.cross_norm(x), self.cross_norm(y)
+        # Both directions read the other cloud's state before this update (symmetric).
+        x, y = (
+            x + self.cross_attention(hx, hy[:, :ky], None, mask_y),
+            y + self.cross_attention(hy, hx[:, :kx], None, mask_x),
+        )
+        x = x + self.ffn(self.ffn_norm(x))
+        y = y + self.ffn(self.ffn_norm(y))
+        return x, y
+
+
+class GeometricContext(nn.Module):
+    """Self- and cross-attention over two clouds' invariant descriptors (GeoTransformer-like).
+
+    Parameters
+    ----------
+    channels : int
+        Descriptor width D.
+    layers : int
+        Self + cross + feed-forward blocks.
+    heads : int
+    buckets, angle_bins : int
+        Pair classes of :func:`geometric_embedding`.
+    keys : int, optional
+        Every surfel attends to the first ``keys`` surfels of each cloud only (a farthest-point
+        prefix: spread over the whole scan), which costs ``M * keys`` instead of ``M^2``
+        (default: all of them).
+    hidden : int
+        Feed-forward width.
+    """
+
+    def __init__(
+        self,
+        channels: int,
+        layers: int = 2,
+        heads: int = 4,
+        buckets: int = 16,
+        angle_bins: int = 4,
+        hidden: int = 128,
+        keys: int | None = None,
+    ) -> None:
+        super().__init__()
+        if channels % heads:
+            raise ValueError(f"channels ({channels}) must be a multiple of heads ({heads})")
+        self.buckets, self.angle_bins = int(buckets), int(angle_bins)
+        self.keys = None if keys is None else int(keys)
+        self.layers = nn.ModuleList(
+            _ContextLayer(channels, heads, buckets * angle_bins, hidden) for _ in range(layers)
+        )
+        self.norm = nn.LayerNorm(channels)
+        self.out = nn.Linear(channels, channels)
+        nn.init.zeros_(self.out.weight)  # untrained: the descriptors pass unchanged
+        nn.init.zeros_(self.out.bias)
+
+    def forward(
+        self,
+        source: tuple[Tensor, Tensor, Tensor, Tensor],
+        target: tuple[Tensor, Tensor, Tensor, Tensor],
+        source_spacing: Tensor,
+        target_spacing: Tensor,
+    ) -> tuple[Tensor, Tensor]:
+        """Unit descriptors of both clouds with context.
+
+        Parameters
+        ----------
+        source, target : tuple of Tensor
+            ``(positions (B, M, 3), normals (B, M, 3), weights (B, M), descriptors (B, M, D))``.
+            Surfels with zero weight are not attended to (unless no surfel has weight).
+        source_spacing, target_spacing : (B,) Tensor
+            Each cloud's point spacing (metres).
+
+        Returns
+        -------
+        (B, M, D), (B, N, D) Tensor
+            Unit norm.
+        """
+        (ps, ns, ws, ds), (pt, nt, wt, dt) = source, target
+        geo_s = geometric_embedding(
+            ps, ns, source_spacing, self.buckets, self.angle_bins, self.keys
+        )
+        geo_t = geometric_embedding(
+            pt, nt, target_spacing, self.buckets, self.angle_bins, self.keys
+        )
+
+        def key_mask(w: Tensor) -> Tensor:
+            mask = w > 0
+            return mask | ~mask.any(dim=1, keepdim=True)
+
+        keys = ds.shape[1] if self.keys is None else self.keys
+        mask_s, mask_t = key_mask(ws[:, :keys]), key_mask(wt[:, :keys])
+        x, y = ds, dt
+        for layer in self.layers:
+            x, y = layer(x, y, geo_s, geo_t, mask_s, mask_t)
+        return (
+            F.normalize(ds + self.out(self.norm(x)), dim=-1),
+            F.normalize(dt + self.out(self.norm(y)), dim=-1),
+        )
