@@ -440,8 +440,11 @@ def test_interpolation_soft_targets_and_labels(f64):
     assert ignore[0, 0].tolist() == [False, True, False]  # the neighbour is not a negative
 
 
-def test_gradients_flow_through_every_stage():
-    net = _net().train()
+@pytest.mark.parametrize("context", [0, 1], ids=["v2", "context"])
+def test_gradients_flow_through_every_stage(context):
+    """End to end: with a context, the correspondence loss trains it too (and the encoder
+    below it)."""
+    net = _net(corr_config(corr_context_layers=context)).train()
     (pos, nrm, w), (tp, tn, tw), (R, t) = _pair_for_pose_tests(net)
     src, tgt = _batch(pos, nrm, w), _batch(tp, tn, tw)
     pose = torch.eye(4)[None].clone()
