@@ -162,6 +162,8 @@ def test_correspondence_config_and_parameter_budget():
         ({"corr_context_layers": -1}, "corr_context_layers"),
         ({"corr_context_heads": 0}, "corr_context_heads"),
         ({"corr_context_heads": 5}, "must divide corr_descriptor"),
+        ({"corr_context_layers": 17}, "corr_context_layers"),  # a hostile checkpoint's config
+        ({"corr_context_keys": True}, "corr_context_keys"),
     ):
         with pytest.raises(ValueError, match=match):
             ModelConfig(head="correspondence", **bad)

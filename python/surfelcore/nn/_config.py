@@ -297,24 +297,18 @@ class ModelConfig:
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
                 raise ValueError(f"ModelConfig.{name} must be a positive integer, got {value!r}")
-        for name in (
-            "corr_plane_iterations",
-            "corr_seed_rounds",
-            "corr_context_layers",
-            "corr_context_keys",
-        ):
+        for name in ("corr_plane_iterations", "corr_seed_rounds"):
             p = getattr(self, name)
             if isinstance(p, bool) or not isinstance(p, int) or p < 0:
                 raise ValueError(f"ModelConfig.{name} must be an integer >= 0, got {p!r}")
-        heads = self.corr_context_heads
-        if isinstance(heads, bool) or not isinstance(heads, int) or heads < 1:
+        # Bounded: a checkpoint's config is untrusted, and each block is a module to build.
+        _check_int("ModelConfig", "corr_context_layers", self.corr_context_layers, (0, 16))
+        _check_int("ModelConfig", "corr_context_heads", self.corr_context_heads, (1, 64))
+        _check_int("ModelConfig", "corr_context_keys", self.corr_context_keys, (0, 65536))
+        if self.corr_descriptor % self.corr_context_heads:
             raise ValueError(
-                f"ModelConfig.corr_context_heads must be a positive integer, got {heads!r}"
-            )
-        if self.corr_descriptor % heads:
-            raise ValueError(
-                f"ModelConfig.corr_context_heads ({heads}) must divide corr_descriptor "
-                f"({self.corr_descriptor})"
+                f"ModelConfig.corr_context_heads ({self.corr_context_heads}) must divide "
+                f"corr_descriptor ({self.corr_descriptor})"
             )
         if not self.corr_inlier_ratio > 0:
             raise ValueError(
