@@ -221,6 +221,24 @@ def test_context_descriptors_invariant_for_all_60_rotations_of_either_cloud(f64)
     assert err <= 1e-10, f"context descriptor invariance error {err:.2e}"
 
 
+@pytest.mark.parametrize("keys", [0, 24])
+def test_context_takes_clouds_of_different_sizes(keys):
+    torch.manual_seed(0)
+    net = _net(corr_config(corr_context_layers=1, corr_context_keys=keys))
+    (pos, nrm, w), (tp, tn, tw), _ = _pair_for_pose_tests(net)
+    w = np.array(w, copy=True)
+    w[:5] = 0.0  # invalid surfels are not attended to
+    src, tgt = _batch(pos[:96], nrm[:96], w[:96]), _batch(tp, tn, tw)
+    with torch.no_grad():
+        fs, ft = net.level_features(src, tgt, net.frame(src, tgt))
+        cs, ct = net.head.with_context(fs, ft)
+        out = net.correspond(src, tgt)
+    assert cs.descriptors.shape[:2] == fs.descriptors.shape[:2] != ft.descriptors.shape[:2]
+    assert ct.descriptors.shape == ft.descriptors.shape
+    assert torch.isfinite(cs.descriptors).all() and torch.isfinite(ct.descriptors).all()
+    assert torch.isfinite(out.rotation).all()
+
+
 def test_an_untrained_context_passes_the_descriptors_through():
     torch.manual_seed(0)
     net = SurfelRegNet(corr_config(corr_context_layers=1)).eval()

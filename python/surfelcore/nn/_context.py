@@ -214,8 +214,8 @@ class GeometricContext(nn.Module):
             mask = w > 0
             return mask | ~mask.any(dim=1, keepdim=True)
 
-        keys = ds.shape[1] if self.keys is None else self.keys
-        mask_s, mask_t = key_mask(ws[:, :keys]), key_mask(wt[:, :keys])
+        # Each cloud's own key count (the two clouds may differ in size).
+        mask_s, mask_t = key_mask(ws[:, : self.keys]), key_mask(wt[:, : self.keys])
         x, y = ds, dt
         for layer in self.layers:
             x, y = layer(x, y, geo_s, geo_t, mask_s, mask_t)
