@@ -73,7 +73,7 @@ install-check: setup
 	  s = surfelcore.make_surfels(np.random.default_rng(0).uniform(-20, 20, (5000, 3))); \
 	  print('make_surfels without extras:', len(s), 'surfels')"
 	cd build/install-check && venv/bin/python -c "import surfelcore.nn" 2>&1 | tail -1 | grep "pip install 'surfelcore\[nn\]'"
-	build/install-check/venv/bin/python -m zipfile -l build/install-check/surfelcore-*.whl | grep -q "surfelcore/nn/weights/surfelregnet-v2.pt"
+	build/install-check/venv/bin/python -m zipfile -l build/install-check/surfelcore-*.whl | grep -q "surfelcore/nn/weights/surfelregnet-v3.pt"
 	@echo "wheel ships the bundled weights"
 
 lint:

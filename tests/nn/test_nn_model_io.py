@@ -115,7 +115,7 @@ def test_bundled_weights_are_looked_up_as_package_resources(monkeypatch):
         load_model()
 
 
-@pytest.mark.parametrize("version", ["v1", "v2"])
+@pytest.mark.parametrize("version", ["v1", "v2", "v3"])
 def test_bundled_model_config_keeps_the_digest_its_card_records(version):
     """Fields added to ModelConfig after a version shipped (at their defaults) leave its digest
     as the model card recorded it at training time."""

@@ -286,7 +286,9 @@ def test_surfelcore_train_runs_the_correspondence_loop_for_that_head(tmp_path, m
     subprocess.run(args, check=True, capture_output=True, text=True, env=env)
     logged = json.loads((out / "metrics.jsonl").read_text().splitlines()[0])
     assert {"descriptor", "rotation", "pose"} <= set(logged)
-    model = load_model(export / "surfelregnet-v2.pt")
+    from surfelcore.nn._checkpoint import bundled_weights_name
+
+    model = load_model(export / bundled_weights_name())
     assert model.config.head == "correspondence" and model.config.num_points == 128
     assert (export / "model_card.json").is_file()
 

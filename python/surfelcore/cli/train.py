@@ -90,11 +90,12 @@ class _Optional(Check):
 
 
 def _export_name(correspondence: bool) -> str:
-    """File name of the exported weights: that of the bundled weights of the same head (v2 for
-    the correspondence head, v1 for the global ones), so the folder can stand in for them."""
+    """File name of the exported weights: that of the bundled weights of the same head (the
+    default version for the correspondence head, v1 for the global ones), so the folder can
+    stand in for them."""
     from surfelcore.nn._checkpoint import bundled_weights_name
 
-    return bundled_weights_name("v2" if correspondence else "v1")
+    return bundled_weights_name(None if correspondence else "v1")
 
 
 def run(args: argparse.Namespace) -> int:

@@ -35,9 +35,9 @@ __all__ = [
 
 CHECKPOINT_FORMAT = "surfelcore.SurfelRegNet"
 FORMAT_VERSION = 1
-WEIGHTS_VERSION = "v2"
+WEIGHTS_VERSION = "v3"
 """Version of the bundled weights that :func:`load_model` loads by default."""
-BUNDLED_VERSIONS = ("v1", "v2")
+BUNDLED_VERSIONS = ("v1", "v2", "v3")
 """Every version of weights that ships in the package (``load_model(version=...)``)."""
 
 

@@ -89,7 +89,8 @@ class _Attention(nn.Module):
         def split(t: Tensor) -> Tensor:
             return t.view(b, -1, h, c // h).transpose(1, 2)  # (B, h, M, c/h)
 
-        logits = split(q) @ split(k).transpose(-1, -2) * (1.0 / math.sqrt(c // h))
+        # The scale on the queries (M x c) rather than on the logits (M x K per head).
+        logits = split(q * (1.0 / math.sqrt(c // h))) @ split(k).transpose(-1, -2)
         if bias is not None:
             logits = logits + bias
         if not bool(key_mask.all()):
@@ -99,6 +100,12 @@ class _Attention(nn.Module):
 
 
 class _ContextLayer(nn.Module):
+    """Self-attention (geometry-biased), cross-attention, feed-forward; pre-norm residuals.
+
+    Works on both clouds as one batch ``z = [source; target]`` of ``2B``: the cross-attention's
+    partner of row ``b`` is row ``b + B`` and back (:func:`_swap`), so every product runs once.
+    """
+
     def __init__(self, channels: int, heads: int, geometry: int, hidden: int) -> None:
         super().__init__()
         self.bias = nn.Parameter(torch.zeros(geometry, heads))
@@ -111,30 +118,21 @@ class _ContextLayer(nn.Module):
             nn.Linear(channels, hidden), nn.GELU(), nn.Linear(hidden, channels)
         )
 
-    def forward(
-        self,
-        x: Tensor,
-        y: Tensor,
-        geo_x: Tensor,
-        geo_y: Tensor,
-        mask_x: Tensor,
-        mask_y: Tensor,
-    ) -> tuple[Tensor, Tensor]:
-        kx, ky = mask_x.shape[1], mask_y.shape[1]  # keys: each cloud's first surfels
-        bias_x = self.bias[geo_x].permute(0, 3, 1, 2)  # (B, heads, M, K)
-        bias_y = self.bias[geo_y].permute(0, 3, 1, 2)
-        hx, hy = self.self_norm(x), self.self_norm(y)
-        x = x + self.self_attention(hx, hx[:, :kx], bias_x, mask_x)
-        y = y + self.self_attention(hy, hy[:, :ky], bias_y, mask_y)
-        hx, hy = self.cross_norm(x), self.cross_norm(y)
-        # Both directions read the other cloud's state before this update (symmetric).
-        x, y = (
-            x + self.cross_attention(hx, hy[:, :ky], None, mask_y),
-            y + self.cross_attention(hy, hx[:, :kx], None, mask_x),
-        )
-        x = x + self.ffn(self.ffn_norm(x))
-        y = y + self.ffn(self.ffn_norm(y))
-        return x, y
+    def forward(self, z: Tensor, classes: Tensor, key_mask: Tensor) -> Tensor:
+        keys = key_mask.shape[1]  # each cloud's first surfels
+        # A row gather (embedding) is ~2x faster here than advanced indexing of the table.
+        bias = F.embedding(classes, self.bias).permute(0, 3, 1, 2)  # (2B, heads, M, K)
+        h = self.self_norm(z)
+        z = z + self.self_attention(h, h[:, :keys], bias, key_mask)
+        h = self.cross_norm(z)
+        z = z + self.cross_attention(h, _swap(h)[:, :keys], None, _swap(key_mask))
+        return z + self.ffn(self.ffn_norm(z))
+
+
+def _swap(z: Tensor) -> Tensor:
+    """``[source; target]`` -> ``[target; source]`` along the batch axis."""
+    half = len(z) // 2
+    return torch.cat([z[half:], z[:half]])
 
 
 class GeometricContext(nn.Module):
@@ -203,23 +201,33 @@ class GeometricContext(nn.Module):
             Unit norm.
         """
         (ps, ns, ws, ds), (pt, nt, wt, dt) = source, target
-        geo_s = geometric_embedding(
-            ps, ns, source_spacing, self.buckets, self.angle_bins, self.keys
-        )
-        geo_t = geometric_embedding(
-            pt, nt, target_spacing, self.buckets, self.angle_bins, self.keys
-        )
+        m, n = ds.shape[1], dt.shape[1]
+        size = max(m, n)
 
-        def key_mask(w: Tensor) -> Tensor:
-            mask = w > 0
-            return mask | ~mask.any(dim=1, keepdim=True)
+        def padded(t: Tensor) -> Tensor:  # (B, M, ...) -> (B, size, ...) with zeros
+            extra = size - t.shape[1]
+            if not extra:
+                return t
+            return torch.cat([t, t.new_zeros(t.shape[0], extra, *t.shape[2:])], dim=1)
 
-        # Each cloud's own key count (the two clouds may differ in size).
-        mask_s, mask_t = key_mask(ws[:, : self.keys]), key_mask(wt[:, : self.keys])
-        x, y = ds, dt
+        # Both clouds as one batch; a smaller cloud is padded with surfels no one attends to.
+        pos, nrm, d = (torch.cat([padded(a), padded(b)]) for a, b in ((ps, pt), (ns, nt), (ds, dt)))
+        real = torch.cat(
+            [
+                padded(torch.ones_like(ws, dtype=torch.bool)),
+                padded(torch.ones_like(wt, dtype=torch.bool)),
+            ]
+        )
+        spacing = torch.cat([source_spacing, target_spacing])
+        classes = geometric_embedding(pos, nrm, spacing, self.buckets, self.angle_bins, self.keys)
+        keys = classes.shape[2]
+        valid = torch.cat([padded(ws), padded(wt)])[:, :keys] > 0
+        real = real[:, :keys]
+        # Surfels with weight are the keys; a cloud with none attends to all its own.
+        key_mask = valid | (real & ~valid.any(dim=1, keepdim=True))
+        z = d
         for layer in self.layers:
-            x, y = layer(x, y, geo_s, geo_t, mask_s, mask_t)
-        return (
-            F.normalize(ds + self.out(self.norm(x)), dim=-1),
-            F.normalize(dt + self.out(self.norm(y)), dim=-1),
-        )
+            z = layer(z, classes, key_mask)
+        out = F.normalize(d + self.out(self.norm(z)), dim=-1)
+        b = len(ds)
+        return out[:b, :m], out[b:, :n]
