@@ -167,7 +167,7 @@ def train_context(
 
     head = model.head
     torch.manual_seed(config.seed)
-    # The context starts as v2's head's descriptor MLP plus a zero residual (exactly v2).
+    # A fresh context (seeded) whose output map is zero: training starts at init_weights' model.
     head.context = type(head.context)(
         model_config.corr_descriptor,
         model_config.corr_context_layers,
