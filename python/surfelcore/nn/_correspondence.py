@@ -369,6 +369,46 @@ def correspondence_labels(
     return match, positive, ignore
 
 
+def anchor_pool(features: Tensor) -> Tensor:
+    """Mean and max over the 12 anchors of ``(..., 12, C)`` features: ``(..., 2C)``, invariant
+    to the anchor order (the descriptor MLP's input)."""
+    return torch.cat([features.mean(-2), features.amax(-2)], dim=-1)
+
+
+def descriptor_targets(
+    source: Tensor,
+    target: Tensor,
+    target_weights: Tensor,
+    transformation: Tensor,
+    positive_ratio: float,
+    negative_ratio: float,
+) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+    """The descriptor loss' positives: :func:`correspondence_labels` with radii in units of
+    the target level's point spacing.
+
+    Returns
+    -------
+    bi, si, ti : (P,) int64 Tensor
+        Batch, source and target index of each positive.
+    ignore : (B, M, N) bool Tensor
+    """
+    spacing = point_spacing(target, target_weights)
+    match, positive, ignore = correspondence_labels(
+        source, target, transformation, positive_ratio * spacing, negative_ratio * spacing
+    )
+    bi, si = positive.nonzero(as_tuple=True)
+    return bi, si, match[bi, si], ignore
+
+
+def dual_softmax_nll(logits: Tensor, ignore: Tensor, bi: Tensor, si: Tensor, ti: Tensor) -> Tensor:
+    """``-(log row-softmax + log column-softmax)`` at the positives, the near misses in
+    ``ignore`` left out of the denominators; mean over the positives (at least one)."""
+    masked = logits.masked_fill(ignore, -math.inf)
+    row = torch.log_softmax(masked, dim=2)[bi, si, ti]
+    col = torch.log_softmax(masked, dim=1)[bi, si, ti]
+    return -(row + col).mean()
+
+
 class CorrespondenceHead(nn.Module):
     """Equivariant matching, per-correspondence rotations, voting and weighted Procrustes.
 
@@ -484,9 +524,16 @@ class CorrespondenceHead(nn.Module):
         x = torch.cat(parts, dim=2).transpose(2, 3)  # (B, M, 12, sum C)
         x = F.leaky_relu(self.fuse(x), self.leaky_slope)
         x = F.leaky_relu(self.fuse2(x), self.leaky_slope)  # (B, M, 12, C)
-        pooled = torch.cat([x.mean(2), x.amax(2)], dim=-1)  # invariant to the anchor order
+        return LevelFeatures(metres, normals, weights, x, self.describe_pooled(anchor_pool(x)))
+
+    def describe_pooled(self, pooled: Tensor) -> Tensor:
+        """Unit invariant descriptors ``(..., D)`` from :func:`anchor_pool` output ``(..., 2C)``."""
         d = self.describe2(F.leaky_relu(self.describe(pooled), self.leaky_slope))
-        return LevelFeatures(metres, normals, weights, x, F.normalize(d, dim=-1))
+        return F.normalize(d, dim=-1)
+
+    def match_logits(self, source: Tensor, target: Tensor) -> Tensor:
+        """Scaled similarity ``(B, M, N)`` of unit descriptors (the dual-softmax input)."""
+        return (source @ target.transpose(1, 2)) * self.match_log_scale.exp()
 
     def with_context(
         self, source: LevelFeatures, target: LevelFeatures, source_spacing: Tensor | None = None
@@ -583,8 +630,7 @@ class CorrespondenceHead(nn.Module):
         b, m = source.descriptors.shape[:2]
         rows = torch.arange(b, device=source.positions.device)[:, None]
         # 3. matching: dual-softmax, mutual maxima first, top K.
-        logits = source.descriptors @ target.descriptors.transpose(1, 2)
-        logits = logits * self.match_log_scale.exp()
+        logits = self.match_logits(source.descriptors, target.descriptors)
         prob = torch.softmax(logits, dim=2) * torch.softmax(logits, dim=1)  # (B, M, N)
         with torch.no_grad():
             best_p, best_j = prob.max(dim=2)
@@ -793,25 +839,13 @@ class CorrespondenceLoss(nn.Module):
         src, tgt = output.source, output.target
         dtype = src.positions.dtype
         T = transformation.to(dtype)
-        spacing = point_spacing(tgt.positions, tgt.weights)
-        match, positive, ignore = correspondence_labels(
-            src.positions,
-            tgt.positions,
-            T,
-            self.positive_ratio * spacing,
-            self.negative_ratio * spacing,
+        bi, si, ti, ignore = descriptor_targets(
+            src.positions, tgt.positions, tgt.weights, T, self.positive_ratio, self.negative_ratio
         )
         zero = src.positions.new_zeros(())
-        bi, si = positive.nonzero(as_tuple=True)
-        ti = match[bi, si]
         count = len(bi)
         if count:
-            # Dual-softmax NLL: log of the row and the column softmax at the true match.
-            logits = output.match_logits
-            masked = logits.masked_fill(ignore, -math.inf)
-            row = torch.log_softmax(masked, dim=2)[bi, si, ti]
-            col = torch.log_softmax(masked, dim=1)[bi, si, ti]
-            descriptor = -(row + col).mean()
+            descriptor = dual_softmax_nll(output.match_logits, ignore, bi, si, ti)
             fs, ft = src.features[bi, si], tgt.features[bi, ti]
             rot_logits = head.pair_logits(fs, ft)
             targets = soft_rotation_targets(

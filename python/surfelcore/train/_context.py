@@ -24,7 +24,6 @@ from typing import Any
 
 import numpy as np
 import torch
-import torch.nn.functional as F
 
 from ._config import TrainConfig, load_config
 from ._data import TrainingPairs
@@ -54,6 +53,8 @@ def cached_context_features(
     ``w`` (the level's surfels) and ``pooled``: the fused features' mean and max over the 12
     anchors, the input of the descriptor MLP.
     """
+    from ..nn._correspondence import anchor_pool
+
     if cache_file is not None and cache_file.exists():
         return torch.load(cache_file, weights_only=True)
     rows = []
@@ -65,12 +66,11 @@ def cached_context_features(
             clouds = model.level_features(src, tgt, model.frame(src, tgt))
 
         def pack(f) -> dict[str, torch.Tensor]:  # noqa: ANN001 (LevelFeatures)
-            x = f.features[0]
             return {
                 "pos": f.positions[0].clone(),
                 "nrm": f.normals[0].clone(),
                 "w": f.weights[0].clone(),
-                "pooled": torch.cat([x.mean(1), x.amax(1)], -1).clone(),
+                "pooled": anchor_pool(f.features[0]).clone(),
             }
 
         rows.append((pack(clouds[0]), pack(clouds[1]), T[0].clone()))
@@ -86,32 +86,18 @@ def context_descriptor_loss(head, source: dict, target: dict, T: torch.Tensor) -
     ``source``/``target``: batched dicts of :func:`cached_context_features`; ``T`` (B, 4, 4).
     Returns NaN-free zero when the batch has no positive.
     """
-    from ..nn._correspondence import correspondence_labels, point_spacing
+    from ..nn._correspondence import descriptor_targets, dual_softmax_nll, point_spacing
 
-    def descriptors(cloud: dict) -> torch.Tensor:
-        hidden = F.leaky_relu(head.describe(cloud["pooled"]), head.leaky_slope)
-        return F.normalize(head.describe2(hidden), dim=-1)
-
-    sp_s = point_spacing(source["pos"], source["w"])
-    sp_t = point_spacing(target["pos"], target["w"])
     ds, dt = head.context(
-        (source["pos"], source["nrm"], source["w"], descriptors(source)),
-        (target["pos"], target["nrm"], target["w"], descriptors(target)),
-        sp_s,
-        sp_t,
+        (source["pos"], source["nrm"], source["w"], head.describe_pooled(source["pooled"])),
+        (target["pos"], target["nrm"], target["w"], head.describe_pooled(target["pooled"])),
+        point_spacing(source["pos"], source["w"]),
+        point_spacing(target["pos"], target["w"]),
     )
-    match, positive, ignore = correspondence_labels(
-        source["pos"], target["pos"], T, 0.5 * sp_t, 1.5 * sp_t
-    )
-    bi, si = positive.nonzero(as_tuple=True)
+    bi, si, ti, ignore = descriptor_targets(source["pos"], target["pos"], target["w"], T, 0.5, 1.5)
     if len(bi) == 0:
         return ds.sum() * 0.0
-    ti = match[bi, si]
-    logits = (ds @ dt.transpose(1, 2)) * head.match_log_scale.exp()
-    masked = logits.masked_fill(ignore, -math.inf)
-    row = torch.log_softmax(masked, 2)[bi, si, ti]
-    col = torch.log_softmax(masked, 1)[bi, si, ti]
-    return -(row + col).mean()
+    return dual_softmax_nll(head.match_logits(ds, dt), ignore, bi, si, ti)
 
 
 def train_context(
