@@ -281,6 +281,23 @@ def test_rotation_scores_peak_at_h_for_target_rotated_by_h(f64):
         np.testing.assert_allclose(logits[hh], base[:, MULT[INV[hh]]], rtol=0, atol=1e-10)
 
 
+POSE_CASES = pytest.mark.parametrize(
+    ("plane", "seeds", "context"),
+    [(0, 0, 0), (2, 3, 0), (2, 0, 2)],
+    ids=["procrustes", "seeded+point-to-plane", "context"],
+)
+"""Head variants the pose equivariance tests run on: point-to-plane rounds, seed rounds, and
+context blocks."""
+
+
+def _pose_net(plane: int, seeds: int, context: int) -> SurfelRegNet:
+    return _net(
+        corr_config(
+            corr_plane_iterations=plane, corr_seed_rounds=seeds, corr_context_layers=context
+        )
+    )
+
+
 def _pair_for_pose_tests(net: SurfelRegNet):
     """Source cloud and a different, partially overlapping target (a real matching problem)."""
     cfg = net.config
@@ -294,17 +311,9 @@ def _pair_for_pose_tests(net: SurfelRegNet):
     return (pos, nrm, w), (tp, tn, w), (R, t)
 
 
-@pytest.mark.parametrize(
-    ("plane", "seeds", "context"),
-    [(0, 0, 0), (2, 3, 0), (2, 0, 2)],
-    ids=["procrustes", "seeded+point-to-plane", "context"],
-)
+@POSE_CASES
 def test_votes_hypotheses_and_pose_equivariant_under_source_rotation(f64, plane, seeds, context):
-    net = _net(
-        corr_config(
-            corr_plane_iterations=plane, corr_seed_rounds=seeds, corr_context_layers=context
-        )
-    )
+    net = _pose_net(plane, seeds, context)
     (pos, nrm, w), (tp, tn, tw), _ = _pair_for_pose_tests(net)
     p, q = rotate_batch(T.rotations, pos, nrm, torch.float64)
     src = _batch(p.numpy(), q.numpy(), w)
@@ -332,17 +341,9 @@ def test_votes_hypotheses_and_pose_equivariant_under_source_rotation(f64, plane,
     np.testing.assert_allclose(one, one[0] @ G64.transpose(1, 2)[:, None], rtol=0, atol=tol)
 
 
-@pytest.mark.parametrize(
-    ("plane", "seeds", "context"),
-    [(0, 0, 0), (2, 3, 0), (2, 0, 2)],
-    ids=["procrustes", "seeded+point-to-plane", "context"],
-)
+@POSE_CASES
 def test_votes_and_pose_equivariant_under_target_rotation(f64, plane, seeds, context):
-    net = _net(
-        corr_config(
-            corr_plane_iterations=plane, corr_seed_rounds=seeds, corr_context_layers=context
-        )
-    )
+    net = _pose_net(plane, seeds, context)
     (pos, nrm, w), (tp, tn, tw), _ = _pair_for_pose_tests(net)
     p, q = rotate_batch(T.rotations, tp, tn, torch.float64)
     src = _batch(pos, nrm, w, count=60)
