@@ -211,23 +211,18 @@ class GeometricContext(nn.Module):
             return torch.cat([t, t.new_zeros(t.shape[0], extra, *t.shape[2:])], dim=1)
 
         # Both clouds as one batch; a smaller cloud is padded with surfels no one attends to.
-        pos, nrm, d = (torch.cat([padded(a), padded(b)]) for a, b in ((ps, pt), (ns, nt), (ds, dt)))
-        real = torch.cat(
-            [
-                padded(torch.ones_like(ws, dtype=torch.bool)),
-                padded(torch.ones_like(wt, dtype=torch.bool)),
-            ]
-        )
+        pos, nrm, d = (torch.cat([padded(x), padded(y)]) for x, y in ((ps, pt), (ns, nt), (ds, dt)))
         spacing = torch.cat([source_spacing, target_spacing])
         classes = geometric_embedding(pos, nrm, spacing, self.buckets, self.angle_bins, self.keys)
         keys = classes.shape[2]
         valid = torch.cat([padded(ws), padded(wt)])[:, :keys] > 0
-        real = real[:, :keys]
+        b = len(ds)
+        count = torch.tensor([m] * b + [n] * b, device=valid.device)
+        real = torch.arange(keys, device=valid.device) < count[:, None]  # not padding
         # Surfels with weight are the keys; a cloud with none attends to all its own.
         key_mask = valid | (real & ~valid.any(dim=1, keepdim=True))
         z = d
         for layer in self.layers:
             z = layer(z, classes, key_mask)
         out = F.normalize(d + self.out(self.norm(z)), dim=-1)
-        b = len(ds)
         return out[:b, :m], out[b:, :n]
