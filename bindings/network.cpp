@@ -1,11 +1,13 @@
 // SPDX-License-Identifier: MIT
 // Copyright (c) 2026 surfelcore developers
-// Binding of the network's exact float64 neighbourhoods (surfelcore.nn calls it on the
-// encoder's and the correspondence head's point sets). Arrays are borrowed; the GIL is released
-// around the search, so two clouds encoded on two Python threads search at once.
+// Bindings of the network's kernels: the exact float64 neighbourhoods (surfelcore.nn calls it on
+// the encoder's and the correspondence head's point sets) and the orbit sums of the anchor
+// convolutions. Arrays are borrowed; the GIL is released around the work, so two clouds encoded
+// on two Python threads run at once.
 #include <pybind11/numpy.h>
 #include <pybind11/pybind11.h>
 
+#include <algorithm>
 #include <cstdint>
 #include <stdexcept>
 #include <string>
@@ -13,6 +15,7 @@
 
 #include "arrays.hpp"
 #include "surfelcore/nearest_k.hpp"
+#include "surfelcore/orbit_bins.hpp"
 
 namespace surfelcore::bindings {
 
@@ -24,6 +27,62 @@ void check_batch(const DoubleArray& a, const char* name) {
   if (a.ndim() != 3 || a.shape(2) != 3) {
     throw std::invalid_argument(std::string(name) + " must have shape (B, N, 3)");
   }
+}
+
+/// bins (P, R, O, C) of grouped (P, K, C, A) under table (R, K, A): see orbit_bins.hpp.
+template <typename T>
+py::array_t<T> orbit_bins_of(const py::array_t<T>& grouped,
+                             const py::array_t<std::int64_t, py::array::c_style>& table,
+                             std::size_t orbits, int num_threads, py::object out) {
+  if (grouped.ndim() != 4) throw std::invalid_argument("grouped must have shape (P, K, C, A)");
+  if (table.ndim() != 3) throw std::invalid_argument("table must have shape (R, K, A)");
+  if (table.shape(1) != grouped.shape(1) || table.shape(2) != grouped.shape(3)) {
+    throw std::invalid_argument("table's (K, A) must match grouped's kernel and anchor axes");
+  }
+  if (orbits < 1) throw std::invalid_argument("orbits must be at least 1");
+  if (num_threads < 1) throw std::invalid_argument("num_threads must be at least 1");
+  // Each row's (K, C, A) block contiguous; rows may lie further apart (a slice of a wider
+  // aggregation), never closer.
+  const auto item = static_cast<py::ssize_t>(sizeof(T));
+  const py::ssize_t block = grouped.shape(1) * grouped.shape(2) * grouped.shape(3);
+  const bool inner = grouped.strides(3) == item && grouped.strides(2) == item * grouped.shape(3) &&
+                     grouped.strides(1) == item * grouped.shape(2) * grouped.shape(3);
+  const bool rows_ok = grouped.shape(0) <= 1 ||
+                       (grouped.strides(0) % item == 0 && grouped.strides(0) / item >= block);
+  if (!inner || !rows_ok) {
+    throw std::invalid_argument(
+        "grouped must be C-contiguous within each row (a row slice is fine)");
+  }
+  const auto row_stride =
+      static_cast<std::size_t>(grouped.shape(0) <= 1 ? block : grouped.strides(0) / item);
+  const auto p = static_cast<std::size_t>(grouped.shape(0));
+  const auto r = static_cast<std::size_t>(table.shape(0));
+  const auto c = static_cast<std::size_t>(grouped.shape(2));
+  const std::vector<py::ssize_t> shape{static_cast<py::ssize_t>(p), static_cast<py::ssize_t>(r),
+                                       static_cast<py::ssize_t>(orbits),
+                                       static_cast<py::ssize_t>(c)};
+  py::array_t<T> bins;
+  if (out.is_none()) {
+    bins = py::array_t<T>(shape);
+  } else {
+    // A caller's buffer, reused between calls: fresh pages cost as much as the sums here.
+    if (!py::isinstance<py::array_t<T>>(out)) {
+      throw std::invalid_argument("out must be an array of grouped's dtype");
+    }
+    bins = py::reinterpret_borrow<py::array_t<T>>(out);
+    const bool contiguous = (bins.flags() & py::array::c_style) != 0;
+    if (!contiguous || !bins.writeable() || bins.ndim() != 4 ||
+        !std::equal(shape.begin(), shape.end(), bins.shape())) {
+      throw std::invalid_argument("out must be a writeable C-contiguous (P, R, O, C) array");
+    }
+  }
+  {
+    py::gil_scoped_release release;
+    orbit_bins(grouped.data(), p, row_stride, static_cast<std::size_t>(grouped.shape(1)), c,
+               static_cast<std::size_t>(grouped.shape(3)), table.data(), r, orbits,
+               bins.mutable_data(), num_threads);
+  }
+  return bins;
 }
 
 }  // namespace
@@ -66,6 +125,17 @@ void define_network(py::module_& m) {
       "Exact k nearest rows of points (B, N, 3) within radius (inf: any) of each of queries "
       "(B, M, 3), float64, ordered by (squared distance, index): (index (B, M, k) int64, squared "
       "distance (B, M, k)); unfilled slots hold index 0 and distance inf.");
+
+  const char* orbit_doc =
+      "Orbit sums of an anchor convolution's input: bins (P, R, O, C) with bins[p, r, o, c] the "
+      "sum of grouped[p, k, c, a] (grouped (P, K, C, A), each row's block C-contiguous) over the "
+      "(k, a) with table[r, k, a] == o (table (R, K, A) int64, values in [0, orbits)); members "
+      "added in (k, a) order. out: an optional C-contiguous buffer of that shape and grouped's "
+      "dtype to write into (reused between calls).";
+  m.def("orbit_bins", &orbit_bins_of<float>, py::arg("grouped"), py::arg("table"),
+        py::arg("orbits"), py::arg("num_threads"), py::arg("out") = py::none(), orbit_doc);
+  m.def("orbit_bins", &orbit_bins_of<double>, py::arg("grouped"), py::arg("table"),
+        py::arg("orbits"), py::arg("num_threads"), py::arg("out") = py::none(), orbit_doc);
 }
 
 }  // namespace surfelcore::bindings

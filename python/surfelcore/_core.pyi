@@ -6,7 +6,7 @@ import collections.abc
 import numpy
 import numpy.typing
 import typing
-__all__: list[str] = ['RefineParams', 'build_info', 'farthest_point_sampling', 'knn_search', 'make_surfels', 'max_threads', 'nearest_k', 'refine_pose', 'voxel_downsample']
+__all__: list[str] = ['RefineParams', 'build_info', 'farthest_point_sampling', 'knn_search', 'make_surfels', 'max_threads', 'nearest_k', 'orbit_bins', 'refine_pose', 'voxel_downsample']
 class RefineParams:
     """
     Every knob of the C++ refinement. The defaults are surfelcore.config.RefineConfig's; fields of the same name mean the same in the same units. Keywords set fields by name.
@@ -104,6 +104,16 @@ def max_threads() -> int:
 def nearest_k(points: typing.Annotated[numpy.typing.ArrayLike, numpy.float64], queries: typing.Annotated[numpy.typing.ArrayLike, numpy.float64], k: typing.SupportsInt | typing.SupportsIndex, radius: typing.SupportsFloat | typing.SupportsIndex, num_threads: typing.SupportsInt | typing.SupportsIndex) -> tuple[numpy.typing.NDArray[numpy.int64], numpy.typing.NDArray[numpy.float64]]:
     """
     Exact k nearest rows of points (B, N, 3) within radius (inf: any) of each of queries (B, M, 3), float64, ordered by (squared distance, index): (index (B, M, k) int64, squared distance (B, M, k)); unfilled slots hold index 0 and distance inf.
+    """
+@typing.overload
+def orbit_bins(grouped: typing.Annotated[numpy.typing.ArrayLike, numpy.float32], table: typing.Annotated[numpy.typing.ArrayLike, numpy.int64], orbits: typing.SupportsInt | typing.SupportsIndex, num_threads: typing.SupportsInt | typing.SupportsIndex, out: typing.Any = None) -> numpy.typing.NDArray[numpy.float32]:
+    """
+    Orbit sums of an anchor convolution's input: bins (P, R, O, C) with bins[p, r, o, c] the sum of grouped[p, k, c, a] (grouped (P, K, C, A), each row's block C-contiguous) over the (k, a) with table[r, k, a] == o (table (R, K, A) int64, values in [0, orbits)); members added in (k, a) order. out: an optional C-contiguous buffer of that shape and grouped's dtype to write into (reused between calls).
+    """
+@typing.overload
+def orbit_bins(grouped: typing.Annotated[numpy.typing.ArrayLike, numpy.float64], table: typing.Annotated[numpy.typing.ArrayLike, numpy.int64], orbits: typing.SupportsInt | typing.SupportsIndex, num_threads: typing.SupportsInt | typing.SupportsIndex, out: typing.Any = None) -> numpy.typing.NDArray[numpy.float64]:
+    """
+    Orbit sums of an anchor convolution's input: bins (P, R, O, C) with bins[p, r, o, c] the sum of grouped[p, k, c, a] (grouped (P, K, C, A), each row's block C-contiguous) over the (k, a) with table[r, k, a] == o (table (R, K, A) int64, values in [0, orbits)); members added in (k, a) order. out: an optional C-contiguous buffer of that shape and grouped's dtype to write into (reused between calls).
     """
 def refine_pose(src_positions: typing.Annotated[numpy.typing.ArrayLike, numpy.float32], src_normals: typing.Annotated[numpy.typing.ArrayLike, numpy.float32], src_weights: typing.Annotated[numpy.typing.ArrayLike, numpy.float32], tgt_positions: typing.Annotated[numpy.typing.ArrayLike, numpy.float32], tgt_normals: typing.Annotated[numpy.typing.ArrayLike, numpy.float32], tgt_weights: typing.Annotated[numpy.typing.ArrayLike, numpy.float32], initials: typing.Annotated[numpy.typing.ArrayLike, numpy.float64], params: RefineParams) -> list:
     ...

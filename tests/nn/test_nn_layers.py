@@ -67,17 +67,67 @@ def test_dense_and_orbit_forms_agree(branch, tol):
 
 
 @pytest.mark.parametrize("branch", ["position", "normal"])
-def test_kernel_conv_is_exactly_equivariant(branch, tol):
+@pytest.mark.parametrize(
+    "channels, inference", [(3, False), (16, True)], ids=["dense-autograd", "orbit-sums"]
+)
+def test_kernel_conv_is_exactly_equivariant(branch, channels, inference, tol):
     kperm = PERMS[branch]
-    conv = KernelConv(3, 4, kperm)
-    g = torch.randn(1, 6, kperm.shape[1], 3, 12)
-    out = conv(g)
-    for e in range(60):
-        ie = T.inv[e]
-        # Rotating the input by e: G'(k, a) = G(e^-1 k, e^-1 a).
-        rotated = g[..., PERM[ie]][:, :, torch.tensor(kperm[ie])]
-        expected = out[..., PERM[ie]]
-        assert (conv(rotated) - expected).abs().max() <= tol * out.abs().max()
+    conv = KernelConv(channels, 4, kperm)
+    g = torch.randn(1, 6, kperm.shape[1], channels, 12)
+    with torch.set_grad_enabled(not inference):
+        assert conv.uses_orbit_product(g) == inference
+        out = conv(g)
+        for e in range(60):
+            ie = T.inv[e]
+            # Rotating the input by e: G'(k, a) = G(e^-1 k, e^-1 a).
+            rotated = g[..., PERM[ie]][:, :, torch.tensor(kperm[ie])]
+            expected = out[..., PERM[ie]]
+            assert (conv(rotated) - expected).abs().max() <= tol * out.abs().max()
+
+
+@pytest.mark.parametrize("branch", ["position", "normal"])
+def test_inference_sums_the_orbits_and_agrees_with_the_dense_product(branch, dtype, tol):
+    # Without autograd on the CPU the convolution sums its input over the weight's orbits in
+    # the core, then multiplies by the unexpanded weight (blocks of 32 surfels: 74 rows here
+    # make two full blocks and a partial one); under autograd it runs the dense product.
+    torch.manual_seed(0)
+    kperm = PERMS[branch]
+    nk = kperm.shape[1]
+    conv = KernelConv(16, 7, kperm)
+    wide = torch.randn(2, 37, nk + 3, 16, 12)
+    g = wide[:, :, :nk]  # a slice along the kernel axis: the core reads it in place
+    dense = conv(g)
+    assert not conv.uses_orbit_product(g) and dense.requires_grad
+    with torch.no_grad():
+        assert conv.uses_orbit_product(g)
+        fast = conv(g)
+        assert fast.equal(conv(g.contiguous()))
+        dense_again = KernelConv(16, 7, kperm, "orbit")
+        dense_again.load_state_dict(conv.state_dict())
+        assert dense_again(g).equal(fast)  # orbit mode: the same inference
+    assert fast.shape == dense.shape == (2, 37, 7, 12)
+    assert (fast - dense).abs().max() <= 10 * tol * dense.abs().max()
+    # The orbit form of the weight follows an in-place update, as the expanded one does.
+    with torch.no_grad():
+        conv.weight.mul_(2.0)
+        assert (conv(g) - 2.0 * fast).abs().max() <= 10 * tol * fast.abs().max()
+    # Few input channels (the first layer's occupancy) keep the dense product.
+    assert not KernelConv(1, 7, kperm).uses_orbit_product(torch.zeros(1, 2, nk, 1, 12))
+
+
+def test_orbit_sums_name_bad_input():
+    table, orbits = kernel_orbits(PERMS["position"])
+    g = np.zeros((4, 13, 8, 12), dtype=np.float32)
+    with pytest.raises(ValueError, match="table values"):
+        surfelcore._core.orbit_bins(g, np.full_like(table, orbits), orbits, 1)
+    with pytest.raises(ValueError, match="match grouped"):
+        surfelcore._core.orbit_bins(g[:, :12], table, orbits, 1)
+    with pytest.raises(ValueError, match="contiguous"):
+        surfelcore._core.orbit_bins(g[..., ::-1], table, orbits, 1)
+    with pytest.raises(ValueError, match="out must be"):
+        surfelcore._core.orbit_bins(g, table, orbits, 1, np.empty((4, 12, orbits, 7), np.float32))
+    with pytest.raises(ValueError, match="out must be"):
+        surfelcore._core.orbit_bins(g, table, orbits, 1, np.empty((4, 12, orbits, 8)))
 
 
 def block_inputs(n: int, channels: int, dtype: torch.dtype):

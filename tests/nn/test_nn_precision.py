@@ -73,9 +73,11 @@ def test_bfloat16_products_are_close_and_only_at_float32_inference():
     assert low.dtype == torch.float32 and low.equal(again)  # deterministic
     assert not low.equal(exact)
     assert (low - exact).norm() / exact.norm() < 1e-2
-    # Under autograd the float32 product runs and gradients reach the weight.
+    # Under autograd the float32 (dense) product runs and gradients reach the weight; inference
+    # sums the orbits first (KernelConv.orbit_product): the same sums in another order.
     out = conv(grouped, torch.bfloat16)
-    assert out.equal(exact)
+    assert out.dtype == torch.float32
+    assert (out - exact).abs().max() <= 1e-5 * exact.abs().max()
     out.square().sum().backward()
     assert conv.weight.grad is not None
     # The cast weight is cached, and follows an in-place update of the weight.

@@ -312,11 +312,21 @@ class KernelConv(nn.Module):
         order, columns in the output's, so neither side needs a copy) and does a single matrix
         product; "orbit" sums G into its orbit bins with a fixed 0/1
         matrix and multiplies by the unexpanded ``(O * C, D)`` weight. The results agree; dense
-        measured faster on a 2-core CPU for every layer of the default model.
+        measured faster on a 2-core CPU for every layer of the default model. Either mode
+        runs inference without autograd on the CPU (float32 or float64 products) as
+        :meth:`orbit_product`: the orbit sums in the compiled core, then the unexpanded weight,
+        ~4x fewer multiplications than the dense product.
     """
 
     expand_index: Tensor
     orbit_sum: Tensor
+
+    #: Below this many input channels the dense product is cheaper than summing the orbits (the
+    #: first layer's single occupancy channel: 0.7 against 1.1 ms for 512 surfels).
+    ORBIT_SUMS_MIN_CHANNELS = 8
+    #: Surfels per orbit-sum block: the sums of a block stay in cache for their product (all of
+    #: them at once, 28 MB for a 64-channel layer of 256 surfels, took 60 % longer).
+    ORBIT_SUMS_BLOCK = 32
 
     def __init__(
         self, in_channels: int, out_channels: int, kernel_perm: np.ndarray, mode: str = "dense"
@@ -325,13 +335,15 @@ class KernelConv(nn.Module):
         if mode not in ("dense", "orbit"):
             raise ValueError(f"mode must be 'dense' or 'orbit', got {mode!r}")
         table, num_orbits = kernel_orbits(kernel_perm)
+        self.orbit_table = np.ascontiguousarray(table)  # (12 r, K, 12 a): the core's input
         self.in_channels = in_channels
         self.out_channels = out_channels
         self.num_kernel = kernel_perm.shape[1]
         self.num_orbits = num_orbits
         self.mode = mode
-        # Expanded weight per dtype (None: the weight's own), with the weight's identity.
-        self._cache: dict[torch.dtype | None, tuple[tuple, Tensor]] = {}
+        # Expanded weight per dtype (None: the weight's own) and the orbit form ("orbit"), each
+        # with the weight's identity.
+        self._cache: dict[torch.dtype | str | None, tuple[tuple, Tensor]] = {}
         self.weight = nn.Parameter(torch.empty(in_channels, num_orbits, out_channels))
         # Fan-in of one output: every (channel, anchor, kernel point) triple.
         nn.init.normal_(
@@ -349,6 +361,72 @@ class KernelConv(nn.Module):
             torch.from_numpy(r * num_orbits + table.reshape(-1)),
         ] = 1.0
         self.register_buffer("orbit_sum", summing, persistent=False)
+
+    def orbit_weight(self) -> Tensor:
+        """The unexpanded weight as ``(O * C, D)``, rows (orbit, channel), for
+        :meth:`orbit_product` (detached, cached until the weight changes)."""
+        w = self.weight
+        key = (w.data_ptr(), w._version, w.dtype, w.device)
+        cached = self._cache.get("orbit")
+        if cached is None or cached[0] != key:
+            flat = w.detach().permute(1, 0, 2).reshape(self.num_orbits * self.in_channels, -1)
+            cached = self._cache["orbit"] = (key, flat.contiguous())
+        return cached[1]
+
+    def uses_orbit_product(self, grouped: Tensor) -> bool:
+        """Whether :meth:`forward` takes :meth:`orbit_product` for ``grouped``: no autograd, a
+        CPU tensor of float32 or float64, at least :attr:`ORBIT_SUMS_MIN_CHANNELS` channels."""
+        tracked = torch.is_grad_enabled() and (self.weight.requires_grad or grouped.requires_grad)
+        return (
+            not tracked
+            and grouped.device.type == "cpu"
+            and grouped.dtype in (torch.float32, torch.float64)
+            and grouped.dtype == self.weight.dtype
+            and self.in_channels >= self.ORBIT_SUMS_MIN_CHANNELS
+        )
+
+    def orbit_product(self, grouped: Tensor) -> Tensor:
+        """The convolution as orbit sums and the unexpanded weight (inference on the CPU).
+
+        The weight of output anchor r at (kernel point k, input anchor a) is that of orbit
+        ``table[r, k, a]``, so summing G over each orbit first (``surfelcore._core.orbit_bins``:
+        ``12 * O * C`` sums per surfel) leaves a ``(12 * O * C)`` by ``D`` product per surfel
+        instead of the expanded ``(K * C * 12)`` by ``(D * 12)``: 36 orbits for 156 (k, a) pairs
+        of the position branch, 32 for 144 of the normal one. The same sums as the dense form
+        in another order (they agree to rounding), and just as exactly equivariant: a rotation
+        permutes the orbit sums as it does the output anchors.
+
+        Parameters
+        ----------
+        grouped : (B, M, K, C, 12) Tensor
+            float32 or float64, the weight's dtype, on the CPU; each surfel's (K, C, 12) block
+            contiguous saves a copy (a slice along the surfels is fine).
+
+        Returns
+        -------
+        (B, M, D, 12) Tensor
+        """
+        from .. import _core
+
+        b, m, nk, c, na = grouped.shape
+        rows, d, orbits = b * m, self.out_channels, self.num_orbits
+        flat = grouped.detach().reshape(rows, nk, c, na)
+        if flat.stride()[1:] != (c * na, na, 1):  # a row slice of the aggregation is fine
+            flat = flat.contiguous()
+        flat = flat.numpy()
+        weight = self.orbit_weight()
+        out = grouped.new_empty(rows * na, d)
+        block = min(self.ORBIT_SUMS_BLOCK, rows)
+        sums = np.empty((block, na, orbits, c), dtype=flat.dtype)
+        for start in range(0, rows, block):
+            stop = min(start + block, rows)
+            part = sums[: stop - start]
+            # one thread: the network's rule (see surfelcore.register)
+            _core.orbit_bins(flat[start:stop], self.orbit_table, orbits, 1, part)
+            torch.mm(
+                torch.from_numpy(part).view(-1, orbits * c), weight, out=out[start * na : stop * na]
+            )
+        return out.view(b, m, na, d).transpose(2, 3)
 
     def expanded_weight(self, dtype: torch.dtype | None = None) -> Tensor:
         """The dense weight ``(K * C * 12, D * 12)``: rows (k, c, a), columns (d, r).
@@ -394,17 +472,20 @@ class KernelConv(nn.Module):
         """
         b, m, nk, c, na = grouped.shape
         d = self.out_channels
-        if self.mode == "dense":
+        tracked = torch.is_grad_enabled() and (self.weight.requires_grad or grouped.requires_grad)
+        low = grouped.dtype in (torch.float32, matmul_dtype)  # bfloat16 aggregation
+        if self.mode == "dense" and matmul_dtype is not None and low and not tracked:
+            # AMX multiplies bfloat16 tiles so fast that the dense product wins there.
             flat = grouped.reshape(b * m, nk * c * na)
-            tracked = torch.is_grad_enabled() and (
-                self.weight.requires_grad or grouped.requires_grad
+            return (
+                (flat.to(matmul_dtype) @ self.expanded_weight(matmul_dtype))
+                .float()
+                .view(b, m, d, na)
             )
-            low = grouped.dtype in (torch.float32, matmul_dtype)  # bfloat16 aggregation
-            if matmul_dtype is not None and low and not tracked:
-                out = (flat.to(matmul_dtype) @ self.expanded_weight(matmul_dtype)).float()
-            else:
-                out = flat @ self.expanded_weight()
-            return out.view(b, m, d, na)
+        if self.uses_orbit_product(grouped):
+            return self.orbit_product(grouped)
+        if self.mode == "dense":
+            return (grouped.reshape(b * m, nk * c * na) @ self.expanded_weight()).view(b, m, d, na)
         by_channel = grouped.permute(0, 1, 3, 4, 2).reshape(b * m * c, na * nk)
         binned = by_channel @ self.orbit_sum.to(grouped.dtype)
         binned = binned.view(b * m, c, na, self.num_orbits).permute(0, 2, 3, 1)

@@ -1,0 +1,117 @@
+// SPDX-License-Identifier: MIT
+// Copyright (c) 2026 surfelcore developers
+#include "surfelcore/orbit_bins.hpp"
+
+#include <algorithm>
+#include <stdexcept>
+#include <vector>
+
+#include "surfelcore/parallel.hpp"
+
+namespace surfelcore {
+
+namespace {
+
+/// Members of every (rotation, orbit) bin as offsets of (k, a) rows in a point's transposed
+/// input, in (k, a) order: `start[b]..start[b + 1]` index `members`.
+struct BinMembers {
+  std::vector<std::size_t> start;
+  std::vector<std::size_t> members;
+};
+
+BinMembers bin_members(const std::int64_t* table, std::size_t rotations, std::size_t cells,
+                       std::size_t orbits) {
+  BinMembers out;
+  std::vector<std::size_t> count(rotations * orbits + 1, 0);
+  for (std::size_t r = 0; r < rotations; ++r) {
+    for (std::size_t j = 0; j < cells; ++j) {
+      const std::int64_t o = table[r * cells + j];
+      if (o < 0 || static_cast<std::size_t>(o) >= orbits) {
+        throw std::invalid_argument("table values must lie in [0, orbits)");
+      }
+      ++count[r * orbits + static_cast<std::size_t>(o) + 1];
+    }
+  }
+  for (std::size_t b = 1; b < count.size(); ++b) count[b] += count[b - 1];
+  out.start = count;
+  out.members.resize(rotations * cells);
+  for (std::size_t r = 0; r < rotations; ++r) {
+    for (std::size_t j = 0; j < cells; ++j) {  // ascending j: (k, a) order within each bin
+      out.members[count[r * orbits + static_cast<std::size_t>(table[r * cells + j])]++] = j;
+    }
+  }
+  return out;
+}
+
+/// dst = the sum of the `count` rows `members` of `rows` (each `c` long), in that order; zeros for
+/// none. Chunks of channels are summed in registers and stored once (adding row by row into dst
+/// took twice as long).
+template <typename T>
+void sum_rows(const T* rows, const std::size_t* members, std::size_t count, std::size_t c,
+              T* __restrict dst) {
+  constexpr std::size_t kChunk = 8;
+  std::size_t ch = 0;
+  for (; ch + kChunk <= c; ch += kChunk) {
+    T acc[kChunk] = {};
+    for (std::size_t i = 0; i < count; ++i) {
+      const T* __restrict src = rows + members[i] * c + ch;
+      for (std::size_t j = 0; j < kChunk; ++j) acc[j] += src[j];
+    }
+    for (std::size_t j = 0; j < kChunk; ++j) dst[ch + j] = acc[j];
+  }
+  for (; ch < c; ++ch) {
+    T acc = 0;
+    for (std::size_t i = 0; i < count; ++i) acc += rows[members[i] * c + ch];
+    dst[ch] = acc;
+  }
+}
+
+}  // namespace
+
+template <typename T>
+void orbit_bins(const T* grouped, std::size_t rows, std::size_t row_stride, std::size_t kernel,
+                std::size_t channels, std::size_t anchors, const std::int64_t* table,
+                std::size_t rotations, std::size_t orbits, T* bins, int num_threads) {
+  if (num_threads < 1) throw std::invalid_argument("num_threads must be at least 1");
+  const std::size_t cells = kernel * anchors;
+  if (row_stride < cells * channels) {
+    throw std::invalid_argument("row_stride must be at least kernel * channels * anchors");
+  }
+  const BinMembers bm = bin_members(table, rotations, cells, orbits);
+  const std::size_t c = channels;
+  detail::ParallelErrors errors;
+#pragma omp parallel num_threads(num_threads) if (num_threads > 1 && rows > 16)
+  {
+    // One point's input with channels last, (k, a, c): every member is then a contiguous row,
+    // so the sums run over channels in vector registers.
+    std::vector<T> local;
+    errors.run([&] { local.resize(cells * c); });
+#pragma omp for schedule(static)
+    for (std::size_t p = 0; p < rows; ++p) {
+      if (errors.failed()) continue;
+      const T* g = grouped + p * row_stride;
+      for (std::size_t k = 0; k < kernel; ++k) {
+        const T* src = g + k * c * anchors;
+        for (std::size_t a = 0; a < anchors; ++a) {
+          T* row = local.data() + (k * anchors + a) * c;  // written in order, read at a stride
+          for (std::size_t ch = 0; ch < c; ++ch) row[ch] = src[ch * anchors + a];
+        }
+      }
+      T* out = bins + p * rotations * orbits * c;
+      for (std::size_t b = 0; b < rotations * orbits; ++b) {
+        sum_rows(local.data(), bm.members.data() + bm.start[b], bm.start[b + 1] - bm.start[b], c,
+                 out + b * c);
+      }
+    }
+  }
+  errors.rethrow();
+}
+
+template void orbit_bins<float>(const float*, std::size_t, std::size_t, std::size_t, std::size_t,
+                                std::size_t, const std::int64_t*, std::size_t, std::size_t, float*,
+                                int);
+template void orbit_bins<double>(const double*, std::size_t, std::size_t, std::size_t, std::size_t,
+                                 std::size_t, const std::int64_t*, std::size_t, std::size_t,
+                                 double*, int);
+
+}  // namespace surfelcore
