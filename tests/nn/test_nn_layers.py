@@ -23,6 +23,7 @@ from surfelcore.nn import (
 )
 from surfelcore.nn._layers import (
     _k_nearest_torch,
+    antipode_table,
     k_nearest,
     position_kernel_perm,
 )
@@ -115,6 +116,36 @@ def test_inference_sums_the_orbits_and_agrees_with_the_dense_product(branch, dty
     assert not KernelConv(1, 7, kperm).uses_orbit_product(torch.zeros(1, 2, nk, 1, 12))
 
 
+def test_unoriented_normal_branch_folds_antipodal_directions(dtype, tol):
+    # |n . v| = |n . -v|: the input at a direction equals that at its antipode, so inference
+    # takes one direction per pair and half the orbits (their weights summed); under autograd
+    # the folded input is unfolded for the dense product.
+    torch.manual_seed(0)
+    anti = antipode_table()
+    assert np.array_equal(anti[anti], np.arange(12))
+    v = T.vertices
+    np.testing.assert_allclose(v[anti], -v, atol=1e-12)
+    conv = KernelConv(16, 7, T.perm, antipodes=anti)
+    assert len(conv.fold_rows) == 6 and conv.fold_table.max() + 1 == conv.num_orbits // 2
+    half = torch.randn(2, 37, 6, 16, 12)
+    full = half[:, :, conv.unfold_index]
+    assert full[:, :, anti].equal(full)
+    dense = conv(full)
+    assert conv(half).equal(dense)  # autograd: unfolded, then the dense product
+    with torch.no_grad():
+        folded, unfolded = conv(half), conv(full)
+    assert (folded - dense).abs().max() <= 10 * tol * dense.abs().max()
+    assert (unfolded - dense).abs().max() <= 10 * tol * dense.abs().max()
+    with pytest.raises(ValueError, match="involution"):
+        KernelConv(4, 4, T.perm, antipodes=np.arange(1, 13) % 12)
+    with pytest.raises(ValueError, match="orbits onto orbits"):
+        KernelConv(4, 4, T.perm, antipodes=np.array([1, 0, 3, 2, 5, 4, 7, 6, 9, 8, 11, 10]))
+    # A block folds only with unoriented normals.
+    assert E2PNBlock(8, 8, radius=0.4, neighbours=8, stride=1).normal_conv.fold_rows is not None
+    oriented = E2PNBlock(8, 8, radius=0.4, neighbours=8, stride=1, oriented_normals=True)
+    assert oriented.normal_conv.fold_rows is None
+
+
 def test_orbit_sums_name_bad_input():
     table, orbits = kernel_orbits(PERMS["position"])
     g = np.zeros((4, 13, 8, 12), dtype=np.float32)
@@ -137,12 +168,15 @@ def block_inputs(n: int, channels: int, dtype: torch.dtype):
     return pos, nrm, torch.tensor(w, dtype=dtype), feats
 
 
-@pytest.mark.parametrize("layer", range(4))
-def test_every_default_block_is_exactly_equivariant_for_all_60_rotations(layer, dtype, tol):
+@pytest.mark.parametrize(
+    "layer, c_in", [(0, 1), (1, 4), (2, 4), (3, 4), (1, 8), (3, 8)], ids=lambda v: str(v)
+)
+def test_every_default_block_is_exactly_equivariant_for_all_60_rotations(layer, c_in, dtype, tol):
     # The default geometry (radius, neighbours, stride) of each layer; narrow channels keep the
-    # 60-rotation batch cheap (equivariance does not depend on the width).
+    # 60-rotation batch cheap (equivariance does not depend on the width). Eight input channels
+    # take the orbit sums at inference, the normal branch on one direction per antipodal pair.
     spec = ModelConfig().layers[layer]
-    c_in, c_out = (1, 8) if layer == 0 else (4, 8)
+    c_out = 8
     block = E2PNBlock(
         c_in, c_out, radius=spec.radius, neighbours=spec.neighbours, stride=spec.stride
     ).eval()

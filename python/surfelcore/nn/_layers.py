@@ -76,6 +76,12 @@ def position_kernel_perm() -> np.ndarray:
     return np.concatenate([perm, np.full((60, 1), NUM_ANCHORS, dtype=np.int64)], axis=1)
 
 
+def antipode_table() -> np.ndarray:
+    """(12,) the antipode of every icosahedron vertex (the direction kernel's points)."""
+    v = group_tables().vertices
+    return np.argmin(np.linalg.norm(v[:, None] + v[None], axis=-1), axis=1).astype(np.int64)
+
+
 def gather_points(values: Tensor, index: Tensor) -> Tensor:
     """Rows of ``values`` picked per batch: (B, N, *rest) and (B, M, k) -> (B, M, k, *rest).
 
@@ -316,6 +322,11 @@ class KernelConv(nn.Module):
         runs inference without autograd on the CPU (float32 or float64 products) as
         :meth:`orbit_product`: the orbit sums in the compiled core, then the unexpanded weight,
         ~4x fewer multiplications than the dense product.
+    antipodes : (K,) int64 array, optional
+        The antipode of every kernel point when the input at a point equals the input at its
+        antipode (the normal branch with unoriented normals: ``|n . v| = |n . -v|``). Then
+        :meth:`orbit_product` also takes the input of one point per antipodal pair
+        (:attr:`fold_rows`), which halves that branch's aggregation and product.
     """
 
     expand_index: Tensor
@@ -329,13 +340,19 @@ class KernelConv(nn.Module):
     ORBIT_SUMS_BLOCK = 32
 
     def __init__(
-        self, in_channels: int, out_channels: int, kernel_perm: np.ndarray, mode: str = "dense"
+        self,
+        in_channels: int,
+        out_channels: int,
+        kernel_perm: np.ndarray,
+        mode: str = "dense",
+        antipodes: np.ndarray | None = None,
     ) -> None:
         super().__init__()
         if mode not in ("dense", "orbit"):
             raise ValueError(f"mode must be 'dense' or 'orbit', got {mode!r}")
         table, num_orbits = kernel_orbits(kernel_perm)
         self.orbit_table = np.ascontiguousarray(table)  # (12 r, K, 12 a): the core's input
+        self._fold_tables(table, num_orbits, antipodes)
         self.in_channels = in_channels
         self.out_channels = out_channels
         self.num_kernel = kernel_perm.shape[1]
@@ -362,15 +379,58 @@ class KernelConv(nn.Module):
         ] = 1.0
         self.register_buffer("orbit_sum", summing, persistent=False)
 
-    def orbit_weight(self) -> Tensor:
+    def _fold_tables(self, table: np.ndarray, orbits: int, antipodes: np.ndarray | None) -> None:
+        """:attr:`fold_rows` (one kernel point per antipodal pair), :attr:`fold_table` (their
+        cells' orbit pairs) and :attr:`fold_pairs` (orbit -> pair); None without antipodes.
+
+        Negating a kernel point commutes with every rotation, so it maps the stabiliser's orbits
+        of (kernel point, anchor) cells onto orbits, o -> s(o), never an orbit onto itself (no
+        rotation of the stabiliser takes a point to its antipode). With equal input at both
+        points, orbits o and s(o) always sum the same input: their weights add up, and the
+        product needs half the orbits."""
+        self.fold_rows = self.fold_table = self.fold_pairs = self.unfold_index = None
+        if antipodes is None:
+            return
+        anti = np.asarray(antipodes, dtype=np.int64)
+        nk = table.shape[1]
+        if anti.shape != (nk,) or not np.array_equal(anti[anti], np.arange(nk)):
+            raise ValueError("antipodes must be an involution of the kernel points")
+        mirror = np.zeros(orbits, dtype=np.int64)  # s(o)
+        mirror[table.reshape(-1)] = table[:, anti].reshape(-1)
+        if not np.array_equal(mirror[table], table[:, anti]):
+            raise ValueError("antipodes do not map the weight's orbits onto orbits")
+        if np.any(mirror == np.arange(orbits)):
+            raise ValueError("an orbit is its own antipode: nothing to fold")
+        first = np.minimum(np.arange(orbits), mirror)  # each pair named by its smaller orbit
+        pairs = np.unique(first, return_inverse=True)[1].astype(np.int64)
+        rows = np.flatnonzero(np.arange(nk) < anti)
+        self.fold_rows = torch.from_numpy(rows)
+        self.fold_table = np.ascontiguousarray(pairs[table[:, rows]])  # (12, K / 2, 12)
+        self.fold_pairs = torch.from_numpy(pairs)
+        # Kernel point -> its row among fold_rows (the autograd path unfolds with it).
+        position = np.empty(nk, dtype=np.int64)
+        position[rows] = np.arange(len(rows))
+        position[anti[rows]] = np.arange(len(rows))
+        self.unfold_index = torch.from_numpy(position)
+
+    def orbit_weight(self, folded: bool = False) -> Tensor:
         """The unexpanded weight as ``(O * C, D)``, rows (orbit, channel), for
-        :meth:`orbit_product` (detached, cached until the weight changes)."""
+        :meth:`orbit_product` (detached, cached until the weight changes); ``folded``: the
+        weights of each antipodal pair of orbits summed, ``(O / 2 * C, D)``."""
         w = self.weight
         key = (w.data_ptr(), w._version, w.dtype, w.device)
-        cached = self._cache.get("orbit")
+        name = "orbit-folded" if folded else "orbit"
+        cached = self._cache.get(name)
         if cached is None or cached[0] != key:
-            flat = w.detach().permute(1, 0, 2).reshape(self.num_orbits * self.in_channels, -1)
-            cached = self._cache["orbit"] = (key, flat.contiguous())
+            weight = w.detach()
+            if folded:
+                count = int(self.fold_pairs.max()) + 1
+                pairs = self.fold_pairs.to(weight.device)
+                weight = weight.new_zeros(self.in_channels, count, self.out_channels).index_add_(
+                    1, pairs, weight
+                )
+            flat = weight.permute(1, 0, 2).reshape(-1, self.out_channels)
+            cached = self._cache[name] = (key, flat.contiguous())
         return cached[1]
 
     def uses_orbit_product(self, grouped: Tensor) -> bool:
@@ -400,7 +460,8 @@ class KernelConv(nn.Module):
         ----------
         grouped : (B, M, K, C, 12) Tensor
             float32 or float64, the weight's dtype, on the CPU; each surfel's (K, C, 12) block
-            contiguous saves a copy (a slice along the surfels is fine).
+            contiguous saves a copy (a slice along the surfels is fine). With ``antipodes``
+            also ``(B, M, K / 2, C, 12)``: the input at :attr:`fold_rows` only.
 
         Returns
         -------
@@ -409,12 +470,14 @@ class KernelConv(nn.Module):
         from .. import _core
 
         b, m, nk, c, na = grouped.shape
-        rows, d, orbits = b * m, self.out_channels, self.num_orbits
+        folded = self.fold_rows is not None and nk == len(self.fold_rows)
+        table = self.fold_table if folded else self.orbit_table
+        weight = self.orbit_weight(folded)
+        rows, d, orbits = b * m, self.out_channels, len(weight) // c
         flat = grouped.detach().reshape(rows, nk, c, na)
         if flat.stride()[1:] != (c * na, na, 1):  # a row slice of the aggregation is fine
             flat = flat.contiguous()
         flat = flat.numpy()
-        weight = self.orbit_weight()
         out = grouped.new_empty(rows * na, d)
         block = min(self.ORBIT_SUMS_BLOCK, rows)
         sums = np.empty((block, na, orbits, c), dtype=flat.dtype)
@@ -422,7 +485,7 @@ class KernelConv(nn.Module):
             stop = min(start + block, rows)
             part = sums[: stop - start]
             # one thread: the network's rule (see surfelcore.register)
-            _core.orbit_bins(flat[start:stop], self.orbit_table, orbits, 1, part)
+            _core.orbit_bins(flat[start:stop], table, orbits, 1, part)
             torch.mm(
                 torch.from_numpy(part).view(-1, orbits * c), weight, out=out[start * na : stop * na]
             )
@@ -460,7 +523,8 @@ class KernelConv(nn.Module):
         Parameters
         ----------
         grouped : (B, M, K, C, 12) Tensor
-            Neighbour features summed onto the kernel points (:func:`aggregate`).
+            Neighbour features summed onto the kernel points (:func:`aggregate`); with
+            ``antipodes`` also onto :attr:`fold_rows` only, ``(B, M, K / 2, C, 12)``.
         matmul_dtype : torch.dtype, optional
             Dense mode, float32 (or already ``matmul_dtype``) input and no autograd: multiply
             in this dtype (bfloat16, see ``nn._precision``) and return float32. Ignored
@@ -470,6 +534,10 @@ class KernelConv(nn.Module):
         -------
         (B, M, D, 12) Tensor
         """
+        if self.fold_rows is not None and grouped.shape[2] == len(self.fold_rows):
+            if self.uses_orbit_product(grouped):
+                return self.orbit_product(grouped)
+            grouped = grouped[:, :, self.unfold_index.to(grouped.device)]  # every kernel point
         b, m, nk, c, na = grouped.shape
         d = self.out_channels
         tracked = torch.is_grad_enabled() and (self.weight.requires_grad or grouped.requires_grad)
@@ -555,8 +623,10 @@ class E2PNBlock(nn.Module):
         self.register_buffer("directions", torch.tensor(t.vertices, dtype=dtype), persistent=False)
         pos_channels = out_channels // 2 if normal_branch else out_channels
         self.position_conv = KernelConv(in_channels, pos_channels, position_kernel_perm(), mode)
+        # Unoriented normals weigh a direction and its antipode alike (|n . v|).
+        antipodes = None if self.oriented_normals else antipode_table()
         self.normal_conv = (
-            KernelConv(in_channels, out_channels - pos_channels, t.perm, mode)
+            KernelConv(in_channels, out_channels - pos_channels, t.perm, mode, antipodes)
             if normal_branch
             else None
         )
@@ -612,10 +682,15 @@ class E2PNBlock(nn.Module):
         w_pos = position_kernel_weights(relative, self.kernel_points, self.sigma) * mask
         out = self.position_conv(aggregate(w_pos.to(agg_dtype), nb_features), matmul_dtype)
         if self.normal_conv is not None:
+            # Unoriented: the input at a direction equals that at its antipode, so inference
+            # aggregates onto one of each pair (KernelConv(antipodes=...)).
+            conv = self.normal_conv
+            fold = conv.fold_rows is not None and conv.uses_orbit_product(nb_features)
+            directions = self.directions[conv.fold_rows] if fold else self.directions
             w_nrm = (
                 direction_kernel_weights(
                     gather_points(normals, index),
-                    self.directions,
+                    directions,
                     self.normal_sigma,
                     self.oriented_normals,
                 )
