@@ -85,6 +85,36 @@ py::array_t<T> orbit_bins_of(const py::array_t<T>& grouped,
   return bins;
 }
 
+/// out (M, K, *inner) of features (R, *inner), index (M, k), weights (M, K, k): see orbit_bins.hpp.
+template <typename T>
+py::array_t<T> aggregate_of(const py::array_t<T, py::array::c_style>& features,
+                            const py::array_t<std::int64_t, py::array::c_style>& index,
+                            const py::array_t<T, py::array::c_style>& weights, int num_threads) {
+  if (features.ndim() < 1) throw std::invalid_argument("features must have a row axis");
+  if (index.ndim() != 2) throw std::invalid_argument("index must have shape (M, k)");
+  if (weights.ndim() != 3 || weights.shape(0) != index.shape(0) ||
+      weights.shape(2) != index.shape(1)) {
+    throw std::invalid_argument("weights must have shape (M, K, k) for index (M, k)");
+  }
+  if (num_threads < 1) throw std::invalid_argument("num_threads must be at least 1");
+  std::size_t width = 1;
+  std::vector<py::ssize_t> shape{index.shape(0), weights.shape(1)};
+  for (py::ssize_t d = 1; d < features.ndim(); ++d) {
+    width *= static_cast<std::size_t>(features.shape(d));
+    shape.push_back(features.shape(d));
+  }
+  py::array_t<T> out(shape);
+  {
+    py::gil_scoped_release release;
+    aggregate_neighbours(features.data(), static_cast<std::size_t>(features.shape(0)), width,
+                         index.data(), weights.data(), static_cast<std::size_t>(index.shape(0)),
+                         static_cast<std::size_t>(index.shape(1)),
+                         static_cast<std::size_t>(weights.shape(1)), out.mutable_data(),
+                         num_threads);
+  }
+  return out;
+}
+
 }  // namespace
 
 void define_network(py::module_& m) {
@@ -125,6 +155,15 @@ void define_network(py::module_& m) {
       "Exact k nearest rows of points (B, N, 3) within radius (inf: any) of each of queries "
       "(B, M, 3), float64, ordered by (squared distance, index): (index (B, M, k) int64, squared "
       "distance (B, M, k)); unfilled slots hold index 0 and distance inf.");
+
+  const char* aggregate_doc =
+      "Neighbour features summed onto kernel points: out[m, k] = sum over j of weights[m, k, j] "
+      "* features[index[m, j]] (features (R, ...), index (M, n) int64 in [0, R), weights (M, K, "
+      "n); out (M, K, ...)), neighbours added in order, zero weights skipped.";
+  m.def("aggregate_neighbours", &aggregate_of<float>, py::arg("features"), py::arg("index"),
+        py::arg("weights"), py::arg("num_threads"), aggregate_doc);
+  m.def("aggregate_neighbours", &aggregate_of<double>, py::arg("features"), py::arg("index"),
+        py::arg("weights"), py::arg("num_threads"), aggregate_doc);
 
   const char* orbit_doc =
       "Orbit sums of an anchor convolution's input: bins (P, R, O, C) with bins[p, r, o, c] the "

@@ -66,6 +66,24 @@ void sum_rows(const T* rows, const std::size_t* members, std::size_t count, std:
   }
 }
 
+// The aggregation is bound by its multiply-adds, and wheels are built for the baseline x86-64
+// (SSE2): on x86-64 with GCC the axpy also gets an AVX2 + FMA clone, picked at load time.
+#if defined(__x86_64__) && defined(__GNUC__) && !defined(__clang__)
+#define SURFELCORE_AXPY_CLONES __attribute__((target_clones("arch=x86-64-v3", "default")))
+#else
+#define SURFELCORE_AXPY_CLONES
+#endif
+
+/// dst += w * src over n values.
+SURFELCORE_AXPY_CLONES void axpy(float* __restrict dst, const float* __restrict src, float w,
+                                 std::size_t n) {
+  for (std::size_t f = 0; f < n; ++f) dst[f] += w * src[f];
+}
+SURFELCORE_AXPY_CLONES void axpy(double* __restrict dst, const double* __restrict src, double w,
+                                 std::size_t n) {
+  for (std::size_t f = 0; f < n; ++f) dst[f] += w * src[f];
+}
+
 }  // namespace
 
 template <typename T>
@@ -106,6 +124,40 @@ void orbit_bins(const T* grouped, std::size_t rows, std::size_t row_stride, std:
   }
   errors.rethrow();
 }
+
+template <typename T>
+void aggregate_neighbours(const T* features, std::size_t num_rows, std::size_t width,
+                          const std::int64_t* index, const T* weights, std::size_t queries,
+                          std::size_t neighbours, std::size_t kernel, T* out, int num_threads) {
+  if (num_threads < 1) throw std::invalid_argument("num_threads must be at least 1");
+  for (std::size_t i = 0; i < queries * neighbours; ++i) {
+    if (index[i] < 0 || static_cast<std::size_t>(index[i]) >= num_rows) {
+      throw std::invalid_argument("index values must lie in [0, number of feature rows)");
+    }
+  }
+#pragma omp parallel for num_threads(num_threads) \
+    schedule(static) if (num_threads > 1 && queries > 16)
+  for (std::size_t m = 0; m < queries; ++m) {
+    T* o = out + m * kernel * width;
+    std::fill(o, o + kernel * width, T(0));
+    const T* w = weights + m * kernel * neighbours;
+    for (std::size_t j = 0; j < neighbours; ++j) {
+      const T* row = features + static_cast<std::size_t>(index[m * neighbours + j]) * width;
+      for (std::size_t k = 0; k < kernel; ++k) {
+        const T wk = w[k * neighbours + j];
+        if (wk == T(0)) continue;  // most are: adding 0 * x changes nothing
+        axpy(o + k * width, row, wk, width);
+      }
+    }
+  }
+}
+
+template void aggregate_neighbours<float>(const float*, std::size_t, std::size_t,
+                                          const std::int64_t*, const float*, std::size_t,
+                                          std::size_t, std::size_t, float*, int);
+template void aggregate_neighbours<double>(const double*, std::size_t, std::size_t,
+                                           const std::int64_t*, const double*, std::size_t,
+                                           std::size_t, std::size_t, double*, int);
 
 template void orbit_bins<float>(const float*, std::size_t, std::size_t, std::size_t, std::size_t,
                                 std::size_t, const std::int64_t*, std::size_t, std::size_t, float*,

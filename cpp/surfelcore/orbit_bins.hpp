@@ -35,4 +35,27 @@ extern template void orbit_bins<double>(const double*, std::size_t, std::size_t,
                                         std::size_t, std::size_t, const std::int64_t*, std::size_t,
                                         std::size_t, double*, int);
 
+/// @brief Sums neighbour features onto kernel points: the anchor convolution's aggregation with
+/// the gather fused in and zero kernel weights skipped.
+///
+///     out[m, k, :] = sum over j of weights[m, k, j] * features[index[m, j], :]
+///
+/// `features` is row-major (num_rows, width), `index` (queries, neighbours) with values in
+/// [0, num_rows), `weights` (queries, kernel, neighbours), `out` (queries, kernel, width). A
+/// neighbour's kernel weights are mostly zero (a kernel point correlates with the neighbours
+/// within its sigma only, the ball mask zeroes the rest), which a dense product cannot skip.
+/// Neighbours are added in index order, so the result does not depend on `num_threads` (>= 1,
+/// splits the queries). Throws std::invalid_argument for an index outside [0, num_rows).
+template <typename T>
+void aggregate_neighbours(const T* features, std::size_t num_rows, std::size_t width,
+                          const std::int64_t* index, const T* weights, std::size_t queries,
+                          std::size_t neighbours, std::size_t kernel, T* out, int num_threads);
+
+extern template void aggregate_neighbours<float>(const float*, std::size_t, std::size_t,
+                                                 const std::int64_t*, const float*, std::size_t,
+                                                 std::size_t, std::size_t, float*, int);
+extern template void aggregate_neighbours<double>(const double*, std::size_t, std::size_t,
+                                                  const std::int64_t*, const double*, std::size_t,
+                                                  std::size_t, std::size_t, double*, int);
+
 }  // namespace surfelcore

@@ -6,7 +6,7 @@ import collections.abc
 import numpy
 import numpy.typing
 import typing
-__all__: list[str] = ['RefineParams', 'build_info', 'farthest_point_sampling', 'knn_search', 'make_surfels', 'max_threads', 'nearest_k', 'orbit_bins', 'refine_pose', 'voxel_downsample']
+__all__: list[str] = ['RefineParams', 'aggregate_neighbours', 'build_info', 'farthest_point_sampling', 'knn_search', 'make_surfels', 'max_threads', 'nearest_k', 'orbit_bins', 'refine_pose', 'voxel_downsample']
 class RefineParams:
     """
     Every knob of the C++ refinement. The defaults are surfelcore.config.RefineConfig's; fields of the same name mean the same in the same units. Keywords set fields by name.
@@ -89,6 +89,16 @@ class RefineParams:
     @translation_epsilon.setter
     def translation_epsilon(self, arg0: typing.SupportsFloat | typing.SupportsIndex) -> None:
         ...
+@typing.overload
+def aggregate_neighbours(features: typing.Annotated[numpy.typing.ArrayLike, numpy.float32], index: typing.Annotated[numpy.typing.ArrayLike, numpy.int64], weights: typing.Annotated[numpy.typing.ArrayLike, numpy.float32], num_threads: typing.SupportsInt | typing.SupportsIndex) -> numpy.typing.NDArray[numpy.float32]:
+    """
+    Neighbour features summed onto kernel points: out[m, k] = sum over j of weights[m, k, j] * features[index[m, j]] (features (R, ...), index (M, n) int64 in [0, R), weights (M, K, n); out (M, K, ...)), neighbours added in order, zero weights skipped.
+    """
+@typing.overload
+def aggregate_neighbours(features: typing.Annotated[numpy.typing.ArrayLike, numpy.float64], index: typing.Annotated[numpy.typing.ArrayLike, numpy.int64], weights: typing.Annotated[numpy.typing.ArrayLike, numpy.float64], num_threads: typing.SupportsInt | typing.SupportsIndex) -> numpy.typing.NDArray[numpy.float64]:
+    """
+    Neighbour features summed onto kernel points: out[m, k] = sum over j of weights[m, k, j] * features[index[m, j]] (features (R, ...), index (M, n) int64 in [0, R), weights (M, K, n); out (M, K, ...)), neighbours added in order, zero weights skipped.
+    """
 def build_info() -> dict:
     ...
 def farthest_point_sampling(points: typing.Annotated[numpy.typing.ArrayLike, numpy.float32], num_samples: typing.SupportsInt | typing.SupportsIndex, seed: typing.SupportsInt | typing.SupportsIndex, num_threads: typing.SupportsInt | typing.SupportsIndex) -> numpy.typing.NDArray[numpy.int64]:

@@ -1,7 +1,8 @@
 // SPDX-License-Identifier: MIT
 // Copyright (c) 2026 surfelcore developers
-// The anchor convolution's orbit sums: against a direct sum over the table, the same bits for
-// any thread count, rows further apart than their blocks, and a table value out of range.
+// The anchor convolution's kernels: the orbit sums against a direct sum over the table (the same
+// bits for any thread count, rows further apart than their blocks, a table value out of range)
+// and the neighbour aggregation against a direct sum (zero weights, threads, a bad index).
 #include <gtest/gtest.h>
 
 #include <cstdint>
@@ -77,6 +78,45 @@ TEST(OrbitBins, RefusesATableValueOutsideTheOrbitsAndAShortRowStride) {
   table[5] = -1;
   EXPECT_THROW(orbit_bins(g.data(), 2, block, kKernel, kChannels, kAnchors, table.data(),
                           kRotations, kOrbits, out.data(), 1),
+               std::invalid_argument);
+}
+
+TEST(AggregateNeighbours, EqualsTheWeightedSumOfTheIndexedRowsForAnyThreadCount) {
+  const std::size_t rows = 40, width = 19, queries = 23, neighbours = 7, kernel = 5;
+  const auto features = random_rows(rows, width);
+  std::mt19937 rng(5);
+  std::uniform_int_distribution<std::int64_t> pick(0, rows - 1);
+  std::uniform_real_distribution<double> weight(-1.0, 1.0);
+  std::vector<std::int64_t> index(queries * neighbours);
+  for (auto& i : index) i = pick(rng);
+  std::vector<double> w(queries * kernel * neighbours);
+  for (std::size_t i = 0; i < w.size(); ++i) w[i] = i % 3 == 0 ? 0.0 : weight(rng);  // zeros
+  std::vector<double> expected(queries * kernel * width, 0.0);
+  for (std::size_t m = 0; m < queries; ++m) {
+    for (std::size_t k = 0; k < kernel; ++k) {
+      for (std::size_t j = 0; j < neighbours; ++j) {
+        const auto row = static_cast<std::size_t>(index[m * neighbours + j]);
+        for (std::size_t f = 0; f < width; ++f) {
+          expected[(m * kernel + k) * width + f] +=
+              w[(m * kernel + k) * neighbours + j] * features[row * width + f];
+        }
+      }
+    }
+  }
+  std::vector<double> one(expected.size(), -1.0), three(expected.size(), -1.0);
+  aggregate_neighbours(features.data(), rows, width, index.data(), w.data(), queries, neighbours,
+                       kernel, one.data(), 1);
+  aggregate_neighbours(features.data(), rows, width, index.data(), w.data(), queries, neighbours,
+                       kernel, three.data(), 3);
+  EXPECT_EQ(one, three);  // bitwise
+  for (std::size_t i = 0; i < expected.size(); ++i) EXPECT_NEAR(one[i], expected[i], 1e-12) << i;
+  index[4] = static_cast<std::int64_t>(rows);
+  EXPECT_THROW(aggregate_neighbours(features.data(), rows, width, index.data(), w.data(), queries,
+                                    neighbours, kernel, one.data(), 1),
+               std::invalid_argument);
+  index[4] = -1;
+  EXPECT_THROW(aggregate_neighbours(features.data(), rows, width, index.data(), w.data(), queries,
+                                    neighbours, kernel, one.data(), 1),
                std::invalid_argument);
 }
 

@@ -18,11 +18,13 @@ from surfelcore.nn import (
     direction_kernel_weights,
     equivariant_instance_norm,
     farthest_point_order,
+    gather_points,
     group_tables,
     kernel_orbits,
 )
 from surfelcore.nn._layers import (
     _k_nearest_torch,
+    _Neighbours,
     antipode_table,
     k_nearest,
     position_kernel_perm,
@@ -146,6 +148,22 @@ def test_unoriented_normal_branch_folds_antipodal_directions(dtype, tol):
     assert oriented.normal_conv.fold_rows is None
 
 
+def test_inference_aggregates_in_the_core_as_the_gathered_product(dtype, tol):
+    # The core fuses the gather into the sums and skips zero kernel weights; autograd gathers
+    # and multiplies in torch. Two clouds in one batch (the flat index carries the offsets).
+    torch.manual_seed(2)
+    features = torch.randn(2, 50, 6, 12)
+    index = torch.randint(0, 50, (2, 20, 9))
+    weights = torch.rand(2, 20, 13, 9).clamp_min(0.6) - 0.6  # ~60 % zeros
+    expected = aggregate(weights, gather_points(features, index))
+    with torch.no_grad():
+        fused = _Neighbours(features, index).aggregate(weights)
+    assert fused.shape == (2, 20, 13, 6, 12)
+    assert (fused - expected).abs().max() <= 10 * tol * expected.abs().max()
+    tracked = _Neighbours(features.requires_grad_(), index).aggregate(weights)
+    assert tracked.requires_grad and (tracked - expected).abs().max() == 0
+
+
 def test_orbit_sums_name_bad_input():
     table, orbits = kernel_orbits(PERMS["position"])
     g = np.zeros((4, 13, 8, 12), dtype=np.float32)
@@ -159,6 +177,12 @@ def test_orbit_sums_name_bad_input():
         surfelcore._core.orbit_bins(g, table, orbits, 1, np.empty((4, 12, orbits, 7), np.float32))
     with pytest.raises(ValueError, match="out must be"):
         surfelcore._core.orbit_bins(g, table, orbits, 1, np.empty((4, 12, orbits, 8)))
+    rows, index = np.zeros((5, 3), np.float32), np.zeros((2, 4), np.int64)
+    weights = np.zeros((2, 13, 4), np.float32)
+    with pytest.raises(ValueError, match="index values"):
+        surfelcore._core.aggregate_neighbours(rows, index + 5, weights, 1)
+    with pytest.raises(ValueError, match="weights must have shape"):
+        surfelcore._core.aggregate_neighbours(rows, index, weights[:, :, :3], 1)
 
 
 def block_inputs(n: int, channels: int, dtype: torch.dtype):

@@ -302,6 +302,51 @@ def equivariant_instance_norm(x: Tensor, eps: float = 1e-5) -> Tensor:
     return centred * torch.rsqrt(var + eps)
 
 
+class _Neighbours:
+    """One block's neighbour features, aggregated for each kernel branch (:meth:`aggregate`).
+
+    Inference on the CPU in float32 or float64 runs in the core
+    (``surfelcore._core.aggregate_neighbours``): the gather fused into the sums and the zero
+    kernel weights skipped (a kernel point correlates with the neighbours within its sigma only,
+    and the ball mask zeroes the rest: ~85-90 % of the weights of the default layers), 3-4x
+    faster than the gather and the dense batched product, which autograd, bfloat16 and other
+    devices keep (gathered once for both branches).
+    """
+
+    #: False: always the torch form (benchmarks/check_inference.py compares the two).
+    IN_CORE = True
+
+    def __init__(self, features: Tensor, index: Tensor) -> None:
+        self.features, self.index = features, index
+        self._gathered: Tensor | None = None
+
+    def aggregate(self, weights: Tensor) -> Tensor:
+        """:func:`aggregate` of ``weights`` (B, M, K, k) with the features at ``index``."""
+        f, index = self.features, self.index
+        tracked = torch.is_grad_enabled() and (f.requires_grad or weights.requires_grad)
+        if (
+            self.IN_CORE
+            and not tracked
+            and f.device.type == "cpu"
+            and f.dtype in (torch.float32, torch.float64)
+            and weights.dtype == f.dtype
+        ):
+            from .. import _core
+
+            b, n = f.shape[:2]
+            offset = n * torch.arange(b, device=index.device).view(b, 1, 1)
+            out = _core.aggregate_neighbours(
+                f.detach().reshape(b * n, -1).contiguous().numpy(),
+                (index + offset).reshape(-1, index.shape[-1]).contiguous().numpy(),
+                weights.detach().reshape(-1, *weights.shape[-2:]).contiguous().numpy(),
+                1,  # the network's one thread (see surfelcore.register)
+            )
+            return torch.from_numpy(out).view(*weights.shape[:3], *f.shape[2:])
+        if self._gathered is None:
+            self._gathered = gather_points(f, index)  # (B, M, k, C, A)
+        return aggregate(weights, self._gathered)
+
+
 class KernelConv(nn.Module):
     """One kernel branch of the S2 anchor convolution, weights tied to stabiliser orbits.
 
@@ -677,15 +722,15 @@ class E2PNBlock(nn.Module):
             and not torch.is_grad_enabled()
         )
         agg_dtype = matmul_dtype if low else features.dtype
-        nb_features = gather_points(features.to(agg_dtype), index)  # (B, M, k, C, A)
+        neighbours = _Neighbours(features.to(agg_dtype), index)
         relative = gather_points(positions, index) - centres.unsqueeze(2)
         w_pos = position_kernel_weights(relative, self.kernel_points, self.sigma) * mask
-        out = self.position_conv(aggregate(w_pos.to(agg_dtype), nb_features), matmul_dtype)
+        out = self.position_conv(neighbours.aggregate(w_pos.to(agg_dtype)), matmul_dtype)
         if self.normal_conv is not None:
             # Unoriented: the input at a direction equals that at its antipode, so inference
             # aggregates onto one of each pair (KernelConv(antipodes=...)).
             conv = self.normal_conv
-            fold = conv.fold_rows is not None and conv.uses_orbit_product(nb_features)
+            fold = conv.fold_rows is not None and conv.uses_orbit_product(neighbours.features)
             directions = self.directions[conv.fold_rows] if fold else self.directions
             w_nrm = (
                 direction_kernel_weights(
@@ -696,7 +741,7 @@ class E2PNBlock(nn.Module):
                 )
                 * mask
             )
-            normal = self.normal_conv(aggregate(w_nrm.to(agg_dtype), nb_features), matmul_dtype)
+            normal = self.normal_conv(neighbours.aggregate(w_nrm.to(agg_dtype)), matmul_dtype)
             out = torch.cat([out, normal], dim=2)
         out = F.leaky_relu(equivariant_instance_norm(out), self.leaky_slope)
         skip = torch.einsum("bmca,cd->bmda", features[:, :m], self.skip)

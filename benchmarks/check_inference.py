@@ -1,15 +1,18 @@
-"""Check the orbit-sum inference of the anchor convolutions on the simulated validation split.
+"""Check the encoder's compiled inference kernels on the simulated validation split.
 
-Without autograd on the CPU, ``KernelConv`` sums its input over the weight's orbits in the
-compiled core and multiplies by the unexpanded weight (``KernelConv.orbit_product``) instead of
-the dense product with the expanded weight: the same sums in another order, ~4x fewer
-multiplications. This script registers every val pair of the weights' selection
-(``select_weights.validation_sets``) with both forms, interleaved, in float32 (the precision
-"auto" resolves to without AMX; the bfloat16 products stay dense), and prints per set and form
-``register`` RR, the network's own RR, the median call and encoder times (each call after a
-0.25 s idle), the pairs on which the forms disagree, and how far the network's poses moved.
+Without autograd on the CPU (float32 or float64) an E2PN block aggregates its neighbours in the
+core (``_core.aggregate_neighbours``: the gather fused in, zero kernel weights skipped) and its
+convolutions sum their input over the weight's orbits (``_core.orbit_bins``) before multiplying
+by the unexpanded weight (``KernelConv.orbit_product``; the normal branch on one direction per
+antipodal pair), instead of torch's gather, batched product and dense product with the expanded
+weight (0.5.0's form, which autograd keeps): the same sums in another order. This script
+registers every val pair of the weights' selection (``select_weights.validation_sets``) with
+both forms, interleaved, in float32 (the precision "auto" resolves to without AMX; the bfloat16
+products stay dense), and prints per set and form ``register`` RR, the network's own RR, the
+median call and encoder times (each call after a 0.25 s idle), the pairs on which the forms
+disagree, and how far the network's poses moved.
 
-    python benchmarks/check_orbit_sums.py [--mixed 32] [--kitti 16] [--mixed-extra 64]
+    python benchmarks/check_inference.py [--mixed 32] [--kitti 16] [--mixed-extra 64]
 
 Only simulated *val* pairs are used, never ../shared/data.
 """
@@ -27,9 +30,14 @@ from select_weights import validation_sets
 from surfelcore.config import RegisterConfig
 from surfelcore.eval import is_success, registration_errors
 from surfelcore.nn import KernelConv
+from surfelcore.nn._layers import _Neighbours
 
-FORMS = {"orbit sums": KernelConv.ORBIT_SUMS_MIN_CHANNELS, "dense": 2**62}
-"""Form -> KernelConv.ORBIT_SUMS_MIN_CHANNELS that selects it (dense: never sum orbits)."""
+FORMS = {"core": (KernelConv.ORBIT_SUMS_MIN_CHANNELS, True), "torch": (2**62, False)}
+"""Form -> (KernelConv.ORBIT_SUMS_MIN_CHANNELS, _Neighbours.IN_CORE) that selects it."""
+
+
+def use(form: str) -> None:
+    KernelConv.ORBIT_SUMS_MIN_CHANNELS, _Neighbours.IN_CORE = FORMS[form]
 
 
 def main() -> None:
@@ -46,8 +54,8 @@ def main() -> None:
         for name, pairs in validation_sets(args.mixed, args.kitti, args.mixed_extra).items():
             for pair in pairs:
                 poses = []
-                for form, min_channels in FORMS.items():
-                    KernelConv.ORBIT_SUMS_MIN_CHANNELS = min_channels
+                for form in FORMS:
+                    use(form)
                     time.sleep(SETTLE_S)  # as choose_precision.py: OpenBLAS's spinning worker
                     t0 = time.perf_counter()
                     r = surfelcore.register(pair.source, pair.target, model=net, config=config)
@@ -62,7 +70,7 @@ def main() -> None:
                 moved_deg.append(e_r)
                 moved_m.append(e_t)
     finally:
-        KernelConv.ORBIT_SUMS_MIN_CHANNELS = FORMS["orbit sums"]
+        use("core")
     names = list(dict.fromkeys(name for name, _ in rows))
     print("| set | form | register RR | network alone RR | call ms (median) | encoder ms |")
     print("|---|---|---:|---:|---:|---:|")
@@ -79,15 +87,16 @@ def main() -> None:
         a, b = (both[f][:, column].astype(bool) for f in FORMS)
         only_a, only_b = int((a & ~b).sum()), int((b & ~a).sum())
         print(
-            f"{label}: orbit sums {a.sum()}, dense {b.sum()} of {len(a)}; only orbit sums "
-            f"{only_a}, only dense {only_b}, McNemar p = {mcnemar_p(only_a, only_b):.2f}"
+            f"{label}: core {a.sum()}, torch {b.sum()} of {len(a)}; only core {only_a}, "
+            f"only torch {only_b}, McNemar p = {mcnemar_p(only_a, only_b):.2f}"
         )
     print(
-        f"network pose, orbit sums vs dense: max {max(moved_deg):.2e} deg, "
+        f"network pose, core vs torch: max {max(moved_deg):.2e} deg, "
         f"{max(moved_m):.2e} m; median {np.median(moved_deg):.2e} deg"
     )
-    ratio = np.median(both["dense"][:, 3]) / np.median(both["orbit sums"][:, 3])
-    print(f"encoder: dense / orbit sums = {ratio:.2f}x (medians, same run)")
+    for column, label in ((3, "encoder"), (2, "call")):
+        ratio = np.median(both["torch"][:, column]) / np.median(both["core"][:, column])
+        print(f"{label}: torch / core = {ratio:.2f}x (medians, same run)")
 
 
 if __name__ == "__main__":
