@@ -308,9 +308,9 @@ class _Neighbours:
     Inference on the CPU in float32 or float64 runs in the core
     (``surfelcore._core.aggregate_neighbours``): the gather fused into the sums and the zero
     kernel weights skipped (a kernel point correlates with the neighbours within its sigma only,
-    and the ball mask zeroes the rest: ~85-90 % of the weights of the default layers), 3-4x
-    faster than the gather and the dense batched product, which autograd, bfloat16 and other
-    devices keep (gathered once for both branches).
+    and the ball mask zeroes the rest: 60-67 % of the default layers' weights on real scans).
+    Autograd, bfloat16 and other devices keep torch's gather (once for both branches) and
+    batched product.
     """
 
     #: False: always the torch form (benchmarks/check_inference.py compares the two).
@@ -426,7 +426,8 @@ class KernelConv(nn.Module):
 
     def _fold_tables(self, table: np.ndarray, orbits: int, antipodes: np.ndarray | None) -> None:
         """:attr:`fold_rows` (one kernel point per antipodal pair), :attr:`fold_table` (their
-        cells' orbit pairs) and :attr:`fold_pairs` (orbit -> pair); None without antipodes.
+        cells' orbit pairs), :attr:`fold_pairs` (orbit -> pair) and :attr:`unfold_index`
+        (kernel point -> its row in fold_rows); None without antipodes.
 
         Negating a kernel point commutes with every rotation, so it maps the stabiliser's orbits
         of (kernel point, anchor) cells onto orbits, o -> s(o), never an orbit onto itself (no
