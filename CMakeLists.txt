@@ -53,7 +53,7 @@ add_library(surfelcore_core STATIC
   cpp/surfelcore/radius.cpp
   cpp/surfelcore/sampling.cpp
   cpp/surfelcore/nearest_k.cpp
-  cpp/surfelcore/orbit_bins.cpp
+  cpp/surfelcore/anchor_conv.cpp
   cpp/surfelcore/pipeline.cpp
   cpp/surfelcore/registration.cpp
 )
@@ -80,7 +80,7 @@ if(SURFELCORE_BUILD_TESTS)
     tests/cpp/test_normals.cpp
     tests/cpp/test_registration.cpp
     tests/cpp/test_nearest_k.cpp
-    tests/cpp/test_orbit_bins.cpp
+    tests/cpp/test_anchor_conv.cpp
   )
   target_link_libraries(surfelcore_tests PRIVATE surfelcore_core GTest::gtest_main)
   target_compile_options(surfelcore_tests PRIVATE -Wall -Wextra)

@@ -15,7 +15,7 @@
 
 #include "arrays.hpp"
 #include "surfelcore/nearest_k.hpp"
-#include "surfelcore/orbit_bins.hpp"
+#include "surfelcore/anchor_conv.hpp"
 
 namespace surfelcore::bindings {
 
@@ -29,7 +29,7 @@ void check_batch(const DoubleArray& a, const char* name) {
   }
 }
 
-/// bins (P, R, O, C) of grouped (P, K, C, A) under table (R, K, A): see orbit_bins.hpp.
+/// bins (P, R, O, C) of grouped (P, K, C, A) under table (R, K, A): see anchor_conv.hpp.
 template <typename T>
 py::array_t<T> orbit_bins_of(const py::array_t<T>& grouped,
                              const py::array_t<std::int64_t, py::array::c_style>& table,
@@ -85,7 +85,7 @@ py::array_t<T> orbit_bins_of(const py::array_t<T>& grouped,
   return bins;
 }
 
-/// out (M, K, *inner) of features (R, *inner), index (M, k), weights (M, K, k): see orbit_bins.hpp.
+/// out (M, K, *inner) of features (R, *inner), index (M, k), weights (M, K, k): see anchor_conv.hpp.
 template <typename T>
 py::array_t<T> aggregate_of(const py::array_t<T, py::array::c_style>& features,
                             const py::array_t<std::int64_t, py::array::c_style>& index,

@@ -1,5 +1,7 @@
 // SPDX-License-Identifier: MIT
 // Copyright (c) 2026 surfelcore developers
+// The E2PN anchor convolution's inference kernels (surfelcore.nn calls them without autograd on
+// the CPU): the neighbour aggregation and the orbit sums before the product with the weight.
 #pragma once
 
 #include <cstddef>

@@ -10,7 +10,7 @@
 #include <stdexcept>
 #include <vector>
 
-#include "surfelcore/orbit_bins.hpp"
+#include "surfelcore/anchor_conv.hpp"
 
 namespace surfelcore {
 namespace {

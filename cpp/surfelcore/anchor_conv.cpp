@@ -1,6 +1,6 @@
 // SPDX-License-Identifier: MIT
 // Copyright (c) 2026 surfelcore developers
-#include "surfelcore/orbit_bins.hpp"
+#include "surfelcore/anchor_conv.hpp"
 
 #include <algorithm>
 #include <stdexcept>
