@@ -1,9 +1,9 @@
 // SPDX-License-Identifier: MIT
 // Copyright (c) 2026 surfelcore developers
 // Bindings of the network's kernels: the exact float64 neighbourhoods (surfelcore.nn calls it on
-// the encoder's and the correspondence head's point sets) and the orbit sums of the anchor
-// convolutions. Arrays are borrowed; the GIL is released around the work, so two clouds encoded
-// on two Python threads run at once.
+// the encoder's and the correspondence head's point sets), and the neighbour aggregation and
+// orbit sums of the anchor convolutions (inference). Arrays are borrowed; the GIL is released
+// around the work, so two clouds encoded on two Python threads run at once.
 #include <pybind11/numpy.h>
 #include <pybind11/pybind11.h>
 
