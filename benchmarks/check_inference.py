@@ -20,15 +20,14 @@ Only simulated *val* pairs are used, never ../shared/data.
 from __future__ import annotations
 
 import argparse
-import time
 
 import numpy as np
 
 import surfelcore
-from choose_precision import SETTLE_S, mcnemar_p
+from choose_precision import Row, report, timed_register
 from select_weights import validation_sets
 from surfelcore.config import RegisterConfig
-from surfelcore.eval import is_success, registration_errors
+from surfelcore.eval import registration_errors
 from surfelcore.nn import KernelConv
 from surfelcore.nn._layers import _Neighbours
 
@@ -48,7 +47,7 @@ def main() -> None:
     args = parser.parse_args()
     net = surfelcore.load_model()
     config = RegisterConfig(network_precision="float32")
-    rows: dict[tuple[str, str], list[tuple[bool, bool, float, float]]] = {}
+    rows: dict[tuple[str, str], list[Row]] = {}
     moved_deg, moved_m = [], []
     try:
         for name, pairs in validation_sets(args.mixed, args.kitti, args.mixed_extra).items():
@@ -56,44 +55,22 @@ def main() -> None:
                 poses = []
                 for form in FORMS:
                     use(form)
-                    time.sleep(SETTLE_S)  # as choose_precision.py: OpenBLAS's spinning worker
-                    t0 = time.perf_counter()
-                    r = surfelcore.register(pair.source, pair.target, model=net, config=config)
-                    seconds = time.perf_counter() - t0
-                    alone = registration_errors(r.network_transformation, pair.T)
-                    ok = is_success(*registration_errors(r.transformation, pair.T), 5, 0.6)
-                    rows.setdefault((name, form), []).append(
-                        (ok, is_success(*alone, 5, 0.6), seconds, r.timings["encoder"])
-                    )
+                    row, r = timed_register(pair, net, config)
+                    rows.setdefault((name, form), []).append(row)
                     poses.append(r.network_transformation)
                 e_r, e_t = registration_errors(poses[0], poses[1])
                 moved_deg.append(e_r)
                 moved_m.append(e_t)
     finally:
         use("core")
-    names = list(dict.fromkeys(name for name, _ in rows))
-    print("| set | form | register RR | network alone RR | call ms (median) | encoder ms |")
-    print("|---|---|---:|---:|---:|---:|")
-    for name in names:
-        for form in FORMS:
-            r = np.array(rows[(name, form)])
-            print(
-                f"| {name} | {form} | {int(r[:, 0].sum())}/{len(r)} | "
-                f"{int(r[:, 1].sum())}/{len(r)} | {1e3 * np.median(r[:, 2]):.0f} | "
-                f"{1e3 * np.median(r[:, 3]):.0f} |"
-            )
-    both = {f: np.concatenate([np.array(rows[(n, f)]) for n in names]) for f in FORMS}
-    for column, label in ((0, "register"), (1, "network alone")):
-        a, b = (both[f][:, column].astype(bool) for f in FORMS)
-        only_a, only_b = int((a & ~b).sum()), int((b & ~a).sum())
-        print(
-            f"{label}: core {a.sum()}, torch {b.sum()} of {len(a)}; only core {only_a}, "
-            f"only torch {only_b}, McNemar p = {mcnemar_p(only_a, only_b):.2f}"
-        )
+    report(rows, tuple(FORMS), "form")
     print(
         f"network pose, core vs torch: max {max(moved_deg):.2e} deg, "
         f"{max(moved_m):.2e} m; median {np.median(moved_deg):.2e} deg"
     )
+    both = {
+        f: np.array([row for (_, g), rs in rows.items() if g == f for row in rs]) for f in FORMS
+    }
     for column, label in ((3, "encoder"), (2, "call")):
         ratio = np.median(both["torch"][:, column]) / np.median(both["core"][:, column])
         print(f"{label}: torch / core = {ratio:.2f}x (medians, same run)")

@@ -45,6 +45,54 @@ def mcnemar_p(only_a: int, only_b: int) -> float:
     return min(1.0, 2.0 * tail)
 
 
+Row = tuple[bool, bool, float, float]
+"""One call: register registered, its network alone registered, call seconds, encoder seconds."""
+
+
+def timed_register(pair, net, config: RegisterConfig) -> tuple[Row, object]:  # noqa: ANN001
+    """One ``register`` call on a val pair after idling :data:`SETTLE_S`: its row and result."""
+    # Idle first, as `surfelcore eval --settle` does: the NumPy work that builds a pair leaves
+    # OpenBLAS's worker busy-waiting ~0.1 s, which would take a core from the next call timed.
+    time.sleep(SETTLE_S)
+    t0 = time.perf_counter()
+    r = surfelcore.register(pair.source, pair.target, model=net, config=config)
+    seconds = time.perf_counter() - t0
+    alone = is_success(*registration_errors(r.network_transformation, pair.T), 5, 0.6)
+    ok = is_success(*registration_errors(r.transformation, pair.T), 5, 0.6)
+    return (ok, alone, seconds, r.timings["encoder"]), r
+
+
+def report(
+    rows: dict[tuple[str, str], list[Row]], variants: tuple[str, str], kind: str
+) -> dict[str, tuple[int, int, float]]:
+    """Print the per-set table of two interleaved variants and, for ``register`` and the network
+    alone, the pairs they disagree on; returns label -> (successes of each, McNemar p)."""
+    names = list(dict.fromkeys(name for name, _ in rows))
+    print(f"| set | {kind} | register RR | network alone RR | call ms (median) | encoder ms |")
+    print("|---|---|---:|---:|---:|---:|")
+    for name in names:
+        for variant in variants:
+            r = np.array(rows[(name, variant)])
+            print(
+                f"| {name} | {variant} | {int(r[:, 0].sum())}/{len(r)} | "
+                f"{int(r[:, 1].sum())}/{len(r)} | {1e3 * np.median(r[:, 2]):.0f} | "
+                f"{1e3 * np.median(r[:, 3]):.0f} |"
+            )
+    both = {v: np.concatenate([np.array(rows[(n, v)]) for n in names]) for v in variants}
+    out = {}
+    first, second = variants
+    for column, label in ((0, "register"), (1, "network alone")):
+        a, b = (both[v][:, column].astype(bool) for v in variants)
+        only_a, only_b = int((a & ~b).sum()), int((b & ~a).sum())
+        p_value = mcnemar_p(only_a, only_b)
+        print(
+            f"{label}: {first} {a.sum()}, {second} {b.sum()} of {len(a)}; only {first} "
+            f"{only_a}, only {second} {only_b}, McNemar p = {p_value:.2f}"
+        )
+        out[label] = (int(a.sum()), int(b.sum()), p_value)
+    return out
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--mixed", type=int, default=32)
@@ -54,45 +102,15 @@ def main() -> None:
     print(f"native bfloat16 (AMX) on this CPU: {native_bfloat16()}")
     net = surfelcore.load_model()
     configs = {p: RegisterConfig(network_precision=p) for p in PRECISIONS}
-    rows: dict[tuple[str, str], list[tuple[bool, bool, float, float]]] = {}
+    rows: dict[tuple[str, str], list[Row]] = {}
     for name, pairs in validation_sets(args.mixed, args.kitti, args.mixed_extra).items():
         for pair in pairs:
             for precision, config in configs.items():
-                # Idle first, as `surfelcore eval --settle` does: the NumPy work that builds a
-                # pair leaves OpenBLAS's worker busy-waiting ~0.1 s, which would take a core
-                # from the first precision timed after it (float32).
-                time.sleep(SETTLE_S)
-                t0 = time.perf_counter()
-                r = surfelcore.register(pair.source, pair.target, model=net, config=config)
-                seconds = time.perf_counter() - t0
-                alone = is_success(*registration_errors(r.network_transformation, pair.T), 5, 0.6)
-                ok = is_success(*registration_errors(r.transformation, pair.T), 5, 0.6)
-                rows.setdefault((name, precision), []).append(
-                    (ok, alone, seconds, r.timings["encoder"])
-                )
-    names = list(dict.fromkeys(name for name, _ in rows))
-    print("| set | precision | register RR | network alone RR | call ms (median) | encoder ms |")
-    print("|---|---|---:|---:|---:|---:|")
-    for name in names:
-        for precision in PRECISIONS:
-            r = np.array(rows[(name, precision)])
-            print(
-                f"| {name} | {precision} | {int(r[:, 0].sum())}/{len(r)} | "
-                f"{int(r[:, 1].sum())}/{len(r)} | {1e3 * np.median(r[:, 2]):.0f} | "
-                f"{1e3 * np.median(r[:, 3]):.0f} |"
-            )
-    both = {p: np.concatenate([np.array(rows[(n, p)]) for n in names]) for p in PRECISIONS}
-    keep = True
-    for column, label in ((0, "register"), (1, "network alone")):
-        a, b = (both[p][:, column].astype(bool) for p in PRECISIONS)
-        only_a, only_b = int((a & ~b).sum()), int((b & ~a).sum())
-        p_value = mcnemar_p(only_a, only_b)
-        print(
-            f"{label}: float32 {a.sum()}, bfloat16 {b.sum()} of {len(a)}; only float32 "
-            f"{only_a}, only bfloat16 {only_b}, McNemar p = {p_value:.2f}"
-        )
-        if label == "register":  # the rule is on register's RR
-            keep = b.sum() >= a.sum() or p_value >= 0.05
+                row, _ = timed_register(pair, net, config)
+                rows.setdefault((name, precision), []).append(row)
+    f32, bf16, p_value = report(rows, PRECISIONS, "precision")["register"]
+    # The rule is on register's RR.
+    keep = bf16 >= f32 or p_value >= 0.05
     print(f"rule: 'auto' -> {'bfloat16 where native' if keep else 'float32'}")
 
 
