@@ -19,12 +19,10 @@ Only simulated *val* pairs are used, never ../shared/data.
 
 from __future__ import annotations
 
-import argparse
-
 import numpy as np
 
 import surfelcore
-from choose_precision import Row, report, timed_register
+from choose_precision import Row, report, timed_register, val_set_arguments
 from select_weights import validation_sets
 from surfelcore.config import RegisterConfig
 from surfelcore.eval import registration_errors
@@ -40,11 +38,7 @@ def use(form: str) -> None:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--mixed", type=int, default=32)
-    parser.add_argument("--kitti", type=int, default=16)
-    parser.add_argument("--mixed-extra", type=int, default=64)
-    args = parser.parse_args()
+    args = val_set_arguments(__doc__)
     net = surfelcore.load_model()
     config = RegisterConfig(network_precision="float32")
     rows: dict[tuple[str, str], list[Row]] = {}

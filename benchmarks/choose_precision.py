@@ -93,12 +93,17 @@ def report(
     return out
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+def val_set_arguments(doc: str) -> argparse.Namespace:
+    """The command line of a script over ``validation_sets``: its three set sizes."""
+    parser = argparse.ArgumentParser(description=doc.splitlines()[0])
     parser.add_argument("--mixed", type=int, default=32)
     parser.add_argument("--kitti", type=int, default=16)
     parser.add_argument("--mixed-extra", type=int, default=64)
-    args = parser.parse_args()
+    return parser.parse_args()
+
+
+def main() -> None:
+    args = val_set_arguments(__doc__)
     print(f"native bfloat16 (AMX) on this CPU: {native_bfloat16()}")
     net = surfelcore.load_model()
     configs = {p: RegisterConfig(network_precision=p) for p in PRECISIONS}
