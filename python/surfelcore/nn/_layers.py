@@ -479,12 +479,15 @@ class KernelConv(nn.Module):
             cached = self._cache[name] = (key, flat.contiguous())
         return cached[1]
 
+    def _tracked(self, grouped: Tensor) -> bool:
+        """Whether autograd records this convolution of ``grouped``."""
+        return torch.is_grad_enabled() and (self.weight.requires_grad or grouped.requires_grad)
+
     def uses_orbit_product(self, grouped: Tensor) -> bool:
         """Whether :meth:`forward` takes :meth:`orbit_product` for ``grouped``: no autograd, a
         CPU tensor of float32 or float64, at least :attr:`ORBIT_SUMS_MIN_CHANNELS` channels."""
-        tracked = torch.is_grad_enabled() and (self.weight.requires_grad or grouped.requires_grad)
         return (
-            not tracked
+            not self._tracked(grouped)
             and grouped.device.type == "cpu"
             and grouped.dtype in (torch.float32, torch.float64)
             and grouped.dtype == self.weight.dtype
@@ -586,7 +589,7 @@ class KernelConv(nn.Module):
             grouped = grouped[:, :, self.unfold_index.to(grouped.device)]  # every kernel point
         b, m, nk, c, na = grouped.shape
         d = self.out_channels
-        tracked = torch.is_grad_enabled() and (self.weight.requires_grad or grouped.requires_grad)
+        tracked = self._tracked(grouped)
         low = grouped.dtype in (torch.float32, matmul_dtype)  # bfloat16 aggregation
         if self.mode == "dense" and matmul_dtype is not None and low and not tracked:
             # AMX multiplies bfloat16 tiles so fast that the dense product wins there.
