@@ -14,8 +14,8 @@
 #include <vector>
 
 #include "arrays.hpp"
-#include "surfelcore/nearest_k.hpp"
 #include "surfelcore/anchor_conv.hpp"
+#include "surfelcore/nearest_k.hpp"
 
 namespace surfelcore::bindings {
 
@@ -41,17 +41,22 @@ py::array_t<T> orbit_bins_of(const py::array_t<T>& grouped,
   }
   if (orbits < 1) throw std::invalid_argument("orbits must be at least 1");
   if (num_threads < 1) throw std::invalid_argument("num_threads must be at least 1");
-  // Each row's (K, C, A) block contiguous; rows may lie further apart (a slice of a wider
-  // aggregation), never closer.
+  // Each row's (K, C, A) block contiguous, or its (K, A, C) block seen through a transpose of
+  // the last two axes (channels last: the core's aggregation writes that layout); rows may lie
+  // further apart (a slice of a wider aggregation), never closer.
   const auto item = static_cast<py::ssize_t>(sizeof(T));
-  const py::ssize_t block = grouped.shape(1) * grouped.shape(2) * grouped.shape(3);
-  const bool inner = grouped.strides(3) == item && grouped.strides(2) == item * grouped.shape(3) &&
-                     grouped.strides(1) == item * grouped.shape(2) * grouped.shape(3);
+  const py::ssize_t nc = grouped.shape(2), na = grouped.shape(3);
+  const py::ssize_t block = grouped.shape(1) * nc * na;
+  const bool kernel_ok = grouped.strides(1) == item * nc * na;
+  const bool standard = grouped.strides(3) == item && grouped.strides(2) == item * na;
+  const bool channels_last =
+      !standard && grouped.strides(2) == item && grouped.strides(3) == item * nc;
   const bool rows_ok = grouped.shape(0) <= 1 ||
                        (grouped.strides(0) % item == 0 && grouped.strides(0) / item >= block);
-  if (!inner || !rows_ok) {
+  if (!kernel_ok || !(standard || channels_last) || !rows_ok) {
     throw std::invalid_argument(
-        "grouped must be C-contiguous within each row (a row slice is fine)");
+        "grouped must be C-contiguous within each row, or its last two axes a transpose of a "
+        "C-contiguous row (a row slice is fine)");
   }
   const auto row_stride =
       static_cast<std::size_t>(grouped.shape(0) <= 1 ? block : grouped.strides(0) / item);
@@ -79,13 +84,14 @@ py::array_t<T> orbit_bins_of(const py::array_t<T>& grouped,
   {
     py::gil_scoped_release release;
     orbit_bins(grouped.data(), p, row_stride, static_cast<std::size_t>(grouped.shape(1)), c,
-               static_cast<std::size_t>(grouped.shape(3)), table.data(), r, orbits,
+               static_cast<std::size_t>(na), channels_last, table.data(), r, orbits,
                bins.mutable_data(), num_threads);
   }
   return bins;
 }
 
-/// out (M, K, *inner) of features (R, *inner), index (M, k), weights (M, K, k): see anchor_conv.hpp.
+/// out (M, K, *inner) of features (R, *inner), index (M, k), weights (M, K, k): see
+/// anchor_conv.hpp.
 template <typename T>
 py::array_t<T> aggregate_of(const py::array_t<T, py::array::c_style>& features,
                             const py::array_t<std::int64_t, py::array::c_style>& index,
@@ -167,7 +173,8 @@ void define_network(py::module_& m) {
 
   const char* orbit_doc =
       "Orbit sums of an anchor convolution's input: bins (P, R, O, C) with bins[p, r, o, c] the "
-      "sum of grouped[p, k, c, a] (grouped (P, K, C, A), each row's block C-contiguous) over the "
+      "sum of grouped[p, k, c, a] (grouped (P, K, C, A), each row's block C-contiguous or the "
+      "transpose of a C-contiguous (K, A, C) block, which is read in place) over the "
       "(k, a) with table[r, k, a] == o (table (R, K, A) int64, values in [0, orbits)); members "
       "added in (k, a) order. out: an optional C-contiguous buffer of that shape and grouped's "
       "dtype to write into (reused between calls).";

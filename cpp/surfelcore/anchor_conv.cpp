@@ -43,13 +43,25 @@ BinMembers bin_members(const std::int64_t* table, std::size_t rotations, std::si
   return out;
 }
 
+// The orbit sums and the aggregation are bound by their adds and multiply-adds, and wheels are
+// built for the baseline x86-64 (SSE2): on x86-64 with GCC their inner loops also get an
+// AVX2 + FMA clone, picked at load time. Vectors run over channels only, so every value is
+// summed in the same order as by the baseline clone: both give the same bits.
+#if defined(__x86_64__) && defined(__GNUC__) && !defined(__clang__)
+#define SURFELCORE_SIMD_CLONES __attribute__((target_clones("arch=x86-64-v3", "default")))
+#define SURFELCORE_INLINE inline __attribute__((always_inline))
+#else
+#define SURFELCORE_SIMD_CLONES
+#define SURFELCORE_INLINE inline
+#endif
+
 /// dst = the sum of the `count` rows `members` of `rows` (each `c` long), in that order; zeros for
 /// none. Chunks of channels are summed in registers and stored once (adding row by row into dst
 /// took twice as long).
 template <typename T>
-void sum_rows(const T* rows, const std::size_t* members, std::size_t count, std::size_t c,
-              T* __restrict dst) {
-  constexpr std::size_t kChunk = 8;
+SURFELCORE_INLINE void sum_rows(const T* rows, const std::size_t* members, std::size_t count,
+                                std::size_t c, T* __restrict dst) {
+  constexpr std::size_t kChunk = 32 / sizeof(T) * 2;  // two AVX registers
   std::size_t ch = 0;
   for (; ch + kChunk <= c; ch += kChunk) {
     T acc[kChunk] = {};
@@ -66,20 +78,49 @@ void sum_rows(const T* rows, const std::size_t* members, std::size_t count, std:
   }
 }
 
-// The aggregation is bound by its multiply-adds, and wheels are built for the baseline x86-64
-// (SSE2): on x86-64 with GCC the axpy also gets an AVX2 + FMA clone, picked at load time.
-#if defined(__x86_64__) && defined(__GNUC__) && !defined(__clang__)
-#define SURFELCORE_AXPY_CLONES __attribute__((target_clones("arch=x86-64-v3", "default")))
-#else
-#define SURFELCORE_AXPY_CLONES
-#endif
+/// One point's orbit sums: its input `g` with channels last, (k, a, c) (every member of a bin is
+/// then a contiguous row, so the sums run over channels in vector registers; (k, c, a) input is
+/// transposed into `local` first), then every (rotation, orbit) bin of `bm` summed into `out`.
+template <typename T>
+SURFELCORE_INLINE void point_bins_impl(const T* __restrict g, bool channels_last,
+                                       std::size_t kernel, std::size_t anchors, std::size_t c,
+                                       const BinMembers& bm, std::size_t bins, T* __restrict local,
+                                       T* __restrict out) {
+  if (channels_last) {
+    for (std::size_t b = 0; b < bins; ++b) {
+      sum_rows(g, bm.members.data() + bm.start[b], bm.start[b + 1] - bm.start[b], c, out + b * c);
+    }
+    return;
+  }
+  for (std::size_t k = 0; k < kernel; ++k) {
+    const T* src = g + k * c * anchors;
+    T* dst = local + k * anchors * c;
+    for (std::size_t ch = 0; ch < c; ++ch) {
+      for (std::size_t a = 0; a < anchors; ++a) dst[a * c + ch] = src[ch * anchors + a];
+    }
+  }
+  for (std::size_t b = 0; b < bins; ++b) {
+    sum_rows(local, bm.members.data() + bm.start[b], bm.start[b + 1] - bm.start[b], c, out + b * c);
+  }
+}
+
+SURFELCORE_SIMD_CLONES void point_bins(const float* g, bool channels_last, std::size_t kernel,
+                                       std::size_t anchors, std::size_t c, const BinMembers& bm,
+                                       std::size_t bins, float* local, float* out) {
+  point_bins_impl(g, channels_last, kernel, anchors, c, bm, bins, local, out);
+}
+SURFELCORE_SIMD_CLONES void point_bins(const double* g, bool channels_last, std::size_t kernel,
+                                       std::size_t anchors, std::size_t c, const BinMembers& bm,
+                                       std::size_t bins, double* local, double* out) {
+  point_bins_impl(g, channels_last, kernel, anchors, c, bm, bins, local, out);
+}
 
 /// dst += w * src over n values.
-SURFELCORE_AXPY_CLONES void axpy(float* __restrict dst, const float* __restrict src, float w,
+SURFELCORE_SIMD_CLONES void axpy(float* __restrict dst, const float* __restrict src, float w,
                                  std::size_t n) {
   for (std::size_t f = 0; f < n; ++f) dst[f] += w * src[f];
 }
-SURFELCORE_AXPY_CLONES void axpy(double* __restrict dst, const double* __restrict src, double w,
+SURFELCORE_SIMD_CLONES void axpy(double* __restrict dst, const double* __restrict src, double w,
                                  std::size_t n) {
   for (std::size_t f = 0; f < n; ++f) dst[f] += w * src[f];
 }
@@ -88,8 +129,9 @@ SURFELCORE_AXPY_CLONES void axpy(double* __restrict dst, const double* __restric
 
 template <typename T>
 void orbit_bins(const T* grouped, std::size_t rows, std::size_t row_stride, std::size_t kernel,
-                std::size_t channels, std::size_t anchors, const std::int64_t* table,
-                std::size_t rotations, std::size_t orbits, T* bins, int num_threads) {
+                std::size_t channels, std::size_t anchors, bool channels_last,
+                const std::int64_t* table, std::size_t rotations, std::size_t orbits, T* bins,
+                int num_threads) {
   if (num_threads < 1) throw std::invalid_argument("num_threads must be at least 1");
   const std::size_t cells = kernel * anchors;
   if (row_stride < cells * channels) {
@@ -100,26 +142,13 @@ void orbit_bins(const T* grouped, std::size_t rows, std::size_t row_stride, std:
   detail::ParallelErrors errors;
 #pragma omp parallel num_threads(num_threads) if (num_threads > 1 && rows > 16)
   {
-    // One point's input with channels last, (k, a, c): every member is then a contiguous row,
-    // so the sums run over channels in vector registers.
     std::vector<T> local;
-    errors.run([&] { local.resize(cells * c); });
+    errors.run([&] { local.resize(channels_last ? 0 : cells * c); });
 #pragma omp for schedule(static)
     for (std::size_t p = 0; p < rows; ++p) {
       if (errors.failed()) continue;
-      const T* g = grouped + p * row_stride;
-      for (std::size_t k = 0; k < kernel; ++k) {
-        const T* src = g + k * c * anchors;
-        for (std::size_t a = 0; a < anchors; ++a) {
-          T* row = local.data() + (k * anchors + a) * c;  // written in order, read at a stride
-          for (std::size_t ch = 0; ch < c; ++ch) row[ch] = src[ch * anchors + a];
-        }
-      }
-      T* out = bins + p * rotations * orbits * c;
-      for (std::size_t b = 0; b < rotations * orbits; ++b) {
-        sum_rows(local.data(), bm.members.data() + bm.start[b], bm.start[b + 1] - bm.start[b], c,
-                 out + b * c);
-      }
+      point_bins(grouped + p * row_stride, channels_last, kernel, anchors, c, bm,
+                 rotations * orbits, local.data(), bins + p * rotations * orbits * c);
     }
   }
   errors.rethrow();
@@ -160,10 +189,10 @@ template void aggregate_neighbours<double>(const double*, std::size_t, std::size
                                            std::size_t, std::size_t, double*, int);
 
 template void orbit_bins<float>(const float*, std::size_t, std::size_t, std::size_t, std::size_t,
-                                std::size_t, const std::int64_t*, std::size_t, std::size_t, float*,
-                                int);
+                                std::size_t, bool, const std::int64_t*, std::size_t, std::size_t,
+                                float*, int);
 template void orbit_bins<double>(const double*, std::size_t, std::size_t, std::size_t, std::size_t,
-                                 std::size_t, const std::int64_t*, std::size_t, std::size_t,
+                                 std::size_t, bool, const std::int64_t*, std::size_t, std::size_t,
                                  double*, int);
 
 }  // namespace surfelcore

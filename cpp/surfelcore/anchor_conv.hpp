@@ -19,23 +19,25 @@ namespace surfelcore {
 ///     bins[p, r, o, c] = sum over (k, a) with table[r, k, a] == o of grouped[p, k, c, a],
 ///
 /// leaves a product with the unexpanded (orbits x channels, out) weight. `grouped` holds `rows`
-/// row-major (kernel, channels, anchors) blocks, `row_stride` elements apart (at least
-/// kernel x channels x anchors; more for a slice of a wider aggregation), `table` (rotations,
-/// kernel, anchors) with values in
+/// row-major (kernel, channels, anchors) blocks, or (kernel, anchors, channels) ones with
+/// `channels_last` (the sums then read them in place; the other layout is transposed point by
+/// point first), `row_stride` elements apart (at least kernel x channels x anchors; more for a
+/// slice of a wider aggregation), `table` (rotations, kernel, anchors) with values in
 /// [0, orbits), `bins` (rows, rotations, orbits, channels); an orbit no (k, a) maps to is 0.
 /// Each bin adds its members in (k, a) order, so the result does not depend on `num_threads`
 /// (>= 1, splits the rows). Throws std::invalid_argument for a table value outside [0, orbits).
 template <typename T>
 void orbit_bins(const T* grouped, std::size_t rows, std::size_t row_stride, std::size_t kernel,
-                std::size_t channels, std::size_t anchors, const std::int64_t* table,
-                std::size_t rotations, std::size_t orbits, T* bins, int num_threads);
+                std::size_t channels, std::size_t anchors, bool channels_last,
+                const std::int64_t* table, std::size_t rotations, std::size_t orbits, T* bins,
+                int num_threads);
 
 extern template void orbit_bins<float>(const float*, std::size_t, std::size_t, std::size_t,
-                                       std::size_t, std::size_t, const std::int64_t*, std::size_t,
-                                       std::size_t, float*, int);
+                                       std::size_t, std::size_t, bool, const std::int64_t*,
+                                       std::size_t, std::size_t, float*, int);
 extern template void orbit_bins<double>(const double*, std::size_t, std::size_t, std::size_t,
-                                        std::size_t, std::size_t, const std::int64_t*, std::size_t,
-                                        std::size_t, double*, int);
+                                        std::size_t, std::size_t, bool, const std::int64_t*,
+                                        std::size_t, std::size_t, double*, int);
 
 /// @brief Sums neighbour features onto kernel points: the anchor convolution's aggregation with
 /// the gather fused in and zero kernel weights skipped.

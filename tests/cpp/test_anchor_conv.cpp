@@ -54,11 +54,26 @@ TEST(OrbitBins, EqualsTheSumOverEachOrbitForAnyThreadCountAndRowStride) {
     }
   }
   std::vector<double> one(expected.size(), -1.0), four(expected.size(), -1.0);
-  orbit_bins(g.data(), rows, stride, kKernel, kChannels, kAnchors, table.data(), kRotations,
+  orbit_bins(g.data(), rows, stride, kKernel, kChannels, kAnchors, false, table.data(), kRotations,
              kOrbits, one.data(), 1);
-  orbit_bins(g.data(), rows, stride, kKernel, kChannels, kAnchors, table.data(), kRotations,
+  orbit_bins(g.data(), rows, stride, kKernel, kChannels, kAnchors, false, table.data(), kRotations,
              kOrbits, four.data(), 4);
   EXPECT_EQ(one, four);  // bitwise
+  // The same input with channels last, (k, a, c): the same sums in the same order.
+  std::vector<double> last(g.size(), 0.0), from_last(expected.size(), -1.0);
+  for (std::size_t p = 0; p < rows; ++p) {
+    for (std::size_t k = 0; k < kKernel; ++k) {
+      for (std::size_t c = 0; c < kChannels; ++c) {
+        for (std::size_t a = 0; a < kAnchors; ++a) {
+          last[p * stride + (k * kAnchors + a) * kChannels + c] =
+              g[p * stride + (k * kChannels + c) * kAnchors + a];
+        }
+      }
+    }
+  }
+  orbit_bins(last.data(), rows, stride, kKernel, kChannels, kAnchors, true, table.data(),
+             kRotations, kOrbits, from_last.data(), 3);
+  EXPECT_EQ(from_last, one);  // bitwise
   for (std::size_t i = 0; i < expected.size(); ++i) EXPECT_NEAR(one[i], expected[i], 1e-12) << i;
   for (std::size_t c = 0; c < kChannels; ++c) EXPECT_EQ(one[4 * kChannels + c], 0.0);  // empty
 }
@@ -68,15 +83,15 @@ TEST(OrbitBins, RefusesATableValueOutsideTheOrbitsAndAShortRowStride) {
   const std::size_t block = kKernel * kChannels * kAnchors;
   const auto g = random_rows(2, block);
   std::vector<double> out(2 * kRotations * kOrbits * kChannels);
-  EXPECT_THROW(orbit_bins(g.data(), 2, block - 1, kKernel, kChannels, kAnchors, table.data(),
+  EXPECT_THROW(orbit_bins(g.data(), 2, block - 1, kKernel, kChannels, kAnchors, false, table.data(),
                           kRotations, kOrbits, out.data(), 1),
                std::invalid_argument);
   table[5] = kOrbits;
-  EXPECT_THROW(orbit_bins(g.data(), 2, block, kKernel, kChannels, kAnchors, table.data(),
+  EXPECT_THROW(orbit_bins(g.data(), 2, block, kKernel, kChannels, kAnchors, false, table.data(),
                           kRotations, kOrbits, out.data(), 1),
                std::invalid_argument);
   table[5] = -1;
-  EXPECT_THROW(orbit_bins(g.data(), 2, block, kKernel, kChannels, kAnchors, table.data(),
+  EXPECT_THROW(orbit_bins(g.data(), 2, block, kKernel, kChannels, kAnchors, false, table.data(),
                           kRotations, kOrbits, out.data(), 1),
                std::invalid_argument);
 }

@@ -105,6 +105,18 @@ def test_inference_sums_the_orbits_and_agrees_with_the_dense_product(branch, dty
         assert conv.uses_orbit_product(g)
         fast = conv(g)
         assert fast.equal(conv(g.contiguous()))
+        # Channels last in memory (the core aggregation's output): the same sums, read in place.
+        last = g.transpose(3, 4).contiguous().transpose(3, 4)
+        assert last.equal(g) and not last.is_contiguous()
+        assert conv(last).equal(fast)
+        flat = last.reshape(-1, nk, 16, 12).numpy()
+        assert not flat.flags.c_contiguous
+        assert np.array_equal(
+            surfelcore._core.orbit_bins(flat, conv.orbit_table, conv.num_orbits, 1),
+            surfelcore._core.orbit_bins(
+                g.contiguous().reshape(-1, nk, 16, 12).numpy(), conv.orbit_table, conv.num_orbits, 2
+            ),
+        )
         dense_again = KernelConv(16, 7, kperm, "orbit")
         dense_again.load_state_dict(conv.state_dict())
         assert dense_again(g).equal(fast)  # orbit mode: the same inference
@@ -159,6 +171,7 @@ def test_inference_aggregates_in_the_core_as_the_gathered_product(dtype, tol):
     with torch.no_grad():
         fused = _Neighbours(features, index).aggregate(weights)
     assert fused.shape == (2, 20, 13, 6, 12)
+    assert fused.transpose(3, 4).is_contiguous()  # channels last in memory, for the orbit sums
     assert (fused - expected).abs().max() <= 10 * tol * expected.abs().max()
     tracked = _Neighbours(features.requires_grad_(), index).aggregate(weights)
     assert tracked.requires_grad and (tracked - expected).abs().max() == 0

@@ -309,8 +309,11 @@ class _Neighbours:
     (``surfelcore._core.aggregate_neighbours``): the gather fused into the sums and the zero
     kernel weights skipped (a kernel point correlates with the neighbours within its sigma only,
     and the ball mask zeroes the rest: 60-67 % of the default layers' weights on real scans).
-    Autograd, bfloat16 and other devices keep torch's gather (once for both branches) and
-    batched product.
+    Its output keeps channels last in memory, ``(K, 12, C)`` per surfel behind a ``(K, C, 12)``
+    view: the orbit sums (:meth:`KernelConv.orbit_product`) then add contiguous rows of channels
+    in place, and the one transpose is of the block's input features (N rows) rather than of
+    every surfel's aggregation (K times M rows). Autograd, bfloat16 and other devices keep
+    torch's gather (once for both branches) and batched product.
     """
 
     #: False: always the torch form (benchmarks/check_inference.py compares the two).
@@ -319,6 +322,7 @@ class _Neighbours:
     def __init__(self, features: Tensor, index: Tensor) -> None:
         self.features, self.index = features, index
         self._gathered: Tensor | None = None
+        self._channels_last: np.ndarray | None = None
 
     def aggregate(self, weights: Tensor) -> Tensor:
         """:func:`aggregate` of ``weights`` (B, M, K, k) with the features at ``index``."""
@@ -333,15 +337,19 @@ class _Neighbours:
         ):
             from .. import _core
 
-            b, n = f.shape[:2]
+            b, n, c, na = f.shape
+            if self._channels_last is None:
+                self._channels_last = (
+                    f.detach().transpose(2, 3).reshape(b * n, na * c).contiguous().numpy()
+                )
             offset = n * torch.arange(b, device=index.device).view(b, 1, 1)
             out = _core.aggregate_neighbours(
-                f.detach().reshape(b * n, -1).contiguous().numpy(),
+                self._channels_last,
                 (index + offset).reshape(-1, index.shape[-1]).contiguous().numpy(),
                 weights.detach().reshape(-1, *weights.shape[-2:]).contiguous().numpy(),
                 1,  # the network's one thread (see surfelcore.register)
             )
-            return torch.from_numpy(out).view(*weights.shape[:3], *f.shape[2:])
+            return torch.from_numpy(out).view(*weights.shape[:3], na, c).transpose(3, 4)
         if self._gathered is None:
             self._gathered = gather_points(f, index)  # (B, M, k, C, A)
         return aggregate(weights, self._gathered)
@@ -509,7 +517,9 @@ class KernelConv(nn.Module):
         ----------
         grouped : (B, M, K, C, 12) Tensor
             float32 or float64, the weight's dtype, on the CPU; each surfel's (K, C, 12) block
-            contiguous saves a copy (a slice along the surfels is fine). With ``antipodes``
+            contiguous, or a transposed view of a contiguous (K, 12, C) block (channels last,
+            what the core's aggregation returns), saves a copy (a slice along the surfels is
+            fine). With ``antipodes``
             also ``(B, M, K / 2, C, 12)``: the input at :attr:`fold_rows` only.
 
         Returns
@@ -524,7 +534,9 @@ class KernelConv(nn.Module):
         weight = self.orbit_weight(folded)
         rows, d, orbits = b * m, self.out_channels, len(weight) // c
         flat = grouped.detach().reshape(rows, nk, c, na)
-        if flat.stride()[1:] != (c * na, na, 1):  # a row slice of the aggregation is fine
+        # Each surfel's block as the core's aggregation leaves it (channels last) or C-contiguous
+        # is read in place, also as a row slice of a wider aggregation.
+        if flat.stride()[1:] not in ((c * na, 1, c), (c * na, na, 1)):
             flat = flat.contiguous()
         flat = flat.numpy()
         out = grouped.new_empty(rows * na, d)
