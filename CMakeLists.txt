@@ -54,12 +54,16 @@ add_library(surfelcore_core STATIC
   cpp/surfelcore/sampling.cpp
   cpp/surfelcore/nearest_k.cpp
   cpp/surfelcore/anchor_conv.cpp
+  cpp/surfelcore/interpolation.cpp
   cpp/surfelcore/pipeline.cpp
   cpp/surfelcore/registration.cpp
 )
 target_include_directories(surfelcore_core PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/cpp)
 target_link_libraries(surfelcore_core PUBLIC Eigen3::Eigen OpenMP::OpenMP_CXX PRIVATE flann::flann_cpp)
 target_compile_options(surfelcore_core PRIVATE -Wall -Wextra -Wpedantic)
+# Products rounded before their sums, as torch rounds the form this kernel replaces (bitwise).
+set_source_files_properties(cpp/surfelcore/interpolation.cpp PROPERTIES COMPILE_OPTIONS
+  -ffp-contract=off)
 if(SURFELCORE_WERROR)
   target_compile_options(surfelcore_core PRIVATE -Werror)
 endif()
@@ -81,6 +85,7 @@ if(SURFELCORE_BUILD_TESTS)
     tests/cpp/test_registration.cpp
     tests/cpp/test_nearest_k.cpp
     tests/cpp/test_anchor_conv.cpp
+    tests/cpp/test_interpolation.cpp
   )
   target_link_libraries(surfelcore_tests PRIVATE surfelcore_core GTest::gtest_main)
   target_compile_options(surfelcore_tests PRIVATE -Wall -Wextra)

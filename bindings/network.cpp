@@ -15,6 +15,7 @@
 
 #include "arrays.hpp"
 #include "surfelcore/anchor_conv.hpp"
+#include "surfelcore/interpolation.hpp"
 #include "surfelcore/nearest_k.hpp"
 
 namespace surfelcore::bindings {
@@ -121,6 +122,36 @@ py::array_t<T> aggregate_of(const py::array_t<T, py::array::c_style>& features,
   return out;
 }
 
+/// out (M, *inner) of features (R, *inner), index (M, k), weights (M, k): see interpolation.hpp.
+template <typename T>
+py::array_t<T> interpolate_of(const py::array_t<T, py::array::c_style>& features,
+                              const py::array_t<std::int64_t, py::array::c_style>& index,
+                              const py::array_t<T, py::array::c_style>& weights, int num_threads) {
+  if (features.ndim() < 1) throw std::invalid_argument("features must have a row axis");
+  if (index.ndim() != 2 || index.shape(1) < 1) {
+    throw std::invalid_argument("index must have shape (M, k) with k >= 1");
+  }
+  if (weights.ndim() != 2 || weights.shape(0) != index.shape(0) ||
+      weights.shape(1) != index.shape(1)) {
+    throw std::invalid_argument("weights must have index's shape (M, k)");
+  }
+  if (num_threads < 1) throw std::invalid_argument("num_threads must be at least 1");
+  std::size_t width = 1;
+  std::vector<py::ssize_t> shape{index.shape(0)};
+  for (py::ssize_t d = 1; d < features.ndim(); ++d) {
+    width *= static_cast<std::size_t>(features.shape(d));
+    shape.push_back(features.shape(d));
+  }
+  py::array_t<T> out(shape);
+  {
+    py::gil_scoped_release release;
+    interpolate_rows(features.data(), static_cast<std::size_t>(features.shape(0)), width,
+                     index.data(), weights.data(), static_cast<std::size_t>(index.shape(0)),
+                     static_cast<std::size_t>(index.shape(1)), out.mutable_data(), num_threads);
+  }
+  return out;
+}
+
 }  // namespace
 
 void define_network(py::module_& m) {
@@ -170,6 +201,16 @@ void define_network(py::module_& m) {
         py::arg("weights"), py::arg("num_threads"), aggregate_doc);
   m.def("aggregate_neighbours", &aggregate_of<double>, py::arg("features"), py::arg("index"),
         py::arg("weights"), py::arg("num_threads"), aggregate_doc);
+
+  const char* interpolate_doc =
+      "Weighted sums of indexed rows: out[m] = sum over j of weights[m, j] * "
+      "features[index[m, j]] (features (R, ...), index (M, k) int64 in [0, R), weights (M, k); "
+      "out (M, ...)), each product rounded before its add, in order: bitwise torch's "
+      "(weights[..., None] * features[index]).sum(1).";
+  m.def("interpolate_rows", &interpolate_of<float>, py::arg("features"), py::arg("index"),
+        py::arg("weights"), py::arg("num_threads"), interpolate_doc);
+  m.def("interpolate_rows", &interpolate_of<double>, py::arg("features"), py::arg("index"),
+        py::arg("weights"), py::arg("num_threads"), interpolate_doc);
 
   const char* orbit_doc =
       "Orbit sums of an anchor convolution's input: bins (P, R, O, C) with bins[p, r, o, c] the "

@@ -6,7 +6,7 @@ import collections.abc
 import numpy
 import numpy.typing
 import typing
-__all__: list[str] = ['RefineParams', 'aggregate_neighbours', 'build_info', 'farthest_point_sampling', 'knn_search', 'make_surfels', 'max_threads', 'nearest_k', 'orbit_bins', 'refine_pose', 'voxel_downsample']
+__all__: list[str] = ['RefineParams', 'aggregate_neighbours', 'build_info', 'farthest_point_sampling', 'interpolate_rows', 'knn_search', 'make_surfels', 'max_threads', 'nearest_k', 'orbit_bins', 'refine_pose', 'voxel_downsample']
 class RefineParams:
     """
     Every knob of the C++ refinement. The defaults are surfelcore.config.RefineConfig's; fields of the same name mean the same in the same units. Keywords set fields by name.
@@ -103,6 +103,16 @@ def build_info() -> dict:
     ...
 def farthest_point_sampling(points: typing.Annotated[numpy.typing.ArrayLike, numpy.float32], num_samples: typing.SupportsInt | typing.SupportsIndex, seed: typing.SupportsInt | typing.SupportsIndex, num_threads: typing.SupportsInt | typing.SupportsIndex) -> numpy.typing.NDArray[numpy.int64]:
     ...
+@typing.overload
+def interpolate_rows(features: typing.Annotated[numpy.typing.ArrayLike, numpy.float32], index: typing.Annotated[numpy.typing.ArrayLike, numpy.int64], weights: typing.Annotated[numpy.typing.ArrayLike, numpy.float32], num_threads: typing.SupportsInt | typing.SupportsIndex) -> numpy.typing.NDArray[numpy.float32]:
+    """
+    Weighted sums of indexed rows: out[m] = sum over j of weights[m, j] * features[index[m, j]] (features (R, ...), index (M, k) int64 in [0, R), weights (M, k); out (M, ...)), each product rounded before its add, in order: bitwise torch's (weights[..., None] * features[index]).sum(1).
+    """
+@typing.overload
+def interpolate_rows(features: typing.Annotated[numpy.typing.ArrayLike, numpy.float64], index: typing.Annotated[numpy.typing.ArrayLike, numpy.int64], weights: typing.Annotated[numpy.typing.ArrayLike, numpy.float64], num_threads: typing.SupportsInt | typing.SupportsIndex) -> numpy.typing.NDArray[numpy.float64]:
+    """
+    Weighted sums of indexed rows: out[m] = sum over j of weights[m, j] * features[index[m, j]] (features (R, ...), index (M, k) int64 in [0, R), weights (M, k); out (M, ...)), each product rounded before its add, in order: bitwise torch's (weights[..., None] * features[index]).sum(1).
+    """
 def knn_search(points: typing.Annotated[numpy.typing.ArrayLike, numpy.float32], queries: typing.Annotated[numpy.typing.ArrayLike, numpy.float32], k: typing.SupportsInt | typing.SupportsIndex, num_threads: typing.SupportsInt | typing.SupportsIndex) -> tuple[numpy.typing.NDArray[numpy.int64], numpy.typing.NDArray[numpy.float32]]:
     ...
 def make_surfels(points: numpy.ndarray, intensity: typing.Any, voxel_size: typing.SupportsFloat | typing.SupportsIndex, k: typing.SupportsInt | typing.SupportsIndex, num_surfels: typing.SupportsInt | typing.SupportsIndex, seed: typing.SupportsInt | typing.SupportsIndex, sensor_origin: typing.Annotated[collections.abc.Sequence[typing.SupportsFloat | typing.SupportsIndex], "FixedSize(3)"], camera_axes: typing.Annotated[numpy.typing.ArrayLike, numpy.float64], camera_half_fov: typing.Annotated[numpy.typing.ArrayLike, numpy.float64], min_range: typing.SupportsFloat | typing.SupportsIndex, max_range: typing.SupportsFloat | typing.SupportsIndex, radius_mode: str, density_scale: typing.SupportsFloat | typing.SupportsIndex, intensity_scale: typing.SupportsFloat | typing.SupportsIndex, num_threads: typing.SupportsInt | typing.SupportsIndex) -> dict:

@@ -436,6 +436,29 @@ def test_point_to_plane_step_removes_the_in_plane_sampling_offset(f64):
     assert torch.isfinite(r2).all() and torch.isfinite(t2).all()
 
 
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64], ids=["float32", "float64"])
+def test_inference_interpolates_in_the_core_bitwise_as_torch(dtype):
+    # Without autograd on the CPU the rows are summed in the core, in torch's order and rounding
+    # (no fused multiply-add): bitwise the gathered product, two clouds in one batch.
+    torch.manual_seed(4)
+    fine = torch.randn(2, 70, 3, dtype=dtype)
+    coarse = torch.randn(2, 33, 3, dtype=dtype)
+    feats = torch.randn(2, 33, 24, 12, dtype=dtype).requires_grad_()
+    tracked = interpolate_features(fine, coarse, feats)  # torch's gather and product
+    assert tracked.requires_grad
+    with torch.no_grad():
+        core = interpolate_features(fine, coarse, feats)
+    assert core.shape == (2, 70, 24, 12) and core.equal(tracked.detach())
+    with pytest.raises(ValueError, match="index values"):
+        surfelcore._core.interpolate_rows(
+            np.zeros((4, 5), np.float32), np.full((3, 2), 4), np.ones((3, 2), np.float32), 1
+        )
+    with pytest.raises(ValueError, match="weights must have"):
+        surfelcore._core.interpolate_rows(
+            np.zeros((4, 5)), np.zeros((3, 2), np.int64), np.ones((3, 3)), 1
+        )
+
+
 def test_interpolation_soft_targets_and_labels(f64):
     rng = np.random.default_rng(1)
     coarse = torch.tensor(rng.normal(size=(1, 10, 3)))

@@ -304,6 +304,27 @@ def interpolate_features(fine: Tensor, coarse: Tensor, features: Tensor, k: int 
     (B, M, ...) Tensor
     """
     index, w = _interpolation(fine, coarse, k)
+    tracked = torch.is_grad_enabled() and features.requires_grad
+    if (
+        not tracked
+        and features.device.type == "cpu"
+        and features.dtype == w.dtype
+        and (features.dtype in (torch.float32, torch.float64))
+    ):
+        # Inference: the core sums the rows in torch's order and rounding (bitwise the form
+        # below) without its (B, M, k, ...) gather and product, whose fresh pages cost more
+        # than the sums (three interpolations took ~12 ms a cloud, the sums ~1.5).
+        from .. import _core
+
+        b, n = features.shape[:2]
+        offset = n * torch.arange(b, device=index.device).view(b, 1, 1)
+        out = _core.interpolate_rows(
+            features.detach().reshape(b * n, -1).contiguous().numpy(),
+            (index + offset).reshape(-1, index.shape[-1]).numpy(),
+            w.reshape(-1, w.shape[-1]).contiguous().numpy(),
+            1,  # the network's one thread (see surfelcore.register)
+        )
+        return torch.from_numpy(out).view(*index.shape[:2], *features.shape[2:])
     picked = gather_points(features, index)  # (B, M, k, ...)
     return (w.view(*w.shape, *([1] * (picked.dim() - 3))) * picked).sum(2)
 
