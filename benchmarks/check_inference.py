@@ -1,11 +1,13 @@
-"""Check the encoder's compiled inference kernels on the simulated validation split.
+"""Check the network's compiled inference kernels on the simulated validation split.
 
 Without autograd on the CPU (float32 or float64) an E2PN block aggregates its neighbours in the
 core (``_core.aggregate_neighbours``: the gather fused in, zero kernel weights skipped) and its
 convolutions sum their input over the weight's orbits (``_core.orbit_bins``) before multiplying
 by the unexpanded weight (``KernelConv.orbit_product``; the normal branch on one direction per
 antipodal pair), instead of torch's gather, batched product and dense product with the expanded
-weight (0.5.0's form, which autograd keeps): the same sums in another order. This script
+weight (0.5.0's form, which autograd keeps): the same sums in another order. The correspondence
+head's interpolation (``_core.interpolate_rows``) is bitwise its torch form. The
+``nn._layers.CORE_INFERENCE`` switch selects the form. This script
 registers every val pair of the weights' selection (``select_weights.validation_sets``) with
 both forms, interleaved, in float32 (the precision "auto" resolves to without AMX; the bfloat16
 products stay dense), and prints per set and form ``register`` RR, the network's own RR, the
@@ -26,15 +28,14 @@ from choose_precision import Row, report, timed_register, val_set_arguments
 from select_weights import validation_sets
 from surfelcore.config import RegisterConfig
 from surfelcore.eval import registration_errors
-from surfelcore.nn import KernelConv
-from surfelcore.nn._layers import _Neighbours
+from surfelcore.nn import _layers
 
-FORMS = {"core": (KernelConv.ORBIT_SUMS_MIN_CHANNELS, True), "torch": (2**62, False)}
-"""Form -> (KernelConv.ORBIT_SUMS_MIN_CHANNELS, _Neighbours.IN_CORE) that selects it."""
+FORMS = {"core": True, "torch": False}
+"""Form -> the ``nn._layers.CORE_INFERENCE`` switch that selects it."""
 
 
 def use(form: str) -> None:
-    KernelConv.ORBIT_SUMS_MIN_CHANNELS, _Neighbours.IN_CORE = FORMS[form]
+    _layers.CORE_INFERENCE = FORMS[form]
 
 
 def main() -> None:

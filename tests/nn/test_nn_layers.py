@@ -13,6 +13,7 @@ from surfelcore.nn import (
     E2PNBlock,
     KernelConv,
     ModelConfig,
+    _layers,
     aggregate,
     ball_neighbours,
     direction_kernel_weights,
@@ -126,6 +127,10 @@ def test_inference_sums_the_orbits_and_agrees_with_the_dense_product(branch, dty
     with torch.no_grad():
         conv.weight.mul_(2.0)
         assert (conv(g) - 2.0 * fast).abs().max() <= 10 * tol * fast.abs().max()
+    # The switch of the benchmarks' torch form turns every compiled inference kernel off.
+    with torch.no_grad(), pytest.MonkeyPatch.context() as mp:
+        mp.setattr(_layers, "CORE_INFERENCE", False)
+        assert not conv.uses_orbit_product(g) and not _layers.in_core(g)
     # Few input channels (the first layer's occupancy) keep the dense product.
     assert not KernelConv(1, 7, kperm).uses_orbit_product(torch.zeros(1, 2, nk, 1, 12))
 

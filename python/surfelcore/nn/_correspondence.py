@@ -36,7 +36,7 @@ from ._context import GeometricContext
 from ._decoder import rotation_scores
 from ._geometry import bound_rotation_vector, so3_exp
 from ._group import IcosahedralGroup
-from ._layers import gather_points, k_nearest
+from ._layers import gather_points, in_core, k_nearest
 
 __all__ = [
     "CorrespondenceHead",
@@ -304,13 +304,7 @@ def interpolate_features(fine: Tensor, coarse: Tensor, features: Tensor, k: int 
     (B, M, ...) Tensor
     """
     index, w = _interpolation(fine, coarse, k)
-    tracked = torch.is_grad_enabled() and features.requires_grad
-    if (
-        not tracked
-        and features.device.type == "cpu"
-        and features.dtype == w.dtype
-        and (features.dtype in (torch.float32, torch.float64))
-    ):
+    if in_core(features, w):
         # Inference: the core sums the rows in torch's order and rounding (bitwise the form
         # below) without its (B, M, k, ...) gather and product, whose fresh pages cost more
         # than the sums (three interpolations took ~12 ms a cloud, the sums ~1.5).

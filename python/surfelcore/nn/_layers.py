@@ -302,6 +302,24 @@ def equivariant_instance_norm(x: Tensor, eps: float = 1e-5) -> Tensor:
     return centred * torch.rsqrt(var + eps)
 
 
+#: False: inference runs torch's forms only, never the compiled kernels (orbit sums, aggregation,
+#: interpolation); ``benchmarks/check_inference.py`` compares the two forms.
+CORE_INFERENCE = True
+
+
+def in_core(*tensors: Tensor) -> bool:
+    """Whether inference on ``tensors`` runs in the compiled core: :data:`CORE_INFERENCE` on,
+    autograd recording none of them, all CPU tensors of one dtype, float32 or float64."""
+    dtype = tensors[0].dtype
+    tracked = torch.is_grad_enabled() and any(t.requires_grad for t in tensors)
+    return (
+        CORE_INFERENCE
+        and not tracked
+        and dtype in (torch.float32, torch.float64)
+        and all(t.device.type == "cpu" and t.dtype == dtype for t in tensors)
+    )
+
+
 class _Neighbours:
     """One block's neighbour features, aggregated for each kernel branch (:meth:`aggregate`).
 
@@ -316,9 +334,6 @@ class _Neighbours:
     torch's gather (once for both branches) and batched product.
     """
 
-    #: False: always the torch form (benchmarks/check_inference.py compares the two).
-    IN_CORE = True
-
     def __init__(self, features: Tensor, index: Tensor) -> None:
         self.features, self.index = features, index
         self._gathered: Tensor | None = None
@@ -327,14 +342,7 @@ class _Neighbours:
     def aggregate(self, weights: Tensor) -> Tensor:
         """:func:`aggregate` of ``weights`` (B, M, K, k) with the features at ``index``."""
         f, index = self.features, self.index
-        tracked = torch.is_grad_enabled() and (f.requires_grad or weights.requires_grad)
-        if (
-            self.IN_CORE
-            and not tracked
-            and f.device.type == "cpu"
-            and f.dtype in (torch.float32, torch.float64)
-            and weights.dtype == f.dtype
-        ):
+        if in_core(f, weights):
             from .. import _core
 
             b, n, c, na = f.shape
@@ -492,15 +500,9 @@ class KernelConv(nn.Module):
         return torch.is_grad_enabled() and (self.weight.requires_grad or grouped.requires_grad)
 
     def uses_orbit_product(self, grouped: Tensor) -> bool:
-        """Whether :meth:`forward` takes :meth:`orbit_product` for ``grouped``: no autograd, a
-        CPU tensor of float32 or float64, at least :attr:`ORBIT_SUMS_MIN_CHANNELS` channels."""
-        return (
-            not self._tracked(grouped)
-            and grouped.device.type == "cpu"
-            and grouped.dtype in (torch.float32, torch.float64)
-            and grouped.dtype == self.weight.dtype
-            and self.in_channels >= self.ORBIT_SUMS_MIN_CHANNELS
-        )
+        """Whether :meth:`forward` takes :meth:`orbit_product` for ``grouped``: inference in
+        the core (:func:`in_core`) with at least :attr:`ORBIT_SUMS_MIN_CHANNELS` channels."""
+        return in_core(grouped, self.weight) and self.in_channels >= self.ORBIT_SUMS_MIN_CHANNELS
 
     def orbit_product(self, grouped: Tensor) -> Tensor:
         """The convolution as orbit sums and the unexpanded weight (inference on the CPU).
