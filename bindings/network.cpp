@@ -123,10 +123,13 @@ py::array_t<T> aggregate_of(const py::array_t<T, py::array::c_style>& features,
 }
 
 /// out (M, *inner) of features (R, *inner), index (M, k), weights (M, k): see interpolation.hpp.
+/// A given out is (M, S, C) for features (R, S, C), its last axis contiguous (a slice of a wider
+/// array along it is fine).
 template <typename T>
 py::array_t<T> interpolate_of(const py::array_t<T, py::array::c_style>& features,
                               const py::array_t<std::int64_t, py::array::c_style>& index,
-                              const py::array_t<T, py::array::c_style>& weights, int num_threads) {
+                              const py::array_t<T, py::array::c_style>& weights, int num_threads,
+                              py::object out) {
   if (features.ndim() < 1) throw std::invalid_argument("features must have a row axis");
   if (index.ndim() != 2 || index.shape(1) < 1) {
     throw std::invalid_argument("index must have shape (M, k) with k >= 1");
@@ -142,14 +145,39 @@ py::array_t<T> interpolate_of(const py::array_t<T, py::array::c_style>& features
     width *= static_cast<std::size_t>(features.shape(d));
     shape.push_back(features.shape(d));
   }
-  py::array_t<T> out(shape);
+  const auto item = static_cast<py::ssize_t>(sizeof(T));
+  std::size_t segments = 1, length = width, row_stride = width, segment_stride = width;
+  py::array_t<T> result;
+  if (out.is_none()) {
+    result = py::array_t<T>(shape);
+  } else {
+    if (!py::isinstance<py::array_t<T>>(out)) {
+      throw std::invalid_argument("out must be an array of features' dtype");
+    }
+    result = py::reinterpret_borrow<py::array_t<T>>(out);
+    const bool fits = features.ndim() == 3 && result.ndim() == 3 &&
+                      std::equal(shape.begin(), shape.end(), result.shape());
+    if (!fits || !result.writeable() || result.strides(2) != item ||
+        result.strides(1) % item != 0 || result.strides(0) % item != 0 ||
+        result.strides(1) < item * result.shape(2) ||
+        result.strides(0) < result.strides(1) * result.shape(1)) {
+      throw std::invalid_argument(
+          "out must be a writeable (M, S, C) array for features (R, S, C), its last axis "
+          "contiguous and its rows apart");
+    }
+    segments = static_cast<std::size_t>(features.shape(1));
+    length = static_cast<std::size_t>(features.shape(2));
+    row_stride = static_cast<std::size_t>(result.strides(0) / item);
+    segment_stride = static_cast<std::size_t>(result.strides(1) / item);
+  }
   {
     py::gil_scoped_release release;
-    interpolate_rows(features.data(), static_cast<std::size_t>(features.shape(0)), width,
+    interpolate_rows(features.data(), static_cast<std::size_t>(features.shape(0)), segments, length,
                      index.data(), weights.data(), static_cast<std::size_t>(index.shape(0)),
-                     static_cast<std::size_t>(index.shape(1)), out.mutable_data(), num_threads);
+                     static_cast<std::size_t>(index.shape(1)), result.mutable_data(), row_stride,
+                     segment_stride, num_threads);
   }
-  return out;
+  return result;
 }
 
 }  // namespace
@@ -206,11 +234,12 @@ void define_network(py::module_& m) {
       "Weighted sums of indexed rows: out[m] = sum over j of weights[m, j] * "
       "features[index[m, j]] (features (R, ...), index (M, k) int64 in [0, R), weights (M, k); "
       "out (M, ...)), each product rounded before its add, in order: bitwise torch's "
-      "(weights[..., None] * features[index]).sum(1).";
+      "(weights[..., None] * features[index]).sum(1). out: an optional (M, S, C) array to write "
+      "into for features (R, S, C), its last axis contiguous (e.g. a slice of a wider array).";
   m.def("interpolate_rows", &interpolate_of<float>, py::arg("features"), py::arg("index"),
-        py::arg("weights"), py::arg("num_threads"), interpolate_doc);
+        py::arg("weights"), py::arg("num_threads"), py::arg("out") = py::none(), interpolate_doc);
   m.def("interpolate_rows", &interpolate_of<double>, py::arg("features"), py::arg("index"),
-        py::arg("weights"), py::arg("num_threads"), interpolate_doc);
+        py::arg("weights"), py::arg("num_threads"), py::arg("out") = py::none(), interpolate_doc);
 
   const char* orbit_doc =
       "Orbit sums of an anchor convolution's input: bins (P, R, O, C) with bins[p, r, o, c] the "

@@ -104,14 +104,14 @@ def build_info() -> dict:
 def farthest_point_sampling(points: typing.Annotated[numpy.typing.ArrayLike, numpy.float32], num_samples: typing.SupportsInt | typing.SupportsIndex, seed: typing.SupportsInt | typing.SupportsIndex, num_threads: typing.SupportsInt | typing.SupportsIndex) -> numpy.typing.NDArray[numpy.int64]:
     ...
 @typing.overload
-def interpolate_rows(features: typing.Annotated[numpy.typing.ArrayLike, numpy.float32], index: typing.Annotated[numpy.typing.ArrayLike, numpy.int64], weights: typing.Annotated[numpy.typing.ArrayLike, numpy.float32], num_threads: typing.SupportsInt | typing.SupportsIndex) -> numpy.typing.NDArray[numpy.float32]:
+def interpolate_rows(features: typing.Annotated[numpy.typing.ArrayLike, numpy.float32], index: typing.Annotated[numpy.typing.ArrayLike, numpy.int64], weights: typing.Annotated[numpy.typing.ArrayLike, numpy.float32], num_threads: typing.SupportsInt | typing.SupportsIndex, out: typing.Any = None) -> numpy.typing.NDArray[numpy.float32]:
     """
-    Weighted sums of indexed rows: out[m] = sum over j of weights[m, j] * features[index[m, j]] (features (R, ...), index (M, k) int64 in [0, R), weights (M, k); out (M, ...)), each product rounded before its add, in order: bitwise torch's (weights[..., None] * features[index]).sum(1).
+    Weighted sums of indexed rows: out[m] = sum over j of weights[m, j] * features[index[m, j]] (features (R, ...), index (M, k) int64 in [0, R), weights (M, k); out (M, ...)), each product rounded before its add, in order: bitwise torch's (weights[..., None] * features[index]).sum(1). out: an optional (M, S, C) array to write into for features (R, S, C), its last axis contiguous (e.g. a slice of a wider array).
     """
 @typing.overload
-def interpolate_rows(features: typing.Annotated[numpy.typing.ArrayLike, numpy.float64], index: typing.Annotated[numpy.typing.ArrayLike, numpy.int64], weights: typing.Annotated[numpy.typing.ArrayLike, numpy.float64], num_threads: typing.SupportsInt | typing.SupportsIndex) -> numpy.typing.NDArray[numpy.float64]:
+def interpolate_rows(features: typing.Annotated[numpy.typing.ArrayLike, numpy.float64], index: typing.Annotated[numpy.typing.ArrayLike, numpy.int64], weights: typing.Annotated[numpy.typing.ArrayLike, numpy.float64], num_threads: typing.SupportsInt | typing.SupportsIndex, out: typing.Any = None) -> numpy.typing.NDArray[numpy.float64]:
     """
-    Weighted sums of indexed rows: out[m] = sum over j of weights[m, j] * features[index[m, j]] (features (R, ...), index (M, k) int64 in [0, R), weights (M, k); out (M, ...)), each product rounded before its add, in order: bitwise torch's (weights[..., None] * features[index]).sum(1).
+    Weighted sums of indexed rows: out[m] = sum over j of weights[m, j] * features[index[m, j]] (features (R, ...), index (M, k) int64 in [0, R), weights (M, k); out (M, ...)), each product rounded before its add, in order: bitwise torch's (weights[..., None] * features[index]).sum(1). out: an optional (M, S, C) array to write into for features (R, S, C), its last axis contiguous (e.g. a slice of a wider array).
     """
 def knn_search(points: typing.Annotated[numpy.typing.ArrayLike, numpy.float32], queries: typing.Annotated[numpy.typing.ArrayLike, numpy.float32], k: typing.SupportsInt | typing.SupportsIndex, num_threads: typing.SupportsInt | typing.SupportsIndex) -> tuple[numpy.typing.NDArray[numpy.int64], numpy.typing.NDArray[numpy.float32]]:
     ...

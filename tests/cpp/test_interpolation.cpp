@@ -35,22 +35,35 @@ TEST(InterpolateRows, EqualsTheWeightedSumOfTheIndexedRowsForAnyThreadCount) {
     }
   }
   std::vector<double> one(expected.size(), -1.0), four(expected.size(), -1.0);
-  interpolate_rows(features.data(), rows, width, index.data(), w.data(), queries, neighbours,
-                   one.data(), 1);
-  interpolate_rows(features.data(), rows, width, index.data(), w.data(), queries, neighbours,
-                   four.data(), 4);
+  interpolate_rows(features.data(), rows, 1, width, index.data(), w.data(), queries, neighbours,
+                   one.data(), width, width, 1);
+  interpolate_rows(features.data(), rows, 1, width, index.data(), w.data(), queries, neighbours,
+                   four.data(), width, width, 4);
   EXPECT_EQ(one, four);  // bitwise
+  // The rows as 3 runs of 7 values, written into every other run of a wider array (row stride
+  // 50): the same values in their places, the gaps untouched.
+  std::vector<double> wide(queries * 50, -7.0);
+  interpolate_rows(features.data(), rows, 3, 7, index.data(), w.data(), queries, neighbours,
+                   wide.data() + 1, 50, 14, 2);
+  for (std::size_t m = 0; m < queries; ++m) {
+    for (std::size_t s = 0; s < 3; ++s) {
+      for (std::size_t f = 0; f < 7; ++f) {
+        EXPECT_EQ(wide[m * 50 + 1 + s * 14 + f], one[m * width + s * 7 + f]);
+        EXPECT_EQ(wide[m * 50 + 1 + s * 14 + 7 + f], -7.0);
+      }
+    }
+  }
   for (std::size_t i = 0; i < expected.size(); ++i) EXPECT_NEAR(one[i], expected[i], 1e-12) << i;
   index[7] = static_cast<std::int64_t>(rows);
-  EXPECT_THROW(interpolate_rows(features.data(), rows, width, index.data(), w.data(), queries,
-                                neighbours, one.data(), 1),
+  EXPECT_THROW(interpolate_rows(features.data(), rows, 1, width, index.data(), w.data(), queries,
+                                neighbours, one.data(), width, width, 1),
                std::invalid_argument);
   index[7] = -2;
-  EXPECT_THROW(interpolate_rows(features.data(), rows, width, index.data(), w.data(), queries,
-                                neighbours, one.data(), 1),
+  EXPECT_THROW(interpolate_rows(features.data(), rows, 1, width, index.data(), w.data(), queries,
+                                neighbours, one.data(), width, width, 1),
                std::invalid_argument);
-  EXPECT_THROW(interpolate_rows(features.data(), rows, width, index.data(), w.data(), queries, 0,
-                                one.data(), 1),
+  EXPECT_THROW(interpolate_rows(features.data(), rows, 1, width, index.data(), w.data(), queries, 0,
+                                one.data(), width, width, 1),
                std::invalid_argument);
 }
 

@@ -26,6 +26,7 @@ from surfelcore.nn import (
     soft_rotation_targets,
     weighted_procrustes,
 )
+from surfelcore.nn._correspondence import stack_levels
 
 from .nn_helpers import random_rotations, rotate_batch, tie_free_cloud
 
@@ -449,6 +450,17 @@ def test_inference_interpolates_in_the_core_bitwise_as_torch(dtype):
     with torch.no_grad():
         core = interpolate_features(fine, coarse, feats)
     assert core.shape == (2, 70, 24, 12) and core.equal(tracked.detach())
+    # The fusion's input: every level written into its place of one tensor, the same values as
+    # torch's concatenation and transpose.
+    levels = [(fine, None, None, torch.randn(2, 70, 8, 12, dtype=dtype))]
+    for n, c in ((33, 24), (20, 16)):
+        levels.append((torch.randn(2, n, 3, dtype=dtype), None, None, torch.randn(2, n, c, 12)))
+    levels = [(p, nn, w, f.to(dtype)) for p, nn, w, f in levels]
+    reference = stack_levels([(p, nn, w, f.requires_grad_()) for p, nn, w, f in levels])
+    with torch.no_grad():
+        stacked = stack_levels(levels)
+    assert stacked.shape == (2, 70, 12, 48) and stacked.is_contiguous()
+    assert stacked.equal(reference.detach())
     with pytest.raises(ValueError, match="index values"):
         surfelcore._core.interpolate_rows(
             np.zeros((4, 5), np.float32), np.full((3, 2), 4), np.ones((3, 2), np.float32), 1
@@ -457,6 +469,14 @@ def test_inference_interpolates_in_the_core_bitwise_as_torch(dtype):
         surfelcore._core.interpolate_rows(
             np.zeros((4, 5)), np.zeros((3, 2), np.int64), np.ones((3, 3)), 1
         )
+    rows, index, weights = np.zeros((4, 2, 5)), np.zeros((3, 2), np.int64), np.ones((3, 2))
+    wide = np.zeros((3, 2, 9))
+    surfelcore._core.interpolate_rows(rows + 1.0, index, weights, 1, wide[:, :, 2:7])
+    assert wide[:, :, 2:7].min() == wide[:, :, 2:7].max() == 2.0 and wide[:, :, 7:].max() == 0.0
+    with pytest.raises(ValueError, match="out must be"):
+        surfelcore._core.interpolate_rows(rows, index, weights, 1, wide[:, :, ::2])
+    with pytest.raises(ValueError, match="out must be"):
+        surfelcore._core.interpolate_rows(rows, index, weights, 1, np.zeros((3, 2, 5), np.float32))
 
 
 def test_interpolation_soft_targets_and_labels(f64):

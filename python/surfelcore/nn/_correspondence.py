@@ -305,22 +305,73 @@ def interpolate_features(fine: Tensor, coarse: Tensor, features: Tensor, k: int 
     """
     index, w = _interpolation(fine, coarse, k)
     if in_core(features, w):
-        # Inference: the core sums the rows in torch's order and rounding (bitwise the form
-        # below) without its (B, M, k, ...) gather and product, whose fresh pages cost more
-        # than the sums (three interpolations took ~12 ms a cloud, the sums ~1.5).
-        from .. import _core
-
-        b, n = features.shape[:2]
-        offset = n * torch.arange(b, device=index.device).view(b, 1, 1)
-        out = _core.interpolate_rows(
-            features.detach().reshape(b * n, -1).contiguous().numpy(),
-            (index + offset).reshape(-1, index.shape[-1]).numpy(),
-            w.reshape(-1, w.shape[-1]).contiguous().numpy(),
-            1,  # the network's one thread (see surfelcore.register)
-        )
-        return torch.from_numpy(out).view(*index.shape[:2], *features.shape[2:])
+        rows = features.detach().reshape(*features.shape[:2], 1, -1)
+        out = _interpolate_in_core(rows, index, w)
+        return out.view(*index.shape[:2], *features.shape[2:])
     picked = gather_points(features, index)  # (B, M, k, ...)
     return (w.view(*w.shape, *([1] * (picked.dim() - 3))) * picked).sum(2)
+
+
+def _interpolate_in_core(
+    rows: Tensor, index: Tensor, w: Tensor, out: Tensor | None = None
+) -> Tensor:
+    """:func:`interpolate_features` at inference: ``rows`` (B, L, S, C) at ``index`` (B, M, k)
+    summed with weights ``w`` (B, M, k) by ``_core.interpolate_rows`` into ``out`` (B * M, S, C;
+    last axis contiguous, e.g. a slice of a wider tensor; new when None), which it returns.
+
+    The core sums in torch's order and rounding (bitwise the gathered product) without its
+    (B, M, k, S, C) gather and product, whose fresh pages cost more than the sums (three
+    interpolations took ~12 ms a cloud, the sums ~1.5).
+    """
+    from .. import _core
+
+    b, n = rows.shape[:2]
+    offset = n * torch.arange(b, device=index.device).view(b, 1, 1)
+    result = _core.interpolate_rows(
+        rows.reshape(b * n, *rows.shape[2:]).contiguous().numpy(),
+        (index + offset).reshape(-1, index.shape[-1]).numpy(),
+        w.reshape(-1, w.shape[-1]).contiguous().numpy(),
+        1,  # the network's one thread (see surfelcore.register)
+        None if out is None else out.numpy(),
+    )
+    return torch.from_numpy(result) if out is None else out
+
+
+def stack_levels(levels: list[tuple[Tensor, Tensor, Tensor, Tensor]], k: int = 3) -> Tensor:
+    """The first level's features and every coarser level's interpolated to its points
+    (:func:`interpolate_features`), channels concatenated with anchors first: ``(B, M, 12,
+    sum C)``, the fusion's input.
+
+    At inference in the core (:func:`in_core`) each level is written straight into its place
+    of one contiguous tensor, the same values as torch's concatenation and transpose (training)
+    without their two copies of the whole stack (~9 ms a cloud with the fusion's copy).
+
+    Parameters
+    ----------
+    levels : list of (positions, normals, weights, features (B, M_l, C_l, 12))
+        :meth:`E2PNEncoder.levels` from the first level on.
+    k : int
+        Coarse neighbours of each fine point.
+    """
+    fine, first = levels[0][0], levels[0][3]
+    if not in_core(first, fine, *(feat for *_, feat in levels[1:])):
+        parts = [first]
+        for pos, _, _, feat in levels[1:]:
+            parts.append(interpolate_features(fine, pos, feat, k))
+        return torch.cat(parts, dim=2).transpose(2, 3)
+    b, m, c, na = first.shape
+    total = sum(level[3].shape[2] for level in levels)
+    x = first.new_empty(b, m, na, total)
+    x[..., :c].copy_(first.transpose(2, 3))
+    flat = x.view(b * m, na, total)
+    start = c
+    for pos, _, _, feat in levels[1:]:
+        index, w = _interpolation(fine, pos, k)
+        width = feat.shape[2]
+        rows = feat.detach().transpose(2, 3)  # (B, L, 12, C): anchors first, as in x
+        _interpolate_in_core(rows, index, w, flat[..., start : start + width])
+        start += width
+    return x
 
 
 def soft_rotation_targets(rotation: Tensor, group_rotations: Tensor, sigma: float) -> Tensor:
@@ -532,12 +583,11 @@ class CorrespondenceHead(nn.Module):
         metres, normals, weights : (B, M, 3), (B, M, 3), (B, M) Tensor
             The matching level's points in metres, their normals and confidences.
         """
-        fine = levels[0][0]
-        parts = [levels[0][3]]
-        for pos, _, _, feat in levels[1:]:
-            parts.append(interpolate_features(fine, pos, feat))
-        x = torch.cat(parts, dim=2).transpose(2, 3)  # (B, M, 12, sum C)
-        x = F.leaky_relu(self.fuse(x), self.leaky_slope)
+        x = stack_levels(levels)  # (B, M, 12, sum C)
+        # The product, then the bias: what the fusion computed on the transposed (strided) stack
+        # of 0.5.1, so both forms of stack_levels give the same bits (on a contiguous input
+        # F.linear would fold the bias into the product and round differently).
+        x = F.leaky_relu(x @ self.fuse.weight.T + self.fuse.bias, self.leaky_slope)
         x = F.leaky_relu(self.fuse2(x), self.leaky_slope)  # (B, M, 12, C)
         return LevelFeatures(metres, normals, weights, x, self.describe_pooled(anchor_pool(x)))
 
