@@ -115,14 +115,92 @@ SURFELCORE_SIMD_CLONES void point_bins(const double* g, bool channels_last, std:
   point_bins_impl(g, channels_last, kernel, anchors, c, bm, bins, local, out);
 }
 
-/// dst += w * src over n values.
-SURFELCORE_SIMD_CLONES void axpy(float* __restrict dst, const float* __restrict src, float w,
-                                 std::size_t n) {
-  for (std::size_t f = 0; f < n; ++f) dst[f] += w * src[f];
+/// One query's aggregation over kernel points known at compile time: each run of one vector's
+/// width of the output is summed for all `K` kernel points in registers while the neighbours'
+/// rows stream past once (an axpy per nonzero weight re-read and re-wrote the output from cache
+/// for every neighbour). Zero weights are multiplied like the others: fma(0, x, acc) is acc for
+/// finite x, so every sum is the same, in the same neighbour order, as with them skipped.
+template <typename T, std::size_t K>
+SURFELCORE_INLINE void aggregate_query_fixed(const T* features, std::size_t width,
+                                             const std::int64_t* index, const T* w,
+                                             std::size_t neighbours, T* __restrict out) {
+  constexpr std::size_t kLanes = 32 / sizeof(T);  // one AVX register
+  std::size_t f0 = 0;
+  for (; f0 + kLanes <= width; f0 += kLanes) {
+    T acc[K][kLanes] = {};
+    for (std::size_t j = 0; j < neighbours; ++j) {
+      const T* __restrict row = features + static_cast<std::size_t>(index[j]) * width + f0;
+      T r[kLanes];
+#pragma GCC unroll 8
+      for (std::size_t f = 0; f < kLanes; ++f) r[f] = row[f];
+#pragma GCC unroll 8
+      for (std::size_t k = 0; k < K; ++k) {
+        const T wk = w[k * neighbours + j];
+#pragma GCC unroll 8
+        for (std::size_t f = 0; f < kLanes; ++f) acc[k][f] += wk * r[f];
+      }
+    }
+    for (std::size_t k = 0; k < K; ++k) {
+      for (std::size_t f = 0; f < kLanes; ++f) out[k * width + f0 + f] = acc[k][f];
+    }
+  }
+  for (; f0 < width; ++f0) {
+    for (std::size_t k = 0; k < K; ++k) {
+      T acc = 0;
+      for (std::size_t j = 0; j < neighbours; ++j) {
+        acc += w[k * neighbours + j] * features[static_cast<std::size_t>(index[j]) * width + f0];
+      }
+      out[k * width + f0] = acc;
+    }
+  }
 }
-SURFELCORE_SIMD_CLONES void axpy(double* __restrict dst, const double* __restrict src, double w,
-                                 std::size_t n) {
-  for (std::size_t f = 0; f < n; ++f) dst[f] += w * src[f];
+
+/// out (kernel, width) of one query, kernel points in groups of at most 8 summed in registers
+/// (13 accumulators and the row spilled them: the E2PN position branch's 13 run as 7 + 6, each
+/// group streaming the rows again from cache); every sum in neighbour order.
+template <typename T>
+SURFELCORE_INLINE void aggregate_query_impl(const T* features, std::size_t width,
+                                            const std::int64_t* index, const T* w,
+                                            std::size_t neighbours, std::size_t kernel, T* out) {
+  constexpr std::size_t kGroup = 8;
+  const std::size_t groups = (kernel + kGroup - 1) / kGroup;
+  std::size_t k0 = 0;
+  for (std::size_t g = 0; g < groups; ++g) {
+    const std::size_t size = (kernel - k0) / (groups - g);  // balanced: 13 -> 6 + 7
+    const T* wg = w + k0 * neighbours;
+    T* og = out + k0 * width;
+    switch (size) {
+#define SURFELCORE_FIXED_KERNEL(K)                                           \
+  case K:                                                                    \
+    aggregate_query_fixed<T, K>(features, width, index, wg, neighbours, og); \
+    break;
+      SURFELCORE_FIXED_KERNEL(1)
+      SURFELCORE_FIXED_KERNEL(2)
+      SURFELCORE_FIXED_KERNEL(3)
+      SURFELCORE_FIXED_KERNEL(4)
+      SURFELCORE_FIXED_KERNEL(5)
+      SURFELCORE_FIXED_KERNEL(6)
+      SURFELCORE_FIXED_KERNEL(7)
+      SURFELCORE_FIXED_KERNEL(8)
+#undef SURFELCORE_FIXED_KERNEL
+      default:
+        break;  // unreachable: 1 <= size <= kGroup
+    }
+    k0 += size;
+  }
+}
+
+SURFELCORE_SIMD_CLONES void aggregate_query(const float* features, std::size_t width,
+                                            const std::int64_t* index, const float* w,
+                                            std::size_t neighbours, std::size_t kernel,
+                                            float* out) {
+  aggregate_query_impl(features, width, index, w, neighbours, kernel, out);
+}
+SURFELCORE_SIMD_CLONES void aggregate_query(const double* features, std::size_t width,
+                                            const std::int64_t* index, const double* w,
+                                            std::size_t neighbours, std::size_t kernel,
+                                            double* out) {
+  aggregate_query_impl(features, width, index, w, neighbours, kernel, out);
 }
 
 }  // namespace
@@ -167,17 +245,8 @@ void aggregate_neighbours(const T* features, std::size_t num_rows, std::size_t w
 #pragma omp parallel for num_threads(num_threads) \
     schedule(static) if (num_threads > 1 && queries > 16)
   for (std::size_t m = 0; m < queries; ++m) {
-    T* o = out + m * kernel * width;
-    std::fill(o, o + kernel * width, T(0));
-    const T* w = weights + m * kernel * neighbours;
-    for (std::size_t j = 0; j < neighbours; ++j) {
-      const T* row = features + static_cast<std::size_t>(index[m * neighbours + j]) * width;
-      for (std::size_t k = 0; k < kernel; ++k) {
-        const T wk = w[k * neighbours + j];
-        if (wk == T(0)) continue;  // most are: adding 0 * x changes nothing
-        axpy(o + k * width, row, wk, width);
-      }
-    }
+    aggregate_query(features, width, index + m * neighbours, weights + m * kernel * neighbours,
+                    neighbours, kernel, out + m * kernel * width);
   }
 }
 
