@@ -224,7 +224,7 @@ void define_network(py::module_& m) {
   const char* aggregate_doc =
       "Neighbour features summed onto kernel points: out[m, k] = sum over j of weights[m, k, j] "
       "* features[index[m, j]] (features (R, ...), index (M, n) int64 in [0, R), weights (M, K, "
-      "n); out (M, K, ...)), neighbours added in order, zero weights skipped.";
+      "n); out (M, K, ...)), neighbours added in order.";
   m.def("aggregate_neighbours", &aggregate_of<float>, py::arg("features"), py::arg("index"),
         py::arg("weights"), py::arg("num_threads"), aggregate_doc);
   m.def("aggregate_neighbours", &aggregate_of<double>, py::arg("features"), py::arg("index"),

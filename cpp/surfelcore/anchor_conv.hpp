@@ -40,14 +40,15 @@ extern template void orbit_bins<double>(const double*, std::size_t, std::size_t,
                                         std::size_t, std::size_t, double*, int);
 
 /// @brief Sums neighbour features onto kernel points: the anchor convolution's aggregation with
-/// the gather fused in and zero kernel weights skipped.
+/// the gather fused in.
 ///
 ///     out[m, k, :] = sum over j of weights[m, k, j] * features[index[m, j], :]
 ///
 /// `features` is row-major (num_rows, width), `index` (queries, neighbours) with values in
-/// [0, num_rows), `weights` (queries, kernel, neighbours), `out` (queries, kernel, width). A
-/// neighbour's kernel weights are mostly zero (a kernel point correlates with the neighbours
-/// within its sigma only, the ball mask zeroes the rest), which a dense product cannot skip.
+/// [0, num_rows), `weights` (queries, kernel, neighbours), `out` (queries, kernel, width). Each
+/// query's sums of up to 8 kernel points at a time stay in registers while its neighbours' rows
+/// stream past once; zero weights (most: a kernel point correlates with the neighbours within
+/// its sigma only, the ball mask zeroes the rest) leave a sum of finite features unchanged.
 /// Neighbours are added in index order, so the result does not depend on `num_threads` (>= 1,
 /// splits the queries). Throws std::invalid_argument for an index outside [0, num_rows).
 template <typename T>

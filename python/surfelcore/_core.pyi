@@ -92,12 +92,12 @@ class RefineParams:
 @typing.overload
 def aggregate_neighbours(features: typing.Annotated[numpy.typing.ArrayLike, numpy.float32], index: typing.Annotated[numpy.typing.ArrayLike, numpy.int64], weights: typing.Annotated[numpy.typing.ArrayLike, numpy.float32], num_threads: typing.SupportsInt | typing.SupportsIndex) -> numpy.typing.NDArray[numpy.float32]:
     """
-    Neighbour features summed onto kernel points: out[m, k] = sum over j of weights[m, k, j] * features[index[m, j]] (features (R, ...), index (M, n) int64 in [0, R), weights (M, K, n); out (M, K, ...)), neighbours added in order, zero weights skipped.
+    Neighbour features summed onto kernel points: out[m, k] = sum over j of weights[m, k, j] * features[index[m, j]] (features (R, ...), index (M, n) int64 in [0, R), weights (M, K, n); out (M, K, ...)), neighbours added in order.
     """
 @typing.overload
 def aggregate_neighbours(features: typing.Annotated[numpy.typing.ArrayLike, numpy.float64], index: typing.Annotated[numpy.typing.ArrayLike, numpy.int64], weights: typing.Annotated[numpy.typing.ArrayLike, numpy.float64], num_threads: typing.SupportsInt | typing.SupportsIndex) -> numpy.typing.NDArray[numpy.float64]:
     """
-    Neighbour features summed onto kernel points: out[m, k] = sum over j of weights[m, k, j] * features[index[m, j]] (features (R, ...), index (M, n) int64 in [0, R), weights (M, K, n); out (M, K, ...)), neighbours added in order, zero weights skipped.
+    Neighbour features summed onto kernel points: out[m, k] = sum over j of weights[m, k, j] * features[index[m, j]] (features (R, ...), index (M, n) int64 in [0, R), weights (M, K, n); out (M, K, ...)), neighbours added in order.
     """
 def build_info() -> dict:
     ...

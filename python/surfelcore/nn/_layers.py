@@ -324,9 +324,9 @@ class _Neighbours:
     """One block's neighbour features, aggregated for each kernel branch (:meth:`aggregate`).
 
     Inference on the CPU in float32 or float64 runs in the core
-    (``surfelcore._core.aggregate_neighbours``): the gather fused into the sums and the zero
-    kernel weights skipped (a kernel point correlates with the neighbours within its sigma only,
-    and the ball mask zeroes the rest: 60-67 % of the default layers' weights on real scans).
+    (``surfelcore._core.aggregate_neighbours``): the gather fused into the sums, which stay in
+    registers for up to 8 kernel points while the neighbours' rows stream past once (60-67 % of
+    the default layers' kernel weights are zero on real scans, and add nothing).
     Its output keeps channels last in memory, ``(K, 12, C)`` per surfel behind a ``(K, C, 12)``
     view: the orbit sums (:meth:`KernelConv.orbit_product`) then add contiguous rows of channels
     in place, and the one transpose is of the block's input features (N rows) rather than of
@@ -521,8 +521,8 @@ class KernelConv(nn.Module):
             float32 or float64, the weight's dtype, on the CPU; each surfel's (K, C, 12) block
             contiguous, or a transposed view of a contiguous (K, 12, C) block (channels last,
             what the core's aggregation returns), saves a copy (a slice along the surfels is
-            fine). With ``antipodes``
-            also ``(B, M, K / 2, C, 12)``: the input at :attr:`fold_rows` only.
+            fine). With ``antipodes`` also ``(B, M, K / 2, C, 12)``: the input at
+            :attr:`fold_rows` only.
 
         Returns
         -------
