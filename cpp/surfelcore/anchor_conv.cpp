@@ -46,7 +46,9 @@ BinMembers bin_members(const std::int64_t* table, std::size_t rotations, std::si
 // The orbit sums and the aggregation are bound by their adds and multiply-adds, and wheels are
 // built for the baseline x86-64 (SSE2): on x86-64 with GCC their inner loops also get an
 // AVX2 + FMA clone, picked at load time. Vectors run over channels only, so every value is
-// summed in the same order as by the baseline clone: both give the same bits.
+// summed in the same order by both clones: the orbit sums (adds only) give the same bits on
+// every CPU; the aggregation's clone fuses each multiply-add (one rounding, not two), so its
+// bits follow the clone the CPU picks, never the thread count.
 #if defined(__x86_64__) && defined(__GNUC__) && !defined(__clang__)
 #define SURFELCORE_SIMD_CLONES __attribute__((target_clones("arch=x86-64-v3", "default")))
 #define SURFELCORE_INLINE inline __attribute__((always_inline))
