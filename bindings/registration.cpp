@@ -11,6 +11,7 @@
 #include <algorithm>
 #include <iterator>
 #include <limits>
+#include <memory>
 #include <string>
 #include <vector>
 
@@ -125,9 +126,38 @@ py::list results_to_list(const std::vector<RefineOutput>& results) {
   return out;
 }
 
+/// A TargetTree with the positions array it borrows kept alive.
+struct BoundTargetTree {
+  FloatArray positions;
+  std::unique_ptr<TargetTree> tree;
+};
+
 }  // namespace
 
 void define_registration(py::module_& m) {
+  py::class_<BoundTargetTree>(
+      m, "TargetTree",
+      "The exact nearest-neighbour tree of a target's (M, 3) float32 positions, built once for "
+      "every refine_pose against that target (pass it as tree=, with the same positions array); "
+      "the results are bitwise those of refine_pose building its own.")
+      .def(py::init([](const FloatArray& positions) {
+             if (positions.ndim() != 2 || positions.shape(1) != 3) {
+               throw std::invalid_argument("target positions must have shape (M, 3)");
+             }
+             auto bound = std::make_unique<BoundTargetTree>();
+             bound->positions = positions;
+             const auto m = static_cast<std::size_t>(positions.shape(0));
+             {
+               py::gil_scoped_release release;  // the build may run beside other work
+               bound->tree = std::make_unique<TargetTree>(bound->positions.data(), m);
+             }
+             return bound;
+           }),
+           py::arg("positions"))
+      .def_property_readonly("size", [](const BoundTargetTree& t) {
+        return static_cast<std::size_t>(t.positions.shape(0));
+      });
+
   py::class_<RefineParams>(m, "RefineParams",
                            "Every knob of the C++ refinement. The defaults are "
                            "surfelcore.config.RefineConfig's; fields of the same name mean the "
@@ -190,7 +220,7 @@ void define_registration(py::module_& m) {
          const FloatArray& src_weights, const FloatArray& tgt_positions,
          const FloatArray& tgt_normals, const FloatArray& tgt_weights,
          const py::array_t<double, py::array::c_style | py::array::forcecast>& initials,
-         const RefineParams& params) {
+         const RefineParams& params, const BoundTargetTree* tree) {
         const SurfelsView source = surfels_view(src_positions, src_normals, src_weights, "source");
         const SurfelsView target = surfels_view(tgt_positions, tgt_normals, tgt_weights, "target");
         if (initials.ndim() != 3 || initials.shape(1) != 4 || initials.shape(2) != 4) {
@@ -206,13 +236,14 @@ void define_registration(py::module_& m) {
         std::vector<RefineOutput> results;
         {
           py::gil_scoped_release release;
-          results = refine(source, target, starts, p);
+          results = tree != nullptr ? refine(source, target, *tree->tree, starts, p)
+                                    : refine(source, target, starts, p);
         }
         return results_to_list(results);
       },
       py::arg("src_positions"), py::arg("src_normals"), py::arg("src_weights"),
       py::arg("tgt_positions"), py::arg("tgt_normals"), py::arg("tgt_weights"), py::arg("initials"),
-      py::arg("params"));
+      py::arg("params"), py::arg("tree") = py::none());
 }
 
 }  // namespace surfelcore::bindings

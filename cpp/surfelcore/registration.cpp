@@ -11,6 +11,7 @@
 #include <cmath>
 #include <exception>
 #include <limits>
+#include <memory>
 #include <stdexcept>
 #include <string>
 #include <vector>
@@ -330,19 +331,23 @@ RefineOutput refine_from(const SurfelsView& source, const SurfelsView& target,
   return out;
 }
 
-}  // namespace
-
-std::vector<RefineOutput> refine(const SurfelsView& source, const SurfelsView& target,
-                                 const std::vector<Eigen::Matrix4d>& initials,
-                                 const RefineParams& params) {
+/// Every check of refine()'s inputs, before any work.
+void validate_inputs(const SurfelsView& source, const SurfelsView& target,
+                     const std::vector<Eigen::Matrix4d>& initials, const RefineParams& params) {
   validate(params);
   validate_surfels(source, "source");
   validate_surfels(target, "target");
   for (const auto& initial : initials) rigid_from(initial);  // every start checked before work
+}
+
+/// refine() on checked inputs.
+std::vector<RefineOutput> refine_checked(const SurfelsView& source, const SurfelsView& target,
+                                         const detail::NearestTree& tree,
+                                         const std::vector<Eigen::Matrix4d>& initials,
+                                         const RefineParams& params) {
   const int nt = resolve_num_threads(params.num_threads);
   const Derived derived = derive(params);
   // Everything the parallel passes need is allocated here, once for every start.
-  const detail::NearestTree tree(target.positions, target.size);
   const auto n = static_cast<std::ptrdiff_t>(source.size);
   std::vector<BlockSum> blocks(static_cast<std::size_t>((n + kBlock - 1) / kBlock));
   std::vector<std::size_t> hints(source.size);
@@ -352,6 +357,35 @@ std::vector<RefineOutput> refine(const SurfelsView& source, const SurfelsView& t
     out.push_back(refine_from(source, target, tree, initial, params, derived, nt, blocks, hints));
   }
   return out;
+}
+
+}  // namespace
+
+TargetTree::TargetTree(const float* positions, std::size_t size)
+    : positions_(positions), size_(size) {
+  if (size == 0) throw std::invalid_argument("target must contain at least one surfel");
+  tree_ = std::make_unique<detail::NearestTree>(positions, size);
+}
+
+TargetTree::~TargetTree() = default;
+
+std::vector<RefineOutput> refine(const SurfelsView& source, const SurfelsView& target,
+                                 const std::vector<Eigen::Matrix4d>& initials,
+                                 const RefineParams& params) {
+  validate_inputs(source, target, initials, params);
+  const detail::NearestTree tree(target.positions, target.size);
+  return refine_checked(source, target, tree, initials, params);
+}
+
+std::vector<RefineOutput> refine(const SurfelsView& source, const SurfelsView& target,
+                                 const TargetTree& tree,
+                                 const std::vector<Eigen::Matrix4d>& initials,
+                                 const RefineParams& params) {
+  validate_inputs(source, target, initials, params);
+  if (!tree.indexes(target.positions, target.size)) {
+    throw std::invalid_argument("target tree was built on other positions than the target's");
+  }
+  return refine_checked(source, target, tree.tree(), initials, params);
 }
 
 RefineOutput refine(const SurfelsView& source, const SurfelsView& target,

@@ -4,6 +4,7 @@
 
 #include <Eigen/Core>
 #include <cstddef>
+#include <memory>
 #include <vector>
 
 #include "surfelcore/types.hpp"
@@ -91,6 +92,41 @@ RefineOutput refine(const SurfelsView& source, const SurfelsView& target,
 /// registration tries many starts). Results in the order of `initials`, each the same as a
 /// separate call would give. Every pose is checked before any work.
 std::vector<RefineOutput> refine(const SurfelsView& source, const SurfelsView& target,
+                                 const std::vector<Eigen::Matrix4d>& initials,
+                                 const RefineParams& params);
+
+namespace detail {
+class NearestTree;
+}
+
+/// @brief The exact nearest-neighbour tree of a target's positions, built once for every refine()
+/// against that target (a registration refines against one target two to six times; the tree of
+/// 20k surfels takes ~3 ms). Borrows `positions` ((size, 3) float32), which must outlive it; the
+/// answers are those of the tree refine() builds itself, so results are bitwise the same.
+class TargetTree {
+ public:
+  /// @throws std::invalid_argument for no points; std::bad_alloc.
+  TargetTree(const float* positions, std::size_t size);
+  ~TargetTree();
+  TargetTree(const TargetTree&) = delete;
+  TargetTree& operator=(const TargetTree&) = delete;
+
+  /// Whether it was built on exactly these positions (the same array, not a copy).
+  bool indexes(const float* positions, std::size_t size) const noexcept {
+    return positions == positions_ && size == size_;
+  }
+  const detail::NearestTree& tree() const noexcept { return *tree_; }
+
+ private:
+  const float* positions_;
+  std::size_t size_;
+  std::unique_ptr<detail::NearestTree> tree_;
+};
+
+/// refine() from several initial poses against a prebuilt TargetTree of `target.positions`.
+/// @throws std::invalid_argument as refine(), and when `tree` indexes other positions.
+std::vector<RefineOutput> refine(const SurfelsView& source, const SurfelsView& target,
+                                 const TargetTree& tree,
                                  const std::vector<Eigen::Matrix4d>& initials,
                                  const RefineParams& params);
 

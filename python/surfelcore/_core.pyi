@@ -6,7 +6,16 @@ import collections.abc
 import numpy
 import numpy.typing
 import typing
-__all__: list[str] = ['RefineParams', 'aggregate_neighbours', 'build_info', 'farthest_point_sampling', 'interpolate_rows', 'knn_search', 'make_surfels', 'max_threads', 'nearest_k', 'orbit_bins', 'refine_pose', 'voxel_downsample']
+__all__: list[str] = ['RefineParams', 'TargetTree', 'aggregate_neighbours', 'build_info', 'farthest_point_sampling', 'interpolate_rows', 'knn_search', 'make_surfels', 'max_threads', 'nearest_k', 'orbit_bins', 'refine_pose', 'voxel_downsample']
+class TargetTree:
+    """
+    The exact nearest-neighbour tree of a target's (M, 3) float32 positions, built once for every refine_pose against that target (pass it as tree=, with the same positions array); the results are bitwise those of refine_pose building its own.
+    """
+    def __init__(self, positions: typing.Annotated[numpy.typing.ArrayLike, numpy.float32]) -> None:
+        ...
+    @property
+    def size(self) -> int:
+        ...
 class RefineParams:
     """
     Every knob of the C++ refinement. The defaults are surfelcore.config.RefineConfig's; fields of the same name mean the same in the same units. Keywords set fields by name.
@@ -135,7 +144,7 @@ def orbit_bins(grouped: typing.Annotated[numpy.typing.ArrayLike, numpy.float64],
     """
     Orbit sums of an anchor convolution's input: bins (P, R, O, C) with bins[p, r, o, c] the sum of grouped[p, k, c, a] (grouped (P, K, C, A), each row's block C-contiguous or the transpose of a C-contiguous (K, A, C) block, which is read in place) over the (k, a) with table[r, k, a] == o (table (R, K, A) int64, values in [0, orbits)); members added in (k, a) order. out: an optional C-contiguous buffer of that shape and grouped's dtype to write into (reused between calls).
     """
-def refine_pose(src_positions: typing.Annotated[numpy.typing.ArrayLike, numpy.float32], src_normals: typing.Annotated[numpy.typing.ArrayLike, numpy.float32], src_weights: typing.Annotated[numpy.typing.ArrayLike, numpy.float32], tgt_positions: typing.Annotated[numpy.typing.ArrayLike, numpy.float32], tgt_normals: typing.Annotated[numpy.typing.ArrayLike, numpy.float32], tgt_weights: typing.Annotated[numpy.typing.ArrayLike, numpy.float32], initials: typing.Annotated[numpy.typing.ArrayLike, numpy.float64], params: RefineParams) -> list:
+def refine_pose(src_positions: typing.Annotated[numpy.typing.ArrayLike, numpy.float32], src_normals: typing.Annotated[numpy.typing.ArrayLike, numpy.float32], src_weights: typing.Annotated[numpy.typing.ArrayLike, numpy.float32], tgt_positions: typing.Annotated[numpy.typing.ArrayLike, numpy.float32], tgt_normals: typing.Annotated[numpy.typing.ArrayLike, numpy.float32], tgt_weights: typing.Annotated[numpy.typing.ArrayLike, numpy.float32], initials: typing.Annotated[numpy.typing.ArrayLike, numpy.float64], params: RefineParams, tree: TargetTree = None) -> list:
     ...
 def voxel_downsample(points: numpy.ndarray, intensity: typing.Any, voxel_size: typing.SupportsFloat | typing.SupportsIndex, num_threads: typing.SupportsInt | typing.SupportsIndex) -> tuple[numpy.typing.NDArray[numpy.float32], typing.Any, numpy.typing.NDArray[numpy.uint32], int]:
     ...

@@ -227,6 +227,24 @@ TEST(Refine, AStackOfStartsEqualsSeparateCalls) {
   expect_same(both[1], refine(source.view(), target.view(), other, p));
 }
 
+TEST(Refine, APrebuiltTargetTreeGivesTheSameResultsAndMustIndexTheTarget) {
+  const Scene source = room(0.25, 0.0);
+  const Scene target = room(0.25, 0.1).transformed(small_transform());
+  const RefineParams p;
+  const std::vector<Eigen::Matrix4d> starts{Eigen::Matrix4d::Identity()};
+  const SurfelsView t = target.view();
+  const TargetTree tree(t.positions, t.size);
+  EXPECT_TRUE(tree.indexes(t.positions, t.size));
+  expect_same(refine(source.view(), t, tree, starts, p).front(),
+              refine(source.view(), t, Eigen::Matrix4d::Identity(), p));
+  // Twice against the same tree: nothing of the first call carries over.
+  expect_same(refine(source.view(), t, tree, starts, p).front(),
+              refine(source.view(), t, Eigen::Matrix4d::Identity(), p));
+  const SurfelsView s = source.view();
+  EXPECT_THROW(refine(s, s, tree, starts, p), std::invalid_argument);  // another cloud's tree
+  EXPECT_THROW(TargetTree(t.positions, 0), std::invalid_argument);
+}
+
 TEST(Refine, DefaultsAreValidAndBadParametersAreRefused) {
   const Scene s = room(0.5, 0.0);
   const Eigen::Matrix4d I = Eigen::Matrix4d::Identity();

@@ -20,6 +20,7 @@ from surfelcore.data import random_perturbation
 from surfelcore.data._synthetic import synthetic_scan
 from surfelcore.eval import registration_errors
 from surfelcore.geometry import axis_angle_matrix
+from surfelcore.registration import PreparedTarget
 
 
 def perturbed(T: np.ndarray, deg: float, metres: float, seed: int) -> np.ndarray:
@@ -177,6 +178,40 @@ def test_a_stack_of_starts_equals_separate_calls(hdl32_pair):
         refine_pose(source, target, bad)
     with pytest.raises(ValueError, match="non-empty"):
         refine_pose(source, target, np.zeros((0, 4, 4)))
+
+
+def test_a_prepared_target_gives_bitwise_the_same_results(hdl32_pair):
+    # The kd-tree is built once and reused; every result equals that of the surfels themselves.
+    source, target, T = hdl32_pair
+    prepared = PreparedTarget(target)
+    assert len(prepared) == len(target) and "surfels" in repr(prepared)
+    starts = np.stack([T, np.eye(4)])
+    for initial in (T, starts):
+        for kwargs in ({}, {"weighted": False, "residual": "plane_to_plane"}):
+            a = refine_pose(source, prepared, initial, max_iterations=8, **kwargs)
+            b = refine_pose(source, target, initial, max_iterations=8, **kwargs)
+            for x, y in zip(np.atleast_1d(a), np.atleast_1d(b), strict=True):
+                np.testing.assert_array_equal(x.transformation, y.transformation)
+                assert (x.fitness, x.rmse, x.iterations) == (y.fitness, y.rmse, y.iterations)
+    # Raw points are turned into surfels first; an empty target and a tree of other
+    # positions are refused.
+    raw = PreparedTarget(load_bin(shared_file("hdl32", "target.bin")))
+    assert len(raw) > 1000
+    with pytest.raises(ValueError, match="at least one surfel"):
+        PreparedTarget(target.select(np.arange(0)))
+    tree = surfelcore._core.TargetTree(target.positions.copy())
+    with pytest.raises(ValueError, match="other positions"):
+        surfelcore._core.refine_pose(
+            source.positions,
+            source.normals,
+            source.weights,
+            target.positions,
+            target.normals,
+            target.weights,
+            np.eye(4)[None],
+            surfelcore._core.RefineParams(),
+            tree,
+        )
 
 
 def test_zero_iterations_only_evaluates_the_initial_pose(hdl32_pair):

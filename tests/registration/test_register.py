@@ -406,7 +406,7 @@ def test_first_pass_screening_keeps_the_good_start(hdl32_surfels, screen):
 
     from surfelcore import config
     from surfelcore.data import axis_angle_matrix
-    from surfelcore.registration import _register
+    from surfelcore.registration import PreparedTarget, _register
 
     cfg = dataclasses.replace(
         config.REGISTER_DEFAULTS,
@@ -422,7 +422,8 @@ def test_first_pass_screening_keeps_the_good_start(hdl32_surfels, screen):
         if i != 7:
             hypotheses[i, :3, :3] = axis_angle_matrix(rng.standard_normal(3), 90.0)
     timings: dict[str, float] = {}
-    kept, refined = _register._refine_hypotheses(src, tgt, hypotheses, cfg, None, timings)
+    target = PreparedTarget(tgt)
+    kept, refined = _register._refine_hypotheses(src, target, hypotheses, cfg, None, timings)
     assert 0 <= kept < 10
     R = refined.transformation[:3, :3].T @ T_ref[:3, :3]
     assert rotation_angle_deg(R) < 1.0
@@ -439,7 +440,7 @@ def test_the_search_looks_around_distinct_hypotheses(hdl32_surfels):
 
     from surfelcore import config
     from surfelcore.data import axis_angle_matrix
-    from surfelcore.registration import _register
+    from surfelcore.registration import PreparedTarget, _register
 
     cfg = dataclasses.replace(config.REGISTER_DEFAULTS, top_k=1, search_hypotheses=2)
     src, tgt, T_ref = hdl32_surfels
@@ -451,7 +452,8 @@ def test_the_search_looks_around_distinct_hypotheses(hdl32_surfels):
     hypotheses[11, :3, :3] = axis_angle_matrix(rng.standard_normal(3), 20.0)
     assert _register._distinct(hypotheses[:, :3, :3], np.arange(12), 2, 37.5) == [0, 11]
     assert _register._distinct(hypotheses[:, :3, :3], np.arange(12), 0, 37.5) == []
-    kept, refined = _register._refine_hypotheses(src, tgt, hypotheses, cfg, None, {})
+    target = PreparedTarget(tgt)
+    kept, refined = _register._refine_hypotheses(src, target, hypotheses, cfg, None, {})
     assert kept == 11
     R = refined.transformation[:3, :3].T @ T_ref[:3, :3]
     assert rotation_angle_deg(R) < 1.0

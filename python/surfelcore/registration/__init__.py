@@ -1,17 +1,19 @@
 """Registration: :func:`register` (the network's hypotheses, the rotation search, the surfel
-refinement), :func:`refine_pose` (the refinement alone, in the C++ core) and the search stages
-as public functions.
+refinement), :func:`refine_pose` (the refinement alone, in the C++ core; a
+:class:`PreparedTarget` keeps a target's kd-tree between calls) and the search stages as public
+functions.
 
 Importing this package needs NumPy only; :func:`register` needs the ``nn`` extra (torch, SciPy).
 """
 
 from __future__ import annotations
 
-from ._refine import RefineResult, refine_pose
+from ._refine import PreparedTarget, RefineResult, refine_pose
 from ._register import RegistrationResult, register
 from ._search import correlation_peaks, dominant_normal, local_rotations, normal_agreement
 
 __all__ = [
+    "PreparedTarget",
     "RefineResult",
     "RegistrationResult",
     "correlation_peaks",

@@ -51,6 +51,42 @@ class RefineResult:
     num_inliers: int = 0
 
 
+class PreparedTarget:
+    """A target surfel set with its exact kd-tree, built once for many :func:`refine_pose` calls.
+
+    Pass it as ``target`` to align many sources to one map, or one source from many starts in
+    separate calls (:func:`surfelcore.register` refines against one target two to six times; the
+    tree of 20k surfels takes ~3 ms to build). Results are bitwise those of passing the surfels
+    themselves. The tree is built with the GIL released.
+
+    Parameters
+    ----------
+    target : Surfels or (N, 3)/(N, 4) array_like
+        Raw points go through :func:`surfelcore.make_surfels` with its defaults.
+    num_threads : int, optional
+        For ``make_surfels`` of raw points (default: every core).
+
+    Attributes
+    ----------
+    surfels : Surfels
+        The target (at least one surfel).
+    """
+
+    def __init__(self, target: Surfels | np.ndarray, num_threads: int | None = None) -> None:
+        self.surfels = as_surfels(
+            target, "target", _c_int(_num_threads(num_threads), "num_threads")
+        )
+        if len(self.surfels) == 0:
+            raise ValueError("target must contain at least one surfel")
+        self._tree = _core.TargetTree(self.surfels.positions)
+
+    def __len__(self) -> int:
+        return len(self.surfels)
+
+    def __repr__(self) -> str:
+        return f"PreparedTarget({len(self)} surfels)"
+
+
 def _pose(value: object, name: str) -> np.ndarray:
     if value is None:
         return np.eye(4)
@@ -106,7 +142,7 @@ def _given(value: object, default: object) -> object:
 
 def refine_pose(
     source: Surfels | np.ndarray,
-    target: Surfels | np.ndarray,
+    target: Surfels | np.ndarray | PreparedTarget,
     initial: np.ndarray | None = None,
     *,
     config: RefineConfig | None = None,
@@ -139,6 +175,7 @@ def refine_pose(
     ----------
     source, target : Surfels or (N, 3)/(N, 4) array_like
         Surfel sets; raw points go through :func:`surfelcore.make_surfels` with its defaults.
+        ``target`` may also be a :class:`PreparedTarget` (its kd-tree is then reused).
     initial : (4, 4) or (K, 4, 4) array_like, optional
         Initial pose ``p_target = T @ p_source`` (default identity). Its rotation block is
         projected onto SO(3); it must be a rotation to within 1e-3. A stack of K poses refines
@@ -214,7 +251,8 @@ def refine_pose(
 
     nt = _c_int(_num_threads(num_threads), "num_threads")
     src = as_surfels(source, "source", nt)
-    tgt = as_surfels(target, "target", nt)
+    prepared = target if isinstance(target, PreparedTarget) else None
+    tgt = prepared.surfels if prepared is not None else as_surfels(target, "target", nt)
     if len(src) == 0 or len(tgt) == 0:
         raise ValueError("source and target must each contain at least one surfel")
     stacked = initial is not None and np.ndim(initial) == 3
@@ -280,6 +318,7 @@ def refine_pose(
             _weights(tgt, weighted),
             T0,
             params,
+            None if prepared is None else prepared._tree,
         )
     except ValueError as exc:  # the core names the input; keep the message
         raise ValueError(str(exc)) from None

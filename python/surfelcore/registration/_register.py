@@ -23,7 +23,7 @@ from ..surfels._validation import num_threads as _validated_threads
 
 if TYPE_CHECKING:
     from ..nn import SurfelRegNet
-    from ._refine import RefineResult
+    from ._refine import PreparedTarget, RefineResult
 
 __all__ = ["RegistrationResult", "register"]
 
@@ -155,7 +155,7 @@ def _coarse_subset(src: Surfels, config: RegisterConfig) -> tuple[Surfels, int]:
 
 def _refine_hypotheses(
     src: Surfels,
-    tgt: Surfels,
+    target: PreparedTarget,
     hypotheses: np.ndarray,
     config: RegisterConfig,
     num_threads: int | None,
@@ -165,6 +165,8 @@ def _refine_hypotheses(
     setting from ``config``. Adds the seconds of its steps to ``timings``."""
     from ._refine import refine_pose
     from ._search import correlation_peaks
+
+    tgt = target.surfels
 
     # First pass: every start refined on an even stride of the source (the surfels are in
     # voxel-key order, so a stride covers the whole scan), few updates and a wide pair gate;
@@ -190,11 +192,11 @@ def _refine_hypotheses(
     rest = first_pass
     screen, keep = config.coarse_screen_iterations, config.coarse_keep
     if stride > 1 and 0 < screen < config.coarse_iterations and len(starts) > keep:
-        screened = refine_pose(coarse, tgt, poses, **{**first_pass, "max_iterations": screen})
+        screened = refine_pose(coarse, target, poses, **{**first_pass, "max_iterations": screen})
         origin = _best(screened, keep)
         poses = np.stack([screened[j].transformation for j in origin])
         rest = {**first_pass, "max_iterations": config.coarse_iterations - screen}
-    results = refine_pose(coarse, tgt, poses, **rest)
+    results = refine_pose(coarse, target, poses, **rest)
     winner = _best(results, 1)[0]
     best = (starts[origin[winner]][0], results[winner])
     t2 = time.perf_counter()
@@ -205,10 +207,10 @@ def _refine_hypotheses(
     shifted = pose.copy()
     shifts, _ = correlation_peaks(coarse, tgt, pose[None, :3, :3], config, num_threads=num_threads)
     shifted[:3, 3] = shifts[0]
-    polished = refine_pose(coarse, tgt, shifted, **rest)
+    polished = refine_pose(coarse, target, shifted, **rest)
     kept = polished if polished.fitness > best[1].fitness else best[1]
     t3 = time.perf_counter()
-    final = refine_pose(src, tgt, kept.transformation, num_threads=num_threads)
+    final = refine_pose(src, target, kept.transformation, num_threads=num_threads)
     timings.update(starts=t1 - t0, first_pass=t2 - t1, polish=t3 - t2)
     timings["final_refinement"] = time.perf_counter() - t3
     return best[0], final
@@ -216,7 +218,7 @@ def _refine_hypotheses(
 
 def _refine_network_pose(
     src: Surfels,
-    tgt: Surfels,
+    target: PreparedTarget,
     pose: np.ndarray,
     config: RegisterConfig,
     num_threads: int | None,
@@ -230,13 +232,13 @@ def _refine_network_pose(
     coarse, _ = _coarse_subset(src, config)
     first = refine_pose(
         coarse,
-        tgt,
+        target,
         pose,
         max_correspondence_distance=config.coarse_max_correspondence_distance,
         max_iterations=config.coarse_iterations,
         num_threads=num_threads,
     )
-    final = refine_pose(src, tgt, first.transformation, num_threads=num_threads)
+    final = refine_pose(src, target, first.transformation, num_threads=num_threads)
     timings["network_refinement"] = time.perf_counter() - t0
     return final
 
@@ -558,16 +560,22 @@ def register(
     )
     t0 = time.perf_counter()
     if refine:
+        from ._refine import PreparedTarget
+
+        # One kd-tree of the target for every refinement below (two to six of them).
+        target = PreparedTarget(tgt)
         if mode == "always":
-            kept = _refine_hypotheses(src, tgt, pred.hypotheses, config, num_threads, timings)
+            kept = _refine_hypotheses(src, target, pred.hypotheses, config, num_threads, timings)
             result.searched = True
         else:
             direct = _refine_network_pose(
-                src, tgt, pred.transformation, config, num_threads, timings
+                src, target, pred.transformation, config, num_threads, timings
             )
             kept, result.searched = (0, direct), False
             if mode == "fallback" and direct.fitness < config.fallback_fitness:
-                found = _refine_hypotheses(src, tgt, pred.hypotheses, config, num_threads, timings)
+                found = _refine_hypotheses(
+                    src, target, pred.hypotheses, config, num_threads, timings
+                )
                 result.searched = True
                 if found[1].fitness > direct.fitness:
                     kept = found
