@@ -185,6 +185,8 @@ def test_a_prepared_target_gives_bitwise_the_same_results(hdl32_pair):
     source, target, T = hdl32_pair
     prepared = PreparedTarget(target)
     assert len(prepared) == len(target) and "surfels" in repr(prepared)
+    assert not prepared.surfels.positions.flags.writeable  # a copy the tree answers for
+    assert not np.shares_memory(prepared.surfels.positions, target.positions)
     starts = np.stack([T, np.eye(4)])
     for initial in (T, starts):
         for kwargs in ({}, {"weighted": False, "residual": "plane_to_plane"}):

@@ -57,7 +57,8 @@ class PreparedTarget:
     Pass it as ``target`` to align many sources to one map, or one source from many starts in
     separate calls (:func:`surfelcore.register` refines against one target two to six times; the
     tree of 20k surfels takes ~3 ms to build). Results are bitwise those of passing the surfels
-    themselves. The tree is built with the GIL released.
+    themselves. The tree is built with the GIL released, on a copy of the surfels whose positions
+    are read-only (an edit in place would leave the tree answering for the old ones).
 
     Parameters
     ----------
@@ -69,15 +70,15 @@ class PreparedTarget:
     Attributes
     ----------
     surfels : Surfels
-        The target (at least one surfel).
+        The target's copy (at least one surfel; positions read-only).
     """
 
     def __init__(self, target: Surfels | np.ndarray, num_threads: int | None = None) -> None:
-        self.surfels = as_surfels(
-            target, "target", _c_int(_num_threads(num_threads), "num_threads")
-        )
-        if len(self.surfels) == 0:
+        surfels = as_surfels(target, "target", _c_int(_num_threads(num_threads), "num_threads"))
+        if len(surfels) == 0:
             raise ValueError("target must contain at least one surfel")
+        self.surfels = surfels.select(np.arange(len(surfels)))
+        self.surfels.positions.flags.writeable = False
         self._tree = _core.TargetTree(self.surfels.positions)
 
     def __len__(self) -> int:
