@@ -30,6 +30,31 @@ void check_batch(const DoubleArray& a, const char* name) {
   }
 }
 
+/// The width of one row of `features` (the product of its axes after the first), each of those
+/// axes appended to `shape`: the output of a kernel that maps rows to rows keeps them.
+template <typename T>
+std::size_t append_row_axes(const py::array_t<T, py::array::c_style>& features,
+                            std::vector<py::ssize_t>& shape) {
+  std::size_t width = 1;
+  for (py::ssize_t d = 1; d < features.ndim(); ++d) {
+    width *= static_cast<std::size_t>(features.shape(d));
+    shape.push_back(features.shape(d));
+  }
+  return width;
+}
+
+/// A new array of `shape`, or the caller's `out` (reused between calls: fresh pages cost as much
+/// as the work here) when it is an array of T; the caller checks its layout.
+template <typename T>
+py::array_t<T> output_array(const py::object& out, const std::vector<py::ssize_t>& shape,
+                            const char* whose) {
+  if (out.is_none()) return py::array_t<T>(shape);
+  if (!py::isinstance<py::array_t<T>>(out)) {
+    throw std::invalid_argument(std::string("out must be an array of ") + whose + " dtype");
+  }
+  return py::reinterpret_borrow<py::array_t<T>>(out);
+}
+
 /// bins (P, R, O, C) of grouped (P, K, C, A) under table (R, K, A): see anchor_conv.hpp.
 template <typename T>
 py::array_t<T> orbit_bins_of(const py::array_t<T>& grouped,
@@ -67,15 +92,8 @@ py::array_t<T> orbit_bins_of(const py::array_t<T>& grouped,
   const std::vector<py::ssize_t> shape{static_cast<py::ssize_t>(p), static_cast<py::ssize_t>(r),
                                        static_cast<py::ssize_t>(orbits),
                                        static_cast<py::ssize_t>(c)};
-  py::array_t<T> bins;
-  if (out.is_none()) {
-    bins = py::array_t<T>(shape);
-  } else {
-    // A caller's buffer, reused between calls: fresh pages cost as much as the sums here.
-    if (!py::isinstance<py::array_t<T>>(out)) {
-      throw std::invalid_argument("out must be an array of grouped's dtype");
-    }
-    bins = py::reinterpret_borrow<py::array_t<T>>(out);
+  py::array_t<T> bins = output_array<T>(out, shape, "grouped's");
+  if (!out.is_none()) {
     const bool contiguous = (bins.flags() & py::array::c_style) != 0;
     if (!contiguous || !bins.writeable() || bins.ndim() != 4 ||
         !std::equal(shape.begin(), shape.end(), bins.shape())) {
@@ -104,12 +122,8 @@ py::array_t<T> aggregate_of(const py::array_t<T, py::array::c_style>& features,
     throw std::invalid_argument("weights must have shape (M, K, k) for index (M, k)");
   }
   if (num_threads < 1) throw std::invalid_argument("num_threads must be at least 1");
-  std::size_t width = 1;
   std::vector<py::ssize_t> shape{index.shape(0), weights.shape(1)};
-  for (py::ssize_t d = 1; d < features.ndim(); ++d) {
-    width *= static_cast<std::size_t>(features.shape(d));
-    shape.push_back(features.shape(d));
-  }
+  const std::size_t width = append_row_axes(features, shape);
   py::array_t<T> out(shape);
   {
     py::gil_scoped_release release;
@@ -139,22 +153,12 @@ py::array_t<T> interpolate_of(const py::array_t<T, py::array::c_style>& features
     throw std::invalid_argument("weights must have index's shape (M, k)");
   }
   if (num_threads < 1) throw std::invalid_argument("num_threads must be at least 1");
-  std::size_t width = 1;
   std::vector<py::ssize_t> shape{index.shape(0)};
-  for (py::ssize_t d = 1; d < features.ndim(); ++d) {
-    width *= static_cast<std::size_t>(features.shape(d));
-    shape.push_back(features.shape(d));
-  }
+  const std::size_t width = append_row_axes(features, shape);
   const auto item = static_cast<py::ssize_t>(sizeof(T));
   std::size_t segments = 1, length = width, row_stride = width, segment_stride = width;
-  py::array_t<T> result;
-  if (out.is_none()) {
-    result = py::array_t<T>(shape);
-  } else {
-    if (!py::isinstance<py::array_t<T>>(out)) {
-      throw std::invalid_argument("out must be an array of features' dtype");
-    }
-    result = py::reinterpret_borrow<py::array_t<T>>(out);
+  py::array_t<T> result = output_array<T>(out, shape, "features'");
+  if (!out.is_none()) {
     const bool fits = features.ndim() == 3 && result.ndim() == 3 &&
                       std::equal(shape.begin(), shape.end(), result.shape());
     if (!fits || !result.writeable() || result.strides(2) != item ||
