@@ -36,7 +36,7 @@ from ._context import GeometricContext
 from ._decoder import rotation_scores
 from ._geometry import bound_rotation_vector, so3_exp
 from ._group import IcosahedralGroup
-from ._layers import gather_points, in_core, k_nearest
+from ._layers import flat_index, gather_points, in_core, k_nearest
 
 __all__ = [
     "CorrespondenceHead",
@@ -326,10 +326,9 @@ def _interpolate_in_core(
     from .. import _core
 
     b, n = rows.shape[:2]
-    offset = n * torch.arange(b, device=index.device).view(b, 1, 1)
     result = _core.interpolate_rows(
         rows.reshape(b * n, *rows.shape[2:]).contiguous().numpy(),
-        (index + offset).reshape(-1, index.shape[-1]).numpy(),
+        flat_index(index, n).reshape(-1, index.shape[-1]).numpy(),
         w.reshape(-1, w.shape[-1]).contiguous().numpy(),
         1,  # the network's one thread (see surfelcore.register)
         None if out is None else out.numpy(),

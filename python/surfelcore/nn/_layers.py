@@ -82,6 +82,13 @@ def antipode_table() -> np.ndarray:
     return np.argmin(np.linalg.norm(v[:, None] + v[None], axis=-1), axis=1).astype(np.int64)
 
 
+def flat_index(index: Tensor, n: int) -> Tensor:
+    """Per-batch point indices (B, ...) into N points as indices into the B * N rows of the
+    batch flattened (the same shape): batch b's are offset by b * N."""
+    b = index.shape[0]
+    return index + n * torch.arange(b, device=index.device).view(b, *([1] * (index.dim() - 1)))
+
+
 def gather_points(values: Tensor, index: Tensor) -> Tensor:
     """Rows of ``values`` picked per batch: (B, N, *rest) and (B, M, k) -> (B, M, k, *rest).
 
@@ -89,8 +96,7 @@ def gather_points(values: Tensor, index: Tensor) -> Tensor:
     and never builds an expanded zero tensor.
     """
     b, n = values.shape[:2]
-    offset = n * torch.arange(b, device=index.device).view(b, *([1] * (index.dim() - 1)))
-    out = values.reshape(b * n, -1).index_select(0, (index + offset).reshape(-1))
+    out = values.reshape(b * n, -1).index_select(0, flat_index(index, n).reshape(-1))
     return out.view(*index.shape, *values.shape[2:])
 
 
@@ -307,14 +313,18 @@ def equivariant_instance_norm(x: Tensor, eps: float = 1e-5) -> Tensor:
 CORE_INFERENCE = True
 
 
+def tracked(*tensors: Tensor) -> bool:
+    """Whether autograd records an operation on ``tensors``."""
+    return torch.is_grad_enabled() and any(t.requires_grad for t in tensors)
+
+
 def in_core(*tensors: Tensor) -> bool:
     """Whether inference on ``tensors`` runs in the compiled core: :data:`CORE_INFERENCE` on,
     autograd recording none of them, all CPU tensors of one dtype, float32 or float64."""
     dtype = tensors[0].dtype
-    tracked = torch.is_grad_enabled() and any(t.requires_grad for t in tensors)
     return (
         CORE_INFERENCE
-        and not tracked
+        and not tracked(*tensors)
         and dtype in (torch.float32, torch.float64)
         and all(t.device.type == "cpu" and t.dtype == dtype for t in tensors)
     )
@@ -350,10 +360,9 @@ class _Neighbours:
                 self._channels_last = (
                     f.detach().transpose(2, 3).reshape(b * n, na * c).contiguous().numpy()
                 )
-            offset = n * torch.arange(b, device=index.device).view(b, 1, 1)
             out = _core.aggregate_neighbours(
                 self._channels_last,
-                (index + offset).reshape(-1, index.shape[-1]).contiguous().numpy(),
+                flat_index(index, n).reshape(-1, index.shape[-1]).numpy(),
                 weights.detach().reshape(-1, *weights.shape[-2:]).contiguous().numpy(),
                 1,  # the network's one thread (see surfelcore.register)
             )
@@ -495,10 +504,6 @@ class KernelConv(nn.Module):
             cached = self._cache[name] = (key, flat.contiguous())
         return cached[1]
 
-    def _tracked(self, grouped: Tensor) -> bool:
-        """Whether autograd records this convolution of ``grouped``."""
-        return torch.is_grad_enabled() and (self.weight.requires_grad or grouped.requires_grad)
-
     def uses_orbit_product(self, grouped: Tensor) -> bool:
         """Whether :meth:`forward` takes :meth:`orbit_product` for ``grouped``: inference in
         the core (:func:`in_core`) with at least :attr:`ORBIT_SUMS_MIN_CHANNELS` channels."""
@@ -562,10 +567,10 @@ class KernelConv(nn.Module):
         expansion cast to it (detached; bfloat16 inference), cached beside the weight's own.
         """
         w = self.weight
-        tracked = torch.is_grad_enabled() and w.requires_grad
+        recorded = tracked(w)
         key = (w.data_ptr(), w._version, w.dtype, w.device)
         cached = self._cache.get(dtype)
-        if not tracked and cached is not None and cached[0] == key:
+        if not recorded and cached is not None and cached[0] == key:
             return cached[1]
         if dtype is None:
             c, d = self.in_channels, self.out_channels
@@ -574,7 +579,7 @@ class KernelConv(nn.Module):
             out = out.reshape(self.num_kernel * c * NUM_ANCHORS, d * NUM_ANCHORS)
         else:
             out = self.expanded_weight().detach().to(dtype)
-        if tracked:
+        if recorded:
             self._cache.clear()
         else:
             self._cache[dtype] = (key, out)
@@ -603,9 +608,13 @@ class KernelConv(nn.Module):
             grouped = grouped[:, :, self.unfold_index.to(grouped.device)]  # every kernel point
         b, m, nk, c, na = grouped.shape
         d = self.out_channels
-        tracked = self._tracked(grouped)
         low = grouped.dtype in (torch.float32, matmul_dtype)  # bfloat16 aggregation
-        if self.mode == "dense" and matmul_dtype is not None and low and not tracked:
+        if (
+            self.mode == "dense"
+            and matmul_dtype is not None
+            and low
+            and not tracked(grouped, self.weight)
+        ):
             # AMX multiplies bfloat16 tiles so fast that the dense product wins there.
             flat = grouped.reshape(b * m, nk * c * na)
             return (
