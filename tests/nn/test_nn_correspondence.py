@@ -455,11 +455,13 @@ def test_inference_interpolates_in_the_core_bitwise_as_torch(dtype):
     levels = [(fine, None, None, torch.randn(2, 70, 8, 12, dtype=dtype))]
     for n, c in ((33, 24), (20, 16)):
         levels.append((torch.randn(2, n, 3, dtype=dtype), None, None, torch.randn(2, n, c, 12)))
+    # A stride-1 level: the same points as the one before (one neighbour search for both).
+    levels.append((levels[1][0], None, None, torch.randn(2, 33, 8, 12)))
     levels = [(p, nn, w, f.to(dtype)) for p, nn, w, f in levels]
     reference = stack_levels([(p, nn, w, f.requires_grad_()) for p, nn, w, f in levels])
     with torch.no_grad():
         stacked = stack_levels(levels)
-    assert stacked.shape == (2, 70, 12, 48) and stacked.is_contiguous()
+    assert stacked.shape == (2, 70, 12, 56) and stacked.is_contiguous()
     assert stacked.equal(reference.detach())
     with pytest.raises(ValueError, match="index values"):
         surfelcore._core.interpolate_rows(

@@ -364,8 +364,13 @@ def stack_levels(levels: list[tuple[Tensor, Tensor, Tensor, Tensor]], k: int = 3
     x[..., :c].copy_(first.transpose(2, 3))
     flat = x.view(b * m, na, total)
     start = c
+    found: dict[tuple, tuple[Tensor, Tensor]] = {}
     for pos, _, _, feat in levels[1:]:
-        index, w = _interpolation(fine, pos, k)
+        # A stride-1 block keeps its input's points: one neighbour search for both levels.
+        key = (pos.data_ptr(), pos.shape, pos.stride())
+        if key not in found:
+            found[key] = _interpolation(fine, pos, k)
+        index, w = found[key]
         width = feat.shape[2]
         rows = feat.detach().transpose(2, 3)  # (B, L, 12, C): anchors first, as in x
         _interpolate_in_core(rows, index, w, flat[..., start : start + width])
