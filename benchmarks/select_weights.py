@@ -5,10 +5,14 @@ same for every set of weights). For each set: the network alone (``refine=False`
 ``register`` with its defaults: RR (RE < 5 deg, TE < 60 cm), median RE / TE, median time.
 
     python benchmarks/select_weights.py --weights v1 --weights PATH [--mixed 32] [--kitti 16]
+        [--mixed-extra 64]
 
-``v1``/``v2`` name bundled weights; anything else is a checkpoint path. Only simulated *val*
-pairs are used (``SimMixedPairs("val")``: every sensor, mount and scene type of the simulator;
-``SimKittiPairs("val")``: HDL-64E streets at KITTI's density) - never ../shared/data.
+``v1``/``v2``/``v3`` name bundled weights; anything else is a checkpoint path. ``--mixed-extra N``
+adds N further mixed val pairs (:func:`validation_sets`: the 112 pairs of the other selection
+scripts with 64), and each set of weights then also prints how many pairs it registered.
+Only simulated *val* pairs are used (``SimMixedPairs("val")``: every sensor, mount and scene
+type of the simulator; ``SimKittiPairs("val")``: HDL-64E streets at KITTI's density) - never
+../shared/data.
 """
 
 from __future__ import annotations
@@ -22,6 +26,7 @@ import surfelcore
 from surfelcore.data import SimKittiPairs, SimMixedPairs, perturb_pair
 from surfelcore.eval import is_success, registration_errors
 from surfelcore.geometry import pose_matrix, random_rotation
+from surfelcore.nn._checkpoint import BUNDLED_VERSIONS
 
 
 def perturbed(pairs, seed: int):  # noqa: ANN001, ANN201
@@ -83,24 +88,41 @@ def main() -> None:
     parser.add_argument("--mixed", type=int, default=32, help="mixed val pairs")
     parser.add_argument("--kitti", type=int, default=16, help="KITTI-like val pairs")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--mixed-extra", type=int, default=0, help="further mixed val pairs")
     args = parser.parse_args()
 
-    mixed_pairs, kitti_pairs = selection_pairs(args.mixed, args.kitti, args.seed)
-    sets = {"sim-mixed val": mixed_pairs, "sim-kitti val": kitti_pairs}
+    if args.mixed_extra > 0:
+        if args.seed != 0:
+            parser.error("--mixed-extra uses validation_sets(), whose seeds are fixed")
+        sets = validation_sets(args.mixed, args.kitti, args.mixed_extra)
+    else:
+        mixed_pairs, kitti_pairs = selection_pairs(args.mixed, args.kitti, args.seed)
+        sets = {"sim-mixed val": mixed_pairs, "sim-kitti val": kitti_pairs}
     print(
         "| weights | pairs | network alone RR % | RE med ° | TE med cm | register RR % "
         "| RE med ° | TE med cm | ms med |"
     )
     print("|---|---|---:|---:|---:|---:|---:|---:|---:|")
     for w in args.weights:
-        model = surfelcore.load_model(version=w) if w in ("v1", "v2") else surfelcore.load_model(w)
+        bundled = w in BUNDLED_VERSIONS
+        model = surfelcore.load_model(version=w) if bundled else surfelcore.load_model(w)
+        registered = {False: 0, True: 0}
         for name, pairs in sets.items():
             net = score(model, pairs, refine=False)
             reg = score(model, pairs, refine=True)
+            registered[False] += round(net["rr"] * len(pairs) / 100.0)
+            registered[True] += round(reg["rr"] * len(pairs) / 100.0)
             print(
                 f"| {w} | {name} ({len(pairs)}) | {net['rr']:.0f} | {net['re_med']:.2f} | "
                 f"{net['te_med_cm']:.1f} | {reg['rr']:.0f} | {reg['re_med']:.2f} | "
                 f"{reg['te_med_cm']:.1f} | {reg['ms_med']:.0f} |",
+                flush=True,
+            )
+        if args.mixed_extra > 0:
+            total = sum(len(pairs) for pairs in sets.values())
+            print(
+                f"{w}: network alone {registered[False]} / {total}, register "
+                f"{registered[True]} / {total}",
                 flush=True,
             )
 
