@@ -75,6 +75,7 @@ def score(model, pairs, refine: bool) -> dict[str, float]:  # noqa: ANN001
         re.append(e_r)
         te.append(e_t)
     return {
+        "registered": int(np.sum(ok)),
         "rr": 100.0 * float(np.mean(ok)),
         "re_med": float(np.median(re)),
         "te_med_cm": 100.0 * float(np.median(te)),
@@ -110,8 +111,8 @@ def main() -> None:
         for name, pairs in sets.items():
             net = score(model, pairs, refine=False)
             reg = score(model, pairs, refine=True)
-            registered[False] += round(net["rr"] * len(pairs) / 100.0)
-            registered[True] += round(reg["rr"] * len(pairs) / 100.0)
+            registered[False] += net["registered"]
+            registered[True] += reg["registered"]
             print(
                 f"| {w} | {name} ({len(pairs)}) | {net['rr']:.0f} | {net['re_med']:.2f} | "
                 f"{net['te_med_cm']:.1f} | {reg['rr']:.0f} | {reg['re_med']:.2f} | "

@@ -423,7 +423,9 @@ def test_first_pass_screening_keeps_the_good_start(hdl32_surfels, screen):
             hypotheses[i, :3, :3] = axis_angle_matrix(rng.standard_normal(3), 90.0)
     timings: dict[str, float] = {}
     target = PreparedTarget(tgt)
-    kept, refined = _register._refine_hypotheses(src, target, hypotheses, cfg, None, timings)
+    kept, refined = _register._refine_hypotheses(
+        src, _register._coarse_subset(src, cfg), target, hypotheses, cfg, None, timings
+    )
     assert 0 <= kept < 10
     R = refined.transformation[:3, :3].T @ T_ref[:3, :3]
     assert rotation_angle_deg(R) < 1.0
@@ -453,7 +455,9 @@ def test_the_search_looks_around_distinct_hypotheses(hdl32_surfels):
     assert _register._distinct(hypotheses[:, :3, :3], np.arange(12), 2, 37.5) == [0, 11]
     assert _register._distinct(hypotheses[:, :3, :3], np.arange(12), 0, 37.5) == []
     target = PreparedTarget(tgt)
-    kept, refined = _register._refine_hypotheses(src, target, hypotheses, cfg, None, {})
+    kept, refined = _register._refine_hypotheses(
+        src, _register._coarse_subset(src, cfg), target, hypotheses, cfg, None, {}
+    )
     assert kept == 11
     R = refined.transformation[:3, :3].T @ T_ref[:3, :3]
     assert rotation_angle_deg(R) < 1.0

@@ -155,6 +155,7 @@ def _coarse_subset(src: Surfels, config: RegisterConfig) -> tuple[Surfels, int]:
 
 def _refine_hypotheses(
     src: Surfels,
+    subset: tuple[Surfels, int],
     target: PreparedTarget,
     hypotheses: np.ndarray,
     config: RegisterConfig,
@@ -162,7 +163,8 @@ def _refine_hypotheses(
     timings: dict[str, float],
 ) -> tuple[int, RefineResult]:
     """(index of the kept hypothesis, its refinement): see :func:`register`, with every
-    setting from ``config``. Adds the seconds of its steps to ``timings``."""
+    setting from ``config``; ``subset`` is :func:`_coarse_subset` of ``src``. Adds the seconds
+    of its steps to ``timings``."""
     from ._refine import refine_pose
     from ._search import correlation_peaks
 
@@ -173,7 +175,7 @@ def _refine_hypotheses(
     # the fitness on that subset ranks the starts. Only the winner is refined on every surfel
     # with refine_pose's defaults. Bad starts run to their last update, so the stride takes most
     # of the refinement's time off.
-    coarse, stride = _coarse_subset(src, config)
+    coarse, stride = subset
     first_pass: dict[str, object] = {
         "max_correspondence_distance": config.coarse_max_correspondence_distance,
         "num_threads": num_threads,
@@ -218,6 +220,7 @@ def _refine_hypotheses(
 
 def _refine_network_pose(
     src: Surfels,
+    subset: tuple[Surfels, int],
     target: PreparedTarget,
     pose: np.ndarray,
     config: RegisterConfig,
@@ -225,13 +228,13 @@ def _refine_network_pose(
     timings: dict[str, float],
 ) -> RefineResult:
     """The network's own pose refined: a first pass on the same stride of the source and with
-    the same wide pair gate as the search's starts get, then ``refine_pose`` on every surfel."""
+    the same wide pair gate as the search's starts get, then ``refine_pose`` on every surfel;
+    ``subset`` is :func:`_coarse_subset` of ``src``."""
     from ._refine import refine_pose
 
     t0 = time.perf_counter()
-    coarse, _ = _coarse_subset(src, config)
     first = refine_pose(
-        coarse,
+        subset[0],
         target,
         pose,
         max_correspondence_distance=config.coarse_max_correspondence_distance,
@@ -562,19 +565,23 @@ def register(
     if refine:
         from ._refine import PreparedTarget
 
-        # One kd-tree of the target for every refinement below (two to six of them).
+        # One kd-tree of the target and one coarse source subset for every refinement below
+        # (two to six of them).
         target = PreparedTarget(tgt)
+        subset = _coarse_subset(src, config)
         if mode == "always":
-            kept = _refine_hypotheses(src, target, pred.hypotheses, config, num_threads, timings)
+            kept = _refine_hypotheses(
+                src, subset, target, pred.hypotheses, config, num_threads, timings
+            )
             result.searched = True
         else:
             direct = _refine_network_pose(
-                src, target, pred.transformation, config, num_threads, timings
+                src, subset, target, pred.transformation, config, num_threads, timings
             )
             kept, result.searched = (0, direct), False
             if mode == "fallback" and direct.fitness < config.fallback_fitness:
                 found = _refine_hypotheses(
-                    src, target, pred.hypotheses, config, num_threads, timings
+                    src, subset, target, pred.hypotheses, config, num_threads, timings
                 )
                 result.searched = True
                 if found[1].fitness > direct.fitness:
