@@ -476,6 +476,11 @@ def test_depth_intrinsics_are_checked_first_naming_K(case, with_cameras):
         ({"agreement_kappa": float("nan")}, "agreement_kappa must be positive"),
         ({"top_k": 61}, "at most 60"),
         ({"correlation_plane_angle_deg": 90.0}, "correlation_plane_angle_deg must be below 90"),
+        ({"visibility_weight": -1.0}, "visibility_weight must be non-negative"),
+        ({"visibility_weight": float("inf")}, "visibility_weight must be non-negative"),
+        ({"visibility_margin_ratio": 1.0}, "visibility_margin_ratio must be below 1"),
+        ({"visibility_bin_deg": 0.01}, "visibility_bin_deg must be at least 0.25"),
+        ({"visibility_margin": 0.0}, "visibility_margin must be positive"),
     ],
 )
 def test_register_config_refuses_values_that_would_fail_or_explode(change, words):

@@ -95,12 +95,31 @@ class RegisterConfig:
     whether it ran). "always": the search runs every time (0.1.0's pipeline). "auto": "fallback"
     for a network that outputs its own pose (the correspondence head), "always" for the global
     heads, whose pose is the nearest group element and metres off."""
-    fallback_fitness: float = 0.53
-    """Refined fitness (share of source surfels with a target surfel within 0.3 m) below which
-    "fallback" runs the search (see ``search``). Chosen at 0.2.0 on simulated val pairs by
-    ``benchmarks/choose_fallback.py``; rerun at 0.3.0 it puts the balanced-accuracy optimum at
-    0.34, which leaves 3 of the trained network's 9 val failures unsearched where 0.53 leaves 2:
-    kept, since a missed failure costs a registration and a needless search ~0.2 s."""
+    fallback_fitness: float = 0.3
+    """Score of the refined network pose (its fitness, the share of source surfels with a
+    target surfel within 0.3 m, minus ``visibility_weight`` times its free-space contradiction)
+    below which "fallback" runs the search (see ``search``). Chosen at 0.6.0 with
+    ``visibility_weight`` on the 112 simulated val pairs (``benchmarks/choose_visibility.py``):
+    the most registered (99), then the fewest searches (29 % of the pairs; 0.25: 98). 0.2.0 to
+    0.5.2 used 0.53 on fitness alone (``benchmarks/choose_fallback.py``)."""
+    visibility_weight: float = 5.0
+    """Refined poses are compared by their fitness minus this times their free-space
+    contradiction (``registration.PoseVerifier``: the share of each scan's surfels the pose
+    puts where the other scan's sensor saw through): the first pass's ranking and screening,
+    the polish, the ``fallback_fitness`` check and the fallback's choice. 0: fitness alone
+    (0.5.2's pipeline, bit for bit, with ``fallback_fitness=0.53``). Chosen at 0.6.0 on the 112
+    simulated val pairs (``benchmarks/choose_visibility.py``): 0 registered 94, 1 97, 2-3 98, 5
+    and 10 99 (at ``fallback_fitness`` 0.53, none lost against 0 from 5 up). Of the 18 val pairs
+    fitness alone missed, 13 end on a wrong pose that fits better than the refined true one:
+    a corridor or street shifted along itself or turned by 180 degrees, its sensors together."""
+    visibility_bin_deg: float = 1.0
+    """Azimuth and elevation step (degrees) of the direction bins from each sensor whose nearest
+    surfel bounds the space it saw through (at least 0.25)."""
+    visibility_margin: float = 0.5
+    """A surfel contradicts the other scan's view only when it lies this much (m) ..."""
+    visibility_margin_ratio: float = 0.02
+    """... plus this share of the bin's nearest range nearer than that nearest surfel (a bin
+    spans surfaces at several ranges, more of them far away)."""
     network_precision: str = "auto"
     """Dtype of the network's anchor-convolution products ("float32", "bfloat16", or "auto":
     bfloat16 where the CPU multiplies it on AMX tiles, ``surfelcore.nn.native_bfloat16()``,
@@ -219,12 +238,27 @@ class RegisterConfig:
                     raise TypeError(
                         f"RegisterConfig.{f.name} must be a number, got {type(value).__name__}"
                     )
-                if not (math.isfinite(value) and value > 0):
+                if f.name in _NON_NEGATIVE_FLOATS:
+                    if not (math.isfinite(value) and value >= 0):
+                        raise ValueError(
+                            f"RegisterConfig.{f.name} must be non-negative and finite, got {value}"
+                        )
+                elif not (math.isfinite(value) and value > 0):
                     raise ValueError(
                         f"RegisterConfig.{f.name} must be positive and finite, got {value}"
                     )
         if self.top_k > 60 or self.search_hypotheses > 60:
             raise ValueError("RegisterConfig.top_k and search_hypotheses are at most 60")
+        if self.visibility_margin_ratio >= 1:
+            raise ValueError(
+                f"RegisterConfig.visibility_margin_ratio must be below 1, got "
+                f"{self.visibility_margin_ratio}"
+            )
+        if self.visibility_bin_deg < 0.25:
+            raise ValueError(
+                f"RegisterConfig.visibility_bin_deg must be at least 0.25, got "
+                f"{self.visibility_bin_deg}"
+            )
         if self.coarse_keep < 1:
             raise ValueError("RegisterConfig.coarse_keep must be at least 1, got 0")
         angle = self.correlation_plane_angle_deg
@@ -262,6 +296,7 @@ _POSITIVE_INTS = {
     "agreement_z_bins",
     "agreement_azimuth_bins",
 }
+_NON_NEGATIVE_FLOATS = {"visibility_weight", "visibility_margin_ratio"}
 _MAX_CORRELATION_CELLS = 1 << 22  # 4 M cells: 16 MB per float32 grid (x chunk of them)
 _MAX_SEARCH_GRID = 9261  # 21^3: a step of a tenth of the radius
 

@@ -407,6 +407,7 @@ def test_first_pass_screening_keeps_the_good_start(hdl32_surfels, screen):
     from surfelcore import config
     from surfelcore.data import axis_angle_matrix
     from surfelcore.registration import PreparedTarget, _register
+    from surfelcore.registration._visibility import PoseVerifier
 
     cfg = dataclasses.replace(
         config.REGISTER_DEFAULTS,
@@ -424,7 +425,14 @@ def test_first_pass_screening_keeps_the_good_start(hdl32_surfels, screen):
     timings: dict[str, float] = {}
     target = PreparedTarget(tgt)
     kept, refined = _register._refine_hypotheses(
-        src, _register._coarse_subset(src, cfg), target, hypotheses, cfg, None, timings
+        src,
+        _register._coarse_subset(src, cfg),
+        target,
+        hypotheses,
+        cfg,
+        PoseVerifier(src, tgt, cfg),
+        None,
+        timings,
     )
     assert 0 <= kept < 10
     R = refined.transformation[:3, :3].T @ T_ref[:3, :3]
@@ -443,6 +451,7 @@ def test_the_search_looks_around_distinct_hypotheses(hdl32_surfels):
     from surfelcore import config
     from surfelcore.data import axis_angle_matrix
     from surfelcore.registration import PreparedTarget, _register
+    from surfelcore.registration._visibility import PoseVerifier
 
     cfg = dataclasses.replace(config.REGISTER_DEFAULTS, top_k=1, search_hypotheses=2)
     src, tgt, T_ref = hdl32_surfels
@@ -456,7 +465,14 @@ def test_the_search_looks_around_distinct_hypotheses(hdl32_surfels):
     assert _register._distinct(hypotheses[:, :3, :3], np.arange(12), 0, 37.5) == []
     target = PreparedTarget(tgt)
     kept, refined = _register._refine_hypotheses(
-        src, _register._coarse_subset(src, cfg), target, hypotheses, cfg, None, {}
+        src,
+        _register._coarse_subset(src, cfg),
+        target,
+        hypotheses,
+        cfg,
+        PoseVerifier(src, tgt, cfg),
+        None,
+        {},
     )
     assert kept == 11
     R = refined.transformation[:3, :3].T @ T_ref[:3, :3]

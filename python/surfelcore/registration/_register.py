@@ -24,6 +24,7 @@ from ..surfels._validation import num_threads as _validated_threads
 if TYPE_CHECKING:
     from ..nn import SurfelRegNet
     from ._refine import PreparedTarget, RefineResult
+    from ._visibility import PoseVerifier
 
 __all__ = ["RegistrationResult", "register"]
 
@@ -140,9 +141,11 @@ def _starts(
     return starts
 
 
-def _best(results: list[RefineResult], count: int) -> list[int]:
-    """Indices of the ``count`` fittest results, best first (ties: the earlier start)."""
-    return sorted(range(len(results)), key=lambda j: (-results[j].fitness, j))[:count]
+def _best(results: list[RefineResult], count: int, verifier: PoseVerifier) -> list[int]:
+    """Indices of the ``count`` best-scored results (``verifier.score``), best first (ties: the
+    earlier start)."""
+    scores = [verifier.score(r.fitness, r.transformation) for r in results]
+    return sorted(range(len(results)), key=lambda j: (-scores[j], j))[:count]
 
 
 def _coarse_subset(src: Surfels, config: RegisterConfig) -> tuple[Surfels, int]:
@@ -159,12 +162,13 @@ def _refine_hypotheses(
     target: PreparedTarget,
     hypotheses: np.ndarray,
     config: RegisterConfig,
+    verifier: PoseVerifier,
     num_threads: int | None,
     timings: dict[str, float],
 ) -> tuple[int, RefineResult]:
     """(index of the kept hypothesis, its refinement): see :func:`register`, with every
-    setting from ``config``; ``subset`` is :func:`_coarse_subset` of ``src``. Adds the seconds
-    of its steps to ``timings``."""
+    setting from ``config``; ``subset`` is :func:`_coarse_subset` of ``src``; ``verifier``
+    ranks the refined starts. Adds the seconds of its steps to ``timings``."""
     from ._refine import refine_pose
     from ._search import correlation_peaks
 
@@ -195,11 +199,11 @@ def _refine_hypotheses(
     screen, keep = config.coarse_screen_iterations, config.coarse_keep
     if stride > 1 and 0 < screen < config.coarse_iterations and len(starts) > keep:
         screened = refine_pose(coarse, target, poses, **{**first_pass, "max_iterations": screen})
-        origin = _best(screened, keep)
+        origin = _best(screened, keep, verifier)
         poses = np.stack([screened[j].transformation for j in origin])
         rest = {**first_pass, "max_iterations": config.coarse_iterations - screen}
     results = refine_pose(coarse, target, poses, **rest)
-    winner = _best(results, 1)[0]
+    winner = _best(results, 1, verifier)[0]
     best = (starts[origin[winner]][0], results[winner])
     t2 = time.perf_counter()
     # Polish: a start whose rotation was off can converge to the right rotation but a shifted
@@ -210,7 +214,10 @@ def _refine_hypotheses(
     shifts, _ = correlation_peaks(coarse, tgt, pose[None, :3, :3], config, num_threads=num_threads)
     shifted[:3, 3] = shifts[0]
     polished = refine_pose(coarse, target, shifted, **rest)
-    kept = polished if polished.fitness > best[1].fitness else best[1]
+    better = verifier.score(polished.fitness, polished.transformation) > verifier.score(
+        best[1].fitness, best[1].transformation
+    )
+    kept = polished if better else best[1]
     t3 = time.perf_counter()
     final = refine_pose(src, target, kept.transformation, num_threads=num_threads)
     timings.update(starts=t1 - t0, first_pass=t2 - t1, polish=t3 - t2)
@@ -564,14 +571,22 @@ def register(
     t0 = time.perf_counter()
     if refine:
         from ._refine import PreparedTarget
+        from ._visibility import PoseVerifier
 
         # One kd-tree of the target and one coarse source subset for every refinement below
         # (two to six of them).
         target = PreparedTarget(tgt)
         subset = _coarse_subset(src, config)
+        # Free space is measured from each frame's origin, the sensor; in a local frame the
+        # sensor is unknown, so poses are then compared by fitness alone.
+        verifier = PoseVerifier(
+            src,
+            tgt,
+            config if origin is None else dataclasses.replace(config, visibility_weight=0.0),
+        )
         if mode == "always":
             kept = _refine_hypotheses(
-                src, subset, target, pred.hypotheses, config, num_threads, timings
+                src, subset, target, pred.hypotheses, config, verifier, num_threads, timings
             )
             result.searched = True
         else:
@@ -579,12 +594,13 @@ def register(
                 src, subset, target, pred.transformation, config, num_threads, timings
             )
             kept, result.searched = (0, direct), False
-            if mode == "fallback" and direct.fitness < config.fallback_fitness:
+            direct_score = verifier.score(direct.fitness, direct.transformation)
+            if mode == "fallback" and direct_score < config.fallback_fitness:
                 found = _refine_hypotheses(
-                    src, subset, target, pred.hypotheses, config, num_threads, timings
+                    src, subset, target, pred.hypotheses, config, verifier, num_threads, timings
                 )
                 result.searched = True
-                if found[1].fitness > direct.fitness:
+                if verifier.score(found[1].fitness, found[1].transformation) > direct_score:
                     kept = found
         result.hypothesis, refined = kept
         result.transformation = np.asarray(refined.transformation, dtype=np.float64)

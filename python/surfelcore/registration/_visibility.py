@@ -1,0 +1,114 @@
+"""Free-space verification: a pose is wrong where it puts one scan's surfels in space the other
+scan's sensor saw through.
+
+The refinement's fitness (the share of source surfels near a target surfel) cannot tell a
+corridor or a street from itself shifted along its axis or turned by 180 degrees: walls stay
+walls. Worse, each scan covers the space near its own sensor best, so the pose that puts the
+two sensors together overlaps more than the true one. What breaks the tie is what the sensors
+did *not* see: under a wrong pose a wall of the source lands where the target's rays passed
+through a doorway, a car of the target stands where the source saw open road. Each scan's
+sensor sits at its frame's origin (the same assumption as the correlation's box, see
+``correlation_peaks``), so the nearest surfel per direction bin from the origin is where its
+rays stopped; a surfel of the other scan clearly nearer than that, in that bin, contradicts
+the pose. Bins without surfels (sky, beyond the range) contradict nothing.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from ..config import RegisterConfig
+from ..surfels._surfels import Surfels
+
+__all__ = ["FreeSpace", "PoseVerifier"]
+
+
+class FreeSpace:
+    """Per direction bin from a scan's sensor (its frame's origin), the range of the nearest
+    surfel: what the sensor saw through on its way there.
+
+    Parameters
+    ----------
+    positions : (N, 3) array_like
+        The scan's surfel positions in its sensor frame (metres).
+    bin_deg : float
+        Azimuth and elevation step of the bins (degrees).
+    """
+
+    def __init__(self, positions: np.ndarray, bin_deg: float) -> None:
+        self._step = math.radians(bin_deg)
+        self._azimuths = math.ceil(2 * math.pi / self._step)
+        self._elevations = math.ceil(math.pi / self._step) + 1
+        ranges, bins = self._locate(np.asarray(positions, dtype=np.float64))
+        self._nearest = np.full(self._azimuths * self._elevations, np.inf)
+        np.minimum.at(self._nearest, bins, ranges)
+
+    def _locate(self, xyz: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(range, bin index) of every point."""
+        r = np.linalg.norm(xyz, axis=1)
+        azimuth = np.arctan2(xyz[:, 1], xyz[:, 0]) + math.pi  # [0, 2 pi]
+        elevation = np.arcsin(np.clip(xyz[:, 2] / np.maximum(r, 1e-12), -1.0, 1.0)) + math.pi / 2
+        ia = np.minimum((azimuth / self._step).astype(np.int64), self._azimuths - 1)
+        ie = np.minimum((elevation / self._step).astype(np.int64), self._elevations - 1)
+        return r, ia * self._elevations + ie
+
+    def seen_through(self, points: np.ndarray, margin: float, margin_ratio: float) -> np.ndarray:
+        """Which ``points`` (this scan's frame) lie nearer than the nearest surfel in their bin
+        by more than ``margin + margin_ratio * that range`` (a bool mask)."""
+        ranges, bins = self._locate(np.asarray(points, dtype=np.float64))
+        nearest = self._nearest[bins]
+        seen = np.isfinite(nearest)  # an empty bin (sky, out of range) contradicts nothing
+        bound = np.where(seen, nearest, 0.0) * (1.0 - margin_ratio) - margin
+        return seen & (ranges < bound)
+
+
+def _even_sample(surfels: Surfels, count: int) -> np.ndarray:
+    """float64 positions of about ``count`` surfels on an even stride (all with 0)."""
+    stride = max(1, len(surfels) // count) if count > 0 else 1
+    return surfels.positions[::stride].astype(np.float64)
+
+
+class PoseVerifier:
+    """Scores refined poses for :func:`surfelcore.register`: their fitness minus
+    ``config.visibility_weight`` times their free-space contradiction (the share of each scan's
+    surfels the pose puts where the other scan's sensor saw through, averaged over both
+    directions). A weight of 0 scores by fitness alone (and builds nothing).
+
+    Parameters
+    ----------
+    source, target : Surfels
+        In their sensor frames (the origin is the sensor).
+    config : RegisterConfig
+        ``visibility_*`` fields; ``coarse_surfels`` surfels of each scan are checked.
+    """
+
+    def __init__(self, source: Surfels, target: Surfels, config: RegisterConfig) -> None:
+        self.weight = float(config.visibility_weight)
+        if self.weight == 0.0:
+            return
+        self._margin = (config.visibility_margin, config.visibility_margin_ratio)
+        count = config.coarse_surfels
+        self._source_space = FreeSpace(source.positions, config.visibility_bin_deg)
+        self._target_space = FreeSpace(target.positions, config.visibility_bin_deg)
+        self._source = _even_sample(source, count)
+        self._target = _even_sample(target, count)
+
+    def contradiction(self, pose: np.ndarray) -> float:
+        """Mean over both directions of the share of a scan's checked surfels that ``pose``
+        (``p_target = T @ p_source``) puts in the other scan's seen free space, in [0, 1]."""
+        T = np.asarray(pose, dtype=np.float64)
+        R, t = T[:3, :3], T[:3, 3]
+        into_target = self._source @ R.T + t
+        into_source = (self._target - t) @ R  # R^T (q - t), row-wise
+        return 0.5 * float(
+            self._target_space.seen_through(into_target, *self._margin).mean()
+            + self._source_space.seen_through(into_source, *self._margin).mean()
+        )
+
+    def score(self, fitness: float, pose: np.ndarray) -> float:
+        """``fitness - weight * contradiction(pose)``: higher is better."""
+        if self.weight == 0.0:
+            return float(fitness)
+        return float(fitness) - self.weight * self.contradiction(pose)

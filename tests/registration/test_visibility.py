@@ -1,0 +1,84 @@
+"""Free-space verification (registration.PoseVerifier): what each sensor saw through."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from surfelcore.config import REGISTER_DEFAULTS
+from surfelcore.data import axis_angle_matrix
+from surfelcore.registration import FreeSpace, PoseVerifier
+
+
+def wall(x: float = 10.0, half: float = 3.0, step: float = 0.1) -> np.ndarray:
+    """Points of a wall facing the sensor at distance ``x`` along +x."""
+    g = np.arange(-half, half + step / 2, step)
+    y, z = np.meshgrid(g, g)
+    return np.column_stack([np.full(y.size, x), y.ravel(), z.ravel()])
+
+
+def test_points_before_a_seen_wall_are_seen_through_and_others_are_not():
+    space = FreeSpace(wall(), bin_deg=1.0)
+    points = np.array(
+        [
+            [5.0, 0.0, 0.0],  # between the sensor and the wall: the rays passed there
+            [9.7, 0.0, 0.0],  # within the 0.5 m margin of the wall
+            [10.1, 0.0, 0.0],  # on the wall
+            [14.0, 0.0, 0.0],  # behind it: occluded, not seen
+            [-5.0, 0.0, 0.0],  # a direction without any surfel (sky, out of range)
+            [0.0, 0.0, 5.0],
+        ]
+    )
+    mask = space.seen_through(points, margin=0.5, margin_ratio=0.02)
+    np.testing.assert_array_equal(mask, [True, False, False, False, False, False])
+
+
+def test_a_zero_weight_scores_by_fitness_alone():
+    config = dataclasses.replace(REGISTER_DEFAULTS, visibility_weight=0.0)
+    verifier = PoseVerifier(None, None, config)  # builds nothing: no surfels needed
+    assert verifier.score(0.42, np.eye(4)) == 0.42
+
+
+def test_the_true_pose_contradicts_less_than_a_shift_or_a_turn(hdl32_surfels):
+    """On a real pair (0.5 m apart): the reference pose puts few surfels of either scan into the
+    other's seen free space; the same pose 3 m along the street or turned by 180 degrees about
+    the vertical (what a symmetric street allows) puts many more there."""
+    src, tgt, T = hdl32_surfels
+    verifier = PoseVerifier(src, tgt, dataclasses.replace(REGISTER_DEFAULTS, visibility_weight=1.0))
+    shifted = T.copy()
+    shifted[:3, 3] += [3.0, 0.0, 0.0]
+    turned = T.copy()
+    turned[:3, :3] = axis_angle_matrix(np.array([0.0, 0.0, 1.0]), 180.0) @ T[:3, :3]
+    truth = verifier.contradiction(T)
+    assert truth < 0.08  # 0.049 at 0.6.0: noise, moving cars, bins at grazing incidence
+    assert verifier.contradiction(shifted) > truth + 0.04  # 0.157
+    assert verifier.contradiction(turned) > truth + 0.04  # 0.103
+    assert verifier.score(0.5, T) == pytest.approx(0.5 - truth)
+
+
+def test_far_clouds_are_compared_by_fitness_alone(hdl32_surfels):
+    """Georeferenced clouds are registered in a local frame whose origin is not a sensor, so
+    the free-space check is off there: any weight gives the weight-0 result, bit for bit."""
+    torch = pytest.importorskip("torch")
+    import surfelcore
+    from conftest import small_correspondence_config
+    from surfelcore.nn import SurfelRegNet
+
+    src, tgt, _ = hdl32_surfels
+    far = np.eye(4)
+    far[:3, 3] = [4000.0, -3000.0, 50.0]
+    src, tgt = src.transform(far), tgt.transform(far)
+    torch.manual_seed(0)
+    net = SurfelRegNet(small_correspondence_config()).eval()
+    poses = [
+        surfelcore.register(
+            src,
+            tgt,
+            model=net,
+            config=dataclasses.replace(REGISTER_DEFAULTS, visibility_weight=w, search="always"),
+        ).transformation
+        for w in (0.0, 5.0)
+    ]
+    np.testing.assert_array_equal(poses[0], poses[1])
