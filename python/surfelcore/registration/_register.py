@@ -594,7 +594,9 @@ def register(
                 src, subset, target, pred.transformation, config, num_threads, timings
             )
             kept, result.searched = (0, direct), False
-            direct_score = verifier.score(direct.fitness, direct.transformation)
+            direct_score = (
+                verifier.score(direct.fitness, direct.transformation) if mode == "fallback" else 0.0
+            )
             if mode == "fallback" and direct_score < config.fallback_fitness:
                 found = _refine_hypotheses(
                     src, subset, target, pred.hypotheses, config, verifier, num_threads, timings

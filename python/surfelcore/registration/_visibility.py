@@ -74,7 +74,8 @@ class PoseVerifier:
     """Scores refined poses for :func:`surfelcore.register`: their fitness minus
     ``config.visibility_weight`` times their free-space contradiction (the share of each scan's
     surfels the pose puts where the other scan's sensor saw through, averaged over both
-    directions). A weight of 0 scores by fitness alone (and builds nothing).
+    directions). A weight of 0 scores by fitness alone. The two direction images are built on
+    the first score that needs them (``search="never"`` never asks for one).
 
     Parameters
     ----------
@@ -86,25 +87,35 @@ class PoseVerifier:
 
     def __init__(self, source: Surfels, target: Surfels, config: RegisterConfig) -> None:
         self.weight = float(config.visibility_weight)
-        if self.weight == 0.0:
-            return
-        self._margin = (config.visibility_margin, config.visibility_margin_ratio)
-        count = config.coarse_surfels
-        self._source_space = FreeSpace(source.positions, config.visibility_bin_deg)
-        self._target_space = FreeSpace(target.positions, config.visibility_bin_deg)
-        self._source = _even_sample(source, count)
-        self._target = _even_sample(target, count)
+        self._clouds = (source, target)
+        self._config = config
+        self._built: tuple[FreeSpace, FreeSpace, np.ndarray, np.ndarray] | None = None
+
+    def _views(self) -> tuple[FreeSpace, FreeSpace, np.ndarray, np.ndarray]:
+        """(source's free space, target's, the checked source surfels, the target's)."""
+        if self._built is None:
+            (source, target), config = self._clouds, self._config
+            bin_deg, count = config.visibility_bin_deg, config.coarse_surfels
+            self._built = (
+                FreeSpace(source.positions, bin_deg),
+                FreeSpace(target.positions, bin_deg),
+                _even_sample(source, count),
+                _even_sample(target, count),
+            )
+        return self._built
 
     def contradiction(self, pose: np.ndarray) -> float:
         """Mean over both directions of the share of a scan's checked surfels that ``pose``
         (``p_target = T @ p_source``) puts in the other scan's seen free space, in [0, 1]."""
+        source_space, target_space, source, target = self._views()
+        margin = (self._config.visibility_margin, self._config.visibility_margin_ratio)
         T = np.asarray(pose, dtype=np.float64)
         R, t = T[:3, :3], T[:3, 3]
-        into_target = self._source @ R.T + t
-        into_source = (self._target - t) @ R  # R^T (q - t), row-wise
+        into_target = source @ R.T + t
+        into_source = (target - t) @ R  # R^T (q - t), row-wise
         return 0.5 * float(
-            self._target_space.seen_through(into_target, *self._margin).mean()
-            + self._source_space.seen_through(into_source, *self._margin).mean()
+            target_space.seen_through(into_target, *margin).mean()
+            + source_space.seen_through(into_source, *margin).mean()
         )
 
     def score(self, fitness: float, pose: np.ndarray) -> float:
