@@ -1,0 +1,88 @@
+"""Score a grid of ``RegisterConfig`` settings on the simulated validation split.
+
+Every combination of the ``--grid`` values (on top of the defaults) runs ``register`` with the
+bundled weights on the 112 val pairs every selection script uses
+(``select_weights.validation_sets``), each pair's surfels made once and every setting run on
+them in one loop; it prints the pairs each registers (RE < 5 deg, TE < 60 cm), those gained and
+lost against the first combination, the searched share and the median call. The real pairs of
+../shared/data are never used.
+
+    python benchmarks/val_register_grid.py --grid search_starts=6,12 coarse_keep=4,8
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import itertools
+import statistics
+import time
+
+import numpy as np
+
+import surfelcore
+from select_weights import validation_sets
+from surfelcore.config import REGISTER_DEFAULTS
+from surfelcore.eval import is_success, registration_errors
+
+
+def parse_grid(entries: list[str]) -> dict[str, list[object]]:
+    """``name=v1,v2`` entries as {name: [values]}, each value of the field's default type."""
+    grid: dict[str, list[object]] = {}
+    for entry in entries:
+        name, _, values = entry.partition("=")
+        if not hasattr(REGISTER_DEFAULTS, name) or not values:
+            raise SystemExit(f"--grid wants NAME=V1,V2 with a RegisterConfig field, got {entry!r}")
+        kind = type(getattr(REGISTER_DEFAULTS, name))
+        grid[name] = [kind(v) for v in values.split(",")]
+    return grid
+
+
+def score_grid(grid: dict[str, list[object]], threads: int = 2) -> None:
+    """Run and print the grid (see the module docstring); the first combination is the base."""
+    names = list(grid)
+    combos = list(itertools.product(*grid.values()))
+    configs = [
+        dataclasses.replace(
+            REGISTER_DEFAULTS, network_precision="float32", **dict(zip(names, c, strict=True))
+        )
+        for c in combos
+    ]
+    model = surfelcore.load_model()
+    ok = [[] for _ in combos]
+    searched = [[] for _ in combos]
+    ms = [[] for _ in combos]
+    pairs = [p for group in validation_sets().values() for p in group]
+    for i, pair in enumerate(pairs):
+        src = surfelcore.make_surfels(pair.source, num_threads=threads)
+        tgt = surfelcore.make_surfels(pair.target, num_threads=threads)
+        for k, config in enumerate(configs):
+            t0 = time.perf_counter()
+            r = surfelcore.register(src, tgt, model=model, config=config, num_threads=threads)
+            ms[k].append(1e3 * (time.perf_counter() - t0))
+            ok[k].append(is_success(*registration_errors(r.transformation, pair.T), 5.0, 0.6))
+            searched[k].append(bool(r.searched))
+        print(f"pair {i + 1}/{len(pairs)}", flush=True)
+    print("| " + " | ".join([*names, "registered", "gained / lost vs first", "searched", "ms med"]))
+    print("|" + "---:|" * (len(names) + 4))
+    first = np.array(ok[0])
+    for k, combo in enumerate(combos):
+        a = np.array(ok[k])
+        print(
+            "| "
+            + " | ".join(f"{v:g}" if isinstance(v, float) else str(v) for v in combo)
+            + f" | {a.sum()} / {len(a)} | +{int((a & ~first).sum())} / -{int((first & ~a).sum())}"
+            + f" | {100 * np.mean(searched[k]):.0f} % | {statistics.median(ms[k]):.0f} |"
+        )
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--grid", nargs="+", required=True, help="FIELD=V1,V2 ...")
+    parser.add_argument("--threads", type=int, default=2)
+    args = parser.parse_args()
+    score_grid(parse_grid(args.grid), args.threads)
+
+
+if __name__ == "__main__":
+    main()
