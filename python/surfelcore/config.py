@@ -116,7 +116,7 @@ class RegisterConfig:
     """Azimuth and elevation step (degrees) of the direction bins from each sensor whose nearest
     surfel bounds the space it saw through (at least 0.25). With ``visibility_margin`` checked
     at 0.6.0 on the val pairs (``benchmarks/val_register_grid.py``): 1 or 2 degrees with 0.3 or
-    0.5 m registered 99 of 112 (1 / 0.5 searching least), 0.5 degrees or 1 m 98."""
+    0.5 m registered 99 of 112 (1 degree and 0.5 m searched least), 0.5 degrees or 1 m 98."""
     visibility_margin: float = 0.5
     """A surfel contradicts the other scan's view only when it lies this much (m) ..."""
     visibility_margin_ratio: float = 0.02
