@@ -82,3 +82,34 @@ def test_far_clouds_are_compared_by_fitness_alone(hdl32_surfels):
         for w in (0.0, 5.0)
     ]
     np.testing.assert_array_equal(poses[0], poses[1])
+
+
+def test_free_space_keeps_the_true_pose_of_a_corridor_loop_closure():
+    """A simulated val pair (a VLP-16 on a backpack walking a corridor back, sensors 7 m apart
+    and turned 170 degrees; the source perturbed as the selection scripts do, seed 1): by
+    fitness alone (0.5.2's setting) `register` ends turned by 180 degrees, the two sensors
+    together; with the free-space score (the defaults) it keeps the true pose."""
+    pytest.importorskip("torch")
+    import surfelcore
+    from surfelcore.config import RegisterConfig
+    from surfelcore.data import SimMixedPairs, perturb_pair
+    from surfelcore.eval import registration_errors
+    from surfelcore.geometry import pose_matrix, random_rotation
+
+    pair = SimMixedPairs("val", 83)[82]
+    assert pair.meta["scene"] == "corridor" and pair.meta["kind"] == "loop"
+    rng = np.random.default_rng(1)
+    direction = rng.normal(size=3)
+    pair = perturb_pair(
+        pair, pose_matrix(random_rotation(rng, 180.0), 2.0 * direction / np.linalg.norm(direction))
+    )
+    fitness_alone = RegisterConfig(
+        network_precision="float32", visibility_weight=0.0, fallback_fitness=0.53
+    )
+    old = surfelcore.register(pair.source, pair.target, config=fitness_alone, num_threads=2)
+    new = surfelcore.register(
+        pair.source, pair.target, config=RegisterConfig(network_precision="float32"), num_threads=2
+    )
+    assert registration_errors(old.transformation, pair.T)[0] > 150.0
+    re, te = registration_errors(new.transformation, pair.T)
+    assert re < 5.0 and te < 0.6
