@@ -396,6 +396,18 @@ def test_distinct_keeps_the_best_rotations_apart():
     assert _distinct(grid, order, 10, 0.0) == list(range(10))
 
 
+def refine_hypotheses(src, tgt, hypotheses, cfg):  # noqa: ANN001, ANN201
+    """``register``'s search step (``_refine_hypotheses``) alone, set up as ``register`` sets it
+    up: the target's kd-tree, the coarse source subset and the free-space verifier."""
+    from surfelcore.registration import PoseVerifier, PreparedTarget, _register
+
+    subset = _register._coarse_subset(src, cfg)
+    verifier = PoseVerifier(src, tgt, cfg)
+    return _register._refine_hypotheses(
+        src, subset, PreparedTarget(tgt), hypotheses, cfg, verifier, None, {}
+    )
+
+
 @pytest.mark.parametrize("screen", [0, 5])
 def test_first_pass_screening_keeps_the_good_start(hdl32_surfels, screen):
     """Ten hypotheses, only the eighth near the truth (the HDL-32 pair overlaps at the identity),
@@ -406,8 +418,6 @@ def test_first_pass_screening_keeps_the_good_start(hdl32_surfels, screen):
 
     from surfelcore import config
     from surfelcore.data import axis_angle_matrix
-    from surfelcore.registration import PreparedTarget, _register
-    from surfelcore.registration._visibility import PoseVerifier
 
     cfg = dataclasses.replace(
         config.REGISTER_DEFAULTS,
@@ -422,18 +432,7 @@ def test_first_pass_screening_keeps_the_good_start(hdl32_surfels, screen):
     for i in range(10):
         if i != 7:
             hypotheses[i, :3, :3] = axis_angle_matrix(rng.standard_normal(3), 90.0)
-    timings: dict[str, float] = {}
-    target = PreparedTarget(tgt)
-    kept, refined = _register._refine_hypotheses(
-        src,
-        _register._coarse_subset(src, cfg),
-        target,
-        hypotheses,
-        cfg,
-        PoseVerifier(src, tgt, cfg),
-        None,
-        timings,
-    )
+    kept, refined = refine_hypotheses(src, tgt, hypotheses, cfg)
     assert 0 <= kept < 10
     R = refined.transformation[:3, :3].T @ T_ref[:3, :3]
     assert rotation_angle_deg(R) < 1.0
@@ -450,8 +449,7 @@ def test_the_search_looks_around_distinct_hypotheses(hdl32_surfels):
 
     from surfelcore import config
     from surfelcore.data import axis_angle_matrix
-    from surfelcore.registration import PreparedTarget, _register
-    from surfelcore.registration._visibility import PoseVerifier
+    from surfelcore.registration import _register
 
     cfg = dataclasses.replace(config.REGISTER_DEFAULTS, top_k=1, search_hypotheses=2)
     src, tgt, T_ref = hdl32_surfels
@@ -463,17 +461,7 @@ def test_the_search_looks_around_distinct_hypotheses(hdl32_surfels):
     hypotheses[11, :3, :3] = axis_angle_matrix(rng.standard_normal(3), 20.0)
     assert _register._distinct(hypotheses[:, :3, :3], np.arange(12), 2, 37.5) == [0, 11]
     assert _register._distinct(hypotheses[:, :3, :3], np.arange(12), 0, 37.5) == []
-    target = PreparedTarget(tgt)
-    kept, refined = _register._refine_hypotheses(
-        src,
-        _register._coarse_subset(src, cfg),
-        target,
-        hypotheses,
-        cfg,
-        PoseVerifier(src, tgt, cfg),
-        None,
-        {},
-    )
+    kept, refined = refine_hypotheses(src, tgt, hypotheses, cfg)
     assert kept == 11
     R = refined.transformation[:3, :3].T @ T_ref[:3, :3]
     assert rotation_angle_deg(R) < 1.0

@@ -141,11 +141,14 @@ def _starts(
     return starts
 
 
-def _best(results: list[RefineResult], count: int, verifier: PoseVerifier) -> list[int]:
-    """Indices of the ``count`` best-scored results (``verifier.score``), best first (ties: the
-    earlier start)."""
-    scores = [verifier.score(r.fitness, r.transformation) for r in results]
-    return sorted(range(len(results)), key=lambda j: (-scores[j], j))[:count]
+def _scores(results: list[RefineResult], verifier: PoseVerifier) -> list[float]:
+    """``verifier.score`` of every refined start."""
+    return [verifier.score(r.fitness, r.transformation) for r in results]
+
+
+def _best(scores: list[float], count: int) -> list[int]:
+    """Indices of the ``count`` best scores, best first (ties: the earlier start)."""
+    return sorted(range(len(scores)), key=lambda j: (-scores[j], j))[:count]
 
 
 def _coarse_subset(src: Surfels, config: RegisterConfig) -> tuple[Surfels, int]:
@@ -199,11 +202,12 @@ def _refine_hypotheses(
     screen, keep = config.coarse_screen_iterations, config.coarse_keep
     if stride > 1 and 0 < screen < config.coarse_iterations and len(starts) > keep:
         screened = refine_pose(coarse, target, poses, **{**first_pass, "max_iterations": screen})
-        origin = _best(screened, keep, verifier)
+        origin = _best(_scores(screened, verifier), keep)
         poses = np.stack([screened[j].transformation for j in origin])
         rest = {**first_pass, "max_iterations": config.coarse_iterations - screen}
     results = refine_pose(coarse, target, poses, **rest)
-    winner = _best(results, 1, verifier)[0]
+    scores = _scores(results, verifier)
+    winner = _best(scores, 1)[0]
     best = (starts[origin[winner]][0], results[winner])
     t2 = time.perf_counter()
     # Polish: a start whose rotation was off can converge to the right rotation but a shifted
@@ -214,9 +218,7 @@ def _refine_hypotheses(
     shifts, _ = correlation_peaks(coarse, tgt, pose[None, :3, :3], config, num_threads=num_threads)
     shifted[:3, 3] = shifts[0]
     polished = refine_pose(coarse, target, shifted, **rest)
-    better = verifier.score(polished.fitness, polished.transformation) > verifier.score(
-        best[1].fitness, best[1].transformation
-    )
+    better = verifier.score(polished.fitness, polished.transformation) > scores[winner]
     kept = polished if better else best[1]
     t3 = time.perf_counter()
     final = refine_pose(src, target, kept.transformation, num_threads=num_threads)
@@ -594,16 +596,15 @@ def register(
                 src, subset, target, pred.transformation, config, num_threads, timings
             )
             kept, result.searched = (0, direct), False
-            direct_score = (
-                verifier.score(direct.fitness, direct.transformation) if mode == "fallback" else 0.0
-            )
-            if mode == "fallback" and direct_score < config.fallback_fitness:
-                found = _refine_hypotheses(
-                    src, subset, target, pred.hypotheses, config, verifier, num_threads, timings
-                )
-                result.searched = True
-                if verifier.score(found[1].fitness, found[1].transformation) > direct_score:
-                    kept = found
+            if mode == "fallback":
+                direct_score = verifier.score(direct.fitness, direct.transformation)
+                if direct_score < config.fallback_fitness:
+                    found = _refine_hypotheses(
+                        src, subset, target, pred.hypotheses, config, verifier, num_threads, timings
+                    )
+                    result.searched = True
+                    if verifier.score(found[1].fitness, found[1].transformation) > direct_score:
+                        kept = found
         result.hypothesis, refined = kept
         result.transformation = np.asarray(refined.transformation, dtype=np.float64)
         result.fitness = float(refined.fitness)

@@ -21,6 +21,7 @@ import numpy as np
 
 from ..config import RegisterConfig
 from ..surfels._surfels import Surfels
+from ._register import _coarse_subset
 
 __all__ = ["FreeSpace", "PoseVerifier"]
 
@@ -64,12 +65,6 @@ class FreeSpace:
         return seen & (ranges < bound)
 
 
-def _even_sample(surfels: Surfels, count: int) -> np.ndarray:
-    """float64 positions of about ``count`` surfels on an even stride (all with 0)."""
-    stride = max(1, len(surfels) // count) if count > 0 else 1
-    return surfels.positions[::stride].astype(np.float64)
-
-
 class PoseVerifier:
     """Scores refined poses for :func:`surfelcore.register`: their fitness minus
     ``config.visibility_weight`` times their free-space contradiction (the share of each scan's
@@ -82,7 +77,8 @@ class PoseVerifier:
     source, target : Surfels
         In their sensor frames (the origin is the sensor).
     config : RegisterConfig
-        ``visibility_*`` fields; ``coarse_surfels`` surfels of each scan are checked.
+        ``visibility_*`` fields; each scan's first-pass subset (``coarse_surfels`` of them on
+        an even stride, ``register``'s ``_coarse_subset``) is checked.
     """
 
     def __init__(self, source: Surfels, target: Surfels, config: RegisterConfig) -> None:
@@ -95,12 +91,10 @@ class PoseVerifier:
         """(source's free space, target's, the checked source surfels, the target's)."""
         if self._built is None:
             (source, target), config = self._clouds, self._config
-            bin_deg, count = config.visibility_bin_deg, config.coarse_surfels
             self._built = (
-                FreeSpace(source.positions, bin_deg),
-                FreeSpace(target.positions, bin_deg),
-                _even_sample(source, count),
-                _even_sample(target, count),
+                FreeSpace(source.positions, config.visibility_bin_deg),
+                FreeSpace(target.positions, config.visibility_bin_deg),
+                *(_coarse_subset(c, config)[0].positions.astype(np.float64) for c in self._clouds),
             )
         return self._built
 
