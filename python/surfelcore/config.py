@@ -154,7 +154,11 @@ class RegisterConfig:
     """Rotation search around this many best hypotheses (0: none). The network ranks the 60
     group rotations well but not perfectly (the one nearest the truth is among its best 10 on
     the perturbed real pairs, not always first), and its residual inside the group cell is
-    small: its best rotation is often 20-35 degrees off, outside the refinement's basin."""
+    small: its best rotation is often 20-35 degrees off, outside the refinement's basin. When
+    its hypotheses hold fewer distinct ones (a correspondence head's repeat a few poses), the
+    rest are the group rotations its correspondences voted for most, best first (since 0.6.1:
+    val 99 -> 100 of 112, +1 / -0; 20 also 100, 30 99, 60 97, as more regions thin out the
+    prefilter's picks)."""
     search_hypothesis_separation_deg: float = 37.5
     """The searched hypotheses are the network's best ones at least this far apart (degrees;
     greedy, best score first): a correspondence head's best-verified hypotheses are mostly

@@ -140,7 +140,7 @@ def test_registration_returns_a_converged_full_refinement(hdl32_surfels):
         assert (
             0.0 <= result.fitness <= 1.0
             and result.rmse >= 0.0
-            and 0 <= result.hypothesis < len(result.hypotheses)
+            and (result.hypothesis is None or 0 <= result.hypothesis < len(result.hypotheses))
         )
         again = refine_pose(src, tgt, result.transformation)
         R = again.transformation[:3, :3].T @ result.transformation[:3, :3]
@@ -396,7 +396,7 @@ def test_distinct_keeps_the_best_rotations_apart():
     assert _distinct(grid, order, 10, 0.0) == list(range(10))
 
 
-def refine_hypotheses(src, tgt, hypotheses, cfg):  # noqa: ANN001, ANN201
+def refine_hypotheses(src, tgt, hypotheses, cfg, cells=None):  # noqa: ANN001, ANN201
     """``register``'s search step (``_refine_hypotheses``) alone, set up as ``register`` sets it
     up: the target's kd-tree, the coarse source subset and the free-space verifier."""
     from surfelcore.registration import PoseVerifier, PreparedTarget, _register
@@ -404,7 +404,7 @@ def refine_hypotheses(src, tgt, hypotheses, cfg):  # noqa: ANN001, ANN201
     subset = _register._coarse_subset(src, cfg)
     verifier = PoseVerifier(src, tgt, cfg)
     return _register._refine_hypotheses(
-        src, subset, PreparedTarget(tgt), hypotheses, cfg, verifier, None, {}
+        src, subset, PreparedTarget(tgt), hypotheses, cells, cfg, verifier, None, {}
     )
 
 
@@ -466,6 +466,40 @@ def test_the_search_looks_around_distinct_hypotheses(hdl32_surfels):
     R = refined.transformation[:3, :3].T @ T_ref[:3, :3]
     assert rotation_angle_deg(R) < 1.0
     assert np.linalg.norm(refined.transformation[:3, 3] - T_ref[:3, 3]) < 0.1
+
+
+def test_the_search_completes_its_regions_from_the_cell_votes(hdl32_surfels):
+    """Twelve near-copies of one wrong rotation: a single distinct region, where two are
+    searched. The second comes from the group rotations in the network's vote order: with the
+    identity's cell voted first, the search reaches the reference (the HDL-32 pair overlaps at
+    the identity) from a start that no hypothesis gave (kept is None); without the cells it
+    stays 120 degrees off."""
+    import dataclasses
+
+    from surfelcore import config
+    from surfelcore.data import axis_angle_matrix
+    from surfelcore.nn import IcosahedralGroup
+
+    cfg = dataclasses.replace(config.REGISTER_DEFAULTS, top_k=1, search_hypotheses=2)
+    src, tgt, T_ref = hdl32_surfels
+    rng = np.random.default_rng(1)
+    wrong = axis_angle_matrix(np.array([0.3, -0.2, 1.0]), 120.0)
+    hypotheses = np.tile(np.eye(4), (12, 1, 1))
+    for i in range(12):
+        hypotheses[i, :3, :3] = axis_angle_matrix(rng.standard_normal(3), 2.0) @ wrong
+    group = IcosahedralGroup().rotations.double().numpy()
+    identity = int(np.argmin([rotation_angle_deg(g) for g in group]))
+    cells = group[[identity, *(i for i in range(60) if i != identity)]]
+
+    kept, refined = refine_hypotheses(src, tgt, hypotheses, cfg, cells)
+    assert kept is None
+    R = refined.transformation[:3, :3].T @ T_ref[:3, :3]
+    assert rotation_angle_deg(R) < 1.0
+    assert np.linalg.norm(refined.transformation[:3, 3] - T_ref[:3, 3]) < 0.1
+
+    kept, refined = refine_hypotheses(src, tgt, hypotheses, cfg)
+    assert kept is not None
+    assert rotation_angle_deg(refined.transformation[:3, :3].T @ T_ref[:3, :3]) > 60.0
 
 
 @pytest.mark.parametrize(("level", "seed"), [(4, 0), (7, 1)])

@@ -44,9 +44,10 @@ class RegistrationResult:
         The network's best hypothesis before refinement.
     hypotheses : (K, 4, 4) float64
         All network hypotheses, best score first.
-    hypothesis : int
-        Which hypothesis ``transformation`` came from (the best refined fitness; 0 without
-        refinement).
+    hypothesis : int or None
+        Which of ``hypotheses`` ``transformation`` came from (0 without refinement); None when
+        it came from the rotation search around a group rotation the network voted for, beyond
+        its distinct hypotheses (see ``RegisterConfig.search_hypotheses``).
     fitness : float or None
         Inlier share of the kept refinement (None with ``refine=False``).
     rmse : float or None
@@ -64,7 +65,7 @@ class RegistrationResult:
     rotation_scores: np.ndarray
     network_transformation: np.ndarray
     hypotheses: np.ndarray
-    hypothesis: int = 0
+    hypothesis: int | None = 0
     fitness: float | None = None
     rmse: float | None = None
     searched: bool | None = None
@@ -95,32 +96,44 @@ def _distinct(rotations: np.ndarray, order: np.ndarray, count: int, min_deg: flo
     return kept
 
 
+def _search_seeds(hypotheses: np.ndarray, cells: np.ndarray | None) -> np.ndarray:
+    """(S, 3, 3) rotations the search may look around, in order of preference: the network's
+    hypotheses, then the 60 group rotations ``cells`` in the order of its votes. A
+    correspondence head's hypotheses are mostly near-copies of a few poses (of 60, often fewer
+    than ``search_hypotheses`` distinct ones), so its own cell votes complete the regions."""
+    rotations = hypotheses[:, :3, :3]
+    return rotations if cells is None else np.concatenate([rotations, cells])
+
+
 def _starts(
     coarse: Surfels,
     tgt: Surfels,
     hypotheses: np.ndarray,
+    cells: np.ndarray | None,
     config: RegisterConfig,
     num_threads: int | None,
-) -> list[tuple[int, np.ndarray]]:
-    """(hypothesis index, initial pose) of every start of the first refinement pass.
+) -> list[tuple[int | None, np.ndarray]]:
+    """(hypothesis index, initial pose) of every start of the first refinement pass; the index
+    is None for a start around one of ``cells``.
 
     Two per each of the ``config.top_k`` best hypotheses: the network's translation, and the one
     that best overlaps the scans under its rotation. Then a rotation search: rotations near the
-    best ``search_hypotheses`` distinct ones (``search_hypothesis_separation_deg`` apart),
-    ranked by how well the scans' normals agree under them, the best distinct ones then by how
-    well the scans can overlap, the best few with their own translation. One batched occupancy
-    correlation serves all of them (see registration/_search.py).
+    first ``search_hypotheses`` distinct :func:`_search_seeds` (``search_hypothesis_separation_deg``
+    apart), ranked by how well the scans' normals agree under them, the best distinct ones then
+    by how well the scans can overlap, the best few with their own translation. One batched
+    occupancy correlation serves all of them (see registration/_search.py).
     """
     from ._search import correlation_peaks, local_rotations, normal_agreement
 
+    seeds = _search_seeds(hypotheses, cells)
     searched = _distinct(
-        hypotheses[:, :3, :3],
-        np.arange(len(hypotheses)),
+        seeds,
+        np.arange(len(seeds)),
         _searched_hypotheses(config),
         config.search_hypothesis_separation_deg,
     )
     local = local_rotations(config.search_radius_deg, config.search_step_deg)
-    candidates = (hypotheses[searched, None, :3, :3] @ local).reshape(-1, 3, 3)
+    candidates = (seeds[searched, None] @ local).reshape(-1, 3, 3)
     prefilter = config.search_prefilter
     if prefilter and len(candidates) > prefilter:
         agreement = normal_agreement(coarse, tgt, candidates, config)
@@ -133,11 +146,14 @@ def _starts(
     shifts, overlaps = correlation_peaks(coarse, tgt, rotations, config, num_threads=num_threads)
     with_shift = hypotheses[:k].copy()
     with_shift[:, :3, 3] = shifts[:k]
-    starts = [(i, start) for i in range(k) for start in (hypotheses[i], with_shift[i])]
+    starts: list[tuple[int | None, np.ndarray]] = [
+        (i, start) for i in range(k) for start in (hypotheses[i], with_shift[i])
+    ]
     for j in k + np.argsort(-overlaps[k:], kind="stable")[: config.search_starts]:
         start = np.eye(4)
         start[:3, :3], start[:3, 3] = rotations[j], shifts[j]
-        starts.append((searched[picked[int(j) - k] // len(local)], start))
+        seed = searched[picked[int(j) - k] // len(local)]
+        starts.append((seed if seed < len(hypotheses) else None, start))
     return starts
 
 
@@ -164,14 +180,16 @@ def _refine_hypotheses(
     subset: tuple[Surfels, int],
     target: PreparedTarget,
     hypotheses: np.ndarray,
+    cells: np.ndarray | None,
     config: RegisterConfig,
     verifier: PoseVerifier,
     num_threads: int | None,
     timings: dict[str, float],
-) -> tuple[int, RefineResult]:
-    """(index of the kept hypothesis, its refinement): see :func:`register`, with every
-    setting from ``config``; ``subset`` is :func:`_coarse_subset` of ``src``; ``verifier``
-    ranks the refined starts. Adds the seconds of its steps to ``timings``."""
+) -> tuple[int | None, RefineResult]:
+    """(index of the kept hypothesis or None, its refinement): see :func:`register`, with every
+    setting from ``config``; ``subset`` is :func:`_coarse_subset` of ``src``; ``cells`` the
+    group rotations in the network's vote order (see :func:`_search_seeds`); ``verifier`` ranks
+    the refined starts. Adds the seconds of its steps to ``timings``."""
     from ._refine import refine_pose
     from ._search import correlation_peaks
 
@@ -190,7 +208,7 @@ def _refine_hypotheses(
     if stride > 1:
         first_pass["max_iterations"] = config.coarse_iterations
     t0 = time.perf_counter()
-    starts = _starts(coarse, tgt, hypotheses, config, num_threads)
+    starts = _starts(coarse, tgt, hypotheses, cells, config, num_threads)
     t1 = time.perf_counter()
     # One call for every start: the target's kd-tree is built once. Screening: after a few
     # updates only the best few starts go on, which saves most of the updates of starts that
@@ -586,9 +604,16 @@ def register(
             tgt,
             config if origin is None else dataclasses.replace(config, visibility_weight=0.0),
         )
+        # The group rotations by the network's votes: where the search goes once the
+        # hypotheses' distinct regions run out.
+        cells = (
+            net.group.rotations.double()
+            .cpu()
+            .numpy()[np.argsort(-pred.rotation_scores, kind="stable")]
+        )
         if mode == "always":
             kept = _refine_hypotheses(
-                src, subset, target, pred.hypotheses, config, verifier, num_threads, timings
+                src, subset, target, pred.hypotheses, cells, config, verifier, num_threads, timings
             )
             result.searched = True
         else:
@@ -600,7 +625,15 @@ def register(
                 direct_score = verifier.score(direct.fitness, direct.transformation)
                 if direct_score < config.fallback_fitness:
                     found = _refine_hypotheses(
-                        src, subset, target, pred.hypotheses, config, verifier, num_threads, timings
+                        src,
+                        subset,
+                        target,
+                        pred.hypotheses,
+                        cells,
+                        config,
+                        verifier,
+                        num_threads,
+                        timings,
                     )
                     result.searched = True
                     if verifier.score(found[1].fitness, found[1].transformation) > direct_score:
