@@ -502,6 +502,37 @@ def test_the_search_completes_its_regions_from_the_cell_votes(hdl32_surfels):
     assert rotation_angle_deg(refined.transformation[:3, :3].T @ T_ref[:3, :3]) > 60.0
 
 
+def test_register_searches_around_the_cells_the_network_voted_for():
+    """The real KITTI pair turned by 125 degrees (and moved 2.5 m), the search on: ``register``'s
+    pose is the search's with the group rotations in the order of its ``rotation_scores``, and
+    here it comes from one of those cells (hypothesis None), registered, where the search
+    around the hypotheses' own distinct regions alone ends elsewhere."""
+    import dataclasses
+
+    from conftest import shared_file
+    from surfelcore import config
+    from surfelcore.data import PerturbedPairs, load_shared_pair
+    from surfelcore.eval import is_success, registration_errors
+    from surfelcore.nn import IcosahedralGroup
+
+    shared_file("kitti", "000000.bin")  # skips without ../shared/data
+    pair = load_shared_pair("kitti")
+    trial = PerturbedPairs([pair] * 5, seed=0)[4 * 8 + 5]  # the seed-0 draw of base 4, 125 deg
+    cfg = dataclasses.replace(
+        config.REGISTER_DEFAULTS, search="always", network_precision="float32"
+    )
+    src, tgt = surfelcore.make_surfels(trial.source), surfelcore.make_surfels(trial.target)
+    result = surfelcore.register(src, tgt, config=cfg)
+    order = np.argsort(-result.rotation_scores, kind="stable")
+    cells = IcosahedralGroup().rotations.double().numpy()[order]
+    kept, searched = refine_hypotheses(src, tgt, result.hypotheses, cfg, cells)
+    assert kept is None and result.hypothesis is None
+    assert np.array_equal(searched.transformation, result.transformation)
+    assert is_success(*registration_errors(result.transformation, trial.T), 5.0, 0.6)
+    _, alone = refine_hypotheses(src, tgt, result.hypotheses, cfg)
+    assert not np.array_equal(alone.transformation, result.transformation)
+
+
 @pytest.mark.parametrize(("level", "seed"), [(4, 0), (7, 1)])
 def test_bundled_model_registers_perturbed_kitti(level, seed):
     """Table 3 on a real scan: the KITTI pair with an extra 100-degree / 2 m (level 4, seed 0)
