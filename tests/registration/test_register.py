@@ -408,6 +408,19 @@ def refine_hypotheses(src, tgt, hypotheses, cfg, cells=None):  # noqa: ANN001, A
     )
 
 
+def near_copies_of_a_wrong_rotation(count, rng):  # noqa: ANN001, ANN201
+    """(12, 4, 4) hypotheses: the first ``count`` within 2 degrees of one rotation 120 degrees
+    off the HDL-32 pair's (a correspondence head's best-verified hypotheses mostly repeat its
+    pose), the rest the identity; ``rng`` draws the jitters."""
+    from surfelcore.data import axis_angle_matrix
+
+    wrong = axis_angle_matrix(np.array([0.3, -0.2, 1.0]), 120.0)
+    hypotheses = np.tile(np.eye(4), (12, 1, 1))
+    for i in range(count):
+        hypotheses[i, :3, :3] = axis_angle_matrix(rng.standard_normal(3), 2.0) @ wrong
+    return hypotheses
+
+
 @pytest.mark.parametrize("screen", [0, 5])
 def test_first_pass_screening_keeps_the_good_start(hdl32_surfels, screen):
     """Ten hypotheses, only the eighth near the truth (the HDL-32 pair overlaps at the identity),
@@ -454,10 +467,7 @@ def test_the_search_looks_around_distinct_hypotheses(hdl32_surfels):
     cfg = dataclasses.replace(config.REGISTER_DEFAULTS, top_k=1, search_hypotheses=2)
     src, tgt, T_ref = hdl32_surfels
     rng = np.random.default_rng(1)
-    wrong = axis_angle_matrix(np.array([0.3, -0.2, 1.0]), 120.0)
-    hypotheses = np.tile(np.eye(4), (12, 1, 1))
-    for i in range(11):
-        hypotheses[i, :3, :3] = axis_angle_matrix(rng.standard_normal(3), 2.0) @ wrong
+    hypotheses = near_copies_of_a_wrong_rotation(11, rng)
     hypotheses[11, :3, :3] = axis_angle_matrix(rng.standard_normal(3), 20.0)
     assert _register._distinct(hypotheses[:, :3, :3], np.arange(12), 2, 37.5) == [0, 11]
     assert _register._distinct(hypotheses[:, :3, :3], np.arange(12), 0, 37.5) == []
@@ -477,16 +487,11 @@ def test_the_search_completes_its_regions_from_the_cell_votes(hdl32_surfels):
     import dataclasses
 
     from surfelcore import config
-    from surfelcore.data import axis_angle_matrix
     from surfelcore.nn import IcosahedralGroup
 
     cfg = dataclasses.replace(config.REGISTER_DEFAULTS, top_k=1, search_hypotheses=2)
     src, tgt, T_ref = hdl32_surfels
-    rng = np.random.default_rng(1)
-    wrong = axis_angle_matrix(np.array([0.3, -0.2, 1.0]), 120.0)
-    hypotheses = np.tile(np.eye(4), (12, 1, 1))
-    for i in range(12):
-        hypotheses[i, :3, :3] = axis_angle_matrix(rng.standard_normal(3), 2.0) @ wrong
+    hypotheses = near_copies_of_a_wrong_rotation(12, np.random.default_rng(1))
     group = IcosahedralGroup().rotations.double().numpy()
     identity = int(np.argmin([rotation_angle_deg(g) for g in group]))
     cells = group[[identity, *(i for i in range(60) if i != identity)]]
