@@ -90,15 +90,19 @@ class RegisterConfig:
     search: str = "auto"
     """How the network's pose becomes the result. "never": refine the network's own pose
     (``refine_pose`` after a first pass with the wide pair gate) and nothing else. "fallback":
-    the same, and only when the refined fitness is below ``fallback_fitness`` the rotation search
-    around the network's hypotheses runs too (the fitter of the two is kept; the result says
-    whether it ran). "always": the search runs every time (0.1.0's pipeline). "auto": "fallback"
+    the same, and only when the refined pose scores below ``fallback_fitness`` the rotation
+    search around the network's hypotheses runs too (the better of the two is kept; the result
+    says whether it ran); when the first pass already scores below it (since 0.6.2), the search
+    runs at once and its result is kept: it starts from the network's pose as well, and a wrong
+    pose's refinement on every surfel only cost time. "always": the search runs every time
+    (0.1.0's pipeline). "auto": "fallback"
     for a network that outputs its own pose (the correspondence head), "always" for the global
     heads, whose pose is the nearest group element and metres off."""
     fallback_fitness: float = 0.3
     """Score of the refined network pose (its fitness, the share of source surfels with a
     target surfel within 0.3 m, minus ``visibility_weight`` times its free-space contradiction)
-    below which "fallback" runs the search (see ``search``). Chosen at 0.6.0 with
+    below which "fallback" runs the search (see ``search``; checked after the network pose's
+    first pass and again after its refinement on every surfel). Chosen at 0.6.0 with
     ``visibility_weight`` on the 112 simulated val pairs (``benchmarks/choose_visibility.py``):
     the most registered (99), then the fewest searches (29 % of the pairs; 0.25: 98). 0.2.0 to
     0.5.2 used 0.53 on fitness alone (``benchmarks/choose_fallback.py``)."""

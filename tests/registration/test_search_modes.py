@@ -51,11 +51,55 @@ def test_fallback_runs_the_search_only_below_the_threshold(hdl32_surfels):
     )
     assert low.searched is False and "starts" not in low.timings
     assert high.searched is True and "starts" in high.timings
-    # the search can only keep a fitter result
+    # the search starts from the network's pose too, so here it ends at least as fit
     assert high.fitness >= low.fitness
     # the HDL-32 pair (0.5 m apart) is registered either way
     for r in (low, high):
         assert rotation_error_deg(r.transformation[:3, :3], T[:3, :3]) < 1.0
+
+
+def test_fallback_searches_without_refining_a_hopeless_pose_on_every_surfel(
+    hdl32_surfels, monkeypatch
+):
+    """A network pose whose first pass already scores below fallback_fitness goes straight to
+    the search: its refinement on every surfel (a wrong pose runs to its last update) is
+    skipped, and the result is the search's."""
+    from surfelcore.registration import _refine, _register
+    from surfelcore.registration._visibility import PoseVerifier
+
+    src, tgt, _ = hdl32_surfels
+    net = correspondence_net()
+    config = RegisterConfig(search="fallback", fallback_fitness=1.0)  # no pose scores 1
+    sizes: list[int] = []
+    real_refine_pose = _refine.refine_pose
+
+    def counting_refine_pose(source, *args, **kwargs):  # noqa: ANN001, ANN002, ANN003
+        sizes.append(len(source))
+        return real_refine_pose(source, *args, **kwargs)
+
+    monkeypatch.setattr(_refine, "refine_pose", counting_refine_pose)
+    r = surfelcore.register(src, tgt, model=net, config=config)
+    assert r.searched is True
+    # every surfel is refined once: the search's winner, never the network's pose before it
+    assert sizes.count(len(src)) == 1 and sizes[-1] == len(src)
+    assert sizes[0] < len(src)  # the network pose's first pass (on the stride) came first
+
+    # the same pose as the search alone, from the same inputs
+    monkeypatch.setattr(_refine, "refine_pose", real_refine_pose)
+    pred = net.predict(src, tgt, top_k=60)
+    cells = net.group.rotations.double().numpy()[np.argsort(-pred.rotation_scores, kind="stable")]
+    _, found = _register._refine_hypotheses(
+        src,
+        _register._coarse_subset(src, config),
+        _refine.PreparedTarget(tgt),
+        pred.hypotheses,
+        cells,
+        config,
+        PoseVerifier(src, tgt, config),
+        None,
+        {},
+    )
+    np.testing.assert_array_equal(r.transformation, found.transformation)
 
 
 def test_auto_searches_always_for_the_global_head(hdl32_surfels):

@@ -56,9 +56,10 @@ class RegistrationResult:
         Whether the rotation search ran (``RegisterConfig.search``); None without refinement.
     timings : dict
         Seconds per stage: "surfels" (extraction and the network's input sampling), "encoder",
-        "attention", "decoder", "refinement" and "total"; with refinement also its steps
-        "starts" (rotation search and correlations), "first_pass", "polish" and
-        "final_refinement".
+        "attention", "decoder", "refinement" and "total"; with refinement also its steps:
+        "network_refinement" (the network's own pose, unless the search runs every time), and
+        where the search ran "starts" (rotation search and correlations), "first_pass", "polish"
+        and "final_refinement".
     """
 
     transformation: np.ndarray
@@ -253,10 +254,18 @@ def _refine_network_pose(
     config: RegisterConfig,
     num_threads: int | None,
     timings: dict[str, float],
-) -> RefineResult:
+    verifier: PoseVerifier | None = None,
+) -> RefineResult | None:
     """The network's own pose refined: a first pass on the same stride of the source and with
     the same wide pair gate as the search's starts get, then ``refine_pose`` on every surfel;
-    ``subset`` is :func:`_coarse_subset` of ``src``."""
+    ``subset`` is :func:`_coarse_subset` of ``src``.
+
+    With a ``verifier`` (the fallback), None when the first pass already scores below
+    ``config.fallback_fitness``: the search takes over then, and it starts from the network's
+    pose too. A wrong pose's refinement on every surfel runs to its last update, which cost
+    more than half a search's time for nothing (sim val: the first pass's score and the
+    refined one fall on the same side of the threshold on 110 of the 112 pairs).
+    """
     from ._refine import refine_pose
 
     t0 = time.perf_counter()
@@ -268,7 +277,15 @@ def _refine_network_pose(
         max_iterations=config.coarse_iterations,
         num_threads=num_threads,
     )
-    final = refine_pose(src, target, first.transformation, num_threads=num_threads)
+    hopeless = (
+        verifier is not None
+        and verifier.score(first.fitness, first.transformation) < config.fallback_fitness
+    )
+    final = (
+        None
+        if hopeless
+        else refine_pose(src, target, first.transformation, num_threads=num_threads)
+    )
     timings["network_refinement"] = time.perf_counter() - t0
     return final
 
@@ -611,33 +628,39 @@ def register(
             .cpu()
             .numpy()[np.argsort(-pred.rotation_scores, kind="stable")]
         )
-        if mode == "always":
-            kept = _refine_hypotheses(
+
+        def search() -> tuple[int | None, RefineResult]:
+            result.searched = True
+            return _refine_hypotheses(
                 src, subset, target, pred.hypotheses, cells, config, verifier, num_threads, timings
             )
-            result.searched = True
+
+        result.searched = False
+        if mode == "always":
+            kept = search()
         else:
+            fallback = mode == "fallback"
             direct = _refine_network_pose(
-                src, subset, target, pred.transformation, config, num_threads, timings
+                src,
+                subset,
+                target,
+                pred.transformation,
+                config,
+                num_threads,
+                timings,
+                verifier if fallback else None,
             )
-            kept, result.searched = (0, direct), False
-            if mode == "fallback":
-                direct_score = verifier.score(direct.fitness, direct.transformation)
-                if direct_score < config.fallback_fitness:
-                    found = _refine_hypotheses(
-                        src,
-                        subset,
-                        target,
-                        pred.hypotheses,
-                        cells,
-                        config,
-                        verifier,
-                        num_threads,
-                        timings,
-                    )
-                    result.searched = True
-                    if verifier.score(found[1].fitness, found[1].transformation) > direct_score:
-                        kept = found
+            if direct is None:  # its first pass already scored below fallback_fitness
+                kept = search()
+            else:
+                kept = (0, direct)
+                if fallback:
+                    direct_score = verifier.score(direct.fitness, direct.transformation)
+                    if direct_score < config.fallback_fitness:
+                        found = search()
+                        found_score = verifier.score(found[1].fitness, found[1].transformation)
+                        if found_score > direct_score:
+                            kept = found
         result.hypothesis, refined = kept
         result.transformation = np.asarray(refined.transformation, dtype=np.float64)
         result.fitness = float(refined.fitness)
