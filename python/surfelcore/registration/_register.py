@@ -262,9 +262,9 @@ def _refine_network_pose(
 
     With a ``verifier`` (the fallback), None when the first pass already scores below
     ``config.fallback_fitness``: the search takes over then, and it starts from the network's
-    pose too. A wrong pose's refinement on every surfel runs to its last update, which cost
-    more than half a search's time for nothing (sim val: the first pass's score and the
-    refined one fall on the same side of the threshold on 110 of the 112 pairs).
+    pose too. A wrong pose's refinement on every surfel runs to its last update, ~60-170 ms
+    for nothing on a street scan (sim val: the first pass's score and the refined one fall on
+    the same side of the threshold on 110 of the 112 pairs).
     """
     from ._refine import refine_pose
 
