@@ -94,10 +94,10 @@ class RegisterConfig:
     search around the network's hypotheses runs too (the better of the two is kept; the result
     says whether it ran); when the first pass already scores below it (since 0.6.2), the search
     runs at once and its result is kept: it starts from the network's pose as well, and a wrong
-    pose's refinement on every surfel only cost time. "always": the search runs every time
-    (0.1.0's pipeline). "auto": "fallback"
-    for a network that outputs its own pose (the correspondence head), "always" for the global
-    heads, whose pose is the nearest group element and metres off."""
+    pose's refinement on every surfel would only cost time. "always": the search runs every
+    time (0.1.0's pipeline). "auto": "fallback" for a network that outputs its own pose (the
+    correspondence head), "always" for the global heads, whose pose is the nearest group
+    element and metres off."""
     fallback_fitness: float = 0.3
     """Score of the refined network pose (its fitness, the share of source surfels with a
     target surfel within 0.3 m, minus ``visibility_weight`` times its free-space contradiction)
