@@ -444,20 +444,25 @@ def register(
 
     The network sees ``model.config.num_points`` surfels per cloud (1,024 for the bundled
     weights) in farthest-point order, the same ones ``make_surfels(..., num_surfels=...)``
-    keeps. With ``refine=True`` its output becomes starts for :func:`surfelcore.refine_pose`
-    (settings in ``surfelcore.config.RegisterConfig``):
+    keeps. With ``refine=True`` (settings in ``surfelcore.config.RegisterConfig``; ``search``
+    says which path runs) the network's own pose is refined with :func:`surfelcore.refine_pose`:
+    a first pass on about ``coarse_surfels`` source surfels with a wide pair gate, then every
+    surfel. Refined poses are scored by their fitness minus ``visibility_weight`` times their
+    free-space contradiction; when that score stays below ``fallback_fitness`` (after the first
+    pass already, or after the refinement on every surfel) a rotation search runs as a
+    fallback (for the global heads it always runs), whose starts are:
 
     * each of the ``top_k`` best rotation hypotheses, with the network's translation and with
       the translation that best overlaps the scans under that rotation (an FFT correlation of
       occupancy grids without the ground);
-    * a rotation search: rotations on a grid around the ``search_hypotheses`` best hypotheses
-      at least ``search_hypothesis_separation_deg`` apart (covering their group cells), ranked
-      first by how well the scans' normals agree under them, then by overlap; the best few,
-      each with its own correlation translation.
+    * rotations on a grid around ``search_hypotheses`` regions at least
+      ``search_hypothesis_separation_deg`` apart (the network's distinct hypotheses, then the
+      group rotations it voted for most), ranked first by how well the scans' normals agree
+      under them, then by overlap; the best few, each with its own correlation translation.
 
     All starts are refined on about ``coarse_surfels`` source surfels (a few updates, then only
-    the fittest go on); the fittest is refined on all surfels, after its translation has been
-    searched again under its refined rotation (kept when that fits better).
+    the best-scored go on); the best is refined on all surfels, after its translation has been
+    searched again under its refined rotation (kept when that scores better).
 
     Clouds far from their frame's origin (georeferenced: see
     ``RegisterConfig.local_frame_distance``) are registered in a local frame centred on the
