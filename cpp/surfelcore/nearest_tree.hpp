@@ -42,6 +42,11 @@ inline float distance2(const float* q, const float* p) noexcept {
 /// exceeds that best are pruned, so the answer is still the smallest (distance, index) of all
 /// points, bit for bit the one without a hint; a good hint just prunes more. `points` must
 /// outlive the tree (a hint's distance is read from it).
+///
+/// A query may also carry a radius bound `max_d2`: the answer is then the same smallest
+/// (distance, index) among the points within it (float squared distance <= max_d2), kNone when
+/// there is none. A query far from every point (a wrong start of refine() puts many there)
+/// otherwise visits much of the tree before its distant nearest point is settled.
 class NearestTree {
  public:
   static constexpr std::size_t kNone = std::numeric_limits<std::size_t>::max();
@@ -54,15 +59,18 @@ class NearestTree {
     build(0, size);
   }
 
-  /// Index of the nearest point to q; kNone only for a query with a NaN coordinate (and no
-  /// hint). `hint`: a point index to start from, or kNone.
-  std::size_t nearest(const float* q, std::size_t hint = kNone) const noexcept {
+  /// Index of the nearest point to q within `max_d2` (squared, float distance; default: any);
+  /// kNone for a query with a NaN coordinate (and no hint) or with no point within `max_d2`.
+  /// `hint`: a point index to start from, or kNone.
+  std::size_t nearest(const float* q, std::size_t hint = kNone,
+                      float max_d2 = std::numeric_limits<float>::infinity()) const noexcept {
     float off[3] = {0.0f, 0.0f, 0.0f};
-    float best_d2 = std::numeric_limits<float>::infinity();
+    // The bound acts as a best so far with no index: a point at exactly max_d2 still wins.
+    float best_d2 = max_d2;
     std::size_t best = kNone;
     if (hint < entries_.size()) {
       const float d2 = distance2(q, points_ + 3 * hint);
-      if (d2 == d2) {  // not NaN: then it is a valid best so far
+      if (d2 <= best_d2) {  // not NaN and within the bound: a valid best so far
         best_d2 = d2;
         best = hint;
       }

@@ -157,6 +157,21 @@ Eigen::Matrix3d skew(const Eigen::Vector3d& v) {
   return m;
 }
 
+/// The float squared radius the correspondence search of a query at `pm` needs so that it
+/// finds what an unbounded search would whenever that matters: every target whose double
+/// distance is within `reach` (the larger of the pair gate and the inlier distance). The float
+/// distance differs from the double one by the rounding of the query and of the float sums,
+/// ~1e-7 of |pm| and of the distance; the margin (1e-6 of |pm|, 1e-5 relative) is ten times
+/// that, so the bounded answer is the unbounded one bit for bit whenever it lies within reach,
+/// and beyond reach the unbounded one had no effect. Infinite for a non-finite query.
+float search_bound(double reach, const Eigen::Vector3d& pm) noexcept {
+  const double r = reach + 1e-6 * pm.cwiseAbs().maxCoeff() + 1e-9;
+  const double bound = r * r * (1.0 + 1e-5);
+  if (!(bound < static_cast<double>(std::numeric_limits<float>::max())))
+    return std::numeric_limits<float>::infinity();  // NaN or out of float range: unbounded
+  return std::nextafter(static_cast<float>(bound), std::numeric_limits<float>::infinity());
+}
+
 /// The sums of one block of source surfels [begin, begin + count) under T: serial, in source
 /// order, allocation-free (called inside the parallel loop; it cannot throw).
 BlockSum block_sum(const SurfelsView& source, const SurfelsView& target,
@@ -166,15 +181,16 @@ BlockSum block_sum(const SurfelsView& source, const SurfelsView& target,
                    std::size_t* hints) noexcept {
   const double max_d2 = p.max_correspondence_distance * p.max_correspondence_distance;
   const double inlier_d2 = p.inlier_distance * p.inlier_distance;
+  const double reach = std::sqrt(std::max(max_d2, inlier_d2));  // farther: neither pair nor inlier
   BlockSum s;
   for (std::size_t i = begin; i < begin + count; ++i) {
     const Eigen::Vector3d pm = R * row3(source.positions, i) + t;
     const float query[3] = {static_cast<float>(pm.x()), static_cast<float>(pm.y()),
                             static_cast<float>(pm.z())};
-    const std::size_t k = tree.nearest(query, hints[i]);
+    const std::size_t k = tree.nearest(query, hints[i], search_bound(reach, pm));
     hints[i] = k;  // this block's own surfels only: no other thread writes them
     if (k == detail::NearestTree::kNone)
-      continue;  // a NaN query: no pair (finite inputs never give one)
+      continue;  // nothing within reach, or a NaN query: no pair, no inlier
     const Eigen::Vector3d q = row3(target.positions, k);
     const Eigen::Vector3d nq = row3(target.normals, k);
     const Eigen::Vector3d d = pm - q;

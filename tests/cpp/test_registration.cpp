@@ -152,6 +152,35 @@ TEST(NearestTree, IsExactAndAHintNeverChangesTheAnswer) {
   const float nan_query[3] = {std::nanf(""), 0.0f, 0.0f};
   EXPECT_EQ(tree.nearest(nan_query), detail::NearestTree::kNone);
   EXPECT_EQ(tree.nearest(nan_query, 3), detail::NearestTree::kNone);
+  EXPECT_EQ(tree.nearest(nan_query, 3, 1.0f), detail::NearestTree::kNone);
+}
+
+TEST(NearestTree, ARadiusBoundGivesTheSameAnswerWithinItAndNoneBeyond) {
+  // Queries near the cloud and far from it (where a bound saves the most), with bounds below,
+  // at and above the nearest point's distance, with and without hints.
+  std::vector<float> pts;
+  std::mt19937 rng(11);
+  std::uniform_real_distribution<float> u(-5.0f, 5.0f);
+  for (int i = 0; i < 800; ++i) pts.insert(pts.end(), {u(rng), u(rng), 0.2f * u(rng)});
+  for (int copy = 0; copy < 2; ++copy)  // duplicates: ties by index within the bound too
+    for (int x = 0; x < 6; ++x) pts.insert(pts.end(), {1.0f * x, 0.0f, 0.0f});
+  const detail::NearestTree tree(pts.data(), pts.size() / 3);
+  const std::size_t m = pts.size() / 3;
+  std::uniform_int_distribution<std::size_t> any(0, m - 1);
+  for (int i = 0; i < 1500; ++i) {
+    const float spread = i % 2 ? 6.0f : 40.0f;
+    const float q[3] = {spread * u(rng) / 5.0f, spread * u(rng) / 5.0f, u(rng)};
+    const std::size_t nearest = brute_nearest(pts, q);
+    const float d2 = detail::distance2(q, pts.data() + 3 * nearest);
+    for (const float bound : {0.0f, 0.5f * d2, d2, std::nextafter(d2, 0.0f), 2.0f * d2 + 1.0f,
+                              std::numeric_limits<float>::infinity()}) {
+      const std::size_t expected = d2 <= bound ? nearest : detail::NearestTree::kNone;
+      for (const std::size_t hint : {detail::NearestTree::kNone, nearest, any(rng), m}) {
+        ASSERT_EQ(tree.nearest(q, hint, bound), expected)
+            << "query " << i << " bound " << bound << " hint " << hint;
+      }
+    }
+  }
 }
 
 TEST(Refine, RecoversAKnownSmallTransform) {
