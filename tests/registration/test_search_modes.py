@@ -69,7 +69,8 @@ def test_fallback_searches_without_refining_a_hopeless_pose_on_every_surfel(
 
     src, tgt, _ = hdl32_surfels
     net = correspondence_net()
-    config = RegisterConfig(search="fallback", fallback_fitness=1.0)  # no pose scores 1
+    # no pose scores 1; float32 products, as predict below uses (auto is bfloat16 on AMX CPUs)
+    config = RegisterConfig(search="fallback", fallback_fitness=1.0, network_precision="float32")
     sizes: list[int] = []
     real_refine_pose = _refine.refine_pose
 
