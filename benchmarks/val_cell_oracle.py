@@ -27,11 +27,7 @@ import surfelcore
 from select_weights import validation_sets
 from surfelcore.eval import is_success, registration_errors
 from surfelcore.nn import SurfelBatch
-from surfelcore.nn._correspondence import (
-    CorrespondenceOutput,
-    point_to_plane_step,
-    weighted_procrustes,
-)
+from surfelcore.nn._correspondence import CorrespondenceOutput, weighted_procrustes
 
 
 def solve(head, out: CorrespondenceOutput, src: torch.Tensor, tgt: torch.Tensor, weight, cell):  # noqa: ANN001
@@ -48,14 +44,7 @@ def solve(head, out: CorrespondenceOutput, src: torch.Tensor, tgt: torch.Tensor,
     hyp_t = torch.cat([one_t, kabsch_t[:, None]], 1)
     tau = out.inlier_threshold
     best = head._support(hyp_r, hyp_t, p, q, n_p, n_q, w, tau).argmax(1)
-    rot, trans = hyp_r[:, best[0]], hyp_t[:, best[0]]
-    for it in range(head.refine_iterations):
-        frac = it / max(1, head.refine_iterations - 1)
-        inl = head._inlier_weight(rot, trans, p, q, n_p, n_q, tau * (2.0 - 1.5 * frac))
-        rot, trans = weighted_procrustes(p, q, w * inl)
-    for _ in range(head.plane_iterations):
-        inl = head._inlier_weight(rot, trans, p, q, n_p, n_q, 0.5 * tau)
-        rot, trans = point_to_plane_step(rot, trans, p, q, n_q, w * inl, max_shift=0.5 * tau)
+    rot, trans, _ = head.refine(hyp_r[:, best[0]], hyp_t[:, best[0]], p, q, n_p, n_q, w, tau)
     return rot[0], trans[0]
 
 

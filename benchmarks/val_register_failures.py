@@ -15,13 +15,12 @@ from __future__ import annotations
 
 import dataclasses
 
-import numpy as np
-
 import surfelcore
 from select_weights import validation_sets
 from surfelcore.config import REGISTER_DEFAULTS
 from surfelcore.eval import is_success, registration_errors
-from surfelcore.registration import PoseVerifier, PreparedTarget, refine_pose
+from surfelcore.registration import PoseVerifier, PreparedTarget
+from surfelcore.registration._register import _coarse_subset, _refine_network_pose
 
 
 def main() -> None:
@@ -43,17 +42,8 @@ def main() -> None:
         if is_success(re, te, 5.0, 0.6):
             continue
         verifier = PoseVerifier(src, tgt, config)
-        target = PreparedTarget(tgt)
-        stride = max(1, len(src) // config.coarse_surfels)
-        first = refine_pose(
-            src.select(np.arange(0, len(src), stride)),
-            target,
-            pair.T,
-            max_correspondence_distance=config.coarse_max_correspondence_distance,
-            max_iterations=config.coarse_iterations,
-            num_threads=2,
-        )
-        truth = refine_pose(src, target, first.transformation, num_threads=2)
+        subset = _coarse_subset(src, config)
+        truth = _refine_network_pose(src, subset, PreparedTarget(tgt), pair.T, config, 2, {})
         kept_score = verifier.score(r.fitness, r.transformation)
         truth_score = verifier.score(truth.fitness, truth.transformation)
         miss = "search" if truth_score > kept_score else "score"

@@ -181,7 +181,8 @@ BlockSum block_sum(const SurfelsView& source, const SurfelsView& target,
                    std::size_t* hints) noexcept {
   const double max_d2 = p.max_correspondence_distance * p.max_correspondence_distance;
   const double inlier_d2 = p.inlier_distance * p.inlier_distance;
-  const double reach = std::sqrt(std::max(max_d2, inlier_d2));  // farther: neither pair nor inlier
+  // Farther than this a target is neither a pair nor an inlier.
+  const double reach = std::max(p.max_correspondence_distance, p.inlier_distance);
   BlockSum s;
   for (std::size_t i = begin; i < begin + count; ++i) {
     const Eigen::Vector3d pm = R * row3(source.positions, i) + t;

@@ -759,23 +759,9 @@ class CorrespondenceHead(nn.Module):
             best = score.argmax(dim=1)
         tick("hypotheses")
 
-        # Refine: reweighted weighted Procrustes on the inliers, tau from 2 tau down to tau / 2
-        # (RoReg and GeoTransformer shrink to tau; at tau the near-miss neighbours a dense
-        # sample matches to still bias the fit by about a degree, measured on a rigid copy).
-        rot, trans = hyp_r[rows[:, 0], best], hyp_t[rows[:, 0], best]
-        for it in range(self.refine_iterations):
-            frac = it / max(1, self.refine_iterations - 1)
-            t_it = tau * (2.0 - 1.5 * frac)
-            with torch.no_grad():
-                inl = self._inlier_weight(rot, trans, p, q, n_p, n_q, t_it)  # (B, K)
-            rot, trans = weighted_procrustes(p, q, weight * inl)
-        procrustes = (rot, trans)
-        for _ in range(self.plane_iterations):
-            with torch.no_grad():
-                inl = self._inlier_weight(rot, trans, p, q, n_p, n_q, 0.5 * tau)
-            rot, trans = point_to_plane_step(
-                rot, trans, p, q, n_q, weight * inl, max_shift=0.5 * tau
-            )
+        rot, trans, procrustes = self.refine(
+            hyp_r[rows[:, 0], best], hyp_t[rows[:, 0], best], p, q, n_p, n_q, weight, tau
+        )
         tick("procrustes")
         return CorrespondenceOutput(
             rot,
@@ -796,6 +782,45 @@ class CorrespondenceHead(nn.Module):
             target,
             *procrustes,
         )
+
+    def refine(
+        self,
+        rot: Tensor,
+        trans: Tensor,
+        p: Tensor,
+        q: Tensor,
+        n_p: Tensor,
+        n_q: Tensor,
+        weight: Tensor,
+        tau: Tensor,
+    ) -> tuple[Tensor, Tensor, tuple[Tensor, Tensor]]:
+        """The winning hypothesis ``(rot, trans)`` (B, 3, 3), (B, 3) refined on the
+        correspondences ``p -> q`` (B, K, 3) with normals ``n_p``, ``n_q`` and ``weight`` (B, K).
+
+        Reweighted weighted Procrustes on the inliers, the window shrinking from ``2 tau`` to
+        ``tau / 2`` (RoReg and GeoTransformer shrink to ``tau``; at ``tau`` the near-miss
+        neighbours a dense sample matches to still bias the fit by about a degree, measured on
+        a rigid copy), then the point-to-plane rounds. Differentiable in the pose (the inlier
+        weights are not).
+
+        Returns
+        -------
+        rotation, translation, (the pose after the Procrustes rounds)
+        """
+        for it in range(self.refine_iterations):
+            frac = it / max(1, self.refine_iterations - 1)
+            t_it = tau * (2.0 - 1.5 * frac)
+            with torch.no_grad():
+                inl = self._inlier_weight(rot, trans, p, q, n_p, n_q, t_it)  # (B, K)
+            rot, trans = weighted_procrustes(p, q, weight * inl)
+        procrustes = (rot, trans)
+        for _ in range(self.plane_iterations):
+            with torch.no_grad():
+                inl = self._inlier_weight(rot, trans, p, q, n_p, n_q, 0.5 * tau)
+            rot, trans = point_to_plane_step(
+                rot, trans, p, q, n_q, weight * inl, max_shift=0.5 * tau
+            )
+        return rot, trans, procrustes
 
     @staticmethod
     def _inlier_weight(
