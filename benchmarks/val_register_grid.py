@@ -4,7 +4,9 @@ Every combination of the ``--grid`` values (on top of the defaults) runs ``regis
 bundled weights on the 112 val pairs every selection script uses
 (``select_weights.validation_sets``), each pair's surfels made once and every setting run on
 them in one loop; it prints the pairs each registers (RE < 5 deg, TE < 60 cm), those gained and
-lost against the first combination, the searched share and the median call. The real pairs of
+lost against the first combination, the median RE and TE of its registered pairs, how far its
+poses moved from the first combination's on the pairs both register (the largest rotation and
+translation difference), the searched share and the median call. The real pairs of
 ../shared/data are never used.
 
     python benchmarks/val_register_grid.py --grid search_starts=6,12 coarse_keep=4,8
@@ -52,6 +54,8 @@ def score_grid(grid: dict[str, list[object]], threads: int = 2) -> None:
     ok = [[] for _ in combos]
     searched = [[] for _ in combos]
     ms = [[] for _ in combos]
+    errors = [[] for _ in combos]
+    poses = [[] for _ in combos]
     pairs = [p for group in validation_sets().values() for p in group]
     for i, pair in enumerate(pairs):
         src = surfelcore.make_surfels(pair.source, num_threads=threads)
@@ -60,18 +64,27 @@ def score_grid(grid: dict[str, list[object]], threads: int = 2) -> None:
             t0 = time.perf_counter()
             r = surfelcore.register(src, tgt, model=model, config=config, num_threads=threads)
             ms[k].append(1e3 * (time.perf_counter() - t0))
-            ok[k].append(is_success(*registration_errors(r.transformation, pair.T), 5.0, 0.6))
+            errors[k].append(registration_errors(r.transformation, pair.T))
+            ok[k].append(is_success(*errors[k][-1], 5.0, 0.6))
+            poses[k].append(r.transformation)
             searched[k].append(bool(r.searched))
         print(f"pair {i + 1}/{len(pairs)}", flush=True)
-    print("| " + " | ".join([*names, "registered", "gained / lost vs first", "searched", "ms med"]))
-    print("|" + "---:|" * (len(names) + 4))
+    columns = ["registered", "gained / lost vs first", "RE med deg", "TE med cm"]
+    columns += ["moved vs first: deg, cm", "searched", "ms med"]
+    print("| " + " | ".join([*names, *columns]))
+    print("|" + "---:|" * (len(names) + len(columns)))
     first = np.array(ok[0])
     for k, combo in enumerate(combos):
         a = np.array(ok[k])
+        re, te = np.array(errors[k])[a].T if a.any() else (np.zeros(1), np.zeros(1))
+        both = np.flatnonzero(a & first)
+        moved = [registration_errors(poses[k][j], poses[0][j]) for j in both] or [(0.0, 0.0)]
         print(
             "| "
             + " | ".join(f"{v:g}" if isinstance(v, float) else str(v) for v in combo)
             + f" | {a.sum()} / {len(a)} | +{int((a & ~first).sum())} / -{int((first & ~a).sum())}"
+            + f" | {np.median(re):.3f} | {100 * np.median(te):.2f}"
+            + f" | {max(m[0] for m in moved):.3f}, {100 * max(m[1] for m in moved):.2f}"
             + f" | {100 * np.mean(searched[k]):.0f} % | {statistics.median(ms[k]):.0f} |"
         )
 

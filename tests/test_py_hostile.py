@@ -481,6 +481,8 @@ def test_depth_intrinsics_are_checked_first_naming_K(case, with_cameras):
         ({"visibility_margin_ratio": 1.0}, "visibility_margin_ratio must be below 1"),
         ({"visibility_bin_deg": 0.01}, "visibility_bin_deg must be at least 0.25"),
         ({"visibility_margin": 0.0}, "visibility_margin must be positive"),
+        ({"final_kernel_scale_initial": 0.05}, "final_kernel_scale_initial must lie between"),
+        ({"final_kernel_scale_initial": 1.5}, "final_kernel_scale_initial must lie between"),
     ],
 )
 def test_register_config_refuses_values_that_would_fail_or_explode(change, words):

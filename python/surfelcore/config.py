@@ -60,7 +60,12 @@ class RefineConfig:
     kernel_scale: float = 0.1
     """Final robust-kernel scale (m)."""
     kernel_anneal: float = 0.5
-    """The scale starts at max_correspondence_distance and shrinks by this factor per update."""
+    """The scale starts at kernel_scale_initial and shrinks by this factor per update."""
+    kernel_scale_initial: float | None = None
+    """Kernel scale of the first update (m), between kernel_scale and
+    max_correspondence_distance; None: max_correspondence_distance (a start that may be far
+    off). A start that is already aligned (a converged coarser pass) can begin lower and skip
+    the updates the annealing would spend getting back down."""
     max_normal_angle_deg: float = 60.0
     """Pairs whose normals differ by more than this (either orientation) are dropped (degrees)."""
     plane_epsilon: float = 1e-3
@@ -154,6 +159,16 @@ class RegisterConfig:
     perturbed real pairs of Table 3, 3 m gave 13 successes against 10 for 1 m (seed 0) and 11
     against 11 (seed 1), measured at commit 5aeb472 (2026-12-12) with its narrower rotation
     search."""
+    final_kernel_scale_initial: float = 0.1
+    """Robust-kernel scale (m) the last refinement, the kept pose on every source surfel, starts
+    at (``refine_pose``'s ``kernel_scale_initial``; from its ``kernel_scale`` to its
+    ``max_correspondence_distance``). That pose has already been refined on the first pass's
+    stride, its kernel annealed from ``coarse_max_correspondence_distance`` down, so the last
+    refinement starts at the final scale (0.1). Chosen at 0.6.3 on the 112 simulated val pairs
+    (``benchmarks/val_register_grid.py``): 1 (0.6.2: annealed from the 1 m gate again), 0.5,
+    0.25 and 0.1 all registered the same 100 with the same median RE / TE (0.019 degrees /
+    0.42 cm), the poses within 0.025 degrees / 2.3 mm of 1's; the median call 225, 220, 219,
+    210 ms (two or three updates of every surfel fewer)."""
     search_hypotheses: int = 10
     """Rotation search around this many best hypotheses (0: none). The network ranks the 60
     group rotations well but not perfectly (the one nearest the truth is among its best 10 on
@@ -268,6 +283,17 @@ class RegisterConfig:
             raise ValueError(
                 f"RegisterConfig.visibility_bin_deg must be at least 0.25, got "
                 f"{self.visibility_bin_deg}"
+            )
+        refine = REFINE_DEFAULTS
+        if (
+            not refine.kernel_scale
+            <= self.final_kernel_scale_initial
+            <= (refine.max_correspondence_distance)
+        ):
+            raise ValueError(
+                f"RegisterConfig.final_kernel_scale_initial must lie between refine_pose's "
+                f"kernel_scale ({refine.kernel_scale}) and max_correspondence_distance "
+                f"({refine.max_correspondence_distance}), got {self.final_kernel_scale_initial}"
             )
         if self.coarse_keep < 1:
             raise ValueError("RegisterConfig.coarse_keep must be at least 1, got 0")

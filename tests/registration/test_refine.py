@@ -216,6 +216,27 @@ def test_a_prepared_target_gives_bitwise_the_same_results(hdl32_pair):
         )
 
 
+def test_an_aligned_start_annealed_from_a_lower_scale_converges_sooner_to_the_same_pose(
+    kitti_pair,
+):
+    """register's last refinement: a pose already refined on a stride of the source, on every
+    surfel. Starting the kernel at the gate (the default, the same as passing the gate) spends
+    updates annealing back down; from the final scale it stops sooner at the same optimum."""
+    source, target, T = kitti_pair
+    coarse = source.select(np.arange(0, len(source), 15))
+    start = refine_pose(
+        coarse, target, perturbed(T, 5.0, 1.0, 3), max_correspondence_distance=3.0
+    ).transformation
+    default = refine_pose(source, target, start)
+    _same_result(default, refine_pose(source, target, start, kernel_scale_initial=1.0))
+    low = refine_pose(source, target, start, kernel_scale_initial=0.1)
+    assert default.converged and low.converged
+    assert low.iterations < default.iterations
+    re, te = registration_errors(low.transformation, default.transformation)
+    assert re < 0.01 and te < 0.002, (re, te)
+    assert abs(low.fitness - default.fitness) < 0.002
+
+
 def test_zero_iterations_only_evaluates_the_initial_pose(hdl32_pair):
     source, target, T = hdl32_pair
     result = refine_pose(source, target, T, max_iterations=0)
@@ -353,6 +374,10 @@ def test_bad_initial_dtype_raises(small):
         (dict(kernel_scale=-0.1), ValueError, "kernel_scale"),
         (dict(kernel_scale=2.0), ValueError, "kernel_scale"),
         (dict(kernel_anneal=1.5), ValueError, "kernel_anneal"),
+        (dict(kernel_scale_initial=0.05), ValueError, "kernel_scale_initial"),
+        (dict(kernel_scale_initial=1.5), ValueError, "kernel_scale_initial"),
+        (dict(kernel_scale_initial=float("nan")), ValueError, "kernel_scale_initial"),
+        (dict(kernel_scale_initial="0.5"), TypeError, "kernel_scale_initial"),
         (dict(max_normal_angle_deg=120.0), ValueError, "max_normal_angle_deg"),
         (dict(plane_epsilon=0.0), ValueError, "plane_epsilon"),
         (dict(plane_epsilon=2.0), ValueError, "plane_epsilon"),
@@ -431,8 +456,11 @@ def test_refine_params_defaults_are_refine_config():
     params = _core_params()()
     config = RefineConfig()
     for f in fields(RefineConfig):  # every config field has a C++ field of the same meaning
-        assert getattr(params, f.name) == getattr(config, f.name), f.name
-    # The annealing starts at the pair gate (refine_pose passes it), so its default is the gate's.
+        if f.name != "kernel_scale_initial":
+            assert getattr(params, f.name) == getattr(config, f.name), f.name
+    # The annealing starts at the pair gate (refine_pose passes it for None), so the core's
+    # default is the gate's.
+    assert config.kernel_scale_initial is None
     assert params.kernel_scale_initial == config.max_correspondence_distance
     assert params.num_threads == 0  # every core
 

@@ -9,7 +9,7 @@ torch = pytest.importorskip("torch")
 
 import surfelcore  # noqa: E402
 from conftest import small_correspondence_config  # noqa: E402
-from surfelcore.config import RegisterConfig  # noqa: E402
+from surfelcore.config import REGISTER_DEFAULTS, RegisterConfig  # noqa: E402
 from surfelcore.eval import make_method  # noqa: E402
 from surfelcore.geometry import rotation_error_deg  # noqa: E402
 from surfelcore.nn import LayerConfig, ModelConfig, SurfelRegNet  # noqa: E402
@@ -36,7 +36,12 @@ def test_never_refines_the_network_pose_and_skips_the_search(hdl32_surfels):
         max_correspondence_distance=3.0,
         max_iterations=15,
     )
-    expected = surfelcore.refine_pose(src, tgt, direct.transformation)
+    expected = surfelcore.refine_pose(
+        src,
+        tgt,
+        direct.transformation,
+        kernel_scale_initial=REGISTER_DEFAULTS.final_kernel_scale_initial,
+    )
     np.testing.assert_array_equal(r.transformation, expected.transformation)
 
 

@@ -153,6 +153,7 @@ def refine_pose(
     kernel: str | None = None,
     kernel_scale: float | None = None,
     kernel_anneal: float | None = None,
+    kernel_scale_initial: float | None = None,
     max_normal_angle_deg: float | None = None,
     plane_epsilon: float | None = None,
     inlier_distance: float | None = None,
@@ -170,7 +171,8 @@ def refine_pose(
     weighs the pair by ``w_source * w_target * kernel(r)`` with ``w = 1 - radii`` (0 for
     invalid surfels), and solves the 6x6 normal equations for a left update of the pose. The
     kernel scale anneals geometrically from ``max_correspondence_distance`` to
-    ``kernel_scale``, so far-off starts are pulled in by many pairs and the end is robust.
+    ``kernel_scale`` (or from ``kernel_scale_initial``), so far-off starts are pulled in by many
+    pairs and the end is robust.
 
     Parameters
     ----------
@@ -198,6 +200,11 @@ def refine_pose(
         Final kernel scale (m); must not exceed ``max_correspondence_distance``.
     kernel_anneal : float
         Factor in (0, 1] by which the kernel scale shrinks after every update.
+    kernel_scale_initial : float or None
+        Kernel scale of the first update (m), from ``kernel_scale`` to
+        ``max_correspondence_distance``; None starts at ``max_correspondence_distance``. Lower
+        it for a start that is already aligned (e.g. by a pass on fewer surfels): the updates
+        the annealing would need to come back down are skipped.
     max_normal_angle_deg : float
         In [0, 90]; 90 keeps every pair. Orientation is ignored (normals face their sensor).
     plane_epsilon : float
@@ -243,6 +250,7 @@ def refine_pose(
     kernel = _given(kernel, c.kernel)
     kernel_scale = _given(kernel_scale, c.kernel_scale)
     kernel_anneal = _given(kernel_anneal, c.kernel_anneal)
+    kernel_scale_initial = _given(kernel_scale_initial, c.kernel_scale_initial)
     max_normal_angle_deg = _given(max_normal_angle_deg, c.max_normal_angle_deg)
     plane_epsilon = _given(plane_epsilon, c.plane_epsilon)
     inlier_distance = _given(inlier_distance, c.inlier_distance)
@@ -273,6 +281,16 @@ def refine_pose(
         raise ValueError(
             f"kernel_scale ({scale}) must not exceed max_correspondence_distance ({max_d})"
         )
+    start_scale = (
+        max_d
+        if kernel_scale_initial is None
+        else positive_float(kernel_scale_initial, "kernel_scale_initial")
+    )
+    if not scale <= start_scale <= max_d:
+        raise ValueError(
+            f"kernel_scale_initial ({kernel_scale_initial}) must lie between kernel_scale "
+            f"({scale}) and max_correspondence_distance ({max_d})"
+        )
     anneal = positive_float(kernel_anneal, "kernel_anneal")
     if anneal > 1.0:
         raise ValueError(f"kernel_anneal must lie in (0, 1], got {kernel_anneal}")
@@ -291,14 +309,14 @@ def refine_pose(
     if not isinstance(weighted, bool):
         raise TypeError(f"weighted must be a bool, got {type(weighted).__name__}")
 
-    # The kernel anneals from the pair gate down to kernel_scale (see the docstring); the angles
-    # go to C++ in degrees, which converts them as math.radians/math.cos would.
+    # The kernel anneals from start_scale down to kernel_scale (see the docstring); the angles go
+    # to C++ in degrees, which converts them as math.radians/math.cos would.
     params = _core.RefineParams(
         residual=residual,
         kernel=kernel,
         max_correspondence_distance=max_d,
         kernel_scale=scale,
-        kernel_scale_initial=max_d,
+        kernel_scale_initial=start_scale,
         kernel_anneal=anneal,
         max_normal_angle_deg=normal_angle,
         plane_epsilon=eps,

@@ -240,10 +240,31 @@ def _refine_hypotheses(
     better = verifier.score(polished.fitness, polished.transformation) > scores[winner]
     kept = polished if better else best[1]
     t3 = time.perf_counter()
-    final = refine_pose(src, target, kept.transformation, num_threads=num_threads)
+    final = _refine_every_surfel(src, target, kept.transformation, config, num_threads)
     timings.update(starts=t1 - t0, first_pass=t2 - t1, polish=t3 - t2)
     timings["final_refinement"] = time.perf_counter() - t3
     return best[0], final
+
+
+def _refine_every_surfel(
+    src: Surfels,
+    target: PreparedTarget,
+    pose: np.ndarray,
+    config: RegisterConfig,
+    num_threads: int | None,
+) -> RefineResult:
+    """The last refinement: ``pose`` (already refined on the first pass's stride) on every
+    source surfel with ``refine_pose``'s defaults, its kernel from
+    ``config.final_kernel_scale_initial``."""
+    from ._refine import refine_pose
+
+    return refine_pose(
+        src,
+        target,
+        pose,
+        kernel_scale_initial=config.final_kernel_scale_initial,
+        num_threads=num_threads,
+    )
 
 
 def _refine_network_pose(
@@ -284,7 +305,7 @@ def _refine_network_pose(
     final = (
         None
         if hopeless
-        else refine_pose(src, target, first.transformation, num_threads=num_threads)
+        else _refine_every_surfel(src, target, first.transformation, config, num_threads)
     )
     timings["network_refinement"] = time.perf_counter() - t0
     return final
