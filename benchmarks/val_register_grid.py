@@ -6,8 +6,8 @@ bundled weights on the 112 val pairs every selection script uses
 them in one loop; it prints the pairs each registers (RE < 5 deg, TE < 60 cm), those gained and
 lost against the first combination, the median RE and TE of its registered pairs, how far its
 poses moved from the first combination's on the pairs both register (the largest rotation and
-translation difference), the searched share and the median call. The real pairs of
-../shared/data are never used.
+translation difference), the searched share, the median and mean call and the mean call of
+the pairs it searched on. The real pairs of ../shared/data are never used.
 
     python benchmarks/val_register_grid.py --grid search_starts=6,12 coarse_keep=4,8
 """
@@ -40,6 +40,12 @@ def parse_grid(entries: list[str]) -> dict[str, list[object]]:
     return grid
 
 
+def _mean_where(values: list[float], mask: list[bool]) -> float:
+    """Mean of ``values`` where ``mask`` holds (NaN when it never does)."""
+    picked = [v for v, m in zip(values, mask, strict=True) if m]
+    return float(np.mean(picked)) if picked else float("nan")
+
+
 def score_grid(grid: dict[str, list[object]], threads: int = 2) -> None:
     """Run and print the grid (see the module docstring); the first combination is the base."""
     names = list(grid)
@@ -70,7 +76,7 @@ def score_grid(grid: dict[str, list[object]], threads: int = 2) -> None:
             searched[k].append(bool(r.searched))
         print(f"pair {i + 1}/{len(pairs)}", flush=True)
     columns = ["registered", "gained / lost vs first", "RE med deg", "TE med cm"]
-    columns += ["moved vs first: deg, cm", "searched", "ms med"]
+    columns += ["moved vs first: deg, cm", "searched", "ms med", "ms mean", "ms mean searched"]
     print("| " + " | ".join([*names, *columns]))
     print("|" + "---:|" * (len(names) + len(columns)))
     first = np.array(ok[0])
@@ -85,7 +91,8 @@ def score_grid(grid: dict[str, list[object]], threads: int = 2) -> None:
             + f" | {a.sum()} / {len(a)} | +{int((a & ~first).sum())} / -{int((first & ~a).sum())}"
             + f" | {np.median(re):.3f} | {100 * np.median(te):.2f}"
             + f" | {max(m[0] for m in moved):.3f}, {100 * max(m[1] for m in moved):.2f}"
-            + f" | {100 * np.mean(searched[k]):.0f} % | {statistics.median(ms[k]):.0f} |"
+            + f" | {100 * np.mean(searched[k]):.0f} % | {statistics.median(ms[k]):.0f}"
+            + f" | {np.mean(ms[k]):.0f} | {_mean_where(ms[k], searched[k]):.0f} |"
         )
 
 
