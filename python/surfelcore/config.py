@@ -284,16 +284,13 @@ class RegisterConfig:
                 f"RegisterConfig.visibility_bin_deg must be at least 0.25, got "
                 f"{self.visibility_bin_deg}"
             )
-        refine = REFINE_DEFAULTS
-        if (
-            not refine.kernel_scale
-            <= self.final_kernel_scale_initial
-            <= (refine.max_correspondence_distance)
-        ):
+        # The last refinement runs with refine_pose's defaults, whose kernel range this is.
+        low, high = REFINE_DEFAULTS.kernel_scale, REFINE_DEFAULTS.max_correspondence_distance
+        if not low <= self.final_kernel_scale_initial <= high:
             raise ValueError(
                 f"RegisterConfig.final_kernel_scale_initial must lie between refine_pose's "
-                f"kernel_scale ({refine.kernel_scale}) and max_correspondence_distance "
-                f"({refine.max_correspondence_distance}), got {self.final_kernel_scale_initial}"
+                f"kernel_scale ({low}) and max_correspondence_distance ({high}), got "
+                f"{self.final_kernel_scale_initial}"
             )
         if self.coarse_keep < 1:
             raise ValueError("RegisterConfig.coarse_keep must be at least 1, got 0")

@@ -170,9 +170,9 @@ def refine_pose(
     ``max_correspondence_distance`` and the normals agree within ``max_normal_angle_deg``,
     weighs the pair by ``w_source * w_target * kernel(r)`` with ``w = 1 - radii`` (0 for
     invalid surfels), and solves the 6x6 normal equations for a left update of the pose. The
-    kernel scale anneals geometrically from ``max_correspondence_distance`` to
-    ``kernel_scale`` (or from ``kernel_scale_initial``), so far-off starts are pulled in by many
-    pairs and the end is robust.
+    kernel scale anneals geometrically from ``kernel_scale_initial`` (by default
+    ``max_correspondence_distance``) to ``kernel_scale``, so far-off starts are pulled in by
+    many pairs and the end is robust.
 
     Parameters
     ----------
