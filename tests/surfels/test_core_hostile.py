@@ -151,6 +151,44 @@ def test_other_entry_points_name_out_of_range_integers(call, message):
         call()
 
 
+def test_knn_search_refuses_what_the_float32_search_cannot_answer():
+    """A NaN query came back as index 0 at distance 0, a NaN point changed the answers of most
+    other queries, and finite float32 coordinates near 2e38 crashed FLANN (squared distances
+    overflow): each is now a ValueError naming the array. The crash runs isolated."""
+    out = run_isolated(
+        """
+        import numpy as np, surfelcore
+        huge = np.random.default_rng(0).uniform(1.5e38, 2.4e38, (13, 3)).astype(np.float32)
+        for args in ((huge, 3), (huge.astype(np.float64) * 10.0, 3)):
+            try:
+                surfelcore.knn_search(*args, num_threads=1)
+            except ValueError as exc:
+                assert str(exc).startswith("points: coordinates reach"), exc
+            else:
+                raise AssertionError("no error")
+        print("OK")
+        """
+    )
+    assert "OK" in out
+    pts = RNG.normal(size=(500, 3)).astype(np.float32)
+    nan_row = pts.copy()
+    nan_row[7, 1] = np.nan
+    with pytest.raises(ValueError, match=r"^points must be finite: row 7"):
+        surfelcore.knn_search(nan_row, 4)
+    with pytest.raises(ValueError, match=r"^queries must be finite: row 7"):
+        surfelcore.knn_search(pts, 4, nan_row)
+    inf_row = pts.copy()
+    inf_row[0, 0] = np.inf
+    with pytest.raises(ValueError, match="queries must be finite"):
+        surfelcore.knn_search(pts, 4, inf_row)
+    with pytest.warns(UserWarning, match="knn_search: coordinates reach"):
+        index, _ = surfelcore.knn_search(pts.astype(np.float64) + 2e5, 4)
+    assert index.shape == (500, 4)
+    idx, d2 = surfelcore.knn_search(pts, 4)  # finite and near: the exact answer, itself first
+    np.testing.assert_array_equal(idx[:, 0], np.arange(500))
+    assert np.all(d2[:, 0] == 0)
+
+
 @pytest.mark.parametrize(
     ("param", "value", "message"),
     [

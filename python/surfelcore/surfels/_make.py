@@ -323,19 +323,43 @@ def knn_search(
 
     Returns (Q, k) int64 indices into ``points`` and (Q, k) float32 squared distances; with
     ``queries=None`` the points query themselves (each point is its own first neighbour).
+    The search runs in float32: every coordinate must be finite and within 1e17 m (beyond,
+    squared distances overflow), and from 1e5 m on float32 loses millimetres (a warning).
     """
-    pts = np.ascontiguousarray(points_and_intensity(points, None)[0], dtype=np.float32)
-    qs = (
-        pts
-        if queries is None
-        else np.ascontiguousarray(
-            points_and_intensity(queries, None, "queries")[0], dtype=np.float32
-        )
-    )
+    pts = _search_points(points, "points")
+    qs = pts if queries is None else _search_points(queries, "queries")
     k = integer(k, "k", 1)
     if k > len(pts):
         raise ValueError(f"k ({k}) is larger than the number of points ({len(pts)})")
     return _core.knn_search(pts, qs, k, _num_threads(num_threads))
+
+
+#: |coordinate| in metres up to which float32 squared distances (3 * (2 * 1e17)^2) stay finite.
+_SEARCH_COORDINATE = 1e17
+
+
+def _search_points(value: object, name: str) -> np.ndarray:
+    """(N, 3) float32 C-contiguous points for the float32 neighbour search, refused (naming
+    ``name``) when a coordinate is not finite or too large for it: FLANN would answer a NaN
+    query with index 0 at distance 0, let a NaN point corrupt the others' answers, and crash
+    on squared distances that overflow."""
+    xyz = points_and_intensity(value, None, name)[0]
+    bad = ~np.isfinite(xyz).all(axis=1)
+    if bad.any():
+        raise ValueError(
+            f"{name} must be finite: row {int(np.flatnonzero(bad)[0])} holds NaN or Inf "
+            f"({int(bad.sum())} rows)"
+        )
+    top = float(np.abs(xyz).max()) if xyz.size else 0.0
+    if top > _SEARCH_COORDINATE:
+        raise ValueError(
+            f"{name}: coordinates reach {top:.3g} m, beyond the float32 search's "
+            f"{_SEARCH_COORDINATE:g} m (squared distances would overflow); subtract an origin "
+            "near the data first"
+        )
+    out = np.ascontiguousarray(xyz, dtype=np.float32)
+    _warn_if_far(out, "knn_search")
+    return out
 
 
 def farthest_point_sampling(
