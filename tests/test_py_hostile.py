@@ -483,6 +483,17 @@ def test_depth_intrinsics_are_checked_first_naming_K(case, with_cameras):
         ({"visibility_margin": 0.0}, "visibility_margin must be positive"),
         ({"final_kernel_scale_initial": 0.05}, "final_kernel_scale_initial must lie between"),
         ({"final_kernel_scale_initial": 1.5}, "final_kernel_scale_initial must lie between"),
+        # float16 0.1 is 0.09998 (compared in float64, not in float16's rounding)
+        ({"final_kernel_scale_initial": np.float16(0.1)}, "final_kernel_scale_initial must lie"),
+        ({"final_kernel_scale_initial": 10**400}, "final_kernel_scale_initial must be positive"),
+        # the first pass anneals from its gate to refine_pose's 0.1 m kernel
+        ({"coarse_max_correspondence_distance": 0.05}, "coarse_max_correspondence_distance must"),
+        # sizes that overflow a float were an OverflowError naming nothing
+        ({"correlation_extent": 1e308}, "correlation grid would have"),
+        ({"correlation_cell": 1e-320}, "correlation grid would have"),
+        ({"search_step_deg": 5e-324}, "rotations per hypothesis"),
+        # the normal-agreement smoothing is cells x cells: 65,536 cells wanted 32 GiB
+        ({"agreement_z_bins": 256, "agreement_azimuth_bins": 256}, "must be at most 4096"),
     ],
 )
 def test_register_config_refuses_values_that_would_fail_or_explode(change, words):

@@ -263,6 +263,10 @@ class RegisterConfig:
                     raise TypeError(
                         f"RegisterConfig.{f.name} must be a number, got {type(value).__name__}"
                     )
+                try:
+                    value = float(value)  # every check below in float64 (not float16's rounding)
+                except OverflowError:  # an int beyond any float
+                    value = math.inf
                 if f.name in _NON_NEGATIVE_FLOATS:
                     if not (math.isfinite(value) and value >= 0):
                         raise ValueError(
@@ -284,9 +288,15 @@ class RegisterConfig:
                 f"RegisterConfig.visibility_bin_deg must be at least 0.25, got "
                 f"{self.visibility_bin_deg}"
             )
-        # The last refinement runs with refine_pose's defaults, whose kernel range this is.
+        # The last refinement runs with refine_pose's defaults, whose kernel range this is; the
+        # first pass anneals from its own gate down to the same final kernel scale.
         low, high = REFINE_DEFAULTS.kernel_scale, REFINE_DEFAULTS.max_correspondence_distance
-        if not low <= self.final_kernel_scale_initial <= high:
+        if float(self.coarse_max_correspondence_distance) < low:
+            raise ValueError(
+                f"RegisterConfig.coarse_max_correspondence_distance must be at least "
+                f"refine_pose's kernel_scale ({low}), got {self.coarse_max_correspondence_distance}"
+            )
+        if not low <= float(self.final_kernel_scale_initial) <= high:
             raise ValueError(
                 f"RegisterConfig.final_kernel_scale_initial must lie between refine_pose's "
                 f"kernel_scale ({low}) and max_correspondence_distance ({high}), got "
@@ -299,8 +309,10 @@ class RegisterConfig:
             raise ValueError(
                 f"RegisterConfig.correlation_plane_angle_deg must be below 90, got {angle}"
             )
+        # Sizes clamped before rounding (a ratio of 1e308 overflows to inf), so that 1e308 m is
+        # refused like 1e4 m instead of raising OverflowError.
         cells = math.prod(
-            math.ceil((2 * half + window) / self.correlation_cell)
+            math.ceil(_clamped((2.0 * half + window) / self.correlation_cell))
             for half, window in (
                 (self.correlation_extent, self.correlation_max_shift),
                 (self.correlation_extent, self.correlation_max_shift),
@@ -309,17 +321,28 @@ class RegisterConfig:
         )
         if cells > _MAX_CORRELATION_CELLS:
             raise ValueError(
-                f"RegisterConfig: the correlation grid would have {cells} cells (at most "
+                f"RegisterConfig: the correlation grid would have {cells:.4g} cells (at most "
                 f"{_MAX_CORRELATION_CELLS}); raise correlation_cell or lower the extents"
             )
-        per_ball = (2 * math.floor(self.search_radius_deg / self.search_step_deg) + 1) ** 3
+        per_ball = (
+            2 * math.floor(_clamped(self.search_radius_deg / self.search_step_deg)) + 1
+        ) ** 3
         if per_ball > _MAX_SEARCH_GRID:
             raise ValueError(
-                f"RegisterConfig: search_radius_deg / search_step_deg gives a grid of {per_ball} "
-                f"rotations per hypothesis (at most {_MAX_SEARCH_GRID})"
+                f"RegisterConfig: search_radius_deg / search_step_deg gives a grid of "
+                f"{per_ball:.4g} rotations per hypothesis (at most {_MAX_SEARCH_GRID})"
             )
-        if self.agreement_z_bins * self.agreement_azimuth_bins > 1 << 16:
-            raise ValueError("RegisterConfig: agreement_z_bins * agreement_azimuth_bins > 65536")
+        if self.agreement_z_bins * self.agreement_azimuth_bins > _MAX_AGREEMENT_CELLS:
+            # The smoothing of the target's normal histogram is a cells x cells float64 matrix.
+            raise ValueError(
+                f"RegisterConfig: agreement_z_bins * agreement_azimuth_bins must be at most "
+                f"{_MAX_AGREEMENT_CELLS}, got {self.agreement_z_bins * self.agreement_azimuth_bins}"
+            )
+
+
+def _clamped(ratio: float) -> float:
+    """``ratio`` (a grid size), at most 1e9: far beyond every cap, and finite to round."""
+    return min(ratio, 1e9)
 
 
 _POSITIVE_INTS = {
@@ -332,6 +355,7 @@ _POSITIVE_INTS = {
 _NON_NEGATIVE_FLOATS = {"visibility_weight", "visibility_margin_ratio"}
 _MAX_CORRELATION_CELLS = 1 << 22  # 4 M cells: 16 MB per float32 grid (x chunk of them)
 _MAX_SEARCH_GRID = 9261  # 21^3: a step of a tenth of the radius
+_MAX_AGREEMENT_CELLS = 4096  # its smoothing matrix: 128 MB of float64 (the default 512: 2 MB)
 
 
 SURFEL_DEFAULTS = SurfelConfig()

@@ -378,6 +378,7 @@ def test_bad_initial_dtype_raises(small):
         (dict(kernel_scale_initial=1.5), ValueError, "kernel_scale_initial"),
         (dict(kernel_scale_initial=float("nan")), ValueError, "kernel_scale_initial"),
         (dict(kernel_scale_initial="0.5"), TypeError, "kernel_scale_initial"),
+        (dict(kernel_scale=10**400), ValueError, "kernel_scale"),  # was an OverflowError
         (dict(max_normal_angle_deg=120.0), ValueError, "max_normal_angle_deg"),
         (dict(plane_epsilon=0.0), ValueError, "plane_epsilon"),
         (dict(plane_epsilon=2.0), ValueError, "plane_epsilon"),

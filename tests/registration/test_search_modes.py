@@ -135,3 +135,16 @@ def test_no_network_ablation_offers_every_group_cell_once():
     np.testing.assert_array_equal(pred.hypotheses[:, :3, 3], 0.0)
     angles = rotation_error_deg(pred.hypotheses[:, None, :3, :3], pred.hypotheses[None, :, :3, :3])
     assert np.all(angles[~np.eye(60, dtype=bool)] > 30.0)  # 60 distinct cells
+
+
+@pytest.mark.parametrize("refine", [False, True])
+def test_a_network_with_non_finite_weights_is_named_not_returned(hdl32_surfels, refine):
+    """NaN weights gave a NaN pose with refine=False, and with refine=True an error about an
+    "initial[0]" the caller never passed."""
+    src, tgt, _ = hdl32_surfels
+    net = correspondence_net()
+    with torch.no_grad():
+        for p in net.parameters():
+            p.fill_(float("nan"))
+    with pytest.raises(ValueError, match="^model gave a non-finite pose"):
+        surfelcore.register(src, tgt, model=net, refine=refine)

@@ -623,6 +623,13 @@ def register(
     finally:
         torch.set_num_threads(previous_threads)
     timings.update(pred.timings)
+    if not (np.isfinite(pred.transformation).all() and np.isfinite(pred.hypotheses).all()):
+        # NaN or Inf weights (a corrupt or diverged checkpoint) give a NaN pose; say so here
+        # rather than return it, or let the refinement blame an "initial" nobody passed.
+        raise ValueError(
+            "model gave a non-finite pose: its weights hold NaN or Inf, or overflow (a corrupt "
+            "or diverged checkpoint?)"
+        )
 
     result = RegistrationResult(
         transformation=pred.transformation.copy(),

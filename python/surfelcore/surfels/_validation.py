@@ -6,6 +6,7 @@ naming the argument, so the C++ core only ever sees well-formed arrays.
 
 from __future__ import annotations
 
+import math
 import numbers
 import os
 
@@ -97,9 +98,14 @@ def points_and_intensity(
 def positive_float(value: object, name: str) -> float:
     if isinstance(value, bool) or not isinstance(value, numbers.Real):
         raise TypeError(f"{name} must be a number, got {type(value).__name__}")
-    out = float(value)
+    try:
+        out = float(value)
+    except OverflowError:  # an int beyond any float
+        out = math.inf
     if not np.isfinite(out) or out <= 0.0:
-        raise ValueError(f"{name} must be positive and finite, got {value}")
+        raise ValueError(
+            f"{name} must be positive and finite, got {out if out == math.inf else value}"
+        )
     return out
 
 
