@@ -63,7 +63,7 @@ def test_eval_reads_its_settings_from_toml_and_the_command_line_wins(tmp_path, c
     ("text", "cause"),
     [
         ('num_pairs = "3"\n', "key 'num_pairs' must be an integer, got '3'"),
-        ("num_pairs = 0\n", "key 'num_pairs' must be at least 1, got 0"),
+        ("num_pairs = 0\n", "key 'num_pairs' must lie in [1, 100000], got 0"),
         ("no_f1 = 1\n", "key 'no_f1' must be true or false"),
         ("methods = [1]\n", "key 'methods' must be a list of strings"),
         ("levels = [[5, 0.1], [200, 1]]\n", "key 'levels' must be deg in [0, 180]"),

@@ -55,6 +55,11 @@ def files(tmp_path: Path) -> Path:
     (tmp_path / "junk.bin").write_bytes(b"hello")
     (tmp_path / "scan.txt").write_text("1 2 3\n")
     (tmp_path / "a_file").write_text("x")
+    (tmp_path / "deep.json").write_text("[" * 100_000 + "]" * 100_000)  # RecursionError
+    (tmp_path / "deep.toml").write_text("a = " + "[" * 100_000 + "]" * 100_000)
+    (tmp_path / "levels.toml").write_text(f"levels = [[1, {'9' * 400}]]\n")  # OverflowError
+    (tmp_path / "settle.toml").write_text(f"settle = {'9' * 400}\n")
+    (tmp_path / "pairs.toml").write_text("num_pairs = 9223372036854775807\n")  # hung
     return tmp_path
 
 
@@ -94,6 +99,11 @@ RUNTIME_ERRORS = [
     (["eval", "--pairs", "sim-test", "--figure", "nope"], "eval", "--figure: unknown method"),
     (["eval", "--config", "{d}/unknown.toml"], "eval", "unknown key 'bogus'"),
     (["eval", "--config", "{d}/broken.toml"], "eval", "not valid TOML"),
+    (["eval", "--config", "{d}/deep.json"], "eval", "deep.json: nested too deeply"),
+    (["eval", "--config", "{d}/deep.toml"], "eval", "deep.toml: nested too deeply"),
+    (["eval", "--config", "{d}/levels.toml"], "eval", "key 'levels' must look like"),
+    (["eval", "--config", "{d}/settle.toml"], "eval", "key 'settle' must be a finite number"),
+    (["eval", "--config", "{d}/pairs.toml"], "eval", "key 'num_pairs' must lie in [1, 100000]"),
 ]
 
 
@@ -117,6 +127,7 @@ BAD_VALUES = [
     (["eval", "--pairs", "sim-test", "--num-threads", "-3"], "--num-threads"),
     (["eval", "--pairs", "nope"], "--pairs"),
     (["eval", "--pairs", "sim-test", "--num-pairs", "0"], "--num-pairs"),
+    (["eval", "--pairs", "sim-test", "--num-pairs", "1" + "0" * 20], "--num-pairs"),  # hung
     (["eval", "--pairs", "sim-test", "--azimuth-step", "0"], "--azimuth-step"),
     (["eval", "--pairs", "sim-test", "--methods", ","], "--methods"),
     (["eval", "--pairs", "perturb", "--levels", "5deg"], "--levels"),

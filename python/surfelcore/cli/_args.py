@@ -86,7 +86,12 @@ class Check:
             names.update({str: "a string", list: "a list of strings"})
             raise TypeError(f"{where} must be {names[kind]}, got {value!r}")
         if kind is float:
-            value = float(value)
+            try:
+                value = float(value)
+            except OverflowError:  # an int beyond any float
+                raise ValueError(
+                    f"{where} must be a finite number, got an integer of {len(str(value))} digits"
+                ) from None
         try:
             return self._checked(value)
         except ValueError as exc:
@@ -146,6 +151,8 @@ def read_table(file: str | Path) -> dict[str, Any]:
             data = tomllib.loads(raw.decode("utf-8"))
     except UnicodeDecodeError as exc:
         raise ValueError(f"{p}: not a text file ({exc})") from None
+    except RecursionError:  # thousands of nested arrays or tables
+        raise ValueError(f"{p}: nested too deeply to be a settings file") from None
     except ValueError as exc:  # TOMLDecodeError, JSONDecodeError
         kind = "JSON" if p.suffix.lower() == ".json" else "TOML"
         raise ValueError(f"{p}: not valid {kind}: {exc}") from None

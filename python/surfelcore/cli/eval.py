@@ -20,7 +20,6 @@ from ._args import (
     flag,
     names,
     path,
-    positive_int,
     read_table,
     seed_int,
     split_list,
@@ -35,6 +34,8 @@ PAIR_SETS = ("sim-test", "kitti-test", "shared", "perturb")
 # Below 0.01 deg a simulated scan has millions of rays per ring: a typo, not a setting.
 azimuth_step = Check(float, lambda x: math.isfinite(x) and 0.01 <= x <= 90.0, "lie in [0.01, 90]")
 pair_set_name = Check(str, lambda s: s in PAIR_SETS, f"be one of {', '.join(PAIR_SETS)}")
+# An upper bound: the simulated sets build their pair list up front, so 10**20 pairs hung.
+pair_count = Check(int, lambda x: 1 <= x <= 100_000, "lie in [1, 100000]")
 settle_seconds = Check(float, lambda x: math.isfinite(x) and 0.0 <= x <= 10.0, "lie in [0, 10]")
 
 
@@ -49,7 +50,7 @@ class _Levels(Check):
     def _level(deg: Any, m: Any) -> tuple[float, float]:
         try:
             d, t = float(deg), float(m)
-        except (TypeError, ValueError):
+        except (TypeError, ValueError, OverflowError):  # OverflowError: an int beyond floats
             raise ValueError(f"must look like 5:0.1,50:1.0 (deg:m), got {deg!r}:{m!r}") from None
         if not (math.isfinite(d) and 0.0 <= d <= 180.0 and math.isfinite(t) and t >= 0.0):
             raise ValueError(f"must be deg in [0, 180] and metres >= 0, got {deg!r}:{m!r}")
@@ -88,7 +89,7 @@ levels_check = _Levels()
 SETTINGS: dict[str, tuple[Check, Any]] = {
     "pairs": (pair_set_name, None),
     "methods": (names, ["icp", "fpfh_ransac", "gicp", "surfelcore"]),
-    "num_pairs": (positive_int, None),
+    "num_pairs": (pair_count, None),
     "sensor": (text, "hdl64"),
     "azimuth_step": (azimuth_step, None),
     "kitti_root": (path, None),
@@ -129,7 +130,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument(
         "--num-pairs",
-        type=positive_int,
+        type=pair_count,
         help="sim-test pairs (20), kitti-test subset (all), perturb base pairs (4)",
     )
     p.add_argument("--sensor", type=text, help="simulated sensor: hdl64 (default), hdl32")
