@@ -34,6 +34,8 @@ constexpr double kRigidTolerance = 1e-3;
 /// Degrees to radians exactly as Python's math.radians computes it (x * (pi / 180)), so that the
 /// angles of RefineConfig give the same bits here as they did converted in Python.
 constexpr double kDegToRad = 3.14159265358979323846 / 180.0;
+/// LDLT pivots below this share of the largest one are taken as zero (see solve_step).
+constexpr double kPivotTolerance = 1e-10;
 /// What refine() derives from the parameters once.
 struct Derived {
   double min_normal_cosine = 0.0;  ///< cos(max_normal_angle_deg), clamped to [0, 1]
@@ -288,6 +290,29 @@ BlockSum ordered_sum(const std::vector<BlockSum>& blocks) {
   return total;
 }
 
+/// The Gauss-Newton step H xi = rhs from H's LDLT: Eigen's own solve, except that a pivot below
+/// kPivotTolerance of the largest counts as zero (no step along it), where Eigen divides by
+/// anything above the smallest normal double. A direction the pairs do not constrain (along a
+/// plane, a corridor's axis) has an exactly zero pivot only while the pose is exact; after one
+/// update rounding leaves ~1e-30 there, and dividing by it threw the pose kilometres (the
+/// symmetric residual on a plane). A well-posed system's pivots are far above the bound, and
+/// the operations are Eigen's, so its steps are the same bit for bit.
+Vector6d solve_step(const Eigen::LDLT<Matrix6d>& ldlt, const Vector6d& rhs) {
+  Vector6d x = ldlt.transpositionsP() * rhs;
+  ldlt.matrixL().solveInPlace(x);
+  const Vector6d d = ldlt.vectorD();
+  const double tolerance =
+      std::max(std::numeric_limits<double>::min(), kPivotTolerance * d.cwiseAbs().maxCoeff());
+  for (int i = 0; i < 6; ++i) {
+    if (std::abs(d(i)) > tolerance)
+      x(i) /= d(i);
+    else
+      x(i) = 0.0;
+  }
+  ldlt.matrixU().solveInPlace(x);
+  return ldlt.transpositionsP().transpose() * x;
+}
+
 /// [exp(dtheta) | dt]: the left update for the step xi = (dtheta, dt).
 Eigen::Matrix4d se3_update(const Vector6d& xi) {
   Eigen::Matrix4d U = Eigen::Matrix4d::Identity();
@@ -321,7 +346,7 @@ RefineOutput refine_from(const SurfelsView& source, const SurfelsView& target,
     if (sum.pairs < params.min_correspondences) break;  // degenerate: keep the last good pose
     const Eigen::LDLT<Matrix6d> ldlt(sum.H);
     if (ldlt.info() != Eigen::Success) break;
-    const Vector6d xi = ldlt.solve(-sum.b);
+    const Vector6d xi = solve_step(ldlt, -sum.b);
     if (!xi.allFinite()) break;
     const Eigen::Matrix4d next = se3_update(xi) * T;
     if (!next.allFinite()) break;

@@ -298,6 +298,29 @@ def test_a_single_plane_stays_finite():
     np.testing.assert_allclose(R.T @ R, np.eye(3), atol=1e-9)
 
 
+@pytest.mark.parametrize("residual", ["point_to_plane", "symmetric", "plane_to_plane"])
+def test_a_plane_constrains_three_directions_and_the_other_three_do_not_move(residual):
+    """On a plane, translation along it and rotation about its normal are unconstrained. The
+    symmetric residual's rounding left ~1e-30 pivots there, and dividing by them threw the pose
+    ~5 km along the plane (fitness 0); now no step is taken along them."""
+    rng = np.random.default_rng(0)
+    xy = rng.uniform(-10.0, 10.0, (3000, 2))
+    plane = surfelcore.Surfels(
+        np.c_[xy, np.zeros(3000)].astype(np.float32),
+        np.tile(np.float32([0, 0, 1]), (3000, 1)),
+        np.zeros(3000, np.float32),
+    )
+    start = np.eye(4)
+    start[:3, 3] = [0.2, 0.3, 0.1]
+    r = refine_pose(plane, plane, start, residual=residual)
+    T = r.transformation
+    assert np.all(np.isfinite(T))
+    assert abs(T[2, 3]) < 1e-6  # the constrained offset is removed
+    np.testing.assert_allclose(T[:3, :3], np.eye(3), atol=1e-9)
+    assert np.linalg.norm(T[:2, 3]) <= np.linalg.norm(start[:2, 3]) + 1e-9  # no jump along it
+    assert r.fitness > 0.8
+
+
 def test_too_few_surfels_give_converged_false():
     s = surfelcore.Surfels(
         np.array([[1.0, 0, 0], [0, 1.0, 0], [0, 0, 1.0]]),

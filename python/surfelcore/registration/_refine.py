@@ -37,8 +37,9 @@ class RefineResult:
         Gauss-Newton updates applied.
     converged : bool
         The last update fell below both epsilons at the final kernel scale. False when the
-        iteration budget ran out or too few correspondences were left (then the last good pose
-        is returned; it is never NaN).
+        iteration budget ran out, too few correspondences were left or the normal equations
+        could not be factored (a degenerate scene: then the last good pose is returned; it is
+        never NaN). Directions the pairs do not constrain (along a plane) get no step.
     num_inliers : int
         Source surfels counted by ``fitness``.
     """
