@@ -34,8 +34,9 @@ constexpr double kRigidTolerance = 1e-3;
 /// Degrees to radians exactly as Python's math.radians computes it (x * (pi / 180)), so that the
 /// angles of RefineConfig give the same bits here as they did converted in Python.
 constexpr double kDegToRad = 3.14159265358979323846 / 180.0;
-/// LDLT pivots below this share of the largest one are taken as zero (see solve_step).
-constexpr double kPivotTolerance = 1e-10;
+/// LDLT pivots below this share of their block's largest diagonal entry count as zero (see
+/// solve_step).
+constexpr double kPivotTolerance = 1e-12;
 /// What refine() derives from the parameters once.
 struct Derived {
   double min_normal_cosine = 0.0;  ///< cos(max_normal_angle_deg), clamped to [0, 1]
@@ -291,19 +292,28 @@ BlockSum ordered_sum(const std::vector<BlockSum>& blocks) {
 }
 
 /// The Gauss-Newton step H xi = rhs from H's LDLT: Eigen's own solve, except that a pivot below
-/// kPivotTolerance of the largest counts as zero (no step along it), where Eigen divides by
+/// kPivotTolerance of the largest diagonal entry of H in its own unit block (rotation, rad^2
+/// terms, or translation, m^2 terms) counts as zero (no step along it), where Eigen divides by
 /// anything above the smallest normal double. A direction the pairs do not constrain (along a
-/// plane, a corridor's axis) has an exactly zero pivot only while the pose is exact; after one
-/// update rounding leaves ~1e-30 there, and dividing by it threw the pose kilometres (the
-/// symmetric residual on a plane). A well-posed system's pivots are far above the bound, and
-/// the operations are Eigen's, so its steps are the same bit for bit.
-Vector6d solve_step(const Eigen::LDLT<Matrix6d>& ldlt, const Vector6d& rhs) {
+/// plane) has an exactly zero pivot only while the pose is exact; after one update rounding
+/// leaves ~1e-30 there, and dividing by it threw the pose kilometres (the symmetric residual on
+/// a plane). Per block, because the rotation terms grow with the squared distance from the
+/// origin: against the largest pivot overall, a cloud 10 km away would lose its translation.
+/// A well-posed system's pivots are far above the bound, and the operations are Eigen's, so its
+/// steps are the same bit for bit.
+Vector6d solve_step(const Eigen::LDLT<Matrix6d>& ldlt, const Matrix6d& H, const Vector6d& rhs) {
   Vector6d x = ldlt.transpositionsP() * rhs;
   ldlt.matrixL().solveInPlace(x);
   const Vector6d d = ldlt.vectorD();
-  const double tolerance =
-      std::max(std::numeric_limits<double>::min(), kPivotTolerance * d.cwiseAbs().maxCoeff());
+  // Pivot i belongs to the unknown that the transpositions moved to row i.
+  Vector6d unknown;
+  unknown << 0, 1, 2, 3, 4, 5;
+  unknown = ldlt.transpositionsP() * unknown;
+  const double block_max[2] = {H.diagonal().head<3>().cwiseAbs().maxCoeff(),
+                               H.diagonal().tail<3>().cwiseAbs().maxCoeff()};
   for (int i = 0; i < 6; ++i) {
+    const double scale = block_max[unknown(i) < 3 ? 0 : 1];
+    const double tolerance = std::max(std::numeric_limits<double>::min(), kPivotTolerance * scale);
     if (std::abs(d(i)) > tolerance)
       x(i) /= d(i);
     else
@@ -346,7 +356,7 @@ RefineOutput refine_from(const SurfelsView& source, const SurfelsView& target,
     if (sum.pairs < params.min_correspondences) break;  // degenerate: keep the last good pose
     const Eigen::LDLT<Matrix6d> ldlt(sum.H);
     if (ldlt.info() != Eigen::Success) break;
-    const Vector6d xi = solve_step(ldlt, -sum.b);
+    const Vector6d xi = solve_step(ldlt, sum.H, -sum.b);
     if (!xi.allFinite()) break;
     const Eigen::Matrix4d next = se3_update(xi) * T;
     if (!next.allFinite()) break;
