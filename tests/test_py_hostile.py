@@ -505,6 +505,18 @@ def test_register_config_refuses_values_that_would_fail_or_explode(change, words
         dataclasses.replace(REGISTER_DEFAULTS, **change)
 
 
+@pytest.mark.parametrize(
+    ("kwargs", "words"),
+    [({"top_k": 61}, "^top_k must be at most 60"), ({"coarse_surfels": 10**7}, "^coarse_surfels")],
+)
+def test_register_keywords_are_named_as_keywords(hdl32_scan, kwargs, words):
+    """They used to be checked as RegisterConfig fields ("RegisterConfig.top_k ...")."""
+    import surfelcore
+
+    with pytest.raises(ValueError, match=words):
+        surfelcore.register(hdl32_scan, hdl32_scan, **kwargs)
+
+
 def test_register_takes_its_settings_from_the_config_object(hdl32_scan):
     """One config path: the config passed is the one used (here a single start, no search, no
     refinement of extra starts), and a wrong type is named."""

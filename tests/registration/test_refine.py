@@ -378,6 +378,17 @@ def test_bad_initial_pose_raises(small, initial, match):
         refine_pose(small, small, initial)
 
 
+def test_ragged_initial_poses_name_initial(small):
+    with pytest.raises(ValueError, match=r"^initial must be a \(4, 4\) or \(K, 4, 4\)"):
+        refine_pose(small, small, [np.eye(4).tolist(), np.eye(3).tolist()])
+
+
+def test_a_numpy_bool_is_a_bool(small):
+    a = refine_pose(small, small, weighted=np.bool_(False), max_iterations=2)
+    b = refine_pose(small, small, weighted=False, max_iterations=2)
+    _same_result(a, b)
+
+
 def test_bad_initial_dtype_raises(small):
     with pytest.raises(TypeError, match="initial"):
         refine_pose(small, small, np.eye(4, dtype=bool))

@@ -265,7 +265,10 @@ def refine_pose(
     tgt = prepared.surfels if prepared is not None else as_surfels(target, "target", nt)
     if len(src) == 0 or len(tgt) == 0:
         raise ValueError("source and target must each contain at least one surfel")
-    stacked = initial is not None and np.ndim(initial) == 3
+    try:
+        stacked = initial is not None and np.ndim(initial) == 3
+    except ValueError:  # ragged nested lists: NumPy's message would not say which argument
+        raise ValueError("initial must be a (4, 4) or (K, 4, 4) array of numbers") from None
     if stacked:
         starts = _as_numeric_array(initial, "initial").astype(np.float64)
         if starts.shape[1:] != (4, 4) or len(starts) == 0:
@@ -307,8 +310,9 @@ def refine_pose(
     if not (math.isfinite(trans_eps) and trans_eps >= 0.0):
         raise ValueError(f"translation_epsilon must be finite and >= 0, got {trans_eps}")
     min_corr = _c_int(integer(min_correspondences, "min_correspondences", 6), "min_correspondences")
-    if not isinstance(weighted, bool):
+    if not isinstance(weighted, bool | np.bool_):
         raise TypeError(f"weighted must be a bool, got {type(weighted).__name__}")
+    weighted = bool(weighted)
 
     # The kernel anneals from start_scale down to kernel_scale (see the docstring); the angles go
     # to C++ in degrees, which converts them as math.radians/math.cos would.

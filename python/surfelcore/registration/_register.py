@@ -540,14 +540,16 @@ def register(
         raise TypeError(
             f"config must be a surfelcore.config.RegisterConfig, got {type(config).__name__}"
         )
-    top_k = integer(config.top_k if top_k is None else top_k, "top_k", 1)
+    # The keywords' own ranges first, so that their errors name them (not RegisterConfig's).
+    top_k = integer(config.top_k if top_k is None else top_k, "top_k", 1, 60)
     coarse_surfels = integer(
-        config.coarse_surfels if coarse_surfels is None else coarse_surfels, "coarse_surfels", 0
+        config.coarse_surfels if coarse_surfels is None else coarse_surfels,
+        "coarse_surfels",
+        0,
+        1_000_000,
     )
     if (top_k, coarse_surfels) != (config.top_k, config.coarse_surfels):
         config = dataclasses.replace(config, top_k=top_k, coarse_surfels=coarse_surfels)
-    if top_k > 60:
-        raise ValueError(f"top_k must be at most 60 (the rotation hypotheses), got {top_k}")
     if num_threads is not None:  # the package's one rule (range, forked child); None: all cores
         num_threads = _validated_threads(num_threads)
     if in_forked_child():
