@@ -15,6 +15,7 @@
 #include <limits>
 #include <memory>
 #include <stdexcept>
+#include <string>
 #include <utility>
 
 #include "surfelcore/parallel.hpp"
@@ -26,6 +27,21 @@ namespace {
 using FlannIndex = flann::Index<flann::L2_Simple<float>>;
 constexpr int kLeafSize = 12;
 constexpr double kCollinearRatio = 1e-6;
+/// |coordinate| up to which FLANN's float32 squared distances (3 * (2 * 1e17)^2) stay finite.
+constexpr float kSearchCoordinate = 1e17f;
+
+/// Refuses (std::invalid_argument naming `name`) a non-finite coordinate or one beyond
+/// kSearchCoordinate: FLANN answers a NaN query with index 0 at distance 0, a NaN point corrupts
+/// the others' answers, and overflowing squared distances crash it. knn_search's Python wrapper
+/// checks first with row numbers; this keeps the core safe for every caller.
+void check_searchable(const float* xyz, std::size_t rows, const char* name) {
+  for (std::size_t i = 0; i < 3 * rows; ++i) {
+    if (!(std::abs(xyz[i]) <= kSearchCoordinate)) {
+      throw std::invalid_argument(std::string(name) +
+                                  ": every coordinate must be finite and within 1e17 m");
+    }
+  }
+}
 }  // namespace
 
 struct KnnIndex::Impl {
@@ -40,6 +56,7 @@ struct KnnIndex::Impl {
 
 KnnIndex::KnnIndex(const float* points, std::size_t size) : size_(size) {
   if (size == 0) throw std::invalid_argument("points: cannot build a neighbour index on 0 points");
+  check_searchable(points, size, "points");
   impl_ = std::make_unique<Impl>(points, size);
 }
 
@@ -50,6 +67,7 @@ void KnnIndex::search(const float* queries, std::size_t num_queries, int k, std:
   if (k < 1 || static_cast<std::size_t>(k) > size_) {
     throw std::invalid_argument("k must be between 1 and the number of points");
   }
+  check_searchable(queries, num_queries, "queries");
   const int nt = resolve_num_threads(num_threads);
   flann::SearchParams params(flann::FLANN_CHECKS_UNLIMITED, 0.0f, true);
   params.cores = 1;  // we parallelise over query blocks ourselves (deterministic, no nested pools)

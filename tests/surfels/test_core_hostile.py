@@ -166,6 +166,19 @@ def test_knn_search_refuses_what_the_float32_search_cannot_answer():
                 assert str(exc).startswith("points: coordinates reach"), exc
             else:
                 raise AssertionError("no error")
+        from surfelcore import _core  # the core itself refuses, whoever calls it
+        nan_query = np.zeros((1, 3), np.float32)
+        nan_query[0, 0] = np.nan
+        for points, queries, name in (
+            (huge, np.zeros((1, 3), np.float32), "points"),
+            (np.zeros((4, 3), np.float32), nan_query, "queries"),
+        ):
+            try:
+                _core.knn_search(points, queries, 1, 1)
+            except ValueError as exc:
+                assert str(exc).startswith(name + ": every coordinate must be finite"), exc
+            else:
+                raise AssertionError("no error from the core")
         print("OK")
         """
     )
