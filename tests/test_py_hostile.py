@@ -219,6 +219,32 @@ def test_register_on_ten_points_names_the_scan_and_the_counts():
         surfelcore.register(big, few)
 
 
+@pytest.mark.parametrize("refine", [True, False])
+@pytest.mark.parametrize("field", ["valid", "radii"])
+def test_register_refuses_a_scan_without_confident_surfels(hdl32_surfels, field, refine):
+    """Every surfel invalid (or every radius 1, confidence 0): the network and the refinement
+    weigh them all 0, and the pose came back metres and tens of degrees off, nothing said."""
+    import dataclasses
+
+    import surfelcore
+
+    s = hdl32_surfels[0]
+    usable = np.flatnonzero(s.valid_weights > 0)
+
+    def only(keep: np.ndarray) -> surfelcore.Surfels:
+        # the surfels outside keep lose their plane, or their confidence
+        if field == "valid":
+            return dataclasses.replace(s, valid=np.isin(np.arange(len(s)), keep))
+        return dataclasses.replace(s, radii=np.where(np.isin(np.arange(len(s)), keep), s.radii, 1))
+
+    with pytest.raises(ValueError, match=r"^source has 0 valid surfels with a positive"):
+        surfelcore.register(only(usable[:0]), s, refine=refine)
+    # 29 are too few, 30 enough (refine_pose's min_correspondences)
+    with pytest.raises(ValueError, match=r"^target has 29 valid surfels with a positive"):
+        surfelcore.register(s, only(usable[::100][:29]), refine=refine)
+    surfelcore.register(s, only(usable[::100][:30]), refine=refine)
+
+
 # --- 12b: Surfels refuses what is not a surfel ----------------------------------------------
 
 
@@ -474,6 +500,8 @@ def test_depth_intrinsics_are_checked_first_naming_K(case, with_cameras):
         ({"correlation_cell": 0.001}, "correlation grid would have"),
         ({"search_step_deg": 1.0}, "rotations per hypothesis"),
         ({"agreement_kappa": float("nan")}, "agreement_kappa must be positive"),
+        # only a RuntimeWarning, and the agreement ranking turned NaN
+        ({"agreement_kappa": 1e300}, "agreement_kappa must be at most 1e\\+06"),
         ({"top_k": 61}, "at most 60"),
         ({"correlation_plane_angle_deg": 90.0}, "correlation_plane_angle_deg must be below 90"),
         ({"visibility_weight": -1.0}, "visibility_weight must be non-negative"),

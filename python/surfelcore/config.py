@@ -222,7 +222,7 @@ class RegisterConfig:
     """... times this many in azimuth (16 x 32 = 512 cells of ~9 degrees)."""
     agreement_kappa: float = 20.0
     """Concentration of the von Mises-Fisher smoothing of the target's normal histogram
-    (20: ~13 degrees)."""
+    (20: ~13 degrees; at most 1e6)."""
     local_frame_distance: float = 1000.0
     """When either scan's centroid lies farther than this (m) from the origin of the caller's
     frame (georeferenced clouds, UTM), the origin cannot be the sensor, and float32 surfels
@@ -332,6 +332,11 @@ class RegisterConfig:
                 f"RegisterConfig: search_radius_deg / search_step_deg gives a grid of "
                 f"{per_ball:.4g} rotations per hypothesis (at most {_MAX_SEARCH_GRID})"
             )
+        if float(self.agreement_kappa) > _MAX_AGREEMENT_KAPPA:
+            raise ValueError(
+                f"RegisterConfig.agreement_kappa must be at most {_MAX_AGREEMENT_KAPPA:g}, got "
+                f"{self.agreement_kappa}"
+            )
         if self.agreement_z_bins * self.agreement_azimuth_bins > _MAX_AGREEMENT_CELLS:
             # The smoothing of the target's normal histogram is a cells x cells float64 matrix.
             raise ValueError(
@@ -356,6 +361,10 @@ _NON_NEGATIVE_FLOATS = {"visibility_weight", "visibility_margin_ratio"}
 _MAX_CORRELATION_CELLS = 1 << 22  # 4 M cells: 16 MB per float32 grid (x chunk of them)
 _MAX_SEARCH_GRID = 9261  # 21^3: a step of a tenth of the radius
 _MAX_AGREEMENT_CELLS = 4096  # its smoothing matrix: 128 MB of float64 (the default 512: 2 MB)
+# A vMF concentration of 1e6 is ~0.06 degrees, far below any allowed bin (~3 degrees at 4,096
+# cells); far beyond it (1e300) the rounding of cos = 1 overflows the kernel and the ranking
+# turns NaN.
+_MAX_AGREEMENT_KAPPA = 1e6
 
 
 SURFEL_DEFAULTS = SurfelConfig()

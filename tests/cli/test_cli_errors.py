@@ -60,6 +60,7 @@ def files(tmp_path: Path) -> Path:
     (tmp_path / "levels.toml").write_text(f"levels = [[1, {'9' * 400}]]\n")  # OverflowError
     (tmp_path / "settle.toml").write_text(f"settle = {'9' * 400}\n")
     (tmp_path / "pairs.toml").write_text("num_pairs = 9223372036854775807\n")  # hung
+    os.mkfifo(tmp_path / "fifo.toml")  # was "no such settings file"; reading it would block
     return tmp_path
 
 
@@ -104,6 +105,8 @@ RUNTIME_ERRORS = [
     (["eval", "--config", "{d}/levels.toml"], "eval", "key 'levels' must look like"),
     (["eval", "--config", "{d}/settle.toml"], "eval", "key 'settle' must be a finite number"),
     (["eval", "--config", "{d}/pairs.toml"], "eval", "key 'num_pairs' must lie in [1, 100000]"),
+    (["eval", "--config", "{d}/fifo.toml"], "eval", "fifo.toml: not a regular file"),
+    (["train", "--config", "{d}/fifo.toml"], "train", "fifo.toml: not a regular file"),
 ]
 
 
@@ -123,6 +126,8 @@ BAD_VALUES = [
     (["demo", "--num-threads", "-3"], "--num-threads"),
     (["demo", "--num-threads", "0"], "--num-threads"),
     (["demo", "--num-threads", "1000000"], "--num-threads"),  # libgomp would exit(1)
+    # Above the library's max(256, cores): the CLI took up to 1,024, and the call then refused it.
+    (["demo", "--num-threads", str(max(256, os.cpu_count() or 1) + 1)], "--num-threads"),
     (["demo", "--rotation-deg", "inf"], "--rotation-deg"),
     (["eval", "--pairs", "sim-test", "--num-threads", "-3"], "--num-threads"),
     (["eval", "--pairs", "nope"], "--pairs"),

@@ -52,6 +52,12 @@ def test_depth_scale_invalid_pixels_and_bad_input():
         surfelcore.make_surfels_from_depth(np.ones(10), K)
     with pytest.raises(ValueError, match="no valid"):
         surfelcore.make_surfels_from_depth(np.zeros((10, 10)), K)
+    for empty in (np.zeros((0, 0)), np.zeros((0, 7)), np.zeros((7, 0))):
+        # The image is named, not a camera "width" the caller never passed.
+        with pytest.raises(ValueError, match=r"depth must have at least one pixel"):
+            surfelcore.make_surfels_from_depth(empty, K)
+    with pytest.raises(TypeError, match="cameras must be a non-empty sequence"):
+        surfelcore.make_surfels_from_depth(depth, K, cameras=[])  # not the default camera
     with pytest.raises(ValueError, match="K must be"):
         surfelcore.make_surfels_from_depth(depth, np.eye(2))
     with pytest.raises(ValueError, match="intensity must have the depth image's shape"):

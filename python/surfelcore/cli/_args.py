@@ -14,10 +14,6 @@ from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
 
-# More OpenMP threads than this is a typo, not a machine: libgomp fails to create them and
-# exits the process (reliability issue, item 3).
-MAX_THREADS = 1024
-
 
 class CliError(ValueError):
     """A user error the command reports in one line (exit code 2)."""
@@ -113,7 +109,16 @@ def _finite(x: float) -> bool:
 positive_int = Check(int, lambda x: x >= 1, "be at least 1")
 non_negative_int = Check(int, lambda x: x >= 0, "be at least 0")
 seed_int = Check(int, lambda x: 0 <= x < 2**63, "lie in [0, 2**63)")
-threads_int = Check(int, lambda x: 1 <= x <= MAX_THREADS, f"lie in [1, {MAX_THREADS}]")
+
+
+def _thread_count(x: int) -> bool:
+    # The library's own bound (max(256, cores)): a count the CLI accepts is one the call takes.
+    from ..surfels._validation import max_threads
+
+    return 1 <= x <= max_threads()
+
+
+threads_int = Check(int, _thread_count, "lie in [1, max(256, cores)]")
 positive_float = Check(float, lambda x: _finite(x) and x > 0, "be a positive finite number")
 non_negative_float = Check(float, lambda x: _finite(x) and x >= 0, "be a finite number >= 0")
 finite_float = Check(float, _finite, "be a finite number")
@@ -131,13 +136,16 @@ def read_table(file: str | Path) -> dict[str, Any]:
     FileNotFoundError, IsADirectoryError
         The file does not exist, or is a folder.
     ValueError
-        Not valid TOML/JSON, or not a table; the message names the file.
+        Not a regular file (a FIFO, a device), not valid TOML/JSON, or not a table; the
+        message names the file.
     """
     p = Path(file)
     if p.is_dir():
         raise IsADirectoryError(21, "a folder, not a settings file", str(p))
-    if not p.is_file():
+    if not p.exists():
         raise FileNotFoundError(2, "no such settings file", str(p))
+    if not p.is_file():  # a FIFO or a device: reading it could block for ever
+        raise ValueError(f"{p}: not a regular file (a settings file must be one)")
     raw = p.read_bytes()
     # Imported here: `surfelcore --version` must not need tomli on Python 3.10.
     try:

@@ -374,6 +374,15 @@ def _check_enough(name: str, xyz: np.ndarray | None, value: object) -> None:
                 f"{name} has {len(value)} surfels, too few to register: the refinement needs at "
                 f"least {need} (refine_pose's min_correspondences)"
             )
+        # The network weighs its input by confidence and the refinement pairs only weighted
+        # surfels: with (nearly) none of them both return an arbitrary pose (a scan with every
+        # surfel invalid came back metres and 60 degrees off with nothing said).
+        usable = int(np.count_nonzero(value.valid_weights > 0))
+        if usable < need:
+            raise ValueError(
+                f"{name} has {usable} valid surfels with a positive confidence (1 - radius) of "
+                f"{len(value)}, too few to register: at least {need} are needed"
+            )
     elif xyz is not None and len(xyz) < SURFEL_DEFAULTS.k:
         raise ValueError(
             f"{name} has {len(xyz)} valid points, too few to register: surfel extraction needs "
@@ -597,8 +606,7 @@ def register(
                 # the caller never passed); counted only here, on the way to an error.
                 _check_enough(name, _valid_xyz(value), value)
                 raise
-            if refine:
-                _check_enough(name, None, s)  # e.g. 200 points in two voxels
+            _check_enough(name, None, s)  # e.g. 200 points in two voxels, or no plane fitted
             batch = SurfelBatch.from_surfels(
                 s, num_points=net.config.num_points, dtype=param.dtype, device=param.device
             )

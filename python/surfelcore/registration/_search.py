@@ -171,6 +171,10 @@ def local_rotations(radius_deg: float, step_deg: float) -> np.ndarray:
 # nz bands in z times nphi in azimuth).
 
 
+_AGREEMENT_CHUNK = 4096
+"""Rotations scored at once by normal_agreement (~50 MB of float64 at 512 bins)."""
+
+
 def _sphere_bins(normals: np.ndarray, nz: int, nphi: int) -> np.ndarray:
     iz = np.clip(((normals[..., 2] + 1.0) * (0.5 * nz)).astype(np.int64), 0, nz - 1)
     phi = np.arctan2(normals[..., 1], normals[..., 0])
@@ -240,5 +244,11 @@ def normal_agreement(
     h_src = _normal_histogram(source, power, nz, nphi)
     used = np.flatnonzero(h_src)
     Rs = np.asarray(rotations, dtype=np.float64).reshape(-1, 3, 3)
-    turned = centres[used] @ Rs.transpose(0, 2, 1)  # (K, M, 3): R applied to every bin
-    return density[_sphere_bins(turned, nz, nphi)] @ h_src[used]
+    out = np.empty(len(Rs))
+    # In chunks of rotations: (K, M, 3) float64 at once wanted 7 GB for the largest grid
+    # RegisterConfig allows (60 hypotheses x 9,261 rotations); the default's 1,250 are one chunk.
+    for lo in range(0, len(Rs), _AGREEMENT_CHUNK):
+        chunk = Rs[lo : lo + _AGREEMENT_CHUNK]
+        turned = centres[used] @ chunk.transpose(0, 2, 1)  # (k, M, 3): R applied to every bin
+        out[lo : lo + len(chunk)] = density[_sphere_bins(turned, nz, nphi)] @ h_src[used]
+    return out

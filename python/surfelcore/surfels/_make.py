@@ -259,8 +259,13 @@ def make_surfels_from_depth(
     if d.ndim != 2:
         raise ValueError(f"depth must be a 2-D (H, W) image, got shape {d.shape}")
     h, w = d.shape
+    if d.size == 0:
+        raise ValueError(f"depth must have at least one pixel, got shape {d.shape}")
     Kf = check_intrinsics(K)  # first, and also when cameras= is passed: the points need K
-    cams = kwargs.pop("cameras", None) or pinhole_camera(Kf, w, h)
+    # Only None means the default: an empty sequence is make_surfels' TypeError, as it is there.
+    cams = kwargs.pop("cameras", None)
+    if cams is None:
+        cams = pinhole_camera(Kf, w, h)
     z = d.astype(np.float64) * positive_float(depth_scale, "depth_scale")
     v, u = np.mgrid[0:h, 0:w]
     keep = np.isfinite(z) & (z > 0)
