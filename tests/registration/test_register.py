@@ -247,6 +247,37 @@ def test_bundled_model_registers_the_real_pairs(name, max_re_deg, max_te_cm):
     re = rotation_error_deg(result.transformation[:3, :3], pair.T[:3, :3])
     te = 100 * np.linalg.norm(result.transformation[:3, 3] - pair.T[:3, 3])
     assert re < max_re_deg and te < max_te_cm, (re, te)
+    assert result.score is not None and np.isfinite(result.score)
+
+
+def test_score_is_the_verifiers_score_of_the_returned_pose(hdl32_pair, kitti_scan):
+    """``result.score`` is what the fallback compared with ``fallback_fitness``: the kept pose's
+    fitness minus the weighted free-space contradiction, recomputed here from its parts; two
+    different places (an HDL-32E street, a KITTI one) score below the threshold after the
+    search, the true pair above it without one; None where nothing was scored."""
+    import dataclasses
+
+    from surfelcore.config import REGISTER_DEFAULTS
+    from surfelcore.registration._visibility import PoseVerifier
+
+    src, tgt, _ = hdl32_pair
+    good = surfelcore.register(src, tgt, num_threads=2)
+    assert good.searched is False and good.score >= REGISTER_DEFAULTS.fallback_fitness
+    elsewhere = surfelcore.register(src, kitti_scan, num_threads=2)
+    assert elsewhere.searched is True and elsewhere.score < REGISTER_DEFAULTS.fallback_fitness
+    verifier = PoseVerifier(
+        surfelcore.make_surfels(src), surfelcore.make_surfels(kitti_scan), REGISTER_DEFAULTS
+    )
+    contradiction = verifier.contradiction(elsewhere.transformation)
+    assert contradiction > 0
+    expected = elsewhere.fitness - REGISTER_DEFAULTS.visibility_weight * contradiction
+    assert elsewhere.score == pytest.approx(expected, abs=1e-9)
+    never = dataclasses.replace(REGISTER_DEFAULTS, search="never")
+    for result in (
+        surfelcore.register(src, tgt, config=never, num_threads=2),
+        surfelcore.register(src, tgt, refine=False, num_threads=2),
+    ):
+        assert result.score is None
 
 
 def test_rotation_search_grid_and_overlap_ranking(hdl32_surfels):

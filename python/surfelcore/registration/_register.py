@@ -54,6 +54,15 @@ class RegistrationResult:
         Inlier point-to-plane RMSE of the kept refinement, metres.
     searched : bool or None
         Whether the rotation search ran (``RegisterConfig.search``); None without refinement.
+    score : float or None
+        The kept pose's verification score, the one the fallback and the search rank poses
+        by: its ``fitness`` minus ``RegisterConfig.visibility_weight`` times the share of
+        surfels it puts where the other scan's sensor saw through (fitness alone for clouds
+        registered in a local frame); below ``RegisterConfig.fallback_fitness`` the search has
+        run. None without refinement and with ``search="never"``, which scores nothing. It
+        ranks poses of one pair; it is **not** a success test across pairs: on the simulated
+        val pairs registered poses score as low as -0.14 (low overlap) and wrong ones as high
+        as 0.57 (a street or corridor seen both ways; benchmarks/score_separation.py).
     timings : dict
         Seconds per stage: "surfels" (extraction and the network's input sampling), "encoder",
         "attention", "decoder", "refinement" and "total"; with refinement also its steps:
@@ -70,6 +79,7 @@ class RegistrationResult:
     fitness: float | None = None
     rmse: float | None = None
     searched: bool | None = None
+    score: float | None = None
     timings: dict[str, float] = field(default_factory=dict)
 
 
@@ -708,6 +718,8 @@ def register(
         result.transformation = np.asarray(refined.transformation, dtype=np.float64)
         result.fitness = float(refined.fitness)
         result.rmse = float(refined.rmse)
+        if mode != "never":  # the free-space images are built by now: a fraction of a ms
+            result.score = float(verifier.score(refined.fitness, refined.transformation))
     timings["refinement"] = time.perf_counter() - t0
     if origin is not None:
         result.transformation = _to_caller(result.transformation, origin)
