@@ -449,8 +449,10 @@ def _ply_header(path: Path) -> _PlyHeader:
             f"the header declares {', '.join(f'{c} {n}' for n, c, _ in elements)} items, which "
             f"need at least {least} bytes, but {available} bytes follow the header"
         )
-    if fmt == "ascii" and any(lt is not None for _, _, lt in vertex_props):
-        raise fail("ASCII vertices with list properties are not supported")
+    if any(lt is not None for _, _, lt in vertex_props):
+        # PCL 1.13 asserts (aborting the process) on a binary vertex list with an int count
+        # and six or more entries, or a negative count; point clouds have no use for them.
+        raise fail("vertices with list properties are not supported")
     skip = sum(c for _, c, _ in elements[:vi])
     total = skip + elements[vi][1] if vi == len(elements) - 1 else None
     return _PlyHeader(fmt, fields, skip, elements[vi][1], total, offset)

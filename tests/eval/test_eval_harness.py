@@ -81,6 +81,9 @@ def test_registry_and_unavailable_methods(small_motion, tmp_path):
     def sometimes(source_points, target_points):
         raise RuntimeError("diverged")
 
+    def scaled(source_points, target_points):  # graded RE 0 / TE 0, a success, before
+        return np.diag([2.0, 2.0, 2.0, 1.0])
+
     pairs = [small_motion]
     res = evaluate(
         pairs,
@@ -88,6 +91,7 @@ def test_registry_and_unavailable_methods(small_motion, tmp_path):
             "oracle": oracle,
             "test_broken": "test_broken",
             "fails": sometimes,
+            "scaled": scaled,
             "surfelcore": "surfelcore",
         },
         progress=False,
@@ -95,6 +99,7 @@ def test_registry_and_unavailable_methods(small_motion, tmp_path):
     )
     assert res.unavailable["test_broken"].startswith("ImportError")
     assert res.unavailable["fails"] == "RuntimeError: diverged"
+    assert res.unavailable["scaled"].startswith("ValueError: the method's pose must be a rotation")
     # the network row is either a real result or unavailable with its reason, never a crash
     assert "surfelcore" in res.unavailable or res.summary()["all"]["surfelcore"]["pairs"] == 1
     s = res.summary()["all"]["oracle"]
@@ -107,10 +112,11 @@ def test_registry_and_unavailable_methods(small_motion, tmp_path):
     # files
     c = write_csv(res, tmp_path / "r.csv")
     rows = list(csv.DictReader(c.open()))
-    assert len(rows) == 4 and {r["method"] for r in rows} == {
+    assert len(rows) == 5 and {r["method"] for r in rows} == {
         "oracle",
         "test_broken",
         "fails",
+        "scaled",
         "surfelcore",
     }
     j = json.loads(write_json(res, tmp_path / "r.json", {"pairs": "toy"}).read_text())

@@ -51,6 +51,18 @@ def test_registration_errors_known_case():
         registration_errors(np.eye(3), T_gt)
     with pytest.raises(ValueError, match="T_gt"):
         registration_errors(T_est, np.full((4, 4), np.nan))
+    # graded as perfect before (RE 0, TE 0): a scale, a reflection, a garbage bottom row
+    garbage_row = np.eye(4)
+    garbage_row[3] = 9.0
+    for bad in (np.diag([2.0, 2, 2, 1]), np.diag([1.0, 1, -1, 1]), garbage_row):
+        with pytest.raises(ValueError, match="T_est must"):
+            registration_errors(bad, np.eye(4))
+    with pytest.raises(ValueError, match="R_est must be a rotation"):
+        rotation_error_deg(5 * np.eye(3), np.eye(3))
+    with pytest.raises(ValueError, match="shape"):
+        translation_error_m([1, 2, 3], [0])  # broadcast before
+    # float32 rounding of a rotation is still a rotation
+    assert registration_errors(T_est.astype(np.float32), T_gt)[0] == pytest.approx(3.0, abs=1e-3)
 
 
 def test_inlier_f1_hand_made():

@@ -136,6 +136,20 @@ def test_ply_vertex_count_2_to_32_is_refused_not_abort(tmp_path):
     assert_refused_in_subprocess(path, "larger than PCL can hold")
 
 
+@pytest.mark.parametrize("count", [6, -5])
+def test_ply_binary_vertex_list_property_is_refused_not_abort(tmp_path, count):
+    """PCL 1.13 asserted (SIGABRT) on an int-counted vertex list of six or more entries, or a
+    negative count; uchar-counted short lists were read. Vertex lists are refused in both
+    formats now (the ASCII reader already refused them)."""
+    path = tmp_path / "a.ply"
+    header = ply_header(
+        ["float x", "float y", "float z", "list int float extra"], n=2, fmt="binary_little_endian"
+    )
+    row = struct.pack("<3f", 1, 2, 3) + struct.pack("<i", count) + struct.pack("<6f", *[0] * 6)
+    path.write_bytes(header.encode() + 2 * row)
+    assert_refused_in_subprocess(path, "vertices with list properties are not supported")
+
+
 def test_ply_vertex_count_beyond_file_size_is_refused(tmp_path):
     path = tmp_path / "a.ply"
     header = ply_header(["float x", "float y", "float z"], n=10**9, fmt="binary_little_endian")

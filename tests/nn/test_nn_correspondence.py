@@ -15,6 +15,7 @@ import surfelcore
 from conftest import small_correspondence_config
 from surfelcore.nn import (
     CorrespondenceLoss,
+    LayerConfig,
     ModelConfig,
     SurfelBatch,
     SurfelRegNet,
@@ -165,9 +166,31 @@ def test_correspondence_config_and_parameter_budget():
         ({"corr_context_heads": 5}, "must divide corr_descriptor"),
         ({"corr_context_layers": 17}, "corr_context_layers"),  # a hostile checkpoint's config
         ({"corr_context_keys": True}, "corr_context_keys"),
+        # a hostile checkpoint's config: 10**12 rounds hung predict, 10**6 channels meant 2e12
+        # parameters
+        ({"corr_refine_iterations": 10**12}, r"corr_refine_iterations must be .* \[1, 64\]"),
+        ({"corr_plane_iterations": 65}, "corr_plane_iterations"),
+        ({"corr_seed_rounds": 17}, "corr_seed_rounds"),
+        ({"corr_channels": 10**6}, "corr_channels"),
+        ({"corr_descriptor": 2048}, "corr_descriptor"),
+        ({"corr_top_k": 10**6}, "corr_top_k"),
+        ({"corr_inlier_ratio": float("inf")}, "corr_inlier_ratio"),
+        ({"corr_residual": "no"}, "corr_residual must be a bool"),
     ):
         with pytest.raises(ValueError, match=match):
             ModelConfig(head="correspondence", **bad)
+    # NumPy scalars pass and are stored as Python numbers: they broke to_dict, digest and
+    # save_model (JSON) after training.
+    cfg = ModelConfig(
+        head="correspondence",
+        num_points=np.int64(64),
+        corr_top_k=np.int32(128),
+        corr_inlier_ratio=np.float32(1.5),
+        layers=[LayerConfig(np.int64(8), 1, np.float32(0.5), 8)],
+    )
+    assert type(cfg.num_points) is int and type(cfg.corr_top_k) is int
+    assert type(cfg.corr_inlier_ratio) is float and type(cfg.layers[0].radius) is float
+    assert ModelConfig.from_dict(cfg.to_dict()).digest() == cfg.digest()
     with pytest.raises(ValueError, match="head='correspondence'"):
         SurfelRegNet(ModelConfig(num_points=64)).correspond(*[_batch(*_cloud(corr_config()))] * 2)
 

@@ -218,6 +218,12 @@ def test_rejects_bad_input(scene):
     assert get_sensor("HDL-64E") is HDL64E and get_sensor("hdl32e") is HDL32E
     with pytest.raises(ValueError, match="azimuth_step_deg"):
         HDL64E.replace(azimuth_step_deg=0.0)
+    # accepted before, and cast_scan then asked for terabytes
+    with pytest.raises(ValueError, match="rays per revolution .* raise azimuth_step_deg"):
+        HDL64E.replace(azimuth_step_deg=1e-9)
+    assert HDL64E.replace(azimuth_step_deg=0.002).num_azimuths == 180_000  # 11.5 M rays: allowed
+    with pytest.raises(ValueError, match="more than 1000000 frames"):
+        scene.trajectory.frames(1e-12)
     with pytest.raises(ValueError, match="elevations_deg"):
         Sensor("x", (95.0,), 1.0, 10.0)
     with pytest.raises(ValueError, match="dropout"):

@@ -20,6 +20,7 @@ from ._metrics import (
     INDOOR_THRESHOLDS,
     OUTDOOR_THRESHOLDS,
     Thresholds,
+    _pose,
     fpfh_correspondences,
     inlier_f1,
     is_success,
@@ -202,6 +203,7 @@ def evaluate(
                     record["time_s"] = time.perf_counter() - t0
                     if not np.all(np.isfinite(T)):
                         raise ValueError("the method returned a non-finite pose")
+                    _pose(T, "the method's pose")  # not rigid: a failed pair, said so
                 except Exception as exc:  # a failing method is a failed pair, not a crash
                     record["error"] = _describe(exc)
                     result.records.append(record)

@@ -35,13 +35,32 @@ INDOOR_THRESHOLDS = Thresholds(15.0, 0.3, 0.3, 0.1)
 """3DMatch-style pose recall: RE < 15 deg and TE < 30 cm; inliers within 10 cm."""
 
 
+RIGID_ATOL = 1e-4
+"""How far from orthonormal (and from the (0, 0, 0, 1) bottom row) a graded pose may be: a
+float32 rotation is within ~1e-6; a scaled or reflected matrix (which the angle formula would
+grade as perfect) is refused."""
+
+
 def _pose(T: object, name: str) -> np.ndarray:
     arr = np.asarray(T, dtype=np.float64)
     if arr.shape != (4, 4):
         raise ValueError(f"{name} must be a 4x4 matrix, got shape {arr.shape}")
     if not np.all(np.isfinite(arr)):
         raise ValueError(f"{name} must be finite")
+    _rotation(arr[:3, :3], name)
+    if not np.allclose(arr[3], [0.0, 0.0, 0.0, 1.0], atol=RIGID_ATOL):
+        raise ValueError(f"{name} must have the bottom row (0, 0, 0, 1), got {arr[3]}")
     return arr
+
+
+def _rotation(R: np.ndarray, name: str) -> np.ndarray:
+    """``R`` if it is a rotation (orthonormal, det +1, within :data:`RIGID_ATOL`)."""
+    if not (np.allclose(R.T @ R, np.eye(3), atol=RIGID_ATOL) and np.linalg.det(R) > 0):
+        raise ValueError(
+            f"{name} must be a rotation (orthonormal, det +1): a scale or a "
+            "reflection has no rotation error"
+        )
+    return R
 
 
 def rotation_error_deg(R_est: np.ndarray, R_gt: np.ndarray) -> float:
@@ -50,12 +69,17 @@ def rotation_error_deg(R_est: np.ndarray, R_gt: np.ndarray) -> float:
     Rg = np.asarray(R_gt, dtype=np.float64)
     if Re.shape != (3, 3) or Rg.shape != (3, 3):
         raise ValueError(f"R_est and R_gt must be 3x3, got {Re.shape} and {Rg.shape}")
-    return float(geometry.rotation_error_deg(Re, Rg))
+    if not (np.all(np.isfinite(Re)) and np.all(np.isfinite(Rg))):
+        raise ValueError("R_est and R_gt must be finite")
+    return float(geometry.rotation_error_deg(_rotation(Re, "R_est"), _rotation(Rg, "R_gt")))
 
 
 def translation_error_m(t_est: np.ndarray, t_gt: np.ndarray) -> float:
     """``||t_est - t_gt||`` in metres."""
-    return float(np.linalg.norm(np.asarray(t_est, np.float64) - np.asarray(t_gt, np.float64)))
+    te, tg = np.asarray(t_est, np.float64), np.asarray(t_gt, np.float64)
+    if te.shape != (3,) or tg.shape != (3,):  # not broadcast: (3,) against (1,) is no error
+        raise ValueError(f"t_est and t_gt must have shape (3,), got {te.shape} and {tg.shape}")
+    return float(np.linalg.norm(te - tg))
 
 
 def registration_errors(T_est: np.ndarray, T_gt: np.ndarray) -> tuple[float, float]:

@@ -27,6 +27,14 @@ _INT_RANGES: dict[str, tuple[int, int]] = {
     "attention_channels": (1, 1024),
     "head_hidden": (1, 1024),
     "flatten_hidden": (1, 4096),
+    # The correspondence head's: a checkpoint's corr_refine_iterations = 10**12 hung predict,
+    # corr_channels = 10**6 meant 2e12 parameters (the defaults: 64, 64, 256, 3, 3, 0).
+    "corr_channels": (1, 1024),
+    "corr_descriptor": (1, 1024),
+    "corr_top_k": (1, 65536),
+    "corr_refine_iterations": (1, 64),
+    "corr_plane_iterations": (0, 64),
+    "corr_seed_rounds": (0, 16),
 }
 _FLOAT_RANGES: dict[str, tuple[float, float]] = {  # (low, high]: low excluded
     "radius": (0.0, 100.0),
@@ -40,17 +48,26 @@ _MAX_LAYERS = 16
 _MAX_FLATTEN_LAYERS = 8
 
 
-def _check_int(owner: str, name: str, value: object, bounds: tuple[int, int]) -> None:
+def _check_int(owner: str, name: str, value: object, bounds: tuple[int, int]) -> int:
+    """``value`` as a Python int (a NumPy integer would pass and then break the JSON of
+    to_dict, digest and save_model), or a ValueError naming ``owner.name``."""
     lo, hi = bounds
     if isinstance(value, bool) or not isinstance(value, numbers.Integral) or not lo <= value <= hi:
         raise ValueError(f"{owner}.{name} must be an integer in [{lo}, {hi}], got {value!r}")
+    return int(value)
 
 
-def _check_float(owner: str, name: str, value: object, bounds: tuple[float, float]) -> None:
+def _check_float(owner: str, name: str, value: object, bounds: tuple[float, float]) -> float:
+    """``value`` as a Python float (see :func:`_check_int`), or a ValueError."""
     lo, hi = bounds
     ok = isinstance(value, numbers.Real) and not isinstance(value, bool) and lo < value <= hi
     if not ok:  # NaN fails the comparison too
         raise ValueError(f"{owner}.{name} must be a number in ({lo:g}, {hi:g}], got {value!r}")
+    return float(value)
+
+
+def _set(config: object, name: str, value: object) -> None:
+    object.__setattr__(config, name, value)  # frozen dataclasses: normalised in __post_init__
 
 
 @dataclass(frozen=True)
@@ -77,8 +94,14 @@ class LayerConfig:
 
     def __post_init__(self) -> None:
         for name in ("channels", "stride", "neighbours"):
-            _check_int("LayerConfig", name, getattr(self, name), _INT_RANGES[name])
-        _check_float("LayerConfig", "radius", self.radius, _FLOAT_RANGES["radius"])
+            _set(
+                self, name, _check_int("LayerConfig", name, getattr(self, name), _INT_RANGES[name])
+            )
+        _set(
+            self,
+            "radius",
+            _check_float("LayerConfig", "radius", self.radius, _FLOAT_RANGES["radius"]),
+        )
 
 
 def _small_layers() -> tuple[LayerConfig, ...]:
@@ -248,23 +271,38 @@ class ModelConfig:
                 f"ModelConfig.flatten_hidden must be at most {_MAX_FLATTEN_LAYERS} widths, got "
                 f"{hidden!r:.80}"
             )
-        for h in hidden:
+        widths = [
             _check_int("ModelConfig", "flatten_hidden", h, _INT_RANGES["flatten_hidden"])
-        object.__setattr__(self, "flatten_hidden", tuple(int(h) for h in hidden))
+            for h in hidden
+        ]
+        _set(self, "flatten_hidden", tuple(widths))
         for name in ("num_points", "descriptor_channels", "attention_channels", "head_hidden"):
-            _check_int("ModelConfig", name, getattr(self, name), _INT_RANGES[name])
-        for name in ("kernel_ratio", "sigma_ratio", "normal_sigma", "max_residual_angle"):
-            _check_float("ModelConfig", name, getattr(self, name), _FLOAT_RANGES[name])
-        _check_float("ModelConfig", "scale_quantile", self.scale_quantile, (0.0, 1.0))
+            _set(
+                self, name, _check_int("ModelConfig", name, getattr(self, name), _INT_RANGES[name])
+            )
+        for name in (
+            "kernel_ratio",
+            "sigma_ratio",
+            "normal_sigma",
+            "max_residual_angle",
+            "scale_quantile",
+        ):
+            _set(
+                self,
+                name,
+                _check_float("ModelConfig", name, getattr(self, name), _FLOAT_RANGES[name]),
+            )
         slope = self.leaky_slope
         if isinstance(slope, bool) or not isinstance(slope, numbers.Real) or not 0 <= slope < 1:
             raise ValueError(f"ModelConfig.leaky_slope must be in [0, 1), got {slope!r}")
+        _set(self, "leaky_slope", float(slope))
         for name in (
             "normal_branch",
             "confidence_weighting",
             "oriented_normals",
             "pool_xyz",
             "attention",
+            "corr_residual",
         ):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"ModelConfig.{name} must be a bool, got {getattr(self, name)!r}")
@@ -288,32 +326,40 @@ class ModelConfig:
             )
 
     def _check_correspondence(self) -> None:
-        if not 0 <= self.corr_level < len(self.layers):
-            raise ValueError(
-                f"ModelConfig.corr_level must be in [0, {len(self.layers) - 1}], "
-                f"got {self.corr_level!r}"
+        _set(
+            self,
+            "corr_level",
+            _check_int("ModelConfig", "corr_level", self.corr_level, (0, len(self.layers) - 1)),
+        )
+        # Bounded: a checkpoint's config is untrusted; each block is a module to build, each
+        # round a pass over the correspondences.
+        for name in (
+            "corr_channels",
+            "corr_descriptor",
+            "corr_top_k",
+            "corr_refine_iterations",
+            "corr_plane_iterations",
+            "corr_seed_rounds",
+        ):
+            _set(
+                self, name, _check_int("ModelConfig", name, getattr(self, name), _INT_RANGES[name])
             )
-        for name in ("corr_channels", "corr_descriptor", "corr_top_k", "corr_refine_iterations"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-                raise ValueError(f"ModelConfig.{name} must be a positive integer, got {value!r}")
-        for name in ("corr_plane_iterations", "corr_seed_rounds"):
-            p = getattr(self, name)
-            if isinstance(p, bool) or not isinstance(p, int) or p < 0:
-                raise ValueError(f"ModelConfig.{name} must be an integer >= 0, got {p!r}")
-        # Bounded: a checkpoint's config is untrusted, and each block is a module to build.
-        _check_int("ModelConfig", "corr_context_layers", self.corr_context_layers, (0, 16))
-        _check_int("ModelConfig", "corr_context_heads", self.corr_context_heads, (1, 64))
-        _check_int("ModelConfig", "corr_context_keys", self.corr_context_keys, (0, 65536))
+        for name, bounds in (
+            ("corr_context_layers", (0, 16)),
+            ("corr_context_heads", (1, 64)),
+            ("corr_context_keys", (0, 65536)),
+        ):
+            _set(self, name, _check_int("ModelConfig", name, getattr(self, name), bounds))
         if self.corr_descriptor % self.corr_context_heads:
             raise ValueError(
                 f"ModelConfig.corr_context_heads ({self.corr_context_heads}) must divide "
                 f"corr_descriptor ({self.corr_descriptor})"
             )
-        if not self.corr_inlier_ratio > 0:
-            raise ValueError(
-                f"ModelConfig.corr_inlier_ratio must be positive, got {self.corr_inlier_ratio!r}"
-            )
+        _set(
+            self,
+            "corr_inlier_ratio",
+            _check_float("ModelConfig", "corr_inlier_ratio", self.corr_inlier_ratio, (0.0, 100.0)),
+        )
 
     def to_dict(self) -> dict[str, Any]:
         """Plain JSON types only (tuples become lists)."""

@@ -7,6 +7,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+_MAX_RAYS = 1 << 24
+"""Rays per revolution a Sensor may cast (16.8 M; an HDL-64E at KITTI's density: 133 k)."""
+
 
 @dataclass(frozen=True)
 class Sensor:
@@ -73,6 +76,13 @@ class Sensor:
                 raise ValueError(f"{field} must be positive and finite, got {value}")
         if self.azimuth_step_deg > 90.0:
             raise ValueError(f"azimuth_step_deg must be at most 90, got {self.azimuth_step_deg}")
+        rays = len(el) * max(1, round(360.0 / self.azimuth_step_deg))
+        if rays > _MAX_RAYS:
+            # azimuth_step_deg=1e-9 was accepted and cast_scan then asked for 2.6 TiB
+            raise ValueError(
+                f"elevations_deg and azimuth_step_deg give {rays:.3g} rays per revolution (at "
+                f"most {_MAX_RAYS}, ~130 times an HDL-64E's): raise azimuth_step_deg"
+            )
         if self.min_range >= self.max_range:
             raise ValueError(f"min_range ({self.min_range}) must be below max_range")
         for field in ("range_noise_std", "intensity_noise_std", "mount_height", "min_return"):

@@ -9,6 +9,10 @@ import numpy as np
 GroundFn = Callable[[np.ndarray, np.ndarray], np.ndarray]
 
 
+_MAX_FRAMES = 1_000_000
+"""Frames Trajectory.frames returns at most (a millimetre apart on a 1 km path)."""
+
+
 class Trajectory:
     """A drive along a 2-D path on the ground; poses are exact functions of the arc length.
 
@@ -105,6 +109,11 @@ class Trajectory:
         """Arc lengths of scans taken every ``spacing`` metres from ``start`` to the end."""
         if not spacing > 0:
             raise ValueError(f"spacing must be positive, got {spacing}")
+        if (self.length - start) / spacing > _MAX_FRAMES:  # 1e-12 m asked for 484 TiB
+            raise ValueError(
+                f"spacing {spacing} m gives more than {_MAX_FRAMES} frames on a "
+                f"{self.length:.1f} m path"
+            )
         return np.arange(start, self.length + 1e-9, spacing)
 
 
