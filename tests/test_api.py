@@ -54,7 +54,7 @@ def test_core_outputs_satisfy_the_checks_they_skip():
     assert picked.positions.flags.c_contiguous and len(picked) == int(s.valid.sum())
     try:
         s.select(np.ones(3, dtype=bool))
-    except IndexError as exc:
+    except ValueError as exc:
         assert "boolean index" in str(exc)
     else:
         raise AssertionError("a mask of the wrong length was accepted")
@@ -91,6 +91,37 @@ def test_surfels_transform_and_select():
     np.testing.assert_array_equal(moved.radii, s.radii)
     sub = s.select(s.valid)
     assert len(sub) == s.valid.sum() and repr(sub).startswith("Surfels(M=")
+    assert len(s.select([])) == 0 and len(s.select([-1, 0])) == 2
+    np.testing.assert_array_equal(s.select([-1]).positions, s.positions[-1:])
+
+
+@pytest.mark.parametrize(
+    ("index", "error", "words"),
+    [
+        (0, ValueError, "must be 1-D"),  # gave len 3: one row's coordinates as three surfels
+        (np.array([[0, 1], [2, 3]]), ValueError, "must be 1-D"),  # positions (2, 2, 3)
+        (np.ones(3, dtype=bool), ValueError, "boolean index has shape"),
+        ([0.5], TypeError, "integers or booleans"),
+        ([10**6], IndexError, "outside"),
+    ],
+)
+def test_surfels_select_refuses_what_is_not_a_row_index(index, error, words):
+    s = surfelcore.make_surfels(np.random.default_rng(18).normal(8, 2, (2000, 3)), k=4)
+    with pytest.raises(error, match=words):
+        s.select(index)
+
+
+def test_surfels_valid_must_be_a_mask_of_one_per_surfel():
+    s = surfelcore.make_surfels(np.random.default_rng(18).normal(8, 2, (2000, 3)), k=4)
+    m = len(s)
+    with pytest.raises(ValueError, match=rf"valid must have shape \({m},\)"):
+        surfelcore.Surfels(s.positions, s.normals, s.radii, valid=np.ones((m, 3), bool))
+    with pytest.raises(TypeError, match="valid must be a boolean"):
+        surfelcore.Surfels(s.positions, s.normals, s.radii, valid=np.full(m, "no"))
+    with pytest.raises(TypeError, match="valid must be a boolean"):
+        surfelcore.Surfels(s.positions, s.normals, s.radii, valid=np.full(m, 0.5))
+    zero_one = surfelcore.Surfels(s.positions, s.normals, s.radii, valid=np.arange(m) % 2)
+    assert zero_one.valid.dtype == bool and zero_one.valid.sum() == m // 2
 
 
 def test_import_is_light():

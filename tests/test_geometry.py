@@ -69,3 +69,24 @@ def test_check_pose_refuses(bad, message):
 def test_axis_must_be_non_zero():
     with pytest.raises(ValueError, match="axis"):
         g.axis_angle_matrix([0, 0, 0], 10.0)
+
+
+def test_pose_helpers_refuse_what_they_would_broadcast_or_truncate():
+    """pose_matrix(I, [5]) gave t = (5, 5, 5); transform_points of integer points truncated the
+    moved coordinates; invert_pose of a scale returned a wrong inverse."""
+    with pytest.raises(ValueError, match=r"t \(3,\)"):
+        g.pose_matrix(np.eye(3), [5.0])
+    with pytest.raises(ValueError, match=r"R must be \(3, 3\)"):
+        g.pose_matrix(2.0, [0.0, 0.0, 0.0])
+    T = g.pose_matrix(g.axis_angle_matrix([0, 0, 1], 30.0), [0.5, 0.0, 0.0])
+    moved = g.transform_points(T, np.array([[1, 2, 3]]))
+    assert moved.dtype == np.float64
+    np.testing.assert_allclose(moved, g.transform_points(T, np.array([[1.0, 2.0, 3.0]])))
+    assert g.transform_points(T, np.ones((2, 3), np.float32)).dtype == np.float32
+    with pytest.raises(ValueError, match="points must be"):
+        g.transform_points(T, np.ones((2, 2)))
+    with pytest.raises(ValueError, match="T must be a 4x4"):
+        g.transform_points(np.eye(3), np.ones((2, 3)))
+    with pytest.raises(ValueError, match="T must be rigid"):
+        g.invert_pose(np.diag([2.0, 2.0, 2.0, 1.0]))
+    np.testing.assert_allclose(g.invert_pose(T) @ T, np.eye(4), atol=1e-12)

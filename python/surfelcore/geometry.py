@@ -77,16 +77,20 @@ def random_rotation(rng: np.random.Generator, max_angle_deg: float = 180.0) -> n
 
 
 def pose_matrix(R: object, t: object) -> np.ndarray:
-    """The (4, 4) float64 pose of a rotation and a translation."""
+    """The (4, 4) float64 pose of a (3, 3) rotation and a (3,) translation."""
+    R, t = np.asarray(R, dtype=np.float64), np.asarray(t, dtype=np.float64)
+    if R.shape != (3, 3) or t.shape != (3,):  # not broadcast: t = [5] meant (5, 5, 5)
+        raise ValueError(f"R must be (3, 3) and t (3,), got {R.shape} and {t.shape}")
     T = np.eye(4)
-    T[:3, :3] = np.asarray(R, dtype=np.float64)
-    T[:3, 3] = np.asarray(t, dtype=np.float64)
+    T[:3, :3] = R
+    T[:3, 3] = t
     return T
 
 
 def invert_pose(T: object) -> np.ndarray:
-    """Inverse of a rigid pose: ``(R^T, -R^T t)`` (exact, unlike a general matrix inverse)."""
-    T = np.asarray(T, dtype=np.float64)
+    """Inverse of a rigid pose: ``(R^T, -R^T t)`` (exact, unlike a general matrix inverse);
+    ``ValueError`` for a matrix that is not one (its inverse would be wrong)."""
+    T = check_pose(T, "T")
     R, t = T[:3, :3], T[:3, 3]
     return pose_matrix(R.T, -R.T @ t)
 
@@ -107,10 +111,17 @@ def check_pose(T: object, name: str = "T", atol: float = 1e-5) -> np.ndarray:
 def transform_points(T: object, points: np.ndarray) -> np.ndarray:
     """Apply a 4x4 pose to the xyz columns of (N, 3+) points; extra columns are kept.
 
-    Computed in float64; returned in the input's dtype.
+    Computed in float64; returned in the input's floating dtype (float64 for integer input,
+    which would otherwise truncate the moved coordinates).
     """
     T = np.asarray(T, dtype=np.float64)
     p = np.asarray(points)
+    if T.shape != (4, 4):
+        raise ValueError(f"T must be a 4x4 matrix, got shape {T.shape}")
+    if p.ndim != 2 or p.shape[1] < 3:
+        raise ValueError(f"points must be (N, 3+), got shape {p.shape}")
+    if p.dtype.kind != "f":
+        p = p.astype(np.float64)
     xyz = p[:, :3].astype(np.float64) @ T[:3, :3].T + T[:3, 3]
     out = p.copy()
     out[:, :3] = xyz

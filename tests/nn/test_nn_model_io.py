@@ -103,6 +103,26 @@ def test_save_rejects_bad_arguments(tmp_path):
         save_model(torch.nn.Linear(2, 2), tmp_path / "x.pt")  # type: ignore[arg-type]
     with pytest.raises(TypeError, match="metadata"):
         save_model(small_net(), tmp_path / "x.pt", {"bad": object()})
+    with pytest.raises(TypeError, match="metadata"):  # NaN is no JSON
+        save_model(small_net(), tmp_path / "x.pt", {"loss": float("nan")})
+    with pytest.raises(ValueError, match="is a folder"):  # wrote "<folder>.pt" beside it
+        save_model(small_net(), tmp_path)
+    (tmp_path / "w.pt").mkdir()
+    with pytest.raises(ValueError, match="is a folder"):  # torch's "Is a directory" before
+        save_model(small_net(), tmp_path / "w")
+    with pytest.raises(ValueError, match="must name a file"):
+        save_model(small_net(), "")
+
+
+def test_save_keeps_dotted_names(tmp_path):
+    """ "model.v1" and "model.v2" both became model.pt, the second overwriting the first."""
+    net = small_net()
+    names = {save_model(net, tmp_path / n).name for n in ("model.v1", "model.v2", "v-0.6.3")}
+    assert names == {"model.v1.pt", "model.v2.pt", "v-0.6.3.pt"}
+    for name in names:
+        loaded = load_model(tmp_path / name)  # each with its own sidecar
+        assert loaded.config.digest() == net.config.digest()
+    assert save_model(net, tmp_path / "m.PTH").name == "m.pt"
 
 
 def test_bundled_weights_are_looked_up_as_package_resources(monkeypatch):

@@ -68,6 +68,20 @@ def _as_path(value: object, name: str) -> Path:
     return Path(value)
 
 
+def _weights_path(path: Path) -> Path:
+    """``path`` with the ``.pt`` suffix: a ``.pt``/``.pth`` suffix is replaced, anything else
+    kept and ``.pt`` appended ("model.v1" and "model.v2" both became "model.pt", and
+    "surfelregnet-0.6.3" became "surfelregnet-0.6.pt")."""
+    if not path.name or path.name in (".", ".."):
+        raise ValueError(f"path must name a file, got {str(path)!r}")
+    if path.is_dir():
+        raise ValueError(f"path {str(path)!r} is a folder; name the weights file in it")
+    out = path.with_suffix(".pt") if path.suffix.lower() in (".pt", ".pth") else Path(f"{path}.pt")
+    if out.is_dir():
+        raise ValueError(f"path: {str(out)!r} is a folder, not a weights file")
+    return out
+
+
 def save_model(
     model: SurfelRegNet, path: str | os.PathLike[str], metadata: dict[str, Any] | None = None
 ) -> Path:
@@ -77,7 +91,8 @@ def save_model(
     ----------
     model : surfelcore.nn.SurfelRegNet
     path : str or os.PathLike
-        Target file; the suffix is forced to ``.pt``. Parent folders are created.
+        Target file: a ``.pt`` or ``.pth`` suffix becomes ``.pt``, any other name gets ``.pt``
+        appended (``"model.v1"`` -> ``model.v1.pt``). Parent folders are created.
     metadata : dict, optional
         JSON-serialisable training information (data set, steps, metrics...).
 
@@ -101,11 +116,11 @@ def save_model(
     metadata = {} if metadata is None else metadata
     if not isinstance(metadata, dict):
         raise TypeError(f"metadata must be a dict, got {type(metadata).__name__}")
-    try:
-        metadata = json.loads(json.dumps(metadata))
+    try:  # NaN is no JSON: the sidecar would hold a token strict readers refuse
+        metadata = json.loads(json.dumps(metadata, allow_nan=False))
     except (TypeError, ValueError) as exc:
         raise TypeError(f"metadata must be JSON-serialisable: {exc}") from None
-    path = _as_path(path, "path").with_suffix(".pt")
+    path = _weights_path(_as_path(path, "path"))
     path.parent.mkdir(parents=True, exist_ok=True)
     config = model.config.to_dict()
     state = {k: v.detach().cpu().clone() for k, v in model.state_dict().items()}

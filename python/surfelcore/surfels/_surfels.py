@@ -112,7 +112,14 @@ class Surfels:
             self.intensity = _float32_rows(self.intensity, "intensity", None)
         if self.valid is None:
             self.valid = np.ones(m, dtype=bool)
-        self.valid = np.ascontiguousarray(self.valid, dtype=bool)
+        valid = np.asarray(self.valid)
+        if valid.dtype.kind in "iu" and np.all((valid == 0) | (valid == 1)):
+            valid = valid.astype(bool)  # a 0/1 mask
+        if valid.dtype != bool:  # strings, NaN and 0.5 were all cast to True
+            raise TypeError(f"valid must be a boolean (or 0/1) array, got dtype {valid.dtype}")
+        if valid.ndim != 1:
+            raise ValueError(f"valid must have shape ({m},), got {valid.shape}")
+        self.valid = np.ascontiguousarray(valid)
         for name in ("normals", "radii", "intensity", "valid"):
             arr = getattr(self, name)
             if arr is not None and len(arr) != m:
@@ -171,10 +178,33 @@ class Surfels:
         return np.where(self.valid, self.weights, np.float32(0.0))
 
     def select(self, index: np.ndarray) -> Surfels:
-        """A new Surfels with the rows picked by an index or boolean mask."""
-        index = np.asarray(index)
-        if index.dtype == bool and index.shape != (len(self),):
-            raise IndexError(f"boolean index has shape {index.shape}, expected ({len(self)},)")
+        """A new Surfels with the rows picked by a 1-D integer index or an (M,) boolean mask.
+
+        Raises
+        ------
+        TypeError
+            ``index`` holds neither integers nor booleans.
+        ValueError
+            ``index`` is not 1-D (a scalar picked a row's three coordinates as three
+            "surfels"), or a mask of the wrong length.
+        IndexError
+            An integer outside [-M, M).
+        """
+        try:
+            index = np.asarray(index)
+        except ValueError:  # ragged
+            raise ValueError("index must be a 1-D integer index or boolean mask") from None
+        if index.ndim != 1:
+            raise ValueError(f"index must be 1-D (an integer index or a mask), got {index.shape}")
+        if index.size == 0:
+            index = index.astype(np.intp)  # [] is float64 to NumPy
+        if index.dtype == bool:
+            if index.shape != (len(self),):
+                raise ValueError(f"boolean index has shape {index.shape}, expected ({len(self)},)")
+        elif index.dtype.kind not in "iu":
+            raise TypeError(f"index must hold integers or booleans, got {index.dtype}")
+        elif len(index) and not -len(self) <= int(index.min()) <= int(index.max()) < len(self):
+            raise IndexError(f"index holds rows outside [-{len(self)}, {len(self)})")
         return Surfels._trusted(
             np.ascontiguousarray(self.positions[index]),
             np.ascontiguousarray(self.normals[index]),
