@@ -69,7 +69,7 @@ RUNTIME_ERRORS = [
     (["train", "--config", "{d}/broken.toml"], "train", "broken.toml: not valid TOML"),
     (["train", "--config", "{d}/fast.toml"], "train", "key 'lr' must be a number, got 'fast'"),
     (["train", "--config", "{d}/unknown.toml"], "train", "unknown key 'bogus'"),
-    (["train", "--config", "{d}/steps0.toml"], "train", "TrainConfig.steps must be a positive"),
+    (["train", "--config", "{d}/steps0.toml"], "train", "TrainConfig.steps must lie in [1, "),
     (
         ["train", "--config", "{d}/model.toml"],
         "train",

@@ -166,6 +166,38 @@ def test_config_validation_and_files(tmp_path):
     assert c.digest() == c.with_overrides(out_dir="elsewhere").digest() != TrainConfig().digest()
 
 
+@pytest.mark.parametrize(
+    ("change", "words"),
+    [
+        ({"weight_decay": float("nan")}, "weight_decay must lie in"),
+        ({"warmup_steps": 0.5}, "warmup_steps must be an integer"),  # doubled the first lr
+        ({"seed": -1}, "seed must lie in"),
+        ({"sensor": "nope"}, "TrainConfig.sensor: sensor must be one of"),
+        ({"lr": float("inf")}, "lr must lie in"),
+        ({"lr": True}, "lr must be a number"),
+        ({"rotate_target": "no"}, "rotate_target must be a bool"),
+        ({"max_translation": float("nan")}, "max_translation must lie in"),
+        ({"azimuth_step_deg": -1.0}, "azimuth_step_deg must lie in"),
+        ({"model": {"num_points": 0}}, "TrainConfig.model: ModelConfig.num_points"),
+        ({"model": {"bogus": 1}}, "TrainConfig.model: unknown ModelConfig keys"),
+        ({"model": "abc"}, "model must be a table"),  # AttributeError before
+        ({"init_weights": 5}, "init_weights must be a non-empty string"),
+        ({"threads": 10**6}, "threads must lie in"),  # the core's own bound
+    ],
+)
+def test_config_refuses_what_would_fail_late_or_never(change, words):
+    """Each was accepted, and failed after the pairs were simulated, or silently trained with
+    it (NaN weight decay, half a warmup step)."""
+    with pytest.raises(ValueError, match=words):
+        TrainConfig(**change)
+
+
+def test_config_stores_plain_numbers():
+    c = TrainConfig(steps=np.int64(5), lr=np.float32(0.5), max_translation=2)
+    assert type(c.steps) is int and type(c.lr) is float and type(c.max_translation) is float
+    assert c.digest()  # JSON: NumPy scalars broke it
+
+
 def test_random_rotation_is_proper_and_bounded():
     rng = np.random.default_rng(0)
     for limit in (5.0, 90.0, 180.0):

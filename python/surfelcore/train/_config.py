@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import hashlib
 import json
+import math
+import numbers
 import tomllib
 from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
@@ -12,6 +14,39 @@ from typing import Any
 __all__ = ["PAIR_SOURCES", "TrainConfig", "load_config"]
 
 PAIR_SOURCES: tuple[str, ...] = ("sim-kitti", "sim-mixed")
+
+# Inclusive integer ranges of TrainConfig's int fields ("threads": up to max_threads()).
+_INT_RANGES: dict[str, tuple[int, int]] = {
+    "steps": (1, 10**9),
+    "batch_size": (1, 4096),
+    "warmup_steps": (0, 10**9),
+    "seed": (0, 2**63 - 1),
+    "train_pairs": (1, 10**7),
+    "val_pairs": (1, 10**6),
+    "val_every": (1, 10**9),
+    "checkpoint_every": (1, 10**9),
+    "log_every": (1, 10**9),
+    "threads": (1, 256),
+}
+# (low, high, low included) of the float fields; each must also be finite.
+_FLOAT_RANGES: dict[str, tuple[float, float, bool]] = {
+    "lr": (0.0, 10.0, False),
+    "weight_decay": (0.0, 10.0, True),
+    "grad_clip": (0.0, 1e6, False),
+    "rotation_weight": (0.0, 1e6, True),
+    "huber_delta": (0.0, 1e3, False),
+    "residual_weight": (0.0, 1e6, True),
+    "azimuth_step_deg": (0.0, 90.0, False),
+    "voxel_size": (1e-3, 100.0, True),
+    "indoor_voxel_ratio": (0.0, 1.0, False),
+    "max_rotation_deg": (0.0, 180.0, True),
+    "max_translation": (0.0, 1e4, True),
+    "dropout": (0.0, 0.999, True),
+    "range_noise": (0.0, 10.0, True),
+    "crop_prob": (0.0, 0.999, True),
+}
+_STRS = ("out_dir", "sensor", "pairs", "point_loss")
+_OPTIONAL_STRS = ("cache_dir", "kitti_root", "init_weights")
 """Values of :attr:`TrainConfig.pairs`."""
 
 
@@ -117,33 +152,64 @@ class TrainConfig:
     init_weights: str | None = None
 
     def __post_init__(self) -> None:
-        for name in (
-            "steps",
-            "batch_size",
-            "train_pairs",
-            "val_pairs",
-            "val_every",
-            "checkpoint_every",
-            "log_every",
-            "threads",
-        ):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-                raise ValueError(f"TrainConfig.{name} must be a positive integer, got {value!r}")
+        # A config comes from a file: every field is checked here, by its kind, and stored as
+        # a plain Python value (NumPy scalars broke the JSON digest; NaN weight_decay, a
+        # warmup of 0.5 steps or sensor="nope" were accepted and failed late or never).
+        for f in fields(self):
+            name, value = f.name, getattr(self, f.name)
+            where = f"TrainConfig.{name}"
+            if name in _INT_RANGES:
+                lo, hi = _INT_RANGES[name]
+                if name == "threads":
+                    from ..surfels._validation import max_threads  # the core's own bound
+
+                    hi = max_threads()
+                if isinstance(value, bool) or not isinstance(value, numbers.Integral):
+                    raise ValueError(f"{where} must be an integer, got {value!r}")
+                if not lo <= value <= hi:
+                    raise ValueError(f"{where} must lie in [{lo}, {hi}], got {value!r}")
+                object.__setattr__(self, name, int(value))
+            elif name in _FLOAT_RANGES:
+                if value is None and name == "azimuth_step_deg":
+                    continue
+                lo, hi, low_included = _FLOAT_RANGES[name]
+                if isinstance(value, bool) or not isinstance(value, numbers.Real):
+                    raise ValueError(f"{where} must be a number, got {value!r}")
+                value = float(value)
+                inside = (lo <= value if low_included else lo < value) and value <= hi
+                if not (math.isfinite(value) and inside):
+                    bracket = "[" if low_included else "("
+                    raise ValueError(f"{where} must lie in {bracket}{lo:g}, {hi:g}], got {value}")
+                object.__setattr__(self, name, value)
+            elif name in _OPTIONAL_STRS or name in _STRS:
+                if value is None and name in _OPTIONAL_STRS:
+                    continue
+                if not isinstance(value, str) or (name in _STRS and not value.strip()):
+                    raise ValueError(f"{where} must be a non-empty string, got {value!r}")
+        if not isinstance(self.rotate_target, bool):
+            raise ValueError(
+                f"TrainConfig.rotate_target must be a bool, got {self.rotate_target!r}"
+            )
         if self.pairs not in PAIR_SOURCES:
             raise ValueError(f"TrainConfig.pairs must be one of {PAIR_SOURCES}: {self.pairs!r}")
-        if not 0.0 < self.indoor_voxel_ratio <= 1.0:
-            raise ValueError("TrainConfig.indoor_voxel_ratio must lie in (0, 1]")
-        for name in ("lr", "huber_delta", "voxel_size", "grad_clip"):
-            if not getattr(self, name) > 0:
-                raise ValueError(f"TrainConfig.{name} must be positive")
-        for name in ("dropout", "crop_prob"):
-            if not 0.0 <= getattr(self, name) < 1.0:
-                raise ValueError(f"TrainConfig.{name} must lie in [0, 1)")
         if self.point_loss not in ("huber", "l1", "l2"):
             raise ValueError(f"TrainConfig.point_loss must be huber, l1 or l2: {self.point_loss!r}")
-        if not 0.0 <= self.max_rotation_deg <= 180.0:
-            raise ValueError("TrainConfig.max_rotation_deg must lie in [0, 180]")
+        from ..sim import get_sensor
+
+        try:
+            get_sensor(self.sensor)
+        except (TypeError, ValueError) as exc:
+            raise ValueError(f"TrainConfig.sensor: {exc}") from None
+        if not isinstance(self.model, dict):
+            raise ValueError(
+                f"TrainConfig.model must be a table of ModelConfig fields, got {self.model!r}"
+            )
+        from ..nn._config import ModelConfig
+
+        try:
+            ModelConfig.from_dict(self.model)  # checked now, not after the pairs are simulated
+        except (TypeError, ValueError) as exc:
+            raise ValueError(f"TrainConfig.model: {exc}") from None
 
     @property
     def correspondence_head(self) -> bool:
