@@ -90,3 +90,18 @@ def test_pose_helpers_refuse_what_they_would_broadcast_or_truncate():
     with pytest.raises(ValueError, match="T must be rigid"):
         g.invert_pose(np.diag([2.0, 2.0, 2.0, 1.0]))
     np.testing.assert_allclose(g.invert_pose(T) @ T, np.eye(4), atol=1e-12)
+
+
+def test_angles_and_random_rotations_are_checked():
+    with pytest.raises(ValueError, match="angle_deg must be finite"):
+        g.axis_angle_matrix([0, 0, 1], float("nan"))
+    with pytest.raises(TypeError, match="angle_deg must be a number"):
+        g.axis_angle_matrix([0, 0, 1], "30")
+    with pytest.raises(ValueError, match=r"max_angle_deg must lie in \[0, 180\]"):
+        g.random_rotation(np.random.default_rng(0), float("nan"))  # OverflowError before
+    with pytest.raises(TypeError, match="rng must be a numpy.random.Generator"):
+        g.random_rotation(0)  # type: ignore[arg-type]
+    with pytest.raises(ValueError, match="must be finite"):  # "got shape (4, 4)" before
+        g.check_pose(np.full((4, 4), np.nan))
+    with pytest.raises(ValueError, match="T must be a 4x4 matrix of numbers"):
+        g.check_pose("x")

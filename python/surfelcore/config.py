@@ -79,7 +79,67 @@ class RefineConfig:
     min_correspondences: int = 30
     """Fewer weighted pairs than this: stop with converged=False (the pose is kept)."""
 
+    def __post_init__(self) -> None:
+        # A config is user input, checked when it is built (the errors name the field);
+        # refine_pose applies its keywords with dataclasses.replace, so the same checks name
+        # them too. Values are stored as plain floats and ints.
+        from .surfels._validation import INT_MAX, angle_deg, choice, integer, positive_float
 
+        def put(name: str, value: object) -> None:
+            object.__setattr__(self, name, value)
+
+        max_d = positive_float(self.max_correspondence_distance, "max_correspondence_distance")
+        put("max_correspondence_distance", max_d)
+        put("max_iterations", integer(self.max_iterations, "max_iterations", 0, INT_MAX))
+        put("residual", choice(self.residual, "residual", REFINE_RESIDUALS))
+        put("kernel", choice(self.kernel, "kernel", REFINE_KERNELS))
+        scale = positive_float(self.kernel_scale, "kernel_scale")
+        if scale > max_d:
+            raise ValueError(
+                f"kernel_scale ({scale}) must not exceed max_correspondence_distance ({max_d})"
+            )
+        put("kernel_scale", scale)
+        if self.kernel_scale_initial is not None:
+            start = positive_float(self.kernel_scale_initial, "kernel_scale_initial")
+            if not scale <= start <= max_d:
+                raise ValueError(
+                    f"kernel_scale_initial ({self.kernel_scale_initial}) must lie between "
+                    f"kernel_scale ({scale}) and max_correspondence_distance ({max_d})"
+                )
+            put("kernel_scale_initial", start)
+        anneal = positive_float(self.kernel_anneal, "kernel_anneal")
+        if anneal > 1.0:
+            raise ValueError(f"kernel_anneal must lie in (0, 1], got {self.kernel_anneal}")
+        put("kernel_anneal", anneal)
+        put(
+            "max_normal_angle_deg",
+            angle_deg(self.max_normal_angle_deg, "max_normal_angle_deg", 90.0),
+        )
+        eps = positive_float(self.plane_epsilon, "plane_epsilon")
+        if eps > 1.0:
+            raise ValueError(f"plane_epsilon must lie in (0, 1], got {self.plane_epsilon}")
+        put("plane_epsilon", eps)
+        put("inlier_distance", positive_float(self.inlier_distance, "inlier_distance"))
+        put(
+            "rotation_epsilon_deg",
+            angle_deg(self.rotation_epsilon_deg, "rotation_epsilon_deg", 180.0),
+        )
+        trans_eps = self.translation_epsilon
+        if isinstance(trans_eps, bool) or not isinstance(trans_eps, numbers.Real):
+            raise TypeError(f"translation_epsilon must be a number, got {type(trans_eps).__name__}")
+        if not (math.isfinite(trans_eps) and trans_eps >= 0.0):
+            raise ValueError(f"translation_epsilon must be finite and >= 0, got {trans_eps}")
+        put("translation_epsilon", float(trans_eps))
+        put(
+            "min_correspondences",
+            integer(self.min_correspondences, "min_correspondences", 6, INT_MAX),
+        )
+
+
+REFINE_RESIDUALS = ("point_to_plane", "symmetric", "plane_to_plane")
+"""Values of :attr:`RefineConfig.residual`."""
+REFINE_KERNELS = ("none", "huber", "geman_mcclure")
+"""Values of :attr:`RefineConfig.kernel`."""
 SEARCH_MODES = ("auto", "never", "fallback", "always")
 """Values of :attr:`RegisterConfig.search`."""
 NETWORK_PRECISIONS = ("auto", "float32", "bfloat16")

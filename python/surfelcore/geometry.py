@@ -16,6 +16,9 @@ True
 
 from __future__ import annotations
 
+import math
+import numbers
+
 import numpy as np
 
 __all__ = [
@@ -66,13 +69,23 @@ def axis_angle_matrix(axis: object, angle_deg: float) -> np.ndarray:
     if not n > 0 or not np.isfinite(n):
         raise ValueError(f"axis must be a finite non-zero 3-vector, got {axis!r}")
     a = a / n
-    th = np.deg2rad(angle_deg)
+    if isinstance(angle_deg, bool) or not isinstance(angle_deg, numbers.Real):
+        raise TypeError(f"angle_deg must be a number, got {type(angle_deg).__name__}")
+    if not math.isfinite(angle_deg):
+        raise ValueError(f"angle_deg must be finite, got {angle_deg}")
+    th = np.deg2rad(float(angle_deg))
     K = np.array([[0, -a[2], a[1]], [a[2], 0, -a[0]], [-a[1], a[0], 0]])
     return np.eye(3) + np.sin(th) * K + (1 - np.cos(th)) * (K @ K)
 
 
 def random_rotation(rng: np.random.Generator, max_angle_deg: float = 180.0) -> np.ndarray:
     """A rotation about a uniformly random axis by an angle uniform in [0, max_angle_deg]."""
+    if not isinstance(rng, np.random.Generator):
+        raise TypeError(f"rng must be a numpy.random.Generator, got {type(rng).__name__}")
+    if isinstance(max_angle_deg, bool) or not isinstance(max_angle_deg, numbers.Real):
+        raise TypeError(f"max_angle_deg must be a number, got {type(max_angle_deg).__name__}")
+    if not 0.0 <= max_angle_deg <= 180.0:  # NaN too
+        raise ValueError(f"max_angle_deg must lie in [0, 180], got {max_angle_deg}")
     return axis_angle_matrix(rng.normal(size=3), rng.uniform(0.0, max_angle_deg))
 
 
@@ -97,9 +110,14 @@ def invert_pose(T: object) -> np.ndarray:
 
 def check_pose(T: object, name: str = "T", atol: float = 1e-5) -> np.ndarray:
     """A finite rigid (4, 4) float64 pose, or ``ValueError`` naming ``name``."""
-    arr = np.asarray(T, dtype=np.float64)
-    if arr.shape != (4, 4) or not np.all(np.isfinite(arr)):
-        raise ValueError(f"{name} must be a finite 4x4 matrix, got shape {arr.shape}")
+    try:
+        arr = np.asarray(T, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be a 4x4 matrix of numbers") from None
+    if arr.shape != (4, 4):
+        raise ValueError(f"{name} must be a 4x4 matrix, got shape {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        raise ValueError(f"{name} must be finite (it holds NaN or Inf)")
     R = arr[:3, :3]
     if not np.allclose(R.T @ R, np.eye(3), atol=atol) or np.linalg.det(R) <= 0:
         raise ValueError(f"{name} must be rigid (orthonormal rotation, det +1)")

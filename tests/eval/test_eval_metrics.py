@@ -150,3 +150,39 @@ def test_summarize_hand_made_records():
     assert s["time_mean"] == pytest.approx(0.25) and s["time_median"] == pytest.approx(0.25)
     empty = summarize([])
     assert empty["pairs"] == 0 and math.isnan(empty["rr"])
+
+
+def test_metric_helpers_refuse_values_no_metric_gives():
+    """Negative errors counted as successes, a zero or NaN inlier threshold gave NaN, and
+    Thresholds took anything."""
+    from surfelcore.eval import Thresholds, fpfh_correspondences, inlier_f1
+
+    with pytest.raises(ValueError, match="re_deg must not be negative"):
+        is_success(-1.0, 0.1, 5.0, 0.6)
+    with pytest.raises(TypeError, match="te_m must be a number"):
+        is_success(1.0, None, 5.0, 0.6)  # type: ignore[arg-type]
+    with pytest.raises(ValueError, match="translation_m must be positive"):
+        is_success(1.0, 0.1, 5.0, float("nan"))
+    assert not is_success(float("nan"), 0.1, 5.0, 0.6)  # NaN stays a failure
+    with pytest.raises(ValueError, match="Thresholds.rotation_deg must be positive"):
+        Thresholds(-1.0)
+    with pytest.raises(TypeError, match="Thresholds.translation_m must be a number"):
+        Thresholds(5.0, "x")  # type: ignore[arg-type]
+    P = np.random.default_rng(0).normal(size=(10, 3))
+    for bad in (0.0, float("nan")):
+        with pytest.raises(ValueError, match="threshold must be positive"):
+            inlier_f1(P, P, np.eye(4), np.eye(4), threshold=bad)
+    cloud = np.random.default_rng(1).uniform(-10, 10, (2000, 3))
+    for kwargs, words in (
+        ({"voxel_size": 0.0}, "voxel_size must be positive"),
+        ({"voxel_size": float("nan")}, "voxel_size must be positive"),
+        ({"max_keypoints": -1}, "max_keypoints must be at least 1"),
+    ):
+        with pytest.raises(ValueError, match=words):
+            fpfh_correspondences(cloud, cloud, **kwargs)
+    with pytest.raises(ValueError, match="target must be a non-empty"):
+        fpfh_correspondences(cloud, np.zeros((0, 3)))
+    bad_cloud = cloud.copy()
+    bad_cloud[5] = np.nan
+    with pytest.raises(ValueError, match="source must be finite"):
+        fpfh_correspondences(bad_cloud, cloud)

@@ -137,6 +137,31 @@ def test_predict_on_surfels_gives_float64_rigid_poses():
         SurfelBatch.from_surfels([reordered, s], num_points=64)
 
 
+def test_predict_and_batches_refuse_what_they_used_to_clamp_or_truncate():
+    from surfelcore.data._synthetic import synthetic_scan
+
+    s = surfelcore.make_surfels(synthetic_scan(seed=0, azimuth_steps=256))
+    net = SurfelRegNet(tiny_config())
+    for bad in (0, -5, True, "3", 2.7):  # 0 and -5 became 1, 2.7 became 2, "3" was read
+        with pytest.raises(ValueError, match="top_k must be an integer"):
+            net.predict(s, s, top_k=bad)
+    assert len(net.predict(s, s, top_k=100).hypotheses) <= 60  # above 60: clipped, as documented
+    for bad in (0, "x", 1.5):
+        with pytest.raises(ValueError, match="workers must be 1 or 2"):
+            net.predict(s, s, workers=bad)
+    with pytest.raises(TypeError, match="dtype must be a floating"):  # int64 truncated positions
+        SurfelBatch.from_surfels(s, num_points=64, dtype=torch.int64)
+    with pytest.raises(TypeError, match="surfels must be a Surfels"):
+        SurfelBatch.from_surfels(5, num_points=64)  # type: ignore[arg-type]
+    batch = SurfelBatch.from_surfels(s, num_points=64)
+    with pytest.raises(TypeError, match=r"source must be torch.float32"):
+        net.predict(SurfelBatch(*(t.double() for t in batch)), batch)  # torch's RuntimeError
+    nan = batch.positions.clone()
+    nan[0, 3] = float("nan")
+    with pytest.raises(ValueError, match="target must be finite"):
+        net.predict(batch, batch._replace(positions=nan))
+
+
 @pytest.mark.slow
 def test_overfit_one_pair(dtype):
     if dtype != torch.float32:

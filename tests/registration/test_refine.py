@@ -500,6 +500,49 @@ def test_refine_params_defaults_are_refine_config():
     assert params.num_threads == 0  # every core
 
 
+@pytest.mark.parametrize(
+    ("change", "error", "words"),
+    [
+        ({"max_iterations": -1}, ValueError, "max_iterations must be at least 0"),
+        ({"max_iterations": 2.5}, TypeError, "max_iterations must be an integer"),
+        ({"kernel_scale": 5.0}, ValueError, "must not exceed max_correspondence_distance"),
+        ({"residual": "icp"}, ValueError, "residual must be one of"),
+        ({"kernel_scale_initial": 0.01}, ValueError, "kernel_scale_initial .* must lie between"),
+        ({"translation_epsilon": float("nan")}, ValueError, "translation_epsilon must be finite"),
+        ({"min_correspondences": 3}, ValueError, "min_correspondences must be at least 6"),
+    ],
+)
+def test_refine_config_is_checked_when_built(hdl32_pair, change, error, words):
+    """RefineConfig checked nothing when built (refine_pose did, at call time); one check now
+    serves both, so the keyword of the same name gets the same message."""
+    import dataclasses
+
+    from surfelcore.config import REFINE_DEFAULTS, RefineConfig
+
+    with pytest.raises(error, match=words):
+        RefineConfig(**change)
+    with pytest.raises(error, match=words):
+        dataclasses.replace(REFINE_DEFAULTS, **change)
+    src, tgt, _ = hdl32_pair
+    with pytest.raises(error, match=words):
+        surfelcore.refine_pose(src, tgt, **change)
+
+
+def test_refine_config_stores_plain_numbers_and_keywords_override_it(hdl32_pair):
+    import numpy as np
+
+    from surfelcore.config import RefineConfig
+
+    c = RefineConfig(max_iterations=np.int64(5), kernel_scale=np.float32(0.25))
+    assert type(c.max_iterations) is int and type(c.kernel_scale) is float
+    src, tgt, T = hdl32_pair
+    a = surfelcore.refine_pose(src, tgt, T, config=c, max_iterations=2)
+    b = surfelcore.refine_pose(
+        src, tgt, T, config=RefineConfig(max_iterations=2, kernel_scale=0.25)
+    )
+    assert a.iterations <= 2 and np.array_equal(a.transformation, b.transformation)
+
+
 def test_refine_params_repr_and_keywords():
     RefineParams = _core_params()
     p = RefineParams(residual="symmetric", kernel="none", max_iterations=7, num_threads=2)

@@ -242,3 +242,28 @@ def test_rejects_bad_input(scene):
         cast_scan("street", np.eye(4))  # type: ignore[arg-type]
     with pytest.raises(ValueError, match="scan"):
         write_bin("/dev/null", np.zeros((3, 3)))
+
+
+def test_sensor_and_trajectory_name_their_bad_values():
+    """numpy's "ufunc 'isfinite' not supported", an IndexError for a one-point path, a
+    ZeroDivisionError for sway_wavelength=0 and a NaN pose for s=NaN named nothing."""
+    from surfelcore.sim import Trajectory
+
+    for change, error, words in (
+        ({"azimuth_step_deg": "1"}, TypeError, "azimuth_step_deg must be a number"),
+        ({"azimuth_step_deg": True}, TypeError, "azimuth_step_deg must be a number"),
+        ({"dropout": None}, TypeError, "dropout must be a number"),
+        ({"elevations_deg": 5.0}, TypeError, "elevations_deg must be a sequence"),
+        ({"name": None}, ValueError, "name must be a non-empty string"),
+    ):
+        with pytest.raises(error, match=words):
+            HDL64E.replace(**change)
+    flat = lambda x, y: 0.0 * x  # noqa: E731
+    with pytest.raises(ValueError, match="two distinct points"):
+        Trajectory(np.zeros((3, 2)), flat)
+    with pytest.raises(ValueError, match="xy must be finite"):
+        Trajectory([[0.0, 0.0], [np.nan, 1.0]], flat)
+    with pytest.raises(ValueError, match="sway_wavelength must be positive"):
+        Trajectory([[0.0, 0.0], [1.0, 1.0]], flat, sway_wavelength=0.0)
+    with pytest.raises(ValueError, match="s must be finite"):
+        Trajectory([[0.0, 0.0], [10.0, 0.0]], flat).pose(float("nan"))

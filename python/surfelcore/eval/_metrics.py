@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+import numbers
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 
@@ -19,6 +21,15 @@ INLIER_THRESHOLD_M = 0.6
 """A correspondence is an inlier when the aligned points are closer than this (metres)."""
 
 
+def _positive(value: object, name: str) -> float:
+    """``value`` as a positive finite float, or TypeError / ValueError naming ``name``."""
+    if isinstance(value, bool) or not isinstance(value, numbers.Real):
+        raise TypeError(f"{name} must be a number, got {type(value).__name__}")
+    if not (math.isfinite(value) and value > 0):
+        raise ValueError(f"{name} must be positive and finite, got {value}")
+    return float(value)
+
+
 @dataclass(frozen=True)
 class Thresholds:
     """Success and inlier thresholds (degrees, metres) used for one pair."""
@@ -27,6 +38,10 @@ class Thresholds:
     translation_m: float = RR_TRANSLATION_M
     loose_translation_m: float = RR_LOOSE_TRANSLATION_M
     inlier_m: float = INLIER_THRESHOLD_M
+
+    def __post_init__(self) -> None:
+        for name in ("rotation_deg", "translation_m", "loose_translation_m", "inlier_m"):
+            _positive(getattr(self, name), f"Thresholds.{name}")
 
 
 OUTDOOR_THRESHOLDS = Thresholds()
@@ -89,7 +104,15 @@ def registration_errors(T_est: np.ndarray, T_gt: np.ndarray) -> tuple[float, flo
 
 
 def is_success(re_deg: float, te_m: float, rotation_deg: float, translation_m: float) -> bool:
-    """RE < rotation_deg and TE < translation_m (NaN: failure)."""
+    """RE < rotation_deg and TE < translation_m (NaN: failure; a negative error is no error
+    any metric here gives, so it is refused)."""
+    for value, name in ((re_deg, "re_deg"), (te_m, "te_m")):
+        if isinstance(value, bool) or not isinstance(value, numbers.Real):
+            raise TypeError(f"{name} must be a number, got {type(value).__name__}")
+        if value < 0:
+            raise ValueError(f"{name} must not be negative, got {value}")
+    _positive(rotation_deg, "rotation_deg")
+    _positive(translation_m, "translation_m")
     return bool(
         np.isfinite(re_deg) and np.isfinite(te_m) and re_deg < rotation_deg and te_m < translation_m
     )
@@ -126,6 +149,7 @@ def inlier_f1(
         NaN (all three) when no correspondence is a reference inlier (F1 is undefined; such
         pairs are left out of F1 means). Precision is 0 when nothing is predicted inlier.
     """
+    threshold = _positive(threshold, "threshold")  # 0 or NaN gave NaN silently
     P = np.asarray(source_points, dtype=np.float64)
     Q = np.asarray(target_points, dtype=np.float64)
     if P.ndim != 2 or P.shape[1] != 3 or P.shape != Q.shape:
@@ -171,6 +195,17 @@ def fpfh_correspondences(
     """
     from scipy.spatial import cKDTree
 
+    voxel_size = _positive(voxel_size, "voxel_size")  # Open3D's RuntimeError, or one match
+    if isinstance(max_keypoints, bool) or not isinstance(max_keypoints, numbers.Integral):
+        raise TypeError(f"max_keypoints must be an integer, got {type(max_keypoints).__name__}")
+    if max_keypoints < 1:
+        raise ValueError(f"max_keypoints must be at least 1, got {max_keypoints}")
+    for name, cloud in (("source", source), ("target", target)):
+        xyz = np.asarray(cloud)
+        if xyz.ndim != 2 or xyz.shape[1] < 3 or len(xyz) == 0:
+            raise ValueError(f"{name} must be a non-empty (N, 3+) array, got shape {xyz.shape}")
+        if not np.all(np.isfinite(xyz[:, :3])):
+            raise ValueError(f"{name} must be finite")
     ps, fs = _fpfh(source, voxel_size)
     pt, ft = _fpfh(target, voxel_size)
     rng = np.random.default_rng(seed)

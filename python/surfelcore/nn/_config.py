@@ -313,8 +313,8 @@ class ModelConfig:
                 "ModelConfig.head must be 'group', 'flatten' or 'correspondence', "
                 f"got {self.head!r}"
             )
-        if self.head == "correspondence":
-            self._check_correspondence()
+        # Checked whatever the head: the fields are part of every config's JSON and digest.
+        self._check_correspondence()
         if not self.attention and self.head == "flatten":
             raise ValueError(
                 "ModelConfig.attention=False needs head='group' (the flatten head sees the "

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import numbers
 import time
 from collections.abc import Sequence
 from concurrent.futures import ThreadPoolExecutor
@@ -99,7 +100,16 @@ class SurfelBatch(NamedTuple):
         ValueError
             When the clouds end up with different counts (fewer surfels than ``num_points``).
         """
-        items = [surfels] if isinstance(surfels, Surfels) else list(surfels)
+        if not (isinstance(dtype, torch.dtype) and dtype.is_floating_point):
+            raise TypeError(
+                f"dtype must be a floating torch.dtype, got {dtype!r}"
+            )  # int64 truncated
+        if isinstance(surfels, Surfels):
+            items = [surfels]
+        elif isinstance(surfels, Sequence) and all(isinstance(s, Surfels) for s in surfels):
+            items = list(surfels)
+        else:
+            raise TypeError("surfels must be a Surfels or a sequence of Surfels")
         if not items:
             raise ValueError("surfels is an empty sequence")
         picked = [network_input(s, num_points, ordered=ordered) for s in items]
@@ -520,12 +530,23 @@ class SurfelRegNet(nn.Module):
                 value.check(name)
                 if value.positions.shape[0] != 1:
                     raise ValueError(f"{name} must hold one cloud (B = 1) for predict")
+                if any(t.dtype != param.dtype for t in value):
+                    raise TypeError(
+                        f"{name} must be {param.dtype} like the model's weights, got "
+                        f"{value.positions.dtype}"
+                    )
+                if not all(bool(torch.isfinite(t).all()) for t in value):
+                    raise ValueError(f"{name} must be finite (positions, normals, weights)")
             else:
                 raise TypeError(
                     f"{name} must be Surfels or a SurfelBatch, got {type(value).__name__}"
                 )
             batches.append(value)
-        top_k = max(1, min(int(top_k), 60))
+        if isinstance(top_k, bool) or not isinstance(top_k, numbers.Integral) or top_k < 1:
+            raise ValueError(f"top_k must be an integer >= 1, got {top_k!r}")  # 0 became 1
+        top_k = min(int(top_k), 60)
+        if workers not in (1, 2) or isinstance(workers, bool):
+            raise ValueError(f"workers must be 1 or 2, got {workers!r}")
         timings: dict[str, float] = {}
         if self.config.head == "correspondence":
             out = self.correspond(batches[0], batches[1], timings, workers, precision)

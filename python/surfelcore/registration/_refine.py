@@ -2,8 +2,7 @@
 
 from __future__ import annotations
 
-import math
-import numbers
+import dataclasses
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -12,11 +11,8 @@ from .. import _core
 from ..config import REFINE_DEFAULTS, RefineConfig
 from ..surfels._make import as_surfels
 from ..surfels._surfels import Surfels
-from ..surfels._validation import _as_numeric_array, integer, positive_float
+from ..surfels._validation import _as_numeric_array
 from ..surfels._validation import num_threads as _num_threads
-
-_RESIDUALS = ("point_to_plane", "symmetric", "plane_to_plane")
-_KERNELS = ("none", "huber", "geman_mcclure")
 
 
 @dataclass(frozen=True)
@@ -105,23 +101,6 @@ def _pose(value: object, name: str) -> np.ndarray:
     return np.ascontiguousarray(T)
 
 
-def _choice(value: object, name: str, options: tuple[str, ...]) -> str:
-    if not isinstance(value, str):
-        raise TypeError(f"{name} must be a string, got {type(value).__name__}")
-    if value not in options:
-        raise ValueError(f"{name} must be one of {options}, got {value!r}")
-    return value
-
-
-def _angle_deg(value: object, name: str, upper: float) -> float:
-    if isinstance(value, bool) or not isinstance(value, numbers.Real):
-        raise TypeError(f"{name} must be a number, got {type(value).__name__}")
-    out = float(value)
-    if not (0.0 <= out <= upper):
-        raise ValueError(f"{name} must lie in [0, {upper}], got {value}")
-    return out
-
-
 _C_INT_MAX = 2**31 - 1  # the C++ fields are int (or size_t bounded alike)
 
 
@@ -135,11 +114,6 @@ def _c_int(value: int, name: str) -> int:
 def _weights(s: Surfels, weighted: bool) -> np.ndarray:
     w = s.weights if weighted else np.ones(len(s), dtype=np.float32)
     return np.ascontiguousarray(np.where(s.valid, w, 0.0), dtype=np.float32)
-
-
-def _given(value: object, default: object) -> object:
-    """An explicit keyword wins over the config's field (None: not given)."""
-    return default if value is None else value
 
 
 def refine_pose(
@@ -244,21 +218,6 @@ def refine_pose(
         config = REFINE_DEFAULTS
     elif not isinstance(config, RefineConfig):
         raise TypeError(f"config must be a RefineConfig, got {type(config).__name__}")
-    c = config
-    max_correspondence_distance = _given(max_correspondence_distance, c.max_correspondence_distance)
-    max_iterations = _given(max_iterations, c.max_iterations)
-    residual = _given(residual, c.residual)
-    kernel = _given(kernel, c.kernel)
-    kernel_scale = _given(kernel_scale, c.kernel_scale)
-    kernel_anneal = _given(kernel_anneal, c.kernel_anneal)
-    kernel_scale_initial = _given(kernel_scale_initial, c.kernel_scale_initial)
-    max_normal_angle_deg = _given(max_normal_angle_deg, c.max_normal_angle_deg)
-    plane_epsilon = _given(plane_epsilon, c.plane_epsilon)
-    inlier_distance = _given(inlier_distance, c.inlier_distance)
-    rotation_epsilon_deg = _given(rotation_epsilon_deg, c.rotation_epsilon_deg)
-    translation_epsilon = _given(translation_epsilon, c.translation_epsilon)
-    min_correspondences = _given(min_correspondences, c.min_correspondences)
-
     nt = _c_int(_num_threads(num_threads), "num_threads")
     src = as_surfels(source, "source", nt)
     prepared = target if isinstance(target, PreparedTarget) else None
@@ -276,40 +235,28 @@ def refine_pose(
         T0 = np.stack([_pose(T, f"initial[{k}]") for k, T in enumerate(starts)])
     else:
         T0 = _pose(initial, "initial")[None]
-    max_d = positive_float(max_correspondence_distance, "max_correspondence_distance")
-    iters = _c_int(integer(max_iterations, "max_iterations", 0), "max_iterations")
-    residual = _choice(residual, "residual", _RESIDUALS)
-    kernel = _choice(kernel, "kernel", _KERNELS)
-    scale = positive_float(kernel_scale, "kernel_scale")
-    if scale > max_d:
-        raise ValueError(
-            f"kernel_scale ({scale}) must not exceed max_correspondence_distance ({max_d})"
+    # The keywords given override the config's fields; RefineConfig checks the result (its
+    # messages name the field, which is the keyword's name).
+    overrides = {
+        name: value
+        for name, value in (
+            ("max_correspondence_distance", max_correspondence_distance),
+            ("max_iterations", max_iterations),
+            ("residual", residual),
+            ("kernel", kernel),
+            ("kernel_scale", kernel_scale),
+            ("kernel_anneal", kernel_anneal),
+            ("kernel_scale_initial", kernel_scale_initial),
+            ("max_normal_angle_deg", max_normal_angle_deg),
+            ("plane_epsilon", plane_epsilon),
+            ("inlier_distance", inlier_distance),
+            ("rotation_epsilon_deg", rotation_epsilon_deg),
+            ("translation_epsilon", translation_epsilon),
+            ("min_correspondences", min_correspondences),
         )
-    start_scale = (
-        max_d
-        if kernel_scale_initial is None
-        else positive_float(kernel_scale_initial, "kernel_scale_initial")
-    )
-    if not scale <= start_scale <= max_d:
-        raise ValueError(
-            f"kernel_scale_initial ({kernel_scale_initial}) must lie between kernel_scale "
-            f"({scale}) and max_correspondence_distance ({max_d})"
-        )
-    anneal = positive_float(kernel_anneal, "kernel_anneal")
-    if anneal > 1.0:
-        raise ValueError(f"kernel_anneal must lie in (0, 1], got {kernel_anneal}")
-    normal_angle = _angle_deg(max_normal_angle_deg, "max_normal_angle_deg", 90.0)
-    eps = positive_float(plane_epsilon, "plane_epsilon")
-    if eps > 1.0:
-        raise ValueError(f"plane_epsilon must lie in (0, 1], got {plane_epsilon}")
-    inlier = positive_float(inlier_distance, "inlier_distance")
-    rot_eps_deg = _angle_deg(rotation_epsilon_deg, "rotation_epsilon_deg", 180.0)
-    trans_eps = translation_epsilon
-    if isinstance(trans_eps, bool) or not isinstance(trans_eps, numbers.Real):
-        raise TypeError(f"translation_epsilon must be a number, got {type(trans_eps).__name__}")
-    if not (math.isfinite(trans_eps) and trans_eps >= 0.0):
-        raise ValueError(f"translation_epsilon must be finite and >= 0, got {trans_eps}")
-    min_corr = _c_int(integer(min_correspondences, "min_correspondences", 6), "min_correspondences")
+        if value is not None
+    }
+    c = dataclasses.replace(config, **overrides) if overrides else config
     if not isinstance(weighted, bool | np.bool_):
         raise TypeError(f"weighted must be a bool, got {type(weighted).__name__}")
     weighted = bool(weighted)
@@ -317,19 +264,23 @@ def refine_pose(
     # The kernel anneals from start_scale down to kernel_scale (see the docstring); the angles go
     # to C++ in degrees, which converts them as math.radians/math.cos would.
     params = _core.RefineParams(
-        residual=residual,
-        kernel=kernel,
-        max_correspondence_distance=max_d,
-        kernel_scale=scale,
-        kernel_scale_initial=start_scale,
-        kernel_anneal=anneal,
-        max_normal_angle_deg=normal_angle,
-        plane_epsilon=eps,
-        inlier_distance=inlier,
-        max_iterations=iters,
-        rotation_epsilon_deg=rot_eps_deg,
-        translation_epsilon=float(trans_eps),
-        min_correspondences=min_corr,
+        residual=c.residual,
+        kernel=c.kernel,
+        max_correspondence_distance=c.max_correspondence_distance,
+        kernel_scale=c.kernel_scale,
+        kernel_scale_initial=(
+            c.max_correspondence_distance
+            if c.kernel_scale_initial is None
+            else c.kernel_scale_initial
+        ),
+        kernel_anneal=c.kernel_anneal,
+        max_normal_angle_deg=c.max_normal_angle_deg,
+        plane_epsilon=c.plane_epsilon,
+        inlier_distance=c.inlier_distance,
+        max_iterations=c.max_iterations,
+        rotation_epsilon_deg=c.rotation_epsilon_deg,
+        translation_epsilon=c.translation_epsilon,
+        min_correspondences=c.min_correspondences,
         num_threads=nt,
     )
     try:

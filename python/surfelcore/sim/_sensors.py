@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import numbers
 from dataclasses import dataclass
 
 import numpy as np
@@ -60,7 +61,19 @@ class Sensor:
     intensity_noise_std: float = 0.01
 
     def __post_init__(self) -> None:
-        el = tuple(float(e) for e in self.elevations_deg)
+        if not isinstance(self.name, str) or not self.name:
+            raise ValueError(f"name must be a non-empty string, got {self.name!r}")
+        for f in dataclasses.fields(self):
+            value = getattr(self, f.name)
+            if f.name in ("name", "elevations_deg"):
+                continue
+            # numpy's "ufunc 'isfinite' not supported" named nothing; True meant 1 degree
+            if isinstance(value, bool) or not isinstance(value, numbers.Real):
+                raise TypeError(f"{f.name} must be a number, got {value!r}")
+        try:
+            el = tuple(float(e) for e in self.elevations_deg)
+        except (TypeError, ValueError):  # a bare float, strings
+            raise TypeError("elevations_deg must be a sequence of angles (degrees)") from None
         if not el or not all(np.isfinite(el)) or any(abs(e) >= 90.0 for e in el):
             raise ValueError("elevations_deg must be finite angles strictly inside (-90, 90)")
         object.__setattr__(self, "elevations_deg", el)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 
 import numpy as np
@@ -41,7 +42,13 @@ class Trajectory:
         xy = np.asarray(xy, dtype=np.float64)
         if xy.ndim != 2 or xy.shape[1] != 2 or len(xy) < 2:
             raise ValueError(f"xy must have shape (P, 2) with P >= 2, got {xy.shape}")
+        if not np.all(np.isfinite(xy)):
+            raise ValueError("xy must be finite")
         step = np.linalg.norm(np.diff(xy, axis=0), axis=1)
+        if not np.any(step > 1e-9):  # all one point: an IndexError further down
+            raise ValueError("xy must hold at least two distinct points")
+        if not (math.isfinite(sway_wavelength) and sway_wavelength > 0):  # ZeroDivisionError
+            raise ValueError(f"sway_wavelength must be positive and finite, got {sway_wavelength}")
         keep = np.concatenate([[True], step > 1e-9])
         self.xy = xy[keep]
         self.s = np.concatenate([[0.0], np.cumsum(step[step > 1e-9])])
@@ -74,7 +81,10 @@ class Trajectory:
         The sensor sits ``height`` metres above the road; its z axis follows the ground normal
         (so slope gives pitch and roll) tilted by the body sway, its x axis points along the path.
         """
-        s = float(np.clip(s, 0.0, self.length))
+        s = float(s)
+        if not math.isfinite(s):  # a NaN pose otherwise
+            raise ValueError(f"s must be finite, got {s}")
+        s = min(max(s, 0.0), self.length)
         x, y = self.position_xy(s)
         yaw = float(np.interp(s, self.s, self._heading))
         e = 0.25  # finite-difference step for the ground gradient (m)

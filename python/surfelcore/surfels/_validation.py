@@ -125,6 +125,25 @@ def integer(value: object, name: str, minimum: int, maximum: int = INT_MAX) -> i
     return out
 
 
+def choice(value: object, name: str, options: tuple[str, ...]) -> str:
+    """One of the strings ``options``."""
+    if not isinstance(value, str):
+        raise TypeError(f"{name} must be a string, got {type(value).__name__}")
+    if value not in options:
+        raise ValueError(f"{name} must be one of {options}, got {value!r}")
+    return value
+
+
+def angle_deg(value: object, name: str, upper: float) -> float:
+    """An angle in [0, upper] degrees, as a float."""
+    if isinstance(value, bool) or not isinstance(value, numbers.Real):
+        raise TypeError(f"{name} must be a number, got {type(value).__name__}")
+    out = float(value)
+    if not (0.0 <= out <= upper):
+        raise ValueError(f"{name} must lie in [0, {upper}], got {value}")
+    return out
+
+
 def seed(value: object, name: str = "seed") -> int:
     """A seed for the core: an integer in [0, 2**64 - 1]."""
     return integer(value, name, 0, SEED_MAX)
