@@ -267,3 +267,41 @@ def test_sensor_and_trajectory_name_their_bad_values():
         Trajectory([[0.0, 0.0], [1.0, 1.0]], flat, sway_wavelength=0.0)
     with pytest.raises(ValueError, match="s must be finite"):
         Trajectory([[0.0, 0.0], [10.0, 0.0]], flat).pose(float("nan"))
+
+
+def test_pose_interpolation_through_a_half_turn_and_its_checks():
+    """interpolate_pose to an exact half turn returned the identity at u = 0.5 (the log map's
+    skew part vanishes there); u outside [0, 1] extrapolated, NaN gave NaN; a pose with a
+    garbage bottom row was stored by cast_scan."""
+    from surfelcore.geometry import rotation_error_deg
+    from surfelcore.sim import interpolate_pose, relative_pose
+
+    half = np.diag([-1.0, -1.0, 1.0, 1.0])  # 180 degrees about z
+    mid = interpolate_pose(np.eye(4), half, 0.5)
+    assert rotation_error_deg(mid[:3, :3], np.eye(3)) == pytest.approx(90.0, abs=1e-6)
+    np.testing.assert_allclose(mid[:3, :3] @ mid[:3, :3], half[:3, :3], atol=1e-7)
+    for u in (2.0, -0.1, float("nan")):
+        with pytest.raises(ValueError, match=r"u must be a fraction in \[0, 1\]"):
+            interpolate_pose(np.eye(4), half, u)
+    with pytest.raises(ValueError, match="pose_end must be rigid"):
+        interpolate_pose(np.eye(4), np.diag([2.0, 2.0, 2.0, 1.0]), 0.5)
+    with pytest.raises(ValueError, match="pose_source must be"):
+        relative_pose(np.full((4, 4), np.nan), np.eye(4))
+    garbage = np.eye(4)
+    garbage[3] = [5.0, 5.0, 5.0, 7.0]
+    with pytest.raises(ValueError, match="bottom row"):
+        relative_pose(np.eye(4), garbage)
+
+
+def test_a_sweep_cannot_outrun_the_path():
+    """speed=1e6 m/s clamped both sweeps to the path's ends: a pair 0 m apart for
+    min_distance=2."""
+    from surfelcore.sim import VLP16, simulate_pair
+
+    coarse = VLP16.replace(azimuth_step_deg=4.0)
+    with pytest.raises(ValueError, match="travelled per sweep"):
+        simulate_pair(0, coarse, scene="hall", min_distance=2.0, speed=1e6)
+    with pytest.raises(ValueError, match="travelled per sweep"):
+        simulate_pair(0, coarse, scene="hall", min_distance=2.0, speed=1.0, rate_hz=1e-300)
+    pair = simulate_pair(0, coarse, scene="hall", min_distance=2.0, speed=10.0)
+    assert pair.meta["distance"] >= 2.0 - 0.5  # the sweep's middle, within its travel

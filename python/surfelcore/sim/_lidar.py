@@ -61,12 +61,23 @@ class ScanResult:
 
 
 def _log_so3(R: np.ndarray) -> np.ndarray:
-    """Rotation vector of ``R`` (angle below pi)."""
+    """Rotation vector of ``R`` (angle in [0, pi])."""
     c = np.clip((np.trace(R) - 1.0) / 2.0, -1.0, 1.0)
     angle = float(np.arccos(c))
     w = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
     if angle < 1e-12:
         return w / 2.0
+    if angle > np.pi / 2 and np.sin(angle) < 1e-6:
+        # Near a half turn the skew part vanishes (exactly at pi it is 0, and the vector was 0:
+        # an interpolation to the identity). The axis is then the dominant column of
+        # (R + I) / 2 = a a^T, its sign the one the skew part still shows.
+        B = (R + np.eye(3)) / 2.0
+        j = int(np.argmax(np.diag(B)))
+        axis = B[:, j] / np.sqrt(max(B[j, j], 1e-300))
+        axis /= np.linalg.norm(axis)
+        if axis @ w < 0:
+            axis = -axis
+        return axis * angle
     return w * (angle / (2.0 * np.sin(angle)))
 
 
@@ -97,9 +108,11 @@ def interpolate_pose(
     -------
     (4, 4) or (K, 4, 4) float64
     """
-    A = np.asarray(pose_start, dtype=np.float64)
-    B = np.asarray(pose_end, dtype=np.float64)
+    A = _check_pose(pose_start, "pose_start")
+    B = _check_pose(pose_end, "pose_end")
     uu = np.atleast_1d(np.asarray(u, dtype=np.float64))
+    if uu.ndim != 1 or not np.all((uu >= 0.0) & (uu <= 1.0)):  # NaN too; 2.0 extrapolated
+        raise ValueError("u must be a fraction in [0, 1] or a 1-D array of them")
     w = _log_so3(A[:3, :3].T @ B[:3, :3])
     out = np.zeros((len(uu), 4, 4))
     out[:, :3, :3] = A[:3, :3] @ _exp_so3(uu[:, None] * w)
@@ -115,6 +128,8 @@ def _check_pose(pose: np.ndarray, name: str = "pose") -> np.ndarray:
     R = T[:3, :3]
     if not np.allclose(R.T @ R, np.eye(3), atol=1e-6) or np.linalg.det(R) < 0:
         raise ValueError(f"{name} must be rigid (orthonormal rotation with det +1)")
+    if not np.array_equal(T[3], [0.0, 0.0, 0.0, 1.0]):  # it was stored in ScanResult.pose
+        raise ValueError(f"{name} must have the bottom row (0, 0, 0, 1), got {T[3]}")
     return T
 
 

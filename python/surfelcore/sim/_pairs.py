@@ -21,7 +21,7 @@ from typing import Any
 import numpy as np
 from scipy.spatial import cKDTree
 
-from ._lidar import cast_scan, interpolate_pose
+from ._lidar import _check_pose, cast_scan, interpolate_pose
 from ._mounts import Mount, get_mount, rot_z
 from ._scene import INDOOR_SCENES, Scene, _check_kind, _check_seed, make_scene
 from ._sensors import Sensor, get_sensor
@@ -42,13 +42,18 @@ def cached_scene(seed: int, kind: str = "street") -> Scene:
     return make_scene(seed, kind)
 
 
+MAX_SWEEP_TRAVEL = 10.0
+"""Most metres the carrier may move during one sweep (``speed / rate_hz``)."""
+
+
 def relative_pose(pose_source: np.ndarray, pose_target: np.ndarray) -> np.ndarray:
     """``T = inv(pose_target) @ pose_source``: maps source-frame points into the target frame.
 
-    Both poses are ``T_world_sensor`` (4, 4); the result is float64 with an exact bottom row.
+    Both poses are rigid ``T_world_sensor`` (4, 4); the result is float64 with an exact bottom
+    row.
     """
-    Ps = np.asarray(pose_source, dtype=np.float64)
-    Pt = np.asarray(pose_target, dtype=np.float64)
+    Ps = _check_pose(pose_source, "pose_source")
+    Pt = _check_pose(pose_target, "pose_target")
     Rt, tt = Pt[:3, :3], Pt[:3, 3]
     T = np.eye(4)
     T[:3, :3] = Rt.T @ Ps[:3, :3]
@@ -286,6 +291,13 @@ def simulate_pair(
     rate_hz = _check_distance(rate_hz, "rate_hz")
     if rate_hz == 0:
         raise ValueError("rate_hz must be positive")
+    if speed / rate_hz > MAX_SWEEP_TRAVEL:
+        # The sweep's ends are clamped to the path: the two scans' reference poses then
+        # collapse together (speed=1e6 gave a pair 0 m apart for min_distance=2).
+        raise ValueError(
+            f"speed / rate_hz is {speed / rate_hz:.3g} m travelled per sweep, at most "
+            f"{MAX_SWEEP_TRAVEL:g} (a car at 180 km/h and 5 Hz)"
+        )
     changes: dict[str, float] = {}
     if range_noise_std is not None:
         changes["range_noise_std"] = _check_distance(range_noise_std, "range_noise_std")
