@@ -160,6 +160,13 @@ def test_predict_and_batches_refuse_what_they_used_to_clamp_or_truncate():
     nan[0, 3] = float("nan")
     with pytest.raises(ValueError, match="target must be finite"):
         net.predict(batch, batch._replace(positions=nan))
+    with pytest.raises(ValueError, match=r"source.weights must lie in \[0, 1\]"):
+        net.predict(batch._replace(weights=-batch.weights), batch)
+    # one or two surfels gave a finite, meaningless pose
+    for m in (1, 2):
+        with pytest.raises(ValueError, match=f"source has {m} surfels with a positive weight"):
+            net.predict(s.select(np.arange(m)), s)
+    assert np.isfinite(net.predict(s.select(np.arange(3)), s).transformation).all()
 
 
 @pytest.mark.slow

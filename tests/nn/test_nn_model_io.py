@@ -114,6 +114,16 @@ def test_save_rejects_bad_arguments(tmp_path):
         save_model(small_net(), "")
 
 
+def test_weights_with_nan_are_refused_when_loaded(tmp_path):
+    """A diverged run's weights loaded, and predict returned NaN poses."""
+    net = small_net()
+    with torch.no_grad():
+        next(net.parameters()).fill_(float("nan"))
+    path = save_model(net, tmp_path / "diverged.pt")  # with its own, matching sidecar
+    with pytest.raises(ValueError, match="weights hold NaN or Inf"):
+        load_model(path)
+
+
 def test_save_keeps_dotted_names(tmp_path):
     """ "model.v1" and "model.v2" both became model.pt, the second overwriting the first."""
     net = small_net()

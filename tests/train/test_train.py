@@ -158,8 +158,17 @@ def test_config_validation_and_files(tmp_path):
         TrainConfig(steps=0)
     with pytest.raises(ValueError, match="unknown TrainConfig keys"):
         load_config(None, stepz=3)
-    with pytest.raises(FileNotFoundError, match="config"):
+    with pytest.raises(FileNotFoundError, match="no such settings file"):
         load_config(tmp_path / "missing.toml")
+    # the CLI's reader: a folder said "no such file", a binary file was a UnicodeDecodeError
+    with pytest.raises(IsADirectoryError, match="a folder, not a settings file"):
+        load_config(tmp_path)
+    (tmp_path / "binary.toml").write_bytes(b"\xff\xfe\x00steps")
+    with pytest.raises(ValueError, match="binary.toml: not a text file"):
+        load_config(tmp_path / "binary.toml")
+    (tmp_path / "list.json").write_text("[1, 2]")
+    with pytest.raises(ValueError, match="list.json: must hold a table"):
+        load_config(tmp_path / "list.json")
     (tmp_path / "c.json").write_text(json.dumps({"steps": 7, "lr": 0.01}))
     c = load_config(tmp_path / "c.json", lr=None, seed=3)
     assert (c.steps, c.lr, c.seed) == (7, 0.01, 3)

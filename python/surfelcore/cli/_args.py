@@ -1,4 +1,5 @@
-"""Argument checks shared by the subcommands: argparse types and TOML/JSON settings files.
+"""Argument checks shared by the subcommands: argparse types and the values of settings files
+(which ``surfelcore._settings_file.read_table`` reads).
 
 Every check exists twice in effect: as an argparse ``type=`` (a string from the command line,
 an error names the option) and as :meth:`Check.value` (a value from a settings file, an error
@@ -8,10 +9,8 @@ names the key and the file). Both refuse the same values.
 from __future__ import annotations
 
 import argparse
-import json
 import math
 from collections.abc import Callable, Mapping
-from pathlib import Path
 from typing import Any
 
 
@@ -126,47 +125,6 @@ text = Check(str, lambda s: bool(s.strip()), "not be empty")
 path = Check(str, lambda s: bool(s.strip()), "not be empty (a path)")
 flag = Check(bool)
 names = Check(list)
-
-
-def read_table(file: str | Path) -> dict[str, Any]:
-    """The top-level table of a ``.toml`` (or ``.json``) settings file.
-
-    Raises
-    ------
-    FileNotFoundError, IsADirectoryError
-        The file does not exist, or is a folder.
-    ValueError
-        Not a regular file (a FIFO, a device), not valid TOML/JSON, or not a table; the
-        message names the file.
-    """
-    p = Path(file)
-    if p.is_dir():
-        raise IsADirectoryError(21, "a folder, not a settings file", str(p))
-    if not p.exists():
-        raise FileNotFoundError(2, "no such settings file", str(p))
-    if not p.is_file():  # a FIFO or a device: reading it could block for ever
-        raise ValueError(f"{p}: not a regular file (a settings file must be one)")
-    raw = p.read_bytes()
-    # Imported here: `surfelcore --version` must not need tomli on Python 3.10.
-    try:
-        import tomllib
-    except ModuleNotFoundError:  # Python 3.10
-        import tomli as tomllib  # type: ignore[no-redef]
-    try:
-        if p.suffix.lower() == ".json":
-            data = json.loads(raw.decode("utf-8"))
-        else:
-            data = tomllib.loads(raw.decode("utf-8"))
-    except UnicodeDecodeError as exc:
-        raise ValueError(f"{p}: not a text file ({exc})") from None
-    except RecursionError:  # thousands of nested arrays or tables
-        raise ValueError(f"{p}: nested too deeply to be a settings file") from None
-    except ValueError as exc:  # TOMLDecodeError, JSONDecodeError
-        kind = "JSON" if p.suffix.lower() == ".json" else "TOML"
-        raise ValueError(f"{p}: not valid {kind}: {exc}") from None
-    if not isinstance(data, dict):
-        raise ValueError(f"{p}: must hold a table of settings, got {type(data).__name__}")
-    return data
 
 
 def check_settings(

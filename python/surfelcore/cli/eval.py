@@ -13,6 +13,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from .._settings_file import read_table
 from ._args import (
     Check,
     CliError,
@@ -20,7 +21,6 @@ from ._args import (
     flag,
     names,
     path,
-    read_table,
     seed_int,
     split_list,
     text,

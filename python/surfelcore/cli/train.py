@@ -10,13 +10,13 @@ import typing
 from pathlib import Path
 from typing import Any
 
+from .._settings_file import read_table
 from ._args import (
     Check,
     CliError,
     check_settings,
     path,
     positive_int,
-    read_table,
     seed_int,
 )
 

@@ -239,6 +239,14 @@ def _check_fits(path: Path, config: Any, state: dict[str, Any]) -> None:
             f"{path}: weights do not fit the stored config (missing {missing}, unexpected "
             f"{extra}, other shapes {shapes})"
         )
+    # A diverged or corrupted run: every pose would be NaN (register says so; predict did not).
+    broken = [
+        k for k, v in state.items() if v.is_floating_point() and not bool(torch.isfinite(v).all())
+    ]
+    if broken:
+        raise ValueError(
+            f"{path}: weights hold NaN or Inf ({len(broken)} tensors, e.g. {broken[0]})"
+        )
 
 
 def _load_file(path: Path, map_location: object, verify: bool) -> SurfelRegNet:

@@ -537,9 +537,17 @@ class SurfelRegNet(nn.Module):
                     )
                 if not all(bool(torch.isfinite(t).all()) for t in value):
                     raise ValueError(f"{name} must be finite (positions, normals, weights)")
+                if bool((value.weights < 0).any()) or bool((value.weights > 1).any()):
+                    raise ValueError(f"{name}.weights must lie in [0, 1] (confidences)")
             else:
                 raise TypeError(
                     f"{name} must be Surfels or a SurfelBatch, got {type(value).__name__}"
+                )
+            usable = int((value.weights > 0).sum())
+            if usable < 3:  # a pose from one or two points is no pose (it came back finite)
+                raise ValueError(
+                    f"{name} has {usable} surfels with a positive weight: the network needs "
+                    "at least 3"
                 )
             batches.append(value)
         if isinstance(top_k, bool) or not isinstance(top_k, numbers.Integral) or top_k < 1:

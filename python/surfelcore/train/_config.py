@@ -6,7 +6,6 @@ import hashlib
 import json
 import math
 import numbers
-import tomllib
 from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
@@ -235,14 +234,8 @@ class TrainConfig:
 
 def load_config(path: str | Path | None = None, **overrides: Any) -> TrainConfig:
     """Defaults, then the file (``.toml`` or ``.json``), then ``overrides`` (None skipped)."""
-    data: dict[str, Any] = {}
-    if path is not None:
-        p = Path(path)
-        if not p.is_file():
-            raise FileNotFoundError(f"config: no such file {p}")
-        text = p.read_text()
-        data = tomllib.loads(text) if p.suffix == ".toml" else json.loads(text)
-        if not isinstance(data, dict):
-            raise ValueError(f"config: {p} must hold a table/object of TrainConfig fields")
+    from .._settings_file import read_table  # the CLI's reader: the same files refused alike
+
+    data: dict[str, Any] = {} if path is None else read_table(path)
     data.update({k: v for k, v in overrides.items() if v is not None})
     return TrainConfig().with_overrides(**data)
