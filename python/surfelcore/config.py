@@ -83,6 +83,8 @@ class RefineConfig:
         # A config is user input, checked when it is built (the errors name the field);
         # refine_pose applies its keywords with dataclasses.replace, so the same checks name
         # them too. Values are stored as plain floats and ints.
+        # Imported here: surfelcore.surfels imports this module (its defaults), so the
+        # validators can only be reached once the package is importing, as it is by now.
         from .surfels._validation import INT_MAX, angle_deg, choice, integer, positive_float
 
         def put(name: str, value: object) -> None:

@@ -261,8 +261,9 @@ def refine_pose(
         raise TypeError(f"weighted must be a bool, got {type(weighted).__name__}")
     weighted = bool(weighted)
 
-    # The kernel anneals from start_scale down to kernel_scale (see the docstring); the angles go
-    # to C++ in degrees, which converts them as math.radians/math.cos would.
+    # The kernel anneals from kernel_scale_initial (None: the pair gate) down to kernel_scale
+    # (see the docstring); the angles go to C++ in degrees, which converts them as
+    # math.radians/math.cos would.
     params = _core.RefineParams(
         residual=c.residual,
         kernel=c.kernel,

@@ -13,6 +13,7 @@ from typing import Any
 __all__ = ["PAIR_SOURCES", "TrainConfig", "load_config"]
 
 PAIR_SOURCES: tuple[str, ...] = ("sim-kitti", "sim-mixed")
+"""Values of :attr:`TrainConfig.pairs`."""
 
 # Inclusive integer ranges of TrainConfig's int fields ("threads": up to max_threads()).
 _INT_RANGES: dict[str, tuple[int, int]] = {
@@ -46,7 +47,6 @@ _FLOAT_RANGES: dict[str, tuple[float, float, bool]] = {
 }
 _STRS = ("out_dir", "sensor", "pairs", "point_loss")
 _OPTIONAL_STRS = ("cache_dir", "kitti_root", "init_weights")
-"""Values of :attr:`TrainConfig.pairs`."""
 
 
 @dataclass(frozen=True)
