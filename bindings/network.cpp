@@ -24,6 +24,13 @@ namespace {
 
 using DoubleArray = py::array_t<double, py::array::c_style>;
 
+/// num_threads of a network kernel: the caller always chooses (at least 1), and the core's cap
+/// applies as in every other stage (a team of 10**6 segfaulted inside libgomp).
+int kernel_threads(int num_threads) {
+  if (num_threads < 1) throw std::invalid_argument("num_threads must be at least 1");
+  return resolve_num_threads(num_threads);
+}
+
 void check_batch(const DoubleArray& a, const char* name) {
   if (a.ndim() != 3 || a.shape(2) != 3) {
     throw std::invalid_argument(std::string(name) + " must have shape (B, N, 3)");
@@ -66,7 +73,7 @@ py::array_t<T> orbit_bins_of(const py::array_t<T>& grouped,
     throw std::invalid_argument("table's (K, A) must match grouped's kernel and anchor axes");
   }
   if (orbits < 1) throw std::invalid_argument("orbits must be at least 1");
-  if (num_threads < 1) throw std::invalid_argument("num_threads must be at least 1");
+  num_threads = kernel_threads(num_threads);
   // Each row's (K, C, A) block contiguous, or its (K, A, C) block seen through a transpose of
   // the last two axes (channels last: the core's aggregation writes that layout); rows may lie
   // further apart (a slice of a wider aggregation), never closer.
@@ -121,7 +128,7 @@ py::array_t<T> aggregate_of(const py::array_t<T, py::array::c_style>& features,
       weights.shape(2) != index.shape(1)) {
     throw std::invalid_argument("weights must have shape (M, K, k) for index (M, k)");
   }
-  if (num_threads < 1) throw std::invalid_argument("num_threads must be at least 1");
+  num_threads = kernel_threads(num_threads);
   std::vector<py::ssize_t> shape{index.shape(0), weights.shape(1)};
   const std::size_t width = append_row_axes(features, shape);
   py::array_t<T> out(shape);
@@ -152,7 +159,7 @@ py::array_t<T> interpolate_of(const py::array_t<T, py::array::c_style>& features
       weights.shape(1) != index.shape(1)) {
     throw std::invalid_argument("weights must have index's shape (M, k)");
   }
-  if (num_threads < 1) throw std::invalid_argument("num_threads must be at least 1");
+  num_threads = kernel_threads(num_threads);
   std::vector<py::ssize_t> shape{index.shape(0)};
   const std::size_t width = append_row_axes(features, shape);
   const auto item = static_cast<py::ssize_t>(sizeof(T));
@@ -204,6 +211,7 @@ void define_network(py::module_& m) {
                                       std::to_string(k));
         }
         if (!(radius > 0)) throw std::invalid_argument("radius must be positive (inf: no ball)");
+        num_threads = kernel_threads(num_threads);
         const double max_distance2 = radius * radius;
         std::vector<std::int64_t> index(b * q * k);
         std::vector<double> distance2(index.size());

@@ -17,6 +17,7 @@
 #include <pybind11/stl.h>
 
 #include <algorithm>
+#include <cmath>
 #include <cstdint>
 #include <cstring>
 #include <iterator>
@@ -206,6 +207,33 @@ pcl::PointCloud<pcl::PointXYZ>::Ptr to_pcl(const py::array_t<float, py::array::c
   return cloud;
 }
 
+/// The cloud for a PCL kd-tree: its nearestKSearch asserts (aborting the process) on a NaN or
+/// infinite coordinate, so those are refused here.
+pcl::PointCloud<pcl::PointXYZ>::Ptr searchable_cloud(
+    const py::array_t<float, py::array::c_style>& points) {
+  auto cloud = to_pcl(points);
+  for (const auto& p : *cloud) {
+    if (!std::isfinite(p.x) || !std::isfinite(p.y) || !std::isfinite(p.z)) {
+      throw std::invalid_argument("points must be finite (PCL's kd-tree aborts on NaN or Inf)");
+    }
+  }
+  return cloud;
+}
+
+/// The anchors' checks: k >= 1, a positive finite voxel, and num_threads in [1, the core's cap]
+/// (PCL takes it unsigned: -1 became 4294967295, and libgomp exits or segfaults on a huge team).
+void check_anchor_args(int k, const float* voxel_size, int num_threads) {
+  if (k < 1) throw std::invalid_argument("k must be at least 1");
+  if (voxel_size != nullptr && !(std::isfinite(*voxel_size) && *voxel_size > 0.0f)) {
+    throw std::invalid_argument("voxel_size must be positive and finite");
+  }
+  const int cap = std::max(256, omp_get_num_procs());  // surfelcore::max_threads()'s rule
+  if (num_threads < 1 || num_threads > cap) {
+    throw std::invalid_argument("num_threads must be in [1, " + std::to_string(cap) + "], got " +
+                                std::to_string(num_threads));
+  }
+}
+
 py::array_t<float> normals_to_numpy(const pcl::PointCloud<pcl::Normal>& normals) {
   const auto n = static_cast<py::ssize_t>(normals.size());
   py::array_t<float> out({n, py::ssize_t{3}});
@@ -263,7 +291,8 @@ PYBIND11_MODULE(_pcl, m) {
       "estimate_normals",
       [](const py::array_t<float, py::array::c_style>& points, int k,
          const std::array<float, 3>& viewpoint) {
-        auto cloud = to_pcl(points);
+        check_anchor_args(k, nullptr, 1);
+        auto cloud = searchable_cloud(points);
         pcl::PointCloud<pcl::Normal> normals;
         {
           py::gil_scoped_release release;
@@ -283,7 +312,8 @@ PYBIND11_MODULE(_pcl, m) {
       "voxel_normals",
       [](const py::array_t<float, py::array::c_style>& points, float voxel_size, int k,
          int num_threads) {
-        auto cloud = to_pcl(points);
+        check_anchor_args(k, &voxel_size, num_threads);
+        auto cloud = searchable_cloud(points);
         auto down = pcl::make_shared<pcl::PointCloud<pcl::PointXYZ>>();
         pcl::PointCloud<pcl::Normal> normals;
         double t_voxel = 0.0, t_normals = 0.0;
@@ -325,9 +355,8 @@ PYBIND11_MODULE(_pcl, m) {
       "bench_voxel_normals",
       [](const py::array_t<float, py::array::c_style>& points, float voxel_size, int k,
          int num_threads) {
-        if (k < 1) throw std::invalid_argument("k must be at least 1");
-        if (num_threads < 1) throw std::invalid_argument("num_threads must be at least 1");
-        auto cloud = to_pcl(points);
+        check_anchor_args(k, &voxel_size, num_threads);
+        auto cloud = searchable_cloud(points);
         auto down = pcl::make_shared<pcl::PointCloud<pcl::PointXYZ>>();
         pcl::PointCloud<pcl::Normal> normals;
         double t_voxel = 0.0, t_tree = 0.0, t_normals = 0.0;
