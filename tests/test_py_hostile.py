@@ -561,3 +561,146 @@ def test_register_takes_its_settings_from_the_config_object(hdl32_scan):
     b = surfelcore.register(hdl32_scan, tgt, top_k=1, config=cfg, num_threads=1)
     np.testing.assert_array_equal(a.transformation, b.transformation)
     assert a.hypothesis == 0 and a.fitness > 0.5
+
+
+# --- second sweep: data, eval, cameras, Surfels.to_torch, write_bin ---------------------------
+
+
+def test_to_torch_copies_read_only_arrays_so_a_prepared_tree_cannot_go_stale(hdl32_surfels):
+    """An in-place edit of to_torch()'s positions moved a PreparedTarget's surfels under its
+    kd-tree (torch has no read-only tensors), and refine_pose then answered for the old ones."""
+    import warnings
+
+    import surfelcore
+    from surfelcore.registration import PreparedTarget
+
+    src, tgt, T = hdl32_surfels
+    prepared = PreparedTarget(tgt)
+    before = surfelcore.refine_pose(src, prepared, T)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # torch's "array is not writable" warning would fail
+        prepared.surfels.to_torch()["positions"] += 0.5
+    after = surfelcore.refine_pose(src, prepared, T)
+    assert np.array_equal(before.transformation, after.transformation)
+    shared = src.to_torch()["positions"]  # writable arrays are still shared, not copied
+    assert np.shares_memory(shared.numpy(), src.positions)
+
+
+def test_sim_pair_sets_refuse_counts_and_indices_they_truncated_or_hung_on():
+    from surfelcore.data import PerturbedPairs, SimKittiPairs, SimMixedPairs
+
+    with pytest.raises(ValueError, match="num_scenes must be at most"):
+        SimKittiPairs("test", num_scenes=10**9)  # built trajectories for hours
+    with pytest.raises(TypeError, match="num_scenes must be an integer"):
+        SimKittiPairs("test", num_scenes=1.9)
+    with pytest.raises(ValueError, match="min_distance must be positive"):
+        SimKittiPairs("test", num_scenes=1, min_distance=0.0)
+    with pytest.raises(TypeError, match="index must be an integer"):
+        SimMixedPairs("val", 3)[1.7]  # was pair 1
+    with pytest.raises(TypeError, match="seed must be an integer"):
+        PerturbedPairs([], seed=1.9)
+    with pytest.raises(ValueError, match="seed must be non-negative"):
+        PerturbedPairs([], seed=-1)
+    with pytest.raises(ValueError, match="finite distance"):
+        PerturbedPairs([], levels=[(5.0, float("inf"))])
+    with pytest.raises(TypeError, match=r"levels must be a sequence of \(degrees, metres\)"):
+        PerturbedPairs([], levels=[(5.0,)])
+
+
+def test_shared_pairs_take_one_name_and_refuse_an_empty_list():
+    from surfelcore.data import shared_pairs
+
+    with pytest.raises(ValueError, match="at least one pair"):
+        shared_pairs([])  # loaded all six
+    try:
+        pairs = shared_pairs("hdl32")  # was read as "h", "d", ...
+    except FileNotFoundError as exc:
+        pytest.skip(f"../shared/data is missing: {exc}")
+    assert [p.name for p in pairs] == ["shared-hdl32"]
+
+
+@pytest.mark.parametrize(
+    ("pose", "words"),
+    [
+        ("2 0 0 0\n0 2 0 0\n0 0 -2 0\n9 9 9 9\n", "not a rotation"),  # "repaired" before
+        ("1 0 0 0\n0 1 0 0\n0 0 1 0\n9 9 9 9\n", "last row must be"),
+        ("nan 0 0 0\n0 1 0 0\n0 0 1 0\n0 0 0 1\n", "NaN"),  # LinAlgError before
+        ("1 0 0\n0 1 0 0\n", "not a 4x4 matrix"),
+    ],
+)
+def test_a_shared_pose_file_that_is_no_pose_is_refused(tmp_path, pose, words):
+    from surfelcore.data import SHARED_PAIRS, load_shared_pair
+
+    spec = SHARED_PAIRS["hdl32"]
+    for rel in (spec.source, spec.target):
+        (tmp_path / rel).parent.mkdir(parents=True, exist_ok=True)
+        np.zeros((10, 4), "<f4").tofile(tmp_path / rel)
+    (tmp_path / spec.pose).write_text(pose)
+    with pytest.raises(ValueError, match=words) as info:
+        load_shared_pair("hdl32", root=tmp_path)
+    assert str(tmp_path / spec.pose) in str(info.value)
+    np.zeros(9, "<f4").tofile(tmp_path / spec.source)  # 36 bytes: not whole rows
+    (tmp_path / spec.pose).write_text("1 0 0 0\n0 1 0 0\n0 0 1 0\n0 0 0 1\n")
+    with pytest.raises(ValueError, match="not a whole number") as info:
+        load_shared_pair("hdl32", root=tmp_path)
+    assert str(tmp_path / spec.source) in str(info.value)
+
+
+def test_evaluate_names_methods_and_poses_it_miscounted(tmp_path):
+    import csv
+
+    from surfelcore.eval import evaluate, make_method, summarize, write_csv
+    from surfelcore.sim import HDL64E, make_pair
+
+    src, tgt, T = make_pair(seed=1, sensor=HDL64E.replace(azimuth_step_deg=2.0))
+    from surfelcore.data import Pair
+
+    pairs = [Pair("toy", src, tgt, T, "outdoor", {})]
+
+    def far(s, t):  # 30 m off: a failure
+        P = np.array(T, copy=True)
+        P[0, 3] += 30.0
+        return P
+
+    def complex_pose(s, t):
+        return T * (1 + 1j)
+
+    result = evaluate(pairs, {"far": far, "complex": complex_pose}, progress=False)
+    assert result.summary()["all"]["far"]["rr"] == 0.0
+    assert result.unavailable["complex"].startswith("ValueError: a registration method must")
+    rows = list(csv.DictReader(open(write_csv(result, tmp_path / "r.csv"))))
+    assert summarize([r for r in rows if r["method"] == "far"])["rr"] == 0.0  # was 1.0
+    with pytest.raises(TypeError, match="success must be a bool"):
+        summarize([{"success": "maybe", "re_deg": 1, "te_m": 1}])
+
+    class Named:
+        name = "same"
+
+        def __call__(self, s, t):
+            return T
+
+    with pytest.raises(ValueError, match="two methods are named"):
+        evaluate(pairs, [Named(), Named()], progress=False)  # one was dropped
+    assert evaluate(pairs, "icp", progress=False).methods == ["icp"]  # was "i", "c", "p"
+    with pytest.raises(ValueError, match="num_threads"):
+        evaluate(pairs, ["icp"], num_threads=0, progress=False)
+    with pytest.raises(ValueError, match="num_threads"):
+        make_method("icp", num_threads=-7)
+    with pytest.raises(TypeError, match="name must be a string"):
+        make_method(["icp"])  # type: ignore[arg-type]
+
+
+def test_cameras_and_write_bin_refuse_what_they_garbled(tmp_path):
+    import surfelcore
+    from surfelcore.sim import write_bin
+
+    assert surfelcore.Camera((1e308, 1e308, 0), 90).axis == pytest.approx((0.7071, 0.7071, 0), 1e-3)
+    assert surfelcore.Camera((1e-200, 1e-200, 0), 90).axis[0] == pytest.approx(0.7071, 1e-3)
+    with pytest.raises(ValueError, match="fov_deg must lie in"):
+        surfelcore.Camera((1, 0, 0), 5e-324)  # a half angle of 0
+    with pytest.raises(ValueError, match="n must be at most 3600"):
+        surfelcore.ring_cameras(2**31 - 1)
+    with pytest.raises(TypeError, match="real numbers"):
+        write_bin(tmp_path / "a.bin", np.array([[None, 1, 2, 3]]))
+    with pytest.raises(ValueError, match="float32's range"):
+        write_bin(tmp_path / "a.bin", np.full((2, 4), 1e300))

@@ -202,6 +202,8 @@ class KittiPairs(Sequence[Pair]):
             if split not in KITTI_SPLITS:
                 raise ValueError(f"split must be one of {sorted(KITTI_SPLITS)}, got {split!r}")
             sequences = KITTI_SPLITS[split]
+        elif isinstance(sequences, str):  # "08" was read as "0", "8": sequences 00 and 08
+            sequences = [sequences]
         if refine not in ("icp", "none"):
             raise ValueError(f"refine must be 'icp' or 'none', got {refine!r}")
         if not min_distance > 0:

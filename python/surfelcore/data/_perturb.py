@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+import numbers
 from collections.abc import Sequence
 from typing import overload
 
@@ -78,14 +80,22 @@ class PerturbedPairs(Sequence[Pair]):
         seed: int = 0,
     ) -> None:
         self.base = base
-        self.levels = tuple((float(a), float(t)) for a, t in levels)
+        try:
+            self.levels = tuple((float(a), float(t)) for a, t in levels)
+        except (TypeError, ValueError):  # (5,) or 5: "not enough values to unpack"
+            raise TypeError("levels must be a sequence of (degrees, metres) pairs") from None
         if not self.levels:
             raise ValueError("levels must not be empty")
         for a, t in self.levels:
-            if not (0 <= a <= 180 and t >= 0):
+            # inf metres passed here and failed only in __getitem__
+            if not (0 <= a <= 180 and 0 <= t < math.inf):
                 raise ValueError(
-                    f"levels: ({a}, {t}) must be an angle in [0, 180] and a distance >= 0"
+                    f"levels: ({a}, {t}) must be an angle in [0, 180] and a finite distance >= 0"
                 )
+        if isinstance(seed, bool) or not isinstance(seed, numbers.Integral):  # 1.9 became 1
+            raise TypeError(f"seed must be an integer, got {type(seed).__name__}")
+        if seed < 0:  # NumPy's "expected non-negative integer", in __getitem__
+            raise ValueError(f"seed must be non-negative, got {seed}")
         self.seed = int(seed)
         self._cached: tuple[int, Pair] | None = None
 

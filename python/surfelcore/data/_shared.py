@@ -75,11 +75,21 @@ SHARED_PAIRS: dict[str, SharedPairSpec] = {
 """Name -> files. ``T`` maps the source into the target frame, as every ``T_*.txt`` there."""
 
 
-def _orthonormalised(T: np.ndarray) -> np.ndarray:
-    """Project the rotation block onto SO(3) (SVD): 3DMatch's gt.log rotations are off by ~1e-4."""
+def _orthonormalised(T: np.ndarray, path: object = "pose file") -> np.ndarray:
+    """Project the rotation block onto SO(3) (SVD): 3DMatch's gt.log rotations are off by ~1e-4.
+
+    A matrix that is no rotation to begin with (a scale, a reflection, a garbage bottom row:
+    they were "repaired" into some rotation) or holds NaN is refused, naming ``path``."""
     if T.shape != (4, 4):
-        raise ValueError(f"pose file must hold a 4x4 matrix, got shape {T.shape}")
-    U, _, Vt = np.linalg.svd(T[:3, :3])
+        raise ValueError(f"{path} must hold a 4x4 matrix, got shape {T.shape}")
+    R = T[:3, :3]
+    if not np.all(np.isfinite(T)):
+        raise ValueError(f"{path} holds NaN or Inf")
+    if np.abs(R.T @ R - np.eye(3)).max() > 1e-2 or np.linalg.det(R) <= 0:
+        raise ValueError(f"{path}: its 3x3 block is not a rotation (scaled or reflected)")
+    if np.abs(T[3] - [0.0, 0.0, 0.0, 1.0]).max() > 1e-6:
+        raise ValueError(f"{path}: its last row must be 0 0 0 1, got {T[3]}")
+    U, _, Vt = np.linalg.svd(R)
     out = T.copy()
     out[:3, :3] = U @ np.diag([1.0, 1.0, np.linalg.det(U @ Vt)]) @ Vt
     out[3] = (0.0, 0.0, 0.0, 1.0)
@@ -122,8 +132,18 @@ def load_shared_pair(name: str, root: str | os.PathLike[str] | None = None) -> P
     for f in files:
         if not f.is_file():
             raise FileNotFoundError(f"shared pair {name!r}: missing {f}")
-    src, tgt = (np.fromfile(f, dtype="<f4").reshape(-1, 4) for f in files[:2])
-    T = _orthonormalised(np.loadtxt(files[2], comments="#", dtype=np.float64))
+    clouds = []
+    for f in files[:2]:
+        raw = np.fromfile(f, dtype="<f4")
+        if raw.size % 4:  # "cannot reshape array of size 1" named no file
+            raise ValueError(f"{f}: {raw.size * 4} bytes is not a whole number of (x, y, z, i)")
+        clouds.append(raw.reshape(-1, 4))
+    src, tgt = clouds
+    try:
+        pose = np.loadtxt(files[2], comments="#", dtype=np.float64)
+    except ValueError as exc:
+        raise ValueError(f"{files[2]}: not a 4x4 matrix of numbers ({exc})") from None
+    T = _orthonormalised(pose, files[2])
     return Pair(
         f"shared-{name}",
         src,
@@ -137,5 +157,12 @@ def load_shared_pair(name: str, root: str | os.PathLike[str] | None = None) -> P
 def shared_pairs(
     names: list[str] | None = None, root: str | os.PathLike[str] | None = None
 ) -> list[Pair]:
-    """Every shared pair (or the named ones); FileNotFoundError if any is missing."""
-    return [load_shared_pair(n, root) for n in (names or list(SHARED_PAIRS))]
+    """Every shared pair (or the named ones: a list, or one name); FileNotFoundError if any is
+    missing."""
+    if names is None:
+        names = list(SHARED_PAIRS)
+    elif isinstance(names, str):  # "kitti" was read as "k", "i", ...
+        names = [names]
+    elif not names:  # [] loaded every pair
+        raise ValueError("names must name at least one pair (None: every pair)")
+    return [load_shared_pair(n, root) for n in names]

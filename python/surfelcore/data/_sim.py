@@ -3,13 +3,19 @@
 
 from __future__ import annotations
 
+import math
+import numbers
 from collections.abc import Sequence
 from typing import overload
 
 import numpy as np
 
+from ..surfels._validation import integer
 from ._kitti import fcgf_pairs
 from ._pair import Pair
+
+_MAX_SCENES = 10_000
+"""Most scenes a SimKittiPairs builds (each trajectory ~45 ms up front: 7.5 minutes)."""
 
 SIM_SPLIT_SEEDS: dict[str, int] = {"train": 1_000_000, "val": 2_000_000, "test": 3_000_000}
 """First scene seed of each split; split ``s`` uses scenes ``SIM_SPLIT_SEEDS[s] + k``.
@@ -62,11 +68,18 @@ class SimKittiPairs(Sequence[Pair]):
         from ..sim import get_sensor, make_trajectory
 
         base = _split_seed(split)
-        n = SIM_SPLIT_SCENES[split] if num_scenes is None else int(num_scenes)
-        if n < 1:
-            raise ValueError(f"num_scenes must be at least 1, got {num_scenes}")
-        if pairs_per_scene is not None and int(pairs_per_scene) < 1:
-            raise ValueError(f"pairs_per_scene must be at least 1, got {pairs_per_scene}")
+        # Integers, bounded: 1.9 scenes became 1, and 10**9 built trajectories for hours.
+        n = (
+            SIM_SPLIT_SCENES[split]
+            if num_scenes is None
+            else integer(num_scenes, "num_scenes", 1, _MAX_SCENES)
+        )
+        if pairs_per_scene is not None:
+            pairs_per_scene = integer(pairs_per_scene, "pairs_per_scene", 1, 10**6)
+        if isinstance(min_distance, bool) or not isinstance(min_distance, numbers.Real):
+            raise TypeError(f"min_distance must be a number, got {type(min_distance).__name__}")
+        if not (math.isfinite(min_distance) and min_distance > 0):  # 0: every frame; NaN: none
+            raise ValueError(f"min_distance must be positive and finite, got {min_distance}")
         self.split = split
         self.sensor = get_sensor(sensor)  # type: ignore[arg-type]
         self.min_distance = float(min_distance)
@@ -167,6 +180,8 @@ class SimMixedPairs(Sequence[Pair]):
             return [self[i] for i in range(*index.indices(len(self)))]
         from ..sim import make_mixed_pair
 
+        if isinstance(index, bool) or not isinstance(index, numbers.Integral):  # 1.7 was pair 1
+            raise TypeError(f"index must be an integer or a slice, got {type(index).__name__}")
         if not -self.num_pairs <= index < self.num_pairs:
             raise IndexError(f"index {index} out of range for {self.num_pairs} pairs")
         seed = self.base + int(index) % self.num_pairs

@@ -139,13 +139,23 @@ def evaluate(
         or not (math.isfinite(settle_s) and 0.0 <= settle_s <= 10.0)
     ):
         raise ValueError(f"settle_s must be a number of seconds in [0, 10], got {settle_s!r}")
+    if num_threads is not None:  # 0 made every method "unavailable" instead of an error
+        from ..surfels._validation import num_threads as checked_threads
+
+        num_threads = checked_threads(num_threads)
+    if isinstance(methods, str):  # "icp" was three methods, "i", "c" and "p"
+        methods = [methods]
     if isinstance(methods, Mapping):
         specs = dict(methods)
     else:
-        specs = {
-            m if isinstance(m, str) else getattr(m, "name", f"method{i}"): m
+        names = [
+            m if isinstance(m, str) else getattr(m, "name", f"method{i}")
             for i, m in enumerate(methods)
-        }
+        ]
+        twice = sorted({n for n in names if names.count(n) > 1})
+        if twice:  # one of them was dropped without a word
+            raise ValueError(f"methods: two methods are named {twice}; pass a mapping of names")
+        specs = dict(zip(names, methods, strict=True))
     if not specs:
         raise ValueError("methods must name at least one method")
     result = EvalResult(methods=list(specs))

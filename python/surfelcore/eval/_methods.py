@@ -538,7 +538,10 @@ def pose_of(result: object) -> np.ndarray:
                 break
     if hasattr(result, "detach"):
         result = result.detach().cpu().numpy()  # type: ignore[union-attr]
-    T = np.asarray(result, dtype=np.float64)
+    raw = np.asarray(result)
+    if raw.dtype.kind not in "fiu":  # a complex pose lost its imaginary part, strings parsed
+        raise ValueError(f"a registration method must return a real 4x4 pose, got {raw.dtype}")
+    T = raw.astype(np.float64)
     if T.shape != (4, 4):
         raise ValueError(f"a registration method must return a 4x4 pose, got shape {T.shape}")
     return T
@@ -695,10 +698,16 @@ def make_method(
     name: str, profile: str = "outdoor", num_threads: int | None = None
 ) -> RegistrationMethod:
     """Build a registered method for a scale profile; raises whatever its factory raises."""
+    if not isinstance(name, str):  # a list raised "unhashable type"
+        raise TypeError(f"name must be a string, got {type(name).__name__}")
     if name not in METHODS:
         raise ValueError(f"name must be one of {sorted(METHODS)}, got {name!r}")
     if profile not in PROFILES:
         raise ValueError(f"profile must be one of {PROFILES}, got {profile!r}")
+    if num_threads is not None:  # "lots" and -7 were accepted (and ICP ignored them)
+        from ..surfels._validation import num_threads as checked_threads
+
+        num_threads = checked_threads(num_threads)
     return METHODS[name](profile=profile, num_threads=num_threads)
 
 

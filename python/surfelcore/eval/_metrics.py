@@ -250,13 +250,24 @@ def summarize(records: Iterable[Mapping[str, object]]) -> dict[str, float]:
     """
     recs = list(records)
     n = len(recs)
+    if not all(isinstance(r, Mapping) for r in recs):
+        raise TypeError("records must be mappings (evaluate's records, or rows of its CSV)")
 
     def col(key: str) -> np.ndarray:
-        return np.array([float(r[key]) if r.get(key) is not None else np.nan for r in recs])
+        # None, or "" in a row read back from write_csv: no value
+        return np.array([np.nan if r.get(key) in (None, "") else float(r[key]) for r in recs])
+
+    def flag(value: object, key: str) -> bool:
+        # bool("False") is True: a CSV row's strings are read as what write_csv wrote
+        if value in (None, "") or isinstance(value, bool | np.bool_):
+            return bool(value)
+        if value in ("True", "False"):
+            return value == "True"
+        raise TypeError(f"records' {key} must be a bool, got {value!r}")
 
     re, te, f1, lat = col("re_deg"), col("te_m"), col("f1"), col("time_s")
-    ok = np.array([bool(r.get("success")) for r in recs], dtype=bool)
-    ok2 = np.array([bool(r.get("success_2m")) for r in recs], dtype=bool)
+    ok = np.array([flag(r.get("success"), "success") for r in recs], dtype=bool)
+    ok2 = np.array([flag(r.get("success_2m"), "success_2m") for r in recs], dtype=bool)
     errors = sum(1 for r in recs if r.get("error"))
 
     def mean(x: np.ndarray) -> float:

@@ -11,6 +11,11 @@ import numpy as np
 from ..config import SURFEL_DEFAULTS
 from ._validation import _as_numeric_array, integer, positive_float
 
+_MIN_FOV_DEG = 1e-3
+"""Narrowest camera cone (degrees)."""
+_MAX_RING_CAMERAS = 3600
+"""Most cameras of a ring (one per 0.1 degree)."""
+
 
 @dataclass(frozen=True)
 class Camera:
@@ -30,12 +35,20 @@ class Camera:
 
     def __post_init__(self) -> None:
         axis = _as_numeric_array(self.axis, "axis").astype(np.float64)
-        if axis.shape != (3,) or not np.all(np.isfinite(axis)) or np.linalg.norm(axis) == 0:
+        if axis.shape != (3,) or not np.all(np.isfinite(axis)) or not np.any(axis):
             raise ValueError(f"axis must be a finite non-zero 3-vector, got {self.axis!r}")
+        with np.errstate(over="ignore", under="ignore"):
+            norm = float(np.linalg.norm(axis))
+        if not 1e-150 < norm < 1e150:
+            # (1e308, 1e308, 0) overflowed to an axis of zeros, (1e-200, 1e-200, 0) underflowed
+            # to "zero": scale by the largest component first (only there, so that every other
+            # axis keeps its bits).
+            axis = axis / np.abs(axis).max()
+            norm = float(np.linalg.norm(axis))
         fov = positive_float(self.fov_deg, "fov_deg")
-        if fov >= 180.0:
-            raise ValueError(f"fov_deg must be below 180 degrees, got {fov}")
-        axis = axis / np.linalg.norm(axis)
+        if not _MIN_FOV_DEG <= fov < 180.0:  # 5e-324 degrees gave a half angle of 0
+            raise ValueError(f"fov_deg must lie in [{_MIN_FOV_DEG}, 180), got {fov}")
+        axis = axis / norm
         object.__setattr__(self, "axis", tuple(float(a) for a in axis))
         object.__setattr__(self, "fov_deg", fov)
 
@@ -54,7 +67,7 @@ def ring_cameras(
     cones) covers every LiDAR ray within +-45 degrees of the horizon: the ring the surfel radius
     uses for a 360-degree scanner.
     """
-    n = integer(n, "n", 1)
+    n = integer(n, "n", 1, _MAX_RING_CAMERAS)  # 2**31 - 1 took hours and hundreds of GB
     return [
         Camera((math.cos(2 * math.pi * i / n), math.sin(2 * math.pi * i / n), 0.0), fov_deg)
         for i in range(n)

@@ -239,17 +239,22 @@ class Surfels:
         )
 
     def to_torch(self) -> dict[str, torch.Tensor]:
-        """The arrays as CPU tensors sharing memory with NumPy (no copy).
+        """The arrays as CPU tensors sharing memory with NumPy (no copy), except read-only ones.
 
         Returns a dict with "positions" (M, 3), "normals" (M, 3), "radii" (M,), "weights" (M,)
-        and "valid" (M,) tensors.
+        and "valid" (M,) tensors. A read-only array (a :class:`PreparedTarget`'s surfels, whose
+        kd-tree indexes them) is copied: torch has no read-only tensors, and an in-place edit of
+        a shared one moved the positions under the tree, which then answered for the old ones.
         """
         import torch
 
+        def tensor(arr: np.ndarray) -> torch.Tensor:
+            return torch.from_numpy(arr if arr.flags.writeable else arr.copy())
+
         return {
-            "positions": torch.from_numpy(self.positions),
-            "normals": torch.from_numpy(self.normals),
-            "radii": torch.from_numpy(self.radii),
-            "weights": torch.from_numpy(self.weights),
-            "valid": torch.from_numpy(self.valid),
+            "positions": tensor(self.positions),
+            "normals": tensor(self.normals),
+            "radii": tensor(self.radii),
+            "weights": tensor(self.weights),
+            "valid": tensor(self.valid),
         }
