@@ -276,7 +276,8 @@ def write_bin(path: str | os.PathLike[str], scan: np.ndarray) -> None:
         raise ValueError(f"scan must have shape (N, 4), got {arr.shape}")
     if arr.dtype.kind not in "fiu":  # None became NaN, complex lost its imaginary part
         raise TypeError(f"scan must hold real numbers, got dtype {arr.dtype}")
-    out = np.ascontiguousarray(arr, dtype="<f4")
+    with np.errstate(over="ignore"):  # checked on the next line
+        out = np.ascontiguousarray(arr, dtype="<f4")
     if np.any(np.isinf(out) & ~np.isinf(arr)):  # 1e300 would be written as inf
         raise ValueError("scan holds values beyond float32's range (~3.4e38)")
     out.tofile(os.fspath(path))
