@@ -155,6 +155,19 @@ std::vector<std::int64_t> farthest_point_sampling(const Points3f& points, std::s
         best_i = b.arg;
       }
     }
+    if (best_d == 0.0f) {
+      // Every point coincides with a sample by now (fewer distinct points than num_samples):
+      // the argmax would pick a sample again. The rest are the points not yet picked, in index
+      // order, so that the indices stay distinct; clouds of distinct points never get here.
+      std::vector<char> taken(m, 0);
+      for (std::size_t j = 0; j < s; ++j) taken[static_cast<std::size_t>(picked[j])] = 1;
+      std::size_t next = 0;
+      for (std::size_t j = s; j < num_samples; ++j) {
+        while (taken[next]) ++next;
+        picked[j] = static_cast<std::int64_t>(next++);
+      }
+      break;
+    }
     picked[s] = best_i;
   }
   return picked;

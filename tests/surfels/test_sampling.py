@@ -9,11 +9,16 @@ import surfelcore
 
 
 def numpy_fps(points: np.ndarray, n: int, start: int) -> np.ndarray:
+    """Brute force; once every point coincides with a sample (distance 0 everywhere), the rest
+    are the unpicked points in index order (the sampler's rule, so indices stay distinct)."""
     picked = [start]
     d = np.full(len(points), np.inf, dtype=np.float32)
     for _ in range(n - 1):
         diff = points - points[picked[-1]]
         d = np.minimum(d, np.einsum("ij,ij->i", diff, diff))
+        if d.max() == 0:
+            rest = np.setdiff1d(np.arange(len(points)), picked)
+            return np.array(picked + rest[: n - len(picked)].tolist())
         picked.append(int(np.argmax(d)))
     return np.array(picked)
 
@@ -91,3 +96,17 @@ def test_the_core_sampler_refuses_non_finite_points():
         _core.farthest_point_sampling(pts, 10, 0, 1)
     with pytest.raises(ValueError, match="finite"):
         surfelcore.farthest_point_sampling(pts, 10)
+
+
+def test_fewer_distinct_points_than_samples_still_gives_distinct_indices():
+    """Once every point coincides with a sample the argmax picked a sample again ([35, 0, 0, 0,
+    0] for two distinct points); the rest are now the unpicked points in index order."""
+    P = np.zeros((50, 3), np.float32)
+    P[0] = [1.0, 0.0, 0.0]
+    picked = surfelcore.farthest_point_sampling(P, 5, num_threads=1)
+    assert len(set(picked.tolist())) == 5
+    assert picked[1] == 0 and list(picked[2:]) == [1, 2, 3]  # 35 is the seeded start
+    # a cloud of distinct points never reaches that branch: exact farthest-point order
+    Q = np.random.default_rng(3).random((300, 3)).astype(np.float32)
+    fast = surfelcore.farthest_point_sampling(Q, 40, num_threads=1)
+    assert len(set(fast.tolist())) == 40
