@@ -704,3 +704,22 @@ def test_cameras_and_write_bin_refuse_what_they_garbled(tmp_path):
         write_bin(tmp_path / "a.bin", np.array([[None, 1, 2, 3]]))
     with pytest.raises(ValueError, match="float32's range"):
         write_bin(tmp_path / "a.bin", np.full((2, 4), 1e300))
+
+
+def test_small_helpers_name_what_they_got():
+    import surfelcore
+    from surfelcore.data import random_perturbation
+    from surfelcore.eval import EvalResult, format_table
+    from surfelcore.nn import network_input
+
+    with pytest.raises(TypeError, match="rng must be a numpy.random.Generator"):
+        random_perturbation(5.0, 1.0, 0)  # type: ignore[arg-type]
+    with pytest.raises(TypeError, match="angle_deg must be a number"):
+        random_perturbation("5", 1.0, np.random.default_rng(0))  # type: ignore[arg-type]
+    assert format_table(EvalResult(), "empty").startswith("empty")  # was a TypeError
+    s = surfelcore.make_surfels(np.random.default_rng(0).uniform(-10, 10, (3000, 3)))
+    assert len(network_input(s, np.int64(64))) == 64  # a NumPy integer was refused
+    with pytest.raises(TypeError, match="num_points must be an integer"):
+        network_input(s, 64.0)  # type: ignore[arg-type]
+    with pytest.raises(TypeError, match="ordered must be a bool"):
+        network_input(s, 64, ordered="no")  # type: ignore[arg-type]

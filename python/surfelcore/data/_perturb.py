@@ -31,6 +31,11 @@ def random_perturbation(
 ) -> np.ndarray:
     """A (4, 4) pose rotating exactly ``angle_deg`` about a uniformly random axis and moving
     exactly ``translation_m`` metres in a uniformly random direction."""
+    if not isinstance(rng, np.random.Generator):  # AttributeError: 'standard_normal'
+        raise TypeError(f"rng must be a numpy.random.Generator, got {type(rng).__name__}")
+    for value, name in ((angle_deg, "angle_deg"), (translation_m, "translation_m")):
+        if isinstance(value, bool) or not isinstance(value, numbers.Real):
+            raise TypeError(f"{name} must be a number, got {type(value).__name__}")
     if not (np.isfinite(angle_deg) and 0 <= angle_deg <= 180):
         raise ValueError(f"angle_deg must lie in [0, 180], got {angle_deg}")
     if not (np.isfinite(translation_m) and translation_m >= 0):

@@ -260,7 +260,7 @@ def _fmt(value: float, scale: float = 1.0, digits: int = 2) -> str:
 
 def _name_width(result: EvalResult) -> int:
     """Width of the method column: names such as ``kiss_matcher_gicp`` must not shift the row."""
-    return max(14, *(len(m) + 2 for m in result.methods))
+    return max([14, *(len(m) + 2 for m in result.methods)])  # no methods: 14, not a TypeError
 
 
 def format_table(result: EvalResult, title: str = "") -> str:

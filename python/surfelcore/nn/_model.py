@@ -47,8 +47,13 @@ def network_input(surfels: Surfels, num_points: int, *, ordered: bool = False) -
         raise TypeError(f"surfels must be a surfelcore.Surfels, got {type(surfels).__name__}")
     if len(surfels) == 0:
         raise ValueError("surfels is empty")
-    if isinstance(num_points, bool) or not isinstance(num_points, int) or num_points < 1:
+    if isinstance(num_points, bool) or not isinstance(num_points, numbers.Integral):
+        raise TypeError(f"num_points must be an integer, got {num_points!r}")  # NumPy ints too
+    if num_points < 1:
         raise ValueError(f"num_points must be a positive integer, got {num_points!r}")
+    num_points = int(num_points)
+    if not isinstance(ordered, bool | np.bool_):  # "no" was taken as True
+        raise TypeError(f"ordered must be a bool, got {ordered!r}")
     if len(surfels) > num_points:
         from ..config import SURFEL_DEFAULTS
         from ..surfels._make import farthest_point_sampling
