@@ -105,10 +105,8 @@ class SurfelBatch(NamedTuple):
         ValueError
             When the clouds end up with different counts (fewer surfels than ``num_points``).
         """
-        if not (isinstance(dtype, torch.dtype) and dtype.is_floating_point):
-            raise TypeError(
-                f"dtype must be a floating torch.dtype, got {dtype!r}"
-            )  # int64 truncated
+        if not (isinstance(dtype, torch.dtype) and dtype.is_floating_point):  # int64 truncated
+            raise TypeError(f"dtype must be a floating torch.dtype, got {dtype!r}")
         if isinstance(surfels, Surfels):
             items = [surfels]
         elif isinstance(surfels, Sequence) and all(isinstance(s, Surfels) for s in surfels):
