@@ -15,7 +15,11 @@ from pathlib import Path
 
 import pytest
 
-PYTHON_DIR = str(Path(__file__).resolve().parents[1] / "python")
+import surfelcore
+
+# The surfelcore this test session imports (the installed package in CI, python/ in a dev
+# checkout with the built modules copied in), so the child runs the same build.
+PYTHON_DIR = str(Path(surfelcore.__file__).resolve().parent.parent)
 
 SETUP = """
 import numpy as np
