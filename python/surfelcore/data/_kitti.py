@@ -14,6 +14,8 @@ frame j and ``T = inv(V_j) @ V_i`` (``p_j = T @ p_i``).
 from __future__ import annotations
 
 import hashlib
+import math
+import numbers
 import os
 from collections.abc import Sequence
 from pathlib import Path
@@ -93,8 +95,22 @@ def fcgf_pairs(
     pos = np.asarray(positions, dtype=np.float64)
     if pos.ndim != 2 or pos.shape[1] != 3:
         raise ValueError(f"positions must have shape (K, 3), got {pos.shape}")
+    if not np.all(np.isfinite(pos)):
+        raise ValueError("positions must be finite")
+    # Checked, not coerced: -1 wrapped to the last frame, 0.7 became 0, window=-5 slid through a
+    # negative slice, min_distance=-1 paired every neighbour and NaN none.
+    if isinstance(min_distance, bool) or not isinstance(min_distance, numbers.Real):
+        raise TypeError(f"min_distance must be a number, got {type(min_distance).__name__}")
+    if not (math.isfinite(min_distance) and min_distance > 0):
+        raise ValueError(f"min_distance must be positive and finite, got {min_distance}")
+    if isinstance(window, bool) or not isinstance(window, numbers.Integral) or window < 1:
+        raise ValueError(f"window must be an integer >= 1, got {window!r}")
+    window = int(window)
+    index = np.arange(len(pos)) if frames is None else np.asarray(list(frames))
+    if index.size and (index.dtype.kind not in "iu" or index.min() < 0 or index.max() >= len(pos)):
+        raise ValueError(f"frames must be integers in [0, {len(pos)}), got {list(frames)[:5]}...")
     have = np.zeros(len(pos), dtype=bool)
-    have[np.asarray(list(range(len(pos))) if frames is None else frames, dtype=np.int64)] = True
+    have[index.astype(np.int64)] = True
     pairs: list[tuple[int, int]] = []
     i = int(np.argmax(have)) if have.any() else len(pos)
     while i < len(pos):
