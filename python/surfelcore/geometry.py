@@ -21,6 +21,8 @@ import numbers
 
 import numpy as np
 
+from .surfels._validation import angle_deg
+
 __all__ = [
     "axis_angle_matrix",
     "check_pose",
@@ -82,10 +84,7 @@ def random_rotation(rng: np.random.Generator, max_angle_deg: float = 180.0) -> n
     """A rotation about a uniformly random axis by an angle uniform in [0, max_angle_deg]."""
     if not isinstance(rng, np.random.Generator):
         raise TypeError(f"rng must be a numpy.random.Generator, got {type(rng).__name__}")
-    if isinstance(max_angle_deg, bool) or not isinstance(max_angle_deg, numbers.Real):
-        raise TypeError(f"max_angle_deg must be a number, got {type(max_angle_deg).__name__}")
-    if not 0.0 <= max_angle_deg <= 180.0:  # NaN too
-        raise ValueError(f"max_angle_deg must lie in [0, 180], got {max_angle_deg}")
+    max_angle_deg = angle_deg(max_angle_deg, "max_angle_deg", 180)  # NaN too
     return axis_angle_matrix(rng.normal(size=3), rng.uniform(0.0, max_angle_deg))
 
 

@@ -14,7 +14,6 @@ frame j and ``T = inv(V_j) @ V_i`` (``p_j = T @ p_i``).
 from __future__ import annotations
 
 import hashlib
-import math
 import numbers
 import os
 from collections.abc import Sequence
@@ -23,6 +22,7 @@ from typing import overload
 
 import numpy as np
 
+from ..surfels._validation import positive_float
 from ._pair import Pair
 from ._paths import default_cache_dir
 
@@ -99,10 +99,7 @@ def fcgf_pairs(
         raise ValueError("positions must be finite")
     # Checked, not coerced: -1 wrapped to the last frame, 0.7 became 0, window=-5 slid through a
     # negative slice, min_distance=-1 paired every neighbour and NaN none.
-    if isinstance(min_distance, bool) or not isinstance(min_distance, numbers.Real):
-        raise TypeError(f"min_distance must be a number, got {type(min_distance).__name__}")
-    if not (math.isfinite(min_distance) and min_distance > 0):
-        raise ValueError(f"min_distance must be positive and finite, got {min_distance}")
+    positive_float(min_distance, "min_distance")
     if isinstance(window, bool) or not isinstance(window, numbers.Integral) or window < 1:
         raise ValueError(f"window must be an integer >= 1, got {window!r}")
     window = int(window)

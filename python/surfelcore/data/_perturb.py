@@ -10,6 +10,7 @@ from typing import overload
 import numpy as np
 
 from ..geometry import axis_angle_matrix, invert_pose, transform_points
+from ..surfels._validation import angle_deg as checked_angle
 from ._pair import Pair
 
 PERTURBATION_LEVELS: tuple[tuple[float, float], ...] = (
@@ -33,11 +34,9 @@ def random_perturbation(
     exactly ``translation_m`` metres in a uniformly random direction."""
     if not isinstance(rng, np.random.Generator):  # AttributeError: 'standard_normal'
         raise TypeError(f"rng must be a numpy.random.Generator, got {type(rng).__name__}")
-    for value, name in ((angle_deg, "angle_deg"), (translation_m, "translation_m")):
-        if isinstance(value, bool) or not isinstance(value, numbers.Real):
-            raise TypeError(f"{name} must be a number, got {type(value).__name__}")
-    if not (np.isfinite(angle_deg) and 0 <= angle_deg <= 180):
-        raise ValueError(f"angle_deg must lie in [0, 180], got {angle_deg}")
+    angle_deg = checked_angle(angle_deg, "angle_deg", 180)  # a number in [0, 180], NaN refused
+    if isinstance(translation_m, bool) or not isinstance(translation_m, numbers.Real):
+        raise TypeError(f"translation_m must be a number, got {type(translation_m).__name__}")
     if not (np.isfinite(translation_m) and translation_m >= 0):
         raise ValueError(f"translation_m must be non-negative, got {translation_m}")
     axis = rng.standard_normal(3)

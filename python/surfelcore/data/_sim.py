@@ -3,14 +3,13 @@
 
 from __future__ import annotations
 
-import math
 import numbers
 from collections.abc import Sequence
 from typing import overload
 
 import numpy as np
 
-from ..surfels._validation import integer
+from ..surfels._validation import integer, positive_float
 from ._kitti import fcgf_pairs
 from ._pair import Pair
 
@@ -76,10 +75,7 @@ class SimKittiPairs(Sequence[Pair]):
         )
         if pairs_per_scene is not None:
             pairs_per_scene = integer(pairs_per_scene, "pairs_per_scene", 1, 10**6)
-        if isinstance(min_distance, bool) or not isinstance(min_distance, numbers.Real):
-            raise TypeError(f"min_distance must be a number, got {type(min_distance).__name__}")
-        if not (math.isfinite(min_distance) and min_distance > 0):  # 0: every frame; NaN: none
-            raise ValueError(f"min_distance must be positive and finite, got {min_distance}")
+        positive_float(min_distance, "min_distance")  # 0: every frame; NaN: no pair
         self.split = split
         self.sensor = get_sensor(sensor)  # type: ignore[arg-type]
         self.min_distance = float(min_distance)

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import math
 import numbers
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
@@ -10,6 +9,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .. import geometry
+from ..surfels._validation import integer, positive_float
 
 RR_ROTATION_DEG = 5.0
 """Success: RE below this (degrees)."""
@@ -19,15 +19,6 @@ RR_LOOSE_TRANSLATION_M = 2.0
 """The looser 2 m variant reported by some papers (with the same 5 degrees)."""
 INLIER_THRESHOLD_M = 0.6
 """A correspondence is an inlier when the aligned points are closer than this (metres)."""
-
-
-def _positive(value: object, name: str) -> float:
-    """``value`` as a positive finite float, or TypeError / ValueError naming ``name``."""
-    if isinstance(value, bool) or not isinstance(value, numbers.Real):
-        raise TypeError(f"{name} must be a number, got {type(value).__name__}")
-    if not (math.isfinite(value) and value > 0):
-        raise ValueError(f"{name} must be positive and finite, got {value}")
-    return float(value)
 
 
 @dataclass(frozen=True)
@@ -41,7 +32,7 @@ class Thresholds:
 
     def __post_init__(self) -> None:
         for name in ("rotation_deg", "translation_m", "loose_translation_m", "inlier_m"):
-            _positive(getattr(self, name), f"Thresholds.{name}")
+            positive_float(getattr(self, name), f"Thresholds.{name}")
 
 
 OUTDOOR_THRESHOLDS = Thresholds()
@@ -111,8 +102,8 @@ def is_success(re_deg: float, te_m: float, rotation_deg: float, translation_m: f
             raise TypeError(f"{name} must be a number, got {type(value).__name__}")
         if value < 0:
             raise ValueError(f"{name} must not be negative, got {value}")
-    _positive(rotation_deg, "rotation_deg")
-    _positive(translation_m, "translation_m")
+    positive_float(rotation_deg, "rotation_deg")
+    positive_float(translation_m, "translation_m")
     return bool(
         np.isfinite(re_deg) and np.isfinite(te_m) and re_deg < rotation_deg and te_m < translation_m
     )
@@ -149,7 +140,7 @@ def inlier_f1(
         NaN (all three) when no correspondence is a reference inlier (F1 is undefined; such
         pairs are left out of F1 means). Precision is 0 when nothing is predicted inlier.
     """
-    threshold = _positive(threshold, "threshold")  # 0 or NaN gave NaN silently
+    threshold = positive_float(threshold, "threshold")  # 0 or NaN gave NaN silently
     P = np.asarray(source_points, dtype=np.float64)
     Q = np.asarray(target_points, dtype=np.float64)
     if P.ndim != 2 or P.shape[1] != 3 or P.shape != Q.shape:
@@ -195,11 +186,8 @@ def fpfh_correspondences(
     """
     from scipy.spatial import cKDTree
 
-    voxel_size = _positive(voxel_size, "voxel_size")  # Open3D's RuntimeError, or one match
-    if isinstance(max_keypoints, bool) or not isinstance(max_keypoints, numbers.Integral):
-        raise TypeError(f"max_keypoints must be an integer, got {type(max_keypoints).__name__}")
-    if max_keypoints < 1:
-        raise ValueError(f"max_keypoints must be at least 1, got {max_keypoints}")
+    voxel_size = positive_float(voxel_size, "voxel_size")  # Open3D's RuntimeError, or one match
+    max_keypoints = integer(max_keypoints, "max_keypoints", 1)
     for name, cloud in (("source", source), ("target", target)):
         xyz = np.asarray(cloud)
         if xyz.ndim != 2 or xyz.shape[1] < 3 or len(xyz) == 0:

@@ -89,7 +89,7 @@ class Sensor:
                 raise ValueError(f"{field} must be positive and finite, got {value}")
         if self.azimuth_step_deg > 90.0:
             raise ValueError(f"azimuth_step_deg must be at most 90, got {self.azimuth_step_deg}")
-        rays = len(el) * max(1, round(360.0 / self.azimuth_step_deg))
+        rays = self.num_beams * self.num_azimuths
         if rays > _MAX_RAYS:
             # azimuth_step_deg=1e-9 was accepted and cast_scan then asked for 2.6 TiB
             raise ValueError(
