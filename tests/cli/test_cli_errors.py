@@ -82,6 +82,7 @@ RUNTIME_ERRORS = [
     (["train", "--config", "{d}/folder"], "train", "a folder, not a settings file"),
     (["train", "--kitti-root", "{d}/nowhere"], "train", "--kitti-root"),
     (["train", "--export", "{d}/a_file"], "train", "--export"),
+    (["train", "--device", "tpu"], "train", "TrainConfig.device must be 'cpu', 'cuda' or"),
     (["demo", "--input", "{d}/missing.bin"], "demo", "missing.bin: no such file"),
     (["demo", "--input", "{d}/folder"], "demo", "is a folder, not a scan file"),
     (["demo", "--input", "{d}/empty.bin"], "demo", "empty.bin: the file holds no points"),
@@ -115,6 +116,16 @@ def test_user_error_is_one_line_and_exit_2(files, capsys, argv, command, cause):
     argv = [a.replace("{d}", str(files)) for a in argv]
     assert main(argv) == 2
     assert cause in _one_error_line(capsys, command)
+
+
+def test_train_on_a_missing_gpu_is_refused_before_any_work(files, capsys, tmp_path):
+    torch = pytest.importorskip("torch")
+    if torch.cuda.is_available():
+        pytest.skip("this torch sees a CUDA device")
+    argv = ["train", "--device", "cuda", "--out-dir", str(tmp_path / "run")]
+    assert main(argv) == 2
+    assert "sees no CUDA device" in _one_error_line(capsys, "train")
+    assert not (tmp_path / "run").exists()
 
 
 # Refused by the option's type before any work (argparse: usage, then one error line).

@@ -63,6 +63,24 @@ def test_parameter_budget():
     assert counts["group"] > 500_000  # the small configuration, not a toy
 
 
+@pytest.mark.parametrize("head", ["group", "flatten", "correspondence", "bundled"])
+def test_every_tensor_of_the_network_follows_module_to(head):
+    """Index tables kept as plain attributes stay behind on ``.to(device)`` (KernelConv's fold
+    tables did): on a GPU they would be CPU tensors indexing CUDA ones. "meta" stands in for a
+    device this machine lacks."""
+    config = surfelcore.load_model().config if head == "bundled" else ModelConfig(head=head)
+    net = SurfelRegNet(config).to("meta")
+    left = [
+        f"{name}.{attr}"
+        for name, module in net.named_modules()
+        for attr, value in vars(module).items()
+        if isinstance(value, torch.Tensor)
+    ]
+    assert not left, left
+    tensors = [*net.parameters(), *net.buffers()]
+    assert tensors and all(t.device.type == "meta" for t in tensors)
+
+
 def test_forward_shapes_and_input_checks(dtype):
     net = SurfelRegNet(tiny_config()).eval()
     pos, nrm, w = tie_free_cloud(64, net.config)

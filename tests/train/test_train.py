@@ -57,6 +57,7 @@ def test_resumed_run_equals_uninterrupted_run(tmp_path, cache):
         torch.testing.assert_close(a[k], b[k], rtol=1e-5, atol=1e-6, msg=k)
     card = json.loads((tmp_path / "b" / "model_card.json").read_text())
     assert card["resumed_from_step"] == 2 and card["train_config_digest"] == straight.digest()
+    assert card["device"] == "cpu"
 
 
 def test_fine_tuning_starts_from_the_given_weights(tmp_path, cache):
@@ -199,6 +200,36 @@ def test_config_refuses_what_would_fail_late_or_never(change, words):
     it (NaN weight decay, half a warmup step)."""
     with pytest.raises(ValueError, match=words):
         TrainConfig(**change)
+
+
+def test_device_is_checked_early_and_is_not_part_of_the_digest(tmp_path):
+    from surfelcore.train import training_device
+
+    for bad in ("tpu", "cpu:0", "cuda:x", "cuda:-1", ""):
+        with pytest.raises(ValueError, match="TrainConfig.device"):
+            TrainConfig(device=bad)
+    assert TrainConfig(device="cuda:1").digest() == TrainConfig().digest()  # where, not what
+    assert training_device(TrainConfig()) == torch.device("cpu")
+    assert training_device(TrainConfig(), world=2) == torch.device("cpu")
+    if torch.cuda.is_available():
+        pytest.skip("this torch sees a CUDA device")
+    gpu = TrainConfig(device="cuda", out_dir=str(tmp_path / "run"), **TINY)
+    with pytest.raises(ValueError, match="sees no CUDA device"):
+        training_device(gpu)
+    for loop in ("train", "corr", "context"):
+        # Refused before a pair is simulated (no cache folder yet).
+        with pytest.raises(ValueError, match="sees no CUDA device"):
+            if loop == "train":
+                train(gpu, progress=False)
+            elif loop == "corr":
+                from surfelcore.train._corr import train_correspondence
+
+                train_correspondence(gpu, progress=False)
+            else:
+                from surfelcore.train._context import train_context
+
+                train_context(gpu, progress=False)
+        assert not (tmp_path / "run" / "cache").exists()
 
 
 def test_config_stores_plain_numbers():

@@ -32,6 +32,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed", type=seed_int)
     p.add_argument("--train-pairs", dest="train_pairs", type=positive_int)
     p.add_argument("--kitti-root", dest="kitti_root", help="also train on real KITTI pairs")
+    p.add_argument("--device", help="torch device of the network: cpu (default), cuda, cuda:N")
     p.add_argument("--no-resume", action="store_true", help="ignore an existing checkpoint")
     p.add_argument("--export", type=Path, help="copy the final weights + card to this folder")
 
@@ -99,9 +100,10 @@ def _export_name(correspondence: bool) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
+    import os
     import shutil
 
-    from surfelcore.train import load_config, train
+    from surfelcore.train import load_config, train, training_device
 
     data: dict[str, Any] = {}
     if args.config is not None:
@@ -111,11 +113,14 @@ def run(args: argparse.Namespace) -> int:
     if args.export is not None and args.export.exists() and not args.export.is_dir():
         raise CliError(f"--export {args.export} is a file; give a folder")
     overrides = {
-        k: getattr(args, k) for k in ("out_dir", "steps", "seed", "train_pairs", "kitti_root")
+        k: getattr(args, k)
+        for k in ("out_dir", "steps", "seed", "train_pairs", "kitti_root", "device")
     }
     data.update({k: v for k, v in overrides.items() if v is not None})
     try:
         config = load_config(None, **data)
+        # No CUDA device (or a data-parallel GPU run): refused before any pair is simulated.
+        training_device(config, int(os.environ.get("WORLD_SIZE", "1")))
     except (ValueError, TypeError) as exc:
         where = f" (from {args.config} and the options)" if args.config else ""
         raise CliError(f"{exc}{where}") from exc

@@ -459,7 +459,10 @@ class KernelConv(nn.Module):
         rotation of the stabiliser takes a point to its antipode). With equal input at both
         points, orbits o and s(o) always sum the same input: their weights add up, and the
         product needs half the orbits."""
-        self.fold_rows = self.fold_table = self.fold_pairs = self.unfold_index = None
+        # Index tables are buffers (not saved): they follow ``module.to(device)``.
+        for name in ("fold_rows", "fold_pairs", "unfold_index"):
+            self.register_buffer(name, None, persistent=False)
+        self.fold_table = None  # NumPy: the core's input
         if antipodes is None:
             return
         anti = np.asarray(antipodes, dtype=np.int64)

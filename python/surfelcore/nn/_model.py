@@ -430,7 +430,8 @@ class SurfelRegNet(nn.Module):
         """The head's pose first, then the best-verified other hypotheses, as RegistrationOutput."""
         k = max(1, min(int(top_k), out.hypothesis_score.shape[1] + 1))
         rest = out.hypothesis_score.topk(k - 1, dim=1).indices if k > 1 else None
-        rows = torch.arange(len(rest) if rest is not None else 0)[:, None]
+        rows = torch.arange(len(rest) if rest is not None else 0, device=out.rotation.device)
+        rows = rows[:, None]
         rotation, translation = out.rotation.unsqueeze(1), out.translation.unsqueeze(1)
         if rest is not None:
             rotation = torch.cat([rotation, out.hypothesis_rotation[rows, rest]], dim=1)

@@ -1,6 +1,7 @@
 """Training of the bundled registration model (``surfelcore train``; imports torch).
 
-Single process: ``surfelcore train --config run.toml``. Data-parallel on CPU:
+Single process: ``surfelcore train --config run.toml`` (``--device cuda`` on a GPU). Data-parallel
+on CPU:
 ``torchrun --nproc_per_node=K -m surfelcore.train --config run.toml`` (gloo backend).
 """
 
@@ -10,7 +11,7 @@ from ._config import TrainConfig, load_config
 from ._data import TrainingPairs, random_rotation
 
 # The loop needs torch; importing this package (e.g. for the CLI parser) must not.
-_LOOP = ("TrainResult", "model_card", "train", "validate")
+_LOOP = ("TrainResult", "model_card", "train", "training_device", "validate")
 
 
 def __getattr__(name: str) -> Any:
@@ -32,5 +33,6 @@ __all__ = [
     "model_card",
     "random_rotation",
     "train",
+    "training_device",
     "validate",
 ]

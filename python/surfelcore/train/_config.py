@@ -45,7 +45,12 @@ _FLOAT_RANGES: dict[str, tuple[float, float, bool]] = {
     "range_noise": (0.0, 10.0, True),
     "crop_prob": (0.0, 0.999, True),
 }
-_STRS = ("out_dir", "sensor", "pairs", "point_loss")
+_STRS = ("out_dir", "sensor", "pairs", "point_loss", "device")
+# Device types a run may name: torch's CPU and CUDA (other backends are not tested with the
+# network's kernels).
+DEVICE_TYPES: tuple[str, ...] = ("cpu", "cuda")
+# Fields that do not change what a run computes, only where it runs or writes (not digested).
+_PLACEMENT_FIELDS = ("out_dir", "cache_dir", "device")
 _OPTIONAL_STRS = ("cache_dir", "kitti_root", "init_weights")
 
 
@@ -108,6 +113,11 @@ class TrainConfig:
         Step intervals.
     threads : int
         torch intra-op threads per process.
+    device : str
+        torch device of the network, its batches and its optimiser: "cpu" (default), "cuda" or
+        "cuda:N". Simulation, caching and validation's pose stay on the CPU. Not part of
+        :meth:`digest` (a run's identity), though a GPU run does not reproduce a CPU run's bits.
+        Data-parallel runs (torchrun, gloo) are CPU only.
     model : dict
         ``surfelcore.nn.ModelConfig`` fields that differ from its defaults.
     init_weights : str or None
@@ -147,6 +157,7 @@ class TrainConfig:
     checkpoint_every: int = 100
     log_every: int = 10
     threads: int = 2
+    device: str = "cpu"
     model: dict[str, Any] = field(default_factory=dict)
     init_weights: str | None = None
 
@@ -185,6 +196,14 @@ class TrainConfig:
                     continue
                 if not isinstance(value, str) or (name in _STRS and not value.strip()):
                     raise ValueError(f"{where} must be a non-empty string, got {value!r}")
+        device_type = self.device.split(":", 1)[0]
+        index = self.device.split(":", 1)[1] if ":" in self.device else "0"
+        if device_type not in DEVICE_TYPES or not (index.isascii() and index.isdigit()):
+            raise ValueError(
+                f"TrainConfig.device must be 'cpu', 'cuda' or 'cuda:N', got {self.device!r}"
+            )
+        if device_type == "cpu" and ":" in self.device:
+            raise ValueError(f"TrainConfig.device 'cpu' takes no index, got {self.device!r}")
         if not isinstance(self.rotate_target, bool):
             raise ValueError(
                 f"TrainConfig.rotate_target must be a bool, got {self.rotate_target!r}"
@@ -220,8 +239,9 @@ class TrainConfig:
         return json.loads(json.dumps(asdict(self)))
 
     def digest(self) -> str:
-        """SHA-256 of the canonical JSON (out_dir excluded: moving a run keeps its identity)."""
-        data = {k: v for k, v in self.to_dict().items() if k not in ("out_dir", "cache_dir")}
+        """SHA-256 of the canonical JSON (out_dir, cache_dir and device excluded: moving a run
+        keeps its identity)."""
+        data = {k: v for k, v in self.to_dict().items() if k not in _PLACEMENT_FIELDS}
         return hashlib.sha256(json.dumps(data, sort_keys=True).encode()).hexdigest()
 
     def with_overrides(self, **overrides: Any) -> TrainConfig:

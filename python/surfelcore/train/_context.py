@@ -27,7 +27,7 @@ import torch
 
 from ._config import TrainConfig, load_config
 from ._data import TrainingPairs
-from ._loop import _batch, parameters_digest
+from ._loop import _batch, device_name, parameters_digest, training_device
 
 __all__ = ["cached_context_features", "context_descriptor_loss", "train_context"]
 
@@ -60,20 +60,22 @@ def cached_context_features(
     rows = []
     for i in range(len(pairs)):
         rng = np.random.default_rng([seed + 7, augmentation, i])
-        src, tgt, T = _batch(pairs, [i], rng, model.config.num_points)
+        device = next(model.parameters()).device
+        src, tgt, T = _batch(pairs, [i], rng, model.config.num_points, device=device)
         src, tgt = model._weighted(src), model._weighted(tgt)
         with torch.no_grad():
             clouds = model.level_features(src, tgt, model.frame(src, tgt))
 
         def pack(f) -> dict[str, torch.Tensor]:  # noqa: ANN001 (LevelFeatures)
+            # Cached on the CPU whatever the device (the cache file is portable).
             return {
-                "pos": f.positions[0].clone(),
-                "nrm": f.normals[0].clone(),
-                "w": f.weights[0].clone(),
-                "pooled": anchor_pool(f.features[0]).clone(),
+                "pos": f.positions[0].cpu().clone(),
+                "nrm": f.normals[0].cpu().clone(),
+                "w": f.weights[0].cpu().clone(),
+                "pooled": anchor_pool(f.features[0]).cpu().clone(),
             }
 
-        rows.append((pack(clouds[0]), pack(clouds[1]), T[0].clone()))
+        rows.append((pack(clouds[0]), pack(clouds[1]), T[0].cpu().clone()))
     if cache_file is not None:
         cache_file.parent.mkdir(parents=True, exist_ok=True)
         torch.save(rows, cache_file)
@@ -126,6 +128,7 @@ def train_context(
     """
     from ..nn import SurfelRegNet, save_model
 
+    device = training_device(config)
     torch.set_num_threads(config.threads)
     out = Path(config.out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -144,6 +147,9 @@ def train_context(
     # The features depend on the pairs, the augmentation seed and the frozen weights.
     tag = f"context-{pairs.cache_tag()}-{len(pairs)}-seed{config.seed}-"
     tag += parameters_digest(start)[:12]
+    if device.type != "cpu":  # another device's rounding: features of their own
+        tag += f"-{device.type}"
+    start.to(device)
     rows = [
         r
         for a in range(augmentations)
@@ -160,6 +166,7 @@ def train_context(
         model_config.corr_context_heads,
         keys=model_config.corr_context_keys or None,
     )
+    model.to(device)  # the fresh context too; before the optimiser, which holds its parameters
     trained = [*head.context.parameters(), head.match_log_scale]
     trained += [*head.describe.parameters(), *head.describe2.parameters()]
     frozen = copy.deepcopy({k: v for k, v in model.state_dict().items()})
@@ -173,9 +180,9 @@ def train_context(
         for group in optimizer.param_groups:
             group["lr"] = lr
         idx = rng.integers(len(rows), size=config.batch_size)
-        src = {k: torch.stack([rows[i][0][k] for i in idx]) for k in rows[0][0]}
-        tgt = {k: torch.stack([rows[i][1][k] for i in idx]) for k in rows[0][1]}
-        T = torch.stack([rows[i][2] for i in idx])
+        src = {k: torch.stack([rows[i][0][k] for i in idx]).to(device) for k in rows[0][0]}
+        tgt = {k: torch.stack([rows[i][1][k] for i in idx]).to(device) for k in rows[0][1]}
+        T = torch.stack([rows[i][2] for i in idx]).to(device)
         loss = context_descriptor_loss(head, src, tgt, T)
         optimizer.zero_grad()
         loss.backward()
@@ -204,6 +211,7 @@ def train_context(
         "feature_seconds": round(feature_seconds, 1),
         "seconds": round(seconds, 1),
         "threads": config.threads,
+        "device": device_name(device),
         "final_loss_mean_last_log": float(np.mean(losses[-config.log_every :])),
     }
     save_model(model.eval(), out / "surfelregnet-context.pt", metadata=card)
@@ -218,8 +226,11 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out-dir", default=None, help="override TrainConfig.out_dir")
     parser.add_argument("--cache-dir", default=None, help="override TrainConfig.cache_dir")
     parser.add_argument("--augmentations", type=int, default=3)
+    parser.add_argument("--device", default=None, help="override TrainConfig.device (cuda)")
     args = parser.parse_args(argv)
-    config = load_config(args.config, out_dir=args.out_dir, cache_dir=args.cache_dir)
+    config = load_config(
+        args.config, out_dir=args.out_dir, cache_dir=args.cache_dir, device=args.device
+    )
     card = train_context(config, augmentations=args.augmentations)
     print(json.dumps({k: card[k] for k in ("steps", "seconds", "final_loss_mean_last_log")}))
     return 0

@@ -26,7 +26,9 @@ from ._loop import (
     _batch,
     _initial_weights,
     _lr_factor,
+    device_name,
     parameters_digest,
+    training_device,
     validate,
 )
 
@@ -68,6 +70,7 @@ def train_correspondence(
     """
     from ..nn import CorrespondenceLoss, SurfelRegNet, save_model
 
+    device = training_device(config)
     torch.set_num_threads(config.threads)
     out = Path(config.out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -75,6 +78,7 @@ def train_correspondence(
     model = SurfelRegNet(correspondence_model_config(config))
     if config.init_weights is not None:  # fine-tune (same architecture, checked)
         model.load_state_dict(_initial_weights(config.init_weights, model).state_dict())
+    model.to(device)  # before the optimiser, which holds these parameters
     optimizer = torch.optim.Adam(model.parameters(), lr=config.lr, weight_decay=config.weight_decay)
     loss_fn = CorrespondenceLoss(**{"delta": config.huber_delta, **(loss_weights or {})})
     cache = Path(config.cache_dir) if config.cache_dir else out / "cache"
@@ -92,7 +96,7 @@ def train_correspondence(
             break
         rng = np.random.default_rng([config.seed, 0, step])
         indices = [int(i) for i in rng.integers(len(train_pairs), size=config.batch_size)]
-        src, tgt, T = _batch(train_pairs, indices, rng, num_points)
+        src, tgt, T = _batch(train_pairs, indices, rng, num_points, device=device)
         for group in optimizer.param_groups:
             group["lr"] = config.lr * _lr_factor(step, config)
         output = model.correspond(src, tgt)
@@ -156,6 +160,7 @@ def train_correspondence(
         "skipped_steps": skipped,
         "seconds": round(seconds, 1),
         "threads": config.threads,
+        "device": device_name(device),
         "validation": val,
     }
     weights = save_model(model, out / "surfelregnet-corr.pt", metadata=card)
@@ -170,8 +175,11 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--minutes", type=float, default=None, help="wall-clock training limit")
     parser.add_argument("--out-dir", default=None, help="override TrainConfig.out_dir")
     parser.add_argument("--cache-dir", default=None, help="override TrainConfig.cache_dir")
+    parser.add_argument("--device", default=None, help="override TrainConfig.device (cuda)")
     args = parser.parse_args(argv)
-    config = load_config(args.config, out_dir=args.out_dir, cache_dir=args.cache_dir)
+    config = load_config(
+        args.config, out_dir=args.out_dir, cache_dir=args.cache_dir, device=args.device
+    )
     limit = None if args.minutes is None else args.minutes * 60.0
     result = train_correspondence(config, time_limit_s=limit)
     print(

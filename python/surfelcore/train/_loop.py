@@ -19,7 +19,7 @@ from ..eval import rotation_error_deg
 from ._config import TrainConfig
 from ._data import TrainingPairs
 
-__all__ = ["TrainResult", "train", "validate"]
+__all__ = ["TrainResult", "train", "training_device", "validate"]
 
 
 @dataclass(frozen=True)
@@ -55,6 +55,34 @@ def _world() -> tuple[int, int]:
     return 0, 1
 
 
+def training_device(config: TrainConfig, world: int = 1) -> torch.device:
+    """The torch device ``config.device`` names, once this process can use it.
+
+    Raises
+    ------
+    ValueError
+        The device is CUDA and this torch has no CUDA device (the CPU build, or no GPU), its
+        index is out of range, or the run is data-parallel (gloo reduces CPU tensors only).
+    """
+    device = torch.device(config.device)
+    if device.type == "cuda":
+        count = torch.cuda.device_count() if torch.cuda.is_available() else 0
+        if count == 0:
+            raise ValueError(
+                f"TrainConfig.device is {config.device!r} but torch {torch.__version__} sees "
+                "no CUDA device"
+            )
+        if device.index is not None and device.index >= count:
+            raise ValueError(
+                f"TrainConfig.device is {config.device!r} but torch sees {count} CUDA device(s)"
+            )
+        if world > 1:
+            raise ValueError(
+                "TrainConfig.device must be 'cpu' in a data-parallel run (torchrun + gloo)"
+            )
+    return device
+
+
 def _lr_factor(step: int, config: TrainConfig) -> float:
     if step < config.warmup_steps:
         return (step + 1) / config.warmup_steps
@@ -68,13 +96,14 @@ def _batch(
     rng: np.random.Generator,
     num_points: int,
     augment: bool = True,
+    device: torch.device | None = None,
 ):  # noqa: ANN202
     from ..nn import SurfelBatch
 
     items = [pairs.augmented(i, rng, num_points, augment) for i in indices]
-    src = SurfelBatch.from_surfels([s for s, _, _ in items], num_points=num_points)
-    tgt = SurfelBatch.from_surfels([t for _, t, _ in items], num_points=num_points)
-    T = torch.as_tensor(np.stack([T for _, _, T in items]), dtype=torch.float32)
+    src = SurfelBatch.from_surfels([s for s, _, _ in items], num_points=num_points, device=device)
+    tgt = SurfelBatch.from_surfels([t for _, t, _ in items], num_points=num_points, device=device)
+    T = torch.as_tensor(np.stack([T for _, _, T in items]), dtype=torch.float32, device=device)
     return src, tgt, T
 
 
@@ -130,7 +159,8 @@ def train(config: TrainConfig, *, resume: bool = True, progress: bool = True) ->
     Each step draws ``batch_size`` pairs per process from a generator seeded by
     (seed, rank, step), so a resumed run sees exactly the pairs the uninterrupted run would have.
     Under ``torchrun`` the model is wrapped in DistributedDataParallel (gloo, CPU); rank 0 writes
-    checkpoints, metrics and the model card.
+    checkpoints, metrics and the model card. The network trains on ``config.device``
+    (:func:`training_device`).
     """
     from tqdm import tqdm
 
@@ -146,11 +176,13 @@ def train(config: TrainConfig, *, resume: bool = True, progress: bool = True) ->
             "train() trains the global heads"
         )
     rank, world = _world()
+    device = training_device(config, world)
     torch.set_num_threads(config.threads)
     out = Path(config.out_dir)
     out.mkdir(parents=True, exist_ok=True)
     torch.manual_seed(config.seed)  # identical initial weights on every rank
     model = SurfelRegNet(ModelConfig.from_dict(config.model) if config.model else None)
+    model.to(device)  # before the optimiser, which holds these parameters
     optimizer = torch.optim.Adam(model.parameters(), lr=config.lr, weight_decay=config.weight_decay)
     loss_fn = RegistrationLoss(
         delta=config.huber_delta,
@@ -189,7 +221,7 @@ def train(config: TrainConfig, *, resume: bool = True, progress: bool = True) ->
     for step in bar:
         rng = np.random.default_rng([config.seed, rank, step])
         indices = [int(i) for i in rng.integers(len(train_pairs), size=config.batch_size)]
-        src, tgt, T = _batch(train_pairs, indices, rng, num_points)
+        src, tgt, T = _batch(train_pairs, indices, rng, num_points, device=device)
         for group in optimizer.param_groups:
             group["lr"] = config.lr * _lr_factor(step, config)
         output = net(src, tgt, rotation_index=None)
@@ -238,6 +270,13 @@ def train(config: TrainConfig, *, resume: bool = True, progress: bool = True) ->
     )
 
 
+def device_name(device: torch.device) -> str:
+    """ "cpu", or the CUDA device's index and name (what a model card records)."""
+    if device.type != "cuda":
+        return device.type
+    return f"{device} ({torch.cuda.get_device_name(device)})"
+
+
 def model_card(
     config: TrainConfig,
     model,
@@ -269,6 +308,7 @@ def model_card(
         "seconds_since_start_or_resume": round(seconds, 1),
         "machine": f"{platform.node()} {platform.machine()}, {os.cpu_count()} cores, "
         f"torch {torch.__version__}, {config.threads} threads per process",
+        "device": device_name(next(model.parameters()).device),
         "validation": val,
     }
 
@@ -283,6 +323,7 @@ def _card_markdown(card: dict[str, Any]) -> str:
         "initialised_from",
         "processes",
         "machine",
+        "device",
         "seconds_since_start_or_resume",
         "model_config_digest",
         "train_config_digest",
