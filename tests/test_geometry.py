@@ -55,9 +55,9 @@ def test_pose_inverse_and_transform():
     "bad, message",
     [
         (np.eye(3), "4x4"),
-        (np.diag([2.0, 1, 1, 1]), "rigid"),
-        (np.diag([-1.0, 1, 1, 1]), "rigid"),
-        (np.r_[np.eye(4)[:3], [[0, 0, 1, 1]]], "bottom row"),
+        (np.diag([2.0, 1, 1, 1]), r"must be a rigid pose.*\|R\^T R - I\| = 3"),
+        (np.diag([-1.0, 1, 1, 1]), "must be a rigid pose.*det R = -1"),
+        (np.r_[np.eye(4)[:3], [[0, 0, 1, 1]]], r"must have the last row \(0, 0, 0, 1\)"),
         (np.full((4, 4), np.nan), "finite"),
     ],
 )
@@ -87,7 +87,7 @@ def test_pose_helpers_refuse_what_they_would_broadcast_or_truncate():
         g.transform_points(T, np.ones((2, 2)))
     with pytest.raises(ValueError, match="T must be a 4x4"):
         g.transform_points(np.eye(3), np.ones((2, 3)))
-    with pytest.raises(ValueError, match="T must be rigid"):
+    with pytest.raises(ValueError, match="T must be a rigid pose"):
         g.invert_pose(np.diag([2.0, 2.0, 2.0, 1.0]))
     np.testing.assert_allclose(g.invert_pose(T) @ T, np.eye(4), atol=1e-12)
 
@@ -103,5 +103,53 @@ def test_angles_and_random_rotations_are_checked():
         g.random_rotation(0)  # type: ignore[arg-type]
     with pytest.raises(ValueError, match="must be finite"):  # "got shape (4, 4)" before
         g.check_pose(np.full((4, 4), np.nan))
-    with pytest.raises(ValueError, match="T must be a 4x4 matrix of numbers"):
+    with pytest.raises(TypeError, match="T must be a 4x4 matrix of numbers, got dtype <U1"):
         g.check_pose("x")
+    with pytest.raises(TypeError, match="got dtype complex128"):  # imaginary part was dropped
+        g.check_pose(np.eye(4) * (1 + 1j))
+    with pytest.raises(TypeError, match="got dtype bool"):
+        g.check_pose(np.eye(4, dtype=bool))
+
+
+def _pose_callers():
+    """Every public way a pose enters the package, with the argument name its message uses."""
+    import surfelcore
+    from surfelcore.data import Pair
+    from surfelcore.eval import registration_errors
+    from surfelcore.sim import interpolate_pose
+
+    cloud = np.random.default_rng(0).normal(size=(400, 3)) * [10, 10, 1]
+    surfels = surfelcore.make_surfels(cloud, voxel_size=0.5)
+    pts = np.zeros((5, 4), np.float32)
+    return {
+        "check_pose": (lambda T: g.check_pose(T), "T"),
+        "invert_pose": (lambda T: g.invert_pose(T), "T"),
+        "Surfels.transform": (lambda T: surfels.transform(T), "T"),
+        "refine_pose": (lambda T: surfelcore.refine_pose(surfels, surfels, T), "initial"),
+        "registration_errors": (lambda T: registration_errors(T, np.eye(4)), "T_est"),
+        "interpolate_pose": (lambda T: interpolate_pose(np.eye(4), T, 0.5), "pose_end"),
+        "Pair": (lambda T: Pair("p", pts, pts, T), "T"),
+    }
+
+
+def test_every_pose_argument_goes_through_the_one_check():
+    """Six checks with six messages (and tolerances) became one (surfels._validation
+    .rigid_pose); each caller keeps its tolerance: the pose applied to data as given (1e-6),
+    the public check (1e-5), a graded method's pose (1e-4), an initial pose for the
+    refinement (1e-3, float32 networks and files)."""
+    reflection = np.diag([1.0, 1.0, -1.0, 1.0])
+    tilted = np.eye(4)
+    tilted[0, 1] = 3e-5  # |R^T R - I| = 3e-5: float32 round-off of a few products
+    accepts = {"refine_pose", "registration_errors"}
+    for what, (call, name) in _pose_callers().items():
+        with pytest.raises(ValueError, match=rf"^{name} must be a rigid pose: .*det R = -1"):
+            call(reflection)
+        with pytest.raises(ValueError, match=rf"^{name} must be finite \(it holds NaN or Inf\)"):
+            call(np.full((4, 4), np.nan))
+        with pytest.raises(TypeError, match=rf"^{name} must be a 4x4 matrix of numbers"):
+            call(np.eye(4, dtype=complex))
+        if what in accepts:
+            call(tilted)
+        else:
+            with pytest.raises(ValueError, match=r"\|R\^T R - I\| = 3e-05"):
+                call(tilted)

@@ -302,7 +302,7 @@ def test_transform_refuses_a_non_rigid_matrix(bad):
     from surfelcore import Surfels
 
     s = Surfels(*_surfel_arrays())
-    with pytest.raises(ValueError, match=r"^T must be"):
+    with pytest.raises(ValueError, match=r"^T must (be a rigid pose|be finite|have the last row)"):
         s.transform(bad)
 
 
@@ -623,7 +623,7 @@ def test_shared_pairs_take_one_name_and_refuse_an_empty_list():
     ("pose", "words"),
     [
         ("2 0 0 0\n0 2 0 0\n0 0 -2 0\n9 9 9 9\n", "not a rotation"),  # "repaired" before
-        ("1 0 0 0\n0 1 0 0\n0 0 1 0\n9 9 9 9\n", "last row must be"),
+        ("1 0 0 0\n0 1 0 0\n0 0 1 0\n9 9 9 9\n", "must have the last row"),
         ("nan 0 0 0\n0 1 0 0\n0 0 1 0\n0 0 0 1\n", "NaN"),  # LinAlgError before
         ("1 0 0\n0 1 0 0\n", "not a 4x4 matrix"),
     ],

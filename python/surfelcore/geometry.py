@@ -21,7 +21,7 @@ import numbers
 
 import numpy as np
 
-from .surfels._validation import angle_deg
+from .surfels._validation import angle_deg, rigid_pose
 
 __all__ = [
     "axis_angle_matrix",
@@ -108,21 +108,11 @@ def invert_pose(T: object) -> np.ndarray:
 
 
 def check_pose(T: object, name: str = "T", atol: float = 1e-5) -> np.ndarray:
-    """A finite rigid (4, 4) float64 pose, or ``ValueError`` naming ``name``."""
-    try:
-        arr = np.asarray(T, dtype=np.float64)
-    except (TypeError, ValueError):
-        raise ValueError(f"{name} must be a 4x4 matrix of numbers") from None
-    if arr.shape != (4, 4):
-        raise ValueError(f"{name} must be a 4x4 matrix, got shape {arr.shape}")
-    if not np.all(np.isfinite(arr)):
-        raise ValueError(f"{name} must be finite (it holds NaN or Inf)")
-    R = arr[:3, :3]
-    if not np.allclose(R.T @ R, np.eye(3), atol=atol) or np.linalg.det(R) <= 0:
-        raise ValueError(f"{name} must be rigid (orthonormal rotation, det +1)")
-    if not np.allclose(arr[3], [0, 0, 0, 1]):
-        raise ValueError(f"{name} must have the bottom row (0, 0, 0, 1)")
-    return arr
+    """A finite rigid (4, 4) float64 pose, or ``ValueError`` (``TypeError`` for non-numbers)
+    naming ``name``: its rotation block orthonormal within ``atol`` with det +1, its last row
+    (0, 0, 0, 1) within ``atol``. The package checks every pose it takes with this one check,
+    each caller with its own tolerance."""
+    return rigid_pose(T, name, atol)
 
 
 def transform_points(T: object, points: np.ndarray) -> np.ndarray:

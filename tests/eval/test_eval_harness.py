@@ -99,7 +99,9 @@ def test_registry_and_unavailable_methods(small_motion, tmp_path):
     )
     assert res.unavailable["test_broken"].startswith("ImportError")
     assert res.unavailable["fails"] == "RuntimeError: diverged"
-    assert res.unavailable["scaled"].startswith("ValueError: the method's pose must be a rotation")
+    assert res.unavailable["scaled"].startswith(
+        "ValueError: the method's pose must be a rigid pose"
+    )
     # the network row is either a real result or unavailable with its reason, never a crash
     assert "surfelcore" in res.unavailable or res.summary()["all"]["surfelcore"]["pairs"] == 1
     s = res.summary()["all"]["oracle"]

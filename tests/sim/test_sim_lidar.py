@@ -283,13 +283,13 @@ def test_pose_interpolation_through_a_half_turn_and_its_checks():
     for u in (2.0, -0.1, float("nan")):
         with pytest.raises(ValueError, match=r"u must be a fraction in \[0, 1\]"):
             interpolate_pose(np.eye(4), half, u)
-    with pytest.raises(ValueError, match="pose_end must be rigid"):
+    with pytest.raises(ValueError, match="pose_end must be a rigid pose"):
         interpolate_pose(np.eye(4), np.diag([2.0, 2.0, 2.0, 1.0]), 0.5)
     with pytest.raises(ValueError, match="pose_source must be"):
         relative_pose(np.full((4, 4), np.nan), np.eye(4))
     garbage = np.eye(4)
     garbage[3] = [5.0, 5.0, 5.0, 7.0]
-    with pytest.raises(ValueError, match="bottom row"):
+    with pytest.raises(ValueError, match="pose_target must have the last row"):
         relative_pose(np.eye(4), garbage)
 
 

@@ -8,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..surfels._validation import rigid_pose
 from ._pair import Pair
 from ._paths import shared_data_dir
 
@@ -75,20 +76,16 @@ SHARED_PAIRS: dict[str, SharedPairSpec] = {
 """Name -> files. ``T`` maps the source into the target frame, as every ``T_*.txt`` there."""
 
 
-def _orthonormalised(T: np.ndarray, path: object = "pose file") -> np.ndarray:
-    """Project the rotation block onto SO(3) (SVD): 3DMatch's gt.log rotations are off by ~1e-4.
+# 3DMatch's gt.log rotations are orthonormal to ~1e-4 only; a scale or a reflection is far
+# beyond this (they were once "repaired" into some rotation). The last row is written exactly.
+_POSE_FILE_TOLERANCE = 1e-2
 
-    A matrix that is no rotation to begin with (a scale, a reflection, a garbage bottom row:
-    they were "repaired" into some rotation) or holds NaN is refused, naming ``path``."""
-    if T.shape != (4, 4):
-        raise ValueError(f"{path} must hold a 4x4 matrix, got shape {T.shape}")
+
+def _orthonormalised(T: np.ndarray, path: object = "pose file") -> np.ndarray:
+    """The pose of a shared pair's file (refused, naming ``path``, unless rigid to
+    :data:`_POSE_FILE_TOLERANCE`), its rotation block projected onto SO(3) by an SVD."""
+    T = rigid_pose(T, str(path), _POSE_FILE_TOLERANCE, last_row_atol=1e-6)
     R = T[:3, :3]
-    if not np.all(np.isfinite(T)):
-        raise ValueError(f"{path} holds NaN or Inf")
-    if np.abs(R.T @ R - np.eye(3)).max() > 1e-2 or np.linalg.det(R) <= 0:
-        raise ValueError(f"{path}: its 3x3 block is not a rotation (scaled or reflected)")
-    if np.abs(T[3] - [0.0, 0.0, 0.0, 1.0]).max() > 1e-6:
-        raise ValueError(f"{path}: its last row must be 0 0 0 1, got {T[3]}")
     U, _, Vt = np.linalg.svd(R)
     out = T.copy()
     out[:3, :3] = U @ np.diag([1.0, 1.0, np.linalg.det(U @ Vt)]) @ Vt

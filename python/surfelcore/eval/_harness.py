@@ -15,12 +15,13 @@ from typing import Any
 
 import numpy as np
 
+from ..surfels._validation import rigid_pose
 from ._methods import RegistrationMethod, make_method, method_params, pose_of
 from ._metrics import (
     INDOOR_THRESHOLDS,
     OUTDOOR_THRESHOLDS,
+    RIGID_ATOL,
     Thresholds,
-    _pose,
     fpfh_correspondences,
     inlier_f1,
     is_success,
@@ -213,7 +214,9 @@ def evaluate(
                     record["time_s"] = time.perf_counter() - t0
                     if not np.all(np.isfinite(T)):
                         raise ValueError("the method returned a non-finite pose")
-                    _pose(T, "the method's pose")  # not rigid: a failed pair, said so
+                    rigid_pose(
+                        T, "the method's pose", RIGID_ATOL
+                    )  # not rigid: a failed pair, said so
                 except Exception as exc:  # a failing method is a failed pair, not a crash
                     record["error"] = _describe(exc)
                     result.records.append(record)

@@ -9,7 +9,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .. import geometry
-from ..surfels._validation import integer, positive_float
+from ..surfels._validation import integer, positive_float, rigid_pose, rotation_matrix
 
 RR_ROTATION_DEG = 5.0
 """Success: RE below this (degrees)."""
@@ -47,37 +47,11 @@ float32 rotation is within ~1e-6; a scaled or reflected matrix (which the angle 
 grade as perfect) is refused."""
 
 
-def _pose(T: object, name: str) -> np.ndarray:
-    arr = np.asarray(T, dtype=np.float64)
-    if arr.shape != (4, 4):
-        raise ValueError(f"{name} must be a 4x4 matrix, got shape {arr.shape}")
-    if not np.all(np.isfinite(arr)):
-        raise ValueError(f"{name} must be finite")
-    _rotation(arr[:3, :3], name)
-    if not np.allclose(arr[3], [0.0, 0.0, 0.0, 1.0], atol=RIGID_ATOL):
-        raise ValueError(f"{name} must have the bottom row (0, 0, 0, 1), got {arr[3]}")
-    return arr
-
-
-def _rotation(R: np.ndarray, name: str) -> np.ndarray:
-    """``R`` if it is a rotation (orthonormal, det +1, within :data:`RIGID_ATOL`)."""
-    if not (np.allclose(R.T @ R, np.eye(3), atol=RIGID_ATOL) and np.linalg.det(R) > 0):
-        raise ValueError(
-            f"{name} must be a rotation (orthonormal, det +1): a scale or a "
-            "reflection has no rotation error"
-        )
-    return R
-
-
 def rotation_error_deg(R_est: np.ndarray, R_gt: np.ndarray) -> float:
     """Angle of ``R_est^T R_gt`` in degrees, in [0, 180] (see :mod:`surfelcore.geometry`)."""
-    Re = np.asarray(R_est, dtype=np.float64)
-    Rg = np.asarray(R_gt, dtype=np.float64)
-    if Re.shape != (3, 3) or Rg.shape != (3, 3):
-        raise ValueError(f"R_est and R_gt must be 3x3, got {Re.shape} and {Rg.shape}")
-    if not (np.all(np.isfinite(Re)) and np.all(np.isfinite(Rg))):
-        raise ValueError("R_est and R_gt must be finite")
-    return float(geometry.rotation_error_deg(_rotation(Re, "R_est"), _rotation(Rg, "R_gt")))
+    Re = rotation_matrix(R_est, "R_est", RIGID_ATOL)
+    Rg = rotation_matrix(R_gt, "R_gt", RIGID_ATOL)
+    return float(geometry.rotation_error_deg(Re, Rg))
 
 
 def translation_error_m(t_est: np.ndarray, t_gt: np.ndarray) -> float:
@@ -90,7 +64,7 @@ def translation_error_m(t_est: np.ndarray, t_gt: np.ndarray) -> float:
 
 def registration_errors(T_est: np.ndarray, T_gt: np.ndarray) -> tuple[float, float]:
     """(RE in degrees, TE in metres) of an estimated 4x4 pose against the reference."""
-    Te, Tg = _pose(T_est, "T_est"), _pose(T_gt, "T_gt")
+    Te, Tg = rigid_pose(T_est, "T_est", RIGID_ATOL), rigid_pose(T_gt, "T_gt", RIGID_ATOL)
     return rotation_error_deg(Te[:3, :3], Tg[:3, :3]), translation_error_m(Te[:3, 3], Tg[:3, 3])
 
 
@@ -147,7 +121,7 @@ def inlier_f1(
         raise ValueError(
             f"source_points and target_points must both be (K, 3), got {P.shape}, {Q.shape}"
         )
-    Te, Tg = _pose(T_est, "T_est"), _pose(T_gt, "T_gt")
+    Te, Tg = rigid_pose(T_est, "T_est", RIGID_ATOL), rigid_pose(T_gt, "T_gt", RIGID_ATOL)
     gt = np.linalg.norm(P @ Tg[:3, :3].T + Tg[:3, 3] - Q, axis=1) < threshold
     pred = np.linalg.norm(P @ Te[:3, :3].T + Te[:3, 3] - Q, axis=1) < threshold
     n_gt = int(gt.sum())

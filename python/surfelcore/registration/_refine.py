@@ -11,7 +11,7 @@ from .. import _core
 from ..config import REFINE_DEFAULTS, RefineConfig
 from ..surfels._make import as_surfels
 from ..surfels._surfels import Surfels
-from ..surfels._validation import _as_numeric_array
+from ..surfels._validation import _as_numeric_array, rigid_pose
 from ..surfels._validation import num_threads as _num_threads
 
 
@@ -85,20 +85,15 @@ class PreparedTarget:
         return f"PreparedTarget({len(self)} surfels)"
 
 
+# An initial pose may come from float32 (a network, another tool, a file): rigid to this.
+_INITIAL_POSE_TOLERANCE = 1e-3
+
+
 def _pose(value: object, name: str) -> np.ndarray:
     if value is None:
         return np.eye(4)
-    T = _as_numeric_array(value, name).astype(np.float64)
-    if T.shape != (4, 4):
-        raise ValueError(f"{name} must be a 4x4 matrix, got shape {T.shape}")
-    if not np.all(np.isfinite(T)):
-        raise ValueError(f"{name} must be finite")
-    if not np.allclose(T[3], [0.0, 0.0, 0.0, 1.0], rtol=0.0, atol=1e-9):
-        raise ValueError(f"{name} must have last row (0, 0, 0, 1), got {T[3]}")
-    R = T[:3, :3]
-    if np.abs(R.T @ R - np.eye(3)).max() > 1e-3 or np.linalg.det(R) <= 0.0:
-        raise ValueError(f"{name} must be a rigid transform: its 3x3 block is not a rotation")
-    return np.ascontiguousarray(T)
+    # The last row is no float32 product: (0, 0, 0, 1) to round-off.
+    return np.array(rigid_pose(value, name, _INITIAL_POSE_TOLERANCE, last_row_atol=1e-9), order="C")
 
 
 _C_INT_MAX = 2**31 - 1  # the C++ fields are int (or size_t bounded alike)

@@ -7,6 +7,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..surfels._validation import rigid_pose
 from ._scene import MATERIALS, Material, Scene
 from ._sensors import Sensor, get_sensor
 
@@ -122,15 +123,9 @@ def interpolate_pose(
 
 
 def _check_pose(pose: np.ndarray, name: str = "pose") -> np.ndarray:
-    T = np.asarray(pose, dtype=np.float64)
-    if T.shape != (4, 4) or not np.all(np.isfinite(T)):
-        raise ValueError(f"{name} must be a finite 4x4 matrix, got shape {T.shape}")
-    R = T[:3, :3]
-    if not np.allclose(R.T @ R, np.eye(3), atol=1e-6) or np.linalg.det(R) < 0:
-        raise ValueError(f"{name} must be rigid (orthonormal rotation with det +1)")
-    if not np.array_equal(T[3], [0.0, 0.0, 0.0, 1.0]):  # it was stored in ScanResult.pose
-        raise ValueError(f"{name} must have the bottom row (0, 0, 0, 1), got {T[3]}")
-    return T
+    # The simulator stores the pose in ScanResult.pose and casts rays with it: rigid to float64
+    # round-off.
+    return rigid_pose(pose, name, 1e-6)
 
 
 def cast_scan(

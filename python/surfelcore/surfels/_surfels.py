@@ -7,6 +7,8 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from ._validation import rigid_pose
+
 if TYPE_CHECKING:
     import torch
 
@@ -25,7 +27,7 @@ def _float32_rows(value: object, name: str, width: int | None) -> np.ndarray:
 # normalisation in float32 stays far inside it; a zero or a length-2 normal does not.
 _UNIT_TOLERANCE = 1e-3
 _UNIT_EXACT = 1e-6
-# A pose is rigid when R^T R = I, det R = +1 and the last row is (0, 0, 0, 1) to this.
+# Surfels.transform applies the pose as given: it must be rigid to this (float64 round-off).
 _RIGID_TOLERANCE = 1e-6
 
 
@@ -46,28 +48,6 @@ def _unit_normals(normals: np.ndarray) -> np.ndarray:
         normals = normals.copy()
         normals[rescale] = (normals[rescale] / length[rescale, None]).astype(np.float32)
     return normals
-
-
-def check_rigid(T: object, name: str = "T") -> np.ndarray:
-    """``T`` as a (4, 4) float64 rigid pose, or ValueError naming ``name``."""
-    T = np.asarray(T, dtype=np.float64)
-    if T.shape != (4, 4):
-        raise ValueError(f"{name} must be a 4x4 matrix, got shape {T.shape}")
-    if not np.all(np.isfinite(T)):
-        raise ValueError(f"{name} must be finite")
-    R = T[:3, :3]
-    orthonormal = np.abs(R.T @ R - np.eye(3)).max()
-    if (
-        orthonormal > _RIGID_TOLERANCE
-        or abs(np.linalg.det(R) - 1.0) > _RIGID_TOLERANCE
-        or np.abs(T[3] - [0.0, 0.0, 0.0, 1.0]).max() > _RIGID_TOLERANCE
-    ):
-        raise ValueError(
-            f"{name} must be a rigid pose (R^T R = I, det R = +1, last row 0 0 0 1, within "
-            f"{_RIGID_TOLERANCE:g}); got |R^T R - I| = {orthonormal:.3g}, "
-            f"det R = {np.linalg.det(R):.6g}, last row {T[3].tolist()}"
-        )
-    return T
 
 
 @dataclass(eq=False)
@@ -225,7 +205,7 @@ class Surfels:
             ``T`` is not a finite rigid pose (R^T R = I, det R = +1, last row 0 0 0 1, within
             1e-6): a scale or shear would make the normals non-unit.
         """
-        T = check_rigid(T, "T")
+        T = rigid_pose(T, "T", _RIGID_TOLERANCE)
         R, t = T[:3, :3], T[:3, 3]
         return Surfels(
             self.positions.astype(np.float64) @ R.T + t,

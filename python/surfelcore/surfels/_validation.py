@@ -186,3 +186,58 @@ def vector3(value: object, name: str) -> tuple[float, float, float]:
     if not np.all(np.isfinite(arr)):
         raise ValueError(f"{name} must be finite")
     return (float(arr[0]), float(arr[1]), float(arr[2]))
+
+
+def rotation_matrix(value: object, name: str, atol: float) -> np.ndarray:
+    """``value`` as a (3, 3) float64 rotation (orthonormal within ``atol``, det > 0), or
+    ``TypeError`` / ``ValueError`` naming ``name``: the package's one rotation check."""
+    R = _float64_matrix(value, name, 3)
+    _check_rotation_block(R, name, atol, "a rotation")
+    return R
+
+
+def rigid_pose(
+    value: object, name: str, atol: float, last_row_atol: float | None = None
+) -> np.ndarray:
+    """``value`` as a (4, 4) float64 rigid pose, or ``TypeError`` / ``ValueError`` naming
+    ``name``: the package's one pose check (``surfelcore.geometry.check_pose`` is its public
+    name).
+
+    Its rotation block must be orthonormal within ``atol`` with det > 0 (a scale or a
+    reflection is refused, not "repaired"), its last row (0, 0, 0, 1) within ``last_row_atol``
+    (default ``atol``). Each caller states its tolerance: 1e-6 where a pose is applied to data
+    as given, looser where float32 or file round-off is expected (the tolerance is the caller's
+    reason, the check is this one). No copy when ``value`` already is a float64 array.
+    """
+    T = _float64_matrix(value, name, 4)
+    _check_rotation_block(T[:3, :3], name, atol, "a rigid pose")
+    row_atol = atol if last_row_atol is None else last_row_atol
+    if np.abs(T[3] - (0.0, 0.0, 0.0, 1.0)).max() > row_atol:
+        raise ValueError(f"{name} must have the last row (0, 0, 0, 1), got {T[3].tolist()}")
+    return T
+
+
+def _float64_matrix(value: object, name: str, n: int) -> np.ndarray:
+    try:
+        arr = np.asarray(value)
+    except Exception as exc:  # ragged lists and the like
+        raise TypeError(f"{name} must be a {n}x{n} matrix of numbers") from exc
+    if arr.dtype.kind not in "fiu":  # bool, complex (its imaginary part dropped), object, str
+        raise TypeError(f"{name} must be a {n}x{n} matrix of numbers, got dtype {arr.dtype}")
+    if arr.shape != (n, n):
+        raise ValueError(f"{name} must be a {n}x{n} matrix, got shape {arr.shape}")
+    arr = np.asarray(arr, dtype=np.float64)
+    if not np.all(np.isfinite(arr)):
+        raise ValueError(f"{name} must be finite (it holds NaN or Inf)")
+    return arr
+
+
+def _check_rotation_block(R: np.ndarray, name: str, atol: float, what: str) -> None:
+    off = float(np.abs(R.T @ R - np.eye(3)).max())
+    det = float(np.linalg.det(R))
+    if not (off <= atol and det > 0.0):
+        raise ValueError(
+            f"{name} must be {what}: its rotation must be orthonormal within {atol:g} with "
+            f"det +1 (a scale or a reflection is not a rotation); got |R^T R - I| = {off:.3g}, "
+            f"det R = {det:.6g}"
+        )
