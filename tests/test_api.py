@@ -95,6 +95,26 @@ def test_surfels_transform_and_select():
     np.testing.assert_array_equal(s.select([-1]).positions, s.positions[-1:])
 
 
+def test_surfels_fields_cannot_be_reassigned_and_replace_checks_again():
+    """A field set by hand skipped every check: ``s.radii = s.radii[:5]`` made register fail
+    with NumPy's broadcast error, a shorter ``positions`` a mismatched set."""
+    import copy
+    import dataclasses
+    import pickle
+
+    s = surfelcore.make_surfels(np.random.default_rng(18).normal(8, 2, (4000, 3)), k=4)
+    for name in ("positions", "normals", "radii", "valid", "intensity", "num_input"):
+        with pytest.raises(dataclasses.FrozenInstanceError):
+            setattr(s, name, getattr(s, name))
+    with pytest.raises(ValueError, match="radii has 5 rows"):
+        dataclasses.replace(s, radii=s.radii[:5])
+    lower = dataclasses.replace(s, radii=s.radii * 0.5)
+    np.testing.assert_array_equal(lower.radii, s.radii * np.float32(0.5))
+    for again in (pickle.loads(pickle.dumps(s)), copy.deepcopy(s)):
+        np.testing.assert_array_equal(again.positions, s.positions)
+        assert again.timings == s.timings and len(again) == len(s)
+
+
 @pytest.mark.parametrize(
     ("index", "error", "words"),
     [

@@ -187,6 +187,26 @@ def test_predict_and_batches_refuse_what_they_used_to_clamp_or_truncate():
     assert np.isfinite(net.predict(s.select(np.arange(3)), s).transformation).all()
 
 
+@pytest.mark.parametrize("head", ["group", "correspondence"])
+def test_forward_and_correspond_check_their_batches_as_predict_does(head):
+    """The training entries skipped predict's content checks: NaN positions gave a NaN pose,
+    negative weights a pose from nothing."""
+    from surfelcore.data._synthetic import synthetic_scan
+
+    s = surfelcore.make_surfels(synthetic_scan(seed=0, azimuth_steps=256))
+    net = SurfelRegNet(tiny_config(head=head))
+    batch = SurfelBatch.from_surfels(s, num_points=64)
+    nan = batch.normals.clone()
+    nan[0, 5, 1] = float("inf")
+    entries = [net.forward] + ([net.correspond] if head == "correspondence" else [])
+    for entry in entries:
+        with pytest.raises(ValueError, match="target must be finite"):
+            entry(batch, batch._replace(normals=nan))
+        with pytest.raises(ValueError, match=r"source.weights must lie in \[0, 1\]"):
+            entry(batch._replace(weights=batch.weights * 2), batch)
+        entry(batch, batch)  # the checks pass what they should
+
+
 @pytest.mark.slow
 def test_overfit_one_pair(dtype):
     if dtype != torch.float32:

@@ -7,6 +7,7 @@ so the 0.5 deg / 5 cm bound there is about the reference, not about the optimise
 
 from __future__ import annotations
 
+import dataclasses
 import threading
 import time
 
@@ -448,7 +449,9 @@ def test_non_unit_normals_are_rejected_by_the_core(small):
     with pytest.raises(ValueError, match="normals must be unit"):  # the constructor refuses
         surfelcore.Surfels(small.positions, small.normals * 2.0, small.radii)
     bad = surfelcore.Surfels(small.positions, small.normals, small.radii)
-    bad.normals = small.normals * 2.0  # past the constructor: the core's own guard
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        bad.normals = small.normals * 2.0  # type: ignore[misc]
+    object.__setattr__(bad, "normals", small.normals * 2.0)  # past Python: the core's own guard
     with pytest.raises(ValueError, match="source normals"):
         refine_pose(bad, small)
 

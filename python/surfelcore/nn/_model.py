@@ -132,7 +132,11 @@ class SurfelBatch(NamedTuple):
         )
 
     def check(self, name: str) -> None:
-        """Raise ``ValueError``/``TypeError`` naming ``name`` unless the shapes are consistent."""
+        """Raise ``ValueError``/``TypeError`` naming ``name`` unless the shapes are consistent,
+        every value is finite and the weights are confidences in [0, 1].
+
+        Every entry of the network (``forward``, ``correspond``, ``predict``) checks its
+        batches so: a NaN position gave a NaN pose, negative weights a pose from nothing."""
         for part in ("positions", "normals", "weights"):
             if not isinstance(getattr(self, part), Tensor):
                 raise TypeError(f"{name}.{part} must be a torch.Tensor")
@@ -149,6 +153,11 @@ class SurfelBatch(NamedTuple):
             )
         if not (pos.is_floating_point() and nrm.dtype == pos.dtype and w.dtype == pos.dtype):
             raise TypeError(f"{name} tensors must share one floating dtype")
+        with torch.no_grad():
+            if not all(bool(torch.isfinite(t).all()) for t in self):
+                raise ValueError(f"{name} must be finite (positions, normals, weights)")
+            if bool((w < 0).any()) or bool((w > 1).any()):
+                raise ValueError(f"{name}.weights must lie in [0, 1] (confidences)")
 
 
 class RegistrationOutput(NamedTuple):
@@ -539,10 +548,6 @@ class SurfelRegNet(nn.Module):
                         f"{name} must be {param.dtype} like the model's weights, got "
                         f"{value.positions.dtype}"
                     )
-                if not all(bool(torch.isfinite(t).all()) for t in value):
-                    raise ValueError(f"{name} must be finite (positions, normals, weights)")
-                if bool((value.weights < 0).any()) or bool((value.weights > 1).any()):
-                    raise ValueError(f"{name}.weights must lie in [0, 1] (confidences)")
             else:
                 raise TypeError(
                     f"{name} must be Surfels or a SurfelBatch, got {type(value).__name__}"

@@ -50,7 +50,7 @@ def _unit_normals(normals: np.ndarray) -> np.ndarray:
     return normals
 
 
-@dataclass(eq=False)
+@dataclass(eq=False, frozen=True)
 class Surfels:
     """A set of M surfels. All arrays are C-contiguous and share the first dimension.
 
@@ -72,6 +72,10 @@ class Surfels:
         Seconds per pipeline stage (empty when built by hand).
     num_input, num_skipped : int
         Input rows seen and rows skipped (NaN/Inf, (0, 0, 0) placeholders).
+
+    A Surfels is frozen: its fields cannot be reassigned (a shorter ``positions`` set by hand
+    broke every call downstream). Derive new sets with :meth:`select`, :meth:`transform` or
+    ``dataclasses.replace(s, radii=...)``, which checks every field again.
     """
 
     positions: np.ndarray
@@ -84,14 +88,18 @@ class Surfels:
     num_skipped: int = 0
 
     def __post_init__(self) -> None:
-        self.positions = _float32_rows(self.positions, "positions", 3)
+        # Frozen: the checked arrays are stored through object.__setattr__, once.
+        def put(name: str, value: object) -> None:
+            object.__setattr__(self, name, value)
+
+        put("positions", _float32_rows(self.positions, "positions", 3))
         m = len(self.positions)
-        self.normals = _float32_rows(self.normals, "normals", 3)
-        self.radii = _float32_rows(self.radii, "radii", None)
+        put("normals", _float32_rows(self.normals, "normals", 3))
+        put("radii", _float32_rows(self.radii, "radii", None))
         if self.intensity is not None:
-            self.intensity = _float32_rows(self.intensity, "intensity", None)
+            put("intensity", _float32_rows(self.intensity, "intensity", None))
         if self.valid is None:
-            self.valid = np.ones(m, dtype=bool)
+            put("valid", np.ones(m, dtype=bool))
         valid = np.asarray(self.valid)
         if valid.dtype.kind in "iu" and np.all((valid == 0) | (valid == 1)):
             valid = valid.astype(bool)  # a 0/1 mask
@@ -99,7 +107,7 @@ class Surfels:
             raise TypeError(f"valid must be a boolean (or 0/1) array, got dtype {valid.dtype}")
         if valid.ndim != 1:
             raise ValueError(f"valid must have shape ({m},), got {valid.shape}")
-        self.valid = np.ascontiguousarray(valid)
+        put("valid", np.ascontiguousarray(valid))
         for name in ("normals", "radii", "intensity", "valid"):
             arr = getattr(self, name)
             if arr is not None and len(arr) != m:
@@ -111,7 +119,7 @@ class Surfels:
                 raise ValueError(f"{name} must be finite ({rows} of {m} rows are not)")
         if m and (self.radii.min() < 0.0 or self.radii.max() > 1.0):
             raise ValueError("radii must lie in [0, 1]")
-        self.normals = _unit_normals(self.normals)
+        put("normals", _unit_normals(self.normals))
 
     def __len__(self) -> int:
         return len(self.positions)
