@@ -149,6 +149,35 @@ def test_missing_and_bad_input(kitti, tmp_path):
     assert KITTI_SPLITS["test"] == ("08", "09", "10") and len(KITTI_SPLITS["train"]) == 6
 
 
+def test_broken_sequences_are_refused_not_an_empty_set(kitti, tmp_path):
+    """NaN poses, an empty velodyne/ folder or no pair far enough apart gave an empty set
+    (an evaluation of nothing), not the documented errors."""
+    import shutil
+
+    root, _ = kitti
+    copy = tmp_path / "copy"
+    shutil.copytree(root, copy)
+    with pytest.raises(ValueError, match="no two scans of sequences"):
+        KittiPairs(copy, "test", refine="none", min_distance=1000.0)
+    poses = copy / "poses" / "08.txt"
+    lines = poses.read_text().splitlines()
+    poses.write_text("\n".join([lines[0].replace(lines[0].split()[3], "nan", 1), *lines[1:]]))
+    with pytest.raises(ValueError, match=r"08.txt line 1 must be finite"):
+        KittiPairs(copy, "test", refine="none")
+    poses.write_text("")
+    with pytest.raises(ValueError, match="08.txt holds no pose"):
+        KittiPairs(copy, "test", refine="none")
+    scaled = np.eye(4)[:3] * 2.0
+    poses.write_text(" ".join(f"{v:.6e}" for v in scaled.ravel()) + "\n")
+    with pytest.raises(ValueError, match=r"08.txt line 1 must be a rigid pose"):
+        KittiPairs(copy, "test", refine="none")
+    shutil.copy(root / "poses" / "08.txt", poses)
+    for scan in (copy / "sequences" / "08" / "velodyne").glob("*.bin"):
+        scan.unlink()
+    with pytest.raises(FileNotFoundError, match="velodyne/\\*.bin"):
+        KittiPairs(copy, "test", refine="none")
+
+
 def test_fcgf_pairs_rule():
     pos = np.column_stack([np.arange(40.0), np.zeros(40), np.zeros(40)])  # 1 m apart
     assert fcgf_pairs(pos) == [(0, 10), (11, 21), (22, 32)]

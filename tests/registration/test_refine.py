@@ -196,6 +196,14 @@ def test_a_prepared_target_gives_bitwise_the_same_results(hdl32_pair):
             for x, y in zip(np.atleast_1d(a), np.atleast_1d(b), strict=True):
                 np.testing.assert_array_equal(x.transformation, y.transformation)
                 assert (x.fitness, x.rmse, x.iterations) == (y.fitness, y.rmse, y.iterations)
+    # It pickles (for worker processes: the compiled tree did not) and gives the same bits.
+    import pickle
+
+    again = pickle.loads(pickle.dumps(prepared))
+    assert not again.surfels.positions.flags.writeable
+    a = refine_pose(source, again, T, max_iterations=8)
+    b = refine_pose(source, target, T, max_iterations=8)
+    np.testing.assert_array_equal(a.transformation, b.transformation)
     # Raw points are turned into surfels first; an empty target and a tree of other
     # positions are refused.
     raw = PreparedTarget(load_bin(shared_file("hdl32", "target.bin")))

@@ -16,13 +16,14 @@ from __future__ import annotations
 import hashlib
 import numbers
 import os
+import warnings
 from collections.abc import Sequence
 from pathlib import Path
 from typing import overload
 
 import numpy as np
 
-from ..surfels._validation import positive_float
+from ..surfels._validation import positive_float, rigid_pose
 from ._pair import Pair
 from ._paths import default_cache_dir
 
@@ -41,13 +42,27 @@ ICP_REFINE_ITERATIONS = 200
 """Iterations of the refinement ICP (FCGF)."""
 
 
+# KITTI's pose and calibration files print 6-12 significant digits: rigid to far better than
+# this; a NaN, a scale or a transposed file is not.
+_KITTI_POSE_TOLERANCE = 1e-4
+
+
 def read_kitti_poses(path: str | os.PathLike[str]) -> np.ndarray:
-    """Read ``poses/NN.txt``: (K, 4, 4) float64, one camera pose ``T_world_cam0`` per frame."""
-    raw = np.loadtxt(os.fspath(path), dtype=np.float64, ndmin=2)
+    """Read ``poses/NN.txt``: (K, 4, 4) float64, one camera pose ``T_world_cam0`` per frame.
+
+    ``ValueError`` naming the file and line for an empty file, a line of other than 12
+    numbers, or a pose that is not rigid (NaN, a scale, a reflection)."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)  # numpy's "input contained no data"
+        raw = np.loadtxt(os.fspath(path), dtype=np.float64, ndmin=2)
+    if raw.size == 0:
+        raise ValueError(f"path: {path} holds no pose")
     if raw.shape[1] != 12:
         raise ValueError(f"path: {path} must have 12 numbers per line, got {raw.shape[1]}")
     poses = np.tile(np.eye(4), (len(raw), 1, 1))
     poses[:, :3, :] = raw.reshape(-1, 3, 4)
+    for k, T in enumerate(poses):
+        rigid_pose(T, f"path: {path} line {k + 1}", _KITTI_POSE_TOLERANCE)
     return poses
 
 
@@ -61,7 +76,7 @@ def read_kitti_calib(path: str | os.PathLike[str]) -> np.ndarray:
                 raise ValueError(f"path: {path}: the Tr line must hold 12 numbers, got {nums.size}")
             T = np.eye(4)
             T[:3, :] = nums.reshape(3, 4)
-            return T
+            return rigid_pose(T, f"path: {path}: the Tr line", _KITTI_POSE_TOLERANCE)
     raise ValueError(f"path: {path} has no 'Tr:' line")
 
 
@@ -198,6 +213,8 @@ class KittiPairs(Sequence[Pair]):
     ------
     FileNotFoundError
         When none of the requested sequences has both scans and poses.
+    ValueError
+        A pose or calibration file that holds no rigid pose, or no pair ``min_distance`` apart.
     """
 
     def __init__(
@@ -242,6 +259,9 @@ class KittiPairs(Sequence[Pair]):
             V = read_kitti_poses(pose_file) @ Tr
             frames = sorted(int(p.stem) for p in vel.glob("*.bin") if p.stem.isdigit())
             frames = [f for f in frames if f < len(V)]
+            if not frames:  # an empty velodyne/ (or scans beyond the poses): no scans
+                self.missing.append(seq)
+                continue
             self.sequences.append(seq)
             self._poses[seq] = V
             digest = hashlib.sha1()
@@ -257,7 +277,12 @@ class KittiPairs(Sequence[Pair]):
         if not self.sequences:
             raise FileNotFoundError(
                 f"root: no KITTI sequence of {list(sequences)} under {self.root} has "
-                "sequences/NN/velodyne/, sequences/NN/calib.txt and poses/NN.txt"
+                "sequences/NN/velodyne/*.bin, sequences/NN/calib.txt and poses/NN.txt"
+            )
+        if not self.pairs:
+            raise ValueError(
+                f"no two scans of sequences {self.sequences} are min_distance "
+                f"({self.min_distance} m) apart: no pair"
             )
 
     def __len__(self) -> int:

@@ -55,7 +55,8 @@ class PreparedTarget:
     separate calls (:func:`surfelcore.register` refines against one target two to six times; the
     tree of 20k surfels takes ~3 ms to build). Results are bitwise those of passing the surfels
     themselves. The tree is built with the GIL released, on a copy of the surfels whose positions
-    are read-only (an edit in place would leave the tree answering for the old ones).
+    are read-only (an edit in place would leave the tree answering for the old ones). It pickles
+    (for worker processes): the surfels are sent and the tree is rebuilt on arrival.
 
     Parameters
     ----------
@@ -83,6 +84,16 @@ class PreparedTarget:
 
     def __repr__(self) -> str:
         return f"PreparedTarget({len(self)} surfels)"
+
+    def __getstate__(self) -> dict:
+        # The compiled tree does not pickle: the surfels travel (to a worker process, say)
+        # and the receiver builds the same tree from them.
+        return {"surfels": self.surfels}
+
+    def __setstate__(self, state: dict) -> None:
+        self.surfels = state["surfels"]
+        self.surfels.positions.flags.writeable = False
+        self._tree = _core.TargetTree(self.surfels.positions)
 
 
 # An initial pose may come from float32 (a network, another tool, a file): rigid to this.
