@@ -496,24 +496,27 @@ def test_depth_intrinsics_are_checked_first_naming_K(case, with_cameras):
 @pytest.mark.parametrize(
     ("change", "words"),
     [
-        ({"search_step_deg": 0.0}, "search_step_deg must be positive"),
+        ({"search_step_deg": 0.0}, "search_step_deg must be a finite number > 0"),
         ({"correlation_cell": 0.001}, "correlation grid would have"),
         ({"search_step_deg": 1.0}, "rotations per hypothesis"),
-        ({"agreement_kappa": float("nan")}, "agreement_kappa must be positive"),
+        ({"agreement_kappa": float("nan")}, "agreement_kappa must be a finite number > 0"),
         # only a RuntimeWarning, and the agreement ranking turned NaN
         ({"agreement_kappa": 1e300}, "agreement_kappa must be at most 1e\\+06"),
         ({"top_k": 61}, "at most 60"),
         ({"correlation_plane_angle_deg": 90.0}, "correlation_plane_angle_deg must be below 90"),
-        ({"visibility_weight": -1.0}, "visibility_weight must be non-negative"),
-        ({"visibility_weight": float("inf")}, "visibility_weight must be non-negative"),
+        ({"visibility_weight": -1.0}, "visibility_weight must be a finite number >= 0"),
+        ({"visibility_weight": float("inf")}, "visibility_weight must be a finite number >= 0"),
         ({"visibility_margin_ratio": 1.0}, "visibility_margin_ratio must be below 1"),
         ({"visibility_bin_deg": 0.01}, "visibility_bin_deg must be at least 0.25"),
-        ({"visibility_margin": 0.0}, "visibility_margin must be positive"),
+        ({"visibility_margin": 0.0}, "visibility_margin must be a finite number > 0"),
         ({"final_kernel_scale_initial": 0.05}, "final_kernel_scale_initial must lie between"),
         ({"final_kernel_scale_initial": 1.5}, "final_kernel_scale_initial must lie between"),
         # float16 0.1 is 0.09998 (compared in float64, not in float16's rounding)
         ({"final_kernel_scale_initial": np.float16(0.1)}, "final_kernel_scale_initial must lie"),
-        ({"final_kernel_scale_initial": 10**400}, "final_kernel_scale_initial must be positive"),
+        (
+            {"final_kernel_scale_initial": 10**400},
+            "final_kernel_scale_initial must be a finite number > 0",
+        ),
         # the first pass anneals from its gate to refine_pose's 0.1 m kernel
         ({"coarse_max_correspondence_distance": 0.05}, "coarse_max_correspondence_distance must"),
         # sizes that overflow a float were an OverflowError naming nothing

@@ -7,7 +7,6 @@ explicit values and has no defaults of its own. ``surfelcore config`` prints the
 from __future__ import annotations
 
 import math
-import numbers
 from dataclasses import asdict, dataclass, fields
 
 
@@ -85,7 +84,14 @@ class RefineConfig:
         # them too. Values are stored as plain floats and ints.
         # Imported here: surfelcore.surfels imports this module (its defaults), so the
         # validators can only be reached once the package is importing, as it is by now.
-        from .surfels._validation import INT_MAX, angle_deg, choice, integer, positive_float
+        from .surfels._validation import (
+            INT_MAX,
+            angle_deg,
+            choice,
+            integer,
+            number_in,
+            positive_float,
+        )
 
         def put(name: str, value: object) -> None:
             object.__setattr__(self, name, value)
@@ -126,12 +132,7 @@ class RefineConfig:
             "rotation_epsilon_deg",
             angle_deg(self.rotation_epsilon_deg, "rotation_epsilon_deg", 180.0),
         )
-        trans_eps = self.translation_epsilon
-        if isinstance(trans_eps, bool) or not isinstance(trans_eps, numbers.Real):
-            raise TypeError(f"translation_epsilon must be a number, got {type(trans_eps).__name__}")
-        if not (math.isfinite(trans_eps) and trans_eps >= 0.0):
-            raise ValueError(f"translation_epsilon must be finite and >= 0, got {trans_eps}")
-        put("translation_epsilon", float(trans_eps))
+        put("translation_epsilon", number_in(self.translation_epsilon, "translation_epsilon", 0.0))
         put(
             "min_correspondences",
             integer(self.min_correspondences, "min_correspondences", 6, INT_MAX),
@@ -298,46 +299,20 @@ class RegisterConfig:
 
     def __post_init__(self) -> None:
         # A config is user input: refuse what would fail deep inside (a zero step, a NaN) or
-        # allocate without bound (a 1 mm correlation cell, a 1-degree search grid).
+        # allocate without bound (a 1 mm correlation cell, a 1-degree search grid). Values are
+        # checked, not stored converted: the fields keep what the caller gave.
+        from .surfels._validation import choice, integer, number_in
+
         for f in fields(self):
-            value = getattr(self, f.name)
+            value, where = getattr(self, f.name), f"RegisterConfig.{f.name}"
             if f.name == "correlation_plane_angle_deg" and value is None:
                 continue
-            choices = _CHOICES.get(f.name)
-            if choices is not None:
-                if value not in choices:
-                    raise ValueError(
-                        f"RegisterConfig.{f.name} must be one of {choices}, got {value!r}"
-                    )
-                continue
-            if f.type in ("int", int):
-                lo = 1 if f.name in _POSITIVE_INTS else 0
-                if isinstance(value, bool) or not isinstance(value, numbers.Integral):
-                    raise TypeError(
-                        f"RegisterConfig.{f.name} must be an integer, got {type(value).__name__}"
-                    )
-                if not lo <= value <= 1_000_000:
-                    raise ValueError(
-                        f"RegisterConfig.{f.name} must be in [{lo}, 1000000], got {value}"
-                    )
+            if f.name in _CHOICES:
+                choice(value, where, _CHOICES[f.name])
+            elif f.type in ("int", int):
+                integer(value, where, 1 if f.name in _POSITIVE_INTS else 0, 1_000_000)
             else:
-                if isinstance(value, bool) or not isinstance(value, numbers.Real):
-                    raise TypeError(
-                        f"RegisterConfig.{f.name} must be a number, got {type(value).__name__}"
-                    )
-                try:
-                    value = float(value)  # every check below in float64 (not float16's rounding)
-                except OverflowError:  # an int beyond any float
-                    value = math.inf
-                if f.name in _NON_NEGATIVE_FLOATS:
-                    if not (math.isfinite(value) and value >= 0):
-                        raise ValueError(
-                            f"RegisterConfig.{f.name} must be non-negative and finite, got {value}"
-                        )
-                elif not (math.isfinite(value) and value > 0):
-                    raise ValueError(
-                        f"RegisterConfig.{f.name} must be positive and finite, got {value}"
-                    )
+                number_in(value, where, 0.0, low_included=f.name in _NON_NEGATIVE_FLOATS)
         if self.top_k > 60 or self.search_hypotheses > 60:
             raise ValueError("RegisterConfig.top_k and search_hypotheses are at most 60")
         if self.visibility_margin_ratio >= 1:

@@ -69,7 +69,11 @@ RUNTIME_ERRORS = [
     (["train", "--config", "{d}/broken.toml"], "train", "broken.toml: not valid TOML"),
     (["train", "--config", "{d}/fast.toml"], "train", "key 'lr' must be a number, got 'fast'"),
     (["train", "--config", "{d}/unknown.toml"], "train", "unknown key 'bogus'"),
-    (["train", "--config", "{d}/steps0.toml"], "train", "TrainConfig.steps must lie in [1, "),
+    (
+        ["train", "--config", "{d}/steps0.toml"],
+        "train",
+        "TrainConfig.steps must be at least 1, got 0",
+    ),
     (
         ["train", "--config", "{d}/model.toml"],
         "train",

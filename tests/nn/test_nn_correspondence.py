@@ -168,7 +168,7 @@ def test_correspondence_config_and_parameter_budget():
         ({"corr_context_keys": True}, "corr_context_keys"),
         # a hostile checkpoint's config: 10**12 rounds hung predict, 10**6 channels meant 2e12
         # parameters
-        ({"corr_refine_iterations": 10**12}, r"corr_refine_iterations must be .* \[1, 64\]"),
+        ({"corr_refine_iterations": 10**12}, r"corr_refine_iterations must be at most 64"),
         ({"corr_plane_iterations": 65}, "corr_plane_iterations"),
         ({"corr_seed_rounds": 17}, "corr_seed_rounds"),
         ({"corr_channels": 10**6}, "corr_channels"),
@@ -177,7 +177,9 @@ def test_correspondence_config_and_parameter_budget():
         ({"corr_inlier_ratio": float("inf")}, "corr_inlier_ratio"),
         ({"corr_residual": "no"}, "corr_residual must be a bool"),
     ):
-        with pytest.raises(ValueError, match=match):
+        # A bool is no integer: TypeError, the rest ValueError (the package's validators).
+        error = TypeError if True in bad.values() else ValueError
+        with pytest.raises(error, match=match):
             ModelConfig(head="correspondence", **bad)
     # NumPy scalars pass and are stored as Python numbers: they broke to_dict, digest and
     # save_model (JSON) after training.

@@ -42,7 +42,7 @@ def test_precision_names_resolve_and_bad_ones_are_refused():
     for bad in ("fp16", "BF16", None, 16):
         with pytest.raises(ValueError, match="precision"):
             matmul_dtype(bad)
-        with pytest.raises(ValueError, match="network_precision"):
+        with pytest.raises(ValueError if isinstance(bad, str) else TypeError, match="precision"):
             RegisterConfig(network_precision=bad)
 
 

@@ -519,7 +519,7 @@ def test_refine_params_defaults_are_refine_config():
         ({"kernel_scale": 5.0}, ValueError, "must not exceed max_correspondence_distance"),
         ({"residual": "icp"}, ValueError, "residual must be one of"),
         ({"kernel_scale_initial": 0.01}, ValueError, "kernel_scale_initial .* must lie between"),
-        ({"translation_epsilon": float("nan")}, ValueError, "translation_epsilon must be finite"),
+        ({"translation_epsilon": float("nan")}, ValueError, "translation_epsilon must be a finite"),
         ({"min_correspondences": 3}, ValueError, "min_correspondences must be at least 6"),
     ],
 )

@@ -121,9 +121,11 @@ def test_auto_searches_always_for_the_global_head(hdl32_surfels):
     assert r.searched is None and r.fitness is None
 
 
-@pytest.mark.parametrize("bad", ["sometimes", "", None])
-def test_search_mode_is_checked(bad):
-    with pytest.raises(ValueError, match="search"):
+@pytest.mark.parametrize(
+    ("bad", "error"), [("sometimes", ValueError), ("", ValueError), (None, TypeError)]
+)
+def test_search_mode_is_checked(bad, error):
+    with pytest.raises(error, match="RegisterConfig.search must be"):
         RegisterConfig(search=bad)
 
 

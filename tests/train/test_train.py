@@ -177,28 +177,28 @@ def test_config_validation_and_files(tmp_path):
 
 
 @pytest.mark.parametrize(
-    ("change", "words"),
+    ("change", "error", "words"),
     [
-        ({"weight_decay": float("nan")}, "weight_decay must lie in"),
-        ({"warmup_steps": 0.5}, "warmup_steps must be an integer"),  # doubled the first lr
-        ({"seed": -1}, "seed must lie in"),
-        ({"sensor": "nope"}, "TrainConfig.sensor: sensor must be one of"),
-        ({"lr": float("inf")}, "lr must lie in"),
-        ({"lr": True}, "lr must be a number"),
-        ({"rotate_target": "no"}, "rotate_target must be a bool"),
-        ({"max_translation": float("nan")}, "max_translation must lie in"),
-        ({"azimuth_step_deg": -1.0}, "azimuth_step_deg must lie in"),
-        ({"model": {"num_points": 0}}, "TrainConfig.model: ModelConfig.num_points"),
-        ({"model": {"bogus": 1}}, "TrainConfig.model: unknown ModelConfig keys"),
-        ({"model": "abc"}, "model must be a table"),  # AttributeError before
-        ({"init_weights": 5}, "init_weights must be a non-empty string"),
-        ({"threads": 10**6}, "threads must lie in"),  # the core's own bound
+        ({"weight_decay": float("nan")}, ValueError, r"weight_decay must be a finite number in \["),
+        ({"warmup_steps": 0.5}, TypeError, "warmup_steps must be an integer"),  # doubled the lr
+        ({"seed": -1}, ValueError, "seed must be at least 0"),
+        ({"sensor": "nope"}, ValueError, "TrainConfig.sensor: sensor must be one of"),
+        ({"lr": float("inf")}, ValueError, r"lr must be a finite number in \(0, 10\]"),
+        ({"lr": True}, TypeError, "lr must be a number"),
+        ({"rotate_target": "no"}, ValueError, "rotate_target must be a bool"),
+        ({"max_translation": float("nan")}, ValueError, "max_translation must be a finite"),
+        ({"azimuth_step_deg": -1.0}, ValueError, "azimuth_step_deg must be a finite number in"),
+        ({"model": {"num_points": 0}}, ValueError, "TrainConfig.model: ModelConfig.num_points"),
+        ({"model": {"bogus": 1}}, ValueError, "TrainConfig.model: unknown ModelConfig keys"),
+        ({"model": "abc"}, ValueError, "model must be a table"),  # AttributeError before
+        ({"init_weights": 5}, ValueError, "init_weights must be a non-empty string"),
+        ({"threads": 10**6}, ValueError, "threads must be at most"),  # the core's own bound
     ],
 )
-def test_config_refuses_what_would_fail_late_or_never(change, words):
+def test_config_refuses_what_would_fail_late_or_never(change, error, words):
     """Each was accepted, and failed after the pairs were simulated, or silently trained with
     it (NaN weight decay, half a warmup step)."""
-    with pytest.raises(ValueError, match=words):
+    with pytest.raises(error, match=words):
         TrainConfig(**change)
 
 

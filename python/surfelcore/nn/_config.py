@@ -12,6 +12,8 @@ import numbers
 from dataclasses import asdict, dataclass, field, fields
 from typing import Any
 
+from ..surfels._validation import integer, number_in
+
 __all__ = ["LayerConfig", "ModelConfig"]
 
 # Sane ranges of every field (inclusive): a config comes from a checkpoint's file, and an
@@ -50,20 +52,14 @@ _MAX_FLATTEN_LAYERS = 8
 
 def _check_int(owner: str, name: str, value: object, bounds: tuple[int, int]) -> int:
     """``value`` as a Python int (a NumPy integer would pass and then break the JSON of
-    to_dict, digest and save_model), or a ValueError naming ``owner.name``."""
-    lo, hi = bounds
-    if isinstance(value, bool) or not isinstance(value, numbers.Integral) or not lo <= value <= hi:
-        raise ValueError(f"{owner}.{name} must be an integer in [{lo}, {hi}], got {value!r}")
-    return int(value)
+    to_dict, digest and save_model): the package's :func:`integer` check, naming
+    ``owner.name``."""
+    return integer(value, f"{owner}.{name}", *bounds)
 
 
 def _check_float(owner: str, name: str, value: object, bounds: tuple[float, float]) -> float:
-    """``value`` as a Python float (see :func:`_check_int`), or a ValueError."""
-    lo, hi = bounds
-    ok = isinstance(value, numbers.Real) and not isinstance(value, bool) and lo < value <= hi
-    if not ok:  # NaN fails the comparison too
-        raise ValueError(f"{owner}.{name} must be a number in ({lo:g}, {hi:g}], got {value!r}")
-    return float(value)
+    """``value`` as a Python float in ``(low, high]`` (see :func:`_check_int`)."""
+    return number_in(value, f"{owner}.{name}", *bounds, low_included=False)
 
 
 def _set(config: object, name: str, value: object) -> None:

@@ -125,6 +125,28 @@ def integer(value: object, name: str, minimum: int, maximum: int = INT_MAX) -> i
     return out
 
 
+def number_in(
+    value: object, name: str, low: float, high: float = math.inf, *, low_included: bool = True
+) -> float:
+    """A finite real number in ``[low, high]`` (``(low, high]`` without ``low_included``), as a
+    Python float: ``TypeError`` for a non-number (bool included), ``ValueError`` naming
+    ``name`` for NaN, infinity or a value outside. The configs' one range check."""
+    if isinstance(value, bool) or not isinstance(value, numbers.Real):
+        raise TypeError(f"{name} must be a number, got {type(value).__name__}")
+    try:
+        out = float(value)  # checked in float64 (not a float16's rounding)
+    except OverflowError:  # an int beyond any float
+        out = math.inf
+    above = low <= out if low_included else low < out
+    if not (math.isfinite(out) and above and out <= high):
+        if high == math.inf:
+            where = f"{'>=' if low_included else '>'} {low:g}"
+        else:
+            where = f"in {'[' if low_included else '('}{low:g}, {high:g}]"
+        raise ValueError(f"{name} must be a finite number {where}, got {value!r}")
+    return out
+
+
 def choice(value: object, name: str, options: tuple[str, ...]) -> str:
     """One of the strings ``options``."""
     if not isinstance(value, str):

@@ -4,8 +4,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import math
-import numbers
 from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
@@ -165,31 +163,20 @@ class TrainConfig:
         # A config comes from a file: every field is checked here, by its kind, and stored as
         # a plain Python value (NumPy scalars broke the JSON digest; NaN weight_decay, a
         # warmup of 0.5 steps or sensor="nope" were accepted and failed late or never).
+        from ..surfels._validation import integer, max_threads, number_in
+
         for f in fields(self):
             name, value = f.name, getattr(self, f.name)
             where = f"TrainConfig.{name}"
             if name in _INT_RANGES:
                 lo, hi = _INT_RANGES[name]
-                if name == "threads":
-                    from ..surfels._validation import max_threads  # the core's own bound
-
-                    hi = max_threads()
-                if isinstance(value, bool) or not isinstance(value, numbers.Integral):
-                    raise ValueError(f"{where} must be an integer, got {value!r}")
-                if not lo <= value <= hi:
-                    raise ValueError(f"{where} must lie in [{lo}, {hi}], got {value!r}")
-                object.__setattr__(self, name, int(value))
+                hi = max_threads() if name == "threads" else hi  # the core's own bound
+                object.__setattr__(self, name, integer(value, where, lo, hi))
             elif name in _FLOAT_RANGES:
                 if value is None and name == "azimuth_step_deg":
                     continue
                 lo, hi, low_included = _FLOAT_RANGES[name]
-                if isinstance(value, bool) or not isinstance(value, numbers.Real):
-                    raise ValueError(f"{where} must be a number, got {value!r}")
-                value = float(value)
-                inside = (lo <= value if low_included else lo < value) and value <= hi
-                if not (math.isfinite(value) and inside):
-                    bracket = "[" if low_included else "("
-                    raise ValueError(f"{where} must lie in {bracket}{lo:g}, {hi:g}], got {value}")
+                value = number_in(value, where, lo, hi, low_included=low_included)
                 object.__setattr__(self, name, value)
             elif name in _OPTIONAL_STRS or name in _STRS:
                 if value is None and name in _OPTIONAL_STRS:
