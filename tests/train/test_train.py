@@ -205,7 +205,7 @@ def test_config_refuses_what_would_fail_late_or_never(change, error, words):
 def test_device_is_checked_early_and_is_not_part_of_the_digest(tmp_path):
     from surfelcore.train import training_device
 
-    for bad in ("tpu", "cpu:0", "cuda:x", "cuda:-1", ""):
+    for bad in ("tpu", "cpu:0", "cuda:x", "cuda:-1", "", "cuda:" + "9" * 30):
         with pytest.raises(ValueError, match="TrainConfig.device"):
             TrainConfig(device=bad)
     assert TrainConfig(device="cuda:1").digest() == TrainConfig().digest()  # where, not what

@@ -185,7 +185,8 @@ class TrainConfig:
                     raise ValueError(f"{where} must be a non-empty string, got {value!r}")
         device_type = self.device.split(":", 1)[0]
         index = self.device.split(":", 1)[1] if ":" in self.device else "0"
-        if device_type not in DEVICE_TYPES or not (index.isascii() and index.isdigit()):
+        numbered = index.isascii() and index.isdigit() and int(index) < 1024  # torch's int
+        if device_type not in DEVICE_TYPES or not numbered:
             raise ValueError(
                 f"TrainConfig.device must be 'cpu', 'cuda' or 'cuda:N', got {self.device!r}"
             )

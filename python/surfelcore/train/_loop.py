@@ -271,7 +271,7 @@ def train(config: TrainConfig, *, resume: bool = True, progress: bool = True) ->
 
 
 def device_name(device: torch.device) -> str:
-    """ "cpu", or the CUDA device's index and name (what a model card records)."""
+    """The device as a model card records it: its type, and a CUDA device's index and name."""
     if device.type != "cuda":
         return device.type
     return f"{device} ({torch.cuda.get_device_name(device)})"
