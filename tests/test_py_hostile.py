@@ -406,7 +406,8 @@ def test_hostile_model_config_is_refused_without_allocating(tmp_path):
 def test_model_config_bounds_name_the_field(field, value):
     from surfelcore.nn import ModelConfig
 
-    with pytest.raises(ValueError, match=rf"ModelConfig\.{field}"):
+    error = TypeError if field == "pool_xyz" else ValueError  # a non-bool is a type error
+    with pytest.raises(error, match=rf"ModelConfig\.{field}"):
         ModelConfig(**{field: value})
 
 

@@ -178,7 +178,7 @@ def test_correspondence_config_and_parameter_budget():
         ({"corr_residual": "no"}, "corr_residual must be a bool"),
     ):
         # A bool is no integer: TypeError, the rest ValueError (the package's validators).
-        error = TypeError if True in bad.values() else ValueError
+        error = TypeError if any(isinstance(v, bool | str) for v in bad.values()) else ValueError
         with pytest.raises(error, match=match):
             ModelConfig(head="correspondence", **bad)
     # NumPy scalars pass and are stored as Python numbers: they broke to_dict, digest and

@@ -185,7 +185,7 @@ def test_config_validation_and_files(tmp_path):
         ({"sensor": "nope"}, ValueError, "TrainConfig.sensor: sensor must be one of"),
         ({"lr": float("inf")}, ValueError, r"lr must be a finite number in \(0, 10\]"),
         ({"lr": True}, TypeError, "lr must be a number"),
-        ({"rotate_target": "no"}, ValueError, "rotate_target must be a bool"),
+        ({"rotate_target": "no"}, TypeError, "rotate_target must be a bool"),
         ({"max_translation": float("nan")}, ValueError, "max_translation must be a finite"),
         ({"azimuth_step_deg": -1.0}, ValueError, "azimuth_step_deg must be a finite number in"),
         ({"model": {"num_points": 0}}, ValueError, "TrainConfig.model: ModelConfig.num_points"),
@@ -235,6 +235,8 @@ def test_device_is_checked_early_and_is_not_part_of_the_digest(tmp_path):
 def test_config_stores_plain_numbers():
     c = TrainConfig(steps=np.int64(5), lr=np.float32(0.5), max_translation=2)
     assert type(c.steps) is int and type(c.lr) is float and type(c.max_translation) is float
+    flags = TrainConfig(rotate_target=np.bool_(False), model={"pool_xyz": np.bool_(True)})
+    assert type(flags.rotate_target) is bool and flags.digest()  # NumPy bools: JSON broke
     assert c.digest()  # JSON: NumPy scalars broke it
 
 

@@ -22,6 +22,8 @@ from importlib import resources
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from ..surfels._validation import boolean
+
 if TYPE_CHECKING:
     from ._model import SurfelRegNet
 
@@ -316,8 +318,7 @@ def load_model(
         The file is corrupt, not a surfelcore checkpoint, disagrees with its ``.json``, has no
         ``.json`` (with ``verify=True``), or its config is out of ModelConfig's bounds.
     """
-    if not isinstance(verify, bool):
-        raise TypeError(f"verify must be a bool, got {type(verify).__name__}")
+    verify = boolean(verify, "verify")
     if path is not None:
         if version is not None:
             raise ValueError("pass path or version, not both")

@@ -12,7 +12,7 @@ import numbers
 from dataclasses import asdict, dataclass, field, fields
 from typing import Any
 
-from ..surfels._validation import integer, number_in
+from ..surfels._validation import boolean, integer, number_in
 
 __all__ = ["LayerConfig", "ModelConfig"]
 
@@ -300,8 +300,7 @@ class ModelConfig:
             "attention",
             "corr_residual",
         ):
-            if not isinstance(getattr(self, name), bool):
-                raise ValueError(f"ModelConfig.{name} must be a bool, got {getattr(self, name)!r}")
+            _set(self, name, boolean(getattr(self, name), f"ModelConfig.{name}"))
         if self.normal_branch and any(layer.channels % 2 for layer in layers):
             raise ValueError("with normal_branch, every LayerConfig.channels must be even")
         if self.head not in ("group", "flatten", "correspondence"):

@@ -14,6 +14,7 @@ import torch
 from torch import Tensor, nn
 
 from ..surfels._surfels import Surfels
+from ..surfels._validation import boolean
 from ._attention import CrossAttention, DescriptorCorrelation
 from ._config import ModelConfig
 from ._correspondence import CorrespondenceHead, CorrespondenceOutput, LevelFeatures
@@ -52,8 +53,7 @@ def network_input(surfels: Surfels, num_points: int, *, ordered: bool = False) -
     if num_points < 1:
         raise ValueError(f"num_points must be a positive integer, got {num_points!r}")
     num_points = int(num_points)
-    if not isinstance(ordered, bool | np.bool_):  # "no" was taken as True
-        raise TypeError(f"ordered must be a bool, got {ordered!r}")
+    ordered = boolean(ordered, "ordered")  # "no" was taken as True
     if len(surfels) > num_points:
         from ..config import SURFEL_DEFAULTS
         from ..surfels._make import farthest_point_sampling

@@ -11,7 +11,7 @@ from .. import _core
 from ..config import REFINE_DEFAULTS, RefineConfig
 from ..surfels._make import as_surfels
 from ..surfels._surfels import Surfels
-from ..surfels._validation import _as_numeric_array, rigid_pose
+from ..surfels._validation import _as_numeric_array, boolean, rigid_pose
 from ..surfels._validation import num_threads as _num_threads
 
 
@@ -263,9 +263,7 @@ def refine_pose(
         if value is not None
     }
     c = dataclasses.replace(config, **overrides) if overrides else config
-    if not isinstance(weighted, bool | np.bool_):
-        raise TypeError(f"weighted must be a bool, got {type(weighted).__name__}")
-    weighted = bool(weighted)
+    weighted = boolean(weighted, "weighted")
 
     # The kernel anneals from kernel_scale_initial (None: the pair gate) down to kernel_scale
     # (see the docstring); the angles go to C++ in degrees, which converts them as

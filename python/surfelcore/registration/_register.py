@@ -18,7 +18,7 @@ from .._fork import in_forked_child
 from ..config import REGISTER_DEFAULTS, RegisterConfig
 from ..surfels._make import as_surfels
 from ..surfels._surfels import Surfels
-from ..surfels._validation import integer
+from ..surfels._validation import boolean, integer
 from ..surfels._validation import num_threads as _validated_threads
 
 if TYPE_CHECKING:
@@ -551,8 +551,7 @@ def register(
     import torch
 
     t_start = time.perf_counter()
-    if not isinstance(refine, bool):
-        raise TypeError(f"refine must be a bool, got {type(refine).__name__}")
+    refine = boolean(refine, "refine")
     if config is None:
         config = REGISTER_DEFAULTS
     elif not isinstance(config, RegisterConfig):

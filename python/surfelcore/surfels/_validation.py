@@ -147,6 +147,14 @@ def number_in(
     return out
 
 
+def boolean(value: object, name: str) -> bool:
+    """``value`` as a Python bool: ``True``/``False`` or a NumPy bool, else ``TypeError`` naming
+    ``name`` ("no", 0 and None read as truth values before)."""
+    if not isinstance(value, bool | np.bool_):
+        raise TypeError(f"{name} must be a bool, got {value!r}")
+    return bool(value)
+
+
 def choice(value: object, name: str, options: tuple[str, ...]) -> str:
     """One of the strings ``options``."""
     if not isinstance(value, str):

@@ -8,6 +8,8 @@ from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 __all__ = ["PAIR_SOURCES", "TrainConfig", "load_config"]
 
 PAIR_SOURCES: tuple[str, ...] = ("sim-kitti", "sim-mixed")
@@ -163,7 +165,7 @@ class TrainConfig:
         # A config comes from a file: every field is checked here, by its kind, and stored as
         # a plain Python value (NumPy scalars broke the JSON digest; NaN weight_decay, a
         # warmup of 0.5 steps or sensor="nope" were accepted and failed late or never).
-        from ..surfels._validation import integer, max_threads, number_in
+        from ..surfels._validation import boolean, integer, max_threads, number_in
 
         for f in fields(self):
             name, value = f.name, getattr(self, f.name)
@@ -192,10 +194,9 @@ class TrainConfig:
             )
         if device_type == "cpu" and ":" in self.device:
             raise ValueError(f"TrainConfig.device 'cpu' takes no index, got {self.device!r}")
-        if not isinstance(self.rotate_target, bool):
-            raise ValueError(
-                f"TrainConfig.rotate_target must be a bool, got {self.rotate_target!r}"
-            )
+        object.__setattr__(
+            self, "rotate_target", boolean(self.rotate_target, "TrainConfig.rotate_target")
+        )
         if self.pairs not in PAIR_SOURCES:
             raise ValueError(f"TrainConfig.pairs must be one of {PAIR_SOURCES}: {self.pairs!r}")
         if self.point_loss not in ("huber", "l1", "l2"):
@@ -216,6 +217,9 @@ class TrainConfig:
             ModelConfig.from_dict(self.model)  # checked now, not after the pairs are simulated
         except (TypeError, ValueError) as exc:
             raise ValueError(f"TrainConfig.model: {exc}") from None
+        # Kept as given (the digest of a file's table must not change) but with NumPy scalars
+        # as Python ones: they broke to_dict's JSON and so digest and every checkpoint.
+        object.__setattr__(self, "model", _plain(self.model))
 
     @property
     def correspondence_head(self) -> bool:
@@ -238,6 +242,15 @@ class TrainConfig:
         if unknown:
             raise ValueError(f"unknown TrainConfig keys: {unknown}")
         return replace(self, **overrides)
+
+
+def _plain(value: Any) -> Any:
+    """``value`` with every NumPy scalar inside (dicts, lists, tuples) as a Python one."""
+    if isinstance(value, dict):
+        return {k: _plain(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return type(value)(_plain(v) for v in value)
+    return value.item() if isinstance(value, np.generic) else value
 
 
 def load_config(path: str | Path | None = None, **overrides: Any) -> TrainConfig:
