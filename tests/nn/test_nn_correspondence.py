@@ -592,6 +592,52 @@ def test_training_on_a_simulated_pair_reduces_the_loss(sim_pair):
     assert np.mean(losses[-3:]) < 0.8 * np.mean(losses[:3]), losses
 
 
+def test_the_off_cpu_path_trains_and_predicts_as_the_cpu_path(sim_pair, monkeypatch):
+    """Off the CPU (a GPU training run) the network takes torch's forms: the neighbour search's
+    torch twin instead of ``_core.nearest_k`` and, at inference, torch's gathers instead of the
+    compiled kernels. Emulated here on the CPU: a training step gives the same loss and
+    gradients, and ``predict`` the same pose to rounding."""
+    from surfelcore import _core
+    from surfelcore.nn import _layers
+
+    torch.manual_seed(0)
+    cfg = corr_config(corr_context_layers=1)
+    net = SurfelRegNet(cfg).train()
+    src_s, tgt_s, pose = sim_pair
+    src = SurfelBatch.from_surfels(src_s, num_points=cfg.num_points)
+    tgt = SurfelBatch.from_surfels(tgt_s, num_points=cfg.num_points)
+    T_gt = torch.tensor(pose, dtype=torch.float32)[None]
+
+    def step():
+        net.zero_grad()
+        loss = CorrespondenceLoss()(net.head, net.correspond(src, tgt), T_gt)
+        loss.total.backward()
+        grads = {n: p.grad.clone() for n, p in net.named_parameters() if p.grad is not None}
+        return loss.total.detach(), grads, net.eval().predict(src_s, tgt_s).transformation
+
+    cpu_loss, cpu_grads, cpu_pose = step()
+    net.train()
+
+    calls = []
+
+    def torch_twin(points, queries, k, radius, threads):
+        calls.append(k)
+        index, d2 = _layers._k_nearest_torch(
+            torch.from_numpy(queries), torch.from_numpy(points), k, radius
+        )
+        return index.numpy(), d2.numpy()
+
+    monkeypatch.setattr(_core, "nearest_k", torch_twin)
+    monkeypatch.setattr(_layers, "CORE_INFERENCE", False)
+    off_loss, off_grads, off_pose = step()
+    assert calls  # the search went through the torch twin
+    torch.testing.assert_close(off_loss, cpu_loss, rtol=1e-5, atol=1e-6)
+    assert off_grads.keys() == cpu_grads.keys()
+    for name in cpu_grads:
+        torch.testing.assert_close(off_grads[name], cpu_grads[name], rtol=1e-4, atol=1e-6)
+    np.testing.assert_allclose(off_pose, cpu_pose, atol=1e-4)
+
+
 def test_forward_and_predict_use_the_correspondence_pose(sim_pair):
     cfg = corr_config()
     net = _net(cfg)
