@@ -180,6 +180,9 @@ py::tuple cloud2_to_numpy(const pcl::PCLPointCloud2& blob, const std::string& ki
 /// throws from a noexcept path would terminate the interpreter.
 template <typename Load>
 py::tuple read_with_pcl(const std::string& kind, const std::string& path, Load load) {
+  // PCL segfaults or hangs on some malformed headers, folders and FIFOs: the package's own
+  // header check (surfelcore.io) runs first, whoever calls, and raises its Python error.
+  py::module_::import("surfelcore.io").attr("_check_for_pcl")(path, kind);
   pcl::PCLPointCloud2 blob;
   int rc = -1;
   try {

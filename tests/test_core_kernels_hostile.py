@@ -68,3 +68,42 @@ def test_kernel_refuses_instead_of_crashing(call, words):
     )
     assert proc.returncode == 0, (proc.returncode, proc.stderr[-2000:])
     assert "REFUSED" in proc.stdout and words in proc.stdout, proc.stdout
+
+
+READER_CASES = [
+    ("garbage.pcd", b"garbage\x00\x01", "no DATA line"),  # segfaulted in PCL's header parser
+    (
+        "huge.ply",  # a billion declared vertices: PCL hung
+        b"ply\nformat binary_little_endian 1.0\nelement vertex 1000000000\nproperty float x\n"
+        b"property float y\nproperty float z\nend_header\nxx",
+        "the header declares 1000000000 vertex items",
+    ),
+    ("folder.pcd", None, "is a directory"),  # PCL hung on a folder
+]
+
+
+@pytest.mark.parametrize(("name", "data", "words"), READER_CASES, ids=[c[0] for c in READER_CASES])
+def test_the_compiled_readers_check_the_header_before_pcl(tmp_path, name, data, words):
+    """``_pcl.read_pcd`` / ``read_ply`` called directly (``read_points`` checked the header
+    first, the private readers did not) run the package's header check before PCL."""
+    path = tmp_path / name
+    if data is None:
+        path.mkdir()
+    else:
+        path.write_bytes(data)
+    reader = "read_ply" if name.endswith(".ply") else "read_pcd"
+    code = textwrap.dedent(f"""
+    from surfelcore import _pcl
+    try:
+        _pcl.{reader}({str(path)!r})
+    except (ValueError, OSError) as exc:
+        print("REFUSED", exc)
+    else:
+        print("ACCEPTED")
+    """)
+    env = dict(os.environ, PYTHONPATH=PYTHON_DIR + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    proc = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, timeout=60, env=env
+    )
+    assert proc.returncode == 0, (proc.returncode, proc.stderr[-2000:])
+    assert "REFUSED" in proc.stdout and words in proc.stdout, proc.stdout

@@ -134,6 +134,17 @@ def read_points(path: str | os.PathLike[str]) -> tuple[np.ndarray, np.ndarray | 
     raise ValueError(f"path: unsupported file type {suffix!r} (use .bin, .npy, .pcd or .ply)")
 
 
+def _check_for_pcl(path: str, kind: str) -> None:
+    """What ``surfelcore._pcl.read_pcd`` / ``read_ply`` run before PCL opens ``path``: a
+    regular file whose header this module's parser accepts (PCL segfaulted on garbage, hung
+    on a folder and on a header declaring more points than the file holds)."""
+    p = _regular_file(path)
+    if kind == "PCD":
+        _pcd_header(p)
+    else:
+        _ply_header(p)
+
+
 def _regular_file(path: object) -> Path:
     if not isinstance(path, (str, os.PathLike)):
         raise TypeError(f"path must be a str or os.PathLike, got {type(path).__name__}")
