@@ -460,6 +460,13 @@ def test_point_to_plane_step_removes_the_in_plane_sampling_offset(f64):
     # Degenerate geometry (one plane) stays finite.
     r2, t2 = point_to_plane_step(r0, t0, src[:, :40], tgt[:, :40], normals[:, :40], w[:, :40])
     assert torch.isfinite(r2).all() and torch.isfinite(t2).all()
+    # Bounds and shapes are checked (a negative angle flipped the step, NaN poisoned it).
+    with pytest.raises(ValueError, match="max_angle must be a finite number > 0"):
+        point_to_plane_step(r0, t0, src, tgt, normals, w, max_angle=-0.1)
+    with pytest.raises(ValueError, match="damping must be a finite number >= 0"):
+        point_to_plane_step(r0, t0, src, tgt, normals, w, damping=float("nan"))
+    with pytest.raises(ValueError, match="needs rotation"):
+        point_to_plane_step(r0, t0, src, tgt[:, :40], normals, w)
 
 
 @pytest.mark.parametrize("dtype", [torch.float32, torch.float64], ids=["float32", "float64"])

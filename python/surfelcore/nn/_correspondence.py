@@ -32,6 +32,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
+from ..surfels._validation import number_in
 from ._context import GeometricContext
 from ._decoder import rotation_scores
 from ._geometry import bound_rotation_vector, so3_exp
@@ -213,6 +214,22 @@ def point_to_plane_step(
     -------
     rotation, translation
     """
+    # Bounds a caller could get wrong silently: a negative angle flips the step, NaN poisons it.
+    number_in(damping, "damping", 0.0)
+    number_in(max_angle, "max_angle", 0.0, low_included=False)
+    b, k = source.shape[:2]
+    if not (
+        rotation.shape == (b, 3, 3)
+        and translation.shape == (b, 3)
+        and source.shape == target.shape == normals.shape == (b, k, 3)
+        and weights.shape == (b, k)
+    ):
+        raise ValueError(
+            "point_to_plane_step needs rotation (B, 3, 3), translation (B, 3), source, target "
+            f"and normals (B, K, 3), weights (B, K); got {tuple(rotation.shape)}, "
+            f"{tuple(translation.shape)}, {tuple(source.shape)}, {tuple(target.shape)}, "
+            f"{tuple(normals.shape)}, {tuple(weights.shape)}"
+        )
     dtype = source.dtype
     R, t = rotation.double(), translation.double()
     p, q, n, w = source.double(), target.double(), normals.double(), weights.double()
