@@ -52,12 +52,13 @@ CASES = [
 ]
 
 
-@pytest.mark.parametrize(("call", "words"), CASES, ids=[c for c, _ in CASES])
-def test_kernel_refuses_instead_of_crashing(call, words):
-    code = SETUP + textwrap.dedent(f"""
+def assert_refused_in_a_child(setup: str, call: str, errors: str, words: str) -> None:
+    """Run ``call`` in a fresh interpreter: it must raise one of ``errors`` (not crash, hang or
+    pass), with ``words`` in the message."""
+    code = setup + textwrap.dedent(f"""
     try:
         {call}
-    except ValueError as exc:
+    except ({errors}) as exc:
         print("REFUSED", exc)
     else:
         print("ACCEPTED")
@@ -68,6 +69,11 @@ def test_kernel_refuses_instead_of_crashing(call, words):
     )
     assert proc.returncode == 0, (proc.returncode, proc.stderr[-2000:])
     assert "REFUSED" in proc.stdout and words in proc.stdout, proc.stdout
+
+
+@pytest.mark.parametrize(("call", "words"), CASES, ids=[c for c, _ in CASES])
+def test_kernel_refuses_instead_of_crashing(call, words):
+    assert_refused_in_a_child(SETUP, call, "ValueError,", words)
 
 
 READER_CASES = [
@@ -92,18 +98,5 @@ def test_the_compiled_readers_check_the_header_before_pcl(tmp_path, name, data, 
     else:
         path.write_bytes(data)
     reader = "read_ply" if name.endswith(".ply") else "read_pcd"
-    code = textwrap.dedent(f"""
-    from surfelcore import _pcl
-    try:
-        _pcl.{reader}({str(path)!r})
-    except (ValueError, OSError) as exc:
-        print("REFUSED", exc)
-    else:
-        print("ACCEPTED")
-    """)
-    env = dict(os.environ, PYTHONPATH=PYTHON_DIR + os.pathsep + os.environ.get("PYTHONPATH", ""))
-    proc = subprocess.run(
-        [sys.executable, "-c", code], capture_output=True, text=True, timeout=60, env=env
-    )
-    assert proc.returncode == 0, (proc.returncode, proc.stderr[-2000:])
-    assert "REFUSED" in proc.stdout and words in proc.stdout, proc.stdout
+    call = f"_pcl.{reader}({str(path)!r})"
+    assert_refused_in_a_child("from surfelcore import _pcl\n", call, "ValueError, OSError", words)
