@@ -214,9 +214,8 @@ def evaluate(
                     record["time_s"] = time.perf_counter() - t0
                     if not np.all(np.isfinite(T)):
                         raise ValueError("the method returned a non-finite pose")
-                    rigid_pose(
-                        T, "the method's pose", RIGID_ATOL
-                    )  # not rigid: a failed pair, said so
+                    # Not rigid: a failed pair, said so.
+                    rigid_pose(T, "the method's pose", RIGID_ATOL)
                 except Exception as exc:  # a failing method is a failed pair, not a crash
                     record["error"] = _describe(exc)
                     result.records.append(record)
