@@ -21,7 +21,8 @@ import numbers
 
 import numpy as np
 
-from .surfels._validation import angle_deg, rigid_pose
+from .surfels._validation import angle_deg as checked_angle
+from .surfels._validation import rigid_pose
 
 __all__ = [
     "axis_angle_matrix",
@@ -84,7 +85,7 @@ def random_rotation(rng: np.random.Generator, max_angle_deg: float = 180.0) -> n
     """A rotation about a uniformly random axis by an angle uniform in [0, max_angle_deg]."""
     if not isinstance(rng, np.random.Generator):
         raise TypeError(f"rng must be a numpy.random.Generator, got {type(rng).__name__}")
-    max_angle_deg = angle_deg(max_angle_deg, "max_angle_deg", 180)  # NaN too
+    max_angle_deg = checked_angle(max_angle_deg, "max_angle_deg", 180)  # NaN too
     return axis_angle_matrix(rng.normal(size=3), rng.uniform(0.0, max_angle_deg))
 
 

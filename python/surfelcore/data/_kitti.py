@@ -236,8 +236,7 @@ class KittiPairs(Sequence[Pair]):
             sequences = [sequences]
         if refine not in ("icp", "none"):
             raise ValueError(f"refine must be 'icp' or 'none', got {refine!r}")
-        if not min_distance > 0:
-            raise ValueError(f"min_distance must be positive, got {min_distance}")
+        min_distance = positive_float(min_distance, "min_distance")
         self.split = split
         self.refine = refine
         self.min_distance = float(min_distance)

@@ -11,6 +11,7 @@ import numpy as np
 
 from ..geometry import axis_angle_matrix, invert_pose, transform_points
 from ..surfels._validation import angle_deg as checked_angle
+from ..surfels._validation import number_in
 from ._pair import Pair
 
 PERTURBATION_LEVELS: tuple[tuple[float, float], ...] = (
@@ -35,10 +36,7 @@ def random_perturbation(
     if not isinstance(rng, np.random.Generator):  # AttributeError: 'standard_normal'
         raise TypeError(f"rng must be a numpy.random.Generator, got {type(rng).__name__}")
     angle_deg = checked_angle(angle_deg, "angle_deg", 180)  # a number in [0, 180], NaN refused
-    if isinstance(translation_m, bool) or not isinstance(translation_m, numbers.Real):
-        raise TypeError(f"translation_m must be a number, got {type(translation_m).__name__}")
-    if not (np.isfinite(translation_m) and translation_m >= 0):
-        raise ValueError(f"translation_m must be non-negative, got {translation_m}")
+    translation_m = number_in(translation_m, "translation_m", 0.0)
     axis = rng.standard_normal(3)
     direction = rng.standard_normal(3)
     P = np.eye(4)
