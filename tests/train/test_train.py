@@ -286,6 +286,33 @@ def test_sim_mixed_config_builds_its_pairs_with_an_indoor_voxel(mixed_cache):
     np.testing.assert_array_equal(again[0].positions, pairs.surfels(1)[0].positions)
 
 
+def test_prefilled_cache_equals_the_one_steps_build(tmp_path):
+    from surfelcore.train._data import TrainingPairs
+
+    config = TrainConfig(**MIXED)
+    lazy = TrainingPairs(config, "train", tmp_path / "lazy")
+    for i in range(len(lazy)):
+        lazy.surfels(i)
+    early = TrainingPairs(config, "train", tmp_path / "early")
+    assert early.missing() == [0, 1]
+    assert early.prefill(2) == 2  # two spawned processes, one pair each
+    assert early.missing() == [] and early.prefill(2) == 0  # nothing left to build
+    for i in range(len(lazy)):
+        a, b = np.load(lazy._cache_file(i)), np.load(early._cache_file(i))
+        assert sorted(a.files) == sorted(b.files)
+        for key in a.files:
+            np.testing.assert_array_equal(a[key], b[key], err_msg=key)
+    assert not list((tmp_path / "early").rglob("*.tmp.npz"))
+    with pytest.raises(ValueError, match="workers must be at least 1"):
+        early.prefill(0)
+    with pytest.raises(TypeError, match="workers must be an integer"):
+        early.prefill(2.0)
+    # How fast the cache is built is not what a run computes.
+    assert TrainConfig(cache_workers=8).digest() == TrainConfig().digest()
+    with pytest.raises(ValueError, match="TrainConfig.cache_workers"):
+        TrainConfig(cache_workers=-1)
+
+
 def test_cache_names_depend_on_the_pair_source_and_its_settings(tmp_path):
     from surfelcore.train._data import TrainingPairs
 

@@ -15,6 +15,7 @@ from ._args import (
     Check,
     CliError,
     check_settings,
+    non_negative_int,
     path,
     positive_int,
     seed_int,
@@ -33,6 +34,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--train-pairs", dest="train_pairs", type=positive_int)
     p.add_argument("--kitti-root", dest="kitti_root", help="also train on real KITTI pairs")
     p.add_argument("--device", help="torch device of the network: cpu (default), cuda, cuda:N")
+    p.add_argument(
+        "--cache-workers",
+        dest="cache_workers",
+        type=non_negative_int,
+        help="build every missing cached pair first, in this many processes (0: as steps draw)",
+    )
     p.add_argument("--no-resume", action="store_true", help="ignore an existing checkpoint")
     p.add_argument("--export", type=Path, help="copy the final weights + card to this folder")
 
@@ -114,7 +121,15 @@ def run(args: argparse.Namespace) -> int:
         raise CliError(f"--export {args.export} is a file; give a folder")
     overrides = {
         k: getattr(args, k)
-        for k in ("out_dir", "steps", "seed", "train_pairs", "kitti_root", "device")
+        for k in (
+            "out_dir",
+            "steps",
+            "seed",
+            "train_pairs",
+            "kitti_root",
+            "device",
+            "cache_workers",
+        )
     }
     data.update({k: v for k, v in overrides.items() if v is not None})
     try:

@@ -27,6 +27,7 @@ _INT_RANGES: dict[str, tuple[int, int]] = {
     "checkpoint_every": (1, 10**9),
     "log_every": (1, 10**9),
     "threads": (1, 256),
+    "cache_workers": (0, 256),
 }
 # (low, high, low included) of the float fields; each must also be finite.
 _FLOAT_RANGES: dict[str, tuple[float, float, bool]] = {
@@ -49,8 +50,9 @@ _STRS = ("out_dir", "sensor", "pairs", "point_loss", "device")
 # Device types a run may name: torch's CPU and CUDA (other backends are not tested with the
 # network's kernels).
 DEVICE_TYPES: tuple[str, ...] = ("cpu", "cuda")
-# Fields that do not change what a run computes, only where it runs or writes (not digested).
-_PLACEMENT_FIELDS = ("out_dir", "cache_dir", "device")
+# Fields that do not change what a run computes, only where or how fast it runs and where it
+# writes (not digested).
+_PLACEMENT_FIELDS = ("out_dir", "cache_dir", "device", "cache_workers")
 _OPTIONAL_STRS = ("cache_dir", "kitti_root", "init_weights")
 
 
@@ -118,6 +120,12 @@ class TrainConfig:
         "cuda:N". Simulation, caching and validation's pose stay on the CPU. Not part of
         :meth:`digest` (a run's identity), though a GPU run does not reproduce a CPU run's bits.
         Data-parallel runs (torchrun, gloo) are CPU only.
+    cache_workers : int
+        0 (default): each pair's surfels are simulated and cached the first time a step draws
+        it. N >= 1: before the first step, every train and val pair not yet in the cache is
+        built in N processes of one thread each (:meth:`TrainingPairs.prefill`; the same files
+        bit for bit), so a run's time limit is spent training. A 1,000-pair sim-mixed cache
+        takes ~0.8 s a pair on one core. Not part of :meth:`digest`.
     model : dict
         ``surfelcore.nn.ModelConfig`` fields that differ from its defaults.
     init_weights : str or None
@@ -158,6 +166,7 @@ class TrainConfig:
     log_every: int = 10
     threads: int = 2
     device: str = "cpu"
+    cache_workers: int = 0
     model: dict[str, Any] = field(default_factory=dict)
     init_weights: str | None = None
 
@@ -231,8 +240,8 @@ class TrainConfig:
         return json.loads(json.dumps(asdict(self)))
 
     def digest(self) -> str:
-        """SHA-256 of the canonical JSON (out_dir, cache_dir and device excluded: moving a run
-        keeps its identity)."""
+        """SHA-256 of the canonical JSON (out_dir, cache_dir, device and cache_workers excluded:
+        moving a run or building its cache faster keeps its identity)."""
         data = {k: v for k, v in self.to_dict().items() if k not in _PLACEMENT_FIELDS}
         return hashlib.sha256(json.dumps(data, sort_keys=True).encode()).hexdigest()
 

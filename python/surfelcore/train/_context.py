@@ -26,7 +26,7 @@ import numpy as np
 import torch
 
 from ._config import TrainConfig, load_config
-from ._data import TrainingPairs
+from ._data import TrainingPairs, cache_root, prefill
 from ._loop import _batch, device_name, parameters_digest, training_device
 
 __all__ = ["cached_context_features", "context_descriptor_loss", "train_context"]
@@ -141,8 +141,9 @@ def train_context(
     if unexpected or not all(k.startswith("head.context.") for k in missing):
         raise ValueError("init_weights must be the same architecture without a context")
     model.eval()
-    cache = Path(config.cache_dir) if config.cache_dir else out / "cache"
+    cache = cache_root(config, out)
     pairs = TrainingPairs(config, "train", cache)
+    prefill([pairs], config, progress)
     t0 = time.perf_counter()
     # The features depend on the pairs, the augmentation seed and the frozen weights.
     tag = f"context-{pairs.cache_tag()}-{len(pairs)}-seed{config.seed}-"
@@ -227,9 +228,16 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--cache-dir", default=None, help="override TrainConfig.cache_dir")
     parser.add_argument("--augmentations", type=int, default=3)
     parser.add_argument("--device", default=None, help="override TrainConfig.device (cuda)")
+    parser.add_argument(
+        "--cache-workers", type=int, default=None, help="override TrainConfig.cache_workers"
+    )
     args = parser.parse_args(argv)
     config = load_config(
-        args.config, out_dir=args.out_dir, cache_dir=args.cache_dir, device=args.device
+        args.config,
+        out_dir=args.out_dir,
+        cache_dir=args.cache_dir,
+        device=args.device,
+        cache_workers=args.cache_workers,
     )
     card = train_context(config, augmentations=args.augmentations)
     print(json.dumps({k: card[k] for k in ("steps", "seconds", "final_loss_mean_last_log")}))

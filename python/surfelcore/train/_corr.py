@@ -20,7 +20,7 @@ import numpy as np
 import torch
 
 from ._config import TrainConfig, load_config
-from ._data import TrainingPairs
+from ._data import TrainingPairs, cache_root, prefill
 from ._loop import (
     TrainResult,
     _batch,
@@ -81,9 +81,9 @@ def train_correspondence(
     model.to(device)  # before the optimiser, which holds these parameters
     optimizer = torch.optim.Adam(model.parameters(), lr=config.lr, weight_decay=config.weight_decay)
     loss_fn = CorrespondenceLoss(**{"delta": config.huber_delta, **(loss_weights or {})})
-    cache = Path(config.cache_dir) if config.cache_dir else out / "cache"
-    train_pairs = TrainingPairs(config, "train", cache)
-    val_pairs = TrainingPairs(config, "val", cache)
+    train_pairs = TrainingPairs(config, "train", cache_root(config, out))
+    val_pairs = TrainingPairs(config, "val", cache_root(config, out))
+    prefill([train_pairs, val_pairs], config, progress)
     num_points = model.config.num_points
     metrics_file = out / "metrics.jsonl"
     t0 = time.perf_counter()
@@ -176,9 +176,16 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out-dir", default=None, help="override TrainConfig.out_dir")
     parser.add_argument("--cache-dir", default=None, help="override TrainConfig.cache_dir")
     parser.add_argument("--device", default=None, help="override TrainConfig.device (cuda)")
+    parser.add_argument(
+        "--cache-workers", type=int, default=None, help="override TrainConfig.cache_workers"
+    )
     args = parser.parse_args(argv)
     config = load_config(
-        args.config, out_dir=args.out_dir, cache_dir=args.cache_dir, device=args.device
+        args.config,
+        out_dir=args.out_dir,
+        cache_dir=args.cache_dir,
+        device=args.device,
+        cache_workers=args.cache_workers,
     )
     limit = None if args.minutes is None else args.minutes * 60.0
     result = train_correspondence(config, time_limit_s=limit)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import os
 from pathlib import Path
 
 import numpy as np
@@ -11,7 +12,7 @@ from ..geometry import random_rotation
 from ..surfels._surfels import Surfels
 from ._config import TrainConfig
 
-__all__ = ["TrainingPairs", "random_rotation"]
+__all__ = ["TrainingPairs", "cache_root", "prefill", "random_rotation"]
 
 PAIRS_PER_SCENE = 4
 
@@ -38,6 +39,34 @@ def _pair_source(config: TrainConfig, split: str):  # noqa: ANN202 (a Sequence[P
     return SimKittiPairs(split, num_scenes=scenes, pairs_per_scene=PAIRS_PER_SCENE, sensor=sensor)
 
 
+def cache_root(config: TrainConfig, out_dir: str | Path) -> Path:
+    """Where a run keeps its surfel cache: ``config.cache_dir``, else ``out_dir/cache``."""
+    return Path(config.cache_dir) if config.cache_dir else Path(out_dir) / "cache"
+
+
+def prefill(pairs: list[TrainingPairs], config: TrainConfig, progress: bool = False) -> None:
+    """:meth:`TrainingPairs.prefill` of each of ``pairs`` with ``config.cache_workers``
+    processes (nothing with 0: the trainers then build pairs as steps draw them)."""
+    if config.cache_workers > 0:
+        for p in pairs:
+            p.prefill(config.cache_workers, progress)
+
+
+# One TrainingPairs per prefill worker process, built by its initializer.
+_WORKER_PAIRS: TrainingPairs | None = None
+
+
+def _start_worker(config: TrainConfig, split: str, root: str) -> None:
+    global _WORKER_PAIRS
+    _WORKER_PAIRS = TrainingPairs(config, split, root)
+
+
+def _build_in_worker(index: int) -> int:
+    assert _WORKER_PAIRS is not None
+    _WORKER_PAIRS.surfels(index, num_threads=1)  # the workers already use the cores
+    return index
+
+
 class TrainingPairs:
     """Surfel pairs of one split, built on first use and cached as ``.npz`` under ``cache_dir``.
 
@@ -52,7 +81,8 @@ class TrainingPairs:
     def __init__(self, config: TrainConfig, split: str, cache_dir: str | Path) -> None:
         self.config = config
         self.split = split
-        self.cache_dir = Path(cache_dir) / split
+        self._root = Path(cache_dir)
+        self.cache_dir = self._root / split
         self._pairs = _pair_source(config, split)
         wanted = config.train_pairs if split == "train" else config.val_pairs
         self._count = min(wanted, len(self._pairs))
@@ -85,8 +115,62 @@ class TrainingPairs:
     def _cache_file(self, index: int) -> Path:
         return self.cache_dir / f"{self.cache_tag()}-{index:05d}.npz"
 
-    def surfels(self, index: int) -> tuple[Surfels, Surfels, np.ndarray]:
-        """Full-resolution surfels of pair ``index`` and its pose (computed once, then cached)."""
+    def missing(self) -> list[int]:
+        """Indices of the pairs not in the cache yet."""
+        return [i for i in range(len(self)) if not self._cache_file(i).is_file()]
+
+    def prefill(self, workers: int, progress: bool = False) -> int:
+        """Build every missing cache file now, in ``workers`` processes of one thread each.
+
+        The files are those :meth:`surfels` would write on first use, bit for bit (a pair is
+        simulated from its own seed; surfel extraction does not depend on the thread count).
+        Workers are started with ``spawn``: fresh interpreters, whatever the caller's OpenMP
+        and torch threads did (see ``surfelcore._fork``). ``workers`` 1 builds in this process.
+
+        Returns
+        -------
+        int
+            How many pairs were built.
+        """
+        from ..surfels._validation import integer
+
+        workers = integer(workers, "workers", 1, 1024)
+        todo = self.missing()
+        if not todo:
+            return 0
+        report = max(1, len(todo) // 10)
+        pool = None
+        if workers == 1 or len(todo) == 1:
+            done = map(self._build_here, todo)
+        else:
+            import multiprocessing
+            from concurrent.futures import ProcessPoolExecutor
+
+            pool = ProcessPoolExecutor(
+                min(workers, len(todo)),
+                mp_context=multiprocessing.get_context("spawn"),
+                initializer=_start_worker,
+                initargs=(self.config, self.split, str(self._root)),
+            )
+            done = pool.map(_build_in_worker, todo)
+        try:
+            for count, _ in enumerate(done, 1):
+                if progress and (count % report == 0 or count == len(todo)):
+                    print(f"{self.split} cache: {count}/{len(todo)} pairs built", flush=True)
+        finally:
+            if pool is not None:
+                pool.shutdown(cancel_futures=True)
+        return len(todo)
+
+    def _build_here(self, index: int) -> int:
+        self.surfels(index)
+        return index
+
+    def surfels(
+        self, index: int, num_threads: int | None = None
+    ) -> tuple[Surfels, Surfels, np.ndarray]:
+        """Full-resolution surfels of pair ``index`` and its pose (computed once, then cached;
+        ``num_threads``: surfel extraction's, which the result does not depend on)."""
         from .. import make_surfels
 
         path = self._cache_file(index)
@@ -97,10 +181,11 @@ class TrainingPairs:
             return src, tgt, z["T"]
         pair = self._pairs[index]
         voxel = self.voxel_size(pair.meta)
-        src = make_surfels(pair.source, voxel_size=voxel)
-        tgt = make_surfels(pair.target, voxel_size=voxel)
+        src = make_surfels(pair.source, voxel_size=voxel, num_threads=num_threads)
+        tgt = make_surfels(pair.target, voxel_size=voxel, num_threads=num_threads)
         path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_suffix(".tmp.npz")
+        # Per process: a prefill worker and a lazy run may build the same pair at once.
+        tmp = path.with_suffix(f".{os.getpid()}.tmp.npz")
         np.savez(
             tmp,
             src_positions=src.positions,

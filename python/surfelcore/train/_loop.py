@@ -17,7 +17,7 @@ import torch.distributed as dist
 
 from ..eval import rotation_error_deg
 from ._config import TrainConfig
-from ._data import TrainingPairs
+from ._data import TrainingPairs, cache_root, prefill
 
 __all__ = ["TrainResult", "train", "training_device", "validate"]
 
@@ -202,9 +202,13 @@ def train(config: TrainConfig, *, resume: bool = True, progress: bool = True) ->
     elif config.init_weights is not None:
         model.load_state_dict(_initial_weights(config.init_weights, model).state_dict())
     net = torch.nn.parallel.DistributedDataParallel(model) if world > 1 else model
-    cache = Path(config.cache_dir) if config.cache_dir else out / "cache"
+    cache = cache_root(config, out)
     train_pairs = TrainingPairs(config, "train", cache)
     val_pairs = TrainingPairs(config, "val", cache) if rank == 0 else None
+    if rank == 0:
+        prefill([train_pairs, val_pairs], config, progress)
+    if world > 1:
+        dist.barrier()  # every rank then finds the prefilled cache
     num_points = model.config.num_points
     metrics_file = out / "metrics.jsonl"
     t0 = time.perf_counter()
