@@ -18,6 +18,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import time
 from pathlib import Path
 
@@ -52,14 +53,12 @@ def main() -> int:
     results = []
     for run, device in enumerate(("cpu", args.device)):
         config = base.with_overrides(device=device, out_dir=str(args.out_dir / f"{run}-{device}"))
-        if run == 0:  # simulate (and cache) the pairs outside the timed loop
+        if run == 0:  # simulate (and cache) the pairs outside the timed loop, every core
             from surfelcore.train._data import TrainingPairs
 
             t0 = time.perf_counter()
             for split in ("train", "val"):
-                pairs = TrainingPairs(config, split, Path(config.cache_dir))
-                for i in range(len(pairs)):
-                    pairs.surfels(i)
+                TrainingPairs(config, split, Path(config.cache_dir)).prefill(os.cpu_count() or 1)
             print(f"pairs simulated and cached in {time.perf_counter() - t0:.0f} s")
         result = train_correspondence(config, progress=False)
         losses = [

@@ -313,6 +313,20 @@ def test_prefilled_cache_equals_the_one_steps_build(tmp_path):
         TrainConfig(cache_workers=-1)
 
 
+def test_augmented_clouds_are_already_in_farthest_point_order(mixed_cache):
+    """Why a training batch is built with ordered=True: augmented() samples with the core's
+    farthest-point sampler, and re-deriving the order in torch leaves it unchanged."""
+    from surfelcore.nn import farthest_point_order
+    from surfelcore.train._data import TrainingPairs
+
+    pairs = TrainingPairs(TrainConfig(**MIXED), "train", mixed_cache)
+    rng = np.random.default_rng(5)
+    for i in (0, 1, 0, 1):
+        for cloud in pairs.augmented(i, rng, 256)[:2]:
+            order = farthest_point_order(torch.from_numpy(cloud.positions)).numpy()
+            np.testing.assert_array_equal(order, np.arange(256))
+
+
 def test_cache_names_depend_on_the_pair_source_and_its_settings(tmp_path):
     from surfelcore.train._data import TrainingPairs
 

@@ -101,8 +101,16 @@ def _batch(
     from ..nn import SurfelBatch
 
     items = [pairs.augmented(i, rng, num_points, augment) for i in indices]
-    src = SurfelBatch.from_surfels([s for s, _, _ in items], num_points=num_points, device=device)
-    tgt = SurfelBatch.from_surfels([t for _, t, _ in items], num_points=num_points, device=device)
+    # augmented() samples with the core's farthest-point sampler, so each cloud already is in
+    # farthest-point order from its first surfel: re-deriving the order in torch (what
+    # ordered=False does) returned it unchanged on every sample checked and took ~90 % of a
+    # batch's preparation (~0.85 of 0.95 s for 8 pairs on the 2-core VM).
+    src, tgt = (
+        SurfelBatch.from_surfels(
+            [item[side] for item in items], num_points=num_points, ordered=True, device=device
+        )
+        for side in (0, 1)
+    )
     T = torch.as_tensor(np.stack([T for _, _, T in items]), dtype=torch.float32, device=device)
     return src, tgt, T
 
