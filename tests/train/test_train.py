@@ -303,6 +303,11 @@ def test_prefilled_cache_equals_the_one_steps_build(tmp_path):
         for key in a.files:
             np.testing.assert_array_equal(a[key], b[key], err_msg=key)
     assert not list((tmp_path / "early").rglob("*.tmp.npz"))
+    # A worker that cannot write says so, and stops the rest (a file where the cache should be).
+    (tmp_path / "a-file").write_text("")
+    blocked = TrainingPairs(config, "train", tmp_path / "a-file")
+    with pytest.raises(RuntimeError, match="train surfel cache failed in a worker"):
+        blocked.prefill(2)
     with pytest.raises(ValueError, match="workers must be at least 1"):
         early.prefill(0)
     with pytest.raises(TypeError, match="workers must be an integer"):

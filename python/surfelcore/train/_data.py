@@ -2,8 +2,14 @@
 
 from __future__ import annotations
 
+import json
 import math
 import os
+import subprocess
+import sys
+import tempfile
+import time
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -50,21 +56,6 @@ def prefill(pairs: list[TrainingPairs], config: TrainConfig, progress: bool = Fa
     if config.cache_workers > 0:
         for p in pairs:
             p.prefill(config.cache_workers, progress)
-
-
-# One TrainingPairs per prefill worker process, built by its initializer.
-_WORKER_PAIRS: TrainingPairs | None = None
-
-
-def _start_worker(config: TrainConfig, split: str, root: str) -> None:
-    global _WORKER_PAIRS
-    _WORKER_PAIRS = TrainingPairs(config, split, root)
-
-
-def _build_in_worker(index: int) -> int:
-    assert _WORKER_PAIRS is not None
-    _WORKER_PAIRS.surfels(index, num_threads=1)  # the workers already use the cores
-    return index
 
 
 class TrainingPairs:
@@ -124,47 +115,45 @@ class TrainingPairs:
 
         The files are those :meth:`surfels` would write on first use, bit for bit (a pair is
         simulated from its own seed; surfel extraction does not depend on the thread count).
-        Workers are started with ``spawn``: fresh interpreters, whatever the caller's OpenMP
-        and torch threads did (see ``surfelcore._fork``). ``workers`` 1 builds in this process.
+        The workers are fresh interpreters (``python -m surfelcore.train._prefill_worker``),
+        each given every ``workers``-th missing pair: not
+        ``multiprocessing``, whose "spawn" re-runs the caller's script in every worker unless it
+        has a ``__main__`` guard, and whose "fork" copies whatever OpenMP, torch and Embree
+        thread pools the caller had started. ``workers`` 1 builds in this process.
 
         Returns
         -------
         int
             How many pairs were built.
+
+        Raises
+        ------
+        RuntimeError
+            A worker failed (its last error lines are in the message); the others are stopped,
+            and the files already written stay valid.
         """
         from ..surfels._validation import integer
 
         workers = integer(workers, "workers", 1, 1024)
         todo = self.missing()
-        if not todo:
-            return 0
-        report = max(1, len(todo) // 10)
-        pool = None
-        if workers == 1 or len(todo) == 1:
-            done = map(self._build_here, todo)
-        else:
-            import multiprocessing
-            from concurrent.futures import ProcessPoolExecutor
+        shown = [0]  # pairs last reported: about every tenth of them, and the end
 
-            pool = ProcessPoolExecutor(
-                min(workers, len(todo)),
-                mp_context=multiprocessing.get_context("spawn"),
-                initializer=_start_worker,
-                initargs=(self.config, self.split, str(self._root)),
-            )
-            done = pool.map(_build_in_worker, todo)
-        try:
-            for count, _ in enumerate(done, 1):
-                if progress and (count % report == 0 or count == len(todo)):
-                    print(f"{self.split} cache: {count}/{len(todo)} pairs built", flush=True)
-        finally:
-            if pool is not None:
-                pool.shutdown(cancel_futures=True)
+        def report(count: int) -> None:
+            if (
+                progress
+                and count > shown[0]
+                and (count == len(todo) or count >= shown[0] + max(1, len(todo) // 10))
+            ):
+                shown[0] = count
+                print(f"{self.split} cache: {count}/{len(todo)} pairs built", flush=True)
+
+        if workers == 1 or len(todo) <= 1:
+            for count, index in enumerate(todo, 1):
+                self.surfels(index)
+                report(count)
+            return len(todo)
+        _run_workers(self, [todo[k::workers] for k in range(min(workers, len(todo)))], report)
         return len(todo)
-
-    def _build_here(self, index: int) -> int:
-        self.surfels(index)
-        return index
 
     def surfels(
         self, index: int, num_threads: int | None = None
@@ -238,3 +227,47 @@ class TrainingPairs:
             noise = rng.normal(0.0, c.range_noise, (len(s), 1)).astype(np.float32)
             s = Surfels(s.positions + rays * noise, s.normals, s.radii, None, s.valid)
         return s
+
+
+def _run_workers(
+    pairs: TrainingPairs, shares: list[list[int]], report: Callable[[int], None]
+) -> None:
+    """Build ``shares`` (a list of pair indices per worker) of ``pairs`` in worker processes."""
+    import surfelcore
+
+    job = {"config": pairs.config.to_dict(), "split": pairs.split, "root": str(pairs._root)}
+    env = dict(os.environ)
+    # The workers import the surfelcore this process runs, wherever it came from.
+    package_parent = str(Path(surfelcore.__file__).resolve().parent.parent)
+    env["PYTHONPATH"] = os.pathsep.join(p for p in (package_parent, env.get("PYTHONPATH")) if p)
+    todo = [i for share in shares for i in share]
+    with tempfile.TemporaryDirectory(prefix="surfelcore-prefill-") as tmp:
+        procs = []
+        try:
+            for k, share in enumerate(shares):
+                spec = Path(tmp) / f"job-{k}.json"
+                spec.write_text(json.dumps({**job, "indices": share}))
+                log = (Path(tmp) / f"worker-{k}.log").open("w")
+                command = [sys.executable, "-m", "surfelcore.train._prefill_worker", str(spec)]
+                procs.append((subprocess.Popen(command, env=env, stderr=log), log))
+            while True:
+                codes = [p.poll() for p, _ in procs]
+                failed = [k for k, c in enumerate(codes) if c not in (None, 0)]
+                if failed:
+                    k = failed[0]
+                    procs[k][1].close()
+                    tail = (Path(tmp) / f"worker-{k}.log").read_text().strip().splitlines()[-5:]
+                    raise RuntimeError(
+                        f"building the {pairs.split} surfel cache failed in a worker (exit "
+                        f"status {codes[k]}): " + " | ".join(tail)
+                    )
+                report(sum(pairs._cache_file(i).is_file() for i in todo))
+                if all(c == 0 for c in codes):
+                    return
+                time.sleep(0.5)
+        finally:
+            for p, log in procs:
+                if p.poll() is None:
+                    p.kill()
+                p.wait()
+                log.close()
