@@ -332,6 +332,26 @@ def test_augmented_clouds_are_already_in_farthest_point_order(mixed_cache):
             np.testing.assert_array_equal(order, np.arange(256))
 
 
+def test_prefetched_batches_are_the_same_batches(mixed_cache):
+    """Off the CPU the next step's batch is built in a thread: the same draws, the same bits,
+    and leaving the loop early does not hang on the batch in flight."""
+    from surfelcore.train._data import TrainingPairs
+    from surfelcore.train._loop import step_batches
+
+    config = TrainConfig(**MIXED, batch_size=2)
+    pairs = TrainingPairs(config, "train", mixed_cache)
+    cpu = torch.device("cpu")
+    plain = list(step_batches(pairs, config, range(3, 6), 128, cpu, prefetch=False))
+    ahead = list(step_batches(pairs, config, range(3, 6), 128, cpu, prefetch=True))
+    assert [s for s, _ in plain] == [s for s, _ in ahead] == [3, 4, 5]
+    for (_, a), (_, b) in zip(plain, ahead, strict=True):
+        for x, y in zip(a[0] + a[1] + (a[2],), b[0] + b[1] + (b[2],), strict=True):
+            torch.testing.assert_close(x, y, rtol=0, atol=0)
+    early = step_batches(pairs, config, range(100), 128, cpu, prefetch=True)
+    assert next(early)[0] == 0
+    early.close()  # what a loop's break does: returns once the batch in flight is done
+
+
 def test_cache_names_depend_on_the_pair_source_and_its_settings(tmp_path):
     from surfelcore.train._data import TrainingPairs
 

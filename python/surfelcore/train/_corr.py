@@ -16,18 +16,17 @@ import time
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import torch
 
 from ._config import TrainConfig, load_config
 from ._data import TrainingPairs, cache_root, prefill
 from ._loop import (
     TrainResult,
-    _batch,
     _initial_weights,
     _lr_factor,
     device_name,
     parameters_digest,
+    step_batches,
     training_device,
     validate,
 )
@@ -91,12 +90,10 @@ def train_correspondence(
     skipped = 0
     done = 0
     model.train()
-    for step in range(config.steps):
+    batches = step_batches(train_pairs, config, range(config.steps), num_points, device)
+    for step, (src, tgt, T) in batches:
         if time_limit_s is not None and time.perf_counter() - t0 > time_limit_s:
             break
-        rng = np.random.default_rng([config.seed, 0, step])
-        indices = [int(i) for i in rng.integers(len(train_pairs), size=config.batch_size)]
-        src, tgt, T = _batch(train_pairs, indices, rng, num_points, device=device)
         for group in optimizer.param_groups:
             group["lr"] = config.lr * _lr_factor(step, config)
         output = model.correspond(src, tgt)

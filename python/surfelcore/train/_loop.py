@@ -7,6 +7,7 @@ import math
 import os
 import platform
 import time
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -113,6 +114,49 @@ def _batch(
     )
     T = torch.as_tensor(np.stack([T for _, _, T in items]), dtype=torch.float32, device=device)
     return src, tgt, T
+
+
+def step_batches(
+    pairs: TrainingPairs,
+    config: TrainConfig,
+    steps: range,
+    num_points: int,
+    device: torch.device,
+    *,
+    rank: int = 0,
+    prefetch: bool | None = None,
+) -> Iterator[tuple[int, tuple[Any, Any, torch.Tensor]]]:
+    """(step, (source batch, target batch, poses)) for every step of ``steps``.
+
+    Step ``s`` draws ``config.batch_size`` pairs and their augmentation from a generator seeded
+    by (seed, rank, s), so a resumed run sees exactly the pairs the uninterrupted run would
+    have. With ``prefetch`` (default: when ``device`` is not the CPU) the next step's batch is
+    built in a background thread while the caller trains on this one: augmentation and
+    sampling are CPU work (~30 ms a pair on the 2-core VM), which a GPU step would otherwise wait
+    for; the core's sampler releases the GIL. The batches are the same either way (tested). On
+    the CPU torch's threads already use every core: a fine-tune of 4 pairs a step took 3.9-4.6 s
+    a step without and 3.9-4.4 s with it on the 2-core VM, the same weights.
+    """
+
+    def make(step: int) -> tuple[Any, Any, torch.Tensor]:
+        rng = np.random.default_rng([config.seed, rank, step])
+        indices = [int(i) for i in rng.integers(len(pairs), size=config.batch_size)]
+        return _batch(pairs, indices, rng, num_points, device=device)
+
+    if not (device.type != "cpu" if prefetch is None else prefetch):
+        for step in steps:
+            yield step, make(step)
+        return
+    from concurrent.futures import ThreadPoolExecutor
+
+    # Leaving early (a time limit, an error) waits for at most the one batch in flight.
+    with ThreadPoolExecutor(1, thread_name_prefix="surfelcore-batch") as pool:
+        ahead = pool.submit(make, steps[0]) if len(steps) else None
+        for i, step in enumerate(steps):
+            assert ahead is not None
+            batch = ahead.result()
+            ahead = pool.submit(make, steps[i + 1]) if i + 1 < len(steps) else None
+            yield step, batch
 
 
 def validate(model, pairs: TrainingPairs, config: TrainConfig) -> dict[str, float]:  # noqa: ANN001
@@ -223,17 +267,17 @@ def train(config: TrainConfig, *, resume: bool = True, progress: bool = True) ->
     last_loss = float("nan")
     val: dict[str, float] = {}
     bar = tqdm(
-        range(start, config.steps),
         initial=start,
         total=config.steps,
         disable=not progress or rank != 0,
         desc="train",
     )
     model.train()
-    for step in bar:
-        rng = np.random.default_rng([config.seed, rank, step])
-        indices = [int(i) for i in rng.integers(len(train_pairs), size=config.batch_size)]
-        src, tgt, T = _batch(train_pairs, indices, rng, num_points, device=device)
+    batches = step_batches(
+        train_pairs, config, range(start, config.steps), num_points, device, rank=rank
+    )
+    for step, (src, tgt, T) in batches:
+        bar.update(1)
         for group in optimizer.param_groups:
             group["lr"] = config.lr * _lr_factor(step, config)
         output = net(src, tgt, rotation_index=None)
@@ -268,6 +312,7 @@ def train(config: TrainConfig, *, resume: bool = True, progress: bool = True) ->
                     f.write(json.dumps(record) + "\n")
             if done % config.checkpoint_every == 0 or done == config.steps:
                 _save_checkpoint(ckpt_path, model, optimizer, done, config)
+    bar.close()
     seconds = time.perf_counter() - t0
     weights = None
     if rank == 0:
