@@ -21,7 +21,10 @@ afterwards on the simulated val split, never on ../shared/data:
     python benchmarks/select_weights.py --weights v3 --weights OUT/gpu/run/surfelregnet-corr.pt \\
         --mixed-extra 64
 
-``--device cpu`` with small ``--train-pairs`` runs the same path on a CPU (a dry run).
+``--device cpu`` with small ``--train-pairs`` runs the same path on a CPU (a dry run). A lent
+machine's minutes are few (15 a task, its start included): ``--init-weights`` continues from
+an earlier session's ``run/surfelregnet-corr.pt`` (carried along, e.g. under ``runs/``), so
+sessions chain, each with its own warm-up and cosine schedule.
 """
 
 from __future__ import annotations
@@ -37,7 +40,7 @@ import torch
 
 from surfelcore.train import load_config
 from surfelcore.train._corr import train_correspondence
-from surfelcore.train._data import TrainingPairs, cache_root
+from surfelcore.train._data import TrainingPairs
 
 CONFIG = Path(__file__).resolve().parent.parent / "configs" / "train-corr-gpu.toml"
 
@@ -48,23 +51,36 @@ def main() -> int:
     parser.add_argument("--minutes", type=float, required=True, help="the whole command's budget")
     parser.add_argument("--out-dir", type=Path, required=True)
     parser.add_argument("--config", type=Path, default=CONFIG)
-    parser.add_argument("--cache-dir", default=None, help="default: out-dir/cache")
+    parser.add_argument(
+        "--cache-dir",
+        default=None,
+        help="default: the config's cache_dir (never under --out-dir, which comes back whole)",
+    )
     parser.add_argument("--probe-steps", type=int, default=20)
     parser.add_argument("--train-pairs", type=int, default=None, help="override the config's")
     parser.add_argument("--val-pairs", type=int, default=None, help="override the config's")
     parser.add_argument("--workers", type=int, default=os.cpu_count() or 1)
+    parser.add_argument(
+        "--init-weights",
+        default=None,
+        help="start from these weights instead of the config's (an earlier session's run, "
+        "carried to the machine): sessions chain, each with its own cosine schedule",
+    )
     args = parser.parse_args()
     t_start = time.perf_counter()
     budget = args.minutes * 60.0
     base = load_config(
         args.config,
-        cache_dir=args.cache_dir or str(args.out_dir / "cache"),
+        cache_dir=args.cache_dir,
         train_pairs=args.train_pairs,
         val_pairs=args.val_pairs,
+        init_weights=args.init_weights,
         device=args.device,
         cache_workers=args.workers,
         threads=min(os.cpu_count() or 1, 8),  # the CPU side: batches, validation's poses
     )
+    if base.cache_dir is None:  # the trainers' default would be under the run's own folder
+        base = base.with_overrides(cache_dir="runs/cache-device")
     summary: dict = {
         "device": args.device,
         "device_name": torch.cuda.get_device_name() if args.device.startswith("cuda") else "cpu",
@@ -72,6 +88,8 @@ def main() -> int:
         "cores": os.cpu_count(),
         "budget_s": budget,
         "config": str(args.config),
+        "init_weights": base.init_weights,
+        "cache_dir": base.cache_dir,
     }
 
     def elapsed() -> float:
@@ -85,7 +103,7 @@ def main() -> int:
     # 1. The pairs, before any clock the schedule depends on.
     t0 = time.perf_counter()
     for split in ("train", "val"):
-        pairs = TrainingPairs(base, split, cache_root(base, args.out_dir))
+        pairs = TrainingPairs(base, split, base.cache_dir)
         built = pairs.prefill(args.workers, progress=True)
         summary[f"{split}_pairs_built"] = built
     summary["prefill_s"] = round(time.perf_counter() - t0, 1)
