@@ -389,6 +389,31 @@ def test_hostile_model_config_is_refused_without_allocating(tmp_path):
     assert done.returncode == 0 and done.stdout.strip() == "ok", done.stderr[-2000:]
 
 
+def test_open_upper_bounds_use_the_shared_range_check():
+    """fov_deg and leaky_slope exclude their upper end; the one range check says so, and a
+    value of the wrong type is a TypeError as in every other config field."""
+    import surfelcore
+    from surfelcore.nn import ModelConfig
+    from surfelcore.surfels._validation import number_in
+
+    assert number_in(0.999, "x", 0.0, 1.0, high_included=False) == 0.999
+    with pytest.raises(ValueError, match=r"x must be a finite number in \(0, 1\), got 1"):
+        number_in(1, "x", 0.0, 1.0, low_included=False, high_included=False)
+    assert surfelcore.Camera((1, 0, 0), 179.9).fov_deg == 179.9
+    with pytest.raises(ValueError, match=r"fov_deg must be a finite number in \[0.001, 180\)"):
+        surfelcore.Camera((1, 0, 0), 180)
+    with pytest.raises(TypeError, match="fov_deg must be a number"):
+        surfelcore.Camera((1, 0, 0), "90")
+    assert ModelConfig(leaky_slope=np.float32(0.5)).leaky_slope == 0.5
+    assert type(ModelConfig(leaky_slope=np.float32(0.5)).leaky_slope) is float
+    with pytest.raises(
+        ValueError, match=r"ModelConfig.leaky_slope must be a finite number in \[0, 1\)"
+    ):
+        ModelConfig(leaky_slope=1.0)
+    with pytest.raises(TypeError, match="ModelConfig.leaky_slope must be a number"):
+        ModelConfig(leaky_slope="0.2")
+
+
 @pytest.mark.parametrize(
     ("field", "value"),
     [
@@ -700,7 +725,7 @@ def test_cameras_and_write_bin_refuse_what_they_garbled(tmp_path):
 
     assert surfelcore.Camera((1e308, 1e308, 0), 90).axis == pytest.approx((0.7071, 0.7071, 0), 1e-3)
     assert surfelcore.Camera((1e-200, 1e-200, 0), 90).axis[0] == pytest.approx(0.7071, 1e-3)
-    with pytest.raises(ValueError, match="fov_deg must lie in"):
+    with pytest.raises(ValueError, match=r"fov_deg must be a finite number in \[0.001, 180\)"):
         surfelcore.Camera((1, 0, 0), 5e-324)  # a half angle of 0
     with pytest.raises(ValueError, match="n must be at most 3600"):
         surfelcore.ring_cameras(2**31 - 1)

@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import numbers
 from dataclasses import asdict, dataclass, field, fields
 from typing import Any
 
@@ -288,10 +287,10 @@ class ModelConfig:
                 name,
                 _check_float("ModelConfig", name, getattr(self, name), _FLOAT_RANGES[name]),
             )
-        slope = self.leaky_slope
-        if isinstance(slope, bool) or not isinstance(slope, numbers.Real) or not 0 <= slope < 1:
-            raise ValueError(f"ModelConfig.leaky_slope must be in [0, 1), got {slope!r}")
-        _set(self, "leaky_slope", float(slope))
+        slope = number_in(
+            self.leaky_slope, "ModelConfig.leaky_slope", 0.0, 1.0, high_included=False
+        )
+        _set(self, "leaky_slope", slope)
         for name in (
             "normal_branch",
             "confidence_weighting",

@@ -14,7 +14,7 @@ import torch
 from torch import Tensor, nn
 
 from ..surfels._surfels import Surfels
-from ..surfels._validation import boolean
+from ..surfels._validation import boolean, integer
 from ._attention import CrossAttention, DescriptorCorrelation
 from ._config import ModelConfig
 from ._correspondence import CorrespondenceHead, CorrespondenceOutput, LevelFeatures
@@ -48,11 +48,7 @@ def network_input(surfels: Surfels, num_points: int, *, ordered: bool = False) -
         raise TypeError(f"surfels must be a surfelcore.Surfels, got {type(surfels).__name__}")
     if len(surfels) == 0:
         raise ValueError("surfels is empty")
-    if isinstance(num_points, bool) or not isinstance(num_points, numbers.Integral):
-        raise TypeError(f"num_points must be an integer, got {num_points!r}")  # NumPy ints too
-    if num_points < 1:
-        raise ValueError(f"num_points must be a positive integer, got {num_points!r}")
-    num_points = int(num_points)
+    num_points = integer(num_points, "num_points", 1, 2**63 - 1)  # NumPy ints too
     ordered = boolean(ordered, "ordered")  # "no" was taken as True
     if len(surfels) > num_points:
         from ..config import SURFEL_DEFAULTS

@@ -9,7 +9,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..config import SURFEL_DEFAULTS
-from ._validation import _as_numeric_array, integer, positive_float
+from ._validation import _as_numeric_array, integer, number_in
 
 _MIN_FOV_DEG = 1e-3
 """Narrowest camera cone (degrees)."""
@@ -45,9 +45,8 @@ class Camera:
             # axis keeps its bits).
             axis = axis / np.abs(axis).max()
             norm = float(np.linalg.norm(axis))
-        fov = positive_float(self.fov_deg, "fov_deg")
-        if not _MIN_FOV_DEG <= fov < 180.0:  # 5e-324 degrees gave a half angle of 0
-            raise ValueError(f"fov_deg must lie in [{_MIN_FOV_DEG}, 180), got {fov}")
+        # A lower bound above 0: 5e-324 degrees gave a half angle of 0.
+        fov = number_in(self.fov_deg, "fov_deg", _MIN_FOV_DEG, 180.0, high_included=False)
         axis = axis / norm
         object.__setattr__(self, "axis", tuple(float(a) for a in axis))
         object.__setattr__(self, "fov_deg", fov)

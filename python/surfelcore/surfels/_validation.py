@@ -126,11 +126,18 @@ def integer(value: object, name: str, minimum: int, maximum: int = INT_MAX) -> i
 
 
 def number_in(
-    value: object, name: str, low: float, high: float = math.inf, *, low_included: bool = True
+    value: object,
+    name: str,
+    low: float,
+    high: float = math.inf,
+    *,
+    low_included: bool = True,
+    high_included: bool = True,
 ) -> float:
-    """A finite real number in ``[low, high]`` (``(low, high]`` without ``low_included``), as a
-    Python float: ``TypeError`` for a non-number (bool included), ``ValueError`` naming
-    ``name`` for NaN, infinity or a value outside. The configs' one range check."""
+    """A finite real number in ``[low, high]`` (an open end where ``low_included`` or
+    ``high_included`` is False), as a Python float: ``TypeError`` for a non-number (bool
+    included), ``ValueError`` naming ``name`` for NaN, infinity or a value outside. The
+    package's one range check."""
     if isinstance(value, bool) or not isinstance(value, numbers.Real):
         raise TypeError(f"{name} must be a number, got {type(value).__name__}")
     try:
@@ -138,11 +145,14 @@ def number_in(
     except OverflowError:  # an int beyond any float
         out = math.inf
     above = low <= out if low_included else low < out
-    if not (math.isfinite(out) and above and out <= high):
+    below = out <= high if high_included else out < high
+    if not (math.isfinite(out) and above and below):
         if high == math.inf:
             where = f"{'>=' if low_included else '>'} {low:g}"
         else:
-            where = f"in {'[' if low_included else '('}{low:g}, {high:g}]"
+            where = (
+                f"in {'[' if low_included else '('}{low:g}, {high:g}{']' if high_included else ')'}"
+            )
         raise ValueError(f"{name} must be a finite number {where}, got {value!r}")
     return out
 
