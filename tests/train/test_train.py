@@ -352,6 +352,23 @@ def test_prefetched_batches_are_the_same_batches(mixed_cache):
     early.close()  # what a loop's break does: returns once the batch in flight is done
 
 
+def test_module_trainers_override_the_file_with_their_options(tmp_path):
+    import argparse
+
+    from surfelcore.train._config import add_run_arguments, config_from_arguments
+
+    cfg = tmp_path / "run.toml"
+    cfg.write_text('out_dir = "from-file"\ncache_workers = 1\nsteps = 7\n')
+    parser = argparse.ArgumentParser()
+    add_run_arguments(parser)
+    args = parser.parse_args([str(cfg), "--cache-workers", "3", "--cache-dir", "c"])
+    config = config_from_arguments(args)
+    assert (config.out_dir, config.cache_dir, config.cache_workers) == ("from-file", "c", 3)
+    assert config.steps == 7 and config.device == "cpu"  # the file's, and the default
+    with pytest.raises(ValueError, match="TrainConfig.cache_workers"):
+        config_from_arguments(parser.parse_args([str(cfg), "--cache-workers", "-2"]))
+
+
 def test_cache_names_depend_on_the_pair_source_and_its_settings(tmp_path):
     from surfelcore.train._data import TrainingPairs
 

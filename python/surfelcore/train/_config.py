@@ -269,3 +269,26 @@ def load_config(path: str | Path | None = None, **overrides: Any) -> TrainConfig
     data: dict[str, Any] = {} if path is None else read_table(path)
     data.update({k: v for k, v in overrides.items() if v is not None})
     return TrainConfig().with_overrides(**data)
+
+
+# The options of the module trainers (python -m surfelcore.train._corr / ._context) that
+# override their config file: where a run writes and runs.
+_RUN_OPTIONS = {
+    "--out-dir": "out_dir",
+    "--cache-dir": "cache_dir",
+    "--device": "device",
+    "--cache-workers": "cache_workers",
+}
+
+
+def add_run_arguments(parser: Any) -> None:
+    """The config file argument and the options that override its placement fields."""
+    parser.add_argument("config", help="TOML/JSON TrainConfig (its [model] table: ModelConfig)")
+    for option, name in _RUN_OPTIONS.items():
+        kind = int if name == "cache_workers" else str
+        parser.add_argument(option, type=kind, default=None, help=f"override TrainConfig.{name}")
+
+
+def config_from_arguments(args: Any) -> TrainConfig:
+    """The TrainConfig :func:`add_run_arguments`' options describe."""
+    return load_config(args.config, **{name: getattr(args, name) for name in _RUN_OPTIONS.values()})

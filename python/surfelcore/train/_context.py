@@ -25,7 +25,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from ._config import TrainConfig, load_config
+from ._config import TrainConfig, add_run_arguments, config_from_arguments
 from ._data import TrainingPairs, cache_root, prefill
 from ._loop import _batch, device_name, parameters_digest, training_device
 
@@ -223,22 +223,10 @@ def train_context(
 def main(argv: list[str] | None = None) -> int:
     """``python -m surfelcore.train._context CONFIG [--out-dir D] [--augmentations A]``."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("config", help="TOML/JSON TrainConfig")
-    parser.add_argument("--out-dir", default=None, help="override TrainConfig.out_dir")
-    parser.add_argument("--cache-dir", default=None, help="override TrainConfig.cache_dir")
+    add_run_arguments(parser)
     parser.add_argument("--augmentations", type=int, default=3)
-    parser.add_argument("--device", default=None, help="override TrainConfig.device (cuda)")
-    parser.add_argument(
-        "--cache-workers", type=int, default=None, help="override TrainConfig.cache_workers"
-    )
     args = parser.parse_args(argv)
-    config = load_config(
-        args.config,
-        out_dir=args.out_dir,
-        cache_dir=args.cache_dir,
-        device=args.device,
-        cache_workers=args.cache_workers,
-    )
+    config = config_from_arguments(args)
     card = train_context(config, augmentations=args.augmentations)
     print(json.dumps({k: card[k] for k in ("steps", "seconds", "final_loss_mean_last_log")}))
     return 0

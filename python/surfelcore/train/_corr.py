@@ -18,7 +18,7 @@ from typing import Any
 
 import torch
 
-from ._config import TrainConfig, load_config
+from ._config import TrainConfig, add_run_arguments, config_from_arguments
 from ._data import TrainingPairs, cache_root, prefill
 from ._loop import (
     TrainResult,
@@ -168,22 +168,10 @@ def train_correspondence(
 def main(argv: list[str] | None = None) -> int:
     """``python -m surfelcore.train._corr CONFIG [--minutes M]``."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("config", help="TOML/JSON TrainConfig (its [model] table: ModelConfig)")
+    add_run_arguments(parser)
     parser.add_argument("--minutes", type=float, default=None, help="wall-clock training limit")
-    parser.add_argument("--out-dir", default=None, help="override TrainConfig.out_dir")
-    parser.add_argument("--cache-dir", default=None, help="override TrainConfig.cache_dir")
-    parser.add_argument("--device", default=None, help="override TrainConfig.device (cuda)")
-    parser.add_argument(
-        "--cache-workers", type=int, default=None, help="override TrainConfig.cache_workers"
-    )
     args = parser.parse_args(argv)
-    config = load_config(
-        args.config,
-        out_dir=args.out_dir,
-        cache_dir=args.cache_dir,
-        device=args.device,
-        cache_workers=args.cache_workers,
-    )
+    config = config_from_arguments(args)
     limit = None if args.minutes is None else args.minutes * 60.0
     result = train_correspondence(config, time_limit_s=limit)
     print(
