@@ -128,7 +128,10 @@ def main() -> int:
 
     # 3. The run, its schedule fitted to what is left.
     left = budget - elapsed() - 1.5 * overhead - 10.0
-    steps = int(left / step_s)
+    # A tenth more per step than the probe measured: its few steps were faster than the run's
+    # (6.9 against 7.8 s a step of 8 in the CPU rehearsal), and a run the time limit stops
+    # early never reaches the low end of its schedule.
+    steps = int(left / (1.1 * step_s))
     summary.update(train_budget_s=round(left, 1), steps_planned=steps)
     if steps < 10:
         summary["stopped"] = "the budget leaves fewer than 10 steps after the probe"
