@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import argparse
 import hashlib
 import json
 from dataclasses import asdict, dataclass, field, fields, replace
@@ -124,8 +125,9 @@ class TrainConfig:
         0 (default): each pair's surfels are simulated and cached the first time a step draws
         it. N >= 1: before the first step, every train and val pair not yet in the cache is
         built in N processes of one thread each (:meth:`TrainingPairs.prefill`; the same files
-        bit for bit), so a run's time limit is spent training. A 1,000-pair sim-mixed cache
-        takes ~0.8 s a pair on one core. Not part of :meth:`digest`.
+        bit for bit), so a run's time limit is spent training. A sim-mixed pair takes
+        0.5-0.9 s on one core (1,032 pairs: 633 s in two workers on the 2-core VM). Not part of
+        :meth:`digest`.
     model : dict
         ``surfelcore.nn.ModelConfig`` fields that differ from its defaults.
     init_weights : str or None
@@ -281,7 +283,7 @@ _RUN_OPTIONS = {
 }
 
 
-def add_run_arguments(parser: Any) -> None:
+def add_run_arguments(parser: argparse.ArgumentParser) -> None:
     """The config file argument and the options that override its placement fields."""
     parser.add_argument("config", help="TOML/JSON TrainConfig (its [model] table: ModelConfig)")
     for option, name in _RUN_OPTIONS.items():
@@ -289,6 +291,6 @@ def add_run_arguments(parser: Any) -> None:
         parser.add_argument(option, type=kind, default=None, help=f"override TrainConfig.{name}")
 
 
-def config_from_arguments(args: Any) -> TrainConfig:
+def config_from_arguments(args: argparse.Namespace) -> TrainConfig:
     """The TrainConfig :func:`add_run_arguments`' options describe."""
     return load_config(args.config, **{name: getattr(args, name) for name in _RUN_OPTIONS.values()})
