@@ -21,6 +21,10 @@ afterwards on the simulated val split, never on ../shared/data:
     python benchmarks/select_weights.py --weights v3 --weights OUT/gpu/run/surfelregnet-corr.pt \\
         --mixed-extra 64
 
+The budget counts from after the imports (torch's start and CUDA's initialisation come
+before it): give the device call's timeout a minute or two more than ``--minutes``. A device
+torch cannot see is refused at once, before any pair is simulated.
+
 ``--device cpu`` with small ``--train-pairs`` runs the same path on a CPU (a dry run). A lent
 machine's minutes are few (15 a task, its start included): ``--init-weights`` continues from
 an earlier session's ``run/surfelregnet-corr.pt`` (carried along, e.g. under ``runs/``), so
@@ -38,7 +42,7 @@ from pathlib import Path
 
 import torch
 
-from surfelcore.train import load_config
+from surfelcore.train import load_config, training_device
 from surfelcore.train._corr import train_correspondence
 from surfelcore.train._data import TrainingPairs
 
@@ -79,6 +83,7 @@ def main() -> int:
         cache_workers=args.workers,
         threads=min(os.cpu_count() or 1, 8),  # the CPU side: batches, validation's poses
     )
+    training_device(base)  # a device torch cannot see: refused before minutes of simulation
     if base.cache_dir is None:  # the trainers' default would be under the run's own folder
         base = base.with_overrides(cache_dir="runs/cache-device")
     summary: dict = {
