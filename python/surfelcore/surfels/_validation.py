@@ -95,13 +95,20 @@ def points_and_intensity(
     return arr[:, :3], column
 
 
-def positive_float(value: object, name: str) -> float:
+def _real(value: object, name: str) -> float:
+    """``value`` as a float64 when it is a real number (NumPy's too; bool is refused, an int
+    beyond any float reads as infinity), else ``TypeError`` naming ``name``: what every
+    number check below starts with."""
     if isinstance(value, bool) or not isinstance(value, numbers.Real):
         raise TypeError(f"{name} must be a number, got {type(value).__name__}")
     try:
-        out = float(value)
-    except OverflowError:  # an int beyond any float
-        out = math.inf
+        return float(value)  # checked in float64 (not a float16's rounding)
+    except OverflowError:
+        return math.inf
+
+
+def positive_float(value: object, name: str) -> float:
+    out = _real(value, name)
     if not np.isfinite(out) or out <= 0.0:
         raise ValueError(
             f"{name} must be positive and finite, got {out if out == math.inf else value}"
@@ -138,12 +145,7 @@ def number_in(
     ``high_included`` is False), as a Python float: ``TypeError`` for a non-number (bool
     included), ``ValueError`` naming ``name`` for NaN, infinity or a value outside. The
     package's one range check."""
-    if isinstance(value, bool) or not isinstance(value, numbers.Real):
-        raise TypeError(f"{name} must be a number, got {type(value).__name__}")
-    try:
-        out = float(value)  # checked in float64 (not a float16's rounding)
-    except OverflowError:  # an int beyond any float
-        out = math.inf
+    out = _real(value, name)
     above = low <= out if low_included else low < out
     below = out <= high if high_included else out < high
     if not (math.isfinite(out) and above and below):
@@ -176,9 +178,7 @@ def choice(value: object, name: str, options: tuple[str, ...]) -> str:
 
 def angle_deg(value: object, name: str, upper: float) -> float:
     """An angle in [0, upper] degrees, as a float."""
-    if isinstance(value, bool) or not isinstance(value, numbers.Real):
-        raise TypeError(f"{name} must be a number, got {type(value).__name__}")
-    out = float(value)
+    out = _real(value, name)
     if not (0.0 <= out <= upper):
         raise ValueError(f"{name} must lie in [0, {upper}], got {value}")
     return out
