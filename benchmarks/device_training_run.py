@@ -4,7 +4,8 @@ One command does what such a session has time for, in this order, and writes eve
 ``--out-dir`` (the device machine's ``$OUT``, which comes back):
 
 1. every train and val pair of the config is simulated and cached first, one process per core
-   (``TrainConfig.cache_workers``; unless ``--cache-dir`` already holds them);
+   (``TrainingPairs.prefill``, here rather than in the trainer so that the probe's timing
+   leaves it out; unless ``--cache-dir`` already holds them);
 2. a probe: ``--probe-steps`` steps of the same config on ``--device``, from the same weights,
    timed (its weights are discarded);
 3. the run: ``steps`` set to what the rest of the budget holds at the probe's pace (less what the
@@ -80,7 +81,6 @@ def main() -> int:
         val_pairs=args.val_pairs,
         init_weights=args.init_weights,
         device=args.device,
-        cache_workers=args.workers,
         threads=min(os.cpu_count() or 1, 8),  # the CPU side: batches, validation's poses
     )
     training_device(base)  # a device torch cannot see: refused before minutes of simulation
@@ -105,7 +105,8 @@ def main() -> int:
         (args.out_dir / "summary.json").write_text(json.dumps(summary, indent=2))
         print(json.dumps(summary), flush=True)
 
-    # 1. The pairs, before any clock the schedule depends on.
+    # 1. The pairs, before any clock the schedule depends on (the trainer then finds them all:
+    # its own cache_workers stays 0).
     t0 = time.perf_counter()
     for split in ("train", "val"):
         pairs = TrainingPairs(base, split, base.cache_dir)
