@@ -20,8 +20,8 @@ Then, on the machine (``carry=[".whl"]``, from the repository root)::
         --target /tmp/site .whl/*.whl && export PYTHONPATH=/tmp/site || exit; \\
     python3 benchmarks/device_training_run.py --device cuda --minutes 8 --out-dir $OUT/gpu
 
-``--rehearse PYTHON`` then runs exactly that (``--device cpu``, a two-minute budget, six
-train pairs) with another Python 3.12 that has torch, NumPy and SciPy but not surfelcore, from
+``--rehearse PYTHON`` then runs exactly that (``--device cpu``, a four-minute budget, six
+train pairs: two steps of the probe, then the run) with another Python 3.12 that has torch, NumPy and SciPy but not surfelcore, from
 a second clean export: the bundle works before any device minute is spent on it.
 
     python benchmarks/device_bundle.py --python ~/.pyenv/versions/3.12.1/bin/python3.12 \\
@@ -132,7 +132,7 @@ def rehearse(python: Path, wheels: list[Path], work: Path) -> None:
     run(
         python,
         "benchmarks/device_training_run.py",
-        *("--device", "cpu", "--minutes", "2", "--out-dir", work / "out" / "gpu"),
+        *("--device", "cpu", "--minutes", "4", "--out-dir", work / "out" / "gpu"),
         *("--train-pairs", "6", "--val-pairs", "2", "--probe-steps", "2"),
         cwd=tree,
         env=env,
