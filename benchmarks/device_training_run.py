@@ -46,6 +46,7 @@ import torch
 from surfelcore.train import load_config, training_device
 from surfelcore.train._corr import train_correspondence
 from surfelcore.train._data import TrainingPairs
+from surfelcore.train._loop import prefetch_depth
 
 CONFIG = Path(__file__).resolve().parent.parent / "configs" / "train-corr-gpu.toml"
 
@@ -126,7 +127,12 @@ def main() -> int:
     probed = train_correspondence(probe, progress=False)
     overhead = time.perf_counter() - t0 - probed.seconds
     step_s = probed.seconds / max(1, probed.steps)
-    summary.update(probe_step_s=round(step_s, 4), probe_overhead_s=round(overhead, 1))
+    summary.update(
+        probe_step_s=round(step_s, 4),
+        probe_overhead_s=round(overhead, 1),
+        probe_batch_wait_s=round(probed.batch_wait_s, 2),
+        prefetch=prefetch_depth() if torch.device(args.device).type != "cpu" else 0,
+    )
     if not math.isfinite(probed.final_loss):
         summary["stopped"] = "the probe's loss is not finite"
         write()
@@ -153,6 +159,7 @@ def main() -> int:
     summary.update(
         steps=result.steps,
         train_s=round(result.seconds, 1),
+        batch_wait_s=round(result.batch_wait_s, 1),
         final_loss=result.final_loss,
         val=result.val_metrics,
         weights=str(result.weights),

@@ -332,24 +332,61 @@ def test_augmented_clouds_are_already_in_farthest_point_order(mixed_cache):
             np.testing.assert_array_equal(order, np.arange(256))
 
 
-def test_prefetched_batches_are_the_same_batches(mixed_cache):
-    """Off the CPU the next step's batch is built in a thread: the same draws, the same bits,
-    and leaving the loop early does not hang on the batch in flight."""
+@pytest.mark.parametrize("prefetch", [True, 3])
+def test_prefetched_batches_are_the_same_batches(mixed_cache, prefetch):
+    """Off the CPU the next steps' batches are built in threads: the same draws, the same bits
+    in the same order, and leaving the loop early does not hang on the batches in flight."""
     from surfelcore.train._data import TrainingPairs
     from surfelcore.train._loop import step_batches
 
     config = TrainConfig(**MIXED, batch_size=2)
     pairs = TrainingPairs(config, "train", mixed_cache)
     cpu = torch.device("cpu")
-    plain = list(step_batches(pairs, config, range(3, 6), 128, cpu, prefetch=False))
-    ahead = list(step_batches(pairs, config, range(3, 6), 128, cpu, prefetch=True))
-    assert [s for s, _ in plain] == [s for s, _ in ahead] == [3, 4, 5]
+    plain = list(step_batches(pairs, config, range(3, 8), 128, cpu, prefetch=False))
+    stats: dict[str, float] = {}
+    ahead = list(step_batches(pairs, config, range(3, 8), 128, cpu, prefetch=prefetch, stats=stats))
+    assert [s for s, _ in plain] == [s for s, _ in ahead] == [3, 4, 5, 6, 7]
+    assert stats["wait_s"] > 0.0  # the first batch at least is waited for
     for (_, a), (_, b) in zip(plain, ahead, strict=True):
         for x, y in zip(a[0] + a[1] + (a[2],), b[0] + b[1] + (b[2],), strict=True):
             torch.testing.assert_close(x, y, rtol=0, atol=0)
-    early = step_batches(pairs, config, range(100), 128, cpu, prefetch=True)
+    early = step_batches(pairs, config, range(100), 128, cpu, prefetch=prefetch)
     assert next(early)[0] == 0
-    early.close()  # what a loop's break does: returns once the batch in flight is done
+    early.close()  # what a loop's break does: returns once the batches in flight are done
+    with pytest.raises(ValueError, match="prefetch"):
+        next(step_batches(pairs, config, range(2), 128, cpu, prefetch=-1))
+
+
+def test_prefetch_depth_is_a_quarter_of_the_cores_from_one_to_four():
+    from surfelcore.train._loop import prefetch_depth
+
+    assert [prefetch_depth(c) for c in (1, 2, 4, 8, 16, 64)] == [1, 1, 1, 2, 4, 4]
+    assert 1 <= prefetch_depth() <= 4
+
+
+def test_threads_building_one_missing_pair_build_it_once(tmp_path):
+    """Batches built in several threads may ask for the same uncached pair at once: one thread
+    simulates it, the other loads the file (the simulator is not shared between threads)."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    from surfelcore.train._data import TrainingPairs
+
+    pairs = TrainingPairs(TrainConfig(**MIXED), "train", tmp_path)
+    builds = []
+    build = pairs._build
+
+    def counted(*args):  # noqa: ANN002, ANN202
+        builds.append(args[0])
+        return build(*args)
+
+    pairs._build = counted
+    with ThreadPoolExecutor(2) as pool:
+        a, b = pool.map(lambda _: pairs.surfels(0), range(2))
+    assert builds == [0]
+    for x, y in zip(a[:2], b[:2], strict=True):
+        np.testing.assert_array_equal(x.positions, y.positions)
+    np.testing.assert_array_equal(a[2], b[2])
+    assert [p.name for p in pairs.cache_dir.iterdir()] == [pairs._cache_file(0).name]
 
 
 def test_module_trainers_override_the_file_with_their_options(tmp_path):

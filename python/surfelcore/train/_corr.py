@@ -90,7 +90,10 @@ def train_correspondence(
     skipped = 0
     done = 0
     model.train()
-    batches = step_batches(train_pairs, config, range(config.steps), num_points, device)
+    waited: dict[str, float] = {}
+    batches = step_batches(
+        train_pairs, config, range(config.steps), num_points, device, stats=waited
+    )
     for step, (src, tgt, T) in batches:
         if time_limit_s is not None and time.perf_counter() - t0 > time_limit_s:
             break
@@ -119,6 +122,7 @@ def train_correspondence(
                 "positives": loss.positives,
                 "lr": optimizer.param_groups[0]["lr"],
                 "seconds": time.perf_counter() - t0,
+                "batch_wait_s": waited["wait_s"],
                 "skipped": skipped,
             }
             with metrics_file.open("a") as f:
@@ -156,13 +160,16 @@ def train_correspondence(
         "steps": done,
         "skipped_steps": skipped,
         "seconds": round(seconds, 1),
+        "batch_wait_s": round(waited["wait_s"], 1),
         "threads": config.threads,
         "device": device_name(device),
         "validation": val,
     }
     weights = save_model(model, out / "surfelregnet-corr.pt", metadata=card)
     (out / "model_card.json").write_text(json.dumps(card, indent=2))
-    return TrainResult(out, done, seconds, last, val, weights, parameters_digest(model))
+    return TrainResult(
+        out, done, seconds, last, val, weights, parameters_digest(model), waited["wait_s"]
+    )
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -8,6 +8,7 @@ import os
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -73,6 +74,7 @@ class TrainingPairs:
         self.config = config
         self.split = split
         self._root = Path(cache_dir)
+        self._build_lock = threading.Lock()
         self.cache_dir = self._root / split
         self._pairs = _pair_source(config, split)
         wanted = config.train_pairs if split == "train" else config.val_pairs
@@ -160,14 +162,29 @@ class TrainingPairs:
     ) -> tuple[Surfels, Surfels, np.ndarray]:
         """Full-resolution surfels of pair ``index`` and its pose (computed once, then cached;
         ``num_threads``: surfel extraction's, which the result does not depend on)."""
-        from .. import make_surfels
-
         path = self._cache_file(index)
         if path.is_file():
-            z = np.load(path)
-            src = Surfels(z["src_positions"], z["src_normals"], z["src_radii"])
-            tgt = Surfels(z["tgt_positions"], z["tgt_normals"], z["tgt_radii"])
-            return src, tgt, z["T"]
+            return self._load(path)
+        # One build at a time in a process (batches may be built in several threads): the
+        # simulator's scenes are shared and not made for concurrent use, and the file below is
+        # named by process.
+        with self._build_lock:
+            if path.is_file():  # another thread built it meanwhile
+                return self._load(path)
+            return self._build(index, path, num_threads)
+
+    @staticmethod
+    def _load(path: Path) -> tuple[Surfels, Surfels, np.ndarray]:
+        z = np.load(path)
+        src = Surfels(z["src_positions"], z["src_normals"], z["src_radii"])
+        tgt = Surfels(z["tgt_positions"], z["tgt_normals"], z["tgt_radii"])
+        return src, tgt, z["T"]
+
+    def _build(
+        self, index: int, path: Path, num_threads: int | None
+    ) -> tuple[Surfels, Surfels, np.ndarray]:
+        from .. import make_surfels
+
         pair = self._pairs[index]
         voxel = self.voxel_size(pair.meta)
         src = make_surfels(pair.source, voxel_size=voxel, num_threads=num_threads)

@@ -7,7 +7,7 @@ import math
 import os
 import platform
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -35,6 +35,9 @@ class TrainResult:
     weights: Path | None
     parameters_digest: str
     """SHA-256 of this process's final weights (equal on every rank of a data-parallel run)."""
+    batch_wait_s: float = 0.0
+    """Seconds the loop waited for its batches (:func:`step_batches`' ``stats``): their whole
+    preparation without prefetching, what the device did not hide with it."""
 
 
 def parameters_digest(model: torch.nn.Module) -> str:
@@ -124,39 +127,69 @@ def step_batches(
     device: torch.device,
     *,
     rank: int = 0,
-    prefetch: bool | None = None,
+    prefetch: int | None = None,
+    stats: dict[str, float] | None = None,
 ) -> Iterator[tuple[int, tuple[Any, Any, torch.Tensor]]]:
     """(step, (source batch, target batch, poses)) for every step of ``steps``.
 
     Step ``s`` draws ``config.batch_size`` pairs and their augmentation from a generator seeded
     by (seed, rank, s), so a resumed run sees exactly the pairs the uninterrupted run would
-    have. With ``prefetch`` (default: when ``device`` is not the CPU) the next step's batch is
-    built in a background thread while the caller trains on this one: augmentation and
-    sampling are CPU work (~30 ms a pair on the 2-core VM), which a GPU step would otherwise wait
-    for; the core's sampler releases the GIL. The batches are the same either way (tested). On
-    the CPU torch's threads already use every core: a fine-tune of 4 pairs a step took 3.9-4.6 s
-    a step without and 3.9-4.4 s with it on the 2-core VM, the same weights.
+    have. ``prefetch`` batches (default: none on the CPU, :func:`prefetch_depth` elsewhere) are
+    built ahead in as many background threads while the caller trains on this one:
+    augmentation and sampling are CPU work (~30 ms a pair on the 2-core VM, ~0.25 s a batch of
+    8), which a GPU step of a few tenths of a second would otherwise wait for; the core's sampler
+    releases the GIL. The batches are the same for every ``prefetch`` (tested). On the CPU
+    torch's threads already use every core: a fine-tune of 4 pairs a step took 3.9-4.6 s a step
+    without and 3.9-4.4 s with one batch ahead on the 2-core VM, the same weights.
+    ``stats["wait_s"]`` (when given) adds up the seconds the caller waited for its batches.
     """
+    depth = (0 if device.type == "cpu" else prefetch_depth()) if prefetch is None else prefetch
+    if isinstance(depth, bool):
+        depth = int(depth)
+    if not isinstance(depth, int) or depth < 0:
+        raise ValueError(f"prefetch must be a non-negative int (batches ahead), got {prefetch!r}")
 
     def make(step: int) -> tuple[Any, Any, torch.Tensor]:
         rng = np.random.default_rng([config.seed, rank, step])
         indices = [int(i) for i in rng.integers(len(pairs), size=config.batch_size)]
         return _batch(pairs, indices, rng, num_points, device=device)
 
-    if not (device.type != "cpu" if prefetch is None else prefetch):
+    waited = stats if stats is not None else {}
+    waited.setdefault("wait_s", 0.0)
+
+    def wait(get: Callable[[], Any]) -> Any:
+        t0 = time.perf_counter()
+        value = get()
+        waited["wait_s"] += time.perf_counter() - t0
+        return value
+
+    if depth == 0:
         for step in steps:
-            yield step, make(step)
+            yield step, wait(lambda s=step: make(s))
         return
+    from collections import deque
     from concurrent.futures import ThreadPoolExecutor
 
-    # Leaving early (a time limit, an error) waits for at most the one batch in flight.
-    with ThreadPoolExecutor(1, thread_name_prefix="surfelcore-batch") as pool:
-        ahead = pool.submit(make, steps[0]) if len(steps) else None
-        for i, step in enumerate(steps):
-            assert ahead is not None
-            batch = ahead.result()
-            ahead = pool.submit(make, steps[i + 1]) if i + 1 < len(steps) else None
-            yield step, batch
+    # Leaving early (a time limit, an error) cancels what has not started and waits for the
+    # batches in flight (at most `depth`).
+    with ThreadPoolExecutor(depth, thread_name_prefix="surfelcore-batch") as pool:
+        ahead = deque(pool.submit(make, step) for step in steps[:depth])
+        try:
+            for i, step in enumerate(steps):
+                batch = wait(ahead.popleft().result)
+                if i + depth < len(steps):
+                    ahead.append(pool.submit(make, steps[i + depth]))
+                yield step, batch
+        finally:
+            for future in ahead:
+                future.cancel()
+
+
+def prefetch_depth(cores: int | None = None) -> int:
+    """Batches :func:`step_batches` builds ahead off the CPU: a quarter of the cores, 1 to 4
+    (the rest stay with the training process, its data loading and validation)."""
+    cores = (os.cpu_count() or 1) if cores is None else cores
+    return max(1, min(4, cores // 4))
 
 
 def validate(model, pairs: TrainingPairs, config: TrainConfig) -> dict[str, float]:  # noqa: ANN001
@@ -273,8 +306,9 @@ def train(config: TrainConfig, *, resume: bool = True, progress: bool = True) ->
         desc="train",
     )
     model.train()
+    waited: dict[str, float] = {}
     batches = step_batches(
-        train_pairs, config, range(start, config.steps), num_points, device, rank=rank
+        train_pairs, config, range(start, config.steps), num_points, device, rank=rank, stats=waited
     )
     for step, (src, tgt, T) in batches:
         bar.update(1)
@@ -323,7 +357,14 @@ def train(config: TrainConfig, *, resume: bool = True, progress: bool = True) ->
     if world > 1:
         dist.barrier()
     return TrainResult(
-        out, config.steps, seconds, last_loss, val, weights, parameters_digest(model)
+        out,
+        config.steps,
+        seconds,
+        last_loss,
+        val,
+        weights,
+        parameters_digest(model),
+        waited.get("wait_s", 0.0),
     )
 
 
