@@ -131,7 +131,7 @@ def main() -> int:
         probe_step_s=round(step_s, 4),
         probe_overhead_s=round(overhead, 1),
         probe_batch_wait_s=round(probed.batch_wait_s, 2),
-        prefetch=prefetch_depth() if torch.device(args.device).type != "cpu" else 0,
+        prefetch=prefetch_depth(torch.device(args.device)),
     )
     if not math.isfinite(probed.final_loss):
         summary["stopped"] = "the probe's loss is not finite"

@@ -357,11 +357,15 @@ def test_prefetched_batches_are_the_same_batches(mixed_cache, prefetch):
         next(step_batches(pairs, config, range(2), 128, cpu, prefetch=-1))
 
 
-def test_prefetch_depth_is_a_quarter_of_the_cores_from_one_to_four():
+def test_prefetch_depth_is_a_quarter_of_each_process_cores_from_one_to_four():
     from surfelcore.train._loop import prefetch_depth
 
-    assert [prefetch_depth(c) for c in (1, 2, 4, 8, 16, 64)] == [1, 1, 1, 2, 4, 4]
-    assert 1 <= prefetch_depth() <= 4
+    gpu, cpu = torch.device("cuda"), torch.device("cpu")  # a device object needs no GPU
+    depths = [prefetch_depth(gpu, cores=c) for c in (1, 2, 4, 8, 16, 64)]
+    assert depths == [1, 1, 1, 2, 4, 4]
+    assert prefetch_depth(gpu, processes=8, cores=16) == 1  # 8 GPUs share 16 cores
+    assert prefetch_depth(gpu, processes=2, cores=32) == 4
+    assert prefetch_depth(cpu, cores=64) == 0 and 1 <= prefetch_depth(gpu) <= 4
 
 
 def test_threads_building_one_missing_pair_build_it_once(tmp_path):

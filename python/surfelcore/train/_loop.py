@@ -136,14 +136,14 @@ def step_batches(
     by (seed, rank, s), so a resumed run sees exactly the pairs the uninterrupted run would
     have. ``prefetch`` batches (default: none on the CPU, :func:`prefetch_depth` elsewhere) are
     built ahead in as many background threads while the caller trains on this one:
-    augmentation and sampling are CPU work (~30 ms a pair on the 2-core VM, ~0.25 s a batch of
+    augmentation and sampling are CPU work (~30 ms a pair on the 2-core VM, ~0.2 s a batch of
     8), which a GPU step of a few tenths of a second would otherwise wait for; the core's sampler
     releases the GIL. The batches are the same for every ``prefetch`` (tested). On the CPU
     torch's threads already use every core: a fine-tune of 4 pairs a step took 3.9-4.6 s a step
     without and 3.9-4.4 s with one batch ahead on the 2-core VM, the same weights.
     ``stats["wait_s"]`` (when given) adds up the seconds the caller waited for its batches.
     """
-    depth = (0 if device.type == "cpu" else prefetch_depth()) if prefetch is None else prefetch
+    depth = prefetch_depth(device) if prefetch is None else prefetch
     if isinstance(depth, bool):
         depth = int(depth)
     if not isinstance(depth, int) or depth < 0:
@@ -185,11 +185,14 @@ def step_batches(
                 future.cancel()
 
 
-def prefetch_depth(cores: int | None = None) -> int:
-    """Batches :func:`step_batches` builds ahead off the CPU: a quarter of the cores, 1 to 4
-    (the rest stay with the training process, its data loading and validation)."""
+def prefetch_depth(device: torch.device, processes: int = 1, cores: int | None = None) -> int:
+    """Batches :func:`step_batches` builds ahead by default: none on the CPU (torch's threads
+    use every core there), elsewhere a quarter of each of ``processes`` training processes' share
+    of the cores, 1 to 4 (the rest stay with the processes themselves and their validation)."""
+    if device.type == "cpu":
+        return 0
     cores = (os.cpu_count() or 1) if cores is None else cores
-    return max(1, min(4, cores // 4))
+    return max(1, min(4, cores // (4 * max(1, processes))))
 
 
 def validate(model, pairs: TrainingPairs, config: TrainConfig) -> dict[str, float]:  # noqa: ANN001
@@ -308,7 +311,14 @@ def train(config: TrainConfig, *, resume: bool = True, progress: bool = True) ->
     model.train()
     waited: dict[str, float] = {}
     batches = step_batches(
-        train_pairs, config, range(start, config.steps), num_points, device, rank=rank, stats=waited
+        train_pairs,
+        config,
+        range(start, config.steps),
+        num_points,
+        device,
+        rank=rank,
+        prefetch=prefetch_depth(device, processes=world),
+        stats=waited,
     )
     for step, (src, tgt, T) in batches:
         bar.update(1)
