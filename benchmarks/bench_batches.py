@@ -1,8 +1,9 @@
 """Seconds a training batch takes to build, with 0, 1, 2... batches built ahead in threads.
 
 What a fast device would wait for: ``train.step_batches`` draws, augments and samples each
-step's pairs on the CPU (off the CPU, ``prefetch_depth(device)`` batches ahead in as many threads).
-Every depth builds its own steps (none is served from another's work), twice, alternating.
+step's pairs on the CPU (off the CPU, ``prefetch_depth(device)`` batches ahead in as many
+threads). Every depth builds its own steps (none is served from another's work), ``--rounds``
+times, alternating.
 The pairs come from the config's cache (build them first, e.g. with ``device_training_run.py``
 or ``surfelcore train --cache-workers N``).
 
