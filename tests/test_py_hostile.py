@@ -755,20 +755,21 @@ def test_small_helpers_name_what_they_got():
 
 
 @pytest.mark.parametrize(
-    ("kwargs", "words"),
+    ("kwargs", "error", "words"),
     [
-        ({"frames": [-1]}, "frames must be integers in"),  # wrapped to the last frame
-        ({"frames": [0.7, 9.9]}, "frames must be integers in"),  # truncated
-        ({"window": -5}, "window must be an integer >= 1"),  # a negative slice
-        ({"window": 10.5}, "window must be an integer >= 1"),
-        ({"min_distance": -1.0}, "min_distance must be positive"),  # every neighbour
-        ({"min_distance": float("nan")}, "min_distance must be positive"),  # no pair
+        ({"frames": [-1]}, ValueError, "frames must be integers in"),  # wrapped to the last frame
+        ({"frames": [0.7, 9.9]}, ValueError, "frames must be integers in"),  # truncated
+        ({"window": -5}, ValueError, "window must be at least 1"),  # a negative slice
+        ({"window": 10.5}, TypeError, "window must be an integer"),
+        ({"min_distance": -1.0}, ValueError, "min_distance must be positive"),  # every neighbour
+        ({"min_distance": float("nan")}, ValueError, "min_distance must be positive"),  # no pair
     ],
 )
-def test_fcgf_pairs_checks_its_frames_window_and_distance(kwargs, words):
+def test_fcgf_pairs_checks_its_frames_window_and_distance(kwargs, error, words):
     from surfelcore.data._kitti import fcgf_pairs
 
     positions = np.cumsum(np.ones((50, 3)), axis=0)
     assert fcgf_pairs(positions)[:2] == [(0, 6), (7, 13)]
-    with pytest.raises(ValueError, match=words):
+    assert fcgf_pairs(positions, window=np.int64(100))[:2] == [(0, 6), (7, 13)]
+    with pytest.raises(error, match=words):
         fcgf_pairs(positions, **kwargs)

@@ -160,12 +160,15 @@ def test_predict_and_batches_refuse_what_they_used_to_clamp_or_truncate():
 
     s = surfelcore.make_surfels(synthetic_scan(seed=0, azimuth_steps=256))
     net = SurfelRegNet(tiny_config())
-    for bad in (0, -5, True, "3", 2.7):  # 0 and -5 became 1, 2.7 became 2, "3" was read
-        with pytest.raises(ValueError, match="top_k must be an integer"):
+    for bad in (0, -5):  # became 1
+        with pytest.raises(ValueError, match="top_k must be at least 1"):
+            net.predict(s, s, top_k=bad)
+    for bad in (True, "3", 2.7):  # 2.7 became 2, "3" was read; the type, as register says it
+        with pytest.raises(TypeError, match="top_k must be an integer"):
             net.predict(s, s, top_k=bad)
     assert len(net.predict(s, s, top_k=100).hypotheses) <= 60  # above 60: clipped, as documented
-    for bad in (0, "x", 1.5):
-        with pytest.raises(ValueError, match="workers must be 1 or 2"):
+    for bad, error in ((0, ValueError), (3, ValueError), ("x", TypeError), (1.5, TypeError)):
+        with pytest.raises(error, match="workers must be"):
             net.predict(s, s, workers=bad)
     with pytest.raises(TypeError, match="dtype must be a floating"):  # int64 truncated positions
         SurfelBatch.from_surfels(s, num_points=64, dtype=torch.int64)

@@ -14,7 +14,6 @@ frame j and ``T = inv(V_j) @ V_i`` (``p_j = T @ p_i``).
 from __future__ import annotations
 
 import hashlib
-import numbers
 import os
 import warnings
 from collections.abc import Sequence
@@ -23,7 +22,7 @@ from typing import overload
 
 import numpy as np
 
-from ..surfels._validation import positive_float, rigid_pose
+from ..surfels._validation import integer, positive_float, rigid_pose
 from ._pair import Pair
 from ._paths import default_cache_dir
 
@@ -115,9 +114,7 @@ def fcgf_pairs(
     # Checked, not coerced: -1 wrapped to the last frame, 0.7 became 0, window=-5 slid through a
     # negative slice, min_distance=-1 paired every neighbour and NaN none.
     positive_float(min_distance, "min_distance")
-    if isinstance(window, bool) or not isinstance(window, numbers.Integral) or window < 1:
-        raise ValueError(f"window must be an integer >= 1, got {window!r}")
-    window = int(window)
+    window = integer(window, "window", 1, 2**63 - 1)
     index = np.arange(len(pos)) if frames is None else np.asarray(list(frames))
     if index.size and (index.dtype.kind not in "iu" or index.min() < 0 or index.max() >= len(pos)):
         raise ValueError(f"frames must be integers in [0, {len(pos)}), got {list(frames)[:5]}...")

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import numbers
 import time
 from collections.abc import Sequence
 from concurrent.futures import ThreadPoolExecutor
@@ -366,8 +365,7 @@ class SurfelRegNet(nn.Module):
         of mantissa: the features move by ~1e-2 relative and the pose by a few hundredths of
         a degree, in exchange for ~40 % of the encoder's time on such a CPU.
         """
-        if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
-            raise ValueError(f"workers must be a positive integer (1 or 2), got {workers!r}")
+        workers = integer(workers, "workers", 1, 2)
         dtype = matmul_dtype(precision)
         level = self.config.corr_level
         clouds = tuple(zip(_normalised(source, target, frame), (source, target), strict=True))
@@ -555,11 +553,8 @@ class SurfelRegNet(nn.Module):
                     "at least 3"
                 )
             batches.append(value)
-        if isinstance(top_k, bool) or not isinstance(top_k, numbers.Integral) or top_k < 1:
-            raise ValueError(f"top_k must be an integer >= 1, got {top_k!r}")  # 0 became 1
-        top_k = min(int(top_k), 60)
-        if workers not in (1, 2) or isinstance(workers, bool):
-            raise ValueError(f"workers must be 1 or 2, got {workers!r}")
+        top_k = min(integer(top_k, "top_k", 1, 2**63 - 1), 60)  # 0 became 1; above 60: clipped
+        workers = integer(workers, "workers", 1, 2)
         timings: dict[str, float] = {}
         if self.config.head == "correspondence":
             out = self.correspond(batches[0], batches[1], timings, workers, precision)
