@@ -28,7 +28,7 @@ followed by a four-minute ``device_training_run.py --device cpu`` of six train p
 probe steps, then the run): the bundle works before any device minute is spent on it.
 
     python benchmarks/device_bundle.py --python ~/.pyenv/versions/3.12.1/bin/python3.12 \\
-        [--rehearse /work/dev312/bin/python]
+        [--rehearse VENV312/bin/python]   # a venv with pip install torch==2.11.0 numpy scipy
 """
 
 from __future__ import annotations
