@@ -4,8 +4,8 @@ The lent machines (``nvidia-h100-x1``, ``nvidia-h200``) run their own image: Pyt
 CUDA build of PyTorch, NumPy and SciPy, but no Eigen, FLANN or PCL to build the core, no
 trimesh or Embree for the virtual LiDAR, and no package index. The training needs all of them
 (the pairs are simulated there, ~1 MB each: 2,000 would not travel). This script writes into
-``--out`` (default ``.whl/``, ignored by git) what it lacks, at most 64 MiB in all (what a
-device call may carry):
+``--out`` (default ``.whl/``, ignored by git; its old wheels are replaced) what it lacks, and
+checks that with the working tree it stays within the 64 MiB a device call copies:
 
 * surfelcore for CPython 3.12, built from the committed ``HEAD`` (a clean export: the
   ``.so`` files of this machine's Python beside the sources stay out) with Python 3.12 from
@@ -80,6 +80,18 @@ def export_head(into: Path) -> Path:
     ).stdout
     subprocess.run(["tar", "-x", "-C", str(into)], input=archive, check=True)
     return into
+
+
+def working_tree_bytes() -> int:
+    """Bytes of what a device call copies besides what it carries: the files git tracks or
+    would track (untracked and not ignored)."""
+    listed = subprocess.run(
+        ["git", "-C", str(ROOT), "ls-files", "-z", "--cached", "--others", "--exclude-standard"],
+        check=True,
+        capture_output=True,
+    ).stdout
+    files = (ROOT / name for name in listed.decode().split("\0") if name)
+    return sum(f.stat().st_size for f in files if f.is_file())
 
 
 def python_version(python: Path) -> tuple[int, int]:
@@ -165,19 +177,20 @@ def main() -> int:
     args = parser.parse_args()
     major, minor = python_version(args.python)
     tag = f"{major}{minor}"
-    for python in filter(None, (args.rehearse,)):
-        if python_version(python) != (major, minor):
-            parser.error(f"--rehearse must be Python {major}.{minor} like --python")
-    if args.out.exists():
-        shutil.rmtree(args.out)  # one version of each package: two stop the install there
-    args.out.mkdir(parents=True)
+    if args.rehearse is not None and python_version(args.rehearse) != (major, minor):
+        parser.error(f"--rehearse must be Python {major}.{minor} like --python")
+    args.out.mkdir(parents=True, exist_ok=True)
+    for old in args.out.glob("*.whl"):  # one version of each package: two stop the install there
+        old.unlink()
     with tempfile.TemporaryDirectory(prefix="surfelcore-device-") as tmp:
         wheels = [build_surfelcore(args.python, Path(tmp) / "build", args.out)]
         wheels += download_simulation(args.out, tag)
-        total = sum(w.stat().st_size for w in wheels)
+        tree = working_tree_bytes()
+        total = tree + sum(w.stat().st_size for w in wheels)
         for wheel in wheels:
             print(f"{wheel.stat().st_size / 2**20:6.1f} MiB  {wheel.name}")
-        print(f"{total / 2**20:6.1f} MiB in {args.out} (a device call carries at most 64 MiB)")
+        print(f"{tree / 2**20:6.1f} MiB  the working tree that travels with them")
+        print(f"{total / 2**20:6.1f} MiB in all (a device call carries at most 64 MiB)")
         if total > CARRY_LIMIT:
             print("too large to carry", file=sys.stderr)
             return 1
