@@ -119,14 +119,20 @@ def main() -> None:
             rows["truth's cell (oracle)"].append(registered(*oracle))
             rows["voted cells, overlap"].append(registered(*kept))
             print(f"pair {i + 1}/{len(pairs)}", flush=True)
-    alone = np.array(rows["network alone"])
-    print("| rule | registered | of the network alone's failures | lost |")
+    print_rules(rows, "network alone", "rule")
+
+
+def print_rules(rows: dict[str, list[bool]], baseline: str, title: str) -> None:
+    """A markdown table of each rule's registered pairs, and what it gains and loses against
+    the ``baseline`` rule's (the same pairs in the same order)."""
+    base = np.array(rows[baseline])
+    print(f"| {title} | registered | of the {baseline}'s failures | lost |")
     print("|---|---:|---:|---:|")
-    for name, ok in rows.items():
-        ok = np.array(ok)
+    for name, flags in rows.items():
+        ok = np.array(flags)
         print(
-            f"| {name} | {ok.sum()} / {len(ok)} | {(ok & ~alone).sum()} / {(~alone).sum()} "
-            f"| {(alone & ~ok).sum()} |"
+            f"| {name} | {ok.sum()} / {len(ok)} | {(ok & ~base).sum()} / {(~base).sum()} "
+            f"| {(base & ~ok).sum()} |"
         )
 
 

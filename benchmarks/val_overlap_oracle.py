@@ -28,6 +28,7 @@ import surfelcore
 from select_weights import validation_sets
 from surfelcore.eval import is_success, registration_errors
 from surfelcore.nn import SurfelBatch
+from val_cell_oracle import print_rules
 
 _HARD = 1e-13  # "outside" weight of the hard mask: exp(-30), no NaN where a row is all outside
 
@@ -104,14 +105,7 @@ def main() -> None:
         f"{np.median(s[:, 0]):.2f}, target {np.median(s[:, 1]):.2f}; where the network alone "
         f"fails {np.median(s[~alone, 0]):.2f} / {np.median(s[~alone, 1]):.2f}"
     )
-    print("| rule (sim val) | registered | of the network alone's failures | lost |")
-    print("|---|---:|---:|---:|")
-    for name, flags in ok.items():
-        got = np.array(flags)
-        print(
-            f"| {name} | {got.sum()} / {len(got)} | {(got & ~alone).sum()} / {(~alone).sum()} "
-            f"| {(alone & ~got).sum()} |"
-        )
+    print_rules(ok, "network alone", "rule (sim val)")
 
 
 if __name__ == "__main__":
