@@ -756,9 +756,11 @@ def test_two_encoder_workers_give_bitwise_the_same_prediction(hdl32_pair):
         torch.set_num_threads(previous)
     assert np.array_equal(one.hypotheses, two.hypotheses)
     assert np.array_equal(one.rotation_scores, two.rotation_scores)
-    for bad in (0, 1.5, True, "2"):
-        with pytest.raises(ValueError, match="workers"):
+    for bad, error in ((0, ValueError), (3, ValueError), (1.5, TypeError), (True, TypeError)):
+        with pytest.raises(error, match="workers must be"):
             net.predict(a, b, workers=bad)
+    with pytest.raises(TypeError, match="workers must be an integer"):
+        net.level_features(a, b, frame, workers="2")
 
 
 def test_point_spacing_is_the_median_nearest_other_point():
