@@ -353,8 +353,10 @@ def test_prefetched_batches_are_the_same_batches(mixed_cache, prefetch):
     early = step_batches(pairs, config, range(100), 128, cpu, prefetch=prefetch)
     assert next(early)[0] == 0
     early.close()  # what a loop's break does: returns once the batches in flight are done
-    with pytest.raises(ValueError, match="prefetch"):
+    with pytest.raises(ValueError, match="prefetch must be at least 0"):
         next(step_batches(pairs, config, range(2), 128, cpu, prefetch=-1))
+    with pytest.raises(TypeError, match="prefetch must be an integer"):
+        next(step_batches(pairs, config, range(2), 128, cpu, prefetch=1.5))
 
 
 def test_prefetch_depth_is_a_quarter_of_each_process_cores_from_one_to_four():

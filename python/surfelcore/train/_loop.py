@@ -17,6 +17,7 @@ import torch
 import torch.distributed as dist
 
 from ..eval import rotation_error_deg
+from ..surfels._validation import integer
 from ._config import TrainConfig
 from ._data import TrainingPairs, cache_root, prefill
 
@@ -143,11 +144,10 @@ def step_batches(
     without and 3.9-4.4 s with one batch ahead on the 2-core VM, the same weights.
     ``stats["wait_s"]`` (when given) adds up the seconds the caller waited for its batches.
     """
-    depth = prefetch_depth(device) if prefetch is None else prefetch
-    if isinstance(depth, bool):
-        depth = int(depth)
-    if not isinstance(depth, int) or depth < 0:
-        raise ValueError(f"prefetch must be a non-negative int (batches ahead), got {prefetch!r}")
+    if prefetch is None:
+        depth = prefetch_depth(device)
+    else:  # True / False: one batch ahead or none, as before counts were taken
+        depth = integer(int(prefetch) if isinstance(prefetch, bool) else prefetch, "prefetch", 0)
 
     def make(step: int) -> tuple[Any, Any, torch.Tensor]:
         rng = np.random.default_rng([config.seed, rank, step])
