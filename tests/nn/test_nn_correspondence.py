@@ -430,6 +430,38 @@ def test_weighted_procrustes_recovers_a_known_pose(f64):
     assert torch.isfinite(wg.grad).all() and wg.grad.abs().sum() > 0
 
 
+def test_weighted_procrustes_degenerate_problems_pass_no_nan_gradient(f64):
+    """Collinear points matched by a translation (two exactly equal singular values) leave the
+    rotation about the line undetermined and made the SVD's gradient NaN for the whole batch,
+    so one such pair skipped a training step. Now a degenerate problem passes no gradient
+    through its rotation, and the sound problem beside it gets the gradient it gets alone."""
+    rng = np.random.default_rng(5)
+    sound = torch.tensor(rng.normal(size=(1, 20, 3)) * 5)
+    line = torch.zeros(1, 20, 3)
+    line[0, :, 0] = torch.arange(20.0)
+    p = torch.cat([sound, line]).requires_grad_()
+    turn = torch.stack([torch.tensor(random_rotations(1, rng))[0], torch.eye(3)])
+    q = (p.detach() @ turn.transpose(1, 2) + 1.0).requires_grad_()
+    w = torch.ones(2, 20, requires_grad=True)
+    r, t = weighted_procrustes(p, q, w)
+    (r.sum() + t.sum()).backward()
+    for grad in (p.grad, q.grad, w.grad):
+        assert torch.isfinite(grad).all()
+    # The degenerate problem still gets its translation's gradient: t = q_mean - R p_mean.
+    assert q.grad[1].abs().sum() > 0
+    # The sound problem's gradients, bit for bit those of the problem alone.
+    p1, q1, w1 = (x.detach()[:1].clone().requires_grad_() for x in (p, q, w))
+    r1, t1 = weighted_procrustes(p1, q1, w1)
+    (r1.sum() + t1.sum()).backward()
+    for batched, alone in ((p.grad, p1.grad), (q.grad, q1.grad), (w.grad, w1.grad)):
+        assert torch.equal(batched[:1], alone)
+    # A single point (three equal singular values) as well.
+    one = torch.ones(1, 1, 3, requires_grad=True)
+    r, t = weighted_procrustes(one, one.detach() + 1.0, torch.ones(1, 1))
+    (r.sum() + t.sum()).backward()
+    assert torch.isfinite(one.grad).all()
+
+
 def test_point_to_plane_step_removes_the_in_plane_sampling_offset(f64):
     """Matches on three planes, each target point slid along its plane: point-to-point
     Procrustes is biased by the slide, a few point-to-plane steps are not."""

@@ -137,13 +137,21 @@ class CorrespondenceOutput(NamedTuple):
     procrustes_translation: Tensor
 
 
+def _finite_or_zero(grad: Tensor) -> Tensor:
+    """``grad`` with every problem (leading index) that holds a NaN or inf zeroed."""
+    bad = ~torch.isfinite(grad).flatten(-2).all(-1)
+    return torch.where(bad[..., None, None], torch.zeros_like(grad), grad)
+
+
 def weighted_procrustes(
     source: Tensor, target: Tensor, weights: Tensor, eps: float = 1e-9
 ) -> tuple[Tensor, Tensor]:
     """Weighted Kabsch: ``argmin_{R, t} sum_k w_k |R p_k + t - q_k|^2`` (differentiable).
 
     The SVD runs in float64 (its gradient is ill-conditioned near repeated singular values);
-    all-zero weights fall back to uniform ones rather than NaN.
+    all-zero weights fall back to uniform ones rather than NaN, and a problem whose rotation is
+    undetermined (collinear points, a single point) passes no gradient through its rotation
+    rather than NaN to the whole batch.
 
     Parameters
     ----------
@@ -167,8 +175,14 @@ def weighted_procrustes(
     cov = ((p - p_mean.unsqueeze(-2)) * w.unsqueeze(-1)).transpose(-1, -2) @ (
         q - q_mean.unsqueeze(-2)
     )  # sum_k w_k p_k q_k^T = U S V^T
-    # A tiny isotropic term keeps the singular values apart for degenerate (collinear) input.
+    # A tiny isotropic term keeps a rank-deficient covariance invertible for the forward pass.
     cov = cov + 1e-12 * torch.eye(3, dtype=cov.dtype, device=cov.device)
+    if cov.requires_grad:
+        # It cannot separate equal singular values (collinear points, a single point), where
+        # the SVD's gradient is 0 * inf = NaN and the rotation is not determined: such a
+        # problem passes no gradient through its rotation, so one degenerate pair no longer
+        # spoils (and skips) a whole batch. Finite gradients pass bit for bit.
+        cov.register_hook(_finite_or_zero)
     u, _, vh = torch.linalg.svd(cov)
     v = vh.transpose(-1, -2)
     d = torch.linalg.det(v @ u.transpose(-1, -2))
