@@ -130,6 +130,7 @@ if(SURFELCORE_BUILD_PCL_MODULE)
   pybind11_add_module(_pcl MODULE bindings/pcl_module.cpp)
   target_include_directories(_pcl SYSTEM PRIVATE ${PCL_INCLUDE_DIRS})
   target_compile_definitions(_pcl PRIVATE ${PCL_DEFINITIONS})
-  target_link_libraries(_pcl PRIVATE ${PCL_LIBRARIES} OpenMP::OpenMP_CXX)
+  # The core for its thread cap only (one rule for both modules).
+  target_link_libraries(_pcl PRIVATE surfelcore_core ${PCL_LIBRARIES} OpenMP::OpenMP_CXX)
   install(TARGETS _pcl LIBRARY DESTINATION surfelcore)
 endif()

@@ -24,6 +24,8 @@
 #include <stdexcept>
 #include <string>
 
+#include "surfelcore/types.hpp"
+
 namespace py = pybind11;
 
 namespace {
@@ -230,7 +232,7 @@ void check_anchor_args(int k, const float* voxel_size, int num_threads) {
   if (voxel_size != nullptr && !(std::isfinite(*voxel_size) && *voxel_size > 0.0f)) {
     throw std::invalid_argument("voxel_size must be positive and finite");
   }
-  const int cap = std::max(256, omp_get_num_procs());  // surfelcore::max_threads()'s rule
+  const int cap = surfelcore::max_threads();
   if (num_threads < 1 || num_threads > cap) {
     throw std::invalid_argument("num_threads must be in [1, " + std::to_string(cap) + "], got " +
                                 std::to_string(num_threads));
