@@ -233,10 +233,9 @@ class KittiPairs(Sequence[Pair]):
             sequences = [sequences]
         if refine not in ("icp", "none"):
             raise ValueError(f"refine must be 'icp' or 'none', got {refine!r}")
-        min_distance = positive_float(min_distance, "min_distance")
         self.split = split
         self.refine = refine
-        self.min_distance = float(min_distance)
+        self.min_distance = positive_float(min_distance, "min_distance")
         self.cache_dir = Path(cache_dir) if cache_dir is not None else default_cache_dir()
         self.sequences: list[str] = []
         self.missing: list[str] = []

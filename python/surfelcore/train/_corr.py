@@ -80,8 +80,9 @@ def train_correspondence(
     model.to(device)  # before the optimiser, which holds these parameters
     optimizer = torch.optim.Adam(model.parameters(), lr=config.lr, weight_decay=config.weight_decay)
     loss_fn = CorrespondenceLoss(**{"delta": config.huber_delta, **(loss_weights or {})})
-    train_pairs = TrainingPairs(config, "train", cache_root(config, out))
-    val_pairs = TrainingPairs(config, "val", cache_root(config, out))
+    cache = cache_root(config, out)
+    train_pairs = TrainingPairs(config, "train", cache)
+    val_pairs = TrainingPairs(config, "val", cache)
     prefill([train_pairs, val_pairs], config, progress)
     num_points = model.config.num_points
     metrics_file = out / "metrics.jsonl"
