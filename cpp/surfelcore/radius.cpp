@@ -28,18 +28,25 @@ void validate(const RadiusParams& params) {
     throw std::invalid_argument("min_range/max_range: need 0 < min_range < max_range < inf");
   }
 }
-}  // namespace
 
-double radius_normaliser(const RadiusParams& params) {
+/// The angular factor of C, 1 + exp(-tan(theta_max)); C's range factor exp(1 / max_range) is
+/// folded into each surfel's exp(-rho_hat) instead, since on its own it overflows once
+/// max_range is below 1 / 709.78 m (and C * exp(-rho_hat) then read inf * 0 = NaN).
+double angular_normaliser(const RadiusParams& params) {
   validate(params);
   double theta_max = 0.0;
   for (const auto& cam : params.cameras) theta_max = std::max(theta_max, cam.half_fov);
-  return (1.0 + std::exp(-std::tan(theta_max))) * std::exp(1.0 / params.max_range);
+  return 1.0 + std::exp(-std::tan(theta_max));
+}
+}  // namespace
+
+double radius_normaliser(const RadiusParams& params) {
+  return angular_normaliser(params) * std::exp(1.0 / params.max_range);
 }
 
 std::vector<float> perspective_radii(const std::vector<double>& rays, const std::vector<float>& gamma,
                                      const RadiusParams& params, int num_threads) {
-  const double c_norm = radius_normaliser(params);
+  const double c_angle = angular_normaliser(params);
   const std::size_t m = rays.size() / 3;
   if (!gamma.empty() && gamma.size() != m) throw std::invalid_argument("gamma: wrong length");
   const double rho_lo = 1.0 / params.max_range;
@@ -73,7 +80,8 @@ std::vector<float> perspective_radii(const std::vector<double>& rays, const std:
       if (tan_theta <= tan_half[best]) {
         const double rho_hat = std::clamp(1.0 / depth, rho_lo, rho_hi);
         const double g = gamma.empty() ? 1.0 : static_cast<double>(gamma[i]);
-        value = g * c_norm * std::exp(-rho_hat) / (1.0 + std::exp(-tan_theta));
+        // C * exp(-rho_hat) as exp(1 / max_range - rho_hat): never above 1, never NaN.
+        value = g * c_angle * std::exp(rho_lo - rho_hat) / (1.0 + std::exp(-tan_theta));
       }
     }
     eps[i] = static_cast<float>(std::clamp(value, 0.0, 1.0));

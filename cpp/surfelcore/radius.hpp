@@ -20,7 +20,8 @@ struct RadiusParams {
 
 /// The normalisation C of equations 1-3: the largest attainable radius becomes exactly 1.
 /// eps <= gamma * C * exp(-1/max_range) / (1 + exp(-tan(theta_max))) with theta_max the largest
-/// half field of view, hence C = (1 + exp(-tan(theta_max))) * exp(1 / max_range).
+/// half field of view, hence C = (1 + exp(-tan(theta_max))) * exp(1 / max_range) (inf for a
+/// max_range below 1.41 mm; perspective_radii folds exp(1 / max_range) into each surfel's term).
 double radius_normaliser(const RadiusParams& params);
 
 /// @brief Perspective surfel radius (the paper's equations 1-3), one value per point.

@@ -19,11 +19,13 @@ def numpy_radius(positions, intensity, cameras, min_range, max_range, scale, ori
     a = axes[best]
     depth = np.sum(rays * a, axis=1)
     theta = np.arctan2(np.linalg.norm(np.cross(rays, a), axis=1), depth)
-    c_norm = (1 + np.exp(-np.tan(half.max()))) * np.exp(1 / max_range)
+    # C = (1 + exp(-tan(theta_max))) * exp(1 / max_range); C * exp(-rho_hat) is written
+    # exp(1 / max_range - rho_hat), which stays finite for millimetre ranges.
+    c_angle = 1 + np.exp(-np.tan(half.max()))
     rho_hat = np.clip(1 / np.where(depth > 0, depth, np.inf), 1 / max_range, 1 / min_range)
     gamma = np.ones(len(rays)) if intensity is None else np.clip(intensity / scale, 0, 1)
     with np.errstate(over="ignore"):  # rays behind the camera: tan < 0; masked out below
-        eps = gamma * c_norm * np.exp(-rho_hat) / (1 + np.exp(-np.tan(theta)))
+        eps = gamma * c_angle * np.exp(1 / max_range - rho_hat) / (1 + np.exp(-np.tan(theta)))
     seen = (depth > 0) & (theta <= half[best])
     return np.where(seen, np.clip(eps, 0, 1), 1.0)
 
@@ -53,6 +55,20 @@ def test_radius_matches_numpy_equations(cameras):
     if cameras is not None and len(cameras) == 1:  # the front camera does not see behind it
         behind = s.positions[:, 0] < 0
         assert np.all(s.radii[behind] == 1.0)
+
+
+def test_millimetre_ranges_give_the_equations_radii_not_nan():
+    """C's factor exp(1 / max_range) alone overflows below max_range = 1.41 mm: 0.6.7 returned
+    NaN radii there (inf * exp(-rho_hat) = inf * 0) with no error."""
+    pts, inten = scan(8000, seed=3)
+    pts *= 1e-5  # a scan shrunk to 1.5 mm
+    s = surfelcore.make_surfels(
+        pts, inten, voxel_size=2e-6, k=5, min_range=1e-5, max_range=1e-3, intensity_scale=1.0
+    )
+    assert np.isfinite(s.radii).all() and s.radii.min() >= 0 and s.radii.max() <= 1
+    ref = numpy_radius(s.positions, s.intensity, surfelcore.ring_cameras(), 1e-5, 1e-3, 1.0)
+    np.testing.assert_allclose(s.radii, ref, atol=1e-5)
+    assert np.ptp(s.radii) > 0.1  # the formula at work, not a constant
 
 
 def test_normaliser_makes_the_largest_attainable_radius_one():
