@@ -37,6 +37,8 @@ constexpr double kDegToRad = 3.14159265358979323846 / 180.0;
 /// LDLT pivots below this share of their block's largest diagonal entry count as zero (see
 /// solve_step).
 constexpr double kPivotTolerance = 1e-12;
+/// Smallest plane_epsilon accepted (see validate).
+constexpr double kMinPlaneEpsilon = 1e-12;
 /// What refine() derives from the parameters once.
 struct Derived {
   double min_normal_cosine = 0.0;  ///< cos(max_normal_angle_deg), clamped to [0, 1]
@@ -111,7 +113,10 @@ void validate(const RefineParams& p) {
   require(p.max_normal_angle_deg >= 0.0 && p.max_normal_angle_deg <= 90.0,
           "max_normal_angle_deg must lie in [0, 90]");
   if (p.residual == ResidualType::PlaneToPlane) {
-    require(p.plane_epsilon > 0.0 && p.plane_epsilon <= 1.0, "plane_epsilon must lie in (0, 1]");
+    // Below ~1e-300 the covariance's inverse overflows and every pair's step vanishes (the pose
+    // stayed put, reported converged); no variance ratio that small means anything.
+    require(p.plane_epsilon >= kMinPlaneEpsilon && p.plane_epsilon <= 1.0,
+            "plane_epsilon must lie in [1e-12, 1]");
   }
   require(p.max_iterations >= 0, "max_iterations must be non-negative");
   require(p.rotation_epsilon_deg >= 0.0 && p.rotation_epsilon_deg <= 180.0,

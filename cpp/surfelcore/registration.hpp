@@ -42,7 +42,7 @@ struct RefineParams {
   double kernel_scale_initial = 1.0;
   double kernel_anneal = 0.5;            ///< scale_i = max(final, initial * anneal^i), (0, 1]
   double max_normal_angle_deg = 60.0;    ///< pairs whose normals differ more (either sign): dropped
-  double plane_epsilon = 1e-3;           ///< PlaneToPlane: normal/tangent variance ratio, (0, 1]
+  double plane_epsilon = 1e-3;           ///< PlaneToPlane: normal/tangent variance ratio, [1e-12, 1]
   double inlier_distance = 0.3;          ///< fitness and rmse use pairs within this (m)
   int max_iterations = 30;               ///< Gauss-Newton updates at most (0: evaluate only)
   double rotation_epsilon_deg = 0.01;    ///< converged when the update rotates less (degrees) ...

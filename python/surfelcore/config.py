@@ -68,7 +68,7 @@ class RefineConfig:
     max_normal_angle_deg: float = 60.0
     """Pairs whose normals differ by more than this (either orientation) are dropped (degrees)."""
     plane_epsilon: float = 1e-3
-    """plane_to_plane: surfel variance along the normal relative to across it."""
+    """plane_to_plane: surfel variance along the normal relative to across it, [1e-12, 1]."""
     inlier_distance: float = 0.3
     """fitness and rmse count source surfels with a target surfel within this (m)."""
     rotation_epsilon_deg: float = 0.01
@@ -123,10 +123,9 @@ class RefineConfig:
             "max_normal_angle_deg",
             angle_deg(self.max_normal_angle_deg, "max_normal_angle_deg", 90.0),
         )
-        eps = positive_float(self.plane_epsilon, "plane_epsilon")
-        if eps > 1.0:
-            raise ValueError(f"plane_epsilon must lie in (0, 1], got {self.plane_epsilon}")
-        put("plane_epsilon", eps)
+        # Down to 1e-12 (the core's bound): far smaller ratios overflowed the surfel
+        # covariance's inverse and left the pose where it started, reported converged.
+        put("plane_epsilon", number_in(self.plane_epsilon, "plane_epsilon", 1e-12, 1.0))
         put("inlier_distance", positive_float(self.inlier_distance, "inlier_distance"))
         put(
             "rotation_epsilon_deg",

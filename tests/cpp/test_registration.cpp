@@ -290,6 +290,7 @@ TEST(Refine, DefaultsAreValidAndBadParametersAreRefused) {
   refused([](RefineParams& p) { p.max_normal_angle_deg = 91.0; });
   refused([](RefineParams& p) { p.rotation_epsilon_deg = std::nan(""); });
   refused([](RefineParams& p) { p.plane_epsilon = 0.0; });
+  refused([](RefineParams& p) { p.plane_epsilon = 1e-320; });  // overflowed the inverse
   Eigen::Matrix4d sheared = I;
   sheared(0, 1) = 0.5;
   EXPECT_THROW(refine(s.view(), s.view(), sheared, RefineParams{}), std::invalid_argument);

@@ -425,6 +425,8 @@ def test_bad_initial_dtype_raises(small):
         (dict(max_normal_angle_deg=120.0), ValueError, "max_normal_angle_deg"),
         (dict(plane_epsilon=0.0), ValueError, "plane_epsilon"),
         (dict(plane_epsilon=2.0), ValueError, "plane_epsilon"),
+        # a subnormal ratio overflowed the covariance inverse: the pose stayed, "converged"
+        (dict(plane_epsilon=1e-320), ValueError, "plane_epsilon"),
         (dict(inlier_distance=0.0), ValueError, "inlier_distance"),
         (dict(rotation_epsilon_deg=-1.0), ValueError, "rotation_epsilon_deg"),
         (dict(translation_epsilon=float("nan")), ValueError, "translation_epsilon"),
