@@ -76,7 +76,7 @@ def test_pose_helpers_refuse_what_they_would_broadcast_or_truncate():
     moved coordinates; invert_pose of a scale returned a wrong inverse."""
     with pytest.raises(ValueError, match=r"t \(3,\)"):
         g.pose_matrix(np.eye(3), [5.0])
-    with pytest.raises(ValueError, match=r"R must be \(3, 3\)"):
+    with pytest.raises(ValueError, match=r"R must be \(\.\.\., 3, 3\)"):
         g.pose_matrix(2.0, [0.0, 0.0, 0.0])
     T = g.pose_matrix(g.axis_angle_matrix([0, 0, 1], 30.0), [0.5, 0.0, 0.0])
     moved = g.transform_points(T, np.array([[1, 2, 3]]))
@@ -90,6 +90,36 @@ def test_pose_helpers_refuse_what_they_would_broadcast_or_truncate():
     with pytest.raises(ValueError, match="T must be a rigid pose"):
         g.invert_pose(np.diag([2.0, 2.0, 2.0, 1.0]))
     np.testing.assert_allclose(g.invert_pose(T) @ T, np.eye(4), atol=1e-12)
+
+
+def test_rotation_helpers_refuse_what_is_not_a_rotation():
+    """A reflection, a scale or NaN was graded as a perfect (or NaN) rotation and a scaled or
+    NaN pose built without a word: each now raises naming its argument (and a stack's index)."""
+    good = g.axis_angle_matrix([1, 2, 3], 40.0)
+    cases = [
+        (lambda: g.rotation_error_deg(np.diag([1.0, 1.0, -1.0]), np.eye(3)), "R_est must"),
+        (lambda: g.rotation_error_deg(np.eye(3), 1.01 * np.eye(3)), "R_gt must"),
+        (lambda: g.rotation_angle_deg(3.0 * np.eye(3)), "R must be a rotation"),
+        (lambda: g.rotation_angle_deg(np.full((3, 3), np.nan)), "R must be a rotation"),
+        (lambda: g.rotation_angle_deg(np.stack([good, good, -good])), r"R\[2\] must"),
+        (lambda: g.pose_matrix(2.0 * np.eye(3), [0.0, 0.0, 0.0]), "R must be a rotation"),
+        (lambda: g.pose_matrix(good, [np.nan, 0.0, 0.0]), "t must be finite"),
+        (lambda: g.transform_points(np.diag([2.0, 2.0, 2.0, 1.0]), np.ones((2, 3))), "T must"),
+        (lambda: g.check_pose(5.0 * np.eye(4), "T", float("inf")), "atol"),
+        (lambda: g.check_pose(np.eye(4), "T", -1.0), "atol"),
+    ]
+    for call, match in cases:
+        with pytest.raises(ValueError, match=match):
+            call()
+    with pytest.raises(TypeError, match="atol must be a number"):
+        g.check_pose(np.eye(4), "T", "x")
+    with pytest.raises(TypeError, match="points must be real"):
+        g.transform_points(np.eye(4), np.ones((2, 3), np.complex128))
+    with pytest.raises(TypeError, match="R must be"):
+        g.rotation_angle_deg(np.eye(3, dtype=bool))
+    # float32 rotations pass (round-off ~1e-7), and empty stacks give empty answers.
+    assert g.rotation_angle_deg(good.astype(np.float32)) == pytest.approx(40.0, abs=1e-4)
+    assert g.rotation_angle_deg(np.zeros((0, 3, 3))).shape == (0,)
 
 
 def test_angles_and_random_rotations_are_checked():

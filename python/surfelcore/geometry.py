@@ -22,9 +22,10 @@ import numbers
 import numpy as np
 
 from .surfels._validation import angle_deg as checked_angle
-from .surfels._validation import rigid_pose
+from .surfels._validation import number_in, rigid_pose, rotation_stack
 
 __all__ = [
+    "ROTATION_ATOL",
     "axis_angle_matrix",
     "check_pose",
     "invert_pose",
@@ -36,16 +37,20 @@ __all__ = [
 ]
 
 
+ROTATION_ATOL = 1e-4
+"""How far from orthonormal a rotation given to these functions may be: a float32 rotation is
+within ~1e-6; a scale, a shear or a reflection (which the angle formula would grade as no
+rotation at all) is refused."""
+
+
 def rotation_angle_deg(R: object) -> float | np.ndarray:
     """Angle of a rotation (or of each of a (..., 3, 3) stack) in degrees, in [0, 180].
 
     ``atan2(|vee(R - R^T)| / 2, (trace(R) - 1) / 2)``: accurate near 0 and 180 degrees, where
     ``arccos`` of the trace loses precision (1e-8 rad of noise in the trace is 0.01 degrees
-    at a small angle).
+    at a small angle). ``R`` must be rotations (:data:`ROTATION_ATOL`).
     """
-    A = np.asarray(R, dtype=np.float64)
-    if A.shape[-2:] != (3, 3):
-        raise ValueError(f"R must be (..., 3, 3), got shape {A.shape}")
+    A = rotation_stack(R, "R", ROTATION_ATOL)
     vee = np.stack(
         [A[..., 2, 1] - A[..., 1, 2], A[..., 0, 2] - A[..., 2, 0], A[..., 1, 0] - A[..., 0, 1]],
         axis=-1,
@@ -57,11 +62,10 @@ def rotation_angle_deg(R: object) -> float | np.ndarray:
 
 
 def rotation_error_deg(R_est: object, R_gt: object) -> float | np.ndarray:
-    """Angle of ``R_est^T R_gt`` in degrees (the KITTI protocol's RE); broadcasts over stacks."""
-    Re = np.asarray(R_est, dtype=np.float64)
-    Rg = np.asarray(R_gt, dtype=np.float64)
-    if Re.shape[-2:] != (3, 3) or Rg.shape[-2:] != (3, 3):
-        raise ValueError(f"R_est and R_gt must be 3x3, got {Re.shape} and {Rg.shape}")
+    """Angle of ``R_est^T R_gt`` in degrees (the KITTI protocol's RE); broadcasts over stacks.
+    Both must be rotations (:data:`ROTATION_ATOL`)."""
+    Re = rotation_stack(R_est, "R_est", ROTATION_ATOL)
+    Rg = rotation_stack(R_gt, "R_gt", ROTATION_ATOL)
     return rotation_angle_deg(np.swapaxes(Re, -1, -2) @ Rg)
 
 
@@ -90,10 +94,16 @@ def random_rotation(rng: np.random.Generator, max_angle_deg: float = 180.0) -> n
 
 
 def pose_matrix(R: object, t: object) -> np.ndarray:
-    """The (4, 4) float64 pose of a (3, 3) rotation and a (3,) translation."""
-    R, t = np.asarray(R, dtype=np.float64), np.asarray(t, dtype=np.float64)
+    """The (4, 4) float64 pose of a (3, 3) rotation (:data:`ROTATION_ATOL`) and a finite (3,)
+    translation."""
+    R, t = rotation_stack(R, "R", ROTATION_ATOL), np.asarray(t)
+    if t.dtype.kind not in "fiu":
+        raise TypeError(f"t must be a 3-vector of numbers, got dtype {t.dtype}")
     if R.shape != (3, 3) or t.shape != (3,):  # not broadcast: t = [5] meant (5, 5, 5)
         raise ValueError(f"R must be (3, 3) and t (3,), got {R.shape} and {t.shape}")
+    t = t.astype(np.float64)
+    if not np.isfinite(t).all():
+        raise ValueError(f"t must be finite, got {t.tolist()}")
     T = np.eye(4)
     T[:3, :3] = R
     T[:3, 3] = t
@@ -112,20 +122,21 @@ def check_pose(T: object, name: str = "T", atol: float = 1e-5) -> np.ndarray:
     """A finite rigid (4, 4) float64 pose, or ``ValueError`` (``TypeError`` for non-numbers)
     naming ``name``: its rotation block orthonormal within ``atol`` with det +1, its last row
     (0, 0, 0, 1) within ``atol``. The package checks every pose it takes with this one check,
-    each caller with its own tolerance."""
-    return rigid_pose(T, name, atol)
+    each caller with its own tolerance, in [0, 1]."""
+    return rigid_pose(T, name, number_in(atol, "atol", 0.0, 1.0))
 
 
 def transform_points(T: object, points: np.ndarray) -> np.ndarray:
     """Apply a 4x4 pose to the xyz columns of (N, 3+) points; extra columns are kept.
 
     Computed in float64; returned in the input's floating dtype (float64 for integer input,
-    which would otherwise truncate the moved coordinates).
+    which would otherwise truncate the moved coordinates). ``T`` must be rigid
+    (:data:`ROTATION_ATOL`).
     """
-    T = np.asarray(T, dtype=np.float64)
+    T = rigid_pose(T, "T", ROTATION_ATOL)
     p = np.asarray(points)
-    if T.shape != (4, 4):
-        raise ValueError(f"T must be a 4x4 matrix, got shape {T.shape}")
+    if p.dtype.kind not in "fiu":  # complex would lose its imaginary part, silently
+        raise TypeError(f"points must be real numbers, got dtype {p.dtype}")
     if p.ndim != 2 or p.shape[1] < 3:
         raise ValueError(f"points must be (N, 3+), got shape {p.shape}")
     if p.dtype.kind != "f":

@@ -236,6 +236,32 @@ def rotation_matrix(value: object, name: str, atol: float) -> np.ndarray:
     return R
 
 
+def rotation_stack(value: object, name: str, atol: float) -> np.ndarray:
+    """``value`` as a float64 (..., 3, 3) stack of rotations (each orthonormal within ``atol``,
+    det > 0), or ``TypeError`` / ``ValueError`` naming ``name`` (a stack's first bad matrix by
+    its index): :func:`rotation_matrix` for stacks."""
+    try:
+        A = np.asarray(value)
+    except Exception as exc:  # ragged lists and the like
+        raise TypeError(f"{name} must be a (..., 3, 3) array of numbers") from exc
+    if A.dtype.kind not in "fiu":  # bool, complex (its imaginary part dropped), object, str
+        raise TypeError(f"{name} must be a (..., 3, 3) array of numbers, got dtype {A.dtype}")
+    if A.shape[-2:] != (3, 3):
+        raise ValueError(f"{name} must be (..., 3, 3), got shape {A.shape}")
+    A = np.asarray(A, dtype=np.float64)
+    with np.errstate(invalid="ignore", over="ignore"):  # NaN and huge entries fail below
+        off = np.abs(np.swapaxes(A, -1, -2) @ A - np.eye(3)).max(axis=(-2, -1), initial=0.0)
+    good = np.isfinite(A).all(axis=(-2, -1)) & (off <= atol)
+    good &= np.linalg.det(np.where(good[..., None, None], A, np.eye(3))) > 0.0
+    if not good.all():
+        where = name if A.ndim == 2 else f"{name}[{', '.join(map(str, np.argwhere(~good)[0]))}]"
+        raise ValueError(
+            f"{where} must be a rotation: finite, orthonormal within {atol:g} with det +1 (a "
+            "scale or a reflection is not a rotation)"
+        )
+    return A
+
+
 def rigid_pose(
     value: object, name: str, atol: float, last_row_atol: float | None = None
 ) -> np.ndarray:
