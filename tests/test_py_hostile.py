@@ -528,6 +528,10 @@ def test_depth_intrinsics_are_checked_first_naming_K(case, with_cameras):
         ({"agreement_kappa": float("nan")}, "agreement_kappa must be a finite number > 0"),
         # only a RuntimeWarning, and the agreement ranking turned NaN
         ({"agreement_kappa": 1e300}, "agreement_kappa must be at most 1e\\+06"),
+        # the cell masses overflowed to inf: a NaN ranking, RuntimeWarnings only
+        ({"agreement_power": 1000.0}, "agreement_power must be at most 16"),
+        # each within its cap, together one 9.4 GiB allocation
+        ({"correlation_cell": 0.46, "correlation_chunk": 1_000_000}, "in one batch"),
         ({"top_k": 61}, "at most 60"),
         ({"correlation_plane_angle_deg": 90.0}, "correlation_plane_angle_deg must be below 90"),
         ({"visibility_weight": -1.0}, "visibility_weight must be a finite number >= 0"),

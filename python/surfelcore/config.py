@@ -274,7 +274,7 @@ class RegisterConfig:
     """Vertical translations (m, up and down) the correlation searches."""
     correlation_chunk: int = 16
     """Rotations per FFT batch of the correlation (memory against call overhead; the result does
-    not depend on it)."""
+    not depend on it). Times the grid's cells at most 2^26."""
     search_min_separation_deg: float = 7.5
     """Rotations the normal-agreement prefilter keeps are at least this far apart (degrees; half
     of ``search_step_deg``), so that the overlap ranking sees distinct candidates."""
@@ -294,7 +294,7 @@ class RegisterConfig:
     agreement_power: float = 0.25
     """Cell masses of the normal histograms are raised to this power: the ground holds most of a
     LiDAR scan's normals and pins only two of the three angles; at full weight a degree of tilt
-    outweighs the walls that fix the heading."""
+    outweighs the walls that fix the heading (at most 16)."""
 
     def __post_init__(self) -> None:
         # A config is user input: refuse what would fail deep inside (a zero step, a NaN) or
@@ -360,6 +360,15 @@ class RegisterConfig:
                 f"RegisterConfig: the correlation grid would have {cells:.4g} cells (at most "
                 f"{_MAX_CORRELATION_CELLS}); raise correlation_cell or lower the extents"
             )
+        if cells * self.correlation_chunk > _MAX_CORRELATION_BATCH:
+            # One FFT batch holds correlation_chunk grids at once: each size alone within its
+            # cap, the two together asked for 9 GB in one allocation.
+            raise ValueError(
+                f"RegisterConfig: correlation_chunk ({self.correlation_chunk}) grids of "
+                f"{cells:.4g} cells would be {cells * self.correlation_chunk:.4g} cells in one "
+                f"batch (at most {_MAX_CORRELATION_BATCH}); lower correlation_chunk or raise "
+                "correlation_cell"
+            )
         per_ball = (
             2 * math.floor(_clamped(self.search_radius_deg / self.search_step_deg)) + 1
         ) ** 3
@@ -367,6 +376,11 @@ class RegisterConfig:
             raise ValueError(
                 f"RegisterConfig: search_radius_deg / search_step_deg gives a grid of "
                 f"{per_ball:.4g} rotations per hypothesis (at most {_MAX_SEARCH_GRID})"
+            )
+        if float(self.agreement_power) > _MAX_AGREEMENT_POWER:
+            raise ValueError(
+                f"RegisterConfig.agreement_power must be at most {_MAX_AGREEMENT_POWER:g}, got "
+                f"{self.agreement_power}"
             )
         if float(self.agreement_kappa) > _MAX_AGREEMENT_KAPPA:
             raise ValueError(
@@ -395,12 +409,18 @@ _POSITIVE_INTS = {
 }
 _NON_NEGATIVE_FLOATS = {"visibility_weight", "visibility_margin_ratio"}
 _MAX_CORRELATION_CELLS = 1 << 22  # 4 M cells: 16 MB per float32 grid (x chunk of them)
+# Grids in one FFT batch: the largest grid at the default chunk of 16 (256 MB of float32 before
+# padding and the complex spectra).
+_MAX_CORRELATION_BATCH = _MAX_CORRELATION_CELLS * 16
 _MAX_SEARCH_GRID = 9261  # 21^3: a step of a tenth of the radius
 _MAX_AGREEMENT_CELLS = 4096  # its smoothing matrix: 128 MB of float64 (the default 512: 2 MB)
 # A vMF concentration of 1e6 is ~0.06 degrees, far below any allowed bin (~3 degrees at 4,096
 # cells); far beyond it (1e300) the rounding of cos = 1 overflows the kernel and the ranking
 # turns NaN.
 _MAX_AGREEMENT_KAPPA = 1e6
+# Cell masses (summed confidences, up to ~1e6) raised to the power: at 1,000 they overflowed
+# to inf and the ranking turned NaN. 1 is full weight; 16 is far beyond any use.
+_MAX_AGREEMENT_POWER = 16.0
 
 
 SURFEL_DEFAULTS = SurfelConfig()
