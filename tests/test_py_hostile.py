@@ -516,6 +516,27 @@ def test_depth_intrinsics_are_checked_first_naming_K(case, with_cameras):
     assert len(s) > 0
 
 
+def test_a_long_lens_gets_the_narrowest_camera_cone_not_an_error_about_fov_deg():
+    """f = 1e7 px spans less than the narrowest Camera (0.001 degrees): the error named fov_deg,
+    which the caller never passed. The image lies inside that cone, so it is the camera."""
+    import surfelcore
+
+    K = np.array([[1e7, 0.0, 32.0], [0.0, 1e7, 24.0], [0.0, 0.0, 1.0]])
+    (camera,) = surfelcore.pinhole_camera(K, 64, 48)
+    assert camera.fov_deg == pytest.approx(1e-3)
+    s = surfelcore.make_surfels_from_depth(np.full((48, 64), 100.0), K)
+    assert len(s) > 0 and np.isfinite(s.radii).all()
+    assert (s.radii < 1).all()  # every pixel inside the cone (seen), none given radius 1
+
+
+def test_cameras_that_are_not_a_sequence_get_the_cameras_message():
+    """cameras=5 said "'int' object is not iterable"."""
+    import surfelcore
+
+    with pytest.raises(TypeError, match="cameras must be a non-empty sequence.*got int"):
+        surfelcore.make_surfels(np.random.default_rng(0).uniform(-5, 5, (500, 3)), cameras=5)
+
+
 # --- register's config is checked input ------------------------------------------------------
 
 

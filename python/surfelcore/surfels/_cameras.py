@@ -100,22 +100,29 @@ def check_intrinsics(K: object) -> np.ndarray:
 
 
 def pinhole_camera(K: object, width: int, height: int) -> list[Camera]:
-    """The real camera of a depth image: axis +z, opening angle reaching the image corners."""
+    """The real camera of a depth image: axis +z, opening angle reaching the image corners
+    (at least the narrowest cone a Camera has, 0.001 degrees: a longer lens's image lies inside
+    it)."""
     K = check_intrinsics(K)
     width, height = integer(width, "width", 1), integer(height, "height", 1)
     fx, fy, cx, cy = K[0, 0], K[1, 1], K[0, 2], K[1, 2]
     corners = [(u, v) for u in (-0.5, width - 0.5) for v in (-0.5, height - 0.5)]
     half = max(math.atan(math.hypot((u - cx) / fx, (v - cy) / fy)) for u, v in corners)
-    return [Camera((0.0, 0.0, 1.0), min(math.degrees(2 * half) * 1.0001, 179.9))]
+    fov = min(max(math.degrees(2 * half) * 1.0001, _MIN_FOV_DEG), 179.9)
+    return [Camera((0.0, 0.0, 1.0), fov)]
 
 
 def camera_arrays(cameras: Sequence[Camera]) -> tuple[np.ndarray, np.ndarray]:
     """(C, 3) axes and (C,) half angles, as the core takes them."""
     if isinstance(cameras, Camera):
         cameras = [cameras]
-    cameras = list(cameras)
+    message = "cameras must be a non-empty sequence of surfelcore.Camera"
+    try:
+        cameras = list(cameras)
+    except TypeError:  # cameras=5 said "'int' object is not iterable"
+        raise TypeError(f"{message}, got {type(cameras).__name__}") from None
     if not cameras or not all(isinstance(c, Camera) for c in cameras):
-        raise TypeError("cameras must be a non-empty sequence of surfelcore.Camera")
+        raise TypeError(message)
     axes = np.array([c.axis for c in cameras], dtype=np.float64)
     half = np.array([c.half_fov for c in cameras], dtype=np.float64)
     return axes, half
