@@ -798,3 +798,57 @@ def test_fcgf_pairs_checks_its_frames_window_and_distance(kwargs, error, words):
     assert fcgf_pairs(positions, window=np.int64(100))[:2] == [(0, 6), (7, 13)]
     with pytest.raises(error, match=words):
         fcgf_pairs(positions, **kwargs)
+
+
+# --- the public search stages check what they are given --------------------------------------
+
+
+def test_search_stages_refuse_what_they_cannot_use_naming_it():
+    """They raised AttributeError ("no attribute 'valid_weights'") for an array,
+    ZeroDivisionError for a zero step, scored a scaled pose and accepted num_threads=0."""
+    import surfelcore
+    from surfelcore.config import RegisterConfig
+    from surfelcore.registration import (
+        PoseVerifier,
+        correlation_peaks,
+        dominant_normal,
+        local_rotations,
+        normal_agreement,
+    )
+
+    rng = np.random.default_rng(0)
+    points = rng.uniform(-10, 10, (3000, 3))
+    s = surfelcore.make_surfels(points)
+    eye = np.eye(3)[None]
+    cases = [
+        (lambda: local_rotations(0.0, 0.0), ValueError, "step_deg"),
+        (lambda: local_rotations(float("nan"), 1.0), ValueError, "radius_deg"),
+        (lambda: local_rotations(37.5, 1e-6), ValueError, "rotations per hypothesis"),
+        (lambda: normal_agreement(points, s, eye), TypeError, "source must be surfelcore"),
+        (lambda: normal_agreement(s, s, 2.0 * eye), ValueError, r"rotations\[0\]"),
+        (lambda: dominant_normal(points), TypeError, "surfels must be surfelcore"),
+        (lambda: correlation_peaks(s, points, eye), TypeError, "target must be"),
+        (lambda: correlation_peaks(s, s, eye, config={}), TypeError, "config must be"),
+        (lambda: correlation_peaks(s, s, eye, num_threads=0), ValueError, "num_threads"),
+        (lambda: PoseVerifier(points, s, RegisterConfig()), TypeError, "source must be"),
+        (lambda: PoseVerifier(s, s, "x"), TypeError, "config must be"),
+        (
+            lambda: PoseVerifier(s, s, RegisterConfig()).score(1.0, 2 * np.eye(4)),
+            ValueError,
+            "pose",
+        ),
+        (
+            lambda: PoseVerifier(s, s, RegisterConfig()).score(float("nan"), np.eye(4)),
+            ValueError,
+            "fitness",
+        ),
+    ]
+    for call, error, match in cases:
+        with pytest.raises(error, match=match):
+            call()
+    # ... and what they can use still works.
+    assert len(local_rotations(30.0, 15.0)) == 33
+    shifts, overlaps = correlation_peaks(s, s, eye, num_threads=1)
+    np.testing.assert_allclose(shifts, 0.0)
+    assert overlaps[0] > 0.9
+    assert np.isfinite(normal_agreement(s, s, eye)).all()

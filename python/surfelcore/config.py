@@ -369,14 +369,11 @@ class RegisterConfig:
                 f"batch (at most {_MAX_CORRELATION_BATCH}); lower correlation_chunk or raise "
                 "correlation_cell"
             )
-        per_ball = (
-            2 * math.floor(_clamped(self.search_radius_deg / self.search_step_deg)) + 1
-        ) ** 3
-        if per_ball > _MAX_SEARCH_GRID:
-            raise ValueError(
-                f"RegisterConfig: search_radius_deg / search_step_deg gives a grid of "
-                f"{per_ball:.4g} rotations per hypothesis (at most {_MAX_SEARCH_GRID})"
-            )
+        search_grid_size(
+            self.search_radius_deg,
+            self.search_step_deg,
+            "RegisterConfig: search_radius_deg / search_step_deg",
+        )
         if float(self.agreement_power) > _MAX_AGREEMENT_POWER:
             raise ValueError(
                 f"RegisterConfig.agreement_power must be at most {_MAX_AGREEMENT_POWER:g}, got "
@@ -393,6 +390,18 @@ class RegisterConfig:
                 f"RegisterConfig: agreement_z_bins * agreement_azimuth_bins must be at most "
                 f"{_MAX_AGREEMENT_CELLS}, got {self.agreement_z_bins * self.agreement_azimuth_bins}"
             )
+
+
+def search_grid_size(radius_deg: float, step_deg: float, names: str) -> int:
+    """Rotations of the cubic grid around a hypothesis (``registration.local_rotations``'s
+    cube, before its ball cut), or ``ValueError`` naming ``names`` beyond the bound (21^3)."""
+    per_ball = (2 * math.floor(_clamped(radius_deg / step_deg)) + 1) ** 3
+    if per_ball > _MAX_SEARCH_GRID:
+        raise ValueError(
+            f"{names} gives a grid of {per_ball:.4g} rotations per hypothesis (at most "
+            f"{_MAX_SEARCH_GRID})"
+        )
+    return per_ball
 
 
 def _clamped(ratio: float) -> float:

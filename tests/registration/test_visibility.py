@@ -7,6 +7,7 @@ import dataclasses
 import numpy as np
 import pytest
 
+import surfelcore
 from surfelcore.config import REGISTER_DEFAULTS
 from surfelcore.data import axis_angle_matrix
 from surfelcore.registration import FreeSpace, PoseVerifier
@@ -37,8 +38,10 @@ def test_points_before_a_seen_wall_are_seen_through_and_others_are_not():
 
 def test_a_zero_weight_scores_by_fitness_alone():
     config = dataclasses.replace(REGISTER_DEFAULTS, visibility_weight=0.0)
-    verifier = PoseVerifier(None, None, config)  # builds nothing: no surfels needed
+    s = surfelcore.make_surfels(np.random.default_rng(0).uniform(-5, 5, (500, 3)))
+    verifier = PoseVerifier(s, s, config)
     assert verifier.score(0.42, np.eye(4)) == 0.42
+    assert verifier._built is None  # no direction image was built for it
 
 
 def test_the_true_pose_contradicts_less_than_a_shift_or_a_turn(hdl32_surfels):

@@ -14,16 +14,39 @@ so translation must be regressed). Two cheap, network-free measures fill the gap
 from __future__ import annotations
 
 import functools
-import os
 
 import numpy as np
 
-from .._fork import thread_limit
-from ..config import REGISTER_DEFAULTS, RegisterConfig
-from ..geometry import axis_angle_matrix
+from ..config import REGISTER_DEFAULTS, RegisterConfig, search_grid_size
+from ..geometry import ROTATION_ATOL, axis_angle_matrix
 from ..surfels._surfels import Surfels
+from ..surfels._validation import num_threads as _validated_threads
+from ..surfels._validation import number_in, rotation_stack
 
 __all__ = ["correlation_peaks", "dominant_normal", "local_rotations", "normal_agreement"]
+
+
+def checked_surfels(value: object, name: str) -> Surfels:
+    """``value`` if it is a :class:`~surfelcore.Surfels`, else ``TypeError`` naming ``name``
+    (the search stages read its fields; an array said "no attribute 'valid_weights'")."""
+    if not isinstance(value, Surfels):
+        raise TypeError(
+            f"{name} must be surfelcore.Surfels (from make_surfels), got {type(value).__name__}"
+        )
+    return value
+
+
+def checked_config(config: object) -> RegisterConfig:
+    """``config`` (``None``: the defaults) if it is a RegisterConfig, else ``TypeError``."""
+    if config is None:
+        return REGISTER_DEFAULTS
+    if not isinstance(config, RegisterConfig):
+        raise TypeError(f"config must be a RegisterConfig, got {type(config).__name__}")
+    return config
+
+
+def _checked_rotations(rotations: object) -> np.ndarray:
+    return rotation_stack(rotations, "rotations", ROTATION_ATOL).reshape(-1, 3, 3)
 
 
 def _occupancy(points: np.ndarray, lo: np.ndarray, cell: float, shape: np.ndarray) -> np.ndarray:
@@ -50,6 +73,7 @@ def _fft_size(n: int) -> int:
 def dominant_normal(surfels: Surfels) -> np.ndarray:
     """Unit axis most normals lie along (the top eigenvector of their weighted scatter): the
     ground's normal in a LiDAR scan, the floor's indoors. Its sign is arbitrary."""
+    surfels = checked_surfels(surfels, "surfels")
     n = surfels.normals.astype(np.float64)
     w = surfels.valid_weights.astype(np.float64)
     return np.linalg.eigh((n * w[:, None]).T @ n)[1][:, -1]
@@ -74,7 +98,8 @@ def correlation_peaks(
         Only positions within ``extent`` (horizontally) and ``height`` (vertically) metres of
         each cloud's own sensor origin count.
     rotations : (K, 3, 3) array_like
-        Rotations applied to the source first.
+        Rotations applied to the source first (orthonormal within
+        :data:`surfelcore.geometry.ROTATION_ATOL`).
     config : RegisterConfig, optional
         The ``correlation_*`` fields (default ``REGISTER_DEFAULTS``):
 
@@ -105,11 +130,12 @@ def correlation_peaks(
     """
     from scipy import fft
 
-    cfg = REGISTER_DEFAULTS if config is None else config
+    source, target = checked_surfels(source, "source"), checked_surfels(target, "target")
+    Rs, cfg = _checked_rotations(rotations), checked_config(config)
+    workers = _validated_threads(num_threads)  # 1 in a forked child
     cell, extent, height = cfg.correlation_cell, cfg.correlation_extent, cfg.correlation_height
     max_shift, max_vertical_shift = cfg.correlation_max_shift, cfg.correlation_max_vertical_shift
     plane_angle_deg, chunk = cfg.correlation_plane_angle_deg, cfg.correlation_chunk
-    Rs = np.asarray(rotations, dtype=np.float64).reshape(-1, 3, 3)
     half = np.array([extent, extent, height])
     window = np.array([max_shift, max_shift, max_vertical_shift])
     box = np.ceil(2 * half / cell).astype(int)
@@ -119,7 +145,6 @@ def correlation_peaks(
     # zero padding. Shifts beyond the window are masked out (they may alias).
     shape = tuple(_fft_size(int(b + r)) for b, r in zip(box, reach, strict=True))
     dims = (1, 2, 3)
-    workers = thread_limit(num_threads or os.cpu_count() or 1)  # 1 in a forked child
     src, tgt = source.positions.astype(np.float64), target.positions.astype(np.float64)
     src_normals = source.normals.astype(np.float64)
     if plane_angle_deg is not None:
@@ -155,7 +180,11 @@ def correlation_peaks(
 def local_rotations(radius_deg: float, step_deg: float) -> np.ndarray:
     """Rotations exp([w]) for rotation vectors w on a cubic grid of ``step_deg`` inside the ball
     of ``radius_deg`` (the identity first): the neighbourhood a rotation hypothesis is searched
-    in. 30 / 15 degrees gives 33 rotations, each within ~13 degrees of any rotation of the ball."""
+    in. 30 / 15 degrees gives 33 rotations, each within ~13 degrees of any rotation of the ball.
+    ``radius_deg`` in [0, 180], ``step_deg`` > 0, a grid of at most RegisterConfig's bound."""
+    radius_deg = number_in(radius_deg, "radius_deg", 0.0, 180.0)
+    step_deg = number_in(step_deg, "step_deg", 0.0, 180.0, low_included=False)
+    search_grid_size(radius_deg, step_deg, "radius_deg / step_deg")  # refuses a huge grid
     r = np.arange(-radius_deg, radius_deg + 1e-9, step_deg)
     w = np.stack(np.meshgrid(r, r, r, indexing="ij"), -1).reshape(-1, 3)
     w = w[np.linalg.norm(w, axis=1) <= radius_deg + 1e-9]
@@ -234,7 +263,8 @@ def normal_agreement(
     (K,) float64
         Higher is better; comparable across rotations of one pair only.
     """
-    cfg = REGISTER_DEFAULTS if config is None else config
+    source, target = checked_surfels(source, "source"), checked_surfels(target, "target")
+    Rs, cfg = _checked_rotations(rotations), checked_config(config)
     nz, nphi = int(cfg.agreement_z_bins), int(cfg.agreement_azimuth_bins)
     power = cfg.agreement_power
     centres = _bin_centres(nz, nphi)
@@ -243,7 +273,6 @@ def normal_agreement(
     )
     h_src = _normal_histogram(source, power, nz, nphi)
     used = np.flatnonzero(h_src)
-    Rs = np.asarray(rotations, dtype=np.float64).reshape(-1, 3, 3)
     out = np.empty(len(Rs))
     # In chunks of rotations: (K, M, 3) float64 at once wanted 7 GB for the largest grid
     # RegisterConfig allows (60 hypotheses x 9,261 rotations); the default's 1,250 are one chunk.

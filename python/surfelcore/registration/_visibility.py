@@ -20,8 +20,11 @@ import math
 import numpy as np
 
 from ..config import RegisterConfig
+from ..geometry import ROTATION_ATOL
 from ..surfels._surfels import Surfels
+from ..surfels._validation import number_in, rigid_pose
 from ._register import _coarse_subset
+from ._search import checked_config, checked_surfels
 
 __all__ = ["FreeSpace", "PoseVerifier"]
 
@@ -82,8 +85,11 @@ class PoseVerifier:
     """
 
     def __init__(self, source: Surfels, target: Surfels, config: RegisterConfig) -> None:
+        if config is None:  # checked_config's default is not asked for here
+            raise TypeError("config must be a RegisterConfig, got NoneType")
+        config = checked_config(config)
         self.weight = float(config.visibility_weight)
-        self._clouds = (source, target)
+        self._clouds = (checked_surfels(source, "source"), checked_surfels(target, "target"))
         self._config = config
         self._built: tuple[FreeSpace, FreeSpace, np.ndarray, np.ndarray] | None = None
 
@@ -101,9 +107,9 @@ class PoseVerifier:
     def contradiction(self, pose: np.ndarray) -> float:
         """Mean over both directions of the share of a scan's checked surfels that ``pose``
         (``p_target = T @ p_source``) puts in the other scan's seen free space, in [0, 1]."""
+        T = rigid_pose(pose, "pose", ROTATION_ATOL)  # a scaled or NaN pose scored as a pose
         source_space, target_space, source, target = self._views()
         margin = (self._config.visibility_margin, self._config.visibility_margin_ratio)
-        T = np.asarray(pose, dtype=np.float64)
         R, t = T[:3, :3], T[:3, 3]
         into_target = source @ R.T + t
         into_source = (target - t) @ R  # R^T (q - t), row-wise
@@ -113,7 +119,10 @@ class PoseVerifier:
         )
 
     def score(self, fitness: float, pose: np.ndarray) -> float:
-        """``fitness - weight * contradiction(pose)``: higher is better."""
+        """``fitness - weight * contradiction(pose)``: higher is better. ``fitness`` in [0, 1]
+        (a refinement's inlier share), ``pose`` rigid."""
+        fitness = number_in(fitness, "fitness", 0.0, 1.0)
         if self.weight == 0.0:
-            return float(fitness)
-        return float(fitness) - self.weight * self.contradiction(pose)
+            rigid_pose(pose, "pose", ROTATION_ATOL)
+            return fitness
+        return fitness - self.weight * self.contradiction(pose)
