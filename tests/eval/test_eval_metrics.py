@@ -177,9 +177,18 @@ def test_metric_helpers_refuse_values_no_metric_gives():
         ({"voxel_size": 0.0}, "voxel_size must be positive"),
         ({"voxel_size": float("nan")}, "voxel_size must be positive"),
         ({"max_keypoints": -1}, "max_keypoints must be at least 1"),
+        # Open3D's RuntimeError (with colour codes) for a voxel too small for the extent
+        ({"voxel_size": 1e-12}, "voxel_size .* is too small for source's extent"),
+        ({"seed": -1}, "seed must be at least 0"),  # NumPy's message named no argument
     ):
         with pytest.raises(ValueError, match=words):
             fpfh_correspondences(cloud, cloud, **kwargs)
+    with pytest.raises(ValueError, match="too small for source's extent"):
+        fpfh_correspondences(cloud * 1e30, cloud)
+    with pytest.raises(TypeError, match="seed must be an integer"):
+        fpfh_correspondences(cloud, cloud, seed="x")
+    with pytest.raises(TypeError, match="source must be an array of real numbers"):
+        fpfh_correspondences(cloud.astype(object), cloud)
     with pytest.raises(ValueError, match="target must be a non-empty"):
         fpfh_correspondences(cloud, np.zeros((0, 3)))
     bad_cloud = cloud.copy()

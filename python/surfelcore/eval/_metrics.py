@@ -134,6 +134,10 @@ def inlier_f1(
     return float(precision), float(recall), float(f1)
 
 
+_OPEN3D_MAX_VOXELS = 2**31 - 1
+"""Voxels along an axis Open3D's downsampling indexes (an int): beyond, it raises."""
+
+
 def fpfh_correspondences(
     source: np.ndarray,
     target: np.ndarray,
@@ -162,12 +166,21 @@ def fpfh_correspondences(
 
     voxel_size = positive_float(voxel_size, "voxel_size")  # Open3D's RuntimeError, or one match
     max_keypoints = integer(max_keypoints, "max_keypoints", 1)
+    seed = integer(seed, "seed", 0)  # NumPy's own message named no argument
     for name, cloud in (("source", source), ("target", target)):
         xyz = np.asarray(cloud)
+        if xyz.dtype.kind not in "fiu":
+            raise TypeError(f"{name} must be an array of real numbers, got dtype {xyz.dtype}")
         if xyz.ndim != 2 or xyz.shape[1] < 3 or len(xyz) == 0:
             raise ValueError(f"{name} must be a non-empty (N, 3+) array, got shape {xyz.shape}")
         if not np.all(np.isfinite(xyz[:, :3])):
             raise ValueError(f"{name} must be finite")
+        extent = float(np.ptp(xyz[:, :3].astype(np.float64), axis=0).max())
+        if extent / voxel_size >= _OPEN3D_MAX_VOXELS:  # Open3D's "voxel_size is too small."
+            raise ValueError(
+                f"voxel_size ({voxel_size:g} m) is too small for {name}'s extent ({extent:.3g} "
+                f"m): at most {_OPEN3D_MAX_VOXELS} voxels along an axis"
+            )
     ps, fs = _fpfh(source, voxel_size)
     pt, ft = _fpfh(target, voxel_size)
     rng = np.random.default_rng(seed)
