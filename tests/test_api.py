@@ -186,6 +186,15 @@ def test_cli_version_and_config():
     assert defaults["register"]["search_starts"] == REGISTER_DEFAULTS.search_starts
     info = surfelcore.build_info()
     assert info["openmp"] > 0 and info["max_threads"] >= 1
+    # python -m surfelcore.cli is the same command line ("is a package and cannot be directly
+    # executed" before it had a __main__).
+    again = subprocess.run(
+        [sys.executable, "-m", "surfelcore.cli", "--version"],
+        capture_output=True,
+        text=True,
+        check=True,
+    ).stdout
+    assert again == out
 
 
 @pytest.mark.slow

@@ -7,6 +7,7 @@ from __future__ import annotations
 import subprocess
 import sys
 import textwrap
+import warnings
 
 import numpy as np
 import pytest
@@ -852,3 +853,49 @@ def test_search_stages_refuse_what_they_cannot_use_naming_it():
     np.testing.assert_allclose(shifts, 0.0)
     assert overlaps[0] > 0.9
     assert np.isfinite(normal_agreement(s, s, eye)).all()
+
+
+def test_surfels_fields_and_metric_inputs_are_numbers_named():
+    """Complex positions passed with a ComplexWarning, a string or ragged list raised NumPy's
+    own error, timings / num_input / num_skipped were stored unchecked; the metrics answered
+    strings with "could not convert string to float"."""
+    import surfelcore
+    from surfelcore.eval import inlier_f1, summarize, translation_error_m
+
+    P = np.random.default_rng(0).uniform(-5, 5, (5, 3))
+    N = np.tile([0.0, 0.0, 1.0], (5, 1))
+    fields = {"positions": P, "normals": N, "radii": np.zeros(5)}
+    cases = [
+        ({"positions": P.astype(complex)}, TypeError, "positions must be"),
+        ({"positions": "abc"}, TypeError, "positions must be"),
+        ({"normals": [[0, 0, 1]] * 4 + [[0, 1]]}, TypeError, "normals must be"),
+        ({"timings": "abc"}, TypeError, "timings must be a dict"),
+        ({"num_input": -5}, ValueError, "num_input must be at least 0"),
+        ({"num_skipped": "x"}, TypeError, "num_skipped must be an integer"),
+    ]
+    for change, error, match in cases:
+        with pytest.raises(error, match=match):
+            surfelcore.Surfels(**{**fields, **change})
+    assert surfelcore.Surfels(**fields, num_input=np.int64(7)).num_input == 7
+    with pytest.raises(TypeError, match="t_est must be"):
+        translation_error_m(["a", "b", "c"], [0.0, 0.0, 0.0])
+    with pytest.raises(TypeError, match="source_points must be"):
+        inlier_f1(P.astype(complex), P, np.eye(4), np.eye(4))
+    with pytest.raises(TypeError, match="records' re_deg must be a number"):
+        summarize([{"re_deg": "x", "te_m": 0.1, "success": True}])
+    assert summarize([{"re_deg": "0.5", "te_m": "0.1", "success": "True"}])["re_median"] == 0.5
+
+
+def test_transform_into_far_coordinates_warns_as_make_surfels_does():
+    """A 1e7 m shift rounded the moved float32 positions to 1 m without a word."""
+    import surfelcore
+
+    s = surfelcore.make_surfels(np.random.default_rng(0).uniform(-5, 5, (3000, 3)))
+    T = np.eye(4)
+    T[0, 3] = 1e7 + 0.3
+    with pytest.warns(UserWarning, match="Surfels.transform: coordinates reach"):
+        s.transform(T)
+    T[0, 3] = 5.0
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        s.transform(T)  # near the origin: nothing to say

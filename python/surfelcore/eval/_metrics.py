@@ -9,7 +9,13 @@ from dataclasses import dataclass
 import numpy as np
 
 from .. import geometry
-from ..surfels._validation import integer, positive_float, rigid_pose, rotation_matrix
+from ..surfels._validation import (
+    _as_numeric_array,
+    integer,
+    positive_float,
+    rigid_pose,
+    rotation_matrix,
+)
 
 RR_ROTATION_DEG = 5.0
 """Success: RE below this (degrees)."""
@@ -56,7 +62,8 @@ def rotation_error_deg(R_est: np.ndarray, R_gt: np.ndarray) -> float:
 
 def translation_error_m(t_est: np.ndarray, t_gt: np.ndarray) -> float:
     """``||t_est - t_gt||`` in metres."""
-    te, tg = np.asarray(t_est, np.float64), np.asarray(t_gt, np.float64)
+    te = _as_numeric_array(t_est, "t_est").astype(np.float64)
+    tg = _as_numeric_array(t_gt, "t_gt").astype(np.float64)
     if te.shape != (3,) or tg.shape != (3,):  # not broadcast: (3,) against (1,) is no error
         raise ValueError(f"t_est and t_gt must have shape (3,), got {te.shape} and {tg.shape}")
     return float(np.linalg.norm(te - tg))
@@ -115,8 +122,8 @@ def inlier_f1(
         pairs are left out of F1 means). Precision is 0 when nothing is predicted inlier.
     """
     threshold = positive_float(threshold, "threshold")  # 0 or NaN gave NaN silently
-    P = np.asarray(source_points, dtype=np.float64)
-    Q = np.asarray(target_points, dtype=np.float64)
+    P = _as_numeric_array(source_points, "source_points").astype(np.float64)
+    Q = _as_numeric_array(target_points, "target_points").astype(np.float64)
     if P.ndim != 2 or P.shape[1] != 3 or P.shape != Q.shape:
         raise ValueError(
             f"source_points and target_points must both be (K, 3), got {P.shape}, {Q.shape}"
@@ -228,9 +235,17 @@ def summarize(records: Iterable[Mapping[str, object]]) -> dict[str, float]:
     if not all(isinstance(r, Mapping) for r in recs):
         raise TypeError("records must be mappings (evaluate's records, or rows of its CSV)")
 
+    def number(value: object, key: str) -> float:
+        # None, or "" in a row read back from write_csv: no value; "0.5" from a CSV: a number
+        if value in (None, ""):
+            return np.nan
+        try:
+            return float(value)  # type: ignore[arg-type]
+        except (TypeError, ValueError):
+            raise TypeError(f"records' {key} must be a number, got {value!r}") from None
+
     def col(key: str) -> np.ndarray:
-        # None, or "" in a row read back from write_csv: no value
-        return np.array([np.nan if r.get(key) in (None, "") else float(r[key]) for r in recs])
+        return np.array([number(r.get(key), key) for r in recs])
 
     def flag(value: object, key: str) -> bool:
         # bool("False") is True: a CSV row's strings are read as what write_csv wrote

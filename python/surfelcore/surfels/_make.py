@@ -389,7 +389,10 @@ def as_surfels(value: object, name: str, num_threads: int | None = None) -> Surf
         try:
             return make_surfels(value, num_threads=num_threads)  # type: ignore[arg-type]
         except (TypeError, ValueError) as exc:
-            raise type(exc)(f"{name}: {exc}") from None
+            # Say where the k or voxel_size it names came from: the caller passed neither.
+            raise type(exc)(
+                f"{name}: (raw points, made surfels with make_surfels' defaults) {exc}"
+            ) from None
     raise TypeError(
         f"{name} must be surfelcore.Surfels or an (N, 3)/(N, 4) array, got {type(value).__name__}"
     )

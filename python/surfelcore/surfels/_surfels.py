@@ -7,14 +7,16 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from ._validation import rigid_pose
+from ._validation import _as_numeric_array, integer, rigid_pose
 
 if TYPE_CHECKING:
     import torch
 
 
 def _float32_rows(value: object, name: str, width: int | None) -> np.ndarray:
-    arr = np.ascontiguousarray(value, dtype=np.float32)
+    # Numbers only, named: complex lost its imaginary part with a ComplexWarning, a string or a
+    # ragged list raised NumPy's own error.
+    arr = np.ascontiguousarray(_as_numeric_array(value, name), dtype=np.float32)
     expected = (-1, width) if width else (-1,)
     if arr.ndim != len(expected) or (width and arr.shape[1] != width):
         shape = "(M, 3)" if width else "(M,)"
@@ -120,6 +122,10 @@ class Surfels:
         if m and (self.radii.min() < 0.0 or self.radii.max() > 1.0):
             raise ValueError("radii must lie in [0, 1]")
         put("normals", _unit_normals(self.normals))
+        if not isinstance(self.timings, dict):
+            raise TypeError(f"timings must be a dict, got {type(self.timings).__name__}")
+        put("num_input", integer(self.num_input, "num_input", 0))
+        put("num_skipped", integer(self.num_skipped, "num_skipped", 0))
 
     def __len__(self) -> int:
         return len(self.positions)
@@ -213,10 +219,16 @@ class Surfels:
             ``T`` is not a finite rigid pose (R^T R = I, det R = +1, last row 0 0 0 1, within
             1e-6): a scale or shear would make the normals non-unit.
         """
+        from ._make import _warn_if_far
+
         T = rigid_pose(T, "T", _RIGID_TOLERANCE)
         R, t = T[:3, :3], T[:3, 3]
+        moved = self.positions.astype(np.float64) @ R.T + t
+        # As make_surfels does: a pose into UTM-sized coordinates rounds the moved positions to
+        # float32's spacing there (0.3 m of a 1e7 m shift was lost without a word).
+        _warn_if_far(moved, "Surfels.transform")
         return Surfels(
-            self.positions.astype(np.float64) @ R.T + t,
+            moved,
             self.normals.astype(np.float64) @ R.T,
             self.radii,
             self.intensity,
