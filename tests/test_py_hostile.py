@@ -899,3 +899,13 @@ def test_transform_into_far_coordinates_warns_as_make_surfels_does():
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         s.transform(T)  # near the origin: nothing to say
+
+
+def test_a_depth_scale_that_overflows_every_pixel_says_so():
+    """Finite depths times depth_scale = inf read "depth has no valid (finite, positive) pixel"."""
+    import surfelcore
+
+    with pytest.raises(ValueError, match=r"depth \* depth_scale has no finite.*to inf"):
+        surfelcore.make_surfels_from_depth(np.full((48, 64), 1e200), _K, depth_scale=1e200)
+    with pytest.raises(ValueError, match="depth has no valid"):
+        surfelcore.make_surfels_from_depth(np.full((48, 64), -1.0), _K)

@@ -266,10 +266,18 @@ def make_surfels_from_depth(
     cams = kwargs.pop("cameras", None)
     if cams is None:
         cams = pinhole_camera(Kf, w, h)
-    z = d.astype(np.float64) * positive_float(depth_scale, "depth_scale")
+    scale = positive_float(depth_scale, "depth_scale")
+    with np.errstate(over="ignore", under="ignore"):
+        z = d.astype(np.float64) * scale
     v, u = np.mgrid[0:h, 0:w]
     keep = np.isfinite(z) & (z > 0)
     if not keep.any():
+        given = np.isfinite(d) & (d > 0)
+        if given.any():  # finite, positive depths whose product with depth_scale is not
+            raise ValueError(
+                f"depth * depth_scale has no finite, positive pixel (depth_scale {scale:g} "
+                f"takes the largest depth, {float(d[given].max()):g}, to {float(z[given].max()):g})"
+            )
         raise ValueError("depth has no valid (finite, positive) pixel")
     zk = z[keep]
     pts = np.column_stack(
