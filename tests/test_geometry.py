@@ -76,7 +76,7 @@ def test_pose_helpers_refuse_what_they_would_broadcast_or_truncate():
     moved coordinates; invert_pose of a scale returned a wrong inverse."""
     with pytest.raises(ValueError, match=r"t \(3,\)"):
         g.pose_matrix(np.eye(3), [5.0])
-    with pytest.raises(ValueError, match=r"R must be \(\.\.\., 3, 3\)"):
+    with pytest.raises(ValueError, match=r"R must be a \(\.\.\., 3, 3\) array"):
         g.pose_matrix(2.0, [0.0, 0.0, 0.0])
     T = g.pose_matrix(g.axis_angle_matrix([0, 0, 1], 30.0), [0.5, 0.0, 0.0])
     moved = g.transform_points(T, np.array([[1, 2, 3]]))
@@ -100,7 +100,7 @@ def test_rotation_helpers_refuse_what_is_not_a_rotation():
         (lambda: g.rotation_error_deg(np.diag([1.0, 1.0, -1.0]), np.eye(3)), "R_est must"),
         (lambda: g.rotation_error_deg(np.eye(3), 1.01 * np.eye(3)), "R_gt must"),
         (lambda: g.rotation_angle_deg(3.0 * np.eye(3)), "R must be a rotation"),
-        (lambda: g.rotation_angle_deg(np.full((3, 3), np.nan)), "R must be a rotation"),
+        (lambda: g.rotation_angle_deg(np.full((3, 3), np.nan)), "R must be finite"),
         (lambda: g.rotation_angle_deg(np.stack([good, good, -good])), r"R\[2\] must"),
         (lambda: g.pose_matrix(2.0 * np.eye(3), [0.0, 0.0, 0.0]), "R must be a rotation"),
         (lambda: g.pose_matrix(good, [np.nan, 0.0, 0.0]), "t must be finite"),

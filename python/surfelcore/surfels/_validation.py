@@ -240,18 +240,10 @@ def rotation_stack(value: object, name: str, atol: float) -> np.ndarray:
     """``value`` as a float64 (..., 3, 3) stack of rotations (each orthonormal within ``atol``,
     det > 0), or ``TypeError`` / ``ValueError`` naming ``name`` (a stack's first bad matrix by
     its index): :func:`rotation_matrix` for stacks."""
-    try:
-        A = np.asarray(value)
-    except Exception as exc:  # ragged lists and the like
-        raise TypeError(f"{name} must be a (..., 3, 3) array of numbers") from exc
-    if A.dtype.kind not in "fiu":  # bool, complex (its imaginary part dropped), object, str
-        raise TypeError(f"{name} must be a (..., 3, 3) array of numbers, got dtype {A.dtype}")
-    if A.shape[-2:] != (3, 3):
-        raise ValueError(f"{name} must be (..., 3, 3), got shape {A.shape}")
-    A = np.asarray(A, dtype=np.float64)
-    with np.errstate(invalid="ignore", over="ignore"):  # NaN and huge entries fail below
+    A = _float64_matrix(value, name, 3, stack=True)
+    with np.errstate(over="ignore", invalid="ignore"):  # huge entries fail below
         off = np.abs(np.swapaxes(A, -1, -2) @ A - np.eye(3)).max(axis=(-2, -1), initial=0.0)
-    good = np.isfinite(A).all(axis=(-2, -1)) & (off <= atol)
+    good = off <= atol
     good &= np.linalg.det(np.where(good[..., None, None], A, np.eye(3))) > 0.0
     if not good.all():
         where = name if A.ndim == 2 else f"{name}[{', '.join(map(str, np.argwhere(~good)[0]))}]"
@@ -283,15 +275,17 @@ def rigid_pose(
     return T
 
 
-def _float64_matrix(value: object, name: str, n: int) -> np.ndarray:
+def _float64_matrix(value: object, name: str, n: int, stack: bool = False) -> np.ndarray:
+    """``value`` as a finite float64 ``(n, n)`` matrix (``stack``: a ``(..., n, n)`` stack)."""
+    what = f"a (..., {n}, {n}) array" if stack else f"a {n}x{n} matrix"
     try:
         arr = np.asarray(value)
     except Exception as exc:  # ragged lists and the like
-        raise TypeError(f"{name} must be a {n}x{n} matrix of numbers") from exc
+        raise TypeError(f"{name} must be {what} of numbers") from exc
     if arr.dtype.kind not in "fiu":  # bool, complex (its imaginary part dropped), object, str
-        raise TypeError(f"{name} must be a {n}x{n} matrix of numbers, got dtype {arr.dtype}")
-    if arr.shape != (n, n):
-        raise ValueError(f"{name} must be a {n}x{n} matrix, got shape {arr.shape}")
+        raise TypeError(f"{name} must be {what} of numbers, got dtype {arr.dtype}")
+    if (arr.shape[-2:] if stack else arr.shape) != (n, n):
+        raise ValueError(f"{name} must be {what}, got shape {arr.shape}")
     arr = np.asarray(arr, dtype=np.float64)
     if not np.all(np.isfinite(arr)):
         raise ValueError(f"{name} must be finite (it holds NaN or Inf)")
