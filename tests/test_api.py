@@ -164,12 +164,15 @@ def test_docstring_examples_run():
 
 
 def test_cli_version_and_config():
-    out = subprocess.run(
-        [sys.executable, "-m", "surfelcore", "--version"],
-        capture_output=True,
-        text=True,
-        check=True,
-    ).stdout
+    # python -m surfelcore.cli is the same command line ("is a package and cannot be directly
+    # executed" before it had a __main__).
+    out, again = (
+        subprocess.run(
+            [sys.executable, "-m", module, "--version"], capture_output=True, text=True, check=True
+        ).stdout
+        for module in ("surfelcore", "surfelcore.cli")
+    )
+    assert again == out
     assert (
         f"surfelcore {_pyproject_version()}" in out
         and "OpenMP: on" in out
@@ -186,15 +189,6 @@ def test_cli_version_and_config():
     assert defaults["register"]["search_starts"] == REGISTER_DEFAULTS.search_starts
     info = surfelcore.build_info()
     assert info["openmp"] > 0 and info["max_threads"] >= 1
-    # python -m surfelcore.cli is the same command line ("is a package and cannot be directly
-    # executed" before it had a __main__).
-    again = subprocess.run(
-        [sys.executable, "-m", "surfelcore.cli", "--version"],
-        capture_output=True,
-        text=True,
-        check=True,
-    ).stdout
-    assert again == out
 
 
 @pytest.mark.slow
