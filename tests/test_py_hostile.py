@@ -909,3 +909,126 @@ def test_a_depth_scale_that_overflows_every_pixel_says_so():
         surfelcore.make_surfels_from_depth(np.full((48, 64), 1e200), _K, depth_scale=1e200)
     with pytest.raises(ValueError, match="depth has no valid"):
         surfelcore.make_surfels_from_depth(np.full((48, 64), -1.0), _K)
+
+
+# --- the second sweep: nn, sim, data, train, eval ---------------------------------------------
+
+
+def test_bounded_sizes_and_tries():
+    """num_surfels=10**9 asked for 7 GiB at once; max_tries=10**6 with an overlap never reached
+    ran for days (and np.int64(3) was refused); range noise of 1e300 put inf into the scan."""
+    from surfelcore.data import Pair, SurfelPairDataset
+    from surfelcore.sim import VLP16, make_pair
+
+    rng = np.random.default_rng(0)
+    pair = Pair("x", rng.uniform(-10, 10, (300, 4)), rng.uniform(-10, 10, (300, 4)), np.eye(4))
+    with pytest.raises(ValueError, match="num_surfels must be at most"):
+        SurfelPairDataset([pair], num_surfels=10**9)
+    coarse = VLP16.replace(azimuth_step_deg=4.0)
+    with pytest.raises(ValueError, match="max_tries must be at most 1000"):
+        make_pair(0, coarse, min_overlap=1.0, max_tries=10**6)
+    assert len(make_pair(0, coarse, max_tries=np.int64(2))) > 0
+    with pytest.raises(ValueError, match="range_noise_std .* must not exceed max_range"):
+        make_pair(0, coarse, range_noise_std=1e300)
+
+
+def test_strings_are_not_split_into_angles_or_levels():
+    """Sensor elevations "123" read as 1, 2 and 3 degrees; levels ["51"] as (5, 1)."""
+    from surfelcore.data import Pair, PerturbedPairs
+    from surfelcore.sim import Sensor
+
+    with pytest.raises(TypeError, match="elevations_deg must be a sequence"):
+        Sensor("x", "123", 1.0, 100.0)
+    pair = Pair("x", np.ones((30, 4)), np.ones((30, 4)), np.eye(4))
+    for levels in (["51"], "51"):
+        with pytest.raises(TypeError, match="levels must be a sequence"):
+            PerturbedPairs([pair], levels=levels)
+    assert PerturbedPairs([pair], levels=((5, 1) for _ in range(1))).levels == ((5.0, 1.0),)
+
+
+def test_network_entries_refuse_what_gave_nan_or_broadcast():
+    """1e19 m coordinates gave a NaN pose; integer points a truncated non-rotation; batches of
+    1 and 2 were broadcast together."""
+    import torch
+
+    from surfelcore.nn import SurfelBatch, correspondence_labels, weighted_procrustes
+
+    far = torch.full((1, 8, 3), 1e19)
+    normals = torch.nn.functional.normalize(torch.ones(1, 8, 3), dim=-1)
+    with pytest.raises(ValueError, match="source.positions must lie within 1e\\+17 m"):
+        SurfelBatch(far, normals, torch.ones(1, 8)).check("source")
+    corners = torch.tensor([[[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1]]])
+    with pytest.raises(TypeError, match="must be floating"):
+        weighted_procrustes(corners, corners, torch.ones(1, 4))
+    with pytest.raises(ValueError, match="weighted_procrustes: source and target must be"):
+        weighted_procrustes(torch.randn(2, 5, 3), torch.randn(1, 5, 3), torch.ones(2, 5))
+    with pytest.raises(ValueError, match="correspondence_labels: target must have shape"):
+        correspondence_labels(
+            torch.randn(2, 5, 3),
+            torch.randn(1, 6, 3),
+            torch.eye(4)[None],
+            torch.ones(1),
+            torch.ones(1),
+        )
+
+
+def test_checkpoints_that_could_not_load_are_neither_written_nor_resumed(tmp_path):
+    """save_model wrote NaN weights load_model then refused; a corrupt resume checkpoint raised
+    torch's unpickling error, which named no file and advised weights_only=False."""
+    import torch
+
+    from surfelcore.nn import SurfelRegNet, save_model
+    from surfelcore.train import TrainConfig, train
+
+    net = SurfelRegNet()
+    with torch.no_grad():
+        next(net.parameters()).fill_(float("nan"))
+    with pytest.raises(ValueError, match="holds NaN or Inf: not saved"):
+        save_model(net, tmp_path / "nan.pt")
+    assert not (tmp_path / "nan.pt").exists()
+    (tmp_path / "run").mkdir()
+    (tmp_path / "run" / "checkpoint.pt").write_bytes(np.random.default_rng(0).bytes(500))
+    config = TrainConfig(out_dir=str(tmp_path / "run"), steps=1, train_pairs=1, val_pairs=1)
+    with pytest.raises(ValueError, match=r"checkpoint.pt is not a checkpoint this trainer wrote"):
+        train(config, progress=False)
+
+
+def test_kitti_helpers_name_their_file_and_check_their_input(tmp_path):
+    from surfelcore.data import refine_pose_icp
+    from surfelcore.data._kitti import read_kitti_calib, read_kitti_poses
+
+    poses, calib = tmp_path / "00.txt", tmp_path / "calib.txt"
+    poses.write_text("1 0 0 0 0 1 0 0 0 0 1 0\n1 0 0\n")
+    calib.write_text("Tr: a b c\n")
+    with pytest.raises(ValueError, match="00.txt is not a KITTI pose file"):
+        read_kitti_poses(poses)
+    with pytest.raises(ValueError, match="calib.txt: the Tr line must hold 12 numbers"):
+        read_kitti_calib(calib)
+    cloud = np.random.default_rng(0).uniform(-10, 10, (200, 4))
+    for args, kwargs, match in (
+        ((np.full((100, 4), np.nan), cloud, np.eye(4)), {}, "source must be finite"),
+        ((cloud, cloud, 2 * np.eye(4)), {}, "T_init must be a rigid pose"),
+        ((cloud, cloud, np.eye(4)), {"iterations": -5}, "iterations must be at least 1"),
+        ((cloud, cloud, np.eye(4)), {"voxel_size": 0.0}, "voxel_size must be positive"),
+    ):
+        with pytest.raises(ValueError, match=match):
+            refine_pose_icp(*args, **kwargs)
+
+
+def test_a_bin_file_with_a_partial_row_is_refused(tmp_path):
+    """np.fromfile drops a trailing partial float: 35 bytes read as two rows."""
+    import surfelcore
+
+    path = tmp_path / "scan.bin"
+    path.write_bytes(bytes(35))
+    with pytest.raises(ValueError, match="not a multiple of 16 bytes"):
+        surfelcore.read_points(path)
+
+
+def test_plot_registration_writes_the_path_it_returns(tmp_path):
+    """Without a suffix matplotlib wrote "<path>.png" and returned a path that did not exist."""
+    from surfelcore.eval import plot_registration
+
+    cloud = np.random.default_rng(0).uniform(-10, 10, (100, 4))
+    out = plot_registration(cloud, cloud, np.eye(4), tmp_path / "nosuffix")
+    assert out.exists() and out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

@@ -108,12 +108,12 @@ def read_points(path: str | os.PathLike[str]) -> tuple[np.ndarray, np.ndarray | 
     p = _regular_file(path)
     suffix = p.suffix.lower()
     if suffix == ".bin":
-        raw = np.fromfile(p, dtype="<f4")
-        if raw.size % 4:
+        # By bytes: fromfile drops a trailing partial float (35 bytes read as two whole rows).
+        if p.stat().st_size % 16:
             raise ValueError(
                 f"path: {p} is not a KITTI .bin file (size is not a multiple of 16 bytes)"
             )
-        raw = raw.reshape(-1, 4)
+        raw = np.fromfile(p, dtype="<f4").reshape(-1, 4)
         return np.ascontiguousarray(raw[:, :3]), np.ascontiguousarray(raw[:, 3])
     if suffix == ".npy":
         return _read_npy(p)

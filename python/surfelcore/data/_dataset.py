@@ -35,6 +35,10 @@ def _worker_threads(num_threads: int | None) -> int | None:
     return 1 if torch.utils.data.get_worker_info() is not None else None
 
 
+_MAX_SURFELS = 1 << 20
+"""Most surfels a side: ~8 times a KITTI scan's at 0.3 m, ~50 MB of tensors a pair."""
+
+
 class SurfelPairDataset(torch.utils.data.Dataset):
     """Fixed-size surfel pairs (``num_surfels`` each side) and their ground-truth pose.
 
@@ -81,7 +85,8 @@ class SurfelPairDataset(torch.utils.data.Dataset):
         if not hasattr(pairs, "__getitem__") or not hasattr(pairs, "__len__"):
             raise TypeError("pairs must be a sequence of Pair (supporting len() and indexing)")
         self.pairs = pairs
-        self.num_surfels = integer(num_surfels, "num_surfels", 1)
+        # Small clouds are padded cyclically to num_surfels rows: 10**9 asked for 7 GiB at once.
+        self.num_surfels = integer(num_surfels, "num_surfels", 1, _MAX_SURFELS)
         self.voxel_size = None if voxel_size is None else positive_float(voxel_size, "voxel_size")
         self.num_threads = None if num_threads is None else _validated_threads(num_threads)
         self.seed = _validated_seed(seed)

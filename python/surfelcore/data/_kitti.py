@@ -22,7 +22,7 @@ from typing import overload
 
 import numpy as np
 
-from ..surfels._validation import integer, positive_float, rigid_pose
+from ..surfels._validation import _as_numeric_array, integer, positive_float, rigid_pose
 from ._pair import Pair
 from ._paths import default_cache_dir
 
@@ -53,7 +53,10 @@ def read_kitti_poses(path: str | os.PathLike[str]) -> np.ndarray:
     numbers, or a pose that is not rigid (NaN, a scale, a reflection)."""
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", UserWarning)  # numpy's "input contained no data"
-        raw = np.loadtxt(os.fspath(path), dtype=np.float64, ndmin=2)
+        try:
+            raw = np.loadtxt(os.fspath(path), dtype=np.float64, ndmin=2)
+        except (ValueError, UnicodeDecodeError) as exc:  # ragged lines, words, binary files
+            raise ValueError(f"path: {path} is not a KITTI pose file: {exc}") from None
     if raw.size == 0:
         raise ValueError(f"path: {path} holds no pose")
     if raw.shape[1] != 12:
@@ -67,10 +70,17 @@ def read_kitti_poses(path: str | os.PathLike[str]) -> np.ndarray:
 
 def read_kitti_calib(path: str | os.PathLike[str]) -> np.ndarray:
     """Read ``Tr`` (velodyne -> cam0, (4, 4) float64) from a KITTI odometry ``calib.txt``."""
-    for line in Path(path).read_text().splitlines():
+    try:
+        lines = Path(path).read_text().splitlines()
+    except UnicodeDecodeError:
+        raise ValueError(f"path: {path} is not a KITTI calib.txt (not text)") from None
+    for line in lines:
         key, _, values = line.partition(":")
         if key.strip() in ("Tr", "Tr_velo_to_cam", "Tr_velo_cam"):
-            nums = np.array(values.split(), dtype=np.float64)
+            try:
+                nums = np.array(values.split(), dtype=np.float64)
+            except ValueError:
+                raise ValueError(f"path: {path}: the Tr line must hold 12 numbers") from None
             if nums.size != 12:
                 raise ValueError(f"path: {path}: the Tr line must hold 12 numbers, got {nums.size}")
             T = np.eye(4)
@@ -137,10 +147,10 @@ def fcgf_pairs(
 
 
 def _read_bin(path: Path) -> np.ndarray:
-    raw = np.fromfile(path, dtype="<f4")
-    if raw.size % 4:
-        raise ValueError(f"path: {path} is not a KITTI .bin file")
-    return raw.reshape(-1, 4)
+    # By bytes: fromfile drops a trailing partial float, so 35 bytes read as two whole rows.
+    if path.stat().st_size % 16:
+        raise ValueError(f"path: {path} is not a KITTI .bin file (size not a multiple of 16)")
+    return np.fromfile(path, dtype="<f4").reshape(-1, 4)
 
 
 def refine_pose_icp(
@@ -168,6 +178,21 @@ def refine_pose_icp(
     (4, 4) float64
     """
     import open3d as o3d
+
+    # Checked here: NaN or empty clouds came back as T_init unchanged, a scaled T_init scaled,
+    # and Open3D's own errors (with colour codes) named nothing.
+    for name, cloud_points in (("source", source), ("target", target)):
+        xyz = _as_numeric_array(cloud_points, name)
+        if xyz.ndim != 2 or xyz.shape[1] < 3 or len(xyz) < 3:
+            raise ValueError(
+                f"{name} must be an (N, 3+) array of 3 or more points, got {xyz.shape}"
+            )
+        if not np.isfinite(xyz[:, :3]).all():
+            raise ValueError(f"{name} must be finite")
+    T_init = rigid_pose(T_init, "T_init", _KITTI_POSE_TOLERANCE)
+    voxel_size = positive_float(voxel_size, "voxel_size")
+    max_distance = positive_float(max_distance, "max_distance")
+    iterations = integer(iterations, "iterations", 1, 10_000)
 
     def cloud(p: np.ndarray) -> o3d.geometry.PointCloud:
         pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.asarray(p[:, :3], np.float64)))

@@ -83,7 +83,12 @@ class PerturbedPairs(Sequence[Pair]):
     ) -> None:
         self.base = base
         try:
-            self.levels = tuple((float(a), float(t)) for a, t in levels)
+            if isinstance(levels, (str, bytes)):
+                raise TypeError
+            pairs = list(levels)
+            if any(isinstance(v, (str, bytes)) for v in pairs):
+                raise TypeError  # "51" unpacked as the level (5, 1)
+            self.levels = tuple((float(a), float(t)) for a, t in pairs)
         except (TypeError, ValueError):  # (5,) or 5: "not enough values to unpack"
             raise TypeError("levels must be a sequence of (degrees, metres) pairs") from None
         if not self.levels:

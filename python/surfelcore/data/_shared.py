@@ -131,10 +131,10 @@ def load_shared_pair(name: str, root: str | os.PathLike[str] | None = None) -> P
             raise FileNotFoundError(f"shared pair {name!r}: missing {f}")
     clouds = []
     for f in files[:2]:
-        raw = np.fromfile(f, dtype="<f4")
-        if raw.size % 4:  # "cannot reshape array of size 1" named no file
-            raise ValueError(f"{f}: {raw.size * 4} bytes is not a whole number of (x, y, z, i)")
-        clouds.append(raw.reshape(-1, 4))
+        size = f.stat().st_size  # by bytes: fromfile drops a trailing partial float
+        if size % 16:  # "cannot reshape array of size 1" named no file
+            raise ValueError(f"{f}: {size} bytes is not a whole number of (x, y, z, i)")
+        clouds.append(np.fromfile(f, dtype="<f4").reshape(-1, 4))
     src, tgt = clouds
     try:
         pose = np.loadtxt(files[2], comments="#", dtype=np.float64)

@@ -90,6 +90,8 @@ def plot_registration(
         fig.suptitle(title, fontsize="x-large")
     out = Path(path)
     out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=100, bbox_inches="tight", pad_inches=0.1)
+    # format given: matplotlib takes the format from the suffix, and without one wrote
+    # "<path>.png", not the path this returns ("/tmp" became /tmp.png)
+    fig.savefig(out, format="png", dpi=100, bbox_inches="tight", pad_inches=0.1)
     plt.close(fig)
     return out

@@ -107,6 +107,8 @@ def save_model(
     ------
     TypeError
         When ``model`` is not a SurfelRegNet or ``metadata`` is not JSON-serialisable.
+    ValueError
+        When a weight holds NaN or Inf (``load_model`` would refuse the file).
     """
     import torch
 
@@ -126,6 +128,10 @@ def save_model(
     path.parent.mkdir(parents=True, exist_ok=True)
     config = model.config.to_dict()
     state = {k: v.detach().cpu().clone() for k, v in model.state_dict().items()}
+    for name, tensor in state.items():
+        if tensor.is_floating_point() and not bool(torch.isfinite(tensor).all()):
+            # load_model refuses such weights: a diverged run's export could never be read back
+            raise ValueError(f"model's {name} holds NaN or Inf: not saved (it could not load)")
     torch.save(
         {
             "format": CHECKPOINT_FORMAT,

@@ -165,6 +165,19 @@ def weighted_procrustes(
     rotation : (..., 3, 3) Tensor
     translation : (..., 3) Tensor
     """
+    if not (source.is_floating_point() and target.is_floating_point()):
+        # integer points came back as a truncated non-rotation
+        raise TypeError(f"source and target must be floating, got {source.dtype}, {target.dtype}")
+    if (
+        source.shape != target.shape
+        or source.shape[-1:] != (3,)
+        or weights.shape != source.shape[:-1]
+    ):
+        # mismatched batches were broadcast into poses of pairs nobody asked for
+        raise ValueError(
+            f"weighted_procrustes: source and target must be (..., K, 3) and weights (..., K), "
+            f"got {tuple(source.shape)}, {tuple(target.shape)}, {tuple(weights.shape)}"
+        )
     dtype = source.dtype
     p, q, w = source.double(), target.double(), weights.double().clamp_min(0.0)
     total = w.sum(-1, keepdim=True)
@@ -458,6 +471,20 @@ def correspondence_labels(
     ignore : (B, M, N) bool Tensor
         Near misses to leave out of the descriptor loss' denominators.
     """
+    b = source.shape[0] if source.dim() == 3 else -1
+    shapes = {
+        "source": (source, (b, source.shape[1] if source.dim() == 3 else -1, 3)),
+        "target": (target, (b, target.shape[1] if target.dim() == 3 else -1, 3)),
+        "transformation": (transformation, (b, 4, 4)),
+        "positive_radius": (positive_radius, (b,)),
+        "negative_radius": (negative_radius, (b,)),
+    }
+    for name, (value, shape) in shapes.items():  # a batch of 1 was broadcast against 2
+        if tuple(value.shape) != shape or -1 in shape:
+            raise ValueError(
+                f"correspondence_labels: {name} must have shape {shape} (B = source's batch), "
+                f"got {tuple(value.shape)}"
+            )
     T = transformation.to(source.dtype)
     moved = source @ T[:, :3, :3].transpose(1, 2) + T[:, None, :3, 3]
     d = torch.cdist(moved.double(), target.double())

@@ -151,8 +151,18 @@ class SurfelBatch(NamedTuple):
         with torch.no_grad():
             if not all(bool(torch.isfinite(t).all()) for t in self):
                 raise ValueError(f"{name} must be finite (positions, normals, weights)")
+            if bool((pos.abs() > _MAX_COORDINATE).any()):
+                # 1e19 m gave a NaN pose: squared distances overflow float32 beyond ~1.8e19
+                raise ValueError(
+                    f"{name}.positions must lie within {_MAX_COORDINATE:g} m of the origin "
+                    "(subtract an origin near the data first)"
+                )
             if bool((w < 0).any()) or bool((w > 1).any()):
                 raise ValueError(f"{name}.weights must lie in [0, 1] (confidences)")
+
+
+_MAX_COORDINATE = 1e17
+"""Largest coordinate a batch may hold (knn_search's bound: beyond, float32 squares overflow)."""
 
 
 class RegistrationOutput(NamedTuple):

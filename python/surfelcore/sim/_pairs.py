@@ -21,10 +21,14 @@ from typing import Any
 import numpy as np
 from scipy.spatial import cKDTree
 
+from ..surfels._validation import integer
 from ._lidar import _check_pose, cast_scan, interpolate_pose
 from ._mounts import Mount, get_mount, rot_z
 from ._scene import INDOOR_SCENES, Scene, _check_kind, _check_seed, make_scene
 from ._sensors import Sensor, get_sensor
+
+_MAX_TRIES = 1000
+"""Most redraws of a pair's positions (make_pair's max_tries)."""
 
 PAIR_KINDS: tuple[str, ...] = ("sequential", "loop")
 """Pair kinds of :func:`simulate_pair`."""
@@ -307,8 +311,9 @@ def simulate_pair(
         sensor = sensor.replace(**changes)
     if min_overlap is not None and not 0.0 <= float(min_overlap) <= 1.0:
         raise ValueError(f"min_overlap must lie in [0, 1], got {min_overlap!r}")
-    if isinstance(max_tries, bool) or not isinstance(max_tries, int) or max_tries < 1:
-        raise ValueError(f"max_tries must be a positive integer, got {max_tries!r}")
+    # Bounded: each try simulates two scans (1-2 s at HDL-64E density), and an overlap that is
+    # never reached (min_overlap=1.0) with max_tries=10**6 ran for days.
+    max_tries = integer(max_tries, "max_tries", 1, _MAX_TRIES)
     sc = cached_scene(seed, kind_scene)
     traj = sc.trajectory
     best: SimPair | None = None

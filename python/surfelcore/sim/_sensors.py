@@ -70,6 +70,8 @@ class Sensor:
             # numpy's "ufunc 'isfinite' not supported" named nothing; True meant 1 degree
             if isinstance(value, bool) or not isinstance(value, numbers.Real):
                 raise TypeError(f"{f.name} must be a number, got {value!r}")
+        if isinstance(self.elevations_deg, (str, bytes, dict)):  # "123" read as 1, 2, 3 degrees
+            raise TypeError("elevations_deg must be a sequence of angles (degrees)")
         try:
             el = tuple(float(e) for e in self.elevations_deg)
         except (TypeError, ValueError):  # a bare float, strings
@@ -104,6 +106,12 @@ class Sensor:
                 raise ValueError(f"{field} must be non-negative and finite, got {value}")
         if not 0.0 <= self.dropout < 1.0:
             raise ValueError(f"dropout must lie in [0, 1), got {self.dropout}")
+        if self.range_noise_std > self.max_range:
+            # 1e300 put inf into the scan with a RuntimeWarning only
+            raise ValueError(
+                f"range_noise_std ({self.range_noise_std}) must not exceed max_range "
+                f"({self.max_range})"
+            )
 
     @property
     def num_beams(self) -> int:

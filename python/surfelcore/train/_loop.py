@@ -241,6 +241,25 @@ def _initial_weights(name: str, model):  # noqa: ANN001, ANN202 (SurfelRegNet in
     return start
 
 
+def _resume_checkpoint(path: Path) -> dict:
+    """The resume checkpoint a run left in its out_dir, or ValueError naming it (a corrupt file
+    raised torch's unpickling error, which named no file and advised weights_only=False)."""
+    try:
+        ckpt = torch.load(path, map_location="cpu", weights_only=True)
+        missing = {"config", "step", "model", "optimizer"} - set(ckpt)
+        if missing:
+            raise KeyError(f"no {', '.join(sorted(missing))}")
+        json.loads(ckpt["config"])
+        int(ckpt["step"])
+    except Exception as exc:
+        why = exc.args[0] if isinstance(exc, KeyError) and exc.args else type(exc).__name__
+        raise ValueError(
+            f"{path} is not a checkpoint this trainer wrote ({why}); move it away or use a new "
+            "out_dir (resume=False starts over)"
+        ) from None
+    return ckpt
+
+
 def train(config: TrainConfig, *, resume: bool = True, progress: bool = True) -> TrainResult:
     """Train :class:`surfelcore.nn.SurfelRegNet` as ``config`` says; resume from ``out_dir``.
 
@@ -281,7 +300,7 @@ def train(config: TrainConfig, *, resume: bool = True, progress: bool = True) ->
     ckpt_path = out / "checkpoint.pt"
     start = 0
     if resume and ckpt_path.is_file():
-        ckpt = torch.load(ckpt_path, map_location="cpu", weights_only=True)
+        ckpt = _resume_checkpoint(ckpt_path)
         if json.loads(ckpt["config"]).get("model") != config.to_dict()["model"]:
             raise ValueError(f"{ckpt_path} holds another model config; use a new out_dir")
         model.load_state_dict(ckpt["model"])
