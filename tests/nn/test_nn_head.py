@@ -299,3 +299,26 @@ def test_whole_model_pose_follows_translations(dtype):
     atol = 1e-4 if dtype == torch.float32 else 1e-9
     torch.testing.assert_close(moved, shift @ ref, atol=atol, rtol=0)
     assert torch.isfinite(pose_src).all()
+
+
+def test_forward_checks_top_k_and_rotation_index():
+    """-1 decoded as cell 59 silently, 60 was an IndexError, 2.7 truncated to 2; top_k=0 became
+    1 in one head and 2.5 a torch error in the other."""
+    net = SurfelRegNet(small_config()).eval()
+    (ps, ns, ws), (pt, nt, wt) = pair_batch(torch.float32)
+    src = to_batch(ps[None], ns[None], ws[None], torch.float32)
+    tgt = to_batch(pt[None], nt[None], wt[None], torch.float32)
+    cases = [
+        ({"rotation_index": torch.tensor([-1])}, ValueError, r"\[0, 60\)"),
+        ({"rotation_index": torch.tensor([60])}, ValueError, r"\[0, 60\)"),
+        ({"rotation_index": torch.tensor([2.7])}, TypeError, "integer Tensor"),
+        ({"rotation_index": [3]}, TypeError, "rotation_index must be"),
+        ({"top_k": 0}, ValueError, "top_k must be at least 1"),
+        ({"top_k": 2.5}, TypeError, "top_k must be an integer"),
+    ]
+    with torch.no_grad():
+        for kwargs, error, match in cases:
+            with pytest.raises(error, match=match):
+                net(src, tgt, **kwargs)
+        forced = net(src, tgt, rotation_index=torch.tensor([59]))
+    assert int(forced.rotation_index[0, 0]) == 59

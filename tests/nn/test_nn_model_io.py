@@ -115,13 +115,15 @@ def test_save_rejects_bad_arguments(tmp_path):
 
 
 def test_weights_with_nan_are_refused_when_loaded(tmp_path):
-    """A diverged run's weights loaded, and predict returned NaN poses."""
-    net = small_net()
-    with torch.no_grad():
-        next(net.parameters()).fill_(float("nan"))
-    path = save_model(net, tmp_path / "diverged.pt")  # with its own, matching sidecar
+    """A diverged run's weights loaded, and predict returned NaN poses. save_model refuses to
+    write them now; a file written some other way is still refused on load."""
+    path = save_model(small_net(), tmp_path / "diverged.pt")
+    ckpt = torch.load(path, weights_only=True)
+    next(iter(ckpt["state_dict"].values())).fill_(float("nan"))
+    torch.save(ckpt, path)
+    path.with_suffix(".json").unlink()  # its digest no longer matches; verify=False reads the .pt
     with pytest.raises(ValueError, match="weights hold NaN or Inf"):
-        load_model(path)
+        load_model(path, verify=False)
 
 
 def test_save_keeps_dotted_names(tmp_path):

@@ -161,6 +161,18 @@ class SurfelBatch(NamedTuple):
                 raise ValueError(f"{name}.weights must lie in [0, 1] (confidences)")
 
 
+def _group_indices(value: object) -> Tensor:
+    """``rotation_index`` as int64 cells in [0, 60), or TypeError / ValueError naming it: -1
+    decoded as cell 59 silently, 60 was an IndexError, 2.7 was truncated to 2."""
+    if not isinstance(value, Tensor):
+        raise TypeError(f"rotation_index must be an int64 Tensor, got {type(value).__name__}")
+    if value.is_floating_point() or value.is_complex() or value.dtype == torch.bool:
+        raise TypeError(f"rotation_index must be an integer Tensor, got {value.dtype}")
+    if value.numel() and (bool((value < 0).any()) or bool((value >= 60).any())):
+        raise ValueError("rotation_index must hold group cells in [0, 60) (the icosahedral group)")
+    return value.long()
+
+
 _MAX_COORDINATE = 1e17
 """Largest coordinate a batch may hold (knn_search's bound: beyond, float32 squares overflow)."""
 
@@ -496,9 +508,13 @@ class SurfelRegNet(nn.Module):
         -------
         RegistrationOutput
         """
+        # predict's check: 0 became 1 and 3.9 became 3 here, 2.5 a torch error from topk
+        top_k = integer(top_k, "top_k", 1, 2**63 - 1)
         if self.config.head == "correspondence":
             # rotation_index (forced group cells) has no meaning for local matching.
             return self._correspondence_output(self.correspond(source, target), top_k)
+        if rotation_index is not None:
+            rotation_index = _group_indices(rotation_index)
         source, target = self._checked_pair(source, target)
         frame = self.frame(source, target)
         f_src, f_tgt = self.encode(source, target, frame)
