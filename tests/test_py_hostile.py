@@ -1032,3 +1032,33 @@ def test_plot_registration_writes_the_path_it_returns(tmp_path):
     cloud = np.random.default_rng(0).uniform(-10, 10, (100, 4))
     out = plot_registration(cloud, cloud, np.eye(4), tmp_path / "nosuffix")
     assert out.exists() and out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_devices_sigmas_indices_and_unwritable_paths_are_named(tmp_path):
+    """device="cuda" on a CPU build was torch's AssertionError, sigma=0 gave NaN targets,
+    perturbation(-1) NumPy's seed error, an unwritable path torch's "[enforce fail ...]"."""
+    import torch
+
+    import surfelcore
+    from surfelcore.data import Pair, PerturbedPairs
+    from surfelcore.nn import (
+        SurfelBatch,
+        SurfelRegNet,
+        group_tables,
+        save_model,
+        soft_rotation_targets,
+    )
+
+    s = surfelcore.make_surfels(np.random.default_rng(0).uniform(-10, 10, (3000, 3)))
+    with pytest.raises(ValueError, match="device 'foo' is not a device torch can use"):
+        SurfelBatch.from_surfels(s, num_points=256, device="foo")
+    group = torch.tensor(group_tables().rotations)
+    with pytest.raises(ValueError, match="sigma must be a positive number"):
+        soft_rotation_targets(torch.eye(3, dtype=torch.float64)[None], group, 0.0)
+    pair = Pair("x", np.ones((30, 4)), np.ones((30, 4)), np.eye(4))
+    with pytest.raises(ValueError, match="index must be at least 0"):
+        PerturbedPairs([pair]).perturbation(-1)
+    blocker = tmp_path / "file"
+    blocker.write_text("")
+    with pytest.raises(OSError, match="path: cannot create the folder of"):
+        save_model(SurfelRegNet(), blocker / "model.pt")

@@ -11,7 +11,7 @@ import numpy as np
 
 from ..geometry import axis_angle_matrix, invert_pose, transform_points
 from ..surfels._validation import angle_deg as checked_angle
-from ..surfels._validation import number_in
+from ..surfels._validation import integer, number_in
 from ._pair import Pair
 
 PERTURBATION_LEVELS: tuple[tuple[float, float], ...] = (
@@ -111,6 +111,7 @@ class PerturbedPairs(Sequence[Pair]):
 
     def perturbation(self, index: int) -> np.ndarray:
         """The (4, 4) extra pose applied to the source of item ``index``."""
+        index = integer(index, "index", 0, len(self) - 1)  # -1 was NumPy's seed error
         b, k = divmod(index, len(self.levels))
         rng = np.random.default_rng(np.random.SeedSequence([self.seed, b, k, 0x9E27]))
         return random_perturbation(*self.levels[k], rng)

@@ -125,24 +125,28 @@ def save_model(
     except (TypeError, ValueError) as exc:
         raise TypeError(f"metadata must be JSON-serialisable: {exc}") from None
     path = _weights_path(_as_path(path, "path"))
-    path.parent.mkdir(parents=True, exist_ok=True)
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:  # a parent that is a file said FileExistsError with no context
+        raise OSError(f"path: cannot create the folder of {path}: {exc}") from None
     config = model.config.to_dict()
     state = {k: v.detach().cpu().clone() for k, v in model.state_dict().items()}
     for name, tensor in state.items():
         if tensor.is_floating_point() and not bool(torch.isfinite(tensor).all()):
             # load_model refuses such weights: a diverged run's export could never be read back
             raise ValueError(f"model's {name} holds NaN or Inf: not saved (it could not load)")
-    torch.save(
-        {
-            "format": CHECKPOINT_FORMAT,
-            "format_version": FORMAT_VERSION,
-            "config": config,
-            "config_digest": model.config.digest(),
-            "state_dict": state,
-            "metadata": metadata,
-        },
-        path,
-    )
+    checkpoint = {
+        "format": CHECKPOINT_FORMAT,
+        "format_version": FORMAT_VERSION,
+        "config": config,
+        "config_digest": model.config.digest(),
+        "state_dict": state,
+        "metadata": metadata,
+    }
+    try:
+        torch.save(checkpoint, path)
+    except (OSError, RuntimeError) as exc:  # torch's "[enforce fail ...] open file failed"
+        raise OSError(f"path: cannot write {path}: {str(exc).splitlines()[0]}") from None
     info = {
         "format": CHECKPOINT_FORMAT,
         "format_version": FORMAT_VERSION,
@@ -207,24 +211,24 @@ def _check_sidecar(path: Path, ckpt: dict[str, Any], verify: bool) -> None:
         raise ValueError(f"{side} describes a different architecture than {path}")
 
 
-def _device(map_location: object) -> Any:
-    """``map_location`` as a torch.device that exists here, or ValueError/TypeError naming it."""
+def _device(map_location: object, name: str = "map_location") -> Any:
+    """``map_location`` as a torch.device that exists here, or ValueError/TypeError naming it
+    (``name``: the argument it came as)."""
     import torch
 
     if isinstance(map_location, bool) or not isinstance(map_location, (str, torch.device)):
         raise TypeError(
-            f"map_location must be a device string or torch.device, got "
-            f"{type(map_location).__name__}"
+            f"{name} must be a device string or torch.device, got {type(map_location).__name__}"
         )
     try:
         device = torch.device(map_location)
         torch.empty(0, device=device)  # "cuda" without a GPU, "cuda:7" with one...
     except (RuntimeError, AssertionError, ValueError) as exc:
         raise ValueError(
-            f"map_location {map_location!r} is not a device torch can use here: {exc}"
+            f"{name} {map_location!r} is not a device torch can use here: {exc}"
         ) from None
     if device.type == "meta":
-        raise ValueError("map_location 'meta' holds no weights; use 'cpu' or a GPU")
+        raise ValueError(f"{name} 'meta' holds no data; use 'cpu' or a GPU")
     return device
 
 

@@ -25,6 +25,7 @@ source by ``G_h`` gives ``(R G_h^T, t)``, rotating the target gives ``(G_h R, G_
 from __future__ import annotations
 
 import math
+import numbers
 import time
 from typing import NamedTuple
 
@@ -437,6 +438,8 @@ def soft_rotation_targets(rotation: Tensor, group_rotations: Tensor, sigma: floa
     -------
     (..., 60) Tensor, rows summing to 1
     """
+    if isinstance(sigma, bool) or not isinstance(sigma, numbers.Real) or not sigma > 0:
+        raise ValueError(f"sigma must be a positive number of radians, got {sigma!r}")  # 0: NaN
     tr = torch.einsum("gij,...ij->...g", group_rotations.to(rotation.dtype), rotation)
     theta = torch.arccos(((tr - 1.0) / 2.0).clamp(-1.0, 1.0))
     return torch.softmax(-(theta / sigma).square(), dim=-1)

@@ -102,6 +102,10 @@ class SurfelBatch(NamedTuple):
         """
         if not (isinstance(dtype, torch.dtype) and dtype.is_floating_point):  # int64 truncated
             raise TypeError(f"dtype must be a floating torch.dtype, got {dtype!r}")
+        if device is not None:  # "cuda" on a CPU build was torch's AssertionError
+            from ._checkpoint import _device
+
+            device = _device(device, "device")
         if isinstance(surfels, Surfels):
             items = [surfels]
         elif isinstance(surfels, Sequence) and all(isinstance(s, Surfels) for s in surfels):
