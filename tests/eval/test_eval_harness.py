@@ -311,3 +311,21 @@ def test_ablation_methods_register_the_hdl32_pair(name):
     pair = load_shared_pair("hdl32")
     T = make_method(name, "outdoor", num_threads=2)(pair.source, pair.target)
     assert is_success(*registration_errors(T, pair.T), 5.0, 0.6)
+
+
+def test_f1_is_scored_on_the_finite_rows_of_a_scan(small_motion):
+    """A scan with NaN rows (an organized cloud's no-returns) stopped the whole run with
+    fpfh_correspondences' "source must be finite", naming no pair."""
+    source = small_motion.source.copy()
+    source[::50, :3] = np.nan
+    pair = Pair("with_nan_rows", source, small_motion.target, small_motion.T)
+
+    def oracle(source_points, target_points):
+        return small_motion.T
+
+    res = evaluate([pair], {"oracle": oracle}, progress=False, warmup=False, settle_s=0)
+    (record,) = res.records
+    assert record["success"] and record["f1"] is not None and record["f1"] > 0.5
+    empty = Pair("all_nan", np.full_like(source, np.nan), small_motion.target, small_motion.T)
+    with pytest.raises(ValueError, match="pair 'all_nan': source must be a non-empty"):
+        evaluate([empty], {"oracle": oracle}, progress=False, warmup=False, settle_s=0)

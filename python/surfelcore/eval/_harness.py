@@ -82,6 +82,16 @@ def _describe(exc: BaseException) -> str:
     return f"{type(exc).__name__}: {exc}".strip()
 
 
+def _finite_rows(points: np.ndarray) -> np.ndarray:
+    """The rows of ``points`` whose x, y and z are finite (all of them, uncopied, when none is
+    NaN or Inf)."""
+    xyz = np.asarray(points)
+    if xyz.ndim != 2 or xyz.shape[1] < 3 or xyz.dtype.kind not in "fiu":
+        return xyz  # fpfh_correspondences names what is wrong
+    finite = np.isfinite(xyz[:, :3]).all(axis=1)
+    return xyz if finite.all() else xyz[finite]
+
+
 def evaluate(
     pairs: Iterable[Any],
     methods: Sequence[MethodSpec] | Mapping[str, MethodSpec],
@@ -173,9 +183,15 @@ def evaluate(
             corr = None
             if compute_f1:
                 try:
-                    corr = fpfh_correspondences(pair.source, pair.target, F1_VOXEL[profile])
+                    # On the finite rows, as make_surfels reads a scan (an organized cloud
+                    # marks no-returns NaN): they stopped the whole run, naming no pair.
+                    corr = fpfh_correspondences(
+                        _finite_rows(pair.source), _finite_rows(pair.target), F1_VOXEL[profile]
+                    )
                 except ImportError:
                     corr = None
+                except ValueError as exc:
+                    raise ValueError(f"pair {pair.name!r}: {exc}") from None
             for name, spec in specs.items():
                 key = (name, profile)
                 if key not in instances:
