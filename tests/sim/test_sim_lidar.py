@@ -305,3 +305,25 @@ def test_a_sweep_cannot_outrun_the_path():
         simulate_pair(0, coarse, scene="hall", min_distance=2.0, speed=1.0, rate_hz=1e-300)
     pair = simulate_pair(0, coarse, scene="hall", min_distance=2.0, speed=10.0)
     assert pair.meta["distance"] >= 2.0 - 0.5  # the sweep's middle, within its travel
+
+
+def test_cast_scan_and_mount_arguments_are_checked_naming_them(scene):
+    """noise="no" read as True; blocked_sector_deg=30.0 or (1, 2, 3) and Mount(height_range=1.5)
+    raised Python's unpacking errors, Mount(pitch_deg="30") numpy's, all naming nothing."""
+    from surfelcore.sim import Mount
+
+    pose = scene.trajectory.pose(40.0, COARSE64.mount_height)
+    cases = [
+        ({"noise": "no"}, TypeError, "noise"),
+        ({"blocked_sector_deg": 30.0}, TypeError, "blocked_sector_deg"),
+        ({"blocked_sector_deg": (1, 2, 3)}, TypeError, "blocked_sector_deg"),
+        ({"blocked_sector_deg": (0.0, 400.0)}, ValueError, "blocked_sector_deg"),
+    ]
+    for kwargs, error, match in cases:
+        with pytest.raises(error, match=match):
+            cast_scan(scene, pose, COARSE64, seed=0, **kwargs)
+    with pytest.raises(TypeError, match="height_range must be"):
+        Mount("m", height_range=1.5)
+    with pytest.raises(TypeError, match="pitch_deg must be a number"):
+        Mount("m", pitch_deg="30")
+    assert Mount("m", height_range=(1.0, 2.0)).height_range == (1.0, 2.0)

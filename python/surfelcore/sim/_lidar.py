@@ -7,7 +7,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..surfels._validation import rigid_pose
+from ..surfels._validation import boolean, rigid_pose
 from ._scene import MATERIALS, Material, Scene
 from ._sensors import Sensor, get_sensor
 
@@ -128,6 +128,20 @@ def _check_pose(pose: np.ndarray, name: str = "pose") -> np.ndarray:
     return rigid_pose(pose, name, 1e-6)
 
 
+def _sector(value: object) -> tuple[float, float]:
+    """``blocked_sector_deg`` as (centre, width in [0, 360]) degrees, or an error naming it."""
+    message = f"blocked_sector_deg must be (centre, width in [0, 360]) degrees, got {value!r}"
+    if isinstance(value, (str, bytes)):
+        raise TypeError(message)
+    try:
+        centre, width = (float(v) for v in value)  # type: ignore[union-attr]
+    except (TypeError, ValueError):  # 30.0, (1, 2, 3), ("a", "b")
+        raise TypeError(message) from None
+    if not (np.isfinite(centre) and np.isfinite(width) and 0.0 <= width <= 360.0):
+        raise ValueError(message)
+    return centre, width
+
+
 def cast_scan(
     scene: Scene,
     pose: np.ndarray,
@@ -186,6 +200,9 @@ def cast_scan(
     sensor = get_sensor(sensor)
     if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
         raise ValueError(f"seed must be a non-negative integer, got {seed!r}")
+    noise = boolean(noise, "noise")  # "no" read as True
+    if blocked_sector_deg is not None:  # before the cast: its errors named nothing
+        centre, width = _sector(blocked_sector_deg)
     rng = np.random.default_rng(np.random.SeedSequence([int(seed), 0x11DA5]))
     phase = float(rng.uniform(0.0, sensor.azimuth_step_deg))
     d_sensor = sensor.ray_directions(phase)
@@ -210,11 +227,6 @@ def cast_scan(
     dist, face = scene.cast(origin, d_world)
     hit = (face >= 0) & (dist >= sensor.min_range) & (dist <= sensor.max_range)
     if blocked_sector_deg is not None:
-        centre, width = (float(v) for v in blocked_sector_deg)
-        if not (np.isfinite(centre) and np.isfinite(width) and 0.0 <= width <= 360.0):
-            raise ValueError(
-                f"blocked_sector_deg must be (centre, width in [0, 360]), got {blocked_sector_deg}"
-            )
         az = np.degrees(np.arctan2(d_sensor[:, 1], d_sensor[:, 0]))
         hit &= np.abs((az - centre + 180.0) % 360.0 - 180.0) > width / 2
     idx = np.nonzero(hit)[0]

@@ -13,6 +13,7 @@ the ground, positive roll turns its y axis up.
 from __future__ import annotations
 
 import dataclasses
+import numbers
 from dataclasses import dataclass
 
 import numpy as np
@@ -84,6 +85,13 @@ class Mount:
     occluded_deg: float = 0.0
 
     def __post_init__(self) -> None:
+        for f in dataclasses.fields(self):
+            v = getattr(self, f.name)
+            if f.name in ("name", "height_range") or (f.name == "height" and v is None):
+                continue
+            # pitch_deg="30" was numpy's "ufunc 'isfinite' not supported"
+            if isinstance(v, bool) or not isinstance(v, numbers.Real):
+                raise TypeError(f"{f.name} must be a number, got {v!r}")
         for f in ("roll_deg", "pitch_deg", "yaw_deg"):
             v = getattr(self, f)
             if not np.isfinite(v) or abs(v) > 180.0:
@@ -95,7 +103,14 @@ class Mount:
         if self.height is not None and not (np.isfinite(self.height) and self.height > 0):
             raise ValueError(f"height must be positive, got {self.height}")
         if self.height_range is not None:
-            lo, hi = (float(v) for v in self.height_range)
+            try:
+                if isinstance(self.height_range, (str, bytes)):
+                    raise TypeError
+                lo, hi = (float(v) for v in self.height_range)
+            except (TypeError, ValueError):  # 1.5 was "'float' object is not iterable"
+                raise TypeError(
+                    f"height_range must be (lo, hi) metres, got {self.height_range!r}"
+                ) from None
             if not (np.isfinite(lo) and np.isfinite(hi) and 0 < lo <= hi):
                 raise ValueError(f"height_range must be 0 < lo <= hi, got {self.height_range}")
             object.__setattr__(self, "height_range", (lo, hi))
