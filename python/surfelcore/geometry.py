@@ -50,7 +50,11 @@ def rotation_angle_deg(R: object) -> float | np.ndarray:
     ``arccos`` of the trace loses precision (1e-8 rad of noise in the trace is 0.01 degrees
     at a small angle). ``R`` must be rotations (:data:`ROTATION_ATOL`).
     """
-    A = rotation_stack(R, "R", ROTATION_ATOL)
+    return _angle_deg(rotation_stack(R, "R", ROTATION_ATOL))
+
+
+def _angle_deg(A: np.ndarray) -> float | np.ndarray:
+    """:func:`rotation_angle_deg` of a float64 stack already checked to be rotations."""
     vee = np.stack(
         [A[..., 2, 1] - A[..., 1, 2], A[..., 0, 2] - A[..., 2, 0], A[..., 1, 0] - A[..., 0, 1]],
         axis=-1,
@@ -66,7 +70,7 @@ def rotation_error_deg(R_est: object, R_gt: object) -> float | np.ndarray:
     Both must be rotations (:data:`ROTATION_ATOL`)."""
     Re = rotation_stack(R_est, "R_est", ROTATION_ATOL)
     Rg = rotation_stack(R_gt, "R_gt", ROTATION_ATOL)
-    return rotation_angle_deg(np.swapaxes(Re, -1, -2) @ Rg)
+    return _angle_deg(np.swapaxes(Re, -1, -2) @ Rg)  # a product of checked rotations is one
 
 
 def axis_angle_matrix(axis: object, angle_deg: float) -> np.ndarray:

@@ -57,7 +57,7 @@ def rotation_error_deg(R_est: np.ndarray, R_gt: np.ndarray) -> float:
     """Angle of ``R_est^T R_gt`` in degrees, in [0, 180] (see :mod:`surfelcore.geometry`)."""
     Re = rotation_matrix(R_est, "R_est", RIGID_ATOL)
     Rg = rotation_matrix(R_gt, "R_gt", RIGID_ATOL)
-    return float(geometry.rotation_error_deg(Re, Rg))
+    return float(geometry._angle_deg(Re.T @ Rg))  # checked here: geometry's check would repeat
 
 
 def translation_error_m(t_est: np.ndarray, t_gt: np.ndarray) -> float:
@@ -72,7 +72,8 @@ def translation_error_m(t_est: np.ndarray, t_gt: np.ndarray) -> float:
 def registration_errors(T_est: np.ndarray, T_gt: np.ndarray) -> tuple[float, float]:
     """(RE in degrees, TE in metres) of an estimated 4x4 pose against the reference."""
     Te, Tg = rigid_pose(T_est, "T_est", RIGID_ATOL), rigid_pose(T_gt, "T_gt", RIGID_ATOL)
-    return rotation_error_deg(Te[:3, :3], Tg[:3, :3]), translation_error_m(Te[:3, 3], Tg[:3, 3])
+    re = float(geometry._angle_deg(Te[:3, :3].T @ Tg[:3, :3]))  # rotations: rigid_pose checked
+    return re, translation_error_m(Te[:3, 3], Tg[:3, 3])
 
 
 def is_success(re_deg: float, te_m: float, rotation_deg: float, translation_m: float) -> bool:

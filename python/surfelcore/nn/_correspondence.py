@@ -474,16 +474,22 @@ def correspondence_labels(
     ignore : (B, M, N) bool Tensor
         Near misses to leave out of the descriptor loss' denominators.
     """
-    b = source.shape[0] if source.dim() == 3 else -1
-    shapes = {
-        "source": (source, (b, source.shape[1] if source.dim() == 3 else -1, 3)),
-        "target": (target, (b, target.shape[1] if target.dim() == 3 else -1, 3)),
+    # A batch of 1 was broadcast against 2: every input must have source's batch B.
+    if source.dim() != 3 or target.dim() != 3:
+        raise ValueError(
+            f"correspondence_labels: source and target must be (B, M, 3) and (B, N, 3), got "
+            f"{tuple(source.shape)} and {tuple(target.shape)}"
+        )
+    b, m, n = source.shape[0], source.shape[1], target.shape[1]
+    wanted = {
+        "source": (source, (b, m, 3)),
+        "target": (target, (b, n, 3)),
         "transformation": (transformation, (b, 4, 4)),
         "positive_radius": (positive_radius, (b,)),
         "negative_radius": (negative_radius, (b,)),
     }
-    for name, (value, shape) in shapes.items():  # a batch of 1 was broadcast against 2
-        if tuple(value.shape) != shape or -1 in shape:
+    for name, (value, shape) in wanted.items():
+        if tuple(value.shape) != shape:
             raise ValueError(
                 f"correspondence_labels: {name} must have shape {shape} (B = source's batch), "
                 f"got {tuple(value.shape)}"

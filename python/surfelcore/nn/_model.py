@@ -457,7 +457,7 @@ class SurfelRegNet(nn.Module):
 
     def _correspondence_output(self, out: CorrespondenceOutput, top_k: int) -> RegistrationOutput:
         """The head's pose first, then the best-verified other hypotheses, as RegistrationOutput."""
-        k = max(1, min(int(top_k), out.hypothesis_score.shape[1] + 1))
+        k = min(top_k, out.hypothesis_score.shape[1] + 1)  # top_k: checked by both callers
         rest = out.hypothesis_score.topk(k - 1, dim=1).indices if k > 1 else None
         rows = torch.arange(len(rest) if rest is not None else 0, device=out.rotation.device)
         rows = rows[:, None]

@@ -36,10 +36,13 @@ def checked_surfels(value: object, name: str) -> Surfels:
     return value
 
 
-def checked_config(config: object) -> RegisterConfig:
-    """``config`` (``None``: the defaults) if it is a RegisterConfig, else ``TypeError``."""
-    if config is None:
-        return REGISTER_DEFAULTS
+def checked_config(
+    config: object, default: RegisterConfig | None = REGISTER_DEFAULTS
+) -> RegisterConfig:
+    """``config`` if it is a RegisterConfig (``None``: ``default``, when there is one), else
+    ``TypeError``."""
+    if config is None and default is not None:
+        return default
     if not isinstance(config, RegisterConfig):
         raise TypeError(f"config must be a RegisterConfig, got {type(config).__name__}")
     return config

@@ -85,9 +85,7 @@ class PoseVerifier:
     """
 
     def __init__(self, source: Surfels, target: Surfels, config: RegisterConfig) -> None:
-        if config is None:  # checked_config's default is not asked for here
-            raise TypeError("config must be a RegisterConfig, got NoneType")
-        config = checked_config(config)
+        config = checked_config(config, default=None)  # required here
         self.weight = float(config.visibility_weight)
         self._clouds = (checked_surfels(source, "source"), checked_surfels(target, "target"))
         self._config = config

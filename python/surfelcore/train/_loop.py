@@ -241,15 +241,16 @@ def _initial_weights(name: str, model):  # noqa: ANN001, ANN202 (SurfelRegNet in
     return start
 
 
-def _resume_checkpoint(path: Path) -> dict:
-    """The resume checkpoint a run left in its out_dir, or ValueError naming it (a corrupt file
-    raised torch's unpickling error, which named no file and advised weights_only=False)."""
+def _resume_checkpoint(path: Path) -> tuple[dict, dict]:
+    """The resume checkpoint a run left in its out_dir and its parsed config, or ValueError
+    naming it (a corrupt file raised torch's unpickling error, which named no file and advised
+    weights_only=False)."""
     try:
         ckpt = torch.load(path, map_location="cpu", weights_only=True)
         missing = {"config", "step", "model", "optimizer"} - set(ckpt)
         if missing:
             raise KeyError(f"no {', '.join(sorted(missing))}")
-        json.loads(ckpt["config"])
+        saved = json.loads(ckpt["config"])
         int(ckpt["step"])
     except Exception as exc:
         why = exc.args[0] if isinstance(exc, KeyError) and exc.args else type(exc).__name__
@@ -257,7 +258,7 @@ def _resume_checkpoint(path: Path) -> dict:
             f"{path} is not a checkpoint this trainer wrote ({why}); move it away or use a new "
             "out_dir (resume=False starts over)"
         ) from None
-    return ckpt
+    return ckpt, saved
 
 
 def train(config: TrainConfig, *, resume: bool = True, progress: bool = True) -> TrainResult:
@@ -300,8 +301,8 @@ def train(config: TrainConfig, *, resume: bool = True, progress: bool = True) ->
     ckpt_path = out / "checkpoint.pt"
     start = 0
     if resume and ckpt_path.is_file():
-        ckpt = _resume_checkpoint(ckpt_path)
-        if json.loads(ckpt["config"]).get("model") != config.to_dict()["model"]:
+        ckpt, saved = _resume_checkpoint(ckpt_path)
+        if saved.get("model") != config.to_dict()["model"]:
             raise ValueError(f"{ckpt_path} holds another model config; use a new out_dir")
         model.load_state_dict(ckpt["model"])
         optimizer.load_state_dict(ckpt["optimizer"])
