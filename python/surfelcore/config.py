@@ -146,7 +146,13 @@ SEARCH_MODES = ("auto", "never", "fallback", "always")
 """Values of :attr:`RegisterConfig.search`."""
 NETWORK_PRECISIONS = ("auto", "float32", "bfloat16")
 """Values of :attr:`RegisterConfig.network_precision`."""
-_CHOICES = {"search": SEARCH_MODES, "network_precision": NETWORK_PRECISIONS}
+CAMERA_RINGS = ("scan", "sensor")
+"""Values of :attr:`RegisterConfig.cameras`."""
+_CHOICES = {
+    "search": SEARCH_MODES,
+    "network_precision": NETWORK_PRECISIONS,
+    "cameras": CAMERA_RINGS,
+}
 """RegisterConfig's string fields and the values each may take."""
 
 
@@ -193,6 +199,15 @@ class RegisterConfig:
     visibility_margin_ratio: float = 0.02
     """... plus this share of the bin's nearest range nearer than that nearest surfel (a bin
     spans surfaces at several ranges, more of them far away)."""
+    cameras: str = "scan"
+    """Virtual cameras of the radii of raw-point inputs. "scan" (since 0.7.0): the default ring
+    turned onto each scan's own spin axis when its points are not in their sensor frame
+    (``make_surfels(cameras="scan")``), so that the network's input weights do not depend on
+    the frame a scan comes in: rotated by 90 degrees about a horizontal axis, a KITTI scan lost
+    a third of its surfels' weight to the sensor-frame ring. "sensor": ``make_surfels``'
+    default ring in every frame (0.6.8's pipeline, bit for bit). A scan in its sensor frame gets
+    the same radii either way. Chosen at 0.7.0 on the simulated val split with each source
+    rotated before its surfels were made (``benchmarks/val_rotated_inputs.py``)."""
     network_precision: str = "auto"
     """Dtype of the network's anchor-convolution products ("float32", "bfloat16", or "auto":
     bfloat16 where the CPU multiplies it on AMX tiles, ``surfelcore.nn.native_bfloat16()``,

@@ -609,7 +609,8 @@ def register(
 
         def prepare(name: str, value: object) -> tuple[Surfels, SurfelBatch]:
             try:
-                s = as_surfels(value, name, cloud_threads)
+                rings = "scan" if config.cameras == "scan" else None
+                s = as_surfels(value, name, cloud_threads, rings)
             except ValueError:
                 # Too few valid points is a register message (make_surfels would speak of a k
                 # the caller never passed); counted only here, on the way to an error.

@@ -6,7 +6,15 @@ NumPy only: everything here runs in the C++ core (``surfelcore._core``).
 
 from __future__ import annotations
 
-from ._cameras import Camera, front_camera, pinhole_camera, ring_cameras
+from ._cameras import (
+    SPIN_TOLERANCE,
+    Camera,
+    front_camera,
+    pinhole_camera,
+    ring_cameras,
+    scan_camera_arrays,
+    spin_axis,
+)
 from ._make import (
     as_surfels,
     farthest_point_sampling,
@@ -19,6 +27,7 @@ from ._make import (
 from ._surfels import Surfels
 
 __all__ = [
+    "SPIN_TOLERANCE",
     "Camera",
     "Surfels",
     "as_surfels",
@@ -30,5 +39,7 @@ __all__ = [
     "make_surfels_from_depth",
     "pinhole_camera",
     "ring_cameras",
+    "scan_camera_arrays",
+    "spin_axis",
     "voxel_downsample",
 ]

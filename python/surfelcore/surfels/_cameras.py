@@ -73,6 +73,145 @@ def ring_cameras(
     ]
 
 
+# -- the ring of a scan that is not in its sensor frame -----------------------------------
+
+_SPIN_RAYS = 1024
+"""Rays (an even stride through the points) :func:`spin_axis` looks at."""
+_SPIN_QUANTILE = 0.99
+"""The band is the one that holds this share of the rays (1 %: motion blur, stray returns)."""
+SPIN_TOLERANCE = 0.02
+""":func:`scan_cameras` turns the ring only when the frame's z axis needs a band wider by more
+than this (in sin(elevation), about 1.2 degrees at the horizon): the frame is then not the
+sensor's. Over the 120 raw scans of the first 60 simulated val pairs (every sim sensor and
+mount, each in its sensor frame) z needed at most 0.008 more than the best axis found."""
+
+
+def _hemisphere(n: int) -> np.ndarray:
+    """``n`` near-uniform unit vectors with z > 0 (a Fibonacci lattice): axes up to sign."""
+    i = np.arange(n) + 0.5
+    z = i / n
+    phi = math.pi * (1.0 + math.sqrt(5.0)) * i
+    r = np.sqrt(1.0 - z * z)
+    return np.column_stack([r * np.cos(phi), r * np.sin(phi), z])
+
+
+_COARSE_AXES = _hemisphere(192)  # ~9 degrees apart
+_NEIGHBOURS = np.array([(i, j) for i in (-1, 0, 1) for j in (-1, 0, 1)], dtype=np.float64)
+_REFINE_STEPS_DEG = (5.0, 2.5, 1.25, 0.6, 0.3)
+
+
+def _band(axes: np.ndarray, rays: np.ndarray) -> np.ndarray:
+    """|sin(elevation)| that ``_SPIN_QUANTILE`` of the unit ``rays`` stay within, per axis."""
+    k = int(_SPIN_QUANTILE * (len(rays) - 1))
+    # (axes, rays): each axis's row is contiguous for the partition.
+    return np.partition(np.abs(axes @ rays.T), k, axis=1)[:, k]
+
+
+def _unit_rays(points: np.ndarray, origin: np.ndarray) -> np.ndarray:
+    step = max(1, len(points) // _SPIN_RAYS)
+    rays = np.asarray(points[::step, :3], dtype=np.float64) - origin
+    rays = rays[np.isfinite(rays).all(axis=1)]
+    norm = np.linalg.norm(rays, axis=1)
+    keep = norm > 0  # (0, 0, 0) placeholders, the sensor itself
+    return rays[keep] / norm[keep, None]
+
+
+def spin_axis(
+    points: np.ndarray, sensor_origin: Sequence[float] = (0.0, 0.0, 0.0)
+) -> tuple[np.ndarray, float, float]:
+    """The spin axis of a rotating LiDAR's scan, whatever frame its points are in.
+
+    A rotating LiDAR sees every azimuth within its vertical field of view, so its rays fill a
+    band about the plane normal to its spin axis, and about no other axis a band as thin
+    (tilting the axis widens the band on one side for every elevation profile, symmetric or
+    not). The axis is found as the one whose band holds 99 % of the rays with the smallest
+    half-width: a coarse lattice of the hemisphere, then a local search down to 0.3 degrees.
+    It uses the directions alone, so scene content does not pull it (the rays' second moment
+    did, by up to 16 degrees on simulated hand-held scans), and a rotation of the points
+    rotates it (the same rays are looked at). Over the first 60 simulated val pairs (120 scans,
+    every sim sensor and mount) it lay within 0.95 degrees of the true axis for 95 % of them
+    (at most 3.7 degrees), in the sensor frame and under random rotations; ~2 ms a scan.
+
+    Parameters
+    ----------
+    points : (N, 3+) array_like
+    sensor_origin : (3,) float
+        Where the rays start.
+
+    Returns
+    -------
+    axis : (3,) float64
+        Unit vector, sign chosen with z >= 0.
+    band : float
+        Its band's half-width, as the sine of the elevation.
+    z_band : float
+        The band about the frame's own z axis (``band`` when the frame is the sensor's).
+    """
+    rays = _unit_rays(np.asarray(points), np.asarray(sensor_origin, dtype=np.float64))
+    z_axis = np.array([[0.0, 0.0, 1.0]])
+    if len(rays) < 16:  # too few to say: the frame's own axis
+        return z_axis[0], 1.0, 1.0
+    bands = _band(_COARSE_AXES, rays)
+    best = int(np.argmin(bands))
+    axis, width = _COARSE_AXES[best], float(bands[best])
+    for step in _REFINE_STEPS_DEG:
+        u = np.cross(axis, [1.0, 0.0, 0.0] if abs(axis[0]) < 0.9 else [0.0, 1.0, 0.0])
+        u /= np.linalg.norm(u)
+        v = np.cross(axis, u)
+        t = math.tan(math.radians(step))
+        cand = axis + t * (_NEIGHBOURS[:, :1] * u + _NEIGHBOURS[:, 1:] * v)
+        cand /= np.linalg.norm(cand, axis=1)[:, None]
+        bands = _band(cand, rays)
+        j = int(np.argmin(bands))
+        if bands[j] < width:
+            axis, width = cand[j], float(bands[j])
+    z_band = float(_band(z_axis, rays)[0])
+    return (axis if axis[2] >= 0 else -axis), width, z_band
+
+
+def _rotation_from_z(axis: np.ndarray) -> np.ndarray:
+    """The smallest rotation taking +z to the unit ``axis`` (z >= 0)."""
+    c = float(axis[2])
+    k = np.array([-axis[1], axis[0], 0.0])  # z x axis
+    s = float(np.linalg.norm(k))
+    if s < 1e-12:
+        return np.eye(3)
+    k /= s
+    K = np.array([[0.0, -k[2], k[1]], [k[2], 0.0, -k[0]], [-k[1], k[0], 0.0]])
+    return np.eye(3) + s * K + (1.0 - c) * (K @ K)
+
+
+def scan_camera_arrays(
+    points: np.ndarray,
+    sensor_origin: Sequence[float] = (0.0, 0.0, 0.0),
+    ring: tuple[np.ndarray, np.ndarray] | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """The ring cameras' (C, 3) axes and (C,) half angles for a scan in any frame.
+
+    A ring of cameras about the sensor's z axis models a rotating LiDAR in its own frame. The
+    same scan rotated (a tilted copy, a source perturbed for a robustness study, a frame
+    chosen by a map) keeps its rays but not their angles to that ring: rays more than ~45
+    degrees off the ring get no camera (radius 1, no weight in the network) and theta changes
+    for the others, so the radii, hence the network's input, depend on the frame. Here the ring
+    is turned onto the scan's :func:`spin_axis` (the smallest rotation from z) whenever the
+    frame's z axis needs a band wider by more than :data:`SPIN_TOLERANCE`; a scan in its
+    sensor frame keeps ``ring`` exactly, and so does a scan whose thinnest band is wider than
+    the ring's widest camera reaches (no spin axis to turn to). ``ring`` defaults to
+    ``ring_cameras()``.
+    """
+    if ring is None:
+        ring = camera_arrays(ring_cameras())
+    axis, width, z_width = spin_axis(points, sensor_origin)
+    # A band wider than the ring's widest camera sees is no rotating LiDAR's (a line scanner
+    # turned about two axes fills most of the sphere): its thinnest band has no stable axis,
+    # and no turn would let the ring see it.
+    reach = math.sin(float(np.max(ring[1])))
+    if z_width - width <= SPIN_TOLERANCE or width > reach:
+        return ring
+    turn = _rotation_from_z(axis)
+    return ring[0] @ turn.T, ring[1]
+
+
 def front_camera(fov_deg: float = 90.0) -> list[Camera]:
     """The paper's single forward-looking camera (axis +x, the vehicle's heading in KITTI)."""
     return [Camera((1.0, 0.0, 0.0), fov_deg)]

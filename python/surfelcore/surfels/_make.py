@@ -9,7 +9,14 @@ import numpy as np
 
 from .. import _core
 from ..config import DEPTH_DEFAULTS, SURFEL_DEFAULTS
-from ._cameras import Camera, camera_arrays, check_intrinsics, pinhole_camera, ring_cameras
+from ._cameras import (
+    Camera,
+    camera_arrays,
+    check_intrinsics,
+    pinhole_camera,
+    ring_cameras,
+    scan_camera_arrays,
+)
 from ._surfels import Surfels
 from ._validation import (
     _as_numeric_array,
@@ -97,7 +104,7 @@ def make_surfels(
     k: int = _D.k,
     num_surfels: int | None = None,
     sensor_origin: Sequence[float] = (0.0, 0.0, 0.0),
-    cameras: Sequence[Camera] | None = None,
+    cameras: Sequence[Camera] | str | None = None,
     min_range: float = _D.min_range,
     max_range: float = _D.max_range,
     radius_mode: str = _D.radius_mode,
@@ -131,6 +138,10 @@ def make_surfels(
     cameras : sequence of Camera, optional
         Virtual cameras for theta and depth. Default: ``ring_cameras(4, 120)``, horizontal axes
         at azimuths 0, 90, 180, 270 degrees. Each surfel uses the camera closest to its ray.
+        ``"scan"``: that ring, turned onto the scan's own spin axis when the points are not in
+        their sensor frame (:func:`surfelcore.surfels.scan_camera_arrays`), so that a rotated
+        copy of a scan gets the radii of the scan (what :func:`surfelcore.register` uses); a
+        scan in its sensor frame gets the default ring's radii, bit for bit.
     min_range, max_range : float
         Inverse depth clamp: rho_hat = clip(1 / depth, 1 / max_range, 1 / min_range).
     radius_mode : {"perspective", "density"}
@@ -194,7 +205,16 @@ def make_surfels(
     # the input anyway (a separate NumPy pass over a strided column costs ~1% of the call).
     scale = 0.0 if intensity_scale is None else positive_float(intensity_scale, "intensity_scale")
     seed = _seed(seed)
-    axes, half_fov = _DEFAULT_CAMERA_ARRAYS if cameras is None else camera_arrays(cameras)
+    if cameras is None:
+        axes, half_fov = _DEFAULT_CAMERA_ARRAYS
+    elif isinstance(cameras, str):
+        if cameras != "scan":
+            raise ValueError(
+                f"cameras must be a sequence of Camera, None or 'scan', got {cameras!r}"
+            )
+        axes, half_fov = scan_camera_arrays(xyz, origin, _DEFAULT_CAMERA_ARRAYS)
+    else:
+        axes, half_fov = camera_arrays(cameras)
     try:
         out = _core.make_surfels(
             xyz,
@@ -388,14 +408,17 @@ def farthest_point_sampling(
     )
 
 
-def as_surfels(value: object, name: str, num_threads: int | None = None) -> Surfels:
+def as_surfels(
+    value: object, name: str, num_threads: int | None = None, cameras: str | None = None
+) -> Surfels:
     """``value`` itself when it is :class:`Surfels`; raw (N, 3)/(N, 4) points go through
-    :func:`make_surfels` with its defaults. Errors name the argument ``name``."""
+    :func:`make_surfels` with its defaults (and ``cameras``). Errors name the argument
+    ``name``."""
     if isinstance(value, Surfels):
         return value
     if isinstance(value, (np.ndarray, list, tuple)):
         try:
-            return make_surfels(value, num_threads=num_threads)  # type: ignore[arg-type]
+            return make_surfels(value, cameras=cameras, num_threads=num_threads)  # type: ignore[arg-type]
         except (TypeError, ValueError) as exc:
             # Say where the k or voxel_size it names came from: the caller passed neither.
             raise type(exc)(

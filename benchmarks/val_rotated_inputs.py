@@ -1,0 +1,93 @@
+"""Simulated val pairs with the source rotated *before* its surfels are made: camera rings.
+
+``eval_network_alone.py`` and ``select_weights.py`` rotate a source's surfels, which keeps the
+radii the sensor frame gave them. A caller's scan comes in any frame (a robustness study
+rotates the raw points; a map frame tilts a scan), and ``register`` makes its surfels there,
+so the radii, hence the network's input weights, see the frame. This script rotates each val
+source's raw points by a seeded Haar-uniform rotation (the draws of ``eval_network_alone.py``)
+and registers it with ``RegisterConfig(cameras=...)`` for each ring given: the network alone
+(``network_transformation`` of a ``refine=False`` call) and ``register`` with its defaults.
+Selection split only: the real pairs are not read here.
+
+    python benchmarks/val_rotated_inputs.py --pairs 112 --cameras sensor scan
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+
+RR_RE_DEG, RR_TE_M = 5.0, 0.6
+
+
+def _errors(T: np.ndarray, G: np.ndarray) -> tuple[float, float]:
+    from surfelcore.geometry import rotation_angle_deg
+
+    return float(rotation_angle_deg(T[:3, :3].T @ G[:3, :3])), float(
+        np.linalg.norm(T[:3, 3] - G[:3, 3])
+    )
+
+
+def main() -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--pairs", type=int, default=112, help="sim-mixed val pairs")
+    p.add_argument("--cameras", nargs="+", default=["sensor", "scan"])
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--threads", type=int, default=2)
+    p.add_argument("--json", type=Path, default=None, help="write every trial here")
+    args = p.parse_args()
+
+    from scipy.spatial.transform import Rotation
+
+    import surfelcore
+    from surfelcore.config import RegisterConfig
+    from surfelcore.data import SimMixedPairs
+
+    model = surfelcore.load_model()
+    pairs = SimMixedPairs("val", args.pairs)
+    rows = []
+    for i in range(args.pairs):
+        pair = pairs[i]
+        P = np.eye(4)
+        rng = np.random.default_rng([args.seed, 0x5E1, i])  # eval_network_alone's draw
+        P[:3, :3] = Rotation.random(random_state=rng).as_matrix()
+        source = np.array(pair.source, dtype=np.float64)
+        source[:, :3] = source[:, :3] @ P[:3, :3].T
+        truth = pair.T @ np.linalg.inv(P)
+        row: dict = {"pair": i, "sensor": pair.meta.get("sensor"), "scene": pair.meta.get("scene")}
+        for ring in args.cameras:
+            config = RegisterConfig(cameras=ring)
+            for refine in (False, True):
+                t0 = time.perf_counter()
+                res = surfelcore.register(
+                    source, pair.target, model=model, refine=refine, config=config,
+                    num_threads=args.threads,
+                )  # fmt: skip
+                seconds = time.perf_counter() - t0
+                T = res.transformation if refine else res.network_transformation
+                re, te = _errors(T, truth)
+                row[f"{ring}/{'register' if refine else 'network'}"] = [re, te, seconds]
+        rows.append(row)
+        print(json.dumps(row), flush=True)
+    print(f"\nsim val, {args.pairs} pairs, sources rotated before their surfels (seed {args.seed})")
+    print("| cameras | network alone | register | register median call |")
+    print("|---|---:|---:|---:|")
+    for ring in args.cameras:
+        ok = {}
+        for what in ("network", "register"):
+            trials = [r[f"{ring}/{what}"] for r in rows]
+            ok[what] = sum(re < RR_RE_DEG and te < RR_TE_M for re, te, _ in trials)
+        median = np.median([r[f"{ring}/register"][2] for r in rows]) * 1e3
+        n = len(rows)
+        print(f"| {ring} | {ok['network']} / {n} | {ok['register']} / {n} | {median:.0f} ms |")
+    if args.json:
+        args.json.write_text(json.dumps(rows, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
