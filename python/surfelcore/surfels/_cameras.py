@@ -96,6 +96,7 @@ def _hemisphere(n: int) -> np.ndarray:
 
 
 _COARSE_AXES = _hemisphere(192)  # ~9 degrees apart
+_COARSE_AXES32 = _COARSE_AXES.astype(np.float32)
 _NEIGHBOURS = np.array([(i, j) for i in (-1, 0, 1) for j in (-1, 0, 1)], dtype=np.float64)
 _REFINE_STEPS_DEG = (5.0, 2.5, 1.25, 0.6, 0.3)
 
@@ -103,8 +104,13 @@ _REFINE_STEPS_DEG = (5.0, 2.5, 1.25, 0.6, 0.3)
 def _band(axes: np.ndarray, rays: np.ndarray) -> np.ndarray:
     """|sin(elevation)| that ``_SPIN_QUANTILE`` of the unit ``rays`` stay within, per axis."""
     k = int(_SPIN_QUANTILE * (len(rays) - 1))
-    # (axes, rays): each axis's row is contiguous for the partition.
-    return np.partition(np.abs(axes @ rays.T), k, axis=1)[:, k]
+    # (axes, rays): each axis's row is contiguous for the partition. Broadcast products, not a
+    # matrix product: two clouds' calls on two threads (register) serialised inside BLAS.
+    rows = np.ascontiguousarray(rays.T)
+    dots = axes[:, :1] * rows[0]
+    dots += axes[:, 1:2] * rows[1]
+    dots += axes[:, 2:] * rows[2]
+    return np.partition(np.abs(dots, out=dots), k, axis=1)[:, k]
 
 
 def _unit_rays(points: np.ndarray, origin: np.ndarray) -> np.ndarray:
@@ -151,9 +157,11 @@ def spin_axis(
     z_axis = np.array([[0.0, 0.0, 1.0]])
     if len(rays) < 16:  # too few to say: the frame's own axis
         return z_axis[0], 1.0, 1.0
-    bands = _band(_COARSE_AXES, rays)
-    best = int(np.argmin(bands))
-    axis, width = _COARSE_AXES[best], float(bands[best])
+    # The lattice in float32 (its products took 3.5 ms in float64, 0.3 ms so): it only picks
+    # the start of the local search below, which runs in float64.
+    bands = _band(_COARSE_AXES32, rays.astype(np.float32))
+    axis = _COARSE_AXES[int(np.argmin(bands))]
+    width = float(_band(axis[None], rays)[0])
     for step in _REFINE_STEPS_DEG:
         u = np.cross(axis, [1.0, 0.0, 0.0] if abs(axis[0]) < 0.9 else [0.0, 1.0, 0.0])
         u /= np.linalg.norm(u)
