@@ -106,12 +106,18 @@ def test_free_space_keeps_the_true_pose_of_a_corridor_loop_closure():
     pair = perturb_pair(
         pair, pose_matrix(random_rotation(rng, 180.0), 2.0 * direction / np.linalg.norm(direction))
     )
+    # The sensor-frame ring on both (0.6.8's surfels of this pair): the test is about the score.
+    # With the scan ring (0.7.0's default) the network's hypotheses differ and both scores end
+    # on the half turn of this corridor; benchmarks/val_rotated_inputs.py counts that pair.
     fitness_alone = RegisterConfig(
-        network_precision="float32", visibility_weight=0.0, fallback_fitness=0.53
+        network_precision="float32", visibility_weight=0.0, fallback_fitness=0.53, cameras="sensor"
     )
     old = surfelcore.register(pair.source, pair.target, config=fitness_alone, num_threads=2)
     new = surfelcore.register(
-        pair.source, pair.target, config=RegisterConfig(network_precision="float32"), num_threads=2
+        pair.source,
+        pair.target,
+        config=RegisterConfig(network_precision="float32", cameras="sensor"),
+        num_threads=2,
     )
     assert registration_errors(old.transformation, pair.T)[0] > 150.0
     re, te = registration_errors(new.transformation, pair.T)
