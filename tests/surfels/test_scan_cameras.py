@@ -8,7 +8,7 @@ from scipy.spatial.transform import Rotation
 
 import surfelcore
 from surfelcore.config import RegisterConfig
-from surfelcore.surfels import SPIN_TOLERANCE, ring_cameras, scan_camera_arrays, spin_axis
+from surfelcore.surfels import SPIN_TOLERANCE, Camera, ring_cameras, scan_camera_arrays, spin_axis
 from surfelcore.surfels._cameras import camera_arrays
 
 
@@ -85,9 +85,11 @@ def test_scan_cameras_keep_the_ring_when_no_axis_is_better():
     sphere): the frame's ring, unchanged."""
     rng = np.random.default_rng(3)
     pts = rng.normal(size=(20000, 3)) * 10
-    ring = (np.eye(3)[:2].repeat(2, 0) * [[1], [-1], [1], [-1]], np.full(4, 1.0))
-    axes, half = scan_camera_arrays(pts, ring=ring)
-    assert axes is ring[0] and half is ring[1]
+    ring = [Camera(a, 115.0) for a in ((1, 0, 0), (-1, 0, 0), (0, 1, 0), (0, -1, 0))]
+    axes, half = scan_camera_arrays(pts, cameras=ring)
+    expected = camera_arrays(ring)
+    np.testing.assert_array_equal(axes, expected[0])
+    np.testing.assert_array_equal(half, expected[1])
 
 
 def test_scan_cameras_turn_the_ring_onto_the_axis():
@@ -107,6 +109,14 @@ def test_too_few_rays_keep_the_sensor_ring():
 
 def test_cameras_argument_is_checked():
     pts = lidar_scan(n=3000)
+    with pytest.raises(ValueError, match="points"):
+        spin_axis(pts[:, :2])
+    with pytest.raises(TypeError, match="points"):
+        spin_axis("scan")
+    with pytest.raises(ValueError, match="sensor_origin"):
+        spin_axis(pts, sensor_origin=(0.0, np.nan, 0.0))
+    with pytest.raises(TypeError, match="cameras"):
+        scan_camera_arrays(pts, cameras=5)
     with pytest.raises(ValueError, match="cameras"):
         surfelcore.make_surfels(pts, cameras="sensor")
     with pytest.raises(ValueError, match="RegisterConfig.cameras"):

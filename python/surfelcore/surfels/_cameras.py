@@ -80,7 +80,7 @@ _SPIN_RAYS = 1024
 _SPIN_QUANTILE = 0.99
 """The band is the one that holds this share of the rays (1 %: motion blur, stray returns)."""
 SPIN_TOLERANCE = 0.02
-""":func:`scan_cameras` turns the ring only when the frame's z axis needs a band wider by more
+""":func:`scan_camera_arrays` turns the ring only when the frame's z axis needs a band wider by more
 than this (in sin(elevation), about 1.2 degrees at the horizon): the frame is then not the
 sensor's. Over the 120 raw scans of the first 60 simulated val pairs (every sim sensor and
 mount, each in its sensor frame) z needed at most 0.008 more than the best axis found."""
@@ -153,7 +153,13 @@ def spin_axis(
     z_band : float
         The band about the frame's own z axis (``band`` when the frame is the sensor's).
     """
-    rays = _unit_rays(np.asarray(points), np.asarray(sensor_origin, dtype=np.float64))
+    arr = _as_numeric_array(points, "points")
+    if arr.ndim != 2 or arr.shape[1] < 3:
+        raise ValueError(f"points must be an (N, 3) or (N, 4) array, got shape {arr.shape}")
+    origin = _as_numeric_array(sensor_origin, "sensor_origin").astype(np.float64)
+    if origin.shape != (3,) or not np.all(np.isfinite(origin)):
+        raise ValueError(f"sensor_origin must be a finite 3-vector, got {sensor_origin!r}")
+    rays = _unit_rays(arr, origin)
     z_axis = np.array([[0.0, 0.0, 1.0]])
     if len(rays) < 16:  # too few to say: the frame's own axis
         return z_axis[0], 1.0, 1.0
@@ -192,7 +198,7 @@ def _rotation_from_z(axis: np.ndarray) -> np.ndarray:
 def scan_camera_arrays(
     points: np.ndarray,
     sensor_origin: Sequence[float] = (0.0, 0.0, 0.0),
-    ring: tuple[np.ndarray, np.ndarray] | None = None,
+    cameras: Sequence[Camera] | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """The ring cameras' (C, 3) axes and (C,) half angles for a scan in any frame.
 
@@ -203,12 +209,11 @@ def scan_camera_arrays(
     for the others, so the radii, hence the network's input, depend on the frame. Here the ring
     is turned onto the scan's :func:`spin_axis` (the smallest rotation from z) whenever the
     frame's z axis needs a band wider by more than :data:`SPIN_TOLERANCE`; a scan in its
-    sensor frame keeps ``ring`` exactly, and so does a scan whose thinnest band is wider than
-    the ring's widest camera reaches (no spin axis to turn to). ``ring`` defaults to
-    ``ring_cameras()``.
+    sensor frame keeps the ring exactly, and so does a scan whose thinnest band is wider than
+    the ring's widest camera reaches (no spin axis to turn to). ``cameras``: the ring (default
+    ``ring_cameras()``), about the frame's z axis.
     """
-    if ring is None:
-        ring = camera_arrays(ring_cameras())
+    ring = camera_arrays(ring_cameras() if cameras is None else cameras)
     axis, width, z_width = spin_axis(points, sensor_origin)
     # A band wider than the ring's widest camera sees is no rotating LiDAR's (a line scanner
     # turned about two axes fills most of the sphere): its thinnest band has no stable axis,

@@ -212,7 +212,7 @@ def make_surfels(
             raise ValueError(
                 f"cameras must be a sequence of Camera, None or 'scan', got {cameras!r}"
             )
-        axes, half_fov = scan_camera_arrays(xyz, origin, _DEFAULT_CAMERA_ARRAYS)
+        axes, half_fov = scan_camera_arrays(xyz, origin)
     else:
         axes, half_fov = camera_arrays(cameras)
     try:
