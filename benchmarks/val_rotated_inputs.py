@@ -5,11 +5,12 @@ radii the sensor frame gave them. A caller's scan comes in any frame (a robustne
 rotates the raw points; a map frame tilts a scan), and ``register`` makes its surfels there,
 so the radii, hence the network's input weights, see the frame. This script rotates each val
 source's raw points by a seeded Haar-uniform rotation (the draws of ``eval_network_alone.py``)
-and registers it with ``RegisterConfig(cameras=...)`` for each ring given: the network alone
-(``network_transformation`` of a ``refine=False`` call) and ``register`` with its defaults.
-Selection split only: the real pairs are not read here.
+and registers it with ``RegisterConfig(cameras=...)`` for each ring and weights given: the
+network alone (``network_transformation`` of a ``refine=False`` call) and ``register`` with its
+defaults. Selection split only: the real pairs are not read here.
 
     python benchmarks/val_rotated_inputs.py --pairs 112 --cameras sensor scan
+    python benchmarks/val_rotated_inputs.py --cameras scan --weights v3 --weights NEW.pt
 """
 
 from __future__ import annotations
@@ -36,6 +37,9 @@ def main() -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--pairs", type=int, default=112, help="sim-mixed val pairs")
     p.add_argument("--cameras", nargs="+", default=["sensor", "scan"])
+    p.add_argument(
+        "--weights", action="append", default=None, help="bundled version or file (repeat)"
+    )
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--threads", type=int, default=2)
     p.add_argument("--json", type=Path, default=None, help="write every trial here")
@@ -46,8 +50,14 @@ def main() -> int:
     import surfelcore
     from surfelcore.config import RegisterConfig
     from surfelcore.data import SimMixedPairs
+    from surfelcore.nn._checkpoint import BUNDLED_VERSIONS
 
-    model = surfelcore.load_model()
+    models = {}
+    for w in args.weights or ["v3"]:
+        bundled = w in BUNDLED_VERSIONS
+        models[w] = surfelcore.load_model(version=w) if bundled else surfelcore.load_model(w)
+    arms = [(w, ring) for w in models for ring in args.cameras]
+    label = (lambda w, ring: ring) if len(models) == 1 else (lambda w, ring: f"{w} {ring}")
     pairs = SimMixedPairs("val", args.pairs)
     rows = []
     for i in range(args.pairs):
@@ -59,31 +69,33 @@ def main() -> int:
         source[:, :3] = source[:, :3] @ P[:3, :3].T
         truth = pair.T @ np.linalg.inv(P)
         row: dict = {"pair": i, "sensor": pair.meta.get("sensor"), "scene": pair.meta.get("scene")}
-        for ring in args.cameras:
+        for w, ring in arms:
             config = RegisterConfig(cameras=ring)
             for refine in (False, True):
                 t0 = time.perf_counter()
                 res = surfelcore.register(
-                    source, pair.target, model=model, refine=refine, config=config,
+                    source, pair.target, model=models[w], refine=refine, config=config,
                     num_threads=args.threads,
                 )  # fmt: skip
                 seconds = time.perf_counter() - t0
                 T = res.transformation if refine else res.network_transformation
                 re, te = _errors(T, truth)
-                row[f"{ring}/{'register' if refine else 'network'}"] = [re, te, seconds]
+                what = "register" if refine else "network"
+                row[f"{label(w, ring)}/{what}"] = [re, te, seconds]
         rows.append(row)
         print(json.dumps(row), flush=True)
     print(f"\nsim val, {args.pairs} pairs, sources rotated before their surfels (seed {args.seed})")
-    print("| cameras | network alone | register | register median call |")
+    print("| arm | network alone | register | register median call |")
     print("|---|---:|---:|---:|")
-    for ring in args.cameras:
+    for w, ring in arms:
+        arm = label(w, ring)
         ok = {}
         for what in ("network", "register"):
-            trials = [r[f"{ring}/{what}"] for r in rows]
+            trials = [r[f"{arm}/{what}"] for r in rows]
             ok[what] = sum(re < RR_RE_DEG and te < RR_TE_M for re, te, _ in trials)
-        median = np.median([r[f"{ring}/register"][2] for r in rows]) * 1e3
+        median = np.median([r[f"{arm}/register"][2] for r in rows]) * 1e3
         n = len(rows)
-        print(f"| {ring} | {ok['network']} / {n} | {ok['register']} / {n} | {median:.0f} ms |")
+        print(f"| {arm} | {ok['network']} / {n} | {ok['register']} / {n} | {median:.0f} ms |")
     if args.json:
         args.json.write_text(json.dumps(rows, indent=1))
     return 0
