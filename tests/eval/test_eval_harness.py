@@ -171,6 +171,18 @@ def test_grouped_table_and_rr_matrix(small_motion):
     assert summ["5deg"]["base"]["rr"] == 0.0 and summ["90deg"]["base"]["rr"] == 0.0
     assert summ["5deg"]["base"]["re_median"] == pytest.approx(5.0, abs=1e-6)
     assert "[90deg]" in format_table(res) and "RR(%)" in format_rr_matrix(res)
+    with pytest.raises(TypeError, match="group must return a str label, got NoneType"):
+        evaluate(
+            pp, {"base": truth_of_base}, progress=False, compute_f1=False, group=lambda p: None
+        )
+
+
+def test_json_takes_array_config_values(small_motion, tmp_path):
+    res = evaluate([small_motion], {"exact": lambda s, t: small_motion.T}, progress=False,
+                   compute_f1=False)  # fmt: skip
+    path = write_json(res, tmp_path / "e.json", config={"T": np.eye(4), "v": np.float32(2.5)})
+    config = json.loads(path.read_text())["config"]
+    assert config["T"] == np.eye(4).tolist() and config["v"] == 2.5
 
 
 def test_figure_is_a_png(small_motion, tmp_path):

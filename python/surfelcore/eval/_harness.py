@@ -180,6 +180,11 @@ def evaluate(
             profile = pair.scale
             th: Thresholds = THRESHOLDS[profile]
             label = group(pair) if group is not None else "all"
+            if not isinstance(label, str):  # None reached the tables, which failed on len(None)
+                raise TypeError(
+                    f"group must return a str label, got {type(label).__name__} for pair "
+                    f"{pair.name!r}"
+                )
             corr = None
             if compute_f1:
                 try:
@@ -373,6 +378,8 @@ def _clean(value: Any) -> Any:
         return [_clean(v) for v in value]
     if isinstance(value, np.generic):
         return _clean(value.item())
+    if isinstance(value, np.ndarray):  # a config's pose or array: json.dumps refused it
+        return _clean(value.tolist())
     return value
 
 
