@@ -329,6 +329,10 @@ def test_bad_options_name_the_argument():
         MixedDistribution(scenes={"moon": 1.0})
     with pytest.raises(ValueError, match="too long|no scan pair"):
         simulate_pair(0, COARSE64, scene="hall", min_distance=80.0)
+    with pytest.raises(ValueError, match="max_redraws must be at least 1"):
+        make_mixed_pair(0, max_redraws=0)
+    with pytest.raises(TypeError, match="max_redraws"):
+        make_mixed_pair(0, max_redraws=2.5)  # type: ignore[arg-type]
 
 
 def test_carried_sensors_lose_the_sector_behind_them():

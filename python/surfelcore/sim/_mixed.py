@@ -13,6 +13,7 @@ from typing import Any
 
 import numpy as np
 
+from ..surfels._validation import integer
 from ._pairs import PAIR_KINDS, SimPair, simulate_pair
 from ._scene import INDOOR_SCENES, SCENE_TYPES, _check_seed
 from ._sensors import get_sensor
@@ -206,6 +207,8 @@ def make_mixed_pair(
     overlap floor never reached), the options are redrawn (deterministically, up to
     ``max_redraws`` times); ``meta["options"]`` holds the options used.
     """
+    # 0 said "no valid options in 0 draws (None)"; each draw simulates a pair (~1 s).
+    max_redraws = integer(max_redraws, "max_redraws", 1, 1000)
     last: Exception | None = None
     for attempt in range(max_redraws):
         options = draw_pair_options(seed, distribution, attempt)
