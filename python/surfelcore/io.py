@@ -74,6 +74,19 @@ _PLY_TYPES = {
 _PLY_FORMATS = ("ascii", "binary_little_endian", "binary_big_endian")
 
 
+def _read_kitti_bin(path: Path) -> np.ndarray:
+    """The (N, 4) little-endian float32 rows (x, y, z, intensity) of a KITTI ``.bin`` file:
+    what ``read_points``, ``data.KittiPairs`` and the shared pairs read. Its size is checked in
+    bytes: ``np.fromfile`` drops a trailing partial float, so 35 bytes read as two whole rows."""
+    size = path.stat().st_size
+    if size % 16:
+        raise ValueError(
+            f"path: {path} is not a KITTI .bin file (size is not a multiple of 16 bytes: {size} "
+            "bytes is not a whole number of (x, y, z, i) float32 rows)"
+        )
+    return np.fromfile(path, dtype="<f4").reshape(-1, 4)
+
+
 def read_points(path: str | os.PathLike[str]) -> tuple[np.ndarray, np.ndarray | None]:
     """Read a point cloud file.
 
@@ -108,12 +121,7 @@ def read_points(path: str | os.PathLike[str]) -> tuple[np.ndarray, np.ndarray | 
     p = _regular_file(path)
     suffix = p.suffix.lower()
     if suffix == ".bin":
-        # By bytes: fromfile drops a trailing partial float (35 bytes read as two whole rows).
-        if p.stat().st_size % 16:
-            raise ValueError(
-                f"path: {p} is not a KITTI .bin file (size is not a multiple of 16 bytes)"
-            )
-        raw = np.fromfile(p, dtype="<f4").reshape(-1, 4)
+        raw = _read_kitti_bin(p)
         return np.ascontiguousarray(raw[:, :3]), np.ascontiguousarray(raw[:, 3])
     if suffix == ".npy":
         return _read_npy(p)

@@ -22,6 +22,7 @@ from typing import overload
 
 import numpy as np
 
+from ..io import _read_kitti_bin
 from ..surfels._validation import _as_numeric_array, integer, positive_float, rigid_pose
 from ._pair import Pair
 from ._paths import default_cache_dir
@@ -144,13 +145,6 @@ def fcgf_pairs(
                 continue
         i += 1
     return pairs
-
-
-def _read_bin(path: Path) -> np.ndarray:
-    # By bytes: fromfile drops a trailing partial float, so 35 bytes read as two whole rows.
-    if path.stat().st_size % 16:
-        raise ValueError(f"path: {path} is not a KITTI .bin file (size not a multiple of 16)")
-    return np.fromfile(path, dtype="<f4").reshape(-1, 4)
 
 
 def refine_pose_icp(
@@ -333,7 +327,7 @@ class KittiPairs(Sequence[Pair]):
         )
 
     def _scan(self, seq: str, frame: int) -> np.ndarray:
-        return _read_bin(self.root / "sequences" / seq / "velodyne" / f"{frame:06d}.bin")
+        return _read_kitti_bin(self.root / "sequences" / seq / "velodyne" / f"{frame:06d}.bin")
 
     def gt_pose(self, index: int) -> np.ndarray:
         """The raw relative pose ``inv(V_j) @ V_i`` of pair ``index`` (no refinement)."""

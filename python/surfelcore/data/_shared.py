@@ -8,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..io import _read_kitti_bin
 from ..surfels._validation import rigid_pose
 from ._pair import Pair
 from ._paths import shared_data_dir
@@ -129,13 +130,7 @@ def load_shared_pair(name: str, root: str | os.PathLike[str] | None = None) -> P
     for f in files:
         if not f.is_file():
             raise FileNotFoundError(f"shared pair {name!r}: missing {f}")
-    clouds = []
-    for f in files[:2]:
-        size = f.stat().st_size  # by bytes: fromfile drops a trailing partial float
-        if size % 16:  # "cannot reshape array of size 1" named no file
-            raise ValueError(f"{f}: {size} bytes is not a whole number of (x, y, z, i)")
-        clouds.append(np.fromfile(f, dtype="<f4").reshape(-1, 4))
-    src, tgt = clouds
+    src, tgt = (_read_kitti_bin(f) for f in files[:2])
     try:
         pose = np.loadtxt(files[2], comments="#", dtype=np.float64)
     except ValueError as exc:
