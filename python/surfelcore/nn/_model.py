@@ -12,6 +12,7 @@ import numpy as np
 import torch
 from torch import Tensor, nn
 
+from ..surfels._make import _SEARCH_COORDINATE as _MAX_COORDINATE  # knn_search's bound
 from ..surfels._surfels import Surfels
 from ..surfels._validation import boolean, integer
 from ._attention import CrossAttention, DescriptorCorrelation
@@ -175,10 +176,6 @@ def _group_indices(value: object) -> Tensor:
     if value.numel() and (bool((value < 0).any()) or bool((value >= 60).any())):
         raise ValueError("rotation_index must hold group cells in [0, 60) (the icosahedral group)")
     return value.long()
-
-
-_MAX_COORDINATE = 1e17
-"""Largest coordinate a batch may hold (knn_search's bound: beyond, float32 squares overflow)."""
 
 
 class RegistrationOutput(NamedTuple):
