@@ -607,9 +607,10 @@ def register(
         workers = 2 if total_threads > 1 else 1
         cloud_threads = max(1, total_threads // workers)
 
+        rings = "scan" if config.cameras == "scan" else None  # "sensor": make_surfels' default
+
         def prepare(name: str, value: object) -> tuple[Surfels, SurfelBatch]:
             try:
-                rings = "scan" if config.cameras == "scan" else None
                 s = as_surfels(value, name, cloud_threads, rings)
             except ValueError:
                 # Too few valid points is a register message (make_surfels would speak of a k

@@ -9,7 +9,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..config import SURFEL_DEFAULTS
-from ._validation import _as_numeric_array, integer, number_in
+from ._validation import _as_numeric_array, integer, number_in, points_and_intensity, vector3
 
 _MIN_FOV_DEG = 1e-3
 """Narrowest camera cone (degrees)."""
@@ -140,7 +140,8 @@ def spin_axis(
 
     Parameters
     ----------
-    points : (N, 3+) array_like
+    points : (N, 3) or (N, 4) array_like
+        Rows with NaN/Inf and (0, 0, 0) placeholders are ignored, as ``make_surfels`` does.
     sensor_origin : (3,) float
         Where the rays start.
 
@@ -153,13 +154,18 @@ def spin_axis(
     z_band : float
         The band about the frame's own z axis (``band`` when the frame is the sensor's).
     """
-    arr = _as_numeric_array(points, "points")
-    if arr.ndim != 2 or arr.shape[1] < 3:
-        raise ValueError(f"points must be an (N, 3) or (N, 4) array, got shape {arr.shape}")
-    origin = _as_numeric_array(sensor_origin, "sensor_origin").astype(np.float64)
-    if origin.shape != (3,) or not np.all(np.isfinite(origin)):
-        raise ValueError(f"sensor_origin must be a finite 3-vector, got {sensor_origin!r}")
-    rays = _unit_rays(arr, origin)
+    return _spin_axis(*_checked_scan(points, sensor_origin))
+
+
+def _checked_scan(points: object, sensor_origin: object) -> tuple[np.ndarray, np.ndarray]:
+    """``make_surfels``' checks of ``points`` (xyz view) and ``sensor_origin`` (float64)."""
+    xyz, _ = points_and_intensity(points, None)
+    return xyz, np.array(vector3(sensor_origin, "sensor_origin"))
+
+
+def _spin_axis(xyz: np.ndarray, origin: np.ndarray) -> tuple[np.ndarray, float, float]:
+    """:func:`spin_axis` of checked (N, 3) points and a float64 origin."""
+    rays = _unit_rays(xyz, origin)
     z_axis = np.array([[0.0, 0.0, 1.0]])
     if len(rays) < 16:  # too few to say: the frame's own axis
         return z_axis[0], 1.0, 1.0
@@ -214,7 +220,15 @@ def scan_camera_arrays(
     ``ring_cameras()``), about the frame's z axis.
     """
     ring = camera_arrays(ring_cameras() if cameras is None else cameras)
-    axis, width, z_width = spin_axis(points, sensor_origin)
+    return _scan_ring(*_checked_scan(points, sensor_origin), ring)
+
+
+def _scan_ring(
+    xyz: np.ndarray, origin: np.ndarray, ring: tuple[np.ndarray, np.ndarray]
+) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`scan_camera_arrays` of checked points, origin and ring arrays (make_surfels has
+    checked them already)."""
+    axis, width, z_width = _spin_axis(xyz, origin)
     # A band wider than the ring's widest camera sees is no rotating LiDAR's (a line scanner
     # turned about two axes fills most of the sphere): its thinnest band has no stable axis,
     # and no turn would let the ring see it.

@@ -11,11 +11,11 @@ from .. import _core
 from ..config import DEPTH_DEFAULTS, SURFEL_DEFAULTS
 from ._cameras import (
     Camera,
+    _scan_ring,
     camera_arrays,
     check_intrinsics,
     pinhole_camera,
     ring_cameras,
-    scan_camera_arrays,
 )
 from ._surfels import Surfels
 from ._validation import (
@@ -212,7 +212,7 @@ def make_surfels(
             raise ValueError(
                 f"cameras must be a sequence of Camera, None or 'scan', got {cameras!r}"
             )
-        axes, half_fov = scan_camera_arrays(xyz, origin)
+        axes, half_fov = _scan_ring(xyz, np.array(origin), _DEFAULT_CAMERA_ARRAYS)
     else:
         axes, half_fov = camera_arrays(cameras)
     try:
