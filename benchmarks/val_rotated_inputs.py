@@ -22,16 +22,6 @@ from pathlib import Path
 
 import numpy as np
 
-RR_RE_DEG, RR_TE_M = 5.0, 0.6
-
-
-def _errors(T: np.ndarray, G: np.ndarray) -> tuple[float, float]:
-    from surfelcore.geometry import rotation_angle_deg
-
-    return float(rotation_angle_deg(T[:3, :3].T @ G[:3, :3])), float(
-        np.linalg.norm(T[:3, 3] - G[:3, 3])
-    )
-
 
 def main() -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -50,6 +40,7 @@ def main() -> int:
     import surfelcore
     from surfelcore.config import RegisterConfig
     from surfelcore.data import SimMixedPairs
+    from surfelcore.eval import RR_ROTATION_DEG, RR_TRANSLATION_M, registration_errors
     from surfelcore.nn._checkpoint import BUNDLED_VERSIONS
 
     models = {}
@@ -79,7 +70,7 @@ def main() -> int:
                 )  # fmt: skip
                 seconds = time.perf_counter() - t0
                 T = res.transformation if refine else res.network_transformation
-                re, te = _errors(T, truth)
+                re, te = registration_errors(T, truth)
                 what = "register" if refine else "network"
                 row[f"{label(w, ring)}/{what}"] = [re, te, seconds]
         rows.append(row)
@@ -92,7 +83,7 @@ def main() -> int:
         ok = {}
         for what in ("network", "register"):
             trials = [r[f"{arm}/{what}"] for r in rows]
-            ok[what] = sum(re < RR_RE_DEG and te < RR_TE_M for re, te, _ in trials)
+            ok[what] = sum(re < RR_ROTATION_DEG and te < RR_TRANSLATION_M for re, te, _ in trials)
         median = np.median([r[f"{arm}/register"][2] for r in rows]) * 1e3
         n = len(rows)
         print(f"| {arm} | {ok['network']} / {n} | {ok['register']} / {n} | {median:.0f} ms |")
