@@ -92,6 +92,21 @@ def test_pose_helpers_refuse_what_they_would_broadcast_or_truncate():
     np.testing.assert_allclose(g.invert_pose(T) @ T, np.eye(4), atol=1e-12)
 
 
+def test_transform_points_refuses_to_overflow_the_points_dtype():
+    """float16 points moved past 65,504 came back as Inf without a word; an Inf already in the
+    input stays what it was (no error for it)."""
+    T = g.pose_matrix(np.eye(3), [60_000.0, 0.0, 0.0])
+    near = np.array([[1_000.0, 0.0, 0.0]], np.float16)
+    assert g.transform_points(T, near)[0, 0] == np.float16(61_000.0)
+    with pytest.raises(ValueError, match="points: moved coordinates beyond the float16 range"):
+        g.transform_points(T, np.array([[10_000.0, 0.0, 0.0]], np.float16))
+    with_inf = np.array([[np.inf, 0.0, 0.0, 7.0]], np.float16)
+    with np.errstate(invalid="ignore"):  # Inf times the rotation's zeros: NaN in y and z
+        out = g.transform_points(T, with_inf)
+    assert np.isinf(out[0, 0]) and out[0, 3] == 7.0
+    assert np.isfinite(g.transform_points(T, np.array([[1e5, 0, 0]], np.float32))).all()
+
+
 def test_rotation_helpers_refuse_what_is_not_a_rotation():
     """A reflection, a scale or NaN was graded as a perfect (or NaN) rotation and a scaled or
     NaN pose built without a word: each now raises naming its argument (and a stack's index)."""

@@ -1034,6 +1034,47 @@ def test_plot_registration_writes_the_path_it_returns(tmp_path):
     assert out.exists() and out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
+@pytest.mark.parametrize(
+    ("change", "error", "named"),
+    [
+        ({"target": np.zeros((0, 3))}, ValueError, "target"),  # was IndexError (percentile)
+        ({"target": np.full((10, 3), np.nan)}, ValueError, "target"),  # matplotlib's NaN limits
+        ({"source": np.zeros(3)}, ValueError, "source"),  # IndexError
+        ({"source": np.zeros((10, 2))}, ValueError, "source"),  # matmul's core dimension
+        ({"source": "abc"}, TypeError, "source"),
+        ({"T_est": np.eye(3)}, ValueError, "T_est"),  # IndexError
+        ({"T_est": np.full((4, 4), np.nan)}, ValueError, "T_est"),  # drew an empty panel
+        ({"T_est": 2 * np.eye(4)}, ValueError, "T_est"),  # drew a scaled source
+        ({"T_gt": "x"}, TypeError, "T_gt"),
+        ({"max_points": 0}, ValueError, "max_points"),  # IndexError
+        ({"extent": -1.0}, ValueError, "extent"),  # drew flipped axes
+        ({"extent": float("nan")}, ValueError, "extent"),
+        ({"seed": -1}, ValueError, "seed"),
+    ],
+)
+def test_plot_registration_names_bad_arguments(tmp_path, change, error, named):
+    from surfelcore.eval import plot_registration
+
+    cloud = np.random.default_rng(0).uniform(-10, 10, (100, 3))
+    kwargs = {"source": cloud, "target": cloud, "T_est": np.eye(4), **change}
+    with pytest.raises(error, match=named):
+        plot_registration(path=tmp_path / "bad.png", **kwargs)
+    assert not (tmp_path / "bad.png").exists()
+
+
+def test_plot_registration_leaves_out_missing_returns(tmp_path):
+    """An organised scan's NaN rows are not drawn (the limits were NaN); a target all at one
+    point still gets a view."""
+    from surfelcore.eval import plot_registration
+
+    cloud = np.random.default_rng(0).uniform(-10, 10, (100, 3))
+    cloud[::3] = np.nan
+    out = plot_registration(cloud, cloud, np.eye(4), tmp_path / "nan.png")
+    assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    out = plot_registration(cloud, np.zeros((5, 3)), np.eye(4), tmp_path / "point.png")
+    assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
 def test_devices_sigmas_indices_and_unwritable_paths_are_named(tmp_path):
     """device="cuda" on a CPU build was torch's AssertionError, sigma=0 gave NaN targets,
     perturbation(-1) NumPy's seed error, an unwritable path torch's "[enforce fail ...]"."""

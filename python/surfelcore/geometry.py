@@ -135,7 +135,8 @@ def transform_points(T: object, points: np.ndarray) -> np.ndarray:
 
     Computed in float64; returned in the input's floating dtype (float64 for integer input,
     which would otherwise truncate the moved coordinates). ``T`` must be rigid
-    (:data:`ROTATION_ATOL`).
+    (:data:`ROTATION_ATOL`). A moved coordinate beyond that dtype's range (float16: 65,504)
+    is a ``ValueError``, not an Inf.
     """
     T = rigid_pose(T, "T", ROTATION_ATOL)
     p = np.asarray(points)
@@ -147,5 +148,12 @@ def transform_points(T: object, points: np.ndarray) -> np.ndarray:
         p = p.astype(np.float64)
     xyz = p[:, :3].astype(np.float64) @ T[:3, :3].T + T[:3, 3]
     out = p.copy()
-    out[:, :3] = xyz
+    with np.errstate(over="ignore"):  # checked just below, with a better message
+        out[:, :3] = xyz
+    if np.count_nonzero(np.isinf(out[:, :3])) != np.count_nonzero(np.isinf(xyz)):
+        # float16 points moved past 65,504 m (or float32 past 3.4e38) came back as Inf, silently
+        raise ValueError(
+            f"points: moved coordinates beyond the {p.dtype} range would come out as Inf; "
+            "pass float32 or float64 points"
+        )
     return out

@@ -813,3 +813,5 @@ def test_point_spacing_is_the_median_nearest_other_point():
     np.testing.assert_allclose(got.numpy(), want, rtol=1e-12)
     assert nearest[0][5] == 0.0
     assert point_spacing(x[:, :1]).tolist() == [1.0, 1.0]
+    # no cloud at all: no spacing (torch.stack of nothing was a RuntimeError)
+    assert point_spacing(x[:0]).shape == (0,) and point_spacing(x[:0]).dtype == x.dtype

@@ -246,7 +246,8 @@ def test_rejects_bad_input(scene):
 
 def test_sensor_and_trajectory_name_their_bad_values():
     """numpy's "ufunc 'isfinite' not supported", an IndexError for a one-point path, a
-    ZeroDivisionError for sway_wavelength=0 and a NaN pose for s=NaN named nothing."""
+    ZeroDivisionError for sway_wavelength=0 and a NaN pose for s=NaN or height=NaN named
+    nothing."""
     from surfelcore.sim import Trajectory
 
     for change, error, words in (
@@ -267,6 +268,27 @@ def test_sensor_and_trajectory_name_their_bad_values():
         Trajectory([[0.0, 0.0], [1.0, 1.0]], flat, sway_wavelength=0.0)
     with pytest.raises(ValueError, match="s must be finite"):
         Trajectory([[0.0, 0.0], [10.0, 0.0]], flat).pose(float("nan"))
+    with pytest.raises(ValueError, match="height must be a finite number"):
+        Trajectory([[0.0, 0.0], [10.0, 0.0]], flat).pose(5.0, height=float("nan"))  # NaN pose
+    with pytest.raises(TypeError, match="height must be a number"):
+        Trajectory([[0.0, 0.0], [10.0, 0.0]], flat).pose(5.0, height="1.7")  # type: ignore[arg-type]
+
+
+def test_a_scene_built_by_hand_needs_triangles_and_one_value_per_face():
+    """An empty mesh failed in the first cast with NumPy's "zero-size array to reduction
+    operation minimum"; per-face arrays of another length would colour the wrong faces."""
+    import dataclasses
+
+    import trimesh
+
+    scene = cached_scene(0)
+    empty = trimesh.Trimesh(np.zeros((0, 3)), np.zeros((0, 3), dtype=np.int64), process=False)
+    with pytest.raises(ValueError, match="mesh has no triangle"):
+        dataclasses.replace(
+            scene, mesh=empty, face_material=np.zeros(0, np.uint8), face_albedo=np.zeros(0)
+        )
+    with pytest.raises(ValueError, match=r"face_albedo must hold one value per face"):
+        dataclasses.replace(scene, face_albedo=np.zeros(3, np.float32))
 
 
 def test_pose_interpolation_through_a_half_turn_and_its_checks():

@@ -327,6 +327,19 @@ def test_bad_options_name_the_argument():
         cast_scan(cached_scene(0), np.eye(4), VLP16, pose_end=np.eye(3))
     with pytest.raises(ValueError, match="scenes"):
         MixedDistribution(scenes={"moon": 1.0})
+    # Ranges NumPy would have drawn outside of, silently, and scalars compared as strings.
+    with pytest.raises(ValueError, match="extra_dropout must be .low, high. with low <= high"):
+        MixedDistribution(extra_dropout=(0.1, 0.0))
+    with pytest.raises(ValueError, match=r"extra_dropout\[1\] must be a finite number in \[0, 1\]"):
+        MixedDistribution(extra_dropout=(0.0, 2.0))
+    with pytest.raises(ValueError, match=r"speed_vehicle\[1\]"):
+        MixedDistribution(speed_vehicle=(3.0, float("nan")))
+    with pytest.raises(TypeError, match="range_noise_scale must be a .low, high. pair"):
+        MixedDistribution(range_noise_scale=5.0)  # type: ignore[arg-type]
+    with pytest.raises(ValueError, match="distance_window"):
+        MixedDistribution(distance_window=-1.0)
+    with pytest.raises(TypeError, match="motion_probability"):
+        MixedDistribution(motion_probability="often")  # type: ignore[arg-type]
     with pytest.raises(ValueError, match="too long|no scan pair"):
         simulate_pair(0, COARSE64, scene="hall", min_distance=80.0)
     with pytest.raises(ValueError, match="max_redraws must be at least 1"):

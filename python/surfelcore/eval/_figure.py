@@ -7,10 +7,31 @@ from pathlib import Path
 
 import numpy as np
 
+from ..surfels._validation import _as_numeric_array, integer, positive_float, rigid_pose
+from ..surfels._validation import seed as checked_seed
+
 SOURCE_COLOUR = "#ff7f0e"
 """Source points (orange)."""
 TARGET_COLOUR = "#1f77b4"
 """Target points (blue)."""
+
+
+def _finite_xyz(value: object, name: str) -> np.ndarray:
+    """The finite rows' xyz of (N, 3+) points as float64 (rows with NaN or Inf, e.g. an
+    organised scan's missing returns, are left out), or an error naming ``name``."""
+    arr = _as_numeric_array(value, name)
+    if arr.ndim != 2 or arr.shape[1] < 3:
+        raise ValueError(f"{name} must be (N, 3+) points, got shape {arr.shape}")
+    xyz = arr[:, :3].astype(np.float64)
+    xyz = xyz[np.isfinite(xyz).all(axis=1)]
+    if len(xyz) == 0:
+        raise ValueError(f"{name} has no finite point to draw")
+    return xyz
+
+
+POSE_ATOL = 1e-4
+"""Rigidity tolerance of the drawn poses: a NaN or a scaled matrix would draw an empty or a
+silently wrong panel; file and float32 round-off (eval's JSON poses) pass."""
 
 
 def _subsample(points: np.ndarray, limit: int, seed: int) -> np.ndarray:
@@ -50,28 +71,48 @@ def plot_registration(
     title, method : str
         Figure title; the method's name for the "after" panel.
     max_points : int
-        Random subsample per cloud (seeded) to keep the file small.
+        Random subsample per cloud (seeded) to keep the file small; at least 1.
     extent : float or None
-        Half-width of the view around the target origin (metres); None: fit the target's
-        points (their 99th-percentile distance along x or y, plus 5 %), so no panel is mostly
-        empty margin.
+        Half-width of the view around the target origin (metres, positive); None: fit the
+        target's points (their 99th-percentile distance along x or y, plus 5 %), so no panel
+        is mostly empty margin.
+    seed : int
+        Of the subsample.
+
+    Rows holding NaN or Inf (an organised scan's missing returns) are not drawn.
 
     Returns
     -------
     Path
+
+    Raises
+    ------
+    TypeError, ValueError
+        Naming the argument: points that are not (N, 3+) numbers or hold no finite row, a pose
+        that is not a finite rigid 4x4 matrix, a non-positive ``max_points`` or ``extent``.
     """
+    # Every argument before matplotlib: a bad one fails before any drawing, naming itself.
+    max_points = integer(max_points, "max_points", 1, 2**63 - 1)
+    seed = checked_seed(seed)
+    if extent is not None:
+        extent = positive_float(extent, "extent")
+    src = _subsample(_finite_xyz(source, "source"), max_points, seed)
+    tgt = _subsample(_finite_xyz(target, "target"), max_points, seed + 1)
+    panels = [
+        ("before (identity)", np.eye(4)),
+        (f"after: {method}", rigid_pose(T_est, "T_est", POSE_ATOL)),
+    ]
+    if T_gt is not None:
+        panels.append(("reference pose", rigid_pose(T_gt, "T_gt", POSE_ATOL)))
+    if extent is None:
+        # a target all at its origin has no spread to fit: a metre either side
+        extent = 1.05 * float(np.percentile(np.abs(tgt[:, :2]).max(axis=1), 99)) or 1.0
+
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    src = _subsample(np.asarray(source)[:, :3].astype(np.float64), max_points, seed)
-    tgt = _subsample(np.asarray(target)[:, :3].astype(np.float64), max_points, seed + 1)
-    panels = [("before (identity)", np.eye(4)), (f"after: {method}", np.asarray(T_est, np.float64))]
-    if T_gt is not None:
-        panels.append(("reference pose", np.asarray(T_gt, np.float64)))
-    if extent is None:
-        extent = 1.05 * float(np.percentile(np.abs(tgt[:, :2]).max(axis=1), 99))
     fig, axes = plt.subplots(1, len(panels), figsize=(5.5 * len(panels), 6.0), layout="constrained")
     for ax, (label, T) in zip(np.atleast_1d(axes), panels, strict=True):
         moved = src @ T[:3, :3].T + T[:3, 3]

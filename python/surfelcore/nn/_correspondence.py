@@ -306,7 +306,7 @@ def point_spacing(positions: Tensor, weights: Tensor | None = None) -> Tensor:
     # Each point's two nearest, itself first (or, for a duplicate, its twin: the same 0), with
     # distances from coordinate differences: cdist's |x|^2 + |y|^2 - 2 x.y form loses ~1e-8
     # relative, which would make the threshold (and so the pose) differ between rotated copies.
-    if positions.shape[1] < 2:
+    if positions.shape[1] < 2 or len(positions) == 0:  # no batch: an empty result, not stack's
         return positions.new_ones(len(positions))
     _, d2 = k_nearest(positions, positions, 2)
     nn_dist = d2[..., 1].to(positions.device).sqrt()  # inf without a finite neighbour

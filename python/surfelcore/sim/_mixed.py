@@ -8,12 +8,13 @@ validation never share a scene.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
-from ..surfels._validation import integer
+from ..surfels._validation import integer, number_in
 from ._pairs import PAIR_KINDS, SimPair, simulate_pair
 from ._scene import INDOOR_SCENES, SCENE_TYPES, _check_seed
 from ._sensors import get_sensor
@@ -26,6 +27,19 @@ def _normalised(weights: dict[str, float], name: str) -> dict[str, float]:
     if total <= 0:
         raise ValueError(f"{name} must have a positive weight")
     return {k: float(w) / total for k, w in weights.items()}
+
+
+def _interval(value: object, name: str, low: float, high: float) -> tuple[float, float]:
+    """A (lo, hi) pair with low <= lo <= hi <= high, as floats, or an error naming ``name``:
+    a reversed or NaN range made uniform draws outside it (NumPy does not check)."""
+    try:
+        lo, hi = value  # type: ignore[misc]
+    except (TypeError, ValueError):
+        raise TypeError(f"{name} must be a (low, high) pair of numbers, got {value!r}") from None
+    lo, hi = number_in(lo, f"{name}[0]", low, high), number_in(hi, f"{name}[1]", low, high)
+    if lo > hi:
+        raise ValueError(f"{name} must be (low, high) with low <= high, got {value!r}")
+    return lo, hi
 
 
 @dataclass(frozen=True)
@@ -137,10 +151,23 @@ class MixedDistribution:
         for k in self.kinds:
             if k not in PAIR_KINDS:
                 raise ValueError(f"kinds: unknown pair kind {k!r}")
-        if not 0.0 <= self.motion_probability <= 1.0:
-            raise ValueError("motion_probability must lie in [0, 1]")
-        if not 0.0 <= self.min_overlap <= 1.0:
-            raise ValueError("min_overlap must lie in [0, 1]")
+        # Ranges of uniform draws (NumPy draws outside a reversed or NaN one without a word)
+        # and the scalar settings, each with its bounds.
+        for name, high in (
+            ("distance_outdoor", math.inf),
+            ("distance_indoor", math.inf),
+            ("speed_vehicle", math.inf),
+            ("speed_walking", math.inf),
+            ("range_noise_scale", math.inf),
+            ("extra_dropout", 1.0),
+        ):
+            object.__setattr__(self, name, _interval(getattr(self, name), name, 0.0, high))
+        for name, high in (
+            ("distance_window", math.inf),
+            ("motion_probability", 1.0),
+            ("min_overlap", 1.0),
+        ):
+            object.__setattr__(self, name, number_in(getattr(self, name), name, 0.0, high))
 
 
 MIXED_DISTRIBUTION = MixedDistribution()

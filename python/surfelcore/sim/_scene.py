@@ -168,6 +168,18 @@ class Scene:
     kind: str = "street"
     """Scene type: one of :data:`surfelcore.sim.SCENE_TYPES`."""
 
+    def __post_init__(self) -> None:
+        # A scene built by hand: an empty mesh failed in the first cast with NumPy's "zero-size
+        # array to reduction operation", per-face arrays of another length indexed wrongly.
+        faces = len(self.mesh.faces)
+        if faces == 0:
+            raise ValueError("mesh has no triangle: a scene needs surfaces to scan")
+        for name in ("face_material", "face_albedo"):
+            if len(getattr(self, name)) != faces:
+                raise ValueError(
+                    f"{name} must hold one value per face ({faces}), got {len(getattr(self, name))}"
+                )
+
     @cached_property
     def _intersector(self) -> trimesh.ray.ray_pyembree.RayMeshIntersector:
         from trimesh.ray.ray_pyembree import RayMeshIntersector

@@ -7,6 +7,8 @@ from collections.abc import Callable
 
 import numpy as np
 
+from ..surfels._validation import number_in
+
 GroundFn = Callable[[np.ndarray, np.ndarray], np.ndarray]
 
 
@@ -84,6 +86,7 @@ class Trajectory:
         s = float(s)
         if not math.isfinite(s):  # a NaN pose otherwise
             raise ValueError(f"s must be finite, got {s}")
+        height = number_in(height, "height", -math.inf)  # NaN: a NaN pose as well
         s = min(max(s, 0.0), self.length)
         x, y = self.position_xy(s)
         yaw = float(np.interp(s, self.s, self._heading))
