@@ -189,7 +189,12 @@ def test_local_frame_round_trip_and_threshold():
     T_local[:3, 3] = [1.0, -2.0, 0.5]
     p = far[10:20, :3]
     expected = origin + (p - origin) @ T_local[:3, :3].T + T_local[:3, 3]
-    T = _to_caller(T_local, origin)
+    T = _to_caller(T_local, origin, origin)
+    np.testing.assert_allclose(p @ T[:3, :3].T + T[:3, 3], expected, rtol=0, atol=1e-6)
+    # two frames (register's sensor_origins): T_caller @ p == o_t + T_local @ (p - o_s)
+    o_t = origin + [7.0, -3.0, 1.0]
+    T = _to_caller(T_local, origin, o_t)
+    expected = o_t + (p - origin) @ T_local[:3, :3].T + T_local[:3, 3]
     np.testing.assert_allclose(p @ T[:3, :3].T + T[:3, 3], expected, rtol=0, atol=1e-6)
 
 

@@ -18,7 +18,7 @@ from .._fork import in_forked_child
 from ..config import REGISTER_DEFAULTS, RegisterConfig
 from ..surfels._make import as_surfels
 from ..surfels._surfels import Surfels
-from ..surfels._validation import boolean, integer
+from ..surfels._validation import boolean, integer, vector3
 from ..surfels._validation import num_threads as _validated_threads
 
 if TYPE_CHECKING:
@@ -415,7 +415,10 @@ def _local_origin(
 
 def _to_local(value: object, origin: np.ndarray) -> object:
     """``value`` (raw points or Surfels) moved by ``-origin``, in float64 for raw points; the
-    (0, 0, 0) placeholders stay where they are, so that make_surfels still skips them."""
+    (0, 0, 0) placeholders stay where they are, so that make_surfels still skips them. At a
+    zero origin ``value`` itself (a sensor already at its frame's origin: the same surfels)."""
+    if not np.any(origin):
+        return value
     if isinstance(value, Surfels):
         T = np.eye(4)
         T[:3, 3] = -origin
@@ -427,12 +430,30 @@ def _to_local(value: object, origin: np.ndarray) -> object:
     return arr
 
 
-def _to_caller(T: np.ndarray, origin: np.ndarray) -> np.ndarray:
-    """A pose between the local frames (p - origin) as a pose in the caller's frame:
-    t = t_local + origin - R origin."""
+def _to_caller(T: np.ndarray, source_origin: np.ndarray, target_origin: np.ndarray) -> np.ndarray:
+    """A pose between the local frames (source p - source_origin, target p - target_origin)
+    as a pose between the caller's frames: t = t_local + target_origin - R source_origin."""
     out = np.array(T, dtype=np.float64)
-    out[..., :3, 3] += origin - out[..., :3, :3] @ origin
+    out[..., :3, 3] += target_origin - out[..., :3, :3] @ source_origin
     return out
+
+
+def _sensor_origins(value: object) -> tuple[np.ndarray, np.ndarray]:
+    """``register``'s ``sensor_origins`` as two float64 3-vectors, or an error naming it."""
+    if isinstance(value, (str, bytes)) or not hasattr(value, "__len__"):
+        raise TypeError(
+            "sensor_origins must be a pair (source sensor, target sensor) of 3 numbers each, "
+            f"got {type(value).__name__}"
+        )
+    if len(value) != 2:  # type: ignore[arg-type]
+        raise ValueError(
+            "sensor_origins must be a pair (source sensor, target sensor) of 3 numbers each, "
+            f"got {len(value)} items"  # type: ignore[arg-type]
+        )
+    return tuple(  # type: ignore[return-value]
+        np.array(vector3(o, f"sensor_origins[{i}]"))
+        for i, o in enumerate(value)  # type: ignore[arg-type]
+    )
 
 
 def _resolve_model(model: object) -> SurfelRegNet:
@@ -478,6 +499,7 @@ def register(
     config: RegisterConfig | None = None,
     top_k: int | None = None,
     coarse_surfels: int | None = None,
+    sensor_origins: tuple[object, object] | None = None,
     num_threads: int | None = None,
 ) -> RegistrationResult:
     """Register ``source`` onto ``target``: network pose hypotheses, then ICP refinement.
@@ -504,9 +526,13 @@ def register(
     the best-scored go on); the best is refined on all surfels, after its translation has been
     searched again under its refined rotation (kept when that scores better).
 
-    Clouds far from their frame's origin (georeferenced: see
-    ``RegisterConfig.local_frame_distance``) are registered in a local frame centred on the
-    target; every returned pose is in the caller's frame all the same.
+    Each scan's sensor is taken to sit at its frame's origin: the surfels' radii, the
+    correlation's box and the free-space check start there. Scans in another frame (a map, an
+    odometry frame) say where their sensors are with ``sensor_origins``: each is then
+    registered in its sensor's frame. Without it, clouds far from their frame's origin
+    (georeferenced: see ``RegisterConfig.local_frame_distance``) are registered in a local
+    frame centred on the target, where the sensors are unknown (poses are then compared by
+    fitness alone). Every returned pose is in the caller's frames all the same.
 
     Parameters
     ----------
@@ -527,6 +553,10 @@ def register(
         Source surfels (an even stride) each start is refined with before the best one is
         refined on all; 0 refines every start on all surfels. Overrides
         ``config.coarse_surfels``.
+    sensor_origins : (source_xyz, target_xyz), optional
+        Where each scan's sensor was, in that scan's frame (metres; e.g. the translations of
+        the two scans' poses in a map). Default: each frame's origin. Surfels keep the radii
+        they were made with (pass the same origin to :func:`make_surfels`).
     num_threads : int, optional
         Threads for surfel extraction, the correlation and the refinement (default: every
         core; with two or more the two clouds' surfels are extracted at once, half the threads
@@ -577,13 +607,19 @@ def register(
         torch.set_num_threads(1)
     net = _resolve_model(model)
     timings: dict[str, float] = {}
-    # Far from the origin: shift both clouds before make_surfels, whose float32 surfels would
-    # lose centimetres there, and whose sensor (like the correlation's box) sits at the origin.
-    origin = None
-    if not all(_surely_near(v, config.local_frame_distance) for v in (source, target)):
-        origin = _local_origin(_valid_xyz(source), _valid_xyz(target), config)
-    if origin is not None:
-        source, target = _to_local(source, origin), _to_local(target, origin)
+    # Each scan moves to its sensor's frame when the caller says where the sensors are; else,
+    # far from the origin, both to one local frame before make_surfels, whose float32 surfels
+    # would lose centimetres there, and whose sensor (like the correlation's box) sits at the
+    # origin. origins: (source's, target's) local origin in the caller's frames, or None.
+    origins = None if sensor_origins is None else _sensor_origins(sensor_origins)
+    sensors_known = origins is not None
+    if origins is None and not all(
+        _surely_near(v, config.local_frame_distance) for v in (source, target)
+    ):
+        centre = _local_origin(_valid_xyz(source), _valid_xyz(target), config)
+        origins = None if centre is None else (centre, centre)
+    if origins is not None:
+        source, target = _to_local(source, origins[0]), _to_local(target, origins[1])
 
     # The network runs on one torch thread whatever num_threads says: torch's CPU matrix
     # products split their sums by thread count, which moves the hypotheses by ~1e-6 and the
@@ -668,12 +704,11 @@ def register(
         # (two to six of them).
         target = PreparedTarget(tgt)
         subset = _coarse_subset(src, config)
-        # Free space is measured from each frame's origin, the sensor; in a local frame the
-        # sensor is unknown, so poses are then compared by fitness alone.
+        # Free space is measured from each frame's origin, the sensor; in a local frame of
+        # unknown sensors poses are compared by fitness alone.
+        unknown = origins is not None and not sensors_known
         verifier = PoseVerifier(
-            src,
-            tgt,
-            config if origin is None else dataclasses.replace(config, visibility_weight=0.0),
+            src, tgt, dataclasses.replace(config, visibility_weight=0.0) if unknown else config
         )
         # The group rotations by the network's votes: where the search goes once the
         # hypotheses' distinct regions run out.
@@ -722,9 +757,9 @@ def register(
         if mode != "never":  # the free-space images are built by now: a fraction of a ms
             result.score = float(verifier.score(refined.fitness, refined.transformation))
     timings["refinement"] = time.perf_counter() - t0
-    if origin is not None:
-        result.transformation = _to_caller(result.transformation, origin)
-        result.network_transformation = _to_caller(result.network_transformation, origin)
-        result.hypotheses = _to_caller(result.hypotheses, origin)
+    if origins is not None:
+        result.transformation = _to_caller(result.transformation, *origins)
+        result.network_transformation = _to_caller(result.network_transformation, *origins)
+        result.hypotheses = _to_caller(result.hypotheses, *origins)
     timings["total"] = time.perf_counter() - t_start
     return result
