@@ -101,10 +101,13 @@ def test_transform_points_refuses_to_overflow_the_points_dtype():
     with pytest.raises(ValueError, match="points: moved coordinates beyond the float16 range"):
         g.transform_points(T, np.array([[10_000.0, 0.0, 0.0]], np.float16))
     with_inf = np.array([[np.inf, 0.0, 0.0, 7.0]], np.float16)
-    with np.errstate(invalid="ignore"):  # Inf times the rotation's zeros: NaN in y and z
-        out = g.transform_points(T, with_inf)
+    out = g.transform_points(T, with_inf)  # Inf times the rotation's zeros: NaN, no warning
     assert np.isinf(out[0, 0]) and out[0, 3] == 7.0
     assert np.isfinite(g.transform_points(T, np.array([[1e5, 0, 0]], np.float32))).all()
+    # float64 overflowing in the product itself (a 45-degree yaw of 1.7e308)
+    yaw = g.pose_matrix(g.axis_angle_matrix([0, 0, 1], 45.0), [0.0, 0.0, 0.0])
+    with pytest.raises(ValueError, match="beyond the float64 range"):
+        g.transform_points(yaw, np.full((3, 3), 1.7e308))
 
 
 def test_rotation_helpers_refuse_what_is_not_a_rotation():

@@ -12,6 +12,8 @@ import warnings
 import numpy as np
 import pytest
 
+import surfelcore
+import surfelcore.config
 from conftest import PACKAGE_PARENT, load_bin, shared_file
 from surfelcore import geometry
 
@@ -1108,3 +1110,78 @@ def test_devices_sigmas_indices_and_unwritable_paths_are_named(tmp_path):
     blocker.write_text("")
     with pytest.raises(OSError, match="path: cannot create the folder of"):
         save_model(SurfelRegNet(), blocker / "model.pt")
+
+
+# --- an audit of the public API with hostile arguments (0.7.1) -------------------------------
+
+
+def _cloud(n: int = 3000) -> np.ndarray:
+    return np.random.default_rng(0).uniform(-20, 20, (n, 3))
+
+
+@pytest.mark.parametrize(
+    ("call", "error", "words"),
+    [
+        # search_grid_size: -6859 for a negative radius, ZeroDivisionError for a zero step
+        (lambda: surfelcore.config.search_grid_size(-10, 1, "x"), ValueError, "radius_deg"),
+        (lambda: surfelcore.config.search_grid_size(10, 0, "x"), ValueError, "step_deg"),
+        (lambda: surfelcore.config.search_grid_size(None, 1, "x"), TypeError, "radius_deg"),
+        # intensity_scale_for: AttributeError for a list, UFuncTypeError for strings, complex
+        # silently real
+        (lambda: surfelcore.intensity_scale_for("abc"), TypeError, "intensity"),
+        (lambda: surfelcore.intensity_scale_for(np.array([300 + 5j])), TypeError, "intensity"),
+        # axis_angle_matrix: OverflowError for 10**400, NumPy's messages for a bad axis
+        (
+            lambda: surfelcore.geometry.axis_angle_matrix([0, 0, 1], 10**400),
+            ValueError,
+            "angle_deg",
+        ),
+        (lambda: surfelcore.geometry.axis_angle_matrix("abc", 10.0), TypeError, "axis"),
+        (lambda: surfelcore.geometry.axis_angle_matrix([[1], [2, 3]], 10.0), TypeError, "axis"),
+        # ragged lists: NumPy's "inhomogeneous shape", no argument named
+        (lambda: surfelcore.geometry.pose_matrix(np.eye(3), [[1], [2, 3]]), TypeError, "t must"),
+        (
+            lambda: surfelcore.geometry.transform_points(np.eye(4), [[1, 2, 3], [4, 5]]),
+            TypeError,
+            "points must",
+        ),
+        # radius_mode as a 0-d array compared equal, then got pybind11's signature dump
+        (
+            lambda: surfelcore.make_surfels(_cloud(), radius_mode=np.array("density")),
+            TypeError,
+            "radius_mode must be a string",
+        ),
+        # a sensor 1e30 m away: every ray the same, one radius for every surfel
+        (
+            lambda: surfelcore.make_surfels(_cloud(), sensor_origin=(1e30, 0.0, 0.0)),
+            ValueError,
+            "sensor_origin must lie within",
+        ),
+        # Surfels.transform past float32: the constructor blamed "positions"
+        (
+            lambda: surfelcore.make_surfels(_cloud()).transform(
+                surfelcore.geometry.pose_matrix(np.eye(3), [1e308, 0.0, 0.0])
+            ),
+            ValueError,
+            "T: moves positions beyond the float32 range",
+        ),
+    ],
+)
+def test_hostile_arguments_of_the_audit_are_named(call, error, words):
+    with pytest.raises(error, match=words):
+        call()
+
+
+def test_the_audits_fixes_keep_good_input_working():
+    """The same functions on ordinary input: what the checks must not refuse."""
+    from surfelcore.config import search_grid_size
+    from surfelcore.geometry import axis_angle_matrix
+
+    assert search_grid_size(0, 1, "x") == 1 and search_grid_size(10, 1, "x") == 21**3
+    assert surfelcore.intensity_scale_for([1, 2, 300]) == 300.0  # a list is fine
+    assert surfelcore.intensity_scale_for(np.array([0.2, 0.9], np.float32)) == 1.0
+    np.testing.assert_allclose(
+        axis_angle_matrix([0, 0, 2], 90.0) @ [1, 0, 0], [0, 1, 0], atol=1e-15
+    )
+    s = surfelcore.make_surfels(_cloud(), radius_mode=np.str_("density"))
+    assert len(s) > 0

@@ -409,7 +409,13 @@ class RegisterConfig:
 
 def search_grid_size(radius_deg: float, step_deg: float, names: str) -> int:
     """Rotations of the cubic grid around a hypothesis (``registration.local_rotations``'s
-    cube, before its ball cut), or ``ValueError`` naming ``names`` beyond the bound (21^3)."""
+    cube, before its ball cut), or ``ValueError`` naming ``names`` beyond the bound (21^3).
+    ``radius_deg`` >= 0 and ``step_deg`` > 0, finite (a negative radius gave a negative size,
+    a zero step ZeroDivisionError)."""
+    from .surfels._validation import number_in  # here: surfelcore.surfels imports this module
+
+    radius_deg = number_in(radius_deg, "radius_deg", 0.0)
+    step_deg = number_in(step_deg, "step_deg", 0.0, low_included=False)
     per_ball = (2 * math.floor(_clamped(radius_deg / step_deg)) + 1) ** 3
     if per_ball > _MAX_SEARCH_GRID:
         raise ValueError(

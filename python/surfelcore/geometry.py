@@ -17,12 +17,11 @@ True
 from __future__ import annotations
 
 import math
-import numbers
 
 import numpy as np
 
+from .surfels._validation import _as_numeric_array, _real, number_in, rigid_pose, rotation_stack
 from .surfels._validation import angle_deg as checked_angle
-from .surfels._validation import number_in, rigid_pose, rotation_stack
 
 __all__ = [
     "ROTATION_ATOL",
@@ -75,16 +74,15 @@ def rotation_error_deg(R_est: object, R_gt: object) -> float | np.ndarray:
 
 def axis_angle_matrix(axis: object, angle_deg: float) -> np.ndarray:
     """(3, 3) rotation by ``angle_deg`` degrees about ``axis`` (normalised; Rodrigues)."""
-    a = np.asarray(axis, dtype=np.float64)
+    a = _as_numeric_array(axis, "axis").astype(np.float64)  # 'abc', complex, ragged: named
     n = np.linalg.norm(a) if a.shape == (3,) else 0.0
     if not n > 0 or not np.isfinite(n):
         raise ValueError(f"axis must be a finite non-zero 3-vector, got {axis!r}")
     a = a / n
-    if isinstance(angle_deg, bool) or not isinstance(angle_deg, numbers.Real):
-        raise TypeError(f"angle_deg must be a number, got {type(angle_deg).__name__}")
-    if not math.isfinite(angle_deg):
-        raise ValueError(f"angle_deg must be finite, got {angle_deg}")
-    th = np.deg2rad(float(angle_deg))
+    angle = _real(angle_deg, "angle_deg")  # 10**400 reads as infinity, not an OverflowError
+    if not math.isfinite(angle):
+        raise ValueError(f"angle_deg must be finite, got {angle:g}")
+    th = np.deg2rad(angle)
     K = np.array([[0, -a[2], a[1]], [a[2], 0, -a[0]], [-a[1], a[0], 0]])
     return np.eye(3) + np.sin(th) * K + (1 - np.cos(th)) * (K @ K)
 
@@ -100,7 +98,11 @@ def random_rotation(rng: np.random.Generator, max_angle_deg: float = 180.0) -> n
 def pose_matrix(R: object, t: object) -> np.ndarray:
     """The (4, 4) float64 pose of a (3, 3) rotation (:data:`ROTATION_ATOL`) and a finite (3,)
     translation."""
-    R, t = rotation_stack(R, "R", ROTATION_ATOL), np.asarray(t)
+    R = rotation_stack(R, "R", ROTATION_ATOL)
+    try:
+        t = np.asarray(t)
+    except ValueError:  # ragged: NumPy's "inhomogeneous shape", no name
+        raise TypeError("t must be a 3-vector of numbers") from None
     if t.dtype.kind not in "fiu":
         raise TypeError(f"t must be a 3-vector of numbers, got dtype {t.dtype}")
     if R.shape != (3, 3) or t.shape != (3,):  # not broadcast: t = [5] meant (5, 5, 5)
@@ -139,21 +141,26 @@ def transform_points(T: object, points: np.ndarray) -> np.ndarray:
     is a ``ValueError``, not an Inf.
     """
     T = rigid_pose(T, "T", ROTATION_ATOL)
-    p = np.asarray(points)
+    try:
+        p = np.asarray(points)
+    except ValueError:  # ragged: NumPy's "inhomogeneous shape", no name
+        raise TypeError("points must be an (N, 3+) array of numbers") from None
     if p.dtype.kind not in "fiu":  # complex would lose its imaginary part, silently
         raise TypeError(f"points must be real numbers, got dtype {p.dtype}")
     if p.ndim != 2 or p.shape[1] < 3:
         raise ValueError(f"points must be (N, 3+), got shape {p.shape}")
     if p.dtype.kind != "f":
         p = p.astype(np.float64)
-    xyz = p[:, :3].astype(np.float64) @ T[:3, :3].T + T[:3, 3]
-    out = p.copy()
-    with np.errstate(over="ignore"):  # checked just below, with a better message
+    with np.errstate(over="ignore", invalid="ignore"):  # checked just below, by name
+        xyz = p[:, :3].astype(np.float64) @ T[:3, :3].T + T[:3, 3]
+        out = p.copy()
         out[:, :3] = xyz
-    if np.count_nonzero(np.isinf(out[:, :3])) != np.count_nonzero(np.isinf(xyz)):
-        # float16 points moved past 65,504 m (or float32 past 3.4e38) came back as Inf, silently
+    finite_in = np.isfinite(p[:, :3]).all(axis=1)
+    if not np.isfinite(out[finite_in, :3]).all():
+        # float16 points moved past 65,504 m (float32 past 3.4e38, float64 past 1.8e308) came
+        # back as Inf, silently
         raise ValueError(
-            f"points: moved coordinates beyond the {p.dtype} range would come out as Inf; "
-            "pass float32 or float64 points"
+            f"points: moved coordinates beyond the {p.dtype} range would come out as Inf"
+            + ("; pass float32 or float64 points" if p.dtype.itemsize < 8 else "")
         )
     return out

@@ -153,15 +153,21 @@ def _check_for_pcl(path: str, kind: str) -> None:
         _ply_header(p)
 
 
-def _regular_file(path: object) -> Path:
+def _regular_file(path: object, what: str = "a point cloud file") -> Path:
+    """``path`` as a Path to an existing regular file (``what`` it should be, for the
+    messages), or the error naming ``path``."""
     if not isinstance(path, (str, os.PathLike)):
         raise TypeError(f"path must be a str or os.PathLike, got {type(path).__name__}")
     p = Path(path)
-    if p.is_dir():
-        raise IsADirectoryError(f"path: {p} is a directory, not a point cloud file")
-    if not p.exists():
+    try:
+        is_dir, exists, is_file = p.is_dir(), p.exists(), p.is_file()
+    except OSError as exc:  # a name too long for the file system (ENAMETOOLONG)
+        raise ValueError(f"path: cannot open {_shown(str(p))}: {exc.strerror}") from None
+    if is_dir:
+        raise IsADirectoryError(f"path: {p} is a directory, not {what}")
+    if not exists:
         raise FileNotFoundError(f"path: no such file: {p}")
-    if not p.is_file():
+    if not is_file:
         # A FIFO or a device would block or never end.
         raise ValueError(f"path: {p} is not a regular file")
     return p
@@ -234,9 +240,21 @@ def _header_lines(
     raise ValueError(f"path: cannot read {kind} file {path}: no {end_keyword} line")
 
 
+def _is_count(word: str) -> bool:
+    """A header integer: ASCII digits, at most 20 of them (every count PCL holds fits; Python
+    refuses to convert more than 4,300 digits, with a message naming neither file nor field)."""
+    return word.isascii() and word.isdigit() and len(word) <= 20
+
+
+def _shown(word: str) -> str:
+    return repr(word) if len(word) <= 40 else f"{word[:20]!r}... ({len(word)} characters)"
+
+
 def _nonnegative_int(words: list[str], what: str, fail: Callable[[str], ValueError]) -> int:
-    if len(words) != 1 or not (words[0].isascii() and words[0].isdigit()):
-        raise fail(f"{what} must be one non-negative integer, got {' '.join(words)!r}")
+    if len(words) == 1 and words[0].isascii() and words[0].isdigit() and not _is_count(words[0]):
+        raise fail(f"{what} {_shown(words[0])} is larger than PCL can hold ({_MAX_COUNT})")
+    if len(words) != 1 or not _is_count(words[0]):
+        raise fail(f"{what} must be one non-negative integer, got {_shown(' '.join(words))}")
     value = int(words[0])
     if value > _MAX_COUNT:
         raise fail(f"{what} {value} is larger than PCL can hold ({_MAX_COUNT})")
@@ -319,13 +337,13 @@ def _pcd_header(path: Path) -> _PcdHeader:
     for name, size, typ, count in zip(
         names, values["SIZE"], values["TYPE"], counts_words, strict=True
     ):
-        if not (size.isascii() and size.isdigit()):
-            raise fail(f"field {name} has SIZE {size!r}")
+        if not _is_count(size):
+            raise fail(f"field {name} has SIZE {_shown(size)}")
         dtype = _PCD_TYPES.get((typ.upper(), int(size)))
         if dtype is None:
             raise fail(f"field {name} has TYPE {typ} with SIZE {size}, which is no PCD type")
-        if not (count.isascii() and count.isdigit()) or not 0 < int(count) <= 1 << 20:
-            raise fail(f"field {name} has COUNT {count!r}")
+        if not _is_count(count) or not 0 < int(count) <= 1 << 20:
+            raise fail(f"field {name} has COUNT {_shown(count)}")
         fields.append(_Field(name, np.dtype(dtype), int(count)))
     _check_point_fields(fields, "PCD", path)
     width = _nonnegative_int(values["WIDTH"], "WIDTH", fail)

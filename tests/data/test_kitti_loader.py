@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import shutil
 
 import numpy as np
@@ -146,6 +147,18 @@ def test_missing_and_bad_input(kitti, tmp_path):
     bad.write_text("P0: 1 2 3\n")
     with pytest.raises(ValueError, match="Tr"):
         read_kitti_calib(bad)
+    # A FIFO blocked both readers forever; a path of another type got Python's own message.
+    fifo = tmp_path / "fifo.txt"
+    os.mkfifo(fifo)
+    for reader in (read_kitti_calib, read_kitti_poses):
+        with pytest.raises(ValueError, match="is not a regular file"):
+            reader(fifo)
+        with pytest.raises(TypeError, match="path must be a str or os.PathLike"):
+            reader(None)
+        with pytest.raises(IsADirectoryError, match="is a directory, not a KITTI"):
+            reader(tmp_path)
+        with pytest.raises(FileNotFoundError, match="no such file"):
+            reader(tmp_path / "missing.txt")
     assert KITTI_SPLITS["test"] == ("08", "09", "10") and len(KITTI_SPLITS["train"]) == 6
 
 

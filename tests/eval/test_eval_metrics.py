@@ -152,6 +152,30 @@ def test_summarize_hand_made_records():
     assert empty["pairs"] == 0 and math.isnan(empty["rr"])
 
 
+def test_errors_of_huge_or_missing_values_are_named_or_exact():
+    """A NaN translation came back as a NaN error, 1e200 against -1e200 as Inf (the squares
+    overflowed), is_success(2**70, ...) was np.isfinite's TypeError, summarize(None) Python's
+    "'NoneType' object is not iterable" and an array value "truth value is ambiguous"."""
+    from surfelcore.eval import summarize, translation_error_m
+
+    assert translation_error_m([1e200, 0.0, 0.0], [-1e200, 0.0, 0.0]) == 2e200
+    assert translation_error_m([3.0, 4.0, 0.0], [0.0, 0.0, 0.0]) == 5.0
+    for t_est, t_gt, name in (
+        ([np.nan, 0, 0], [0, 0, 0], "t_est"),
+        ([0, 0, 0], [np.inf, 0, 0], "t_gt"),
+    ):
+        with pytest.raises(ValueError, match=f"{name} must be finite"):
+            translation_error_m(t_est, t_gt)
+    assert not is_success(2**70, 0.1, 5.0, 0.6) and not is_success(0.1, 10**400, 5.0, 0.6)
+    assert is_success(1, 0, 5.0, 0.6)  # ints are numbers
+    with pytest.raises(TypeError, match="records must be an iterable of mappings"):
+        summarize(None)  # type: ignore[arg-type]
+    with pytest.raises(TypeError, match="records must be an iterable of mappings"):
+        summarize({"re_deg": 1.0})  # one record, not a list of them
+    with pytest.raises(TypeError, match="records' re_deg must be a number"):
+        summarize([{"re_deg": np.array([1.0, 2.0])}])
+
+
 def test_metric_helpers_refuse_values_no_metric_gives():
     """Negative errors counted as successes, a zero or NaN inlier threshold gave NaN, and
     Thresholds took anything."""

@@ -326,6 +326,31 @@ def test_pcd_fields_that_cannot_be_read_are_refused(
     assert str(path) in str(e.value)
 
 
+@pytest.mark.parametrize("where", ["SIZE", "COUNT", "POINTS"])
+def test_header_integers_of_thousands_of_digits_name_the_file(tmp_path, where):
+    """int() of a 5,000-digit header word was Python's "Exceeds the limit (4300 digits) for
+    integer string conversion", naming neither the file nor the field."""
+    huge = "0" * 4999 + "4"
+    header = pcd_header(points=1)
+    if where == "SIZE":
+        header = header.replace("SIZE 4 4 4", f"SIZE 4 4 {huge}")
+    elif where == "COUNT":
+        header = header.replace("COUNT 1 1 1", f"COUNT 1 1 {huge}")
+    else:
+        header = header.replace("POINTS 1", f"POINTS {huge}")
+    path = tmp_path / "huge.pcd"
+    path.write_text(header + "1 2 3\n")
+    with pytest.raises(ValueError, match=r"cannot read PCD file .*\(5000 characters\)") as e:
+        surfelcore.read_points(path)
+    assert str(path) in str(e.value) and len(str(e.value)) < 400
+
+
+def test_a_path_too_long_for_the_file_system_is_named():
+    """Path.is_dir raised a bare OSError (ENAMETOOLONG)."""
+    with pytest.raises(ValueError, match="path: cannot open .* File name too long"):
+        surfelcore.read_points("x" * 5000 + ".pcd")
+
+
 def test_binding_refuses_integer_coordinates_itself(tmp_path):
     """_pcl's own check (behind the Python one): a uint8 x is refused, not read as zeros."""
     from surfelcore import _pcl

@@ -151,6 +151,16 @@ def test_other_entry_points_name_out_of_range_integers(call, message):
         call()
 
 
+def test_farthest_point_sampling_refuses_coordinates_its_distances_overflow():
+    """Beyond ~1e19 m the float32 squared distances overflow: 1e30-scaled points came back as
+    [2535, -1, -1, ...] (NumPy reads -1 as the last row). Refused past knn_search's 1e17 m."""
+    cloud = np.random.default_rng(0).normal(size=(5000, 3))
+    with pytest.raises(ValueError, match=r"points: coordinates reach 4.02e\+30 m, beyond"):
+        surfelcore.farthest_point_sampling(cloud * 1e30, 10)
+    picks = surfelcore.farthest_point_sampling(cloud * 1e16, 10)
+    assert picks.min() >= 0 and len(set(picks.tolist())) == 10
+
+
 def test_knn_search_refuses_what_the_float32_search_cannot_answer():
     """A NaN query came back as index 0 at distance 0, a NaN point changed the answers of most
     other queries, and finite float32 coordinates near 2e38 crashed FLANN (squared distances

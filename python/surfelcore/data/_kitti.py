@@ -22,7 +22,7 @@ from typing import overload
 
 import numpy as np
 
-from ..io import _read_kitti_bin
+from ..io import _read_kitti_bin, _regular_file
 from ..surfels._validation import _as_numeric_array, integer, positive_float, rigid_pose
 from ._pair import Pair
 from ._paths import default_cache_dir
@@ -52,10 +52,11 @@ def read_kitti_poses(path: str | os.PathLike[str]) -> np.ndarray:
 
     ``ValueError`` naming the file and line for an empty file, a line of other than 12
     numbers, or a pose that is not rigid (NaN, a scale, a reflection)."""
+    path = _regular_file(path, "a KITTI pose file")  # a FIFO would block np.loadtxt forever
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", UserWarning)  # numpy's "input contained no data"
         try:
-            raw = np.loadtxt(os.fspath(path), dtype=np.float64, ndmin=2)
+            raw = np.loadtxt(path, dtype=np.float64, ndmin=2)
         except (ValueError, UnicodeDecodeError) as exc:  # ragged lines, words, binary files
             raise ValueError(f"path: {path} is not a KITTI pose file: {exc}") from None
     if raw.size == 0:
@@ -71,8 +72,9 @@ def read_kitti_poses(path: str | os.PathLike[str]) -> np.ndarray:
 
 def read_kitti_calib(path: str | os.PathLike[str]) -> np.ndarray:
     """Read ``Tr`` (velodyne -> cam0, (4, 4) float64) from a KITTI odometry ``calib.txt``."""
+    path = _regular_file(path, "a KITTI calib.txt")  # a FIFO would block read_text forever
     try:
-        lines = Path(path).read_text().splitlines()
+        lines = path.read_text().splitlines()
     except UnicodeDecodeError:
         raise ValueError(f"path: {path} is not a KITTI calib.txt (not text)") from None
     for line in lines:

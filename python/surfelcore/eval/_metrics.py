@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import numbers
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 
@@ -11,6 +10,7 @@ import numpy as np
 from .. import geometry
 from ..surfels._validation import (
     _as_numeric_array,
+    _real,
     integer,
     positive_float,
     rigid_pose,
@@ -61,12 +61,23 @@ def rotation_error_deg(R_est: np.ndarray, R_gt: np.ndarray) -> float:
 
 
 def translation_error_m(t_est: np.ndarray, t_gt: np.ndarray) -> float:
-    """``||t_est - t_gt||`` in metres."""
+    """``||t_est - t_gt||`` in metres (both finite; ``ValueError`` naming them otherwise)."""
     te = _as_numeric_array(t_est, "t_est").astype(np.float64)
     tg = _as_numeric_array(t_gt, "t_gt").astype(np.float64)
     if te.shape != (3,) or tg.shape != (3,):  # not broadcast: (3,) against (1,) is no error
         raise ValueError(f"t_est and t_gt must have shape (3,), got {te.shape} and {tg.shape}")
-    return float(np.linalg.norm(te - tg))
+    for value, name in ((te, "t_est"), (tg, "t_gt")):
+        if not np.isfinite(value).all():  # a NaN error would count as neither success nor miss
+            raise ValueError(f"{name} must be finite, got {value.tolist()}")
+    with np.errstate(over="ignore"):
+        plain = float(np.linalg.norm(te - tg))
+    if np.isfinite(plain):
+        return plain
+    # Overflowed in the squares: 1e200 against -1e200 is 2e200 m, scaled, not Inf (Inf only
+    # for a distance beyond float64 itself).
+    scale = max(float(np.abs(te).max()), float(np.abs(tg).max()))
+    with np.errstate(over="ignore"):
+        return float(scale * np.linalg.norm(te / scale - tg / scale))
 
 
 def registration_errors(T_est: np.ndarray, T_gt: np.ndarray) -> tuple[float, float]:
@@ -79,9 +90,9 @@ def registration_errors(T_est: np.ndarray, T_gt: np.ndarray) -> tuple[float, flo
 def is_success(re_deg: float, te_m: float, rotation_deg: float, translation_m: float) -> bool:
     """RE < rotation_deg and TE < translation_m (NaN: failure; a negative error is no error
     any metric here gives, so it is refused)."""
+    # As floats: np.isfinite refused a Python int beyond int64 (2**70 is just a huge error).
+    re_deg, te_m = (_real(v, name) for v, name in ((re_deg, "re_deg"), (te_m, "te_m")))
     for value, name in ((re_deg, "re_deg"), (te_m, "te_m")):
-        if isinstance(value, bool) or not isinstance(value, numbers.Real):
-            raise TypeError(f"{name} must be a number, got {type(value).__name__}")
         if value < 0:
             raise ValueError(f"{name} must not be negative, got {value}")
     positive_float(rotation_deg, "rotation_deg")
@@ -231,6 +242,11 @@ def summarize(records: Iterable[Mapping[str, object]]) -> dict[str, float]:
         ``f1_mean`` over pairs where F1 is defined; ``time_mean`` / ``time_median`` (seconds);
         ``errors`` (pairs where the method raised).
     """
+    if isinstance(records, (str, bytes, Mapping)) or not isinstance(records, Iterable):
+        raise TypeError(
+            "records must be an iterable of mappings (evaluate's records, or rows of its CSV), "
+            f"got {type(records).__name__}"
+        )
     recs = list(records)
     n = len(recs)
     if not all(isinstance(r, Mapping) for r in recs):
@@ -238,7 +254,7 @@ def summarize(records: Iterable[Mapping[str, object]]) -> dict[str, float]:
 
     def number(value: object, key: str) -> float:
         # None, or "" in a row read back from write_csv: no value; "0.5" from a CSV: a number
-        if value in (None, ""):
+        if value is None or (isinstance(value, str) and value == ""):
             return np.nan
         try:
             return float(value)  # type: ignore[arg-type]

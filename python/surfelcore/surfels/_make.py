@@ -20,6 +20,7 @@ from ._cameras import (
 from ._surfels import Surfels
 from ._validation import (
     _as_numeric_array,
+    choice,
     integer,
     points_and_intensity,
     positive_float,
@@ -85,6 +86,9 @@ def intensity_scale_for(intensity: np.ndarray | None) -> float:
     """
     if intensity is None:
         return 1.0
+    # Numbers only, named (a list had no .size, strings failed in np.max, complex lost its
+    # imaginary part)
+    intensity = _as_numeric_array(intensity, "intensity")
     top = float(np.max(intensity)) if intensity.size else 1.0
     if not np.isfinite(top):  # a NaN or Inf somewhere: the slower masked maximum
         finite = intensity[np.isfinite(intensity)]
@@ -194,12 +198,18 @@ def make_surfels(
     # The core takes 64 bits; any count >= the number of surfels means "all of them".
     n_keep = 0 if num_surfels is None else integer(num_surfels, "num_surfels", 1, 2**63 - 1)
     origin = vector3(sensor_origin, "sensor_origin")
+    if max(abs(c) for c in origin) > _SEARCH_COORDINATE:
+        # Every ray from there points the same way: one radius for all, normals all alike.
+        raise ValueError(
+            f"sensor_origin must lie within {_SEARCH_COORDINATE:g} m of the frame's origin, as "
+            f"the points must, got {origin}"
+        )
     min_range = positive_float(min_range, "min_range")
     max_range = positive_float(max_range, "max_range")
     if min_range >= max_range:
         raise ValueError(f"min_range ({min_range}) must be below max_range ({max_range})")
-    if radius_mode not in ("perspective", "density"):
-        raise ValueError(f"radius_mode must be 'perspective' or 'density', got {radius_mode!r}")
+    # A string (a 0-d NumPy array compared equal and reached pybind11's signature dump)
+    radius_mode = str(choice(radius_mode, "radius_mode", ("perspective", "density")))
     density_scale = positive_float(density_scale, "density_scale")
     # None: the core applies intensity_scale_for's rule to the maximum it finds while it reads
     # the input anyway (a separate NumPy pass over a strided column costs ~1% of the call).
@@ -383,23 +393,35 @@ def _search_points(value: object, name: str) -> np.ndarray:
             f"{name} must be finite: row {int(np.flatnonzero(bad)[0])} holds NaN or Inf "
             f"({int(bad.sum())} rows)"
         )
-    top = float(np.abs(xyz).max()) if xyz.size else 0.0
-    if top > _SEARCH_COORDINATE:
-        raise ValueError(
-            f"{name}: coordinates reach {top:.3g} m, beyond the float32 search's "
-            f"{_SEARCH_COORDINATE:g} m (squared distances would overflow); subtract an origin "
-            "near the data first"
-        )
+    _check_search_reach(xyz, name, "search")
     out = np.ascontiguousarray(xyz, dtype=np.float32)
     _warn_if_far(out, "knn_search")
     return out
 
 
+def _check_search_reach(xyz: np.ndarray, name: str, what: str) -> None:
+    """Refuse finite coordinates beyond :data:`_SEARCH_COORDINATE` (naming ``name``): the
+    core's float32 squared distances overflow there (a neighbour search crashed, the
+    farthest-point sample returned index -1, which NumPy reads as the last row)."""
+    top = float(np.abs(xyz).max()) if xyz.size else 0.0
+    if top > _SEARCH_COORDINATE:
+        raise ValueError(
+            f"{name}: coordinates reach {top:.3g} m, beyond the float32 {what}'s "
+            f"{_SEARCH_COORDINATE:g} m (squared distances would overflow); subtract an origin "
+            "near the data first"
+        )
+
+
 def farthest_point_sampling(
     points: np.ndarray, num_samples: int, *, seed: int = _D.seed, num_threads: int | None = None
 ) -> np.ndarray:
-    """Indices (int64) of a farthest-point sample, in sampling order (see ``make_surfels``)."""
-    pts = np.ascontiguousarray(points_and_intensity(points, None)[0], dtype=np.float32)
+    """Indices (int64) of a farthest-point sample, in sampling order (see ``make_surfels``).
+
+    Coordinates beyond 1e17 m are refused (``ValueError``), as by :func:`knn_search`."""
+    xyz = points_and_intensity(points, None)[0]
+    if np.isfinite(xyz).all():  # NaN and Inf: the core's own message
+        _check_search_reach(xyz, "points", "sampling")
+    pts = np.ascontiguousarray(xyz, dtype=np.float32)
     return _core.farthest_point_sampling(
         pts,
         integer(num_samples, "num_samples", 1, 2**63 - 1),
