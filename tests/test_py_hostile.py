@@ -1185,3 +1185,129 @@ def test_the_audits_fixes_keep_good_input_working():
     )
     s = surfelcore.make_surfels(_cloud(), radius_mode=np.str_("density"))
     assert len(s) > 0
+
+
+# --- the second audit: sim, data, eval (0.7.1) -----------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def coarse_pair():
+    from surfelcore import sim
+
+    return sim.make_pair(0, sim.HDL64E.replace(azimuth_step_deg=2.0))
+
+
+def test_scan_overlap_checks_its_arguments(coarse_pair):
+    """A scaled T was used as given (0.0), an infinite voxel made every pair overlap fully
+    (1.0), None or a 1-D array was an IndexError."""
+    from surfelcore.sim import scan_overlap
+
+    S, T, TT = coarse_pair
+    assert 0.5 < scan_overlap(S, T, TT) <= 1.0
+    for kwargs, error, words in (
+        ({"T": np.diag([2.0, 2.0, 2.0, 1.0]) @ TT}, ValueError, "T must be a rigid pose"),
+        ({"T": np.eye(3)}, ValueError, "T must be a 4x4"),
+        ({"voxel_size": float("inf")}, ValueError, "voxel_size must be positive and finite"),
+        ({"voxel_size": True}, TypeError, "voxel_size must be a number"),
+        ({"source": None}, TypeError, "source"),
+        ({"source": np.zeros(4)}, ValueError, "source must be"),
+        ({"target": S.astype(complex)}, TypeError, "target"),
+    ):
+        args = {"source": S, "target": T, "T": TT, **kwargs}
+        with pytest.raises(error, match=words):
+            scan_overlap(**args)
+    assert scan_overlap(np.full((100, 4), np.nan), T, TT) == 0.0  # no point: no overlap
+
+
+def test_pairs_name_values_beyond_float32_and_check_name_and_meta():
+    from surfelcore.data import Pair
+
+    ones = np.ones((10, 4))
+    with pytest.raises(ValueError, match="source: values beyond the float32 range"):
+        Pair("p", np.full((10, 4), 1e300), ones, np.eye(4))  # became Inf silently
+    with pytest.raises(TypeError, match="name must be a str"):
+        Pair(None, ones, ones, np.eye(4))  # type: ignore[arg-type]
+    with pytest.raises(TypeError, match="meta must be a dict"):
+        Pair("p", ones, ones, np.eye(4), meta="abc")  # type: ignore[arg-type]
+
+
+@pytest.mark.parametrize("name", ["icp", "gicp", "fpfh_ransac", "kiss_matcher"])
+def test_baselines_refuse_scans_with_too_few_finite_points(name):
+    """ICP, GICP and FPFH + RANSAC returned the identity for an all-NaN or a 3-point source,
+    and evaluate recorded it as an attempt, not an error."""
+    from surfelcore.eval import make_method
+
+    try:
+        method = make_method(name)
+    except ImportError as exc:
+        pytest.skip(f"{name} is not installed: {exc}")
+    cloud = np.random.default_rng(0).uniform(-20, 20, (5000, 3))
+    for bad in (np.full((100, 4), np.nan), cloud[:3]):
+        with pytest.raises(ValueError, match="source_points holds .* finite points, too few"):
+            method(bad, cloud)
+
+
+def test_eval_helpers_name_their_arguments(tmp_path):
+    from surfelcore.data import Pair
+    from surfelcore.eval import (
+        evaluate,
+        format_rr_matrix,
+        format_table,
+        pair_set,
+        register_method,
+        sim_test_pairs,
+        write_csv,
+        write_json,
+    )
+
+    with pytest.raises(TypeError, match="overwrite must be a bool"):
+        register_method("icp", lambda **k: None, overwrite="no")  # replaced the built-in
+    with pytest.raises(ValueError, match="perturb_base must be"):
+        pair_set("perturb", perturb_base="shared:bogus")  # loaded every shared pair
+    with pytest.raises(ValueError, match="levels must not be empty"):
+        pair_set("perturb", num_pairs=1, levels=[])
+    with pytest.raises(ValueError, match="shared_names must not be empty"):
+        pair_set("shared", shared_names=[])
+    with pytest.raises(ValueError, match="num_pairs must be at most"):
+        pair_set("sim-test", num_pairs=10**9)
+    with pytest.raises(TypeError, match="num_pairs must be an integer"):
+        pair_set("sim-test", num_pairs=float("inf"))  # OverflowError
+    with pytest.raises(ValueError, match="pairs_per_scene must be at least 1"):
+        sim_test_pairs(2, pairs_per_scene=0)  # ZeroDivisionError
+    cloud = np.random.default_rng(0).uniform(-20, 20, (500, 3))
+    pair = Pair("p", cloud, cloud, np.eye(4))
+    exact = {"exact": lambda s, t: np.eye(4)}
+    for kwargs, error, words in (
+        ({"pairs": [(cloud, cloud, np.eye(4))]}, TypeError, "pairs must yield surfelcore.data"),
+        ({"methods": {3: exact["exact"]}}, TypeError, "methods: names must be str"),
+        ({"compute_f1": "no"}, TypeError, "compute_f1 must be"),
+        ({"warmup": np.array([1, 0])}, TypeError, "warmup must be"),
+    ):
+        args = {"pairs": [pair], "methods": exact, "compute_f1": False, "progress": False}
+        with pytest.raises(error, match=words):
+            evaluate(**{**args, "settle_s": 0, **kwargs})
+    result = evaluate([pair], exact, compute_f1=False, progress=False, settle_s=0)
+    for fn in (format_table, format_rr_matrix):
+        with pytest.raises(TypeError, match="result must be an EvalResult"):
+            fn(None)  # type: ignore[arg-type]
+    for fn in (write_csv, write_json):
+        with pytest.raises(TypeError, match="result must be an EvalResult"):
+            fn(None, tmp_path / "x")  # type: ignore[arg-type]
+    # A record that cannot be written leaves no header-only CSV behind.
+    result.records[0]["pair"] = "\ud800"
+    with pytest.raises(UnicodeEncodeError):
+        write_csv(result, tmp_path / "bad.csv")
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_data_and_sim_sources_name_bad_settings(tmp_path):
+    from surfelcore.data import KittiPairs, SimKittiPairs
+    from surfelcore.sim import HDL64E, make_mixed_pair
+
+    with pytest.raises(ValueError, match="no two scans of 1 simulated drives"):
+        coarse = HDL64E.replace(azimuth_step_deg=2.0)
+        SimKittiPairs("test", num_scenes=1, sensor=coarse, min_distance=1000.0)  # was empty
+    with pytest.raises(ValueError, match="cache_dir must not be empty"):
+        KittiPairs(tmp_path, "test", cache_dir="")  # wrote kitti_icp/ into the working directory
+    with pytest.raises(TypeError, match="distribution must be a MixedDistribution"):
+        make_mixed_pair(0, None)  # type: ignore[arg-type]

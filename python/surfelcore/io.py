@@ -77,7 +77,9 @@ _PLY_FORMATS = ("ascii", "binary_little_endian", "binary_big_endian")
 def _read_kitti_bin(path: Path) -> np.ndarray:
     """The (N, 4) little-endian float32 rows (x, y, z, intensity) of a KITTI ``.bin`` file:
     what ``read_points``, ``data.KittiPairs`` and the shared pairs read. Its size is checked in
-    bytes: ``np.fromfile`` drops a trailing partial float, so 35 bytes read as two whole rows."""
+    bytes: ``np.fromfile`` drops a trailing partial float, so 35 bytes read as two whole rows.
+    A FIFO (size 0) would block ``np.fromfile`` forever: only regular files are read."""
+    path = _regular_file(path, "a KITTI .bin file")
     size = path.stat().st_size
     if size % 16:
         raise ValueError(

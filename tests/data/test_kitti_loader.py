@@ -162,6 +162,21 @@ def test_missing_and_bad_input(kitti, tmp_path):
     assert KITTI_SPLITS["test"] == ("08", "09", "10") and len(KITTI_SPLITS["train"]) == 6
 
 
+def test_a_scan_that_is_a_fifo_is_refused_not_read_forever(kitti, tmp_path):
+    """np.fromfile blocked forever on a FIFO in velodyne/ (its size, 0, passed the check)."""
+    import shutil
+
+    root, _ = kitti
+    copy = tmp_path / "copy"
+    shutil.copytree(root, copy)
+    pairs = KittiPairs(copy, "test", refine="none")
+    scan = copy / "sequences" / "08" / "velodyne" / "000000.bin"
+    scan.unlink()
+    os.mkfifo(scan)
+    with pytest.raises(ValueError, match="000000.bin is not a regular file"):
+        pairs[0]
+
+
 def test_broken_sequences_are_refused_not_an_empty_set(kitti, tmp_path):
     """NaN poses, an empty velodyne/ folder or no pair far enough apart gave an empty set
     (an evaluation of nothing), not the documented errors."""

@@ -349,3 +349,11 @@ def test_cast_scan_and_mount_arguments_are_checked_naming_them(scene):
     with pytest.raises(TypeError, match="pitch_deg must be a number"):
         Mount("m", pitch_deg="30")
     assert Mount("m", height_range=(1.0, 2.0)).height_range == (1.0, 2.0)
+    # A sensor 1 km up (or 1e300 m) scanned nothing: an empty pair, without a word; 2**70
+    # degrees failed in np.isfinite, naming no field.
+    with pytest.raises(ValueError, match=r"height_range must be 0 < lo <= hi <= 100 m"):
+        Mount("m", height_range=(1.0, 1e300))
+    with pytest.raises(ValueError, match=r"height must be in \(0, 100\] m"):
+        Mount("m", height=1000.0)
+    with pytest.raises(ValueError, match="roll_deg must be a finite angle"):
+        Mount("m", roll_deg=2**70)

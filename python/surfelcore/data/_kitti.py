@@ -257,6 +257,8 @@ class KittiPairs(Sequence[Pair]):
         self.split = split
         self.refine = refine
         self.min_distance = positive_float(min_distance, "min_distance")
+        if cache_dir is not None and not os.fspath(cache_dir):  # "" was the working directory
+            raise ValueError("cache_dir must not be empty (a path, or None for the default)")
         self.cache_dir = Path(cache_dir) if cache_dir is not None else default_cache_dir()
         self.sequences: list[str] = []
         self.missing: list[str] = []

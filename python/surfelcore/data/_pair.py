@@ -21,7 +21,12 @@ def as_scan(points: object, name: str) -> np.ndarray:
         raise TypeError(f"{name} must be numeric, got dtype {arr.dtype}")
     if arr.shape[1] == 3:
         arr = np.column_stack([arr, np.zeros(len(arr))])
-    return np.ascontiguousarray(arr, dtype=np.float32)
+    with np.errstate(over="ignore"):  # checked just below, by name
+        out = np.ascontiguousarray(arr, dtype=np.float32)
+    if np.count_nonzero(np.isinf(out)) != np.count_nonzero(np.isinf(arr)):
+        # finite float64 values beyond 3.4e38 became Inf without a word
+        raise ValueError(f"{name}: values beyond the float32 range (|v| > 3.4e38)")
+    return out
 
 
 @dataclass(eq=False)
@@ -50,6 +55,10 @@ class Pair:
     meta: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
+        if not isinstance(self.name, str):
+            raise TypeError(f"name must be a str, got {type(self.name).__name__}")
+        if not isinstance(self.meta, dict):  # read as a dict everywhere (pair.meta.get)
+            raise TypeError(f"meta must be a dict, got {type(self.meta).__name__}")
         self.source = as_scan(self.source, "source")
         self.target = as_scan(self.target, "target")
         self.T = check_pose(self.T, "T")

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..io import _read_kitti_bin
+from ..io import _read_kitti_bin, _regular_file
 from ..surfels._validation import rigid_pose
 from ._pair import Pair
 from ._paths import shared_data_dir
@@ -128,8 +128,9 @@ def load_shared_pair(name: str, root: str | os.PathLike[str] | None = None) -> P
     base = Path(root) if root is not None else shared_data_dir()
     files = [base / spec.source, base / spec.target, base / spec.pose]
     for f in files:
-        if not f.is_file():
+        if not f.exists():
             raise FileNotFoundError(f"shared pair {name!r}: missing {f}")
+        _regular_file(f, f"a file of shared pair {name!r}")  # a FIFO would block the read
     src, tgt = (_read_kitti_bin(f) for f in files[:2])
     try:
         pose = np.loadtxt(files[2], comments="#", dtype=np.float64)

@@ -92,6 +92,11 @@ class SimKittiPairs(Sequence[Pair]):
                 pick = np.linspace(0, len(found) - 1, int(pairs_per_scene)).round().astype(int)
                 found = [found[p] for p in pick]
             self.pairs.extend((seed, i, j, float(s[i]), float(s[j])) for i, j in found)
+        if not self.pairs:  # an evaluation of nothing otherwise (KittiPairs says the same)
+            raise ValueError(
+                f"no two scans of {n} simulated drives are min_distance ({self.min_distance} m) "
+                "apart: no pair"
+            )
 
     def __len__(self) -> int:
         return len(self.pairs)

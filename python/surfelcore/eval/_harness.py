@@ -15,7 +15,7 @@ from typing import Any
 
 import numpy as np
 
-from ..surfels._validation import rigid_pose
+from ..surfels._validation import boolean, rigid_pose
 from ._methods import RegistrationMethod, make_method, method_params, pose_of
 from ._metrics import (
     INDOOR_THRESHOLDS,
@@ -144,6 +144,8 @@ def evaluate(
     """
     from tqdm.auto import tqdm
 
+    from ..data import Pair
+
     if (
         isinstance(settle_s, bool)
         or not isinstance(settle_s, int | float)
@@ -154,10 +156,17 @@ def evaluate(
         from ..surfels._validation import num_threads as checked_threads
 
         num_threads = checked_threads(num_threads)
+    # "no" is truthy (F1 computed), an array ambiguous: every method "unavailable"
+    compute_f1 = boolean(compute_f1, "compute_f1")
+    warmup = boolean(warmup, "warmup")
+    progress = boolean(progress, "progress")
     if isinstance(methods, str):  # "icp" was three methods, "i", "c" and "p"
         methods = [methods]
     if isinstance(methods, Mapping):
         specs = dict(methods)
+        bad = [k for k in specs if not isinstance(k, str)]
+        if bad:  # the tables failed on len(3) after the whole run
+            raise TypeError(f"methods: names must be str, got {bad[0]!r}")
     else:
         names = [
             m if isinstance(m, str) else getattr(m, "name", f"method{i}")
@@ -177,6 +186,8 @@ def evaluate(
     bar = tqdm(total=total, disable=not progress, desc="pairs", unit="pair", dynamic_ncols=True)
     try:
         for pair in pairs:
+            if not isinstance(pair, Pair):  # a (source, target, T) tuple: "no attribute 'scale'"
+                raise TypeError(f"pairs must yield surfelcore.data.Pair, got {type(pair).__name__}")
             profile = pair.scale
             th: Thresholds = THRESHOLDS[profile]
             label = group(pair) if group is not None else "all"
@@ -286,12 +297,23 @@ def _name_width(result: EvalResult) -> int:
     return max([14, *(len(m) + 2 for m in result.methods)])  # no methods: 14, not a TypeError
 
 
+def _checked_result(result: object) -> EvalResult:
+    """``result`` when it is an EvalResult, else TypeError naming it ("'NoneType' object has no
+    attribute 'records'")."""
+    if not isinstance(result, EvalResult):
+        raise TypeError(
+            f"result must be an EvalResult (from evaluate), got {type(result).__name__}"
+        )
+    return result
+
+
 def format_table(result: EvalResult, title: str = "") -> str:
     """The paper-style table: RR, RR@2m, RE, TE (success-only means), medians, F1, time.
 
     RE/TE are means over successful pairs (as FCGF/PointDSC report them); the medians are over
     every pair that returned a pose; RR counts errors as failures.
     """
+    result = _checked_result(result)
     w = _name_width(result)
     head = (
         f"{'method':<{w}}{'RR(%)':>7}{'RR2m(%)':>9}{'RE(deg)':>9}{'TE(cm)':>8}"
@@ -325,6 +347,7 @@ def format_table(result: EvalResult, title: str = "") -> str:
 
 def format_rr_matrix(result: EvalResult) -> str:
     """RR (%) per method (rows) and group (columns), e.g. per perturbation level."""
+    result = _checked_result(result)
     groups = result.groups()
     summary = result.summary()
     width = max(10, *(len(g) + 2 for g in groups))
@@ -358,14 +381,21 @@ CSV_FIELDS = (
 
 
 def write_csv(result: EvalResult, path: str | os.PathLike[str]) -> Path:
-    """One row per (pair, method) with the fields of :data:`CSV_FIELDS`."""
+    """One row per (pair, method) with the fields of :data:`CSV_FIELDS`. Written to a
+    temporary file and renamed, so a failure leaves no half-written CSV behind."""
+    result = _checked_result(result)
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    with path.open("w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=CSV_FIELDS, extrasaction="ignore")
-        w.writeheader()
-        for r in result.records:
-            w.writerow(r)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    try:
+        with tmp.open("w", newline="") as f:
+            w = csv.DictWriter(f, fieldnames=CSV_FIELDS, extrasaction="ignore")
+            w.writeheader()
+            for r in result.records:
+                w.writerow(r)
+        tmp.replace(path)
+    finally:
+        tmp.unlink(missing_ok=True)
     return path
 
 
@@ -387,6 +417,7 @@ def write_json(
     result: EvalResult, path: str | os.PathLike[str], config: Mapping[str, Any] | None = None
 ) -> Path:
     """Config, machine, method parameters, unavailable methods, summaries and every record."""
+    result = _checked_result(result)
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     doc = {

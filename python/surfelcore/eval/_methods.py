@@ -15,6 +15,8 @@ from typing import Any, Protocol
 
 import numpy as np
 
+from ..config import SURFEL_DEFAULTS
+from ..surfels._validation import _as_numeric_array, boolean
 from ..surfels._validation import num_threads as _validated_threads
 
 
@@ -32,11 +34,25 @@ MethodFactory = Callable[..., RegistrationMethod]
 ImportError) when the method cannot run here."""
 
 
+MIN_POINTS = SURFEL_DEFAULTS.k
+"""Fewest finite points a baseline takes (``register``'s own floor, make_surfels' k): with
+fewer (an all-NaN scan, three points) ICP, GICP and FPFH + RANSAC returned the identity as
+if they had registered something."""
+
+
 def _xyz(points: np.ndarray, name: str) -> np.ndarray:
-    arr = np.asarray(points)
+    """(N, 3) contiguous float64 of the finite rows of ``points`` (a NaN row is no return), or
+    an error naming ``name``: every baseline's input check."""
+    arr = _as_numeric_array(points, name)
     if arr.ndim != 2 or arr.shape[1] < 3 or len(arr) == 0:
         raise ValueError(f"{name} must be a non-empty (N, 3+) array, got shape {arr.shape}")
-    return np.ascontiguousarray(arr[:, :3], dtype=np.float64)
+    xyz = arr[:, :3]
+    xyz = xyz[np.isfinite(xyz).all(axis=1)]
+    if len(xyz) < MIN_POINTS:
+        raise ValueError(
+            f"{name} holds {len(xyz)} finite points, too few to register (at least {MIN_POINTS})"
+        )
+    return np.ascontiguousarray(xyz, dtype=np.float64)
 
 
 def _threads(num_threads: int | None) -> int:
@@ -361,8 +377,7 @@ _KISS_PROBE = 2048
 
 def _finite_f32(points: np.ndarray, name: str) -> np.ndarray:
     """(N, 3) contiguous float32 of the finite rows of ``points``."""
-    xyz = _xyz(points, name)
-    return np.ascontiguousarray(xyz[np.isfinite(xyz).all(axis=1)], dtype=np.float32)
+    return np.ascontiguousarray(_xyz(points, name), dtype=np.float32)
 
 
 def _check_describable(xyz: np.ndarray, voxel: float, name: str) -> None:
@@ -689,6 +704,7 @@ def register_method(name: str, factory: MethodFactory, *, overwrite: bool = Fals
         raise ValueError(f"name must be an identifier-like string, got {name!r}")
     if not callable(factory):
         raise TypeError(f"factory must be callable, got {type(factory).__name__}")
+    overwrite = boolean(overwrite, "overwrite")  # "no" is truthy: it replaced a built-in
     if name in METHODS and not overwrite:
         raise ValueError(f"name: method {name!r} exists (pass overwrite=True to replace it)")
     METHODS[name] = factory

@@ -10,6 +10,8 @@ from typing import Any
 
 import numpy as np
 
+from ..surfels._validation import integer
+
 PAIR_SETS = ("sim-test", "kitti-test", "shared", "perturb")
 
 
@@ -49,8 +51,9 @@ def sim_test_pairs(
     """``num_pairs`` pairs of the simulated test split, ``pairs_per_scene`` per scene."""
     from ..data import SimKittiPairs
 
-    if num_pairs < 1:
-        raise ValueError(f"num_pairs must be at least 1, got {num_pairs}")
+    # integers by name: inf was an OverflowError, pairs_per_scene=0 a ZeroDivisionError
+    num_pairs = integer(num_pairs, "num_pairs", 1, 10**6)
+    pairs_per_scene = integer(pairs_per_scene, "pairs_per_scene", 1, 10**6)
     scenes = math.ceil(num_pairs / pairs_per_scene)
     pairs = SimKittiPairs("test", num_scenes=scenes, pairs_per_scene=pairs_per_scene, sensor=sensor)
     while len(pairs) < num_pairs:  # a short drive may hold fewer pairs
@@ -95,6 +98,12 @@ def pair_set(
     """
     from ..data import PERTURBATION_LEVELS, SHARED_PAIRS, KittiPairs, PerturbedPairs, shared_pairs
 
+    if num_pairs is not None:
+        num_pairs = integer(num_pairs, "num_pairs", 1, 10**6)
+    for value, what in ((shared_names, "shared_names"), (levels, "levels")):
+        if value is not None and len(value) == 0:  # fell back to every pair / level, silently
+            raise ValueError(f"{what} must not be empty (None: the default)")
+
     if name == "sim-test":
         n = 20 if num_pairs is None else num_pairs
         return PairSet(
@@ -124,8 +133,10 @@ def pair_set(
             base: Sequence[Any] = sim_test_pairs(
                 4 if num_pairs is None else num_pairs, sensor=sensor
             )
-        elif perturb_base.startswith("shared"):
-            # "shared" (every pair) or "shared-NAME[,NAME...]"
+        elif isinstance(perturb_base, str) and (
+            perturb_base == "shared" or perturb_base.startswith("shared-")
+        ):
+            # "shared" (every pair) or "shared-NAME[,NAME...]" ("shared:bogus" gave every pair)
             names = perturb_base.split("-", 1)[1:]
             which = names[0].split(",") if names else list(SHARED_PAIRS)
             base = shared_pairs(which)

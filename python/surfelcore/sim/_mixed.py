@@ -186,6 +186,10 @@ def draw_pair_options(
 ) -> dict[str, Any]:
     """The :func:`simulate_pair` keyword arguments of mixed pair ``seed`` (deterministic)."""
     seed = _check_seed(seed)
+    if not isinstance(distribution, MixedDistribution):  # None: "no attribute 'scenes'"
+        raise TypeError(
+            f"distribution must be a MixedDistribution, got {type(distribution).__name__}"
+        )
     key = [seed, 0x313ED] if attempt == 0 else [seed, 0x313ED, attempt]
     rng = np.random.default_rng(np.random.SeedSequence(key))
     u = rng.random(12)  # a fixed number of draws per pair

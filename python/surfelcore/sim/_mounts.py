@@ -18,6 +18,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..surfels._validation import _real
+
+MAX_MOUNT_HEIGHT = 100.0
+"""Highest sensor above its carrier's ground (m): the scenes are tens of metres tall, and from
+1 km up a scan held no return at all (an empty pair, without a word)."""
+
 
 def rot_x(a: float) -> np.ndarray:
     """Rotation by ``a`` radians about x."""
@@ -92,6 +98,8 @@ class Mount:
             # pitch_deg="30" was numpy's "ufunc 'isfinite' not supported"
             if isinstance(v, bool) or not isinstance(v, numbers.Real):
                 raise TypeError(f"{f.name} must be a number, got {v!r}")
+            # as a float: 2**70 failed in np.isfinite (a Python int beyond int64)
+            object.__setattr__(self, f.name, _real(v, f.name))
         for f in ("roll_deg", "pitch_deg", "yaw_deg"):
             v = getattr(self, f)
             if not np.isfinite(v) or abs(v) > 180.0:
@@ -100,8 +108,10 @@ class Mount:
             v = getattr(self, f)
             if not np.isfinite(v) or v < 0 or v > 180.0:
                 raise ValueError(f"{f} must lie in [0, 180], got {v}")
-        if self.height is not None and not (np.isfinite(self.height) and self.height > 0):
-            raise ValueError(f"height must be positive, got {self.height}")
+        if self.height is not None and not (
+            np.isfinite(self.height) and 0 < self.height <= MAX_MOUNT_HEIGHT
+        ):
+            raise ValueError(f"height must be in (0, {MAX_MOUNT_HEIGHT:g}] m, got {self.height}")
         if self.height_range is not None:
             try:
                 if isinstance(self.height_range, (str, bytes)):
@@ -111,8 +121,11 @@ class Mount:
                 raise TypeError(
                     f"height_range must be (lo, hi) metres, got {self.height_range!r}"
                 ) from None
-            if not (np.isfinite(lo) and np.isfinite(hi) and 0 < lo <= hi):
-                raise ValueError(f"height_range must be 0 < lo <= hi, got {self.height_range}")
+            if not (np.isfinite(lo) and np.isfinite(hi) and 0 < lo <= hi <= MAX_MOUNT_HEIGHT):
+                raise ValueError(
+                    f"height_range must be 0 < lo <= hi <= {MAX_MOUNT_HEIGHT:g} m, got "
+                    f"{self.height_range}"
+                )
             object.__setattr__(self, "height_range", (lo, hi))
 
     @property

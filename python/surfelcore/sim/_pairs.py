@@ -21,7 +21,8 @@ from typing import Any
 import numpy as np
 from scipy.spatial import cKDTree
 
-from ..surfels._validation import integer
+from ..geometry import ROTATION_ATOL
+from ..surfels._validation import _as_numeric_array, integer, positive_float, rigid_pose
 from ._lidar import _check_pose, cast_scan, interpolate_pose
 from ._mounts import Mount, get_mount, rot_z
 from ._scene import INDOOR_SCENES, Scene, _check_kind, _check_seed, make_scene
@@ -108,6 +109,16 @@ def voxel_points(points: np.ndarray, voxel_size: float) -> np.ndarray:
     return out / cnt[:, None]
 
 
+def _finite_xyz(points: object, name: str) -> np.ndarray:
+    """The finite rows' (x, y, z) of (N, 3+) points (a row of NaN is no point), or an error
+    naming ``name``."""
+    arr = _as_numeric_array(points, name)
+    if arr.ndim != 2 or arr.shape[1] < 3:
+        raise ValueError(f"{name} must be (N, 3+) points, got shape {arr.shape}")
+    xyz = arr[:, :3]
+    return xyz[np.isfinite(xyz).all(axis=1)]
+
+
 def scan_overlap(
     source: np.ndarray, target: np.ndarray, T: np.ndarray, voxel_size: float = 0.3
 ) -> float:
@@ -118,11 +129,12 @@ def scan_overlap(
     smaller of the two directed fractions (source in target, target in source), so a pair
     where one scan sees much more than the other counts as little overlap.
     """
-    if not voxel_size > 0:
-        raise ValueError(f"voxel_size must be positive, got {voxel_size}")
-    T = np.asarray(T, dtype=np.float64)
-    s = voxel_points(source, voxel_size)
-    t = voxel_points(target, voxel_size)
+    # Checked by name: a scaled T, an infinite voxel (every pair "overlapped" fully) or a 1-D
+    # array (an IndexError) gave an answer or another error.
+    voxel_size = positive_float(voxel_size, "voxel_size")
+    T = rigid_pose(T, "T", ROTATION_ATOL)
+    s = voxel_points(_finite_xyz(source, "source"), voxel_size)
+    t = voxel_points(_finite_xyz(target, "target"), voxel_size)
     if len(s) == 0 or len(t) == 0:
         return 0.0
     s = s @ T[:3, :3].T + T[:3, 3]
