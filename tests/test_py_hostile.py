@@ -1311,3 +1311,13 @@ def test_data_and_sim_sources_name_bad_settings(tmp_path):
         KittiPairs(tmp_path, "test", cache_dir="")  # wrote kitti_icp/ into the working directory
     with pytest.raises(TypeError, match="distribution must be a MixedDistribution"):
         make_mixed_pair(0, None)  # type: ignore[arg-type]
+
+
+def test_icp_refinement_names_a_voxel_too_small_for_open3d():
+    """Open3D's RuntimeError "[Open3D Error] ... voxel_size is too small." (colour codes)."""
+    pytest.importorskip("open3d")
+    from surfelcore.data import refine_pose_icp
+
+    cloud = np.random.default_rng(0).uniform(-20, 20, (3000, 3))
+    with pytest.raises(ValueError, match="voxel_size .* is too small for source's extent"):
+        refine_pose_icp(cloud, cloud, np.eye(4), voxel_size=1e-300)

@@ -313,6 +313,10 @@ def test_pose_interpolation_through_a_half_turn_and_its_checks():
     garbage[3] = [5.0, 5.0, 5.0, 7.0]
     with pytest.raises(ValueError, match="pose_target must have the last row"):
         relative_pose(np.eye(4), garbage)
+    # 'abc' and 1j got NumPy's messages, True read as u = 1
+    for bad, error in (("abc", TypeError), (1j, TypeError), (True, TypeError)):
+        with pytest.raises(error, match="u must be"):
+            interpolate_pose(np.eye(4), half, bad)
 
 
 def test_a_sweep_cannot_outrun_the_path():

@@ -189,6 +189,10 @@ def refine_pose_icp(
     voxel_size = positive_float(voxel_size, "voxel_size")
     max_distance = positive_float(max_distance, "max_distance")
     iterations = integer(iterations, "iterations", 1, 10_000)
+    from ..eval._metrics import check_open3d_voxel  # here: only ICP refinement needs eval
+
+    for name, cloud_points in (("source", source), ("target", target)):
+        check_open3d_voxel(np.asarray(cloud_points), voxel_size, name)
 
     def cloud(p: np.ndarray) -> o3d.geometry.PointCloud:
         pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.asarray(p[:, :3], np.float64)))

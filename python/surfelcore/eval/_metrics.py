@@ -154,6 +154,19 @@ def inlier_f1(
 
 
 _OPEN3D_MAX_VOXELS = 2**31 - 1
+
+
+def check_open3d_voxel(xyz: np.ndarray, voxel_size: float, name: str) -> None:
+    """ValueError naming ``voxel_size`` and ``name`` when Open3D's voxel grid would refuse the
+    cloud (its RuntimeError "voxel_size is too small.", with colour codes, named neither)."""
+    extent = float(np.ptp(np.asarray(xyz)[:, :3].astype(np.float64), axis=0).max())
+    if extent / voxel_size >= _OPEN3D_MAX_VOXELS:
+        raise ValueError(
+            f"voxel_size ({voxel_size:g} m) is too small for {name}'s extent ({extent:.3g} "
+            f"m): at most {_OPEN3D_MAX_VOXELS} voxels along an axis"
+        )
+
+
 """Voxels along an axis Open3D's downsampling indexes (an int): beyond, it raises."""
 
 
@@ -194,12 +207,7 @@ def fpfh_correspondences(
             raise ValueError(f"{name} must be a non-empty (N, 3+) array, got shape {xyz.shape}")
         if not np.all(np.isfinite(xyz[:, :3])):
             raise ValueError(f"{name} must be finite")
-        extent = float(np.ptp(xyz[:, :3].astype(np.float64), axis=0).max())
-        if extent / voxel_size >= _OPEN3D_MAX_VOXELS:  # Open3D's "voxel_size is too small."
-            raise ValueError(
-                f"voxel_size ({voxel_size:g} m) is too small for {name}'s extent ({extent:.3g} "
-                f"m): at most {_OPEN3D_MAX_VOXELS} voxels along an axis"
-            )
+        check_open3d_voxel(xyz, voxel_size, name)
     ps, fs = _fpfh(source, voxel_size)
     pt, ft = _fpfh(target, voxel_size)
     rng = np.random.default_rng(seed)

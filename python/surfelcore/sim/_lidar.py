@@ -7,7 +7,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..surfels._validation import boolean, rigid_pose
+from ..surfels._validation import _as_numeric_array, boolean, rigid_pose
 from ._scene import MATERIALS, Material, Scene
 from ._sensors import Sensor, get_sensor
 
@@ -111,7 +111,9 @@ def interpolate_pose(
     """
     A = _check_pose(pose_start, "pose_start")
     B = _check_pose(pose_end, "pose_end")
-    uu = np.atleast_1d(np.asarray(u, dtype=np.float64))
+    if isinstance(u, bool):  # True read as 1
+        raise TypeError("u must be a number in [0, 1] or a 1-D array of them, got bool")
+    uu = np.atleast_1d(_as_numeric_array(u, "u").astype(np.float64))  # 'abc', complex: named
     if uu.ndim != 1 or not np.all((uu >= 0.0) & (uu <= 1.0)):  # NaN too; 2.0 extrapolated
         raise ValueError("u must be a fraction in [0, 1] or a 1-D array of them")
     w = _log_so3(A[:3, :3].T @ B[:3, :3])
