@@ -96,7 +96,7 @@ def test_kiss_matcher_parameters_are_recorded():
         ("np.zeros((1000, 3))", "no features"),  # one voxel: KISS-Matcher 1.0.2 segfaults
         ("np.arange(30.0)[:, None] * np.array([1.0, 0.7, 0.3])", "no features"),  # sparse line
         ("np.full((50, 3), np.nan)", "holds 0 finite points, too few"),
-        ("np.zeros((0, 3))", "non-empty"),
+        ("np.zeros((0, 3))", "holds 0 finite points"),
     ],
 )
 def test_degenerate_clouds_raise_value_error_not_a_crash(cloud, match):

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..surfels._validation import _as_numeric_array, integer, positive_float, rigid_pose
+from ..surfels._validation import finite_xyz, integer, positive_float, rigid_pose
 from ..surfels._validation import seed as checked_seed
 
 SOURCE_COLOUR = "#ff7f0e"
@@ -16,14 +16,9 @@ TARGET_COLOUR = "#1f77b4"
 """Target points (blue)."""
 
 
-def _finite_xyz(value: object, name: str) -> np.ndarray:
-    """The finite rows' xyz of (N, 3+) points as float64 (rows with NaN or Inf, e.g. an
-    organised scan's missing returns, are left out), or an error naming ``name``."""
-    arr = _as_numeric_array(value, name)
-    if arr.ndim != 2 or arr.shape[1] < 3:
-        raise ValueError(f"{name} must be (N, 3+) points, got shape {arr.shape}")
-    xyz = arr[:, :3].astype(np.float64)
-    xyz = xyz[np.isfinite(xyz).all(axis=1)]
+def _drawn_xyz(value: object, name: str) -> np.ndarray:
+    """The finite rows' xyz as float64 (NaN rows are not drawn), at least one of them."""
+    xyz = finite_xyz(value, name).astype(np.float64)
     if len(xyz) == 0:
         raise ValueError(f"{name} has no finite point to draw")
     return xyz
@@ -96,8 +91,8 @@ def plot_registration(
     seed = checked_seed(seed)
     if extent is not None:
         extent = positive_float(extent, "extent")
-    src = _subsample(_finite_xyz(source, "source"), max_points, seed)
-    tgt = _subsample(_finite_xyz(target, "target"), max_points, seed + 1)
+    src = _subsample(_drawn_xyz(source, "source"), max_points, seed)
+    tgt = _subsample(_drawn_xyz(target, "target"), max_points, seed + 1)
     panels = [
         ("before (identity)", np.eye(4)),
         (f"after: {method}", rigid_pose(T_est, "T_est", POSE_ATOL)),

@@ -16,7 +16,7 @@ from typing import Any, Protocol
 import numpy as np
 
 from ..config import SURFEL_DEFAULTS
-from ..surfels._validation import _as_numeric_array, boolean
+from ..surfels._validation import boolean, finite_xyz
 from ..surfels._validation import num_threads as _validated_threads
 
 
@@ -43,11 +43,7 @@ if they had registered something."""
 def _xyz(points: np.ndarray, name: str) -> np.ndarray:
     """(N, 3) contiguous float64 of the finite rows of ``points`` (a NaN row is no return), or
     an error naming ``name``: every baseline's input check."""
-    arr = _as_numeric_array(points, name)
-    if arr.ndim != 2 or arr.shape[1] < 3 or len(arr) == 0:
-        raise ValueError(f"{name} must be a non-empty (N, 3+) array, got shape {arr.shape}")
-    xyz = arr[:, :3]
-    xyz = xyz[np.isfinite(xyz).all(axis=1)]
+    xyz = finite_xyz(points, name)
     if len(xyz) < MIN_POINTS:
         raise ValueError(
             f"{name} holds {len(xyz)} finite points, too few to register (at least {MIN_POINTS})"

@@ -154,6 +154,7 @@ def inlier_f1(
 
 
 _OPEN3D_MAX_VOXELS = 2**31 - 1
+"""Voxels along an axis Open3D's downsampling indexes (an int): beyond, it raises."""
 
 
 def check_open3d_voxel(xyz: np.ndarray, voxel_size: float, name: str) -> None:
@@ -165,9 +166,6 @@ def check_open3d_voxel(xyz: np.ndarray, voxel_size: float, name: str) -> None:
             f"voxel_size ({voxel_size:g} m) is too small for {name}'s extent ({extent:.3g} "
             f"m): at most {_OPEN3D_MAX_VOXELS} voxels along an axis"
         )
-
-
-"""Voxels along an axis Open3D's downsampling indexes (an int): beyond, it raises."""
 
 
 def fpfh_correspondences(

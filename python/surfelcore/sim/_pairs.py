@@ -22,7 +22,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from ..geometry import ROTATION_ATOL
-from ..surfels._validation import _as_numeric_array, integer, positive_float, rigid_pose
+from ..surfels._validation import finite_xyz, integer, positive_float, rigid_pose
 from ._lidar import _check_pose, cast_scan, interpolate_pose
 from ._mounts import Mount, get_mount, rot_z
 from ._scene import INDOOR_SCENES, Scene, _check_kind, _check_seed, make_scene
@@ -109,16 +109,6 @@ def voxel_points(points: np.ndarray, voxel_size: float) -> np.ndarray:
     return out / cnt[:, None]
 
 
-def _finite_xyz(points: object, name: str) -> np.ndarray:
-    """The finite rows' (x, y, z) of (N, 3+) points (a row of NaN is no point), or an error
-    naming ``name``."""
-    arr = _as_numeric_array(points, name)
-    if arr.ndim != 2 or arr.shape[1] < 3:
-        raise ValueError(f"{name} must be (N, 3+) points, got shape {arr.shape}")
-    xyz = arr[:, :3]
-    return xyz[np.isfinite(xyz).all(axis=1)]
-
-
 def scan_overlap(
     source: np.ndarray, target: np.ndarray, T: np.ndarray, voxel_size: float = 0.3
 ) -> float:
@@ -133,8 +123,8 @@ def scan_overlap(
     # array (an IndexError) gave an answer or another error.
     voxel_size = positive_float(voxel_size, "voxel_size")
     T = rigid_pose(T, "T", ROTATION_ATOL)
-    s = voxel_points(_finite_xyz(source, "source"), voxel_size)
-    t = voxel_points(_finite_xyz(target, "target"), voxel_size)
+    s = voxel_points(finite_xyz(source, "source"), voxel_size)
+    t = voxel_points(finite_xyz(target, "target"), voxel_size)
     if len(s) == 0 or len(t) == 0:
         return 0.0
     s = s @ T[:3, :3].T + T[:3, 3]

@@ -51,6 +51,19 @@ def _whole_element_strides(arr: np.ndarray) -> np.ndarray:
     return arr
 
 
+def finite_xyz(value: object, name: str) -> np.ndarray:
+    """The (x, y, z) of the finite rows of (N, 3+) points (a row holding NaN or Inf, e.g. an
+    organised scan's missing return, is no point), as given (no copy where none is needed), or
+    ``TypeError`` / ``ValueError`` naming ``name``: the baselines', the overlap's and the
+    figure's input check."""
+    arr = _as_numeric_array(value, name)
+    if arr.ndim != 2 or arr.shape[1] < 3:
+        raise ValueError(f"{name} must be (N, 3+) points, got shape {arr.shape}")
+    xyz = arr[:, :3]
+    finite = np.isfinite(xyz).all(axis=1)
+    return xyz if finite.all() else xyz[finite]
+
+
 def points_and_intensity(
     points: object, intensity: object | None, name: str = "points"
 ) -> tuple[np.ndarray, np.ndarray | None]:
