@@ -663,8 +663,11 @@ def test_sim_pair_sets_refuse_counts_and_indices_they_truncated_or_hung_on():
         PerturbedPairs([], seed=1.9)
     with pytest.raises(ValueError, match="seed must be non-negative"):
         PerturbedPairs([], seed=-1)
-    with pytest.raises(ValueError, match="finite distance"):
-        PerturbedPairs([], levels=[(5.0, float("inf"))])
+    for far in (float("inf"), 1e300):  # 1e300 failed later, in the transform, naming points
+        with pytest.raises(ValueError, match=r"a distance in \[0, 100000\] m"):
+            PerturbedPairs([], levels=[(5.0, far)])
+    with pytest.raises(TypeError, match="base must hold surfelcore.data.Pair"):
+        PerturbedPairs(["abc"])[0]  # "'str' object has no attribute 'T'"
     with pytest.raises(TypeError, match=r"levels must be a sequence of \(degrees, metres\)"):
         PerturbedPairs([], levels=[(5.0,)])
 
@@ -1321,3 +1324,37 @@ def test_icp_refinement_names_a_voxel_too_small_for_open3d():
     cloud = np.random.default_rng(0).uniform(-20, 20, (3000, 3))
     with pytest.raises(ValueError, match="voxel_size .* is too small for source's extent"):
         refine_pose_icp(cloud, cloud, np.eye(4), voxel_size=1e-300)
+
+
+def test_a_perturbation_and_a_sensor_that_give_nothing_are_refused():
+    """random_perturbation(10, 1e300) returned a pose 1e299 m away; Sensor(min_return=5)
+    made every scan empty (intensities are clipped to [0, 1]), without a word."""
+    from surfelcore.data import random_perturbation
+    from surfelcore.sim import HDL64E
+
+    with pytest.raises(ValueError, match="translation_m must be a finite number in"):
+        random_perturbation(10.0, 1e300, np.random.default_rng(0))
+    assert np.linalg.norm(random_perturbation(10.0, 3.6, np.random.default_rng(0))[:3, 3]) == (
+        pytest.approx(3.6)
+    )
+    with pytest.raises(ValueError, match=r"min_return must lie in \[0, 1\)"):
+        HDL64E.replace(min_return=5.0)
+
+
+def test_training_entry_points_and_mounts_name_what_they_were_given(tmp_path):
+    """train(dict) and TrainingPairs(split=None) were AttributeError / "unsupported operand
+    ... 'PosixPath' and 'NoneType'"; Mount(None) was accepted and recorded as the mount."""
+    pytest.importorskip("torch")
+    from surfelcore.sim import Mount
+    from surfelcore.train import TrainConfig, train
+    from surfelcore.train._data import TrainingPairs
+
+    with pytest.raises(TypeError, match="config must be a TrainConfig"):
+        train({"steps": 1})  # type: ignore[arg-type]
+    with pytest.raises(ValueError, match="split must be 'train' or 'val'"):
+        TrainingPairs(TrainConfig(train_pairs=2, val_pairs=1), None, tmp_path)  # type: ignore[arg-type]
+    with pytest.raises(TypeError, match="config must be a TrainConfig"):
+        TrainingPairs(None, "train", tmp_path)  # type: ignore[arg-type]
+    for name in (None, ""):
+        with pytest.raises(ValueError, match="name must be a non-empty string"):
+            Mount(name)  # type: ignore[arg-type]

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import math
 import numbers
 from collections.abc import Sequence
 from typing import overload
@@ -27,6 +26,10 @@ PERTURBATION_LEVELS: tuple[tuple[float, float], ...] = (
 """(rotation in degrees, translation in metres) per level: the paper's five levels, then
 continued at 2 cm per degree up to a half turn."""
 
+MAX_PERTURBATION_M = 1e5
+"""Largest perturbation translation (m): beyond, a moved scan's float32 coordinates lose more
+than a centimetre (and 1e300 m failed later, in the transform, naming ``points``)."""
+
 
 def random_perturbation(
     angle_deg: float, translation_m: float, rng: np.random.Generator
@@ -36,7 +39,7 @@ def random_perturbation(
     if not isinstance(rng, np.random.Generator):  # AttributeError: 'standard_normal'
         raise TypeError(f"rng must be a numpy.random.Generator, got {type(rng).__name__}")
     angle_deg = checked_angle(angle_deg, "angle_deg", 180)  # a number in [0, 180], NaN refused
-    translation_m = number_in(translation_m, "translation_m", 0.0)
+    translation_m = number_in(translation_m, "translation_m", 0.0, MAX_PERTURBATION_M)
     axis = rng.standard_normal(3)
     direction = rng.standard_normal(3)
     P = np.eye(4)
@@ -95,9 +98,10 @@ class PerturbedPairs(Sequence[Pair]):
             raise ValueError("levels must not be empty")
         for a, t in self.levels:
             # inf metres passed here and failed only in __getitem__
-            if not (0 <= a <= 180 and 0 <= t < math.inf):
+            if not (0 <= a <= 180 and 0 <= t <= MAX_PERTURBATION_M):
                 raise ValueError(
-                    f"levels: ({a}, {t}) must be an angle in [0, 180] and a finite distance >= 0"
+                    f"levels: ({a}, {t}) must be an angle in [0, 180] and a distance in "
+                    f"[0, {MAX_PERTURBATION_M:g}] m"
                 )
         if isinstance(seed, bool) or not isinstance(seed, numbers.Integral):  # 1.9 became 1
             raise TypeError(f"seed must be an integer, got {type(seed).__name__}")
@@ -130,7 +134,10 @@ class PerturbedPairs(Sequence[Pair]):
             raise IndexError(f"index {index} out of range for {len(self)} pairs")
         b, k = divmod(index, len(self.levels))
         if self._cached is None or self._cached[0] != b:
-            self._cached = (b, self.base[b])
+            base = self.base[b]
+            if not isinstance(base, Pair):  # "'str' object has no attribute 'T'"
+                raise TypeError(f"base must hold surfelcore.data.Pair, got {type(base).__name__}")
+            self._cached = (b, base)
         pair = self._cached[1]
         angle, dist = self.levels[k]
         out = perturb_pair(

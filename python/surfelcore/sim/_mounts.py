@@ -91,6 +91,8 @@ class Mount:
     occluded_deg: float = 0.0
 
     def __post_init__(self) -> None:
+        if not isinstance(self.name, str) or not self.name:  # None reached the pairs' meta
+            raise ValueError(f"name must be a non-empty string, got {self.name!r}")
         for f in dataclasses.fields(self):
             v = getattr(self, f.name)
             if f.name in ("name", "height_range") or (f.name == "height" and v is None):

@@ -106,6 +106,8 @@ class Sensor:
                 raise ValueError(f"{field} must be non-negative and finite, got {value}")
         if not 0.0 <= self.dropout < 1.0:
             raise ValueError(f"dropout must lie in [0, 1), got {self.dropout}")
+        if self.min_return >= 1.0:  # intensities are clipped to [0, 1]: no return, ever
+            raise ValueError(f"min_return must lie in [0, 1), got {self.min_return}")
         if self.range_noise_std > self.max_range:
             # 1e300 put inf into the scan with a RuntimeWarning only
             raise ValueError(

@@ -71,6 +71,10 @@ class TrainingPairs:
     """
 
     def __init__(self, config: TrainConfig, split: str, cache_dir: str | Path) -> None:
+        if not isinstance(config, TrainConfig):
+            raise TypeError(f"config must be a TrainConfig, got {type(config).__name__}")
+        if split not in ("train", "val"):  # None: "unsupported operand ... 'PosixPath'"
+            raise ValueError(f"split must be 'train' or 'val', got {split!r}")
         self.config = config
         self.split = split
         self._root = Path(cache_dir)

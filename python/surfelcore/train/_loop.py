@@ -275,6 +275,10 @@ def train(config: TrainConfig, *, resume: bool = True, progress: bool = True) ->
     from ..nn import ModelConfig, RegistrationLoss, SurfelRegNet
     from ..nn._checkpoint import save_model
 
+    if not isinstance(config, TrainConfig):  # a dict: "no attribute 'correspondence_head'"
+        raise TypeError(
+            f"config must be a TrainConfig (see load_config), got {type(config).__name__}"
+        )
     if config.correspondence_head:
         # This loop's loss is the global heads' (rotation cell + pose of one hypothesis): it
         # would run, and train the correspondence head with the wrong objective.
