@@ -253,10 +253,10 @@ def _shown(word: str) -> str:
 
 
 def _nonnegative_int(words: list[str], what: str, fail: Callable[[str], ValueError]) -> int:
-    if len(words) == 1 and words[0].isascii() and words[0].isdigit() and not _is_count(words[0]):
-        raise fail(f"{what} {_shown(words[0])} is larger than PCL can hold ({_MAX_COUNT})")
-    if len(words) != 1 or not _is_count(words[0]):
+    if len(words) != 1 or not (words[0].isascii() and words[0].isdigit()):
         raise fail(f"{what} must be one non-negative integer, got {_shown(' '.join(words))}")
+    if not _is_count(words[0]):  # more digits than any count PCL holds
+        raise fail(f"{what} {_shown(words[0])} is larger than PCL can hold ({_MAX_COUNT})")
     value = int(words[0])
     if value > _MAX_COUNT:
         raise fail(f"{what} {value} is larger than PCL can hold ({_MAX_COUNT})")

@@ -8,6 +8,7 @@ from typing import Any
 import numpy as np
 
 from ..geometry import check_pose
+from ..surfels._validation import narrowed
 
 SCALES = ("outdoor", "indoor")
 
@@ -21,12 +22,8 @@ def as_scan(points: object, name: str) -> np.ndarray:
         raise TypeError(f"{name} must be numeric, got dtype {arr.dtype}")
     if arr.shape[1] == 3:
         arr = np.column_stack([arr, np.zeros(len(arr))])
-    with np.errstate(over="ignore"):  # checked just below, by name
-        out = np.ascontiguousarray(arr, dtype=np.float32)
-    if np.count_nonzero(np.isinf(out)) != np.count_nonzero(np.isinf(arr)):
-        # finite float64 values beyond 3.4e38 became Inf without a word
-        raise ValueError(f"{name}: values beyond the float32 range (|v| > 3.4e38)")
-    return out
+    # finite float64 values beyond 3.4e38 became Inf without a word
+    return np.ascontiguousarray(narrowed(arr, np.dtype(np.float32), name))
 
 
 @dataclass(eq=False)

@@ -130,7 +130,9 @@ def load_shared_pair(name: str, root: str | os.PathLike[str] | None = None) -> P
     for f in files:
         if not f.exists():
             raise FileNotFoundError(f"shared pair {name!r}: missing {f}")
-        _regular_file(f, f"a file of shared pair {name!r}")  # a FIFO would block the read
+    # The scans' reader refuses a FIFO itself; the pose file is checked here (np.loadtxt would
+    # block on one).
+    _regular_file(files[2], f"a file of shared pair {name!r}")
     src, tgt = (_read_kitti_bin(f) for f in files[:2])
     try:
         pose = np.loadtxt(files[2], comments="#", dtype=np.float64)

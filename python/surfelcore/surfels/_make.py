@@ -402,9 +402,10 @@ def _search_points(value: object, name: str) -> np.ndarray:
 def _check_search_reach(xyz: np.ndarray, name: str, what: str) -> None:
     """Refuse finite coordinates beyond :data:`_SEARCH_COORDINATE` (naming ``name``): the
     core's float32 squared distances overflow there (a neighbour search crashed, the
-    farthest-point sample returned index -1, which NumPy reads as the last row)."""
+    farthest-point sample returned index -1, which NumPy reads as the last row). NaN and Inf
+    pass: each caller has its own message for them."""
     top = float(np.abs(xyz).max()) if xyz.size else 0.0
-    if top > _SEARCH_COORDINATE:
+    if np.isfinite(top) and top > _SEARCH_COORDINATE:
         raise ValueError(
             f"{name}: coordinates reach {top:.3g} m, beyond the float32 {what}'s "
             f"{_SEARCH_COORDINATE:g} m (squared distances would overflow); subtract an origin "
@@ -419,8 +420,7 @@ def farthest_point_sampling(
 
     Coordinates beyond 1e17 m are refused (``ValueError``), as by :func:`knn_search`."""
     xyz = points_and_intensity(points, None)[0]
-    if np.isfinite(xyz).all():  # NaN and Inf: the core's own message
-        _check_search_reach(xyz, "points", "sampling")
+    _check_search_reach(xyz, "points", "sampling")  # NaN and Inf: the core's own message
     pts = np.ascontiguousarray(xyz, dtype=np.float32)
     return _core.farthest_point_sampling(
         pts,

@@ -51,6 +51,23 @@ def _whole_element_strides(arr: np.ndarray) -> np.ndarray:
     return arr
 
 
+def narrowed(values: np.ndarray, dtype: np.dtype, name: str, hint: str = "") -> np.ndarray:
+    """``values`` cast to ``dtype`` (no copy when they already are), or ``ValueError`` naming
+    ``name`` when a finite value would come out as Inf (NumPy's cast of 1e300 to float32 only
+    warns). ``hint`` ends the message."""
+    with np.errstate(over="ignore"):  # checked just below, by name
+        out = values.astype(dtype, copy=False)
+    if out.dtype.itemsize < values.dtype.itemsize and np.count_nonzero(
+        np.isinf(out)
+    ) != np.count_nonzero(np.isinf(values)):
+        top = float(np.finfo(out.dtype).max)
+        raise ValueError(
+            f"{name}: values beyond the {out.dtype} range (|{name}| > {top:.2g}) would come out "
+            f"as Inf{hint}"
+        )
+    return out
+
+
 def finite_xyz(value: object, name: str) -> np.ndarray:
     """The (x, y, z) of the finite rows of (N, 3+) points (a row holding NaN or Inf, e.g. an
     organised scan's missing return, is no point), as given (no copy where none is needed), or
@@ -93,17 +110,11 @@ def points_and_intensity(
                 f"got {column.shape}"
             )
     if column is not None:
-        with np.errstate(over="ignore"):  # checked just below, with a better message
-            converted = column.astype(arr.dtype, copy=False)
-        if converted.dtype.itemsize < column.dtype.itemsize and np.count_nonzero(
-            np.isinf(converted)
-        ) != np.count_nonzero(np.isinf(column)):
-            # float64 intensity with float32 points: a finite 1e300 would become Inf here, and
-            # the core would then skip its row as if it had no return.
-            raise ValueError(
-                "intensity: values beyond the float32 range (|intensity| > 3.4e38) would come "
-                "out as Inf (the points are float32); rescale intensity"
-            )
+        # float64 intensity with float32 points: a finite 1e300 would become Inf, and the core
+        # would then skip its row as if it had no return.
+        converted = narrowed(
+            column, arr.dtype, "intensity", " (the points are float32); rescale intensity"
+        )
         column = _whole_element_strides(converted)
     return arr[:, :3], column
 
