@@ -537,6 +537,25 @@ def test_a_long_lens_gets_the_narrowest_camera_cone_not_an_error_about_fov_deg()
     assert (s.radii < 1).all()  # every pixel inside the cone (seen), none given radius 1
 
 
+@pytest.mark.parametrize("f", [1e-300, 1e-3, 0.02])
+def test_a_focal_length_spanning_a_half_turn_is_a_K_error(f):
+    """fx = fy = 1e-300 px back-projected the corner pixels to 1e302 m and the error named
+    points (a voxel grid limit); 1e-3 px clamped the camera to 179.9 degrees without a word."""
+    import surfelcore
+
+    K = np.array([[f, 0.0, 32.0], [0.0, f, 24.0], [0.0, 0.0, 1.0]])
+    depth = np.full((48, 64), 5.0)
+    with pytest.raises(ValueError, match=r"^K: focal lengths .* span 1[0-9.]+ degrees across"):
+        surfelcore.make_surfels_from_depth(depth, K)
+    with pytest.raises(ValueError, match=r"^K: focal lengths"):  # with cameras= too
+        surfelcore.make_surfels_from_depth(depth, K, cameras=[surfelcore.Camera((0, 0, 1), 90)])
+    with pytest.raises(ValueError, match=r"^K: focal lengths"):
+        surfelcore.pinhole_camera(K, 64, 48)
+    K[0, 0] = K[1, 1] = 1.0  # 176 degrees: a fisheye-like K, still a pinhole
+    assert surfelcore.pinhole_camera(K, 64, 48)[0].fov_deg < 179.9
+    assert len(surfelcore.make_surfels_from_depth(depth, K)) > 0
+
+
 def test_cameras_that_are_not_a_sequence_get_the_cameras_message():
     """cameras=5 said "'int' object is not iterable"."""
     import surfelcore

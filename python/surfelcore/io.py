@@ -76,17 +76,28 @@ _PLY_FORMATS = ("ascii", "binary_little_endian", "binary_big_endian")
 
 def _read_kitti_bin(path: Path) -> np.ndarray:
     """The (N, 4) little-endian float32 rows (x, y, z, intensity) of a KITTI ``.bin`` file:
-    what ``read_points``, ``data.KittiPairs`` and the shared pairs read. Its size is checked in
-    bytes: ``np.fromfile`` drops a trailing partial float, so 35 bytes read as two whole rows.
-    A FIFO (size 0) would block ``np.fromfile`` forever: only regular files are read."""
-    path = _regular_file(path, "a KITTI .bin file")
+    what ``data.KittiPairs`` and the shared pairs read. A FIFO (size 0) would block
+    ``np.fromfile`` forever: only regular files are read."""
+    return _kitti_rows(_regular_file(path, "a KITTI .bin file"))
+
+
+def _kitti_rows(path: Path) -> np.ndarray:
+    """:func:`_read_kitti_bin` of a path already known to be a regular file. Its size is
+    checked in bytes: ``np.fromfile`` drops a trailing partial float, so 35 bytes read as two
+    whole rows."""
     size = path.stat().st_size
     if size % 16:
         raise ValueError(
             f"path: {path} is not a KITTI .bin file (size is not a multiple of 16 bytes: {size} "
             "bytes is not a whole number of (x, y, z, i) float32 rows)"
         )
+    if size == 0:  # as an empty PCD or PLY: a scan of nothing is a broken file, not a cloud
+        raise _no_points(path)
     return np.fromfile(path, dtype="<f4").reshape(-1, 4)
+
+
+def _no_points(path: Path) -> ValueError:
+    return ValueError(f"path: {path} holds no points")
 
 
 def read_points(path: str | os.PathLike[str]) -> tuple[np.ndarray, np.ndarray | None]:
@@ -117,13 +128,13 @@ def read_points(path: str | os.PathLike[str]) -> tuple[np.ndarray, np.ndarray | 
     FileNotFoundError, IsADirectoryError
         ``path`` does not exist, or is a directory.
     ValueError
-        The file is malformed, or holds what cannot be read as points (the message names the
-        file and, where one is at fault, the field).
+        The file is malformed, holds no points, or holds what cannot be read as points (the
+        message names the file and, where one is at fault, the field).
     """
     p = _regular_file(path)
     suffix = p.suffix.lower()
     if suffix == ".bin":
-        raw = _read_kitti_bin(p)
+        raw = _kitti_rows(p)
         return np.ascontiguousarray(raw[:, :3]), np.ascontiguousarray(raw[:, 3])
     if suffix == ".npy":
         return _read_npy(p)
@@ -207,6 +218,8 @@ def _read_npy(p: Path) -> tuple[np.ndarray, np.ndarray | None]:
         raise fail(f"dtype {dtype} is not a real number type")
     if arr.ndim != 2 or arr.shape[1] not in (3, 4):
         raise ValueError(f"path: {p} must hold an (N, 3) or (N, 4) array, got {arr.shape}")
+    if arr.shape[0] == 0:
+        raise _no_points(p)
     # A copy in native byte order: the memory map (and its open file) is released with `arr`.
     data = np.array(arr, dtype=out_dtype, order="C")
     del arr

@@ -89,7 +89,7 @@ RUNTIME_ERRORS = [
     (["train", "--device", "tpu"], "train", "TrainConfig.device must be 'cpu', 'cuda' or"),
     (["demo", "--input", "{d}/missing.bin"], "demo", "missing.bin: no such file"),
     (["demo", "--input", "{d}/folder"], "demo", "is a folder, not a scan file"),
-    (["demo", "--input", "{d}/empty.bin"], "demo", "empty.bin: the file holds no points"),
+    (["demo", "--input", "{d}/empty.bin"], "demo", "empty.bin holds no points"),
     (["demo", "--input", "{d}/junk.bin"], "demo", "junk.bin is not a KITTI .bin file"),
     (["demo", "--input", "{d}/scan.txt"], "demo", "unsupported file type '.txt'"),
     (["demo", "--output", "{d}/folder"], "demo", "--output"),

@@ -217,6 +217,44 @@ def test_fcgf_pairs_rule():
         fcgf_pairs(np.zeros((5, 2)))
 
 
+@pytest.mark.parametrize(
+    ("kwargs", "words"),
+    [
+        # the imaginary part was dropped with a ComplexWarning only; bool read as 0 / 1 m
+        ({"positions": np.zeros((40, 3), complex)}, "positions must be a float32 or float64"),
+        ({"positions": np.zeros((40, 3), bool)}, "positions must be a float32 or float64"),
+        ({"positions": [["0", "0", "0"]] * 40}, "positions must be a float32 or float64"),
+        # bool read as frame 1 (and complex) were the range error "frames must be integers in"
+        ({"frames": [True, False]}, "frames must hold integers, got bool"),
+        ({"frames": np.ones(40, bool)}, "frames must hold integers, got bool"),
+        ({"frames": [1j, 2]}, "frames must hold integers, got complex"),
+        ({"frames": "12"}, "frames must hold integers, got str"),
+        ({"frames": 5}, "frames must be a sequence of frame indices"),  # "'int' not iterable"
+        ({"min_distance": 10 + 0j}, "min_distance must be a number, got complex"),
+        ({"min_distance": True}, "min_distance must be a number, got bool"),
+        ({"window": np.bool_(True)}, "window must be an integer, got bool"),
+        ({"window": 5j}, "window must be an integer, got complex"),
+    ],
+)
+def test_fcgf_pairs_refuses_bool_and_complex_naming_the_argument(kwargs, words):
+    pos = np.column_stack([np.arange(40.0), np.zeros(40), np.zeros(40)])
+    kwargs = {"positions": pos, **kwargs}
+    with pytest.raises(TypeError, match=words):
+        fcgf_pairs(**kwargs)
+
+
+def test_fcgf_pairs_takes_integer_positions_and_frame_arrays():
+    pos = np.column_stack([np.arange(40), np.zeros(40, int), np.zeros(40, int)])
+    assert fcgf_pairs(pos) == [(0, 10), (11, 21), (22, 32)]
+    frames = np.array([f for f in range(40) if f not in (10, 11)], dtype=np.uint16)
+    assert fcgf_pairs(pos, frames)[:2] == fcgf_pairs(pos, list(frames))[:2] == [(0, 12), (13, 23)]
+    assert fcgf_pairs(pos, iter(range(40)))[0] == (0, 10) and fcgf_pairs(pos, []) == []
+    # out of range, a float or 2**70 (which overflowed int64 unnamed) stay the range error
+    for frames in ([-1], [0.5], [2**70]):
+        with pytest.raises(ValueError, match=r"frames must be integers in \[0, 40\)"):
+            fcgf_pairs(pos, frames)
+
+
 def test_eval_cli_on_kitti_test(kitti, tmp_path, monkeypatch, capsys):
     pytest.importorskip("open3d", reason="ICP refinement needs the [bench] extra (open3d)")
     pytest.importorskip("small_gicp", reason="the gicp baseline needs the [bench] extra")

@@ -82,3 +82,18 @@ def test_dataloader_workers_fork_after_openmp_and_torch(pairs):
         assert x.keys() == y.keys()
         for k in x:
             assert torch.equal(x[k], y[k]), k
+
+
+def test_unknown_surfel_keywords_are_refused_when_built(pairs):
+    """``bogus=1`` was stored and refused by make_surfels only at ``dataset[0]`` (in a
+    DataLoader worker); ``points=`` collided with the scan the dataset passes."""
+    for bad in ("bogus", "points", "num_surfel"):
+        with pytest.raises(TypeError, match=f"unexpected keyword argument '{bad}'"):
+            SurfelPairDataset(pairs, num_surfels=64, **{bad: 1})
+    # make_surfels keywords still pass through, to every item
+    ds = SurfelPairDataset(pairs, num_surfels=64, k=12, radius_mode="density")
+    assert ds.surfel_kwargs == {"k": 12, "radius_mode": "density"}
+    ref = surfelcore.make_surfels(pairs[0].source, num_surfels=64, k=12, radius_mode="density")
+    item = ds[0]
+    assert np.array_equal(item["source_positions"].numpy(), ref.positions)
+    assert np.array_equal(item["source_radii"].numpy(), ref.radii)

@@ -185,6 +185,27 @@ def test_json_takes_array_config_values(small_motion, tmp_path):
     assert config["T"] == np.eye(4).tolist() and config["v"] == 2.5
 
 
+def test_csv_writes_array_fields_as_one_json_line(tmp_path):
+    """A record field holding an array was written as NumPy's multi-line print, "..." past
+    1000 values: not one line per record, and not the values."""
+    from surfelcore.eval import EvalResult
+
+    big = np.arange(2000.0).reshape(-1, 2)
+    record = {"pair": "p", "group": "all", "method": "m", "re_deg": big, "te_m": np.float64(0.5)}
+    record |= {"success": np.bool_(True), "precision": [1.0, float("nan")], "f1": np.array(0.25)}
+    path = write_csv(EvalResult(records=[record], methods=["m"]), tmp_path / "a.csv")
+    assert len(path.read_text().splitlines()) == 2  # the header and one row
+    (row,) = csv.DictReader(path.open())
+    assert np.array_equal(json.loads(row["re_deg"]), big)
+    assert json.loads(row["precision"]) == [1.0, None]  # non-finite: null, as in write_json
+    assert (row["te_m"], row["success"], row["f1"]) == ("0.5", "True", "0.25")
+    with pytest.raises(TypeError, match=r"result.records\[0\]\['pair'\] must hold numbers"):
+        write_csv(EvalResult(records=[{"pair": np.array([object()])}]), tmp_path / "b.csv")
+    with pytest.raises(TypeError, match=r"result.records\[0\] must be a dict"):
+        write_csv(EvalResult(records=[["p", "all"]]), tmp_path / "b.csv")  # an empty row before
+    assert not (tmp_path / "b.csv").exists()
+
+
 def test_figure_is_a_png(small_motion, tmp_path):
     path = plot_registration(
         small_motion.source,

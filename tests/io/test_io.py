@@ -77,6 +77,20 @@ def test_missing_and_unsupported_files(tmp_path):
         surfelcore.read_points(tmp_path / "broken.pcd")
 
 
+def test_every_reader_refuses_a_file_of_no_points(tmp_path):
+    """An empty PCD or PLY was refused while an empty .bin or .npy came back as a (0, 3) cloud
+    (make_surfels then said "points is empty", naming no file)."""
+    (tmp_path / "empty.bin").write_bytes(b"")
+    np.save(tmp_path / "empty.npy", np.zeros((0, 4), np.float32))
+    for name in ("empty.bin", "empty.npy"):
+        with pytest.raises(ValueError, match=f"{name} holds no points"):
+            surfelcore.read_points(tmp_path / name)
+    with pytest.raises(ValueError, match="holds no points"):  # the data loaders' reader too
+        from surfelcore.io import _read_kitti_bin
+
+        _read_kitti_bin(tmp_path / "empty.bin")
+
+
 def test_malformed_pcd_and_ply_raise_instead_of_crashing(tmp_path):
     (tmp_path / "a.pcd").write_text(
         "VERSION .7\nFIELDS x y z\nSIZE 4 4 4\nTYPE F F F\nWIDTH 0\nPOINTS 0\nDATA ascii\n"

@@ -270,3 +270,43 @@ def test_batch_weights_are_confidences_and_zero_for_invalid_surfels(dtype):
     expected = np.where(valid, 1.0 - s.radii, 0.0)
     np.testing.assert_allclose(batch.weights[0].numpy(), expected, rtol=1e-6)
     assert batch.positions.dtype == dtype
+
+
+def test_from_surfels_refuses_positions_a_narrow_dtype_turns_into_inf():
+    """1e5 m in float16 (at most 65504) came out as Inf silently, and 3.4e38 m in bfloat16."""
+    rng = np.random.default_rng(0)
+    normals = np.tile([0.0, 0.0, 1.0], (40, 1))
+    far = surfelcore.Surfels(rng.normal(size=(40, 3)) * 1e5, normals, rng.uniform(size=40))
+    with pytest.raises(ValueError, match=r"surfels.positions: .* dtype=torch.float16"):
+        SurfelBatch.from_surfels(far, num_points=40, ordered=True, dtype=torch.float16)
+    huge = rng.normal(size=(40, 3))
+    huge[7] = [3.4e38, 0.0, 0.0]  # finite in float32, beyond bfloat16's 3.39e38
+    huge = surfelcore.Surfels(huge, normals, rng.uniform(size=40))
+    with pytest.raises(ValueError, match=r"surfels.positions: .* dtype=torch.bfloat16"):
+        SurfelBatch.from_surfels(huge, num_points=40, ordered=True, dtype=torch.bfloat16)
+    # Within range: torch's cast, as before; wider dtypes never overflow.
+    for dtype in (torch.bfloat16, torch.float32, torch.float64):
+        batch = SurfelBatch.from_surfels(far, num_points=40, ordered=True, dtype=dtype)
+        assert torch.equal(batch.positions[0], torch.as_tensor(far.positions, dtype=dtype))
+
+
+@pytest.mark.parametrize("dtype", [torch.float16, torch.bfloat16], ids=["float16", "bfloat16"])
+@pytest.mark.parametrize("head", ["group", "correspondence"])
+def test_half_precision_models_and_batches_are_refused_early(head, dtype):
+    """model.half() (or bfloat16) crashed inside torch.quantile, "quantile() input tensor must
+    be either float or double dtype"; past it float16 gave a NaN pose."""
+    from surfelcore.data._synthetic import synthetic_scan
+
+    s = surfelcore.make_surfels(synthetic_scan(seed=0, azimuth_steps=256))
+    net = SurfelRegNet(tiny_config(head=head))
+    batch = SurfelBatch.from_surfels(s, num_points=64)
+    half = SurfelBatch(*(t.to(dtype) for t in batch))
+    with pytest.raises(TypeError, match="source must be float32 or float64"):
+        net(half, batch)  # a float32 model given half batches
+    net.to(dtype)
+    with pytest.raises(TypeError, match=f"runs in float32 or float64, .* {dtype}"):
+        net.predict(s, s)
+    with pytest.raises(TypeError, match="runs in float32 or float64"):
+        net(half, half)
+    net.float()  # back to float32: runs as before
+    assert np.isfinite(net.predict(s, s).transformation).all()

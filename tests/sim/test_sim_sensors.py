@@ -97,3 +97,42 @@ def test_make_pair_takes_a_sensor_name():
     el = _elevations_deg(s)
     assert el.max() < 15.01 and el.min() > -15.01
     assert len(s) < VLP16.num_rays
+
+
+@pytest.mark.parametrize("change", [{"falloff_range": 1e-9}, {"intensity_gain": 1e-12}])
+def test_a_sensor_that_could_never_detect_a_return_is_refused(change):
+    """falloff_range=1e-9 or intensity_gain=1e-12 were accepted and every scan came out empty:
+    even a white surface head-on at min_range returned less than min_return."""
+    with pytest.raises(
+        ValueError, match=r"intensity_gain, falloff_range and min_range .*min_return"
+    ):
+        HDL64E.replace(**change)
+    # the bound is the strongest return itself: gain / (1 + (min_range / r0)^2) >= min_return
+    s = HDL64E.replace(min_range=1.0, falloff_range=1.0, intensity_gain=2 * HDL64E.min_return)
+    assert s.intensity_gain / 2 == s.min_return
+    with pytest.raises(ValueError, match="below min_return"):
+        s.replace(intensity_gain=np.nextafter(s.intensity_gain, 0.0))
+    assert HDL64E.replace(min_return=0.0, **change).min_return == 0.0  # every return detected
+
+
+@pytest.mark.parametrize(
+    ("offset", "error", "words"),
+    [
+        (float("nan"), ValueError, "azimuth_offset_deg must be finite"),
+        (float("inf"), ValueError, "azimuth_offset_deg must be finite"),
+        ("10", TypeError, "azimuth_offset_deg must be a number"),
+        (True, TypeError, "azimuth_offset_deg must be a number"),
+        (1j, TypeError, "azimuth_offset_deg must be a number"),
+    ],
+)
+def test_ray_directions_names_a_bad_azimuth_offset(offset, error, words):
+    """NaN and Inf gave NaN directions silently, a string NumPy's UFuncTypeError."""
+    with pytest.raises(error, match=words):
+        VLP16.ray_directions(offset)
+
+
+def test_ray_directions_of_a_huge_azimuth_offset_stay_distinct():
+    """1e20 degrees rounded every firing of a ring to one angle (float64 steps of 16384 there)."""
+    d = VLP16.ray_directions(1e20)
+    assert len(np.unique(d.round(9), axis=0)) == VLP16.num_rays
+    assert np.allclose(VLP16.ray_directions(12.5 + 720.0), VLP16.ray_directions(12.5))

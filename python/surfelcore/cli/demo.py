@@ -81,9 +81,7 @@ def _load(path: Path | None) -> tuple[np.ndarray, np.ndarray | None, str]:
     from surfelcore import read_points
 
     if path is not None:
-        pts, inten = read_points(path)
-        if len(pts) == 0:
-            raise CliError(f"--input {path}: the file holds no points")
+        pts, inten = read_points(path)  # a file of no points is read_points' error
         return pts, inten, str(path)
     from surfelcore.sim import make_pair
 

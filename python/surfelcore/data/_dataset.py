@@ -39,6 +39,26 @@ _MAX_SURFELS = 1 << 20
 """Most surfels a side: ~8 times a KITTI scan's at 0.3 m, ~50 MB of tensors a pair."""
 
 
+def _checked_surfel_kwargs(kwargs: dict[str, Any]) -> dict[str, Any]:
+    """``kwargs`` when each names a :func:`~surfelcore.make_surfels` parameter the dataset does
+    not pass itself, else ``TypeError`` naming it: ``bogus=1`` (or ``points=``) was refused
+    only by make_surfels at ``dataset[0]``, inside a DataLoader worker."""
+    import inspect
+
+    from ..surfels._make import make_surfels
+
+    # The scan, and this class's own parameters (never in **surfel_kwargs, named explicitly).
+    own = {"points", "voxel_size", "num_surfels", "seed", "num_threads"}
+    accepted = set(inspect.signature(make_surfels).parameters) - own
+    for name in kwargs:
+        if name not in accepted:
+            raise TypeError(
+                f"SurfelPairDataset got an unexpected keyword argument {name!r} (make_surfels "
+                f"keywords it forwards: {', '.join(sorted(accepted))})"
+            )
+    return kwargs
+
+
 class SurfelPairDataset(torch.utils.data.Dataset):
     """Fixed-size surfel pairs (``num_surfels`` each side) and their ground-truth pose.
 
@@ -58,7 +78,8 @@ class SurfelPairDataset(torch.utils.data.Dataset):
     seed : int
         Farthest-point sampling start (results are independent of worker count and order).
     **surfel_kwargs
-        Further :func:`surfelcore.make_surfels` keywords (``k``, ``radius_mode``, ...). For a
+        Further :func:`surfelcore.make_surfels` keywords (``k``, ``radius_mode``, ...); any
+        other name raises ``TypeError`` here, not at the first item. For a
         perturbed pair (``meta["perturbation"] = P``) the source's ``sensor_origin`` and
         camera axes are moved by ``P`` too, so its surfels are those of the unperturbed scan,
         moved.
@@ -90,7 +111,7 @@ class SurfelPairDataset(torch.utils.data.Dataset):
         self.voxel_size = None if voxel_size is None else positive_float(voxel_size, "voxel_size")
         self.num_threads = None if num_threads is None else _validated_threads(num_threads)
         self.seed = _validated_seed(seed)
-        self.surfel_kwargs = surfel_kwargs
+        self.surfel_kwargs = _checked_surfel_kwargs(surfel_kwargs)
 
     def __len__(self) -> int:
         return len(self.pairs)

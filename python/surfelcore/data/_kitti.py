@@ -14,6 +14,7 @@ frame j and ``T = inv(V_j) @ V_i`` (``p_j = T @ p_i``).
 from __future__ import annotations
 
 import hashlib
+import numbers
 import os
 import warnings
 from collections.abc import Sequence
@@ -119,7 +120,9 @@ def fcgf_pairs(
     list of (i, j)
         Frame indices, ``i < j``.
     """
-    pos = np.asarray(positions, dtype=np.float64)
+    # complex positions lost their imaginary part with a ComplexWarning only, bool ones read as
+    # 0 / 1 m and strings were parsed: refused, naming the argument
+    pos = _as_numeric_array(positions, "positions").astype(np.float64, copy=False)
     if pos.ndim != 2 or pos.shape[1] != 3:
         raise ValueError(f"positions must have shape (K, 3), got {pos.shape}")
     if not np.all(np.isfinite(pos)):
@@ -128,11 +131,9 @@ def fcgf_pairs(
     # negative slice, min_distance=-1 paired every neighbour and NaN none.
     positive_float(min_distance, "min_distance")
     window = integer(window, "window", 1, 2**63 - 1)
-    index = np.arange(len(pos)) if frames is None else np.asarray(list(frames))
-    if index.size and (index.dtype.kind not in "iu" or index.min() < 0 or index.max() >= len(pos)):
-        raise ValueError(f"frames must be integers in [0, {len(pos)}), got {list(frames)[:5]}...")
+    index = np.arange(len(pos)) if frames is None else _frame_indices(frames, len(pos))
     have = np.zeros(len(pos), dtype=bool)
-    have[index.astype(np.int64)] = True
+    have[index] = True
     pairs: list[tuple[int, int]] = []
     i = int(np.argmax(have)) if have.any() else len(pos)
     while i < len(pos):
@@ -147,6 +148,31 @@ def fcgf_pairs(
                 continue
         i += 1
     return pairs
+
+
+def _frame_indices(frames: object, count: int) -> np.ndarray:
+    """``frames`` as int64 indices in ``[0, count)``, or ``TypeError`` / ``ValueError`` naming
+    it. bool is no index (True read as frame 1) and complex or str no number: ``TypeError``, as
+    :func:`integer` says; they raised the range error before. A bare int ("'int' object is not
+    iterable") is no sequence. A float stays the range error (it is the wrong value of a
+    number, as before)."""
+    if isinstance(frames, np.ndarray) and frames.ndim == 1 and frames.dtype.kind in "iu":
+        items = frames.tolist()  # Python ints: no per-element NumPy scalar checks
+    else:
+        try:
+            items = list(frames)  # type: ignore[call-overload]
+        except TypeError:
+            raise TypeError(
+                f"frames must be a sequence of frame indices, got {type(frames).__name__}"
+            ) from None
+        for item in items:
+            if isinstance(item, bool | np.bool_) or not isinstance(item, numbers.Real):
+                raise TypeError(f"frames must hold integers, got {type(item).__name__} {item!r}")
+    # checked as Python numbers: 2**70 overflowed int64 before it could be named
+    bad = [k for k in items if not (isinstance(k, numbers.Integral) and 0 <= int(k) < count)]
+    if bad:
+        raise ValueError(f"frames must be integers in [0, {count}), got {bad[:5]}")
+    return np.asarray(items, dtype=np.int64)
 
 
 def refine_pose_icp(
@@ -177,6 +203,7 @@ def refine_pose_icp(
 
     # Checked here: NaN or empty clouds came back as T_init unchanged, a scaled T_init scaled,
     # and Open3D's own errors (with colour codes) named nothing.
+    clouds = {}
     for name, cloud_points in (("source", source), ("target", target)):
         xyz = _as_numeric_array(cloud_points, name)
         if xyz.ndim != 2 or xyz.shape[1] < 3 or len(xyz) < 3:
@@ -185,22 +212,23 @@ def refine_pose_icp(
             )
         if not np.isfinite(xyz[:, :3]).all():
             raise ValueError(f"{name} must be finite")
+        clouds[name] = xyz[:, :3]
     T_init = rigid_pose(T_init, "T_init", _KITTI_POSE_TOLERANCE)
     voxel_size = positive_float(voxel_size, "voxel_size")
     max_distance = positive_float(max_distance, "max_distance")
     iterations = integer(iterations, "iterations", 1, 10_000)
     from ..eval._metrics import check_open3d_voxel  # here: only ICP refinement needs eval
 
-    for name, cloud_points in (("source", source), ("target", target)):
-        check_open3d_voxel(np.asarray(cloud_points), voxel_size, name)
+    for name, xyz in clouds.items():  # the voxel's limit depends on each cloud's extent
+        check_open3d_voxel(xyz, voxel_size, name)
 
-    def cloud(p: np.ndarray) -> o3d.geometry.PointCloud:
-        pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.asarray(p[:, :3], np.float64)))
+    def cloud(xyz: np.ndarray) -> o3d.geometry.PointCloud:
+        pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.asarray(xyz, np.float64)))
         return pc.voxel_down_sample(voxel_size)
 
     reg = o3d.pipelines.registration.registration_icp(
-        cloud(source),
-        cloud(target),
+        cloud(clouds["source"]),
+        cloud(clouds["target"]),
         max_distance,
         np.asarray(T_init, dtype=np.float64),
         o3d.pipelines.registration.TransformationEstimationPointToPoint(),

@@ -380,9 +380,31 @@ CSV_FIELDS = (
 )
 
 
+def _csv_cell(value: Any, where: str) -> Any:
+    """One CSV cell: a NumPy scalar as its Python value, an array, list, tuple or dict as one
+    line of JSON (``json.loads`` reads it back; non-finite numbers become null, as in
+    :func:`write_json`). str() of an array was NumPy's multi-line print, "..." past 1000
+    values: no longer one line per record, and not the values."""
+    if isinstance(value, np.ndarray) and value.ndim == 0:
+        value = value.item()
+    if isinstance(value, np.generic):
+        value = value.item()
+    if isinstance(value, np.ndarray | list | tuple | dict):
+        try:
+            return json.dumps(_clean(value), allow_nan=False)
+        except (TypeError, ValueError) as exc:  # an object array, a set inside a list...
+            raise TypeError(
+                f"{where} must hold numbers, strings or lists of them to be written to CSV: {exc}"
+            ) from None
+    return value
+
+
 def write_csv(result: EvalResult, path: str | os.PathLike[str]) -> Path:
     """One row per (pair, method) with the fields of :data:`CSV_FIELDS`. Written to a
-    temporary file and renamed, so a failure leaves no half-written CSV behind."""
+    temporary file and renamed, so a failure leaves no half-written CSV behind.
+
+    A field holding an array, list, tuple or dict is written as one line of JSON (a list for
+    an array); a value JSON cannot hold is a ``TypeError`` naming its record and field."""
     result = _checked_result(result)
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -391,8 +413,16 @@ def write_csv(result: EvalResult, path: str | os.PathLike[str]) -> Path:
         with tmp.open("w", newline="") as f:
             w = csv.DictWriter(f, fieldnames=CSV_FIELDS, extrasaction="ignore")
             w.writeheader()
-            for r in result.records:
-                w.writerow(r)
+            for k, r in enumerate(result.records):
+                if not isinstance(r, Mapping):  # a list would make an empty row
+                    raise TypeError(f"result.records[{k}] must be a dict, got {type(r).__name__}")
+                w.writerow(
+                    {
+                        f: _csv_cell(r[f], f"result.records[{k}][{f!r}]")
+                        for f in CSV_FIELDS
+                        if f in r
+                    }
+                )
         tmp.replace(path)
     finally:
         tmp.unlink(missing_ok=True)

@@ -8,6 +8,8 @@ from typing import NamedTuple
 import torch
 from torch import Tensor, nn
 
+from ..surfels._validation import integer
+
 __all__ = ["AttentionOutput", "CrossAttention", "DescriptorCorrelation", "cross_attention"]
 
 
@@ -56,6 +58,9 @@ class CrossAttention(nn.Module):
 
     def __init__(self, in_channels: int, channels: int) -> None:
         super().__init__()
+        # nn.Linear takes 0 (an empty map, NaN-free but meaningless) and fails on -1 obscurely.
+        in_channels = integer(in_channels, "in_channels", 1)
+        channels = integer(channels, "channels", 1)
         self.query = nn.Linear(in_channels, channels)
         self.key = nn.Linear(in_channels, channels)
         self.value = nn.Linear(in_channels, channels)

@@ -61,6 +61,22 @@ def _check_float(owner: str, name: str, value: object, bounds: tuple[float, floa
     return number_in(value, f"{owner}.{name}", *bounds, low_included=False)
 
 
+def leaky_slope(value: object, name: str = "leaky_slope") -> float:
+    """A leaky ReLU slope in [0, 1), ModelConfig's range: the layers' and heads' check (a NaN
+    slope gave NaN features silently)."""
+    return number_in(value, name, 0.0, 1.0, high_included=False)
+
+
+def widths(value: object, name: str, *, min_count: int = 0) -> tuple[int, ...]:
+    """A sequence of at least ``min_count`` positive integer widths, as a tuple of ints (a
+    zero width built an empty layer; a string or a float had ``sum`` or ``nn.Linear`` fail)."""
+    if isinstance(value, str) or not isinstance(value, (list, tuple)):
+        raise TypeError(f"{name} must be a tuple of integers, got {type(value).__name__}")
+    if len(value) < min_count:
+        raise ValueError(f"{name} must hold at least {min_count} widths, got {len(value)}")
+    return tuple(integer(w, f"{name}[{i}]", 1) for i, w in enumerate(value))
+
+
 def _set(config: object, name: str, value: object) -> None:
     object.__setattr__(config, name, value)  # frozen dataclasses: normalised in __post_init__
 
@@ -287,10 +303,7 @@ class ModelConfig:
                 name,
                 _check_float("ModelConfig", name, getattr(self, name), _FLOAT_RANGES[name]),
             )
-        slope = number_in(
-            self.leaky_slope, "ModelConfig.leaky_slope", 0.0, 1.0, high_included=False
-        )
-        _set(self, "leaky_slope", slope)
+        _set(self, "leaky_slope", leaky_slope(self.leaky_slope, "ModelConfig.leaky_slope"))
         for name in (
             "normal_branch",
             "confidence_weighting",

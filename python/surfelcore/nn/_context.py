@@ -24,6 +24,8 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
+from ..surfels._validation import integer
+
 __all__ = ["GeometricContext", "geometric_embedding"]
 
 
@@ -166,12 +168,21 @@ class GeometricContext(nn.Module):
         keys: int | None = None,
     ) -> None:
         super().__init__()
+        # heads=0 was a ZeroDivisionError, 2.5 layers a TypeError from range; keys=0 silently
+        # attended to nothing (the head's context_keys=0 means all: it passes None). At most
+        # ModelConfig's 16 blocks.
+        channels = integer(channels, "channels", 1)
+        layers = integer(layers, "layers", 0, 16)
+        heads = integer(heads, "heads", 1)
+        hidden = integer(hidden, "hidden", 1)
         if channels % heads:
             raise ValueError(f"channels ({channels}) must be a multiple of heads ({heads})")
-        self.buckets, self.angle_bins = int(buckets), int(angle_bins)
-        self.keys = None if keys is None else int(keys)
+        self.buckets = integer(buckets, "buckets", 1)
+        self.angle_bins = integer(angle_bins, "angle_bins", 1)
+        self.keys = None if keys is None else integer(keys, "keys", 1)
         self.layers = nn.ModuleList(
-            _ContextLayer(channels, heads, buckets * angle_bins, hidden) for _ in range(layers)
+            _ContextLayer(channels, heads, self.buckets * self.angle_bins, hidden)
+            for _ in range(layers)
         )
         self.norm = nn.LayerNorm(channels)
         self.out = nn.Linear(channels, channels)

@@ -33,7 +33,9 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from ..surfels._validation import number_in
+from ..surfels._validation import boolean, integer, number_in
+from ._config import _INT_RANGES, widths
+from ._config import leaky_slope as _leaky_slope
 from ._context import GeometricContext
 from ._decoder import rotation_scores
 from ._geometry import bound_rotation_vector, so3_exp
@@ -604,14 +606,29 @@ class CorrespondenceHead(nn.Module):
         context_keys: int = 0,
     ) -> None:
         super().__init__()
+        # ModelConfig's checks for a head built directly: 0 channels or top_k failed inside
+        # torch, a NaN angle or ratio gave NaN poses, 10**12 rounds hung (the round counts keep
+        # ModelConfig's bounds).
+        level_channels = widths(level_channels, "level_channels", min_count=1)
+        channels = integer(channels, "channels", 1)
+        descriptor = integer(descriptor, "descriptor", 1)
+        hidden = integer(hidden, "hidden", 1)
+        residual = boolean(residual, "residual")
+        context_layers = integer(context_layers, "context_layers", 0, 16)
+        context_heads = integer(context_heads, "context_heads", 1)
+        context_keys = integer(context_keys, "context_keys", 0)
         self.group = IcosahedralGroup()
-        self.top_k = int(top_k)
-        self.max_angle = float(max_angle)
-        self.inlier_ratio = float(inlier_ratio)
-        self.refine_iterations = int(refine_iterations)
-        self.plane_iterations = int(plane_iterations)
-        self.seed_rounds = int(seed_rounds)
-        self.leaky_slope = float(leaky_slope)
+        self.top_k = integer(top_k, "top_k", 1)
+        self.max_angle = number_in(max_angle, "max_angle", 0.0, math.pi, low_included=False)
+        self.inlier_ratio = number_in(inlier_ratio, "inlier_ratio", 0.0, low_included=False)
+        self.refine_iterations = integer(
+            refine_iterations, "refine_iterations", *_INT_RANGES["corr_refine_iterations"]
+        )
+        self.plane_iterations = integer(
+            plane_iterations, "plane_iterations", *_INT_RANGES["corr_plane_iterations"]
+        )
+        self.seed_rounds = integer(seed_rounds, "seed_rounds", *_INT_RANGES["corr_seed_rounds"])
+        self.leaky_slope = _leaky_slope(leaky_slope)
         # Per-anchor (1x1) maps: shared by the 12 anchors, so they commute with the permutation.
         self.fuse = nn.Linear(sum(level_channels), channels)
         self.fuse2 = nn.Linear(channels, channels)
@@ -977,11 +994,22 @@ class CorrespondenceLoss(nn.Module):
         delta: float = 0.6,
     ) -> None:
         super().__init__()
-        self.weights = (descriptor_weight, rotation_weight, residual_weight, pose_weight)
-        self.positive_ratio = float(positive_ratio)
-        self.negative_ratio = float(negative_ratio)
-        self.rotation_sigma = float(rotation_sigma)
-        self.delta = float(delta)
+        # Checked here, not in forward: a NaN or infinite weight gave a NaN total (inf * 0 for a
+        # zero term), a zero positive_ratio no positives at all, and a bad sigma or delta failed
+        # only in forward (delta in torch's huber_loss); an infinite delta is no Huber loss.
+        self.weights = tuple(
+            number_in(value, name, 0.0)
+            for name, value in (
+                ("descriptor_weight", descriptor_weight),
+                ("rotation_weight", rotation_weight),
+                ("residual_weight", residual_weight),
+                ("pose_weight", pose_weight),
+            )
+        )
+        self.positive_ratio = number_in(positive_ratio, "positive_ratio", 0.0, low_included=False)
+        self.negative_ratio = number_in(negative_ratio, "negative_ratio", 0.0)
+        self.rotation_sigma = number_in(rotation_sigma, "rotation_sigma", 0.0, low_included=False)
+        self.delta = number_in(delta, "delta", 0.0, low_included=False)
         self.group = IcosahedralGroup()
 
     def forward(

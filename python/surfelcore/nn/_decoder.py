@@ -2,13 +2,17 @@
 
 from __future__ import annotations
 
+import math
 from typing import NamedTuple
 
 import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
+from ..surfels._validation import integer, number_in
 from ._attention import AttentionOutput
+from ._config import leaky_slope as _leaky_slope
+from ._config import widths
 from ._geometry import bound_rotation_vector, quaternion_to_matrix, so3_exp
 from ._group import IcosahedralGroup
 
@@ -120,9 +124,12 @@ class GroupCorrelationHead(nn.Module):
         self, channels: int, hidden: int = 64, max_angle: float = 0.8, leaky_slope: float = 0.2
     ) -> None:
         super().__init__()
+        channels = integer(channels, "channels", 1)
+        hidden = integer(hidden, "hidden", 1)
         self.group = IcosahedralGroup()
-        self.max_angle = float(max_angle)
-        self.leaky_slope = float(leaky_slope)
+        # ModelConfig's range: a NaN or zero bound gave NaN rotations (tanh(x / 0)).
+        self.max_angle = number_in(max_angle, "max_angle", 0.0, math.pi, low_included=False)
+        self.leaky_slope = _leaky_slope(leaky_slope)
         self.hidden = nn.Linear(3 * channels, hidden)
         self.out = nn.Linear(hidden, 2)
         # Start exactly at the group hypothesis (no residual) and learn away from it.
@@ -196,9 +203,11 @@ class FlattenHead(nn.Module):
         self, channels: int, hidden: tuple[int, ...] = (96, 64), leaky_slope: float = 0.2
     ) -> None:
         super().__init__()
+        width = 2 * 12 * integer(channels, "channels", 1)
+        hidden = widths(hidden, "hidden")  # a bare int was "'int' object is not iterable"
+        leaky_slope = _leaky_slope(leaky_slope)
         self.group = IcosahedralGroup()
         layers: list[nn.Module] = []
-        width = 2 * 12 * channels
         for h in hidden:
             layers += [nn.Linear(width, h), nn.LeakyReLU(leaky_slope)]
             width = h

@@ -28,6 +28,8 @@ class E2PNEncoder(nn.Module):
 
     def __init__(self, config: ModelConfig | None = None) -> None:
         super().__init__()
+        if config is not None and not isinstance(config, ModelConfig):  # as SurfelRegNet's
+            raise TypeError(f"config must be a ModelConfig, got {type(config).__name__}")
         config = config or ModelConfig()
         self.group = IcosahedralGroup()
         blocks = []

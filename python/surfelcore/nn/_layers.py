@@ -14,6 +14,8 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
+from ..surfels._validation import boolean, integer, number_in
+from ._config import leaky_slope as _leaky_slope
 from ._group import group_tables
 
 __all__ = [
@@ -418,6 +420,9 @@ class KernelConv(nn.Module):
         antipodes: np.ndarray | None = None,
     ) -> None:
         super().__init__()
+        # 0 channels built an empty weight whose products fail (or return nothing) later.
+        in_channels = integer(in_channels, "in_channels", 1)
+        out_channels = integer(out_channels, "out_channels", 1)
         if mode not in ("dense", "orbit"):
             raise ValueError(f"mode must be 'dense' or 'orbit', got {mode!r}")
         table, num_orbits = kernel_orbits(kernel_perm)
@@ -684,13 +689,21 @@ class E2PNBlock(nn.Module):
         mode: str = "dense",
     ) -> None:
         super().__init__()
-        self.radius = float(radius)
-        self.neighbours = int(neighbours)
-        self.stride = int(stride)
+        # ModelConfig checks its fields; a block built directly took neighbours=0, a negative
+        # radius or a NaN width and failed inside the neighbour search or gave NaN features.
+        in_channels = integer(in_channels, "in_channels", 1)
+        normal_branch = boolean(normal_branch, "normal_branch")
+        # The normal branch takes half of the channels: each branch needs one.
+        out_channels = integer(out_channels, "out_channels", 2 if normal_branch else 1)
+        self.radius = number_in(radius, "radius", 0.0, low_included=False)
+        self.neighbours = integer(neighbours, "neighbours", 1)
+        self.stride = integer(stride, "stride", 1)
+        kernel_ratio = number_in(kernel_ratio, "kernel_ratio", 0.0, low_included=False)
+        sigma_ratio = number_in(sigma_ratio, "sigma_ratio", 0.0, low_included=False)
         self.sigma = sigma_ratio * self.radius**2
-        self.normal_sigma = float(normal_sigma)
-        self.oriented_normals = bool(oriented_normals)
-        self.leaky_slope = float(leaky_slope)
+        self.normal_sigma = number_in(normal_sigma, "normal_sigma", 0.0, low_included=False)
+        self.oriented_normals = boolean(oriented_normals, "oriented_normals")
+        self.leaky_slope = _leaky_slope(leaky_slope)
         t = group_tables()
         dtype = torch.get_default_dtype()
         kernel = np.concatenate([kernel_ratio * self.radius * t.vertices, np.zeros((1, 3))])

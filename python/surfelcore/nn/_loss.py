@@ -8,6 +8,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
+from ..surfels._validation import boolean, choice, number_in
 from ._group import IcosahedralGroup, nearest_group_element
 from ._model import RegistrationOutput, SurfelBatch
 
@@ -154,17 +155,14 @@ class RegistrationLoss(nn.Module):
         residual_weight: float = 0.0,
     ) -> None:
         super().__init__()
-        if not residual_weight >= 0:
-            raise ValueError(f"residual_weight must be >= 0, got {residual_weight}")
-        self.residual_weight = float(residual_weight)
-        if not delta > 0:
-            raise ValueError(f"delta must be positive, got {delta}")
-        if point_loss not in ("huber", "l1", "l2"):
-            raise ValueError(f"point_loss must be 'huber', 'l1' or 'l2', got {point_loss!r}")
-        self.point_loss = point_loss
-        self.delta = float(delta)
-        self.rotation_weight = float(rotation_weight)
-        self.confidence_weighted = bool(confidence_weighted)
+        # Finite: an infinite weight gave an Inf or NaN total (inf * 0 for a perfect rotation),
+        # a NaN or negative rotation_weight passed unchecked; an infinite delta is no Huber
+        # loss (plain L2 / 2). Bool is refused (True read as 1).
+        self.residual_weight = number_in(residual_weight, "residual_weight", 0.0)
+        self.delta = number_in(delta, "delta", 0.0, low_included=False)
+        self.point_loss = choice(point_loss, "point_loss", ("huber", "l1", "l2"))
+        self.rotation_weight = number_in(rotation_weight, "rotation_weight", 0.0)
+        self.confidence_weighted = boolean(confidence_weighted, "confidence_weighted")
         self.group = IcosahedralGroup()
 
     def forward(

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import time
 from collections.abc import Sequence
 from concurrent.futures import ThreadPoolExecutor
@@ -33,6 +34,9 @@ __all__ = [
     "network_input",
     "pair_frame",
 ]
+
+#: The dtypes the network runs in (see SurfelRegNet._check_precision).
+_DTYPES = (torch.float32, torch.float64)
 
 
 def network_input(surfels: Surfels, num_points: int, *, ordered: bool = False) -> Surfels:
@@ -99,7 +103,8 @@ class SurfelBatch(NamedTuple):
         Raises
         ------
         ValueError
-            When the clouds end up with different counts (fewer surfels than ``num_points``).
+            When the clouds end up with different counts (fewer surfels than ``num_points``),
+            or a position lies beyond ``dtype``'s range (float16: 65504 m).
         """
         if not (isinstance(dtype, torch.dtype) and dtype.is_floating_point):  # int64 truncated
             raise TypeError(f"dtype must be a floating torch.dtype, got {dtype!r}")
@@ -122,13 +127,28 @@ class SurfelBatch(NamedTuple):
                 f"{num_points}; batch clouds of equal size"
             )
 
-        def stack(arrays: list[np.ndarray]) -> Tensor:
-            return torch.as_tensor(np.stack(arrays), dtype=dtype, device=device)
+        def stack(arrays: list[np.ndarray], name: str) -> Tensor:
+            values = np.stack(arrays)
+            out = torch.as_tensor(values, dtype=dtype, device=device)
+            # Surfels are finite, so a non-finite entry is the cast's: 1e5 m came out of
+            # dtype=float16 as Inf silently (3.4e38 m of bfloat16 too). Checked on torch's own
+            # cast rather than with surfels' ``narrowed``, which knows NumPy dtypes only (no
+            # bfloat16); the bits are those torch gave before.
+            if torch.finfo(dtype).bits < 8 * values.itemsize and not bool(out.isfinite().all()):
+                top = torch.finfo(dtype).max
+                raise ValueError(
+                    f"surfels.{name}: values beyond the range of dtype={dtype} (|{name}| > "
+                    f"{top:.2g}) would come out as Inf; pick a wider dtype or subtract an origin "
+                    "near the data first"
+                )
+            return out
 
         # Invalid surfels (no plane fitted) carry a fallback normal: give them no weight.
         weights = [s.valid_weights for s in picked]
         return cls(
-            stack([s.positions for s in picked]), stack([s.normals for s in picked]), stack(weights)
+            stack([s.positions for s in picked], "positions"),
+            stack([s.normals for s in picked], "normals"),
+            stack(weights, "weights"),
         )
 
     def check(self, name: str) -> None:
@@ -468,13 +488,34 @@ class SurfelRegNet(nn.Module):
         attention = out.votes.new_zeros(len(out.votes), 12, 12)
         return RegistrationOutput(rotation, translation, index, scores, attention)
 
+    def _check_precision(self) -> None:
+        """``TypeError`` unless every floating parameter and buffer is float32 or float64.
+
+        ``model.half()`` (or bfloat16) crashed inside torch.quantile (no half kernel), and past
+        it float16 gave a NaN pose: the geometry (squared distances, Procrustes, the group
+        head's exponential map) needs float32's range and mantissa."""
+        for tensor in itertools.chain(self.parameters(), self.buffers()):
+            if tensor.is_floating_point() and tensor.dtype not in _DTYPES:
+                raise TypeError(
+                    f"SurfelRegNet runs in float32 or float64, but its weights are {tensor.dtype} "
+                    "(model.half() or .to(torch.bfloat16)): convert back with model.float(); "
+                    "for bfloat16 products use predict(..., precision='bfloat16')"
+                )
+
     def _checked_pair(
         self, source: SurfelBatch, target: SurfelBatch
     ) -> tuple[SurfelBatch, SurfelBatch]:
         """Both batches checked (named), of one batch size, with the configured weights."""
+        self._check_precision()
         source, target = SurfelBatch(*source), SurfelBatch(*target)
         source.check("source")
         target.check("target")
+        for name, batch in (("source", source), ("target", target)):
+            if batch.positions.dtype not in _DTYPES:  # a torch.quantile crash, as for the model
+                raise TypeError(
+                    f"{name} must be float32 or float64 like the model's weights, got "
+                    f"{batch.positions.dtype}"
+                )
         source, target = self._weighted(source), self._weighted(target)
         if source.positions.shape[0] != target.positions.shape[0]:
             raise ValueError("source and target must have the same batch size")
@@ -552,6 +593,7 @@ class SurfelRegNet(nn.Module):
         Prediction
         """
         matmul_dtype(precision)  # a bad value fails before any work
+        self._check_precision()  # before the surfels are cast to the weights' dtype
         param = next(self.parameters())
         batches = []
         for name, value in (("source", source), ("target", target)):

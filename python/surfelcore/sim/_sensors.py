@@ -3,10 +3,13 @@
 from __future__ import annotations
 
 import dataclasses
+import math
 import numbers
 from dataclasses import dataclass
 
 import numpy as np
+
+from ..surfels._validation import _real
 
 _MAX_RAYS = 1 << 24
 """Rays per revolution a Sensor may cast (16.8 M; an HDL-64E at KITTI's density: 133 k)."""
@@ -43,6 +46,9 @@ class Sensor:
         Receiver gain: intensity = ``clip(gain * albedo * |cos(incidence)| * falloff, 0, 1)``.
     min_return : float
         Returns whose noiseless intensity is below this are too weak to detect and are dropped.
+        The strongest return a sensor can see is a white (albedo 1) surface hit head-on at
+        ``min_range``: ``intensity_gain / (1 + (min_range / falloff_range)^2)``; a sensor whose
+        strongest return is below ``min_return`` would never detect anything and is refused.
     intensity_noise_std : float
         Standard deviation of the additive intensity noise (before clipping to [0, 1]).
     """
@@ -108,6 +114,19 @@ class Sensor:
             raise ValueError(f"dropout must lie in [0, 1), got {self.dropout}")
         if self.min_return >= 1.0:  # intensities are clipped to [0, 1]: no return, ever
             raise ValueError(f"min_return must lie in [0, 1), got {self.min_return}")
+        # albedo <= 1, |cos| <= 1 and r >= min_range bound every return's noiseless intensity
+        # (simulate_scan keeps i0 >= min_return): falloff_range=1e-9 or intensity_gain=1e-12
+        # were accepted and then every scan came out empty. ratio * ratio: inf, not an
+        # OverflowError, for a huge ratio.
+        ratio = float(self.min_range) / float(self.falloff_range)  # NumPy scalars would warn
+        strongest = self.intensity_gain / (1.0 + ratio * ratio)
+        if strongest < self.min_return:
+            raise ValueError(
+                "intensity_gain, falloff_range and min_range allow no detectable return: a "
+                "white (albedo 1) surface hit head-on at min_range returns intensity_gain / "
+                f"(1 + (min_range / falloff_range)^2) = {strongest:.3g}, below min_return "
+                f"({self.min_return}); raise intensity_gain or falloff_range, or lower min_return"
+            )
         if self.range_noise_std > self.max_range:
             # 1e300 put inf into the scan with a RuntimeWarning only
             raise ValueError(
@@ -140,16 +159,22 @@ class Sensor:
         Parameters
         ----------
         azimuth_offset_deg : float
-            Phase of the first firing (degrees); scans start at an arbitrary angle.
+            Phase of the first firing (degrees, finite); scans start at an arbitrary angle.
 
         Returns
         -------
         (num_beams * num_azimuths, 3) float64
             Ring-major: the rays of beam ``b`` are rows ``b * num_azimuths ... + num_azimuths``.
         """
+        # NaN or Inf gave NaN directions silently, a string NumPy's UFuncTypeError
+        offset = _real(azimuth_offset_deg, "azimuth_offset_deg")
+        if not math.isfinite(offset):
+            raise ValueError(f"azimuth_offset_deg must be finite, got {azimuth_offset_deg!r}")
+        # fmod is exact: 1e20 degrees no longer rounds every firing to one angle
+        offset = math.fmod(offset, 360.0)
         el = np.deg2rad(np.asarray(self.elevations_deg))
         n = self.num_azimuths
-        az = np.deg2rad(azimuth_offset_deg + np.arange(n) * (360.0 / n))
+        az = np.deg2rad(offset + np.arange(n) * (360.0 / n))
         ce, se = np.cos(el)[:, None], np.sin(el)[:, None]
         return np.stack(
             [ce * np.cos(az)[None, :], ce * np.sin(az)[None, :], np.broadcast_to(se, (len(el), n))],

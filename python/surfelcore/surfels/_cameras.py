@@ -13,6 +13,9 @@ from ._validation import _as_numeric_array, integer, number_in, points_and_inten
 
 _MIN_FOV_DEG = 1e-3
 """Narrowest camera cone (degrees)."""
+_MAX_PINHOLE_FOV_DEG = 179.9
+"""Widest image a pinhole K may span (degrees): a wider one (focal lengths of a small fraction
+of a pixel) puts its corner pixels' points thousands of depths to the side."""
 _MAX_RING_CAMERAS = 3600
 """Most cameras of a ring (one per 0.1 degree)."""
 
@@ -269,13 +272,28 @@ def pinhole_camera(K: object, width: int, height: int) -> list[Camera]:
     """The real camera of a depth image: axis +z, opening angle reaching the image corners
     (at least the narrowest cone a Camera has, 0.001 degrees: a longer lens's image lies inside
     it)."""
+    fov = image_fov_deg(K, width, height)
+    return [Camera((0.0, 0.0, 1.0), min(max(fov * 1.0001, _MIN_FOV_DEG), _MAX_PINHOLE_FOV_DEG))]
+
+
+def image_fov_deg(K: object, width: int, height: int) -> float:
+    """Full angle (degrees) between the optical axis of ``K`` and its image's farthest corner,
+    doubled; ``ValueError`` naming K when that reaches 179.9 degrees (no pinhole lens does;
+    the camera was clamped to that silently, and the corner points ran to 1e30 m, an error
+    about ``points``)."""
     K = check_intrinsics(K)
     width, height = integer(width, "width", 1), integer(height, "height", 1)
     fx, fy, cx, cy = K[0, 0], K[1, 1], K[0, 2], K[1, 2]
     corners = [(u, v) for u in (-0.5, width - 0.5) for v in (-0.5, height - 0.5)]
     half = max(math.atan(math.hypot((u - cx) / fx, (v - cy) / fy)) for u, v in corners)
-    fov = min(max(math.degrees(2 * half) * 1.0001, _MIN_FOV_DEG), 179.9)
-    return [Camera((0.0, 0.0, 1.0), fov)]
+    fov = math.degrees(2 * half)
+    if not fov < _MAX_PINHOLE_FOV_DEG:
+        raise ValueError(
+            f"K: focal lengths fx={fx:g}, fy={fy:g} px span {fov:.4g} degrees across a "
+            f"{width}x{height} image (a pinhole camera spans less than {_MAX_PINHOLE_FOV_DEG:g}); "
+            "are they in pixels?"
+        )
+    return fov
 
 
 def camera_arrays(cameras: Sequence[Camera]) -> tuple[np.ndarray, np.ndarray]:

@@ -14,6 +14,7 @@ from ._cameras import (
     _scan_ring,
     camera_arrays,
     check_intrinsics,
+    image_fov_deg,
     pinhole_camera,
     ring_cameras,
 )
@@ -47,24 +48,28 @@ _DEFAULT_CAMERA_ARRAYS = _default_camera_arrays()
 FAR_COORDINATE = 1e5
 
 
-def _warn_if_far(positions: np.ndarray, caller: str) -> None:
-    """Warn when float32 ``positions`` are too far from the origin to keep centimetres.
+def _warn_if_far(
+    positions: np.ndarray,
+    caller: str,
+    beyond: str = "points: coordinates beyond the float32 range (|p| > 3.4e38) cannot be "
+    "returned; subtract an origin near the data first",
+) -> None:
+    """Warn when ``positions`` are too far from the origin for float32 to keep centimetres.
 
     The core works in a local frame (the voxel grid's centre), so normals and radii keep full
     precision; only the returned float32 positions lose it. A warning, not an error: the
     geometry is still right to the stated resolution, and refusing would break callers whose
-    clouds sit at a few hundred km on purpose.
+    clouds sit at a few hundred km on purpose. Positions float32 cannot hold at all (Inf, or
+    float64 beyond its range) raise ``ValueError(beyond)``: Inf must never be returned.
     """
     if positions.size == 0:
         return
     top = max(float(positions.max()), -float(positions.min()))
-    # Defence only: float64 input beyond float32's range fails earlier today (the voxel grid's
-    # int64 cells, the neighbour search's 1e17 m limit), but Inf must never be returned.
-    if not np.isfinite(top):
-        raise ValueError(
-            "points: coordinates beyond the float32 range (|p| > 3.4e38) cannot be returned; "
-            "subtract an origin near the data first"
-        )
+    # For the core's outputs a defence only: float64 input beyond float32's range fails earlier
+    # (the voxel grid's int64 cells, the neighbour search's 1e17 m limit). A pose applied in
+    # float64 (Surfels.transform) reaches it.
+    if not top <= float(np.finfo(np.float32).max):
+        raise ValueError(beyond)
     if top >= FAR_COORDINATE:
         spacing = float(np.spacing(np.float32(top)))
         warnings.warn(
@@ -292,6 +297,7 @@ def make_surfels_from_depth(
     if d.size == 0:
         raise ValueError(f"depth must have at least one pixel, got shape {d.shape}")
     Kf = check_intrinsics(K)  # first, and also when cameras= is passed: the points need K
+    image_fov_deg(Kf, w, h)  # a K spanning 180 degrees puts the corners' points at 1e30 m
     # Only None means the default: an empty sequence is make_surfels' TypeError, as it is there.
     cams = kwargs.pop("cameras", None)
     if cams is None:

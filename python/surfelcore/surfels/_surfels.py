@@ -225,15 +225,15 @@ class Surfels:
         T = rigid_pose(T, "T", _RIGID_TOLERANCE)
         R, t = T[:3, :3], T[:3, 3]
         moved = self.positions.astype(np.float64) @ R.T + t
-        if moved.size and float(np.abs(moved).max()) > float(np.finfo(np.float32).max):
-            # float32 positions would be Inf, blamed on "positions" by the constructor
-            raise ValueError(
-                "T: moves positions beyond the float32 range (|p| > 3.4e38), where surfel "
-                "positions cannot be stored"
-            )
         # As make_surfels does: a pose into UTM-sized coordinates rounds the moved positions to
-        # float32's spacing there (0.3 m of a 1e7 m shift was lost without a word).
-        _warn_if_far(moved, "Surfels.transform")
+        # float32's spacing there (0.3 m of a 1e7 m shift was lost without a word); beyond
+        # float32's range they would be Inf, blamed on "positions" by the constructor.
+        _warn_if_far(
+            moved,
+            "Surfels.transform",
+            "T: moves positions beyond the float32 range (|p| > 3.4e38), where surfel "
+            "positions cannot be stored",
+        )
         return Surfels(
             moved,
             self.normals.astype(np.float64) @ R.T,
