@@ -23,7 +23,8 @@ from pathlib import Path
 
 SHARED = "kitti,hdl32,ouster_tilted,kitti07_sparse,eth_rotating_laser"
 ABLATION = (
-    "surfelcore,surfelcore_net,surfelcore_nosearch,surfelcore_untrained,surfelcore_nonet,"
+    "surfelcore,surfelcore_net,surfelcore_nosearch,surfelcore_untrained,"
+    "surfelcore_untrained_nosearch,surfelcore_nonet,"
     "surfelcore_v1,surfelcore_v1_net"  # v1: the paper's global head (0.1.0's weights)
 )
 RUNS = {

@@ -331,6 +331,7 @@ def test_cli_shared_hdl32(tmp_path, capsys):
         "surfelcore_nosearch",
         "surfelcore_f32",
         "surfelcore_untrained",
+        "surfelcore_untrained_nosearch",
         "surfelcore_nonet",
         "surfelcore_v1",
     ],

@@ -622,6 +622,13 @@ def _surfelcore_untrained(profile: str = "outdoor", num_threads: int | None = No
     return SurfelcoreNetwork(profile, num_threads, untrained=True)
 
 
+def _surfelcore_untrained_nosearch(profile: str = "outdoor", num_threads: int | None = None):  # noqa: ANN202
+    """An untrained network's own pose and the refinement, never the search: beside
+    ``surfelcore_nosearch``, what training buys the pipeline before the search rescues a pose."""
+    config = _register_config(search="never")
+    return SurfelcoreNetwork(profile, num_threads, untrained=True, config=config)
+
+
 def _surfelcore_untrained_net(profile: str = "outdoor", num_threads: int | None = None):  # noqa: ANN202
     return SurfelcoreNetwork(profile, num_threads, refine=False, untrained=True)
 
@@ -685,6 +692,7 @@ METHODS: dict[str, MethodFactory] = {
     "surfelcore_search": _surfelcore_search,
     "surfelcore_untrained": _surfelcore_untrained,
     "surfelcore_untrained_net": _surfelcore_untrained_net,
+    "surfelcore_untrained_nosearch": _surfelcore_untrained_nosearch,
     "surfelcore_nonet": _surfelcore_nonet,
     "surfelcore_v1": _surfelcore_v1,
     "surfelcore_v1_net": _surfelcore_v1_net,
