@@ -1148,6 +1148,18 @@ def _cloud(n: int = 3000) -> np.ndarray:
         (lambda: surfelcore.config.search_grid_size(-10, 1, "x"), ValueError, "radius_deg"),
         (lambda: surfelcore.config.search_grid_size(10, 0, "x"), ValueError, "step_deg"),
         (lambda: surfelcore.config.search_grid_size(None, 1, "x"), TypeError, "radius_deg"),
+        # a step of 1e30 degrees (or 200) was accepted by RegisterConfig and refused only by
+        # the search, naming step_deg; a radius of 200 degrees passed with a step of 200
+        (
+            lambda: surfelcore.config.RegisterConfig(search_step_deg=1e30),
+            ValueError,
+            "RegisterConfig.search_step_deg",
+        ),
+        (
+            lambda: surfelcore.config.RegisterConfig(search_radius_deg=200, search_step_deg=100),
+            ValueError,
+            "RegisterConfig.search_radius_deg",
+        ),
         # intensity_scale_for: AttributeError for a list, UFuncTypeError for strings, complex
         # silently real
         (lambda: surfelcore.intensity_scale_for("abc"), TypeError, "intensity"),

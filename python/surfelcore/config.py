@@ -388,6 +388,8 @@ class RegisterConfig:
             self.search_radius_deg,
             self.search_step_deg,
             "RegisterConfig: search_radius_deg / search_step_deg",
+            "RegisterConfig.search_radius_deg",
+            "RegisterConfig.search_step_deg",
         )
         if float(self.agreement_power) > _MAX_AGREEMENT_POWER:
             raise ValueError(
@@ -407,15 +409,23 @@ class RegisterConfig:
             )
 
 
-def search_grid_size(radius_deg: float, step_deg: float, names: str) -> int:
+def search_grid_size(
+    radius_deg: float,
+    step_deg: float,
+    names: str,
+    radius_name: str = "radius_deg",
+    step_name: str = "step_deg",
+) -> int:
     """Rotations of the cubic grid around a hypothesis (``registration.local_rotations``'s
     cube, before its ball cut), or ``ValueError`` naming ``names`` beyond the bound (21^3).
-    ``radius_deg`` >= 0 and ``step_deg`` > 0, finite (a negative radius gave a negative size,
-    a zero step ZeroDivisionError)."""
+    ``radius_deg`` in [0, 180] and ``step_deg`` in (0, 180] (a negative radius gave a negative
+    size, a zero step ZeroDivisionError; RegisterConfig took a step of 1e30 degrees, which
+    only its search refused, naming ``step_deg``), checked under ``radius_name`` and
+    ``step_name``."""
     from .surfels._validation import number_in  # here: surfelcore.surfels imports this module
 
-    radius_deg = number_in(radius_deg, "radius_deg", 0.0)
-    step_deg = number_in(step_deg, "step_deg", 0.0, low_included=False)
+    radius_deg = number_in(radius_deg, radius_name, 0.0, 180.0)
+    step_deg = number_in(step_deg, step_name, 0.0, 180.0, low_included=False)
     per_ball = (2 * math.floor(_clamped(radius_deg / step_deg)) + 1) ** 3
     if per_ball > _MAX_SEARCH_GRID:
         raise ValueError(

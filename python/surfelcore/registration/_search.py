@@ -21,7 +21,7 @@ from ..config import REGISTER_DEFAULTS, RegisterConfig, search_grid_size
 from ..geometry import ROTATION_ATOL, axis_angle_matrix
 from ..surfels._surfels import Surfels
 from ..surfels._validation import num_threads as _validated_threads
-from ..surfels._validation import number_in, rotation_stack
+from ..surfels._validation import rotation_stack
 
 __all__ = ["correlation_peaks", "dominant_normal", "local_rotations", "normal_agreement"]
 
@@ -185,9 +185,9 @@ def local_rotations(radius_deg: float, step_deg: float) -> np.ndarray:
     of ``radius_deg`` (the identity first): the neighbourhood a rotation hypothesis is searched
     in. 30 / 15 degrees gives 33 rotations, each within ~13 degrees of any rotation of the ball.
     ``radius_deg`` in [0, 180], ``step_deg`` > 0, a grid of at most RegisterConfig's bound."""
-    radius_deg = number_in(radius_deg, "radius_deg", 0.0, 180.0)
-    step_deg = number_in(step_deg, "step_deg", 0.0, 180.0, low_included=False)
-    search_grid_size(radius_deg, step_deg, "radius_deg / step_deg")  # refuses a huge grid
+    # both angles checked, and a huge grid refused
+    search_grid_size(radius_deg, step_deg, "radius_deg / step_deg")
+    radius_deg, step_deg = float(radius_deg), float(step_deg)
     r = np.arange(-radius_deg, radius_deg + 1e-9, step_deg)
     w = np.stack(np.meshgrid(r, r, r, indexing="ij"), -1).reshape(-1, 3)
     w = w[np.linalg.norm(w, axis=1) <= radius_deg + 1e-9]
