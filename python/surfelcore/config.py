@@ -222,6 +222,14 @@ class RegisterConfig:
     them) and at most ``coarse_iterations`` updates; only the best start is then refined with
     all of them (``refine_pose``'s defaults). 0: every start with all surfels. 1,000 halves the
     pass but lost one of the 96 perturbed real pairs of six seeds that 2,000 registers."""
+    final_surfels: int = 6000
+    """The last refinement, the kept pose's, uses this many source surfels (evenly through
+    their voxel-key order, so spread over the whole scan); 0: every surfel (0.7.1's pipeline).
+    Chosen at 0.7.2 on the 112 simulated val pairs (``benchmarks/val_register_grid.py --grid
+    final_surfels=0,12000,8000,6000,4000``) as the fewest that register every pair every
+    surfel registers (100 each) with the median RE within 0.01 degrees and TE within 0.1 cm of
+    every surfel's (0.019 degrees / 0.42 cm; 6,000: 0.020 / 0.45, poses within 0.035 degrees /
+    2.0 cm; 4,000: 0.029 / 0.62); the median call 247 -> 229 ms. A KITTI scan has ~30,000."""
     coarse_iterations: int = 15
     """Gauss-Newton updates per start in that first pass (good starts converge in 5-8)."""
     coarse_screen_iterations: int = 5

@@ -130,7 +130,8 @@ def test_registration_returns_a_converged_full_refinement(hdl32_surfels):
     src, tgt, _ = hdl32_surfels
     net = small_net()
     # Both modes (starts on a stride of the source, or on all of it) end with a refinement on
-    # every surfel: refining the result again leaves it in place.
+    # every surfel (the scan has fewer than final_surfels): refining the result again leaves it
+    # in place.
     for coarse_surfels in (0, 2000):
         result = surfelcore.register(src, tgt, model=net, top_k=3, coarse_surfels=coarse_surfels)
         assert_rigid(result.transformation)
@@ -147,6 +148,34 @@ def test_registration_returns_a_converged_full_refinement(hdl32_surfels):
         assert rotation_angle_deg(R) < 0.05
         assert np.linalg.norm(again.transformation[:3, 3] - result.transformation[:3, 3]) < 0.01
         assert again.fitness == pytest.approx(result.fitness, abs=0.005)
+
+
+def test_the_last_refinement_uses_final_surfels_spread_over_the_scan(hdl32_surfels):
+    """RegisterConfig.final_surfels: the kept pose's last refinement on exactly that many
+    source surfels, evenly through the scan (0, or at least the scan's count: every surfel)."""
+    import dataclasses
+
+    from surfelcore.config import REGISTER_DEFAULTS
+    from surfelcore.registration._refine import PreparedTarget, refine_pose
+    from surfelcore.registration._register import _refine_every_surfel
+
+    src, tgt, T = hdl32_surfels
+    target = PreparedTarget(tgt)
+    n = len(src)
+
+    def last(count: int) -> np.ndarray:
+        config = dataclasses.replace(REGISTER_DEFAULTS, final_surfels=count)
+        return _refine_every_surfel(src, target, T, config, 2).transformation
+
+    every = refine_pose(src, target, T, kernel_scale_initial=0.1, num_threads=2).transformation
+    np.testing.assert_array_equal(last(0), every)
+    np.testing.assert_array_equal(last(n), every)
+    picked = np.arange(1000) * n // 1000
+    assert len(np.unique(picked)) == 1000 and picked[-1] > 0.99 * n  # the whole scan
+    subset = refine_pose(src.select(picked), target, T, kernel_scale_initial=0.1, num_threads=2)
+    np.testing.assert_array_equal(last(1000), subset.transformation)
+    assert not np.array_equal(last(1000), every)
+    assert REGISTER_DEFAULTS.final_surfels == 6000  # chosen on val (config's docstring)
 
 
 def test_refinement_recovers_the_pose_from_a_good_hypothesis(hdl32_surfels):

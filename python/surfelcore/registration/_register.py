@@ -264,10 +264,15 @@ def _refine_every_surfel(
     num_threads: int | None,
 ) -> RefineResult:
     """The last refinement: ``pose`` (already refined on the first pass's stride) on every
-    source surfel with ``refine_pose``'s defaults, its kernel from
-    ``config.final_kernel_scale_initial``."""
+    source surfel (or ``config.final_surfels`` of them) with ``refine_pose``'s defaults, its
+    kernel from ``config.final_kernel_scale_initial``."""
     from ._refine import refine_pose
 
+    count = config.final_surfels
+    if 0 < count < len(src):
+        # exactly `count`, evenly through the voxel-key order (a whole stride would keep all
+        # of a scan with fewer than twice as many)
+        src = src.select(np.arange(count) * len(src) // count)
     return refine_pose(
         src,
         target,
