@@ -815,38 +815,3 @@ def test_point_spacing_is_the_median_nearest_other_point():
     assert point_spacing(x[:, :1]).tolist() == [1.0, 1.0]
     # no cloud at all: no spacing (torch.stack of nothing was a RuntimeError)
     assert point_spacing(x[:0]).shape == (0,) and point_spacing(x[:0]).dtype == x.dtype
-
-
-def test_context_on_two_threads_gives_bitwise_the_same_descriptors():
-    """``GeometricContext(workers=2)`` runs each cloud's half of every layer on its own thread
-    (what ``register`` does with two cores): the same bits as one after the other, for clouds
-    of different sizes, a batch of two pairs, and with gradients kept."""
-    from surfelcore.nn import GeometricContext
-
-    torch.manual_seed(0)
-    ctx = GeometricContext(32, layers=2, heads=4, keys=24).double()
-    for p in ctx.parameters():  # the output map starts at zero: random, so the layers count
-        torch.nn.init.normal_(p, std=0.3)
-    g = torch.Generator().manual_seed(1)
-
-    def cloud(m: int) -> tuple[torch.Tensor, ...]:
-        pos = torch.randn(2, m, 3, generator=g, dtype=torch.float64) * 10
-        nrm = torch.nn.functional.normalize(torch.randn(2, m, 3, generator=g).double(), dim=-1)
-        w = torch.rand(2, m, generator=g, dtype=torch.float64)
-        w[1, :5] = 0  # surfels nobody attends to
-        return pos, nrm, w, torch.randn(2, m, 32, generator=g, dtype=torch.float64)
-
-    src, tgt = cloud(40), cloud(31)
-    spacing = (
-        torch.full((2,), 1.5, dtype=torch.float64),
-        torch.full((2,), 2.0, dtype=torch.float64),
-    )
-    one = ctx(src, tgt, *spacing, workers=1)
-    two = ctx(src, tgt, *spacing, workers=2)
-    assert one[0].shape == (2, 40, 32) and one[1].shape == (2, 31, 32)
-    assert all(torch.equal(a, b) for a, b in zip(one, two, strict=True))
-    assert two[0].requires_grad  # the worker thread kept the caller's grad mode
-    two[0].sum().backward()
-    assert ctx.out.weight.grad is not None
-    with torch.no_grad():
-        assert not ctx(src, tgt, *spacing, workers=2)[1].requires_grad

@@ -19,9 +19,6 @@ starts at zero, so an untrained context returns the descriptors unchanged.
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
-from concurrent.futures import ThreadPoolExecutor
-from typing import TypeVar
 
 import torch
 import torch.nn.functional as F
@@ -30,8 +27,6 @@ from torch import Tensor, nn
 from ..surfels._validation import integer
 
 __all__ = ["GeometricContext", "geometric_embedding"]
-
-T = TypeVar("T")
 
 
 def geometric_embedding(
@@ -109,9 +104,8 @@ class _Attention(nn.Module):
 class _ContextLayer(nn.Module):
     """Self-attention (geometry-biased), cross-attention, feed-forward; pre-norm residuals.
 
-    Each cloud runs on its own (:meth:`attend_self`, then :meth:`attend_other` with the other
-    cloud's normalised features): the two halves of a layer meet only at the cross-attention,
-    so two threads can run them side by side.
+    Works on both clouds as one batch ``z = [source; target]`` of ``2B``: the cross-attention's
+    partner of row ``b`` is row ``b + B`` and back (:func:`_swap`), so every product runs once.
     """
 
     def __init__(self, channels: int, heads: int, geometry: int, hidden: int) -> None:
@@ -126,20 +120,21 @@ class _ContextLayer(nn.Module):
             nn.Linear(channels, hidden), nn.GELU(), nn.Linear(hidden, channels)
         )
 
-    def attend_self(self, z: Tensor, classes: Tensor, key_mask: Tensor) -> tuple[Tensor, Tensor]:
-        """One cloud's self-attention: (its features, their cross-attention normalisation)."""
-        keys = key_mask.shape[1]  # the cloud's first surfels
+    def forward(self, z: Tensor, classes: Tensor, key_mask: Tensor) -> Tensor:
+        keys = key_mask.shape[1]  # each cloud's first surfels
         # A row gather (embedding) is ~2x faster here than advanced indexing of the table.
-        bias = F.embedding(classes, self.bias).permute(0, 3, 1, 2)  # (B, heads, M, K)
+        bias = F.embedding(classes, self.bias).permute(0, 3, 1, 2)  # (2B, heads, M, K)
         h = self.self_norm(z)
         z = z + self.self_attention(h, h[:, :keys], bias, key_mask)
-        return z, self.cross_norm(z)
-
-    def attend_other(self, z: Tensor, h: Tensor, other: Tensor, other_mask: Tensor) -> Tensor:
-        """One cloud's cross-attention to the other cloud's ``other`` (normalised), then the
-        feed-forward."""
-        z = z + self.cross_attention(h, other[:, : other_mask.shape[1]], None, other_mask)
+        h = self.cross_norm(z)
+        z = z + self.cross_attention(h, _swap(h)[:, :keys], None, _swap(key_mask))
         return z + self.ffn(self.ffn_norm(z))
+
+
+def _swap(z: Tensor) -> Tensor:
+    """``[source; target]`` -> ``[target; source]`` along the batch axis."""
+    half = len(z) // 2
+    return torch.cat([z[half:], z[:half]])
 
 
 class GeometricContext(nn.Module):
@@ -200,7 +195,6 @@ class GeometricContext(nn.Module):
         target: tuple[Tensor, Tensor, Tensor, Tensor],
         source_spacing: Tensor,
         target_spacing: Tensor,
-        workers: int = 1,
     ) -> tuple[Tensor, Tensor]:
         """Unit descriptors of both clouds with context.
 
@@ -211,62 +205,35 @@ class GeometricContext(nn.Module):
             Surfels with zero weight are not attended to (unless no surfel has weight).
         source_spacing, target_spacing : (B,) Tensor
             Each cloud's point spacing (metres).
-        workers : int
-            1 or 2: the clouds' halves of every layer one after the other, or side by side on
-            two Python threads (each with the caller's torch thread count and grad mode). The
-            same operations on the same shapes either way, so the same bits.
 
         Returns
         -------
         (B, M, D), (B, N, D) Tensor
             Unit norm.
         """
-        clouds = ((*source, source_spacing), (*target, target_spacing))
-        each = _each_cloud(workers)
+        (ps, ns, ws, ds), (pt, nt, wt, dt) = source, target
+        m, n = ds.shape[1], dt.shape[1]
+        size = max(m, n)
 
-        def prepare(i: int) -> tuple[Tensor, Tensor]:
-            positions, normals, weights, _, spacing = clouds[i]
-            classes = geometric_embedding(
-                positions, normals, spacing, self.buckets, self.angle_bins, self.keys
-            )
-            valid = weights[:, : classes.shape[2]] > 0
-            # Surfels with weight are the keys; a cloud with none attends to all its own.
-            return classes, valid | ~valid.any(dim=1, keepdim=True)
+        def padded(t: Tensor) -> Tensor:  # (B, M, ...) -> (B, size, ...) with zeros
+            extra = size - t.shape[1]
+            if not extra:
+                return t
+            return torch.cat([t, t.new_zeros(t.shape[0], extra, *t.shape[2:])], dim=1)
 
-        (cs, ms), (ct, mt) = each(prepare)
-        classes, masks = (cs, ct), (ms, mt)
-        z = (clouds[0][3], clouds[1][3])
+        # Both clouds as one batch; a smaller cloud is padded with surfels no one attends to.
+        pos, nrm, d = (torch.cat([padded(x), padded(y)]) for x, y in ((ps, pt), (ns, nt), (ds, dt)))
+        spacing = torch.cat([source_spacing, target_spacing])
+        classes = geometric_embedding(pos, nrm, spacing, self.buckets, self.angle_bins, self.keys)
+        keys = classes.shape[2]
+        valid = torch.cat([padded(ws), padded(wt)])[:, :keys] > 0
+        b = len(ds)
+        count = torch.tensor([m] * b + [n] * b, device=valid.device)
+        real = torch.arange(keys, device=valid.device) < count[:, None]  # not padding
+        # Surfels with weight are the keys; a cloud with none attends to all its own.
+        key_mask = valid | (real & ~valid.any(dim=1, keepdim=True))
+        z = d
         for layer in self.layers:
-            # Each call of `each` finishes before the loop moves on: binding now is exact.
-            halves = each(lambda i, f=layer, z=z: f.attend_self(z[i], classes[i], masks[i]))
-            z, h = tuple(x for x, _ in halves), tuple(y for _, y in halves)
-            z = each(
-                lambda i, f=layer, z=z, h=h: f.attend_other(z[i], h[i], h[1 - i], masks[1 - i])
-            )
-        return each(lambda i: F.normalize(clouds[i][3] + self.out(self.norm(z[i])), dim=-1))
-
-
-def _each_cloud(workers: int) -> Callable[[Callable[[int], T]], tuple[T, T]]:
-    """``run(f) -> (f(0), f(1))``: the two clouds one after the other (``workers`` 1) or on two
-    Python threads (2), each thread with the caller's torch thread count and grad mode (both
-    are per thread in torch)."""
-    if workers <= 1:
-        return lambda f: (f(0), f(1))
-    threads, grad = torch.get_num_threads(), torch.is_grad_enabled()
-
-    def in_worker(f: Callable[[int], T], i: int) -> T:
-        torch.set_num_threads(threads)
-        with torch.set_grad_enabled(grad):
-            return f(i)
-
-    def run(f: Callable[[int], T]) -> tuple[T, T]:
-        other = _POOL.submit(in_worker, f, 1)  # the second cloud on the pool's thread
-        first = f(0)
-        return first, other.result()
-
-    return run
-
-
-_POOL = ThreadPoolExecutor(max_workers=1, thread_name_prefix="surfelcore-context")
-"""One thread for the second cloud of every context layer (the caller's thread runs the
-first): a pool per call would start a thread per call."""
+            z = layer(z, classes, key_mask)
+        out = F.normalize(d + self.out(self.norm(z)), dim=-1)
+        return out[:b, :m], out[b:, :n]

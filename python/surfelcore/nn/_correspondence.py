@@ -689,14 +689,9 @@ class CorrespondenceHead(nn.Module):
         return (source @ target.transpose(1, 2)) * self.match_log_scale.exp()
 
     def with_context(
-        self,
-        source: LevelFeatures,
-        target: LevelFeatures,
-        source_spacing: Tensor | None = None,
-        workers: int = 1,
+        self, source: LevelFeatures, target: LevelFeatures, source_spacing: Tensor | None = None
     ) -> tuple[LevelFeatures, LevelFeatures]:
-        """Both clouds' features with their descriptors passed through the context (on
-        ``workers`` threads, see :class:`GeometricContext`: the same bits either way)."""
+        """Both clouds' features with their descriptors passed through the context."""
         if self.context is None:
             return source, target
         if source_spacing is None:
@@ -706,7 +701,6 @@ class CorrespondenceHead(nn.Module):
             (target.positions, target.normals, target.weights, target.descriptors),
             source_spacing,
             point_spacing(target.positions, target.weights),
-            workers,
         )
         return source._replace(descriptors=ds), target._replace(descriptors=dt)
 
@@ -760,11 +754,7 @@ class CorrespondenceHead(nn.Module):
     # -- the pipeline ----------------------------------------------------------------------
 
     def forward(
-        self,
-        source: LevelFeatures,
-        target: LevelFeatures,
-        timings: dict | None = None,
-        workers: int = 1,
+        self, source: LevelFeatures, target: LevelFeatures, timings: dict | None = None
     ) -> CorrespondenceOutput:
         """Match, vote, verify and solve the pose.
 
@@ -774,8 +764,6 @@ class CorrespondenceHead(nn.Module):
         timings : dict, optional
             Receives seconds for "context" (with a context), "matching", "rotation",
             "hypotheses", "procrustes".
-        workers : int
-            1 or 2: Python threads of the context's two clouds (the same bits either way).
 
         Returns
         -------
@@ -790,7 +778,7 @@ class CorrespondenceHead(nn.Module):
 
         spacing = point_spacing(source.positions, source.weights)  # (B,)
         if self.context is not None:
-            source, target = self.with_context(source, target, spacing, workers)
+            source, target = self.with_context(source, target, spacing)
             tick("context")
         b, m = source.descriptors.shape[:2]
         rows = torch.arange(b, device=source.positions.device)[:, None]

@@ -470,7 +470,7 @@ class SurfelRegNet(nn.Module):
         f_src, f_tgt = self.level_features(source, target, frame, workers, precision)
         if timings is not None:
             timings["encoder"] = timings.get("encoder", 0.0) + time.perf_counter() - t0
-        return self.head(f_src, f_tgt, timings, workers)
+        return self.head(f_src, f_tgt, timings)
 
     def _correspondence_output(self, out: CorrespondenceOutput, top_k: int) -> RegistrationOutput:
         """The head's pose first, then the best-verified other hypotheses, as RegistrationOutput."""
