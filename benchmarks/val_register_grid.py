@@ -28,13 +28,16 @@ from surfelcore.config import REGISTER_DEFAULTS
 from surfelcore.eval import is_success, registration_errors
 
 
-def parse_grid(entries: list[str]) -> dict[str, list[object]]:
-    """``name=v1,v2`` entries as {name: [values]}, each value of the field's default type."""
+def parse_grid(entries: list[str], option: str = "--grid") -> dict[str, list[object]]:
+    """``name=v1,v2`` entries (of ``option``) as {name: [values]}, each value of the field's
+    default type."""
     grid: dict[str, list[object]] = {}
     for entry in entries:
         name, _, values = entry.partition("=")
         if not hasattr(REGISTER_DEFAULTS, name) or not values:
-            raise SystemExit(f"--grid wants NAME=V1,V2 with a RegisterConfig field, got {entry!r}")
+            raise SystemExit(
+                f"{option} wants NAME=V1,V2 with a RegisterConfig field, got {entry!r}"
+            )
         kind = type(getattr(REGISTER_DEFAULTS, name))
         grid[name] = [kind(v) for v in values.split(",")]
     return grid

@@ -11,6 +11,10 @@ defaults. Selection split only: the real pairs are not read here.
 
     python benchmarks/val_rotated_inputs.py --pairs 112 --cameras sensor scan
     python benchmarks/val_rotated_inputs.py --cameras scan --weights v3 --weights NEW.pt
+    python benchmarks/val_rotated_inputs.py --cameras scan --set final_surfels=0
+
+``--set NAME=VALUE`` (repeatable) changes a ``RegisterConfig`` field for every arm (the value
+read as the field's default type), for setting studies on this protocol.
 """
 
 from __future__ import annotations
@@ -33,7 +37,17 @@ def main() -> int:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--threads", type=int, default=2)
     p.add_argument("--json", type=Path, default=None, help="write every trial here")
+    p.add_argument(
+        "--set", action="append", default=[], metavar="NAME=VALUE", help="a RegisterConfig field"
+    )
     args = p.parse_args()
+    from val_register_grid import parse_grid  # this script's folder is on sys.path
+
+    changes = {}
+    for name, values in parse_grid(args.set, "--set").items():
+        if len(values) != 1:
+            raise SystemExit(f"--set {name}: one value, got {len(values)}")
+        changes[name] = values[0]
 
     from scipy.spatial.transform import Rotation
 
@@ -61,7 +75,7 @@ def main() -> int:
         truth = pair.T @ np.linalg.inv(P)
         row: dict = {"pair": i, "sensor": pair.meta.get("sensor"), "scene": pair.meta.get("scene")}
         for w, ring in arms:
-            config = RegisterConfig(cameras=ring)
+            config = RegisterConfig(**{"cameras": ring, **changes})
             for refine in (False, True):
                 t0 = time.perf_counter()
                 res = surfelcore.register(
