@@ -34,7 +34,7 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from ..surfels._validation import boolean, integer, number_in
-from ._config import _INT_RANGES, widths
+from ._config import _FLOAT_RANGES, _INT_RANGES, widths
 from ._config import leaky_slope as _leaky_slope
 from ._context import GeometricContext
 from ._decoder import rotation_scores
@@ -619,7 +619,9 @@ class CorrespondenceHead(nn.Module):
         context_keys = integer(context_keys, "context_keys", 0)
         self.group = IcosahedralGroup()
         self.top_k = integer(top_k, "top_k", 1)
-        self.max_angle = number_in(max_angle, "max_angle", 0.0, math.pi, low_included=False)
+        self.max_angle = number_in(
+            max_angle, "max_angle", *_FLOAT_RANGES["max_residual_angle"], low_included=False
+        )
         self.inlier_ratio = number_in(inlier_ratio, "inlier_ratio", 0.0, low_included=False)
         self.refine_iterations = integer(
             refine_iterations, "refine_iterations", *_INT_RANGES["corr_refine_iterations"]

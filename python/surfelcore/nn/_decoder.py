@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import math
 from typing import NamedTuple
 
 import torch
@@ -11,8 +10,8 @@ from torch import Tensor, nn
 
 from ..surfels._validation import integer, number_in
 from ._attention import AttentionOutput
+from ._config import _FLOAT_RANGES, widths
 from ._config import leaky_slope as _leaky_slope
-from ._config import widths
 from ._geometry import bound_rotation_vector, quaternion_to_matrix, so3_exp
 from ._group import IcosahedralGroup
 
@@ -128,7 +127,9 @@ class GroupCorrelationHead(nn.Module):
         hidden = integer(hidden, "hidden", 1)
         self.group = IcosahedralGroup()
         # ModelConfig's range: a NaN or zero bound gave NaN rotations (tanh(x / 0)).
-        self.max_angle = number_in(max_angle, "max_angle", 0.0, math.pi, low_included=False)
+        self.max_angle = number_in(
+            max_angle, "max_angle", *_FLOAT_RANGES["max_residual_angle"], low_included=False
+        )
         self.leaky_slope = _leaky_slope(leaky_slope)
         self.hidden = nn.Linear(3 * channels, hidden)
         self.out = nn.Linear(hidden, 2)
