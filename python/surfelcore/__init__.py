@@ -21,8 +21,10 @@ from .surfels import (
     make_surfels,
     make_surfels_from_depth,
     pinhole_camera,
+    read_surfels,
     ring_cameras,
     voxel_downsample,
+    write_surfels,
 )
 
 # One source: pyproject.toml, compiled into the core by CMake.
@@ -41,8 +43,10 @@ __all__ = [
     "make_surfels_from_depth",
     "pinhole_camera",
     "read_points",
+    "read_surfels",
     "ring_cameras",
     "voxel_downsample",
+    "write_surfels",
 ]
 
 # Resolved on first access: the registration (its module graph) and the checkpoints (torch).

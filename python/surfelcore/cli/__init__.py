@@ -23,6 +23,8 @@ __all__ = ["CliError", "build_parser", "main"]
 # One line per subcommand module.
 COMMAND_MODULES = [
     "surfelcore.cli.demo",
+    "surfelcore.cli.surfels",
+    "surfelcore.cli.register",
     "surfelcore.cli.config",
     "surfelcore.cli.train",
     "surfelcore.cli.bench",

@@ -9,7 +9,7 @@ from .._extras import require
 require("torch", feature="surfelcore.nn")
 
 from ._attention import AttentionOutput, CrossAttention, DescriptorCorrelation, cross_attention
-from ._checkpoint import load_model, save_model
+from ._checkpoint import BUNDLED_VERSIONS, WEIGHTS_VERSION, load_model, save_model
 from ._config import LayerConfig, ModelConfig
 from ._context import GeometricContext, geometric_embedding
 from ._correspondence import (
@@ -66,6 +66,8 @@ from ._model import (
 from ._precision import PRECISIONS, matmul_dtype, native_bfloat16
 
 __all__ = [
+    "BUNDLED_VERSIONS",
+    "WEIGHTS_VERSION",
     "AttentionOutput",
     "CorrespondenceHead",
     "CorrespondenceLoss",

@@ -1,5 +1,5 @@
 """Surfels: the container, their extraction from scans and depth images, the virtual cameras of
-the radius model, and the core's stages (voxel grid, k-NN, farthest-point sampling).
+the radius model, surfel files, and the core's stages (voxel grid, k-NN, farthest-point sampling).
 
 NumPy only: everything here runs in the C++ core (``surfelcore._core``).
 """
@@ -15,6 +15,7 @@ from ._cameras import (
     scan_camera_arrays,
     spin_axis,
 )
+from ._files import SURFEL_SUFFIXES, read_surfels, write_surfels
 from ._make import (
     as_surfels,
     farthest_point_sampling,
@@ -28,6 +29,7 @@ from ._surfels import Surfels
 
 __all__ = [
     "SPIN_TOLERANCE",
+    "SURFEL_SUFFIXES",
     "Camera",
     "Surfels",
     "as_surfels",
@@ -38,8 +40,10 @@ __all__ = [
     "make_surfels",
     "make_surfels_from_depth",
     "pinhole_camera",
+    "read_surfels",
     "ring_cameras",
     "scan_camera_arrays",
     "spin_axis",
     "voxel_downsample",
+    "write_surfels",
 ]

@@ -1,0 +1,214 @@
+"""``surfelcore register``: the pose of one scan in another's frame, with the bundled network.
+
+The pose goes to stdout (and ``--output``) as a 4x4 text matrix that ``numpy.loadtxt`` reads,
+``p_target = T @ p_source``, after one ``#`` line; ``--json`` writes the whole result.
+``RegisterConfig`` fields come from, in this order of precedence: ``--set NAME=VALUE``,
+``--config FILE.toml`` (one table of fields), the defaults.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import logging
+import math
+from pathlib import Path
+from typing import Any
+
+from .._settings_file import read_table
+from ._args import CliError, threads_int
+from .surfels import check_output, check_scan
+
+_log = logging.getLogger(__name__)
+
+POSE_SUFFIXES = (".txt",)
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "register",
+        help="register two scans (or surfel files) and print the 4x4 pose",
+        description="Register SOURCE onto TARGET with surfelcore.register (the bundled network, "
+        "then the surfel refinement) and print T (p_target = T @ p_source) as a 4x4 text "
+        "matrix. Each input is a .bin/.npy/.pcd/.ply scan or a .npz written by `surfelcore "
+        "surfels`. RegisterConfig fields: --set, then --config, then the defaults.",
+    )
+    p.add_argument(
+        "source", type=Path, help="the scan to move: .bin/.npy/.pcd/.ply, or .npz surfels"
+    )
+    p.add_argument("target", type=Path, help="the scan it is moved onto (same formats)")
+    p.add_argument("--output", "-o", type=Path, help="also write the pose to this .txt file")
+    p.add_argument("--json", type=Path, help="write the whole result (poses, timings) as JSON")
+    p.add_argument(
+        "--network-only",
+        action="store_true",
+        help="the network's own pose, without the refinement (register(refine=False))",
+    )
+    p.add_argument(
+        "--weights",
+        default=None,
+        help="a bundled version (v1, v2, v3) or a checkpoint .pt (default: the bundled weights)",
+    )
+    p.add_argument("--config", type=Path, help="a .toml/.json table of RegisterConfig fields")
+    p.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="NAME=VALUE",
+        help="a RegisterConfig field, VALUE read as TOML (a bare word is a string); repeatable",
+    )
+    p.add_argument(
+        "--sensor-origins",
+        type=_origins,
+        default=None,
+        metavar="SX,SY,SZ,TX,TY,TZ",
+        help="where each scan's sensor was in its own frame (scans in a map frame)",
+    )
+    p.add_argument(
+        "--num-threads", type=threads_int, default=None, help="OpenMP threads (default: all)"
+    )
+    p.set_defaults(func=run)
+
+
+def _origins(text: str) -> tuple[tuple[float, ...], tuple[float, ...]]:
+    try:
+        values = [float(v) for v in text.split(",")]
+    except ValueError:
+        values = []
+    if len(values) != 6 or not all(math.isfinite(v) for v in values):
+        raise argparse.ArgumentTypeError(
+            f"must be six finite numbers SX,SY,SZ,TX,TY,TZ (metres), got {text!r}"
+        )
+    return tuple(values[:3]), tuple(values[3:])
+
+
+def _toml_value(text: str) -> Any:
+    """``0`` -> 0, ``0.5`` -> 0.5, ``true`` -> True, ``"x"`` or a bare ``x`` -> "x"."""
+    import tomllib
+
+    try:
+        return tomllib.loads(f"v = {text}")["v"]
+    except tomllib.TOMLDecodeError:
+        return text
+
+
+def register_config(table: dict[str, Any], source: str) -> Any:
+    """A ``RegisterConfig`` from ``{field: value}``; an unknown field is an error naming it."""
+    from surfelcore.config import RegisterConfig
+
+    known = [f.name for f in dataclasses.fields(RegisterConfig)]
+    for name in table:
+        if name not in known:
+            raise CliError(
+                f"{source}: {name!r} is not a RegisterConfig field; fields: {', '.join(known)}"
+            )
+    return RegisterConfig(**table)  # which checks every value and names the field
+
+
+def _config(args: argparse.Namespace) -> Any:
+    table: dict[str, Any] = {}
+    if args.config is not None:
+        table.update((str(k).replace("-", "_"), v) for k, v in read_table(args.config).items())
+    source = str(args.config) if args.config is not None else "--set"
+    for entry in args.set:
+        name, sep, value = entry.partition("=")
+        if not sep or not name.strip() or not value.strip():
+            raise CliError(f"--set wants NAME=VALUE, got {entry!r}")
+        table[name.strip().replace("-", "_")] = _toml_value(value.strip())
+        source = "--set" if args.config is None else f"{args.config} / --set"
+    return register_config(table, source)
+
+
+def _load(option: str, path: Path) -> Any:
+    """Surfels from a ``.npz`` surfel file, else raw points with intensity as a 4th column."""
+    import numpy as np
+
+    from surfelcore import read_points, read_surfels
+
+    check_scan(option, path)
+    if path.suffix.lower() == ".npz":
+        return read_surfels(path)
+    points, intensity = read_points(path)
+    if intensity is None:
+        return points
+    return np.column_stack([points, intensity.astype(points.dtype)])
+
+
+def _model(weights: str | None) -> Any:
+    from surfelcore import load_model
+    from surfelcore.nn import BUNDLED_VERSIONS
+
+    if weights is None:
+        return None  # register's own cached bundled model
+    if weights in BUNDLED_VERSIONS:
+        return load_model(version=weights)
+    if not Path(weights).is_file():
+        raise CliError(
+            f"--weights {weights}: neither a bundled version ({', '.join(BUNDLED_VERSIONS)}) "
+            "nor a checkpoint file"
+        )
+    return load_model(weights)
+
+
+def pose_text(T: Any, comment: str) -> str:
+    """A 4x4 pose as ``numpy.loadtxt`` reads it: one ``#`` line, then rows of ``%.17g``
+    (round-trips float64 exactly)."""
+    rows = [" ".join(f"{v:.17g}" for v in row) for row in T]
+    return f"# {comment}\n" + "\n".join(rows) + "\n"
+
+
+def _number(value: Any) -> float | None:
+    return None if value is None else float(value)
+
+
+def run(args: argparse.Namespace) -> int:
+    from surfelcore import __version__, register
+
+    for option, path in (("--output", args.output), ("--json", args.json)):
+        if path is not None:
+            check_output(option, path, POSE_SUFFIXES if option == "--output" else (".json",))
+    config = _config(args)  # a bad setting fails before the scans are read
+    model = _model(args.weights)
+    source = _load("source", args.source)
+    target = _load("target", args.target)
+    result = register(
+        source,
+        target,
+        model=model,
+        refine=not args.network_only,
+        config=config,
+        sensor_origins=args.sensor_origins,
+        num_threads=args.num_threads,
+    )
+    weights = args.weights or "bundled"
+    what = "network only" if args.network_only else f"searched: {result.searched}"
+    comment = (
+        f"p_target = T @ p_source; surfelcore {__version__} register, weights {weights}, "
+        f"{what}, {result.timings['total']:.3f} s"
+    )
+    text = pose_text(result.transformation, comment)
+    print(text, end="")
+    if args.output is not None:
+        args.output.write_text(text)
+        _log.info("wrote %s", args.output)
+    if args.json is not None:
+        doc = {
+            "surfelcore": __version__,
+            "source": str(args.source),
+            "target": str(args.target),
+            "weights": weights,
+            "refine": not args.network_only,
+            "transformation": result.transformation.tolist(),
+            "network_transformation": result.network_transformation.tolist(),
+            "searched": result.searched,
+            "score": _number(result.score),
+            "fitness": _number(result.fitness),
+            "rmse": _number(result.rmse),
+            "hypothesis": None if result.hypothesis is None else int(result.hypothesis),
+            "timings": {k: float(v) for k, v in result.timings.items()},
+            "config": dataclasses.asdict(config),
+        }
+        args.json.write_text(json.dumps(doc, indent=2) + "\n")
+        _log.info("wrote %s", args.json)
+    return 0

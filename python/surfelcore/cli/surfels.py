@@ -1,0 +1,103 @@
+"""``surfelcore surfels``: the surfels of one scan file, written as ``.npz`` or ``.ply``."""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+import numpy as np
+
+from ._args import CliError, positive_int, threads_int
+from .demo import voxel_size
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "surfels",
+        help="make the surfels of a scan file and write them (.npz or .ply)",
+        description="Read a .bin/.npy/.pcd/.ply scan, make its surfels (make_surfels) and write "
+        "them: .npz reads back with surfelcore.read_surfels, .ply opens in Open3D, CloudCompare "
+        "and PCL as points with normals (plus radius, intensity and valid).",
+    )
+    p.add_argument("scan", type=Path, help="a .bin/.npy/.pcd/.ply scan")
+    p.add_argument("--output", "-o", type=Path, required=True, help="a .npz or .ply file to write")
+    p.add_argument(
+        "--voxel-size",
+        type=voxel_size,
+        default=None,
+        help="voxel edge in metres (default: surfelcore.config.SURFEL_DEFAULTS.voxel_size)",
+    )
+    p.add_argument(
+        "--k", type=positive_int, default=None, help="neighbours of the PCA normal (default: 16)"
+    )
+    p.add_argument(
+        "--num-surfels",
+        type=positive_int,
+        default=None,
+        help="keep this many surfels in farthest-point order (default: every one)",
+    )
+    p.add_argument(
+        "--cameras",
+        choices=("sensor", "scan"),
+        default="sensor",
+        help="the radius model's virtual cameras: the ring about the sensor's z axis "
+        "(make_surfels' default) or turned onto the scan's own spin axis (what register uses; "
+        "the same radii for a scan in its sensor frame)",
+    )
+    p.add_argument(
+        "--num-threads", type=threads_int, default=None, help="OpenMP threads (default: all)"
+    )
+    p.set_defaults(func=run)
+
+
+def check_scan(option: str, path: Path) -> None:
+    """Refuse a folder or a missing scan before any work, naming the argument."""
+    if path.is_dir():
+        raise CliError(f"{option} {path} is a folder, not a scan file")
+    if not path.exists():
+        raise CliError(f"{option} {path}: no such file")
+
+
+def check_output(option: str, path: Path, suffixes: tuple[str, ...]) -> None:
+    """Refuse an output that cannot be written before any work, naming the option."""
+    if path.is_dir():
+        raise CliError(f"{option} {path} is a folder; give a file name such as {path / 'x'}")
+    if path.suffix.lower() not in suffixes:
+        raise CliError(
+            f"{option} {path}: the format comes from the suffix, one of " + ", ".join(suffixes)
+        )
+    if not path.parent.is_dir():
+        raise CliError(f"{option} {path}: no folder {path.parent}")
+
+
+def run(args: argparse.Namespace) -> int:
+    from surfelcore import make_surfels, read_points, write_surfels
+    from surfelcore.config import SURFEL_DEFAULTS
+    from surfelcore.surfels import SURFEL_SUFFIXES
+
+    check_scan("scan", args.scan)
+    check_output("--output", args.output, SURFEL_SUFFIXES)
+    points, intensity = read_points(args.scan)
+    settings = {
+        "voxel_size": SURFEL_DEFAULTS.voxel_size if args.voxel_size is None else args.voxel_size,
+        "k": SURFEL_DEFAULTS.k if args.k is None else args.k,
+        "num_surfels": args.num_surfels,
+        "cameras": "scan" if args.cameras == "scan" else None,
+    }
+    t0 = time.perf_counter()
+    s = make_surfels(points, intensity, **settings, num_threads=args.num_threads)
+    seconds = time.perf_counter() - t0
+    if len(s) == 0:
+        raise CliError(
+            f"{args.scan}: no surfels at voxel {settings['voxel_size']} m ({len(points):,} "
+            f"points, {s.num_skipped:,} skipped as non-finite, (0, 0, 0) or out of range)"
+        )
+    write_surfels(args.output, s)
+    median = float(np.median(s.radii))
+    print(
+        f"{args.scan}: {len(points):,} points ({s.num_skipped:,} skipped) -> {len(s):,} surfels "
+        f"({s.valid.mean():.1%} valid, median radius {median:.3f}) in {seconds * 1e3:.1f} ms; "
+        f"wrote {args.output}"
+    )
+    return 0

@@ -1,0 +1,284 @@
+"""Surfel files: ``.npz`` (lossless, for surfelcore) and binary ``.ply`` (for viewers and PCL).
+
+A ``.ply`` holds one vertex element with ``x y z nx ny nz`` (what Open3D, CloudCompare and PCL
+read as points with normals), then ``radius`` (eps in [0, 1]), ``intensity`` when the surfels
+have one, and ``valid`` (uchar). Both formats read back as the same :class:`Surfels`, bit for bit
+in every array; ``timings`` are not stored (they describe one call, not the surfels).
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from ._surfels import Surfels
+
+__all__ = ["SURFEL_SUFFIXES", "read_surfels", "write_surfels"]
+
+SURFEL_SUFFIXES = (".npz", ".ply")
+
+# The .npz's marker: a file of another program's arrays is refused by name, not half-read.
+_NPZ_FORMAT = "surfelcore.Surfels"
+_NPZ_VERSION = 1
+
+# Vertex properties of a surfel .ply, in the order they are written; intensity is optional.
+_PLY_FLOATS = ("x", "y", "z", "nx", "ny", "nz", "radius", "intensity")
+_PLY_TYPES = {"float": "<f4", "float32": "<f4", "uchar": "u1", "uint8": "u1"}
+_PLY_REQUIRED = ("x", "y", "z", "nx", "ny", "nz", "radius", "valid")
+# A header we write is ~300 bytes; the bound keeps a header-less file from being scanned whole.
+_MAX_PLY_HEADER = 1 << 16
+
+
+def _suffix(path: Path, what: str) -> str:
+    suffix = path.suffix.lower()
+    if suffix not in SURFEL_SUFFIXES:
+        raise ValueError(
+            f"{what}: {path}: the surfel file format comes from the suffix, one of "
+            + ", ".join(SURFEL_SUFFIXES)
+        )
+    return suffix
+
+
+def write_surfels(path: str | os.PathLike[str], surfels: Surfels) -> Path:
+    """Write ``surfels`` to ``path``: ``.npz`` (NumPy, lossless) or ``.ply`` (binary).
+
+    The file is written next to its final name and renamed into place, so an interrupted call
+    never leaves half a file under ``path``.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        Ends in ``.npz`` or ``.ply``; an existing file is replaced.
+    surfels : Surfels
+
+    Returns
+    -------
+    Path
+        ``path``.
+
+    Raises
+    ------
+    TypeError
+        ``surfels`` is not a :class:`Surfels`.
+    ValueError
+        Another suffix.
+    OSError
+        ``path`` is a folder or cannot be written.
+
+    Examples
+    --------
+    >>> import numpy as np, pathlib, tempfile, surfelcore
+    >>> rng = np.random.default_rng(0)
+    >>> s = surfelcore.make_surfels(rng.uniform(-5, 5, (2000, 3)), voxel_size=1.0)
+    >>> path = pathlib.Path(tempfile.mkdtemp()) / "scan.ply"
+    >>> back = surfelcore.read_surfels(surfelcore.write_surfels(path, s))
+    >>> bool(np.array_equal(back.radii, s.radii)) and len(back) == len(s)
+    True
+    """
+    if not isinstance(surfels, Surfels):
+        raise TypeError(f"surfels must be a surfelcore.Surfels, got {type(surfels).__name__}")
+    path = Path(os.fspath(path))
+    if path.is_dir():
+        raise IsADirectoryError(21, "a folder, not a surfel file", str(path))
+    suffix = _suffix(path, "write_surfels")
+    if not path.parent.is_dir():  # mkstemp's error would name its temporary file
+        raise FileNotFoundError(2, "no such folder", str(path.parent))
+    # mkstemp in the target folder: os.replace is atomic only within one file system.
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=suffix, dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            if suffix == ".npz":
+                _write_npz(f, surfels)
+            else:
+                _write_ply(f, surfels)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return path
+
+
+def _write_npz(f: object, s: Surfels) -> None:
+    arrays = {
+        "format": np.array(_NPZ_FORMAT),
+        "format_version": np.array(_NPZ_VERSION),
+        "positions": s.positions,
+        "normals": s.normals,
+        "radii": s.radii,
+        "valid": s.valid,
+        "num_input": np.array(s.num_input, dtype=np.int64),
+        "num_skipped": np.array(s.num_skipped, dtype=np.int64),
+    }
+    if s.intensity is not None:
+        arrays["intensity"] = s.intensity
+    np.savez(f, **arrays)
+
+
+def _ply_dtype(names: list[str]) -> np.dtype:
+    return np.dtype([(n, "u1" if n == "valid" else "<f4") for n in names])
+
+
+def _write_ply(f: object, s: Surfels) -> None:
+    from .. import __version__
+
+    names = [n for n in _PLY_FLOATS if n != "intensity" or s.intensity is not None] + ["valid"]
+    rows = np.empty(len(s), dtype=_ply_dtype(names))
+    for i, axis in enumerate("xyz"):
+        rows[axis] = s.positions[:, i]
+        rows["n" + axis] = s.normals[:, i]
+    rows["radius"] = s.radii
+    if s.intensity is not None:
+        rows["intensity"] = s.intensity
+    rows["valid"] = s.valid
+    header = [
+        "ply",
+        "format binary_little_endian 1.0",
+        f"comment surfelcore {__version__} surfels: radius = eps in [0, 1] (weight 1 - radius), "
+        "valid = 1 where a plane was fitted",
+        f"comment num_input {s.num_input} num_skipped {s.num_skipped}",
+        f"element vertex {len(s)}",
+        *(f"property {'uchar' if n == 'valid' else 'float'} {n}" for n in names),
+        "end_header",
+    ]
+    f.write(("\n".join(header) + "\n").encode("ascii"))
+    f.write(rows.tobytes())
+
+
+def read_surfels(path: str | os.PathLike[str]) -> Surfels:
+    """Read surfels written by :func:`write_surfels` (``.npz`` or binary ``.ply``).
+
+    Every array goes through the :class:`Surfels` checks (unit normals, radii in [0, 1],
+    finite values), so an edited file is refused by what is wrong with it.
+
+    Raises
+    ------
+    FileNotFoundError, IsADirectoryError
+        ``path`` does not exist, or is a folder.
+    ValueError
+        Another suffix, or not a surfel file of that format (another program's arrays or PLY
+        properties, a truncated body); the message names the file.
+    """
+    path = Path(os.fspath(path))
+    if path.is_dir():
+        raise IsADirectoryError(21, "a folder, not a surfel file", str(path))
+    suffix = _suffix(path, "read_surfels")
+    if not path.exists():
+        raise FileNotFoundError(2, "no such surfel file", str(path))
+    if not path.is_file():  # a FIFO would block for ever
+        raise ValueError(f"{path}: not a regular file")
+    return _read_npz(path) if suffix == ".npz" else _read_ply(path)
+
+
+def _read_npz(path: Path) -> Surfels:
+    import zipfile
+
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            arrays = {name: data[name] for name in data.files}
+    except (OSError, ValueError, zipfile.BadZipFile, EOFError) as exc:
+        raise ValueError(f"{path}: not a readable .npz file ({exc})") from None
+    fmt = arrays.get("format")
+    if fmt is None or fmt.shape != () or str(fmt) != _NPZ_FORMAT:
+        raise ValueError(f"{path}: not a surfel file written by surfelcore.write_surfels")
+    version = arrays.get("format_version")
+    if version is None or version.shape != () or int(version) != _NPZ_VERSION:
+        raise ValueError(
+            f"{path}: surfel file format version {version!r}, this surfelcore reads {_NPZ_VERSION}"
+        )
+    missing = [n for n in ("positions", "normals", "radii", "valid") if n not in arrays]
+    if missing:
+        raise ValueError(f"{path}: no {', '.join(missing)} array")
+    counts = {}
+    for name in ("num_input", "num_skipped"):
+        value = arrays.get(name, np.array(0))
+        if value.shape != () or value.dtype.kind not in "iu":
+            raise ValueError(f"{path}: {name} must be one integer")
+        counts[name] = int(value)
+    try:
+        return Surfels(
+            arrays["positions"],
+            arrays["normals"],
+            arrays["radii"],
+            arrays.get("intensity"),
+            arrays["valid"],
+            **counts,
+        )
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"{path}: {exc}") from None
+
+
+def _read_ply(path: Path) -> Surfels:
+    def fail(why: str) -> ValueError:
+        return ValueError(f"{path}: not a surfel .ply written by surfelcore.write_surfels: {why}")
+
+    with path.open("rb") as f:
+        head = f.read(_MAX_PLY_HEADER)
+    end = head.find(b"end_header\n")
+    if not head.startswith(b"ply\n") or end < 0:
+        raise fail("no 'ply' ... 'end_header' header")
+    try:
+        lines = head[:end].decode("ascii").splitlines()
+    except UnicodeDecodeError:
+        raise fail("the header is not ASCII") from None
+    names: list[str] = []
+    count = None
+    counts = {"num_input": 0, "num_skipped": 0}
+    for line in lines[1:]:
+        words = line.split()
+        if not words:
+            continue
+        if words[0] == "comment":
+            if len(words) == 5 and words[1] == "num_input" and words[3] == "num_skipped":
+                if not (words[2].isdigit() and words[4].isdigit()):
+                    raise fail(f"bad counts in {line!r}")
+                counts = {"num_input": int(words[2]), "num_skipped": int(words[4])}
+        elif words[0] == "format":
+            if words[1:] != ["binary_little_endian", "1.0"]:
+                raise fail(f"format {' '.join(words[1:])!r} (binary_little_endian 1.0 only)")
+        elif words[0] == "element":
+            if count is not None or len(words) != 3 or words[1] != "vertex":
+                raise fail(f"{line!r} (one vertex element only)")
+            if not words[2].isdigit():
+                raise fail(f"vertex count {words[2]!r}")
+            count = int(words[2])
+        elif words[0] == "property":
+            if count is None or len(words) != 3:
+                raise fail(f"{line!r}")
+            kind, name = words[1], words[2]
+            want = "u1" if name == "valid" else "<f4"
+            if name not in (*_PLY_FLOATS, "valid") or _PLY_TYPES.get(kind) != want:
+                raise fail(f"property {kind} {name}")
+            if name in names:
+                raise fail(f"property {name} twice")
+            names.append(name)
+        elif words[0] != "obj_info":
+            raise fail(f"header line {line!r}")
+    missing = [n for n in _PLY_REQUIRED if n not in names]
+    if count is None or missing:
+        raise fail("no vertex element" if count is None else f"no {', '.join(missing)} property")
+    dtype = _ply_dtype(names)
+    offset = end + len(b"end_header\n")
+    size = path.stat().st_size
+    if size != offset + count * dtype.itemsize:
+        raise fail(
+            f"{count} vertices of {dtype.itemsize} bytes need {offset + count * dtype.itemsize} "
+            f"bytes, the file has {size}"
+        )
+    rows = np.fromfile(path, dtype=dtype, count=count, offset=offset)
+    valid = rows["valid"]
+    if np.any(valid > 1):
+        raise fail("valid must be 0 or 1")
+    try:
+        return Surfels(
+            np.stack([rows[a] for a in "xyz"], axis=1),
+            np.stack([rows["n" + a] for a in "xyz"], axis=1),
+            rows["radius"],
+            rows["intensity"] if "intensity" in names else None,
+            valid.astype(bool),
+            **counts,
+        )
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"{path}: {exc}") from None

@@ -1,0 +1,119 @@
+"""``surfelcore surfels`` and ``surfelcore register`` through the real commands on the shared
+HDL-32E pair: the same surfels and poses as the library calls, settings from --set / --config,
+and one-line errors."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+import surfelcore
+from surfelcore.cli import main
+from surfelcore.config import RegisterConfig
+from surfelcore.data import shared_data_dir
+
+HDL32 = shared_data_dir() / "hdl32"
+SOURCE, TARGET = HDL32 / "source.bin", HDL32 / "target.bin"
+needs_hdl32 = pytest.mark.skipif(
+    not SOURCE.is_file(), reason=f"shared real scans not found in {shared_data_dir()}"
+)
+
+
+def _error(capsys: pytest.CaptureFixture[str], command: str) -> str:
+    err = capsys.readouterr().err
+    lines = [line for line in err.splitlines() if not line.startswith("INFO ")]
+    assert len(lines) == 1 and lines[0].startswith(f"surfelcore {command}: error: "), err
+    return lines[0]
+
+
+def _scan(path):
+    points, intensity = surfelcore.read_points(path)
+    return np.column_stack([points, intensity])
+
+
+@needs_hdl32
+@pytest.mark.parametrize("suffix", [".npz", ".ply"])
+def test_surfels_writes_what_make_surfels_makes(tmp_path, capsys, suffix):
+    out = tmp_path / f"src{suffix}"
+    rc = main(["surfels", str(SOURCE), "-o", str(out), "--voxel-size", "0.5", "--num-threads", "1"])
+    assert rc == 0
+    assert f"wrote {out}" in capsys.readouterr().out
+    want = surfelcore.make_surfels(*surfelcore.read_points(SOURCE), voxel_size=0.5)
+    got = surfelcore.read_surfels(out)
+    for name in ("positions", "normals", "radii", "intensity", "valid"):
+        assert np.array_equal(getattr(got, name), getattr(want, name)), name
+
+
+@needs_hdl32
+def test_register_prints_the_library_pose_and_writes_it(tmp_path, capsys):
+    out, doc = tmp_path / "T.txt", tmp_path / "r.json"
+    rc = main(["-q", "register", str(SOURCE), str(TARGET), "-o", str(out), "--json", str(doc)])
+    assert rc == 0
+    printed = capsys.readouterr().out
+    assert printed == out.read_text() and printed.startswith("# p_target = T @ p_source")
+    want = surfelcore.register(_scan(SOURCE), _scan(TARGET))
+    assert np.array_equal(np.loadtxt(out), want.transformation)  # %.17g round-trips float64
+    result = json.loads(doc.read_text())
+    assert np.array_equal(result["transformation"], want.transformation)
+    assert np.array_equal(result["network_transformation"], want.network_transformation)
+    assert result["searched"] == want.searched and result["refine"] is True
+    assert result["config"] == json.loads(json.dumps(RegisterConfig().__dict__))
+    # the reference pose is a GICP estimate: within a degree and a few centimetres of it
+    reference = np.loadtxt(HDL32 / "T_target_source.txt")
+    assert np.linalg.norm(want.transformation[:3, 3] - reference[:3, 3]) < 0.05
+
+
+@needs_hdl32
+def test_register_takes_surfel_files_settings_and_the_network_alone(tmp_path, capsys):
+    src = tmp_path / "src.npz"
+    assert main(["-q", "surfels", str(SOURCE), "-o", str(src), "--cameras", "scan"]) == 0
+    capsys.readouterr()
+    config = tmp_path / "register.toml"
+    config.write_text('search = "fallback"\nfinal-surfels = 500\n')
+    doc = tmp_path / "r.json"
+    args = ["-q", "register", str(src), str(TARGET), "--config", str(config)]
+    args += ["--set", "search=never", "--network-only", "--json", str(doc)]
+    assert main(args) == 0
+    result = json.loads(doc.read_text())
+    assert result["config"]["search"] == "never"  # --set wins over the file
+    assert result["config"]["final_surfels"] == 500
+    assert result["refine"] is False
+    assert result["transformation"] == result["network_transformation"]
+    cfg = RegisterConfig(search="never", final_surfels=500)
+    want = surfelcore.register(
+        surfelcore.read_surfels(src), _scan(TARGET), refine=False, config=cfg
+    )
+    assert np.array_equal(np.loadtxt(capsys.readouterr().out.splitlines()), want.transformation)
+
+
+@needs_hdl32
+@pytest.mark.parametrize(
+    "extra, message",
+    [
+        (["--set", "bogus=1"], "'bogus' is not a RegisterConfig field"),
+        (["--set", "search=nevr"], "RegisterConfig.search must be one of"),
+        (["--set", "final_surfels=2.5"], "final_surfels must be an integer"),
+        (["--set", "search"], "--set wants NAME=VALUE"),
+        (["--weights", "v9"], "--weights v9: neither a bundled version"),
+        (["--output", "T.csv"], "--output T.csv: the format comes from the suffix"),
+        (["--config", "missing.toml"], "no such settings file"),
+    ],
+)
+def test_register_errors_are_one_line(capsys, extra, message):
+    rc = main(["register", str(SOURCE), str(TARGET), *extra])
+    assert rc == 2
+    assert message in _error(capsys, "register")
+
+
+def test_register_and_surfels_refuse_missing_scans_and_bad_options(tmp_path, capsys):
+    assert main(["register", str(tmp_path / "none.bin"), str(tmp_path)]) == 2
+    line = _error(capsys, "register")
+    assert "source " in line and "none.bin: no such file" in line
+    assert main(["surfels", str(tmp_path), "-o", str(tmp_path / "s.npz")]) == 2
+    assert "is a folder, not a scan file" in _error(capsys, "surfels")
+    with pytest.raises(SystemExit) as exc:
+        main(["register", "a.bin", "b.bin", "--sensor-origins", "1,2,3"])
+    assert exc.value.code == 2
+    assert "six finite numbers" in capsys.readouterr().err

@@ -1,0 +1,145 @@
+"""write_surfels / read_surfels: .npz and .ply round trips bit for bit, the files other tools
+read (Open3D, surfelcore's own PCL-backed read_points), and the files that are refused."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+import surfelcore
+from surfelcore import Surfels, read_surfels, write_surfels
+from surfelcore.data import shared_data_dir
+
+KITTI = shared_data_dir() / "kitti" / "000000.bin"
+needs_kitti = pytest.mark.skipif(not KITTI.is_file(), reason=f"{KITTI} not found")
+
+FIELDS = ("positions", "normals", "radii", "intensity", "valid", "num_input", "num_skipped")
+
+
+def _same(a: Surfels, b: Surfels) -> None:
+    for name in FIELDS:
+        x, y = getattr(a, name), getattr(b, name)
+        if isinstance(x, np.ndarray) or isinstance(y, np.ndarray):
+            assert x.dtype == y.dtype and np.array_equal(x, y), name
+            assert x.flags.c_contiguous, name
+        else:
+            assert x == y, name
+
+
+@pytest.fixture(scope="module")
+def small() -> Surfels:
+    rng = np.random.default_rng(3)
+    points = rng.uniform(-8, 8, (6000, 3))
+    points[:50] = np.nan  # counted in num_skipped
+    s = surfelcore.make_surfels(points, rng.uniform(0, 40, 6000), voxel_size=0.8)
+    assert s.num_skipped == 50 and s.intensity is not None
+    # some invalid rows, so that the valid mask is checked in both directions
+    return dataclasses.replace(s, valid=np.arange(len(s)) % 7 != 0)
+
+
+@pytest.mark.parametrize("suffix", [".npz", ".ply"])
+def test_round_trip_is_bit_for_bit(tmp_path, small, suffix):
+    path = write_surfels(tmp_path / f"s{suffix}", small)
+    assert path == tmp_path / f"s{suffix}"
+    _same(read_surfels(path), small)
+    # without intensity too, and an empty set
+    plain = dataclasses.replace(small, intensity=None)
+    _same(read_surfels(write_surfels(tmp_path / f"p{suffix}", plain)), plain)
+    empty = small.select(np.zeros(len(small), dtype=bool))
+    _same(read_surfels(write_surfels(tmp_path / f"e{suffix}", empty)), empty)
+
+
+@needs_kitti
+@pytest.mark.parametrize("suffix", [".npz", ".ply"])
+def test_a_real_scan_round_trips(tmp_path, suffix):
+    s = surfelcore.make_surfels(*surfelcore.read_points(KITTI))
+    _same(read_surfels(write_surfels(tmp_path / f"kitti{suffix}", s)), s)
+
+
+def test_other_tools_read_the_ply_as_points_with_normals(tmp_path, small):
+    path = write_surfels(tmp_path / "s.ply", small)
+    points, intensity = surfelcore.read_points(path)  # the PCL-backed reader
+    assert np.array_equal(points, small.positions)
+    assert np.array_equal(intensity, small.intensity)
+    o3d = pytest.importorskip("open3d", reason="Open3D comes with the [bench] extra")
+    cloud = o3d.io.read_point_cloud(str(path))
+    assert cloud.has_normals()
+    assert np.array_equal(np.asarray(cloud.points, dtype=np.float32), small.positions)
+    assert np.array_equal(np.asarray(cloud.normals, dtype=np.float32), small.normals)
+
+
+def test_writing_replaces_a_file_and_leaves_no_temporary_file(tmp_path, small):
+    path = tmp_path / "s.npz"
+    path.write_bytes(b"old")
+    write_surfels(path, small.select(np.arange(10)))
+    assert len(read_surfels(path)) == 10
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["s.npz"]
+
+
+def test_write_refuses_what_it_cannot_write(tmp_path, small):
+    with pytest.raises(TypeError, match="surfels must be a surfelcore.Surfels"):
+        write_surfels(tmp_path / "s.npz", small.positions)
+    with pytest.raises(ValueError, match=r"suffix, one of \.npz, \.ply"):
+        write_surfels(tmp_path / "s.pcd", small)
+    with pytest.raises(IsADirectoryError):
+        write_surfels(tmp_path, small)
+    (tmp_path / "d.ply").mkdir()
+    with pytest.raises(IsADirectoryError):
+        write_surfels(tmp_path / "d.ply", small)
+    with pytest.raises(FileNotFoundError, match="no such folder"):
+        write_surfels(tmp_path / "missing" / "s.ply", small)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["d.ply"]
+
+
+def test_read_refuses_files_that_are_not_surfels(tmp_path, small):
+    with pytest.raises(FileNotFoundError):
+        read_surfels(tmp_path / "none.npz")
+    with pytest.raises(ValueError, match="suffix"):
+        read_surfels(tmp_path / "s.bin")
+    other = tmp_path / "other.npz"
+    np.savez(other, positions=small.positions)
+    with pytest.raises(ValueError, match="not a surfel file written by"):
+        read_surfels(other)
+    junk = tmp_path / "junk.npz"
+    junk.write_bytes(b"not a zip")
+    with pytest.raises(ValueError, match="not a readable .npz"):
+        read_surfels(junk)
+    # an edited file goes through the Surfels checks, which name the array
+    good = dict(np.load(write_surfels(tmp_path / "s.npz", small)))
+    good["radii"] = good["radii"] + 2.0
+    edited = tmp_path / "edited.npz"
+    np.savez(edited, **good)
+    with pytest.raises(ValueError, match=r"edited.npz: radii must lie in \[0, 1\]"):
+        read_surfels(edited)
+
+
+def test_read_refuses_ply_files_it_did_not_write(tmp_path, small):
+    path = write_surfels(tmp_path / "s.ply", small)
+    data = path.read_bytes()
+    truncated = tmp_path / "t.ply"
+    truncated.write_bytes(data[:-5])
+    with pytest.raises(ValueError, match="bytes, the file has"):
+        read_surfels(truncated)
+    ascii_ply = tmp_path / "a.ply"
+    ascii_ply.write_bytes(data.replace(b"binary_little_endian 1.0", b"ascii 1.0", 1))
+    with pytest.raises(ValueError, match="binary_little_endian 1.0 only"):
+        read_surfels(ascii_ply)
+    no_radius = tmp_path / "r.ply"
+    no_radius.write_bytes(data.replace(b"property float radius", b"property float radiu_", 1))
+    with pytest.raises(ValueError, match="property float radiu_"):
+        read_surfels(no_radius)
+    flipped = tmp_path / "n.ply"
+    head, _, body = data.partition(b"end_header\n")
+    rows = np.frombuffer(
+        body,
+        dtype=np.dtype(
+            [(n, "<f4") for n in ("x", "y", "z", "nx", "ny", "nz", "radius", "intensity")]
+            + [("valid", "u1")]
+        ),
+    ).copy()
+    rows["nx"] *= 3.0
+    flipped.write_bytes(head + b"end_header\n" + rows.tobytes())
+    with pytest.raises(ValueError, match="n.ply: normals must be unit vectors"):
+        read_surfels(flipped)
