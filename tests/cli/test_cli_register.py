@@ -117,3 +117,20 @@ def test_register_and_surfels_refuse_missing_scans_and_bad_options(tmp_path, cap
         main(["register", "a.bin", "b.bin", "--sensor-origins", "1,2,3"])
     assert exc.value.code == 2
     assert "six finite numbers" in capsys.readouterr().err
+
+
+@needs_hdl32
+def test_register_untrained_is_the_eval_ablation_network(tmp_path, capsys):
+    from surfelcore.eval import make_method
+
+    doc = tmp_path / "r.json"
+    rc = main(
+        ["-q", "register", str(SOURCE), str(TARGET), "--untrained", "--network-only"]
+        + ["--json", str(doc)]
+    )
+    assert rc == 0
+    result = json.loads(doc.read_text())
+    assert result["weights"].startswith("untrained")
+    pair = surfelcore.data.load_shared_pair("hdl32")
+    method = make_method("surfelcore_untrained_net")
+    assert np.array_equal(result["transformation"], method(pair.source, pair.target))

@@ -50,6 +50,11 @@ def register(sub: argparse._SubParsersAction) -> None:
         default=None,
         help="a bundled version (v1, v2, v3) or a checkpoint .pt (default: the bundled weights)",
     )
+    p.add_argument(
+        "--untrained",
+        action="store_true",
+        help="an untrained network of the weights' architecture (seeded): what training buys",
+    )
     p.add_argument("--config", type=Path, help="a .toml/.json table of RegisterConfig fields")
     p.add_argument(
         "--set",
@@ -135,20 +140,30 @@ def _load(option: str, path: Path) -> Any:
     return np.column_stack([points, intensity.astype(points.dtype)])
 
 
-def _model(weights: str | None) -> Any:
+def _model(weights: str | None, untrained: bool) -> Any:
     from surfelcore import load_model
     from surfelcore.nn import BUNDLED_VERSIONS
 
-    if weights is None:
+    if weights is None and not untrained:
         return None  # register's own cached bundled model
-    if weights in BUNDLED_VERSIONS:
-        return load_model(version=weights)
-    if not Path(weights).is_file():
+    if weights is None or weights in BUNDLED_VERSIONS:
+        model = load_model(version=weights)
+    elif Path(weights).is_file():
+        model = load_model(weights)
+    else:
         raise CliError(
             f"--weights {weights}: neither a bundled version ({', '.join(BUNDLED_VERSIONS)}) "
             "nor a checkpoint file"
         )
-    return load_model(weights)
+    if untrained:
+        import torch
+
+        from surfelcore.nn import SurfelRegNet
+
+        # The seed of `surfelcore eval`'s untrained rows: the same network in both.
+        torch.manual_seed(0)
+        model = SurfelRegNet(model.config).eval()
+    return model
 
 
 def pose_text(T: Any, comment: str) -> str:
@@ -169,7 +184,7 @@ def run(args: argparse.Namespace) -> int:
         if path is not None:
             check_output(option, path, POSE_SUFFIXES if option == "--output" else (".json",))
     config = _config(args)  # a bad setting fails before the scans are read
-    model = _model(args.weights)
+    model = _model(args.weights, args.untrained)
     source = _load("source", args.source)
     target = _load("target", args.target)
     result = register(
@@ -182,6 +197,8 @@ def run(args: argparse.Namespace) -> int:
         num_threads=args.num_threads,
     )
     weights = args.weights or "bundled"
+    if args.untrained:
+        weights = f"untrained ({weights} architecture, seed 0)"
     what = "network only" if args.network_only else f"searched: {result.searched}"
     comment = (
         f"p_target = T @ p_source; surfelcore {__version__} register, weights {weights}, "
