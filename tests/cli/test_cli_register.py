@@ -93,7 +93,9 @@ def test_register_takes_surfel_files_settings_and_the_network_alone(tmp_path, ca
     "extra, message",
     [
         (["--set", "bogus=1"], "'bogus' is not a RegisterConfig field"),
-        (["--set", "search=nevr"], "RegisterConfig.search must be one of"),
+        (["--set", "search=nevr"], "--set: RegisterConfig.search must be one of"),
+        (["--set", "top_k=3\ny=4"], "--set: a VALUE is one line"),
+        (["--weights", __file__], "is not a readable surfelcore checkpoint (torch.load with"),
         (["--set", "final_surfels=2.5"], "final_surfels must be an integer"),
         (["--set", "search"], "--set wants NAME=VALUE"),
         (["--weights", "v9"], "--weights v9: neither a bundled version"),
@@ -134,3 +136,11 @@ def test_register_untrained_is_the_eval_ablation_network(tmp_path, capsys):
     pair = surfelcore.data.load_shared_pair("hdl32")
     method = make_method("surfelcore_untrained_net")
     assert np.array_equal(result["transformation"], method(pair.source, pair.target))
+
+
+@needs_hdl32
+def test_register_config_errors_name_the_file(tmp_path, capsys):
+    config = tmp_path / "bad.toml"
+    config.write_text('top_k = "three"\n')
+    assert main(["register", str(SOURCE), str(TARGET), "--config", str(config)]) == 2
+    assert f"{config}: RegisterConfig.top_k must be an integer" in _error(capsys, "register")

@@ -104,8 +104,13 @@ def test_read_refuses_files_that_are_not_surfels(tmp_path, small):
         read_surfels(other)
     junk = tmp_path / "junk.npz"
     junk.write_bytes(b"not a zip")
-    with pytest.raises(ValueError, match="not a readable .npz"):
+    with pytest.raises(ValueError, match=r"not a \.npz \(zip\) file"):
         read_surfels(junk)
+    renamed = tmp_path / "renamed.npz"  # a .npy under the wrong suffix
+    np.save(tmp_path / "a.npy", small.positions)
+    (tmp_path / "a.npy").rename(renamed)
+    with pytest.raises(ValueError, match=r"renamed.npz: .*not a \.npz \(zip\) file"):
+        read_surfels(renamed)
     # an edited file goes through the Surfels checks, which name the array
     good = dict(np.load(write_surfels(tmp_path / "s.npz", small)))
     good["radii"] = good["radii"] + 2.0
@@ -143,3 +148,89 @@ def test_read_refuses_ply_files_it_did_not_write(tmp_path, small):
     flipped.write_bytes(head + b"end_header\n" + rows.tobytes())
     with pytest.raises(ValueError, match="n.ply: normals must be unit vectors"):
         read_surfels(flipped)
+
+
+def _rewritten(tmp_path, small, name, **changes):
+    """A write_surfels .npz with some members replaced (None: removed)."""
+    arrays = dict(np.load(write_surfels(tmp_path / "base.npz", small)))
+    arrays.update(changes)
+    path = tmp_path / name
+    np.savez(path, **{k: v for k, v in arrays.items() if v is not None})
+    return path
+
+
+@pytest.mark.parametrize("version", ["1", 1.0, True, 1 + 1j, np.inf, np.array([1])])
+def test_only_an_integer_format_version_is_read(tmp_path, small, version):
+    path = _rewritten(tmp_path, small, "v.npz", format_version=np.array(version))
+    with pytest.raises(ValueError, match="v.npz: .*no integer 'format_version'"):
+        read_surfels(path)
+    newer = _rewritten(tmp_path, small, "v2.npz", format_version=np.array(2))
+    with pytest.raises(ValueError, match="v2.npz: surfel file format version 2"):
+        read_surfels(newer)
+
+
+def test_npz_members_are_checked_before_they_are_allocated(tmp_path, small):
+    import zipfile
+
+    # a member whose header claims 30 TB in a file of a few bytes
+    path = write_surfels(tmp_path / "s.npz", dataclasses.replace(small, intensity=None))
+    with zipfile.ZipFile(path, "a") as z:
+        header = np.lib.format.header_data_from_array_1_0(small.radii)
+        header["shape"] = (30_000_000_000_000,)
+        buf = __import__("io").BytesIO()
+        np.lib.format.write_array_header_1_0(buf, header)
+        z.writestr("intensity.npy", buf.getvalue())
+    with pytest.raises(ValueError, match="intensity declares 120000000000000 bytes"):
+        read_surfels(path)
+    # a raw (non-.npy) member of a known name, and members never read (a zip bomb's shape)
+    raw = tmp_path / "raw.npz"
+    with zipfile.ZipFile(raw, "w") as z:
+        z.writestr("format", b"surfelcore.Surfels")
+    with pytest.raises(ValueError, match="no 'format' marker"):
+        read_surfels(raw)
+    extra = _rewritten(tmp_path, small, "extra.npz", huge=np.zeros(10, np.uint8))
+    _same(read_surfels(extra), small)
+
+
+def test_files_get_the_permissions_open_gives(tmp_path, small):
+    import os
+    import stat
+
+    umask = os.umask(0o022)
+    try:
+        path = write_surfels(tmp_path / "s.ply", small)
+        assert stat.S_IMODE(path.stat().st_mode) == 0o644
+        path.chmod(0o640)  # replacing a file keeps its permissions
+        write_surfels(path, small)
+        assert stat.S_IMODE(path.stat().st_mode) == 0o640
+    finally:
+        os.umask(umask)
+
+
+def test_write_checks_arrays_edited_in_place_and_names_paths(tmp_path, small):
+    edited = small.select(np.arange(len(small)))
+    edited.radii[0] = 5.0  # the arrays are writeable; the file would be unreadable
+    with pytest.raises(ValueError, match=r"radii must lie in \[0, 1\]"):
+        write_surfels(tmp_path / "s.npz", edited)
+    long_name = tmp_path / ("b" * 240 + ".npz")  # legal; a temporary name built on it was not
+    _same(read_surfels(write_surfels(long_name, small)), small)
+    with pytest.raises(TypeError, match="path must be a str or os.PathLike"):
+        write_surfels(b"s.npz", small)
+    with pytest.raises(TypeError, match="path must be a str or os.PathLike"):
+        read_surfels(3)
+
+
+def test_ply_header_lines_are_whole_lines(tmp_path, small):
+    data = write_surfels(tmp_path / "s.ply", small).read_bytes()
+    commented = tmp_path / "c.ply"
+    commented.write_bytes(data.replace(b"ply\n", b"ply\ncomment xend_header\n", 1))
+    _same(read_surfels(commented), small)
+    no_format = tmp_path / "f.ply"
+    no_format.write_bytes(data.replace(b"format binary_little_endian 1.0\n", b"", 1))
+    with pytest.raises(ValueError, match="no 'format binary_little_endian 1.0' line"):
+        read_surfels(no_format)
+    crlf = tmp_path / "r.ply"
+    head, _, body = data.partition(b"end_header\n")
+    crlf.write_bytes(head.replace(b"\n", b"\r\n") + b"end_header\r\n" + body)
+    with pytest.raises(ValueError, match="CRLF line endings"):
+        read_surfels(crlf)

@@ -93,9 +93,14 @@ def _toml_value(text: str) -> Any:
     import tomllib
 
     try:
-        return tomllib.loads(f"v = {text}")["v"]
+        table = tomllib.loads(f"v = {text}")
     except tomllib.TOMLDecodeError:
+        table = None
+    if table is None or len(table) != 1:  # "3\ny = 4" parsed as two keys
+        if "\n" in text or "\r" in text:
+            raise CliError(f"--set: a VALUE is one line, got {text!r}")
         return text
+    return table["v"]
 
 
 def register_config(table: dict[str, Any], source: str) -> Any:
@@ -108,7 +113,10 @@ def register_config(table: dict[str, Any], source: str) -> Any:
             raise CliError(
                 f"{source}: {name!r} is not a RegisterConfig field; fields: {', '.join(known)}"
             )
-    return RegisterConfig(**table)  # which checks every value and names the field
+    try:
+        return RegisterConfig(**table)  # which checks every value and names the field
+    except (TypeError, ValueError) as exc:
+        raise CliError(f"{source}: {exc}") from None
 
 
 def _config(args: argparse.Namespace) -> Any:

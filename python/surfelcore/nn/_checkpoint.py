@@ -18,6 +18,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import warnings
 from importlib import resources
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -166,9 +167,15 @@ def _read_checkpoint(path: Path) -> dict[str, Any]:
     import torch
 
     try:
-        ckpt = torch.load(path, map_location="cpu", weights_only=True)
+        with warnings.catch_warnings():  # torch's pickle-protocol warning for a foreign file
+            warnings.simplefilter("ignore", UserWarning)
+            ckpt = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as exc:  # zip/pickle/unsupported-type errors all mean "not our file"
-        raise ValueError(f"{path} is not a readable surfelcore checkpoint: {exc}") from None
+        # Not torch's text: it advises weights_only=False, which would run the file's code.
+        raise ValueError(
+            f"{path} is not a readable surfelcore checkpoint (torch.load with weights_only=True "
+            f"refused it: {type(exc).__name__}; surfelcore never loads one that runs code)"
+        ) from None
     if not isinstance(ckpt, dict) or ckpt.get("format") != CHECKPOINT_FORMAT:
         raise ValueError(f"{path} is not a surfelcore checkpoint (no format {CHECKPOINT_FORMAT!r})")
     if ckpt.get("format_version") != FORMAT_VERSION:

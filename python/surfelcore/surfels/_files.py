@@ -8,8 +8,13 @@ in every array; ``timings`` are not stored (they describe one call, not the surf
 
 from __future__ import annotations
 
+import dataclasses
 import os
+import stat
 import tempfile
+import zipfile
+import zlib
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -80,25 +85,60 @@ def write_surfels(path: str | os.PathLike[str], surfels: Surfels) -> Path:
     """
     if not isinstance(surfels, Surfels):
         raise TypeError(f"surfels must be a surfelcore.Surfels, got {type(surfels).__name__}")
-    path = Path(os.fspath(path))
+    path = _as_path(path)
     if path.is_dir():
         raise IsADirectoryError(21, "a folder, not a surfel file", str(path))
     suffix = _suffix(path, "write_surfels")
     if not path.parent.is_dir():  # mkstemp's error would name its temporary file
         raise FileNotFoundError(2, "no such folder", str(path.parent))
-    # mkstemp in the target folder: os.replace is atomic only within one file system.
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=suffix, dir=path.parent)
+    # The arrays are writeable: one edited in place (a radius of 5, a NaN) would make a file
+    # read_surfels refuses. The checks cost a copy's time.
+    surfels = dataclasses.replace(surfels)
+    # In the target folder (os.replace is atomic only within one file system), under a short
+    # name (a long but legal path plus a prefix could exceed the name limit).
     try:
+        fd, tmp = tempfile.mkstemp(prefix=".surfelcore-", suffix=".tmp", dir=path.parent)
+    except OSError as exc:
+        raise _naming(exc, path) from None
+    try:
+        # mkstemp's 0600 would hide the file from other users: the mode open() would give.
+        os.fchmod(fd, _mode_of(path))
         with os.fdopen(fd, "wb") as f:
             if suffix == ".npz":
                 _write_npz(f, surfels)
             else:
                 _write_ply(f, surfels)
+            f.flush()
+            os.fsync(f.fileno())  # the data, then the name: never a renamed empty file
         os.replace(tmp, path)
+    except OSError as exc:
+        Path(tmp).unlink(missing_ok=True)
+        raise _naming(exc, path) from None
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
     return path
+
+
+def _as_path(path: object) -> Path:
+    if not isinstance(path, str | os.PathLike) or isinstance(os.fspath(path), bytes):
+        raise TypeError(f"path must be a str or os.PathLike, got {type(path).__name__}")
+    return Path(os.fspath(path))
+
+
+def _naming(exc: OSError, path: Path) -> OSError:
+    """``exc`` with ``path`` as its file (not the temporary file's name, or none)."""
+    return type(exc)(exc.errno, exc.strerror or str(exc), str(path))
+
+
+def _mode_of(path: Path) -> int:
+    """An existing file's permissions, else what ``open`` gives a new one (0o666 & ~umask)."""
+    try:
+        return stat.S_IMODE(path.stat().st_mode)
+    except OSError:
+        umask = os.umask(0)
+        os.umask(umask)
+        return 0o666 & ~umask
 
 
 def _write_npz(f: object, s: Surfels) -> None:
@@ -161,7 +201,7 @@ def read_surfels(path: str | os.PathLike[str]) -> Surfels:
         Another suffix, or not a surfel file of that format (another program's arrays or PLY
         properties, a truncated body); the message names the file.
     """
-    path = Path(os.fspath(path))
+    path = _as_path(path)
     if path.is_dir():
         raise IsADirectoryError(21, "a folder, not a surfel file", str(path))
     suffix = _suffix(path, "read_surfels")
@@ -173,41 +213,93 @@ def read_surfels(path: str | os.PathLike[str]) -> Surfels:
 
 
 def _read_npz(path: Path) -> Surfels:
-    import zipfile
+    def fail(why: str) -> ValueError:
+        return ValueError(f"{path}: not a surfel file written by surfelcore.write_surfels: {why}")
 
+    with path.open("rb") as f:  # OSErrors (permissions) stay OSErrors
+        magic = f.read(4)
+    if magic != b"PK\x03\x04":  # a .npy renamed .npz, or no zip at all
+        raise fail("not a .npz (zip) file")
     try:
-        with np.load(path, allow_pickle=False) as data:
-            arrays = {name: data[name] for name in data.files}
-    except (OSError, ValueError, zipfile.BadZipFile, EOFError) as exc:
-        raise ValueError(f"{path}: not a readable .npz file ({exc})") from None
-    fmt = arrays.get("format")
-    if fmt is None or fmt.shape != () or str(fmt) != _NPZ_FORMAT:
-        raise ValueError(f"{path}: not a surfel file written by surfelcore.write_surfels")
-    version = arrays.get("format_version")
-    if version is None or version.shape != () or int(version) != _NPZ_VERSION:
+        with zipfile.ZipFile(path) as z:
+            arrays = {name: _npz_member(z, name, fail) for name in _NPZ_MEMBERS}
+    except (zipfile.BadZipFile, EOFError, zlib.error) as exc:  # a truncated or corrupt zip
+        raise fail(f"a broken zip ({exc})") from None
+    fmt, version = arrays["format"], arrays["format_version"]
+    if fmt is None or fmt.shape != () or fmt.dtype.kind != "U" or str(fmt) != _NPZ_FORMAT:
+        raise fail("no 'format' marker")
+    if version is None or version.shape != () or version.dtype.kind not in "iu":
+        raise fail("no integer 'format_version'")
+    if int(version) != _NPZ_VERSION:
         raise ValueError(
-            f"{path}: surfel file format version {version!r}, this surfelcore reads {_NPZ_VERSION}"
+            f"{path}: surfel file format version {int(version)}, this surfelcore reads "
+            f"{_NPZ_VERSION}"
         )
-    missing = [n for n in ("positions", "normals", "radii", "valid") if n not in arrays]
+    missing = [n for n in ("positions", "normals", "radii", "valid") if arrays[n] is None]
     if missing:
-        raise ValueError(f"{path}: no {', '.join(missing)} array")
+        raise fail(f"no {', '.join(missing)} array")
     counts = {}
     for name in ("num_input", "num_skipped"):
-        value = arrays.get(name, np.array(0))
+        value = arrays[name] if arrays[name] is not None else np.array(0)
         if value.shape != () or value.dtype.kind not in "iu":
-            raise ValueError(f"{path}: {name} must be one integer")
+            raise fail(f"{name} must be one integer")
         counts[name] = int(value)
     try:
         return Surfels(
             arrays["positions"],
             arrays["normals"],
             arrays["radii"],
-            arrays.get("intensity"),
+            arrays["intensity"],
             arrays["valid"],
             **counts,
         )
     except (TypeError, ValueError) as exc:
         raise ValueError(f"{path}: {exc}") from None
+
+
+# The members read (any other is never decompressed: a small file could expand to gigabytes).
+_NPZ_MEMBERS = (
+    "format",
+    "format_version",
+    "positions",
+    "normals",
+    "radii",
+    "intensity",
+    "valid",
+    "num_input",
+    "num_skipped",
+)
+
+
+def _npz_member(
+    z: zipfile.ZipFile, name: str, fail: Callable[[str], ValueError]
+) -> np.ndarray | None:
+    """Member ``name.npy`` of the zip (None when absent), its header checked against the
+    member's size before anything is allocated."""
+    try:
+        info = z.getinfo(f"{name}.npy")
+    except KeyError:
+        return None
+    with z.open(info) as f:
+        try:
+            version = np.lib.format.read_magic(f)
+            read = {(1, 0): np.lib.format.read_array_header_1_0}.get(
+                version, np.lib.format.read_array_header_2_0
+            )
+            shape, fortran, dtype = read(f)
+        except ValueError as exc:
+            raise fail(f"{name} is not a .npy array ({exc})") from None
+        if dtype.hasobject:
+            raise fail(f"{name} holds Python objects")
+        if any(d < 0 for d in shape):
+            raise fail(f"{name} has the shape {shape}")
+        need = int(np.prod(shape, dtype=object)) * dtype.itemsize
+        if need > info.file_size:
+            raise fail(f"{name} declares {need} bytes, its member holds {info.file_size}")
+        data = bytearray(f.read(need))  # a bytearray: the array stays writeable, as np.load's
+    if len(data) != need:
+        raise fail(f"{name} is truncated")
+    return np.frombuffer(data, dtype=dtype).reshape(shape, order="F" if fortran else "C")
 
 
 def _read_ply(path: Path) -> Surfels:
@@ -216,15 +308,18 @@ def _read_ply(path: Path) -> Surfels:
 
     with path.open("rb") as f:
         head = f.read(_MAX_PLY_HEADER)
-    end = head.find(b"end_header\n")
-    if not head.startswith(b"ply\n") or end < 0:
-        raise fail("no 'ply' ... 'end_header' header")
+    if head.startswith(b"ply\r\n"):
+        raise fail("CRLF line endings (write_surfels writes LF)")
+    end = head.find(b"\nend_header\n") + 1  # the line itself, not a comment ending in it
+    if not head.startswith(b"ply\n") or end < 1:
+        raise fail(f"no 'ply' ... 'end_header' header in its first {_MAX_PLY_HEADER} bytes")
     try:
         lines = head[:end].decode("ascii").splitlines()
     except UnicodeDecodeError:
         raise fail("the header is not ASCII") from None
     names: list[str] = []
     count = None
+    binary = False
     counts = {"num_input": 0, "num_skipped": 0}
     for line in lines[1:]:
         words = line.split()
@@ -238,6 +333,7 @@ def _read_ply(path: Path) -> Surfels:
         elif words[0] == "format":
             if words[1:] != ["binary_little_endian", "1.0"]:
                 raise fail(f"format {' '.join(words[1:])!r} (binary_little_endian 1.0 only)")
+            binary = True
         elif words[0] == "element":
             if count is not None or len(words) != 3 or words[1] != "vertex":
                 raise fail(f"{line!r} (one vertex element only)")
@@ -256,6 +352,8 @@ def _read_ply(path: Path) -> Surfels:
             names.append(name)
         elif words[0] != "obj_info":
             raise fail(f"header line {line!r}")
+    if not binary:
+        raise fail("no 'format binary_little_endian 1.0' line")
     missing = [n for n in _PLY_REQUIRED if n not in names]
     if count is None or missing:
         raise fail("no vertex element" if count is None else f"no {', '.join(missing)} property")

@@ -7,7 +7,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from ._validation import _as_numeric_array, integer, rigid_pose
+from ._validation import _as_numeric_array, integer, narrowed, rigid_pose
 
 if TYPE_CHECKING:
     import torch
@@ -16,7 +16,9 @@ if TYPE_CHECKING:
 def _float32_rows(value: object, name: str, width: int | None) -> np.ndarray:
     # Numbers only, named: complex lost its imaginary part with a ComplexWarning, a string or a
     # ragged list raised NumPy's own error.
-    arr = np.ascontiguousarray(_as_numeric_array(value, name), dtype=np.float32)
+    # narrowed: 1e300 in float64 warned about an overflow, then "must be finite" blamed a
+    # value that was finite.
+    arr = np.ascontiguousarray(narrowed(_as_numeric_array(value, name), np.float32, name))
     expected = (-1, width) if width else (-1,)
     if arr.ndim != len(expected) or (width and arr.shape[1] != width):
         shape = "(M, 3)" if width else "(M,)"
