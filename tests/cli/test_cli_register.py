@@ -48,9 +48,10 @@ def test_surfels_writes_what_make_surfels_makes(tmp_path, capsys, suffix):
 
 @needs_hdl32
 def test_register_prints_the_library_pose_and_writes_it(tmp_path, capsys):
-    out, doc = tmp_path / "T.txt", tmp_path / "r.json"
-    rc = main(["-q", "register", str(SOURCE), str(TARGET), "-o", str(out), "--json", str(doc)])
-    assert rc == 0
+    out, doc, fig = tmp_path / "T.txt", tmp_path / "r.json", tmp_path / "r.png"
+    args = ["-q", "register", str(SOURCE), str(TARGET), "-o", str(out), "--json", str(doc)]
+    assert main([*args, "--figure", str(fig)]) == 0
+    assert fig.read_bytes().startswith(b"\x89PNG")
     printed = capsys.readouterr().out
     assert printed == out.read_text() and printed.startswith("# p_target = T @ p_source")
     want = surfelcore.register(_scan(SOURCE), _scan(TARGET))
@@ -100,6 +101,7 @@ def test_register_takes_surfel_files_settings_and_the_network_alone(tmp_path, ca
         (["--set", "search"], "--set wants NAME=VALUE"),
         (["--weights", "v9"], "--weights v9: neither a bundled version"),
         (["--output", "T.csv"], "--output T.csv: the format comes from the suffix"),
+        (["--figure", "r.gif"], "--figure r.gif: the format comes from the suffix"),
         (["--config", "missing.toml"], "no such settings file"),
     ],
 )

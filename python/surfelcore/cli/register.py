@@ -41,6 +41,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--output", "-o", type=Path, help="also write the pose to this .txt file")
     p.add_argument("--json", type=Path, help="write the whole result (poses, timings) as JSON")
     p.add_argument(
+        "--figure", type=Path, help="a before/after view from above (.png/.pdf/.svg/.jpg)"
+    )
+    p.add_argument(
         "--network-only",
         action="store_true",
         help="the network's own pose, without the refinement (register(refine=False))",
@@ -181,6 +184,11 @@ def pose_text(T: Any, comment: str) -> str:
     return f"# {comment}\n" + "\n".join(rows) + "\n"
 
 
+def _xyz(cloud: Any) -> Any:
+    """The points of a scan array or a Surfels (its positions)."""
+    return cloud.positions if hasattr(cloud, "positions") else cloud[:, :3]
+
+
 def _number(value: Any) -> float | None:
     return None if value is None else float(value)
 
@@ -188,9 +196,16 @@ def _number(value: Any) -> float | None:
 def run(args: argparse.Namespace) -> int:
     from surfelcore import __version__, register
 
-    for option, path in (("--output", args.output), ("--json", args.json)):
+    from .demo import FIGURE_SUFFIXES
+
+    outputs = (
+        ("--output", args.output, POSE_SUFFIXES),
+        ("--json", args.json, (".json",)),
+        ("--figure", args.figure, FIGURE_SUFFIXES),
+    )
+    for option, path, suffixes in outputs:
         if path is not None:
-            check_output(option, path, POSE_SUFFIXES if option == "--output" else (".json",))
+            check_output(option, path, suffixes)
     config = _config(args)  # a bad setting fails before the scans are read
     model = _model(args.weights, args.untrained)
     source = _load("source", args.source)
@@ -217,6 +232,18 @@ def run(args: argparse.Namespace) -> int:
     if args.output is not None:
         args.output.write_text(text)
         _log.info("wrote %s", args.output)
+    if args.figure is not None:
+        from surfelcore.eval import plot_registration
+
+        plot_registration(
+            _xyz(source),
+            _xyz(target),
+            result.transformation,
+            args.figure,
+            title=f"{args.source.name} -> {args.target.name}",
+            method="network" if args.network_only else "register",
+        )
+        _log.info("wrote %s", args.figure)
     if args.json is not None:
         doc = {
             "surfelcore": __version__,
