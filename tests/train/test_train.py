@@ -522,3 +522,47 @@ def test_context_trains_on_frozen_features_and_keeps_the_rest_bitwise(tmp_path, 
     assert list((mixed_cache).glob("context-*-aug0.pt"))
     with pytest.raises(ValueError, match="corr_context_layers"):
         train_context(config.with_overrides(model={}), augmentations=1, progress=False)
+
+
+def test_raw_scans_make_each_steps_surfels_from_the_moved_scans(tmp_path):
+    """TrainConfig(raw_scans=True): the cache holds the scans; a step moves them, then makes
+    surfels as register does (scan ring, sensor at the moved frame's origin), and the pose maps
+    the source surfels onto the target's."""
+    from surfelcore import knn_search, make_surfels
+    from surfelcore.train._data import TrainingPairs
+
+    config = TrainConfig(**{**MIXED, "raw_scans": True})
+    raw = TrainingPairs(config, "train", tmp_path)
+    assert raw.cache_tag().startswith("raw-") and raw.missing() == [0, 1]
+    assert raw.prefill(2) == 2 and raw.missing() == []  # the worker processes build scans too
+    source, target, T, voxel = raw.scans(1)
+    pair = raw._pairs[1]
+    np.testing.assert_array_equal(source, pair.source)
+    np.testing.assert_array_equal(T, pair.T)
+    assert voxel == pytest.approx(raw.voxel_size(pair.meta))
+    rng = np.random.default_rng(3)
+    src, tgt, T_moved = raw.augmented(1, rng, 512, augment=False)
+    # Not the cached sensor-frame surfels moved: surfels of the moved scan (another voxel grid).
+    plain = make_surfels(pair.source, voxel_size=voxel)
+    assert len(src) == 512 and not np.isin(src.radii, plain.radii).all()
+    # The pose is exact: the moved source's full surfels land on the target's.
+    rng = np.random.default_rng(3)
+    shift = rng.uniform(-1, 1, 3) * config.max_translation
+    A = np.eye(4)
+    A[:3, :3], A[:3, 3] = random_rotation(rng, config.max_rotation_deg), shift
+    moved = source.copy()
+    moved[:, :3] = source[:, :3] @ A[:3, :3].T.astype(np.float32) + A[:3, 3]
+    full = make_surfels(moved, voxel_size=voxel, cameras="scan")
+    target_surfels = make_surfels(target, voxel_size=voxel)
+
+    def overlap(surfels, pose):  # share of source surfels with a target surfel near them
+        landed = (surfels.positions @ pose[:3, :3].T + pose[:3, 3]).astype(np.float32)
+        _, d2 = knn_search(target_surfels.positions, 1, queries=landed)
+        return float(np.mean(np.sqrt(d2) < 2 * voxel))
+
+    # as much of the moved scan lands on the target as of the scan itself (a partial overlap)
+    assert overlap(plain, T) > 0.3
+    assert overlap(full, T @ np.linalg.inv(A)) > 0.9 * overlap(plain, T)
+    assert np.linalg.det(T_moved[:3, :3]) == pytest.approx(1.0)
+    with pytest.raises(TypeError, match="TrainConfig.raw_scans"):
+        TrainConfig(raw_scans="yes")

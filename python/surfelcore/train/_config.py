@@ -112,6 +112,12 @@ class TrainConfig:
     dropout, range_noise, crop_prob : float
         Surfel dropout share, position noise (m) along the ray, probability of cutting a random
         90-degree azimuth sector out of one cloud.
+    raw_scans : bool
+        Cache the raw scans and make each step's surfels from the moved scans, as
+        :func:`surfelcore.register` makes them from a caller's scan (voxelised in the moved
+        frame, radii with the sensor displaced from the frame's origin by the translation, the
+        radius model's ring on the scan's spin axis). False (the default, every bundled weight):
+        surfels are made once in the sensor frame, cached, then moved.
     val_every, checkpoint_every, log_every : int
         Step intervals.
     threads : int
@@ -163,6 +169,7 @@ class TrainConfig:
     dropout: float = 0.1
     range_noise: float = 0.02
     crop_prob: float = 0.2
+    raw_scans: bool = False
     val_every: int = 200
     checkpoint_every: int = 100
     log_every: int = 10
@@ -205,9 +212,8 @@ class TrainConfig:
             )
         if device_type == "cpu" and ":" in self.device:
             raise ValueError(f"TrainConfig.device 'cpu' takes no index, got {self.device!r}")
-        object.__setattr__(
-            self, "rotate_target", boolean(self.rotate_target, "TrainConfig.rotate_target")
-        )
+        for name in ("rotate_target", "raw_scans"):
+            object.__setattr__(self, name, boolean(getattr(self, name), f"TrainConfig.{name}"))
         if self.pairs not in PAIR_SOURCES:
             raise ValueError(f"TrainConfig.pairs must be one of {PAIR_SOURCES}: {self.pairs!r}")
         if self.point_loss not in ("huber", "l1", "l2"):

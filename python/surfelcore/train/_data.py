@@ -96,6 +96,9 @@ class TrainingPairs:
         pair, so the tag is part of every cache file name and caches never collide.
         """
         c = self.config
+        if c.raw_scans:  # the scans themselves: no voxel in the tag
+            kind = "kitti" if c.kitti_root is not None and self.split == "train" else c.pairs
+            return f"raw-{kind}-{c.sensor}-{c.azimuth_step_deg}"
         if c.kitti_root is not None and self.split == "train":
             return f"kitti-{c.voxel_size}"
         if c.pairs == "sim-mixed":
@@ -155,11 +158,30 @@ class TrainingPairs:
 
         if workers == 1 or len(todo) <= 1:
             for count, index in enumerate(todo, 1):
-                self.surfels(index)
+                self.cached(index)
                 report(count)
             return len(todo)
         _run_workers(self, [todo[k::workers] for k in range(min(workers, len(todo)))], report)
         return len(todo)
+
+    def cached(self, index: int, num_threads: int | None = None) -> tuple:
+        """Pair ``index``'s cache entry, built first when missing: :meth:`scans` with
+        ``raw_scans``, else :meth:`surfels`."""
+        return self.scans(index) if self.config.raw_scans else self.surfels(index, num_threads)
+
+    def scans(self, index: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
+        """Raw scans (N, 4) float32 of pair ``index``, its pose and voxel size (``raw_scans``)."""
+        path = self._cache_file(index)
+        with self._build_lock:
+            if not path.is_file():
+                pair = self._pairs[index]
+                path.parent.mkdir(parents=True, exist_ok=True)
+                tmp = path.with_suffix(f".{os.getpid()}.tmp.npz")
+                voxel = self.voxel_size(pair.meta)
+                np.savez(tmp, source=pair.source, target=pair.target, T=pair.T, voxel=voxel)
+                tmp.replace(path)
+        z = np.load(path)
+        return z["source"], z["target"], z["T"], float(z["voxel"])
 
     def surfels(
         self, index: int, num_threads: int | None = None
@@ -216,9 +238,9 @@ class TrainingPairs:
 
         The returned pose is updated so that ``p_target = T @ p_source`` still holds exactly.
         """
-        from .. import farthest_point_sampling
-
         c = self.config
+        if c.raw_scans:
+            return self._from_raw(index, rng, num_points, augment)
         src, tgt, T = self.surfels(index)
         if augment:
             src, tgt = self._degrade(src, rng), self._degrade(tgt, rng)
@@ -227,6 +249,33 @@ class TrainingPairs:
         B = _pose(random_rotation(rng, 180.0), np.zeros(3)) if c.rotate_target else np.eye(4)
         src, tgt = src.transform(A), tgt.transform(B)
         T = B @ T @ np.linalg.inv(A)
+        return self._sampled(src, tgt, T, rng, num_points)
+
+    def _from_raw(
+        self, index: int, rng: np.random.Generator, num_points: int, augment: bool
+    ) -> tuple[Surfels, Surfels, np.ndarray]:
+        """``raw_scans``: the scans moved first, then made into surfels as register makes them."""
+        from .. import make_surfels
+
+        c = self.config
+        source, target, T, voxel = self.scans(index)
+        shift = rng.uniform(-1, 1, 3) * c.max_translation
+        A = _pose(random_rotation(rng, c.max_rotation_deg), shift)
+        B = _pose(random_rotation(rng, 180.0), np.zeros(3)) if c.rotate_target else np.eye(4)
+        clouds = []
+        for scan, pose in ((source, A), (target, B)):
+            moved = scan.copy()
+            moved[:, :3] = scan[:, :3] @ pose[:3, :3].T.astype(np.float32) + pose[:3, 3]
+            s = make_surfels(moved, voxel_size=voxel, cameras="scan", num_threads=1)
+            clouds.append(self._degrade(s, rng) if augment else s)
+        return self._sampled(*clouds, B @ T @ np.linalg.inv(A), rng, num_points)
+
+    @staticmethod
+    def _sampled(
+        src: Surfels, tgt: Surfels, T: np.ndarray, rng: np.random.Generator, num_points: int
+    ) -> tuple[Surfels, Surfels, np.ndarray]:
+        from .. import farthest_point_sampling
+
         seed = int(rng.integers(2**31))
         picked = []
         for s in (src, tgt):

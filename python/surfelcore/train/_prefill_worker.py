@@ -19,7 +19,7 @@ def main(job_file: str) -> int:
     job = json.loads(Path(job_file).read_text())
     pairs = TrainingPairs(TrainConfig(**job["config"]), job["split"], job["root"])
     for index in job["indices"]:
-        pairs.surfels(int(index), num_threads=1)
+        pairs.cached(int(index), num_threads=1)
     return 0
 
 
