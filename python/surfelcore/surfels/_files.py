@@ -67,11 +67,12 @@ def write_surfels(path: str | os.PathLike[str], surfels: Surfels) -> Path:
     Raises
     ------
     TypeError
-        ``surfels`` is not a :class:`Surfels`.
+        ``surfels`` is not a :class:`Surfels`, or ``path`` not a str or path.
     ValueError
-        Another suffix.
+        Another suffix, or an array of ``surfels`` edited in place so that it fails the
+        :class:`Surfels` checks (the file could not be read back).
     OSError
-        ``path`` is a folder or cannot be written.
+        ``path`` is a folder or cannot be written (the error names ``path``).
 
     Examples
     --------
@@ -92,7 +93,7 @@ def write_surfels(path: str | os.PathLike[str], surfels: Surfels) -> Path:
     if not path.parent.is_dir():  # mkstemp's error would name its temporary file
         raise FileNotFoundError(2, "no such folder", str(path.parent))
     # The arrays are writeable: one edited in place (a radius of 5, a NaN) would make a file
-    # read_surfels refuses. The checks cost a copy's time.
+    # read_surfels refuses. The checks cost about a copy's time.
     surfels = dataclasses.replace(surfels)
     # In the target folder (os.replace is atomic only within one file system), under a short
     # name (a long but legal path plus a prefix could exceed the name limit).
@@ -101,9 +102,9 @@ def write_surfels(path: str | os.PathLike[str], surfels: Surfels) -> Path:
     except OSError as exc:
         raise _naming(exc, path) from None
     try:
-        # mkstemp's 0600 would hide the file from other users: the mode open() would give.
-        os.fchmod(fd, _mode_of(path))
         with os.fdopen(fd, "wb") as f:
+            # mkstemp's 0600 would hide the file from other users: the mode open() would give.
+            os.fchmod(f.fileno(), _mode_of(path))
             if suffix == ".npz":
                 _write_npz(f, surfels)
             else:

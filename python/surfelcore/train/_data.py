@@ -170,18 +170,22 @@ class TrainingPairs:
         return self.scans(index) if self.config.raw_scans else self.surfels(index, num_threads)
 
     def scans(self, index: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
-        """Raw scans (N, 4) float32 of pair ``index``, its pose and voxel size (``raw_scans``)."""
+        """Raw scans (N, 4) float32 of pair ``index``, its pose and voxel size (``raw_scans``).
+
+        The cache keeps whether the pair is indoors, not its voxel: the voxel follows this
+        config's ``voxel_size`` and ``indoor_voxel_ratio`` (the scans do not depend on them)."""
         path = self._cache_file(index)
         with self._build_lock:
             if not path.is_file():
                 pair = self._pairs[index]
                 path.parent.mkdir(parents=True, exist_ok=True)
                 tmp = path.with_suffix(f".{os.getpid()}.tmp.npz")
-                voxel = self.voxel_size(pair.meta)
-                np.savez(tmp, source=pair.source, target=pair.target, T=pair.T, voxel=voxel)
-                tmp.replace(path)
+                indoor = bool(pair.meta.get("indoor", False))
+                np.savez(tmp, source=pair.source, target=pair.target, T=pair.T, indoor=indoor)
+                tmp.replace(path)  # atomic, as the surfel cache
         z = np.load(path)
-        return z["source"], z["target"], z["T"], float(z["voxel"])
+        voxel = self.voxel_size({"indoor": bool(z["indoor"])})
+        return z["source"], z["target"], z["T"], voxel
 
     def surfels(
         self, index: int, num_threads: int | None = None
