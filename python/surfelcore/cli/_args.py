@@ -127,6 +127,31 @@ flag = Check(bool)
 names = Check(list)
 
 
+# Below a millimetre the voxel keys of a LiDAR scan's coordinates overflow and every point is
+# dropped ("no valid point" would then blame the scan): say what is wrong instead.
+voxel_size = Check(
+    float, lambda x: 1e-3 <= x <= 1e3, "lie in [0.001, 1000] m (a positive finite voxel edge)"
+)
+
+
+def add_voxel_size(parser: argparse.ArgumentParser) -> None:
+    """``--voxel-size`` (default None: ``SURFEL_DEFAULTS.voxel_size``), as every command that
+    makes surfels takes it."""
+    parser.add_argument(
+        "--voxel-size",
+        type=voxel_size,
+        default=None,
+        help="voxel edge in metres (default: surfelcore.config.SURFEL_DEFAULTS.voxel_size)",
+    )
+
+
+def add_num_threads(parser: argparse.ArgumentParser) -> None:
+    """``--num-threads`` (default None: every core)."""
+    parser.add_argument(
+        "--num-threads", type=threads_int, default=None, help="OpenMP threads (default: all)"
+    )
+
+
 def check_settings(
     data: Mapping[str, Any], checks: Mapping[str, Check | None], source: str
 ) -> dict[str, Any]:

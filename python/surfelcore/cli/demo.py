@@ -10,16 +10,10 @@ from pathlib import Path
 
 import numpy as np
 
-from ._args import Check, CliError, finite_float, threads_int
+from ._args import CliError, add_num_threads, add_voxel_size, finite_float
 
 # Formats every matplotlib backend writes without extra packages.
 FIGURE_SUFFIXES = (".png", ".pdf", ".svg", ".jpg", ".jpeg")
-
-# Below a millimetre the voxel keys of a LiDAR scan's coordinates overflow and every point is
-# dropped ("no valid point" would then blame the scan): say what is wrong instead.
-voxel_size = Check(
-    float, lambda x: 1e-3 <= x <= 1e3, "lie in [0.001, 1000] m (a positive finite voxel edge)"
-)
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -43,15 +37,8 @@ def register(sub: argparse._SubParsersAction) -> None:
         default=30.0,
         help="extra rotation of the source about a tilted axis in the registration demo",
     )
-    p.add_argument(
-        "--voxel-size",
-        type=voxel_size,
-        default=None,
-        help="voxel edge in metres (default: surfelcore.config.SURFEL_DEFAULTS.voxel_size)",
-    )
-    p.add_argument(
-        "--num-threads", type=threads_int, default=None, help="OpenMP threads (default: all)"
-    )
+    add_voxel_size(p)
+    add_num_threads(p)
     p.set_defaults(func=run)
 
 

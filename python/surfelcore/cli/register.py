@@ -17,7 +17,7 @@ from pathlib import Path
 from typing import Any
 
 from .._settings_file import read_table
-from ._args import CliError, threads_int
+from ._args import CliError, add_num_threads
 from .surfels import check_output, check_scan
 
 _log = logging.getLogger(__name__)
@@ -73,9 +73,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         metavar="SX,SY,SZ,TX,TY,TZ",
         help="where each scan's sensor was in its own frame (scans in a map frame)",
     )
-    p.add_argument(
-        "--num-threads", type=threads_int, default=None, help="OpenMP threads (default: all)"
-    )
+    add_num_threads(p)
     p.set_defaults(func=run)
 
 

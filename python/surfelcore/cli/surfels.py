@@ -8,8 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ._args import CliError, positive_int, threads_int
-from .demo import voxel_size
+from ._args import CliError, add_num_threads, add_voxel_size, positive_int
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -22,12 +21,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("scan", type=Path, help="a .bin/.npy/.pcd/.ply scan")
     p.add_argument("--output", "-o", type=Path, required=True, help="a .npz or .ply file to write")
-    p.add_argument(
-        "--voxel-size",
-        type=voxel_size,
-        default=None,
-        help="voxel edge in metres (default: surfelcore.config.SURFEL_DEFAULTS.voxel_size)",
-    )
+    add_voxel_size(p)
     p.add_argument(
         "--k", type=positive_int, default=None, help="neighbours of the PCA normal (default: 16)"
     )
@@ -45,9 +39,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         "(make_surfels' default) or turned onto the scan's own spin axis (what register uses; "
         "the same radii for a scan in its sensor frame)",
     )
-    p.add_argument(
-        "--num-threads", type=threads_int, default=None, help="OpenMP threads (default: all)"
-    )
+    add_num_threads(p)
     p.set_defaults(func=run)
 
 
