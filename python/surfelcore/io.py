@@ -18,6 +18,8 @@ from pathlib import Path
 
 import numpy as np
 
+from .surfels._validation import as_path
+
 # A real header is a few hundred bytes; long comment blocks make it longer, but not megabytes.
 # The bound keeps a header-less binary file from being scanned to its end.
 _MAX_HEADER_BYTES = 1 << 20
@@ -169,9 +171,7 @@ def _check_for_pcl(path: str, kind: str) -> None:
 def _regular_file(path: object, what: str = "a point cloud file") -> Path:
     """``path`` as a Path to an existing regular file (``what`` it should be, for the
     messages), or the error naming ``path``."""
-    if not isinstance(path, (str, os.PathLike)):
-        raise TypeError(f"path must be a str or os.PathLike, got {type(path).__name__}")
-    p = Path(path)
+    p = as_path(path, "path")
     try:
         is_dir, exists, is_file = p.is_dir(), p.exists(), p.is_file()
     except OSError as exc:  # a name too long for the file system (ENAMETOOLONG)

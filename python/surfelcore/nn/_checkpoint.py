@@ -23,7 +23,7 @@ from importlib import resources
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from ..surfels._validation import boolean
+from ..surfels._validation import as_path, boolean
 
 if TYPE_CHECKING:
     from ._model import SurfelRegNet
@@ -63,12 +63,6 @@ def _sha256(path: Path) -> str:
         for chunk in iter(lambda: f.read(1 << 20), b""):
             digest.update(chunk)
     return digest.hexdigest()
-
-
-def _as_path(value: object, name: str) -> Path:
-    if not isinstance(value, (str, os.PathLike)):
-        raise TypeError(f"{name} must be a str or os.PathLike, got {type(value).__name__}")
-    return Path(value)
 
 
 def _weights_path(path: Path) -> Path:
@@ -125,7 +119,7 @@ def save_model(
         metadata = json.loads(json.dumps(metadata, allow_nan=False))
     except (TypeError, ValueError) as exc:
         raise TypeError(f"metadata must be JSON-serialisable: {exc}") from None
-    path = _weights_path(_as_path(path, "path"))
+    path = _weights_path(as_path(path, "path"))
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
     except OSError as exc:  # a parent that is a file said FileExistsError with no context
@@ -339,7 +333,7 @@ def load_model(
     if path is not None:
         if version is not None:
             raise ValueError("pass path or version, not both")
-        return _load_file(_as_path(path, "path"), map_location, verify)
+        return _load_file(as_path(path, "path"), map_location, verify)
     from .. import __version__
 
     name = bundled_weights_name(version)

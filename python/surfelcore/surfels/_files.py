@@ -20,6 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from ._surfels import Surfels
+from ._validation import as_path
 
 __all__ = ["SURFEL_SUFFIXES", "read_surfels", "write_surfels"]
 
@@ -86,7 +87,7 @@ def write_surfels(path: str | os.PathLike[str], surfels: Surfels) -> Path:
     """
     if not isinstance(surfels, Surfels):
         raise TypeError(f"surfels must be a surfelcore.Surfels, got {type(surfels).__name__}")
-    path = _as_path(path)
+    path = as_path(path, "path")
     if path.is_dir():
         raise IsADirectoryError(21, "a folder, not a surfel file", str(path))
     suffix = _suffix(path, "write_surfels")
@@ -119,12 +120,6 @@ def write_surfels(path: str | os.PathLike[str], surfels: Surfels) -> Path:
         Path(tmp).unlink(missing_ok=True)
         raise
     return path
-
-
-def _as_path(path: object) -> Path:
-    if not isinstance(path, str | os.PathLike) or isinstance(os.fspath(path), bytes):
-        raise TypeError(f"path must be a str or os.PathLike, got {type(path).__name__}")
-    return Path(os.fspath(path))
 
 
 def _naming(exc: OSError, path: Path) -> OSError:
@@ -202,7 +197,7 @@ def read_surfels(path: str | os.PathLike[str]) -> Surfels:
         Another suffix, or not a surfel file of that format (another program's arrays or PLY
         properties, a truncated body); the message names the file.
     """
-    path = _as_path(path)
+    path = as_path(path, "path")
     if path.is_dir():
         raise IsADirectoryError(21, "a folder, not a surfel file", str(path))
     suffix = _suffix(path, "read_surfels")

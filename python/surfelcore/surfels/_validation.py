@@ -9,6 +9,7 @@ from __future__ import annotations
 import math
 import numbers
 import os
+from pathlib import Path
 
 import numpy as np
 
@@ -181,6 +182,14 @@ def number_in(
             )
         raise ValueError(f"{name} must be a finite number {where}, got {value!r}")
     return out
+
+
+def as_path(value: object, name: str) -> Path:
+    """``value`` as a Path, or ``TypeError`` naming ``name`` (bytes paths too: pathlib's own
+    error for them names nothing)."""
+    if not isinstance(value, str | os.PathLike) or isinstance(os.fspath(value), bytes):
+        raise TypeError(f"{name} must be a str or os.PathLike, got {type(value).__name__}")
+    return Path(os.fspath(value))
 
 
 def boolean(value: object, name: str) -> bool:
