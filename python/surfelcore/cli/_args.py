@@ -11,6 +11,7 @@ from __future__ import annotations
 import argparse
 import math
 from collections.abc import Callable, Mapping
+from pathlib import Path
 from typing import Any
 
 
@@ -150,6 +151,26 @@ def add_num_threads(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--num-threads", type=threads_int, default=None, help="OpenMP threads (default: all)"
     )
+
+
+def check_scan(option: str, path: Path) -> None:
+    """Refuse a folder or a missing scan before any work, naming the argument."""
+    if path.is_dir():
+        raise CliError(f"{option} {path} is a folder, not a scan file")
+    if not path.exists():
+        raise CliError(f"{option} {path}: no such file")
+
+
+def check_output(option: str, path: Path, suffixes: tuple[str, ...]) -> None:
+    """Refuse an output that cannot be written before any work, naming the option."""
+    if path.is_dir():
+        raise CliError(f"{option} {path} is a folder; give a file name such as {path / 'x'}")
+    if path.suffix.lower() not in suffixes:
+        raise CliError(
+            f"{option} {path}: the format comes from the suffix, one of " + ", ".join(suffixes)
+        )
+    if not path.parent.is_dir():
+        raise CliError(f"{option} {path}: no folder {path.parent}")
 
 
 def check_settings(

@@ -10,7 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ._args import CliError, add_num_threads, add_voxel_size, finite_float
+from ._args import CliError, add_num_threads, add_voxel_size, check_scan, finite_float
 
 # Formats every matplotlib backend writes without extra packages.
 FIGURE_SUFFIXES = (".png", ".pdf", ".svg", ".jpg", ".jpeg")
@@ -45,10 +45,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 def _check_paths(args: argparse.Namespace) -> None:
     """Refuse bad paths before minutes of work, naming the option."""
     if args.input is not None:
-        if args.input.is_dir():
-            raise CliError(f"--input {args.input} is a folder, not a scan file")
-        if not args.input.exists():
-            raise CliError(f"--input {args.input}: no such file")
+        check_scan("--input", args.input)
     figures = [("--output", args.output)]
     if not args.no_register:
         figures.append(("--registration-output", args.registration_output))

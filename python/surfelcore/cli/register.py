@@ -17,8 +17,7 @@ from pathlib import Path
 from typing import Any
 
 from .._settings_file import read_table
-from ._args import CliError, add_num_threads
-from .surfels import check_output, check_scan
+from ._args import CliError, add_num_threads, check_output, check_scan
 
 _log = logging.getLogger(__name__)
 

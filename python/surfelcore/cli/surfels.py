@@ -8,7 +8,14 @@ from pathlib import Path
 
 import numpy as np
 
-from ._args import CliError, add_num_threads, add_voxel_size, positive_int
+from ._args import (
+    CliError,
+    add_num_threads,
+    add_voxel_size,
+    check_output,
+    check_scan,
+    positive_int,
+)
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -41,26 +48,6 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     add_num_threads(p)
     p.set_defaults(func=run)
-
-
-def check_scan(option: str, path: Path) -> None:
-    """Refuse a folder or a missing scan before any work, naming the argument."""
-    if path.is_dir():
-        raise CliError(f"{option} {path} is a folder, not a scan file")
-    if not path.exists():
-        raise CliError(f"{option} {path}: no such file")
-
-
-def check_output(option: str, path: Path, suffixes: tuple[str, ...]) -> None:
-    """Refuse an output that cannot be written before any work, naming the option."""
-    if path.is_dir():
-        raise CliError(f"{option} {path} is a folder; give a file name such as {path / 'x'}")
-    if path.suffix.lower() not in suffixes:
-        raise CliError(
-            f"{option} {path}: the format comes from the suffix, one of " + ", ".join(suffixes)
-        )
-    if not path.parent.is_dir():
-        raise CliError(f"{option} {path}: no folder {path.parent}")
 
 
 def run(args: argparse.Namespace) -> int:
