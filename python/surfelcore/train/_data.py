@@ -46,6 +46,16 @@ def _pair_source(config: TrainConfig, split: str):  # noqa: ANN202 (a Sequence[P
     return SimKittiPairs(split, num_scenes=scenes, pairs_per_scene=PAIRS_PER_SCENE, sensor=sensor)
 
 
+def _save_atomic(path: Path, **arrays: object) -> None:
+    """``np.savez`` through a per-process temporary name, renamed into place: a killed run
+    never leaves half a cache file, and a prefill worker and a lazy run may build the same pair
+    at once."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(f".{os.getpid()}.tmp.npz")
+    np.savez(tmp, **arrays)
+    tmp.replace(path)
+
+
 def cache_root(config: TrainConfig, out_dir: str | Path) -> Path:
     """Where a run keeps its surfel cache: ``config.cache_dir``, else ``out_dir/cache``."""
     return Path(config.cache_dir) if config.cache_dir else Path(out_dir) / "cache"
@@ -175,14 +185,13 @@ class TrainingPairs:
         The cache keeps whether the pair is indoors, not its voxel: the voxel follows this
         config's ``voxel_size`` and ``indoor_voxel_ratio`` (the scans do not depend on them)."""
         path = self._cache_file(index)
-        with self._build_lock:
-            if not path.is_file():
-                pair = self._pairs[index]
-                path.parent.mkdir(parents=True, exist_ok=True)
-                tmp = path.with_suffix(f".{os.getpid()}.tmp.npz")
-                indoor = bool(pair.meta.get("indoor", False))
-                np.savez(tmp, source=pair.source, target=pair.target, T=pair.T, indoor=indoor)
-                tmp.replace(path)  # atomic, as the surfel cache
+        if not path.is_file():
+            with self._build_lock:  # as surfels(): one build at a time in a process
+                if not path.is_file():
+                    pair = self._pairs[index]
+                    indoor = bool(pair.meta.get("indoor", False))
+                    _save_atomic(path, source=pair.source, target=pair.target, T=pair.T,
+                                 indoor=indoor)  # fmt: skip
         z = np.load(path)
         voxel = self.voxel_size({"indoor": bool(z["indoor"])})
         return z["source"], z["target"], z["T"], voxel
@@ -219,11 +228,8 @@ class TrainingPairs:
         voxel = self.voxel_size(pair.meta)
         src = make_surfels(pair.source, voxel_size=voxel, num_threads=num_threads)
         tgt = make_surfels(pair.target, voxel_size=voxel, num_threads=num_threads)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        # Per process: a prefill worker and a lazy run may build the same pair at once.
-        tmp = path.with_suffix(f".{os.getpid()}.tmp.npz")
-        np.savez(
-            tmp,
+        _save_atomic(
+            path,
             src_positions=src.positions,
             src_normals=src.normals,
             src_radii=src.radii,
@@ -232,7 +238,6 @@ class TrainingPairs:
             tgt_radii=tgt.radii,
             T=pair.T,
         )
-        tmp.replace(path)  # atomic: a killed run never leaves half a cache file
         return src, tgt, pair.T
 
     def augmented(
@@ -248,9 +253,7 @@ class TrainingPairs:
         src, tgt, T = self.surfels(index)
         if augment:
             src, tgt = self._degrade(src, rng), self._degrade(tgt, rng)
-        shift = rng.uniform(-1, 1, 3) * c.max_translation
-        A = _pose(random_rotation(rng, c.max_rotation_deg), shift)
-        B = _pose(random_rotation(rng, 180.0), np.zeros(3)) if c.rotate_target else np.eye(4)
+        A, B = self._draw_poses(rng)
         src, tgt = src.transform(A), tgt.transform(B)
         T = B @ T @ np.linalg.inv(A)
         return self._sampled(src, tgt, T, rng, num_points)
@@ -261,11 +264,8 @@ class TrainingPairs:
         """``raw_scans``: the scans moved first, then made into surfels as register makes them."""
         from .. import make_surfels
 
-        c = self.config
         source, target, T, voxel = self.scans(index)
-        shift = rng.uniform(-1, 1, 3) * c.max_translation
-        A = _pose(random_rotation(rng, c.max_rotation_deg), shift)
-        B = _pose(random_rotation(rng, 180.0), np.zeros(3)) if c.rotate_target else np.eye(4)
+        A, B = self._draw_poses(rng)
         clouds = []
         for scan, pose in ((source, A), (target, B)):
             moved = scan.copy()
@@ -273,6 +273,14 @@ class TrainingPairs:
             s = make_surfels(moved, voxel_size=voxel, cameras="scan", num_threads=1)
             clouds.append(self._degrade(s, rng) if augment else s)
         return self._sampled(*clouds, B @ T @ np.linalg.inv(A), rng, num_points)
+
+    def _draw_poses(self, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+        """The augmentation's source pose A (rotation, translation) and target rotation B."""
+        c = self.config
+        shift = rng.uniform(-1, 1, 3) * c.max_translation
+        A = _pose(random_rotation(rng, c.max_rotation_deg), shift)
+        B = _pose(random_rotation(rng, 180.0), np.zeros(3)) if c.rotate_target else np.eye(4)
+        return A, B
 
     @staticmethod
     def _sampled(
