@@ -529,6 +529,7 @@ def test_raw_scans_make_each_steps_surfels_from_the_moved_scans(tmp_path):
     surfels as register does (scan ring, sensor at the moved frame's origin), and the pose maps
     the source surfels onto the target's."""
     from surfelcore import knn_search, make_surfels
+    from surfelcore.geometry import transform_points
     from surfelcore.train._data import TrainingPairs
 
     config = TrainConfig(**{**MIXED, "raw_scans": True})
@@ -550,9 +551,7 @@ def test_raw_scans_make_each_steps_surfels_from_the_moved_scans(tmp_path):
     shift = rng.uniform(-1, 1, 3) * config.max_translation
     A = np.eye(4)
     A[:3, :3], A[:3, 3] = random_rotation(rng, config.max_rotation_deg), shift
-    moved = source.copy()
-    moved[:, :3] = source[:, :3] @ A[:3, :3].T.astype(np.float32) + A[:3, 3]
-    full = make_surfels(moved, voxel_size=voxel, cameras="scan")
+    full = make_surfels(transform_points(A, source), voxel_size=voxel, cameras="scan")
     target_surfels = make_surfels(target, voxel_size=voxel)
 
     def overlap(surfels, pose):  # share of source surfels with a target surfel near them

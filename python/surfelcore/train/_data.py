@@ -263,13 +263,13 @@ class TrainingPairs:
     ) -> tuple[Surfels, Surfels, np.ndarray]:
         """``raw_scans``: the scans moved first, then made into surfels as register makes them."""
         from .. import make_surfels
+        from ..geometry import transform_points
 
         source, target, T, voxel = self.scans(index)
         A, B = self._draw_poses(rng)
         clouds = []
         for scan, pose in ((source, A), (target, B)):
-            moved = scan.copy()
-            moved[:, :3] = scan[:, :3] @ pose[:3, :3].T.astype(np.float32) + pose[:3, 3]
+            moved = transform_points(pose, scan)  # as perturb_pair moves a test's raw source
             s = make_surfels(moved, voxel_size=voxel, cameras="scan", num_threads=1)
             clouds.append(self._degrade(s, rng) if augment else s)
         return self._sampled(*clouds, B @ T @ np.linalg.inv(A), rng, num_points)
