@@ -93,7 +93,7 @@ def test_register_takes_surfel_files_settings_and_the_network_alone(tmp_path, ca
 @pytest.mark.parametrize(
     "extra, message",
     [
-        (["--set", "bogus=1"], "'bogus' is not a RegisterConfig field"),
+        (["--set", "bogus=1"], "--set: unknown key 'bogus'; known keys: search, "),
         (["--set", "search=nevr"], "--set: RegisterConfig.search must be one of"),
         (["--set", "top_k=3\ny=4"], "--set: a VALUE is one line"),
         (["--weights", __file__], "is not a readable surfelcore checkpoint (torch.load with"),

@@ -17,7 +17,7 @@ from pathlib import Path
 from typing import Any
 
 from .._settings_file import read_table
-from ._args import CliError, add_num_threads, check_output, check_scan
+from ._args import CliError, add_num_threads, check_output, check_scan, check_settings
 
 _log = logging.getLogger(__name__)
 
@@ -103,34 +103,30 @@ def _toml_value(text: str) -> Any:
     return table["v"]
 
 
-def register_config(table: dict[str, Any], source: str) -> Any:
-    """A ``RegisterConfig`` from ``{field: value}``; an unknown field is an error naming it."""
+def _config(args: argparse.Namespace) -> Any:
+    """``RegisterConfig`` from ``--config`` then ``--set``; keys are checked as every settings
+    table of the CLI is (``check_settings``: ``-`` read as ``_``, an unknown key listed)."""
     from surfelcore.config import RegisterConfig
 
-    known = [f.name for f in dataclasses.fields(RegisterConfig)]
-    for name in table:
-        if name not in known:
-            raise CliError(
-                f"{source}: {name!r} is not a RegisterConfig field; fields: {', '.join(known)}"
-            )
-    try:
-        return RegisterConfig(**table)  # which checks every value and names the field
-    except (TypeError, ValueError) as exc:
-        raise CliError(f"{source}: {exc}") from None
-
-
-def _config(args: argparse.Namespace) -> Any:
+    # None: every value is taken as is and checked by RegisterConfig, which names the field.
+    fields = dict.fromkeys(f.name for f in dataclasses.fields(RegisterConfig))
     table: dict[str, Any] = {}
     if args.config is not None:
-        table.update((str(k).replace("-", "_"), v) for k, v in read_table(args.config).items())
-    source = str(args.config) if args.config is not None else "--set"
+        table.update(check_settings(read_table(args.config), fields, str(args.config)))
+    sets: dict[str, Any] = {}
     for entry in args.set:
         name, sep, value = entry.partition("=")
         if not sep or not name.strip() or not value.strip():
             raise CliError(f"--set wants NAME=VALUE, got {entry!r}")
-        table[name.strip().replace("-", "_")] = _toml_value(value.strip())
-        source = "--set" if args.config is None else f"{args.config} / --set"
-    return register_config(table, source)
+        sets[name.strip()] = _toml_value(value.strip())
+    table.update(check_settings(sets, fields, "--set"))
+    source = " / ".join(
+        where for where, given in ((str(args.config), args.config), ("--set", args.set)) if given
+    )
+    try:
+        return RegisterConfig(**table)  # which checks every value and names the field
+    except (TypeError, ValueError) as exc:
+        raise CliError(f"{source}: {exc}") from None
 
 
 def _load(option: str, path: Path) -> Any:
