@@ -89,6 +89,28 @@ def test_register_takes_surfel_files_settings_and_the_network_alone(tmp_path, ca
     assert np.array_equal(np.loadtxt(capsys.readouterr().out.splitlines()), want.transformation)
 
 
+def _write_scan_ply(path, scan):
+    """A scanner's binary .ply: x, y, z, intensity (no surfel properties)."""
+    header = f"ply\nformat binary_little_endian 1.0\nelement vertex {len(scan)}\n"
+    header += "".join(f"property float {n}\n" for n in ("x", "y", "z", "intensity"))
+    path.write_bytes((header + "end_header\n").encode() + scan.astype("<f4").tobytes())
+
+
+@needs_hdl32
+def test_register_reads_a_surfel_ply_as_surfels_and_a_scan_ply_as_points(tmp_path, capsys):
+    src, tgt = tmp_path / "src.ply", tmp_path / "tgt.ply"
+    assert main(["-q", "surfels", str(SOURCE), "-o", str(src), "--cameras", "scan"]) == 0
+    _write_scan_ply(tgt, _scan(TARGET))
+    capsys.readouterr()
+    assert main(["-q", "register", str(src), str(tgt), "--network-only"]) == 0
+    got = np.loadtxt(capsys.readouterr().out.splitlines())
+    want = surfelcore.register(surfelcore.read_surfels(src), _scan(TARGET), refine=False)
+    assert np.array_equal(got, want.transformation)
+    # read as a scan, the surfel file's centres would have been voxelised into other surfels
+    as_scan = surfelcore.register(surfelcore.read_points(src)[0], _scan(TARGET), refine=False)
+    assert not np.array_equal(got, as_scan.transformation)
+
+
 @needs_hdl32
 @pytest.mark.parametrize(
     "extra, message",

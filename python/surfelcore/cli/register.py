@@ -30,11 +30,11 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="register two scans (or surfel files) and print the 4x4 pose",
         description="Register SOURCE onto TARGET with surfelcore.register (the bundled network, "
         "then the surfel refinement) and print T (p_target = T @ p_source) as a 4x4 text "
-        "matrix. Each input is a .bin/.npy/.pcd/.ply scan or a .npz written by `surfelcore "
-        "surfels`. RegisterConfig fields: --set, then --config, then the defaults.",
+        "matrix. Each input is a .bin/.npy/.pcd/.ply scan or a .npz/.ply written by "
+        "`surfelcore surfels`. RegisterConfig fields: --set, then --config, then the defaults.",
     )
     p.add_argument(
-        "source", type=Path, help="the scan to move: .bin/.npy/.pcd/.ply, or .npz surfels"
+        "source", type=Path, help="the scan to move: .bin/.npy/.pcd/.ply, or .npz/.ply surfels"
     )
     p.add_argument("target", type=Path, help="the scan it is moved onto (same formats)")
     p.add_argument("--output", "-o", type=Path, help="also write the pose to this .txt file")
@@ -130,13 +130,15 @@ def _config(args: argparse.Namespace) -> Any:
 
 
 def _load(option: str, path: Path) -> Any:
-    """Surfels from a ``.npz`` surfel file, else raw points with intensity as a 4th column."""
+    """Surfels from a surfel file (``.npz``, or a ``.ply`` with surfel properties, as
+    ``surfelcore surfels`` writes them), else raw points with intensity as a 4th column."""
     import numpy as np
 
     from surfelcore import read_points, read_surfels
+    from surfelcore.surfels._files import is_surfel_file
 
     check_scan(option, path)
-    if path.suffix.lower() == ".npz":
+    if is_surfel_file(path):  # a surfel .ply read as a scan would get new surfels, new radii
         return read_surfels(path)
     points, intensity = read_points(path)
     if intensity is None:

@@ -22,7 +22,7 @@ import numpy as np
 from ._surfels import Surfels
 from ._validation import as_path
 
-__all__ = ["SURFEL_SUFFIXES", "read_surfels", "write_surfels"]
+__all__ = ["SURFEL_SUFFIXES", "is_surfel_file", "read_surfels", "write_surfels"]
 
 SURFEL_SUFFIXES = (".npz", ".ply")
 
@@ -206,6 +206,28 @@ def read_surfels(path: str | os.PathLike[str]) -> Surfels:
     if not path.is_file():  # a FIFO would block for ever
         raise ValueError(f"{path}: not a regular file")
     return _read_npz(path) if suffix == ".npz" else _read_ply(path)
+
+
+def is_surfel_file(path: Path) -> bool:
+    """Whether ``path`` is meant as a surfel file rather than a scan: every ``.npz`` (a scan is
+    never one), and a ``.ply`` whose header declares the ``radius`` and ``valid`` vertex
+    properties that :func:`write_surfels` writes (a scanner's ``.ply`` has neither). Whether
+    the file is a *well-formed* surfel file is :func:`read_surfels`' to say."""
+    suffix = path.suffix.lower()
+    if suffix != ".ply":
+        return suffix == ".npz"
+    try:
+        with path.open("rb") as f:
+            head = f.read(_MAX_PLY_HEADER)
+    except OSError:  # unreadable: the reader the caller picks names the path and the cause
+        return False
+    end = head.find(b"end_header")
+    properties = {
+        line.split()[-1]  # "property float radius", "property list uchar int vertex_indices"
+        for line in head[: max(end, 0)].splitlines()
+        if line.startswith(b"property ")
+    }
+    return {b"radius", b"valid"} <= properties
 
 
 def _read_npz(path: Path) -> Surfels:
