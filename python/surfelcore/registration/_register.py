@@ -18,7 +18,7 @@ from .._fork import in_forked_child
 from ..config import REGISTER_DEFAULTS, RegisterConfig
 from ..surfels._make import as_surfels
 from ..surfels._surfels import Surfels
-from ..surfels._validation import boolean, integer, vector3
+from ..surfels._validation import boolean, integer, open3d_points, vector3
 from ..surfels._validation import num_threads as _validated_threads
 
 if TYPE_CHECKING:
@@ -541,9 +541,11 @@ def register(
 
     Parameters
     ----------
-    source, target : Surfels or (N, 3)/(N, 4) array_like
-        Raw points (metres, optional intensity column) go through :func:`make_surfels` with
-        its defaults (pass float64 for coordinates of thousands of metres).
+    source, target : Surfels, (N, 3)/(N, 4) array_like or Open3D PointCloud
+        Raw points (metres, optional intensity column; an ``open3d.geometry.PointCloud`` or
+        ``open3d.t.geometry.PointCloud`` as :func:`make_surfels` reads it) go through
+        :func:`make_surfels` with its defaults (pass float64 for coordinates of thousands of
+        metres).
     model : surfelcore.nn.SurfelRegNet, optional
         Default: the bundled weights (:func:`surfelcore.load_model`), loaded on the first call
         and kept for the process's later calls.
@@ -612,6 +614,8 @@ def register(
         torch.set_num_threads(1)
     net = _resolve_model(model)
     timings: dict[str, float] = {}
+    # Once here, for the frame checks below as for make_surfels.
+    source, target = open3d_points(source), open3d_points(target)
     # Each scan moves to its sensor's frame when the caller says where the sensors are; else,
     # far from the origin, both to one local frame before make_surfels, whose float32 surfels
     # would lose centimetres there, and whose sensor (like the correlation's box) sits at the

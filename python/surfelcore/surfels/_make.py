@@ -126,9 +126,11 @@ def make_surfels(
 
     Parameters
     ----------
-    points : (N, 3) or (N, 4) array_like, float32 or float64
+    points : (N, 3) or (N, 4) array_like, float32 or float64, or an Open3D PointCloud
         x, y, z in metres (any strides); a fourth column is the intensity. Rows with NaN/Inf and
-        exact (0, 0, 0) no-return placeholders are ignored.
+        exact (0, 0, 0) no-return placeholders are ignored. An ``open3d.geometry.PointCloud``
+        gives its points; an ``open3d.t.geometry.PointCloud`` its positions and, when it has
+        one, its ``intensity`` (normals and colours are not read).
     intensity : (N,) array_like, optional
         Per-point intensity; overrides a fourth column. ``None`` and no fourth column: gamma = 1.
         Rows with NaN/Inf intensity are ignored; finite values beyond float32's range

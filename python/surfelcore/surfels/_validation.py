@@ -24,7 +24,36 @@ INT_MAX = 2**31 - 1
 SEED_MAX = 2**64 - 1
 
 
+def open3d_points(value: object) -> object:
+    """An Open3D point cloud as the array of points surfelcore takes; any other value as it is.
+
+    ``open3d.geometry.PointCloud``: its ``points``, (N, 3) float64. The tensor API's
+    ``open3d.t.geometry.PointCloud``: its ``positions``, with its ``intensity`` as a fourth
+    column when it has one. Normals and colours are not read (surfelcore fits its own normals).
+    Without this, NumPy saw an object array ("got dtype object") or a 0-d array.
+    """
+    kind = type(value)
+    if kind.__name__ != "PointCloud" or not kind.__module__.startswith("open3d"):
+        return value
+    if not hasattr(value, "point"):  # the legacy API
+        return np.asarray(value.points)
+    attributes = value.point
+    if "positions" not in attributes:
+        raise ValueError("points: the open3d.t.geometry.PointCloud has no positions")
+    xyz = attributes["positions"].cpu().numpy()
+    if "intensity" not in attributes:
+        return xyz
+    intensity = attributes["intensity"].cpu().numpy()
+    if intensity.size != len(xyz):
+        raise ValueError(
+            f"intensity: the open3d.t.geometry.PointCloud holds {intensity.size} intensity "
+            f"values for {len(xyz)} positions; one per point is needed"
+        )
+    return np.column_stack([xyz, intensity.reshape(len(xyz))])
+
+
 def _as_numeric_array(value: object, name: str) -> np.ndarray:
+    value = open3d_points(value)
     try:
         arr = np.asarray(value)
     except Exception as exc:  # ragged lists and the like
