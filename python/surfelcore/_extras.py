@@ -17,6 +17,7 @@ _EXTRA_OF = {
     "embreex": "sim",
     "matplotlib": "eval",
     "tqdm": "nn",
+    "open3d": "bench",
 }
 
 

@@ -1,4 +1,4 @@
-"""Open3D point clouds as input: the same surfels and poses as their arrays."""
+"""Open3D point clouds as input (the same surfels and poses as their arrays) and as output."""
 
 from __future__ import annotations
 
@@ -73,3 +73,12 @@ def test_empty_clouds_are_named():
         ValueError, match="points: the open3d.t.geometry.PointCloud has no positions"
     ):
         surfelcore.make_surfels(o3d.t.geometry.PointCloud())
+
+
+@needs_hdl32
+def test_to_open3d_holds_positions_and_normals_in_order():
+    xyz, intensity = _scan("source")
+    s = surfelcore.make_surfels(xyz, intensity, num_threads=1)
+    cloud = s.to_open3d()
+    assert np.array_equal(np.asarray(cloud.points), s.positions.astype(np.float64))
+    assert np.array_equal(np.asarray(cloud.normals), s.normals.astype(np.float64))

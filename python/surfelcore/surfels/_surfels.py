@@ -10,6 +10,7 @@ import numpy as np
 from ._validation import _as_numeric_array, integer, narrowed, rigid_pose
 
 if TYPE_CHECKING:
+    import open3d
     import torch
 
 
@@ -246,6 +247,24 @@ class Surfels:
             self.num_input,
             self.num_skipped,
         )
+
+    def to_open3d(self) -> open3d.geometry.PointCloud:
+        """The surfels as an ``open3d.geometry.PointCloud``: positions as its points and normals as
+        its normals (float64, copies), one per surfel in order, so that ``radii[i]`` and
+        ``valid[i]`` describe point ``i``. For Open3D's viewer and registration::
+
+            open3d.visualization.draw_geometries([surfels.to_open3d()])
+        """
+        from .._extras import require
+
+        require("open3d", feature="Surfels.to_open3d")
+        import open3d
+
+        cloud = open3d.geometry.PointCloud(
+            open3d.utility.Vector3dVector(self.positions.astype(np.float64))
+        )
+        cloud.normals = open3d.utility.Vector3dVector(self.normals.astype(np.float64))
+        return cloud
 
     def to_torch(self) -> dict[str, torch.Tensor]:
         """The arrays as CPU tensors sharing memory with NumPy (no copy), except read-only ones.
