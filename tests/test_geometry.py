@@ -71,6 +71,25 @@ def test_axis_must_be_non_zero():
         g.axis_angle_matrix([0, 0, 0], 10.0)
 
 
+def test_axes_whose_norm_under_or_overflows_are_axes():
+    """(1e-200, 0, 0) and (1e200, 1e200, 0) were refused as "non-zero" axes: their norms
+    underflow to 0 and overflow to inf."""
+    np.testing.assert_allclose(
+        g.axis_angle_matrix([1e-200, 0, 0], 90.0), g.axis_angle_matrix([1, 0, 0], 90.0)
+    )
+    np.testing.assert_allclose(
+        g.axis_angle_matrix([1e200, 1e200, 0], 180.0),
+        g.axis_angle_matrix([1, 1, 0], 180.0),
+        atol=1e-15,
+    )
+
+
+def test_rotation_error_names_stacks_that_do_not_broadcast():
+    with pytest.raises(ValueError, match=r"R_est and R_gt .* shapes \(2, 3, 3\) and \(3, 3, 3\)"):
+        g.rotation_error_deg(np.stack([np.eye(3)] * 2), np.stack([np.eye(3)] * 3))
+    assert g.rotation_error_deg(np.stack([np.eye(3)] * 2), np.eye(3)).shape == (2,)
+
+
 def test_pose_helpers_refuse_what_they_would_broadcast_or_truncate():
     """pose_matrix(I, [5]) gave t = (5, 5, 5); transform_points of integer points truncated the
     moved coordinates; invert_pose of a scale returned a wrong inverse."""

@@ -69,15 +69,27 @@ def rotation_error_deg(R_est: object, R_gt: object) -> float | np.ndarray:
     Both must be rotations (:data:`ROTATION_ATOL`)."""
     Re = rotation_stack(R_est, "R_est", ROTATION_ATOL)
     Rg = rotation_stack(R_gt, "R_gt", ROTATION_ATOL)
+    try:
+        np.broadcast_shapes(Re.shape[:-2], Rg.shape[:-2])
+    except ValueError:
+        raise ValueError(
+            f"R_est and R_gt must be rotation stacks that broadcast, got shapes {Re.shape} and "
+            f"{Rg.shape}"
+        ) from None
     return _angle_deg(np.swapaxes(Re, -1, -2) @ Rg)  # a product of checked rotations is one
 
 
 def axis_angle_matrix(axis: object, angle_deg: float) -> np.ndarray:
     """(3, 3) rotation by ``angle_deg`` degrees about ``axis`` (normalised; Rodrigues)."""
     a = _as_numeric_array(axis, "axis").astype(np.float64)  # 'abc', complex, ragged: named
-    n = np.linalg.norm(a) if a.shape == (3,) else 0.0
-    if not n > 0 or not np.isfinite(n):
+    if a.shape != (3,) or not np.isfinite(a).all() or not np.any(a):
         raise ValueError(f"axis must be a finite non-zero 3-vector, got {axis!r}")
+    n = np.linalg.norm(a)
+    if not 0.0 < n < math.inf:
+        # The norm of (1e-200, 0, 0) underflows to 0 and of (1e200, 1e200, 0) overflows, and
+        # both are good axes: scaled first (only then, so that every other axis keeps its bits).
+        a = a / np.abs(a).max()
+        n = np.linalg.norm(a)
     a = a / n
     angle = _real(angle_deg, "angle_deg")  # 10**400 reads as infinity, not an OverflowError
     if not math.isfinite(angle):

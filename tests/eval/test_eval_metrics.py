@@ -65,6 +65,16 @@ def test_registration_errors_known_case():
     assert registration_errors(T_est.astype(np.float32), T_gt)[0] == pytest.approx(3.0, abs=1e-3)
 
 
+@pytest.mark.parametrize("name", ["source_points", "target_points"])
+def test_inlier_f1_refuses_non_finite_matches(name):
+    """NaN matches dropped out of both counts: 50 good and 50 NaN rows scored F1 = 1."""
+    good = np.random.default_rng(0).uniform(-10, 10, (50, 3))
+    points = {"source_points": good.copy(), "target_points": good.copy()}
+    points[name][::2] = np.nan  # every other match
+    with pytest.raises(ValueError, match=f"{name} must be finite"):
+        inlier_f1(points["source_points"], points["target_points"], np.eye(4), np.eye(4), 0.6)
+
+
 def test_inlier_f1_hand_made():
     """10 correspondences at 10 m intervals; the estimate is the reference moved 0.4 m in x.
 

@@ -174,3 +174,17 @@ def test_surfels_constructor_validates():
         surfelcore.Surfels(np.zeros((3, 3)), np.zeros((3, 3)), np.full(3, 2.0))
     with pytest.raises(ValueError, match="positions must have shape"):
         surfelcore.Surfels(np.zeros((3, 2)), np.zeros((3, 3)), np.zeros(3))
+
+
+@pytest.mark.parametrize("dtype", [np.float32, np.float64, np.int32])
+def test_masked_entries_are_missing_not_data(dtype):
+    """np.asarray dropped the mask: masked rows counted as points."""
+    rng = np.random.default_rng(0)
+    pts = (rng.uniform(0, 5, (500, 3)) * (100 if dtype == np.int32 else 1)).astype(dtype)
+    mask = np.zeros(pts.shape, bool)
+    mask[:100, 0] = True
+    voxel = 30.0 if dtype == np.int32 else 0.3
+    got = surfelcore.make_surfels(np.ma.masked_array(pts, mask=mask), voxel_size=voxel)
+    assert (got.num_input, got.num_skipped) == (500, 100)
+    want = surfelcore.make_surfels(pts[100:], voxel_size=voxel)
+    assert np.array_equal(np.sort(got.positions, axis=0), np.sort(want.positions, axis=0))

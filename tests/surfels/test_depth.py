@@ -62,3 +62,17 @@ def test_depth_scale_invalid_pixels_and_bad_input():
         surfelcore.make_surfels_from_depth(depth, np.eye(2))
     with pytest.raises(ValueError, match="intensity must have the depth image's shape"):
         surfelcore.make_surfels_from_depth(depth, K, intensity=np.ones((3, 3)))
+
+
+def test_masked_pixels_are_missing_and_too_deep_values_name_depth():
+    """np.asarray dropped a masked array's mask (every pixel was used), and depths too large
+    for the voxel grid were blamed on ``points``, which the caller never passed."""
+    depth = np.full((48, 64), 2.0)
+    mask = np.zeros(depth.shape, bool)
+    mask[:, :32] = True
+    masked = surfelcore.make_surfels_from_depth(np.ma.masked_array(depth, mask=mask), K)
+    holes = surfelcore.make_surfels_from_depth(np.where(mask, np.nan, depth), K)
+    assert masked.num_input == holes.num_input == 48 * 32
+    assert np.array_equal(masked.positions, holes.positions)
+    with pytest.raises(ValueError, match=r"^depth \(back-projected with K and depth_scale\)"):
+        surfelcore.make_surfels_from_depth(np.full((48, 64), 1e30), K)

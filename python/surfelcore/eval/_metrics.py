@@ -140,6 +140,11 @@ def inlier_f1(
         raise ValueError(
             f"source_points and target_points must both be (K, 3), got {P.shape}, {Q.shape}"
         )
+    # A NaN match is neither inlier nor not: it dropped out of both counts silently, and all-NaN
+    # matches read as the "no reference inlier" NaN.
+    for name, M in (("source_points", P), ("target_points", Q)):
+        if not np.isfinite(M).all():
+            raise ValueError(f"{name} must be finite (it holds NaN or Inf)")
     Te, Tg = rigid_pose(T_est, "T_est", RIGID_ATOL), rigid_pose(T_gt, "T_gt", RIGID_ATOL)
     gt = np.linalg.norm(P @ Tg[:3, :3].T + Tg[:3, 3] - Q, axis=1) < threshold
     pred = np.linalg.norm(P @ Te[:3, :3].T + Te[:3, 3] - Q, axis=1) < threshold

@@ -307,7 +307,6 @@ def make_surfels_from_depth(
     scale = positive_float(depth_scale, "depth_scale")
     with np.errstate(over="ignore", under="ignore"):
         z = d.astype(np.float64) * scale
-    v, u = np.mgrid[0:h, 0:w]
     keep = np.isfinite(z) & (z > 0)
     if not keep.any():
         given = np.isfinite(d) & (d > 0)
@@ -318,9 +317,10 @@ def make_surfels_from_depth(
             )
         raise ValueError("depth has no valid (finite, positive) pixel")
     zk = z[keep]
-    pts = np.column_stack(
-        [(u[keep] - Kf[0, 2]) * zk / Kf[0, 0], (v[keep] - Kf[1, 2]) * zk / Kf[1, 1], zk]
-    )
+    # The kept pixels' rows and columns, in the order z[keep] has them (a full np.mgrid took
+    # two int64 images: 6 GB for a 20000 x 20000 depth image).
+    v, u = np.nonzero(keep)
+    pts = np.column_stack([(u - Kf[0, 2]) * zk / Kf[0, 0], (v - Kf[1, 2]) * zk / Kf[1, 1], zk])
     col = None
     if intensity is not None:
         img = _as_numeric_array(intensity, "intensity")
@@ -329,16 +329,21 @@ def make_surfels_from_depth(
                 f"intensity must have the depth image's shape {d.shape}, got {img.shape}"
             )
         col = img[keep].astype(np.float64)
-    return make_surfels(
-        pts,
-        col,
-        voxel_size=voxel_size,
-        k=k,
-        min_range=min_range,
-        max_range=max_range,
-        cameras=cams,
-        **kwargs,
-    )  # type: ignore[arg-type]
+    try:
+        return make_surfels(
+            pts,
+            col,
+            voxel_size=voxel_size,
+            k=k,
+            min_range=min_range,
+            max_range=max_range,
+            cameras=cams,
+            **kwargs,
+        )  # type: ignore[arg-type]
+    except ValueError as exc:
+        if not str(exc).startswith("points"):  # the caller passed depth, not points
+            raise
+        raise ValueError(f"depth (back-projected with K and depth_scale): {exc}") from None
 
 
 def voxel_downsample(

@@ -54,6 +54,10 @@ def open3d_points(value: object) -> object:
 
 def _as_numeric_array(value: object, name: str) -> np.ndarray:
     value = open3d_points(value)
+    if isinstance(value, np.ma.MaskedArray) and value.dtype.kind in "fiu":
+        # np.asarray drops the mask, so masked entries counted as data: they are missing, NaN
+        # (a point, pixel or intensity that every reader here skips; a pose that is refused).
+        value = np.ma.filled(value.astype(np.promote_types(value.dtype, np.float32)), np.nan)
     try:
         arr = np.asarray(value)
     except Exception as exc:  # ragged lists and the like
