@@ -12,6 +12,10 @@ defaults. Selection split only: the real pairs are not read here.
     python benchmarks/val_rotated_inputs.py --pairs 112 --cameras sensor scan
     python benchmarks/val_rotated_inputs.py --cameras scan --weights v3 --weights NEW.pt
     python benchmarks/val_rotated_inputs.py --cameras scan --set final_surfels=0
+    python benchmarks/val_rotated_inputs.py --cameras scan --translation 3
+
+``--translation M`` also moves each source M metres in a seeded random direction, so that its
+sensor sits off the frame's origin (Table 3's protocol moves the raw scan so).
 
 ``--set NAME=VALUE`` (repeatable) changes a ``RegisterConfig`` field for every arm (the value
 read as the field's default type), for setting studies on this protocol.
@@ -33,6 +37,13 @@ def main() -> int:
     p.add_argument("--cameras", nargs="+", default=["sensor", "scan"])
     p.add_argument(
         "--weights", action="append", default=None, help="bundled version or file (repeat)"
+    )
+    p.add_argument(
+        "--translation",
+        type=float,
+        default=0.0,
+        help="also move each source this many metres (a seeded random direction) before its "
+        "surfels are made: its sensor then sits off the frame's origin, as in Table 3",
     )
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--threads", type=int, default=2)
@@ -71,7 +82,10 @@ def main() -> int:
         rng = np.random.default_rng([args.seed, 0x5E1, i])  # eval_network_alone's draw
         P[:3, :3] = Rotation.random(random_state=rng).as_matrix()
         source = np.array(pair.source, dtype=np.float64)
-        source[:, :3] = source[:, :3] @ P[:3, :3].T
+        if args.translation:  # its own stream: the rotations stay eval_network_alone's draws
+            direction = np.random.default_rng([args.seed, 0x7A5, i]).standard_normal(3)
+            P[:3, 3] = args.translation * direction / np.linalg.norm(direction)
+        source[:, :3] = source[:, :3] @ P[:3, :3].T + P[:3, 3]
         truth = pair.T @ np.linalg.inv(P)
         row: dict = {"pair": i, "sensor": pair.meta.get("sensor"), "scene": pair.meta.get("scene")}
         for w, ring in arms:
@@ -89,7 +103,11 @@ def main() -> int:
                 row[f"{label(w, ring)}/{what}"] = [re, te, seconds]
         rows.append(row)
         print(json.dumps(row), flush=True)
-    print(f"\nsim val, {args.pairs} pairs, sources rotated before their surfels (seed {args.seed})")
+    moved = f", moved {args.translation:g} m" if args.translation else ""
+    print(
+        f"\nsim val, {args.pairs} pairs, sources rotated{moved} before their surfels "
+        f"(seed {args.seed})"
+    )
     print("| arm | network alone | register | register median call |")
     print("|---|---:|---:|---:|")
     for w, ring in arms:
