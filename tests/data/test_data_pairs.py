@@ -13,9 +13,11 @@ from surfelcore.data import (
     Pair,
     PerturbedPairs,
     SimKittiPairs,
+    SimMixedPairs,
     load_shared_pair,
     perturb_pair,
     shared_data_dir,
+    shared_pairs,
     transform_points,
 )
 from surfelcore.eval import registration_errors, rotation_error_deg
@@ -173,3 +175,140 @@ def test_sim_mixed_pairs_are_disjoint_per_split_and_reproducible():
         SimMixedPairs("val", 0)
     with pytest.raises(ValueError, match="split"):
         SimMixedPairs("dev", 2)
+
+
+# --- bad input is refused naming the argument (audit findings) ---------------------------------
+
+
+@pytest.mark.parametrize(
+    ("levels", "words"),
+    [
+        ([("5", "0.1")], r"levels\[0\] degrees must be a number, got str"),  # parsed by float()
+        ([(True, False)], r"levels\[0\] degrees must be a number, got bool"),  # read as (1, 0)
+        ([(5.0, 0.1), (5.0, np.bool_(True))], r"levels\[1\] metres must be a number"),
+        ([(1j, 0.1)], r"levels\[0\] degrees must be a number, got complex"),
+        ([(5.0,)], r"levels must be a sequence of \(degrees, metres\) pairs"),
+        ("51", r"levels must be a sequence of \(degrees, metres\) pairs"),
+    ],
+)
+def test_perturbed_pairs_refuse_levels_that_are_not_numbers(levels, words):
+    with pytest.raises(TypeError, match=words):
+        PerturbedPairs([_pair()], levels=levels)
+
+
+def test_perturbed_pairs_take_numpy_and_integer_levels():
+    levels = [(np.float32(5.0), 1), (np.int64(25), np.float64(0.5))]
+    assert PerturbedPairs([_pair()], levels=levels).levels == ((5.0, 1.0), (25.0, 0.5))
+
+
+@pytest.mark.parametrize("base", [None, 5, "abc", b"ab"])
+def test_perturbed_pairs_refuse_a_base_that_is_no_sequence_when_built(base):
+    # None and 5 were accepted and failed in len(); a str is a sequence of str, not of Pair
+    with pytest.raises(TypeError, match="base must be a sequence of Pair"):
+        PerturbedPairs(base)
+
+
+@pytest.mark.parametrize(
+    ("index", "error", "words"),
+    [
+        (1.5, TypeError, "index must be an integer or a slice, got float"),
+        ("1", TypeError, "index must be an integer or a slice, got str"),
+        (np.array([1, 2]), TypeError, "index must be an integer or a slice, got ndarray"),
+        (True, TypeError, "index must be an integer or a slice, got bool"),
+        (None, TypeError, "index must be an integer or a slice, got NoneType"),
+        (8, IndexError, "index 8 out of range for 8 pairs"),
+        (-9, IndexError, "index -9 out of range for 8 pairs"),  # was "index -1"
+    ],
+)
+def test_perturbed_pairs_refuse_bad_indices_naming_them(index, error, words):
+    pp = PerturbedPairs([_pair()])
+    assert len(pp) == 8
+    with pytest.raises(error, match=words):
+        pp[index]
+
+
+def test_perturbed_pairs_take_numpy_and_negative_indices():
+    pp = PerturbedPairs([_pair()], seed=1)
+    assert pp[np.int64(-1)].name == pp[7].name == pp[-1].name
+    assert np.array_equal(pp[np.uint8(3)].T, pp[3].T)
+    assert [p.name for p in pp[-2:]] == [pp[6].name, pp[7].name]
+
+
+@pytest.mark.parametrize(
+    ("pair", "P", "error", "words"),
+    [
+        ("pair", 2 * np.eye(4), ValueError, "^P must be a rigid pose"),  # said "T must be"
+        ("pair", "x", TypeError, "^P must be a 4x4 matrix of numbers"),  # float() conversion
+        ("pair", np.eye(3), ValueError, "^P must be a 4x4 matrix"),
+        (None, np.eye(4), TypeError, "pair must be a surfelcore.data.Pair, got NoneType"),
+        ("source", np.eye(4), TypeError, "pair must be a surfelcore.data.Pair, got ndarray"),
+    ],
+)
+def test_perturb_pair_names_its_arguments(pair, P, error, words):
+    p = _pair()
+    pair = {"pair": p, "source": p.source}.get(pair, pair)
+    with pytest.raises(error, match=words):
+        perturb_pair(pair, P)
+
+
+@pytest.mark.parametrize(
+    ("call", "error", "words"),
+    [
+        (lambda: load_shared_pair(["kitti"]), TypeError, "name must be a string, got list"),
+        (lambda: load_shared_pair("kitti", root=5), TypeError, "root must be a str or os.Path"),
+        (lambda: load_shared_pair("kitti", root=b"/tmp"), TypeError, "root must be a str or os"),
+        (lambda: shared_pairs(5), TypeError, "names must be a list of pair names or one name"),
+        (lambda: shared_pairs([5]), TypeError, r"names must hold pair names \(str\), got int"),
+        (
+            lambda: shared_pairs(["hdl32", "hdl32"]),
+            ValueError,
+            "names: duplicate pair name 'hdl32'",
+        ),
+        (lambda: shared_pairs(["kitti"], root=5), TypeError, "root must be a str or os.PathLike"),
+        # an array of names was NumPy's "truth value of an array is ambiguous"
+        (lambda: shared_pairs(np.array(["nuscenes", "kitti"])), ValueError, "name must be one"),
+    ],
+)
+def test_shared_pairs_refuse_bad_arguments_naming_them(call, error, words):
+    with pytest.raises(error, match=words):
+        call()
+
+
+@pytest.mark.parametrize(
+    ("call", "words"),
+    [
+        (lambda: SimMixedPairs(["val"]), "split must be a string, got list"),  # unhashable
+        (lambda: SimKittiPairs({}), "split must be a string, got dict"),
+        (lambda: SimMixedPairs("val", 2.0), "num_pairs must be an integer, got float"),
+        (lambda: SimMixedPairs("val", True), "num_pairs must be an integer, got bool"),
+    ],
+)
+def test_sim_pairs_refuse_bad_arguments_naming_them(call, words):
+    with pytest.raises(TypeError, match=words):
+        call()
+
+
+def test_sim_mixed_pairs_bound_num_pairs_to_what_len_returns():
+    with pytest.raises(ValueError, match="num_pairs must be at most"):
+        SimMixedPairs("val", 10**30)  # was built, and len() overflowed
+    assert len(SimMixedPairs("val", np.int64(5))) == 5
+    assert len(SimMixedPairs("val", 2**63 - 1)) == 2**63 - 1
+
+
+@pytest.mark.parametrize(
+    ("index", "error", "words"),
+    [
+        (True, TypeError, "index must be an integer or a slice, got bool"),  # was pair 1
+        (1.5, TypeError, "index must be an integer or a slice, got float"),
+        ("0", TypeError, "index must be an integer or a slice, got str"),
+        (None, TypeError, "index must be an integer or a slice, got NoneType"),
+        (np.array([0]), TypeError, "index must be an integer or a slice, got ndarray"),
+        (99, IndexError, "index 99 out of range for 2 pairs"),
+        (-3, IndexError, "index -3 out of range for 2 pairs"),
+    ],
+)
+def test_sim_kitti_pairs_refuse_bad_indices_naming_them(index, error, words):
+    pairs = SimKittiPairs("val", num_scenes=1, pairs_per_scene=2, sensor=COARSE)
+    assert len(pairs) == 2
+    with pytest.raises(error, match=words):
+        pairs[index]

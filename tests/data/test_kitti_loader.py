@@ -283,3 +283,66 @@ def test_eval_cli_on_kitti_test(kitti, tmp_path, monkeypatch, capsys):
     assert "KITTI test (08-10): 1 of" in capsys.readouterr().out
     assert list((tmp_path / "cache" / "kitti_icp").glob("*/08_*.npy"))  # refined and cached
     assert (tmp_path / "eval_kitti-test.csv").is_file()
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "error", "words"),
+    [
+        # every pair of 08 was evaluated twice
+        ({"sequences": ["08", "08"]}, ValueError, "sequences: duplicate sequence '08'"),
+        ({"sequences": ["8", 8]}, ValueError, "sequences: duplicate sequence '08'"),
+        ({"sequences": 8}, TypeError, "sequences must be a sequence of names, got int"),
+        ({"sequences": [True]}, TypeError, r"sequences must hold names \(str\), got bool"),
+        ({"sequences": [8.0]}, TypeError, r"sequences must hold names \(str\), got float"),
+        ({"split": ["test"]}, TypeError, "split must be a string, got list"),  # unhashable
+        ({"refine": ["none"]}, TypeError, "refine must be a string, got list"),
+        ({"cache_dir": 5}, TypeError, "cache_dir must be a str or os.PathLike, got int"),
+        ({"cache_dir": b"/tmp"}, TypeError, "cache_dir must be a str or os.PathLike, got bytes"),
+    ],
+)
+def test_kitti_pairs_refuse_bad_arguments_naming_them(kitti, kwargs, error, words):
+    root, _ = kitti
+    with pytest.raises(error, match=words):
+        KittiPairs(root, **{"refine": "none", **kwargs})
+
+
+@pytest.mark.parametrize("root", [5, b"/tmp", None])
+def test_kitti_pairs_refuse_a_root_that_is_no_path(root):
+    with pytest.raises(TypeError, match="root must be a str or os.PathLike"):  # pathlib's error
+        KittiPairs(root)
+
+
+def test_kitti_pairs_take_integer_sequence_names(kitti):
+    root, _ = kitti
+    ds = KittiPairs(root, None, sequences=[np.int64(8), "09"], refine="none")
+    assert ds.sequences == ["08"] and ds.missing == ["09"]
+
+
+@pytest.mark.parametrize(
+    ("index", "error", "words"),
+    [
+        (True, TypeError, "index must be an integer.*, got bool"),  # was pair 1
+        (1.0, TypeError, "index must be an integer.*, got float"),
+        ("0", TypeError, "index must be an integer.*, got str"),
+        (None, TypeError, "index must be an integer.*, got NoneType"),
+        (np.array([0]), TypeError, "index must be an integer.*, got ndarray"),
+        (99, IndexError, r"index 99 out of range for \d+ pairs"),
+        (-99, IndexError, r"index -99 out of range for \d+ pairs"),
+    ],
+)
+@pytest.mark.parametrize("method", ["__getitem__", "gt_pose", "pose", "cache_path"])
+def test_kitti_pairs_refuse_bad_indices_naming_them(kitti, method, index, error, words):
+    root, _ = kitti
+    ds = KittiPairs(root, "test", refine="none")
+    with pytest.raises(error, match=words):
+        getattr(ds, method)(index)
+
+
+def test_kitti_pairs_take_numpy_and_negative_indices(kitti):
+    root, _ = kitti
+    ds = KittiPairs(root, "test", refine="none")
+    last = len(ds) - 1
+    assert np.array_equal(ds.gt_pose(np.int64(-1)), ds.gt_pose(last))
+    assert np.array_equal(ds.pose(np.uint8(0)), ds.gt_pose(0))
+    assert ds.cache_path(-1) == ds.cache_path(np.int32(last))
+    assert ds[np.int64(0)].name == ds[0].name

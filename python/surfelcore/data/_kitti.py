@@ -24,7 +24,15 @@ from typing import overload
 import numpy as np
 
 from ..io import _read_kitti_bin, _regular_file
-from ..surfels._validation import _as_numeric_array, integer, positive_float, rigid_pose
+from ..surfels._validation import (
+    _as_numeric_array,
+    as_path,
+    choice,
+    integer,
+    positive_float,
+    rigid_pose,
+)
+from ._index import item_index
 from ._pair import Pair
 from ._paths import default_cache_dir
 
@@ -277,28 +285,26 @@ class KittiPairs(Sequence[Pair]):
         refine: str = "icp",
         cache_dir: str | os.PathLike[str] | None = None,
     ) -> None:
-        self.root = Path(root).expanduser().resolve()
+        # Checked by name: 5 or b"/x" got pathlib's errors, a list as split "unhashable type".
+        self.root = as_path(root, "root").expanduser().resolve()
         if sequences is None:
-            if split not in KITTI_SPLITS:
-                raise ValueError(f"split must be one of {sorted(KITTI_SPLITS)}, got {split!r}")
-            sequences = KITTI_SPLITS[split]
-        elif isinstance(sequences, str):  # "08" was read as "0", "8": sequences 00 and 08
-            sequences = [sequences]
-        if refine not in ("icp", "none"):
-            raise ValueError(f"refine must be 'icp' or 'none', got {refine!r}")
+            sequences = KITTI_SPLITS[choice(split, "split", tuple(sorted(KITTI_SPLITS)))]
+        sequences = _sequence_names(sequences)
         self.split = split
-        self.refine = refine
+        self.refine = choice(refine, "refine", ("icp", "none"))
         self.min_distance = positive_float(min_distance, "min_distance")
-        if cache_dir is not None and not os.fspath(cache_dir):  # "" was the working directory
-            raise ValueError("cache_dir must not be empty (a path, or None for the default)")
-        self.cache_dir = Path(cache_dir) if cache_dir is not None else default_cache_dir()
+        if cache_dir is None:
+            self.cache_dir = default_cache_dir()
+        else:
+            self.cache_dir = as_path(cache_dir, "cache_dir")
+            if not os.fspath(cache_dir):  # "" was the working directory
+                raise ValueError("cache_dir must not be empty (a path, or None for the default)")
         self.sequences: list[str] = []
         self.missing: list[str] = []
         self._poses: dict[str, np.ndarray] = {}
         self._keys: dict[str, str] = {}
         self.pairs: list[tuple[str, int, int]] = []
         for seq in sequences:
-            seq = str(seq).zfill(2)
             vel = self.root / "sequences" / seq / "velodyne"
             pose_file = self.root / "poses" / f"{seq}.txt"
             calib_file = self.root / "sequences" / seq / "calib.txt"
@@ -346,6 +352,7 @@ class KittiPairs(Sequence[Pair]):
     def __getitem__(self, index: int | slice) -> Pair | list[Pair]:
         if isinstance(index, slice):
             return [self[i] for i in range(*index.indices(len(self)))]
+        index = item_index(index, len(self))  # True was pair 1; 1.5 got the list's error
         seq, i, j = self.pairs[index]
         source = self._scan(seq, i)
         target = self._scan(seq, j)
@@ -367,19 +374,20 @@ class KittiPairs(Sequence[Pair]):
 
     def gt_pose(self, index: int) -> np.ndarray:
         """The raw relative pose ``inv(V_j) @ V_i`` of pair ``index`` (no refinement)."""
-        seq, i, j = self.pairs[index]
+        seq, i, j = self.pairs[item_index(index, len(self), "an integer")]
         V = self._poses[seq]
         return np.linalg.inv(V[j]) @ V[i]
 
     def cache_path(self, index: int) -> Path:
         """Where the refined pose of pair ``index`` is cached."""
-        seq, i, j = self.pairs[index]
+        seq, i, j = self.pairs[item_index(index, len(self), "an integer")]
         return self.cache_dir / "kitti_icp" / self._keys[seq] / f"{seq}_{i:06d}_{j:06d}.npy"
 
     def pose(
         self, index: int, *, source: np.ndarray | None = None, target: np.ndarray | None = None
     ) -> np.ndarray:
         """The reference pose of pair ``index``: ICP-refined (cached) or raw, per ``refine``."""
+        index = item_index(index, len(self), "an integer")
         T = self.gt_pose(index)
         if self.refine == "none":
             return T
@@ -395,3 +403,26 @@ class KittiPairs(Sequence[Pair]):
         np.save(tmp, refined)
         os.replace(tmp, path)
         return refined
+
+
+def _sequence_names(sequences: object) -> list[str]:
+    """``sequences`` as two-digit names (``"8"`` and ``8`` are ``"08"``), or ``TypeError`` /
+    ``ValueError`` naming it."""
+    if isinstance(sequences, str):  # "08" was read as "0", "8": sequences 00 and 08
+        sequences = [sequences]
+    try:
+        items = list(sequences)  # type: ignore[call-overload]
+    except TypeError:  # 5: "'int' object is not iterable"
+        raise TypeError(
+            f"sequences must be a sequence of names, got {type(sequences).__name__}"
+        ) from None
+    names: list[str] = []
+    for seq in items:
+        # a str or an integer, as before (8 is "08"); True was read as the sequence "True"
+        if isinstance(seq, bool) or not isinstance(seq, str | numbers.Integral):
+            raise TypeError(f"sequences must hold names (str), got {type(seq).__name__} {seq!r}")
+        name = str(seq).zfill(2)
+        if name in names:  # every pair of it was evaluated twice
+            raise ValueError(f"sequences: duplicate sequence {name!r}")
+        names.append(name)
+    return names

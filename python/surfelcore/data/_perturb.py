@@ -9,8 +9,9 @@ from typing import overload
 import numpy as np
 
 from ..geometry import axis_angle_matrix, invert_pose, transform_points
+from ..surfels._validation import _real, integer, number_in, rigid_pose
 from ..surfels._validation import angle_deg as checked_angle
-from ..surfels._validation import integer, number_in
+from ._index import item_index
 from ._pair import Pair
 
 PERTURBATION_LEVELS: tuple[tuple[float, float], ...] = (
@@ -25,6 +26,10 @@ PERTURBATION_LEVELS: tuple[tuple[float, float], ...] = (
 )
 """(rotation in degrees, translation in metres) per level: the paper's five levels, then
 continued at 2 cm per degree up to a half turn."""
+
+_PERTURBATION_TOLERANCE = 1e-5
+"""How rigid ``P`` must be: ``invert_pose``'s check (``check_pose``'s default), which ``P``
+already had to pass (after ``transform_points``' looser one), so no valid ``P`` is refused."""
 
 MAX_PERTURBATION_M = 1e5
 """Largest perturbation translation (m): beyond, a moved scan's float32 coordinates lose more
@@ -51,7 +56,10 @@ def random_perturbation(
 def perturb_pair(pair: Pair, P: np.ndarray, **meta: object) -> Pair:
     """Move the source by ``P`` (about its own sensor origin): ``source' = P @ source`` and
     ``T' = T @ inv(P)``, so ``T' @ source' == T @ source``."""
-    P = np.asarray(P, dtype=np.float64)
+    if not isinstance(pair, Pair):  # None was "'NoneType' object has no attribute 'source'"
+        raise TypeError(f"pair must be a surfelcore.data.Pair, got {type(pair).__name__}")
+    # named here: a scale was "T must be a rigid pose" and "x" NumPy's float conversion error
+    P = rigid_pose(P, "P", _PERTURBATION_TOLERANCE)
     return Pair(
         pair.name,
         transform_points(P, pair.source),
@@ -84,16 +92,14 @@ class PerturbedPairs(Sequence[Pair]):
         levels: Sequence[tuple[float, float]] = PERTURBATION_LEVELS,
         seed: int = 0,
     ) -> None:
+        # None or 5 was accepted here and failed in len(). SurfelPairDataset's test (len() and
+        # indexing); the pairs themselves are checked when read (a lazy base loads on access).
+        if isinstance(base, str | bytes) or not (
+            hasattr(base, "__getitem__") and hasattr(base, "__len__")
+        ):
+            raise TypeError(f"base must be a sequence of Pair, got {type(base).__name__}")
         self.base = base
-        try:
-            if isinstance(levels, (str, bytes)):
-                raise TypeError
-            pairs = list(levels)
-            if any(isinstance(v, (str, bytes)) for v in pairs):
-                raise TypeError  # "51" unpacked as the level (5, 1)
-            self.levels = tuple((float(a), float(t)) for a, t in pairs)
-        except (TypeError, ValueError):  # (5,) or 5: "not enough values to unpack"
-            raise TypeError("levels must be a sequence of (degrees, metres) pairs") from None
+        self.levels = _checked_levels(levels)
         if not self.levels:
             raise ValueError("levels must not be empty")
         for a, t in self.levels:
@@ -128,10 +134,7 @@ class PerturbedPairs(Sequence[Pair]):
     def __getitem__(self, index: int | slice) -> Pair | list[Pair]:
         if isinstance(index, slice):
             return [self[i] for i in range(*index.indices(len(self)))]
-        if index < 0:
-            index += len(self)
-        if not 0 <= index < len(self):
-            raise IndexError(f"index {index} out of range for {len(self)} pairs")
+        index = item_index(index, len(self))  # 1.5 and '1' got Python's own errors
         b, k = divmod(index, len(self.levels))
         if self._cached is None or self._cached[0] != b:
             base = self.base[b]
@@ -150,3 +153,26 @@ class PerturbedPairs(Sequence[Pair]):
         )
         out.name = f"{pair.name}@{angle:g}deg-{dist:g}m"
         return out
+
+
+def _checked_levels(levels: object) -> tuple[tuple[float, float], ...]:
+    """``levels`` as (degrees, metres) floats, or ``TypeError`` naming it (ranges are checked
+    by the caller)."""
+    shape = TypeError("levels must be a sequence of (degrees, metres) pairs")
+    if isinstance(levels, str | bytes):
+        raise shape
+    try:
+        items = list(levels)  # type: ignore[call-overload]
+    except TypeError:
+        raise shape from None
+    out = []
+    for k, level in enumerate(items):
+        if isinstance(level, str | bytes):  # "51" unpacked as the level (5, 1)
+            raise shape
+        try:
+            a, t = level
+        except (TypeError, ValueError):  # (5,) or 5: "not enough values to unpack"
+            raise shape from None
+        # numbers, not what float() takes: ("5", "0.1") was parsed and (True, False) read 1, 0
+        out.append((_real(a, f"levels[{k}] degrees"), _real(t, f"levels[{k}] metres")))
+    return tuple(out)

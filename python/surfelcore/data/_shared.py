@@ -4,12 +4,11 @@ from __future__ import annotations
 
 import os
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 
 from ..io import _read_kitti_bin, _regular_file
-from ..surfels._validation import rigid_pose
+from ..surfels._validation import as_path, choice, rigid_pose
 from ._pair import Pair
 from ._paths import shared_data_dir
 
@@ -122,10 +121,9 @@ def load_shared_pair(name: str, root: str | os.PathLike[str] | None = None) -> P
     """
     if isinstance(name, str) and name.startswith("real/"):
         name = name[len("real/") :]  # the folder name, as ../shared/data/README.md spells it
-    if name not in SHARED_PAIRS:
-        raise ValueError(f"name must be one of {sorted(SHARED_PAIRS)}, got {name!r}")
-    spec = SHARED_PAIRS[name]
-    base = Path(root) if root is not None else shared_data_dir()
+    # by name: a list was "unhashable type", root=5 or b"/x" pathlib's own errors
+    spec = SHARED_PAIRS[choice(name, "name", tuple(sorted(SHARED_PAIRS)))]
+    base = as_path(root, "root") if root is not None else shared_data_dir()
     files = [base / spec.source, base / spec.target, base / spec.pose]
     for f in files:
         if not f.exists():
@@ -158,6 +156,18 @@ def shared_pairs(
         names = list(SHARED_PAIRS)
     elif isinstance(names, str):  # "kitti" was read as "k", "i", ...
         names = [names]
-    elif not names:  # [] loaded every pair
+    try:
+        names = list(names)
+    except TypeError:  # 5: "'int' object is not iterable"
+        raise TypeError(
+            f"names must be a list of pair names or one name, got {type(names).__name__}"
+        ) from None
+    if not names:  # [] loaded every pair
         raise ValueError("names must name at least one pair (None: every pair)")
+    for n in names:  # named as this function's argument, not load_shared_pair's "name"
+        if not isinstance(n, str):
+            raise TypeError(f"names must hold pair names (str), got {type(n).__name__} {n!r}")
+    twice = sorted({n for n in names if names.count(n) > 1})
+    if twice:  # as KittiPairs' sequences: an evaluation would count the pair twice
+        raise ValueError(f"names: duplicate pair name {twice[0]!r}")
     return [load_shared_pair(n, root) for n in names]

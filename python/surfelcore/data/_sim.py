@@ -3,13 +3,14 @@
 
 from __future__ import annotations
 
-import numbers
+import sys
 from collections.abc import Sequence
 from typing import overload
 
 import numpy as np
 
-from ..surfels._validation import integer, positive_float
+from ..surfels._validation import choice, integer, positive_float
+from ._index import item_index
 from ._kitti import fcgf_pairs
 from ._pair import Pair
 
@@ -28,9 +29,8 @@ SIM_SPLIT_SCENES: dict[str, int] = {"train": 200, "val": 20, "test": 40}
 
 
 def _split_seed(split: str) -> int:
-    if split not in SIM_SPLIT_SEEDS:
-        raise ValueError(f"split must be one of {sorted(SIM_SPLIT_SEEDS)}, got {split!r}")
-    return SIM_SPLIT_SEEDS[split]
+    # a list or a dict was Python's "unhashable type" from the membership test
+    return SIM_SPLIT_SEEDS[choice(split, "split", tuple(sorted(SIM_SPLIT_SEEDS)))]
 
 
 class SimKittiPairs(Sequence[Pair]):
@@ -111,7 +111,7 @@ class SimKittiPairs(Sequence[Pair]):
             return [self[i] for i in range(*index.indices(len(self)))]
         from ..sim import cached_scene, relative_pose, simulate_scan
 
-        seed, i, j, si, sj = self.pairs[index]
+        seed, i, j, si, sj = self.pairs[item_index(index, len(self))]  # True was pair 1
         scene = cached_scene(seed)
         h = self.sensor.mount_height
         Pi, Pj = scene.trajectory.pose(si, h), scene.trajectory.pose(sj, h)
@@ -154,10 +154,8 @@ class SimMixedPairs(Sequence[Pair]):
         from ..sim import MIXED_DISTRIBUTION, MixedDistribution
 
         self.base = _split_seed(split)
-        if isinstance(num_pairs, bool) or not isinstance(num_pairs, (int, np.integer)):
-            raise TypeError(f"num_pairs must be an integer, got {type(num_pairs).__name__}")
-        if num_pairs < 1:
-            raise ValueError(f"num_pairs must be at least 1, got {num_pairs}")
+        # bounded by what len() can return: 10**30 was built and len() overflowed
+        num_pairs = integer(num_pairs, "num_pairs", 1, sys.maxsize)
         if distribution is None:
             distribution = MIXED_DISTRIBUTION
         if not isinstance(distribution, MixedDistribution):
@@ -181,11 +179,7 @@ class SimMixedPairs(Sequence[Pair]):
             return [self[i] for i in range(*index.indices(len(self)))]
         from ..sim import make_mixed_pair
 
-        if isinstance(index, bool) or not isinstance(index, numbers.Integral):  # 1.7 was pair 1
-            raise TypeError(f"index must be an integer or a slice, got {type(index).__name__}")
-        if not -self.num_pairs <= index < self.num_pairs:
-            raise IndexError(f"index {index} out of range for {self.num_pairs} pairs")
-        seed = self.base + int(index) % self.num_pairs
+        seed = self.base + item_index(index, self.num_pairs)  # 1.7 was pair 1
         p = make_mixed_pair(seed, self.distribution)
         o = p.meta["options"]
         return Pair(
