@@ -20,6 +20,7 @@ from surfelcore.data import (
     shared_pairs,
     transform_points,
 )
+from surfelcore.data._index import item_index
 from surfelcore.eval import registration_errors, rotation_error_deg
 from surfelcore.sim import HDL64E, make_trajectory, relative_pose
 
@@ -217,8 +218,20 @@ def test_perturbed_pairs_refuse_a_base_that_is_no_sequence_when_built(base):
         (True, TypeError, "index must be an integer or a slice, got bool"),
         (None, TypeError, "index must be an integer or a slice, got NoneType"),
         (8, IndexError, "index 8 out of range for 8 pairs"),
-        (-9, IndexError, "index -9 out of range for 8 pairs"),  # was "index -1"
+        (-9, IndexError, "index -9 out of range for 8 pairs"),  # PerturbedPairs said "index -1"
     ],
+)
+def test_the_pair_sequences_index_check_names_the_index(index, error, words):
+    """data._index.item_index, the one check behind every pair sequence's [] (the tests of
+    each sequence below check that it is used)."""
+    with pytest.raises(error, match=words):
+        item_index(index, 8)
+    assert item_index(np.int64(-1), 8) == item_index(7, 8) == 7
+
+
+@pytest.mark.parametrize(
+    ("index", "error", "words"),
+    [(True, TypeError, "got bool"), (-9, IndexError, "index -9 out of range for 8 pairs")],
 )
 def test_perturbed_pairs_refuse_bad_indices_naming_them(index, error, words):
     pp = PerturbedPairs([_pair()])
@@ -297,15 +310,7 @@ def test_sim_mixed_pairs_bound_num_pairs_to_what_len_returns():
 
 @pytest.mark.parametrize(
     ("index", "error", "words"),
-    [
-        (True, TypeError, "index must be an integer or a slice, got bool"),  # was pair 1
-        (1.5, TypeError, "index must be an integer or a slice, got float"),
-        ("0", TypeError, "index must be an integer or a slice, got str"),
-        (None, TypeError, "index must be an integer or a slice, got NoneType"),
-        (np.array([0]), TypeError, "index must be an integer or a slice, got ndarray"),
-        (99, IndexError, "index 99 out of range for 2 pairs"),
-        (-3, IndexError, "index -3 out of range for 2 pairs"),
-    ],
+    [(True, TypeError, "got bool"), (-3, IndexError, "index -3 out of range for 2 pairs")],
 )
 def test_sim_kitti_pairs_refuse_bad_indices_naming_them(index, error, words):
     pairs = SimKittiPairs("val", num_scenes=1, pairs_per_scene=2, sensor=COARSE)

@@ -322,11 +322,6 @@ def test_kitti_pairs_take_integer_sequence_names(kitti):
     ("index", "error", "words"),
     [
         (True, TypeError, "index must be an integer.*, got bool"),  # was pair 1
-        (1.0, TypeError, "index must be an integer.*, got float"),
-        ("0", TypeError, "index must be an integer.*, got str"),
-        (None, TypeError, "index must be an integer.*, got NoneType"),
-        (np.array([0]), TypeError, "index must be an integer.*, got ndarray"),
-        (99, IndexError, r"index 99 out of range for \d+ pairs"),
         (-99, IndexError, r"index -99 out of range for \d+ pairs"),
     ],
 )
