@@ -82,3 +82,10 @@ def test_to_open3d_holds_positions_and_normals_in_order():
     cloud = s.to_open3d()
     assert np.array_equal(np.asarray(cloud.points), s.positions.astype(np.float64))
     assert np.array_equal(np.asarray(cloud.normals), s.normals.astype(np.float64))
+
+
+def test_register_names_the_empty_cloud():
+    with pytest.raises(
+        ValueError, match="^target: the open3d.t.geometry.PointCloud has no positions"
+    ):
+        surfelcore.register(np.zeros((100, 3)), o3d.t.geometry.PointCloud())

@@ -615,7 +615,7 @@ def register(
     net = _resolve_model(model)
     timings: dict[str, float] = {}
     # Once here, for the frame checks below as for make_surfels.
-    source, target = open3d_points(source), open3d_points(target)
+    source, target = open3d_points(source, "source"), open3d_points(target, "target")
     # Each scan moves to its sensor's frame when the caller says where the sensors are; else,
     # far from the origin, both to one local frame before make_surfels, whose float32 surfels
     # would lose centimetres there, and whose sensor (like the correlation's box) sits at the

@@ -24,7 +24,7 @@ INT_MAX = 2**31 - 1
 SEED_MAX = 2**64 - 1
 
 
-def open3d_points(value: object) -> object:
+def open3d_points(value: object, name: str = "points") -> object:
     """An Open3D point cloud as the array of points surfelcore takes; any other value as it is.
 
     ``open3d.geometry.PointCloud``: its ``points``, (N, 3) float64. The tensor API's
@@ -39,21 +39,21 @@ def open3d_points(value: object) -> object:
         return np.asarray(value.points)
     attributes = value.point
     if "positions" not in attributes:
-        raise ValueError("points: the open3d.t.geometry.PointCloud has no positions")
+        raise ValueError(f"{name}: the open3d.t.geometry.PointCloud has no positions")
     xyz = attributes["positions"].cpu().numpy()
     if "intensity" not in attributes:
         return xyz
     intensity = attributes["intensity"].cpu().numpy()
     if intensity.size != len(xyz):
         raise ValueError(
-            f"intensity: the open3d.t.geometry.PointCloud holds {intensity.size} intensity "
+            f"{name}: the open3d.t.geometry.PointCloud holds {intensity.size} intensity "
             f"values for {len(xyz)} positions; one per point is needed"
         )
     return np.column_stack([xyz, intensity.reshape(len(xyz))])
 
 
 def _as_numeric_array(value: object, name: str) -> np.ndarray:
-    value = open3d_points(value)
+    value = open3d_points(value, name)
     if isinstance(value, np.ma.MaskedArray) and value.dtype.kind in "fiu":
         # np.asarray drops the mask, so masked entries counted as data: they are missing, NaN
         # (a point, pixel or intensity that every reader here skips; a pose that is refused).
