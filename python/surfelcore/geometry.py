@@ -84,7 +84,8 @@ def axis_angle_matrix(axis: object, angle_deg: float) -> np.ndarray:
     a = _as_numeric_array(axis, "axis").astype(np.float64)  # 'abc', complex, ragged: named
     if a.shape != (3,) or not np.isfinite(a).all() or not np.any(a):
         raise ValueError(f"axis must be a finite non-zero 3-vector, got {axis!r}")
-    n = np.linalg.norm(a)
+    with np.errstate(over="ignore", under="ignore"):  # handled just below
+        n = np.linalg.norm(a)
     if not 0.0 < n < math.inf:
         # The norm of (1e-200, 0, 0) underflows to 0 and of (1e200, 1e200, 0) overflows, and
         # both are good axes: scaled first (only then, so that every other axis keeps its bits).
