@@ -82,7 +82,17 @@ def _checked(kind: type, test: Callable[[Any], bool], must: str) -> Callable[[st
 
 
 _count = _checked(int, lambda x: x >= 1, "be at least 1")
-_threads = _checked(int, lambda x: 1 <= x <= 1024, "lie in [1, 1024]")
+
+
+def _thread_count(x: int) -> bool:
+    # The library's own bound, max(256, cores): 1,000 passed a bound of 1,024 here, and the
+    # run then stopped on "num_threads must be at most 256".
+    from surfelcore.surfels._validation import max_threads
+
+    return 1 <= x <= max_threads()
+
+
+_threads = _checked(int, _thread_count, "lie in [1, max(256, cores)]")
 _voxel = _checked(float, lambda x: math.isfinite(x) and x >= 1e-3, "be a finite voxel >= 0.001 m")
 _seconds = _checked(float, lambda x: math.isfinite(x) and 0 <= x <= 60, "lie in [0, 60] s")
 

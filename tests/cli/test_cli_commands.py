@@ -69,6 +69,10 @@ def test_eval_reads_its_settings_from_toml_and_the_command_line_wins(tmp_path, c
         ("levels = [[5, 0.1], [200, 1]]\n", "key 'levels' must be deg in [0, 180]"),
         ('pairs = "everything"\n', "key 'pairs' must be one of sim-test"),
         ("nosuchkey = 1\n", "unknown key 'nosuchkey'; known keys: pairs, methods"),
+        # named neither the file nor the key (the last two only after the pairs were made)
+        ('methods = "icp,,gicp"\n', "key 'methods' must be a comma-separated list without"),
+        ("methods = []\n", "key 'methods' must name at least one item, got []"),
+        ("shared = []\n", "key 'shared' must name at least one item, got []"),
     ],
     ids=lambda x: x.split("=")[0].strip() if "=" in x else x[:20],
 )
@@ -125,6 +129,20 @@ def test_bench_options_are_the_harness_options(capsys):
         main(["bench", "--k", "2"])
     assert exit_info.value.code == 2
     assert "surfelcore bench: error: argument --k: must lie in [3, 256]" in capsys.readouterr().err
+
+
+def test_bench_threads_are_bounded_as_the_library_bounds_them(capsys):
+    from surfelcore.surfels._validation import max_threads
+
+    # --k 2 after it: were the count taken (1,024 was), argparse would stop there instead.
+    with pytest.raises(SystemExit) as exit_info:
+        main(["bench", "--threads", str(max_threads() + 1), "--k", "2"])
+    assert exit_info.value.code == 2
+    err = capsys.readouterr().err
+    assert "surfelcore bench: error: argument --threads: must lie in [1, max(256, cores)]" in err
+    with pytest.raises(SystemExit) as exit_info:
+        main(["bench", "--threads", str(max_threads()), "--k", "2"])
+    assert "argument --k" in capsys.readouterr().err  # the bound itself is a thread count
 
 
 def test_bench_without_a_checkout_says_where_the_benchmark_lives(tmp_path, capsys, monkeypatch):

@@ -201,6 +201,22 @@ def test_debug_shows_the_traceback(files, how):
     assert out.returncode == 1 and "Traceback" in out.stderr and "ValueError" in out.stderr
 
 
+@pytest.mark.parametrize("value", ["", "0", "false", "False", "NO", "off", " 0 "])
+def test_debug_variable_spelled_false_keeps_the_one_line(files, capsys, monkeypatch, value):
+    monkeypatch.setenv("SURFELCORE_DEBUG", value)  # "false" turned tracebacks on
+    assert main(["demo", "--input", str(files / "missing.bin")]) == 2
+    assert "missing.bin: no such file" in _one_error_line(capsys, "demo")
+
+
+@pytest.mark.parametrize("value", ["1", "true", "yes", "on"])
+def test_debug_variable_set_reraises(files, monkeypatch, value):
+    from surfelcore.cli import CliError
+
+    monkeypatch.setenv("SURFELCORE_DEBUG", value)
+    with pytest.raises(CliError, match="missing.bin: no such file"):
+        main(["demo", "--input", str(files / "missing.bin")])
+
+
 def test_ctrl_c_exits_130_without_a_traceback(tmp_path):
     # -u: the first line arrives as soon as it is printed; the registration demo after it (torch
     # import, model load, two make_surfels) runs for seconds, so the signal lands in the command.

@@ -4,7 +4,9 @@ and one-line errors."""
 
 from __future__ import annotations
 
+import contextlib
 import json
+import os
 
 import numpy as np
 import pytest
@@ -168,3 +170,106 @@ def test_register_config_errors_name_the_file(tmp_path, capsys):
     config.write_text('top_k = "three"\n')
     assert main(["register", str(SOURCE), str(TARGET), "--config", str(config)]) == 2
     assert f"{config}: RegisterConfig.top_k must be an integer" in _error(capsys, "register")
+
+
+@contextlib.contextmanager
+def _fifo(path):
+    """A FIFO at ``path`` with a reader open, so that a command that wrongly writes to it
+    returns (and the test fails) rather than blocking until a reader comes."""
+    os.mkfifo(path)
+    reader = os.open(path, os.O_RDONLY | os.O_NONBLOCK)
+    try:
+        yield path
+    finally:
+        os.close(reader)
+
+
+@needs_hdl32
+@pytest.mark.parametrize(
+    "command, option, name",
+    [
+        ("register", "--output", "T.txt"),  # hung after printing the pose
+        ("register", "--json", "r.json"),  # hung too
+        ("register", "--figure", "r.png"),  # "File or stream is not seekable", after the work
+        ("surfels", "--output", "s.npz"),
+        ("demo", "--output", "d.png"),
+        ("demo", "--registration-output", "r.png"),
+    ],
+)
+def test_outputs_that_are_not_regular_files_are_refused_first(
+    tmp_path, capsys, command, option, name
+):
+    with _fifo(tmp_path / name) as fifo:
+        argv = {
+            "register": ["register", str(SOURCE), str(TARGET), "--network-only"],
+            "surfels": ["surfels", str(SOURCE)],
+            "demo": ["demo", "--output", str(tmp_path / "d0.png")],
+        }[command]
+        assert main([*argv, option, str(fifo)]) == 2
+    line = _error(capsys, command)
+    assert f"{option} {fifo} exists and is not a regular file" in line
+    assert not (tmp_path / "d0.png").exists()  # demo: refused before its first figure
+
+
+@needs_hdl32
+def test_register_writes_no_output_when_another_is_refused_or_fails(tmp_path, capsys, monkeypatch):
+    out = tmp_path / "out"
+    out.mkdir()
+    ok_txt, ok_json = out / "ok.txt", out / "ok.json"
+    args = ["register", str(SOURCE), str(TARGET), "--network-only", "-o", str(ok_txt)]
+    with _fifo(tmp_path / "fifo.png") as fifo:
+        assert main([*args, "--figure", str(fifo), "--json", str(ok_json)]) == 2
+    assert "--figure" in _error(capsys, "register")
+    assert sorted(p.name for p in out.iterdir()) == []  # ok.txt was written, then the error
+
+    # A figure that fails while it is written, after the registration: nothing is left either.
+    import surfelcore.eval
+
+    def broken(*args, **kwargs):
+        raise OSError(28, "No space left on device", str(args[3]))
+
+    monkeypatch.setattr(surfelcore.eval, "plot_registration", broken)
+    fig = out / "r.png"
+    assert main([*args, "--figure", str(fig), "--json", str(ok_json)]) == 2
+    assert "No space left on device" in _error(capsys, "register")
+    assert sorted(p.name for p in out.iterdir()) == []  # no ok.txt, no hidden parts
+
+
+@needs_hdl32
+@pytest.mark.parametrize("suffix", [".ply", ".npz"])
+def test_surfels_refuses_a_surfel_file_as_its_scan(tmp_path, capsys, suffix):
+    made = tmp_path / f"o{suffix}"
+    assert main(["-q", "surfels", str(SOURCE), "-o", str(made), "--voxel-size", "0.5"]) == 0
+    capsys.readouterr()
+    out = tmp_path / "o2.npz"
+    assert main(["surfels", str(made), "-o", str(out)]) == 2
+    line = _error(capsys, "surfels")
+    assert f"scan {made} is a surfel file written by surfelcore surfels, not a scan" in line
+    assert not out.exists()  # a .ply's centres were made into surfels again, without a word
+
+
+@needs_hdl32
+def test_register_network_only_warns_about_refinement_settings(tmp_path, capsys):
+    args = ["register", str(SOURCE), str(TARGET), "--network-only", "--set", "cameras=sensor"]
+    assert main([*args, "--set", "search=always", "--set", "top_k=5"]) == 0
+    warnings = [x for x in capsys.readouterr().err.splitlines() if x.startswith("WARNING ")]
+    assert len(warnings) == 1, warnings
+    assert (
+        "--network-only: ignoring RegisterConfig field(s) search, top_k from --set" in (warnings[0])
+    )
+    # the fields the network reads are no cause for a warning
+    assert main(args) == 0
+    assert "WARNING" not in capsys.readouterr().err
+
+
+def test_register_sensor_origins_are_bounded(capsys):
+    from surfelcore.cli.register import MAX_SENSOR_ORIGIN, _origins
+
+    with pytest.raises(SystemExit) as exc:
+        main(["register", "a.bin", "b.bin", "--sensor-origins", "1e308,0,0,0,0,0"])
+    assert exc.value.code == 2
+    last = capsys.readouterr().err.strip().splitlines()[-1]
+    assert last.startswith("surfelcore register: error: argument --sensor-origins: each ")
+    assert "within 1e+07 m of its frame's origin" in last
+    # a UTM northing is fine
+    assert _origins(f"0,{MAX_SENSOR_ORIGIN},0,-{MAX_SENSOR_ORIGIN},0,0")[0][1] == 1e7

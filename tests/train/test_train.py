@@ -60,6 +60,44 @@ def test_resumed_run_equals_uninterrupted_run(tmp_path, cache):
     assert card["device"] == "cpu"
 
 
+def test_resume_refuses_another_config_and_says_when_there_is_nothing_to_do(
+    tmp_path, cache, capsys
+):
+    from surfelcore.cli import main
+
+    fast = tmp_path / "fast.toml"
+    fast.write_text(
+        f'val_pairs = 1\nazimuth_step_deg = 1.5\nthreads = 1\ncache_dir = "{cache}"\n'
+        "[model]\nnum_points = 128\n"
+    )
+    run = tmp_path / "run3"
+    args = ["-q", "train", "--config", str(fast), "--steps", "1", "--train-pairs", "1"]
+    args += ["--out-dir", str(run)]
+    assert main(args) == 0
+    capsys.readouterr()
+    files = ("model_card.json", "surfelregnet.json", "surfelregnet.pt", "checkpoint.pt")
+    before = {name: (run / name).read_bytes() for name in files}
+    # Another seed: the card and digest said seed 7 over the seed-0 weights, exit 0.
+    assert main([*args, "--seed", "7"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("surfelcore train: error: "), err
+    assert "was trained with another TrainConfig (seed 0 -> 7)" in err[0]
+    assert {name: (run / name).read_bytes() for name in files} == before
+    # The same run again: nothing to train ("final loss nan, validation {}"), nothing rewritten.
+    assert main(args) == 0
+    out = capsys.readouterr().out
+    assert out.startswith(f"already at step 1 in {run}: nothing to train"), out
+    assert {name: (run / name).read_bytes() for name in files} == before
+    # Fewer steps than the checkpoint's: refused (the card said 1 step of 2-step weights).
+    config = load_config(fast, out_dir=str(run), train_pairs=1, steps=1)
+    train(config.with_overrides(steps=2), progress=False)
+    with pytest.raises(ValueError, match="is at step 2, past TrainConfig.steps 1"):
+        train(config, progress=False)
+    # What a resume may change: the budget, the intervals, where it runs.
+    done = train(config.with_overrides(steps=2, val_every=5, cache_workers=1), progress=False)
+    assert done.start_step == done.steps == 2
+
+
 def test_fine_tuning_starts_from_the_given_weights(tmp_path, cache):
     first = load_config(None, out_dir=str(tmp_path / "first"), steps=2, cache_dir=cache, **TINY)
     start = train(first, progress=False).weights

@@ -35,6 +35,8 @@ COMMAND_MODULES = [
 PASS_THROUGH = {"bench"}
 
 DEBUG_ENV = "SURFELCORE_DEBUG"
+# Values of DEBUG_ENV that leave debugging off (case and surrounding blanks ignored).
+_DEBUG_OFF = ("", "0", "false", "no", "off")
 
 # Optional dependencies -> the extra that brings them (pyproject.toml), for the one-line error
 # when an import fails deep inside a command.
@@ -140,6 +142,12 @@ def _one_line(exc: BaseException) -> str:
     return "; ".join(lines) if len(lines) <= 3 else "; ".join(lines[:3]) + " ..."
 
 
+def _debug_env() -> bool:
+    """Whether ``$SURFELCORE_DEBUG`` asks for tracebacks: anything but unset, "", "0",
+    "false", "no" or "off" (any case); "false" used to turn them on."""
+    return os.environ.get(DEBUG_ENV, "").strip().lower() not in _DEBUG_OFF
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the command line; returns the exit code (argparse's own errors raise SystemExit(2)).
 
@@ -161,7 +169,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     if not getattr(args, "func", None):
         parser.print_help()
         return 2
-    debug = args.debug or os.environ.get(DEBUG_ENV, "") not in ("", "0")
+    debug = args.debug or _debug_env()
     undo_logging = _setup_logging(args)
     prefix = f"surfelcore {args.command}"
     try:

@@ -69,7 +69,10 @@ class Check:
         """A value from a settings file; ``where`` names it ("key 'x' of FILE")."""
         kind = self.kind
         if kind is list and isinstance(value, str):
-            value = split_list(value)
+            try:
+                value = split_list(value)
+            except ValueError as exc:  # "icp,,gicp": the message names the file and the key
+                raise ValueError(f"{where} {exc}") from None
         ok = {
             int: isinstance(value, int) and not isinstance(value, bool),
             float: isinstance(value, int | float) and not isinstance(value, bool),
@@ -125,7 +128,9 @@ finite_float = Check(float, _finite, "be a finite number")
 text = Check(str, lambda s: bool(s.strip()), "not be empty")
 path = Check(str, lambda s: bool(s.strip()), "not be empty (a path)")
 flag = Check(bool)
-names = Check(list)
+# A file's `methods = []` passed the type check and failed after the pairs were made, naming
+# neither the file nor the key (a command-line list is never empty: split_list refuses it).
+names = Check(list, bool, "name at least one item")
 
 
 # Below a millimetre the voxel keys of a LiDAR scan's coordinates overflow and every point is
@@ -161,10 +166,22 @@ def check_scan(option: str, path: Path) -> None:
         raise CliError(f"{option} {path}: no such file")
 
 
+def check_not_special(option: str, path: Path) -> None:
+    """Refuse an existing output that is not a regular file (a FIFO, a device, a socket),
+    naming the option: writing to a FIFO blocked until a reader came (the command hung after
+    its work), and matplotlib failed on it with "File or stream is not seekable"."""
+    if path.exists() and not path.is_dir() and not path.is_file():
+        raise CliError(
+            f"{option} {path} exists and is not a regular file (a FIFO, device or socket); "
+            "give the name of a file to write"
+        )
+
+
 def check_output(option: str, path: Path, suffixes: tuple[str, ...]) -> None:
     """Refuse an output that cannot be written before any work, naming the option."""
     if path.is_dir():
         raise CliError(f"{option} {path} is a folder; give a file name such as {path / 'x'}")
+    check_not_special(option, path)
     if path.suffix.lower() not in suffixes:
         raise CliError(
             f"{option} {path}: the format comes from the suffix, one of " + ", ".join(suffixes)

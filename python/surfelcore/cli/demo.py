@@ -10,7 +10,14 @@ from pathlib import Path
 
 import numpy as np
 
-from ._args import CliError, add_num_threads, add_voxel_size, check_scan, finite_float
+from ._args import (
+    CliError,
+    add_num_threads,
+    add_voxel_size,
+    check_not_special,
+    check_scan,
+    finite_float,
+)
 
 # Formats every matplotlib backend writes without extra packages.
 FIGURE_SUFFIXES = (".png", ".pdf", ".svg", ".jpg", ".jpeg")
@@ -54,6 +61,7 @@ def _check_paths(args: argparse.Namespace) -> None:
             raise CliError(
                 f"{option} {path} is a folder; give a file name such as {path / 'x.png'}"
             )
+        check_not_special(option, path)
         if path.suffix.lower() not in FIGURE_SUFFIXES:
             raise CliError(
                 f"{option} {path}: the figure format comes from the suffix, one of "

@@ -23,6 +23,18 @@ _log = logging.getLogger(__name__)
 
 POSE_SUFFIXES = (".txt",)
 
+# RegisterConfig fields that register(refine=False) reads: the surfels' virtual cameras, the
+# network's precision and the local frame (registration/_register.py). top_k only sets how many
+# hypotheses the result lists, which this command does not write. Every other field is the
+# refinement's and the search's.
+NETWORK_FIELDS = ("cameras", "network_precision", "local_frame_distance")
+
+# |sensor origin| in metres: any frame on Earth (UTM northings stay below 1e7 m, ECEF
+# coordinates below 6.4e6 m plus the altitude). The library's only bound is make_surfels'
+# (1e17 m, where float32 squared distances overflow): an origin of 1e17 m gave a pose 1e8 m
+# off without a word, 1e308 a NumPy overflow warning and an error blaming the source's points.
+MAX_SENSOR_ORIGIN = 1e7
+
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
@@ -85,6 +97,11 @@ def _origins(text: str) -> tuple[tuple[float, ...], tuple[float, ...]]:
         raise argparse.ArgumentTypeError(
             f"must be six finite numbers SX,SY,SZ,TX,TY,TZ (metres), got {text!r}"
         )
+    if max(abs(v) for v in values) > MAX_SENSOR_ORIGIN:
+        raise argparse.ArgumentTypeError(
+            f"each coordinate must lie within {MAX_SENSOR_ORIGIN:g} m of its frame's origin, "
+            f"got {text!r}"
+        )
     return tuple(values[:3]), tuple(values[3:])
 
 
@@ -103,9 +120,10 @@ def _toml_value(text: str) -> Any:
     return table["v"]
 
 
-def _config(args: argparse.Namespace) -> Any:
-    """``RegisterConfig`` from ``--config`` then ``--set``; keys are checked as every settings
-    table of the CLI is (``check_settings``: ``-`` read as ``_``, an unknown key listed)."""
+def _config(args: argparse.Namespace) -> tuple[Any, list[str]]:
+    """``RegisterConfig`` from ``--config`` then ``--set``, and the fields they gave; keys are
+    checked as every settings table of the CLI is (``check_settings``: ``-`` read as ``_``, an
+    unknown key listed)."""
     from surfelcore.config import RegisterConfig
 
     # None: every value is taken as is and checked by RegisterConfig, which names the field.
@@ -124,9 +142,29 @@ def _config(args: argparse.Namespace) -> Any:
         where for where, given in ((str(args.config), args.config), ("--set", args.set)) if given
     )
     try:
-        return RegisterConfig(**table)  # which checks every value and names the field
+        config = RegisterConfig(**table)  # which checks every value and names the field
     except (TypeError, ValueError) as exc:
         raise CliError(f"{source}: {exc}") from None
+    return config, list(table)
+
+
+def _warn_ignored(given: list[str], args: argparse.Namespace) -> None:
+    """--network-only with refinement fields from --config / --set: say they are ignored.
+
+    A warning rather than an error: one settings file for both modes is a fair use (a tuned
+    RegisterConfig table, then a look at the network alone), and the result is still what was
+    asked for; only the silence was wrong."""
+    ignored = [name for name in given if name not in NETWORK_FIELDS]
+    if ignored:
+        _log.warning(
+            "--network-only: ignoring RegisterConfig field(s) %s from %s (only the refinement "
+            "uses them; the network alone reads %s)",
+            ", ".join(ignored),
+            " / ".join(
+                where for where, on in ((str(args.config), args.config), ("--set", args.set)) if on
+            ),
+            ", ".join(NETWORK_FIELDS),
+        )
 
 
 def _load(option: str, path: Path) -> Any:
@@ -198,10 +236,14 @@ def run(args: argparse.Namespace) -> int:
         ("--json", args.json, (".json",)),
         ("--figure", args.figure, FIGURE_SUFFIXES),
     )
+    # Every output is checked before any work and nothing is written before the last one is
+    # made (_write_all): a refused or failed output leaves none of the others behind.
     for option, path, suffixes in outputs:
         if path is not None:
             check_output(option, path, suffixes)
-    config = _config(args)  # a bad setting fails before the scans are read
+    config, given = _config(args)  # a bad setting fails before the scans are read
+    if args.network_only:
+        _warn_ignored(given, args)
     model = _model(args.weights, args.untrained)
     source = _load("source", args.source)
     target = _load("target", args.target)
@@ -224,21 +266,23 @@ def run(args: argparse.Namespace) -> int:
     )
     text = pose_text(result.transformation, comment)
     print(text, end="")
+    writers: list[tuple[Path, Any]] = []
     if args.output is not None:
-        args.output.write_text(text)
-        _log.info("wrote %s", args.output)
+        writers.append((args.output, lambda part: part.write_text(text)))
     if args.figure is not None:
         from surfelcore.eval import plot_registration
 
-        plot_registration(
-            _xyz(source),
-            _xyz(target),
-            result.transformation,
-            args.figure,
-            title=f"{args.source.name} -> {args.target.name}",
-            method="network" if args.network_only else "register",
-        )
-        _log.info("wrote %s", args.figure)
+        def figure(part: Path) -> None:
+            plot_registration(
+                _xyz(source),
+                _xyz(target),
+                result.transformation,
+                part,
+                title=f"{args.source.name} -> {args.target.name}",
+                method="network" if args.network_only else "register",
+            )
+
+        writers.append((args.figure, figure))
     if args.json is not None:
         doc = {
             "surfelcore": __version__,
@@ -256,6 +300,25 @@ def run(args: argparse.Namespace) -> int:
             "timings": {k: float(v) for k, v in result.timings.items()},
             "config": dataclasses.asdict(config),
         }
-        args.json.write_text(json.dumps(doc, indent=2) + "\n")
-        _log.info("wrote %s", args.json)
+        writers.append((args.json, lambda part: part.write_text(json.dumps(doc, indent=2) + "\n")))
+    _write_all(writers)
     return 0
+
+
+def _write_all(writers: list[tuple[Path, Any]]) -> None:
+    """Each ``write(part)`` into a hidden file beside its output, then every one renamed into
+    place: when one fails (a full disk, a figure error) none of the outputs is written."""
+    parts: list[tuple[Path, Path, Path]] = []
+    try:
+        for path, write in writers:
+            real = path.resolve() if path.is_symlink() else path  # written through, as before
+            part = real.with_name(f".{real.stem}.part{real.suffix}")
+            parts.append((part, real, path))
+            write(part)
+    except BaseException:
+        for part, _, _ in parts:
+            part.unlink(missing_ok=True)
+        raise
+    for part, real, path in parts:
+        part.replace(real)
+        _log.info("wrote %s", path)

@@ -54,8 +54,16 @@ def run(args: argparse.Namespace) -> int:
     from surfelcore import make_surfels, read_points, write_surfels
     from surfelcore.config import SURFEL_DEFAULTS
     from surfelcore.surfels import SURFEL_SUFFIXES
+    from surfelcore.surfels._files import is_surfel_file
 
     check_scan("scan", args.scan)
+    if is_surfel_file(args.scan):
+        # A surfel .ply reads as points (its centres): new surfels of surfels, without a word.
+        # A .npz is always one (read_points would refuse its suffix): the same message.
+        raise CliError(
+            f"scan {args.scan} is a surfel file written by surfelcore surfels, not a scan "
+            "(surfelcore register takes it as it is)"
+        )
     check_output("--output", args.output, SURFEL_SUFFIXES)
     points, intensity = read_points(args.scan)
     settings = {

@@ -150,10 +150,16 @@ def run(args: argparse.Namespace) -> int:
         result = train_correspondence(config, progress=progress)
     else:
         result = train(config, resume=not args.no_resume, progress=progress)
-    print(
-        f"trained {result.steps} steps in {result.seconds:.0f} s, final loss "
-        f"{result.final_loss:.4f}, validation {result.val_metrics}"
-    )
+    if result.start_step >= result.steps:
+        print(
+            f"already at step {result.steps} in {result.out_dir}: nothing to train (give more "
+            "--steps to go on)"
+        )
+    else:
+        print(
+            f"trained {result.steps} steps in {result.seconds:.0f} s, final loss "
+            f"{result.final_loss:.4f}, validation {result.val_metrics}"
+        )
     if args.export and result.weights is not None:
         args.export.mkdir(parents=True, exist_ok=True)
         target = args.export / _export_name(correspondence)

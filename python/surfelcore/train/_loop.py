@@ -39,6 +39,9 @@ class TrainResult:
     batch_wait_s: float = 0.0
     """Seconds the loop waited for its batches (:func:`step_batches`' ``stats``): their whole
     preparation without prefetching, what the device did not hide with it."""
+    start_step: int = 0
+    """The step the run resumed from (0: a new run). Equal to ``steps``: the checkpoint was
+    already there, nothing was trained and nothing in ``out_dir`` was rewritten."""
 
 
 def parameters_digest(model: torch.nn.Module) -> str:
@@ -241,6 +244,28 @@ def _initial_weights(name: str, model):  # noqa: ANN001, ANN202 (SurfelRegNet in
     return start
 
 
+# Fields a resumed run may change: where and how fast it runs (TrainConfig's placement fields),
+# the step budget (resuming with more steps is how a run is extended) and how often it logs,
+# validates and saves (none of which changes its weights). Any other field would make the
+# checkpoint's weights those of another run than the config (and the model card) describe.
+_RESUMABLE_FIELDS = frozenset(
+    {"out_dir", "cache_dir", "device", "threads", "cache_workers", "steps"}
+    | {"val_every", "checkpoint_every", "log_every"}
+)
+
+
+def _resume_differences(saved: dict[str, Any], config: TrainConfig) -> list[str]:
+    """The fields of ``config`` that a resume may not change and that differ from the
+    checkpoint's (``saved``); a field the checkpoint predates counts as its default."""
+    defaults = TrainConfig().to_dict()
+    current = config.to_dict()
+    return [
+        name
+        for name, value in current.items()
+        if name not in _RESUMABLE_FIELDS and saved.get(name, defaults[name]) != value
+    ]
+
+
 def _resume_checkpoint(path: Path) -> tuple[dict, dict]:
     """The resume checkpoint a run left in its out_dir and its parsed config, or ValueError
     naming it (a corrupt file raised torch's unpickling error, which named no file and advised
@@ -269,6 +294,14 @@ def train(config: TrainConfig, *, resume: bool = True, progress: bool = True) ->
     Under ``torchrun`` the model is wrapped in DistributedDataParallel (gloo, CPU); rank 0 writes
     checkpoints, metrics and the model card. The network trains on ``config.device``
     (:func:`training_device`).
+
+    A resume (``resume=True`` and ``out_dir/checkpoint.pt``) may change only ``steps`` (to go
+    on), ``val_every``, ``checkpoint_every``, ``log_every`` and the placement fields
+    (``out_dir``, ``cache_dir``, ``device``, ``threads``, ``cache_workers``); any other
+    difference from the
+    checkpoint's config is a ValueError naming the fields, as is a checkpoint past ``steps``.
+    A checkpoint already at ``steps`` trains nothing and rewrites nothing
+    (``TrainResult.start_step == steps``).
     """
     from tqdm import tqdm
 
@@ -306,11 +339,37 @@ def train(config: TrainConfig, *, resume: bool = True, progress: bool = True) ->
     start = 0
     if resume and ckpt_path.is_file():
         ckpt, saved = _resume_checkpoint(ckpt_path)
-        if saved.get("model") != config.to_dict()["model"]:
-            raise ValueError(f"{ckpt_path} holds another model config; use a new out_dir")
+        differ = _resume_differences(saved, config)
+        if differ:
+            # The weights would be the checkpoint's run's, the card and digest this config's.
+            shown = ", ".join(f"{k} {saved.get(k)!r} -> {getattr(config, k)!r}" for k in differ)
+            raise ValueError(
+                f"{ckpt_path} was trained with another TrainConfig ({shown}); resuming may "
+                "change only steps, the log/val/checkpoint intervals and where the run runs: "
+                "use a new out_dir, or resume=False (--no-resume) to start over"
+            )
         model.load_state_dict(ckpt["model"])
         optimizer.load_state_dict(ckpt["optimizer"])
         start = int(ckpt["step"])
+        if start > config.steps:
+            raise ValueError(
+                f"{ckpt_path} is at step {start}, past TrainConfig.steps {config.steps}; give "
+                f"steps >= {start} or a new out_dir"
+            )
+        weights = out / "surfelregnet.pt"
+        if start == config.steps and weights.is_file():
+            # Nothing to train: the run's files stay as they are (its card, its validation).
+            # Without the weights (a run stopped after its last checkpoint) they are written.
+            return TrainResult(
+                out,
+                config.steps,
+                0.0,
+                float("nan"),
+                {},
+                weights,
+                parameters_digest(model),
+                start_step=start,
+            )
     elif config.init_weights is not None:
         model.load_state_dict(_initial_weights(config.init_weights, model).state_dict())
     net = torch.nn.parallel.DistributedDataParallel(model) if world > 1 else model
@@ -399,6 +458,7 @@ def train(config: TrainConfig, *, resume: bool = True, progress: bool = True) ->
         weights,
         parameters_digest(model),
         waited.get("wait_s", 0.0),
+        start_step=start,
     )
 
 
