@@ -298,8 +298,8 @@ def train(config: TrainConfig, *, resume: bool = True, progress: bool = True) ->
     A resume (``resume=True`` and ``out_dir/checkpoint.pt``) may change only ``steps`` (to go
     on), ``val_every``, ``checkpoint_every``, ``log_every`` and the placement fields
     (``out_dir``, ``cache_dir``, ``device``, ``threads``, ``cache_workers``); any other
-    difference from the
-    checkpoint's config is a ValueError naming the fields, as is a checkpoint past ``steps``.
+    difference from the checkpoint's config is a ValueError naming the fields, as is a
+    checkpoint past ``steps``.
     A checkpoint already at ``steps`` trains nothing and rewrites nothing
     (``TrainResult.start_step == steps``).
     """
