@@ -64,11 +64,13 @@ def validation_sets(mixed: int = 32, kitti: int = 16, mixed_extra: int = 64) -> 
     }
 
 
-def score(model, pairs, refine: bool) -> dict[str, float]:  # noqa: ANN001
+def score(model, pairs, refine: bool, config=None) -> dict[str, float]:  # noqa: ANN001
     ok, re, te, dt = [], [], [], []
     for p in pairs:
         t0 = time.perf_counter()
-        r = surfelcore.register(p.source, p.target, model=model, refine=refine, num_threads=2)
+        r = surfelcore.register(
+            p.source, p.target, model=model, refine=refine, config=config, num_threads=2
+        )
         dt.append(time.perf_counter() - t0)
         e_r, e_t = registration_errors(r.transformation, p.T)
         ok.append(is_success(e_r, e_t, 5.0, 0.6))
@@ -90,7 +92,19 @@ def main() -> None:
     parser.add_argument("--kitti", type=int, default=16, help="KITTI-like val pairs")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--mixed-extra", type=int, default=0, help="further mixed val pairs")
+    parser.add_argument(
+        "--set", action="append", default=[], metavar="NAME=VALUE", help="a RegisterConfig field"
+    )
     args = parser.parse_args()
+    from surfelcore.config import RegisterConfig
+    from val_register_grid import parse_grid  # this script's folder is on sys.path
+
+    changes = {}
+    for name, values in parse_grid(args.set, "--set").items():
+        if len(values) != 1:
+            parser.error(f"--set {name}: one value, got {len(values)}")
+        changes[name] = values[0]
+    config = RegisterConfig(**changes)
 
     if args.mixed_extra > 0:
         if args.seed != 0:
@@ -109,8 +123,8 @@ def main() -> None:
         model = surfelcore.load_model(version=w) if bundled else surfelcore.load_model(w)
         registered = {False: 0, True: 0}
         for name, pairs in sets.items():
-            net = score(model, pairs, refine=False)
-            reg = score(model, pairs, refine=True)
+            net = score(model, pairs, refine=False, config=config)
+            reg = score(model, pairs, refine=True, config=config)
             registered[False] += net["registered"]
             registered[True] += reg["registered"]
             print(

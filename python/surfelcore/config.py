@@ -217,6 +217,14 @@ class RegisterConfig:
     still does not depend on ``num_threads``; it does depend on which of the two ran."""
     top_k: int = 3
     """Rotation hypotheses of the network to refine."""
+    network_samples: int = 1
+    """Farthest-point samples of each cloud the network matches, each from another start
+    (``farthest_point_sampling(seed=SurfelConfig.seed + i)``). With 2 or more, the network's
+    own pose is its rounds (``CorrespondenceHead.refine``) on the matches of every sample,
+    started from the first sample's pose; the search's hypotheses stay the first sample's. One
+    encoder pass per sample: 2 doubles the network's time. On the two simulated val protocols
+    of the weights' selection, 2 lets the network alone register 92 and 93 of 112 pairs where 1
+    registers 91 and 88 (``benchmarks/val_pooled_samples.py``); at most 8."""
     coarse_surfels: int = 2000
     """Every start is first refined with about this many source surfels (an even stride through
     them) and at most ``coarse_iterations`` updates; only the best start is then refined with
@@ -337,6 +345,10 @@ class RegisterConfig:
                 number_in(value, where, 0.0, low_included=f.name in _NON_NEGATIVE_FLOATS)
         if self.top_k > 60 or self.search_hypotheses > 60:
             raise ValueError("RegisterConfig.top_k and search_hypotheses are at most 60")
+        if self.network_samples > 8:  # each is an encoder pass of both clouds
+            raise ValueError(
+                f"RegisterConfig.network_samples is at most 8, got {self.network_samples}"
+            )
         if self.visibility_margin_ratio >= 1:
             raise ValueError(
                 f"RegisterConfig.visibility_margin_ratio must be below 1, got "
@@ -450,6 +462,7 @@ def _clamped(ratio: float) -> float:
 
 _POSITIVE_INTS = {
     "top_k",
+    "network_samples",
     "coarse_iterations",
     "correlation_chunk",
     "agreement_z_bins",

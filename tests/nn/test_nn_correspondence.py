@@ -367,6 +367,27 @@ def test_votes_hypotheses_and_pose_equivariant_under_source_rotation(f64, plane,
     np.testing.assert_allclose(one, one[0] @ G64.transpose(1, 2)[:, None], rtol=0, atol=tol)
 
 
+def test_pooled_samples_pose_is_equivariant_under_source_rotation(f64):
+    """CorrespondenceHead.pool (register's network_samples): the first sample's pose refined on
+    both samples' matches follows a group rotation of the source exactly, as each pose does."""
+    net = _pose_net(2, 3, 0)
+    (pos, nrm, w), (tp, tn, tw), _ = _pair_for_pose_tests(net)
+    outs = []
+    for shift in (0, 17):  # a rolled order: other points at every level, another sample
+        p, q = rotate_batch(
+            T.rotations, np.roll(pos, shift, 0), np.roll(nrm, shift, 0), torch.float64
+        )
+        src = _batch(p.numpy(), q.numpy(), np.roll(w, shift, 0))
+        tgt = _batch(np.roll(tp, shift, 0), np.roll(tn, shift, 0), np.roll(tw, shift, 0), count=60)
+        with torch.no_grad():
+            outs.append(net.correspond(src, tgt))
+    with torch.no_grad():
+        rotation, translation = net.head.pool(outs)
+    assert not torch.equal(rotation, outs[0].rotation)  # the second sample's matches count
+    np.testing.assert_allclose(rotation, rotation[0] @ G64.transpose(1, 2), rtol=0, atol=1e-10)
+    np.testing.assert_allclose(translation, translation[:1].expand(60, 3), rtol=0, atol=1e-9)
+
+
 @POSE_CASES
 def test_votes_and_pose_equivariant_under_target_rotation(f64, plane, seeds, context):
     net = _pose_net(plane, seeds, context)

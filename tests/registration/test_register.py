@@ -99,6 +99,42 @@ def test_register_from_raw_points_is_the_same_for_every_thread_count(hdl32_pair)
         surfelcore.register(ragged, ragged, num_threads=2)
 
 
+def test_network_samples_pool_two_samples_for_the_network_pose(hdl32_pair):
+    """RegisterConfig.network_samples = 2: a second farthest-point sample of each cloud is
+    matched too and the network's pose is refined on both samples' matches; bitwise the same
+    for every thread count, and the library call's (predict with samples=)."""
+    from surfelcore.config import RegisterConfig
+    from surfelcore.nn import SurfelBatch
+
+    src, tgt, T_gt = hdl32_pair
+    two = RegisterConfig(network_samples=2)
+    runs = [surfelcore.register(src, tgt, refine=False, config=two, num_threads=n) for n in (1, 2)]
+    np.testing.assert_array_equal(runs[0].transformation, runs[1].transformation)
+    one = surfelcore.register(src, tgt, refine=False)
+    assert not np.array_equal(runs[0].transformation, one.transformation)
+    np.testing.assert_array_equal(runs[0].hypotheses[1:], one.hypotheses[1:])  # sample 0's
+    assert "pooling" in runs[0].timings
+    assert rotation_error_deg(runs[0].transformation[:3, :3], T_gt[:3, :3]) < 2.0
+    net = surfelcore.load_model()
+    s, t = (surfelcore.make_surfels(x, cameras="scan") for x in (src, tgt))
+    batches = [
+        [SurfelBatch.from_surfels(x, num_points=1024, seed=seed) for seed in (0, 1)] for x in (s, t)
+    ]
+    pred = net.predict(
+        batches[0][0],
+        batches[1][0],
+        samples=[(batches[0][1], batches[1][1])],
+        precision=RegisterConfig().network_precision,  # as register multiplies
+    )
+    np.testing.assert_array_equal(pred.transformation, runs[0].transformation)
+    with pytest.raises(TypeError, match=r"samples\[0\] must be a \(source, target\) pair"):
+        net.predict(s, t, samples=[s])
+    with pytest.raises(ValueError, match="network_samples is at most 8"):
+        RegisterConfig(network_samples=9)
+    with pytest.raises(ValueError, match="network_samples must be at least 1"):
+        RegisterConfig(network_samples=0)
+
+
 def test_network_pose_on_real_arrays_with_the_default_model(hdl32_pair):
     src, tgt, _ = hdl32_pair
     net = SurfelRegNet()

@@ -24,10 +24,10 @@ _log = logging.getLogger(__name__)
 POSE_SUFFIXES = (".txt",)
 
 # RegisterConfig fields that register(refine=False) reads: the surfels' virtual cameras, the
-# network's precision and the local frame (registration/_register.py). top_k only sets how many
-# hypotheses the result lists, which this command does not write. Every other field is the
-# refinement's and the search's.
-NETWORK_FIELDS = ("cameras", "network_precision", "local_frame_distance")
+# network's precision and samples, and the local frame (registration/_register.py). top_k only
+# sets how many hypotheses the result lists, which this command does not write. Every other
+# field is the refinement's and the search's.
+NETWORK_FIELDS = ("cameras", "network_precision", "network_samples", "local_frame_distance")
 
 # |sensor origin| in metres: any frame on Earth (UTM northings stay below 1e7 m, ECEF
 # coordinates below 6.4e6 m plus the altitude). The library's only bound is make_surfels'

@@ -601,6 +601,18 @@ def _surfelcore_nosearch(profile: str = "outdoor", num_threads: int | None = Non
     return SurfelcoreNetwork(profile, num_threads, config=_register_config(search="never"))
 
 
+def _surfelcore_pooled(profile: str = "outdoor", num_threads: int | None = None):  # noqa: ANN202
+    """The default pipeline with ``network_samples=2``: the network's pose on the pooled
+    matches of two farthest-point samples per cloud (an option, not the default)."""
+    return SurfelcoreNetwork(profile, num_threads, config=_register_config(network_samples=2))
+
+
+def _surfelcore_pooled_net(profile: str = "outdoor", num_threads: int | None = None):  # noqa: ANN202
+    """The network alone with ``network_samples=2``."""
+    config = _register_config(network_samples=2)
+    return SurfelcoreNetwork(profile, num_threads, refine=False, config=config)
+
+
 def _surfelcore_f32(profile: str = "outdoor", num_threads: int | None = None):  # noqa: ANN202
     """The default pipeline with the network's products in float32 whatever the CPU."""
     config = _register_config(network_precision="float32")
@@ -642,7 +654,7 @@ def _all_cells_model(config: object) -> object:
     from ..nn._model import Prediction
 
     class AllCells(SurfelRegNet):
-        def predict(self, source, target, *, top_k=1, workers=1, precision="float32"):  # noqa: ANN001, ANN202
+        def predict(self, source, target, *, top_k=1, workers=1, precision="float32", samples=()):  # noqa: ANN001, ANN202, ARG002
             rotations = self.group.rotations.double().cpu().numpy()
             order = np.random.default_rng(0).permutation(len(rotations))
             poses = np.repeat(np.eye(4)[None], len(rotations), axis=0)
@@ -687,6 +699,8 @@ METHODS: dict[str, MethodFactory] = {
     "surfelcore": _surfelcore,
     "surfelcore_net": _surfelcore_net,
     "surfelcore_nosearch": _surfelcore_nosearch,
+    "surfelcore_pooled": _surfelcore_pooled,
+    "surfelcore_pooled_net": _surfelcore_pooled_net,
     "surfelcore_f32": _surfelcore_f32,
     "surfelcore_f32_net": _surfelcore_f32_net,
     "surfelcore_search": _surfelcore_search,

@@ -27,6 +27,7 @@ from __future__ import annotations
 import math
 import numbers
 import time
+from collections.abc import Sequence
 from typing import NamedTuple
 
 import torch
@@ -907,6 +908,35 @@ class CorrespondenceHead(nn.Module):
                 rot, trans, p, q, n_q, weight * inl, max_shift=0.5 * tau
             )
         return rot, trans, procrustes
+
+    def pool(self, outputs: Sequence[CorrespondenceOutput]) -> tuple[Tensor, Tensor]:
+        """The first output's pose refined (:meth:`refine`) on the correspondences of every
+        output: other farthest-point samples of the same two clouds, whose matches are other
+        surfels of the same surfaces (twice the matches at the trained density). The window is
+        the widest of their ``tau``. Returns rotation (B, 3, 3), translation (B, 3)."""
+        if not outputs:
+            raise ValueError("outputs must hold at least one CorrespondenceOutput")
+        rows = torch.arange(outputs[0].rotation.shape[0], device=outputs[0].rotation.device)
+        rows = rows[:, None]
+
+        def matches(o: CorrespondenceOutput) -> tuple[Tensor, ...]:
+            s, t = o.source, o.target
+            return (
+                s.positions[rows, o.source_index],
+                t.positions[rows, o.target_index],
+                s.normals[rows, o.source_index],
+                t.normals[rows, o.target_index],
+                o.match_weight,
+            )
+
+        each = [matches(o) for o in outputs]
+        p, q, n_p, n_q, weight = (torch.cat([m[k] for m in each], dim=1) for k in range(5))
+        tau = torch.stack([o.inlier_threshold for o in outputs]).amax(dim=0)
+        first = outputs[0]
+        rotation, translation, _ = self.refine(
+            first.rotation, first.translation, p, q, n_p, n_q, weight, tau
+        )
+        return rotation, translation
 
     @staticmethod
     def _inlier_weight(

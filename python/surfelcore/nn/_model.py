@@ -39,11 +39,15 @@ __all__ = [
 _DTYPES = (torch.float32, torch.float64)
 
 
-def network_input(surfels: Surfels, num_points: int, *, ordered: bool = False) -> Surfels:
+def network_input(
+    surfels: Surfels, num_points: int, *, ordered: bool = False, seed: int | None = None
+) -> Surfels:
     """The surfels the network sees: ``num_points`` of them in farthest-point order.
 
     More surfels than ``num_points``: the C++ farthest-point sampler picks them (what
-    ``make_surfels(num_surfels=num_points)`` does). Fewer or equal: all of them, reordered by
+    ``make_surfels(num_surfels=num_points)`` does), from the start point ``seed`` draws
+    (default ``SurfelConfig.seed``; another seed, another sample). Fewer or equal: all of them
+    (whatever ``seed``), reordered by
     :func:`farthest_point_order` from the first one (about 20 ms for 1024), which keeps an order
     that already is a farthest-point order; ``ordered=True`` skips that for input known to be in
     farthest-point order (``make_surfels(num_surfels=...)``, ``farthest_point_sampling``).
@@ -59,9 +63,8 @@ def network_input(surfels: Surfels, num_points: int, *, ordered: bool = False) -
         from ..surfels._make import farthest_point_sampling
 
         # The sampler is sequential (one thread whatever num_threads says).
-        index = farthest_point_sampling(
-            surfels.positions, num_points, seed=SURFEL_DEFAULTS.seed, num_threads=1
-        )
+        start = SURFEL_DEFAULTS.seed if seed is None else seed
+        index = farthest_point_sampling(surfels.positions, num_points, seed=start, num_threads=1)
         return surfels.select(index)
     if ordered:
         return surfels
@@ -95,8 +98,10 @@ class SurfelBatch(NamedTuple):
         ordered: bool = False,
         dtype: torch.dtype = torch.float32,
         device: torch.device | str | None = None,
+        seed: int | None = None,
     ) -> SurfelBatch:
-        """Stack one or more :class:`~surfelcore.Surfels` (see :func:`network_input`).
+        """Stack one or more :class:`~surfelcore.Surfels` (see :func:`network_input`, which
+        ``seed`` goes to).
 
         The weights are the confidences ``1 - radii``, and 0 for invalid surfels.
 
@@ -120,7 +125,7 @@ class SurfelBatch(NamedTuple):
             raise TypeError("surfels must be a Surfels or a sequence of Surfels")
         if not items:
             raise ValueError("surfels is an empty sequence")
-        picked = [network_input(s, num_points, ordered=ordered) for s in items]
+        picked = [network_input(s, num_points, ordered=ordered, seed=seed) for s in items]
         if len({len(s) for s in picked}) != 1:
             raise ValueError(
                 f"surfels have different counts {[len(s) for s in picked]} after sampling to "
@@ -564,6 +569,31 @@ class SurfelRegNet(nn.Module):
         head = self.head(attention, f_src, f_tgt, frame, top_k, rotation_index)
         return RegistrationOutput(*head, attention.scores)
 
+    def _prediction_batch(self, name: str, value: object, param: Tensor) -> SurfelBatch:
+        """One cloud of :meth:`predict` as a checked B = 1 batch in the weights' dtype."""
+        if isinstance(value, Surfels):
+            value = SurfelBatch.from_surfels(
+                value, num_points=self.config.num_points, dtype=param.dtype, device=param.device
+            )
+        elif isinstance(value, tuple) and len(value) == 3:
+            value = SurfelBatch(*value)
+            value.check(name)
+            if value.positions.shape[0] != 1:
+                raise ValueError(f"{name} must hold one cloud (B = 1) for predict")
+            if any(t.dtype != param.dtype for t in value):
+                raise TypeError(
+                    f"{name} must be {param.dtype} like the model's weights, got "
+                    f"{value.positions.dtype}"
+                )
+        else:
+            raise TypeError(f"{name} must be Surfels or a SurfelBatch, got {type(value).__name__}")
+        usable = int((value.weights > 0).sum())
+        if usable < 3:  # a pose from one or two points is no pose (it came back finite)
+            raise ValueError(
+                f"{name} has {usable} surfels with a positive weight: the network needs at least 3"
+            )
+        return value
+
     @torch.inference_mode()
     def predict(
         self,
@@ -573,6 +603,7 @@ class SurfelRegNet(nn.Module):
         top_k: int = 3,
         workers: int = 1,
         precision: str = "float32",
+        samples: Sequence[tuple[Surfels | SurfelBatch, Surfels | SurfelBatch]] = (),
     ) -> Prediction:
         """Pose of one pair as float64 NumPy, with per-stage timings.
 
@@ -587,6 +618,11 @@ class SurfelRegNet(nn.Module):
             (correspondence head; the result is bitwise the same).
         precision : {"float32", "bfloat16", "auto"}
             Of the encoder's convolution products (see :meth:`level_features`).
+        samples : sequence of (source, target), optional
+            Other samples of the same two clouds (e.g. ``SurfelBatch.from_surfels(s, seed=1)``;
+            correspondence head): each is matched too, and the pose is the head's rounds on the
+            matches of all of them (:meth:`CorrespondenceHead.pool`), started from the first
+            pair's pose. The hypotheses stay the first pair's.
 
         Returns
         -------
@@ -595,38 +631,37 @@ class SurfelRegNet(nn.Module):
         matmul_dtype(precision)  # a bad value fails before any work
         self._check_precision()  # before the surfels are cast to the weights' dtype
         param = next(self.parameters())
-        batches = []
-        for name, value in (("source", source), ("target", target)):
-            if isinstance(value, Surfels):
-                value = SurfelBatch.from_surfels(
-                    value, num_points=self.config.num_points, dtype=param.dtype, device=param.device
-                )
-            elif isinstance(value, tuple) and len(value) == 3:
-                value = SurfelBatch(*value)
-                value.check(name)
-                if value.positions.shape[0] != 1:
-                    raise ValueError(f"{name} must hold one cloud (B = 1) for predict")
-                if any(t.dtype != param.dtype for t in value):
-                    raise TypeError(
-                        f"{name} must be {param.dtype} like the model's weights, got "
-                        f"{value.positions.dtype}"
-                    )
-            else:
+        batches = [
+            self._prediction_batch(n, v, param) for n, v in (("source", source), ("target", target))
+        ]
+        extra = []
+        for i, pair in enumerate(samples):
+            if not (isinstance(pair, tuple | list) and len(pair) == 2):
                 raise TypeError(
-                    f"{name} must be Surfels or a SurfelBatch, got {type(value).__name__}"
+                    f"samples[{i}] must be a (source, target) pair, got {type(pair).__name__}"
                 )
-            usable = int((value.weights > 0).sum())
-            if usable < 3:  # a pose from one or two points is no pose (it came back finite)
-                raise ValueError(
-                    f"{name} has {usable} surfels with a positive weight: the network needs "
-                    "at least 3"
+            extra.append(
+                tuple(
+                    self._prediction_batch(f"samples[{i}] {side}", value, param)
+                    for side, value in zip(("source", "target"), pair, strict=True)
                 )
-            batches.append(value)
+            )
+        if extra and self.config.head != "correspondence":
+            raise ValueError("samples pools correspondences: it needs head='correspondence'")
         top_k = min(integer(top_k, "top_k", 1, 2**63 - 1), 60)  # 0 became 1; above 60: clipped
         workers = integer(workers, "workers", 1, 2)
         timings: dict[str, float] = {}
         if self.config.head == "correspondence":
             out = self.correspond(batches[0], batches[1], timings, workers, precision)
+            if extra:
+                outs = [
+                    out,
+                    *(self.correspond(*pair, timings, workers, precision) for pair in extra),
+                ]
+                t0 = time.perf_counter()
+                rotation, translation = self.head.pool(outs)
+                timings["pooling"] = time.perf_counter() - t0
+                out = out._replace(rotation=rotation, translation=translation)
             reg = self._correspondence_output(out, top_k)
             poses = reg.transformation[0].double().cpu().numpy()
             return Prediction(

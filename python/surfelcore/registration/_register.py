@@ -654,7 +654,9 @@ def register(
 
         rings = "scan" if config.cameras == "scan" else None  # "sensor": make_surfels' default
 
-        def prepare(name: str, value: object) -> tuple[Surfels, SurfelBatch]:
+        from ..config import SURFEL_DEFAULTS
+
+        def prepare(name: str, value: object) -> tuple[Surfels, list[SurfelBatch]]:
             try:
                 s = as_surfels(value, name, cloud_threads, rings)
             except ValueError:
@@ -663,28 +665,37 @@ def register(
                 _check_enough(name, _valid_xyz(value), value)
                 raise
             _check_enough(name, None, s)  # e.g. 200 points in two voxels, or no plane fitted
-            batch = SurfelBatch.from_surfels(
-                s, num_points=net.config.num_points, dtype=param.dtype, device=param.device
-            )
-            return s, batch
+            # One farthest-point sample per network_samples, each from its own start.
+            batches = [
+                SurfelBatch.from_surfels(
+                    s,
+                    num_points=net.config.num_points,
+                    dtype=param.dtype,
+                    device=param.device,
+                    seed=SURFEL_DEFAULTS.seed + i,
+                )
+                for i in range(config.network_samples)
+            ]
+            return s, batches
 
         clouds = (("source", source), ("target", target))
         if workers > 1:
             with ThreadPoolExecutor(max_workers=2) as pool:
                 # map yields in order: the source's error is raised first, as one after the other
-                (src, net_src), (tgt, net_tgt) = pool.map(lambda c: prepare(*c), clouds)
+                (src, src_batches), (tgt, tgt_batches) = pool.map(lambda c: prepare(*c), clouds)
         else:
-            (src, net_src), (tgt, net_tgt) = (prepare(*c) for c in clouds)
+            (src, src_batches), (tgt, tgt_batches) = (prepare(*c) for c in clouds)
         timings["surfels"] = time.perf_counter() - t0
         mode = _search_mode(config, net)
         # The search picks its distinct hypotheses from all the network has (up to 60).
         searching = refine and mode != "never" and _searched_hypotheses(config) > 0
         pred = net.predict(
-            net_src,
-            net_tgt,
+            src_batches[0],
+            tgt_batches[0],
             top_k=60 if searching else top_k,
             workers=workers,
             precision=config.network_precision,
+            samples=list(zip(src_batches[1:], tgt_batches[1:], strict=True)),
         )
     finally:
         torch.set_num_threads(previous_threads)
