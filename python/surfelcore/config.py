@@ -222,9 +222,12 @@ class RegisterConfig:
     (``farthest_point_sampling(seed=SurfelConfig.seed + i)``). With 2 or more, the network's
     own pose is its rounds (``CorrespondenceHead.refine``) on the matches of every sample,
     started from the first sample's pose; the search's hypotheses stay the first sample's. One
-    encoder pass per sample: 2 doubles the network's time. On the two simulated val protocols
-    of the weights' selection, 2 lets the network alone register 92 and 93 of 112 pairs where 1
-    registers 91 and 88 (``benchmarks/val_pooled_samples.py``); at most 8."""
+    encoder pass per sample: 2 adds ~90 ms per call on a 2-core VM. On the two simulated val
+    protocols of the weights' selection (``select_weights.py --mixed-extra 64`` and
+    ``val_rotated_inputs.py --cameras scan``, each with ``--set network_samples=2``), 2 lets the
+    network alone register 94 and 94 of 112 pairs where 1 registers 93 and 89, but ``register``
+    99 and 100 where 1 registers 99 and 101 (one street pair ends on the 180-degree flip): an
+    option, not the default. At most 8."""
     coarse_surfels: int = 2000
     """Every start is first refined with about this many source surfels (an even stride through
     them) and at most ``coarse_iterations`` updates; only the best start is then refined with
