@@ -48,11 +48,10 @@ from surfelcore.eval import is_success, registration_errors
 from surfelcore.nn import SurfelBatch
 from surfelcore.nn._correspondence import (
     CorrespondenceHead,
+    correspondences,
     point_to_plane_step,
     weighted_procrustes,
 )
-
-ROWS = torch.arange(1)[:, None]
 
 
 def _pose(rotation: torch.Tensor, translation: torch.Tensor) -> np.ndarray:
@@ -77,13 +76,7 @@ def _features(net, source, target):  # noqa: ANN001, ANN202
 
 def _matches(out):  # noqa: ANN001, ANN202
     """The head's putative correspondences: p, q, n_p, n_q (1, K, 3) each."""
-    src, tgt = out.source, out.target
-    return (
-        src.positions[ROWS, out.source_index],
-        tgt.positions[ROWS, out.target_index],
-        src.normals[ROWS, out.source_index],
-        tgt.normals[ROWS, out.target_index],
-    )
+    return correspondences(out)[:4]
 
 
 def _plane_rounds(head, matches, rotation, translation, rounds, symmetric=False):  # noqa: ANN001, ANN202

@@ -31,9 +31,8 @@ import torch
 import surfelcore
 from surfelcore.eval import is_success, registration_errors
 from surfelcore.nn import SurfelBatch
+from surfelcore.nn._correspondence import correspondences
 from surfelcore.surfels import farthest_point_sampling
-
-ROWS = torch.arange(1)[:, None]
 
 
 def _pairs(protocol: str) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
@@ -67,17 +66,6 @@ def _batch(net, surfels, seed: int) -> SurfelBatch:  # noqa: ANN001
     )
 
 
-def _matches(out):  # noqa: ANN001, ANN202
-    src, tgt = out.source, out.target
-    return (
-        src.positions[ROWS, out.source_index],
-        tgt.positions[ROWS, out.target_index],
-        src.normals[ROWS, out.source_index],
-        tgt.normals[ROWS, out.target_index],
-        out.match_weight,
-    )
-
-
 def _pose(rotation: torch.Tensor, translation: torch.Tensor) -> np.ndarray:
     T = np.eye(4)
     T[:3, :3] = rotation[0].double().numpy()
@@ -102,7 +90,7 @@ def main() -> int:
             for seed in (0, 1):
                 src, tgt = (_batch(net, s, seed) for s in clouds)
                 outs.append(head(*net.level_features(src, tgt, net.frame(src, tgt))))
-            each = [_matches(o) for o in outs]
+            each = [correspondences(o) for o in outs]
             p, q, n_p, n_q, w = (torch.cat([m[k] for m in each], dim=1) for k in range(5))
             tau = torch.maximum(outs[0].inlier_threshold, outs[1].inlier_threshold)
             matches = (p, q, n_p, n_q, w, tau)
@@ -111,13 +99,13 @@ def main() -> int:
                 for o in outs
             ]
             best = outs[int(np.argmax(support))]
-            pooled = head.refine(outs[0].rotation, outs[0].translation, p, q, n_p, n_q, w, tau)
-            picked = head.refine(best.rotation, best.translation, p, q, n_p, n_q, w, tau)
+            pooled = head.pool(outs)  # what register(network_samples=2) returns
+            picked = head.pool([best, *(o for o in outs if o is not best)])
         poses = {
             "one": _pose(outs[0].rotation, outs[0].translation),
             "pick": _pose(best.rotation, best.translation),
-            "pooled": _pose(*pooled[:2]),
-            "pick+pooled": _pose(*picked[:2]),
+            "pooled": _pose(*pooled),
+            "pick+pooled": _pose(*picked),
         }
         for arm, T in poses.items():
             errors[arm].append(registration_errors(T, truth))

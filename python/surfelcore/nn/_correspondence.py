@@ -916,20 +916,7 @@ class CorrespondenceHead(nn.Module):
         the widest of their ``tau``. Returns rotation (B, 3, 3), translation (B, 3)."""
         if not outputs:
             raise ValueError("outputs must hold at least one CorrespondenceOutput")
-        rows = torch.arange(outputs[0].rotation.shape[0], device=outputs[0].rotation.device)
-        rows = rows[:, None]
-
-        def matches(o: CorrespondenceOutput) -> tuple[Tensor, ...]:
-            s, t = o.source, o.target
-            return (
-                s.positions[rows, o.source_index],
-                t.positions[rows, o.target_index],
-                s.normals[rows, o.source_index],
-                t.normals[rows, o.target_index],
-                o.match_weight,
-            )
-
-        each = [matches(o) for o in outputs]
+        each = [correspondences(o) for o in outputs]
         p, q, n_p, n_q, weight = (torch.cat([m[k] for m in each], dim=1) for k in range(5))
         tau = torch.stack([o.inlier_threshold for o in outputs]).amax(dim=0)
         first = outputs[0]
@@ -977,6 +964,20 @@ class CorrespondenceHead(nn.Module):
         n_moved = torch.einsum("bhij,bkj->bhki", hyp_r, n_p)
         agree = (n_moved * n_q.unsqueeze(1)).sum(-1).abs() >= _NORMAL_COS
         return soft * agree.to(soft.dtype)
+
+
+def correspondences(out: CorrespondenceOutput) -> tuple[Tensor, Tensor, Tensor, Tensor, Tensor]:
+    """The head's putative correspondences: source and target positions (metres) and normals,
+    (B, K, 3) each, and their weights (B, K)."""
+    rows = torch.arange(out.rotation.shape[0], device=out.rotation.device)[:, None]
+    src, tgt = out.source, out.target
+    return (
+        src.positions[rows, out.source_index],
+        tgt.positions[rows, out.target_index],
+        src.normals[rows, out.source_index],
+        tgt.normals[rows, out.target_index],
+        out.match_weight,
+    )
 
 
 class CorrespondenceLossOutput(NamedTuple):
