@@ -129,6 +129,11 @@ def test_network_samples_pool_two_samples_for_the_network_pose(hdl32_pair):
     np.testing.assert_array_equal(pred.transformation, runs[0].transformation)
     with pytest.raises(TypeError, match=r"samples\[0\] must be a \(source, target\) pair"):
         net.predict(s, t, samples=[s])
+    with pytest.raises(TypeError, match="samples must be a sequence of"):
+        net.predict(s, t, samples=None)
+    v1 = surfelcore.load_model(version="v1")  # the global head: no matches to pool
+    with pytest.raises(ValueError, match="network_samples = 2 pools the matches"):
+        surfelcore.register(src, tgt, model=v1, config=two)
     with pytest.raises(ValueError, match="network_samples is at most 8"):
         RegisterConfig(network_samples=9)
     with pytest.raises(ValueError, match="network_samples must be at least 1"):

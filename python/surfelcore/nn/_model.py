@@ -634,6 +634,11 @@ class SurfelRegNet(nn.Module):
         batches = [
             self._prediction_batch(n, v, param) for n, v in (("source", source), ("target", target))
         ]
+        if not isinstance(samples, Sequence) or isinstance(samples, str):  # None, a generator
+            raise TypeError(
+                "samples must be a sequence of (source, target) pairs, got "
+                f"{type(samples).__name__}"
+            )
         extra = []
         for i, pair in enumerate(samples):
             if not (isinstance(pair, tuple | list) and len(pair) == 2):

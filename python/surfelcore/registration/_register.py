@@ -613,6 +613,11 @@ def register(
         num_threads = 1
         torch.set_num_threads(1)
     net = _resolve_model(model)
+    if config.network_samples > 1 and net.config.head != "correspondence":
+        raise ValueError(
+            f"RegisterConfig.network_samples = {config.network_samples} pools the matches of "
+            f"a correspondence head; this model's head is {net.config.head!r} (use 1)"
+        )
     timings: dict[str, float] = {}
     # Once here, for the frame checks below as for make_surfels.
     source, target = open3d_points(source, "source"), open3d_points(target, "target")
