@@ -15,7 +15,7 @@ import numpy as np
 
 from .._extras import require
 from .._fork import in_forked_child
-from ..config import REGISTER_DEFAULTS, RegisterConfig
+from ..config import REGISTER_DEFAULTS, SURFEL_DEFAULTS, RegisterConfig
 from ..surfels._make import as_surfels
 from ..surfels._surfels import Surfels
 from ..surfels._validation import boolean, integer, open3d_points, vector3
@@ -380,7 +380,7 @@ def _centroid(xyz: np.ndarray | None) -> np.ndarray | None:
 def _check_enough(name: str, xyz: np.ndarray | None, value: object) -> None:
     """Refuse a scan too small to register, naming it and its count (not make_surfels' "k (16)
     is larger ..." about a k the caller never passed)."""
-    from ..config import REFINE_DEFAULTS, SURFEL_DEFAULTS
+    from ..config import REFINE_DEFAULTS
 
     need = REFINE_DEFAULTS.min_correspondences
     if isinstance(value, Surfels):
@@ -658,8 +658,6 @@ def register(
         cloud_threads = max(1, total_threads // workers)
 
         rings = "scan" if config.cameras == "scan" else None  # "sensor": make_surfels' default
-
-        from ..config import SURFEL_DEFAULTS
 
         def prepare(name: str, value: object) -> tuple[Surfels, list[SurfelBatch]]:
             try:
