@@ -1064,6 +1064,19 @@ def test_plot_registration_writes_the_path_it_returns(tmp_path):
 
 
 @pytest.mark.parametrize(
+    ("suffix", "magic"),
+    [(".png", b"\x89PNG"), (".pdf", b"%PDF"), (".svg", b"<?xml"), (".jpg", b"\xff\xd8")],
+)
+def test_plot_registration_writes_the_format_its_suffix_names(tmp_path, suffix, magic):
+    """The format was fixed to PNG: x.pdf and x.svg held PNG bytes."""
+    from surfelcore.eval import plot_registration
+
+    cloud = np.random.default_rng(0).uniform(-10, 10, (100, 4))
+    out = plot_registration(cloud, cloud, np.eye(4), tmp_path / f"r{suffix}")
+    assert out.read_bytes().startswith(magic)
+
+
+@pytest.mark.parametrize(
     ("change", "error", "named"),
     [
         ({"target": np.zeros((0, 3))}, ValueError, "target"),  # was IndexError (percentile)

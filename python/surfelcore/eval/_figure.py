@@ -126,8 +126,11 @@ def plot_registration(
         fig.suptitle(title, fontsize="x-large")
     out = Path(path)
     out.parent.mkdir(parents=True, exist_ok=True)
-    # format given: matplotlib takes the format from the suffix, and without one wrote
-    # "<path>.png", not the path this returns ("/tmp" became /tmp.png)
-    fig.savefig(out, format="png", dpi=100, bbox_inches="tight", pad_inches=0.1)
+    # The format given: without one matplotlib wrote "<path>.png" for a path without a suffix,
+    # not the path this returns ("/tmp" became /tmp.png). The suffix's own when matplotlib
+    # writes it (a fixed "png" put PNG bytes into x.pdf and x.svg), else PNG.
+    suffix = out.suffix.lower().lstrip(".")
+    fmt = suffix if suffix in fig.canvas.get_supported_filetypes() else "png"
+    fig.savefig(out, format=fmt, dpi=100, bbox_inches="tight", pad_inches=0.1)
     plt.close(fig)
     return out
