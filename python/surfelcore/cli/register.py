@@ -138,14 +138,17 @@ def _config(args: argparse.Namespace) -> tuple[Any, list[str]]:
             raise CliError(f"--set wants NAME=VALUE, got {entry!r}")
         sets[name.strip()] = _toml_value(value.strip())
     table.update(check_settings(sets, fields, "--set"))
-    source = " / ".join(
-        where for where, given in ((str(args.config), args.config), ("--set", args.set)) if given
-    )
     try:
         config = RegisterConfig(**table)  # which checks every value and names the field
     except (TypeError, ValueError) as exc:
-        raise CliError(f"{source}: {exc}") from None
+        raise CliError(f"{_settings_source(args)}: {exc}") from None
     return config, list(table)
+
+
+def _settings_source(args: argparse.Namespace) -> str:
+    """Where the RegisterConfig fields came from, for messages: "FILE", "--set" or both."""
+    given = ((str(args.config), args.config), ("--set", args.set))
+    return " / ".join(where for where, value in given if value)
 
 
 def _warn_ignored(given: list[str], args: argparse.Namespace) -> None:
@@ -160,9 +163,7 @@ def _warn_ignored(given: list[str], args: argparse.Namespace) -> None:
             "--network-only: ignoring RegisterConfig field(s) %s from %s (only the refinement "
             "uses them; the network alone reads %s)",
             ", ".join(ignored),
-            " / ".join(
-                where for where, on in ((str(args.config), args.config), ("--set", args.set)) if on
-            ),
+            _settings_source(args),
             ", ".join(NETWORK_FIELDS),
         )
 

@@ -8,8 +8,8 @@ from typing import overload
 
 import numpy as np
 
-from ..geometry import axis_angle_matrix, invert_pose, transform_points
-from ..surfels._validation import _real, integer, number_in, rigid_pose
+from ..geometry import axis_angle_matrix, check_pose, invert_pose, transform_points
+from ..surfels._validation import _real, integer, number_in
 from ..surfels._validation import angle_deg as checked_angle
 from ._index import item_index
 from ._pair import Pair
@@ -26,10 +26,6 @@ PERTURBATION_LEVELS: tuple[tuple[float, float], ...] = (
 )
 """(rotation in degrees, translation in metres) per level: the paper's five levels, then
 continued at 2 cm per degree up to a half turn."""
-
-_PERTURBATION_TOLERANCE = 1e-5
-"""How rigid ``P`` must be: ``invert_pose``'s check (``check_pose``'s default), which ``P``
-already had to pass (after ``transform_points``' looser one), so no valid ``P`` is refused."""
 
 MAX_PERTURBATION_M = 1e5
 """Largest perturbation translation (m): beyond, a moved scan's float32 coordinates lose more
@@ -58,8 +54,9 @@ def perturb_pair(pair: Pair, P: np.ndarray, **meta: object) -> Pair:
     ``T' = T @ inv(P)``, so ``T' @ source' == T @ source``."""
     if not isinstance(pair, Pair):  # None was "'NoneType' object has no attribute 'source'"
         raise TypeError(f"pair must be a surfelcore.data.Pair, got {type(pair).__name__}")
-    # named here: a scale was "T must be a rigid pose" and "x" NumPy's float conversion error
-    P = rigid_pose(P, "P", _PERTURBATION_TOLERANCE)
+    # Named here: a scale was "T must be a rigid pose" and "x" NumPy's float conversion error.
+    # check_pose's default tolerance is invert_pose's, which P already had to pass below.
+    P = check_pose(P, "P")
     return Pair(
         pair.name,
         transform_points(P, pair.source),

@@ -254,16 +254,17 @@ _RESUMABLE_FIELDS = frozenset(
 )
 
 
-def _resume_differences(saved: dict[str, Any], config: TrainConfig) -> list[str]:
-    """The fields of ``config`` that a resume may not change and that differ from the
-    checkpoint's (``saved``); a field the checkpoint predates counts as its default."""
+def _resume_differences(saved: dict[str, Any], config: TrainConfig) -> list[tuple[str, Any, Any]]:
+    """(field, checkpoint's value, ``config``'s value) of every field a resume may not change
+    that differs from the checkpoint's (``saved``); a field the checkpoint predates counts as
+    its default (and the message shows that default, the value compared)."""
     defaults = TrainConfig().to_dict()
-    current = config.to_dict()
-    return [
-        name
-        for name, value in current.items()
-        if name not in _RESUMABLE_FIELDS and saved.get(name, defaults[name]) != value
-    ]
+    differ = []
+    for name, value in config.to_dict().items():
+        before = saved.get(name, defaults[name])
+        if name not in _RESUMABLE_FIELDS and before != value:
+            differ.append((name, before, value))
+    return differ
 
 
 def _resume_checkpoint(path: Path) -> tuple[dict, dict]:
@@ -299,9 +300,8 @@ def train(config: TrainConfig, *, resume: bool = True, progress: bool = True) ->
     on), ``val_every``, ``checkpoint_every``, ``log_every`` and the placement fields
     (``out_dir``, ``cache_dir``, ``device``, ``threads``, ``cache_workers``); any other
     difference from the checkpoint's config is a ValueError naming the fields, as is a
-    checkpoint past ``steps``.
-    A checkpoint already at ``steps`` trains nothing and rewrites nothing
-    (``TrainResult.start_step == steps``).
+    checkpoint past ``steps``. A checkpoint already at ``steps`` trains nothing and rewrites
+    nothing (``TrainResult.start_step == steps``).
     """
     from tqdm import tqdm
 
@@ -342,7 +342,7 @@ def train(config: TrainConfig, *, resume: bool = True, progress: bool = True) ->
         differ = _resume_differences(saved, config)
         if differ:
             # The weights would be the checkpoint's run's, the card and digest this config's.
-            shown = ", ".join(f"{k} {saved.get(k)!r} -> {getattr(config, k)!r}" for k in differ)
+            shown = ", ".join(f"{k} {before!r} -> {now!r}" for k, before, now in differ)
             raise ValueError(
                 f"{ckpt_path} was trained with another TrainConfig ({shown}); resuming may "
                 "change only steps, the log/val/checkpoint intervals and where the run runs: "
