@@ -97,14 +97,9 @@ def main() -> None:
     )
     args = parser.parse_args()
     from surfelcore.config import RegisterConfig
-    from val_register_grid import parse_grid  # this script's folder is on sys.path
+    from val_register_grid import parse_sets  # this script's folder is on sys.path
 
-    changes = {}
-    for name, values in parse_grid(args.set, "--set").items():
-        if len(values) != 1:
-            parser.error(f"--set {name}: one value, got {len(values)}")
-        changes[name] = values[0]
-    config = RegisterConfig(**changes)
+    config = RegisterConfig(**parse_sets(args.set))
 
     if args.mixed_extra > 0:
         if args.seed != 0:

@@ -43,6 +43,17 @@ def parse_grid(entries: list[str], option: str = "--grid") -> dict[str, list[obj
     return grid
 
 
+def parse_sets(entries: list[str], option: str = "--set") -> dict[str, object]:
+    """``name=value`` entries (of ``option``) as {name: value}: :func:`parse_grid` with one
+    value per field."""
+    changes = {}
+    for name, values in parse_grid(entries, option).items():
+        if len(values) != 1:
+            raise SystemExit(f"{option} {name}: one value, got {len(values)}")
+        changes[name] = values[0]
+    return changes
+
+
 def _mean_where(values: list[float], mask: list[bool]) -> float:
     """Mean of ``values`` where ``mask`` holds (NaN when it never does)."""
     picked = [v for v, m in zip(values, mask, strict=True) if m]

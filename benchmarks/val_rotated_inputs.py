@@ -52,13 +52,9 @@ def main() -> int:
         "--set", action="append", default=[], metavar="NAME=VALUE", help="a RegisterConfig field"
     )
     args = p.parse_args()
-    from val_register_grid import parse_grid  # this script's folder is on sys.path
+    from val_register_grid import parse_sets  # this script's folder is on sys.path
 
-    changes = {}
-    for name, values in parse_grid(args.set, "--set").items():
-        if len(values) != 1:
-            raise SystemExit(f"--set {name}: one value, got {len(values)}")
-        changes[name] = values[0]
+    changes = parse_sets(args.set)
 
     from scipy.spatial.transform import Rotation
 
