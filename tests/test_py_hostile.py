@@ -1139,8 +1139,9 @@ def test_devices_sigmas_indices_and_unwritable_paths_are_named(tmp_path):
     with pytest.raises(ValueError, match="sigma must be a positive number"):
         soft_rotation_targets(torch.eye(3, dtype=torch.float64)[None], group, 0.0)
     pair = Pair("x", np.ones((30, 4)), np.ones((30, 4)), np.eye(4))
-    with pytest.raises(ValueError, match="index must be at least 0"):
-        PerturbedPairs([pair]).perturbation(-1)
+    # Named (no NumPy seed error) under pp[i]'s rules: -1 is the last item's, -9 of 8 refused
+    with pytest.raises(IndexError, match="index -9 out of range for 8 pairs"):
+        PerturbedPairs([pair]).perturbation(-9)
     blocker = tmp_path / "file"
     blocker.write_text("")
     with pytest.raises(OSError, match="path: cannot create the folder of"):
@@ -1232,6 +1233,59 @@ def test_the_audits_fixes_keep_good_input_working():
     )
     s = surfelcore.make_surfels(_cloud(), radius_mode=np.str_("density"))
     assert len(s) > 0
+
+
+@pytest.mark.parametrize(
+    ("change", "error", "words"),
+    [
+        ({"voxel_size": -1}, ValueError, "voxel_size must be positive and finite"),
+        ({"k": 2}, ValueError, "k must be at least 3"),
+        ({"k": 2.5}, TypeError, "k must be an integer"),
+        ({"min_range": 5.0, "max_range": 1.0}, ValueError, r"min_range \(5.0\) must be below"),
+        ({"radius_mode": "spacing"}, ValueError, "radius_mode must be one of"),
+        ({"density_scale": float("nan")}, ValueError, "density_scale must be positive"),
+        ({"seed": -1}, ValueError, "seed must be at least 0"),
+    ],
+)
+def test_surfel_config_is_checked_as_make_surfels_checks_its_keywords(change, error, words):
+    """SurfelConfig and DepthConfig took anything (SurfelConfig(voxel_size=-1) was built); they
+    get make_surfels' bounds for the keywords of the same names, and name the field."""
+    with pytest.raises(error, match=f"^SurfelConfig.{words}"):
+        surfelcore.config.SurfelConfig(**change)
+    with pytest.raises(error, match=f"^{words}"):
+        surfelcore.make_surfels(_cloud(), **change)
+
+
+@pytest.mark.parametrize(
+    ("change", "error", "words"),
+    [
+        ({"voxel_size": 0.0}, ValueError, "voxel_size must be positive and finite"),
+        ({"k": True}, TypeError, "k must be an integer"),
+        ({"max_range": 0.1}, ValueError, r"min_range \(0.2\) must be below max_range \(0.1\)"),
+    ],
+)
+def test_depth_config_is_checked_as_make_surfels_from_depth_checks_its_keywords(
+    change, error, words
+):
+    depth = np.full((40, 40), 2.0)
+    K = [[50.0, 0.0, 20.0], [0.0, 50.0, 20.0], [0.0, 0.0, 1.0]]
+    with pytest.raises(error, match=f"^DepthConfig.{words}"):
+        surfelcore.config.DepthConfig(**change)
+    with pytest.raises(error, match=f"^{words}"):
+        surfelcore.make_surfels_from_depth(depth, K, **change)
+
+
+def test_surfel_config_checks_its_ring_and_keeps_its_defaults():
+    from surfelcore.config import DEPTH_DEFAULTS, SURFEL_DEFAULTS, DepthConfig, SurfelConfig
+
+    with pytest.raises(ValueError, match="^SurfelConfig.ring_cameras must be at least 1"):
+        SurfelConfig(ring_cameras=0)  # ring_cameras(0): "n must be at least 1"
+    with pytest.raises(ValueError, match=r"^SurfelConfig.ring_fov_deg must be a finite number"):
+        SurfelConfig(ring_fov_deg=180.0)  # a Camera's fov_deg is below 180
+    assert SurfelConfig() == SURFEL_DEFAULTS and DepthConfig() == DEPTH_DEFAULTS
+    c = SurfelConfig(voxel_size=np.float32(0.5), k=np.int64(8), seed=np.uint64(3))
+    assert (type(c.voxel_size), type(c.k), type(c.seed)) == (float, int, int)  # as RefineConfig
+    assert surfelcore.config.as_dict()["make_surfels"]["voxel_size"] == 0.3
 
 
 # --- the second audit: sim, data, eval (0.7.1) -----------------------------------------------

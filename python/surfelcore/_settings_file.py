@@ -7,6 +7,20 @@ import json
 from pathlib import Path
 from typing import Any
 
+SUFFIXES = (".toml", ".json")
+"""What a settings file's name may end in (any case): its format."""
+
+
+def _unique_keys(pairs: list[tuple[str, Any]]) -> dict[str, Any]:
+    """A JSON object as a dict, refusing a key given twice (TOML refuses it itself; json kept
+    the last one silently)."""
+    out: dict[str, Any] = {}
+    for key, value in pairs:
+        if key in out:
+            raise ValueError(f"duplicate key {key!r}")
+        out[key] = value
+    return out
+
 
 def read_table(file: str | Path) -> dict[str, Any]:
     """The top-level table of a ``.toml`` (or ``.json``) settings file.
@@ -16,14 +30,22 @@ def read_table(file: str | Path) -> dict[str, Any]:
     FileNotFoundError, IsADirectoryError
         The file does not exist, or is a folder.
     ValueError
-        Not a regular file (a FIFO, a device), not valid TOML/JSON, or not a table; the
-        message names the file.
+        A suffix other than ``.toml`` or ``.json`` (any case), not a regular file (a FIFO, a
+        device), not valid TOML/JSON, or not a table; the message names the file.
     """
     p = Path(file)
     if p.is_dir():
         raise IsADirectoryError(21, "a folder, not a settings file", str(p))
     if not p.exists():
         raise FileNotFoundError(2, "no such settings file", str(p))
+    # The suffix says the format: any other file was read as TOML, so a YAML file failed as
+    # "not valid TOML" (or, when it happened to parse as TOML, was taken).
+    suffix = p.suffix.lower()
+    if suffix not in SUFFIXES:
+        got = f"suffix {p.suffix!r}" if p.suffix else "no suffix"
+        raise ValueError(
+            f"{p}: a settings file must end in {' or '.join(SUFFIXES)} (any case), got {got}"
+        )
     if not p.is_file():  # a FIFO or a device: reading it could block for ever
         raise ValueError(f"{p}: not a regular file (a settings file must be one)")
     raw = p.read_bytes()
@@ -33,8 +55,8 @@ def read_table(file: str | Path) -> dict[str, Any]:
     except ModuleNotFoundError:  # Python 3.10
         import tomli as tomllib  # type: ignore[no-redef]
     try:
-        if p.suffix.lower() == ".json":
-            data = json.loads(raw.decode("utf-8"))
+        if suffix == ".json":
+            data = json.loads(raw.decode("utf-8"), object_pairs_hook=_unique_keys)
         else:
             data = tomllib.loads(raw.decode("utf-8"))
     except UnicodeDecodeError as exc:
@@ -42,7 +64,7 @@ def read_table(file: str | Path) -> dict[str, Any]:
     except RecursionError:  # thousands of nested arrays or tables
         raise ValueError(f"{p}: nested too deeply to be a settings file") from None
     except ValueError as exc:  # TOMLDecodeError, JSONDecodeError
-        kind = "JSON" if p.suffix.lower() == ".json" else "TOML"
+        kind = "JSON" if suffix == ".json" else "TOML"
         raise ValueError(f"{p}: not valid {kind}: {exc}") from None
     if not isinstance(data, dict):
         raise ValueError(f"{p}: must hold a table of settings, got {type(data).__name__}")

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import asdict, dataclass, fields
+from functools import partial
 
 
 @dataclass(frozen=True)
@@ -33,6 +34,36 @@ class SurfelConfig:
     seed: int = 0
     """Seed of the farthest-point sampling start point."""
 
+    def __post_init__(self) -> None:
+        # A config is user input, checked when it is built with the bounds make_surfels (and
+        # ring_cameras, for the ring) applies to the keywords of the same names; the errors
+        # name the field. Imported here, as in RefineConfig: surfelcore.surfels imports this
+        # module (its defaults).
+        from .surfels._validation import (
+            MAX_RING_CAMERAS,
+            MIN_FOV_DEG,
+            choice,
+            integer,
+            number_in,
+            positive_float,
+        )
+        from .surfels._validation import seed as checked_seed
+
+        _check_scan_fields(self)
+        where = "SurfelConfig"
+        put = partial(object.__setattr__, self)
+        put("radius_mode", choice(self.radius_mode, f"{where}.radius_mode", RADIUS_MODES))
+        put("density_scale", positive_float(self.density_scale, f"{where}.density_scale"))
+        put(
+            "ring_cameras",
+            integer(self.ring_cameras, f"{where}.ring_cameras", 1, MAX_RING_CAMERAS),
+        )
+        fov = number_in(
+            self.ring_fov_deg, f"{where}.ring_fov_deg", MIN_FOV_DEG, 180.0, high_included=False
+        )
+        put("ring_fov_deg", fov)
+        put("seed", checked_seed(self.seed, f"{where}.seed"))
+
 
 @dataclass(frozen=True)
 class DepthConfig:
@@ -42,6 +73,32 @@ class DepthConfig:
     k: int = 16
     min_range: float = 0.2
     max_range: float = 10.0
+
+    def __post_init__(self) -> None:
+        # Checked when built, as SurfelConfig: make_surfels_from_depth passes these to
+        # make_surfels, whose bounds they get.
+        _check_scan_fields(self)
+
+
+RADIUS_MODES = ("perspective", "density")
+"""Values of :attr:`SurfelConfig.radius_mode` (``make_surfels``' ``radius_mode``)."""
+
+
+def _check_scan_fields(config: SurfelConfig | DepthConfig) -> None:
+    """The fields ``SurfelConfig`` and ``DepthConfig`` share, checked with make_surfels'
+    bounds and stored as plain numbers; errors name ``Class.field``."""
+    from .surfels._validation import integer, positive_float  # see SurfelConfig
+
+    where = type(config).__name__
+    put = partial(object.__setattr__, config)
+    put("voxel_size", positive_float(config.voxel_size, f"{where}.voxel_size"))
+    put("k", integer(config.k, f"{where}.k", 3))
+    low = positive_float(config.min_range, f"{where}.min_range")
+    high = positive_float(config.max_range, f"{where}.max_range")
+    if low >= high:
+        raise ValueError(f"{where}.min_range ({low}) must be below max_range ({high})")
+    put("min_range", low)
+    put("max_range", high)
 
 
 @dataclass(frozen=True)

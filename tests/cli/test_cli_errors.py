@@ -61,6 +61,15 @@ def files(tmp_path: Path) -> Path:
     (tmp_path / "settle.toml").write_text(f"settle = {'9' * 400}\n")
     (tmp_path / "pairs.toml").write_text("num_pairs = 9223372036854775807\n")  # hung
     os.mkfifo(tmp_path / "fifo.toml")  # was "no such settings file"; reading it would block
+    # Valid TOML under another suffix: read as TOML and taken (a real YAML file: "not valid TOML")
+    (tmp_path / "settings.yaml").write_text('steps = 1\npairs = "sim-test"\n')
+    (tmp_path / "settings").write_text("steps = 1\n")
+    (tmp_path / "upper.TOML").write_text("bogus = 1\n")  # the suffix in any case: read as TOML
+    # One setting under both spellings: the later one silently won
+    (tmp_path / "twice.toml").write_text("top-k = 1\ntop_k = 2\n")
+    (tmp_path / "twice-eval.toml").write_text("num-pairs = 1\nnum_pairs = 2\n")
+    (tmp_path / "twice-train.toml").write_text("[model]\nnum_points = 64\nnum-points = 32\n")
+    (tmp_path / "twice.json").write_text('{"num_pairs": 1, "num_pairs": 2}')  # json kept the last
     return tmp_path
 
 
@@ -112,6 +121,39 @@ RUNTIME_ERRORS = [
     (["eval", "--config", "{d}/pairs.toml"], "eval", "key 'num_pairs' must lie in [1, 100000]"),
     (["eval", "--config", "{d}/fifo.toml"], "eval", "fifo.toml: not a regular file"),
     (["train", "--config", "{d}/fifo.toml"], "train", "fifo.toml: not a regular file"),
+    (
+        ["train", "--config", "{d}/settings.yaml"],
+        "train",
+        "settings.yaml: a settings file must end in .toml or .json (any case), got suffix '.yaml'",
+    ),
+    (["eval", "--config", "{d}/settings.yaml"], "eval", "settings.yaml: a settings file must"),
+    (
+        ["register", "{d}/a.bin", "{d}/b.bin", "--config", "{d}/settings.yaml"],
+        "register",
+        "settings.yaml: a settings file must end in .toml or .json",
+    ),
+    (["train", "--config", "{d}/settings"], "train", "settings: a settings file must end in"),
+    (["eval", "--config", "{d}/upper.TOML"], "eval", "upper.TOML: unknown key 'bogus'"),
+    (
+        ["register", "{d}/a.bin", "{d}/b.bin", "--config", "{d}/twice.toml"],
+        "register",
+        "twice.toml: keys 'top-k' and 'top_k' are the same setting; keep one",
+    ),
+    (
+        ["eval", "--config", "{d}/twice-eval.toml"],
+        "eval",
+        "twice-eval.toml: keys 'num-pairs' and 'num_pairs' are the same setting",
+    ),
+    (
+        ["eval", "--config", "{d}/twice.json"],
+        "eval",
+        "twice.json: not valid JSON: duplicate key 'num_pairs'",
+    ),
+    (
+        ["train", "--config", "{d}/twice-train.toml"],
+        "train",
+        "twice-train.toml: table 'model': keys 'num_points' and 'num-points' are the same",
+    ),
 ]
 
 

@@ -248,6 +248,26 @@ def test_perturbed_pairs_take_numpy_and_negative_indices():
 
 
 @pytest.mark.parametrize(
+    ("index", "error", "words"),
+    [
+        (1.5, TypeError, "index must be an integer, got float"),
+        ("1", TypeError, "index must be an integer, got str"),
+        (True, TypeError, "index must be an integer, got bool"),
+        (8, IndexError, "index 8 out of range for 8 pairs"),  # was a ValueError
+        (-9, IndexError, "index -9 out of range for 8 pairs"),  # was ValueError "at least 0"
+    ],
+)
+def test_perturbation_takes_the_indices_of_the_pairs(index, error, words):
+    """perturbation(i) has the rules of pp[i] (item_index): -1 was refused there."""
+    pp = PerturbedPairs([_pair()], seed=1)
+    with pytest.raises(error, match=words):
+        pp.perturbation(index)
+    last = pp[7].meta["perturbation"]
+    assert np.array_equal(pp.perturbation(-1), last)
+    assert np.array_equal(pp.perturbation(np.int64(7)), last)
+
+
+@pytest.mark.parametrize(
     ("pair", "P", "error", "words"),
     [
         ("pair", 2 * np.eye(4), ValueError, "^P must be a rigid pose"),  # said "T must be"

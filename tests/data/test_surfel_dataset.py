@@ -97,3 +97,28 @@ def test_unknown_surfel_keywords_are_refused_when_built(pairs):
     item = ds[0]
     assert np.array_equal(item["source_positions"].numpy(), ref.positions)
     assert np.array_equal(item["source_radii"].numpy(), ref.radii)
+
+
+@pytest.mark.parametrize(
+    ("index", "error", "words"),
+    [
+        (1.5, TypeError, "index must be an integer, got float"),  # was the list's own error
+        (True, TypeError, "index must be an integer, got bool"),  # read as 1
+        ("0", TypeError, "index must be an integer, got str"),  # was a failed comparison
+        (None, TypeError, "index must be an integer, got NoneType"),
+        (1, IndexError, "index 1 out of range for 1 pairs"),
+        (-2, IndexError, "index -2 out of range for 1 pairs"),
+    ],
+)
+def test_bad_indices_are_refused_naming_the_index(pairs, index, error, words):
+    """The pair sequences' index check (data._index.item_index), also over a plain list."""
+    ds = SurfelPairDataset([pairs[0]], num_surfels=64)
+    with pytest.raises(error, match=words):
+        ds[index]
+
+
+def test_numpy_and_negative_indices_are_items(pairs):
+    ds = SurfelPairDataset([pairs[0]], num_surfels=64)
+    item = ds[np.int64(-1)]
+    assert int(item["index"]) == 0
+    assert torch.equal(item["source_positions"], ds[0]["source_positions"])

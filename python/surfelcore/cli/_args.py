@@ -196,13 +196,20 @@ def check_settings(
     """Keys (``-`` read as ``_``) and values of a settings table, checked.
 
     ``checks`` maps each known key to its :class:`Check` (None: taken as is, checked later by
-    the library). An unknown key is an error that names it and lists the known ones.
+    the library). An unknown key is an error that names it and lists the known ones, and so is
+    one setting under both spellings (``top-k`` and ``top_k``).
     """
     out: dict[str, Any] = {}
+    spelled: dict[str, object] = {}  # each name's key as the table spells it
     for key, value in data.items():
         name = str(key).replace("-", "_")
         if name not in checks:
             raise ValueError(f"{source}: unknown key {key!r}; known keys: {', '.join(checks)}")
+        if name in spelled:  # the later one silently won
+            raise ValueError(
+                f"{source}: keys {spelled[name]!r} and {key!r} are the same setting; keep one"
+            )
+        spelled[name] = key
         check = checks[name]
         out[name] = value if check is None else check.value(value, f"{source}: key {key!r}")
     return out

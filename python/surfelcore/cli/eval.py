@@ -118,7 +118,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--config",
         type=Path,
-        help='TOML (or JSON) file of settings, e.g. pairs = "sim-test", num_pairs = 2',
+        help='a .toml (or .json) file of settings, e.g. pairs = "sim-test", num_pairs = 2',
     )
     p.add_argument(
         "--pairs", type=pair_set_name, metavar="{" + ",".join(PAIR_SETS) + "}", help="pair set"

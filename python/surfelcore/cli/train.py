@@ -25,7 +25,7 @@ _log = logging.getLogger(__name__)
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--config", type=Path, help="TOML or JSON file of TrainConfig fields")
+    p.add_argument("--config", type=Path, help="a .toml or .json file of TrainConfig fields")
     p.add_argument(
         "--out-dir", dest="out_dir", type=path, help="run folder (checkpoints, metrics, card)"
     )

@@ -23,6 +23,7 @@ from ..config import DEPTH_DEFAULTS, SURFEL_DEFAULTS
 from ..surfels._validation import integer, positive_float
 from ..surfels._validation import num_threads as _validated_threads
 from ..surfels._validation import seed as _validated_seed
+from ._index import item_index
 from ._pair import Pair
 
 VOXEL_SIZE = {"outdoor": SURFEL_DEFAULTS.voxel_size, "indoor": DEPTH_DEFAULTS.voxel_size}
@@ -151,8 +152,9 @@ class SurfelPairDataset(torch.utils.data.Dataset):
         }
 
     def __getitem__(self, index: int) -> dict[str, torch.Tensor]:
-        if not -len(self) <= index < len(self):
-            raise IndexError(f"index {index} out of range for {len(self)} pairs")
+        # The pair sequences' own check (no slices here): 1.5 got a list's own error, True was
+        # item 1, '0' and None a failed comparison with an int.
+        index = item_index(index, len(self), "an integer")
         pair = self.pairs[index]
         voxel = self.voxel_size or VOXEL_SIZE[pair.scale]
         out: dict[str, torch.Tensor] = {}
@@ -161,5 +163,5 @@ class SurfelPairDataset(torch.utils.data.Dataset):
             for key, value in self._surfels(pts, voxel, pose).items():
                 out[f"{side}_{key}"] = value
         out["T"] = torch.from_numpy(np.ascontiguousarray(pair.T, dtype=np.float64))
-        out["index"] = torch.tensor(index % len(self), dtype=torch.int64)
+        out["index"] = torch.tensor(index, dtype=torch.int64)
         return out

@@ -9,7 +9,7 @@ from typing import overload
 import numpy as np
 
 from ..geometry import axis_angle_matrix, check_pose, invert_pose, transform_points
-from ..surfels._validation import _real, integer, number_in
+from ..surfels._validation import _real, number_in
 from ..surfels._validation import angle_deg as checked_angle
 from ._index import item_index
 from ._pair import Pair
@@ -117,8 +117,10 @@ class PerturbedPairs(Sequence[Pair]):
         return len(self.base) * len(self.levels)
 
     def perturbation(self, index: int) -> np.ndarray:
-        """The (4, 4) extra pose applied to the source of item ``index``."""
-        index = integer(index, "index", 0, len(self) - 1)  # -1 was NumPy's seed error
+        """The (4, 4) extra pose applied to the source of item ``index`` (``self[index]``'s
+        ``meta["perturbation"]``: a negative index counts from the end, as there)."""
+        # The rules of self[index]: -1 (the last item there) and 8 of 8 were ValueErrors here.
+        index = item_index(index, len(self), "an integer")
         b, k = divmod(index, len(self.levels))
         rng = np.random.default_rng(np.random.SeedSequence([self.seed, b, k, 0x9E27]))
         return random_perturbation(*self.levels[k], rng)

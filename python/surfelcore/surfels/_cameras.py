@@ -9,15 +9,19 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..config import SURFEL_DEFAULTS
-from ._validation import _as_numeric_array, integer, number_in, points_and_intensity, vector3
+from ._validation import (
+    MAX_RING_CAMERAS,
+    MIN_FOV_DEG,
+    _as_numeric_array,
+    integer,
+    number_in,
+    points_and_intensity,
+    vector3,
+)
 
-_MIN_FOV_DEG = 1e-3
-"""Narrowest camera cone (degrees)."""
 _MAX_PINHOLE_FOV_DEG = 179.9
 """Widest image a pinhole K may span (degrees): a wider one (focal lengths of a small fraction
 of a pixel) puts its corner pixels' points thousands of depths to the side."""
-_MAX_RING_CAMERAS = 3600
-"""Most cameras of a ring (one per 0.1 degree)."""
 
 
 @dataclass(frozen=True)
@@ -49,7 +53,7 @@ class Camera:
             axis = axis / np.abs(axis).max()
             norm = float(np.linalg.norm(axis))
         # A lower bound above 0: 5e-324 degrees gave a half angle of 0.
-        fov = number_in(self.fov_deg, "fov_deg", _MIN_FOV_DEG, 180.0, high_included=False)
+        fov = number_in(self.fov_deg, "fov_deg", MIN_FOV_DEG, 180.0, high_included=False)
         axis = axis / norm
         object.__setattr__(self, "axis", tuple(float(a) for a in axis))
         object.__setattr__(self, "fov_deg", fov)
@@ -69,7 +73,7 @@ def ring_cameras(
     cones) covers every LiDAR ray within +-45 degrees of the horizon: the ring the surfel radius
     uses for a 360-degree scanner.
     """
-    n = integer(n, "n", 1, _MAX_RING_CAMERAS)  # 2**31 - 1 took hours and hundreds of GB
+    n = integer(n, "n", 1, MAX_RING_CAMERAS)  # 2**31 - 1 took hours and hundreds of GB
     return [
         Camera((math.cos(2 * math.pi * i / n), math.sin(2 * math.pi * i / n), 0.0), fov_deg)
         for i in range(n)
@@ -273,7 +277,7 @@ def pinhole_camera(K: object, width: int, height: int) -> list[Camera]:
     (at least the narrowest cone a Camera has, 0.001 degrees: a longer lens's image lies inside
     it)."""
     fov = image_fov_deg(K, width, height)
-    return [Camera((0.0, 0.0, 1.0), min(max(fov * 1.0001, _MIN_FOV_DEG), _MAX_PINHOLE_FOV_DEG))]
+    return [Camera((0.0, 0.0, 1.0), min(max(fov * 1.0001, MIN_FOV_DEG), _MAX_PINHOLE_FOV_DEG))]
 
 
 def image_fov_deg(K: object, width: int, height: int) -> float:

@@ -8,7 +8,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from .. import _core
-from ..config import DEPTH_DEFAULTS, SURFEL_DEFAULTS
+from ..config import DEPTH_DEFAULTS, RADIUS_MODES, SURFEL_DEFAULTS
 from ._cameras import (
     Camera,
     _scan_ring,
@@ -216,7 +216,7 @@ def make_surfels(
     if min_range >= max_range:
         raise ValueError(f"min_range ({min_range}) must be below max_range ({max_range})")
     # A string (a 0-d NumPy array compared equal and reached pybind11's signature dump)
-    radius_mode = str(choice(radius_mode, "radius_mode", ("perspective", "density")))
+    radius_mode = str(choice(radius_mode, "radius_mode", RADIUS_MODES))
     density_scale = positive_float(density_scale, "density_scale")
     # None: the core applies intensity_scale_for's rule to the maximum it finds while it reads
     # the input anyway (a separate NumPy pass over a strided column costs ~1% of the call).

@@ -22,6 +22,12 @@ _FLOATS = (np.float32, np.float64)
 INT_MAX = 2**31 - 1
 #: Largest seed (the core's seeds are unsigned 64-bit).
 SEED_MAX = 2**64 - 1
+#: Narrowest camera cone (degrees): ``Camera``'s bound on ``fov_deg``.
+#: Here, not in _cameras, so that ``SurfelConfig`` can check its ring with it: _cameras imports
+#: surfelcore.config, which cannot import _cameras back while it builds its defaults.
+MIN_FOV_DEG = 1e-3
+#: Most cameras of a ring (one per 0.1 degree): ``ring_cameras``' bound, as ``MIN_FOV_DEG``.
+MAX_RING_CAMERAS = 3600
 
 
 def open3d_points(value: object, name: str = "points") -> object:

@@ -271,7 +271,8 @@ def _plain(value: Any) -> Any:
 
 
 def load_config(path: str | Path | None = None, **overrides: Any) -> TrainConfig:
-    """Defaults, then the file (``.toml`` or ``.json``), then ``overrides`` (None skipped)."""
+    """Defaults, then the file (``.toml`` or ``.json``; another suffix is refused), then
+    ``overrides`` (None skipped)."""
     from .._settings_file import read_table  # the CLI's reader: the same files refused alike
 
     data: dict[str, Any] = {} if path is None else read_table(path)
@@ -291,7 +292,7 @@ _RUN_OPTIONS = {
 
 def add_run_arguments(parser: argparse.ArgumentParser) -> None:
     """The config file argument and the options that override its placement fields."""
-    parser.add_argument("config", help="TOML/JSON TrainConfig (its [model] table: ModelConfig)")
+    parser.add_argument("config", help=".toml/.json TrainConfig (its [model] table: ModelConfig)")
     for option, name in _RUN_OPTIONS.items():
         kind = int if name == "cache_workers" else str
         parser.add_argument(option, type=kind, default=None, help=f"override TrainConfig.{name}")
