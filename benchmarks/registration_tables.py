@@ -25,7 +25,8 @@ SHARED = "kitti,hdl32,ouster_tilted,kitti07_sparse,eth_rotating_laser"
 ABLATION = (
     "surfelcore,surfelcore_net,surfelcore_nosearch,surfelcore_untrained,"
     "surfelcore_untrained_nosearch,surfelcore_nonet,"
-    "surfelcore_v1,surfelcore_v1_net"  # v1: the paper's global head (0.1.0's weights)
+    "surfelcore_v1,surfelcore_v1_net,"  # v1: the paper's global head (0.1.0's weights)
+    "surfelcore_level,surfelcore_level_net"  # the network's pose on its matching level (0.7.4)
 )
 RUNS = {
     "perturb-seed0": [

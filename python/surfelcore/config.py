@@ -205,10 +205,13 @@ NETWORK_PRECISIONS = ("auto", "float32", "bfloat16")
 """Values of :attr:`RegisterConfig.network_precision`."""
 CAMERA_RINGS = ("scan", "sensor")
 """Values of :attr:`RegisterConfig.cameras`."""
+NETWORK_MATCHES = ("level", "upsampled")
+"""Values of :attr:`RegisterConfig.network_matches`."""
 _CHOICES = {
     "search": SEARCH_MODES,
     "network_precision": NETWORK_PRECISIONS,
     "cameras": CAMERA_RINGS,
+    "network_matches": NETWORK_MATCHES,
 }
 """RegisterConfig's string fields and the values each may take."""
 
@@ -285,6 +288,13 @@ class RegisterConfig:
     network alone register 94 and 94 of 112 pairs where 1 registers 93 and 89, but ``register``
     99 and 100 where 1 registers 99 and 101 (one street pair ends on the 180-degree flip): an
     option, not the default. At most 8."""
+    network_matches: str = "upsampled"
+    """The matches the network's own pose is last refined on (correspondence head). "level":
+    its matching level's, 512 surfels of each cloud (0.7.4). "upsampled": then the same rounds
+    again on those and on the matches of the network's 1,024 input surfels, with the matching
+    level's features interpolated to them (no second encoder pass; two scans' samples of a
+    surface lie about a spacing apart, which biases the rounds' fixed point, and twice the
+    surfels halve the area each stands for)."""
     coarse_surfels: int = 2000
     """Every start is first refined with about this many source surfels (an even stride through
     them) and at most ``coarse_iterations`` updates; only the best start is then refined with

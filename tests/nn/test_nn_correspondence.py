@@ -388,6 +388,45 @@ def test_pooled_samples_pose_is_equivariant_under_source_rotation(f64):
     np.testing.assert_allclose(translation, translation[:1].expand(60, 3), rtol=0, atol=1e-9)
 
 
+@pytest.mark.parametrize("rotate", ["source", "target"])
+def test_upsampled_pose_is_equivariant(f64, rotate):
+    """correspond(upsample=True) (register's network_matches="upsampled"): the rounds again on
+    the matches of the input surfels, the features interpolated to them, follow a group
+    rotation of either cloud exactly; the hypotheses are the matching level's."""
+    net = _pose_net(2, 3, 2)
+    (pos, nrm, w), (tp, tn, tw), _ = _pair_for_pose_tests(net)
+    if rotate == "source":
+        p, q = rotate_batch(T.rotations, pos, nrm, torch.float64)
+        src, tgt = _batch(p.numpy(), q.numpy(), w), _batch(tp, tn, tw, count=60)
+    else:
+        p, q = rotate_batch(T.rotations, tp, tn, torch.float64)
+        src, tgt = _batch(pos, nrm, w, count=60), _batch(p.numpy(), q.numpy(), tw)
+    with torch.no_grad():
+        out = net.correspond(src, tgt, upsample=True)
+        level = net.correspond(src, tgt)
+    up = out.upsampled_matches
+    assert up is not None and up[0].shape[1] == min(net.head.top_k, src.positions.shape[1])
+    assert up[0].shape[1] > 0 and not torch.equal(out.rotation, level.rotation)
+    torch.testing.assert_close(out.hypothesis_rotation, level.hypothesis_rotation, rtol=0, atol=0)
+    if rotate == "source":  # (R G_h^T, t)
+        expected = out.rotation[0] @ G64.transpose(1, 2)
+        np.testing.assert_allclose(out.translation, out.translation[:1].expand(60, 3), atol=1e-9)
+    else:  # (G_h R, G_h t)
+        expected = G64 @ out.rotation[0]
+        np.testing.assert_allclose(
+            out.translation, out.translation[0] @ G64.transpose(1, 2), atol=1e-9
+        )
+    np.testing.assert_allclose(out.rotation, expected, rtol=0, atol=1e-10)
+    with torch.no_grad():  # pool counts each output's upsampled matches with its own
+        pooled, _ = net.head.pool([out])
+    np.testing.assert_allclose(
+        pooled,
+        pooled[0] @ G64.transpose(1, 2) if rotate == "source" else G64 @ pooled[0],
+        rtol=0,
+        atol=1e-10,
+    )
+
+
 @POSE_CASES
 def test_votes_and_pose_equivariant_under_target_rotation(f64, plane, seeds, context):
     net = _pose_net(plane, seeds, context)

@@ -125,6 +125,7 @@ def test_network_samples_pool_two_samples_for_the_network_pose(hdl32_pair):
         batches[1][0],
         samples=[(batches[0][1], batches[1][1])],
         precision=RegisterConfig().network_precision,  # as register multiplies
+        upsample=RegisterConfig().network_matches == "upsampled",  # and refines
     )
     np.testing.assert_array_equal(pred.transformation, runs[0].transformation)
     with pytest.raises(TypeError, match=r"samples\[0\] must be a \(source, target\) pair"):
@@ -138,6 +139,60 @@ def test_network_samples_pool_two_samples_for_the_network_pose(hdl32_pair):
         RegisterConfig(network_samples=9)
     with pytest.raises(ValueError, match="network_samples must be at least 1"):
         RegisterConfig(network_samples=0)
+
+
+def test_network_matches_upsampled_refines_on_the_input_surfels_too(hdl32_pair):
+    """RegisterConfig.network_matches: "upsampled" refines the network's pose again on the
+    matches of its input surfels too, "level" on the matching level's alone (0.7.4). Either is
+    bitwise the same for every thread count and the library call's (predict with upsample=);
+    the hypotheses are the matching level's either way."""
+    from surfelcore.config import RegisterConfig
+    from surfelcore.nn import SurfelBatch
+
+    src, tgt, T_gt = hdl32_pair
+    runs = {
+        matches: [
+            surfelcore.register(
+                src,
+                tgt,
+                refine=False,
+                config=RegisterConfig(network_matches=matches),
+                num_threads=n,
+            )
+            for n in (1, 2)
+        ]
+        for matches in ("level", "upsampled")
+    }
+    for pair in runs.values():
+        np.testing.assert_array_equal(pair[0].transformation, pair[1].transformation)
+    up, level = runs["upsampled"][0], runs["level"][0]
+    assert not np.array_equal(up.transformation, level.transformation)
+    np.testing.assert_array_equal(up.hypotheses[1:], level.hypotheses[1:])
+    assert "upsampled" in up.timings and "upsampled" not in level.timings
+    assert rotation_error_deg(up.transformation[:3, :3], T_gt[:3, :3]) < 2.0
+    net = surfelcore.load_model()
+    s, t = (
+        SurfelBatch.from_surfels(surfelcore.make_surfels(x, cameras="scan"), num_points=1024)
+        for x in (src, tgt)
+    )
+    precision = RegisterConfig().network_precision  # as register multiplies
+    pred = net.predict(s, t, upsample=True, precision=precision)
+    np.testing.assert_array_equal(pred.transformation, up.transformation)
+    with pytest.raises(TypeError, match="upsample must be a bool"):
+        net.predict(s, t, upsample="yes")
+    v1 = surfelcore.load_model(version="v1")  # the global head: nothing to upsample
+    with pytest.raises(ValueError, match="upsample refines on correspondences"):
+        v1.predict(s, t, upsample=True)
+    # register leaves the global head's pose alone, as "level" would
+    a, b = (
+        surfelcore.register(
+            src, tgt, model=v1, refine=False, config=RegisterConfig(network_matches=m)
+        )
+        for m in ("level", "upsampled")
+    )
+    np.testing.assert_array_equal(a.transformation, b.transformation)
+    with pytest.raises(ValueError, match="network_matches"):
+        RegisterConfig(network_matches="dense")
 
 
 def test_network_pose_on_real_arrays_with_the_default_model(hdl32_pair):
@@ -624,8 +679,14 @@ def test_register_searches_around_the_cells_the_network_voted_for():
     shared_file("kitti", "000000.bin")  # skips without ../shared/data
     pair = load_shared_pair("kitti")
     trial = PerturbedPairs([pair] * 5, seed=0)[4 * 8 + 5]  # the seed-0 draw of base 4, 125 deg
+    # The network's pose on its matching level alone (0.7.4's): from the upsampled rounds'
+    # pose the hypotheses' own regions already reach the truth on this trial, and the case
+    # is here for the cells.
     cfg = dataclasses.replace(
-        config.REGISTER_DEFAULTS, search="always", network_precision="float32"
+        config.REGISTER_DEFAULTS,
+        search="always",
+        network_precision="float32",
+        network_matches="level",
     )
     src, tgt = surfelcore.make_surfels(trial.source), surfelcore.make_surfels(trial.target)
     result = surfelcore.register(src, tgt, config=cfg)

@@ -27,7 +27,13 @@ POSE_SUFFIXES = (".txt",)
 # network's precision and samples, and the local frame (registration/_register.py). top_k only
 # sets how many hypotheses the result lists, which this command does not write. Every other
 # field is the refinement's and the search's.
-NETWORK_FIELDS = ("cameras", "network_precision", "network_samples", "local_frame_distance")
+NETWORK_FIELDS = (
+    "cameras",
+    "network_precision",
+    "network_samples",
+    "network_matches",
+    "local_frame_distance",
+)
 
 # |sensor origin| in metres: any frame on Earth (UTM northings stay below 1e7 m, ECEF
 # coordinates below 6.4e6 m plus the altitude). The library's only bound is make_surfels'

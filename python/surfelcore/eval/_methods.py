@@ -613,6 +613,19 @@ def _surfelcore_pooled_net(profile: str = "outdoor", num_threads: int | None = N
     return SurfelcoreNetwork(profile, num_threads, refine=False, config=config)
 
 
+def _surfelcore_level(profile: str = "outdoor", num_threads: int | None = None):  # noqa: ANN202
+    """The default pipeline with ``network_matches="level"``: the network's pose refined on
+    its matching level's matches only (0.7.4's)."""
+    config = _register_config(network_matches="level")
+    return SurfelcoreNetwork(profile, num_threads, config=config)
+
+
+def _surfelcore_level_net(profile: str = "outdoor", num_threads: int | None = None):  # noqa: ANN202
+    """The network alone with ``network_matches="level"``."""
+    config = _register_config(network_matches="level")
+    return SurfelcoreNetwork(profile, num_threads, refine=False, config=config)
+
+
 def _surfelcore_f32(profile: str = "outdoor", num_threads: int | None = None):  # noqa: ANN202
     """The default pipeline with the network's products in float32 whatever the CPU."""
     config = _register_config(network_precision="float32")
@@ -654,7 +667,17 @@ def _all_cells_model(config: object) -> object:
     from ..nn._model import Prediction
 
     class AllCells(SurfelRegNet):
-        def predict(self, source, target, *, top_k=1, workers=1, precision="float32", samples=()):  # noqa: ANN001, ANN202, ARG002
+        def predict(
+            self,
+            source,
+            target,
+            *,
+            top_k=1,
+            workers=1,
+            precision="float32",
+            samples=(),
+            upsample=False,
+        ):  # noqa: ANN001, ANN202, ARG002
             rotations = self.group.rotations.double().cpu().numpy()
             order = np.random.default_rng(0).permutation(len(rotations))
             poses = np.repeat(np.eye(4)[None], len(rotations), axis=0)
@@ -701,6 +724,8 @@ METHODS: dict[str, MethodFactory] = {
     "surfelcore_nosearch": _surfelcore_nosearch,
     "surfelcore_pooled": _surfelcore_pooled,
     "surfelcore_pooled_net": _surfelcore_pooled_net,
+    "surfelcore_level": _surfelcore_level,
+    "surfelcore_level_net": _surfelcore_level_net,
     "surfelcore_f32": _surfelcore_f32,
     "surfelcore_f32_net": _surfelcore_f32_net,
     "surfelcore_search": _surfelcore_search,

@@ -75,6 +75,9 @@ class LevelFeatures(NamedTuple):
         Quotient features, anchors before channels (rotation by ``g`` permutes the anchor axis).
     descriptors : (B, M, D) Tensor
         Rotation-invariant, unit-norm descriptors.
+    inputs : InputSurfels or None
+        The cloud's input surfels, whose matches the head's last rounds add
+        (:meth:`CorrespondenceHead.upsampled_matches`); None: the matching level's only.
     """
 
     positions: Tensor
@@ -82,6 +85,22 @@ class LevelFeatures(NamedTuple):
     weights: Tensor
     features: Tensor
     descriptors: Tensor
+    inputs: InputSurfels | None = None
+
+
+class InputSurfels(NamedTuple):
+    """A cloud's surfels as the network took them (the matching level is their first M).
+
+    Attributes
+    ----------
+    positions, normals : (B, N, 3) Tensor
+        Metres.
+    weights : (B, N) Tensor
+    """
+
+    positions: Tensor
+    normals: Tensor
+    weights: Tensor
 
 
 class CorrespondenceOutput(NamedTuple):
@@ -119,6 +138,9 @@ class CorrespondenceOutput(NamedTuple):
         The pose after the Procrustes rounds, before the point-to-plane rounds (the pose
         loss trains this one: a Gauss-Newton step on early, wrong matches is not a useful
         gradient path).
+    upsampled_matches : tuple of Tensor or None
+        With both clouds' input surfels: their correspondences ``(p, q, n_p, n_q, weight)``
+        (:meth:`CorrespondenceHead.upsampled_matches`), which ``rotation`` was refined on too.
     """
 
     rotation: Tensor
@@ -139,6 +161,7 @@ class CorrespondenceOutput(NamedTuple):
     target: LevelFeatures
     procrustes_rotation: Tensor
     procrustes_translation: Tensor
+    upsampled_matches: tuple[Tensor, Tensor, Tensor, Tensor, Tensor] | None = None
 
 
 def _finite_or_zero(grad: Tensor) -> Tensor:
@@ -783,24 +806,13 @@ class CorrespondenceHead(nn.Module):
         if self.context is not None:
             source, target = self.with_context(source, target, spacing)
             tick("context")
-        b, m = source.descriptors.shape[:2]
+        b = source.descriptors.shape[0]
         rows = torch.arange(b, device=source.positions.device)[:, None]
         # 3. matching: dual-softmax, mutual maxima first, top K.
-        logits = self.match_logits(source.descriptors, target.descriptors)
-        prob = torch.softmax(logits, dim=2) * torch.softmax(logits, dim=1)  # (B, M, N)
-        with torch.no_grad():
-            best_p, best_j = prob.max(dim=2)
-            back = prob.argmax(dim=1)  # (B, N)
-            mutual = torch.gather(back, 1, best_j) == torch.arange(m, device=best_j.device)
-            key = best_p + mutual.to(best_p.dtype) * 2.0  # mutual ones outrank the rest
-            k = min(self.top_k, m)
-            src_idx = key.topk(k, dim=1).indices  # (B, K)
-            tgt_idx = torch.gather(best_j, 1, src_idx)
-        weight = (
-            prob[rows, src_idx, tgt_idx]
-            * source.weights[rows, src_idx].clamp_min(0)
-            * target.weights[rows, tgt_idx].clamp_min(0)
+        logits, src_idx, tgt_idx, weight = self._match(
+            source.descriptors, target.descriptors, source.weights, target.weights
         )
+        k = src_idx.shape[1]
         tick("matching")
 
         # 4. rotation per correspondence.
@@ -850,6 +862,24 @@ class CorrespondenceHead(nn.Module):
             hyp_r[rows[:, 0], best], hyp_t[rows[:, 0], best], p, q, n_p, n_q, weight, tau
         )
         tick("procrustes")
+        upsampled = None
+        if source.inputs is not None and target.inputs is not None:
+            # The rounds again from that pose, on these matches and those of the input
+            # surfels: the matching level's surfels of two scans are two independent samples
+            # about a spacing apart, and the fixed point of the rounds on them is off by as
+            # much as their offsets average to; the input holds twice the surfels of the
+            # same surfaces (descriptors interpolated: no encoder, fusion or context again).
+            upsampled = self.upsampled_matches(source, target)
+            rot, trans, _ = self.refine(
+                rot,
+                trans,
+                *(
+                    torch.cat(pair, dim=1)
+                    for pair in zip((p, q, n_p, n_q, weight), upsampled, strict=True)
+                ),
+                tau,
+            )
+            tick("upsampled")
         return CorrespondenceOutput(
             rot,
             trans,
@@ -868,6 +898,59 @@ class CorrespondenceHead(nn.Module):
             source,
             target,
             *procrustes,
+            upsampled,
+        )
+
+    def _match(
+        self, source: Tensor, target: Tensor, source_weights: Tensor, target_weights: Tensor
+    ) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+        """Dual-softmax matching of descriptors (B, M, D) and (B, N, D), mutual maxima first,
+        the top K: the logits (B, M, N), the source and target indices (B, K) and the weights
+        ``P_ij w_i w_j`` (B, K)."""
+        rows = torch.arange(source.shape[0], device=source.device)[:, None]
+        m = source.shape[1]
+        logits = self.match_logits(source, target)
+        prob = torch.softmax(logits, dim=2) * torch.softmax(logits, dim=1)  # (B, M, N)
+        with torch.no_grad():
+            best_p, best_j = prob.max(dim=2)
+            back = prob.argmax(dim=1)  # (B, N)
+            mutual = torch.gather(back, 1, best_j) == torch.arange(m, device=best_j.device)
+            key = best_p + mutual.to(best_p.dtype) * 2.0  # mutual ones outrank the rest
+            k = min(self.top_k, m)
+            src_idx = key.topk(k, dim=1).indices  # (B, K)
+            tgt_idx = torch.gather(best_j, 1, src_idx)
+        weight = (
+            prob[rows, src_idx, tgt_idx]
+            * source_weights[rows, src_idx].clamp_min(0)
+            * target_weights[rows, tgt_idx].clamp_min(0)
+        )
+        return logits, src_idx, tgt_idx, weight
+
+    def upsampled_matches(
+        self, source: LevelFeatures, target: LevelFeatures
+    ) -> tuple[Tensor, Tensor, Tensor, Tensor, Tensor]:
+        """Putative correspondences of the two clouds' input surfels (``inputs``), each with
+        its level's descriptors (as given: after the context in :meth:`forward`) interpolated
+        to it (:func:`interpolate_features`: inverse distances of the 3 nearest level
+        surfels, so invariant as they are) and renormalised, matched as :meth:`forward`
+        matches the level: ``(p, q, n_p, n_q, weight)``, (B, K, 3) and (B, K)."""
+        if source.inputs is None or target.inputs is None:
+            raise ValueError("upsampled_matches needs both clouds' inputs (InputSurfels)")
+        ins = (source.inputs, target.inputs)
+        ds, dt = (
+            F.normalize(
+                interpolate_features(i.positions, level.positions, level.descriptors), dim=-1
+            )
+            for i, level in zip(ins, (source, target), strict=True)
+        )
+        _, src_idx, tgt_idx, weight = self._match(ds, dt, ins[0].weights, ins[1].weights)
+        rows = torch.arange(len(src_idx), device=src_idx.device)[:, None]
+        return (
+            ins[0].positions[rows, src_idx],
+            ins[1].positions[rows, tgt_idx],
+            ins[0].normals[rows, src_idx],
+            ins[1].normals[rows, tgt_idx],
+            weight,
         )
 
     def refine(
@@ -912,11 +995,13 @@ class CorrespondenceHead(nn.Module):
     def pool(self, outputs: Sequence[CorrespondenceOutput]) -> tuple[Tensor, Tensor]:
         """The first output's pose refined (:meth:`refine`) on the correspondences of every
         output: other farthest-point samples of the same two clouds, whose matches are other
-        surfels of the same surfaces (twice the matches at the trained density). The window is
-        the widest of their ``tau``. Returns rotation (B, 3, 3), translation (B, 3)."""
+        surfels of the same surfaces (twice the matches at the trained density), and their
+        upsampled matches where they have them. The window is the widest of their ``tau``.
+        Returns rotation (B, 3, 3), translation (B, 3)."""
         if not outputs:
             raise ValueError("outputs must hold at least one CorrespondenceOutput")
         each = [correspondences(o) for o in outputs]
+        each += [o.upsampled_matches for o in outputs if o.upsampled_matches is not None]
         p, q, n_p, n_q, weight = (torch.cat([m[k] for m in each], dim=1) for k in range(5))
         tau = torch.stack([o.inlier_threshold for o in outputs]).amax(dim=0)
         first = outputs[0]

@@ -18,7 +18,7 @@ from ..surfels._surfels import Surfels
 from ..surfels._validation import boolean, integer
 from ._attention import CrossAttention, DescriptorCorrelation
 from ._config import ModelConfig
-from ._correspondence import CorrespondenceHead, CorrespondenceOutput, LevelFeatures
+from ._correspondence import CorrespondenceHead, CorrespondenceOutput, InputSurfels, LevelFeatures
 from ._decoder import FlattenHead, GroupCorrelationHead, PairFrame
 from ._encoder import E2PNEncoder
 from ._geometry import pose_matrix
@@ -397,6 +397,7 @@ class SurfelRegNet(nn.Module):
         frame: PairFrame,
         workers: int = 1,
         precision: str = "float32",
+        upsample: bool = False,
     ) -> tuple[LevelFeatures, LevelFeatures]:
         """Per-surfel equivariant features of both clouds at ``config.corr_level``.
 
@@ -412,8 +413,12 @@ class SurfelRegNet(nn.Module):
         at inference for float32 input; everything else stays float32. bfloat16 keeps 8 bits
         of mantissa: the features move by ~1e-2 relative and the pose by a few hundredths of
         a degree, in exchange for ~40 % of the encoder's time on such a CPU.
+
+        ``upsample`` attaches each cloud's input surfels (metres) as its result's ``inputs``,
+        which the head then also matches (:meth:`CorrespondenceHead.upsampled_matches`).
         """
         workers = integer(workers, "workers", 1, 2)
+        upsample = boolean(upsample, "upsample")
         dtype = matmul_dtype(precision)
         level = self.config.corr_level
         clouds = tuple(zip(_normalised(source, target, frame), (source, target), strict=True))
@@ -421,9 +426,12 @@ class SurfelRegNet(nn.Module):
         def features(x: Tensor, batch: SurfelBatch) -> LevelFeatures:
             levels = self.encoder.levels(x, batch.normals, batch.weights, dtype)[level:]
             m = levels[0][0].shape[1]
-            return self.head.level_features(
+            out = self.head.level_features(
                 levels, batch.positions[:, :m], batch.normals[:, :m], batch.weights[:, :m]
             )
+            if not upsample:
+                return out
+            return out._replace(inputs=InputSurfels(batch.positions, batch.normals, batch.weights))
 
         if workers <= 1:
             src, tgt = (features(*cloud) for cloud in clouds)
@@ -447,6 +455,7 @@ class SurfelRegNet(nn.Module):
         timings: dict | None = None,
         workers: int = 1,
         precision: str = "float32",
+        upsample: bool = False,
     ) -> CorrespondenceOutput:
         """The correspondence head's full output (``head="correspondence"`` only).
 
@@ -460,6 +469,9 @@ class SurfelRegNet(nn.Module):
             Python threads for the two clouds' encoder passes (see :meth:`level_features`).
         precision : {"float32", "bfloat16", "auto"}
             Of the encoder's convolution products (see :meth:`level_features`).
+        upsample : bool
+            Refine the pose on the matches of the input surfels too (:meth:`level_features`,
+            :meth:`CorrespondenceHead.forward`); timed as "upsampled".
 
         Returns
         -------
@@ -472,7 +484,7 @@ class SurfelRegNet(nn.Module):
         source, target = self._checked_pair(source, target)
         t0 = time.perf_counter()
         frame = self.frame(source, target)
-        f_src, f_tgt = self.level_features(source, target, frame, workers, precision)
+        f_src, f_tgt = self.level_features(source, target, frame, workers, precision, upsample)
         if timings is not None:
             timings["encoder"] = timings.get("encoder", 0.0) + time.perf_counter() - t0
         return self.head(f_src, f_tgt, timings)
@@ -604,6 +616,7 @@ class SurfelRegNet(nn.Module):
         workers: int = 1,
         precision: str = "float32",
         samples: Sequence[tuple[Surfels | SurfelBatch, Surfels | SurfelBatch]] = (),
+        upsample: bool = False,
     ) -> Prediction:
         """Pose of one pair as float64 NumPy, with per-stage timings.
 
@@ -623,6 +636,9 @@ class SurfelRegNet(nn.Module):
             correspondence head): each is matched too, and the pose is the head's rounds on the
             matches of all of them (:meth:`CorrespondenceHead.pool`), started from the first
             pair's pose. The hypotheses stay the first pair's.
+        upsample : bool
+            Correspondence head: the pose is refined on the matches of the input surfels too,
+            with the matching level's features interpolated to them (:meth:`correspond`).
 
         Returns
         -------
@@ -651,17 +667,23 @@ class SurfelRegNet(nn.Module):
                     for side, value in zip(("source", "target"), pair, strict=True)
                 )
             )
+        upsample = boolean(upsample, "upsample")
         if extra and self.config.head != "correspondence":
             raise ValueError("samples pools correspondences: it needs head='correspondence'")
+        if upsample and self.config.head != "correspondence":
+            raise ValueError("upsample refines on correspondences: it needs head='correspondence'")
         top_k = min(integer(top_k, "top_k", 1, 2**63 - 1), 60)  # 0 became 1; above 60: clipped
         workers = integer(workers, "workers", 1, 2)
         timings: dict[str, float] = {}
         if self.config.head == "correspondence":
-            out = self.correspond(batches[0], batches[1], timings, workers, precision)
+            out = self.correspond(batches[0], batches[1], timings, workers, precision, upsample)
             if extra:
                 outs = [
                     out,
-                    *(self.correspond(*pair, timings, workers, precision) for pair in extra),
+                    *(
+                        self.correspond(*pair, timings, workers, precision, upsample)
+                        for pair in extra
+                    ),
                 ]
                 t0 = time.perf_counter()
                 rotation, translation = self.head.pool(outs)

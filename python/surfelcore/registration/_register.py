@@ -699,6 +699,8 @@ def register(
             workers=workers,
             precision=config.network_precision,
             samples=list(zip(src_batches[1:], tgt_batches[1:], strict=True)),
+            # The global head (v1) has no matching level to upsample.
+            upsample=config.network_matches == "upsampled" and net.config.head == "correspondence",
         )
     finally:
         torch.set_num_threads(previous_threads)
