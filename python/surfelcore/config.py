@@ -289,12 +289,19 @@ class RegisterConfig:
     99 and 100 where 1 registers 99 and 101 (one street pair ends on the 180-degree flip): an
     option, not the default. At most 8."""
     network_matches: str = "upsampled"
-    """The matches the network's own pose is last refined on (correspondence head). "level":
-    its matching level's, 512 surfels of each cloud (0.7.4). "upsampled": then the same rounds
-    again on those and on the matches of the network's 1,024 input surfels, with the matching
-    level's features interpolated to them (no second encoder pass; two scans' samples of a
-    surface lie about a spacing apart, which biases the rounds' fixed point, and twice the
-    surfels halve the area each stands for)."""
+    """The matches the network's own pose is last refined on (correspondence head; the global
+    head has none). "level": its matching level's, 512 surfels of each cloud (0.7.4's pose).
+    "upsampled" (since 0.7.5): then the head's rounds again, from that pose, on those matches
+    and on the matches of the network's 1,024 input surfels, each given its level's context
+    descriptors interpolated to it (``CorrespondenceHead.upsampled_matches``: no second
+    encoder pass, ~20 ms per call on a 2-core VM). Two scans' samples of one surface lie up to
+    a spacing apart, which biases the rounds' fixed point; the input has twice the surfels of
+    the same surfaces. Chosen on simulated val: on 128 val pairs no setting had been chosen on
+    (``benchmarks/val_fresh_pairs.py``) the network alone registers 108 where "level"
+    registers 106, ``register`` 115 either way; on the two protocols of the weights' selection
+    the network alone 95 and 90 of 112 where "level" registers 93 and 89, ``register`` 98 and
+    100 where "level" registers 99 and 101 (two pairs whose network pose is wrong either way:
+    docs/results.md, 0.7.5). The hypotheses stay the matching level's."""
     coarse_surfels: int = 2000
     """Every start is first refined with about this many source surfels (an even stride through
     them) and at most ``coarse_iterations`` updates; only the best start is then refined with
