@@ -1,14 +1,15 @@
 """Run the registration evaluation of docs/results.md and print its tables (the test split).
 
-One machine state for every table: Table 3 (the five real pairs of ../shared/data perturbed by
-5-180 degrees, seeds 0 and 1, the ablation rows beside KISS-Matcher), Table 1 (the real pairs
-unperturbed), the simulated test split and the unperturbed latency loop of
-``bench_register.py --anchor``. Each ``surfelcore eval`` run writes its JSON under
-``--output-dir``; the script then prints the Markdown tables, the time ratios against
-KISS-Matcher + GICP and those of the ablation pipelines against ``register``, all from those
-JSON files. Nothing is chosen here: the real pairs are test pairs.
+One machine state for every table: Table 3 (the five real LiDAR pairs of ../shared/data
+perturbed by 5-180 degrees, seeds 0 and 1, the ablation rows beside KISS-Matcher; the 3DMatch
+RGB-D pair's perturbations in rows of their own), Table 1 (every real pair unperturbed), the
+simulated test split and the unperturbed latency loop of ``bench_register.py --anchor``.
+Each ``surfelcore eval`` run writes its JSON under ``--output-dir``; the script then prints the
+Markdown tables, the time ratios against KISS-Matcher + GICP and those of the ablation
+pipelines against ``register``, all from those JSON files. Nothing is chosen here: the real
+pairs are test pairs.
 
-    python benchmarks/registration_tables.py                 # run everything (~10 min, 2 cores)
+    python benchmarks/registration_tables.py                 # run everything (~18 min, 2 cores)
     python benchmarks/registration_tables.py --format-only   # the tables of an earlier run
 """
 
@@ -22,6 +23,7 @@ import sys
 from pathlib import Path
 
 SHARED = "kitti,hdl32,ouster_tilted,kitti07_sparse,eth_rotating_laser"
+INDOOR = "3dmatch"  # the RGB-D pair: Table 1 and its own perturbation rows (indoor bounds)
 ABLATION = (
     "surfelcore,surfelcore_net,surfelcore_nosearch,surfelcore_untrained,"
     "surfelcore_untrained_nosearch,surfelcore_nonet,"
@@ -38,8 +40,16 @@ RUNS = {
         "--pairs", "perturb", "--perturb-base", f"shared-{SHARED}", "--no-f1", "--seed", "1",
         "--methods", f"{ABLATION},kiss_matcher_gicp",
     ],
+    "perturb-3dmatch-seed0": [
+        "--pairs", "perturb", "--perturb-base", f"shared-{INDOOR}", "--no-f1", "--seed", "0",
+        "--methods", "surfelcore,surfelcore_net,kiss_matcher_gicp",
+    ],
+    "perturb-3dmatch-seed1": [
+        "--pairs", "perturb", "--perturb-base", f"shared-{INDOOR}", "--no-f1", "--seed", "1",
+        "--methods", "surfelcore,surfelcore_net,kiss_matcher_gicp",
+    ],
     "shared": [
-        "--pairs", "shared", "--shared", SHARED,
+        "--pairs", "shared", "--shared", f"{SHARED},{INDOOR}",
         "--methods", "surfelcore,surfelcore_net,kiss_matcher,kiss_matcher_gicp,gicp,fpfh_ransac",
     ],
     "sim-test": [
@@ -133,6 +143,10 @@ def main() -> None:
     common = {r["method"] for r in records(args.output_dir, "perturb-seed1")}
     pooled = [r for r in both if r["method"] in common]
     print(f"\nTable 3, both seeds: {ratios(pooled)}")
+    for seed in (0, 1):
+        recs = records(args.output_dir, f"perturb-3dmatch-seed{seed}")
+        print(f"\nTable 3, 3DMatch (indoor bounds: RE < 15°, TE < 30 cm), --seed {seed}\n")
+        print(f"{table(recs)}\n\n{ratios(recs)}")
     for name in ("shared", "sim-test"):
         recs = records(args.output_dir, name)
         key = "pair" if name == "shared" else "scale"

@@ -347,6 +347,22 @@ def test_ablation_methods_register_the_hdl32_pair(name):
     assert is_success(*registration_errors(T, pair.T), 5.0, 0.6)
 
 
+@pytest.mark.skipif(
+    not (shared_data_dir() / "3dmatch" / "redkitchen_000.bin").is_file(),
+    reason=f"shared real scans not found in {shared_data_dir()}",
+)
+def test_surfelcore_registers_the_3dmatch_pair_indoors():
+    """The indoor profile makes surfels with register's virtual cameras: with make_surfels' own
+    ring (horizontal, about the fragment's z axis) all but 41 of the RGB-D fragment's 12,984
+    surfels had radius 1 (no confidence), and register ended 121 degrees off."""
+    from surfelcore.data import load_shared_pair
+    from surfelcore.eval import is_success, registration_errors
+
+    pair = load_shared_pair("3dmatch")
+    T = make_method("surfelcore", "indoor", num_threads=2)(pair.source, pair.target)
+    assert is_success(*registration_errors(T, pair.T), 15.0, 0.3)  # the indoor bounds
+
+
 def test_f1_is_scored_on_the_finite_rows_of_a_scan(small_motion):
     """A scan with NaN rows (an organized cloud's no-returns) stopped the whole run with
     fpfh_correspondences' "source must be finite", naming no pair."""

@@ -39,6 +39,7 @@ def test_tables_count_trials_and_time_ratios(tmp_path):
     ]
     for seed in (0, 1):
         write(tmp_path / f"perturb-seed{seed}", perturbed)
+        write(tmp_path / f"perturb-3dmatch-seed{seed}", perturbed[:2])  # the RGB-D pair's rows
     write(tmp_path / "shared", [record("surfelcore", "g", True, 0.2, pair="kitti")])
     write(tmp_path / "sim-test", [record("surfelcore", "g", True, 0.2)])
     out = subprocess.run(
@@ -53,6 +54,7 @@ def test_tables_count_trials_and_time_ratios(tmp_path):
     assert "kiss_matcher_gicp / surfelcore: 3.00x" in out
     assert "surfelcore_nonet / surfelcore: 2.00x" in out
     assert "| surfelcore | 1/1 | **1/1** |" in out  # shared, by pair
+    assert "Table 3, 3DMatch (indoor bounds: RE < 15°, TE < 30 cm), --seed 1" in out
 
 
 def test_format_only_without_a_run_names_the_folder(tmp_path):

@@ -195,6 +195,35 @@ def test_network_matches_upsampled_refines_on_the_input_surfels_too(hdl32_pair):
         RegisterConfig(network_matches="dense")
 
 
+def test_register_warns_when_most_surfels_have_no_confidence(caplog):
+    """Surfels outside every virtual camera get radius 1: make_surfels' default ring leaves
+    nearly all of a 3DMatch fragment's surfels there (its z axis is no spin axis), and register
+    used to run on the few left, silently, to a pose 121 degrees off. It now says so; with
+    register's own cameras (cameras="scan") every surfel keeps a weight and nothing is said."""
+    import logging
+
+    from conftest import shared_file
+    from surfelcore.data import load_shared_pair
+
+    shared_file("3dmatch", "redkitchen_000.bin")  # skips without ../shared/data
+    pair = load_shared_pair("3dmatch")
+    kw = {"voxel_size": 0.05, "min_range": 0.2, "max_range": 10.0}
+    ring = [surfelcore.make_surfels(x, **kw) for x in (pair.source, pair.target)]
+    assert np.count_nonzero(ring[0].valid_weights > 0) < len(ring[0]) // 10
+    scan = [surfelcore.make_surfels(x, cameras="scan", **kw) for x in (pair.source, pair.target)]
+    with caplog.at_level(logging.WARNING, logger="surfelcore.registration._register"):
+        surfelcore.register(*scan, refine=False)
+        assert not caplog.records
+        with pytest.raises(ValueError, match="too few to register"):  # 14 of 4,870 left
+            surfelcore.register(*ring, refine=False)
+        caplog.clear()
+        surfelcore.register(scan[0], ring[1], refine=False)
+    (record,) = caplog.records
+    assert (
+        record.getMessage().startswith("target: only ") and "cameras='scan'" in record.getMessage()
+    )
+
+
 def test_network_pose_on_real_arrays_with_the_default_model(hdl32_pair):
     src, tgt, _ = hdl32_pair
     net = SurfelRegNet()

@@ -470,7 +470,8 @@ class SurfelcoreNetwork:
     ``surfelcore.load_model($SURFELCORE_CHECKPOINT or bundled weights)``; construction raises
     when no weights exist, and the harness then reports the row as unavailable with that reason.
     Outdoor pairs go in as raw points (``register`` builds surfels with its defaults); indoor
-    pairs first become surfels with the depth defaults (3 cm voxels). ``refine=False`` gives the
+    pairs first become surfels with the depth defaults (3 cm voxels) and the virtual cameras
+    ``register`` would use (``RegisterConfig.cameras``). ``refine=False`` gives the
     network's own pose (the "surfelcore_net" method). The ablation rows: ``untrained=True``
     builds an untrained network of the same architecture (seeded), ``config`` changes
     ``register``'s settings (e.g. the search mode, or a search around all 60 cells).
@@ -512,14 +513,21 @@ class SurfelcoreNetwork:
         tgt: Any = target_points
         if self.profile == "indoor":
             from ..config import DEPTH_DEFAULTS as D
+            from ..config import REGISTER_DEFAULTS
             from ..surfels._make import make_surfels
 
+            # The virtual cameras register would give raw points (RegisterConfig.cameras):
+            # make_surfels' own default, a horizontal ring about the frame's z axis, left all
+            # but 41 of a 3DMatch fragment's 12,984 surfels outside every cone (radius 1, no
+            # confidence), and the network matched those 41.
+            config = self.config if self.config is not None else REGISTER_DEFAULTS
             src, tgt = (
                 make_surfels(
                     p,
                     voxel_size=D.voxel_size,
                     min_range=D.min_range,
                     max_range=D.max_range,
+                    cameras="scan" if config.cameras == "scan" else None,
                     num_threads=self.num_threads,
                 )
                 for p in (source_points, target_points)

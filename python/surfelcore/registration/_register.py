@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import logging
 import math
 import os
 import time
@@ -27,6 +28,8 @@ if TYPE_CHECKING:
     from ._visibility import PoseVerifier
 
 __all__ = ["RegistrationResult", "register"]
+
+_log = logging.getLogger(__name__)
 
 
 @dataclass
@@ -397,6 +400,20 @@ def _check_enough(name: str, xyz: np.ndarray | None, value: object) -> None:
             raise ValueError(
                 f"{name} has {usable} valid surfels with a positive confidence (1 - radius) of "
                 f"{len(value)}, too few to register: at least {need} are needed"
+            )
+        if usable < len(value) // 2:
+            # Enough to run, too few to trust: a surfel outside every virtual camera gets radius
+            # 1, and make_surfels' default ring (horizontal, about the frame's z axis) leaves
+            # most of a cloud whose z axis is not its spin axis (an RGB-D fragment) there: of a
+            # 3DMatch fragment's 12,984 surfels 41 kept a weight, and the pose was 121° off.
+            _log.warning(
+                "%s: only %d of its %d surfels have a positive confidence (1 - radius); the "
+                "network and the refinement use only those. Surfels made outside the virtual "
+                "cameras get radius 1: make them with make_surfels(..., cameras='scan') (what "
+                "register does for raw points) or make_surfels_from_depth for a depth image",
+                name,
+                usable,
+                len(value),
             )
     elif xyz is not None and len(xyz) < SURFEL_DEFAULTS.k:
         raise ValueError(
