@@ -638,7 +638,7 @@ class SurfelRegNet(nn.Module):
             pair's pose. The hypotheses stay the first pair's.
         upsample : bool
             Correspondence head: the pose is refined on the matches of the input surfels too,
-            with the matching level's features interpolated to them (:meth:`correspond`).
+            with the matching level's descriptors interpolated to them (:meth:`correspond`).
 
         Returns
         -------
