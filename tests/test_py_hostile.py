@@ -8,6 +8,7 @@ import subprocess
 import sys
 import textwrap
 import warnings
+from contextlib import nullcontext
 
 import numpy as np
 import pytest
@@ -520,7 +521,9 @@ def test_depth_intrinsics_are_checked_first_naming_K(case, with_cameras):
     error = TypeError if case == "text" else ValueError
     with pytest.raises(error, match=r"^K must"):
         surfelcore.make_surfels_from_depth(depth, _bad_K(case), **kwargs)
-    s = surfelcore.make_surfels_from_depth(depth, _K, **kwargs)  # a good K still works
+    # A good K still works (the front camera looks along x, the image along z: unseen, said)
+    with pytest.warns(UserWarning, match="outside every") if with_cameras else nullcontext():
+        s = surfelcore.make_surfels_from_depth(depth, _K, **kwargs)
     assert len(s) > 0
 
 

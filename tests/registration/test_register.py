@@ -208,7 +208,8 @@ def test_register_warns_when_most_surfels_have_no_confidence(caplog):
     shared_file("3dmatch", "redkitchen_000.bin")  # skips without ../shared/data
     pair = load_shared_pair("3dmatch")
     kw = {"voxel_size": 0.05, "min_range": 0.2, "max_range": 10.0}
-    ring = [surfelcore.make_surfels(x, **kw) for x in (pair.source, pair.target)]
+    with pytest.warns(UserWarning, match="lie outside every virtual camera"):  # make_surfels'
+        ring = [surfelcore.make_surfels(x, **kw) for x in (pair.source, pair.target)]
     assert np.count_nonzero(ring[0].valid_weights > 0) < len(ring[0]) // 10
     scan = [surfelcore.make_surfels(x, cameras="scan", **kw) for x in (pair.source, pair.target)]
     with caplog.at_level(logging.WARNING, logger="surfelcore.registration._register"):

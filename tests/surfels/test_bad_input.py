@@ -153,11 +153,15 @@ def test_coordinates_of_1e7_metres_keep_their_normals():
     offset = np.array([1e7, -1e7, 1e7])
     ab = rng.uniform(-10, 10, size=(20000, 2))
     plane = np.column_stack([ab, 0.3 * ab[:, 0] + rng.normal(0, 0.002, len(ab))])
-    # float32 positions are 1 m apart there: the call says so (docs/guide.md), normals stay exact
-    with pytest.warns(UserWarning, match="coordinates reach 1e\\+07 m"):
+    # float32 positions are 1 m apart there: the call says so (docs/guide.md), normals stay
+    # exact; the plane lies below the default ring's cones, which it says too.
+    with pytest.warns(UserWarning) as caught:
         s = surfelcore.make_surfels(
             plane + offset, voxel_size=0.5, sensor_origin=offset + [0, 0, 20]
         )
+    messages = [str(w.message) for w in caught]
+    assert any("coordinates reach 1e+07 m" in m for m in messages)
+    assert any("outside every virtual camera" in m for m in messages)
     n = np.array([-0.3, 0.0, 1.0]) / np.sqrt(1.09)
     assert s.valid.mean() > 0.98
     assert (

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from contextlib import nullcontext
 
 import numpy as np
 import pytest
@@ -48,11 +49,16 @@ def scan(n=40000, seed=8):
 )
 def test_radius_matches_numpy_equations(cameras):
     pts, inten = scan()
-    s = surfelcore.make_surfels(pts, inten, cameras=cameras, voxel_size=0.2, k=5)
+    front = cameras is not None and len(cameras) == 1
+    # The front camera sees a quarter of an all-around scan: make_surfels says most is unseen.
+    with (
+        pytest.warns(UserWarning, match="outside every virtual camera") if front else nullcontext()
+    ):
+        s = surfelcore.make_surfels(pts, inten, cameras=cameras, voxel_size=0.2, k=5)
     cams = cameras or surfelcore.ring_cameras()
     ref = numpy_radius(s.positions, s.intensity, cams, 1.0, 120.0, 1.0)
     np.testing.assert_allclose(s.radii, ref, atol=1e-5)
-    if cameras is not None and len(cameras) == 1:  # the front camera does not see behind it
+    if front:  # the front camera does not see behind it
         behind = s.positions[:, 0] < 0
         assert np.all(s.radii[behind] == 1.0)
 
@@ -157,3 +163,21 @@ def test_sensor_origin_moves_the_rays():
     ref = numpy_radius(b.positions, b.intensity, surfelcore.ring_cameras(), 1.0, 120.0, 1.0, origin)
     np.testing.assert_allclose(b.radii, ref, atol=1e-5)
     assert abs(len(a) - len(b)) < 0.05 * len(a)  # the grid moved, the scene did not
+
+
+def test_only_a_cloud_mostly_outside_the_cameras_is_warned_about(hdl32_scan):
+    """make_surfels warns when most valid surfels get radius 1 (unseen by every camera), as
+    the default ring leaves a depth camera's view along z (a 3DMatch fragment): here the
+    HDL-32E's points within 30 degrees of its x axis, turned so that x becomes z. The scan
+    itself, and that view under a camera looking along z, are not warned about."""
+    import warnings
+
+    pts = np.asarray(hdl32_scan, dtype=np.float64)[:, :3]
+    cone = pts[pts[:, 0] > np.linalg.norm(pts, axis=1) * np.cos(np.radians(30.0))]
+    view = cone[:, [1, 2, 0]]  # x, y, z -> z, x, y: a proper rotation, x onto z
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        surfelcore.make_surfels(pts)
+        surfelcore.make_surfels(view, cameras=[surfelcore.Camera((0.0, 0.0, 1.0), 70.0)])
+    with pytest.warns(UserWarning, match=r"make_surfels: \d+ of \d+ valid surfels lie outside"):
+        surfelcore.make_surfels(view)

@@ -48,6 +48,26 @@ _DEFAULT_CAMERA_ARRAYS = _default_camera_arrays()
 FAR_COORDINATE = 1e5
 
 
+def _warn_if_unseen(radii: np.ndarray, valid: np.ndarray) -> None:
+    """Warn when most valid surfels lie outside every virtual camera (radius 1: no confidence).
+
+    The default ring is horizontal about the frame's z axis: a cloud whose z axis is not its
+    sensor's spin axis (an RGB-D fragment, a scan in a tilted map frame) falls mostly outside
+    it, and register then matches the few surfels left (41 of a 3DMatch fragment's 12,984, a
+    pose 121 degrees off). A warning, not an error: the radii are what the cameras say.
+    """
+    count = int(np.count_nonzero(valid))
+    unseen = int(np.count_nonzero(radii[valid] >= 1.0))
+    if count and 2 * unseen > count:
+        warnings.warn(
+            f"make_surfels: {unseen} of {count} valid surfels lie outside every virtual camera "
+            "(radius 1, no confidence); for a cloud whose z axis is not its sensor's spin axis "
+            "pass cameras='scan' (what register uses for raw points), for a depth image use "
+            "make_surfels_from_depth",
+            stacklevel=3,
+        )
+
+
 def _warn_if_far(
     positions: np.ndarray,
     caller: str,
@@ -253,6 +273,8 @@ def make_surfels(
     except ValueError as exc:  # the core names the parameter; keep the message
         raise ValueError(str(exc)) from None
     _warn_if_far(out["positions"], "make_surfels")
+    if radius_mode == "perspective":
+        _warn_if_unseen(out["radii"], out["valid"])
     return Surfels._trusted(
         out["positions"],
         out["normals"],
