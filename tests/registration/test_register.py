@@ -223,6 +223,12 @@ def test_register_warns_when_most_surfels_have_no_confidence(caplog):
     assert (
         record.getMessage().startswith("target: only ") and "cameras='scan'" in record.getMessage()
     )
+    caplog.clear()
+    with caplog.at_level(logging.WARNING, logger="surfelcore.registration._register"):
+        # raw points get the LiDAR voxel: 167 surfels of the fragment, said (not refused)
+        surfelcore.register(pair.source, scan[1], refine=False)
+    (record,) = caplog.records
+    assert record.getMessage().startswith("source: 167 surfels at make_surfels' default 0.3 m")
 
 
 def test_network_pose_on_real_arrays_with_the_default_model(hdl32_pair):

@@ -685,6 +685,19 @@ def register(
                 _check_enough(name, _valid_xyz(value), value)
                 raise
             _check_enough(name, None, s)  # e.g. 200 points in two voxels, or no plane fitted
+            if not isinstance(value, Surfels) and len(s) < net.config.num_points:
+                # Raw points get the LiDAR voxel (0.3 m): a room-scale scan has a few hundred
+                # surfels then (a 3DMatch fragment: 167, a pose 78 degrees off), fewer than
+                # the network samples.
+                _log.warning(
+                    "%s: %d surfels at make_surfels' default %.2g m voxel, fewer than the "
+                    "network's %d; for a small (indoor) scan make surfels at a finer voxel "
+                    "first, e.g. make_surfels(points, voxel_size=0.03, cameras='scan')",
+                    name,
+                    len(s),
+                    SURFEL_DEFAULTS.voxel_size,
+                    net.config.num_points,
+                )
             # One farthest-point sample per network_samples, each from its own start.
             batches = [
                 SurfelBatch.from_surfels(
