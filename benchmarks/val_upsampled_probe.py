@@ -26,18 +26,12 @@ import numpy as np
 import torch
 
 import surfelcore
-from select_weights import validation_sets  # this script's folder is on sys.path
+from network_alone_probe import _pose  # this script's folder is on sys.path
+from select_weights import validation_sets
 from surfelcore.eval import is_success, registration_errors
 from surfelcore.nn import InputSurfels, SurfelBatch
 from surfelcore.nn._correspondence import correspondences, interpolate_features
 from surfelcore.nn._model import _normalised
-
-
-def _pose(rotation: torch.Tensor, translation: torch.Tensor) -> np.ndarray:
-    T = np.eye(4)
-    T[:3, :3] = rotation[0].double().numpy()
-    T[:3, 3] = translation[0].double().numpy()
-    return T
 
 
 def features(net, source, target):  # noqa: ANN001, ANN201
