@@ -514,6 +514,7 @@ class SurfelcoreNetwork:
         if self.profile == "indoor":
             from ..config import DEPTH_DEFAULTS as D
             from ..config import REGISTER_DEFAULTS
+            from ..registration._register import surfel_cameras
             from ..surfels._make import make_surfels
 
             # The virtual cameras register would give raw points (RegisterConfig.cameras):
@@ -527,7 +528,7 @@ class SurfelcoreNetwork:
                     voxel_size=D.voxel_size,
                     min_range=D.min_range,
                     max_range=D.max_range,
-                    cameras="scan" if config.cameras == "scan" else None,
+                    cameras=surfel_cameras(config),
                     num_threads=self.num_threads,
                 )
                 for p in (source_points, target_points)

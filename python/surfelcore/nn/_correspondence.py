@@ -870,15 +870,8 @@ class CorrespondenceHead(nn.Module):
             # much as their offsets average to; the input holds twice the surfels of the
             # same surfaces (descriptors interpolated: no encoder, fusion or context again).
             upsampled = self.upsampled_matches(source, target)
-            rot, trans, _ = self.refine(
-                rot,
-                trans,
-                *(
-                    torch.cat(pair, dim=1)
-                    for pair in zip((p, q, n_p, n_q, weight), upsampled, strict=True)
-                ),
-                tau,
-            )
+            both = joined_matches([(p, q, n_p, n_q, weight), upsampled])
+            rot, trans, _ = self.refine(rot, trans, *both, tau)
             tick("upsampled")
         return CorrespondenceOutput(
             rot,
@@ -1002,7 +995,7 @@ class CorrespondenceHead(nn.Module):
             raise ValueError("outputs must hold at least one CorrespondenceOutput")
         each = [correspondences(o) for o in outputs]
         each += [o.upsampled_matches for o in outputs if o.upsampled_matches is not None]
-        p, q, n_p, n_q, weight = (torch.cat([m[k] for m in each], dim=1) for k in range(5))
+        p, q, n_p, n_q, weight = joined_matches(each)
         tau = torch.stack([o.inlier_threshold for o in outputs]).amax(dim=0)
         first = outputs[0]
         rotation, translation, _ = self.refine(
@@ -1049,6 +1042,15 @@ class CorrespondenceHead(nn.Module):
         n_moved = torch.einsum("bhij,bkj->bhki", hyp_r, n_p)
         agree = (n_moved * n_q.unsqueeze(1)).sum(-1).abs() >= _NORMAL_COS
         return soft * agree.to(soft.dtype)
+
+
+def joined_matches(
+    sets: Sequence[tuple[Tensor, Tensor, Tensor, Tensor, Tensor]],
+) -> tuple[Tensor, Tensor, Tensor, Tensor, Tensor]:
+    """Sets of correspondences ``(p, q, n_p, n_q, weight)`` as one, in the order given (each
+    tensor concatenated along the matches)."""
+    p, q, n_p, n_q, weight = (torch.cat([m[k] for m in sets], dim=1) for k in range(5))
+    return p, q, n_p, n_q, weight
 
 
 def correspondences(out: CorrespondenceOutput) -> tuple[Tensor, Tensor, Tensor, Tensor, Tensor]:

@@ -380,6 +380,12 @@ def _centroid(xyz: np.ndarray | None) -> np.ndarray | None:
     return xyz.mean(axis=0) if xyz is not None and len(xyz) else None
 
 
+def surfel_cameras(config: RegisterConfig) -> str | None:
+    """``make_surfels``' ``cameras`` for raw points under ``config.cameras``: "scan" (the ring
+    turned onto the scan's spin axis), or None for "sensor" (make_surfels' default ring)."""
+    return "scan" if config.cameras == "scan" else None
+
+
 def _check_enough(name: str, xyz: np.ndarray | None, value: object) -> None:
     """Refuse a scan too small to register, naming it and its count (not make_surfels' "k (16)
     is larger ..." about a k the caller never passed)."""
@@ -674,7 +680,7 @@ def register(
         workers = 2 if total_threads > 1 else 1
         cloud_threads = max(1, total_threads // workers)
 
-        rings = "scan" if config.cameras == "scan" else None  # "sensor": make_surfels' default
+        rings = surfel_cameras(config)
 
         def prepare(name: str, value: object) -> tuple[Surfels, list[SurfelBatch]]:
             try:
