@@ -19,26 +19,20 @@ unperturbed scan's surfels moved (the same samples), the raw scan moved (re-voxe
 off the frame's origin: Table 3's protocol), the same with the sensor's true position passed
 (``sensor_origins``), and the raw scan rotated without the translation.
 
-``--symmetric-run SCRIPT ARGS...`` runs another benchmark of this folder with the head's
-rounds on the symmetric objective (the two val protocols of the weights' selection):
+The symmetric objective is the head's ``residual="symmetric"`` since 0.7.6
+(``RegisterConfig.network_residual``); any val script of this folder compares it with
+``--set network_residual=...`` (0.7.3's ``--symmetric-run SCRIPT`` patched it in).
 
     python benchmarks/network_alone_probe.py --val --crop 60 40 --real
-    python benchmarks/network_alone_probe.py --symmetric-run select_weights.py --weights v3 \
-        --mixed-extra 64
-    python benchmarks/network_alone_probe.py --symmetric-run val_rotated_inputs.py --cameras scan
 """
 
 from __future__ import annotations
 
 import argparse
-import runpy
-import sys
 import time
-from pathlib import Path
 
 import numpy as np
 import torch
-import torch.nn.functional as F
 
 import surfelcore
 import surfelcore.nn._model as model_module
@@ -47,10 +41,9 @@ from surfelcore.data import PerturbedPairs, load_shared_pair
 from surfelcore.eval import is_success, registration_errors
 from surfelcore.nn import SurfelBatch
 from surfelcore.nn._correspondence import (
-    CorrespondenceHead,
     correspondences,
     point_to_plane_step,
-    weighted_procrustes,
+    symmetric_normals,
 )
 
 
@@ -86,11 +79,7 @@ def _plane_rounds(head, matches, rotation, translation, rounds, symmetric=False)
     for _ in range(rounds):
         with torch.no_grad():
             inl = head._inlier_weight(rotation, translation, p, q, n_p, n_q, 0.5 * tau)
-        normals = n_q
-        if symmetric:
-            moved = (rotation.unsqueeze(1) @ n_p.unsqueeze(-1)).squeeze(-1)
-            sign = torch.where((moved * n_q).sum(-1, keepdim=True) < 0, -1.0, 1.0)
-            normals = F.normalize(moved * sign + n_q, dim=-1).detach()
+        normals = symmetric_normals(rotation, n_p, n_q) if symmetric else n_q
         rotation, translation = point_to_plane_step(
             rotation, translation, p, q, normals, weight * inl, max_shift=0.5 * tau
         )
@@ -226,34 +215,12 @@ def probe_real(net) -> None:  # noqa: ANN001
         print(f"| {moved.levels[i][0]:g}° | " + " | ".join(cells) + " |")
 
 
-def symmetric_refine(head, rot, trans, p, q, n_p, n_q, weight, tau):  # noqa: ANN001, ANN201
-    """``CorrespondenceHead.refine`` with the point-to-plane rounds on the symmetric objective."""
-    for it in range(head.refine_iterations):
-        frac = it / max(1, head.refine_iterations - 1)
-        with torch.no_grad():
-            inl = head._inlier_weight(rot, trans, p, q, n_p, n_q, tau * (2.0 - 1.5 * frac))
-        rot, trans = weighted_procrustes(p, q, weight * inl)
-    procrustes = (rot, trans)
-    matches = (p, q, n_p, n_q, weight, tau)
-    rot, trans = _plane_rounds(head, matches, rot, trans, head.plane_iterations, symmetric=True)
-    return rot, trans, procrustes
-
-
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--val", action="store_true")
     parser.add_argument("--crop", nargs="*", type=float, default=None, metavar="R")
     parser.add_argument("--real", action="store_true")
-    parser.add_argument(
-        "--symmetric-run", nargs=argparse.REMAINDER, metavar="SCRIPT", help="SCRIPT ARGS..."
-    )
     args = parser.parse_args()
-    if args.symmetric_run:
-        script, *rest = args.symmetric_run
-        CorrespondenceHead.refine = symmetric_refine
-        sys.argv = [script, *rest]
-        runpy.run_path(str(Path(__file__).with_name(script)), run_name="__main__")
-        return 0
     torch.set_num_threads(1)
     net = surfelcore.load_model()
     if args.val:

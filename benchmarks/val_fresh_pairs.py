@@ -10,6 +10,10 @@ uniformly and moved 2 m (``select_weights.perturbed``, seed 2). Never ../shared/
 
     python benchmarks/val_fresh_pairs.py --arm network_matches=level \\
         --arm network_matches=upsampled
+
+Each set of fresh pairs chooses one setting; the next choice takes the next set
+(``--fresh-set``): set 1 (0.7.5's choice of ``network_matches``) is the pairs above with seed
+2, set 2 the 112 mixed and 16 KITTI-like pairs after them, with seed 3.
 """
 
 from __future__ import annotations
@@ -28,12 +32,16 @@ FIRST_MIXED = 112  # after the pairs of val_rotated_inputs.py (0-111) and valida
 FIRST_KITTI = 16  # after validation_sets' 16 KITTI-like pairs
 
 
-def fresh_pairs(mixed: int, kitti: int, seed: int = 2) -> list:
-    """The mixed and KITTI-like val pairs after those the other val scripts score."""
-    scenes = (FIRST_KITTI + kitti + 3) // 4
+def fresh_pairs(mixed: int, kitti: int, fresh_set: int = 1) -> list:
+    """Set ``fresh_set`` (1, 2, ...) of ``mixed`` mixed and ``kitti`` KITTI-like val pairs after
+    those the other val scripts score, each set after the one before and seeded ``1 + set``."""
+    first_mixed = FIRST_MIXED + (fresh_set - 1) * mixed
+    first_kitti = FIRST_KITTI + (fresh_set - 1) * kitti
+    scenes = (first_kitti + kitti + 3) // 4
     kitti_pairs = list(SimKittiPairs("val", num_scenes=scenes, pairs_per_scene=4))
-    pairs = SimMixedPairs("val", FIRST_MIXED + mixed)[FIRST_MIXED:]
-    return perturbed(pairs, seed) + perturbed(kitti_pairs[FIRST_KITTI : FIRST_KITTI + kitti], seed)
+    pairs = SimMixedPairs("val", first_mixed + mixed)[first_mixed:]
+    seed = 1 + fresh_set
+    return perturbed(pairs, seed) + perturbed(kitti_pairs[first_kitti : first_kitti + kitti], seed)
 
 
 def main() -> None:
@@ -41,10 +49,11 @@ def main() -> None:
     parser.add_argument("--arm", action="append", required=True, metavar="NAME=VALUE[,...]")
     parser.add_argument("--mixed", type=int, default=112)
     parser.add_argument("--kitti", type=int, default=16)
+    parser.add_argument("--fresh-set", type=int, default=1, help="1: 0.7.5's choice, 2: next")
     args = parser.parse_args()
     arms = {a: RegisterConfig(**parse_sets(a.split(","))) for a in args.arm}
     t0 = time.perf_counter()
-    pairs = fresh_pairs(args.mixed, args.kitti)
+    pairs = fresh_pairs(args.mixed, args.kitti, args.fresh_set)
     print(f"{len(pairs)} fresh sim val pairs in {time.perf_counter() - t0:.0f} s", flush=True)
     model = surfelcore.load_model()
     ok = {(a, r): [] for a in arms for r in (False, True)}

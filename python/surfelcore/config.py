@@ -207,11 +207,15 @@ CAMERA_RINGS = ("scan", "sensor")
 """Values of :attr:`RegisterConfig.cameras`."""
 NETWORK_MATCHES = ("level", "upsampled")
 """Values of :attr:`RegisterConfig.network_matches`."""
+NETWORK_RESIDUALS = ("point_to_plane", "symmetric")
+"""Values of :attr:`RegisterConfig.network_residual`, the residuals of the correspondence
+head's Gauss-Newton rounds (``nn.CorrespondenceHead.refine``)."""
 _CHOICES = {
     "search": SEARCH_MODES,
     "network_precision": NETWORK_PRECISIONS,
     "cameras": CAMERA_RINGS,
     "network_matches": NETWORK_MATCHES,
+    "network_residual": NETWORK_RESIDUALS,
 }
 """RegisterConfig's string fields and the values each may take."""
 
@@ -302,6 +306,16 @@ class RegisterConfig:
     the network alone 95 and 90 of 112 where "level" registers 93 and 89, ``register`` 98 and
     100 where "level" registers 99 and 101 (two pairs whose network pose is wrong either way:
     docs/results.md, 0.7.5). The hypotheses stay the matching level's."""
+    network_residual: str = "symmetric"
+    """The residual of the point-to-plane rounds of the network's own pose (correspondence
+    head, ``CorrespondenceHead.refine``; the global head has none). "point_to_plane": the
+    distance along the target normal, what the weights were trained with (0.7.5's pose, bit
+    for bit). "symmetric" (since 0.7.6): along the bisector of the moved source normal and the
+    target normal, so that the two scans' normal errors average out instead of the target's
+    alone biasing the fit; the same cost. Chosen on 128 simulated val pairs no setting had
+    been chosen on (``benchmarks/val_fresh_pairs.py --fresh-set 2``): the network alone 110
+    where "point_to_plane" registers 109, ``register`` 118 either way (docs/results.md,
+    0.7.6)."""
     coarse_surfels: int = 2000
     """Every start is first refined with about this many source surfels (an even stride through
     them) and at most ``coarse_iterations`` updates; only the best start is then refined with

@@ -13,6 +13,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 import surfelcore  # noqa: E402
@@ -101,8 +102,23 @@ RUNTIME_ERRORS = [
     (["demo", "--input", "{d}/empty.bin"], "demo", "empty.bin holds no points"),
     (["demo", "--input", "{d}/junk.bin"], "demo", "junk.bin is not a KITTI .bin file"),
     (["demo", "--input", "{d}/scan.txt"], "demo", "unsupported file type '.txt'"),
-    (["demo", "--output", "{d}/folder"], "demo", "--output"),
-    (["demo", "--output", "{d}/figure.foo"], "demo", "the figure format comes from the suffix"),
+    (
+        ["demo", "--output", "{d}/folder"],
+        "demo",
+        "{d}/folder is a folder; give a file name such as {d}/folder/x.png",
+    ),
+    (
+        ["demo", "--output", "{d}/figure.foo"],
+        "demo",
+        "figure.foo: the format comes from the suffix",
+    ),
+    (
+        ["demo", "--registration-output", "{d}/r.gif"],
+        "demo",
+        "--registration-output {d}/r.gif: the format comes from the suffix, one of .png",
+    ),
+    # the folders it would make: a file in their place failed mkdir after the surfels were made
+    (["demo", "--output", "{d}/a_file/sub/d.png"], "demo", "a_file is a file, not a folder"),
     (["eval", "--pairs", "sim-test", "--methods", "nosuchmethod"], "eval", "nosuchmethod"),
     (["eval", "--methods", "icp"], "eval", "--pairs is required"),
     (["eval", "--pairs", "kitti-test", "--methods", "icp"], "eval", "needs --kitti-root"),
@@ -137,12 +153,12 @@ RUNTIME_ERRORS = [
     (
         ["register", "{d}/a.bin", "{d}/b.bin", "--config", "{d}/twice.toml"],
         "register",
-        "twice.toml: keys 'top-k' and 'top_k' are the same setting; keep one",
+        "twice.toml: keys 'top-k' (1) and 'top_k' (2) are the same setting; keep one",
     ),
     (
         ["eval", "--config", "{d}/twice-eval.toml"],
         "eval",
-        "twice-eval.toml: keys 'num-pairs' and 'num_pairs' are the same setting",
+        "twice-eval.toml: keys 'num-pairs' (1) and 'num_pairs' (2) are the same setting",
     ),
     (
         ["eval", "--config", "{d}/twice.json"],
@@ -152,7 +168,19 @@ RUNTIME_ERRORS = [
     (
         ["train", "--config", "{d}/twice-train.toml"],
         "train",
-        "twice-train.toml: table 'model': keys 'num_points' and 'num-points' are the same",
+        "twice-train.toml: table 'model': keys 'num_points' (64) and 'num-points' (32) are the",
+    ),
+    # The same --set field twice, under one spelling or both: the last one silently won
+    (
+        ["register", "{d}/a.bin", "{d}/b.bin", "--set", "top_k=1", "--set", "top_k=2"],
+        "register",
+        "--set: keys 'top_k' (1) and 'top_k' (2) are the same setting; keep one",
+    ),
+    (
+        ["register", "{d}/a.bin", "{d}/b.bin", "--set", "top-k=3", "--set", "search=never"]
+        + ["--set", "top_k=3"],
+        "register",
+        "--set: keys 'top-k' (3) and 'top_k' (3) are the same setting; keep one",
     ),
 ]
 
@@ -161,7 +189,32 @@ RUNTIME_ERRORS = [
 def test_user_error_is_one_line_and_exit_2(files, capsys, argv, command, cause):
     argv = [a.replace("{d}", str(files)) for a in argv]
     assert main(argv) == 2
-    assert cause in _one_error_line(capsys, command)
+    assert cause.replace("{d}", str(files)) in _one_error_line(capsys, command)
+
+
+def test_demo_makes_the_missing_folders_of_its_figure(tmp_path, capsys):
+    """The check of demo's outputs is register's (check_output), but a missing folder is made,
+    not refused: the default out/demo_surfels.png is in a folder a fresh clone lacks."""
+    rng = np.random.default_rng(0)
+    scan = tmp_path / "scan.npy"
+    np.save(scan, rng.uniform(-20, 20, (3000, 3)).astype(np.float32))
+    figure = tmp_path / "new" / "sub" / "d.png"
+    argv = ["-q", "demo", "--no-register", "--input", str(scan), "--output", str(figure)]
+    assert main(argv) == 0
+    assert figure.read_bytes().startswith(b"\x89PNG")
+
+
+def test_register_set_overrides_the_config_file_field_by_field(files):
+    """--set over --config, as the command's help says: the same field in both is no error
+    (unlike a field given twice in either), under either spelling."""
+    from surfelcore.cli import build_parser
+    from surfelcore.cli.register import _config
+
+    (files / "register.toml").write_text('top-k = 3\nsearch = "fallback"\n')
+    argv = ["register", "a.bin", "b.bin", "--config", str(files / "register.toml")]
+    config, given = _config(build_parser().parse_args([*argv, "--set", "top_k=5"]))
+    assert (config.top_k, config.search) == (5, "fallback")
+    assert given == ["top_k", "search"]
 
 
 def test_train_on_a_missing_gpu_is_refused_before_any_work(files, capsys, tmp_path):

@@ -215,7 +215,11 @@ def test_perturbed_pairs_refuse_a_base_that_is_no_sequence_when_built(base):
         (1.5, TypeError, "index must be an integer or a slice, got float"),
         ("1", TypeError, "index must be an integer or a slice, got str"),
         (np.array([1, 2]), TypeError, "index must be an integer or a slice, got ndarray"),
+        (np.array([1]), TypeError, r"got ndarray of dtype int64, shape \(1,\)"),
+        (np.array(1.0), TypeError, "index must be an integer or a slice, got ndarray of dtype"),
         (True, TypeError, "index must be an integer or a slice, got bool"),
+        (np.True_, TypeError, "index must be an integer or a slice, got bool"),
+        (np.array(True), TypeError, "got ndarray of dtype bool"),  # not item 1 either
         (None, TypeError, "index must be an integer or a slice, got NoneType"),
         (8, IndexError, "index 8 out of range for 8 pairs"),
         (-9, IndexError, "index -9 out of range for 8 pairs"),  # PerturbedPairs said "index -1"
@@ -227,6 +231,7 @@ def test_the_pair_sequences_index_check_names_the_index(index, error, words):
     with pytest.raises(error, match=words):
         item_index(index, 8)
     assert item_index(np.int64(-1), 8) == item_index(7, 8) == 7
+    assert item_index(np.array(-1), 8) == item_index(np.array(7, np.uint8), 8) == 7  # 0-d
 
 
 @pytest.mark.parametrize(

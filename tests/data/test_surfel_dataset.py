@@ -122,3 +122,20 @@ def test_numpy_and_negative_indices_are_items(pairs):
     item = ds[np.int64(-1)]
     assert int(item["index"]) == 0
     assert torch.equal(item["source_positions"], ds[0]["source_positions"])
+
+
+def test_integer_tensors_are_indices_and_bool_or_float_tensors_are_not(pairs):
+    """A 0-d integer tensor (``ds[order[i]]`` over a torch permutation) was refused while NumPy
+    integers were taken; a bool tensor must not become item 1, nor a float one be rounded."""
+    ds = SurfelPairDataset(pairs, num_surfels=64)
+    item = ds[torch.tensor(-1)]
+    assert int(item["index"]) == 3
+    assert torch.equal(item["source_positions"], ds[3]["source_positions"])
+    assert int(ds[torch.tensor(1, dtype=torch.uint8)]["index"]) == 1
+    for index, words in [
+        (torch.tensor(True), "got Tensor of dtype torch.bool"),
+        (torch.tensor(1.0), "got Tensor of dtype torch.float32"),
+        (torch.tensor([1]), r"got Tensor of dtype torch.int64, shape \(1,\)"),
+    ]:
+        with pytest.raises(TypeError, match=f"index must be an integer, {words}"):
+            ds[index]

@@ -10,6 +10,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
+import torch.nn.functional as F
 
 import surfelcore
 from conftest import small_correspondence_config
@@ -25,6 +26,7 @@ from surfelcore.nn import (
     point_spacing,
     point_to_plane_step,
     soft_rotation_targets,
+    symmetric_normals,
     weighted_procrustes,
 )
 from surfelcore.nn._correspondence import stack_levels
@@ -425,6 +427,57 @@ def test_upsampled_pose_is_equivariant(f64, rotate):
         rtol=0,
         atol=1e-10,
     )
+
+
+@pytest.mark.parametrize("rotate", ["source", "target"])
+def test_symmetric_residual_pose_is_equivariant(f64, rotate):
+    """residual="symmetric" (register's network_residual): the rounds on the bisectors of the
+    moved source normals and the target normals follow a group rotation of either cloud
+    exactly, and move the pose off the point-to-plane one; the hypotheses stay."""
+    net = _pose_net(2, 3, 2)
+    (pos, nrm, w), (tp, tn, tw), _ = _pair_for_pose_tests(net)
+    if rotate == "source":
+        p, q = rotate_batch(T.rotations, pos, nrm, torch.float64)
+        src, tgt = _batch(p.numpy(), q.numpy(), w), _batch(tp, tn, tw, count=60)
+    else:
+        p, q = rotate_batch(T.rotations, tp, tn, torch.float64)
+        src, tgt = _batch(pos, nrm, w, count=60), _batch(p.numpy(), q.numpy(), tw)
+    with torch.no_grad():
+        out = net.correspond(src, tgt, upsample=True, residual="symmetric")
+        plane = net.correspond(src, tgt, upsample=True)
+    assert not torch.equal(out.rotation, plane.rotation)
+    torch.testing.assert_close(out.hypothesis_rotation, plane.hypothesis_rotation, rtol=0, atol=0)
+    if rotate == "source":  # (R G_h^T, t)
+        expected = out.rotation[0] @ G64.transpose(1, 2)
+        np.testing.assert_allclose(out.translation, out.translation[:1].expand(60, 3), atol=1e-9)
+    else:  # (G_h R, G_h t)
+        expected = G64 @ out.rotation[0]
+        np.testing.assert_allclose(
+            out.translation, out.translation[0] @ G64.transpose(1, 2), atol=1e-9
+        )
+    np.testing.assert_allclose(out.rotation, expected, rtol=0, atol=1e-10)
+    with pytest.raises(ValueError, match="residual must be one of"):
+        net.correspond(src, tgt, residual="plane")
+
+
+def test_symmetric_normals_bisect_the_moved_source_normal_and_the_target_normal(f64):
+    """The bisector of R n_p and n_q, the source normal's sign taken to the target's side
+    first (normals are unoriented), unit length; exact target normals of a rigid copy give
+    the target normals back."""
+    rng = np.random.default_rng(4)
+    R = torch.tensor(random_rotations(1, rng)[0])[None]
+    n_p = F.normalize(torch.tensor(rng.normal(size=(1, 50, 3))), dim=-1)
+    moved = (R[0] @ n_p[0].T).T[None]
+    np.testing.assert_allclose(symmetric_normals(R, n_p, moved), moved, atol=1e-12)
+    np.testing.assert_allclose(symmetric_normals(R, -n_p, moved), moved, atol=1e-12)
+    n_q = F.normalize(torch.tensor(rng.normal(size=(1, 50, 3))), dim=-1)
+    out = symmetric_normals(R, n_p, n_q)
+    np.testing.assert_allclose(out.norm(dim=-1), 1.0, atol=1e-12)
+    sign = torch.sign((moved * n_q).sum(-1, keepdim=True))
+    expected = F.normalize(moved * sign + n_q, dim=-1)
+    np.testing.assert_allclose(out, expected, atol=1e-12)
+    # Equal angles to both normals: the bisector.
+    np.testing.assert_allclose((out * moved * sign).sum(-1), (out * n_q).sum(-1), atol=1e-12)
 
 
 @POSE_CASES

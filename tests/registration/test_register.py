@@ -126,6 +126,7 @@ def test_network_samples_pool_two_samples_for_the_network_pose(hdl32_pair):
         samples=[(batches[0][1], batches[1][1])],
         precision=RegisterConfig().network_precision,  # as register multiplies
         upsample=RegisterConfig().network_matches == "upsampled",  # and refines
+        residual=RegisterConfig().network_residual,
     )
     np.testing.assert_array_equal(pred.transformation, runs[0].transformation)
     with pytest.raises(TypeError, match=r"samples\[0\] must be a \(source, target\) pair"):
@@ -176,7 +177,8 @@ def test_network_matches_upsampled_refines_on_the_input_surfels_too(hdl32_pair):
         for x in (src, tgt)
     )
     precision = RegisterConfig().network_precision  # as register multiplies
-    pred = net.predict(s, t, upsample=True, precision=precision)
+    residual = RegisterConfig().network_residual
+    pred = net.predict(s, t, upsample=True, precision=precision, residual=residual)
     np.testing.assert_array_equal(pred.transformation, up.transformation)
     with pytest.raises(TypeError, match="upsample must be a bool"):
         net.predict(s, t, upsample="yes")
@@ -193,6 +195,60 @@ def test_network_matches_upsampled_refines_on_the_input_surfels_too(hdl32_pair):
     np.testing.assert_array_equal(a.transformation, b.transformation)
     with pytest.raises(ValueError, match="network_matches"):
         RegisterConfig(network_matches="dense")
+
+
+def test_network_residual_symmetric_moves_only_the_network_rounds(hdl32_pair):
+    """RegisterConfig.network_residual: "symmetric" runs the head's point-to-plane rounds on
+    the bisectors of the two normals, "point_to_plane" on the target normals (0.7.5's pose).
+    Either is bitwise the same for every thread count and the library call's (predict with
+    residual=); the hypotheses and the global head's pose are left alone."""
+    from surfelcore.config import RegisterConfig
+    from surfelcore.nn import SurfelBatch
+
+    src, tgt, T_gt = hdl32_pair
+    runs = {
+        residual: [
+            surfelcore.register(
+                src,
+                tgt,
+                refine=False,
+                config=RegisterConfig(network_residual=residual),
+                num_threads=n,
+            )
+            for n in (1, 2)
+        ]
+        for residual in ("point_to_plane", "symmetric")
+    }
+    for pair in runs.values():
+        np.testing.assert_array_equal(pair[0].transformation, pair[1].transformation)
+    sym, plane = runs["symmetric"][0], runs["point_to_plane"][0]
+    assert not np.array_equal(sym.transformation, plane.transformation)
+    np.testing.assert_array_equal(sym.hypotheses[1:], plane.hypotheses[1:])
+    assert rotation_error_deg(sym.transformation[:3, :3], T_gt[:3, :3]) < 2.0
+    net = surfelcore.load_model()
+    s, t = (
+        SurfelBatch.from_surfels(surfelcore.make_surfels(x, cameras="scan"), num_points=1024)
+        for x in (src, tgt)
+    )
+    config = RegisterConfig()
+    pred = net.predict(
+        s, t, upsample=True, precision=config.network_precision, residual="symmetric"
+    )
+    np.testing.assert_array_equal(pred.transformation, sym.transformation)
+    with pytest.raises(ValueError, match="residual must be one of"):
+        net.predict(s, t, residual="plane_to_plane")
+    v1 = surfelcore.load_model(version="v1")  # the global head: no rounds
+    with pytest.raises(ValueError, match="residual is the correspondence head's"):
+        v1.predict(s, t, residual="symmetric")
+    a, b = (
+        surfelcore.register(
+            src, tgt, model=v1, refine=False, config=RegisterConfig(network_residual=r)
+        )
+        for r in ("point_to_plane", "symmetric")
+    )
+    np.testing.assert_array_equal(a.transformation, b.transformation)
+    with pytest.raises(ValueError, match="network_residual"):
+        RegisterConfig(network_residual="plane_to_plane")
 
 
 def test_register_warns_when_most_surfels_have_no_confidence(caplog):
@@ -715,14 +771,15 @@ def test_register_searches_around_the_cells_the_network_voted_for():
     shared_file("kitti", "000000.bin")  # skips without ../shared/data
     pair = load_shared_pair("kitti")
     trial = PerturbedPairs([pair] * 5, seed=0)[4 * 8 + 5]  # the seed-0 draw of base 4, 125 deg
-    # The network's pose on its matching level alone (0.7.4's): from the upsampled rounds'
-    # pose the hypotheses' own regions already reach the truth on this trial, and the case
-    # is here for the cells.
+    # 0.7.4's network pose (its matching level alone, the rounds on the target normals):
+    # from later poses the hypotheses' own regions already reach the truth on this trial,
+    # and the case is here for the cells.
     cfg = dataclasses.replace(
         config.REGISTER_DEFAULTS,
         search="always",
         network_precision="float32",
         network_matches="level",
+        network_residual="point_to_plane",
     )
     src, tgt = surfelcore.make_surfels(trial.source), surfelcore.make_surfels(trial.target)
     result = surfelcore.register(src, tgt, config=cfg)

@@ -92,7 +92,13 @@ def test_fallback_searches_without_refining_a_hopeless_pose_on_every_surfel(
 
     # the same pose as the search alone, from the same inputs
     monkeypatch.setattr(_refine, "refine_pose", real_refine_pose)
-    pred = net.predict(src, tgt, top_k=60, upsample=config.network_matches == "upsampled")
+    pred = net.predict(
+        src,
+        tgt,
+        top_k=60,
+        upsample=config.network_matches == "upsampled",
+        residual=config.network_residual,
+    )
     cells = net.group.rotations.double().numpy()[np.argsort(-pred.rotation_scores, kind="stable")]
     _, found = _register._refine_hypotheses(
         src,

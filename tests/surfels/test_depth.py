@@ -76,3 +76,24 @@ def test_masked_pixels_are_missing_and_too_deep_values_name_depth():
     assert np.array_equal(masked.positions, holes.positions)
     with pytest.raises(ValueError, match=r"^depth \(back-projected with K and depth_scale\)"):
         surfelcore.make_surfels_from_depth(np.full((48, 64), 1e30), K)
+
+
+def test_images_beyond_the_pixel_cap_are_refused_naming_depth_before_any_copy():
+    """A 100000 x 100000 image (a zero-stride view: no memory of its own) failed with a bare
+    MemoryError for its float64 copy (the cap also keeps smaller ones the allocator would
+    grant from running the machine out of memory)."""
+    from surfelcore.surfels._make import MAX_DEPTH_PIXELS
+
+    assert MAX_DEPTH_PIXELS == 8192 * 8192
+    over = r"pixels, more than make_surfels_from_depth takes \(67108864 = 8192 x 8192\)"
+    huge = np.broadcast_to(np.float32(1.0), (100_000, 100_000))
+    with pytest.raises(
+        ValueError, match=rf"^depth has shape \(100000, 100000\): 10000000000 {over}"
+    ):
+        surfelcore.make_surfels_from_depth(huge, K)
+    # a uint16 image (millimetres) is copied to float before its shape was looked at
+    mm = np.broadcast_to(np.uint16(1000), (100_000, 100_000))
+    with pytest.raises(ValueError, match=f"^depth has shape .*{over}"):
+        surfelcore.make_surfels_from_depth(mm, K, depth_scale=0.001)
+    with pytest.raises(ValueError, match=rf"^depth has shape \(8193, 8192\): 67117056 {over}"):
+        surfelcore.make_surfels_from_depth(np.broadcast_to(np.float32(1.0), (8193, 8192)), K)

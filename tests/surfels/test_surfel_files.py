@@ -234,3 +234,40 @@ def test_ply_header_lines_are_whole_lines(tmp_path, small):
     crlf.write_bytes(head.replace(b"\n", b"\r\n") + b"end_header\r\n" + body)
     with pytest.raises(ValueError, match="CRLF line endings"):
         read_surfels(crlf)
+
+
+def test_is_surfel_file_reads_the_header_read_surfels_reads(tmp_path, small):
+    """One PLY header parser for both. is_surfel_file cut the header at the first
+    'end_header' bytes, so a surfel file read_surfels reads ('comment xend_header') was no
+    surfel file to it (register then handed it to read_points, which refused it), and it saw
+    no header at all in a file cut inside it (read as a scan, not refused naming the cut)."""
+    from surfelcore.surfels._files import is_surfel_file
+
+    data = write_surfels(tmp_path / "s.ply", small).read_bytes()
+    commented = tmp_path / "c.ply"
+    commented.write_bytes(data.replace(b"ply\n", b"ply\ncomment xend_header\n", 1))
+    assert is_surfel_file(commented)
+    _same(read_surfels(commented), small)
+    cut = tmp_path / "cut.ply"
+    cut.write_bytes(data[: data.index(b"end_header")])
+    assert is_surfel_file(cut)
+    with pytest.raises(ValueError, match=r"cut.ply: .*no 'ply' \.\.\. 'end_header' header"):
+        read_surfels(cut)
+    crlf = tmp_path / "r.ply"  # a surfel file still, refused naming its line ends
+    head, _, body = data.partition(b"end_header\n")
+    crlf.write_bytes(head.replace(b"\n", b"\r\n") + b"end_header\r\n" + body)
+    assert is_surfel_file(crlf)
+    # other programs' .ply files are no surfel files, whole or cut
+    scan = tmp_path / "scan.ply"
+    scan.write_bytes(
+        b"ply\nformat binary_little_endian 1.0\nelement vertex 1\n"
+        + b"".join(b"property float %s\n" % n for n in (b"x", b"y", b"z", b"intensity"))
+        + b"end_header\n"
+        + np.zeros(4, "<f4").tobytes()
+    )
+    assert not is_surfel_file(scan)
+    with pytest.raises(ValueError, match="scan.ply: .*no nx, ny, nz, radius, valid property"):
+        read_surfels(scan)
+    (tmp_path / "scan-cut.ply").write_bytes(scan.read_bytes()[:60])
+    assert not is_surfel_file(tmp_path / "scan-cut.ply")
+    assert is_surfel_file(tmp_path / "any.npz") and not is_surfel_file(tmp_path / "s.bin")

@@ -10,7 +10,8 @@ from __future__ import annotations
 
 import argparse
 import math
-from collections.abc import Callable, Mapping
+import reprlib
+from collections.abc import Callable, Iterable, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -177,39 +178,59 @@ def check_not_special(option: str, path: Path) -> None:
         )
 
 
-def check_output(option: str, path: Path, suffixes: tuple[str, ...]) -> None:
-    """Refuse an output that cannot be written before any work, naming the option."""
+def check_output(
+    option: str, path: Path, suffixes: tuple[str, ...], *, makes_folders: bool = False
+) -> None:
+    """Refuse an output that cannot be written before any work, naming the option.
+
+    ``makes_folders``: the command makes the missing folders of ``path`` itself (``demo``,
+    whose default ``out/`` a fresh clone lacks); only a file in their place is refused.
+    """
     if path.is_dir():
-        raise CliError(f"{option} {path} is a folder; give a file name such as {path / 'x'}")
+        example = path / f"x{suffixes[0]}"
+        raise CliError(f"{option} {path} is a folder; give a file name such as {example}")
     check_not_special(option, path)
     if path.suffix.lower() not in suffixes:
         raise CliError(
             f"{option} {path}: the format comes from the suffix, one of " + ", ".join(suffixes)
         )
-    if not path.parent.is_dir():
-        raise CliError(f"{option} {path}: no folder {path.parent}")
+    if not makes_folders:
+        if not path.parent.is_dir():
+            raise CliError(f"{option} {path}: no folder {path.parent}")
+        return
+    # The nearest folder that exists ('.' or '/' at the latest): a file there made mkdir fail
+    # after the work.
+    existing = next(p for p in path.parents if p.exists())
+    if not existing.is_dir():
+        raise CliError(f"{option} {path}: {existing} is a file, not a folder")
 
 
 def check_settings(
-    data: Mapping[str, Any], checks: Mapping[str, Check | None], source: str
+    data: Mapping[str, Any] | Iterable[tuple[str, Any]],
+    checks: Mapping[str, Check | None],
+    source: str,
 ) -> dict[str, Any]:
     """Keys (``-`` read as ``_``) and values of a settings table, checked.
 
-    ``checks`` maps each known key to its :class:`Check` (None: taken as is, checked later by
-    the library). An unknown key is an error that names it and lists the known ones, and so is
-    one setting under both spellings (``top-k`` and ``top_k``).
+    ``data`` is a table (a settings file) or its ``(key, value)`` pairs in the order given
+    (repeated ``--set NAME=VALUE`` options, where one key can come twice). ``checks`` maps each
+    known key to its :class:`Check` (None: taken as is, checked later by the library). An
+    unknown key is an error that names it and lists the known ones, and so is one setting given
+    twice, under one spelling or both (``top-k`` and ``top_k``).
     """
     out: dict[str, Any] = {}
-    spelled: dict[str, object] = {}  # each name's key as the table spells it
-    for key, value in data.items():
+    given: dict[str, tuple[object, Any]] = {}  # each name's key as spelled, and its value
+    for key, value in data.items() if isinstance(data, Mapping) else data:
         name = str(key).replace("-", "_")
         if name not in checks:
             raise ValueError(f"{source}: unknown key {key!r}; known keys: {', '.join(checks)}")
-        if name in spelled:  # the later one silently won
+        if name in given:  # the later one silently won
+            first, before = given[name]
             raise ValueError(
-                f"{source}: keys {spelled[name]!r} and {key!r} are the same setting; keep one"
+                f"{source}: keys {first!r} ({reprlib.repr(before)}) and {key!r} "
+                f"({reprlib.repr(value)}) are the same setting; keep one"
             )
-        spelled[name] = key
+        given[name] = (key, value)
         check = checks[name]
         out[name] = value if check is None else check.value(value, f"{source}: key {key!r}")
     return out

@@ -14,7 +14,7 @@ from ._args import (
     CliError,
     add_num_threads,
     add_voxel_size,
-    check_not_special,
+    check_output,
     check_scan,
     finite_float,
 )
@@ -57,16 +57,8 @@ def _check_paths(args: argparse.Namespace) -> None:
     if not args.no_register:
         figures.append(("--registration-output", args.registration_output))
     for option, path in figures:
-        if path.is_dir():
-            raise CliError(
-                f"{option} {path} is a folder; give a file name such as {path / 'x.png'}"
-            )
-        check_not_special(option, path)
-        if path.suffix.lower() not in FIGURE_SUFFIXES:
-            raise CliError(
-                f"{option} {path}: the figure format comes from the suffix, one of "
-                + ", ".join(FIGURE_SUFFIXES)
-            )
+        # The figures' writers make missing folders (the default out/).
+        check_output(option, path, FIGURE_SUFFIXES, makes_folders=True)
 
 
 def _load(path: Path | None) -> tuple[np.ndarray, np.ndarray | None, str]:

@@ -32,6 +32,7 @@ NETWORK_FIELDS = (
     "network_precision",
     "network_samples",
     "network_matches",
+    "network_residual",
     "local_frame_distance",
 )
 
@@ -81,7 +82,8 @@ def register(sub: argparse._SubParsersAction) -> None:
         action="append",
         default=[],
         metavar="NAME=VALUE",
-        help="a RegisterConfig field, VALUE read as TOML (a bare word is a string); repeatable",
+        help="a RegisterConfig field, VALUE read as TOML (a bare word is a string); "
+        "repeatable, once per field; overrides the --config file's value",
     )
     p.add_argument(
         "--sensor-origins",
@@ -137,12 +139,14 @@ def _config(args: argparse.Namespace) -> tuple[Any, list[str]]:
     table: dict[str, Any] = {}
     if args.config is not None:
         table.update(check_settings(read_table(args.config), fields, str(args.config)))
-    sets: dict[str, Any] = {}
+    # Pairs, not a dict: a name given twice (top_k=1, then top_k=2) is refused, not last-wins.
+    sets: list[tuple[str, Any]] = []
     for entry in args.set:
         name, sep, value = entry.partition("=")
         if not sep or not name.strip() or not value.strip():
             raise CliError(f"--set wants NAME=VALUE, got {entry!r}")
-        sets[name.strip()] = _toml_value(value.strip())
+        sets.append((name.strip(), _toml_value(value.strip())))
+    # After the file's fields: --set overrides them, as the help says.
     table.update(check_settings(sets, fields, "--set"))
     try:
         config = RegisterConfig(**table)  # which checks every value and names the field

@@ -610,40 +610,33 @@ def _surfelcore_nosearch(profile: str = "outdoor", num_threads: int | None = Non
     return SurfelcoreNetwork(profile, num_threads, config=_register_config(search="never"))
 
 
-def _surfelcore_pooled(profile: str = "outdoor", num_threads: int | None = None):  # noqa: ANN202
-    """The default pipeline with ``network_samples=2``: the network's pose on the pooled
-    matches of two farthest-point samples per cloud (an option, not the default)."""
-    return SurfelcoreNetwork(profile, num_threads, config=_register_config(network_samples=2))
+def _setting_methods(**changes: object) -> tuple[MethodFactory, MethodFactory]:
+    """The default pipeline and the network alone, both with these ``RegisterConfig`` fields
+    changed: the two rows of one setting."""
+
+    def pipeline(profile: str = "outdoor", num_threads: int | None = None) -> RegistrationMethod:
+        return SurfelcoreNetwork(profile, num_threads, config=_register_config(**changes))
+
+    def alone(profile: str = "outdoor", num_threads: int | None = None) -> RegistrationMethod:
+        config = _register_config(**changes)
+        return SurfelcoreNetwork(profile, num_threads, refine=False, config=config)
+
+    return pipeline, alone
 
 
-def _surfelcore_pooled_net(profile: str = "outdoor", num_threads: int | None = None):  # noqa: ANN202
-    """The network alone with ``network_samples=2``."""
-    config = _register_config(network_samples=2)
-    return SurfelcoreNetwork(profile, num_threads, refine=False, config=config)
-
-
-def _surfelcore_level(profile: str = "outdoor", num_threads: int | None = None):  # noqa: ANN202
-    """The default pipeline with ``network_matches="level"``: the network's pose refined on
-    its matching level's matches only (0.7.4's)."""
-    config = _register_config(network_matches="level")
-    return SurfelcoreNetwork(profile, num_threads, config=config)
-
-
-def _surfelcore_level_net(profile: str = "outdoor", num_threads: int | None = None):  # noqa: ANN202
-    """The network alone with ``network_matches="level"``."""
-    config = _register_config(network_matches="level")
-    return SurfelcoreNetwork(profile, num_threads, refine=False, config=config)
-
-
-def _surfelcore_f32(profile: str = "outdoor", num_threads: int | None = None):  # noqa: ANN202
-    """The default pipeline with the network's products in float32 whatever the CPU."""
-    config = _register_config(network_precision="float32")
-    return SurfelcoreNetwork(profile, num_threads, config=config)
-
-
-def _surfelcore_f32_net(profile: str = "outdoor", num_threads: int | None = None):  # noqa: ANN202
-    config = _register_config(network_precision="float32")
-    return SurfelcoreNetwork(profile, num_threads, refine=False, config=config)
+SETTING_METHODS: dict[str, dict[str, object]] = {
+    # The network's pose on the pooled matches of two farthest-point samples per cloud (an
+    # option, not the default).
+    "surfelcore_pooled": {"network_samples": 2},
+    # 0.7.4's network pose: its rounds on its matching level's matches, on the target normals.
+    "surfelcore_level": {"network_matches": "level", "network_residual": "point_to_plane"},
+    # 0.7.5's network pose: the upsampled matches, the rounds on the target normals.
+    "surfelcore_plane": {"network_residual": "point_to_plane"},
+    # The network's products in float32 whatever the CPU.
+    "surfelcore_f32": {"network_precision": "float32"},
+}
+"""Method name -> the RegisterConfig fields it changes; each gives the pipeline's row under
+that name and the network alone's under the name + ``_net``."""
 
 
 def _surfelcore_search(profile: str = "outdoor", num_threads: int | None = None):  # noqa: ANN202
@@ -686,6 +679,7 @@ def _all_cells_model(config: object) -> object:
             precision="float32",
             samples=(),
             upsample=False,
+            residual="point_to_plane",
         ):  # noqa: ANN001, ANN202, ARG002
             rotations = self.group.rotations.double().cpu().numpy()
             order = np.random.default_rng(0).permutation(len(rotations))
@@ -731,12 +725,6 @@ METHODS: dict[str, MethodFactory] = {
     "surfelcore": _surfelcore,
     "surfelcore_net": _surfelcore_net,
     "surfelcore_nosearch": _surfelcore_nosearch,
-    "surfelcore_pooled": _surfelcore_pooled,
-    "surfelcore_pooled_net": _surfelcore_pooled_net,
-    "surfelcore_level": _surfelcore_level,
-    "surfelcore_level_net": _surfelcore_level_net,
-    "surfelcore_f32": _surfelcore_f32,
-    "surfelcore_f32_net": _surfelcore_f32_net,
     "surfelcore_search": _surfelcore_search,
     "surfelcore_untrained": _surfelcore_untrained,
     "surfelcore_untrained_net": _surfelcore_untrained_net,
@@ -746,6 +734,11 @@ METHODS: dict[str, MethodFactory] = {
     "surfelcore_v1_net": _surfelcore_v1_net,
 }
 """Name -> factory. Extend with :func:`register_method`."""
+METHODS.update(
+    (name + suffix, factory)
+    for name, changes in SETTING_METHODS.items()
+    for suffix, factory in zip(("", "_net"), _setting_methods(**changes), strict=True)
+)
 
 PROFILES = ("outdoor", "indoor")
 

@@ -24,6 +24,7 @@ from ._correspondence import (
     point_spacing,
     point_to_plane_step,
     soft_rotation_targets,
+    symmetric_normals,
     weighted_procrustes,
 )
 from ._decoder import FlattenHead, GroupCorrelationHead, HeadOutput, PairFrame, rotation_scores
@@ -81,6 +82,7 @@ __all__ = [
     "point_spacing",
     "point_to_plane_step",
     "soft_rotation_targets",
+    "symmetric_normals",
     "weighted_procrustes",
     "CrossAttention",
     "E2PNBlock",

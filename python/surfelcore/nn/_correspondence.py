@@ -34,7 +34,8 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from ..surfels._validation import boolean, integer, number_in
+from ..config import NETWORK_RESIDUALS as HEAD_RESIDUALS
+from ..surfels._validation import boolean, choice, integer, number_in
 from ._config import _FLOAT_RANGES, _INT_RANGES, widths
 from ._config import leaky_slope as _leaky_slope
 from ._context import GeometricContext
@@ -309,6 +310,25 @@ def point_to_plane_step(
     moved_c = (step @ (t - c).unsqueeze(-1)).squeeze(-1)
     new_t = moved_c + c + xi[:, 3:]
     return new_r.to(dtype), new_t.to(dtype)
+
+
+def head_residual(residual: object, name: str = "residual") -> str:
+    """``residual`` checked against ``HEAD_RESIDUALS``, the residuals of the head's
+    Gauss-Newton rounds (:meth:`CorrespondenceHead.refine`): a ValueError naming ``name``."""
+    return str(choice(residual, name, HEAD_RESIDUALS))
+
+
+def symmetric_normals(rotation: Tensor, source_normals: Tensor, target_normals: Tensor) -> Tensor:
+    """Per correspondence the bisector of the moved source normal and the target normal (the
+    source normal's sign flipped to the target's side first): the plane of the symmetric
+    residual, ``n = (R n_p + n_q) / |R n_p + n_q|`` (B, K, 3), no gradient. Either normal alone
+    measures the offset of two samples of a surface along one of its two estimates; the
+    bisector averages the two normals' errors (Rusinkiewicz's symmetric objective). It is
+    equivariant: rotating either cloud rotates the pose and the bisector with it."""
+    moved = (rotation.unsqueeze(1) @ source_normals.unsqueeze(-1)).squeeze(-1)
+    sign = torch.where((moved * target_normals).sum(-1, keepdim=True) < 0, -1.0, 1.0)
+    # |a + b|^2 = 2 + 2 a.b >= 2 once a.b >= 0: never near zero.
+    return F.normalize(moved * sign.to(moved.dtype) + target_normals, dim=-1).detach()
 
 
 @torch.no_grad()
@@ -780,7 +800,11 @@ class CorrespondenceHead(nn.Module):
     # -- the pipeline ----------------------------------------------------------------------
 
     def forward(
-        self, source: LevelFeatures, target: LevelFeatures, timings: dict | None = None
+        self,
+        source: LevelFeatures,
+        target: LevelFeatures,
+        timings: dict | None = None,
+        residual: str = "point_to_plane",
     ) -> CorrespondenceOutput:
         """Match, vote, verify and solve the pose.
 
@@ -790,11 +814,14 @@ class CorrespondenceHead(nn.Module):
         timings : dict, optional
             Receives seconds for "context" (with a context), "matching", "rotation",
             "hypotheses", "procrustes".
+        residual : {"point_to_plane", "symmetric"}
+            Of the point-to-plane rounds (:meth:`refine`). Training uses "point_to_plane".
 
         Returns
         -------
         CorrespondenceOutput
         """
+        residual = head_residual(residual)
         clock = [time.perf_counter()]
 
         def tick(name: str) -> None:
@@ -859,7 +886,7 @@ class CorrespondenceHead(nn.Module):
         tick("hypotheses")
 
         rot, trans, procrustes = self.refine(
-            hyp_r[rows[:, 0], best], hyp_t[rows[:, 0], best], p, q, n_p, n_q, weight, tau
+            hyp_r[rows[:, 0], best], hyp_t[rows[:, 0], best], p, q, n_p, n_q, weight, tau, residual
         )
         tick("procrustes")
         upsampled = None
@@ -871,7 +898,7 @@ class CorrespondenceHead(nn.Module):
             # same surfaces (descriptors interpolated: no encoder, fusion or context again).
             upsampled = self.upsampled_matches(source, target)
             both = joined_matches([(p, q, n_p, n_q, weight), upsampled])
-            rot, trans, _ = self.refine(rot, trans, *both, tau)
+            rot, trans, _ = self.refine(rot, trans, *both, tau, residual)
             tick("upsampled")
         return CorrespondenceOutput(
             rot,
@@ -956,6 +983,7 @@ class CorrespondenceHead(nn.Module):
         n_q: Tensor,
         weight: Tensor,
         tau: Tensor,
+        residual: str = "point_to_plane",
     ) -> tuple[Tensor, Tensor, tuple[Tensor, Tensor]]:
         """The winning hypothesis ``(rot, trans)`` (B, 3, 3), (B, 3) refined on the
         correspondences ``p -> q`` (B, K, 3) with normals ``n_p``, ``n_q`` and ``weight`` (B, K).
@@ -963,8 +991,10 @@ class CorrespondenceHead(nn.Module):
         Reweighted weighted Procrustes on the inliers, the window shrinking from ``2 tau`` to
         ``tau / 2`` (RoReg and GeoTransformer shrink to ``tau``; at ``tau`` the near-miss
         neighbours a dense sample matches to still bias the fit by about a degree, measured on
-        a rigid copy), then the point-to-plane rounds. Differentiable in the pose (the inlier
-        weights are not).
+        a rigid copy), then the point-to-plane rounds: on the target normals
+        (``residual="point_to_plane"``, what the weights were trained with) or on their
+        bisectors with the moved source normals (``"symmetric"``, :func:`symmetric_normals`).
+        Differentiable in the pose (the inlier weights and the bisectors are not).
 
         Returns
         -------
@@ -977,20 +1007,24 @@ class CorrespondenceHead(nn.Module):
                 inl = self._inlier_weight(rot, trans, p, q, n_p, n_q, t_it)  # (B, K)
             rot, trans = weighted_procrustes(p, q, weight * inl)
         procrustes = (rot, trans)
+        symmetric = head_residual(residual) == "symmetric"
         for _ in range(self.plane_iterations):
             with torch.no_grad():
                 inl = self._inlier_weight(rot, trans, p, q, n_p, n_q, 0.5 * tau)
+            planes = symmetric_normals(rot, n_p, n_q) if symmetric else n_q
             rot, trans = point_to_plane_step(
-                rot, trans, p, q, n_q, weight * inl, max_shift=0.5 * tau
+                rot, trans, p, q, planes, weight * inl, max_shift=0.5 * tau
             )
         return rot, trans, procrustes
 
-    def pool(self, outputs: Sequence[CorrespondenceOutput]) -> tuple[Tensor, Tensor]:
-        """The first output's pose refined (:meth:`refine`) on the correspondences of every
-        output: other farthest-point samples of the same two clouds, whose matches are other
-        surfels of the same surfaces (twice the matches at the trained density), and their
-        upsampled matches where they have them. The window is the widest of their ``tau``.
-        Returns rotation (B, 3, 3), translation (B, 3)."""
+    def pool(
+        self, outputs: Sequence[CorrespondenceOutput], residual: str = "point_to_plane"
+    ) -> tuple[Tensor, Tensor]:
+        """The first output's pose refined (:meth:`refine`, with ``residual``) on the
+        correspondences of every output: other farthest-point samples of the same two clouds,
+        whose matches are other surfels of the same surfaces (twice the matches at the trained
+        density), and their upsampled matches where they have them. The window is the widest
+        of their ``tau``. Returns rotation (B, 3, 3), translation (B, 3)."""
         if not outputs:
             raise ValueError("outputs must hold at least one CorrespondenceOutput")
         each = [correspondences(o) for o in outputs]
@@ -999,7 +1033,7 @@ class CorrespondenceHead(nn.Module):
         tau = torch.stack([o.inlier_threshold for o in outputs]).amax(dim=0)
         first = outputs[0]
         rotation, translation, _ = self.refine(
-            first.rotation, first.translation, p, q, n_p, n_q, weight, tau
+            first.rotation, first.translation, p, q, n_p, n_q, weight, tau, residual
         )
         return rotation, translation
 

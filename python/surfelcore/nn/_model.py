@@ -18,7 +18,13 @@ from ..surfels._surfels import Surfels
 from ..surfels._validation import boolean, integer
 from ._attention import CrossAttention, DescriptorCorrelation
 from ._config import ModelConfig
-from ._correspondence import CorrespondenceHead, CorrespondenceOutput, InputSurfels, LevelFeatures
+from ._correspondence import (
+    CorrespondenceHead,
+    CorrespondenceOutput,
+    InputSurfels,
+    LevelFeatures,
+    head_residual,
+)
 from ._decoder import FlattenHead, GroupCorrelationHead, PairFrame
 from ._encoder import E2PNEncoder
 from ._geometry import pose_matrix
@@ -456,6 +462,7 @@ class SurfelRegNet(nn.Module):
         workers: int = 1,
         precision: str = "float32",
         upsample: bool = False,
+        residual: str = "point_to_plane",
     ) -> CorrespondenceOutput:
         """The correspondence head's full output (``head="correspondence"`` only).
 
@@ -472,6 +479,8 @@ class SurfelRegNet(nn.Module):
         upsample : bool
             Refine the pose on the matches of the input surfels too (:meth:`level_features`,
             :meth:`CorrespondenceHead.forward`); timed as "upsampled".
+        residual : {"point_to_plane", "symmetric"}
+            Of the head's Gauss-Newton rounds (:meth:`CorrespondenceHead.refine`).
 
         Returns
         -------
@@ -487,7 +496,7 @@ class SurfelRegNet(nn.Module):
         f_src, f_tgt = self.level_features(source, target, frame, workers, precision, upsample)
         if timings is not None:
             timings["encoder"] = timings.get("encoder", 0.0) + time.perf_counter() - t0
-        return self.head(f_src, f_tgt, timings)
+        return self.head(f_src, f_tgt, timings, residual)
 
     def _correspondence_output(self, out: CorrespondenceOutput, top_k: int) -> RegistrationOutput:
         """The head's pose first, then the best-verified other hypotheses, as RegistrationOutput."""
@@ -617,6 +626,7 @@ class SurfelRegNet(nn.Module):
         precision: str = "float32",
         samples: Sequence[tuple[Surfels | SurfelBatch, Surfels | SurfelBatch]] = (),
         upsample: bool = False,
+        residual: str = "point_to_plane",
     ) -> Prediction:
         """Pose of one pair as float64 NumPy, with per-stage timings.
 
@@ -639,6 +649,9 @@ class SurfelRegNet(nn.Module):
         upsample : bool
             Correspondence head: the pose is refined on the matches of the input surfels too,
             with the matching level's descriptors interpolated to them (:meth:`correspond`).
+        residual : {"point_to_plane", "symmetric"}
+            Correspondence head: of its Gauss-Newton rounds (:meth:`CorrespondenceHead.refine`);
+            "point_to_plane" is what training runs.
 
         Returns
         -------
@@ -672,21 +685,21 @@ class SurfelRegNet(nn.Module):
             raise ValueError("samples pools correspondences: it needs head='correspondence'")
         if upsample and self.config.head != "correspondence":
             raise ValueError("upsample refines on correspondences: it needs head='correspondence'")
+        residual = head_residual(residual)
+        if residual != "point_to_plane" and self.config.head != "correspondence":
+            raise ValueError(
+                "residual is the correspondence head's: it needs head='correspondence'"
+            )
         top_k = min(integer(top_k, "top_k", 1, 2**63 - 1), 60)  # 0 became 1; above 60: clipped
         workers = integer(workers, "workers", 1, 2)
         timings: dict[str, float] = {}
         if self.config.head == "correspondence":
-            out = self.correspond(batches[0], batches[1], timings, workers, precision, upsample)
+            how = (timings, workers, precision, upsample, residual)
+            out = self.correspond(batches[0], batches[1], *how)
             if extra:
-                outs = [
-                    out,
-                    *(
-                        self.correspond(*pair, timings, workers, precision, upsample)
-                        for pair in extra
-                    ),
-                ]
+                outs = [out, *(self.correspond(*pair, *how) for pair in extra)]
                 t0 = time.perf_counter()
-                rotation, translation = self.head.pool(outs)
+                rotation, translation = self.head.pool(outs, residual)
                 timings["pooling"] = time.perf_counter() - t0
                 out = out._replace(rotation=rotation, translation=translation)
             reg = self._correspondence_output(out, top_k)

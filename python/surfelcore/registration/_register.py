@@ -728,6 +728,7 @@ def register(
         mode = _search_mode(config, net)
         # The search picks its distinct hypotheses from all the network has (up to 60).
         searching = refine and mode != "never" and _searched_hypotheses(config) > 0
+        correspondence = net.config.head == "correspondence"
         pred = net.predict(
             src_batches[0],
             tgt_batches[0],
@@ -735,8 +736,9 @@ def register(
             workers=workers,
             precision=config.network_precision,
             samples=list(zip(src_batches[1:], tgt_batches[1:], strict=True)),
-            # The global head (v1) has no matching level to upsample.
-            upsample=config.network_matches == "upsampled" and net.config.head == "correspondence",
+            # The global head (v1) has no matching level to upsample, nor rounds.
+            upsample=config.network_matches == "upsampled" and correspondence,
+            residual=config.network_residual if correspondence else "point_to_plane",
         )
     finally:
         torch.set_num_threads(previous_threads)

@@ -221,13 +221,13 @@ def is_surfel_file(path: Path) -> bool:
             head = f.read(_MAX_PLY_HEADER)
     except OSError:  # unreadable: the reader the caller picks names the path and the cause
         return False
-    end = head.find(b"end_header")
+    lines, _, _ = _ply_header(head)  # a broken header too: read_surfels then names the fault
     properties = {
-        line.split()[-1]  # "property float radius", "property list uchar int vertex_indices"
-        for line in head[: max(end, 0)].splitlines()
-        if line.startswith(b"property ")
+        words[-1]  # "property float radius", "property list uchar int vertex_indices"
+        for words in map(str.split, lines)
+        if len(words) > 1 and words[0] == "property"
     }
-    return {b"radius", b"valid"} <= properties
+    return {"radius", "valid"} <= properties
 
 
 def _read_npz(path: Path) -> Surfels:
@@ -320,26 +320,47 @@ def _npz_member(
     return np.frombuffer(data, dtype=dtype).reshape(shape, order="F" if fortran else "C")
 
 
+def _ply_header(head: bytes) -> tuple[list[str], int, str | None]:
+    """The header of a ``.ply`` from its first bytes, for both :func:`is_surfel_file` and
+    :func:`_read_ply`: its lines after ``ply``, the offset of the body (when the header is
+    not refused), and why _read_ply refuses the header as a whole (None: it does not; its lines
+    are checked one by one there).
+
+    A broken header still gives its lines, ending at the ``end_header`` line (of either line
+    ending) or, with none, at the end of ``head`` (a truncated file), so that a surfel file
+    with CRLF line ends or a cut header is known as one and refused by read_surfels, naming
+    the fault, rather than read as a scan.
+    """
+    crlf = head.startswith(b"ply\r\n")
+    # The line itself, not a comment ending in it ("comment xend_header").
+    at = head.find(b"\r\nend_header\r\n" if crlf else b"\nend_header\n")
+    text = head[: at + 1] if at >= 0 else head
+    if crlf:
+        problem: str | None = "CRLF line endings (write_surfels writes LF)"
+    elif not head.startswith(b"ply\n") or at < 0:
+        problem = f"no 'ply' ... 'end_header' header in its first {_MAX_PLY_HEADER} bytes"
+    elif not text.isascii():
+        problem = "the header is not ASCII"
+    else:
+        problem = None
+    lines = text.decode("ascii", errors="replace").splitlines()[1:]
+    return lines, at + len(b"\nend_header\n"), problem
+
+
 def _read_ply(path: Path) -> Surfels:
     def fail(why: str) -> ValueError:
         return ValueError(f"{path}: not a surfel .ply written by surfelcore.write_surfels: {why}")
 
     with path.open("rb") as f:
         head = f.read(_MAX_PLY_HEADER)
-    if head.startswith(b"ply\r\n"):
-        raise fail("CRLF line endings (write_surfels writes LF)")
-    end = head.find(b"\nend_header\n") + 1  # the line itself, not a comment ending in it
-    if not head.startswith(b"ply\n") or end < 1:
-        raise fail(f"no 'ply' ... 'end_header' header in its first {_MAX_PLY_HEADER} bytes")
-    try:
-        lines = head[:end].decode("ascii").splitlines()
-    except UnicodeDecodeError:
-        raise fail("the header is not ASCII") from None
+    lines, offset, problem = _ply_header(head)
+    if problem is not None:
+        raise fail(problem)
     names: list[str] = []
     count = None
     binary = False
     counts = {"num_input": 0, "num_skipped": 0}
-    for line in lines[1:]:
+    for line in lines:
         words = line.split()
         if not words:
             continue
@@ -376,7 +397,6 @@ def _read_ply(path: Path) -> Surfels:
     if count is None or missing:
         raise fail("no vertex element" if count is None else f"no {', '.join(missing)} property")
     dtype = _ply_dtype(names)
-    offset = end + len(b"end_header\n")
     size = path.stat().st_size
     if size != offset + count * dtype.itemsize:
         raise fail(

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import warnings
 from collections.abc import Sequence
 
@@ -287,6 +288,29 @@ def make_surfels(
     )
 
 
+# The largest depth image make_surfels_from_depth takes: 8192 x 8192 pixels, far beyond any depth
+# camera (a few megapixels). Its arrays take 70 to 170 bytes a pixel (float64 depths, the kept
+# pixels' rows, columns and points, the core's voxel grid): 5 to 11 GB at the cap, where a
+# 100000 x 100000 image (10^10 pixels; the core stops at 2^32 points) asked NumPy for 75 GiB
+# and failed with a bare MemoryError; a smaller one that the allocator grants can run the
+# machine out of memory as the arrays are filled.
+MAX_DEPTH_PIXELS = 8192 * 8192
+
+
+def _check_depth_pixels(shape: object) -> None:
+    """Refuse a depth image over MAX_DEPTH_PIXELS, naming ``depth``, before anything is
+    allocated for it (``shape``: any value; only a tuple of integers is checked)."""
+    if not (isinstance(shape, tuple) and all(isinstance(n, int) for n in shape)):
+        return
+    pixels = math.prod(shape)
+    if pixels > MAX_DEPTH_PIXELS:
+        raise ValueError(
+            f"depth has shape {tuple(shape)}: {pixels} pixels, more than "
+            f"make_surfels_from_depth takes ({MAX_DEPTH_PIXELS} = 8192 x 8192); downsample it "
+            "(and scale K with it)"
+        )
+
+
 def make_surfels_from_depth(
     depth: np.ndarray,
     K: np.ndarray,
@@ -313,13 +337,26 @@ def make_surfels_from_depth(
     **kwargs
         Any other :func:`make_surfels` keyword. ``cameras`` defaults to the real camera
         (:func:`pinhole_camera`), so theta is measured from its optical axis.
+
+    Raises
+    ------
+    TypeError, ValueError
+        Those of :func:`make_surfels`, naming ``depth`` where the points come from it; and
+        ``depth`` not a 2-D image of numbers, without a pixel or a valid one, or larger than
+        ``MAX_DEPTH_PIXELS`` (8192 x 8192 = 67,108,864 pixels, refused before anything is
+        allocated: the call needs 70 to 170 bytes a pixel); ``K`` not pinhole intrinsics or
+        spanning 180 degrees over the image; ``intensity`` of another shape.
     """
+    # From the input's own shape first: _as_numeric_array copies an integer or masked image to
+    # float (75 GiB for a 100000 x 100000 uint16 image); a list's shape is known only after.
+    _check_depth_pixels(getattr(depth, "shape", None))
     d = _as_numeric_array(depth, "depth")
     if d.ndim != 2:
         raise ValueError(f"depth must be a 2-D (H, W) image, got shape {d.shape}")
     h, w = d.shape
     if d.size == 0:
         raise ValueError(f"depth must have at least one pixel, got shape {d.shape}")
+    _check_depth_pixels(d.shape)
     Kf = check_intrinsics(K)  # first, and also when cameras= is passed: the points need K
     image_fov_deg(Kf, w, h)  # a K spanning 180 degrees puts the corners' points at 1e30 m
     # Only None means the default: an empty sequence is make_surfels' TypeError, as it is there.
