@@ -29,7 +29,7 @@ ABLATION = (
     "surfelcore_untrained_nosearch,surfelcore_nonet,"
     "surfelcore_v1,surfelcore_v1_net,"  # v1: the paper's global head (0.1.0's weights)
     "surfelcore_level,surfelcore_level_net,"  # the network's pose on its matching level (0.7.4)
-    "surfelcore_plane,surfelcore_plane_net"  # its rounds on the target normals (0.7.5)
+    "surfelcore_plane,surfelcore_plane_net"  # target normals, the level's window (0.7.5)
 )
 RUNS = {
     "perturb-seed0": [

@@ -210,12 +210,16 @@ NETWORK_MATCHES = ("level", "upsampled")
 NETWORK_RESIDUALS = ("point_to_plane", "symmetric")
 """Values of :attr:`RegisterConfig.network_residual`, the residuals of the correspondence
 head's Gauss-Newton rounds (``nn.CorrespondenceHead.refine``)."""
+NETWORK_WINDOWS = ("level", "inputs")
+"""Values of :attr:`RegisterConfig.network_window`, the inlier windows of the correspondence
+head's upsampled rounds (``nn.CorrespondenceHead.forward``)."""
 _CHOICES = {
     "search": SEARCH_MODES,
     "network_precision": NETWORK_PRECISIONS,
     "cameras": CAMERA_RINGS,
     "network_matches": NETWORK_MATCHES,
     "network_residual": NETWORK_RESIDUALS,
+    "network_window": NETWORK_WINDOWS,
 }
 """RegisterConfig's string fields and the values each may take."""
 
@@ -316,6 +320,16 @@ class RegisterConfig:
     been chosen on (``benchmarks/val_fresh_pairs.py --fresh-set 2``): the network alone 110
     where "point_to_plane" registers 109, ``register`` 118 either way (docs/results.md,
     0.7.6)."""
+    network_window: str = "inputs"
+    """The inlier window tau of the network's upsampled rounds (``network_matches="upsampled"``;
+    the Procrustes windows shrink from 2 tau to tau / 2, the point-to-plane rounds use tau / 2).
+    "level": the matching level's, ``corr_inlier_ratio`` times its surfels' median spacing, as
+    every earlier round (0.7.5's pose, bit for bit, with ``network_residual="point_to_plane"``).
+    "inputs" (since 0.7.6): the same ratio times the input surfels' own spacing, about 1 / sqrt 2
+    of the level's, since those rounds match surfels twice as dense. Chosen on a third set of 128
+    simulated val pairs no setting had been chosen on (``benchmarks/val_fresh_pairs.py
+    --fresh-set 3``): the network alone 109 where "level" registers 108, ``register`` 121 either
+    way (docs/results.md, 0.7.6)."""
     coarse_surfels: int = 2000
     """Every start is first refined with about this many source surfels (an even stride through
     them) and at most ``coarse_iterations`` updates; only the best start is then refined with

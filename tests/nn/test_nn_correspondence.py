@@ -430,10 +430,11 @@ def test_upsampled_pose_is_equivariant(f64, rotate):
 
 
 @pytest.mark.parametrize("rotate", ["source", "target"])
-def test_symmetric_residual_pose_is_equivariant(f64, rotate):
-    """residual="symmetric" (register's network_residual): the rounds on the bisectors of the
-    moved source normals and the target normals follow a group rotation of either cloud
-    exactly, and move the pose off the point-to-plane one; the hypotheses stay."""
+def test_symmetric_residual_and_inputs_window_pose_is_equivariant(f64, rotate):
+    """residual="symmetric" and window="inputs" (register's network_residual and
+    network_window): the rounds on the bisectors of the moved source normals and the target
+    normals, the upsampled ones in the input surfels' window, follow a group rotation of either
+    cloud exactly, and each moves the pose; the hypotheses stay."""
     net = _pose_net(2, 3, 2)
     (pos, nrm, w), (tp, tn, tw), _ = _pair_for_pose_tests(net)
     if rotate == "source":
@@ -442,10 +443,15 @@ def test_symmetric_residual_pose_is_equivariant(f64, rotate):
     else:
         p, q = rotate_batch(T.rotations, tp, tn, torch.float64)
         src, tgt = _batch(pos, nrm, w, count=60), _batch(p.numpy(), q.numpy(), tw)
-    with torch.no_grad():
-        out = net.correspond(src, tgt, upsample=True, residual="symmetric")
+    with torch.no_grad():  # register's defaults: the symmetric residual, the inputs' window
+        out = net.correspond(src, tgt, upsample=True, residual="symmetric", window="inputs")
         plane = net.correspond(src, tgt, upsample=True)
+        level_window = net.correspond(src, tgt, upsample=True, residual="symmetric")
     assert not torch.equal(out.rotation, plane.rotation)
+    assert not torch.equal(out.rotation, level_window.rotation)
+    narrow, wide = (net.head.window(out.source, w) for w in ("inputs", "level"))
+    assert torch.all(narrow < wide)  # the inputs are twice as dense
+    torch.testing.assert_close(wide, out.inlier_threshold, rtol=0, atol=0)
     torch.testing.assert_close(out.hypothesis_rotation, plane.hypothesis_rotation, rtol=0, atol=0)
     if rotate == "source":  # (R G_h^T, t)
         expected = out.rotation[0] @ G64.transpose(1, 2)
@@ -458,6 +464,8 @@ def test_symmetric_residual_pose_is_equivariant(f64, rotate):
     np.testing.assert_allclose(out.rotation, expected, rtol=0, atol=1e-10)
     with pytest.raises(ValueError, match="residual must be one of"):
         net.correspond(src, tgt, residual="plane")
+    with pytest.raises(ValueError, match="needs the input surfels"):
+        net.correspond(src, tgt, window="inputs")
 
 
 def test_symmetric_normals_bisect_the_moved_source_normal_and_the_target_normal(f64):

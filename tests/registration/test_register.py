@@ -127,6 +127,7 @@ def test_network_samples_pool_two_samples_for_the_network_pose(hdl32_pair):
         precision=RegisterConfig().network_precision,  # as register multiplies
         upsample=RegisterConfig().network_matches == "upsampled",  # and refines
         residual=RegisterConfig().network_residual,
+        window=RegisterConfig().network_window,
     )
     np.testing.assert_array_equal(pred.transformation, runs[0].transformation)
     with pytest.raises(TypeError, match=r"samples\[0\] must be a \(source, target\) pair"):
@@ -177,8 +178,15 @@ def test_network_matches_upsampled_refines_on_the_input_surfels_too(hdl32_pair):
         for x in (src, tgt)
     )
     precision = RegisterConfig().network_precision  # as register multiplies
-    residual = RegisterConfig().network_residual
-    pred = net.predict(s, t, upsample=True, precision=precision, residual=residual)
+    config = RegisterConfig()
+    pred = net.predict(
+        s,
+        t,
+        upsample=True,
+        precision=precision,
+        residual=config.network_residual,
+        window=config.network_window,
+    )
     np.testing.assert_array_equal(pred.transformation, up.transformation)
     with pytest.raises(TypeError, match="upsample must be a bool"):
         net.predict(s, t, upsample="yes")
@@ -232,7 +240,12 @@ def test_network_residual_symmetric_moves_only_the_network_rounds(hdl32_pair):
     )
     config = RegisterConfig()
     pred = net.predict(
-        s, t, upsample=True, precision=config.network_precision, residual="symmetric"
+        s,
+        t,
+        upsample=True,
+        precision=config.network_precision,
+        residual="symmetric",
+        window=config.network_window,
     )
     np.testing.assert_array_equal(pred.transformation, sym.transformation)
     with pytest.raises(ValueError, match="residual must be one of"):
@@ -249,6 +262,49 @@ def test_network_residual_symmetric_moves_only_the_network_rounds(hdl32_pair):
     np.testing.assert_array_equal(a.transformation, b.transformation)
     with pytest.raises(ValueError, match="network_residual"):
         RegisterConfig(network_residual="plane_to_plane")
+
+
+def test_network_window_inputs_narrows_only_the_upsampled_rounds(hdl32_pair):
+    """RegisterConfig.network_window: "inputs" gives the upsampled rounds the input surfels'
+    own window, "level" the matching level's (with network_residual="point_to_plane", 0.7.5's
+    pose). Bitwise the same for 1 and 2 threads and as predict(window=); the hypotheses stay;
+    "level" matches alone ignore it."""
+    from surfelcore.config import RegisterConfig
+
+    src, tgt, T_gt = hdl32_pair
+    runs = {
+        w: [
+            surfelcore.register(
+                src, tgt, refine=False, config=RegisterConfig(network_window=w), num_threads=n
+            )
+            for n in (1, 2)
+        ]
+        for w in ("level", "inputs")
+    }
+    for pair in runs.values():
+        np.testing.assert_array_equal(pair[0].transformation, pair[1].transformation)
+    inputs, level = runs["inputs"][0], runs["level"][0]
+    assert not np.array_equal(inputs.transformation, level.transformation)
+    np.testing.assert_array_equal(inputs.hypotheses[1:], level.hypotheses[1:])
+    assert rotation_error_deg(inputs.transformation[:3, :3], T_gt[:3, :3]) < 2.0
+    a, b = (
+        surfelcore.register(
+            src,
+            tgt,
+            refine=False,
+            config=RegisterConfig(network_matches="level", network_window=w),
+        )
+        for w in ("level", "inputs")
+    )
+    np.testing.assert_array_equal(a.transformation, b.transformation)
+    net = surfelcore.load_model()
+    s = surfelcore.make_surfels(src, cameras="scan")
+    with pytest.raises(ValueError, match="window must be one of"):
+        net.predict(s, s, upsample=True, window="target")
+    with pytest.raises(ValueError, match="it needs upsample=True"):
+        net.predict(s, s, window="inputs")
+    with pytest.raises(ValueError, match="network_window"):
+        RegisterConfig(network_window="target")
 
 
 def test_register_warns_when_most_surfels_have_no_confidence(caplog):

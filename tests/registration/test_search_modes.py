@@ -98,6 +98,7 @@ def test_fallback_searches_without_refining_a_hopeless_pose_on_every_surfel(
         top_k=60,
         upsample=config.network_matches == "upsampled",
         residual=config.network_residual,
+        window=config.network_window,
     )
     cells = net.group.rotations.double().numpy()[np.argsort(-pred.rotation_scores, kind="stable")]
     _, found = _register._refine_hypotheses(

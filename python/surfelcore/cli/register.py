@@ -33,6 +33,7 @@ NETWORK_FIELDS = (
     "network_samples",
     "network_matches",
     "network_residual",
+    "network_window",
     "local_frame_distance",
 )
 

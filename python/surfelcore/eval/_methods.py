@@ -630,8 +630,8 @@ SETTING_METHODS: dict[str, dict[str, object]] = {
     "surfelcore_pooled": {"network_samples": 2},
     # 0.7.4's network pose: its rounds on its matching level's matches, on the target normals.
     "surfelcore_level": {"network_matches": "level", "network_residual": "point_to_plane"},
-    # 0.7.5's network pose: the upsampled matches, the rounds on the target normals.
-    "surfelcore_plane": {"network_residual": "point_to_plane"},
+    # 0.7.5's network pose: the upsampled matches in the level's window, on the target normals.
+    "surfelcore_plane": {"network_residual": "point_to_plane", "network_window": "level"},
     # The network's products in float32 whatever the CPU.
     "surfelcore_f32": {"network_precision": "float32"},
 }
@@ -680,6 +680,7 @@ def _all_cells_model(config: object) -> object:
             samples=(),
             upsample=False,
             residual="point_to_plane",
+            window="level",
         ):  # noqa: ANN001, ANN202, ARG002
             rotations = self.group.rotations.double().cpu().numpy()
             order = np.random.default_rng(0).permutation(len(rotations))

@@ -35,6 +35,7 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from ..config import NETWORK_RESIDUALS as HEAD_RESIDUALS
+from ..config import NETWORK_WINDOWS as HEAD_WINDOWS
 from ..surfels._validation import boolean, choice, integer, number_in
 from ._config import _FLOAT_RANGES, _INT_RANGES, widths
 from ._config import leaky_slope as _leaky_slope
@@ -316,6 +317,12 @@ def head_residual(residual: object, name: str = "residual") -> str:
     """``residual`` checked against ``HEAD_RESIDUALS``, the residuals of the head's
     Gauss-Newton rounds (:meth:`CorrespondenceHead.refine`): a ValueError naming ``name``."""
     return str(choice(residual, name, HEAD_RESIDUALS))
+
+
+def head_window(window: object, name: str = "window") -> str:
+    """``window`` checked against ``HEAD_WINDOWS``, the inlier windows of the head's upsampled
+    rounds (:meth:`CorrespondenceHead.forward`): a ValueError naming ``name``."""
+    return str(choice(window, name, HEAD_WINDOWS))
 
 
 def symmetric_normals(rotation: Tensor, source_normals: Tensor, target_normals: Tensor) -> Tensor:
@@ -805,6 +812,7 @@ class CorrespondenceHead(nn.Module):
         target: LevelFeatures,
         timings: dict | None = None,
         residual: str = "point_to_plane",
+        window: str = "level",
     ) -> CorrespondenceOutput:
         """Match, vote, verify and solve the pose.
 
@@ -816,12 +824,19 @@ class CorrespondenceHead(nn.Module):
             "hypotheses", "procrustes".
         residual : {"point_to_plane", "symmetric"}
             Of the point-to-plane rounds (:meth:`refine`). Training uses "point_to_plane".
+        window : {"level", "inputs"}
+            The inlier threshold of the upsampled rounds (with ``inputs``): the matching
+            level's, or ``inlier_ratio`` times the input surfels' own spacing (:meth:`window`).
 
         Returns
         -------
         CorrespondenceOutput
         """
-        residual = head_residual(residual)
+        residual, window = head_residual(residual), head_window(window)
+        if window == "inputs" and (source.inputs is None or target.inputs is None):
+            raise ValueError(
+                'window="inputs" needs the input surfels (InputSurfels) of both clouds'
+            )
         clock = [time.perf_counter()]
 
         def tick(name: str) -> None:
@@ -898,7 +913,8 @@ class CorrespondenceHead(nn.Module):
             # same surfaces (descriptors interpolated: no encoder, fusion or context again).
             upsampled = self.upsampled_matches(source, target)
             both = joined_matches([(p, q, n_p, n_q, weight), upsampled])
-            rot, trans, _ = self.refine(rot, trans, *both, tau, residual)
+            up_tau = tau if window == "level" else self.window(source, window)
+            rot, trans, _ = self.refine(rot, trans, *both, up_tau, residual)
             tick("upsampled")
         return CorrespondenceOutput(
             rot,
@@ -973,6 +989,17 @@ class CorrespondenceHead(nn.Module):
             weight,
         )
 
+    def window(self, source: LevelFeatures, window: str = "level") -> Tensor:
+        """The inlier threshold (B,) of rounds on the source's matches: ``inlier_ratio`` times
+        the median spacing of its matching level (``"level"``) or of its input surfels
+        (``"inputs"``, twice as dense: their own matches lie closer to the truth, and the
+        level's window lets near misses of the finer sample pull the fit)."""
+        if head_window(window) == "inputs":
+            if source.inputs is None:
+                raise ValueError('window="inputs" needs the input surfels (InputSurfels)')
+            return self.inlier_ratio * point_spacing(source.inputs.positions, source.inputs.weights)
+        return self.inlier_ratio * point_spacing(source.positions, source.weights)
+
     def refine(
         self,
         rot: Tensor,
@@ -1018,19 +1045,28 @@ class CorrespondenceHead(nn.Module):
         return rot, trans, procrustes
 
     def pool(
-        self, outputs: Sequence[CorrespondenceOutput], residual: str = "point_to_plane"
+        self,
+        outputs: Sequence[CorrespondenceOutput],
+        residual: str = "point_to_plane",
+        window: str = "level",
     ) -> tuple[Tensor, Tensor]:
         """The first output's pose refined (:meth:`refine`, with ``residual``) on the
         correspondences of every output: other farthest-point samples of the same two clouds,
         whose matches are other surfels of the same surfaces (twice the matches at the trained
         density), and their upsampled matches where they have them. The window is the widest
-        of their ``tau``. Returns rotation (B, 3, 3), translation (B, 3)."""
+        of their ``tau``, or with ``window="inputs"`` and upsampled matches in every output the
+        widest of their input surfels' windows (:meth:`window`). Returns rotation (B, 3, 3),
+        translation (B, 3)."""
         if not outputs:
             raise ValueError("outputs must hold at least one CorrespondenceOutput")
+        window = head_window(window)
         each = [correspondences(o) for o in outputs]
         each += [o.upsampled_matches for o in outputs if o.upsampled_matches is not None]
         p, q, n_p, n_q, weight = joined_matches(each)
-        tau = torch.stack([o.inlier_threshold for o in outputs]).amax(dim=0)
+        if window == "inputs" and all(o.upsampled_matches is not None for o in outputs):
+            tau = torch.stack([self.window(o.source, window) for o in outputs]).amax(dim=0)
+        else:
+            tau = torch.stack([o.inlier_threshold for o in outputs]).amax(dim=0)
         first = outputs[0]
         rotation, translation, _ = self.refine(
             first.rotation, first.translation, p, q, n_p, n_q, weight, tau, residual

@@ -24,6 +24,7 @@ from ._correspondence import (
     InputSurfels,
     LevelFeatures,
     head_residual,
+    head_window,
 )
 from ._decoder import FlattenHead, GroupCorrelationHead, PairFrame
 from ._encoder import E2PNEncoder
@@ -463,6 +464,7 @@ class SurfelRegNet(nn.Module):
         precision: str = "float32",
         upsample: bool = False,
         residual: str = "point_to_plane",
+        window: str = "level",
     ) -> CorrespondenceOutput:
         """The correspondence head's full output (``head="correspondence"`` only).
 
@@ -481,6 +483,8 @@ class SurfelRegNet(nn.Module):
             :meth:`CorrespondenceHead.forward`); timed as "upsampled".
         residual : {"point_to_plane", "symmetric"}
             Of the head's Gauss-Newton rounds (:meth:`CorrespondenceHead.refine`).
+        window : {"level", "inputs"}
+            Inlier threshold of the upsampled rounds (:meth:`CorrespondenceHead.window`).
 
         Returns
         -------
@@ -496,7 +500,7 @@ class SurfelRegNet(nn.Module):
         f_src, f_tgt = self.level_features(source, target, frame, workers, precision, upsample)
         if timings is not None:
             timings["encoder"] = timings.get("encoder", 0.0) + time.perf_counter() - t0
-        return self.head(f_src, f_tgt, timings, residual)
+        return self.head(f_src, f_tgt, timings, residual, window)
 
     def _correspondence_output(self, out: CorrespondenceOutput, top_k: int) -> RegistrationOutput:
         """The head's pose first, then the best-verified other hypotheses, as RegistrationOutput."""
@@ -627,6 +631,7 @@ class SurfelRegNet(nn.Module):
         samples: Sequence[tuple[Surfels | SurfelBatch, Surfels | SurfelBatch]] = (),
         upsample: bool = False,
         residual: str = "point_to_plane",
+        window: str = "level",
     ) -> Prediction:
         """Pose of one pair as float64 NumPy, with per-stage timings.
 
@@ -652,6 +657,9 @@ class SurfelRegNet(nn.Module):
         residual : {"point_to_plane", "symmetric"}
             Correspondence head: of its Gauss-Newton rounds (:meth:`CorrespondenceHead.refine`);
             "point_to_plane" is what training runs.
+        window : {"level", "inputs"}
+            Correspondence head with ``upsample``: the inlier threshold of the upsampled rounds,
+            the matching level's or the input surfels' (:meth:`CorrespondenceHead.window`).
 
         Returns
         -------
@@ -685,21 +693,25 @@ class SurfelRegNet(nn.Module):
             raise ValueError("samples pools correspondences: it needs head='correspondence'")
         if upsample and self.config.head != "correspondence":
             raise ValueError("upsample refines on correspondences: it needs head='correspondence'")
-        residual = head_residual(residual)
+        residual, window = head_residual(residual), head_window(window)
         if residual != "point_to_plane" and self.config.head != "correspondence":
             raise ValueError(
                 "residual is the correspondence head's: it needs head='correspondence'"
+            )
+        if window != "level" and not upsample:
+            raise ValueError(
+                'window="inputs" is the upsampled rounds\' window: it needs upsample=True'
             )
         top_k = min(integer(top_k, "top_k", 1, 2**63 - 1), 60)  # 0 became 1; above 60: clipped
         workers = integer(workers, "workers", 1, 2)
         timings: dict[str, float] = {}
         if self.config.head == "correspondence":
-            how = (timings, workers, precision, upsample, residual)
+            how = (timings, workers, precision, upsample, residual, window)
             out = self.correspond(batches[0], batches[1], *how)
             if extra:
                 outs = [out, *(self.correspond(*pair, *how) for pair in extra)]
                 t0 = time.perf_counter()
-                rotation, translation = self.head.pool(outs, residual)
+                rotation, translation = self.head.pool(outs, residual, window)
                 timings["pooling"] = time.perf_counter() - t0
                 out = out._replace(rotation=rotation, translation=translation)
             reg = self._correspondence_output(out, top_k)

@@ -729,6 +729,7 @@ def register(
         # The search picks its distinct hypotheses from all the network has (up to 60).
         searching = refine and mode != "never" and _searched_hypotheses(config) > 0
         correspondence = net.config.head == "correspondence"
+        upsample = config.network_matches == "upsampled" and correspondence
         pred = net.predict(
             src_batches[0],
             tgt_batches[0],
@@ -737,8 +738,9 @@ def register(
             precision=config.network_precision,
             samples=list(zip(src_batches[1:], tgt_batches[1:], strict=True)),
             # The global head (v1) has no matching level to upsample, nor rounds.
-            upsample=config.network_matches == "upsampled" and correspondence,
+            upsample=upsample,
             residual=config.network_residual if correspondence else "point_to_plane",
+            window=config.network_window if upsample else "level",
         )
     finally:
         torch.set_num_threads(previous_threads)
