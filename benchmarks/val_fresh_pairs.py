@@ -12,8 +12,9 @@ uniformly and moved 2 m (``select_weights.perturbed``, seed 2). Never ../shared/
         --arm network_matches=upsampled
 
 Each set of fresh pairs chooses one setting; the next choice takes the next set
-(``--fresh-set``): set 1 (0.7.5's choice of ``network_matches``) is the pairs above with seed
-2, set 2 the 112 mixed and 16 KITTI-like pairs after them, with seed 3.
+(``--fresh-set N``: the N-th 112 mixed and 16 KITTI-like pairs from those above on, seed
+1 + N). Set 1 chose ``network_matches`` (0.7.5), set 2 ``network_residual`` and set 3
+``network_window`` (0.7.6); the next choice takes set 4.
 """
 
 from __future__ import annotations
@@ -49,8 +50,10 @@ def main() -> None:
     parser.add_argument("--arm", action="append", required=True, metavar="NAME=VALUE[,...]")
     parser.add_argument("--mixed", type=int, default=112)
     parser.add_argument("--kitti", type=int, default=16)
-    parser.add_argument("--fresh-set", type=int, default=1, help="1: 0.7.5's choice, 2: next")
+    parser.add_argument("--fresh-set", type=int, default=1, help="1, 2, 3: used; 4: next")
     args = parser.parse_args()
+    if args.fresh_set < 1:
+        parser.error(f"--fresh-set counts from 1, got {args.fresh_set}")
     arms = {a: RegisterConfig(**parse_sets(a.split(","))) for a in args.arm}
     t0 = time.perf_counter()
     pairs = fresh_pairs(args.mixed, args.kitti, args.fresh_set)
