@@ -390,19 +390,38 @@ def test_pooled_samples_pose_is_equivariant_under_source_rotation(f64):
     np.testing.assert_allclose(translation, translation[:1].expand(60, 3), rtol=0, atol=1e-9)
 
 
+def _group_rotated_pair(net: SurfelRegNet, rotate: str) -> tuple[SurfelBatch, SurfelBatch]:
+    """The pose tests' pair as batches of 60, the source (or target) turned by each group
+    rotation, the other cloud repeated."""
+    (pos, nrm, w), (tp, tn, tw), _ = _pair_for_pose_tests(net)
+    if rotate == "source":
+        p, q = rotate_batch(T.rotations, pos, nrm, torch.float64)
+        return _batch(p.numpy(), q.numpy(), w), _batch(tp, tn, tw, count=60)
+    p, q = rotate_batch(T.rotations, tp, tn, torch.float64)
+    return _batch(pos, nrm, w, count=60), _batch(p.numpy(), q.numpy(), tw)
+
+
+def _assert_pose_follows(out, rotate: str) -> None:
+    """The 60 poses of one pair with the source (or target) turned by each group rotation
+    G_h: (R G_h^T, t) (or (G_h R, G_h t)), in float64."""
+    if rotate == "source":
+        expected = out.rotation[0] @ G64.transpose(1, 2)
+        np.testing.assert_allclose(out.translation, out.translation[:1].expand(60, 3), atol=1e-9)
+    else:
+        expected = G64 @ out.rotation[0]
+        np.testing.assert_allclose(
+            out.translation, out.translation[0] @ G64.transpose(1, 2), atol=1e-9
+        )
+    np.testing.assert_allclose(out.rotation, expected, rtol=0, atol=1e-10)
+
+
 @pytest.mark.parametrize("rotate", ["source", "target"])
 def test_upsampled_pose_is_equivariant(f64, rotate):
     """correspond(upsample=True) (register's network_matches="upsampled"): the rounds again on
     the matches of the input surfels, the features interpolated to them, follow a group
     rotation of either cloud exactly; the hypotheses are the matching level's."""
     net = _pose_net(2, 3, 2)
-    (pos, nrm, w), (tp, tn, tw), _ = _pair_for_pose_tests(net)
-    if rotate == "source":
-        p, q = rotate_batch(T.rotations, pos, nrm, torch.float64)
-        src, tgt = _batch(p.numpy(), q.numpy(), w), _batch(tp, tn, tw, count=60)
-    else:
-        p, q = rotate_batch(T.rotations, tp, tn, torch.float64)
-        src, tgt = _batch(pos, nrm, w, count=60), _batch(p.numpy(), q.numpy(), tw)
+    src, tgt = _group_rotated_pair(net, rotate)
     with torch.no_grad():
         out = net.correspond(src, tgt, upsample=True)
         level = net.correspond(src, tgt)
@@ -410,15 +429,7 @@ def test_upsampled_pose_is_equivariant(f64, rotate):
     assert up is not None and up[0].shape[1] == min(net.head.top_k, src.positions.shape[1])
     assert up[0].shape[1] > 0 and not torch.equal(out.rotation, level.rotation)
     torch.testing.assert_close(out.hypothesis_rotation, level.hypothesis_rotation, rtol=0, atol=0)
-    if rotate == "source":  # (R G_h^T, t)
-        expected = out.rotation[0] @ G64.transpose(1, 2)
-        np.testing.assert_allclose(out.translation, out.translation[:1].expand(60, 3), atol=1e-9)
-    else:  # (G_h R, G_h t)
-        expected = G64 @ out.rotation[0]
-        np.testing.assert_allclose(
-            out.translation, out.translation[0] @ G64.transpose(1, 2), atol=1e-9
-        )
-    np.testing.assert_allclose(out.rotation, expected, rtol=0, atol=1e-10)
+    _assert_pose_follows(out, rotate)
     with torch.no_grad():  # pool counts each output's upsampled matches with its own
         pooled, _ = net.head.pool([out])
     np.testing.assert_allclose(
@@ -436,13 +447,7 @@ def test_symmetric_residual_and_inputs_window_pose_is_equivariant(f64, rotate):
     normals, the upsampled ones in the input surfels' window, follow a group rotation of either
     cloud exactly, and each moves the pose; the hypotheses stay."""
     net = _pose_net(2, 3, 2)
-    (pos, nrm, w), (tp, tn, tw), _ = _pair_for_pose_tests(net)
-    if rotate == "source":
-        p, q = rotate_batch(T.rotations, pos, nrm, torch.float64)
-        src, tgt = _batch(p.numpy(), q.numpy(), w), _batch(tp, tn, tw, count=60)
-    else:
-        p, q = rotate_batch(T.rotations, tp, tn, torch.float64)
-        src, tgt = _batch(pos, nrm, w, count=60), _batch(p.numpy(), q.numpy(), tw)
+    src, tgt = _group_rotated_pair(net, rotate)
     with torch.no_grad():  # register's defaults: the symmetric residual, the inputs' window
         out = net.correspond(src, tgt, upsample=True, residual="symmetric", window="inputs")
         plane = net.correspond(src, tgt, upsample=True)
@@ -453,15 +458,7 @@ def test_symmetric_residual_and_inputs_window_pose_is_equivariant(f64, rotate):
     assert torch.all(narrow < wide)  # the inputs are twice as dense
     torch.testing.assert_close(wide, out.inlier_threshold, rtol=0, atol=0)
     torch.testing.assert_close(out.hypothesis_rotation, plane.hypothesis_rotation, rtol=0, atol=0)
-    if rotate == "source":  # (R G_h^T, t)
-        expected = out.rotation[0] @ G64.transpose(1, 2)
-        np.testing.assert_allclose(out.translation, out.translation[:1].expand(60, 3), atol=1e-9)
-    else:  # (G_h R, G_h t)
-        expected = G64 @ out.rotation[0]
-        np.testing.assert_allclose(
-            out.translation, out.translation[0] @ G64.transpose(1, 2), atol=1e-9
-        )
-    np.testing.assert_allclose(out.rotation, expected, rtol=0, atol=1e-10)
+    _assert_pose_follows(out, rotate)
     with pytest.raises(ValueError, match="residual must be one of"):
         net.correspond(src, tgt, residual="plane")
     with pytest.raises(ValueError, match="needs the input surfels"):

@@ -143,6 +143,40 @@ def test_network_samples_pool_two_samples_for_the_network_pose(hdl32_pair):
         RegisterConfig(network_samples=0)
 
 
+def _network_poses(pair, field: str, values: tuple[str, ...], **fields: object) -> dict:
+    """register(refine=False) of ``pair`` for each value of the RegisterConfig ``field`` (the
+    other ``fields`` fixed): value -> result, checked bitwise the same for 1 and 2 threads; the
+    first two values' poses differ and their other hypotheses are the same."""
+    from surfelcore.config import RegisterConfig
+
+    src, tgt, _ = pair
+    out = {}
+    for value in values:
+        config = RegisterConfig(**{field: value}, **fields)
+        one, two = (
+            surfelcore.register(src, tgt, refine=False, config=config, num_threads=n)
+            for n in (1, 2)
+        )
+        np.testing.assert_array_equal(one.transformation, two.transformation)
+        out[value] = one
+    a, b = (out[v] for v in values[:2])
+    assert not np.array_equal(a.transformation, b.transformation)
+    np.testing.assert_array_equal(a.hypotheses[1:], b.hypotheses[1:])
+    return out
+
+
+def _assert_global_head_ignores(pair, v1, field: str, values: tuple[str, ...]) -> None:
+    """register leaves the global head's (v1's) own pose alone whatever ``field`` says."""
+    from surfelcore.config import RegisterConfig
+
+    src, tgt, _ = pair
+    a, b = (
+        surfelcore.register(src, tgt, model=v1, refine=False, config=RegisterConfig(**{field: v}))
+        for v in values
+    )
+    np.testing.assert_array_equal(a.transformation, b.transformation)
+
+
 def test_network_matches_upsampled_refines_on_the_input_surfels_too(hdl32_pair):
     """RegisterConfig.network_matches: "upsampled" refines the network's pose again on the
     matches of its input surfels too, "level" on the matching level's alone (0.7.4). Either is
@@ -152,24 +186,8 @@ def test_network_matches_upsampled_refines_on_the_input_surfels_too(hdl32_pair):
     from surfelcore.nn import SurfelBatch
 
     src, tgt, T_gt = hdl32_pair
-    runs = {
-        matches: [
-            surfelcore.register(
-                src,
-                tgt,
-                refine=False,
-                config=RegisterConfig(network_matches=matches),
-                num_threads=n,
-            )
-            for n in (1, 2)
-        ]
-        for matches in ("level", "upsampled")
-    }
-    for pair in runs.values():
-        np.testing.assert_array_equal(pair[0].transformation, pair[1].transformation)
-    up, level = runs["upsampled"][0], runs["level"][0]
-    assert not np.array_equal(up.transformation, level.transformation)
-    np.testing.assert_array_equal(up.hypotheses[1:], level.hypotheses[1:])
+    runs = _network_poses(hdl32_pair, "network_matches", ("level", "upsampled"))
+    up, level = runs["upsampled"], runs["level"]
     assert "upsampled" in up.timings and "upsampled" not in level.timings
     assert rotation_error_deg(up.transformation[:3, :3], T_gt[:3, :3]) < 2.0
     net = surfelcore.load_model()
@@ -193,14 +211,7 @@ def test_network_matches_upsampled_refines_on_the_input_surfels_too(hdl32_pair):
     v1 = surfelcore.load_model(version="v1")  # the global head: nothing to upsample
     with pytest.raises(ValueError, match="upsample refines on correspondences"):
         v1.predict(s, t, upsample=True)
-    # register leaves the global head's pose alone, as "level" would
-    a, b = (
-        surfelcore.register(
-            src, tgt, model=v1, refine=False, config=RegisterConfig(network_matches=m)
-        )
-        for m in ("level", "upsampled")
-    )
-    np.testing.assert_array_equal(a.transformation, b.transformation)
+    _assert_global_head_ignores(hdl32_pair, v1, "network_matches", ("level", "upsampled"))
     with pytest.raises(ValueError, match="network_matches"):
         RegisterConfig(network_matches="dense")
 
@@ -214,24 +225,9 @@ def test_network_residual_symmetric_moves_only_the_network_rounds(hdl32_pair):
     from surfelcore.nn import SurfelBatch
 
     src, tgt, T_gt = hdl32_pair
-    runs = {
-        residual: [
-            surfelcore.register(
-                src,
-                tgt,
-                refine=False,
-                config=RegisterConfig(network_residual=residual),
-                num_threads=n,
-            )
-            for n in (1, 2)
-        ]
-        for residual in ("point_to_plane", "symmetric")
-    }
-    for pair in runs.values():
-        np.testing.assert_array_equal(pair[0].transformation, pair[1].transformation)
-    sym, plane = runs["symmetric"][0], runs["point_to_plane"][0]
-    assert not np.array_equal(sym.transformation, plane.transformation)
-    np.testing.assert_array_equal(sym.hypotheses[1:], plane.hypotheses[1:])
+    sym = _network_poses(hdl32_pair, "network_residual", ("point_to_plane", "symmetric"))[
+        "symmetric"
+    ]
     assert rotation_error_deg(sym.transformation[:3, :3], T_gt[:3, :3]) < 2.0
     net = surfelcore.load_model()
     s, t = (
@@ -253,13 +249,7 @@ def test_network_residual_symmetric_moves_only_the_network_rounds(hdl32_pair):
     v1 = surfelcore.load_model(version="v1")  # the global head: no rounds
     with pytest.raises(ValueError, match="residual is the correspondence head's"):
         v1.predict(s, t, residual="symmetric")
-    a, b = (
-        surfelcore.register(
-            src, tgt, model=v1, refine=False, config=RegisterConfig(network_residual=r)
-        )
-        for r in ("point_to_plane", "symmetric")
-    )
-    np.testing.assert_array_equal(a.transformation, b.transformation)
+    _assert_global_head_ignores(hdl32_pair, v1, "network_residual", ("point_to_plane", "symmetric"))
     with pytest.raises(ValueError, match="network_residual"):
         RegisterConfig(network_residual="plane_to_plane")
 
@@ -272,20 +262,7 @@ def test_network_window_inputs_narrows_only_the_upsampled_rounds(hdl32_pair):
     from surfelcore.config import RegisterConfig
 
     src, tgt, T_gt = hdl32_pair
-    runs = {
-        w: [
-            surfelcore.register(
-                src, tgt, refine=False, config=RegisterConfig(network_window=w), num_threads=n
-            )
-            for n in (1, 2)
-        ]
-        for w in ("level", "inputs")
-    }
-    for pair in runs.values():
-        np.testing.assert_array_equal(pair[0].transformation, pair[1].transformation)
-    inputs, level = runs["inputs"][0], runs["level"][0]
-    assert not np.array_equal(inputs.transformation, level.transformation)
-    np.testing.assert_array_equal(inputs.hypotheses[1:], level.hypotheses[1:])
+    inputs = _network_poses(hdl32_pair, "network_window", ("level", "inputs"))["inputs"]
     assert rotation_error_deg(inputs.transformation[:3, :3], T_gt[:3, :3]) < 2.0
     a, b = (
         surfelcore.register(
