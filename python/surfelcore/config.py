@@ -314,12 +314,12 @@ class RegisterConfig:
     """The residual of the point-to-plane rounds of the network's own pose (correspondence
     head, ``CorrespondenceHead.refine``; the global head has none). "point_to_plane": the
     distance along the target normal, what the weights were trained with (0.7.5's pose, bit
-    for bit). "symmetric" (since 0.7.6): along the bisector of the moved source normal and the
-    target normal, so that the two scans' normal errors average out instead of the target's
-    alone biasing the fit; the same cost. Chosen on 128 simulated val pairs no setting had
-    been chosen on (``benchmarks/val_fresh_pairs.py --fresh-set 2``): the network alone 110
-    where "point_to_plane" registers 109, ``register`` 118 either way (docs/results.md,
-    0.7.6)."""
+    for bit, with ``network_window="level"``). "symmetric" (since 0.7.6): along the bisector
+    of the moved source normal and the target normal, so that the two scans' normal errors
+    average out instead of the target's alone biasing the fit; the same cost. Chosen on 128
+    simulated val pairs no setting had been chosen on (``benchmarks/val_fresh_pairs.py
+    --fresh-set 2``, the level's window): the network alone 110 where "point_to_plane"
+    registers 109, ``register`` 118 either way (docs/results.md, 0.7.6)."""
     network_window: str = "inputs"
     """The inlier window tau of the network's upsampled rounds (``network_matches="upsampled"``;
     the Procrustes windows shrink from 2 tau to tau / 2, the point-to-plane rounds use tau / 2).
