@@ -195,13 +195,12 @@ def test_network_matches_upsampled_refines_on_the_input_surfels_too(hdl32_pair):
         SurfelBatch.from_surfels(surfelcore.make_surfels(x, cameras="scan"), num_points=1024)
         for x in (src, tgt)
     )
-    precision = RegisterConfig().network_precision  # as register multiplies
     config = RegisterConfig()
     pred = net.predict(
         s,
         t,
         upsample=True,
-        precision=precision,
+        precision=config.network_precision,  # as register multiplies
         residual=config.network_residual,
         window=config.network_window,
     )

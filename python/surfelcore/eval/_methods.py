@@ -669,19 +669,9 @@ def _all_cells_model(config: object) -> object:
     from ..nn._model import Prediction
 
     class AllCells(SurfelRegNet):
-        def predict(
-            self,
-            source,
-            target,
-            *,
-            top_k=1,
-            workers=1,
-            precision="float32",
-            samples=(),
-            upsample=False,
-            residual="point_to_plane",
-            window="level",
-        ):  # noqa: ANN001, ANN202, ARG002
+        # Whatever register asks of the network (top_k, precision, samples, upsample, ...),
+        # the answer is the same: no copy of predict's keywords to keep in step with it.
+        def predict(self, source, target, **_options):  # noqa: ANN001, ANN003, ANN202, ARG002
             rotations = self.group.rotations.double().cpu().numpy()
             order = np.random.default_rng(0).permutation(len(rotations))
             poses = np.repeat(np.eye(4)[None], len(rotations), axis=0)
