@@ -165,6 +165,30 @@ def _network_poses(pair, field: str, values: tuple[str, ...], **fields: object) 
     return out
 
 
+def _predicted_as_register(net, pair, **fields: object) -> tuple:
+    """The network's inputs as register makes them from ``pair``'s raw points (scan cameras,
+    1,024 surfels) and ``predict``'s pose with ``RegisterConfig(**fields)``'s network settings
+    (as register multiplies and refines): ``(source, target, pose)``."""
+    from surfelcore.config import RegisterConfig
+    from surfelcore.nn import SurfelBatch
+
+    src, tgt, _ = pair
+    s, t = (
+        SurfelBatch.from_surfels(surfelcore.make_surfels(x, cameras="scan"), num_points=1024)
+        for x in (src, tgt)
+    )
+    config = RegisterConfig(**fields)
+    pred = net.predict(
+        s,
+        t,
+        upsample=config.network_matches == "upsampled",
+        precision=config.network_precision,
+        residual=config.network_residual,
+        window=config.network_window,
+    )
+    return s, t, pred.transformation
+
+
 def _assert_global_head_ignores(pair, v1, field: str, values: tuple[str, ...]) -> None:
     """register leaves the global head's (v1's) own pose alone whatever ``field`` says."""
     from surfelcore.config import RegisterConfig
@@ -183,7 +207,6 @@ def test_network_matches_upsampled_refines_on_the_input_surfels_too(hdl32_pair):
     bitwise the same for every thread count and the library call's (predict with upsample=);
     the hypotheses are the matching level's either way."""
     from surfelcore.config import RegisterConfig
-    from surfelcore.nn import SurfelBatch
 
     src, tgt, T_gt = hdl32_pair
     runs = _network_poses(hdl32_pair, "network_matches", ("level", "upsampled"))
@@ -191,20 +214,8 @@ def test_network_matches_upsampled_refines_on_the_input_surfels_too(hdl32_pair):
     assert "upsampled" in up.timings and "upsampled" not in level.timings
     assert rotation_error_deg(up.transformation[:3, :3], T_gt[:3, :3]) < 2.0
     net = surfelcore.load_model()
-    s, t = (
-        SurfelBatch.from_surfels(surfelcore.make_surfels(x, cameras="scan"), num_points=1024)
-        for x in (src, tgt)
-    )
-    config = RegisterConfig()
-    pred = net.predict(
-        s,
-        t,
-        upsample=True,
-        precision=config.network_precision,  # as register multiplies
-        residual=config.network_residual,
-        window=config.network_window,
-    )
-    np.testing.assert_array_equal(pred.transformation, up.transformation)
+    s, t, pose = _predicted_as_register(net, hdl32_pair)
+    np.testing.assert_array_equal(pose, up.transformation)
     with pytest.raises(TypeError, match="upsample must be a bool"):
         net.predict(s, t, upsample="yes")
     v1 = surfelcore.load_model(version="v1")  # the global head: nothing to upsample
@@ -221,7 +232,6 @@ def test_network_residual_symmetric_moves_only_the_network_rounds(hdl32_pair):
     Either is bitwise the same for every thread count and the library call's (predict with
     residual=); the hypotheses and the global head's pose are left alone."""
     from surfelcore.config import RegisterConfig
-    from surfelcore.nn import SurfelBatch
 
     src, tgt, T_gt = hdl32_pair
     sym = _network_poses(hdl32_pair, "network_residual", ("point_to_plane", "symmetric"))[
@@ -229,20 +239,8 @@ def test_network_residual_symmetric_moves_only_the_network_rounds(hdl32_pair):
     ]
     assert rotation_error_deg(sym.transformation[:3, :3], T_gt[:3, :3]) < 2.0
     net = surfelcore.load_model()
-    s, t = (
-        SurfelBatch.from_surfels(surfelcore.make_surfels(x, cameras="scan"), num_points=1024)
-        for x in (src, tgt)
-    )
-    config = RegisterConfig()
-    pred = net.predict(
-        s,
-        t,
-        upsample=True,
-        precision=config.network_precision,
-        residual="symmetric",
-        window=config.network_window,
-    )
-    np.testing.assert_array_equal(pred.transformation, sym.transformation)
+    s, t, pose = _predicted_as_register(net, hdl32_pair, network_residual="symmetric")
+    np.testing.assert_array_equal(pose, sym.transformation)
     with pytest.raises(ValueError, match="residual must be one of"):
         net.predict(s, t, residual="plane_to_plane")
     v1 = surfelcore.load_model(version="v1")  # the global head: no rounds
