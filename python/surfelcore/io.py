@@ -1,6 +1,7 @@
 """Point cloud readers: KITTI .bin, .npy, and .pcd/.ply.
 
-PCD and PLY headers are parsed and checked here before PCL sees the file: PCL's readers crash the
+PCD and PLY headers are parsed and checked here before PCL sees the file (PLY's by the package's
+one PLY header parser, which the surfel files share: surfels._files): PCL's readers crash the
 process on some malformed headers (an unknown first keyword segfaults PCL 1.13, a PLY vertex count
 of 2**32 trips an assertion) and allocate whatever a header declares. ASCII bodies are parsed here
 too, since PCL reads a value it cannot parse as 0 or NaN without a word; binary bodies are read by
@@ -18,6 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .surfels._files import _ply_header, _ply_layout, _shown
 from .surfels._validation import as_path
 
 # A real header is a few hundred bytes; long comment blocks make it longer, but not megabytes.
@@ -55,25 +57,6 @@ _PCD_TYPES = {
     ("I", 8): "<i8",
     ("B", 1): "?",
 }
-_PLY_TYPES = {
-    "char": "i1",
-    "int8": "i1",
-    "uchar": "u1",
-    "uint8": "u1",
-    "short": "i2",
-    "int16": "i2",
-    "ushort": "u2",
-    "uint16": "u2",
-    "int": "i4",
-    "int32": "i4",
-    "uint": "u4",
-    "uint32": "u4",
-    "float": "f4",
-    "float32": "f4",
-    "double": "f8",
-    "float64": "f8",
-}
-_PLY_FORMATS = ("ascii", "binary_little_endian", "binary_big_endian")
 
 
 def _read_kitti_bin(path: Path) -> np.ndarray:
@@ -148,7 +131,7 @@ def read_points(path: str | os.PathLike[str]) -> tuple[np.ndarray, np.ndarray | 
 
         return _pcl.read_pcd(str(p))
     if suffix == ".ply":
-        ply = _ply_header(p)
+        ply = _ply_points(p)
         if ply.fmt == "ascii":
             return _read_ascii(p, "PLY", ply.offset, ply.skip, ply.count, ply.fields, ply.total)
         from . import _pcl
@@ -165,7 +148,7 @@ def _check_for_pcl(path: str, kind: str) -> None:
     if kind == "PCD":
         _pcd_header(p)
     else:
-        _ply_header(p)
+        _ply_points(p)
 
 
 def _regular_file(path: object, what: str = "a point cloud file") -> Path:
@@ -259,10 +242,6 @@ def _is_count(word: str) -> bool:
     """A header integer: ASCII digits, at most 20 of them (every count PCL holds fits; Python
     refuses to convert more than 4,300 digits, with a message naming neither file nor field)."""
     return word.isascii() and word.isdigit() and len(word) <= 20
-
-
-def _shown(word: str) -> str:
-    return repr(word) if len(word) <= 40 else f"{word[:20]!r}... ({len(word)} characters)"
 
 
 def _nonnegative_int(words: list[str], what: str, fail: Callable[[str], ValueError]) -> int:
@@ -423,7 +402,9 @@ def _check_pcd_size(path: Path, h: _PcdHeader, fail: Callable[[str], ValueError]
 
 
 @dataclass
-class _PlyHeader:
+class _PlyPoints:
+    """What read_points takes from a PLY header."""
+
     fmt: str
     fields: list[_Field]  # the vertex element's scalar properties (list properties: count 0)
     skip: int  # items of the elements before the vertex element
@@ -432,82 +413,60 @@ class _PlyHeader:
     offset: int
 
 
-def _ply_header(path: Path) -> _PlyHeader:
+def _ply_points(path: Path) -> _PlyPoints:
+    """The header of a PLY scan, read by the package's one PLY header parser (that of the
+    surfel files, surfels._files), and checked as read_points and PCL need it."""
+
     def fail(why: str) -> ValueError:
         return ValueError(f"path: cannot read PLY file {path}: {why}")
 
-    lines, offset = _header_lines(path, "end_header", "PLY", comment=None)
+    with open(path, "rb") as f:
+        header = _ply_header(f.read(_MAX_HEADER_BYTES))
+    if header.offset is None:
+        raise fail("no end_header line")
+    offset = header.offset
+    lines = header.lines
     if lines[0] != (1, ["ply"]) or len(lines) < 2 or lines[1][1][0] != "format":
         raise fail("not a PLY header")
-    fmt_words = lines[1][1]
-    if len(fmt_words) != 3 or fmt_words[1] not in _PLY_FORMATS or fmt_words[2] != "1.0":
-        raise fail(f"unknown format line {' '.join(fmt_words)!r}")
-    fmt = fmt_words[1]
-    # Each element: [name, count, [(name, dtype, list count dtype or None)]].
-    elements: list[tuple[str, int, list[tuple[str, np.dtype, np.dtype | None]]]] = []
-    for lineno, words in lines[2:-1]:
-        key = words[0]
-        if key in ("comment", "obj_info"):
-            continue
-        if key == "element":
-            if len(words) != 3:
-                raise fail(f"line {lineno}: element needs a name and a count")
-            if any(e[0] == words[1] for e in elements):
-                raise fail(f"element {words[1]} appears twice")
-            elements.append(
-                (words[1], _nonnegative_int(words[2:], f"element {words[1]}", fail), [])
-            )
-        elif key == "property":
-            if not elements:
-                raise fail(f"line {lineno}: property before any element")
-            if len(words) == 3 and words[1] in _PLY_TYPES:
-                elements[-1][2].append((words[2], np.dtype(_PLY_TYPES[words[1]]), None))
-            elif (
-                len(words) == 5
-                and words[1] == "list"
-                and words[2] in _PLY_TYPES
-                and words[3] in _PLY_TYPES
-                and np.dtype(_PLY_TYPES[words[2]]).kind in "iu"
-            ):
-                elements[-1][2].append(
-                    (words[4], np.dtype(_PLY_TYPES[words[3]]), np.dtype(_PLY_TYPES[words[2]]))
-                )
-            else:
-                raise fail(f"line {lineno}: malformed property {' '.join(words[1:])!r}")
-        else:
-            raise fail(f"unknown header keyword {key!r} on line {lineno}")
-    index = [i for i, e in enumerate(elements) if e[0] == "vertex"]
-    if not index or elements[index[0]][1] == 0:
+    _, elements, _ = _ply_layout(header, fail)
+    fmt = lines[1][1][1]  # the format line's, which _ply_layout checked
+    for e in elements:
+        if e.count > _MAX_COUNT:
+            raise fail(f"element {e.name} {e.count} is larger than PCL can hold ({_MAX_COUNT})")
+    index = [i for i, e in enumerate(elements) if e.name == "vertex"]
+    if not index or elements[index[0]].count == 0:
         raise fail("no vertices")
     vi = index[0]
-    vertex_props = elements[vi][2]
-    fields = [_Field(name, dt, 1 if lt is None else 0) for name, dt, lt in vertex_props]
+    vertex_props = elements[vi].properties
+    fields = [_Field(p.name, p.dtype, 1 if p.count_type is None else 0) for p in vertex_props]
     _check_point_fields(fields, "PLY", path)
 
     # Refuse counts the file cannot hold, before PCL allocates them: each item takes at least
     # its scalars and list lengths (binary), or a character and a separator per value (ASCII).
     available = path.stat().st_size - offset
     least = 0
-    for _, count, props in elements:
+    for e in elements:
         if fmt == "ascii":
-            per_item = 2 * len(props)
+            per_item = 2 * len(e.properties)
         else:
-            per_item = sum((dt if lt is None else lt).itemsize for _, dt, lt in props)
-        least += count * per_item
+            per_item = sum(
+                (p.dtype if p.count_dtype is None else p.count_dtype).itemsize for p in e.properties
+            )
+        least += e.count * per_item
     if fmt == "ascii":
         least -= 1
     if least > available:
         raise fail(
-            f"the header declares {', '.join(f'{c} {n}' for n, c, _ in elements)} items, which "
-            f"need at least {least} bytes, but {available} bytes follow the header"
+            f"the header declares {', '.join(f'{e.count} {e.name}' for e in elements)} items, "
+            f"which need at least {least} bytes, but {available} bytes follow the header"
         )
-    if any(lt is not None for _, _, lt in vertex_props):
+    if any(p.count_type is not None for p in vertex_props):
         # PCL 1.13 asserts (aborting the process) on a binary vertex list with an int count
         # and six or more entries, or a negative count; point clouds have no use for them.
         raise fail("vertices with list properties are not supported")
-    skip = sum(c for _, c, _ in elements[:vi])
-    total = skip + elements[vi][1] if vi == len(elements) - 1 else None
-    return _PlyHeader(fmt, fields, skip, elements[vi][1], total, offset)
+    skip = sum(e.count for e in elements[:vi])
+    total = skip + elements[vi].count if vi == len(elements) - 1 else None
+    return _PlyPoints(fmt, fields, skip, elements[vi].count, total, offset)
 
 
 def _read_ascii(

@@ -272,6 +272,56 @@ def test_perturbation_takes_the_indices_of_the_pairs(index, error, words):
     assert np.array_equal(pp.perturbation(np.int64(7)), last)
 
 
+def test_perturbed_pairs_take_a_0d_integer_seed_as_its_int():
+    """A 0-d integer array or tensor (``torch.tensor(3)``, ``np.array(3)``) was refused as the
+    seed ("seed must be an integer, got Tensor") while item_index took it as an index."""
+    torch = pytest.importorskip("torch")
+    want = PerturbedPairs([_pair()], seed=3)
+    for seed in (torch.tensor(3), np.array(3), np.array(3, np.uint8), np.int64(3)):
+        pp = PerturbedPairs([_pair()], seed=seed)
+        assert type(pp.seed) is int and pp.seed == 3, seed
+        assert np.array_equal(pp.perturbation(5), want.perturbation(5)), seed
+
+
+@pytest.mark.parametrize(
+    ("seed", "error", "words"),
+    [
+        (1.9, TypeError, "^seed must be an integer, got float$"),  # was seed 1
+        (np.float64(3), TypeError, "^seed must be an integer, got float64$"),
+        (True, TypeError, "^seed must be an integer, got bool$"),
+        (np.array(True), TypeError, "^seed must be an integer, got ndarray of dtype bool$"),
+        (np.array(3.0), TypeError, "^seed must be an integer, got ndarray of dtype float64$"),
+        (np.array([3]), TypeError, r"^seed must be an integer, got ndarray .*, shape \(1,\)$"),
+        (None, TypeError, "^seed must be an integer, got NoneType$"),
+        (-1, ValueError, "^seed must be non-negative, got -1$"),
+        (np.array(-1), ValueError, "^seed must be non-negative, got -1$"),
+    ],
+)
+def test_perturbed_pairs_refuse_seeds_that_are_no_integer_naming_seed(seed, error, words):
+    with pytest.raises(error, match=words):
+        PerturbedPairs([_pair()], seed=seed)
+
+
+def test_perturbed_pairs_refuse_tensor_seeds_that_are_no_integer_naming_seed():
+    torch = pytest.importorskip("torch")
+    for seed, error, words in [
+        (
+            torch.tensor(True),
+            TypeError,
+            "^seed must be an integer, got Tensor of dtype torch.bool$",
+        ),
+        (
+            torch.tensor(3.0),
+            TypeError,
+            "^seed must be an integer, got Tensor of dtype torch.float32$",
+        ),
+        (torch.tensor([3]), TypeError, r"got Tensor of dtype torch.int64, shape \(1,\)$"),
+        (torch.tensor(-1), ValueError, "^seed must be non-negative, got -1$"),
+    ]:
+        with pytest.raises(error, match=words):
+            PerturbedPairs([_pair()], seed=seed)
+
+
 @pytest.mark.parametrize(
     ("pair", "P", "error", "words"),
     [

@@ -448,6 +448,82 @@ def test_ply_unknown_header_keyword_is_refused(tmp_path):
         surfelcore.read_points(path)
 
 
+XYZ = ["float x", "float y", "float z"]
+
+
+def xyz_body(fmt):
+    if fmt == "ascii":
+        return b"1 2 3\n4 5 6\n"
+    return struct.pack("<6f" if fmt == "binary_little_endian" else ">6f", 1, 2, 3, 4, 5, 6)
+
+
+@pytest.mark.parametrize("fmt", ["ascii", "binary_little_endian", "binary_big_endian"])
+@pytest.mark.parametrize("line_end", ["\n", "\r\n"])
+def test_ply_comment_lines_naming_end_header_are_comments(tmp_path, fmt, line_end):
+    """A comment holding end_header (as the surfel files' parser, PCL's rule: the line's first
+    word ends the header), on either line ending."""
+    before = "comment end_header\ncomment written before end_header\nobj_info end_header\n"
+    header = ply_header(XYZ, fmt=fmt, before=before).replace("\n", line_end)
+    path = tmp_path / "a.ply"
+    path.write_bytes(header.encode() + xyz_body(fmt))
+    p, i = surfelcore.read_points(path)
+    assert i is None and p.dtype == np.float32
+    np.testing.assert_array_equal(p, [[1, 2, 3], [4, 5, 6]])
+
+
+@pytest.mark.parametrize("fmt", ["ascii", "binary_little_endian"])
+@pytest.mark.parametrize(
+    "cut", ["property float y\n", "property flo", "end_hea", "end_header", "end_header \r"]
+)
+def test_ply_header_cut_short_is_refused_naming_the_file(tmp_path, fmt, cut):
+    """A file that ends inside its header. Cut just before the end line's line end it was read
+    as a header (read_points then blamed the vertex count on the bytes after it); the header's
+    end is a whole line, as for the surfel files."""
+    whole = ply_header(XYZ, fmt=fmt)
+    stem = cut.rstrip(" \r")  # in the header; what follows it (" \r") ends the cut file
+    text = whole[: whole.index(stem) + len(stem)] + cut[len(stem) :]
+    path = tmp_path / "a.ply"
+    path.write_bytes(text.encode())
+    with pytest.raises(ValueError, match="cannot read PLY file .*: no end_header line") as e:
+        surfelcore.read_points(path)
+    assert str(path) in str(e.value)
+
+
+@pytest.mark.parametrize(
+    ("change", "match"),
+    [
+        (("format ascii 1.0", "format binary_middle_endian 1.0"), "unknown format line"),
+        (("format ascii 1.0", "format ascii 2.0"), "unknown format line 'format ascii 2.0'"),
+        (
+            ("element vertex", "format ascii 1.0\nelement vertex"),
+            r"format appears twice \(line 3\)",
+        ),
+        (("vertex 2", "vertex 2x"), "element vertex must be one non-negative integer, got '2x'"),
+        (
+            ("vertex 2", "vertex " + "0" * 50 + "2"),  # int() refuses more than 4,300 digits
+            r"element vertex count '0{20}'\.\.\. \(51 characters\) has more than 20 digits",
+        ),
+        (("float z", "flot z"), "line 6: malformed property 'flot z'"),
+        (("ply\n", "ply\ncomment first\n"), "not a PLY header"),  # format is the second line
+    ],
+)
+def test_ply_malformed_headers_are_refused_naming_the_file_and_the_fault(tmp_path, change, match):
+    path = tmp_path / "a.ply"
+    path.write_bytes(ply_header(XYZ).replace(*change, 1).encode() + xyz_body("ascii"))
+    with pytest.raises(ValueError, match=match) as e:
+        surfelcore.read_points(path)
+    assert str(path) in str(e.value)
+
+
+def test_read_points_and_the_surfel_files_share_one_ply_header_parser():
+    """read_points had a PLY header parser of its own beside the surfel files' one."""
+    from surfelcore import io
+    from surfelcore.surfels import _files
+
+    assert io._ply_header is _files._ply_header and io._ply_layout is _files._ply_layout
+    assert not hasattr(io, "_PLY_TYPES")  # one type table: _files._PLY_TYPES
+
+
 # --- item 8: long headers ------------------------------------------------------------------
 
 

@@ -271,3 +271,22 @@ def test_is_surfel_file_reads_the_header_read_surfels_reads(tmp_path, small):
     (tmp_path / "scan-cut.ply").write_bytes(scan.read_bytes()[:60])
     assert not is_surfel_file(tmp_path / "scan-cut.ply")
     assert is_surfel_file(tmp_path / "any.npz") and not is_surfel_file(tmp_path / "s.bin")
+
+
+def test_a_surfel_ply_with_comments_naming_end_header_reads_everywhere(tmp_path, small):
+    """read_points, is_surfel_file and read_surfels read one header (the one PLY header
+    parser): a comment holding end_header as a word is a comment to all three."""
+    from surfelcore.surfels._files import is_surfel_file
+
+    data = write_surfels(tmp_path / "s.ply", small).read_bytes()
+    commented = tmp_path / "c.ply"
+    extra = b"comment end_header\ncomment the header ends at end_header\n"
+    commented.write_bytes(data.replace(b"comment", extra + b"comment", 1))
+    assert is_surfel_file(commented)
+    _same(read_surfels(commented), small)
+    points, intensity = surfelcore.read_points(commented)
+    assert np.array_equal(points, small.positions) and np.array_equal(intensity, small.intensity)
+    doubled = tmp_path / "d.ply"  # one format line (PCL and read_points refused a second)
+    doubled.write_bytes(data.replace(b"comment", b"format binary_little_endian 1.0\ncomment", 1))
+    with pytest.raises(ValueError, match=r"d.ply: .*format appears twice \(line 3\)"):
+        read_surfels(doubled)

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import numbers
 from collections.abc import Sequence
 from typing import overload
 
@@ -11,7 +10,7 @@ import numpy as np
 from ..geometry import axis_angle_matrix, check_pose, invert_pose, transform_points
 from ..surfels._validation import _real, number_in
 from ..surfels._validation import angle_deg as checked_angle
-from ._index import item_index
+from ._index import integer_value, item_index
 from ._pair import Pair
 
 PERTURBATION_LEVELS: tuple[tuple[float, float], ...] = (
@@ -81,6 +80,7 @@ class PerturbedPairs(Sequence[Pair]):
     levels : sequence of (degrees, metres)
         Default :data:`PERTURBATION_LEVELS`.
     seed : int
+        Non-negative; a NumPy integer or a 0-d integer array or tensor is taken as its int.
     """
 
     def __init__(
@@ -106,11 +106,12 @@ class PerturbedPairs(Sequence[Pair]):
                     f"levels: ({a}, {t}) must be an angle in [0, 180] and a distance in "
                     f"[0, {MAX_PERTURBATION_M:g}] m"
                 )
-        if isinstance(seed, bool) or not isinstance(seed, numbers.Integral):  # 1.9 became 1
-            raise TypeError(f"seed must be an integer, got {type(seed).__name__}")
+        # The indices' integer rule: 0-d integer arrays and tensors (torch.tensor(3)) too, which
+        # were refused; bools, floats (1.9 became 1) and arrays of one or more dimensions not.
+        seed = integer_value(seed, "seed")
         if seed < 0:  # NumPy's "expected non-negative integer", in __getitem__
             raise ValueError(f"seed must be non-negative, got {seed}")
-        self.seed = int(seed)
+        self.seed = seed
         self._cached: tuple[int, Pair] | None = None
 
     def __len__(self) -> int:

@@ -32,7 +32,6 @@ _NPZ_VERSION = 1
 
 # Vertex properties of a surfel .ply, in the order they are written; intensity is optional.
 _PLY_FLOATS = ("x", "y", "z", "nx", "ny", "nz", "radius", "intensity")
-_PLY_TYPES = {"float": "<f4", "float32": "<f4", "uchar": "u1", "uint8": "u1"}
 _PLY_REQUIRED = ("x", "y", "z", "nx", "ny", "nz", "radius", "valid")
 # A header we write is ~300 bytes; the bound keeps a header-less file from being scanned whole.
 _MAX_PLY_HEADER = 1 << 16
@@ -221,10 +220,10 @@ def is_surfel_file(path: Path) -> bool:
             head = f.read(_MAX_PLY_HEADER)
     except OSError:  # unreadable: the reader the caller picks names the path and the cause
         return False
-    lines, _, _ = _ply_header(head)  # a broken header too: read_surfels then names the fault
+    header = _ply_header(head)  # a broken header too: read_surfels then names the fault
     properties = {
         words[-1]  # "property float radius", "property list uchar int vertex_indices"
-        for words in map(str.split, lines)
+        for _, words in header.lines
         if len(words) > 1 and words[0] == "property"
     }
     return {"radius", "valid"} <= properties
@@ -320,31 +319,161 @@ def _npz_member(
     return np.frombuffer(data, dtype=dtype).reshape(shape, order="F" if fortran else "C")
 
 
-def _ply_header(head: bytes) -> tuple[list[str], int, str | None]:
-    """The header of a ``.ply`` from its first bytes, for both :func:`is_surfel_file` and
-    :func:`_read_ply`: its lines after ``ply``, the offset of the body (when the header is
-    not refused), and why _read_ply refuses the header as a whole (None: it does not; its lines
-    are checked one by one there).
+# PLY's scalar types (both spellings) as NumPy type codes; the byte order is the format's.
+# read_points takes them all, a surfel file float (f4) and uchar (u1).
+_PLY_TYPES = {
+    "char": "i1",
+    "int8": "i1",
+    "uchar": "u1",
+    "uint8": "u1",
+    "short": "i2",
+    "int16": "i2",
+    "ushort": "u2",
+    "uint16": "u2",
+    "int": "i4",
+    "int32": "i4",
+    "uint": "u4",
+    "uint32": "u4",
+    "float": "f4",
+    "float32": "f4",
+    "double": "f8",
+    "float64": "f8",
+}
+_PLY_FORMATS = ("ascii", "binary_little_endian", "binary_big_endian")
 
-    A broken header still gives its lines, ending at the ``end_header`` line (of either line
-    ending) or, with none, at the end of ``head`` (a truncated file), so that a surfel file
-    with CRLF line ends or a cut header is known as one and refused by read_surfels, naming
-    the fault, rather than read as a scan.
+
+@dataclasses.dataclass(frozen=True)
+class _PlyProperty:
+    """One ``property`` line: ``type`` is the value's type word (a list's entries'),
+    ``count_type`` a list's count type word (None: a scalar)."""
+
+    name: str
+    type: str
+    count_type: str | None = None
+
+    @property
+    def dtype(self) -> np.dtype:
+        return np.dtype(_PLY_TYPES[self.type])
+
+    @property
+    def count_dtype(self) -> np.dtype | None:
+        return None if self.count_type is None else np.dtype(_PLY_TYPES[self.count_type])
+
+    def __str__(self) -> str:  # as in the header: "float x", "list uchar int vertex_indices"
+        kind = self.type if self.count_type is None else f"list {self.count_type} {self.type}"
+        return f"{kind} {self.name}"
+
+
+@dataclasses.dataclass(frozen=True)
+class _PlyElement:
+    """One ``element`` line and the ``property`` lines that follow it."""
+
+    name: str
+    count: int
+    properties: list[_PlyProperty]
+
+
+@dataclasses.dataclass(frozen=True)
+class _PlyHeader:
+    """A ``.ply`` header as :func:`_ply_header` reads it from a file's first bytes."""
+
+    lines: list[tuple[int, list[str]]]
+    """(line number, words) of each non-blank line, from the first (``ply`` in a PLY file) to
+    the ``end_header`` line, or to the end of the bytes read when they hold none."""
+    offset: int | None
+    """Where the body starts, just past the ``end_header`` line (None: no such line)."""
+
+
+def _ply_header(head: bytes) -> _PlyHeader:
+    """The header of a ``.ply`` from its first bytes: the one PLY header parser, of
+    :func:`is_surfel_file`, :func:`read_surfels` and ``read_points`` (with
+    :func:`_ply_layout`, which reads its format, elements and properties).
+
+    The header ends at the first line whose first word is ``end_header`` (PCL's rule; a comment
+    ending in it, "comment xend_header", is a comment), on either line ending, and that line
+    must end: cut inside it or before, the header has no end (``offset`` None) and gives the
+    lines it has, so that a cut surfel file is still known as one and refused naming the cut,
+    rather than read as a scan.
     """
-    crlf = head.startswith(b"ply\r\n")
-    # The line itself, not a comment ending in it ("comment xend_header").
-    at = head.find(b"\r\nend_header\r\n" if crlf else b"\nend_header\n")
-    text = head[: at + 1] if at >= 0 else head
-    if crlf:
-        problem: str | None = "CRLF line endings (write_surfels writes LF)"
-    elif not head.startswith(b"ply\n") or at < 0:
-        problem = f"no 'ply' ... 'end_header' header in its first {_MAX_PLY_HEADER} bytes"
-    elif not text.isascii():
-        problem = "the header is not ASCII"
-    else:
-        problem = None
-    lines = text.decode("ascii", errors="replace").splitlines()[1:]
-    return lines, at + len(b"\nend_header\n"), problem
+    pieces = head.split(b"\n")
+    lines: list[tuple[int, list[str]]] = []
+    offset = 0
+    for number, raw in enumerate(pieces, 1):
+        offset += len(raw) + 1
+        words = raw.decode("ascii", errors="replace").split()
+        if not words:
+            continue
+        lines.append((number, words))
+        # The line's own first word, and a whole line: the last piece has no line end.
+        if words[0] == "end_header" and number < len(pieces):
+            return _PlyHeader(lines, offset)
+    return _PlyHeader(lines, None)
+
+
+def _shown(word: str) -> str:
+    """``word`` for a message: quoted, and cut when long (a header word can be megabytes)."""
+    return repr(word) if len(word) <= 40 else f"{word[:20]!r}... ({len(word)} characters)"
+
+
+def _ply_layout(
+    header: _PlyHeader, fail: Callable[[str], ValueError]
+) -> tuple[list[str] | None, list[_PlyElement], list[list[str]]]:
+    """What the lines between a header's first (``ply``, the caller's to check) and its
+    ``end_header`` line declare: the format line's words after ``format`` (None: no format
+    line), the elements in order with their properties, and the words of each ``comment`` line.
+
+    A header without an end, or a line the PLY grammar does not have, is refused with ``fail``
+    naming the line; what a reader takes of the rest (formats, elements, property types) is the
+    reader's to check.
+    """
+    if header.offset is None:
+        raise fail("no end_header line")
+    fmt: list[str] | None = None
+    elements: list[_PlyElement] = []
+    comments: list[list[str]] = []
+    for lineno, words in header.lines[1:-1]:
+        key = words[0]
+        if key == "comment":
+            comments.append(words)
+        elif key == "obj_info":
+            continue
+        elif key == "format":
+            if fmt is not None:
+                raise fail(f"format appears twice (line {lineno})")
+            if len(words) != 3 or words[1] not in _PLY_FORMATS or words[2] != "1.0":
+                raise fail(f"unknown format line {' '.join(words)!r}")
+            fmt = words[1:]
+        elif key == "element":
+            if len(words) != 3:
+                raise fail(f"line {lineno}: element needs a name and a count")
+            name, count = words[1], words[2]
+            if any(e.name == name for e in elements):
+                raise fail(f"element {name} appears twice")
+            # ASCII digits, at most 20 (every count a file can hold): int() refuses more than
+            # 4,300 digits with a message naming neither the file nor the element.
+            if not (count.isascii() and count.isdigit()):
+                raise fail(f"element {name} must be one non-negative integer, got {_shown(count)}")
+            if len(count) > 20:
+                raise fail(f"element {name} count {_shown(count)} has more than 20 digits")
+            elements.append(_PlyElement(name, int(count), []))
+        elif key == "property":
+            if not elements:
+                raise fail(f"line {lineno}: property before any element")
+            if len(words) == 3 and words[1] in _PLY_TYPES:
+                elements[-1].properties.append(_PlyProperty(words[2], words[1]))
+            elif (
+                len(words) == 5
+                and words[1] == "list"
+                and words[2] in _PLY_TYPES
+                and words[3] in _PLY_TYPES
+                and np.dtype(_PLY_TYPES[words[2]]).kind in "iu"
+            ):
+                elements[-1].properties.append(_PlyProperty(words[4], words[3], words[2]))
+            else:
+                raise fail(f"line {lineno}: malformed property {' '.join(words[1:])!r}")
+        else:
+            raise fail(f"unknown header keyword {key!r} on line {lineno}")
+    return fmt, elements, comments
 
 
 def _read_ply(path: Path) -> Surfels:
@@ -353,49 +482,47 @@ def _read_ply(path: Path) -> Surfels:
 
     with path.open("rb") as f:
         head = f.read(_MAX_PLY_HEADER)
-    lines, offset, problem = _ply_header(head)
-    if problem is not None:
-        raise fail(problem)
-    names: list[str] = []
-    count = None
-    binary = False
+    header = _ply_header(head)
+    # The header as a whole: what write_surfels writes ("ply", LF line ends, ASCII).
+    if head.startswith(b"ply\r\n"):
+        raise fail("CRLF line endings (write_surfels writes LF)")
+    if not head.startswith(b"ply\n") or header.offset is None:
+        raise fail(f"no 'ply' ... 'end_header' header in its first {_MAX_PLY_HEADER} bytes")
+    if not head[: header.offset].isascii():
+        raise fail("the header is not ASCII")
+    fmt, elements, comments = _ply_layout(header, fail)
     counts = {"num_input": 0, "num_skipped": 0}
-    for line in lines:
-        words = line.split()
-        if not words:
-            continue
-        if words[0] == "comment":
-            if len(words) == 5 and words[1] == "num_input" and words[3] == "num_skipped":
-                if not (words[2].isdigit() and words[4].isdigit()):
-                    raise fail(f"bad counts in {line!r}")
-                counts = {"num_input": int(words[2]), "num_skipped": int(words[4])}
-        elif words[0] == "format":
-            if words[1:] != ["binary_little_endian", "1.0"]:
-                raise fail(f"format {' '.join(words[1:])!r} (binary_little_endian 1.0 only)")
-            binary = True
-        elif words[0] == "element":
-            if count is not None or len(words) != 3 or words[1] != "vertex":
-                raise fail(f"{line!r} (one vertex element only)")
-            if not words[2].isdigit():
-                raise fail(f"vertex count {words[2]!r}")
-            count = int(words[2])
-        elif words[0] == "property":
-            if count is None or len(words) != 3:
-                raise fail(f"{line!r}")
-            kind, name = words[1], words[2]
-            want = "u1" if name == "valid" else "<f4"
-            if name not in (*_PLY_FLOATS, "valid") or _PLY_TYPES.get(kind) != want:
-                raise fail(f"property {kind} {name}")
-            if name in names:
-                raise fail(f"property {name} twice")
-            names.append(name)
-        elif words[0] != "obj_info":
-            raise fail(f"header line {line!r}")
-    if not binary:
+    for words in comments:
+        if len(words) == 5 and words[1] == "num_input" and words[3] == "num_skipped":
+            if not (words[2].isdigit() and words[4].isdigit()):
+                raise fail(f"bad counts in {' '.join(words)!r}")
+            counts = {"num_input": int(words[2]), "num_skipped": int(words[4])}
+    if fmt is None:
         raise fail("no 'format binary_little_endian 1.0' line")
+    if fmt != ["binary_little_endian", "1.0"]:
+        raise fail(f"format {' '.join(fmt)!r} (binary_little_endian 1.0 only)")
+    if not elements:
+        raise fail("no vertex element")
+    if len(elements) > 1 or elements[0].name != "vertex":
+        other = elements[0] if elements[0].name != "vertex" else elements[1]
+        raise fail(f"'element {other.name} {other.count}' (one vertex element only)")
+    count = elements[0].count
+    names: list[str] = []
+    for prop in elements[0].properties:
+        want = "u1" if prop.name == "valid" else "f4"
+        if (
+            prop.count_type is not None
+            or prop.name not in (*_PLY_FLOATS, "valid")
+            or _PLY_TYPES[prop.type] != want
+        ):
+            raise fail(f"property {prop}")
+        if prop.name in names:
+            raise fail(f"property {prop.name} twice")
+        names.append(prop.name)
     missing = [n for n in _PLY_REQUIRED if n not in names]
-    if count is None or missing:
-        raise fail("no vertex element" if count is None else f"no {', '.join(missing)} property")
+    if missing:
+        raise fail(f"no {', '.join(missing)} property")
+    offset = header.offset
     dtype = _ply_dtype(names)
     size = path.stat().st_size
     if size != offset + count * dtype.itemsize:

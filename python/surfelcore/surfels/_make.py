@@ -364,19 +364,28 @@ def make_surfels_from_depth(
     if cams is None:
         cams = pinhole_camera(Kf, w, h)
     scale = positive_float(depth_scale, "depth_scale")
+    # Depths in metres and the back-projection stay float64: in float32 (no copy of a float32
+    # image) depth * depth_scale and (u - cx) * z / fx round differently, so the points and
+    # then the surfels change. Only the given (finite, positive) pixels are converted, not the
+    # whole image, whose float64 copy stayed alive through make_surfels (8 bytes a pixel). The
+    # product (depth_scale is positive and finite) can still overflow to Inf or underflow to
+    # 0: those pixels are dropped too, as they were.
+    keep = np.isfinite(d) & (d > 0)
+    zk = d[keep].astype(np.float64, copy=False)  # d[keep] is a copy already
     with np.errstate(over="ignore", under="ignore"):
-        z = d.astype(np.float64) * scale
-    keep = np.isfinite(z) & (z > 0)
-    if not keep.any():
-        given = np.isfinite(d) & (d > 0)
-        if given.any():  # finite, positive depths whose product with depth_scale is not
+        zk *= scale
+    in_range = np.isfinite(zk) & (zk > 0)
+    if not in_range.any():
+        if zk.size:  # finite, positive depths whose product with depth_scale is not
             raise ValueError(
                 f"depth * depth_scale has no finite, positive pixel (depth_scale {scale:g} "
-                f"takes the largest depth, {float(d[given].max()):g}, to {float(z[given].max()):g})"
+                f"takes the largest depth, {float(d[keep].max()):g}, to {float(zk.max()):g})"
             )
         raise ValueError("depth has no valid (finite, positive) pixel")
-    zk = z[keep]
-    # The kept pixels' rows and columns, in the order z[keep] has them (a full np.mgrid took
+    if not in_range.all():
+        keep[keep] = in_range
+        zk = zk[in_range]
+    # The kept pixels' rows and columns, in the order zk has them (a full np.mgrid took
     # two int64 images: 6 GB for a 20000 x 20000 depth image).
     v, u = np.nonzero(keep)
     pts = np.column_stack([(u - Kf[0, 2]) * zk / Kf[0, 0], (v - Kf[1, 2]) * zk / Kf[1, 1], zk])
