@@ -463,6 +463,12 @@ def test_symmetric_residual_and_inputs_window_pose_is_equivariant(f64, rotate):
         net.correspond(src, tgt, residual="plane")
     with pytest.raises(ValueError, match="needs the input surfels"):
         net.correspond(src, tgt, window="inputs")
+    # pool too: an output without upsampled matches has no input surfels' window to take
+    # (it used to take the level's window, a setting nobody asked for, without a word).
+    with pytest.raises(ValueError, match="needs upsampled matches in every output"):
+        net.head.pool([out, plane._replace(upsampled_matches=None)], window="inputs")
+    pooled, _ = net.head.pool([out], "symmetric", "inputs")
+    assert torch.isfinite(pooled).all()
 
 
 def test_symmetric_normals_bisect_the_moved_source_normal_and_the_target_normal(f64):

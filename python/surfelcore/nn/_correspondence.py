@@ -1054,16 +1054,22 @@ class CorrespondenceHead(nn.Module):
         correspondences of every output: other farthest-point samples of the same two clouds,
         whose matches are other surfels of the same surfaces (twice the matches at the trained
         density), and their upsampled matches where they have them. The window is the widest
-        of their ``tau``, or with ``window="inputs"`` and upsampled matches in every output the
-        widest of their input surfels' windows (:meth:`window`). Returns rotation (B, 3, 3),
-        translation (B, 3)."""
+        of their ``tau``, or with ``window="inputs"`` (which needs upsampled matches in every
+        output, as :meth:`forward` does) the widest of their input surfels' windows
+        (:meth:`window`). Returns rotation (B, 3, 3), translation (B, 3)."""
         if not outputs:
             raise ValueError("outputs must hold at least one CorrespondenceOutput")
         window = head_window(window)
+        if window == "inputs" and any(o.upsampled_matches is None for o in outputs):
+            # The level's window instead would be a setting the caller did not ask for.
+            raise ValueError(
+                'window="inputs" needs upsampled matches in every output '
+                "(correspond(..., upsample=True))"
+            )
         each = [correspondences(o) for o in outputs]
         each += [o.upsampled_matches for o in outputs if o.upsampled_matches is not None]
         p, q, n_p, n_q, weight = joined_matches(each)
-        if window == "inputs" and all(o.upsampled_matches is not None for o in outputs):
+        if window == "inputs":
             tau = torch.stack([self.window(o.source, window) for o in outputs]).amax(dim=0)
         else:
             tau = torch.stack([o.inlier_threshold for o in outputs]).amax(dim=0)
