@@ -459,10 +459,10 @@ class RegisterConfig:
                 f"RegisterConfig.visibility_margin_ratio must be below 1, got "
                 f"{self.visibility_margin_ratio}"
             )
-        if self.visibility_bin_deg < 0.25:
+        if self.visibility_bin_deg < MIN_VISIBILITY_BIN_DEG:
             raise ValueError(
-                f"RegisterConfig.visibility_bin_deg must be at least 0.25, got "
-                f"{self.visibility_bin_deg}"
+                f"RegisterConfig.visibility_bin_deg must be at least {MIN_VISIBILITY_BIN_DEG:g}, "
+                f"got {self.visibility_bin_deg}"
             )
         # The last refinement runs with refine_pose's defaults, whose kernel range this is; the
         # first pass anneals from its own gate down to the same final kernel scale.
@@ -574,6 +574,10 @@ _POSITIVE_INTS = {
     "agreement_azimuth_bins",
 }
 _NON_NEGATIVE_FLOATS = {"visibility_weight", "visibility_margin_ratio"}
+MIN_VISIBILITY_BIN_DEG = 0.25
+"""Finest direction bin (degrees) of the free-space check (``RegisterConfig.visibility_bin_deg``,
+``registration.FreeSpace``'s ``bin_deg``): 1440 x 721 bins, 8 MB of float64; 0.01 degrees would
+ask for 5 GB."""
 _MAX_CORRELATION_CELLS = 1 << 22  # 4 M cells: 16 MB per float32 grid (x chunk of them)
 # Grids in one FFT batch: the largest grid at the default chunk of 16 (256 MB of float32 before
 # padding and the complex spectra).

@@ -122,3 +122,62 @@ def test_free_space_keeps_the_true_pose_of_a_corridor_loop_closure():
     assert registration_errors(old.transformation, pair.T)[0] > 150.0
     re, te = registration_errors(new.transformation, pair.T)
     assert re < 5.0 and te < 0.6
+
+
+@pytest.mark.parametrize(
+    ("bin_deg", "error", "words"),
+    [
+        (0, ValueError, "bin_deg must be a finite number >= 0.25"),  # was ZeroDivisionError
+        (0.1, ValueError, "bin_deg"),  # below 0.25 (0.01 asked for 5 GB of bins)
+        (1e-7, ValueError, "bin_deg"),  # NumPy's "array is too big"
+        (-1.0, ValueError, "bin_deg"),  # a negative step: accepted, bins of nothing
+        (float("nan"), ValueError, "bin_deg"),  # "cannot convert float NaN to integer"
+        (True, TypeError, "bin_deg must be a number"),  # taken as 1 degree
+        ("1", TypeError, "bin_deg must be a number"),  # math.radians' "must be real number"
+    ],
+)
+def test_free_space_names_a_bin_it_cannot_build(bin_deg, error, words):
+    with pytest.raises(error, match=words):
+        FreeSpace(wall(), bin_deg=bin_deg)
+
+
+def test_free_space_checks_its_positions_and_points():
+    with pytest.raises(ValueError, match=r"positions must be \(N, 3\+\) points"):
+        FreeSpace(wall()[:, :2], bin_deg=1.0)  # was IndexError
+    with pytest.raises(ValueError, match=r"positions must be \(N, 3\+\) points"):
+        FreeSpace(np.zeros(3), bin_deg=1.0)
+    with pytest.raises(TypeError, match="positions must be a float32 or float64 array"):
+        FreeSpace(wall().astype(complex), bin_deg=1.0)  # the imaginary part was dropped
+    with pytest.raises(TypeError, match="positions must be a float32 or float64 array"):
+        FreeSpace("abc", bin_deg=1.0)  # NumPy's "could not convert string to float"
+    # A NaN row is no surfel: left out, not wrapped into some bin as a NaN range.
+    holed = np.vstack([wall(), [[np.nan, 0.0, 0.0]]])
+    space, plain = FreeSpace(holed, bin_deg=1.0), FreeSpace(wall(), bin_deg=1.0)
+    np.testing.assert_array_equal(space._nearest, plain._nearest)
+    assert not np.isnan(space._nearest).any()
+
+    points = np.array([[5.0, 0.0, 0.0], [np.nan, 0.0, 0.0]])
+    with pytest.raises(ValueError, match="points must be finite: 1 of 2 rows"):
+        plain.seen_through(points, margin=0.5, margin_ratio=0.02)
+    with pytest.raises(ValueError, match=r"points must be \(N, 3\+\) points"):
+        plain.seen_through(np.zeros((4, 2)), margin=0.5, margin_ratio=0.02)
+    for margin, ratio, words in [
+        (float("nan"), 0.02, "margin"),  # every point was silently "not seen through"
+        (-1.0, 0.02, "margin"),
+        ("a", 0.02, "margin must be a number"),  # NumPy's UFuncTypeError
+        (0.5, 1.0, "margin_ratio"),
+        (0.5, float("nan"), "margin_ratio"),
+    ]:
+        with pytest.raises((TypeError, ValueError), match=words):
+            plain.seen_through(points[:1], margin=margin, margin_ratio=ratio)
+    # The checked call is the one it was.
+    np.testing.assert_array_equal(plain.seen_through(points[:1], 0.5, 0.02), [True])
+
+
+def test_pose_verifier_refuses_an_empty_cloud():
+    """Its share of contradicting surfels was 0 / 0: score() returned NaN."""
+    s = surfelcore.make_surfels(np.random.default_rng(0).uniform(-5, 5, (500, 3)))
+    empty = s.select(np.array([], dtype=np.intp))
+    for source, target, name in ((empty, s, "source"), (s, empty, "target")):
+        with pytest.raises(ValueError, match=f"{name} must contain at least one surfel"):
+            PoseVerifier(source, target, REGISTER_DEFAULTS)

@@ -192,3 +192,41 @@ def test_masked_entries_are_missing_not_data(dtype):
     assert (got.num_input, got.num_skipped) == (500, 100)
     want = surfelcore.make_surfels(pts[100:], voxel_size=voxel)
     assert np.array_equal(np.sort(got.positions, axis=0), np.sort(want.positions, axis=0))
+
+
+def test_masked_entries_of_a_pose_or_rotation_are_refused_not_used():
+    """np.asarray dropped the mask: a pose whose diagonal was masked out was applied, graded
+    and refined from as the identity hidden under the mask."""
+    from surfelcore.eval import registration_errors, rotation_error_deg
+    from surfelcore.geometry import check_pose
+
+    s = surfelcore.make_surfels(GOOD)
+    T = np.ma.masked_array(np.eye(4), mask=np.eye(4, dtype=bool))
+    R = np.ma.masked_array(np.eye(3), mask=np.eye(3, dtype=bool))
+    with pytest.raises(ValueError, match="T has masked entries"):
+        s.transform(T)
+    with pytest.raises(ValueError, match="T_est has masked entries"):
+        registration_errors(T, np.eye(4))
+    with pytest.raises(ValueError, match="R_gt has masked entries"):
+        rotation_error_deg(np.eye(3), R)
+    with pytest.raises(ValueError, match="initial has masked entries"):
+        surfelcore.refine_pose(s, s, T)
+    with pytest.raises(ValueError, match="pose has masked entries"):
+        check_pose(T, "pose")
+    # Nothing masked: the array as it is.
+    unmasked = np.ma.masked_array(np.eye(4))
+    assert registration_errors(unmasked, np.eye(4)) == (0.0, 0.0)
+    assert np.array_equal(s.transform(unmasked).positions, s.positions)
+
+
+def test_a_ragged_or_masked_valid_mask_is_named():
+    """A ragged ``valid`` raised NumPy's "inhomogeneous shape" naming nothing; a masked one
+    kept the flags hidden under its mask."""
+    args = (np.ones((3, 3)), np.tile([0.0, 0.0, 1.0], (3, 1)), np.zeros(3))
+    with pytest.raises(TypeError, match="valid must be a boolean"):
+        surfelcore.Surfels(*args, valid=[True, False, [1]])
+    masked = np.ma.masked_array([True, True, True], mask=[True, False, False])
+    with pytest.raises(ValueError, match="valid has masked entries"):
+        surfelcore.Surfels(*args, valid=masked)
+    kept = surfelcore.Surfels(*args, valid=np.ma.masked_array([True, False, True]))
+    assert kept.valid.tolist() == [True, False, True]

@@ -16,7 +16,7 @@ from typing import Any, Protocol
 import numpy as np
 
 from ..config import SURFEL_DEFAULTS
-from ..surfels._validation import boolean, finite_xyz
+from ..surfels._validation import boolean, finite_xyz, narrowed
 from ..surfels._validation import num_threads as _validated_threads
 
 
@@ -55,8 +55,11 @@ def _threads(num_threads: int | None) -> int:
     return _validated_threads(num_threads)
 
 
-def _o3d_cloud(points: np.ndarray, voxel: float, normal_radius: float, max_nn: int = 30) -> Any:
-    """Voxel-downsampled Open3D cloud with normals oriented towards the sensor at the origin.
+def _o3d_cloud(
+    points: np.ndarray, voxel: float, normal_radius: float, name: str, max_nn: int = 30
+) -> Any:
+    """Voxel-downsampled Open3D cloud with normals oriented towards the sensor at the origin;
+    ``ValueError`` naming ``name`` for a cloud too wide for Open3D's voxel grid.
 
     Open3D leaves the normal sign to its eigen solver, which depends on the frame: FPFH (signed
     angles) then stops matching across large rotations. We measured it on the shared KITTI
@@ -66,6 +69,11 @@ def _o3d_cloud(points: np.ndarray, voxel: float, normal_radius: float, max_nn: i
     """
     import open3d as o3d
 
+    from ._metrics import check_open3d_voxel
+
+    # One far point (1e300 m, a unit slip) made Open3D raise its RuntimeError "voxel_size is
+    # too small." in colour codes, naming neither the cloud nor its extent.
+    check_open3d_voxel(points, voxel, name)
     pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points))
     pc = pc.voxel_down_sample(voxel)
     pc.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=normal_radius, max_nn=max_nn))
@@ -114,8 +122,12 @@ class Open3DIcp:
         import open3d as o3d
 
         p = self.params
-        src = _o3d_cloud(_xyz(source_points, "source_points"), p.voxel_size, p.normal_radius)
-        tgt = _o3d_cloud(_xyz(target_points, "target_points"), p.voxel_size, p.normal_radius)
+        src = _o3d_cloud(
+            _xyz(source_points, "source_points"), p.voxel_size, p.normal_radius, "source_points"
+        )
+        tgt = _o3d_cloud(
+            _xyz(target_points, "target_points"), p.voxel_size, p.normal_radius, "target_points"
+        )
         reg = o3d.pipelines.registration.registration_icp(
             src,
             tgt,
@@ -179,8 +191,12 @@ class Open3DFpfhRansac:
         reg = o3d.pipelines.registration
         p = self.params
         o3d.utility.random.seed(p.seed)
-        src = _o3d_cloud(_xyz(source_points, "source_points"), p.voxel_size, p.normal_radius)
-        tgt = _o3d_cloud(_xyz(target_points, "target_points"), p.voxel_size, p.normal_radius)
+        src = _o3d_cloud(
+            _xyz(source_points, "source_points"), p.voxel_size, p.normal_radius, "source_points"
+        )
+        tgt = _o3d_cloud(
+            _xyz(target_points, "target_points"), p.voxel_size, p.normal_radius, "target_points"
+        )
         search = o3d.geometry.KDTreeSearchParamHybrid(radius=p.feature_radius, max_nn=100)
         fs = reg.compute_fpfh_feature(src, search)
         ft = reg.compute_fpfh_feature(tgt, search)
@@ -372,8 +388,11 @@ _KISS_PROBE = 2048
 
 
 def _finite_f32(points: np.ndarray, name: str) -> np.ndarray:
-    """(N, 3) contiguous float32 of the finite rows of ``points``."""
-    return np.ascontiguousarray(_xyz(points, name), dtype=np.float32)
+    """(N, 3) contiguous float32 of the finite rows of ``points``; ``ValueError`` naming ``name``
+    for a coordinate beyond float32 (1e300 m came out as Inf, which SciPy's kd-tree then refused
+    as "data must be finite", naming nothing)."""
+    xyz = narrowed(_xyz(points, name), np.float32, name, " (KISS-Matcher takes float32 points)")
+    return np.ascontiguousarray(xyz)
 
 
 def _check_describable(xyz: np.ndarray, voxel: float, name: str) -> None:

@@ -19,10 +19,10 @@ import math
 
 import numpy as np
 
-from ..config import RegisterConfig
+from ..config import MIN_VISIBILITY_BIN_DEG, RegisterConfig
 from ..geometry import ROTATION_ATOL
 from ..surfels._surfels import Surfels
-from ..surfels._validation import number_in, rigid_pose
+from ..surfels._validation import _as_numeric_array, finite_xyz, number_in, rigid_pose
 from ._register import _coarse_subset
 from ._search import checked_config, checked_surfels
 
@@ -36,16 +36,23 @@ class FreeSpace:
     Parameters
     ----------
     positions : (N, 3) array_like
-        The scan's surfel positions in its sensor frame (metres).
+        The scan's surfel positions in its sensor frame (metres); rows holding NaN or Inf are
+        no surfel and are left out.
     bin_deg : float
-        Azimuth and elevation step of the bins (degrees).
+        Azimuth and elevation step of the bins (degrees), finite and at least
+        :data:`surfelcore.config.MIN_VISIBILITY_BIN_DEG` (0.25).
     """
 
     def __init__(self, positions: np.ndarray, bin_deg: float) -> None:
+        # Checked here, as RegisterConfig checks visibility_bin_deg: 0 was a ZeroDivisionError,
+        # 0.01 asked for 5 GB of bins, a negative step gave bins of nothing; a transposed (3, N)
+        # array passed as three points and a NaN row spoilt the bin it wrapped into.
+        bin_deg = number_in(bin_deg, "bin_deg", MIN_VISIBILITY_BIN_DEG)
+        xyz = finite_xyz(positions, "positions").astype(np.float64)
         self._step = math.radians(bin_deg)
         self._azimuths = math.ceil(2 * math.pi / self._step)
         self._elevations = math.ceil(math.pi / self._step) + 1
-        ranges, bins = self._locate(np.asarray(positions, dtype=np.float64))
+        ranges, bins = self._locate(xyz)
         self._nearest = np.full(self._azimuths * self._elevations, np.inf)
         np.minimum.at(self._nearest, bins, ranges)
 
@@ -59,9 +66,23 @@ class FreeSpace:
         return r, ia * self._elevations + ie
 
     def seen_through(self, points: np.ndarray, margin: float, margin_ratio: float) -> np.ndarray:
-        """Which ``points`` (this scan's frame) lie nearer than the nearest surfel in their bin
-        by more than ``margin + margin_ratio * that range`` (a bool mask)."""
-        ranges, bins = self._locate(np.asarray(points, dtype=np.float64))
+        """Which ``points`` (this scan's frame, (N, 3), finite) lie nearer than the nearest
+        surfel in their bin by more than ``margin + margin_ratio * that range`` (a bool mask);
+        ``margin >= 0`` metres, ``margin_ratio`` in [0, 1)."""
+        # One answer per point: a NaN row cannot be left out (it was put in some wrapped bin).
+        given = _as_numeric_array(points, "points")  # an Open3D cloud or a masked array too
+        xyz, rows = finite_xyz(given, "points"), len(given)
+        if len(xyz) != rows:
+            raise ValueError(
+                f"points must be finite: {rows - len(xyz)} of {rows} rows hold NaN or Inf"
+            )
+        margin = number_in(margin, "margin", 0.0)
+        margin_ratio = number_in(margin_ratio, "margin_ratio", 0.0, 1.0, high_included=False)
+        return self._seen_through(xyz.astype(np.float64), margin, margin_ratio)
+
+    def _seen_through(self, xyz: np.ndarray, margin: float, margin_ratio: float) -> np.ndarray:
+        """:meth:`seen_through` of checked float64 points and margins."""
+        ranges, bins = self._locate(xyz)
         nearest = self._nearest[bins]
         seen = np.isfinite(nearest)  # an empty bin (sky, out of range) contradicts nothing
         bound = np.where(seen, nearest, 0.0) * (1.0 - margin_ratio) - margin
@@ -88,6 +109,9 @@ class PoseVerifier:
         config = checked_config(config, default=None)  # required here
         self.weight = float(config.visibility_weight)
         self._clouds = (checked_surfels(source, "source"), checked_surfels(target, "target"))
+        for name, cloud in zip(("source", "target"), self._clouds, strict=True):
+            if len(cloud) == 0:  # its share of contradicting surfels was 0 / 0: a NaN score
+                raise ValueError(f"{name} must contain at least one surfel")
         self._config = config
         self._built: tuple[FreeSpace, FreeSpace, np.ndarray, np.ndarray] | None = None
 
@@ -112,8 +136,8 @@ class PoseVerifier:
         into_target = source @ R.T + t
         into_source = (target - t) @ R  # R^T (q - t), row-wise
         return 0.5 * float(
-            target_space.seen_through(into_target, *margin).mean()
-            + source_space.seen_through(into_source, *margin).mean()
+            target_space._seen_through(into_target, *margin).mean()
+            + source_space._seen_through(into_source, *margin).mean()
         )
 
     def score(self, fitness: float, pose: np.ndarray) -> float:

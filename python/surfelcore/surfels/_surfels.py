@@ -105,7 +105,13 @@ class Surfels:
             put("intensity", _float32_rows(self.intensity, "intensity", None))
         if self.valid is None:
             put("valid", np.ones(m, dtype=bool))
-        valid = np.asarray(self.valid)
+        if isinstance(self.valid, np.ma.MaskedArray) and np.ma.getmaskarray(self.valid).any():
+            # np.asarray dropped the mask: the hidden flags under it were used
+            raise ValueError("valid has masked entries: every surfel needs its flag")
+        try:
+            valid = np.asarray(self.valid)
+        except ValueError:  # ragged: NumPy's "inhomogeneous shape", no name
+            raise TypeError("valid must be a boolean (or 0/1) array") from None
         if valid.dtype.kind in "iu" and np.all((valid == 0) | (valid == 1)):
             valid = valid.astype(bool)  # a 0/1 mask
         if valid.dtype != bool:  # strings, NaN and 0.5 were all cast to True

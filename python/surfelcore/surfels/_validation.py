@@ -350,6 +350,10 @@ def rigid_pose(
 def _float64_matrix(value: object, name: str, n: int, stack: bool = False) -> np.ndarray:
     """``value`` as a finite float64 ``(n, n)`` matrix (``stack``: a ``(..., n, n)`` stack)."""
     what = f"a (..., {n}, {n}) array" if stack else f"a {n}x{n} matrix"
+    if isinstance(value, np.ma.MaskedArray) and np.ma.getmaskarray(value).any():
+        # np.asarray drops the mask: the masked entries' hidden values were used as the pose
+        # (as _as_numeric_array says, a masked entry is missing, and a pose missing one is none).
+        raise ValueError(f"{name} has masked entries: {what} needs every value")
     try:
         arr = np.asarray(value)
     except Exception as exc:  # ragged lists and the like

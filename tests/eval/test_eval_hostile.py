@@ -1,0 +1,47 @@
+"""Baselines given a cloud their library cannot take: a ValueError naming the cloud, not the
+library's own error (Open3D's colour-coded RuntimeError, SciPy's unnamed ValueError)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from surfelcore.eval import make_method
+
+
+def _method(name: str):  # noqa: ANN202
+    try:
+        return make_method(name)
+    except ImportError as exc:
+        pytest.skip(f"{name} is not installed: {exc}")
+
+
+def _cloud() -> np.ndarray:
+    rng = np.random.default_rng(0)
+    xyz = rng.uniform(-20, 20, (3000, 3))
+    xyz[:, 2] = rng.normal(0.0, 0.02, 3000) - 1.5
+    return xyz
+
+
+@pytest.mark.parametrize("name", ["icp", "fpfh_ransac"])
+def test_open3d_baselines_name_a_cloud_too_wide_for_their_voxel_grid(name):
+    """One point 1e300 m out: Open3D raised "[Open3D Error] ... voxel_size is too small.",
+    in colour codes, naming neither cloud."""
+    method = _method(name)
+    far = np.vstack([_cloud(), [[1e300, 0.0, 0.0]]])
+    with pytest.raises(ValueError, match="too small for source_points's extent"):
+        method(far, _cloud())
+    with pytest.raises(ValueError, match="too small for target_points's extent"):
+        method(_cloud(), far)
+
+
+@pytest.mark.parametrize("name", ["kiss_matcher", "kiss_matcher_gicp"])
+def test_kiss_matcher_names_a_coordinate_beyond_float32(name):
+    """It takes float32: 1e300 m became Inf, and SciPy's kd-tree of the feature check said
+    "data must be finite, check for nan or inf values", naming no argument."""
+    method = _method(name)
+    far = np.vstack([_cloud(), [[1e300, 0.0, 0.0]]])
+    with pytest.raises(ValueError, match="source_points: values beyond the float32 range"):
+        method(far, _cloud())
+    with pytest.raises(ValueError, match="target_points: values beyond the float32 range"):
+        method(_cloud(), far)
