@@ -181,9 +181,9 @@ def test_local_frame_round_trip_and_threshold():
     assert _local_origin(_valid_xyz(near), _valid_xyz(near), REGISTER_DEFAULTS) is None
     far = near.copy()
     far[:, :3] += [3e5, 5e6, 40.0]
-    far[:10, :3] = 0.0  # no-return placeholders: not part of the centroid, still skipped
+    far[:10, :3] = 0.0  # no-return placeholders: not part of the centre, still skipped
     origin = _local_origin(_valid_xyz(near), _valid_xyz(far), REGISTER_DEFAULTS)
-    np.testing.assert_allclose(origin, far[10:, :3].mean(0))
+    np.testing.assert_allclose(origin, np.median(far[10:, :3], axis=0))
     local = _to_local(far, origin)
     assert np.all(local[:10, :3] == 0.0) and np.abs(local[10:, :3]).max() < 100
     np.testing.assert_array_equal(local[:, 3], far[:, 3])

@@ -422,11 +422,12 @@ class RegisterConfig:
     """Concentration of the von Mises-Fisher smoothing of the target's normal histogram
     (20: ~13 degrees; at most 1e6)."""
     local_frame_distance: float = 1000.0
-    """When either scan's centroid lies farther than this (m) from the origin of the caller's
-    frame (georeferenced clouds, UTM), the origin cannot be the sensor, and float32 surfels
-    there lose centimetres: register then works in a local frame centred on the target's
-    centroid (both scans shifted by it, in float64, before surfel extraction) and returns the
-    pose in the caller's frame. Nearer, the frame is used as given (the sensor at its origin)."""
+    """When either scan's centre (the coordinate-wise median of its points, which one stray
+    return does not move) lies farther than this (m) from the origin of the caller's frame
+    (georeferenced clouds, UTM), the origin cannot be the sensor, and float32 surfels there lose
+    centimetres: register then works in a local frame centred on the target's centre (both
+    scans shifted by it, in float64, before surfel extraction) and returns the pose in the
+    caller's frame. Nearer, the frame is used as given (the sensor at its origin)."""
     agreement_power: float = 0.25
     """Cell masses of the normal histograms are raised to this power: the ground holds most of a
     LiDAR scan's normals and pins only two of the three angles; at full weight a degree of tilt

@@ -129,3 +129,26 @@ def test_bad_sensor_origins_are_named(value, error, words):
     cloud = np.random.default_rng(0).uniform(-20, 20, (2000, 3))
     with pytest.raises(error, match=words):
         surfelcore.register(cloud, cloud, sensor_origins=value)
+
+
+def test_stray_returns_do_not_move_the_frame(hdl32):
+    """The local frame follows where a scan is (its points' median), not its mean: 2.5 %
+    of garbage returns 50 km out (a sensor glitch) took the target's mean past 1 km, into
+    a local frame there, far from every real point. Now the scan stays in its sensor frame and
+    registers as without them (they make one invalid surfel of their own, far from
+    everything)."""
+    from surfelcore.registration._register import _local_origin, _valid_xyz
+
+    pair, source, target, expected = hdl32
+    glitch = np.tile([5e4, 0.0, 0.0, 0.0], (len(target) // 40 + 1, 1))
+    stray = np.vstack([target, glitch])
+    assert np.linalg.norm(stray[:, :3].mean(axis=0)) > CONFIG.local_frame_distance
+    assert _local_origin(_valid_xyz(source), _valid_xyz(stray), CONFIG) is None
+    result = surfelcore.register(source, stray, config=CONFIG, num_threads=2)
+    re, te = registration_errors(result.transformation, expected.transformation)
+    assert re < 0.05 and te < 0.02, (re, te)
+    # A georeferenced target's frame stays on the scan too, its glitches or not.
+    o_t = np.array([4e5, 31.0, 2.5])
+    far = np.vstack([in_map(target, o_t), glitch + [4e5, 0.0, 0.0, 0.0]])
+    origin = _local_origin(None, _valid_xyz(far), CONFIG)
+    assert origin is not None and np.linalg.norm(origin - o_t) < 100.0, origin

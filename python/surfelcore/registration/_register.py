@@ -363,7 +363,7 @@ def _valid_xyz(value: object) -> np.ndarray | None:
 
 def _surely_near(value: object, distance: float) -> bool:
     """True when every coordinate of ``value`` (raw points or surfels) is finite and so small
-    that every point, hence any centroid of them, lies within ``distance`` of the origin: then
+    that every point, hence any centre of them, lies within ``distance`` of the origin: then
     :func:`_local_origin` would say None, without the float64 copy and masks of
     :func:`_valid_xyz` (8 ms for a 120k-point KITTI scan; this is two passes, ~1 ms). False
     decides nothing: the exact rule runs."""
@@ -376,8 +376,11 @@ def _surely_near(value: object, distance: float) -> bool:
     return bool(reach * math.sqrt(3.0) * (1.0 + 1e-9) <= distance)
 
 
-def _centroid(xyz: np.ndarray | None) -> np.ndarray | None:
-    return xyz.mean(axis=0) if xyz is not None and len(xyz) else None
+def _centre(xyz: np.ndarray | None) -> np.ndarray | None:
+    """The coordinate-wise median of a scan's valid points: where the scan is. Its mean moved
+    with one stray point (a 1e8 m return put a scan near the origin 1 km away, into a local
+    frame there, where its float32 surfels lose millimetres)."""
+    return np.median(xyz, axis=0) if xyz is not None and len(xyz) else None
 
 
 def surfel_cameras(config: RegisterConfig) -> str | None:
@@ -431,9 +434,9 @@ def _check_enough(name: str, xyz: np.ndarray | None, value: object) -> None:
 def _local_origin(
     source_xyz: np.ndarray | None, target_xyz: np.ndarray | None, config: RegisterConfig
 ) -> np.ndarray | None:
-    """The origin of register's local frame (the target's centroid), or None to work in the
-    caller's frame: see ``RegisterConfig.local_frame_distance``."""
-    centres = [_centroid(source_xyz), _centroid(target_xyz)]
+    """The origin of register's local frame (the target's centre, :func:`_centre`), or None to
+    work in the caller's frame: see ``RegisterConfig.local_frame_distance``."""
+    centres = [_centre(source_xyz), _centre(target_xyz)]
     if centres[1] is None or not any(
         c is not None and np.linalg.norm(c) > config.local_frame_distance for c in centres
     ):
