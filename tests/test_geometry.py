@@ -66,6 +66,26 @@ def test_check_pose_refuses(bad, message):
         g.check_pose(bad, "T")
 
 
+@pytest.mark.parametrize("scale", [1e155, 1e200, 1e300])
+def test_check_pose_refuses_huge_entries_without_a_warning(scale):
+    """Finite entries of 1e200 overflowed R^T R and det R: NumPy's "overflow encountered in
+    matmul" / "in det" RuntimeWarning came before the ValueError. The message is unchanged."""
+    import warnings
+
+    flips = np.array([[1.0, -1.0, 1.0], [-1.0, 1.0, 1.0], [1.0, 1.0, -1.0]])
+    for R in (scale * np.eye(3), scale * flips, np.diag([scale, 1.0, 1.0])):
+        T = np.eye(4)
+        T[:3, :3] = R
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")
+            with pytest.raises(
+                ValueError, match=r"^T must be a rigid pose: .*\|R\^T R - I\| = inf"
+            ):
+                g.check_pose(T, "T")
+            with pytest.raises(ValueError, match=r"^R must be a rotation: "):
+                g.rotation_angle_deg(R)
+
+
 def test_axis_must_be_non_zero():
     with pytest.raises(ValueError, match="axis"):
         g.axis_angle_matrix([0, 0, 0], 10.0)

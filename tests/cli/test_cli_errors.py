@@ -182,6 +182,29 @@ RUNTIME_ERRORS = [
         "register",
         "--set: keys 'top-k' (3) and 'top_k' (3) are the same setting; keep one",
     ),
+    # none is None only for a field that may be None: a bare word was the string "none"
+    (
+        ["register", "{d}/a.bin", "{d}/b.bin", "--set", "top_k=none"],
+        "register",
+        "--set: key 'top_k' cannot be none: RegisterConfig.top_k is int, never None (only "
+        "correlation_plane_angle_deg may be None)",
+    ),
+    (
+        ["register", "{d}/a.bin", "{d}/b.bin", "--set", "search=NONE"],
+        "register",
+        "--set: key 'search' cannot be NONE: RegisterConfig.search is str, never None",
+    ),
+    (
+        ["register", "{d}/a.bin", "{d}/b.bin", "--set", "bogus=none"],
+        "register",
+        "--set: unknown key 'bogus'; known keys: search, ",
+    ),
+    # quoted, it is the string, which the field's own check refuses
+    (
+        ["register", "{d}/a.bin", "{d}/b.bin", "--set", 'correlation_plane_angle_deg="none"'],
+        "register",
+        "--set: RegisterConfig.correlation_plane_angle_deg must be",
+    ),
 ]
 
 
@@ -215,6 +238,25 @@ def test_register_set_overrides_the_config_file_field_by_field(files):
     config, given = _config(build_parser().parse_args([*argv, "--set", "top_k=5"]))
     assert (config.top_k, config.search) == (5, "fallback")
     assert given == ["top_k", "search"]
+
+
+@pytest.mark.parametrize("word", ["none", "None", "NONE"])
+def test_register_set_none_is_none_for_a_field_that_may_be_none(files, capsys, word):
+    """TOML has no null: `--set correlation_plane_angle_deg=none` was the string "none",
+    refused as not a number, so the field's documented None could not be set from the CLI."""
+    from surfelcore.cli import build_parser
+    from surfelcore.cli.register import _config
+
+    (files / "register.toml").write_text("correlation-plane-angle-deg = 45.0\ntop_k = 3\n")
+    argv = ["register", "a.bin", "b.bin", "--config", str(files / "register.toml")]
+    for key in ("correlation_plane_angle_deg", "correlation-plane-angle-deg"):
+        config, given = _config(build_parser().parse_args([*argv, "--set", f"{key}={word}"]))
+        assert config.correlation_plane_angle_deg is None and config.top_k == 3
+        assert given == ["correlation_plane_angle_deg", "top_k"]
+    # through main(): the setting passes, and the command goes on to the (missing) scans
+    argv = ["register", f"{files}/a.bin", f"{files}/b.bin"]
+    assert main([*argv, "--set", f"correlation_plane_angle_deg={word}"]) == 2
+    assert "a.bin: no such file" in _one_error_line(capsys, "register")
 
 
 def test_train_on_a_missing_gpu_is_refused_before_any_work(files, capsys, tmp_path):

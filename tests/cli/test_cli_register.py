@@ -91,6 +91,22 @@ def test_register_takes_surfel_files_settings_and_the_network_alone(tmp_path, ca
     assert np.array_equal(np.loadtxt(capsys.readouterr().out.splitlines()), want.transformation)
 
 
+@needs_hdl32
+def test_register_set_none_reaches_the_library(tmp_path, capsys):
+    """`--set correlation_plane_angle_deg=none`: the correlation keeps the ground surfels, as
+    RegisterConfig(correlation_plane_angle_deg=None) does (TOML has no null; the bare word was
+    the string "none", refused)."""
+    doc = tmp_path / "r.json"
+    args = ["-q", "register", str(SOURCE), str(TARGET), "--json", str(doc)]
+    args += ["--set", "correlation_plane_angle_deg=None", "--set", "search=always"]
+    assert main(args) == 0
+    result = json.loads(doc.read_text())
+    assert result["config"]["correlation_plane_angle_deg"] is None
+    cfg = RegisterConfig(correlation_plane_angle_deg=None, search="always")
+    want = surfelcore.register(_scan(SOURCE), _scan(TARGET), config=cfg)
+    assert np.array_equal(np.loadtxt(capsys.readouterr().out.splitlines()), want.transformation)
+
+
 def _write_scan_ply(path, scan):
     """A scanner's binary .ply: x, y, z, intensity (no surfel properties)."""
     header = f"ply\nformat binary_little_endian 1.0\nelement vertex {len(scan)}\n"

@@ -45,3 +45,22 @@ def test_kiss_matcher_names_a_coordinate_beyond_float32(name):
         method(far, _cloud())
     with pytest.raises(ValueError, match="target_points: values beyond the float32 range"):
         method(_cloud(), far)
+
+
+@pytest.mark.parametrize("name", ["kiss_matcher", "kiss_matcher_gicp"])
+@pytest.mark.parametrize("how", ["scaled", "one_point"])
+def test_kiss_matcher_names_a_cloud_too_far_for_its_voxel_keys(name, how):
+    """Finite in float32 but 1e30 m out: the feature check's int64 voxel keys overflowed
+    ("RuntimeWarning: invalid value encountered in cast") and the message then blamed a cloud
+    "too sparse or degenerate"; now a ValueError naming the cloud and its extent, no warning."""
+    import warnings
+
+    method = _method(name)
+    far = _cloud() * 1e30 if how == "scaled" else np.vstack([_cloud(), [[1e30, 0.0, 0.0]]])
+    for args, which in (((far, _cloud()), "source_points"), ((_cloud(), far), "target_points")):
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")
+            with pytest.raises(ValueError, match=rf"^{which}: coordinates reach .* \(extent ") as e:
+                method(*args)
+        assert "too far for KISS-Matcher's voxel grid" in str(e.value)
+        assert "sparse" not in str(e.value)

@@ -225,6 +225,29 @@ def test_a_prepared_target_gives_bitwise_the_same_results(hdl32_pair):
         )
 
 
+def test_a_prepared_targets_surfels_cannot_be_reassigned():
+    """`prepared.surfels = None` was accepted and refine_pose then failed deep inside with a
+    raw TypeError; other surfels left the kd-tree answering for the old ones. The surfels are
+    fixed with the tree: reassigning or deleting them is refused, the target left as it was."""
+    rng = np.random.default_rng(0)
+    cloud = rng.uniform(-10.0, 10.0, (2000, 3))
+    cloud[:1000, 2] = 0.0  # a ground plane, for well-defined normals
+    surfels = surfelcore.make_surfels(cloud, voxel_size=0.5)
+    other = surfelcore.make_surfels(cloud[:1500], voxel_size=0.5)
+    prepared = PreparedTarget(surfels)
+    kept = prepared.surfels
+    before = refine_pose(surfels, prepared, max_iterations=3)
+    for value in (None, other, cloud, "surfels"):
+        with pytest.raises(AttributeError, match=r"^PreparedTarget.surfels cannot be reassigned"):
+            prepared.surfels = value
+    with pytest.raises(AttributeError, match=r"^PreparedTarget.surfels cannot be deleted"):
+        del prepared.surfels
+    assert prepared.surfels is kept and len(prepared) == len(surfels)
+    after = refine_pose(surfels, prepared, max_iterations=3)
+    np.testing.assert_array_equal(after.transformation, before.transformation)
+    assert (after.fitness, after.rmse) == (before.fitness, before.rmse)
+
+
 def test_an_aligned_start_annealed_from_a_lower_scale_converges_sooner_to_the_same_pose(
     kitti_pair,
 ):

@@ -3,7 +3,9 @@
 The pose goes to stdout (and ``--output``) as a 4x4 text matrix that ``numpy.loadtxt`` reads,
 ``p_target = T @ p_source``, after one ``#`` line; ``--json`` writes the whole result.
 ``RegisterConfig`` fields come from, in this order of precedence: ``--set NAME=VALUE``,
-``--config FILE.toml`` (one table of fields), the defaults.
+``--config FILE.toml`` (one table of fields), the defaults. TOML has no null: a field that may
+be None (``correlation_plane_angle_deg``) gets it from ``--set NAME=none`` or from ``null`` in a
+``.json`` settings file.
 """
 
 from __future__ import annotations
@@ -77,14 +79,21 @@ def register(sub: argparse._SubParsersAction) -> None:
         action="store_true",
         help="an untrained network of the weights' architecture (seeded): what training buys",
     )
-    p.add_argument("--config", type=Path, help="a .toml/.json table of RegisterConfig fields")
+    p.add_argument(
+        "--config",
+        type=Path,
+        help="a .toml/.json table of RegisterConfig fields (None: null in a .json file; TOML "
+        "has no null: use --set NAME=none)",
+    )
     p.add_argument(
         "--set",
         action="append",
         default=[],
         metavar="NAME=VALUE",
-        help="a RegisterConfig field, VALUE read as TOML (a bare word is a string); "
-        "repeatable, once per field; overrides the --config file's value",
+        help="a RegisterConfig field, VALUE read as TOML (a bare word is a string; none, any "
+        "case, unquoted, is None for a field that may be None, such as "
+        "correlation_plane_angle_deg); repeatable, once per field; overrides the --config "
+        "file's value",
     )
     p.add_argument(
         "--sensor-origins",
@@ -114,8 +123,46 @@ def _origins(text: str) -> tuple[tuple[float, ...], tuple[float, ...]]:
     return tuple(values[:3]), tuple(values[3:])
 
 
+NONE_WORD = "none"
+"""``--set NAME=none`` (any case, unquoted) is None, which TOML cannot spell."""
+
+
+def _field_types() -> dict[str, str]:
+    """Each RegisterConfig field's type as text, "" for a field whose annotation admits None
+    (``float | None``)."""
+    import types
+    import typing
+
+    from surfelcore.config import RegisterConfig
+
+    out: dict[str, str] = {}
+    for name, hint in typing.get_type_hints(RegisterConfig).items():
+        union = typing.get_origin(hint) in (typing.Union, types.UnionType)
+        nullable = union and type(None) in typing.get_args(hint)
+        out[name] = "" if nullable else getattr(hint, "__name__", str(hint))
+    return out
+
+
+def _set_value(name: str, text: str) -> Any:
+    """``--set``'s VALUE: ``none`` (any case) -> None for a field that may be None (an error
+    naming the field for one that may not; an unknown name is left to check_settings), else
+    :func:`_toml_value`."""
+    if text.lower() != NONE_WORD:
+        return _toml_value(text)
+    field = name.replace("-", "_")
+    kinds = _field_types()
+    if kinds.get(field):  # a known field whose type has no None
+        optional = ", ".join(n for n, kind in kinds.items() if not kind)
+        raise CliError(
+            f"--set: key {name!r} cannot be {text}: RegisterConfig.{field} is {kinds[field]}, "
+            f"never None (only {optional} may be None)"
+        )
+    return None
+
+
 def _toml_value(text: str) -> Any:
-    """``0`` -> 0, ``0.5`` -> 0.5, ``true`` -> True, ``"x"`` or a bare ``x`` -> "x"."""
+    """``0`` -> 0, ``0.5`` -> 0.5, ``true`` -> True, ``"x"`` or a bare ``x`` -> "x"
+    (``--set``'s ``none`` is :func:`_set_value`'s)."""
     import tomllib
 
     try:
@@ -146,7 +193,7 @@ def _config(args: argparse.Namespace) -> tuple[Any, list[str]]:
         name, sep, value = entry.partition("=")
         if not sep or not name.strip() or not value.strip():
             raise CliError(f"--set wants NAME=VALUE, got {entry!r}")
-        sets.append((name.strip(), _toml_value(value.strip())))
+        sets.append((name.strip(), _set_value(name.strip(), value.strip())))
     # After the file's fields: --set overrides them, as the help says.
     table.update(check_settings(sets, fields, "--set"))
     try:

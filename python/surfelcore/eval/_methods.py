@@ -386,6 +386,10 @@ KISS_MIN_FEATURES = 3
 _KISS_PROBE = 2048
 """Voxels probed by :func:`_check_describable` (all of them in smaller clouds)."""
 
+_KISS_MAX_VOXEL_INDEX = float(2**62)
+"""Largest voxel index (|coordinate| / voxel) :func:`_check_describable` takes: its int64 voxel
+keys, and their offsets from the smallest one, must fit."""
+
 
 def _finite_f32(points: np.ndarray, name: str) -> np.ndarray:
     """(N, 3) contiguous float32 of the finite rows of ``points``; ``ValueError`` naming ``name``
@@ -408,6 +412,19 @@ def _check_describable(xyz: np.ndarray, voxel: float, name: str) -> None:
 
     if len(xyz) == 0:
         raise ValueError(f"{name} holds no finite point")
+    # Before the division and the cast: a coordinate of 1e30 m (finite in float32) made voxel
+    # keys beyond int64 ("RuntimeWarning: invalid value encountered in cast"), and the keys'
+    # garbage then said "finds no features ... too sparse". The bound leaves the offsets from
+    # the smallest key below 2**63 too. (KISS-Matcher's own grid is 2**21 voxels an axis; it
+    # drops the points beyond it, with a line on stderr.)
+    reach = float(np.abs(xyz).max())  # float32 magnitudes: no overflow, exact in float64
+    if reach >= _KISS_MAX_VOXEL_INDEX * voxel:
+        extent = float(np.ptp(xyz.astype(np.float64), axis=0).max())
+        raise ValueError(
+            f"{name}: coordinates reach {reach:.3g} m (extent {extent:.3g} m), beyond"
+            f" {_KISS_MAX_VOXEL_INDEX:.3g} voxels of {voxel:g} m from the origin: too far for"
+            " KISS-Matcher's voxel grid (a unit slip?)"
+        )
     keys = np.floor(xyz / voxel).astype(np.int64)
     keys -= keys.min(axis=0)
     span = keys.max(axis=0) + 1

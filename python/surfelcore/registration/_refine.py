@@ -68,16 +68,41 @@ class PreparedTarget:
     Attributes
     ----------
     surfels : Surfels
-        The target's copy (at least one surfel; positions read-only).
+        The target's copy (at least one surfel; positions read-only). Read-only too: the tree
+        answers for these surfels, so other surfels need a new ``PreparedTarget``.
     """
 
     def __init__(self, target: Surfels | np.ndarray, num_threads: int | None = None) -> None:
         surfels = as_surfels(target, "target", _c_int(_num_threads(num_threads), "num_threads"))
         if len(surfels) == 0:
             raise ValueError("target must contain at least one surfel")
-        self.surfels = surfels.select(np.arange(len(surfels)))
-        self.surfels.positions.flags.writeable = False
-        self._tree = _core.TargetTree(self.surfels.positions)
+        self._prepare(surfels.select(np.arange(len(surfels))))
+
+    def _prepare(self, surfels: Surfels) -> None:
+        surfels.positions.flags.writeable = False
+        self._surfels = surfels
+        self._tree = _core.TargetTree(surfels.positions)
+
+    @property
+    def surfels(self) -> Surfels:
+        """The target's copy that the kd-tree was built on (positions read-only)."""
+        return self._surfels
+
+    @surfels.setter
+    def surfels(self, value: object) -> None:
+        # A plain attribute before: `prepared.surfels = None` failed later, deep inside
+        # refine_pose, with a raw TypeError, and other surfels left the tree answering for
+        # the old ones.
+        raise AttributeError(
+            "PreparedTarget.surfels cannot be reassigned: its kd-tree was built on these "
+            "surfels; make a new PreparedTarget(surfels) for other ones"
+        )
+
+    @surfels.deleter
+    def surfels(self) -> None:
+        raise AttributeError(
+            "PreparedTarget.surfels cannot be deleted: its kd-tree was built on these surfels"
+        )
 
     def __len__(self) -> int:
         return len(self.surfels)
@@ -88,12 +113,10 @@ class PreparedTarget:
     def __getstate__(self) -> dict:
         # The compiled tree does not pickle: the surfels travel (to a worker process, say)
         # and the receiver builds the same tree from them.
-        return {"surfels": self.surfels}
+        return {"surfels": self._surfels}
 
     def __setstate__(self, state: dict) -> None:
-        self.surfels = state["surfels"]
-        self.surfels.positions.flags.writeable = False
-        self._tree = _core.TargetTree(self.surfels.positions)
+        self._prepare(state["surfels"])
 
 
 # An initial pose may come from float32 (a network, another tool, a file): rigid to this.

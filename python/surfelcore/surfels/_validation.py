@@ -369,8 +369,12 @@ def _float64_matrix(value: object, name: str, n: int, stack: bool = False) -> np
 
 
 def _check_rotation_block(R: np.ndarray, name: str, atol: float, what: str) -> None:
-    off = float(np.abs(R.T @ R - np.eye(3)).max())
-    det = float(np.linalg.det(R))
+    # Finite entries of 1e200 overflow R^T R and det R to Inf (NumPy's "overflow encountered
+    # in matmul / det" RuntimeWarning before this ValueError): only a refused matrix overflows
+    # (a rotation's entries are at most 1), so the warnings are silenced and it is refused.
+    with np.errstate(over="ignore", invalid="ignore"):
+        off = float(np.abs(R.T @ R - np.eye(3)).max())
+        det = float(np.linalg.det(R))
     if not (off <= atol and det > 0.0):
         raise ValueError(
             f"{name} must be {what}: its rotation must be orthonormal within {atol:g} with "
