@@ -23,27 +23,26 @@ def _cloud() -> np.ndarray:
     return xyz
 
 
-@pytest.mark.parametrize("name", ["icp", "fpfh_ransac"])
-def test_open3d_baselines_name_a_cloud_too_wide_for_their_voxel_grid(name):
-    """One point 1e300 m out: Open3D raised "[Open3D Error] ... voxel_size is too small.",
-    in colour codes, naming neither cloud."""
+@pytest.mark.parametrize(
+    ("name", "message"),
+    [
+        # Open3D raised "[Open3D Error] ... voxel_size is too small." in colour codes, naming
+        # neither cloud.
+        ("icp", "voxel_size .* is too small for {}'s extent"),
+        ("fpfh_ransac", "voxel_size .* is too small for {}'s extent"),
+        # KISS-Matcher takes float32: 1e300 m became Inf, and SciPy's kd-tree of the feature
+        # check said "data must be finite, check for nan or inf values", naming no argument.
+        ("kiss_matcher", "{}: values beyond the float32 range"),
+        ("kiss_matcher_gicp", "{}: values beyond the float32 range"),
+    ],
+)
+def test_baselines_name_a_cloud_with_a_point_1e300_m_out(name, message):
+    """One point 1e300 m out, in either cloud: a ValueError naming that cloud."""
     method = _method(name)
     far = np.vstack([_cloud(), [[1e300, 0.0, 0.0]]])
-    with pytest.raises(ValueError, match="too small for source_points's extent"):
+    with pytest.raises(ValueError, match=message.format("source_points")):
         method(far, _cloud())
-    with pytest.raises(ValueError, match="too small for target_points's extent"):
-        method(_cloud(), far)
-
-
-@pytest.mark.parametrize("name", ["kiss_matcher", "kiss_matcher_gicp"])
-def test_kiss_matcher_names_a_coordinate_beyond_float32(name):
-    """It takes float32: 1e300 m became Inf, and SciPy's kd-tree of the feature check said
-    "data must be finite, check for nan or inf values", naming no argument."""
-    method = _method(name)
-    far = np.vstack([_cloud(), [[1e300, 0.0, 0.0]]])
-    with pytest.raises(ValueError, match="source_points: values beyond the float32 range"):
-        method(far, _cloud())
-    with pytest.raises(ValueError, match="target_points: values beyond the float32 range"):
+    with pytest.raises(ValueError, match=message.format("target_points")):
         method(_cloud(), far)
 
 
