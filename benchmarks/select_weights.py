@@ -29,6 +29,14 @@ from surfelcore.geometry import pose_matrix, random_rotation
 from surfelcore.nn._checkpoint import BUNDLED_VERSIONS
 
 
+def load_weights(weights: str):  # noqa: ANN201 (a SurfelRegNet)
+    """``v1``/``v2``/``v3`` (bundled weights by name) or a checkpoint path: the ``--weights``
+    rule of every val script."""
+    if weights in BUNDLED_VERSIONS:
+        return surfelcore.load_model(version=weights)
+    return surfelcore.load_model(weights)
+
+
 def perturbed(pairs, seed: int):  # noqa: ANN001, ANN201
     """Each pair with its source rotated uniformly on SO(3) and moved 2 m (seeded)."""
     rng = np.random.default_rng(seed)
@@ -114,8 +122,7 @@ def main() -> None:
     )
     print("|---|---|---:|---:|---:|---:|---:|---:|---:|")
     for w in args.weights:
-        bundled = w in BUNDLED_VERSIONS
-        model = surfelcore.load_model(version=w) if bundled else surfelcore.load_model(w)
+        model = load_weights(w)
         registered = {False: 0, True: 0}
         for name, pairs in sets.items():
             net = score(model, pairs, refine=False, config=config)

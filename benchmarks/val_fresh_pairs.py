@@ -10,6 +10,12 @@ uniformly and moved 2 m (``select_weights.perturbed``, seed 2). Never ../shared/
 
     python benchmarks/val_fresh_pairs.py --arm network_matches=level \\
         --arm network_matches=upsampled
+    python benchmarks/val_fresh_pairs.py --fresh-set 4 --arm search=auto --weights v3 \\
+        --weights runs/corr-candidate-0.7.7-crop/surfelregnet-corr.pt
+
+``--weights`` (repeatable; ``v1``/``v2``/``v3`` name bundled weights, anything else is a
+checkpoint path, as in ``select_weights.py``; default the bundled default) runs every arm under
+every set of weights.
 
 Each set of fresh pairs chooses one setting; the next choice takes the next set
 (``--fresh-set N``: the N-th 112 mixed and 16 KITTI-like pairs from those above on, seed
@@ -23,7 +29,7 @@ import argparse
 import time
 
 import surfelcore
-from select_weights import perturbed  # this script's folder is on sys.path
+from select_weights import load_weights, perturbed  # this script's folder is on sys.path
 from surfelcore.config import RegisterConfig
 from surfelcore.data import SimKittiPairs, SimMixedPairs
 from surfelcore.eval import is_success, registration_errors
@@ -51,18 +57,27 @@ def main() -> None:
     parser.add_argument("--mixed", type=int, default=112)
     parser.add_argument("--kitti", type=int, default=16)
     parser.add_argument("--fresh-set", type=int, default=1, help="1, 2, 3: used; 4: next")
+    parser.add_argument("--weights", action="append", default=None, help="default: bundled")
     args = parser.parse_args()
     if args.fresh_set < 1:
         parser.error(f"--fresh-set counts from 1, got {args.fresh_set}")
-    arms = {a: RegisterConfig(**parse_sets(a.split(","))) for a in args.arm}
+    configs = {a: RegisterConfig(**parse_sets(a.split(","))) for a in args.arm}
+    if args.weights:
+        models = {w: load_weights(w) for w in args.weights}
+    else:
+        models = {"": surfelcore.load_model()}
+    arms = {
+        (f"{w}: {a}" if w else a): (models[w], config)
+        for w in models
+        for a, config in configs.items()
+    }
     t0 = time.perf_counter()
     pairs = fresh_pairs(args.mixed, args.kitti, args.fresh_set)
     print(f"{len(pairs)} fresh sim val pairs in {time.perf_counter() - t0:.0f} s", flush=True)
-    model = surfelcore.load_model()
     ok = {(a, r): [] for a in arms for r in (False, True)}
     for i, p in enumerate(pairs):
         row = []
-        for a, config in arms.items():
+        for a, (model, config) in arms.items():
             for refine in (False, True):
                 res = surfelcore.register(
                     p.source, p.target, model=model, refine=refine, config=config, num_threads=2

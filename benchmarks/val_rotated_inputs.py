@@ -59,15 +59,12 @@ def main() -> int:
     from scipy.spatial.transform import Rotation
 
     import surfelcore
+    from select_weights import load_weights
     from surfelcore.config import RegisterConfig
     from surfelcore.data import SimMixedPairs
     from surfelcore.eval import RR_ROTATION_DEG, RR_TRANSLATION_M, registration_errors
-    from surfelcore.nn._checkpoint import BUNDLED_VERSIONS
 
-    models = {}
-    for w in args.weights or ["v3"]:
-        bundled = w in BUNDLED_VERSIONS
-        models[w] = surfelcore.load_model(version=w) if bundled else surfelcore.load_model(w)
+    models = {w: load_weights(w) for w in args.weights or ["v3"]}
     arms = [(w, ring) for w in models for ring in args.cameras]
     label = (lambda w, ring: ring) if len(models) == 1 else (lambda w, ring: f"{w} {ring}")
     pairs = SimMixedPairs("val", args.pairs)
