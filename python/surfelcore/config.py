@@ -422,8 +422,8 @@ class RegisterConfig:
     """Concentration of the von Mises-Fisher smoothing of the target's normal histogram
     (20: ~13 degrees; at most 1e6)."""
     local_frame_distance: float = 1000.0
-    """When either scan's centre (the coordinate-wise median of its points, which one stray
-    return does not move) lies farther than this (m) from the origin of the caller's frame
+    """When either scan's centre (the coordinate-wise median of its points, which a few stray
+    returns do not move) lies farther than this (m) from the origin of the caller's frame
     (georeferenced clouds, UTM), the origin cannot be the sensor, and float32 surfels there lose
     centimetres: register then works in a local frame centred on the target's centre (both
     scans shifted by it, in float64, before surfel extraction) and returns the pose in the

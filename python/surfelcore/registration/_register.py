@@ -378,8 +378,8 @@ def _surely_near(value: object, distance: float) -> bool:
 
 def _centre(xyz: np.ndarray | None) -> np.ndarray | None:
     """The coordinate-wise median of a scan's valid points: where the scan is. Its mean moved
-    with one stray point (a 1e8 m return put a scan near the origin 1 km away, into a local
-    frame there, where its float32 surfels lose millimetres)."""
+    with stray points (2.5 % of garbage returns 50 km out took the mean of a scan at its
+    sensor's origin past 1 km, into a local frame far from every real point)."""
     return np.median(xyz, axis=0) if xyz is not None and len(xyz) else None
 
 
