@@ -63,3 +63,55 @@ def test_kiss_matcher_names_a_cloud_too_far_for_its_voxel_keys(name, how):
                 method(*args)
         assert "too far for KISS-Matcher's voxel grid" in str(e.value)
         assert "sparse" not in str(e.value)
+
+
+@pytest.mark.parametrize(
+    ("params", "field", "error"),
+    [
+        # Open3D raised "voxel_size <= 0." in colour codes, inside the call.
+        (lambda m: m.IcpParams(voxel_size=0.0), "IcpParams.voxel_size", ValueError),
+        (lambda m: m.IcpParams(max_distance=float("nan")), "IcpParams.max_distance", ValueError),
+        (lambda m: m.IcpParams(max_iterations=0), "IcpParams.max_iterations", ValueError),
+        (lambda m: m.IcpParams(max_iterations=2.5), "IcpParams.max_iterations", TypeError),
+        (
+            lambda m: m.FpfhRansacParams(ransac_confidence=1.0),
+            "FpfhRansacParams.ransac_confidence",
+            ValueError,
+        ),
+        (lambda m: m.FpfhRansacParams(seed=-1), "FpfhRansacParams.seed", ValueError),
+        (lambda m: m.GicpParams(num_neighbors=True), "GicpParams.num_neighbors", TypeError),
+        (
+            lambda m: m.KissMatcherParams(voxel_size=-0.3),
+            "KissMatcherParams.voxel_size",
+            ValueError,
+        ),
+        (lambda m: m.KissMatcherParams(use_quatro="no"), "KissMatcherParams.use_quatro", TypeError),
+        (lambda m: m.KissMatcherGicpParams(kiss=0.3), "KissMatcherGicpParams.kiss", TypeError),
+        (
+            lambda m: m.KissMatcherGicpParams(max_distance=float("inf")),
+            "KissMatcherGicpParams.max_distance",
+            ValueError,
+        ),
+    ],
+)
+def test_baseline_parameters_are_checked_when_made(params, field, error):
+    """A baseline's parameters are refused where they are made, naming the field, not inside
+    its library's call (or, for NaN, never: a NaN distance matched nothing)."""
+    from surfelcore.eval import _methods
+
+    with pytest.raises(error, match=rf"^{field} must be"):
+        params(_methods)
+
+
+def test_baseline_default_and_indoor_parameters_pass_their_check():
+    from surfelcore.eval import _methods
+
+    tables = [
+        _methods.ICP_PARAMS,
+        _methods.FPFH_RANSAC_PARAMS,
+        _methods.GICP_PARAMS,
+        _methods.KISS_MATCHER_PARAMS,
+        _methods.KISS_MATCHER_GICP_PARAMS,
+    ]
+    assert all(len(t) == 2 for t in tables)  # outdoor and indoor, made at import
+    assert _methods.FpfhRansacParams(seed=0).seed == 0  # a seed may be 0

@@ -9,14 +9,15 @@ Each has one parameter set per scale profile: "outdoor" (KITTI-like LiDAR, metre
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, fields
 from typing import Any, Protocol
 
 import numpy as np
 
 from ..config import SURFEL_DEFAULTS
-from ..surfels._validation import boolean, finite_xyz, narrowed
+from ..surfels._validation import boolean, finite_xyz, integer, narrowed, number_in
 from ..surfels._validation import num_threads as _validated_threads
 
 
@@ -49,6 +50,29 @@ def _xyz(points: np.ndarray, name: str) -> np.ndarray:
             f"{name} holds {len(xyz)} finite points, too few to register (at least {MIN_POINTS})"
         )
     return np.ascontiguousarray(xyz, dtype=np.float64)
+
+
+# Fields of the baselines' parameters that are not positive: a seed may be 0; a confidence is
+# a probability below 1.
+_PARAM_MINIMUM = {"seed": 0}
+_PARAM_BELOW_ONE = {"ransac_confidence"}
+
+
+def _check_params(params: object) -> None:
+    """Refuse a baseline's parameters its library would fail on deep inside, or silently
+    misuse, naming the field: every float finite and positive (a probability below 1), every
+    int positive (a seed non-negative), every bool a bool. ``voxel_size=0`` made Open3D raise
+    "voxel_size <= 0." in colour codes, a NaN distance matched nothing."""
+    cls = type(params).__name__
+    for f in fields(params):  # type: ignore[arg-type]
+        value, name = getattr(params, f.name), f"{cls}.{f.name}"
+        if f.type == "float":
+            high = 1.0 if f.name in _PARAM_BELOW_ONE else math.inf
+            number_in(value, name, 0.0, high, low_included=False, high_included=False)
+        elif f.type == "int":
+            integer(value, name, _PARAM_MINIMUM.get(f.name, 1), 2**63 - 1)
+        elif f.type == "bool":
+            boolean(value, name)
 
 
 def _threads(num_threads: int | None) -> int:
@@ -97,6 +121,9 @@ class IcpParams:
     normal_radius: float = 1.0
     max_distance: float = 2.0
     max_iterations: int = 100
+
+    def __post_init__(self) -> None:
+        _check_params(self)
 
 
 ICP_PARAMS = {
@@ -161,6 +188,9 @@ class FpfhRansacParams:
     icp_distance: float = 0.6
     icp_iterations: int = 50
     seed: int = 0
+
+    def __post_init__(self) -> None:
+        _check_params(self)
 
 
 FPFH_RANSAC_PARAMS = {
@@ -248,6 +278,9 @@ class GicpParams:
     max_distance: float = 3.0
     num_neighbors: int = 20
     max_iterations: int = 200
+
+    def __post_init__(self) -> None:
+        _check_params(self)
 
 
 GICP_PARAMS = {
@@ -345,6 +378,9 @@ class KissMatcherParams:
 
     voxel_size: float = 0.3
     use_quatro: bool = False
+
+    def __post_init__(self) -> None:
+        _check_params(self)
 
 
 KISS_MATCHER_PARAMS = {
@@ -461,6 +497,14 @@ class KissMatcherGicpParams:
     max_distance: float = 1.0
     num_neighbors: int = 20
     max_iterations: int = 20
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.kiss, KissMatcherParams):
+            raise TypeError(
+                f"KissMatcherGicpParams.kiss must be a KissMatcherParams, got "
+                f"{type(self.kiss).__name__}"
+            )
+        _check_params(self)
 
 
 KISS_MATCHER_GICP_PARAMS = {
