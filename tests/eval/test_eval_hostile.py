@@ -79,6 +79,12 @@ def test_kiss_matcher_names_a_cloud_too_far_for_its_voxel_keys(name, how):
             ValueError,
         ),
         (lambda m: m.FpfhRansacParams(seed=-1), "FpfhRansacParams.seed", ValueError),
+        # Open3D takes a C int: 2**40 iterations was pybind's TypeError inside the call.
+        (
+            lambda m: m.FpfhRansacParams(ransac_iterations=2**40),
+            "FpfhRansacParams.ransac_iterations",
+            ValueError,
+        ),
         (lambda m: m.GicpParams(num_neighbors=True), "GicpParams.num_neighbors", TypeError),
         (
             lambda m: m.KissMatcherParams(voxel_size=-0.3),

@@ -70,7 +70,7 @@ def _check_params(params: object) -> None:
             high = 1.0 if f.name in _PARAM_BELOW_ONE else math.inf
             number_in(value, name, 0.0, high, low_included=False, high_included=False)
         elif f.type == "int":
-            integer(value, name, _PARAM_MINIMUM.get(f.name, 1), 2**63 - 1)
+            integer(value, name, _PARAM_MINIMUM.get(f.name, 1))  # a C int: what the libraries take
         elif f.type == "bool":
             boolean(value, name)
 
