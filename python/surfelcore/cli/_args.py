@@ -11,6 +11,8 @@ from __future__ import annotations
 import argparse
 import math
 import reprlib
+import types
+import typing
 from collections.abc import Callable, Iterable, Mapping
 from pathlib import Path
 from typing import Any
@@ -96,6 +98,40 @@ class Check:
             return self._checked(value)
         except ValueError as exc:
             raise ValueError(f"{where} {exc}") from None
+
+
+class OptionalCheck(Check):
+    """A Check that also lets None through (JSON null, ``--set NAME=none``, for a field whose
+    annotation admits None)."""
+
+    def __init__(self, inner: Check) -> None:
+        super().__init__(inner.kind, inner.test, inner.must)
+
+    def value(self, value: Any, where: str) -> Any:
+        return None if value is None else super().value(value, where)
+
+
+def field_checks(cls: type) -> dict[str, Check | None]:
+    """A type check per dataclass field, from its annotation (ranges: the class's own); an
+    :class:`OptionalCheck` where the annotation admits None, None for tables and tuples."""
+    from dataclasses import fields
+
+    hints = typing.get_type_hints(cls)
+    checks: dict[str, Check | None] = {}
+    for f in fields(cls):
+        hint = hints[f.name]
+        optional = False
+        if isinstance(hint, types.UnionType) or typing.get_origin(hint) is typing.Union:
+            args = [a for a in typing.get_args(hint) if a is not type(None)]
+            optional = len(args) < len(typing.get_args(hint))
+            hint = args[0] if len(args) == 1 else None
+        base = typing.get_origin(hint) or hint
+        if base in (int, float, str, bool):
+            check = Check(base)
+            checks[f.name] = OptionalCheck(check) if optional else check
+        else:
+            checks[f.name] = None  # tables and tuples: checked by the class itself
+    return checks
 
 
 def split_list(text: str) -> list[str]:

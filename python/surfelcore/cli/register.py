@@ -19,7 +19,15 @@ from pathlib import Path
 from typing import Any
 
 from .._settings_file import read_table
-from ._args import CliError, add_num_threads, check_output, check_scan, check_settings
+from ._args import (
+    CliError,
+    OptionalCheck,
+    add_num_threads,
+    check_output,
+    check_scan,
+    check_settings,
+    field_checks,
+)
 
 _log = logging.getLogger(__name__)
 
@@ -127,34 +135,21 @@ NONE_WORD = "none"
 """``--set NAME=none`` (any case, unquoted) is None, which TOML cannot spell."""
 
 
-def _field_types() -> dict[str, str]:
-    """Each RegisterConfig field's type as text, "" for a field whose annotation admits None
-    (``float | None``)."""
-    import types
-    import typing
-
-    from surfelcore.config import RegisterConfig
-
-    out: dict[str, str] = {}
-    for name, hint in typing.get_type_hints(RegisterConfig).items():
-        union = typing.get_origin(hint) in (typing.Union, types.UnionType)
-        nullable = union and type(None) in typing.get_args(hint)
-        out[name] = "" if nullable else getattr(hint, "__name__", str(hint))
-    return out
-
-
 def _set_value(name: str, text: str) -> Any:
     """``--set``'s VALUE: ``none`` (any case) -> None for a field that may be None (an error
     naming the field for one that may not; an unknown name is left to check_settings), else
     :func:`_toml_value`."""
     if text.lower() != NONE_WORD:
         return _toml_value(text)
+    from surfelcore.config import RegisterConfig
+
     field = name.replace("-", "_")
-    kinds = _field_types()
-    if kinds.get(field):  # a known field whose type has no None
-        optional = ", ".join(n for n, kind in kinds.items() if not kind)
+    checks = field_checks(RegisterConfig)
+    if field in checks and not isinstance(checks[field], OptionalCheck):  # a type without None
+        optional = ", ".join(n for n, c in checks.items() if isinstance(c, OptionalCheck))
+        kind = getattr(checks[field], "__name__", "a table")
         raise CliError(
-            f"--set: key {name!r} cannot be {text}: RegisterConfig.{field} is {kinds[field]}, "
+            f"--set: key {name!r} cannot be {text}: RegisterConfig.{field} is {kind}, "
             f"never None (only {optional} may be None)"
         )
     return None

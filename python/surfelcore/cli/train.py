@@ -5,16 +5,14 @@ from __future__ import annotations
 import argparse
 import logging
 import sys
-import types
-import typing
 from pathlib import Path
 from typing import Any
 
 from .._settings_file import read_table
 from ._args import (
-    Check,
     CliError,
     check_settings,
+    field_checks,
     non_negative_int,
     path,
     positive_int,
@@ -50,51 +48,19 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run)
 
 
-def _field_checks(cls: type) -> dict[str, Check | None]:
-    """A type check per dataclass field, from its annotation (ranges: the class's own)."""
-    from dataclasses import fields
-
-    hints = typing.get_type_hints(cls)
-    checks: dict[str, Check | None] = {}
-    for f in fields(cls):
-        hint = hints[f.name]
-        optional = False
-        if isinstance(hint, types.UnionType) or typing.get_origin(hint) is typing.Union:
-            args = [a for a in typing.get_args(hint) if a is not type(None)]
-            optional = len(args) < len(typing.get_args(hint))
-            hint = args[0] if len(args) == 1 else None
-        base = typing.get_origin(hint) or hint
-        if base in (int, float, str, bool):
-            check = Check(base)
-            checks[f.name] = _Optional(check) if optional else check
-        else:
-            checks[f.name] = None  # tables and tuples: checked by the class itself
-    return checks
-
-
 def _read_config(file: Path) -> dict[str, Any]:
     """The TrainConfig fields of a settings file, keys and types checked, naming the file."""
     from surfelcore.train import TrainConfig
 
-    data = check_settings(read_table(file), _field_checks(TrainConfig), str(file))
+    data = check_settings(read_table(file), field_checks(TrainConfig), str(file))
     model = data.get("model")
     if model is not None:
         if not isinstance(model, dict):
             raise TypeError(f"{file}: key 'model' must be a table of ModelConfig fields")
         from surfelcore.nn import ModelConfig  # torch: only when the file sets the model
 
-        check_settings(model, _field_checks(ModelConfig), f"{file}: table 'model'")
+        check_settings(model, field_checks(ModelConfig), f"{file}: table 'model'")
     return data
-
-
-class _Optional(Check):
-    """A Check that also lets None through (JSON null for an optional field)."""
-
-    def __init__(self, inner: Check) -> None:
-        super().__init__(inner.kind, inner.test, inner.must)
-
-    def value(self, value: Any, where: str) -> Any:
-        return None if value is None else super().value(value, where)
 
 
 def _export_name(correspondence: bool) -> str:
