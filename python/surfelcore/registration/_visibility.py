@@ -48,7 +48,7 @@ class FreeSpace:
         # 0.01 asked for 5 GB of bins, a negative step gave bins of nothing; a transposed (3, N)
         # array passed as three points and a NaN row spoilt the bin it wrapped into.
         bin_deg = number_in(bin_deg, "bin_deg", MIN_VISIBILITY_BIN_DEG)
-        xyz = finite_xyz(positions, "positions").astype(np.float64)
+        xyz = np.asarray(finite_xyz(positions, "positions"), dtype=np.float64)
         self._step = math.radians(bin_deg)
         self._azimuths = math.ceil(2 * math.pi / self._step)
         self._elevations = math.ceil(math.pi / self._step) + 1
@@ -78,7 +78,7 @@ class FreeSpace:
             )
         margin = number_in(margin, "margin", 0.0)
         margin_ratio = number_in(margin_ratio, "margin_ratio", 0.0, 1.0, high_included=False)
-        return self._seen_through(xyz.astype(np.float64), margin, margin_ratio)
+        return self._seen_through(np.asarray(xyz, dtype=np.float64), margin, margin_ratio)
 
     def _seen_through(self, xyz: np.ndarray, margin: float, margin_ratio: float) -> np.ndarray:
         """:meth:`seen_through` of checked float64 points and margins."""
