@@ -40,11 +40,8 @@ from select_weights import validation_sets  # this script's folder is on sys.pat
 from surfelcore.data import PerturbedPairs, load_shared_pair
 from surfelcore.eval import is_success, registration_errors
 from surfelcore.nn import SurfelBatch
-from surfelcore.nn._correspondence import (
-    correspondences,
-    point_to_plane_step,
-    symmetric_normals,
-)
+from surfelcore.nn._correspondence import correspondences
+from surfelcore.nn._solvers import point_to_plane_step, symmetric_normals
 
 
 def _pose(rotation: torch.Tensor, translation: torch.Tensor) -> np.ndarray:

@@ -27,7 +27,8 @@ import surfelcore
 from select_weights import validation_sets
 from surfelcore.eval import is_success, registration_errors
 from surfelcore.nn import SurfelBatch
-from surfelcore.nn._correspondence import CorrespondenceOutput, weighted_procrustes
+from surfelcore.nn._correspondence import CorrespondenceOutput
+from surfelcore.nn._solvers import weighted_procrustes
 
 
 def solve(head, out: CorrespondenceOutput, src: torch.Tensor, tgt: torch.Tensor, weight, cell):  # noqa: ANN001

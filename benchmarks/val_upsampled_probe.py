@@ -30,7 +30,8 @@ from network_alone_probe import _pose  # this script's folder is on sys.path
 from select_weights import validation_sets
 from surfelcore.eval import is_success, registration_errors
 from surfelcore.nn import InputSurfels, SurfelBatch
-from surfelcore.nn._correspondence import correspondences, interpolate_features
+from surfelcore.nn._correspondence import correspondences
+from surfelcore.nn._levels import interpolate_features
 from surfelcore.nn._model import _normalised
 
 

@@ -29,7 +29,7 @@ from surfelcore.nn import (
     symmetric_normals,
     weighted_procrustes,
 )
-from surfelcore.nn._correspondence import stack_levels
+from surfelcore.nn._levels import stack_levels
 
 from .nn_helpers import random_rotations, rotate_batch, tie_free_cloud
 

@@ -12,20 +12,12 @@ from ._attention import AttentionOutput, CrossAttention, DescriptorCorrelation, 
 from ._checkpoint import BUNDLED_VERSIONS, WEIGHTS_VERSION, load_model, save_model
 from ._config import LayerConfig, ModelConfig
 from ._context import GeometricContext, geometric_embedding
-from ._correspondence import (
-    CorrespondenceHead,
+from ._correspondence import CorrespondenceHead, CorrespondenceOutput, InputSurfels, LevelFeatures
+from ._correspondence_loss import (
     CorrespondenceLoss,
     CorrespondenceLossOutput,
-    CorrespondenceOutput,
-    InputSurfels,
-    LevelFeatures,
     correspondence_labels,
-    interpolate_features,
-    point_spacing,
-    point_to_plane_step,
     soft_rotation_targets,
-    symmetric_normals,
-    weighted_procrustes,
 )
 from ._decoder import FlattenHead, GroupCorrelationHead, HeadOutput, PairFrame, rotation_scores
 from ._encoder import E2PNEncoder
@@ -50,6 +42,7 @@ from ._layers import (
     kernel_orbits,
     position_kernel_weights,
 )
+from ._levels import interpolate_features, point_spacing
 from ._loss import (
     LossOutput,
     RegistrationLoss,
@@ -66,6 +59,7 @@ from ._model import (
     pair_frame,
 )
 from ._precision import PRECISIONS, matmul_dtype, native_bfloat16
+from ._solvers import point_to_plane_step, symmetric_normals, weighted_procrustes
 
 __all__ = [
     "BUNDLED_VERSIONS",

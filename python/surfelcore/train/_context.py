@@ -88,7 +88,8 @@ def context_descriptor_loss(head, source: dict, target: dict, T: torch.Tensor) -
     ``source``/``target``: batched dicts of :func:`cached_context_features`; ``T`` (B, 4, 4).
     Returns NaN-free zero when the batch has no positive.
     """
-    from ..nn._correspondence import descriptor_targets, dual_softmax_nll, point_spacing
+    from ..nn._correspondence_loss import descriptor_targets, dual_softmax_nll
+    from ..nn._levels import point_spacing
 
     ds, dt = head.context(
         (source["pos"], source["nrm"], source["w"], head.describe_pooled(source["pooled"])),
