@@ -153,20 +153,20 @@ def test_the_cheap_near_check_only_ever_agrees_with_the_local_frame_rule():
     """register skips the centroids (a float64 copy of each scan) when every coordinate is
     small: that may only happen where the exact rule would keep the caller's frame."""
     from surfelcore.config import REGISTER_DEFAULTS
-    from surfelcore.registration._register import _local_origin, _surely_near, _valid_xyz
+    from surfelcore.registration._frames import local_origin, surely_near, valid_xyz
 
     limit = REGISTER_DEFAULTS.local_frame_distance
     rng = np.random.default_rng(3)
     near = rng.uniform(-50, 50, (500, 4)).astype(np.float32)
-    assert _surely_near(near, limit) and _surely_near(near[:0], limit)
+    assert surely_near(near, limit) and surely_near(near[:0], limit)
     cases = [near + [[c, 0, 0, 0]] for c in (500.0, 560.0, 990.0, 1010.0, 3e5)]
     nan = near.copy()
     nan[0, 1] = np.nan
     cases += [nan, near.tolist() + [[1.0]], np.full((5, 2), 1.0)]
     for cloud in cases:
-        if _surely_near(cloud, limit):
-            assert _local_origin(_valid_xyz(cloud), _valid_xyz(cloud), REGISTER_DEFAULTS) is None
-    assert not _surely_near(cases[4], limit) and not _surely_near(nan, limit)
+        if surely_near(cloud, limit):
+            assert local_origin(valid_xyz(cloud), valid_xyz(cloud), REGISTER_DEFAULTS) is None
+    assert not surely_near(cases[4], limit) and not surely_near(nan, limit)
 
 
 def test_local_frame_round_trip_and_threshold():
@@ -174,17 +174,17 @@ def test_local_frame_round_trip_and_threshold():
     local pose maps back exactly: T_caller @ p == origin + T_local @ (p - origin)."""
     from surfelcore.config import REGISTER_DEFAULTS
     from surfelcore.data import axis_angle_matrix
-    from surfelcore.registration._register import _local_origin, _to_caller, _to_local, _valid_xyz
+    from surfelcore.registration._frames import local_origin, to_caller, to_local, valid_xyz
 
     rng = np.random.default_rng(0)
     near = rng.uniform(-50, 50, (1000, 4))
-    assert _local_origin(_valid_xyz(near), _valid_xyz(near), REGISTER_DEFAULTS) is None
+    assert local_origin(valid_xyz(near), valid_xyz(near), REGISTER_DEFAULTS) is None
     far = near.copy()
     far[:, :3] += [3e5, 5e6, 40.0]
     far[:10, :3] = 0.0  # no-return placeholders: not part of the centre, still skipped
-    origin = _local_origin(_valid_xyz(near), _valid_xyz(far), REGISTER_DEFAULTS)
+    origin = local_origin(valid_xyz(near), valid_xyz(far), REGISTER_DEFAULTS)
     np.testing.assert_allclose(origin, np.median(far[10:, :3], axis=0))
-    local = _to_local(far, origin)
+    local = to_local(far, origin)
     assert np.all(local[:10, :3] == 0.0) and np.abs(local[10:, :3]).max() < 100
     np.testing.assert_array_equal(local[:, 3], far[:, 3])
     T_local = np.eye(4)
@@ -192,11 +192,11 @@ def test_local_frame_round_trip_and_threshold():
     T_local[:3, 3] = [1.0, -2.0, 0.5]
     p = far[10:20, :3]
     expected = origin + (p - origin) @ T_local[:3, :3].T + T_local[:3, 3]
-    T = _to_caller(T_local, origin, origin)
+    T = to_caller(T_local, origin, origin)
     np.testing.assert_allclose(p @ T[:3, :3].T + T[:3, 3], expected, rtol=0, atol=1e-6)
     # two frames (register's sensor_origins): T_caller @ p == o_t + T_local @ (p - o_s)
     o_t = origin + [7.0, -3.0, 1.0]
-    T = _to_caller(T_local, origin, o_t)
+    T = to_caller(T_local, origin, o_t)
     expected = o_t + (p - origin) @ T_local[:3, :3].T + T_local[:3, 3]
     np.testing.assert_allclose(p @ T[:3, :3].T + T[:3, 3], expected, rtol=0, atol=1e-6)
 

@@ -374,8 +374,8 @@ def test_the_last_refinement_uses_final_surfels_spread_over_the_scan(hdl32_surfe
     import dataclasses
 
     from surfelcore.config import REGISTER_DEFAULTS
+    from surfelcore.registration._hypotheses import refine_every_surfel
     from surfelcore.registration._refine import PreparedTarget, refine_pose
-    from surfelcore.registration._register import _refine_every_surfel
 
     src, tgt, T = hdl32_surfels
     target = PreparedTarget(tgt)
@@ -383,7 +383,7 @@ def test_the_last_refinement_uses_final_surfels_spread_over_the_scan(hdl32_surfe
 
     def last(count: int) -> np.ndarray:
         config = dataclasses.replace(REGISTER_DEFAULTS, final_surfels=count)
-        return _refine_every_surfel(src, target, T, config, 2).transformation
+        return refine_every_surfel(src, target, T, config, 2).transformation
 
     every = refine_pose(src, target, T, kernel_scale_initial=0.1, num_threads=2).transformation
     np.testing.assert_array_equal(last(0), every)
@@ -660,28 +660,28 @@ def test_normal_agreement_prefers_the_true_rotation_and_ignores_translation(hdl3
 
 
 def test_distinct_keeps_the_best_rotations_apart():
-    from surfelcore.registration._register import _distinct
+    from surfelcore.registration._hypotheses import distinct_rotations
     from surfelcore.registration._search import local_rotations
 
     grid = local_rotations(30.0, 5.0)  # ~900 rotations 5 degrees apart
     order = np.arange(len(grid))  # nearest to the identity first
-    kept = _distinct(grid, order, 10, 12.0)
+    kept = distinct_rotations(grid, order, 10, 12.0)
     assert len(kept) == 10 and kept[0] == 0
     for i, a in enumerate(kept):
         for b in kept[:i]:
             cos = (np.trace(grid[a].T @ grid[b]) - 1) / 2
             assert np.degrees(np.arccos(np.clip(cos, -1, 1))) >= 12.0 - 1e-9
-    assert _distinct(grid, order, 10, 0.0) == list(range(10))
+    assert distinct_rotations(grid, order, 10, 0.0) == list(range(10))
 
 
 def refine_hypotheses(src, tgt, hypotheses, cfg, cells=None):  # noqa: ANN001, ANN201
     """``register``'s search step (``_refine_hypotheses``) alone, set up as ``register`` sets it
     up: the target's kd-tree, the coarse source subset and the free-space verifier."""
-    from surfelcore.registration import PoseVerifier, PreparedTarget, _register
+    from surfelcore.registration import PoseVerifier, PreparedTarget, _hypotheses
 
-    subset = _register._coarse_subset(src, cfg)
+    subset = _hypotheses.coarse_subset(src, cfg)
     verifier = PoseVerifier(src, tgt, cfg)
-    return _register._refine_hypotheses(
+    return _hypotheses.refine_hypotheses(
         src, subset, PreparedTarget(tgt), hypotheses, cells, cfg, verifier, None, {}
     )
 
@@ -740,15 +740,15 @@ def test_the_search_looks_around_distinct_hypotheses(hdl32_surfels):
 
     from surfelcore import config
     from surfelcore.data import axis_angle_matrix
-    from surfelcore.registration import _register
+    from surfelcore.registration import _hypotheses
 
     cfg = dataclasses.replace(config.REGISTER_DEFAULTS, top_k=1, search_hypotheses=2)
     src, tgt, T_ref = hdl32_surfels
     rng = np.random.default_rng(1)
     hypotheses = near_copies_of_a_wrong_rotation(11, rng)
     hypotheses[11, :3, :3] = axis_angle_matrix(rng.standard_normal(3), 20.0)
-    assert _register._distinct(hypotheses[:, :3, :3], np.arange(12), 2, 37.5) == [0, 11]
-    assert _register._distinct(hypotheses[:, :3, :3], np.arange(12), 0, 37.5) == []
+    assert _hypotheses.distinct_rotations(hypotheses[:, :3, :3], np.arange(12), 2, 37.5) == [0, 11]
+    assert _hypotheses.distinct_rotations(hypotheses[:, :3, :3], np.arange(12), 0, 37.5) == []
     kept, refined = refine_hypotheses(src, tgt, hypotheses, cfg)
     assert kept == 11
     R = refined.transformation[:3, :3].T @ T_ref[:3, :3]

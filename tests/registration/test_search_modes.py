@@ -69,7 +69,7 @@ def test_fallback_searches_without_refining_a_hopeless_pose_on_every_surfel(
     """A network pose whose first pass already scores below fallback_fitness goes straight to
     the search: its refinement on every surfel (a wrong pose runs to its last update) is
     skipped, and the result is the search's."""
-    from surfelcore.registration import _refine, _register
+    from surfelcore.registration import _hypotheses, _refine
     from surfelcore.registration._visibility import PoseVerifier
 
     src, tgt, _ = hdl32_surfels
@@ -101,9 +101,9 @@ def test_fallback_searches_without_refining_a_hopeless_pose_on_every_surfel(
         window=config.network_window,
     )
     cells = net.group.rotations.double().numpy()[np.argsort(-pred.rotation_scores, kind="stable")]
-    _, found = _register._refine_hypotheses(
+    _, found = _hypotheses.refine_hypotheses(
         src,
-        _register._coarse_subset(src, config),
+        _hypotheses.coarse_subset(src, config),
         _refine.PreparedTarget(tgt),
         pred.hypotheses,
         cells,

@@ -137,18 +137,18 @@ def test_stray_returns_do_not_move_the_frame(hdl32):
     a local frame there, far from every real point. Now the scan stays in its sensor frame and
     registers as without them (they make one invalid surfel of their own, far from
     everything)."""
-    from surfelcore.registration._register import _local_origin, _valid_xyz
+    from surfelcore.registration._frames import local_origin, valid_xyz
 
     pair, source, target, expected = hdl32
     glitch = np.tile([5e4, 0.0, 0.0, 0.0], (len(target) // 40 + 1, 1))
     stray = np.vstack([target, glitch])
     assert np.linalg.norm(stray[:, :3].mean(axis=0)) > CONFIG.local_frame_distance
-    assert _local_origin(_valid_xyz(source), _valid_xyz(stray), CONFIG) is None
+    assert local_origin(valid_xyz(source), valid_xyz(stray), CONFIG) is None
     result = surfelcore.register(source, stray, config=CONFIG, num_threads=2)
     re, te = registration_errors(result.transformation, expected.transformation)
     assert re < 0.05 and te < 0.02, (re, te)
     # A georeferenced target's frame stays on the scan too, its glitches or not.
     o_t = np.array([4e5, 31.0, 2.5])
     far = np.vstack([in_map(target, o_t), glitch + [4e5, 0.0, 0.0, 0.0]])
-    origin = _local_origin(None, _valid_xyz(far), CONFIG)
+    origin = local_origin(None, valid_xyz(far), CONFIG)
     assert origin is not None and np.linalg.norm(origin - o_t) < 100.0, origin

@@ -5,7 +5,6 @@ from __future__ import annotations
 import dataclasses
 import functools
 import logging
-import math
 import os
 import time
 from concurrent.futures import ThreadPoolExecutor
@@ -19,13 +18,26 @@ from .._fork import in_forked_child
 from ..config import REGISTER_DEFAULTS, SURFEL_DEFAULTS, RegisterConfig
 from ..surfels._make import as_surfels
 from ..surfels._surfels import Surfels
-from ..surfels._validation import boolean, integer, open3d_points, vector3
+from ..surfels._validation import boolean, integer, open3d_points
 from ..surfels._validation import num_threads as _validated_threads
+from ._frames import (
+    checked_sensor_origins,
+    local_origin,
+    surely_near,
+    to_caller,
+    to_local,
+    valid_xyz,
+)
+from ._hypotheses import (
+    coarse_subset,
+    refine_hypotheses,
+    refine_network_pose,
+    searched_hypotheses,
+)
 
 if TYPE_CHECKING:
     from ..nn import SurfelRegNet
-    from ._refine import PreparedTarget, RefineResult
-    from ._visibility import PoseVerifier
+    from ._refine import RefineResult
 
 __all__ = ["RegistrationResult", "register"]
 
@@ -86,301 +98,11 @@ class RegistrationResult:
     timings: dict[str, float] = field(default_factory=dict)
 
 
-def _searched_hypotheses(config: RegisterConfig) -> int:
-    """How many of the network's best hypotheses the rotation search looks around (0: off)."""
-    return config.search_hypotheses if config.search_starts > 0 else 0
-
-
-def _distinct(rotations: np.ndarray, order: np.ndarray, count: int, min_deg: float) -> list[int]:
-    """Greedy non-maximum suppression: the first ``count`` of ``order`` at least ``min_deg``
-    apart from every one kept before."""
-    kept: list[int] = []
-    if count <= 0:
-        return kept
-    cos_min = np.cos(np.radians(min_deg))
-    for j in order:
-        if kept:
-            # cos of the angle between R_j and R_k: (trace(R_j^T R_k) - 1) / 2
-            traces = np.einsum("ij,kij->k", rotations[j], rotations[kept])
-            if np.any((traces - 1) / 2 > cos_min):
-                continue
-        kept.append(int(j))
-        if len(kept) == count:
-            break
-    return kept
-
-
-def _search_seeds(hypotheses: np.ndarray, cells: np.ndarray | None) -> np.ndarray:
-    """(S, 3, 3) rotations the search may look around, in order of preference: the network's
-    hypotheses, then the 60 group rotations ``cells`` in the order of its votes. A
-    correspondence head's hypotheses are mostly near-copies of a few poses (of 60, often fewer
-    than ``search_hypotheses`` distinct ones), so its own cell votes complete the regions."""
-    rotations = hypotheses[:, :3, :3]
-    return rotations if cells is None else np.concatenate([rotations, cells])
-
-
-def _starts(
-    coarse: Surfels,
-    tgt: Surfels,
-    hypotheses: np.ndarray,
-    cells: np.ndarray | None,
-    config: RegisterConfig,
-    num_threads: int | None,
-) -> list[tuple[int | None, np.ndarray]]:
-    """(hypothesis index, initial pose) of every start of the first refinement pass; the index
-    is None for a start around one of ``cells``.
-
-    Two per each of the ``config.top_k`` best hypotheses: the network's translation, and the one
-    that best overlaps the scans under its rotation. Then a rotation search: rotations near the
-    first ``search_hypotheses`` distinct :func:`_search_seeds` (``search_hypothesis_separation_deg``
-    apart), ranked by how well the scans' normals agree under them, the best distinct ones then
-    by how well the scans can overlap, the best few with their own translation. One batched
-    occupancy correlation serves all of them (see registration/_search.py).
-    """
-    from ._search import correlation_peaks, local_rotations, normal_agreement
-
-    seeds = _search_seeds(hypotheses, cells)
-    searched = _distinct(
-        seeds,
-        np.arange(len(seeds)),
-        _searched_hypotheses(config),
-        config.search_hypothesis_separation_deg,
-    )
-    local = local_rotations(config.search_radius_deg, config.search_step_deg)
-    candidates = (seeds[searched, None] @ local).reshape(-1, 3, 3)
-    prefilter = config.search_prefilter
-    if prefilter and len(candidates) > prefilter:
-        agreement = normal_agreement(coarse, tgt, candidates, config)
-        order = np.argsort(-agreement, kind="stable")
-        picked = _distinct(candidates, order, prefilter, config.search_min_separation_deg)
-    else:
-        picked = list(range(len(candidates)))
-    k = min(config.top_k, len(hypotheses))  # the flatten head gives one
-    rotations = np.concatenate([hypotheses[:k, :3, :3], candidates[picked]])
-    shifts, overlaps = correlation_peaks(coarse, tgt, rotations, config, num_threads=num_threads)
-    with_shift = hypotheses[:k].copy()
-    with_shift[:, :3, 3] = shifts[:k]
-    starts: list[tuple[int | None, np.ndarray]] = [
-        (i, start) for i in range(k) for start in (hypotheses[i], with_shift[i])
-    ]
-    for j in k + np.argsort(-overlaps[k:], kind="stable")[: config.search_starts]:
-        start = np.eye(4)
-        start[:3, :3], start[:3, 3] = rotations[j], shifts[j]
-        seed = searched[picked[int(j) - k] // len(local)]
-        starts.append((seed if seed < len(hypotheses) else None, start))
-    return starts
-
-
-def _scores(results: list[RefineResult], verifier: PoseVerifier) -> list[float]:
-    """``verifier.score`` of every refined start."""
-    return [verifier.score(r.fitness, r.transformation) for r in results]
-
-
-def _best(scores: list[float], count: int) -> list[int]:
-    """Indices of the ``count`` best scores, best first (ties: the earlier start)."""
-    return sorted(range(len(scores)), key=lambda j: (-scores[j], j))[:count]
-
-
-def _coarse_subset(src: Surfels, config: RegisterConfig) -> tuple[Surfels, int]:
-    """(the first pass's source surfels, their stride): an even stride to about
-    ``config.coarse_surfels`` of them (all with ``coarse_surfels=0``)."""
-    coarse_surfels = config.coarse_surfels
-    stride = max(1, len(src) // coarse_surfels) if coarse_surfels > 0 else 1
-    return (src.select(np.arange(0, len(src), stride)) if stride > 1 else src), stride
-
-
-def _refine_hypotheses(
-    src: Surfels,
-    subset: tuple[Surfels, int],
-    target: PreparedTarget,
-    hypotheses: np.ndarray,
-    cells: np.ndarray | None,
-    config: RegisterConfig,
-    verifier: PoseVerifier,
-    num_threads: int | None,
-    timings: dict[str, float],
-) -> tuple[int | None, RefineResult]:
-    """(index of the kept hypothesis or None, its refinement): see :func:`register`, with every
-    setting from ``config``; ``subset`` is :func:`_coarse_subset` of ``src``; ``cells`` the
-    group rotations in the network's vote order (see :func:`_search_seeds`); ``verifier`` ranks
-    the refined starts. Adds the seconds of its steps to ``timings``."""
-    from ._refine import refine_pose
-    from ._search import correlation_peaks
-
-    tgt = target.surfels
-
-    # First pass: every start refined on an even stride of the source (the surfels are in
-    # voxel-key order, so a stride covers the whole scan), few updates and a wide pair gate;
-    # the fitness on that subset ranks the starts. Only the winner is refined on every surfel
-    # with refine_pose's defaults. Bad starts run to their last update, so the stride takes most
-    # of the refinement's time off.
-    coarse, stride = subset
-    first_pass: dict[str, object] = {
-        "max_correspondence_distance": config.coarse_max_correspondence_distance,
-        "num_threads": num_threads,
-    }
-    if stride > 1:
-        first_pass["max_iterations"] = config.coarse_iterations
-    t0 = time.perf_counter()
-    starts = _starts(coarse, tgt, hypotheses, cells, config, num_threads)
-    t1 = time.perf_counter()
-    # One call for every start: the target's kd-tree is built once. Screening: after a few
-    # updates only the best few starts go on, which saves most of the updates of starts that
-    # were never going to win. The rest of the pass (and the polish below) then has the updates
-    # the screening left over.
-    poses = np.stack([pose for _, pose in starts])
-    origin = list(range(len(starts)))
-    rest = first_pass
-    screen, keep = config.coarse_screen_iterations, config.coarse_keep
-    if stride > 1 and 0 < screen < config.coarse_iterations and len(starts) > keep:
-        screened = refine_pose(coarse, target, poses, **{**first_pass, "max_iterations": screen})
-        origin = _best(_scores(screened, verifier), keep)
-        poses = np.stack([screened[j].transformation for j in origin])
-        rest = {**first_pass, "max_iterations": config.coarse_iterations - screen}
-    results = refine_pose(coarse, target, poses, **rest)
-    scores = _scores(results, verifier)
-    winner = _best(scores, 1)[0]
-    best = (starts[origin[winner]][0], results[winner])
-    t2 = time.perf_counter()
-    # Polish: a start whose rotation was off can converge to the right rotation but a shifted
-    # translation (streets repeat along the road). Under the refined rotation the correlation
-    # finds the translation again; the better of the two goes on to all surfels.
-    pose = best[1].transformation
-    shifted = pose.copy()
-    shifts, _ = correlation_peaks(coarse, tgt, pose[None, :3, :3], config, num_threads=num_threads)
-    shifted[:3, 3] = shifts[0]
-    polished = refine_pose(coarse, target, shifted, **rest)
-    better = verifier.score(polished.fitness, polished.transformation) > scores[winner]
-    kept = polished if better else best[1]
-    t3 = time.perf_counter()
-    final = _refine_every_surfel(src, target, kept.transformation, config, num_threads)
-    timings.update(starts=t1 - t0, first_pass=t2 - t1, polish=t3 - t2)
-    timings["final_refinement"] = time.perf_counter() - t3
-    return best[0], final
-
-
-def _refine_every_surfel(
-    src: Surfels,
-    target: PreparedTarget,
-    pose: np.ndarray,
-    config: RegisterConfig,
-    num_threads: int | None,
-) -> RefineResult:
-    """The last refinement: ``pose`` (already refined on the first pass's stride) on every
-    source surfel (or ``config.final_surfels`` of them) with ``refine_pose``'s defaults, its
-    kernel from ``config.final_kernel_scale_initial``."""
-    from ._refine import refine_pose
-
-    count = config.final_surfels
-    if 0 < count < len(src):
-        # exactly `count`, evenly through the voxel-key order (a whole stride would keep all
-        # of a scan with fewer than twice as many)
-        src = src.select(np.arange(count) * len(src) // count)
-    return refine_pose(
-        src,
-        target,
-        pose,
-        kernel_scale_initial=config.final_kernel_scale_initial,
-        num_threads=num_threads,
-    )
-
-
-def _refine_network_pose(
-    src: Surfels,
-    subset: tuple[Surfels, int],
-    target: PreparedTarget,
-    pose: np.ndarray,
-    config: RegisterConfig,
-    num_threads: int | None,
-    timings: dict[str, float],
-    verifier: PoseVerifier | None = None,
-) -> RefineResult | None:
-    """The network's own pose refined: a first pass on the same stride of the source and with
-    the same wide pair gate as the search's starts get, then ``refine_pose`` on every surfel;
-    ``subset`` is :func:`_coarse_subset` of ``src``.
-
-    With a ``verifier`` (the fallback), None when the first pass already scores below
-    ``config.fallback_fitness``: the search takes over then, and it starts from the network's
-    pose too. A wrong pose's refinement on every surfel runs to its last update, ~60-170 ms
-    for nothing on a street scan (sim val: the first pass's score and the refined one fall on
-    the same side of the threshold on 110 of the 112 pairs).
-    """
-    from ._refine import refine_pose
-
-    t0 = time.perf_counter()
-    first = refine_pose(
-        subset[0],
-        target,
-        pose,
-        max_correspondence_distance=config.coarse_max_correspondence_distance,
-        max_iterations=config.coarse_iterations,
-        num_threads=num_threads,
-    )
-    hopeless = (
-        verifier is not None
-        and verifier.score(first.fitness, first.transformation) < config.fallback_fitness
-    )
-    final = (
-        None
-        if hopeless
-        else _refine_every_surfel(src, target, first.transformation, config, num_threads)
-    )
-    timings["network_refinement"] = time.perf_counter() - t0
-    return final
-
-
 def _search_mode(config: RegisterConfig, net: SurfelRegNet) -> str:
     """``config.search`` with "auto" resolved for this network (see RegisterConfig.search)."""
     if config.search != "auto":
         return config.search
     return "fallback" if net.config.head == "correspondence" else "always"
-
-
-def _xyz_view(value: object) -> np.ndarray | None:
-    """The (N, 3) coordinates of raw points or surfel positions, without a copy; None when the
-    input is not an array of points (make_surfels names the problem then)."""
-    if isinstance(value, Surfels):
-        return value.positions
-    try:
-        arr = np.asarray(value)
-    except Exception:  # noqa: BLE001 - ragged input: as_surfels raises the named error
-        return None
-    if arr.ndim != 2 or arr.shape[1] not in (3, 4) or arr.dtype.kind not in "fiu":
-        return None
-    return arr[:, :3]
-
-
-def _valid_xyz(value: object) -> np.ndarray | None:
-    """float64 (x, y, z) of the finite rows of raw points or surfel positions that are not the
-    (0, 0, 0) no-return placeholder (what make_surfels would use); None when the input is not an
-    array of points."""
-    xyz = _xyz_view(value)
-    if xyz is None:
-        return None
-    xyz = xyz.astype(np.float64)
-    return xyz[np.all(np.isfinite(xyz), axis=1) & np.any(xyz != 0.0, axis=1)]
-
-
-def _surely_near(value: object, distance: float) -> bool:
-    """True when every coordinate of ``value`` (raw points or surfels) is finite and so small
-    that every point, hence any centre of them, lies within ``distance`` of the origin: then
-    :func:`_local_origin` would say None, without the float64 copy and masks of
-    :func:`_valid_xyz` (8 ms for a 120k-point KITTI scan; this is two passes, ~1 ms). False
-    decides nothing: the exact rule runs."""
-    xyz = _xyz_view(value)
-    if xyz is None:
-        return False
-    if len(xyz) == 0:
-        return True
-    reach = max(float(xyz.max()), -float(xyz.min()))  # NaN or inf: not near
-    return bool(reach * math.sqrt(3.0) * (1.0 + 1e-9) <= distance)
-
-
-def _centre(xyz: np.ndarray | None) -> np.ndarray | None:
-    """The coordinate-wise median of a scan's valid points: where the scan is. Its mean moved
-    with stray points (2.5 % of garbage returns 50 km out took the mean of a scan at its
-    sensor's origin past 1 km, into a local frame far from every real point)."""
-    return np.median(xyz, axis=0) if xyz is not None and len(xyz) else None
 
 
 def surfel_cameras(config: RegisterConfig) -> str | None:
@@ -429,62 +151,6 @@ def _check_enough(name: str, xyz: np.ndarray | None, value: object) -> None:
             f"{name} has {len(xyz)} valid points, too few to register: surfel extraction needs "
             f"at least {SURFEL_DEFAULTS.k} (make_surfels' k) and the refinement {need} surfels"
         )
-
-
-def _local_origin(
-    source_xyz: np.ndarray | None, target_xyz: np.ndarray | None, config: RegisterConfig
-) -> np.ndarray | None:
-    """The origin of register's local frame (the target's centre, :func:`_centre`), or None to
-    work in the caller's frame: see ``RegisterConfig.local_frame_distance``."""
-    centres = [_centre(source_xyz), _centre(target_xyz)]
-    if centres[1] is None or not any(
-        c is not None and np.linalg.norm(c) > config.local_frame_distance for c in centres
-    ):
-        return None
-    return centres[1]
-
-
-def _to_local(value: object, origin: np.ndarray) -> object:
-    """``value`` (raw points or Surfels) moved by ``-origin``, in float64 for raw points; the
-    (0, 0, 0) placeholders stay where they are, so that make_surfels still skips them. At a
-    zero origin ``value`` itself (a sensor already at its frame's origin: the same surfels)."""
-    if not np.any(origin):
-        return value
-    if isinstance(value, Surfels):
-        T = np.eye(4)
-        T[:3, 3] = -origin
-        return value.transform(T)
-    arr = np.array(value, dtype=np.float64)  # a copy: the caller's array is not touched
-    placeholder = np.all(arr[:, :3] == 0.0, axis=1)
-    arr[:, :3] -= origin
-    arr[placeholder, :3] = 0.0
-    return arr
-
-
-def _to_caller(T: np.ndarray, source_origin: np.ndarray, target_origin: np.ndarray) -> np.ndarray:
-    """A pose between the local frames (source p - source_origin, target p - target_origin)
-    as a pose between the caller's frames: t = t_local + target_origin - R source_origin."""
-    out = np.array(T, dtype=np.float64)
-    out[..., :3, 3] += target_origin - out[..., :3, :3] @ source_origin
-    return out
-
-
-def _sensor_origins(value: object) -> tuple[np.ndarray, np.ndarray]:
-    """``register``'s ``sensor_origins`` as two float64 3-vectors, or an error naming it."""
-    if isinstance(value, (str, bytes)) or not hasattr(value, "__len__"):
-        raise TypeError(
-            "sensor_origins must be a pair (source sensor, target sensor) of 3 numbers each, "
-            f"got {type(value).__name__}"
-        )
-    if len(value) != 2:  # type: ignore[arg-type]
-        raise ValueError(
-            "sensor_origins must be a pair (source sensor, target sensor) of 3 numbers each, "
-            f"got {len(value)} items"  # type: ignore[arg-type]
-        )
-    return tuple(  # type: ignore[return-value]
-        np.array(vector3(o, f"sensor_origins[{i}]"))
-        for i, o in enumerate(value)  # type: ignore[arg-type]
-    )
 
 
 def _resolve_model(model: object) -> SurfelRegNet:
@@ -651,15 +317,15 @@ def register(
     # far from the origin, both to one local frame before make_surfels, whose float32 surfels
     # would lose centimetres there, and whose sensor (like the correlation's box) sits at the
     # origin. origins: (source's, target's) local origin in the caller's frames, or None.
-    origins = None if sensor_origins is None else _sensor_origins(sensor_origins)
+    origins = None if sensor_origins is None else checked_sensor_origins(sensor_origins)
     sensors_known = origins is not None
     if origins is None and not all(
-        _surely_near(v, config.local_frame_distance) for v in (source, target)
+        surely_near(v, config.local_frame_distance) for v in (source, target)
     ):
-        centre = _local_origin(_valid_xyz(source), _valid_xyz(target), config)
+        centre = local_origin(valid_xyz(source), valid_xyz(target), config)
         origins = None if centre is None else (centre, centre)
     if origins is not None:
-        source, target = _to_local(source, origins[0]), _to_local(target, origins[1])
+        source, target = to_local(source, origins[0]), to_local(target, origins[1])
 
     # The network runs on one torch thread whatever num_threads says: torch's CPU matrix
     # products split their sums by thread count, which moves the hypotheses by ~1e-6 and the
@@ -691,7 +357,7 @@ def register(
             except ValueError:
                 # Too few valid points is a register message (make_surfels would speak of a k
                 # the caller never passed); counted only here, on the way to an error.
-                _check_enough(name, _valid_xyz(value), value)
+                _check_enough(name, valid_xyz(value), value)
                 raise
             _check_enough(name, None, s)  # e.g. 200 points in two voxels, or no plane fitted
             if not isinstance(value, Surfels) and len(s) < net.config.num_points:
@@ -730,7 +396,7 @@ def register(
         timings["surfels"] = time.perf_counter() - t0
         mode = _search_mode(config, net)
         # The search picks its distinct hypotheses from all the network has (up to 60).
-        searching = refine and mode != "never" and _searched_hypotheses(config) > 0
+        searching = refine and mode != "never" and searched_hypotheses(config) > 0
         correspondence = net.config.head == "correspondence"
         upsample = config.network_matches == "upsampled" and correspondence
         pred = net.predict(
@@ -771,7 +437,7 @@ def register(
         # One kd-tree of the target and one coarse source subset for every refinement below
         # (two to six of them).
         target = PreparedTarget(tgt)
-        subset = _coarse_subset(src, config)
+        subset = coarse_subset(src, config)
         # Free space is measured from each frame's origin, the sensor; in a local frame of
         # unknown sensors poses are compared by fitness alone.
         unknown = origins is not None and not sensors_known
@@ -788,7 +454,7 @@ def register(
 
         def search() -> tuple[int | None, RefineResult]:
             result.searched = True
-            return _refine_hypotheses(
+            return refine_hypotheses(
                 src, subset, target, pred.hypotheses, cells, config, verifier, num_threads, timings
             )
 
@@ -797,7 +463,7 @@ def register(
             kept = search()
         else:
             fallback = mode == "fallback"
-            direct = _refine_network_pose(
+            direct = refine_network_pose(
                 src,
                 subset,
                 target,
@@ -826,8 +492,8 @@ def register(
             result.score = float(verifier.score(refined.fitness, refined.transformation))
     timings["refinement"] = time.perf_counter() - t0
     if origins is not None:
-        result.transformation = _to_caller(result.transformation, *origins)
-        result.network_transformation = _to_caller(result.network_transformation, *origins)
-        result.hypotheses = _to_caller(result.hypotheses, *origins)
+        result.transformation = to_caller(result.transformation, *origins)
+        result.network_transformation = to_caller(result.network_transformation, *origins)
+        result.hypotheses = to_caller(result.hypotheses, *origins)
     timings["total"] = time.perf_counter() - t_start
     return result

@@ -23,7 +23,7 @@ from ..config import MIN_VISIBILITY_BIN_DEG, RegisterConfig
 from ..geometry import ROTATION_ATOL
 from ..surfels._surfels import Surfels
 from ..surfels._validation import _as_numeric_array, finite_xyz, number_in, rigid_pose
-from ._register import _coarse_subset
+from ._hypotheses import coarse_subset
 from ._search import checked_config, checked_surfels
 
 __all__ = ["FreeSpace", "PoseVerifier"]
@@ -102,7 +102,7 @@ class PoseVerifier:
         In their sensor frames (the origin is the sensor).
     config : RegisterConfig
         ``visibility_*`` fields; each scan's first-pass subset (``coarse_surfels`` of them on
-        an even stride, ``register``'s ``_coarse_subset``) is checked.
+        an even stride, ``register``'s ``_hypotheses.coarse_subset``) is checked.
     """
 
     def __init__(self, source: Surfels, target: Surfels, config: RegisterConfig) -> None:
@@ -122,7 +122,7 @@ class PoseVerifier:
             self._built = (
                 FreeSpace(source.positions, config.visibility_bin_deg),
                 FreeSpace(target.positions, config.visibility_bin_deg),
-                *(_coarse_subset(c, config)[0].positions.astype(np.float64) for c in self._clouds),
+                *(coarse_subset(c, config)[0].positions.astype(np.float64) for c in self._clouds),
             )
         return self._built
 

@@ -1,0 +1,116 @@
+"""Which frame ``register`` works in: each scan's valid points and centre, the local frame of
+georeferenced scans (centred on the target), the sensors' frames when the caller names them,
+and the pose carried back to the caller's frames."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from ..config import RegisterConfig
+from ..surfels._surfels import Surfels
+from ..surfels._validation import vector3
+
+
+def _xyz_view(value: object) -> np.ndarray | None:
+    """The (N, 3) coordinates of raw points or surfel positions, without a copy; None when the
+    input is not an array of points (make_surfels names the problem then)."""
+    if isinstance(value, Surfels):
+        return value.positions
+    try:
+        arr = np.asarray(value)
+    except Exception:  # noqa: BLE001 - ragged input: as_surfels raises the named error
+        return None
+    if arr.ndim != 2 or arr.shape[1] not in (3, 4) or arr.dtype.kind not in "fiu":
+        return None
+    return arr[:, :3]
+
+
+def valid_xyz(value: object) -> np.ndarray | None:
+    """float64 (x, y, z) of the finite rows of raw points or surfel positions that are not the
+    (0, 0, 0) no-return placeholder (what make_surfels would use); None when the input is not an
+    array of points."""
+    xyz = _xyz_view(value)
+    if xyz is None:
+        return None
+    xyz = xyz.astype(np.float64)
+    return xyz[np.all(np.isfinite(xyz), axis=1) & np.any(xyz != 0.0, axis=1)]
+
+
+def surely_near(value: object, distance: float) -> bool:
+    """True when every coordinate of ``value`` (raw points or surfels) is finite and so small
+    that every point, hence any centre of them, lies within ``distance`` of the origin: then
+    :func:`local_origin` would say None, without the float64 copy and masks of
+    :func:`valid_xyz` (8 ms for a 120k-point KITTI scan; this is two passes, ~1 ms). False
+    decides nothing: the exact rule runs."""
+    xyz = _xyz_view(value)
+    if xyz is None:
+        return False
+    if len(xyz) == 0:
+        return True
+    reach = max(float(xyz.max()), -float(xyz.min()))  # NaN or inf: not near
+    return bool(reach * math.sqrt(3.0) * (1.0 + 1e-9) <= distance)
+
+
+def _centre(xyz: np.ndarray | None) -> np.ndarray | None:
+    """The coordinate-wise median of a scan's valid points: where the scan is. Its mean moved
+    with stray points (2.5 % of garbage returns 50 km out took the mean of a scan at its
+    sensor's origin past 1 km, into a local frame far from every real point)."""
+    return np.median(xyz, axis=0) if xyz is not None and len(xyz) else None
+
+
+def local_origin(
+    source_xyz: np.ndarray | None, target_xyz: np.ndarray | None, config: RegisterConfig
+) -> np.ndarray | None:
+    """The origin of register's local frame (the target's centre, :func:`_centre`), or None to
+    work in the caller's frame: see ``RegisterConfig.local_frame_distance``."""
+    centres = [_centre(source_xyz), _centre(target_xyz)]
+    if centres[1] is None or not any(
+        c is not None and np.linalg.norm(c) > config.local_frame_distance for c in centres
+    ):
+        return None
+    return centres[1]
+
+
+def to_local(value: object, origin: np.ndarray) -> object:
+    """``value`` (raw points or Surfels) moved by ``-origin``, in float64 for raw points; the
+    (0, 0, 0) placeholders stay where they are, so that make_surfels still skips them. At a
+    zero origin ``value`` itself (a sensor already at its frame's origin: the same surfels)."""
+    if not np.any(origin):
+        return value
+    if isinstance(value, Surfels):
+        T = np.eye(4)
+        T[:3, 3] = -origin
+        return value.transform(T)
+    arr = np.array(value, dtype=np.float64)  # a copy: the caller's array is not touched
+    placeholder = np.all(arr[:, :3] == 0.0, axis=1)
+    arr[:, :3] -= origin
+    arr[placeholder, :3] = 0.0
+    return arr
+
+
+def to_caller(T: np.ndarray, source_origin: np.ndarray, target_origin: np.ndarray) -> np.ndarray:
+    """A pose between the local frames (source p - source_origin, target p - target_origin)
+    as a pose between the caller's frames: t = t_local + target_origin - R source_origin."""
+    out = np.array(T, dtype=np.float64)
+    out[..., :3, 3] += target_origin - out[..., :3, :3] @ source_origin
+    return out
+
+
+def checked_sensor_origins(value: object) -> tuple[np.ndarray, np.ndarray]:
+    """``register``'s ``sensor_origins`` as two float64 3-vectors, or an error naming it."""
+    if isinstance(value, (str, bytes)) or not hasattr(value, "__len__"):
+        raise TypeError(
+            "sensor_origins must be a pair (source sensor, target sensor) of 3 numbers each, "
+            f"got {type(value).__name__}"
+        )
+    if len(value) != 2:  # type: ignore[arg-type]
+        raise ValueError(
+            "sensor_origins must be a pair (source sensor, target sensor) of 3 numbers each, "
+            f"got {len(value)} items"  # type: ignore[arg-type]
+        )
+    return tuple(  # type: ignore[return-value]
+        np.array(vector3(o, f"sensor_origins[{i}]"))
+        for i, o in enumerate(value)  # type: ignore[arg-type]
+    )
