@@ -103,21 +103,21 @@ def test_kiss_matcher_names_a_cloud_too_far_for_its_voxel_keys(name, how):
 def test_baseline_parameters_are_checked_when_made(params, field, error):
     """A baseline's parameters are refused where they are made, naming the field, not inside
     its library's call (or, for NaN, never: a NaN distance matched nothing)."""
-    from surfelcore.eval import _methods
+    from surfelcore.eval import _baselines
 
     with pytest.raises(error, match=rf"^{field} must be"):
-        params(_methods)
+        params(_baselines)
 
 
 def test_baseline_default_and_indoor_parameters_pass_their_check():
-    from surfelcore.eval import _methods
+    from surfelcore.eval import _baselines
 
     tables = [
-        _methods.ICP_PARAMS,
-        _methods.FPFH_RANSAC_PARAMS,
-        _methods.GICP_PARAMS,
-        _methods.KISS_MATCHER_PARAMS,
-        _methods.KISS_MATCHER_GICP_PARAMS,
+        _baselines.ICP_PARAMS,
+        _baselines.FPFH_RANSAC_PARAMS,
+        _baselines.GICP_PARAMS,
+        _baselines.KISS_MATCHER_PARAMS,
+        _baselines.KISS_MATCHER_GICP_PARAMS,
     ]
     assert all(len(t) == 2 for t in tables)  # outdoor and indoor, made at import
-    assert _methods.FpfhRansacParams(seed=0).seed == 0  # a seed may be 0
+    assert _baselines.FpfhRansacParams(seed=0).seed == 0  # a seed may be 0

@@ -2,6 +2,17 @@
 
 from __future__ import annotations
 
+from ._baselines import (
+    FPFH_RANSAC_PARAMS,
+    GICP_PARAMS,
+    ICP_PARAMS,
+    FpfhRansacParams,
+    GicpParams,
+    IcpParams,
+    Open3DFpfhRansac,
+    Open3DIcp,
+    SmallGicp,
+)
 from ._figure import SOURCE_COLOUR, TARGET_COLOUR, plot_registration
 from ._harness import (
     CSV_FIELDS,
@@ -16,18 +27,9 @@ from ._harness import (
 )
 from ._methods import (
     CHECKPOINT_ENV,
-    FPFH_RANSAC_PARAMS,
-    GICP_PARAMS,
-    ICP_PARAMS,
     METHODS,
     PROFILES,
-    FpfhRansacParams,
-    GicpParams,
-    IcpParams,
-    Open3DFpfhRansac,
-    Open3DIcp,
     RegistrationMethod,
-    SmallGicp,
     SurfelcoreNetwork,
     make_method,
     method_params,
