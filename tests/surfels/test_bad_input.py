@@ -213,6 +213,11 @@ def test_masked_entries_of_a_pose_or_rotation_are_refused_not_used():
         surfelcore.refine_pose(s, s, T)
     with pytest.raises(ValueError, match="pose has masked entries"):
         check_pose(T, "pose")
+    # One masked entry in the second of a stack of starts names that start.
+    stack = np.ma.masked_array(np.stack([np.eye(4)] * 2), mask=np.zeros((2, 4, 4), bool))
+    stack.mask[1, 0, 0] = True
+    with pytest.raises(ValueError, match=r"initial\[1\] has masked entries"):
+        surfelcore.refine_pose(s, s, stack)
     # Nothing masked: the array as it is.
     unmasked = np.ma.masked_array(np.eye(4))
     assert registration_errors(unmasked, np.eye(4)) == (0.0, 0.0)

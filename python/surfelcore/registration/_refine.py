@@ -258,7 +258,10 @@ def refine_pose(
     except ValueError:  # ragged nested lists: NumPy's message would not say which argument
         raise ValueError("initial must be a (4, 4) or (K, 4, 4) array of numbers") from None
     if stacked:
-        starts = _as_numeric_array(initial, "initial").astype(np.float64)
+        # A masked stack stays masked, so that _pose names the start with masked entries
+        # (_as_numeric_array turns them into NaN: "initial[1] must be finite").
+        masked = isinstance(initial, np.ma.MaskedArray)
+        starts = initial if masked else _as_numeric_array(initial, "initial").astype(np.float64)
         if starts.shape[1:] != (4, 4) or len(starts) == 0:
             raise ValueError(f"initial must be (4, 4) or a non-empty (K, 4, 4), got {starts.shape}")
         T0 = np.stack([_pose(T, f"initial[{k}]") for k, T in enumerate(starts)])
