@@ -18,6 +18,7 @@ from .._extras import require
 require("trimesh", "embreex", feature="surfelcore.sim")
 
 from ._lidar import ScanResult, cast_scan, interpolate_pose, simulate_scan, write_bin
+from ._mesh import MATERIALS, Material, MaterialSpec
 from ._mixed import MIXED_DISTRIBUTION, MixedDistribution, draw_pair_options, make_mixed_pair
 from ._mounts import MOUNT_NAMES, MOUNTS, Mount, get_mount
 from ._pairs import (
@@ -34,11 +35,8 @@ from ._pairs import (
 from ._scene import (
     INDOOR_SCENES,
     LANE_MARKING_ALBEDO,
-    MATERIALS,
     SCENE_TYPES,
     GroundLayout,
-    Material,
-    MaterialSpec,
     Scene,
     StreetLayout,
     make_scene,

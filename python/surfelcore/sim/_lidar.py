@@ -8,7 +8,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..surfels._validation import _as_numeric_array, boolean, rigid_pose
-from ._scene import MATERIALS, Material, Scene
+from ._mesh import MATERIALS, Material
+from ._scene import Scene
 from ._sensors import Sensor, get_sensor
 
 _MATERIAL_DROPOUT = np.array([MATERIALS[m].dropout for m in sorted(Material)], dtype=np.float64)

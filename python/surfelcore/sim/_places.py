@@ -13,17 +13,8 @@ import numpy as np
 import trimesh
 from scipy.spatial import cKDTree
 
-from ._scene import (
-    GroundLayout,
-    Material,
-    Scene,
-    _add_pole,
-    _add_tree,
-    _box,
-    _draw_albedo,
-    _Footprints,
-    _MeshBuilder,
-)
+from ._mesh import Footprints, Material, MeshBuilder, add_pole, add_tree, box, draw_albedo
+from ._scene import GroundLayout, Scene
 from ._trajectory import Trajectory
 
 PLACE_TAGS: dict[str, int] = {"campus": 0xCA, "park": 0xBA, "corridor": 0xC0, "hall": 0x4A}
@@ -65,7 +56,7 @@ def _loop_path(
 
 
 def _add_heightfield(
-    b: _MeshBuilder,
+    b: MeshBuilder,
     lay: GroundLayout,
     step: float,
     material_at: callable,  # type: ignore[valid-type]
@@ -85,7 +76,7 @@ def _add_heightfield(
     base = 4 * np.arange(len(ci))[:, None]
     f = np.concatenate([base + [0, 1, 2], base + [0, 2, 3]])
     mat = np.asarray(material_at(cx4.mean(1), cy4.mean(1)), dtype=np.uint8)
-    table = {int(m): _draw_albedo(rng, Material(int(m))) for m in sorted(set(mat.tolist()))}
+    table = {int(m): draw_albedo(rng, Material(int(m))) for m in sorted(set(mat.tolist()))}
     albedo = np.array([table[int(m)] for m in mat]) * rng.uniform(0.9, 1.1, len(ci))
     b.add(v, f, np.concatenate([mat, mat]), np.clip(np.concatenate([albedo, albedo]), 0, 1))
 
@@ -100,9 +91,9 @@ def _footprint_z(lay: GroundLayout, corners: np.ndarray) -> tuple[float, float]:
 
 
 def _rotated_box(
-    b: _MeshBuilder,
+    b: MeshBuilder,
     lay: GroundLayout,
-    fp: _Footprints | None,
+    fp: Footprints | None,
     x: float,
     y: float,
     length: float,
@@ -128,18 +119,18 @@ def _rotated_box(
         z0, z1 = zmin - 0.3, zmax + height
     else:
         z0, z1 = z_base, z_base + height
-    b.add_mesh(_box((x, y, (z0 + z1) / 2), (length, width, z1 - z0), yaw), material, albedo)
+    b.add_mesh(box((x, y, (z0 + z1) / 2), (length, width, z1 - z0), yaw), material, albedo)
     return True
 
 
 def _add_bush(
-    b: _MeshBuilder, lay: GroundLayout, rng: np.random.Generator, x: float, y: float, r: float
+    b: MeshBuilder, lay: GroundLayout, rng: np.random.Generator, x: float, y: float, r: float
 ) -> None:
     sphere = trimesh.creation.icosphere(subdivisions=1)
     v = sphere.vertices * (1.0 + 0.2 * rng.uniform(-1.0, 1.0, (len(sphere.vertices), 1)))
     v = v * np.array([r, r * float(rng.uniform(0.7, 1.3)), r * float(rng.uniform(0.5, 0.9))])
     v = v + np.array([x, y, _ground_z(lay, x, y) + 0.3 * r])
-    b.add(v, sphere.faces, Material.BUSH, _draw_albedo(rng, Material.BUSH))
+    b.add(v, sphere.faces, Material.BUSH, draw_albedo(rng, Material.BUSH))
 
 
 def _random_xy(rng: np.random.Generator, extent: tuple[float, float, float, float]) -> np.ndarray:
@@ -248,7 +239,7 @@ def place_trajectory(kind: str, seed: int) -> Trajectory:
 
 
 def _build_campus(
-    b: _MeshBuilder, lay: GroundLayout, path: np.ndarray, streams: list, counts: dict
+    b: MeshBuilder, lay: GroundLayout, path: np.ndarray, streams: list, counts: dict
 ) -> None:
     _, r_ground, r_build, r_veg, r_furn, r_misc = streams
     tree = cKDTree(path)
@@ -263,7 +254,7 @@ def _build_campus(
         return np.where(paved, Material.PAVING, Material.GRASS)
 
     _add_heightfield(b, lay, 2.0, material, r_ground)
-    fp = _Footprints(path[::5], clearance=6.0)
+    fp = Footprints(path[::5], clearance=6.0)
     inner = (lay.extent[0] + 10, lay.extent[1] - 10, lay.extent[2] + 10, lay.extent[3] - 10)
     grid_yaw = float(r_build.uniform(0, np.pi / 2))
     for _ in range(90):
@@ -280,7 +271,7 @@ def _build_campus(
             if r_build.uniform() < 0.7
             else float(r_build.uniform(0, np.pi))
         )
-        albedo = _draw_albedo(r_build, Material.FACADE)
+        albedo = draw_albedo(r_build, Material.FACADE)
         if _rotated_box(
             b, lay, fp, x, y, length, width, height, yaw, Material.FACADE, albedo, margin=3.0
         ):
@@ -306,7 +297,7 @@ def _build_campus(
     for _ in range(int(r_veg.integers(30, 70))):
         x, y, _h = _near_path(r_veg, path, 2.5, 12.0)
         if fp.take(x - 0.4, x + 0.4, y - 0.4, y + 0.4, margin=1.0):
-            _add_tree(b, lay, r_veg, x, y, float(r_veg.uniform(1.5, 4.0)))  # type: ignore[arg-type]
+            add_tree(b, lay, r_veg, x, y, float(r_veg.uniform(1.5, 4.0)))  # type: ignore[arg-type]
             counts["trees"] += 1
     for _ in range(int(r_veg.integers(3, 10))):  # hedges
         x, y, h = _near_path(r_veg, path, 3.0, 10.0)
@@ -321,14 +312,14 @@ def _build_campus(
             float(r_veg.uniform(0.8, 1.6)),
             h,
             Material.BUSH,
-            _draw_albedo(r_veg, Material.BUSH),
+            draw_albedo(r_veg, Material.BUSH),
         ):
             counts["bushes"] += 1
     fp.clearance = 1.3
     for _ in range(int(r_furn.integers(10, 25))):  # lamp posts
         x, y, _h = _near_path(r_furn, path, 1.8, 3.0)
         if fp.take(x - 0.3, x + 0.3, y - 0.3, y + 0.3, margin=0.3):
-            _add_pole(b, lay, r_furn, x, y, float(r_furn.uniform(0.06, 0.12)), "x", 1.0)  # type: ignore[arg-type]
+            add_pole(b, lay, r_furn, x, y, float(r_furn.uniform(0.06, 0.12)), "x", 1.0)  # type: ignore[arg-type]
             counts["poles"] += 1
     for _ in range(int(r_furn.integers(8, 25))):  # benches, bins, bike racks
         x, y, h = _near_path(r_furn, path, 1.8, 4.0)
@@ -343,13 +334,13 @@ def _build_campus(
             float(r_furn.uniform(0.45, 1.1)),
             h,
             Material.FURNITURE,
-            _draw_albedo(r_furn, Material.FURNITURE),
+            draw_albedo(r_furn, Material.FURNITURE),
         ):
             counts["furniture"] += 1
 
 
 def _build_park(
-    b: _MeshBuilder, lay: GroundLayout, path: np.ndarray, streams: list, counts: dict
+    b: MeshBuilder, lay: GroundLayout, path: np.ndarray, streams: list, counts: dict
 ) -> None:
     _, r_ground, _r_build, r_veg, r_furn, r_misc = streams
     tree = cKDTree(path)
@@ -359,7 +350,7 @@ def _build_park(
         return np.where(on_path, Material.PAVING, Material.GRASS)
 
     _add_heightfield(b, lay, 1.5, material, r_ground)
-    fp = _Footprints(path[::5], clearance=2.0)
+    fp = Footprints(path[::5], clearance=2.0)
     inner = (lay.extent[0] + 5, lay.extent[1] - 5, lay.extent[2] + 5, lay.extent[3] - 5)
     for _ in range(int(r_veg.integers(120, 220))):
         x, y = (
@@ -369,7 +360,7 @@ def _build_park(
         )
         crown = float(r_veg.uniform(1.2, 4.5))
         if fp.take(x - 0.5, x + 0.5, y - 0.5, y + 0.5, margin=crown * 0.6):
-            _add_tree(b, lay, r_veg, x, y, crown)  # type: ignore[arg-type]
+            add_tree(b, lay, r_veg, x, y, crown)  # type: ignore[arg-type]
             counts["trees"] += 1
     fp.clearance = 1.5
     for _ in range(int(r_veg.integers(60, 150))):
@@ -394,7 +385,7 @@ def _build_park(
             0.5,
             h,
             Material.FURNITURE,
-            _draw_albedo(r_furn, Material.FURNITURE),
+            draw_albedo(r_furn, Material.FURNITURE),
         ):
             counts["furniture"] += 1
     for _ in range(int(r_misc.integers(5, 20))):  # rocks
@@ -411,13 +402,13 @@ def _build_park(
             s * 0.6,
             float(r_misc.uniform(0, np.pi)),
             Material.WALL,
-            _draw_albedo(r_misc, Material.WALL),
+            draw_albedo(r_misc, Material.WALL),
         ):
             counts["rocks"] += 1
 
 
 def _slab(
-    b: _MeshBuilder,
+    b: MeshBuilder,
     x0: float,
     x1: float,
     y0: float,
@@ -428,14 +419,14 @@ def _slab(
     albedo: float,
 ) -> None:
     b.add_mesh(
-        _box(((x0 + x1) / 2, (y0 + y1) / 2, (z0 + z1) / 2), (x1 - x0, y1 - y0, z1 - z0)),
+        box(((x0 + x1) / 2, (y0 + y1) / 2, (z0 + z1) / 2), (x1 - x0, y1 - y0, z1 - z0)),
         material,
         albedo,
     )
 
 
 def _build_corridor(
-    b: _MeshBuilder,
+    b: MeshBuilder,
     lay: GroundLayout,
     path: np.ndarray,
     streams: list,
@@ -446,8 +437,8 @@ def _build_corridor(
     L, w, H = dims["length"], dims["width"], dims["height"]
     _add_heightfield(b, lay, 2.0, lambda x, y: np.full(len(x), Material.FLOOR), r_ground)
     x0, x1, y0, y1 = lay.extent
-    _slab(b, x0, x1, y0, y1, H, H + 0.2, Material.CEILING, _draw_albedo(r_ground, Material.CEILING))
-    wall = _draw_albedo(r_build, Material.WALL)
+    _slab(b, x0, x1, y0, y1, H, H + 0.2, Material.CEILING, draw_albedo(r_ground, Material.CEILING))
+    wall = draw_albedo(r_build, Material.WALL)
     t = 0.15
     for xe in (-L / 2 - t, L / 2):  # end walls
         _slab(b, xe, xe + t, y0, y1, -0.1, H + 0.1, Material.WALL, wall)
@@ -487,7 +478,7 @@ def _build_corridor(
                     float(r_furn.uniform(0.7, 2.0)),
                     float(r_furn.uniform(0, np.pi)),
                     Material.FURNITURE,
-                    _draw_albedo(r_furn, Material.FURNITURE),
+                    draw_albedo(r_furn, Material.FURNITURE),
                     z_base=0.0,
                 )
                 counts["furniture"] += 1
@@ -510,7 +501,7 @@ def _build_corridor(
                 0.0,
                 float(r_furn.uniform(0.45, 2.0)),
                 Material.FURNITURE,
-                _draw_albedo(r_furn, Material.FURNITURE),
+                draw_albedo(r_furn, Material.FURNITURE),
             )
             counts["furniture"] += 1
     lamp = float(r_misc.uniform(0.7, 0.95))
@@ -521,7 +512,7 @@ def _build_corridor(
 
 
 def _build_hall(
-    b: _MeshBuilder,
+    b: MeshBuilder,
     lay: GroundLayout,
     path: np.ndarray,
     streams: list,
@@ -532,8 +523,8 @@ def _build_hall(
     X, Y, H = dims["x"], dims["y"], dims["height"]
     _add_heightfield(b, lay, 2.0, lambda x, y: np.full(len(x), Material.FLOOR), r_ground)
     x0, x1, y0, y1 = lay.extent
-    _slab(b, x0, x1, y0, y1, H, H + 0.3, Material.CEILING, _draw_albedo(r_ground, Material.CEILING))
-    wall = _draw_albedo(r_build, Material.WALL)
+    _slab(b, x0, x1, y0, y1, H, H + 0.3, Material.CEILING, draw_albedo(r_ground, Material.CEILING))
+    wall = draw_albedo(r_build, Material.WALL)
     t = 0.3
     _slab(b, -X / 2 - t, -X / 2, y0, y1, -0.1, H + 0.1, Material.WALL, wall)
     _slab(b, X / 2, X / 2 + t, y0, y1, -0.1, H + 0.1, Material.WALL, wall)
@@ -542,7 +533,7 @@ def _build_hall(
     beam = float(r_build.uniform(4.0, 8.0))  # roof beams across the hall
     for bx in np.arange(-X / 2 + beam, X / 2 - 0.5, beam):
         _slab(b, bx - 0.15, bx + 0.15, -Y / 2, Y / 2, H - 0.6, H, Material.WALL, wall)
-    fp = _Footprints(path[::5], clearance=1.4)
+    fp = Footprints(path[::5], clearance=1.4)
     sx, sy = float(r_build.uniform(6.0, 10.0)), float(r_build.uniform(6.0, 10.0))
     size = float(r_build.uniform(0.4, 0.8))
     round_ = r_build.uniform() < 0.4
@@ -591,7 +582,7 @@ def _build_hall(
             float(dims3[2]),
             yaw,
             Material.FURNITURE,
-            _draw_albedo(r_furn, Material.FURNITURE),
+            draw_albedo(r_furn, Material.FURNITURE),
             z_base=0.0,
             margin=0.3,
         ):
@@ -616,7 +607,7 @@ def make_place(kind: str, seed: int) -> Scene:
     """Build a campus, park, corridor or hall scene (deterministic per ``seed``)."""
     streams, lay, path, dims = _plan(kind, seed)
     trajectory = place_trajectory(kind, seed)
-    b = _MeshBuilder()
+    b = MeshBuilder()
     keys = ("buildings", "trees", "bushes", "poles", "furniture", "rocks", "pillars", "doors")
     counts = {k: 0 for k in keys}
     if kind == "campus":

@@ -10,62 +10,21 @@ gaps, parked cars, poles (some with lamp arms or sign plates) and trees. The veh
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from enum import IntEnum
 from functools import cached_property
 
 import numpy as np
 import trimesh
 
+from ._mesh import (
+    Footprints,
+    Material,
+    MeshBuilder,
+    add_pole,
+    add_tree,
+    box,
+    draw_albedo,
+)
 from ._trajectory import Trajectory
-
-
-class Material(IntEnum):
-    """Surface classes of a scene; ``MATERIALS`` gives their albedo range and dropout."""
-
-    ROAD = 0
-    SIDEWALK = 1
-    KERB = 2
-    FACADE = 3
-    CAR = 4
-    POLE = 5
-    TRUNK = 6
-    CROWN = 7
-    WALL = 8
-    FENCE = 9
-    GRASS = 10
-    PAVING = 11
-    FLOOR = 12
-    CEILING = 13
-    BUSH = 14
-    FURNITURE = 15
-
-
-@dataclass(frozen=True)
-class MaterialSpec:
-    """Albedo range (drawn per object) and extra return dropout of a material."""
-
-    albedo: tuple[float, float]
-    dropout: float
-
-
-MATERIALS: dict[Material, MaterialSpec] = {
-    Material.ROAD: MaterialSpec((0.08, 0.18), 0.0),
-    Material.SIDEWALK: MaterialSpec((0.25, 0.40), 0.0),
-    Material.KERB: MaterialSpec((0.35, 0.50), 0.0),
-    Material.FACADE: MaterialSpec((0.25, 0.75), 0.03),
-    Material.CAR: MaterialSpec((0.05, 0.80), 0.05),  # paint; windows lose returns
-    Material.POLE: MaterialSpec((0.35, 0.65), 0.0),
-    Material.TRUNK: MaterialSpec((0.20, 0.35), 0.0),
-    Material.CROWN: MaterialSpec((0.30, 0.50), 0.35),  # foliage lets many beams through
-    Material.WALL: MaterialSpec((0.30, 0.60), 0.0),
-    Material.FENCE: MaterialSpec((0.40, 0.70), 0.45),  # see-through mesh / slats
-    Material.GRASS: MaterialSpec((0.15, 0.35), 0.05),  # blades scatter some returns away
-    Material.PAVING: MaterialSpec((0.20, 0.45), 0.0),
-    Material.FLOOR: MaterialSpec((0.20, 0.60), 0.0),
-    Material.CEILING: MaterialSpec((0.50, 0.85), 0.0),
-    Material.BUSH: MaterialSpec((0.25, 0.45), 0.30),  # dense foliage, less than a crown
-    Material.FURNITURE: MaterialSpec((0.10, 0.80), 0.02),
-}
 
 LANE_MARKING_ALBEDO = 0.75
 """Albedo of the painted dashed centre line and zebra crossings on the road."""
@@ -267,88 +226,6 @@ class Scene:
         return albedo
 
 
-class _MeshBuilder:
-    """Collects triangle soups with one material and albedo per object."""
-
-    def __init__(self) -> None:
-        self.vertices: list[np.ndarray] = []
-        self.faces: list[np.ndarray] = []
-        self.material: list[np.ndarray] = []
-        self.albedo: list[np.ndarray] = []
-        self._nv = 0
-
-    def add(
-        self,
-        v: np.ndarray,
-        f: np.ndarray,
-        material: Material | np.ndarray,
-        albedo: float | np.ndarray,
-    ) -> None:
-        self.vertices.append(np.asarray(v, dtype=np.float64))
-        self.faces.append(np.asarray(f, dtype=np.int64) + self._nv)
-        self._nv += len(v)
-        n = len(f)
-        self.material.append(np.broadcast_to(np.asarray(material, dtype=np.uint8), (n,)).copy())
-        self.albedo.append(np.broadcast_to(np.asarray(albedo, dtype=np.float32), (n,)).copy())
-
-    def add_mesh(self, m: trimesh.Trimesh, material: Material, albedo: float) -> None:
-        self.add(m.vertices, m.faces, material, albedo)
-
-    def build(self) -> tuple[trimesh.Trimesh, np.ndarray, np.ndarray]:
-        mesh = trimesh.Trimesh(
-            np.concatenate(self.vertices), np.concatenate(self.faces), process=False, validate=False
-        )
-        return mesh, np.concatenate(self.material), np.concatenate(self.albedo)
-
-
-def _box(
-    center: tuple[float, float, float], extents: tuple[float, float, float], yaw: float = 0.0
-) -> trimesh.Trimesh:
-    T = np.eye(4)
-    c, s = np.cos(yaw), np.sin(yaw)
-    T[:2, :2] = [[c, -s], [s, c]]
-    T[:3, 3] = center
-    return trimesh.creation.box(extents=extents, transform=T)
-
-
-def _draw_albedo(rng: np.random.Generator, material: Material) -> float:
-    lo, hi = MATERIALS[material].albedo
-    return float(rng.uniform(lo, hi))
-
-
-class _Footprints:
-    """Axis-aligned 2-D boxes of placed objects, for overlap rejection."""
-
-    def __init__(self, path_xy: np.ndarray, clearance: float) -> None:
-        self.boxes = np.zeros((0, 4))
-        self.path = path_xy
-        self.clearance = clearance
-
-    def free(self, xmin: float, xmax: float, ymin: float, ymax: float, margin: float = 0.3) -> bool:
-        b = self.boxes
-        if len(b) and np.any(
-            (b[:, 0] < xmax + margin)
-            & (b[:, 1] > xmin - margin)
-            & (b[:, 2] < ymax + margin)
-            & (b[:, 3] > ymin - margin)
-        ):
-            return False
-        c = self.clearance
-        p = self.path
-        return not np.any(
-            (p[:, 0] > xmin - c)
-            & (p[:, 0] < xmax + c)
-            & (p[:, 1] > ymin - c)
-            & (p[:, 1] < ymax + c)
-        )
-
-    def take(self, xmin: float, xmax: float, ymin: float, ymax: float, margin: float = 0.3) -> bool:
-        if not self.free(xmin, xmax, ymin, ymax, margin):
-            return False
-        self.boxes = np.vstack([self.boxes, [xmin, xmax, ymin, ymax]])
-        return True
-
-
 def _draw_layout(rng: np.random.Generator) -> StreetLayout:
     length = float(rng.uniform(240.0, 320.0))
     crossings: list[tuple[float, float, float]] = []
@@ -436,10 +313,10 @@ def _clear_of_kerbs(lay: StreetLayout, path: np.ndarray, margin: float) -> bool:
     return True
 
 
-def _add_ground(b: _MeshBuilder, lay: StreetLayout, rng: np.random.Generator) -> None:
-    road_albedo = _draw_albedo(rng, Material.ROAD)
-    walk_albedo = _draw_albedo(rng, Material.SIDEWALK)
-    kerb_albedo = _draw_albedo(rng, Material.KERB)
+def _add_ground(b: MeshBuilder, lay: StreetLayout, rng: np.random.Generator) -> None:
+    road_albedo = draw_albedo(rng, Material.ROAD)
+    walk_albedo = draw_albedo(rng, Material.SIDEWALK)
+    kerb_albedo = draw_albedo(rng, Material.KERB)
     L, H = lay.length / 2 + 12.0, lay.half_width
     xs = [np.arange(-L, L, 2.0), [L]]
     ys = [np.arange(-H, H, 2.0), [H]]
@@ -510,9 +387,9 @@ def _frontages(lay: StreetLayout) -> list[tuple[str, float, float, float, float]
 
 
 def _add_buildings(
-    b: _MeshBuilder,
+    b: MeshBuilder,
     lay: StreetLayout,
-    fp: _Footprints,
+    fp: Footprints,
     rng: np.random.Generator,
     counts: dict[str, int],
 ) -> None:
@@ -559,7 +436,7 @@ def _ground_under(lay: StreetLayout, r: tuple[float, float, float, float]) -> tu
 
 
 def _add_aabb(
-    b: _MeshBuilder,
+    b: MeshBuilder,
     r: tuple[float, float, float, float],
     z0: float,
     z1: float,
@@ -567,7 +444,7 @@ def _add_aabb(
     albedo: float,
 ) -> None:
     b.add_mesh(
-        _box(
+        box(
             ((r[0] + r[1]) / 2, (r[2] + r[3]) / 2, (z0 + z1) / 2),
             (r[1] - r[0], r[3] - r[2], z1 - z0),
         ),
@@ -577,9 +454,9 @@ def _add_aabb(
 
 
 def _place_building(
-    b: _MeshBuilder,
+    b: MeshBuilder,
     lay: StreetLayout,
-    fp: _Footprints,
+    fp: Footprints,
     rng: np.random.Generator,
     axis: str,
     line: float,
@@ -598,7 +475,7 @@ def _place_building(
     else:
         return False
     zmin, zmax = _ground_under(lay, r)
-    albedo = _draw_albedo(rng, Material.FACADE)
+    albedo = draw_albedo(rng, Material.FACADE)
     top = zmax + height
     _add_aabb(b, r, zmin - 0.5, top, Material.FACADE, albedo)
     if rng.uniform() < 0.3 and height > 8.0:  # a set-back upper floor
@@ -626,9 +503,9 @@ def _place_building(
 
 
 def _place_barrier(
-    b: _MeshBuilder,
+    b: MeshBuilder,
     lay: StreetLayout,
-    fp: _Footprints,
+    fp: Footprints,
     rng: np.random.Generator,
     axis: str,
     line: float,
@@ -645,7 +522,7 @@ def _place_barrier(
         return
     zmin, zmax = _ground_under(lay, r)
     material = Material.WALL if kind == "wall" else Material.FENCE
-    _add_aabb(b, r, zmin - 0.2, zmax + height, material, _draw_albedo(rng, material))
+    _add_aabb(b, r, zmin - 0.2, zmax + height, material, draw_albedo(rng, material))
     counts["walls" if kind == "wall" else "fences"] += 1
 
 
@@ -668,9 +545,9 @@ def _streets(lay: StreetLayout) -> list[tuple[str, float, float, float, float, f
 
 
 def _add_cars(
-    b: _MeshBuilder,
+    b: MeshBuilder,
     lay: StreetLayout,
-    fp: _Footprints,
+    fp: Footprints,
     rng: np.random.Generator,
     both_sides: bool,
     counts: dict[str, int],
@@ -713,7 +590,7 @@ def _add_cars(
 
 
 def _add_car(
-    b: _MeshBuilder,
+    b: MeshBuilder,
     lay: StreetLayout,
     rng: np.random.Generator,
     x: float,
@@ -724,11 +601,11 @@ def _add_car(
     van: bool,
 ) -> None:
     z = float(lay.ground_height(np.array([x]), np.array([y]))[0])
-    albedo = _draw_albedo(rng, Material.CAR)
+    albedo = draw_albedo(rng, Material.CAR)
     clearance = float(rng.uniform(0.2, 0.32))
     body_h = float(rng.uniform(1.4, 1.8) if van else rng.uniform(0.55, 0.75))
     b.add_mesh(
-        _box((x, y, z + clearance + body_h / 2), (length, width, body_h), yaw), Material.CAR, albedo
+        box((x, y, z + clearance + body_h / 2), (length, width, body_h), yaw), Material.CAR, albedo
     )
     if not van:
         cabin_l = length * float(rng.uniform(0.45, 0.6))
@@ -736,7 +613,7 @@ def _add_car(
         shift = length * float(rng.uniform(-0.12, 0.05))
         c, s = np.cos(yaw), np.sin(yaw)
         b.add_mesh(
-            _box(
+            box(
                 (x + c * shift, y + s * shift, z + clearance + body_h + cabin_h / 2),
                 (cabin_l, width * 0.88, cabin_h),
                 yaw,
@@ -758,9 +635,9 @@ def _add_car(
 
 
 def _add_street_furniture(
-    b: _MeshBuilder,
+    b: MeshBuilder,
     lay: StreetLayout,
-    fp: _Footprints,
+    fp: Footprints,
     rng: np.random.Generator,
     counts: dict[str, int],
 ) -> None:
@@ -773,7 +650,7 @@ def _add_street_furniture(
             x, y = (cursor, v) if axis == "x" else (v, cursor)
             radius = float(rng.uniform(0.06, 0.15))
             if fp.take(x - 0.3, x + 0.3, y - 0.3, y + 0.3, margin=0.2):
-                _add_pole(b, lay, rng, x, y, radius, axis, sign)
+                add_pole(b, lay, rng, x, y, radius, axis, sign)
                 counts["poles"] += 1
             cursor += spacing * float(rng.uniform(0.8, 1.2))
         # trees on wide sidewalks
@@ -786,74 +663,12 @@ def _add_street_furniture(
             x, y = (cursor, v) if axis == "x" else (v, cursor)
             crown = float(rng.uniform(1.5, 3.5))
             if fp.take(x - 0.4, x + 0.4, y - 0.4, y + 0.4, margin=0.3):
-                _add_tree(b, lay, rng, x, y, crown)
+                add_tree(b, lay, rng, x, y, crown)
                 counts["trees"] += 1
             cursor += spacing * float(rng.uniform(0.8, 1.25))
 
 
-def _add_pole(
-    b: _MeshBuilder,
-    lay: StreetLayout,
-    rng: np.random.Generator,
-    x: float,
-    y: float,
-    radius: float,
-    axis: str,
-    sign: float,
-) -> None:
-    z = float(lay.ground_height(np.array([x]), np.array([y]))[0]) + lay.kerb_height
-    height = float(rng.uniform(3.5, 9.0))
-    albedo = _draw_albedo(rng, Material.POLE)
-    b.add_mesh(
-        trimesh.creation.cylinder(
-            radius=radius, segment=[[x, y, z - 0.2], [x, y, z + height]], sections=12
-        ),
-        Material.POLE,
-        albedo,
-    )
-    kind = rng.uniform()
-    toward_road = -sign
-    if kind < 0.45 and height > 5.0:  # lamp arm over the road
-        arm = float(rng.uniform(1.0, 2.2))
-        dx, dy = (0.0, toward_road * arm / 2) if axis == "x" else (toward_road * arm / 2, 0.0)
-        ext = (0.12, arm, 0.12) if axis == "x" else (arm, 0.12, 0.12)
-        b.add_mesh(_box((x + dx, y + dy, z + height - 0.1), ext), Material.POLE, albedo)
-    elif kind < 0.65:  # sign plate
-        w, h = float(rng.uniform(0.5, 0.9)), float(rng.uniform(0.5, 0.9))
-        zc = z + min(height - h / 2, float(rng.uniform(2.2, 2.8)))
-        ext = (w, 0.04, h) if axis == "y" else (0.04, w, h)
-        b.add_mesh(
-            _box((x, y, zc), ext, float(rng.uniform(-0.3, 0.3))),
-            Material.POLE,
-            float(rng.uniform(0.6, 0.95)),
-        )
-
-
-def _add_tree(
-    b: _MeshBuilder, lay: StreetLayout, rng: np.random.Generator, x: float, y: float, crown: float
-) -> None:
-    z = float(lay.ground_height(np.array([x]), np.array([y]))[0]) + lay.kerb_height
-    trunk_h = float(rng.uniform(1.8, 3.5))
-    trunk_r = float(rng.uniform(0.12, 0.3))
-    b.add_mesh(
-        trimesh.creation.cylinder(
-            radius=trunk_r,
-            segment=[[x, y, z - 0.2], [x, y, z + trunk_h + crown * 0.5]],
-            sections=10,
-        ),
-        Material.TRUNK,
-        _draw_albedo(rng, Material.TRUNK),
-    )
-    sphere = trimesh.creation.icosphere(subdivisions=2)
-    v = sphere.vertices * (1.0 + 0.15 * rng.uniform(-1.0, 1.0, (len(sphere.vertices), 1)))
-    v = v * np.array(
-        [crown, crown * float(rng.uniform(0.85, 1.15)), crown * float(rng.uniform(0.7, 1.2))]
-    )
-    v = v + np.array([x, y, z + trunk_h + crown * 0.8])
-    b.add(v, sphere.faces, Material.CROWN, _draw_albedo(rng, Material.CROWN))
-
-
-def _add_street_ends(b: _MeshBuilder, lay: StreetLayout, rng: np.random.Generator) -> None:
+def _add_street_ends(b: MeshBuilder, lay: StreetLayout, rng: np.random.Generator) -> None:
     """Facades closing each street, so that no scan looks off the edge of the world."""
     L, H = lay.length / 2, lay.half_width
     for sign in (1.0, -1.0):
@@ -865,7 +680,7 @@ def _add_street_ends(b: _MeshBuilder, lay: StreetLayout, rng: np.random.Generato
             -20.0,
             _ground_under(lay, rect)[1] + float(rng.uniform(8.0, 20.0)),
             Material.FACADE,
-            _draw_albedo(rng, Material.FACADE),
+            draw_albedo(rng, Material.FACADE),
         )
         for cx, w, sw in lay.crossings:
             y0, y1 = (H + 2.0, H + 12.0) if sign > 0 else (-H - 12.0, -H - 2.0)
@@ -876,7 +691,7 @@ def _add_street_ends(b: _MeshBuilder, lay: StreetLayout, rng: np.random.Generato
                 -20.0,
                 _ground_under(lay, rect)[1] + float(rng.uniform(8.0, 20.0)),
                 Material.FACADE,
-                _draw_albedo(rng, Material.FACADE),
+                draw_albedo(rng, Material.FACADE),
             )
 
 
@@ -966,9 +781,9 @@ def make_scene(seed: int = 0, kind: str = "street") -> Scene:
         return make_place(kind, seed)
     r_layout, r_path, r_ground, r_build, r_cars, r_furn, r_ends = _streams(seed)
     lay, both_sides, trajectory = _layout_and_trajectory(r_layout, r_path)
-    b = _MeshBuilder()
+    b = MeshBuilder()
     counts = {k: 0 for k in ("buildings", "walls", "fences", "cars", "poles", "trees")}
-    fp = _Footprints(trajectory.xy[::5], clearance=1.4)
+    fp = Footprints(trajectory.xy[::5], clearance=1.4)
     _add_ground(b, lay, r_ground)
     _add_buildings(b, lay, fp, r_build, counts)
     _add_cars(b, lay, fp, r_cars, both_sides, counts)
