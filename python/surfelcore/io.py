@@ -43,6 +43,18 @@ _PCD_KEYWORDS = (
     "POINTS",
     "DATA",
 )
+# The first bytes of the other formats a scan comes in, which no scanner's KITTI .bin starts
+# with: as float32 x, b"\x93NUM" is 2.2e8 m and b"PK\x03\x04" 1.5e-36 m; the longer magics
+# make y absurd as well.
+_OTHER_FORMATS = (
+    (b"\x93NUMPY", ".npy"),
+    (b"PK\x03\x04", "zip (.npz)"),
+    (b"ply\nformat ", ".ply"),
+    (b"ply\r\nformat ", ".ply"),
+    (b"# .PCD", ".pcd"),
+    (b"VERSION 0.", ".pcd"),
+)
+
 # (TYPE, SIZE) -> dtype, the combinations PCL 1.13 knows (pcl::getFieldType).
 _PCD_TYPES = {
     ("F", 4): "<f4",
@@ -71,13 +83,24 @@ def _kitti_rows(path: Path) -> np.ndarray:
     checked in bytes: ``np.fromfile`` drops a trailing partial float, so 35 bytes read as two
     whole rows."""
     size = path.stat().st_size
+    if size == 0:  # as an empty PCD or PLY: a scan of nothing is a broken file, not a cloud
+        raise _no_points(path)
+    with open(path, "rb") as f:
+        head = f.read(16)
+    for magic, kind in _OTHER_FORMATS:
+        if head.startswith(magic):
+            # A .npy of (N, 4) float32 is always a whole number of rows (its header is padded
+            # to 64 bytes): read as one, its header's bytes were points of 1e22-1e38 m, and the
+            # error blamed the scan's coordinates ("subtract an origin near the data").
+            raise ValueError(
+                f"path: {path} is not a KITTI .bin file: it starts as a {kind} file does "
+                "(give it that suffix)"
+            )
     if size % 16:
         raise ValueError(
             f"path: {path} is not a KITTI .bin file (size is not a multiple of 16 bytes: {size} "
             "bytes is not a whole number of (x, y, z, i) float32 rows)"
         )
-    if size == 0:  # as an empty PCD or PLY: a scan of nothing is a broken file, not a cloud
-        raise _no_points(path)
     return np.fromfile(path, dtype="<f4").reshape(-1, 4)
 
 

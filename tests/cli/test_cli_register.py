@@ -7,6 +7,7 @@ from __future__ import annotations
 import contextlib
 import json
 import os
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -143,6 +144,12 @@ def test_register_reads_a_surfel_ply_as_surfels_and_a_scan_ply_as_points(tmp_pat
         (["--output", "T.csv"], "--output T.csv: the format comes from the suffix"),
         (["--figure", "r.gif"], "--figure r.gif: the format comes from the suffix"),
         (["--config", "missing.toml"], "no such settings file"),
+        # tomllib's int() past Python's digit limit: "Exceeds the limit (4300 digits) ... use
+        # sys.set_int_max_str_digits()", naming neither --set nor the key
+        (
+            ["--set", "top_k=" + "9" * 5000],
+            "--set: key 'top_k': VALUE is an integer of 5000 digits, more than Python reads",
+        ),
     ],
 )
 def test_register_errors_are_one_line(capsys, extra, message):
@@ -289,3 +296,64 @@ def test_register_sensor_origins_are_bounded(capsys):
     assert "within 1e+07 m of its frame's origin" in last
     # a UTM northing is fine
     assert _origins(f"0,{MAX_SENSOR_ORIGIN},0,-{MAX_SENSOR_ORIGIN},0,0")[0][1] == 1e7
+
+
+@needs_hdl32
+def test_an_output_that_is_an_input_is_refused_before_any_work(tmp_path, capsys):
+    """It was replaced without a word: `surfels scan.ply -o scan.ply` left the surfels and lost
+    the scan; `register --json` onto its --config file lost the settings, and onto the .json
+    beside its --weights checkpoint left a checkpoint that no longer loaded."""
+    scan = tmp_path / "scan.ply"
+    _write_scan_ply(scan, _scan(SOURCE))
+    link = tmp_path / "link.ply"  # the same file under another name
+    link.symlink_to(scan)
+    before = scan.read_bytes()
+    for out in (scan, link):
+        assert main(["surfels", str(scan), "-o", str(out)]) == 2
+        line = _error(capsys, "surfels")
+        assert f"--output {out} is the scan ({scan}); writing it would replace that input" in line
+    assert scan.read_bytes() == before
+
+    config = tmp_path / "r.json"
+    config.write_text('{"top_k": 2}')
+    args = ["register", str(SOURCE), str(TARGET), "--network-only"]
+    assert main([*args, "--config", str(config), "--json", str(config)]) == 2
+    assert f"--json {config} is the --config file ({config})" in _error(capsys, "register")
+    assert config.read_text() == '{"top_k": 2}'
+
+    import shutil
+
+    bundled = Path(surfelcore.__file__).parent / "nn" / "weights" / "surfelregnet-v3"
+    weights, sidecar = tmp_path / "w.pt", tmp_path / "w.json"
+    shutil.copy(bundled.with_suffix(".pt"), weights)
+    shutil.copy(bundled.with_suffix(".json"), sidecar)
+    assert main([*args, "--weights", str(weights), "--json", str(sidecar)]) == 2
+    assert f"--json {sidecar} is the --weights file's .json" in _error(capsys, "register")
+    assert sidecar.read_bytes() == bundled.with_suffix(".json").read_bytes()
+    # a new output, or one that is no input, is written as before
+    assert main(["-q", *args, "--weights", "v3", "--json", str(tmp_path / "w2.json")]) == 0
+
+
+@needs_hdl32
+def test_register_writes_outputs_whose_names_are_long_but_legal(tmp_path, capsys):
+    """Each output went through a hidden ``.NAME.part.SUFFIX`` beside it, 7 characters longer:
+    a legal name of 249 to 255 characters failed after the registration, with "File name too
+    long" naming that hidden file."""
+    stem = "b" * 250  # "b" * 250 + ".json": 255 characters, the most a name may have
+    outputs = {"-o": ".txt", "--json": ".json", "--figure": ".png"}
+    args = ["-q", "register", str(SOURCE), str(TARGET), "--network-only"]
+    for option, suffix in outputs.items():
+        args += [option, str(tmp_path / f"{stem}{suffix}")]
+    umask = os.umask(0o022)
+    try:
+        assert main(args) == 0
+    finally:
+        os.umask(umask)
+    printed = capsys.readouterr().out
+    names = sorted(p.name for p in tmp_path.iterdir())
+    assert names == sorted(f"{stem}{suffix}" for suffix in outputs.values())  # no hidden parts
+    pose = tmp_path / f"{stem}.txt"
+    assert pose.read_text() == printed
+    assert json.loads((tmp_path / f"{stem}.json").read_text())["refine"] is False
+    assert (tmp_path / f"{stem}.png").read_bytes()[:4] == b"\x89PNG"
+    assert (pose.stat().st_mode & 0o777) == 0o644  # what open() gives, not mkstemp's 0600

@@ -677,3 +677,40 @@ print("SURVIVED")
         proc.returncode,
         proc.stderr[-2000:],
     )
+
+
+@pytest.mark.parametrize("kind", ["npy", "npz", "ply", "ply-crlf", "pcd", "pcd-no-comment"])
+def test_another_format_named_bin_is_refused_by_its_format(tmp_path, kind):
+    """A .npy of (N, 4) float32 is always a whole number of 16-byte rows: renamed .bin it was
+    read as a KITTI scan whose header bytes were points of 1e22-1e38 m, and the error blamed the
+    coordinates ("subtract an origin near the data"); a .ply or .pcd of the right size too."""
+    pts = np.arange(40, dtype="<f4").reshape(10, 4)
+    path = tmp_path / "scan.bin"
+    if kind == "npy":
+        np.save(tmp_path / "scan.npy", pts)
+        data = (tmp_path / "scan.npy").read_bytes()
+        assert len(data) % 16 == 0
+    elif kind == "npz":
+        np.savez(tmp_path / "scan.npz", points=pts)
+        data = (tmp_path / "scan.npz").read_bytes()
+    elif kind.startswith("ply"):
+        header = ply_header(["float x", "float y", "float z", "float intensity"], n=10)
+        header = header.replace("ascii", "binary_little_endian")
+        if kind == "ply-crlf":
+            header = header.replace("\n", "\r\n")
+        data = header.encode() + pts.tobytes()
+    else:
+        header = pcd_header("x y z intensity", "4 4 4 4", "F F F F", points=10, data="binary")
+        if kind == "pcd-no-comment":
+            header = header.split("\n", 1)[1]  # starts at VERSION
+        data = header.encode() + pts.tobytes()
+    data += b"\0" * (-len(data) % 16)  # a whole number of rows, as a KITTI file
+    path.write_bytes(data)
+    suffix = {"npz": "zip (.npz)"}.get(kind, "." + kind.split("-")[0])
+    with pytest.raises(ValueError) as e:
+        surfelcore.read_points(path)
+    assert f"{path} is not a KITTI .bin file: it starts as a {suffix} file does" in str(e.value)
+    # a real scan's first row is no such magic: the same rows as a .bin read as before
+    pts.tofile(path)
+    points, intensity = surfelcore.read_points(path)
+    assert np.array_equal(points, pts[:, :3]) and np.array_equal(intensity, pts[:, 3])

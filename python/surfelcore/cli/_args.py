@@ -241,6 +241,29 @@ def check_output(
         raise CliError(f"{option} {path}: {existing} is a file, not a folder")
 
 
+def check_not_an_input(option: str, path: Path, inputs: Iterable[tuple[str, Path | None]]) -> None:
+    """Refuse an output that is one of the command's input files, naming both: it was replaced
+    without a word (``surfels scan.ply -o scan.ply`` left the surfels and lost the scan;
+    ``register --config r.json --json r.json`` its settings file). ``inputs``: (what it is,
+    its path, None when not given); the same file under another name (a link) is found too."""
+    import os
+
+    if not path.is_file():
+        return  # a new file replaces nothing
+    for what, source in inputs:
+        if source is None:
+            continue
+        try:
+            same = source.is_file() and os.path.samefile(path, source)
+        except OSError:  # unreadable: the reader of that input says why
+            same = False
+        if same:
+            raise CliError(
+                f"{option} {path} is the {what} ({source}); writing it would replace that "
+                "input: give another file name"
+            )
+
+
 def check_settings(
     data: Mapping[str, Any] | Iterable[tuple[str, Any]],
     checks: Mapping[str, Check | None],

@@ -15,6 +15,7 @@ import dataclasses
 import json
 import logging
 import math
+import reprlib
 from pathlib import Path
 from typing import Any
 
@@ -23,6 +24,7 @@ from ._args import (
     CliError,
     OptionalCheck,
     add_num_threads,
+    check_not_an_input,
     check_output,
     check_scan,
     check_settings,
@@ -140,7 +142,7 @@ def _set_value(name: str, text: str) -> Any:
     naming the field for one that may not; an unknown name is left to check_settings), else
     :func:`_toml_value`."""
     if text.lower() != NONE_WORD:
-        return _toml_value(text)
+        return _toml_value(name, text)
     from surfelcore.config import RegisterConfig
 
     field = name.replace("-", "_")
@@ -155,15 +157,27 @@ def _set_value(name: str, text: str) -> Any:
     return None
 
 
-def _toml_value(text: str) -> Any:
+def _toml_value(name: str, text: str) -> Any:
     """``0`` -> 0, ``0.5`` -> 0.5, ``true`` -> True, ``"x"`` or a bare ``x`` -> "x"
-    (``--set``'s ``none`` is :func:`_set_value`'s)."""
+    (``--set``'s ``none`` is :func:`_set_value`'s); ``name`` is the key, for messages."""
     import tomllib
 
     try:
         table = tomllib.loads(f"v = {text}")
     except tomllib.TOMLDecodeError:
         table = None
+    except ValueError as exc:
+        # Not a TOMLDecodeError: tomllib's int() past Python's digit limit, unwrapped. The
+        # message named neither --set nor the key, and told the user to call
+        # sys.set_int_max_str_digits().
+        digits = sum(c.isdigit() for c in text)
+        why = (
+            f"VALUE is an integer of {digits} digits, more than Python reads (and than any "
+            "setting takes)"
+            if "digits" in str(exc)
+            else f"cannot read VALUE {reprlib.repr(text)} ({exc})"
+        )
+        raise CliError(f"--set: key {name!r}: {why}") from None
     if table is None or len(table) != 1:  # "3\ny = 4" parsed as two keys
         if "\n" in text or "\r" in text:
             raise CliError(f"--set: a VALUE is one line, got {text!r}")
@@ -292,9 +306,11 @@ def run(args: argparse.Namespace) -> int:
     )
     # Every output is checked before any work and nothing is written before the last one is
     # made (_write_all): a refused or failed output leaves none of the others behind.
+    inputs = _inputs(args)
     for option, path, suffixes in outputs:
         if path is not None:
             check_output(option, path, suffixes)
+            check_not_an_input(option, path, inputs)
     config, given = _config(args)  # a bad setting fails before the scans are read
     if args.network_only:
         _warn_ignored(given, args)
@@ -320,9 +336,9 @@ def run(args: argparse.Namespace) -> int:
     )
     text = pose_text(result.transformation, comment)
     print(text, end="")
-    writers: list[tuple[Path, Any]] = []
+    writers: list[tuple[str, Path, Any]] = []
     if args.output is not None:
-        writers.append((args.output, lambda part: part.write_text(text)))
+        writers.append(("--output", args.output, lambda part: part.write_text(text)))
     if args.figure is not None:
         from surfelcore.eval import plot_registration
 
@@ -336,7 +352,7 @@ def run(args: argparse.Namespace) -> int:
                 method="network" if args.network_only else "register",
             )
 
-        writers.append((args.figure, figure))
+        writers.append(("--figure", args.figure, figure))
     if args.json is not None:
         doc = {
             "surfelcore": __version__,
@@ -354,21 +370,62 @@ def run(args: argparse.Namespace) -> int:
             "timings": {k: float(v) for k, v in result.timings.items()},
             "config": dataclasses.asdict(config),
         }
-        writers.append((args.json, lambda part: part.write_text(json.dumps(doc, indent=2) + "\n")))
+        writers.append(
+            ("--json", args.json, lambda part: part.write_text(json.dumps(doc, indent=2) + "\n"))
+        )
     _write_all(writers)
     return 0
 
 
-def _write_all(writers: list[tuple[Path, Any]]) -> None:
+def _inputs(args: argparse.Namespace) -> list[tuple[str, Path | None]]:
+    """The files this call reads, for check_not_an_input: the scans, the settings file, and a
+    checkpoint with the ``.json`` beside it that load_model checks it against (``--json`` onto
+    it left a checkpoint that no longer loads)."""
+    inputs: list[tuple[str, Path | None]] = [
+        ("source", args.source),
+        ("target", args.target),
+        ("--config file", args.config),
+    ]
+    if args.weights is not None:
+        from surfelcore.nn import BUNDLED_VERSIONS
+        from surfelcore.nn._checkpoint import metadata_path
+
+        if args.weights not in BUNDLED_VERSIONS:  # as _model reads it: a file, not a version
+            weights = Path(args.weights)
+            inputs += [
+                ("--weights file", weights),
+                ("--weights file's .json", metadata_path(weights)),
+            ]
+    return inputs
+
+
+def _write_all(writers: list[tuple[str, Path, Any]]) -> None:
     """Each ``write(part)`` into a hidden file beside its output, then every one renamed into
-    place: when one fails (a full disk, a figure error) none of the outputs is written."""
+    place: when one fails (a full disk, a figure error) none of the outputs is written.
+
+    The hidden files get short names of their own (mkstemp): ``.NAME.part.SUFFIX`` was 7
+    characters longer than a legal output name of up to 255, which then failed after the
+    work naming a file the user never gave. A write error names the option and its path."""
+    import os
+    import tempfile
+
+    from surfelcore.surfels._files import mode_to_write
+
     parts: list[tuple[Path, Path, Path]] = []
     try:
-        for path, write in writers:
+        for option, path, write in writers:
             real = path.resolve() if path.is_symlink() else path  # written through, as before
-            part = real.with_name(f".{real.stem}.part{real.suffix}")
-            parts.append((part, real, path))
-            write(part)
+            try:
+                fd, name = tempfile.mkstemp(
+                    prefix=".surfelcore-", suffix=f".part{real.suffix}", dir=real.parent
+                )
+                os.close(fd)
+                part = Path(name)
+                parts.append((part, real, path))
+                os.chmod(part, mode_to_write(real))  # not mkstemp's 0600: what open() would give
+                write(part)
+            except OSError as exc:
+                raise CliError(f"{option} {path}: cannot write it: {exc.strerror or exc}") from exc
     except BaseException:
         for part, _, _ in parts:
             part.unlink(missing_ok=True)

@@ -12,6 +12,7 @@ from ._args import (
     CliError,
     add_num_threads,
     add_voxel_size,
+    check_not_an_input,
     check_output,
     check_scan,
     positive_int,
@@ -65,6 +66,7 @@ def run(args: argparse.Namespace) -> int:
             "(surfelcore register takes it as it is)"
         )
     check_output("--output", args.output, SURFEL_SUFFIXES)
+    check_not_an_input("--output", args.output, [("scan", args.scan)])
     points, intensity = read_points(args.scan)
     settings = {
         "voxel_size": SURFEL_DEFAULTS.voxel_size if args.voxel_size is None else args.voxel_size,

@@ -53,7 +53,7 @@ def bundled_weights_name(version: str | None = None) -> str:
     return f"surfelregnet-{version}.pt"
 
 
-def _sidecar(path: Path) -> Path:
+def metadata_path(path: Path) -> Path:
     return path.with_suffix(".json")
 
 
@@ -153,7 +153,7 @@ def save_model(
         "config": config,
         "metadata": metadata,
     }
-    _sidecar(path).write_text(json.dumps(info, indent=2, sort_keys=True) + "\n")
+    metadata_path(path).write_text(json.dumps(info, indent=2, sort_keys=True) + "\n")
     return path
 
 
@@ -184,7 +184,7 @@ def _read_checkpoint(path: Path) -> dict[str, Any]:
 
 
 def _check_sidecar(path: Path, ckpt: dict[str, Any], verify: bool) -> None:
-    side = _sidecar(path)
+    side = metadata_path(path)
     if not side.is_file():
         if verify:
             raise ValueError(

@@ -104,7 +104,7 @@ def write_surfels(path: str | os.PathLike[str], surfels: Surfels) -> Path:
     try:
         with os.fdopen(fd, "wb") as f:
             # mkstemp's 0600 would hide the file from other users: the mode open() would give.
-            os.fchmod(f.fileno(), _mode_of(path))
+            os.fchmod(f.fileno(), mode_to_write(path))
             if suffix == ".npz":
                 _write_npz(f, surfels)
             else:
@@ -126,7 +126,7 @@ def _naming(exc: OSError, path: Path) -> OSError:
     return type(exc)(exc.errno, exc.strerror or str(exc), str(path))
 
 
-def _mode_of(path: Path) -> int:
+def mode_to_write(path: Path) -> int:
     """An existing file's permissions, else what ``open`` gives a new one (0o666 & ~umask)."""
     try:
         return stat.S_IMODE(path.stat().st_mode)
@@ -240,7 +240,17 @@ def _read_npz(path: Path) -> Surfels:
     try:
         with zipfile.ZipFile(path) as z:
             arrays = {name: _npz_member(z, name, fail) for name in _NPZ_MEMBERS}
-    except (zipfile.BadZipFile, EOFError, zlib.error) as exc:  # a truncated or corrupt zip
+    except (zipfile.BadZipFile, EOFError, zlib.error, *_DECOMPRESS_ERRORS) as exc:
+        # A truncated or corrupt zip, or a corrupt LZMA member.
+        raise fail(f"a broken zip ({exc})") from None
+    except (NotImplementedError, RuntimeError) as exc:
+        # zipfile's errors for a compression method it lacks and for an encrypted member: they
+        # escaped as tracebacks (surfelcore register SOURCE.npz, CLI exit code 1).
+        raise fail(f"a zip member it cannot read ({exc})") from None
+    except OSError as exc:
+        if exc.filename is not None:  # the file itself (permissions): stays an OSError
+            raise
+        # bz2's "Invalid data stream" for a corrupt BZIP2 member, naming no file.
         raise fail(f"a broken zip ({exc})") from None
     fmt, version = arrays["format"], arrays["format_version"]
     if fmt is None or fmt.shape != () or fmt.dtype.kind != "U" or str(fmt) != _NPZ_FORMAT:
@@ -273,6 +283,15 @@ def _read_npz(path: Path) -> Surfels:
     except (TypeError, ValueError) as exc:
         raise ValueError(f"{path}: {exc}") from None
 
+
+# What a corrupt member's decompressor raises besides zlib.error (bz2 raises OSError, caught
+# apart); lzma is optional in a Python build, and zipfile then refuses LZMA members itself.
+try:
+    import lzma
+
+    _DECOMPRESS_ERRORS: tuple[type[Exception], ...] = (lzma.LZMAError,)
+except ImportError:  # pragma: no cover - a Python built without lzma
+    _DECOMPRESS_ERRORS = ()
 
 # The members read (any other is never decompressed: a small file could expand to gigabytes).
 _NPZ_MEMBERS = (
@@ -316,7 +335,12 @@ def _npz_member(
         data = bytearray(f.read(need))  # a bytearray: the array stays writeable, as np.load's
     if len(data) != need:
         raise fail(f"{name} is truncated")
-    return np.frombuffer(data, dtype=dtype).reshape(shape, order="F" if fortran else "C")
+    try:
+        return np.frombuffer(data, dtype=dtype).reshape(shape, order="F" if fortran else "C")
+    except ValueError as exc:
+        # A zero-size dtype ("|V0"), a subarray dtype, a dimension beyond NumPy's ((0, 10**20)):
+        # NumPy's message named neither the file nor the member.
+        raise fail(f"{name} cannot be read as its header declares it ({exc})") from None
 
 
 # PLY's scalar types (both spellings) as NumPy type codes; the byte order is the format's.
