@@ -55,10 +55,13 @@ def read_table(file: str | Path) -> dict[str, Any]:
     except ModuleNotFoundError:  # Python 3.10
         import tomli as tomllib  # type: ignore[no-redef]
     try:
+        # utf-8-sig: a byte-order mark (what some Windows editors write first) is no setting;
+        # kept, it failed as "not valid TOML (at line 1, column 1)" or "Unexpected UTF-8 BOM".
+        text = raw.decode("utf-8-sig")
         if suffix == ".json":
-            data = json.loads(raw.decode("utf-8"), object_pairs_hook=_unique_keys)
+            data = json.loads(text, object_pairs_hook=_unique_keys)
         else:
-            data = tomllib.loads(raw.decode("utf-8"))
+            data = tomllib.loads(text)
     except UnicodeDecodeError as exc:
         raise ValueError(f"{p}: not a text file ({exc})") from None
     except RecursionError:  # thousands of nested arrays or tables

@@ -395,3 +395,19 @@ def test_a_missing_optional_dependency_is_one_line_naming_it(tmp_path):
     assert out.stderr.strip() == (
         "surfelcore demo: error: matplotlib is not installed; pip install 'surfelcore[eval]'"
     )
+
+
+def test_a_settings_file_with_a_byte_order_mark_reads_as_without(tmp_path):
+    """A UTF-8 byte-order mark (what some Windows editors write first) failed as "not valid
+    TOML (at line 1, column 1)" or JSON's "Unexpected UTF-8 BOM"."""
+    from surfelcore._settings_file import read_table
+
+    bom = b"\xef\xbb\xbf"
+    for name, text in (("s.toml", 'top_k = 5\ncameras = "scan"\n'), ("s.json", '{"top_k": 5}')):
+        plain, marked = tmp_path / name, tmp_path / f"bom-{name}"
+        plain.write_text(text)
+        marked.write_bytes(bom + text.encode())
+        assert read_table(marked) == read_table(plain)
+    # Only a leading mark is dropped: one inside a value is that value's character.
+    (tmp_path / "inner.toml").write_bytes(b'cameras = "\xef\xbb\xbfscan"\n')
+    assert read_table(tmp_path / "inner.toml") == {"cameras": "\ufeffscan"}

@@ -110,7 +110,8 @@ def register(sub: argparse._SubParsersAction) -> None:
         type=_origins,
         default=None,
         metavar="SX,SY,SZ,TX,TY,TZ",
-        help="where each scan's sensor was in its own frame (scans in a map frame)",
+        help="where each scan's sensor was in its own frame (scans in a map frame); a value "
+        "that starts with '-' goes after '=': --sensor-origins=-1,0,0,0,0,0",
     )
     add_num_threads(p)
     p.set_defaults(func=run)
