@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .surfels._files import _ply_header, _ply_layout, _shown
+from .surfels._files import _is_count, _ply_header, _ply_layout, _shown
 from .surfels._validation import as_path
 
 # A real header is a few hundred bytes; long comment blocks make it longer, but not megabytes.
@@ -259,12 +259,6 @@ def _header_lines(
             if words[0] == end_keyword:
                 return lines, offset
     raise ValueError(f"path: cannot read {kind} file {path}: no {end_keyword} line")
-
-
-def _is_count(word: str) -> bool:
-    """A header integer: ASCII digits, at most 20 of them (every count PCL holds fits; Python
-    refuses to convert more than 4,300 digits, with a message naming neither file nor field)."""
-    return word.isascii() and word.isdigit() and len(word) <= 20
 
 
 def _nonnegative_int(words: list[str], what: str, fail: Callable[[str], ValueError]) -> int:

@@ -434,6 +434,13 @@ def _ply_header(head: bytes) -> _PlyHeader:
     return _PlyHeader(lines, None)
 
 
+def _is_count(word: str) -> bool:
+    """A header count: ASCII digits, at most 20 of them (every count a file can hold, and PCL;
+    ``int()`` refuses more than 4,300 digits with a message naming neither file nor field).
+    The PLY parsers here and the PCD parser of :mod:`surfelcore.io` share it."""
+    return word.isascii() and word.isdigit() and len(word) <= 20
+
+
 def _shown(word: str) -> str:
     """``word`` for a message: quoted, and cut when long (a header word can be megabytes)."""
     return repr(word) if len(word) <= 40 else f"{word[:20]!r}... ({len(word)} characters)"
@@ -473,11 +480,9 @@ def _ply_layout(
             name, count = words[1], words[2]
             if any(e.name == name for e in elements):
                 raise fail(f"element {name} appears twice")
-            # ASCII digits, at most 20 (every count a file can hold): int() refuses more than
-            # 4,300 digits with a message naming neither the file nor the element.
             if not (count.isascii() and count.isdigit()):
                 raise fail(f"element {name} must be one non-negative integer, got {_shown(count)}")
-            if len(count) > 20:
+            if not _is_count(count):
                 raise fail(f"element {name} count {_shown(count)} has more than 20 digits")
             elements.append(_PlyElement(name, int(count), []))
         elif key == "property":
