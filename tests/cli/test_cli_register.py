@@ -168,6 +168,11 @@ def test_register_and_surfels_refuse_missing_scans_and_bad_options(tmp_path, cap
         main(["register", "a.bin", "b.bin", "--sensor-origins", "1,2,3"])
     assert exc.value.code == 2
     assert "six finite numbers" in capsys.readouterr().err
+    # --k below make_surfels' 3 is the option's error (it was the library's "k must be ...").
+    with pytest.raises(SystemExit) as exc:
+        main(["surfels", "a.bin", "-o", str(tmp_path / "s.npz"), "--k", "2"])
+    assert exc.value.code == 2
+    assert "argument --k: must be at least 3" in capsys.readouterr().err
 
 
 @needs_hdl32

@@ -148,6 +148,9 @@ def _finite(x: float) -> bool:
 
 positive_int = Check(int, lambda x: x >= 1, "be at least 1")
 non_negative_int = Check(int, lambda x: x >= 0, "be at least 0")
+# make_surfels' k: a plane needs three points (1 and 2 passed here and failed in the library,
+# as "k must be at least 3", naming no option).
+neighbour_count = Check(int, lambda x: x >= 3, "be at least 3 (a normal needs three points)")
 seed_int = Check(int, lambda x: 0 <= x < 2**63, "lie in [0, 2**63)")
 
 

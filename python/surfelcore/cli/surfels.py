@@ -15,6 +15,7 @@ from ._args import (
     check_not_an_input,
     check_output,
     check_scan,
+    neighbour_count,
     positive_int,
 )
 
@@ -31,7 +32,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--output", "-o", type=Path, required=True, help="a .npz or .ply file to write")
     add_voxel_size(p)
     p.add_argument(
-        "--k", type=positive_int, default=None, help="neighbours of the PCA normal (default: 16)"
+        "--k",
+        type=neighbour_count,
+        default=None,
+        help="neighbours of the PCA normal, the surfel included (at least 3; default: 16)",
     )
     p.add_argument(
         "--num-surfels",
