@@ -12,6 +12,15 @@ from ..config import RegisterConfig
 from ..surfels._surfels import Surfels
 from ..surfels._validation import vector3
 
+__all__ = [
+    "checked_sensor_origins",
+    "local_origin",
+    "surely_near",
+    "to_caller",
+    "to_local",
+    "valid_xyz",
+]
+
 
 def _xyz_view(value: object) -> np.ndarray | None:
     """The (N, 3) coordinates of raw points or surfel positions, without a copy; None when the

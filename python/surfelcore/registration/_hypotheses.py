@@ -16,6 +16,15 @@ if TYPE_CHECKING:
     from ._refine import PreparedTarget, RefineResult
     from ._visibility import PoseVerifier
 
+__all__ = [
+    "coarse_subset",
+    "distinct_rotations",
+    "refine_every_surfel",
+    "refine_hypotheses",
+    "refine_network_pose",
+    "searched_hypotheses",
+]
+
 
 def searched_hypotheses(config: RegisterConfig) -> int:
     """How many of the network's best hypotheses the rotation search looks around (0: off)."""

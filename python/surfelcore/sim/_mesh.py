@@ -12,6 +12,19 @@ from typing import Protocol
 import numpy as np
 import trimesh
 
+__all__ = [
+    "MATERIALS",
+    "Footprints",
+    "Ground",
+    "Material",
+    "MaterialSpec",
+    "MeshBuilder",
+    "add_pole",
+    "add_tree",
+    "box",
+    "draw_albedo",
+]
+
 
 class Ground(Protocol):
     """What the pole and tree builders stand on: a street's or another place's layout."""
