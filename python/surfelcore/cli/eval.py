@@ -210,6 +210,9 @@ def _check(s: dict[str, Any]) -> None:
     unknown = [m for m in s["methods"] if m not in METHODS]
     if unknown:
         raise CliError(f"--methods: unknown method(s) {unknown}; known: {sorted(METHODS)}")
+    twice = [m for k, m in enumerate(s["methods"]) if m in s["methods"][:k]]
+    if twice:  # evaluate's "pass a mapping of names" (its API), once the pairs were made
+        raise CliError(f"--methods: {twice[0]!r} is named twice; each method runs once")
     if s["figure"] is not None and s["figure"] not in METHODS:
         raise CliError(f"--figure: unknown method {s['figure']!r}; known: {sorted(METHODS)}")
     # "real/NAME" is how the files are laid out; the loader takes both spellings.
@@ -232,6 +235,29 @@ def _check(s: dict[str, Any]) -> None:
     out = Path(s["output_dir"])
     if out.exists() and not out.is_dir():
         raise CliError(f"--output-dir {out} is a file, not a folder")
+    # The results are written once every pair has run: a file on the way to the folder failed
+    # mkdir only then, a folder in a result's place failed its rename, and a FIFO there hung
+    # write_json until a reader came.
+    existing = next(p for p in (out, *out.parents) if p.exists())
+    if not existing.is_dir():
+        raise CliError(f"--output-dir {out}: {existing} is a file, not a folder")
+    for result in _result_paths(out, s["pairs"], s["figure"]).values():
+        if result.exists() and not result.is_file():
+            what = "a folder" if result.is_dir() else "not a regular file (a FIFO, device, socket)"
+            raise CliError(
+                f"--output-dir {out}: {result}, where a result goes, is {what}; move it away "
+                "or give another folder"
+            )
+
+
+def _result_paths(output_dir: Path, pairs: str, figure: str | None) -> dict[str, Path]:
+    """Where the results of ``--pairs pairs`` go: the table (csv), the record (json) and, with
+    ``--figure``, the figure (png); checked by :func:`_check` before any pair runs."""
+    stem = output_dir / f"eval_{pairs}"
+    paths = {"csv": stem.with_suffix(".csv"), "json": stem.with_suffix(".json")}
+    if figure is not None:
+        paths["figure"] = stem.parent / f"{stem.name}_{figure}.png"
+    return paths
 
 
 def run(args: argparse.Namespace) -> int:
@@ -294,8 +320,7 @@ def run(args: argparse.Namespace) -> int:
         " RE/TE: means over successful pairs; med: medians over all pairs;"
         " F1: inliers of mutual FPFH matches under the estimated pose (60 cm, indoor 10 cm)"
     )
-    output_dir = Path(s["output_dir"])
-    stem = output_dir / f"eval_{s['pairs']}"
+    paths = _result_paths(Path(s["output_dir"]), s["pairs"], s["figure"])
     config: dict[str, Any] = {
         k: (",".join(v) if k in ("methods", "shared") and v is not None else v)
         for k, v in s.items()
@@ -304,8 +329,8 @@ def run(args: argparse.Namespace) -> int:
         config["levels"] = ",".join(f"{d:g}:{m:g}" for d, m in config["levels"])
     config["config"] = None if args.config is None else str(args.config)
     config["sensor"] = {"name": sensor.name, "azimuth_step_deg": sensor.azimuth_step_deg}
-    print(f"wrote {write_csv(result, stem.with_suffix('.csv'))}")
-    print(f"wrote {write_json(result, stem.with_suffix('.json'), config)}")
+    print(f"wrote {write_csv(result, paths['csv'])}")
+    print(f"wrote {write_json(result, paths['json'], config)}")
     if s["figure"]:
         figure = s["figure"]
         pair = ps.pairs[0]
@@ -318,7 +343,7 @@ def run(args: argparse.Namespace) -> int:
             pair.source,
             pair.target,
             T,
-            stem.parent / f"{stem.name}_{figure}.png",
+            paths["figure"],
             T_gt=pair.T,
             method=figure,
             title=pair.name,

@@ -83,8 +83,13 @@ def run(args: argparse.Namespace) -> int:
         data = _read_config(args.config)
     if args.kitti_root is not None and not Path(args.kitti_root).is_dir():
         raise CliError(f"--kitti-root {args.kitti_root}: no such folder")
-    if args.export is not None and args.export.exists() and not args.export.is_dir():
-        raise CliError(f"--export {args.export} is a file; give a folder")
+    if args.export is not None:
+        if args.export.exists() and not args.export.is_dir():
+            raise CliError(f"--export {args.export} is a file; give a folder")
+        # Made after the training: a file on the way to the folder failed mkdir only then.
+        existing = next(p for p in (args.export, *args.export.parents) if p.exists())
+        if not existing.is_dir():
+            raise CliError(f"--export {args.export}: {existing} is a file, not a folder")
     overrides = {
         k: getattr(args, k)
         for k in (

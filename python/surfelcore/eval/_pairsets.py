@@ -35,6 +35,16 @@ class _Subset(Sequence[Any]):
         return self.base[self.index[i]]
 
 
+def _once(names: list[Any], what: str) -> list[Any]:
+    """``names``, refused when one shared pair is named twice: "real/NAME" and "NAME" are one
+    pair (load_shared_pair reads both), and it was loaded and scored twice, one group of two."""
+    bare = [n.removeprefix("real/") if isinstance(n, str) else n for n in names]
+    twice = [n for k, n in enumerate(bare) if isinstance(n, str) and n in bare[:k]]
+    if twice:
+        raise ValueError(f"{what}: pair {twice[0]!r} is named twice; each pair runs once")
+    return names
+
+
 def _spread(n_total: int, n: int | None) -> list[int]:
     if n is None or n >= n_total:
         return list(range(n_total))
@@ -50,10 +60,19 @@ def sim_test_pairs(
 ) -> Sequence[Any]:
     """``num_pairs`` pairs of the simulated test split, ``pairs_per_scene`` per scene."""
     from ..data import SimKittiPairs
+    from ..data._sim import _MAX_SCENES
 
     # integers by name: inf was an OverflowError, pairs_per_scene=0 a ZeroDivisionError
     num_pairs = integer(num_pairs, "num_pairs", 1, 10**6)
     pairs_per_scene = integer(pairs_per_scene, "pairs_per_scene", 1, 10**6)
+    # SimKittiPairs makes at most _MAX_SCENES drives: num_pairs=30000 was refused as
+    # "num_scenes must be at most 10000, got 15000", an argument the caller never gave.
+    most = _MAX_SCENES * pairs_per_scene
+    if num_pairs > most:
+        raise ValueError(
+            f"num_pairs must be at most {most} ({_MAX_SCENES} simulated test scenes of "
+            f"{pairs_per_scene} pairs), got {num_pairs}"
+        )
     scenes = math.ceil(num_pairs / pairs_per_scene)
     pairs = SimKittiPairs("test", num_scenes=scenes, pairs_per_scene=pairs_per_scene, sensor=sensor)
     while len(pairs) < num_pairs:  # a short drive may hold fewer pairs
@@ -82,13 +101,14 @@ def pair_set(
     name : {"sim-test", "kitti-test", "shared", "perturb"}
     num_pairs : int, optional
         sim-test: pairs (default 20); kitti-test: an evenly spread subset (default all);
-        perturb: base pairs (default 4 for sim-test; shared: all three).
+        perturb: sim-test base pairs (default 4). The shared pairs are chosen by name
+        (``shared_names``, ``perturb_base``): a count for them is a ValueError.
     sensor : str or Sensor
         Simulated sensor (sim-test and a simulated perturbation base).
     kitti_root : path
         KITTI odometry root, required for kitti-test.
-    shared_names : sequence of str
-        Which shared pairs (default all).
+    shared_names : sequence of str, or one name
+        Which pairs of the "shared" set (default all); another set refuses them.
     perturb_base : {"sim-test", "shared", "shared-NAME[,NAME...]"}
         Base pairs of the perturbation study.
     levels : sequence of (deg, m)
@@ -100,9 +120,22 @@ def pair_set(
 
     if num_pairs is not None:
         num_pairs = integer(num_pairs, "num_pairs", 1, 10**6)
+    if isinstance(shared_names, str):  # one name, as shared_pairs takes it ("h", "d", ...)
+        shared_names = [shared_names]
     for value, what in ((shared_names, "shared_names"), (levels, "levels")):
         if value is not None and len(value) == 0:  # fell back to every pair / level, silently
             raise ValueError(f"{what} must not be empty (None: the default)")
+    # Options of one pair set given to another were dropped without a word: --num-pairs 3 of
+    # the shared pairs ran every one, --perturb-base shared --shared hdl32 all six.
+    if shared_names is not None and name in PAIR_SETS and name != "shared":
+        raise ValueError(
+            f"shared_names (--shared) picks the pairs of the 'shared' set only, not of {name!r}"
+            " (the perturbation study's: perturb_base='shared-NAME,...', --perturb-base)"
+        )
+    no_count = (
+        "num_pairs (--num-pairs) does not apply to the shared pairs, which are chosen by name: "
+        "shared_names (--shared) or perturb_base='shared-NAME,...' (--perturb-base)"
+    )
 
     if name == "sim-test":
         n = 20 if num_pairs is None else num_pairs
@@ -122,9 +155,11 @@ def pair_set(
             sub, None, f"KITTI test (08-10): {len(sub)} of {len(pairs)} pairs, ICP-refined poses"
         )
     if name == "shared":
+        if num_pairs is not None:
+            raise ValueError(no_count)
         names = list(shared_names or SHARED_PAIRS)
         return PairSet(
-            shared_pairs(names),
+            shared_pairs(_once(names, "shared_names (--shared)")),
             lambda p: p.name,
             f"shared real pairs {names} (reference poses are estimates)",
         )
@@ -137,14 +172,17 @@ def pair_set(
             perturb_base == "shared" or perturb_base.startswith("shared-")
         ):
             # "shared" (every pair) or "shared-NAME[,NAME...]" ("shared:bogus" gave every pair)
+            if num_pairs is not None:
+                raise ValueError(no_count)
             names = perturb_base.split("-", 1)[1:]
             which = names[0].split(",") if names else list(SHARED_PAIRS)
-            base = shared_pairs(which)
+            base = shared_pairs(_once(which, "perturb_base (--perturb-base)"))
         else:
             raise ValueError(
                 f"perturb_base must be 'sim-test' or 'shared[-NAME]', got {perturb_base!r}"
             )
-        lv = tuple(levels or PERTURBATION_LEVELS)
+        # `is None`: an array of levels has no truth value ("ambiguous")
+        lv = tuple(PERTURBATION_LEVELS if levels is None else levels)
         pairs = PerturbedPairs(base, lv, seed=seed)
         return PairSet(
             pairs,
