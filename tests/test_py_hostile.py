@@ -1023,6 +1023,11 @@ def test_checkpoints_that_could_not_load_are_neither_written_nor_resumed(tmp_pat
     config = TrainConfig(out_dir=str(tmp_path / "run"), steps=1, train_pairs=1, val_pairs=1)
     with pytest.raises(ValueError, match=r"checkpoint.pt is not a checkpoint this trainer wrote"):
         train(config, progress=False)
+    # Not a dict, or a dict without the trainer's keys: named, never a bare value from inside.
+    for content, why in ((torch.zeros(3), r"a Tensor, not a dict"), ({"step": 1}, r"no config")):
+        torch.save(content, tmp_path / "run" / "checkpoint.pt")
+        with pytest.raises(ValueError, match=rf"not a checkpoint this trainer wrote \({why}"):
+            train(config, progress=False)
 
 
 def test_kitti_helpers_name_their_file_and_check_their_input(tmp_path):

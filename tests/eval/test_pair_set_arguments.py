@@ -29,6 +29,14 @@ def test_one_shared_name_is_that_pair_not_its_letters():
     assert [p.name for p in ps.pairs] == ["shared-hdl32"]
 
 
+@needs_hdl32
+def test_perturb_base_names_may_have_spaces_as_shared_names_may():
+    # "shared-hdl32, kitti" was "name must be one of (...), got ' kitti'"
+    spaced = pair_set("perturb", perturb_base="shared-hdl32, kitti", levels=[(5.0, 0.1)])
+    plain = pair_set("perturb", perturb_base="shared-hdl32,kitti", levels=[(5.0, 0.1)])
+    assert [p.name for p in spaced.pairs] == [p.name for p in plain.pairs]
+
+
 @pytest.mark.parametrize(
     ("kwargs", "words"),
     [

@@ -175,7 +175,8 @@ def pair_set(
             if num_pairs is not None:
                 raise ValueError(no_count)
             names = perturb_base.split("-", 1)[1:]
-            which = names[0].split(",") if names else list(SHARED_PAIRS)
+            # Spaces around a name dropped, as --shared's list drops them.
+            which = [n.strip() for n in names[0].split(",")] if names else list(SHARED_PAIRS)
             base = shared_pairs(_once(which, "perturb_base (--perturb-base)"))
         else:
             raise ValueError(

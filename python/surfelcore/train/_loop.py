@@ -271,19 +271,29 @@ def _resume_checkpoint(path: Path) -> tuple[dict, dict]:
     """The resume checkpoint a run left in its out_dir and its parsed config, or ValueError
     naming it (a corrupt file raised torch's unpickling error, which named no file and advised
     weights_only=False)."""
+
+    def not_ours(why: str) -> ValueError:
+        return ValueError(
+            f"{path} is not a checkpoint this trainer wrote ({why}); move it away or use a new "
+            "out_dir (resume=False starts over)"
+        )
+
+    # Each cause named by this code, or by the exception's type: a KeyError raised inside
+    # torch.load for some corrupt files carried a bare number as its message.
     try:
         ckpt = torch.load(path, map_location="cpu", weights_only=True)
-        missing = {"config", "step", "model", "optimizer"} - set(ckpt)
-        if missing:
-            raise KeyError(f"no {', '.join(sorted(missing))}")
+    except Exception as exc:
+        raise not_ours(type(exc).__name__) from None
+    if not isinstance(ckpt, dict):
+        raise not_ours(f"a {type(ckpt).__name__}, not a dict")
+    missing = {"config", "step", "model", "optimizer"} - set(ckpt)
+    if missing:
+        raise not_ours(f"no {', '.join(sorted(missing))}")
+    try:
         saved = json.loads(ckpt["config"])
         int(ckpt["step"])
     except Exception as exc:
-        why = exc.args[0] if isinstance(exc, KeyError) and exc.args else type(exc).__name__
-        raise ValueError(
-            f"{path} is not a checkpoint this trainer wrote ({why}); move it away or use a new "
-            "out_dir (resume=False starts over)"
-        ) from None
+        raise not_ours(f"config or step unreadable: {type(exc).__name__}") from None
     return ckpt, saved
 
 
