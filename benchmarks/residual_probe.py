@@ -1,9 +1,10 @@
-"""Probe: do the bundled model's anchor descriptors hold the rotation inside a group cell?
+"""Probe: do the v1 model's anchor descriptors hold the rotation inside a group cell?
 
-The bundled network's best rotation is essentially the nearest of the 60 group elements (its
-residual stays below ~2 degrees). This fine-tunes only its group head (encoder and attention
-frozen) with the ground-truth group cell decoded and a direct rotation loss (chordal distance to
-the truth), then measures the rotation error of that decoded hypothesis:
+The v1 weights (the group head, bundled at 0.1.0) are the network probed: their best rotation
+is essentially the nearest of the 60 group elements (its residual stays below ~2 degrees). This
+fine-tunes only its group head (encoder and attention frozen) with the ground-truth group cell
+decoded and a direct rotation loss (chordal distance to the truth), then measures the rotation
+error of that decoded hypothesis:
 
 - on a fixed set of ``--fixed N`` training pairs (can the head fit the residual at all?), or
 - trained on every cached training pair and scored on the validation pairs (does it generalise?).
@@ -48,7 +49,9 @@ def main() -> int:
     torch.set_num_threads(args.threads)
     config = load_config("configs/train-v2.toml", cache_dir=args.cache)
     train = TrainingPairs(config, "train", Path(args.cache))
-    net = surfelcore.load_model().train()
+    # v1: the group head, which decodes forced cells (a correspondence head, the bundled
+    # default since v2, refuses rotation_index; it used to ignore it).
+    net = surfelcore.load_model(version="v1").train()
     for param in net.parameters():
         param.requires_grad_(False)
     for param in net.head.parameters():

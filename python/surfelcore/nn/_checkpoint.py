@@ -252,13 +252,26 @@ def _check_fits(path: Path, config: Any, state: dict[str, Any]) -> None:
             f"{path}: weights do not fit the stored config (missing {missing}, unexpected "
             f"{extra}, other shapes {shapes})"
         )
+    # load_state_dict copies each tensor into the network's own dtype and drops the imaginary
+    # part of a complex one (is_floating_point() is False for it, so its NaN went unchecked).
+    dtypes = {k: v.dtype for k, v in skeleton.state_dict().items()}
+    unreal = [k for k, v in state.items() if v.is_complex()]
+    if unreal:
+        raise ValueError(
+            f"{path}: weights must be real tensors, {unreal[0]} is {state[unreal[0]].dtype}"
+        )
     # A diverged or corrupted run: every pose would be NaN (register says so; predict did not).
+    # Checked in the network's dtype: a float64 weight of 1e300, finite in the file, became Inf
+    # in float32 and every pose NaN.
     broken = [
-        k for k, v in state.items() if v.is_floating_point() and not bool(torch.isfinite(v).all())
+        k
+        for k, v in state.items()
+        if v.is_floating_point() and not bool(torch.isfinite(v.to(dtypes[k])).all())
     ]
     if broken:
         raise ValueError(
-            f"{path}: weights hold NaN or Inf ({len(broken)} tensors, e.g. {broken[0]})"
+            f"{path}: weights hold NaN or Inf as the network's {dtypes[broken[0]]} "
+            f"({len(broken)} tensors, e.g. {broken[0]})"
         )
 
 

@@ -16,6 +16,7 @@ from torch import Tensor, nn
 from ..surfels._make import _SEARCH_COORDINATE as _MAX_COORDINATE  # knn_search's bound
 from ..surfels._surfels import Surfels
 from ..surfels._validation import boolean, integer
+from ..surfels._validation import seed as _seed
 from ._attention import CrossAttention, DescriptorCorrelation
 from ._config import ModelConfig
 from ._correspondence import (
@@ -54,7 +55,7 @@ def network_input(
     More surfels than ``num_points``: the C++ farthest-point sampler picks them (what
     ``make_surfels(num_surfels=num_points)`` does), from the start point ``seed`` draws
     (default ``SurfelConfig.seed``; another seed, another sample). Fewer or equal: all of them
-    (whatever ``seed``), reordered by
+    (whatever valid ``seed``: it is checked either way), reordered by
     :func:`farthest_point_order` from the first one (about 20 ms for 1024), which keeps an order
     that already is a farthest-point order; ``ordered=True`` skips that for input known to be in
     farthest-point order (``make_surfels(num_surfels=...)``, ``farthest_point_sampling``).
@@ -65,6 +66,9 @@ def network_input(
         raise ValueError("surfels is empty")
     num_points = integer(num_points, "num_points", 1, 2**63 - 1)  # NumPy ints too
     ordered = boolean(ordered, "ordered")  # "no" was taken as True
+    # Checked whether or not it is used: seed="1" or -1 passed with a small cloud and failed
+    # with a larger one.
+    seed = None if seed is None else _seed(seed)
     if len(surfels) > num_points:
         from ..config import SURFEL_DEFAULTS
         from ..surfels._make import farthest_point_sampling
@@ -173,8 +177,11 @@ class SurfelBatch(NamedTuple):
             if not isinstance(getattr(self, part), Tensor):
                 raise TypeError(f"{name}.{part} must be a torch.Tensor")
         pos, nrm, w = self
-        if pos.dim() != 3 or pos.shape[-1] != 3 or pos.shape[1] == 0:
-            raise ValueError(f"{name}.positions must have shape (B, N, 3), got {tuple(pos.shape)}")
+        # B = 0 too: it reached torch.quantile's "input tensor must be non-empty".
+        if pos.dim() != 3 or pos.shape[-1] != 3 or 0 in pos.shape[:2]:
+            raise ValueError(
+                f"{name}.positions must have shape (B, N, 3) with B, N >= 1, got {tuple(pos.shape)}"
+            )
         if nrm.shape != pos.shape:
             raise ValueError(
                 f"{name}.normals must have shape {tuple(pos.shape)}, got {tuple(nrm.shape)}"
@@ -494,6 +501,8 @@ class SurfelRegNet(nn.Module):
             raise ValueError(
                 f"correspond needs ModelConfig(head='correspondence'), not {self.config.head!r}"
             )
+        if timings is not None and not isinstance(timings, dict):  # list: "no attribute 'get'"
+            raise TypeError(f"timings must be a dict or None, got {type(timings).__name__}")
         source, target = self._checked_pair(source, target)
         t0 = time.perf_counter()
         frame = self.frame(source, target)
@@ -574,7 +583,8 @@ class SurfelRegNet(nn.Module):
         top_k : int
             Hypotheses from the best-scoring group rotations (group head).
         rotation_index : (B,) or (B, K) int64 Tensor, optional
-            Decode these group rotations instead (e.g. ground-truth labels while training).
+            Decode these group rotations instead (e.g. ground-truth labels while training);
+            group and flatten heads only (``head="correspondence"``: ``ValueError``).
 
         Returns
         -------
@@ -583,7 +593,13 @@ class SurfelRegNet(nn.Module):
         # predict's check: 0 became 1 and 3.9 became 3 here, 2.5 a torch error from topk
         top_k = integer(top_k, "top_k", 1, 2**63 - 1)
         if self.config.head == "correspondence":
-            # rotation_index (forced group cells) has no meaning for local matching.
+            # rotation_index (forced group cells) has no meaning for local matching: it was
+            # ignored, and the net's own pose came back as the forced cells' decoding.
+            if rotation_index is not None:
+                raise ValueError(
+                    "rotation_index forces group cells, which head='correspondence' does not "
+                    "decode (it matches surfels); pass it to a group-head model"
+                )
             return self._correspondence_output(self.correspond(source, target), top_k)
         if rotation_index is not None:
             rotation_index = _group_indices(rotation_index)
