@@ -36,7 +36,7 @@ _log = logging.getLogger(__name__)
 POSE_SUFFIXES = (".txt",)
 
 # RegisterConfig fields that register(refine=False) reads: the surfels' virtual cameras, the
-# network's precision and samples, and the local frame (registration/_register.py). top_k only
+# network's precision and samples, and the local frame (registration/_frames.py). top_k only
 # sets how many hypotheses the result lists, which this command does not write. Every other
 # field is the refinement's and the search's.
 NETWORK_FIELDS = (
