@@ -235,3 +235,13 @@ def test_a_ragged_or_masked_valid_mask_is_named():
         surfelcore.Surfels(*args, valid=masked)
     kept = surfelcore.Surfels(*args, valid=np.ma.masked_array([True, False, True]))
     assert kept.valid.tolist() == [True, False, True]
+
+
+def test_an_integer_of_thousands_of_digits_is_named_not_printed():
+    """str() refuses ints of more than 4,300 digits: make_surfels(num_surfels=10**5000) raised
+    Python's "Exceeds the limit (4300 digits)" naming no argument."""
+    for value, words in ((10**5000, "at most"), (-(10**5000), "at least")):
+        with pytest.raises(ValueError, match=rf"^num_surfels must be {words} .*, got an integer "):
+            surfelcore.make_surfels(GOOD, num_surfels=value)
+    with pytest.raises(ValueError, match=r"got 1180591620717411303424$"):  # 2**70: printed
+        surfelcore.make_surfels(GOOD, num_surfels=2**70)

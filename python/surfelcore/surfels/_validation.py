@@ -180,6 +180,15 @@ def positive_float(value: object, name: str) -> float:
     return out
 
 
+def _int_text(n: int) -> str:
+    """``n`` for a message: its digits, or how many there are past 128 bits. ``str()`` refuses
+    more than 4,300 digits (so ``num_surfels=10**5000`` raised Python's "Exceeds the limit"
+    naming no argument), and thousands of digits say nothing anyway."""
+    if abs(n).bit_length() <= 128:
+        return str(n)
+    return f"an integer of about {int(abs(n).bit_length() * math.log10(2)) + 1} digits"
+
+
 def integer(value: object, name: str, minimum: int, maximum: int = INT_MAX) -> int:
     """An integer in [minimum, maximum] (NumPy integers too; bool is refused).
 
@@ -190,9 +199,9 @@ def integer(value: object, name: str, minimum: int, maximum: int = INT_MAX) -> i
         raise TypeError(f"{name} must be an integer, got {type(value).__name__}")
     out = int(value)
     if out < minimum:
-        raise ValueError(f"{name} must be at least {minimum}, got {out}")
+        raise ValueError(f"{name} must be at least {minimum}, got {_int_text(out)}")
     if out > maximum:
-        raise ValueError(f"{name} must be at most {maximum}, got {out}")
+        raise ValueError(f"{name} must be at most {maximum}, got {_int_text(out)}")
     return out
 
 
