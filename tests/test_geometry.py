@@ -240,3 +240,13 @@ def test_every_pose_argument_goes_through_the_one_check():
         else:
             with pytest.raises(ValueError, match=r"\|R\^T R - I\| = 3e-05"):
                 call(tilted)
+
+
+def test_pose_matrix_refuses_a_masked_translation():
+    """np.asarray dropped t's mask: the masked entry's hidden value became the translation
+    (a masked R was already refused)."""
+    t = np.ma.masked_array([1.0, 2.0, 3.0], mask=[False, True, False])
+    with pytest.raises(ValueError, match="t has masked entries"):
+        g.pose_matrix(np.eye(3), t)
+    unmasked = np.ma.masked_array([1.0, 2.0, 3.0])  # nothing masked: every value is there
+    assert g.pose_matrix(np.eye(3), unmasked)[:3, 3].tolist() == [1.0, 2.0, 3.0]

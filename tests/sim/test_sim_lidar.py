@@ -361,3 +361,19 @@ def test_cast_scan_and_mount_arguments_are_checked_naming_them(scene):
         Mount("m", height=1000.0)
     with pytest.raises(ValueError, match="roll_deg must be a finite angle"):
         Mount("m", roll_deg=2**70)
+
+
+def test_frames_checks_start_and_spacing_by_name():
+    """start=NaN or Inf was NumPy's "arange: cannot compute length", spacing="1" a bare '>'
+    TypeError, and start=-50 gave 50 frames clamped onto the path's first pose."""
+    traj = make_trajectory(0)
+    for bad in (float("nan"), float("inf"), -50.0, traj.length + 1.0):
+        with pytest.raises(ValueError, match="start must be a finite number in"):
+            traj.frames(1.0, bad)
+    with pytest.raises(TypeError, match="spacing must be a number"):
+        traj.frames("1")
+    with pytest.raises(TypeError, match="start must be a number"):
+        traj.frames(1.0, "0")
+    s = traj.frames(10.0, 5.0)
+    assert s[0] == 5.0 and np.allclose(np.diff(s), 10.0) and s[-1] <= traj.length
+    assert traj.frames(10.0).tolist() == np.arange(0.0, traj.length + 1e-9, 10.0).tolist()

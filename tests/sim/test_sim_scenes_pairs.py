@@ -363,3 +363,15 @@ def test_carried_sensors_lose_the_sector_behind_them():
     assert get_mount("vehicle").blocked_sector_deg is None
     with pytest.raises(ValueError, match="blocked_sector_deg"):
         cast_scan(scene, pose, COARSE_OS0, blocked_sector_deg=(0.0, 400.0))
+
+
+def test_scan_overlap_refuses_voxel_indices_beyond_int64():
+    """voxel_size=1e-300 (or a 1e300 coordinate) wrapped the int64 voxel keys with a warning
+    only: distant points shared a voxel, and a scan's overlap with itself came out 0.0."""
+    X = np.random.default_rng(0).uniform(-50.0, 50.0, (500, 3))
+    assert scan_overlap(X, X, np.eye(4), 1e-6) == 1.0  # still fine: indices of 5e7
+    with pytest.raises(ValueError, match="source: .*voxel_size .*raise voxel_size"):
+        scan_overlap(X, X, np.eye(4), 1e-300)
+    far = np.array([[1e300, 0.0, 0.0], [-1e300, 0.0, 0.0]])  # was overlap 1.0 with the origin
+    with pytest.raises(ValueError, match="target: .*beyond int64"):
+        scan_overlap(np.zeros((1, 3)), far, np.eye(4))

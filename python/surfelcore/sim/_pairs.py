@@ -98,10 +98,19 @@ def pair_arc_lengths(
     return s0, s1
 
 
-def voxel_points(points: np.ndarray, voxel_size: float) -> np.ndarray:
+def voxel_points(points: np.ndarray, voxel_size: float, name: str = "points") -> np.ndarray:
     """One point (the centroid) per occupied voxel of ``voxel_size`` (float64, sorted)."""
     p = np.asarray(points, dtype=np.float64)[:, :3]
-    key = np.floor(p / voxel_size).astype(np.int64)
+    with np.errstate(over="ignore"):  # checked just below, by name
+        q = np.floor(p / voxel_size)
+    if q.size and not np.abs(q).max() < 2.0**62:
+        # The int64 cast wrapped (voxel_size=1e-300, or a 1e300 coordinate) with a
+        # RuntimeWarning only: distant points shared a voxel and the overlap came out wrong.
+        raise ValueError(
+            f"{name}: coordinates up to {np.abs(p).max():.3g} m over voxel_size {voxel_size:g} "
+            "give voxel indices beyond int64; raise voxel_size"
+        )
+    key = q.astype(np.int64)
     _, inv, cnt = np.unique(key, axis=0, return_inverse=True, return_counts=True)
     inv = inv.ravel()
     out = np.zeros((len(cnt), 3))
@@ -123,8 +132,8 @@ def scan_overlap(
     # array (an IndexError) gave an answer or another error.
     voxel_size = positive_float(voxel_size, "voxel_size")
     T = rigid_pose(T, "T", ROTATION_ATOL)
-    s = voxel_points(finite_xyz(source, "source"), voxel_size)
-    t = voxel_points(finite_xyz(target, "target"), voxel_size)
+    s = voxel_points(finite_xyz(source, "source"), voxel_size, "source")
+    t = voxel_points(finite_xyz(target, "target"), voxel_size, "target")
     if len(s) == 0 or len(t) == 0:
         return 0.0
     s = s @ T[:3, :3].T + T[:3, 3]

@@ -7,7 +7,7 @@ from collections.abc import Callable
 
 import numpy as np
 
-from ..surfels._validation import number_in
+from ..surfels._validation import _real, number_in
 
 GroundFn = Callable[[np.ndarray, np.ndarray], np.ndarray]
 
@@ -120,8 +120,12 @@ class Trajectory:
 
     def frames(self, spacing: float, start: float = 0.0) -> np.ndarray:
         """Arc lengths of scans taken every ``spacing`` metres from ``start`` to the end."""
+        # by name: start=NaN or Inf was NumPy's "arange: cannot compute length", spacing="1" a
+        # bare '>' TypeError, and a start before the path repeated its first pose (clamped)
+        spacing = _real(spacing, "spacing")
         if not spacing > 0:
             raise ValueError(f"spacing must be positive, got {spacing}")
+        start = number_in(start, "start", 0.0, self.length)
         if (self.length - start) / spacing > _MAX_FRAMES:  # 1e-12 m asked for 484 TiB
             raise ValueError(
                 f"spacing {spacing} m gives more than {_MAX_FRAMES} frames on a "
