@@ -127,6 +127,18 @@ def test_registry_and_unavailable_methods(small_motion, tmp_path):
     del METHODS["test_broken"]
 
 
+@pytest.mark.parametrize("methods", [["icp", "gcip"], {"mine": "gcip"}])
+def test_an_unknown_method_name_stops_the_run_before_any_pair(methods):
+    """A typo ran every pair and showed the row as "unavailable"; now a ValueError up front."""
+
+    def pairs():
+        raise AssertionError("no pair may be loaded")
+        yield  # pragma: no cover
+
+    with pytest.raises(ValueError, match=r"unknown method \['gcip'\]"):
+        evaluate(pairs(), methods, progress=False)
+
+
 def test_every_timed_call_starts_after_the_settle_time(small_motion):
     """The harness idles ``settle_s`` before each timed call, and the idle is not timed."""
     import time

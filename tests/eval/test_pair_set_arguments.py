@@ -22,6 +22,13 @@ def test_levels_may_be_an_array():
     assert "x 2 levels" in ps.description
 
 
+@pytest.mark.parametrize("second", [(5.0, 0.1), (5.0000001, 0.1)])
+def test_two_levels_of_one_table_row_are_refused(second):
+    # Both ran, under one row "5deg/10cm" of twice the trials, their pairs of one name.
+    with pytest.raises(ValueError, match=r"levels 0 and 2 are both 5deg/10cm"):
+        pair_set("perturb", num_pairs=1, levels=[(5.0, 0.1), (90.0, 1.0), second])
+
+
 @needs_hdl32
 def test_one_shared_name_is_that_pair_not_its_letters():
     # list("hdl32"): "name must be one of (...), got 'h'"

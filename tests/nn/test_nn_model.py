@@ -207,6 +207,21 @@ def test_forward_and_correspond_check_their_batches_as_predict_does(head):
             entry(batch, batch._replace(normals=nan))
         with pytest.raises(ValueError, match=r"source.weights must lie in \[0, 1\]"):
             entry(batch._replace(weights=batch.weights * 2), batch)
+        # zero and doubled normals fed the normal branch what it never saw, silently
+        zero = batch.normals.clone()
+        zero[0, batch.weights[0].argmax()] = 0.0
+        for normals in (zero, batch.normals * 2):
+            with pytest.raises(ValueError, match="source.normals must be unit vectors"):
+                entry(batch._replace(normals=normals), batch)
+        # a weightless surfel's normal is not used: any length passes
+        unused = batch.normals.clone()
+        unused[0, 0] = 0.0
+        entry(
+            batch._replace(
+                normals=unused, weights=batch.weights.index_fill(1, torch.tensor([0]), 0.0)
+            ),
+            batch,
+        )
         entry(batch, batch)  # the checks pass what they should
 
 
@@ -270,6 +285,24 @@ def test_batch_weights_are_confidences_and_zero_for_invalid_surfels(dtype):
     expected = np.where(valid, 1.0 - s.radii, 0.0)
     np.testing.assert_allclose(batch.weights[0].numpy(), expected, rtol=1e-6)
     assert batch.positions.dtype == dtype
+
+
+def test_network_input_of_read_only_surfels_warns_nothing_and_keeps_them():
+    """Read-only positions (a PreparedTarget's) made torch warn "not writable" on every call."""
+    import warnings
+
+    rng = np.random.default_rng(1)
+    s = surfelcore.Surfels(
+        rng.normal(size=(50, 3)), np.tile([0.0, 0.0, 1.0], (50, 1)), np.full(50, 0.2)
+    )
+    s.positions.flags.writeable = False
+    before = s.positions.copy()
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        picked = network_input(s, 64)
+    assert len(picked) == 50 and not s.positions.flags.writeable
+    np.testing.assert_array_equal(s.positions, before)
+    assert sorted(map(tuple, picked.positions)) == sorted(map(tuple, before))
 
 
 def test_from_surfels_refuses_positions_a_narrow_dtype_turns_into_inf():

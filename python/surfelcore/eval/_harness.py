@@ -16,7 +16,7 @@ from typing import Any
 import numpy as np
 
 from ..surfels._validation import boolean, rigid_pose
-from ._methods import RegistrationMethod, make_method, method_params, pose_of
+from ._methods import METHODS, RegistrationMethod, make_method, method_params, pose_of
 from ._metrics import (
     INDOOR_THRESHOLDS,
     OUTDOOR_THRESHOLDS,
@@ -178,6 +178,9 @@ def evaluate(
         specs = dict(zip(names, methods, strict=True))
     if not specs:
         raise ValueError("methods must name at least one method")
+    unknown = sorted({s for s in specs.values() if isinstance(s, str) and s not in METHODS})
+    if unknown:  # a typo ran the whole set and showed the row as "unavailable"
+        raise ValueError(f"methods: unknown method {unknown}; registered: {sorted(METHODS)}")
     result = EvalResult(methods=list(specs))
     instances: dict[tuple[str, str], RegistrationMethod | BaseException] = {}
     warmed: set[tuple[str, str]] = set()

@@ -52,7 +52,23 @@ def _spread(n_total: int, n: int | None) -> list[int]:
 
 
 def _level_label(pair: Any) -> str:
-    return f"{pair.meta['rotation_deg']:g}deg/{pair.meta['translation_m'] * 100:g}cm"
+    return _label_of(pair.meta["rotation_deg"], pair.meta["translation_m"])
+
+
+def _label_of(degrees: float, metres: float) -> str:
+    return f"{degrees:g}deg/{metres * 100:g}cm"
+
+
+def _distinct_levels(levels: Sequence[tuple[float, float]]) -> None:
+    """Refuse two levels with one table label: 5:0.1 given twice (or 5 and 5.0000001) ran
+    twice the trials under one row, and their pairs shared a name in the records."""
+    labels = [_label_of(d, m) for d, m in levels]
+    for k, label in enumerate(labels):
+        if label in labels[:k]:
+            raise ValueError(
+                f"levels: levels {labels.index(label)} and {k} are both {label}; each level is "
+                "one row of the table (more trials: another seed)"
+            )
 
 
 def sim_test_pairs(
@@ -185,6 +201,7 @@ def pair_set(
         # `is None`: an array of levels has no truth value ("ambiguous")
         lv = tuple(PERTURBATION_LEVELS if levels is None else levels)
         pairs = PerturbedPairs(base, lv, seed=seed)
+        _distinct_levels(pairs.levels)
         return PairSet(
             pairs,
             _level_label,

@@ -45,6 +45,8 @@ __all__ = [
 
 #: The dtypes the network runs in (see SurfelRegNet._check_precision).
 _DTYPES = (torch.float32, torch.float64)
+#: How far a normal's length may be from 1 (float16 batches round to ~1e-3).
+_NORMAL_TOLERANCE = 1e-2
 
 
 def network_input(
@@ -79,7 +81,12 @@ def network_input(
         return surfels.select(index)
     if ordered:
         return surfels
-    order = farthest_point_order(torch.from_numpy(surfels.positions)).numpy()
+    # Read-only positions (a PreparedTarget's) are copied: torch warned that it "does not
+    # support non-writable tensors" on every call, though the order only reads them.
+    positions = surfels.positions
+    order = farthest_point_order(
+        torch.from_numpy(positions if positions.flags.writeable else positions.copy())
+    ).numpy()
     return surfels.select(order)
 
 
@@ -203,6 +210,14 @@ class SurfelBatch(NamedTuple):
                 )
             if bool((w < 0).any()) or bool((w > 1).any()):
                 raise ValueError(f"{name}.weights must lie in [0, 1] (confidences)")
+            # A zero or unscaled normal (a batch built by hand) fed the normal branch features
+            # the network never saw, silently; a weightless surfel's normal is not used.
+            length = torch.linalg.vector_norm(nrm.double(), dim=-1)
+            if bool(((length - 1.0).abs() > _NORMAL_TOLERANCE)[w > 0].any()):
+                raise ValueError(
+                    f"{name}.normals must be unit vectors where the weight is > 0 (lengths "
+                    f"{float(length[w > 0].min()):.3g} to {float(length[w > 0].max()):.3g})"
+                )
 
 
 def _group_indices(value: object) -> Tensor:
