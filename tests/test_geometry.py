@@ -149,6 +149,20 @@ def test_transform_points_refuses_to_overflow_the_points_dtype():
         g.transform_points(yaw, np.full((3, 3), 1.7e308))
 
 
+@pytest.mark.parametrize("dtype", [np.float16, np.float32, np.float64, np.int32])
+def test_transform_points_reads_a_masked_entry_as_missing(dtype):
+    """np.asarray dropped the mask: the hidden 1e4 was moved and returned as a point."""
+    T = g.pose_matrix(g.axis_angle_matrix([0, 0, 1], 90.0), [1.0, 2.0, 3.0])
+    data = np.array([[1.0, 0.0, 0.0, 5.0], [10_000.0, 0.0, 0.0, 6.0]]).astype(dtype)
+    points = np.ma.masked_array(data, mask=[[0, 0, 0, 0], [1, 0, 0, 0]])
+    out = g.transform_points(T, points)
+    assert type(out) is np.ndarray and out.dtype == (np.float64 if dtype == np.int32 else dtype)
+    np.testing.assert_allclose(out[0], [1.0, 3.0, 3.0, 5.0], atol=1e-3)
+    assert np.isnan(out[1, :3]).all() and out[1, 3] == 6.0  # the point is missing, its row kept
+    unmasked = g.transform_points(T, np.ma.masked_array(data[:1]))  # nothing masked: as plain
+    np.testing.assert_array_equal(unmasked, g.transform_points(T, data[:1]))
+
+
 def test_rotation_helpers_refuse_what_is_not_a_rotation():
     """A reflection, a scale or NaN was graded as a perfect (or NaN) rotation and a scaled or
     NaN pose built without a word: each now raises naming its argument (and a stack's index)."""

@@ -155,9 +155,14 @@ def transform_points(T: object, points: np.ndarray) -> np.ndarray:
     Computed in float64; returned in the input's floating dtype (float64 for integer input,
     which would otherwise truncate the moved coordinates). ``T`` must be rigid
     (:data:`ROTATION_ATOL`). A moved coordinate beyond that dtype's range (float16: 65,504)
-    is a ``ValueError``, not an Inf.
+    is a ``ValueError``, not an Inf. A masked entry of a ``numpy.ma`` array is missing, as
+    everywhere in surfelcore: NaN in the result.
     """
     T = rigid_pose(T, "T", ROTATION_ATOL)
+    if isinstance(points, np.ma.MaskedArray) and points.dtype.kind in "fiu":
+        # np.asarray drops the mask: the hidden values were moved and returned as points
+        floating = points if points.dtype.kind == "f" else points.astype(np.float64)
+        points = np.ma.filled(floating, np.nan)
     try:
         p = np.asarray(points)
     except ValueError:  # ragged: NumPy's "inhomogeneous shape", no name
