@@ -87,6 +87,13 @@ def pair_arc_lengths(
     else:
         gap = float(rng.uniform(min_distance, max_distance))
     if gap >= length:
+        if max_distance is not None and min_distance < length:
+            # The gap drawn up to max_distance was too long: the message blamed min_distance
+            # (max_distance=500 said "min_distance (10.0 m) is too long for a 199 m path").
+            raise ValueError(
+                f"max_distance ({max_distance} m) is too long for a {length:.0f} m path: the "
+                f"gap drawn in [min_distance, max_distance] was {gap:.0f} m"
+            )
         raise ValueError(f"min_distance ({min_distance} m) is too long for a {length:.0f} m path")
     s0 = float(rng.uniform(0.0, length - gap))
     s1 = s0 + gap

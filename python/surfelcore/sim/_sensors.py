@@ -10,6 +10,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..surfels._validation import _real
+from ._mounts import MAX_MOUNT_HEIGHT
 
 _MAX_RAYS = 1 << 24
 """Rays per revolution a Sensor may cast (16.8 M; an HDL-64E at KITTI's density: 133 k)."""
@@ -34,7 +35,8 @@ class Sensor:
     max_range, min_range : float
         Returns beyond ``max_range`` or closer than ``min_range`` (metres) are dropped.
     mount_height : float
-        Height of the optical centre above the road under the vehicle (metres).
+        Height of the optical centre above the road under the vehicle (metres, at most
+        ``MAX_MOUNT_HEIGHT``, 100 m, as a :class:`Mount`'s ``height``).
     range_noise_std : float
         Standard deviation of the Gaussian range noise along each ray (metres).
     dropout : float
@@ -110,6 +112,12 @@ class Sensor:
             value = getattr(self, field)
             if not np.isfinite(value) or value < 0:
                 raise ValueError(f"{field} must be non-negative and finite, got {value}")
+        if self.mount_height > MAX_MOUNT_HEIGHT:
+            # As Mount.height: mount_height=173 (centimetres) was accepted, and every scan of
+            # the "vehicle" mount (which takes this height) came out empty, without a word.
+            raise ValueError(
+                f"mount_height must be at most {MAX_MOUNT_HEIGHT:g} m, got {self.mount_height}"
+            )
         if not 0.0 <= self.dropout < 1.0:
             raise ValueError(f"dropout must lie in [0, 1), got {self.dropout}")
         if self.min_return >= 1.0:  # intensities are clipped to [0, 1]: no return, ever

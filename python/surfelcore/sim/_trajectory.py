@@ -49,17 +49,22 @@ class Trajectory:
         step = np.linalg.norm(np.diff(xy, axis=0), axis=1)
         if not np.any(step > 1e-9):  # all one point: an IndexError further down
             raise ValueError("xy must hold at least two distinct points")
-        if not (math.isfinite(sway_wavelength) and sway_wavelength > 0):  # ZeroDivisionError
+        # by name: "1" was Python's bare "must be real number, not str"
+        wavelength = _real(sway_wavelength, "sway_wavelength")
+        if not (math.isfinite(wavelength) and wavelength > 0):  # ZeroDivisionError
             raise ValueError(f"sway_wavelength must be positive and finite, got {sway_wavelength}")
+        # NaN or Inf gave NaN poses without a word, a bare number an IndexError in pose()
+        sway = _pair(sway_deg, "sway_deg")
+        phase = _pair(sway_phase, "sway_phase")
         keep = np.concatenate([[True], step > 1e-9])
         self.xy = xy[keep]
         self.s = np.concatenate([[0.0], np.cumsum(step[step > 1e-9])])
         d = np.gradient(self.xy, self.s, axis=0)
         self._heading = np.unwrap(np.arctan2(d[:, 1], d[:, 0]))
         self._ground = ground
-        self._sway = np.deg2rad(np.asarray(sway_deg, dtype=np.float64))
-        self._phase = np.asarray(sway_phase, dtype=np.float64)
-        self._wavelength = float(sway_wavelength)
+        self._sway = np.deg2rad(sway)
+        self._phase = phase
+        self._wavelength = wavelength
 
     @property
     def length(self) -> float:
@@ -132,6 +137,24 @@ class Trajectory:
                 f"{self.length:.1f} m path"
             )
         return np.arange(start, self.length + 1e-9, spacing)
+
+
+def _pair(value: object, name: str) -> np.ndarray:
+    """``value`` as two finite floats, (2,) float64, or an error naming ``name``."""
+    if isinstance(value, (str, bytes)):
+        raise TypeError(f"{name} must be two numbers, got {value!r}")
+    try:
+        arr = np.asarray(value)
+    except Exception:  # ragged lists and the like
+        raise TypeError(f"{name} must be two numbers, got {value!r}") from None
+    if arr.dtype.kind not in "fiu":  # bool, complex, object, str
+        raise TypeError(f"{name} must be two numbers, got {value!r}")
+    if arr.shape != (2,):
+        raise ValueError(f"{name} must be two numbers (roll, pitch), got shape {arr.shape}")
+    arr = arr.astype(np.float64)
+    if not np.all(np.isfinite(arr)):
+        raise ValueError(f"{name} must be finite, got {value!r}")
+    return arr
 
 
 def _rot_x(a: float) -> np.ndarray:

@@ -17,6 +17,7 @@ import numpy as np
 
 from ..geometry import random_rotation
 from ..surfels._surfels import Surfels
+from ..surfels._validation import integer
 from ._config import TrainConfig
 
 __all__ = ["TrainingPairs", "cache_root", "prefill", "random_rotation"]
@@ -123,6 +124,10 @@ class TrainingPairs:
         return c.voxel_size * c.indoor_voxel_ratio if meta.get("indoor") else c.voxel_size
 
     def _cache_file(self, index: int) -> Path:
+        # Every pair's way in (scans, surfels, augmented, cached): -1 built the pair source's
+        # last pair (beyond this split's count) and cached it as "...--0001.npz", an index
+        # past the count built a pair outside the split, 1.0 was "Unknown format code 'd'".
+        index = integer(index, "index", 0, len(self) - 1)
         return self.cache_dir / f"{self.cache_tag()}-{index:05d}.npz"
 
     def missing(self) -> list[int]:
@@ -151,7 +156,6 @@ class TrainingPairs:
             A worker failed (its last error lines are in the message); the others are stopped,
             and the files already written stay valid.
         """
-        from ..surfels._validation import integer
 
         workers = integer(workers, "workers", 1, 1024)
         todo = self.missing()
