@@ -436,7 +436,10 @@ class RegisterConfig:
     def __post_init__(self) -> None:
         # A config is user input: refuse what would fail deep inside (a zero step, a NaN) or
         # allocate without bound (a 1 mm correlation cell, a 1-degree search grid). Values are
-        # checked, not stored converted: the fields keep what the caller gave.
+        # checked, not stored converted (the fields keep what the caller gave), but for the
+        # integers, stored as plain ints: a NumPy uint64 count went on into index arithmetic as
+        # float64 (Surfels.select and NumPy refused it deep inside register), and the products
+        # below of int8 / int16 / int32 fields raised OverflowError or wrapped past their caps.
         from .surfels._validation import choice, integer, number_in
 
         for f in fields(self):
@@ -446,9 +449,15 @@ class RegisterConfig:
             if f.name in _CHOICES:
                 choice(value, where, _CHOICES[f.name])
             elif f.type in ("int", int):
-                integer(value, where, 1 if f.name in _POSITIVE_INTS else 0, 1_000_000)
+                low = 1 if f.name in _POSITIVE_INTS else 0
+                object.__setattr__(self, f.name, integer(value, where, low, 1_000_000))
             else:
                 number_in(value, where, 0.0, low_included=f.name in _NON_NEGATIVE_FLOATS)
+        for name in ("search_hypothesis_separation_deg", "search_min_separation_deg"):
+            # Two rotations are at most 180 degrees apart, and the suppression compares their
+            # cosines: beyond 180 the angle wrapped (360 kept every near-copy, as 0 would).
+            where = f"RegisterConfig.{name}"
+            number_in(getattr(self, name), where, 0.0, 180.0, low_included=False)
         if self.top_k > 60 or self.search_hypotheses > 60:
             raise ValueError("RegisterConfig.top_k and search_hypotheses are at most 60")
         if self.network_samples > 8:  # each is an encoder pass of both clouds

@@ -10,7 +10,7 @@ import numpy as np
 
 from ..config import RegisterConfig
 from ..surfels._surfels import Surfels
-from ..surfels._validation import vector3
+from ..surfels._validation import _as_numeric_array, vector3
 
 __all__ = [
     "checked_sensor_origins",
@@ -22,18 +22,25 @@ __all__ = [
 ]
 
 
+def _raw_points(value: object) -> np.ndarray | None:
+    """Raw (N, 3)/(N, 4) points as make_surfels reads them (a masked entry is NaN: missing),
+    without a copy where none is needed; None where make_surfels would refuse them (it names
+    the problem then). np.asarray and np.array dropped a mask, so in a sensor or local frame
+    the masked entries' hidden values were registered as points."""
+    try:
+        arr = _as_numeric_array(value, "points")
+    except Exception:  # noqa: BLE001 - ragged, bool, complex: as_surfels raises the named error
+        return None
+    return arr if arr.ndim == 2 and arr.shape[1] in (3, 4) else None
+
+
 def _xyz_view(value: object) -> np.ndarray | None:
     """The (N, 3) coordinates of raw points or surfel positions, without a copy; None when the
     input is not an array of points (make_surfels names the problem then)."""
     if isinstance(value, Surfels):
         return value.positions
-    try:
-        arr = np.asarray(value)
-    except Exception:  # noqa: BLE001 - ragged input: as_surfels raises the named error
-        return None
-    if arr.ndim != 2 or arr.shape[1] not in (3, 4) or arr.dtype.kind not in "fiu":
-        return None
-    return arr[:, :3]
+    arr = _raw_points(value)
+    return None if arr is None else arr[:, :3]
 
 
 def valid_xyz(value: object) -> np.ndarray | None:
@@ -92,7 +99,12 @@ def to_local(value: object, origin: np.ndarray) -> object:
         T = np.eye(4)
         T[:3, 3] = -origin
         return value.transform(T)
-    arr = np.array(value, dtype=np.float64)  # a copy: the caller's array is not touched
+    points = _raw_points(value)
+    if points is None:
+        # Not points: as_surfels names the problem. np.array here gave NumPy's own errors (a
+        # string, a 1-D or (N, 2) array) or read bool and complex arrays as coordinates.
+        return value
+    arr = np.array(points, dtype=np.float64)  # a copy: the caller's array is not touched
     placeholder = np.all(arr[:, :3] == 0.0, axis=1)
     arr[:, :3] -= origin
     arr[placeholder, :3] = 0.0
