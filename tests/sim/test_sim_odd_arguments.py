@@ -7,11 +7,20 @@ blamed on the wrong argument: each was accepted (or misreported) before.
 from __future__ import annotations
 
 import math
+from fractions import Fraction
 
 import numpy as np
 import pytest
 
-from surfelcore.sim import HDL64E, Mount, Trajectory, make_pair
+from surfelcore.sim import (
+    HDL64E,
+    MixedDistribution,
+    Mount,
+    Trajectory,
+    draw_pair_options,
+    make_pair,
+    simulate_pair,
+)
 
 COARSE = HDL64E.replace(azimuth_step_deg=2.0)
 
@@ -63,3 +72,95 @@ def test_a_valid_sway_gives_finite_rigid_poses():
     T = Trajectory(xy, ground, sway_deg=[0.2, np.float32(0.1)], sway_phase=(1, 2)).pose(3.0)
     assert np.all(np.isfinite(T))
     np.testing.assert_allclose(T[:3, :3] @ T[:3, :3].T, np.eye(3), atol=1e-12)
+
+
+@pytest.mark.parametrize(
+    ("scenes", "error", "words"),
+    [
+        (["street"], TypeError, "scenes must be a dict mapping names to weights, got list"),
+        ({"street": "1"}, TypeError, r"scenes\['street'\] must be a number, got str"),
+        ({"street": None}, TypeError, r"scenes\['street'\] must be a number, got NoneType"),
+        ({"street": True}, TypeError, r"scenes\['street'\] must be a number, got bool"),
+        ({"street": 10**400}, ValueError, r"scenes\['street'\] must be a non-negative finite"),
+        ({"street": 1.0, "park": -1.0}, ValueError, r"scenes\['park'\] must be a non-negative"),
+    ],
+)
+def test_mixed_distribution_weights_are_checked_by_key(scenes, error, words):
+    """A list was a bare AttributeError, "1", None and 10**400 NumPy's unnamed "ufunc
+    'isfinite' not supported", and True was taken as a weight of 1."""
+    with pytest.raises(error, match=words):
+        MixedDistribution(scenes=scenes)
+    # Ints, NumPy scalars and Fractions are numbers: normalised as before.
+    d = MixedDistribution(scenes={"street": 1, "park": np.float64(2.0), "hall": Fraction(1)})
+    assert d.scenes == {"street": 0.25, "park": 0.5, "hall": 0.25}
+
+
+@pytest.mark.parametrize(
+    ("min_overlap", "error", "words"),
+    [
+        ("0.1", TypeError, "min_overlap must be a number, got str"),  # taken as 0.1
+        (True, TypeError, "min_overlap must be a number, got bool"),  # "overlap >= True"
+        ("a", TypeError, "min_overlap must be a number, got str"),  # float()'s error
+        ([0.1], TypeError, "min_overlap must be a number, got list"),
+        (math.nan, ValueError, r"min_overlap must be a finite number in \[0, 1\]"),
+        (1.5, ValueError, r"min_overlap must be a finite number in \[0, 1\]"),
+    ],
+)
+def test_min_overlap_is_checked_by_name_before_any_scan(monkeypatch, min_overlap, error, words):
+    import surfelcore.sim._pairs as pairs
+
+    def no_scene(*args, **kwargs):
+        raise AssertionError("a scene was built before min_overlap was checked")
+
+    monkeypatch.setattr(pairs, "cached_scene", no_scene)
+    with pytest.raises(error, match=words):
+        simulate_pair(0, COARSE, min_overlap=min_overlap)
+
+
+@pytest.mark.parametrize(
+    ("change", "error", "words"),
+    [
+        ({"max_range": 10**400}, ValueError, "max_range must be positive and finite, got inf"),
+        ({"falloff_range": -(2**70)}, ValueError, "falloff_range must be positive and finite"),
+        ({"range_noise_std": -(10**400)}, ValueError, "range_noise_std must be non-negative"),
+        ({"dropout": Fraction(3, 2)}, ValueError, r"dropout must lie in \[0, 1\), got 1.5"),
+    ],
+)
+def test_huge_ints_and_fractions_in_sensor_fields_are_named(change, error, words):
+    """NumPy's unnamed "ufunc 'isfinite' not supported" before, for any of them."""
+    with pytest.raises(error, match=words):
+        HDL64E.replace(**change)
+    s = HDL64E.replace(max_range=Fraction(100), dropout=Fraction(1, 50), mount_height=2)
+    assert (s.max_range, s.dropout, s.mount_height) == (100.0, 0.02, 2)
+    assert type(s.max_range) is float and type(s.mount_height) is int  # small ints as given
+
+
+@pytest.mark.parametrize(
+    ("option", "value", "words"),
+    [
+        ("min_distance", 10**400, "min_distance must be a non-negative number, got an integer"),
+        ("speed", 10**400, "speed must be a non-negative number, got an integer of about 401"),
+        ("rate_hz", 10**5000, "rate_hz must be a non-negative number, got an integer of about"),
+        ("max_distance", -(10**400), "max_distance must be a non-negative number, got an"),
+    ],
+    ids=["min_distance", "speed", "rate_hz", "max_distance"],  # str() refuses 10**5000
+)
+def test_huge_ints_in_pair_distances_are_named(option, value, words):
+    """NumPy's unnamed "ufunc 'isfinite' not supported" before."""
+    with pytest.raises(ValueError, match=words):
+        simulate_pair(0, COARSE, **{option: value})
+
+
+@pytest.mark.parametrize(
+    ("attempt", "error", "words"),
+    [
+        (-1, ValueError, "attempt must be at least 0, got -1"),  # "expected non-negative"
+        (1.5, TypeError, "attempt must be an integer, got float"),  # "seed must be integer"
+        ("a", TypeError, "attempt must be an integer, got str"),  # "unrecognized seed string"
+        (True, TypeError, "attempt must be an integer, got bool"),
+    ],
+)
+def test_draw_pair_options_names_a_bad_attempt(attempt, error, words):
+    with pytest.raises(error, match=words):
+        draw_pair_options(0, attempt=attempt)
+    assert draw_pair_options(0, attempt=np.int64(3)) == draw_pair_options(0, attempt=3)

@@ -44,3 +44,11 @@ def test_an_index_outside_the_split_is_refused_before_anything_is_built(
             build()
     assert not (tmp_path / "train").exists()  # nothing simulated, nothing cached
     assert pairs.missing() == [0, 1]
+
+
+@pytest.mark.parametrize("cache_dir", [None, 3, b"/tmp/cache"])
+def test_a_cache_dir_that_is_no_path_is_named(cache_dir):
+    """None was pathlib's "expected str, bytes or os.PathLike object", naming nothing."""
+    config = TrainConfig(train_pairs=2, val_pairs=1, azimuth_step_deg=2.0, threads=1)
+    with pytest.raises(TypeError, match="cache_dir must be a str or os.PathLike"):
+        TrainingPairs(config, "train", cache_dir)

@@ -9,20 +9,33 @@ validation never share a scene.
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
-from ..surfels._validation import integer, number_in
+from ..surfels._validation import _int_text, _real, integer, number_in
 from ._pairs import PAIR_KINDS, SimPair, simulate_pair
 from ._scene import INDOOR_SCENES, SCENE_TYPES, _check_seed
 from ._sensors import get_sensor
 
 
 def _normalised(weights: dict[str, float], name: str) -> dict[str, float]:
-    if not weights or any((not np.isfinite(w)) or w < 0 for w in weights.values()):
+    # Each weight by its key: a list was a bare AttributeError ("no attribute 'values'"), "1",
+    # None and 10**400 NumPy's unnamed "ufunc 'isfinite' not supported", and True counted as 1.
+    if not isinstance(weights, Mapping):
+        raise TypeError(
+            f"{name} must be a dict mapping names to weights, got {type(weights).__name__}"
+        )
+    if not weights:
         raise ValueError(f"{name} must map names to non-negative weights, got {weights!r}")
+    for key, w in weights.items():
+        where = f"{name}[{key!r}]"
+        x = _real(w, where)  # an int beyond any float reads as infinity
+        if not math.isfinite(x) or x < 0:
+            shown = _int_text(w) if isinstance(w, int) else repr(w)
+            raise ValueError(f"{where} must be a non-negative finite weight, got {shown}")
     total = float(sum(weights.values()))
     if total <= 0:
         raise ValueError(f"{name} must have a positive weight")
@@ -186,6 +199,9 @@ def draw_pair_options(
 ) -> dict[str, Any]:
     """The :func:`simulate_pair` keyword arguments of mixed pair ``seed`` (deterministic)."""
     seed = _check_seed(seed)
+    # -1, 1.5 and "a" were NumPy's SeedSequence errors, naming nothing. Unbounded above, as the
+    # seed: every non-negative integer keys its own draw.
+    attempt = integer(attempt, "attempt", 0, math.inf)  # type: ignore[arg-type]
     if not isinstance(distribution, MixedDistribution):  # None: "no attribute 'scenes'"
         raise TypeError(
             f"distribution must be a MixedDistribution, got {type(distribution).__name__}"

@@ -14,6 +14,7 @@ aligned by the exact pose.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from functools import cached_property, lru_cache
 from typing import Any
@@ -22,7 +23,15 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from ..geometry import ROTATION_ATOL
-from ..surfels._validation import finite_xyz, integer, positive_float, rigid_pose
+from ..surfels._validation import (
+    _int_text,
+    _real,
+    finite_xyz,
+    integer,
+    number_in,
+    positive_float,
+    rigid_pose,
+)
 from ._lidar import _check_pose, cast_scan, interpolate_pose
 from ._mounts import Mount, get_mount, rot_z
 from ._scene import INDOOR_SCENES, Scene, _check_kind, _check_seed, make_scene
@@ -186,11 +195,13 @@ class SimPair:
 
 
 def _check_distance(value: object, name: str) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
-        raise TypeError(f"{name} must be a number, got {type(value).__name__}")
-    if not np.isfinite(value) or value < 0:
-        raise ValueError(f"{name} must be a non-negative number, got {value!r}")
-    return float(value)
+    # As a float first (as Mount's fields): 10**400 was NumPy's unnamed "ufunc 'isfinite' not
+    # supported"; it reads as infinity and is refused by name, a Fraction as its float.
+    out = _real(value, name)
+    if not math.isfinite(out) or out < 0:
+        shown = _int_text(value) if isinstance(value, int) else repr(value)
+        raise ValueError(f"{name} must be a non-negative number, got {shown}")
+    return out
 
 
 def _sensor_pose(
@@ -327,15 +338,18 @@ def simulate_pair(
         changes["dropout"] = _check_distance(dropout, "dropout")
     if changes:
         sensor = sensor.replace(**changes)
-    if min_overlap is not None and not 0.0 <= float(min_overlap) <= 1.0:
-        raise ValueError(f"min_overlap must lie in [0, 1], got {min_overlap!r}")
+    overlap_floor = None
+    if min_overlap is not None:
+        # "0.1" was taken as 0.1, True ran every try and then said "overlap >= True", "a" and
+        # [0.1] were float()'s unnamed errors: a number in [0, 1], checked before any scan.
+        overlap_floor = number_in(min_overlap, "min_overlap", 0.0, 1.0)
     # Bounded: each try simulates two scans (1-2 s at HDL-64E density), and an overlap that is
     # never reached (min_overlap=1.0) with max_tries=10**6 ran for days.
     max_tries = integer(max_tries, "max_tries", 1, _MAX_TRIES)
     sc = cached_scene(seed, kind_scene)
     traj = sc.trajectory
     best: SimPair | None = None
-    for attempt in range(max_tries if min_overlap is not None else 1):
+    for attempt in range(max_tries if overlap_floor is not None else 1):
         s0, s1 = pair_arc_lengths(
             seed, traj.length, min_distance, traj.position_xy, max_distance, attempt
         )
@@ -377,7 +391,7 @@ def simulate_pair(
             "indoor": kind_scene in INDOOR_SCENES,
         }
         pair = SimPair(src.points, tgt.points, T, ref0, ref1, meta)
-        if min_overlap is None or pair.overlap >= float(min_overlap):
+        if overlap_floor is None or pair.overlap >= overlap_floor:
             return pair
         if best is None or pair.overlap > best.overlap:
             best = pair

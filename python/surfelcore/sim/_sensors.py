@@ -78,6 +78,14 @@ class Sensor:
             # numpy's "ufunc 'isfinite' not supported" named nothing; True meant 1 degree
             if isinstance(value, bool) or not isinstance(value, numbers.Real):
                 raise TypeError(f"{f.name} must be a number, got {value!r}")
+            # What np.isfinite cannot take (a Fraction, an int beyond int64: its unnamed
+            # "ufunc 'isfinite' not supported") as its float, as Mount does; 10**400 reads as
+            # infinity and is refused by name below. Floats, NumPy scalars and other ints stay
+            # as given (their scans unchanged).
+            if not isinstance(value, float | np.floating | np.integer) and not (
+                isinstance(value, int) and -(2**63) <= value < 2**63
+            ):
+                object.__setattr__(self, f.name, _real(value, f.name))
         if isinstance(self.elevations_deg, (str, bytes, dict)):  # "123" read as 1, 2, 3 degrees
             raise TypeError("elevations_deg must be a sequence of angles (degrees)")
         try:

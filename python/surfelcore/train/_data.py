@@ -17,7 +17,7 @@ import numpy as np
 
 from ..geometry import random_rotation
 from ..surfels._surfels import Surfels
-from ..surfels._validation import integer
+from ..surfels._validation import as_path, integer
 from ._config import TrainConfig
 
 __all__ = ["TrainingPairs", "cache_root", "prefill", "random_rotation"]
@@ -88,7 +88,7 @@ class TrainingPairs:
             raise ValueError(f"split must be 'train' or 'val', got {split!r}")
         self.config = config
         self.split = split
-        self._root = Path(cache_dir)
+        self._root = as_path(cache_dir, "cache_dir")  # None: pathlib's unnamed TypeError
         self._build_lock = threading.Lock()
         self.cache_dir = self._root / split
         self._pairs = _pair_source(config, split)
