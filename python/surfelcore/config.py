@@ -496,9 +496,10 @@ class RegisterConfig:
                 f"RegisterConfig.correlation_plane_angle_deg must be below 90, got {angle}"
             )
         # Sizes clamped before rounding (a ratio of 1e308 overflows to inf), so that 1e308 m is
-        # refused like 1e4 m instead of raising OverflowError.
+        # refused like 1e4 m instead of raising OverflowError; in Python floats, as a float16
+        # cell of 1e-4 m overflowed in its own dtype (an unnamed OverflowError).
         cells = math.prod(
-            math.ceil(_clamped((2.0 * half + window) / self.correlation_cell))
+            math.ceil(_clamped((2.0 * float(half) + float(window)) / float(self.correlation_cell)))
             for half, window in (
                 (self.correlation_extent, self.correlation_max_shift),
                 (self.correlation_extent, self.correlation_max_shift),

@@ -132,3 +132,33 @@ def test_search_separations_past_180_degrees_are_refused(name):
         with pytest.raises(ValueError, match=rf"^RegisterConfig.{name} must be .* \(0, 180\]"):
             RegisterConfig(**{name: angle})
     assert getattr(RegisterConfig(**{name: 180.0}), name) == 180.0
+
+
+def test_results_compare_by_identity_and_hash(pair):
+    """The generated == of RefineResult and RegistrationResult compared their pose arrays as a
+    whole ("The truth value of an array with more than one element is ambiguous") and hash()
+    of a RefineResult raised "unhashable type: 'numpy.ndarray'"; they compare as Open3D's do."""
+    from surfelcore.registration import refine_pose
+
+    source, target = pair
+    s, t = surfelcore.make_surfels(source), surfelcore.make_surfels(target)
+    a = refine_pose(s, t, np.eye(4))
+    b = refine_pose(s, t, np.eye(4))
+    np.testing.assert_array_equal(a.transformation, b.transformation)
+    assert a == a and a != b and len({a, b}) == 2
+    r = surfelcore.register(source, target, config=CONFIG, num_threads=1)
+    assert r == r and r != surfelcore.register(source, target, config=CONFIG, num_threads=1)
+    assert {r: 1}[r] == 1
+
+
+def test_a_float16_correlation_cell_too_fine_is_named():
+    """np.float16(1e-4) overflowed in float16 inside the grid-size check: "cannot convert float
+    infinity to integer", naming nothing, after two RuntimeWarnings."""
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        with pytest.raises(ValueError, match="the correlation grid would have"):
+            RegisterConfig(correlation_cell=np.float16(1e-4))
+        cell = RegisterConfig(correlation_cell=np.float16(0.5)).correlation_cell
+    assert cell == np.float16(0.5)  # a float field keeps what the caller gave

@@ -15,7 +15,9 @@ from ..surfels._validation import _as_numeric_array, boolean, rigid_pose
 from ..surfels._validation import num_threads as _num_threads
 
 
-@dataclass(frozen=True)
+# eq=False: the generated == compared the pose arrays as a whole ("truth value of an array ...
+# is ambiguous") and hash() failed on them; results compare by identity, as Open3D's do.
+@dataclass(frozen=True, eq=False)
 class RefineResult:
     """Outcome of :func:`refine_pose`.
 

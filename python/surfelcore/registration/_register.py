@@ -44,7 +44,9 @@ __all__ = ["RegistrationResult", "register"]
 _log = logging.getLogger(__name__)
 
 
-@dataclass
+# eq=False: the generated == compared the arrays as a whole ("truth value of an array ... is
+# ambiguous"); results (whose timings differ from run to run) compare by identity.
+@dataclass(eq=False)
 class RegistrationResult:
     """Outcome of :func:`register`.
 
