@@ -199,7 +199,36 @@ def resolve_settings(args: argparse.Namespace) -> dict[str, Any]:
         settings[key] = given if given is not None else from_file.get(key, default)
     if settings["pairs"] is None:
         raise CliError('--pairs is required (or pairs = "..." in the --config file)')
+    _refuse_ignored(args, settings)
     return settings
+
+
+def _refuse_ignored(args: argparse.Namespace, s: dict[str, Any]) -> None:
+    """Refuse an option given on the command line that the chosen pair set never reads: it was
+    dropped without a word (``--pairs sim-test --seed 5`` ran seed 0's pairs, ``--pairs shared
+    --sensor hdl32 --levels 5:0.1`` the shared pairs as they are) and recorded in the JSON as
+    if used. A settings file may hold the options of several pair sets (one file for several
+    runs): its values are used where they apply, as before."""
+    pairs = s["pairs"]
+    simulated = pairs == "sim-test" or (pairs == "perturb" and s["perturb_base"] == "sim-test")
+    readers = {
+        "kitti_root": (pairs == "kitti-test", "--pairs kitti-test"),
+        "perturb_base": (pairs == "perturb", "--pairs perturb"),
+        "levels": (pairs == "perturb", "--pairs perturb"),
+        "seed": (pairs == "perturb", "--pairs perturb"),
+        "sensor": (simulated, "the simulated pairs (--pairs sim-test, or perturb of sim-test)"),
+        "azimuth_step": (
+            simulated,
+            "the simulated pairs (--pairs sim-test, or perturb of sim-test)",
+        ),
+    }
+    for key, (applies, where) in readers.items():
+        if getattr(args, key) is not None and not applies:
+            base = f" --perturb-base {s['perturb_base']}" if pairs == "perturb" else ""
+            raise CliError(
+                f"--{key.replace('_', '-')} applies to {where} only; --pairs {pairs}{base} "
+                "would ignore it"
+            )
 
 
 def _check(s: dict[str, Any]) -> None:
@@ -290,9 +319,13 @@ def run(args: argparse.Namespace) -> int:
         sensor=sensor,
         kitti_root=s["kitti_root"],
         shared_names=s["shared"],
-        perturb_base=s["perturb_base"],
-        levels=s["levels"],
-        seed=s["seed"],
+        # The perturbation study's own settings, only to it (a settings file's, for another
+        # set, are not used: pair_set refuses them).
+        **(
+            {"perturb_base": s["perturb_base"], "levels": s["levels"], "seed": s["seed"]}
+            if s["pairs"] == "perturb"
+            else {}
+        ),
     )
     _log.info("%s; methods %s", ps.description, ", ".join(s["methods"]))
     # A bar only for a person watching: not in logs, pipes or CI output.

@@ -160,8 +160,18 @@ def evaluate(
     compute_f1 = boolean(compute_f1, "compute_f1")
     warmup = boolean(warmup, "warmup")
     progress = boolean(progress, "progress")
+    # One Pair (not a list of one) was "'Pair' object is not iterable", naming no argument.
+    if isinstance(pairs, Pair) or not isinstance(pairs, Iterable):
+        raise TypeError(
+            "pairs must be an iterable of surfelcore.data.Pair (a list for one pair), got "
+            f"{type(pairs).__name__}"
+        )
+    if group is not None and not callable(group):  # "'str' object is not callable", later
+        raise TypeError(f"group must be a callable pair -> label, got {type(group).__name__}")
     if isinstance(methods, str):  # "icp" was three methods, "i", "c" and "p"
         methods = [methods]
+    if not isinstance(methods, Mapping | Iterable):
+        raise TypeError(f"methods must be names or a mapping of them, got {type(methods).__name__}")
     if isinstance(methods, Mapping):
         specs = dict(methods)
         bad = [k for k in specs if not isinstance(k, str)]
@@ -181,6 +191,14 @@ def evaluate(
     unknown = sorted({s for s in specs.values() if isinstance(s, str) and s not in METHODS})
     if unknown:  # a typo ran the whole set and showed the row as "unavailable"
         raise ValueError(f"methods: unknown method {unknown}; registered: {sorted(METHODS)}")
+    # Neither a name nor callable (None, a parameters object): it too ran the whole set, its
+    # row "unavailable: TypeError: 'NoneType' object is not callable".
+    bad = [k for k, v in specs.items() if not isinstance(v, str) and not callable(v)]
+    if bad:
+        raise TypeError(
+            f"methods: {bad[0]!r} must be a registry name or a callable, got "
+            f"{type(specs[bad[0]]).__name__}"
+        )
     result = EvalResult(methods=list(specs))
     instances: dict[tuple[str, str], RegistrationMethod | BaseException] = {}
     warmed: set[tuple[str, str]] = set()
@@ -353,7 +371,9 @@ def format_rr_matrix(result: EvalResult) -> str:
     result = _checked_result(result)
     groups = result.groups()
     summary = result.summary()
-    width = max(10, *(len(g) + 2 for g in groups))
+    # A list: max(10, *()) of a result without records (evaluate of no pairs) was max(10),
+    # "'int' object is not iterable".
+    width = max([10, *(len(g) + 2 for g in groups)])
     w = _name_width(result)
     lines = [f"{'RR(%)':<{w}}" + "".join(f"{g:>{width}}" for g in groups)]
     for m in result.methods:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import numbers
 import os
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -131,6 +132,9 @@ def pair_set(
         Perturbation levels (default :data:`surfelcore.data.PERTURBATION_LEVELS`).
     seed : int
         Seed of the perturbations.
+
+    ``perturb_base``, ``levels`` and ``seed`` are the perturbation study's: another set
+    refuses any but their defaults (``ValueError``), as it would ignore them.
     """
     from ..data import PERTURBATION_LEVELS, SHARED_PAIRS, KittiPairs, PerturbedPairs, shared_pairs
 
@@ -148,6 +152,23 @@ def pair_set(
             f"shared_names (--shared) picks the pairs of the 'shared' set only, not of {name!r}"
             " (the perturbation study's: perturb_base='shared-NAME,...', --perturb-base)"
         )
+    # The perturbation study's settings given to another set were dropped the same way:
+    # pair_set("sim-test", seed=5) gave seed 0's pairs, levels= on the shared pairs nothing.
+    if name in PAIR_SETS and name != "perturb":
+        zero_seed = isinstance(seed, numbers.Integral) and not isinstance(seed, bool) and seed == 0
+        for what, given in (
+            (
+                "perturb_base (--perturb-base)",
+                not (isinstance(perturb_base, str) and perturb_base == "sim-test"),
+            ),
+            ("levels (--levels)", levels is not None),
+            ("seed (--seed)", not zero_seed),
+        ):
+            if given:
+                raise ValueError(
+                    f"{what} applies to the 'perturb' set only, not to {name!r}, which would "
+                    "ignore it"
+                )
     no_count = (
         "num_pairs (--num-pairs) does not apply to the shared pairs, which are chosen by name: "
         "shared_names (--shared) or perturb_base='shared-NAME,...' (--perturb-base)"
