@@ -97,3 +97,29 @@ def test_evaluate_refuses_pairs_methods_and_groups_it_cannot_use_before_any_pair
     result = evaluate((p for p in [pair]), methods, group=lambda p: p.name, **QUIET)
     assert [r["re_deg"] for r in result.records] == [0.0, 0.0] and calls == [1]
     assert result.groups() == ["p"] and result.unavailable == {}
+
+
+def test_the_csv_is_utf8_whatever_the_locale(tmp_path):
+    """write_csv opened its file in the locale's encoding: under LC_ALL=C without Python's UTF-8
+    mode a pair named "ré" was UnicodeEncodeError ('ascii' codec), under Latin-1 a CSV that
+    no UTF-8 reader takes."""
+    import os
+    import subprocess
+    import sys
+
+    script = (
+        "import numpy as np, sys\n"
+        "from surfelcore.data import Pair\n"
+        "from surfelcore.eval import evaluate, write_csv\n"
+        "c = np.random.default_rng(0).uniform(-20, 20, (500, 3))\n"
+        "r = evaluate([Pair('r\\u00e9-\\u5730', c, c, np.eye(4))], {'m': lambda s, t: np.eye(4)},"
+        " compute_f1=False, warmup=False, progress=False, settle_s=0)\n"
+        "write_csv(r, sys.argv[1])\n"
+    )
+    env = {**os.environ, "LC_ALL": "C", "LANG": "C", "PYTHONUTF8": "0", "PYTHONCOERCECLOCALE": "0"}
+    out = tmp_path / "r.csv"
+    done = subprocess.run(
+        [sys.executable, "-c", script, str(out)], env=env, capture_output=True, text=True
+    )
+    assert done.returncode == 0, done.stderr[-500:]
+    assert "r\u00e9-\u5730" in out.read_text(encoding="utf-8")

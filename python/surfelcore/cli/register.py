@@ -339,7 +339,9 @@ def run(args: argparse.Namespace) -> int:
     print(text, end="")
     writers: list[tuple[str, Path, Any]] = []
     if args.output is not None:
-        writers.append(("--output", args.output, lambda part: part.write_text(text)))
+        writers.append(
+            ("--output", args.output, lambda part: part.write_text(text, encoding="utf-8"))
+        )
     if args.figure is not None:
         from surfelcore.eval import plot_registration
 

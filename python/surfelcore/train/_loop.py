@@ -456,7 +456,7 @@ def train(config: TrainConfig, *, resume: bool = True, progress: bool = True) ->
         card = model_card(config, model, start, seconds, val, world)
         weights = save_model(model, out / "surfelregnet.pt", metadata=card)
         (out / "model_card.json").write_text(json.dumps(card, indent=2))
-        (out / "model_card.md").write_text(_card_markdown(card))
+        (out / "model_card.md").write_text(_card_markdown(card), encoding="utf-8")
     if world > 1:
         dist.barrier()
     return TrainResult(
