@@ -194,7 +194,7 @@ def _check_sidecar(path: Path, ckpt: dict[str, Any], verify: bool) -> None:
             )
         return
     try:
-        info = json.loads(side.read_text())
+        info = json.loads(side.read_text(encoding="utf-8"))
     except (OSError, ValueError) as exc:
         raise ValueError(f"{side} (config beside {path.name}) is not valid JSON: {exc}") from None
     if not isinstance(info, dict):
@@ -281,9 +281,21 @@ def _load_file(path: Path, map_location: object, verify: bool) -> SurfelRegNet:
 
     device = _device(map_location)
     if not path.exists():
-        raise FileNotFoundError(f"no checkpoint at {path}")
+        # save_model(model, "best.pth") writes best.pt (and "model" model.pt): the same name
+        # given back said only "no checkpoint at best.pth".
+        try:
+            written = _weights_path(path)
+        except ValueError:  # a name save_model refuses too
+            written = path
+        found = written != path and written.is_file()
+        hint = f"; save_model given that name wrote {written}: pass that" if found else ""
+        raise FileNotFoundError(f"no checkpoint at {path}{hint}")
     if not path.is_file():
         raise ValueError(f"{path} is not a file")
+    weights = path.with_suffix(".pt")
+    if path.suffix.lower() == ".json" and weights.is_file():
+        # The sidecar itself was "not a readable surfelcore checkpoint (... UnpicklingError)".
+        raise ValueError(f"path {path} is the .json beside a checkpoint: pass {weights}")
     ckpt = _read_checkpoint(path)
     _check_sidecar(path, ckpt, verify)
     try:

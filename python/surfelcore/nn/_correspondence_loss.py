@@ -15,6 +15,7 @@ from torch import Tensor, nn
 
 from ..surfels._validation import number_in
 from ._correspondence import CorrespondenceHead, CorrespondenceOutput
+from ._geometry import ground_truth_poses
 from ._group import IcosahedralGroup
 from ._levels import point_spacing
 
@@ -225,7 +226,7 @@ class CorrespondenceLoss(nn.Module):
         """
         src, tgt = output.source, output.target
         dtype = src.positions.dtype
-        T = transformation.to(dtype)
+        T = ground_truth_poses(transformation, len(src.positions)).to(dtype)
         bi, si, ti, ignore = descriptor_targets(
             src.positions, tgt.positions, tgt.weights, T, self.positive_ratio, self.negative_ratio
         )

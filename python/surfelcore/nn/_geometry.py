@@ -109,3 +109,25 @@ def pose_matrix(rotation: Tensor, translation: Tensor) -> Tensor:
     bottom = torch.zeros(*top.shape[:-2], 1, 4, dtype=top.dtype, device=top.device)
     bottom[..., 0, 3] = 1.0
     return torch.cat([top, bottom], dim=-2)
+
+
+def ground_truth_poses(transformation: object, batch: int) -> Tensor:
+    """The losses' ``transformation``: a finite ``(batch, 4, 4)`` Tensor, or TypeError /
+    ValueError naming it.
+
+    A NumPy pose (the package's own type for one) was "'numpy.ndarray' object has no attribute
+    'to'", an unbatched (4, 4) pose an IndexError, a batch of another size torch's gather or
+    cross-entropy error, and a NaN pose a NaN loss."""
+    if not isinstance(transformation, Tensor):
+        raise TypeError(
+            "transformation must be a (B, 4, 4) torch.Tensor, got "
+            f"{type(transformation).__name__} (one NumPy pose: torch.as_tensor(T)[None])"
+        )
+    if tuple(transformation.shape) != (batch, 4, 4):
+        raise ValueError(
+            f"transformation must have shape ({batch}, 4, 4) (B = the output's batch), got "
+            f"{tuple(transformation.shape)}"
+        )
+    if transformation.is_complex() or not bool(torch.isfinite(transformation).all()):
+        raise ValueError("transformation must hold finite real poses")
+    return transformation

@@ -127,7 +127,8 @@ def farthest_point_order(positions: Tensor, num_samples: int | None = None) -> T
             f"positions must have shape (B, N, 3) or (N, 3), got {tuple(positions.shape)}"
         )
     b, n, _ = pts.shape
-    m = n if num_samples is None else int(num_samples)
+    # Not int(): 2.7 was truncated to 2 and True taken as 1 (NumPy integers still pass).
+    m = n if num_samples is None else integer(num_samples, "num_samples", -(2**63), 2**63 - 1)
     if not 1 <= m <= n:
         raise ValueError(f"num_samples must be in [1, {n}], got {num_samples}")
     order = torch.zeros(b, m, dtype=torch.long, device=pts.device)
@@ -170,6 +171,9 @@ def k_nearest(
     distance2 : (B, M, k) float64 Tensor
         Squared distances summed from coordinate differences.
     """
+    # An integer first: 2.5 was the compiled core's "incompatible function arguments", True
+    # was taken as 1 (ball_neighbours and interpolate_features pass theirs on).
+    k = integer(k, "k", -(2**63), 2**63 - 1)
     if not 1 <= k <= points.shape[1]:
         raise ValueError(f"k must be in [1, {points.shape[1]}] (the points), got {k}")
     if points.device.type == "cpu":
@@ -222,6 +226,7 @@ def ball_neighbours(
     inside : (B, M, k') bool Tensor
         True for neighbours within the radius.
     """
+    k = integer(k, "k", 1)  # before the clip: min(10.5, N) passed as N
     index, d2 = k_nearest(centres, points, min(k, points.shape[1]), radius)
     return index.to(centres.device), torch.isfinite(d2).to(centres.device)
 

@@ -11,6 +11,7 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
+from ..surfels._validation import integer
 from ._layers import flat_index, gather_points, in_core, k_nearest
 
 __all__ = ["interpolate_features", "point_spacing", "stack_levels"]
@@ -79,6 +80,7 @@ def interpolate_features(fine: Tensor, coarse: Tensor, features: Tensor, k: int 
     -------
     (B, M, ...) Tensor
     """
+    k = integer(k, "k", 1)  # before _interpolation's clip to L: min(10.5, L) passed as L
     index, w = _interpolation(fine, coarse, k)
     if in_core(features, w):
         rows = features.detach().reshape(*features.shape[:2], 1, -1)

@@ -9,6 +9,7 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from ..surfels._validation import boolean, choice, number_in
+from ._geometry import ground_truth_poses
 from ._group import IcosahedralGroup, nearest_group_element
 from ._model import RegistrationOutput, SurfelBatch
 
@@ -108,6 +109,11 @@ def huber_point_loss(
     -------
     (B,) Tensor
     """
+    # Checked here too (RegistrationLoss checks its own): kind="Huber" or "L1" fell through to
+    # the squared error silently, and a delta <= 0 or NaN was torch's "huber_loss does not
+    # support non-positive values for delta".
+    kind = choice(kind, "kind", ("huber", "l1", "l2"))
+    delta = number_in(delta, "delta", 0.0, low_included=False)
     t_gt = transformation.to(source.dtype)
     gt_points = source @ t_gt[:, :3, :3].transpose(1, 2) + t_gt[:, None, :3, 3]
     index = nearest_neighbours(gt_points, target)
@@ -187,6 +193,13 @@ class RegistrationLoss(nn.Module):
         -------
         LossOutput
         """
+        batch = len(output.rotation)
+        transformation = ground_truth_poses(transformation, batch)
+        for name, value in (("source", source), ("target", target)):
+            if len(value.positions) != batch:  # torch's gather or cross-entropy error before
+                raise ValueError(
+                    f"{name} must hold the output's {batch} clouds, got {len(value.positions)}"
+                )
         weights = source.weights if self.confidence_weighted else None
         point = huber_point_loss(
             output.rotation[:, 0],

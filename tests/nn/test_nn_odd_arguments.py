@@ -1,0 +1,155 @@
+"""Odd but plausible arguments of the network's public helpers that gave garbage or foreign errors.
+
+``huber_point_loss(kind="Huber")`` (or "L1") computed the squared error silently and a bad
+``delta`` was torch's own error; the losses' ground truth was unchecked (a NumPy pose:
+"'numpy.ndarray' object has no attribute 'to'", an unbatched pose an IndexError, a NaN pose a
+NaN loss); ``load_model`` given the name ``save_model`` was given ("best.pth", "model") said
+only "no checkpoint", and given the ``.json`` "UnpicklingError"; ``farthest_point_order``
+truncated ``num_samples=2.7`` to 2 and ``k_nearest(k=2.5)`` was the compiled core's
+"incompatible function arguments".
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+import surfelcore
+from surfelcore.nn import (
+    CorrespondenceLoss,
+    LayerConfig,
+    ModelConfig,
+    RegistrationLoss,
+    SurfelBatch,
+    SurfelRegNet,
+    ball_neighbours,
+    farthest_point_order,
+    huber_point_loss,
+    interpolate_features,
+    k_nearest,
+    load_model,
+    save_model,
+)
+
+
+def tiny_config(**kw) -> ModelConfig:
+    layers = (LayerConfig(8, 2, 0.25, 16), LayerConfig(16, 2, 0.4, 16))
+    return ModelConfig(
+        num_points=32,
+        layers=layers,
+        descriptor_channels=16,
+        attention_channels=16,
+        head_hidden=8,
+        **kw,
+    )
+
+
+def cloud(n: int = 80, seed: int = 0) -> surfelcore.Surfels:
+    rng = np.random.default_rng(seed)
+    normals = rng.normal(size=(n, 3))
+    normals /= np.linalg.norm(normals, axis=1, keepdims=True)
+    return surfelcore.Surfels(rng.normal(size=(n, 3)), normals, rng.uniform(0.0, 0.5, n))
+
+
+def batches() -> tuple[SurfelBatch, SurfelBatch]:
+    return (
+        SurfelBatch.from_surfels(cloud(80, 1), num_points=32),
+        SurfelBatch.from_surfels(cloud(80, 2), num_points=32),
+    )
+
+
+def test_huber_point_loss_refuses_an_unknown_kind_and_a_bad_delta():
+    """kind="Huber" and "L1" fell through to the squared error (a typo trained another loss)."""
+    source, target = batches()
+    rotation = torch.eye(3)[None]
+    translation = torch.full((1, 3), 0.5)
+    truth = torch.eye(4, dtype=torch.float64)[None]
+    args = (rotation, translation, source.positions, target.positions, truth)
+    for bad in ("Huber", "L1", "l2 ", ""):
+        with pytest.raises(ValueError, match="kind must be one of"):
+            huber_point_loss(*args, kind=bad)
+    with pytest.raises(TypeError, match="kind must be a string"):
+        huber_point_loss(*args, kind=None)
+    for bad in (0.0, -1.0, math.nan, math.inf):  # torch's "non-positive values for delta"
+        with pytest.raises(ValueError, match="delta must be a finite number > 0"):
+            huber_point_loss(*args, delta=bad)
+    # The three penalties are still three different numbers.
+    values = {kind: float(huber_point_loss(*args, kind=kind)[0]) for kind in ("huber", "l1", "l2")}
+    assert len(set(values.values())) == 3
+
+
+@pytest.mark.parametrize("head", ["group", "correspondence"])
+def test_the_losses_check_their_ground_truth_poses(head):
+    torch.manual_seed(0)
+    net = SurfelRegNet(tiny_config(head=head))
+    source, target = batches()
+    if head == "group":
+        loss, output = RegistrationLoss(), net(source, target, top_k=2)
+
+        def run(transformation):
+            return loss(output, source, target, transformation)
+    else:
+        loss, output = CorrespondenceLoss(), net.correspond(source, target)
+
+        def run(transformation):
+            return loss(net.head, output, transformation)
+
+    truth = torch.eye(4, dtype=torch.float64)[None]
+    with pytest.raises(TypeError, match="transformation must be a .* torch.Tensor, got ndarray"):
+        run(np.eye(4)[None])
+    for bad in (torch.eye(4), truth.repeat(2, 1, 1), truth[:, :3]):
+        with pytest.raises(ValueError, match=r"transformation must have shape \(1, 4, 4\)"):
+            run(bad)
+    nan = truth.clone()
+    nan[0, 0, 3] = math.nan  # the loss was NaN
+    with pytest.raises(ValueError, match="transformation must hold finite"):
+        run(nan)
+    assert torch.isfinite(run(truth).total)
+    if head == "group":  # two clouds for one output: torch's cross-entropy batch error
+        two = SurfelBatch(*(torch.cat([t, t]) for t in source))
+        with pytest.raises(ValueError, match="source must hold the output's 1 clouds, got 2"):
+            loss(output, two, target, truth)
+
+
+def test_load_model_points_at_the_file_save_model_wrote(tmp_path):
+    net = SurfelRegNet(tiny_config())
+    for name, written in (("best.pth", "best.pt"), ("model", "model.pt")):
+        assert save_model(net, tmp_path / name) == tmp_path / written
+        with pytest.raises(
+            FileNotFoundError, match=f"save_model given that name wrote .*{written}"
+        ):
+            load_model(tmp_path / name)
+        assert load_model(str(tmp_path / written)).config == net.config
+    with pytest.raises(ValueError, match=r"best.json is the .json beside a checkpoint: pass"):
+        load_model(tmp_path / "best.json")
+    # A name with nothing behind it says only that.
+    with pytest.raises(FileNotFoundError, match=r"no checkpoint at \S*other.pth$"):
+        load_model(tmp_path / "other.pth")
+
+
+def test_counts_of_points_and_neighbours_must_be_integers():
+    torch.manual_seed(0)
+    points = torch.randn(1, 10, 3, dtype=torch.float64)
+    for bad in (2.7, True, "3"):  # 2.7 was truncated to 2, True taken as 1
+        with pytest.raises(TypeError, match="num_samples must be an integer"):
+            farthest_point_order(points, bad)
+    assert torch.equal(farthest_point_order(points, np.int64(4)), farthest_point_order(points, 4))
+    with pytest.raises(ValueError, match=r"num_samples must be in \[1, 10\]"):
+        farthest_point_order(points, 11)
+    queries = points[:, :4]
+    for bad in (2.5, True):  # 2.5: the core's "incompatible function arguments"
+        with pytest.raises(TypeError, match="k must be an integer"):
+            k_nearest(queries, points, bad)
+    for bad in (2.5, 10.5):  # min(10.5, 10) passed as 10
+        with pytest.raises(TypeError, match="k must be an integer"):
+            ball_neighbours(queries, points, 1.0, bad)
+        with pytest.raises(TypeError, match="k must be an integer"):
+            interpolate_features(queries, points, torch.randn(1, 10, 2, dtype=torch.float64), bad)
+    for fn in (
+        lambda k: k_nearest(queries, points, k),
+        lambda k: ball_neighbours(queries, points, 1.0, k),
+    ):
+        assert all(torch.equal(a, b) for a, b in zip(fn(np.int32(3)), fn(3), strict=True))
