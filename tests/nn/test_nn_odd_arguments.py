@@ -153,3 +153,18 @@ def test_counts_of_points_and_neighbours_must_be_integers():
         lambda k: ball_neighbours(queries, points, 1.0, k),
     ):
         assert all(torch.equal(a, b) for a, b in zip(fn(np.int32(3)), fn(3), strict=True))
+
+
+@pytest.mark.parametrize("name", ["head", "conv_mode"])
+def test_model_config_modes_must_be_strings(name):
+    """np.array("group") compared equal to "group" and passed; to_dict, digest and save_model
+    then failed with "Object of type ndarray is not JSON serializable"."""
+    import dataclasses
+
+    from surfelcore.nn import ModelConfig
+
+    value = getattr(ModelConfig(), name)
+    with pytest.raises(TypeError, match=f"ModelConfig.{name} must be a str, got ndarray"):
+        dataclasses.replace(ModelConfig(), **{name: np.array(value)})
+    kept = dataclasses.replace(ModelConfig(), **{name: np.str_(value)})
+    assert type(getattr(kept, name)) is str and kept.digest() == ModelConfig().digest()

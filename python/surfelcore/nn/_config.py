@@ -315,6 +315,13 @@ class ModelConfig:
             _set(self, name, boolean(getattr(self, name), f"ModelConfig.{name}"))
         if self.normal_branch and any(layer.channels % 2 for layer in layers):
             raise ValueError("with normal_branch, every LayerConfig.channels must be even")
+        for name in ("head", "conv_mode"):
+            # A str, stored as one: np.array("group") compared equal and passed, and to_dict,
+            # digest and save_model then failed ("ndarray is not JSON serializable").
+            value = getattr(self, name)
+            if not isinstance(value, str):
+                raise TypeError(f"ModelConfig.{name} must be a str, got {type(value).__name__}")
+            _set(self, name, str(value))
         if self.head not in ("group", "flatten", "correspondence"):
             raise ValueError(
                 "ModelConfig.head must be 'group', 'flatten' or 'correspondence', "
