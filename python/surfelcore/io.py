@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .surfels._files import _is_count, _ply_header, _ply_layout, _shown
+from .surfels._files import _is_count, _ply_header, _ply_layout, _PlyProperty, _shown
 from .surfels._validation import as_path
 
 # A real header is a few hundred bytes; long comment blocks make it longer, but not megabytes.
@@ -159,7 +159,16 @@ def read_points(path: str | os.PathLike[str]) -> tuple[np.ndarray, np.ndarray | 
             return _read_ascii(p, "PLY", ply.offset, ply.skip, ply.count, ply.fields, ply.total)
         from . import _pcl
 
-        return _pcl.read_ply(str(p))
+        points, intensity = _pcl.read_ply(str(p))
+        if len(points) != ply.points:
+            # PCL sizes the cloud by a camera element's viewportx x viewporty: smaller than the
+            # vertices (or a range_grid's cells), the points beyond were dropped without a word.
+            raise ValueError(
+                f"path: cannot read PLY file {p}: PCL read {len(points)} points, the header "
+                f"declares {ply.points} (its vertices, or a range_grid's cells): does a camera "
+                "element's viewportx x viewporty disagree with them?"
+            )
+        return points, intensity
     raise ValueError(f"path: unsupported file type {suffix!r} (use .bin, .npy, .pcd or .ply)")
 
 
@@ -391,6 +400,14 @@ def _check_pcd_size(path: Path, h: _PcdHeader, fail: Callable[[str], ValueError]
                 f"{available} bytes follow the header"
             )
     elif h.data == "binary_compressed":
+        if any(f.name == "_" for f in h.fields):
+            # PCL 1.13 unpacks such a body with rows of the other fields' size but the declared
+            # offsets: every value after the first row was read from the wrong place, silently.
+            # (PCL's own writer leaves padding out of binary_compressed headers.)
+            raise fail(
+                "binary_compressed data with '_' padding fields, which PCL reads at the wrong "
+                "offsets (save it as binary, or without the padding)"
+            )
         # The body starts with two little-endian uint32: the compressed and uncompressed sizes.
         if available < 8:
             raise fail("the binary_compressed data lacks its two size words")
@@ -428,6 +445,7 @@ class _PlyPoints:
     count: int  # vertices
     total: int | None  # items of all elements when the vertex element is last, else None
     offset: int
+    points: int  # the points PCL gives: the vertices, or a range_grid's cells (organised)
 
 
 def _ply_points(path: Path) -> _PlyPoints:
@@ -481,9 +499,54 @@ def _ply_points(path: Path) -> _PlyPoints:
         # PCL 1.13 asserts (aborting the process) on a binary vertex list with an int count
         # and six or more entries, or a negative count; point clouds have no use for them.
         raise fail("vertices with list properties are not supported")
+    if fmt != "ascii":  # an ASCII body is parsed here, by name
+        fault = _pcl_colour_fault(vertex_props)
+        if fault:
+            raise fail(
+                f"PCL misreads binary vertex colours {fault}: it reads the points right only "
+                "when each uchar red is followed by its blue, with nothing but green or alpha "
+                "between (write red, green, blue in that order, or an ASCII PLY)"
+            )
     skip = sum(e.count for e in elements[:vi])
     total = skip + elements[vi].count if vi == len(elements) - 1 else None
-    return _PlyPoints(fmt, fields, skip, elements[vi].count, total, offset)
+    # PCL rebuilds an organised cloud from a range_grid element: one point per cell.
+    grid = [e.count for e in elements if e.name == "range_grid"]
+    points = grid[0] if grid and grid[0] else elements[vi].count
+    return _PlyPoints(fmt, fields, skip, elements[vi].count, total, offset, points)
+
+
+# PCL's binary PLY reader (1.13) packs uchar red/green/blue into one 4-byte rgb field: "red"
+# reserves it, "blue" stores it and only then moves on. Any other order put the following
+# properties at the wrong offsets (x read from the colour bytes, intensity 0), and a blue
+# before any red aborted the process on an assertion.
+_PCL_COLOURS = {
+    "red": "red",
+    "diffuse_red": "red",
+    "green": "green",
+    "diffuse_green": "green",
+    "blue": "blue",
+    "diffuse_blue": "blue",
+    "alpha": "alpha",  # ORed into the rgb field in place: no offset of its own
+}
+
+
+def _pcl_colour_fault(props: list[_PlyProperty]) -> str | None:
+    """Why PCL's binary reader would misplace the vertex properties ``props`` because of their
+    uchar colours (None: it reads them right), as a phrase for the message."""
+    red: str | None = None  # a red whose blue has not come yet
+    for prop in props:
+        kind = _PCL_COLOURS.get(prop.name) if prop.type in ("uchar", "uint8") else None
+        if kind == "red":
+            if red is not None:
+                return f"(property {prop.name} follows {red} before any blue)"
+            red = prop.name
+        elif kind == "blue":
+            if red is None:
+                return f"(property {prop.name} comes before any red)"
+            red = None
+        elif kind is None and red is not None:
+            return f"(property {prop.name} lies between {red} and its blue)"
+    return None if red is None else f"(property {red} has no blue after it)"
 
 
 def _read_ascii(

@@ -1,0 +1,31 @@
+"""make_surfels and make_surfels_from_depth on odd arguments at the edge of their ranges.
+
+A voxel_size beyond float32's range (7e38 m, 1e300 m) is positive and finite, so it passes the
+argument check, but the voxel grid's local coordinates then overflow float32 in the core, whose
+neighbour search said "points: every coordinate must be finite" (make_surfels_from_depth: "depth
+(back-projected ...): points: ..."), blaming input that was finite. The error names voxel_size.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import surfelcore
+
+
+@pytest.mark.parametrize("voxel_size", [7e38, 1e39, 1e300])
+def test_a_voxel_size_beyond_float32_names_voxel_size_not_the_points(voxel_size):
+    rng = np.random.default_rng(0)
+    points = rng.uniform(5.0, 15.0, (500, 3))  # one voxel's side of the origin on every axis
+    with pytest.raises(ValueError, match=r"^voxel_size \(.* m\) is too large"):
+        surfelcore.make_surfels(points, voxel_size=voxel_size, k=3)
+
+    depth = np.full((24, 32), 2.0)
+    K = np.array([[30.0, 0.0, 16.0], [0.0, 30.0, 12.0], [0.0, 0.0, 1.0]])
+    with pytest.raises(ValueError, match=r"^voxel_size \(.* m\) is too large"):
+        surfelcore.make_surfels_from_depth(depth, K, voxel_size=voxel_size, k=3)
+
+    # Non-finite points are still skipped, and all of them still named as the points' fault.
+    with pytest.raises(ValueError, match="points: no valid point"):
+        surfelcore.make_surfels(np.full((10, 3), np.nan), k=3)
