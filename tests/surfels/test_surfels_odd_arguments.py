@@ -29,3 +29,15 @@ def test_a_voxel_size_beyond_float32_names_voxel_size_not_the_points(voxel_size)
     # Non-finite points are still skipped, and all of them still named as the points' fault.
     with pytest.raises(ValueError, match="points: no valid point"):
         surfelcore.make_surfels(np.full((10, 3), np.nan), k=3)
+
+
+@pytest.mark.parametrize("m", [1, 2])
+def test_a_scalar_radius_is_refused_for_one_surfel_as_for_two(m):
+    """np.ascontiguousarray made a scalar radius (1,): radii=0.5 passed for one surfel (and
+    valid=True was refused), while for two it was "radii has 1 rows"."""
+    positions, normals = np.zeros((m, 3)), np.tile([0.0, 0.0, 1.0], (m, 1))
+    for name, kwargs in (("radii", {"radii": 0.5}), ("intensity", {"intensity": 7.0})):
+        kwargs = {"radii": np.full(m, 0.5), **kwargs}
+        with pytest.raises(ValueError, match=rf"{name} must have shape \(M,\), got a scalar"):
+            surfelcore.Surfels(positions, normals, **kwargs)
+    assert len(surfelcore.Surfels(positions, normals, np.full(m, 0.5))) == m

@@ -19,7 +19,11 @@ def _float32_rows(value: object, name: str, width: int | None) -> np.ndarray:
     # ragged list raised NumPy's own error.
     # narrowed: 1e300 in float64 warned about an overflow, then "must be finite" blamed a
     # value that was finite.
-    arr = np.ascontiguousarray(narrowed(_as_numeric_array(value, name), np.float32, name))
+    arr = narrowed(_as_numeric_array(value, name), np.float32, name)
+    if arr.ndim == 0:  # ascontiguousarray makes a scalar (1,): radii=0.5 passed for one surfel
+        shape = "(M, 3)" if width else "(M,)"
+        raise ValueError(f"{name} must have shape {shape}, got a scalar")
+    arr = np.ascontiguousarray(arr)
     expected = (-1, width) if width else (-1,)
     if arr.ndim != len(expected) or (width and arr.shape[1] != width):
         shape = "(M, 3)" if width else "(M,)"
