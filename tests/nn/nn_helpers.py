@@ -5,7 +5,8 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from surfelcore.nn import ModelConfig, group_tables
+import surfelcore
+from surfelcore.nn import LayerConfig, ModelConfig, group_tables
 
 
 def surface_cloud(n: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
@@ -122,3 +123,24 @@ def random_rotations(k: int, rng: np.random.Generator) -> np.ndarray:
         ],
         axis=1,
     )
+
+
+def small_config(**kw) -> ModelConfig:
+    """A two-block network of 32 points: fast enough for the input-checking tests."""
+    layers = (LayerConfig(8, 2, 0.25, 16), LayerConfig(16, 2, 0.4, 16))
+    return ModelConfig(
+        num_points=32,
+        layers=layers,
+        descriptor_channels=16,
+        attention_channels=16,
+        head_hidden=8,
+        **kw,
+    )
+
+
+def gaussian_surfels(n: int = 80, seed: int = 0) -> surfelcore.Surfels:
+    """``n`` surfels at Gaussian positions with random unit normals and radii in [0, 0.5]."""
+    rng = np.random.default_rng(seed)
+    normals = rng.normal(size=(n, 3))
+    normals /= np.linalg.norm(normals, axis=1, keepdims=True)
+    return surfelcore.Surfels(rng.normal(size=(n, 3)), normals, rng.uniform(0.0, 0.5, n))

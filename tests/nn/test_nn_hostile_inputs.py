@@ -14,10 +14,7 @@ import numpy as np
 import pytest
 import torch
 
-import surfelcore
 from surfelcore.nn import (
-    LayerConfig,
-    ModelConfig,
     SurfelBatch,
     SurfelRegNet,
     load_model,
@@ -26,24 +23,7 @@ from surfelcore.nn import (
 )
 from surfelcore.nn._checkpoint import _sha256
 
-
-def tiny_config(**kw) -> ModelConfig:
-    layers = (LayerConfig(8, 2, 0.25, 16), LayerConfig(16, 2, 0.4, 16))
-    return ModelConfig(
-        num_points=32,
-        layers=layers,
-        descriptor_channels=16,
-        attention_channels=16,
-        head_hidden=8,
-        **kw,
-    )
-
-
-def cloud(n: int = 80, seed: int = 0) -> surfelcore.Surfels:
-    rng = np.random.default_rng(seed)
-    normals = rng.normal(size=(n, 3))
-    normals /= np.linalg.norm(normals, axis=1, keepdims=True)
-    return surfelcore.Surfels(rng.normal(size=(n, 3)), normals, rng.uniform(0.0, 0.5, n))
+from .nn_helpers import gaussian_surfels, small_config
 
 
 def _rewrite(path, change) -> str:
@@ -63,7 +43,7 @@ def _rewrite(path, change) -> str:
 def test_weights_finite_in_the_file_but_not_in_the_network_are_refused(tmp_path):
     """A float64 weight of 1e300 became Inf in the float32 network, a complex NaN weight passed
     the check (not is_floating_point) and kept its NaN real part: predict gave NaN poses."""
-    net = SurfelRegNet(tiny_config())
+    net = SurfelRegNet(small_config())
     far = save_model(net, tmp_path / "far.pt")
     name = _rewrite(far, lambda w: torch.full_like(w, 1e300, dtype=torch.float64))
     with pytest.raises(ValueError, match=f"weights hold NaN or Inf as the .*float32.*{name}"):
@@ -75,15 +55,15 @@ def test_weights_finite_in_the_file_but_not_in_the_network_are_refused(tmp_path)
     # float64 weights within float32's range still load (into the float32 network, as before).
     fine = save_model(net.double(), tmp_path / "double.pt")
     loaded = load_model(fine)
-    s = cloud()
+    s = gaussian_surfels()
     assert np.isfinite(loaded.predict(s, s).transformation).all()
 
 
 def test_the_correspondence_head_refuses_rotation_index_it_would_ignore():
     """It returned the net's own pose for forced cells (benchmarks/residual_probe.py forces
     ground-truth cells on load_model(), a correspondence net since v2)."""
-    net = SurfelRegNet(tiny_config(head="correspondence")).eval()
-    batch = SurfelBatch.from_surfels(cloud(), num_points=32)
+    net = SurfelRegNet(small_config(head="correspondence")).eval()
+    batch = SurfelBatch.from_surfels(gaussian_surfels(), num_points=32)
     with torch.no_grad(), pytest.raises(ValueError, match="rotation_index forces group cells"):
         net(batch, batch, rotation_index=torch.tensor([3]))
     with torch.no_grad():
@@ -94,8 +74,8 @@ def test_the_correspondence_head_refuses_rotation_index_it_would_ignore():
 def test_a_batch_of_no_pairs_is_named(head):
     """B = 0 passed the batch check and failed in torch.quantile: "input tensor must be
     non-empty"."""
-    net = SurfelRegNet(tiny_config(head=head)).eval()
-    batch = SurfelBatch.from_surfels(cloud(), num_points=32)
+    net = SurfelRegNet(small_config(head=head)).eval()
+    batch = SurfelBatch.from_surfels(gaussian_surfels(), num_points=32)
     empty = SurfelBatch(*(t[:0] for t in batch))
     with torch.no_grad(), pytest.raises(ValueError, match=r"source.positions must have shape"):
         net(empty, empty)
@@ -104,7 +84,7 @@ def test_a_batch_of_no_pairs_is_named(head):
 def test_the_seed_is_checked_also_when_no_sample_is_drawn():
     """With no more surfels than num_points seed="1", -1 and 1.5 were accepted (unused), and
     the same call failed on a larger cloud."""
-    few = cloud(20)
+    few = gaussian_surfels(20)
     for bad, error in (("1", TypeError), (1.5, TypeError), (-1, ValueError), (2**64, ValueError)):
         with pytest.raises(error, match="seed must be"):
             network_input(few, 32, seed=bad)
@@ -114,13 +94,13 @@ def test_the_seed_is_checked_also_when_no_sample_is_drawn():
     assert np.array_equal(
         network_input(few, 32, seed=np.uint64(7)).positions, network_input(few, 32).positions
     )
-    big = cloud(80)
+    big = gaussian_surfels(80)
     assert len(network_input(big, 32, seed=3)) == 32
 
 
 def test_correspond_names_timings_that_are_no_dict():
-    net = SurfelRegNet(tiny_config(head="correspondence")).eval()
-    batch = SurfelBatch.from_surfels(cloud(), num_points=32)
+    net = SurfelRegNet(small_config(head="correspondence")).eval()
+    batch = SurfelBatch.from_surfels(gaussian_surfels(), num_points=32)
     for bad in ([], 1, "encoder"):
         with torch.no_grad(), pytest.raises(TypeError, match="timings must be a dict"):
             net.correspond(batch, batch, timings=bad)

@@ -17,10 +17,8 @@ import numpy as np
 import pytest
 import torch
 
-import surfelcore
 from surfelcore.nn import (
     CorrespondenceLoss,
-    LayerConfig,
     ModelConfig,
     RegistrationLoss,
     SurfelBatch,
@@ -34,30 +32,13 @@ from surfelcore.nn import (
     save_model,
 )
 
-
-def tiny_config(**kw) -> ModelConfig:
-    layers = (LayerConfig(8, 2, 0.25, 16), LayerConfig(16, 2, 0.4, 16))
-    return ModelConfig(
-        num_points=32,
-        layers=layers,
-        descriptor_channels=16,
-        attention_channels=16,
-        head_hidden=8,
-        **kw,
-    )
-
-
-def cloud(n: int = 80, seed: int = 0) -> surfelcore.Surfels:
-    rng = np.random.default_rng(seed)
-    normals = rng.normal(size=(n, 3))
-    normals /= np.linalg.norm(normals, axis=1, keepdims=True)
-    return surfelcore.Surfels(rng.normal(size=(n, 3)), normals, rng.uniform(0.0, 0.5, n))
+from .nn_helpers import gaussian_surfels, small_config
 
 
 def batches() -> tuple[SurfelBatch, SurfelBatch]:
     return (
-        SurfelBatch.from_surfels(cloud(80, 1), num_points=32),
-        SurfelBatch.from_surfels(cloud(80, 2), num_points=32),
+        SurfelBatch.from_surfels(gaussian_surfels(80, 1), num_points=32),
+        SurfelBatch.from_surfels(gaussian_surfels(80, 2), num_points=32),
     )
 
 
@@ -84,7 +65,7 @@ def test_huber_point_loss_refuses_an_unknown_kind_and_a_bad_delta():
 @pytest.mark.parametrize("head", ["group", "correspondence"])
 def test_the_losses_check_their_ground_truth_poses(head):
     torch.manual_seed(0)
-    net = SurfelRegNet(tiny_config(head=head))
+    net = SurfelRegNet(small_config(head=head))
     source, target = batches()
     if head == "group":
         loss, output = RegistrationLoss(), net(source, target, top_k=2)
@@ -115,7 +96,7 @@ def test_the_losses_check_their_ground_truth_poses(head):
 
 
 def test_load_model_points_at_the_file_save_model_wrote(tmp_path):
-    net = SurfelRegNet(tiny_config())
+    net = SurfelRegNet(small_config())
     for name, written in (("best.pth", "best.pt"), ("model", "model.pt")):
         assert save_model(net, tmp_path / name) == tmp_path / written
         with pytest.raises(
@@ -161,7 +142,6 @@ def test_model_config_modes_must_be_strings(name):
     then failed with "Object of type ndarray is not JSON serializable"."""
     import dataclasses
 
-    from surfelcore.nn import ModelConfig
 
     value = getattr(ModelConfig(), name)
     with pytest.raises(TypeError, match=f"ModelConfig.{name} must be a str, got ndarray"):
