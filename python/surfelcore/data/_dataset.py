@@ -20,6 +20,7 @@ import numpy as np
 import torch
 
 from ..config import DEPTH_DEFAULTS, SURFEL_DEFAULTS
+from ..geometry import check_pose
 from ..surfels._validation import integer, positive_float
 from ..surfels._validation import num_threads as _validated_threads
 from ..surfels._validation import seed as _validated_seed
@@ -104,7 +105,10 @@ class SurfelPairDataset(torch.utils.data.Dataset):
         seed: int = 0,
         **surfel_kwargs: Any,
     ) -> None:
-        if not hasattr(pairs, "__getitem__") or not hasattr(pairs, "__len__"):
+        # a str passed (it has len() and indexing) and failed at dataset[0], in a worker
+        if isinstance(pairs, str | bytes) or not (
+            hasattr(pairs, "__getitem__") and hasattr(pairs, "__len__")
+        ):
             raise TypeError("pairs must be a sequence of Pair (supporting len() and indexing)")
         self.pairs = pairs
         # Small clouds are padded cyclically to num_surfels rows: 10**9 asked for 7 GiB at once.
@@ -156,9 +160,15 @@ class SurfelPairDataset(torch.utils.data.Dataset):
         # item 1, '0' and None a failed comparison with an int.
         index = item_index(index, len(self), "an integer")
         pair = self.pairs[index]
+        # Checked as PerturbedPairs checks its base: a list of (source, target) tuples or of
+        # file names was "'tuple' object has no attribute 'scale'", in a DataLoader worker.
+        if not isinstance(pair, Pair):
+            raise TypeError(f"pairs must hold surfelcore.data.Pair, got {type(pair).__name__}")
         voxel = self.voxel_size or VOXEL_SIZE[pair.scale]
         out: dict[str, torch.Tensor] = {}
         P = pair.meta.get("perturbation")
+        if P is not None:  # 0.1 (a level) was "'float' object is not subscriptable"
+            P = check_pose(P, 'meta["perturbation"]')
         for side, pts, pose in (("source", pair.source, P), ("target", pair.target, None)):
             for key, value in self._surfels(pts, voxel, pose).items():
                 out[f"{side}_{key}"] = value

@@ -272,7 +272,8 @@ class KittiPairs(Sequence[Pair]):
     FileNotFoundError
         When none of the requested sequences has both scans and poses.
     ValueError
-        A pose or calibration file that holds no rigid pose, or no pair ``min_distance`` apart.
+        A pose or calibration file that holds no rigid pose, a scan not named by its frame's six
+        digits (``velodyne/000042.bin``), or no pair ``min_distance`` apart.
     """
 
     def __init__(
@@ -313,7 +314,16 @@ class KittiPairs(Sequence[Pair]):
                 continue
             Tr = read_kitti_calib(calib_file)
             V = read_kitti_poses(pose_file) @ Tr
-            frames = sorted(int(p.stem) for p in vel.glob("*.bin") if p.stem.isdigit())
+            stems = sorted(p.stem for p in vel.glob("*.bin") if p.stem.isdigit())
+            for stem in stems:
+                # _scan reads the frame's six-digit name: 0.bin or KITTI-360's 0000000000.bin
+                # were paired, then their items failed on a 000000.bin that is not there
+                if stem != f"{int(stem):06d}":
+                    raise ValueError(
+                        f"root: {vel / stem}.bin is not named as KITTI's scans are (its "
+                        f"frame's six digits: {int(stem):06d}.bin)"
+                    )
+            frames = sorted(int(stem) for stem in stems)
             frames = [f for f in frames if f < len(V)]
             if not frames:  # an empty velodyne/ (or scans beyond the poses): no scans
                 self.missing.append(seq)
@@ -421,6 +431,9 @@ def _sequence_names(sequences: object) -> list[str]:
         # a str or an integer, as before (8 is "08"); True was read as the sequence "True"
         if isinstance(seq, bool) or not isinstance(seq, str | numbers.Integral):
             raise TypeError(f"sequences must hold names (str), got {type(seq).__name__} {seq!r}")
+        # zfill made "" the sequence "00": "08,".split(",") read sequence 00 as well
+        if isinstance(seq, str) and not seq:
+            raise ValueError("sequences: an empty name is no sequence")
         name = str(seq).zfill(2)
         if name in names:  # every pair of it was evaluated twice
             raise ValueError(f"sequences: duplicate sequence {name!r}")

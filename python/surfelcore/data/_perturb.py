@@ -50,19 +50,29 @@ def random_perturbation(
 
 def perturb_pair(pair: Pair, P: np.ndarray, **meta: object) -> Pair:
     """Move the source by ``P`` (about its own sensor origin): ``source' = P @ source`` and
-    ``T' = T @ inv(P)``, so ``T' @ source' == T @ source``."""
+    ``T' = T @ inv(P)``, so ``T' @ source' == T @ source``.
+
+    ``meta["perturbation"]`` is the pose that moved the unperturbed source to ``source'``:
+    ``P``, or ``P @ pair.meta["perturbation"]`` for a pair that was perturbed already."""
     if not isinstance(pair, Pair):  # None was "'NoneType' object has no attribute 'source'"
         raise TypeError(f"pair must be a surfelcore.data.Pair, got {type(pair).__name__}")
     # Named here: a scale was "T must be a rigid pose" and "x" NumPy's float conversion error.
     # check_pose's default tolerance is invert_pose's, which P already had to pass below.
     P = check_pose(P, "P")
+    total = P
+    prior = pair.meta.get("perturbation")
+    if prior is not None:
+        # Composed: the pair's own perturbation was replaced by P, so SurfelPairDataset put the
+        # sensor of a twice-perturbed source (PerturbedPairs of a PerturbedPairs) where P alone
+        # moves it, metres from where the scan was taken.
+        total = P @ check_pose(prior, 'pair.meta["perturbation"]')
     return Pair(
         pair.name,
         transform_points(P, pair.source),
         pair.target,
         pair.T @ invert_pose(P),
         pair.scale,
-        {**pair.meta, **meta, "perturbation": P},
+        {**pair.meta, **meta, "perturbation": total},
     )
 
 
@@ -119,7 +129,8 @@ class PerturbedPairs(Sequence[Pair]):
 
     def perturbation(self, index: int) -> np.ndarray:
         """The (4, 4) extra pose applied to the source of item ``index`` (``self[index]``'s
-        ``meta["perturbation"]``: a negative index counts from the end, as there)."""
+        ``meta["perturbation"]`` when the base pairs are not perturbed themselves; a negative
+        index counts from the end, as there)."""
         # The rules of self[index]: -1 (the last item there) and 8 of 8 were ValueErrors here.
         index = item_index(index, len(self), "an integer")
         b, k = divmod(index, len(self.levels))
