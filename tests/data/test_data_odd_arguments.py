@@ -14,6 +14,7 @@ from surfelcore.data import (
     PerturbedPairs,
     perturb_pair,
     random_perturbation,
+    shared_pairs,
     transform_points,
 )
 
@@ -102,3 +103,23 @@ def test_surfel_dataset_refuses_what_is_no_pair_naming_pairs():
     odd = Pair("toy", _pair().source, _pair().target, np.eye(4), meta={"perturbation": 0.1})
     with pytest.raises(ValueError, match=r'meta\["perturbation"\] must be a 4x4 matrix'):
         SurfelPairDataset([odd], 16)[0]
+
+
+def test_a_pair_reads_masked_entries_as_missing_and_names_a_ragged_scan():
+    """np.asarray dropped the mask (the hidden values became points), and a ragged list was
+    NumPy's unnamed "inhomogeneous shape"."""
+    cloud = np.random.default_rng(0).uniform(-20, 20, (50, 4))
+    mask = np.zeros_like(cloud, dtype=bool)
+    mask[3, 0] = True
+    pair = Pair("m", np.ma.masked_array(cloud, mask), cloud, np.eye(4))
+    assert np.isnan(pair.source[3, 0]) and np.isfinite(np.delete(pair.source, 3, axis=0)).all()
+    np.testing.assert_array_equal(pair.target, cloud.astype(np.float32))
+    with pytest.raises(TypeError, match=r"target must be an \(N, 3\) or \(N, 4\) array"):
+        Pair("r", cloud, [[1.0, 2.0, 3.0], [1.0, 2.0]], np.eye(4))
+
+
+def test_a_shared_pair_under_both_of_its_names_is_refused():
+    """["real/ouster_tilted", "ouster_tilted"] loaded (and scored) one pair twice; refused
+    before any file is read."""
+    with pytest.raises(ValueError, match="duplicate pair name 'ouster_tilted'"):
+        shared_pairs(["real/ouster_tilted", "ouster_tilted"])

@@ -167,7 +167,10 @@ def shared_pairs(
     for n in names:  # named as this function's argument, not load_shared_pair's "name"
         if not isinstance(n, str):
             raise TypeError(f"names must hold pair names (str), got {type(n).__name__} {n!r}")
-    twice = sorted({n for n in names if names.count(n) > 1})
+    # "real/NAME" and "NAME" are one pair (load_shared_pair reads both): compared bare, or
+    # ["real/ouster_tilted", "ouster_tilted"] loaded it twice.
+    bare = [n.removeprefix("real/") for n in names]
+    twice = sorted({n for n in bare if bare.count(n) > 1})
     if twice:  # as KittiPairs' sequences: an evaluation would count the pair twice
         raise ValueError(f"names: duplicate pair name {twice[0]!r}")
     return [load_shared_pair(n, root) for n in names]
