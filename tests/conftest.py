@@ -113,3 +113,14 @@ def small_correspondence_config(**changes: object):  # noqa: ANN201 (a ModelConf
         corr_top_k=32,
     )
     return ModelConfig(**{**defaults, **changes})
+
+
+def one_error_line(capsys: pytest.CaptureFixture[str], command: str) -> str:
+    """The one line a failed ``surfelcore COMMAND`` printed on stderr (log lines aside), checked
+    to be the CLI's error line and no traceback."""
+    err = capsys.readouterr().err
+    lines = [line for line in err.splitlines() if not line.startswith(("INFO ", "WARNING "))]
+    assert len(lines) == 1, err
+    assert lines[0].startswith(f"surfelcore {command}: error: "), err
+    assert "Traceback" not in err
+    return lines[0]

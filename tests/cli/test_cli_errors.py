@@ -17,6 +17,7 @@ import numpy as np
 import pytest
 
 import surfelcore  # noqa: E402
+from conftest import one_error_line
 from surfelcore.cli import main
 
 # the package under test (site-packages or a source tree): child processes get it first
@@ -30,15 +31,6 @@ def _env(**extra: str) -> dict[str, str]:
     env["PYTHONPATH"] = os.pathsep.join([PACKAGE_PARENT, env.get("PYTHONPATH", "")])
     env.update(extra)
     return env
-
-
-def _one_error_line(capsys: pytest.CaptureFixture[str], command: str) -> str:
-    err = capsys.readouterr().err
-    lines = [line for line in err.splitlines() if not line.startswith("INFO ")]
-    assert len(lines) == 1, err
-    assert lines[0].startswith(f"surfelcore {command}: error: "), err
-    assert "Traceback" not in err
-    return lines[0]
 
 
 @pytest.fixture()
@@ -212,7 +204,7 @@ RUNTIME_ERRORS = [
 def test_user_error_is_one_line_and_exit_2(files, capsys, argv, command, cause):
     argv = [a.replace("{d}", str(files)) for a in argv]
     assert main(argv) == 2
-    assert cause.replace("{d}", str(files)) in _one_error_line(capsys, command)
+    assert cause.replace("{d}", str(files)) in one_error_line(capsys, command)
 
 
 def test_demo_makes_the_missing_folders_of_its_figure(tmp_path, capsys):
@@ -256,7 +248,7 @@ def test_register_set_none_is_none_for_a_field_that_may_be_none(files, capsys, w
     # through main(): the setting passes, and the command goes on to the (missing) scans
     argv = ["register", f"{files}/a.bin", f"{files}/b.bin"]
     assert main([*argv, "--set", f"correlation_plane_angle_deg={word}"]) == 2
-    assert "a.bin: no such file" in _one_error_line(capsys, "register")
+    assert "a.bin: no such file" in one_error_line(capsys, "register")
 
 
 def test_train_on_a_missing_gpu_is_refused_before_any_work(files, capsys, tmp_path):
@@ -265,7 +257,7 @@ def test_train_on_a_missing_gpu_is_refused_before_any_work(files, capsys, tmp_pa
         pytest.skip("this torch sees a CUDA device")
     argv = ["train", "--device", "cuda", "--out-dir", str(tmp_path / "run")]
     assert main(argv) == 2
-    assert "sees no CUDA device" in _one_error_line(capsys, "train")
+    assert "sees no CUDA device" in one_error_line(capsys, "train")
     assert not (tmp_path / "run").exists()
 
 
@@ -342,7 +334,7 @@ def test_debug_shows_the_traceback(files, how):
 def test_debug_variable_spelled_false_keeps_the_one_line(files, capsys, monkeypatch, value):
     monkeypatch.setenv("SURFELCORE_DEBUG", value)  # "false" turned tracebacks on
     assert main(["demo", "--input", str(files / "missing.bin")]) == 2
-    assert "missing.bin: no such file" in _one_error_line(capsys, "demo")
+    assert "missing.bin: no such file" in one_error_line(capsys, "demo")
 
 
 @pytest.mark.parametrize("value", ["1", "true", "yes", "on"])

@@ -16,20 +16,13 @@ from pathlib import Path
 import pytest
 
 import surfelcore
+from conftest import one_error_line
 from surfelcore.cli import main
 
 PACKAGE_PARENT = str(Path(surfelcore.__file__).resolve().parents[1])
 
 # A real, small run if a check were missing: one shared pair, one baseline, no F1.
 EVAL = ["eval", "--pairs", "shared", "--shared", "hdl32", "--methods", "gicp", "--no-f1"]
-
-
-def _one_error_line(capsys: pytest.CaptureFixture[str], command: str) -> str:
-    err = capsys.readouterr().err
-    lines = [line for line in err.splitlines() if not line.startswith(("INFO ", "WARNING "))]
-    assert len(lines) == 1, err
-    assert lines[0].startswith(f"surfelcore {command}: error: "), err
-    return lines[0]
 
 
 @pytest.fixture()
@@ -42,7 +35,7 @@ def a_file(tmp_path: Path) -> Path:
 def test_eval_output_dir_through_a_file_is_refused_before_the_run(tmp_path, a_file, capsys):
     out = a_file / "sub"
     assert main([*EVAL, "--output-dir", str(out)]) == 2
-    line = _one_error_line(capsys, "eval")
+    line = one_error_line(capsys, "eval")
     assert line.endswith(f"--output-dir {out}: {a_file} is a file, not a folder"), line
     assert "RR(%)" not in capsys.readouterr().out  # no table: nothing ran
 
@@ -52,7 +45,7 @@ def test_eval_result_name_taken_by_a_folder_is_refused_before_the_run(tmp_path, 
     (tmp_path / name).mkdir()
     argv = [*EVAL, "--output-dir", str(tmp_path), "--figure", "gicp"]
     assert main(argv) == 2
-    line = _one_error_line(capsys, "eval")
+    line = one_error_line(capsys, "eval")
     assert f"--output-dir {tmp_path}: {tmp_path / name}, where a result goes, is a folder" in line
     assert sorted(p.name for p in tmp_path.iterdir()) == [name]
 
@@ -123,7 +116,7 @@ def test_eval_pair_set_options_are_refused_where_they_would_be_ignored(
     if "--methods" not in options:
         argv += ["--methods", "gicp"]
     assert main(argv) == 2
-    assert cause in _one_error_line(capsys, "eval")
+    assert cause in one_error_line(capsys, "eval")
     assert not (tmp_path / "out").exists()
 
 
@@ -137,6 +130,6 @@ def test_train_export_through_a_file_is_refused_before_training(tmp_path, a_file
     run, export = tmp_path / "run", a_file / "weights"
     argv = ["train", "--config", str(config), "--out-dir", str(run), "--export", str(export)]
     assert main(argv) == 2
-    line = _one_error_line(capsys, "train")
+    line = one_error_line(capsys, "train")
     assert line.endswith(f"--export {export}: {a_file} is a file, not a folder"), line
     assert not run.exists() and not (tmp_path / "cache").exists()  # nothing trained

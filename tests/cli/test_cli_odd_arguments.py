@@ -9,17 +9,9 @@ import json
 
 import pytest
 
+from conftest import one_error_line
 from surfelcore.cli import main
 from surfelcore.data import shared_data_dir
-
-
-def _one_error_line(capsys: pytest.CaptureFixture[str], command: str) -> str:
-    err = capsys.readouterr().err
-    lines = [line for line in err.splitlines() if not line.startswith(("INFO ", "WARNING "))]
-    assert len(lines) == 1, err
-    assert lines[0].startswith(f"surfelcore {command}: error: "), err
-    return lines[0]
-
 
 SIMULATED = "the simulated pairs (--pairs sim-test, or perturb of sim-test) only"
 
@@ -63,7 +55,7 @@ def test_eval_options_the_pair_set_would_ignore_are_refused(tmp_path, capsys, op
     out = tmp_path / "out"
     argv = ["eval", *options, *extra, "--methods", "gicp", "--no-f1", "--output-dir", str(out)]
     assert main(argv) == 2
-    line = _one_error_line(capsys, "eval")
+    line = one_error_line(capsys, "eval")
     assert cause in line and line.endswith("would ignore it"), line
     assert not out.exists()
 
@@ -87,7 +79,7 @@ def test_eval_settings_file_may_hold_the_options_of_another_pair_set(tmp_path, c
     assert [r["pair"] for r in doc["records"]] == ["shared-hdl32"]
     # The same setting typed beside --pairs shared is the user's, for this run: refused.
     assert main([*argv, "--seed", "4", "--output-dir", str(tmp_path / "cli")]) == 2
-    assert "--seed applies to --pairs perturb only" in _one_error_line(capsys, "eval")
+    assert "--seed applies to --pairs perturb only" in one_error_line(capsys, "eval")
     assert not (tmp_path / "cli").exists()
 
 
@@ -96,7 +88,7 @@ def test_demo_figures_given_one_file_are_refused_before_any_work(tmp_path, capsy
     first = tmp_path / "a.png"
     argv = ["demo", "--output", str(first), "--registration-output", str(tmp_path / second)]
     assert main(argv) == 2
-    line = _one_error_line(capsys, "demo")
+    line = one_error_line(capsys, "demo")
     assert line.endswith("are one file; the second figure would replace the first: give two names")
     assert f"--output {first} and --registration-output " in line
     assert list(tmp_path.iterdir()) == []  # nothing made, no figure written
@@ -108,7 +100,7 @@ def test_demo_figure_names_that_are_one_file_through_a_link_are_refused(tmp_path
     (tmp_path / "b.png").hardlink_to(first)
     argv = ["demo", "--output", str(first), "--registration-output", str(tmp_path / "b.png")]
     assert main(argv) == 2
-    assert "are one file" in _one_error_line(capsys, "demo")
+    assert "are one file" in one_error_line(capsys, "demo")
     assert first.read_bytes() == b"old"
     # --no-register writes one figure: its --registration-output is not checked
     argv = ["demo", "--no-register", "--output", str(first), "--registration-output", str(first)]

@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 
 import surfelcore
+from conftest import one_error_line
 from surfelcore.cli import main
 from surfelcore.config import RegisterConfig
 from surfelcore.data import shared_data_dir
@@ -22,13 +23,6 @@ SOURCE, TARGET = HDL32 / "source.bin", HDL32 / "target.bin"
 needs_hdl32 = pytest.mark.skipif(
     not SOURCE.is_file(), reason=f"shared real scans not found in {shared_data_dir()}"
 )
-
-
-def _error(capsys: pytest.CaptureFixture[str], command: str) -> str:
-    err = capsys.readouterr().err
-    lines = [line for line in err.splitlines() if not line.startswith("INFO ")]
-    assert len(lines) == 1 and lines[0].startswith(f"surfelcore {command}: error: "), err
-    return lines[0]
 
 
 def _scan(path):
@@ -155,15 +149,15 @@ def test_register_reads_a_surfel_ply_as_surfels_and_a_scan_ply_as_points(tmp_pat
 def test_register_errors_are_one_line(capsys, extra, message):
     rc = main(["register", str(SOURCE), str(TARGET), *extra])
     assert rc == 2
-    assert message in _error(capsys, "register")
+    assert message in one_error_line(capsys, "register")
 
 
 def test_register_and_surfels_refuse_missing_scans_and_bad_options(tmp_path, capsys):
     assert main(["register", str(tmp_path / "none.bin"), str(tmp_path)]) == 2
-    line = _error(capsys, "register")
+    line = one_error_line(capsys, "register")
     assert "source " in line and "none.bin: no such file" in line
     assert main(["surfels", str(tmp_path), "-o", str(tmp_path / "s.npz")]) == 2
-    assert "is a folder, not a scan file" in _error(capsys, "surfels")
+    assert "is a folder, not a scan file" in one_error_line(capsys, "surfels")
     with pytest.raises(SystemExit) as exc:
         main(["register", "a.bin", "b.bin", "--sensor-origins", "1,2,3"])
     assert exc.value.code == 2
@@ -197,7 +191,9 @@ def test_register_config_errors_name_the_file(tmp_path, capsys):
     config = tmp_path / "bad.toml"
     config.write_text('top_k = "three"\n')
     assert main(["register", str(SOURCE), str(TARGET), "--config", str(config)]) == 2
-    assert f"{config}: RegisterConfig.top_k must be an integer" in _error(capsys, "register")
+    assert f"{config}: RegisterConfig.top_k must be an integer" in one_error_line(
+        capsys, "register"
+    )
 
 
 @contextlib.contextmanager
@@ -234,7 +230,7 @@ def test_outputs_that_are_not_regular_files_are_refused_first(
             "demo": ["demo", "--output", str(tmp_path / "d0.png")],
         }[command]
         assert main([*argv, option, str(fifo)]) == 2
-    line = _error(capsys, command)
+    line = one_error_line(capsys, command)
     assert f"{option} {fifo} exists and is not a regular file" in line
     assert not (tmp_path / "d0.png").exists()  # demo: refused before its first figure
 
@@ -247,7 +243,7 @@ def test_register_writes_no_output_when_another_is_refused_or_fails(tmp_path, ca
     args = ["register", str(SOURCE), str(TARGET), "--network-only", "-o", str(ok_txt)]
     with _fifo(tmp_path / "fifo.png") as fifo:
         assert main([*args, "--figure", str(fifo), "--json", str(ok_json)]) == 2
-    assert "--figure" in _error(capsys, "register")
+    assert "--figure" in one_error_line(capsys, "register")
     assert sorted(p.name for p in out.iterdir()) == []  # ok.txt was written, then the error
 
     # A figure that fails while it is written, after the registration: nothing is left either.
@@ -259,7 +255,7 @@ def test_register_writes_no_output_when_another_is_refused_or_fails(tmp_path, ca
     monkeypatch.setattr(surfelcore.eval, "plot_registration", broken)
     fig = out / "r.png"
     assert main([*args, "--figure", str(fig), "--json", str(ok_json)]) == 2
-    assert "No space left on device" in _error(capsys, "register")
+    assert "No space left on device" in one_error_line(capsys, "register")
     assert sorted(p.name for p in out.iterdir()) == []  # no ok.txt, no hidden parts
 
 
@@ -271,7 +267,7 @@ def test_surfels_refuses_a_surfel_file_as_its_scan(tmp_path, capsys, suffix):
     capsys.readouterr()
     out = tmp_path / "o2.npz"
     assert main(["surfels", str(made), "-o", str(out)]) == 2
-    line = _error(capsys, "surfels")
+    line = one_error_line(capsys, "surfels")
     assert f"scan {made} is a surfel file written by surfelcore surfels, not a scan" in line
     assert not out.exists()  # a .ply's centres were made into surfels again, without a word
 
@@ -315,7 +311,7 @@ def test_an_output_that_is_an_input_is_refused_before_any_work(tmp_path, capsys)
     before = scan.read_bytes()
     for out in (scan, link):
         assert main(["surfels", str(scan), "-o", str(out)]) == 2
-        line = _error(capsys, "surfels")
+        line = one_error_line(capsys, "surfels")
         assert f"--output {out} is the scan ({scan}); writing it would replace that input" in line
     assert scan.read_bytes() == before
 
@@ -323,7 +319,7 @@ def test_an_output_that_is_an_input_is_refused_before_any_work(tmp_path, capsys)
     config.write_text('{"top_k": 2}')
     args = ["register", str(SOURCE), str(TARGET), "--network-only"]
     assert main([*args, "--config", str(config), "--json", str(config)]) == 2
-    assert f"--json {config} is the --config file ({config})" in _error(capsys, "register")
+    assert f"--json {config} is the --config file ({config})" in one_error_line(capsys, "register")
     assert config.read_text() == '{"top_k": 2}'
 
     import shutil
@@ -333,7 +329,7 @@ def test_an_output_that_is_an_input_is_refused_before_any_work(tmp_path, capsys)
     shutil.copy(bundled.with_suffix(".pt"), weights)
     shutil.copy(bundled.with_suffix(".json"), sidecar)
     assert main([*args, "--weights", str(weights), "--json", str(sidecar)]) == 2
-    assert f"--json {sidecar} is the --weights file's .json" in _error(capsys, "register")
+    assert f"--json {sidecar} is the --weights file's .json" in one_error_line(capsys, "register")
     assert sidecar.read_bytes() == bundled.with_suffix(".json").read_bytes()
     # a new output, or one that is no input, is written as before
     assert main(["-q", *args, "--weights", "v3", "--json", str(tmp_path / "w2.json")]) == 0

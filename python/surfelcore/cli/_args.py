@@ -167,6 +167,15 @@ non_negative_float = Check(float, lambda x: _finite(x) and x >= 0, "be a finite 
 finite_float = Check(float, _finite, "be a finite number")
 text = Check(str, lambda s: bool(s.strip()), "not be empty")
 path = Check(str, lambda s: bool(s.strip()), "not be empty (a path)")
+
+
+def path_type(value: str) -> Path:
+    """argparse ``type=`` of a path option read as a ``Path``: :data:`path`'s check first, since
+    ``Path("")`` is ``.``, the current folder (``train --export ""``, an unset variable, exported
+    the weights there without a word)."""
+    return Path(path(value))
+
+
 flag = Check(bool)
 # A file's `methods = []` passed the type check and failed after the pairs were made, naming
 # neither the file nor the key (a command-line list is never empty: split_list refuses it).

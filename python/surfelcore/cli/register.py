@@ -29,6 +29,7 @@ from ._args import (
     check_scan,
     check_settings,
     field_checks,
+    text,
 )
 
 _log = logging.getLogger(__name__)
@@ -81,6 +82,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument(
         "--weights",
+        # "" failed after the settings were read, as "PosixPath('.') has an empty name"
+        type=text,
         default=None,
         help="a bundled version (v1, v2, v3) or a checkpoint .pt (default: the bundled weights)",
     )
@@ -236,6 +239,25 @@ def _warn_ignored(given: list[str], args: argparse.Namespace) -> None:
         )
 
 
+def _warn_cameras_unused(
+    given: list[str], source: Any, target: Any, args: argparse.Namespace
+) -> None:
+    """RegisterConfig.cameras from --config / --set with two surfel files: say it is ignored.
+
+    It picks the virtual cameras of the surfels register makes of raw points; surfel files
+    keep the radii they were made with (``surfelcore surfels --cameras``), so the field
+    changed nothing, without a word (as _warn_ignored, a warning: the pose is what was asked)."""
+    from surfelcore import Surfels
+
+    if "cameras" in given and isinstance(source, Surfels) and isinstance(target, Surfels):
+        _log.warning(
+            "ignoring RegisterConfig field cameras from %s: both inputs are surfel files, "
+            "whose radii were made with theirs (surfelcore surfels --cameras); it applies to "
+            "raw scans only",
+            _settings_source(args),
+        )
+
+
 def _load(option: str, path: Path) -> Any:
     """Surfels from a surfel file (``.npz``, or a ``.ply`` with surfel properties, as
     ``surfelcore surfels`` writes them), else raw points with intensity as a 4th column."""
@@ -318,6 +340,7 @@ def run(args: argparse.Namespace) -> int:
     model = _model(args.weights, args.untrained)
     source = _load("source", args.source)
     target = _load("target", args.target)
+    _warn_cameras_unused(given, source, target, args)
     result = register(
         source,
         target,

@@ -15,6 +15,7 @@ from ._args import (
     field_checks,
     non_negative_int,
     path,
+    path_type,
     positive_int,
     seed_int,
 )
@@ -30,7 +31,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--steps", type=positive_int)
     p.add_argument("--seed", type=seed_int)
     p.add_argument("--train-pairs", dest="train_pairs", type=positive_int)
-    p.add_argument("--kitti-root", dest="kitti_root", help="also train on real KITTI pairs")
+    # type=path: "" passed the folder check as "." and then searched the current folder
+    p.add_argument(
+        "--kitti-root", dest="kitti_root", type=path, help="also train on real KITTI pairs"
+    )
     p.add_argument("--device", help="torch device of the network: cpu (default), cuda, cuda:N")
     p.add_argument(
         "--cache-workers",
@@ -38,8 +42,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         type=non_negative_int,
         help="build every missing cached pair first, in this many processes (0: as steps draw)",
     )
-    p.add_argument("--no-resume", action="store_true", help="ignore an existing checkpoint")
-    p.add_argument("--export", type=Path, help="copy the final weights + card to this folder")
+    p.add_argument(
+        "--no-resume",
+        action="store_true",
+        help="ignore an existing checkpoint and start over (the correspondence head cannot "
+        "resume: it needs this to train again in a folder that holds a run)",
+    )
+    p.add_argument("--export", type=path_type, help="copy the final weights + card to this folder")
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -72,9 +81,37 @@ def _export_name(correspondence: bool) -> str:
     return bundled_weights_name(None if correspondence else "v1")
 
 
+# What train_correspondence writes in its out_dir (model_card.json: the global loop's too).
+CORRESPONDENCE_RUN_FILES = ("surfelregnet-corr.pt", "model_card.json", "metrics.jsonl")
+
+
+def _refuse_correspondence_rerun(out_dir: Path) -> None:
+    """The correspondence trainer cannot resume: a folder that holds a run is refused unless
+    --no-resume says to start over. A second `surfelcore train` there (another seed, even)
+    trained afresh without a word, replaced the first run's weights and card and appended its
+    metrics to the first's, where the global head's loop resumes or refuses another config."""
+    found = [name for name in CORRESPONDENCE_RUN_FILES if (out_dir / name).exists()]
+    if found:
+        raise CliError(
+            f"out_dir {out_dir} already holds a run ({', '.join(found)}); the correspondence "
+            "head's training cannot resume it and would start over, replacing it: give "
+            "--no-resume to start over there, or another --out-dir"
+        )
+
+
+def _copy_export(source: Path, target: Path) -> None:
+    """shutil.copy, except onto itself: ``--export`` the run folder put the correspondence
+    head's model_card.json onto itself, and SameFileError failed the command after the
+    training, half exported."""
+    import shutil
+
+    if target.exists() and target.samefile(source):
+        return  # already in place
+    shutil.copy(source, target)
+
+
 def run(args: argparse.Namespace) -> int:
     import os
-    import shutil
 
     from surfelcore.train import load_config, train, training_device
 
@@ -110,12 +147,15 @@ def run(args: argparse.Namespace) -> int:
     except (ValueError, TypeError) as exc:
         where = f" (from {args.config} and the options)" if args.config else ""
         raise CliError(f"{exc}{where}") from exc
+    correspondence = config.correspondence_head
+    if correspondence and not args.no_resume:
+        _refuse_correspondence_rerun(Path(config.out_dir))
     _log.info("training into %s (config digest %s)", config.out_dir, config.digest()[:12])
     progress = sys.stderr.isatty() and _log.isEnabledFor(logging.INFO)
-    correspondence = config.correspondence_head
     if correspondence:
         # Its own loop and losses (descriptors, rotations, pose through Procrustes); it starts
-        # afresh (or from init_weights) rather than resuming.
+        # afresh (or from init_weights) rather than resuming (a folder with a run: refused
+        # above, unless --no-resume).
         from surfelcore.train._corr import train_correspondence
 
         result = train_correspondence(config, progress=progress)
@@ -134,11 +174,11 @@ def run(args: argparse.Namespace) -> int:
     if args.export and result.weights is not None:
         args.export.mkdir(parents=True, exist_ok=True)
         target = args.export / _export_name(correspondence)
-        shutil.copy(result.weights, target)
-        shutil.copy(result.weights.with_suffix(".json"), target.with_suffix(".json"))
+        _copy_export(result.weights, target)
+        _copy_export(result.weights.with_suffix(".json"), target.with_suffix(".json"))
         if correspondence:
-            shutil.copy(result.out_dir / "model_card.json", args.export / "model_card.json")
+            _copy_export(result.out_dir / "model_card.json", args.export / "model_card.json")
         else:
-            shutil.copy(result.out_dir / "model_card.md", args.export / "MODEL_CARD.md")
+            _copy_export(result.out_dir / "model_card.md", args.export / "MODEL_CARD.md")
         print(f"exported {target}")
     return 0

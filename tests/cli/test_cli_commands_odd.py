@@ -1,0 +1,143 @@
+"""Odd but plausible uses of ``surfelcore train`` and ``surfelcore register`` that used to go
+wrong without a word, or only after the work.
+
+* ``train`` with a correspondence-head config in a folder that already holds a run trained
+  afresh and replaced it (weights, card, metrics appended to the old ones): that trainer
+  cannot resume, so the folder is refused unless ``--no-resume`` says to start over.
+* ``train --export`` the run folder itself failed after the training (SameFileError on the
+  card), half exported.
+* An empty path option: ``train --export ""`` exported into the current folder, ``--kitti-root
+  ""`` searched it, ``register --weights ""`` failed as "PosixPath('.') has an empty name".
+* ``register --set cameras=...`` with two surfel files changed nothing, without a word.
+
+Where a check was missing, the training itself would run: ``train_correspondence`` and
+``train`` are replaced by stubs there, so only the export test trains (one tiny step).
+"""
+
+from __future__ import annotations
+
+import types
+from pathlib import Path
+
+import pytest
+
+from conftest import one_error_line
+from surfelcore.cli import main
+from surfelcore.data import shared_data_dir
+
+HDL32 = shared_data_dir() / "hdl32"
+SOURCE, TARGET = HDL32 / "source.bin", HDL32 / "target.bin"
+
+# The smallest correspondence-head run: one simulated train pair, one val pair, one step.
+CORR_TOML = (
+    "train_pairs = 1\nval_pairs = 1\nsteps = 1\nthreads = 1\nlog_every = 1\n"
+    '[model]\nnum_points = 64\nhead = "correspondence"\n'
+)
+
+
+@pytest.fixture()
+def corr_config(tmp_path: Path) -> Path:
+    pytest.importorskip("torch")
+    path = tmp_path / "corr.toml"
+    path.write_text(CORR_TOML)
+    return path
+
+
+@pytest.fixture()
+def no_training(monkeypatch: pytest.MonkeyPatch) -> list[object]:
+    """Both trainers replaced: each call is recorded and trains nothing (no weights)."""
+    import surfelcore.train
+    import surfelcore.train._corr
+
+    calls: list[object] = []
+
+    def stub(config, **_kwargs):  # noqa: ANN001, ANN202
+        calls.append(config)
+        return types.SimpleNamespace(
+            out_dir=Path(config.out_dir),
+            steps=config.steps,
+            start_step=0,
+            seconds=0.0,
+            final_loss=0.0,
+            val_metrics={},
+            weights=None,
+        )
+
+    monkeypatch.setattr(surfelcore.train._corr, "train_correspondence", stub)
+    monkeypatch.setattr(surfelcore.train, "train", stub)
+    return calls
+
+
+def test_train_correspondence_head_refuses_a_run_folder_unless_no_resume(
+    tmp_path, corr_config, no_training, capsys
+):
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "surfelregnet-corr.pt").write_bytes(b"the first run's weights")
+    (run / "metrics.jsonl").write_text('{"step": 880}\n')
+    argv = ["train", "--config", str(corr_config), "--out-dir", str(run), "--seed", "5"]
+    assert main(argv) == 2
+    line = one_error_line(capsys, "train")
+    assert f"out_dir {run} already holds a run (surfelregnet-corr.pt, metrics.jsonl)" in line
+    assert "give --no-resume to start over there, or another --out-dir" in line
+    assert no_training == []  # refused before any work
+    assert (run / "surfelregnet-corr.pt").read_bytes() == b"the first run's weights"
+    # --no-resume starts over, as asked; a fresh folder needs nothing.
+    assert main([*argv, "--no-resume"]) == 0
+    assert main(["train", "--config", str(corr_config), "--out-dir", str(tmp_path / "new")]) == 0
+    assert len(no_training) == 2
+
+
+def test_train_export_into_the_run_folder_copies_only_what_is_missing(
+    tmp_path, corr_config, capsys
+):
+    from surfelcore import load_model
+    from surfelcore.nn._checkpoint import bundled_weights_name
+
+    run = tmp_path / "run"
+    argv = ["-q", "train", "--config", str(corr_config), "--out-dir", str(run)]
+    assert main([*argv, "--export", str(run)]) == 0, capsys.readouterr().err
+    exported = run / bundled_weights_name()
+    assert f"exported {exported}" in capsys.readouterr().out
+    assert load_model(exported).config.head == "correspondence"
+    assert (run / "model_card.json").is_file()
+
+
+@pytest.mark.parametrize(
+    ("argv", "option"),
+    [
+        (["train", "--export", ""], "--export"),
+        (["train", "--kitti-root="], "--kitti-root"),
+        (["register", "a.bin", "b.bin", "--weights", ""], "--weights"),
+    ],
+)
+def test_an_empty_path_option_is_a_usage_error_naming_it(
+    tmp_path, no_training, capsys, argv, option
+):
+    if argv[0] == "train":
+        argv = [*argv, "--out-dir", str(tmp_path / "run")]
+    with pytest.raises(SystemExit) as exc:
+        main(argv)
+    assert exc.value.code == 2
+    err = capsys.readouterr().err
+    assert f"error: argument {option}: must not be empty" in err, err
+    assert no_training == [] and not (tmp_path / "run").exists()
+
+
+@pytest.mark.skipif(not SOURCE.is_file(), reason=f"shared scans not found in {shared_data_dir()}")
+def test_register_says_that_cameras_does_not_apply_to_two_surfel_files(tmp_path, capsys):
+    pytest.importorskip("torch")
+    src, tgt = tmp_path / "s.npz", tmp_path / "t.npz"
+    for scan, out in ((SOURCE, src), (TARGET, tgt)):
+        assert main(["-q", "surfels", str(scan), "-o", str(out)]) == 0
+    capsys.readouterr()
+    argv = ["-q", "register", "--network-only", "--set", "cameras=sensor"]
+    assert main([*argv, str(src), str(tgt)]) == 0
+    out, err = capsys.readouterr()
+    assert out.startswith("# p_target = T @ p_source") and len(out.splitlines()) == 5
+    warnings = [line for line in err.splitlines() if line.startswith("WARNING ")]
+    assert len(warnings) == 1, err
+    assert "ignoring RegisterConfig field cameras from --set: both inputs are surfel" in err
+    # A raw scan on either side gets its surfels with those cameras: no warning.
+    assert main([*argv, str(src), str(TARGET)]) == 0
+    assert "WARNING" not in capsys.readouterr().err
