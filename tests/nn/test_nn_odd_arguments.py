@@ -142,7 +142,6 @@ def test_model_config_modes_must_be_strings(name):
     then failed with "Object of type ndarray is not JSON serializable"."""
     import dataclasses
 
-
     value = getattr(ModelConfig(), name)
     with pytest.raises(TypeError, match=f"ModelConfig.{name} must be a str, got ndarray"):
         dataclasses.replace(ModelConfig(), **{name: np.array(value)})
