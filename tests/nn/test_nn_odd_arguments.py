@@ -24,12 +24,20 @@ from surfelcore.nn import (
     SurfelBatch,
     SurfelRegNet,
     ball_neighbours,
+    bound_rotation_vector,
     farthest_point_order,
+    group_tables,
     huber_point_loss,
     interpolate_features,
     k_nearest,
     load_model,
+    nearest_group_element,
+    pair_frame,
+    pose_matrix,
+    quaternion_to_matrix,
+    rotation_angle,
     save_model,
+    so3_exp,
 )
 
 from .nn_helpers import gaussian_surfels, small_config
@@ -147,3 +155,63 @@ def test_model_config_modes_must_be_strings(name):
         dataclasses.replace(ModelConfig(), **{name: np.array(value)})
     kept = dataclasses.replace(ModelConfig(), **{name: np.str_(value)})
     assert type(getattr(kept, name)) is str and kept.digest() == ModelConfig().digest()
+
+
+def test_predict_refuses_a_correspondence_level_of_fewer_than_3_surfels():
+    """3 to 5 surfels passed the 3-weighted-surfels check, but the bundled head matches its
+    level (every other surfel): 1 or 2 matches, and a pose came back without error."""
+    net = load_model()  # the bundled correspondence model (corr_level 0, stride 2)
+    for n in (3, 4, 5):
+        surfels = gaussian_surfels(n, 1)
+        with pytest.raises(ValueError, match="source has [12] surfels with a positive weight at"):
+            net.predict(surfels, gaussian_surfels(8, 2))
+        with pytest.raises(ValueError, match="target has [12] surfels with a positive weight at"):
+            net.predict(gaussian_surfels(8, 2), surfels)
+    pose = net.predict(gaussian_surfels(6, 1), gaussian_surfels(6, 2)).transformation
+    assert np.isfinite(pose).all()  # 3 at the level: a pose, as before
+
+
+def test_pair_frame_checks_its_quantile():
+    source, target = batches()
+    for bad in (1.5, math.nan, 0.0, -0.1):  # torch's "quantile() q must be in the range [0, 1]"
+        with pytest.raises(ValueError, match=r"quantile must be a finite number in \(0, 1\]"):
+            pair_frame(source, target, bad)
+    with pytest.raises(TypeError, match="quantile must be a number"):
+        pair_frame(source, target, "0.9")
+    assert torch.equal(pair_frame(source, target, 1).scale, pair_frame(source, target, 1.0).scale)
+
+
+def test_bound_rotation_vector_checks_max_angle():
+    omega = torch.randn(4, 3, dtype=torch.float64)
+    for bad in (0, 0.0, math.nan, -0.5, 4.0):  # 0 gave zeros and NaN NaN, silently
+        with pytest.raises(ValueError, match=r"max_angle must be a finite number in \(0, 3.14"):
+            bound_rotation_vector(omega, bad)
+    bounded = bound_rotation_vector(omega, math.pi)
+    assert bool((bounded.norm(dim=-1) < math.pi).all())
+
+
+def test_geometry_helpers_need_floating_tensors():
+    """NumPy arrays were torch's "'numpy.ndarray' object has no attribute ...", integer tensors
+    its "Expected a floating point tensor" or a silent result (nearest_group_element cast the
+    group's rotations to integers, so3_exp gave float32 whatever the rest)."""
+    group = torch.as_tensor(np.array(group_tables().rotations))
+    eye = torch.eye(3, dtype=torch.float64)
+    calls = {  # name: (call, a valid float64 input)
+        "rotations": (lambda x: nearest_group_element(x, group), eye),
+        "group_rotations": (lambda x: nearest_group_element(eye, x), group),
+        "rotation": (rotation_angle, eye),
+        "omega": (so3_exp, torch.ones(2, 3, dtype=torch.float64)),
+        "quaternion": (quaternion_to_matrix, torch.ones(2, 4, dtype=torch.float64)),
+        "translation": (lambda x: pose_matrix(eye, x), torch.ones(3, dtype=torch.float64)),
+        "positions": (farthest_point_order, torch.arange(30.0, dtype=torch.float64).view(10, 3)),
+    }
+    for name, (call, good) in calls.items():
+        call(good)
+        for bad, got in ((good.numpy(), "ndarray"), (good.long(), "torch.int64")):
+            with pytest.raises(
+                TypeError, match=f"^{name} must be a floating torch.Tensor, got {got}"
+            ):
+                call(bad)
+    with pytest.raises(TypeError, match="^rotation must be a floating torch.Tensor"):
+        pose_matrix(np.eye(3), torch.zeros(3))
+    assert int(nearest_group_element(eye, group)) == 0 and float(rotation_angle(eye)) == 0.0

@@ -5,6 +5,9 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
+from ..surfels._validation import number_in
+from ._config import _FLOAT_RANGES
+
 __all__ = [
     "bound_rotation_vector",
     "pose_matrix",
@@ -12,6 +15,21 @@ __all__ = [
     "rotation_angle",
     "so3_exp",
 ]
+
+
+def floating(value: object, name: str) -> Tensor:
+    """``value`` if it is a floating torch.Tensor, else ``TypeError`` naming ``name``: a NumPy
+    array was torch's "'numpy.ndarray' object has no attribute ...", an integer tensor its
+    "Expected a floating point tensor" or a silent result (nearest_group_element cast the
+    group's rotations to integers). A type check only: these run inside the forward pass."""
+    if not isinstance(value, Tensor):
+        raise TypeError(
+            f"{name} must be a floating torch.Tensor, got {type(value).__name__}"
+            + (" (torch.as_tensor(x) converts it)" if hasattr(value, "__array__") else "")
+        )
+    if not value.is_floating_point():
+        raise TypeError(f"{name} must be a floating torch.Tensor, got {value.dtype}")
+    return value
 
 
 def _hat(omega: Tensor) -> Tensor:
@@ -32,6 +50,7 @@ def so3_exp(omega: Tensor) -> Tensor:
     -------
     (..., 3, 3) Tensor
     """
+    floating(omega, "omega")
     theta2 = omega.square().sum(-1, keepdim=True).unsqueeze(-1)  # (..., 1, 1)
     small = theta2 < 1e-8
     # Evaluate the closed forms only where theta is not tiny; the Taylor series covers the rest
@@ -59,6 +78,11 @@ def bound_rotation_vector(omega: Tensor, max_angle: float) -> Tensor:
     (..., 3) Tensor
         Same direction, norm ``max_angle * tanh(|omega| / max_angle)``.
     """
+    floating(omega, "omega")
+    # The heads' range (ModelConfig.max_residual_angle): 0 gave zeros, NaN NaN, silently.
+    max_angle = number_in(
+        max_angle, "max_angle", *_FLOAT_RANGES["max_residual_angle"], low_included=False
+    )
     norm = (omega.square().sum(-1, keepdim=True) + 1e-12).sqrt()
     return omega * (max_angle * torch.tanh(norm / max_angle) / norm)
 
@@ -74,6 +98,7 @@ def quaternion_to_matrix(quaternion: Tensor) -> Tensor:
     -------
     (..., 3, 3) Tensor
     """
+    floating(quaternion, "quaternion")
     q = quaternion / (quaternion.square().sum(-1, keepdim=True) + 1e-12).sqrt()
     w, x, y, z = q.unbind(-1)
     return torch.stack(
@@ -97,6 +122,7 @@ def rotation_angle(rotation: Tensor) -> Tensor:
     -------
     (...) Tensor
     """
+    floating(rotation, "rotation")
     cos = (rotation.diagonal(dim1=-2, dim2=-1).sum(-1) - 1.0) / 2.0
     skew = rotation - rotation.transpose(-1, -2)
     sin = 0.5 * torch.stack([skew[..., 2, 1], skew[..., 0, 2], skew[..., 1, 0]], -1).norm(dim=-1)
@@ -105,6 +131,8 @@ def rotation_angle(rotation: Tensor) -> Tensor:
 
 def pose_matrix(rotation: Tensor, translation: Tensor) -> Tensor:
     """Homogeneous ``(..., 4, 4)`` poses from ``(..., 3, 3)`` rotations and ``(..., 3)`` shifts."""
+    floating(rotation, "rotation")
+    floating(translation, "translation")
     top = torch.cat([rotation, translation.unsqueeze(-1)], dim=-1)
     bottom = torch.zeros(*top.shape[:-2], 1, 4, dtype=top.dtype, device=top.device)
     bottom[..., 0, 3] = 1.0

@@ -13,6 +13,8 @@ import numpy as np
 import torch
 from torch import Tensor, nn
 
+from ._geometry import floating
+
 __all__ = ["GroupTables", "IcosahedralGroup", "group_tables", "nearest_group_element"]
 
 _PHI = (1.0 + 5.0**0.5) / 2.0
@@ -158,6 +160,8 @@ def nearest_group_element(rotations: Tensor, group_rotations: Tensor) -> Tensor:
     -------
     (...) int64 Tensor
     """
+    floating(rotations, "rotations")
+    floating(group_rotations, "group_rotations")
     tr = torch.einsum("gij,...ij->...g", group_rotations.to(rotations.dtype), rotations)
     return tr.argmax(dim=-1)
 

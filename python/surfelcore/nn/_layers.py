@@ -16,6 +16,7 @@ from torch import Tensor, nn
 
 from ..surfels._validation import boolean, integer, number_in
 from ._config import leaky_slope as _leaky_slope
+from ._geometry import floating
 from ._group import group_tables
 
 __all__ = [
@@ -120,6 +121,8 @@ def farthest_point_order(positions: Tensor, num_samples: int | None = None) -> T
     -------
     (B, num_samples) or (num_samples,) int64 Tensor
     """
+    # An integer tensor was "value cannot be converted to type int64_t without overflow".
+    floating(positions, "positions")
     squeeze = positions.dim() == 2
     pts = positions.unsqueeze(0) if squeeze else positions
     if pts.dim() != 3 or pts.shape[-1] != 3:

@@ -15,10 +15,10 @@ from torch import Tensor, nn
 
 from ..surfels._make import _SEARCH_COORDINATE as _MAX_COORDINATE  # knn_search's bound
 from ..surfels._surfels import Surfels
-from ..surfels._validation import boolean, integer
+from ..surfels._validation import boolean, integer, number_in
 from ..surfels._validation import seed as _seed
 from ._attention import CrossAttention, DescriptorCorrelation
-from ._config import ModelConfig
+from ._config import _FLOAT_RANGES, ModelConfig
 from ._correspondence import (
     CorrespondenceHead,
     CorrespondenceOutput,
@@ -290,6 +290,9 @@ def pair_frame(source: SurfelBatch, target: SurfelBatch, quantile: float = 0.9) 
     ``s = max(q_src, q_tgt)`` where q is the ``quantile`` of the distance to the centroid. All-zero
     confidence falls back to the plain mean; a degenerate cloud gets ``s = 1e-6``.
     """
+    # ModelConfig.scale_quantile's range: 1.5 or NaN was torch's unnamed quantile() error, and
+    # 0 scaled by the nearest point.
+    quantile = number_in(quantile, "quantile", *_FLOAT_RANGES["scale_quantile"], low_included=False)
 
     def centroid(batch: SurfelBatch) -> Tensor:
         w = batch.weights.clamp_min(0.0) + 1e-6
@@ -648,6 +651,21 @@ class SurfelRegNet(nn.Module):
             raise ValueError(
                 f"{name} has {usable} surfels with a positive weight: the network needs at least 3"
             )
+        if self.config.head == "correspondence":
+            # The head matches the surfels of its level (a prefix of the farthest-point order),
+            # one match per source surfel: 3 to 5 surfels left 1 or 2 there, and a pose from
+            # them came back without error.
+            m = value.positions.shape[1]
+            for layer in self.config.layers[: self.config.corr_level + 1]:
+                m = max(1, m // layer.stride)  # what each block keeps (E2PNBlock)
+            matched = int((value.weights[:, :m] > 0).sum())
+            if matched < 3:
+                raise ValueError(
+                    f"{name} has {matched} surfels with a positive weight at the matching level "
+                    f"(the first {m} of {value.positions.shape[1]}, corr_level="
+                    f"{self.config.corr_level}): the correspondence head needs at least 3 "
+                    "matches for a pose"
+                )
         return value
 
     @torch.inference_mode()
