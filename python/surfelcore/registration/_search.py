@@ -188,9 +188,13 @@ def local_rotations(radius_deg: float, step_deg: float) -> np.ndarray:
     # both angles checked, and a huge grid refused
     search_grid_size(radius_deg, step_deg, "radius_deg / step_deg")
     radius_deg, step_deg = float(radius_deg), float(step_deg)
-    r = np.arange(-radius_deg, radius_deg + 1e-9, step_deg)
+    # The round-off slack is at most a millionth of a step: a fixed 1e-9 degrees outgrew steps
+    # below it, which the size check (radius / step) does not see: (0, 1e-10) gave 645
+    # rotations outside the ball of 0, (0, 1e-11) 535,339 in 20 s, (0, 1e-12) asked for 7.5 GB.
+    slack = min(1e-9, 1e-6 * step_deg)
+    r = np.arange(-radius_deg, radius_deg + slack, step_deg)
     w = np.stack(np.meshgrid(r, r, r, indexing="ij"), -1).reshape(-1, 3)
-    w = w[np.linalg.norm(w, axis=1) <= radius_deg + 1e-9]
+    w = w[np.linalg.norm(w, axis=1) <= radius_deg + slack]
     w = w[np.argsort(np.linalg.norm(w, axis=1), kind="stable")]
     out = [np.eye(3)]
     for v in w[1:]:
@@ -225,10 +229,11 @@ def _bin_centres(nz: int, nphi: int) -> np.ndarray:
     return centres
 
 
-@functools.cache
+@functools.lru_cache(maxsize=4)
 def _smoothing(kappa: float, nz: int, nphi: int) -> np.ndarray:
     """(cells, cells) von Mises-Fisher weights between the cell centres (~7 ms to build for 512
-    cells: cached)."""
+    cells: cached). The last few only: unbounded, a sweep over agreement_kappa kept every
+    matrix (128 MB each at RegisterConfig's 4,096 cells; 12 kappas held 1.7 GB)."""
     centres = _bin_centres(nz, nphi)
     kernel = np.exp(kappa * (centres @ centres.T - 1.0))
     kernel.flags.writeable = False

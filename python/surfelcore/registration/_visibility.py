@@ -58,7 +58,11 @@ class FreeSpace:
 
     def _locate(self, xyz: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(range, bin index) of every point."""
-        r = np.linalg.norm(xyz, axis=1)
+        # A coordinate past ~1e154 m overflows the squared norm to an infinite range: beyond
+        # every surfel (nothing seen through) and, as a surfel, no bound; NumPy's "overflow
+        # encountered in multiply" RuntimeWarning said nothing more (a 1e200 m shift as well).
+        with np.errstate(over="ignore"):
+            r = np.linalg.norm(xyz, axis=1)
         azimuth = np.arctan2(xyz[:, 1], xyz[:, 0]) + math.pi  # [0, 2 pi]
         elevation = np.arcsin(np.clip(xyz[:, 2] / np.maximum(r, 1e-12), -1.0, 1.0)) + math.pi / 2
         ia = np.minimum((azimuth / self._step).astype(np.int64), self._azimuths - 1)
