@@ -245,3 +245,8 @@ def test_an_integer_of_thousands_of_digits_is_named_not_printed():
             surfelcore.make_surfels(GOOD, num_surfels=value)
     with pytest.raises(ValueError, match=r"got 1180591620717411303424$"):  # 2**70: printed
         surfelcore.make_surfels(GOOD, num_surfels=2**70)
+    # the range check of floats too: repr(10**5000) raised the same "Exceeds the limit"
+    from surfelcore.registration import local_rotations
+
+    with pytest.raises(ValueError, match=r"^radius_deg must be .*, got an integer of about 5001"):
+        local_rotations(10**5000, 1.0)

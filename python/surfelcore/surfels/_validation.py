@@ -228,7 +228,10 @@ def number_in(
             where = (
                 f"in {'[' if low_included else '('}{low:g}, {high:g}{']' if high_included else ')'}"
             )
-        raise ValueError(f"{name} must be a finite number {where}, got {value!r}")
+        # _int_text: repr(10**5000) raised Python's "Exceeds the limit (4300 digits)" here,
+        # naming no argument (and 10**400 printed its 401 digits)
+        shown = _int_text(value) if isinstance(value, int) else repr(value)
+        raise ValueError(f"{name} must be a finite number {where}, got {shown}")
     return out
 
 
