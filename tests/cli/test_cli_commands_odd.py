@@ -141,3 +141,128 @@ def test_register_says_that_cameras_does_not_apply_to_two_surfel_files(tmp_path,
     # A raw scan on either side gets its surfels with those cameras: no warning.
     assert main([*argv, str(src), str(TARGET)]) == 0
     assert "WARNING" not in capsys.readouterr().err
+
+
+def _run_cli(argv: list[str], stdout: int, **env: str):  # noqa: ANN202 (CompletedProcess)
+    """``python -m surfelcore ARGV`` in a fresh interpreter, its stdout onto ``stdout`` (a
+    file descriptor); ``env``: variables to set, "" to unset one."""
+    import os
+    import subprocess
+    import sys
+
+    from conftest import PACKAGE_PARENT
+
+    child = dict(os.environ)
+    child["PYTHONPATH"] = os.pathsep.join([PACKAGE_PARENT, child.get("PYTHONPATH", "")])
+    for name, value in env.items():
+        child.pop(name, None)
+        if value:
+            child[name] = value
+    return subprocess.run(
+        [sys.executable, "-m", "surfelcore", *argv],
+        stdout=stdout,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=child,
+        timeout=120,
+    )
+
+
+def _closed_pipe() -> int:
+    """The write end of a pipe whose reader has left (`surfelcore ... | true`)."""
+    import os
+
+    read, write = os.pipe()
+    os.close(read)
+    return write
+
+
+@pytest.mark.skipif(not SOURCE.is_file(), reason=f"shared scans not found in {shared_data_dir()}")
+def test_register_writes_its_files_before_a_closed_stdout_and_ends_quietly(tmp_path):
+    # `register SRC TGT -o T.txt | true` printed the pose first: unbuffered (as here), the print
+    # failed the command with "error: Broken pipe" and T.txt was never written.
+    import os
+
+    import numpy as np
+
+    pytest.importorskip("torch")
+    pose, doc = tmp_path / "T.txt", tmp_path / "r.json"
+    argv = ["-q", "register", "--network-only", str(SOURCE), str(TARGET)]
+    stdout = _closed_pipe()
+    try:
+        out = _run_cli([*argv, "-o", str(pose), "--json", str(doc)], stdout, PYTHONUNBUFFERED="1")
+        # Buffered, the print waits until main's flush: a quiet end there too (it was the
+        # interpreter's "Exception ignored ... BrokenPipeError", exit code 120).
+        version = _run_cli(["--version"], stdout, PYTHONUNBUFFERED="")
+    finally:
+        os.close(stdout)
+    assert out.returncode == 141 and out.stderr == "", out.stderr  # 128 + SIGPIPE, as `cat`
+    assert np.loadtxt(pose).shape == (4, 4) and doc.is_file()
+    assert version.returncode == 141 and version.stderr == "", version.stderr
+
+
+@pytest.mark.skipif(not Path("/dev/full").exists(), reason="no /dev/full")
+@pytest.mark.parametrize("unbuffered", ["1", ""])
+def test_version_onto_a_full_disk_is_one_error_line(unbuffered):
+    # It was a traceback from argparse's action (unbuffered), or the interpreter's "Exception
+    # ignored ... OSError" at exit, code 120 (buffered); `config > /dev/full` is one line too.
+    import os
+
+    full = os.open("/dev/full", os.O_WRONLY)
+    try:
+        out = _run_cli(["--version"], full, PYTHONUNBUFFERED=unbuffered)
+    finally:
+        os.close(full)
+    assert out.returncode == 2, out.stderr
+    assert out.stderr.splitlines() == ["surfelcore: error: [Errno 28] No space left on device"]
+
+
+def test_bench_harness_variable_that_points_nowhere_or_at_no_harness_is_one_line(
+    tmp_path, capsys, monkeypatch
+):
+    # A missing file or a folder said "... or set $SURFELCORE_BENCH_HARNESS", which was set; a
+    # file that is not Python, or has no main(), was a traceback (exit code 1).
+    (tmp_path / "folder").mkdir()
+    (tmp_path / "broken.py").write_text("def main(:\n")
+    (tmp_path / "no_main.py").write_text("x = 1\n")
+    cases = [
+        ("missing.py", "$SURFELCORE_BENCH_HARNESS={h} names no file: point it at benchmarks/"),
+        ("folder", "$SURFELCORE_BENCH_HARNESS={h} is a folder: point it at benchmarks/"),
+        ("broken.py", "{h}: not valid Python: invalid syntax (line 1)"),
+        ("no_main.py", "{h} has no main(argv, prog) function"),
+    ]
+    for name, expected in cases:
+        harness = tmp_path / name
+        monkeypatch.setenv("SURFELCORE_BENCH_HARNESS", str(harness))
+        assert main(["bench", "--quick"]) == 2
+        line = one_error_line(capsys, "bench")
+        assert expected.format(h=harness) in line, line
+        assert "or set $SURFELCORE_BENCH_HARNESS" not in line
+
+
+def test_train_config_paths_that_point_nowhere_are_refused_before_any_work(
+    tmp_path, no_training, capsys
+):
+    # They failed once the run folder was made, as "root: no KITTI sequence ..." and "no
+    # checkpoint at ...", naming neither the setting nor the file.
+    pytest.importorskip("torch")
+    run = tmp_path / "run"
+    cases = [
+        ('kitti_root = "{d}/nowhere"', "key 'kitti_root' '{d}/nowhere': no such folder"),
+        ('init_weights = "{d}/nowhere.pt"', "key 'init_weights' '{d}/nowhere.pt': no such file"),
+        ('init_weights = "{d}"', "key 'init_weights' '{d}': is a folder, not a weights file"),
+        ('kitti_root = ""', "key 'kitti_root' must not be empty"),
+    ]
+    config = tmp_path / "paths.toml"
+    for setting, expected in cases:
+        config.write_text(f"steps = 1\n{setting.format(d=tmp_path)}\n")
+        assert main(["train", "--config", str(config), "--out-dir", str(run)]) == 2
+        line = one_error_line(capsys, "train")
+        assert f"{config}: {expected.format(d=tmp_path)}" in line, line
+    assert no_training == [] and not run.exists()
+    # --kitti-root given overrides the file's: that one is checked instead (and "bundled" is
+    # no file, yet valid init_weights).
+    config.write_text('steps = 1\nkitti_root = "/nowhere"\ninit_weights = "bundled"\n')
+    argv = ["train", "--config", str(config), "--out-dir", str(run)]
+    assert main([*argv, "--kitti-root", str(tmp_path)]) == 0, capsys.readouterr().err
+    assert len(no_training) == 1

@@ -4,7 +4,9 @@ Each subcommand lives in its own module of this package exposing ``register(subp
 imports (torch, matplotlib) happen inside the command, so ``--help`` and ``--version`` stay
 instant. User errors (a missing file, a bad value, a broken TOML file) end in one line on
 stderr, ``surfelcore CMD: error: ...``, and exit code 2, as argparse does for its own errors;
-``--debug`` (or ``SURFELCORE_DEBUG=1``) re-raises them with their traceback instead.
+``--debug`` (or ``SURFELCORE_DEBUG=1``) re-raises them with their traceback instead. Output
+that stdout cannot take is one of them (``> /dev/full``), except a reader that left (``| head``):
+that ends the command quietly, as it does ``cat``.
 """
 
 from __future__ import annotations
@@ -142,6 +144,69 @@ def _one_line(exc: BaseException) -> str:
     return "; ".join(lines) if len(lines) <= 3 else "; ".join(lines[:3]) + " ..."
 
 
+# The exit code when stdout's reader has left (`| head`): 128 + SIGPIPE, what a shell reports
+# for `cat` killed by the signal, as 130 (128 + SIGINT) is for an interrupt.
+EXIT_READER_LEFT = 141
+
+
+def _flush_stdout() -> None:
+    """Write out what stdout still buffers (nothing to do once closed, ``>&-``): a full disk
+    or a closed pipe then fails inside main's error handling, as one line (or a quiet exit);
+    at the interpreter's own flush it was "Exception ignored ... OSError", exit code 120."""
+    if sys.stdout is not None:
+        sys.stdout.flush()
+
+
+def _drop_stdout() -> None:
+    """Point stdout's file at /dev/null: what it still buffers, which cannot be written, is
+    then not tried (and failed, "Exception ignored ...") again at exit. Nothing to do for a
+    stdout without a file (a test's capture)."""
+    try:
+        fd = sys.stdout.fileno()
+    except (AttributeError, OSError, ValueError):
+        return
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    try:
+        os.dup2(devnull, fd)
+    finally:
+        os.close(devnull)
+
+
+def _reader_left() -> bool:
+    """Whether stdout is a pipe whose reader has gone (``| head``), so that a BrokenPipeError
+    is stdout's, not that of a pipe of the command's own (a worker process): that one stays an
+    error."""
+    import select
+
+    try:
+        fd = sys.stdout.fileno()
+        poller = select.poll()
+    except (AttributeError, OSError, ValueError):  # no file (a test's capture), no poll()
+        return False
+    poller.register(fd, select.POLLOUT)
+    return any(events & (select.POLLERR | select.POLLHUP) for _, events in poller.poll(0))
+
+
+def _stdout_reader_left(exc: BaseException) -> bool:
+    """Whether ``exc`` is a closed pipe on stdout (its reader left, ``| head``): the command
+    then ends quietly, with EXIT_READER_LEFT, the way ``cat`` does (it was "error: Broken
+    pipe", or a traceback from --version)."""
+    if not (isinstance(exc, BrokenPipeError) and _reader_left()):
+        return False
+    _drop_stdout()
+    return True
+
+
+def _error(prefix: str, exc: BaseException) -> int:
+    """Print ``exc`` as the one error line; returns its exit code, 2."""
+    print(f"{prefix}: error: {_one_line(exc)}", file=sys.stderr)
+    try:
+        _flush_stdout()  # what the command printed before it failed, while it can
+    except OSError:  # a full disk: not again at exit
+        _drop_stdout()
+    return 2
+
+
 def _debug_env() -> bool:
     """Whether ``$SURFELCORE_DEBUG`` asks for tracebacks: anything but unset, "", "0",
     "false", "no" or "off" (any case); "false" used to turn them on."""
@@ -159,21 +224,34 @@ def main(argv: Sequence[str] | None = None) -> int:
     Returns
     -------
     int
-        0 on success, 2 on a user error (one line on stderr), 130 when interrupted.
+        0 on success, 2 on a user error (one line on stderr), 130 when interrupted, 141 when
+        stdout's reader left (``| head``; no message).
     """
     parser = build_parser()
     argv = list(sys.argv[1:] if argv is None else argv)
     argv, rest = _split_pass_through(argv)
-    args = parser.parse_args(argv)
+    try:
+        try:
+            args = parser.parse_args(argv)
+            if not getattr(args, "func", None):
+                parser.print_help()
+                return 2
+        finally:  # --version and --help print in parse_args, then exit there
+            _flush_stdout()
+    except OSError as exc:  # their output onto a full disk was a traceback (print's OSError)
+        if _stdout_reader_left(exc):
+            return EXIT_READER_LEFT
+        if "--debug" in argv or _debug_env():
+            raise
+        return _error("surfelcore", exc)
     args.pass_through = rest
-    if not getattr(args, "func", None):
-        parser.print_help()
-        return 2
     debug = args.debug or _debug_env()
     undo_logging = _setup_logging(args)
     prefix = f"surfelcore {args.command}"
     try:
-        return int(args.func(args) or 0)
+        code = int(args.func(args) or 0)
+        _flush_stdout()  # here a closed pipe or a full disk is handled below, not at exit
+        return code
     except KeyboardInterrupt:
         if debug:
             raise
@@ -182,10 +260,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     # ValueError covers tomllib.TOMLDecodeError and json.JSONDecodeError; ImportError: an
     # optional dependency (an extra) is missing.
     except (CliError, OSError, ValueError, TypeError, ImportError) as exc:
+        if _stdout_reader_left(exc):
+            return EXIT_READER_LEFT
         if debug:
             raise
-        print(f"{prefix}: error: {_one_line(exc)}", file=sys.stderr)
-        return 2
+        return _error(prefix, exc)
     finally:
         undo_logging()
 

@@ -35,10 +35,19 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def find_harness() -> Path | None:
-    """``$SURFELCORE_BENCH_HARNESS``, else ``./benchmarks/...``, else the checkout's own."""
+    """``$SURFELCORE_BENCH_HARNESS`` (a CliError when it names no file), else
+    ``./benchmarks/...``, else the checkout's own."""
     env = os.environ.get(HARNESS_ENV)
     if env:
-        return Path(env) if Path(env).is_file() else None
+        # Named with its value: a missing file or a folder there was "not part of the
+        # installed package ... or set $SURFELCORE_BENCH_HARNESS", which it was.
+        if not Path(env).is_file():
+            why = "is a folder" if Path(env).is_dir() else "names no file"
+            raise CliError(
+                f"the benchmark is not part of the installed package, and ${HARNESS_ENV}={env} "
+                f"{why}: point it at {HARNESS} of a surfelcore source checkout"
+            )
+        return Path(env)
     # python/surfelcore/cli/bench.py -> the repository root, for an editable install or
     # PYTHONPATH=python; in an installed wheel this is site-packages' parent, which has none.
     for root in (Path.cwd(), Path(__file__).resolve().parents[3]):
@@ -61,5 +70,13 @@ def run(args: argparse.Namespace) -> int:
         raise CliError(f"cannot load {harness}")
     module = importlib.util.module_from_spec(spec)
     sys.modules[spec.name] = module  # dataclasses look their module up there
-    spec.loader.exec_module(module)
-    return int(module.main(list(args.pass_through), prog="surfelcore bench") or 0)
+    # A harness that is not Python, or has no main(), was a traceback (exit code 1).
+    try:
+        spec.loader.exec_module(module)
+    except SyntaxError as exc:
+        line = f" (line {exc.lineno})" if exc.lineno else ""  # none for a null byte
+        raise CliError(f"{harness}: not valid Python: {exc.msg}{line}") from exc
+    main = getattr(module, "main", None)
+    if not callable(main):
+        raise CliError(f"{harness} has no main(argv, prog) function: not the benchmark harness")
+    return int(main(list(args.pass_through), prog="surfelcore bench") or 0)

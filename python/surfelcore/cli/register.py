@@ -359,7 +359,6 @@ def run(args: argparse.Namespace) -> int:
         f"{what}, {result.timings['total']:.3f} s"
     )
     text = pose_text(result.transformation, comment)
-    print(text, end="")
     writers: list[tuple[str, Path, Any]] = []
     if args.output is not None:
         writers.append(
@@ -400,6 +399,9 @@ def run(args: argparse.Namespace) -> int:
             ("--json", args.json, lambda part: part.write_text(json.dumps(doc, indent=2) + "\n"))
         )
     _write_all(writers)
+    # After the files: printed first, a closed stdout (`| true`) failed the command before any
+    # was written ("error: Broken pipe"); main ends it quietly now, the files in place.
+    print(text, end="")
     return 0
 
 

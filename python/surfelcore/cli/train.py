@@ -72,6 +72,32 @@ def _read_config(file: Path) -> dict[str, Any]:
     return data
 
 
+def _check_config_paths(data: dict[str, Any], file: Path, kitti_root_given: bool) -> None:
+    """The settings file's ``kitti_root`` (unless ``--kitti-root`` overrides it) and
+    ``init_weights`` must point somewhere, checked before any work as ``--kitti-root`` is: they
+    failed once the run folder was made, as "root: no KITTI sequence ..." and "no checkpoint
+    at ...", naming neither the key nor the file."""
+    # Strings only: another type is the settings check's error, which names its key.
+    paths = {k: v for k, v in data.items() if k in ("kitti_root", "init_weights")}
+    paths = {k: v for k, v in paths.items() if isinstance(v, str)}
+    if kitti_root_given:
+        paths.pop("kitti_root", None)
+    for key, value in paths.items():
+        # "" is Path("."): the current folder, as --kitti-root "" was before it was refused
+        if not value.strip():
+            raise CliError(f"{file}: key {key!r} must not be empty (a path)")
+    root = paths.get("kitti_root")
+    if root is not None and not Path(root).expanduser().is_dir():
+        raise CliError(f"{file}: key 'kitti_root' {root!r}: no such folder")
+    weights = paths.get("init_weights")
+    if weights is not None and weights != "bundled" and not Path(weights).is_file():
+        why = "is a folder, not a weights file" if Path(weights).is_dir() else "no such file"
+        raise CliError(
+            f"{file}: key 'init_weights' {weights!r}: {why} (init_weights: a file written by "
+            'surfelcore.save_model, or "bundled")'
+        )
+
+
 def _export_name(correspondence: bool) -> str:
     """File name of the exported weights: that of the bundled weights of the same head (the
     default version for the correspondence head, v1 for the global ones), so the folder can
@@ -118,6 +144,7 @@ def run(args: argparse.Namespace) -> int:
     data: dict[str, Any] = {}
     if args.config is not None:
         data = _read_config(args.config)
+        _check_config_paths(data, args.config, args.kitti_root is not None)
     if args.kitti_root is not None and not Path(args.kitti_root).is_dir():
         raise CliError(f"--kitti-root {args.kitti_root}: no such folder")
     if args.export is not None:
