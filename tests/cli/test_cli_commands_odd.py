@@ -201,6 +201,29 @@ def test_register_writes_its_files_before_a_closed_stdout_and_ends_quietly(tmp_p
     assert version.returncode == 141 and version.stderr == "", version.stderr
 
 
+@pytest.mark.skipif(not SOURCE.is_file(), reason=f"shared scans not found in {shared_data_dir()}")
+def test_eval_writes_its_csv_and_json_before_a_closed_stdout(tmp_path):
+    # The table was printed first: with a closed stdout (`eval ... | head`) the command ended
+    # after the whole run with neither file written.
+    import os
+
+    pytest.importorskip("small_gicp")
+    argv = ["-q", "eval", "--pairs", "shared", "--shared", "hdl32", "--methods", "gicp"]
+    stdout = _closed_pipe()
+    try:
+        out = _run_cli(
+            [*argv, "--no-f1", "--no-warmup", "--output-dir", str(tmp_path)],
+            stdout,
+            PYTHONUNBUFFERED="1",
+        )
+    finally:
+        os.close(stdout)
+    assert out.returncode == 141 and out.stderr == "", out.stderr
+    assert (
+        len(list(tmp_path.glob("eval_*.csv"))) == 1 and len(list(tmp_path.glob("eval_*.json"))) == 1
+    )
+
+
 @pytest.mark.skipif(not Path("/dev/full").exists(), reason="no /dev/full")
 @pytest.mark.parametrize("unbuffered", ["1", ""])
 def test_version_onto_a_full_disk_is_one_error_line(unbuffered):

@@ -340,19 +340,13 @@ def run(args: argparse.Namespace) -> int:
         group=ps.group,
         settle_s=s["settle"],
     )
-    print(format_table(result, f"surfelcore eval --pairs {s['pairs']}: {ps.description}"))
+    table = format_table(result, f"surfelcore eval --pairs {s['pairs']}: {ps.description}")
     if set(result.unavailable) >= set(s["methods"]):
+        print(table)
         reasons = "; ".join(f"{m}: {why}" for m, why in result.unavailable.items())
         raise CliError(f"no requested method could run ({reasons})")
     for method, why in result.unavailable.items():
         _log.warning("method %s unavailable: %s", method, why)
-    if ps.group is not None and len(result.groups()) > 1:
-        print(format_rr_matrix(result))
-    print(
-        "RR: RE < 5 deg and TE < 60 cm (RR2m: TE < 2 m), indoor pairs RE < 15 deg and TE < 30 cm;"
-        " RE/TE: means over successful pairs; med: medians over all pairs;"
-        " F1: inliers of mutual FPFH matches under the estimated pose (60 cm, indoor 10 cm)"
-    )
     paths = _result_paths(Path(s["output_dir"]), s["pairs"], s["figure"])
     config: dict[str, Any] = {
         k: (",".join(v) if k in ("methods", "shared") and v is not None else v)
@@ -362,8 +356,19 @@ def run(args: argparse.Namespace) -> int:
         config["levels"] = ",".join(f"{d:g}:{m:g}" for d, m in config["levels"])
     config["config"] = None if args.config is None else str(args.config)
     config["sensor"] = {"name": sensor.name, "azimuth_step_deg": sensor.azimuth_step_deg}
-    print(f"wrote {write_csv(result, paths['csv'])}")
-    print(f"wrote {write_json(result, paths['json'], config)}")
+    # The files before the tables: printed first, a closed stdout (`| head`) ended the command
+    # before the CSV and JSON of the whole run were written.
+    written = [write_csv(result, paths["csv"]), write_json(result, paths["json"], config)]
+    print(table)
+    if ps.group is not None and len(result.groups()) > 1:
+        print(format_rr_matrix(result))
+    print(
+        "RR: RE < 5 deg and TE < 60 cm (RR2m: TE < 2 m), indoor pairs RE < 15 deg and TE < 30 cm;"
+        " RE/TE: means over successful pairs; med: medians over all pairs;"
+        " F1: inliers of mutual FPFH matches under the estimated pose (60 cm, indoor 10 cm)"
+    )
+    for file in written:
+        print(f"wrote {file}")
     if s["figure"]:
         figure = s["figure"]
         pair = ps.pairs[0]

@@ -188,6 +188,19 @@ def run(args: argparse.Namespace) -> int:
         result = train_correspondence(config, progress=progress)
     else:
         result = train(config, resume=not args.no_resume, progress=progress)
+    exported = None
+    # The export before the summary: printed first, a closed stdout (`| head`) ended the
+    # command after the training with nothing exported.
+    if args.export and result.weights is not None:
+        args.export.mkdir(parents=True, exist_ok=True)
+        target = args.export / _export_name(correspondence)
+        _copy_export(result.weights, target)
+        _copy_export(result.weights.with_suffix(".json"), target.with_suffix(".json"))
+        if correspondence:
+            _copy_export(result.out_dir / "model_card.json", args.export / "model_card.json")
+        else:
+            _copy_export(result.out_dir / "model_card.md", args.export / "MODEL_CARD.md")
+        exported = target
     if result.start_step >= result.steps:
         print(
             f"already at step {result.steps} in {result.out_dir}: nothing to train (give more "
@@ -198,14 +211,6 @@ def run(args: argparse.Namespace) -> int:
             f"trained {result.steps} steps in {result.seconds:.0f} s, final loss "
             f"{result.final_loss:.4f}, validation {result.val_metrics}"
         )
-    if args.export and result.weights is not None:
-        args.export.mkdir(parents=True, exist_ok=True)
-        target = args.export / _export_name(correspondence)
-        _copy_export(result.weights, target)
-        _copy_export(result.weights.with_suffix(".json"), target.with_suffix(".json"))
-        if correspondence:
-            _copy_export(result.out_dir / "model_card.json", args.export / "model_card.json")
-        else:
-            _copy_export(result.out_dir / "model_card.md", args.export / "MODEL_CARD.md")
-        print(f"exported {target}")
+    if exported is not None:
+        print(f"exported {exported}")
     return 0
