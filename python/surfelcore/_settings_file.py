@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import json
+import os
 from pathlib import Path
 from typing import Any
 
@@ -27,12 +28,24 @@ def read_table(file: str | Path) -> dict[str, Any]:
 
     Raises
     ------
+    TypeError
+        ``file`` is not a str or os.PathLike path (bytes included).
     FileNotFoundError, IsADirectoryError
         The file does not exist, or is a folder.
     ValueError
-        A suffix other than ``.toml`` or ``.json`` (any case), not a regular file (a FIFO, a
-        device), not valid TOML/JSON, or not a table; the message names the file.
+        An empty path, a suffix other than ``.toml`` or ``.json`` (any case), not a regular
+        file (a FIFO, a device), not valid TOML/JSON, or not a table; the message names the
+        file.
     """
+    # pathlib's own errors named nothing ("argument should be a str or an os.PathLike object
+    # ..., not <class 'bytes'>"), and Path("") is ".": load_config("") (an unset variable) was
+    # refused as "a folder, not a settings file: '.'".
+    if not isinstance(file, str | os.PathLike) or isinstance(os.fspath(file), bytes):
+        raise TypeError(
+            f"a settings file must be a str or os.PathLike path, got {type(file).__name__}"
+        )
+    if not os.fspath(file):
+        raise ValueError("a settings file path must not be empty")
     p = Path(file)
     if p.is_dir():
         raise IsADirectoryError(21, "a folder, not a settings file", str(p))

@@ -95,6 +95,11 @@ def axis_angle_matrix(axis: object, angle_deg: float) -> np.ndarray:
     angle = _real(angle_deg, "angle_deg")  # 10**400 reads as infinity, not an OverflowError
     if not math.isfinite(angle):
         raise ValueError(f"angle_deg must be finite, got {angle:g}")
+    if abs(angle) >= 360.0:
+        # Whole turns dropped in degrees first (fmod is exact): in radians they were rounded
+        # with the angle, so 1e20 degrees (280 mod 360) turned by 162 and 3.6e14 + 90 by 89.997.
+        # Only here, so that every angle within a turn keeps its bits.
+        angle = math.fmod(angle, 360.0)
     th = np.deg2rad(angle)
     K = np.array([[0, -a[2], a[1]], [a[2], 0, -a[0]], [-a[1], a[0], 0]])
     return np.eye(3) + np.sin(th) * K + (1 - np.cos(th)) * (K @ K)
@@ -120,6 +125,10 @@ def pose_matrix(R: object, t: object) -> np.ndarray:
         t = np.asarray(t)
     except ValueError:  # ragged: NumPy's "inhomogeneous shape", no name
         raise TypeError("t must be a 3-vector of numbers") from None
+    except Exception as exc:
+        # A torch tensor that requires grad (or is bfloat16) raised torch's RuntimeError /
+        # TypeError naming nothing, where R's check names R
+        raise TypeError(f"t must be a 3-vector of numbers, got {type(t).__name__}: {exc}") from exc
     if t.dtype.kind not in "fiu":
         raise TypeError(f"t must be a 3-vector of numbers, got dtype {t.dtype}")
     if R.shape != (3, 3) or t.shape != (3,):  # not broadcast: t = [5] meant (5, 5, 5)
@@ -167,6 +176,10 @@ def transform_points(T: object, points: np.ndarray) -> np.ndarray:
         p = np.asarray(points)
     except ValueError:  # ragged: NumPy's "inhomogeneous shape", no name
         raise TypeError("points must be an (N, 3+) array of numbers") from None
+    except Exception as exc:  # a torch tensor that requires grad: torch's error, no name
+        raise TypeError(
+            f"points must be an (N, 3+) array of numbers, got {type(points).__name__}: {exc}"
+        ) from exc
     if p.dtype.kind not in "fiu":  # complex would lose its imaginary part, silently
         raise TypeError(f"points must be real numbers, got dtype {p.dtype}")
     if p.ndim != 2 or p.shape[1] < 3:

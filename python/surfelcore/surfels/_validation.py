@@ -264,7 +264,9 @@ def angle_deg(value: object, name: str, upper: float) -> float:
     """An angle in [0, upper] degrees, as a float."""
     out = _real(value, name)
     if not (0.0 <= out <= upper):
-        raise ValueError(f"{name} must lie in [0, {upper}], got {value}")
+        # _int_text: 10**5000 raised Python's "Exceeds the limit (4300 digits)" here
+        shown = _int_text(value) if isinstance(value, int) else value
+        raise ValueError(f"{name} must lie in [0, {upper}], got {shown}")
     return out
 
 
