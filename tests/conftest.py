@@ -124,3 +124,17 @@ def one_error_line(capsys: pytest.CaptureFixture[str], command: str) -> str:
     assert lines[0].startswith(f"surfelcore {command}: error: "), err
     assert "Traceback" not in err
     return lines[0]
+
+
+#: A training run of seconds: two simulated train pairs, one val pair, 128 points, one thread.
+TINY_TRAINING = dict(
+    train_pairs=2,
+    val_pairs=1,
+    azimuth_step_deg=1.5,
+    val_every=2,
+    checkpoint_every=2,
+    log_every=1,
+    model={"num_points": 128},
+    warmup_steps=2,
+    threads=1,
+)

@@ -13,20 +13,11 @@ import pytest
 
 torch = pytest.importorskip("torch")
 
+from conftest import TINY_TRAINING  # noqa: E402
 from surfelcore.geometry import rotation_angle_deg  # noqa: E402
 from surfelcore.train import TrainConfig, load_config, random_rotation, train  # noqa: E402
 
-TINY = dict(
-    train_pairs=2,
-    val_pairs=1,
-    azimuth_step_deg=1.5,
-    val_every=2,
-    checkpoint_every=2,
-    log_every=1,
-    model={"num_points": 128},
-    warmup_steps=2,
-    threads=1,
-)
+TINY = TINY_TRAINING
 
 
 @pytest.fixture(scope="module")

@@ -12,6 +12,7 @@ import pytest
 
 pytest.importorskip("embreex")
 
+from conftest import TINY_TRAINING  # noqa: E402
 from surfelcore.train import TrainConfig, TrainingPairs  # noqa: E402
 
 
@@ -52,3 +53,115 @@ def test_a_cache_dir_that_is_no_path_is_named(cache_dir):
     config = TrainConfig(train_pairs=2, val_pairs=1, azimuth_step_deg=2.0, threads=1)
     with pytest.raises(TypeError, match="cache_dir must be a str or os.PathLike"):
         TrainingPairs(config, "train", cache_dir)
+
+
+# The training loop itself: odd arguments to train(), and runs interrupted or diverging.
+
+TINY_RUN = {**TINY_TRAINING, "azimuth_step_deg": 2.0}
+
+
+@pytest.fixture(scope="module")
+def run_cache(tmp_path_factory):
+    return str(tmp_path_factory.mktemp("odd-train-cache"))
+
+
+def _steps_logged(out):
+    import json
+
+    return [json.loads(line)["step"] for line in (out / "metrics.jsonl").read_text().splitlines()]
+
+
+@pytest.mark.parametrize("resume", ["no", None, 1, "runs/a/checkpoint.pt"])
+def test_resume_must_be_a_bool(tmp_path, run_cache, resume):
+    """A truthy string (a checkpoint's path, even) resumed from out_dir's checkpoint, or
+    trained from scratch when there was none; None started over."""
+    from surfelcore.train import train
+
+    config = TrainConfig(out_dir=str(tmp_path / "run"), cache_dir=run_cache, steps=1, **TINY_RUN)
+    with pytest.raises(TypeError, match="resume must be a bool"):
+        train(config, resume=resume, progress=False)
+    with pytest.raises(TypeError, match="progress must be a bool"):
+        train(config, progress="no")
+    assert not (tmp_path / "run").exists()
+
+
+def test_a_rerun_after_an_interrupted_export_writes_this_runs_weights(
+    tmp_path, run_cache, monkeypatch
+):
+    """Stopped after its last checkpoint but before its weights and card were written, a run
+    resumed to more steps left the shorter run's weights: the rerun said "nothing to train"
+    and kept them (and their card) as this run's."""
+    import json
+
+    import surfelcore.nn._checkpoint as checkpoint
+    from surfelcore import load_model
+    from surfelcore.train import train
+    from surfelcore.train._loop import parameters_digest
+
+    out = tmp_path / "run"
+    config = TrainConfig(out_dir=str(out), cache_dir=run_cache, steps=1, **TINY_RUN)
+    train(config, progress=False)
+
+    def interrupted(*args, **kwargs):  # noqa: ANN002, ANN003, ANN202
+        raise KeyboardInterrupt
+
+    with monkeypatch.context() as patch:
+        patch.setattr(checkpoint, "save_model", interrupted)
+        with pytest.raises(KeyboardInterrupt):
+            train(config.with_overrides(steps=2), progress=False)
+    torch = pytest.importorskip("torch")
+    saved = torch.load(out / "checkpoint.pt", map_location="cpu", weights_only=True)
+    assert saved["step"] == 2
+    again = train(config.with_overrides(steps=2), progress=False)
+    assert again.start_step == again.steps == 2
+    assert again.parameters_digest == parameters_digest(load_model(out / "surfelregnet.pt"))
+    card = json.loads((out / "model_card.json").read_text())
+    assert card["steps"] == 2 and card["validation"]  # validated, though no step ran
+    before = {p.name: p.read_bytes() for p in out.iterdir() if p.is_file()}
+    assert train(config.with_overrides(steps=2), progress=False).start_step == 2
+    assert {p.name: p.read_bytes() for p in out.iterdir() if p.is_file()} == before
+
+
+def test_metrics_hold_only_this_runs_steps(tmp_path, run_cache):
+    """metrics.jsonl was appended to: a run started over (resume=False, another seed) followed
+    the first run's records, and a resume repeated the steps logged after its checkpoint."""
+    from surfelcore.train import train
+
+    out = tmp_path / "run"
+    config = TrainConfig(out_dir=str(out), cache_dir=run_cache, steps=2, **TINY_RUN)
+    train(config, progress=False)
+    train(config.with_overrides(seed=5), resume=False, progress=False)
+    assert _steps_logged(out) == [1, 2]  # was [1, 2, 1, 2]
+    # A run killed after logging step 3 (half a line of step 4) but before checkpointing it.
+    with (out / "metrics.jsonl").open("a") as f:
+        f.write('{"step": 3, "loss": 1.0}\n{"step": 4, "lo')
+    train(config.with_overrides(seed=5, steps=3), progress=False)
+    assert _steps_logged(out) == [1, 2, 3]
+
+
+def test_a_non_finite_gradient_skips_its_step(tmp_path, run_cache, monkeypatch):
+    """A NaN loss stepped NaN into every weight; the loop went on, checkpointed them (what a
+    resume then loaded) and failed in the next validation ("R_est must be finite")."""
+    import json
+
+    torch = pytest.importorskip("torch")
+    from surfelcore.nn import RegistrationLoss
+    from surfelcore.train import train
+
+    forward, calls = RegistrationLoss.forward, []
+
+    def nan_at_step_two(self, *args, **kwargs):  # noqa: ANN001, ANN002, ANN003, ANN202
+        loss = forward(self, *args, **kwargs)
+        calls.append(1)
+        return loss._replace(total=loss.total * float("nan")) if len(calls) == 2 else loss
+
+    monkeypatch.setattr(RegistrationLoss, "forward", nan_at_step_two)
+    out = tmp_path / "run"
+    config = TrainConfig(out_dir=str(out), cache_dir=run_cache, steps=3, **TINY_RUN)
+    result = train(config.with_overrides(checkpoint_every=1, val_every=10**9), progress=False)
+    assert np.isfinite(result.final_loss) and result.val_metrics
+    state = torch.load(out / "checkpoint.pt", map_location="cpu", weights_only=True)["model"]
+    assert all(bool(torch.isfinite(v).all()) for v in state.values() if v.is_floating_point())
+    records = [json.loads(line) for line in (out / "metrics.jsonl").read_text().splitlines()]
+    assert [r["skipped"] for r in records] == [0, 1, 1]
+    assert json.loads((out / "model_card.json").read_text())["skipped_steps"] == 1

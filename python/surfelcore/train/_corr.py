@@ -23,6 +23,7 @@ from ._data import TrainingPairs, cache_root, prefill
 from ._loop import (
     TrainResult,
     _initial_weights,
+    _keep_metrics,
     _lr_factor,
     device_name,
     parameters_digest,
@@ -86,6 +87,9 @@ def train_correspondence(
     prefill([train_pairs, val_pairs], config, progress)
     num_points = model.config.num_points
     metrics_file = out / "metrics.jsonl"
+    # This loop always starts afresh: appended, its records followed the folder's last run's
+    # (what `surfelcore train --no-resume` there did).
+    _keep_metrics(metrics_file, 0)
     t0 = time.perf_counter()
     last = float("nan")
     skipped = 0

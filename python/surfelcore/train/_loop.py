@@ -17,7 +17,7 @@ import torch
 import torch.distributed as dist
 
 from ..eval import rotation_error_deg
-from ..surfels._validation import integer
+from ..surfels._validation import boolean, integer
 from ._config import TrainConfig
 from ._data import TrainingPairs, cache_root, prefill
 
@@ -233,6 +233,46 @@ def _save_checkpoint(path: Path, model, optimizer, step: int, config: TrainConfi
     tmp.replace(path)
 
 
+def _keep_metrics(path: Path, step: int) -> None:
+    """Cut ``path`` (a run's metrics.jsonl) back to its records of steps <= ``step``: records
+    were appended to whatever the folder held, so a run started over (resume=False, another
+    seed) followed the first run's records, and a resume repeated the steps logged after its
+    checkpoint. Half a line (a run killed while writing it) goes too."""
+    if not path.is_file():
+        return
+    kept = []
+    for line in path.read_text().splitlines():
+        try:
+            record = json.loads(line)
+        except ValueError:
+            continue
+        if isinstance(record, dict) and isinstance(record.get("step"), int):
+            if record["step"] <= step:
+                kept.append(line + "\n")
+    tmp = path.with_suffix(".tmp")
+    tmp.write_text("".join(kept))
+    tmp.replace(path)
+
+
+def _outputs_are(out: Path, model, steps: int) -> bool:  # noqa: ANN001
+    """Whether ``out`` holds ``model``'s exported weights and the card written with them, at
+    ``steps``. A run stopped after its last checkpoint but before (or while) writing them kept
+    the files of the run it resumed (fewer steps), or half a file, which a rerun took as this
+    run's ("nothing to train")."""
+    from ..nn._checkpoint import load_model, metadata_path
+
+    weights = out / "surfelregnet.pt"
+    try:
+        exported = load_model(weights)  # checked against its .json's SHA-256: no half file
+        sidecar = json.loads(metadata_path(weights).read_text())["metadata"]
+        card = json.loads((out / "model_card.json").read_text())  # written last
+    except (OSError, ValueError, KeyError, TypeError):
+        return False
+    if card != sidecar or not isinstance(card, dict) or card.get("steps") != steps:
+        return False
+    return parameters_digest(exported) == parameters_digest(model)
+
+
 def _initial_weights(name: str, model):  # noqa: ANN001, ANN202 (SurfelRegNet in, out)
     from ..nn._checkpoint import load_model
 
@@ -311,7 +351,10 @@ def train(config: TrainConfig, *, resume: bool = True, progress: bool = True) ->
     (``out_dir``, ``cache_dir``, ``device``, ``threads``, ``cache_workers``); any other
     difference from the checkpoint's config is a ValueError naming the fields, as is a
     checkpoint past ``steps``. A checkpoint already at ``steps`` trains nothing and rewrites
-    nothing (``TrainResult.start_step == steps``).
+    nothing (``TrainResult.start_step == steps``) once the folder holds its weights and card.
+    ``metrics.jsonl`` keeps only the records of the steps up to the one the run starts from. A
+    step whose gradient is not finite is not taken (counted: the records' ``skipped``, the
+    card's ``skipped_steps``).
     """
     from tqdm import tqdm
 
@@ -322,6 +365,9 @@ def train(config: TrainConfig, *, resume: bool = True, progress: bool = True) ->
         raise TypeError(
             f"config must be a TrainConfig (see load_config), got {type(config).__name__}"
         )
+    # A truthy string (a checkpoint's path, even) resumed from out_dir's checkpoint, or
+    # trained from scratch when there was none; None started over.
+    resume, progress = boolean(resume, "resume"), boolean(progress, "progress")
     if config.correspondence_head:
         # This loop's loss is the global heads' (rotation cell + pose of one hypothesis): it
         # would run, and train the correspondence head with the wrong objective.
@@ -366,17 +412,17 @@ def train(config: TrainConfig, *, resume: bool = True, progress: bool = True) ->
                 f"{ckpt_path} is at step {start}, past TrainConfig.steps {config.steps}; give "
                 f"steps >= {start} or a new out_dir"
             )
-        weights = out / "surfelregnet.pt"
-        if start == config.steps and weights.is_file():
+        if start == config.steps and _outputs_are(out, model, start):
             # Nothing to train: the run's files stay as they are (its card, its validation).
-            # Without the weights (a run stopped after its last checkpoint) they are written.
+            # Without them, or with another run's (a run stopped after its last checkpoint)
+            # they are written.
             return TrainResult(
                 out,
                 config.steps,
                 0.0,
                 float("nan"),
                 {},
-                weights,
+                out / "surfelregnet.pt",
                 parameters_digest(model),
                 start_step=start,
             )
@@ -392,8 +438,11 @@ def train(config: TrainConfig, *, resume: bool = True, progress: bool = True) ->
         dist.barrier()  # every rank then finds the prefilled cache
     num_points = model.config.num_points
     metrics_file = out / "metrics.jsonl"
+    if rank == 0:
+        _keep_metrics(metrics_file, start)
     t0 = time.perf_counter()
     last_loss = float("nan")
+    skipped = 0
     val: dict[str, float] = {}
     bar = tqdm(
         initial=start,
@@ -421,8 +470,14 @@ def train(config: TrainConfig, *, resume: bool = True, progress: bool = True) ->
         loss = loss_fn(output, src, tgt, T)
         optimizer.zero_grad(set_to_none=True)
         loss.total.backward()
-        torch.nn.utils.clip_grad_norm_(model.parameters(), config.grad_clip)
-        optimizer.step()
+        norm = torch.nn.utils.clip_grad_norm_(model.parameters(), config.grad_clip)
+        # A non-finite loss or gradient (the norm of the gradients DDP averaged: every rank
+        # skips alike) is not stepped: its NaN went into every weight, and the loop went on,
+        # checkpointed them (what a resume loaded) and failed in the next validation.
+        if torch.isfinite(norm):
+            optimizer.step()
+        else:
+            skipped += 1
         last_loss = float(loss.total.detach())
         done = step + 1
         if rank == 0:
@@ -439,6 +494,7 @@ def train(config: TrainConfig, *, resume: bool = True, progress: bool = True) ->
                     "residual": residual,
                     "lr": optimizer.param_groups[0]["lr"],
                     "seconds": time.perf_counter() - t0,
+                    "skipped": skipped,
                 }
             if done % config.val_every == 0 or done == config.steps:
                 val = validate(model, val_pairs, config)
@@ -453,10 +509,13 @@ def train(config: TrainConfig, *, resume: bool = True, progress: bool = True) ->
     seconds = time.perf_counter() - t0
     weights = None
     if rank == 0:
-        card = model_card(config, model, start, seconds, val, world)
+        if not val:  # no step ran (the outputs of a finished run were missing): validate now
+            val = validate(model, val_pairs, config)
+        card = model_card(config, model, start, seconds, val, world, skipped=skipped)
         weights = save_model(model, out / "surfelregnet.pt", metadata=card)
-        (out / "model_card.json").write_text(json.dumps(card, indent=2))
+        # model_card.json last: with the weights' metadata it says the outputs are complete.
         (out / "model_card.md").write_text(_card_markdown(card), encoding="utf-8")
+        (out / "model_card.json").write_text(json.dumps(card, indent=2))
     if world > 1:
         dist.barrier()
     return TrainResult(
@@ -486,8 +545,11 @@ def model_card(
     seconds: float,  # noqa: ANN001
     val: dict[str, float],
     world: int,
+    *,
+    skipped: int = 0,
 ) -> dict[str, Any]:
-    """Training facts stored beside the weights."""
+    """Training facts stored beside the weights (``skipped``: steps since the start or resume
+    whose gradient was not finite, not stepped)."""
     return {
         "model": "surfelcore.nn.SurfelRegNet",
         "parameters": sum(p.numel() for p in model.parameters()),
@@ -512,6 +574,7 @@ def model_card(
         f"torch {torch.__version__}, {config.threads} threads per process",
         "device": device_name(next(model.parameters()).device),
         "validation": val,
+        "skipped_steps": skipped,
     }
 
 
