@@ -165,3 +165,30 @@ def test_a_non_finite_gradient_skips_its_step(tmp_path, run_cache, monkeypatch):
     records = [json.loads(line) for line in (out / "metrics.jsonl").read_text().splitlines()]
     assert [r["skipped"] for r in records] == [0, 1, 1]
     assert json.loads((out / "model_card.json").read_text())["skipped_steps"] == 1
+
+
+def test_training_device_and_validate_name_their_arguments(tmp_path, run_cache):
+    """training_device("cpu") was an AttributeError and world=0 or 2.5 were taken; validate of
+    None was an AttributeError inside, of no pairs all-NaN metrics with NumPy's "Mean of empty
+    slice", and it left an eval-mode model in training mode."""
+    pytest.importorskip("torch")
+    from surfelcore.nn import ModelConfig, SurfelRegNet
+    from surfelcore.train import training_device, validate
+
+    with pytest.raises(TypeError, match="config must be a TrainConfig, got str"):
+        training_device("cpu")
+    for world, error in ((0, ValueError), (2.5, TypeError), (True, TypeError)):
+        with pytest.raises(error, match="world must"):
+            training_device(TrainConfig(), world=world)
+    config = TrainConfig(cache_dir=run_cache, **TINY_RUN)
+    model = SurfelRegNet(ModelConfig(num_points=128)).eval()
+    pairs = TrainingPairs(config, "val", run_cache)
+    with pytest.raises(TypeError, match="model must be a SurfelRegNet, got NoneType"):
+        validate(None, pairs, config)
+    with pytest.raises(TypeError, match="pairs must be TrainingPairs, got list"):
+        validate(model, [], config)
+    metrics = validate(model, pairs, config)
+    assert not model.training and all(np.isfinite(v) for v in metrics.values())
+    model.train()
+    validate(model, pairs, config)
+    assert model.training

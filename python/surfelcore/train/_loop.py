@@ -72,6 +72,11 @@ def training_device(config: TrainConfig, world: int = 1) -> torch.device:
         The device is CUDA and this torch has no CUDA device (the CPU build, or no GPU), its
         index is out of range, or the run is data-parallel (gloo reduces CPU tensors only).
     """
+    # By name: "cpu" was "'str' object has no attribute 'device'", and world 0, -3 or 2.5
+    # were taken (2.5 > 1: refused as data-parallel only on CUDA).
+    if not isinstance(config, TrainConfig):
+        raise TypeError(f"config must be a TrainConfig, got {type(config).__name__}")
+    world = integer(world, "world", 1, 1 << 20)
     device = torch.device(config.device)
     if device.type == "cuda":
         count = torch.cuda.device_count() if torch.cuda.is_available() else 0
@@ -199,7 +204,21 @@ def prefetch_depth(device: torch.device, processes: int = 1, cores: int | None =
 
 
 def validate(model, pairs: TrainingPairs, config: TrainConfig) -> dict[str, float]:  # noqa: ANN001
-    """Network-only RE/TE/RR on the validation pairs, each under a fixed random rotation."""
+    """Network-only RE/TE/RR on the validation pairs, each under a fixed random rotation; the
+    model is left in the mode it came in."""
+    from ..nn import SurfelRegNet
+
+    # By name: None or a dict was an AttributeError inside, no pairs all-NaN metrics with
+    # NumPy's "Mean of empty slice" RuntimeWarning.
+    if not isinstance(model, SurfelRegNet):
+        raise TypeError(f"model must be a SurfelRegNet, got {type(model).__name__}")
+    if not isinstance(pairs, TrainingPairs):
+        raise TypeError(f"pairs must be TrainingPairs, got {type(pairs).__name__}")
+    if not isinstance(config, TrainConfig):
+        raise TypeError(f"config must be a TrainConfig, got {type(config).__name__}")
+    if len(pairs) == 0:
+        raise ValueError("pairs is empty: validation needs at least one pair")
+    was_training = model.training
     model.eval()
     re, te = [], []
     num_points = model.config.num_points
@@ -209,7 +228,7 @@ def validate(model, pairs: TrainingPairs, config: TrainConfig) -> dict[str, floa
         pred = model.predict(src, tgt, top_k=1)
         re.append(rotation_error_deg(pred.transformation[:3, :3], T[:3, :3]))
         te.append(float(np.linalg.norm(pred.transformation[:3, 3] - T[:3, 3])))
-    model.train()
+    model.train(was_training)  # train mode set unconditionally put an eval model in training
     re_a, te_a = np.array(re), np.array(te)
     return {
         "val_re_median_deg": float(np.median(re_a)),
