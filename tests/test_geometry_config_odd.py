@@ -104,3 +104,13 @@ def test_angles_beyond_any_float_are_named():
     )
     with pytest.raises(TypeError, match="max_normal_angle_deg must be a number, got bool"):
         dataclasses.replace(REFINE_DEFAULTS, max_normal_angle_deg=True)
+
+
+def test_a_utf16_settings_file_is_named_as_utf16(tmp_path):
+    """PowerShell 5's `>` writes UTF-16 with a byte-order mark: it was "not a text file"."""
+    from surfelcore.train import load_config
+
+    path = tmp_path / "train.toml"
+    path.write_bytes("steps = 3\n".encode("utf-16"))
+    with pytest.raises(ValueError, match="UTF-16 text; settings files are UTF-8"):
+        load_config(path)

@@ -76,6 +76,12 @@ def read_table(file: str | Path) -> dict[str, Any]:
         else:
             data = tomllib.loads(text)
     except UnicodeDecodeError as exc:
+        # Named as UTF-16 where it is one (PowerShell 5's `>` writes it, with its byte-order
+        # mark): "not a text file" sent the user looking for binary data.
+        if _utf16_text(raw):
+            raise ValueError(
+                f"{p}: UTF-16 text; settings files are UTF-8 (save it as UTF-8)"
+            ) from None
         raise ValueError(f"{p}: not a text file ({exc})") from None
     except RecursionError:  # thousands of nested arrays or tables
         raise ValueError(f"{p}: nested too deeply to be a settings file") from None
@@ -85,3 +91,17 @@ def read_table(file: str | Path) -> dict[str, Any]:
     if not isinstance(data, dict):
         raise ValueError(f"{p}: must hold a table of settings, got {type(data).__name__}")
     return data
+
+
+def _utf16_text(raw: bytes) -> bool:
+    """Whether ``raw`` is text in UTF-16 with its byte-order mark: it decodes, to printable
+    characters that are mostly ASCII, as settings are (binary data behind the same two bytes
+    decodes to CJK code points, if at all)."""
+    if raw[:2] not in (b"\xff\xfe", b"\xfe\xff"):
+        return False
+    try:
+        text = raw.decode("utf-16")
+    except UnicodeDecodeError:
+        return False
+    printable = all(c.isprintable() or c in "\t\r\n" for c in text)
+    return printable and sum(c.isascii() for c in text) >= 0.9 * len(text)

@@ -123,3 +123,13 @@ def test_a_shared_pair_under_both_of_its_names_is_refused():
     before any file is read."""
     with pytest.raises(ValueError, match="duplicate pair name 'ouster_tilted'"):
         shared_pairs(["real/ouster_tilted", "ouster_tilted"])
+
+
+def test_a_shared_root_under_home_is_expanded(tmp_path, monkeypatch):
+    """root="~/data" was looked up as a folder named "~" (KittiPairs and $SURFELCORE_DATA
+    expand it)."""
+    from surfelcore.data import load_shared_pair
+
+    monkeypatch.setenv("HOME", str(tmp_path))
+    with pytest.raises(FileNotFoundError, match=f"missing {tmp_path}/nowhere/hdl32/source.bin"):
+        load_shared_pair("hdl32", root="~/nowhere")

@@ -192,3 +192,27 @@ def test_training_device_and_validate_name_their_arguments(tmp_path, run_cache):
     model.train()
     validate(model, pairs, config)
     assert model.training
+
+
+def test_the_stage_trainers_check_their_options_before_any_work(tmp_path, run_cache):
+    """train_context(augmentations=0) was NumPy's "high <= 0" and 1.5 an unnamed TypeError,
+    train_correspondence(time_limit_s="5") an unnamed TypeError and loss_weights=[1] "'list'
+    object is not a mapping": each after the pairs were simulated."""
+    pytest.importorskip("torch")
+    from surfelcore.train._context import train_context
+    from surfelcore.train._corr import train_correspondence
+
+    out = tmp_path / "run"
+    config = TrainConfig(out_dir=str(out), cache_dir=run_cache, **TINY_RUN)
+    for value, error in ((0, ValueError), (-1, ValueError), (1.5, TypeError)):
+        with pytest.raises(error, match="augmentations must"):
+            train_context(config, augmentations=value)
+    for kwargs, error, words in (
+        ({"time_limit_s": "5"}, TypeError, "time_limit_s must be a number"),
+        ({"time_limit_s": float("nan")}, ValueError, "time_limit_s must be a finite number"),
+        ({"loss_weights": [1]}, TypeError, "loss_weights must be a dict"),
+        ({"progress": "no"}, TypeError, "progress must be a bool"),
+    ):
+        with pytest.raises(error, match=words):
+            train_correspondence(config, **kwargs)
+    assert not out.exists()  # nothing made, nothing simulated

@@ -123,7 +123,8 @@ def load_shared_pair(name: str, root: str | os.PathLike[str] | None = None) -> P
         name = name[len("real/") :]  # the folder name, as ../shared/data/README.md spells it
     # by name: a list was "unhashable type", root=5 or b"/x" pathlib's own errors
     spec = SHARED_PAIRS[choice(name, "name", tuple(sorted(SHARED_PAIRS)))]
-    base = as_path(root, "root") if root is not None else shared_data_dir()
+    # "~" expanded as $SURFELCORE_DATA and KittiPairs' root are ("~/data" was a folder "~")
+    base = as_path(root, "root").expanduser() if root is not None else shared_data_dir()
     files = [base / spec.source, base / spec.target, base / spec.pose]
     for f in files:
         if not f.exists():

@@ -128,8 +128,13 @@ def train_context(
         ``out_dir/surfelregnet-context.pt``).
     """
     from ..nn import SurfelRegNet, save_model
+    from ..surfels._validation import boolean, integer
 
     device = training_device(config)
+    # Before any work, by name: 0 or -1 was NumPy's "high <= 0" and 1.5 "'float' object cannot
+    # be interpreted as an integer", after the pairs were simulated.
+    augmentations = integer(augmentations, "augmentations", 1, 1000)
+    progress = boolean(progress, "progress")
     torch.set_num_threads(config.threads)
     out = Path(config.out_dir)
     out.mkdir(parents=True, exist_ok=True)

@@ -68,9 +68,22 @@ def train_correspondence(
     -------
     TrainResult
     """
+    from collections.abc import Mapping
+
     from ..nn import CorrespondenceLoss, SurfelRegNet, save_model
+    from ..surfels._validation import boolean, number_in
 
     device = training_device(config)
+    # Before any work, by name: time_limit_s="5" was an unnamed TypeError once the pairs were
+    # built, loss_weights=[1] "'list' object is not a mapping".
+    if time_limit_s is not None:
+        time_limit_s = number_in(time_limit_s, "time_limit_s", 0.0, low_included=False)
+    if loss_weights is not None and not isinstance(loss_weights, Mapping):
+        raise TypeError(
+            f"loss_weights must be a dict of CorrespondenceLoss arguments, got "
+            f"{type(loss_weights).__name__}"
+        )
+    progress = boolean(progress, "progress")
     torch.set_num_threads(config.threads)
     out = Path(config.out_dir)
     out.mkdir(parents=True, exist_ok=True)
