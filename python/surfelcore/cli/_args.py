@@ -246,11 +246,18 @@ def check_output(
         if not path.parent.is_dir():
             raise CliError(f"{option} {path}: no folder {path.parent}")
         return
-    # The nearest folder that exists ('.' or '/' at the latest): a file there made mkdir fail
-    # after the work.
-    existing = next(p for p in path.parents if p.exists())
-    if not existing.is_dir():
-        raise CliError(f"{option} {path}: {existing} is a file, not a folder")
+    blocker = file_in_the_way(path.parent)
+    if blocker is not None:
+        raise CliError(f"{option} {path}: {blocker} is a file, not a folder")
+
+
+def file_in_the_way(folder: Path) -> Path | None:
+    """The file that stands where ``folder``, or a folder above it, would be made: the nearest
+    of them that exists ('.' or '/' at the latest) when it is not a folder, else None. A
+    command that makes its output folder after the work (``mkdir(parents=True)``) failed on
+    it only then."""
+    existing = next(p for p in (folder, *folder.parents) if p.exists())
+    return None if existing.is_dir() else existing
 
 
 def check_not_an_input(option: str, path: Path, inputs: Iterable[tuple[str, Path | None]]) -> None:
@@ -258,22 +265,29 @@ def check_not_an_input(option: str, path: Path, inputs: Iterable[tuple[str, Path
     without a word (``surfels scan.ply -o scan.ply`` left the surfels and lost the scan;
     ``register --config r.json --json r.json`` its settings file). ``inputs``: (what it is,
     its path, None when not given); the same file under another name (a link) is found too."""
-    import os
-
     if not path.is_file():
         return  # a new file replaces nothing
     for what, source in inputs:
-        if source is None:
-            continue
-        try:
-            same = source.is_file() and os.path.samefile(path, source)
-        except OSError:  # unreadable: the reader of that input says why
-            same = False
-        if same:
+        # unreadable: False, and the reader of that input says why
+        if source is not None and source.is_file() and same_file(path, source):
             raise CliError(
                 f"{option} {path} is the {what} ({source}); writing it would replace that "
                 "input: give another file name"
             )
+
+
+def same_file(a: Path, b: Path) -> bool:
+    """Whether ``a`` and ``b`` name one file: one path (``out/a.png`` and ``./out/a.png``) or,
+    when both exist, one file under two names (a link). False where that cannot be told (an
+    unreadable path)."""
+    import os
+
+    if a.resolve() == b.resolve():
+        return True
+    try:
+        return a.exists() and b.exists() and os.path.samefile(a, b)
+    except OSError:
+        return False
 
 
 def check_settings(

@@ -17,6 +17,7 @@ from ._args import (
     check_output,
     check_scan,
     finite_float,
+    same_file,
 )
 
 # Formats every matplotlib backend writes without extra packages.
@@ -59,26 +60,13 @@ def _check_paths(args: argparse.Namespace) -> None:
     for option, path in figures:
         # The figures' writers make missing folders (the default out/).
         check_output(option, path, FIGURE_SUFFIXES, makes_folders=True)
-    if len(figures) == 2 and _same_file(args.output, args.registration_output):
+    if len(figures) == 2 and same_file(args.output, args.registration_output):
         # The registration figure replaced the surfel figure without a word ("figure X" was
         # printed twice), after all the work.
         raise CliError(
             f"--output {args.output} and --registration-output {args.registration_output} are "
             "one file; the second figure would replace the first: give two names"
         )
-
-
-def _same_file(a: Path, b: Path) -> bool:
-    """Whether two outputs are one file: one path (``out/a.png`` and ``./out/a.png``) or,
-    when both exist, one file under two names (a link)."""
-    import os
-
-    if a.resolve() == b.resolve():
-        return True
-    try:
-        return a.exists() and b.exists() and os.path.samefile(a, b)
-    except OSError:
-        return False
 
 
 def _load(path: Path | None) -> tuple[np.ndarray, np.ndarray | None, str]:

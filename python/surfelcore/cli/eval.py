@@ -18,6 +18,7 @@ from ._args import (
     Check,
     CliError,
     check_settings,
+    file_in_the_way,
     flag,
     names,
     path,
@@ -267,9 +268,9 @@ def _check(s: dict[str, Any]) -> None:
     # The results are written once every pair has run: a file on the way to the folder failed
     # mkdir only then, a folder in a result's place failed its rename, and a FIFO there hung
     # write_json until a reader came.
-    existing = next(p for p in (out, *out.parents) if p.exists())
-    if not existing.is_dir():
-        raise CliError(f"--output-dir {out}: {existing} is a file, not a folder")
+    blocker = file_in_the_way(out)
+    if blocker is not None:
+        raise CliError(f"--output-dir {out}: {blocker} is a file, not a folder")
     for result in _result_paths(out, s["pairs"], s["figure"]).values():
         if result.exists() and not result.is_file():
             what = "a folder" if result.is_dir() else "not a regular file (a FIFO, device, socket)"

@@ -13,10 +13,12 @@ from ._args import (
     CliError,
     check_settings,
     field_checks,
+    file_in_the_way,
     non_negative_int,
     path,
     path_type,
     positive_int,
+    same_file,
     seed_int,
 )
 
@@ -131,7 +133,7 @@ def _copy_export(source: Path, target: Path) -> None:
     training, half exported."""
     import shutil
 
-    if target.exists() and target.samefile(source):
+    if same_file(source, target):
         return  # already in place
     shutil.copy(source, target)
 
@@ -151,9 +153,9 @@ def run(args: argparse.Namespace) -> int:
         if args.export.exists() and not args.export.is_dir():
             raise CliError(f"--export {args.export} is a file; give a folder")
         # Made after the training: a file on the way to the folder failed mkdir only then.
-        existing = next(p for p in (args.export, *args.export.parents) if p.exists())
-        if not existing.is_dir():
-            raise CliError(f"--export {args.export}: {existing} is a file, not a folder")
+        blocker = file_in_the_way(args.export)
+        if blocker is not None:
+            raise CliError(f"--export {args.export}: {blocker} is a file, not a folder")
     overrides = {
         k: getattr(args, k)
         for k in (
