@@ -20,7 +20,14 @@ import math
 
 import numpy as np
 
-from .surfels._validation import _as_numeric_array, _real, number_in, rigid_pose, rotation_stack
+from .surfels._validation import (
+    _as_numeric_array,
+    _real,
+    no_masked_entries,
+    number_in,
+    rigid_pose,
+    rotation_stack,
+)
 from .surfels._validation import angle_deg as checked_angle
 
 __all__ = [
@@ -117,10 +124,8 @@ def pose_matrix(R: object, t: object) -> np.ndarray:
     """The (4, 4) float64 pose of a (3, 3) rotation (:data:`ROTATION_ATOL`) and a finite (3,)
     translation."""
     R = rotation_stack(R, "R", ROTATION_ATOL)
-    if isinstance(t, np.ma.MaskedArray) and np.ma.getmaskarray(t).any():
-        # np.asarray drops the mask: a masked entry's hidden value became the translation (a
-        # masked R is refused the same way)
-        raise ValueError("t has masked entries: a translation needs every value")
+    # a masked entry's hidden value became the translation (a masked R is refused the same way)
+    no_masked_entries(t, "t", "a translation needs every value")
     try:
         t = np.asarray(t)
     except ValueError:  # ragged: NumPy's "inhomogeneous shape", no name

@@ -8,7 +8,7 @@ from typing import Any
 import numpy as np
 
 from ..geometry import check_pose
-from ..surfels._validation import narrowed
+from ..surfels._validation import masked_as_missing, narrowed
 
 SCALES = ("outdoor", "indoor")
 
@@ -16,11 +16,9 @@ SCALES = ("outdoor", "indoor")
 def as_scan(points: object, name: str) -> np.ndarray:
     """(N, 4) float32 x, y, z, intensity; an (N, 3) input gets a zero intensity column. A
     masked entry (``numpy.ma``) is missing: NaN, as make_surfels reads it."""
-    if isinstance(points, np.ma.MaskedArray) and points.dtype.kind in "fiu":
-        # np.asarray dropped the mask: the hidden values were scored as points
-        points = np.ma.filled(points.astype(np.promote_types(points.dtype, np.float32)), np.nan)
     try:
-        arr = np.asarray(points)
+        # masked_as_missing: np.asarray dropped the mask, and the hidden values were scored
+        arr = np.asarray(masked_as_missing(points))
     except ValueError:  # ragged: NumPy's "inhomogeneous shape", naming nothing
         raise TypeError(f"{name} must be an (N, 3) or (N, 4) array of numbers") from None
     if arr.ndim != 2 or arr.shape[1] not in (3, 4) or len(arr) == 0:

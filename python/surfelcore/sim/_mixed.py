@@ -15,7 +15,7 @@ from typing import Any
 
 import numpy as np
 
-from ..surfels._validation import _int_text, _real, integer, number_in
+from ..surfels._validation import _real, _shown_number, integer, number_in
 from ._pairs import PAIR_KINDS, SimPair, simulate_pair
 from ._scene import INDOOR_SCENES, SCENE_TYPES, _check_seed
 from ._sensors import get_sensor
@@ -34,8 +34,9 @@ def _normalised(weights: dict[str, float], name: str) -> dict[str, float]:
         where = f"{name}[{key!r}]"
         x = _real(w, where)  # an int beyond any float reads as infinity
         if not math.isfinite(x) or x < 0:
-            shown = _int_text(w) if isinstance(w, int) else repr(w)
-            raise ValueError(f"{where} must be a non-negative finite weight, got {shown}")
+            raise ValueError(
+                f"{where} must be a non-negative finite weight, got {_shown_number(w)}"
+            )
     total = float(sum(weights.values()))
     if total <= 0:
         raise ValueError(f"{name} must have a positive weight")

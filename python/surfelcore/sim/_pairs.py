@@ -24,8 +24,8 @@ from scipy.spatial import cKDTree
 
 from ..geometry import ROTATION_ATOL
 from ..surfels._validation import (
-    _int_text,
     _real,
+    _shown_number,
     finite_xyz,
     integer,
     number_in,
@@ -199,8 +199,7 @@ def _check_distance(value: object, name: str) -> float:
     # supported"; it reads as infinity and is refused by name, a Fraction as its float.
     out = _real(value, name)
     if not math.isfinite(out) or out < 0:
-        shown = _int_text(value) if isinstance(value, int) else repr(value)
-        raise ValueError(f"{name} must be a non-negative number, got {shown}")
+        raise ValueError(f"{name} must be a non-negative number, got {_shown_number(value)}")
     return out
 
 

@@ -7,7 +7,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from ._validation import _as_numeric_array, integer, narrowed, rigid_pose
+from ._validation import _as_numeric_array, integer, narrowed, no_masked_entries, rigid_pose
 
 if TYPE_CHECKING:
     import open3d
@@ -109,9 +109,7 @@ class Surfels:
             put("intensity", _float32_rows(self.intensity, "intensity", None))
         if self.valid is None:
             put("valid", np.ones(m, dtype=bool))
-        if isinstance(self.valid, np.ma.MaskedArray) and np.ma.getmaskarray(self.valid).any():
-            # np.asarray dropped the mask: the hidden flags under it were used
-            raise ValueError("valid has masked entries: every surfel needs its flag")
+        no_masked_entries(self.valid, "valid", "every surfel needs its flag")
         try:
             valid = np.asarray(self.valid)
         except ValueError:  # ragged: NumPy's "inhomogeneous shape", no name

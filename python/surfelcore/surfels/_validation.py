@@ -9,6 +9,7 @@ from __future__ import annotations
 import math
 import numbers
 import os
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -58,12 +59,26 @@ def open3d_points(value: object, name: str = "points") -> object:
     return np.column_stack([xyz, intensity.reshape(len(xyz))])
 
 
-def _as_numeric_array(value: object, name: str) -> np.ndarray:
-    value = open3d_points(value, name)
+def masked_as_missing(value: object) -> object:
+    """A numeric ``numpy.ma`` array with its masked entries NaN (in a floating dtype that holds
+    NaN); anything else as given. np.asarray drops the mask, so masked entries counted as data:
+    they are missing, NaN (a point, pixel or intensity that every reader here skips; a pose
+    that is refused)."""
     if isinstance(value, np.ma.MaskedArray) and value.dtype.kind in "fiu":
-        # np.asarray drops the mask, so masked entries counted as data: they are missing, NaN
-        # (a point, pixel or intensity that every reader here skips; a pose that is refused).
-        value = np.ma.filled(value.astype(np.promote_types(value.dtype, np.float32)), np.nan)
+        return np.ma.filled(value.astype(np.promote_types(value.dtype, np.float32)), np.nan)
+    return value
+
+
+def no_masked_entries(value: object, name: str, needs: str) -> None:
+    """Refuse a ``numpy.ma`` array with masked entries where every value is needed (a pose,
+    a flag per surfel): np.asarray drops the mask, and the hidden values were used as data.
+    ``needs`` ends the message ("a translation needs every value")."""
+    if isinstance(value, np.ma.MaskedArray) and np.ma.getmaskarray(value).any():
+        raise ValueError(f"{name} has masked entries: {needs}")
+
+
+def _as_numeric_array(value: object, name: str) -> np.ndarray:
+    value = masked_as_missing(open3d_points(value, name))
     try:
         arr = np.asarray(value)
     except Exception as exc:  # ragged lists and the like
@@ -189,6 +204,12 @@ def _int_text(n: int) -> str:
     return f"an integer of about {int(abs(n).bit_length() * math.log10(2)) + 1} digits"
 
 
+def _shown_number(value: object, text: Callable[[object], str] = repr) -> str:
+    """A number for a message: :func:`_int_text` of an int (``str()`` and ``repr()`` raise
+    Python's digit-limit error past 4,300 digits, naming no argument), ``text`` of the rest."""
+    return _int_text(value) if isinstance(value, int) else text(value)
+
+
 def integer(value: object, name: str, minimum: int, maximum: int = INT_MAX) -> int:
     """An integer in [minimum, maximum] (NumPy integers too; bool is refused).
 
@@ -228,10 +249,9 @@ def number_in(
             where = (
                 f"in {'[' if low_included else '('}{low:g}, {high:g}{']' if high_included else ')'}"
             )
-        # _int_text: repr(10**5000) raised Python's "Exceeds the limit (4300 digits)" here,
-        # naming no argument (and 10**400 printed its 401 digits)
-        shown = _int_text(value) if isinstance(value, int) else repr(value)
-        raise ValueError(f"{name} must be a finite number {where}, got {shown}")
+        # repr(10**5000) raised Python's "Exceeds the limit (4300 digits)" here, naming no
+        # argument (and 10**400 printed its 401 digits)
+        raise ValueError(f"{name} must be a finite number {where}, got {_shown_number(value)}")
     return out
 
 
@@ -264,9 +284,8 @@ def angle_deg(value: object, name: str, upper: float) -> float:
     """An angle in [0, upper] degrees, as a float."""
     out = _real(value, name)
     if not (0.0 <= out <= upper):
-        # _int_text: 10**5000 raised Python's "Exceeds the limit (4300 digits)" here
-        shown = _int_text(value) if isinstance(value, int) else value
-        raise ValueError(f"{name} must lie in [0, {upper}], got {shown}")
+        # 10**5000 raised Python's "Exceeds the limit (4300 digits)" here
+        raise ValueError(f"{name} must lie in [0, {upper}], got {_shown_number(value, str)}")
     return out
 
 
@@ -364,10 +383,8 @@ def rigid_pose(
 def _float64_matrix(value: object, name: str, n: int, stack: bool = False) -> np.ndarray:
     """``value`` as a finite float64 ``(n, n)`` matrix (``stack``: a ``(..., n, n)`` stack)."""
     what = f"a (..., {n}, {n}) array" if stack else f"a {n}x{n} matrix"
-    if isinstance(value, np.ma.MaskedArray) and np.ma.getmaskarray(value).any():
-        # np.asarray drops the mask: the masked entries' hidden values were used as the pose
-        # (as _as_numeric_array says, a masked entry is missing, and a pose missing one is none).
-        raise ValueError(f"{name} has masked entries: {what} needs every value")
+    # A masked entry is missing (masked_as_missing), and a pose missing one is none.
+    no_masked_entries(value, name, f"{what} needs every value")
     try:
         arr = np.asarray(value)
     except Exception as exc:  # ragged lists and the like

@@ -156,7 +156,6 @@ class TrainingPairs:
             A worker failed (its last error lines are in the message); the others are stopped,
             and the files already written stay valid.
         """
-
         workers = integer(workers, "workers", 1, 1024)
         todo = self.missing()
         shown = [0]  # pairs last reported: about every tenth of them, and the end
