@@ -148,6 +148,15 @@ def load_shared_pair(name: str, root: str | os.PathLike[str] | None = None) -> P
     )
 
 
+def repeated_pairs(names: list[object]) -> list[str]:
+    """The shared pairs ``names`` gives more than once, by folder name, in the order of their
+    repeats. "real/NAME" and "NAME" are one pair (load_shared_pair reads both): compared as
+    given, ["real/ouster_tilted", "ouster_tilted"] loaded and scored it twice. Names that are
+    not strings are left to the caller's type check."""
+    bare = [n.removeprefix("real/") if isinstance(n, str) else n for n in names]
+    return [n for k, n in enumerate(bare) if isinstance(n, str) and n in bare[:k]]
+
+
 def shared_pairs(
     names: list[str] | None = None, root: str | os.PathLike[str] | None = None
 ) -> list[Pair]:
@@ -168,10 +177,7 @@ def shared_pairs(
     for n in names:  # named as this function's argument, not load_shared_pair's "name"
         if not isinstance(n, str):
             raise TypeError(f"names must hold pair names (str), got {type(n).__name__} {n!r}")
-    # "real/NAME" and "NAME" are one pair (load_shared_pair reads both): compared bare, or
-    # ["real/ouster_tilted", "ouster_tilted"] loaded it twice.
-    bare = [n.removeprefix("real/") for n in names]
-    twice = sorted({n for n in bare if bare.count(n) > 1})
+    twice = sorted(set(repeated_pairs(names)))
     if twice:  # as KittiPairs' sequences: an evaluation would count the pair twice
         raise ValueError(f"names: duplicate pair name {twice[0]!r}")
     return [load_shared_pair(n, root) for n in names]

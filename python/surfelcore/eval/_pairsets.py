@@ -37,10 +37,11 @@ class _Subset(Sequence[Any]):
 
 
 def _once(names: list[Any], what: str) -> list[Any]:
-    """``names``, refused when one shared pair is named twice: "real/NAME" and "NAME" are one
-    pair (load_shared_pair reads both), and it was loaded and scored twice, one group of two."""
-    bare = [n.removeprefix("real/") if isinstance(n, str) else n for n in names]
-    twice = [n for k, n in enumerate(bare) if isinstance(n, str) and n in bare[:k]]
+    """``names``, refused when one shared pair is named twice (:func:`repeated_pairs`), naming
+    the option ``what``: it was loaded and scored twice, one group of two."""
+    from ..data._shared import repeated_pairs
+
+    twice = repeated_pairs(names)
     if twice:
         raise ValueError(f"{what}: pair {twice[0]!r} is named twice; each pair runs once")
     return names
