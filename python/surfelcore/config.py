@@ -387,7 +387,9 @@ class RegisterConfig:
     covering radius, so the ball holds the truth when the hypothesis is its nearest group
     element) ..."""
     search_step_deg: float = 15.0
-    """... on a grid of this step (81 rotations per hypothesis) ..."""
+    """... on a grid of this step (56 rotations per hypothesis at these defaults: the radius
+    is not a whole number of steps, so each axis holds +-7.5 and +-22.5 degrees and the identity
+    replaces the grid point nearest it; see ``registration.local_rotations``) ..."""
     search_prefilter: int = 48
     """... are ranked by how well the scans' normals agree under them (translation-free and
     cheap: ``registration.normal_agreement``); this many of the best, at least half a step apart,
@@ -562,13 +564,24 @@ def search_grid_size(
 
     radius_deg = number_in(radius_deg, radius_name, 0.0, 180.0)
     step_deg = number_in(step_deg, step_name, 0.0, 180.0, low_included=False)
-    per_ball = (2 * math.floor(_clamped(radius_deg / step_deg)) + 1) ** 3
+    # The axis local_rotations builds: np.arange(-radius, radius + slack, step), whose length
+    # is this ceil. (2 floor(radius / step) + 1 undercounted a radius that is not a whole
+    # number of steps: 37.5 / 15 builds 6 points an axis, 216 in the cube, not 5 and 125.)
+    per_axis = math.ceil(_clamped((2.0 * radius_deg + grid_slack(step_deg)) / step_deg))
+    per_ball = per_axis**3
     if per_ball > _MAX_SEARCH_GRID:
         raise ValueError(
             f"{names} gives a grid of {per_ball:.4g} rotations per hypothesis (at most "
             f"{_MAX_SEARCH_GRID})"
         )
     return per_ball
+
+
+def grid_slack(step_deg: float) -> float:
+    """Round-off slack (degrees) of the search grid's end point and ball cut: at most a
+    millionth of a step (a fixed 1e-9 degrees outgrew steps below it: (0, 1e-10) gave 645
+    rotations outside the ball of 0, (0, 1e-11) 535,339 in 20 s, (0, 1e-12) asked for 7.5 GB)."""
+    return min(1e-9, 1e-6 * step_deg)
 
 
 def _clamped(ratio: float) -> float:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import os
 import shutil
+import warnings
 
 import numpy as np
 import pytest
@@ -204,6 +205,27 @@ def test_broken_sequences_are_refused_not_an_empty_set(kitti, tmp_path):
         scan.unlink()
     with pytest.raises(FileNotFoundError, match="velodyne/\\*.bin"):
         KittiPairs(copy, "test", refine="none")
+
+
+def test_scans_beyond_the_pose_file_are_named_not_dropped_silently(kitti, tmp_path):
+    """A pose file a line short (a truncated download) dropped the last scan from every pair
+    without a word."""
+    root, _ = kitti
+    copy = tmp_path / "copy"
+    shutil.copytree(root, copy)
+    poses = copy / "poses" / "08.txt"
+    lines = poses.read_text().splitlines()
+    poses.write_text("\n".join(lines[:-1]) + "\n")
+    with pytest.warns(
+        UserWarning,
+        match=rf"1 of sequence 08's {FRAMES} scans \(from {FRAMES - 1:06d}.bin\) have no line",
+    ):
+        pairs = KittiPairs(copy, "test", refine="none")
+    assert all(j < FRAMES - 1 for _, _, j in pairs.pairs)
+    # The whole pose file: no warning.
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        KittiPairs(root, "test", refine="none")
 
 
 def test_fcgf_pairs_rule():

@@ -10,6 +10,7 @@ import tracemalloc
 import warnings
 
 import numpy as np
+import pytest
 
 import surfelcore
 from surfelcore.config import REGISTER_DEFAULTS, RegisterConfig
@@ -35,6 +36,33 @@ def test_a_step_finer_than_a_nanodegree_keeps_the_grid_in_its_ball():
     assert len(local_rotations(30.0, 15.0)) == 33
     assert len(local_rotations(REGISTER_DEFAULTS.search_radius_deg, 15.0)) == 56
     assert len(local_rotations(0.3, 0.1)) == 123
+
+
+def test_the_grid_size_check_counts_the_cube_local_rotations_builds():
+    """search_grid_size counted 2 floor(radius / step) + 1 points an axis, but an axis runs from
+    -radius in steps of step: 37.5 / 15 builds 6 points an axis (216 in the cube), not 5 (125),
+    so the size cap let through grids up to 1.7x its bound."""
+    from surfelcore.config import grid_slack, search_grid_size
+
+    for radius, step in [(37.5, 15.0), (30.0, 15.0), (10.0, 1.0), (0.3, 0.1), (1.0, 3.0), (0, 1)]:
+        axis = np.arange(-radius, radius + grid_slack(step), step)
+        assert search_grid_size(radius, step, "x") == len(axis) ** 3, (radius, step)
+    assert search_grid_size(37.5, 15.0, "x") == 216
+    # 10.5 steps a radius builds 22 points an axis, 10,648 > 21^3: refused, as 11 steps was.
+    with pytest.raises(ValueError, match=r"grid of 1.065e\+04 rotations per hypothesis"):
+        search_grid_size(10.5, 1.0, "x")
+
+
+def test_the_default_grid_has_no_zero_point_and_the_identity_takes_the_nearest_ones_place():
+    """What RegisterConfig's 37.5 / 15 searches (its docstring said 81 rotations): the points
+    +-7.5 and +-22.5 degrees an axis inside the ball, the identity in place of the first."""
+    grid = local_rotations(REGISTER_DEFAULTS.search_radius_deg, REGISTER_DEFAULTS.search_step_deg)
+    assert len(grid) == 56
+    np.testing.assert_array_equal(grid[0], np.eye(3))
+    angles = angles_deg(grid[1:])
+    # The seven other corners of the innermost cube (|w| = 7.5 sqrt 3 = 13.0 degrees) come next.
+    np.testing.assert_allclose(angles[:7], 7.5 * np.sqrt(3), atol=1e-9)
+    assert angles[7] > 20.0
 
 
 def test_a_sweep_over_agreement_kappa_does_not_keep_every_smoothing():

@@ -250,3 +250,14 @@ def test_an_integer_of_thousands_of_digits_is_named_not_printed():
 
     with pytest.raises(ValueError, match=r"^radius_deg must be .*, got an integer of about 5001"):
         local_rotations(10**5000, 1.0)
+
+
+def test_an_integer_beyond_every_float_keeps_its_sign():
+    """-10**5000 read as +inf: positive_float said "got inf" for a negative number."""
+    from surfelcore.surfels._validation import _real
+
+    assert _real(-(10**5000), "x") == -np.inf and _real(10**5000, "x") == np.inf
+    with pytest.raises(
+        ValueError, match=r"^voxel_size must be positive .*, got an integer of about 5001"
+    ):
+        surfelcore.make_surfels(GOOD, voxel_size=-(10**5000))

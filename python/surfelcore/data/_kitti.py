@@ -324,6 +324,16 @@ class KittiPairs(Sequence[Pair]):
                         f"frame's six digits: {int(stem):06d}.bin)"
                     )
             frames = sorted(int(stem) for stem in stems)
+            unposed = [f for f in frames if f >= len(V)]
+            if unposed:
+                # A pose file a line short (a truncated download, another sequence's file)
+                # silently dropped the last scans: say so, they are not in any pair.
+                warnings.warn(
+                    f"root: {len(unposed)} of sequence {seq}'s {len(frames)} scans (from "
+                    f"{unposed[0]:06d}.bin) have no line in {pose_file} ({len(V)} poses) and "
+                    "are left out",
+                    stacklevel=2,
+                )
             frames = [f for f in frames if f < len(V)]
             if not frames:  # an empty velodyne/ (or scans beyond the poses): no scans
                 self.missing.append(seq)

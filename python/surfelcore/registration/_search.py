@@ -17,7 +17,7 @@ import functools
 
 import numpy as np
 
-from ..config import REGISTER_DEFAULTS, RegisterConfig, search_grid_size
+from ..config import REGISTER_DEFAULTS, RegisterConfig, grid_slack, search_grid_size
 from ..geometry import ROTATION_ATOL, axis_angle_matrix
 from ..surfels._surfels import Surfels
 from ..surfels._validation import num_threads as _validated_threads
@@ -184,14 +184,18 @@ def local_rotations(radius_deg: float, step_deg: float) -> np.ndarray:
     """Rotations exp([w]) for rotation vectors w on a cubic grid of ``step_deg`` inside the ball
     of ``radius_deg`` (the identity first): the neighbourhood a rotation hypothesis is searched
     in. 30 / 15 degrees gives 33 rotations, each within ~13 degrees of any rotation of the ball.
-    ``radius_deg`` in [0, 180], ``step_deg`` > 0, a grid of at most RegisterConfig's bound."""
+    ``radius_deg`` in [0, 180], ``step_deg`` > 0, a grid of at most RegisterConfig's bound.
+
+    Each axis runs from ``-radius_deg`` in steps of ``step_deg``, so the grid holds 0 only when
+    the radius is a whole number of steps; otherwise the identity takes the place of the grid
+    point nearest it (the first by norm). RegisterConfig's 37.5 / 15 gives the points
+    +-7.5 and +-22.5 degrees an axis, 56 inside the ball, and the identity replaces
+    (-7.5, -7.5, -7.5): 56 rotations. (Adding the identity instead would change every searched
+    pose; the grid stays as the tables measured it.)"""
     # both angles checked, and a huge grid refused
     search_grid_size(radius_deg, step_deg, "radius_deg / step_deg")
     radius_deg, step_deg = float(radius_deg), float(step_deg)
-    # The round-off slack is at most a millionth of a step: a fixed 1e-9 degrees outgrew steps
-    # below it, which the size check (radius / step) does not see: (0, 1e-10) gave 645
-    # rotations outside the ball of 0, (0, 1e-11) 535,339 in 20 s, (0, 1e-12) asked for 7.5 GB.
-    slack = min(1e-9, 1e-6 * step_deg)
+    slack = grid_slack(step_deg)
     r = np.arange(-radius_deg, radius_deg + slack, step_deg)
     w = np.stack(np.meshgrid(r, r, r, indexing="ij"), -1).reshape(-1, 3)
     w = w[np.linalg.norm(w, axis=1) <= radius_deg + slack]

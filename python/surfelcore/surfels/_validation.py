@@ -176,22 +176,20 @@ def points_and_intensity(
 
 def _real(value: object, name: str) -> float:
     """``value`` as a float64 when it is a real number (NumPy's too; bool is refused, an int
-    beyond any float reads as infinity), else ``TypeError`` naming ``name``: what every
-    number check below starts with."""
+    beyond any float reads as an infinity of its sign), else ``TypeError`` naming ``name``:
+    what every number check below starts with."""
     if isinstance(value, bool) or not isinstance(value, numbers.Real):
         raise TypeError(f"{name} must be a number, got {type(value).__name__}")
     try:
         return float(value)  # checked in float64 (not a float16's rounding)
-    except OverflowError:
-        return math.inf
+    except OverflowError:  # the sign kept: -10**5000 read as +inf
+        return math.inf if value > 0 else -math.inf
 
 
 def positive_float(value: object, name: str) -> float:
     out = _real(value, name)
     if not np.isfinite(out) or out <= 0.0:
-        raise ValueError(
-            f"{name} must be positive and finite, got {out if out == math.inf else value}"
-        )
+        raise ValueError(f"{name} must be positive and finite, got {_shown_number(value, str)}")
     return out
 
 
