@@ -78,6 +78,26 @@ def test_readers(kitti):
     assert P.shape == (FRAMES, 4, 4) and np.allclose(P[0], np.eye(4), atol=1e-12)
 
 
+def test_readers_take_files_saved_with_a_byte_order_mark(kitti, tmp_path):
+    """A UTF-8 byte-order mark (Windows editors) made the pose file's first number the word
+    '\ufeff...' and hid a calib.txt's first line: "has no 'Tr:' line"."""
+    root, _ = kitti
+    calib = tmp_path / "calib.txt"
+    tr_line = next(
+        line
+        for line in (root / "sequences" / "08" / "calib.txt").read_text().splitlines()
+        if line.startswith("Tr:")
+    )
+    calib.write_text(tr_line + "\n", encoding="utf-8-sig")
+    assert calib.read_bytes().startswith(b"\xef\xbb\xbf")
+    np.testing.assert_allclose(read_kitti_calib(calib), TR, atol=1e-12)
+    poses = tmp_path / "08.txt"
+    poses.write_text((root / "poses" / "08.txt").read_text(), encoding="utf-8-sig")
+    np.testing.assert_array_equal(
+        read_kitti_poses(poses), read_kitti_poses(root / "poses" / "08.txt")
+    )
+
+
 def test_pairs_follow_the_protocol_and_pose_convention(kitti):
     root, V = kitti
     ds = KittiPairs(root, "test", refine="none")

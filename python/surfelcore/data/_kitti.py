@@ -65,7 +65,9 @@ def read_kitti_poses(path: str | os.PathLike[str]) -> np.ndarray:
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", UserWarning)  # numpy's "input contained no data"
         try:
-            raw = np.loadtxt(path, dtype=np.float64, ndmin=2)
+            # utf-8-sig: a file saved with a byte-order mark (Windows editors) read as the
+            # word '\ufeff1' on line 1
+            raw = np.loadtxt(path, dtype=np.float64, ndmin=2, encoding="utf-8-sig")
         except (ValueError, UnicodeDecodeError) as exc:  # ragged lines, words, binary files
             raise ValueError(f"path: {path} is not a KITTI pose file: {exc}") from None
     if raw.size == 0:
@@ -83,7 +85,8 @@ def read_kitti_calib(path: str | os.PathLike[str]) -> np.ndarray:
     """Read ``Tr`` (velodyne -> cam0, (4, 4) float64) from a KITTI odometry ``calib.txt``."""
     path = _regular_file(path, "a KITTI calib.txt")  # a FIFO would block read_text forever
     try:
-        lines = path.read_text().splitlines()
+        # utf-8-sig: a byte-order mark hid a first 'Tr:' line ("has no 'Tr:' line")
+        lines = path.read_text(encoding="utf-8-sig").splitlines()
     except UnicodeDecodeError:
         raise ValueError(f"path: {path} is not a KITTI calib.txt (not text)") from None
     for line in lines:
