@@ -55,6 +55,25 @@ def test_a_cache_dir_that_is_no_path_is_named(cache_dir):
         TrainingPairs(config, "train", cache_dir)
 
 
+@pytest.mark.parametrize("name", ["cache_dir", "kitti_root", "init_weights"])
+def test_an_empty_optional_path_is_refused_by_name(name):
+    """cache_dir = "" put the training cache in the working directory; kitti_root and
+    init_weights = "" read as unset (None) in some places and as paths in others."""
+    with pytest.raises(
+        ValueError, match=rf"^TrainConfig.{name} must be a non-empty string or None"
+    ):
+        TrainConfig(**{name: ""})
+    assert getattr(TrainConfig(**{name: None}), name) is None
+
+
+def test_a_sensor_is_stored_by_its_one_name():
+    """ "HDL-64E" and "hdl64" trained the same pairs under two digests: two caches, and a resume
+    refused across the spellings."""
+    spelled = TrainConfig(sensor="HDL-64E")
+    assert spelled.sensor == "hdl64" and spelled.digest() == TrainConfig(sensor="hdl64").digest()
+    assert TrainConfig(sensor="OS0-128").sensor == "os0_128"
+
+
 # The training loop itself: odd arguments to train(), and runs interrupted or diverging.
 
 TINY_RUN = {**TINY_TRAINING, "azimuth_step_deg": 2.0}

@@ -201,8 +201,11 @@ class TrainConfig:
             elif name in _OPTIONAL_STRS or name in _STRS:
                 if value is None and name in _OPTIONAL_STRS:
                     continue
-                if not isinstance(value, str) or (name in _STRS and not value.strip()):
-                    raise ValueError(f"{where} must be a non-empty string, got {value!r}")
+                # An empty optional path is refused too: cache_dir = "" put the cache in the
+                # working directory, and kitti_root / init_weights = "" read as unset.
+                if not isinstance(value, str) or not value.strip():
+                    none = " or None" if name in _OPTIONAL_STRS else ""
+                    raise ValueError(f"{where} must be a non-empty string{none}, got {value!r}")
         device_type = self.device.split(":", 1)[0]
         index = self.device.split(":", 1)[1] if ":" in self.device else "0"
         numbered = index.isascii() and index.isdigit() and int(index) < 1024  # torch's int
@@ -221,7 +224,9 @@ class TrainConfig:
         from ..sim import get_sensor
 
         try:
-            get_sensor(self.sensor)
+            # Stored by its one name: "HDL-64E" and "hdl64" trained the same pairs under two
+            # digests (two caches, and a resume refused across the spellings).
+            object.__setattr__(self, "sensor", get_sensor(self.sensor).name)
         except (TypeError, ValueError) as exc:
             raise ValueError(f"TrainConfig.sensor: {exc}") from None
         if not isinstance(self.model, dict):
