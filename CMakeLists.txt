@@ -86,6 +86,7 @@ if(SURFELCORE_BUILD_TESTS)
     tests/cpp/test_nearest_k.cpp
     tests/cpp/test_anchor_conv.cpp
     tests/cpp/test_interpolation.cpp
+    tests/cpp/test_pipeline.cpp
   )
   target_link_libraries(surfelcore_tests PRIVATE surfelcore_core GTest::gtest_main)
   target_compile_options(surfelcore_tests PRIVATE -Wall -Wextra)

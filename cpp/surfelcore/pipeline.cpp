@@ -6,6 +6,7 @@
 
 #include <algorithm>
 #include <cmath>
+#include <cstdio>
 #include <stdexcept>
 #include <string>
 
@@ -22,6 +23,24 @@ void validate(const SurfelParams& p) {
   if (!p.sensor_origin.allFinite()) throw std::invalid_argument("sensor_origin must be finite");
   if (!(p.intensity_scale >= 0.0) || !std::isfinite(p.intensity_scale)) {
     throw std::invalid_argument("intensity_scale must be a positive finite number (0: auto)");
+  }
+}
+
+/// %g, as Python's :g (std::to_string prints 1e39 in full, with 40 digits).
+std::string format_g(double x) {
+  char buf[32];
+  std::snprintf(buf, sizeof buf, "%g", x);
+  return buf;
+}
+
+/// Refuses voxel grid-local coordinates that overflowed float32. The input's non-finite rows are
+/// skipped and the grid spans at most 2^21 voxels around its centre, so only a voxel_size beyond
+/// about 1e32 m gets here; the neighbour search would have blamed the points, which are finite.
+void check_local_finite(const Points3f& local, double voxel_size) {
+  if (!std::all_of(local.begin(), local.end(), [](float v) { return std::isfinite(v); })) {
+    throw std::invalid_argument("voxel_size (" + format_g(voxel_size) +
+                                " m) is too large: the voxel grid's local coordinates overflow "
+                                "float32 (the neighbour search takes voxel_size up to 2e17 m)");
   }
 }
 
@@ -50,6 +69,8 @@ SurfelCloud make_surfels(const PointsView<T>& points, const ValuesView<T>& inten
                                 std::to_string(num_valid) + ")");
   }
 
+  check_local_finite(voxels.local, params.voxel_size);
+
   const Eigen::Vector3d sensor_local = params.sensor_origin - voxels.origin;
   NormalsResult normals = estimate_normals(voxels.local, params.k, sensor_local, nt);
   out.timings.index = normals.seconds_index;
@@ -73,8 +94,7 @@ SurfelCloud make_surfels(const PointsView<T>& points, const ValuesView<T>& inten
             voxels.centroids[3 * i + a] - params.sensor_origin[static_cast<Eigen::Index>(a)];
       }
       if (!gamma.empty()) {
-        gamma[i] =
-            static_cast<float>(std::clamp(voxels.intensity[i] / scale, 0.0, 1.0));
+        gamma[i] = static_cast<float>(std::clamp(voxels.intensity[i] / scale, 0.0, 1.0));
       }
     }
     radii = perspective_radii(rays, gamma, params.radius, nt);

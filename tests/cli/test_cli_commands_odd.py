@@ -9,6 +9,8 @@ wrong without a word, or only after the work.
 * An empty path option: ``train --export ""`` exported into the current folder, ``--kitti-root
   ""`` searched it, ``register --weights ""`` failed as "PosixPath('.') has an empty name".
 * ``register --set cameras=...`` with two surfel files changed nothing, without a word.
+* ``--help > /dev/full`` or ``--help | head -c0`` ended with code 0, the help text lost;
+  ``demo | head -c0`` failed before it wrote its figures.
 
 Where a check was missing, the training itself would run: ``train_correspondence`` and
 ``train`` are replaced by stubs there, so only the export test trains (one tiny step).
@@ -238,6 +240,92 @@ def test_version_onto_a_full_disk_is_one_error_line(unbuffered):
         os.close(full)
     assert out.returncode == 2, out.stderr
     assert out.stderr.splitlines() == ["surfelcore: error: [Errno 28] No space left on device"]
+
+
+@pytest.mark.skipif(not Path("/dev/full").exists(), reason="no /dev/full")
+@pytest.mark.parametrize("unbuffered", ["1", ""])
+@pytest.mark.parametrize("argv", [["--help"], ["register", "--help"], ["demo", "-h"]])
+def test_help_onto_a_full_disk_is_one_error_line_as_version_is(argv, unbuffered):
+    # argparse drops an OSError of its messages: unbuffered, the help text was lost and the
+    # command ended with code 0 (buffered, main's flush already failed it as for --version).
+    import os
+
+    full = os.open("/dev/full", os.O_WRONLY)
+    try:
+        out = _run_cli(argv, full, PYTHONUNBUFFERED=unbuffered)
+    finally:
+        os.close(full)
+    assert out.returncode == 2, out.stderr
+    assert out.stderr.splitlines() == ["surfelcore: error: [Errno 28] No space left on device"]
+
+
+@pytest.mark.parametrize("unbuffered", ["1", ""])
+@pytest.mark.parametrize("argv", [["--help"], ["register", "--help"]])
+def test_help_onto_a_closed_stdout_ends_quietly_with_141(argv, unbuffered):
+    # Unbuffered, it ended with code 0 (argparse dropped the BrokenPipeError), as if shown.
+    import os
+
+    stdout = _closed_pipe()
+    try:
+        out = _run_cli(argv, stdout, PYTHONUNBUFFERED=unbuffered)
+    finally:
+        os.close(stdout)
+    assert out.returncode == 141 and out.stderr == "", out.stderr
+
+
+def test_demo_writes_its_figure_before_a_closed_stdout_and_ends_quietly(tmp_path):
+    # The results were printed before the figure was saved: with a closed stdout (`demo |
+    # head -c0`, unbuffered) the command ended at the first line, and no figure was written.
+    import os
+
+    import numpy as np
+
+    rng = np.random.default_rng(0)
+    scan, figure = tmp_path / "scan.npy", tmp_path / "d.png"
+    np.save(scan, rng.uniform(-20, 20, (3000, 3)).astype(np.float32))
+    argv = ["-q", "demo", "--no-register", "--input", str(scan), "--output", str(figure)]
+    stdout = _closed_pipe()
+    try:
+        out = _run_cli(argv, stdout, PYTHONUNBUFFERED="1")
+    finally:
+        os.close(stdout)
+    assert out.returncode == 141 and out.stderr == "", out.stderr
+    assert figure.read_bytes().startswith(b"\x89PNG")
+
+
+def test_demo_prints_its_lines_after_both_figures(tmp_path, capsys, monkeypatch):
+    # Both figures are written before the first line, and the text is what it was, line by
+    # line: the surfels' lines and figure, then the registration's lines and figure. The
+    # registration demo's own work is replaced by a stub (the full demo: the Ctrl-C test).
+    import numpy as np
+
+    from surfelcore.cli import demo
+
+    rng = np.random.default_rng(0)
+    scan, first, second = tmp_path / "scan.npy", tmp_path / "s.png", tmp_path / "r.png"
+    np.save(scan, rng.uniform(-20, 20, (3000, 3)).astype(np.float32))
+    real_figure = demo._figure
+    printed_before: list[str] = []
+
+    def figure(s, path):  # noqa: ANN001, ANN202
+        real_figure(s, path)
+        printed_before.append(capsys.readouterr().out)
+
+    def register_demo(args, lines):  # noqa: ANN001, ANN202
+        args.registration_output.write_bytes(b"figure")
+        printed_before.append(capsys.readouterr().out)
+        lines.append(f"figure    {args.registration_output}")
+
+    monkeypatch.setattr(demo, "_figure", figure)
+    monkeypatch.setattr(demo, "_register_demo", register_demo)
+    argv = ["-q", "demo", "--input", str(scan), "--output", str(first)]
+    assert main([*argv, "--registration-output", str(second)]) == 0
+    assert printed_before == ["", ""]
+    lines = capsys.readouterr().out.splitlines()
+    heads = [line[:10] for line in lines]
+    assert heads[:4] == ["input     ", "surfels   ", "timing    ", "radius    "]
+    assert set(heads[4:-2]) == {"          "} and lines[4].startswith("          range   0- 10")
+    assert lines[-2:] == [f"figure    {first}", f"figure    {second}"]
 
 
 def test_bench_harness_variable_that_points_nowhere_or_at_no_harness_is_one_line(

@@ -347,12 +347,15 @@ def test_debug_variable_set_reraises(files, monkeypatch, value):
 
 
 def test_ctrl_c_exits_130_without_a_traceback(tmp_path):
-    # -u: the first line arrives as soon as it is printed; the registration demo after it (torch
-    # import, model load, two make_surfels) runs for seconds, so the signal lands in the command.
+    # The surfel figure is written before the registration demo (torch import, model load, two
+    # make_surfels), which runs for seconds after it, so the signal lands in the command.
     # SIGINT back to its default in the child: a suite started in the background (`make test &`)
     # inherits SIG_IGN, and Python then installs no KeyboardInterrupt handler at all.
+    import time
+
+    figure = tmp_path / "d.png"
     proc = subprocess.Popen(
-        [sys.executable, "-u", "-m", "surfelcore", "demo", "--output", str(tmp_path / "d.png")],
+        [sys.executable, "-u", "-m", "surfelcore", "demo", "--output", str(figure)],
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
@@ -361,11 +364,16 @@ def test_ctrl_c_exits_130_without_a_traceback(tmp_path):
         preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
     )
     try:
-        assert proc.stdout.readline().startswith("input")
+        deadline = time.monotonic() + 60
+        while not figure.exists() and proc.poll() is None and time.monotonic() < deadline:
+            time.sleep(0.02)
+        assert figure.exists() and proc.poll() is None
         proc.send_signal(signal.SIGINT)
-        _, err = proc.communicate(timeout=60)
+        out, err = proc.communicate(timeout=60)
     finally:
         proc.kill()
+    # What the demo found before the interrupt is printed all the same (after its figure).
+    assert out.startswith("input"), out
     # 130, or (about one clean-clone CI run in thirty, not reproduced locally) death by the
     # re-raised SIGINT after the message: what a shell reports as 130 as well. The message and
     # no traceback are what the user sees either way.

@@ -299,6 +299,44 @@ def test_register_sensor_origins_are_bounded(capsys):
     assert _origins(f"0,{MAX_SENSOR_ORIGIN},0,-{MAX_SENSOR_ORIGIN},0,0")[0][1] == 1e7
 
 
+def test_a_number_list_option_takes_a_value_that_starts_with_minus(tmp_path, capsys):
+    # `--sensor-origins -1,2,...` was argparse's "expected one argument" (it read the value as
+    # an option: only -5 or -.5 looked like a negative number to it), and so was a number
+    # argparse does not take for one (`--rotation-deg -1e1`); only `--OPTION=-1,...` worked.
+    from surfelcore.cli import build_parser
+
+    parser = build_parser()
+    want = ((-1.0, 2.0, 0.5), (0.0, -0.25, 1.7))
+    for given in (
+        ["--sensor-origins", "-1,2,0.5,0,-0.25,1.7"],
+        ["--sensor-origins=-1,2,0.5,0,-0.25,1.7"],
+        ["--sensor-orig", "-1,2,0.5,0,-0.25,1.7"],  # an abbreviation, as argparse allows
+    ):
+        assert parser.parse_args(["register", "a.bin", "b.bin", *given]).sensor_origins == want
+    assert parser.parse_args(["demo", "--rotation-deg", "-1e1"]).rotation_deg == -10.0
+    assert parser.parse_args(["demo", "--rotation-deg", "-5"]).rotation_deg == -5.0
+    # Past the parser: the command runs (and finds no scan).
+    origins = ["--sensor-origins", "-1,2,0.5,0,-0.25,1.7"]
+    assert main(["register", str(tmp_path / "none.bin"), str(tmp_path), *origins]) == 2
+    assert "none.bin: no such file" in one_error_line(capsys, "register")
+    # A bad list is the option's own error, not "expected one argument".
+    with pytest.raises(SystemExit) as exc:
+        main(["register", "a.bin", "b.bin", "--sensor-origins", "-1,2"])
+    assert exc.value.code == 2
+    last = capsys.readouterr().err.strip().splitlines()[-1]
+    assert last.startswith("surfelcore register: error: argument --sensor-origins: must be six")
+    # A value that is no number list is still read as an option, a flag never takes one, and
+    # nothing after `--` changes.
+    with pytest.raises(SystemExit):
+        main(["register", "a.bin", "b.bin", "--sensor-origins", "-x"])
+    assert "argument --sensor-origins: expected one argument" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        main(["register", "a.bin", "b.bin", "--network-only", "-1,2"])
+    assert "unrecognized arguments: -1,2" in capsys.readouterr().err
+    args = parser.parse_args(["register", "--output", "T.txt", "--", "-1", "-2,3"])
+    assert (str(args.source), str(args.target), str(args.output)) == ("-1", "-2,3", "T.txt")
+
+
 @needs_hdl32
 def test_an_output_that_is_an_input_is_refused_before_any_work(tmp_path, capsys):
     """It was replaced without a word: `surfels scan.ply -o scan.ply` left the surfels and lost

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import csv
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -195,6 +196,17 @@ def test_json_takes_array_config_values(small_motion, tmp_path):
     path = write_json(res, tmp_path / "e.json", config={"T": np.eye(4), "v": np.float32(2.5)})
     config = json.loads(path.read_text())["config"]
     assert config["T"] == np.eye(4).tolist() and config["v"] == 2.5
+
+
+@pytest.mark.parametrize("config", [Path("eval.toml"), [("pairs", "toy")], "pairs=toy"])
+def test_json_config_must_be_a_mapping(small_motion, tmp_path, config):
+    """A path (the config file instead of its table) was dict()'s "'PosixPath' object is not
+    iterable", a list of pairs was taken, a string dict()'s "dictionary update sequence"."""
+    res = evaluate([small_motion], {"exact": lambda s, t: small_motion.T}, progress=False,
+                   compute_f1=False)  # fmt: skip
+    with pytest.raises(TypeError, match="^config must be a mapping or None, got "):
+        write_json(res, tmp_path / "e.json", config=config)
+    assert not (tmp_path / "e.json").exists()
 
 
 def test_csv_writes_array_fields_as_one_json_line(tmp_path):

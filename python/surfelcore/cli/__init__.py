@@ -18,7 +18,7 @@ import os
 import sys
 from collections.abc import Callable, Sequence
 
-from ._args import CliError
+from ._args import CliError, Parser
 
 __all__ = ["CliError", "build_parser", "main"]
 
@@ -78,8 +78,9 @@ class _Version(argparse.Action):
 
 
 def build_parser() -> argparse.ArgumentParser:
-    """The root parser: global options, then one subparser per module of COMMAND_MODULES."""
-    parser = argparse.ArgumentParser(
+    """The root parser: global options, then one subparser per module of COMMAND_MODULES (all
+    of them :class:`~surfelcore.cli._args.Parser`)."""
+    parser = Parser(
         prog="surfelcore",
         description="The surfelcore command line: surfels, registration, evaluation, training.",
     )

@@ -11,6 +11,7 @@ from __future__ import annotations
 import argparse
 import math
 import reprlib
+import sys
 import types
 import typing
 from collections.abc import Callable, Iterable, Mapping
@@ -20,6 +21,81 @@ from typing import Any
 
 class CliError(ValueError):
     """A user error the command reports in one line (exit code 2)."""
+
+
+def is_number_list(token: str) -> bool:
+    """Whether ``token`` is one number or a comma-separated list of them (``-1``, ``-1e3``,
+    ``-1,2,0.5``)."""
+    try:
+        for item in token.split(","):
+            float(item)
+    except ValueError:
+        return False
+    return True
+
+
+class Parser(argparse.ArgumentParser):
+    """The command line's parser (its subcommands' parsers are of this class too, argparse's
+    default ``parser_class``), with two changes to argparse's behaviour:
+
+    * A failed write of ``--help`` is an error: argparse drops an OSError of its messages, so
+      ``--help > /dev/full`` (unbuffered) and ``--help | head -c0`` ended with code 0 and the
+      text lost. The OSError reaches ``main``, which ends as for ``--version``: one line and
+      code 2 on a full disk, quietly with code 141 when the reader left.
+    * An option that takes a value takes one that starts with ``-`` when the value is a list
+      of numbers: argparse read ``--sensor-origins -1,2,0,0,0,0`` (and ``--rotation-deg
+      -1e3``) as an option and failed with "expected one argument"; only ``-5`` or ``-.5``
+      looked like a negative number to it. Such a pair is read as ``--OPTION=VALUE``.
+    """
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        self._takes_value: dict[str, bool] = {}  # before argparse's own add_argument (-h)
+        super().__init__(*args, **kwargs)
+
+    def add_argument(self, *args: Any, **kwargs: Any) -> argparse.Action:
+        action = super().add_argument(*args, **kwargs)
+        for option in action.option_strings:
+            if option.startswith("--"):
+                self._takes_value[option] = action.nargs is None  # one value: store, append
+        return action
+
+    def print_help(self, file: Any = None) -> None:
+        file = sys.stdout if file is None else file
+        if file is not None:  # no stdout at all (pythonw): nothing to write to, as argparse
+            file.write(self.format_help())
+
+    def parse_known_args(self, args: Any = None, namespace: Any = None) -> Any:
+        args = sys.argv[1:] if args is None else list(args)
+        return super().parse_known_args(self._join_number_values(args), namespace)
+
+    def _option(self, token: str) -> str | None:
+        """The long option ``token`` names, exactly or (``allow_abbrev``) as its one prefix."""
+        if token in self._takes_value:
+            return token
+        if not self.allow_abbrev:
+            return None
+        matches = [option for option in self._takes_value if option.startswith(token)]
+        return matches[0] if len(matches) == 1 else None
+
+    def _join_number_values(self, args: list[str]) -> list[str]:
+        """``--OPTION -1,2,...`` -> ``--OPTION=-1,2,...`` for each option of this parser that
+        takes one value; nothing after ``--``, and no other token, changes."""
+        out: list[str] = []
+        i = 0
+        while i < len(args):
+            token = args[i]
+            if token == "--":
+                return out + args[i:]
+            option = self._option(token) if token.startswith("--") and "=" not in token else None
+            following = args[i + 1] if i + 1 < len(args) else ""
+            if option and self._takes_value[option] and following.startswith("-"):
+                if is_number_list(following):
+                    out.append(f"{token}={following}")
+                    i += 2
+                    continue
+            out.append(token)
+            i += 1
+        return out
 
 
 class Check:

@@ -100,31 +100,38 @@ def run(args: argparse.Namespace) -> int:
         )
 
     rng = np.linalg.norm(s.positions, axis=1)
-    print(f"input     {label}: {len(pts):,} points ({s.num_skipped:,} skipped)")
-    print(f"surfels   {len(s):,} at voxel {voxel} m, {s.valid.mean():.1%} valid")
-    print(
+    # The text is printed after the figures are written, as register does: printed first, a
+    # closed stdout (`demo | head -c0`) failed the command before either figure was made. On
+    # an error the lines so far are printed all the same, before the error line.
+    lines = [
+        f"input     {label}: {len(pts):,} points ({s.num_skipped:,} skipped)",
+        f"surfels   {len(s):,} at voxel {voxel} m, {s.valid.mean():.1%} valid",
         "timing    "
         + ", ".join(f"{k} {v * 1e3:.1f} ms" for k, v in s.timings.items())
-        + f", total {total * 1e3:.1f} ms"
-    )
+        + f", total {total * 1e3:.1f} ms",
+    ]
     q = np.percentile(s.radii, [0, 25, 50, 75, 100])
-    print("radius    min/q1/median/q3/max " + " / ".join(f"{v:.3f}" for v in q))
+    lines.append("radius    min/q1/median/q3/max " + " / ".join(f"{v:.3f}" for v in q))
     for lo, hi in ((0, 10), (10, 20), (20, 40), (40, 80), (80, 1e9)):
         sel = (rng >= lo) & (rng < hi)
         if sel.any():
-            print(
+            lines.append(
                 f"          range {lo:>3}-{hi if hi < 1e9 else 'inf':>3} m: mean radius "
                 f"{s.radii[sel].mean():.3f} over {sel.sum():,} surfels"
             )
-    _figure(s, args.output)
-    print(f"figure    {args.output}")
-    if not args.no_register:
-        _register_demo(args)
+    try:
+        _figure(s, args.output)
+        lines.append(f"figure    {args.output}")
+        if not args.no_register:
+            _register_demo(args, lines)
+    finally:
+        print("\n".join(lines))
     return 0
 
 
-def _register_demo(args: argparse.Namespace) -> None:
-    """Register a simulated pair (a scene no training split uses) with the bundled weights."""
+def _register_demo(args: argparse.Namespace, lines: list[str]) -> None:
+    """Register a simulated pair (a scene no training split uses) with the bundled weights;
+    the text for stdout goes to ``lines``."""
     from surfelcore import load_model, make_surfels, register
     from surfelcore.data import axis_angle_matrix
     from surfelcore.eval import plot_registration, rotation_error_deg, translation_error_m
@@ -150,17 +157,17 @@ def _register_demo(args: argparse.Namespace) -> None:
     re = rotation_error_deg(result.transformation[:3, :3], T_gt[:3, :3])
     te = translation_error_m(result.transformation[:3, 3], T_gt[:3, 3])
     net_re = rotation_error_deg(result.network_transformation[:3, :3], T_gt[:3, :3])
-    print(
+    lines.append(
         f"register  simulated HDL-64E pair (scene seed 0, not in any training split), "
         f"{np.linalg.norm(T_sim[:3, 3]):.1f} m apart, source turned {args.rotation_deg:g} deg more"
     )
-    print(
+    lines.append(
         f"          RE {re:.3f} deg, TE {te * 100:.2f} cm (network alone: RE {net_re:.1f} deg), "
         f"fitness {result.fitness:.3f}, hypothesis {result.hypothesis}"
     )
     stages = {"make_surfels x2": t_surfels, **result.timings}
     stages.pop("total", None)
-    print(
+    lines.append(
         "timing    "
         + ", ".join(f"{k} {v * 1e3:.0f} ms" for k, v in stages.items())
         + f", total {total * 1e3:.0f} ms"
@@ -174,7 +181,7 @@ def _register_demo(args: argparse.Namespace) -> None:
         title=f"surfelcore.register: RE {re:.2f} deg, TE {te * 100:.1f} cm",
         method="surfelcore",
     )
-    print(f"figure    {args.registration_output}")
+    lines.append(f"figure    {args.registration_output}")
 
 
 def _figure(s, path: Path) -> None:  # noqa: ANN001 (Surfels)

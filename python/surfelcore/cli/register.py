@@ -113,8 +113,8 @@ def register(sub: argparse._SubParsersAction) -> None:
         type=_origins,
         default=None,
         metavar="SX,SY,SZ,TX,TY,TZ",
-        help="where each scan's sensor was in its own frame (scans in a map frame); a value "
-        "that starts with '-' goes after '=': --sensor-origins=-1,0,0,0,0,0",
+        help="where each scan's sensor was in its own frame (scans in a map frame), in "
+        "metres, e.g. --sensor-origins -1,0,1.7,0,0,1.7",
     )
     add_num_threads(p)
     p.set_defaults(func=run)
@@ -431,33 +431,21 @@ def _write_all(writers: list[tuple[str, Path, Any]]) -> None:
     """Each ``write(part)`` into a hidden file beside its output, then every one renamed into
     place: when one fails (a full disk, a figure error) none of the outputs is written.
 
-    The hidden files get short names of their own (mkstemp): ``.NAME.part.SUFFIX`` was 7
-    characters longer than a legal output name of up to 255, which then failed after the
+    The hidden files get short names of their own (``atomic_output``): ``.NAME.part.SUFFIX``
+    was 7 characters longer than a legal output name of up to 255, which then failed after the
     work naming a file the user never gave. A write error names the option and its path."""
-    import os
-    import tempfile
+    import contextlib
 
-    from surfelcore.surfels._files import mode_to_write
+    from surfelcore._atomic import atomic_output
 
-    parts: list[tuple[Path, Path, Path]] = []
-    try:
+    # Leaving the stack renames each part into place (the last first); an error before that,
+    # in any write, removes every part.
+    with contextlib.ExitStack() as parts:
         for option, path, write in writers:
             real = path.resolve() if path.is_symlink() else path  # written through, as before
             try:
-                fd, name = tempfile.mkstemp(
-                    prefix=".surfelcore-", suffix=f".part{real.suffix}", dir=real.parent
-                )
-                os.close(fd)
-                part = Path(name)
-                parts.append((part, real, path))
-                os.chmod(part, mode_to_write(real))  # not mkstemp's 0600: what open() would give
-                write(part)
+                write(parts.enter_context(atomic_output(real)))
             except OSError as exc:
                 raise CliError(f"{option} {path}: cannot write it: {exc.strerror or exc}") from exc
-    except BaseException:
-        for part, _, _ in parts:
-            part.unlink(missing_ok=True)
-        raise
-    for part, real, path in parts:
-        part.replace(real)
+    for _, path, _ in writers:
         _log.info("wrote %s", path)

@@ -23,6 +23,7 @@ from typing import overload
 
 import numpy as np
 
+from .._atomic import atomic_output
 from ..io import _read_kitti_bin, _regular_file
 from ..surfels._validation import (
     _as_numeric_array,
@@ -422,9 +423,8 @@ class KittiPairs(Sequence[Pair]):
         tgt = self._scan(seq, j) if target is None else target
         refined = refine_pose_icp(src, tgt, T)
         path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_name(f".{path.stem}.{os.getpid()}.tmp.npy")
-        np.save(tmp, refined)
-        os.replace(tmp, path)
+        with atomic_output(path) as tmp:  # a concurrent reader never loads half a pose
+            np.save(tmp, refined)
         return refined
 
 

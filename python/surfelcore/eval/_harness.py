@@ -15,6 +15,7 @@ from typing import Any
 
 import numpy as np
 
+from .._atomic import atomic_output
 from ..surfels._validation import boolean, rigid_pose
 from ._methods import METHODS, RegistrationMethod, make_method, method_params, pose_of
 from ._metrics import (
@@ -431,24 +432,16 @@ def write_csv(result: EvalResult, path: str | os.PathLike[str]) -> Path:
     result = _checked_result(result)
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    try:
-        with tmp.open("w", newline="", encoding="utf-8") as f:  # not the locale's
-            w = csv.DictWriter(f, fieldnames=CSV_FIELDS, extrasaction="ignore")
-            w.writeheader()
-            for k, r in enumerate(result.records):
-                if not isinstance(r, Mapping):  # a list would make an empty row
-                    raise TypeError(f"result.records[{k}] must be a dict, got {type(r).__name__}")
-                w.writerow(
-                    {
-                        f: _csv_cell(r[f], f"result.records[{k}][{f!r}]")
-                        for f in CSV_FIELDS
-                        if f in r
-                    }
-                )
-        tmp.replace(path)
-    finally:
-        tmp.unlink(missing_ok=True)
+    # not the locale's encoding
+    with atomic_output(path) as tmp, tmp.open("w", newline="", encoding="utf-8") as f:
+        w = csv.DictWriter(f, fieldnames=CSV_FIELDS, extrasaction="ignore")
+        w.writeheader()
+        for k, r in enumerate(result.records):
+            if not isinstance(r, Mapping):  # a list would make an empty row
+                raise TypeError(f"result.records[{k}] must be a dict, got {type(r).__name__}")
+            w.writerow(
+                {f: _csv_cell(r[f], f"result.records[{k}][{f!r}]") for f in CSV_FIELDS if f in r}
+            )
     return path
 
 
@@ -471,6 +464,9 @@ def write_json(
 ) -> Path:
     """Config, machine, method parameters, unavailable methods, summaries and every record."""
     result = _checked_result(result)
+    if config is not None and not isinstance(config, Mapping):
+        # a path or a list was dict()'s "object is not iterable" / "cannot convert", no name
+        raise TypeError(f"config must be a mapping or None, got {type(config).__name__}")
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     doc = {

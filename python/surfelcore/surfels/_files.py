@@ -10,8 +10,6 @@ from __future__ import annotations
 
 import dataclasses
 import os
-import stat
-import tempfile
 import zipfile
 import zlib
 from collections.abc import Callable
@@ -19,6 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .._atomic import atomic_output
 from ._surfels import Surfels
 from ._validation import as_path
 
@@ -90,50 +89,17 @@ def write_surfels(path: str | os.PathLike[str], surfels: Surfels) -> Path:
     if path.is_dir():
         raise IsADirectoryError(21, "a folder, not a surfel file", str(path))
     suffix = _suffix(path, "write_surfels")
-    if not path.parent.is_dir():  # mkstemp's error would name its temporary file
+    if not path.parent.is_dir():  # atomic_output's error would name the file, not the folder
         raise FileNotFoundError(2, "no such folder", str(path.parent))
     # The arrays are writeable: one edited in place (a radius of 5, a NaN) would make a file
     # read_surfels refuses. The checks cost about a copy's time.
     surfels = dataclasses.replace(surfels)
-    # In the target folder (os.replace is atomic only within one file system), under a short
-    # name (a long but legal path plus a prefix could exceed the name limit).
-    try:
-        fd, tmp = tempfile.mkstemp(prefix=".surfelcore-", suffix=".tmp", dir=path.parent)
-    except OSError as exc:
-        raise _naming(exc, path) from None
-    try:
-        with os.fdopen(fd, "wb") as f:
-            # mkstemp's 0600 would hide the file from other users: the mode open() would give.
-            os.fchmod(f.fileno(), mode_to_write(path))
-            if suffix == ".npz":
-                _write_npz(f, surfels)
-            else:
-                _write_ply(f, surfels)
-            f.flush()
-            os.fsync(f.fileno())  # the data, then the name: never a renamed empty file
-        os.replace(tmp, path)
-    except OSError as exc:
-        Path(tmp).unlink(missing_ok=True)
-        raise _naming(exc, path) from None
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    with atomic_output(path) as tmp, tmp.open("wb") as f:
+        if suffix == ".npz":
+            _write_npz(f, surfels)
+        else:
+            _write_ply(f, surfels)
     return path
-
-
-def _naming(exc: OSError, path: Path) -> OSError:
-    """``exc`` with ``path`` as its file (not the temporary file's name, or none)."""
-    return type(exc)(exc.errno, exc.strerror or str(exc), str(path))
-
-
-def mode_to_write(path: Path) -> int:
-    """An existing file's permissions, else what ``open`` gives a new one (0o666 & ~umask)."""
-    try:
-        return stat.S_IMODE(path.stat().st_mode)
-    except OSError:
-        umask = os.umask(0)
-        os.umask(umask)
-        return 0o666 & ~umask
 
 
 def _write_npz(f: object, s: Surfels) -> None:

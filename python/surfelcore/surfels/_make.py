@@ -272,14 +272,6 @@ def make_surfels(
             _num_threads(num_threads),
         )
     except ValueError as exc:  # the core names the parameter; keep the message
-        if str(exc) == _CORE_LOCAL_NOT_FINITE:
-            # The input's non-finite rows are skipped before this: only the voxel grid's local
-            # frame can overflow float32 here, and only for a voxel_size beyond 1e32 m (the
-            # grid spans at most 2^21 voxels). The message blamed the points, which were finite.
-            raise ValueError(
-                f"voxel_size ({voxel_size:g} m) is too large: the voxel grid's local "
-                "coordinates overflow float32 (the neighbour search takes voxel_size up to 2e17 m)"
-            ) from None
         raise ValueError(str(exc)) from None
     _warn_if_far(out["positions"], "make_surfels")
     if radius_mode == "perspective":
@@ -295,9 +287,6 @@ def make_surfels(
         out["num_skipped"],
     )
 
-
-#: The core's neighbour search's message for a non-finite voxel-grid-local coordinate.
-_CORE_LOCAL_NOT_FINITE = "points: every coordinate must be finite"
 
 # The largest depth image make_surfels_from_depth takes: 8192 x 8192 pixels, far beyond any depth
 # camera (a few megapixels). Its arrays take 70 to 170 bytes a pixel (float64 depths, the kept

@@ -15,6 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .._atomic import atomic_output
 from ..geometry import random_rotation
 from ..surfels._surfels import Surfels
 from ..surfels._validation import as_path, integer
@@ -48,13 +49,12 @@ def _pair_source(config: TrainConfig, split: str):  # noqa: ANN202 (a Sequence[P
 
 
 def _save_atomic(path: Path, **arrays: object) -> None:
-    """``np.savez`` through a per-process temporary name, renamed into place: a killed run
-    never leaves half a cache file, and a prefill worker and a lazy run may build the same pair
-    at once."""
+    """``np.savez`` through a temporary name of its own, renamed into place (``atomic_output``):
+    a killed run never leaves half a cache file, and a prefill worker and a lazy run may build
+    the same pair at once."""
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(f".{os.getpid()}.tmp.npz")
-    np.savez(tmp, **arrays)
-    tmp.replace(path)
+    with atomic_output(path) as tmp:
+        np.savez(tmp, **arrays)
 
 
 def cache_root(config: TrainConfig, out_dir: str | Path) -> Path:
@@ -208,8 +208,7 @@ class TrainingPairs:
         if path.is_file():
             return self._load(path)
         # One build at a time in a process (batches may be built in several threads): the
-        # simulator's scenes are shared and not made for concurrent use, and the file below is
-        # named by process.
+        # simulator's scenes are shared and not made for concurrent use.
         with self._build_lock:
             if path.is_file():  # another thread built it meanwhile
                 return self._load(path)

@@ -16,6 +16,7 @@ import numpy as np
 import torch
 import torch.distributed as dist
 
+from .._atomic import atomic_output
 from ..eval import rotation_error_deg
 from ..surfels._validation import boolean, integer
 from ._config import TrainConfig
@@ -239,17 +240,16 @@ def validate(model, pairs: TrainingPairs, config: TrainConfig) -> dict[str, floa
 
 
 def _save_checkpoint(path: Path, model, optimizer, step: int, config: TrainConfig) -> None:  # noqa: ANN001
-    tmp = path.with_suffix(".tmp")
-    torch.save(
-        {
-            "model": model.state_dict(),
-            "optimizer": optimizer.state_dict(),
-            "step": step,
-            "config": json.dumps(config.to_dict()),
-        },
-        tmp,
-    )
-    tmp.replace(path)
+    with atomic_output(path) as tmp:
+        torch.save(
+            {
+                "model": model.state_dict(),
+                "optimizer": optimizer.state_dict(),
+                "step": step,
+                "config": json.dumps(config.to_dict()),
+            },
+            tmp,
+        )
 
 
 def _keep_metrics(path: Path, step: int) -> None:
@@ -268,9 +268,8 @@ def _keep_metrics(path: Path, step: int) -> None:
         if isinstance(record, dict) and isinstance(record.get("step"), int):
             if record["step"] <= step:
                 kept.append(line + "\n")
-    tmp = path.with_suffix(".tmp")
-    tmp.write_text("".join(kept))
-    tmp.replace(path)
+    with atomic_output(path) as tmp:
+        tmp.write_text("".join(kept))
 
 
 def _outputs_are(out: Path, model, steps: int) -> bool:  # noqa: ANN001
