@@ -21,6 +21,7 @@ from surfelcore.sim import (
     make_pair,
     simulate_pair,
 )
+from surfelcore.sim._lidar import _sector
 
 COARSE = HDL64E.replace(azimuth_step_deg=2.0)
 
@@ -164,3 +165,25 @@ def test_draw_pair_options_names_a_bad_attempt(attempt, error, words):
     with pytest.raises(error, match=words):
         draw_pair_options(0, attempt=attempt)
     assert draw_pair_options(0, attempt=np.int64(3)) == draw_pair_options(0, attempt=3)
+
+
+@pytest.mark.parametrize(
+    ("build", "words"),
+    [
+        (lambda: _sector({0: 90, 1: 30}), "blocked_sector_deg must be"),  # its keys: (0, 1)
+        (lambda: _sector({90.0, 30.0}), "blocked_sector_deg must be"),  # no order
+        (lambda: HDL64E.replace(elevations_deg={2.0, -24.0, 1.0}), "elevations_deg must be"),
+        (lambda: Mount("m", height_range={2.0: "hi", 1.0: "lo"}), "height_range must be"),
+    ],
+    ids=["sector-dict", "sector-set", "elevations-set", "height-range-dict"],
+)
+def test_pairs_of_numbers_are_sequences_not_mappings_or_sets(build, words):
+    """A mapping gave its keys (blocked_sector_deg={0: 90, 1: 30} blocked 1 degree around 0)
+    and a set its own order (a sensor's beams, a sector's centre and width either way round)."""
+    with pytest.raises(TypeError, match=words):
+        build()
+
+
+def test_pairs_of_numbers_take_tuples_lists_and_arrays():
+    assert _sector([90, 30]) == _sector(np.array([90.0, 30.0])) == (90.0, 30.0)
+    assert HDL64E.replace(elevations_deg=np.array([2.0, -24.0])).elevations_deg == (2.0, -24.0)

@@ -7,7 +7,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..surfels._validation import _as_numeric_array, boolean, rigid_pose
+from ..surfels._validation import _as_numeric_array, boolean, ordered_floats, rigid_pose
 from ._mesh import MATERIALS, Material
 from ._scene import Scene
 from ._sensors import Sensor, get_sensor
@@ -134,12 +134,10 @@ def _check_pose(pose: np.ndarray, name: str = "pose") -> np.ndarray:
 def _sector(value: object) -> tuple[float, float]:
     """``blocked_sector_deg`` as (centre, width in [0, 360]) degrees, or an error naming it."""
     message = f"blocked_sector_deg must be (centre, width in [0, 360]) degrees, got {value!r}"
-    if isinstance(value, (str, bytes)):
+    numbers = ordered_floats(value, message)
+    if len(numbers) != 2:  # (1, 2, 3)
         raise TypeError(message)
-    try:
-        centre, width = (float(v) for v in value)  # type: ignore[union-attr]
-    except (TypeError, ValueError):  # 30.0, (1, 2, 3), ("a", "b")
-        raise TypeError(message) from None
+    centre, width = numbers
     if not (np.isfinite(centre) and np.isfinite(width) and 0.0 <= width <= 360.0):
         raise ValueError(message)
     return centre, width

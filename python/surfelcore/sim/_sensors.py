@@ -9,7 +9,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..surfels._validation import _real
+from ..surfels._validation import _real, ordered_floats
 from ._mounts import MAX_MOUNT_HEIGHT
 
 _MAX_RAYS = 1 << 24
@@ -86,12 +86,10 @@ class Sensor:
                 isinstance(value, int) and -(2**63) <= value < 2**63
             ):
                 object.__setattr__(self, f.name, _real(value, f.name))
-        if isinstance(self.elevations_deg, (str, bytes, dict)):  # "123" read as 1, 2, 3 degrees
-            raise TypeError("elevations_deg must be a sequence of angles (degrees)")
-        try:
-            el = tuple(float(e) for e in self.elevations_deg)
-        except (TypeError, ValueError):  # a bare float, strings
-            raise TypeError("elevations_deg must be a sequence of angles (degrees)") from None
+        # the beams in the given order (a set had none)
+        el = ordered_floats(
+            self.elevations_deg, "elevations_deg must be a sequence of angles (degrees)"
+        )
         if not el or not all(np.isfinite(el)) or any(abs(e) >= 90.0 for e in el):
             raise ValueError("elevations_deg must be finite angles strictly inside (-90, 90)")
         object.__setattr__(self, "elevations_deg", el)

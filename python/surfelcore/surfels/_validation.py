@@ -9,7 +9,7 @@ from __future__ import annotations
 import math
 import numbers
 import os
-from collections.abc import Callable
+from collections.abc import Callable, Mapping, Set
 from pathlib import Path
 
 import numpy as np
@@ -320,6 +320,18 @@ def num_threads(value: object) -> int:
     if value is None:
         return thread_limit(min(available_cores(), max_threads()))
     return thread_limit(integer(value, "num_threads", 1, max_threads()))
+
+
+def ordered_floats(value: object, message: str) -> tuple[float, ...]:
+    """The numbers of a sequence, in its order, or ``TypeError(message)``: a string ("123" read
+    as 1, 2, 3), a mapping (its keys: ``{0: 90, 1: 30}`` read as (0, 1)) and a set (no order:
+    ``{90, 30}`` came out either way) are refused, as are a bare number and non-numbers."""
+    if isinstance(value, (str, bytes, Mapping, Set)):
+        raise TypeError(message)
+    try:
+        return tuple(float(v) for v in value)  # type: ignore[union-attr]
+    except (TypeError, ValueError):  # 30.0, ("a", "b")
+        raise TypeError(message) from None
 
 
 def vector3(value: object, name: str) -> tuple[float, float, float]:
