@@ -190,8 +190,9 @@ def local_rotations(radius_deg: float, step_deg: float) -> np.ndarray:
     the radius is a whole number of steps; otherwise the identity takes the place of the grid
     point nearest it (the first by norm). RegisterConfig's 37.5 / 15 gives the points
     +-7.5 and +-22.5 degrees an axis, 56 inside the ball, and the identity replaces
-    (-7.5, -7.5, -7.5): 56 rotations. (Adding the identity instead would change every searched
-    pose; the grid stays as the tables measured it.)"""
+    (-7.5, -7.5, -7.5): 56 rotations. On val that corner costs nothing (99 of 112 pairs with it
+    added, as without), and a grid through zero (81) registers one fewer
+    (``benchmarks/val_search_grid.py``), so the grid stays as it is."""
     # both angles checked, and a huge grid refused
     search_grid_size(radius_deg, step_deg, "radius_deg / step_deg")
     radius_deg, step_deg = float(radius_deg), float(step_deg)
