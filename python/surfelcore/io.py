@@ -13,6 +13,7 @@ from __future__ import annotations
 import os
 import struct
 import tokenize
+import warnings
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -148,6 +149,10 @@ def read_points(path: str | os.PathLike[str]) -> tuple[np.ndarray, np.ndarray | 
         return _read_npy(p)
     if suffix == ".pcd":
         pcd = _pcd_header(p)
+        if pcd.data == "binary":
+            step = sum(f.dtype.itemsize * f.count for f in pcd.fields)
+            unread = p.stat().st_size - pcd.offset - pcd.points * step
+            _warn_if_unread(p, unread, step, pcd.points, "points")
         if pcd.data == "ascii":
             return _read_ascii(p, "PCD", pcd.offset, 0, pcd.points, pcd.fields, pcd.points)
         from . import _pcl  # pulls in PCL, VTK and Boost: only when such a file is read
@@ -155,6 +160,7 @@ def read_points(path: str | os.PathLike[str]) -> tuple[np.ndarray, np.ndarray | 
         return _pcl.read_pcd(str(p))
     if suffix == ".ply":
         ply = _ply_points(p)
+        _warn_if_unread(p, ply.unread, ply.vertex_size, ply.count, "vertices")
         if ply.fmt == "ascii":
             return _read_ascii(p, "PLY", ply.offset, ply.skip, ply.count, ply.fields, ply.total)
         from . import _pcl
@@ -388,6 +394,20 @@ def _pcd_header(path: Path) -> _PcdHeader:
     return header
 
 
+def _warn_if_unread(path: Path, extra: int, item_size: int, count: int, noun: str) -> None:
+    """Warn when a binary body holds an item's worth of bytes or more beyond the ``count``
+    ``noun`` its header declares: only those are read, so a header whose count fell short (a
+    writer that updated the data, not the count) lost points without a word. Less than an
+    item (a trailing newline, padding) says nothing."""
+    if item_size > 0 and extra >= item_size:
+        warnings.warn(
+            f"read_points: {path}: {extra} bytes, as many as {extra // item_size} more {noun}, "
+            f"follow the {count} {noun} its header declares and are not read: is the header's "
+            "count short?",
+            stacklevel=3,  # read_points' caller
+        )
+
+
 def _check_pcd_size(path: Path, h: _PcdHeader, fail: Callable[[str], ValueError]) -> None:
     """Refuse a declared size the file cannot hold, before PCL allocates it."""
     available = path.stat().st_size - h.offset
@@ -446,6 +466,8 @@ class _PlyPoints:
     total: int | None  # items of all elements when the vertex element is last, else None
     offset: int
     points: int  # the points PCL gives: the vertices, or a range_grid's cells (organised)
+    unread: int  # bytes after a binary body of exact size (no list properties), else 0
+    vertex_size: int  # bytes of one binary vertex
 
 
 def _ply_points(path: Path) -> _PlyPoints:
@@ -512,7 +534,13 @@ def _ply_points(path: Path) -> _PlyPoints:
     # PCL rebuilds an organised cloud from a range_grid element: one point per cell.
     grid = [e.count for e in elements if e.name == "range_grid"]
     points = grid[0] if grid and grid[0] else elements[vi].count
-    return _PlyPoints(fmt, fields, skip, elements[vi].count, total, offset, points)
+    # Without list properties a binary body's size is exact: what follows it is never read.
+    exact = fmt != "ascii" and not any(
+        p.count_type is not None for e in elements for p in e.properties
+    )
+    unread = (available - least) if exact else 0
+    item = sum(p.dtype.itemsize for p in vertex_props)
+    return _PlyPoints(fmt, fields, skip, elements[vi].count, total, offset, points, unread, item)
 
 
 # PCL's binary PLY reader (1.13) packs uchar red/green/blue into one 4-byte rgb field: "red"

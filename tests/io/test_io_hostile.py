@@ -12,6 +12,7 @@ import struct
 import subprocess
 import sys
 import textwrap
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -714,3 +715,26 @@ def test_another_format_named_bin_is_refused_by_its_format(tmp_path, kind):
     pts.tofile(path)
     points, intensity = surfelcore.read_points(path)
     assert np.array_equal(points, pts[:, :3]) and np.array_equal(intensity, pts[:, 3])
+
+
+@pytest.mark.parametrize("suffix", ["pcd", "ply"])
+def test_binary_data_beyond_the_declared_points_is_named(tmp_path, suffix):
+    """A header whose count fell short of its binary body (a writer that updated the data, not
+    the count) gave its first points and lost the rest without a word."""
+    body = np.arange(12, dtype="<f4").tobytes()  # four points
+    if suffix == "pcd":
+        header = pcd_header(points=2, data="binary")
+    else:
+        header = ply_header(["float x", "float y", "float z"], n=2, fmt="binary_little_endian")
+    path = tmp_path / f"short.{suffix}"
+    path.write_bytes(header.encode() + body)
+    word = "points" if suffix == "pcd" else "vertices"
+    with pytest.warns(UserWarning, match=rf"24 bytes, as many as 2 more {word}, follow the 2 "):
+        points, _ = surfelcore.read_points(path)
+    assert len(points) == 2
+    # Less than a point's worth (a trailing newline) and an exact body: no warning.
+    for tail in (b"\n", b""):
+        path.write_bytes(header.encode() + body[:24] + tail)
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")
+            assert len(surfelcore.read_points(path)[0]) == 2
