@@ -103,6 +103,21 @@ def test_the_losses_check_their_ground_truth_poses(head):
             loss(output, two, target, truth)
 
 
+def test_the_correspondence_loss_takes_the_network_or_its_head_and_names_others():
+    """The whole network was an AttributeError ("'SurfelRegNet' object has no attribute
+    'pair_logits'") once the loss's targets were built."""
+    torch.manual_seed(0)
+    net = SurfelRegNet(small_config(head="correspondence"))
+    source, target = batches()
+    output, truth = net.correspond(source, target), torch.eye(4, dtype=torch.float64)[None]
+    loss = CorrespondenceLoss()
+    assert torch.equal(loss(net, output, truth).total, loss(net.head, output, truth).total)
+    group = SurfelRegNet(small_config(head="group"))
+    for other, words in ((group, "SurfelRegNet with a GroupCorrelationHead"), (None, "NoneType")):
+        with pytest.raises(TypeError, match=rf"^head must be the CorrespondenceHead .*{words}"):
+            loss(other, output, truth)
+
+
 def test_load_model_points_at_the_file_save_model_wrote(tmp_path):
     net = SurfelRegNet(small_config())
     for name, written in (("best.pth", "best.pt"), ("model", "model.pt")):

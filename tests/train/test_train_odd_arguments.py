@@ -7,6 +7,8 @@ split, and ``surfels(1.0)`` failed in a format string ("Unknown format code 'd'"
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -234,4 +236,15 @@ def test_the_stage_trainers_check_their_options_before_any_work(tmp_path, run_ca
     ):
         with pytest.raises(error, match=words):
             train_correspondence(config, **kwargs)
+    # The paper's group head (v1) has no context to train: that was an AttributeError in the
+    # feature pass, after the pairs were simulated.
+    from nn.nn_helpers import small_config
+    from surfelcore.nn import SurfelRegNet, save_model
+
+    group = save_model(SurfelRegNet(small_config(head="group")), tmp_path / "group.pt")
+    v1_start = dataclasses.replace(
+        config, init_weights=str(group), model={"corr_context_layers": 1}
+    )
+    with pytest.raises(ValueError, match="init_weights must be a correspondence network"):
+        train_context(v1_start)
     assert not out.exists()  # nothing made, nothing simulated

@@ -218,12 +218,24 @@ class CorrespondenceLoss(nn.Module):
 
         Parameters
         ----------
-        head : CorrespondenceHead
-            The head that produced ``output`` (its rotation maps score the true matches).
+        head : CorrespondenceHead or SurfelRegNet
+            The head that produced ``output`` (its rotation maps score the true matches), or
+            the network that holds it (``net.head`` is taken).
         output : CorrespondenceOutput
         transformation : (B, 4, 4) Tensor
             Ground truth ``p_target = T p_source``.
         """
+        if not isinstance(head, CorrespondenceHead):
+            # the whole network was an AttributeError ("no attribute 'pair_logits'") after
+            # the targets were built; another head's, the same
+            inner = getattr(head, "head", None)
+            if not isinstance(inner, CorrespondenceHead):
+                raise TypeError(
+                    "head must be the CorrespondenceHead that produced output (net.head of a "
+                    f"correspondence network) or that network, got {type(head).__name__}"
+                    + (f" with a {type(inner).__name__}" if inner is not None else "")
+                )
+            head = inner
         src, tgt = output.source, output.target
         dtype = src.positions.dtype
         T = ground_truth_poses(transformation, len(src.positions)).to(dtype)

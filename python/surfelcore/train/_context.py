@@ -137,11 +137,18 @@ def train_context(
     progress = boolean(progress, "progress")
     torch.set_num_threads(config.threads)
     out = Path(config.out_dir)
-    out.mkdir(parents=True, exist_ok=True)
     start = _initial_model(config.init_weights).eval()
     model_config = dataclasses.replace(start.config, **config.model)
+    if model_config.head != "correspondence":
+        # v1's group head was an AttributeError ("no attribute 'level_features'") in the
+        # feature pass, after the pairs were simulated
+        raise ValueError(
+            "train_context trains the context of a correspondence head: init_weights must be "
+            f"a correspondence network (v2, v3), got head {model_config.head!r}"
+        )
     if not model_config.corr_context_layers:
         raise ValueError("TrainConfig.model must set corr_context_layers >= 1")
+    out.mkdir(parents=True, exist_ok=True)
     model = SurfelRegNet(model_config)
     missing, unexpected = model.load_state_dict(start.state_dict(), strict=False)
     if unexpected or not all(k.startswith("head.context.") for k in missing):
