@@ -248,3 +248,28 @@ def test_the_stage_trainers_check_their_options_before_any_work(tmp_path, run_ca
     with pytest.raises(ValueError, match="init_weights must be a correspondence network"):
         train_context(v1_start)
     assert not out.exists()  # nothing made, nothing simulated
+
+
+def test_model_card_names_its_arguments():
+    """seconds=None was round()'s "NoneType doesn't define __round__"; a validation value of
+    "n/a" went into the card and failed its markdown ("Unknown format code 'g'")."""
+    pytest.importorskip("torch")
+    from nn.nn_helpers import small_config
+    from surfelcore.nn import SurfelRegNet
+    from surfelcore.train import model_card
+
+    config, net = TrainConfig(**TINY_RUN), SurfelRegNet(small_config())
+    card = model_card(config, net, 0, 12.5, {"val_rr": 0.5}, 1)
+    assert card["seconds_since_start_or_resume"] == 12.5 and card["validation"] == {"val_rr": 0.5}
+    for args, error, words in (
+        ((config, net, 0, None, {}, 1), TypeError, "seconds must be a number"),
+        ((config, net, 0, -1.0, {}, 1), ValueError, "seconds must be a finite number >= 0"),
+        ((config, net, 0, 1.0, {"val_rr": "n/a"}, 1), TypeError, r"val\['val_rr'\] must be"),
+        ((config, net, 0, 1.0, [0.5], 1), TypeError, "val must be a dict"),
+        ((config, net, -1, 1.0, {}, 1), ValueError, "start must be"),
+        ((config, net, 0, 1.0, {}, 0), ValueError, "world must be"),
+        ((config.to_dict(), net, 0, 1.0, {}, 1), TypeError, "config must be a TrainConfig"),
+        ((config, None, 0, 1.0, {}, 1), TypeError, "model must be a SurfelRegNet"),
+    ):
+        with pytest.raises(error, match=words):
+            model_card(*args)

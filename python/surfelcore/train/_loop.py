@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+import numbers
 import os
 import platform
 import time
@@ -568,6 +569,25 @@ def model_card(
 ) -> dict[str, Any]:
     """Training facts stored beside the weights (``skipped``: steps since the start or resume
     whose gradient was not finite, not stepped)."""
+    from ..nn import SurfelRegNet
+    from ..surfels._validation import number_in
+
+    # Named here: seconds=None was round()'s "NoneType doesn't define __round__", a validation
+    # value of "n/a" the markdown card's "Unknown format code 'g'".
+    if not isinstance(config, TrainConfig):
+        raise TypeError(f"config must be a TrainConfig, got {type(config).__name__}")
+    if not isinstance(model, SurfelRegNet):
+        raise TypeError(f"model must be a SurfelRegNet, got {type(model).__name__}")
+    start, world = integer(start, "start", 0, 2**62), integer(world, "world", 1, 1 << 20)
+    skipped = integer(skipped, "skipped", 0, 2**62)
+    seconds = number_in(seconds, "seconds", 0.0)
+    if not isinstance(val, dict):
+        raise TypeError(f"val must be a dict of validation figures, got {type(val).__name__}")
+    for key, value in val.items():
+        if not isinstance(key, str):
+            raise TypeError(f"val's keys must be str, got {key!r}")
+        if isinstance(value, bool) or not isinstance(value, numbers.Real):
+            raise TypeError(f"val[{key!r}] must be a number, got {type(value).__name__}")
     return {
         "model": "surfelcore.nn.SurfelRegNet",
         "parameters": sum(p.numel() for p in model.parameters()),
