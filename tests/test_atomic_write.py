@@ -7,10 +7,12 @@ import os
 import stat
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
 
+import surfelcore
 from surfelcore._atomic import atomic_output
 
 
@@ -105,7 +107,9 @@ def test_a_failed_rename_keeps_what_stood_there_and_removes_the_temporary_file(t
     assert _names(tmp_path) == ["checkpoint.pt"] and (target / "kept").read_text() == "kept"
 
 
-def test_several_outputs_are_all_or_nothing(tmp_path):
+def test_of_several_outputs_none_is_written_when_the_last_ones_rename_fails(tmp_path):
+    # Nested, they are renamed last first: the last failing, the first is never renamed. (The
+    # renames are not one step: a failure of an earlier one leaves the later ones written.)
     first, second = tmp_path / "a.txt", tmp_path / "b.txt"
     first.write_text("old a")
     second.mkdir()  # the second rename fails
@@ -147,3 +151,56 @@ def test_a_symlink_at_the_target_is_replaced_not_written_through(tmp_path):
 def test_the_module_needs_no_torch():
     code = "import sys, surfelcore._atomic; sys.exit('torch' in sys.modules)"
     assert subprocess.run([sys.executable, "-c", code], check=False).returncode == 0
+
+
+def test_the_process_umask_is_never_changed(tmp_path, monkeypatch):
+    """The mode for a new file was read with os.umask(0) and set back: for that moment a file or
+    folder any other thread made got 0o666 / 0o777 (the train cache builds pairs in threads)."""
+
+    def no_umask(mask):  # noqa: ANN001, ANN202
+        raise AssertionError(f"os.umask({mask:o}) called")
+
+    old = os.umask(0o027)
+    try:
+        monkeypatch.setattr(os, "umask", no_umask)
+        target = tmp_path / "new.txt"
+        with atomic_output(target) as tmp:
+            tmp.write_text("new")
+        assert stat.S_IMODE(target.stat().st_mode) == 0o640  # 0o666 & ~0o027, by the kernel
+    finally:
+        monkeypatch.undo()
+        os.umask(old)
+
+
+_WITHOUT_ROOTS_BYPASS = [
+    "setpriv",
+    "--inh-caps=-dac_override,-dac_read_search,-fowner",
+    "--bounding-set=-dac_override,-dac_read_search,-fowner",
+]
+
+
+@pytest.mark.parametrize("mode", [0o200, 0o000], ids=["0o200", "0o000"])
+def test_a_target_its_owner_cannot_read_is_replaced(tmp_path, mode):
+    """The data was synced through a read-only open after the target's mode was given to the
+    temporary file: a write-only (0o200) or 0o000 output could no longer be replaced ("Permission
+    denied"), where write_surfels had replaced it. Run without root's permission bypass."""
+    import shutil
+
+    target = tmp_path / "out.txt"
+    target.write_text("old")
+    target.chmod(mode)
+    code = (
+        "import sys; from surfelcore._atomic import atomic_output\n"
+        "with atomic_output(sys.argv[1]) as tmp:\n    tmp.write_text('new')\n"
+    )
+    argv = [sys.executable, "-c", code, str(target)]
+    if os.geteuid() == 0:
+        if shutil.which("setpriv") is None:
+            pytest.skip("running as root without setpriv: permissions are not enforced")
+        argv = _WITHOUT_ROOTS_BYPASS + argv
+    env = {**os.environ, "PYTHONPATH": str(Path(surfelcore.__file__).parents[1])}
+    out = subprocess.run(argv, capture_output=True, text=True, env=env, check=False)
+    assert out.returncode == 0, out.stderr
+    assert stat.S_IMODE(target.stat().st_mode) == mode
+    target.chmod(0o600)
+    assert target.read_text() == "new"

@@ -15,27 +15,51 @@ from __future__ import annotations
 
 import contextlib
 import os
+import secrets
 import stat
-import tempfile
 from collections.abc import Iterator
 from pathlib import Path
 
-__all__ = ["atomic_output", "mode_to_write"]
+__all__ = ["atomic_output"]
+
+_TEMP_TRIES = 100  # names drawn before giving up (mkstemp's own bound is larger, never reached)
 
 
-def mode_to_write(path: Path) -> int:
-    """An existing file's permissions, else what ``open`` gives a new one (0o666 & ~umask)."""
-    try:
-        return stat.S_IMODE(path.stat().st_mode)
-    except OSError:
-        umask = os.umask(0)
-        os.umask(umask)
-        return 0o666 & ~umask
+def _create_temp(folder: Path, suffix: str) -> tuple[Path, int]:
+    """A new empty file ``.surfelcore-XXXXXXXX.tmp<suffix>`` in ``folder`` (created, never
+    opened over an existing one) and the mode ``open`` gives a new file there.
+
+    Created with mode 0o666 so that the kernel applies the process's umask: its mode then *is*
+    what ``open`` would give. (Reading the umask with ``os.umask(0)`` and setting it back, as
+    this did, left a moment in which a file or folder any other thread created got 0o666 /
+    0o777.) The file is then made 0o600 while it is written."""
+    for _ in range(_TEMP_TRIES):
+        tmp = folder / f".surfelcore-{secrets.token_hex(4)}.tmp{suffix}"
+        try:
+            fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL | os.O_CLOEXEC, 0o666)
+        except FileExistsError:
+            continue
+        try:
+            new_mode = stat.S_IMODE(os.fstat(fd).st_mode)
+            os.fchmod(fd, 0o600)
+        except BaseException:
+            os.close(fd)
+            _discard(tmp)
+            raise
+        os.close(fd)
+        return tmp, new_mode
+    raise FileExistsError(17, f"no free temporary name after {_TEMP_TRIES} tries", str(folder))
 
 
 def _naming(exc: OSError, path: Path) -> OSError:
-    """``exc`` with ``path`` as its file (not the temporary file's name, or none)."""
-    return type(exc)(exc.errno, exc.strerror or str(exc), str(path))
+    """``exc`` with ``path`` as its file (not the temporary file's name, or none); as it is
+    when it has no errno to build one from (``OSError("message")``)."""
+    if exc.errno is None:
+        return exc
+    try:
+        return type(exc)(exc.errno, exc.strerror or str(exc), str(path))
+    except TypeError:  # a subclass with a constructor of its own
+        return OSError(exc.errno, exc.strerror or str(exc), str(path))
 
 
 def _names_temp(exc: OSError, tmp: Path) -> bool:
@@ -54,13 +78,24 @@ def _discard(tmp: Path) -> None:
         tmp.unlink(missing_ok=True)
 
 
+def _finish(tmp: Path, mode: int) -> None:
+    """Sync ``tmp``'s data, then give it ``mode``: in that order, so that a mode without the
+    owner's read bit (0o200, 0o000: kept from an existing target) does not lock us out."""
+    fd = os.open(tmp, os.O_RDONLY | os.O_CLOEXEC)
+    try:
+        os.fsync(fd)  # the data, then the name
+        os.fchmod(fd, mode)
+    finally:
+        os.close(fd)
+
+
 @contextlib.contextmanager
 def atomic_output(path: str | os.PathLike[str]) -> Iterator[Path]:
     """A temporary file to write ``path``'s new content to; renamed over ``path`` at the end.
 
-    On leaving the block normally the temporary file gets the permissions ``path`` has, or
-    those ``open`` would give a new file (:func:`mode_to_write`; not ``mkstemp``'s 0600), its
-    data is synced to disk, and it is renamed over ``path`` (a symlink there is replaced:
+    On leaving the block normally the temporary file's data is synced to disk, it gets the
+    permissions ``path`` has, or those ``open`` would give a new file (not the 0o600 it is
+    written with), and it is renamed over ``path`` (a symlink there is replaced:
     resolve it first to write through it). On an exception in the block, or in any of those
     steps, the temporary file is removed, ``path`` is left as it was, and the exception goes on.
 
@@ -86,21 +121,16 @@ def atomic_output(path: str | os.PathLike[str]) -> Iterator[Path]:
     """
     path = Path(path)
     try:
-        fd, name = tempfile.mkstemp(
-            prefix=".surfelcore-", suffix=f".tmp{path.suffix}", dir=path.parent
-        )
+        tmp, new_mode = _create_temp(path.parent, path.suffix)
     except OSError as exc:
         raise _naming(exc, path) from None
-    tmp = Path(name)
     try:
-        os.close(fd)
         yield tmp
-        os.chmod(tmp, mode_to_write(path))  # after the write: a read-only mode may be kept
-        fd = os.open(tmp, os.O_RDONLY)
         try:
-            os.fsync(fd)  # the data, then the name
-        finally:
-            os.close(fd)
+            mode = stat.S_IMODE(path.stat().st_mode)  # an existing file's permissions
+        except OSError:
+            mode = new_mode
+        _finish(tmp, mode)
         os.replace(tmp, path)
     except OSError as exc:
         _discard(tmp)

@@ -151,8 +151,8 @@ def read_points(path: str | os.PathLike[str]) -> tuple[np.ndarray, np.ndarray | 
         pcd = _pcd_header(p)
         if pcd.data == "binary":
             step = sum(f.dtype.itemsize * f.count for f in pcd.fields)
-            unread = p.stat().st_size - pcd.offset - pcd.points * step
-            _warn_if_unread(p, unread, step, pcd.points, "points")
+            body = pcd.offset + pcd.points * step
+            _warn_if_unread(p, body, p.stat().st_size - body, step, pcd.points, "points")
         if pcd.data == "ascii":
             return _read_ascii(p, "PCD", pcd.offset, 0, pcd.points, pcd.fields, pcd.points)
         from . import _pcl  # pulls in PCL, VTK and Boost: only when such a file is read
@@ -160,7 +160,8 @@ def read_points(path: str | os.PathLike[str]) -> tuple[np.ndarray, np.ndarray | 
         return _pcl.read_pcd(str(p))
     if suffix == ".ply":
         ply = _ply_points(p)
-        _warn_if_unread(p, ply.unread, ply.vertex_size, ply.count, "vertices")
+        end = p.stat().st_size - ply.unread
+        _warn_if_unread(p, end, ply.unread, ply.vertex_size, ply.count, "vertices")
         if ply.fmt == "ascii":
             return _read_ascii(p, "PLY", ply.offset, ply.skip, ply.count, ply.fields, ply.total)
         from . import _pcl
@@ -394,18 +395,31 @@ def _pcd_header(path: Path) -> _PcdHeader:
     return header
 
 
-def _warn_if_unread(path: Path, extra: int, item_size: int, count: int, noun: str) -> None:
+_PADDING_PROBE = 1 << 20
+"""Bytes after a binary body :func:`_warn_if_unread` reads to tell padding from data."""
+
+
+def _warn_if_unread(
+    path: Path, start: int, extra: int, item_size: int, count: int, noun: str
+) -> None:
     """Warn when a binary body holds an item's worth of bytes or more beyond the ``count``
-    ``noun`` its header declares: only those are read, so a header whose count fell short (a
-    writer that updated the data, not the count) lost points without a word. Less than an
-    item (a trailing newline, padding) says nothing."""
-    if item_size > 0 and extra >= item_size:
-        warnings.warn(
-            f"read_points: {path}: {extra} bytes, as many as {extra // item_size} more {noun}, "
-            f"follow the {count} {noun} its header declares and are not read: is the header's "
-            "count short?",
-            stacklevel=3,  # read_points' caller
-        )
+    ``noun`` its header declares (the ``extra`` bytes from ``start``): only those are read, so a
+    header whose count fell short (a writer that updated the data, not the count) lost points
+    without a word. Less than an item (a trailing newline) says nothing, and so do zero bytes:
+    PCL before 1.9 padded every binary PCD it wrote to a page beyond its data."""
+    if item_size <= 0 or extra < item_size:
+        return
+    with open(path, "rb") as f:
+        f.seek(start)
+        tail = f.read(min(extra, _PADDING_PROBE))
+    if not tail.strip(b"\0"):
+        return
+    warnings.warn(
+        f"read_points: {path}: {extra} bytes, as many as {extra // item_size} more {noun}, "
+        f"follow the {count} {noun} its header declares and are not read: is the header's "
+        "count short?",
+        stacklevel=3,  # read_points' caller
+    )
 
 
 def _check_pcd_size(path: Path, h: _PcdHeader, fail: Callable[[str], ValueError]) -> None:

@@ -273,6 +273,21 @@ def test_help_onto_a_closed_stdout_ends_quietly_with_141(argv, unbuffered):
     assert out.returncode == 141 and out.stderr == "", out.stderr
 
 
+def test_help_without_any_stdout_goes_to_stderr_as_argparse_does():
+    # `surfelcore --help >&-`: no sys.stdout at all; the help went nowhere (argparse writes it
+    # to stderr then).
+    import os
+    import subprocess
+    import sys
+
+    from conftest import PACKAGE_PARENT
+
+    env = {**os.environ, "PYTHONPATH": PACKAGE_PARENT}
+    argv = ["sh", "-c", 'exec "$@" >&-', "sh", sys.executable, "-m", "surfelcore", "--help"]
+    out = subprocess.run(argv, capture_output=True, text=True, env=env, timeout=120, check=False)
+    assert out.returncode == 0 and out.stderr.startswith("usage: surfelcore"), out.stderr
+
+
 def test_demo_writes_its_figure_before_a_closed_stdout_and_ends_quietly(tmp_path):
     # The results were printed before the figure was saved: with a closed stdout (`demo |
     # head -c0`, unbuffered) the command ended at the first line, and no figure was written.
@@ -291,6 +306,42 @@ def test_demo_writes_its_figure_before_a_closed_stdout_and_ends_quietly(tmp_path
         os.close(stdout)
     assert out.returncode == 141 and out.stderr == "", out.stderr
     assert figure.read_bytes().startswith(b"\x89PNG")
+
+
+@pytest.mark.skipif(not Path("/dev/full").exists(), reason="no /dev/full")
+@pytest.mark.parametrize("stdout", ["closed", "full"])
+def test_a_demo_error_is_not_hidden_by_a_stdout_that_fails(tmp_path, stdout):
+    # The lines gathered so far are printed before the error line; printed in a `finally`, a
+    # closed stdout (`| head -c0`) turned a figure error into a quiet exit 141 and a full disk
+    # into "No space left on device", the figure's error lost.
+    import os
+    import subprocess
+    import sys
+
+    import numpy as np
+
+    from conftest import PACKAGE_PARENT
+
+    scan = tmp_path / "scan.npy"
+    np.save(scan, np.random.default_rng(0).uniform(-20, 20, (3000, 3)).astype(np.float32))
+    code = (
+        "import sys\nfrom surfelcore.cli import demo, main\n"
+        "def broken(s, path):\n    raise ValueError('the figure broke')\n"
+        "demo._figure = broken\n"
+        f"sys.exit(main(['-q', 'demo', '--no-register', '--input', {str(scan)!r}, "
+        f"'--output', {str(tmp_path / 'd.png')!r}]))\n"
+    )
+    fd = _closed_pipe() if stdout == "closed" else os.open("/dev/full", os.O_WRONLY)
+    env = {**os.environ, "PYTHONPATH": PACKAGE_PARENT, "PYTHONUNBUFFERED": "1"}
+    try:
+        out = subprocess.run(
+            [sys.executable, "-c", code], stdout=fd, stderr=subprocess.PIPE, text=True,
+            env=env, timeout=120, check=False,
+        )  # fmt: skip
+    finally:
+        os.close(fd)
+    assert out.returncode == 2, out.stderr
+    assert out.stderr.splitlines() == ["surfelcore demo: error: the figure broke"]
 
 
 def test_demo_prints_its_lines_after_both_figures(tmp_path, capsys, monkeypatch):

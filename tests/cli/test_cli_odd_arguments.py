@@ -106,3 +106,17 @@ def test_demo_figure_names_that_are_one_file_through_a_link_are_refused(tmp_path
     argv = ["demo", "--no-register", "--output", str(first), "--registration-output", str(first)]
     assert main(argv) == 0
     assert first.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_an_option_of_an_argument_group_takes_a_negative_number_list():
+    """The parser knew only the options added with its own add_argument: one of an argument
+    group (or a mutually exclusive group) still read `--offset -1e3` as "expected one
+    argument"."""
+    from surfelcore.cli._args import Parser
+
+    parser = Parser(prog="x")
+    parser.add_argument_group("g").add_argument("--offset", type=float)
+    parser.add_mutually_exclusive_group().add_argument("--origins", type=str)
+    parser.add_argument("--flag", action="store_true")
+    args = parser.parse_args(["--offset", "-1e3", "--orig", "-1,2,3", "--flag"])
+    assert (args.offset, args.origins, args.flag) == (-1000.0, "-1,2,3", True)

@@ -732,8 +732,9 @@ def test_binary_data_beyond_the_declared_points_is_named(tmp_path, suffix):
     with pytest.warns(UserWarning, match=rf"24 bytes, as many as 2 more {word}, follow the 2 "):
         points, _ = surfelcore.read_points(path)
     assert len(points) == 2
-    # Less than a point's worth (a trailing newline) and an exact body: no warning.
-    for tail in (b"\n", b""):
+    # Less than a point's worth (a trailing newline), an exact body and zero padding (PCL
+    # before 1.9 padded each binary PCD to a page beyond its data): no warning.
+    for tail in (b"\n", b"", bytes(4072)):
         path.write_bytes(header.encode() + body[:24] + tail)
         with warnings.catch_warnings():
             warnings.simplefilter("error")

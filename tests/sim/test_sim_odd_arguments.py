@@ -174,8 +174,10 @@ def test_draw_pair_options_names_a_bad_attempt(attempt, error, words):
         (lambda: _sector({90.0, 30.0}), "blocked_sector_deg must be"),  # no order
         (lambda: HDL64E.replace(elevations_deg={2.0, -24.0, 1.0}), "elevations_deg must be"),
         (lambda: Mount("m", height_range={2.0: "hi", 1.0: "lo"}), "height_range must be"),
+        (lambda: _sector(("90", "30")), "blocked_sector_deg must be"),  # read as numbers
+        (lambda: _sector((True, 30)), "blocked_sector_deg must be"),
     ],
-    ids=["sector-dict", "sector-set", "elevations-set", "height-range-dict"],
+    ids=["sector-dict", "sector-set", "elevations-set", "height-range-dict", "strs", "bool"],
 )
 def test_pairs_of_numbers_are_sequences_not_mappings_or_sets(build, words):
     """A mapping gave its keys (blocked_sector_deg={0: 90, 1: 30} blocked 1 degree around 0)
@@ -187,3 +189,14 @@ def test_pairs_of_numbers_are_sequences_not_mappings_or_sets(build, words):
 def test_pairs_of_numbers_take_tuples_lists_and_arrays():
     assert _sector([90, 30]) == _sector(np.array([90.0, 30.0])) == (90.0, 30.0)
     assert HDL64E.replace(elevations_deg=np.array([2.0, -24.0])).elevations_deg == (2.0, -24.0)
+
+
+def test_pairs_of_numbers_name_huge_integers():
+    """(1, 10**400) was float()'s unnamed OverflowError, and a message showing 10**5000 raised
+    Python's digit-limit error."""
+    with pytest.raises(ValueError, match=r"got \(1, an integer of about 5001 digits\)"):
+        Mount("m", height_range=(1, 10**5000))
+    with pytest.raises(ValueError, match="elevations_deg must be finite angles"):
+        HDL64E.replace(elevations_deg=(10**400, 1.0))
+    with pytest.raises(ValueError, match=r"got \(an integer of about 5001 digits, 30\)"):
+        _sector((10**5000, 30))

@@ -273,3 +273,15 @@ def test_model_card_names_its_arguments():
     ):
         with pytest.raises(error, match=words):
             model_card(*args)
+
+
+def test_a_checkpoint_keeping_a_sensors_other_spelling_resumes():
+    """Before 0.7.9 a checkpoint kept the sensor as spelled ("HDL-64E"); a config now keeps its
+    one name, and the resume check read the two as a change of sensor."""
+    from surfelcore.train._loop import _resume_differences
+
+    saved = {**TrainConfig().to_dict(), "sensor": "HDL-64E"}
+    assert _resume_differences(saved, TrainConfig(sensor="HDL-64E")) == []
+    assert _resume_differences({**saved, "sensor": "hdl32"}, TrainConfig()) == [
+        ("sensor", "hdl32", "hdl64")
+    ]

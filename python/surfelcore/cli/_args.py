@@ -48,47 +48,48 @@ class Parser(argparse.ArgumentParser):
       looked like a negative number to it. Such a pair is read as ``--OPTION=VALUE``.
     """
 
-    def __init__(self, *args: Any, **kwargs: Any) -> None:
-        self._takes_value: dict[str, bool] = {}  # before argparse's own add_argument (-h)
-        super().__init__(*args, **kwargs)
-
-    def add_argument(self, *args: Any, **kwargs: Any) -> argparse.Action:
-        action = super().add_argument(*args, **kwargs)
-        for option in action.option_strings:
-            if option.startswith("--"):
-                self._takes_value[option] = action.nargs is None  # one value: store, append
-        return action
+    def _long_options(self) -> dict[str, bool]:
+        """Each long option of this parser (its argument groups' too) and whether it takes
+        one value (store, append: ``nargs`` None)."""
+        return {
+            option: action.nargs is None
+            for option, action in self._option_string_actions.items()
+            if option.startswith("--")
+        }
 
     def print_help(self, file: Any = None) -> None:
-        file = sys.stdout if file is None else file
-        if file is not None:  # no stdout at all (pythonw): nothing to write to, as argparse
+        # No stdout at all (`surfelcore --help >&-`, pythonw): stderr, as argparse does.
+        file = (sys.stdout if file is None else file) or sys.stderr
+        if file is not None:
             file.write(self.format_help())
 
     def parse_known_args(self, args: Any = None, namespace: Any = None) -> Any:
         args = sys.argv[1:] if args is None else list(args)
         return super().parse_known_args(self._join_number_values(args), namespace)
 
-    def _option(self, token: str) -> str | None:
+    def _option(self, token: str, options: dict[str, bool]) -> str | None:
         """The long option ``token`` names, exactly or (``allow_abbrev``) as its one prefix."""
-        if token in self._takes_value:
+        if token in options:
             return token
         if not self.allow_abbrev:
             return None
-        matches = [option for option in self._takes_value if option.startswith(token)]
+        matches = [option for option in options if option.startswith(token)]
         return matches[0] if len(matches) == 1 else None
 
     def _join_number_values(self, args: list[str]) -> list[str]:
         """``--OPTION -1,2,...`` -> ``--OPTION=-1,2,...`` for each option of this parser that
         takes one value; nothing after ``--``, and no other token, changes."""
+        options = self._long_options()
         out: list[str] = []
         i = 0
         while i < len(args):
             token = args[i]
             if token == "--":
                 return out + args[i:]
-            option = self._option(token) if token.startswith("--") and "=" not in token else None
+            plain = token.startswith("--") and "=" not in token
+            option = self._option(token, options) if plain else None
             following = args[i + 1] if i + 1 < len(args) else ""
-            if option and self._takes_value[option] and following.startswith("-"):
+            if option and options[option] and following.startswith("-"):
                 if is_number_list(following):
                     out.append(f"{token}={following}")
                     i += 2

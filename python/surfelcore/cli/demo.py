@@ -5,6 +5,7 @@ before/after figure)."""
 from __future__ import annotations
 
 import argparse
+import contextlib
 import time
 from pathlib import Path
 
@@ -102,7 +103,8 @@ def run(args: argparse.Namespace) -> int:
     rng = np.linalg.norm(s.positions, axis=1)
     # The text is printed after the figures are written, as register does: printed first, a
     # closed stdout (`demo | head -c0`) failed the command before either figure was made. On
-    # an error the lines so far are printed all the same, before the error line.
+    # an error the lines so far are printed all the same, before the error line, and a failure
+    # to print them then does not hide that error.
     lines = [
         f"input     {label}: {len(pts):,} points ({s.num_skipped:,} skipped)",
         f"surfels   {len(s):,} at voxel {voxel} m, {s.valid.mean():.1%} valid",
@@ -124,8 +126,11 @@ def run(args: argparse.Namespace) -> int:
         lines.append(f"figure    {args.output}")
         if not args.no_register:
             _register_demo(args, lines)
-    finally:
-        print("\n".join(lines))
+    except BaseException:
+        with contextlib.suppress(OSError):  # a closed or full stdout: the error is the news
+            print("\n".join(lines), flush=True)
+        raise
+    print("\n".join(lines))
     return 0
 
 

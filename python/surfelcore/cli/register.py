@@ -429,7 +429,9 @@ def _inputs(args: argparse.Namespace) -> list[tuple[str, Path | None]]:
 
 def _write_all(writers: list[tuple[str, Path, Any]]) -> None:
     """Each ``write(part)`` into a hidden file beside its output, then every one renamed into
-    place: when one fails (a full disk, a figure error) none of the outputs is written.
+    place: when a write fails (a full disk, a figure error) none of the outputs is written.
+    The renames at the end (the last output first) are not one step: should one of them fail,
+    the outputs renamed before it stay written.
 
     The hidden files get short names of their own (``atomic_output``): ``.NAME.part.SUFFIX``
     was 7 characters longer than a legal output name of up to 255, which then failed after the

@@ -7,7 +7,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..surfels._validation import _as_numeric_array, boolean, ordered_floats, rigid_pose
+from ..surfels._validation import (
+    _as_numeric_array,
+    boolean,
+    ordered_floats,
+    rigid_pose,
+    shown_sequence,
+)
 from ._mesh import MATERIALS, Material
 from ._scene import Scene
 from ._sensors import Sensor, get_sensor
@@ -133,7 +139,10 @@ def _check_pose(pose: np.ndarray, name: str = "pose") -> np.ndarray:
 
 def _sector(value: object) -> tuple[float, float]:
     """``blocked_sector_deg`` as (centre, width in [0, 360]) degrees, or an error naming it."""
-    message = f"blocked_sector_deg must be (centre, width in [0, 360]) degrees, got {value!r}"
+    message = (
+        "blocked_sector_deg must be (centre, width in [0, 360]) degrees, got "
+        f"{shown_sequence(value)}"
+    )
     numbers = ordered_floats(value, message)
     if len(numbers) != 2:  # (1, 2, 3)
         raise TypeError(message)

@@ -18,7 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..surfels._validation import _real, ordered_floats
+from ..surfels._validation import _real, ordered_floats, shown_sequence
 
 MAX_MOUNT_HEIGHT = 100.0
 """Highest sensor above its carrier's ground (m): the scenes are tens of metres tall, and from
@@ -116,15 +116,15 @@ class Mount:
             raise ValueError(f"height must be in (0, {MAX_MOUNT_HEIGHT:g}] m, got {self.height}")
         if self.height_range is not None:
             # 1.5 was "'float' object is not iterable"
-            message = f"height_range must be (lo, hi) metres, got {self.height_range!r}"
+            shown = shown_sequence(self.height_range)
+            message = f"height_range must be (lo, hi) metres, got {shown}"
             bounds = ordered_floats(self.height_range, message)
             if len(bounds) != 2:
                 raise TypeError(message)
             lo, hi = bounds
             if not (np.isfinite(lo) and np.isfinite(hi) and 0 < lo <= hi <= MAX_MOUNT_HEIGHT):
                 raise ValueError(
-                    f"height_range must be 0 < lo <= hi <= {MAX_MOUNT_HEIGHT:g} m, got "
-                    f"{self.height_range}"
+                    f"height_range must be 0 < lo <= hi <= {MAX_MOUNT_HEIGHT:g} m, got {shown}"
                 )
             object.__setattr__(self, "height_range", (lo, hi))
 

@@ -322,16 +322,37 @@ def num_threads(value: object) -> int:
     return thread_limit(integer(value, "num_threads", 1, max_threads()))
 
 
+def shown_sequence(value: object) -> str:
+    """``repr(value)`` for a message, each int of a list or tuple as :func:`_int_text` gives it
+    (the repr of ``(1, 10**5000)`` raised Python's digit-limit error, naming nothing)."""
+    if isinstance(value, (list, tuple)) and any(isinstance(v, int) for v in value):
+        inner = ", ".join(_shown_number(v) for v in value)
+        return (
+            f"[{inner}]"
+            if isinstance(value, list)
+            else f"({inner}{',' if len(value) == 1 else ''})"
+        )
+    try:
+        return repr(value)
+    except ValueError:  # a container of huge ints of another kind
+        return f"a {type(value).__name__}"
+
+
 def ordered_floats(value: object, message: str) -> tuple[float, ...]:
     """The numbers of a sequence, in its order, or ``TypeError(message)``: a string ("123" read
     as 1, 2, 3), a mapping (its keys: ``{0: 90, 1: 30}`` read as (0, 1)) and a set (no order:
-    ``{90, 30}`` came out either way) are refused, as are a bare number and non-numbers."""
+    ``{90, 30}`` came out either way) are refused, as are a bare number and anything but real
+    numbers (bools and numeric strings too, as :func:`_real` refuses them); an int beyond every
+    float reads as an infinity of its sign, for the caller's finiteness check."""
     if isinstance(value, (str, bytes, Mapping, Set)):
         raise TypeError(message)
     try:
-        return tuple(float(v) for v in value)  # type: ignore[union-attr]
-    except (TypeError, ValueError):  # 30.0, ("a", "b")
+        items = list(value)  # type: ignore[call-overload]
+    except TypeError:  # 30.0
         raise TypeError(message) from None
+    if any(isinstance(v, bool) or not isinstance(v, numbers.Real) for v in items):
+        raise TypeError(message)  # ("90", "30") was read as numbers, True as 1
+    return tuple(_real(v, "") for v in items)  # 10**400: inf, which the callers refuse
 
 
 def vector3(value: object, name: str) -> tuple[float, float, float]:

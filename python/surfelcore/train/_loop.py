@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import numbers
@@ -317,10 +318,17 @@ def _resume_differences(saved: dict[str, Any], config: TrainConfig) -> list[tupl
     """(field, checkpoint's value, ``config``'s value) of every field a resume may not change
     that differs from the checkpoint's (``saved``); a field the checkpoint predates counts as
     its default (and the message shows that default, the value compared)."""
+    from ..sim import get_sensor
+
     defaults = TrainConfig().to_dict()
     differ = []
     for name, value in config.to_dict().items():
         before = saved.get(name, defaults[name])
+        if name == "sensor":
+            # A checkpoint before 0.7.9 kept the sensor as spelled ("HDL-64E"), a config now
+            # keeps its one name ("hdl64"): the same sensor, not a change
+            with contextlib.suppress(TypeError, ValueError):
+                before = get_sensor(before).name
         if name not in _RESUMABLE_FIELDS and before != value:
             differ.append((name, before, value))
     return differ
