@@ -396,3 +396,21 @@ def test_register_writes_outputs_whose_names_are_long_but_legal(tmp_path, capsys
     assert json.loads((tmp_path / f"{stem}.json").read_text())["refine"] is False
     assert (tmp_path / f"{stem}.png").read_bytes()[:4] == b"\x89PNG"
     assert (pose.stat().st_mode & 0o777) == 0o644  # what open() gives, not mkstemp's 0600
+
+
+def test_a_failure_renaming_an_output_into_place_names_its_option(tmp_path):
+    """A failure at the end, the sync or rename of a written part (here a folder made at the
+    output's place during the work), was an OSError line without the option that named it."""
+    from surfelcore.cli import CliError
+    from surfelcore.cli.register import _write_all
+
+    pose = tmp_path / "T.txt"
+
+    def write(part):  # noqa: ANN001, ANN202
+        part.write_text("pose")
+        pose.mkdir()  # something else takes the name meanwhile
+        (pose / "kept").write_text("")
+
+    with pytest.raises(CliError, match=rf"^--output {pose}: cannot write it: "):
+        _write_all([("--output", pose, write)])
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["T.txt"]  # no part left behind

@@ -442,12 +442,23 @@ def _write_all(writers: list[tuple[str, Path, Any]]) -> None:
 
     # Leaving the stack renames each part into place (the last first); an error before that,
     # in any write, removes every part.
-    with contextlib.ExitStack() as parts:
-        for option, path, write in writers:
-            real = path.resolve() if path.is_symlink() else path  # written through, as before
-            try:
-                write(parts.enter_context(atomic_output(real)))
-            except OSError as exc:
+    targets = [(option, path, path.resolve() if path.is_symlink() else path)  # written through
+               for option, path, _ in writers]  # fmt: skip
+    try:
+        with contextlib.ExitStack() as parts:
+            for (option, path, real), (_, _, write) in zip(targets, writers, strict=True):
+                try:
+                    write(parts.enter_context(atomic_output(real)))
+                except OSError as exc:
+                    raise CliError(
+                        f"{option} {path}: cannot write it: {exc.strerror or exc}"
+                    ) from exc
+    except OSError as exc:
+        # a failure at the end (the sync or rename of a part), which atomic_output names by its
+        # output: named by the option too, as a write error is
+        for option, path, real in targets:
+            if exc.filename == str(real):
                 raise CliError(f"{option} {path}: cannot write it: {exc.strerror or exc}") from exc
+        raise
     for _, path, _ in writers:
         _log.info("wrote %s", path)
