@@ -255,6 +255,13 @@ def _check_fits(path: Path, config: Any, state: dict[str, Any]) -> None:
     # load_state_dict copies each tensor into the network's own dtype and drops the imaginary
     # part of a complex one (is_floating_point() is False for it, so its NaN went unchecked).
     dtypes = {k: v.dtype for k, v in skeleton.state_dict().items()}
+    # A sparse (or other non-dense) tensor was torch's NotImplementedError ("Could not run
+    # 'aten::ne.Scalar' with arguments from the 'SparseCPU' backend").
+    sparse = [k for k, v in state.items() if v.layout != torch.strided]
+    if sparse:
+        raise ValueError(
+            f"{path}: weights must be dense tensors, {sparse[0]} is {state[sparse[0]].layout}"
+        )
     unreal = [k for k, v in state.items() if v.is_complex()]
     if unreal:
         raise ValueError(

@@ -81,11 +81,19 @@ def rotation_scores(scores: Tensor, perm: Tensor) -> Tensor:
 
 def _hypotheses(scores: Tensor, top_k: int, rotation_index: Tensor | None) -> Tensor:
     if rotation_index is not None:
+        # The shape as given: (B,) was reported as the (B, 1) it became; K = 0 decoded no
+        # hypothesis and returned empty poses silently.
+        given = tuple(rotation_index.shape)
         if rotation_index.dim() == 1:
             rotation_index = rotation_index.unsqueeze(1)
-        if rotation_index.dim() != 2 or rotation_index.shape[0] != scores.shape[0]:
+        if (
+            rotation_index.dim() != 2
+            or rotation_index.shape[0] != scores.shape[0]
+            or rotation_index.shape[1] == 0
+        ):
             raise ValueError(
-                f"rotation_index must have shape (B,) or (B, K), got {tuple(rotation_index.shape)}"
+                f"rotation_index must have shape (B,) or (B, K) with B = {scores.shape[0]} and "
+                f"K >= 1, got {given}"
             )
         return rotation_index.to(device=scores.device, dtype=torch.long)
     if not 1 <= top_k <= scores.shape[1]:

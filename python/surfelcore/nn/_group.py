@@ -162,6 +162,15 @@ def nearest_group_element(rotations: Tensor, group_rotations: Tensor) -> Tensor:
     """
     floating(rotations, "rotations")
     floating(group_rotations, "group_rotations")
+    # Other shapes were torch's unnamed einsum() errors.
+    if rotations.dim() < 2 or tuple(rotations.shape[-2:]) != (3, 3):
+        raise ValueError(f"rotations must have shape (..., 3, 3), got {tuple(rotations.shape)}")
+    if group_rotations.dim() != 3 or tuple(group_rotations.shape[1:]) != (3, 3):
+        raise ValueError(
+            f"group_rotations must have shape (G, 3, 3), got {tuple(group_rotations.shape)}"
+        )
+    if group_rotations.shape[0] == 0:  # argmax over nothing
+        raise ValueError("group_rotations must hold at least one rotation, got (0, 3, 3)")
     tr = torch.einsum("gij,...ij->...g", group_rotations.to(rotations.dtype), rotations)
     return tr.argmax(dim=-1)
 

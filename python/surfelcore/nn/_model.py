@@ -131,6 +131,11 @@ class SurfelBatch(NamedTuple):
         """
         if not (isinstance(dtype, torch.dtype) and dtype.is_floating_point):  # int64 truncated
             raise TypeError(f"dtype must be a floating torch.dtype, got {dtype!r}")
+        if dtype.itemsize < 2:  # float8: torch's "isfinite not implemented for Float8_e4m3fn"
+            raise TypeError(
+                f"dtype must be float16, bfloat16, float32 or float64, got {dtype!r} (float8 "
+                "has no arithmetic here)"
+            )
         if device is not None:  # "cuda" on a CPU build was torch's AssertionError
             from ._checkpoint import _device
 
@@ -564,14 +569,29 @@ class SurfelRegNet(nn.Module):
     ) -> tuple[SurfelBatch, SurfelBatch]:
         """Both batches checked (named), of one batch size, with the configured weights."""
         self._check_precision()
+        for name, batch in (("source", source), ("target", target)):
+            # None or Surfels were "SurfelBatch() argument after * must be an iterable", a
+            # pair of tensors "missing 1 required positional argument: 'weights'".
+            if not (isinstance(batch, tuple) and len(batch) == 3):
+                raise TypeError(
+                    f"{name} must be a SurfelBatch (SurfelBatch.from_surfels for Surfels), got "
+                    f"{type(batch).__name__}"
+                )
         source, target = SurfelBatch(*source), SurfelBatch(*target)
         source.check("source")
         target.check("target")
+        weights = next(self.parameters()).dtype
         for name, batch in (("source", source), ("target", target)):
             if batch.positions.dtype not in _DTYPES:  # a torch.quantile crash, as for the model
                 raise TypeError(
                     f"{name} must be float32 or float64 like the model's weights, got "
                     f"{batch.positions.dtype}"
+                )
+            if batch.positions.dtype != weights:  # torch's "expected scalar type Float ..."
+                raise TypeError(
+                    f"{name} must be {weights} like the model's weights, got "
+                    f"{batch.positions.dtype} (convert the batch, or the model with "
+                    "model.to(dtype))"
                 )
         source, target = self._weighted(source), self._weighted(target)
         if source.positions.shape[0] != target.positions.shape[0]:

@@ -12,6 +12,8 @@ from ..config import RegisterConfig
 from ..surfels._surfels import Surfels
 from ..surfels._validation import _as_numeric_array, vector3
 
+_FLOAT32_MAX = float(np.finfo(np.float32).max)
+
 __all__ = [
     "checked_sensor_origins",
     "local_origin",
@@ -89,15 +91,33 @@ def local_origin(
     return centres[1]
 
 
-def to_local(value: object, origin: np.ndarray) -> object:
+def to_local(
+    value: object, origin: np.ndarray, scan: str = "source", origin_name: str | None = None
+) -> object:
     """``value`` (raw points or Surfels) moved by ``-origin``, in float64 for raw points; the
     (0, 0, 0) placeholders stay where they are, so that make_surfels still skips them. At a
-    zero origin ``value`` itself (a sensor already at its frame's origin: the same surfels)."""
+    zero origin ``value`` itself (a sensor already at its frame's origin: the same surfels).
+    ``scan`` names ``value`` and ``origin_name`` the caller's argument ``origin`` came from (None:
+    register's local frame), for the error of surfels it would move beyond float32's range."""
     if not np.any(origin):
         return value
     if isinstance(value, Surfels):
         T = np.eye(4)
         T[:3, 3] = -origin
+        # Surfels.transform's own error spoke of a "T" the caller never passed.
+        moved = value.positions.astype(np.float64) - origin
+        if not np.isfinite(moved).all() or np.abs(moved).max(initial=0.0) > _FLOAT32_MAX:
+            if origin_name is None:
+                raise ValueError(
+                    f"{scan}'s surfels lie too far from the target's centre {origin.tolist()} "
+                    "for register's local frame: moved there, positions go beyond float32's "
+                    "range (|p| > 3.4e38)"
+                )
+            raise ValueError(
+                f"{origin_name} must lie within float32's range of the {scan}'s surfels: "
+                "moving them to that sensor's frame puts positions beyond it (|p| > 3.4e38), "
+                f"got {origin.tolist()}"
+            )
         return value.transform(T)
     points = _raw_points(value)
     if points is None:

@@ -327,7 +327,10 @@ def register(
         centre = local_origin(valid_xyz(source), valid_xyz(target), config)
         origins = None if centre is None else (centre, centre)
     if origins is not None:
-        source, target = to_local(source, origins[0]), to_local(target, origins[1])
+        # Named for the error of surfels an origin would move beyond float32's range.
+        given = ("sensor_origins[0]", "sensor_origins[1]") if sensors_known else (None, None)
+        source = to_local(source, origins[0], "source", given[0])
+        target = to_local(target, origins[1], "target", given[1])
 
     # The network runs on one torch thread whatever num_threads says: torch's CPU matrix
     # products split their sums by thread count, which moves the hypotheses by ~1e-6 and the
