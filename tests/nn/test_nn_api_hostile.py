@@ -113,3 +113,18 @@ def test_from_surfels_refuses_float8():
         with pytest.raises(TypeError, match="dtype must be float16, bfloat16, float32 or float64"):
             SurfelBatch.from_surfels(gaussian_surfels(), num_points=32, dtype=bad)
     assert _batch(torch.float16).positions.dtype == torch.float16
+
+
+def test_pair_frame_and_load_model_name_odd_arguments():
+    """pair_frame(None, b) was an AttributeError ("'NoneType' object has no attribute
+    'weights'"); load_model("") read "" as the working directory: ". is not a file"."""
+    from surfelcore.nn import SurfelBatch, load_model, pair_frame
+
+    batch = SurfelBatch.from_surfels([gaussian_surfels(64, seed=0)], num_points=32)
+    frame = pair_frame(batch, batch)
+    assert torch.equal(frame.source_centroid, frame.target_centroid)
+    for args, name in (((None, batch), "source"), ((batch, (1, 2, 3)), "target")):
+        with pytest.raises(TypeError, match=rf"^{name} must be a SurfelBatch"):
+            pair_frame(*args)
+    with pytest.raises(ValueError, match="^path must not be empty"):
+        load_model("")

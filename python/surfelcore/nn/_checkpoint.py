@@ -365,7 +365,10 @@ def load_model(
     if path is not None:
         if version is not None:
             raise ValueError("pass path or version, not both")
-        return _load_file(as_path(path, "path"), map_location, verify)
+        checked = as_path(path, "path")
+        if not os.fspath(path):  # "" was Path("."): ". is not a file"
+            raise ValueError("path must not be empty (a checkpoint file, or None for the bundled)")
+        return _load_file(checked, map_location, verify)
     from .. import __version__
 
     name = bundled_weights_name(version)

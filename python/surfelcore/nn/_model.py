@@ -298,6 +298,19 @@ def pair_frame(source: SurfelBatch, target: SurfelBatch, quantile: float = 0.9) 
     # ModelConfig.scale_quantile's range: 1.5 or NaN was torch's unnamed quantile() error, and
     # 0 scaled by the nearest point.
     quantile = number_in(quantile, "quantile", *_FLOAT_RANGES["scale_quantile"], low_included=False)
+    for name, batch in (("source", source), ("target", target)):
+        # None was an AttributeError ("'NoneType' object has no attribute 'weights'"); the
+        # values are the caller's to check (SurfelBatch.check): this runs on every forward
+        if not (
+            isinstance(batch, tuple)
+            and len(batch) == 3
+            and all(isinstance(t, Tensor) for t in batch)
+        ):
+            raise TypeError(
+                f"{name} must be a SurfelBatch (positions, normals, weights tensors), got "
+                f"{type(batch).__name__}"
+            )
+    source, target = SurfelBatch(*source), SurfelBatch(*target)
 
     def centroid(batch: SurfelBatch) -> Tensor:
         w = batch.weights.clamp_min(0.0) + 1e-6
