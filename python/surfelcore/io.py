@@ -149,10 +149,7 @@ def read_points(path: str | os.PathLike[str]) -> tuple[np.ndarray, np.ndarray | 
         return _read_npy(p)
     if suffix == ".pcd":
         pcd = _pcd_header(p)
-        if pcd.data == "binary":
-            step = sum(f.dtype.itemsize * f.count for f in pcd.fields)
-            body = pcd.offset + pcd.points * step
-            _warn_if_unread(p, body, p.stat().st_size - body, step, pcd.points, "points")
+        _warn_if_unread(p, pcd.binary_end, pcd.point_size, pcd.points, "points")
         if pcd.data == "ascii":
             return _read_ascii(p, "PCD", pcd.offset, 0, pcd.points, pcd.fields, pcd.points)
         from . import _pcl  # pulls in PCL, VTK and Boost: only when such a file is read
@@ -160,8 +157,7 @@ def read_points(path: str | os.PathLike[str]) -> tuple[np.ndarray, np.ndarray | 
         return _pcl.read_pcd(str(p))
     if suffix == ".ply":
         ply = _ply_points(p)
-        end = p.stat().st_size - ply.unread
-        _warn_if_unread(p, end, ply.unread, ply.vertex_size, ply.count, "vertices")
+        _warn_if_unread(p, ply.binary_end, ply.vertex_size, ply.count, "vertices")
         if ply.fmt == "ascii":
             return _read_ascii(p, "PLY", ply.offset, ply.skip, ply.count, ply.fields, ply.total)
         from . import _pcl
@@ -329,6 +325,16 @@ class _PcdHeader:
     data: str
     offset: int
 
+    @property
+    def point_size(self) -> int:
+        """Bytes of one point of a binary body."""
+        return sum(f.dtype.itemsize * f.count for f in self.fields)
+
+    @property
+    def binary_end(self) -> int | None:
+        """Where a binary body ends (its size is exact), else None."""
+        return self.offset + self.points * self.point_size if self.data == "binary" else None
+
 
 def _pcd_header(path: Path) -> _PcdHeader:
     def fail(why: str) -> ValueError:
@@ -399,18 +405,20 @@ _PADDING_PROBE = 1 << 20
 """Bytes after a binary body :func:`_warn_if_unread` reads to tell padding from data."""
 
 
-def _warn_if_unread(
-    path: Path, start: int, extra: int, item_size: int, count: int, noun: str
-) -> None:
-    """Warn when a binary body holds an item's worth of bytes or more beyond the ``count``
-    ``noun`` its header declares (the ``extra`` bytes from ``start``): only those are read, so a
-    header whose count fell short (a writer that updated the data, not the count) lost points
-    without a word. Less than an item (a trailing newline) says nothing, and so do zero bytes:
-    PCL before 1.9 padded every binary PCD it wrote to a page beyond its data."""
+def _warn_if_unread(path: Path, end: int | None, item_size: int, count: int, noun: str) -> None:
+    """Warn when the file holds an item's worth of bytes or more past ``end``, where the binary
+    body of the ``count`` ``noun`` its header declares ends (None: a body of no exact size, or
+    not binary): only those are read, so a header whose count fell short (a writer that updated
+    the data, not the count) lost points without a word. Less than an item (a trailing newline)
+    says nothing, and so do zero bytes: PCL before 1.9 padded every binary PCD it wrote to a
+    page beyond its data."""
+    if end is None:
+        return
+    extra = path.stat().st_size - end
     if item_size <= 0 or extra < item_size:
         return
     with open(path, "rb") as f:
-        f.seek(start)
+        f.seek(end)
         tail = f.read(min(extra, _PADDING_PROBE))
     if not tail.strip(b"\0"):
         return
@@ -425,7 +433,7 @@ def _warn_if_unread(
 def _check_pcd_size(path: Path, h: _PcdHeader, fail: Callable[[str], ValueError]) -> None:
     """Refuse a declared size the file cannot hold, before PCL allocates it."""
     available = path.stat().st_size - h.offset
-    step = sum(f.dtype.itemsize * f.count for f in h.fields)
+    step = h.point_size
     declared = f"the header declares {h.points} points"
     if h.data == "binary":
         if h.points * step > available:
@@ -480,7 +488,7 @@ class _PlyPoints:
     total: int | None  # items of all elements when the vertex element is last, else None
     offset: int
     points: int  # the points PCL gives: the vertices, or a range_grid's cells (organised)
-    unread: int  # bytes after a binary body of exact size (no list properties), else 0
+    binary_end: int | None  # where a binary body of exact size (no list properties) ends
     vertex_size: int  # bytes of one binary vertex
 
 
@@ -552,9 +560,9 @@ def _ply_points(path: Path) -> _PlyPoints:
     exact = fmt != "ascii" and not any(
         p.count_type is not None for e in elements for p in e.properties
     )
-    unread = (available - least) if exact else 0
+    end = offset + least if exact else None
     item = sum(p.dtype.itemsize for p in vertex_props)
-    return _PlyPoints(fmt, fields, skip, elements[vi].count, total, offset, points, unread, item)
+    return _PlyPoints(fmt, fields, skip, elements[vi].count, total, offset, points, end, item)
 
 
 # PCL's binary PLY reader (1.13) packs uchar red/green/blue into one 4-byte rgb field: "red"
