@@ -143,10 +143,7 @@ def _sector(value: object) -> tuple[float, float]:
         "blocked_sector_deg must be (centre, width in [0, 360]) degrees, got "
         f"{shown_sequence(value)}"
     )
-    numbers = ordered_floats(value, message)
-    if len(numbers) != 2:  # (1, 2, 3)
-        raise TypeError(message)
-    centre, width = numbers
+    centre, width = ordered_floats(value, message, 2)
     if not (np.isfinite(centre) and np.isfinite(width) and 0.0 <= width <= 360.0):
         raise ValueError(message)
     return centre, width

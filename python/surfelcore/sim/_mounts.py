@@ -118,10 +118,7 @@ class Mount:
             # 1.5 was "'float' object is not iterable"
             shown = shown_sequence(self.height_range)
             message = f"height_range must be (lo, hi) metres, got {shown}"
-            bounds = ordered_floats(self.height_range, message)
-            if len(bounds) != 2:
-                raise TypeError(message)
-            lo, hi = bounds
+            lo, hi = ordered_floats(self.height_range, message, 2)
             if not (np.isfinite(lo) and np.isfinite(hi) and 0 < lo <= hi <= MAX_MOUNT_HEIGHT):
                 raise ValueError(
                     f"height_range must be 0 < lo <= hi <= {MAX_MOUNT_HEIGHT:g} m, got {shown}"

@@ -338,12 +338,13 @@ def shown_sequence(value: object) -> str:
         return f"a {type(value).__name__}"
 
 
-def ordered_floats(value: object, message: str) -> tuple[float, ...]:
-    """The numbers of a sequence, in its order, or ``TypeError(message)``: a string ("123" read
-    as 1, 2, 3), a mapping (its keys: ``{0: 90, 1: 30}`` read as (0, 1)) and a set (no order:
-    ``{90, 30}`` came out either way) are refused, as are a bare number and anything but real
-    numbers (bools and numeric strings too, as :func:`_real` refuses them); an int beyond every
-    float reads as an infinity of its sign, for the caller's finiteness check."""
+def ordered_floats(value: object, message: str, count: int | None = None) -> tuple[float, ...]:
+    """The numbers of a sequence (of ``count`` of them, if given), in its order, or
+    ``TypeError(message)``: a string ("123" read as 1, 2, 3), a mapping (its keys: ``{0: 90,
+    1: 30}`` read as (0, 1)) and a set (no order: ``{90, 30}`` came out either way) are
+    refused, as are a bare number and anything but real numbers (bools and numeric strings
+    too, as :func:`_real` refuses them); an int beyond every float reads as an infinity of its
+    sign, for the caller's finiteness check."""
     if isinstance(value, (str, bytes, Mapping, Set)):
         raise TypeError(message)
     try:
@@ -352,6 +353,8 @@ def ordered_floats(value: object, message: str) -> tuple[float, ...]:
         raise TypeError(message) from None
     if any(isinstance(v, bool) or not isinstance(v, numbers.Real) for v in items):
         raise TypeError(message)  # ("90", "30") was read as numbers, True as 1
+    if count is not None and len(items) != count:  # (1, 2, 3) for a pair
+        raise TypeError(message)
     return tuple(_real(v, "") for v in items)  # 10**400: inf, which the callers refuse
 
 
