@@ -89,11 +89,15 @@ class Parser(argparse.ArgumentParser):
             plain = token.startswith("--") and "=" not in token
             option = self._option(token, options) if plain else None
             following = args[i + 1] if i + 1 < len(args) else ""
-            if option and options[option] and following.startswith("-"):
-                if is_number_list(following):
-                    out.append(f"{token}={following}")
-                    i += 2
-                    continue
+            if (
+                option
+                and options[option]
+                and following.startswith("-")
+                and is_number_list(following)
+            ):
+                out.append(f"{token}={following}")
+                i += 2
+                continue
             out.append(token)
             i += 1
         return out

@@ -440,25 +440,29 @@ def _write_all(writers: list[tuple[str, Path, Any]]) -> None:
 
     from surfelcore._atomic import atomic_output
 
+    def cannot_write(option: str, path: Path, exc: OSError) -> CliError:
+        return CliError(f"{option} {path}: cannot write it: {exc.strerror or exc}")
+
+    # A symlinked output is written through, as before.
+    outputs = [
+        (option, path, path.resolve() if path.is_symlink() else path, write)
+        for option, path, write in writers
+    ]
     # Leaving the stack renames each part into place (the last first); an error before that,
     # in any write, removes every part.
-    targets = [(option, path, path.resolve() if path.is_symlink() else path)  # written through
-               for option, path, _ in writers]  # fmt: skip
     try:
         with contextlib.ExitStack() as parts:
-            for (option, path, real), (_, _, write) in zip(targets, writers, strict=True):
+            for option, path, real, write in outputs:
                 try:
                     write(parts.enter_context(atomic_output(real)))
                 except OSError as exc:
-                    raise CliError(
-                        f"{option} {path}: cannot write it: {exc.strerror or exc}"
-                    ) from exc
+                    raise cannot_write(option, path, exc) from exc
     except OSError as exc:
         # a failure at the end (the sync or rename of a part), which atomic_output names by its
         # output: named by the option too, as a write error is
-        for option, path, real in targets:
-            if exc.filename == str(real):
-                raise CliError(f"{option} {path}: cannot write it: {exc.strerror or exc}") from exc
-        raise
+        named = [(option, path) for option, path, real, _ in outputs if exc.filename == str(real)]
+        if not named:
+            raise
+        raise cannot_write(*named[0], exc) from exc
     for _, path, _ in writers:
         _log.info("wrote %s", path)
