@@ -289,6 +289,20 @@ class Prediction:
     timings: dict[str, float] = field(default_factory=dict)
 
 
+def _as_batch(value: object, name: str) -> SurfelBatch:
+    """``value`` (a SurfelBatch, or a plain triple of tensors) as a SurfelBatch, or TypeError
+    naming ``name``: None or Surfels were "SurfelBatch() argument after * must be an
+    iterable", a pair of tensors "missing 1 required positional argument: 'weights'"."""
+    if not (
+        isinstance(value, tuple) and len(value) == 3 and all(isinstance(t, Tensor) for t in value)
+    ):
+        raise TypeError(
+            f"{name} must be a SurfelBatch (positions, normals, weights tensors; "
+            f"SurfelBatch.from_surfels for Surfels), got {type(value).__name__}"
+        )
+    return SurfelBatch(*value)
+
+
 def pair_frame(source: SurfelBatch, target: SurfelBatch, quantile: float = 0.9) -> PairFrame:
     """Confidence-weighted centroids and the common, rotation-invariant scale of each pair.
 
@@ -298,19 +312,9 @@ def pair_frame(source: SurfelBatch, target: SurfelBatch, quantile: float = 0.9) 
     # ModelConfig.scale_quantile's range: 1.5 or NaN was torch's unnamed quantile() error, and
     # 0 scaled by the nearest point.
     quantile = number_in(quantile, "quantile", *_FLOAT_RANGES["scale_quantile"], low_included=False)
-    for name, batch in (("source", source), ("target", target)):
-        # None was an AttributeError ("'NoneType' object has no attribute 'weights'"); the
-        # values are the caller's to check (SurfelBatch.check): this runs on every forward
-        if not (
-            isinstance(batch, tuple)
-            and len(batch) == 3
-            and all(isinstance(t, Tensor) for t in batch)
-        ):
-            raise TypeError(
-                f"{name} must be a SurfelBatch (positions, normals, weights tensors), got "
-                f"{type(batch).__name__}"
-            )
-    source, target = SurfelBatch(*source), SurfelBatch(*target)
+    # None was an AttributeError ("'NoneType' object has no attribute 'weights'"); the values
+    # are the caller's to check (SurfelBatch.check): this runs on every forward
+    source, target = _as_batch(source, "source"), _as_batch(target, "target")
 
     def centroid(batch: SurfelBatch) -> Tensor:
         w = batch.weights.clamp_min(0.0) + 1e-6
@@ -582,15 +586,7 @@ class SurfelRegNet(nn.Module):
     ) -> tuple[SurfelBatch, SurfelBatch]:
         """Both batches checked (named), of one batch size, with the configured weights."""
         self._check_precision()
-        for name, batch in (("source", source), ("target", target)):
-            # None or Surfels were "SurfelBatch() argument after * must be an iterable", a
-            # pair of tensors "missing 1 required positional argument: 'weights'".
-            if not (isinstance(batch, tuple) and len(batch) == 3):
-                raise TypeError(
-                    f"{name} must be a SurfelBatch (SurfelBatch.from_surfels for Surfels), got "
-                    f"{type(batch).__name__}"
-                )
-        source, target = SurfelBatch(*source), SurfelBatch(*target)
+        source, target = _as_batch(source, "source"), _as_batch(target, "target")
         source.check("source")
         target.check("target")
         weights = next(self.parameters()).dtype
