@@ -12,8 +12,6 @@ from ..config import RegisterConfig
 from ..surfels._surfels import Surfels
 from ..surfels._validation import _as_numeric_array, vector3
 
-_FLOAT32_MAX = float(np.finfo(np.float32).max)
-
 __all__ = [
     "checked_sensor_origins",
     "local_origin",
@@ -104,21 +102,22 @@ def to_local(
     if isinstance(value, Surfels):
         T = np.eye(4)
         T[:3, 3] = -origin
-        # Surfels.transform's own error spoke of a "T" the caller never passed.
-        moved = value.positions.astype(np.float64) - origin
-        if not np.isfinite(moved).all() or np.abs(moved).max(initial=0.0) > _FLOAT32_MAX:
+        try:
+            return value.transform(T)
+        except ValueError:
+            # A finite translation of valid surfels fails only past float32's range, and
+            # Surfels.transform's error spoke of a "T" the caller never passed.
             if origin_name is None:
                 raise ValueError(
                     f"{scan}'s surfels lie too far from the target's centre {origin.tolist()} "
                     "for register's local frame: moved there, positions go beyond float32's "
                     "range (|p| > 3.4e38)"
-                )
+                ) from None
             raise ValueError(
                 f"{origin_name} must lie within float32's range of the {scan}'s surfels: "
                 "moving them to that sensor's frame puts positions beyond it (|p| > 3.4e38), "
                 f"got {origin.tolist()}"
-            )
-        return value.transform(T)
+            ) from None
     points = _raw_points(value)
     if points is None:
         # Not points: as_surfels names the problem. np.array here gave NumPy's own errors (a
