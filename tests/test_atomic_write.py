@@ -7,12 +7,11 @@ import os
 import stat
 import subprocess
 import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
 
-import surfelcore
+from conftest import PACKAGE_PARENT
 from surfelcore._atomic import atomic_output
 
 
@@ -198,7 +197,7 @@ def test_a_target_its_owner_cannot_read_is_replaced(tmp_path, mode):
         if shutil.which("setpriv") is None:
             pytest.skip("running as root without setpriv: permissions are not enforced")
         argv = _WITHOUT_ROOTS_BYPASS + argv
-    env = {**os.environ, "PYTHONPATH": str(Path(surfelcore.__file__).parents[1])}
+    env = {**os.environ, "PYTHONPATH": PACKAGE_PARENT}
     out = subprocess.run(argv, capture_output=True, text=True, env=env, check=False)
     assert out.returncode == 0, out.stderr
     assert stat.S_IMODE(target.stat().st_mode) == mode

@@ -148,6 +148,12 @@ def test_register_says_that_cameras_does_not_apply_to_two_surfel_files(tmp_path,
 def _run_cli(argv: list[str], stdout: int, **env: str):  # noqa: ANN202 (CompletedProcess)
     """``python -m surfelcore ARGV`` in a fresh interpreter, its stdout onto ``stdout`` (a
     file descriptor); ``env``: variables to set, "" to unset one."""
+    return _run_python(["-m", "surfelcore", *argv], stdout, **env)
+
+
+def _run_python(args: list[str], stdout: int, *, shell: str = "", **env: str):  # noqa: ANN202
+    """``python ARGS`` (this package importable) in a fresh interpreter, as :func:`_run_cli`;
+    ``shell``: a ``sh -c`` line run around it, ``"$@"`` standing for the command."""
     import os
     import subprocess
     import sys
@@ -160,13 +166,11 @@ def _run_cli(argv: list[str], stdout: int, **env: str):  # noqa: ANN202 (Complet
         child.pop(name, None)
         if value:
             child[name] = value
+    command = [sys.executable, *args]
+    if shell:
+        command = ["sh", "-c", shell, "sh", *command]
     return subprocess.run(
-        [sys.executable, "-m", "surfelcore", *argv],
-        stdout=stdout,
-        stderr=subprocess.PIPE,
-        text=True,
-        env=child,
-        timeout=120,
+        command, stdout=stdout, stderr=subprocess.PIPE, text=True, env=child, timeout=120
     )
 
 
@@ -276,15 +280,9 @@ def test_help_onto_a_closed_stdout_ends_quietly_with_141(argv, unbuffered):
 def test_help_without_any_stdout_goes_to_stderr_as_argparse_does():
     # `surfelcore --help >&-`: no sys.stdout at all; the help went nowhere (argparse writes it
     # to stderr then).
-    import os
     import subprocess
-    import sys
 
-    from conftest import PACKAGE_PARENT
-
-    env = {**os.environ, "PYTHONPATH": PACKAGE_PARENT}
-    argv = ["sh", "-c", 'exec "$@" >&-', "sh", sys.executable, "-m", "surfelcore", "--help"]
-    out = subprocess.run(argv, capture_output=True, text=True, env=env, timeout=120, check=False)
+    out = _run_python(["-m", "surfelcore", "--help"], subprocess.PIPE, shell='exec "$@" >&-')
     assert out.returncode == 0 and out.stderr.startswith("usage: surfelcore"), out.stderr
 
 
@@ -315,12 +313,8 @@ def test_a_demo_error_is_not_hidden_by_a_stdout_that_fails(tmp_path, stdout):
     # closed stdout (`| head -c0`) turned a figure error into a quiet exit 141 and a full disk
     # into "No space left on device", the figure's error lost.
     import os
-    import subprocess
-    import sys
 
     import numpy as np
-
-    from conftest import PACKAGE_PARENT
 
     scan = tmp_path / "scan.npy"
     np.save(scan, np.random.default_rng(0).uniform(-20, 20, (3000, 3)).astype(np.float32))
@@ -332,12 +326,8 @@ def test_a_demo_error_is_not_hidden_by_a_stdout_that_fails(tmp_path, stdout):
         f"'--output', {str(tmp_path / 'd.png')!r}]))\n"
     )
     fd = _closed_pipe() if stdout == "closed" else os.open("/dev/full", os.O_WRONLY)
-    env = {**os.environ, "PYTHONPATH": PACKAGE_PARENT, "PYTHONUNBUFFERED": "1"}
     try:
-        out = subprocess.run(
-            [sys.executable, "-c", code], stdout=fd, stderr=subprocess.PIPE, text=True,
-            env=env, timeout=120, check=False,
-        )  # fmt: skip
+        out = _run_python(["-c", code], fd, PYTHONUNBUFFERED="1")
     finally:
         os.close(fd)
     assert out.returncode == 2, out.stderr
