@@ -6,10 +6,10 @@
 
 #include <algorithm>
 #include <cmath>
-#include <cstdio>
 #include <stdexcept>
 #include <string>
 
+#include "surfelcore/format.hpp"
 #include "surfelcore/normals.hpp"
 #include "surfelcore/sampling.hpp"
 #include "surfelcore/voxel_grid.hpp"
@@ -26,19 +26,12 @@ void validate(const SurfelParams& p) {
   }
 }
 
-/// %g, as Python's :g (std::to_string prints 1e39 in full, with 40 digits).
-std::string format_g(double x) {
-  char buf[32];
-  std::snprintf(buf, sizeof buf, "%g", x);
-  return buf;
-}
-
 /// Refuses voxel grid-local coordinates that overflowed float32. The input's non-finite rows are
 /// skipped and the grid spans at most 2^21 voxels around its centre, so only a voxel_size beyond
 /// about 1e32 m gets here; the neighbour search would have blamed the points, which are finite.
 void check_local_finite(const Points3f& local, double voxel_size) {
   if (!std::all_of(local.begin(), local.end(), [](float v) { return std::isfinite(v); })) {
-    throw std::invalid_argument("voxel_size (" + format_g(voxel_size) +
+    throw std::invalid_argument("voxel_size (" + detail::format_g(voxel_size) +
                                 " m) is too large: the voxel grid's local coordinates overflow "
                                 "float32 (the neighbour search takes voxel_size up to 2e17 m)");
   }

@@ -6,11 +6,11 @@
 
 #include <algorithm>
 #include <cmath>
-#include <cstdio>
 #include <limits>
 #include <stdexcept>
 #include <string>
 
+#include "surfelcore/format.hpp"
 #include "surfelcore/parallel.hpp"
 #include "surfelcore/radix_sort.hpp"
 
@@ -55,13 +55,6 @@ inline Row cell_of(const PointsView<T>& points, const ValuesView<T>& intensity, 
   return Row::kValid;
 }
 
-/// %g: std::to_string prints 1e30 with 31 digits and 1e-300 as 0.000000.
-std::string format_g(double x) {
-  char buf[32];
-  std::snprintf(buf, sizeof buf, "%g", x);
-  return buf;
-}
-
 /// The message for rows whose cell overflows int64: either the coordinates are absurdly large
 /// or voxel_size is absurdly small for them. Only runs on the error path (a second read).
 template <typename T>
@@ -71,9 +64,9 @@ std::string overflow_message(const PointsView<T>& points, double voxel_size) {
     const Eigen::Vector3d p = points(i);
     if (p.allFinite()) largest = std::max(largest, p.cwiseAbs().maxCoeff());
   }
-  const std::string sizes =
-      " (|p| / voxel_size must stay below 4e18; largest |coordinate| " + format_g(largest) +
-      " m, voxel_size " + format_g(voxel_size) + " m)";
+  const std::string sizes = " (|p| / voxel_size must stay below 4e18; largest |coordinate| " +
+                            detail::format_g(largest) + " m, voxel_size " +
+                            detail::format_g(voxel_size) + " m)";
   if (largest >= kMaxSaneCoordinate) {
     return "points: coordinates are too large for a voxel grid" + sizes +
            ": subtract an origin near the data, or drop those rows";
