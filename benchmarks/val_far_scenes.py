@@ -1,0 +1,122 @@
+"""The network alone and ``register`` on far HDL-64E pairs, per scene type (simulated val only).
+
+The test split's KITTI pair is 16 m apart, and there the network alone's misses are near misses
+(right cell, translation 0.6-1.7 m off), a kind the 112 val pairs of the selection scripts do
+not show. This script asks which simulated conditions show it: HDL-64E pairs at KITTI's density,
+sequential, the two sensors 14-18 m apart, in each scene type asked for (``street``,
+``campus``, ``park``, ...). Pair ``k`` of a scene type is scene ``FIRST_SEED + k`` of that type
+(val's seed block, a range no other script draws from); each source is rotated uniformly and
+moved 2 m as the selection pairs are (``select_weights.perturbed``, seed 11). Never
+../shared/data.
+
+Per scene type and ``RegisterConfig`` arm (``--arm``, as in ``val_fresh_pairs.py``; default the
+shipped settings) it prints how many pairs the network alone and ``register`` register (RE < 5
+deg, TE < 60 cm), the network alone's misses by class (``val_alone_misses.miss_class``: flip,
+near, wrong) and its median TE over the pairs whose rotation it has (RE < 5 deg), with the
+median spacing of the matching level's 512 surfels (the real KITTI scans': 4.4-4.6 m).
+``--anchor`` adds KISS-Matcher + GICP (``surfelcore eval``'s ``kiss_matcher_gicp``) on the same
+pairs.
+
+    python benchmarks/val_far_scenes.py --scenes street campus park --pairs 24
+    python benchmarks/val_far_scenes.py --scenes park --first 100 --arm search=always --anchor
+"""
+
+from __future__ import annotations
+
+import argparse
+import collections
+import time
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+import surfelcore
+from select_weights import perturbed  # this script's folder is on sys.path
+from surfelcore.config import SURFEL_DEFAULTS, RegisterConfig
+from surfelcore.data import Pair
+from surfelcore.eval import is_success, make_method, registration_errors
+from surfelcore.nn import SurfelBatch
+from val_alone_misses import miss_class
+from val_register_grid import parse_sets
+
+FIRST_SEED = 2_500_000
+"""In val's block (``SIM_SPLIT_SEEDS["val"]`` = 2,000,000) beyond every pair SimMixedPairs and
+SimKittiPairs draw there."""
+PERTURBATION_SEED = 11
+
+
+def far_pairs(scene: str, count: int, first: int = 0) -> list[Pair]:
+    """``count`` HDL-64E pairs 14-18 m apart in scenes of type ``scene``, sources perturbed."""
+    from surfelcore.sim import simulate_pair
+
+    base = []
+    for k in range(first, first + count):
+        seed = FIRST_SEED + k
+        sim = simulate_pair(seed, "hdl64", scene=scene, min_distance=14.0, max_distance=18.0)
+        base.append(Pair(f"far-{scene}-{seed}", sim.source, sim.target, sim.T))
+    return perturbed(base, PERTURBATION_SEED)
+
+
+def matching_spacing(pair: Pair, num_points: int) -> float:
+    """Median nearest-neighbour distance among the source's matching-level surfels (the first
+    half of the network's farthest-point sample)."""
+    # The source is rotated: its virtual cameras come from the scan's own rings (register's).
+    surfels = surfelcore.make_surfels(pair.source[:, :3], pair.source[:, 3], cameras="scan")
+    batch = SurfelBatch.from_surfels(surfels, num_points=num_points, seed=SURFEL_DEFAULTS.seed)
+    level = batch.positions[0, : num_points // 2].numpy()
+    return float(np.median(cKDTree(level).query(level, k=2)[0][:, 1]))
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--scenes", nargs="+", default=["street", "campus", "park"])
+    parser.add_argument("--pairs", type=int, default=24, help="pairs per scene type")
+    parser.add_argument("--first", type=int, default=0, help="first pair index (a new set)")
+    parser.add_argument("--arm", action="append", default=None, metavar="NAME=VALUE[,...]")
+    parser.add_argument("--anchor", action="store_true", help="also KISS-Matcher + GICP")
+    args = parser.parse_args()
+    arms = {a: RegisterConfig(**parse_sets(a.split(","))) for a in args.arm or []}
+    arms = arms or {"shipped": RegisterConfig()}
+    model = surfelcore.load_model()
+    print("| scene | arm | alone | misses | TE med cm (RE < 5) | register | spacing m |")
+    print("|---|---|---:|---|---:|---:|---:|")
+    for scene in args.scenes:
+        t0 = time.perf_counter()
+        pairs = far_pairs(scene, args.pairs, args.first)
+        spacing = np.median([matching_spacing(p, model.config.num_points) for p in pairs])
+        print(f"({len(pairs)} {scene} pairs in {time.perf_counter() - t0:.0f} s)", flush=True)
+        for name, config in arms.items():
+            alone, refined, near_te = [], [], []
+            misses: collections.Counter[str] = collections.Counter()
+            for p in pairs:
+                for refine in (False, True):
+                    result = surfelcore.register(
+                        p.source, p.target, model=model, refine=refine, config=config, num_threads=2
+                    )
+                    re_deg, te_m = registration_errors(result.transformation, p.T)
+                    ok = is_success(re_deg, te_m, 5.0, 0.6)
+                    (refined if refine else alone).append(ok)
+                    if refine:
+                        continue
+                    if re_deg < 5.0:
+                        near_te.append(te_m)
+                    if not ok:
+                        misses[miss_class(re_deg, te_m)] += 1
+            shown = ", ".join(f"{k} {v}" for k, v in sorted(misses.items())) or "-"
+            te_cm = 100.0 * float(np.median(near_te)) if near_te else float("nan")
+            print(
+                f"| {scene} | {name} | {sum(alone)} / {len(pairs)} | {shown} | {te_cm:.1f} | "
+                f"{sum(refined)} / {len(pairs)} | {spacing:.2f} |",
+                flush=True,
+            )
+        if args.anchor:
+            anchor = make_method("kiss_matcher_gicp", num_threads=2)
+            oks = [
+                is_success(*registration_errors(anchor(p.source, p.target), p.T), 5.0, 0.6)
+                for p in pairs
+            ]
+            print(f"| {scene} | KISS-Matcher + GICP | - | - | - | {sum(oks)} / {len(pairs)} | - |")
+
+
+if __name__ == "__main__":
+    main()
