@@ -12,7 +12,8 @@ moved 2 m as the selection pairs are (``select_weights.perturbed``, seed 11). Ne
 Per scene type and ``RegisterConfig`` arm (``--arm``, as in ``val_fresh_pairs.py``; default the
 shipped settings) it prints how many pairs the network alone and ``register`` register (RE < 5
 deg, TE < 60 cm), the network alone's misses by class (``val_alone_misses.miss_class``: flip,
-near, wrong) and its median TE over the pairs whose rotation it has (RE < 5 deg), with the
+near, wrong), its median TE over the pairs whose rotation it has (RE < 5 deg), ``register``'s
+median call (ms, from raw points), and the
 median spacing of the matching level's 512 surfels (the real KITTI scans': 4.4-4.6 m).
 ``--anchor`` adds KISS-Matcher + GICP (``surfelcore eval``'s ``kiss_matcher_gicp``) on the same
 pairs.
@@ -78,21 +79,24 @@ def main() -> None:
     arms = {a: RegisterConfig(**parse_sets(a.split(","))) for a in args.arm or []}
     arms = arms or {"shipped": RegisterConfig()}
     model = surfelcore.load_model()
-    print("| scene | arm | alone | misses | TE med cm (RE < 5) | register | spacing m |")
-    print("|---|---|---:|---|---:|---:|---:|")
+    print("| scene | arm | alone | misses | TE med cm (RE < 5) | register | ms | spacing m |")
+    print("|---|---|---:|---|---:|---:|---:|---:|")
     for scene in args.scenes:
         t0 = time.perf_counter()
         pairs = far_pairs(scene, args.pairs, args.first)
         spacing = np.median([matching_spacing(p, model.config.num_points) for p in pairs])
         print(f"({len(pairs)} {scene} pairs in {time.perf_counter() - t0:.0f} s)", flush=True)
         for name, config in arms.items():
-            alone, refined, near_te = [], [], []
+            alone, refined, near_te, walls = [], [], [], []
             misses: collections.Counter[str] = collections.Counter()
             for p in pairs:
                 for refine in (False, True):
+                    t0 = time.perf_counter()
                     result = surfelcore.register(
                         p.source, p.target, model=model, refine=refine, config=config, num_threads=2
                     )
+                    if refine:
+                        walls.append(time.perf_counter() - t0)
                     re_deg, te_m = registration_errors(result.transformation, p.T)
                     ok = is_success(re_deg, te_m, 5.0, 0.6)
                     (refined if refine else alone).append(ok)
@@ -106,7 +110,7 @@ def main() -> None:
             te_cm = 100.0 * float(np.median(near_te)) if near_te else float("nan")
             print(
                 f"| {scene} | {name} | {sum(alone)} / {len(pairs)} | {shown} | {te_cm:.1f} | "
-                f"{sum(refined)} / {len(pairs)} | {spacing:.2f} |",
+                f"{sum(refined)} / {len(pairs)} | {1000 * np.median(walls):.0f} | {spacing:.2f} |",
                 flush=True,
             )
         if args.anchor:
@@ -115,7 +119,9 @@ def main() -> None:
                 is_success(*registration_errors(anchor(p.source, p.target), p.T), 5.0, 0.6)
                 for p in pairs
             ]
-            print(f"| {scene} | KISS-Matcher + GICP | - | - | - | {sum(oks)} / {len(pairs)} | - |")
+            print(
+                f"| {scene} | KISS-Matcher + GICP | - | - | - | {sum(oks)} / {len(pairs)} | - | - |"
+            )
 
 
 if __name__ == "__main__":

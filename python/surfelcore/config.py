@@ -390,10 +390,19 @@ class RegisterConfig:
     """... on a grid of this step (56 rotations per hypothesis at these defaults: the radius
     is not a whole number of steps, so each axis holds +-7.5 and +-22.5 degrees and the identity
     replaces the grid point nearest it; see ``registration.local_rotations``) ..."""
-    search_prefilter: int = 48
-    """... are ranked by how well the scans' normals agree under them (translation-free and
-    cheap: ``registration.normal_agreement``); this many of the best, at least half a step apart,
-    are then ranked by occupancy overlap (0: every candidate by overlap) ..."""
+    search_prefilter: int = 0
+    """... are ranked by occupancy overlap: all of them (0, the default since 0.7.10), or with
+    N > 0 only the N best by how well the scans' normals agree under them (translation-free
+    and cheap: ``registration.normal_agreement``), at least half a step apart. The prefilter
+    (N = 48 from 0.1.0 to 0.7.9) drops the right rotation where normals are noisy: on
+    simulated val HDL-64E park pairs 14-18 m apart (``benchmarks/val_far_scenes.py --scenes
+    park``, sets ``--first 0`` and ``--first 48``) 48, 96, 192 and 0 register 33, 35, 36 and 38
+    of 48 (the most registered, then the cheapest: 0). Checked on val sets it was not chosen
+    on: the 112 pairs of ``val_register_grid.py`` 100 and 100 (+0 / -0), fresh set 4
+    (``val_fresh_pairs.py --fresh-set 4``) 114 and 116 of 128 (+2 / -0),
+    ``val_rotated_inputs.py --cameras scan`` 100 and 101 of 112 (+1 / -0), park set 4
+    (``--first 72``) 16 and 20 of 24 (+4). The cost falls on the searched calls (about 30 % of val's): their
+    mean went from 353 to 722 ms on the 2-core VM, the median call from 185 to 190 ms ..."""
     search_starts: int = 6
     """... and this many of those become extra starts (with their correlation translation)."""
     correlation_cell: float = 2.0

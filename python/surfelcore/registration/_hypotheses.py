@@ -75,8 +75,9 @@ def _starts(
     Two per each of the ``config.top_k`` best hypotheses: the network's translation, and the one
     that best overlaps the scans under its rotation. Then a rotation search: rotations near the
     first ``search_hypotheses`` distinct :func:`_search_seeds` (``search_hypothesis_separation_deg``
-    apart), ranked by how well the scans' normals agree under them, the best distinct ones then
-    by how well the scans can overlap, the best few with their own translation. One batched
+    apart), ranked by how well the scans can overlap (with ``search_prefilter`` > 0: first by how
+    well the scans' normals agree under them, and only the best distinct ones by overlap), the
+    best few with their own translation. One batched
     occupancy correlation serves all of them (see registration/_search.py).
     """
     from ._search import correlation_peaks, local_rotations, normal_agreement

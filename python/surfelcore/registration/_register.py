@@ -218,8 +218,9 @@ def register(
       occupancy grids without the ground);
     * rotations on a grid around ``search_hypotheses`` regions at least
       ``search_hypothesis_separation_deg`` apart (the network's distinct hypotheses, then the
-      group rotations it voted for most), ranked first by how well the scans' normals agree
-      under them, then by overlap; the best few, each with its own correlation translation.
+      group rotations it voted for most), ranked by overlap (``search_prefilter`` > 0: first by
+      how well the scans' normals agree under them); the best few, each with its own
+      correlation translation.
 
     All starts are refined on about ``coarse_surfels`` source surfels (a few updates, then only
     the best-scored go on); the best is refined on all surfels, after its translation has been
