@@ -13,13 +13,16 @@ Per scene type and ``RegisterConfig`` arm (``--arm``, as in ``val_fresh_pairs.py
 shipped settings) it prints how many pairs the network alone and ``register`` register (RE < 5
 deg, TE < 60 cm), the network alone's misses by class (``val_alone_misses.miss_class``: flip,
 near, wrong), its median TE over the pairs whose rotation it has (RE < 5 deg), ``register``'s
-median call (ms, from raw points), and the
-median spacing of the matching level's 512 surfels (the real KITTI scans': 4.4-4.6 m).
+median call (ms, from raw points), and the median spacing of the matching level's 512 surfels
+(the real KITTI scans': 4.4-4.6 m).
 ``--anchor`` adds KISS-Matcher + GICP (``surfelcore eval``'s ``kiss_matcher_gicp``) on the same
 pairs.
 
     python benchmarks/val_far_scenes.py --scenes street campus park --pairs 24
-    python benchmarks/val_far_scenes.py --scenes park --first 100 --arm search=always --anchor
+    python benchmarks/val_far_scenes.py --scenes park --first 96 --arm search_prefilter=48 --anchor
+
+Sets 1-4 (``--first 0``, ``24``, ``48``, ``72``) chose and checked ``search_prefilter`` (0.7.10,
+docs/results.md); a next choice takes ``--first 96`` on.
 """
 
 from __future__ import annotations
@@ -91,12 +94,12 @@ def main() -> None:
             misses: collections.Counter[str] = collections.Counter()
             for p in pairs:
                 for refine in (False, True):
-                    t0 = time.perf_counter()
+                    started = time.perf_counter()
                     result = surfelcore.register(
                         p.source, p.target, model=model, refine=refine, config=config, num_threads=2
                     )
                     if refine:
-                        walls.append(time.perf_counter() - t0)
+                        walls.append(time.perf_counter() - started)
                     re_deg, te_m = registration_errors(result.transformation, p.T)
                     ok = is_success(re_deg, te_m, 5.0, 0.6)
                     (refined if refine else alone).append(ok)

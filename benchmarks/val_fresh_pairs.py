@@ -10,7 +10,7 @@ uniformly and moved 2 m (``select_weights.perturbed``, seed 2). Never ../shared/
 
     python benchmarks/val_fresh_pairs.py --arm network_matches=level \\
         --arm network_matches=upsampled
-    python benchmarks/val_fresh_pairs.py --fresh-set 4 --arm search=auto --weights v3 \\
+    python benchmarks/val_fresh_pairs.py --fresh-set 5 --arm search=auto --weights v3 \\
         --weights runs/corr-candidate-0.7.7-crop/surfelregnet-corr.pt
 
 ``--weights`` (repeatable; ``v1``/``v2``/``v3`` name bundled weights, anything else is a
@@ -20,7 +20,8 @@ every set of weights.
 Each set of fresh pairs chooses one setting; the next choice takes the next set
 (``--fresh-set N``: the N-th 112 mixed and 16 KITTI-like pairs from those above on, seed
 1 + N). Set 1 chose ``network_matches`` (0.7.5), set 2 ``network_residual`` and set 3
-``network_window`` (0.7.6); the next choice takes set 4.
+``network_window`` (0.7.6), set 4 checked ``search_prefilter`` (0.7.10); the next choice takes
+set 5.
 """
 
 from __future__ import annotations
@@ -56,7 +57,7 @@ def main() -> None:
     parser.add_argument("--arm", action="append", required=True, metavar="NAME=VALUE[,...]")
     parser.add_argument("--mixed", type=int, default=112)
     parser.add_argument("--kitti", type=int, default=16)
-    parser.add_argument("--fresh-set", type=int, default=1, help="1, 2, 3: used; 4: next")
+    parser.add_argument("--fresh-set", type=int, default=1, help="1-4: used; 5: next")
     parser.add_argument("--weights", action="append", default=None, help="default: bundled")
     args = parser.parse_args()
     if args.fresh_set < 1:

@@ -157,3 +157,33 @@ def test_a_network_with_non_finite_weights_is_named_not_returned(hdl32_surfels, 
             p.fill_(float("nan"))
     with pytest.raises(ValueError, match="^model gave a non-finite pose"):
         surfelcore.register(src, tgt, model=net, refine=refine)
+
+
+@pytest.mark.parametrize("prefilter", [0, 48])
+def test_the_overlap_ranks_every_grid_rotation_unless_a_prefilter_is_set(
+    hdl32_surfels, monkeypatch, prefilter
+):
+    """search_prefilter=0 (the default since 0.7.10) sends every rotation of the search's
+    grids to the occupancy correlation; N > 0 sends the N best by normal agreement."""
+    from surfelcore.registration import _search
+    from surfelcore.registration._search import local_rotations
+
+    src, tgt, _ = hdl32_surfels
+    seen: list[int] = []
+    real = _search.correlation_peaks
+
+    def counting(coarse, target, rotations, config, **kwargs):  # noqa: ANN001, ANN202
+        seen.append(len(rotations))
+        return real(coarse, target, rotations, config, **kwargs)
+
+    monkeypatch.setattr(_search, "correlation_peaks", counting)
+    config = RegisterConfig(search="always", search_prefilter=prefilter)
+    result = surfelcore.register(src, tgt, model=correspondence_net(), config=config)
+    assert result.searched is True
+    grid = len(local_rotations(config.search_radius_deg, config.search_step_deg))
+    balls = seen[0] - min(config.top_k, len(result.hypotheses))  # rotations beyond the top_k
+    if prefilter == 0:
+        assert REGISTER_DEFAULTS.search_prefilter == 0
+        assert balls % grid == 0 and balls >= grid  # whole balls of 56
+    else:
+        assert balls <= prefilter
