@@ -803,13 +803,15 @@ def test_register_searches_around_the_cells_the_network_voted_for():
     trial = PerturbedPairs([pair] * 5, seed=0)[4 * 8 + 5]  # the seed-0 draw of base 4, 125 deg
     # 0.7.4's network pose (its matching level alone, the rounds on the target normals):
     # from later poses the hypotheses' own regions already reach the truth on this trial,
-    # and the case is here for the cells.
+    # and the case is here for the cells. So is 0.7.9's normal-agreement prefilter: with every
+    # grid rotation ranked by overlap (0.7.10's default) the regions reach it too.
     cfg = dataclasses.replace(
         config.REGISTER_DEFAULTS,
         search="always",
         network_precision="float32",
         network_matches="level",
         network_residual="point_to_plane",
+        search_prefilter=48,
     )
     src, tgt = surfelcore.make_surfels(trial.source), surfelcore.make_surfels(trial.target)
     result = surfelcore.register(src, tgt, config=cfg)
