@@ -403,9 +403,9 @@ class RegisterConfig:
     ``val_rotated_inputs.py --cameras scan`` 100 and 101 of 112 (+1 / -0), park set 4
     (``--first 72``) 16 and 20 of 24 (+4). The cost falls on the searched calls (about 30 %
     of val's): their mean went from 353 to 722 ms on the 2-core VM, the median call from 185
-    to 190 ms. It is
-    worse for a search with poor hypotheses: an untrained network's 86 -> 84 and the search
-    around all 60 cells 83 -> 71 of those 112 (``benchmarks/val_ablation_search.py``) ..."""
+    to 190 ms. It is worse for a search with poor hypotheses: an untrained network's 86 -> 84
+    and the search around all 60 cells 83 -> 71 of those 112
+    (``benchmarks/val_ablation_search.py``) ..."""
     search_starts: int = 6
     """... and this many of those become extra starts (with their correlation translation)."""
     correlation_cell: float = 2.0
