@@ -77,8 +77,8 @@ def _starts(
     first ``search_hypotheses`` distinct :func:`_search_seeds` (``search_hypothesis_separation_deg``
     apart), ranked by how well the scans can overlap (with ``search_prefilter`` > 0: first by how
     well the scans' normals agree under them, and only the best distinct ones by overlap), the
-    best few with their own translation. One batched
-    occupancy correlation serves all of them (see registration/_search.py).
+    best few with their own translation. One batched occupancy correlation serves all of them
+    (see registration/_search.py).
     """
     from ._search import correlation_peaks, local_rotations, normal_agreement
 
