@@ -19,13 +19,12 @@ import dataclasses
 import time
 
 import numpy as np
-import torch
 
-import surfelcore
 from select_weights import validation_sets  # this script's folder is on sys.path
 from surfelcore.config import REGISTER_DEFAULTS
-from surfelcore.eval import is_success, registration_errors
-from surfelcore.eval._methods import _all_cells_model
+from surfelcore.eval import is_success, make_method, registration_errors
+
+ROWS = ("surfelcore_untrained", "surfelcore_nonet")
 
 
 def main() -> None:
@@ -34,26 +33,21 @@ def main() -> None:
     parser.add_argument("--pairs", type=int, default=112, help="the first N of the 112")
     args = parser.parse_args()
     pairs = [p for subset in validation_sets().values() for p in subset][: args.pairs]
-    bundled = surfelcore.load_model()
-    torch.manual_seed(0)  # the eval's untrained row
-    rows = {
-        "untrained": (surfelcore.nn.SurfelRegNet(bundled.config).eval(), {}),
-        "nonet": (_all_cells_model(bundled.config), {"search": "always", "search_hypotheses": 60}),
-    }
     print("| row | search_prefilter | registered | gained / lost | ms med |")
     print("|---|---:|---:|---:|---:|")
-    for name, (model, settings) in rows.items():
+    for name in ROWS:
+        # The eval's own row (its seeded untrained network, or all 60 cells), prefilter swapped.
+        method = make_method(name, num_threads=2)
+        row_config = method.config or REGISTER_DEFAULTS
         first: list[bool] | None = None
         for prefilter in args.prefilter:
-            config = dataclasses.replace(REGISTER_DEFAULTS, search_prefilter=prefilter, **settings)
+            method.config = dataclasses.replace(row_config, search_prefilter=prefilter)
             ok, walls = [], []
             for p in pairs:
                 t0 = time.perf_counter()
-                result = surfelcore.register(
-                    p.source, p.target, model=model, config=config, num_threads=2
-                )
+                T = method(p.source, p.target)
                 walls.append(time.perf_counter() - t0)
-                ok.append(is_success(*registration_errors(result.transformation, p.T), 5.0, 0.6))
+                ok.append(is_success(*registration_errors(T, p.T), 5.0, 0.6))
             first = first or ok
             gained = sum(b and not a for a, b in zip(first, ok, strict=True))
             lost = sum(a and not b for a, b in zip(first, ok, strict=True))
