@@ -82,6 +82,7 @@ def main() -> None:
     arms = {a: RegisterConfig(**parse_sets(a.split(","))) for a in args.arm or []}
     arms = arms or {"shipped": RegisterConfig()}
     model = surfelcore.load_model()
+    anchor = make_method("kiss_matcher_gicp", num_threads=2) if args.anchor else None
     print("| scene | arm | alone | misses | TE med cm (RE < 5) | register | ms | spacing m |")
     print("|---|---|---:|---|---:|---:|---:|---:|")
     for scene in args.scenes:
@@ -93,22 +94,24 @@ def main() -> None:
             alone, refined, near_te, walls = [], [], [], []
             misses: collections.Counter[str] = collections.Counter()
             for p in pairs:
-                for refine in (False, True):
-                    started = time.perf_counter()
-                    result = surfelcore.register(
-                        p.source, p.target, model=model, refine=refine, config=config, num_threads=2
-                    )
-                    if refine:
-                        walls.append(time.perf_counter() - started)
-                    re_deg, te_m = registration_errors(result.transformation, p.T)
-                    ok = is_success(re_deg, te_m, 5.0, 0.6)
-                    (refined if refine else alone).append(ok)
-                    if refine:
-                        continue
-                    if re_deg < 5.0:
-                        near_te.append(te_m)
-                    if not ok:
-                        misses[miss_class(re_deg, te_m)] += 1
+                # the network alone, then register (timed)
+                net = surfelcore.register(
+                    p.source, p.target, model=model, refine=False, config=config, num_threads=2
+                )
+                re_deg, te_m = registration_errors(net.transformation, p.T)
+                alone.append(is_success(re_deg, te_m, 5.0, 0.6))
+                if re_deg < 5.0:
+                    near_te.append(te_m)
+                if not alone[-1]:
+                    misses[miss_class(re_deg, te_m)] += 1
+                started = time.perf_counter()
+                result = surfelcore.register(
+                    p.source, p.target, model=model, config=config, num_threads=2
+                )
+                walls.append(time.perf_counter() - started)
+                refined.append(
+                    is_success(*registration_errors(result.transformation, p.T), 5.0, 0.6)
+                )
             shown = ", ".join(f"{k} {v}" for k, v in sorted(misses.items())) or "-"
             te_cm = 100.0 * float(np.median(near_te)) if near_te else float("nan")
             print(
@@ -116,8 +119,7 @@ def main() -> None:
                 f"{sum(refined)} / {len(pairs)} | {1000 * np.median(walls):.0f} | {spacing:.2f} |",
                 flush=True,
             )
-        if args.anchor:
-            anchor = make_method("kiss_matcher_gicp", num_threads=2)
+        if anchor is not None:
             oks = [
                 is_success(*registration_errors(anchor(p.source, p.target), p.T), 5.0, 0.6)
                 for p in pairs
