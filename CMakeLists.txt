@@ -55,6 +55,7 @@ add_library(surfelcore_core STATIC
   cpp/surfelcore/nearest_k.cpp
   cpp/surfelcore/anchor_conv.cpp
   cpp/surfelcore/interpolation.cpp
+  cpp/surfelcore/matching.cpp
   cpp/surfelcore/pipeline.cpp
   cpp/surfelcore/registration.cpp
 )
@@ -64,6 +65,10 @@ target_compile_options(surfelcore_core PRIVATE -Wall -Wextra -Wpedantic)
 # Products rounded before their sums, as torch rounds the form this kernel replaces (bitwise).
 set_source_files_properties(cpp/surfelcore/interpolation.cpp PROPERTIES COMPILE_OPTIONS
   -ffp-contract=off)
+# The matching's exponential rounded alike in its baseline and AVX2 clones, and vectorised
+# (GCC converts no float to int in vectors under the default -ftrapping-math).
+set_source_files_properties(cpp/surfelcore/matching.cpp PROPERTIES COMPILE_OPTIONS
+  "-ffp-contract=off;-fno-trapping-math")
 if(SURFELCORE_WERROR)
   target_compile_options(surfelcore_core PRIVATE -Werror)
 endif()
@@ -86,6 +91,7 @@ if(SURFELCORE_BUILD_TESTS)
     tests/cpp/test_nearest_k.cpp
     tests/cpp/test_anchor_conv.cpp
     tests/cpp/test_interpolation.cpp
+    tests/cpp/test_matching.cpp
     tests/cpp/test_pipeline.cpp
   )
   target_link_libraries(surfelcore_tests PRIVATE surfelcore_core GTest::gtest_main)

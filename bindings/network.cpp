@@ -16,6 +16,7 @@
 #include "arrays.hpp"
 #include "surfelcore/anchor_conv.hpp"
 #include "surfelcore/interpolation.hpp"
+#include "surfelcore/matching.hpp"
 #include "surfelcore/nearest_k.hpp"
 
 namespace surfelcore::bindings {
@@ -191,6 +192,29 @@ py::array_t<T> interpolate_of(const py::array_t<T, py::array::c_style>& features
   return result;
 }
 
+/// (row_lse (B, M), col_lse (B, N), best_col (B, M), best_row (B, N)) of scores (B, M, N): see
+/// matching.hpp, once per batch item.
+template <typename T>
+py::tuple dual_softmax_of(const py::array_t<T, py::array::c_style>& scores, int num_threads) {
+  if (scores.ndim() != 3 || scores.shape(1) < 1 || scores.shape(2) < 1) {
+    throw std::invalid_argument("scores must have shape (B, M, N) with M, N >= 1");
+  }
+  num_threads = kernel_threads(num_threads);
+  const py::ssize_t b = scores.shape(0), rows = scores.shape(1), cols = scores.shape(2);
+  py::array_t<T> row_lse({b, rows}), col_lse({b, cols});
+  py::array_t<std::int64_t> best_col({b, rows}), best_row({b, cols});
+  {
+    py::gil_scoped_release release;
+    for (py::ssize_t i = 0; i < b; ++i) {
+      dual_softmax_maxima(scores.data() + i * rows * cols, static_cast<std::size_t>(rows),
+                          static_cast<std::size_t>(cols), row_lse.mutable_data() + i * rows,
+                          col_lse.mutable_data() + i * cols, best_col.mutable_data() + i * rows,
+                          best_row.mutable_data() + i * cols, num_threads);
+    }
+  }
+  return py::make_tuple(row_lse, col_lse, best_col, best_row);
+}
+
 }  // namespace
 
 void define_network(py::module_& m) {
@@ -260,6 +284,16 @@ void define_network(py::module_& m) {
       "(k, a) with table[r, k, a] == o (table (R, K, A) int64, values in [0, orbits)); members "
       "added in (k, a) order. out: an optional C-contiguous buffer of that shape and grouped's "
       "dtype to write into (reused between calls).";
+  const char* dual_softmax_doc =
+      "The dual softmax P = softmax(S, rows) * softmax(S, columns) of scores S (B, M, N) in the "
+      "log domain, log P = 2 S - row_lse[:, :, None] - col_lse[:, None, :]: (row_lse (B, M), "
+      "col_lse (B, N), best_col (B, M) = argmax_j P, best_row (B, N) = argmax_i P; int64, the "
+      "first index on ties). The same values for any num_threads.";
+  m.def("dual_softmax_maxima", &dual_softmax_of<float>, py::arg("scores"), py::arg("num_threads"),
+        dual_softmax_doc);
+  m.def("dual_softmax_maxima", &dual_softmax_of<double>, py::arg("scores"), py::arg("num_threads"),
+        dual_softmax_doc);
+
   m.def("orbit_bins", &orbit_bins_of<float>, py::arg("grouped"), py::arg("table"),
         py::arg("orbits"), py::arg("num_threads"), py::arg("out") = py::none(), orbit_doc);
   m.def("orbit_bins", &orbit_bins_of<double>, py::arg("grouped"), py::arg("table"),

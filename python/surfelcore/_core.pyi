@@ -6,7 +6,7 @@ import collections.abc
 import numpy
 import numpy.typing
 import typing
-__all__: list[str] = ['RefineParams', 'TargetTree', 'aggregate_neighbours', 'build_info', 'farthest_point_sampling', 'interpolate_rows', 'knn_search', 'make_surfels', 'max_threads', 'nearest_k', 'orbit_bins', 'refine_pose', 'voxel_downsample']
+__all__: list[str] = ['RefineParams', 'TargetTree', 'aggregate_neighbours', 'build_info', 'dual_softmax_maxima', 'farthest_point_sampling', 'interpolate_rows', 'knn_search', 'make_surfels', 'max_threads', 'nearest_k', 'orbit_bins', 'refine_pose', 'voxel_downsample']
 class TargetTree:
     """
     The exact nearest-neighbour tree of a target's (M, 3) float32 positions, built once for every refine_pose against that target (pass it as tree=, with the same positions array); the results are bitwise those of refine_pose building its own.
@@ -110,6 +110,16 @@ def aggregate_neighbours(features: typing.Annotated[numpy.typing.ArrayLike, nump
     """
 def build_info() -> dict:
     ...
+@typing.overload
+def dual_softmax_maxima(scores: typing.Annotated[numpy.typing.ArrayLike, numpy.float32], num_threads: typing.SupportsInt | typing.SupportsIndex) -> tuple:
+    """
+    The dual softmax P = softmax(S, rows) * softmax(S, columns) of scores S (B, M, N) in the log domain, log P = 2 S - row_lse[:, :, None] - col_lse[:, None, :]: (row_lse (B, M), col_lse (B, N), best_col (B, M) = argmax_j P, best_row (B, N) = argmax_i P; int64, the first index on ties). The same values for any num_threads.
+    """
+@typing.overload
+def dual_softmax_maxima(scores: typing.Annotated[numpy.typing.ArrayLike, numpy.float64], num_threads: typing.SupportsInt | typing.SupportsIndex) -> tuple:
+    """
+    The dual softmax P = softmax(S, rows) * softmax(S, columns) of scores S (B, M, N) in the log domain, log P = 2 S - row_lse[:, :, None] - col_lse[:, None, :]: (row_lse (B, M), col_lse (B, N), best_col (B, M) = argmax_j P, best_row (B, N) = argmax_i P; int64, the first index on ties). The same values for any num_threads.
+    """
 def farthest_point_sampling(points: typing.Annotated[numpy.typing.ArrayLike, numpy.float32], num_samples: typing.SupportsInt | typing.SupportsIndex, seed: typing.SupportsInt | typing.SupportsIndex, num_threads: typing.SupportsInt | typing.SupportsIndex) -> numpy.typing.NDArray[numpy.int64]:
     ...
 @typing.overload

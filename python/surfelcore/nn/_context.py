@@ -91,13 +91,17 @@ class _Attention(nn.Module):
         def split(t: Tensor) -> Tensor:
             return t.view(b, -1, h, c // h).transpose(1, 2)  # (B, h, M, c/h)
 
-        # The scale on the queries (M x c) rather than on the logits (M x K per head).
-        logits = split(q * (1.0 / math.sqrt(c // h))) @ split(k).transpose(-1, -2)
-        if bias is not None:
-            logits = logits + bias
+        # Torch's fused attention: softmax(q k^T / sqrt(c/h) + mask) v by blocks of queries,
+        # without the (heads, M, K) logits and weights in memory (~40 % of the time here).
+        mask = bias
         if not bool(key_mask.all()):
-            logits = logits.masked_fill(~key_mask[:, None, None, :], -math.inf)
-        att = torch.softmax(logits, dim=-1) @ split(v)
+            hidden = ~key_mask[:, None, None, :]
+            mask = (
+                torch.zeros(hidden.shape, dtype=x.dtype, device=x.device) if mask is None else mask
+            ).masked_fill(hidden, -math.inf)
+        att = F.scaled_dot_product_attention(
+            split(q), split(k), split(v), attn_mask=mask, scale=1.0 / math.sqrt(c // h)
+        )
         return self.out(att.transpose(1, 2).reshape(b, m, c))
 
 
@@ -122,8 +126,11 @@ class _ContextLayer(nn.Module):
 
     def forward(self, z: Tensor, classes: Tensor, key_mask: Tensor) -> Tensor:
         keys = key_mask.shape[1]  # each cloud's first surfels
-        # A row gather (embedding) is ~2x faster here than advanced indexing of the table.
-        bias = F.embedding(classes, self.bias).permute(0, 3, 1, 2)  # (2B, heads, M, K)
+        # One flat gather per head, stacked: (2B, heads, M, K) contiguous as the fused attention
+        # reads it (an embedding's (2B, M, K, heads) rows of 4 values, permuted, took twice as
+        # long with the copy the attention then made of it).
+        table = self.bias.t()
+        bias = torch.stack([table[h].take(classes) for h in range(len(table))], dim=1)
         h = self.self_norm(z)
         z = z + self.self_attention(h, h[:, :keys], bias, key_mask)
         h = self.cross_norm(z)

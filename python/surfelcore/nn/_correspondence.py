@@ -43,6 +43,7 @@ from ._decoder import rotation_scores
 from ._geometry import bound_rotation_vector, so3_exp
 from ._group import IcosahedralGroup
 from ._levels import interpolate_features, point_spacing, stack_levels
+from ._matching import dual_softmax_log_weight, dual_softmax_maxima
 from ._solvers import point_to_plane_step, symmetric_normals, weighted_procrustes
 
 __all__ = [
@@ -322,7 +323,9 @@ class CorrespondenceHead(nn.Module):
 
     def match_logits(self, source: Tensor, target: Tensor) -> Tensor:
         """Scaled similarity ``(B, M, N)`` of unit descriptors (the dual-softmax input)."""
-        return (source @ target.transpose(1, 2)) * self.match_log_scale.exp()
+        # The scale on the source's (M, D) descriptors rather than on the (M, N) product: one
+        # (M, N) array less (fresh pages of one cost ~2 ms at 1,024 x 1,024).
+        return (source * self.match_log_scale.exp()) @ target.transpose(1, 2)
 
     def with_context(
         self, source: LevelFeatures, target: LevelFeatures, source_spacing: Tensor | None = None
@@ -529,17 +532,21 @@ class CorrespondenceHead(nn.Module):
         rows = torch.arange(source.shape[0], device=source.device)[:, None]
         m = source.shape[1]
         logits = self.match_logits(source, target)
-        prob = torch.softmax(logits, dim=2) * torch.softmax(logits, dim=1)  # (B, M, N)
+        # P (B, M, N) is never built: its maxima and chosen entries follow from the two
+        # softmaxes' normalisers (surfelcore.nn._matching).
+        row_lse, col_lse, best_j, back = dual_softmax_maxima(logits)
         with torch.no_grad():
-            best_p, best_j = prob.max(dim=2)
-            back = prob.argmax(dim=1)  # (B, N)
-            mutual = torch.gather(back, 1, best_j) == torch.arange(m, device=best_j.device)
+            arange = torch.arange(m, device=best_j.device)
+            best_p = dual_softmax_log_weight(
+                logits, row_lse, col_lse, arange.expand_as(best_j), best_j
+            ).exp()
+            mutual = torch.gather(back, 1, best_j) == arange
             key = best_p + mutual.to(best_p.dtype) * 2.0  # mutual ones outrank the rest
             k = min(self.top_k, m)
             src_idx = key.topk(k, dim=1).indices  # (B, K)
             tgt_idx = torch.gather(best_j, 1, src_idx)
         weight = (
-            prob[rows, src_idx, tgt_idx]
+            dual_softmax_log_weight(logits, row_lse, col_lse, src_idx, tgt_idx).exp()
             * source_weights[rows, src_idx].clamp_min(0)
             * target_weights[rows, tgt_idx].clamp_min(0)
         )
