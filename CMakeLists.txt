@@ -65,6 +65,9 @@ target_compile_options(surfelcore_core PRIVATE -Wall -Wextra -Wpedantic)
 # Products rounded before their sums, as torch rounds the form this kernel replaces (bitwise).
 set_source_files_properties(cpp/surfelcore/interpolation.cpp PROPERTIES COMPILE_OPTIONS
   -ffp-contract=off)
+# The sampler's distances rounded alike in its baseline and AVX2 clones (the same picks).
+set_source_files_properties(cpp/surfelcore/sampling.cpp PROPERTIES COMPILE_OPTIONS
+  -ffp-contract=off)
 # The matching's exponential rounded alike in its baseline and AVX2 clones, and vectorised
 # (GCC converts no float to int in vectors under the default -ftrapping-math).
 set_source_files_properties(cpp/surfelcore/matching.cpp PROPERTIES COMPILE_OPTIONS

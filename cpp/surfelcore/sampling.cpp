@@ -19,11 +19,35 @@ std::uint64_t splitmix64(std::uint64_t x) {
   return x ^ (x >> 31);
 }
 
-/// Squared distance exactly as every sample's update computes it (one expression, so the
-/// compiler contracts it the same way wherever it is inlined).
-inline float squared_distance(const float* p, const float* q) {
-  const float dx = p[0] - q[0], dy = p[1] - q[1], dz = p[2] - q[2];
-  return dx * dx + dy * dy + dz * dz;
+#if defined(__x86_64__) && defined(__GNUC__) && !defined(__clang__)
+#define SURFELCORE_SIMD_CLONES __attribute__((target_clones("arch=x86-64-v3", "default")))
+#else
+#define SURFELCORE_SIMD_CLONES
+#endif
+
+/// One bucket's update after a sample at `c` (its points in structure-of-arrays order, `n` of
+/// them): each distance to the sample set drops to the distance to `c` where that is nearer;
+/// returns the bucket's largest distance. Branch-free loops that vectorise, in a baseline and an
+/// AVX2 clone; this file is compiled without fused multiply-adds, so both round alike.
+SURFELCORE_SIMD_CLONES float update_bucket(const float* __restrict x, const float* __restrict y,
+                                           const float* __restrict z, std::size_t n, const float* c,
+                                           float* __restrict min_d2) {
+  const float cx = c[0], cy = c[1], cz = c[2];
+  for (std::size_t i = 0; i < n; ++i) {
+    const float dx = x[i] - cx, dy = y[i] - cy, dz = z[i] - cz;
+    const float d2 = dx * dx + dy * dy + dz * dz;
+    min_d2[i] = d2 < min_d2[i] ? d2 : min_d2[i];
+  }
+  float lanes[8];
+  for (int l = 0; l < 8; ++l) lanes[l] = min_d2[0];
+  std::size_t i = 0;
+  for (; i + 8 <= n; i += 8) {
+    for (int l = 0; l < 8; ++l) lanes[l] = min_d2[i + l] > lanes[l] ? min_d2[i + l] : lanes[l];
+  }
+  for (int l = 0; i < n; ++i, ++l) lanes[l] = min_d2[i] > lanes[l] ? min_d2[i] : lanes[l];
+  float top = lanes[0];
+  for (int l = 1; l < 8; ++l) top = lanes[l] > top ? lanes[l] : top;
+  return top;
 }
 
 /// A leaf of points, contiguous in the bucket order, with its bounding box and the largest
@@ -124,9 +148,11 @@ std::vector<std::int64_t> farthest_point_sampling(const Points3f& points, std::s
   // 32 (and 16,384 of 120k raw points 274 -> 58 ms); the picks do not depend on it.
   const std::size_t leaf = std::max<std::size_t>(512, m / 2048);
   std::vector<Bucket> buckets = build_buckets(points.data(), order, leaf);
-  std::vector<float> xyz(3 * m);  // the points in bucket order, for contiguous scans
+  // The points in bucket order, one array per axis, for contiguous vector scans.
+  std::vector<float> x(m), y(m), z(m);
   for (std::size_t i = 0; i < m; ++i) {
-    std::copy_n(points.data() + 3 * order[i], 3, xyz.data() + 3 * i);
+    const float* p = points.data() + 3 * order[i];
+    x[i] = p[0], y[i] = p[1], z[i] = p[2];
   }
   std::vector<float> min_d2(m, std::numeric_limits<float>::infinity());
   for (std::size_t s = 1; s < num_samples; ++s) {
@@ -136,16 +162,13 @@ std::vector<std::int64_t> farthest_point_sampling(const Points3f& points, std::s
     for (Bucket& b : buckets) {
       // No point of the box can get closer than its current largest distance: nothing changes.
       if (box_distance(b, last) < b.max_d2) {
-        float bd = -1.0f;
+        const std::size_t n = b.end - b.begin;
+        const float bd = update_bucket(x.data() + b.begin, y.data() + b.begin, z.data() + b.begin,
+                                       n, last, min_d2.data() + b.begin);
+        // The farthest point of the bucket, ties to the smallest original index.
         std::int64_t bi = -1;
         for (std::size_t i = b.begin; i < b.end; ++i) {
-          const float d2 = squared_distance(xyz.data() + 3 * i, last);
-          float& md = min_d2[i];
-          if (d2 < md) md = d2;
-          if (md > bd || (md == bd && order[i] < bi)) {
-            bd = md;
-            bi = order[i];
-          }
+          if (min_d2[i] == bd && (bi < 0 || order[i] < bi)) bi = order[i];
         }
         b.max_d2 = bd;
         b.arg = bi;

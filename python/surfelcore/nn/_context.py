@@ -126,11 +126,14 @@ class _ContextLayer(nn.Module):
 
     def forward(self, z: Tensor, classes: Tensor, key_mask: Tensor) -> Tensor:
         keys = key_mask.shape[1]  # each cloud's first surfels
-        # One flat gather per head, stacked: (2B, heads, M, K) contiguous as the fused attention
-        # reads it (an embedding's (2B, M, K, heads) rows of 4 values, permuted, took twice as
-        # long with the copy the attention then made of it).
-        table = self.bias.t()
-        bias = torch.stack([table[h].take(classes) for h in range(len(table))], dim=1)
+        # The table (heads, classes) gathered straight into (2B, heads, M, K), contiguous as
+        # the fused attention reads it: both broadcast over what they do not vary in (an
+        # embedding's (2B, M, K, heads) rows of 4 values, permuted, took ~4x as long with the
+        # copy the attention then made of it).
+        b, m, k = classes.shape
+        heads = self.bias.shape[1]
+        table = self.bias.t().view(1, heads, 1, -1).expand(b, heads, m, -1)
+        bias = torch.gather(table, 3, classes.unsqueeze(1).expand(b, heads, m, k))
         h = self.self_norm(z)
         z = z + self.self_attention(h, h[:, :keys], bias, key_mask)
         h = self.cross_norm(z)

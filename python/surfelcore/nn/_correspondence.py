@@ -42,6 +42,7 @@ from ._context import GeometricContext
 from ._decoder import rotation_scores
 from ._geometry import bound_rotation_vector, so3_exp
 from ._group import IcosahedralGroup
+from ._layers import gather_points
 from ._levels import interpolate_features, point_spacing, stack_levels
 from ._matching import dual_softmax_log_weight, dual_softmax_maxima
 from ._solvers import point_to_plane_step, symmetric_normals, weighted_procrustes
@@ -384,7 +385,12 @@ class CorrespondenceHead(nn.Module):
         if self.residual is None:
             return group
         perm = self.group.perm[cell]  # (..., 12): target anchor of each source anchor
-        aligned = torch.gather(target, -2, perm.unsqueeze(-1).expand_as(target))
+        # target[..., perm[..., a], :] for each anchor a, as one flat row gather.
+        anchors = target.shape[-2]
+        first = torch.arange(perm[..., 0].numel(), device=perm.device).view(*perm.shape[:-1], 1)
+        aligned = gather_points(
+            target.reshape(1, -1, target.shape[-1]), (first * anchors + perm).reshape(1, -1)
+        ).view_as(target)
         alpha = self.residual(torch.cat([source, aligned], dim=-1))  # (..., 12, 1)
         directions = self.group.vertices.to(source.dtype)[perm]  # (..., 12, 3)
         omega = bound_rotation_vector((alpha * directions).sum(-2), self.max_angle)
@@ -444,8 +450,10 @@ class CorrespondenceHead(nn.Module):
         tick("matching")
 
         # 4. rotation per correspondence.
-        fs = source.features[rows, src_idx]  # (B, K, 12, C)
-        ft = target.features[rows, tgt_idx]
+        # A flat row gather (index_select) rather than advanced indexing: the same values,
+        # ~4x faster for these (K, 12, C) blocks.
+        fs = gather_points(source.features, src_idx)  # (B, K, 12, C)
+        ft = gather_points(target.features, tgt_idx)
         rot_logits = self.pair_logits(fs, ft)  # (B, K, 60)
         cell = rot_logits.argmax(dim=-1)  # (B, K)
         corr_rot = self.pair_rotation(fs, ft, cell)  # (B, K, 3, 3)
@@ -453,10 +461,10 @@ class CorrespondenceHead(nn.Module):
         tick("rotation")
 
         # 5. hypotheses: one per correspondence, one weighted Kabsch per occupied cell.
-        p = source.positions[rows, src_idx]  # (B, K, 3) metres
-        q = target.positions[rows, tgt_idx]
-        n_p = source.normals[rows, src_idx]
-        n_q = target.normals[rows, tgt_idx]
+        p = gather_points(source.positions, src_idx)  # (B, K, 3) metres
+        q = gather_points(target.positions, tgt_idx)
+        n_p = gather_points(source.normals, src_idx)
+        n_q = gather_points(target.normals, tgt_idx)
         one_t = q - (corr_rot @ p.unsqueeze(-1)).squeeze(-1)
         members = F.one_hot(cell, 60).transpose(1, 2).to(weight.dtype)  # (B, 60, K)
         cell_w = members * weight.detach().unsqueeze(1)
