@@ -7,6 +7,7 @@
 #include <vector>
 
 #include "surfelcore/parallel.hpp"
+#include "surfelcore/simd.hpp"
 
 namespace surfelcore {
 
@@ -50,10 +51,8 @@ BinMembers bin_members(const std::int64_t* table, std::size_t rotations, std::si
 // every CPU; the aggregation's clone fuses each multiply-add (one rounding, not two), so its
 // bits follow the clone the CPU picks, never the thread count.
 #if defined(__x86_64__) && defined(__GNUC__) && !defined(__clang__)
-#define SURFELCORE_SIMD_CLONES __attribute__((target_clones("arch=x86-64-v3", "default")))
 #define SURFELCORE_INLINE inline __attribute__((always_inline))
 #else
-#define SURFELCORE_SIMD_CLONES
 #define SURFELCORE_INLINE inline
 #endif
 

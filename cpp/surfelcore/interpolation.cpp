@@ -6,17 +6,14 @@
 
 #include <stdexcept>
 
+#include "surfelcore/simd.hpp"
+
 namespace surfelcore {
 
 namespace {
 
-// Wheels target the baseline x86-64; with GCC the loops also get an AVX2 clone, picked at load
-// time. Vectors run over the row only, and without contraction both clones round alike.
-#if defined(__x86_64__) && defined(__GNUC__) && !defined(__clang__)
-#define SURFELCORE_SIMD_CLONES __attribute__((target_clones("arch=x86-64-v3", "default")))
-#else
-#define SURFELCORE_SIMD_CLONES
-#endif
+// The loops' AVX2 clones (simd.hpp) vectorise over the row only, and without contraction both
+// clones round alike.
 
 /// dst = w * src, then dst += w_j * src_j for the rest: `length` values of one query's row,
 /// from rows `stride` apart.

@@ -13,15 +13,11 @@
 #include <stdexcept>
 #include <vector>
 
+#include "surfelcore/simd.hpp"
+
 namespace surfelcore {
 
 namespace {
-
-#if defined(__x86_64__) && defined(__GNUC__) && !defined(__clang__)
-#define SURFELCORE_SIMD_CLONES __attribute__((target_clones("arch=x86-64-v3", "default")))
-#else
-#define SURFELCORE_SIMD_CLONES
-#endif
 
 /// exp(x) for x <= 0 (a score minus its maximum), branch-free so that loops over it vectorise:
 /// Cody-Waite reduction to r in [-ln2/2, ln2/2], Cephes' polynomial, 2^k from the exponent
@@ -86,27 +82,11 @@ T lane_sum(const T* v, std::size_t n) {
          ((lanes[2] + lanes[6]) + (lanes[3] + lanes[7]));
 }
 
-/// A row's maximum in 8 lanes (exact in any order; a NaN entry may be skipped: it poisons the
-/// sum of exponentials instead).
-template <typename T>
-T row_max(const T* v, std::size_t n) {
-  T lanes[8];
-  for (int l = 0; l < 8; ++l) lanes[l] = v[0];
-  std::size_t j = 0;
-  for (; j + 8 <= n; j += 8) {
-    for (int l = 0; l < 8; ++l) lanes[l] = v[j + l] > lanes[l] ? v[j + l] : lanes[l];
-  }
-  for (int l = 0; j < n; ++j, ++l) lanes[l] = v[j] > lanes[l] ? v[j] : lanes[l];
-  T m = lanes[0];
-  for (int l = 1; l < 8; ++l) m = lanes[l] > m ? lanes[l] : m;
-  return m;
-}
-
 /// The first index of the maximum of out[j] = 2 row[j] - shift[j] (written to `out`).
 template <typename T>
 std::size_t first_argmax(const T* row, const T* shift, std::size_t n, T* out) {
   for (std::size_t j = 0; j < n; ++j) out[j] = T(2) * row[j] - shift[j];
-  const T top = row_max(out, n);
+  const T top = simd::lane_max(out, n);
   for (std::size_t j = 0; j < n; ++j) {
     if (out[j] == top) return j;
   }
@@ -132,7 +112,9 @@ void running_argmax(const T* row, T shift, std::int32_t i, std::size_t n, T* top
 }
 
 // The loops above, each in a baseline and an AVX2 clone.
-SURFELCORE_SIMD_CLONES float row_max_of(const float* v, std::size_t n) { return row_max(v, n); }
+SURFELCORE_SIMD_CLONES float row_max_of(const float* v, std::size_t n) {
+  return simd::lane_max(v, n);
+}
 SURFELCORE_SIMD_CLONES std::size_t first_argmax_of(const float* row, const float* shift,
                                                    std::size_t n, float* out) {
   return first_argmax(row, shift, n, out);
@@ -144,7 +126,7 @@ SURFELCORE_SIMD_CLONES void running_argmax_of(const float* row, float shift, std
                                               std::size_t n, float* top, std::int32_t* best) {
   running_argmax(row, shift, i, n, top, best);
 }
-double row_max_of(const double* v, std::size_t n) { return row_max(v, n); }
+double row_max_of(const double* v, std::size_t n) { return simd::lane_max(v, n); }
 std::size_t first_argmax_of(const double* row, const double* shift, std::size_t n, double* out) {
   return first_argmax(row, shift, n, out);
 }

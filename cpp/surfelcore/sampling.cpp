@@ -9,6 +9,8 @@
 #include <numeric>
 #include <stdexcept>
 
+#include "surfelcore/simd.hpp"
+
 namespace surfelcore {
 
 namespace {
@@ -18,12 +20,6 @@ std::uint64_t splitmix64(std::uint64_t x) {
   x = (x ^ (x >> 27)) * 0x94D049BB133111EBull;
   return x ^ (x >> 31);
 }
-
-#if defined(__x86_64__) && defined(__GNUC__) && !defined(__clang__)
-#define SURFELCORE_SIMD_CLONES __attribute__((target_clones("arch=x86-64-v3", "default")))
-#else
-#define SURFELCORE_SIMD_CLONES
-#endif
 
 /// One bucket's update after a sample at `c` (its points in structure-of-arrays order, `n` of
 /// them): each distance to the sample set drops to the distance to `c` where that is nearer;
@@ -38,16 +34,7 @@ SURFELCORE_SIMD_CLONES float update_bucket(const float* __restrict x, const floa
     const float d2 = dx * dx + dy * dy + dz * dz;
     min_d2[i] = d2 < min_d2[i] ? d2 : min_d2[i];
   }
-  float lanes[8];
-  for (int l = 0; l < 8; ++l) lanes[l] = min_d2[0];
-  std::size_t i = 0;
-  for (; i + 8 <= n; i += 8) {
-    for (int l = 0; l < 8; ++l) lanes[l] = min_d2[i + l] > lanes[l] ? min_d2[i + l] : lanes[l];
-  }
-  for (int l = 0; i < n; ++i, ++l) lanes[l] = min_d2[i] > lanes[l] ? min_d2[i] : lanes[l];
-  float top = lanes[0];
-  for (int l = 1; l < 8; ++l) top = lanes[l] > top ? lanes[l] : top;
-  return top;
+  return simd::lane_max(min_d2, n);
 }
 
 /// A leaf of points, contiguous in the bucket order, with its bounding box and the largest
