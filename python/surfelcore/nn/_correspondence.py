@@ -385,11 +385,12 @@ class CorrespondenceHead(nn.Module):
         if self.residual is None:
             return group
         perm = self.group.perm[cell]  # (..., 12): target anchor of each source anchor
-        # target[..., perm[..., a], :] for each anchor a, as one flat row gather.
+        # target[..., perm[..., a], :] for each anchor a, as one flat row gather: each pair's
+        # 12 anchor rows are a block of the flattened target.
         anchors = target.shape[-2]
-        first = torch.arange(perm[..., 0].numel(), device=perm.device).view(*perm.shape[:-1], 1)
+        block = torch.arange(perm[..., 0].numel(), device=perm.device).view(*perm.shape[:-1], 1)
         aligned = gather_points(
-            target.reshape(1, -1, target.shape[-1]), (first * anchors + perm).reshape(1, -1)
+            target.reshape(1, -1, target.shape[-1]), (block * anchors + perm).reshape(1, -1)
         ).view_as(target)
         alpha = self.residual(torch.cat([source, aligned], dim=-1))  # (..., 12, 1)
         directions = self.group.vertices.to(source.dtype)[perm]  # (..., 12, 3)

@@ -4,10 +4,10 @@ The head matches two clouds by ``P = softmax(S, rows) * softmax(S, columns)`` of
 descriptor scores ``S`` (B, M, N). Everything it takes from ``P`` follows from the two
 softmaxes' log normalisers, since ``log P = 2 S - row_lse[:, :, None] - col_lse[:, None, :]``:
 each row's best column, each column's best row, and the weight of a chosen match. So ``P``
-itself (two (M, N) softmaxes and their product, ~20 ms of 1,024 x 1,024 on one thread) is never
-built: at inference on the CPU the core streams over ``S`` a few times
-(``surfelcore._core.dual_softmax_maxima``, ~3 ms there); under autograd, or on other devices,
-torch's ``logsumexp`` gives the same normalisers with their gradients.
+itself is never built: at inference on the CPU the core streams over ``S`` a few times
+(``surfelcore._core.dual_softmax_maxima``: 1,024 x 1,024 in ~6 ms on one thread, where torch's
+two softmaxes and their product took ~15 ms; ``benchmarks/bench_matching.py``); under autograd,
+or on other devices, torch's ``logsumexp`` gives the same normalisers with their gradients.
 """
 
 from __future__ import annotations
