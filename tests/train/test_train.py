@@ -347,6 +347,37 @@ def test_prefilled_cache_equals_the_one_steps_build(tmp_path):
         TrainConfig(cache_workers=-1)
 
 
+def test_far_pairs_follow_the_mixed_ones_with_files_and_scenes_of_their_own(mixed_cache):
+    """TrainConfig.far_pairs: train pairs after the mixed ones, outdoors with the sensors
+    14-20 m apart, from their own seeds; the mixed pairs keep the file names (and cache) of a
+    run without them, the whole set's tag says how many follow, val has none."""
+    from surfelcore.data import SIM_SPLIT_SEEDS
+    from surfelcore.train._data import FAR_FIRST_SEED, TrainingPairs
+
+    plain = TrainingPairs(TrainConfig(**MIXED), "train", mixed_cache)
+    far = TrainingPairs(TrainConfig(**MIXED, far_pairs=2), "train", mixed_cache)
+    assert (
+        len(far) == 4
+        and len(TrainingPairs(TrainConfig(**MIXED, far_pairs=2), "val", mixed_cache)) == 1
+    )
+    assert [far._cache_file(i) for i in range(2)] == [plain._cache_file(i) for i in range(2)]
+    assert far._cache_file(2).name == "sim-far-0.3-00000.npz"
+    assert far._cache_file(3).name == "sim-far-0.3-00001.npz"
+    assert far.cache_tag() == plain.cache_tag() + "-far2"
+    for index in (2, 3):
+        pair = far._pair(index)
+        assert pair.meta["scene_seed"] == SIM_SPLIT_SEEDS["train"] + FAR_FIRST_SEED + index - 2
+        assert pair.meta["options"]["scene"] in ("park", "campus", "street")
+        assert not pair.meta.get("indoor", False)
+        assert 14.0 <= float(np.linalg.norm(pair.T[:3, 3])) <= 20.5, pair.name
+        src, tgt, T = far.surfels(index, num_threads=1)
+        assert far._cache_file(index).is_file() and np.array_equal(T, pair.T) and len(src) > 0
+    with pytest.raises(ValueError, match="far_pairs adds simulated mixed pairs"):
+        TrainConfig(far_pairs=3)  # sim-kitti pairs
+    with pytest.raises(ValueError, match="far_pairs must be at least 0"):
+        TrainConfig(**MIXED, far_pairs=-1)
+
+
 def test_augmented_clouds_are_already_in_farthest_point_order(mixed_cache):
     """Why a training batch is built with ordered=True: augmented() samples with the core's
     farthest-point sampler, and re-deriving the order in torch leaves it unchanged."""

@@ -137,8 +137,8 @@ class SimMixedPairs(Sequence[Pair]):
     """Mixed simulated pairs: sensor, mount, scene type and pair kind drawn per pair.
 
     Pair ``k`` of split ``s`` is :func:`surfelcore.sim.make_mixed_pair` of seed
-    ``SIM_SPLIT_SEEDS[s] + k`` (its scene is scene ``seed`` of the drawn type), so the splits
-    never share a scene and every pair is reproducible on its own. Pairs are simulated on
+    ``SIM_SPLIT_SEEDS[s] + first + k`` (its scene is scene ``seed`` of the drawn type), so the
+    splits never share a scene and every pair is reproducible on its own. Pairs are simulated on
     access (~1-3 s each at full sensor resolution); the pose is exact (between mid-sweep poses
     when the pair is motion-distorted).
 
@@ -148,12 +148,23 @@ class SimMixedPairs(Sequence[Pair]):
     num_pairs : int
     distribution : surfelcore.sim.MixedDistribution, optional
         Default :data:`surfelcore.sim.MIXED_DISTRIBUTION`.
+    first : int
+        Seed offset within the split's block (0: the default set; another distribution's pairs
+        take their own range, e.g. ``TrainConfig.far_pairs``).
     """
 
-    def __init__(self, split: str = "val", num_pairs: int = 32, *, distribution: object = None):
+    def __init__(
+        self,
+        split: str = "val",
+        num_pairs: int = 32,
+        *,
+        distribution: object = None,
+        first: int = 0,
+    ):
         from ..sim import MIXED_DISTRIBUTION, MixedDistribution
 
-        self.base = _split_seed(split)
+        # Within the split's block of 1,000,000 seeds (the next split's begin there).
+        self.base = _split_seed(split) + integer(first, "first", 0, 999_999)
         # bounded by what len() can return: 10**30 was built and len() overflowed
         num_pairs = integer(num_pairs, "num_pairs", 1, sys.maxsize)
         if distribution is None:

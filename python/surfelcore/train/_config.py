@@ -24,6 +24,7 @@ _INT_RANGES: dict[str, tuple[int, int]] = {
     "seed": (0, 2**63 - 1),
     "train_pairs": (1, 10**7),
     "val_pairs": (1, 10**6),
+    "far_pairs": (0, 10**5),
     "val_every": (1, 10**9),
     "checkpoint_every": (1, 10**9),
     "log_every": (1, 10**9),
@@ -97,6 +98,12 @@ class TrainConfig:
         Override of the simulated azimuth resolution (None: the sensor's own).
     train_pairs, val_pairs : int
         Simulated pairs from the disjoint train/val scene seeds (cached on first use).
+    far_pairs : int
+        ``pairs="sim-mixed"`` only: this many more train pairs after the ``train_pairs``, mixed
+        pairs of outdoor scenes only (parks 60 %, campuses and streets 20 % each), the sensors
+        14-20 m apart: the simulated kind of the network alone's near misses
+        (``benchmarks/val_far_scenes.py``), from seeds of their own in the train block. 0: none
+        (every bundled weight).
     kitti_root : str or None
         Also train on real KITTI pairs (FCGF/PointDSC train split) from this folder.
     voxel_size : float
@@ -160,6 +167,7 @@ class TrainConfig:
     azimuth_step_deg: float | None = None
     train_pairs: int = 200
     val_pairs: int = 16
+    far_pairs: int = 0
     kitti_root: str | None = None
     voxel_size: float = 0.3
     indoor_voxel_ratio: float = 1.0 / 3.0
@@ -219,6 +227,11 @@ class TrainConfig:
             object.__setattr__(self, name, boolean(getattr(self, name), f"TrainConfig.{name}"))
         if self.pairs not in PAIR_SOURCES:
             raise ValueError(f"TrainConfig.pairs must be one of {PAIR_SOURCES}: {self.pairs!r}")
+        if self.far_pairs and (self.pairs != "sim-mixed" or self.kitti_root is not None):
+            raise ValueError(
+                "TrainConfig.far_pairs adds simulated mixed pairs: it needs pairs='sim-mixed' "
+                "and no kitti_root"
+            )
         if self.point_loss not in ("huber", "l1", "l2"):
             raise ValueError(f"TrainConfig.point_loss must be huber, l1 or l2: {self.point_loss!r}")
         from ..sim import get_sensor

@@ -25,6 +25,21 @@ __all__ = ["TrainingPairs", "cache_root", "prefill", "random_rotation"]
 
 PAIRS_PER_SCENE = 4
 
+FAR_FIRST_SEED = 500_000
+"""Where ``TrainConfig.far_pairs`` begin in the train split's seed block (its mixed pairs take
+the first ``train_pairs``)."""
+
+
+def _far_distribution():  # noqa: ANN202 (a MixedDistribution; sim is imported lazily)
+    from ..sim import MixedDistribution
+
+    # Outdoor scenes only, mostly vegetation, the two sensors 14-20 m apart: where the network
+    # alone misses by a translation on simulated val (benchmarks/val_far_scenes.py, 0.7.10).
+    # Sensors, mounts, motion and noise as the default mix.
+    return MixedDistribution(
+        scenes={"park": 0.6, "campus": 0.2, "street": 0.2}, distance_outdoor=(14.0, 18.0)
+    )
+
 
 def _pose(R: np.ndarray, t: np.ndarray) -> np.ndarray:
     T = np.eye(4)
@@ -96,16 +111,34 @@ class TrainingPairs:
         self._count = min(wanted, len(self._pairs))
         if self._count == 0:
             raise ValueError(f"no {split} pairs available")
+        self._far = None  # config.far_pairs: train pairs after the first _count
+        if split == "train" and config.far_pairs:
+            from ..data import SimMixedPairs
+
+            self._far = SimMixedPairs(
+                "train", config.far_pairs, distribution=_far_distribution(), first=FAR_FIRST_SEED
+            )
 
     def __len__(self) -> int:
-        return self._count
+        return self._count + (0 if self._far is None else len(self._far))
+
+    def _pair(self, index: int):  # noqa: ANN202 (a Pair)
+        """Pair ``index`` (checked by :meth:`_cache_file`): a far pair past the first ones."""
+        return self._pairs[index] if index < self._count else self._far[index - self._count]
 
     def cache_tag(self) -> str:
-        """What the cached surfels depend on: pair source and its settings, voxel sizes.
+        """What the cached surfels depend on: pair source and its settings, voxel sizes, and
+        how many ``far_pairs`` follow (a tag for the whole set, e.g. of the context trainer's
+        feature cache).
 
         Pair ``index`` of two sources (or of one source with other settings) is another scan
         pair, so the tag is part of every cache file name and caches never collide.
         """
+        tag = self._source_tag()
+        return tag if self._far is None else f"{tag}-far{len(self._far)}"
+
+    def _source_tag(self) -> str:
+        """:meth:`cache_tag` of the pair source (the first pairs' file names)."""
         c = self.config
         if c.raw_scans:  # the scans themselves: no voxel in the tag
             kind = "kitti" if c.kitti_root is not None and self.split == "train" else c.pairs
@@ -113,7 +146,8 @@ class TrainingPairs:
         if c.kitti_root is not None and self.split == "train":
             return f"kitti-{c.voxel_size}"
         if c.pairs == "sim-mixed":
-            # Only the default MixedDistribution is reachable from TrainConfig.
+            # Only the default MixedDistribution, and far_pairs' (their own files), are
+            # reachable from TrainConfig.
             return f"sim-mixed-{c.voxel_size}-indoor{self.voxel_size({'indoor': True}):.4g}"
         # "sim-kitti": the name older caches used (kept, so they stay valid).
         return f"{c.sensor}-{c.azimuth_step_deg}-{c.voxel_size}-{c.kitti_root is not None}"
@@ -128,7 +162,11 @@ class TrainingPairs:
         # last pair (beyond this split's count) and cached it as "...--0001.npz", an index
         # past the count built a pair outside the split, 1.0 was "Unknown format code 'd'".
         index = integer(index, "index", 0, len(self) - 1)
-        return self.cache_dir / f"{self.cache_tag()}-{index:05d}.npz"
+        if index >= self._count:  # far_pairs: a file name of their own, raw or surfels
+            kind = "raw-sim-far" if self.config.raw_scans else f"sim-far-{self.config.voxel_size}"
+            return self.cache_dir / f"{kind}-{index - self._count:05d}.npz"
+        # The first pairs keep the files of a run without far pairs.
+        return self.cache_dir / f"{self._source_tag()}-{index:05d}.npz"
 
     def missing(self) -> list[int]:
         """Indices of the pairs not in the cache yet."""
@@ -191,7 +229,7 @@ class TrainingPairs:
         if not path.is_file():
             with self._build_lock:  # as surfels(): one build at a time in a process
                 if not path.is_file():
-                    pair = self._pairs[index]
+                    pair = self._pair(index)
                     indoor = bool(pair.meta.get("indoor", False))
                     _save_atomic(path, source=pair.source, target=pair.target, T=pair.T,
                                  indoor=indoor)  # fmt: skip
@@ -226,7 +264,7 @@ class TrainingPairs:
     ) -> tuple[Surfels, Surfels, np.ndarray]:
         from .. import make_surfels
 
-        pair = self._pairs[index]
+        pair = self._pair(index)
         voxel = self.voxel_size(pair.meta)
         src = make_surfels(pair.source, voxel_size=voxel, num_threads=num_threads)
         tgt = make_surfels(pair.target, voxel_size=voxel, num_threads=num_threads)
