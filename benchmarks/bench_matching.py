@@ -21,10 +21,11 @@ from __future__ import annotations
 import argparse
 import statistics
 import time
+from collections.abc import Callable
 
 import torch
 
-import surfelcore.nn._layers as layers
+from check_inference import use  # this script's folder is on sys.path
 from surfelcore.nn._matching import dual_softmax_maxima
 
 
@@ -35,17 +36,14 @@ def scores(n: int) -> torch.Tensor:
     return 20.0 * d1 @ d2.transpose(1, 2)
 
 
-def core(s: torch.Tensor) -> object:
-    layers.CORE_INFERENCE = True
-    return dual_softmax_maxima(s)
+def statistics_in(form: str) -> Callable[[torch.Tensor], object]:
+    """``dual_softmax_maxima`` in one of ``check_inference.FORMS`` ("core" or "torch")."""
 
-
-def logsumexp(s: torch.Tensor) -> object:
-    layers.CORE_INFERENCE = False
-    try:
+    def run(s: torch.Tensor) -> object:
+        use(form)
         return dual_softmax_maxima(s)
-    finally:
-        layers.CORE_INFERENCE = True
+
+    return run
 
 
 def product(s: torch.Tensor) -> object:
@@ -59,7 +57,7 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=30)
     args = parser.parse_args()
     torch.set_num_threads(1)  # the network's one thread in register
-    forms = {"core": core, "logsumexp": logsumexp, "product": product}
+    forms = {"core": statistics_in("core"), "logsumexp": statistics_in("torch"), "product": product}
     with torch.inference_mode():
         for n in args.sizes:
             s = scores(n)
@@ -76,6 +74,7 @@ def main() -> None:
                 for name, t in times.items()
             )
             print(f"{n} x {n}: {row}")
+    use("core")
 
 
 if __name__ == "__main__":
