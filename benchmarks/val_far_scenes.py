@@ -20,9 +20,15 @@ pairs.
 
     python benchmarks/val_far_scenes.py --scenes street campus park --pairs 24
     python benchmarks/val_far_scenes.py --scenes park --first 96 --arm search_prefilter=48 --anchor
+    python benchmarks/val_far_scenes.py --scenes park --first 96 --weights v3 --weights PATH
+
+``--weights`` (repeatable; ``v1``/``v2``/``v3`` name bundled weights, anything else is a
+checkpoint path, as in ``select_weights.py``; default the bundled default) runs every arm under
+every set of weights, on the same pairs.
 
 Sets 1-4 (``--first 0``, ``24``, ``48``, ``72``) chose and checked ``search_prefilter`` (0.7.10,
-docs/results.md); a next choice takes ``--first 96`` on.
+docs/results.md); park sets 5 and 6 (``--first 96``, ``120``) judged the far-pair candidate
+weights (0.7.12); a next choice takes ``--first 144`` on.
 """
 
 from __future__ import annotations
@@ -35,7 +41,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 import surfelcore
-from select_weights import perturbed  # this script's folder is on sys.path
+from select_weights import load_weights, perturbed  # this script's folder is on sys.path
 from surfelcore.config import SURFEL_DEFAULTS, RegisterConfig
 from surfelcore.data import Pair
 from surfelcore.eval import is_success, make_method, registration_errors
@@ -78,19 +84,28 @@ def main() -> None:
     parser.add_argument("--first", type=int, default=0, help="first pair index (a new set)")
     parser.add_argument("--arm", action="append", default=None, metavar="NAME=VALUE[,...]")
     parser.add_argument("--anchor", action="store_true", help="also KISS-Matcher + GICP")
+    parser.add_argument("--weights", action="append", default=None, help="default: bundled")
     args = parser.parse_args()
-    arms = {a: RegisterConfig(**parse_sets(a.split(","))) for a in args.arm or []}
-    arms = arms or {"shipped": RegisterConfig()}
-    model = surfelcore.load_model()
+    configs = {a: RegisterConfig(**parse_sets(a.split(","))) for a in args.arm or []}
+    configs = configs or {"shipped": RegisterConfig()}
+    models = {w: load_weights(w) for w in args.weights or []} or {
+        "bundled": surfelcore.load_model()
+    }
+    arms = {
+        (f"{w} / {a}" if len(models) > 1 else a): (model, config)
+        for w, model in models.items()
+        for a, config in configs.items()
+    }
+    num_points = next(iter(models.values())).config.num_points
     anchor = make_method("kiss_matcher_gicp", num_threads=2) if args.anchor else None
     print("| scene | arm | alone | misses | TE med cm (RE < 5) | register | ms | spacing m |")
     print("|---|---|---:|---|---:|---:|---:|---:|")
     for scene in args.scenes:
         t0 = time.perf_counter()
         pairs = far_pairs(scene, args.pairs, args.first)
-        spacing = np.median([matching_spacing(p, model.config.num_points) for p in pairs])
+        spacing = np.median([matching_spacing(p, num_points) for p in pairs])
         print(f"({len(pairs)} {scene} pairs in {time.perf_counter() - t0:.0f} s)", flush=True)
-        for name, config in arms.items():
+        for name, (model, config) in arms.items():
             alone, refined, near_te, walls = [], [], [], []
             misses: collections.Counter[str] = collections.Counter()
             for p in pairs:
