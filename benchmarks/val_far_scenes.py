@@ -27,8 +27,8 @@ checkpoint path, as in ``select_weights.py``; default the bundled default) runs 
 every set of weights, on the same pairs.
 
 Sets 1-4 (``--first 0``, ``24``, ``48``, ``72``) chose and checked ``search_prefilter`` (0.7.10,
-docs/results.md); park sets 5 and 6 (``--first 96``, ``120``) judged the far-pair candidate
-weights (0.7.12); a next choice takes ``--first 144`` on.
+docs/results.md); park sets 5-8 (``--first 96`` to ``168``) judged the two far-pair
+candidate weights (0.7.12, neither shipped); a next choice takes ``--first 192`` on.
 """
 
 from __future__ import annotations
