@@ -8,17 +8,22 @@ scene seen the other way round, a street or corridor), a *near miss* (RE < 5 deg
 the right cell, a translation off) or *wrong* (any other hypothesis). Counts per distance band
 follow. Nothing is chosen by it.
 
-    python benchmarks/val_alone_misses.py
+    python benchmarks/val_alone_misses.py [--weights v3|PATH]
+
+``--weights``: bundled weights by name or a checkpoint path (``select_weights.load_weights``;
+default the bundled default). Each miss names its pair (scene, sensor, mount, kind), so two
+runs' lists compare pair by pair.
 """
 
 from __future__ import annotations
 
+import argparse
 import collections
 
 import numpy as np
 
 import surfelcore
-from select_weights import validation_sets
+from select_weights import load_weights, validation_sets
 from surfelcore.eval import is_success, registration_errors
 
 BANDS = ((0.0, 5.0), (5.0, 10.0), (10.0, 15.0), (15.0, np.inf))
@@ -41,10 +46,13 @@ def band(distance: float | None) -> str:
 
 
 def main() -> None:
-    model = surfelcore.load_model()
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--weights", default=None, help="default: bundled")
+    args = parser.parse_args()
+    model = surfelcore.load_model() if args.weights is None else load_weights(args.weights)
     per_band: dict[str, list[bool]] = collections.defaultdict(list)
     classes: collections.Counter[str] = collections.Counter()
-    print("set | kind | distance m | overlap | RE deg | TE m | class")
+    print("set | pair | kind | distance m | overlap | RE deg | TE m | class")
     for name, pairs in validation_sets().items():
         for pair in pairs:
             result = surfelcore.register(
@@ -62,7 +70,7 @@ def main() -> None:
                 overlap = meta.get("overlap")
                 shown_overlap = "-" if overlap is None else f"{overlap:.2f}"
                 print(
-                    f"{name} | {meta.get('kind', '-')} | {shown} | {shown_overlap} | "
+                    f"{name} | {pair.name} | {meta.get('kind', '-')} | {shown} | {shown_overlap} | "
                     f"{re_deg:.1f} | {te_m:.2f} | {kind}"
                 )
     total = sum(len(v) for v in per_band.values())
