@@ -24,7 +24,8 @@ pairs.
 
 ``--weights`` (repeatable; ``v1``/``v2``/``v3`` name bundled weights, anything else is a
 checkpoint path, as in ``select_weights.py``; default the bundled default) runs every arm under
-every set of weights, on the same pairs.
+every set of weights, on the same pairs (``val_register_grid.weighted_arms``, shared with
+``val_fresh_pairs.py``).
 
 Sets 1-4 (``--first 0``, ``24``, ``48``, ``72``) chose and checked ``search_prefilter`` (0.7.10,
 docs/results.md); park sets 5-8 (``--first 96`` to ``168``) judged the two far-pair
@@ -41,13 +42,13 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 import surfelcore
-from select_weights import load_weights, perturbed  # this script's folder is on sys.path
-from surfelcore.config import SURFEL_DEFAULTS, RegisterConfig
+from select_weights import perturbed  # this script's folder is on sys.path
+from surfelcore.config import SURFEL_DEFAULTS
 from surfelcore.data import Pair
 from surfelcore.eval import is_success, make_method, registration_errors
 from surfelcore.nn import SurfelBatch
 from val_alone_misses import miss_class
-from val_register_grid import parse_sets
+from val_register_grid import weighted_arms
 
 FIRST_SEED = 2_500_000
 """In val's block (``SIM_SPLIT_SEEDS["val"]`` = 2,000,000) beyond every pair SimMixedPairs and
@@ -86,17 +87,8 @@ def main() -> None:
     parser.add_argument("--anchor", action="store_true", help="also KISS-Matcher + GICP")
     parser.add_argument("--weights", action="append", default=None, help="default: bundled")
     args = parser.parse_args()
-    configs = {a: RegisterConfig(**parse_sets(a.split(","))) for a in args.arm or []}
-    configs = configs or {"shipped": RegisterConfig()}
-    models = {w: load_weights(w) for w in args.weights or []} or {
-        "bundled": surfelcore.load_model()
-    }
-    arms = {
-        (f"{w} / {a}" if len(models) > 1 else a): (model, config)
-        for w, model in models.items()
-        for a, config in configs.items()
-    }
-    num_points = next(iter(models.values())).config.num_points
+    arms = weighted_arms(args.arm, args.weights)
+    num_points = next(iter(arms.values()))[0].config.num_points
     anchor = make_method("kiss_matcher_gicp", num_threads=2) if args.anchor else None
     print("| scene | arm | alone | misses | TE med cm (RE < 5) | register | ms | spacing m |")
     print("|---|---|---:|---|---:|---:|---:|---:|")

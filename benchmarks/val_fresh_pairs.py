@@ -30,11 +30,10 @@ import argparse
 import time
 
 import surfelcore
-from select_weights import load_weights, perturbed  # this script's folder is on sys.path
-from surfelcore.config import RegisterConfig
+from select_weights import perturbed  # this script's folder is on sys.path
 from surfelcore.data import SimKittiPairs, SimMixedPairs
 from surfelcore.eval import is_success, registration_errors
-from val_register_grid import parse_sets
+from val_register_grid import weighted_arms
 
 FIRST_MIXED = 112  # after the pairs of val_rotated_inputs.py (0-111) and validation_sets (0-95)
 FIRST_KITTI = 16  # after validation_sets' 16 KITTI-like pairs
@@ -62,16 +61,7 @@ def main() -> None:
     args = parser.parse_args()
     if args.fresh_set < 1:
         parser.error(f"--fresh-set counts from 1, got {args.fresh_set}")
-    configs = {a: RegisterConfig(**parse_sets(a.split(","))) for a in args.arm}
-    if args.weights:
-        models = {w: load_weights(w) for w in args.weights}
-    else:
-        models = {"": surfelcore.load_model()}
-    arms = {
-        (f"{w}: {a}" if w else a): (models[w], config)
-        for w in models
-        for a, config in configs.items()
-    }
+    arms = weighted_arms(args.arm, args.weights)
     t0 = time.perf_counter()
     pairs = fresh_pairs(args.mixed, args.kitti, args.fresh_set)
     print(f"{len(pairs)} fresh sim val pairs in {time.perf_counter() - t0:.0f} s", flush=True)

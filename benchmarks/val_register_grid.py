@@ -23,8 +23,8 @@ import time
 import numpy as np
 
 import surfelcore
-from select_weights import validation_sets
-from surfelcore.config import REGISTER_DEFAULTS
+from select_weights import load_weights, validation_sets
+from surfelcore.config import REGISTER_DEFAULTS, RegisterConfig
 from surfelcore.eval import is_success, registration_errors
 
 
@@ -52,6 +52,21 @@ def parse_sets(entries: list[str], option: str = "--set") -> dict[str, object]:
             raise SystemExit(f"{option} {name}: one value, got {len(values)}")
         changes[name] = values[0]
     return changes
+
+
+def weighted_arms(arms: list[str] | None, weights: list[str] | None) -> dict[str, tuple]:
+    """The runs of a val script's ``--arm`` and ``--weights``: every ``RegisterConfig`` arm
+    (``NAME=VALUE[,...]``; none: the shipped settings, "shipped") under every set of weights
+    (``select_weights.load_weights``; none: the bundled default), as {label: (model, config)},
+    labelled ``weights: arm`` when weights are named."""
+    configs = {a: RegisterConfig(**parse_sets(a.split(","))) for a in arms or []}
+    configs = configs or {"shipped": RegisterConfig()}
+    models = {w: load_weights(w) for w in weights or []} or {"": surfelcore.load_model()}
+    return {
+        (f"{w}: {a}" if w else a): (model, config)
+        for w, model in models.items()
+        for a, config in configs.items()
+    }
 
 
 def _mean_where(values: list[float], mask: list[bool]) -> float:
